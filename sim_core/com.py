@@ -1,0 +1,41 @@
+"""The comparison law tau_com of Section 4.2, eqs. (51)-(54): no prescribed performance.
+
+    alpha_com = J^T(psi) (-K1 e + eta_alpha_dot)                                   (52)
+    tau_com   = M_hat_com L2 [-J^T(psi) e - K3 zbar2 - Theta_hat phi^2 zbar2]       (51)
+
+with the adaptive laws (53)-(54), which have the form of (33)-(34). The paper does not say how
+the sway is handled; as NOTES item 9 decides, the same additional control (25)-(30) is used
+with e in place of P z1. It shares Step 2 with the PPC law (:func:`sim_core.ppc.step2`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sim_core import ppc
+from sim_core._jit import jit
+from sim_core import funnel
+from sim_core.layout import P_K1, PSI, XD0
+
+
+@jit
+def intermediate_control(psi, e, eta_alpha_dot, p):
+    """alpha_com = J^T(psi) (-K1 e + eta_alpha_dot), eq. (52); K1 diagonal."""
+    w = np.empty(3)
+    for j in range(3):
+        w[j] = -p[P_K1 + j] * e[j] + eta_alpha_dot[j]
+    return ppc.body_from_earth(psi, w)
+
+
+@jit
+def control(t, y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p, dy):
+    """The comparison law; same returns as :func:`sim_core.ppc.control` (funnel for display)."""
+    e, _de, eta_alpha_dot, psi_alpha = ppc.tracking_error(y, xd, yd, dxd, dyd, psi_d,
+                                                          psi_d_dot, p)
+    ebar, elow = funnel.all_bounds(t, p)
+    alpha = intermediate_control(y[PSI], e, eta_alpha_dot, p)
+    xd_dot = ppc.filter_rate(alpha, y, p)
+    dy[XD0:XD0 + 3] = xd_dot
+    feedback = ppc.body_from_earth(y[PSI], e)
+    tau_u, tau_r, n2 = ppc.step2(y, xd_dot, feedback, p, dy)
+    return tau_u, tau_r, e, psi_alpha, ebar, elow, n2

@@ -1,0 +1,64 @@
+"""Prescribed-performance funnel (7)-(8) and the error map (14)-(15).
+
+The error e_j must stay inside ``-elow_j(t) < e_j < ebar_j(t)`` (6), with
+
+    ebar_j(t) = (ebar_j0 - ebar_jinf) exp(-mu_j t) + ebar_jinf        (7)
+    elow_j(t) = (elow_j0 - elow_jinf) exp(-mu_j t) + elow_jinf        (8)
+
+(``elow_j`` is the positive magnitude of the lower bound.)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sim_core._jit import jit
+from sim_core.layout import P_FUNNEL
+
+
+@jit
+def bounds(t, p, j):
+    """(ebar, elow, d ebar/dt, d elow/dt) of axis j at time t, eqs. (7)-(8)."""
+    q = P_FUNNEL + 5 * j
+    ebar0, ebar_inf, elow0, elow_inf, mu = p[q], p[q + 1], p[q + 2], p[q + 3], p[q + 4]
+    decay = math.exp(-mu * t)
+    return (
+        (ebar0 - ebar_inf) * decay + ebar_inf,
+        (elow0 - elow_inf) * decay + elow_inf,
+        -mu * (ebar0 - ebar_inf) * decay,
+        -mu * (elow0 - elow_inf) * decay,
+    )
+
+
+@jit
+def error_map(e, ebar, elow):
+    """Transformed error z1_j = e / ((ebar - e)(e + elow)), eq. (14)."""
+    return e / ((ebar - e) * (e + elow))
+
+
+@jit
+def error_map_jacobian(e, ebar, elow, ebar_dot, elow_dot):
+    """(P_j, Q_j) of eq. (15): dz1_j/dt = P_j de_j/dt + Q_j.
+
+    The printed Q is garbled; this is the derivative of (14) (NOTES item 5), with
+    D = (ebar - e)(e + elow):
+        P = (e^2 + ebar elow) / D^2
+        Q = (-e^2 (ebar_dot - elow_dot) - e (ebar_dot elow + ebar elow_dot)) / D^2
+    """
+    den = (ebar - e) * (e + elow)
+    d2 = den * den
+    P = (e * e + ebar * elow) / d2
+    Q = (-e * e * (ebar_dot - elow_dot) - e * (ebar_dot * elow + ebar * elow_dot)) / d2
+    return P, Q
+
+
+@jit
+def all_bounds(t, p):
+    """(ebar[3], elow[3]) of the three axes at time t."""
+    ebar = np.empty(3)
+    elow = np.empty(3)
+    for j in range(3):
+        ebar[j], elow[j], _, _ = bounds(t, p, j)
+    return ebar, elow

@@ -1,0 +1,369 @@
+"""Compiled ODE integrators over a model function ``f(t, y, p, tab, dy, aux)``.
+
+The integrator is its own piece: it knows nothing of vehicles or controllers. It advances
+the state from ``t`` to ``t_end`` (one chunk), writes states on a fixed record grid by cubic
+Hermite interpolation between accepted steps (so the output does not depend on the internal
+steps), and calls a model ``check(t, y, aux, p) -> int`` after every accepted step so the
+model can stop the run (funnel exit, ...). Everything it carries between chunks lives in the
+``ist`` (int64) and ``fst`` (float64) arrays, so a run can be paused, re-parameterised
+(new gains in ``p``) and continued.
+
+Methods
+-------
+``METHOD_RK4``   classical 4th-order Runge-Kutta, fixed step ``h0``.
+``METHOD_DOPRI`` Dormand-Prince 5(4), adaptive, with Hairer's stiffness detection.
+``METHOD_ROS``   the L-stable Rosenbrock 2(3) pair of Shampine & Reichelt (MATLAB's ode23s),
+                 adaptive, finite-difference Jacobian every step.
+``METHOD_AUTO``  Rosenbrock while the problem is stiff, Dormand-Prince when it is not:
+                 starts with Rosenbrock for ``stiff_start`` seconds, hands over to
+                 Dormand-Prince, and switches back for at least ``stiff_span`` seconds each
+                 time Dormand-Prince detects stiffness (h |lambda| > 3.25 on 15 accepted
+                 steps) or its step falls under ``h_stiff``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sim_core._jit import jit
+
+METHOD_RK4, METHOD_DOPRI, METHOD_ROS, METHOD_AUTO = 0, 1, 2, 3
+
+# status codes returned by `advance`
+ST_OK = 0  # reached t_end
+ST_UNDERFLOW = 1  # step size fell below h_min
+ST_NONFINITE = 2  # the state or its derivative is not finite
+ST_EVENT = 3  # the model's check stopped the run; its code is in ist[I_EVENT]
+ST_MAX_STEPS = 4  # the chunk's step budget ran out
+
+# ist slots
+I_STEPS, I_REJECTED, I_RHS, I_JAC, I_EVENT, I_SUB, I_STIFF, I_NONSTIFF, I_REC, I_SWITCHES = range(10)
+N_IST = 10
+# fst slots
+F_H, F_T_SWITCH, F_HAVE_F0 = 0, 1, 2
+N_FST = 3
+
+SAFETY = 0.9
+FAC_MIN, FAC_MAX = 0.2, 5.0
+
+
+@jit
+def _err_norm(err, y0, y1, rtol, atol):
+    acc = 0.0
+    n = y0.shape[0]
+    for i in range(n):
+        sc = atol + rtol * max(abs(y0[i]), abs(y1[i]))
+        q = err[i] / sc
+        acc += q * q
+    return math.sqrt(acc / n)
+
+
+@jit
+def _all_finite(a):
+    for i in range(a.shape[0]):
+        if not math.isfinite(a[i]):
+            return False
+    return True
+
+
+@jit
+def _lu_factor(a, piv):
+    """In-place LU with partial pivoting; returns False if singular."""
+    n = a.shape[0]
+    for k in range(n):
+        m = k
+        big = abs(a[k, k])
+        for i in range(k + 1, n):
+            if abs(a[i, k]) > big:
+                big = abs(a[i, k])
+                m = i
+        piv[k] = m
+        if big == 0.0 or not math.isfinite(big):
+            return False
+        if m != k:
+            for j in range(n):
+                tmp = a[k, j]
+                a[k, j] = a[m, j]
+                a[m, j] = tmp
+        inv = 1.0 / a[k, k]
+        for i in range(k + 1, n):
+            a[i, k] *= inv
+            lik = a[i, k]
+            if lik != 0.0:
+                for j in range(k + 1, n):
+                    a[i, j] -= lik * a[k, j]
+    return True
+
+
+@jit
+def _lu_solve(a, piv, b):
+    """Solve in place with the factors of :func:`_lu_factor`."""
+    n = a.shape[0]
+    for k in range(n):
+        m = piv[k]
+        if m != k:
+            tmp = b[k]
+            b[k] = b[m]
+            b[m] = tmp
+    for i in range(n):
+        s = b[i]
+        for j in range(i):
+            s -= a[i, j] * b[j]
+        b[i] = s
+    for i in range(n - 1, -1, -1):
+        s = b[i]
+        for j in range(i + 1, n):
+            s -= a[i, j] * b[j]
+        b[i] = s / a[i, i]
+
+
+@jit
+def _record(f, t0, y0, f0, t1, y1, f1, p, tab, rec_t, rec_y, rec_aux, ist, ytmp, dtmp):
+    """Write every record time in (t0, t1] by cubic Hermite interpolation."""
+    h = t1 - t0
+    k = ist[I_REC]
+    n = y0.shape[0]
+    while k < rec_t.shape[0] and rec_t[k] <= t1:
+        th = (rec_t[k] - t0) / h if h > 0.0 else 1.0
+        th2 = th * th
+        th3 = th2 * th
+        h00 = 2.0 * th3 - 3.0 * th2 + 1.0
+        h10 = th3 - 2.0 * th2 + th
+        h01 = -2.0 * th3 + 3.0 * th2
+        h11 = th3 - th2
+        for i in range(n):
+            ytmp[i] = h00 * y0[i] + h10 * h * f0[i] + h01 * y1[i] + h11 * h * f1[i]
+            rec_y[k, i] = ytmp[i]
+        f(rec_t[k], ytmp, p, tab, dtmp, rec_aux[k])
+        ist[I_RHS] += 1
+        k += 1
+    ist[I_REC] = k
+
+
+@jit
+def _switch(ist, fst, sub, t):
+    ist[I_SUB] = sub
+    ist[I_STIFF] = 0
+    ist[I_NONSTIFF] = 0
+    ist[I_SWITCHES] += 1
+    fst[F_T_SWITCH] = t
+
+
+@jit
+def advance(f, check, t, t_end, y, p, tab, method, rtol, atol, h0, h_min, h_max,
+            stiff_start, stiff_span, h_stiff, max_steps, rec_t, rec_y, rec_aux, ist, fst,
+            f0, aux):
+    """Advance ``y`` (in place) from t to t_end. Returns (status, t_reached).
+
+    ``f0``/``aux`` hold f(t, y) and its aux outputs when ``fst[F_HAVE_F0]`` is set (carried
+    between chunks); record rows are written from ``ist[I_REC]`` on.
+    """
+    n = y.shape[0]
+    k1 = np.empty(n)
+    k2 = np.empty(n)
+    k3 = np.empty(n)
+    k4 = np.empty(n)
+    k5 = np.empty(n)
+    k6 = np.empty(n)
+    k7 = np.empty(n)
+    yt = np.empty(n)
+    ynew = np.empty(n)
+    err = np.empty(n)
+    dtmp = np.empty(n)
+    aux_new = np.empty(aux.shape[0])
+    jac = np.empty((n, n))
+    piv = np.empty(n, dtype=np.int64)
+    ft = np.empty(n)
+    wmat = np.empty((n, n))
+    need_jac = True
+    if fst[F_HAVE_F0] == 0.0:
+        f(t, y, p, tab, f0, aux)
+        ist[I_RHS] += 1
+        fst[F_HAVE_F0] = 1.0
+        if not _all_finite(f0):
+            return ST_NONFINITE, t
+    h = fst[F_H]
+    if method == METHOD_RK4:
+        h = h0
+    elif h <= 0.0:
+        h = h0
+    steps = 0
+    sqrt2 = math.sqrt(2.0)
+    dros = 1.0 / (2.0 + sqrt2)
+    e32 = 6.0 + sqrt2
+    while t < t_end:
+        if steps >= max_steps:
+            fst[F_H] = h
+            return ST_MAX_STEPS, t
+        sub = method
+        if method == METHOD_AUTO:
+            sub = int(ist[I_SUB])
+        last = False
+        hs = min(h, h_max)
+        if t + hs >= t_end or t + 1.01 * hs >= t_end:
+            hs = t_end - t
+            last = True
+        accepted = False
+        while not accepted:
+            if sub == METHOD_RK4:
+                for i in range(n):
+                    yt[i] = y[i] + 0.5 * hs * f0[i]
+                f(t + 0.5 * hs, yt, p, tab, k2, aux_new)
+                for i in range(n):
+                    yt[i] = y[i] + 0.5 * hs * k2[i]
+                f(t + 0.5 * hs, yt, p, tab, k3, aux_new)
+                for i in range(n):
+                    yt[i] = y[i] + hs * k3[i]
+                f(t + hs, yt, p, tab, k4, aux_new)
+                for i in range(n):
+                    ynew[i] = y[i] + hs / 6.0 * (f0[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+                f(t + hs, ynew, p, tab, k7, aux_new)
+                ist[I_RHS] += 4
+                if not (_all_finite(ynew) and _all_finite(k7)):
+                    fst[F_H] = h
+                    return ST_NONFINITE, t
+                accepted = True
+            elif sub == METHOD_DOPRI:
+                for i in range(n):
+                    yt[i] = y[i] + hs * (0.2 * f0[i])
+                f(t + 0.2 * hs, yt, p, tab, k2, aux_new)
+                for i in range(n):
+                    yt[i] = y[i] + hs * (3.0 / 40.0 * f0[i] + 9.0 / 40.0 * k2[i])
+                f(t + 0.3 * hs, yt, p, tab, k3, aux_new)
+                for i in range(n):
+                    yt[i] = y[i] + hs * (44.0 / 45.0 * f0[i] - 56.0 / 15.0 * k2[i]
+                                         + 32.0 / 9.0 * k3[i])
+                f(t + 0.8 * hs, yt, p, tab, k4, aux_new)
+                for i in range(n):
+                    yt[i] = y[i] + hs * (19372.0 / 6561.0 * f0[i] - 25360.0 / 2187.0 * k2[i]
+                                         + 64448.0 / 6561.0 * k3[i] - 212.0 / 729.0 * k4[i])
+                f(t + 8.0 / 9.0 * hs, yt, p, tab, k5, aux_new)
+                for i in range(n):
+                    yt[i] = y[i] + hs * (9017.0 / 3168.0 * f0[i] - 355.0 / 33.0 * k2[i]
+                                         + 46732.0 / 5247.0 * k3[i] + 49.0 / 176.0 * k4[i]
+                                         - 5103.0 / 18656.0 * k5[i])
+                f(t + hs, yt, p, tab, k6, aux_new)
+                for i in range(n):
+                    ynew[i] = y[i] + hs * (35.0 / 384.0 * f0[i] + 500.0 / 1113.0 * k3[i]
+                                           + 125.0 / 192.0 * k4[i] - 2187.0 / 6784.0 * k5[i]
+                                           + 11.0 / 84.0 * k6[i])
+                f(t + hs, ynew, p, tab, k7, aux_new)
+                ist[I_RHS] += 6
+                for i in range(n):
+                    err[i] = hs * (71.0 / 57600.0 * f0[i] - 71.0 / 16695.0 * k3[i]
+                                   + 71.0 / 1920.0 * k4[i] - 17253.0 / 339200.0 * k5[i]
+                                   + 22.0 / 525.0 * k6[i] - 1.0 / 40.0 * k7[i])
+                en = _err_norm(err, y, ynew, rtol, atol)
+                if not (math.isfinite(en) and _all_finite(k7)):
+                    en = 1e10
+                if en <= 1.0:
+                    accepted = True
+                    # Hairer's stiffness detection: h |lambda| from the last two stages
+                    num = 0.0
+                    den = 0.0
+                    for i in range(n):
+                        num += (k7[i] - k6[i]) ** 2
+                        den += (ynew[i] - yt[i]) ** 2
+                    if den > 0.0 and hs * math.sqrt(num / den) > 3.25:
+                        ist[I_NONSTIFF] = 0
+                        ist[I_STIFF] += 1
+                    else:
+                        ist[I_NONSTIFF] += 1
+                        if ist[I_NONSTIFF] >= 6:
+                            ist[I_STIFF] = 0
+                    hnew = hs * min(FAC_MAX, max(FAC_MIN, SAFETY * max(en, 1e-10) ** -0.2))
+                    h = min(h, hnew) if last else hnew
+                else:
+                    ist[I_REJECTED] += 1
+                    hs = hs * max(FAC_MIN, SAFETY * en ** -0.2)
+                    last = False
+            else:  # Rosenbrock 2(3), Shampine & Reichelt (1997)
+                if need_jac:
+                    # finite-difference Jacobian at (t, y) and the time derivative T
+                    for j in range(n):
+                        dj = 1.5e-8 * max(abs(y[j]), 1e-4)
+                        yj = y[j]
+                        y[j] = yj + dj
+                        f(t, y, p, tab, k7, aux_new)
+                        y[j] = yj
+                        for i in range(n):
+                            jac[i, j] = (k7[i] - f0[i]) / dj
+                    dtt = 1.5e-8 * max(abs(t), 1e-3)
+                    f(t + dtt, y, p, tab, k7, aux_new)
+                    for i in range(n):
+                        ft[i] = (k7[i] - f0[i]) / dtt
+                    ist[I_RHS] += n + 1
+                    ist[I_JAC] += 1
+                    need_jac = False
+                hd = hs * dros
+                for i in range(n):
+                    for j in range(n):
+                        wmat[i, j] = -hd * jac[i, j]
+                    wmat[i, i] += 1.0
+                en = 1e10
+                if _lu_factor(wmat, piv):
+                    for i in range(n):
+                        k1[i] = f0[i] + hd * ft[i]
+                    _lu_solve(wmat, piv, k1)
+                    for i in range(n):
+                        yt[i] = y[i] + 0.5 * hs * k1[i]
+                    f(t + 0.5 * hs, yt, p, tab, k2, aux_new)  # F1
+                    for i in range(n):
+                        k3[i] = k2[i] - k1[i]
+                    _lu_solve(wmat, piv, k3)
+                    for i in range(n):
+                        k4[i] = k3[i] + k1[i]  # the method's k2
+                        ynew[i] = y[i] + hs * k4[i]
+                    f(t + hs, ynew, p, tab, k7, aux_new)  # F2, reused as the next F0
+                    for i in range(n):
+                        k5[i] = (k7[i] - e32 * (k4[i] - k2[i]) - 2.0 * (k1[i] - f0[i])
+                                 + hd * ft[i])
+                    _lu_solve(wmat, piv, k5)  # the method's k3
+                    for i in range(n):
+                        err[i] = hs / 6.0 * (k1[i] - 2.0 * k4[i] + k5[i])
+                    ist[I_RHS] += 2
+                    en = _err_norm(err, y, ynew, rtol, atol)
+                    if not (math.isfinite(en) and _all_finite(k7) and _all_finite(ynew)):
+                        en = 1e10
+                if en <= 1.0:
+                    accepted = True
+                    need_jac = True
+                    hnew = hs * min(FAC_MAX, max(FAC_MIN, SAFETY * max(en, 1e-10) ** (-1.0 / 3.0)))
+                    h = min(h, hnew) if last else hnew
+                else:
+                    ist[I_REJECTED] += 1
+                    hs = hs * max(FAC_MIN, SAFETY * en ** (-1.0 / 3.0))
+                    last = False
+            if not accepted:
+                if hs < h_min or not math.isfinite(hs):
+                    fst[F_H] = hs
+                    return ST_UNDERFLOW, t
+                if method == METHOD_AUTO and sub == METHOD_DOPRI and hs < h_stiff:
+                    sub = METHOD_ROS
+                    _switch(ist, fst, METHOD_ROS, t)
+        steps += 1
+        ist[I_STEPS] += 1
+        t_new = t_end if last else t + hs
+        _record(f, t, y, f0, t_new, ynew, k7, p, tab, rec_t, rec_y, rec_aux, ist, yt, dtmp)
+        t = t_new
+        for i in range(n):
+            y[i] = ynew[i]
+            f0[i] = k7[i]
+        for i in range(aux.shape[0]):
+            aux[i] = aux_new[i]
+        if method == METHOD_AUTO:
+            if sub == METHOD_ROS:
+                span = stiff_start if ist[I_SWITCHES] == 0 else stiff_span
+                if t - fst[F_T_SWITCH] >= span:
+                    _switch(ist, fst, METHOD_DOPRI, t)
+            elif ist[I_STIFF] >= 15 or h < h_stiff:
+                _switch(ist, fst, METHOD_ROS, t)
+        code = check(t, y, aux, p)
+        if code != 0:
+            ist[I_EVENT] = code
+            fst[F_H] = h
+            return ST_EVENT, t
+    fst[F_H] = h
+    return ST_OK, t

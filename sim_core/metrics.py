@@ -1,0 +1,66 @@
+"""Performance indices on the record grid (Table 1 and more).
+
+* settling time of e_x, e_y, e_psi: the time from which the error stays within 0.1 m, 0.1 m,
+  0.04 rad to the end of the run (Table 1's definition, NOTES item 12); None if it never does
+  or the run did not reach its full duration;
+* integral of ||e|| dt (e = [e_x, e_y, e_psi], 2-norm), ISE and ITAE per axis (trapezoid);
+* max |tau_u|, max |tau_r| (whole run and after the first second), integral of tau^2 dt;
+* minimum funnel margin: min over time and axes of the distance of e_j to its nearer bound,
+  as a fraction of the funnel width (0.5 = centred, 0 = on the bound, < 0 = outside);
+* final errors.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+SETTLING_TOLERANCES = {"e_x": 0.1, "e_y": 0.1, "e_psi": 0.04}  # m, m, rad
+_BOUNDS = {"e_x": ("ebar_x", "elow_x"), "e_y": ("ebar_y", "elow_y"),
+           "e_psi": ("ebar_psi", "elow_psi")}
+
+
+def settling_time(t: np.ndarray, e: np.ndarray, tol: float) -> float | None:
+    """First time from which |e| <= tol holds on every later sample; None if not at the end."""
+    if len(t) == 0 or not np.isfinite(e[-1]) or abs(e[-1]) > tol:
+        return None
+    outside = np.flatnonzero(~(np.abs(e) <= tol))
+    if len(outside) == 0:
+        return float(t[0])
+    return float(t[outside[-1] + 1])
+
+
+def _trapz(y: np.ndarray, t: np.ndarray) -> float:
+    if len(t) < 2:
+        return 0.0
+    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
+
+
+def compute_metrics(data: dict[str, np.ndarray], duration: float) -> dict[str, float | None]:
+    t = data["t"]
+    ok = np.isfinite(data["e_x"])
+    t = t[ok]
+    cols = {k: v[ok] for k, v in data.items()}
+    complete = len(t) > 0 and t[-1] >= duration - 1e-9
+    m: dict[str, float | None] = {"t_recorded": float(t[-1]) if len(t) else 0.0}
+    for axis, tol in SETTLING_TOLERANCES.items():
+        m[f"settling_{axis}"] = settling_time(t, cols[axis], tol) if complete else None
+    e_norm = np.sqrt(cols["e_x"] ** 2 + cols["e_y"] ** 2 + cols["e_psi"] ** 2)
+    m["iae_norm"] = _trapz(e_norm, t)
+    for axis in SETTLING_TOLERANCES:
+        e = cols[axis]
+        m[f"ise_{axis}"] = _trapz(e * e, t)
+        m[f"itae_{axis}"] = _trapz(t * np.abs(e), t)
+    late = t > 1.0
+    for u in ("tau_u", "tau_r"):
+        a = np.abs(cols[u])
+        m[f"max_abs_{u}"] = float(a.max()) if len(a) else None
+        m[f"max_abs_{u}_after_1s"] = float(a[late].max()) if late.any() else None
+        m[f"int_{u}_sq"] = _trapz(cols[u] ** 2, t)
+    margins = []
+    for axis, (hi, lo) in _BOUNDS.items():
+        e, b_hi, b_lo = cols[axis], cols[hi], cols[lo]
+        margins.append(np.minimum(b_hi - e, e + b_lo) / (b_hi + b_lo))
+    m["min_funnel_margin"] = float(np.min(margins)) if len(t) else None
+    for axis in SETTLING_TOLERANCES:
+        m[f"final_{axis}"] = float(cols[axis][-1]) if len(t) else None
+    return m

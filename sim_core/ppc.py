@@ -1,0 +1,296 @@
+"""The paper's robust adaptive prescribed-performance law, eqs. (4)-(5) and (14)-(34).
+
+Everything a reader holding the paper needs is here, in the paper's order. Readings of the
+garbled or unstated parts are named options (NOTES.md), held in the parameter vector:
+
+* ``approach`` (5): ``toward`` (default) points from the vehicle to the reference,
+  theta = atan2(-e_y, -e_x); ``literal`` is the printed atan2(e_y, e_x).
+* ``blend`` (5): ``wrap`` (default) psi_alpha = psi_d + s wrap(theta - psi_d);
+  ``literal`` psi_alpha = theta s + psi_d (1 - s); s = tanh((e_x^2 + e_y^2)/delta).
+* ``wrap_error``: e_psi = wrap(psi - psi_alpha) to (-pi, pi] (default) or the raw difference.
+* ``norm`` (24): the 2-norm (spectral for phi_1, largest |entry| for the diagonal phi_2,
+  phi_3; default) or the Frobenius norm.
+
+Frames: eta = [x, y, psi] earth frame; nu = [u, v, r] body frame; tau = [tau_u, 0, tau_r].
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sim_core import funnel
+from sim_core._jit import jit
+from sim_core.layout import (
+    APPROACH_LITERAL,
+    BLEND_LITERAL,
+    CHI2,
+    LAMBDA2,
+    MHAT0,
+    NORM_FRO,
+    P_APPROACH,
+    P_BLEND,
+    P_DELTA,
+    P_GAMMA,
+    P_GAMMA_CHI,
+    P_GAMMA_THETA,
+    P_H,
+    P_K1,
+    P_K2,
+    P_K3_11,
+    P_K3_12,
+    P_K3_22,
+    P_K3_23,
+    P_K3_33,
+    P_NORM,
+    P_OMEGA,
+    P_SIGMA,
+    P_TD,
+    P_WRAP_ERR,
+    PSI,
+    THETA_HAT,
+    XD0,
+    U,
+    V,
+    R,
+)
+
+
+@jit
+def wrap_angle(a):
+    """Angle wrapped to (-pi, pi] (NOTES item 4)."""
+    return a - 2.0 * math.pi * math.ceil((a - math.pi) / (2.0 * math.pi))
+
+
+# --- eq. (5): approach angle ---------------------------------------------------------------
+
+
+@jit
+def approach_angle(ex, ey, dex, dey, psi_d, psi_d_dot, p):
+    """Approach angle psi_alpha of eq. (5) and its time derivative (NOTES items 2 and 6).
+
+    ``dex, dey`` are de_x/dt, de_y/dt = (J(psi) nu - eta_d_dot)_{x,y}.
+    """
+    delta = p[P_DELTA]
+    rho2 = ex * ex + ey * ey
+    q = rho2 / delta
+    s = math.tanh(q)
+    ds = (1.0 - s * s) * 2.0 * (ex * dex + ey * dey) / delta
+    # s * d(theta)/dt without the 0/0 at e = 0: s / rho2 = (tanh(q)/q) / delta
+    s_over_rho2 = (1.0 - q * q / 3.0) / delta if q < 1e-4 else s / rho2
+    s_theta_dot = s_over_rho2 * (ex * dey - ey * dex)
+    if int(p[P_APPROACH]) == APPROACH_LITERAL:
+        theta = math.atan2(ey, ex)
+    else:
+        theta = math.atan2(-ey, -ex)
+    if int(p[P_BLEND]) == BLEND_LITERAL:
+        psi_alpha = theta * s + psi_d * (1.0 - s)
+        psi_alpha_dot = s_theta_dot + theta * ds + psi_d_dot * (1.0 - s) - psi_d * ds
+    else:
+        gap = wrap_angle(theta - psi_d)
+        psi_alpha = psi_d + s * gap
+        psi_alpha_dot = psi_d_dot + ds * gap + s_theta_dot - s * psi_d_dot
+    return psi_alpha, psi_alpha_dot
+
+
+# --- eq. (4): tracking error -------------------------------------------------------------
+
+
+@jit
+def tracking_error(y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p):
+    """e = eta - eta_alpha (4) and eta_alpha_dot, plus psi_alpha.
+
+    Returns (e[3], de[3], eta_alpha_dot[3], psi_alpha), de = J(psi) nu - eta_alpha_dot.
+    """
+    psi, u, v, r = y[PSI], y[U], y[V], y[R]
+    c, s = math.cos(psi), math.sin(psi)
+    xdot, ydot = c * u - s * v, s * u + c * v
+    ex, ey = y[0] - xd, y[1] - yd
+    dex, dey = xdot - dxd, ydot - dyd
+    psi_alpha, psi_alpha_dot = approach_angle(ex, ey, dex, dey, psi_d, psi_d_dot, p)
+    epsi = psi - psi_alpha
+    if p[P_WRAP_ERR] != 0.0:
+        epsi = wrap_angle(epsi)
+    e = np.array([ex, ey, epsi])
+    eta_alpha_dot = np.array([dxd, dyd, psi_alpha_dot])
+    de = np.array([dex, dey, r - psi_alpha_dot])
+    return e, de, eta_alpha_dot, psi_alpha
+
+
+# --- eqs. (14)-(15): error map -------------------------------------------------------------
+
+
+@jit
+def transformed_error(t, e, p):
+    """z1 (14), P and Q (15) per axis, and the funnel bounds (7)-(8)."""
+    z1 = np.empty(3)
+    P = np.empty(3)
+    Q = np.empty(3)
+    ebar = np.empty(3)
+    elow = np.empty(3)
+    for j in range(3):
+        eb, el, deb, delo = funnel.bounds(t, p, j)
+        ebar[j], elow[j] = eb, el
+        z1[j] = funnel.error_map(e[j], eb, el)
+        P[j], Q[j] = funnel.error_map_jacobian(e[j], eb, el, deb, delo)
+    return z1, P, Q, ebar, elow
+
+
+# --- eq. (17)-(18): intermediate control and DSC filter ---------------------------------
+
+
+@jit
+def intermediate_control(psi, z1, P, Q, eta_alpha_dot, p):
+    """alpha = J^T(psi) [P^-1 (-K1 z1 - Q) + eta_alpha_dot - P z1], eq. (17); K1 diagonal."""
+    w = np.empty(3)
+    for j in range(3):
+        w[j] = (-p[P_K1 + j] * z1[j] - Q[j]) / P[j] + eta_alpha_dot[j] - P[j] * z1[j]
+    return body_from_earth(psi, w)
+
+
+@jit
+def filter_rate(alpha, y, p):
+    """X_d_dot from T_d X_d_dot + X_d = alpha, eq. (18)."""
+    return (alpha - y[XD0:XD0 + 3]) / p[P_TD]
+
+
+@jit
+def body_from_earth(psi, w):
+    """J^T(psi) w."""
+    c, s = math.cos(psi), math.sin(psi)
+    return np.array([c * w[0] + s * w[1], -s * w[0] + c * w[1], w[2]])
+
+
+# --- eq. (24): the bounding function phi(||rho||) ------------------------------------------
+
+
+@jit
+def _sym3_max_eig(a00, a01, a02, a11, a12, a22):
+    """Largest eigenvalue of a symmetric 3x3 matrix (closed form, trigonometric)."""
+    p1 = a01 * a01 + a02 * a02 + a12 * a12
+    q = (a00 + a11 + a22) / 3.0
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1
+    if p2 <= 1e-300:
+        return q
+    pp = math.sqrt(p2 / 6.0)
+    det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02)
+           + a02 * (a01 * a12 - b11 * a02))
+    rr = det / (2.0 * pp * pp * pp)
+    rr = min(1.0, max(-1.0, rr))
+    return q + 2.0 * pp * math.cos(math.acos(rr) / 3.0)
+
+
+@jit
+def phi1_norm(u, v, r, xd1, xd2, xd3, use_fro):
+    """||phi_1(nu, X_d_dot)|| of eq. (22): spectral (default) or Frobenius."""
+    # phi_1 = [[X_d1', -v r, 0], [u r, X_d2', 0], [-u v, u v, X_d3']]
+    m00, m01 = xd1, -v * r
+    m10, m11 = u * r, xd2
+    m20, m21, m22 = -u * v, u * v, xd3
+    if use_fro:
+        return math.sqrt(m00 * m00 + m01 * m01 + m10 * m10 + m11 * m11
+                         + m20 * m20 + m21 * m21 + m22 * m22)
+    # A^T A
+    a00 = m00 * m00 + m10 * m10 + m20 * m20
+    a01 = m00 * m01 + m10 * m11 + m20 * m21
+    a02 = m20 * m22
+    a11 = m01 * m01 + m11 * m11 + m21 * m21
+    a12 = m21 * m22
+    a22 = m22 * m22
+    return math.sqrt(max(0.0, _sym3_max_eig(a00, a01, a02, a11, a12, a22)))
+
+
+@jit
+def bounding_function(nu, xd_dot, p):
+    """phi(||rho||) = ||phi_1|| + ||phi_2|| + ||phi_3|| + 1, eq. (24)."""
+    u, v, r = nu[0], nu[1], nu[2]
+    use_fro = int(p[P_NORM]) == NORM_FRO
+    n1 = phi1_norm(u, v, r, xd_dot[0], xd_dot[1], xd_dot[2], use_fro)
+    if use_fro:
+        n2 = math.sqrt(u * u + v * v + r * r)
+        n3 = math.sqrt(u ** 4 + v ** 4 + r ** 4)
+    else:
+        n2 = max(abs(u), max(abs(v), abs(r)))
+        n3 = max(u * u, max(v * v, r * r))
+    return n1 + n2 + n3 + 1.0
+
+
+# --- eqs. (25)-(34): additional control, control law, adaptive laws ---------------------
+
+
+@jit
+def nussbaum(chi):
+    """N_2(chi_2) = chi_2^2 cos(chi_2), eq. (29)."""
+    return chi * chi * math.cos(chi)
+
+
+@jit
+def k3_times(zb, p):
+    """K3 zbar2 with K3 = [[k11, k12, 0], [-k12, k22, -k23], [0, k23, k33]] (Section 3)."""
+    k11, k12, k22, k23, k33 = p[P_K3_11], p[P_K3_12], p[P_K3_22], p[P_K3_23], p[P_K3_33]
+    return np.array([
+        k11 * zb[0] + k12 * zb[1],
+        -k12 * zb[0] + k22 * zb[1] - k23 * zb[2],
+        k23 * zb[1] + k33 * zb[2],
+    ])
+
+
+@jit
+def step2(y, xd_dot, feedback, p, dy):
+    """Step 2 of the design, shared by the PPC law and the comparison law.
+
+    ``feedback`` is J^T(psi) P z1 for the PPC law (32) and J^T(psi) e for the comparison law
+    (51) (NOTES item 9). Writes the controller-state derivatives (26), (30), (33), (34) into
+    ``dy`` and returns (tau_u, tau_r, N_2) of the unsaturated law tau = M_hat tau_bar (32).
+    """
+    nu = y[3:6]
+    K2 = p[P_K2]
+    lam2 = y[LAMBDA2]
+    chi2 = y[CHI2]
+    theta_hat = y[THETA_HAT]
+    th = math.tanh(lam2)
+    # (25): zbar2 = nu - X_d + K2 T(lambda), T = [0, tanh(lambda2), 0]
+    zb = nu - y[XD0:XD0 + 3]
+    zb[1] += K2 * th
+    phi = bounding_function(nu, xd_dot, p)
+    phi2 = phi * phi
+    k3zb = k3_times(zb, p)
+    # common bracket of (28) and (32): -K3 zbar2 - J^T P z1 - Theta_hat phi^2 zbar2
+    g = -k3zb - feedback - theta_hat * phi2 * zb
+    # (28) with L1 = diag(0, 1, 0) and Lambda_2 = d tanh / d lambda2
+    big_lambda2 = 1.0 - th * th
+    xi_bar2 = g[1] + p[P_GAMMA] * big_lambda2 * lam2
+    # (27), (29): xi = N xi_bar
+    n2 = nussbaum(chi2)
+    xi2 = n2 * xi_bar2
+    # (26): lambda_dot = K2^-1 (-gamma lambda + xi)
+    dy[LAMBDA2] = (-p[P_GAMMA] * lam2 + xi2) / K2
+    # (30)
+    dy[CHI2] = p[P_GAMMA_CHI] * zb[1] * xi_bar2
+    # (32): tau_bar = L2 g, L2 = diag(1, 0, 1); tau = M_hat tau_bar
+    tau_bar0, tau_bar2 = g[0], g[2]
+    m_hat = y[MHAT0:MHAT0 + 3]
+    # (33): m_hat_jj' = -H_j (tau_bar_j zbar2_j + Omega_j m_hat_jj)
+    dy[MHAT0] = -p[P_H] * (tau_bar0 * zb[0] + p[P_OMEGA] * m_hat[0])
+    dy[MHAT0 + 1] = -p[P_H + 1] * (p[P_OMEGA + 1] * m_hat[1])
+    dy[MHAT0 + 2] = -p[P_H + 2] * (tau_bar2 * zb[2] + p[P_OMEGA + 2] * m_hat[2])
+    # (34): Theta_hat' = Gamma [phi^2 ||zbar2||^2 - sigma Theta_hat]
+    dy[THETA_HAT] = p[P_GAMMA_THETA] * (phi2 * (zb[0] ** 2 + zb[1] ** 2 + zb[2] ** 2)
+                                         - p[P_SIGMA] * theta_hat)
+    return m_hat[0] * tau_bar0, m_hat[2] * tau_bar2, n2
+
+
+@jit
+def control(t, y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p, dy):
+    """The PPC law: controller derivatives into ``dy``; returns (tau_u, tau_r, e, psi_alpha,
+    ebar, elow, N_2)."""
+    e, _de, eta_alpha_dot, psi_alpha = tracking_error(y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p)
+    z1, P, Q, ebar, elow = transformed_error(t, e, p)
+    alpha = intermediate_control(y[PSI], z1, P, Q, eta_alpha_dot, p)
+    xd_dot = filter_rate(alpha, y, p)
+    dy[XD0:XD0 + 3] = xd_dot
+    feedback = body_from_earth(y[PSI], P * z1)
+    tau_u, tau_r, n2 = step2(y, xd_dot, feedback, p, dy)
+    return tau_u, tau_r, e, psi_alpha, ebar, elow, n2

@@ -1,0 +1,278 @@
+"""Running a Scenario: chunked simulation with live gain changes, and a one-call form.
+
+    sim = Simulation(scenario)
+    for rows in sim.chunks(1.0):         # 1 simulated second at a time
+        ...                              # rows: dict column -> array, on the record grid
+        sim.set_gains(K1=(0.1, 0.1, 4))  # applied from the next chunk on
+    result = sim.result()
+
+or ``result = simulate(scenario)``. A run ends ``finished`` or ``diverged`` with a sentence a
+person can read; everything recorded up to then is kept. No scenario raises an exception
+out of here: numerical trouble is a status, not a traceback.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim_core import integrators as I
+from sim_core import layout as L
+from sim_core.closed_loop import EV_FUNNEL, EV_NONFINITE, EV_SWAY, check, closed_loop
+from sim_core.metrics import compute_metrics
+from sim_core.scenario import Gains, Scenario, compile_scenario, method_code, write_gains
+
+#: The recorded columns, in order (SI units, radians); also the CSV header.
+COLUMNS = (
+    "t", "x", "y", "psi", "u", "v", "r", "x_d", "y_d", "psi_d", "psi_alpha",
+    "e_x", "e_y", "e_psi", "ebar_x", "elow_x", "ebar_y", "elow_y", "ebar_psi", "elow_psi",
+    "tau_u", "tau_r", "theta_hat", "m11_hat", "m22_hat", "m33_hat", "lambda2", "chi2", "N2",
+)
+_AXES = ("e_x", "e_y", "e_psi")
+_UNITS = ("m", "m", "rad")
+
+# column -> (source, index): "t", state "y" or aux "a"
+_SOURCE = {
+    "x": ("y", L.X), "y": ("y", L.Y), "psi": ("y", L.PSI), "u": ("y", L.U), "v": ("y", L.V),
+    "r": ("y", L.R), "x_d": ("a", L.A_XD), "y_d": ("a", L.A_YD), "psi_d": ("a", L.A_PSID),
+    "psi_alpha": ("a", L.A_PSI_ALPHA), "e_x": ("a", L.A_E), "e_y": ("a", L.A_E + 1),
+    "e_psi": ("a", L.A_E + 2), "ebar_x": ("a", L.A_EBAR), "elow_x": ("a", L.A_ELOW),
+    "ebar_y": ("a", L.A_EBAR + 1), "elow_y": ("a", L.A_ELOW + 1),
+    "ebar_psi": ("a", L.A_EBAR + 2), "elow_psi": ("a", L.A_ELOW + 2),
+    "tau_u": ("a", L.A_TAU_U), "tau_r": ("a", L.A_TAU_R), "theta_hat": ("y", L.THETA_HAT),
+    "m11_hat": ("y", L.MHAT0), "m22_hat": ("y", L.MHAT0 + 1), "m33_hat": ("y", L.MHAT0 + 2),
+    "lambda2": ("y", L.LAMBDA2), "chi2": ("y", L.CHI2), "N2": ("a", L.A_N2),
+}
+_STEP_BUDGET = 200_000_000
+
+
+@dataclass
+class Result:
+    """The outcome of a run: status, reason, recorded series, metrics and solver statistics."""
+
+    status: str  # "finished" | "diverged"
+    reason: str | None
+    t_end: float  # s, simulated time reached
+    data: dict[str, np.ndarray]
+    metrics: dict[str, float | None]
+    stats: dict[str, float]
+    events: list[dict] = field(default_factory=list)
+
+    def to_csv(self, path) -> None:
+        table = np.column_stack([self.data[c] for c in COLUMNS])
+        np.savetxt(path, table, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.10g")
+
+
+def initial_state(sc: Scenario, p: np.ndarray, tab: np.ndarray) -> np.ndarray:
+    """y(0), with X_d(0) = alpha(0) as (18) asks."""
+    ini = sc.initial
+    y = np.zeros(L.N_STATE)
+    y[L.ETA] = ini.eta
+    y[L.NU] = ini.nu
+    y[L.LAMBDA2] = ini.lambda2
+    y[L.CHI2] = ini.chi2
+    y[L.MHAT0:L.MHAT0 + 3] = ini.m_hat
+    y[L.THETA_HAT] = ini.theta_hat
+    dy = np.zeros(L.N_STATE)
+    aux = np.zeros(L.N_AUX)
+    closed_loop(0.0, y, p, tab, dy, aux)
+    # with X_d = 0, (18) gives X_d_dot = alpha / T_d
+    y[L.XD0:L.XD0 + 3] = p[L.P_TD] * dy[L.XD0:L.XD0 + 3]
+    return y
+
+
+class Simulation:
+    """A run that advances in chunks and takes gain changes between them."""
+
+    def __init__(self, scenario: Scenario):
+        self.scenario = scenario
+        self.p, self.tab = compile_scenario(scenario)
+        self.method = method_code(scenario)
+        self.t = 0.0
+        self.status = "running"
+        self.reason: str | None = None
+        self.events: list[dict] = []
+        self.wall_s = 0.0
+        n = int(math.floor(scenario.duration * scenario.record_rate + 1e-9)) + 1
+        self.rec_t = np.arange(n) / scenario.record_rate
+        self.rec_y = np.full((n, L.N_STATE), np.nan)
+        self.rec_aux = np.full((n, L.N_AUX), np.nan)
+        self.ist = np.zeros(I.N_IST, dtype=np.int64)
+        self.fst = np.zeros(I.N_FST)
+        self.ist[I.I_SUB] = I.METHOD_ROS if self.method == I.METHOD_AUTO else self.method
+        self.fst[I.F_H] = scenario.integrator.h0
+        self.f0 = np.zeros(L.N_STATE)
+        self.aux = np.zeros(L.N_AUX)
+        try:
+            self.y = initial_state(scenario, self.p, self.tab)
+        except (ArithmeticError, ValueError) as exc:  # pragma: no cover - defensive
+            self.y = np.full(L.N_STATE, np.nan)
+            self._diverge(f"the initial state could not be evaluated ({exc})")
+            return
+        # row 0 is the initial state itself
+        self.rec_y[0] = self.y
+        closed_loop(0.0, self.y, self.p, self.tab, self.f0, self.rec_aux[0])
+        self.aux[:] = self.rec_aux[0]
+        self.fst[I.F_HAVE_F0] = 1.0
+        self.ist[I.I_REC] = 1
+        self._check_initial()
+
+    # --- control ------------------------------------------------------------------------
+
+    @property
+    def done(self) -> bool:
+        return self.status != "running"
+
+    @property
+    def rows_recorded(self) -> int:
+        return int(self.ist[I.I_REC])
+
+    def set_gains(self, **changes) -> Gains:
+        """Change gains from the next chunk on; returns the gains now in force.
+
+        Accepts any field of :class:`~sim_core.scenario.Gains`; the new set is validated as a
+        whole (out-of-range values raise pydantic's ValidationError naming the field).
+        """
+        current = self.gains
+        new = Gains.model_validate({**current.model_dump(), **changes})
+        write_gains(self.p, new)
+        self._gains = new
+        self.events.append({"t": self.t, "type": "set_gains", "changes": changes})
+        return new
+
+    @property
+    def gains(self) -> Gains:
+        return getattr(self, "_gains", self.scenario.controller.gains)
+
+    # --- running ------------------------------------------------------------------------
+
+    def advance(self, seconds: float) -> tuple[int, int]:
+        """Simulate up to ``seconds`` more; returns the (start, stop) record rows written."""
+        start = self.rows_recorded
+        if self.done:
+            return start, start
+        t_end = min(self.scenario.duration, self.t + seconds)
+        ig = self.scenario.integrator
+        t0 = time.perf_counter()
+        status, t = I.advance(
+            closed_loop, check, self.t, t_end, self.y, self.p, self.tab, self.method,
+            ig.rtol, ig.atol, ig.h0, ig.h_min, ig.h_max, ig.stiff_start, ig.stiff_span,
+            ig.h_stiff, _STEP_BUDGET, self.rec_t, self.rec_y, self.rec_aux, self.ist,
+            self.fst, self.f0, self.aux)
+        self.wall_s += time.perf_counter() - t0
+        self.t = t
+        if status == I.ST_OK:
+            if self.t >= self.scenario.duration - 1e-12:
+                self.status = "finished"
+        else:
+            self._diverge(self._explain(status))
+        return start, self.rows_recorded
+
+    def chunks(self, seconds: float = 1.0) -> Iterator[dict[str, np.ndarray]]:
+        """Yield the rows of each chunk of ``seconds`` simulated seconds until the run ends."""
+        while not self.done:
+            a, b = self.advance(seconds)
+            yield self.rows(a, b)
+
+    def rows(self, start: int = 0, stop: int | None = None) -> dict[str, np.ndarray]:
+        """Recorded columns for record rows [start, stop)."""
+        stop = self.rows_recorded if stop is None else stop
+        out = {"t": self.rec_t[start:stop]}
+        for name, (src, idx) in _SOURCE.items():
+            arr = self.rec_y if src == "y" else self.rec_aux
+            out[name] = arr[start:stop, idx]
+        return {c: out[c] for c in COLUMNS}
+
+    def run(self) -> Result:
+        while not self.done:
+            self.advance(self.scenario.duration)
+        return self.result()
+
+    def result(self) -> Result:
+        data = self.rows()
+        return Result(
+            status="finished" if self.status == "finished" else
+            ("diverged" if self.status == "diverged" else self.status),
+            reason=self.reason,
+            t_end=self.t,
+            data=data,
+            metrics=compute_metrics(data, self.scenario.duration),
+            stats=self.stats(),
+            events=list(self.events),
+        )
+
+    def stats(self) -> dict[str, float]:
+        return {
+            "steps": int(self.ist[I.I_STEPS]),
+            "rejected": int(self.ist[I.I_REJECTED]),
+            "rhs_evals": int(self.ist[I.I_RHS]),
+            "jacobians": int(self.ist[I.I_JAC]),
+            "method_switches": int(self.ist[I.I_SWITCHES]),
+            "wall_s": self.wall_s,
+        }
+
+    # --- endings ------------------------------------------------------------------------
+
+    def _diverge(self, reason: str) -> None:
+        self.status = "diverged"
+        self.reason = reason
+
+    def _check_initial(self) -> None:
+        code = check(0.0, self.y, self.aux, self.p)
+        if code != 0:
+            self._diverge(self._event_sentence(code, 0.0, initial=True))
+
+    def _explain(self, status: int) -> str:
+        t = self.t
+        if status == I.ST_EVENT:
+            return self._event_sentence(int(self.ist[I.I_EVENT]), t)
+        if status == I.ST_NONFINITE:
+            return f"the state became non-finite at t = {t:.3f} s; the run stopped."
+        if status == I.ST_MAX_STEPS:
+            return f"the integrator ran out of its step budget at t = {t:.3f} s; the run stopped."
+        # underflow: say which error was at its funnel, if one was
+        near = self._nearest_bound()
+        h = self.fst[I.F_H]
+        base = (f"the integrator's step size fell to {h:.1e} s (h_min = "
+                f"{self.scenario.integrator.h_min:.0e} s) at t = {t:.3f} s")
+        if near is not None:
+            return base + f": {near}; the run stopped."
+        return base + "; the closed loop is too stiff to follow. The run stopped."
+
+    def _nearest_bound(self) -> str | None:
+        a = self.aux
+        for j, (name, unit) in enumerate(zip(_AXES, _UNITS)):
+            e, hi, lo = a[L.A_E + j], a[L.A_EBAR + j], a[L.A_ELOW + j]
+            width = hi + lo
+            if min(hi - e, e + lo) < 1e-3 * width:
+                return f"{name} = {e:.4g} {unit} was at its funnel bound"
+        return None
+
+    def _event_sentence(self, code: int, t: float, initial: bool = False) -> str:
+        a = self.aux
+        when = "at the start (t = 0 s)" if initial else f"at t = {t:.3f} s"
+        if EV_FUNNEL <= code < EV_FUNNEL + 3:
+            j = code - EV_FUNNEL
+            e, hi, lo = a[L.A_E + j], a[L.A_EBAR + j], a[L.A_ELOW + j]
+            side, bound = ("upper", hi) if e >= 0 else ("lower", -lo)
+            verb = "is outside" if initial else "reached"
+            return (f"{_AXES[j]} {verb} its {side} funnel bound {when} ({_AXES[j]} = {e:.4g} "
+                    f"{_UNITS[j]}, bound {bound:.4g} {_UNITS[j]}); the run stopped.")
+        if code == EV_SWAY:
+            mismatch = a[L.A_XD2_MISMATCH]
+            return (f"the desired sway velocity outran the additional control {when}: "
+                    f"|X_d2 - v| = {abs(mismatch):.4g} m/s reached K2 = {self.p[L.P_K2]:.4g} "
+                    "m/s, so zbar2_2 can no longer be zeroed and e_y will leave its funnel; "
+                    "the run stopped.")
+        if code == EV_NONFINITE:
+            return f"the state became non-finite {when}; the run stopped."
+        return f"the model stopped the run {when} (code {code})."
+
+
+def simulate(scenario: Scenario) -> Result:
+    """Run a scenario to its end (or divergence) and return the Result."""
+    return Simulation(scenario).run()
