@@ -63,7 +63,7 @@ def closed_loop(t, y, p, tab, dy, aux):
     tau_u = saturate(tau_u, p[P_TAU_U_MAX])
     tau_r = saturate(tau_r, p[P_TAU_R_MAX])
     psi = y[PSI]
-    nu = y[U:R + 1]
+    nu = (y[U], y[V], y[R])
     d = body_disturbance(t, psi, nu, p, tab)
     # (1): eta_dot = J(psi) nu
     c, s = math.cos(psi), math.sin(psi)
@@ -71,7 +71,7 @@ def closed_loop(t, y, p, tab, dy, aux):
     dy[1] = s * y[U] + c * y[V]
     dy[2] = y[R]
     # (2)
-    body_acceleration(nu, tau_u, tau_r, d, p, dy[U:R + 1])
+    body_acceleration(nu, tau_u, tau_r, d, p, dy)
     aux[A_XD] = xd
     aux[A_YD] = yd
     aux[A_PSID] = psi_d

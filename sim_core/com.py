@@ -10,8 +10,6 @@ with e in place of P z1. It shares Step 2 with the PPC law (:func:`sim_core.ppc.
 
 from __future__ import annotations
 
-import numpy as np
-
 from sim_core import ppc
 from sim_core._jit import jit
 from sim_core import funnel
@@ -21,10 +19,9 @@ from sim_core.layout import P_K1, PSI, XD0
 @jit
 def intermediate_control(psi, e, eta_alpha_dot, p):
     """alpha_com = J^T(psi) (-K1 e + eta_alpha_dot), eq. (52); K1 diagonal."""
-    w = np.empty(3)
-    for j in range(3):
-        w[j] = -p[P_K1 + j] * e[j] + eta_alpha_dot[j]
-    return ppc.body_from_earth(psi, w)
+    return ppc.body_from_earth(psi, -p[P_K1] * e[0] + eta_alpha_dot[0],
+                               -p[P_K1 + 1] * e[1] + eta_alpha_dot[1],
+                               -p[P_K1 + 2] * e[2] + eta_alpha_dot[2])
 
 
 @jit
@@ -35,7 +32,7 @@ def control(t, y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p, dy):
     ebar, elow = funnel.all_bounds(t, p)
     alpha = intermediate_control(y[PSI], e, eta_alpha_dot, p)
     xd_dot = ppc.filter_rate(alpha, y, p)
-    dy[XD0:XD0 + 3] = xd_dot
-    feedback = ppc.body_from_earth(y[PSI], e)
+    dy[XD0], dy[XD0 + 1], dy[XD0 + 2] = xd_dot
+    feedback = ppc.body_from_earth(y[PSI], e[0], e[1], e[2])
     tau_u, tau_r, n2 = ppc.step2(y, xd_dot, feedback, p, dy)
     return tau_u, tau_r, e, psi_alpha, ebar, elow, n2

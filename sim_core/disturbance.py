@@ -62,7 +62,7 @@ def _current_force(psi, nu, vcx, vcy, p):
     # current in the body frame: J^T(psi) [vcx, vcy, 0]
     ucb = c * vcx + s * vcy
     vcb = -s * vcx + c * vcy
-    nur = np.array([nu[0] - ucb, nu[1] - vcb, nu[2]])
+    nur = (nu[0] - ucb, nu[1] - vcb, nu[2])
     d_abs = damping_diag(nu, p)
     d_rel = damping_diag(nur, p)
     return (

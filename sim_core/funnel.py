@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from sim_core._jit import jit
 from sim_core.layout import P_FUNNEL
 
@@ -56,9 +54,8 @@ def error_map_jacobian(e, ebar, elow, ebar_dot, elow_dot):
 
 @jit
 def all_bounds(t, p):
-    """(ebar[3], elow[3]) of the three axes at time t."""
-    ebar = np.empty(3)
-    elow = np.empty(3)
-    for j in range(3):
-        ebar[j], elow[j], _, _ = bounds(t, p, j)
-    return ebar, elow
+    """(ebar, elow) of the three axes at time t, as 3-tuples."""
+    b0, l0, _, _ = bounds(t, p, 0)
+    b1, l1, _, _ = bounds(t, p, 1)
+    b2, l2, _, _ = bounds(t, p, 2)
+    return (b0, b1, b2), (l0, l1, l2)

@@ -14,11 +14,15 @@ Methods
 ``METHOD_DOPRI`` Dormand-Prince 5(4), adaptive, with Hairer's stiffness detection.
 ``METHOD_ROS``   the L-stable Rosenbrock 2(3) pair of Shampine & Reichelt (MATLAB's ode23s),
                  adaptive, finite-difference Jacobian every step.
-``METHOD_AUTO``  Rosenbrock while the problem is stiff, Dormand-Prince when it is not:
-                 starts with Rosenbrock for ``stiff_start`` seconds, hands over to
-                 Dormand-Prince, and switches back for at least ``stiff_span`` seconds each
-                 time Dormand-Prince detects stiffness (h |lambda| > 3.25 on 15 accepted
-                 steps) or its step falls under ``h_stiff``.
+``METHOD_AUTO``  whichever of the two adaptive methods costs less, decided by work counts
+                 (never by wall time, so runs stay deterministic): Rosenbrock over the
+                 violent start ``[0, stiff_start]``, then Dormand-Prince. When
+                 Dormand-Prince detects stiffness (h |lambda| > 3.25 on 15 accepted
+                 steps) it compares its own work per simulated second with Rosenbrock's
+                 last measured figure and hands over only if Rosenbrock was cheaper (or has
+                 not been measured), for at least ``stiff_span`` seconds; otherwise it stays
+                 explicit for ``RETRY_SPAN`` seconds before asking again. A Dormand-Prince
+                 step under ``h_stiff`` always hands over (explicit stability has failed).
 """
 
 from __future__ import annotations
@@ -39,11 +43,15 @@ ST_EVENT = 3  # the model's check stopped the run; its code is in ist[I_EVENT]
 ST_MAX_STEPS = 4  # the chunk's step budget ran out
 
 # ist slots
-I_STEPS, I_REJECTED, I_RHS, I_JAC, I_EVENT, I_SUB, I_STIFF, I_NONSTIFF, I_REC, I_SWITCHES = range(10)
-N_IST = 10
+(I_STEPS, I_REJECTED, I_RHS, I_JAC, I_EVENT, I_SUB, I_STIFF, I_NONSTIFF, I_REC, I_SWITCHES,
+ I_JAC_AGE, I_LU) = range(12)
+N_IST = 12
 # fst slots
-F_H, F_T_SWITCH, F_HAVE_F0 = 0, 1, 2
-N_FST = 3
+F_H, F_T_SWITCH, F_HAVE_F0, F_WORK_SWITCH, F_COST_ROS, F_COST_DOPRI, F_RETRY_T = range(7)
+N_FST = 7
+
+LU_WORK = 3.0  # one LU factorisation + 3 solves of the 15x15 W, in right-hand-side calls
+RETRY_SPAN = 5.0  # s: how long auto stays explicit after finding Rosenbrock dearer
 
 SAFETY = 0.9
 FAC_MIN, FAC_MAX = 0.2, 5.0
@@ -143,7 +151,21 @@ def _record(f, t0, y0, f0, t1, y1, f1, p, tab, rec_t, rec_y, rec_aux, ist, ytmp,
 
 
 @jit
+def _work(ist):
+    return float(ist[I_RHS]) + LU_WORK * float(ist[I_LU])
+
+
+@jit
 def _switch(ist, fst, sub, t):
+    """Hand over to ``sub``, recording the work rate of the method being left."""
+    span = t - fst[F_T_SWITCH]
+    if span > 0.0:
+        rate = (_work(ist) - fst[F_WORK_SWITCH]) / span
+        if ist[I_SUB] == METHOD_ROS:
+            fst[F_COST_ROS] = rate
+        else:
+            fst[F_COST_DOPRI] = rate
+    fst[F_WORK_SWITCH] = _work(ist)
     ist[I_SUB] = sub
     ist[I_STIFF] = 0
     ist[I_NONSTIFF] = 0
@@ -153,7 +175,7 @@ def _switch(ist, fst, sub, t):
 
 @jit
 def advance(f, check, t, t_end, y, p, tab, method, rtol, atol, h0, h_min, h_max,
-            stiff_start, stiff_span, h_stiff, max_steps, rec_t, rec_y, rec_aux, ist, fst,
+            stiff_start, stiff_span, h_stiff, jac_every, max_steps, rec_t, rec_y, rec_aux, ist, fst,
             f0, aux):
     """Advance ``y`` (in place) from t to t_end. Returns (status, t_reached).
 
@@ -177,7 +199,7 @@ def advance(f, check, t, t_end, y, p, tab, method, rtol, atol, h0, h_min, h_max,
     piv = np.empty(n, dtype=np.int64)
     ft = np.empty(n)
     wmat = np.empty((n, n))
-    need_jac = True
+    need_jac = True  # no Jacobian is carried between chunks
     if fst[F_HAVE_F0] == 0.0:
         f(t, y, p, tab, f0, aux)
         ist[I_RHS] += 1
@@ -280,7 +302,7 @@ def advance(f, check, t, t_end, y, p, tab, method, rtol, atol, h0, h_min, h_max,
                     hs = hs * max(FAC_MIN, SAFETY * en ** -0.2)
                     last = False
             else:  # Rosenbrock 2(3), Shampine & Reichelt (1997)
-                if need_jac:
+                if need_jac or ist[I_JAC_AGE] >= jac_every:
                     # finite-difference Jacobian at (t, y) and the time derivative T
                     for j in range(n):
                         dj = 1.5e-8 * max(abs(y[j]), 1e-4)
@@ -296,6 +318,7 @@ def advance(f, check, t, t_end, y, p, tab, method, rtol, atol, h0, h_min, h_max,
                         ft[i] = (k7[i] - f0[i]) / dtt
                     ist[I_RHS] += n + 1
                     ist[I_JAC] += 1
+                    ist[I_JAC_AGE] = 0
                     need_jac = False
                 hd = hs * dros
                 for i in range(n):
@@ -303,6 +326,7 @@ def advance(f, check, t, t_end, y, p, tab, method, rtol, atol, h0, h_min, h_max,
                         wmat[i, j] = -hd * jac[i, j]
                     wmat[i, i] += 1.0
                 en = 1e10
+                ist[I_LU] += 1
                 if _lu_factor(wmat, piv):
                     for i in range(n):
                         k1[i] = f0[i] + hd * ft[i]
@@ -329,13 +353,15 @@ def advance(f, check, t, t_end, y, p, tab, method, rtol, atol, h0, h_min, h_max,
                         en = 1e10
                 if en <= 1.0:
                     accepted = True
-                    need_jac = True
+                    ist[I_JAC_AGE] += 1
                     hnew = hs * min(FAC_MAX, max(FAC_MIN, SAFETY * max(en, 1e-10) ** (-1.0 / 3.0)))
                     h = min(h, hnew) if last else hnew
                 else:
                     ist[I_REJECTED] += 1
                     hs = hs * max(FAC_MIN, SAFETY * en ** (-1.0 / 3.0))
                     last = False
+                    # a stale Jacobian may be why: refresh it before the retry
+                    need_jac = ist[I_JAC_AGE] > 0
             if not accepted:
                 if hs < h_min or not math.isfinite(hs):
                     fst[F_H] = hs
@@ -358,8 +384,16 @@ def advance(f, check, t, t_end, y, p, tab, method, rtol, atol, h0, h_min, h_max,
                 span = stiff_start if ist[I_SWITCHES] == 0 else stiff_span
                 if t - fst[F_T_SWITCH] >= span:
                     _switch(ist, fst, METHOD_DOPRI, t)
-            elif ist[I_STIFF] >= 15 or h < h_stiff:
+            elif h < h_stiff:
                 _switch(ist, fst, METHOD_ROS, t)
+            elif ist[I_STIFF] >= 15 and t >= fst[F_RETRY_T]:
+                span = t - fst[F_T_SWITCH]
+                rate = (_work(ist) - fst[F_WORK_SWITCH]) / span if span > 0.0 else 0.0
+                if fst[F_COST_ROS] < 0.0 or fst[F_COST_ROS] < rate:
+                    _switch(ist, fst, METHOD_ROS, t)
+                else:
+                    fst[F_RETRY_T] = t + RETRY_SPAN
+                    ist[I_STIFF] = 0
         code = check(t, y, aux, p)
         if code != 0:
             ist[I_EVENT] = code

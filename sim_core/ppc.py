@@ -101,7 +101,7 @@ def approach_angle(ex, ey, dex, dey, psi_d, psi_d_dot, p):
 def tracking_error(y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p):
     """e = eta - eta_alpha (4) and eta_alpha_dot, plus psi_alpha.
 
-    Returns (e[3], de[3], eta_alpha_dot[3], psi_alpha), de = J(psi) nu - eta_alpha_dot.
+    Returns the 3-tuples e, de, eta_alpha_dot and psi_alpha; de = J(psi) nu - eta_alpha_dot.
     """
     psi, u, v, r = y[PSI], y[U], y[V], y[R]
     c, s = math.cos(psi), math.sin(psi)
@@ -112,9 +112,9 @@ def tracking_error(y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p):
     epsi = psi - psi_alpha
     if p[P_WRAP_ERR] != 0.0:
         epsi = wrap_angle(epsi)
-    e = np.array([ex, ey, epsi])
-    eta_alpha_dot = np.array([dxd, dyd, psi_alpha_dot])
-    de = np.array([dex, dey, r - psi_alpha_dot])
+    e = (ex, ey, epsi)
+    eta_alpha_dot = (dxd, dyd, psi_alpha_dot)
+    de = (dex, dey, r - psi_alpha_dot)
     return e, de, eta_alpha_dot, psi_alpha
 
 
@@ -122,19 +122,19 @@ def tracking_error(y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p):
 
 
 @jit
+def _axis(t, e, p, j):
+    eb, el, deb, delo = funnel.bounds(t, p, j)
+    P, Q = funnel.error_map_jacobian(e, eb, el, deb, delo)
+    return funnel.error_map(e, eb, el), P, Q, eb, el
+
+
+@jit
 def transformed_error(t, e, p):
-    """z1 (14), P and Q (15) per axis, and the funnel bounds (7)-(8)."""
-    z1 = np.empty(3)
-    P = np.empty(3)
-    Q = np.empty(3)
-    ebar = np.empty(3)
-    elow = np.empty(3)
-    for j in range(3):
-        eb, el, deb, delo = funnel.bounds(t, p, j)
-        ebar[j], elow[j] = eb, el
-        z1[j] = funnel.error_map(e[j], eb, el)
-        P[j], Q[j] = funnel.error_map_jacobian(e[j], eb, el, deb, delo)
-    return z1, P, Q, ebar, elow
+    """z1 (14), P and Q (15) per axis, and the funnel bounds (7)-(8), as 3-tuples."""
+    z0, P0, Q0, eb0, el0 = _axis(t, e[0], p, 0)
+    z1_, P1, Q1, eb1, el1 = _axis(t, e[1], p, 1)
+    z2, P2, Q2, eb2, el2 = _axis(t, e[2], p, 2)
+    return (z0, z1_, z2), (P0, P1, P2), (Q0, Q1, Q2), (eb0, eb1, eb2), (el0, el1, el2)
 
 
 # --- eq. (17)-(18): intermediate control and DSC filter ---------------------------------
@@ -143,23 +143,25 @@ def transformed_error(t, e, p):
 @jit
 def intermediate_control(psi, z1, P, Q, eta_alpha_dot, p):
     """alpha = J^T(psi) [P^-1 (-K1 z1 - Q) + eta_alpha_dot - P z1], eq. (17); K1 diagonal."""
-    w = np.empty(3)
-    for j in range(3):
-        w[j] = (-p[P_K1 + j] * z1[j] - Q[j]) / P[j] + eta_alpha_dot[j] - P[j] * z1[j]
-    return body_from_earth(psi, w)
+    w0 = (-p[P_K1] * z1[0] - Q[0]) / P[0] + eta_alpha_dot[0] - P[0] * z1[0]
+    w1 = (-p[P_K1 + 1] * z1[1] - Q[1]) / P[1] + eta_alpha_dot[1] - P[1] * z1[1]
+    w2 = (-p[P_K1 + 2] * z1[2] - Q[2]) / P[2] + eta_alpha_dot[2] - P[2] * z1[2]
+    return body_from_earth(psi, w0, w1, w2)
 
 
 @jit
 def filter_rate(alpha, y, p):
     """X_d_dot from T_d X_d_dot + X_d = alpha, eq. (18)."""
-    return (alpha - y[XD0:XD0 + 3]) / p[P_TD]
+    td = p[P_TD]
+    return ((alpha[0] - y[XD0]) / td, (alpha[1] - y[XD0 + 1]) / td,
+            (alpha[2] - y[XD0 + 2]) / td)
 
 
 @jit
-def body_from_earth(psi, w):
-    """J^T(psi) w."""
+def body_from_earth(psi, w0, w1, w2):
+    """J^T(psi) [w0, w1, w2]."""
     c, s = math.cos(psi), math.sin(psi)
-    return np.array([c * w[0] + s * w[1], -s * w[0] + c * w[1], w[2]])
+    return c * w0 + s * w1, -s * w0 + c * w1, w2
 
 
 # --- eq. (24): the bounding function phi(||rho||) ------------------------------------------
@@ -230,11 +232,11 @@ def nussbaum(chi):
 def k3_times(zb, p):
     """K3 zbar2 with K3 = [[k11, k12, 0], [-k12, k22, -k23], [0, k23, k33]] (Section 3)."""
     k11, k12, k22, k23, k33 = p[P_K3_11], p[P_K3_12], p[P_K3_22], p[P_K3_23], p[P_K3_33]
-    return np.array([
+    return (
         k11 * zb[0] + k12 * zb[1],
         -k12 * zb[0] + k22 * zb[1] - k23 * zb[2],
         k23 * zb[1] + k33 * zb[2],
-    ])
+    )
 
 
 @jit
@@ -245,20 +247,21 @@ def step2(y, xd_dot, feedback, p, dy):
     (51) (NOTES item 9). Writes the controller-state derivatives (26), (30), (33), (34) into
     ``dy`` and returns (tau_u, tau_r, N_2) of the unsaturated law tau = M_hat tau_bar (32).
     """
-    nu = y[3:6]
+    nu = (y[U], y[V], y[R])
     K2 = p[P_K2]
     lam2 = y[LAMBDA2]
     chi2 = y[CHI2]
     theta_hat = y[THETA_HAT]
     th = math.tanh(lam2)
     # (25): zbar2 = nu - X_d + K2 T(lambda), T = [0, tanh(lambda2), 0]
-    zb = nu - y[XD0:XD0 + 3]
-    zb[1] += K2 * th
+    zb = (y[U] - y[XD0], y[V] - y[XD0 + 1] + K2 * th, y[R] - y[XD0 + 2])
     phi = bounding_function(nu, xd_dot, p)
     phi2 = phi * phi
     k3zb = k3_times(zb, p)
     # common bracket of (28) and (32): -K3 zbar2 - J^T P z1 - Theta_hat phi^2 zbar2
-    g = -k3zb - feedback - theta_hat * phi2 * zb
+    g = (-k3zb[0] - feedback[0] - theta_hat * phi2 * zb[0],
+         -k3zb[1] - feedback[1] - theta_hat * phi2 * zb[1],
+         -k3zb[2] - feedback[2] - theta_hat * phi2 * zb[2])
     # (28) with L1 = diag(0, 1, 0) and Lambda_2 = d tanh / d lambda2
     big_lambda2 = 1.0 - th * th
     xi_bar2 = g[1] + p[P_GAMMA] * big_lambda2 * lam2
@@ -271,7 +274,7 @@ def step2(y, xd_dot, feedback, p, dy):
     dy[CHI2] = p[P_GAMMA_CHI] * zb[1] * xi_bar2
     # (32): tau_bar = L2 g, L2 = diag(1, 0, 1); tau = M_hat tau_bar
     tau_bar0, tau_bar2 = g[0], g[2]
-    m_hat = y[MHAT0:MHAT0 + 3]
+    m_hat = (y[MHAT0], y[MHAT0 + 1], y[MHAT0 + 2])
     # (33): m_hat_jj' = -H_j (tau_bar_j zbar2_j + Omega_j m_hat_jj)
     dy[MHAT0] = -p[P_H] * (tau_bar0 * zb[0] + p[P_OMEGA] * m_hat[0])
     dy[MHAT0 + 1] = -p[P_H + 1] * (p[P_OMEGA + 1] * m_hat[1])
@@ -290,7 +293,7 @@ def control(t, y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p, dy):
     z1, P, Q, ebar, elow = transformed_error(t, e, p)
     alpha = intermediate_control(y[PSI], z1, P, Q, eta_alpha_dot, p)
     xd_dot = filter_rate(alpha, y, p)
-    dy[XD0:XD0 + 3] = xd_dot
-    feedback = body_from_earth(y[PSI], P * z1)
+    dy[XD0], dy[XD0 + 1], dy[XD0 + 2] = xd_dot
+    feedback = body_from_earth(y[PSI], P[0] * z1[0], P[1] * z1[1], P[2] * z1[2])
     tau_u, tau_r, n2 = step2(y, xd_dot, feedback, p, dy)
     return tau_u, tau_r, e, psi_alpha, ebar, elow, n2

@@ -277,6 +277,9 @@ class Integrator(_Model):
     stiff_start: float = _f(0.5, 0, 1e4, "auto: Rosenbrock over [0, stiff_start], s")
     stiff_span: float = _f(0.05, 0, 1e4, "auto: least time back on Rosenbrock, s")
     h_stiff: float = _f(1e-8, 0, 1.0, "auto: Dormand-Prince steps below this go implicit, s")
+    jac_every: int = Field(20, ge=1, le=10_000, description=(
+        "Rosenbrock: accepted steps between Jacobians (the formula is a W-method: its order "
+        "holds with a stale Jacobian; a rejected step refreshes it)"))
 
 
 class Stopping(_Model):

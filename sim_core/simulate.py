@@ -105,6 +105,7 @@ class Simulation:
         self.fst = np.zeros(I.N_FST)
         self.ist[I.I_SUB] = I.METHOD_ROS if self.method == I.METHOD_AUTO else self.method
         self.fst[I.F_H] = scenario.integrator.h0
+        self.fst[I.F_COST_ROS] = self.fst[I.F_COST_DOPRI] = -1.0  # not measured yet
         self.f0 = np.zeros(L.N_STATE)
         self.aux = np.zeros(L.N_AUX)
         try:
@@ -161,7 +162,7 @@ class Simulation:
         status, t = I.advance(
             closed_loop, check, self.t, t_end, self.y, self.p, self.tab, self.method,
             ig.rtol, ig.atol, ig.h0, ig.h_min, ig.h_max, ig.stiff_start, ig.stiff_span,
-            ig.h_stiff, _STEP_BUDGET, self.rec_t, self.rec_y, self.rec_aux, self.ist,
+            ig.h_stiff, ig.jac_every, _STEP_BUDGET, self.rec_t, self.rec_y, self.rec_aux, self.ist,
             self.fst, self.f0, self.aux)
         self.wall_s += time.perf_counter() - t0
         self.t = t

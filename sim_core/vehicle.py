@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from sim_core._jit import jit
-from sim_core.layout import P_M11, P_M22, P_M33, P_NR, P_NRR, P_XU, P_XUU, P_YV, P_YVV
+from sim_core.layout import R, U, V, P_M11, P_M22, P_M33, P_NR, P_NRR, P_XU, P_XUU, P_YV, P_YVV
 
 
 @jit
@@ -33,22 +33,20 @@ def coriolis(nu, m11, m22):
 @jit
 def damping_diag(nu, p):
     """Diagonal of D(nu): d_jj = linear + quadratic |.| terms, kg/s (kg m^2/s for yaw)."""
-    return np.array(
-        [
-            p[P_XU] + p[P_XUU] * abs(nu[0]),
-            p[P_YV] + p[P_YVV] * abs(nu[1]),
-            p[P_NR] + p[P_NRR] * abs(nu[2]),
-        ]
+    return (
+        p[P_XU] + p[P_XUU] * abs(nu[0]),
+        p[P_YV] + p[P_YVV] * abs(nu[1]),
+        p[P_NR] + p[P_NRR] * abs(nu[2]),
     )
 
 
 @jit
 def body_acceleration(nu, tau_u, tau_r, d, p, out):
-    """nu_dot from eq. (2): M^-1 (tau + d - C(nu) nu - D(nu) nu), written into ``out``."""
+    """nu_dot from eq. (2): M^-1 (tau + d - C(nu) nu - D(nu) nu), into ``out[U:R + 1]``."""
     u, v, r = nu[0], nu[1], nu[2]
     m11, m22, m33 = p[P_M11], p[P_M22], p[P_M33]
     dd = damping_diag(nu, p)
     # C(nu) nu = [-m22 v r, m11 u r, (m22 - m11) u v]
-    out[0] = (tau_u + d[0] + m22 * v * r - dd[0] * u) / m11
-    out[1] = (d[1] - m11 * u * r - dd[1] * v) / m22
-    out[2] = (tau_r + d[2] - (m22 - m11) * u * v - dd[2] * r) / m33
+    out[U] = (tau_u + d[0] + m22 * v * r - dd[0] * u) / m11
+    out[V] = (d[1] - m11 * u * r - dd[1] * v) / m22
+    out[R] = (tau_r + d[2] - (m22 - m11) * u * v - dd[2] * r) / m33
