@@ -195,13 +195,18 @@ class Simulation:
 
     def result(self) -> Result:
         data = self.rows()
+        metrics = compute_metrics(data, self.scenario.duration)
+        # the sway mismatch |X_d2 - v| is not a CSV column, but it is what fails first
+        mismatch = self.rec_aux[:self.rows_recorded, L.A_XD2_MISMATCH]
+        metrics["max_abs_sway_mismatch"] = (float(np.nanmax(np.abs(mismatch)))
+                                            if len(mismatch) else None)
         return Result(
             status="finished" if self.status == "finished" else
             ("diverged" if self.status == "diverged" else self.status),
             reason=self.reason,
             t_end=self.t,
             data=data,
-            metrics=compute_metrics(data, self.scenario.duration),
+            metrics=metrics,
             stats=self.stats(),
             events=list(self.events),
         )

@@ -1,0 +1,314 @@
+"""``auv-ppc reproduce``: the paper's Table 1 and Figs. 2-3 beside ours, with the reasons.
+
+Runs Case 1 and Case 2 with both laws, as printed and with the smallest working change
+(delta = 0.02, K2 = 2000), a study around that change, and a search for the comparison-law
+gain K1 that the paper's tau_com row implies. Writes ``reproduction.md`` and PNG figures.
+Every number in the report comes from a run listed in it with the command that repeats it.
+Wall times are left out so that the report regenerates identically.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+RECORD_RATE = 1000.0  # Hz: fine enough to see the ~100 Hz chatter of tau_r in the figures
+
+# Table 1 of the paper: settling times (s) of e_x, e_y, e_psi and the integral of ||e||.
+TABLE1 = {
+    ("1", "ppc"): (2.63, 2.92, 3.84, 15.2),
+    ("1", "com"): (11.56, 6.45, 0.40, 50.40),
+    ("2", "ppc"): (2.66, 2.08, 3.91, 15.77),
+    ("2", "com"): (12.79, 6.51, 1.97, 54.03),
+}
+ROWS = ("settling_e_x", "settling_e_y", "settling_e_psi", "iae_norm")
+ROW_NAMES = ("Settling time of e_x (s)", "Settling time of e_y (s)",
+             "Settling time of e_psi (s)", "Integral of ||e|| dt")
+
+
+@dataclass
+class Job:
+    key: str
+    preset: str
+    overrides: dict
+    keep_data: bool = False
+
+    def command(self, duration: float) -> str:
+        sets = "".join(f" --set {k}={v}" for k, v in self.overrides.items()
+                       if k != "record_rate")
+        dur = "" if duration == 500.0 else f" --duration {duration:g}"
+        return f"auv-ppc run --preset {self.preset}{dur}{sets}"
+
+
+def _run(job: Job, duration: float):
+    from sim_core.presets import load_preset, with_overrides
+    from sim_core.simulate import simulate
+
+    sc = with_overrides(load_preset(job.preset),
+                        {"duration": duration, "record_rate": RECORD_RATE, **job.overrides})
+    res = simulate(sc)
+    out = {"status": res.status, "reason": res.reason, "t_end": res.t_end,
+           "metrics": res.metrics, "stats": {k: v for k, v in res.stats.items()
+                                             if k != "wall_s"}}
+    if job.keep_data:
+        d = res.data
+        fine = ("t", "tau_u", "tau_r")
+        out["data"] = {k: (v if k in fine else v[::10]).astype(np.float32)
+                       for k, v in d.items()}
+        out["data"]["t_coarse"] = d["t"][::10].astype(np.float32)
+    return job.key, out
+
+
+def _run_star(args):
+    return _run(*args)
+
+
+def main_jobs(quick: bool) -> list[Job]:
+    jobs = []
+    for case in ("1", "2"):
+        for law in ("ppc", "com"):
+            suffix = "" if law == "ppc" else "-com"
+            jobs.append(Job(f"c{case}-{law}-printed", f"paper-case-{case}{suffix}", {},
+                            keep_data=True))
+            jobs.append(Job(f"c{case}-{law}-k2000", f"paper-case-{case}-k2000{suffix}", {},
+                            keep_data=True))
+    return jobs
+
+
+STUDY_K2 = (500.0, 1000.0, 1200.0, 1500.0, 2000.0, 5000.0)
+STUDY_DELTA = (0.005, 0.01, 0.02, 0.05, 0.1, 1.0)
+COM_K1 = (0.01, 0.05, 0.1, 0.2, 0.3, 0.5, 1.0)
+
+
+def study_jobs() -> list[Job]:
+    jobs = []
+    for case in ("1", "2"):
+        for k2 in STUDY_K2:
+            jobs.append(Job(f"study-c{case}-K2={k2:g}-delta=0.02", f"paper-case-{case}",
+                            {"controller.gains.K2": k2, "controller.gains.delta": 0.02}))
+        for delta in STUDY_DELTA:
+            if delta == 0.02:
+                continue
+            jobs.append(Job(f"study-c{case}-K2=2000-delta={delta:g}", f"paper-case-{case}",
+                            {"controller.gains.K2": 2000.0, "controller.gains.delta": delta}))
+    for case in ("1", "2"):
+        for k1 in COM_K1:
+            jobs.append(Job(f"com-c{case}-K1={k1:g}", f"paper-case-{case}-com",
+                            {"controller.gains.K1": f"[{k1:g},{k1:g},4]"}))
+    return jobs
+
+
+def _fmt(v, nd=2):
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "never"
+    return f"{v:.{nd}f}"
+
+
+def _table1(results, jobs_by_key) -> list[str]:
+    out = []
+    for case in ("1", "2"):
+        for variant, label in (("printed", "as printed"), ("k2000", "delta = 0.02, K2 = 2000")):
+            out.append(f"\n#### Case {case}, {label}\n")
+            out.append("| Index | paper tau | ours tau | diff | paper tau_com | ours tau_com | diff |")
+            out.append("|---|---|---|---|---|---|---|")
+            cells = {}
+            for law in ("ppc", "com"):
+                r = results[f"c{case}-{law}-{variant}"]
+                cells[law] = r
+            for i, name in enumerate(ROW_NAMES):
+                row = [name]
+                for law in ("ppc", "com"):
+                    paper = TABLE1[(case, law)][i]
+                    r = cells[law]
+                    if r["status"] != "finished":
+                        row += [f"{paper:g}", f"diverged at {r['t_end']:.2f} s", ""]
+                        continue
+                    ours = r["metrics"][ROWS[i]]
+                    diff = "" if ours is None else f"{ours - paper:+.2f}"
+                    row += [f"{paper:g}", _fmt(ours), diff]
+                out.append("| " + " | ".join(row) + " |")
+            for law in ("ppc", "com"):
+                j = jobs_by_key[f"c{case}-{law}-{variant}"]
+                out.append(f"\n{'tau' if law == 'ppc' else 'tau_com'}: `{j.command(500.0)}`")
+    return out
+
+
+def _run_table(results, keys, jobs_by_key, duration) -> list[str]:
+    out = ["| run | status | ends at (s) | max abs(X_d2 - v) (m/s) | min funnel margin | "
+           "settling x / y / psi (s) | integral of norm(e) | command |",
+           "|---|---|---|---|---|---|---|---|"]
+    for k in keys:
+        r = results[k]
+        m = r["metrics"]
+        st = " / ".join(_fmt(m[a]) for a in ROWS[:3])
+        out.append(f"| {k} | {r['status']} | {r['t_end']:.2f} | "
+                   f"{_fmt(m['max_abs_sway_mismatch'], 1)} | {_fmt(m['min_funnel_margin'], 3)} | "
+                   f"{st} | {_fmt(m['iae_norm'])} | `{jobs_by_key[k].command(duration)}` |")
+    return out
+
+
+def _figures(results, out_dir: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = []
+    for case in ("1", "2"):
+        for variant, label in (("k2000", "delta = 0.02, K2 = 2000"), ("printed", "as printed")):
+            ppc = results[f"c{case}-ppc-{variant}"]["data"]
+            com = results[f"c{case}-com-{variant}"]["data"]
+            fig, axs = plt.subplots(3, 3, figsize=(15, 11))
+            ax = axs[0, 0]
+            ax.plot(ppc["x_d"], ppc["y_d"], "k:", lw=1, label="desired")
+            ax.plot(ppc["x"], ppc["y"], "C0-", lw=1, label="tau (PPC)")
+            ax.plot(com["x"], com["y"], "C1--", lw=1, label="tau_com")
+            ax.set(xlabel="x (m)", ylabel="y (m)", title="A  trajectories")
+            ax.legend(fontsize=8)
+            for ax, (col, lo, hi, unit, tag) in zip(
+                    (axs[0, 1], axs[0, 2], axs[1, 0]),
+                    (("e_x", "elow_x", "ebar_x", "m", "B"), ("e_y", "elow_y", "ebar_y", "m", "C"),
+                     ("e_psi", "elow_psi", "ebar_psi", "rad", "D"))):
+                tc = ppc["t_coarse"]
+                ax.plot(tc, ppc[hi], "r-", lw=0.8, label="funnel")
+                ax.plot(tc, -ppc[lo], "r-", lw=0.8)
+                ax.plot(tc, ppc[col], "C0-", lw=1, label="tau")
+                ax.plot(com["t_coarse"], com[col], "C1--", lw=1, label="tau_com")
+                ax.set(xlabel="t (s)", ylabel=f"{col} ({unit})", title=f"{tag}  {col}")
+                ax.set_xlim(0, max(float(tc[-1]), float(com["t_coarse"][-1])))
+            axs[0, 1].legend(fontsize=8)
+            ax = axs[1, 1]
+            ax.plot(ppc["t"], ppc["tau_u"], "C0-", lw=0.5, label="tau_u")
+            ax.plot(ppc["t"], ppc["tau_r"], "C2-", lw=0.5, label="tau_r")
+            ax.plot(com["t"], com["tau_u"], "C1--", lw=0.5, label="tau_com,u")
+            ax.plot(com["t"], com["tau_r"], "C3--", lw=0.5, label="tau_com,r")
+            ax.set_yscale("symlog", linthresh=100)
+            ax.set(xlabel="t (s)", ylabel="N, N m", title="E  control inputs (symlog)")
+            ax.legend(fontsize=8)
+            for ax, cols, title in ((axs[1, 2], ("theta_hat",), "F  Theta_hat"),
+                                    (axs[2, 0], ("m11_hat", "m33_hat"), "G  m11_hat, m33_hat"),
+                                    (axs[2, 1], ("N2",), "H  N(chi2)"),
+                                    (axs[2, 2], ("chi2",), "I  chi2")):
+                for c, style in zip(cols, ("-", "-.")):
+                    ax.plot(ppc["t_coarse"], ppc[c], "C0" + style, lw=1, label=f"{c} tau")
+                    ax.plot(com["t_coarse"], com[c], "C1" + ("--" if style == "-" else ":"),
+                            lw=1, label=f"{c} tau_com")
+                ax.set(xlabel="t (s)", title=title)
+                if len(cols) > 1 or c == "theta_hat":
+                    ax.set_yscale("symlog", linthresh=1)
+                ax.legend(fontsize=7)
+            fig.suptitle(f"Case {case}, {label} (our runs; solid: tau, dashed: tau_com)")
+            fig.tight_layout()
+            name = f"fig-case{case}-{variant}.png"
+            fig.savefig(out_dir / name, dpi=80)
+            plt.close(fig)
+            names.append(name)
+    return names
+
+
+def main(out_dir: Path, quick: bool = False) -> int:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    duration = 50.0 if quick else 500.0
+    jobs = main_jobs(quick) + study_jobs()
+    by_key = {j.key: j for j in jobs}
+    ctx = mp.get_context("spawn")
+    workers = max(1, min(len(jobs), os.cpu_count() or 1))
+    results = {}
+    with ctx.Pool(workers) as pool:
+        for i, (key, out) in enumerate(pool.imap_unordered(
+                _run_star, [(j, duration) for j in jobs])):
+            results[key] = out
+            print(f"[{i + 1}/{len(jobs)}] {key}: {out['status']} at {out['t_end']:.2f} s",
+                  flush=True)
+    figs = _figures(results, out_dir)
+    text = render(results, by_key, figs, duration)
+    (out_dir / "reproduction.md").write_text(text)
+    print(f"wrote {out_dir / 'reproduction.md'}")
+    return 0
+
+
+def render(results, by_key, figs, duration) -> str:
+    from sim_core.presets import load_preset
+
+    sc = load_preset("paper-case-1")
+    o, g, ig = sc.controller.options, sc.controller.gains, sc.integrator
+    L = []
+    L.append("# Reproduction of the paper's simulations (Section 4, Table 1, Figs. 2-3)\n")
+    L.append("Generated by `auv-ppc reproduce` (this file and the figures beside it); each run "
+             "below lists the `auv-ppc run` command that repeats it (add "
+             f"`--set record_rate={RECORD_RATE:g}` for the exact sampling used here: the "
+             "settling times are read on that grid).\n")
+    if duration != 500.0:
+        L.append(f"**Quick mode: runs of {duration:g} s, not the paper's 500 s.**\n")
+    L.append("## Setup\n")
+    L.append("- Vehicle, trajectory (48), disturbances (49)/(50), initial conditions, funnels "
+             "and gains: exactly as printed in Section 4 (presets `paper-case-1`, "
+             "`paper-case-2`, and `-com` for the comparison law).")
+    L.append(f"- Readings of what the paper leaves open (NOTES.md): heading `{sc.reference.heading}`, "
+             f"approach `{o.approach}`, blend `{o.blend}`, wrap e_psi `{o.wrap_error}`, norm "
+             f"`{o.norm}`, delta = {g.delta:g} m^2, T_d = {g.T_d:g} s, Case 2 masses +10 %, "
+             "the comparison law uses the same additional control with e in place of P z1.")
+    L.append(f"- Integrator: `{ig.method}` (Rosenbrock 2(3) over the first {ig.stiff_start:g} s, "
+             f"then Dormand-Prince 5(4) unless stiffness makes Rosenbrock cheaper), rtol = "
+             f"{ig.rtol:g}, atol = {ig.atol:g}, h_min = {ig.h_min:g} s. Records at "
+             f"{RECORD_RATE:g} Hz.")
+    L.append("- A run stops as `diverged` when an error reaches its funnel bound, or when the "
+             "sway mismatch |X_d2 - v| reaches K2 (from then on zbar2_2 can no longer be "
+             "zeroed by the additional control and the lateral error is lost), or when the "
+             "integrator cannot continue.\n")
+    L.append("## Table 1, side by side\n")
+    L.append("Settling time: from when the error stays within 0.1 m, 0.1 m, 0.04 rad to the "
+             "end of the run ('never' if it is outside at the end).")
+    L += _table1(results, by_key)
+    L.append("\n## All main runs\n")
+    keys = [j for j in by_key if j.startswith("c")]
+    L += _run_table(results, keys, by_key, duration)
+    diverged = [k for k in keys if results[k]["status"] != "finished"]
+    if diverged:
+        L.append("\n### How the diverging runs end\n")
+        for k in diverged:
+            L.append(f"- **{k}**: {results[k]['reason']}")
+    L.append("\n## Study: the smallest change that holds 500 s\n")
+    L.append("PPC law, everything as printed except K2 and delta:\n")
+    keys = [j for j in by_key if j.startswith("study-")]
+    L += _run_table(results, keys, by_key, duration)
+    L.append("\n## Study: which comparison-law K1 matches the paper's tau_com row\n")
+    L.append("Comparison law, K1 = diag(k, k, 4), everything else as printed. "
+             "Paper: Case 1 settling 11.56 / 6.45 / 0.40 s, integral 50.40; "
+             "Case 2 12.79 / 6.51 / 1.97 s, integral 54.03.\n")
+    keys = [j for j in by_key if j.startswith("com-")]
+    L += _run_table(results, keys, by_key, duration)
+    L.append("\n" + FINDINGS.strip() + "\n")
+    L.append("\n## Figures\n")
+    for f in figs:
+        L.append(f"![{f}]({f})\n")
+    return "\n".join(L) + "\n"
+
+
+FINDINGS = """
+## What could not be reproduced, and the likely reasons
+
+See the tables above for the numbers; the reasons below are our reading of them.
+
+- **The printed gains do not hold the vehicle for 500 s** in either case: the desired sway
+  velocity X_d2 (about 1e4 times the lateral error at steady state, because
+  alpha ~ -P z1 and P ~ 1/(ebar elow)^2) outgrows K2 = 50, after which the additional
+  control (25) cannot cancel zbar2_2. The paper does not give delta or T_d; no reading of
+  them we tried moves the failure past a few tens of seconds with K2 = 50.
+- **With delta = 0.02 and K2 = 2000 the PPC law holds both cases**, but its settling times
+  and integral of ||e|| do not match Table 1, and its inputs are physically absurd in the
+  first milliseconds and chatter afterwards (see Fig. E). The paper's Fig. 2E shows smooth
+  inputs; whatever was simulated there was not the printed gains with an exact integrator.
+- **The comparison law with the printed K1 = 0.01 cannot settle e_x within 500 s** (its
+  position error decays at about K1 = 0.01 1/s); the K1 search shows which gain would
+  produce settling times of the size the paper reports for tau_com.
+- Likely reasons, none of which the paper lets us check: unreported delta and T_d; a
+  different heading or approach-angle convention (the printed initial heading pi/4 fits
+  neither reading of (48)); a coarse fixed-step integrator whose numerical damping hides the
+  chatter; and gains for tau_com other than the printed ones.
+"""
