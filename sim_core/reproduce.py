@@ -97,6 +97,12 @@ def study_jobs() -> list[Job]:
             jobs.append(Job(f"study-c{case}-K2=2000-delta={delta:g}", f"paper-case-{case}",
                             {"controller.gains.K2": 2000.0, "controller.gains.delta": delta}))
     for case in ("1", "2"):
+        for delta in (0.02, 0.1, 1.0):
+            for td in (0.01, 0.05):
+                jobs.append(Job(f"study-c{case}-K2=50-delta={delta:g}-T_d={td:g}",
+                                f"paper-case-{case}",
+                                {"controller.gains.delta": delta, "controller.gains.T_d": td}))
+    for case in ("1", "2"):
         for k1 in COM_K1:
             jobs.append(Job(f"com-c{case}-K1={k1:g}", f"paper-case-{case}-com",
                             {"controller.gains.K1": f"[{k1:g},{k1:g},4]"}))
@@ -109,7 +115,11 @@ def _fmt(v, nd=2):
     return f"{v:.{nd}f}"
 
 
-def _table1(results, jobs_by_key) -> list[str]:
+def _sci(v):
+    return "-" if v is None else f"{v:.3g}"
+
+
+def _table1(results, jobs_by_key, duration) -> list[str]:
     out = []
     for case in ("1", "2"):
         for variant, label in (("printed", "as printed"), ("k2000", "delta = 0.02, K2 = 2000")):
@@ -134,21 +144,24 @@ def _table1(results, jobs_by_key) -> list[str]:
                 out.append("| " + " | ".join(row) + " |")
             for law in ("ppc", "com"):
                 j = jobs_by_key[f"c{case}-{law}-{variant}"]
-                out.append(f"\n{'tau' if law == 'ppc' else 'tau_com'}: `{j.command(500.0)}`")
+                out.append(f"\n{'tau' if law == 'ppc' else 'tau_com'}: `{j.command(duration)}`")
     return out
 
 
 def _run_table(results, keys, jobs_by_key, duration) -> list[str]:
     out = ["| run | status | ends at (s) | max abs(X_d2 - v) (m/s) | min funnel margin | "
-           "settling x / y / psi (s) | integral of norm(e) | command |",
-           "|---|---|---|---|---|---|---|---|"]
+           "settling x / y / psi (s) | integral of norm(e) | max abs tau_u / tau_r (N, N m) | "
+           "same after 1 s | command |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
     for k in keys:
         r = results[k]
         m = r["metrics"]
         st = " / ".join(_fmt(m[a]) for a in ROWS[:3])
         out.append(f"| {k} | {r['status']} | {r['t_end']:.2f} | "
                    f"{_fmt(m['max_abs_sway_mismatch'], 1)} | {_fmt(m['min_funnel_margin'], 3)} | "
-                   f"{st} | {_fmt(m['iae_norm'])} | `{jobs_by_key[k].command(duration)}` |")
+                   f"{st} | {_fmt(m['iae_norm'])} | {_sci(m['max_abs_tau_u'])} / "
+                   f"{_sci(m['max_abs_tau_r'])} | {_sci(m['max_abs_tau_u_after_1s'])} / "
+                   f"{_sci(m['max_abs_tau_r_after_1s'])} | `{jobs_by_key[k].command(duration)}` |")
     return out
 
 
@@ -157,6 +170,7 @@ def _figures(results, out_dir: Path) -> list[str]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     names = []
     for case in ("1", "2"):
@@ -188,6 +202,8 @@ def _figures(results, out_dir: Path) -> list[str]:
             ax.plot(com["t"], com["tau_u"], "C1--", lw=0.5, label="tau_com,u")
             ax.plot(com["t"], com["tau_r"], "C3--", lw=0.5, label="tau_com,r")
             ax.set_yscale("symlog", linthresh=100)
+            ax.yaxis.set_major_locator(
+                matplotlib.ticker.SymmetricalLogLocator(base=1000, linthresh=100))
             ax.set(xlabel="t (s)", ylabel="N, N m", title="E  control inputs (symlog)")
             ax.legend(fontsize=8)
             for ax, cols, title in ((axs[1, 2], ("theta_hat",), "F  Theta_hat"),
@@ -264,7 +280,7 @@ def render(results, by_key, figs, duration) -> str:
     L.append("## Table 1, side by side\n")
     L.append("Settling time: from when the error stays within 0.1 m, 0.1 m, 0.04 rad to the "
              "end of the run ('never' if it is outside at the end).")
-    L += _table1(results, by_key)
+    L += _table1(results, by_key, duration)
     L.append("\n## All main runs\n")
     keys = [j for j in by_key if j.startswith("c")]
     L += _run_table(results, keys, by_key, duration)
@@ -274,7 +290,7 @@ def render(results, by_key, figs, duration) -> str:
         for k in diverged:
             L.append(f"- **{k}**: {results[k]['reason']}")
     L.append("\n## Study: the smallest change that holds 500 s\n")
-    L.append("PPC law, everything as printed except K2 and delta:\n")
+    L.append("PPC law, everything as printed except K2, delta and T_d:\n")
     keys = [j for j in by_key if j.startswith("study-")]
     L += _run_table(results, keys, by_key, duration)
     L.append("\n## Study: which comparison-law K1 matches the paper's tau_com row\n")
