@@ -20,8 +20,9 @@ Methods
                  Dormand-Prince detects stiffness (h |lambda| > 3.25 on 15 accepted
                  steps) it compares its own work per simulated second with Rosenbrock's
                  last measured figure and hands over only if Rosenbrock was cheaper (or has
-                 not been measured), for at least ``stiff_span`` seconds; otherwise it stays
-                 explicit for ``RETRY_SPAN`` seconds before asking again. A Dormand-Prince
+                 not been measured for ``COST_AGE`` seconds: the stiffness of this loop
+                 grows as the funnel shrinks), for at least ``stiff_span`` seconds;
+                 otherwise it stays explicit for ``RETRY_SPAN`` seconds before asking again. A Dormand-Prince
                  step under ``h_stiff`` always hands over (explicit stability has failed).
 """
 
@@ -47,11 +48,13 @@ ST_MAX_STEPS = 4  # the chunk's step budget ran out
  I_JAC_AGE, I_LU) = range(12)
 N_IST = 12
 # fst slots
-F_H, F_T_SWITCH, F_HAVE_F0, F_WORK_SWITCH, F_COST_ROS, F_COST_DOPRI, F_RETRY_T = range(7)
-N_FST = 7
+(F_H, F_T_SWITCH, F_HAVE_F0, F_WORK_SWITCH, F_COST_ROS, F_COST_DOPRI, F_RETRY_T,
+ F_T_COST_ROS) = range(8)
+N_FST = 8
 
 LU_WORK = 3.0  # one LU factorisation + 3 solves of the 15x15 W, in right-hand-side calls
 RETRY_SPAN = 5.0  # s: how long auto stays explicit after finding Rosenbrock dearer
+COST_AGE = 20.0  # s: a Rosenbrock work figure older than this is measured again
 
 SAFETY = 0.9
 FAC_MIN, FAC_MAX = 0.2, 5.0
@@ -163,6 +166,7 @@ def _switch(ist, fst, sub, t):
         rate = (_work(ist) - fst[F_WORK_SWITCH]) / span
         if ist[I_SUB] == METHOD_ROS:
             fst[F_COST_ROS] = rate
+            fst[F_T_COST_ROS] = t
         else:
             fst[F_COST_DOPRI] = rate
     fst[F_WORK_SWITCH] = _work(ist)
@@ -389,7 +393,8 @@ def advance(f, check, t, t_end, y, p, tab, method, rtol, atol, h0, h_min, h_max,
             elif ist[I_STIFF] >= 15 and t >= fst[F_RETRY_T]:
                 span = t - fst[F_T_SWITCH]
                 rate = (_work(ist) - fst[F_WORK_SWITCH]) / span if span > 0.0 else 0.0
-                if fst[F_COST_ROS] < 0.0 or fst[F_COST_ROS] < rate:
+                stale = t - fst[F_T_COST_ROS] > COST_AGE
+                if fst[F_COST_ROS] < 0.0 or stale or fst[F_COST_ROS] < rate:
                     _switch(ist, fst, METHOD_ROS, t)
                 else:
                     fst[F_RETRY_T] = t + RETRY_SPAN

@@ -80,8 +80,11 @@ def main_jobs(quick: bool) -> list[Job]:
     return jobs
 
 
-STUDY_K2 = (500.0, 1000.0, 1200.0, 1500.0, 2000.0, 5000.0)
-STUDY_DELTA = (0.005, 0.01, 0.02, 0.05, 0.1, 1.0)
+# around the NOTES change (delta = 0.02, K2 = 2000, run as the main k2000 rows): K2 lower in
+# both cases, delta either side in Case 1 (each surviving run costs minutes: the chatter
+# stiffens as the funnel shrinks)
+STUDY_K2 = (500.0, 1000.0, 1200.0, 1500.0)
+STUDY_DELTA = (0.01, 0.05, 0.1)
 COM_K1 = (0.01, 0.05, 0.1, 0.2, 0.3, 0.5, 1.0)
 
 
@@ -91,9 +94,7 @@ def study_jobs() -> list[Job]:
         for k2 in STUDY_K2:
             jobs.append(Job(f"study-c{case}-K2={k2:g}-delta=0.02", f"paper-case-{case}",
                             {"controller.gains.K2": k2, "controller.gains.delta": 0.02}))
-        for delta in STUDY_DELTA:
-            if delta == 0.02:
-                continue
+        for delta in STUDY_DELTA if case == "1" else ():
             jobs.append(Job(f"study-c{case}-K2=2000-delta={delta:g}", f"paper-case-{case}",
                             {"controller.gains.K2": 2000.0, "controller.gains.delta": delta}))
     for case in ("1", "2"):
@@ -291,7 +292,7 @@ def render(results, by_key, figs, duration) -> str:
             L.append(f"- **{k}**: {results[k]['reason']}")
     L.append("\n## Study: the smallest change that holds 500 s\n")
     L.append("PPC law, everything as printed except K2, delta and T_d:\n")
-    keys = [j for j in by_key if j.startswith("study-")]
+    keys = ["c1-ppc-k2000", "c2-ppc-k2000"] + [j for j in by_key if j.startswith("study-")]
     L += _run_table(results, keys, by_key, duration)
     L.append("\n## Study: which comparison-law K1 matches the paper's tau_com row\n")
     L.append("Comparison law, K1 = diag(k, k, 4), everything else as printed. "

@@ -1,0 +1,207 @@
+"""Running scenarios (simulate.py): endings, live gain changes, saturation, determinism."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from sim_core import COLUMNS, Scenario, Simulation, simulate
+from sim_core import integrators as I
+from sim_core import layout as L
+from sim_core.closed_loop import closed_loop
+from sim_core.presets import load_preset, with_overrides
+
+
+def _arrays(sim):
+    return sim.rec_t, sim.rec_y, sim.rec_aux
+
+
+# --- determinism (Gymnasium's contract: same scenario and seed, same bits) -----------------
+
+
+@pytest.mark.parametrize("scenario", [
+    pytest.param(lambda: load_preset("paper-case-1").model_copy(update={"duration": 5.0}),
+                 id="paper-case-1-5s"),
+    pytest.param(lambda: Scenario(duration=5.0, disturbance={
+        "kind": "gauss-markov", "seed": 11, "sigma": 0.2, "time_constant": 2.0}),
+        id="gauss-markov-5s"),
+])
+def test_runs_are_bitwise_deterministic(scenario):
+    a = Simulation(scenario())
+    ra = a.run()
+    b = Simulation(scenario())
+    rb = b.run()
+    assert ra.status == rb.status == "finished"
+    for x, y in zip(_arrays(a), _arrays(b)):
+        assert x.tobytes() == y.tobytes()  # bit for bit (also tells -0.0 from 0.0)
+    assert ra.stats["steps"] == rb.stats["steps"]
+    assert all(np.isfinite(ra.data[c]).all() for c in COLUMNS)
+
+
+def test_gauss_markov_seed_changes_the_run():
+    def run(seed):
+        return simulate(Scenario(duration=2.0, disturbance={
+            "kind": "gauss-markov", "seed": seed, "sigma": 0.5, "time_constant": 1.0}))
+    a, b = run(1), run(2)
+    assert a.status == b.status == "finished"
+    assert not np.array_equal(a.data["x"], b.data["x"])
+
+
+# --- endings: a status and a sentence, never a traceback --------------------------------
+
+
+def test_error_outside_the_funnel_at_the_start_ends_diverged_naming_the_axis():
+    sc = Scenario(duration=2.0, funnel={"x": {"ebar0": 0.5, "ebar_inf": 0.1, "elow0": 0.5,
+                                              "elow_inf": 0.1, "mu": 0.1}})
+    res = simulate(sc)  # e_x(0) = -2 m, funnel (-0.5, 0.5)
+    assert res.status == "diverged"
+    assert res.t_end == 0.0
+    assert res.reason.startswith("e_x is outside its lower funnel bound at the start")
+    assert "-2 m" in res.reason and "-0.5 m" in res.reason
+
+
+@pytest.mark.parametrize("changes,phrase", [
+    # gains far beyond the printed ones: the closed loop's stiffness outruns h_min
+    ({"controller": {"gains": {"K3": [1e6] * 5, "Gamma": 1e6, "H": [1e6] * 3}}},
+     "step size fell to"),
+    # an explicit fixed step far too long for this loop: the state overflows to inf/NaN
+    ({"integrator": {"method": "rk4", "h0": 0.01}}, "non-finite"),
+    # a non-finite reference (accepted by validation today, see test_scenario.py)
+    ({"reference": {"kind": "circle", "center": [float("inf"), 0.0]}}, "non-finite"),
+])
+def test_numerical_failure_ends_diverged_with_a_sentence(changes, phrase):
+    res = simulate(Scenario.model_validate({"duration": 2.0, **changes}))
+    assert res.status == "diverged"
+    assert isinstance(res.reason, str) and phrase in res.reason
+    assert res.reason.endswith(".") and "Traceback" not in res.reason
+    assert res.t_end < 2.0
+
+
+# --- live gain changes -----------------------------------------------------------------
+
+
+def _two_chunks(change=None):
+    sim = Simulation(Scenario(duration=2.0))
+    sim.advance(1.0)
+    if change:
+        sim.set_gains(**change)
+    sim.advance(1.0)
+    assert sim.status == "finished", sim.reason
+    return sim
+
+
+def test_set_gains_changes_the_run_afterwards_and_not_before():
+    change = {"K1": (0.5, 0.5, 8.0)}
+    base = _two_chunks()
+    live = _two_chunks(change)
+    assert live.events == [{"t": 1.0, "type": "set_gains", "changes": change}]
+    assert base.events == []
+    assert live.gains.K1 == (0.5, 0.5, 8.0) and live.p[L.P_K1 + 2] == 8.0
+    k = int(np.searchsorted(live.rec_t, 1.0, side="right"))  # rows with t <= 1 s
+    # before (and at) the change: the same bits
+    assert base.rec_y[:k].tobytes() == live.rec_y[:k].tobytes()
+    assert base.rec_aux[:k].tobytes() == live.rec_aux[:k].tobytes()
+    # after: a real change of the trajectory, far above integration noise (rtol 1e-6)
+    dy = np.abs(base.rec_y[k:] - live.rec_y[k:]).max(axis=0)
+    assert dy[L.Y] > 1e-4 and dy[L.PSI] > 1e-4
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "Simulation.set_gains (simulate.py) writes the new gains into p but leaves "
+    "fst[F_HAVE_F0] = 1, so integrators.advance starts the next chunk from f0 = f(t, y) "
+    "evaluated with the OLD gains (RK4's k1, Dormand-Prince's FSAL stage, Rosenbrock's F0 and "
+    "its finite-difference Jacobian (f(y + dy; new p) - f0(old p)) / dy all use it). The "
+    "first step after a gain change is inconsistent: here Theta_hat is 12 % off after one "
+    "RK4 step; resetting fst[F_HAVE_F0] = 0 in set_gains makes it agree to 1e-15"))
+@pytest.mark.parametrize("change", [{"Gamma": 2000.0}, {"K1": (0.01, 0.01, 8.0)}])
+def test_first_step_after_set_gains_uses_the_new_right_hand_side(change):
+    h = 1e-6  # one RK4 step of the paper loop (RK4 itself only fails at ~5e-5 s, NOTES)
+    sim = Simulation(Scenario(duration=1.0, integrator={"method": "rk4", "h0": h}))
+    sim.advance(2 * h)
+    t0, y0 = sim.t, sim.y.copy()
+    sim.set_gains(**change)
+    p, tab = sim.p, sim.tab
+
+    def f(t, y):
+        dy, aux = np.zeros(L.N_STATE), np.zeros(L.N_AUX)
+        closed_loop(t, y, p, tab, dy, aux)
+        return dy
+
+    k1 = f(t0, y0)
+    k2 = f(t0 + h / 2, y0 + h / 2 * k1)
+    k3 = f(t0 + h / 2, y0 + h / 2 * k2)
+    k4 = f(t0 + h, y0 + h * k3)
+    expected = y0 + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    sim.advance(h)
+    assert math.isclose(sim.t, t0 + h, rel_tol=1e-12)  # t0 + h rounds once
+    # the same four stages in another order of summation: a few ulps per component
+    np.testing.assert_allclose(sim.y, expected, rtol=1e-12, atol=1e-15)
+
+
+def test_set_gains_out_of_range_raises_and_changes_nothing():
+    sim = Simulation(Scenario(duration=2.0))
+    sim.advance(0.5)
+    before_gains, before_p = sim.gains, sim.p.copy()
+    with pytest.raises(ValidationError) as info:
+        sim.set_gains(K2=-1.0)
+    assert any(err["loc"] == ("K2",) for err in info.value.errors())
+    with pytest.raises(ValidationError):
+        sim.set_gains(K1=(0.01, 0.0, 4.0))  # K1 must be positive definite (> 0)
+    assert sim.gains == before_gains
+    assert np.array_equal(sim.p, before_p)
+    assert sim.events == []
+    sim.advance(1.5)
+    assert sim.status == "finished"
+
+
+# --- actuators -------------------------------------------------------------------------
+
+
+def test_actuator_limits_hold_in_the_record():
+    res = simulate(Scenario(duration=2.0, actuators={"tau_u_max": 100.0, "tau_r_max": 50.0}))
+    assert res.status == "finished", res.reason
+    tau_u, tau_r = res.data["tau_u"], res.data["tau_r"]
+    assert np.abs(tau_u).max() <= 100.0 and np.abs(tau_r).max() <= 50.0
+    # and the limits are active (the unsaturated law asks for ~1e3-1e4 N at the start)
+    assert np.abs(tau_u).max() == 100.0 and np.abs(tau_r).max() == 50.0
+    free = simulate(Scenario(duration=0.1))
+    assert np.abs(free.data["tau_r"]).max() > 50.0
+
+
+# --- the record ----------------------------------------------------------------------
+
+
+def test_record_grid_and_columns():
+    sc = Scenario(duration=1.0, record_rate=50.0)
+    res = simulate(sc)
+    assert tuple(res.data) == COLUMNS
+    assert len(res.data["t"]) == 51
+    np.testing.assert_array_equal(res.data["t"], np.arange(51) / 50.0)
+    # the recorded funnel is eqs. (7)-(8) of the scenario's funnel (same formula: ulps)
+    t = res.data["t"]
+    np.testing.assert_allclose(res.data["ebar_x"], 0.9 * np.exp(-0.1 * t) + 0.1, rtol=1e-14)
+    np.testing.assert_allclose(res.data["elow_psi"], 0.46 * np.exp(-0.1 * t) + 0.04,
+                               rtol=1e-14)
+    # e = eta - eta_alpha (4) in the recorded rows (one subtraction of ~2 m values: ulps)
+    np.testing.assert_allclose(res.data["e_x"], res.data["x"] - res.data["x_d"], atol=1e-12)
+    assert np.all(res.data["e_x"] < res.data["ebar_x"])
+    assert np.all(res.data["e_x"] > -res.data["elow_x"])
+
+
+def test_with_overrides_applies_a_valid_path():
+    sc = with_overrides(load_preset("paper-case-1"), {"controller.gains.K2": "2000",
+                                                      "disturbance.kind": "current"})
+    assert sc.controller.gains.K2 == 2000.0
+    assert sc.disturbance.kind == "current" and sc.disturbance.speed == 0.2  # its defaults
+    assert Simulation(sc).p[L.P_K2] == 2000.0
+
+
+def test_unknown_integrator_statuses_are_explained():
+    """Every status advance can return maps to a sentence (the step budget one included)."""
+    sim = Simulation(Scenario(duration=1.0))
+    for status in (I.ST_NONFINITE, I.ST_MAX_STEPS, I.ST_UNDERFLOW):
+        text = sim._explain(status)
+        assert text.endswith(".") and "t = " in text
