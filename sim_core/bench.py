@@ -111,7 +111,7 @@ def main(argv=None) -> int:
                     help="simulated seconds for the numba-off run (default 0.2)")
     args = ap.parse_args(argv)
     name = "paper-case-1-k2000"
-    print(f"warming up (numba compile) ... ", end="", flush=True)
+    print("warming up (numba compile) ... ", end="", flush=True)
     t0 = time.perf_counter()
     _warm_up()
     print(f"{time.perf_counter() - t0:.1f} s")

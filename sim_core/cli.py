@@ -52,7 +52,7 @@ class _Progress:
 
 
 def _scenario_from_args(args):
-    from sim_core.presets import UnknownPreset, load_preset, with_overrides
+    from sim_core.presets import load_preset, with_overrides
     from sim_core.scenario import Scenario
 
     if args.preset:
@@ -69,7 +69,6 @@ def _scenario_from_args(args):
             raise ValueError(f"--set {item!r}: expected dotted.path=VALUE")
         k, v = item.split("=", 1)
         overrides[k.strip()] = v.strip()
-    _ = UnknownPreset
     return with_overrides(sc, overrides) if overrides else sc
 
 

@@ -33,9 +33,9 @@ from sim_core.layout import (
     P_TAU_U_MAX,
     PSI,
     XD0,
+    R,
     U,
     V,
-    R,
 )
 from sim_core.reference import desired_heading, position_reference
 from sim_core.vehicle import body_acceleration

@@ -10,9 +10,8 @@ with e in place of P z1. It shares Step 2 with the PPC law (:func:`sim_core.ppc.
 
 from __future__ import annotations
 
-from sim_core import ppc
+from sim_core import funnel, ppc
 from sim_core._jit import jit
-from sim_core import funnel
 from sim_core.layout import P_K1, PSI, XD0
 
 

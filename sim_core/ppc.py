@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from sim_core import funnel
 from sim_core._jit import jit
 from sim_core.layout import (
@@ -51,9 +49,9 @@ from sim_core.layout import (
     PSI,
     THETA_HAT,
     XD0,
+    R,
     U,
     V,
-    R,
 )
 
 

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from sim_core._jit import jit
-from sim_core.layout import R, U, V, P_M11, P_M22, P_M33, P_NR, P_NRR, P_XU, P_XUU, P_YV, P_YVV
+from sim_core.layout import P_M11, P_M22, P_M33, P_NR, P_NRR, P_XU, P_XUU, P_YV, P_YVV, R, U, V
 
 
 @jit
