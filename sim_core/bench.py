@@ -3,8 +3,10 @@
 Prints, for (a) ``paper-case-1-k2000``:
   * our default integrator and the NOTES baseline (our Rosenbrock over the stiff first 0.5 s,
     then compiled fixed-step RK4 at 1e-6 s) timed over the same 50 s window in this run;
-  * the same code with numba switched off (NUMBA_DISABLE_JIT=1, a subprocess) over a short
-    window, per simulated second;
+  * the same code with numba switched off (NUMBA_DISABLE_JIT=1, a subprocess) over the first
+    2 s (the stiff start and the settling after it);
+  * with ``--methods``, each integrator over 20 s, as printed and with the funnel shrunk
+    early (the stiffer late regime);
   * the full 500 s run, and the same at 100x tighter tolerances, with the largest relative
     difference of the metrics between the two (the convergence check);
 and for (b) every demo preset: wall time and real-time factor. Wall times exclude numba's
@@ -96,6 +98,22 @@ def full_run(name: str, tighten: float = 1.0) -> tuple[dict, dict]:
     return row, sim.result().metrics
 
 
+# the late regime: the paper's funnel at its final width from a few seconds on (mu = 0.5)
+LATE = {f"funnel.{ax}.mu": 0.5 for ax in ("x", "y", "psi")}
+
+
+def methods_table(name: str, window: float) -> list[dict]:
+    """Each integrator over the same window, early regime and late-regime proxy."""
+    rows = []
+    for label, extra in (("paper funnel", {}), ("funnel shrunk early (mu = 0.5)", LATE)):
+        for method in ("auto", "rosenbrock", "dopri"):
+            sc = with_overrides(load_preset(name), {"duration": window,
+                                                    "integrator.method": method, **extra})
+            row = _timed(Simulation(sc), window)
+            rows.append({"regime": label, "method": method, **row})
+    return rows
+
+
 def _rel(a, b):
     if a is None or b is None:
         return None if a == b else float("inf")
@@ -107,7 +125,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m sim_core.bench")
     ap.add_argument("--skip-baseline", action="store_true", help="skip the ~2 min RK4 baseline")
     ap.add_argument("--skip-full", action="store_true", help="skip the two 500 s runs")
-    ap.add_argument("--interpreted-window", type=float, default=0.2,
+    ap.add_argument("--methods", action="store_true",
+                    help="also compare the integrators over a 20 s window (~1 min)")
+    ap.add_argument("--interpreted-window", type=float, default=2.0,
                     help="simulated seconds for the numba-off run (default 0.2)")
     args = ap.parse_args(argv)
     name = "paper-case-1-k2000"
@@ -153,6 +173,12 @@ def main(argv=None) -> int:
         print(f"  largest relative metric difference: {worst[0]} {worst[1]:.2e}")
         for k in CHECK_METRICS:
             print(f"    {k:<20} {m1[k]!s:>24} {m2[k]!s:>24}")
+    if args.methods:
+        print("  integrators over [0, 20] s:")
+        report["methods"] = methods_table(name, 20.0)
+        for r in report["methods"]:
+            print(f"    {r['regime']:<32} {r['method']:<11} {r['wall_s']:7.2f} s wall "
+                  f"{r['steps']:>9} steps {r['rhs_evals']:>10} RHS calls  {r['status']}")
     print("\n(b) demo presets")
     report["demos"] = {}
     for demo in [n for n in preset_names() if n.startswith("demo-")]:
