@@ -7,3 +7,8 @@ the benchmark uses that to time the same code interpreted.
 import numba
 
 jit = numba.njit(cache=True, fastmath=False, error_model="numpy")
+
+#: For functions that take another compiled function as an argument (the integrators):
+#: numba keys their on-disk cache on that argument's identity, new in every process, so
+#: caching them would only grow the cache (numba issue #6251) until saving fails.
+jit_uncached = numba.njit(cache=False, fastmath=False, error_model="numpy")

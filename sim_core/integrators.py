@@ -32,7 +32,7 @@ import math
 
 import numpy as np
 
-from sim_core._jit import jit
+from sim_core._jit import jit, jit_uncached
 
 METHOD_RK4, METHOD_DOPRI, METHOD_ROS, METHOD_AUTO = 0, 1, 2, 3
 
@@ -130,7 +130,7 @@ def _lu_solve(a, piv, b):
         b[i] = s / a[i, i]
 
 
-@jit
+@jit_uncached
 def _record(f, t0, y0, f0, t1, y1, f1, p, tab, rec_t, rec_y, rec_aux, ist, ytmp, dtmp):
     """Write every record time in (t0, t1] by cubic Hermite interpolation."""
     h = t1 - t0
@@ -177,7 +177,7 @@ def _switch(ist, fst, sub, t):
     fst[F_T_SWITCH] = t
 
 
-@jit
+@jit_uncached
 def advance(f, check, t, t_end, y, p, tab, method, rtol, atol, h0, h_min, h_max,
             stiff_start, stiff_span, h_stiff, jac_every, max_steps, rec_t, rec_y, rec_aux, ist, fst,
             f0, aux):

@@ -57,8 +57,16 @@ from sim_core.layout import (
 
 @jit
 def wrap_angle(a):
-    """Angle wrapped to (-pi, pi] (NOTES item 4)."""
-    return a - 2.0 * math.pi * math.ceil((a - math.pi) / (2.0 * math.pi))
+    """Angle wrapped to (-pi, pi] (NOTES item 4); angles already there are returned as is."""
+    if -math.pi < a <= math.pi:
+        return a
+    w = a - 2.0 * math.pi * math.ceil((a - math.pi) / (2.0 * math.pi))
+    # rounding can leave w one ulp outside the interval
+    if w > math.pi:
+        w -= 2.0 * math.pi
+    elif w <= -math.pi:
+        w += 2.0 * math.pi
+    return w
 
 
 # --- eq. (5): approach angle ---------------------------------------------------------------
@@ -168,18 +176,24 @@ def body_from_earth(psi, w0, w1, w2):
 @jit
 def _sym3_max_eig(a00, a01, a02, a11, a12, a22):
     """Largest eigenvalue of a symmetric 3x3 matrix (closed form, trigonometric)."""
+    # scale to unit size so the degeneracy test below is relative
+    scale = max(abs(a00), abs(a01), abs(a02), abs(a11), abs(a12), abs(a22))
+    if scale == 0.0:
+        return 0.0
+    a00, a01, a02, a11, a12, a22 = (a00 / scale, a01 / scale, a02 / scale, a11 / scale,
+                                    a12 / scale, a22 / scale)
     p1 = a01 * a01 + a02 * a02 + a12 * a12
     q = (a00 + a11 + a22) / 3.0
     b00, b11, b22 = a00 - q, a11 - q, a22 - q
     p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1
-    if p2 <= 1e-300:
-        return q
+    if p2 <= 1e-30:
+        return q * scale
     pp = math.sqrt(p2 / 6.0)
     det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02)
            + a02 * (a01 * a12 - b11 * a02))
     rr = det / (2.0 * pp * pp * pp)
     rr = min(1.0, max(-1.0, rr))
-    return q + 2.0 * pp * math.cos(math.acos(rr) / 3.0)
+    return (q + 2.0 * pp * math.cos(math.acos(rr) / 3.0)) * scale
 
 
 @jit

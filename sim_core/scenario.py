@@ -29,7 +29,9 @@ def _f(default, ge, le, doc, gt=None):
     return Field(default, ge=ge, le=le, description=doc)
 
 
-Vec3 = tuple[float, float, float]
+#: a planar coordinate, m (finite, within +-1e5)
+Coord = Annotated[float, Field(ge=-1e5, le=1e5)]
+Point = tuple[Coord, Coord]
 
 
 # --- vehicle --------------------------------------------------------------------------
@@ -72,7 +74,7 @@ class PaperReference(_Model):
 
 class CircleReference(_Model):
     kind: Literal["circle"] = "circle"
-    center: tuple[float, float] = Field((0.0, 0.0), description="centre, m")
+    center: Point = Field((0.0, 0.0), description="centre, m")
     radius: float = _f(20.0, None, 1e4, "radius, m", gt=0)
     angular_rate: float = _f(0.025, -10, 10, "rad/s (speed = radius x rate)")
     phase: float = _f(-math.pi / 2, -2 * math.pi, 2 * math.pi, "angle at t = 0, rad")
@@ -81,7 +83,7 @@ class CircleReference(_Model):
 
 class FigureEightReference(_Model):
     kind: Literal["figure-eight"] = "figure-eight"
-    center: tuple[float, float] = Field((0.0, 0.0), description="centre, m")
+    center: Point = Field((0.0, 0.0), description="centre, m")
     half_width_x: float = _f(30.0, None, 1e4, "x half-width, m", gt=0)
     half_width_y: float = _f(15.0, None, 1e4, "y half-width, m", gt=0)
     angular_rate: float = _f(0.02, -10, 10, "x_d = cx + Ax sin(w t), y_d = cy + Ay sin(2 w t); rad/s")
@@ -90,7 +92,7 @@ class FigureEightReference(_Model):
 
 class LineReference(_Model):
     kind: Literal["line"] = "line"
-    start: tuple[float, float] = Field((0.0, 0.0), description="position at t = 0, m")
+    start: Point = Field((0.0, 0.0), description="position at t = 0, m")
     speed: float = _f(0.5, None, 10, "m/s", gt=0)
     course: float = _f(0.0, -2 * math.pi, 2 * math.pi, "direction of travel, rad")
     heading: Heading = Field("tangent", description=_HEADING_DOC)
@@ -98,7 +100,7 @@ class LineReference(_Model):
 
 class WaypointReference(_Model):
     kind: Literal["waypoints"] = "waypoints"
-    points: list[tuple[float, float]] = Field(
+    points: list[Point] = Field(
         [(0.0, 0.0), (20.0, 10.0), (40.0, 0.0), (60.0, 10.0)],
         min_length=2, max_length=200, description="waypoints (x, y), m")
     speed: float = _f(0.5, None, 10, "mean speed along the path, m/s", gt=0)
@@ -319,6 +321,10 @@ _REF_KINDS = {"paper": L.REF_PAPER, "circle": L.REF_CIRCLE, "figure-eight": L.RE
               "line": L.REF_LINE, "waypoints": L.REF_WAYPOINTS}
 _DIST_KINDS = {"none": L.DIST_NONE, "paper-49": L.DIST_PAPER49, "paper-50": L.DIST_PAPER50,
                "current": L.DIST_CURRENT, "gauss-markov": L.DIST_GAUSS_MARKOV}
+
+
+#: the tags of the discriminated unions, by field (for readable error paths)
+UNION_TAGS = {"reference": set(_REF_KINDS), "disturbance": set(_DIST_KINDS)}
 
 
 def method_code(sc: Scenario) -> int:

@@ -141,6 +141,8 @@ class Simulation:
         current = self.gains
         new = Gains.model_validate({**current.model_dump(), **changes})
         write_gains(self.p, new)
+        # the derivative carried between chunks was computed with the old gains
+        self.fst[I.F_HAVE_F0] = 0.0
         self._gains = new
         self.events.append({"t": self.t, "type": "set_gains", "changes": changes})
         return new
@@ -197,9 +199,9 @@ class Simulation:
         data = self.rows()
         metrics = compute_metrics(data, self.scenario.duration)
         # the sway mismatch |X_d2 - v| is not a CSV column, but it is what fails first
-        mismatch = self.rec_aux[:self.rows_recorded, L.A_XD2_MISMATCH]
-        metrics["max_abs_sway_mismatch"] = (float(np.nanmax(np.abs(mismatch)))
-                                            if len(mismatch) else None)
+        mismatch = np.abs(self.rec_aux[:self.rows_recorded, L.A_XD2_MISMATCH])
+        mismatch = mismatch[np.isfinite(mismatch)]
+        metrics["max_abs_sway_mismatch"] = float(mismatch.max()) if len(mismatch) else None
         return Result(
             status="finished" if self.status == "finished" else
             ("diverged" if self.status == "diverged" else self.status),
@@ -240,13 +242,20 @@ class Simulation:
             return f"the state became non-finite at t = {t:.3f} s; the run stopped."
         if status == I.ST_MAX_STEPS:
             return f"the integrator ran out of its step budget at t = {t:.3f} s; the run stopped."
-        # underflow: say which error was at its funnel, if one was
-        near = self._nearest_bound()
+        # underflow: say what was at its limit, if anything was
         h = self.fst[I.F_H]
         base = (f"the integrator's step size fell to {h:.1e} s (h_min = "
                 f"{self.scenario.integrator.h_min:.0e} s) at t = {t:.3f} s")
+        causes = []
+        near = self._nearest_bound()
         if near is not None:
-            return base + f": {near}; the run stopped."
+            causes.append(near)
+        mismatch, k2 = abs(self.aux[L.A_XD2_MISMATCH]), self.p[L.P_K2]
+        if mismatch >= 0.9 * k2:
+            causes.append(f"the sway mismatch |X_d2 - v| = {mismatch:.4g} m/s had reached "
+                          f"{mismatch / k2:.0%} of K2 = {k2:.4g} m/s")
+        if causes:
+            return base + ": " + "; ".join(causes) + ". The run stopped."
         return base + "; the closed loop is too stiff to follow. The run stopped."
 
     def _nearest_bound(self) -> str | None:
@@ -254,7 +263,7 @@ class Simulation:
         for j, (name, unit) in enumerate(zip(_AXES, _UNITS)):
             e, hi, lo = a[L.A_E + j], a[L.A_EBAR + j], a[L.A_ELOW + j]
             width = hi + lo
-            if min(hi - e, e + lo) < 1e-3 * width:
+            if min(hi - e, e + lo) < 1e-2 * width:
                 return f"{name} = {e:.4g} {unit} was at its funnel bound"
         return None
 

@@ -2,15 +2,13 @@
 
 Numba cache isolation
 ---------------------
-``sim_core`` compiles with ``cache=True`` (``sim_core/_jit.py``). ``integrators.advance`` and
-``integrators._record`` take the model function as an argument, and numba keys their cache
-on that dispatcher's identity, which is new in every process: every process that runs a
-simulation appends one more entry to ``sim_core/__pycache__`` and, once the index holds ~16
-entries, every later process dies with ``ReferenceError: underlying object has vanished``
-while saving (numba issue #6251; reproduced in ``sim_core/test_numba_cache.py``). The suite
-must not add to that (nor store specialisations for its own test problems there), so it
-compiles into a private cache directory that lives for one session. This must happen before
-numba is imported, hence at the top of this file.
+``sim_core`` compiles with ``cache=True`` (``sim_core/_jit.py``), except the integrators,
+which take the model function as an argument (numba keys their cache on that function's
+identity, new in every process, so caching them only grew the cache until saving failed:
+numba issue #6251; ``sim_core/test_numba_cache.py`` guards it). The suite compiles into a
+private cache directory that lives for one session, so it neither reads a stale cache from
+the work tree nor stores its own test problems there. This must happen before numba is
+imported, hence at the top of this file.
 
 Layout
 ------

@@ -5,12 +5,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from ._numdiff import d1
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from sim_core import funnel
 from sim_core import layout as L
+
+from ._numdiff import d1
 
 widths = st.floats(0.01, 10.0)
 

@@ -1,6 +1,9 @@
-"""The on-disk numba cache of the compiled integrator (sim_core/_jit.py: cache=True).
+"""The on-disk numba cache (sim_core/_jit.py) must not grow from one process to the next.
 
-Each test process uses its own, fresh cache directory, so sim_core/__pycache__ is untouched.
+The integrators take the model function as an argument; numba keys such a function's cache
+on the argument's identity, which is new in every process, so a cached integrator added an
+entry per process until saving failed (numba issue #6251). They are compiled uncached; the
+model functions are cached and must be reused. Each test uses its own cache directory.
 """
 
 from __future__ import annotations
@@ -16,21 +19,17 @@ RUN = ("from sim_core import Scenario, simulate; "
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "integrators.advance and integrators._record are compiled with cache=True (_jit.py) but "
-    "take the model function as an argument: numba keys the cache entry on that dispatcher's "
-    "identity (numba issue #6251), which is new in every process, so the cache never hits. "
-    "Every process appends another ~0.6 MB entry to sim_core/__pycache__, and once the index "
-    "holds ~16 entries (more rebuilt dispatchers than numba's FUNCTION_CACHE_SIZE = 128 keeps "
-    "alive) every later process that simulates dies with 'ReferenceError: underlying object "
-    "has vanished' while saving its entry"))
-def test_second_process_reuses_the_compiled_integrator(tmp_path):
+def test_cache_does_not_grow_across_processes(tmp_path):
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
-    for _ in range(2):
+    sizes = []
+    for _ in range(3):
         proc = subprocess.run([sys.executable, "-c", RUN], capture_output=True, text=True,
                               env=env, timeout=300)
         assert proc.returncode == 0, proc.stderr
         assert proc.stdout.strip() == "finished"
-    entries = sorted(p.name for p in tmp_path.rglob("integrators.advance-*.nbc"))
-    # one compiled specialisation (closed_loop, check, the same argument types) is enough
-    assert len(entries) == 1, entries
+        sizes.append(sorted(p.name for p in tmp_path.rglob("*.nbc")))
+    # the model functions are cached (the first process wrote them) ...
+    assert any("closed_loop" in name for name in sizes[0]), sizes[0]
+    # ... the integrators are not, and later processes add nothing
+    assert not any("integrators.advance" in name for name in sizes[0]), sizes[0]
+    assert sizes[1] == sizes[0] and sizes[2] == sizes[0]

@@ -7,12 +7,13 @@ import math
 
 import numpy as np
 import pytest
-from ._numdiff import d1
 from hypothesis import assume, example, given
 from hypothesis import strategies as st
 
 from sim_core import layout as L
 from sim_core import ppc
+
+from ._numdiff import d1
 
 EPS = np.finfo(float).eps
 
@@ -135,10 +136,7 @@ def test_approach_angle_options_differ_where_notes_say():
 @given(a=st.floats(-1e4, 1e4))
 def test_wrap_angle_range_and_multiple_of_two_pi(a):
     w = ppc.wrap_angle(a)
-    # a - 2 pi k rounds: within a few ulps of an odd multiple of pi the result can land up to
-    # ~|a| eps beyond +pi (see the strict-xfail test below), so the upper end has that slack
-    slack = 8 * EPS * max(1.0, abs(a))
-    assert -math.pi < w <= math.pi + slack
+    assert -math.pi < w <= math.pi
     k = (a - w) / (2 * math.pi)
     # k is an integer up to the rounding of 2 pi k and of a - w (a few ulps of |a|)
     assert abs(k - round(k)) <= 8 * EPS * max(1.0, abs(a))
@@ -153,10 +151,6 @@ def test_wrap_angle_boundaries():
     assert math.isclose(ppc.wrap_angle(-3 * math.pi), math.pi, abs_tol=4 * EPS * 3 * math.pi)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "ppc.wrap_angle (ppc.py, wrap_angle) computes a - 2 pi ceil((a - pi) / (2 pi)); for "
-    "a = -pi + 1 ulp the quotient rounds to exactly -1 and the result is pi + 1 ulp: outside "
-    "(-pi, pi], and an angle already in range is moved"))
 @example(a=float(np.nextafter(-math.pi, 0.0)))
 @given(a=st.floats(-math.pi, math.pi, exclude_min=True))
 def test_wrap_angle_is_identity_inside_range(a):
@@ -183,9 +177,8 @@ def test_nussbaum_is_chi_squared_cos_chi(chi):
 # over 2e5 random and degenerate matrices: 2.1e-8 of max |a_ij|. Tolerance: 1e-7.
 EIG_RTOL = 1e-7
 
-# Magnitudes below 1e-30 are replaced by 0: for matrices whose entries are all tiny the
-# closed form misfires (see test_sym3_max_eig_tiny_matrix, strict xfail); the entries phi_1
-# has in a run (velocities and filter rates) are never that small unless exactly 0.
+# Magnitudes below 1e-30 are replaced by 0 to keep the examples in the range phi_1 sees in a
+# run; tiny matrices have their own test (test_sym3_max_eig_tiny_matrix).
 def _no_tiny(x):
     return 0.0 if abs(x) < 1e-30 else x
 
@@ -237,11 +230,6 @@ def test_phi1_norms_match_numpy(nu, xd):
     assert math.isclose(fro, np.linalg.norm(A, "fro"), rel_tol=8 * EPS, abs_tol=1e-300)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "ppc._sym3_max_eig returns the mean eigenvalue q = trace/3 whenever p2 <= 1e-300 (an "
-    "absolute threshold): for a matrix whose entries are all below ~1e-150, e.g. "
-    "diag(0, 0, 3e-221) = phi_1^T phi_1 for X_d_dot = (0, 0, 5.7e-111), it returns 1e-221 "
-    "instead of 3e-221, and phi1_norm is off by sqrt(3). No effect on a run (phi >= 1)"))
 def test_sym3_max_eig_tiny_matrix():
     lam = 3.27e-221
     assert math.isclose(ppc._sym3_max_eig(0.0, 0.0, 0.0, 0.0, 0.0, lam), lam, rel_tol=EIG_RTOL)

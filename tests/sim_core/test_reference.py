@@ -6,13 +6,14 @@ import math
 
 import numpy as np
 import pytest
-from ._numdiff import d1, d1_angle, d2
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from sim_core import layout as L
 from sim_core import reference
 from sim_core.scenario import Scenario, compile_scenario
+
+from ._numdiff import d1, d1_angle, d2
 
 WAYPOINTS = [(0.0, 0.0), (20.0, 10.0), (40.0, 0.0), (55.0, -12.0), (60.0, 10.0)]
 

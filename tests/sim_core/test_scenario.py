@@ -75,10 +75,6 @@ UNION_BOUNDED = [
 ]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "errors.describe (errors.py, the loc join) keeps pydantic's union tag: "
-    "'reference.paper.speed: ...' instead of 'reference.speed: ...', although its comment "
-    "says the tag is dropped; the printed path is not one with_overrides/--set accept"))
 @pytest.mark.parametrize("data,path,bound", UNION_BOUNDED, ids=["reference", "disturbance"])
 def test_union_fields_are_named_by_their_override_path(data, path, bound):
     text = _errors(data)
@@ -93,11 +89,6 @@ def test_union_fields_are_rejected_with_their_bound(data, path, bound):
     assert bound in text and path.split(".")[-1] in text
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "scenario.py: reference coordinates (CircleReference.center, FigureEightReference.center, "
-    "LineReference.start, WaypointReference.points) are plain floats with no bounds, so "
-    "inf/NaN pass validation (the Scenario docstring promises 'bounds on every number'); the "
-    "run then ends 'non-finite at the start' instead of a 422 naming the field"))
 @pytest.mark.parametrize("ref", [
     {"kind": "circle", "center": (math.inf, 0.0)},
     {"kind": "figure-eight", "center": (0.0, math.nan)},

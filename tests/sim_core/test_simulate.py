@@ -69,8 +69,6 @@ def test_error_outside_the_funnel_at_the_start_ends_diverged_naming_the_axis():
      "step size fell to"),
     # an explicit fixed step far too long for this loop: the state overflows to inf/NaN
     ({"integrator": {"method": "rk4", "h0": 0.01}}, "non-finite"),
-    # a non-finite reference (accepted by validation today, see test_scenario.py)
-    ({"reference": {"kind": "circle", "center": [float("inf"), 0.0]}}, "non-finite"),
 ])
 def test_numerical_failure_ends_diverged_with_a_sentence(changes, phrase):
     res = simulate(Scenario.model_validate({"duration": 2.0, **changes}))
@@ -109,13 +107,7 @@ def test_set_gains_changes_the_run_afterwards_and_not_before():
     assert dy[L.Y] > 1e-4 and dy[L.PSI] > 1e-4
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "Simulation.set_gains (simulate.py) writes the new gains into p but leaves "
-    "fst[F_HAVE_F0] = 1, so integrators.advance starts the next chunk from f0 = f(t, y) "
-    "evaluated with the OLD gains (RK4's k1, Dormand-Prince's FSAL stage, Rosenbrock's F0 and "
-    "its finite-difference Jacobian (f(y + dy; new p) - f0(old p)) / dy all use it). The "
-    "first step after a gain change is inconsistent: here Theta_hat is 12 % off after one "
-    "RK4 step; resetting fst[F_HAVE_F0] = 0 in set_gains makes it agree to 1e-15"))
+# set_gains must also drop the derivative carried between chunks (it had the old gains)
 @pytest.mark.parametrize("change", [{"Gamma": 2000.0}, {"K1": (0.01, 0.01, 8.0)}])
 def test_first_step_after_set_gains_uses_the_new_right_hand_side(change):
     h = 1e-6  # one RK4 step of the paper loop (RK4 itself only fails at ~5e-5 s, NOTES)
@@ -199,7 +191,7 @@ def test_with_overrides_applies_a_valid_path():
     assert Simulation(sc).p[L.P_K2] == 2000.0
 
 
-def test_unknown_integrator_statuses_are_explained():
+def test_every_integrator_failure_status_is_explained():
     """Every status advance can return maps to a sentence (the step budget one included)."""
     sim = Simulation(Scenario(duration=1.0))
     for status in (I.ST_NONFINITE, I.ST_MAX_STEPS, I.ST_UNDERFLOW):
