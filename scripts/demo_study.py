@@ -9,6 +9,7 @@ sequential, one core, each short. Usage:
     python scripts/demo_study.py width-long  # position funnel width over seeds, 3x duration
     python scripts/demo_study.py delta       # approach-angle width: lateral error vs jitter
     python scripts/demo_study.py start       # the first second: one change at a time
+    python scripts/demo_study.py adapt       # Omega, k33, k22 over seeds, 3x duration
     python scripts/demo_study.py paper       # the printed gains on the demo paths (short)
     python scripts/demo_study.py current     # figure-eight: current direction/speed vs seeds
     python scripts/demo_study.py robust      # seeds, 3x duration, masses +-10 %, chunked runs
@@ -247,6 +248,23 @@ def grid_delta() -> None:
             sc = variant(scenario(name), **{"controller.gains.delta": delta})
             rows.append((f"{SHORT[name]}, delta {delta}", measure(sc)))
     table(rows, COLS_RUN + [("settle e_y", "settle_y"), ("t_0.3", "t_03"), ("IAE", "iae")])
+    say("### Small delta over seeds 1-6 and 3x the duration\n")
+    say("Cell: max |tau_r| after 30 s (N m) / max ||(e_x, e_y)|| after 40 s (m), or where the "
+        "run stopped.\n")
+    print("| delta | preset | " + " | ".join(f"seed {s}" for s in range(1, 7)) + " |")
+    print("|---|---|" + "---|" * 6)
+    for delta in (0.02, 0.03, 0.05):
+        for name in ("demo-circle", "demo-figure-eight"):
+            sc0 = scenario(name)
+            cells = []
+            for seed in range(1, 7):
+                sc = variant(sc0, duration=3 * sc0.duration, **{
+                    "disturbance.seed": seed, "controller.gains.delta": delta})
+                r = measure(sc)
+                cells.append(f"{_f(r['tau_r_after_30s'])} / {_f(r['e_lat'], 2)}"
+                             if r["status"] == "finished" else f"stop {r['t_end']:.0f} s")
+            print(f"| {delta} | {SHORT[name]} | " + " | ".join(cells) + " |", flush=True)
+    print()
 
 
 def grid_start() -> None:
@@ -272,19 +290,51 @@ def grid_start() -> None:
     cols = COLS_FIRST + [("steps 1st s", "steps_1s"), ("|tau_u|>1s", "tau_u_after_1s"),
                          ("|tau_r|>1s", "tau_r_after_1s"), ("t_0.3", "t_03"),
                          ("settle e_psi", "settle_psi"), ("margin", "margin")]
-    for name in ("demo-sinusoid", "demo-circle"):
+    for name in NAMES:
         rows = []
         for label, ch in changes:
             sc = variant(scenario(name), duration=60.0, **ch)
             rows.append((label, measure(sc, first=True)))
-        # the paper's yaw funnel start (1.0, 0.5), mirrored for the circle's negative e_psi(0)
-        start = (1.0, 0.5) if name == "demo-sinusoid" else (0.5, 1.0)
+        if name == "demo-figure-eight":
+            sc = variant(scenario(name), duration=60.0, **{"initial.nu": [0.5, 0.0, 0.0]})
+            rows.append(("nu(0) = (0.5, 0, 0) instead of path speed 0.88", measure(sc, first=True)))
+        # the paper's yaw funnel start (1.0, 0.5), mirrored for a negative e_psi(0)
+        start = (0.5, 1.0) if name == "demo-circle" else (1.0, 0.5)
         sc = variant(scenario(name), duration=60.0,
                      **{"funnel.psi.ebar0": start[0], "funnel.psi.elow0": start[1]})
         rows.append((f"yaw funnel start ({start[0]}, {start[1]}) (paper's widths)",
                      measure(sc, first=True)))
         say(f"### {SHORT[name]}\n")
         table(rows, cols, "change")
+
+
+def grid_adapt() -> None:
+    say("## Leak Omega, yaw gain k33 and sway gain k22 over seeds 1-4 and 3x the duration\n")
+    say("Cell: worst max |tau_r| after 30 s over the four seeds (N m) / worst jitter of tau_r; "
+        "or how many runs stopped.\n")
+    print("| Omega | k33 | k22 | circle | figure-eight |")
+    print("|---|---|---|---|---|")
+    for omega in (0.001, 0.01):
+        for k33 in (20.0, 30.0):
+            for k22 in (5.0, 50.0):
+                cells = []
+                for name in ("demo-circle", "demo-figure-eight"):
+                    sc0 = scenario(name)
+                    worst, jit, stops = 0.0, 0.0, 0
+                    for seed in range(1, 5):
+                        sc = variant(sc0, duration=3 * sc0.duration, **{
+                            "disturbance.seed": seed,
+                            "controller.gains.Omega": [omega] * 3,
+                            "controller.gains.K3": [5.0, 1.0, k22, 1.0, k33]})
+                        r = measure(sc)
+                        if r["status"] != "finished":
+                            stops += 1
+                            continue
+                        worst = max(worst, r["tau_r_after_30s"])
+                        jit = max(jit, r["jit_r"])
+                    cells.append(f"{_f(worst)} / {_f(jit)}" + (f" ({stops} stopped)" if stops else ""))
+                print(f"| {omega} | {k33:g} | {k22:g} | " + " | ".join(cells) + " |", flush=True)
+    print()
 
 
 def grid_paper() -> None:
@@ -337,6 +387,25 @@ def grid_current() -> None:
                          else f"stop {r['t_end']:.0f} s")
         print(f"| 0.2 m/s, {dlab}, delta = 0.1 | " + " | ".join(cells) + " |", flush=True)
     print()
+    say("### The turn-around: current 0.2 m/s toward 0, delta = 0.1, seed 1\n")
+    sc = variant(base, **{"disturbance.mean_speed": 0.2, "disturbance.mean_direction": 0.0,
+                          "disturbance.seed": 1, "controller.gains.delta": 0.1})
+    res = simulate(sc)
+    say(f"Stopped: {res.reason}\n")
+    d = res.data
+    ok = np.flatnonzero(np.isfinite(d["e_x"]))
+    t_last = float(d["t"][ok[-1]])
+    print("| t (s) | along-track error (m) | lateral error (m) | psi_d (rad) | psi_alpha (rad) "
+          "| e_psi (rad) |")
+    print("|---|---|---|---|---|---|")
+    for tt in np.arange(math.floor(t_last) - 4.0, t_last, 0.5):
+        i = int(np.searchsorted(d["t"], tt))
+        pd = d["psi_d"][i]
+        along = d["e_x"][i] * math.cos(pd) + d["e_y"][i] * math.sin(pd)
+        lat = -d["e_x"][i] * math.sin(pd) + d["e_y"][i] * math.cos(pd)
+        print(f"| {d['t'][i]:.2f} | {along:+.3f} | {lat:+.3f} | {pd:+.3f} | "
+              f"{d['psi_alpha'][i]:+.3f} | {d['e_psi'][i]:+.4f} |")
+    print()
 
 
 def grid_robust() -> None:
@@ -349,10 +418,13 @@ def grid_robust() -> None:
                 rows.append((f"{SHORT[name]}, seed {seed}",
                              measure(variant(sc0, **{"disturbance.seed": seed}))))
         rows.append((f"{SHORT[name]}, 3x duration", measure(variant(sc0, duration=3 * sc0.duration))))
+        rows.append((f"{SHORT[name]}, 10x duration",
+                     measure(variant(sc0, duration=10 * sc0.duration))))
         for s in (0.9, 1.1):
             rows.append((f"{SHORT[name]}, masses x{s}",
                          measure(variant(sc0, **{"vehicle.mass_scale": [s, s, s]}))))
-    table(rows, COLS_RUN + [("settle e_psi", "settle_psi"), ("t_0.3", "t_03"), ("IAE", "iae")])
+    table(rows, COLS_RUN + [("settle e_psi", "settle_psi"), ("t_0.3", "t_03"), ("IAE", "iae"),
+                            ("Theta_hat end", "theta_end"), ("min chi2", "chi2_min")])
     say("Chunked (1 s chunks, as the dashboard runs it) against one call:\n")
     print("| preset | IAE one call | IAE chunked | max abs diff e_x, e_y, e_psi over the run |")
     print("|---|---|---|---|")
@@ -370,7 +442,7 @@ def grid_robust() -> None:
 
 
 GRIDS = {"final": grid_final, "width": grid_width, "width-long": grid_width_long,
-         "delta": grid_delta, "start": grid_start,
+         "delta": grid_delta, "start": grid_start, "adapt": grid_adapt,
          "paper": grid_paper, "current": grid_current, "robust": grid_robust}
 
 

@@ -158,8 +158,12 @@ class Simulation:
         start = self.rows_recorded
         if self.done:
             return start, start
-        t_end = min(self.scenario.duration, self.t + seconds)
+        duration = self.scenario.duration
+        t_end = min(duration, self.t + seconds)
+        if duration - t_end <= 1e-9 * max(1.0, duration):
+            t_end = duration  # chunks that add up to the duration in floats end on it
         ig = self.scenario.integrator
+        warm_up()  # compile outside the timed part, so wall_s is integration time
         t0 = time.perf_counter()
         status, t = I.advance(
             closed_loop, check, self.t, t_end, self.y, self.p, self.tab, self.method,
@@ -286,6 +290,18 @@ class Simulation:
         if code == EV_NONFINITE:
             return f"the state became non-finite {when}; the run stopped."
         return f"the model stopped the run {when} (code {code})."
+
+
+_COMPILED = False
+
+
+def warm_up() -> None:
+    """Compile the integrator for the closed loop once per process (a few seconds)."""
+    global _COMPILED
+    if _COMPILED:
+        return
+    _COMPILED = True
+    Simulation(Scenario(duration=0.002)).advance(0.002)
 
 
 def simulate(scenario: Scenario) -> Result:
