@@ -103,10 +103,11 @@ def study_jobs() -> list[Job]:
                 jobs.append(Job(f"study-c{case}-K2=50-delta={delta:g}-T_d={td:g}",
                                 f"paper-case-{case}",
                                 {"controller.gains.delta": delta, "controller.gains.T_d": td}))
-    for case in ("1", "2"):
-        for k1 in COM_K1:
-            jobs.append(Job(f"com-c{case}-K1={k1:g}", f"paper-case-{case}-com",
-                            {"controller.gains.K1": f"[{k1:g},{k1:g},4]"}))
+    for preset, tag in (("paper-case-{}-com", ""), ("paper-case-{}-k2000-com", "-delta=0.02")):
+        for case in ("1", "2"):
+            for k1 in COM_K1:
+                jobs.append(Job(f"com-c{case}-K1={k1:g}{tag}", preset.format(case),
+                                {"controller.gains.K1": f"[{k1:g},{k1:g},4]"}))
     return jobs
 
 
@@ -295,37 +296,116 @@ def render(results, by_key, figs, duration) -> str:
     keys = ["c1-ppc-k2000", "c2-ppc-k2000"] + [j for j in by_key if j.startswith("study-")]
     L += _run_table(results, keys, by_key, duration)
     L.append("\n## Study: which comparison-law K1 matches the paper's tau_com row\n")
-    L.append("Comparison law, K1 = diag(k, k, 4), everything else as printed. "
+    L.append("Comparison law, K1 = diag(k, k, 4), everything else as printed (delta = 1), "
+             "and the same with delta = 0.02 (the `-k2000-com` presets; K2 hardly matters "
+             "to this law: its sway mismatch stays below 3 m/s). "
              "Paper: Case 1 settling 11.56 / 6.45 / 0.40 s, integral 50.40; "
              "Case 2 12.79 / 6.51 / 1.97 s, integral 54.03.\n")
     keys = [j for j in by_key if j.startswith("com-")]
     L += _run_table(results, keys, by_key, duration)
-    L.append("\n" + FINDINGS.strip() + "\n")
+    L += findings(results, duration)
     L.append("\n## Figures\n")
     for f in figs:
         L.append(f"![{f}]({f})\n")
     return "\n".join(L) + "\n"
 
 
-FINDINGS = """
-## What could not be reproduced, and the likely reasons
+def _closest_com(results, case: str) -> tuple[str, float]:
+    """The comparison-law run whose settling times and integral are nearest Table 1's."""
+    paper = TABLE1[(case, "com")]
+    best, best_d = "", math.inf
+    for key, r in results.items():
+        if not key.startswith(f"com-c{case}-"):
+            continue
+        d = 0.0
+        for i, name in enumerate(ROWS):
+            v = r["metrics"][name]
+            d += 1.0 if v is None else min(1.0, abs(v - paper[i]) / paper[i])
+        if d < best_d:
+            best, best_d = key, d
+    return best, best_d
 
-See the tables above for the numbers; the reasons below are our reading of them.
 
-- **The printed gains do not hold the vehicle for 500 s** in either case: the desired sway
-  velocity X_d2 (about 1e4 times the lateral error at steady state, because
-  alpha ~ -P z1 and P ~ 1/(ebar elow)^2) outgrows K2 = 50, after which the additional
-  control (25) cannot cancel zbar2_2. The paper does not give delta or T_d; no reading of
-  them we tried moves the failure past a few tens of seconds with K2 = 50.
-- **With delta = 0.02 and K2 = 2000 the PPC law holds both cases**, but its settling times
-  and integral of ||e|| do not match Table 1, and its inputs are physically absurd in the
-  first milliseconds and chatter afterwards (see Fig. E). The paper's Fig. 2E shows smooth
-  inputs; whatever was simulated there was not the printed gains with an exact integrator.
-- **The comparison law with the printed K1 = 0.01 cannot settle e_x within 500 s** (its
-  position error decays at about K1 = 0.01 1/s); the K1 search shows which gain would
-  produce settling times of the size the paper reports for tau_com.
-- Likely reasons, none of which the paper lets us check: unreported delta and T_d; a
-  different heading or approach-angle convention (the printed initial heading pi/4 fits
-  neither reading of (48)); a coarse fixed-step integrator whose numerical damping hides the
-  chatter; and gains for tau_com other than the printed ones.
+def _ok_other(r, case: str) -> list[float]:
+    """K2 values (delta = 0.02) that hold in the other case."""
+    other = "2" if case == "1" else "1"
+    return [float(k.split("K2=")[1].split("-")[0]) for k, v in r.items()
+            if k.startswith(f"study-c{other}-K2=") and k.endswith("delta=0.02")
+            and v["status"] == "finished"]
+
+
+def _list(values) -> str:
+    return ", ".join(f"{v:g}" for v in values) if values else "none"
+
+
+def findings(results, duration: float) -> list[str]:
+    """What could not be reproduced: the numbers come from the runs above."""
+    r = results
+    T = f"{duration:g} s"
+    L = ["\n## What could not be reproduced, and the likely reasons\n"]
+    c1, c2 = r["c1-ppc-printed"], r["c2-ppc-printed"]
+    L.append(f"- **The printed gains do not hold the vehicle for {T}.** Case 1 stops at "
+             f"{c1['t_end']:.2f} s, Case 2 at {c2['t_end']:.2f} s, both because the desired "
+             "sway velocity X_d2 outgrows K2 = 50: at steady state alpha ~ -P z1 and "
+             "P ~ 1/(ebar elow)^2, so X_d2 is about 1e4 times the lateral error, and once "
+             "|X_d2 - v| reaches K2 the additional control (25) can no longer cancel zbar2_2. "
+             "delta and T_d are not printed; with K2 = 50 no pair of them in the study "
+             f"survives past {max(v['t_end'] for k, v in r.items() if 'K2=50-' in k):.0f} s.")
+    for case in ("1", "2"):
+        ok = sorted(float(k.split("K2=")[1].split("-")[0]) for k, v in r.items()
+                    if k.startswith(f"study-c{case}-K2=") and k.endswith("delta=0.02")
+                    and v["status"] == "finished")
+        bad = sorted(float(k.split("K2=")[1].split("-")[0]) for k, v in r.items()
+                     if k.startswith(f"study-c{case}-K2=") and k.endswith("delta=0.02")
+                     and v["status"] != "finished" and "T_d" not in k)
+        mism = r[f"c{case}-ppc-k2000"]["metrics"]["max_abs_sway_mismatch"]
+        L.append(f"- **Case {case}, delta = 0.02:** K2 = {_list(ok + [2000.0])} hold {T}; "
+                 f"K2 = {_list(bad)} do not. The largest |X_d2 - v| with K2 = 2000 is "
+                 f"{mism:.0f} m/s: K2 must stay above it, so the smallest K2 of this grid "
+                 f"that holds both cases is {min(set(ok) & set(_ok_other(r, case)) | {2000.0}):g}.")
+    d_ok = sorted(float(k.split("delta=")[1]) for k, v in r.items()
+                  if k.startswith("study-c1-K2=2000-") and v["status"] == "finished")
+    d_bad = sorted(float(k.split("delta=")[1]) for k, v in r.items()
+                   if k.startswith("study-c1-K2=2000-") and v["status"] != "finished")
+    L.append(f"- **delta at K2 = 2000 (Case 1):** delta = {_list(sorted(d_ok + [0.02]))} hold, "
+             f"delta = {_list(d_bad)} do not: a wider approach angle leaves a larger lateral "
+             "error (its equilibrium grows like sqrt(delta), NOTES), and X_d2 ~ 1e4 times it "
+             "outruns K2.")
+    for case in ("1", "2"):
+        m = r[f"c{case}-ppc-k2000"]["metrics"]
+        p = TABLE1[(case, "ppc")]
+        L.append(f"- **Case {case} with delta = 0.02, K2 = 2000 holds, but does not match "
+                 f"Table 1:** settling {m['settling_e_x']:.2f} / {m['settling_e_y']:.2f} / "
+                 f"{m['settling_e_psi']:.2f} s against {p[0]} / {p[1]} / {p[2]} s, integral "
+                 f"{m['iae_norm']:.1f} against {p[3]}. Its inputs reach "
+                 f"{m['max_abs_tau_u']:.1e} N and {m['max_abs_tau_r']:.1e} N m in the first "
+                 f"milliseconds and still chatter at {m['max_abs_tau_u_after_1s']:.0f} N and "
+                 f"{m['max_abs_tau_r_after_1s']:.0f} N m after the first second (Fig. E), "
+                 "for an 80 kg m^2 vehicle; the paper calls its inputs reasonable.")
+    for case in ("1", "2"):
+        m = r[f"c{case}-com-printed"]["metrics"]
+        best, _ = _closest_com(r, case)
+        bm = r[best]["metrics"]
+        paper = TABLE1[(case, "com")]
+        worst = max((1.0 if bm[n] is None else abs(bm[n] - paper[i]) / paper[i])
+                    for i, n in enumerate(ROWS))
+        L.append(f"- **Comparison law, Case {case}:** with the printed K1 = 0.01, e_x is "
+                 f"still {m['final_e_x']:.2f} m at {T} (a position error that decays at "
+                 f"about K1 = 0.01 1/s) and the integral of norm(e) is {m['iae_norm']:.0f} "
+                 f"against {paper[3]}. The run of the K1 search nearest the paper's tau_com "
+                 f"row is `{best}`: settling {_fmt(bm['settling_e_x'])} / "
+                 f"{_fmt(bm['settling_e_y'])} / {_fmt(bm['settling_e_psi'])} s, integral "
+                 f"{bm['iae_norm']:.1f}, against {paper[0]} / {paper[1]} / {paper[2]} s and "
+                 f"{paper[3]}; its worst index is {worst:.0%} off.")
+    L.append(REASONS.strip())
+    return L
+
+
+REASONS = """
+- **Likely reasons**, none of which the paper lets us check: unreported delta and T_d; a
+  different heading or approach-angle convention (the printed eta_d(0) = [0, 0, pi/4] fits
+  neither reading of (48), NOTES item 1); a coarse fixed-step integrator whose numerical
+  damping hides the stiffness and the chatter (with an exact integrator the printed loop is
+  violently stiff in its first milliseconds); and gains for tau_com other than the printed
+  ones.
 """
