@@ -103,10 +103,12 @@ LATE = {f"funnel.{ax}.mu": 0.5 for ax in ("x", "y", "psi")}
 
 
 def methods_table(name: str, window: float) -> list[dict]:
-    """Each integrator over the same window, early regime and late-regime proxy."""
+    """The adaptive integrators over the same window, early regime and late-regime proxy."""
     rows = []
     for label, extra in (("paper funnel", {}), ("funnel shrunk early (mu = 0.5)", LATE)):
-        for method in ("auto", "rosenbrock", "dopri"):
+        # Dormand-Prince alone is left out: through the violent start its explicit stability
+        # limit holds the step near the inverse of a 1e9-1e10 1/s loop gain
+        for method in ("auto", "rosenbrock"):
             sc = with_overrides(load_preset(name), {"duration": window,
                                                     "integrator.method": method, **extra})
             row = _timed(Simulation(sc), window)

@@ -119,13 +119,8 @@ def cmd_reproduce(args) -> int:
 
 
 def cmd_serve(args) -> int:
-    try:
-        from server.main import serve  # the run service (its own issue)
-    except ImportError:
-        print("The dashboard is not there yet: `auv-ppc serve` arrives with the run-service "
-              "and dashboard issues. Meanwhile try `auv-ppc presets` and "
-              "`auv-ppc run --preset demo-sinusoid`.", file=sys.stderr)
-        return 0
+    from server.main import serve  # the web stack is imported only for this command
+
     return serve(args)
 
 
