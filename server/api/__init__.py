@@ -1,0 +1,1 @@
+"""Routers by resource: health, presets, runs (REST + export), compare, the run websocket."""

@@ -1,0 +1,106 @@
+"""Errors as part of the API: every 422 names the field and its bound, nothing leaks a traceback.
+
+422 bodies keep FastAPI's documented shape, ``{"detail": [{"loc", "msg", "type"}]}``, with
+``loc`` the field's path as overrides spell it (``["body", "controller", "gains", "K2"]``,
+without the tags pydantic inserts for unions) and ``msg`` a sentence with the bound and the
+value given ("must be less than or equal to 3600 (got 5000.0)"). Other errors are
+``{"detail": "a sentence"}``.
+"""
+
+from __future__ import annotations
+
+import logging
+import sqlite3
+from typing import Any, get_args
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import ValidationError
+
+from server.manager import InvalidInput, RunError
+from server.schemas import BODY_TAGS
+from sim_core.scenario import Scenario
+
+log = logging.getLogger("auv_ppc.api")
+
+
+def _union_tags() -> dict[str, set[str]]:
+    tags = {}
+    for name in ("reference", "disturbance"):
+        members = get_args(Scenario.model_fields[name].annotation)
+        tags[name] = {m.model_fields["kind"].default for m in members}
+    return tags
+
+
+_UNION_TAGS = _union_tags()
+
+
+def clean_loc(loc: tuple | list) -> list:
+    """Drop the tags of discriminated unions from a pydantic error location."""
+    out: list = []
+    for i, part in enumerate(loc):
+        prev = loc[i - 1] if i else None
+        if prev == "body" and i == 1 and part in BODY_TAGS:
+            continue
+        if prev in _UNION_TAGS and part in _UNION_TAGS[prev]:
+            continue
+        if isinstance(part, str) and part.startswith("function-after["):
+            continue
+        out.append(part)
+    return out
+
+
+def sentence(err: dict[str, Any]) -> str:
+    msg = err.get("msg", "invalid")
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, "):]
+    msg = msg.replace("Input should be", "must be")
+    detail = (err.get("ctx") or {}).get("error")
+    if err.get("type") == "json_invalid" and detail:
+        msg = f"{msg}: {detail}"
+    got = err.get("input")
+    if isinstance(got, (str, int, float, bool)) and not isinstance(got, dict):
+        shown = repr(got)
+        if len(shown) > 80:
+            shown = shown[:77] + "..."
+        msg = f"{msg} (got {shown})"
+    return msg
+
+
+def validation_items(exc: ValidationError | RequestValidationError, prefix: tuple = ()) -> list[dict]:
+    return [{"loc": clean_loc(prefix + tuple(e["loc"])), "msg": sentence(e), "type": e["type"]}
+            for e in exc.errors()]
+
+
+def invalid_response(items: list[dict]) -> JSONResponse:
+    return JSONResponse(status_code=422, content={"detail": items})
+
+
+def install(app: FastAPI) -> None:
+    @app.exception_handler(RequestValidationError)
+    async def _request_invalid(request: Request, exc: RequestValidationError):
+        return invalid_response(validation_items(exc))
+
+    @app.exception_handler(InvalidInput)
+    async def _invalid(request: Request, exc: InvalidInput):
+        return invalid_response([{"loc": list(loc), "msg": msg, "type": "value_error"}
+                                 for loc, msg in exc.errors])
+
+    @app.exception_handler(RunError)
+    async def _run_error(request: Request, exc: RunError):
+        headers = {"Retry-After": "5"} if exc.status_code == 429 else None
+        return JSONResponse(status_code=exc.status_code, content={"detail": exc.detail},
+                            headers=headers)
+
+    @app.exception_handler(sqlite3.Error)
+    async def _storage(request: Request, exc: sqlite3.Error):
+        log.error("storage error in %s %s: %s", request.method, request.url.path, exc)
+        return JSONResponse(status_code=503, content={
+            "detail": f"the run database is unavailable ({exc}); try again later"},
+            headers={"Retry-After": "5"})
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception):  # pragma: no cover - a bug
+        log.exception("unhandled error in %s %s", request.method, request.url.path)
+        return JSONResponse(status_code=500, content={"detail": "internal error; see the server log"})

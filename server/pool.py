@@ -1,0 +1,154 @@
+"""A fixed number of worker processes (multiprocessing ``spawn``), one pipe each.
+
+The pool only owns processes and pipes; which run a worker serves is the RunManager's
+business (it keeps ``slot.state`` and ``slot.run_id``). Each worker has a reader thread
+that blocks on its pipe: storage chunks are written from that thread (off the event loop),
+everything else is handed to the event loop with ``call_soon_threadsafe``. When the pipe
+closes, the worker has exited (or was killed): the thread reports its exit code.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import multiprocessing
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from server import worker
+
+log = logging.getLogger("auv_ppc.pool")
+
+
+@dataclass(eq=False)
+class WorkerSlot:
+    index: int
+    gen: int = 0  # incremented at every (re)spawn; stale messages carry an older one
+    process: multiprocessing.process.BaseProcess | None = None
+    conn: object | None = None
+    state: str = "dead"  # starting | idle | busy | draining | dead
+    run_id: str | None = None
+    pid: int | None = None
+    spawned_at: float = 0.0
+    ready_at: float | None = None
+    failures: int = 0  # consecutive deaths before ready (backs off the respawn)
+    send_lock: threading.Lock = field(default_factory=threading.Lock)
+
+    @property
+    def alive(self) -> bool:
+        return self.process is not None and self.process.is_alive()
+
+
+class WorkerPool:
+    def __init__(self, size: int, *, warmup: bool,
+                 on_message: Callable[[WorkerSlot, int, tuple], None],
+                 on_exit: Callable[[WorkerSlot, int, int | None], None],
+                 on_chunk: Callable[[tuple], None]):
+        self.size = size
+        self.warmup = warmup
+        self.on_message = on_message
+        self.on_exit = on_exit
+        self.on_chunk = on_chunk
+        self.slots = [WorkerSlot(i) for i in range(size)]
+        self._ctx = multiprocessing.get_context("spawn")
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self.closing = False
+
+    def start(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._loop = loop
+        for slot in self.slots:
+            self.spawn(slot)
+
+    def spawn(self, slot: WorkerSlot) -> None:
+        """Start (or replace) the worker of a slot.
+
+        Call from the event loop's thread: a worker dies with the thread that started it
+        (Linux PR_SET_PDEATHSIG, see :func:`server.worker.main`), and the loop thread lives
+        as long as the pool.
+        """
+        parent, child = self._ctx.Pipe(duplex=True)
+        proc = self._ctx.Process(target=worker.main, args=(child, self.warmup), daemon=True,
+                                 name=f"auv-ppc-worker-{slot.index}")
+        proc.start()
+        child.close()  # else the parent never sees EOF when the worker dies
+        slot.gen += 1
+        slot.process, slot.conn, slot.pid = proc, parent, proc.pid
+        slot.state, slot.run_id = "starting", None
+        slot.spawned_at, slot.ready_at = time.monotonic(), None
+        threading.Thread(target=self._read, args=(slot, slot.gen, parent, proc), daemon=True,
+                         name=f"auv-ppc-worker-{slot.index}-reader").start()
+        log.info("worker %d started (pid %d)", slot.index, proc.pid)
+
+    def send(self, slot: WorkerSlot, msg: tuple) -> bool:
+        """Send a message; False if the worker is gone (its exit is reported separately)."""
+        conn = slot.conn
+        if conn is None:
+            return False
+        try:
+            with slot.send_lock:
+                conn.send(msg)
+            return True
+        except (BrokenPipeError, EOFError, OSError, ValueError):
+            return False
+
+    def kill(self, slot: WorkerSlot) -> None:
+        proc = slot.process
+        if proc is not None and proc.is_alive():
+            log.warning("killing worker %d (pid %s)", slot.index, proc.pid)
+            proc.kill()
+
+    def _read(self, slot: WorkerSlot, gen: int, conn, proc) -> None:
+        try:
+            while True:
+                msg = conn.recv()
+                if msg[0] == "chunk":
+                    try:
+                        self.on_chunk(msg)
+                    except Exception:  # storage trouble must not stop the stream
+                        log.exception("could not store rows of run %s", msg[1])
+                else:
+                    self._post(self.on_message, slot, gen, msg)
+        except (EOFError, OSError):
+            pass
+        except Exception:  # an unreadable message: the worker cannot be trusted any more
+            log.exception("worker %d sent an unreadable message; killing it", slot.index)
+            proc.kill()
+        proc.join(10)
+        if proc.exitcode is None:  # pragma: no cover - closed its pipe but lives on
+            proc.kill()
+            proc.join(5)
+        try:
+            conn.close()
+        except OSError:  # pragma: no cover
+            pass
+        self._post(self.on_exit, slot, gen, proc.exitcode)
+
+    def _post(self, fn, *args) -> None:
+        loop = self._loop
+        if loop is None or loop.is_closed():
+            return
+        try:
+            loop.call_soon_threadsafe(fn, *args)
+        except RuntimeError:  # the loop closed meanwhile
+            pass
+
+    async def stop(self, timeout: float) -> None:
+        """Ask every worker to exit; kill those still there after ``timeout`` seconds."""
+        self.closing = True
+        for slot in self.slots:
+            self.send(slot, ("exit",))
+        procs = [s.process for s in self.slots if s.process is not None]
+
+        def join_all():
+            deadline = time.monotonic() + timeout
+            for p in procs:
+                p.join(max(0.0, deadline - time.monotonic()))
+            for p in procs:
+                if p.is_alive():
+                    p.kill()
+            for p in procs:
+                p.join(5)
+
+        await asyncio.to_thread(join_all)

@@ -1,0 +1,296 @@
+"""The worker process: runs one Simulation at a time and streams it back over a pipe.
+
+Started with multiprocessing's ``spawn``; imports nothing of the web stack. It compiles the
+simulation once (a tiny warm-up run) before it says ``ready``, then serves runs.
+
+Pipe protocol (tuples; the server's side is :mod:`server.pool`):
+
+server -> worker
+    ("run", run_id, scenario_json, {"speed", "frame_rate", "paused"})
+    ("control", run_id, control_id, kind, payload)   kind: pause resume speed set_gains
+                                                      cancel stop
+    ("exit",)
+worker -> server
+    ("ready", pid, warmup_s)
+    ("frames", run_id, produced_unix_s, t_sim, rows)  rows: (n, len(COLUMNS)) float64
+    ("chunk", run_id, row_start, rows, t_sim)        rows: (n, len(COLUMNS) - 1) float32
+    ("event", run_id, control_id, event)             a control applied at a step boundary
+    ("rejected", run_id, control_id, [error lines])
+    ("end", run_id, status, reason, t_end, metrics, stats)
+
+Pacing: the run advances in chunks of 1 / frame_rate simulated seconds, always the same
+chunks whatever the speed, so a run's numbers do not depend on its speed, pauses or the
+machine's load (chunk boundaries are where the integrator stops). At speed s the frames of
+simulated time t are released at wall time t0 + t / s; at "max" as soon as computed,
+batched about frame_rate times per wall second. Controls are applied between chunks.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+
+STORE_EVERY_S = 0.5  # wall seconds between chunks sent for storage
+STORE_MAX_ROWS = 8192
+#: at high speeds a frames message is thinned evenly to this many rows (the newest kept):
+#: about 2 x frame_rate messages a second of at most this many rows bound the server's
+#: streaming work per run, however fast the run computes; storage gets every row
+MAX_ROWS_PER_MESSAGE = 512
+
+
+def main(conn, warmup: bool = True) -> None:
+    """Process entry point."""
+    # Ctrl-C in a terminal reaches the whole process group: the server decides when we stop
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent()
+    t0 = time.perf_counter()
+    if warmup:
+        _warm_up()
+    try:
+        conn.send(("ready", os.getpid(), time.perf_counter() - t0))
+        while True:
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):
+                return  # the server is gone
+            if msg[0] == "exit":
+                return
+            if msg[0] == "run":
+                _, run_id, scenario_json, options = msg
+                Run(conn, run_id, scenario_json, options).execute()
+            # a control for a run that has already ended: nothing to do
+    except (BrokenPipeError, EOFError, ConnectionResetError):
+        return
+
+
+def _die_with_parent() -> None:
+    """Linux: SIGKILL this worker when the thread that started it ends (the server's event
+    loop thread), so a server killed outright leaves no worker behind even mid-chunk.
+    Elsewhere the worker notices the closed pipe at its next step boundary."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        if os.getppid() == 1:  # the parent died before prctl took effect
+            os._exit(0)
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        pass
+
+
+def _warm_up() -> None:
+    """Compile the closed loop and the integrators (numba) before taking a run."""
+    from sim_core.scenario import Scenario
+    from sim_core.simulate import Simulation
+
+    sim = Simulation(Scenario(duration=0.02))
+    sim.advance(0.02)
+    sim.set_gains(K2=60.0)
+    sim.result()
+
+
+class Run:
+    def __init__(self, conn, run_id: str, scenario_json: str, options: dict):
+        self.conn = conn
+        self.run_id = run_id
+        self.scenario_json = scenario_json
+        self.speed = options.get("speed", 1.0)
+        self.frame_rate = float(options["frame_rate"])
+        self.paused = bool(options.get("paused", False))
+        self.stop_status: str | None = None  # "cancelled" or "stopped"
+        self.events: list[dict] = []
+        self.pending: list[np.ndarray] = []  # frames computed, not yet released
+        self.store: list[np.ndarray] = []
+        self.store_start = 0
+        self.store_rows = 0
+        self.last_store = time.monotonic()
+        self.last_flush = 0.0
+        self.next_k = 0
+        self.sent_last_row = -1
+
+    # --- the loop ---------------------------------------------------------------------
+
+    def execute(self) -> None:
+        try:
+            self._execute()
+        except (BrokenPipeError, EOFError, ConnectionResetError):
+            raise
+        except Exception as exc:  # a bug, not a numerical problem (those are statuses)
+            try:
+                self._store()  # keep what was recorded
+            except (BrokenPipeError, EOFError, ConnectionResetError):
+                raise
+            except Exception:  # pragma: no cover
+                pass
+            self._send(("end", self.run_id, "failed",
+                        f"the run failed inside its worker: {type(exc).__name__}: {exc}",
+                        getattr(getattr(self, "sim", None), "t", 0.0), None, {}))
+
+    def _execute(self) -> None:
+        from sim_core.scenario import Scenario
+        from sim_core.simulate import COLUMNS, Simulation
+
+        self.columns = COLUMNS
+        sc = Scenario.model_validate_json(self.scenario_json)
+        self.sim = sim = Simulation(sc)
+        self.stride = sc.record_rate / self.frame_rate
+        self.chunk_s = 1.0 / self.frame_rate
+        # row 0: the initial state, released at once
+        self._collect(0, sim.rows_recorded)
+        self._flush()
+        self._anchor()
+        while not sim.done:
+            self._controls(block=False)
+            while self.paused and self.stop_status is None:
+                self._controls(block=True)
+            if self.stop_status is not None:
+                break
+            a, b = sim.advance(self.chunk_s)
+            self._collect(a, b)
+            if self.speed != "max":
+                self._wait_until(self.wall0 + (sim.t - self.sim0) / self.speed)
+            # about frame_rate messages per wall second at most, whatever the speed
+            if time.monotonic() - self.last_flush >= 0.5 / self.frame_rate:
+                self._flush()
+            if time.monotonic() - self.last_store >= STORE_EVERY_S or self.store_rows >= STORE_MAX_ROWS:
+                self._store()
+        self._finish()
+
+    def _finish(self) -> None:
+        sim = self.sim
+        n = sim.rows_recorded
+        if n and self.sent_last_row != n - 1:  # the client always sees the final state
+            self.pending.append(self._table(n - 1, n))
+            self.sent_last_row = n - 1
+        self._flush()
+        self._store()
+        if self.stop_status is not None:
+            status, reason, metrics = self.stop_status, None, None
+        else:
+            res = sim.result()
+            status, reason, metrics = res.status, res.reason, res.metrics
+        self._send(("end", self.run_id, status, reason, sim.t, metrics, sim.stats()))
+
+    # --- frames and storage -------------------------------------------------------------
+
+    def _table(self, a: int, b: int) -> np.ndarray:
+        rows = self.sim.rows(a, b)
+        return np.column_stack([rows[c] for c in self.columns])
+
+    def _collect(self, a: int, b: int) -> None:
+        if b <= a:
+            return
+        table = self._table(a, b)
+        self.store.append(table[:, 1:].astype(np.float32))
+        self.store_rows += b - a
+        idx = []
+        while True:
+            r = int(round(self.next_k * self.stride)) if self.stride > 1 else self.next_k
+            if r >= b:
+                break
+            if r >= a:
+                idx.append(r - a)
+            self.next_k += 1
+        if idx:
+            self.pending.append(table[idx])
+            self.sent_last_row = a + idx[-1]
+
+    def _flush(self) -> None:
+        if self.pending:
+            rows = np.concatenate(self.pending) if len(self.pending) > 1 else self.pending[0]
+            self.pending = []
+            if len(rows) > MAX_ROWS_PER_MESSAGE:
+                rows = rows[np.unique(np.linspace(0, len(rows) - 1, MAX_ROWS_PER_MESSAGE).round()
+                                      .astype(int))]
+            self._send(("frames", self.run_id, time.time(), self.sim.t, rows))
+        self.last_flush = time.monotonic()
+
+    def _store(self) -> None:
+        if self.store:
+            rows = np.concatenate(self.store)
+            self._send(("chunk", self.run_id, self.store_start, rows, self.sim.t))
+            self.store_start += len(rows)
+            self.store, self.store_rows = [], 0
+        self.last_store = time.monotonic()
+
+    # --- pacing and controls ------------------------------------------------------------
+
+    def _anchor(self) -> None:
+        self.wall0 = time.monotonic()
+        self.sim0 = self.sim.t
+
+    def _wait_until(self, deadline: float) -> None:
+        while True:
+            now = time.monotonic()
+            if now >= deadline:
+                if now - deadline > 1.0:  # far behind (a slow stretch): do not sprint after it
+                    self._anchor()
+                return
+            if self.conn.poll(deadline - now):
+                self._controls(block=False)
+                if self.stop_status is not None or self.paused or self.speed == "max":
+                    return
+                # a speed change re-anchors: recompute the deadline
+                deadline = self.wall0 + (self.sim.t - self.sim0) / self.speed
+
+    def _controls(self, block: bool) -> None:
+        """Apply every control waiting in the pipe (block: wait for one first)."""
+        if block:
+            self._flush()
+            if not self.conn.poll(1.0):
+                return
+        while self.conn.poll(0):
+            msg = self.conn.recv()
+            if msg[0] == "exit":
+                self.stop_status = "stopped"
+                return
+            if msg[0] != "control" or msg[1] != self.run_id:
+                continue
+            _, _, cid, kind, payload = msg
+            self._apply(cid, kind, payload)
+
+    def _apply(self, cid, kind: str, payload) -> None:
+        sim = self.sim
+        if kind in ("cancel", "stop"):
+            self.stop_status = "cancelled" if kind == "cancel" else "stopped"
+            return
+        # the frames up to this boundary go out before the event that follows them
+        self._flush()
+        event = {"t": sim.t, "type": kind, "wall": time.time()}
+        if kind == "set_gains":
+            try:
+                gains = sim.set_gains(**payload)
+            except Exception as exc:  # pydantic ValidationError: refused, nothing changed
+                from pydantic import ValidationError
+
+                lines = [str(exc)]
+                if isinstance(exc, ValidationError):
+                    from sim_core.errors import describe
+
+                    lines = describe(exc)
+                self._send(("rejected", self.run_id, cid, lines))
+                return
+            event["changes"] = payload
+            event["gains"] = gains.model_dump(mode="json")
+        elif kind == "pause":
+            self.paused = True
+        elif kind == "resume":
+            self.paused = False
+            self._anchor()
+        elif kind == "speed":
+            self.speed = payload if payload == "max" else float(payload)
+            event["speed"] = self.speed
+            self._anchor()
+        else:
+            self._send(("rejected", self.run_id, cid, [f"unknown control {kind!r}"]))
+            return
+        self.events.append(event)
+        self._send(("event", self.run_id, cid, event))
+
+    def _send(self, msg) -> None:
+        self.conn.send(msg)
+

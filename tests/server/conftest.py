@@ -1,0 +1,169 @@
+"""Fixtures of the run-service tests: real apps, real worker processes, real SQLite.
+
+Worker processes spend seconds compiling on start, so one app (and its pool) is shared by
+the whole session wherever the tests do not need settings of their own; each test cleans
+up the runs it starts. Nothing waits a fixed time: every wait polls towards a deadline.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import httpx
+import pytest
+from starlette.testclient import TestClient
+
+from server import create_app
+from server.settings import Settings
+
+#: short demo runs: the demo presets are far faster than real time
+DEMO = "demo-sinusoid"
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def wait_for(predicate: Callable[[], object], timeout: float = 30.0, interval: float = 0.02,
+             what: str = "condition"):
+    """Poll ``predicate`` until it returns something truthy; fail after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(interval)
+
+
+def test_settings(data_dir: Path, **overrides) -> Settings:
+    base = dict(data_dir=data_dir, workers=2, max_queued_runs=2, max_clients_per_run=3,
+                cancel_grace_s=1.0, log_level="warning")
+    base.update(overrides)
+    return Settings(**base)
+
+
+test_settings.__test__ = False  # a helper, not a test
+
+
+def wait_ready(client, n: int | None = None, timeout: float = 120.0) -> dict:
+    def ready():
+        h = client.get("/api/health").json()
+        want = h["workers"]["size"] if n is None else n
+        return h if h["workers"]["ready"] >= want and h["workers"]["busy"] == 0 else None
+
+    return wait_for(ready, timeout, 0.05, "the workers to be ready")
+
+
+def wait_status(client, run_id: str, statuses, timeout: float = 60.0) -> dict:
+    statuses = (statuses,) if isinstance(statuses, str) else tuple(statuses)
+
+    def done():
+        r = client.get(f"/api/runs/{run_id}").json()
+        return r if r["status"] in statuses else None
+
+    return wait_for(done, timeout, 0.02, f"run {run_id} to be {'/'.join(statuses)}")
+
+
+def cancel_live(client) -> None:
+    """Cancel every live run (tests leave the shared pool idle)."""
+    runs = client.get("/api/runs", params={"limit": 500}).json()["data"]
+    for r in runs:
+        if r["status"] in ("queued", "running", "paused"):
+            client.delete(f"/api/runs/{r['id']}")
+    wait_for(lambda: client.get("/api/health").json()["workers"]["busy"] == 0, 30, 0.02,
+             "the workers to be free")
+
+
+def start(client, **body) -> dict:
+    body.setdefault("preset", DEMO)
+    r = client.post("/api/runs", json=body)
+    assert r.status_code == 201, r.text
+    return r.json()
+
+
+@pytest.fixture(scope="session")
+def shared_client(tmp_path_factory):
+    """One app with two warm workers for the REST, websocket and worker tests."""
+    settings = test_settings(tmp_path_factory.mktemp("shared-data"))
+    with TestClient(create_app(settings)) as client:
+        wait_ready(client)
+        yield client
+
+
+@pytest.fixture
+def client(shared_client):
+    yield shared_client
+    cancel_live(shared_client)
+
+
+# --- a real server (uvicorn) in its own process -------------------------------------------
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class ServerProcess:
+    """``python -m server`` on an ephemeral port, environment AUV_PPC_*."""
+
+    def __init__(self, data_dir: Path, log_path: Path, **env):
+        self.port = free_port()
+        self.base = f"http://127.0.0.1:{self.port}"
+        self.ws_base = f"ws://127.0.0.1:{self.port}"
+        full_env = dict(os.environ)
+        full_env.update({f"AUV_PPC_{k.upper()}": str(v) for k, v in env.items()})
+        self.log_path = log_path
+        self._log = open(log_path, "ab")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "server", "--port", str(self.port), "--data-dir", str(data_dir)],
+            cwd=ROOT, env=full_env, stdout=self._log, stderr=subprocess.STDOUT)
+        self.http = httpx.Client(base_url=self.base, timeout=10.0)
+
+    def wait_ready(self, timeout: float = 120.0) -> dict:
+        def ready():
+            if self.proc.poll() is not None:
+                raise AssertionError(f"server exited ({self.proc.returncode}): {self.log()[-4000:]}")
+            try:
+                h = self.http.get("/api/health").json()
+            except httpx.TransportError:
+                return None
+            return h if h["workers"]["ready"] == h["workers"]["size"] else None
+
+        return wait_for(ready, timeout, 0.1, "the server to be ready")
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def stop(self, sig=signal.SIGTERM, timeout: float = 30.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(10)
+        self.http.close()
+        self._log.close()
+        return self.proc.returncode
+
+
+@pytest.fixture
+def server_factory(tmp_path):
+    servers: list[ServerProcess] = []
+
+    def make(data_dir: Path, **env) -> ServerProcess:
+        s = ServerProcess(data_dir, tmp_path / f"server-{len(servers)}.log", **env)
+        servers.append(s)
+        return s
+
+    yield make
+    for s in servers:
+        s.stop(signal.SIGKILL)
