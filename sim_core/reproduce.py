@@ -68,7 +68,7 @@ def _run_star(args):
     return _run(*args)
 
 
-def main_jobs(quick: bool) -> list[Job]:
+def main_jobs() -> list[Job]:
     jobs = []
     for case in ("1", "2"):
         for law in ("ppc", "com"):
@@ -232,7 +232,7 @@ def _figures(results, out_dir: Path) -> list[str]:
 def main(out_dir: Path, quick: bool = False) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     duration = 50.0 if quick else 500.0
-    jobs = main_jobs(quick) + study_jobs()
+    jobs = main_jobs() + study_jobs()
     by_key = {j.key: j for j in jobs}
     ctx = mp.get_context("spawn")
     workers = max(1, min(len(jobs), os.cpu_count() or 1))

@@ -54,7 +54,7 @@ _STEP_BUDGET = 200_000_000
 class Result:
     """The outcome of a run: status, reason, recorded series, metrics and solver statistics."""
 
-    status: str  # "finished" | "diverged"
+    status: str  # "finished" | "diverged" ("running" if asked mid-run)
     reason: str | None
     t_end: float  # s, simulated time reached
     data: dict[str, np.ndarray]
@@ -207,8 +207,7 @@ class Simulation:
         mismatch = mismatch[np.isfinite(mismatch)]
         metrics["max_abs_sway_mismatch"] = float(mismatch.max()) if len(mismatch) else None
         return Result(
-            status="finished" if self.status == "finished" else
-            ("diverged" if self.status == "diverged" else self.status),
+            status=self.status,
             reason=self.reason,
             t_end=self.t,
             data=data,
