@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import logging
 from contextlib import asynccontextmanager
 
@@ -74,9 +75,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         manager = RunManager(settings)
         app.state.manager = manager
         await manager.start()
+        dashboard = None
+        if settings.dashboard:
+            from web.app import Dashboard
+
+            dashboard = Dashboard(manager, asyncio.get_running_loop(), port=settings.dashboard_port)
+            await asyncio.to_thread(dashboard.start)
+        app.state.dashboard = dashboard
         try:
             yield
         finally:
+            if dashboard is not None:
+                app.state.dashboard = None
+                await asyncio.to_thread(dashboard.stop)
             await manager.stop()
 
     app = FastAPI(title="auv-ppc run service", version=__version__, description=DESCRIPTION,
@@ -86,9 +97,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for module in (health, presets, runs, compare, ws):
         app.include_router(module.router)
 
-    @app.get("/", include_in_schema=False)
-    async def root():
-        return RedirectResponse("/docs")
+    if settings.dashboard:
+        from web.app import install_routes
+
+        install_routes(app)  # GET / (viser's page) and websocket / (relayed to viser)
+    else:
+        @app.get("/", include_in_schema=False)
+        async def root():
+            return RedirectResponse("/docs")
 
     app.add_middleware(BodyLimit, limit=settings.max_request_bytes)
     return app

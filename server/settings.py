@@ -57,6 +57,12 @@ class Settings(BaseSettings):
                                     description="at shutdown, live runs get this long to save")
     warmup: bool = Field(True, description="workers compile the simulation before taking runs")
 
+    # --- dashboard --------------------------------------------------------------------
+    dashboard: bool = Field(True, description="serve the viser dashboard at / (its viser server "
+                                              "listens on loopback only)")
+    dashboard_port: int = Field(0, ge=0, le=65535,
+                                description="loopback port of the viser server (0: any free port)")
+
     # --- websockets -------------------------------------------------------------------
     max_clients_per_run: int = Field(32, ge=1, le=10_000)
     max_ws_message_bytes: int = Field(65_536, ge=256, le=16 * 2**20,

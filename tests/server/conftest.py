@@ -43,7 +43,7 @@ def wait_for(predicate: Callable[[], object], timeout: float = 30.0, interval: f
 
 def test_settings(data_dir: Path, **overrides) -> Settings:
     base = dict(data_dir=data_dir, workers=2, max_queued_runs=2, max_clients_per_run=3,
-                cancel_grace_s=1.0, log_level="warning")
+                cancel_grace_s=1.0, log_level="warning", dashboard=False)
     base.update(overrides)
     return Settings(**base)
 

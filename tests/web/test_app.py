@@ -1,0 +1,39 @@
+"""The one-URL plumbing: FastAPI serves viser's page at / and relays its websocket."""
+
+from __future__ import annotations
+
+import pytest
+import viser
+from starlette.testclient import TestClient
+
+from server import create_app
+from tests.server.conftest import test_settings
+from web.app import CLIENT_INDEX
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def test_root_serves_the_viser_client_and_relays_its_websocket(tmp_path):
+    app = create_app(test_settings(tmp_path, workers=1, warmup=False, dashboard=True))
+    with TestClient(app) as client:
+        r = client.get("/")
+        assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
+        assert r.content == CLIENT_INDEX.read_bytes()
+        dashboard = app.state.dashboard
+        assert dashboard is not None and dashboard.port > 0
+        protocol = f"viser-v{viser.__version__}"
+        with client.websocket_connect("/", subprotocols=[protocol]) as ws:
+            assert ws.accepted_subprotocol == protocol
+            first = ws.receive_bytes()  # viser's msgpack messages: the session's GUI and scene
+            assert len(first) > 0
+        # (viser opens a session only after the browser's first camera message: the browser
+        # tests cover sessions)
+    assert app.state.dashboard is None  # stopped with the lifespan
+
+
+def test_without_the_dashboard_root_points_at_the_api_docs(tmp_path):
+    app = create_app(test_settings(tmp_path, workers=1, warmup=False, dashboard=False))
+    with TestClient(app) as client:
+        r = client.get("/", follow_redirects=False)
+        assert r.status_code in (302, 307) and r.headers["location"] == "/docs"
+        assert client.get("/api/health").status_code == 200

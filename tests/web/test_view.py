@@ -1,0 +1,143 @@
+"""The dashboard's pure parts: funnel region geometry and colour, decimation, wording."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from web import view
+from web.view import COL
+
+pos = st.floats(0.01, 100.0)
+err = st.floats(-100.0, 100.0)
+
+
+def row(**values) -> np.ndarray:
+    r = np.zeros(len(COL))
+    for k, v in values.items():
+        r[COL[k]] = v
+    return r
+
+
+def test_funnel_box_spans_minus_elow_to_ebar_around_the_reference():
+    r = row(x_d=10.0, y_d=-4.0, ebar_x=1.0, elow_x=3.0, ebar_y=2.0, elow_y=0.5, e_x=0.0, e_y=0.0)
+    (cx, cy), (w, h), c = view.funnel_box(r)
+    # x in (10 - 3, 10 + 1) = (7, 11); y in (-4.5, -2)
+    assert (cx - w / 2, cx + w / 2) == pytest.approx((7.0, 11.0))
+    assert (cy - h / 2, cy + h / 2) == pytest.approx((-4.5, -2.0))
+    assert c == 0.0
+
+
+@given(e=err, ebar=pos, elow=pos)
+def test_closeness_is_in_unit_interval_and_one_exactly_outside(e, ebar, elow):
+    c = view.funnel_closeness(e, ebar, elow)
+    assert 0.0 <= c <= 1.0
+    inside = -elow < e < ebar
+    if not inside:
+        assert c == 1.0
+    else:
+        bound = ebar if e >= 0 else elow
+        assert c == pytest.approx(abs(e) / bound)
+
+
+@given(x=st.floats(-1e3, 1e3), y=st.floats(-1e3, 1e3), ebar=pos, elow=pos)
+def test_vehicle_inside_its_funnel_is_inside_the_box(x, y, ebar, elow):
+    r = row(x_d=x, y_d=y, ebar_x=ebar, elow_x=elow, ebar_y=ebar, elow_y=elow,
+            e_x=(ebar - elow) / 2, e_y=0.0)
+    (cx, cy), (w, h), c = view.funnel_box(r)
+    vx, vy = x + r[COL["e_x"]], y
+    assert cx - w / 2 - 1e-9 * max(1, abs(x)) <= vx <= cx + w / 2 + 1e-9 * max(1, abs(x))
+    assert cy - h / 2 <= vy + 1e-9 * max(1, abs(y)) and vy <= cy + h / 2 + 1e-9 * max(1, abs(y))
+    assert c < 1.0
+
+
+def test_closeness_of_non_finite_error_is_one():
+    assert view.funnel_closeness(math.nan, 1.0, 1.0) == 1.0
+    assert view.funnel_closeness(0.5, math.inf, 1.0) == 1.0
+
+
+def test_colour_runs_green_to_amber_to_red():
+    green, amber, red = view.closeness_color(0.0), view.closeness_color(0.5), view.closeness_color(1.0)
+    assert green[1] > green[0] and red[0] > red[1]  # green is green, red is red
+    assert amber == (240, 180, 30)
+    assert view.closeness_color(2.0) == red and view.closeness_color(math.nan) == red
+    # monotone: redder as the error nears the bound
+    greenness = [g - r for r, g, _ in (view.closeness_color(c) for c in np.linspace(0, 1, 11))]
+    assert greenness == sorted(greenness, reverse=True)
+
+
+@given(psi=st.floats(-10, 10))
+def test_yaw_quaternion_is_unit_and_rotates_x_to_heading(psi):
+    w, x, y, z = view.yaw_wxyz(psi)
+    assert w * w + x * x + y * y + z * z == pytest.approx(1.0)
+    # rotate (1, 0, 0) by the quaternion: (cos psi, sin psi, 0)
+    vx = 1 - 2 * (y * y + z * z)
+    vy = 2 * (x * y + w * z)
+    assert (vx, vy) == pytest.approx((math.cos(psi), math.sin(psi)), abs=1e-12)
+
+
+def test_hull_mesh_is_valid_and_points_along_plus_x():
+    v, f = view.hull_mesh(length=3.0)
+    assert v.ndim == 2 and v.shape[1] == 3 and f.shape[1] == 3
+    assert f.min() >= 0 and f.max() < len(v)
+    assert v[:, 0].max() == pytest.approx(1.5) and v[:, 0].min() == pytest.approx(-1.5)
+    assert v[:, 2].max() > 0.3  # the fin stands up
+
+
+@given(n=st.integers(0, 5000), window=st.floats(0.5, 200), maxp=st.integers(2, 700))
+def test_rolling_window_keeps_newest_within_window_and_bound(n, window, maxp):
+    t = np.arange(n) * 0.1
+    idx = view.rolling_window(t, window, maxp)
+    assert len(idx) <= maxp
+    if n:
+        assert idx[-1] == n - 1
+        assert np.all(np.diff(idx) > 0)
+        assert t[idx[0]] >= t[-1] - window - 1e-9
+    else:
+        assert len(idx) == 0
+
+
+def test_finite_turns_inf_into_gaps():
+    out = view.finite(np.array([1.0, np.inf, -np.inf, np.nan, 2.0]))
+    assert out.flags.c_contiguous
+    assert out[0] == 1.0 and out[4] == 2.0 and np.isnan(out[1:4]).all()
+
+
+def test_metrics_table_has_a_column_per_law_and_formats_numbers():
+    md = view.metrics_table({"ppc": {"settling_e_x": 12.3456, "iae_norm": None},
+                             "com": {"settling_e_x": 20.0, "iae_norm": 3.0}})
+    lines = md.splitlines()
+    assert lines[0] == "| metric | paper (32) | comparison (51) |"
+    assert "| settling e_x (s) | 12.35 | 20 |" in lines
+    assert "| iae_norm | – | 3 |" in lines
+    assert "press Run" in view.metrics_table({})
+
+
+def test_status_sentences_say_what_happened_in_words():
+    s = view.status_sentence("diverged", "e_y left its funnel at t = 5.75 s", 5.75)
+    assert s == "The paper's law lost the vehicle: e_y left its funnel at t = 5.75 s."
+    assert "funnel bound" in view.status_sentence("diverged", None, 5.75)
+    assert "held all three errors" in view.status_sentence("finished", None, 250.0, "com")
+    assert view.status_sentence("finished", None, 250.0, "com").startswith("The comparison law")
+    assert view.status_sentence("cancelled", None, 3.0) == "Stopped at t = 3.00 s."
+
+
+def test_preset_labels_name_shipped_presets():
+    from sim_core.presets import preset_names
+
+    assert set(view.PRESET_LABELS) <= set(preset_names())
+    assert next(iter(view.PRESET_LABELS)) == "demo-sinusoid"
+
+
+def test_reference_path_of_the_circle_demo_is_a_circle():
+    from sim_core.presets import load_preset
+
+    path = view.reference_path(load_preset("demo-circle"), n=400)
+    assert path.shape == (400, 2) and np.isfinite(path).all()
+    centre = (path.min(axis=0) + path.max(axis=0)) / 2  # 1.1 laps: the mean is off-centre
+    r = np.hypot(*(path - centre).T)
+    assert r == pytest.approx(np.full(400, 20.0), rel=0.02)  # the preset's 20 m circle

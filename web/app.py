@@ -1,0 +1,130 @@
+"""The dashboard: a viser server on loopback, served to the browser through FastAPI.
+
+``Dashboard`` owns a ``viser.ViserServer`` bound to 127.0.0.1 on an ephemeral (or
+configured) port; ``install_routes`` adds to the FastAPI app
+
+* ``GET /``: viser's client page (a single self-contained ``index.html`` in the viser
+  package), and
+* websocket ``/``: the page connects its websocket to the URL it was loaded from, so this
+  route relays every message both ways to the loopback viser server (with the viser
+  subprotocol the client asked for).
+
+so a user needs one URL. Each browser tab is a ``web.session.Session`` built in
+``@server.on_client_connect``: its own GUI, scene nodes and runs.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from pathlib import Path
+
+import viser
+import websockets
+from fastapi import FastAPI, WebSocket, WebSocketDisconnect
+from fastapi.responses import HTMLResponse, RedirectResponse
+
+log = logging.getLogger("auv_ppc.web")
+
+CLIENT_INDEX = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
+
+
+class Dashboard:
+    """The viser app of one server process: started and stopped by the FastAPI lifespan."""
+
+    def __init__(self, manager, loop: asyncio.AbstractEventLoop, host: str = "127.0.0.1",
+                 port: int = 0):
+        self.manager = manager
+        self.loop = loop
+        self.host = host
+        self.requested_port = port
+        self.server: viser.ViserServer | None = None
+        self.sessions: dict[int, object] = {}
+
+    @property
+    def port(self) -> int:
+        assert self.server is not None
+        return self.server.get_port()
+
+    def start(self) -> None:
+        from web.session import Session
+
+        server = viser.ViserServer(host=self.host, port=self.requested_port, label="auv-ppc",
+                                   verbose=False)
+        self.server = server
+
+        @server.on_client_connect
+        def _connect(client: viser.ClientHandle) -> None:
+            self.sessions[client.client_id] = Session(self, client)
+
+        @server.on_client_disconnect
+        def _disconnect(client: viser.ClientHandle) -> None:
+            session = self.sessions.pop(client.client_id, None)
+            if session is not None:
+                session.close()
+
+    def stop(self) -> None:
+        for session in list(self.sessions.values()):
+            session.close()
+        self.sessions.clear()
+        if self.server is not None:
+            self.server.stop()
+            self.server = None
+
+
+def install_routes(app: FastAPI) -> None:
+    """``GET /`` (viser's client page) and websocket ``/`` (relayed to the viser server)."""
+
+    @app.get("/", include_in_schema=False)
+    async def index():
+        if getattr(app.state, "dashboard", None) is None:
+            return RedirectResponse("/docs")
+        return HTMLResponse(CLIENT_INDEX.read_bytes())
+
+    @app.websocket("/")
+    async def relay(ws: WebSocket):
+        dashboard = getattr(app.state, "dashboard", None)
+        if dashboard is None:
+            await ws.close(code=4404)
+            return
+        protocols = list(ws.scope.get("subprotocols") or [])
+        try:
+            upstream = await websockets.connect(
+                f"ws://127.0.0.1:{dashboard.port}/", subprotocols=protocols or None,
+                max_size=50 * 2**20, compression=None, open_timeout=10)
+        except (OSError, websockets.WebSocketException) as exc:
+            log.warning("dashboard: cannot reach the viser server: %s", exc)
+            await ws.close(code=1011)
+            return
+        await ws.accept(subprotocol=upstream.subprotocol)
+
+        async def down():  # viser -> browser
+            async for msg in upstream:
+                if isinstance(msg, bytes):
+                    await ws.send_bytes(msg)
+                else:
+                    await ws.send_text(msg)
+
+        async def up():  # browser -> viser
+            while True:
+                msg = await ws.receive()
+                if msg["type"] == "websocket.disconnect":
+                    return
+                if msg.get("bytes") is not None:
+                    await upstream.send(msg["bytes"])
+                elif msg.get("text") is not None:
+                    await upstream.send(msg["text"])
+
+        tasks = [asyncio.create_task(down()), asyncio.create_task(up())]
+        try:
+            await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for t in tasks:
+                t.cancel()
+            for t in tasks:
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await t
+            await upstream.close()
+            with contextlib.suppress(Exception, WebSocketDisconnect):
+                await ws.close()
