@@ -7,6 +7,7 @@ every wait polls towards a deadline. Screenshots go to test-artifacts/.
 from __future__ import annotations
 
 import io
+import os
 import tempfile
 from pathlib import Path
 
@@ -36,9 +37,14 @@ def server(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def browser_context():
-    sync_api = pytest.importorskip("playwright.sync_api")
-    if not Path(CHROMIUM).exists():
-        pytest.skip(f"{CHROMIUM} not installed (apt-get install chromium)")
+    if os.environ.get("CI"):
+        # CI installs both (.ci/run): a missing one is a broken install step, not a skip
+        from playwright import sync_api
+        assert Path(CHROMIUM).exists(), f"{CHROMIUM} missing: .ci/run should have installed it"
+    else:
+        sync_api = pytest.importorskip("playwright.sync_api")
+        if not Path(CHROMIUM).exists():
+            pytest.skip(f"{CHROMIUM} not installed (apt-get install chromium)")
     with sync_api.sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
         ctx = p.chromium.launch_persistent_context(
             profile, executable_path=CHROMIUM, args=ARGS, headless=True,
