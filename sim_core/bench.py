@@ -41,7 +41,10 @@ def _rss_mb() -> float:
 def _timed(sim: Simulation, seconds: float) -> dict:
     t0 = time.perf_counter()
     sim.advance(seconds)
-    wall = time.perf_counter() - t0
+    return _row(sim, time.perf_counter() - t0)
+
+
+def _row(sim: Simulation, wall: float) -> dict:
     st = sim.stats()
     return {"sim_s": sim.t, "wall_s": wall, "sim_s_per_wall_s": sim.t / wall if wall else None,
             "steps": st["steps"], "rhs_evals": st["rhs_evals"], "jacobians": st["jacobians"],
@@ -70,11 +73,7 @@ def baseline_window(name: str, window: float) -> dict:
     sim.advance(0.5)
     sim.method = I.METHOD_RK4
     sim.advance(window - 0.5)
-    wall = time.perf_counter() - t0
-    st = sim.stats()
-    return {"sim_s": sim.t, "wall_s": wall, "sim_s_per_wall_s": sim.t / wall,
-            "steps": st["steps"], "rhs_evals": st["rhs_evals"], "status": sim.status,
-            "reason": sim.reason}
+    return _row(sim, time.perf_counter() - t0)
 
 
 def interpreted_window(name: str, window: float) -> dict:

@@ -26,7 +26,7 @@ def intermediate_control(psi, e, eta_alpha_dot, p):
 @jit
 def control(t, y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p, dy):
     """The comparison law; same returns as :func:`sim_core.ppc.control` (funnel for display)."""
-    e, _de, eta_alpha_dot, psi_alpha = ppc.tracking_error(y, xd, yd, dxd, dyd, psi_d,
+    e, eta_alpha_dot, psi_alpha = ppc.tracking_error(y, xd, yd, dxd, dyd, psi_d,
                                                           psi_d_dot, p)
     ebar, elow = funnel.all_bounds(t, p)
     alpha = intermediate_control(y[PSI], e, eta_alpha_dot, p)

@@ -52,6 +52,8 @@ from sim_core.layout import (
     R,
     U,
     V,
+    X,
+    Y,
 )
 
 
@@ -107,21 +109,18 @@ def approach_angle(ex, ey, dex, dey, psi_d, psi_d_dot, p):
 def tracking_error(y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p):
     """e = eta - eta_alpha (4) and eta_alpha_dot, plus psi_alpha.
 
-    Returns the 3-tuples e, de, eta_alpha_dot and psi_alpha; de = J(psi) nu - eta_alpha_dot.
+    Returns the 3-tuples e and eta_alpha_dot, and psi_alpha.
     """
-    psi, u, v, r = y[PSI], y[U], y[V], y[R]
+    psi, u, v = y[PSI], y[U], y[V]
     c, s = math.cos(psi), math.sin(psi)
     xdot, ydot = c * u - s * v, s * u + c * v
-    ex, ey = y[0] - xd, y[1] - yd
+    ex, ey = y[X] - xd, y[Y] - yd
     dex, dey = xdot - dxd, ydot - dyd
     psi_alpha, psi_alpha_dot = approach_angle(ex, ey, dex, dey, psi_d, psi_d_dot, p)
     epsi = psi - psi_alpha
     if p[P_WRAP_ERR] != 0.0:
         epsi = wrap_angle(epsi)
-    e = (ex, ey, epsi)
-    eta_alpha_dot = (dxd, dyd, psi_alpha_dot)
-    de = (dex, dey, r - psi_alpha_dot)
-    return e, de, eta_alpha_dot, psi_alpha
+    return (ex, ey, epsi), (dxd, dyd, psi_alpha_dot), psi_alpha
 
 
 # --- eqs. (14)-(15): error map -------------------------------------------------------------
@@ -301,7 +300,7 @@ def step2(y, xd_dot, feedback, p, dy):
 def control(t, y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p, dy):
     """The PPC law: controller derivatives into ``dy``; returns (tau_u, tau_r, e, psi_alpha,
     ebar, elow, N_2)."""
-    e, _de, eta_alpha_dot, psi_alpha = tracking_error(y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p)
+    e, eta_alpha_dot, psi_alpha = tracking_error(y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p)
     z1, P, Q, ebar, elow = transformed_error(t, e, p)
     alpha = intermediate_control(y[PSI], z1, P, Q, eta_alpha_dot, p)
     xd_dot = filter_rate(alpha, y, p)

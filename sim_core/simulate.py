@@ -96,6 +96,7 @@ class Simulation:
         self.status = "running"
         self.reason: str | None = None
         self.events: list[dict] = []
+        self.gains: Gains = scenario.controller.gains  # the gains now in force
         self.wall_s = 0.0
         n = int(math.floor(scenario.duration * scenario.record_rate + 1e-9)) + 1
         self.rec_t = np.arange(n) / scenario.record_rate
@@ -108,12 +109,7 @@ class Simulation:
         self.fst[I.F_COST_ROS] = self.fst[I.F_COST_DOPRI] = -1.0  # not measured yet
         self.f0 = np.zeros(L.N_STATE)
         self.aux = np.zeros(L.N_AUX)
-        try:
-            self.y = initial_state(scenario, self.p, self.tab)
-        except (ArithmeticError, ValueError) as exc:  # pragma: no cover - defensive
-            self.y = np.full(L.N_STATE, np.nan)
-            self._diverge(f"the initial state could not be evaluated ({exc})")
-            return
+        self.y = initial_state(scenario, self.p, self.tab)
         # row 0 is the initial state itself
         self.rec_y[0] = self.y
         closed_loop(0.0, self.y, self.p, self.tab, self.f0, self.rec_aux[0])
@@ -143,13 +139,9 @@ class Simulation:
         write_gains(self.p, new)
         # the derivative carried between chunks was computed with the old gains
         self.fst[I.F_HAVE_F0] = 0.0
-        self._gains = new
+        self.gains = new
         self.events.append({"t": self.t, "type": "set_gains", "changes": changes})
         return new
-
-    @property
-    def gains(self) -> Gains:
-        return getattr(self, "_gains", self.scenario.controller.gains)
 
     # --- running ------------------------------------------------------------------------
 
