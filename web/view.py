@@ -8,6 +8,7 @@ x to the right, y up the screen, psi counter-clockwise from +x about +z.
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -129,6 +130,8 @@ def finite(a: np.ndarray) -> np.ndarray:
 
 # --- words --------------------------------------------------------------------------------
 
+DEFAULT_PRESET = "demo-sinusoid"  # what a new tab opens with (and demo mode shows)
+
 #: (label in the dropdown, preset name); the demo first
 PRESET_LABELS = {
     "demo-sinusoid": "Demo: sinusoid in a cross current",
@@ -140,14 +143,21 @@ PRESET_LABELS = {
     "paper-case-2-k2000": "Paper, Case 2, K2 = 2000, delta = 0.02",
 }
 
-METRIC_LABELS = {
-    "settling_e_x": ("settling e_x", "s"),
-    "settling_e_y": ("settling e_y", "s"),
-    "settling_e_psi": ("settling e_psi", "s"),
-    "iae_e_x": ("IAE e_x", "m s"),
-    "iae_e_y": ("IAE e_y", "m s"),
-    "iae_e_psi": ("IAE e_psi", "rad s"),
-}
+#: the results table: (metric key, label, unit, which is better: "lower" | "higher" | None)
+METRIC_ROWS = (
+    ("settling_e_x", "settling time of e_x", "s", "lower"),
+    ("settling_e_y", "settling time of e_y", "s", "lower"),
+    ("settling_e_psi", "settling time of e_psi", "s", "lower"),
+    ("iae_norm", "integral of ‖e‖", "", "lower"),
+    ("max_abs_tau_u", "max |tau_u|", "N", "lower"),
+    ("max_abs_tau_r", "max |tau_r|", "N m", "lower"),
+    ("max_abs_tau_u_after_1s", "max |tau_u| after 1 s", "N", "lower"),
+    ("max_abs_tau_r_after_1s", "max |tau_r| after 1 s", "N m", "lower"),
+    ("min_funnel_margin", "min funnel margin (share of its width)", "", "higher"),
+    ("t_recorded", "simulated time", "s", None),
+)
+
+LAW_NAMES = {"ppc": "paper (32)", "com": "comparison (51)"}
 
 
 def fmt_number(v) -> str:
@@ -163,26 +173,89 @@ def fmt_number(v) -> str:
     return str(v)
 
 
+def better_of(values: dict[str, float | None], better: str | None) -> str | None:
+    """Which law did better on one metric, or None (a tie, a missing value, no order).
+
+    A missing settling time means the error never settled: the law with a time wins.
+    """
+    if better is None or len(values) != 2:
+        return None
+    (la, a), (lb, b) = values.items()
+    if a is None or b is None:
+        return (la if b is None else lb) if (a is None) != (b is None) and better == "lower" else None
+    if a == b or not (math.isfinite(a) and math.isfinite(b)):
+        return None
+    return la if (a < b) == (better == "lower") else lb
+
+
 def metrics_table(by_law: dict[str, dict]) -> str:
-    """A markdown table: one row per metric, one column per law (``ppc``, ``com``)."""
+    """A markdown table: one row per metric, a column per law (``ppc``, ``com``) and, for two
+    laws, a column saying which did better."""
     laws = list(by_law)
     if not laws:
         return "_No results yet: press Run._"
-    keys: list[str] = []
-    for m in by_law.values():
-        for k, v in (m or {}).items():
-            if k not in keys and not isinstance(v, dict | list):
-                keys.append(k)
-    names = {"ppc": "paper (32)", "com": "comparison (51)"}
-    head = "| metric | " + " | ".join(names.get(law, law) for law in laws) + " |"
-    sep = "|---|" + "---:|" * len(laws)
+    two = len(laws) == 2
+    head = "| metric | " + " | ".join(LAW_NAMES.get(law, law) for law in laws) + \
+        (" | better |" if two else " |")
+    sep = "|---|" + "---:|" * len(laws) + ("---|" if two else "")
     lines = [head, sep]
-    for k in keys:
-        label, unit = METRIC_LABELS.get(k, (k, ""))
-        label = f"{label} ({unit})" if unit else label
-        cells = " | ".join(fmt_number((by_law[law] or {}).get(k)) for law in laws)
+    for key, label, unit, better in METRIC_ROWS:
+        values = {law: (by_law[law] or {}).get(key) for law in laws}
+        if all(v is None for v in values.values()) and key.startswith("max_abs"):
+            continue
+        label = (f"{label} ({unit})" if unit else label).replace("|", "\\|")
+        cells = " | ".join(fmt_number(values[law]) for law in laws)
+        if two:
+            win = better_of(values, better)
+            cells += f" | {LAW_NAMES.get(win, win) if win else ''}"
         lines.append(f"| {label} | {cells} |")
     return "\n".join(lines)
+
+
+#: SI prefixes by power of 1000
+_PREFIX = {-2: "µ", -1: "m", 0: "", 1: "k", 2: "M", 3: "G", 4: "T", 5: "P"}
+
+
+def unit_scale(values: np.ndarray) -> tuple[float, str]:
+    """A power of 1000 that brings the largest finite |value| below 1000, and its SI prefix.
+
+    The torques reach 1e10 N in the first milliseconds: plotted in N their tick labels do
+    not fit the axis; in GN they do ("tau_u (GN)").
+    """
+    a = np.abs(np.asarray(values, dtype=np.float64))
+    a = a[np.isfinite(a)]
+    peak = float(a.max()) if a.size else 0.0
+    if peak < 1e3:
+        return 1.0, ""
+    k = min(5, int(math.floor(math.log10(peak) / 3)))
+    return 10.0 ** (-3 * k), _PREFIX[k]
+
+
+def run_label(run: dict) -> str:
+    """One line for a run in the history list: when (UTC), scenario, law, outcome, id."""
+    when = time.strftime("%m-%d %H:%M:%S", time.gmtime(run.get("created") or 0))
+    sc = run.get("scenario") or {}
+    law = LAW_NAMES.get((sc.get("controller") or {}).get("law"), "?")
+    t = run.get("t_end")
+    at = f" at {t:.1f} s" if isinstance(t, int | float) and math.isfinite(t) else ""
+    return f"{when} · {sc.get('name', '?')} · {law} · {run.get('status', '?')}{at} · {run.get('id')}"
+
+
+#: the smallest change that holds both paper cases (K2 study, docs/reproduction/)
+SWAY_FIX = {"K2": 1200.0, "delta": 0.02}
+
+
+def suggested_fix(status: str, reason: str | None) -> dict | None:
+    """Gains that would hold a run lost to the sway mismatch (|X_d2 - v| reached K2)."""
+    if status == "diverged" and reason and "outran the additional control" in reason:
+        return dict(SWAY_FIX)
+    return None
+
+
+def fix_sentence(fix: dict) -> str:
+    return ("The smallest change that holds both of the paper's cases on our grid is "
+            + " with ".join(f"{k} = {v:g}" for k, v in fix.items())
+            + " (docs/reproduction): press **Try the fix** and Run again.")
 
 
 def status_sentence(status: str, reason: str | None, t: float | None, law: str = "ppc") -> str:
@@ -205,3 +278,27 @@ def status_sentence(status: str, reason: str | None, t: float | None, law: str =
     if status == "paused":
         return f"Paused{when}."
     return f"{status}{when}" + (f": {reason}" if reason else "")
+
+
+# --- demo mode ------------------------------------------------------------------------------
+
+VISITS_COOKIE = "auv_ppc_visits"  # page loads of this browser, counted by GET /
+DEMO_COOKIE = "auv_ppc_demo"  # "1" or "0": set by GET /?demo=1|0, wins over the count
+
+
+def visits_after_load(cookie: str | None) -> int:
+    """The visit count GET / stores: one more than the browser sent (a bad value counts 0)."""
+    try:
+        n = int(cookie or 0)
+    except ValueError:
+        n = 0
+    return min(max(n, 0), 10**6) + 1
+
+
+def demo_on(visits_cookie: str | None, demo_cookie: str | None) -> bool:
+    """Whether a new tab starts in demo mode: an explicit ?demo= choice, else on the first
+    visit only. The websocket of a tab carries the count its page load stored, so the first
+    visit's tab sees 1 (and a browser that keeps no cookies sees none: demo mode too)."""
+    if demo_cookie in ("0", "1"):
+        return demo_cookie == "1"
+    return visits_after_load(visits_cookie) - 1 <= 1

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -107,14 +108,73 @@ def test_finite_turns_inf_into_gaps():
     assert out[0] == 1.0 and out[4] == 2.0 and np.isnan(out[1:4]).all()
 
 
-def test_metrics_table_has_a_column_per_law_and_formats_numbers():
-    md = view.metrics_table({"ppc": {"settling_e_x": 12.3456, "iae_norm": None},
-                             "com": {"settling_e_x": 20.0, "iae_norm": 3.0}})
+def test_metrics_table_has_a_column_per_law_human_labels_and_who_did_better():
+    md = view.metrics_table({"ppc": {"settling_e_x": 12.3456, "iae_norm": 2.0, "min_funnel_margin": 0.2,
+                                     "settling_e_y": None, "max_abs_tau_u": 5e10},
+                             "com": {"settling_e_x": 20.0, "iae_norm": 3.0, "min_funnel_margin": 0.3,
+                                     "settling_e_y": 8.0, "max_abs_tau_u": 4e3}})
     lines = md.splitlines()
-    assert lines[0] == "| metric | paper (32) | comparison (51) |"
-    assert "| settling e_x (s) | 12.35 | 20 |" in lines
-    assert "| iae_norm | – | 3 |" in lines
+    assert lines[0] == "| metric | paper (32) | comparison (51) | better |"
+    assert "| settling time of e_x (s) | 12.35 | 20 | paper (32) |" in lines
+    assert "| integral of ‖e‖ | 2 | 3 | paper (32) |" in lines
+    # a margin is better larger; a missing settling time means the error never settled
+    assert "| min funnel margin (share of its width) | 0.2 | 0.3 | comparison (51) |" in lines
+    assert "| settling time of e_y (s) | – | 8 | comparison (51) |" in lines
+    assert "| max \\|tau_u\\| (N) | 5e+10 | 4000 | comparison (51) |" in lines  # pipes escaped
+    assert all(len(re.findall(r"(?<!\\)\|", line)) == 5 for line in lines)  # four cells a row
     assert "press Run" in view.metrics_table({})
+
+
+def test_metrics_table_of_one_law_has_no_better_column():
+    lines = view.metrics_table({"ppc": {"settling_e_x": 1.0}}).splitlines()
+    assert lines[0] == "| metric | paper (32) |"
+    assert all(len(re.findall(r"(?<!\\)\|", line)) == 3 for line in lines)
+
+
+@given(a=st.one_of(st.none(), st.floats(0, 1e6)), b=st.one_of(st.none(), st.floats(0, 1e6)))
+def test_better_of_is_antisymmetric(a, b):
+    fwd = view.better_of({"ppc": a, "com": b}, "lower")
+    rev = view.better_of({"com": b, "ppc": a}, "lower")
+    assert fwd == rev
+    if a is not None and b is not None and a != b:
+        assert fwd == ("ppc" if a < b else "com")
+        assert view.better_of({"ppc": a, "com": b}, "higher") == ("com" if a < b else "ppc")
+
+
+@given(peak=st.floats(1e-3, 1e17), sign=st.sampled_from([-1.0, 1.0]))
+def test_unit_scale_brings_values_below_1000_by_powers_of_1000(peak, sign):
+    scale, prefix = view.unit_scale(np.array([0.0, sign * peak, np.nan, np.inf]))
+    k = round(-math.log10(scale) / 3)
+    assert scale == pytest.approx(10.0 ** (-3 * k)) and 0 <= k <= 5
+    if peak < 1e18 / 1e3:
+        assert peak * scale < 1000.0
+    if peak >= 1e3:
+        assert peak * scale >= 1.0 - 1e-12
+    assert prefix == {0: "", 1: "k", 2: "M", 3: "G", 4: "T", 5: "P"}[k]
+
+
+def test_demo_mode_is_on_for_the_first_visit_only_unless_asked():
+    assert view.visits_after_load(None) == 1
+    assert view.visits_after_load("1") == 2 and view.visits_after_load("junk") == 1
+    assert view.demo_on(None, None)  # no cookies kept: demo
+    assert view.demo_on("1", None)  # the first page load stored 1
+    assert not view.demo_on("2", None)
+    assert view.demo_on("7", "1") and not view.demo_on("1", "0")  # ?demo= wins
+
+
+def test_sway_divergence_suggests_the_smallest_fix_that_holds():
+    reason = ("the desired sway velocity outran the additional control at t = 24.26 s: "
+              "|X_d2 - v| = 50 m/s reached K2 = 50 m/s, ...")
+    assert view.suggested_fix("diverged", reason) == {"K2": 1200.0, "delta": 0.02}
+    assert view.suggested_fix("finished", None) is None
+    assert view.suggested_fix("diverged", "e_y reached its upper funnel bound") is None
+    assert "K2 = 1200 with delta = 0.02" in view.fix_sentence(view.SWAY_FIX)
+
+
+def test_run_label_names_time_scenario_law_outcome_and_id():
+    label = view.run_label({"id": "abc", "created": 0.0, "status": "diverged", "t_end": 24.26,
+                            "scenario": {"name": "paper-case-1", "controller": {"law": "ppc"}}})
+    assert label == "01-01 00:00:00 · paper-case-1 · paper (32) · diverged at 24.3 s · abc"
 
 
 def test_status_sentences_say_what_happened_in_words():
