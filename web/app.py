@@ -7,7 +7,9 @@ configured) port; ``install_routes`` adds to the FastAPI app
   package), and
 * websocket ``/``: the page connects its websocket to the URL it was loaded from, so this
   route relays every message both ways to the loopback viser server (with the viser
-  subprotocol the client asked for).
+  subprotocol the client asked for, and a header saying whether the tab starts in demo
+  mode, from the cookies ``GET /`` set: on for a browser's first visit, or as ``?demo=``
+  asked).
 
 so a user needs one URL. Each browser tab is a ``web.session.Session`` built in
 ``@server.on_client_connect``: its own GUI, scene nodes and runs.
@@ -22,10 +24,16 @@ from pathlib import Path
 
 import viser
 import websockets
-from fastapi import FastAPI, WebSocket, WebSocketDisconnect
+from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import HTMLResponse, RedirectResponse
 
+from web import view
+
 log = logging.getLogger("auv_ppc.web")
+
+COOKIE_AGE_S = 365 * 24 * 3600
+#: the relay tells the viser server, per connection, whether the tab starts in demo mode
+DEMO_HEADER = "X-Auv-Ppc-Demo"
 
 CLIENT_INDEX = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
 
@@ -53,16 +61,34 @@ class Dashboard:
         server = viser.ViserServer(host=self.host, port=self.requested_port, label="auv-ppc",
                                    verbose=False)
         self.server = server
+        # a new tab's camera: on the start of the scenario it opens with (a camera set from
+        # the session as the tab connects is overridden by the client's own default)
+        from sim_core.presets import load_preset
+        from web.scene import start_camera
+
+        position, look_at = start_camera(load_preset(view.DEFAULT_PRESET))
+        server.initial_camera.position = position
+        server.initial_camera.look_at = look_at
 
         @server.on_client_connect
         def _connect(client: viser.ClientHandle) -> None:
-            self.sessions[client.client_id] = Session(self, client)
+            self.sessions[client.client_id] = Session(self, client, demo=self.demo_of(client))
 
         @server.on_client_disconnect
         def _disconnect(client: viser.ClientHandle) -> None:
             session = self.sessions.pop(client.client_id, None)
             if session is not None:
                 session.close()
+
+    def demo_of(self, client: viser.ClientHandle) -> bool:
+        """Whether the relay said this tab starts in demo mode (the header of its upstream
+        handshake). viser 1.1 keeps the connection in a private map; without it, demo on
+        (tests/web/test_app.py checks the lookup works with the viser we install)."""
+        try:
+            conns = self.server._websock_server._live_connections  # type: ignore[union-attr]
+            return conns[client.client_id].request.headers.get(DEMO_HEADER, "1") == "1"
+        except (AttributeError, KeyError, TypeError):
+            return True
 
     def stop(self) -> None:
         for session in list(self.sessions.values()):
@@ -77,10 +103,16 @@ def install_routes(app: FastAPI) -> None:
     """``GET /`` (viser's client page) and websocket ``/`` (relayed to the viser server)."""
 
     @app.get("/", include_in_schema=False)
-    async def index():
+    async def index(request: Request, demo: str | None = None):
         if getattr(app.state, "dashboard", None) is None:
             return RedirectResponse("/docs")
-        return HTMLResponse(CLIENT_INDEX.read_bytes())
+        page = HTMLResponse(CLIENT_INDEX.read_bytes())
+        # the page's websocket carries these back: demo mode on the first visit (or as asked)
+        visits = view.visits_after_load(request.cookies.get(view.VISITS_COOKIE))
+        page.set_cookie(view.VISITS_COOKIE, str(visits), max_age=COOKIE_AGE_S, samesite="strict")
+        if demo in ("0", "1"):
+            page.set_cookie(view.DEMO_COOKIE, demo, max_age=COOKIE_AGE_S, samesite="strict")
+        return page
 
     @app.websocket("/")
     async def relay(ws: WebSocket):
@@ -89,9 +121,11 @@ def install_routes(app: FastAPI) -> None:
             await ws.close(code=4404)
             return
         protocols = list(ws.scope.get("subprotocols") or [])
+        demo = view.demo_on(ws.cookies.get(view.VISITS_COOKIE), ws.cookies.get(view.DEMO_COOKIE))
         try:
             upstream = await websockets.connect(
                 f"ws://127.0.0.1:{dashboard.port}/", subprotocols=protocols or None,
+                additional_headers={DEMO_HEADER: "1" if demo else "0"},
                 max_size=50 * 2**20, compression=None, open_timeout=10)
         except (OSError, websockets.WebSocketException) as exc:
             log.warning("dashboard: cannot reach the viser server: %s", exc)

@@ -3,61 +3,68 @@
 viser calls GUI callbacks on its own threads; the run manager lives on the FastAPI event
 loop. Callbacks therefore hand coroutines to that loop (``_spawn``), and the consumer task
 of a run (on that loop) updates the viser handles, at most ``UPDATE_HZ`` times a second.
+
+A tab shows either its own live runs (Run, optionally with Compare), a run it watches by id
+(live: it streams; ended: a replay), or a replay of a stored run with a timeline slider.
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
-import math
 import threading
 import time
+import uuid
 
 import numpy as np
 import viser
+from pydantic import ValidationError
 
 from server.schemas import RunOptions
+from sim_core.errors import describe
 from sim_core.presets import load_preset, preset_names, with_overrides
-from sim_core.scenario import Gains
-from web import view
+from sim_core.scenario import Gains, Scenario
+from web import controls, view
+from web.plots import PlotPanel
+from web.scene import SceneView
 from web.view import COL
 
 log = logging.getLogger("auv_ppc.web")
 
 UPDATE_HZ = 10.0
 GAIN_COALESCE_S = 0.15  # slider changes within this long go to the run as one set_gains
-WINDOW_S = 60.0  # rolling window of the plots, simulated seconds
-MAX_POINTS = 600
-SPEEDS = {"1x": 1.0, "2x": 2.0, "5x": 5.0, "10x": 10.0, "20x": 20.0, "50x": 50.0, "max": "max"}
-LAW_COLOURS = {"ppc": (30, 110, 230), "com": (230, 120, 20)}
-# an empty chart (no rows) is drawn without its x axis by viser's uPlot panel, and stays so
-PLACEHOLDER = np.array([0.0, 1.0])
-X_NOT_TIME = {"x": {"time": False}}
-LAW_STROKES = {"ppc": "#1e6ee6", "com": "#e67814"}
+HISTORY_ROWS = 30  # runs offered in the history dropdown
+LIVE = ("queued", "running", "paused")
 
-# gain sliders: (field, component or None, label, min, max, step)
-SLIDERS = [
-    ("K1", 0, "K1 x", 0.001, 10.0, 0.001), ("K1", 1, "K1 y", 0.001, 10.0, 0.001),
-    ("K1", 2, "K1 psi", 0.001, 10.0, 0.001),
-    ("K2", None, "K2", 1.0, 5000.0, 1.0),
-    ("K3", 0, "K3 1", 0.01, 100.0, 0.01), ("K3", 1, "K3 2", 0.0, 100.0, 0.01),
-    ("K3", 2, "K3 3", 0.01, 100.0, 0.01), ("K3", 3, "K3 4", 0.0, 100.0, 0.01),
-    ("K3", 4, "K3 5", 0.01, 100.0, 0.01),
-    ("gamma", None, "gamma", 0.1, 200.0, 0.1), ("gamma_chi", None, "gamma_chi", 0.01, 10.0, 0.01),
-    ("Gamma", None, "Gamma", 0.01, 500.0, 0.01), ("sigma", None, "sigma", 0.0001, 0.1, 0.0001),
-    ("H", None, "H (all j)", 0.1, 500.0, 0.1), ("Omega", None, "Omega (all j)", 0.0001, 0.1, 0.0001),
-    ("delta", None, "delta (m^2)", 0.005, 5.0, 0.005),
-]
+DEMO_CAPTION = (
+    "### Watch a controller keep its promise\n"
+    "Press **Run**. The blue hull is the vehicle; the pink ball is where it should be. The "
+    "coloured box around the ball is the error the controller promised never to exceed: "
+    "watch it shrink. Green means the vehicle is well inside, red that it is at the edge.")
+PLOTS_CAPTION = ("Each plot is one error (blue) between its two promised bounds (red dashes), "
+                 "which close in over time. The controller must keep the blue line between them.")
+RESULTS_CAPTION = "When the run ends, the table says how fast each error settled and how hard "\
+    "the controller pushed."
+PLAIN_CAPTION = ("Pick a scenario and press Run. Blue hull: the vehicle; pink ball: the "
+                 "reference point; box: the region the errors must stay in (green inside, red at "
+                 "the bound). Drag a gain slider while it runs.")
+# demo mode: larger type and one big Run button (viser renders this <style> into the page)
+DEMO_STYLE = """<style>
+.mantine-Paper-root, .mantine-Paper-root .mantine-Text-root,
+.mantine-Paper-root label, .mantine-Paper-root input, .mantine-Paper-root p,
+.mantine-Paper-root td, .mantine-Paper-root th { font-size: 1.15rem !important; }
+.mantine-Paper-root button.mantine-Button-root { height: 3.6rem !important; }
+.mantine-Paper-root button.mantine-Button-root .mantine-Button-label {
+  font-size: 1.5rem !important; font-weight: 700 !important; }
+</style>"""
 
 
 class Track:
     """The rows received for one run, kept in chunks (no per-row array growth)."""
 
-    def __init__(self, run_id: str, law: str):
-        self.run_id, self.law = run_id, law
+    def __init__(self, run_id: str, law: str, owned: bool = True):
+        self.run_id, self.law, self.owned = run_id, law, owned
         self.chunks: list[np.ndarray] = []
-        self.drawn = 0  # rows already drawn as trail
-        self.trail_chunks = 0
         self.status = "queued"
         self.reason: str | None = None
         self.t = 0.0
@@ -79,23 +86,28 @@ class Track:
 
 
 class Session:
-    def __init__(self, dashboard, client: viser.ClientHandle):
+    def __init__(self, dashboard, client: viser.ClientHandle, demo: bool = True):
         self.dash = dashboard
         self.manager = dashboard.manager
         self.loop: asyncio.AbstractEventLoop = dashboard.loop
         self.client = client
         self.tracks: dict[str, Track] = {}
         self.tasks: list[asyncio.Task] = []
+        self.replay: dict | None = None  # {"tracks": [Track], "t": times of the first}
         self.paused = False
         self.closed = False
+        self.duration = 1.0
         self._last_draw = 0.0
-        self._suppress_gain_events = False
+        self._draw_lock = threading.RLock()
+        self._suppress = False  # set while the session itself writes inputs
         self._pending_gains: dict = {}
         self._pending_lock = threading.Lock()
         self._flush_scheduled = False
-        self._build_scene()
-        self._build_gui()
-        self._load_preset_gains()
+        self._exact: dict[int, float] = {}  # slider index -> the gain last written to it
+        self.scene = SceneView(client)
+        self._build_gui(demo)
+        self._load_preset()
+        self._set_demo(demo)
 
     # --- plumbing ---------------------------------------------------------------------
 
@@ -113,10 +125,10 @@ class Session:
 
     def close(self) -> None:
         self.closed = True
-        ids = [t.run_id for t in self.tracks.values() if not t.final]
+        ids = [t.run_id for t in self.tracks.values() if not t.final and t.owned]
         for task in self.tasks:
             self.loop.call_soon_threadsafe(task.cancel)
-        for rid in ids:  # a tab that goes away stops its runs
+        for rid in ids:  # a tab that goes away stops its own runs (not those it watches)
             asyncio.run_coroutine_threadsafe(self._cancel(rid), self.loop)
 
     async def _cancel(self, run_id: str) -> None:
@@ -128,175 +140,200 @@ class Session:
     def _say(self, text: str) -> None:
         self.status_md.content = text
 
-    # --- scene ------------------------------------------------------------------------
-
-    def _build_scene(self) -> None:
-        scene = self.client.scene
-        self.grid = None
-        verts, faces = view.hull_mesh()
-        self.vehicles = {}
-        for law in ("ppc", "com"):
-            frame = scene.add_frame(f"/world/{law}/vehicle", show_axes=False, visible=(law == "ppc"))
-            scene.add_mesh_simple(f"/world/{law}/vehicle/hull", verts, faces,
-                                  color=LAW_COLOURS[law], flat_shading=False)
-            scene.add_line_segments(f"/world/{law}/vehicle/heading",
-                                    np.array([[[1.5, 0, 0], [4.0, 0, 0]]], dtype=np.float32),
-                                    colors=LAW_COLOURS[law], thickness=0.12)
-            self.vehicles[law] = frame
-        self.ref_point = scene.add_icosphere("/world/reference/point", radius=0.35,
-                                             color=(200, 30, 160))
-        self.funnel = None
-        self.follow_offset = np.array([-4.0, -16.0, 24.0])
-
-    def _remove(self, name: str) -> None:
-        handle = self._nodes.pop(name, None)
-        if handle is not None:
-            handle.remove()
-
     # --- GUI --------------------------------------------------------------------------
 
-    def _build_gui(self) -> None:
+    def _build_gui(self, demo: bool) -> None:
         gui = self.client.gui
-        self._nodes: dict[str, object] = {}
         gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
+        self.demo = gui.add_checkbox("Demo mode", demo, hint="large type, plain captions, one big "
+                                     "Run button; off shows every control")
+        self.style = gui.add_html(DEMO_STYLE, visible=demo)
         with gui.add_folder("Run"):
-            self.caption = gui.add_markdown(
-                "**Pick a scenario and press Run.** The blue hull is the vehicle, the pink "
-                "ball the point it must follow, the coloured box the region the errors must stay "
-                "in (green: well inside, red: at the bound). Drag a gain slider while it runs.")
+            self.caption = gui.add_markdown(DEMO_CAPTION if demo else PLAIN_CAPTION)
             names = [n for n in view.PRESET_LABELS if n in preset_names()]
             self.preset = gui.add_dropdown("Scenario", tuple(view.PRESET_LABELS[n] for n in names),
-                                           initial_value=view.PRESET_LABELS["demo-sinusoid"])
+                                           initial_value=view.PRESET_LABELS[view.DEFAULT_PRESET])
             self._label_to_preset = {view.PRESET_LABELS[n]: n for n in names}
             self.run_btn = gui.add_button("Run", color="green", icon=viser.Icon.PLAYER_PLAY)
             self.pause_btn = gui.add_button("Pause", disabled=True, icon=viser.Icon.PLAYER_PAUSE)
             self.stop_btn = gui.add_button("Stop", disabled=True, color="red",
                                            icon=viser.Icon.PLAYER_STOP)
             self.reset_btn = gui.add_button("Reset", icon=viser.Icon.REFRESH)
-            self.speed = gui.add_dropdown("Speed", tuple(SPEEDS), initial_value="10x")
+            self.speed = gui.add_dropdown("Speed", tuple(controls.SPEEDS), initial_value="10x",
+                                          hint="simulated seconds per second")
             self.compare = gui.add_checkbox("Compare with (51)", False,
-                                            hint="run the comparison law beside the paper's law")
-            self.follow = gui.add_checkbox("Follow camera", True)
+                                            hint="run the comparison law beside the paper's law, "
+                                                 "on the same disturbance")
+            self.follow = gui.add_checkbox("Follow camera", True, hint="off: a free camera")
             self.sim_time = gui.add_number("Sim time (s)", 0.0, disabled=True, step=0.01)
             self.progress = gui.add_progress_bar(0.0)
             self.status_md = gui.add_markdown("Ready.")
+            self.fix_btn = gui.add_button("Try the fix", visible=False, color="orange",
+                                          icon=viser.Icon.TOOL,
+                                          hint="set the smallest gain change that holds both cases")
+        self.scenario_folder = gui.add_folder("Scenario details", expand_by_default=False)
+        with self.scenario_folder:
+            self._build_scenario_inputs()
         with gui.add_folder("Plots"):
-            self.plots = self._build_plots()
-        with gui.add_folder("Gains", expand_by_default=False):
+            self.plots_caption = gui.add_markdown(PLOTS_CAPTION, visible=demo)
+            self.plots = PlotPanel(gui)
+        self.gains_folder = gui.add_folder("Gains", expand_by_default=False)
+        with self.gains_folder:
+            gui.add_markdown("Marks: the paper's value (Section 4.1). Sliders with a value in "
+                             "their name move on a log scale (their box shows log10).")
             self.gain_inputs = self._build_gains()
             self.reset_gains_btn = gui.add_button("Reset to paper")
         with gui.add_folder("Results"):
+            self.results_caption = gui.add_markdown(RESULTS_CAPTION, visible=demo)
             self.metrics_md = gui.add_markdown(view.metrics_table({}))
             self.links_md = gui.add_markdown("")
+        self.history_folder = gui.add_folder("History", expand_by_default=False)
+        with self.history_folder:
+            self.history = gui.add_dropdown("Past run", ("(press Refresh)",))
+            self.refresh_btn = gui.add_button("Refresh", icon=viser.Icon.REFRESH)
+            self.run_id_in = gui.add_text("Run id", "", hint="a run's id, from this list or the API")
+            self.open_btn = gui.add_button("Open", icon=viser.Icon.PLAYER_TRACK_NEXT,
+                                           hint="watch it live, or replay it if it has ended")
+            self.timeline = gui.add_slider("Timeline (s)", min=0.0, max=1.0, step=0.01,
+                                           initial_value=0.0, visible=False)
+            self.history_md = gui.add_markdown("")
 
+        self.demo.on_update(lambda _: self._set_demo(self.demo.value))
         self.run_btn.on_click(lambda _: self._spawn(self._run()))
         self.stop_btn.on_click(lambda _: self._spawn(self._stop()))
         self.pause_btn.on_click(lambda _: self._spawn(self._pause()))
         self.reset_btn.on_click(lambda _: self._spawn(self._reset()))
         self.speed.on_update(lambda _: self._spawn(self._set_speed()))
-        self.preset.on_update(lambda _: self._load_preset_gains())
+        self.preset.on_update(lambda _: self._load_preset())
+        self.follow.on_update(lambda _: setattr(self.scene, "follow", self.follow.value))
         self.reset_gains_btn.on_click(lambda _: self._reset_gains())
+        self.fix_btn.on_click(lambda _: self._apply_fix())
+        self.refresh_btn.on_click(lambda _: self._spawn(self._refresh_history()))
+        self.history.on_update(lambda _: self._history_chosen())
+        self.open_btn.on_click(lambda _: self._spawn(self._open(self.run_id_in.value.strip())))
+        self.timeline.on_update(lambda _: self._replay_draw())
 
-    def _build_plots(self) -> dict:
+    def _build_scenario_inputs(self) -> None:
         gui = self.client.gui
-        empty = PLACEHOLDER
-        plots = {}
-
-        def bounded(name, title):
-            series = ({"label": "t (s)"}, {"label": name, "stroke": LAW_STROKES["ppc"], "width": 2},
-                      {"label": "bound", "stroke": "#d03030", "dash": [6, 4], "width": 1},
-                      {"label": "bound", "stroke": "#d03030", "dash": [6, 4], "width": 1},
-                      {"label": f"{name} (51)", "stroke": LAW_STROKES["com"], "width": 1.5})
-            return gui.add_uplot((empty,) * 5, series, title=title, aspect=2.0,
-                                 legend={"show": False}, scales=X_NOT_TIME)
-
-        plots["e_x"] = bounded("e_x", "e_x (m) in its funnel")
-        plots["e_y"] = bounded("e_y", "e_y (m) in its funnel")
-        plots["e_psi"] = bounded("e_psi", "e_psi (rad) in its funnel")
-
-        def lines(title, names, colours):
-            series = ({"label": "t (s)"},) + tuple(
-                {"label": n, "stroke": c, "width": 1.5} for n, c in zip(names, colours))
-            return gui.add_uplot((empty,) * (len(names) + 1), series, title=title, aspect=2.0,
-                                 scales=X_NOT_TIME)
-
-        plots["tau"] = lines("tau_u (N), tau_r (N m)", ("tau_u", "tau_r"), ("#1e6ee6", "#20a050"))
-        plots["est"] = lines("Theta_hat, m11_hat, m33_hat", ("theta_hat", "m11_hat", "m33_hat"),
-                             ("#8030c0", "#1e6ee6", "#20a050"))
-        plots["nuss"] = lines("N(chi2), chi2", ("N2", "chi2"), ("#c03030", "#606060"))
-        return plots
+        self.duration_in = gui.add_number("Duration (s)", 60.0, min=1.0, max=3600.0, step=1.0)
+        self.disturbance = gui.add_dropdown("Disturbance", tuple(controls.DISTURBANCES))
+        self.funnel_in = {}
+        for axis in controls.FUNNEL_AXES:
+            unit = "rad" if axis == "psi" else "m"
+            start = gui.add_vector2(f"e_{axis} at t=0 ({unit})", (1.0, 1.0), min=(0.001, 0.001),
+                                    max=(1000.0, 1000.0), step=0.01,
+                                    hint=f"(upper, lower) bound of e_{axis} at t = 0")
+            end = gui.add_vector2(f"e_{axis} final ({unit})", (0.1, 0.1), min=(0.001, 0.001),
+                                  max=(1000.0, 1000.0), step=0.001,
+                                  hint=f"(upper, lower) bound of e_{axis} as t grows")
+            mu = gui.add_number(f"e_{axis} decay (1/s)", 0.1, min=0.0, max=100.0, step=0.01)
+            self.funnel_in[axis] = (start, end, mu)
 
     def _build_gains(self) -> list:
         gui = self.client.gui
         inputs = []
-        for field, comp, label, lo, hi, step in SLIDERS:
-            h = gui.add_slider(label, min=lo, max=hi, step=step, initial_value=lo)
-            h.on_update(lambda _, f=field: self._gain_changed(f))
-            inputs.append((field, comp, h))
+        for spec in controls.SLIDERS:
+            lo, hi = spec.bounds
+            step = spec.step if not spec.log else 0.001
+            h = gui.add_slider(spec.caption(spec.paper), min=lo, max=hi, step=step,
+                               initial_value=spec.position(spec.paper), marks=spec.marks())
+            h.on_update(lambda _, s=spec, h=h: self._gain_moved(s, h))
+            inputs.append((spec, h))
         return inputs
 
-    # --- gains ------------------------------------------------------------------------
+    def _set_demo(self, on: bool) -> None:
+        """Demo mode: large type, plain captions, the advanced folders and buttons hidden."""
+        self.style.visible = on
+        self.caption.content = DEMO_CAPTION if on else PLAIN_CAPTION
+        for h in (self.plots_caption, self.results_caption):
+            h.visible = on
+        for h in (self.pause_btn, self.reset_btn, self.speed, self.scenario_folder,
+                  self.gains_folder, self.history_folder):
+            h.visible = not on
+        if on and self.preset.value != view.PRESET_LABELS[view.DEFAULT_PRESET] and not self.tracks:
+            self.preset.value = view.PRESET_LABELS[view.DEFAULT_PRESET]
+
+    # --- scenario -------------------------------------------------------------------------
 
     def _preset_name(self) -> str:
         return self._label_to_preset[self.preset.value]
 
-    def _set_gain_inputs(self, gains: Gains) -> None:
-        self._suppress_gain_events = True
-        try:
-            for field, comp, h in self.gain_inputs:
-                v = getattr(gains, field)
-                v = float(v[comp if comp is not None else 0] if isinstance(v, tuple) else v)
-                if v > h.max:
-                    h.max = v
-                if v < h.min:
-                    h.min = v
-                h.value = v
-        finally:
-            self._suppress_gain_events = False
-
-    def _draw_reference(self, sc) -> None:
-        """Ground grid sized to the path, the whole reference path, the camera on its start."""
-        scene = self.client.scene
-        path = view.reference_path(sc)
-        lo, hi = path.min(axis=0), path.max(axis=0)
-        centre, extent = (lo + hi) / 2, float(max(hi - lo)) + 40.0
-        self.grid = scene.add_grid("/world/grid", width=extent, height=extent, plane="xy",
-                                   cell_size=5.0, section_size=25.0,
-                                   position=(float(centre[0]), float(centre[1]), -0.3))
-        pts = np.c_[path, np.full(len(path), -0.05)].astype(np.float32)
-        scene.add_line_segments("/world/reference/path", np.stack([pts[:-1], pts[1:]], axis=1),
-                                colors=(200, 30, 160), thickness=0.08)
-        start = np.array([path[0, 0], path[0, 1], 0.0])
-        self.ref_point.position = tuple(start)
-        x0, y0, psi0 = sc.initial.eta
-        for frame in self.vehicles.values():
-            frame.position = (float(x0), float(y0), 0.0)
-            frame.wxyz = view.yaw_wxyz(float(psi0))
-        if self.follow.value:
-            self.client.camera.look_at = start
-            self.client.camera.position = start + self.follow_offset
-
-    def _load_preset_gains(self) -> None:
+    def _load_preset(self) -> None:
+        """The chosen preset's scenario into the inputs and the scene."""
         sc = load_preset(self._preset_name())
-        self._draw_reference(sc)
-        self._set_gain_inputs(sc.controller.gains)
-        self.sim_time.value = 0.0
+        self._suppress = True
+        try:
+            self.duration_in.value = float(sc.duration)
+            self.disturbance.value = "as in the scenario"
+            for axis, (start, end, mu) in self.funnel_in.items():
+                fa = getattr(sc.funnel, axis)
+                start.value = (fa.ebar0, fa.elow0)
+                end.value = (fa.ebar_inf, fa.elow_inf)
+                mu.value = fa.mu
+            self._set_gain_inputs(sc.controller.gains)
+        finally:
+            self._suppress = False
+        if not self.tracks and self.replay is None:
+            with self._draw_lock:
+                self.scene.draw_reference(sc)
+            self.sim_time.value = 0.0
+
+    def scenario_from_inputs(self) -> Scenario:
+        """The preset with this tab's edits: duration, disturbance, funnel, gains.
+
+        Raises pydantic's ValidationError (naming the field and its bounds) for bad values.
+        """
+        over: dict = {"duration": float(self.duration_in.value)}
+        dist = controls.DISTURBANCES[self.disturbance.value]
+        if dist is not None:
+            over["disturbance"] = dist
+        for axis, (start, end, mu) in self.funnel_in.items():
+            (b0, l0), (b1, l1) = start.value, end.value
+            over.update({f"funnel.{axis}.ebar0": b0, f"funnel.{axis}.elow0": l0,
+                         f"funnel.{axis}.ebar_inf": b1, f"funnel.{axis}.elow_inf": l1,
+                         f"funnel.{axis}.mu": mu.value})
+        for field, v in self.gains_from_inputs().items():
+            over[f"controller.gains.{field}"] = list(v) if isinstance(v, tuple) else v
+        return with_overrides(load_preset(self._preset_name()), over)
+
+    # --- gains ------------------------------------------------------------------------
+
+    def _set_gain_inputs(self, gains: Gains) -> None:
+        was, self._suppress = self._suppress, True
+        try:
+            for i, ((spec, h), v) in enumerate(zip(self.gain_inputs, controls.values_from_gains(gains))):
+                self._exact[i] = v
+                h.value = spec.position(v)
+                h.label = spec.caption(v)
+        finally:
+            self._suppress = was
+
+    def gains_from_inputs(self) -> dict:
+        return controls.gains_from_values([spec.read(h.value, self._exact.get(i))
+                                           for i, (spec, h) in enumerate(self.gain_inputs)])
+
+    def _apply_fix(self) -> None:
+        """The gains the last divergence suggested, into the sliders (the next Run uses them)."""
+        fix = getattr(self, "_fix", None)
+        if not fix:
+            return
+        gains = Gains.model_validate({**Gains.model_validate(self.gains_from_inputs()).model_dump(),
+                                      **fix})
+        self._set_gain_inputs(gains)
+        self.fix_btn.visible = False
+        self._say("Gains set: " + ", ".join(f"{k} = {v:g}" for k, v in fix.items())
+                  + ". Press **Run**.")
 
     def _reset_gains(self) -> None:
         self._set_gain_inputs(Gains())
         self._gain_changed("*")
 
-    def gains_from_inputs(self) -> dict:
-        out: dict = {}
-        for field, comp, h in self.gain_inputs:
-            if comp is None:
-                out[field] = (h.value,) * 3 if field in ("H", "Omega") else h.value
-            else:
-                out.setdefault(field, {})[comp] = h.value
-        for k, v in list(out.items()):
-            if isinstance(v, dict):
-                out[k] = tuple(v[i] for i in sorted(v))
-        return out
+    def _gain_moved(self, spec: controls.GainSlider, h) -> None:
+        if self._suppress:
+            return
+        i = next(i for i, (_, g) in enumerate(self.gain_inputs) if g is h)
+        h.label = spec.caption(spec.read(h.value, self._exact.get(i)))
+        self._gain_changed(spec.field)
 
     def _gain_changed(self, field: str) -> None:
         """A slider moved: coalesce the changes of the next GAIN_COALESCE_S, then send them.
@@ -304,7 +341,7 @@ class Session:
         Dragging a slider fires an update per step; one set_gains per drag burst keeps the
         run's event log (bounded per run) readable and the worker's control pipe quiet.
         """
-        if self._suppress_gain_events:
+        if self._suppress:
             return
         gains = self.gains_from_inputs()
         changes = gains if field == "*" else {field: gains[field]}
@@ -319,10 +356,10 @@ class Session:
         with self._pending_lock:
             changes, self._pending_gains = self._pending_gains, {}
             self._flush_scheduled = False
-        live = [t for t in self.tracks.values() if t.status == "running"]
-        for t in live:
-            task = self.loop.create_task(self.manager.control(t.run_id, "set_gains", changes))
-            task.add_done_callback(self._report_failure)
+        for t in self.tracks.values():
+            if t.status == "running" and t.owned:
+                task = self.loop.create_task(self.manager.control(t.run_id, "set_gains", changes))
+                task.add_done_callback(self._report_failure)
 
     def _report_failure(self, fut) -> None:
         if not fut.cancelled() and fut.exception() is not None:
@@ -332,84 +369,85 @@ class Session:
     # --- run controls -----------------------------------------------------------------
 
     async def _run(self) -> None:
-        await self._stop(quiet=True)
+        try:
+            sc = self.scenario_from_inputs()
+        except ValidationError as exc:
+            self._say("**Cannot run:** " + "; ".join(describe(exc)))
+            return
+        await self._stop()
         self._reset_view()
-        sc = load_preset(self._preset_name())
-        gains = Gains.model_validate(self.gains_from_inputs())
-        sc = sc.model_copy(update={"controller": sc.controller.model_copy(update={"gains": gains})})
-        options = RunOptions(speed=SPEEDS[self.speed.value])
+        options = RunOptions(speed=controls.SPEEDS[self.speed.value])
         if self.compare.value:
             pair = [with_overrides(sc, {"controller.law": law}) for law in ("ppc", "com")]
-            runs = await self.manager.create_many(pair, options, group=None)
-            views = [{"id": r.id} for r in runs]
-            laws = ["ppc", "com"]
+            runs = await self.manager.create_many(pair, options, group=f"dash-{uuid.uuid4().hex[:8]}")
+            ids, laws = [r.id for r in runs], ["ppc", "com"]
         else:
-            views = [await self.manager.create(sc, options)]
-            laws = [sc.controller.law]
-        self.duration = sc.duration
-        for v, law in zip(views, laws):
-            track = Track(v["id"], law)
-            self.tracks[v["id"]] = track
-            sub = await self.manager.subscribe(v["id"])
-            self.tasks.append(asyncio.create_task(self._consume(track, sub)))
-        self.vehicles["com"].visible = "com" in laws and len(laws) == 2
-        for e in ("e_x", "e_y", "e_psi"):
-            h = self.plots[e]
-            h.series = h.series[:4] + ({**h.series[4], "show": len(laws) == 2},)
-        self.paused = False
-        self.run_btn.disabled = True
-        self.stop_btn.disabled = False
-        self.pause_btn.disabled = False
-        self.pause_btn.label = "Pause"
+            ids, laws = [(await self.manager.create(sc, options))["id"]], [sc.controller.law]
+        await self._follow_runs(sc, ids, laws, owned=True)
         beside = " beside the comparison law." if len(laws) > 1 else "."
         self._say(f"Running **{self.preset.value}**{beside}")
-        ids = ", ".join(f"`{v['id']}`" for v in views)
-        self.links_md.content = f"Run {ids}: downloads when it ends."
 
-    async def _stop(self, quiet: bool = False) -> None:
+    async def _follow_runs(self, sc: Scenario, ids: list[str], laws: list[str], owned: bool) -> None:
+        self.duration = sc.duration
+        with self._draw_lock:
+            self.scene.draw_reference(sc)
+            self.scene.show_laws(laws)
+            self.plots.compare(len(laws) == 2)
+        for rid, law in zip(ids, laws):
+            track = Track(rid, law, owned)
+            self.tracks[rid] = track
+            sub = await self.manager.subscribe(rid)
+            self.tasks.append(asyncio.create_task(self._consume(track, sub)))
+        self.paused = False
+        self.run_btn.disabled = True
+        self.stop_btn.disabled = not owned
+        self.pause_btn.disabled = not owned
+        self.pause_btn.label = "Pause"
+        self.links_md.content = "Run " + ", ".join(f"`{r}`" for r in ids) + ": downloads when it ends."
+
+    async def _stop(self) -> None:
         for t in list(self.tracks.values()):
-            if not t.final:
+            if not t.final and t.owned:
                 await self._cancel(t.run_id)
 
     async def _pause(self) -> None:
-        live = [t for t in self.tracks.values() if not t.final]
         kind = "resume" if self.paused else "pause"
-        for t in live:
-            try:
-                await self.manager.control(t.run_id, kind)
-            except Exception as exc:  # ended meanwhile
-                log.info("dashboard %s: %s", kind, exc)
+        for t in self.tracks.values():
+            if not t.final and t.owned:
+                try:
+                    await self.manager.control(t.run_id, kind)
+                except Exception as exc:  # ended meanwhile
+                    log.info("dashboard %s: %s", kind, exc)
         self.paused = not self.paused
         self.pause_btn.label = "Resume" if self.paused else "Pause"
+        self.pause_btn.icon = viser.Icon.PLAYER_PLAY if self.paused else viser.Icon.PLAYER_PAUSE
 
     async def _set_speed(self) -> None:
         for t in self.tracks.values():
-            if not t.final and t.status in ("running", "paused"):
+            if not t.final and t.owned and t.status in ("running", "paused"):
                 try:
-                    await self.manager.control(t.run_id, "speed", SPEEDS[self.speed.value])
+                    await self.manager.control(t.run_id, "speed", controls.SPEEDS[self.speed.value])
                 except Exception as exc:
                     log.info("dashboard speed: %s", exc)
 
     async def _reset(self) -> None:
-        await self._stop(quiet=True)
+        await self._stop()
         self._reset_view()
-        self._load_preset_gains()
+        self._load_preset()
         self._say("Ready.")
 
     def _reset_view(self) -> None:
         for task in self.tasks:
             task.cancel()
         self.tasks.clear()
-        for name in list(self._nodes):
-            self._remove(name)
-        if self.funnel is not None:
-            self.funnel.remove()
-            self.funnel = None
         self.tracks.clear()
-        self.vehicles["com"].visible = False
-        empty = PLACEHOLDER
-        for h in self.plots.values():
-            h.data = (empty,) * len(h.data)
+        self.replay = None
+        self.fix_btn.visible = False
+        self.timeline.visible = False
+        self.history_md.content = ""
+        with self._draw_lock:
+            self.scene.clear_runs()
+            self.plots.clear()
         self.sim_time.value = 0.0
         self.progress.value = 0.0
         self.metrics_md.content = view.metrics_table({})
@@ -417,6 +455,94 @@ class Session:
         self.run_btn.disabled = False
         self.stop_btn.disabled = True
         self.pause_btn.disabled = True
+
+    # --- history, watching and replay -------------------------------------------------------
+
+    async def _refresh_history(self) -> None:
+        runs, total = await self.manager.list(0, HISTORY_ROWS)
+        self._history = {view.run_label(r): r for r in runs}
+        self.history.options = tuple(self._history) or ("(no runs yet)",)
+        self.history_md.content = f"{total} run(s) stored; the newest {len(runs)} listed."
+
+    def _history_chosen(self) -> None:
+        run = getattr(self, "_history", {}).get(self.history.value)
+        if run is not None:
+            self.run_id_in.value = run["id"]
+
+    async def _open(self, run_id: str) -> None:
+        """Watch a run by id: stream it if it is live, replay it from storage if it ended.
+
+        A run of a compare pair opens with its partner (the other run of its group)."""
+        if not run_id:
+            self.history_md.content = "Type a run id or pick a past run first."
+            return
+        view_ = await self.manager.get(run_id)  # NotFound -> said by _spawn
+        group = [view_]
+        if view_.get("group"):
+            recent, _ = await self.manager.list(0, 200)
+            group += [r for r in recent if r.get("group") == view_["group"] and r["id"] != run_id]
+        group.sort(key=lambda r: r["scenario"]["controller"]["law"] != "ppc")
+        group = group[:2]
+        sc = Scenario.model_validate(view_["scenario"])
+        await self._stop()
+        self._reset_view()
+        ids = [r["id"] for r in group]
+        laws = [r["scenario"]["controller"]["law"] for r in group]
+        if any(r["status"] in LIVE for r in group):
+            await self._follow_runs(sc, ids, laws, owned=False)
+            self._say(f"Watching run `{run_id}` ({sc.name}) live.")
+            return
+        tracks = []
+        for r in group:
+            stored, rows = await self.manager.series(r["id"])
+            track = Track(r["id"], r["scenario"]["controller"]["law"], owned=False)
+            track.add(rows)
+            track.status, track.reason = stored["status"], stored["reason"]
+            track.metrics, track.final = stored["metrics"], True
+            track.t = float(rows[-1, COL["t"]]) if len(rows) else 0.0
+            tracks.append(track)
+        if not len(tracks[0].rows):
+            self.history_md.content = f"Run `{run_id}` recorded no rows."
+            return
+        self.duration = sc.duration
+        with self._draw_lock:
+            self.scene.draw_reference(sc)
+            self.scene.show_laws(laws)
+            self.plots.compare(len(laws) == 2)
+        self.replay = {"tracks": tracks}
+        t_end = max(t.t for t in tracks)
+        self._suppress = True
+        try:
+            self.timeline.max = max(t_end, 0.01)
+            self.timeline.value = t_end
+        finally:
+            self._suppress = False
+        self.timeline.visible = True
+        self._replay_draw()
+        self._say("Replay of run " + ", ".join(f"`{t.run_id}`" for t in tracks) + f" ({sc.name}): "
+                  "drag the timeline.\n\n" + "\n\n".join(
+                      view.status_sentence(t.status, t.reason, t.t, t.law) for t in tracks))
+        self._show_results(tracks)
+
+    def _replay_draw(self) -> None:
+        """Draw the replay at the timeline's time: poses, trails to then, plots, funnel."""
+        replay = self.replay
+        if replay is None or self._suppress:
+            return
+        t_sel = float(self.timeline.value)
+        with self._draw_lock, self.client.atomic():
+            cut = []
+            for track in replay["tracks"]:
+                rows = track.rows
+                i = int(np.searchsorted(rows[:, COL["t"]], t_sel, side="right"))
+                part = rows[:max(1, i)]
+                cut.append(part)
+                self.scene.pose(track.law, part[-1])
+                self.scene.replace_trail(track.law, part)
+            self.scene.reference_at(cut[0][-1])
+            self.plots.update(cut[0], cut[1] if len(cut) > 1 else None)
+            self.sim_time.value = round(float(cut[0][-1, COL["t"]]), 2)
+            self.progress.value = float(min(100.0, 100.0 * t_sel / max(self.duration, 1e-9)))
 
     # --- streaming --------------------------------------------------------------------
 
@@ -450,8 +576,8 @@ class Session:
         except Exception:
             log.exception("dashboard: stream of run %s failed", track.run_id)
         finally:
-            track.final = track.final or track.status not in ("queued", "running", "paused")
-            if not self.closed:
+            track.final = track.final or track.status not in LIVE
+            if not self.closed and self.tracks.get(track.run_id) is track:
                 self._draw()
                 self._maybe_done()
 
@@ -463,94 +589,42 @@ class Session:
         self.pause_btn.disabled = True
         self.pause_btn.label = "Pause"
         self.paused = False
-        words = [view.status_sentence(t.status, t.reason, t.t, t.law) for t in self.tracks.values()]
+        tracks = list(self.tracks.values())
+        words = [view.status_sentence(t.status, t.reason, t.t, t.law) for t in tracks]
+        fixes = [view.suggested_fix(t.status, t.reason) for t in tracks if t.owned]
+        self._fix = next((f for f in fixes if f), None)
+        if self._fix:
+            words.append(view.fix_sentence(self._fix))
+        self.fix_btn.visible = self._fix is not None
         self._say("\n\n".join(words))
-        self.metrics_md.content = view.metrics_table(
-            {t.law: t.metrics or {} for t in self.tracks.values()})
+        self._show_results(tracks)
+
+    def _show_results(self, tracks: list[Track]) -> None:
+        self.metrics_md.content = view.metrics_table({t.law: t.metrics or {} for t in tracks})
         self.links_md.content = "  \n".join(
-            f"{'paper (32)' if t.law == 'ppc' else 'comparison (51)'}: "
+            f"{view.LAW_NAMES.get(t.law, t.law)}, run `{t.run_id}`: "
             f"[CSV](/api/runs/{t.run_id}/data.csv) · [JSON](/api/runs/{t.run_id}/data.json)"
-            for t in self.tracks.values())
+            for t in tracks)
 
     def _draw(self) -> None:
+        """The live state: poses, new trail chunks, the funnel, the plots, time and progress.
+
+        A run that ends keeps its last state in the scene."""
         tracks = list(self.tracks.values())
         if not tracks:
             return
-        scene = self.client.scene
-        with self.client.atomic():
-            main = tracks[0]
+        main = tracks[0]
+        with self._draw_lock, self.client.atomic():
             for track in tracks:
                 rows = track.rows
-                if not len(rows):
-                    continue
-                last = rows[-1]
-                frame = self.vehicles[track.law]
-                frame.position = (float(last[COL["x"]]), float(last[COL["y"]]), 0.0)
-                frame.wxyz = view.yaw_wxyz(float(last[COL["psi"]]))
-                # trail in chunks: the rows since the last chunk, joined to it
-                start = max(0, track.drawn - 1)
-                if len(rows) - start >= 2:
-                    pts = np.stack([rows[start:, COL["x"]], rows[start:, COL["y"]],
-                                    np.zeros(len(rows) - start)], axis=1)
-                    pts = pts[np.all(np.isfinite(pts), axis=1)]
-                    if len(pts) >= 2:
-                        segs = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
-                        name = f"/world/{track.law}/trail/{track.trail_chunks}"
-                        self._nodes[name] = scene.add_line_segments(
-                            name, segs, colors=LAW_COLOURS[track.law], thickness=0.12)
-                        track.trail_chunks += 1
-                    track.drawn = len(rows)
+                if len(rows):
+                    self.scene.pose(track.law, rows[-1])
+                    self.scene.append_trail(track.law, rows)
             rows = main.rows
-            if len(rows):
-                last = rows[-1]
-                xd, yd = float(last[COL["x_d"]]), float(last[COL["y_d"]])
-                if math.isfinite(xd) and math.isfinite(yd):
-                    self.ref_point.position = (xd, yd, 0.0)
-                    centre, size, c = view.funnel_box(last)
-                    if all(math.isfinite(v) for v in (*centre, *size)) and min(size) > 0:
-                        dims = (size[0], size[1], 0.08)
-                        pos = (centre[0], centre[1], -0.1)
-                        if self.funnel is None:
-                            self.funnel = scene.add_box(
-                                "/world/reference/funnel", color=view.closeness_color(c),
-                                dimensions=dims, position=pos, opacity=0.35,
-                                cast_shadow=False, receive_shadow=False)
-                        else:
-                            self.funnel.dimensions = dims
-                            self.funnel.position = pos
-                            self.funnel.color = view.closeness_color(c)
-                    if self.follow.value:
-                        target = np.array([float(last[COL["x"]]), float(last[COL["y"]]), 0.0])
-                        if np.all(np.isfinite(target)):
-                            self.client.camera.look_at = target
-                            self.client.camera.position = target + self.follow_offset
-                self.sim_time.value = round(main.t, 2)
-                dur = getattr(self, "duration", None) or 1.0
-                self.progress.value = float(min(100.0, 100.0 * main.t / dur))
-                self._update_plots()
-
-    def _update_plots(self) -> None:
-        tracks = list(self.tracks.values())
-        main = tracks[0]
-        other = tracks[1] if len(tracks) > 1 else None
-        rows = main.rows
-        idx = view.rolling_window(rows[:, COL["t"]], WINDOW_S, MAX_POINTS)
-        r = rows[idx]
-        f = view.finite
-        t = f(r[:, COL["t"]])
-        if other is not None and len(other.rows):
-            orow = other.rows
-            ot = orow[:, COL["t"]]
-        for axis in ("x", "y", "psi"):
-            e = f"e_{axis}"
-            # an all-NaN series stops uPlot drawing the chart: without a comparison run the
-            # (hidden) comparison series repeats e
-            cmp = f(r[:, COL[e]])
-            if other is not None and len(other.rows):
-                cmp = np.interp(t, ot, orow[:, COL[e]], left=np.nan, right=np.nan)
-            self.plots[e].data = (t, f(r[:, COL[e]]), f(r[:, COL[f"ebar_{axis}"]]),
-                                  f(-r[:, COL[f"elow_{axis}"]]), f(cmp))
-        self.plots["tau"].data = (t, f(r[:, COL["tau_u"]]), f(r[:, COL["tau_r"]]))
-        self.plots["est"].data = (t, f(r[:, COL["theta_hat"]]), f(r[:, COL["m11_hat"]]),
-                                  f(r[:, COL["m33_hat"]]))
-        self.plots["nuss"].data = (t, f(r[:, COL["N2"]]), f(r[:, COL["chi2"]]))
+            if not len(rows):
+                return
+            self.scene.reference_at(rows[-1])
+            self.sim_time.value = round(main.t, 2)
+            self.progress.value = float(min(100.0, 100.0 * main.t / max(self.duration, 1e-9)))
+            other = tracks[1].rows if len(tracks) > 1 else None
+            self.plots.update(rows, other)

@@ -7,7 +7,7 @@ import viser
 from starlette.testclient import TestClient
 
 from server import create_app
-from tests.server.conftest import test_settings
+from tests.server.conftest import test_settings, wait_for
 from web.app import CLIENT_INDEX
 
 pytestmark = pytest.mark.timeout(120)
@@ -37,3 +37,27 @@ def test_without_the_dashboard_root_points_at_the_api_docs(tmp_path):
         r = client.get("/", follow_redirects=False)
         assert r.status_code in (302, 307) and r.headers["location"] == "/docs"
         assert client.get("/api/health").status_code == 200
+
+
+def test_first_visit_cookie_and_the_demo_header_reach_the_viser_connection(tmp_path):
+    app = create_app(test_settings(tmp_path, workers=1, warmup=False, dashboard=True))
+    with TestClient(app) as client:
+        first = client.get("/")
+        assert first.cookies.get("auv_ppc_visits") == "1"
+        assert client.get("/").cookies.get("auv_ppc_visits") == "2"  # the client sent 1 back
+        assert client.get("/?demo=1").cookies.get("auv_ppc_demo") == "1"
+        dashboard = app.state.dashboard
+        conns = dashboard.server._websock_server._live_connections
+        protocol = f"viser-v{viser.__version__}"
+        for cookies, want in (({"auv_ppc_visits": "1", "auv_ppc_demo": ""}, True),
+                              ({"auv_ppc_visits": "3", "auv_ppc_demo": ""}, False),
+                              ({"auv_ppc_visits": "3", "auv_ppc_demo": "1"}, True)):
+            client.cookies.clear()
+            for k, v in cookies.items():
+                client.cookies.set(k, v)
+            with client.websocket_connect("/", subprotocols=[protocol]) as ws:
+                ws.receive_bytes()
+                (cid,) = list(conns)  # the relay's upstream connection, as viser holds it
+                client_handle = type("C", (), {"client_id": cid})()
+                assert dashboard.demo_of(client_handle) is want
+            wait_for(lambda: not conns, 10, 0.05, "the upstream connection to close")

@@ -1,0 +1,107 @@
+"""The plot panels of one tab (viser's uPlot): errors in their funnels, inputs, estimates.
+
+Each panel shows a rolling window of simulated time ending "now" (or at the replay's
+timeline position), thinned to at most ``MAX_POINTS`` rows, and is sent at most at the
+session's update rate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from web import view
+from web.view import COL
+
+WINDOW_S = 60.0  # rolling window of the plots, simulated seconds
+MAX_POINTS = 600
+# viser 1.1's uPlot panel draws a chart created without rows without its x axis, and keeps
+# it so; and a series of NaN only stops it drawing: the empty state is one segment (0, 1)
+PLACEHOLDER = np.array([0.0, 1.0])
+X_NOT_TIME = {"x": {"time": False}}
+LAW_STROKES = {"ppc": "#1e6ee6", "com": "#e67814"}
+BOUND_STROKE = "#d03030"
+Y_AXIS_PX = 56  # room for "-999.9" at uPlot's default font; larger values are rescaled
+
+
+def _axes(y_label: str) -> tuple[dict, dict]:
+    return ({"label": "t (s)"}, {"label": y_label, "size": Y_AXIS_PX})
+
+
+class PlotPanel:
+    def __init__(self, gui):
+        self.plots: dict = {}
+        f = view.finite
+
+        def bounded(axis: str, unit: str):
+            e = f"e_{axis}"
+            series = ({"label": "t (s)"}, {"label": e, "stroke": LAW_STROKES["ppc"], "width": 2},
+                      {"label": "upper bound", "stroke": BOUND_STROKE, "dash": [6, 4], "width": 1},
+                      {"label": "lower bound", "stroke": BOUND_STROKE, "dash": [6, 4], "width": 1},
+                      {"label": f"{e} (51)", "stroke": LAW_STROKES["com"], "width": 1.5,
+                       "show": False})
+            self.plots[e] = gui.add_uplot((PLACEHOLDER,) * 5, series, title=f"{e} ({unit}) in its funnel",
+                                          aspect=2.0, scales=X_NOT_TIME, axes=_axes(f"{e} ({unit})"))
+
+        bounded("x", "m")
+        bounded("y", "m")
+        bounded("psi", "rad")
+
+        def lines(key, title, y_label, names, colours):
+            series = ({"label": "t (s)"},) + tuple(
+                {"label": n, "stroke": c, "width": 1.5} for n, c in zip(names, colours))
+            self.plots[key] = gui.add_uplot((PLACEHOLDER,) * (len(names) + 1), series, title=title,
+                                            aspect=2.0, scales=X_NOT_TIME, axes=_axes(y_label))
+
+        lines("tau", "tau_u (N), tau_r (N m)", "N, N m", ("tau_u", "tau_r"), ("#1e6ee6", "#20a050"))
+        lines("est", "Theta_hat, m11_hat (kg), m33_hat (kg m^2)", "estimate",
+              ("theta_hat", "m11_hat", "m33_hat"), ("#8030c0", "#1e6ee6", "#20a050"))
+        lines("nuss", "N(chi2) and chi2 (Nussbaum gain)", "", ("N(chi2)", "chi2"),
+              ("#c03030", "#606060"))
+        self._tau_prefix = ""
+        self._f = f
+
+    def clear(self) -> None:
+        for h in self.plots.values():
+            h.data = (PLACEHOLDER,) * len(h.data)
+        self.compare(False)
+        self._retitle_tau("")
+
+    def compare(self, on: bool) -> None:
+        """Show (or hide) the comparison law's error beside the paper's law's."""
+        for e in ("e_x", "e_y", "e_psi"):
+            h = self.plots[e]
+            if h.series[4].get("show") != on:
+                h.series = h.series[:4] + ({**h.series[4], "show": on},)
+
+    def _retitle_tau(self, prefix: str) -> None:
+        if prefix == self._tau_prefix:
+            return
+        self._tau_prefix = prefix
+        h = self.plots["tau"]
+        h.title = f"tau_u ({prefix}N), tau_r ({prefix}N m)"
+        h.axes = _axes(f"{prefix}N, {prefix}N m")
+
+    def update(self, rows: np.ndarray, other: np.ndarray | None = None) -> None:
+        """Draw the window ending at the last of ``rows`` (the paper's law, or the one law);
+        ``other``: the comparison law's rows, drawn on the error panels at the same times."""
+        if not len(rows):
+            return
+        f = self._f
+        r = rows[view.rolling_window(rows[:, COL["t"]], WINDOW_S, MAX_POINTS)]
+        t = f(r[:, COL["t"]])
+        for axis in ("x", "y", "psi"):
+            e = f"e_{axis}"
+            mine = f(r[:, COL[e]])
+            # the hidden comparison series repeats e when there is none (all-NaN stops uPlot)
+            cmp = mine
+            if other is not None and len(other):
+                cmp = f(np.interp(t, other[:, COL["t"]], other[:, COL[e]], left=np.nan, right=np.nan))
+            self.plots[e].data = (t, mine, f(r[:, COL[f"ebar_{axis}"]]), f(-r[:, COL[f"elow_{axis}"]]),
+                                  cmp)
+        tau = r[:, [COL["tau_u"], COL["tau_r"]]]
+        scale, prefix = view.unit_scale(tau)
+        self._retitle_tau(prefix)
+        self.plots["tau"].data = (t, f(tau[:, 0] * scale), f(tau[:, 1] * scale))
+        self.plots["est"].data = (t, f(r[:, COL["theta_hat"]]), f(r[:, COL["m11_hat"]]),
+                                  f(r[:, COL["m33_hat"]]))
+        self.plots["nuss"].data = (t, f(r[:, COL["N2"]]), f(r[:, COL["chi2"]]))
