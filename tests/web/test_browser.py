@@ -1,7 +1,8 @@
 """The dashboard in a real browser: Playwright driving Debian's /usr/bin/chromium (headless).
 
 Against a real server (``python -m server`` on an ephemeral port, its own data directory);
-every wait polls towards a deadline. Screenshots go to test-artifacts/.
+every wait polls towards a deadline. Screenshots of the main states go to test-artifacts/.
+Pages open with ``?demo=0`` (every control shown) unless a test is about demo mode.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from tests.server.conftest import ROOT, ServerProcess, wait_for
+from web.controls import fmt_gain
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(180)]
 
@@ -55,11 +57,17 @@ def browser_context():
 
 @pytest.fixture
 def page(browser_context, server):
-    page = browser_context.new_page()
-    page.set_default_timeout(30_000)
-    page.goto(server.base + "/")
+    page = open_page(browser_context, server, "/?demo=0")
     yield page
     page.close()
+
+
+def open_page(ctx, server, path: str):
+    page = ctx.new_page()
+    page.set_default_timeout(30_000)
+    page.goto(server.base + path)
+    page.get_by_role("button", name="Run").first.wait_for()
+    return page
 
 
 def shot(page, name: str) -> Path:
@@ -73,91 +81,300 @@ def sim_time(page) -> float:
     return float(page.get_by_label("Sim time (s)").input_value() or 0)
 
 
-def test_page_loads_with_controls_and_the_scene_draws(page):
-    page.get_by_role("button", name="Run").first.wait_for()
-    assert page.get_by_text("Pick a scenario and press Run.").is_visible()
-    assert page.get_by_label("Scenario").input_value() == "Demo: sinusoid in a cross current"
-    for label in ("Pause", "Stop", "Reset"):
-        assert page.get_by_role("button", name=label).count() >= 1
-    # the 3D canvas has drawn something: its pixels are not one flat colour
+def choose(page, label: str, option: str) -> None:
+    page.get_by_label(label, exact=True).click()
+    page.get_by_role("option", name=option, exact=True).click()
+    wait_for(lambda: page.get_by_label(label, exact=True).input_value() == option, 10, 0.1,
+             f"{label} to read {option!r}")
+
+
+def text_input(page, label: str):
+    """viser 1.1's text input is not tied to its label (the label's ``for`` names another
+    id), so it is found as the input in the label's row."""
+    row = page.locator(".mantine-Flex-root", has=page.locator("label", has_text=label)).last
+    return row.locator("input").first
+
+
+def open_folder(page, title: str) -> None:
+    page.get_by_text(title, exact=True).click()
+
+
+def runs(server, n: int) -> list[dict]:
+    """The newest ``n`` runs (fewer if the server has fewer)."""
+    return server.http.get("/api/runs", params={"limit": n}).json()["data"]
+
+
+def newest(server) -> dict:
+    """The newest run, or {} if there is none yet."""
+    got = runs(server, 1)
+    return got[0] if got else {}
+
+
+def canvas_colours(page) -> int:
     from PIL import Image
 
-    canvas = page.locator("canvas").first
+    img = Image.open(io.BytesIO(page.locator("canvas").first.screenshot())).convert("RGB")
+    return len(img.resize((80, 60)).getcolors(100_000) or [])
 
-    def drawn():
-        img = Image.open(io.BytesIO(canvas.screenshot())).convert("RGB").resize((80, 60))
-        return len(img.getcolors(100_000) or []) > 20
 
-    wait_for(drawn, 30, 0.5, "the 3D canvas to draw")
+def magenta_pixels(page) -> int:
+    """Pixels of the reference's colour (200, 30, 160) in the 3D canvas."""
+    import numpy as np
+    from PIL import Image
+
+    a = np.asarray(Image.open(io.BytesIO(page.locator("canvas").first.screenshot())).convert("RGB"),
+                   dtype=int)
+    return int(np.sum((a[..., 0] > 150) & (a[..., 1] < 90) & (a[..., 2] > 110)))
+
+
+def plot_legend(page, index: int = 0) -> dict[str, str]:
+    """Hover the middle of a uPlot panel; its legend then shows each series' value there."""
+    plot = page.locator(".uplot").nth(index)
+    plot.scroll_into_view_if_needed()
+    plot.locator(".u-over").hover()
+    labels = plot.locator(".u-legend .u-series .u-label").all_inner_texts()
+    values = plot.locator(".u-legend .u-series .u-value").all_inner_texts()
+    return dict(zip(labels, values))
+
+
+def as_float(text: str) -> float | None:
+    try:
+        return float(text.replace(",", ""))
+    except ValueError:
+        return None
+
+
+def test_page_loads_with_controls_and_the_scene_draws(page):
+    assert page.get_by_text("Pick a scenario and press Run.").is_visible()
+    assert page.get_by_label("Scenario", exact=True).input_value() == "Demo: sinusoid in a cross current"
+    for label in ("Pause", "Stop", "Reset"):
+        assert page.get_by_role("button", name=label).count() >= 1
+    # the 3D canvas has drawn the scene, with the reference (magenta) in the camera's view
+    wait_for(lambda: canvas_colours(page) > 20, 30, 0.5, "the 3D canvas to draw")
+    wait_for(lambda: magenta_pixels(page) > 50, 30, 0.5, "the reference path to be in view")
     shot(page, "web-load.png")
 
 
-def test_demo_run_advances_simulated_time_and_finishes(page):
-    page.get_by_role("button", name="Run").first.click()
-    wait_for(lambda: sim_time(page) > 5.0, 60, 0.2, "the simulated time to advance")
-    assert page.get_by_text("Running Demo: sinusoid").is_visible()
-    shot(page, "web-demo-running.png")
-    page.get_by_role("button", name="Stop").first.click()
-    page.get_by_text("Stopped at t =").wait_for()
-    assert page.get_by_role("button", name="Run").first.is_enabled()
+def test_first_visit_is_demo_mode_and_a_later_visit_is_not(browser_context, server):
+    browser_context.clear_cookies()
+    page = open_page(browser_context, server, "/")
+    try:
+        page.get_by_text("Watch a controller keep its promise").wait_for()
+        assert page.get_by_label("Demo mode").is_checked()
+        # one big Run button: the demo style applies, Pause and Reset are hidden
+        run = page.get_by_role("button", name="Run").first
+        assert run.bounding_box()["height"] >= 50
+        assert page.get_by_role("button", name="Pause").count() == 0
+        assert page.get_by_role("button", name="Reset").count() == 0
+        assert page.get_by_label("Scenario", exact=True).input_value() == \
+            "Demo: sinusoid in a cross current"
+        shot(page, "web-demo-first-visit.png")
+        # unticking it shows every control in this tab
+        page.get_by_label("Demo mode").uncheck()
+        page.get_by_role("button", name="Reset").wait_for()
+        assert run.bounding_box()["height"] < 50
+    finally:
+        page.close()
+    page = open_page(browser_context, server, "/")  # the second visit
+    try:
+        page.get_by_role("button", name="Reset").wait_for()
+        assert not page.get_by_label("Demo mode").is_checked()
+    finally:
+        page.close()
 
 
-def test_paper_case_1_says_in_words_why_the_printed_gains_lose_the_vehicle(page):
-    page.get_by_role("button", name="Run").first.wait_for()
-    page.get_by_label("Scenario").click()
-    page.get_by_role("option", name="Paper, Case 1 (printed gains)").click()
-    wait_for(lambda: page.get_by_label("Scenario").input_value().startswith("Paper, Case 1"), 10, 0.1,
-             "the preset to be chosen")
+def test_demo_run_advances_time_and_the_e_x_plot_receives_data(browser_context, server):
+    page = open_page(browser_context, server, "/?demo=1")
+    try:
+        page.get_by_role("button", name="Run").first.click()
+        wait_for(lambda: sim_time(page) > 5.0, 60, 0.2, "the simulated time to advance")
+        assert page.get_by_text("Running Demo: sinusoid").is_visible()
+
+        # before any run the panel holds its one-segment placeholder on t in (0, 1)
+        def e_x_data():
+            legend = plot_legend(page, 0)
+            t, e = as_float(legend.get("t (s)", "")), as_float(legend.get("e_x", ""))
+            return legend if t is not None and t > 1.0 and e is not None else None
+
+        legend = wait_for(e_x_data, 30, 0.3, "the e_x plot to show the run's data")
+        ebar, elow = as_float(legend["upper bound"]), as_float(legend["lower bound"])
+        assert elow < as_float(legend["e_x"]) < ebar  # inside its funnel, as the run promises
+        shot(page, "web-demo-running.png")
+        page.get_by_role("button", name="Stop").first.click()
+        page.get_by_text("Stopped at t =").wait_for()
+        assert page.get_by_role("button", name="Run").first.is_enabled()
+    finally:
+        page.close()
+
+
+def test_paper_case_1_says_in_words_why_the_printed_gains_lose_the_vehicle(page, server):
+    choose(page, "Scenario", "Paper, Case 1 (printed gains)")
     page.get_by_role("button", name="Run").first.click()
     page.get_by_text("The paper's law lost the vehicle").wait_for(timeout=90_000)
+    assert page.get_by_text("outran the additional control").is_visible()
     assert sim_time(page) > 1.0
-    # the metrics table and the download links of the run
+    # the metrics table, the download links, and the smallest change that holds
     assert page.get_by_text("paper (32)").first.is_visible()
     link = page.get_by_role("link", name="CSV").first
     assert "/api/runs/" in link.get_attribute("href")
+    assert page.get_by_text("K2 = 1200 with delta = 0.02").is_visible()
     shot(page, "web-paper-case-1.png")
+    page.get_by_role("button", name="Try the fix").click()
+    page.get_by_text("Gains set: K2 = 1200, delta = 0.02").wait_for()
+    open_folder(page, "Gains")
+    page.get_by_text("K2 = 1200", exact=True).wait_for()
+    page.get_by_role("button", name="Run").first.click()
+    wait_for(lambda: newest(server).get("scenario", {}).get("controller", {}).get("gains", {})
+             .get("K2") == 1200.0, 30, 0.2, "the fixed run")
+    run = newest(server)
+    assert run["scenario"]["controller"]["gains"]["K2"] == 1200.0
+    assert run["scenario"]["controller"]["gains"]["delta"] == 0.02
+    page.get_by_role("button", name="Stop").first.click()
+    page.get_by_text("Stopped at t =").wait_for()
 
 
 def test_compare_runs_both_laws_and_a_slider_changes_the_gains_live(page, server):
-    page.get_by_role("button", name="Run").first.wait_for()
     page.get_by_label("Compare with (51)").check()
     page.get_by_role("button", name="Run").first.click()
     wait_for(lambda: sim_time(page) > 2.0, 60, 0.2, "the simulated time to advance")
-    runs = server.http.get("/api/runs", params={"limit": 2}).json()["data"]
-    assert sorted(r["scenario"]["controller"]["law"] for r in runs) == ["com", "ppc"]
-    assert all(r["status"] == "running" for r in runs)
-    # open the Gains folder and nudge K2 up two steps with the keyboard
-    page.get_by_text("Gains", exact=True).click()
+    pair = runs(server, 2)
+    assert sorted(r["scenario"]["controller"]["law"] for r in pair) == ["com", "ppc"]
+    assert all(r["status"] == "running" for r in pair)
+    assert pair[0]["group"] and pair[0]["group"] == pair[1]["group"]
+    # open the Gains folder and nudge K2 (a log slider) up two steps with the keyboard
+    open_folder(page, "Gains")
     k2 = page.get_by_role("slider").nth(3)
     k2.wait_for()
     before = float(k2.get_attribute("aria-valuenow"))
     k2.focus()
     page.keyboard.press("ArrowRight")
     page.keyboard.press("ArrowRight")
+    want = float(f"{10 ** (before + 0.002):.4g}")
 
     def applied():
-        got = [server.http.get(f"/api/runs/{r['id']}").json() for r in runs]
+        got = [server.http.get(f"/api/runs/{r['id']}").json() for r in pair]
         k2s = [[e["changes"].get("K2") for e in g["events"] if e["type"] == "set_gains"] for g in got]
-        return k2s if all(k and k[-1] == pytest.approx(before + 2) for k in k2s) else None
+        return k2s if all(k and k[-1] == pytest.approx(want) for k in k2s) else None
 
     wait_for(applied, 30, 0.2, "K2 to reach both runs")
+    page.get_by_text(f"K2 = {fmt_gain(want)}", exact=True).wait_for()  # the label reads the gain
     shot(page, "web-compare-gains.png")
     page.get_by_role("button", name="Stop").first.click()
     wait_for(lambda: page.get_by_role("button", name="Run").first.is_enabled(), 30, 0.2,
              "the runs to stop")
 
 
+def test_two_tabs_run_independently(browser_context, server):
+    a = open_page(browser_context, server, "/?demo=0")
+    b = open_page(browser_context, server, "/?demo=0")
+    try:
+        choose(a, "Scenario", "Demo: circle")
+        a.get_by_role("button", name="Run").first.click()
+        wait_for(lambda: sim_time(a) > 1.0, 60, 0.2, "tab A's run to advance")
+        assert sim_time(b) == 0.0  # B shows nothing of A's run
+        b.get_by_role("button", name="Run").first.click()
+        wait_for(lambda: sim_time(b) > 1.0, 60, 0.2, "tab B's run to advance")
+        live = {r["scenario"]["name"]: r for r in runs(server, 2)}
+        assert set(live) == {"demo-circle", "demo-sinusoid"}
+        assert all(r["status"] == "running" for r in live.values())
+        shot(a, "web-two-tabs-a.png")
+        shot(b, "web-two-tabs-b.png")
+        # stopping A leaves B running and advancing
+        a.get_by_role("button", name="Stop").first.click()
+        a.get_by_text("Stopped at t =").wait_for()
+        rid = {n: r["id"] for n, r in live.items()}
+        assert server.http.get(f"/api/runs/{rid['demo-circle']}").json()["status"] == "cancelled"
+        assert server.http.get(f"/api/runs/{rid['demo-sinusoid']}").json()["status"] == "running"
+        held = sim_time(b)
+        wait_for(lambda: sim_time(b) > held, 30, 0.2, "tab B to keep advancing")
+        b.get_by_role("button", name="Stop").first.click()
+        b.get_by_text("Stopped at t =").wait_for()
+    finally:
+        a.close()
+        b.close()
+
+
+def test_scenario_edits_before_a_run_reach_the_run(page, server):
+    open_folder(page, "Scenario details")
+    choose(page, "Disturbance", "none")
+    duration = page.get_by_label("Duration (s)")
+    duration.fill("12")
+    duration.press("Enter")
+    page.get_by_role("button", name="Run").first.click()
+    wait_for(lambda: newest(server).get("scenario", {}).get("disturbance", {}).get("kind") == "none",
+             30, 0.2, "the run with the edited scenario")
+    sc = newest(server)["scenario"]
+    assert sc["duration"] == 12.0
+    page.get_by_text("held all three errors inside their funnels").wait_for(timeout=60_000)
+    assert page.get_by_text("settling time of e_x (s)").is_visible()
+
+
+def test_history_replays_a_stored_run_with_a_timeline(page, server):
+    r = server.http.post("/api/runs", json={"preset": "demo-sinusoid", "speed": "max",
+                                            "overrides": {"duration": 20}}).json()
+    wait_for(lambda: server.http.get(f"/api/runs/{r['id']}").json()["status"] == "finished", 60, 0.2,
+             "the stored run to finish")
+    open_folder(page, "History")
+    page.get_by_role("button", name="Refresh").click()
+    option = next(o for o in wait_for(lambda: _history_options(page, r["id"]), 20, 0.3,
+                                      "the run in the history") if r["id"] in o)
+    choose(page, "Past run", option)
+    wait_for(lambda: text_input(page, "Run id").input_value() == r["id"], 10, 0.1, "the run id")
+    page.get_by_role("button", name="Open").click()
+    page.get_by_text("Replay of run").wait_for()
+    wait_for(lambda: sim_time(page) == pytest.approx(20.0, abs=0.02), 20, 0.2, "the replay's end")
+    timeline = page.get_by_role("slider").last
+    assert float(timeline.get_attribute("aria-valuemax")) == pytest.approx(20.0, abs=0.02)
+    shot(page, "web-replay-end.png")
+    # scrub back to the start: the scene and the time follow the timeline
+    timeline.focus()
+    page.keyboard.press("Home")
+    wait_for(lambda: sim_time(page) < 0.05, 20, 0.2, "the replay to go to t = 0")
+    # a click half way along the track (about 170 px for 20 s: 0.12 s a pixel)
+    track = timeline.locator("xpath=ancestor::div[contains(@class, 'mantine-Slider-root')][1]")
+    box = track.bounding_box()
+    page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    wait_for(lambda: 9.0 < sim_time(page) < 11.0, 20, 0.2, "the replay at about t = 10 s")
+    assert page.get_by_text("settling time of e_x (s)").is_visible()
+    shot(page, "web-replay-middle.png")
+
+
+def _history_options(page, run_id: str) -> list[str] | None:
+    page.get_by_role("button", name="Refresh").click()
+    page.get_by_label("Past run", exact=True).click()
+    options = page.get_by_role("option").all_inner_texts()
+    page.keyboard.press("Escape")
+    return options if any(run_id in o for o in options) else None
+
+
+def test_watching_a_live_run_by_id(page, server):
+    r = server.http.post("/api/runs", json={"preset": "demo-circle", "speed": 5}).json()
+    open_folder(page, "History")
+    box = text_input(page, "Run id")
+    box.fill(r["id"])
+    box.press("Enter")
+
+    def watching():
+        page.get_by_role("button", name="Open").click()
+        return page.get_by_text(f"Watching run {r['id']}").is_visible()
+
+    wait_for(watching, 30, 0.5, "the tab to watch the run")
+    wait_for(lambda: sim_time(page) > 1.0, 60, 0.2, "the watched run to advance")
+    server.http.delete(f"/api/runs/{r['id']}")
+    page.get_by_text("Stopped at t =").wait_for()
+
+
 def test_pause_holds_the_simulated_time_and_resume_and_reset_work(page, server):
-    page.get_by_role("button", name="Run").first.wait_for()
     page.get_by_role("button", name="Run").first.click()
     wait_for(lambda: sim_time(page) > 2.0, 60, 0.2, "the simulated time to advance")
-    run_id = server.http.get("/api/runs", params={"limit": 1}).json()["data"][0]["id"]
+    run_id = newest(server)["id"]
     page.get_by_role("button", name="Pause").first.click()
     page.get_by_role("button", name="Resume").first.wait_for()
     wait_for(lambda: server.http.get(f"/api/runs/{run_id}").json()["status"] == "paused", 10, 0.1,
              "the run to pause")
     held = sim_time(page)
-    wait_for(lambda: server.http.get(f"/api/runs/{run_id}").json()["progress"]["t"] >= held - 1e-6,
+    # the panel shows the time rounded to 0.01 s: the run's own time may be 0.005 s below it
+    wait_for(lambda: server.http.get(f"/api/runs/{run_id}").json()["progress"]["t"] >= held - 0.005001,
              10, 0.1, "the progress to settle")
     assert sim_time(page) == held  # nothing moves while paused
     page.get_by_role("button", name="Resume").first.click()
