@@ -20,7 +20,7 @@ PLACEHOLDER = np.array([0.0, 1.0])
 X_NOT_TIME = {"x": {"time": False}}
 LAW_STROKES = {"ppc": "#1e6ee6", "com": "#e67814"}
 BOUND_STROKE = "#d03030"
-Y_AXIS_PX = 56  # room for "-999.9" at uPlot's default font; larger values are rescaled
+Y_AXIS_PX = 64  # room for "-1,000,000" at uPlot's default font
 
 
 def _axes(y_label: str) -> tuple[dict, dict]:
@@ -53,18 +53,18 @@ class PlotPanel:
                                             aspect=2.0, scales=X_NOT_TIME, axes=_axes(y_label))
 
         lines("tau", "tau_u (N), tau_r (N m)", "N, N m", ("tau_u", "tau_r"), ("#1e6ee6", "#20a050"))
+        self.tau_note = gui.add_markdown("")
         lines("est", "Theta_hat, m11_hat (kg), m33_hat (kg m^2)", "estimate",
               ("theta_hat", "m11_hat", "m33_hat"), ("#8030c0", "#1e6ee6", "#20a050"))
         lines("nuss", "N(chi2) and chi2 (Nussbaum gain)", "", ("N(chi2)", "chi2"),
               ("#c03030", "#606060"))
-        self._tau_prefix = ""
         self._f = f
 
     def clear(self) -> None:
         for h in self.plots.values():
             h.data = (PLACEHOLDER,) * len(h.data)
         self.compare(False)
-        self._retitle_tau("")
+        self.tau_note.content = ""
 
     def compare(self, on: bool) -> None:
         """Show (or hide) the comparison law's error beside the paper's law's."""
@@ -72,14 +72,6 @@ class PlotPanel:
             h = self.plots[e]
             if h.series[4].get("show") != on:
                 h.series = h.series[:4] + ({**h.series[4], "show": on},)
-
-    def _retitle_tau(self, prefix: str) -> None:
-        if prefix == self._tau_prefix:
-            return
-        self._tau_prefix = prefix
-        h = self.plots["tau"]
-        h.title = f"tau_u ({prefix}N), tau_r ({prefix}N m)"
-        h.axes = _axes(f"{prefix}N, {prefix}N m")
 
     def update(self, rows: np.ndarray, other: np.ndarray | None = None) -> None:
         """Draw the window ending at the last of ``rows`` (the paper's law, or the one law);
@@ -98,10 +90,16 @@ class PlotPanel:
                 cmp = f(np.interp(t, other[:, COL["t"]], other[:, COL[e]], left=np.nan, right=np.nan))
             self.plots[e].data = (t, mine, f(r[:, COL[f"ebar_{axis}"]]), f(-r[:, COL[f"elow_{axis}"]]),
                                   cmp)
+        # the inputs: drawn clipped to a range that holds 99 % of the window, so the first
+        # milliseconds' spike of the paper's law does not flatten the rest; the note under
+        # the panel says when. (Not a new y scale, unit or title: viser 1.1's panel stops
+        # taking new data once any of its options but the data change after creation.)
         tau = r[:, [COL["tau_u"], COL["tau_r"]]]
-        scale, prefix = view.unit_scale(tau)
-        self._retitle_tau(prefix)
-        self.plots["tau"].data = (t, f(tau[:, 0] * scale), f(tau[:, 1] * scale))
+        limit, peak = view.robust_limit(tau)
+        self.tau_note.content = (f"_Peaks up to {peak:.3g} are drawn at ±{limit:.3g} (the "
+                                 "spike of the first milliseconds)._" if peak > limit else "")
+        shown = np.clip(tau, -limit, limit)
+        self.plots["tau"].data = (t, f(shown[:, 0]), f(shown[:, 1]))
         self.plots["est"].data = (t, f(r[:, COL["theta_hat"]]), f(r[:, COL["m11_hat"]]),
                                   f(r[:, COL["m33_hat"]]))
         self.plots["nuss"].data = (t, f(r[:, COL["N2"]]), f(r[:, COL["chi2"]]))

@@ -34,6 +34,7 @@ log = logging.getLogger("auv_ppc.web")
 UPDATE_HZ = 10.0
 GAIN_COALESCE_S = 0.15  # slider changes within this long go to the run as one set_gains
 HISTORY_ROWS = 30  # runs offered in the history dropdown
+REPLAY_ROWS = 50_000  # a replay keeps at most this many rows (a 500 s run at 100 Hz)
 LIVE = ("queued", "running", "paused")
 
 DEMO_CAPTION = (
@@ -69,6 +70,7 @@ class Track:
         self.reason: str | None = None
         self.t = 0.0
         self.metrics: dict | None = None
+        self.events: list[dict] = []
         self.final = False
         self._rows: np.ndarray | None = None
 
@@ -103,6 +105,7 @@ class Session:
         self._pending_gains: dict = {}
         self._pending_lock = threading.Lock()
         self._flush_scheduled = False
+        self._replay_scheduled = False
         self._exact: dict[int, float] = {}  # slider index -> the gain last written to it
         self.scene = SceneView(client)
         self._build_gui(demo)
@@ -168,6 +171,7 @@ class Session:
             self.sim_time = gui.add_number("Sim time (s)", 0.0, disabled=True, step=0.01)
             self.progress = gui.add_progress_bar(0.0)
             self.status_md = gui.add_markdown("Ready.")
+            self.events_md = gui.add_markdown("")
             self.fix_btn = gui.add_button("Try the fix", visible=False, color="orange",
                                           icon=viser.Icon.TOOL,
                                           hint="set the smallest gain change that holds both cases")
@@ -211,7 +215,7 @@ class Session:
         self.refresh_btn.on_click(lambda _: self._spawn(self._refresh_history()))
         self.history.on_update(lambda _: self._history_chosen())
         self.open_btn.on_click(lambda _: self._spawn(self._open(self.run_id_in.value.strip())))
-        self.timeline.on_update(lambda _: self._replay_draw())
+        self.timeline.on_update(lambda _: self._timeline_moved())
 
     def _build_scenario_inputs(self) -> None:
         gui = self.client.gui
@@ -452,6 +456,7 @@ class Session:
         self.progress.value = 0.0
         self.metrics_md.content = view.metrics_table({})
         self.links_md.content = ""
+        self.events_md.content = ""
         self.run_btn.disabled = False
         self.stop_btn.disabled = True
         self.pause_btn.disabled = True
@@ -496,9 +501,10 @@ class Session:
         for r in group:
             stored, rows = await self.manager.series(r["id"])
             track = Track(r["id"], r["scenario"]["controller"]["law"], owned=False)
-            track.add(rows)
+            track.add(view.thin_rows(rows, REPLAY_ROWS))
             track.status, track.reason = stored["status"], stored["reason"]
             track.metrics, track.final = stored["metrics"], True
+            track.events = list(stored.get("events") or [])
             track.t = float(rows[-1, COL["t"]]) if len(rows) else 0.0
             tracks.append(track)
         if not len(tracks[0].rows):
@@ -510,6 +516,7 @@ class Session:
             self.scene.show_laws(laws)
             self.plots.compare(len(laws) == 2)
         self.replay = {"tracks": tracks}
+        self.events_md.content = view.event_log(tracks[0].events)
         t_end = max(t.t for t in tracks)
         self._suppress = True
         try:
@@ -523,6 +530,21 @@ class Session:
                   "drag the timeline.\n\n" + "\n\n".join(
                       view.status_sentence(t.status, t.reason, t.t, t.law) for t in tracks))
         self._show_results(tracks)
+
+    def _timeline_moved(self) -> None:
+        """A drag fires an update per step: draw the newest position, at most UPDATE_HZ."""
+        if self.replay is None or self._suppress:
+            return
+        with self._pending_lock:
+            if self._replay_scheduled:
+                return
+            self._replay_scheduled = True
+        self.loop.call_soon_threadsafe(self.loop.call_later, 1.0 / UPDATE_HZ, self._replay_tick)
+
+    def _replay_tick(self) -> None:  # on the event loop
+        with self._pending_lock:
+            self._replay_scheduled = False
+        self._replay_draw()
 
     def _replay_draw(self) -> None:
         """Draw the replay at the timeline's time: poses, trails to then, plots, funnel."""
@@ -565,6 +587,11 @@ class Session:
                         track.final = True
                 elif msg.type == "hello":
                     track.status = msg.body.get("status", track.status)
+                    track.events = list(msg.body.get("events") or [])
+                    self._show_events()
+                elif msg.type == "event":
+                    track.events.append(msg.body["event"])
+                    self._show_events()
                 now = time.monotonic()
                 if track.final or now - self._last_draw >= 1.0 / UPDATE_HZ:
                     self._last_draw = now
@@ -580,6 +607,11 @@ class Session:
             if not self.closed and self.tracks.get(track.run_id) is track:
                 self._draw()
                 self._maybe_done()
+
+    def _show_events(self) -> None:
+        """The event log of the tab's first run (gain changes, pauses, speed changes)."""
+        first = next(iter(self.tracks.values()), None)
+        self.events_md.content = view.event_log(first.events) if first is not None else ""
 
     def _maybe_done(self) -> None:
         if not self.tracks or not all(t.final for t in self.tracks.values()):

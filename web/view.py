@@ -122,6 +122,15 @@ def rolling_window(t: np.ndarray, window_s: float, max_points: int) -> np.ndarra
     return idx
 
 
+def thin_rows(rows: np.ndarray, max_rows: int) -> np.ndarray:
+    """At most ``max_rows`` rows, evenly strided, keeping the first and the last."""
+    n = len(rows)
+    if n <= max_rows:
+        return rows
+    idx = np.unique(np.r_[np.linspace(0, n - 1, max_rows - 1).astype(int), n - 1])
+    return rows[idx]
+
+
 def finite(a: np.ndarray) -> np.ndarray:
     """NaN for non-finite values (uPlot draws a gap)."""
     a = np.asarray(a, dtype=np.float64)
@@ -212,23 +221,24 @@ def metrics_table(by_law: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
-#: SI prefixes by power of 1000
-_PREFIX = {-2: "µ", -1: "m", 0: "", 1: "k", 2: "M", 3: "G", 4: "T", 5: "P"}
+def robust_limit(values: np.ndarray, q: float = 99.0, headroom: float = 1.25) -> tuple[float, float]:
+    """(limit, peak): a symmetric y-range ``±limit`` that holds ``q`` % of the finite
+    |values| with some headroom, and the largest |value|.
 
-
-def unit_scale(values: np.ndarray) -> tuple[float, str]:
-    """A power of 1000 that brings the largest finite |value| below 1000, and its SI prefix.
-
-    The torques reach 1e10 N in the first milliseconds: plotted in N their tick labels do
-    not fit the axis; in GN they do ("tau_u (GN)").
+    The inputs of the paper's law spike to 1e10 N in the first milliseconds and chatter at
+    1e3-1e4 N after; a range fitted to the spike draws the rest as a flat line, and tick
+    labels of 1e10 do not fit the axis. The panel says when a peak is off its range
+    (``peak > limit``).
     """
-    a = np.abs(np.asarray(values, dtype=np.float64))
+    a = np.abs(np.asarray(values, dtype=np.float64)).ravel()
     a = a[np.isfinite(a)]
-    peak = float(a.max()) if a.size else 0.0
-    if peak < 1e3:
-        return 1.0, ""
-    k = min(5, int(math.floor(math.log10(peak) / 3)))
-    return 10.0 ** (-3 * k), _PREFIX[k]
+    if not a.size:
+        return 1.0, 0.0
+    peak = float(a.max())
+    limit = float(np.percentile(a, q)) * headroom
+    if limit <= 0.0:
+        limit = peak * headroom if peak > 0 else 1.0
+    return min(limit, peak * headroom) if peak > 0 else limit, peak
 
 
 def run_label(run: dict) -> str:
@@ -239,6 +249,33 @@ def run_label(run: dict) -> str:
     t = run.get("t_end")
     at = f" at {t:.1f} s" if isinstance(t, int | float) and math.isfinite(t) else ""
     return f"{when} · {sc.get('name', '?')} · {law} · {run.get('status', '?')}{at} · {run.get('id')}"
+
+
+def event_line(event: dict) -> str:
+    """One line of a run's event log: ``t = 12.31 s: K2 = 1200, delta = 0.02``."""
+    kind = event.get("type")
+    t = event.get("t")
+    when = f"t = {t:.2f} s" if isinstance(t, int | float) and math.isfinite(t) else "t = ?"
+    if kind == "set_gains":
+        parts = []
+        for k, v in (event.get("changes") or {}).items():
+            vals = v if isinstance(v, list | tuple) else [v]
+            parts.append(f"{k} = " + ", ".join(f"{x:.4g}" for x in vals))
+        return f"{when}: " + ("; ".join(parts) or "gains unchanged")
+    if kind == "speed":
+        speed = event.get("speed")
+        return f"{when}: speed " + ("as fast as possible" if speed == "max" else f"{speed:g}x")
+    return f"{when}: {({'pause': 'paused', 'resume': 'resumed'}).get(kind, kind)}"
+
+
+def event_log(events: list[dict], last: int = 6) -> str:
+    """The newest ``last`` events as a markdown list (empty when there are none)."""
+    if not events:
+        return ""
+    lines = [f"- {event_line(e)}" for e in events[-last:]]
+    more = len(events) - last
+    head = f"**Events** ({more} earlier not shown)" if more > 0 else "**Events**"
+    return head + "\n\n" + "\n".join(lines)
 
 
 #: the smallest change that holds both paper cases (K2 study, docs/reproduction/)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import io
 import os
+import re
 import tempfile
 from pathlib import Path
 
@@ -129,12 +130,25 @@ def magenta_pixels(page) -> int:
 
 def plot_legend(page, index: int = 0) -> dict[str, str]:
     """Hover the middle of a uPlot panel; its legend then shows each series' value there."""
+    from playwright.sync_api import Error
+
     plot = page.locator(".uplot").nth(index)
-    plot.scroll_into_view_if_needed()
-    plot.locator(".u-over").hover()
-    labels = plot.locator(".u-legend .u-series .u-label").all_inner_texts()
-    values = plot.locator(".u-legend .u-series .u-value").all_inner_texts()
+    try:
+        plot.scroll_into_view_if_needed(timeout=5_000)
+        plot.locator(".u-over").hover(timeout=5_000)
+        labels = plot.locator(".u-legend .u-series .u-label").all_inner_texts()
+        values = plot.locator(".u-legend .u-series .u-value").all_inner_texts()
+    except Error:  # the panel was redrawn under the cursor: the caller polls again
+        return {}
     return dict(zip(labels, values))
+
+
+def e_x_at_cursor(page, min_t: float) -> dict | None:
+    """The e_x panel's legend at its middle if it shows a time past ``min_t`` (the empty
+    panel's placeholder spans t in (0, 1)) and a value of e_x; else None."""
+    legend = plot_legend(page, 0)
+    t, e = as_float(legend.get("t (s)", "")), as_float(legend.get("e_x", ""))
+    return legend if t is not None and t > min_t and e is not None else None
 
 
 def as_float(text: str) -> float | None:
@@ -191,12 +205,8 @@ def test_demo_run_advances_time_and_the_e_x_plot_receives_data(browser_context, 
         assert page.get_by_text("Running Demo: sinusoid").is_visible()
 
         # before any run the panel holds its one-segment placeholder on t in (0, 1)
-        def e_x_data():
-            legend = plot_legend(page, 0)
-            t, e = as_float(legend.get("t (s)", "")), as_float(legend.get("e_x", ""))
-            return legend if t is not None and t > 1.0 and e is not None else None
-
-        legend = wait_for(e_x_data, 30, 0.3, "the e_x plot to show the run's data")
+        legend = wait_for(lambda: e_x_at_cursor(page, min_t=1.0), 30, 0.3,
+                          "the e_x plot to show the run's data")
         ebar, elow = as_float(legend["upper bound"]), as_float(legend["lower bound"])
         assert elow < as_float(legend["e_x"]) < ebar  # inside its funnel, as the run promises
         shot(page, "web-demo-running.png")
@@ -258,10 +268,20 @@ def test_compare_runs_both_laws_and_a_slider_changes_the_gains_live(page, server
 
     wait_for(applied, 30, 0.2, "K2 to reach both runs")
     page.get_by_text(f"K2 = {fmt_gain(want)}", exact=True).wait_for()  # the label reads the gain
+    # and the run's event log in the panel says when it changed
+    page.get_by_text(re.compile(rf"t = [0-9.]+ s: K2 = {want:.4g}$")).first.wait_for()
     shot(page, "web-compare-gains.png")
     page.get_by_role("button", name="Stop").first.click()
     wait_for(lambda: page.get_by_role("button", name="Run").first.is_enabled(), 30, 0.2,
              "the runs to stop")
+    # a single run after the pair: the panels (whose comparison series was hidden again)
+    # still take new data
+    page.get_by_label("Compare with (51)").uncheck()
+    page.get_by_role("button", name="Run").first.click()
+    wait_for(lambda: sim_time(page) > 4.0, 60, 0.2, "the single run to advance")
+    wait_for(lambda: e_x_at_cursor(page, min_t=1.0), 30, 0.3, "the e_x plot to show the new run")
+    page.get_by_role("button", name="Stop").first.click()
+    page.get_by_text("Stopped at t =").wait_for()
 
 
 def test_two_tabs_run_independently(browser_context, server):

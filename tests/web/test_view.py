@@ -141,18 +141,6 @@ def test_better_of_is_antisymmetric(a, b):
         assert view.better_of({"ppc": a, "com": b}, "higher") == ("com" if a < b else "ppc")
 
 
-@given(peak=st.floats(1e-3, 1e17), sign=st.sampled_from([-1.0, 1.0]))
-def test_unit_scale_brings_values_below_1000_by_powers_of_1000(peak, sign):
-    scale, prefix = view.unit_scale(np.array([0.0, sign * peak, np.nan, np.inf]))
-    k = round(-math.log10(scale) / 3)
-    assert scale == pytest.approx(10.0 ** (-3 * k)) and 0 <= k <= 5
-    if peak < 1e18 / 1e3:
-        assert peak * scale < 1000.0
-    if peak >= 1e3:
-        assert peak * scale >= 1.0 - 1e-12
-    assert prefix == {0: "", 1: "k", 2: "M", 3: "G", 4: "T", 5: "P"}[k]
-
-
 def test_demo_mode_is_on_for_the_first_visit_only_unless_asked():
     assert view.visits_after_load(None) == 1
     assert view.visits_after_load("1") == 2 and view.visits_after_load("junk") == 1
@@ -201,3 +189,42 @@ def test_reference_path_of_the_circle_demo_is_a_circle():
     centre = (path.min(axis=0) + path.max(axis=0)) / 2  # 1.1 laps: the mean is off-centre
     r = np.hypot(*(path - centre).T)
     assert r == pytest.approx(np.full(400, 20.0), rel=0.02)  # the preset's 20 m circle
+
+
+@given(n=st.integers(0, 3000), m=st.integers(2, 500))
+def test_thin_rows_keeps_ends_order_and_bound(n, m):
+    rows = np.arange(n, dtype=float)[:, None] * np.ones((1, 3))
+    out = view.thin_rows(rows, m)
+    assert len(out) == n if n <= m else len(out) <= m
+    if n:
+        assert out[0, 0] == 0 and out[-1, 0] == n - 1
+        assert np.all(np.diff(out[:, 0]) > 0)
+    if n <= m:
+        assert len(out) == n
+
+
+def test_event_lines_say_what_changed_and_when():
+    assert view.event_line({"type": "set_gains", "t": 12.3456, "changes": {"K2": 1200.0,
+                                                                         "K1": [0.1, 0.1, 0.15]}}) \
+        == "t = 12.35 s: K2 = 1200; K1 = 0.1, 0.1, 0.15"
+    assert view.event_line({"type": "pause", "t": 3.0}) == "t = 3.00 s: paused"
+    assert view.event_line({"type": "speed", "t": 3.0, "speed": "max"}) == \
+        "t = 3.00 s: speed as fast as possible"
+    assert view.event_line({"type": "speed", "t": 3.0, "speed": 0.25}) == "t = 3.00 s: speed 0.25x"
+    log = view.event_log([{"type": "pause", "t": float(i)} for i in range(8)], last=6)
+    assert log.startswith("**Events** (2 earlier not shown)") and log.count("\n- ") == 6
+    assert view.event_log([]) == ""
+
+
+def test_robust_limit_keeps_a_spike_off_the_chart_and_fits_the_rest():
+    rng = np.random.default_rng(0)
+    chatter = rng.uniform(-5e3, 5e3, 6000)
+    tau = np.r_[1e10, -3e9, chatter]  # the first milliseconds' spike, then chatter
+    limit, peak = view.robust_limit(tau)
+    assert peak == 1e10
+    assert 5e3 <= limit <= 5e3 * 1.25 + 1e-9  # holds the chatter, with its headroom
+    # no spike: the range holds everything (never more than headroom x the peak)
+    limit, peak = view.robust_limit(chatter)
+    assert limit <= peak * 1.25 + 1e-9 and limit >= 0.99 * np.percentile(np.abs(chatter), 99)
+    assert view.robust_limit(np.array([np.nan])) == (1.0, 0.0)
+    assert view.robust_limit(np.zeros(5)) == (1.0, 0.0)
