@@ -316,6 +316,16 @@ def test_two_tabs_run_independently(browser_context, server):
 
 def test_scenario_edits_before_a_run_reach_the_run(page, server):
     open_folder(page, "Scenario details")
+    stored = server.http.get("/api/runs").json()["count"]
+    # a funnel that widens is refused, in words that name the field
+    final_x = text_input(page, "e_x final (m)")
+    final_x.fill("5")
+    final_x.press("Enter")
+    page.get_by_role("button", name="Run").first.click()
+    page.get_by_text("Cannot run: funnel.x: ebar_inf (5.0) must be <= ebar0").wait_for()
+    assert server.http.get("/api/runs").json()["count"] == stored  # nothing started
+    final_x.fill("0.1")
+    final_x.press("Enter")
     choose(page, "Disturbance", "none")
     duration = page.get_by_label("Duration (s)")
     duration.fill("12")
