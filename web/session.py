@@ -424,6 +424,10 @@ class Session:
                     log.info("dashboard %s: %s", kind, exc)
         self.paused = not self.paused
         self.pause_btn.label = "Resume" if self.paused else "Pause"
+        first = next(iter(self.tracks.values()), None)
+        if first is not None and not first.final:
+            self._say(view.status_sentence("paused" if self.paused else "running", None, first.t,
+                                           first.law))
         self.pause_btn.icon = viser.Icon.PLAYER_PLAY if self.paused else viser.Icon.PLAYER_PAUSE
 
     async def _set_speed(self) -> None:
