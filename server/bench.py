@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
 import socket
@@ -38,6 +39,46 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def running_server(env: dict[str, str] | None = None, ready_timeout: float = 180.0):
+    """``python -m server`` on a free loopback port with a temporary data directory and
+    ``AUV_PPC_*`` settings from ``env``; yields ``(base_url, process, seconds to a warm
+    pool)`` once every worker is ready, and stops it after. Raises RuntimeError (with the
+    server's log) if it exits or is not ready in time."""
+    port = _free_port()
+    base = f"http://127.0.0.1:{port}"
+    with tempfile.TemporaryDirectory(prefix="auv-ppc-bench-") as tmp:
+        log_path = Path(tmp) / "server.log"
+        log = open(log_path, "wb")
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "server", "--port", str(port), "--data-dir", f"{tmp}/data"],
+            env=dict(os.environ, AUV_PPC_LOG_LEVEL="warning", **(env or {})), stdout=log,
+            stderr=subprocess.STDOUT)
+        try:
+            t_start = time.perf_counter()
+            while True:
+                if proc.poll() is not None:
+                    log.flush()
+                    raise RuntimeError(log_path.read_text()[-3000:])
+                try:
+                    h = httpx.get(f"{base}/api/health", timeout=2).json()
+                    if h["workers"]["ready"] == h["workers"]["size"]:
+                        break
+                except httpx.TransportError:
+                    pass
+                if time.perf_counter() > t_start + ready_timeout:
+                    raise RuntimeError(f"the server did not get ready in {ready_timeout:g} s")
+                time.sleep(0.1)
+            yield base, proc, time.perf_counter() - t_start
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+            log.close()
 
 
 def _family(pid: int) -> list[int]:
@@ -162,46 +203,18 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     args.speed = "max" if args.speed == "max" else float(args.speed)
 
-    port = _free_port()
-    base, ws_base = f"http://127.0.0.1:{port}", f"ws://127.0.0.1:{port}"
-    with tempfile.TemporaryDirectory(prefix="auv-ppc-bench-") as tmp:
-        env = dict(os.environ, AUV_PPC_LOG_LEVEL="warning",
-                   AUV_PPC_MAX_CLIENTS_PER_RUN=str(max(32, args.clients)),
-                   AUV_PPC_MAX_FRAME_RATE=str(max(120.0, args.frame_rate)),
-                   AUV_PPC_MAX_QUEUED_RUNS=str(max(16, args.runs)))
-        if args.workers:
-            env["AUV_PPC_WORKERS"] = str(args.workers)
-        log = open(Path(tmp) / "server.log", "wb")
-        proc = subprocess.Popen([sys.executable, "-m", "server", "--port", str(port),
-                                 "--data-dir", str(Path(tmp) / "data")], env=env, stdout=log,
-                                stderr=subprocess.STDOUT)
-        try:
-            t_start = time.perf_counter()
-            deadline = t_start + 180
-            while True:
-                if proc.poll() is not None:
-                    log.close()
-                    print((Path(tmp) / "server.log").read_text()[-3000:], file=sys.stderr)
-                    return 1
-                try:
-                    h = httpx.get(f"{base}/api/health", timeout=2).json()
-                    if h["workers"]["ready"] == h["workers"]["size"]:
-                        break
-                except httpx.TransportError:
-                    pass
-                if time.perf_counter() > deadline:
-                    print("the server did not get ready in 180 s", file=sys.stderr)
-                    return 1
-                time.sleep(0.1)
-            warm = time.perf_counter() - t_start
+    env = {"AUV_PPC_MAX_CLIENTS_PER_RUN": str(max(32, args.clients)),
+           "AUV_PPC_MAX_FRAME_RATE": str(max(120.0, args.frame_rate)),
+           "AUV_PPC_MAX_QUEUED_RUNS": str(max(16, args.runs))}
+    if args.workers:
+        env["AUV_PPC_WORKERS"] = str(args.workers)
+    try:
+        with running_server(env) as (base, proc, warm):
+            ws_base = "ws" + base[4:]
             res = asyncio.run(_bench(args, base, ws_base, proc.pid))
-        finally:
-            proc.terminate()
-            try:
-                proc.wait(30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-            log.close()
+    except RuntimeError as exc:
+        print(exc, file=sys.stderr)
+        return 1
 
     lat = [x for s in res["stats"] for x in s["lat"]]
     rows = sum(s["rows"] for s in res["stats"])

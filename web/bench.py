@@ -15,10 +15,7 @@ timed test: it talks only to 127.0.0.1 and stops by itself.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import os
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -26,7 +23,7 @@ from pathlib import Path
 
 import httpx
 
-from server.bench import _free_port
+from server.bench import running_server
 from web.view import event_line
 
 CHROMIUM = "/usr/bin/chromium"
@@ -46,40 +43,6 @@ def _poll(pred, timeout: float, what: str, interval: float = 0.005):
         time.sleep(interval)
 
 
-@contextlib.contextmanager
-def _server():
-    """``python -m server`` on a free loopback port with a temporary data directory, ready."""
-    port = _free_port()
-    base = f"http://127.0.0.1:{port}"
-    with tempfile.TemporaryDirectory(prefix="auv-ppc-web-bench-") as tmp:
-        log = open(Path(tmp) / "server.log", "wb")
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "server", "--port", str(port), "--data-dir", f"{tmp}/data"],
-            env=dict(os.environ, AUV_PPC_LOG_LEVEL="warning", AUV_PPC_WORKERS="2"),
-            stdout=log, stderr=subprocess.STDOUT)
-        http = httpx.Client(base_url=base, timeout=10)
-        try:
-            def ready():
-                if proc.poll() is not None:
-                    raise SystemExit((Path(tmp) / "server.log").read_text()[-3000:])
-                try:
-                    h = http.get("/api/health").json()
-                except httpx.TransportError:
-                    return False
-                return h["workers"]["ready"] == h["workers"]["size"]
-
-            _poll(ready, 180, "the server to be ready", interval=0.1)
-            yield base, http
-        finally:
-            http.close()
-            proc.terminate()
-            try:
-                proc.wait(30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-            log.close()
-
-
 def _summary(name: str, ms: list[float]) -> str:
     ms = sorted(ms)
     p90 = ms[min(len(ms) - 1, int(round(0.9 * (len(ms) - 1))))]
@@ -97,7 +60,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from playwright.sync_api import sync_playwright
 
-    with _server() as (base, http), sync_playwright() as p, \
+    with running_server({"AUV_PPC_WORKERS": "2"}) as (base, _, _), \
+            httpx.Client(base_url=base, timeout=10) as http, sync_playwright() as p, \
             tempfile.TemporaryDirectory() as profile:
         ctx = p.chromium.launch_persistent_context(
             profile, executable_path=CHROMIUM, args=ARGS, headless=True,
