@@ -35,6 +35,7 @@ UPDATE_HZ = 10.0
 GAIN_COALESCE_S = 0.15  # slider changes within this long go to the run as one set_gains
 HISTORY_ROWS = 30  # runs offered in the history dropdown
 REPLAY_ROWS = 50_000  # a replay keeps at most this many rows (a 500 s run at 100 Hz)
+REPLAY_MAX_SPEED = 100.0  # "as fast as possible" for a replay: 100 simulated s a second
 LIVE = ("queued", "running", "paused")
 
 DEMO_CAPTION = (
@@ -200,6 +201,8 @@ class Session:
                                            hint="watch it live, or replay it if it has ended")
             self.timeline = gui.add_slider("Timeline (s)", min=0.0, max=1.0, step=0.01,
                                            initial_value=0.0, visible=False)
+            self.play_btn = gui.add_button("Play replay", icon=viser.Icon.PLAYER_PLAY, visible=False,
+                                           hint="play the replay from the timeline, at the Speed above")
             self.history_md = gui.add_markdown("")
 
         self.demo.on_update(lambda _: self._set_demo(self.demo.value))
@@ -216,6 +219,7 @@ class Session:
         self.history.on_update(lambda _: self._history_chosen())
         self.open_btn.on_click(lambda _: self._spawn(self._open(self.run_id_in.value.strip())))
         self.timeline.on_update(lambda _: self._timeline_moved())
+        self.play_btn.on_click(lambda _: self._spawn(self._toggle_play()))
 
     def _build_scenario_inputs(self) -> None:
         gui = self.client.gui
@@ -452,6 +456,8 @@ class Session:
         self.replay = None
         self.fix_btn.visible = False
         self.timeline.visible = False
+        self.play_btn.visible = False
+        self.play_btn.label = "Play replay"
         self.history_md.content = ""
         with self._draw_lock:
             self.scene.clear_runs()
@@ -529,11 +535,41 @@ class Session:
         finally:
             self._suppress = False
         self.timeline.visible = True
+        self.play_btn.visible = True
         self._replay_draw()
         self._say("Replay of run " + ", ".join(f"`{t.run_id}`" for t in tracks) + f" ({sc.name}): "
                   "drag the timeline.\n\n" + "\n\n".join(
                       view.status_sentence(t.status, t.reason, t.t, t.law) for t in tracks))
         self._show_results(tracks)
+
+    async def _toggle_play(self) -> None:
+        """Play the replay from the timeline's position at the chosen speed, or stop it."""
+        replay = self.replay
+        if replay is None:
+            return
+        if replay.get("player") is not None:
+            replay["player"].cancel()
+            return
+        if self.timeline.value >= self.timeline.max - 1e-9:
+            self.timeline.value = 0.0  # at the end: play from the start
+        speed = controls.SPEEDS[self.speed.value]
+        speed = REPLAY_MAX_SPEED if speed == "max" else float(speed)
+        replay["player"] = asyncio.current_task()
+        self.play_btn.label = "Pause replay"
+        last = time.monotonic()
+        try:
+            while self.replay is replay and self.timeline.value < self.timeline.max:
+                await asyncio.sleep(1.0 / UPDATE_HZ)
+                now = time.monotonic()
+                t = min(self.timeline.max, self.timeline.value + speed * (now - last))
+                last = now
+                self.timeline.value = round(t, 2)  # draws, through the timeline's callback
+        except asyncio.CancelledError:
+            pass
+        finally:
+            replay["player"] = None
+            if self.replay is replay:
+                self.play_btn.label = "Play replay"
 
     def _timeline_moved(self) -> None:
         """A drag fires an update per step: draw the newest position, at most UPDATE_HZ."""

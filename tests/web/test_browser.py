@@ -367,6 +367,10 @@ def test_history_replays_a_stored_run_with_a_timeline(page, server):
     wait_for(lambda: 9.0 < sim_time(page) < 11.0, 20, 0.2, "the replay at about t = 10 s")
     assert page.get_by_text("settling time of e_x (s)").is_visible()
     shot(page, "web-replay-middle.png")
+    # Play runs the replay on from there (at the Speed, 10x) to its end
+    page.get_by_role("button", name="Play replay").click()
+    wait_for(lambda: sim_time(page) == pytest.approx(20.0, abs=0.02), 20, 0.1, "the replay to play out")
+    page.get_by_role("button", name="Play replay").wait_for()
 
 
 def _history_options(page, run_id: str) -> list[str] | None:

@@ -1,0 +1,142 @@
+"""The scene's node bookkeeping without a browser: a recording stand-in for viser's client.
+
+What the scene sends is what matters here: the trail goes out in chunks that join (not the
+whole trail each frame), a replay keeps one trail node, the funnel box is one node that is
+updated, the follow camera sets its position before its look-at point.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim_core.presets import load_preset
+from web.scene import FOLLOW_OFFSET, REPLAY_TRAIL_POINTS, SceneView, _segments, start_camera
+from web.view import COL
+
+
+class Node:
+    def __init__(self, log, name, **props):
+        self._log, self.name, self.removed = log, name, False
+        self.__dict__.update(props)
+
+    def remove(self):
+        self.removed = True
+        self._log.append(("remove", self.name))
+
+
+class Scene:
+    def __init__(self):
+        self.log: list = []
+        self.nodes: dict[str, Node] = {}
+
+    def _add(self, kind, name, **props):
+        node = Node(self.log, name, **props)
+        self.nodes[name] = node
+        self.log.append((kind, name))
+        return node
+
+    def add_frame(self, name, **kw):
+        return self._add("frame", name, **kw)
+
+    def add_mesh_simple(self, name, vertices, faces, **kw):
+        return self._add("mesh", name, vertices=vertices, faces=faces)
+
+    def add_line_segments(self, name, points, **kw):
+        return self._add("lines", name, points=points)
+
+    def add_icosphere(self, name, **kw):
+        return self._add("sphere", name, **kw)
+
+    def add_grid(self, name, **kw):
+        return self._add("grid", name, **kw)
+
+    def add_box(self, name, **kw):
+        return self._add("box", name, **kw)
+
+
+class Camera:
+    def __init__(self):
+        self.sets: list = []
+
+    def __setattr__(self, key, value):
+        if key != "sets":
+            self.sets.append(key)
+        object.__setattr__(self, key, value)
+
+
+class Client:
+    def __init__(self):
+        self.scene = Scene()
+        self.camera = Camera()
+
+
+def rows_along(n: int, t0: float = 0.0) -> np.ndarray:
+    r = np.zeros((n, len(COL)))
+    t = t0 + 0.1 * np.arange(n)
+    r[:, COL["t"]] = t
+    r[:, COL["x"]], r[:, COL["y"]] = t, np.sin(t)
+    r[:, COL["x_d"]], r[:, COL["y_d"]] = t + 0.1, np.sin(t)
+    for axis in ("x", "y", "psi"):
+        r[:, COL[f"ebar_{axis}"]] = r[:, COL[f"elow_{axis}"]] = 1.0
+    return r
+
+
+def test_segments_join_finite_points_and_skip_the_rest():
+    xy = np.array([[0.0, 0.0], [1.0, 0.0], [np.nan, 1.0], [1.0, 1.0]])
+    segs = _segments(xy, 0.5)
+    assert segs.shape == (2, 2, 3) and segs.dtype == np.float32
+    assert np.all(segs[:, :, 2] == 0.5)
+    assert np.array_equal(segs[0, 1], segs[1, 0])  # consecutive segments share a point
+    assert _segments(xy[:1], 0.0) is None
+
+
+def test_live_trail_goes_out_in_joined_chunks_never_resent():
+    client = Client()
+    scene = SceneView(client)
+    rows = rows_along(50)
+    scene.append_trail("ppc", rows[:20])
+    scene.append_trail("ppc", rows[:20])  # nothing new: nothing sent
+    scene.append_trail("ppc", rows)
+    chunks = [client.scene.nodes[n] for k, n in client.scene.log
+              if k == "lines" and "/trail/" in n]
+    assert [c.name for c in chunks] == ["/world/ppc/trail/0", "/world/ppc/trail/1"]
+    a, b = chunks[0].points, chunks[1].points
+    assert len(a) == 19 and len(b) == 30  # 49 segments in all: every row once, plus the joint
+    assert np.array_equal(a[-1, 1], b[0, 0])  # the second chunk starts where the first ended
+
+
+def test_a_replay_keeps_one_thinned_trail_node():
+    client = Client()
+    scene = SceneView(client)
+    scene.append_trail("ppc", rows_along(30))
+    big = rows_along(3 * REPLAY_TRAIL_POINTS)
+    scene.replace_trail("ppc", big)
+    live = [n for n in client.scene.nodes.values() if "/trail/" in n.name and not n.removed]
+    assert len(live) == 1
+    pts = live[0].points
+    assert len(pts) <= REPLAY_TRAIL_POINTS + 1
+    assert pts[-1, 1, 0] == pytest.approx(big[-1, COL["x"]])  # ends where the replay is
+
+
+def test_funnel_box_is_one_node_updated_and_the_camera_sets_position_first():
+    client = Client()
+    scene = SceneView(client)
+    rows = rows_along(5)
+    scene.reference_at(rows[2])
+    scene.reference_at(rows[4])
+    boxes = [n for k, n in client.scene.log if k == "box"]
+    assert boxes == ["/world/reference/funnel"]  # created once, then updated in place
+    box = client.scene.nodes["/world/reference/funnel"]
+    assert box.position[0] == pytest.approx(rows[4, COL["x_d"]])
+    assert box.dimensions[:2] == pytest.approx((2.0, 2.0))
+    # viser moves look_at along with a new position: position must go first
+    assert client.camera.sets[-2:] == ["position", "look_at"]
+    assert np.allclose(np.subtract(client.camera.position, client.camera.look_at), FOLLOW_OFFSET)
+
+
+def test_start_camera_looks_at_the_start_of_the_reference():
+    sc = load_preset("demo-circle")
+    position, look_at = start_camera(sc)
+    assert np.allclose(np.subtract(position, look_at), FOLLOW_OFFSET)
+    assert look_at[2] == 0.0
