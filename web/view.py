@@ -221,24 +221,26 @@ def metrics_table(by_law: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
-def robust_limit(values: np.ndarray, q: float = 99.0, headroom: float = 1.25) -> tuple[float, float]:
-    """(limit, peak): a symmetric y-range ``±limit`` that holds ``q`` % of the finite
-    |values| with some headroom, and the largest |value|.
+def robust_limit(values: np.ndarray, q: float = 99.0, headroom: float = 1.25,
+                 clip_above: float = 4.0) -> tuple[float, float]:
+    """(limit, peak): a symmetric y-range ``±limit`` and the largest finite |value|.
 
     The inputs of the paper's law spike to 1e10 N in the first milliseconds and chatter at
     1e3-1e4 N after; a range fitted to the spike draws the rest as a flat line, and tick
-    labels of 1e10 do not fit the axis. The panel says when a peak is off its range
-    (``peak > limit``).
+    labels of 1e10 do not fit the axis. So when the peak is more than ``clip_above`` times
+    the ``q``-th percentile of |values|, the range holds that percentile (with
+    ``headroom``) and the panel says the peak is off it (``peak > limit``); otherwise
+    the range holds everything.
     """
     a = np.abs(np.asarray(values, dtype=np.float64)).ravel()
     a = a[np.isfinite(a)]
-    if not a.size:
-        return 1.0, 0.0
-    peak = float(a.max())
-    limit = float(np.percentile(a, q)) * headroom
-    if limit <= 0.0:
-        limit = peak * headroom if peak > 0 else 1.0
-    return min(limit, peak * headroom) if peak > 0 else limit, peak
+    peak = float(a.max()) if a.size else 0.0
+    if peak <= 0.0:
+        return 1.0, peak
+    typical = float(np.percentile(a, q))
+    if peak > clip_above * typical:
+        return typical * headroom, peak
+    return peak * headroom, peak
 
 
 def run_label(run: dict) -> str:

@@ -222,9 +222,19 @@ def test_robust_limit_keeps_a_spike_off_the_chart_and_fits_the_rest():
     tau = np.r_[1e10, -3e9, chatter]  # the first milliseconds' spike, then chatter
     limit, peak = view.robust_limit(tau)
     assert peak == 1e10
-    assert 5e3 <= limit <= 5e3 * 1.25 + 1e-9  # holds the chatter, with its headroom
-    # no spike: the range holds everything (never more than headroom x the peak)
-    limit, peak = view.robust_limit(chatter)
-    assert limit <= peak * 1.25 + 1e-9 and limit >= 0.99 * np.percentile(np.abs(chatter), 99)
+    assert 4.9e3 <= limit <= 5e3 * 1.25  # holds the chatter, with its headroom
+    # no spike (the demos: a start twice the rest): the range holds everything
+    start = np.r_[395.0, chatter * 200 / 5e3]
+    limit, peak = view.robust_limit(start)
+    assert peak == 395.0 and limit == pytest.approx(395.0 * 1.25)
     assert view.robust_limit(np.array([np.nan])) == (1.0, 0.0)
     assert view.robust_limit(np.zeros(5)) == (1.0, 0.0)
+
+
+@given(st.lists(st.floats(-1e12, 1e12), min_size=1, max_size=200))
+def test_robust_limit_either_holds_everything_or_says_it_does_not(values):
+    limit, peak = view.robust_limit(np.array(values))
+    assert limit > 0
+    assert peak == pytest.approx(max(abs(v) for v in values))
+    if peak > limit:  # clipped: the peak is far above the typical value
+        assert peak > 4.0 * limit / 1.25 * (1 - 1e-12)
