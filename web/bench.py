@@ -4,7 +4,10 @@ Starts a real server (``python -m server`` on a free loopback port, its own temp
 directory) and Debian's headless chromium (Playwright, ``/usr/bin/chromium``), then prints
 
 1. page load: ``goto`` until the Run button is there (the viser client and its session);
-2. run start: Run clicked until the panel's simulated time first moves;
+2. run start: Run clicked until the panel's simulated time first moves, for the first run
+   of a tab and for later ones (on the first, the server's session had frames and had
+   drawn them within 20 ms of the click reaching it: the rest of the wait is in the
+   browser, here headless chromium drawing with software GL);
 3. gain latency: a K1 psi slider step (keyboard) until the run's event log in the REST API
    records it, and until the panel's event list shows it; N trials on one live run.
 
@@ -54,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m web.bench", description=__doc__.split("\n")[0])
     ap.add_argument("--trials", type=int, default=10, help="gain changes timed (default 10)")
     ap.add_argument("--loads", type=int, default=3, help="page loads timed (default 3)")
+    ap.add_argument("--starts", type=int, default=4, help="runs started in one tab (default 4)")
     args = ap.parse_args(argv)
     if not Path(CHROMIUM).exists():
         print(f"{CHROMIUM} is missing (apt-get install chromium)", file=sys.stderr)
@@ -78,10 +82,15 @@ def main(argv: list[str] | None = None) -> int:
         page.goto(base + "/?demo=0")
         page.get_by_role("button", name="Run").first.wait_for(timeout=60_000)
         sim = page.get_by_label("Sim time (s)")
-        t0 = time.perf_counter()
-        page.get_by_role("button", name="Run").first.click()
-        _poll(lambda: float(sim.input_value() or 0) > 0, 60, "the run to start")
-        start_ms = 1e3 * (time.perf_counter() - t0)
+        start_ms = []  # the first run of a tab, then later ones (each stopped before the next)
+        for k in range(args.starts):
+            if k:
+                page.get_by_role("button", name="Stop").first.click()
+                page.get_by_text("Stopped at t =").wait_for()
+            t0 = time.perf_counter()
+            page.get_by_role("button", name="Run").first.click()
+            _poll(lambda: float(sim.input_value() or 0) > 0, 60, "the run to start")
+            start_ms.append(1e3 * (time.perf_counter() - t0))
         run_id = http.get("/api/runs", params={"limit": 1}).json()["data"][0]["id"]
         page.get_by_text("Gains", exact=True).click()
         slider = page.get_by_role("slider").nth(2)  # K1 psi
@@ -104,7 +113,9 @@ def main(argv: list[str] | None = None) -> int:
         http.delete(f"/api/runs/{run_id}")
         ctx.close()
     print(_summary("page load (Run button shown)", loads))
-    print(_summary("Run click -> time moves", [start_ms]))
+    print(_summary("Run click -> time moves: 1st run", start_ms[:1]))
+    if len(start_ms) > 1:
+        print(_summary("Run click -> time moves: later", start_ms[1:]))
     print(_summary("slider step -> event in REST API", api_ms))
     print(_summary("slider step -> event in the panel", panel_ms))
     print("(slider changes are coalesced for 0.15 s, then applied at the worker's next step "
