@@ -52,10 +52,13 @@ class PlotPanel:
             self.plots[key] = gui.add_uplot((PLACEHOLDER,) * (len(names) + 1), series, title=title,
                                             aspect=2.0, scales=X_NOT_TIME, axes=_axes(y_label))
 
+        # panels drawn clipped when a start-up spike would flatten the rest: a note under each
+        self.notes = {}
         lines("tau", "tau_u (N), tau_r (N m)", "N, N m", ("tau_u", "tau_r"), ("#1e6ee6", "#20a050"))
-        self.tau_note = gui.add_markdown("")
+        self.notes["tau"] = gui.add_markdown("")
         lines("est", "Theta_hat, m11_hat (kg), m33_hat (kg m^2)", "estimate",
               ("theta_hat", "m11_hat", "m33_hat"), ("#8030c0", "#1e6ee6", "#20a050"))
+        self.notes["est"] = gui.add_markdown("")
         lines("nuss", "N(chi2) and chi2 (Nussbaum gain)", "", ("N(chi2)", "chi2"),
               ("#c03030", "#606060"))
         self._f = f
@@ -64,7 +67,8 @@ class PlotPanel:
         for h in self.plots.values():
             h.data = (PLACEHOLDER,) * len(h.data)
         self.compare(False)
-        self.tau_note.content = ""
+        for note in self.notes.values():
+            note.content = ""
 
     def compare(self, on: bool) -> None:
         """Show (or hide) the comparison law's error beside the paper's law's."""
@@ -90,16 +94,19 @@ class PlotPanel:
                 cmp = f(np.interp(t, other[:, COL["t"]], other[:, COL[e]], left=np.nan, right=np.nan))
             self.plots[e].data = (t, mine, f(r[:, COL[f"ebar_{axis}"]]), f(-r[:, COL[f"elow_{axis}"]]),
                                   cmp)
-        # the inputs: drawn clipped to a range that holds 99 % of the window, so the first
-        # milliseconds' spike of the paper's law does not flatten the rest; the note under
-        # the panel says when. (Not a new y scale, unit or title: viser 1.1's panel stops
-        # taking new data once any of its options but the data change after creation.)
-        tau = r[:, [COL["tau_u"], COL["tau_r"]]]
-        limit, peak = view.robust_limit(tau)
-        self.tau_note.content = (f"_Peaks up to {peak:.3g} are drawn at ±{limit:.3g} (the "
-                                 "spike of the first milliseconds)._" if peak > limit else "")
-        shown = np.clip(tau, -limit, limit)
-        self.plots["tau"].data = (t, f(shown[:, 0]), f(shown[:, 1]))
-        self.plots["est"].data = (t, f(r[:, COL["theta_hat"]]), f(r[:, COL["m11_hat"]]),
-                                  f(r[:, COL["m33_hat"]]))
+        self._clipped("tau", t, r[:, [COL["tau_u"], COL["tau_r"]]])
+        self._clipped("est", t, r[:, [COL["theta_hat"], COL["m11_hat"], COL["m33_hat"]]])
         self.plots["nuss"].data = (t, f(r[:, COL["N2"]]), f(r[:, COL["chi2"]]))
+
+    def _clipped(self, key: str, t: np.ndarray, cols: np.ndarray) -> None:
+        """Draw ``cols`` clipped to a range that holds 99 % of the window when a peak is far
+        above it (the paper's law: inputs of 1e10 N in the first milliseconds, then 1e4 N;
+        m33_hat at 4000 for a second, then 20), and say so under the panel. Clipped data,
+        not a new y scale or title: viser 1.1's panel stops taking data once an option
+        other than its data changes after creation."""
+        limit, peak = view.robust_limit(cols)
+        note = f"_Peaks up to {peak:.3g} are drawn at ±{limit:.3g}._" if peak > limit else ""
+        if self.notes[key].content != note:
+            self.notes[key].content = note
+        shown = np.clip(cols, -limit, limit)
+        self.plots[key].data = (t,) + tuple(self._f(shown[:, i]) for i in range(shown.shape[1]))
