@@ -174,6 +174,16 @@ class SceneView:
             if np.all(np.isfinite(target)):
                 self._look(target)
 
+    def look_at_start(self) -> None:
+        """Put the camera on the reference's start again, sent even if viser believes the
+        camera is already there (it skips a set to the value it last set)."""
+        if not len(self._ref_xy):
+            return
+        start = np.array([*self._ref_xy[0], 0.0])
+        camera = self.client.camera
+        camera.position = tuple(float(v) for v in start + FOLLOW_OFFSET * 1.001)
+        self._look(start)
+
     def _look(self, target: np.ndarray) -> None:
         # position first: viser moves look_at along with a new position
         camera = self.client.camera

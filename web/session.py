@@ -35,6 +35,7 @@ UPDATE_HZ = 10.0
 GAIN_COALESCE_S = 0.15  # slider changes within this long go to the run as one set_gains
 HISTORY_ROWS = 30  # runs offered in the history dropdown
 REPLAY_ROWS = 50_000  # a replay keeps at most this many rows (a 500 s run at 100 Hz)
+CAMERA_RESEND_S = (0.5, 2.0)  # after a tab connects (see Session.__init__)
 REPLAY_MAX_SPEED = 100.0  # "as fast as possible" for a replay: 100 simulated s a second
 LIVE = ("queued", "running", "paused")
 
@@ -112,8 +113,18 @@ class Session:
         self._build_gui(demo)
         self._load_preset()
         self._set_demo(demo)
+        # a camera set while the tab connects was seen lost once in CI (the tab showed
+        # viser's default view): set it again shortly after, until a run takes the camera
+        for delay in CAMERA_RESEND_S:
+            self.loop.call_soon_threadsafe(self.loop.call_later, delay, self._settle_camera)
 
     # --- plumbing ---------------------------------------------------------------------
+
+    def _settle_camera(self) -> None:  # on the event loop
+        if self.closed or self.tracks or self.replay is not None or not self.follow.value:
+            return
+        with self._draw_lock:
+            self.scene.look_at_start()
 
     def _spawn(self, coro) -> None:
         """Run ``coro`` on the server's event loop (from a viser callback thread)."""

@@ -111,21 +111,32 @@ def newest(server) -> dict:
     return got[0] if got else {}
 
 
-def canvas_colours(page) -> int:
-    from PIL import Image
+def scene_pixels(page):
+    """The viewport left of the control panel (the 3D scene only), as an RGB array.
 
-    img = Image.open(io.BytesIO(page.locator("canvas").first.screenshot())).convert("RGB")
-    return len(img.resize((80, 60)).getcolors(100_000) or [])
-
-
-def magenta_pixels(page) -> int:
-    """Pixels of the reference's colour (200, 30, 160) in the 3D canvas."""
+    From a page screenshot, not ``locator("canvas")``: the uPlot panels are canvases too,
+    and which canvas comes first is not the scene's to promise."""
     import numpy as np
     from PIL import Image
 
-    a = np.asarray(Image.open(io.BytesIO(page.locator("canvas").first.screenshot())).convert("RGB"),
-                   dtype=int)
-    return int(np.sum((a[..., 0] > 150) & (a[..., 1] < 90) & (a[..., 2] > 110)))
+    panel = page.locator(".uplot").first.bounding_box()
+    width = int(panel["x"]) - 40 if panel else 800
+    png = page.screenshot(clip={"x": 0, "y": 150, "width": max(200, width), "height": 800})
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=int)
+
+
+def canvas_colours(page) -> int:
+    """Distinct colours of the scene, coarsely sampled (a blank canvas has one or two)."""
+    from PIL import Image
+
+    img = Image.fromarray(scene_pixels(page).astype("uint8")).resize((80, 60))
+    return len(img.getcolors(100_000) or [])
+
+
+def magenta_pixels(page) -> int:
+    """Pixels of the reference's colour (200, 30, 160) in the scene."""
+    a = scene_pixels(page)
+    return int(((a[..., 0] > 150) & (a[..., 1] < 90) & (a[..., 2] > 110)).sum())
 
 
 def plot_legend(page, index: int = 0) -> dict[str, str]:
@@ -165,8 +176,10 @@ def test_page_loads_with_controls_and_the_scene_draws(page):
         assert page.get_by_role("button", name=label).count() >= 1
     # the 3D canvas has drawn the scene, with the reference (magenta) in the camera's view
     wait_for(lambda: canvas_colours(page) > 20, 30, 0.5, "the 3D canvas to draw")
-    wait_for(lambda: magenta_pixels(page) > 50, 30, 0.5, "the reference path to be in view")
-    shot(page, "web-load.png")
+    try:
+        wait_for(lambda: magenta_pixels(page) > 50, 30, 0.5, "the reference path to be in view")
+    finally:
+        shot(page, "web-load.png")
 
 
 def test_first_visit_is_demo_mode_and_a_later_visit_is_not(browser_context, server):
