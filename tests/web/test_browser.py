@@ -177,7 +177,9 @@ def test_page_loads_with_controls_and_the_scene_draws(page):
     # the 3D canvas has drawn the scene, with the reference (magenta) in the camera's view
     wait_for(lambda: canvas_colours(page) > 20, 30, 0.5, "the 3D canvas to draw")
     try:
-        wait_for(lambda: magenta_pixels(page) > 50, 30, 0.5, "the reference path to be in view")
+        # typically 5-7 s after the page on this machine (software GL); one CI run saw none
+        # in 30 s, so this waits 60 s and keeps its screenshot either way
+        wait_for(lambda: magenta_pixels(page) > 50, 60, 0.5, "the reference path to be in view")
     finally:
         shot(page, "web-load.png")
 
