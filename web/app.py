@@ -101,12 +101,13 @@ class Dashboard:
 
 def install_routes(app: FastAPI) -> None:
     """``GET /`` (viser's client page) and websocket ``/`` (relayed to the viser server)."""
+    client_page = CLIENT_INDEX.read_bytes()  # 0.8 MB, the same for every request
 
     @app.get("/", include_in_schema=False)
     async def index(request: Request, demo: str | None = None):
         if getattr(app.state, "dashboard", None) is None:
             return RedirectResponse("/docs")
-        page = HTMLResponse(CLIENT_INDEX.read_bytes())
+        page = HTMLResponse(client_page)
         # the page's websocket carries these back: demo mode on the first visit (or as asked)
         visits = view.visits_after_load(request.cookies.get(view.VISITS_COOKIE))
         page.set_cookie(view.VISITS_COOKIE, str(visits), max_age=COOKIE_AGE_S, samesite="strict")

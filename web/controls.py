@@ -32,10 +32,14 @@ class GainSlider:
     log: bool = False
     step: float = 0.001  # in the slider's own units (log10 for a log slider)
 
+    def of(self, gains: Gains) -> float:
+        """The gain this slider sets, in ``gains`` (H and Omega: their first component)."""
+        v = getattr(gains, self.field)
+        return float(v[self.comp or 0] if isinstance(v, tuple) else v)
+
     @property
     def paper(self) -> float:
-        v = getattr(PAPER_GAINS, self.field)
-        return float(v[self.comp or 0] if isinstance(v, tuple) else v)
+        return self.of(PAPER_GAINS)
 
     def position(self, value: float) -> float:
         """Slider position of a gain value (clipped into the slider's range)."""
@@ -128,11 +132,7 @@ def gains_from_values(values: list[float]) -> dict:
 
 def values_from_gains(gains: Gains) -> list[float]:
     """Each slider's gain value in ``gains`` (H and Omega: their first component)."""
-    out = []
-    for s in SLIDERS:
-        v = getattr(gains, s.field)
-        out.append(float(v[s.comp or 0] if isinstance(v, tuple) else v))
-    return out
+    return [s.of(gains) for s in SLIDERS]
 
 
 # --- scenario edits before a run -----------------------------------------------------------

@@ -30,7 +30,6 @@ def _axes(y_label: str) -> tuple[dict, dict]:
 class PlotPanel:
     def __init__(self, gui):
         self.plots: dict = {}
-        f = view.finite
 
         def bounded(axis: str, unit: str):
             e = f"e_{axis}"
@@ -61,7 +60,6 @@ class PlotPanel:
         self.notes["est"] = gui.add_markdown("")
         lines("nuss", "N(chi2) and chi2 (Nussbaum gain)", "", ("N(chi2)", "chi2"),
               ("#c03030", "#606060"))
-        self._f = f
 
     def clear(self) -> None:
         for h in self.plots.values():
@@ -82,7 +80,7 @@ class PlotPanel:
         ``other``: the comparison law's rows, drawn on the error panels at the same times."""
         if not len(rows):
             return
-        f = self._f
+        f = view.finite
         r = rows[view.rolling_window(rows[:, COL["t"]], WINDOW_S, MAX_POINTS)]
         t = f(r[:, COL["t"]])
         for axis in ("x", "y", "psi"):
@@ -109,4 +107,4 @@ class PlotPanel:
         if self.notes[key].content != note:
             self.notes[key].content = note
         shown = np.clip(cols, -limit, limit)
-        self.plots[key].data = (t,) + tuple(self._f(shown[:, i]) for i in range(shown.shape[1]))
+        self.plots[key].data = (t,) + tuple(view.finite(shown[:, i]) for i in range(shown.shape[1]))

@@ -91,13 +91,12 @@ class Track:
 
 class Session:
     def __init__(self, dashboard, client: viser.ClientHandle, demo: bool = True):
-        self.dash = dashboard
         self.manager = dashboard.manager
         self.loop: asyncio.AbstractEventLoop = dashboard.loop
         self.client = client
         self.tracks: dict[str, Track] = {}
         self.tasks: list[asyncio.Task] = []
-        self.replay: dict | None = None  # {"tracks": [Track], "t": times of the first}
+        self.replay: dict | None = None  # {"tracks": [Track], "player": its Play task or None}
         self.paused = False
         self.closed = False
         self.duration = 1.0
@@ -108,13 +107,16 @@ class Session:
         self._pending_lock = threading.Lock()
         self._flush_scheduled = False
         self._replay_scheduled = False
-        self._exact: dict[int, float] = {}  # slider index -> the gain last written to it
+        self._exact: list[float | None] = [None] * len(controls.SLIDERS)  # gain last written
+        self._fix: dict | None = None  # the gains the last divergence suggested
+        self._history: dict[str, dict] = {}  # history dropdown label -> run
         self.scene = SceneView(client)
         self._build_gui(demo)
         self._load_preset()
         self._set_demo(demo)
-        # a camera set while the tab connects was seen lost once in CI (the tab showed
-        # viser's default view): set it again shortly after, until a run takes the camera
+        # one CI run showed no reference in view within 30 s of load (not reproduced, cause
+        # unknown); in case it was the camera set as the tab connects, set it again shortly
+        # after, until a run takes the camera
         for delay in CAMERA_RESEND_S:
             self.loop.call_soon_threadsafe(self.loop.call_later, delay, self._settle_camera)
 
@@ -251,12 +253,11 @@ class Session:
     def _build_gains(self) -> list:
         gui = self.client.gui
         inputs = []
-        for spec in controls.SLIDERS:
+        for i, spec in enumerate(controls.SLIDERS):
             lo, hi = spec.bounds
-            step = spec.step if not spec.log else 0.001
-            h = gui.add_slider(spec.caption(spec.paper), min=lo, max=hi, step=step,
+            h = gui.add_slider(spec.caption(spec.paper), min=lo, max=hi, step=spec.step,
                                initial_value=spec.position(spec.paper), marks=spec.marks())
-            h.on_update(lambda _, s=spec, h=h: self._gain_moved(s, h))
+            h.on_update(lambda _, i=i: self._gain_moved(i))
             inputs.append((spec, h))
         return inputs
 
@@ -328,17 +329,15 @@ class Session:
             self._suppress = was
 
     def gains_from_inputs(self) -> dict:
-        return controls.gains_from_values([spec.read(h.value, self._exact.get(i))
-                                           for i, (spec, h) in enumerate(self.gain_inputs)])
+        return controls.gains_from_values([spec.read(h.value, exact) for (spec, h), exact
+                                           in zip(self.gain_inputs, self._exact)])
 
     def _apply_fix(self) -> None:
         """The gains the last divergence suggested, into the sliders (the next Run uses them)."""
-        fix = getattr(self, "_fix", None)
+        fix = self._fix
         if not fix:
             return
-        gains = Gains.model_validate({**Gains.model_validate(self.gains_from_inputs()).model_dump(),
-                                      **fix})
-        self._set_gain_inputs(gains)
+        self._set_gain_inputs(Gains.model_validate({**self.gains_from_inputs(), **fix}))
         self.fix_btn.visible = False
         self._say("Gains set: " + ", ".join(f"{k} = {v:g}" for k, v in fix.items())
                   + ". Press **Run**.")
@@ -347,11 +346,11 @@ class Session:
         self._set_gain_inputs(Gains())
         self._gain_changed("*")
 
-    def _gain_moved(self, spec: controls.GainSlider, h) -> None:
+    def _gain_moved(self, i: int) -> None:
         if self._suppress:
             return
-        i = next(i for i, (_, g) in enumerate(self.gain_inputs) if g is h)
-        h.label = spec.caption(spec.read(h.value, self._exact.get(i)))
+        spec, h = self.gain_inputs[i]
+        h.label = spec.caption(spec.read(h.value, self._exact[i]))
         self._gain_changed(spec.field)
 
     def _gain_changed(self, field: str) -> None:
@@ -360,8 +359,6 @@ class Session:
         Dragging a slider fires an update per step; one set_gains per drag burst keeps the
         run's event log (bounded per run) readable and the worker's control pipe quiet.
         """
-        if self._suppress:
-            return
         gains = self.gains_from_inputs()
         changes = gains if field == "*" else {field: gains[field]}
         with self._pending_lock:
@@ -406,12 +403,16 @@ class Session:
         beside = " beside the comparison law." if len(laws) > 1 else "."
         self._say(f"Running **{self.preset.value}**{beside}")
 
-    async def _follow_runs(self, sc: Scenario, ids: list[str], laws: list[str], owned: bool) -> None:
+    def _prepare_view(self, sc: Scenario, laws: list[str]) -> None:
+        """The scene and panels for runs of ``sc`` by ``laws`` (one, or the compare pair)."""
         self.duration = sc.duration
         with self._draw_lock:
             self.scene.draw_reference(sc)
             self.scene.show_laws(laws)
             self.plots.compare(len(laws) == 2)
+
+    async def _follow_runs(self, sc: Scenario, ids: list[str], laws: list[str], owned: bool) -> None:
+        self._prepare_view(sc, laws)
         for rid, law in zip(ids, laws):
             track = Track(rid, law, owned)
             self.tracks[rid] = track
@@ -491,7 +492,7 @@ class Session:
         self.history_md.content = f"{total} run(s) stored; the newest {len(runs)} listed."
 
     def _history_chosen(self) -> None:
-        run = getattr(self, "_history", {}).get(self.history.value)
+        run = self._history.get(self.history.value)
         if run is not None:
             self.run_id_in.value = run["id"]
 
@@ -502,14 +503,14 @@ class Session:
         if not run_id:
             self.history_md.content = "Type a run id or pick a past run first."
             return
-        view_ = await self.manager.get(run_id)  # NotFound -> said by _spawn
-        group = [view_]
-        if view_.get("group"):
+        run = await self.manager.get(run_id)  # NotFound -> said by _spawn
+        group = [run]
+        if run.get("group"):
             recent, _ = await self.manager.list(0, 200)
-            group += [r for r in recent if r.get("group") == view_["group"] and r["id"] != run_id]
+            group += [r for r in recent if r.get("group") == run["group"] and r["id"] != run_id]
         group.sort(key=lambda r: r["scenario"]["controller"]["law"] != "ppc")
         group = group[:2]
-        sc = Scenario.model_validate(view_["scenario"])
+        sc = Scenario.model_validate(run["scenario"])
         await self._stop()
         self._reset_view()
         ids = [r["id"] for r in group]
@@ -531,11 +532,7 @@ class Session:
         if not len(tracks[0].rows):
             self.history_md.content = f"Run `{run_id}` recorded no rows."
             return
-        self.duration = sc.duration
-        with self._draw_lock:
-            self.scene.draw_reference(sc)
-            self.scene.show_laws(laws)
-            self.plots.compare(len(laws) == 2)
+        self._prepare_view(sc, laws)
         self.replay = {"tracks": tracks}
         self.events_md.content = view.event_log(tracks[0].events)
         t_end = max(t.t for t in tracks)
@@ -612,10 +609,8 @@ class Session:
                 cut.append(part)
                 self.scene.pose(track.law, part[-1])
                 self.scene.replace_trail(track.law, part)
-            self.scene.reference_at(cut[0][-1])
-            self.plots.update(cut[0], cut[1] if len(cut) > 1 else None)
-            self.sim_time.value = round(float(cut[0][-1, COL["t"]]), 2)
-            self.progress.value = float(min(100.0, 100.0 * t_sel / max(self.duration, 1e-9)))
+            self._show_state(cut[0], cut[1] if len(cut) > 1 else None, float(cut[0][-1, COL["t"]]),
+                             t_sel)
 
     # --- streaming --------------------------------------------------------------------
 
@@ -706,8 +701,13 @@ class Session:
             rows = main.rows
             if not len(rows):
                 return
-            self.scene.reference_at(rows[-1])
-            self.sim_time.value = round(main.t, 2)
-            self.progress.value = float(min(100.0, 100.0 * main.t / max(self.duration, 1e-9)))
-            other = tracks[1].rows if len(tracks) > 1 else None
-            self.plots.update(rows, other)
+            self._show_state(rows, tracks[1].rows if len(tracks) > 1 else None, main.t, main.t)
+
+    def _show_state(self, rows: np.ndarray, other: np.ndarray | None, t: float,
+                    t_progress: float) -> None:
+        """The reference point, funnel and camera at the last of ``rows``, the panels, the
+        simulated time ``t`` and the progress at ``t_progress`` (a replay: the timeline's)."""
+        self.scene.reference_at(rows[-1])
+        self.plots.update(rows, other)
+        self.sim_time.value = round(t, 2)
+        self.progress.value = float(min(100.0, 100.0 * t_progress / max(self.duration, 1e-9)))

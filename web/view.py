@@ -325,13 +325,18 @@ VISITS_COOKIE = "auv_ppc_visits"  # page loads of this browser, counted by GET /
 DEMO_COOKIE = "auv_ppc_demo"  # "1" or "0": set by GET /?demo=1|0, wins over the count
 
 
-def visits_after_load(cookie: str | None) -> int:
-    """The visit count GET / stores: one more than the browser sent (a bad value counts 0)."""
+def _visits(cookie: str | None) -> int:
+    """The visit count a cookie holds (a missing or bad value counts 0)."""
     try:
         n = int(cookie or 0)
     except ValueError:
         n = 0
-    return min(max(n, 0), 10**6) + 1
+    return min(max(n, 0), 10**6)
+
+
+def visits_after_load(cookie: str | None) -> int:
+    """The visit count GET / stores: one more than the browser sent."""
+    return _visits(cookie) + 1
 
 
 def demo_on(visits_cookie: str | None, demo_cookie: str | None) -> bool:
@@ -340,4 +345,4 @@ def demo_on(visits_cookie: str | None, demo_cookie: str | None) -> bool:
     visit's tab sees 1 (and a browser that keeps no cookies sees none: demo mode too)."""
     if demo_cookie in ("0", "1"):
         return demo_cookie == "1"
-    return visits_after_load(visits_cookie) - 1 <= 1
+    return _visits(visits_cookie) <= 1

@@ -38,14 +38,20 @@ def _knots(tab, p):
     return tab[off + 1:off + 2 + n]
 
 
+def _compiled_away_from_knots(name, t):
+    """The compiled reference; for the spline, only ``t`` at least 0.1 s from a knot: it is
+    C2 with jumps in the third derivative there, so the stencils [t - 2h, t + 2h] of the
+    finite differences must stay inside one piece."""
+    p, tab = _compiled(REFERENCES[name])
+    if name == "waypoints":
+        assume(np.min(np.abs(_knots(tab, p) - t)) > 0.1)
+    return p, tab
+
+
 @pytest.mark.parametrize("name", sorted(REFERENCES))
 @given(t=st.floats(0.5, 300.0))
 def test_position_derivatives_match_finite_differences(name, t):
-    p, tab = _compiled(REFERENCES[name])
-    if name == "waypoints":
-        # the spline is C2 with jumps in the third derivative at the knots; keep the stencil
-        # [t - 2h, t + 2h] inside one piece
-        assume(np.min(np.abs(_knots(tab, p) - t)) > 0.1)
+    p, tab = _compiled_away_from_knots(name, t)
 
     def pos(s):
         return reference.position_reference(s, p, tab)[:2]
@@ -62,9 +68,7 @@ def test_position_derivatives_match_finite_differences(name, t):
 @pytest.mark.parametrize("name", sorted(REFERENCES))
 @given(t=st.floats(0.5, 300.0))
 def test_heading_rate_matches_finite_difference(name, t):
-    p, tab = _compiled(REFERENCES[name])
-    if name == "waypoints":
-        assume(np.min(np.abs(_knots(tab, p) - t)) > 0.1)
+    p, tab = _compiled_away_from_knots(name, t)
 
     def psi_d(s):
         return reference.desired_heading(*reference.position_reference(s, p, tab), p)[0]
