@@ -172,6 +172,27 @@ def say(text: str) -> None:
 # --- the grids ---------------------------------------------------------------------------
 
 
+def seed_sweep(column: str, cases: list[tuple[str, dict]], second: str) -> None:
+    """A table with a row per (case, preset) and a cell per seed 1-6 of the circle and
+    figure-eight presets run for 3x their duration with the case's overrides: max |tau_r|
+    after 30 s / the metric ``second``, or where the run stopped."""
+    seeds = range(1, 7)
+    print(f"| {column} | preset | " + " | ".join(f"seed {s}" for s in seeds) + " |")
+    print("|---|---|" + "---|" * len(seeds))
+    for label, overrides in cases:
+        for name in ("demo-circle", "demo-figure-eight"):
+            sc0 = scenario(name)
+            cells = []
+            for seed in seeds:
+                sc = variant(sc0, duration=3 * sc0.duration,
+                             **{"disturbance.seed": seed, **overrides})
+                r = measure(sc)
+                cells.append(f"{_f(r['tau_r_after_30s'])} / {_f(r[second], 2)}"
+                             if r["status"] == "finished" else f"stop {r['t_end']:.0f} s")
+            print(f"| {label} | {SHORT[name]} | " + " | ".join(cells) + " |", flush=True)
+    print()
+
+
 def grid_final() -> None:
     say("## The three presets (wall_s: median of 3 runs)\n")
     rows = []
@@ -219,23 +240,10 @@ def grid_width_long() -> None:
     say("## Steady position-funnel width over seeds 1-6 and 3x the duration (T_d 0.01, "
         "psi 0.35)\n")
     say("Cell: max |tau_r| after 30 s (N m) / max |X_d2 - v| (m/s), or where the run stopped.\n")
-    print("| position ebar_inf = elow_inf | preset | " +
-          " | ".join(f"seed {s}" for s in range(1, 7)) + " |")
-    print("|---|---|" + "---|" * 6)
-    for pinf in (0.5, 0.6, 0.8):
-        for name in ("demo-circle", "demo-figure-eight"):
-            sc0 = scenario(name)
-            cells = []
-            for seed in range(1, 7):
-                sc = variant(sc0, duration=3 * sc0.duration, **{
-                    "disturbance.seed": seed,
-                    "funnel.x.ebar_inf": pinf, "funnel.x.elow_inf": pinf,
-                    "funnel.y.ebar_inf": pinf, "funnel.y.elow_inf": pinf})
-                r = measure(sc)
-                cells.append(f"{_f(r['tau_r_after_30s'])} / {_f(r['mis'], 2)}"
-                             if r["status"] == "finished" else f"stop {r['t_end']:.0f} s")
-            print(f"| {pinf} m | {SHORT[name]} | " + " | ".join(cells) + " |", flush=True)
-    print()
+    seed_sweep("position ebar_inf = elow_inf", [
+        (f"{pinf} m", {"funnel.x.ebar_inf": pinf, "funnel.x.elow_inf": pinf,
+                       "funnel.y.ebar_inf": pinf, "funnel.y.elow_inf": pinf})
+        for pinf in (0.5, 0.6, 0.8)], "mis")
 
 
 def grid_delta() -> None:
@@ -251,20 +259,8 @@ def grid_delta() -> None:
     say("### Small delta over seeds 1-6 and 3x the duration\n")
     say("Cell: max |tau_r| after 30 s (N m) / max ||(e_x, e_y)|| after 40 s (m), or where the "
         "run stopped.\n")
-    print("| delta | preset | " + " | ".join(f"seed {s}" for s in range(1, 7)) + " |")
-    print("|---|---|" + "---|" * 6)
-    for delta in (0.02, 0.03, 0.05):
-        for name in ("demo-circle", "demo-figure-eight"):
-            sc0 = scenario(name)
-            cells = []
-            for seed in range(1, 7):
-                sc = variant(sc0, duration=3 * sc0.duration, **{
-                    "disturbance.seed": seed, "controller.gains.delta": delta})
-                r = measure(sc)
-                cells.append(f"{_f(r['tau_r_after_30s'])} / {_f(r['e_lat'], 2)}"
-                             if r["status"] == "finished" else f"stop {r['t_end']:.0f} s")
-            print(f"| {delta} | {SHORT[name]} | " + " | ".join(cells) + " |", flush=True)
-    print()
+    seed_sweep("delta", [(f"{delta}", {"controller.gains.delta": delta})
+                         for delta in (0.02, 0.03, 0.05)], "e_lat")
 
 
 def grid_start() -> None:
