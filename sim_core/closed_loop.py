@@ -36,7 +36,10 @@ from sim_core.layout import (
     R,
     U,
     V,
+    X,
+    Y,
 )
+from sim_core.kinematics import earth_from_body
 from sim_core.reference import desired_heading, position_reference
 from sim_core.vehicle import body_acceleration
 
@@ -66,10 +69,7 @@ def closed_loop(t, y, p, tab, dy, aux):
     nu = (y[U], y[V], y[R])
     d = body_disturbance(t, psi, nu, p, tab)
     # (1): eta_dot = J(psi) nu
-    c, s = math.cos(psi), math.sin(psi)
-    dy[0] = c * y[U] - s * y[V]
-    dy[1] = s * y[U] + c * y[V]
-    dy[2] = y[R]
+    dy[X], dy[Y], dy[PSI] = earth_from_body(psi, y[U], y[V], y[R])
     # (2)
     body_acceleration(nu, tau_u, tau_r, d, p, dy)
     aux[A_XD] = xd

@@ -12,15 +12,16 @@ from __future__ import annotations
 
 from sim_core import funnel, ppc
 from sim_core._jit import jit
+from sim_core.kinematics import body_from_earth
 from sim_core.layout import P_K1, PSI, XD0
 
 
 @jit
 def intermediate_control(psi, e, eta_alpha_dot, p):
     """alpha_com = J^T(psi) (-K1 e + eta_alpha_dot), eq. (52); K1 diagonal."""
-    return ppc.body_from_earth(psi, -p[P_K1] * e[0] + eta_alpha_dot[0],
-                               -p[P_K1 + 1] * e[1] + eta_alpha_dot[1],
-                               -p[P_K1 + 2] * e[2] + eta_alpha_dot[2])
+    return body_from_earth(psi, -p[P_K1] * e[0] + eta_alpha_dot[0],
+                           -p[P_K1 + 1] * e[1] + eta_alpha_dot[1],
+                           -p[P_K1 + 2] * e[2] + eta_alpha_dot[2])
 
 
 @jit
@@ -32,6 +33,6 @@ def control(t, y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p, dy):
     alpha = intermediate_control(y[PSI], e, eta_alpha_dot, p)
     xd_dot = ppc.filter_rate(alpha, y, p)
     dy[XD0], dy[XD0 + 1], dy[XD0 + 2] = xd_dot
-    feedback = ppc.body_from_earth(y[PSI], e[0], e[1], e[2])
+    feedback = body_from_earth(y[PSI], e[0], e[1], e[2])
     tau_u, tau_r, n2 = ppc.step2(y, xd_dot, feedback, p, dy)
     return tau_u, tau_r, e, psi_alpha, ebar, elow, n2

@@ -11,7 +11,8 @@ garbled or unstated parts are named options (NOTES.md), held in the parameter ve
 * ``norm`` (24): the 2-norm (spectral for phi_1, largest |entry| for the diagonal phi_2,
   phi_3; default) or the Frobenius norm.
 
-Frames: eta = [x, y, psi] earth frame; nu = [u, v, r] body frame; tau = [tau_u, 0, tau_r].
+Frames: eta = [x, y, psi] earth frame; nu = [u, v, r] body frame; tau = [tau_u, 0, tau_r];
+J(psi) of (1) and its transpose are in :mod:`sim_core.kinematics`.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import math
 
 from sim_core import funnel
 from sim_core._jit import jit
+from sim_core.kinematics import body_from_earth, earth_from_body
 from sim_core.layout import (
     APPROACH_LITERAL,
     BLEND_LITERAL,
@@ -111,9 +113,8 @@ def tracking_error(y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p):
 
     Returns the 3-tuples e and eta_alpha_dot, and psi_alpha.
     """
-    psi, u, v = y[PSI], y[U], y[V]
-    c, s = math.cos(psi), math.sin(psi)
-    xdot, ydot = c * u - s * v, s * u + c * v
+    psi = y[PSI]
+    xdot, ydot, _ = earth_from_body(psi, y[U], y[V], y[R])  # (1)
     ex, ey = y[X] - xd, y[Y] - yd
     dex, dey = xdot - dxd, ydot - dyd
     psi_alpha, psi_alpha_dot = approach_angle(ex, ey, dex, dey, psi_d, psi_d_dot, p)
@@ -160,13 +161,6 @@ def filter_rate(alpha, y, p):
     td = p[P_TD]
     return ((alpha[0] - y[XD0]) / td, (alpha[1] - y[XD0 + 1]) / td,
             (alpha[2] - y[XD0 + 2]) / td)
-
-
-@jit
-def body_from_earth(psi, w0, w1, w2):
-    """J^T(psi) [w0, w1, w2]."""
-    c, s = math.cos(psi), math.sin(psi)
-    return c * w0 + s * w1, -s * w0 + c * w1, w2
 
 
 # --- eq. (24): the bounding function phi(||rho||) ------------------------------------------

@@ -3,31 +3,15 @@
     eta_dot = J(psi) nu                                   (1)
     M nu_dot + C(nu) nu + D(nu) nu = tau + d(t)           (2)
 
-State and parameter slots are named in :mod:`sim_core.layout`.
+J(psi) and C(nu) are in :mod:`sim_core.kinematics`; this module has the damping D(nu) and
+nu_dot. State and parameter slots are named in :mod:`sim_core.layout`.
 """
 
 from __future__ import annotations
 
-import math
-
-import numpy as np
-
 from sim_core._jit import jit
+from sim_core.kinematics import coriolis_force
 from sim_core.layout import P_M11, P_M22, P_M33, P_NR, P_NRR, P_XU, P_XUU, P_YV, P_YVV, R, U, V
-
-
-@jit
-def rotation(psi):
-    """J(psi) of eq. (1): body-frame velocities to earth-frame rates."""
-    c, s = math.cos(psi), math.sin(psi)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-@jit
-def coriolis(nu, m11, m22):
-    """C(nu) of eq. (2) (skew-symmetric)."""
-    u, v = nu[0], nu[1]
-    return np.array([[0.0, 0.0, -m22 * v], [0.0, 0.0, m11 * u], [m22 * v, -m11 * u, 0.0]])
 
 
 @jit
@@ -46,7 +30,8 @@ def body_acceleration(nu, tau_u, tau_r, d, p, out):
     u, v, r = nu[0], nu[1], nu[2]
     m11, m22, m33 = p[P_M11], p[P_M22], p[P_M33]
     dd = damping_diag(nu, p)
-    # C(nu) nu = [-m22 v r, m11 u r, (m22 - m11) u v]
-    out[U] = (tau_u + d[0] + m22 * v * r - dd[0] * u) / m11
-    out[V] = (d[1] - m11 * u * r - dd[1] * v) / m22
-    out[R] = (tau_r + d[2] - (m22 - m11) * u * v - dd[2] * r) / m33
+    cn = coriolis_force(nu, m11, m22)
+    # tau = [tau_u, 0, tau_r]: the vehicle has no sway actuator
+    out[U] = (tau_u + d[0] - cn[0] - dd[0] * u) / m11
+    out[V] = (d[1] - cn[1] - dd[1] * v) / m22
+    out[R] = (tau_r + d[2] - cn[2] - dd[2] * r) / m33

@@ -1,4 +1,4 @@
-"""The plant, eqs. (1)-(2): rotation J(psi), Coriolis C(nu), and nu_dot."""
+"""The plant, eq. (2): nu_dot (J(psi) and C(nu) are tested in test_kinematics.py)."""
 
 from __future__ import annotations
 
@@ -11,32 +11,7 @@ from sim_core import vehicle
 
 EPS = np.finfo(float).eps
 
-angles = st.floats(-1e3, 1e3, allow_nan=False)
 speeds = st.floats(-5.0, 5.0, allow_nan=False)
-masses = st.floats(1.0, 1e4, allow_nan=False)
-
-
-@given(psi=angles)
-def test_rotation_is_orthogonal(psi):
-    J = vehicle.rotation(psi)
-    # entries are cos/sin rounded to 1 ulp; cos^2 + sin^2 then carries a few ulps of 1
-    np.testing.assert_allclose(J.T @ J, np.eye(3), rtol=0, atol=8 * EPS)
-    # and it is the rotation of eq. (1), not its transpose: the body x axis points along psi
-    np.testing.assert_allclose(J @ [1.0, 0.0, 0.0], [np.cos(psi), np.sin(psi), 0.0],
-                               rtol=0, atol=4 * EPS)
-
-
-@given(u=speeds, v=speeds, r=speeds, m11=masses, m22=masses)
-def test_coriolis_is_skew_and_does_no_work(u, v, r, m11, m22):
-    nu = np.array([u, v, r])
-    C = vehicle.coriolis(nu, m11, m22)
-    # skew symmetry holds entry by entry, exactly (each entry is a single product)
-    assert np.array_equal(C, -C.T)
-    # nu^T C nu = 0: the three products cancel analytically; each carries one rounding of
-    # at most eps/2 of its magnitude, and the sums add a few more ulps of the largest term
-    work = nu @ C @ nu
-    scale = (m11 + m22) * abs(u * v * r)
-    assert abs(work) <= 16 * EPS * scale
 
 
 def _paper_plant():
