@@ -13,8 +13,9 @@ gauss-markov       the same with V_c(t) a seeded first-order Gauss-Markov proces
                    sampled on a fixed grid in ``tab`` and interpolated linearly
 =================  ======================================================================
 
-Parameters ``p[P_DIST:P_DIST + 4]``: paper kinds ``scale``; current ``speed (m/s)``,
-``direction (rad)``; gauss-markov: none at run time (the table holds the samples).
+Parameters ``p[P_DIST:P_DIST + N_DIST]`` (slots named in :mod:`sim_core.layout`): paper kinds
+``P_DIST_SCALE``; current ``P_CURRENT_SPEED`` (m/s), ``P_CURRENT_DIRECTION`` (rad);
+gauss-markov: none at run time (the table holds the samples).
 """
 
 from __future__ import annotations
@@ -24,13 +25,16 @@ import math
 import numpy as np
 
 from sim_core._jit import jit
+from sim_core.kinematics import body_from_earth
 from sim_core.layout import (
     DIST_CURRENT,
     DIST_GAUSS_MARKOV,
     DIST_PAPER49,
     DIST_PAPER50,
-    P_DIST,
+    P_CURRENT_DIRECTION,
+    P_CURRENT_SPEED,
     P_DIST_KIND,
+    P_DIST_SCALE,
     P_TAB_DIST,
 )
 from sim_core.vehicle import damping_diag
@@ -58,10 +62,8 @@ def earth_force_50(t):
 
 @jit
 def _current_force(psi, nu, vcx, vcy, p):
-    c, s = math.cos(psi), math.sin(psi)
     # current in the body frame: J^T(psi) [vcx, vcy, 0]
-    ucb = c * vcx + s * vcy
-    vcb = -s * vcx + c * vcy
+    ucb, vcb, _ = body_from_earth(psi, vcx, vcy, 0.0)
     nur = (nu[0] - ucb, nu[1] - vcb, nu[2])
     d_abs = damping_diag(nu, p)
     d_rel = damping_diag(nur, p)
@@ -96,17 +98,16 @@ def gauss_markov_velocity(t, tab, off):
 def body_disturbance(t, psi, nu, p, tab):
     """d(t) in the body frame, (N, N, N m)."""
     kind = int(p[P_DIST_KIND])
-    c, s = math.cos(psi), math.sin(psi)
     if kind == DIST_PAPER49 or kind == DIST_PAPER50:
         if kind == DIST_PAPER49:
             fx, fy, fn = earth_force_49(t)
         else:
             fx, fy, fn = earth_force_50(t)
-        k = p[P_DIST]
-        # J^T(psi) f
-        return k * (c * fx + s * fy), k * (-s * fx + c * fy), k * fn
+        k = p[P_DIST_SCALE]
+        bx, by, bn = body_from_earth(psi, fx, fy, fn)  # J^T(psi) f
+        return k * bx, k * by, k * bn
     if kind == DIST_CURRENT:
-        speed, direction = p[P_DIST], p[P_DIST + 1]
+        speed, direction = p[P_CURRENT_SPEED], p[P_CURRENT_DIRECTION]
         return _current_force(psi, nu, speed * math.cos(direction), speed * math.sin(direction), p)
     if kind == DIST_GAUSS_MARKOV:
         vcx, vcy = gauss_markov_velocity(t, tab, int(p[P_TAB_DIST]))

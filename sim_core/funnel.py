@@ -13,14 +13,24 @@ from __future__ import annotations
 import math
 
 from sim_core._jit import jit
-from sim_core.layout import P_FUNNEL
+from sim_core.layout import (
+    FUNNEL_EBAR0,
+    FUNNEL_EBAR_INF,
+    FUNNEL_ELOW0,
+    FUNNEL_ELOW_INF,
+    FUNNEL_MU,
+    FUNNEL_STRIDE,
+    P_FUNNEL,
+)
 
 
 @jit
 def bounds(t, p, j):
     """(ebar, elow, d ebar/dt, d elow/dt) of axis j at time t, eqs. (7)-(8)."""
-    q = P_FUNNEL + 5 * j
-    ebar0, ebar_inf, elow0, elow_inf, mu = p[q], p[q + 1], p[q + 2], p[q + 3], p[q + 4]
+    q = P_FUNNEL + FUNNEL_STRIDE * j
+    ebar0, ebar_inf = p[q + FUNNEL_EBAR0], p[q + FUNNEL_EBAR_INF]
+    elow0, elow_inf = p[q + FUNNEL_ELOW0], p[q + FUNNEL_ELOW_INF]
+    mu = p[q + FUNNEL_MU]
     decay = math.exp(-mu * t)
     return (
         (ebar0 - ebar_inf) * decay + ebar_inf,

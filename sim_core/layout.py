@@ -1,7 +1,10 @@
 """Named slots of the closed-loop state vector, the parameter vector and the output row.
 
 The compiled right-hand side works on flat float64 arrays; every index into them is one of
-the constants below, never a bare number.
+the constants below, never a bare number. A block of three (X_d, m_hat, K1, H, Omega, the
+funnel axes, e, ebar, elow, d) is addressed as ``BLOCK + j``, j = 0, 1, 2 standing for the
+paper's subscripts 1, 2, 3 (its notation section: a_j is the jth element of a, b_j the jth
+diagonal entry of a diagonal b). The derivative ``dy`` is indexed like ``y``.
 
 Closed-loop state ``y`` (length ``N_STATE``):
 
@@ -26,10 +29,12 @@ index  symbol         meaning                                        unit
 X, Y, PSI, U, V, R = 0, 1, 2, 3, 4, 5
 ETA = slice(0, 3)
 NU = slice(3, 6)
-XD0 = 6  # X_d occupies XD0 .. XD0 + 2
+XD0 = 6  # X_d occupies XD0 .. XD0 + 2 (X_d,j at XD0 + j, j = 0, 1, 2)
+XD = slice(XD0, XD0 + 3)
 LAMBDA2 = 9
 CHI2 = 10
-MHAT0 = 11  # m_hat occupies MHAT0 .. MHAT0 + 2
+MHAT0 = 11  # m_hat occupies MHAT0 .. MHAT0 + 2 (m_jj hat at MHAT0 + j)
+MHAT = slice(MHAT0, MHAT0 + 3)
 THETA_HAT = 14
 N_STATE = 15
 
@@ -51,8 +56,13 @@ P_H = 22  # H_1..H_3: 22, 23, 24
 P_OMEGA = 25  # Omega_1..Omega_3: 25, 26, 27
 P_TD = 28  # T_d of (18), s
 P_DELTA = 29  # delta of (5), m^2
-# funnel (7)-(8), per axis j = 0 (x), 1 (y), 2 (psi): 5 numbers each
-P_FUNNEL = 30  # ebar0, ebar_inf, elow0, elow_inf, mu at P_FUNNEL + 5 j + 0..4
+# funnel (7)-(8), per axis j = 0 (x), 1 (y), 2 (psi): FUNNEL_STRIDE numbers each, the
+# field FUNNEL_* of axis j at P_FUNNEL + FUNNEL_STRIDE j + FUNNEL_*
+P_FUNNEL = 30
+FUNNEL_EBAR0, FUNNEL_EBAR_INF = 0, 1  # upper bound at t = 0 and as t -> inf (m or rad)
+FUNNEL_ELOW0, FUNNEL_ELOW_INF = 2, 3  # lower-bound magnitude at t = 0 and as t -> inf
+FUNNEL_MU = 4  # decay rate, 1/s
+FUNNEL_STRIDE = 5
 # options (integer codes stored as floats)
 P_LAW = 45  # LAW_PPC | LAW_COM
 P_HEADING = 46  # HEADING_TANGENT | HEADING_LOS
@@ -60,12 +70,23 @@ P_APPROACH = 47  # APPROACH_TOWARD | APPROACH_LITERAL
 P_BLEND = 48  # BLEND_WRAP | BLEND_LITERAL
 P_NORM = 49  # NORM_SPECTRAL | NORM_FRO
 P_WRAP_ERR = 50  # 1: wrap e_psi to (-pi, pi]; 0: raw difference
-# reference
+# reference: N_REF numbers from P_REF on, their meaning depends on the kind (the formulas
+# are in reference.py); the waypoint kind keeps its spline in the table instead
 P_REF_KIND = 51
-P_REF = 52  # 8 numbers: P_REF .. P_REF + 7, meaning depends on the kind
-# disturbance
+P_REF = 52
+N_REF = 8
+P_PAPER_SPEED, P_PAPER_AMPLITUDE, P_PAPER_RATE = 52, 53, 54  # m/s, m, rad/s
+P_CIRCLE_CX, P_CIRCLE_CY, P_CIRCLE_RADIUS = 52, 53, 54  # m
+P_CIRCLE_RATE, P_CIRCLE_PHASE = 55, 56  # rad/s, rad
+P_EIGHT_CX, P_EIGHT_CY, P_EIGHT_AX, P_EIGHT_AY = 52, 53, 54, 55  # centre and half-widths, m
+P_EIGHT_RATE = 56  # rad/s
+P_LINE_X0, P_LINE_Y0, P_LINE_SPEED, P_LINE_COURSE = 52, 53, 54, 55  # m, m, m/s, rad
+# disturbance: N_DIST numbers from P_DIST on, by kind
 P_DIST_KIND = 60
-P_DIST = 61  # 4 numbers: P_DIST .. P_DIST + 3
+P_DIST = 61
+N_DIST = 4
+P_DIST_SCALE = 61  # paper-49, paper-50: factor on f(t)
+P_CURRENT_SPEED, P_CURRENT_DIRECTION = 61, 62  # current: m/s, rad (the way it flows to)
 # actuator limits (<= 0 means no limit)
 P_TAU_U_MAX = 65  # N
 P_TAU_R_MAX = 66  # N m

@@ -3,10 +3,11 @@
 Every kind returns ``(x_d, y_d, dx_d, dy_d, ddx_d, ddy_d)`` (m, m/s, m/s^2). The desired
 heading psi_d and its rate follow from them by :func:`desired_heading` (NOTES item 1).
 
-Reference parameters ``q = p[P_REF:P_REF + 8]`` by kind:
+Reference parameters ``p[P_REF:P_REF + N_REF]`` by kind (their slots are named in
+:mod:`sim_core.layout`: ``P_PAPER_*``, ``P_CIRCLE_*``, ``P_EIGHT_*``, ``P_LINE_*``):
 
 =============  =====================================================================
-kind           q
+kind           parameters, in slot order
 =============  =====================================================================
 paper (48)     speed a (m/s), amplitude A (m), angular rate w (rad/s):
                x_d = a t, y_d = A sin(w t)
@@ -29,8 +30,24 @@ import numpy as np
 from sim_core._jit import jit
 from sim_core.layout import (
     HEADING_LOS,
+    P_CIRCLE_CX,
+    P_CIRCLE_CY,
+    P_CIRCLE_PHASE,
+    P_CIRCLE_RADIUS,
+    P_CIRCLE_RATE,
+    P_EIGHT_AX,
+    P_EIGHT_AY,
+    P_EIGHT_CX,
+    P_EIGHT_CY,
+    P_EIGHT_RATE,
     P_HEADING,
-    P_REF,
+    P_LINE_COURSE,
+    P_LINE_SPEED,
+    P_LINE_X0,
+    P_LINE_Y0,
+    P_PAPER_AMPLITUDE,
+    P_PAPER_RATE,
+    P_PAPER_SPEED,
     P_REF_KIND,
     P_TAB_REF,
     REF_CIRCLE,
@@ -90,24 +107,26 @@ def _spline(t, tab, off):
 def position_reference(t, p, tab):
     """(x_d, y_d) and their first two time derivatives at time t (s)."""
     kind = int(p[P_REF_KIND])
-    q = P_REF
     if kind == REF_PAPER:
-        a, amp, w = p[q], p[q + 1], p[q + 2]
+        a, amp, w = p[P_PAPER_SPEED], p[P_PAPER_AMPLITUDE], p[P_PAPER_RATE]
         s, c = math.sin(w * t), math.cos(w * t)
         return a * t, amp * s, a, amp * w * c, 0.0, -amp * w * w * s
     if kind == REF_CIRCLE:
-        cx, cy, rad, w, ph = p[q], p[q + 1], p[q + 2], p[q + 3], p[q + 4]
+        cx, cy, rad = p[P_CIRCLE_CX], p[P_CIRCLE_CY], p[P_CIRCLE_RADIUS]
+        w, ph = p[P_CIRCLE_RATE], p[P_CIRCLE_PHASE]
         s, c = math.sin(w * t + ph), math.cos(w * t + ph)
         return (cx + rad * c, cy + rad * s, -rad * w * s, rad * w * c,
                 -rad * w * w * c, -rad * w * w * s)
     if kind == REF_FIGURE8:
-        cx, cy, ax, ay, w = p[q], p[q + 1], p[q + 2], p[q + 3], p[q + 4]
+        cx, cy, ax, ay = p[P_EIGHT_CX], p[P_EIGHT_CY], p[P_EIGHT_AX], p[P_EIGHT_AY]
+        w = p[P_EIGHT_RATE]
         s1, c1 = math.sin(w * t), math.cos(w * t)
         s2, c2 = math.sin(2.0 * w * t), math.cos(2.0 * w * t)
         return (cx + ax * s1, cy + ay * s2, ax * w * c1, 2.0 * ay * w * c2,
                 -ax * w * w * s1, -4.0 * ay * w * w * s2)
     if kind == REF_LINE:
-        x0, y0, speed, course = p[q], p[q + 1], p[q + 2], p[q + 3]
+        x0, y0 = p[P_LINE_X0], p[P_LINE_Y0]
+        speed, course = p[P_LINE_SPEED], p[P_LINE_COURSE]
         vx, vy = speed * math.cos(course), speed * math.sin(course)
         return x0 + vx * t, y0 + vy * t, vx, vy, 0.0, 0.0
     if kind == REF_WAYPOINTS:

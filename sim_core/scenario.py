@@ -333,7 +333,7 @@ def method_code(sc: Scenario) -> int:
 
 def write_gains(p: np.ndarray, g: Gains) -> None:
     """Write the gains into a parameter vector (also used for live gain changes)."""
-    p[L.P_K1:L.P_K1 + 3] = g.K1
+    p[L.P_K1:L.P_K1 + 3] = g.K1  # K1,j at P_K1 + j
     p[L.P_K2] = g.K2
     p[L.P_K3_11], p[L.P_K3_12], p[L.P_K3_22], p[L.P_K3_23], p[L.P_K3_33] = g.K3
     p[L.P_GAMMA] = g.gamma
@@ -357,8 +357,10 @@ def compile_scenario(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
     p[L.P_NR], p[L.P_NRR] = v.d33_linear, v.d33_quadratic
     write_gains(p, sc.controller.gains)
     for j, ax in enumerate((sc.funnel.x, sc.funnel.y, sc.funnel.psi)):
-        q = L.P_FUNNEL + 5 * j
-        p[q:q + 5] = ax.ebar0, ax.ebar_inf, ax.elow0, ax.elow_inf, ax.mu
+        q = L.P_FUNNEL + L.FUNNEL_STRIDE * j
+        p[q + L.FUNNEL_EBAR0], p[q + L.FUNNEL_EBAR_INF] = ax.ebar0, ax.ebar_inf
+        p[q + L.FUNNEL_ELOW0], p[q + L.FUNNEL_ELOW_INF] = ax.elow0, ax.elow_inf
+        p[q + L.FUNNEL_MU] = ax.mu
     o = sc.controller.options
     p[L.P_LAW] = L.LAW_COM if sc.controller.law == "com" else L.LAW_PPC
     p[L.P_HEADING] = L.HEADING_LOS if sc.reference.heading == "los" else L.HEADING_TANGENT
@@ -383,24 +385,28 @@ def compile_scenario(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
 
     r = sc.reference
     p[L.P_REF_KIND] = _REF_KINDS[r.kind]
-    q = L.P_REF
     if isinstance(r, PaperReference):
-        p[q:q + 3] = r.speed, r.amplitude, r.angular_rate
+        p[L.P_PAPER_SPEED], p[L.P_PAPER_AMPLITUDE] = r.speed, r.amplitude
+        p[L.P_PAPER_RATE] = r.angular_rate
     elif isinstance(r, CircleReference):
-        p[q:q + 5] = *r.center, r.radius, r.angular_rate, r.phase
+        p[L.P_CIRCLE_CX], p[L.P_CIRCLE_CY] = r.center
+        p[L.P_CIRCLE_RADIUS], p[L.P_CIRCLE_RATE] = r.radius, r.angular_rate
+        p[L.P_CIRCLE_PHASE] = r.phase
     elif isinstance(r, FigureEightReference):
-        p[q:q + 5] = *r.center, r.half_width_x, r.half_width_y, r.angular_rate
+        p[L.P_EIGHT_CX], p[L.P_EIGHT_CY] = r.center
+        p[L.P_EIGHT_AX], p[L.P_EIGHT_AY] = r.half_width_x, r.half_width_y
+        p[L.P_EIGHT_RATE] = r.angular_rate
     elif isinstance(r, LineReference):
-        p[q:q + 4] = *r.start, r.speed, r.course
+        p[L.P_LINE_X0], p[L.P_LINE_Y0] = r.start
+        p[L.P_LINE_SPEED], p[L.P_LINE_COURSE] = r.speed, r.course
     else:
         p[L.P_TAB_REF] = add(waypoint_table(np.asarray(r.points), r.speed))
     d = sc.disturbance
     p[L.P_DIST_KIND] = _DIST_KINDS[d.kind]
-    q = L.P_DIST
     if isinstance(d, (Paper49Disturbance, Paper50Disturbance)):
-        p[q] = d.scale
+        p[L.P_DIST_SCALE] = d.scale
     elif isinstance(d, CurrentDisturbance):
-        p[q:q + 2] = d.speed, d.direction
+        p[L.P_CURRENT_SPEED], p[L.P_CURRENT_DIRECTION] = d.speed, d.direction
     elif isinstance(d, GaussMarkovDisturbance):
         mean = (d.mean_speed * math.cos(d.mean_direction), d.mean_speed * math.sin(d.mean_direction))
         p[L.P_TAB_DIST] = add(gauss_markov_table(sc.duration, mean, d.sigma, d.time_constant, d.seed))

@@ -75,13 +75,13 @@ def initial_state(sc: Scenario, p: np.ndarray, tab: np.ndarray) -> np.ndarray:
     y[L.NU] = ini.nu
     y[L.LAMBDA2] = ini.lambda2
     y[L.CHI2] = ini.chi2
-    y[L.MHAT0:L.MHAT0 + 3] = ini.m_hat
+    y[L.MHAT] = ini.m_hat
     y[L.THETA_HAT] = ini.theta_hat
     dy = np.zeros(L.N_STATE)
     aux = np.zeros(L.N_AUX)
     closed_loop(0.0, y, p, tab, dy, aux)
     # with X_d = 0, (18) gives X_d_dot = alpha / T_d
-    y[L.XD0:L.XD0 + 3] = p[L.P_TD] * dy[L.XD0:L.XD0 + 3]
+    y[L.XD] = p[L.P_TD] * dy[L.XD]
     return y
 
 
