@@ -1,21 +1,17 @@
 """The Scenario: everything one run needs, validated, with bounds on every number.
 
-A Scenario is plain data (pydantic, JSON round-trip). :func:`compile_scenario` turns it into
-the flat parameter vector and table the compiled right-hand side reads
+A Scenario is plain data (pydantic, JSON round-trip). :func:`sim_core.compiled.compile_scenario`
+turns it into the flat parameter vector and table the compiled right-hand side reads
 (:mod:`sim_core.layout`).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal, Union, get_args
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
-
-from sim_core import layout as L
-from sim_core.disturbance import gauss_markov_table
-from sim_core.reference import waypoint_table
 
 
 class _Model(BaseModel):
@@ -314,101 +310,11 @@ class Scenario(_Model):
         return self
 
 
-# --- compile ------------------------------------------------------------------------------
-
-_METHODS = {"rk4": 0, "dopri": 1, "rosenbrock": 2, "auto": 3}
-_REF_KINDS = {"paper": L.REF_PAPER, "circle": L.REF_CIRCLE, "figure-eight": L.REF_FIGURE8,
-              "line": L.REF_LINE, "waypoints": L.REF_WAYPOINTS}
-_DIST_KINDS = {"none": L.DIST_NONE, "paper-49": L.DIST_PAPER49, "paper-50": L.DIST_PAPER50,
-               "current": L.DIST_CURRENT, "gauss-markov": L.DIST_GAUSS_MARKOV}
+def _tags(union) -> set[str]:
+    """The ``kind`` tags of the members of a discriminated union (``Reference``, ...)."""
+    members = get_args(get_args(union)[0])  # Annotated[Union[...], Field] -> the classes
+    return {m.model_fields["kind"].default for m in members}
 
 
 #: the tags of the discriminated unions, by field (for readable error paths)
-UNION_TAGS = {"reference": set(_REF_KINDS), "disturbance": set(_DIST_KINDS)}
-
-
-def method_code(sc: Scenario) -> int:
-    return _METHODS[sc.integrator.method]
-
-
-def write_gains(p: np.ndarray, g: Gains) -> None:
-    """Write the gains into a parameter vector (also used for live gain changes)."""
-    p[L.P_K1:L.P_K1 + 3] = g.K1  # K1,j at P_K1 + j
-    p[L.P_K2] = g.K2
-    p[L.P_K3_11], p[L.P_K3_12], p[L.P_K3_22], p[L.P_K3_23], p[L.P_K3_33] = g.K3
-    p[L.P_GAMMA] = g.gamma
-    p[L.P_GAMMA_CHI] = g.gamma_chi
-    p[L.P_GAMMA_THETA] = g.Gamma
-    p[L.P_SIGMA] = g.sigma
-    p[L.P_H:L.P_H + 3] = g.H
-    p[L.P_OMEGA:L.P_OMEGA + 3] = g.Omega
-    p[L.P_TD] = g.T_d
-    p[L.P_DELTA] = g.delta
-
-
-def compile_scenario(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    """(p, tab): the parameter vector and auxiliary table of the compiled model."""
-    p = np.zeros(L.N_PARAM)
-    v = sc.vehicle
-    p[L.P_M11], p[L.P_M22], p[L.P_M33] = (v.m11 * v.mass_scale[0], v.m22 * v.mass_scale[1],
-                                          v.m33 * v.mass_scale[2])
-    p[L.P_XU], p[L.P_XUU] = v.d11_linear, v.d11_quadratic
-    p[L.P_YV], p[L.P_YVV] = v.d22_linear, v.d22_quadratic
-    p[L.P_NR], p[L.P_NRR] = v.d33_linear, v.d33_quadratic
-    write_gains(p, sc.controller.gains)
-    for j, ax in enumerate((sc.funnel.x, sc.funnel.y, sc.funnel.psi)):
-        q = L.P_FUNNEL + L.FUNNEL_STRIDE * j
-        p[q + L.FUNNEL_EBAR0], p[q + L.FUNNEL_EBAR_INF] = ax.ebar0, ax.ebar_inf
-        p[q + L.FUNNEL_ELOW0], p[q + L.FUNNEL_ELOW_INF] = ax.elow0, ax.elow_inf
-        p[q + L.FUNNEL_MU] = ax.mu
-    o = sc.controller.options
-    p[L.P_LAW] = L.LAW_COM if sc.controller.law == "com" else L.LAW_PPC
-    p[L.P_HEADING] = L.HEADING_LOS if sc.reference.heading == "los" else L.HEADING_TANGENT
-    p[L.P_APPROACH] = L.APPROACH_LITERAL if o.approach == "literal" else L.APPROACH_TOWARD
-    p[L.P_BLEND] = L.BLEND_LITERAL if o.blend == "literal" else L.BLEND_WRAP
-    p[L.P_NORM] = L.NORM_FRO if o.norm == "fro" else L.NORM_SPECTRAL
-    p[L.P_WRAP_ERR] = 1.0 if o.wrap_error else 0.0
-    p[L.P_TAU_U_MAX] = sc.actuators.tau_u_max or 0.0
-    p[L.P_TAU_R_MAX] = sc.actuators.tau_r_max or 0.0
-    p[L.P_STOP_FUNNEL] = 1.0 if (sc.stop.funnel_exit and sc.controller.law == "ppc") else 0.0
-    p[L.P_STOP_SWAY] = 1.0 if sc.stop.sway_mismatch else 0.0
-    tables: list[np.ndarray] = []
-    offset = 0
-    p[L.P_TAB_REF] = p[L.P_TAB_DIST] = -1.0
-
-    def add(table: np.ndarray) -> int:
-        nonlocal offset
-        start = offset
-        tables.append(table)
-        offset += len(table)
-        return start
-
-    r = sc.reference
-    p[L.P_REF_KIND] = _REF_KINDS[r.kind]
-    if isinstance(r, PaperReference):
-        p[L.P_PAPER_SPEED], p[L.P_PAPER_AMPLITUDE] = r.speed, r.amplitude
-        p[L.P_PAPER_RATE] = r.angular_rate
-    elif isinstance(r, CircleReference):
-        p[L.P_CIRCLE_CX], p[L.P_CIRCLE_CY] = r.center
-        p[L.P_CIRCLE_RADIUS], p[L.P_CIRCLE_RATE] = r.radius, r.angular_rate
-        p[L.P_CIRCLE_PHASE] = r.phase
-    elif isinstance(r, FigureEightReference):
-        p[L.P_EIGHT_CX], p[L.P_EIGHT_CY] = r.center
-        p[L.P_EIGHT_AX], p[L.P_EIGHT_AY] = r.half_width_x, r.half_width_y
-        p[L.P_EIGHT_RATE] = r.angular_rate
-    elif isinstance(r, LineReference):
-        p[L.P_LINE_X0], p[L.P_LINE_Y0] = r.start
-        p[L.P_LINE_SPEED], p[L.P_LINE_COURSE] = r.speed, r.course
-    else:
-        p[L.P_TAB_REF] = add(waypoint_table(np.asarray(r.points), r.speed))
-    d = sc.disturbance
-    p[L.P_DIST_KIND] = _DIST_KINDS[d.kind]
-    if isinstance(d, (Paper49Disturbance, Paper50Disturbance)):
-        p[L.P_DIST_SCALE] = d.scale
-    elif isinstance(d, CurrentDisturbance):
-        p[L.P_CURRENT_SPEED], p[L.P_CURRENT_DIRECTION] = d.speed, d.direction
-    elif isinstance(d, GaussMarkovDisturbance):
-        mean = (d.mean_speed * math.cos(d.mean_direction), d.mean_speed * math.sin(d.mean_direction))
-        p[L.P_TAB_DIST] = add(gauss_markov_table(sc.duration, mean, d.sigma, d.time_constant, d.seed))
-    tab = np.concatenate(tables) if tables else np.zeros(1)
-    return p, tab
+UNION_TAGS = {"reference": _tags(Reference), "disturbance": _tags(Disturbance)}

@@ -24,7 +24,8 @@ from sim_core import integrators as I
 from sim_core import layout as L
 from sim_core.closed_loop import EV_FUNNEL, EV_NONFINITE, EV_SWAY, check, closed_loop
 from sim_core.metrics import compute_metrics
-from sim_core.scenario import Gains, Scenario, compile_scenario, method_code, write_gains
+from sim_core.compiled import compile_scenario, method_code, write_gains
+from sim_core.scenario import Gains, Scenario
 
 #: The recorded columns, in order (SI units, radians); also the CSV header.
 COLUMNS = (

@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 
 from sim_core import disturbance as dist
 from sim_core import layout as L
-from sim_core.scenario import Scenario, compile_scenario
+from sim_core.compiled import compile_scenario
+from sim_core.scenario import Scenario
 
 EPS = np.finfo(float).eps
 
