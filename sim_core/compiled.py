@@ -2,7 +2,8 @@
 
 :func:`compile_scenario` fills the parameter vector ``p`` and the auxiliary table ``tab``
 whose layout :mod:`sim_core.layout` documents; :func:`write_gains` rewrites the gains alone
-(live gain changes); :func:`method_code` gives the integrator's method code.
+(live gain changes); :func:`method_code` gives the integrator's method code and
+:func:`integrator_config` the integrator's configuration record.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from sim_core.scenario import (
     FigureEightReference,
     Gains,
     GaussMarkovDisturbance,
+    Integrator,
     LineReference,
     Paper49Disturbance,
     Paper50Disturbance,
@@ -39,6 +41,19 @@ _DIST_KINDS = {"none": L.DIST_NONE, "paper-49": L.DIST_PAPER49, "paper-50": L.DI
 def method_code(sc: Scenario) -> int:
     """The integrator's METHOD_* code for the scenario's ``integrator.method``."""
     return _METHODS[sc.integrator.method]
+
+
+def integrator_config(ig: Integrator, method: int, max_steps: int) -> I.IntegratorConfig:
+    """The integrator's configuration record for ``ig``, with ``method`` (a METHOD_* code,
+    which a run may change between chunks) and the step budget of one call.
+
+    Every field gets the type the record declares, so numba compiles ``advance`` once.
+    """
+    return I.IntegratorConfig(
+        method=int(method), rtol=float(ig.rtol), atol=float(ig.atol), h0=float(ig.h0),
+        h_min=float(ig.h_min), h_max=float(ig.h_max), stiff_start=float(ig.stiff_start),
+        stiff_span=float(ig.stiff_span), h_stiff=float(ig.h_stiff),
+        jac_every=int(ig.jac_every), max_steps=int(max_steps))
 
 
 def write_gains(p: np.ndarray, g: Gains) -> None:

@@ -17,18 +17,28 @@ Methods
 ``METHOD_AUTO``  whichever of the two adaptive methods costs less, decided by work counts
                  (never by wall time, so runs stay deterministic): Rosenbrock over the
                  violent start ``[0, stiff_start]``, then Dormand-Prince. When
-                 Dormand-Prince detects stiffness (h |lambda| > 3.25 on 15 accepted
-                 steps) it compares its own work per simulated second with Rosenbrock's
+                 Dormand-Prince detects stiffness (h |lambda| > ``STIFF_H_LAMBDA`` on
+                 ``STIFF_STEPS`` accepted steps) it compares its own work per simulated second with Rosenbrock's
                  last measured figure and hands over only if Rosenbrock was cheaper (or has
                  not been measured for ``COST_AGE`` seconds: the stiffness of this loop
                  grows as the funnel shrinks), for at least ``stiff_span`` seconds;
-                 otherwise it stays explicit for ``RETRY_SPAN`` seconds before asking again. A Dormand-Prince
-                 step under ``h_stiff`` always hands over (explicit stability has failed).
+                 otherwise it stays explicit for ``RETRY_SPAN`` seconds before asking
+                 again. A Dormand-Prince step under ``h_stiff`` always hands over
+                 (explicit stability has failed).
+
+Configuration
+-------------
+How to integrate (method, tolerances, step limits, the auto method's spans, the step
+budget) is one immutable record, :class:`IntegratorConfig`, a NamedTuple: numba passes it
+as a struct, so reading its fields costs what reading scalar arguments did, and a function
+taking it can be cached on disk (its type is part of the signature, keyed by the class).
+``sim_core.compiled.integrator_config`` builds it from a Scenario.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -52,12 +62,76 @@ N_IST = 12
  F_T_COST_ROS) = range(8)
 N_FST = 8
 
+
+class IntegratorConfig(NamedTuple):
+    """How :func:`advance` integrates; immutable, and one argument instead of eleven.
+
+    The field types are part of the compiled signature: give ints and floats as annotated
+    (numba compiles another specialisation for, say, an int ``rtol``).
+    """
+
+    method: int  # METHOD_RK4 | METHOD_DOPRI | METHOD_ROS | METHOD_AUTO
+    rtol: float  # relative tolerance of the adaptive methods
+    atol: float  # absolute tolerance, in each state's own unit
+    h0: float  # s, first step (the fixed step of RK4)
+    h_min: float  # s, a step that must shrink below this ends the call with ST_UNDERFLOW
+    h_max: float  # s, largest step
+    stiff_start: float  # s, auto: Rosenbrock over [0, stiff_start]
+    stiff_span: float  # s, auto: least time on Rosenbrock after a later hand-over
+    h_stiff: float  # s, auto: a Dormand-Prince step below this hands over to Rosenbrock
+    jac_every: int  # Rosenbrock: accepted steps between finite-difference Jacobians
+    max_steps: int  # accepted steps one call may take before it returns ST_MAX_STEPS
+
+
+# --- method switching (METHOD_AUTO) -------------------------------------------------------
 LU_WORK = 3.0  # one LU factorisation + 3 solves of the 15x15 W, in right-hand-side calls
 RETRY_SPAN = 5.0  # s: how long auto stays explicit after finding Rosenbrock dearer
 COST_AGE = 20.0  # s: a Rosenbrock work figure older than this is measured again
+# Hairer's stiffness detection, with the values of his dopri5 code: h |lambda| is estimated
+# from the last two stages of each accepted step
+STIFF_H_LAMBDA = 3.25  # h |lambda| beyond which the step is at the edge of DOPRI5's
+#                        stability region (it meets the negative real axis near 3.3)
+STIFF_STEPS = 15  # accepted steps at that edge before the problem counts as stiff (dopri5)
+NONSTIFF_STEPS = 6  # consecutive steps inside it that clear the stiff count (dopri5)
 
-SAFETY = 0.9
-FAC_MIN, FAC_MAX = 0.2, 5.0
+# --- step-size control (both adaptive methods) --------------------------------------------
+SAFETY = 0.9  # aim at 90 % of the optimal step, so the next one is rarely rejected (dopri5)
+FAC_MIN = 0.2  # the step shrinks at most 5x per try: one wild estimate cannot collapse it
+FAC_MAX = 5.0  # and grows at most 5x per step (dopri5 allows 10; more cautious here)
+ERR_FLOOR = 1e-10  # error norm floor in the step formula, so an exact 0 gives a finite
+#                   ratio (0 ** -0.2 is inf; FAC_MAX clips the ratio long before 1e-10)
+ERR_FAILED = 1e10  # norm of a failed step (non-finite stage, singular W): rejected, and the
+#                    retry shrinks by FAC_MIN (any norm above (SAFETY / FAC_MIN)^5 ~ 1.8e3 does)
+DOPRI_ERR_EXPONENT = -0.2  # -1/(q + 1), q = 4: the order of Dormand-Prince's error estimate
+ROS_ERR_EXPONENT = -1.0 / 3.0  # -1/(q + 1), q = 2: Rosenbrock 2(3) steps with its 2nd order
+LAST_STEP_STRETCH = 1.01  # a step that would end within 1 % of t_end ends on it instead,
+#                           so no sliver of a step is left for the end of the chunk
+
+# --- finite-difference Jacobian (Rosenbrock) -----------------------------------------------
+FD_REL = 1.5e-8  # relative increment ~ sqrt(eps) = 1.49e-8: balances the truncation error
+#                  (~ increment) and the rounding error (~ eps / increment) of a forward difference
+FD_Y_FLOOR = 1e-4  # |y_j| floor of the increment's scale: a state at 0 still moves by 1.5e-12
+FD_T_FLOOR = 1e-3  # s, the same for t: the time derivative at t = 0 uses a 1.5e-11 s step
+
+# --- Dormand-Prince 5(4) tableau (Dormand & Prince 1980): nodes C, stage weights A, the
+# 5th-order weights B (the 7th, first-same-as-last stage is f at the new point), and the
+# error weights E = B - B_hat against the embedded 4th-order solution ----------------------
+DP_C2, DP_C3, DP_C4, DP_C5 = 0.2, 0.3, 0.8, 8.0 / 9.0
+DP_A21 = 0.2
+DP_A31, DP_A32 = 3.0 / 40.0, 9.0 / 40.0
+DP_A41, DP_A42, DP_A43 = 44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0
+DP_A51, DP_A52 = 19372.0 / 6561.0, -25360.0 / 2187.0
+DP_A53, DP_A54 = 64448.0 / 6561.0, -212.0 / 729.0
+DP_A61, DP_A62, DP_A63 = 9017.0 / 3168.0, -355.0 / 33.0, 46732.0 / 5247.0
+DP_A64, DP_A65 = 49.0 / 176.0, -5103.0 / 18656.0
+DP_B1, DP_B3, DP_B4 = 35.0 / 384.0, 500.0 / 1113.0, 125.0 / 192.0  # B2 = 0
+DP_B5, DP_B6 = -2187.0 / 6784.0, 11.0 / 84.0  # B7 = 0
+DP_E1, DP_E3, DP_E4 = 71.0 / 57600.0, -71.0 / 16695.0, 71.0 / 1920.0  # E2 = 0
+DP_E5, DP_E6, DP_E7 = -17253.0 / 339200.0, 22.0 / 525.0, -1.0 / 40.0
+
+# --- Rosenbrock 2(3) of Shampine & Reichelt (1997), MATLAB's ode23s -----------------------
+ROS_D = 1.0 / (2.0 + math.sqrt(2.0))  # gamma = 1/(2 + sqrt 2): the choice that makes it L-stable
+ROS_E32 = 6.0 + math.sqrt(2.0)  # e32 of the third stage, from the order conditions
 
 
 @jit
@@ -140,6 +214,7 @@ def _record(f, t0, y0, f0, t1, y1, f1, p, tab, rec_t, rec_y, rec_aux, ist, ytmp,
         th = (rec_t[k] - t0) / h if h > 0.0 else 1.0
         th2 = th * th
         th3 = th2 * th
+        # the cubic Hermite basis on [0, 1] (values at both ends, slopes scaled by h)
         h00 = 2.0 * th3 - 3.0 * th2 + 1.0
         h10 = th3 - 2.0 * th2 + th
         h01 = -2.0 * th3 + 3.0 * th2
@@ -178,14 +253,18 @@ def _switch(ist, fst, sub, t):
 
 
 @jit_uncached
-def advance(f, check, t, t_end, y, p, tab, method, rtol, atol, h0, h_min, h_max,
-            stiff_start, stiff_span, h_stiff, jac_every, max_steps, rec_t, rec_y, rec_aux, ist, fst,
-            f0, aux):
-    """Advance ``y`` (in place) from t to t_end. Returns (status, t_reached).
+def advance(f, check, t, t_end, y, p, tab, cfg, rec_t, rec_y, rec_aux, ist, fst, f0, aux):
+    """Advance ``y`` (in place) from t to t_end as ``cfg`` (:class:`IntegratorConfig`) says.
+    Returns (status, t_reached).
 
+    ``f(t, y, p, tab, dy, aux)`` is the model and ``check(t, y, aux, p)`` its stop test;
     ``f0``/``aux`` hold f(t, y) and its aux outputs when ``fst[F_HAVE_F0]`` is set (carried
     between chunks); record rows are written from ``ist[I_REC]`` on.
     """
+    method, rtol, atol = cfg.method, cfg.rtol, cfg.atol
+    h0, h_min, h_max = cfg.h0, cfg.h_min, cfg.h_max
+    stiff_start, stiff_span, h_stiff = cfg.stiff_start, cfg.stiff_span, cfg.h_stiff
+    jac_every, max_steps = cfg.jac_every, cfg.max_steps
     n = y.shape[0]
     k1 = np.empty(n)
     k2 = np.empty(n)
@@ -216,9 +295,6 @@ def advance(f, check, t, t_end, y, p, tab, method, rtol, atol, h0, h_min, h_max,
     elif h <= 0.0:
         h = h0
     steps = 0
-    sqrt2 = math.sqrt(2.0)
-    dros = 1.0 / (2.0 + sqrt2)
-    e32 = 6.0 + sqrt2
     while t < t_end:
         if steps >= max_steps:
             fst[F_H] = h
@@ -228,12 +304,13 @@ def advance(f, check, t, t_end, y, p, tab, method, rtol, atol, h0, h_min, h_max,
             sub = int(ist[I_SUB])
         last = False
         hs = min(h, h_max)
-        if t + hs >= t_end or t + 1.01 * hs >= t_end:
+        if t + hs >= t_end or t + LAST_STEP_STRETCH * hs >= t_end:
             hs = t_end - t
             last = True
         accepted = False
         while not accepted:
             if sub == METHOD_RK4:
+                # the classical tableau: nodes 1/2, 1/2, 1 and weights (1, 2, 2, 1) / 6
                 for i in range(n):
                     yt[i] = y[i] + 0.5 * hs * f0[i]
                 f(t + 0.5 * hs, yt, p, tab, k2, aux_new)
@@ -253,37 +330,33 @@ def advance(f, check, t, t_end, y, p, tab, method, rtol, atol, h0, h_min, h_max,
                 accepted = True
             elif sub == METHOD_DOPRI:
                 for i in range(n):
-                    yt[i] = y[i] + hs * (0.2 * f0[i])
-                f(t + 0.2 * hs, yt, p, tab, k2, aux_new)
+                    yt[i] = y[i] + hs * (DP_A21 * f0[i])
+                f(t + DP_C2 * hs, yt, p, tab, k2, aux_new)
                 for i in range(n):
-                    yt[i] = y[i] + hs * (3.0 / 40.0 * f0[i] + 9.0 / 40.0 * k2[i])
-                f(t + 0.3 * hs, yt, p, tab, k3, aux_new)
+                    yt[i] = y[i] + hs * (DP_A31 * f0[i] + DP_A32 * k2[i])
+                f(t + DP_C3 * hs, yt, p, tab, k3, aux_new)
                 for i in range(n):
-                    yt[i] = y[i] + hs * (44.0 / 45.0 * f0[i] - 56.0 / 15.0 * k2[i]
-                                         + 32.0 / 9.0 * k3[i])
-                f(t + 0.8 * hs, yt, p, tab, k4, aux_new)
+                    yt[i] = y[i] + hs * (DP_A41 * f0[i] + DP_A42 * k2[i] + DP_A43 * k3[i])
+                f(t + DP_C4 * hs, yt, p, tab, k4, aux_new)
                 for i in range(n):
-                    yt[i] = y[i] + hs * (19372.0 / 6561.0 * f0[i] - 25360.0 / 2187.0 * k2[i]
-                                         + 64448.0 / 6561.0 * k3[i] - 212.0 / 729.0 * k4[i])
-                f(t + 8.0 / 9.0 * hs, yt, p, tab, k5, aux_new)
+                    yt[i] = y[i] + hs * (DP_A51 * f0[i] + DP_A52 * k2[i] + DP_A53 * k3[i]
+                                         + DP_A54 * k4[i])
+                f(t + DP_C5 * hs, yt, p, tab, k5, aux_new)
                 for i in range(n):
-                    yt[i] = y[i] + hs * (9017.0 / 3168.0 * f0[i] - 355.0 / 33.0 * k2[i]
-                                         + 46732.0 / 5247.0 * k3[i] + 49.0 / 176.0 * k4[i]
-                                         - 5103.0 / 18656.0 * k5[i])
+                    yt[i] = y[i] + hs * (DP_A61 * f0[i] + DP_A62 * k2[i] + DP_A63 * k3[i]
+                                         + DP_A64 * k4[i] + DP_A65 * k5[i])
                 f(t + hs, yt, p, tab, k6, aux_new)
                 for i in range(n):
-                    ynew[i] = y[i] + hs * (35.0 / 384.0 * f0[i] + 500.0 / 1113.0 * k3[i]
-                                           + 125.0 / 192.0 * k4[i] - 2187.0 / 6784.0 * k5[i]
-                                           + 11.0 / 84.0 * k6[i])
+                    ynew[i] = y[i] + hs * (DP_B1 * f0[i] + DP_B3 * k3[i] + DP_B4 * k4[i]
+                                           + DP_B5 * k5[i] + DP_B6 * k6[i])
                 f(t + hs, ynew, p, tab, k7, aux_new)
                 ist[I_RHS] += 6
                 for i in range(n):
-                    err[i] = hs * (71.0 / 57600.0 * f0[i] - 71.0 / 16695.0 * k3[i]
-                                   + 71.0 / 1920.0 * k4[i] - 17253.0 / 339200.0 * k5[i]
-                                   + 22.0 / 525.0 * k6[i] - 1.0 / 40.0 * k7[i])
+                    err[i] = hs * (DP_E1 * f0[i] + DP_E3 * k3[i] + DP_E4 * k4[i]
+                                   + DP_E5 * k5[i] + DP_E6 * k6[i] + DP_E7 * k7[i])
                 en = _err_norm(err, y, ynew, rtol, atol)
                 if not (math.isfinite(en) and _all_finite(k7)):
-                    en = 1e10
+                    en = ERR_FAILED
                 if en <= 1.0:
                     accepted = True
                     # Hairer's stiffness detection: h |lambda| from the last two stages
@@ -292,31 +365,36 @@ def advance(f, check, t, t_end, y, p, tab, method, rtol, atol, h0, h_min, h_max,
                     for i in range(n):
                         num += (k7[i] - k6[i]) ** 2
                         den += (ynew[i] - yt[i]) ** 2
-                    if den > 0.0 and hs * math.sqrt(num / den) > 3.25:
+                    if den > 0.0 and hs * math.sqrt(num / den) > STIFF_H_LAMBDA:
                         ist[I_NONSTIFF] = 0
                         ist[I_STIFF] += 1
                     else:
                         ist[I_NONSTIFF] += 1
-                        if ist[I_NONSTIFF] >= 6:
+                        if ist[I_NONSTIFF] >= NONSTIFF_STEPS:
                             ist[I_STIFF] = 0
-                    hnew = hs * min(FAC_MAX, max(FAC_MIN, SAFETY * max(en, 1e-10) ** -0.2))
+                    hnew = hs * min(FAC_MAX, max(FAC_MIN, SAFETY * max(en, ERR_FLOOR)
+                                                 ** DOPRI_ERR_EXPONENT))
                     h = min(h, hnew) if last else hnew
                 else:
                     ist[I_REJECTED] += 1
-                    hs = hs * max(FAC_MIN, SAFETY * en ** -0.2)
+                    hs = hs * max(FAC_MIN, SAFETY * en ** DOPRI_ERR_EXPONENT)
                     last = False
             else:  # Rosenbrock 2(3), Shampine & Reichelt (1997)
+                # W = I - h d J;  k1 = W^-1 (F0 + h d T);  F1 = f(t + h/2, y + h k1 / 2);
+                # k2 = W^-1 (F1 - k1) + k1;  y_new = y + h k2;  F2 = f(t + h, y_new);
+                # k3 = W^-1 (F2 - e32 (k2 - F1) - 2 (k1 - F0) + h d T);
+                # error = h/6 (k1 - 2 k2 + k3)   (d = ROS_D, e32 = ROS_E32)
                 if need_jac or ist[I_JAC_AGE] >= jac_every:
                     # finite-difference Jacobian at (t, y) and the time derivative T
                     for j in range(n):
-                        dj = 1.5e-8 * max(abs(y[j]), 1e-4)
+                        dj = FD_REL * max(abs(y[j]), FD_Y_FLOOR)
                         yj = y[j]
                         y[j] = yj + dj
                         f(t, y, p, tab, k7, aux_new)
                         y[j] = yj
                         for i in range(n):
                             jac[i, j] = (k7[i] - f0[i]) / dj
-                    dtt = 1.5e-8 * max(abs(t), 1e-3)
+                    dtt = FD_REL * max(abs(t), FD_T_FLOOR)
                     f(t + dtt, y, p, tab, k7, aux_new)
                     for i in range(n):
                         ft[i] = (k7[i] - f0[i]) / dtt
@@ -324,12 +402,12 @@ def advance(f, check, t, t_end, y, p, tab, method, rtol, atol, h0, h_min, h_max,
                     ist[I_JAC] += 1
                     ist[I_JAC_AGE] = 0
                     need_jac = False
-                hd = hs * dros
+                hd = hs * ROS_D
                 for i in range(n):
                     for j in range(n):
                         wmat[i, j] = -hd * jac[i, j]
                     wmat[i, i] += 1.0
-                en = 1e10
+                en = ERR_FAILED  # unless W factorises
                 ist[I_LU] += 1
                 if _lu_factor(wmat, piv):
                     for i in range(n):
@@ -346,7 +424,7 @@ def advance(f, check, t, t_end, y, p, tab, method, rtol, atol, h0, h_min, h_max,
                         ynew[i] = y[i] + hs * k4[i]
                     f(t + hs, ynew, p, tab, k7, aux_new)  # F2, reused as the next F0
                     for i in range(n):
-                        k5[i] = (k7[i] - e32 * (k4[i] - k2[i]) - 2.0 * (k1[i] - f0[i])
+                        k5[i] = (k7[i] - ROS_E32 * (k4[i] - k2[i]) - 2.0 * (k1[i] - f0[i])
                                  + hd * ft[i])
                     _lu_solve(wmat, piv, k5)  # the method's k3
                     for i in range(n):
@@ -354,15 +432,16 @@ def advance(f, check, t, t_end, y, p, tab, method, rtol, atol, h0, h_min, h_max,
                     ist[I_RHS] += 2
                     en = _err_norm(err, y, ynew, rtol, atol)
                     if not (math.isfinite(en) and _all_finite(k7) and _all_finite(ynew)):
-                        en = 1e10
+                        en = ERR_FAILED
                 if en <= 1.0:
                     accepted = True
                     ist[I_JAC_AGE] += 1
-                    hnew = hs * min(FAC_MAX, max(FAC_MIN, SAFETY * max(en, 1e-10) ** (-1.0 / 3.0)))
+                    hnew = hs * min(FAC_MAX, max(FAC_MIN, SAFETY * max(en, ERR_FLOOR)
+                                                 ** ROS_ERR_EXPONENT))
                     h = min(h, hnew) if last else hnew
                 else:
                     ist[I_REJECTED] += 1
-                    hs = hs * max(FAC_MIN, SAFETY * en ** (-1.0 / 3.0))
+                    hs = hs * max(FAC_MIN, SAFETY * en ** ROS_ERR_EXPONENT)
                     last = False
                     # a stale Jacobian may be why: refresh it before the retry
                     need_jac = ist[I_JAC_AGE] > 0
@@ -390,7 +469,7 @@ def advance(f, check, t, t_end, y, p, tab, method, rtol, atol, h0, h_min, h_max,
                     _switch(ist, fst, METHOD_DOPRI, t)
             elif h < h_stiff:
                 _switch(ist, fst, METHOD_ROS, t)
-            elif ist[I_STIFF] >= 15 and t >= fst[F_RETRY_T]:
+            elif ist[I_STIFF] >= STIFF_STEPS and t >= fst[F_RETRY_T]:
                 span = t - fst[F_T_SWITCH]
                 rate = (_work(ist) - fst[F_WORK_SWITCH]) / span if span > 0.0 else 0.0
                 stale = t - fst[F_T_COST_ROS] > COST_AGE

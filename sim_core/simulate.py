@@ -24,7 +24,7 @@ from sim_core import integrators as I
 from sim_core import layout as L
 from sim_core.closed_loop import EV_FUNNEL, EV_NONFINITE, EV_SWAY, check, closed_loop
 from sim_core.metrics import compute_metrics
-from sim_core.compiled import compile_scenario, method_code, write_gains
+from sim_core.compiled import compile_scenario, integrator_config, method_code, write_gains
 from sim_core.scenario import Gains, Scenario
 
 #: The recorded columns, in order (SI units, radians); also the CSV header.
@@ -155,14 +155,13 @@ class Simulation:
         t_end = min(duration, self.t + seconds)
         if duration - t_end <= 1e-9 * max(1.0, duration):
             t_end = duration  # chunks that add up to the duration in floats end on it
-        ig = self.scenario.integrator
+        # built per chunk: self.method may change between chunks (the benchmark does that)
+        cfg = integrator_config(self.scenario.integrator, self.method, _STEP_BUDGET)
         warm_up()  # compile outside the timed part, so wall_s is integration time
         t0 = time.perf_counter()
         status, t = I.advance(
-            closed_loop, check, self.t, t_end, self.y, self.p, self.tab, self.method,
-            ig.rtol, ig.atol, ig.h0, ig.h_min, ig.h_max, ig.stiff_start, ig.stiff_span,
-            ig.h_stiff, ig.jac_every, _STEP_BUDGET, self.rec_t, self.rec_y, self.rec_aux, self.ist,
-            self.fst, self.f0, self.aux)
+            closed_loop, check, self.t, t_end, self.y, self.p, self.tab, cfg, self.rec_t,
+            self.rec_y, self.rec_aux, self.ist, self.fst, self.f0, self.aux)
         self.wall_s += time.perf_counter() - t0
         self.t = t
         if status == I.ST_OK:

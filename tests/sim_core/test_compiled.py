@@ -4,7 +4,7 @@ reads."""
 from __future__ import annotations
 
 import math
-from typing import get_args
+from typing import get_args, get_type_hints
 
 import numpy as np
 import pytest
@@ -62,3 +62,16 @@ def test_write_gains_touches_only_the_gain_slots():
     compiled.write_gains(p, gains)
     changed = set(np.flatnonzero(p != before))
     assert changed == {L.P_K2, L.P_TD}
+
+
+def test_integrator_config_has_the_declared_field_types():
+    """One numba specialisation of advance: the record's types do not follow the input's."""
+    ig = Integrator.model_validate({"h0": 1, "h_max": 1, "jac_every": 7})  # ints in JSON
+    cfg = compiled.integrator_config(ig, I.METHOD_ROS, 123)
+    assert isinstance(cfg, I.IntegratorConfig)
+    hints = get_type_hints(I.IntegratorConfig)
+    assert set(hints) == set(cfg._fields)
+    for name in cfg._fields:
+        assert type(getattr(cfg, name)) is hints[name], name
+    assert (cfg.method, cfg.h0, cfg.jac_every, cfg.max_steps) == (I.METHOD_ROS, 1.0, 7, 123)
+    assert cfg.rtol == ig.rtol and cfg.h_stiff == ig.h_stiff

@@ -84,9 +84,12 @@ class Run:
 
     def advance(self, t_end, max_steps=50_000_000):
         rtol, atol, h0, h_min, h_max = self.opts
+        cfg = I.IntegratorConfig(
+            method=self.method, rtol=rtol, atol=atol, h0=h0, h_min=h_min, h_max=h_max,
+            stiff_start=0.5, stiff_span=0.05, h_stiff=1e-8, jac_every=self.jac_every,
+            max_steps=max_steps)
         status, self.t = I.advance(
-            f_linear, check_linear, self.t, t_end, self.y, self.p, self.tab, self.method,
-            rtol, atol, h0, h_min, h_max, 0.5, 0.05, 1e-8, self.jac_every, max_steps,
+            f_linear, check_linear, self.t, t_end, self.y, self.p, self.tab, cfg,
             self.rec_t, self.rec_y, self.rec_aux, self.ist, self.fst, self.f0, self.aux)
         return status
 
