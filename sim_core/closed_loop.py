@@ -11,6 +11,7 @@ import math
 from sim_core import com, ppc
 from sim_core._jit import jit
 from sim_core.disturbance import body_disturbance
+from sim_core.kinematics import earth_from_body
 from sim_core.layout import (
     A_D,
     A_E,
@@ -39,7 +40,6 @@ from sim_core.layout import (
     X,
     Y,
 )
-from sim_core.kinematics import earth_from_body
 from sim_core.reference import desired_heading, position_reference
 from sim_core.vehicle import body_acceleration
 

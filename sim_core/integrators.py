@@ -13,18 +13,19 @@ Methods
 ``METHOD_RK4``   classical 4th-order Runge-Kutta, fixed step ``h0``.
 ``METHOD_DOPRI`` Dormand-Prince 5(4), adaptive, with Hairer's stiffness detection.
 ``METHOD_ROS``   the L-stable Rosenbrock 2(3) pair of Shampine & Reichelt (MATLAB's ode23s),
-                 adaptive, finite-difference Jacobian every step.
+                 adaptive, a finite-difference Jacobian every ``jac_every`` accepted steps
+                 (and after a rejected step that used an older one).
 ``METHOD_AUTO``  whichever of the two adaptive methods costs less, decided by work counts
                  (never by wall time, so runs stay deterministic): Rosenbrock over the
                  violent start ``[0, stiff_start]``, then Dormand-Prince. When
                  Dormand-Prince detects stiffness (h |lambda| > ``STIFF_H_LAMBDA`` on
-                 ``STIFF_STEPS`` accepted steps) it compares its own work per simulated second with Rosenbrock's
-                 last measured figure and hands over only if Rosenbrock was cheaper (or has
-                 not been measured for ``COST_AGE`` seconds: the stiffness of this loop
-                 grows as the funnel shrinks), for at least ``stiff_span`` seconds;
-                 otherwise it stays explicit for ``RETRY_SPAN`` seconds before asking
-                 again. A Dormand-Prince step under ``h_stiff`` always hands over
-                 (explicit stability has failed).
+                 ``STIFF_STEPS`` accepted steps) it compares its own work per simulated
+                 second with Rosenbrock's last measured figure and hands over only if
+                 Rosenbrock was cheaper (or has not been measured for ``COST_AGE`` seconds:
+                 the stiffness of this loop grows as the funnel shrinks), for at least
+                 ``stiff_span`` seconds; otherwise it stays explicit for ``RETRY_SPAN``
+                 seconds before asking again. A Dormand-Prince step under ``h_stiff``
+                 always hands over (explicit stability has failed).
 
 Configuration
 -------------
