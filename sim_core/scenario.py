@@ -8,7 +8,7 @@ turns it into the flat parameter vector and table the compiled right-hand side r
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal, Union, get_args
+from typing import Annotated, Any, Literal, Union, get_args
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -310,7 +310,7 @@ class Scenario(_Model):
         return self
 
 
-def _tags(union) -> set[str]:
+def _tags(union: Any) -> set[str]:
     """The ``kind`` tags of the members of a discriminated union (``Reference``, ...)."""
     members = get_args(get_args(union)[0])  # Annotated[Union[...], Field] -> the classes
     return {m.model_fields["kind"].default for m in members}

@@ -7,8 +7,9 @@
     result = sim.result()
 
 or ``result = simulate(scenario)``. A run ends ``finished`` or ``diverged`` with a sentence a
-person can read; everything recorded up to then is kept. No scenario raises an exception
-out of here: numerical trouble is a status, not a traceback.
+person can read and an ``end_cause`` (:class:`~sim_core.outcome.EndCause`) a program can
+read; everything recorded up to then is kept. No scenario raises an exception out of here:
+numerical trouble is a status, not a traceback.
 """
 
 from __future__ import annotations
@@ -23,8 +24,9 @@ import numpy as np
 from sim_core import integrators as I
 from sim_core import layout as L
 from sim_core.closed_loop import EV_FUNNEL, EV_NONFINITE, EV_SWAY, check, closed_loop
-from sim_core.metrics import compute_metrics
 from sim_core.compiled import compile_scenario, integrator_config, method_code, write_gains
+from sim_core.metrics import compute_metrics
+from sim_core.outcome import EndCause
 from sim_core.scenario import Gains, Scenario
 
 #: The recorded columns, in order (SI units, radians); also the CSV header.
@@ -50,6 +52,18 @@ _SOURCE = {
 }
 _STEP_BUDGET = 200_000_000
 
+# the end cause of each code closed_loop.check returns, and of each failure status of advance
+_EVENT_CAUSES = {
+    **{EV_FUNNEL + j: EndCause.FUNNEL_EXIT for j in range(3)},
+    EV_SWAY: EndCause.SWAY_MISMATCH,
+    EV_NONFINITE: EndCause.NON_FINITE,
+}
+_STATUS_CAUSES = {
+    I.ST_NONFINITE: EndCause.NON_FINITE,
+    I.ST_UNDERFLOW: EndCause.STEP_UNDERFLOW,
+    I.ST_MAX_STEPS: EndCause.STEP_BUDGET,
+}
+
 
 @dataclass
 class Result:
@@ -62,6 +76,7 @@ class Result:
     metrics: dict[str, float | None]
     stats: dict[str, float]
     events: list[dict] = field(default_factory=list)
+    end_cause: EndCause | None = None  # why it ended (None if asked mid-run)
 
     def to_csv(self, path) -> None:
         table = np.column_stack([self.data[c] for c in COLUMNS])
@@ -96,6 +111,7 @@ class Simulation:
         self.t = 0.0
         self.status = "running"
         self.reason: str | None = None
+        self.end_cause: EndCause | None = None  # set when the run ends, never while running
         self.events: list[dict] = []
         self.gains: Gains = scenario.controller.gains  # the gains now in force
         self.wall_s = 0.0
@@ -167,8 +183,9 @@ class Simulation:
         if status == I.ST_OK:
             if self.t >= self.scenario.duration - 1e-12:
                 self.status = "finished"
+                self.end_cause = EndCause.COMPLETED
         else:
-            self._diverge(self._explain(status))
+            self._diverge(self._explain(status), self._cause(status))
         return start, self.rows_recorded
 
     def chunks(self, seconds: float = 1.0) -> Iterator[dict[str, np.ndarray]]:
@@ -206,6 +223,7 @@ class Simulation:
             metrics=metrics,
             stats=self.stats(),
             events=list(self.events),
+            end_cause=self.end_cause,
         )
 
     def stats(self) -> dict[str, float]:
@@ -220,14 +238,26 @@ class Simulation:
 
     # --- endings ------------------------------------------------------------------------
 
-    def _diverge(self, reason: str) -> None:
+    def _diverge(self, reason: str, cause: EndCause) -> None:
         self.status = "diverged"
         self.reason = reason
+        self.end_cause = cause
 
     def _check_initial(self) -> None:
         code = check(0.0, self.y, self.aux, self.p)
         if code != 0:
-            self._diverge(self._event_sentence(code, 0.0, initial=True))
+            self._diverge(self._event_sentence(code, 0.0, initial=True), self._event_cause(code))
+
+    def _cause(self, status: int) -> EndCause:
+        """The end cause of a failure status of :func:`~sim_core.integrators.advance`."""
+        if status == I.ST_EVENT:
+            return self._event_cause(int(self.ist[I.I_EVENT]))
+        return _STATUS_CAUSES.get(status, EndCause.ERROR)  # no other status exists
+
+    @staticmethod
+    def _event_cause(code: int) -> EndCause:
+        # closed_loop.check returns no other code; one would be a bug, told in the sentence
+        return _EVENT_CAUSES.get(code, EndCause.ERROR)
 
     def _explain(self, status: int) -> str:
         t = self.t

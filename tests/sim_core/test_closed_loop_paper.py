@@ -54,9 +54,9 @@ def test_initial_yaw_error_per_approach_option():
     assert "e_psi" in sim.reason and "lower funnel bound" in sim.reason
 
 
-def test_case1_with_printed_gains_diverges_on_the_sway_mismatch():
+def test_case1_with_printed_gains_diverges_on_the_sway_mismatch(case1_printed_gains_40s):
     """NOTES: every delta and T_d "fails at 24-36 s with |X_d2| -> 50" (K2 = 50)."""
-    res = Simulation(_case1(40.0)).run()
+    res = case1_printed_gains_40s  # the run of _case1(40.0), shared (conftest.py)
     assert res.status == "diverged"
     assert 20.0 < res.t_end < 40.0
     assert "K2" in res.reason and "X_d2" in res.reason

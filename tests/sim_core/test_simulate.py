@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import math
 
 import numpy as np
@@ -11,7 +12,8 @@ from pydantic import ValidationError
 from sim_core import COLUMNS, Scenario, Simulation, simulate
 from sim_core import integrators as I
 from sim_core import layout as L
-from sim_core.closed_loop import closed_loop
+from sim_core.closed_loop import EV_FUNNEL, EV_NONFINITE, EV_SWAY, closed_loop
+from sim_core.outcome import EndCause
 from sim_core.presets import load_preset, with_overrides
 
 
@@ -61,21 +63,71 @@ def test_error_outside_the_funnel_at_the_start_ends_diverged_naming_the_axis():
     assert res.t_end == 0.0
     assert res.reason.startswith("e_x is outside its lower funnel bound at the start")
     assert "-2 m" in res.reason and "-0.5 m" in res.reason
+    assert res.end_cause is EndCause.FUNNEL_EXIT
+    # decided by the initial check, before any step
+    sim = Simulation(sc)
+    assert sim.done and sim.end_cause is EndCause.FUNNEL_EXIT and sim.stats()["steps"] == 0
 
 
-@pytest.mark.parametrize("changes,phrase", [
+@pytest.mark.parametrize("changes,phrase,cause", [
     # gains far beyond the printed ones: the closed loop's stiffness outruns h_min
     ({"controller": {"gains": {"K3": [1e6] * 5, "Gamma": 1e6, "H": [1e6] * 3}}},
-     "step size fell to"),
+     "step size fell to", EndCause.STEP_UNDERFLOW),
     # an explicit fixed step far too long for this loop: the state overflows to inf/NaN
-    ({"integrator": {"method": "rk4", "h0": 0.01}}, "non-finite"),
+    ({"integrator": {"method": "rk4", "h0": 0.01}}, "non-finite", EndCause.NON_FINITE),
 ])
-def test_numerical_failure_ends_diverged_with_a_sentence(changes, phrase):
+def test_numerical_failure_ends_diverged_with_a_sentence(changes, phrase, cause):
     res = simulate(Scenario.model_validate({"duration": 2.0, **changes}))
     assert res.status == "diverged"
     assert isinstance(res.reason, str) and phrase in res.reason
     assert res.reason.endswith(".") and "Traceback" not in res.reason
     assert res.t_end < 2.0
+    assert res.end_cause is cause and res.end_cause.diverged
+
+
+# --- end causes: the machine-readable twin of the sentence ---------------------------------
+
+
+def test_a_run_that_reaches_its_duration_ends_completed():
+    sim = Simulation(with_overrides(load_preset("demo-sinusoid"), {"duration": 2.0}))
+    assert sim.end_cause is None  # running
+    sim.advance(1.0)
+    assert sim.status == "running" and sim.end_cause is None
+    assert sim.result().end_cause is None  # a result asked mid-run
+    res = sim.run()
+    assert res.status == "finished" and res.t_end == 2.0
+    assert res.end_cause is sim.end_cause is EndCause.COMPLETED
+    assert not res.end_cause.diverged
+
+
+def test_paper_case_1_ends_on_the_sway_mismatch(case1_printed_gains_40s):
+    res = case1_printed_gains_40s  # also read by test_closed_loop_paper.py
+    assert res.status == "diverged" and "K2" in res.reason
+    assert res.end_cause is EndCause.SWAY_MISMATCH and res.end_cause.diverged
+
+
+def test_a_spent_step_budget_ends_step_budget(monkeypatch):
+    # the module itself (sim_core.simulate the attribute is the function simulate)
+    monkeypatch.setattr(importlib.import_module("sim_core.simulate"), "_STEP_BUDGET", 50)
+    res = simulate(Scenario(duration=1.0))  # the stiff start needs thousands of steps
+    assert res.status == "diverged" and "step budget" in res.reason
+    assert res.stats["steps"] == 50
+    assert res.end_cause is EndCause.STEP_BUDGET
+
+
+def test_every_event_and_failure_status_has_its_end_cause():
+    """Also the causes no cheap scenario reaches (a non-finite state after an accepted step:
+    every method rejects non-finite stages first)."""
+    sim = Simulation(Scenario(duration=1.0))
+    for j in range(3):
+        assert sim._event_cause(EV_FUNNEL + j) is EndCause.FUNNEL_EXIT
+    assert sim._event_cause(EV_SWAY) is EndCause.SWAY_MISMATCH
+    assert sim._event_cause(EV_NONFINITE) is EndCause.NON_FINITE
+    assert sim._cause(I.ST_NONFINITE) is EndCause.NON_FINITE
+    assert sim._cause(I.ST_UNDERFLOW) is EndCause.STEP_UNDERFLOW
+    assert sim._cause(I.ST_MAX_STEPS) is EndCause.STEP_BUDGET
+    sim.ist[I.I_EVENT] = EV_SWAY
+    assert sim._cause(I.ST_EVENT) is EndCause.SWAY_MISMATCH
 
 
 # --- live gain changes -----------------------------------------------------------------
