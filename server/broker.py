@@ -2,15 +2,16 @@
 
 The broker lives on the server's event loop and never waits for a subscriber: publishing
 puts one shared :class:`~server.protocol.Message` into every subscriber's queue and returns.
+Everything here runs on the event loop; nothing is shared with other threads.
 A subscriber whose queue is full gets its pending frames conflated (merged and thinned to
 the newest state); one that stays behind longer than ``drop_after_s`` is dropped. Events and
 status messages are never conflated away.
 
 In-process use (the viser dashboard consumes the same broker)::
 
-    sub = await manager.subscribe(run_id)    # hello + history first, then live messages
+    sub = await service.subscribe(run_id)    # hello + history first, then live messages
     async for msg in sub:                    # server.protocol.Message
-        msg.type, msg.to_dict()
+        msg.type, msg.payload                # frames: msg.frame_rows
     sub.close()
 """
 
@@ -68,7 +69,7 @@ class Subscription:
                 # nothing left to merge but frames still arrive: merge into the last one
                 if self._q and self._q[-1].is_frames:
                     self._q[-1] = merge_frames([self._q[-1], msg], self.keep_rows)
-                    self.rows_missed += len(msg.rows)
+                    self.rows_missed += len(msg.frame_rows)
                     self._wake.set()
                     return
             if len(self._q) >= 2 * self.maxsize:  # full of events/status: hopeless
@@ -97,10 +98,10 @@ class Subscription:
         self.conflations += 1
 
     def _merge(self, run: list[Message]) -> Message:
-        if len(run) == 1 and len(run[0].rows) <= self.keep_rows:
+        if len(run) == 1 and len(run[0].frame_rows) <= self.keep_rows:
             return run[0]
         merged = merge_frames(run, self.keep_rows)
-        self.rows_missed += sum(len(m.rows) for m in run) - len(merged.rows)
+        self.rows_missed += sum(len(m.frame_rows) for m in run) - len(merged.frame_rows)
         return merged
 
     def end(self) -> None:
@@ -264,7 +265,7 @@ class RunBroker:
         if ch is None or ch.closed:
             return
         if msg.is_frames:
-            ch.history.append(msg.rows)
+            ch.history.append(msg.frame_rows)
         for sub in list(ch.subscribers):
             sub.put(msg)
 

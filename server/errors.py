@@ -11,69 +11,36 @@ from __future__ import annotations
 
 import logging
 import sqlite3
-from typing import Any, get_args
+from collections.abc import Sequence
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 
-from server.manager import InvalidInput, RunError
+from server.exceptions import InvalidInput, RunError
 from server.schemas import BODY_TAGS
-from sim_core.scenario import Scenario
+from sim_core.errors import field_path, sentence
 
 log = logging.getLogger("auv_ppc.api")
 
 
-def _union_tags() -> dict[str, set[str]]:
-    tags = {}
-    for name in ("reference", "disturbance"):
-        members = get_args(Scenario.model_fields[name].annotation)
-        tags[name] = {m.model_fields["kind"].default for m in members}
-    return tags
+def clean_loc(loc: Sequence[int | str]) -> list[int | str]:
+    """A request error's location as overrides spell it: without the body's own union tag
+    (``run`` or ``scenario``) and the Scenario's union tags."""
+    parts = list(loc)
+    if len(parts) > 1 and parts[0] == "body" and parts[1] in BODY_TAGS:
+        del parts[1]
+    return field_path(parts)
 
 
-_UNION_TAGS = _union_tags()
-
-
-def clean_loc(loc: tuple | list) -> list:
-    """Drop the tags of discriminated unions from a pydantic error location."""
-    out: list = []
-    for i, part in enumerate(loc):
-        prev = loc[i - 1] if i else None
-        if prev == "body" and i == 1 and part in BODY_TAGS:
-            continue
-        if prev in _UNION_TAGS and part in _UNION_TAGS[prev]:
-            continue
-        if isinstance(part, str) and part.startswith("function-after["):
-            continue
-        out.append(part)
-    return out
-
-
-def sentence(err: dict[str, Any]) -> str:
-    msg = err.get("msg", "invalid")
-    if msg.startswith("Value error, "):
-        msg = msg[len("Value error, "):]
-    msg = msg.replace("Input should be", "must be")
-    detail = (err.get("ctx") or {}).get("error")
-    if err.get("type") == "json_invalid" and detail:
-        msg = f"{msg}: {detail}"
-    got = err.get("input")
-    if isinstance(got, (str, int, float, bool)) and not isinstance(got, dict):
-        shown = repr(got)
-        if len(shown) > 80:
-            shown = shown[:77] + "..."
-        msg = f"{msg} (got {shown})"
-    return msg
-
-
-def validation_items(exc: ValidationError | RequestValidationError, prefix: tuple = ()) -> list[dict]:
+def validation_items(exc: ValidationError | RequestValidationError,
+                     prefix: tuple[int | str, ...] = ()) -> list[dict[str, object]]:
     return [{"loc": clean_loc(prefix + tuple(e["loc"])), "msg": sentence(e), "type": e["type"]}
             for e in exc.errors()]
 
 
-def invalid_response(items: list[dict]) -> JSONResponse:
+def invalid_response(items: list[dict[str, object]]) -> JSONResponse:
     return JSONResponse(status_code=422, content={"detail": items})
 
 

@@ -1,10 +1,14 @@
 """A fixed number of worker processes (multiprocessing ``spawn``), one pipe each.
 
-The pool only owns processes and pipes; which run a worker serves is the RunManager's
-business (it keeps ``slot.state`` and ``slot.run_id``). Each worker has a reader thread
-that blocks on its pipe: storage chunks are written from that thread (off the event loop),
-everything else is handed to the event loop with ``call_soon_threadsafe``. When the pipe
-closes, the worker has exited (or was killed): the thread reports its exit code.
+The pool only owns processes and pipes; which run a worker serves is the lifecycle's
+business (:mod:`server.lifecycle` keeps ``slot.state`` and ``slot.run_id``), and what to do
+when one dies is the supervisor's (:mod:`server.supervisor`).
+
+Threads: each worker has one reader thread that blocks on its pipe. It hands storage
+chunks to ``on_chunk`` right there (which only queues them for the storage writer thread)
+and everything else to the event loop with ``call_soon_threadsafe``; it never touches the
+service's state. When the pipe closes, the worker has exited (or was killed): the thread
+reports its exit code to the loop. ``send`` may be called from any thread (a lock per pipe).
 """
 
 from __future__ import annotations
@@ -16,8 +20,13 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from typing import Literal
 
 from server import worker
+from server.messages import Chunk, Exit, FromWorker, ToWorker
+
+SlotState = Literal["starting", "idle", "busy", "draining", "dead"]
 
 log = logging.getLogger("auv_ppc.pool")
 
@@ -27,8 +36,8 @@ class WorkerSlot:
     index: int
     gen: int = 0  # incremented at every (re)spawn; stale messages carry an older one
     process: multiprocessing.process.BaseProcess | None = None
-    conn: object | None = None
-    state: str = "dead"  # starting | idle | busy | draining | dead
+    conn: Connection | None = None
+    state: SlotState = "dead"
     run_id: str | None = None
     pid: int | None = None
     spawned_at: float = 0.0
@@ -43,9 +52,9 @@ class WorkerSlot:
 
 class WorkerPool:
     def __init__(self, size: int, *, warmup: bool,
-                 on_message: Callable[[WorkerSlot, int, tuple], None],
+                 on_message: Callable[[WorkerSlot, int, FromWorker], None],
                  on_exit: Callable[[WorkerSlot, int, int | None], None],
-                 on_chunk: Callable[[tuple], None]):
+                 on_chunk: Callable[[Chunk], None]):
         self.size = size
         self.warmup = warmup
         self.on_message = on_message
@@ -81,7 +90,7 @@ class WorkerPool:
                          name=f"auv-ppc-worker-{slot.index}-reader").start()
         log.info("worker %d started (pid %d)", slot.index, proc.pid)
 
-    def send(self, slot: WorkerSlot, msg: tuple) -> bool:
+    def send(self, slot: WorkerSlot, msg: ToWorker) -> bool:
         """Send a message; False if the worker is gone (its exit is reported separately)."""
         conn = slot.conn
         if conn is None:
@@ -99,15 +108,16 @@ class WorkerPool:
             log.warning("killing worker %d (pid %s)", slot.index, proc.pid)
             proc.kill()
 
-    def _read(self, slot: WorkerSlot, gen: int, conn, proc) -> None:
+    def _read(self, slot: WorkerSlot, gen: int, conn: Connection,
+              proc: multiprocessing.process.BaseProcess) -> None:
         try:
             while True:
                 msg = conn.recv()
-                if msg[0] == "chunk":
+                if isinstance(msg, Chunk):
                     try:
                         self.on_chunk(msg)
                     except Exception:  # storage trouble must not stop the stream
-                        log.exception("could not store rows of run %s", msg[1])
+                        log.exception("could not store rows of run %s", msg.run_id)
                 else:
                     self._post(self.on_message, slot, gen, msg)
         except (EOFError, OSError):
@@ -125,7 +135,7 @@ class WorkerPool:
             pass
         self._post(self.on_exit, slot, gen, proc.exitcode)
 
-    def _post(self, fn, *args) -> None:
+    def _post(self, fn: Callable[..., None], *args: object) -> None:
         loop = self._loop
         if loop is None or loop.is_closed():
             return
@@ -138,10 +148,10 @@ class WorkerPool:
         """Ask every worker to exit; kill those still there after ``timeout`` seconds."""
         self.closing = True
         for slot in self.slots:
-            self.send(slot, ("exit",))
+            self.send(slot, Exit())
         procs = [s.process for s in self.slots if s.process is not None]
 
-        def join_all():
+        def join_all() -> None:
             deadline = time.monotonic() + timeout
             for p in procs:
                 p.join(max(0.0, deadline - time.monotonic()))

@@ -25,12 +25,16 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field
-from typing import Annotated, Any, Literal, Union
+from enum import StrEnum
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
-from server.schemas import GainsUpdate, Speed
+from server.model import ControlKind, EndCause, EventView, GainsUpdate, RunStatus, RunView, Speed
+from sim_core.errors import describe
+from sim_core.jsonsafe import json_safe
+from sim_core.sampling import even_indices
 from sim_core.simulate import COLUMNS
 
 PROTOCOL_VERSION = 1
@@ -43,17 +47,34 @@ CLOSE_NOT_FOUND = 4404
 CLOSE_TOO_MANY = 4429
 
 
+class MessageType(StrEnum):
+    HELLO = "hello"
+    FRAMES = "frames"
+    EVENT = "event"
+    STATUS = "status"
+    ACK = "ack"
+    ERROR = "error"
+
+
 # --- client -> server -------------------------------------------------------------------
 
 
 class _ClientMsg(BaseModel):
     model_config = ConfigDict(extra="forbid")
+    type: str
     id: Annotated[str, Field(max_length=100)] | int | None = None
+
+    def control(self) -> tuple[ControlKind, Any]:
+        """The run-service control this message asks for: (kind, payload)."""
+        return ControlKind(self.type), None
 
 
 class SetGainsMsg(_ClientMsg):
     type: Literal["set_gains"]
     gains: GainsUpdate
+
+    def control(self) -> tuple[ControlKind, Any]:
+        return ControlKind.SET_GAINS, self.gains.model_dump(exclude_none=True)
 
 
 class PauseMsg(_ClientMsg):
@@ -68,8 +89,11 @@ class SpeedMsg(_ClientMsg):
     type: Literal["speed"]
     speed: Speed
 
+    def control(self) -> tuple[ControlKind, Any]:
+        return ControlKind.SPEED, self.speed
 
-ClientMessage = Annotated[Union[SetGainsMsg, PauseMsg, ResumeMsg, SpeedMsg],
+
+ClientMessage = Annotated[SetGainsMsg | PauseMsg | ResumeMsg | SpeedMsg,
                           Field(discriminator="type")]
 _client_adapter = TypeAdapter(ClientMessage)
 
@@ -87,8 +111,6 @@ def parse_client_message(text: str) -> SetGainsMsg | PauseMsg | ResumeMsg | Spee
 
 def describe_client_error(exc: Exception) -> list[str]:
     if isinstance(exc, ValidationError):
-        from sim_core.errors import describe
-
         return describe(exc)
     return [str(exc)]
 
@@ -96,27 +118,76 @@ def describe_client_error(exc: Exception) -> list[str]:
 # --- server -> client -------------------------------------------------------------------
 
 
-def clean(obj):
-    """JSON-safe: NaN and infinities become null."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [clean(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return clean(obj.item())
-    return obj
+class HelloPayload(BaseModel):
+    """The first message of every stream: the run as it is now, and how its frames read."""
+
+    protocol: int = PROTOCOL_VERSION
+    status: RunStatus
+    end_cause: EndCause | None
+    reason: str | None
+    scenario: dict[str, Any]
+    name: str
+    law: str
+    columns: list[str] = Field(default_factory=lambda: list(COLUMNS))
+    record_rate: float
+    duration: float
+    frame_rate: float
+    speed: Speed
+    paused: bool
+    t: float
+    group: str | None
+    group_members: list[str]
+    events: list[EventView]
+
+    @classmethod
+    def of(cls, view: RunView) -> HelloPayload:
+        sc = view.scenario
+        return cls(status=view.status, end_cause=view.end_cause, reason=view.reason,
+                   scenario=sc, name=view.name, law=view.law, record_rate=sc["record_rate"],
+                   duration=sc["duration"], frame_rate=view.progress.frame_rate,
+                   speed=view.progress.speed, paused=view.progress.paused, t=view.progress.t,
+                   group=view.group, group_members=view.group_members, events=view.events)
 
 
-def columns_json(rows: np.ndarray) -> dict[str, list]:
+class StatusPayload(BaseModel):
+    """A status change; ``final`` on the last message of a run (then the stream ends)."""
+
+    status: RunStatus
+    end_cause: EndCause | None = None
+    reason: str | None = None
+    t: float
+    metrics: dict[str, float | None] | None = None
+    final: bool = False
+
+
+class EventPayload(BaseModel):
+    event: EventView
+
+
+class AckPayload(BaseModel):
+    id: str | int
+    applied: bool
+    event: EventView | None = None
+
+
+class ErrorPayload(BaseModel):
+    code: str
+    message: str
+    errors: list[str] = Field(default_factory=list)
+    id: str | int | None = None
+
+
+Payload = HelloPayload | StatusPayload | EventPayload | AckPayload | ErrorPayload
+
+
+def columns_json(rows: np.ndarray) -> dict[str, list[float | None]]:
     """(n, len(COLUMNS)) -> {column: [values]}, non-finite values as null."""
-    out = {}
+    out: dict[str, list[float | None]] = {}
     finite = bool(np.isfinite(rows).all())
     for j, name in enumerate(COLUMNS):
-        col = rows[:, j].tolist()
+        col: list[float | None] = rows[:, j].tolist()
         if not finite:
-            col = [v if math.isfinite(v) else None for v in col]
+            col = [v if v is not None and math.isfinite(v) else None for v in col]
         out[name] = col
     return out
 
@@ -125,33 +196,44 @@ def columns_json(rows: np.ndarray) -> dict[str, list]:
 class Message:
     """One outgoing message, shared by every subscriber of a run.
 
-    Its JSON body is encoded once, on first use, however many clients it goes to; each
+    A frames message carries ``rows``; every other kind carries a typed ``payload``. Its
+    JSON body is encoded once, on first use, however many clients it goes to; each
     connection only splices its own ``seq`` in front.
     """
 
-    type: str
+    type: MessageType
     run_id: str
-    body: dict[str, Any] = field(default_factory=dict)
+    payload: Payload | None = None
     rows: np.ndarray | None = None  # frames: (n, len(COLUMNS)) float64
     history: bool = False
     conflated: int = 0
     produced: float | None = None  # frames: unix time the worker released them
     t_sim: float | None = None
-    final: bool = False  # the last message of the run (a final status)
     _text: str | None = field(default=None, repr=False)
 
     @property
     def is_frames(self) -> bool:
-        return self.type == "frames"
+        return self.type is MessageType.FRAMES
+
+    @property
+    def final(self) -> bool:
+        """The last message of the run (a final status)."""
+        return isinstance(self.payload, StatusPayload) and self.payload.final
+
+    @property
+    def frame_rows(self) -> np.ndarray:
+        assert self.rows is not None, "only a frames message has rows"
+        return self.rows
 
     def to_dict(self) -> dict[str, Any]:
-        """The message without ``seq`` (for in-process consumers)."""
-        d: dict[str, Any] = {"type": self.type, "run_id": self.run_id}
+        """The message without ``seq`` (for in-process consumers and tests)."""
+        d: dict[str, Any] = {"type": str(self.type), "run_id": self.run_id}
         if self.is_frames:
-            d.update(rows=int(len(self.rows)), history=self.history, conflated=self.conflated,
-                     produced=self.produced, t_sim=self.t_sim, data=columns_json(self.rows))
-        else:
-            d.update(clean(self.body))
+            rows = self.frame_rows
+            d.update(rows=int(len(rows)), history=self.history, conflated=self.conflated,
+                     produced=self.produced, t_sim=self.t_sim, data=columns_json(rows))
+        elif self.payload is not None:
+            d.update(json_safe(self.payload.model_dump(mode="json")))
         return d
 
     def _tail(self) -> str:
@@ -164,15 +246,37 @@ class Message:
         return self._text
 
     def encode(self, seq: int) -> str:
-        head = json.dumps({"type": self.type, "run_id": self.run_id, "seq": seq},
+        head = json.dumps({"type": str(self.type), "run_id": self.run_id, "seq": seq},
                           separators=(",", ":"))
         tail = self._tail()
         return head[:-1] + ("," + tail if tail != "}" else "}")
 
 
+def hello_message(view: RunView) -> Message:
+    return Message(MessageType.HELLO, view.id, HelloPayload.of(view))
+
+
+def status_message(run_id: str, status: StatusPayload) -> Message:
+    return Message(MessageType.STATUS, run_id, status)
+
+
+def event_message(run_id: str, event: EventView) -> Message:
+    return Message(MessageType.EVENT, run_id, EventPayload(event=event))
+
+
+def error_message(run_id: str, code: str, message: str, errors: list[str] | None = None,
+                  msg_id: str | int | None = None) -> Message:
+    return Message(MessageType.ERROR, run_id,
+                   ErrorPayload(code=code, message=message, errors=errors or [], id=msg_id))
+
+
+def ack_message(run_id: str, msg_id: str | int, applied: bool, event: EventView | None) -> Message:
+    return Message(MessageType.ACK, run_id, AckPayload(id=msg_id, applied=applied, event=event))
+
+
 def frames_message(run_id: str, rows: np.ndarray, *, produced: float | None, t_sim: float | None,
                    history: bool = False, conflated: int = 0) -> Message:
-    return Message("frames", run_id, rows=rows, history=history, conflated=conflated,
+    return Message(MessageType.FRAMES, run_id, rows=rows, history=history, conflated=conflated,
                    produced=produced, t_sim=t_sim)
 
 
@@ -182,10 +286,10 @@ def merge_frames(messages: list[Message], keep_rows: int) -> Message:
     Rows are kept evenly spaced in time and the newest row is always kept, so a slow client
     still sees the latest state; ``conflated`` counts what it missed.
     """
-    rows = np.concatenate([m.rows for m in messages])
+    rows = np.concatenate([m.frame_rows for m in messages])
     missed = sum(m.conflated for m in messages)
     if len(rows) > keep_rows:
-        idx = np.unique(np.linspace(0, len(rows) - 1, keep_rows).round().astype(int))
+        idx = even_indices(len(rows), keep_rows)
         missed += len(rows) - len(idx)
         rows = rows[idx]
     last = messages[-1]
@@ -195,7 +299,4 @@ def merge_frames(messages: list[Message], keep_rows: int) -> Message:
 
 def decimate(rows: np.ndarray, keep: int) -> np.ndarray:
     """At most ``keep`` rows, evenly spaced, first and last kept."""
-    if len(rows) <= keep:
-        return rows
-    idx = np.unique(np.linspace(0, len(rows) - 1, keep).round().astype(int))
-    return rows[idx]
+    return rows if len(rows) <= keep else rows[even_indices(len(rows), keep)]

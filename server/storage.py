@@ -2,33 +2,49 @@
 
 One file, ``<data_dir>/runs.sqlite3``:
 
-``runs``    id, created, started, finished (unix s), status, reason, scenario (JSON), options
-            (JSON: speed, frame_rate), grp (compare group), metrics (JSON), events (JSON
-            list: the event log), t_end (s), rows (stored rows)
+``runs``    id, created, started, finished (unix s), status, end_cause, reason, scenario
+            (JSON), options (JSON: speed, frame_rate), grp (compare group), metrics (JSON),
+            events (JSON list: the event log), t_end (s), rows (stored rows)
 ``series``  the recorded rows of a run in chunks: (run_id, row_start, n_rows, data), where
             data is little-endian float32, column-major, the columns of ``COLUMNS`` without
             ``t`` (t is exact: row / record_rate).
 
 Thread-safe: each thread gets its own connection (WAL lets readers and one writer at a
-time work side by side; ``busy_timeout`` makes writers wait instead of failing).
+time work side by side; ``busy_timeout`` makes writers wait instead of failing). The run
+service writes only through one :class:`Writer` thread, in the order it asked, and reads
+from worker threads (``asyncio.to_thread``): nothing touches SQLite on its event loop.
+
+Schema version 2 added ``end_cause``; a version-1 file is migrated when it is opened (its
+ended runs get the cause their status implies where it is unambiguous, else none).
 """
 
 from __future__ import annotations
 
 import json
+import logging
+import queue
 import sqlite3
 import threading
 import time
+from collections.abc import Callable
+from concurrent.futures import Future
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
+from server.model import LIVE_STATUSES, EndCause, RunStatus
 from sim_core.simulate import COLUMNS
 
-SCHEMA_VERSION = 1
+log = logging.getLogger("auv_ppc.storage")
+
+SCHEMA_VERSION = 2
 SERIES_COLUMNS = COLUMNS[1:]  # t is not stored
-LIVE = ("queued", "running", "paused")
+_LIVE = tuple(str(s) for s in LIVE_STATUSES)
+#: version 1 -> 2: the end cause a stored status implies, where only one can be meant
+_CAUSE_OF_STATUS = {RunStatus.FINISHED: EndCause.COMPLETED, RunStatus.CANCELLED: EndCause.CANCELLED,
+                    RunStatus.INTERRUPTED: EndCause.INTERRUPTED}
+T = TypeVar("T")
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
@@ -37,6 +53,7 @@ CREATE TABLE IF NOT EXISTS runs (
     started   REAL,
     finished  REAL,
     status    TEXT NOT NULL,
+    end_cause TEXT,
     reason    TEXT,
     scenario  TEXT NOT NULL,
     options   TEXT NOT NULL DEFAULT '{}',
@@ -47,6 +64,7 @@ CREATE TABLE IF NOT EXISTS runs (
     rows      INTEGER NOT NULL DEFAULT 0
 );
 CREATE INDEX IF NOT EXISTS runs_by_created ON runs (created DESC);
+CREATE INDEX IF NOT EXISTS runs_by_group ON runs (grp) WHERE grp IS NOT NULL;
 CREATE TABLE IF NOT EXISTS series (
     run_id    TEXT NOT NULL REFERENCES runs (id) ON DELETE CASCADE,
     row_start INTEGER NOT NULL,
@@ -83,6 +101,14 @@ class Storage:
         if mode.lower() != "wal":  # pragma: no cover - e.g. a file system without mmap
             raise RuntimeError(f"SQLite refused WAL mode for {self.path} (got {mode})")
         with con:
+            version = con.execute("PRAGMA user_version").fetchone()[0]
+            cols = {r[1] for r in con.execute("PRAGMA table_info(runs)")}
+            if cols and "end_cause" not in cols:  # a version-1 file
+                con.execute("ALTER TABLE runs ADD COLUMN end_cause TEXT")
+                con.executemany("UPDATE runs SET end_cause = ? WHERE status = ?",
+                                [(str(c), str(s)) for s, c in _CAUSE_OF_STATUS.items()])
+                log.info("migrated %s from schema version %d to %d", self.path, version,
+                         SCHEMA_VERSION)
             con.executescript(_SCHEMA)
             con.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
 
@@ -133,7 +159,8 @@ class Storage:
             return
         cols, vals = [], []
         for k, v in fields.items():
-            if k not in ("started", "finished", "status", "reason", "metrics", "events", "t_end"):
+            if k not in ("started", "finished", "status", "end_cause", "reason", "metrics", "events",
+                         "t_end"):
                 raise ValueError(f"not an updatable column: {k}")
             cols.append(f"{k} = ?")
             vals.append(json.dumps(v) if isinstance(v, (dict, list)) else v)
@@ -142,9 +169,14 @@ class Storage:
             con.execute("BEGIN IMMEDIATE")
             con.execute(f"UPDATE runs SET {', '.join(cols)} WHERE id = ?", (*vals, run_id))
 
-    def get_run(self, run_id: str) -> dict | None:
+    def get_run(self, run_id: str) -> dict[str, Any] | None:
         row = self._con().execute("SELECT * FROM runs WHERE id = ?", (run_id,)).fetchone()
         return _run_dict(row) if row else None
+
+    def group_members(self, group: str) -> list[str]:
+        """The ids of a group's runs, in the order they were created."""
+        return [r[0] for r in self._con().execute(
+            "SELECT id FROM runs WHERE grp = ? ORDER BY created, rowid", (group,))]
 
     def list_runs(self, offset: int, limit: int) -> tuple[list[dict], int]:
         con = self._con()
@@ -167,9 +199,10 @@ class Storage:
         with con:
             con.execute("BEGIN IMMEDIATE")
             ids = [r[0] for r in con.execute(
-                f"SELECT id FROM runs WHERE status IN ({','.join('?' * len(LIVE))})", LIVE)]
-            con.executemany("UPDATE runs SET status = 'interrupted', reason = ?, finished = ? "
-                            "WHERE id = ?", [(reason, now, i) for i in ids])
+                f"SELECT id FROM runs WHERE status IN ({','.join('?' * len(_LIVE))})", _LIVE)]
+            con.executemany("UPDATE runs SET status = ?, end_cause = ?, reason = ?, finished = ? "
+                            "WHERE id = ?", [(str(RunStatus.INTERRUPTED), str(EndCause.INTERRUPTED),
+                                              reason, now, i) for i in ids])
         return ids
 
     # --- series -----------------------------------------------------------------------
@@ -206,7 +239,54 @@ class Storage:
         return out
 
 
-def _run_dict(row: sqlite3.Row) -> dict:
+_Job = tuple[Callable[..., Any], tuple[Any, ...], dict[str, Any], "Future[Any]"]
+
+
+class Writer:
+    """The one thread that writes to SQLite, in the order the writes were submitted.
+
+    ``submit`` returns at once with a Future (await it with ``asyncio.wrap_future`` when the
+    caller must know the write landed); a failed write is logged and its Future holds the
+    exception. ``close`` writes what is queued, then stops the thread.
+    """
+
+    def __init__(self, storage: Storage):
+        self.storage = storage
+        self._q: queue.SimpleQueue[_Job | None] = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._loop, name="auv-ppc-sqlite-writer", daemon=True)
+        self._started = False
+
+    def start(self) -> None:
+        if not self._started:
+            self._started = True
+            self._thread.start()
+
+    def submit(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> Future[T]:
+        fut: Future[T] = Future()
+        self._q.put((fn, args, kwargs, fut))
+        return fut
+
+    def _loop(self) -> None:
+        while True:
+            job = self._q.get()
+            if job is None:
+                return
+            fn, args, kwargs, fut = job
+            if not fut.set_running_or_notify_cancel():
+                continue
+            try:
+                fut.set_result(fn(*args, **kwargs))
+            except BaseException as exc:  # noqa: BLE001 - handed to whoever waits
+                log.error("storage write %s failed: %s", getattr(fn, "__name__", fn), exc)
+                fut.set_exception(exc)
+
+    def close(self, timeout: float = 30.0) -> None:
+        if self._started:
+            self._q.put(None)
+            self._thread.join(timeout)
+
+
+def _run_dict(row: sqlite3.Row) -> dict[str, Any]:
     d = dict(row)
     d["scenario"] = json.loads(d["scenario"])
     d["options"] = json.loads(d["options"] or "{}")

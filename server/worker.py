@@ -1,22 +1,10 @@
 """The worker process: runs one Simulation at a time and streams it back over a pipe.
 
-Started with multiprocessing's ``spawn``; imports nothing of the web stack. It compiles the
+Started with multiprocessing's ``spawn``; imports nothing of the web stack (sim_core,
+numpy, pydantic and :mod:`server.messages` only). It compiles the
 simulation once (a tiny warm-up run) before it says ``ready``, then serves runs.
 
-Pipe protocol (tuples; the server's side is :mod:`server.pool`):
-
-server -> worker
-    ("run", run_id, scenario_json, {"speed", "frame_rate", "paused"})
-    ("control", run_id, control_id, kind, payload)   kind: pause resume speed set_gains
-                                                      cancel stop
-    ("exit",)
-worker -> server
-    ("ready", pid, warmup_s)
-    ("frames", run_id, produced_unix_s, t_sim, rows)  rows: (n, len(COLUMNS)) float64
-    ("chunk", run_id, row_start, rows, t_sim)        rows: (n, len(COLUMNS) - 1) float32
-    ("event", run_id, control_id, event)             a control applied at a step boundary
-    ("rejected", run_id, control_id, [error lines])
-    ("end", run_id, status, reason, t_end, metrics, stats)
+The pipe carries the typed messages of :mod:`server.messages` both ways.
 
 Pacing: the run advances in chunks of 1 / frame_rate simulated seconds, always the same
 chunks whatever the speed, so a run's numbers do not depend on its speed, pauses or the
@@ -30,8 +18,30 @@ from __future__ import annotations
 import os
 import signal
 import time
+from multiprocessing.connection import Connection
+from typing import Any, Literal
 
 import numpy as np
+from pydantic import ValidationError
+
+from server.messages import (
+    Applied,
+    Chunk,
+    ControlRun,
+    Ended,
+    Exit,
+    Frames,
+    FromWorker,
+    Ready,
+    Rejected,
+    StartRun,
+    StopRun,
+)
+from sim_core.errors import describe
+from sim_core.outcome import EndCause
+from sim_core.sampling import even_indices
+from sim_core.scenario import Scenario
+from sim_core.simulate import COLUMNS, Simulation
 
 STORE_EVERY_S = 0.5  # wall seconds between chunks sent for storage
 STORE_MAX_ROWS = 8192
@@ -41,7 +51,7 @@ STORE_MAX_ROWS = 8192
 MAX_ROWS_PER_MESSAGE = 512
 
 
-def main(conn, warmup: bool = True) -> None:
+def main(conn: Connection, warmup: bool = True) -> None:
     """Process entry point."""
     # Ctrl-C in a terminal reaches the whole process group: the server decides when we stop
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -50,17 +60,16 @@ def main(conn, warmup: bool = True) -> None:
     if warmup:
         _warm_up()
     try:
-        conn.send(("ready", os.getpid(), time.perf_counter() - t0))
+        conn.send(Ready(os.getpid(), time.perf_counter() - t0))
         while True:
             try:
                 msg = conn.recv()
             except (EOFError, OSError):
                 return  # the server is gone
-            if msg[0] == "exit":
+            if isinstance(msg, Exit):
                 return
-            if msg[0] == "run":
-                _, run_id, scenario_json, options = msg
-                Run(conn, run_id, scenario_json, options).execute()
+            if isinstance(msg, StartRun):
+                Run(conn, msg).execute()
             # a control for a run that has already ended: nothing to do
     except (BrokenPipeError, EOFError, ConnectionResetError):
         return
@@ -84,9 +93,6 @@ def _die_with_parent() -> None:
 
 def _warm_up() -> None:
     """Compile the closed loop and the integrators (numba) before taking a run."""
-    from sim_core.scenario import Scenario
-    from sim_core.simulate import Simulation
-
     sim = Simulation(Scenario(duration=0.02))
     sim.advance(0.02)
     sim.set_gains(K2=60.0)
@@ -94,15 +100,15 @@ def _warm_up() -> None:
 
 
 class Run:
-    def __init__(self, conn, run_id: str, scenario_json: str, options: dict):
+    def __init__(self, conn: Connection, start: StartRun):
         self.conn = conn
-        self.run_id = run_id
-        self.scenario_json = scenario_json
-        self.speed = options.get("speed", 1.0)
-        self.frame_rate = float(options["frame_rate"])
-        self.paused = bool(options.get("paused", False))
-        self.stop_status: str | None = None  # "cancelled" or "stopped"
-        self.events: list[dict] = []
+        self.run_id = start.run_id
+        self.scenario_json = start.scenario_json
+        self.speed: float | Literal["max"] = start.speed
+        self.frame_rate = float(start.frame_rate)
+        self.paused = start.paused
+        self.stop_status: Literal["cancelled", "stopped"] | None = None
+        self.events: list[dict[str, Any]] = []
         self.pending: list[np.ndarray] = []  # frames computed, not yet released
         self.store: list[np.ndarray] = []
         self.store_start = 0
@@ -126,15 +132,11 @@ class Run:
                 raise
             except Exception:  # pragma: no cover
                 pass
-            self._send(("end", self.run_id, "failed",
-                        f"the run failed inside its worker: {type(exc).__name__}: {exc}",
-                        getattr(getattr(self, "sim", None), "t", 0.0), None, {}))
+            self._send(Ended(self.run_id, "failed", EndCause.ERROR,
+                             f"the run failed inside its worker: {type(exc).__name__}: {exc}",
+                             getattr(getattr(self, "sim", None), "t", 0.0), None, {}))
 
     def _execute(self) -> None:
-        from sim_core.scenario import Scenario
-        from sim_core.simulate import COLUMNS, Simulation
-
-        self.columns = COLUMNS
         sc = Scenario.model_validate_json(self.scenario_json)
         self.sim = sim = Simulation(sc)
         self.stride = sc.record_rate / self.frame_rate
@@ -169,17 +171,19 @@ class Run:
         self._flush()
         self._store()
         if self.stop_status is not None:
-            status, reason, metrics = self.stop_status, None, None
-        else:
-            res = sim.result()
-            status, reason, metrics = res.status, res.reason, res.metrics
-        self._send(("end", self.run_id, status, reason, sim.t, metrics, sim.stats()))
+            cause = EndCause.CANCELLED if self.stop_status == "cancelled" else EndCause.INTERRUPTED
+            self._send(Ended(self.run_id, self.stop_status, cause, None, sim.t, None, sim.stats()))
+            return
+        res = sim.result()
+        status: Literal["finished", "diverged"] = "finished" if res.status == "finished" else "diverged"
+        self._send(Ended(self.run_id, status, res.end_cause, res.reason, sim.t, res.metrics,
+                         sim.stats()))
 
     # --- frames and storage -------------------------------------------------------------
 
     def _table(self, a: int, b: int) -> np.ndarray:
         rows = self.sim.rows(a, b)
-        return np.column_stack([rows[c] for c in self.columns])
+        return np.column_stack([rows[c] for c in COLUMNS])
 
     def _collect(self, a: int, b: int) -> None:
         if b <= a:
@@ -203,16 +207,14 @@ class Run:
         if self.pending:
             rows = np.concatenate(self.pending) if len(self.pending) > 1 else self.pending[0]
             self.pending = []
-            if len(rows) > MAX_ROWS_PER_MESSAGE:
-                rows = rows[np.unique(np.linspace(0, len(rows) - 1, MAX_ROWS_PER_MESSAGE).round()
-                                      .astype(int))]
-            self._send(("frames", self.run_id, time.time(), self.sim.t, rows))
+            rows = rows[even_indices(len(rows), MAX_ROWS_PER_MESSAGE)]
+            self._send(Frames(self.run_id, time.time(), self.sim.t, rows))
         self.last_flush = time.monotonic()
 
     def _store(self) -> None:
         if self.store:
             rows = np.concatenate(self.store)
-            self._send(("chunk", self.run_id, self.store_start, rows, self.sim.t))
+            self._send(Chunk(self.run_id, self.store_start, rows, self.sim.t))
             self.store_start += len(rows)
             self.store, self.store_rows = [], 0
         self.last_store = time.monotonic()
@@ -245,34 +247,25 @@ class Run:
                 return
         while self.conn.poll(0):
             msg = self.conn.recv()
-            if msg[0] == "exit":
+            if isinstance(msg, Exit):
                 self.stop_status = "stopped"
                 return
-            if msg[0] != "control" or msg[1] != self.run_id:
-                continue
-            _, _, cid, kind, payload = msg
-            self._apply(cid, kind, payload)
+            if isinstance(msg, StopRun) and msg.run_id == self.run_id:
+                self.stop_status = "cancelled" if msg.why == "cancel" else "stopped"
+                return
+            if isinstance(msg, ControlRun) and msg.run_id == self.run_id:
+                self._apply(msg.control_id, msg.kind, msg.payload)
 
-    def _apply(self, cid, kind: str, payload) -> None:
+    def _apply(self, cid: int, kind: str, payload: Any) -> None:
         sim = self.sim
-        if kind in ("cancel", "stop"):
-            self.stop_status = "cancelled" if kind == "cancel" else "stopped"
-            return
         # the frames up to this boundary go out before the event that follows them
         self._flush()
-        event = {"t": sim.t, "type": kind, "wall": time.time()}
+        event: dict[str, Any] = {"t": sim.t, "type": kind, "wall": time.time()}
         if kind == "set_gains":
             try:
                 gains = sim.set_gains(**payload)
-            except Exception as exc:  # pydantic ValidationError: refused, nothing changed
-                from pydantic import ValidationError
-
-                lines = [str(exc)]
-                if isinstance(exc, ValidationError):
-                    from sim_core.errors import describe
-
-                    lines = describe(exc)
-                self._send(("rejected", self.run_id, cid, lines))
+            except ValidationError as exc:  # refused, nothing changed
+                self._send(Rejected(self.run_id, cid, describe(exc)))
                 return
             event["changes"] = payload
             event["gains"] = gains.model_dump(mode="json")
@@ -286,11 +279,11 @@ class Run:
             event["speed"] = self.speed
             self._anchor()
         else:
-            self._send(("rejected", self.run_id, cid, [f"unknown control {kind!r}"]))
+            self._send(Rejected(self.run_id, cid, [f"unknown control {kind!r}"]))
             return
         self.events.append(event)
-        self._send(("event", self.run_id, cid, event))
+        self._send(Applied(self.run_id, cid, event))
 
-    def _send(self, msg) -> None:
+    def _send(self, msg: FromWorker) -> None:
         self.conn.send(msg)
 

@@ -1,4 +1,4 @@
-"""Dependencies: the settings and the run manager of the app serving the request.
+"""Dependencies: the settings and the run service of the app serving the request.
 
 Tests override them with ``app.dependency_overrides`` or simply build the app with
 ``create_app(settings)``.
@@ -8,27 +8,21 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import Depends, Request, WebSocket
+from fastapi import Depends, Request
 
-from server.manager import RunManager
+from server.service import RunService
 from server.settings import Settings
 
 
 def get_settings(request: Request) -> Settings:
-    return request.app.state.settings
+    settings: Settings = request.app.state.settings
+    return settings
 
 
-def get_manager(request: Request) -> RunManager:
-    return request.app.state.manager
+def get_service(request: Request) -> RunService:
+    service: RunService = request.app.state.service
+    return service
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
-ManagerDep = Annotated[RunManager, Depends(get_manager)]
-
-
-def ws_manager(websocket: WebSocket) -> RunManager:
-    return websocket.app.state.manager
-
-
-def ws_settings(websocket: WebSocket) -> Settings:
-    return websocket.app.state.settings
+ServiceDep = Annotated[RunService, Depends(get_service)]

@@ -2,13 +2,12 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from server import __version__
-from server.api.deps import ManagerDep
-from server.schemas import HealthPublic
+from server.api.deps import ServiceDep
+from server.model import HealthView
 
 router = APIRouter(prefix="/api", tags=["health"])
 
 
-@router.get("/health", response_model=HealthPublic, summary="Version, workers alive, runs active")
-async def health(manager: ManagerDep) -> dict:
-    return {"version": __version__, **manager.health()}
+@router.get("/health", response_model=HealthView, summary="Version, workers alive, runs active")
+async def health(service: ServiceDep) -> HealthView:
+    return service.health()

@@ -2,7 +2,8 @@ from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException, Path
 
-from server.schemas import Message, PresetSummary
+from server.model import ErrorDetail
+from server.schemas import PresetSummary
 from sim_core.presets import UnknownPreset, list_presets, load_preset, preset_names
 from sim_core.scenario import Scenario
 
@@ -15,7 +16,7 @@ async def presets() -> list[dict]:
 
 
 @router.get("/{name}", response_model=Scenario, summary="One preset as a full Scenario",
-            responses={404: {"model": Message}})
+            responses={404: {"model": ErrorDetail}})
 async def preset(name: str = Path(max_length=200)) -> Scenario:
     try:
         if name not in preset_names():  # names only: never a path

@@ -20,7 +20,7 @@ import httpx
 import pytest
 from starlette.testclient import TestClient
 
-from server import create_app
+from server.app import create_app
 from server.settings import Settings
 
 #: short demo runs: the demo presets are far faster than real time
@@ -112,7 +112,7 @@ def free_port() -> int:
 
 
 class ServerProcess:
-    """``python -m server`` on an ephemeral port, environment AUV_PPC_*."""
+    """``python -m auv_ppc serve`` on an ephemeral port, environment AUV_PPC_*."""
 
     def __init__(self, data_dir: Path, log_path: Path, **env):
         self.port = free_port()
@@ -123,7 +123,7 @@ class ServerProcess:
         self.log_path = log_path
         self._log = open(log_path, "ab")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "server", "--port", str(self.port), "--data-dir", str(data_dir)],
+            [sys.executable, "-m", "auv_ppc", "serve", "--port", str(self.port), "--data-dir", str(data_dir)],
             cwd=ROOT, env=full_env, stdout=self._log, stderr=subprocess.STDOUT)
         self.http = httpx.Client(base_url=self.base, timeout=10.0)
 

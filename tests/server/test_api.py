@@ -57,8 +57,12 @@ def test_a_run_from_a_preset_finishes_with_metrics_and_all_its_rows(client):
     assert run["ws_url"] == f"ws://testserver/ws/runs/{run['id']}"
     assert run["status"] in ("queued", "running")
     done = wait_status(client, run["id"], "finished")
-    assert done["reason"] is None
+    assert done["reason"] is None and done["end_cause"] == "completed"
     assert done["metrics"]["iae_norm"] > 0
+    base = f"/api/runs/{run['id']}"
+    assert done["links"] == {"self": base, "ws": f"/ws/runs/{run['id']}",
+                             "data_csv": f"{base}/data.csv", "data_json": f"{base}/data.json"}
+    assert done["group"] is None and done["group_members"] == []
     assert done["progress"]["fraction"] == 1.0 and done["progress"]["t"] == pytest.approx(3.0)
     # every recorded row is stored: 3 s at 100 Hz plus the initial row
     wait_for(lambda: client.get(f"/api/runs/{run['id']}").json()["progress"]["rows"] == 301)
@@ -74,6 +78,18 @@ def test_a_diverging_run_ends_with_a_sentence_not_a_traceback(client):
     assert "t = 21.76" in done["reason"] and "K2" in done["reason"]
     assert done["progress"]["t"] == pytest.approx(21.76, abs=0.01)
     assert done["metrics"] is not None  # what was recorded is measured and kept
+    assert done["end_cause"] == "sway_mismatch"
+
+
+def test_paper_case_1_ends_with_a_machine_readable_sway_mismatch(client):
+    # the check of the layering issue: decided by the field, whatever the sentence says
+    run = start(client, preset="paper-case-1", speed="max")
+    assert run["end_cause"] is None  # live runs have none yet
+    done = wait_status(client, run["id"], ("diverged", "finished"), 60)
+    assert (done["status"], done["end_cause"]) == ("diverged", "sway_mismatch")
+    assert done["progress"]["t"] == pytest.approx(24.259, abs=0.01)  # README, reproduction
+    listed = client.get("/api/runs", params={"limit": 500}).json()["data"]
+    assert next(r for r in listed if r["id"] == run["id"])["end_cause"] == "sway_mismatch"
 
 
 def test_a_bare_scenario_is_accepted(client):
@@ -245,8 +261,13 @@ def test_compare_starts_both_laws_on_the_same_scenario(client):
     pair = r.json()
     assert pair["ppc"]["law"] == "ppc" and pair["com"]["law"] == "com"
     assert pair["ppc"]["group"] == pair["com"]["group"] == pair["group"]
+    members = [pair["ppc"]["id"], pair["com"]["id"]]
+    assert pair["ppc"]["group_members"] == pair["com"]["group_members"] == members
     a = wait_status(client, pair["ppc"]["id"], ("finished", "diverged"))
     b = wait_status(client, pair["com"]["id"], ("finished", "diverged"))
+    # the group is found from storage once both have ended, in the order they started
+    wait_for(lambda: not client.app.state.service.lifecycle.runs)
+    assert client.get(f"/api/runs/{members[1]}").json()["group_members"] == members
     sa, sb = dict(a["scenario"]), dict(b["scenario"])
     sa["controller"] = sb["controller"] = None
     assert sa == sb  # the same scenario but for the law
@@ -269,7 +290,7 @@ def test_runs_beyond_the_pool_queue_then_429_and_cancel_frees_a_worker_at_once(c
     # a queued run takes no controls yet; cancelling it never starts it
     assert client.post(f"/api/runs/{queued[1]['id']}/pause").status_code == 409
     c = client.delete(f"/api/runs/{queued[1]['id']}").json()
-    assert c["status"] == "cancelled" and c["started"] is None
+    assert c["status"] == "cancelled" and c["started"] is None and c["end_cause"] == "cancelled"
     # cancelling a running run frees its worker at once: the queued run starts
     assert client.delete(f"/api/runs/{running[0]['id']}").json()["status"] == "cancelled"
     wait_status(client, queued[0]["id"], "running", timeout=0.9)

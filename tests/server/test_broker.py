@@ -10,7 +10,15 @@ import numpy as np
 import pytest
 
 from server.broker import FrameHistory, RunBroker
-from server.protocol import Message, frames_message
+from server.model import EventView
+from server.protocol import (
+    Message,
+    MessageType,
+    StatusPayload,
+    event_message,
+    frames_message,
+    status_message,
+)
 from sim_core.simulate import COLUMNS
 
 
@@ -38,7 +46,7 @@ def test_a_stalled_client_gets_conflated_frames_and_keeps_events_in_order():
         for k in range(200):
             b.publish("r", _frames(k / 30.0))
             if k == 100:
-                b.publish("r", Message("event", "r", body={"event": {"t": 100 / 30, "type": "pause"}}))
+                b.publish("r", event_message("r", EventView(t=100 / 30, type="pause")))
             # the fast client keeps up
             while fast.pending():
                 m = await fast.get()
@@ -116,9 +124,9 @@ def test_late_joiner_gets_hello_then_history_then_live_and_the_end():
         b.open("r")
         for k in range(300):
             b.publish("r", _frames(k / 30.0))
-        sub = b.subscribe("r", [Message("hello", "r", body={"protocol": 1})])
+        sub = b.subscribe("r", [Message(MessageType.HELLO, "r")])
         b.publish("r", _frames(300 / 30.0))
-        b.publish("r", Message("status", "r", body={"status": "finished", "final": True}, final=True))
+        b.publish("r", status_message("r", StatusPayload(status="finished", t=0.0, final=True)))
         b.close("r")
         msgs = [m async for m in sub]
         assert msgs[0].type == "hello"

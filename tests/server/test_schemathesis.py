@@ -15,7 +15,7 @@ import schemathesis
 from hypothesis import HealthCheck, settings
 from schemathesis.checks import not_a_server_error
 
-from server import create_app
+from server.app import create_app
 from server.settings import Settings
 
 from .conftest import ServerProcess

@@ -7,9 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from server.main import serve, settings_from_args
+from auv_ppc.cli import cmd_serve as serve
+from auv_ppc.cli import main as cli_main
+from auv_ppc.cli import settings_from_args
 from server.settings import Settings
-from sim_core.cli import main as cli_main
 
 
 def test_every_setting_reads_its_environment_variable(monkeypatch, tmp_path):
@@ -43,7 +44,7 @@ def test_invalid_settings_are_refused_before_anything_starts(monkeypatch, capsys
     assert serve(Namespace(host=None, port=None, data_dir=None)) == 2
     assert "workers" in capsys.readouterr().err
     monkeypatch.delenv("AUV_PPC_WORKERS")
-    # through the real CLI entry point (sim_core.cli -> server.main.serve)
+    # through the real CLI entry point (auv_ppc.cli main -> cmd_serve)
     assert cli_main(["serve", "--port", "70000"]) == 2
     assert "port" in capsys.readouterr().err
 

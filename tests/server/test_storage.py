@@ -7,7 +7,7 @@ import sqlite3
 import numpy as np
 import pytest
 
-from server.storage import SERIES_COLUMNS, Storage, decode_chunk, encode_chunk
+from server.storage import SERIES_COLUMNS, Storage, Writer, decode_chunk, encode_chunk
 from sim_core.simulate import COLUMNS
 
 
@@ -84,6 +84,7 @@ def test_live_runs_are_marked_interrupted_at_the_next_start(tmp_path):
     assert sorted(swept) == ["live", "waiting"]
     live = s2.get_run("live")
     assert live["status"] == "interrupted" and live["reason"] == "the server stopped"
+    assert live["end_cause"] == "interrupted"
     assert s2.read_series("live", 100.0).shape == (10, len(COLUMNS))  # what it had is kept
     done = s2.get_run("done")
     assert done["status"] == "finished" and done["metrics"] == {"iae_norm": 1.5}
@@ -99,3 +100,57 @@ def test_deleting_a_run_deletes_its_series_and_late_rows_are_refused(storage):
     # a worker that still flushes rows of a deleted run: refused, no orphans, no exception
     assert storage.append_rows("gone", 5, np.zeros((5, len(SERIES_COLUMNS))), 0.09) is False
     assert not storage.delete_run("gone")
+
+
+def test_a_version_1_file_is_migrated_with_the_causes_its_statuses_imply(tmp_path):
+    path = tmp_path / "runs.sqlite3"
+    con = sqlite3.connect(path)
+    # the version-1 table, as the first release of the service wrote it (no end_cause)
+    con.executescript("""
+        CREATE TABLE runs (id TEXT PRIMARY KEY, created REAL NOT NULL, started REAL,
+            finished REAL, status TEXT NOT NULL, reason TEXT, scenario TEXT NOT NULL,
+            options TEXT NOT NULL DEFAULT '{}', grp TEXT, metrics TEXT,
+            events TEXT NOT NULL DEFAULT '[]', t_end REAL NOT NULL DEFAULT 0,
+            rows INTEGER NOT NULL DEFAULT 0);
+        PRAGMA user_version = 1;""")
+    for i, status in enumerate(("finished", "diverged", "cancelled", "interrupted", "failed")):
+        con.execute("INSERT INTO runs (id, created, status, scenario) VALUES (?, ?, ?, '{}')",
+                    (status, float(i), status))
+    con.commit()
+    con.close()
+    s = Storage(path)
+    s.open()
+    causes = {r["id"]: r["end_cause"] for r in s.list_runs(0, 10)[0]}
+    # a diverged or failed run could have ended in several ways: no cause is invented
+    assert causes == {"finished": "completed", "diverged": None, "cancelled": "cancelled",
+                      "interrupted": "interrupted", "failed": None}
+    assert s._con().execute("PRAGMA user_version").fetchone()[0] == 2
+    s.close()
+
+
+def test_group_members_come_in_the_order_the_runs_were_created(storage):
+    for i, rid in enumerate(("b", "a", "c")):
+        storage.insert_run(rid, created=10.0 + i, status="queued", scenario_json="{}",
+                           options={}, group="g" if rid != "c" else None)
+    assert storage.group_members("g") == ["b", "a"]
+    assert storage.group_members("none") == []
+
+
+def test_the_writer_applies_writes_in_order_and_hands_failures_back(storage):
+    w = Writer(storage)
+    w.start()
+    futs = [w.submit(storage.insert_run, f"r{i}", created=float(i), status="queued",
+                     scenario_json="{}", options={}, group=None) for i in range(20)]
+    futs.append(w.submit(storage.update_run, "r3", status="finished"))
+    bad = w.submit(storage.update_run, "r4", no_such_column=1)
+    for f in futs:
+        f.result(timeout=10)
+    with pytest.raises(ValueError, match="not an updatable column"):
+        bad.result(timeout=10)
+    # the thread survives a failed write and keeps its order
+    w.submit(storage.update_run, "r4", status="cancelled").result(timeout=10)
+    w.close()
+    runs, count = storage.list_runs(0, 50)
+    assert count == 20 and [r["id"] for r in runs] == [f"r{i}" for i in reversed(range(20))]
+    assert storage.get_run("r3")["status"] == "finished"
+    assert storage.get_run("r4")["status"] == "cancelled"

@@ -1,4 +1,4 @@
-"""Against a real server process (``python -m server``: uvicorn on an ephemeral port) with
+"""Against a real server process (``python -m auv_ppc serve``: uvicorn on an ephemeral port) with
 real websocket clients: a client that stops reading, clients that disconnect mid-run, and
 restarts on the same data directory."""
 

@@ -15,7 +15,7 @@ pytestmark = pytest.mark.timeout(120)
 
 
 def test_a_killed_worker_fails_its_run_is_replaced_and_other_runs_go_on(client):
-    manager = client.app.state.manager
+    manager = client.app.state.service
     victim = start(client, overrides={"duration": 60}, speed=1)
     other = start(client, overrides={"duration": 4}, speed=2)
     for r in (victim, other):
@@ -31,8 +31,9 @@ def test_a_killed_worker_fails_its_run_is_replaced_and_other_runs_go_on(client):
             if m["type"] == "status" and m["final"]:
                 break
     assert m["status"] == "failed" and "SIGKILL" in m["reason"]
+    assert m["end_cause"] == "worker_died"
     failed = client.get(f"/api/runs/{victim['id']}").json()
-    assert failed["status"] == "failed"
+    assert (failed["status"], failed["end_cause"]) == ("failed", "worker_died")
     assert "worker process running this run died (killed by SIGKILL)" in failed["reason"]
     assert failed["progress"]["rows"] > 0  # what it had recorded is kept
     # the other run never noticed
@@ -47,7 +48,7 @@ def test_a_killed_worker_fails_its_run_is_replaced_and_other_runs_go_on(client):
 
 
 def test_a_worker_that_does_not_stop_a_cancelled_run_is_killed_and_replaced(client):
-    manager = client.app.state.manager
+    manager = client.app.state.service
     run = start(client, overrides={"duration": 60}, speed=1)
     wait_status(client, run["id"], "running")
     pid = manager.worker_pid(run["id"])

@@ -50,6 +50,7 @@ def test_a_stream_is_hello_frames_then_the_final_status_then_close(client):
     assert hello["type"] == "hello" and hello["protocol"] == 1 and hello["run_id"] == run["id"]
     assert hello["columns"] == list(COLUMNS) and hello["scenario"]["duration"] == 2
     assert hello["frame_rate"] == 30 and hello["speed"] == 4
+    assert hello["end_cause"] is None and hello["group_members"] == []
     assert [m["seq"] for m in msgs] == list(range(len(msgs)))
     frames = [m for m in msgs if m["type"] == "frames"]
     assert all(list(f["data"]) == list(COLUMNS) and len(f["data"]["x"]) == f["rows"] for f in frames)
@@ -60,6 +61,7 @@ def test_a_stream_is_hello_frames_then_the_final_status_then_close(client):
     assert len(t) == pytest.approx(61, abs=2) and np.diff(t).max() <= 0.04 + 1e-9
     end = msgs[-1]
     assert end["status"] == "finished" and end["metrics"]["iae_norm"] > 0
+    assert end["end_cause"] == "completed"
     assert closed == {"type": "_closed", "code": 1000, "reason": ""}
 
 
@@ -222,25 +224,26 @@ def test_a_finished_run_is_replayed_from_storage(client):
     assert msgs[-1]["metrics"]["iae_norm"] > 0
 
 
-def test_the_run_manager_is_usable_in_process(client):
+def test_the_run_service_is_usable_in_process(client):
     """The dashboard (web/) consumes the same broker from Python, without a websocket."""
-    from server.schemas import RunOptions
+    from server.model import ControlKind, RunOptions
     from sim_core.presets import load_preset, with_overrides
 
-    manager = client.app.state.manager
+    service = client.app.state.service
 
     async def watch():
         sc = with_overrides(load_preset(DEMO), {"duration": 3})
-        run = await manager.create(sc, RunOptions(speed=3))
-        sub = await manager.subscribe(run["id"])
+        run = await service.create(sc, RunOptions(speed=3))
+        sub = await service.subscribe(run.id)
         msgs, acked = [], None
         async for msg in sub:
             msgs.append(msg.to_dict())
             if acked is None and msg.type == "frames" and msg.t_sim and msg.t_sim > 0.5:
-                acked = await manager.control(run["id"], "set_gains", {"K2": 75.0})
+                acked = await service.control(run.id, ControlKind.SET_GAINS, {"K2": 75.0})
         return msgs, acked
 
-    msgs, (applied, event) = client.portal.call(watch)
+    msgs, result = client.portal.call(watch)
+    applied, event = result.applied, result.event.model_dump(mode="json")
     assert applied and event["gains"]["K2"] == 75.0
     assert msgs[0]["type"] == "hello" and msgs[-1]["type"] == "status" and msgs[-1]["final"]
     assert any(m["type"] == "event" and m["event"]["t"] == event["t"] for m in msgs)

@@ -1,0 +1,86 @@
+"""Admission and limits: what the service accepts, checked before anything is queued.
+
+Every refusal names the field and the limit (``InvalidInput``, a 422) or says what is full
+(``LimitExceeded``, a 429). Pure checks over the settings and the counts they are given.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import ValidationError
+
+from server.exceptions import InvalidInput, LimitExceeded
+from server.model import RunOptions
+from server.settings import Settings
+from sim_core.errors import describe
+from sim_core.scenario import Gains, Scenario
+
+Loc = tuple[int | str, ...]
+
+
+class Admission:
+    def __init__(self, settings: Settings):
+        self.settings = settings
+
+    def options(self, options: RunOptions, loc: Loc = ("body",)
+                ) -> tuple[float | Literal["max"], float]:
+        """The speed and frame rate a run streams at, within the server's limits."""
+        s = self.settings
+        errors = []
+        if options.speed != "max" and options.speed > s.max_speed:
+            errors.append((loc + ("speed",), f"must be at most {s.max_speed:g} (the server's "
+                                             "max_speed) or \"max\""))
+        rate = options.frame_rate if options.frame_rate is not None else s.frame_rate
+        if rate > s.max_frame_rate:
+            errors.append((loc + ("frame_rate",), f"must be at most {s.max_frame_rate:g} Hz "
+                                                  "(the server's max_frame_rate)"))
+        if errors:
+            raise InvalidInput(errors)
+        return options.speed, rate
+
+    def scenario(self, sc: Scenario, loc: Loc = ("body",)) -> None:
+        rows = sc.duration * sc.record_rate
+        if rows > self.settings.max_rows_per_run:
+            raise InvalidInput([(loc + ("duration",), (
+                f"duration x record_rate = {sc.duration:g} s x {sc.record_rate:g} Hz = {rows:.0f} "
+                f"rows; this server records at most {self.settings.max_rows_per_run} rows per run "
+                "(shorten the run or lower record_rate)"))])
+
+    def capacity(self, wanted: int, *, idle_workers: int, queued: int, running: int) -> None:
+        """Room for ``wanted`` more runs, all or none."""
+        s = self.settings
+        free = max(0, idle_workers - queued) + s.max_queued_runs - queued
+        if wanted > free:
+            raise LimitExceeded(
+                f"the server is running {running} run(s) on {s.workers} worker(s) and has "
+                f"{queued} queued (at most {s.max_queued_runs}); try again when one ends")
+
+    def event_room(self, run_id: str, recorded: int, pending: int) -> None:
+        if recorded + pending >= self.settings.max_events_per_run:
+            raise LimitExceeded(f"run {run_id} has recorded {recorded} controls, the most this "
+                                "server keeps per run")
+
+    def speed(self, payload: Any) -> float | Literal["max"]:
+        try:
+            options = RunOptions(speed=payload)
+        except ValidationError as exc:
+            raise InvalidInput([(("speed",), line) for line in describe(exc)]) from None
+        speed, _ = self.options(options, loc=())
+        return speed
+
+    def gains(self, current: Gains, payload: Any) -> tuple[Gains, dict[str, Any]]:
+        """The gains in force after a change, and the change as JSON (tuples as lists)."""
+        changes = {k: v for k, v in dict(payload or {}).items() if v is not None}
+        if not changes:
+            raise InvalidInput([((), "give at least one gain to change")])
+        try:
+            new = Gains.model_validate({**current.model_dump(), **changes})
+        except ValidationError as exc:
+            raise InvalidInput([((), line) for line in describe(exc)]) from None
+        return new, {k: (list(v) if isinstance(v, tuple) else v) for k, v in changes.items()}
+
+    def clients(self, run_id: str, watching: int) -> None:
+        if watching >= self.settings.max_clients_per_run:
+            raise LimitExceeded(f"run {run_id} already has {self.settings.max_clients_per_run} "
+                                "clients, the most this server allows")

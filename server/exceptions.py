@@ -1,0 +1,48 @@
+"""The run service's errors: each carries the HTTP status the REST layer answers with.
+
+Framework-free on purpose: the service raises them, :mod:`server.errors` maps them to
+responses, the websocket to ``error`` messages, the dashboard to a sentence.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+#: a field's location (e.g. ``("body", "controller", "gains", "K2")``) and a sentence
+FieldError = tuple[tuple[int | str, ...], str]
+
+
+class RunError(Exception):
+    status_code = 400
+    code = "error"  # the websocket error code
+
+    def __init__(self, detail: str):
+        super().__init__(detail)
+        self.detail = detail
+
+
+class NotFound(RunError):
+    status_code = 404
+    code = "not_found"
+
+
+class Conflict(RunError):
+    status_code = 409
+    code = "conflict"
+
+
+class LimitExceeded(RunError):
+    status_code = 429
+    code = "limit"
+
+
+class InvalidInput(RunError):
+    """422: ``errors`` is a list of (loc, sentence) naming the field and its bound."""
+
+    status_code = 422
+    code = "invalid_message"
+
+    def __init__(self, errors: Sequence[FieldError]):
+        super().__init__("; ".join(f"{'.'.join(map(str, loc))}: {m}" if loc else m
+                                   for loc, m in errors))
+        self.errors = list(errors)

@@ -1,0 +1,408 @@
+"""The lifecycle of live runs: queue, dispatch to workers, controls, messages, endings.
+
+Threading: all state here (the runs, the queue, the slots' ``state`` and ``run_id``) is
+read and written on the event loop only, so it needs no locks. The pool's reader threads
+call just two things: ``on_message`` and ``on_exit`` through ``call_soon_threadsafe``, and
+:meth:`Lifecycle.on_chunk`, which only hands rows to the storage writer thread and posts
+the stored count back to the loop. Every SQLite write goes through that one writer
+(:class:`server.storage.Writer`), in order; nothing here blocks the loop on SQLite.
+
+A run stays in :attr:`Lifecycle.runs` from its creation until its end is stored: while it
+is live, and for the moment between its end and the write of its final record, so a read
+never sees an older state than one already announced.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import logging
+import time
+import uuid
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from server.admission import Admission
+from server.broker import RunBroker
+from server.exceptions import Conflict, InvalidInput, LimitExceeded
+from server.messages import (
+    Applied,
+    Chunk,
+    ControlRun,
+    Ended,
+    Frames,
+    FromWorker,
+    Ready,
+    Rejected,
+    StartRun,
+    StopRun,
+)
+from server.model import (
+    ControlKind,
+    EndCause,
+    EventView,
+    Progress,
+    RunOptions,
+    RunStatus,
+    RunView,
+    run_links,
+    timestamp,
+)
+from server.pool import WorkerPool, WorkerSlot
+from server.protocol import StatusPayload, event_message, frames_message, status_message
+from server.settings import Settings
+from server.storage import Storage, Writer
+from server.supervisor import Supervisor, exit_sentence
+from sim_core.jsonsafe import json_safe
+from sim_core.scenario import Gains, Scenario
+
+log = logging.getLogger("auv_ppc.runs")
+
+
+@dataclass(eq=False)
+class LiveRun:
+    id: str
+    scenario: Scenario
+    scenario_json: str
+    scenario_dict: dict[str, Any]
+    created: float
+    speed: float | Literal["max"]
+    frame_rate: float
+    group: str | None
+    paused: bool  # requested (the worker applies it at its next step boundary)
+    gains: Gains
+    status: RunStatus = RunStatus.QUEUED
+    end_cause: EndCause | None = None
+    reason: str | None = None
+    started: float | None = None
+    finished: float | None = None
+    metrics: dict[str, float | None] | None = None
+    t: float = 0.0
+    rows: int = 0  # recorded rows the storage writer has stored
+    events: list[dict[str, Any]] = field(default_factory=list)
+    slot: WorkerSlot | None = None
+    acks: dict[int, asyncio.Future[dict[str, Any]]] = field(default_factory=dict)
+    ended: asyncio.Event = field(default_factory=asyncio.Event)
+    end_stored: Future[None] | None = None  # the write of its final record
+
+
+class Lifecycle:
+    def __init__(self, settings: Settings, storage: Storage, writer: Writer, broker: RunBroker,
+                 admission: Admission):
+        self.settings = settings
+        self.storage = storage
+        self.writer = writer
+        self.broker = broker
+        self.admission = admission
+        self.pool = WorkerPool(settings.workers, warmup=settings.warmup,
+                               on_message=self.on_message, on_exit=self._on_exit,
+                               on_chunk=self.on_chunk)
+        self.supervisor = Supervisor(self.pool, on_death=self._worker_died)
+        self.runs: dict[str, LiveRun] = {}
+        self.groups: dict[str, list[str]] = {}  # the groups of the runs in self.runs
+        self.queue: deque[LiveRun] = deque()
+        self._cids = itertools.count(1)
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self.stopping = False
+
+    @property
+    def loop(self) -> asyncio.AbstractEventLoop:
+        assert self._loop is not None, "the lifecycle has not been started"
+        return self._loop
+
+    def start(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._loop = loop
+        self.supervisor.start(loop)
+
+    def live(self, run_id: str) -> LiveRun | None:
+        """The run if it is live (queued, running or paused)."""
+        run = self.runs.get(run_id)
+        return run if run is not None and run.status.live else None
+
+    # --- views ------------------------------------------------------------------------------
+
+    def view(self, run: LiveRun) -> RunView:
+        sc = run.scenario
+        duration = sc.duration
+        return RunView(
+            id=run.id, status=run.status, end_cause=run.end_cause, reason=run.reason,
+            created=timestamp(run.created), started=timestamp(run.started),
+            finished=timestamp(run.finished), name=sc.name, law=sc.controller.law,
+            group=run.group, group_members=list(self.groups.get(run.group, ())) if run.group else [],
+            scenario=run.scenario_dict, metrics=run.metrics,
+            progress=Progress(t=run.t, duration=duration,
+                              fraction=min(1.0, max(0.0, run.t / duration)) if duration else 0.0,
+                              rows=run.rows, speed=run.speed, frame_rate=run.frame_rate,
+                              paused=run.paused if run.status.live else run.status == "paused",
+                              clients=self.broker.clients(run.id)),
+            events=[EventView.model_validate(e) for e in run.events], links=run_links(run.id))
+
+    # --- commands ---------------------------------------------------------------------------
+
+    def create(self, scenarios: list[Scenario], options: RunOptions,
+               group: str | None) -> list[LiveRun]:
+        """Queue several runs at once: all are accepted or none (429)."""
+        if self.stopping:
+            raise LimitExceeded("the server is shutting down")
+        speed, rate = self.admission.options(options)
+        for sc in scenarios:
+            self.admission.scenario(sc)
+        self.admission.capacity(
+            len(scenarios), idle_workers=sum(1 for s in self.pool.slots if s.state == "idle"),
+            queued=len(self.queue), running=sum(1 for r in self.runs.values() if r.slot))
+        runs = []
+        for sc in scenarios:
+            run = LiveRun(id=uuid.uuid4().hex[:16], scenario=sc, scenario_json=sc.model_dump_json(),
+                          scenario_dict=sc.model_dump(mode="json"), created=time.time(),
+                          speed=speed, frame_rate=rate, group=group, paused=options.paused,
+                          gains=sc.controller.gains)
+            self._write(self.storage.insert_run, run.id, created=run.created,
+                        status=str(RunStatus.QUEUED), scenario_json=run.scenario_json,
+                        options={"speed": speed, "frame_rate": rate}, group=group)
+            self.runs[run.id] = run
+            if group is not None:
+                self.groups.setdefault(group, []).append(run.id)
+            self.broker.open(run.id)
+            self.queue.append(run)
+            runs.append(run)
+        self.dispatch()
+        return runs
+
+    def cancel(self, run: LiveRun) -> None:
+        """Stop a live run now (status ``cancelled``, what was recorded is kept)."""
+        if run.slot is None:
+            self.finalize(run, RunStatus.CANCELLED, EndCause.CANCELLED, "cancelled before it started.")
+            return
+        slot = run.slot
+        self.pool.send(slot, StopRun(run.id, "cancel"))
+        slot.state = "draining"
+        gen = slot.gen
+        self.finalize(run, RunStatus.CANCELLED, EndCause.CANCELLED, f"cancelled at t = {run.t:.2f} s.")
+        self.loop.call_later(self.settings.cancel_grace_s, self._kill_if_draining, slot, gen, run.id)
+
+    def _kill_if_draining(self, slot: WorkerSlot, gen: int, run_id: str) -> None:
+        if slot.gen == gen and slot.state == "draining" and slot.run_id == run_id:
+            log.warning("worker %d did not stop cancelled run %s in time", slot.index, run_id)
+            self.pool.kill(slot)
+
+    async def control(self, run: LiveRun, kind: ControlKind, payload: Any,
+                      timeout: float | None) -> tuple[bool, dict[str, Any] | None]:
+        """Send a control; wait up to ``timeout`` for the worker to apply it."""
+        if run.slot is None:
+            raise Conflict(f"run {run.id} is queued; controls apply once it is running")
+        self.admission.event_room(run.id, len(run.events), len(run.acks))
+        if kind is ControlKind.PAUSE:
+            if run.paused:
+                raise Conflict(f"run {run.id} is already paused")
+            run.paused = True
+        elif kind is ControlKind.RESUME:
+            if not run.paused:
+                raise Conflict(f"run {run.id} is not paused")
+            run.paused = False
+        elif kind is ControlKind.SPEED:
+            run.speed = payload = self.admission.speed(payload)
+        elif kind is ControlKind.SET_GAINS:
+            run.gains, payload = self.admission.gains(run.gains, payload)
+        cid = next(self._cids)
+        fut: asyncio.Future[dict[str, Any]] = self.loop.create_future()
+        run.acks[cid] = fut
+        if not self.pool.send(run.slot, ControlRun(run.id, cid, kind.value, payload)):
+            run.acks.pop(cid, None)
+            raise Conflict(f"run {run.id} is ending (its worker is gone)")
+        timeout = self.settings.control_timeout_s if timeout is None else timeout
+        try:
+            event = await asyncio.wait_for(asyncio.shield(fut), timeout)
+        except TimeoutError:
+            return False, None
+        return True, event
+
+    # --- dispatch -------------------------------------------------------------------------
+
+    def dispatch(self) -> None:
+        if self.stopping:
+            return
+        for slot in self.pool.slots:
+            if not self.queue:
+                return
+            if slot.state != "idle":
+                continue
+            run = self.queue.popleft()
+            start = StartRun(run.id, run.scenario_json, run.speed, run.frame_rate, run.paused)
+            if not self.pool.send(slot, start):
+                self.queue.appendleft(run)  # that worker is gone; its exit comes separately
+                slot.state = "dead"
+                continue
+            slot.state, slot.run_id = "busy", run.id
+            run.slot = slot
+            run.started = time.time()
+            self._set_status(run, RunStatus.PAUSED if run.paused else RunStatus.RUNNING,
+                             started=run.started)
+
+    def _set_status(self, run: LiveRun, status: RunStatus, **extra: Any) -> None:
+        run.status = status
+        self._write(self.storage.update_run, run.id, status=str(status), **extra)
+        self.broker.publish(run.id, status_message(run.id, StatusPayload(status=status, t=run.t)))
+
+    # --- messages from workers --------------------------------------------------------------
+
+    def on_chunk(self, msg: Chunk) -> None:
+        """From a reader thread: queue the rows for the writer; the count reaches the loop."""
+        fut = self.writer.submit(self.storage.append_rows, msg.run_id, msg.row_start, msg.rows,
+                                 msg.t_sim)
+        stored = msg.row_start + len(msg.rows)
+
+        def done(f: Future[bool]) -> None:  # on the writer thread
+            if not f.cancelled() and f.exception() is None and f.result():
+                self._post(self._rows_stored, msg.run_id, stored)
+
+        fut.add_done_callback(done)
+
+    def _rows_stored(self, run_id: str, rows: int) -> None:
+        run = self.runs.get(run_id)
+        if run is not None:
+            run.rows = max(run.rows, rows)
+
+    def on_message(self, slot: WorkerSlot, gen: int, msg: FromWorker) -> None:
+        """On the loop: one message of a worker (``gen`` tells a replaced worker's apart)."""
+        if gen != slot.gen:
+            return
+        try:
+            if isinstance(msg, Ready):
+                self.supervisor.ready(slot, msg.warmup_s)
+                self.dispatch()
+                return
+            if isinstance(msg, Ended):
+                self._on_end(slot, msg)
+                return
+            run = self.live(msg.run_id) if not isinstance(msg, Chunk) else None
+            if run is None or run.slot is not slot:
+                return  # a run that was cancelled or already failed
+            if isinstance(msg, Frames):
+                run.t = msg.t_sim
+                self.broker.publish(run.id, frames_message(run.id, msg.rows, produced=msg.produced,
+                                                           t_sim=msg.t_sim))
+            elif isinstance(msg, Applied):
+                self._on_applied(run, msg)
+            elif isinstance(msg, Rejected):
+                fut = run.acks.pop(msg.control_id, None)
+                if fut is not None and not fut.done():
+                    fut.set_exception(InvalidInput([((), line) for line in msg.errors]))
+        except Exception:  # never let one message take the loop's callback down silently
+            log.exception("handling %s from worker %d", type(msg).__name__, slot.index)
+
+    def _on_applied(self, run: LiveRun, msg: Applied) -> None:
+        event = msg.event
+        run.events.append(event)
+        self._write(self.storage.update_run, run.id, events=list(run.events))
+        self.broker.publish(run.id, event_message(run.id, EventView.model_validate(event)))
+        if event["type"] == "pause":
+            self._set_status(run, RunStatus.PAUSED)
+        elif event["type"] == "resume":
+            self._set_status(run, RunStatus.RUNNING)
+        fut = run.acks.pop(msg.control_id, None)
+        if fut is not None and not fut.done():
+            fut.set_result(event)
+
+    def _on_end(self, slot: WorkerSlot, msg: Ended) -> None:
+        if slot.run_id == msg.run_id:
+            slot.run_id = None
+            slot.state = "idle"
+        run = self.live(msg.run_id)
+        if run is not None:
+            run.t = msg.t_end
+            if msg.status == "stopped":
+                self.finalize(run, RunStatus.INTERRUPTED, EndCause.INTERRUPTED,
+                              self.interrupted_reason(run))
+            else:
+                self.finalize(run, RunStatus(msg.status), msg.end_cause, msg.reason, msg.metrics)
+        self.dispatch()
+
+    def _on_exit(self, slot: WorkerSlot, gen: int, exitcode: int | None) -> None:
+        self.supervisor.exited(slot, gen, exitcode)
+
+    def _worker_died(self, run_id: str, exitcode: int | None) -> None:
+        run = self.live(run_id)
+        if run is not None:
+            self.finalize(run, RunStatus.FAILED, EndCause.WORKER_DIED, (
+                f"the worker process running this run died ({exit_sentence(exitcode)}) at "
+                f"t = {run.t:.2f} s; what was recorded until then is kept."))
+
+    # --- endings --------------------------------------------------------------------------
+
+    @staticmethod
+    def interrupted_reason(run: LiveRun) -> str:
+        return (f"the server stopped at t = {run.t:.2f} s of this run; what was recorded until "
+                "then is kept.")
+
+    def finalize(self, run: LiveRun, status: RunStatus, cause: EndCause | None, reason: str | None,
+                 metrics: dict[str, Any] | None = None) -> None:
+        """The run's end: announced now, kept in memory until its record is stored."""
+        if not run.status.live:
+            return
+        try:
+            self.queue.remove(run)
+        except ValueError:
+            pass
+        run.status, run.end_cause, run.reason = status, cause, reason
+        run.metrics = json_safe(metrics) if metrics else None
+        run.finished = time.time()
+        run.end_stored = self._write(
+            self.storage.update_run, run.id, status=str(status),
+            end_cause=None if cause is None else str(cause), reason=reason, finished=run.finished,
+            metrics=run.metrics, events=list(run.events), t_end=run.t)
+        run.end_stored.add_done_callback(lambda _: self._post(self._forget, run))
+        self.broker.publish(run.id, status_message(run.id, StatusPayload(
+            status=status, end_cause=cause, reason=reason, t=run.t, metrics=run.metrics,
+            final=True)))
+        self.broker.close(run.id)
+        for ack in run.acks.values():
+            if not ack.done():
+                ack.set_exception(Conflict(f"run {run.id} ended ({status})"))
+                ack.exception()  # retrieved: no "never retrieved" warning if nobody waits
+        run.acks.clear()
+        run.ended.set()
+        log.info("run %s %s%s", run.id, status, f": {reason}" if reason else "")
+
+    def _forget(self, run: LiveRun) -> None:
+        """Its final record is stored (or the write failed, and was logged): reads go there."""
+        if self.runs.get(run.id) is run:
+            del self.runs[run.id]
+        if run.group is not None and not any(self.runs.get(i) for i in self.groups.get(run.group, ())):
+            self.groups.pop(run.group, None)
+
+    async def shutdown(self) -> None:
+        """Save what the live runs have, mark them interrupted, stop the workers."""
+        self.stopping = True
+        for run in list(self.queue):
+            self.finalize(run, RunStatus.INTERRUPTED, EndCause.INTERRUPTED,
+                          "the server stopped before this run started.")
+        live = [r for r in self.runs.values() if r.status.live]
+        for run in live:
+            if run.slot is not None:
+                self.pool.send(run.slot, StopRun(run.id, "shutdown"))
+        if live:
+            waits = [asyncio.create_task(r.ended.wait()) for r in live]
+            await asyncio.wait(waits, timeout=self.settings.shutdown_grace_s)
+            for w in waits:
+                w.cancel()
+        for run in [r for r in self.runs.values() if r.status.live]:
+            self.finalize(run, RunStatus.INTERRUPTED, EndCause.INTERRUPTED, self.interrupted_reason(run))
+        await self.supervisor.stop(timeout=2.0)
+
+    # --- plumbing ---------------------------------------------------------------------------
+
+    def _write(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Future[Any]:
+        """Queue a storage write (it runs on the writer thread, in order)."""
+        return self.writer.submit(fn, *args, **kwargs)
+
+    def _post(self, fn: Callable[..., None], *args: Any) -> None:
+        loop = self._loop
+        if loop is None or loop.is_closed():
+            return
+        try:
+            loop.call_soon_threadsafe(fn, *args)
+        except RuntimeError:  # the loop closed meanwhile
+            pass

@@ -1,0 +1,208 @@
+"""The run service's typed boundary: what REST, the websocket and the dashboard all use.
+
+``RunStatus`` and ``RunView`` are defined here once. Every method of
+:class:`server.service.RunService` takes and returns these models; the REST layer returns
+them as they are (plus the absolute websocket URL), the websocket's ``hello`` and final
+``status`` messages carry the same fields, and the dashboard decides from the fields
+(``status``, ``end_cause``, ``group_members``, ``links``), never from the sentence in
+``reason``.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from enum import StrEnum
+from typing import TYPE_CHECKING, Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, create_model
+
+from sim_core.outcome import EndCause
+from sim_core.scenario import Gains
+
+__all__ = [
+    "ControlKind", "ControlResult", "EndCause", "ErrorDetail", "EventView", "HealthView",
+    "GainsUpdate", "Progress", "RunLinks", "RunOptions", "RunPage", "RunStatus", "RunView",
+    "Speed", "run_links",
+]
+
+
+class RunStatus(StrEnum):
+    """Where a run is in its life. The first three are live, the rest final."""
+
+    QUEUED = "queued"
+    RUNNING = "running"
+    PAUSED = "paused"
+    FINISHED = "finished"
+    DIVERGED = "diverged"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+    INTERRUPTED = "interrupted"
+
+    @property
+    def live(self) -> bool:
+        return self in LIVE_STATUSES
+
+
+LIVE_STATUSES = frozenset({RunStatus.QUEUED, RunStatus.RUNNING, RunStatus.PAUSED})
+
+
+class ControlKind(StrEnum):
+    """What a client may ask of a live run."""
+
+    SET_GAINS = "set_gains"
+    PAUSE = "pause"
+    RESUME = "resume"
+    SPEED = "speed"
+
+
+#: a speed factor of simulated time over wall-clock time, or "max" (as fast as possible)
+Speed = Annotated[float, Field(ge=0.1, le=1e6)] | Literal["max"]
+
+
+class _In(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class RunOptions(_In):
+    """How a run streams (not part of the Scenario: they do not change its result)."""
+
+    speed: Speed = Field(1.0, description="simulated seconds per wall-clock second, 0.1 .. "
+                                          "max_speed, or \"max\" (unpaced)")
+    frame_rate: float | None = Field(None, gt=0, le=1000, description=(
+        "streamed frames per simulated second (default: the server's frame_rate, 30 Hz); the "
+        "record grid is not changed: frames are a decimation of the recorded rows"))
+    paused: bool = Field(False, description="start paused (send resume to go)")
+
+
+def _partial_gains() -> type[BaseModel]:
+    fields: dict[str, Any] = {}
+    for name, f in Gains.model_fields.items():
+        ann = Annotated[tuple([f.annotation, *f.metadata])] if f.metadata else f.annotation
+        fields[name] = (ann | None, Field(None, description=f.description))  # type: ignore[operator]
+    return create_model("GainsUpdate", __config__=ConfigDict(extra="forbid"),
+                        __doc__="Some gains to change (the rest stay); each bounded as in Gains.",
+                        **fields)
+
+
+if TYPE_CHECKING:  # the checker sees a model; at run time it is built from Gains' fields
+    class GainsUpdate(BaseModel):
+        pass
+else:
+    GainsUpdate = _partial_gains()
+
+
+# --- out ----------------------------------------------------------------------------------
+
+
+class EventView(BaseModel):
+    """One entry of a run's event log: a control applied at a step boundary."""
+
+    model_config = ConfigDict(extra="allow")
+
+    t: float = Field(description="simulation time at which it was applied, s")
+    type: ControlKind
+    wall: datetime | None = Field(None, description="when it was applied (UTC)")
+    changes: dict[str, Any] | None = Field(None, description="set_gains: the gains changed")
+    gains: dict[str, Any] | None = Field(None, description="set_gains: all gains now in force")
+    speed: Speed | None = Field(None, description="speed: the new speed")
+
+
+class Progress(BaseModel):
+    t: float = Field(description="simulated time reached, s")
+    duration: float = Field(description="the scenario's duration, s")
+    fraction: float = Field(ge=0, le=1)
+    rows: int = Field(description="recorded rows stored so far")
+    speed: Speed
+    frame_rate: float
+    paused: bool
+    clients: int = Field(description="websocket clients watching now")
+
+
+class RunLinks(BaseModel):
+    """Where a run's resources are, relative to the service's root (built by run_links)."""
+
+    self: str
+    ws: str
+    data_csv: str
+    data_json: str
+
+
+def run_links(run_id: str) -> RunLinks:
+    """The one place a run's URLs are spelled."""
+    base = f"/api/runs/{run_id}"
+    return RunLinks(self=base, ws=f"/ws/runs/{run_id}", data_csv=f"{base}/data.csv",
+                    data_json=f"{base}/data.json")
+
+
+class RunView(BaseModel):
+    """A run as every client of the service sees it."""
+
+    id: str
+    status: RunStatus
+    end_cause: EndCause | None = Field(
+        None, description="why it ended, machine-readable (null while live); decide from this, "
+                          "not from reason")
+    reason: str | None = Field(None, description="why it ended, as a sentence for people")
+    created: datetime
+    started: datetime | None = None
+    finished: datetime | None = None
+    name: str = Field(description="the scenario's name")
+    law: str = Field(description="controller law: ppc (paper) or com (comparison)")
+    group: str | None = Field(None, description="the id of the runs started together with it "
+                                                "(a compare pair)")
+    group_members: list[str] = Field(default_factory=list,
+                                     description="the ids of every run of its group, this one "
+                                                 "included, in the order they were started")
+    scenario: dict[str, Any] = Field(description="the Scenario JSON the run was started with")
+    metrics: dict[str, float | None] | None = None
+    progress: Progress
+    events: list[EventView] = Field(default_factory=list)
+    links: RunLinks
+
+    @property
+    def live(self) -> bool:
+        return self.status.live
+
+
+class RunPage(BaseModel):
+    data: list[RunView]
+    count: int = Field(description="runs stored in total")
+    offset: int
+    limit: int
+
+
+class ControlResult(BaseModel):
+    run_id: str
+    status: RunStatus
+    applied: bool = Field(description="the worker has applied it (else it will at its next step)")
+    event: EventView | None = None
+
+
+class WorkersView(BaseModel):
+    size: int
+    alive: int
+    ready: int
+    busy: int
+
+
+class RunsCount(BaseModel):
+    active: int = Field(description="running or paused")
+    queued: int
+
+
+class HealthView(BaseModel):
+    status: Literal["ok", "degraded"]
+    version: str
+    protocol: int = Field(description="websocket protocol version")
+    workers: WorkersView
+    runs: RunsCount
+
+
+class ErrorDetail(BaseModel):
+    """The body of every error that is not a 422: one sentence."""
+
+    detail: str
+
+
+def timestamp(unix_s: float | None) -> datetime | None:
+    return None if unix_s is None else datetime.fromtimestamp(unix_s, UTC)

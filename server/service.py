@@ -1,0 +1,216 @@
+"""The run service: the one typed API that REST, the websocket and the dashboard use.
+
+Every method takes and returns the models of :mod:`server.model`::
+
+    service = RunService(settings)
+    await service.start()
+    run = await service.create(scenario, RunOptions(speed=2))       # -> RunView
+    sub = await service.subscribe(run.id)                           # hello, history, live
+    result = await service.control(run.id, ControlKind.SET_GAINS, {"K2": 500})
+    await service.cancel(run.id)                                    # -> RunView
+    pair = await service.create_group([sc_ppc, sc_com])             # one group, all or none
+    await service.stop()
+
+It composes the parts, each in its own module: admission and limits
+(:mod:`server.admission`), the live runs' lifecycle (:mod:`server.lifecycle`), worker
+respawn (:mod:`server.supervisor`), ended runs read back and replayed
+(:mod:`server.replay`), storage and its one writer thread (:mod:`server.storage`), the
+fan-out to subscribers (:mod:`server.broker`). Call it from the event loop it was started
+on; reads of stored runs run in threads, writes on the writer thread.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+import uuid
+from typing import Any
+
+import numpy as np
+
+from server import __version__
+from server.admission import Admission
+from server.broker import RunBroker, Subscription
+from server.exceptions import Conflict, NotFound
+from server.lifecycle import Lifecycle
+from server.model import (
+    ControlKind,
+    ControlResult,
+    EventView,
+    HealthView,
+    RunOptions,
+    RunPage,
+    RunsCount,
+    RunView,
+    WorkersView,
+)
+from server.protocol import PROTOCOL_VERSION, hello_message
+from server.replay import replay, stored_view
+from server.settings import Settings
+from server.storage import Storage, Writer
+from sim_core.scenario import Scenario
+
+log = logging.getLogger("auv_ppc.runs")
+
+INTERRUPTED_AT_START = ("the server stopped while this run was live; what was recorded until "
+                        "then is kept.")
+
+
+class RunService:
+    def __init__(self, settings: Settings):
+        self.settings = settings
+        self.storage = Storage(settings.database_path)
+        self.writer = Writer(self.storage)
+        self.broker = RunBroker(
+            queue_size=settings.ws_queue_messages, keep_rows=settings.ws_conflated_rows,
+            drop_after_s=settings.ws_drop_after_s, history_rows=settings.history_rows,
+            history_message_rows=settings.history_message_rows)
+        self.admission = Admission(settings)
+        self.lifecycle = Lifecycle(settings, self.storage, self.writer, self.broker, self.admission)
+        self.pool = self.lifecycle.pool
+        self.started_at = time.time()
+
+    # --- start and stop -------------------------------------------------------------------
+
+    async def start(self) -> None:
+        await asyncio.to_thread(self.storage.open)
+        self.writer.start()
+        swept = await asyncio.wrap_future(
+            self.writer.submit(self.storage.mark_interrupted, INTERRUPTED_AT_START))
+        if swept:
+            log.warning("marked %d run(s) left live by the last server as interrupted", len(swept))
+        self.lifecycle.start(asyncio.get_running_loop())
+
+    async def stop(self) -> None:
+        """Save what the live runs have, mark them interrupted, stop the workers, write out."""
+        await self.lifecycle.shutdown()
+        await asyncio.to_thread(self.writer.close)
+        await asyncio.to_thread(self.storage.close)
+
+    # --- queries ----------------------------------------------------------------------------
+
+    def health(self) -> HealthView:
+        slots = self.pool.slots
+        alive = sum(1 for s in slots if s.alive)
+        ready = sum(1 for s in slots if s.alive and s.state in ("idle", "busy", "draining"))
+        busy = sum(1 for s in slots if s.state in ("busy", "draining"))
+        active = sum(1 for r in self.lifecycle.runs.values() if r.status in ("running", "paused"))
+        return HealthView(status="ok" if alive == len(slots) else "degraded", version=__version__,
+                          protocol=PROTOCOL_VERSION,
+                          workers=WorkersView(size=len(slots), alive=alive, ready=ready, busy=busy),
+                          runs=RunsCount(active=active, queued=len(self.lifecycle.queue)))
+
+    def is_live(self, run_id: str) -> bool:
+        return self.lifecycle.live(run_id) is not None
+
+    def worker_pid(self, run_id: str) -> int | None:
+        """The pid of the worker process running a live run (None if queued or ended)."""
+        run = self.lifecycle.live(run_id)
+        return run.slot.pid if run is not None and run.slot is not None else None
+
+    async def get(self, run_id: str) -> RunView:
+        run = self.lifecycle.runs.get(run_id)
+        if run is not None:
+            return self.lifecycle.view(run)
+        record = await asyncio.to_thread(self._read_record, run_id)
+        if record is None:
+            raise NotFound(f"no run with id {run_id!r}")
+        return self._newest(record)
+
+    def _read_record(self, run_id: str) -> tuple[dict[str, Any], list[str]] | None:
+        record = self.storage.get_run(run_id)
+        if record is None:
+            return None
+        return record, self.storage.group_members(record["group"]) if record["group"] else []
+
+    def _newest(self, stored: tuple[dict[str, Any], list[str]]) -> RunView:
+        record, members = stored
+        run = self.lifecycle.runs.get(record["id"])
+        if run is not None:  # it changed state since it was read: the memory is newer
+            return self.lifecycle.view(run)
+        return stored_view(record, members)
+
+    async def group(self, group: str) -> list[RunView]:
+        """The runs of a group, in the order they were started."""
+        ids = list(self.lifecycle.groups.get(group, ()))
+        if not ids:
+            ids = await asyncio.to_thread(self.storage.group_members, group)
+        return [await self.get(i) for i in ids]
+
+    async def list_runs(self, offset: int = 0, limit: int = 50) -> RunPage:
+        """Stored runs, newest first."""
+        def read() -> tuple[list[tuple[dict[str, Any], list[str]]], int]:
+            records, count = self.storage.list_runs(offset, limit)
+            return [(r, self.storage.group_members(r["group"]) if r["group"] else [])
+                    for r in records], count
+
+        records, count = await asyncio.to_thread(read)
+        return RunPage(data=[self._newest(r) for r in records], count=count, offset=offset,
+                       limit=limit)
+
+    async def series(self, run_id: str) -> tuple[RunView, np.ndarray]:
+        """A run's view and its recorded rows, (n, len(COLUMNS)) float64."""
+        view = await self.get(run_id)
+        rows = await asyncio.to_thread(self.storage.read_series, run_id,
+                                       float(view.scenario["record_rate"]))
+        return view, rows
+
+    # --- commands ---------------------------------------------------------------------------
+
+    async def create(self, scenario: Scenario, options: RunOptions | None = None) -> RunView:
+        (run,) = self.lifecycle.create([scenario], options or RunOptions(), None)
+        return self.lifecycle.view(run)
+
+    async def create_group(self, scenarios: list[Scenario],
+                           options: RunOptions | None = None) -> list[RunView]:
+        """Several runs started together as one group (a compare pair): all or none (429)."""
+        group = uuid.uuid4().hex[:16]
+        runs = self.lifecycle.create(scenarios, options or RunOptions(), group)
+        return [self.lifecycle.view(r) for r in runs]
+
+    async def cancel(self, run_id: str) -> RunView:
+        """Stop a live run now (status ``cancelled``, what was recorded is kept)."""
+        run = self.lifecycle.live(run_id)
+        if run is None:
+            view = await self.get(run_id)  # 404 if unknown
+            raise Conflict(f"run {run_id} has already ended ({view.status})")
+        self.lifecycle.cancel(run)
+        return self.lifecycle.view(run)
+
+    async def delete(self, run_id: str) -> None:
+        """Delete a run that has ended, with its recorded series."""
+        if self.lifecycle.live(run_id) is not None:
+            raise Conflict(f"run {run_id} is live: cancel it first (DELETE cancels a live run)")
+        ending = self.lifecycle.runs.get(run_id)
+        if ending is not None and ending.end_stored is not None:  # ended a moment ago
+            await asyncio.wrap_future(ending.end_stored)
+        if not await asyncio.wrap_future(self.writer.submit(self.storage.delete_run, run_id)):
+            raise NotFound(f"no run with id {run_id!r}")
+
+    async def control(self, run_id: str, kind: ControlKind, payload: Any = None,
+                      timeout: float | None = None) -> ControlResult:
+        """Pause, resume, change speed or gains; wait up to ``timeout`` (default: the
+        server's control_timeout_s) for the worker to apply it at its next step boundary.
+        ``applied`` is False if it had not by then (it will)."""
+        kind = ControlKind(kind)
+        run = self.lifecycle.live(run_id)
+        if run is None:
+            view = await self.get(run_id)
+            raise Conflict(f"run {run_id} has ended ({view.status}); it takes no controls")
+        applied, event = await self.lifecycle.control(run, kind, payload, timeout)
+        return ControlResult(run_id=run_id, status=run.status, applied=applied,
+                             event=EventView.model_validate(event) if event else None)
+
+    async def subscribe(self, run_id: str) -> Subscription:
+        """Hello, the history so far (decimated), then live messages until the run ends.
+
+        A run that has ended gets hello, its recorded series (decimated) and its final
+        status, then the subscription ends.
+        """
+        run = self.lifecycle.live(run_id)
+        if run is not None:
+            self.admission.clients(run_id, self.broker.clients(run_id))
+            return self.broker.subscribe(run_id, [hello_message(self.lifecycle.view(run))])
+        view, rows = await self.series(run_id)  # NotFound
+        return replay(view, rows, self.broker, self.settings.history_rows)

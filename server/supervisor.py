@@ -1,0 +1,83 @@
+"""Worker respawn: a worker that dies fails its run and is replaced.
+
+A worker that dies after it was ready is replaced at once; one that keeps dying before it
+is ever ready (a broken install, no memory) is retried with an exponential back-off of up to
+30 s, so the service goes on serving what it can and does not spin. Runs on the event loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import signal
+import time
+from collections.abc import Callable
+
+from server.pool import WorkerPool, WorkerSlot
+
+log = logging.getLogger("auv_ppc.pool")
+
+MAX_BACKOFF_S = 30.0
+
+
+def exit_sentence(code: int | None) -> str:
+    """How a process ended, in words: ``killed by SIGKILL``, ``exit code 3``."""
+    if code is None:
+        return "its exit code is unknown"
+    if code < 0:
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = f"signal {-code}"
+        return f"killed by {name}"
+    return f"exit code {code}"
+
+
+class Supervisor:
+    def __init__(self, pool: WorkerPool, on_death: Callable[[str, int | None], None]):
+        """``on_death(run_id, exitcode)`` is told of the run a dead worker was serving."""
+        self.pool = pool
+        self.on_death = on_death
+        self.stopping = False
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    def start(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._loop = loop
+        self.pool.start(loop)
+
+    def ready(self, slot: WorkerSlot, warmup_s: float) -> None:
+        slot.state, slot.ready_at, slot.failures = "idle", time.monotonic(), 0
+        log.info("worker %d ready (warm-up %.1f s)", slot.index, warmup_s)
+
+    def exited(self, slot: WorkerSlot, gen: int, exitcode: int | None) -> None:
+        if gen != slot.gen:
+            return
+        was_ready = slot.ready_at is not None
+        run_id, slot.run_id, slot.state = slot.run_id, None, "dead"
+        if run_id is not None:
+            self.on_death(run_id, exitcode)
+        if self.stopping or self.pool.closing:
+            return
+        log.warning("worker %d (pid %s) exited (%s); starting a new one", slot.index, slot.pid,
+                    exit_sentence(exitcode))
+        slot.failures = 0 if was_ready else slot.failures + 1
+        self._later(0.0 if slot.failures == 0 else min(MAX_BACKOFF_S, 2.0 ** slot.failures),
+                    slot, gen)
+
+    def _later(self, delay: float, slot: WorkerSlot, gen: int) -> None:
+        assert self._loop is not None
+        self._loop.call_later(delay, self._respawn, slot, gen)
+
+    def _respawn(self, slot: WorkerSlot, gen: int) -> None:
+        if self.stopping or self.pool.closing or slot.gen != gen:
+            return
+        try:
+            self.pool.spawn(slot)
+        except OSError:
+            log.exception("could not start a worker; trying again")
+            slot.failures += 1
+            self._later(min(MAX_BACKOFF_S, 2.0 ** slot.failures), slot, gen)
+
+    async def stop(self, timeout: float) -> None:
+        self.stopping = True
+        await self.pool.stop(timeout=timeout)
