@@ -1,7 +1,9 @@
 """The dashboard: a viser server on loopback, served to the browser through FastAPI.
 
-``Dashboard`` owns a ``viser.ViserServer`` bound to 127.0.0.1 on an ephemeral (or
-configured) port; ``install_routes`` adds to the FastAPI app
+``Dashboard`` is an extension of the service's app (``create_app(settings,
+extensions=[Dashboard()])``, assembled by :mod:`auv_ppc.app`). When the service starts it
+starts a ``viser.ViserServer`` bound to 127.0.0.1 on an ephemeral (or configured) port;
+its ``install`` adds to the FastAPI app
 
 * ``GET /``: viser's client page (a single self-contained ``index.html`` in the viser
   package), and
@@ -25,9 +27,13 @@ from pathlib import Path
 import viser
 import websockets
 from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
-from fastapi.responses import HTMLResponse, RedirectResponse
+from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
+from server.service import RunService
+from sim_core.presets import load_preset
 from web import view
+from web.scene import start_camera
+from web.session import Session
 
 log = logging.getLogger("auv_ppc.web")
 
@@ -39,40 +45,50 @@ CLIENT_INDEX = Path(viser.__file__).resolve().parent / "client" / "build" / "ind
 
 
 class Dashboard:
-    """The viser app of one server process: started and stopped by the FastAPI lifespan."""
+    """The viser app of one server process: an extension of the service's app."""
 
-    def __init__(self, manager, loop: asyncio.AbstractEventLoop, host: str = "127.0.0.1",
-                 port: int = 0):
-        self.manager = manager
-        self.loop = loop
+    def __init__(self, host: str = "127.0.0.1", port: int = 0):
         self.host = host
         self.requested_port = port
+        self.service: RunService | None = None
+        self.loop: asyncio.AbstractEventLoop | None = None
         self.server: viser.ViserServer | None = None
-        self.sessions: dict[int, object] = {}
+        self.sessions: dict[int, Session] = {}
 
     @property
     def port(self) -> int:
         assert self.server is not None
         return self.server.get_port()
 
-    def start(self) -> None:
-        from web.session import Session
+    @property
+    def running(self) -> bool:
+        return self.server is not None
 
+    # --- the extension's lifespan -------------------------------------------------------------
+
+    async def start(self, service: RunService) -> None:
+        self.service = service
+        self.loop = asyncio.get_running_loop()
+        await asyncio.to_thread(self._start_viser)
+
+    async def stop(self) -> None:
+        await asyncio.to_thread(self._stop_viser)
+
+    def _start_viser(self) -> None:
         server = viser.ViserServer(host=self.host, port=self.requested_port, label="auv-ppc",
                                    verbose=False)
         self.server = server
         # a new tab's camera: on the start of the scenario it opens with (a camera set from
         # the session as the tab connects is overridden by the client's own default)
-        from sim_core.presets import load_preset
-        from web.scene import start_camera
-
         position, look_at = start_camera(load_preset(view.DEFAULT_PRESET))
         server.initial_camera.position = position
         server.initial_camera.look_at = look_at
 
         @server.on_client_connect
         def _connect(client: viser.ClientHandle) -> None:
-            self.sessions[client.client_id] = Session(self, client, demo=self.demo_of(client))
+            assert self.service is not None and self.loop is not None
+            self.sessions[client.client_id] = Session(self.service, self.loop, client,
+                                                      demo=self.demo_of(client))
 
         @server.on_client_disconnect
         def _disconnect(client: viser.ClientHandle) -> None:
@@ -86,11 +102,12 @@ class Dashboard:
         (tests/web/test_app.py checks the lookup works with the viser we install)."""
         try:
             conns = self.server._websock_server._live_connections  # type: ignore[union-attr]
-            return conns[client.client_id].request.headers.get(DEMO_HEADER, "1") == "1"
+            headers = conns[client.client_id].request.headers  # type: ignore[union-attr]
+            return bool(headers.get(DEMO_HEADER, "1") == "1")
         except (AttributeError, KeyError, TypeError):
             return True
 
-    def stop(self) -> None:
+    def _stop_viser(self) -> None:
         for session in list(self.sessions.values()):
             session.close()
         self.sessions.clear()
@@ -98,14 +115,20 @@ class Dashboard:
             self.server.stop()
             self.server = None
 
+    # --- routes -------------------------------------------------------------------------------
 
-def install_routes(app: FastAPI) -> None:
-    """``GET /`` (viser's client page) and websocket ``/`` (relayed to the viser server)."""
+    def install(self, app: FastAPI) -> None:
+        """``GET /`` (viser's client page) and websocket ``/`` (relayed to the viser server)."""
+        app.state.dashboard = self
+        install_routes(app, self)
+
+
+def install_routes(app: FastAPI, dashboard: Dashboard) -> None:
     client_page = CLIENT_INDEX.read_bytes()  # 0.8 MB, the same for every request
 
     @app.get("/", include_in_schema=False)
-    async def index(request: Request, demo: str | None = None):
-        if getattr(app.state, "dashboard", None) is None:
+    async def index(request: Request, demo: str | None = None) -> Response:
+        if not dashboard.running:
             return RedirectResponse("/docs")
         page = HTMLResponse(client_page)
         # the page's websocket carries these back: demo mode on the first visit (or as asked)
@@ -116,9 +139,8 @@ def install_routes(app: FastAPI) -> None:
         return page
 
     @app.websocket("/")
-    async def relay(ws: WebSocket):
-        dashboard = getattr(app.state, "dashboard", None)
-        if dashboard is None:
+    async def relay(ws: WebSocket) -> None:
+        if not dashboard.running:
             await ws.close(code=4404)
             return
         protocols = list(ws.scope.get("subprotocols") or [])
@@ -134,14 +156,14 @@ def install_routes(app: FastAPI) -> None:
             return
         await ws.accept(subprotocol=upstream.subprotocol)
 
-        async def down():  # viser -> browser
+        async def down() -> None:  # viser -> browser
             async for msg in upstream:
                 if isinstance(msg, bytes):
                     await ws.send_bytes(msg)
                 else:
                     await ws.send_text(msg)
 
-        async def up():  # browser -> viser
+        async def up() -> None:  # browser -> viser
             while True:
                 msg = await ws.receive()
                 if msg["type"] == "websocket.disconnect":

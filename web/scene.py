@@ -14,6 +14,7 @@ import math
 import numpy as np
 import viser
 
+from sim_core.scenario import Scenario
 from web import view
 from web.view import COL
 
@@ -33,10 +34,10 @@ def _segments(xy: np.ndarray, z: float) -> np.ndarray | None:
     return np.stack([pts[:-1], pts[1:]], axis=1)
 
 
-def start_camera(sc) -> tuple[tuple[float, ...], tuple[float, ...]]:
+def start_camera(sc: Scenario) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """(position, look_at) of the follow camera on a scenario's start of reference."""
     start = np.array([*view.reference_path(sc, n=2)[0], 0.0])
-    return tuple(float(v) for v in start + FOLLOW_OFFSET), tuple(float(v) for v in start)
+    return view.xyz(start + FOLLOW_OFFSET), view.xyz(start)
 
 
 class SceneView:
@@ -56,7 +57,10 @@ class SceneView:
         self.ref_point = scene.add_icosphere("/world/reference/point", radius=0.35,
                                              color=REFERENCE_COLOUR)
         self.follow = True
-        self._grid = self._path = self._ahead = self._funnel = None
+        self._grid: viser.GridHandle | None = None
+        self._path: viser.LineSegmentsHandle | None = None
+        self._ahead: viser.LineSegmentsHandle | None = None
+        self._funnel: viser.BoxHandle | None = None
         self._ref_t = np.zeros(0)
         self._ref_xy = np.zeros((0, 2))
         self._trails: dict[str, list] = {"ppc": [], "com": []}
@@ -64,7 +68,7 @@ class SceneView:
 
     # --- the reference ------------------------------------------------------------------
 
-    def draw_reference(self, sc) -> None:
+    def draw_reference(self, sc: Scenario) -> None:
         """Ground grid sized to the path, the whole reference path, vehicles at their start."""
         scene = self.client.scene
         n = int(min(4000, max(400, sc.duration * 4)))
@@ -78,11 +82,12 @@ class SceneView:
         self._grid = scene.add_grid("/world/grid", width=extent, height=extent, plane="xy",
                                     cell_size=5.0, section_size=25.0,
                                     position=(float(centre[0]), float(centre[1]), -0.3))
-        self._path = scene.add_line_segments(
-            "/world/reference/path", _segments(self._ref_xy, -0.06),
-            colors=(225, 170, 210), thickness=0.05)
+        segments = _segments(self._ref_xy, -0.06)
+        if segments is not None:  # a path of one point has nothing to draw
+            self._path = scene.add_line_segments("/world/reference/path", segments,
+                                                 colors=(225, 170, 210), thickness=0.05)
         start = np.array([*self._ref_xy[0], 0.0])
-        self.ref_point.position = tuple(float(v) for v in start)
+        self.ref_point.position = view.xyz(start)
         self._draw_ahead(0.0)
         x0, y0, psi0 = sc.initial.eta
         for frame in self.vehicles.values():
@@ -181,11 +186,11 @@ class SceneView:
             return
         start = np.array([*self._ref_xy[0], 0.0])
         camera = self.client.camera
-        camera.position = tuple(float(v) for v in start + FOLLOW_OFFSET * 1.001)
+        camera.position = view.xyz(start + FOLLOW_OFFSET * 1.001)
         self._look(start)
 
     def _look(self, target: np.ndarray) -> None:
         # position first: viser moves look_at along with a new position
         camera = self.client.camera
-        camera.position = tuple(float(v) for v in target + FOLLOW_OFFSET)
-        camera.look_at = tuple(float(v) for v in target)
+        camera.position = view.xyz(target + FOLLOW_OFFSET)
+        camera.look_at = view.xyz(target)

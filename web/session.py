@@ -1,6 +1,6 @@
 """One browser tab: its GUI, its scene nodes, its runs (``Session(dashboard, client)``).
 
-viser calls GUI callbacks on its own threads; the run manager lives on the FastAPI event
+viser calls GUI callbacks on its own threads; the run service lives on the FastAPI event
 loop. Callbacks therefore hand coroutines to that loop (``_spawn``), and the consumer task
 of a run (on that loop) updates the viser handles, at most ``UPDATE_HZ`` times a second.
 
@@ -14,13 +14,18 @@ import asyncio
 import logging
 import threading
 import time
-import uuid
+from collections.abc import Coroutine
+from concurrent.futures import Future
+from typing import Any
 
 import numpy as np
 import viser
 from pydantic import ValidationError
 
-from server.schemas import RunOptions
+from server.broker import Subscription
+from server.model import ControlKind, EndCause, RunLinks, RunOptions, RunStatus, RunView
+from server.protocol import EventPayload, HelloPayload, StatusPayload
+from server.service import RunService
 from sim_core.errors import describe
 from sim_core.presets import load_preset, preset_names, with_overrides
 from sim_core.scenario import Gains, Scenario
@@ -37,7 +42,6 @@ HISTORY_ROWS = 30  # runs offered in the history dropdown
 REPLAY_ROWS = 50_000  # a replay keeps at most this many rows (a 500 s run at 100 Hz)
 CAMERA_RESEND_S = (0.5, 2.0)  # after a tab connects (see Session.__init__)
 REPLAY_MAX_SPEED = 100.0  # "as fast as possible" for a replay: 100 simulated s a second
-LIVE = ("queued", "running", "paused")
 
 DEMO_CAPTION = (
     "### Watch a controller keep its promise\n"
@@ -65,11 +69,13 @@ DEMO_STYLE = """<style>
 class Track:
     """The rows received for one run, kept in chunks (no per-row array growth)."""
 
-    def __init__(self, run_id: str, law: str, owned: bool = True):
-        self.run_id, self.law, self.owned = run_id, law, owned
+    def __init__(self, run: RunView, owned: bool = True):
+        self.run_id, self.law, self.owned = run.id, run.law, owned
+        self.links: RunLinks = run.links
         self.chunks: list[np.ndarray] = []
-        self.status = "queued"
-        self.reason: str | None = None
+        self.status: RunStatus = run.status
+        self.end_cause: EndCause | None = run.end_cause
+        self.reason: str | None = run.reason
         self.t = 0.0
         self.metrics: dict | None = None
         self.events: list[dict] = []
@@ -90,9 +96,10 @@ class Track:
 
 
 class Session:
-    def __init__(self, dashboard, client: viser.ClientHandle, demo: bool = True):
-        self.manager = dashboard.manager
-        self.loop: asyncio.AbstractEventLoop = dashboard.loop
+    def __init__(self, service: RunService, loop: asyncio.AbstractEventLoop,
+                 client: viser.ClientHandle, demo: bool = True):
+        self.service = service
+        self.loop = loop
         self.client = client
         self.tracks: dict[str, Track] = {}
         self.tasks: list[asyncio.Task] = []
@@ -109,7 +116,7 @@ class Session:
         self._replay_scheduled = False
         self._exact: list[float | None] = [None] * len(controls.SLIDERS)  # gain last written
         self._fix: dict | None = None  # the gains the last divergence suggested
-        self._history: dict[str, dict] = {}  # history dropdown label -> run
+        self._history: dict[str, RunView] = {}  # history dropdown label -> run
         self.scene = SceneView(client)
         self._build_gui(demo)
         self._load_preset()
@@ -128,11 +135,11 @@ class Session:
         with self._draw_lock:
             self.scene.look_at_start()
 
-    def _spawn(self, coro) -> None:
+    def _spawn(self, coro: Coroutine[Any, Any, None]) -> None:
         """Run ``coro`` on the server's event loop (from a viser callback thread)."""
         fut = asyncio.run_coroutine_threadsafe(coro, self.loop)
 
-        def done(f):
+        def done(f: Future[None]) -> None:
             exc = f.exception()
             if exc is not None:
                 log.warning("dashboard action failed: %r", exc)
@@ -150,7 +157,7 @@ class Session:
 
     async def _cancel(self, run_id: str) -> None:
         try:
-            await self.manager.cancel(run_id)
+            await self.service.cancel(run_id)
         except Exception:  # already ended
             pass
 
@@ -265,8 +272,8 @@ class Session:
         """Demo mode: large type, plain captions, the advanced folders and buttons hidden."""
         self.style.visible = on
         self.caption.content = DEMO_CAPTION if on else PLAIN_CAPTION
-        for h in (self.plots_caption, self.results_caption):
-            h.visible = on
+        for caption in (self.plots_caption, self.results_caption):
+            caption.visible = on
         for h in (self.pause_btn, self.reset_btn, self.speed, self.scenario_folder,
                   self.gains_folder, self.history_folder):
             h.visible = not on
@@ -373,8 +380,9 @@ class Session:
             changes, self._pending_gains = self._pending_gains, {}
             self._flush_scheduled = False
         for t in self.tracks.values():
-            if t.status == "running" and t.owned:
-                task = self.loop.create_task(self.manager.control(t.run_id, "set_gains", changes))
+            if t.status == RunStatus.RUNNING and t.owned:
+                task = self.loop.create_task(self.service.control(t.run_id, ControlKind.SET_GAINS,
+                                                                  changes))
                 task.add_done_callback(self._report_failure)
 
     def _report_failure(self, fut) -> None:
@@ -395,12 +403,11 @@ class Session:
         options = RunOptions(speed=controls.SPEEDS[self.speed.value])
         if self.compare.value:
             pair = [with_overrides(sc, {"controller.law": law}) for law in ("ppc", "com")]
-            runs = await self.manager.create_many(pair, options, group=f"dash-{uuid.uuid4().hex[:8]}")
-            ids, laws = [r.id for r in runs], ["ppc", "com"]
+            runs = await self.service.create_group(pair, options)
         else:
-            ids, laws = [(await self.manager.create(sc, options))["id"]], [sc.controller.law]
-        await self._follow_runs(sc, ids, laws, owned=True)
-        beside = " beside the comparison law." if len(laws) > 1 else "."
+            runs = [await self.service.create(sc, options)]
+        await self._follow_runs(sc, runs, owned=True)
+        beside = " beside the comparison law." if len(runs) > 1 else "."
         self._say(f"Running **{self.preset.value}**{beside}")
 
     def _prepare_view(self, sc: Scenario, laws: list[str]) -> None:
@@ -411,19 +418,20 @@ class Session:
             self.scene.show_laws(laws)
             self.plots.compare(len(laws) == 2)
 
-    async def _follow_runs(self, sc: Scenario, ids: list[str], laws: list[str], owned: bool) -> None:
-        self._prepare_view(sc, laws)
-        for rid, law in zip(ids, laws):
-            track = Track(rid, law, owned)
-            self.tracks[rid] = track
-            sub = await self.manager.subscribe(rid)
+    async def _follow_runs(self, sc: Scenario, runs: list[RunView], owned: bool) -> None:
+        self._prepare_view(sc, [r.law for r in runs])
+        for run in runs:
+            track = Track(run, owned)
+            self.tracks[run.id] = track
+            sub = await self.service.subscribe(run.id)
             self.tasks.append(asyncio.create_task(self._consume(track, sub)))
         self.paused = False
         self.run_btn.disabled = True
         self.stop_btn.disabled = not owned
         self.pause_btn.disabled = not owned
         self.pause_btn.label = "Pause"
-        self.links_md.content = "Run " + ", ".join(f"`{r}`" for r in ids) + ": downloads when it ends."
+        self.links_md.content = ("Run " + ", ".join(f"`{r.id}`" for r in runs)
+                                 + ": downloads when it ends.")
 
     async def _stop(self) -> None:
         for t in list(self.tracks.values()):
@@ -431,26 +439,27 @@ class Session:
                 await self._cancel(t.run_id)
 
     async def _pause(self) -> None:
-        kind = "resume" if self.paused else "pause"
+        kind = ControlKind.RESUME if self.paused else ControlKind.PAUSE
         for t in self.tracks.values():
             if not t.final and t.owned:
                 try:
-                    await self.manager.control(t.run_id, kind)
+                    await self.service.control(t.run_id, kind)
                 except Exception as exc:  # ended meanwhile
                     log.info("dashboard %s: %s", kind, exc)
         self.paused = not self.paused
         self.pause_btn.label = "Resume" if self.paused else "Pause"
         first = next(iter(self.tracks.values()), None)
         if first is not None and not first.final:
-            self._say(view.status_sentence("paused" if self.paused else "running", None, first.t,
-                                           first.law))
+            self._say(view.status_sentence(RunStatus.PAUSED if self.paused else RunStatus.RUNNING,
+                                           None, first.t, first.law))
         self.pause_btn.icon = viser.Icon.PLAYER_PLAY if self.paused else viser.Icon.PLAYER_PAUSE
 
     async def _set_speed(self) -> None:
         for t in self.tracks.values():
-            if not t.final and t.owned and t.status in ("running", "paused"):
+            if not t.final and t.owned and t.status in (RunStatus.RUNNING, RunStatus.PAUSED):
                 try:
-                    await self.manager.control(t.run_id, "speed", controls.SPEEDS[self.speed.value])
+                    await self.service.control(t.run_id, ControlKind.SPEED,
+                                               controls.SPEEDS[self.speed.value])
                 except Exception as exc:
                     log.info("dashboard speed: %s", exc)
 
@@ -486,15 +495,15 @@ class Session:
     # --- history, watching and replay -------------------------------------------------------
 
     async def _refresh_history(self) -> None:
-        runs, total = await self.manager.list(0, HISTORY_ROWS)
-        self._history = {view.run_label(r): r for r in runs}
+        page = await self.service.list_runs(0, HISTORY_ROWS)
+        self._history = {view.run_label(r): r for r in page.data}
         self.history.options = tuple(self._history) or ("(no runs yet)",)
-        self.history_md.content = f"{total} run(s) stored; the newest {len(runs)} listed."
+        self.history_md.content = f"{page.count} run(s) stored; the newest {len(page.data)} listed."
 
     def _history_chosen(self) -> None:
         run = self._history.get(self.history.value)
         if run is not None:
-            self.run_id_in.value = run["id"]
+            self.run_id_in.value = run.id
 
     async def _open(self, run_id: str) -> None:
         """Watch a run by id: stream it if it is live, replay it from storage if it ended.
@@ -503,36 +512,30 @@ class Session:
         if not run_id:
             self.history_md.content = "Type a run id or pick a past run first."
             return
-        run = await self.manager.get(run_id)  # NotFound -> said by _spawn
-        group = [run]
-        if run.get("group"):
-            recent, _ = await self.manager.list(0, 200)
-            group += [r for r in recent if r.get("group") == run["group"] and r["id"] != run_id]
-        group.sort(key=lambda r: r["scenario"]["controller"]["law"] != "ppc")
+        run = await self.service.get(run_id)  # NotFound -> said by _spawn
+        group = await self.service.group(run.group) if run.group else [run]
+        group.sort(key=lambda r: r.law != "ppc")
         group = group[:2]
-        sc = Scenario.model_validate(run["scenario"])
+        sc = Scenario.model_validate(run.scenario)
         await self._stop()
         self._reset_view()
-        ids = [r["id"] for r in group]
-        laws = [r["scenario"]["controller"]["law"] for r in group]
-        if any(r["status"] in LIVE for r in group):
-            await self._follow_runs(sc, ids, laws, owned=False)
+        if any(r.live for r in group):
+            await self._follow_runs(sc, group, owned=False)
             self._say(f"Watching run `{run_id}` ({sc.name}) live.")
             return
         tracks = []
         for r in group:
-            stored, rows = await self.manager.series(r["id"])
-            track = Track(r["id"], r["scenario"]["controller"]["law"], owned=False)
+            stored, rows = await self.service.series(r.id)
+            track = Track(stored, owned=False)
             track.add(view.thin_rows(rows, REPLAY_ROWS))
-            track.status, track.reason = stored["status"], stored["reason"]
-            track.metrics, track.final = stored["metrics"], True
-            track.events = list(stored.get("events") or [])
+            track.metrics, track.final = stored.metrics, True
+            track.events = [e.model_dump(mode="json") for e in stored.events]
             track.t = float(rows[-1, COL["t"]]) if len(rows) else 0.0
             tracks.append(track)
         if not len(tracks[0].rows):
             self.history_md.content = f"Run `{run_id}` recorded no rows."
             return
-        self._prepare_view(sc, laws)
+        self._prepare_view(sc, [t.law for t in tracks])
         self.replay = {"tracks": tracks}
         self.events_md.content = view.event_log(tracks[0].events)
         t_end = max(t.t for t in tracks)
@@ -614,29 +617,30 @@ class Session:
 
     # --- streaming --------------------------------------------------------------------
 
-    async def _consume(self, track: Track, sub) -> None:
+    async def _consume(self, track: Track, sub: Subscription) -> None:
         try:
             async for msg in sub:
                 if self.closed:
                     return
-                if msg.type == "frames" and msg.rows is not None and len(msg.rows):
-                    track.add(msg.rows)
-                    track.t = float(msg.t_sim if msg.t_sim is not None else msg.rows[-1, COL["t"]])
-                    if track.status == "queued":
-                        track.status = "running"
-                elif msg.type == "status":
-                    track.status = msg.body.get("status", track.status)
-                    track.reason = msg.body.get("reason")
-                    if msg.body.get("metrics") is not None:
-                        track.metrics = msg.body["metrics"]
-                    if msg.final or msg.body.get("final"):
-                        track.final = True
-                elif msg.type == "hello":
-                    track.status = msg.body.get("status", track.status)
-                    track.events = list(msg.body.get("events") or [])
+                payload = msg.payload
+                if msg.is_frames and len(msg.frame_rows):
+                    rows = msg.frame_rows
+                    track.add(rows)
+                    track.t = float(msg.t_sim if msg.t_sim is not None else rows[-1, COL["t"]])
+                    if track.status == RunStatus.QUEUED:
+                        track.status = RunStatus.RUNNING
+                elif isinstance(payload, StatusPayload):
+                    track.status, track.end_cause = payload.status, payload.end_cause
+                    track.reason = payload.reason
+                    if payload.metrics is not None:
+                        track.metrics = payload.metrics
+                    track.final = track.final or payload.final
+                elif isinstance(payload, HelloPayload):
+                    track.status = payload.status
+                    track.events = [e.model_dump(mode="json") for e in payload.events]
                     self._show_events()
-                elif msg.type == "event":
-                    track.events.append(msg.body["event"])
+                elif isinstance(payload, EventPayload):
+                    track.events.append(payload.event.model_dump(mode="json"))
                     self._show_events()
                 now = time.monotonic()
                 if track.final or now - self._last_draw >= 1.0 / UPDATE_HZ:
@@ -649,7 +653,7 @@ class Session:
         except Exception:
             log.exception("dashboard: stream of run %s failed", track.run_id)
         finally:
-            track.final = track.final or track.status not in LIVE
+            track.final = track.final or not track.status.live
             if not self.closed and self.tracks.get(track.run_id) is track:
                 self._draw()
                 self._maybe_done()
@@ -669,7 +673,7 @@ class Session:
         self.paused = False
         tracks = list(self.tracks.values())
         words = [view.status_sentence(t.status, t.reason, t.t, t.law) for t in tracks]
-        fixes = [view.suggested_fix(t.status, t.reason) for t in tracks if t.owned]
+        fixes = [view.suggested_fix(t.end_cause) for t in tracks if t.owned]
         self._fix = next((f for f in fixes if f), None)
         if self._fix:
             words.append(view.fix_sentence(self._fix))
@@ -681,7 +685,7 @@ class Session:
         self.metrics_md.content = view.metrics_table({t.law: t.metrics or {} for t in tracks})
         self.links_md.content = "  \n".join(
             f"{view.LAW_NAMES.get(t.law, t.law)}, run `{t.run_id}`: "
-            f"[CSV](/api/runs/{t.run_id}/data.csv) · [JSON](/api/runs/{t.run_id}/data.json)"
+            f"[CSV]({t.links.data_csv}) · [JSON]({t.links.data_json})"
             for t in tracks)
 
     def _draw(self) -> None:

@@ -8,10 +8,14 @@ x to the right, y up the screen, psi counter-clockwise from +x about +z.
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 
+from server.model import EndCause, RunStatus, RunView
+from sim_core.compiled import compile_scenario
+from sim_core.reference import position_reference
+from sim_core.sampling import even_indices
+from sim_core.scenario import Scenario
 from sim_core.simulate import COLUMNS
 
 #: column index by name (the rows streamed by the run service have these columns)
@@ -38,7 +42,8 @@ def closeness_color(c: float) -> tuple[int, int, int]:
     c = float(np.clip(c, 0.0, 1.0)) if math.isfinite(c) else 1.0
     green, amber, red = np.array((40, 170, 80)), np.array((240, 180, 30)), np.array((220, 40, 40))
     rgb = green + (amber - green) * (c / 0.5) if c <= 0.5 else amber + (red - amber) * ((c - 0.5) / 0.5)
-    return tuple(int(round(v)) for v in rgb)
+    r, g, b = (int(round(v)) for v in rgb)
+    return r, g, b
 
 
 def funnel_box(row: np.ndarray) -> tuple[tuple[float, float], tuple[float, float], float]:
@@ -55,6 +60,12 @@ def funnel_box(row: np.ndarray) -> tuple[tuple[float, float], tuple[float, float
     size = (float(ebx + elx), float(eby + ely))
     c = max(funnel_closeness(row[COL["e_x"]], ebx, elx), funnel_closeness(row[COL["e_y"]], eby, ely))
     return centre, size, c
+
+
+def xyz(v: np.ndarray | tuple[float, ...]) -> tuple[float, float, float]:
+    """A point as the (x, y, z) float triple viser's handles take."""
+    x, y, z = (float(c) for c in v)
+    return x, y, z
 
 
 def yaw_wxyz(psi: float) -> tuple[float, float, float, float]:
@@ -93,11 +104,8 @@ def hull_mesh(length: float = 3.0, radius: float = 0.3, n_ring: int = 16,
     return np.asarray(verts, dtype=np.float32), np.asarray(faces, dtype=np.uint32)
 
 
-def reference_path(scenario, n: int = 800) -> np.ndarray:
+def reference_path(scenario: Scenario, n: int = 800) -> np.ndarray:
     """The reference (x_d, y_d) of a scenario over its duration, (n, 2) m, from sim_core."""
-    from sim_core.reference import position_reference
-    from sim_core.scenario import compile_scenario
-
     p, tab = compile_scenario(scenario)
     ts = np.linspace(0.0, scenario.duration, n)
     return np.array([position_reference(t, p, tab)[:2] for t in ts], dtype=np.float64)
@@ -115,20 +123,12 @@ def rolling_window(t: np.ndarray, window_s: float, max_points: int) -> np.ndarra
     if n == 0:
         return np.zeros(0, dtype=int)
     start = int(np.searchsorted(t, t[-1] - window_s, side="left"))
-    idx = np.arange(start, n)
-    if len(idx) > max_points:
-        stride = len(idx) / max_points
-        idx = idx[np.unique(np.r_[(np.arange(max_points - 1) * stride).astype(int), len(idx) - 1])]
-    return idx
+    return start + even_indices(n - start, max_points)
 
 
 def thin_rows(rows: np.ndarray, max_rows: int) -> np.ndarray:
     """At most ``max_rows`` rows, evenly strided, keeping the first and the last."""
-    n = len(rows)
-    if n <= max_rows:
-        return rows
-    idx = np.unique(np.r_[np.linspace(0, n - 1, max_rows - 1).astype(int), n - 1])
-    return rows[idx]
+    return rows if len(rows) <= max_rows else rows[even_indices(len(rows), max_rows)]
 
 
 def finite(a: np.ndarray) -> np.ndarray:
@@ -243,14 +243,13 @@ def robust_limit(values: np.ndarray, q: float = 99.0, headroom: float = 1.25,
     return peak * headroom, peak
 
 
-def run_label(run: dict) -> str:
+def run_label(run: RunView) -> str:
     """One line for a run in the history list: when (UTC), scenario, law, outcome, id."""
-    when = time.strftime("%m-%d %H:%M:%S", time.gmtime(run.get("created") or 0))
-    sc = run.get("scenario") or {}
-    law = LAW_NAMES.get((sc.get("controller") or {}).get("law"), "?")
-    t = run.get("t_end")
-    at = f" at {t:.1f} s" if isinstance(t, int | float) and math.isfinite(t) else ""
-    return f"{when} · {sc.get('name', '?')} · {law} · {run.get('status', '?')}{at} · {run.get('id')}"
+    when = run.created.strftime("%m-%d %H:%M:%S")
+    law = LAW_NAMES.get(run.law, "?")
+    t = run.progress.t
+    at = f" at {t:.1f} s" if math.isfinite(t) else ""
+    return f"{when} · {run.name or '?'} · {law} · {run.status}{at} · {run.id}"
 
 
 def event_line(event: dict) -> str:
@@ -267,7 +266,7 @@ def event_line(event: dict) -> str:
     if kind == "speed":
         speed = event.get("speed")
         return f"{when}: speed " + ("as fast as possible" if speed == "max" else f"{speed:g}x")
-    return f"{when}: {({'pause': 'paused', 'resume': 'resumed'}).get(kind, kind)}"
+    return f"{when}: {({'pause': 'paused', 'resume': 'resumed'}).get(str(kind), kind)}"
 
 
 def event_log(events: list[dict], last: int = 6) -> str:
@@ -284,11 +283,9 @@ def event_log(events: list[dict], last: int = 6) -> str:
 SWAY_FIX = {"K2": 1200.0, "delta": 0.02}
 
 
-def suggested_fix(status: str, reason: str | None) -> dict | None:
+def suggested_fix(end_cause: EndCause | None) -> dict[str, float] | None:
     """Gains that would hold a run lost to the sway mismatch (|X_d2 - v| reached K2)."""
-    if status == "diverged" and reason and "outran the additional control" in reason:
-        return dict(SWAY_FIX)
-    return None
+    return dict(SWAY_FIX) if end_cause is EndCause.SWAY_MISMATCH else None
 
 
 def fix_sentence(fix: dict) -> str:
@@ -297,7 +294,8 @@ def fix_sentence(fix: dict) -> str:
             + " (docs/reproduction): press **Try the fix** and Run again.")
 
 
-def status_sentence(status: str, reason: str | None, t: float | None, law: str = "ppc") -> str:
+def status_sentence(status: RunStatus | str, reason: str | None, t: float | None,
+                    law: str = "ppc") -> str:
     """What happened to a run, in plain words."""
     who = "The paper's law" if law == "ppc" else "The comparison law"
     when = f" at t = {t:.2f} s" if t is not None and math.isfinite(t) else ""

@@ -6,7 +6,7 @@ import pytest
 import viser
 from starlette.testclient import TestClient
 
-from server import create_app
+from auv_ppc.app import build_app
 from tests.server.conftest import test_settings, wait_for
 from web.app import CLIENT_INDEX
 
@@ -14,13 +14,13 @@ pytestmark = pytest.mark.timeout(120)
 
 
 def test_root_serves_the_viser_client_and_relays_its_websocket(tmp_path):
-    app = create_app(test_settings(tmp_path, workers=1, warmup=False, dashboard=True))
+    app = build_app(test_settings(tmp_path, workers=1, warmup=False, dashboard=True))
     with TestClient(app) as client:
         r = client.get("/")
         assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
         assert r.content == CLIENT_INDEX.read_bytes()
         dashboard = app.state.dashboard
-        assert dashboard is not None and dashboard.port > 0
+        assert dashboard.running and dashboard.port > 0
         protocol = f"viser-v{viser.__version__}"
         with client.websocket_connect("/", subprotocols=[protocol]) as ws:
             assert ws.accepted_subprotocol == protocol
@@ -28,11 +28,11 @@ def test_root_serves_the_viser_client_and_relays_its_websocket(tmp_path):
             assert len(first) > 0
         # (viser opens a session only after the browser's first camera message: the browser
         # tests cover sessions)
-    assert app.state.dashboard is None  # stopped with the lifespan
+    assert not app.state.dashboard.running  # stopped with the lifespan
 
 
 def test_without_the_dashboard_root_points_at_the_api_docs(tmp_path):
-    app = create_app(test_settings(tmp_path, workers=1, warmup=False, dashboard=False))
+    app = build_app(test_settings(tmp_path, workers=1, warmup=False, dashboard=False))
     with TestClient(app) as client:
         r = client.get("/", follow_redirects=False)
         assert r.status_code in (302, 307) and r.headers["location"] == "/docs"
@@ -40,7 +40,7 @@ def test_without_the_dashboard_root_points_at_the_api_docs(tmp_path):
 
 
 def test_first_visit_cookie_and_the_demo_header_reach_the_viser_connection(tmp_path):
-    app = create_app(test_settings(tmp_path, workers=1, warmup=False, dashboard=True))
+    app = build_app(test_settings(tmp_path, workers=1, warmup=False, dashboard=True))
     with TestClient(app) as client:
         first = client.get("/")
         assert first.cookies.get("auv_ppc_visits") == "1"

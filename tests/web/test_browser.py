@@ -1,6 +1,6 @@
 """The dashboard in a real browser: Playwright driving Debian's /usr/bin/chromium (headless).
 
-Against a real server (``python -m server`` on an ephemeral port, its own data directory);
+Against a real server (``python -m auv_ppc serve`` on an ephemeral port, its own data directory);
 every wait polls towards a deadline. Screenshots of the main states go to test-artifacts/.
 Pages open with ``?demo=0`` (every control shown) unless a test is about demo mode.
 """

@@ -10,6 +10,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from server.model import EndCause
+from server.replay import stored_view
 from web import view
 from web.view import COL
 
@@ -151,17 +153,19 @@ def test_demo_mode_is_on_for_the_first_visit_only_unless_asked():
 
 
 def test_sway_divergence_suggests_the_smallest_fix_that_holds():
-    reason = ("the desired sway velocity outran the additional control at t = 24.26 s: "
-              "|X_d2 - v| = 50 m/s reached K2 = 50 m/s, ...")
-    assert view.suggested_fix("diverged", reason) == {"K2": 1200.0, "delta": 0.02}
-    assert view.suggested_fix("finished", None) is None
-    assert view.suggested_fix("diverged", "e_y reached its upper funnel bound") is None
+    # decided from the machine-readable end cause, whatever the sentence says
+    assert view.suggested_fix(EndCause.SWAY_MISMATCH) == {"K2": 1200.0, "delta": 0.02}
+    assert view.suggested_fix(EndCause.COMPLETED) is None
+    assert view.suggested_fix(EndCause.FUNNEL_EXIT) is None
+    assert view.suggested_fix(None) is None  # still live
     assert "K2 = 1200 with delta = 0.02" in view.fix_sentence(view.SWAY_FIX)
 
 
 def test_run_label_names_time_scenario_law_outcome_and_id():
-    label = view.run_label({"id": "abc", "created": 0.0, "status": "diverged", "t_end": 24.26,
-                            "scenario": {"name": "paper-case-1", "controller": {"law": "ppc"}}})
+    record = {"id": "abc", "created": 0.0, "status": "diverged", "t_end": 24.26,
+              "scenario": {"name": "paper-case-1", "controller": {"law": "ppc"}, "duration": 500},
+              "options": {}, "group": None}
+    label = view.run_label(stored_view(record, []))
     assert label == "01-01 00:00:00 · paper-case-1 · paper (32) · diverged at 24.3 s · abc"
 
 
