@@ -6,6 +6,7 @@ COPY pyproject.toml README.md ./
 COPY sim_core ./sim_core
 COPY server ./server
 COPY web ./web
+COPY auv_ppc ./auv_ppc
 
 # the same install steps as .ci/run
 RUN python3 -m venv .venv \

@@ -14,6 +14,7 @@ import multiprocessing as mp
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -52,7 +53,7 @@ def _run(job: Job, duration: float):
     sc = with_overrides(load_preset(job.preset),
                         {"duration": duration, "record_rate": RECORD_RATE, **job.overrides})
     res = simulate(sc)
-    out = {"status": res.status, "reason": res.reason, "t_end": res.t_end,
+    out: dict[str, Any] = {"status": res.status, "reason": res.reason, "t_end": res.t_end,
            "metrics": res.metrics, "stats": {k: v for k, v in res.stats.items()
                                              if k != "wall_s"}}
     if job.keep_data:
@@ -80,7 +81,7 @@ def main_jobs() -> list[Job]:
     return jobs
 
 
-# around the NOTES change (delta = 0.02, K2 = 2000, run as the main k2000 rows): K2 lower in
+# around the paper-notes change (delta = 0.02, K2 = 2000, run as the main k2000 rows): K2 lower in
 # both cases, delta either side in Case 1 (each surviving run costs minutes: the chatter
 # stiffens as the funnel shrinks)
 STUDY_K2 = (500.0, 1000.0, 1200.0, 1500.0)
@@ -267,7 +268,8 @@ def render(results, by_key, figs, duration) -> str:
     L.append("- Vehicle, trajectory (48), disturbances (49)/(50), initial conditions, funnels "
              "and gains: exactly as printed in Section 4 (presets `paper-case-1`, "
              "`paper-case-2`, and `-com` for the comparison law).")
-    L.append(f"- Readings of what the paper leaves open (NOTES.md): heading `{sc.reference.heading}`, "
+    L.append("- Readings of what the paper leaves open ([docs/paper-notes.md](../paper-notes.md)): "
+             f"heading `{sc.reference.heading}`, "
              f"approach `{o.approach}`, blend `{o.blend}`, wrap e_psi `{o.wrap_error}`, norm "
              f"`{o.norm}`, delta = {g.delta:g} m^2, T_d = {g.T_d:g} s, Case 2 masses +10 %, "
              "the comparison law uses the same additional control with e in place of P z1.")
@@ -369,8 +371,8 @@ def findings(results, duration: float) -> list[str]:
                    if k.startswith("study-c1-K2=2000-") and v["status"] != "finished")
     L.append(f"- **delta at K2 = 2000 (Case 1):** delta = {_list(sorted(d_ok + [0.02]))} hold, "
              f"delta = {_list(d_bad)} do not: a wider approach angle leaves a larger lateral "
-             "error (its equilibrium grows like sqrt(delta), NOTES), and X_d2 ~ 1e4 times it "
-             "outruns K2.")
+             "error (its equilibrium grows like sqrt(delta), "
+             "[docs/paper-notes.md](../paper-notes.md)), and X_d2 ~ 1e4 times it outruns K2.")
     for case in ("1", "2"):
         m = r[f"c{case}-ppc-k2000"]["metrics"]
         p = TABLE1[(case, "ppc")]
@@ -404,8 +406,8 @@ def findings(results, duration: float) -> list[str]:
 REASONS = """
 - **Likely reasons**, none of which the paper lets us check: unreported delta and T_d; a
   different heading or approach-angle convention (the printed eta_d(0) = [0, 0, pi/4] fits
-  neither reading of (48), NOTES item 1); a coarse fixed-step integrator whose numerical
-  damping hides the stiffness and the chatter (with an exact integrator the printed loop is
-  violently stiff in its first milliseconds); and gains for tau_com other than the printed
-  ones.
+  neither reading of (48), reading 1 in [docs/paper-notes.md](../paper-notes.md)); a coarse
+  fixed-step integrator whose numerical damping hides the stiffness and the chatter (with an
+  exact integrator the printed loop is violently stiff in its first milliseconds); and gains
+  for tau_com other than the printed ones.
 """

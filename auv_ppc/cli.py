@@ -1,32 +1,31 @@
-"""The ``auv-ppc`` command: presets, headless runs, the reproduction report, the dashboard."""
+"""The ``auv-ppc`` command: presets, headless runs, the reproduction report, the dashboard.
+
+The top of the layers: the commands that only simulate import ``sim_core`` alone; ``serve``
+composes the service and the dashboard (:mod:`auv_ppc.app`).
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
+import logging
 import sys
 import time
 from pathlib import Path
 
 from pydantic import ValidationError
 
+from sim_core.errors import describe
+from sim_core.jsonsafe import json_safe
+from sim_core.presets import UnknownPreset, list_presets, load_preset, with_overrides
+from sim_core.scenario import Scenario
+from sim_core.simulate import Simulation
+
 
 def _fail(lines: list[str] | str, code: int = 2) -> int:
     for line in [lines] if isinstance(lines, str) else lines:
         print(f"auv-ppc: {line}", file=sys.stderr)
     return code
-
-
-def _clean(obj):
-    """JSON-safe: NaN and inf become null."""
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    return obj
 
 
 class _Progress:
@@ -51,15 +50,12 @@ class _Progress:
             sys.stderr.write("\n")
 
 
-def _scenario_from_args(args):
-    from sim_core.presets import load_preset, with_overrides
-    from sim_core.scenario import Scenario
-
+def _scenario_from_args(args: argparse.Namespace) -> Scenario:
     if args.preset:
         sc = load_preset(args.preset)
     else:
         sc = Scenario.model_validate_json(Path(args.scenario).read_text())
-    overrides = {}
+    overrides: dict[str, object] = {}
     if args.law:
         overrides["controller.law"] = args.law
     if args.duration is not None:
@@ -72,9 +68,7 @@ def _scenario_from_args(args):
     return with_overrides(sc, overrides) if overrides else sc
 
 
-def cmd_presets(args) -> int:
-    from sim_core.presets import list_presets
-
+def cmd_presets(args: argparse.Namespace) -> int:
     items = list_presets()
     if args.json:
         print(json.dumps(items, indent=2))
@@ -84,11 +78,7 @@ def cmd_presets(args) -> int:
     return 0
 
 
-def cmd_run(args) -> int:
-    from sim_core.errors import describe
-    from sim_core.presets import UnknownPreset
-    from sim_core.simulate import Simulation
-
+def cmd_run(args: argparse.Namespace) -> int:
     try:
         sc = _scenario_from_args(args)
     except UnknownPreset as exc:
@@ -106,22 +96,49 @@ def cmd_run(args) -> int:
     res = sim.result()
     if args.out:
         res.to_csv(args.out)
-    print(json.dumps(_clean({"scenario": sc.name, "status": res.status, "reason": res.reason,
-                             "t_end": res.t_end, "metrics": res.metrics,
-                             "stats": res.stats}), indent=2))
+    print(json.dumps(json_safe({"scenario": sc.name, "status": res.status,
+                                "end_cause": res.end_cause, "reason": res.reason,
+                                "t_end": res.t_end, "metrics": res.metrics,
+                                "stats": res.stats}), indent=2))
     return 0
 
 
-def cmd_reproduce(args) -> int:
-    from sim_core.reproduce import main as reproduce_main
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from auv_ppc.reproduce import main as reproduce_main  # matplotlib: only for this command
 
     return reproduce_main(Path(args.out_dir), quick=args.quick)
 
 
-def cmd_serve(args) -> int:
-    from server.main import serve  # the web stack is imported only for this command
+def settings_from_args(args: argparse.Namespace):  # -> server.settings.Settings
+    """Environment (AUV_PPC_*) first, then the command line's --host/--port/--data-dir."""
+    from server.settings import Settings
 
-    return serve(args)
+    overrides = {k: getattr(args, k, None) for k in ("host", "port", "data_dir")}
+    return Settings(**{k: v for k, v in overrides.items() if v is not None})
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """The service and the dashboard on one port (uvicorn). The web stack is imported only
+    for this command, so that ``run`` and ``presets`` start fast."""
+    import uvicorn
+
+    from auv_ppc.app import build_app
+
+    try:
+        settings = settings_from_args(args)
+    except ValidationError as exc:
+        for line in describe(exc):
+            print(f"auv-ppc serve: {line}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=settings.log_level.upper(),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    app = build_app(settings)
+    print(f"auv-ppc: serving on http://{settings.host}:{settings.port} "
+          f"(data in {settings.data_dir}, {settings.workers} workers)", file=sys.stderr, flush=True)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level,
+                ws_max_size=max(4 * settings.max_ws_message_bytes, 1 << 20),
+                timeout_graceful_shutdown=5)
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -159,7 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return args.func(args)
+    code: int = args.func(args)
+    return code
 
 
 if __name__ == "__main__":

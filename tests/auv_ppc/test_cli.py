@@ -1,4 +1,4 @@
-"""The ``auv-ppc`` command, run as a separate process (sim_core/cli.py)."""
+"""The ``auv-ppc`` command, run as a separate process (auv_ppc/cli.py)."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ def cli_env(tmp_path_factory):
 
 
 def auv_ppc(args, env, cwd):
-    return subprocess.run([sys.executable, "-m", "sim_core.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "auv_ppc", *args], capture_output=True,
                           text=True, env=env, cwd=cwd, timeout=300)
 
 

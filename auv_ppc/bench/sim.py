@@ -1,4 +1,4 @@
-"""``python -m sim_core.bench``: how fast the closed loop integrates, against baselines.
+"""``python -m auv_ppc.bench.sim``: how fast the closed loop integrates, against baselines.
 
 Prints, for (a) ``paper-case-1-k2000``:
   * our default integrator and the NOTES baseline (our Rosenbrock over the stiff first 0.5 s,
@@ -78,7 +78,7 @@ def baseline_window(name: str, window: float) -> dict:
 
 def interpreted_window(name: str, window: float) -> dict:
     """The same solver and RHS, interpreted (numba off), in a subprocess."""
-    code = ("import json,time;from sim_core.bench import ours_window;"
+    code = ("import json,time;from auv_ppc.bench.sim import ours_window;"
             f"print(json.dumps(ours_window({name!r}, {window!r})))")
     env = {**os.environ, "NUMBA_DISABLE_JIT": "1"}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
@@ -123,7 +123,7 @@ def _rel(a, b):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sim_core.bench")
+    ap = argparse.ArgumentParser(prog="python -m auv_ppc.bench.sim")
     ap.add_argument("--skip-baseline", action="store_true", help="skip the ~2 min RK4 baseline")
     ap.add_argument("--skip-full", action="store_true", help="skip the two 500 s runs")
     ap.add_argument("--methods", action="store_true",

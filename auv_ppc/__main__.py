@@ -1,0 +1,5 @@
+import sys
+
+from auv_ppc.cli import main
+
+sys.exit(main())

@@ -1,0 +1,252 @@
+"""Benchmark of the run service: ``python -m auv_ppc.bench.service [--runs N] [--clients M] ...``.
+
+Starts a real server (``python -m auv_ppc serve`` on a free loopback port, its own temporary data
+directory), waits for a warm pool, then
+
+1. first frame: POST /api/runs, open its websocket, time until the first frames message
+   (several trials, each run cancelled after);
+2. load: N concurrent runs with M websocket clients each for the run's duration, and
+   prints frames/s delivered, frame latency (worker released the frame -> client parsed
+   it) p50/p99, the server's CPU per run and resident memory.
+
+Targets (the run-service issue): 20 clients on one live run at 60 frames/s with p99 latency
+< 50 ms; first frame < 300 ms after POST /api/runs with a warm pool. A figure-printing
+script, not a timed test: it talks only to 127.0.0.1 and stops by itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+
+CLK = os.sysconf("SC_CLK_TCK")
+PAGE = os.sysconf("SC_PAGE_SIZE")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def running_server(env: dict[str, str] | None = None, ready_timeout: float = 180.0):
+    """``python -m auv_ppc serve`` on a free loopback port with a temporary data directory and
+    ``AUV_PPC_*`` settings from ``env``; yields ``(base_url, process, seconds to a warm
+    pool)`` once every worker is ready, and stops it after. Raises RuntimeError (with the
+    server's log) if it exits or is not ready in time."""
+    port = _free_port()
+    base = f"http://127.0.0.1:{port}"
+    with tempfile.TemporaryDirectory(prefix="auv-ppc-bench-") as tmp:
+        log_path = Path(tmp) / "server.log"
+        log = open(log_path, "wb")
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "auv_ppc", "serve", "--port", str(port), "--data-dir", f"{tmp}/data"],
+            env=dict(os.environ, AUV_PPC_LOG_LEVEL="warning", **(env or {})), stdout=log,
+            stderr=subprocess.STDOUT)
+        try:
+            t_start = time.perf_counter()
+            while True:
+                if proc.poll() is not None:
+                    log.flush()
+                    raise RuntimeError(log_path.read_text()[-3000:])
+                try:
+                    h = httpx.get(f"{base}/api/health", timeout=2).json()
+                    if h["workers"]["ready"] == h["workers"]["size"]:
+                        break
+                except httpx.TransportError:
+                    pass
+                if time.perf_counter() > t_start + ready_timeout:
+                    raise RuntimeError(f"the server did not get ready in {ready_timeout:g} s")
+                time.sleep(0.1)
+            yield base, proc, time.perf_counter() - t_start
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+            log.close()
+
+
+def _family(pid: int) -> list[int]:
+    """pid and its children (the worker processes)."""
+    out = [pid]
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d.name))
+    return out
+
+
+def _cpu_s(pid: int) -> float:
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(f[11]) + int(f[12])) / CLK  # utime + stime
+
+
+def _rss_mb(pid: int) -> float:
+    try:
+        return int(Path(f"/proc/{pid}/statm").read_text().split()[1]) * PAGE / 2**20
+    except OSError:
+        return 0.0
+
+
+def _pct(values: list[float], q: float) -> float:
+    if not values:
+        return float("nan")
+    v = sorted(values)
+    return v[min(len(v) - 1, int(round(q / 100 * (len(v) - 1))))]
+
+
+async def _client(url: str, stats: dict, first: asyncio.Future | None = None) -> None:
+    from websockets.asyncio.client import connect
+
+    async with connect(url, compression=None, max_size=2**24) as ws:
+        async for raw in ws:
+            now = time.time()
+            m = json.loads(raw)
+            if m["type"] == "frames":
+                if first is not None and not first.done():
+                    first.set_result(time.perf_counter())
+                if not m["history"] and m["produced"] is not None:
+                    stats["lat"].append(now - m["produced"])
+                    stats["rows"] += m["rows"]
+                    stats["msgs"] += 1
+                    stats["conflated"] += m["conflated"]
+            elif m["type"] == "status" and m["final"]:
+                return
+
+
+async def _first_frame(base: str, ws_base: str, http: httpx.AsyncClient, preset: str) -> float:
+    loop = asyncio.get_running_loop()
+    t0 = time.perf_counter()
+    r = await http.post("/api/runs", json={"preset": preset, "overrides": {"duration": 5}})
+    r.raise_for_status()
+    run = r.json()
+    first = loop.create_future()
+    task = asyncio.create_task(_client(f"{ws_base}/ws/runs/{run['id']}",
+                                       {"lat": [], "rows": 0, "msgs": 0, "conflated": 0}, first))
+    t1 = await asyncio.wait_for(first, 30)
+    await http.delete(f"/api/runs/{run['id']}")
+    await asyncio.wait_for(task, 30)
+    return t1 - t0
+
+
+async def _bench(args, base: str, ws_base: str, server_pid: int) -> dict:
+    async with httpx.AsyncClient(base_url=base, timeout=30) as http:
+        # 1. first frame after POST, warm pool
+        firsts = []
+        for _ in range(args.first_frame_trials):
+            firsts.append(await _first_frame(base, ws_base, http, args.preset))
+            while (await http.get("/api/health")).json()["workers"]["busy"]:
+                await asyncio.sleep(0.01)
+
+        # 2. N runs x M clients
+        runs = []
+        for _ in range(args.runs):
+            r = await http.post("/api/runs", json={
+                "preset": args.preset, "overrides": {"duration": args.duration},
+                "speed": args.speed, "frame_rate": args.frame_rate})
+            r.raise_for_status()
+            runs.append(r.json())
+        stats = [{"lat": [], "rows": 0, "msgs": 0, "conflated": 0}
+                 for _ in range(args.runs * args.clients)]
+        fam = _family(server_pid)
+        cpu0 = {p: _cpu_s(p) for p in fam}
+        t0 = time.perf_counter()
+        tasks = [asyncio.create_task(_client(f"{ws_base}/ws/runs/{run['id']}",
+                                             stats[i * args.clients + k]))
+                 for i, run in enumerate(runs) for k in range(args.clients)]
+        rss_peak = 0.0
+        while not all(t.done() for t in tasks):
+            rss_peak = max(rss_peak, sum(_rss_mb(p) for p in _family(server_pid)))
+            await asyncio.sleep(0.25)
+        wall = time.perf_counter() - t0
+        for t in tasks:
+            t.result()
+        cpu = {p: _cpu_s(p) - cpu0.get(p, 0.0) for p in fam}
+        return {"firsts": firsts, "stats": stats, "wall": wall, "cpu_server": cpu[server_pid],
+                "cpu_workers": sum(v for p, v in cpu.items() if p != server_pid),
+                "rss_peak": rss_peak, "runs": runs}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m auv_ppc.bench.service", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--runs", type=int, default=1, help="concurrent runs (N)")
+    ap.add_argument("--clients", type=int, default=20, help="websocket clients per run (M)")
+    ap.add_argument("--frame-rate", type=float, default=60.0, help="frames per simulated second")
+    ap.add_argument("--speed", default="1", help='speed factor, or "max"')
+    ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run")
+    ap.add_argument("--preset", default="demo-sinusoid")
+    ap.add_argument("--workers", type=int, default=None, help="worker processes (default: cores)")
+    ap.add_argument("--first-frame-trials", type=int, default=10)
+    args = ap.parse_args(argv)
+    args.speed = "max" if args.speed == "max" else float(args.speed)
+
+    env = {"AUV_PPC_MAX_CLIENTS_PER_RUN": str(max(32, args.clients)),
+           "AUV_PPC_MAX_FRAME_RATE": str(max(120.0, args.frame_rate)),
+           "AUV_PPC_MAX_QUEUED_RUNS": str(max(16, args.runs))}
+    if args.workers:
+        env["AUV_PPC_WORKERS"] = str(args.workers)
+    try:
+        with running_server(env) as (base, proc, warm):
+            ws_base = "ws" + base[4:]
+            res = asyncio.run(_bench(args, base, ws_base, proc.pid))
+    except RuntimeError as exc:
+        print(exc, file=sys.stderr)
+        return 1
+
+    lat = [x for s in res["stats"] for x in s["lat"]]
+    rows = sum(s["rows"] for s in res["stats"])
+    msgs = sum(s["msgs"] for s in res["stats"])
+    n_clients = args.runs * args.clients
+    wall = res["wall"]
+    per_client_fps = [s["rows"] / wall for s in res["stats"]]
+    p50, p99 = _pct(lat, 50) * 1e3, _pct(lat, 99) * 1e3
+    first = [f * 1e3 for f in res["firsts"]]
+    print(f"auv-ppc run service benchmark ({os.cpu_count()} cores; pool ready in {warm:.1f} s)")
+    print(f"  load: {args.runs} run(s) x {args.clients} client(s), {args.preset}, "
+          f"{args.duration:g} s simulated at speed {args.speed}, {args.frame_rate:g} frames/s")
+    print(f"  frames delivered:   {rows / wall:9.0f} frames/s in total, "
+          f"{statistics.mean(per_client_fps):.1f} frames/s per client "
+          f"(min {min(per_client_fps):.1f}), {msgs / wall:.0f} messages/s; "
+          f"{sum(s['conflated'] for s in res['stats'])} frames conflated")
+    print(f"  frame latency:      p50 {p50:6.2f} ms   p99 {p99:6.2f} ms   max {max(lat) * 1e3:.2f} ms"
+          f"   ({len(lat)} messages)")
+    print(f"  first frame:        p50 {statistics.median(first):6.1f} ms   max {max(first):.1f} ms "
+          f"after POST /api/runs ({len(first)} trials, warm pool)")
+    print(f"  server CPU:         {100 * res['cpu_server'] / wall:5.1f} % of a core for "
+          f"{n_clients} client(s) ({100 * res['cpu_server'] / wall / args.runs:.1f} % per run); "
+          f"workers {100 * res['cpu_workers'] / wall / args.runs:.1f} % of a core per run")
+    print(f"  resident memory:    {res['rss_peak']:.0f} MB peak (server + workers)")
+    if args.runs == 1 and args.clients >= 20 and args.frame_rate >= 60 and args.speed == 1.0:
+        ok_lat = p99 < 50
+        ok_rate = min(per_client_fps) >= 0.95 * args.frame_rate * (args.duration / wall)
+        print(f"  target 20 clients x 60 frames/s, p99 < 50 ms: "
+              f"{'met' if ok_lat and ok_rate else 'NOT met'}")
+    print(f"  target first frame < 300 ms: {'met' if max(first) < 300 else 'NOT met'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
