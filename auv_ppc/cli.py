@@ -96,10 +96,22 @@ def cmd_run(args: argparse.Namespace) -> int:
     res = sim.result()
     if args.out:
         res.to_csv(args.out)
-    print(json.dumps(json_safe({"scenario": sc.name, "status": res.status,
-                                "end_cause": res.end_cause, "reason": res.reason,
-                                "t_end": res.t_end, "metrics": res.metrics,
-                                "stats": res.stats}), indent=2))
+    print(
+        json.dumps(
+            json_safe(
+                {
+                    "scenario": sc.name,
+                    "status": res.status,
+                    "end_cause": res.end_cause,
+                    "reason": res.reason,
+                    "t_end": res.t_end,
+                    "metrics": res.metrics,
+                    "stats": res.stats,
+                }
+            ),
+            indent=2,
+        )
+    )
     return 0
 
 
@@ -130,14 +142,24 @@ def cmd_serve(args: argparse.Namespace) -> int:
         for line in describe(exc):
             print(f"auv-ppc serve: {line}", file=sys.stderr)
         return 2
-    logging.basicConfig(level=settings.log_level.upper(),
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
     app = build_app(settings)
-    print(f"auv-ppc: serving on http://{settings.host}:{settings.port} "
-          f"(data in {settings.data_dir}, {settings.workers} workers)", file=sys.stderr, flush=True)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level,
-                ws_max_size=max(4 * settings.max_ws_message_bytes, 1 << 20),
-                timeout_graceful_shutdown=5)
+    print(
+        f"auv-ppc: serving on http://{settings.host}:{settings.port} "
+        f"(data in {settings.data_dir}, {settings.workers} workers)",
+        file=sys.stderr,
+        flush=True,
+    )
+    uvicorn.run(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level=settings.log_level,
+        ws_max_size=max(4 * settings.max_ws_message_bytes, 1 << 20),
+        timeout_graceful_shutdown=5,
+    )
     return 0
 
 
@@ -155,8 +177,12 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--scenario", help="a Scenario JSON file")
     p.add_argument("--law", choices=("ppc", "com"), help="override the control law")
     p.add_argument("--duration", type=float, help="override the duration, s")
-    p.add_argument("--set", action="append", metavar="PATH=VALUE",
-                   help="override any field, e.g. controller.gains.K2=2000 (repeatable)")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="PATH=VALUE",
+        help="override any field, e.g. controller.gains.K2=2000 (repeatable)",
+    )
     p.add_argument("--out", help="write the recorded series as CSV")
     p.add_argument("--progress", action="store_true", help="progress bar on stderr")
     p.set_defaults(func=cmd_run)

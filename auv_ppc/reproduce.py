@@ -28,8 +28,12 @@ TABLE1 = {
     ("2", "com"): (12.79, 6.51, 1.97, 54.03),
 }
 ROWS = ("settling_e_x", "settling_e_y", "settling_e_psi", "iae_norm")
-ROW_NAMES = ("Settling time of e_x (s)", "Settling time of e_y (s)",
-             "Settling time of e_psi (s)", "Integral of ||e|| dt")
+ROW_NAMES = (
+    "Settling time of e_x (s)",
+    "Settling time of e_y (s)",
+    "Settling time of e_psi (s)",
+    "Integral of ||e|| dt",
+)
 
 
 @dataclass
@@ -40,8 +44,7 @@ class Job:
     keep_data: bool = False
 
     def command(self, duration: float) -> str:
-        sets = "".join(f" --set {k}={v}" for k, v in self.overrides.items()
-                       if k != "record_rate")
+        sets = "".join(f" --set {k}={v}" for k, v in self.overrides.items() if k != "record_rate")
         dur = "" if duration == 500.0 else f" --duration {duration:g}"
         return f"auv-ppc run --preset {self.preset}{dur}{sets}"
 
@@ -50,17 +53,21 @@ def _run(job: Job, duration: float):
     from sim_core.presets import load_preset, with_overrides
     from sim_core.simulate import simulate
 
-    sc = with_overrides(load_preset(job.preset),
-                        {"duration": duration, "record_rate": RECORD_RATE, **job.overrides})
+    sc = with_overrides(
+        load_preset(job.preset), {"duration": duration, "record_rate": RECORD_RATE, **job.overrides}
+    )
     res = simulate(sc)
-    out: dict[str, Any] = {"status": res.status, "reason": res.reason, "t_end": res.t_end,
-           "metrics": res.metrics, "stats": {k: v for k, v in res.stats.items()
-                                             if k != "wall_s"}}
+    out: dict[str, Any] = {
+        "status": res.status,
+        "reason": res.reason,
+        "t_end": res.t_end,
+        "metrics": res.metrics,
+        "stats": {k: v for k, v in res.stats.items() if k != "wall_s"},
+    }
     if job.keep_data:
         d = res.data
         fine = ("t", "tau_u", "tau_r")
-        out["data"] = {k: (v if k in fine else v[::10]).astype(np.float32)
-                       for k, v in d.items()}
+        out["data"] = {k: (v if k in fine else v[::10]).astype(np.float32) for k, v in d.items()}
         out["data"]["t_coarse"] = d["t"][::10].astype(np.float32)
     return job.key, out
 
@@ -74,10 +81,8 @@ def main_jobs() -> list[Job]:
     for case in ("1", "2"):
         for law in ("ppc", "com"):
             suffix = "" if law == "ppc" else "-com"
-            jobs.append(Job(f"c{case}-{law}-printed", f"paper-case-{case}{suffix}", {},
-                            keep_data=True))
-            jobs.append(Job(f"c{case}-{law}-k2000", f"paper-case-{case}-k2000{suffix}", {},
-                            keep_data=True))
+            jobs.append(Job(f"c{case}-{law}-printed", f"paper-case-{case}{suffix}", {}, keep_data=True))
+            jobs.append(Job(f"c{case}-{law}-k2000", f"paper-case-{case}-k2000{suffix}", {}, keep_data=True))
     return jobs
 
 
@@ -93,22 +98,41 @@ def study_jobs() -> list[Job]:
     jobs = []
     for case in ("1", "2"):
         for k2 in STUDY_K2:
-            jobs.append(Job(f"study-c{case}-K2={k2:g}-delta=0.02", f"paper-case-{case}",
-                            {"controller.gains.K2": k2, "controller.gains.delta": 0.02}))
+            jobs.append(
+                Job(
+                    f"study-c{case}-K2={k2:g}-delta=0.02",
+                    f"paper-case-{case}",
+                    {"controller.gains.K2": k2, "controller.gains.delta": 0.02},
+                )
+            )
         for delta in STUDY_DELTA if case == "1" else ():
-            jobs.append(Job(f"study-c{case}-K2=2000-delta={delta:g}", f"paper-case-{case}",
-                            {"controller.gains.K2": 2000.0, "controller.gains.delta": delta}))
+            jobs.append(
+                Job(
+                    f"study-c{case}-K2=2000-delta={delta:g}",
+                    f"paper-case-{case}",
+                    {"controller.gains.K2": 2000.0, "controller.gains.delta": delta},
+                )
+            )
     for case in ("1", "2"):
         for delta in (0.02, 0.1, 1.0):
             for td in (0.01, 0.05):
-                jobs.append(Job(f"study-c{case}-K2=50-delta={delta:g}-T_d={td:g}",
-                                f"paper-case-{case}",
-                                {"controller.gains.delta": delta, "controller.gains.T_d": td}))
+                jobs.append(
+                    Job(
+                        f"study-c{case}-K2=50-delta={delta:g}-T_d={td:g}",
+                        f"paper-case-{case}",
+                        {"controller.gains.delta": delta, "controller.gains.T_d": td},
+                    )
+                )
     for preset, tag in (("paper-case-{}-com", ""), ("paper-case-{}-k2000-com", "-delta=0.02")):
         for case in ("1", "2"):
             for k1 in COM_K1:
-                jobs.append(Job(f"com-c{case}-K1={k1:g}{tag}", preset.format(case),
-                                {"controller.gains.K1": f"[{k1:g},{k1:g},4]"}))
+                jobs.append(
+                    Job(
+                        f"com-c{case}-K1={k1:g}{tag}",
+                        preset.format(case),
+                        {"controller.gains.K1": f"[{k1:g},{k1:g},4]"},
+                    )
+                )
     return jobs
 
 
@@ -152,19 +176,23 @@ def _table1(results, jobs_by_key, duration) -> list[str]:
 
 
 def _run_table(results, keys, jobs_by_key, duration) -> list[str]:
-    out = ["| run | status | ends at (s) | max abs(X_d2 - v) (m/s) | min funnel margin | "
-           "settling x / y / psi (s) | integral of norm(e) | max abs tau_u / tau_r (N, N m) | "
-           "same after 1 s | command |",
-           "|---|---|---|---|---|---|---|---|---|---|"]
+    out = [
+        "| run | status | ends at (s) | max abs(X_d2 - v) (m/s) | min funnel margin | "
+        "settling x / y / psi (s) | integral of norm(e) | max abs tau_u / tau_r (N, N m) | "
+        "same after 1 s | command |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for k in keys:
         r = results[k]
         m = r["metrics"]
         st = " / ".join(_fmt(m[a]) for a in ROWS[:3])
-        out.append(f"| {k} | {r['status']} | {r['t_end']:.2f} | "
-                   f"{_fmt(m['max_abs_sway_mismatch'], 1)} | {_fmt(m['min_funnel_margin'], 3)} | "
-                   f"{st} | {_fmt(m['iae_norm'])} | {_sci(m['max_abs_tau_u'])} / "
-                   f"{_sci(m['max_abs_tau_r'])} | {_sci(m['max_abs_tau_u_after_1s'])} / "
-                   f"{_sci(m['max_abs_tau_r_after_1s'])} | `{jobs_by_key[k].command(duration)}` |")
+        out.append(
+            f"| {k} | {r['status']} | {r['t_end']:.2f} | "
+            f"{_fmt(m['max_abs_sway_mismatch'], 1)} | {_fmt(m['min_funnel_margin'], 3)} | "
+            f"{st} | {_fmt(m['iae_norm'])} | {_sci(m['max_abs_tau_u'])} / "
+            f"{_sci(m['max_abs_tau_r'])} | {_sci(m['max_abs_tau_u_after_1s'])} / "
+            f"{_sci(m['max_abs_tau_r_after_1s'])} | `{jobs_by_key[k].command(duration)}` |"
+        )
     return out
 
 
@@ -188,9 +216,13 @@ def _figures(results, out_dir: Path) -> list[str]:
             ax.set(xlabel="x (m)", ylabel="y (m)", title="A  trajectories")
             ax.legend(fontsize=8)
             for ax, (col, lo, hi, unit, tag) in zip(
-                    (axs[0, 1], axs[0, 2], axs[1, 0]),
-                    (("e_x", "elow_x", "ebar_x", "m", "B"), ("e_y", "elow_y", "ebar_y", "m", "C"),
-                     ("e_psi", "elow_psi", "ebar_psi", "rad", "D"))):
+                (axs[0, 1], axs[0, 2], axs[1, 0]),
+                (
+                    ("e_x", "elow_x", "ebar_x", "m", "B"),
+                    ("e_y", "elow_y", "ebar_y", "m", "C"),
+                    ("e_psi", "elow_psi", "ebar_psi", "rad", "D"),
+                ),
+            ):
                 tc = ppc["t_coarse"]
                 ax.plot(tc, ppc[hi], "r-", lw=0.8, label="funnel")
                 ax.plot(tc, -ppc[lo], "r-", lw=0.8)
@@ -205,18 +237,24 @@ def _figures(results, out_dir: Path) -> list[str]:
             ax.plot(com["t"], com["tau_u"], "C1--", lw=0.5, label="tau_com,u")
             ax.plot(com["t"], com["tau_r"], "C3--", lw=0.5, label="tau_com,r")
             ax.set_yscale("symlog", linthresh=100)
-            ax.yaxis.set_major_locator(
-                matplotlib.ticker.SymmetricalLogLocator(base=1000, linthresh=100))
+            ax.yaxis.set_major_locator(matplotlib.ticker.SymmetricalLogLocator(base=1000, linthresh=100))
             ax.set(xlabel="t (s)", ylabel="N, N m", title="E  control inputs (symlog)")
             ax.legend(fontsize=8)
-            for ax, cols, title in ((axs[1, 2], ("theta_hat",), "F  Theta_hat"),
-                                    (axs[2, 0], ("m11_hat", "m33_hat"), "G  m11_hat, m33_hat"),
-                                    (axs[2, 1], ("N2",), "H  N(chi2)"),
-                                    (axs[2, 2], ("chi2",), "I  chi2")):
+            for ax, cols, title in (
+                (axs[1, 2], ("theta_hat",), "F  Theta_hat"),
+                (axs[2, 0], ("m11_hat", "m33_hat"), "G  m11_hat, m33_hat"),
+                (axs[2, 1], ("N2",), "H  N(chi2)"),
+                (axs[2, 2], ("chi2",), "I  chi2"),
+            ):
                 for c, style in zip(cols, ("-", "-.")):
                     ax.plot(ppc["t_coarse"], ppc[c], "C0" + style, lw=1, label=f"{c} tau")
-                    ax.plot(com["t_coarse"], com[c], "C1" + ("--" if style == "-" else ":"),
-                            lw=1, label=f"{c} tau_com")
+                    ax.plot(
+                        com["t_coarse"],
+                        com[c],
+                        "C1" + ("--" if style == "-" else ":"),
+                        lw=1,
+                        label=f"{c} tau_com",
+                    )
                 ax.set(xlabel="t (s)", title=title)
                 if len(cols) > 1 or c == "theta_hat":
                     ax.set_yscale("symlog", linthresh=1)
@@ -239,11 +277,9 @@ def main(out_dir: Path, quick: bool = False) -> int:
     workers = max(1, min(len(jobs), os.cpu_count() or 1))
     results = {}
     with ctx.Pool(workers) as pool:
-        for i, (key, out) in enumerate(pool.imap_unordered(
-                _run_star, [(j, duration) for j in jobs])):
+        for i, (key, out) in enumerate(pool.imap_unordered(_run_star, [(j, duration) for j in jobs])):
             results[key] = out
-            print(f"[{i + 1}/{len(jobs)}] {key}: {out['status']} at {out['t_end']:.2f} s",
-                  flush=True)
+            print(f"[{i + 1}/{len(jobs)}] {key}: {out['status']} at {out['t_end']:.2f} s", flush=True)
     figs = _figures(results, out_dir)
     text = render(results, by_key, figs, duration)
     (out_dir / "reproduction.md").write_text(text)
@@ -258,32 +294,44 @@ def render(results, by_key, figs, duration) -> str:
     o, g, ig = sc.controller.options, sc.controller.gains, sc.integrator
     L = []
     L.append("# Reproduction of the paper's simulations (Section 4, Table 1, Figs. 2-3)\n")
-    L.append("Generated by `auv-ppc reproduce` (this file and the figures beside it); each run "
-             "below lists the `auv-ppc run` command that repeats it (add "
-             f"`--set record_rate={RECORD_RATE:g}` for the exact sampling used here: the "
-             "settling times are read on that grid).\n")
+    L.append(
+        "Generated by `auv-ppc reproduce` (this file and the figures beside it); each run "
+        "below lists the `auv-ppc run` command that repeats it (add "
+        f"`--set record_rate={RECORD_RATE:g}` for the exact sampling used here: the "
+        "settling times are read on that grid).\n"
+    )
     if duration != 500.0:
         L.append(f"**Quick mode: runs of {duration:g} s, not the paper's 500 s.**\n")
     L.append("## Setup\n")
-    L.append("- Vehicle, trajectory (48), disturbances (49)/(50), initial conditions, funnels "
-             "and gains: exactly as printed in Section 4 (presets `paper-case-1`, "
-             "`paper-case-2`, and `-com` for the comparison law).")
-    L.append("- Readings of what the paper leaves open ([docs/paper-notes.md](../paper-notes.md)): "
-             f"heading `{sc.reference.heading}`, "
-             f"approach `{o.approach}`, blend `{o.blend}`, wrap e_psi `{o.wrap_error}`, norm "
-             f"`{o.norm}`, delta = {g.delta:g} m^2, T_d = {g.T_d:g} s, Case 2 masses +10 %, "
-             "the comparison law uses the same additional control with e in place of P z1.")
-    L.append(f"- Integrator: `{ig.method}` (Rosenbrock 2(3) over the first {ig.stiff_start:g} s, "
-             f"then Dormand-Prince 5(4) unless stiffness makes Rosenbrock cheaper), rtol = "
-             f"{ig.rtol:g}, atol = {ig.atol:g}, h_min = {ig.h_min:g} s. Records at "
-             f"{RECORD_RATE:g} Hz.")
-    L.append("- A run stops as `diverged` when an error reaches its funnel bound, or when the "
-             "sway mismatch |X_d2 - v| reaches K2 (from then on zbar2_2 can no longer be "
-             "zeroed by the additional control and the lateral error is lost), or when the "
-             "integrator cannot continue.\n")
+    L.append(
+        "- Vehicle, trajectory (48), disturbances (49)/(50), initial conditions, funnels "
+        "and gains: exactly as printed in Section 4 (presets `paper-case-1`, "
+        "`paper-case-2`, and `-com` for the comparison law)."
+    )
+    L.append(
+        "- Readings of what the paper leaves open ([docs/paper-notes.md](../paper-notes.md)): "
+        f"heading `{sc.reference.heading}`, "
+        f"approach `{o.approach}`, blend `{o.blend}`, wrap e_psi `{o.wrap_error}`, norm "
+        f"`{o.norm}`, delta = {g.delta:g} m^2, T_d = {g.T_d:g} s, Case 2 masses +10 %, "
+        "the comparison law uses the same additional control with e in place of P z1."
+    )
+    L.append(
+        f"- Integrator: `{ig.method}` (Rosenbrock 2(3) over the first {ig.stiff_start:g} s, "
+        f"then Dormand-Prince 5(4) unless stiffness makes Rosenbrock cheaper), rtol = "
+        f"{ig.rtol:g}, atol = {ig.atol:g}, h_min = {ig.h_min:g} s. Records at "
+        f"{RECORD_RATE:g} Hz."
+    )
+    L.append(
+        "- A run stops as `diverged` when an error reaches its funnel bound, or when the "
+        "sway mismatch |X_d2 - v| reaches K2 (from then on zbar2_2 can no longer be "
+        "zeroed by the additional control and the lateral error is lost), or when the "
+        "integrator cannot continue.\n"
+    )
     L.append("## Table 1, side by side\n")
-    L.append("Settling time: from when the error stays within 0.1 m, 0.1 m, 0.04 rad to the "
-             "end of the run ('never' if it is outside at the end).")
+    L.append(
+        "Settling time: from when the error stays within 0.1 m, 0.1 m, 0.04 rad to the "
+        "end of the run ('never' if it is outside at the end)."
+    )
     L += _table1(results, by_key, duration)
     L.append("\n## All main runs\n")
     keys = [j for j in by_key if j.startswith("c")]
@@ -298,11 +346,13 @@ def render(results, by_key, figs, duration) -> str:
     keys = ["c1-ppc-k2000", "c2-ppc-k2000"] + [j for j in by_key if j.startswith("study-")]
     L += _run_table(results, keys, by_key, duration)
     L.append("\n## Study: which comparison-law K1 matches the paper's tau_com row\n")
-    L.append("Comparison law, K1 = diag(k, k, 4), everything else as printed (delta = 1), "
-             "and the same with delta = 0.02 (the `-k2000-com` presets; K2 hardly matters "
-             "to this law: its sway mismatch stays below 3 m/s). "
-             "Paper: Case 1 settling 11.56 / 6.45 / 0.40 s, integral 50.40; "
-             "Case 2 12.79 / 6.51 / 1.97 s, integral 54.03.\n")
+    L.append(
+        "Comparison law, K1 = diag(k, k, 4), everything else as printed (delta = 1), "
+        "and the same with delta = 0.02 (the `-k2000-com` presets; K2 hardly matters "
+        "to this law: its sway mismatch stays below 3 m/s). "
+        "Paper: Case 1 settling 11.56 / 6.45 / 0.40 s, integral 50.40; "
+        "Case 2 12.79 / 6.51 / 1.97 s, integral 54.03.\n"
+    )
     keys = [j for j in by_key if j.startswith("com-")]
     L += _run_table(results, keys, by_key, duration)
     L += findings(results, duration)
@@ -331,9 +381,11 @@ def _closest_com(results, case: str) -> tuple[str, float]:
 def _ok_other(r, case: str) -> list[float]:
     """K2 values (delta = 0.02) that hold in the other case."""
     other = "2" if case == "1" else "1"
-    return [float(k.split("K2=")[1].split("-")[0]) for k, v in r.items()
-            if k.startswith(f"study-c{other}-K2=") and k.endswith("delta=0.02")
-            and v["status"] == "finished"]
+    return [
+        float(k.split("K2=")[1].split("-")[0])
+        for k, v in r.items()
+        if k.startswith(f"study-c{other}-K2=") and k.endswith("delta=0.02") and v["status"] == "finished"
+    ]
 
 
 def _list(values) -> str:
@@ -346,59 +398,81 @@ def findings(results, duration: float) -> list[str]:
     T = f"{duration:g} s"
     L = ["\n## What could not be reproduced, and the likely reasons\n"]
     c1, c2 = r["c1-ppc-printed"], r["c2-ppc-printed"]
-    L.append(f"- **The printed gains do not hold the vehicle for {T}.** Case 1 stops at "
-             f"{c1['t_end']:.2f} s, Case 2 at {c2['t_end']:.2f} s, both because the desired "
-             "sway velocity X_d2 outgrows K2 = 50: at steady state alpha ~ -P z1 and "
-             "P ~ 1/(ebar elow)^2, so X_d2 is about 1e4 times the lateral error, and once "
-             "|X_d2 - v| reaches K2 the additional control (25) can no longer cancel zbar2_2. "
-             "delta and T_d are not printed; with K2 = 50 no pair of them in the study "
-             f"survives past {max(v['t_end'] for k, v in r.items() if 'K2=50-' in k):.0f} s.")
+    L.append(
+        f"- **The printed gains do not hold the vehicle for {T}.** Case 1 stops at "
+        f"{c1['t_end']:.2f} s, Case 2 at {c2['t_end']:.2f} s, both because the desired "
+        "sway velocity X_d2 outgrows K2 = 50: at steady state alpha ~ -P z1 and "
+        "P ~ 1/(ebar elow)^2, so X_d2 is about 1e4 times the lateral error, and once "
+        "|X_d2 - v| reaches K2 the additional control (25) can no longer cancel zbar2_2. "
+        "delta and T_d are not printed; with K2 = 50 no pair of them in the study "
+        f"survives past {max(v['t_end'] for k, v in r.items() if 'K2=50-' in k):.0f} s."
+    )
     for case in ("1", "2"):
-        ok = sorted(float(k.split("K2=")[1].split("-")[0]) for k, v in r.items()
-                    if k.startswith(f"study-c{case}-K2=") and k.endswith("delta=0.02")
-                    and v["status"] == "finished")
-        bad = sorted(float(k.split("K2=")[1].split("-")[0]) for k, v in r.items()
-                     if k.startswith(f"study-c{case}-K2=") and k.endswith("delta=0.02")
-                     and v["status"] != "finished" and "T_d" not in k)
+        ok = sorted(
+            float(k.split("K2=")[1].split("-")[0])
+            for k, v in r.items()
+            if k.startswith(f"study-c{case}-K2=") and k.endswith("delta=0.02") and v["status"] == "finished"
+        )
+        bad = sorted(
+            float(k.split("K2=")[1].split("-")[0])
+            for k, v in r.items()
+            if k.startswith(f"study-c{case}-K2=")
+            and k.endswith("delta=0.02")
+            and v["status"] != "finished"
+            and "T_d" not in k
+        )
         mism = r[f"c{case}-ppc-k2000"]["metrics"]["max_abs_sway_mismatch"]
-        L.append(f"- **Case {case}, delta = 0.02:** K2 = {_list(ok + [2000.0])} hold {T}; "
-                 f"K2 = {_list(bad)} do not. The largest |X_d2 - v| with K2 = 2000 is "
-                 f"{mism:.0f} m/s: K2 must stay above it, so the smallest K2 of this grid "
-                 f"that holds both cases is {min(set(ok) & set(_ok_other(r, case)) | {2000.0}):g}.")
-    d_ok = sorted(float(k.split("delta=")[1]) for k, v in r.items()
-                  if k.startswith("study-c1-K2=2000-") and v["status"] == "finished")
-    d_bad = sorted(float(k.split("delta=")[1]) for k, v in r.items()
-                   if k.startswith("study-c1-K2=2000-") and v["status"] != "finished")
-    L.append(f"- **delta at K2 = 2000 (Case 1):** delta = {_list(sorted(d_ok + [0.02]))} hold, "
-             f"delta = {_list(d_bad)} do not: a wider approach angle leaves a larger lateral "
-             "error (its equilibrium grows like sqrt(delta), "
-             "[docs/paper-notes.md](../paper-notes.md)), and X_d2 ~ 1e4 times it outruns K2.")
+        L.append(
+            f"- **Case {case}, delta = 0.02:** K2 = {_list(ok + [2000.0])} hold {T}; "
+            f"K2 = {_list(bad)} do not. The largest |X_d2 - v| with K2 = 2000 is "
+            f"{mism:.0f} m/s: K2 must stay above it, so the smallest K2 of this grid "
+            f"that holds both cases is {min(set(ok) & set(_ok_other(r, case)) | {2000.0}):g}."
+        )
+    d_ok = sorted(
+        float(k.split("delta=")[1])
+        for k, v in r.items()
+        if k.startswith("study-c1-K2=2000-") and v["status"] == "finished"
+    )
+    d_bad = sorted(
+        float(k.split("delta=")[1])
+        for k, v in r.items()
+        if k.startswith("study-c1-K2=2000-") and v["status"] != "finished"
+    )
+    L.append(
+        f"- **delta at K2 = 2000 (Case 1):** delta = {_list(sorted(d_ok + [0.02]))} hold, "
+        f"delta = {_list(d_bad)} do not: a wider approach angle leaves a larger lateral "
+        "error (its equilibrium grows like sqrt(delta), "
+        "[docs/paper-notes.md](../paper-notes.md)), and X_d2 ~ 1e4 times it outruns K2."
+    )
     for case in ("1", "2"):
         m = r[f"c{case}-ppc-k2000"]["metrics"]
         p = TABLE1[(case, "ppc")]
-        L.append(f"- **Case {case} with delta = 0.02, K2 = 2000 holds, but does not match "
-                 f"Table 1:** settling {m['settling_e_x']:.2f} / {m['settling_e_y']:.2f} / "
-                 f"{m['settling_e_psi']:.2f} s against {p[0]} / {p[1]} / {p[2]} s, integral "
-                 f"{m['iae_norm']:.1f} against {p[3]}. Its inputs reach "
-                 f"{m['max_abs_tau_u']:.1e} N and {m['max_abs_tau_r']:.1e} N m in the first "
-                 f"milliseconds and still chatter at {m['max_abs_tau_u_after_1s']:.0f} N and "
-                 f"{m['max_abs_tau_r_after_1s']:.0f} N m after the first second (Fig. E), "
-                 "for an 80 kg m^2 vehicle; the paper calls its inputs reasonable.")
+        L.append(
+            f"- **Case {case} with delta = 0.02, K2 = 2000 holds, but does not match "
+            f"Table 1:** settling {m['settling_e_x']:.2f} / {m['settling_e_y']:.2f} / "
+            f"{m['settling_e_psi']:.2f} s against {p[0]} / {p[1]} / {p[2]} s, integral "
+            f"{m['iae_norm']:.1f} against {p[3]}. Its inputs reach "
+            f"{m['max_abs_tau_u']:.1e} N and {m['max_abs_tau_r']:.1e} N m in the first "
+            f"milliseconds and still chatter at {m['max_abs_tau_u_after_1s']:.0f} N and "
+            f"{m['max_abs_tau_r_after_1s']:.0f} N m after the first second (Fig. E), "
+            "for an 80 kg m^2 vehicle; the paper calls its inputs reasonable."
+        )
     for case in ("1", "2"):
         m = r[f"c{case}-com-printed"]["metrics"]
         best, _ = _closest_com(r, case)
         bm = r[best]["metrics"]
         paper = TABLE1[(case, "com")]
-        worst = max((1.0 if bm[n] is None else abs(bm[n] - paper[i]) / paper[i])
-                    for i, n in enumerate(ROWS))
-        L.append(f"- **Comparison law, Case {case}:** with the printed K1 = 0.01, e_x is "
-                 f"still {m['final_e_x']:.2f} m at {T} (a position error that decays at "
-                 f"about K1 = 0.01 1/s) and the integral of norm(e) is {m['iae_norm']:.0f} "
-                 f"against {paper[3]}. The run of the K1 search nearest the paper's tau_com "
-                 f"row is `{best}`: settling {_fmt(bm['settling_e_x'])} / "
-                 f"{_fmt(bm['settling_e_y'])} / {_fmt(bm['settling_e_psi'])} s, integral "
-                 f"{bm['iae_norm']:.1f}, against {paper[0]} / {paper[1]} / {paper[2]} s and "
-                 f"{paper[3]}; its worst index is {worst:.0%} off.")
+        worst = max((1.0 if bm[n] is None else abs(bm[n] - paper[i]) / paper[i]) for i, n in enumerate(ROWS))
+        L.append(
+            f"- **Comparison law, Case {case}:** with the printed K1 = 0.01, e_x is "
+            f"still {m['final_e_x']:.2f} m at {T} (a position error that decays at "
+            f"about K1 = 0.01 1/s) and the integral of norm(e) is {m['iae_norm']:.0f} "
+            f"against {paper[3]}. The run of the K1 search nearest the paper's tau_com "
+            f"row is `{best}`: settling {_fmt(bm['settling_e_x'])} / "
+            f"{_fmt(bm['settling_e_y'])} / {_fmt(bm['settling_e_psi'])} s, integral "
+            f"{bm['iae_norm']:.1f}, against {paper[0]} / {paper[1]} / {paper[2]} s and "
+            f"{paper[3]}; its worst index is {worst:.0%} off."
+        )
     L.append(REASONS.strip())
     return L
 

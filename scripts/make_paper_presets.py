@@ -32,8 +32,7 @@ def main() -> None:
                 if k2000:
                     data["controller"]["gains"] = {"K2": 2000.0, "delta": 0.02}
                     name += "-k2000"
-                    desc += ("; with the smallest change that runs 500 s (NOTES): "
-                             "delta = 0.02 m^2, K2 = 2000")
+                    desc += "; with the smallest change that runs 500 s (NOTES): delta = 0.02 m^2, K2 = 2000"
                 else:
                     desc += " (delta = 1 m^2, T_d = 0.05 s)"
                 if law == "com":

@@ -23,29 +23,36 @@ class Admission:
     def __init__(self, settings: Settings):
         self.settings = settings
 
-    def options(self, options: RunOptions, loc: Loc = ("body",)
-                ) -> tuple[float | Literal["max"], float]:
+    def options(self, options: RunOptions, loc: Loc = ("body",)) -> tuple[float | Literal["max"], float]:
         """The speed and frame rate a run streams at, within the server's limits."""
         s = self.settings
         errors = []
         if options.speed != "max" and options.speed > s.max_speed:
-            errors.append((loc + ("speed",), f"must be at most {s.max_speed:g} (the server's "
-                                             "max_speed) or \"max\""))
+            errors.append(
+                (loc + ("speed",), f'must be at most {s.max_speed:g} (the server\'s max_speed) or "max"')
+            )
         rate = options.frame_rate if options.frame_rate is not None else s.frame_rate
         if rate > s.max_frame_rate:
-            errors.append((loc + ("frame_rate",), f"must be at most {s.max_frame_rate:g} Hz "
-                                                  "(the server's max_frame_rate)"))
+            errors.append(
+                (
+                    loc + ("frame_rate",),
+                    f"must be at most {s.max_frame_rate:g} Hz (the server's max_frame_rate)",
+                )
+            )
         if errors:
             raise InvalidInput(errors)
         return options.speed, rate
 
     def scenario(self, sc: Scenario, loc: Loc = ("body",)) -> None:
         rows = sc.duration * sc.record_rate
-        if rows > self.settings.max_rows_per_run:
-            raise InvalidInput([(loc + ("duration",), (
+        limit = self.settings.max_rows_per_run
+        if rows > limit:
+            why = (
                 f"duration x record_rate = {sc.duration:g} s x {sc.record_rate:g} Hz = {rows:.0f} "
-                f"rows; this server records at most {self.settings.max_rows_per_run} rows per run "
-                "(shorten the run or lower record_rate)"))])
+                f"rows; this server records at most {limit} rows per run "
+                "(shorten the run or lower record_rate)"
+            )
+            raise InvalidInput([(loc + ("duration",), why)])
 
     def capacity(self, wanted: int, *, idle_workers: int, queued: int, running: int) -> None:
         """Room for ``wanted`` more runs, all or none."""
@@ -54,12 +61,14 @@ class Admission:
         if wanted > free:
             raise LimitExceeded(
                 f"the server is running {running} run(s) on {s.workers} worker(s) and has "
-                f"{queued} queued (at most {s.max_queued_runs}); try again when one ends")
+                f"{queued} queued (at most {s.max_queued_runs}); try again when one ends"
+            )
 
     def event_room(self, run_id: str, recorded: int, pending: int) -> None:
         if recorded + pending >= self.settings.max_events_per_run:
-            raise LimitExceeded(f"run {run_id} has recorded {recorded} controls, the most this "
-                                "server keeps per run")
+            raise LimitExceeded(
+                f"run {run_id} has recorded {recorded} controls, the most this server keeps per run"
+            )
 
     def speed(self, payload: Any) -> float | Literal["max"]:
         try:
@@ -82,5 +91,7 @@ class Admission:
 
     def clients(self, run_id: str, watching: int) -> None:
         if watching >= self.settings.max_clients_per_run:
-            raise LimitExceeded(f"run {run_id} already has {self.settings.max_clients_per_run} "
-                                "clients, the most this server allows")
+            raise LimitExceeded(
+                f"run {run_id} already has {self.settings.max_clients_per_run} "
+                "clients, the most this server allows"
+            )

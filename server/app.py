@@ -39,6 +39,7 @@ class Extension(Protocol):
     async def stop(self) -> None:
         """Stop (called before the service stops)."""
 
+
 DESCRIPTION = f"""
 Runs simulations of the prescribed-performance AUV controller in worker processes and
 streams them live.
@@ -81,8 +82,9 @@ class BodyLimit:
             await self._refuse(scope, receive, send)
 
     async def _refuse(self, scope: Scope, receive: Receive, send: Send) -> None:
-        resp = JSONResponse(status_code=413, content={
-            "detail": f"request body larger than {self.limit} bytes"})
+        resp = JSONResponse(
+            status_code=413, content={"detail": f"request body larger than {self.limit} bytes"}
+        )
         await resp(scope, receive, send)
 
 
@@ -90,8 +92,7 @@ class _TooLarge(Exception):
     pass
 
 
-def create_app(settings: Settings | None = None,
-               extensions: Sequence[Extension] = ()) -> FastAPI:
+def create_app(settings: Settings | None = None, extensions: Sequence[Extension] = ()) -> FastAPI:
     """The service's app; ``extensions`` are mounted on it (their routes, their lifespan)."""
     settings = settings or Settings()
     logging.getLogger("auv_ppc").setLevel(settings.log_level.upper())
@@ -112,8 +113,9 @@ def create_app(settings: Settings | None = None,
                 await ext.stop()
             await service.stop()
 
-    app = FastAPI(title="auv-ppc run service", version=__version__, description=DESCRIPTION,
-                  lifespan=lifespan)
+    app = FastAPI(
+        title="auv-ppc run service", version=__version__, description=DESCRIPTION, lifespan=lifespan
+    )
     app.state.settings = settings
     errors.install(app)
     for module in (health, presets, runs, compare, ws):
@@ -121,6 +123,7 @@ def create_app(settings: Settings | None = None,
     for ext in extensions:
         ext.install(app)
     if not any(getattr(r, "path", None) == "/" for r in app.routes):
+
         @app.get("/", include_in_schema=False)
         async def root() -> RedirectResponse:
             return RedirectResponse("/docs")

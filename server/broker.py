@@ -35,8 +35,15 @@ class Subscription:
     delivered (or the subscription was dropped or closed; ``dropped`` then says why).
     """
 
-    def __init__(self, run_id: str, *, maxsize: int, keep_rows: int, drop_after_s: float,
-                 on_close: Callable[[Subscription], None] | None = None):
+    def __init__(
+        self,
+        run_id: str,
+        *,
+        maxsize: int,
+        keep_rows: int,
+        drop_after_s: float,
+        on_close: Callable[[Subscription], None] | None = None,
+    ):
         self.run_id = run_id
         self.maxsize = maxsize
         self.keep_rows = keep_rows
@@ -177,20 +184,20 @@ class FrameHistory:
         rows, seen = rows[mask], seen[mask]
         while len(rows):
             if self.n == self.capacity:  # full: keep every other row, halve the rate
-                kept = self._rows[0:self.n:2].copy()
+                kept = self._rows[0 : self.n : 2].copy()
                 self.n = len(kept)
-                self._rows[:self.n] = kept
+                self._rows[: self.n] = kept
                 self.stride *= 2
                 mask = seen % self.stride == 0
                 rows, seen = rows[mask], seen[mask]
                 continue
             k = min(len(rows), self.capacity - self.n)
-            self._rows[self.n:self.n + k] = rows[:k]
+            self._rows[self.n : self.n + k] = rows[:k]
             self.n += k
             rows, seen = rows[k:], seen[k:]
 
     def snapshot(self, keep: int) -> np.ndarray:
-        rows = self._rows[:self.n]
+        rows = self._rows[: self.n]
         last = self.last
         if last is not None and (self.n == 0 or rows[-1, 0] != last[0]):
             rows = np.vstack([rows, last[None, :]])
@@ -210,8 +217,15 @@ class Channel:
 class RunBroker:
     """Channels of the live runs; publishing never blocks on a subscriber."""
 
-    def __init__(self, *, queue_size: int, keep_rows: int, drop_after_s: float,
-                 history_rows: int, history_message_rows: int):
+    def __init__(
+        self,
+        *,
+        queue_size: int,
+        keep_rows: int,
+        drop_after_s: float,
+        history_rows: int,
+        history_message_rows: int,
+    ):
         self.queue_size = queue_size
         self.keep_rows = keep_rows
         self.drop_after_s = drop_after_s
@@ -233,8 +247,13 @@ class RunBroker:
         return len(ch.subscribers) if ch else 0
 
     def new_subscription(self, run_id: str, on_close=None) -> Subscription:
-        return Subscription(run_id, maxsize=self.queue_size, keep_rows=self.keep_rows,
-                            drop_after_s=self.drop_after_s, on_close=on_close)
+        return Subscription(
+            run_id,
+            maxsize=self.queue_size,
+            keep_rows=self.keep_rows,
+            drop_after_s=self.drop_after_s,
+            on_close=on_close,
+        )
 
     def subscribe(self, run_id: str, first: list[Message]) -> Subscription:
         """A subscription that gets ``first`` (e.g. hello), the history, then live messages.
@@ -255,9 +274,8 @@ class RunBroker:
         step = self.history_message_rows
         out = []
         for i in range(0, len(rows), step):
-            part = rows[i:i + step]
-            out.append(frames_message(run_id, part, produced=None, t_sim=float(part[-1, 0]),
-                                      history=True))
+            part = rows[i : i + step]
+            out.append(frames_message(run_id, part, produced=None, t_sim=float(part[-1, 0]), history=True))
         return out
 
     def publish(self, run_id: str, msg: Message) -> None:

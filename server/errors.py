@@ -34,10 +34,13 @@ def clean_loc(loc: Sequence[int | str]) -> list[int | str]:
     return field_path(parts)
 
 
-def validation_items(exc: ValidationError | RequestValidationError,
-                     prefix: tuple[int | str, ...] = ()) -> list[dict[str, object]]:
-    return [{"loc": clean_loc(prefix + tuple(e["loc"])), "msg": sentence(e), "type": e["type"]}
-            for e in exc.errors()]
+def validation_items(
+    exc: ValidationError | RequestValidationError, prefix: tuple[int | str, ...] = ()
+) -> list[dict[str, object]]:
+    return [
+        {"loc": clean_loc(prefix + tuple(e["loc"])), "msg": sentence(e), "type": e["type"]}
+        for e in exc.errors()
+    ]
 
 
 def invalid_response(items: list[dict[str, object]]) -> JSONResponse:
@@ -51,21 +54,23 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(InvalidInput)
     async def _invalid(request: Request, exc: InvalidInput):
-        return invalid_response([{"loc": list(loc), "msg": msg, "type": "value_error"}
-                                 for loc, msg in exc.errors])
+        return invalid_response(
+            [{"loc": list(loc), "msg": msg, "type": "value_error"} for loc, msg in exc.errors]
+        )
 
     @app.exception_handler(RunError)
     async def _run_error(request: Request, exc: RunError):
         headers = {"Retry-After": "5"} if exc.status_code == 429 else None
-        return JSONResponse(status_code=exc.status_code, content={"detail": exc.detail},
-                            headers=headers)
+        return JSONResponse(status_code=exc.status_code, content={"detail": exc.detail}, headers=headers)
 
     @app.exception_handler(sqlite3.Error)
     async def _storage(request: Request, exc: sqlite3.Error):
         log.error("storage error in %s %s: %s", request.method, request.url.path, exc)
-        return JSONResponse(status_code=503, content={
-            "detail": f"the run database is unavailable ({exc}); try again later"},
-            headers={"Retry-After": "5"})
+        return JSONResponse(
+            status_code=503,
+            content={"detail": f"the run database is unavailable ({exc}); try again later"},
+            headers={"Retry-After": "5"},
+        )
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception):  # pragma: no cover - a bug

@@ -43,6 +43,5 @@ class InvalidInput(RunError):
     code = "invalid_message"
 
     def __init__(self, errors: Sequence[FieldError]):
-        super().__init__("; ".join(f"{'.'.join(map(str, loc))}: {m}" if loc else m
-                                   for loc, m in errors))
+        super().__init__("; ".join(f"{'.'.join(map(str, loc))}: {m}" if loc else m for loc, m in errors))
         self.errors = list(errors)

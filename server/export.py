@@ -22,7 +22,7 @@ def csv_pieces(rows: np.ndarray) -> Iterator[str]:
     yield ",".join(COLUMNS) + "\n"
     for i in range(0, len(rows), _ROWS_PER_PIECE):
         buf = io.StringIO()
-        np.savetxt(buf, rows[i:i + _ROWS_PER_PIECE], delimiter=",", fmt=_FMT)
+        np.savetxt(buf, rows[i : i + _ROWS_PER_PIECE], delimiter=",", fmt=_FMT)
         yield buf.getvalue()
 
 
@@ -37,8 +37,7 @@ def _json_array(col: np.ndarray, fmt: str) -> str:
 
 
 def json_pieces(run_id: str, record_rate: float, rows: np.ndarray) -> Iterator[str]:
-    head = {"run_id": run_id, "columns": list(COLUMNS), "rows": int(len(rows)),
-            "record_rate": record_rate}
+    head = {"run_id": run_id, "columns": list(COLUMNS), "rows": int(len(rows)), "record_rate": record_rate}
     yield json.dumps(head)[:-1] + ', "data": {'
     for j, name in enumerate(COLUMNS):
         sep = "" if j == 0 else ", "

@@ -90,16 +90,21 @@ class LiveRun:
 
 
 class Lifecycle:
-    def __init__(self, settings: Settings, storage: Storage, writer: Writer, broker: RunBroker,
-                 admission: Admission):
+    def __init__(
+        self, settings: Settings, storage: Storage, writer: Writer, broker: RunBroker, admission: Admission
+    ):
         self.settings = settings
         self.storage = storage
         self.writer = writer
         self.broker = broker
         self.admission = admission
-        self.pool = WorkerPool(settings.workers, warmup=settings.warmup,
-                               on_message=self.on_message, on_exit=self._on_exit,
-                               on_chunk=self.on_chunk)
+        self.pool = WorkerPool(
+            settings.workers,
+            warmup=settings.warmup,
+            on_message=self.on_message,
+            on_exit=self._on_exit,
+            on_chunk=self.on_chunk,
+        )
         self.supervisor = Supervisor(self.pool, on_death=self._worker_died)
         self.runs: dict[str, LiveRun] = {}
         self.groups: dict[str, list[str]] = {}  # the groups of the runs in self.runs
@@ -128,22 +133,36 @@ class Lifecycle:
         sc = run.scenario
         duration = sc.duration
         return RunView(
-            id=run.id, status=run.status, end_cause=run.end_cause, reason=run.reason,
-            created=timestamp(run.created), started=timestamp(run.started),
-            finished=timestamp(run.finished), name=sc.name, law=sc.controller.law,
-            group=run.group, group_members=list(self.groups.get(run.group, ())) if run.group else [],
-            scenario=run.scenario_dict, metrics=run.metrics,
-            progress=Progress(t=run.t, duration=duration,
-                              fraction=min(1.0, max(0.0, run.t / duration)) if duration else 0.0,
-                              rows=run.rows, speed=run.speed, frame_rate=run.frame_rate,
-                              paused=run.paused if run.status.live else run.status == "paused",
-                              clients=self.broker.clients(run.id)),
-            events=[EventView.model_validate(e) for e in run.events], links=run_links(run.id))
+            id=run.id,
+            status=run.status,
+            end_cause=run.end_cause,
+            reason=run.reason,
+            created=timestamp(run.created),
+            started=timestamp(run.started),
+            finished=timestamp(run.finished),
+            name=sc.name,
+            law=sc.controller.law,
+            group=run.group,
+            group_members=list(self.groups.get(run.group, ())) if run.group else [],
+            scenario=run.scenario_dict,
+            metrics=run.metrics,
+            progress=Progress(
+                t=run.t,
+                duration=duration,
+                fraction=min(1.0, max(0.0, run.t / duration)) if duration else 0.0,
+                rows=run.rows,
+                speed=run.speed,
+                frame_rate=run.frame_rate,
+                paused=run.paused if run.status.live else run.status == "paused",
+                clients=self.broker.clients(run.id),
+            ),
+            events=[EventView.model_validate(e) for e in run.events],
+            links=run_links(run.id),
+        )
 
     # --- commands ---------------------------------------------------------------------------
 
-    def create(self, scenarios: list[Scenario], options: RunOptions,
-               group: str | None) -> list[LiveRun]:
+    def create(self, scenarios: list[Scenario], options: RunOptions, group: str | None) -> list[LiveRun]:
         """Queue several runs at once: all are accepted or none (429)."""
         if self.stopping:
             raise LimitExceeded("the server is shutting down")
@@ -151,17 +170,34 @@ class Lifecycle:
         for sc in scenarios:
             self.admission.scenario(sc)
         self.admission.capacity(
-            len(scenarios), idle_workers=sum(1 for s in self.pool.slots if s.state == "idle"),
-            queued=len(self.queue), running=sum(1 for r in self.runs.values() if r.slot))
+            len(scenarios),
+            idle_workers=sum(1 for s in self.pool.slots if s.state == "idle"),
+            queued=len(self.queue),
+            running=sum(1 for r in self.runs.values() if r.slot),
+        )
         runs = []
         for sc in scenarios:
-            run = LiveRun(id=uuid.uuid4().hex[:16], scenario=sc, scenario_json=sc.model_dump_json(),
-                          scenario_dict=sc.model_dump(mode="json"), created=time.time(),
-                          speed=speed, frame_rate=rate, group=group, paused=options.paused,
-                          gains=sc.controller.gains)
-            self._write(self.storage.insert_run, run.id, created=run.created,
-                        status=str(RunStatus.QUEUED), scenario_json=run.scenario_json,
-                        options={"speed": speed, "frame_rate": rate}, group=group)
+            run = LiveRun(
+                id=uuid.uuid4().hex[:16],
+                scenario=sc,
+                scenario_json=sc.model_dump_json(),
+                scenario_dict=sc.model_dump(mode="json"),
+                created=time.time(),
+                speed=speed,
+                frame_rate=rate,
+                group=group,
+                paused=options.paused,
+                gains=sc.controller.gains,
+            )
+            self._write(
+                self.storage.insert_run,
+                run.id,
+                created=run.created,
+                status=str(RunStatus.QUEUED),
+                scenario_json=run.scenario_json,
+                options={"speed": speed, "frame_rate": rate},
+                group=group,
+            )
             self.runs[run.id] = run
             if group is not None:
                 self.groups.setdefault(group, []).append(run.id)
@@ -188,8 +224,9 @@ class Lifecycle:
             log.warning("worker %d did not stop cancelled run %s in time", slot.index, run_id)
             self.pool.kill(slot)
 
-    async def control(self, run: LiveRun, kind: ControlKind, payload: Any,
-                      timeout: float | None) -> tuple[bool, dict[str, Any] | None]:
+    async def control(
+        self, run: LiveRun, kind: ControlKind, payload: Any, timeout: float | None
+    ) -> tuple[bool, dict[str, Any] | None]:
         """Send a control; wait up to ``timeout`` for the worker to apply it."""
         if run.slot is None:
             raise Conflict(f"run {run.id} is queued; controls apply once it is running")
@@ -238,8 +275,7 @@ class Lifecycle:
             slot.state, slot.run_id = "busy", run.id
             run.slot = slot
             run.started = time.time()
-            self._set_status(run, RunStatus.PAUSED if run.paused else RunStatus.RUNNING,
-                             started=run.started)
+            self._set_status(run, RunStatus.PAUSED if run.paused else RunStatus.RUNNING, started=run.started)
 
     def _set_status(self, run: LiveRun, status: RunStatus, **extra: Any) -> None:
         run.status = status
@@ -250,8 +286,7 @@ class Lifecycle:
 
     def on_chunk(self, msg: Chunk) -> None:
         """From a reader thread: queue the rows for the writer; the count reaches the loop."""
-        fut = self.writer.submit(self.storage.append_rows, msg.run_id, msg.row_start, msg.rows,
-                                 msg.t_sim)
+        fut = self.writer.submit(self.storage.append_rows, msg.run_id, msg.row_start, msg.rows, msg.t_sim)
         stored = msg.row_start + len(msg.rows)
 
         def done(f: Future[bool]) -> None:  # on the writer thread
@@ -282,8 +317,9 @@ class Lifecycle:
                 return  # a run that was cancelled or already failed
             if isinstance(msg, Frames):
                 run.t = msg.t_sim
-                self.broker.publish(run.id, frames_message(run.id, msg.rows, produced=msg.produced,
-                                                           t_sim=msg.t_sim))
+                self.broker.publish(
+                    run.id, frames_message(run.id, msg.rows, produced=msg.produced, t_sim=msg.t_sim)
+                )
             elif isinstance(msg, Applied):
                 self._on_applied(run, msg)
             elif isinstance(msg, Rejected):
@@ -314,8 +350,7 @@ class Lifecycle:
         if run is not None:
             run.t = msg.t_end
             if msg.status == "stopped":
-                self.finalize(run, RunStatus.INTERRUPTED, EndCause.INTERRUPTED,
-                              self.interrupted_reason(run))
+                self.finalize(run, RunStatus.INTERRUPTED, EndCause.INTERRUPTED, self.interrupted_reason(run))
             else:
                 self.finalize(run, RunStatus(msg.status), msg.end_cause, msg.reason, msg.metrics)
         self.dispatch()
@@ -326,19 +361,30 @@ class Lifecycle:
     def _worker_died(self, run_id: str, exitcode: int | None) -> None:
         run = self.live(run_id)
         if run is not None:
-            self.finalize(run, RunStatus.FAILED, EndCause.WORKER_DIED, (
-                f"the worker process running this run died ({exit_sentence(exitcode)}) at "
-                f"t = {run.t:.2f} s; what was recorded until then is kept."))
+            self.finalize(
+                run,
+                RunStatus.FAILED,
+                EndCause.WORKER_DIED,
+                (
+                    f"the worker process running this run died ({exit_sentence(exitcode)}) at "
+                    f"t = {run.t:.2f} s; what was recorded until then is kept."
+                ),
+            )
 
     # --- endings --------------------------------------------------------------------------
 
     @staticmethod
     def interrupted_reason(run: LiveRun) -> str:
-        return (f"the server stopped at t = {run.t:.2f} s of this run; what was recorded until "
-                "then is kept.")
+        return f"the server stopped at t = {run.t:.2f} s of this run; what was recorded until then is kept."
 
-    def finalize(self, run: LiveRun, status: RunStatus, cause: EndCause | None, reason: str | None,
-                 metrics: dict[str, Any] | None = None) -> None:
+    def finalize(
+        self,
+        run: LiveRun,
+        status: RunStatus,
+        cause: EndCause | None,
+        reason: str | None,
+        metrics: dict[str, Any] | None = None,
+    ) -> None:
         """The run's end: announced now, kept in memory until its record is stored."""
         if not run.status.live:
             return
@@ -350,13 +396,26 @@ class Lifecycle:
         run.metrics = json_safe(metrics) if metrics else None
         run.finished = time.time()
         run.end_stored = self._write(
-            self.storage.update_run, run.id, status=str(status),
-            end_cause=None if cause is None else str(cause), reason=reason, finished=run.finished,
-            metrics=run.metrics, events=list(run.events), t_end=run.t)
+            self.storage.update_run,
+            run.id,
+            status=str(status),
+            end_cause=None if cause is None else str(cause),
+            reason=reason,
+            finished=run.finished,
+            metrics=run.metrics,
+            events=list(run.events),
+            t_end=run.t,
+        )
         run.end_stored.add_done_callback(lambda _: self._post(self._forget, run))
-        self.broker.publish(run.id, status_message(run.id, StatusPayload(
-            status=status, end_cause=cause, reason=reason, t=run.t, metrics=run.metrics,
-            final=True)))
+        self.broker.publish(
+            run.id,
+            status_message(
+                run.id,
+                StatusPayload(
+                    status=status, end_cause=cause, reason=reason, t=run.t, metrics=run.metrics, final=True
+                ),
+            ),
+        )
         self.broker.close(run.id)
         for ack in run.acks.values():
             if not ack.done():
@@ -377,8 +436,12 @@ class Lifecycle:
         """Save what the live runs have, mark them interrupted, stop the workers."""
         self.stopping = True
         for run in list(self.queue):
-            self.finalize(run, RunStatus.INTERRUPTED, EndCause.INTERRUPTED,
-                          "the server stopped before this run started.")
+            self.finalize(
+                run,
+                RunStatus.INTERRUPTED,
+                EndCause.INTERRUPTED,
+                "the server stopped before this run started.",
+            )
         live = [r for r in self.runs.values() if r.status.live]
         for run in live:
             if run.slot is not None:

@@ -20,9 +20,21 @@ from sim_core.outcome import EndCause
 from sim_core.scenario import Gains
 
 __all__ = [
-    "ControlKind", "ControlResult", "EndCause", "ErrorDetail", "EventView", "HealthView",
-    "GainsUpdate", "Progress", "RunLinks", "RunOptions", "RunPage", "RunStatus", "RunView",
-    "Speed", "run_links",
+    "ControlKind",
+    "ControlResult",
+    "EndCause",
+    "ErrorDetail",
+    "EventView",
+    "HealthView",
+    "GainsUpdate",
+    "Progress",
+    "RunLinks",
+    "RunOptions",
+    "RunPage",
+    "RunStatus",
+    "RunView",
+    "Speed",
+    "run_links",
 ]
 
 
@@ -66,11 +78,18 @@ class _In(BaseModel):
 class RunOptions(_In):
     """How a run streams (not part of the Scenario: they do not change its result)."""
 
-    speed: Speed = Field(1.0, description="simulated seconds per wall-clock second, 0.1 .. "
-                                          "max_speed, or \"max\" (unpaced)")
-    frame_rate: float | None = Field(None, gt=0, le=1000, description=(
-        "streamed frames per simulated second (default: the server's frame_rate, 30 Hz); the "
-        "record grid is not changed: frames are a decimation of the recorded rows"))
+    speed: Speed = Field(
+        1.0, description='simulated seconds per wall-clock second, 0.1 .. max_speed, or "max" (unpaced)'
+    )
+    frame_rate: float | None = Field(
+        None,
+        gt=0,
+        le=1000,
+        description=(
+            "streamed frames per simulated second (default: the server's frame_rate, 30 Hz); the "
+            "record grid is not changed: frames are a decimation of the recorded rows"
+        ),
+    )
     paused: bool = Field(False, description="start paused (send resume to go)")
 
 
@@ -79,12 +98,16 @@ def _partial_gains() -> type[BaseModel]:
     for name, f in Gains.model_fields.items():
         ann = Annotated[tuple([f.annotation, *f.metadata])] if f.metadata else f.annotation
         fields[name] = (ann | None, Field(None, description=f.description))  # type: ignore[operator]
-    return create_model("GainsUpdate", __config__=ConfigDict(extra="forbid"),
-                        __doc__="Some gains to change (the rest stay); each bounded as in Gains.",
-                        **fields)
+    return create_model(
+        "GainsUpdate",
+        __config__=ConfigDict(extra="forbid"),
+        __doc__="Some gains to change (the rest stay); each bounded as in Gains.",
+        **fields,
+    )
 
 
 if TYPE_CHECKING:  # the checker sees a model; at run time it is built from Gains' fields
+
     class GainsUpdate(BaseModel):
         pass
 else:
@@ -130,8 +153,9 @@ class RunLinks(BaseModel):
 def run_links(run_id: str) -> RunLinks:
     """The one place a run's URLs are spelled."""
     base = f"/api/runs/{run_id}"
-    return RunLinks(self=base, ws=f"/ws/runs/{run_id}", data_csv=f"{base}/data.csv",
-                    data_json=f"{base}/data.json")
+    return RunLinks(
+        self=base, ws=f"/ws/runs/{run_id}", data_csv=f"{base}/data.csv", data_json=f"{base}/data.json"
+    )
 
 
 class RunView(BaseModel):
@@ -140,19 +164,22 @@ class RunView(BaseModel):
     id: str
     status: RunStatus
     end_cause: EndCause | None = Field(
-        None, description="why it ended, machine-readable (null while live); decide from this, "
-                          "not from reason")
+        None,
+        description="why it ended, machine-readable (null while live); decide from this, not from reason",
+    )
     reason: str | None = Field(None, description="why it ended, as a sentence for people")
     created: datetime
     started: datetime | None = None
     finished: datetime | None = None
     name: str = Field(description="the scenario's name")
     law: str = Field(description="controller law: ppc (paper) or com (comparison)")
-    group: str | None = Field(None, description="the id of the runs started together with it "
-                                                "(a compare pair)")
-    group_members: list[str] = Field(default_factory=list,
-                                     description="the ids of every run of its group, this one "
-                                                 "included, in the order they were started")
+    group: str | None = Field(
+        None, description="the id of the runs started together with it (a compare pair)"
+    )
+    group_members: list[str] = Field(
+        default_factory=list,
+        description="the ids of every run of its group, this one included, in the order they were started",
+    )
     scenario: dict[str, Any] = Field(description="the Scenario JSON the run was started with")
     metrics: dict[str, float | None] | None = None
     progress: Progress

@@ -51,10 +51,15 @@ class WorkerSlot:
 
 
 class WorkerPool:
-    def __init__(self, size: int, *, warmup: bool,
-                 on_message: Callable[[WorkerSlot, int, FromWorker], None],
-                 on_exit: Callable[[WorkerSlot, int, int | None], None],
-                 on_chunk: Callable[[Chunk], None]):
+    def __init__(
+        self,
+        size: int,
+        *,
+        warmup: bool,
+        on_message: Callable[[WorkerSlot, int, FromWorker], None],
+        on_exit: Callable[[WorkerSlot, int, int | None], None],
+        on_chunk: Callable[[Chunk], None],
+    ):
         self.size = size
         self.warmup = warmup
         self.on_message = on_message
@@ -78,16 +83,21 @@ class WorkerPool:
         as long as the pool.
         """
         parent, child = self._ctx.Pipe(duplex=True)
-        proc = self._ctx.Process(target=worker.main, args=(child, self.warmup), daemon=True,
-                                 name=f"auv-ppc-worker-{slot.index}")
+        proc = self._ctx.Process(
+            target=worker.main, args=(child, self.warmup), daemon=True, name=f"auv-ppc-worker-{slot.index}"
+        )
         proc.start()
         child.close()  # else the parent never sees EOF when the worker dies
         slot.gen += 1
         slot.process, slot.conn, slot.pid = proc, parent, proc.pid
         slot.state, slot.run_id = "starting", None
         slot.spawned_at, slot.ready_at = time.monotonic(), None
-        threading.Thread(target=self._read, args=(slot, slot.gen, parent, proc), daemon=True,
-                         name=f"auv-ppc-worker-{slot.index}-reader").start()
+        threading.Thread(
+            target=self._read,
+            args=(slot, slot.gen, parent, proc),
+            daemon=True,
+            name=f"auv-ppc-worker-{slot.index}-reader",
+        ).start()
         log.info("worker %d started (pid %d)", slot.index, proc.pid)
 
     def send(self, slot: WorkerSlot, msg: ToWorker) -> bool:
@@ -108,8 +118,9 @@ class WorkerPool:
             log.warning("killing worker %d (pid %s)", slot.index, proc.pid)
             proc.kill()
 
-    def _read(self, slot: WorkerSlot, gen: int, conn: Connection,
-              proc: multiprocessing.process.BaseProcess) -> None:
+    def _read(
+        self, slot: WorkerSlot, gen: int, conn: Connection, proc: multiprocessing.process.BaseProcess
+    ) -> None:
         try:
             while True:
                 msg = conn.recv()

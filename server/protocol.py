@@ -93,8 +93,7 @@ class SpeedMsg(_ClientMsg):
         return ControlKind.SPEED, self.speed
 
 
-ClientMessage = Annotated[SetGainsMsg | PauseMsg | ResumeMsg | SpeedMsg,
-                          Field(discriminator="type")]
+ClientMessage = Annotated[SetGainsMsg | PauseMsg | ResumeMsg | SpeedMsg, Field(discriminator="type")]
 _client_adapter = TypeAdapter(ClientMessage)
 
 
@@ -105,7 +104,7 @@ def parse_client_message(text: str) -> SetGainsMsg | PauseMsg | ResumeMsg | Spee
     except json.JSONDecodeError as exc:
         raise ValueError(f"not JSON: {exc.msg} at position {exc.pos}") from None
     if not isinstance(obj, dict):
-        raise ValueError("a message must be a JSON object with a \"type\"")
+        raise ValueError('a message must be a JSON object with a "type"')
     return _client_adapter.validate_python(obj)
 
 
@@ -142,11 +141,23 @@ class HelloPayload(BaseModel):
     @classmethod
     def of(cls, view: RunView) -> HelloPayload:
         sc = view.scenario
-        return cls(status=view.status, end_cause=view.end_cause, reason=view.reason,
-                   scenario=sc, name=view.name, law=view.law, record_rate=sc["record_rate"],
-                   duration=sc["duration"], frame_rate=view.progress.frame_rate,
-                   speed=view.progress.speed, paused=view.progress.paused, t=view.progress.t,
-                   group=view.group, group_members=view.group_members, events=view.events)
+        return cls(
+            status=view.status,
+            end_cause=view.end_cause,
+            reason=view.reason,
+            scenario=sc,
+            name=view.name,
+            law=view.law,
+            record_rate=sc["record_rate"],
+            duration=sc["duration"],
+            frame_rate=view.progress.frame_rate,
+            speed=view.progress.speed,
+            paused=view.progress.paused,
+            t=view.progress.t,
+            group=view.group,
+            group_members=view.group_members,
+            events=view.events,
+        )
 
 
 class StatusPayload(BaseModel):
@@ -230,8 +241,14 @@ class Message:
         d: dict[str, Any] = {"type": str(self.type), "run_id": self.run_id}
         if self.is_frames:
             rows = self.frame_rows
-            d.update(rows=int(len(rows)), history=self.history, conflated=self.conflated,
-                     produced=self.produced, t_sim=self.t_sim, data=columns_json(rows))
+            d.update(
+                rows=int(len(rows)),
+                history=self.history,
+                conflated=self.conflated,
+                produced=self.produced,
+                t_sim=self.t_sim,
+                data=columns_json(rows),
+            )
         elif self.payload is not None:
             d.update(json_safe(self.payload.model_dump(mode="json")))
         return d
@@ -246,8 +263,7 @@ class Message:
         return self._text
 
     def encode(self, seq: int) -> str:
-        head = json.dumps({"type": str(self.type), "run_id": self.run_id, "seq": seq},
-                          separators=(",", ":"))
+        head = json.dumps({"type": str(self.type), "run_id": self.run_id, "seq": seq}, separators=(",", ":"))
         tail = self._tail()
         return head[:-1] + ("," + tail if tail != "}" else "}")
 
@@ -264,20 +280,36 @@ def event_message(run_id: str, event: EventView) -> Message:
     return Message(MessageType.EVENT, run_id, EventPayload(event=event))
 
 
-def error_message(run_id: str, code: str, message: str, errors: list[str] | None = None,
-                  msg_id: str | int | None = None) -> Message:
-    return Message(MessageType.ERROR, run_id,
-                   ErrorPayload(code=code, message=message, errors=errors or [], id=msg_id))
+def error_message(
+    run_id: str, code: str, message: str, errors: list[str] | None = None, msg_id: str | int | None = None
+) -> Message:
+    return Message(
+        MessageType.ERROR, run_id, ErrorPayload(code=code, message=message, errors=errors or [], id=msg_id)
+    )
 
 
 def ack_message(run_id: str, msg_id: str | int, applied: bool, event: EventView | None) -> Message:
     return Message(MessageType.ACK, run_id, AckPayload(id=msg_id, applied=applied, event=event))
 
 
-def frames_message(run_id: str, rows: np.ndarray, *, produced: float | None, t_sim: float | None,
-                   history: bool = False, conflated: int = 0) -> Message:
-    return Message(MessageType.FRAMES, run_id, rows=rows, history=history, conflated=conflated,
-                   produced=produced, t_sim=t_sim)
+def frames_message(
+    run_id: str,
+    rows: np.ndarray,
+    *,
+    produced: float | None,
+    t_sim: float | None,
+    history: bool = False,
+    conflated: int = 0,
+) -> Message:
+    return Message(
+        MessageType.FRAMES,
+        run_id,
+        rows=rows,
+        history=history,
+        conflated=conflated,
+        produced=produced,
+        t_sim=t_sim,
+    )
 
 
 def merge_frames(messages: list[Message], keep_rows: int) -> Message:
@@ -293,8 +325,14 @@ def merge_frames(messages: list[Message], keep_rows: int) -> Message:
         missed += len(rows) - len(idx)
         rows = rows[idx]
     last = messages[-1]
-    return frames_message(last.run_id, rows, produced=last.produced, t_sim=last.t_sim,
-                          history=all(m.history for m in messages), conflated=missed)
+    return frames_message(
+        last.run_id,
+        rows,
+        produced=last.produced,
+        t_sim=last.t_sim,
+        history=all(m.history for m in messages),
+        conflated=missed,
+    )
 
 
 def decimate(rows: np.ndarray, keep: int) -> np.ndarray:

@@ -26,19 +26,32 @@ def stored_view(record: dict[str, Any], members: list[str]) -> RunView:
     status = RunStatus(record["status"])
     cause = record.get("end_cause")
     return RunView(
-        id=record["id"], status=status, end_cause=EndCause(cause) if cause else None,
-        reason=record.get("reason"), created=timestamp(record["created"]),
-        started=timestamp(record.get("started")), finished=timestamp(record.get("finished")),
-        name=sc.get("name", ""), law=(sc.get("controller") or {}).get("law", "ppc"),
-        group=record.get("group"), group_members=members if record.get("group") else [],
-        scenario=sc, metrics=record.get("metrics"),
-        progress=Progress(t=t, duration=duration,
-                          fraction=min(1.0, max(0.0, t / duration)) if duration else 0.0,
-                          rows=int(record.get("rows") or 0), speed=opts.get("speed", 1.0),
-                          frame_rate=opts.get("frame_rate", 30.0),
-                          paused=status == RunStatus.PAUSED, clients=0),
+        id=record["id"],
+        status=status,
+        end_cause=EndCause(cause) if cause else None,
+        reason=record.get("reason"),
+        created=timestamp(record["created"]),
+        started=timestamp(record.get("started")),
+        finished=timestamp(record.get("finished")),
+        name=sc.get("name", ""),
+        law=(sc.get("controller") or {}).get("law", "ppc"),
+        group=record.get("group"),
+        group_members=members if record.get("group") else [],
+        scenario=sc,
+        metrics=record.get("metrics"),
+        progress=Progress(
+            t=t,
+            duration=duration,
+            fraction=min(1.0, max(0.0, t / duration)) if duration else 0.0,
+            rows=int(record.get("rows") or 0),
+            speed=opts.get("speed", 1.0),
+            frame_rate=opts.get("frame_rate", 30.0),
+            paused=status == RunStatus.PAUSED,
+            clients=0,
+        ),
         events=[EventView.model_validate(e) for e in record.get("events") or []],
-        links=run_links(record["id"]))
+        links=run_links(record["id"]),
+    )
 
 
 def replay(view: RunView, rows: np.ndarray, broker: RunBroker, history_rows: int) -> Subscription:
@@ -47,9 +60,19 @@ def replay(view: RunView, rows: np.ndarray, broker: RunBroker, history_rows: int
     rows = rows[strided_indices(len(rows), record_rate / view.progress.frame_rate)]
     msgs = [hello_message(view)]
     msgs += broker.history_messages(view.id, decimate(rows, history_rows))
-    msgs.append(status_message(view.id, StatusPayload(
-        status=view.status, end_cause=view.end_cause, reason=view.reason, t=view.progress.t,
-        metrics=view.metrics, final=True)))
+    msgs.append(
+        status_message(
+            view.id,
+            StatusPayload(
+                status=view.status,
+                end_cause=view.end_cause,
+                reason=view.reason,
+                t=view.progress.t,
+                metrics=view.metrics,
+                final=True,
+            ),
+        )
+    )
     sub = broker.new_subscription(view.id)
     sub.maxsize = max(sub.maxsize, len(msgs) + 1)
     for m in msgs:

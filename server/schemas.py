@@ -20,11 +20,14 @@ JSONValue = float | int | str | bool | None | list[Any] | dict[str, Any]
 class RunCreate(RunOptions):
     """A run from a preset (with overrides) or from a full Scenario, plus streaming options."""
 
-    preset: str | None = Field(None, max_length=200, description="a preset name (GET /api/presets)",
-                               examples=["demo-sinusoid"])
+    preset: str | None = Field(
+        None, max_length=200, description="a preset name (GET /api/presets)", examples=["demo-sinusoid"]
+    )
     overrides: dict[str, JSONValue] = Field(
-        default_factory=dict, max_length=200,
-        description='dotted-path overrides, e.g. {"duration": 20, "controller.gains.K2": 500}')
+        default_factory=dict,
+        max_length=200,
+        description='dotted-path overrides, e.g. {"duration": 20, "controller.gains.K2": 500}',
+    )
     scenario: Scenario | None = Field(None, description="a full Scenario (instead of preset)")
 
     @model_validator(mode="after")

@@ -53,8 +53,7 @@ from sim_core.scenario import Scenario
 
 log = logging.getLogger("auv_ppc.runs")
 
-INTERRUPTED_AT_START = ("the server stopped while this run was live; what was recorded until "
-                        "then is kept.")
+INTERRUPTED_AT_START = "the server stopped while this run was live; what was recorded until then is kept."
 
 
 class RunService:
@@ -63,9 +62,12 @@ class RunService:
         self.storage = Storage(settings.database_path)
         self.writer = Writer(self.storage)
         self.broker = RunBroker(
-            queue_size=settings.ws_queue_messages, keep_rows=settings.ws_conflated_rows,
-            drop_after_s=settings.ws_drop_after_s, history_rows=settings.history_rows,
-            history_message_rows=settings.history_message_rows)
+            queue_size=settings.ws_queue_messages,
+            keep_rows=settings.ws_conflated_rows,
+            drop_after_s=settings.ws_drop_after_s,
+            history_rows=settings.history_rows,
+            history_message_rows=settings.history_message_rows,
+        )
         self.admission = Admission(settings)
         self.lifecycle = Lifecycle(settings, self.storage, self.writer, self.broker, self.admission)
         self.pool = self.lifecycle.pool
@@ -77,7 +79,8 @@ class RunService:
         await asyncio.to_thread(self.storage.open)
         self.writer.start()
         swept = await asyncio.wrap_future(
-            self.writer.submit(self.storage.mark_interrupted, INTERRUPTED_AT_START))
+            self.writer.submit(self.storage.mark_interrupted, INTERRUPTED_AT_START)
+        )
         if swept:
             log.warning("marked %d run(s) left live by the last server as interrupted", len(swept))
         self.lifecycle.start(asyncio.get_running_loop())
@@ -96,10 +99,13 @@ class RunService:
         ready = sum(1 for s in slots if s.alive and s.state in ("idle", "busy", "draining"))
         busy = sum(1 for s in slots if s.state in ("busy", "draining"))
         active = sum(1 for r in self.lifecycle.runs.values() if r.status in ("running", "paused"))
-        return HealthView(status="ok" if alive == len(slots) else "degraded", version=__version__,
-                          protocol=PROTOCOL_VERSION,
-                          workers=WorkersView(size=len(slots), alive=alive, ready=ready, busy=busy),
-                          runs=RunsCount(active=active, queued=len(self.lifecycle.queue)))
+        return HealthView(
+            status="ok" if alive == len(slots) else "degraded",
+            version=__version__,
+            protocol=PROTOCOL_VERSION,
+            workers=WorkersView(size=len(slots), alive=alive, ready=ready, busy=busy),
+            runs=RunsCount(active=active, queued=len(self.lifecycle.queue)),
+        )
 
     def is_live(self, run_id: str) -> bool:
         return self.lifecycle.live(run_id) is not None
@@ -140,20 +146,18 @@ class RunService:
 
     async def list_runs(self, offset: int = 0, limit: int = 50) -> RunPage:
         """Stored runs, newest first."""
+
         def read() -> tuple[list[tuple[dict[str, Any], list[str]]], int]:
             records, count = self.storage.list_runs(offset, limit)
-            return [(r, self.storage.group_members(r["group"]) if r["group"] else [])
-                    for r in records], count
+            return [(r, self.storage.group_members(r["group"]) if r["group"] else []) for r in records], count
 
         records, count = await asyncio.to_thread(read)
-        return RunPage(data=[self._newest(r) for r in records], count=count, offset=offset,
-                       limit=limit)
+        return RunPage(data=[self._newest(r) for r in records], count=count, offset=offset, limit=limit)
 
     async def series(self, run_id: str) -> tuple[RunView, np.ndarray]:
         """A run's view and its recorded rows, (n, len(COLUMNS)) float64."""
         view = await self.get(run_id)
-        rows = await asyncio.to_thread(self.storage.read_series, run_id,
-                                       float(view.scenario["record_rate"]))
+        rows = await asyncio.to_thread(self.storage.read_series, run_id, float(view.scenario["record_rate"]))
         return view, rows
 
     # --- commands ---------------------------------------------------------------------------
@@ -162,8 +166,9 @@ class RunService:
         (run,) = self.lifecycle.create([scenario], options or RunOptions(), None)
         return self.lifecycle.view(run)
 
-    async def create_group(self, scenarios: list[Scenario],
-                           options: RunOptions | None = None) -> list[RunView]:
+    async def create_group(
+        self, scenarios: list[Scenario], options: RunOptions | None = None
+    ) -> list[RunView]:
         """Several runs started together as one group (a compare pair): all or none (429)."""
         group = uuid.uuid4().hex[:16]
         runs = self.lifecycle.create(scenarios, options or RunOptions(), group)
@@ -188,8 +193,9 @@ class RunService:
         if not await asyncio.wrap_future(self.writer.submit(self.storage.delete_run, run_id)):
             raise NotFound(f"no run with id {run_id!r}")
 
-    async def control(self, run_id: str, kind: ControlKind, payload: Any = None,
-                      timeout: float | None = None) -> ControlResult:
+    async def control(
+        self, run_id: str, kind: ControlKind, payload: Any = None, timeout: float | None = None
+    ) -> ControlResult:
         """Pause, resume, change speed or gains; wait up to ``timeout`` (default: the
         server's control_timeout_s) for the worker to apply it at its next step boundary.
         ``applied`` is False if it had not by then (it will)."""
@@ -199,8 +205,12 @@ class RunService:
             view = await self.get(run_id)
             raise Conflict(f"run {run_id} has ended ({view.status}); it takes no controls")
         applied, event = await self.lifecycle.control(run, kind, payload, timeout)
-        return ControlResult(run_id=run_id, status=run.status, applied=applied,
-                             event=EventView.model_validate(event) if event else None)
+        return ControlResult(
+            run_id=run_id,
+            status=run.status,
+            applied=applied,
+            event=EventView.model_validate(event) if event else None,
+        )
 
     async def subscribe(self, run_id: str) -> Subscription:
         """Hello, the history so far (decimated), then live messages until the run ends.

@@ -29,63 +29,83 @@ class Settings(BaseSettings):
     # --- where ------------------------------------------------------------------------
     host: str = Field("127.0.0.1", description="interface to listen on")
     port: int = Field(8000, ge=0, le=65535, description="TCP port (0: any free port)")
-    data_dir: Path = Field(default_factory=default_data_dir,
-                           description="directory of the SQLite database (runs.sqlite3)")
+    data_dir: Path = Field(
+        default_factory=default_data_dir, description="directory of the SQLite database (runs.sqlite3)"
+    )
     log_level: Literal["critical", "error", "warning", "info", "debug"] = "info"
 
     # --- workers and runs -------------------------------------------------------------
-    workers: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=1, le=256,
-                         description="worker processes = runs simulated at once")
-    max_queued_runs: int = Field(16, ge=0, le=10_000,
-                                 description="runs waiting for a worker before POST is a 429")
-    max_rows_per_run: int = Field(360_000, ge=1, le=2_000_000,
-                                  description="duration x record_rate of one run, rows")
-    max_events_per_run: int = Field(1000, ge=1, le=1_000_000,
-                                    description="control messages recorded per run")
-    frame_rate: float = Field(30.0, gt=0, le=1000,
-                              description="default frames per simulated second (= per wall "
-                                          "second at speed 1x)")
+    workers: int = Field(
+        default_factory=lambda: os.cpu_count() or 1,
+        ge=1,
+        le=256,
+        description="worker processes = runs simulated at once",
+    )
+    max_queued_runs: int = Field(
+        16, ge=0, le=10_000, description="runs waiting for a worker before POST is a 429"
+    )
+    max_rows_per_run: int = Field(
+        360_000, ge=1, le=2_000_000, description="duration x record_rate of one run, rows"
+    )
+    max_events_per_run: int = Field(1000, ge=1, le=1_000_000, description="control messages recorded per run")
+    frame_rate: float = Field(
+        30.0, gt=0, le=1000, description="default frames per simulated second (= per wall second at speed 1x)"
+    )
     max_frame_rate: float = Field(120.0, gt=0, le=1000, description="largest frame_rate a run may ask")
-    max_speed: float = Field(1000.0, ge=0.1, le=1e6,
-                             description="largest finite speed factor; 'max' (unpaced) is always allowed")
-    cancel_grace_s: float = Field(1.0, gt=0, le=60,
-                                  description="a worker that has not stopped a cancelled run by "
-                                              "then is killed and replaced")
-    control_timeout_s: float = Field(2.0, gt=0, le=60,
-                                     description="REST controls wait this long for the worker's ack")
-    shutdown_grace_s: float = Field(3.0, gt=0, le=120,
-                                    description="at shutdown, live runs get this long to save")
+    max_speed: float = Field(
+        1000.0, ge=0.1, le=1e6, description="largest finite speed factor; 'max' (unpaced) is always allowed"
+    )
+    cancel_grace_s: float = Field(
+        1.0,
+        gt=0,
+        le=60,
+        description="a worker that has not stopped a cancelled run by then is killed and replaced",
+    )
+    control_timeout_s: float = Field(
+        2.0, gt=0, le=60, description="REST controls wait this long for the worker's ack"
+    )
+    shutdown_grace_s: float = Field(
+        3.0, gt=0, le=120, description="at shutdown, live runs get this long to save"
+    )
     warmup: bool = Field(True, description="workers compile the simulation before taking runs")
 
     # --- dashboard --------------------------------------------------------------------
-    dashboard: bool = Field(True, description="serve the viser dashboard at / (its viser server "
-                                              "listens on loopback only)")
-    dashboard_port: int = Field(0, ge=0, le=65535,
-                                description="loopback port of the viser server (0: any free port)")
+    dashboard: bool = Field(
+        True, description="serve the viser dashboard at / (its viser server listens on loopback only)"
+    )
+    dashboard_port: int = Field(
+        0, ge=0, le=65535, description="loopback port of the viser server (0: any free port)"
+    )
 
     # --- websockets -------------------------------------------------------------------
     max_clients_per_run: int = Field(32, ge=1, le=10_000)
-    max_ws_message_bytes: int = Field(65_536, ge=256, le=16 * 2**20,
-                                      description="largest client message; larger ones get an error")
-    ws_queue_messages: int = Field(64, ge=2, le=100_000,
-                                   description="outgoing messages queued per client before conflation")
-    ws_conflated_rows: int = Field(64, ge=2, le=100_000,
-                                   description="rows kept when a slow client's frames are conflated")
-    ws_drop_after_s: float = Field(5.0, gt=0, le=3600,
-                                   description="a client behind (conflated, queue never drained) "
-                                               "for this long is dropped")
-    history_rows: int = Field(3000, ge=1, le=1_000_000,
-                              description="rows a client joining a run late gets first")
-    history_message_rows: int = Field(500, ge=1, le=100_000,
-                                      description="rows per history frames message")
-    max_request_bytes: int = Field(1_048_576, ge=1024, le=2**30,
-                                   description="largest REST request body")
+    max_ws_message_bytes: int = Field(
+        65_536, ge=256, le=16 * 2**20, description="largest client message; larger ones get an error"
+    )
+    ws_queue_messages: int = Field(
+        64, ge=2, le=100_000, description="outgoing messages queued per client before conflation"
+    )
+    ws_conflated_rows: int = Field(
+        64, ge=2, le=100_000, description="rows kept when a slow client's frames are conflated"
+    )
+    ws_drop_after_s: float = Field(
+        5.0,
+        gt=0,
+        le=3600,
+        description="a client behind (conflated, queue never drained) for this long is dropped",
+    )
+    history_rows: int = Field(
+        3000, ge=1, le=1_000_000, description="rows a client joining a run late gets first"
+    )
+    history_message_rows: int = Field(500, ge=1, le=100_000, description="rows per history frames message")
+    max_request_bytes: int = Field(1_048_576, ge=1024, le=2**30, description="largest REST request body")
 
     @model_validator(mode="after")
     def _frame_rate_in_range(self):
         if self.frame_rate > self.max_frame_rate:
-            raise ValueError(f"frame_rate ({self.frame_rate}) must be <= max_frame_rate "
-                             f"({self.max_frame_rate})")
+            raise ValueError(
+                f"frame_rate ({self.frame_rate}) must be <= max_frame_rate ({self.max_frame_rate})"
+            )
         return self
 
     @property

@@ -42,8 +42,11 @@ SCHEMA_VERSION = 2
 SERIES_COLUMNS = COLUMNS[1:]  # t is not stored
 _LIVE = tuple(str(s) for s in LIVE_STATUSES)
 #: version 1 -> 2: the end cause a stored status implies, where only one can be meant
-_CAUSE_OF_STATUS = {RunStatus.FINISHED: EndCause.COMPLETED, RunStatus.CANCELLED: EndCause.CANCELLED,
-                    RunStatus.INTERRUPTED: EndCause.INTERRUPTED}
+_CAUSE_OF_STATUS = {
+    RunStatus.FINISHED: EndCause.COMPLETED,
+    RunStatus.CANCELLED: EndCause.CANCELLED,
+    RunStatus.INTERRUPTED: EndCause.INTERRUPTED,
+}
 T = TypeVar("T")
 
 _SCHEMA = """
@@ -105,10 +108,11 @@ class Storage:
             cols = {r[1] for r in con.execute("PRAGMA table_info(runs)")}
             if cols and "end_cause" not in cols:  # a version-1 file
                 con.execute("ALTER TABLE runs ADD COLUMN end_cause TEXT")
-                con.executemany("UPDATE runs SET end_cause = ? WHERE status = ?",
-                                [(str(c), str(s)) for s, c in _CAUSE_OF_STATUS.items()])
-                log.info("migrated %s from schema version %d to %d", self.path, version,
-                         SCHEMA_VERSION)
+                con.executemany(
+                    "UPDATE runs SET end_cause = ? WHERE status = ?",
+                    [(str(c), str(s)) for s, c in _CAUSE_OF_STATUS.items()],
+                )
+                log.info("migrated %s from schema version %d to %d", self.path, version, SCHEMA_VERSION)
             con.executescript(_SCHEMA)
             con.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
 
@@ -117,8 +121,7 @@ class Storage:
         if con is None:
             if self._closed:
                 raise RuntimeError("storage is closed")
-            con = sqlite3.connect(self.path, timeout=10.0, check_same_thread=False,
-                                  isolation_level=None)
+            con = sqlite3.connect(self.path, timeout=10.0, check_same_thread=False, isolation_level=None)
             con.execute("PRAGMA foreign_keys = ON")
             con.execute("PRAGMA synchronous = NORMAL")
             con.execute("PRAGMA busy_timeout = 10000")
@@ -143,15 +146,23 @@ class Storage:
 
     # --- runs -------------------------------------------------------------------------
 
-    def insert_run(self, run_id: str, *, created: float, status: str, scenario_json: str,
-                   options: dict, group: str | None) -> None:
+    def insert_run(
+        self,
+        run_id: str,
+        *,
+        created: float,
+        status: str,
+        scenario_json: str,
+        options: dict,
+        group: str | None,
+    ) -> None:
         con = self._con()
         with con:
             con.execute("BEGIN IMMEDIATE")
             con.execute(
-                "INSERT INTO runs (id, created, status, scenario, options, grp) "
-                "VALUES (?, ?, ?, ?, ?, ?)",
-                (run_id, created, status, scenario_json, json.dumps(options), group))
+                "INSERT INTO runs (id, created, status, scenario, options, grp) VALUES (?, ?, ?, ?, ?, ?)",
+                (run_id, created, status, scenario_json, json.dumps(options), group),
+            )
 
     def update_run(self, run_id: str, **fields: Any) -> None:
         """Set columns; dict/list values are stored as JSON."""
@@ -159,8 +170,16 @@ class Storage:
             return
         cols, vals = [], []
         for k, v in fields.items():
-            if k not in ("started", "finished", "status", "end_cause", "reason", "metrics", "events",
-                         "t_end"):
+            if k not in (
+                "started",
+                "finished",
+                "status",
+                "end_cause",
+                "reason",
+                "metrics",
+                "events",
+                "t_end",
+            ):
                 raise ValueError(f"not an updatable column: {k}")
             cols.append(f"{k} = ?")
             vals.append(json.dumps(v) if isinstance(v, (dict, list)) else v)
@@ -175,13 +194,18 @@ class Storage:
 
     def group_members(self, group: str) -> list[str]:
         """The ids of a group's runs, in the order they were created."""
-        return [r[0] for r in self._con().execute(
-            "SELECT id FROM runs WHERE grp = ? ORDER BY created, rowid", (group,))]
+        return [
+            r[0]
+            for r in self._con().execute(
+                "SELECT id FROM runs WHERE grp = ? ORDER BY created, rowid", (group,)
+            )
+        ]
 
     def list_runs(self, offset: int, limit: int) -> tuple[list[dict], int]:
         con = self._con()
-        rows = con.execute("SELECT * FROM runs ORDER BY created DESC, rowid DESC LIMIT ? OFFSET ?",
-                           (limit, offset)).fetchall()
+        rows = con.execute(
+            "SELECT * FROM runs ORDER BY created DESC, rowid DESC LIMIT ? OFFSET ?", (limit, offset)
+        ).fetchall()
         count = con.execute("SELECT COUNT(*) FROM runs").fetchone()[0]
         return [_run_dict(r) for r in rows], count
 
@@ -198,11 +222,16 @@ class Storage:
         now = time.time()
         with con:
             con.execute("BEGIN IMMEDIATE")
-            ids = [r[0] for r in con.execute(
-                f"SELECT id FROM runs WHERE status IN ({','.join('?' * len(_LIVE))})", _LIVE)]
-            con.executemany("UPDATE runs SET status = ?, end_cause = ?, reason = ?, finished = ? "
-                            "WHERE id = ?", [(str(RunStatus.INTERRUPTED), str(EndCause.INTERRUPTED),
-                                              reason, now, i) for i in ids])
+            ids = [
+                r[0]
+                for r in con.execute(
+                    f"SELECT id FROM runs WHERE status IN ({','.join('?' * len(_LIVE))})", _LIVE
+                )
+            ]
+            con.executemany(
+                "UPDATE runs SET status = ?, end_cause = ?, reason = ?, finished = ? WHERE id = ?",
+                [(str(RunStatus.INTERRUPTED), str(EndCause.INTERRUPTED), reason, now, i) for i in ids],
+            )
         return ids
 
     # --- series -----------------------------------------------------------------------
@@ -216,26 +245,33 @@ class Storage:
         try:
             with con:
                 con.execute("BEGIN IMMEDIATE")
-                con.execute("INSERT OR REPLACE INTO series (run_id, row_start, n_rows, data) "
-                            "VALUES (?, ?, ?, ?)", (run_id, row_start, n, encode_chunk(rows)))
-                con.execute("UPDATE runs SET rows = MAX(rows, ?), t_end = MAX(t_end, ?) "
-                            "WHERE id = ?", (row_start + n, t_end, run_id))
+                con.execute(
+                    "INSERT OR REPLACE INTO series (run_id, row_start, n_rows, data) VALUES (?, ?, ?, ?)",
+                    (run_id, row_start, n, encode_chunk(rows)),
+                )
+                con.execute(
+                    "UPDATE runs SET rows = MAX(rows, ?), t_end = MAX(t_end, ?) WHERE id = ?",
+                    (row_start + n, t_end, run_id),
+                )
         except sqlite3.IntegrityError:  # the run was deleted meanwhile
             return False
         return True
 
-    def read_series(self, run_id: str, record_rate: float, rows_hint: int | None = None
-                    ) -> np.ndarray:
+    def read_series(self, run_id: str, record_rate: float, rows_hint: int | None = None) -> np.ndarray:
         """All stored rows as (n, len(COLUMNS)) float64, t exact; gaps (if any) are NaN."""
-        chunks = self._con().execute(
-            "SELECT row_start, n_rows, data FROM series WHERE run_id = ? ORDER BY row_start",
-            (run_id,)).fetchall()
+        chunks = (
+            self._con()
+            .execute(
+                "SELECT row_start, n_rows, data FROM series WHERE run_id = ? ORDER BY row_start", (run_id,)
+            )
+            .fetchall()
+        )
         n = max((c["row_start"] + c["n_rows"] for c in chunks), default=0)
         out = np.full((n, len(COLUMNS)), np.nan)
         out[:, 0] = np.arange(n) / record_rate
         for c in chunks:
             a = c["row_start"]
-            out[a:a + c["n_rows"], 1:] = decode_chunk(c["data"], c["n_rows"])
+            out[a : a + c["n_rows"], 1:] = decode_chunk(c["data"], c["n_rows"])
         return out
 
 

@@ -58,11 +58,14 @@ class Supervisor:
             self.on_death(run_id, exitcode)
         if self.stopping or self.pool.closing:
             return
-        log.warning("worker %d (pid %s) exited (%s); starting a new one", slot.index, slot.pid,
-                    exit_sentence(exitcode))
+        log.warning(
+            "worker %d (pid %s) exited (%s); starting a new one",
+            slot.index,
+            slot.pid,
+            exit_sentence(exitcode),
+        )
         slot.failures = 0 if was_ready else slot.failures + 1
-        self._later(0.0 if slot.failures == 0 else min(MAX_BACKOFF_S, 2.0 ** slot.failures),
-                    slot, gen)
+        self._later(0.0 if slot.failures == 0 else min(MAX_BACKOFF_S, 2.0**slot.failures), slot, gen)
 
     def _later(self, delay: float, slot: WorkerSlot, gen: int) -> None:
         assert self._loop is not None
@@ -76,7 +79,7 @@ class Supervisor:
         except OSError:
             log.exception("could not start a worker; trying again")
             slot.failures += 1
-            self._later(min(MAX_BACKOFF_S, 2.0 ** slot.failures), slot, gen)
+            self._later(min(MAX_BACKOFF_S, 2.0**slot.failures), slot, gen)
 
     async def stop(self, timeout: float) -> None:
         self.stopping = True

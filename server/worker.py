@@ -132,9 +132,17 @@ class Run:
                 raise
             except Exception:  # pragma: no cover
                 pass
-            self._send(Ended(self.run_id, "failed", EndCause.ERROR,
-                             f"the run failed inside its worker: {type(exc).__name__}: {exc}",
-                             getattr(getattr(self, "sim", None), "t", 0.0), None, {}))
+            self._send(
+                Ended(
+                    self.run_id,
+                    "failed",
+                    EndCause.ERROR,
+                    f"the run failed inside its worker: {type(exc).__name__}: {exc}",
+                    getattr(getattr(self, "sim", None), "t", 0.0),
+                    None,
+                    {},
+                )
+            )
 
     def _execute(self) -> None:
         sc = Scenario.model_validate_json(self.scenario_json)
@@ -176,8 +184,7 @@ class Run:
             return
         res = sim.result()
         status: Literal["finished", "diverged"] = "finished" if res.status == "finished" else "diverged"
-        self._send(Ended(self.run_id, status, res.end_cause, res.reason, sim.t, res.metrics,
-                         sim.stats()))
+        self._send(Ended(self.run_id, status, res.end_cause, res.reason, sim.t, res.metrics, sim.stats()))
 
     # --- frames and storage -------------------------------------------------------------
 
@@ -286,4 +293,3 @@ class Run:
 
     def _send(self, msg: FromWorker) -> None:
         self.conn.send(msg)
-

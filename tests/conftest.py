@@ -41,11 +41,15 @@ if "numba" in sys.modules:  # pragma: no cover - only if a plugin imported numba
 from hypothesis import HealthCheck, settings  # noqa: E402
 
 settings.register_profile(
-    "default", max_examples=60, deadline=None, derandomize=True,
-    suppress_health_check=[HealthCheck.too_slow])
+    "default", max_examples=60, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
+)
 settings.register_profile(
-    "explore", max_examples=1000, deadline=None, derandomize=False,
-    suppress_health_check=[HealthCheck.too_slow])
+    "explore",
+    max_examples=1000,
+    deadline=None,
+    derandomize=False,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 

@@ -15,9 +15,25 @@ ROOT = Path(__file__).resolve().parents[1]
 #: the layers, bottom first: a module may import its own layer and those below it
 LAYERS = ("sim_core", "server", "web", "auv_ppc")
 #: the pure core computes; it starts no process, opens no socket, serves nothing
-NOT_IN_CORE = ("multiprocessing", "subprocess", "socket", "asyncio", "threading", "concurrent",
-               "fastapi", "starlette", "uvicorn", "websockets", "viser", "httpx", "sqlite3",
-               "matplotlib", "server", "web", "auv_ppc")
+NOT_IN_CORE = (
+    "multiprocessing",
+    "subprocess",
+    "socket",
+    "asyncio",
+    "threading",
+    "concurrent",
+    "fastapi",
+    "starlette",
+    "uvicorn",
+    "websockets",
+    "viser",
+    "httpx",
+    "sqlite3",
+    "matplotlib",
+    "server",
+    "web",
+    "auv_ppc",
+)
 
 
 def imported_modules(source: str) -> list[tuple[int, str]]:
@@ -50,8 +66,7 @@ def modules() -> list[tuple[str, Path]]:
     return [(pkg, p) for pkg in LAYERS for p in sorted((ROOT / pkg).rglob("*.py"))]
 
 
-@pytest.mark.parametrize(("package", "path"), modules(),
-                         ids=[str(p.relative_to(ROOT)) for _, p in modules()])
+@pytest.mark.parametrize(("package", "path"), modules(), ids=[str(p.relative_to(ROOT)) for _, p in modules()])
 def test_no_module_imports_a_layer_above_it(package, path):
     assert violations(package, path.read_text()) == []
 
@@ -63,10 +78,13 @@ def test_every_package_has_modules():
 
 
 def test_the_check_sees_lazy_and_from_imports():
-    src = ("import numpy\nfrom sim_core import vehicle\n"
-           "def f():\n    from web.view import COL\n    import server.model\n")
+    src = (
+        "import numpy\nfrom sim_core import vehicle\n"
+        "def f():\n    from web.view import COL\n    import server.model\n"
+    )
     assert violations("server", src) == ["line 4: imports web.view (web is above server)"]
     assert len(violations("sim_core", src)) == 2
     assert violations("auv_ppc", src) == []
     assert violations("sim_core", "import multiprocessing as mp\n") == [
-        "line 1: imports multiprocessing (sim_core is pure numerics)"]
+        "line 1: imports multiprocessing (sim_core is pure numerics)"
+    ]

@@ -75,8 +75,7 @@ class Dashboard:
         await asyncio.to_thread(self._stop_viser)
 
     def _start_viser(self) -> None:
-        server = viser.ViserServer(host=self.host, port=self.requested_port, label="auv-ppc",
-                                   verbose=False)
+        server = viser.ViserServer(host=self.host, port=self.requested_port, label="auv-ppc", verbose=False)
         self.server = server
         # a new tab's camera: on the start of the scenario it opens with (a camera set from
         # the session as the tab connects is overridden by the client's own default)
@@ -87,8 +86,9 @@ class Dashboard:
         @server.on_client_connect
         def _connect(client: viser.ClientHandle) -> None:
             assert self.service is not None and self.loop is not None
-            self.sessions[client.client_id] = Session(self.service, self.loop, client,
-                                                      demo=self.demo_of(client))
+            self.sessions[client.client_id] = Session(
+                self.service, self.loop, client, demo=self.demo_of(client)
+            )
 
         @server.on_client_disconnect
         def _disconnect(client: viser.ClientHandle) -> None:
@@ -147,9 +147,13 @@ def install_routes(app: FastAPI, dashboard: Dashboard) -> None:
         demo = view.demo_on(ws.cookies.get(view.VISITS_COOKIE), ws.cookies.get(view.DEMO_COOKIE))
         try:
             upstream = await websockets.connect(
-                f"ws://127.0.0.1:{dashboard.port}/", subprotocols=protocols or None,
+                f"ws://127.0.0.1:{dashboard.port}/",
+                subprotocols=protocols or None,
                 additional_headers={DEMO_HEADER: "1" if demo else "0"},
-                max_size=50 * 2**20, compression=None, open_timeout=10)
+                max_size=50 * 2**20,
+                compression=None,
+                open_timeout=10,
+            )
         except (OSError, websockets.WebSocketException) as exc:
             log.warning("dashboard: cannot reach the viser server: %s", exc)
             await ws.close(code=1011)

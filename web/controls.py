@@ -18,8 +18,16 @@ PAPER_GAINS = Gains()  # the Section 4.1 values are the model's defaults
 
 #: playback speeds offered, simulated seconds per wall-clock second ("max": unpaced)
 SPEEDS: dict[str, float | str] = {
-    "0.25x": 0.25, "0.5x": 0.5, "1x": 1.0, "2x": 2.0, "5x": 5.0, "10x": 10.0, "20x": 20.0,
-    "50x": 50.0, "as fast as possible": "max"}
+    "0.25x": 0.25,
+    "0.5x": 0.5,
+    "1x": 1.0,
+    "2x": 2.0,
+    "5x": 5.0,
+    "10x": 10.0,
+    "20x": 20.0,
+    "50x": 50.0,
+    "as fast as possible": "max",
+}
 
 
 @dataclass(frozen=True)
@@ -71,7 +79,7 @@ class GainSlider:
         lo, hi = self.bounds
         paper = self.position(self.paper)
         if self.log:
-            ticks = [(float(k), fmt_gain(10.0 ** k)) for k in range(math.ceil(lo), math.floor(hi) + 1)]
+            ticks = [(float(k), fmt_gain(10.0**k)) for k in range(math.ceil(lo), math.floor(hi) + 1)]
         else:
             ticks = [(lo, fmt_gain(self.lo)), (hi, fmt_gain(self.hi))]
         # the paper's mark replaces a tick too close to it (their labels would overlap)

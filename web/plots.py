@@ -33,13 +33,21 @@ class PlotPanel:
 
         def bounded(axis: str, unit: str):
             e = f"e_{axis}"
-            series = ({"label": "t (s)"}, {"label": e, "stroke": LAW_STROKES["ppc"], "width": 2},
-                      {"label": "upper bound", "stroke": BOUND_STROKE, "dash": [6, 4], "width": 1},
-                      {"label": "lower bound", "stroke": BOUND_STROKE, "dash": [6, 4], "width": 1},
-                      {"label": f"{e} (51)", "stroke": LAW_STROKES["com"], "width": 1.5,
-                       "show": False})
-            self.plots[e] = gui.add_uplot((PLACEHOLDER,) * 5, series, title=f"{e} ({unit}) in its funnel",
-                                          aspect=2.0, scales=X_NOT_TIME, axes=_axes(f"{e} ({unit})"))
+            series = (
+                {"label": "t (s)"},
+                {"label": e, "stroke": LAW_STROKES["ppc"], "width": 2},
+                {"label": "upper bound", "stroke": BOUND_STROKE, "dash": [6, 4], "width": 1},
+                {"label": "lower bound", "stroke": BOUND_STROKE, "dash": [6, 4], "width": 1},
+                {"label": f"{e} (51)", "stroke": LAW_STROKES["com"], "width": 1.5, "show": False},
+            )
+            self.plots[e] = gui.add_uplot(
+                (PLACEHOLDER,) * 5,
+                series,
+                title=f"{e} ({unit}) in its funnel",
+                aspect=2.0,
+                scales=X_NOT_TIME,
+                axes=_axes(f"{e} ({unit})"),
+            )
 
         bounded("x", "m")
         bounded("y", "m")
@@ -47,19 +55,30 @@ class PlotPanel:
 
         def lines(key, title, y_label, names, colours):
             series = ({"label": "t (s)"},) + tuple(
-                {"label": n, "stroke": c, "width": 1.5} for n, c in zip(names, colours))
-            self.plots[key] = gui.add_uplot((PLACEHOLDER,) * (len(names) + 1), series, title=title,
-                                            aspect=2.0, scales=X_NOT_TIME, axes=_axes(y_label))
+                {"label": n, "stroke": c, "width": 1.5} for n, c in zip(names, colours)
+            )
+            self.plots[key] = gui.add_uplot(
+                (PLACEHOLDER,) * (len(names) + 1),
+                series,
+                title=title,
+                aspect=2.0,
+                scales=X_NOT_TIME,
+                axes=_axes(y_label),
+            )
 
         # panels drawn clipped when a start-up spike would flatten the rest: a note under each
         self.notes = {}
         lines("tau", "tau_u (N), tau_r (N m)", "N, N m", ("tau_u", "tau_r"), ("#1e6ee6", "#20a050"))
         self.notes["tau"] = gui.add_markdown("")
-        lines("est", "Theta_hat, m11_hat (kg), m33_hat (kg m^2)", "estimate",
-              ("theta_hat", "m11_hat", "m33_hat"), ("#8030c0", "#1e6ee6", "#20a050"))
+        lines(
+            "est",
+            "Theta_hat, m11_hat (kg), m33_hat (kg m^2)",
+            "estimate",
+            ("theta_hat", "m11_hat", "m33_hat"),
+            ("#8030c0", "#1e6ee6", "#20a050"),
+        )
         self.notes["est"] = gui.add_markdown("")
-        lines("nuss", "N(chi2) and chi2 (Nussbaum gain)", "", ("N(chi2)", "chi2"),
-              ("#c03030", "#606060"))
+        lines("nuss", "N(chi2) and chi2 (Nussbaum gain)", "", ("N(chi2)", "chi2"), ("#c03030", "#606060"))
 
     def clear(self) -> None:
         for h in self.plots.values():
@@ -90,8 +109,7 @@ class PlotPanel:
             cmp = mine
             if other is not None and len(other):
                 cmp = f(np.interp(t, other[:, COL["t"]], other[:, COL[e]], left=np.nan, right=np.nan))
-            self.plots[e].data = (t, mine, f(r[:, COL[f"ebar_{axis}"]]), f(-r[:, COL[f"elow_{axis}"]]),
-                                  cmp)
+            self.plots[e].data = (t, mine, f(r[:, COL[f"ebar_{axis}"]]), f(-r[:, COL[f"elow_{axis}"]]), cmp)
         self._clipped("tau", t, r[:, [COL["tau_u"], COL["tau_r"]]])
         self._clipped("est", t, r[:, [COL["theta_hat"], COL["m11_hat"], COL["m33_hat"]]])
         self.plots["nuss"].data = (t, f(r[:, COL["N2"]]), f(r[:, COL["chi2"]]))

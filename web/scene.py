@@ -48,14 +48,17 @@ class SceneView:
         self.vehicles = {}
         for law in ("ppc", "com"):
             frame = scene.add_frame(f"/world/{law}/vehicle", show_axes=False, visible=(law == "ppc"))
-            scene.add_mesh_simple(f"/world/{law}/vehicle/hull", verts, faces,
-                                  color=LAW_COLOURS[law], flat_shading=False)
-            scene.add_line_segments(f"/world/{law}/vehicle/heading",
-                                    np.array([[[1.5, 0, 0], [4.0, 0, 0]]], dtype=np.float32),
-                                    colors=LAW_COLOURS[law], thickness=0.12)
+            scene.add_mesh_simple(
+                f"/world/{law}/vehicle/hull", verts, faces, color=LAW_COLOURS[law], flat_shading=False
+            )
+            scene.add_line_segments(
+                f"/world/{law}/vehicle/heading",
+                np.array([[[1.5, 0, 0], [4.0, 0, 0]]], dtype=np.float32),
+                colors=LAW_COLOURS[law],
+                thickness=0.12,
+            )
             self.vehicles[law] = frame
-        self.ref_point = scene.add_icosphere("/world/reference/point", radius=0.35,
-                                             color=REFERENCE_COLOUR)
+        self.ref_point = scene.add_icosphere("/world/reference/point", radius=0.35, color=REFERENCE_COLOUR)
         self.follow = True
         self._grid: viser.GridHandle | None = None
         self._path: viser.LineSegmentsHandle | None = None
@@ -79,13 +82,20 @@ class SceneView:
         for h in (self._grid, self._path):
             if h is not None:
                 h.remove()
-        self._grid = scene.add_grid("/world/grid", width=extent, height=extent, plane="xy",
-                                    cell_size=5.0, section_size=25.0,
-                                    position=(float(centre[0]), float(centre[1]), -0.3))
+        self._grid = scene.add_grid(
+            "/world/grid",
+            width=extent,
+            height=extent,
+            plane="xy",
+            cell_size=5.0,
+            section_size=25.0,
+            position=(float(centre[0]), float(centre[1]), -0.3),
+        )
         segments = _segments(self._ref_xy, -0.06)
         if segments is not None:  # a path of one point has nothing to draw
-            self._path = scene.add_line_segments("/world/reference/path", segments,
-                                                 colors=(225, 170, 210), thickness=0.05)
+            self._path = scene.add_line_segments(
+                "/world/reference/path", segments, colors=(225, 170, 210), thickness=0.05
+            )
         start = np.array([*self._ref_xy[0], 0.0])
         self.ref_point.position = view.xyz(start)
         self._draw_ahead(0.0)
@@ -100,13 +110,14 @@ class SceneView:
         if not len(self._ref_t):
             return
         i0, i1 = np.searchsorted(self._ref_t, [t, t + AHEAD_S])
-        segs = _segments(self._ref_xy[max(0, i0 - 1):i1 + 1], -0.04)
+        segs = _segments(self._ref_xy[max(0, i0 - 1) : i1 + 1], -0.04)
         if self._ahead is not None:
             self._ahead.remove()
             self._ahead = None
         if segs is not None:
             self._ahead = self.client.scene.add_line_segments(
-                "/world/reference/ahead", segs, colors=REFERENCE_COLOUR, thickness=0.1)
+                "/world/reference/ahead", segs, colors=REFERENCE_COLOUR, thickness=0.1
+            )
 
     # --- runs -----------------------------------------------------------------------------
 
@@ -137,8 +148,9 @@ class SceneView:
         segs = _segments(rows[start:, [COL["x"], COL["y"]]], 0.0)
         if segs is not None:
             name = f"/world/{law}/trail/{len(self._trails[law])}"
-            self._trails[law].append(self.client.scene.add_line_segments(
-                name, segs, colors=LAW_COLOURS[law], thickness=0.12))
+            self._trails[law].append(
+                self.client.scene.add_line_segments(name, segs, colors=LAW_COLOURS[law], thickness=0.12)
+            )
             self._drawn[law] = len(rows)
 
     def replace_trail(self, law: str, rows: np.ndarray) -> None:
@@ -152,8 +164,11 @@ class SceneView:
             xy = np.vstack([xy, rows[-1:, [COL["x"], COL["y"]]]])
         segs = _segments(xy, 0.0)
         if segs is not None:
-            self._trails[law].append(self.client.scene.add_line_segments(
-                f"/world/{law}/trail/0", segs, colors=LAW_COLOURS[law], thickness=0.12))
+            self._trails[law].append(
+                self.client.scene.add_line_segments(
+                    f"/world/{law}/trail/0", segs, colors=LAW_COLOURS[law], thickness=0.12
+                )
+            )
         self._drawn[law] = len(rows)
 
     def reference_at(self, row: np.ndarray) -> None:
@@ -169,8 +184,14 @@ class SceneView:
             colour = view.closeness_color(c)
             if self._funnel is None:
                 self._funnel = self.client.scene.add_box(
-                    "/world/reference/funnel", color=colour, dimensions=dims, position=pos,
-                    opacity=0.35, cast_shadow=False, receive_shadow=False)
+                    "/world/reference/funnel",
+                    color=colour,
+                    dimensions=dims,
+                    position=pos,
+                    opacity=0.35,
+                    cast_shadow=False,
+                    receive_shadow=False,
+                )
             else:
                 self._funnel.dimensions, self._funnel.position = dims, pos
                 self._funnel.color = colour

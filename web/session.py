@@ -47,14 +47,20 @@ DEMO_CAPTION = (
     "### Watch a controller keep its promise\n"
     "Press **Run**. The blue hull is the vehicle; the pink ball is where it should be. The "
     "coloured box around the ball is the error the controller promised never to exceed: "
-    "watch it shrink. Green means the vehicle is well inside, red that it is at the edge.")
-PLOTS_CAPTION = ("Each plot is one error (blue) between its two promised bounds (red dashes), "
-                 "which close in over time. The controller must keep the blue line between them.")
-RESULTS_CAPTION = "When the run ends, the table says how fast each error settled and how hard "\
-    "the controller pushed."
-PLAIN_CAPTION = ("Pick a scenario and press Run. Blue hull: the vehicle; pink ball: the "
-                 "reference point; box: the region the errors must stay in (green inside, red at "
-                 "the bound). Drag a gain slider while it runs.")
+    "watch it shrink. Green means the vehicle is well inside, red that it is at the edge."
+)
+PLOTS_CAPTION = (
+    "Each plot is one error (blue) between its two promised bounds (red dashes), "
+    "which close in over time. The controller must keep the blue line between them."
+)
+RESULTS_CAPTION = (
+    "When the run ends, the table says how fast each error settled and how hard the controller pushed."
+)
+PLAIN_CAPTION = (
+    "Pick a scenario and press Run. Blue hull: the vehicle; pink ball: the "
+    "reference point; box: the region the errors must stay in (green inside, red at "
+    "the bound). Drag a gain slider while it runs."
+)
 # demo mode: larger type and one big Run button (viser renders this <style> into the page)
 DEMO_STYLE = """<style>
 .mantine-Paper-root, .mantine-Paper-root .mantine-Text-root,
@@ -89,15 +95,19 @@ class Track:
     @property
     def rows(self) -> np.ndarray:
         if self._rows is None:
-            self._rows = (np.concatenate(self.chunks) if self.chunks
-                          else np.zeros((0, len(COL))))
+            self._rows = np.concatenate(self.chunks) if self.chunks else np.zeros((0, len(COL)))
             self.chunks = [self._rows]
         return self._rows
 
 
 class Session:
-    def __init__(self, service: RunService, loop: asyncio.AbstractEventLoop,
-                 client: viser.ClientHandle, demo: bool = True):
+    def __init__(
+        self,
+        service: RunService,
+        loop: asyncio.AbstractEventLoop,
+        client: viser.ClientHandle,
+        demo: bool = True,
+    ):
         self.service = service
         self.loop = loop
         self.client = client
@@ -169,33 +179,43 @@ class Session:
     def _build_gui(self, demo: bool) -> None:
         gui = self.client.gui
         gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
-        self.demo = gui.add_checkbox("Demo mode", demo, hint="large type, plain captions, one big "
-                                     "Run button; off shows every control")
+        self.demo = gui.add_checkbox(
+            "Demo mode", demo, hint="large type, plain captions, one big Run button; off shows every control"
+        )
         self.style = gui.add_html(DEMO_STYLE, visible=demo)
         with gui.add_folder("Run"):
             self.caption = gui.add_markdown(DEMO_CAPTION if demo else PLAIN_CAPTION)
             names = [n for n in view.PRESET_LABELS if n in preset_names()]
-            self.preset = gui.add_dropdown("Scenario", tuple(view.PRESET_LABELS[n] for n in names),
-                                           initial_value=view.PRESET_LABELS[view.DEFAULT_PRESET])
+            self.preset = gui.add_dropdown(
+                "Scenario",
+                tuple(view.PRESET_LABELS[n] for n in names),
+                initial_value=view.PRESET_LABELS[view.DEFAULT_PRESET],
+            )
             self._label_to_preset = {view.PRESET_LABELS[n]: n for n in names}
             self.run_btn = gui.add_button("Run", color="green", icon=viser.Icon.PLAYER_PLAY)
             self.pause_btn = gui.add_button("Pause", disabled=True, icon=viser.Icon.PLAYER_PAUSE)
-            self.stop_btn = gui.add_button("Stop", disabled=True, color="red",
-                                           icon=viser.Icon.PLAYER_STOP)
+            self.stop_btn = gui.add_button("Stop", disabled=True, color="red", icon=viser.Icon.PLAYER_STOP)
             self.reset_btn = gui.add_button("Reset", icon=viser.Icon.REFRESH)
-            self.speed = gui.add_dropdown("Speed", tuple(controls.SPEEDS), initial_value="10x",
-                                          hint="simulated seconds per second")
-            self.compare = gui.add_checkbox("Compare with (51)", False,
-                                            hint="run the comparison law beside the paper's law, "
-                                                 "on the same disturbance")
+            self.speed = gui.add_dropdown(
+                "Speed", tuple(controls.SPEEDS), initial_value="10x", hint="simulated seconds per second"
+            )
+            self.compare = gui.add_checkbox(
+                "Compare with (51)",
+                False,
+                hint="run the comparison law beside the paper's law, on the same disturbance",
+            )
             self.follow = gui.add_checkbox("Follow camera", True, hint="off: a free camera")
             self.sim_time = gui.add_number("Sim time (s)", 0.0, disabled=True, step=0.01)
             self.progress = gui.add_progress_bar(0.0)
             self.status_md = gui.add_markdown("Ready.")
             self.events_md = gui.add_markdown("")
-            self.fix_btn = gui.add_button("Try the fix", visible=False, color="orange",
-                                          icon=viser.Icon.TOOL,
-                                          hint="set the smallest gain change that holds both cases")
+            self.fix_btn = gui.add_button(
+                "Try the fix",
+                visible=False,
+                color="orange",
+                icon=viser.Icon.TOOL,
+                hint="set the smallest gain change that holds both cases",
+            )
         self.scenario_folder = gui.add_folder("Scenario details", expand_by_default=False)
         with self.scenario_folder:
             self._build_scenario_inputs()
@@ -204,8 +224,10 @@ class Session:
             self.plots = PlotPanel(gui)
         self.gains_folder = gui.add_folder("Gains", expand_by_default=False)
         with self.gains_folder:
-            gui.add_markdown("Marks: the paper's value (Section 4.1). Sliders with a value in "
-                             "their name move on a log scale (their box shows log10).")
+            gui.add_markdown(
+                "Marks: the paper's value (Section 4.1). Sliders with a value in "
+                "their name move on a log scale (their box shows log10)."
+            )
             self.gain_inputs = self._build_gains()
             self.reset_gains_btn = gui.add_button("Reset to paper")
         with gui.add_folder("Results"):
@@ -217,12 +239,18 @@ class Session:
             self.history = gui.add_dropdown("Past run", ("(press Refresh)",))
             self.refresh_btn = gui.add_button("Refresh", icon=viser.Icon.REFRESH)
             self.run_id_in = gui.add_text("Run id", "", hint="a run's id, from this list or the API")
-            self.open_btn = gui.add_button("Open", icon=viser.Icon.PLAYER_TRACK_NEXT,
-                                           hint="watch it live, or replay it if it has ended")
-            self.timeline = gui.add_slider("Timeline (s)", min=0.0, max=1.0, step=0.01,
-                                           initial_value=0.0, visible=False)
-            self.play_btn = gui.add_button("Play replay", icon=viser.Icon.PLAYER_PLAY, visible=False,
-                                           hint="play the replay from the timeline, at the Speed above")
+            self.open_btn = gui.add_button(
+                "Open", icon=viser.Icon.PLAYER_TRACK_NEXT, hint="watch it live, or replay it if it has ended"
+            )
+            self.timeline = gui.add_slider(
+                "Timeline (s)", min=0.0, max=1.0, step=0.01, initial_value=0.0, visible=False
+            )
+            self.play_btn = gui.add_button(
+                "Play replay",
+                icon=viser.Icon.PLAYER_PLAY,
+                visible=False,
+                hint="play the replay from the timeline, at the Speed above",
+            )
             self.history_md = gui.add_markdown("")
 
         self.demo.on_update(lambda _: self._set_demo(self.demo.value))
@@ -248,12 +276,22 @@ class Session:
         self.funnel_in = {}
         for axis in controls.FUNNEL_AXES:
             unit = "rad" if axis == "psi" else "m"
-            start = gui.add_vector2(f"e_{axis} at t=0 ({unit})", (1.0, 1.0), min=(0.001, 0.001),
-                                    max=(1000.0, 1000.0), step=0.01,
-                                    hint=f"(upper, lower) bound of e_{axis} at t = 0")
-            end = gui.add_vector2(f"e_{axis} final ({unit})", (0.1, 0.1), min=(0.001, 0.001),
-                                  max=(1000.0, 1000.0), step=0.001,
-                                  hint=f"(upper, lower) bound of e_{axis} as t grows")
+            start = gui.add_vector2(
+                f"e_{axis} at t=0 ({unit})",
+                (1.0, 1.0),
+                min=(0.001, 0.001),
+                max=(1000.0, 1000.0),
+                step=0.01,
+                hint=f"(upper, lower) bound of e_{axis} at t = 0",
+            )
+            end = gui.add_vector2(
+                f"e_{axis} final ({unit})",
+                (0.1, 0.1),
+                min=(0.001, 0.001),
+                max=(1000.0, 1000.0),
+                step=0.001,
+                hint=f"(upper, lower) bound of e_{axis} as t grows",
+            )
             mu = gui.add_number(f"e_{axis} decay (1/s)", 0.1, min=0.0, max=100.0, step=0.01)
             self.funnel_in[axis] = (start, end, mu)
 
@@ -262,8 +300,14 @@ class Session:
         inputs = []
         for i, spec in enumerate(controls.SLIDERS):
             lo, hi = spec.bounds
-            h = gui.add_slider(spec.caption(spec.paper), min=lo, max=hi, step=spec.step,
-                               initial_value=spec.position(spec.paper), marks=spec.marks())
+            h = gui.add_slider(
+                spec.caption(spec.paper),
+                min=lo,
+                max=hi,
+                step=spec.step,
+                initial_value=spec.position(spec.paper),
+                marks=spec.marks(),
+            )
             h.on_update(lambda _, i=i: self._gain_moved(i))
             inputs.append((spec, h))
         return inputs
@@ -274,8 +318,14 @@ class Session:
         self.caption.content = DEMO_CAPTION if on else PLAIN_CAPTION
         for caption in (self.plots_caption, self.results_caption):
             caption.visible = on
-        for h in (self.pause_btn, self.reset_btn, self.speed, self.scenario_folder,
-                  self.gains_folder, self.history_folder):
+        for h in (
+            self.pause_btn,
+            self.reset_btn,
+            self.speed,
+            self.scenario_folder,
+            self.gains_folder,
+            self.history_folder,
+        ):
             h.visible = not on
         if on and self.preset.value != view.PRESET_LABELS[view.DEFAULT_PRESET] and not self.tracks:
             self.preset.value = view.PRESET_LABELS[view.DEFAULT_PRESET]
@@ -316,9 +366,15 @@ class Session:
             over["disturbance"] = dist
         for axis, (start, end, mu) in self.funnel_in.items():
             (b0, l0), (b1, l1) = start.value, end.value
-            over.update({f"funnel.{axis}.ebar0": b0, f"funnel.{axis}.elow0": l0,
-                         f"funnel.{axis}.ebar_inf": b1, f"funnel.{axis}.elow_inf": l1,
-                         f"funnel.{axis}.mu": mu.value})
+            over.update(
+                {
+                    f"funnel.{axis}.ebar0": b0,
+                    f"funnel.{axis}.elow0": l0,
+                    f"funnel.{axis}.ebar_inf": b1,
+                    f"funnel.{axis}.elow_inf": l1,
+                    f"funnel.{axis}.mu": mu.value,
+                }
+            )
         for field, v in self.gains_from_inputs().items():
             over[f"controller.gains.{field}"] = list(v) if isinstance(v, tuple) else v
         return with_overrides(load_preset(self._preset_name()), over)
@@ -336,8 +392,9 @@ class Session:
             self._suppress = was
 
     def gains_from_inputs(self) -> dict:
-        return controls.gains_from_values([spec.read(h.value, exact) for (spec, h), exact
-                                           in zip(self.gain_inputs, self._exact)])
+        return controls.gains_from_values(
+            [spec.read(h.value, exact) for (spec, h), exact in zip(self.gain_inputs, self._exact)]
+        )
 
     def _apply_fix(self) -> None:
         """The gains the last divergence suggested, into the sliders (the next Run uses them)."""
@@ -346,8 +403,7 @@ class Session:
             return
         self._set_gain_inputs(Gains.model_validate({**self.gains_from_inputs(), **fix}))
         self.fix_btn.visible = False
-        self._say("Gains set: " + ", ".join(f"{k} = {v:g}" for k, v in fix.items())
-                  + ". Press **Run**.")
+        self._say("Gains set: " + ", ".join(f"{k} = {v:g}" for k, v in fix.items()) + ". Press **Run**.")
 
     def _reset_gains(self) -> None:
         self._set_gain_inputs(Gains())
@@ -381,8 +437,7 @@ class Session:
             self._flush_scheduled = False
         for t in self.tracks.values():
             if t.status == RunStatus.RUNNING and t.owned:
-                task = self.loop.create_task(self.service.control(t.run_id, ControlKind.SET_GAINS,
-                                                                  changes))
+                task = self.loop.create_task(self.service.control(t.run_id, ControlKind.SET_GAINS, changes))
                 task.add_done_callback(self._report_failure)
 
     def _report_failure(self, fut) -> None:
@@ -430,8 +485,7 @@ class Session:
         self.stop_btn.disabled = not owned
         self.pause_btn.disabled = not owned
         self.pause_btn.label = "Pause"
-        self.links_md.content = ("Run " + ", ".join(f"`{r.id}`" for r in runs)
-                                 + ": downloads when it ends.")
+        self.links_md.content = "Run " + ", ".join(f"`{r.id}`" for r in runs) + ": downloads when it ends."
 
     async def _stop(self) -> None:
         for t in list(self.tracks.values()):
@@ -450,16 +504,18 @@ class Session:
         self.pause_btn.label = "Resume" if self.paused else "Pause"
         first = next(iter(self.tracks.values()), None)
         if first is not None and not first.final:
-            self._say(view.status_sentence(RunStatus.PAUSED if self.paused else RunStatus.RUNNING,
-                                           None, first.t, first.law))
+            self._say(
+                view.status_sentence(
+                    RunStatus.PAUSED if self.paused else RunStatus.RUNNING, None, first.t, first.law
+                )
+            )
         self.pause_btn.icon = viser.Icon.PLAYER_PLAY if self.paused else viser.Icon.PLAYER_PAUSE
 
     async def _set_speed(self) -> None:
         for t in self.tracks.values():
             if not t.final and t.owned and t.status in (RunStatus.RUNNING, RunStatus.PAUSED):
                 try:
-                    await self.service.control(t.run_id, ControlKind.SPEED,
-                                               controls.SPEEDS[self.speed.value])
+                    await self.service.control(t.run_id, ControlKind.SPEED, controls.SPEEDS[self.speed.value])
                 except Exception as exc:
                     log.info("dashboard speed: %s", exc)
 
@@ -548,9 +604,11 @@ class Session:
         self.timeline.visible = True
         self.play_btn.visible = True
         self._replay_draw()
-        self._say("Replay of run " + ", ".join(f"`{t.run_id}`" for t in tracks) + f" ({sc.name}): "
-                  "drag the timeline.\n\n" + "\n\n".join(
-                      view.status_sentence(t.status, t.reason, t.t, t.law) for t in tracks))
+        self._say(
+            "Replay of run " + ", ".join(f"`{t.run_id}`" for t in tracks) + f" ({sc.name}): "
+            "drag the timeline.\n\n"
+            + "\n\n".join(view.status_sentence(t.status, t.reason, t.t, t.law) for t in tracks)
+        )
         self._show_results(tracks)
 
     async def _toggle_play(self) -> None:
@@ -608,12 +666,11 @@ class Session:
             for track in replay["tracks"]:
                 rows = track.rows
                 i = int(np.searchsorted(rows[:, COL["t"]], t_sel, side="right"))
-                part = rows[:max(1, i)]
+                part = rows[: max(1, i)]
                 cut.append(part)
                 self.scene.pose(track.law, part[-1])
                 self.scene.replace_trail(track.law, part)
-            self._show_state(cut[0], cut[1] if len(cut) > 1 else None, float(cut[0][-1, COL["t"]]),
-                             t_sel)
+            self._show_state(cut[0], cut[1] if len(cut) > 1 else None, float(cut[0][-1, COL["t"]]), t_sel)
 
     # --- streaming --------------------------------------------------------------------
 
@@ -686,7 +743,8 @@ class Session:
         self.links_md.content = "  \n".join(
             f"{view.LAW_NAMES.get(t.law, t.law)}, run `{t.run_id}`: "
             f"[CSV]({t.links.data_csv}) · [JSON]({t.links.data_json})"
-            for t in tracks)
+            for t in tracks
+        )
 
     def _draw(self) -> None:
         """The live state: poses, new trail chunks, the funnel, the plots, time and progress.
@@ -707,8 +765,7 @@ class Session:
                 return
             self._show_state(rows, tracks[1].rows if len(tracks) > 1 else None, main.t, main.t)
 
-    def _show_state(self, rows: np.ndarray, other: np.ndarray | None, t: float,
-                    t_progress: float) -> None:
+    def _show_state(self, rows: np.ndarray, other: np.ndarray | None, t: float, t_progress: float) -> None:
         """The reference point, funnel and camera at the last of ``rows``, the panels, the
         simulated time ``t`` and the progress at ``t_progress`` (a replay: the timeline's)."""
         self.scene.reference_at(rows[-1])

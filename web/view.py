@@ -73,8 +73,9 @@ def yaw_wxyz(psi: float) -> tuple[float, float, float, float]:
     return (math.cos(psi / 2), 0.0, 0.0, math.sin(psi / 2))
 
 
-def hull_mesh(length: float = 3.0, radius: float = 0.3, n_ring: int = 16,
-              n_len: int = 14) -> tuple[np.ndarray, np.ndarray]:
+def hull_mesh(
+    length: float = 3.0, radius: float = 0.3, n_ring: int = 16, n_len: int = 14
+) -> tuple[np.ndarray, np.ndarray]:
     """A torpedo hull along +x (nose at +length/2) with a vertical tail fin.
 
     Returns (vertices (N, 3) float32, faces (M, 3) uint32). The body is a surface of
@@ -98,8 +99,11 @@ def hull_mesh(length: float = 3.0, radius: float = 0.3, n_ring: int = 16,
             faces += [(a, c, b), (b, c, d)]
     # tail fin: a triangle standing on the tail, two-sided (two windings)
     base = len(verts)
-    verts += [(-length / 2 + 0.1, 0.0, 0.0), (-length / 2 + 0.7, 0.0, radius),
-              (-length / 2 + 0.05, 0.0, radius * 2.6)]
+    verts += [
+        (-length / 2 + 0.1, 0.0, 0.0),
+        (-length / 2 + 0.7, 0.0, radius),
+        (-length / 2 + 0.05, 0.0, radius * 2.6),
+    ]
     faces += [(base, base + 1, base + 2), (base, base + 2, base + 1)]
     return np.asarray(verts, dtype=np.float32), np.asarray(faces, dtype=np.uint32)
 
@@ -204,8 +208,9 @@ def metrics_table(by_law: dict[str, dict]) -> str:
     if not laws:
         return "_No results yet: press Run._"
     two = len(laws) == 2
-    head = "| metric | " + " | ".join(LAW_NAMES.get(law, law) for law in laws) + \
-        (" | better |" if two else " |")
+    head = (
+        "| metric | " + " | ".join(LAW_NAMES.get(law, law) for law in laws) + (" | better |" if two else " |")
+    )
     sep = "|---|" + "---:|" * len(laws) + ("---|" if two else "")
     lines = [head, sep]
     for key, label, unit, better in METRIC_ROWS:
@@ -221,8 +226,9 @@ def metrics_table(by_law: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
-def robust_limit(values: np.ndarray, q: float = 99.0, headroom: float = 1.25,
-                 clip_above: float = 4.0) -> tuple[float, float]:
+def robust_limit(
+    values: np.ndarray, q: float = 99.0, headroom: float = 1.25, clip_above: float = 4.0
+) -> tuple[float, float]:
     """(limit, peak): a symmetric y-range ``±limit`` and the largest finite |value|.
 
     The inputs of the paper's law spike to 1e10 N in the first milliseconds and chatter at
@@ -289,13 +295,14 @@ def suggested_fix(end_cause: EndCause | None) -> dict[str, float] | None:
 
 
 def fix_sentence(fix: dict) -> str:
-    return ("The smallest change that holds both of the paper's cases on our grid is "
-            + " with ".join(f"{k} = {v:g}" for k, v in fix.items())
-            + " (docs/reproduction): press **Try the fix** and Run again.")
+    return (
+        "The smallest change that holds both of the paper's cases on our grid is "
+        + " with ".join(f"{k} = {v:g}" for k, v in fix.items())
+        + " (docs/reproduction): press **Try the fix** and Run again."
+    )
 
 
-def status_sentence(status: RunStatus | str, reason: str | None, t: float | None,
-                    law: str = "ppc") -> str:
+def status_sentence(status: RunStatus | str, reason: str | None, t: float | None, law: str = "ppc") -> str:
     """What happened to a run, in plain words."""
     who = "The paper's law" if law == "ppc" else "The comparison law"
     when = f" at t = {t:.2f} s" if t is not None and math.isfinite(t) else ""
@@ -304,8 +311,10 @@ def status_sentence(status: RunStatus | str, reason: str | None, t: float | None
     if status == "diverged":
         if reason:
             return f"{who} lost the vehicle: {reason.rstrip('.')}."
-        return (f"{who} lost the vehicle{when}: an error reached its funnel bound, where the "
-                "transformed error is infinite and the law has no answer, so the run stopped.")
+        return (
+            f"{who} lost the vehicle{when}: an error reached its funnel bound, where the "
+            "transformed error is infinite and the law has no answer, so the run stopped."
+        )
     if status == "cancelled":
         return f"Stopped{when}."
     if status == "failed":

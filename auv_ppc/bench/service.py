@@ -54,8 +54,10 @@ def running_server(env: dict[str, str] | None = None, ready_timeout: float = 180
         log = open(log_path, "wb")
         proc = subprocess.Popen(
             [sys.executable, "-m", "auv_ppc", "serve", "--port", str(port), "--data-dir", f"{tmp}/data"],
-            env=dict(os.environ, AUV_PPC_LOG_LEVEL="warning", **(env or {})), stdout=log,
-            stderr=subprocess.STDOUT)
+            env=dict(os.environ, AUV_PPC_LOG_LEVEL="warning", **(env or {})),
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
         try:
             t_start = time.perf_counter()
             while True:
@@ -143,8 +145,9 @@ async def _first_frame(base: str, ws_base: str, http: httpx.AsyncClient, preset:
     r.raise_for_status()
     run = r.json()
     first = loop.create_future()
-    task = asyncio.create_task(_client(f"{ws_base}/ws/runs/{run['id']}",
-                                       {"lat": [], "rows": 0, "msgs": 0, "conflated": 0}, first))
+    task = asyncio.create_task(
+        _client(f"{ws_base}/ws/runs/{run['id']}", {"lat": [], "rows": 0, "msgs": 0, "conflated": 0}, first)
+    )
     t1 = await asyncio.wait_for(first, 30)
     await http.delete(f"/api/runs/{run['id']}")
     await asyncio.wait_for(task, 30)
@@ -163,19 +166,26 @@ async def _bench(args, base: str, ws_base: str, server_pid: int) -> dict:
         # 2. N runs x M clients
         runs = []
         for _ in range(args.runs):
-            r = await http.post("/api/runs", json={
-                "preset": args.preset, "overrides": {"duration": args.duration},
-                "speed": args.speed, "frame_rate": args.frame_rate})
+            r = await http.post(
+                "/api/runs",
+                json={
+                    "preset": args.preset,
+                    "overrides": {"duration": args.duration},
+                    "speed": args.speed,
+                    "frame_rate": args.frame_rate,
+                },
+            )
             r.raise_for_status()
             runs.append(r.json())
-        stats = [{"lat": [], "rows": 0, "msgs": 0, "conflated": 0}
-                 for _ in range(args.runs * args.clients)]
+        stats = [{"lat": [], "rows": 0, "msgs": 0, "conflated": 0} for _ in range(args.runs * args.clients)]
         fam = _family(server_pid)
         cpu0 = {p: _cpu_s(p) for p in fam}
         t0 = time.perf_counter()
-        tasks = [asyncio.create_task(_client(f"{ws_base}/ws/runs/{run['id']}",
-                                             stats[i * args.clients + k]))
-                 for i, run in enumerate(runs) for k in range(args.clients)]
+        tasks = [
+            asyncio.create_task(_client(f"{ws_base}/ws/runs/{run['id']}", stats[i * args.clients + k]))
+            for i, run in enumerate(runs)
+            for k in range(args.clients)
+        ]
         rss_peak = 0.0
         while not all(t.done() for t in tasks):
             rss_peak = max(rss_peak, sum(_rss_mb(p) for p in _family(server_pid)))
@@ -184,14 +194,23 @@ async def _bench(args, base: str, ws_base: str, server_pid: int) -> dict:
         for t in tasks:
             t.result()
         cpu = {p: _cpu_s(p) - cpu0.get(p, 0.0) for p in fam}
-        return {"firsts": firsts, "stats": stats, "wall": wall, "cpu_server": cpu[server_pid],
-                "cpu_workers": sum(v for p, v in cpu.items() if p != server_pid),
-                "rss_peak": rss_peak, "runs": runs}
+        return {
+            "firsts": firsts,
+            "stats": stats,
+            "wall": wall,
+            "cpu_server": cpu[server_pid],
+            "cpu_workers": sum(v for p, v in cpu.items() if p != server_pid),
+            "rss_peak": rss_peak,
+            "runs": runs,
+        }
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m auv_ppc.bench.service", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m auv_ppc.bench.service",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--runs", type=int, default=1, help="concurrent runs (N)")
     ap.add_argument("--clients", type=int, default=20, help="websocket clients per run (M)")
     ap.add_argument("--frame-rate", type=float, default=60.0, help="frames per simulated second")
@@ -203,9 +222,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     args.speed = "max" if args.speed == "max" else float(args.speed)
 
-    env = {"AUV_PPC_MAX_CLIENTS_PER_RUN": str(max(32, args.clients)),
-           "AUV_PPC_MAX_FRAME_RATE": str(max(120.0, args.frame_rate)),
-           "AUV_PPC_MAX_QUEUED_RUNS": str(max(16, args.runs))}
+    env = {
+        "AUV_PPC_MAX_CLIENTS_PER_RUN": str(max(32, args.clients)),
+        "AUV_PPC_MAX_FRAME_RATE": str(max(120.0, args.frame_rate)),
+        "AUV_PPC_MAX_QUEUED_RUNS": str(max(16, args.runs)),
+    }
     if args.workers:
         env["AUV_PPC_WORKERS"] = str(args.workers)
     try:
@@ -225,25 +246,34 @@ def main(argv: list[str] | None = None) -> int:
     p50, p99 = _pct(lat, 50) * 1e3, _pct(lat, 99) * 1e3
     first = [f * 1e3 for f in res["firsts"]]
     print(f"auv-ppc run service benchmark ({os.cpu_count()} cores; pool ready in {warm:.1f} s)")
-    print(f"  load: {args.runs} run(s) x {args.clients} client(s), {args.preset}, "
-          f"{args.duration:g} s simulated at speed {args.speed}, {args.frame_rate:g} frames/s")
-    print(f"  frames delivered:   {rows / wall:9.0f} frames/s in total, "
-          f"{statistics.mean(per_client_fps):.1f} frames/s per client "
-          f"(min {min(per_client_fps):.1f}), {msgs / wall:.0f} messages/s; "
-          f"{sum(s['conflated'] for s in res['stats'])} frames conflated")
-    print(f"  frame latency:      p50 {p50:6.2f} ms   p99 {p99:6.2f} ms   max {max(lat) * 1e3:.2f} ms"
-          f"   ({len(lat)} messages)")
-    print(f"  first frame:        p50 {statistics.median(first):6.1f} ms   max {max(first):.1f} ms "
-          f"after POST /api/runs ({len(first)} trials, warm pool)")
-    print(f"  server CPU:         {100 * res['cpu_server'] / wall:5.1f} % of a core for "
-          f"{n_clients} client(s) ({100 * res['cpu_server'] / wall / args.runs:.1f} % per run); "
-          f"workers {100 * res['cpu_workers'] / wall / args.runs:.1f} % of a core per run")
+    print(
+        f"  load: {args.runs} run(s) x {args.clients} client(s), {args.preset}, "
+        f"{args.duration:g} s simulated at speed {args.speed}, {args.frame_rate:g} frames/s"
+    )
+    print(
+        f"  frames delivered:   {rows / wall:9.0f} frames/s in total, "
+        f"{statistics.mean(per_client_fps):.1f} frames/s per client "
+        f"(min {min(per_client_fps):.1f}), {msgs / wall:.0f} messages/s; "
+        f"{sum(s['conflated'] for s in res['stats'])} frames conflated"
+    )
+    print(
+        f"  frame latency:      p50 {p50:6.2f} ms   p99 {p99:6.2f} ms   max {max(lat) * 1e3:.2f} ms"
+        f"   ({len(lat)} messages)"
+    )
+    print(
+        f"  first frame:        p50 {statistics.median(first):6.1f} ms   max {max(first):.1f} ms "
+        f"after POST /api/runs ({len(first)} trials, warm pool)"
+    )
+    print(
+        f"  server CPU:         {100 * res['cpu_server'] / wall:5.1f} % of a core for "
+        f"{n_clients} client(s) ({100 * res['cpu_server'] / wall / args.runs:.1f} % per run); "
+        f"workers {100 * res['cpu_workers'] / wall / args.runs:.1f} % of a core per run"
+    )
     print(f"  resident memory:    {res['rss_peak']:.0f} MB peak (server + workers)")
     if args.runs == 1 and args.clients >= 20 and args.frame_rate >= 60 and args.speed == 1.0:
         ok_lat = p99 < 50
         ok_rate = min(per_client_fps) >= 0.95 * args.frame_rate * (args.duration / wall)
-        print(f"  target 20 clients x 60 frames/s, p99 < 50 ms: "
-              f"{'met' if ok_lat and ok_rate else 'NOT met'}")
+        print(f"  target 20 clients x 60 frames/s, p99 < 50 ms: {'met' if ok_lat and ok_rate else 'NOT met'}")
     print(f"  target first frame < 300 ms: {'met' if max(first) < 300 else 'NOT met'}")
     return 0
 

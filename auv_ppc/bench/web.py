@@ -30,9 +30,17 @@ from auv_ppc.bench.service import running_server
 from web.view import event_line
 
 CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync",
-        "--no-first-run", "--disable-quic"]
+ARGS = [
+    "--headless=new",
+    "--no-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+]
 
 
 def _poll(pred, timeout: float, what: str, interval: float = 0.005):
@@ -49,8 +57,10 @@ def _poll(pred, timeout: float, what: str, interval: float = 0.005):
 def _summary(name: str, ms: list[float]) -> str:
     ms = sorted(ms)
     p90 = ms[min(len(ms) - 1, int(round(0.9 * (len(ms) - 1))))]
-    return (f"{name:<34} n={len(ms):<3} median {statistics.median(ms):7.1f} ms   p90 {p90:7.1f} ms"
-            f"   max {ms[-1]:7.1f} ms")
+    return (
+        f"{name:<34} n={len(ms):<3} median {statistics.median(ms):7.1f} ms   p90 {p90:7.1f} ms"
+        f"   max {ms[-1]:7.1f} ms"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -64,12 +74,19 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from playwright.sync_api import sync_playwright
 
-    with running_server({"AUV_PPC_WORKERS": "2"}) as (base, _, _), \
-            httpx.Client(base_url=base, timeout=10) as http, sync_playwright() as p, \
-            tempfile.TemporaryDirectory() as profile:
+    with (
+        running_server({"AUV_PPC_WORKERS": "2"}) as (base, _, _),
+        httpx.Client(base_url=base, timeout=10) as http,
+        sync_playwright() as p,
+        tempfile.TemporaryDirectory() as profile,
+    ):
         ctx = p.chromium.launch_persistent_context(
-            profile, executable_path=CHROMIUM, args=ARGS, headless=True,
-            viewport={"width": 1400, "height": 1000})
+            profile,
+            executable_path=CHROMIUM,
+            args=ARGS,
+            headless=True,
+            viewport={"width": 1400, "height": 1000},
+        )
         loads = []
         for _ in range(args.loads):
             page = ctx.new_page()
@@ -101,13 +118,17 @@ def main(argv: list[str] | None = None) -> int:
             slider.focus()
             t0 = time.perf_counter()
             page.keyboard.press("ArrowRight" if i % 2 == 0 else "ArrowLeft")
-            _poll(lambda n0=n0: len(http.get(f"/api/runs/{run_id}").json()["events"]) > n0, 10,
-                  "the event in the API")
+            _poll(
+                lambda n0=n0: len(http.get(f"/api/runs/{run_id}").json()["events"]) > n0,
+                10,
+                "the event in the API",
+            )
             api_ms.append(1e3 * (time.perf_counter() - t0))
             # the panel lists the newest 6 events: once full, wait for the newest line's text
             line = event_line(http.get(f"/api/runs/{run_id}").json()["events"][-1])
-            _poll(lambda line=line: page.get_by_text(line, exact=True).count() > 0, 10,
-                  "the event in the panel")
+            _poll(
+                lambda line=line: page.get_by_text(line, exact=True).count() > 0, 10, "the event in the panel"
+            )
             panel_ms.append(1e3 * (time.perf_counter() - t0))
             time.sleep(0.3)  # let the coalescing window close before the next step
         http.delete(f"/api/runs/{run_id}")
@@ -118,8 +139,10 @@ def main(argv: list[str] | None = None) -> int:
         print(_summary("Run click -> time moves: later", start_ms[1:]))
     print(_summary("slider step -> event in REST API", api_ms))
     print(_summary("slider step -> event in the panel", panel_ms))
-    print("(slider changes are coalesced for 0.15 s, then applied at the worker's next step "
-          "boundary; the target is under a second)")
+    print(
+        "(slider changes are coalesced for 0.15 s, then applied at the worker's next step "
+        "boundary; the target is under a second)"
+    )
     return 0
 
 

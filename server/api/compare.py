@@ -15,14 +15,21 @@ from sim_core.presets import with_overrides
 router = APIRouter(prefix="/api", tags=["runs"])
 
 
-@router.post("/compare", status_code=201, response_model=ComparePublic,
-             responses={422: {"description": "invalid scenario"},
-                        429: {"model": ErrorDetail, "description": "no room for two more runs"}},
-             summary="Run the paper's law and the comparison law side by side")
-async def compare(request: Request,
-                  body: Annotated[RunCreateBody, Body(description="as POST /api/runs; the law "
-                                                                  "is set for each run")],
-                  service: ServiceDep) -> ComparePublic:
+@router.post(
+    "/compare",
+    status_code=201,
+    response_model=ComparePublic,
+    responses={
+        422: {"description": "invalid scenario"},
+        429: {"model": ErrorDetail, "description": "no room for two more runs"},
+    },
+    summary="Run the paper's law and the comparison law side by side",
+)
+async def compare(
+    request: Request,
+    body: Annotated[RunCreateBody, Body(description="as POST /api/runs; the law is set for each run")],
+    service: ServiceDep,
+) -> ComparePublic:
     """Two runs of the same scenario (same vehicle, reference, disturbance and seed), one
     with law ``ppc`` (32), one with ``com`` (51), as one group; both start or neither does."""
     sc, options = scenario_from(body)

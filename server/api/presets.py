@@ -15,8 +15,12 @@ async def presets() -> list[dict]:
     return list_presets()
 
 
-@router.get("/{name}", response_model=Scenario, summary="One preset as a full Scenario",
-            responses={404: {"model": ErrorDetail}})
+@router.get(
+    "/{name}",
+    response_model=Scenario,
+    summary="One preset as a full Scenario",
+    responses={404: {"model": ErrorDetail}},
+)
 async def preset(name: str = Path(max_length=200)) -> Scenario:
     try:
         if name not in preset_names():  # names only: never a path

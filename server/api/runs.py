@@ -31,7 +31,8 @@ router = APIRouter(prefix="/api/runs", tags=["runs"])
 RunId = Annotated[str, Path(max_length=64, description="the run's id")]
 _ERRORS: dict[int | str, dict[str, Any]] = {
     404: {"model": ErrorDetail, "description": "no such run"},
-    409: {"model": ErrorDetail, "description": "the run is not in a state that allows it"}}
+    409: {"model": ErrorDetail, "description": "the run is not in a state that allows it"},
+}
 
 
 # --- building a scenario from a request -------------------------------------------------
@@ -44,8 +45,14 @@ def scenario_from(body: RunCreate | Scenario) -> tuple[Scenario, RunOptions]:
     options = body.options()
     if body.preset is not None:
         if body.preset not in preset_names():
-            raise InvalidInput([(("body", "preset"), (
-                f"no preset named {body.preset!r}; known: {', '.join(preset_names())}"))])
+            raise InvalidInput(
+                [
+                    (
+                        ("body", "preset"),
+                        (f"no preset named {body.preset!r}; known: {', '.join(preset_names())}"),
+                    )
+                ]
+            )
         sc = load_preset(body.preset)
     else:
         assert body.scenario is not None  # RunCreate asks for exactly one of the two
@@ -57,8 +64,7 @@ def scenario_from(body: RunCreate | Scenario) -> tuple[Scenario, RunOptions]:
             errors = []
             for e in exc.errors():
                 path = ".".join(str(p) for p in clean_loc(e["loc"]))
-                errors.append(((("body", "overrides", path) if path else ("body", "overrides")),
-                               sentence(e)))
+                errors.append(((("body", "overrides", path) if path else ("body", "overrides")), sentence(e)))
             raise InvalidInput(errors) from None
         except Exception as exc:  # any override that cannot be applied is bad input
             text = str(exc).strip("'\"")
@@ -76,17 +82,29 @@ def public(view: RunView, request: Request) -> RunPublic:
 
 # --- endpoints --------------------------------------------------------------------------
 
-_BODY_DOC = ("A Scenario (as GET /api/presets/{name} returns), or "
-             '{"preset": NAME, "overrides": {"dotted.path": value}} or {"scenario": {...}}, '
-             "with optional speed, frame_rate and paused.")
+_BODY_DOC = (
+    "A Scenario (as GET /api/presets/{name} returns), or "
+    '{"preset": NAME, "overrides": {"dotted.path": value}} or {"scenario": {...}}, '
+    "with optional speed, frame_rate and paused."
+)
 
 
-@router.post("", status_code=201, response_model=RunPublic, summary="Start a run",
-             responses={422: {"description": "invalid scenario: names the field and its bound"},
-                        429: {"model": ErrorDetail, "description": "too many runs queued"}})
-async def create_run(request: Request, response: Response,
-                     body: Annotated[RunCreateBody, Body(description=_BODY_DOC)],
-                     service: ServiceDep) -> RunPublic:
+@router.post(
+    "",
+    status_code=201,
+    response_model=RunPublic,
+    summary="Start a run",
+    responses={
+        422: {"description": "invalid scenario: names the field and its bound"},
+        429: {"model": ErrorDetail, "description": "too many runs queued"},
+    },
+)
+async def create_run(
+    request: Request,
+    response: Response,
+    body: Annotated[RunCreateBody, Body(description=_BODY_DOC)],
+    service: ServiceDep,
+) -> RunPublic:
     """Queue a run; it starts as soon as a worker is free. The response has its websocket
     URL (``ws_url``) to stream it."""
     sc, options = scenario_from(body)
@@ -96,23 +114,34 @@ async def create_run(request: Request, response: Response,
 
 
 @router.get("", response_model=RunsPublic, summary="Run history, newest first")
-async def list_runs(request: Request, service: ServiceDep,
-                    offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
-                    limit: Annotated[int, Query(ge=1, le=500)] = 50) -> RunsPublic:
+async def list_runs(
+    request: Request,
+    service: ServiceDep,
+    offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+) -> RunsPublic:
     page = await service.list_runs(offset, limit)
-    return RunsPublic(data=[public(v, request) for v in page.data], count=page.count,
-                      offset=offset, limit=limit)
+    return RunsPublic(
+        data=[public(v, request) for v in page.data], count=page.count, offset=offset, limit=limit
+    )
 
 
-@router.get("/{run_id}", response_model=RunPublic, responses=_ERRORS,
-            summary="Status, reason, scenario, metrics, progress, event log")
+@router.get(
+    "/{run_id}",
+    response_model=RunPublic,
+    responses=_ERRORS,
+    summary="Status, reason, scenario, metrics, progress, event log",
+)
 async def get_run(request: Request, run_id: RunId, service: ServiceDep) -> RunPublic:
     return public(await service.get(run_id), request)
 
 
-@router.delete("/{run_id}", response_model=RunPublic, responses={
-    **_ERRORS, 204: {"description": "a run that had ended was deleted with its data"}},
-    summary="Cancel a live run, or delete one that has ended")
+@router.delete(
+    "/{run_id}",
+    response_model=RunPublic,
+    responses={**_ERRORS, 204: {"description": "a run that had ended was deleted with its data"}},
+    summary="Cancel a live run, or delete one that has ended",
+)
 async def delete_run(request: Request, run_id: RunId, service: ServiceDep) -> Any:
     """A live run (queued, running, paused) is cancelled at once (200, status
     ``cancelled``; what it recorded is kept). A run that has ended is deleted with its
@@ -123,8 +152,9 @@ async def delete_run(request: Request, run_id: RunId, service: ServiceDep) -> An
     return Response(status_code=204)
 
 
-async def _control(service: RunService, run_id: str, kind: ControlKind, payload: Any,
-                   response: Response) -> ControlResult:
+async def _control(
+    service: RunService, run_id: str, kind: ControlKind, payload: Any, response: Response
+) -> ControlResult:
     result = await service.control(run_id, kind, payload)
     if not result.applied:
         response.status_code = 202
@@ -134,52 +164,85 @@ async def _control(service: RunService, run_id: str, kind: ControlKind, payload:
 _CONTROL_RESPONSES: dict[int | str, dict[str, Any]] = {
     **_ERRORS,
     202: {"model": ControlResult, "description": "sent; the worker applies it at its next step"},
-    429: {"model": ErrorDetail, "description": "the run's event log is full"}}
+    429: {"model": ErrorDetail, "description": "the run's event log is full"},
+}
 
 
-@router.post("/{run_id}/gains", response_model=ControlResult, responses=_CONTROL_RESPONSES,
-             summary="Change gains of a live run")
-async def set_gains(response: Response, body: GainsUpdate, run_id: RunId,
-                    service: ServiceDep) -> ControlResult:
+@router.post(
+    "/{run_id}/gains",
+    response_model=ControlResult,
+    responses=_CONTROL_RESPONSES,
+    summary="Change gains of a live run",
+)
+async def set_gains(
+    response: Response, body: GainsUpdate, run_id: RunId, service: ServiceDep
+) -> ControlResult:
     """Applied at the worker's next step boundary and recorded in the event log with its
     simulation time. The new set is validated as a whole (422 names the field)."""
-    return await _control(service, run_id, ControlKind.SET_GAINS,
-                          body.model_dump(exclude_none=True), response)
+    return await _control(
+        service, run_id, ControlKind.SET_GAINS, body.model_dump(exclude_none=True), response
+    )
 
 
-@router.post("/{run_id}/pause", response_model=ControlResult, responses=_CONTROL_RESPONSES,
-             summary="Pause a live run")
+@router.post(
+    "/{run_id}/pause", response_model=ControlResult, responses=_CONTROL_RESPONSES, summary="Pause a live run"
+)
 async def pause(response: Response, run_id: RunId, service: ServiceDep) -> ControlResult:
     return await _control(service, run_id, ControlKind.PAUSE, None, response)
 
 
-@router.post("/{run_id}/resume", response_model=ControlResult, responses=_CONTROL_RESPONSES,
-             summary="Resume a paused run")
+@router.post(
+    "/{run_id}/resume",
+    response_model=ControlResult,
+    responses=_CONTROL_RESPONSES,
+    summary="Resume a paused run",
+)
 async def resume(response: Response, run_id: RunId, service: ServiceDep) -> ControlResult:
     return await _control(service, run_id, ControlKind.RESUME, None, response)
 
 
-@router.post("/{run_id}/speed", response_model=ControlResult, responses=_CONTROL_RESPONSES,
-             summary="Change the playback speed of a live run")
-async def speed(response: Response, body: SpeedUpdate, run_id: RunId,
-                service: ServiceDep) -> ControlResult:
+@router.post(
+    "/{run_id}/speed",
+    response_model=ControlResult,
+    responses=_CONTROL_RESPONSES,
+    summary="Change the playback speed of a live run",
+)
+async def speed(response: Response, body: SpeedUpdate, run_id: RunId, service: ServiceDep) -> ControlResult:
     return await _control(service, run_id, ControlKind.SPEED, body.speed, response)
 
 
-@router.get("/{run_id}/data.csv", response_class=StreamingResponse, responses={
-    200: {"content": {"text/csv": {}}, "description": "the recorded series, the CLI's columns"},
-    404: {"model": ErrorDetail}}, summary="The recorded series as CSV")
+@router.get(
+    "/{run_id}/data.csv",
+    response_class=StreamingResponse,
+    responses={
+        200: {"content": {"text/csv": {}}, "description": "the recorded series, the CLI's columns"},
+        404: {"model": ErrorDetail},
+    },
+    summary="The recorded series as CSV",
+)
 async def data_csv(run_id: RunId, service: ServiceDep) -> StreamingResponse:
     view, rows = await service.series(run_id)
-    return StreamingResponse(csv_pieces(rows), media_type="text/csv", headers={
-        "Content-Disposition": f'attachment; filename="{run_id}.csv"'})
+    return StreamingResponse(
+        csv_pieces(rows),
+        media_type="text/csv",
+        headers={"Content-Disposition": f'attachment; filename="{run_id}.csv"'},
+    )
 
 
-@router.get("/{run_id}/data.json", response_class=StreamingResponse, responses={
-    200: {"content": {"application/json": {}},
-          "description": '{"columns": [...], "rows": n, "record_rate": Hz, "data": {column: [...]}}'},
-    404: {"model": ErrorDetail}}, summary="The recorded series as columnar JSON")
+@router.get(
+    "/{run_id}/data.json",
+    response_class=StreamingResponse,
+    responses={
+        200: {
+            "content": {"application/json": {}},
+            "description": '{"columns": [...], "rows": n, "record_rate": Hz, "data": {column: [...]}}',
+        },
+        404: {"model": ErrorDetail},
+    },
+    summary="The recorded series as columnar JSON",
+)
 async def data_json(run_id: RunId, service: ServiceDep) -> StreamingResponse:
     view, rows = await service.series(run_id)
-    return StreamingResponse(json_pieces(run_id, view.scenario["record_rate"], rows),
-                             media_type="application/json")
+    return StreamingResponse(
+        json_pieces(run_id, view.scenario["record_rate"], rows), media_type="application/json"
+    )

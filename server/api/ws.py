@@ -47,15 +47,19 @@ async def run_ws(websocket: WebSocket, run_id: str, v: int | None = Query(None))
     service: RunService = websocket.app.state.service
     await websocket.accept()
     if v is not None and v != PROTOCOL_VERSION:
-        await websocket.send_text(error_message(run_id, "unsupported_protocol", (
-            f"this server speaks protocol {PROTOCOL_VERSION}, not {v}")).encode(0))
+        await websocket.send_text(
+            error_message(
+                run_id, "unsupported_protocol", (f"this server speaks protocol {PROTOCOL_VERSION}, not {v}")
+            ).encode(0)
+        )
         return await _close(websocket, CLOSE_BAD_VERSION, "unsupported protocol version")
     try:
         sub = await service.subscribe(run_id)
     except (NotFound, LimitExceeded) as exc:
         not_found = isinstance(exc, NotFound)
-        await websocket.send_text(error_message(run_id, "not_found" if not_found else "too_many_clients",
-                                         exc.detail).encode(0))
+        await websocket.send_text(
+            error_message(run_id, "not_found" if not_found else "too_many_clients", exc.detail).encode(0)
+        )
         return await _close(websocket, CLOSE_NOT_FOUND if not_found else CLOSE_TOO_MANY, exc.detail)
     writer = asyncio.create_task(_write(websocket, sub))
     reader = asyncio.create_task(_read(websocket, sub, service, run_id))
@@ -104,14 +108,16 @@ async def _read(ws: WebSocket, sub: Subscription, service: RunService, run_id: s
             sub.put(error_message(run_id, "invalid_message", "messages are JSON text, not binary"))
             continue
         if len(text.encode()) > limit:
-            sub.put(error_message(run_id, "message_too_large",
-                                  f"a message may have at most {limit} bytes"))
+            sub.put(error_message(run_id, "message_too_large", f"a message may have at most {limit} bytes"))
             continue
         try:
             cm = parse_client_message(text)
         except (ValueError, ValidationError) as exc:
-            sub.put(error_message(run_id, "invalid_message", "the message was refused",
-                                  describe_client_error(exc)))
+            sub.put(
+                error_message(
+                    run_id, "invalid_message", "the message was refused", describe_client_error(exc)
+                )
+            )
             continue
         kind, payload = cm.control()
         try:

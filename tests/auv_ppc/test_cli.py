@@ -10,8 +10,10 @@ import sys
 
 import pytest
 
-HEADER = ("t,x,y,psi,u,v,r,x_d,y_d,psi_d,psi_alpha,e_x,e_y,e_psi,ebar_x,elow_x,ebar_y,elow_y,"
-          "ebar_psi,elow_psi,tau_u,tau_r,theta_hat,m11_hat,m22_hat,m33_hat,lambda2,chi2,N2")
+HEADER = (
+    "t,x,y,psi,u,v,r,x_d,y_d,psi_d,psi_alpha,e_x,e_y,e_psi,ebar_x,elow_x,ebar_y,elow_y,"
+    "ebar_psi,elow_psi,tau_u,tau_r,theta_hat,m11_hat,m22_hat,m33_hat,lambda2,chi2,N2"
+)
 
 
 @pytest.fixture(scope="module")
@@ -23,16 +25,23 @@ def cli_env(tmp_path_factory):
 
 
 def auv_ppc(args, env, cwd):
-    return subprocess.run([sys.executable, "-m", "auv_ppc", *args], capture_output=True,
-                          text=True, env=env, cwd=cwd, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "auv_ppc", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=cwd,
+        timeout=300,
+    )
 
 
 @pytest.fixture(scope="module")
 def run_2s(cli_env, tmp_path_factory):
     out_dir = tmp_path_factory.mktemp("cli-run")
     out = out_dir / "file.csv"
-    proc = auv_ppc(["run", "--preset", "paper-case-1", "--duration", "2", "--out", str(out)],
-                   cli_env, out_dir)
+    proc = auv_ppc(
+        ["run", "--preset", "paper-case-1", "--duration", "2", "--out", str(out)], cli_env, out_dir
+    )
     return proc, out
 
 
@@ -64,10 +73,13 @@ def test_run_writes_the_documented_csv(run_2s):
     assert [float(x) for x in rows[0][1:4]] == [-2.0, 2.0, 0.0]
 
 
-@pytest.mark.parametrize("setting,field,bound", [
-    ("controller.gains.K2=-1", "controller.gains.K2", "greater than 0"),
-    ("integrator.rtol=1", "integrator.rtol", "less than or equal to 0.01"),
-])
+@pytest.mark.parametrize(
+    "setting,field,bound",
+    [
+        ("controller.gains.K2=-1", "controller.gains.K2", "greater than 0"),
+        ("integrator.rtol=1", "integrator.rtol", "less than or equal to 0.01"),
+    ],
+)
 def test_bad_set_value_fails_naming_the_field(cli_env, tmp_path, setting, field, bound):
     proc = auv_ppc(["run", "--preset", "paper-case-1", "--set", setting], cli_env, tmp_path)
     assert proc.returncode != 0
@@ -77,8 +89,7 @@ def test_bad_set_value_fails_naming_the_field(cli_env, tmp_path, setting, field,
 
 
 def test_unknown_set_path_fails_naming_it(cli_env, tmp_path):
-    proc = auv_ppc(["run", "--preset", "paper-case-1", "--set", "controller.gains.K9=1"],
-                   cli_env, tmp_path)
+    proc = auv_ppc(["run", "--preset", "paper-case-1", "--set", "controller.gains.K9=1"], cli_env, tmp_path)
     assert proc.returncode != 0
     assert "controller.gains.K9: no such field" in proc.stderr
     assert "Traceback" not in proc.stderr

@@ -28,8 +28,9 @@ DEMO = "demo-sinusoid"
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def wait_for(predicate: Callable[[], object], timeout: float = 30.0, interval: float = 0.02,
-             what: str = "condition"):
+def wait_for(
+    predicate: Callable[[], object], timeout: float = 30.0, interval: float = 0.02, what: str = "condition"
+):
     """Poll ``predicate`` until it returns something truthy; fail after ``timeout`` s."""
     deadline = time.monotonic() + timeout
     while True:
@@ -42,8 +43,15 @@ def wait_for(predicate: Callable[[], object], timeout: float = 30.0, interval: f
 
 
 def test_settings(data_dir: Path, **overrides) -> Settings:
-    base = dict(data_dir=data_dir, workers=2, max_queued_runs=2, max_clients_per_run=3,
-                cancel_grace_s=1.0, log_level="warning", dashboard=False)
+    base = dict(
+        data_dir=data_dir,
+        workers=2,
+        max_queued_runs=2,
+        max_clients_per_run=3,
+        cancel_grace_s=1.0,
+        log_level="warning",
+        dashboard=False,
+    )
     base.update(overrides)
     return Settings(**base)
 
@@ -76,8 +84,9 @@ def cancel_live(client) -> None:
     for r in runs:
         if r["status"] in ("queued", "running", "paused"):
             client.delete(f"/api/runs/{r['id']}")
-    wait_for(lambda: client.get("/api/health").json()["workers"]["busy"] == 0, 30, 0.02,
-             "the workers to be free")
+    wait_for(
+        lambda: client.get("/api/health").json()["workers"]["busy"] == 0, 30, 0.02, "the workers to be free"
+    )
 
 
 def start(client, **body) -> dict:
@@ -124,7 +133,11 @@ class ServerProcess:
         self._log = open(log_path, "ab")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "auv_ppc", "serve", "--port", str(self.port), "--data-dir", str(data_dir)],
-            cwd=ROOT, env=full_env, stdout=self._log, stderr=subprocess.STDOUT)
+            cwd=ROOT,
+            env=full_env,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+        )
         self.http = httpx.Client(base_url=self.base, timeout=10.0)
 
     def wait_ready(self, timeout: float = 120.0) -> dict:

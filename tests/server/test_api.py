@@ -39,18 +39,27 @@ def test_presets_are_listed_and_served_as_full_scenarios(client):
 def test_openapi_documents_every_endpoint_and_the_schemas(client):
     spec = client.get("/openapi.json").json()
     paths = set(spec["paths"])
-    assert {"/api/health", "/api/presets", "/api/presets/{name}", "/api/runs",
-            "/api/runs/{run_id}", "/api/runs/{run_id}/gains", "/api/runs/{run_id}/pause",
-            "/api/runs/{run_id}/resume", "/api/runs/{run_id}/data.csv",
-            "/api/runs/{run_id}/data.json", "/api/compare"} <= paths
+    assert {
+        "/api/health",
+        "/api/presets",
+        "/api/presets/{name}",
+        "/api/runs",
+        "/api/runs/{run_id}",
+        "/api/runs/{run_id}/gains",
+        "/api/runs/{run_id}/pause",
+        "/api/runs/{run_id}/resume",
+        "/api/runs/{run_id}/data.csv",
+        "/api/runs/{run_id}/data.json",
+        "/api/compare",
+    } <= paths
     assert {"RunCreate", "RunPublic", "RunsPublic", "Scenario", "GainsUpdate"} <= set(
-        spec["components"]["schemas"])
+        spec["components"]["schemas"]
+    )
     assert client.get("/docs").status_code == 200
 
 
 def test_a_run_from_a_preset_finishes_with_metrics_and_all_its_rows(client):
-    r = client.post("/api/runs", json={"preset": DEMO, "overrides": {"duration": 3},
-                                       "speed": "max"})
+    r = client.post("/api/runs", json={"preset": DEMO, "overrides": {"duration": 3}, "speed": "max"})
     assert r.status_code == 201
     run = r.json()
     assert r.headers["location"] == f"/api/runs/{run['id']}"
@@ -60,8 +69,12 @@ def test_a_run_from_a_preset_finishes_with_metrics_and_all_its_rows(client):
     assert done["reason"] is None and done["end_cause"] == "completed"
     assert done["metrics"]["iae_norm"] > 0
     base = f"/api/runs/{run['id']}"
-    assert done["links"] == {"self": base, "ws": f"/ws/runs/{run['id']}",
-                             "data_csv": f"{base}/data.csv", "data_json": f"{base}/data.json"}
+    assert done["links"] == {
+        "self": base,
+        "ws": f"/ws/runs/{run['id']}",
+        "data_csv": f"{base}/data.csv",
+        "data_json": f"{base}/data.json",
+    }
     assert done["group"] is None and done["group_members"] == []
     assert done["progress"]["fraction"] == 1.0 and done["progress"]["t"] == pytest.approx(3.0)
     # every recorded row is stored: 3 s at 100 Hz plus the initial row
@@ -112,35 +125,71 @@ def _scenario_with(client, path: str, value):
     return sc
 
 
-@pytest.mark.parametrize("case", [
-    "duration-too-long", "bare-K2-negative", "override-out-of-range", "override-no-such-field",
-    "wrong-type", "unknown-field", "unknown-preset", "preset-and-scenario", "server-row-limit",
-    "speed-too-high", "frame-rate-too-high", "union-field", "funnel-cross-field",
-])
+@pytest.mark.parametrize(
+    "case",
+    [
+        "duration-too-long",
+        "bare-K2-negative",
+        "override-out-of-range",
+        "override-no-such-field",
+        "wrong-type",
+        "unknown-field",
+        "unknown-preset",
+        "preset-and-scenario",
+        "server-row-limit",
+        "speed-too-high",
+        "frame-rate-too-high",
+        "union-field",
+        "funnel-cross-field",
+    ],
+)
 def test_invalid_scenarios_are_422s_naming_the_field_and_the_bound(client, case):
     body, loc, words = {
-        "duration-too-long": ({"preset": DEMO, "overrides": {"duration": 5000}},
-                              ["body", "overrides", "duration"], ["3600", "5000"]),
-        "bare-K2-negative": (_scenario_with(client, "controller.gains.K2", -1.0),
-                             ["body", "controller", "gains", "K2"], ["greater than 0", "-1"]),
-        "override-out-of-range": ({"preset": DEMO, "overrides": {"controller.gains.T_d": 50}},
-                                  ["body", "overrides", "controller.gains.T_d"], ["10", "50"]),
-        "override-no-such-field": ({"preset": DEMO, "overrides": {"controller.gains.K9": 1}},
-                                   ["body", "overrides", "controller.gains.K9"], ["no such field"]),
-        "wrong-type": (_scenario_with(client, "duration", "long"), ["body", "duration"],
-                       ["number", "long"]),
-        "unknown-field": (_scenario_with(client, "vehicle.m44", 3.0), ["body", "vehicle", "m44"],
-                          ["not permitted"]),
+        "duration-too-long": (
+            {"preset": DEMO, "overrides": {"duration": 5000}},
+            ["body", "overrides", "duration"],
+            ["3600", "5000"],
+        ),
+        "bare-K2-negative": (
+            _scenario_with(client, "controller.gains.K2", -1.0),
+            ["body", "controller", "gains", "K2"],
+            ["greater than 0", "-1"],
+        ),
+        "override-out-of-range": (
+            {"preset": DEMO, "overrides": {"controller.gains.T_d": 50}},
+            ["body", "overrides", "controller.gains.T_d"],
+            ["10", "50"],
+        ),
+        "override-no-such-field": (
+            {"preset": DEMO, "overrides": {"controller.gains.K9": 1}},
+            ["body", "overrides", "controller.gains.K9"],
+            ["no such field"],
+        ),
+        "wrong-type": (_scenario_with(client, "duration", "long"), ["body", "duration"], ["number", "long"]),
+        "unknown-field": (
+            _scenario_with(client, "vehicle.m44", 3.0),
+            ["body", "vehicle", "m44"],
+            ["not permitted"],
+        ),
         "unknown-preset": ({"preset": "nope"}, ["body", "preset"], ["no preset named", DEMO]),
         "preset-and-scenario": ({"preset": DEMO, "scenario": {}}, ["body"], ["exactly one"]),
-        "server-row-limit": ({"preset": DEMO, "overrides": {"duration": 3600, "record_rate": 200}},
-                             ["body", "duration"], ["720000", "360000"]),
+        "server-row-limit": (
+            {"preset": DEMO, "overrides": {"duration": 3600, "record_rate": 200}},
+            ["body", "duration"],
+            ["720000", "360000"],
+        ),
         "speed-too-high": ({"preset": DEMO, "speed": 5000}, ["body", "speed"], ["1000"]),
         "frame-rate-too-high": ({"preset": DEMO, "frame_rate": 500}, ["body", "frame_rate"], ["120"]),
-        "union-field": (_scenario_with(client, "reference", {"kind": "circle", "radius": -1}),
-                        ["body", "reference", "radius"], ["greater than 0"]),
-        "funnel-cross-field": ({"preset": DEMO, "overrides": {"funnel.x.ebar_inf": 5}},
-                               ["body", "overrides", "funnel.x"], ["ebar_inf", "ebar0"]),
+        "union-field": (
+            _scenario_with(client, "reference", {"kind": "circle", "radius": -1}),
+            ["body", "reference", "radius"],
+            ["greater than 0"],
+        ),
+        "funnel-cross-field": (
+            {"preset": DEMO, "overrides": {"funnel.x.ebar_inf": 5}},
+            ["body", "overrides", "funnel.x"],
+            ["ebar_inf", "ebar0"],
+        ),
     }[case]
     r = client.post("/api/runs", json=body)
     assert r.status_code == 422, r.text
@@ -161,8 +210,9 @@ def test_malformed_json_is_a_422_not_a_crash(client):
 
 
 def test_request_bodies_are_bounded(client):
-    r = client.post("/api/runs", content=b"{" + b" " * 2_000_000 + b"}",
-                    headers={"content-type": "application/json"})
+    r = client.post(
+        "/api/runs", content=b"{" + b" " * 2_000_000 + b"}", headers={"content-type": "application/json"}
+    )
     assert r.status_code == 413
 
 
@@ -194,8 +244,9 @@ def test_csv_and_json_exports_have_the_cli_columns_and_the_recorded_rows(client)
     js = client.get(f"/api/runs/{run['id']}/data.json").json()
     assert js["columns"] == list(COLUMNS) and js["rows"] == 201 and js["record_rate"] == 100.0
     for j, name in enumerate(COLUMNS):
-        np.testing.assert_allclose(np.array(js["data"][name], dtype=float), values[:, j],
-                                   rtol=1e-6, atol=1e-12)
+        np.testing.assert_allclose(
+            np.array(js["data"][name], dtype=float), values[:, j], rtol=1e-6, atol=1e-12
+        )
     # the first row is the scenario's initial state
     x0, y0, psi0 = client.get(f"/api/presets/{DEMO}").json()["initial"]["eta"]
     assert (values[0, 1], values[0, 2], values[0, 3]) == (x0, y0, psi0)
@@ -255,8 +306,7 @@ def test_live_gain_change_pause_and_resume_over_rest(client):
 
 
 def test_compare_starts_both_laws_on_the_same_scenario(client):
-    r = client.post("/api/compare", json={"preset": DEMO, "overrides": {"duration": 2},
-                                          "speed": "max"})
+    r = client.post("/api/compare", json={"preset": DEMO, "overrides": {"duration": 2}, "speed": "max"})
     assert r.status_code == 201, r.text
     pair = r.json()
     assert pair["ppc"]["law"] == "ppc" and pair["com"]["law"] == "com"

@@ -29,8 +29,7 @@ def _frames(t0: float, n: int = 1) -> Message:
 
 
 def _broker(**kw) -> RunBroker:
-    args = dict(queue_size=8, keep_rows=4, drop_after_s=60.0, history_rows=100,
-                history_message_rows=10)
+    args = dict(queue_size=8, keep_rows=4, drop_after_s=60.0, history_rows=100, history_message_rows=10)
     args.update(kw)
     return RunBroker(**args)
 
@@ -62,7 +61,7 @@ def test_a_stalled_client_gets_conflated_frames_and_keeps_events_in_order():
         i = kinds.index("event")
         t = [m.rows[:, 0] for m in msgs if m.is_frames]
         before = np.concatenate([m.rows[:, 0] for m in msgs[:i] if m.is_frames])
-        after = np.concatenate([m.rows[:, 0] for m in msgs[i + 1:] if m.is_frames])
+        after = np.concatenate([m.rows[:, 0] for m in msgs[i + 1 :] if m.is_frames])
         assert before.max() <= 100 / 30 < after.min()  # frames stay on their side of the event
         newest = np.concatenate(t).max()
         assert newest == pytest.approx(199 / 30)  # the latest state always survives

@@ -26,21 +26,25 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 @pytest.fixture(scope="module")
 def api_server(tmp_path_factory):
     d = tmp_path_factory.mktemp("schemathesis")
-    server = ServerProcess(d / "data", d / "server.log", workers=1, max_queued_runs=10,
-                           cancel_grace_s=0.5, log_level="warning")
+    server = ServerProcess(
+        d / "data", d / "server.log", workers=1, max_queued_runs=10, cancel_grace_s=0.5, log_level="warning"
+    )
     server.wait_ready()
     yield server
     server.stop(signal.SIGTERM)
 
 
 # the schema the server serves (built without starting anything)
-schema = schemathesis.openapi.from_dict(
-    create_app(Settings(data_dir="/nonexistent", workers=1)).openapi())
+schema = schemathesis.openapi.from_dict(create_app(Settings(data_dir="/nonexistent", workers=1)).openapi())
 
 
 @schema.parametrize()
-@settings(max_examples=int(os.environ.get("SCHEMATHESIS_EXAMPLES", "25")), deadline=None, derandomize=True,
-          suppress_health_check=list(HealthCheck))
+@settings(
+    max_examples=int(os.environ.get("SCHEMATHESIS_EXAMPLES", "25")),
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=list(HealthCheck),
+)
 def test_no_request_is_a_server_error(case, api_server):
     case.call_and_validate(base_url=api_server.base, checks=[not_a_server_error])
 

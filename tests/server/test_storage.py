@@ -20,8 +20,14 @@ def storage(tmp_path):
 
 
 def _insert(s: Storage, run_id: str, created: float, status: str = "queued"):
-    s.insert_run(run_id, created=created, status=status, scenario_json='{"record_rate": 100}',
-                 options={"speed": 1.0, "frame_rate": 30.0}, group=None)
+    s.insert_run(
+        run_id,
+        created=created,
+        status=status,
+        scenario_json='{"record_rate": 100}',
+        options={"speed": 1.0, "frame_rate": 30.0},
+        group=None,
+    )
 
 
 def test_database_is_in_wal_mode_in_the_data_dir(storage, tmp_path):
@@ -114,24 +120,37 @@ def test_a_version_1_file_is_migrated_with_the_causes_its_statuses_imply(tmp_pat
             rows INTEGER NOT NULL DEFAULT 0);
         PRAGMA user_version = 1;""")
     for i, status in enumerate(("finished", "diverged", "cancelled", "interrupted", "failed")):
-        con.execute("INSERT INTO runs (id, created, status, scenario) VALUES (?, ?, ?, '{}')",
-                    (status, float(i), status))
+        con.execute(
+            "INSERT INTO runs (id, created, status, scenario) VALUES (?, ?, ?, '{}')",
+            (status, float(i), status),
+        )
     con.commit()
     con.close()
     s = Storage(path)
     s.open()
     causes = {r["id"]: r["end_cause"] for r in s.list_runs(0, 10)[0]}
     # a diverged or failed run could have ended in several ways: no cause is invented
-    assert causes == {"finished": "completed", "diverged": None, "cancelled": "cancelled",
-                      "interrupted": "interrupted", "failed": None}
+    assert causes == {
+        "finished": "completed",
+        "diverged": None,
+        "cancelled": "cancelled",
+        "interrupted": "interrupted",
+        "failed": None,
+    }
     assert s._con().execute("PRAGMA user_version").fetchone()[0] == 2
     s.close()
 
 
 def test_group_members_come_in_the_order_the_runs_were_created(storage):
     for i, rid in enumerate(("b", "a", "c")):
-        storage.insert_run(rid, created=10.0 + i, status="queued", scenario_json="{}",
-                           options={}, group="g" if rid != "c" else None)
+        storage.insert_run(
+            rid,
+            created=10.0 + i,
+            status="queued",
+            scenario_json="{}",
+            options={},
+            group="g" if rid != "c" else None,
+        )
     assert storage.group_members("g") == ["b", "a"]
     assert storage.group_members("none") == []
 
@@ -139,8 +158,18 @@ def test_group_members_come_in_the_order_the_runs_were_created(storage):
 def test_the_writer_applies_writes_in_order_and_hands_failures_back(storage):
     w = Writer(storage)
     w.start()
-    futs = [w.submit(storage.insert_run, f"r{i}", created=float(i), status="queued",
-                     scenario_json="{}", options={}, group=None) for i in range(20)]
+    futs = [
+        w.submit(
+            storage.insert_run,
+            f"r{i}",
+            created=float(i),
+            status="queued",
+            scenario_json="{}",
+            options={},
+            group=None,
+        )
+        for i in range(20)
+    ]
     futs.append(w.submit(storage.update_run, "r3", status="finished"))
     bad = w.submit(storage.update_run, "r4", no_such_column=1)
     for f in futs:

@@ -32,8 +32,9 @@ def _start(server, **body) -> dict:
 
 
 def test_a_client_that_stops_reading_is_dropped_and_the_others_never_wait(server_factory, tmp_path):
-    server = server_factory(tmp_path / "data", workers=1, ws_drop_after_s=1.0,
-                            ws_queue_messages=16, log_level="warning")
+    server = server_factory(
+        tmp_path / "data", workers=1, ws_drop_after_s=1.0, ws_queue_messages=16, log_level="warning"
+    )
     server.wait_ready()
     # 120 frames per simulated second at 20x: ~2400 rows/s, enough to fill any buffer
     run = _start(server, overrides={"duration": 600}, speed=20, frame_rate=120)
@@ -103,8 +104,12 @@ def test_runs_survive_a_restart_and_live_ones_are_marked_interrupted(server_fact
     a = server_factory(data, workers=1)
     a.wait_ready()
     fin = _start(a, overrides={"duration": 2}, speed="max")
-    wait_for(lambda: _status(a, fin["id"])["progress"]["rows"] == 201 and
-             _status(a, fin["id"])["status"] == "finished", 60)
+    wait_for(
+        lambda: (
+            _status(a, fin["id"])["progress"]["rows"] == 201 and _status(a, fin["id"])["status"] == "finished"
+        ),
+        60,
+    )
     before = _status(a, fin["id"])
     csv_before = a.http.get(f"/api/runs/{fin['id']}/data.csv").text
     live = _start(a, overrides={"duration": 120}, speed=1)

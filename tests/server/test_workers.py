@@ -57,8 +57,9 @@ def test_a_worker_that_does_not_stop_a_cancelled_run_is_killed_and_replaced(clie
         r = client.delete(f"/api/runs/{run['id']}")
         assert r.status_code == 200 and r.json()["status"] == "cancelled"
         # the API answered at once; after cancel_grace_s the worker is killed and replaced
-        wait_for(lambda: all(s.pid != pid for s in manager.pool.slots), 30,
-                 what="the hung worker to be replaced")
+        wait_for(
+            lambda: all(s.pid != pid for s in manager.pool.slots), 30, what="the hung worker to be replaced"
+        )
     finally:
         try:
             os.kill(pid, signal.SIGCONT)

@@ -76,7 +76,7 @@ def test_a_late_joiner_gets_the_history_first_then_live_frames_without_a_gap(cli
     live = [f for f in frames if not f["history"]]
     assert history and live
     # history strictly before live, in order
-    assert frames[:len(history)] == history
+    assert frames[: len(history)] == history
     t_hist, t = frame_times(history), frame_times(frames)
     assert t_hist[0] == 0.0 and t_hist[-1] >= 2.0 - 0.05
     assert np.all(np.diff(t) > 0), "a row twice or out of order at the junction"
@@ -92,8 +92,10 @@ def test_a_live_gain_change_shows_in_the_frames_after_its_event(client):
     base = start(client, **body, speed=4)
     live = start(client, **body, speed=2)
     # both streamed live (float64 frames; a replay from storage would be float32)
-    with client.websocket_connect(f"/ws/runs/{base['id']}") as ref_ws, \
-            client.websocket_connect(f"/ws/runs/{live['id']}") as ws:
+    with (
+        client.websocket_connect(f"/ws/runs/{base['id']}") as ref_ws,
+        client.websocket_connect(f"/ws/runs/{live['id']}") as ws,
+    ):
         msgs = until(ws, lambda m: m["type"] == "frames" and m["data"]["t"][-1] >= 1.0)
         ws.send_json({"type": "set_gains", "gains": {"K3": [50, 40, 50, 40, 30]}, "id": "k3"})
         msgs += until(ws, final)
@@ -114,7 +116,7 @@ def test_a_live_gain_change_shows_in_the_frames_after_its_event(client):
                     rows[t] = [m["data"][c][k] for c in COLUMNS]
         return rows
 
-    before, after = table(msgs[:i_event]), table(msgs[i_event + 1:])
+    before, after = table(msgs[:i_event]), table(msgs[i_event + 1 :])
     ref_rows = table(ref)
     assert max(before) <= event["t"] < min(after)  # frames stay on their side of the event
     for t, row in before.items():
@@ -186,8 +188,11 @@ def test_invalid_client_messages_get_an_error_and_the_socket_stays_open(client):
 def test_clients_per_run_are_limited(client):
     run = start(client, overrides={"duration": 30}, speed=1)
     url = f"/ws/runs/{run['id']}"
-    with client.websocket_connect(url) as a, client.websocket_connect(url) as b, \
-            client.websocket_connect(url) as c:
+    with (
+        client.websocket_connect(url) as a,
+        client.websocket_connect(url) as b,
+        client.websocket_connect(url) as c,
+    ):
         for ws in (a, b, c):
             assert recv(ws)["type"] == "hello"
         wait_for(lambda: client.get(f"/api/runs/{run['id']}").json()["progress"]["clients"] == 3)

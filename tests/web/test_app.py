@@ -49,9 +49,11 @@ def test_first_visit_cookie_and_the_demo_header_reach_the_viser_connection(tmp_p
         dashboard = app.state.dashboard
         conns = dashboard.server._websock_server._live_connections
         protocol = f"viser-v{viser.__version__}"
-        for cookies, want in (({"auv_ppc_visits": "1", "auv_ppc_demo": ""}, True),
-                              ({"auv_ppc_visits": "3", "auv_ppc_demo": ""}, False),
-                              ({"auv_ppc_visits": "3", "auv_ppc_demo": "1"}, True)):
+        for cookies, want in (
+            ({"auv_ppc_visits": "1", "auv_ppc_demo": ""}, True),
+            ({"auv_ppc_visits": "3", "auv_ppc_demo": ""}, False),
+            ({"auv_ppc_visits": "3", "auv_ppc_demo": "1"}, True),
+        ):
             client.cookies.clear()
             for k, v in cookies.items():
                 client.cookies.set(k, v)

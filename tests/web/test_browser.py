@@ -21,9 +21,17 @@ from web.controls import fmt_gain
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(180)]
 
 CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync",
-        "--no-first-run", "--disable-quic"]
+ARGS = [
+    "--headless=new",
+    "--no-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+]
 ARTIFACTS = ROOT / "test-artifacts"
 
 
@@ -43,6 +51,7 @@ def browser_context():
     if os.environ.get("CI"):
         # CI installs both (.ci/run): a missing one is a broken install step, not a skip
         from playwright import sync_api
+
         assert Path(CHROMIUM).exists(), f"{CHROMIUM} missing: .ci/run should have installed it"
     else:
         sync_api = pytest.importorskip("playwright.sync_api")
@@ -50,8 +59,12 @@ def browser_context():
             pytest.skip(f"{CHROMIUM} not installed (apt-get install chromium)")
     with sync_api.sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
         ctx = p.chromium.launch_persistent_context(
-            profile, executable_path=CHROMIUM, args=ARGS, headless=True,
-            viewport={"width": 1400, "height": 1600})
+            profile,
+            executable_path=CHROMIUM,
+            args=ARGS,
+            headless=True,
+            viewport={"width": 1400, "height": 1600},
+        )
         yield ctx
         ctx.close()
 
@@ -85,8 +98,12 @@ def sim_time(page) -> float:
 def choose(page, label: str, option: str) -> None:
     page.get_by_label(label, exact=True).click()
     page.get_by_role("option", name=option, exact=True).click()
-    wait_for(lambda: page.get_by_label(label, exact=True).input_value() == option, 10, 0.1,
-             f"{label} to read {option!r}")
+    wait_for(
+        lambda: page.get_by_label(label, exact=True).input_value() == option,
+        10,
+        0.1,
+        f"{label} to read {option!r}",
+    )
 
 
 def text_input(page, label: str):
@@ -195,8 +212,7 @@ def test_first_visit_is_demo_mode_and_a_later_visit_is_not(browser_context, serv
         assert run.bounding_box()["height"] >= 50
         assert page.get_by_role("button", name="Pause").count() == 0
         assert page.get_by_role("button", name="Reset").count() == 0
-        assert page.get_by_label("Scenario", exact=True).input_value() == \
-            "Demo: sinusoid in a cross current"
+        assert page.get_by_label("Scenario", exact=True).input_value() == "Demo: sinusoid in a cross current"
         shot(page, "web-demo-first-visit.png")
         # unticking it shows every control in this tab
         page.get_by_label("Demo mode").uncheck()
@@ -220,8 +236,9 @@ def test_demo_run_advances_time_and_the_e_x_plot_receives_data(browser_context, 
         assert page.get_by_text("Running Demo: sinusoid").is_visible()
 
         # before any run the panel holds its one-segment placeholder on t in (0, 1)
-        legend = wait_for(lambda: e_x_at_cursor(page, min_t=1.0), 30, 0.3,
-                          "the e_x plot to show the run's data")
+        legend = wait_for(
+            lambda: e_x_at_cursor(page, min_t=1.0), 30, 0.3, "the e_x plot to show the run's data"
+        )
         ebar, elow = as_float(legend["upper bound"]), as_float(legend["lower bound"])
         assert elow < as_float(legend["e_x"]) < ebar  # inside its funnel, as the run promises
         shot(page, "web-demo-running.png")
@@ -249,8 +266,12 @@ def test_paper_case_1_says_in_words_why_the_printed_gains_lose_the_vehicle(page,
     open_folder(page, "Gains")
     page.get_by_text("K2 = 1200", exact=True).wait_for()
     page.get_by_role("button", name="Run").first.click()
-    wait_for(lambda: newest(server).get("scenario", {}).get("controller", {}).get("gains", {})
-             .get("K2") == 1200.0, 30, 0.2, "the fixed run")
+    wait_for(
+        lambda: newest(server).get("scenario", {}).get("controller", {}).get("gains", {}).get("K2") == 1200.0,
+        30,
+        0.2,
+        "the fixed run",
+    )
     run = newest(server)
     assert run["scenario"]["controller"]["gains"]["K2"] == 1200.0
     assert run["scenario"]["controller"]["gains"]["delta"] == 0.02
@@ -287,8 +308,7 @@ def test_compare_runs_both_laws_and_a_slider_changes_the_gains_live(page, server
     page.get_by_text(re.compile(rf"t = [0-9.]+ s: K2 = {want:.4g}$")).first.wait_for()
     shot(page, "web-compare-gains.png")
     page.get_by_role("button", name="Stop").first.click()
-    wait_for(lambda: page.get_by_role("button", name="Run").first.is_enabled(), 30, 0.2,
-             "the runs to stop")
+    wait_for(lambda: page.get_by_role("button", name="Run").first.is_enabled(), 30, 0.2, "the runs to stop")
     # a single run after the pair: the panels (whose comparison series was hidden again)
     # still take new data
     page.get_by_label("Compare with (51)").uncheck()
@@ -346,8 +366,12 @@ def test_scenario_edits_before_a_run_reach_the_run(page, server):
     duration.fill("12")
     duration.press("Enter")
     page.get_by_role("button", name="Run").first.click()
-    wait_for(lambda: newest(server).get("scenario", {}).get("disturbance", {}).get("kind") == "none",
-             30, 0.2, "the run with the edited scenario")
+    wait_for(
+        lambda: newest(server).get("scenario", {}).get("disturbance", {}).get("kind") == "none",
+        30,
+        0.2,
+        "the run with the edited scenario",
+    )
     sc = newest(server)["scenario"]
     assert sc["duration"] == 12.0
     page.get_by_text("held all three errors inside their funnels").wait_for(timeout=60_000)
@@ -355,14 +379,22 @@ def test_scenario_edits_before_a_run_reach_the_run(page, server):
 
 
 def test_history_replays_a_stored_run_with_a_timeline(page, server):
-    r = server.http.post("/api/runs", json={"preset": "demo-sinusoid", "speed": "max",
-                                            "overrides": {"duration": 20}}).json()
-    wait_for(lambda: server.http.get(f"/api/runs/{r['id']}").json()["status"] == "finished", 60, 0.2,
-             "the stored run to finish")
+    r = server.http.post(
+        "/api/runs", json={"preset": "demo-sinusoid", "speed": "max", "overrides": {"duration": 20}}
+    ).json()
+    wait_for(
+        lambda: server.http.get(f"/api/runs/{r['id']}").json()["status"] == "finished",
+        60,
+        0.2,
+        "the stored run to finish",
+    )
     open_folder(page, "History")
     page.get_by_role("button", name="Refresh").click()
-    option = next(o for o in wait_for(lambda: _history_options(page, r["id"]), 20, 0.3,
-                                      "the run in the history") if r["id"] in o)
+    option = next(
+        o
+        for o in wait_for(lambda: _history_options(page, r["id"]), 20, 0.3, "the run in the history")
+        if r["id"] in o
+    )
     choose(page, "Past run", option)
     wait_for(lambda: text_input(page, "Run id").input_value() == r["id"], 10, 0.1, "the run id")
     page.get_by_role("button", name="Open").click()
@@ -419,16 +451,28 @@ def test_pause_holds_the_simulated_time_and_resume_and_reset_work(page, server):
     run_id = newest(server)["id"]
     page.get_by_role("button", name="Pause").first.click()
     page.get_by_role("button", name="Resume").first.wait_for()
-    wait_for(lambda: server.http.get(f"/api/runs/{run_id}").json()["status"] == "paused", 10, 0.1,
-             "the run to pause")
+    wait_for(
+        lambda: server.http.get(f"/api/runs/{run_id}").json()["status"] == "paused",
+        10,
+        0.1,
+        "the run to pause",
+    )
     held = sim_time(page)
     # the panel shows the time rounded to 0.01 s: the run's own time may be 0.005 s below it
-    wait_for(lambda: server.http.get(f"/api/runs/{run_id}").json()["progress"]["t"] >= held - 0.005001,
-             10, 0.1, "the progress to settle")
+    wait_for(
+        lambda: server.http.get(f"/api/runs/{run_id}").json()["progress"]["t"] >= held - 0.005001,
+        10,
+        0.1,
+        "the progress to settle",
+    )
     assert sim_time(page) == held  # nothing moves while paused
     page.get_by_role("button", name="Resume").first.click()
     wait_for(lambda: sim_time(page) > held, 30, 0.2, "the simulated time to advance again")
     page.get_by_role("button", name="Reset").first.click()
     wait_for(lambda: sim_time(page) == 0.0, 30, 0.2, "the reset to clear the time")
-    wait_for(lambda: server.http.get(f"/api/runs/{run_id}").json()["status"] == "cancelled", 10, 0.1,
-             "the run to be cancelled")
+    wait_for(
+        lambda: server.http.get(f"/api/runs/{run_id}").json()["status"] == "cancelled",
+        10,
+        0.1,
+        "the run to be cancelled",
+    )

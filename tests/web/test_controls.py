@@ -47,7 +47,7 @@ def test_log_slider_position_and_value_round_trip_to_4_digits(spec, u):
     lo, hi = spec.bounds
     pos = round(lo + u * (hi - lo), 3)
     v = spec.value(pos)
-    assert v == pytest.approx(10.0 ** pos, rel=5e-4)  # 4 significant digits
+    assert v == pytest.approx(10.0**pos, rel=5e-4)  # 4 significant digits
     assert spec.position(v) == pytest.approx(pos, abs=1e-3)  # back within one step
 
 
@@ -72,8 +72,15 @@ def test_captions_show_the_gain_on_log_sliders():
     assert k2.caption(1200.0) == "K2 = 1200"
     k3_2 = next(s for s in SLIDERS if s.field == "K3" and s.comp == 1)
     assert not k3_2.log and k3_2.caption(40.0) == "K3 2"
-    assert [controls.fmt_gain(v) for v in (0.01, 4.0, 0.15, 200.0, 1259.0, 1e-4, 0.0)] == \
-        ["0.01", "4", "0.15", "200", "1259", "0.0001", "0"]
+    assert [controls.fmt_gain(v) for v in (0.01, 4.0, 0.15, 200.0, 1259.0, 1e-4, 0.0)] == [
+        "0.01",
+        "4",
+        "0.15",
+        "200",
+        "1259",
+        "0.0001",
+        "0",
+    ]
 
 
 def test_speeds_span_a_quarter_to_fifty_and_unpaced():

@@ -98,8 +98,7 @@ def test_live_trail_goes_out_in_joined_chunks_never_resent():
     scene.append_trail("ppc", rows[:20])
     scene.append_trail("ppc", rows[:20])  # nothing new: nothing sent
     scene.append_trail("ppc", rows)
-    chunks = [client.scene.nodes[n] for k, n in client.scene.log
-              if k == "lines" and "/trail/" in n]
+    chunks = [client.scene.nodes[n] for k, n in client.scene.log if k == "lines" and "/trail/" in n]
     assert [c.name for c in chunks] == ["/world/ppc/trail/0", "/world/ppc/trail/1"]
     a, b = chunks[0].points, chunks[1].points
     assert len(a) == 19 and len(b) == 30  # 49 segments in all: every row once, plus the joint

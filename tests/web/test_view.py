@@ -49,8 +49,7 @@ def test_closeness_is_in_unit_interval_and_one_exactly_outside(e, ebar, elow):
 
 @given(x=st.floats(-1e3, 1e3), y=st.floats(-1e3, 1e3), ebar=pos, elow=pos)
 def test_vehicle_inside_its_funnel_is_inside_the_box(x, y, ebar, elow):
-    r = row(x_d=x, y_d=y, ebar_x=ebar, elow_x=elow, ebar_y=ebar, elow_y=elow,
-            e_x=(ebar - elow) / 2, e_y=0.0)
+    r = row(x_d=x, y_d=y, ebar_x=ebar, elow_x=elow, ebar_y=ebar, elow_y=elow, e_x=(ebar - elow) / 2, e_y=0.0)
     (cx, cy), (w, h), c = view.funnel_box(r)
     vx, vy = x + r[COL["e_x"]], y
     assert cx - w / 2 - 1e-9 * max(1, abs(x)) <= vx <= cx + w / 2 + 1e-9 * max(1, abs(x))
@@ -111,10 +110,24 @@ def test_finite_turns_inf_into_gaps():
 
 
 def test_metrics_table_has_a_column_per_law_human_labels_and_who_did_better():
-    md = view.metrics_table({"ppc": {"settling_e_x": 12.3456, "iae_norm": 2.0, "min_funnel_margin": 0.2,
-                                     "settling_e_y": None, "max_abs_tau_u": 5e10},
-                             "com": {"settling_e_x": 20.0, "iae_norm": 3.0, "min_funnel_margin": 0.3,
-                                     "settling_e_y": 8.0, "max_abs_tau_u": 4e3}})
+    md = view.metrics_table(
+        {
+            "ppc": {
+                "settling_e_x": 12.3456,
+                "iae_norm": 2.0,
+                "min_funnel_margin": 0.2,
+                "settling_e_y": None,
+                "max_abs_tau_u": 5e10,
+            },
+            "com": {
+                "settling_e_x": 20.0,
+                "iae_norm": 3.0,
+                "min_funnel_margin": 0.3,
+                "settling_e_y": 8.0,
+                "max_abs_tau_u": 4e3,
+            },
+        }
+    )
     lines = md.splitlines()
     assert lines[0] == "| metric | paper (32) | comparison (51) | better |"
     assert "| settling time of e_x (s) | 12.35 | 20 | paper (32) |" in lines
@@ -162,9 +175,15 @@ def test_sway_divergence_suggests_the_smallest_fix_that_holds():
 
 
 def test_run_label_names_time_scenario_law_outcome_and_id():
-    record = {"id": "abc", "created": 0.0, "status": "diverged", "t_end": 24.26,
-              "scenario": {"name": "paper-case-1", "controller": {"law": "ppc"}, "duration": 500},
-              "options": {}, "group": None}
+    record = {
+        "id": "abc",
+        "created": 0.0,
+        "status": "diverged",
+        "t_end": 24.26,
+        "scenario": {"name": "paper-case-1", "controller": {"law": "ppc"}, "duration": 500},
+        "options": {},
+        "group": None,
+    }
     label = view.run_label(stored_view(record, []))
     assert label == "01-01 00:00:00 · paper-case-1 · paper (32) · diverged at 24.3 s · abc"
 
@@ -208,12 +227,17 @@ def test_thin_rows_keeps_ends_order_and_bound(n, m):
 
 
 def test_event_lines_say_what_changed_and_when():
-    assert view.event_line({"type": "set_gains", "t": 12.3456, "changes": {"K2": 1200.0,
-                                                                         "K1": [0.1, 0.1, 0.15]}}) \
+    assert (
+        view.event_line(
+            {"type": "set_gains", "t": 12.3456, "changes": {"K2": 1200.0, "K1": [0.1, 0.1, 0.15]}}
+        )
         == "t = 12.35 s: K2 = 1200; K1 = 0.1, 0.1, 0.15"
+    )
     assert view.event_line({"type": "pause", "t": 3.0}) == "t = 3.00 s: paused"
-    assert view.event_line({"type": "speed", "t": 3.0, "speed": "max"}) == \
-        "t = 3.00 s: speed as fast as possible"
+    assert (
+        view.event_line({"type": "speed", "t": 3.0, "speed": "max"})
+        == "t = 3.00 s: speed as fast as possible"
+    )
     assert view.event_line({"type": "speed", "t": 3.0, "speed": 0.25}) == "t = 3.00 s: speed 0.25x"
     log = view.event_log([{"type": "pause", "t": float(i)} for i in range(8)], last=6)
     assert log.startswith("**Events** (2 earlier not shown)") and log.count("\n- ") == 6
