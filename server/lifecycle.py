@@ -153,7 +153,7 @@ class Lifecycle:
                 rows=run.rows,
                 speed=run.speed,
                 frame_rate=run.frame_rate,
-                paused=run.paused if run.status.live else run.status == "paused",
+                paused=run.paused if run.status.live else run.status == RunStatus.PAUSED,
                 clients=self.broker.clients(run.id),
             ),
             events=[EventView.model_validate(e) for e in run.events],

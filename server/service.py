@@ -42,6 +42,7 @@ from server.model import (
     RunOptions,
     RunPage,
     RunsCount,
+    RunStatus,
     RunView,
     WorkersView,
 )
@@ -98,7 +99,9 @@ class RunService:
         alive = sum(1 for s in slots if s.alive)
         ready = sum(1 for s in slots if s.alive and s.state in ("idle", "busy", "draining"))
         busy = sum(1 for s in slots if s.state in ("busy", "draining"))
-        active = sum(1 for r in self.lifecycle.runs.values() if r.status in ("running", "paused"))
+        active = sum(
+            1 for r in self.lifecycle.runs.values() if r.status in (RunStatus.RUNNING, RunStatus.PAUSED)
+        )
         return HealthView(
             status="ok" if alive == len(slots) else "degraded",
             version=__version__,

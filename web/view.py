@@ -306,22 +306,22 @@ def status_sentence(status: RunStatus | str, reason: str | None, t: float | None
     """What happened to a run, in plain words."""
     who = "The paper's law" if law == "ppc" else "The comparison law"
     when = f" at t = {t:.2f} s" if t is not None and math.isfinite(t) else ""
-    if status == "finished":
+    if status == RunStatus.FINISHED:
         return f"{who} held all three errors inside their funnels to the end{when}."
-    if status == "diverged":
+    if status == RunStatus.DIVERGED:
         if reason:
             return f"{who} lost the vehicle: {reason.rstrip('.')}."
         return (
             f"{who} lost the vehicle{when}: an error reached its funnel bound, where the "
             "transformed error is infinite and the law has no answer, so the run stopped."
         )
-    if status == "cancelled":
+    if status == RunStatus.CANCELLED:
         return f"Stopped{when}."
-    if status == "failed":
+    if status == RunStatus.FAILED:
         return f"The run failed: {reason or 'its worker stopped'}."
-    if status in ("running", "queued"):
+    if status in (RunStatus.RUNNING, RunStatus.QUEUED):
         return f"{who} is running{when}."
-    if status == "paused":
+    if status == RunStatus.PAUSED:
         return f"Paused{when}."
     return f"{status}{when}" + (f": {reason}" if reason else "")
 
