@@ -10,6 +10,7 @@ import math
 
 from sim_core import com, ppc
 from sim_core._jit import jit
+from sim_core._types import FloatArray
 from sim_core.disturbance import body_disturbance
 from sim_core.kinematics import earth_from_body
 from sim_core.layout import (
@@ -45,7 +46,7 @@ from sim_core.vehicle import body_acceleration
 
 
 @jit
-def saturate(x, limit):
+def saturate(x: float, limit: float) -> float:
     """Clip x to [-limit, limit]; a limit <= 0 means no actuator limit."""
     if limit <= 0.0:
         return x
@@ -53,7 +54,9 @@ def saturate(x, limit):
 
 
 @jit
-def closed_loop(t, y, p, tab, dy, aux):
+def closed_loop(
+    t: float, y: FloatArray, p: FloatArray, tab: FloatArray, dy: FloatArray, aux: FloatArray
+) -> None:
     """Write dy/dt into ``dy`` and the recorded auxiliary outputs into ``aux``."""
     xd, yd, dxd, dyd, ddxd, ddyd = position_reference(t, p, tab)
     psi_d, psi_d_dot = desired_heading(xd, yd, dxd, dyd, ddxd, ddyd, p)
@@ -95,7 +98,7 @@ EV_NONFINITE = 5
 
 
 @jit
-def check(t, y, aux, p):
+def check(t: float, y: FloatArray, aux: FloatArray, p: FloatArray) -> int:
     """Model checks after an accepted step; 0 means carry on (see the EV_* codes)."""
     for i in range(y.shape[0]):
         if not math.isfinite(y[i]):

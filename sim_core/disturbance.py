@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 from sim_core._jit import jit
+from sim_core._types import FloatArray, Vec3, Vec3Like
 from sim_core.kinematics import body_from_earth
 from sim_core.layout import (
     DIST_CURRENT,
@@ -41,7 +42,7 @@ from sim_core.vehicle import damping_diag
 
 
 @jit
-def earth_force_49(t):
+def earth_force_49(t: float) -> Vec3:
     """f(t) of eq. (49), N and N m (Case 1)."""
     return (
         10.0 + 1.8 * math.sin(0.7 * t) + 1.2 * math.sin(0.05 * t) + 1.2 * math.sin(0.9 * t),
@@ -51,7 +52,7 @@ def earth_force_49(t):
 
 
 @jit
-def earth_force_50(t):
+def earth_force_50(t: float) -> Vec3:
     """f(t) of eq. (50), N and N m (Case 2)."""
     return (
         14.0 + math.sin(0.8 * t + math.pi / 8) - 0.5 * math.sin(0.5 * math.pi * t),
@@ -61,7 +62,7 @@ def earth_force_50(t):
 
 
 @jit
-def _current_force(psi, nu, vcx, vcy, p):
+def _current_force(psi: float, nu: Vec3Like, vcx: float, vcy: float, p: FloatArray) -> Vec3:
     # current in the body frame: J^T(psi) [vcx, vcy, 0]
     ucb, vcb, _ = body_from_earth(psi, vcx, vcy, 0.0)
     nur = (nu[0] - ucb, nu[1] - vcb, nu[2])
@@ -75,7 +76,7 @@ def _current_force(psi, nu, vcx, vcy, p):
 
 
 @jit
-def gauss_markov_velocity(t, tab, off):
+def gauss_markov_velocity(t: float, tab: FloatArray, off: int) -> tuple[float, float]:
     """Current (vcx, vcy) at t from the sample table ``[n, dt, vx0, vy0, vx1, vy1, ...]``."""
     n = int(tab[off])
     dt = tab[off + 1]
@@ -95,7 +96,7 @@ def gauss_markov_velocity(t, tab, off):
 
 
 @jit
-def body_disturbance(t, psi, nu, p, tab):
+def body_disturbance(t: float, psi: float, nu: Vec3Like, p: FloatArray, tab: FloatArray) -> Vec3:
     """d(t) in the body frame, (N, N, N m)."""
     kind = int(p[P_DIST_KIND])
     if kind == DIST_PAPER49 or kind == DIST_PAPER50:
@@ -122,7 +123,7 @@ def gauss_markov_table(
     time_constant_s: float,
     seed: int,
     sample_dt_s: float = 0.1,
-) -> np.ndarray:
+) -> FloatArray:
     """Samples of a first-order Gauss-Markov current, exact discretisation, seeded.
 
     dv = -(v - mean)/T dt + sigma sqrt(2/T) dW per earth axis: stationary standard deviation

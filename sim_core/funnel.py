@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 
 from sim_core._jit import jit
+from sim_core._types import FloatArray, Vec3
 from sim_core.layout import (
     FUNNEL_EBAR0,
     FUNNEL_EBAR_INF,
@@ -25,7 +26,7 @@ from sim_core.layout import (
 
 
 @jit
-def bounds(t, p, j):
+def bounds(t: float, p: FloatArray, j: int) -> tuple[float, float, float, float]:
     """(ebar, elow, d ebar/dt, d elow/dt) of axis j at time t, eqs. (7)-(8)."""
     q = P_FUNNEL + FUNNEL_STRIDE * j
     ebar0, ebar_inf = p[q + FUNNEL_EBAR0], p[q + FUNNEL_EBAR_INF]
@@ -41,13 +42,15 @@ def bounds(t, p, j):
 
 
 @jit
-def error_map(e, ebar, elow):
+def error_map(e: float, ebar: float, elow: float) -> float:
     """Transformed error z1_j = e / ((ebar - e)(e + elow)), eq. (14)."""
     return e / ((ebar - e) * (e + elow))
 
 
 @jit
-def error_map_jacobian(e, ebar, elow, ebar_dot, elow_dot):
+def error_map_jacobian(
+    e: float, ebar: float, elow: float, ebar_dot: float, elow_dot: float
+) -> tuple[float, float]:
     """(P_j, Q_j) of eq. (15): dz1_j/dt = P_j de_j/dt + Q_j.
 
     The printed Q is garbled; this is the derivative of (14) (NOTES item 5), with
@@ -63,7 +66,7 @@ def error_map_jacobian(e, ebar, elow, ebar_dot, elow_dot):
 
 
 @jit
-def all_bounds(t, p):
+def all_bounds(t: float, p: FloatArray) -> tuple[Vec3, Vec3]:
     """(ebar, elow) of the three axes at time t, as 3-tuples."""
     b0, l0, _, _ = bounds(t, p, 0)
     b1, l1, _, _ = bounds(t, p, 1)

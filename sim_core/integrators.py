@@ -39,11 +39,13 @@ taking it can be cached on disk (its type is part of the signature, keyed by the
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
 
 from sim_core._jit import jit, jit_uncached
+from sim_core._types import FloatArray, IntArray
 
 METHOD_RK4, METHOD_DOPRI, METHOD_ROS, METHOD_AUTO = 0, 1, 2, 3
 
@@ -62,6 +64,11 @@ N_IST = 12
 (F_H, F_T_SWITCH, F_HAVE_F0, F_WORK_SWITCH, F_COST_ROS, F_COST_DOPRI, F_RETRY_T,
  F_T_COST_ROS) = range(8)
 N_FST = 8
+
+#: the model ``f(t, y, p, tab, dy, aux)``: writes dy/dt into ``dy`` and its outputs into ``aux``
+Model = Callable[[float, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray], None]
+#: the model's stop test ``check(t, y, aux, p)``: 0 to carry on, else an event code
+Check = Callable[[float, FloatArray, FloatArray, FloatArray], int]
 
 
 class IntegratorConfig(NamedTuple):
@@ -136,7 +143,7 @@ ROS_E32 = 6.0 + math.sqrt(2.0)  # e32 of the third stage, from the order conditi
 
 
 @jit
-def _err_norm(err, y0, y1, rtol, atol):
+def _err_norm(err: FloatArray, y0: FloatArray, y1: FloatArray, rtol: float, atol: float) -> float:
     acc = 0.0
     n = y0.shape[0]
     for i in range(n):
@@ -147,7 +154,7 @@ def _err_norm(err, y0, y1, rtol, atol):
 
 
 @jit
-def _all_finite(a):
+def _all_finite(a: FloatArray) -> bool:
     for i in range(a.shape[0]):
         if not math.isfinite(a[i]):
             return False
@@ -155,7 +162,7 @@ def _all_finite(a):
 
 
 @jit
-def _lu_factor(a, piv):
+def _lu_factor(a: FloatArray, piv: IntArray) -> bool:
     """In-place LU with partial pivoting; returns False if singular."""
     n = a.shape[0]
     for k in range(n):
@@ -184,7 +191,7 @@ def _lu_factor(a, piv):
 
 
 @jit
-def _lu_solve(a, piv, b):
+def _lu_solve(a: FloatArray, piv: IntArray, b: FloatArray) -> None:
     """Solve in place with the factors of :func:`_lu_factor`."""
     n = a.shape[0]
     for k in range(n):
@@ -206,7 +213,11 @@ def _lu_solve(a, piv, b):
 
 
 @jit_uncached
-def _record(f, t0, y0, f0, t1, y1, f1, p, tab, rec_t, rec_y, rec_aux, ist, ytmp, dtmp):
+def _record(
+    f: Model, t0: float, y0: FloatArray, f0: FloatArray, t1: float, y1: FloatArray, f1: FloatArray,
+    p: FloatArray, tab: FloatArray, rec_t: FloatArray, rec_y: FloatArray, rec_aux: FloatArray,
+    ist: IntArray, ytmp: FloatArray, dtmp: FloatArray,
+) -> None:
     """Write every record time in (t0, t1] by cubic Hermite interpolation."""
     h = t1 - t0
     k = ist[I_REC]
@@ -230,12 +241,12 @@ def _record(f, t0, y0, f0, t1, y1, f1, p, tab, rec_t, rec_y, rec_aux, ist, ytmp,
 
 
 @jit
-def _work(ist):
+def _work(ist: IntArray) -> float:
     return float(ist[I_RHS]) + LU_WORK * float(ist[I_LU])
 
 
 @jit
-def _switch(ist, fst, sub, t):
+def _switch(ist: IntArray, fst: FloatArray, sub: int, t: float) -> None:
     """Hand over to ``sub``, recording the work rate of the method being left."""
     span = t - fst[F_T_SWITCH]
     if span > 0.0:
@@ -254,7 +265,11 @@ def _switch(ist, fst, sub, t):
 
 
 @jit_uncached
-def advance(f, check, t, t_end, y, p, tab, cfg, rec_t, rec_y, rec_aux, ist, fst, f0, aux):
+def advance(
+    f: Model, check: Check, t: float, t_end: float, y: FloatArray, p: FloatArray, tab: FloatArray,
+    cfg: IntegratorConfig, rec_t: FloatArray, rec_y: FloatArray, rec_aux: FloatArray, ist: IntArray,
+    fst: FloatArray, f0: FloatArray, aux: FloatArray,
+) -> tuple[int, float]:
     """Advance ``y`` (in place) from t to t_end as ``cfg`` (:class:`IntegratorConfig`) says.
     Returns (status, t_reached).
 

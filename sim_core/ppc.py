@@ -21,6 +21,7 @@ import math
 
 from sim_core import funnel
 from sim_core._jit import jit
+from sim_core._types import FloatArray, Vec3, Vec3Like
 from sim_core.kinematics import body_from_earth, earth_from_body
 from sim_core.layout import (
     APPROACH_LITERAL,
@@ -58,9 +59,12 @@ from sim_core.layout import (
     Y,
 )
 
+#: what a control law returns: (tau_u, tau_r, e, psi_alpha, ebar, elow, N_2), see :func:`control`
+ControlOutput = tuple[float, float, Vec3, float, Vec3, Vec3, float]
+
 
 @jit
-def wrap_angle(a):
+def wrap_angle(a: float) -> float:
     """Angle wrapped to (-pi, pi] (NOTES item 4); angles already there are returned as is."""
     if -math.pi < a <= math.pi:
         return a
@@ -77,7 +81,9 @@ def wrap_angle(a):
 
 
 @jit
-def approach_angle(ex, ey, dex, dey, psi_d, psi_d_dot, p):
+def approach_angle(
+    ex: float, ey: float, dex: float, dey: float, psi_d: float, psi_d_dot: float, p: FloatArray
+) -> tuple[float, float]:
     """Approach angle psi_alpha of eq. (5) and its time derivative (NOTES items 2 and 6).
 
     ``dex, dey`` are de_x/dt, de_y/dt = (J(psi) nu - eta_d_dot)_{x,y}.
@@ -108,7 +114,10 @@ def approach_angle(ex, ey, dex, dey, psi_d, psi_d_dot, p):
 
 
 @jit
-def tracking_error(y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p):
+def tracking_error(
+    y: FloatArray, xd: float, yd: float, dxd: float, dyd: float, psi_d: float, psi_d_dot: float,
+    p: FloatArray,
+) -> tuple[Vec3, Vec3, float]:
     """e = eta - eta_alpha (4) and eta_alpha_dot, plus psi_alpha.
 
     Returns the 3-tuples e and eta_alpha_dot, and psi_alpha.
@@ -128,14 +137,14 @@ def tracking_error(y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p):
 
 
 @jit
-def _axis(t, e, p, j):
+def _axis(t: float, e: float, p: FloatArray, j: int) -> tuple[float, float, float, float, float]:
     eb, el, deb, delo = funnel.bounds(t, p, j)
     P, Q = funnel.error_map_jacobian(e, eb, el, deb, delo)
     return funnel.error_map(e, eb, el), P, Q, eb, el
 
 
 @jit
-def transformed_error(t, e, p):
+def transformed_error(t: float, e: Vec3Like, p: FloatArray) -> tuple[Vec3, Vec3, Vec3, Vec3, Vec3]:
     """z1 (14), P and Q (15) per axis, and the funnel bounds (7)-(8), as 3-tuples."""
     z0, P0, Q0, eb0, el0 = _axis(t, e[0], p, 0)
     z1_, P1, Q1, eb1, el1 = _axis(t, e[1], p, 1)
@@ -147,7 +156,9 @@ def transformed_error(t, e, p):
 
 
 @jit
-def intermediate_control(psi, z1, P, Q, eta_alpha_dot, p):
+def intermediate_control(
+    psi: float, z1: Vec3Like, P: Vec3Like, Q: Vec3Like, eta_alpha_dot: Vec3Like, p: FloatArray
+) -> Vec3:
     """alpha = J^T(psi) [P^-1 (-K1 z1 - Q) + eta_alpha_dot - P z1], eq. (17); K1 diagonal."""
     w0 = (-p[P_K1] * z1[0] - Q[0]) / P[0] + eta_alpha_dot[0] - P[0] * z1[0]
     w1 = (-p[P_K1 + 1] * z1[1] - Q[1]) / P[1] + eta_alpha_dot[1] - P[1] * z1[1]
@@ -156,7 +167,7 @@ def intermediate_control(psi, z1, P, Q, eta_alpha_dot, p):
 
 
 @jit
-def filter_rate(alpha, y, p):
+def filter_rate(alpha: Vec3Like, y: FloatArray, p: FloatArray) -> Vec3:
     """X_d_dot from T_d X_d_dot + X_d = alpha, eq. (18)."""
     td = p[P_TD]
     return ((alpha[0] - y[XD0]) / td, (alpha[1] - y[XD0 + 1]) / td,
@@ -167,7 +178,7 @@ def filter_rate(alpha, y, p):
 
 
 @jit
-def _sym3_max_eig(a00, a01, a02, a11, a12, a22):
+def _sym3_max_eig(a00: float, a01: float, a02: float, a11: float, a12: float, a22: float) -> float:
     """Largest eigenvalue of a symmetric 3x3 matrix (closed form, trigonometric)."""
     # scale to unit size so the degeneracy test below is relative
     scale = max(abs(a00), abs(a01), abs(a02), abs(a11), abs(a12), abs(a22))
@@ -190,7 +201,9 @@ def _sym3_max_eig(a00, a01, a02, a11, a12, a22):
 
 
 @jit
-def phi1_norm(u, v, r, xd1, xd2, xd3, use_fro):
+def phi1_norm(
+    u: float, v: float, r: float, xd1: float, xd2: float, xd3: float, use_fro: bool
+) -> float:
     """||phi_1(nu, X_d_dot)|| of eq. (22): spectral (default) or Frobenius."""
     # phi_1 = [[X_d1', -v r, 0], [u r, X_d2', 0], [-u v, u v, X_d3']]
     m00, m01 = xd1, -v * r
@@ -210,7 +223,7 @@ def phi1_norm(u, v, r, xd1, xd2, xd3, use_fro):
 
 
 @jit
-def bounding_function(nu, xd_dot, p):
+def bounding_function(nu: Vec3Like, xd_dot: Vec3Like, p: FloatArray) -> float:
     """phi(||rho||) = ||phi_1|| + ||phi_2|| + ||phi_3|| + 1, eq. (24)."""
     u, v, r = nu[0], nu[1], nu[2]
     use_fro = int(p[P_NORM]) == NORM_FRO
@@ -228,13 +241,13 @@ def bounding_function(nu, xd_dot, p):
 
 
 @jit
-def nussbaum(chi):
+def nussbaum(chi: float) -> float:
     """N_2(chi_2) = chi_2^2 cos(chi_2), eq. (29)."""
     return chi * chi * math.cos(chi)
 
 
 @jit
-def k3_times(zb, p):
+def k3_times(zb: Vec3Like, p: FloatArray) -> Vec3:
     """K3 zbar2 with K3 = [[k11, k12, 0], [-k12, k22, -k23], [0, k23, k33]] (Section 3)."""
     k11, k12, k22, k23, k33 = p[P_K3_11], p[P_K3_12], p[P_K3_22], p[P_K3_23], p[P_K3_33]
     return (
@@ -245,7 +258,9 @@ def k3_times(zb, p):
 
 
 @jit
-def step2(y, xd_dot, feedback, p, dy):
+def step2(
+    y: FloatArray, xd_dot: Vec3Like, feedback: Vec3Like, p: FloatArray, dy: FloatArray
+) -> tuple[float, float, float]:
     """Step 2 of the design, shared by the PPC law and the comparison law.
 
     ``feedback`` is J^T(psi) P z1 for the PPC law (32) and J^T(psi) e for the comparison law
@@ -291,7 +306,10 @@ def step2(y, xd_dot, feedback, p, dy):
 
 
 @jit
-def control(t, y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p, dy):
+def control(
+    t: float, y: FloatArray, xd: float, yd: float, dxd: float, dyd: float, psi_d: float,
+    psi_d_dot: float, p: FloatArray, dy: FloatArray,
+) -> ControlOutput:
     """The PPC law: controller derivatives into ``dy``; returns (tau_u, tau_r, e, psi_alpha,
     ebar, elow, N_2)."""
     e, eta_alpha_dot, psi_alpha = tracking_error(y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p)

@@ -26,8 +26,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 from sim_core._jit import jit
+from sim_core._types import FloatArray
 from sim_core.layout import (
     HEADING_LOS,
     P_CIRCLE_CX,
@@ -57,9 +59,12 @@ from sim_core.layout import (
     REF_WAYPOINTS,
 )
 
+#: (x_d, y_d, dx_d, dy_d, ddx_d, ddy_d): a reference point and its first two derivatives
+Trajectory = tuple[float, float, float, float, float, float]
+
 
 @jit
-def _spline(t, tab, off):
+def _spline(t: float, tab: FloatArray, off: int) -> Trajectory:
     """Piecewise cubic x(t), y(t) from the table at ``off``: n, knots[n+1], cx[4n], cy[4n]."""
     n = int(tab[off])
     knots = off + 1
@@ -104,7 +109,7 @@ def _spline(t, tab, off):
 
 
 @jit
-def position_reference(t, p, tab):
+def position_reference(t: float, p: FloatArray, tab: FloatArray) -> Trajectory:
     """(x_d, y_d) and their first two time derivatives at time t (s)."""
     kind = int(p[P_REF_KIND])
     if kind == REF_PAPER:
@@ -135,7 +140,9 @@ def position_reference(t, p, tab):
 
 
 @jit
-def desired_heading(xd, yd, dxd, dyd, ddxd, ddyd, p):
+def desired_heading(
+    xd: float, yd: float, dxd: float, dyd: float, ddxd: float, ddyd: float, p: FloatArray
+) -> tuple[float, float]:
     """psi_d and d psi_d/dt (rad, rad/s), NOTES item 1.
 
     ``tangent`` (default): psi_d = atan2(dy_d, dx_d), the heading that needs no steady sway.
@@ -156,7 +163,7 @@ def desired_heading(xd, yd, dxd, dyd, ddxd, ddyd, p):
     return 0.0, 0.0
 
 
-def waypoint_table(waypoints: np.ndarray, speed: float) -> np.ndarray:
+def waypoint_table(waypoints: npt.ArrayLike, speed: float) -> FloatArray:
     """Cubic-spline table for :func:`_spline` through ``waypoints`` (k x 2, m) at ``speed`` (m/s).
 
     Knot times follow the chord lengths, so the reference moves at roughly ``speed``.

@@ -10,12 +10,13 @@ nu_dot. State and parameter slots are named in :mod:`sim_core.layout`.
 from __future__ import annotations
 
 from sim_core._jit import jit
+from sim_core._types import FloatArray, Vec3, Vec3Like
 from sim_core.kinematics import coriolis_force
 from sim_core.layout import P_M11, P_M22, P_M33, P_NR, P_NRR, P_XU, P_XUU, P_YV, P_YVV, R, U, V
 
 
 @jit
-def damping_diag(nu, p):
+def damping_diag(nu: Vec3Like, p: FloatArray) -> Vec3:
     """Diagonal of D(nu): d_jj = linear + quadratic |.| terms, kg/s (kg m^2/s for yaw)."""
     return (
         p[P_XU] + p[P_XUU] * abs(nu[0]),
@@ -25,7 +26,9 @@ def damping_diag(nu, p):
 
 
 @jit
-def body_acceleration(nu, tau_u, tau_r, d, p, out):
+def body_acceleration(
+    nu: Vec3Like, tau_u: float, tau_r: float, d: Vec3Like, p: FloatArray, out: FloatArray
+) -> None:
     """nu_dot from eq. (2): M^-1 (tau + d - C(nu) nu - D(nu) nu), into ``out[U:R + 1]``."""
     u, v, r = nu[0], nu[1], nu[2]
     m11, m22, m33 = p[P_M11], p[P_M22], p[P_M33]
