@@ -14,6 +14,7 @@ import numpy as np
 
 from sim_core import integrators as I
 from sim_core import layout as L
+from sim_core._types import FloatArray
 from sim_core.disturbance import gauss_markov_table
 from sim_core.reference import waypoint_table
 from sim_core.scenario import (
@@ -56,7 +57,7 @@ def integrator_config(ig: Integrator, method: int, max_steps: int) -> I.Integrat
         jac_every=int(ig.jac_every), max_steps=int(max_steps))
 
 
-def write_gains(p: np.ndarray, g: Gains) -> None:
+def write_gains(p: FloatArray, g: Gains) -> None:
     """Write the gains into a parameter vector (also used for live gain changes)."""
     p[L.P_K1:L.P_K1 + 3] = g.K1  # K1,j at P_K1 + j
     p[L.P_K2] = g.K2
@@ -71,7 +72,7 @@ def write_gains(p: np.ndarray, g: Gains) -> None:
     p[L.P_DELTA] = g.delta
 
 
-def compile_scenario(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
+def compile_scenario(sc: Scenario) -> tuple[FloatArray, FloatArray]:
     """(p, tab): the parameter vector and auxiliary table of the compiled model."""
     p = np.zeros(L.N_PARAM)
     v = sc.vehicle
@@ -97,11 +98,11 @@ def compile_scenario(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
     p[L.P_TAU_R_MAX] = sc.actuators.tau_r_max or 0.0
     p[L.P_STOP_FUNNEL] = 1.0 if (sc.stop.funnel_exit and sc.controller.law == "ppc") else 0.0
     p[L.P_STOP_SWAY] = 1.0 if sc.stop.sway_mismatch else 0.0
-    tables: list[np.ndarray] = []
+    tables: list[FloatArray] = []
     offset = 0
     p[L.P_TAB_REF] = p[L.P_TAB_DIST] = -1.0
 
-    def add(table: np.ndarray) -> int:
+    def add(table: FloatArray) -> int:
         nonlocal offset
         start = offset
         tables.append(table)

@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from sim_core._types import FloatArray
+
 SETTLING_TOLERANCES = {"e_x": 0.1, "e_y": 0.1, "e_psi": 0.04}  # m, m, rad
 _BOUNDS = {"e_x": ("ebar_x", "elow_x"), "e_y": ("ebar_y", "elow_y"),
            "e_psi": ("ebar_psi", "elow_psi")}
 
 
-def settling_time(t: np.ndarray, e: np.ndarray, tol: float) -> float | None:
+def settling_time(t: FloatArray, e: FloatArray, tol: float) -> float | None:
     """First time from which |e| <= tol holds on every later sample; None if not at the end."""
     if len(t) == 0 or not np.isfinite(e[-1]) or abs(e[-1]) > tol:
         return None
@@ -29,13 +31,13 @@ def settling_time(t: np.ndarray, e: np.ndarray, tol: float) -> float | None:
     return float(t[outside[-1] + 1])
 
 
-def _trapz(y: np.ndarray, t: np.ndarray) -> float:
+def _trapz(y: FloatArray, t: FloatArray) -> float:
     if len(t) < 2:
         return 0.0
     return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
 
 
-def compute_metrics(data: dict[str, np.ndarray], duration: float) -> dict[str, float | None]:
+def compute_metrics(data: dict[str, FloatArray], duration: float) -> dict[str, float | None]:
     t = data["t"]
     ok = np.isfinite(data["e_x"])
     t = t[ok]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 from importlib import resources
+from importlib.resources.abc import Traversable
 from typing import Any
 
 from sim_core.scenario import Scenario
@@ -19,7 +20,7 @@ class UnknownPreset(KeyError):
         return f"no preset named {self.args[0]!r}; known: {', '.join(preset_names())}"
 
 
-def _dir():
+def _dir() -> Traversable:
     return resources.files("sim_core") / "presets"
 
 
@@ -34,8 +35,8 @@ def load_preset(name: str) -> Scenario:
     return Scenario.model_validate_json(f.read_text())
 
 
-def list_presets() -> list[dict[str, str]]:
-    out = []
+def list_presets() -> list[dict[str, str | float]]:
+    out: list[dict[str, str | float]] = []
     for name in preset_names():
         sc = load_preset(name)
         out.append({"name": name, "law": sc.controller.law, "duration": sc.duration,

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from sim_core._types import IntArray
 
-def even_indices(n: int, keep: int) -> np.ndarray:
+
+def even_indices(n: int, keep: int) -> IntArray:
     """At most ``keep`` indices of ``range(n)``, evenly spaced, 0 and n - 1 included.
 
     All of ``range(n)`` when ``n <= keep``. Rounding can make two positions meet, so a
@@ -25,7 +27,7 @@ def even_indices(n: int, keep: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, keep).round().astype(np.int64))
 
 
-def strided_indices(n: int, stride: float) -> np.ndarray:
+def strided_indices(n: int, stride: float) -> IntArray:
     """Every ``stride``-th index of ``range(n)`` (a float stride: rounded down), plus n - 1."""
     if n <= 0:
         return np.zeros(0, dtype=np.int64)

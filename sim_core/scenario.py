@@ -8,7 +8,7 @@ turns it into the flat parameter vector and table the compiled right-hand side r
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Literal, Union, get_args
+from typing import Annotated, Any, Literal, Self, Union, get_args
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -18,8 +18,11 @@ class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-def _f(default, ge, le, doc, gt=None):
-    """A bounded float field with its unit and meaning in the description."""
+def _f(default: float, ge: float | None, le: float, doc: str, gt: float | None = None) -> float:
+    """A bounded float field with its unit and meaning in the description.
+
+    Typed as its default, as pydantic types ``Field`` itself, so ``x: float = _f(...)`` checks.
+    """
     if gt is not None:
         return Field(default, gt=gt, le=le, description=doc)
     return Field(default, ge=ge, le=le, description=doc)
@@ -103,7 +106,7 @@ class WaypointReference(_Model):
     heading: Heading = Field("tangent", description=_HEADING_DOC)
 
     @model_validator(mode="after")
-    def _distinct(self):
+    def _distinct(self) -> Self:
         pts = np.asarray(self.points)
         if np.any(np.hypot(*np.diff(pts, axis=0).T) < 1e-6):
             raise ValueError("points: consecutive waypoints must differ")
@@ -177,7 +180,7 @@ class FunnelAxis(_Model):
     mu: float = _f(0.1, 0, 100, "decay rate, 1/s")
 
     @model_validator(mode="after")
-    def _shrinks(self):
+    def _shrinks(self) -> Self:
         if self.ebar_inf > self.ebar0:
             raise ValueError(f"ebar_inf ({self.ebar_inf}) must be <= ebar0 ({self.ebar0})")
         if self.elow_inf > self.elow0:
@@ -248,7 +251,7 @@ class InitialState(_Model):
     chi2: float = _f(0.0, -100, 100, "chi_2(0)")
 
     @model_validator(mode="after")
-    def _finite(self):
+    def _finite(self) -> Self:
         for name in ("eta", "nu"):
             v = getattr(self, name)
             if not all(math.isfinite(a) and abs(a) <= 1e4 for a in v):
@@ -303,7 +306,7 @@ class Scenario(_Model):
     stop: Stopping = Stopping()
 
     @model_validator(mode="after")
-    def _record_budget(self):
+    def _record_budget(self) -> Self:
         rows = self.duration * self.record_rate
         if rows > 2_000_000:
             raise ValueError(f"duration x record_rate = {rows:.0f} rows; at most 2,000,000")

@@ -15,14 +15,17 @@ numerical trouble is a status, not a traceback.
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from sim_core import integrators as I
 from sim_core import layout as L
+from sim_core._types import FloatArray
 from sim_core.closed_loop import EV_FUNNEL, EV_NONFINITE, EV_SWAY, check, closed_loop
 from sim_core.compiled import compile_scenario, integrator_config, method_code, write_gains
 from sim_core.metrics import compute_metrics
@@ -72,18 +75,18 @@ class Result:
     status: str  # "finished" | "diverged" ("running" if asked mid-run)
     reason: str | None
     t_end: float  # s, simulated time reached
-    data: dict[str, np.ndarray]
+    data: dict[str, FloatArray]
     metrics: dict[str, float | None]
     stats: dict[str, float]
-    events: list[dict] = field(default_factory=list)
+    events: list[dict[str, Any]] = field(default_factory=list)
     end_cause: EndCause | None = None  # why it ended (None if asked mid-run)
 
-    def to_csv(self, path) -> None:
+    def to_csv(self, path: str | os.PathLike[str]) -> None:
         table = np.column_stack([self.data[c] for c in COLUMNS])
         np.savetxt(path, table, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.10g")
 
 
-def initial_state(sc: Scenario, p: np.ndarray, tab: np.ndarray) -> np.ndarray:
+def initial_state(sc: Scenario, p: FloatArray, tab: FloatArray) -> FloatArray:
     """y(0), with X_d(0) = alpha(0) as (18) asks."""
     ini = sc.initial
     y = np.zeros(L.N_STATE)
@@ -104,7 +107,7 @@ def initial_state(sc: Scenario, p: np.ndarray, tab: np.ndarray) -> np.ndarray:
 class Simulation:
     """A run that advances in chunks and takes gain changes between them."""
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Scenario) -> None:
         self.scenario = scenario
         self.p, self.tab = compile_scenario(scenario)
         self.method = method_code(scenario)
@@ -112,7 +115,7 @@ class Simulation:
         self.status = "running"
         self.reason: str | None = None
         self.end_cause: EndCause | None = None  # set when the run ends, never while running
-        self.events: list[dict] = []
+        self.events: list[dict[str, Any]] = []
         self.gains: Gains = scenario.controller.gains  # the gains now in force
         self.wall_s = 0.0
         n = int(math.floor(scenario.duration * scenario.record_rate + 1e-9)) + 1
@@ -145,7 +148,7 @@ class Simulation:
     def rows_recorded(self) -> int:
         return int(self.ist[I.I_REC])
 
-    def set_gains(self, **changes) -> Gains:
+    def set_gains(self, **changes: Any) -> Gains:
         """Change gains from the next chunk on; returns the gains now in force.
 
         Accepts any field of :class:`~sim_core.scenario.Gains`; the new set is validated as a
@@ -188,13 +191,13 @@ class Simulation:
             self._diverge(self._explain(status), self._cause(status))
         return start, self.rows_recorded
 
-    def chunks(self, seconds: float = 1.0) -> Iterator[dict[str, np.ndarray]]:
+    def chunks(self, seconds: float = 1.0) -> Iterator[dict[str, FloatArray]]:
         """Yield the rows of each chunk of ``seconds`` simulated seconds until the run ends."""
         while not self.done:
             a, b = self.advance(seconds)
             yield self.rows(a, b)
 
-    def rows(self, start: int = 0, stop: int | None = None) -> dict[str, np.ndarray]:
+    def rows(self, start: int = 0, stop: int | None = None) -> dict[str, FloatArray]:
         """Recorded columns for record rows [start, stop)."""
         stop = self.rows_recorded if stop is None else stop
         out = {"t": self.rec_t[start:stop]}
