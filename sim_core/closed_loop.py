@@ -62,10 +62,12 @@ def closed_loop(
     psi_d, psi_d_dot = desired_heading(xd, yd, dxd, dyd, ddxd, ddyd, p)
     if int(p[P_LAW]) == LAW_COM:
         tau_u, tau_r, e, psi_alpha, ebar, elow, n2 = com.control(
-            t, y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p, dy)
+            t, y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p, dy
+        )
     else:
         tau_u, tau_r, e, psi_alpha, ebar, elow, n2 = ppc.control(
-            t, y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p, dy)
+            t, y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p, dy
+        )
     tau_u = saturate(tau_u, p[P_TAU_U_MAX])
     tau_r = saturate(tau_r, p[P_TAU_R_MAX])
     psi = y[PSI]

@@ -20,19 +20,29 @@ from sim_core.layout import P_K1, PSI, XD0
 @jit
 def intermediate_control(psi: float, e: Vec3Like, eta_alpha_dot: Vec3Like, p: FloatArray) -> Vec3:
     """alpha_com = J^T(psi) (-K1 e + eta_alpha_dot), eq. (52); K1 diagonal."""
-    return body_from_earth(psi, -p[P_K1] * e[0] + eta_alpha_dot[0],
-                           -p[P_K1 + 1] * e[1] + eta_alpha_dot[1],
-                           -p[P_K1 + 2] * e[2] + eta_alpha_dot[2])
+    return body_from_earth(
+        psi,
+        -p[P_K1] * e[0] + eta_alpha_dot[0],
+        -p[P_K1 + 1] * e[1] + eta_alpha_dot[1],
+        -p[P_K1 + 2] * e[2] + eta_alpha_dot[2],
+    )
 
 
 @jit
 def control(
-    t: float, y: FloatArray, xd: float, yd: float, dxd: float, dyd: float, psi_d: float,
-    psi_d_dot: float, p: FloatArray, dy: FloatArray,
+    t: float,
+    y: FloatArray,
+    xd: float,
+    yd: float,
+    dxd: float,
+    dyd: float,
+    psi_d: float,
+    psi_d_dot: float,
+    p: FloatArray,
+    dy: FloatArray,
 ) -> ppc.ControlOutput:
     """The comparison law; same returns as :func:`sim_core.ppc.control` (funnel for display)."""
-    e, eta_alpha_dot, psi_alpha = ppc.tracking_error(y, xd, yd, dxd, dyd, psi_d,
-                                                          psi_d_dot, p)
+    e, eta_alpha_dot, psi_alpha = ppc.tracking_error(y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p)
     ebar, elow = funnel.all_bounds(t, p)
     alpha = intermediate_control(y[PSI], e, eta_alpha_dot, p)
     xd_dot = ppc.filter_rate(alpha, y, p)

@@ -31,12 +31,21 @@ from sim_core.scenario import (
     Scenario,
 )
 
-_METHODS = {"rk4": I.METHOD_RK4, "dopri": I.METHOD_DOPRI, "rosenbrock": I.METHOD_ROS,
-            "auto": I.METHOD_AUTO}
-_REF_KINDS = {"paper": L.REF_PAPER, "circle": L.REF_CIRCLE, "figure-eight": L.REF_FIGURE8,
-              "line": L.REF_LINE, "waypoints": L.REF_WAYPOINTS}
-_DIST_KINDS = {"none": L.DIST_NONE, "paper-49": L.DIST_PAPER49, "paper-50": L.DIST_PAPER50,
-               "current": L.DIST_CURRENT, "gauss-markov": L.DIST_GAUSS_MARKOV}
+_METHODS = {"rk4": I.METHOD_RK4, "dopri": I.METHOD_DOPRI, "rosenbrock": I.METHOD_ROS, "auto": I.METHOD_AUTO}
+_REF_KINDS = {
+    "paper": L.REF_PAPER,
+    "circle": L.REF_CIRCLE,
+    "figure-eight": L.REF_FIGURE8,
+    "line": L.REF_LINE,
+    "waypoints": L.REF_WAYPOINTS,
+}
+_DIST_KINDS = {
+    "none": L.DIST_NONE,
+    "paper-49": L.DIST_PAPER49,
+    "paper-50": L.DIST_PAPER50,
+    "current": L.DIST_CURRENT,
+    "gauss-markov": L.DIST_GAUSS_MARKOV,
+}
 
 
 def method_code(sc: Scenario) -> int:
@@ -51,23 +60,31 @@ def integrator_config(ig: Integrator, method: int, max_steps: int) -> I.Integrat
     Every field gets the type the record declares, so numba compiles ``advance`` once.
     """
     return I.IntegratorConfig(
-        method=int(method), rtol=float(ig.rtol), atol=float(ig.atol), h0=float(ig.h0),
-        h_min=float(ig.h_min), h_max=float(ig.h_max), stiff_start=float(ig.stiff_start),
-        stiff_span=float(ig.stiff_span), h_stiff=float(ig.h_stiff),
-        jac_every=int(ig.jac_every), max_steps=int(max_steps))
+        method=int(method),
+        rtol=float(ig.rtol),
+        atol=float(ig.atol),
+        h0=float(ig.h0),
+        h_min=float(ig.h_min),
+        h_max=float(ig.h_max),
+        stiff_start=float(ig.stiff_start),
+        stiff_span=float(ig.stiff_span),
+        h_stiff=float(ig.h_stiff),
+        jac_every=int(ig.jac_every),
+        max_steps=int(max_steps),
+    )
 
 
 def write_gains(p: FloatArray, g: Gains) -> None:
     """Write the gains into a parameter vector (also used for live gain changes)."""
-    p[L.P_K1:L.P_K1 + 3] = g.K1  # K1,j at P_K1 + j
+    p[L.P_K1 : L.P_K1 + 3] = g.K1  # K1,j at P_K1 + j
     p[L.P_K2] = g.K2
     p[L.P_K3_11], p[L.P_K3_12], p[L.P_K3_22], p[L.P_K3_23], p[L.P_K3_33] = g.K3
     p[L.P_GAMMA] = g.gamma
     p[L.P_GAMMA_CHI] = g.gamma_chi
     p[L.P_GAMMA_THETA] = g.Gamma
     p[L.P_SIGMA] = g.sigma
-    p[L.P_H:L.P_H + 3] = g.H
-    p[L.P_OMEGA:L.P_OMEGA + 3] = g.Omega
+    p[L.P_H : L.P_H + 3] = g.H
+    p[L.P_OMEGA : L.P_OMEGA + 3] = g.Omega
     p[L.P_TD] = g.T_d
     p[L.P_DELTA] = g.delta
 
@@ -76,8 +93,11 @@ def compile_scenario(sc: Scenario) -> tuple[FloatArray, FloatArray]:
     """(p, tab): the parameter vector and auxiliary table of the compiled model."""
     p = np.zeros(L.N_PARAM)
     v = sc.vehicle
-    p[L.P_M11], p[L.P_M22], p[L.P_M33] = (v.m11 * v.mass_scale[0], v.m22 * v.mass_scale[1],
-                                          v.m33 * v.mass_scale[2])
+    p[L.P_M11], p[L.P_M22], p[L.P_M33] = (
+        v.m11 * v.mass_scale[0],
+        v.m22 * v.mass_scale[1],
+        v.m33 * v.mass_scale[2],
+    )
     p[L.P_XU], p[L.P_XUU] = v.d11_linear, v.d11_quadratic
     p[L.P_YV], p[L.P_YVV] = v.d22_linear, v.d22_quadratic
     p[L.P_NR], p[L.P_NRR] = v.d33_linear, v.d33_quadratic

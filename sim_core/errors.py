@@ -36,7 +36,7 @@ def sentence(err: ErrorDetails | dict[str, Any]) -> str:
     """``"must be less than or equal to 3600 (got 5000.0)"``: the rule, then the value."""
     msg = str(err.get("msg", "invalid"))
     if msg.startswith("Value error, "):
-        msg = msg[len("Value error, "):]
+        msg = msg[len("Value error, ") :]
     msg = msg.replace("Input should be", "must be")
     detail = (err.get("ctx") or {}).get("error")
     if err.get("type") == "json_invalid" and detail:
@@ -45,7 +45,7 @@ def sentence(err: ErrorDetails | dict[str, Any]) -> str:
     if isinstance(got, str | int | float | bool):
         shown = repr(got)
         if len(shown) > _SHOWN_MAX:
-            shown = shown[:_SHOWN_MAX - 3] + "..."
+            shown = shown[: _SHOWN_MAX - 3] + "..."
         msg = f"{msg} (got {shown})"
     return msg
 

@@ -57,12 +57,23 @@ ST_EVENT = 3  # the model's check stopped the run; its code is in ist[I_EVENT]
 ST_MAX_STEPS = 4  # the chunk's step budget ran out
 
 # ist slots
-(I_STEPS, I_REJECTED, I_RHS, I_JAC, I_EVENT, I_SUB, I_STIFF, I_NONSTIFF, I_REC, I_SWITCHES,
- I_JAC_AGE, I_LU) = range(12)
+(
+    I_STEPS,
+    I_REJECTED,
+    I_RHS,
+    I_JAC,
+    I_EVENT,
+    I_SUB,
+    I_STIFF,
+    I_NONSTIFF,
+    I_REC,
+    I_SWITCHES,
+    I_JAC_AGE,
+    I_LU,
+) = range(12)
 N_IST = 12
 # fst slots
-(F_H, F_T_SWITCH, F_HAVE_F0, F_WORK_SWITCH, F_COST_ROS, F_COST_DOPRI, F_RETRY_T,
- F_T_COST_ROS) = range(8)
+(F_H, F_T_SWITCH, F_HAVE_F0, F_WORK_SWITCH, F_COST_ROS, F_COST_DOPRI, F_RETRY_T, F_T_COST_ROS) = range(8)
 N_FST = 8
 
 #: the model ``f(t, y, p, tab, dy, aux)``: writes dy/dt into ``dy`` and its outputs into ``aux``
@@ -214,9 +225,21 @@ def _lu_solve(a: FloatArray, piv: IntArray, b: FloatArray) -> None:
 
 @jit_uncached
 def _record(
-    f: Model, t0: float, y0: FloatArray, f0: FloatArray, t1: float, y1: FloatArray, f1: FloatArray,
-    p: FloatArray, tab: FloatArray, rec_t: FloatArray, rec_y: FloatArray, rec_aux: FloatArray,
-    ist: IntArray, ytmp: FloatArray, dtmp: FloatArray,
+    f: Model,
+    t0: float,
+    y0: FloatArray,
+    f0: FloatArray,
+    t1: float,
+    y1: FloatArray,
+    f1: FloatArray,
+    p: FloatArray,
+    tab: FloatArray,
+    rec_t: FloatArray,
+    rec_y: FloatArray,
+    rec_aux: FloatArray,
+    ist: IntArray,
+    ytmp: FloatArray,
+    dtmp: FloatArray,
 ) -> None:
     """Write every record time in (t0, t1] by cubic Hermite interpolation."""
     h = t1 - t0
@@ -266,9 +289,21 @@ def _switch(ist: IntArray, fst: FloatArray, sub: int, t: float) -> None:
 
 @jit_uncached
 def advance(
-    f: Model, check: Check, t: float, t_end: float, y: FloatArray, p: FloatArray, tab: FloatArray,
-    cfg: IntegratorConfig, rec_t: FloatArray, rec_y: FloatArray, rec_aux: FloatArray, ist: IntArray,
-    fst: FloatArray, f0: FloatArray, aux: FloatArray,
+    f: Model,
+    check: Check,
+    t: float,
+    t_end: float,
+    y: FloatArray,
+    p: FloatArray,
+    tab: FloatArray,
+    cfg: IntegratorConfig,
+    rec_t: FloatArray,
+    rec_y: FloatArray,
+    rec_aux: FloatArray,
+    ist: IntArray,
+    fst: FloatArray,
+    f0: FloatArray,
+    aux: FloatArray,
 ) -> tuple[int, float]:
     """Advance ``y`` (in place) from t to t_end as ``cfg`` (:class:`IntegratorConfig`) says.
     Returns (status, t_reached).
@@ -355,21 +390,28 @@ def advance(
                     yt[i] = y[i] + hs * (DP_A41 * f0[i] + DP_A42 * k2[i] + DP_A43 * k3[i])
                 f(t + DP_C4 * hs, yt, p, tab, k4, aux_new)
                 for i in range(n):
-                    yt[i] = y[i] + hs * (DP_A51 * f0[i] + DP_A52 * k2[i] + DP_A53 * k3[i]
-                                         + DP_A54 * k4[i])
+                    yt[i] = y[i] + hs * (DP_A51 * f0[i] + DP_A52 * k2[i] + DP_A53 * k3[i] + DP_A54 * k4[i])
                 f(t + DP_C5 * hs, yt, p, tab, k5, aux_new)
                 for i in range(n):
-                    yt[i] = y[i] + hs * (DP_A61 * f0[i] + DP_A62 * k2[i] + DP_A63 * k3[i]
-                                         + DP_A64 * k4[i] + DP_A65 * k5[i])
+                    yt[i] = y[i] + hs * (
+                        DP_A61 * f0[i] + DP_A62 * k2[i] + DP_A63 * k3[i] + DP_A64 * k4[i] + DP_A65 * k5[i]
+                    )
                 f(t + hs, yt, p, tab, k6, aux_new)
                 for i in range(n):
-                    ynew[i] = y[i] + hs * (DP_B1 * f0[i] + DP_B3 * k3[i] + DP_B4 * k4[i]
-                                           + DP_B5 * k5[i] + DP_B6 * k6[i])
+                    ynew[i] = y[i] + hs * (
+                        DP_B1 * f0[i] + DP_B3 * k3[i] + DP_B4 * k4[i] + DP_B5 * k5[i] + DP_B6 * k6[i]
+                    )
                 f(t + hs, ynew, p, tab, k7, aux_new)
                 ist[I_RHS] += 6
                 for i in range(n):
-                    err[i] = hs * (DP_E1 * f0[i] + DP_E3 * k3[i] + DP_E4 * k4[i]
-                                   + DP_E5 * k5[i] + DP_E6 * k6[i] + DP_E7 * k7[i])
+                    err[i] = hs * (
+                        DP_E1 * f0[i]
+                        + DP_E3 * k3[i]
+                        + DP_E4 * k4[i]
+                        + DP_E5 * k5[i]
+                        + DP_E6 * k6[i]
+                        + DP_E7 * k7[i]
+                    )
                 en = _err_norm(err, y, ynew, rtol, atol)
                 if not (math.isfinite(en) and _all_finite(k7)):
                     en = ERR_FAILED
@@ -388,12 +430,11 @@ def advance(
                         ist[I_NONSTIFF] += 1
                         if ist[I_NONSTIFF] >= NONSTIFF_STEPS:
                             ist[I_STIFF] = 0
-                    hnew = hs * min(FAC_MAX, max(FAC_MIN, SAFETY * max(en, ERR_FLOOR)
-                                                 ** DOPRI_ERR_EXPONENT))
+                    hnew = hs * min(FAC_MAX, max(FAC_MIN, SAFETY * max(en, ERR_FLOOR) ** DOPRI_ERR_EXPONENT))
                     h = min(h, hnew) if last else hnew
                 else:
                     ist[I_REJECTED] += 1
-                    hs = hs * max(FAC_MIN, SAFETY * en ** DOPRI_ERR_EXPONENT)
+                    hs = hs * max(FAC_MIN, SAFETY * en**DOPRI_ERR_EXPONENT)
                     last = False
             else:  # Rosenbrock 2(3), Shampine & Reichelt (1997)
                 # W = I - h d J;  k1 = W^-1 (F0 + h d T);  F1 = f(t + h/2, y + h k1 / 2);
@@ -440,8 +481,7 @@ def advance(
                         ynew[i] = y[i] + hs * k4[i]
                     f(t + hs, ynew, p, tab, k7, aux_new)  # F2, reused as the next F0
                     for i in range(n):
-                        k5[i] = (k7[i] - ROS_E32 * (k4[i] - k2[i]) - 2.0 * (k1[i] - f0[i])
-                                 + hd * ft[i])
+                        k5[i] = k7[i] - ROS_E32 * (k4[i] - k2[i]) - 2.0 * (k1[i] - f0[i]) + hd * ft[i]
                     _lu_solve(wmat, piv, k5)  # the method's k3
                     for i in range(n):
                         err[i] = hs / 6.0 * (k1[i] - 2.0 * k4[i] + k5[i])
@@ -452,12 +492,11 @@ def advance(
                 if en <= 1.0:
                     accepted = True
                     ist[I_JAC_AGE] += 1
-                    hnew = hs * min(FAC_MAX, max(FAC_MIN, SAFETY * max(en, ERR_FLOOR)
-                                                 ** ROS_ERR_EXPONENT))
+                    hnew = hs * min(FAC_MAX, max(FAC_MIN, SAFETY * max(en, ERR_FLOOR) ** ROS_ERR_EXPONENT))
                     h = min(h, hnew) if last else hnew
                 else:
                     ist[I_REJECTED] += 1
-                    hs = hs * max(FAC_MIN, SAFETY * en ** ROS_ERR_EXPONENT)
+                    hs = hs * max(FAC_MIN, SAFETY * en**ROS_ERR_EXPONENT)
                     last = False
                     # a stale Jacobian may be why: refresh it before the retry
                     need_jac = ist[I_JAC_AGE] > 0

@@ -53,9 +53,7 @@ def rotation_rate(psi: float, r: float) -> Mat3:
     the third row of dJ/dt is zero (the third row of J is constant).
     """
     j = rotation(psi)
-    return ((-r * j[1][0], -r * j[1][1], 0.0),
-            (r * j[0][0], r * j[0][1], 0.0),
-            (0.0, 0.0, 0.0))
+    return ((-r * j[1][0], -r * j[1][1], 0.0), (r * j[0][0], r * j[0][1], 0.0), (0.0, 0.0, 0.0))
 
 
 @jit

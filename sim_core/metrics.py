@@ -17,8 +17,7 @@ import numpy as np
 from sim_core._types import FloatArray
 
 SETTLING_TOLERANCES = {"e_x": 0.1, "e_y": 0.1, "e_psi": 0.04}  # m, m, rad
-_BOUNDS = {"e_x": ("ebar_x", "elow_x"), "e_y": ("ebar_y", "elow_y"),
-           "e_psi": ("ebar_psi", "elow_psi")}
+_BOUNDS = {"e_x": ("ebar_x", "elow_x"), "e_y": ("ebar_y", "elow_y"), "e_psi": ("ebar_psi", "elow_psi")}
 
 
 def settling_time(t: FloatArray, e: FloatArray, tol: float) -> float | None:

@@ -32,5 +32,12 @@ class EndCause(StrEnum):
         return self in _DIVERGED
 
 
-_DIVERGED = frozenset({EndCause.FUNNEL_EXIT, EndCause.SWAY_MISMATCH, EndCause.NON_FINITE,
-                       EndCause.STEP_UNDERFLOW, EndCause.STEP_BUDGET})
+_DIVERGED = frozenset(
+    {
+        EndCause.FUNNEL_EXIT,
+        EndCause.SWAY_MISMATCH,
+        EndCause.NON_FINITE,
+        EndCause.STEP_UNDERFLOW,
+        EndCause.STEP_BUDGET,
+    }
+)

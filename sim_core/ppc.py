@@ -115,7 +115,13 @@ def approach_angle(
 
 @jit
 def tracking_error(
-    y: FloatArray, xd: float, yd: float, dxd: float, dyd: float, psi_d: float, psi_d_dot: float,
+    y: FloatArray,
+    xd: float,
+    yd: float,
+    dxd: float,
+    dyd: float,
+    psi_d: float,
+    psi_d_dot: float,
     p: FloatArray,
 ) -> tuple[Vec3, Vec3, float]:
     """e = eta - eta_alpha (4) and eta_alpha_dot, plus psi_alpha.
@@ -170,8 +176,7 @@ def intermediate_control(
 def filter_rate(alpha: Vec3Like, y: FloatArray, p: FloatArray) -> Vec3:
     """X_d_dot from T_d X_d_dot + X_d = alpha, eq. (18)."""
     td = p[P_TD]
-    return ((alpha[0] - y[XD0]) / td, (alpha[1] - y[XD0 + 1]) / td,
-            (alpha[2] - y[XD0 + 2]) / td)
+    return ((alpha[0] - y[XD0]) / td, (alpha[1] - y[XD0 + 1]) / td, (alpha[2] - y[XD0 + 2]) / td)
 
 
 # --- eq. (24): the bounding function phi(||rho||) ------------------------------------------
@@ -184,8 +189,14 @@ def _sym3_max_eig(a00: float, a01: float, a02: float, a11: float, a12: float, a2
     scale = max(abs(a00), abs(a01), abs(a02), abs(a11), abs(a12), abs(a22))
     if scale == 0.0:
         return 0.0
-    a00, a01, a02, a11, a12, a22 = (a00 / scale, a01 / scale, a02 / scale, a11 / scale,
-                                    a12 / scale, a22 / scale)
+    a00, a01, a02, a11, a12, a22 = (
+        a00 / scale,
+        a01 / scale,
+        a02 / scale,
+        a11 / scale,
+        a12 / scale,
+        a22 / scale,
+    )
     p1 = a01 * a01 + a02 * a02 + a12 * a12
     q = (a00 + a11 + a22) / 3.0
     b00, b11, b22 = a00 - q, a11 - q, a22 - q
@@ -193,25 +204,21 @@ def _sym3_max_eig(a00: float, a01: float, a02: float, a11: float, a12: float, a2
     if p2 <= 1e-30:
         return q * scale
     pp = math.sqrt(p2 / 6.0)
-    det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02)
-           + a02 * (a01 * a12 - b11 * a02))
+    det = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
     rr = det / (2.0 * pp * pp * pp)
     rr = min(1.0, max(-1.0, rr))
     return (q + 2.0 * pp * math.cos(math.acos(rr) / 3.0)) * scale
 
 
 @jit
-def phi1_norm(
-    u: float, v: float, r: float, xd1: float, xd2: float, xd3: float, use_fro: bool
-) -> float:
+def phi1_norm(u: float, v: float, r: float, xd1: float, xd2: float, xd3: float, use_fro: bool) -> float:
     """||phi_1(nu, X_d_dot)|| of eq. (22): spectral (default) or Frobenius."""
     # phi_1 = [[X_d1', -v r, 0], [u r, X_d2', 0], [-u v, u v, X_d3']]
     m00, m01 = xd1, -v * r
     m10, m11 = u * r, xd2
     m20, m21, m22 = -u * v, u * v, xd3
     if use_fro:
-        return math.sqrt(m00 * m00 + m01 * m01 + m10 * m10 + m11 * m11
-                         + m20 * m20 + m21 * m21 + m22 * m22)
+        return math.sqrt(m00 * m00 + m01 * m01 + m10 * m10 + m11 * m11 + m20 * m20 + m21 * m21 + m22 * m22)
     # A^T A
     a00 = m00 * m00 + m10 * m10 + m20 * m20
     a01 = m00 * m01 + m10 * m11 + m20 * m21
@@ -230,7 +237,7 @@ def bounding_function(nu: Vec3Like, xd_dot: Vec3Like, p: FloatArray) -> float:
     n1 = phi1_norm(u, v, r, xd_dot[0], xd_dot[1], xd_dot[2], use_fro)
     if use_fro:
         n2 = math.sqrt(u * u + v * v + r * r)
-        n3 = math.sqrt(u ** 4 + v ** 4 + r ** 4)
+        n3 = math.sqrt(u**4 + v**4 + r**4)
     else:
         n2 = max(abs(u), max(abs(v), abs(r)))
         n3 = max(u * u, max(v * v, r * r))
@@ -279,9 +286,11 @@ def step2(
     phi2 = phi * phi
     k3zb = k3_times(zb, p)
     # common bracket of (28) and (32): -K3 zbar2 - J^T P z1 - Theta_hat phi^2 zbar2
-    g = (-k3zb[0] - feedback[0] - theta_hat * phi2 * zb[0],
-         -k3zb[1] - feedback[1] - theta_hat * phi2 * zb[1],
-         -k3zb[2] - feedback[2] - theta_hat * phi2 * zb[2])
+    g = (
+        -k3zb[0] - feedback[0] - theta_hat * phi2 * zb[0],
+        -k3zb[1] - feedback[1] - theta_hat * phi2 * zb[1],
+        -k3zb[2] - feedback[2] - theta_hat * phi2 * zb[2],
+    )
     # (28) with L1 = diag(0, 1, 0) and Lambda_2 = d tanh / d lambda2
     big_lambda2 = 1.0 - th * th
     xi_bar2 = g[1] + p[P_GAMMA] * big_lambda2 * lam2
@@ -300,15 +309,24 @@ def step2(
     dy[MHAT0 + 1] = -p[P_H + 1] * (p[P_OMEGA + 1] * m_hat[1])
     dy[MHAT0 + 2] = -p[P_H + 2] * (tau_bar2 * zb[2] + p[P_OMEGA + 2] * m_hat[2])
     # (34): Theta_hat' = Gamma [phi^2 ||zbar2||^2 - sigma Theta_hat]
-    dy[THETA_HAT] = p[P_GAMMA_THETA] * (phi2 * (zb[0] ** 2 + zb[1] ** 2 + zb[2] ** 2)
-                                         - p[P_SIGMA] * theta_hat)
+    dy[THETA_HAT] = p[P_GAMMA_THETA] * (
+        phi2 * (zb[0] ** 2 + zb[1] ** 2 + zb[2] ** 2) - p[P_SIGMA] * theta_hat
+    )
     return m_hat[0] * tau_bar0, m_hat[2] * tau_bar2, n2
 
 
 @jit
 def control(
-    t: float, y: FloatArray, xd: float, yd: float, dxd: float, dyd: float, psi_d: float,
-    psi_d_dot: float, p: FloatArray, dy: FloatArray,
+    t: float,
+    y: FloatArray,
+    xd: float,
+    yd: float,
+    dxd: float,
+    dyd: float,
+    psi_d: float,
+    psi_d_dot: float,
+    p: FloatArray,
+    dy: FloatArray,
 ) -> ControlOutput:
     """The PPC law: controller derivatives into ``dy``; returns (tau_u, tau_r, e, psi_alpha,
     ebar, elow, N_2)."""

@@ -39,8 +39,9 @@ def list_presets() -> list[dict[str, str | float]]:
     out: list[dict[str, str | float]] = []
     for name in preset_names():
         sc = load_preset(name)
-        out.append({"name": name, "law": sc.controller.law, "duration": sc.duration,
-                    "description": sc.description})
+        out.append(
+            {"name": name, "law": sc.controller.law, "duration": sc.duration, "description": sc.description}
+        )
     return out
 
 
@@ -67,7 +68,7 @@ def with_overrides(scenario: Scenario, overrides: dict[str, Any]) -> Scenario:
                 # allow switching a discriminated union (reference.kind, disturbance.kind)
                 if isinstance(node, dict) and i == len(keys) - 1 and k == "kind":
                     break
-                raise ValueError(f"{path}: no such field ({'.'.join(keys[:i + 1])})")
+                raise ValueError(f"{path}: no such field ({'.'.join(keys[: i + 1])})")
             if i < len(keys) - 1:
                 node = node[k]
         if isinstance(value, str):

@@ -120,15 +120,20 @@ def position_reference(t: float, p: FloatArray, tab: FloatArray) -> Trajectory:
         cx, cy, rad = p[P_CIRCLE_CX], p[P_CIRCLE_CY], p[P_CIRCLE_RADIUS]
         w, ph = p[P_CIRCLE_RATE], p[P_CIRCLE_PHASE]
         s, c = math.sin(w * t + ph), math.cos(w * t + ph)
-        return (cx + rad * c, cy + rad * s, -rad * w * s, rad * w * c,
-                -rad * w * w * c, -rad * w * w * s)
+        return (cx + rad * c, cy + rad * s, -rad * w * s, rad * w * c, -rad * w * w * c, -rad * w * w * s)
     if kind == REF_FIGURE8:
         cx, cy, ax, ay = p[P_EIGHT_CX], p[P_EIGHT_CY], p[P_EIGHT_AX], p[P_EIGHT_AY]
         w = p[P_EIGHT_RATE]
         s1, c1 = math.sin(w * t), math.cos(w * t)
         s2, c2 = math.sin(2.0 * w * t), math.cos(2.0 * w * t)
-        return (cx + ax * s1, cy + ay * s2, ax * w * c1, 2.0 * ay * w * c2,
-                -ax * w * w * s1, -4.0 * ay * w * w * s2)
+        return (
+            cx + ax * s1,
+            cy + ay * s2,
+            ax * w * c1,
+            2.0 * ay * w * c2,
+            -ax * w * w * s1,
+            -4.0 * ay * w * w * s2,
+        )
     if kind == REF_LINE:
         x0, y0 = p[P_LINE_X0], p[P_LINE_Y0]
         speed, course = p[P_LINE_SPEED], p[P_LINE_COURSE]

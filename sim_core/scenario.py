@@ -101,7 +101,10 @@ class WaypointReference(_Model):
     kind: Literal["waypoints"] = "waypoints"
     points: list[Point] = Field(
         [(0.0, 0.0), (20.0, 10.0), (40.0, 0.0), (60.0, 10.0)],
-        min_length=2, max_length=200, description="waypoints (x, y), m")
+        min_length=2,
+        max_length=200,
+        description="waypoints (x, y), m",
+    )
     speed: float = _f(0.5, None, 10, "mean speed along the path, m/s", gt=0)
     heading: Heading = Field("tangent", description=_HEADING_DOC)
 
@@ -114,8 +117,7 @@ class WaypointReference(_Model):
 
 
 Reference = Annotated[
-    Union[PaperReference, CircleReference, FigureEightReference, LineReference,
-          WaypointReference],
+    Union[PaperReference, CircleReference, FigureEightReference, LineReference, WaypointReference],
     Field(discriminator="kind"),
 ]
 
@@ -161,8 +163,7 @@ class GaussMarkovDisturbance(_Model):
 
 
 Disturbance = Annotated[
-    Union[NoDisturbance, Paper49Disturbance, Paper50Disturbance, CurrentDisturbance,
-          GaussMarkovDisturbance],
+    Union[NoDisturbance, Paper49Disturbance, Paper50Disturbance, CurrentDisturbance, GaussMarkovDisturbance],
     Field(discriminator="kind"),
 ]
 
@@ -209,7 +210,8 @@ class Gains(_Model):
     K2: float = _f(50.0, None, 1e6, "additional-control gain of (25), m/s", gt=0)
     K3: tuple[_Pos, _NonNeg, _Pos, _NonNeg, _Pos] = Field(
         (50.0, 40.0, 50.0, 40.0, 30.0),
-        description="K3 entries (k11, k12, k22, k23, k33) of [[k11,k12,0],[-k12,k22,-k23],[0,k23,k33]]")
+        description="K3 entries (k11, k12, k22, k23, k33) of [[k11,k12,0],[-k12,k22,-k23],[0,k23,k33]]",
+    )
     gamma: float = _f(50.0, None, 1e6, "gamma of (26)", gt=0)
     gamma_chi: float = _f(0.1, None, 1e6, "gamma_chi of (30)", gt=0)
     Gamma: float = _f(200.0, None, 1e6, "Gamma of (34)", gt=0)
@@ -224,9 +226,11 @@ class LawOptions(_Model):
     """Readings of the paper's ambiguous parts (NOTES.md)."""
 
     approach: Literal["toward", "literal"] = Field(
-        "toward", description="(5): toward = atan2(-e_y, -e_x); literal = atan2(e_y, e_x)")
+        "toward", description="(5): toward = atan2(-e_y, -e_x); literal = atan2(e_y, e_x)"
+    )
     blend: Literal["wrap", "literal"] = Field(
-        "wrap", description="(5): psi_d + s wrap(theta - psi_d), or theta s + psi_d (1 - s)")
+        "wrap", description="(5): psi_d + s wrap(theta - psi_d), or theta s + psi_d (1 - s)"
+    )
     wrap_error: bool = Field(True, description="wrap e_psi to (-pi, pi]")
     norm: Literal["spectral", "fro"] = Field("spectral", description="norms of (24)")
 
@@ -278,9 +282,15 @@ class Integrator(_Model):
     stiff_start: float = _f(0.5, 0, 1e4, "auto: Rosenbrock over [0, stiff_start], s")
     stiff_span: float = _f(0.05, 0, 1e4, "auto: least time back on Rosenbrock, s")
     h_stiff: float = _f(1e-8, 0, 1.0, "auto: Dormand-Prince steps below this go implicit, s")
-    jac_every: int = Field(20, ge=1, le=10_000, description=(
-        "Rosenbrock: accepted steps between Jacobians (the formula is a W-method: its order "
-        "holds with a stale Jacobian; a rejected step refreshes it)"))
+    jac_every: int = Field(
+        20,
+        ge=1,
+        le=10_000,
+        description=(
+            "Rosenbrock: accepted steps between Jacobians (the formula is a W-method: its order "
+            "holds with a stale Jacobian; a rejected step refreshes it)"
+        ),
+    )
 
 
 class Stopping(_Model):

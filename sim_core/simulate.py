@@ -34,24 +34,69 @@ from sim_core.scenario import Gains, Scenario
 
 #: The recorded columns, in order (SI units, radians); also the CSV header.
 COLUMNS = (
-    "t", "x", "y", "psi", "u", "v", "r", "x_d", "y_d", "psi_d", "psi_alpha",
-    "e_x", "e_y", "e_psi", "ebar_x", "elow_x", "ebar_y", "elow_y", "ebar_psi", "elow_psi",
-    "tau_u", "tau_r", "theta_hat", "m11_hat", "m22_hat", "m33_hat", "lambda2", "chi2", "N2",
+    "t",
+    "x",
+    "y",
+    "psi",
+    "u",
+    "v",
+    "r",
+    "x_d",
+    "y_d",
+    "psi_d",
+    "psi_alpha",
+    "e_x",
+    "e_y",
+    "e_psi",
+    "ebar_x",
+    "elow_x",
+    "ebar_y",
+    "elow_y",
+    "ebar_psi",
+    "elow_psi",
+    "tau_u",
+    "tau_r",
+    "theta_hat",
+    "m11_hat",
+    "m22_hat",
+    "m33_hat",
+    "lambda2",
+    "chi2",
+    "N2",
 )
 _AXES = ("e_x", "e_y", "e_psi")
 _UNITS = ("m", "m", "rad")
 
 # column -> (source, index): "t", state "y" or aux "a"
 _SOURCE = {
-    "x": ("y", L.X), "y": ("y", L.Y), "psi": ("y", L.PSI), "u": ("y", L.U), "v": ("y", L.V),
-    "r": ("y", L.R), "x_d": ("a", L.A_XD), "y_d": ("a", L.A_YD), "psi_d": ("a", L.A_PSID),
-    "psi_alpha": ("a", L.A_PSI_ALPHA), "e_x": ("a", L.A_E), "e_y": ("a", L.A_E + 1),
-    "e_psi": ("a", L.A_E + 2), "ebar_x": ("a", L.A_EBAR), "elow_x": ("a", L.A_ELOW),
-    "ebar_y": ("a", L.A_EBAR + 1), "elow_y": ("a", L.A_ELOW + 1),
-    "ebar_psi": ("a", L.A_EBAR + 2), "elow_psi": ("a", L.A_ELOW + 2),
-    "tau_u": ("a", L.A_TAU_U), "tau_r": ("a", L.A_TAU_R), "theta_hat": ("y", L.THETA_HAT),
-    "m11_hat": ("y", L.MHAT0), "m22_hat": ("y", L.MHAT0 + 1), "m33_hat": ("y", L.MHAT0 + 2),
-    "lambda2": ("y", L.LAMBDA2), "chi2": ("y", L.CHI2), "N2": ("a", L.A_N2),
+    "x": ("y", L.X),
+    "y": ("y", L.Y),
+    "psi": ("y", L.PSI),
+    "u": ("y", L.U),
+    "v": ("y", L.V),
+    "r": ("y", L.R),
+    "x_d": ("a", L.A_XD),
+    "y_d": ("a", L.A_YD),
+    "psi_d": ("a", L.A_PSID),
+    "psi_alpha": ("a", L.A_PSI_ALPHA),
+    "e_x": ("a", L.A_E),
+    "e_y": ("a", L.A_E + 1),
+    "e_psi": ("a", L.A_E + 2),
+    "ebar_x": ("a", L.A_EBAR),
+    "elow_x": ("a", L.A_ELOW),
+    "ebar_y": ("a", L.A_EBAR + 1),
+    "elow_y": ("a", L.A_ELOW + 1),
+    "ebar_psi": ("a", L.A_EBAR + 2),
+    "elow_psi": ("a", L.A_ELOW + 2),
+    "tau_u": ("a", L.A_TAU_U),
+    "tau_r": ("a", L.A_TAU_R),
+    "theta_hat": ("y", L.THETA_HAT),
+    "m11_hat": ("y", L.MHAT0),
+    "m22_hat": ("y", L.MHAT0 + 1),
+    "m33_hat": ("y", L.MHAT0 + 2),
+    "lambda2": ("y", L.LAMBDA2),
+    "chi2": ("y", L.CHI2),
+    "N2": ("a", L.A_N2),
 }
 _STEP_BUDGET = 200_000_000
 
@@ -179,8 +224,22 @@ class Simulation:
         warm_up()  # compile outside the timed part, so wall_s is integration time
         t0 = time.perf_counter()
         status, t = I.advance(
-            closed_loop, check, self.t, t_end, self.y, self.p, self.tab, cfg, self.rec_t,
-            self.rec_y, self.rec_aux, self.ist, self.fst, self.f0, self.aux)
+            closed_loop,
+            check,
+            self.t,
+            t_end,
+            self.y,
+            self.p,
+            self.tab,
+            cfg,
+            self.rec_t,
+            self.rec_y,
+            self.rec_aux,
+            self.ist,
+            self.fst,
+            self.f0,
+            self.aux,
+        )
         self.wall_s += time.perf_counter() - t0
         self.t = t
         if status == I.ST_OK:
@@ -215,7 +274,7 @@ class Simulation:
         data = self.rows()
         metrics = compute_metrics(data, self.scenario.duration)
         # the sway mismatch |X_d2 - v| is not a CSV column, but it is what fails first
-        mismatch = np.abs(self.rec_aux[:self.rows_recorded, L.A_XD2_MISMATCH])
+        mismatch = np.abs(self.rec_aux[: self.rows_recorded, L.A_XD2_MISMATCH])
         mismatch = mismatch[np.isfinite(mismatch)]
         metrics["max_abs_sway_mismatch"] = float(mismatch.max()) if len(mismatch) else None
         return Result(
@@ -272,16 +331,20 @@ class Simulation:
             return f"the integrator ran out of its step budget at t = {t:.3f} s; the run stopped."
         # underflow: say what was at its limit, if anything was
         h = self.fst[I.F_H]
-        base = (f"the integrator's step size fell to {h:.1e} s (h_min = "
-                f"{self.scenario.integrator.h_min:.0e} s) at t = {t:.3f} s")
+        base = (
+            f"the integrator's step size fell to {h:.1e} s (h_min = "
+            f"{self.scenario.integrator.h_min:.0e} s) at t = {t:.3f} s"
+        )
         causes = []
         near = self._nearest_bound()
         if near is not None:
             causes.append(near)
         mismatch, k2 = abs(self.aux[L.A_XD2_MISMATCH]), self.p[L.P_K2]
         if mismatch >= 0.9 * k2:
-            causes.append(f"the sway mismatch |X_d2 - v| = {mismatch:.4g} m/s had reached "
-                          f"{mismatch / k2:.0%} of K2 = {k2:.4g} m/s")
+            causes.append(
+                f"the sway mismatch |X_d2 - v| = {mismatch:.4g} m/s had reached "
+                f"{mismatch / k2:.0%} of K2 = {k2:.4g} m/s"
+            )
         if causes:
             return base + ": " + "; ".join(causes) + ". The run stopped."
         return base + "; the closed loop is too stiff to follow. The run stopped."
@@ -303,14 +366,18 @@ class Simulation:
             e, hi, lo = a[L.A_E + j], a[L.A_EBAR + j], a[L.A_ELOW + j]
             side, bound = ("upper", hi) if e >= 0 else ("lower", -lo)
             verb = "is outside" if initial else "reached"
-            return (f"{_AXES[j]} {verb} its {side} funnel bound {when} ({_AXES[j]} = {e:.4g} "
-                    f"{_UNITS[j]}, bound {bound:.4g} {_UNITS[j]}); the run stopped.")
+            return (
+                f"{_AXES[j]} {verb} its {side} funnel bound {when} ({_AXES[j]} = {e:.4g} "
+                f"{_UNITS[j]}, bound {bound:.4g} {_UNITS[j]}); the run stopped."
+            )
         if code == EV_SWAY:
             mismatch = a[L.A_XD2_MISMATCH]
-            return (f"the desired sway velocity outran the additional control {when}: "
-                    f"|X_d2 - v| = {abs(mismatch):.4g} m/s reached K2 = {self.p[L.P_K2]:.4g} "
-                    "m/s, so zbar2_2 can no longer be zeroed and e_y will leave its funnel; "
-                    "the run stopped.")
+            return (
+                f"the desired sway velocity outran the additional control {when}: "
+                f"|X_d2 - v| = {abs(mismatch):.4g} m/s reached K2 = {self.p[L.P_K2]:.4g} "
+                "m/s, so zbar2_2 can no longer be zeroed and e_y will leave its funnel; "
+                "the run stopped."
+            )
         if code == EV_NONFINITE:
             return f"the state became non-finite {when}; the run stopped."
         return f"the model stopped the run {when} (code {code})."

@@ -18,7 +18,8 @@ def _case1(duration, **changes):
     sc = load_preset("paper-case-1")
     # the preset holds exactly the printed values: the Scenario defaults (but its duration)
     assert sc.model_dump(exclude={"name", "description", "duration"}) == Scenario().model_dump(
-        exclude={"name", "description", "duration"})
+        exclude={"name", "description", "duration"}
+    )
     return sc.model_copy(update={"duration": duration, **changes})
 
 
@@ -43,8 +44,13 @@ def test_initial_yaw_error_per_approach_option():
     assert math.isclose(sim.rows()["e_psi"][0], math.pi / 4, abs_tol=1e-5)
 
     lit = _case1(1.0)
-    lit = lit.model_copy(update={"controller": lit.controller.model_copy(
-        update={"options": lit.controller.options.model_copy(update={"approach": "literal"})})})
+    lit = lit.model_copy(
+        update={
+            "controller": lit.controller.model_copy(
+                update={"options": lit.controller.options.model_copy(update={"approach": "literal"})}
+            )
+        }
+    )
     sim = Simulation(lit)
     e_psi0 = sim.rows()["e_psi"][0]
     # atan2(2, -2) = 3 pi / 4; e_psi = wrap(0 - 3 pi / 4) = -2.356 (same 2e-7 blend error)
@@ -66,20 +72,24 @@ def test_case1_with_printed_gains_diverges_on_the_sway_mismatch(case1_printed_ga
     assert np.all(np.isfinite(res.data["e_y"][:n]))
 
 
-@pytest.mark.parametrize("rtol,rel,floor", [
-    # the defaults (rtol 1e-6): the adaptive gains integrate the violent start (loop gain
-    # ~1e9 1/s, NOTES), which amplifies local errors; measured worst 9e-5 relative (m33_hat,
-    # theta_hat) and 1.4e-7 m on x (which passes near 0): one decade of margin
-    (None, 1e-3, 1e-6),
-    # tight (rtol 1e-9): measured worst 1e-6 relative; one decade of margin
-    (1e-9, 1e-5, 1e-8),
-])
+@pytest.mark.parametrize(
+    "rtol,rel,floor",
+    [
+        # the defaults (rtol 1e-6): the adaptive gains integrate the violent start (loop gain
+        # ~1e9 1/s, NOTES), which amplifies local errors; measured worst 9e-5 relative (m33_hat,
+        # theta_hat) and 1.4e-7 m on x (which passes near 0): one decade of margin
+        (None, 1e-3, 1e-6),
+        # tight (rtol 1e-9): measured worst 1e-6 relative; one decade of margin
+        (1e-9, 1e-5, 1e-8),
+    ],
+)
 def test_case1_first_two_seconds_agree_with_scipy_radau(rtol, rel, floor):
     T = 2.0
     sc = _case1(T, record_rate=10.0)
     if rtol is not None:
-        sc = sc.model_copy(update={"integrator": sc.integrator.model_copy(
-            update={"rtol": rtol, "atol": rtol * 1e-2})})
+        sc = sc.model_copy(
+            update={"integrator": sc.integrator.model_copy(update={"rtol": rtol, "atol": rtol * 1e-2})}
+        )
     sim = Simulation(sc)
     y0 = sim.y.copy()
     res = sim.run()

@@ -22,7 +22,8 @@ def test_every_union_tag_and_method_has_a_code():
     methods = get_args(Integrator.model_fields["method"].annotation)
     assert set(compiled._METHODS) == set(methods)
     assert sorted(compiled._METHODS.values()) == sorted(
-        [I.METHOD_RK4, I.METHOD_DOPRI, I.METHOD_ROS, I.METHOD_AUTO])
+        [I.METHOD_RK4, I.METHOD_DOPRI, I.METHOD_ROS, I.METHOD_AUTO]
+    )
     for table in (compiled._REF_KINDS, compiled._DIST_KINDS, compiled._METHODS):
         assert len(set(table.values())) == len(table)  # no two tags share a code
     for method in methods:
@@ -34,18 +35,34 @@ T = 3.7  # s, any time off the start
 
 
 # each kind's position at T from its fields, written out from the reference.py docstring
-@pytest.mark.parametrize("ref,expected", [
-    ({"kind": "paper", "speed": 0.3, "amplitude": 7.0, "angular_rate": 0.2},
-     (0.3 * T, 7.0 * math.sin(0.2 * T))),
-    ({"kind": "circle", "center": (3.0, -4.0), "radius": 20.0, "angular_rate": 0.05,
-      "phase": 0.4},
-     (3.0 + 20.0 * math.cos(0.05 * T + 0.4), -4.0 + 20.0 * math.sin(0.05 * T + 0.4))),
-    ({"kind": "figure-eight", "center": (1.0, 2.0), "half_width_x": 30.0,
-      "half_width_y": 15.0, "angular_rate": 0.02},
-     (1.0 + 30.0 * math.sin(0.02 * T), 2.0 + 15.0 * math.sin(2 * 0.02 * T))),
-    ({"kind": "line", "start": (1.0, 2.0), "speed": 0.7, "course": 2.0},
-     (1.0 + 0.7 * math.cos(2.0) * T, 2.0 + 0.7 * math.sin(2.0) * T)),
-], ids=lambda v: v["kind"] if isinstance(v, dict) else "")
+@pytest.mark.parametrize(
+    "ref,expected",
+    [
+        (
+            {"kind": "paper", "speed": 0.3, "amplitude": 7.0, "angular_rate": 0.2},
+            (0.3 * T, 7.0 * math.sin(0.2 * T)),
+        ),
+        (
+            {"kind": "circle", "center": (3.0, -4.0), "radius": 20.0, "angular_rate": 0.05, "phase": 0.4},
+            (3.0 + 20.0 * math.cos(0.05 * T + 0.4), -4.0 + 20.0 * math.sin(0.05 * T + 0.4)),
+        ),
+        (
+            {
+                "kind": "figure-eight",
+                "center": (1.0, 2.0),
+                "half_width_x": 30.0,
+                "half_width_y": 15.0,
+                "angular_rate": 0.02,
+            },
+            (1.0 + 30.0 * math.sin(0.02 * T), 2.0 + 15.0 * math.sin(2 * 0.02 * T)),
+        ),
+        (
+            {"kind": "line", "start": (1.0, 2.0), "speed": 0.7, "course": 2.0},
+            (1.0 + 0.7 * math.cos(2.0) * T, 2.0 + 0.7 * math.sin(2.0) * T),
+        ),
+    ],
+    ids=lambda v: v["kind"] if isinstance(v, dict) else "",
+)
 def test_reference_fields_land_in_the_slots_the_reference_reads(ref, expected):
     p, tab = compiled.compile_scenario(Scenario(reference=ref, disturbance={"kind": "none"}))
     got = position_reference(T, p, tab)[:2]

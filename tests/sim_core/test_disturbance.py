@@ -19,20 +19,24 @@ EPS = np.finfo(float).eps
 
 def f49(t):
     """Eq. (49), typed from the paper (earth-frame force, N and N m)."""
-    return np.array([
-        10 + 1.8 * np.sin(0.7 * t) + 1.2 * np.sin(0.05 * t) + 1.2 * np.sin(0.9 * t),
-        5 + 0.4 * np.sin(0.1 * t) + 0.2 * np.cos(0.6 * t),
-        0.0,
-    ])
+    return np.array(
+        [
+            10 + 1.8 * np.sin(0.7 * t) + 1.2 * np.sin(0.05 * t) + 1.2 * np.sin(0.9 * t),
+            5 + 0.4 * np.sin(0.1 * t) + 0.2 * np.cos(0.6 * t),
+            0.0,
+        ]
+    )
 
 
 def f50(t):
     """Eq. (50), typed from the paper."""
-    return np.array([
-        14 + np.sin(0.8 * t + np.pi / 8) - 0.5 * np.sin(0.5 * np.pi * t),
-        8 + 1.2 * np.sin(0.8 * t + np.pi / 8) + 0.6 * np.sin(0.6 * np.pi * t),
-        3 + np.sin(0.8 * t + np.pi / 6) - 0.5 * np.sin(0.3 * np.pi * t),
-    ])
+    return np.array(
+        [
+            14 + np.sin(0.8 * t + np.pi / 8) - 0.5 * np.sin(0.5 * np.pi * t),
+            8 + 1.2 * np.sin(0.8 * t + np.pi / 8) + 0.6 * np.sin(0.6 * np.pi * t),
+            3 + np.sin(0.8 * t + np.pi / 6) - 0.5 * np.sin(0.3 * np.pi * t),
+        ]
+    )
 
 
 def J(psi):
@@ -151,7 +155,7 @@ def test_gauss_markov_current_is_interpolated_from_the_table():
     sc = Scenario(duration=50.0, disturbance={"kind": "gauss-markov", "seed": 4, "sigma": 0.2})
     p, tab = compile_scenario(sc)
     off = int(p[L.P_TAB_DIST])
-    samples = tab[off + 2:off + 2 + 2 * int(tab[off])].reshape(-1, 2)
+    samples = tab[off + 2 : off + 2 + 2 * int(tab[off])].reshape(-1, 2)
     for k in (0, 1, 17, 250):
         vx, vy = dist.gauss_markov_velocity(k * 0.1, tab, off)
         # t / dt may round to k - 1 + (1 - ulp): interpolation weight off by ~1e-15

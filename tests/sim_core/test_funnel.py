@@ -30,7 +30,7 @@ def funnel_axis(draw):
 def _p_with(axis, j=1):
     p = np.zeros(L.N_PARAM)
     q = L.P_FUNNEL + 5 * j
-    p[q:q + 5] = axis
+    p[q : q + 5] = axis
     return p
 
 
@@ -54,8 +54,13 @@ def test_error_map_strictly_increasing_inside(ebar, elow, a, b):
     assert P > 0.0
 
 
-@given(ebar=widths, elow=widths, a=st.floats(1e-6, 1.0 - 1e-6),
-       ebar_dot=st.floats(-1.0, 1.0), elow_dot=st.floats(-1.0, 1.0))
+@given(
+    ebar=widths,
+    elow=widths,
+    a=st.floats(1e-6, 1.0 - 1e-6),
+    ebar_dot=st.floats(-1.0, 1.0),
+    elow_dot=st.floats(-1.0, 1.0),
+)
 def test_P_positive_inside(ebar, elow, a, ebar_dot, elow_dot):
     e = -elow + (ebar + elow) * a
     assume(-elow < e < ebar)
@@ -78,8 +83,13 @@ def test_bounds_derivatives_match_finite_differences(axis, t, j):
     np.testing.assert_allclose([deb, delo], fd, rtol=0, atol=1e-9)
 
 
-@given(axis=funnel_axis(), t=st.floats(0.0, 20.0), w=st.floats(0.1, 3.0),
-       phase=st.floats(0.0, 2 * math.pi), amp=st.floats(0.0, 0.45))
+@given(
+    axis=funnel_axis(),
+    t=st.floats(0.0, 20.0),
+    w=st.floats(0.1, 3.0),
+    phase=st.floats(0.0, 2 * math.pi),
+    amp=st.floats(0.0, 0.45),
+)
 def test_P_and_Q_give_the_rate_of_z1(axis, t, w, phase, amp):
     """dz1/dt = P de/dt + Q along a smooth e(t) that stays inside the funnel (15)."""
     p = _p_with(axis)

@@ -60,8 +60,21 @@ def stiff_exact(t, y0):
 class Run:
     """One integration with Simulation's calling convention, possibly in several chunks."""
 
-    def __init__(self, A, y0, method, *, rtol=1e-6, atol=1e-9, h0=1e-3, h_min=1e-14,
-                 h_max=1.0, rec_t=(), t_event=-1.0, jac_every=20):
+    def __init__(
+        self,
+        A,
+        y0,
+        method,
+        *,
+        rtol=1e-6,
+        atol=1e-9,
+        h0=1e-3,
+        h_min=1e-14,
+        h_max=1.0,
+        rec_t=(),
+        t_event=-1.0,
+        jac_every=20,
+    ):
         A = np.asarray(A, dtype=float)
         self.p = np.concatenate([[A.shape[0], t_event], A.ravel()])
         self.tab = np.zeros(1)
@@ -85,12 +98,35 @@ class Run:
     def advance(self, t_end, max_steps=50_000_000):
         rtol, atol, h0, h_min, h_max = self.opts
         cfg = I.IntegratorConfig(
-            method=self.method, rtol=rtol, atol=atol, h0=h0, h_min=h_min, h_max=h_max,
-            stiff_start=0.5, stiff_span=0.05, h_stiff=1e-8, jac_every=self.jac_every,
-            max_steps=max_steps)
+            method=self.method,
+            rtol=rtol,
+            atol=atol,
+            h0=h0,
+            h_min=h_min,
+            h_max=h_max,
+            stiff_start=0.5,
+            stiff_span=0.05,
+            h_stiff=1e-8,
+            jac_every=self.jac_every,
+            max_steps=max_steps,
+        )
         status, self.t = I.advance(
-            f_linear, check_linear, self.t, t_end, self.y, self.p, self.tab, cfg,
-            self.rec_t, self.rec_y, self.rec_aux, self.ist, self.fst, self.f0, self.aux)
+            f_linear,
+            check_linear,
+            self.t,
+            t_end,
+            self.y,
+            self.p,
+            self.tab,
+            cfg,
+            self.rec_t,
+            self.rec_y,
+            self.rec_aux,
+            self.ist,
+            self.fst,
+            self.f0,
+            self.aux,
+        )
         return status
 
     @property
@@ -175,15 +211,14 @@ def test_record_grid_interpolation_matches_closed_form(method):
     T, h_max = 4.0, 0.02
     rec_t = np.linspace(0.0, T, 301)[1:]  # not aligned with the steps
     rtol = 1e-10
-    run = Run(HARMONIC, [1.0, 0.0], method, rtol=rtol, atol=1e-13, h0=0.0125, h_max=h_max,
-              rec_t=rec_t)
+    run = Run(HARMONIC, [1.0, 0.0], method, rtol=rtol, atol=1e-13, h0=0.0125, h_max=h_max, rec_t=rec_t)
     assert run.advance(T) == I.ST_OK
     assert int(run.ist[I.I_REC]) == len(rec_t)
     # integration error <= steps x rtol (see above) for the adaptive methods, and
     # C h^4 T ~ 1e-9 for RK4 at h = 0.0125; cubic Hermite interpolation between accepted
     # steps adds <= h^4 max|y''''| / 384 (= h_max^4 / 384 here) plus the endpoint errors
     integ = run.steps * rtol if method != RK4 else 1e-8
-    tol = 2 * integ + h_max ** 4 / 384
+    tol = 2 * integ + h_max**4 / 384
     assert np.abs(run.rec_y - harmonic_exact(rec_t)).max() <= tol
     # the aux rows are the model's outputs at the recorded state and time
     assert np.array_equal(run.rec_aux[:, 0], rec_t)

@@ -42,8 +42,7 @@ def test_rotation_is_orthogonal(psi):
     # entries are cos/sin rounded to 1 ulp; cos^2 + sin^2 then carries a few ulps of 1
     np.testing.assert_allclose(J.T @ J, np.eye(3), rtol=0, atol=8 * EPS)
     # and it is the rotation of eq. (1), not its transpose: the body x axis points along psi
-    np.testing.assert_allclose(J @ [1.0, 0.0, 0.0], [np.cos(psi), np.sin(psi), 0.0],
-                               rtol=0, atol=4 * EPS)
+    np.testing.assert_allclose(J @ [1.0, 0.0, 0.0], [np.cos(psi), np.sin(psi), 0.0], rtol=0, atol=4 * EPS)
 
 
 @given(psi=angles, u=speeds, v=speeds, r=speeds)
@@ -72,8 +71,9 @@ def test_rotation_rate_is_the_time_derivative_of_J(psi, r, sign):
     np.testing.assert_allclose(_mat(K.rotation_rate(psi, r)), fd, rtol=0, atol=1e-11 * abs(r))
     # and J^T dJ/dt = r S is skew (exactly zero on its diagonal up to rounding of c s - s c)
     W = _mat(K.rotation(psi)).T @ _mat(K.rotation_rate(psi, r))
-    np.testing.assert_allclose(W, [[0.0, -r, 0.0], [r, 0.0, 0.0], [0.0, 0.0, 0.0]],
-                               rtol=0, atol=8 * EPS * abs(r))
+    np.testing.assert_allclose(
+        W, [[0.0, -r, 0.0], [r, 0.0, 0.0], [0.0, 0.0, 0.0]], rtol=0, atol=8 * EPS * abs(r)
+    )
 
 
 @given(u=speeds, v=speeds, r=speeds, m11=masses, m22=masses)

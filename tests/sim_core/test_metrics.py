@@ -46,10 +46,18 @@ def test_settling_time_none_when_not_settled_or_not_finite():
 def _data(t, e_x, e_y=None, e_psi=None):
     z = np.zeros_like(t)
     return {
-        "t": t, "e_x": e_x, "e_y": z if e_y is None else e_y, "e_psi": z if e_psi is None else e_psi,
-        "ebar_x": z + 1.0, "elow_x": z + 1.0, "ebar_y": z + 2.0, "elow_y": z + 2.0,
-        "ebar_psi": z + 0.5, "elow_psi": z + 0.5,
-        "tau_u": 3.0 * np.cos(t), "tau_r": z + 2.0,
+        "t": t,
+        "e_x": e_x,
+        "e_y": z if e_y is None else e_y,
+        "e_psi": z if e_psi is None else e_psi,
+        "ebar_x": z + 1.0,
+        "elow_x": z + 1.0,
+        "ebar_y": z + 2.0,
+        "elow_y": z + 2.0,
+        "ebar_psi": z + 0.5,
+        "elow_psi": z + 0.5,
+        "tau_u": 3.0 * np.cos(t),
+        "tau_r": z + 2.0,
     }
 
 

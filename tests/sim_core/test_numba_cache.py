@@ -14,8 +14,7 @@ import sys
 
 import pytest
 
-RUN = ("from sim_core import Scenario, simulate; "
-       "r = simulate(Scenario(duration=0.01)); print(r.status)")
+RUN = "from sim_core import Scenario, simulate; r = simulate(Scenario(duration=0.01)); print(r.status)"
 
 
 @pytest.mark.slow
@@ -23,8 +22,9 @@ def test_cache_does_not_grow_across_processes(tmp_path):
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
     sizes = []
     for _ in range(3):
-        proc = subprocess.run([sys.executable, "-c", RUN], capture_output=True, text=True,
-                              env=env, timeout=300)
+        proc = subprocess.run(
+            [sys.executable, "-c", RUN], capture_output=True, text=True, env=env, timeout=300
+        )
         assert proc.returncode == 0, proc.stderr
         assert proc.stdout.strip() == "finished"
         sizes.append(sorted(p.name for p in tmp_path.rglob("*.nbc")))

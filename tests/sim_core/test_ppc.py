@@ -19,8 +19,7 @@ EPS = np.finfo(float).eps
 
 # --- approach angle (5) and its derivative (NOTES items 2 and 6) ---------------------------
 
-OPTIONS = [(a, b) for a in (L.APPROACH_TOWARD, L.APPROACH_LITERAL)
-           for b in (L.BLEND_WRAP, L.BLEND_LITERAL)]
+OPTIONS = [(a, b) for a in (L.APPROACH_TOWARD, L.APPROACH_LITERAL) for b in (L.BLEND_WRAP, L.BLEND_LITERAL)]
 
 
 def _p(approach, blend, delta):
@@ -91,11 +90,15 @@ def test_approach_angle_rate_matches_finite_difference(approach, blend, traj, t,
 
 
 @pytest.mark.parametrize("approach,blend", OPTIONS)
-@given(psi_d=st.floats(-4.0, 4.0), psi_d_dot=st.floats(-1.0, 1.0),
-       dex=st.floats(-2.0, 2.0), dey=st.floats(-2.0, 2.0), delta=st.floats(0.01, 5.0),
-       direction=st.floats(0.0, 2 * math.pi))
-def test_approach_angle_limit_at_zero_error(approach, blend, psi_d, psi_d_dot, dex, dey, delta,
-                                            direction):
+@given(
+    psi_d=st.floats(-4.0, 4.0),
+    psi_d_dot=st.floats(-1.0, 1.0),
+    dex=st.floats(-2.0, 2.0),
+    dey=st.floats(-2.0, 2.0),
+    delta=st.floats(0.01, 5.0),
+    direction=st.floats(0.0, 2 * math.pi),
+)
+def test_approach_angle_limit_at_zero_error(approach, blend, psi_d, psi_d_dot, dex, dey, delta, direction):
     p = _p(approach, blend, delta)
     # exactly at e = 0 (atan2(0, 0) is where the 0/0 would be)
     value, value_dot = ppc.approach_angle(0.0, 0.0, dex, dey, psi_d, psi_d_dot, p)
@@ -121,10 +124,8 @@ def test_approach_angle_options_differ_where_notes_say():
     """NOTES item 2: at eta(0) = (-2, 2, 0) on the paper's reference, literal points away."""
     # e = eta - eta_d = (-2, 2) at t = 0; small delta so that s ~ 1
     ex, ey = -2.0, 2.0
-    toward = ppc.approach_angle(ex, ey, 0.0, 0.0, 0.2456, 0.0,
-                                _p(L.APPROACH_TOWARD, L.BLEND_WRAP, 1.0))[0]
-    literal = ppc.approach_angle(ex, ey, 0.0, 0.0, 0.2456, 0.0,
-                                 _p(L.APPROACH_LITERAL, L.BLEND_WRAP, 1.0))[0]
+    toward = ppc.approach_angle(ex, ey, 0.0, 0.0, 0.2456, 0.0, _p(L.APPROACH_TOWARD, L.BLEND_WRAP, 1.0))[0]
+    literal = ppc.approach_angle(ex, ey, 0.0, 0.0, 0.2456, 0.0, _p(L.APPROACH_LITERAL, L.BLEND_WRAP, 1.0))[0]
     # tanh(8) = 1 - 2.3e-7: psi_alpha is theta to ~1e-6 rad
     assert math.isclose(toward, -math.pi / 4, abs_tol=1e-5)  # toward the reference
     assert math.isclose(literal, 3 * math.pi / 4, abs_tol=1e-5)  # away from it
@@ -165,8 +166,7 @@ def test_wrap_angle_is_identity_inside_range(a):
 @given(chi=st.floats(-1e3, 1e3))
 def test_nussbaum_is_chi_squared_cos_chi(chi):
     # the same formula; numba's and CPython's libm cos may differ by an ulp
-    assert math.isclose(ppc.nussbaum(chi), chi * chi * math.cos(chi), rel_tol=8 * EPS,
-                        abs_tol=1e-300)
+    assert math.isclose(ppc.nussbaum(chi), chi * chi * math.cos(chi), rel_tol=8 * EPS, abs_tol=1e-300)
 
 
 # --- norms of (24) (NOTES item 7) ---------------------------------------------------------
@@ -176,6 +176,7 @@ def test_nussbaum_is_chi_squared_cos_chi(chi):
 # O(sqrt(eps)) ~ 1.5e-8 relative error in the angle and in the eigenvalue. Measured worst case
 # over 2e5 random and degenerate matrices: 2.1e-8 of max |a_ij|. Tolerance: 1e-7.
 EIG_RTOL = 1e-7
+
 
 # Magnitudes below 1e-30 are replaced by 0 to keep the examples in the range phi_1 sees in a
 # run; tiny matrices have their own test (test_sym3_max_eig_tiny_matrix).
@@ -214,8 +215,7 @@ def test_sym3_max_eig_matches_numpy(A):
     assert abs(got - ref) <= EIG_RTOL * scale
 
 
-@given(nu=st.tuples(*[st.floats(-10.0, 10.0).map(_no_tiny)] * 3),
-       xd=st.tuples(*[entries] * 3))
+@given(nu=st.tuples(*[st.floats(-10.0, 10.0).map(_no_tiny)] * 3), xd=st.tuples(*[entries] * 3))
 @example(nu=(0.0, 0.0, 0.0), xd=(2.0, 2.0, 0.0))  # two equal singular values (acos at -1)
 @example(nu=(0.0, 0.0, 0.0), xd=(0.0, 0.0, 0.0))  # phi_1 = 0
 def test_phi1_norms_match_numpy(nu, xd):
@@ -246,6 +246,5 @@ def test_bounding_function_is_sum_of_norms_plus_one(nu, xd):
         p = np.zeros(L.N_PARAM)
         p[L.P_NORM] = code
         got = ppc.bounding_function(np.array(nu), np.array(xd), p)
-        ref = (np.linalg.norm(A, order) + np.linalg.norm(phi2, order)
-               + np.linalg.norm(phi3, order) + 1.0)
+        ref = np.linalg.norm(A, order) + np.linalg.norm(phi2, order) + np.linalg.norm(phi3, order) + 1.0
         assert abs(got - ref) <= EIG_RTOL * ref  # the phi_1 term dominates the error

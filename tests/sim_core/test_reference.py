@@ -36,7 +36,7 @@ def _compiled(ref):
 def _knots(tab, p):
     off = int(p[L.P_TAB_REF])
     n = int(tab[off])
-    return tab[off + 1:off + 2 + n]
+    return tab[off + 1 : off + 2 + n]
 
 
 def _compiled_away_from_knots(name, t):
@@ -96,8 +96,7 @@ def test_headings_are_what_the_options_say():
     args = reference.position_reference(125.0, p_t, np.zeros(1))
     # cos(w t) at w t = pi/2 is ~1e-16, not 0; atan2 of the rounded y_d / x_d: a few ulps
     assert abs(reference.desired_heading(*args, p_t)[0]) < 1e-12
-    assert math.isclose(reference.desired_heading(*args, p_l)[0], math.atan(10.0 / 62.5),
-                        rel_tol=1e-12)
+    assert math.isclose(reference.desired_heading(*args, p_l)[0], math.atan(10.0 / 62.5), rel_tol=1e-12)
 
 
 def test_los_heading_limit_at_origin():
@@ -121,8 +120,7 @@ def test_los_heading_limit_at_origin():
         psi_t = reference.desired_heading(*reference.position_reference(t, p, tab), p)[0]
         assert abs(psi_t - psi0) <= 1e-3 * t + 1e-12
     # and its rate is the one-sided limit of the finite difference
-    fd = (reference.desired_heading(*reference.position_reference(1e-4, p, tab), p)[0]
-          - psi0) / 1e-4
+    fd = (reference.desired_heading(*reference.position_reference(1e-4, p, tab), p)[0] - psi0) / 1e-4
     assert abs(rate0 - fd) <= 1e-6  # first-order difference: error ~ h |psi''| ~ 1e-4 * 1e-3
 
 

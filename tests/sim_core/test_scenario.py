@@ -31,16 +31,16 @@ BOUNDED = [
     ({"vehicle": {"m11": 0.0}}, "vehicle.m11", "greater than 0"),
     ({"vehicle": {"m11": 2e5}}, "vehicle.m11", "less than or equal to 100000"),
     ({"vehicle": {"m11": math.nan}}, "vehicle.m11", "less than or equal to 100000"),
-    ({"vehicle": {"mass_scale": (1.0, 3.0, 1.0)}}, "vehicle.mass_scale.1",
-     "less than or equal to 2"),
+    ({"vehicle": {"mass_scale": (1.0, 3.0, 1.0)}}, "vehicle.mass_scale.1", "less than or equal to 2"),
     ({"controller": {"gains": {"K2": 0.0}}}, "controller.gains.K2", "greater than 0"),
     ({"controller": {"gains": {"K2": -1.0}}}, "controller.gains.K2", "greater than 0"),
-    ({"controller": {"gains": {"K1": (0.01, 0.0, 4.0)}}}, "controller.gains.K1.1",
-     "greater than 0"),
-    ({"controller": {"gains": {"T_d": 20.0}}}, "controller.gains.T_d",
-     "less than or equal to 10"),
-    ({"controller": {"options": {"approach": "away"}}}, "controller.options.approach",
-     "'toward' or 'literal'"),
+    ({"controller": {"gains": {"K1": (0.01, 0.0, 4.0)}}}, "controller.gains.K1.1", "greater than 0"),
+    ({"controller": {"gains": {"T_d": 20.0}}}, "controller.gains.T_d", "less than or equal to 10"),
+    (
+        {"controller": {"options": {"approach": "away"}}},
+        "controller.options.approach",
+        "'toward' or 'literal'",
+    ),
     ({"funnel": {"x": {"ebar0": 1.0, "ebar_inf": 2.0}}}, "funnel.x", "ebar_inf (2.0) must be <= ebar0 (1.0)"),
     ({"funnel": {"psi": {"mu": -0.1}}}, "funnel.psi.mu", "greater than or equal to 0"),
     ({"integrator": {"rtol": 0.1}}, "integrator.rtol", "less than or equal to 0.01"),
@@ -56,8 +56,7 @@ BOUNDED = [
 ]
 
 
-@pytest.mark.parametrize("data,path,bound", BOUNDED,
-                         ids=[f"{p}:{b}"[:60] for _, p, b in BOUNDED])
+@pytest.mark.parametrize("data,path,bound", BOUNDED, ids=[f"{p}:{b}"[:60] for _, p, b in BOUNDED])
 def test_out_of_bounds_fields_are_named_with_their_bound(data, path, bound):
     text = _errors(data)
     assert path in text, text
@@ -68,10 +67,8 @@ def test_out_of_bounds_fields_are_named_with_their_bound(data, path, bound):
 # location. errors.describe says "drop the union tag pydantic inserts" but keeps it, so the
 # text names "reference.paper.speed", a path with_overrides and the CLI's --set refuse.
 UNION_BOUNDED = [
-    ({"reference": {"kind": "paper", "speed": 100.0}}, "reference.speed",
-     "less than or equal to 10"),
-    ({"disturbance": {"kind": "gauss-markov", "sigma": 5.0}}, "disturbance.sigma",
-     "less than or equal to 1"),
+    ({"reference": {"kind": "paper", "speed": 100.0}}, "reference.speed", "less than or equal to 10"),
+    ({"disturbance": {"kind": "gauss-markov", "sigma": 5.0}}, "disturbance.sigma", "less than or equal to 1"),
 ]
 
 
@@ -89,12 +86,16 @@ def test_union_fields_are_rejected_with_their_bound(data, path, bound):
     assert bound in text and path.split(".")[-1] in text
 
 
-@pytest.mark.parametrize("ref", [
-    {"kind": "circle", "center": (math.inf, 0.0)},
-    {"kind": "figure-eight", "center": (0.0, math.nan)},
-    {"kind": "line", "start": (math.nan, 0.0)},
-    {"kind": "waypoints", "points": [(0.0, 0.0), (math.inf, 1.0)]},
-], ids=["circle-center", "figure-eight-center", "line-start", "waypoints"])
+@pytest.mark.parametrize(
+    "ref",
+    [
+        {"kind": "circle", "center": (math.inf, 0.0)},
+        {"kind": "figure-eight", "center": (0.0, math.nan)},
+        {"kind": "line", "start": (math.nan, 0.0)},
+        {"kind": "waypoints", "points": [(0.0, 0.0), (math.inf, 1.0)]},
+    ],
+    ids=["circle-center", "figure-eight-center", "line-start", "waypoints"],
+)
 def test_non_finite_reference_coordinates_are_rejected(ref):
     with pytest.raises(ValidationError):
         Scenario.model_validate({"reference": ref})
@@ -104,8 +105,10 @@ def test_describe_is_one_line_per_problem():
     with pytest.raises(ValidationError) as info:
         Scenario.model_validate({"duration": -1.0, "controller": {"gains": {"K2": 0.0}}})
     lines = describe(info.value)
-    assert lines == ["duration: must be greater than 0 (got -1.0)",
-                     "controller.gains.K2: must be greater than 0 (got 0.0)"]
+    assert lines == [
+        "duration: must be greater than 0 (got -1.0)",
+        "controller.gains.K2: must be greater than 0 (got 0.0)",
+    ]
 
 
 def test_defaults_are_the_printed_case_1_values():
@@ -144,8 +147,7 @@ def test_the_paper_presets_ship():
         load_preset("no-such-preset")
 
 
-@pytest.mark.parametrize("path", ["controller.gains.K9", "vehicle.mass", "nope",
-                                  "controller.gains.K2.value"])
+@pytest.mark.parametrize("path", ["controller.gains.K9", "vehicle.mass", "nope", "controller.gains.K2.value"])
 def test_with_overrides_rejects_unknown_paths(path):
     with pytest.raises(ValueError) as info:
         with_overrides(Scenario(), {path: 1.0})

@@ -24,13 +24,21 @@ def _arrays(sim):
 # --- determinism (Gymnasium's contract: same scenario and seed, same bits) -----------------
 
 
-@pytest.mark.parametrize("scenario", [
-    pytest.param(lambda: load_preset("paper-case-1").model_copy(update={"duration": 5.0}),
-                 id="paper-case-1-5s"),
-    pytest.param(lambda: Scenario(duration=5.0, disturbance={
-        "kind": "gauss-markov", "seed": 11, "sigma": 0.2, "time_constant": 2.0}),
-        id="gauss-markov-5s"),
-])
+@pytest.mark.parametrize(
+    "scenario",
+    [
+        pytest.param(
+            lambda: load_preset("paper-case-1").model_copy(update={"duration": 5.0}), id="paper-case-1-5s"
+        ),
+        pytest.param(
+            lambda: Scenario(
+                duration=5.0,
+                disturbance={"kind": "gauss-markov", "seed": 11, "sigma": 0.2, "time_constant": 2.0},
+            ),
+            id="gauss-markov-5s",
+        ),
+    ],
+)
 def test_runs_are_bitwise_deterministic(scenario):
     a = Simulation(scenario())
     ra = a.run()
@@ -45,8 +53,13 @@ def test_runs_are_bitwise_deterministic(scenario):
 
 def test_gauss_markov_seed_changes_the_run():
     def run(seed):
-        return simulate(Scenario(duration=2.0, disturbance={
-            "kind": "gauss-markov", "seed": seed, "sigma": 0.5, "time_constant": 1.0}))
+        return simulate(
+            Scenario(
+                duration=2.0,
+                disturbance={"kind": "gauss-markov", "seed": seed, "sigma": 0.5, "time_constant": 1.0},
+            )
+        )
+
     a, b = run(1), run(2)
     assert a.status == b.status == "finished"
     assert not np.array_equal(a.data["x"], b.data["x"])
@@ -56,8 +69,9 @@ def test_gauss_markov_seed_changes_the_run():
 
 
 def test_error_outside_the_funnel_at_the_start_ends_diverged_naming_the_axis():
-    sc = Scenario(duration=2.0, funnel={"x": {"ebar0": 0.5, "ebar_inf": 0.1, "elow0": 0.5,
-                                              "elow_inf": 0.1, "mu": 0.1}})
+    sc = Scenario(
+        duration=2.0, funnel={"x": {"ebar0": 0.5, "ebar_inf": 0.1, "elow0": 0.5, "elow_inf": 0.1, "mu": 0.1}}
+    )
     res = simulate(sc)  # e_x(0) = -2 m, funnel (-0.5, 0.5)
     assert res.status == "diverged"
     assert res.t_end == 0.0
@@ -69,13 +83,19 @@ def test_error_outside_the_funnel_at_the_start_ends_diverged_naming_the_axis():
     assert sim.done and sim.end_cause is EndCause.FUNNEL_EXIT and sim.stats()["steps"] == 0
 
 
-@pytest.mark.parametrize("changes,phrase,cause", [
-    # gains far beyond the printed ones: the closed loop's stiffness outruns h_min
-    ({"controller": {"gains": {"K3": [1e6] * 5, "Gamma": 1e6, "H": [1e6] * 3}}},
-     "step size fell to", EndCause.STEP_UNDERFLOW),
-    # an explicit fixed step far too long for this loop: the state overflows to inf/NaN
-    ({"integrator": {"method": "rk4", "h0": 0.01}}, "non-finite", EndCause.NON_FINITE),
-])
+@pytest.mark.parametrize(
+    "changes,phrase,cause",
+    [
+        # gains far beyond the printed ones: the closed loop's stiffness outruns h_min
+        (
+            {"controller": {"gains": {"K3": [1e6] * 5, "Gamma": 1e6, "H": [1e6] * 3}}},
+            "step size fell to",
+            EndCause.STEP_UNDERFLOW,
+        ),
+        # an explicit fixed step far too long for this loop: the state overflows to inf/NaN
+        ({"integrator": {"method": "rk4", "h0": 0.01}}, "non-finite", EndCause.NON_FINITE),
+    ],
+)
 def test_numerical_failure_ends_diverged_with_a_sentence(changes, phrase, cause):
     res = simulate(Scenario.model_validate({"duration": 2.0, **changes}))
     assert res.status == "diverged"
@@ -227,8 +247,7 @@ def test_record_grid_and_columns():
     # the recorded funnel is eqs. (7)-(8) of the scenario's funnel (same formula: ulps)
     t = res.data["t"]
     np.testing.assert_allclose(res.data["ebar_x"], 0.9 * np.exp(-0.1 * t) + 0.1, rtol=1e-14)
-    np.testing.assert_allclose(res.data["elow_psi"], 0.46 * np.exp(-0.1 * t) + 0.04,
-                               rtol=1e-14)
+    np.testing.assert_allclose(res.data["elow_psi"], 0.46 * np.exp(-0.1 * t) + 0.04, rtol=1e-14)
     # e = eta - eta_alpha (4) in the recorded rows (one subtraction of ~2 m values: ulps)
     np.testing.assert_allclose(res.data["e_x"], res.data["x"] - res.data["x_d"], atol=1e-12)
     assert np.all(res.data["e_x"] < res.data["ebar_x"])
@@ -236,8 +255,9 @@ def test_record_grid_and_columns():
 
 
 def test_with_overrides_applies_a_valid_path():
-    sc = with_overrides(load_preset("paper-case-1"), {"controller.gains.K2": "2000",
-                                                      "disturbance.kind": "current"})
+    sc = with_overrides(
+        load_preset("paper-case-1"), {"controller.gains.K2": "2000", "disturbance.kind": "current"}
+    )
     assert sc.controller.gains.K2 == 2000.0
     assert sc.disturbance.kind == "current" and sc.disturbance.speed == 0.2  # its defaults
     assert Simulation(sc).p[L.P_K2] == 2000.0

@@ -25,8 +25,14 @@ def _paper_plant():
     return p
 
 
-@given(u=speeds, v=speeds, r=speeds, tau_u=st.floats(-1e4, 1e4), tau_r=st.floats(-1e4, 1e4),
-       d=st.tuples(*[st.floats(-100.0, 100.0)] * 3))
+@given(
+    u=speeds,
+    v=speeds,
+    r=speeds,
+    tau_u=st.floats(-1e4, 1e4),
+    tau_r=st.floats(-1e4, 1e4),
+    d=st.tuples(*[st.floats(-100.0, 100.0)] * 3),
+)
 def test_body_acceleration_matches_independent_assembly(u, v, r, tau_u, tau_r, d):
     p = _paper_plant()
     nu = np.array([u, v, r])
@@ -40,6 +46,6 @@ def test_body_acceleration_matches_independent_assembly(u, v, r, tau_u, tau_r, d
     expected = np.linalg.solve(M, tau + np.array(d) - C @ nu - D @ nu)
     # different order of the same ~6 roundings per row; scale by the largest force term
     scale = (np.abs(tau) + np.abs(d) + np.abs(C @ nu) + np.abs(D @ nu)) / np.diag(M)
-    assert np.all(np.abs(out[L.U:L.R + 1] - expected) <= 32 * EPS * (scale + 1e-300))
+    assert np.all(np.abs(out[L.U : L.R + 1] - expected) <= 32 * EPS * (scale + 1e-300))
     # only the body-velocity slots are written
-    assert np.all(out[:L.U] == 0.0) and np.all(out[L.R + 1:] == 0.0)
+    assert np.all(out[: L.U] == 0.0) and np.all(out[L.R + 1 :] == 0.0)
