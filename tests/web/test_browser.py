@@ -234,6 +234,11 @@ def test_demo_run_advances_time_and_the_e_x_plot_receives_data(browser_context, 
         page.get_by_role("button", name="Run").first.click()
         wait_for(lambda: sim_time(page) > 5.0, 60, 0.2, "the simulated time to advance")
         assert page.get_by_text("Running Demo: sinusoid").is_visible()
+        # Stop at once: the demo runs 25 s at 10x, and on a slow machine (software GL, two
+        # cores) reading the legend and a screenshot take seconds each; the stopped run keeps
+        # its data in the panel and its last state in the scene
+        page.get_by_role("button", name="Stop").first.click()
+        page.get_by_text("Stopped at t =").wait_for()
 
         # before any run the panel holds its one-segment placeholder on t in (0, 1)
         legend = wait_for(
@@ -242,8 +247,6 @@ def test_demo_run_advances_time_and_the_e_x_plot_receives_data(browser_context, 
         ebar, elow = as_float(legend["upper bound"]), as_float(legend["lower bound"])
         assert elow < as_float(legend["e_x"]) < ebar  # inside its funnel, as the run promises
         shot(page, "web-demo-running.png")
-        page.get_by_role("button", name="Stop").first.click()
-        page.get_by_text("Stopped at t =").wait_for()
         assert page.get_by_role("button", name="Run").first.is_enabled()
     finally:
         page.close()
@@ -280,6 +283,7 @@ def test_paper_case_1_says_in_words_why_the_printed_gains_lose_the_vehicle(page,
 
 
 def test_compare_runs_both_laws_and_a_slider_changes_the_gains_live(page, server):
+    choose(page, "Speed", "5x")  # the runs must outlast the slider steps on a slow machine
     page.get_by_label("Compare with (51)").check()
     page.get_by_role("button", name="Run").first.click()
     wait_for(lambda: sim_time(page) > 2.0, 60, 0.2, "the simulated time to advance")
@@ -324,6 +328,10 @@ def test_two_tabs_run_independently(browser_context, server):
     b = open_page(browser_context, server, "/?demo=0")
     try:
         choose(a, "Scenario", "Demo: circle")
+        # 5x, not the default 10x: both runs must outlast two tab start-ups and two software-GL
+        # screenshots (seconds each), or Stop finds A already finished
+        choose(a, "Speed", "5x")
+        choose(b, "Speed", "5x")
         a.get_by_role("button", name="Run").first.click()
         wait_for(lambda: sim_time(a) > 1.0, 60, 0.2, "tab A's run to advance")
         assert sim_time(b) == 0.0  # B shows nothing of A's run
@@ -446,6 +454,8 @@ def test_watching_a_live_run_by_id(page, server):
 
 
 def test_pause_holds_the_simulated_time_and_resume_and_reset_work(page, server):
+    # 5x: the run must still be live when Reset is pressed (at 10x it ends after 25 s)
+    choose(page, "Speed", "5x")
     page.get_by_role("button", name="Run").first.click()
     wait_for(lambda: sim_time(page) > 2.0, 60, 0.2, "the simulated time to advance")
     run_id = newest(server)["id"]
