@@ -51,7 +51,7 @@ from server.model import (
     run_links,
     timestamp,
 )
-from server.pool import WorkerPool, WorkerSlot
+from server.pool import WorkerPool, WorkerSlot, post
 from server.protocol import StatusPayload, event_message, frames_message, status_message
 from server.settings import Settings
 from server.storage import Storage, Writer
@@ -462,10 +462,4 @@ class Lifecycle:
         return self.writer.submit(fn, *args, **kwargs)
 
     def _post(self, fn: Callable[..., None], *args: Any) -> None:
-        loop = self._loop
-        if loop is None or loop.is_closed():
-            return
-        try:
-            loop.call_soon_threadsafe(fn, *args)
-        except RuntimeError:  # the loop closed meanwhile
-            pass
+        post(self._loop, fn, *args)

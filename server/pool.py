@@ -31,6 +31,16 @@ SlotState = Literal["starting", "idle", "busy", "draining", "dead"]
 log = logging.getLogger("auv_ppc.pool")
 
 
+def post(loop: asyncio.AbstractEventLoop | None, fn: Callable[..., None], *args: object) -> None:
+    """From any thread: run ``fn(*args)`` on ``loop`` soon (nothing if it is gone or closing)."""
+    if loop is None or loop.is_closed():
+        return
+    try:
+        loop.call_soon_threadsafe(fn, *args)
+    except RuntimeError:  # the loop closed meanwhile
+        pass
+
+
 @dataclass(eq=False)
 class WorkerSlot:
     index: int
@@ -147,13 +157,7 @@ class WorkerPool:
         self._post(self.on_exit, slot, gen, proc.exitcode)
 
     def _post(self, fn: Callable[..., None], *args: object) -> None:
-        loop = self._loop
-        if loop is None or loop.is_closed():
-            return
-        try:
-            loop.call_soon_threadsafe(fn, *args)
-        except RuntimeError:  # the loop closed meanwhile
-            pass
+        post(self._loop, fn, *args)
 
     async def stop(self, timeout: float) -> None:
         """Ask every worker to exit; kill those still there after ``timeout`` seconds."""
