@@ -24,7 +24,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from server.protocol import Message, decimate, frames_message, merge_frames
+from server.protocol import Message, frames_message, merge_frames
+from sim_core.sampling import thin_rows
 from sim_core.simulate import COLUMNS
 
 
@@ -201,7 +202,7 @@ class FrameHistory:
         last = self.last
         if last is not None and (self.n == 0 or rows[-1, 0] != last[0]):
             rows = np.vstack([rows, last[None, :]])
-        return decimate(rows, keep).copy()
+        return thin_rows(rows, keep).copy()
 
 
 class Channel:

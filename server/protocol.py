@@ -333,8 +333,3 @@ def merge_frames(messages: list[Message], keep_rows: int) -> Message:
         history=all(m.history for m in messages),
         conflated=missed,
     )
-
-
-def decimate(rows: np.ndarray, keep: int) -> np.ndarray:
-    """At most ``keep`` rows, evenly spaced, first and last kept."""
-    return rows if len(rows) <= keep else rows[even_indices(len(rows), keep)]

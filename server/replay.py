@@ -13,8 +13,8 @@ import numpy as np
 
 from server.broker import RunBroker, Subscription
 from server.model import EndCause, EventView, Progress, RunStatus, RunView, run_links, timestamp
-from server.protocol import StatusPayload, decimate, hello_message, status_message
-from sim_core.sampling import strided_indices
+from server.protocol import StatusPayload, hello_message, status_message
+from sim_core.sampling import strided_indices, thin_rows
 
 
 def stored_view(record: dict[str, Any], members: list[str]) -> RunView:
@@ -59,7 +59,7 @@ def replay(view: RunView, rows: np.ndarray, broker: RunBroker, history_rows: int
     record_rate = float(view.scenario["record_rate"])
     rows = rows[strided_indices(len(rows), record_rate / view.progress.frame_rate)]
     msgs = [hello_message(view)]
-    msgs += broker.history_messages(view.id, decimate(rows, history_rows))
+    msgs += broker.history_messages(view.id, thin_rows(rows, history_rows))
     msgs.append(
         status_message(
             view.id,

@@ -39,7 +39,7 @@ from server.messages import (
 )
 from sim_core.errors import describe
 from sim_core.outcome import EndCause
-from sim_core.sampling import even_indices
+from sim_core.sampling import thin_rows
 from sim_core.scenario import Scenario
 from sim_core.simulate import COLUMNS, Simulation
 
@@ -214,7 +214,7 @@ class Run:
         if self.pending:
             rows = np.concatenate(self.pending) if len(self.pending) > 1 else self.pending[0]
             self.pending = []
-            rows = rows[even_indices(len(rows), MAX_ROWS_PER_MESSAGE)]
+            rows = thin_rows(rows, MAX_ROWS_PER_MESSAGE)
             self._send(Frames(self.run_id, time.time(), self.sim.t, rows))
         self.last_flush = time.monotonic()
 

@@ -27,6 +27,12 @@ def even_indices(n: int, keep: int) -> IntArray:
     return np.unique(np.linspace(0, n - 1, keep).round().astype(np.int64))
 
 
+def thin_rows(rows: np.ndarray, keep: int) -> np.ndarray:
+    """At most ``keep`` rows of ``rows``, evenly spaced, the first and the last kept (the
+    array itself when it is short enough: no copy)."""
+    return rows if len(rows) <= keep else rows[even_indices(len(rows), keep)]
+
+
 def strided_indices(n: int, stride: float) -> IntArray:
     """Every ``stride``-th index of ``range(n)`` (a float stride: rounded down), plus n - 1."""
     if n <= 0:

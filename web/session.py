@@ -28,6 +28,7 @@ from server.protocol import EventPayload, HelloPayload, StatusPayload
 from server.service import RunService
 from sim_core.errors import describe
 from sim_core.presets import load_preset, preset_names, with_overrides
+from sim_core.sampling import thin_rows
 from sim_core.scenario import Gains, Scenario
 from web import controls, view
 from web.plots import PlotPanel
@@ -583,7 +584,7 @@ class Session:
         for r in group:
             stored, rows = await self.service.series(r.id)
             track = Track(stored, owned=False)
-            track.add(view.thin_rows(rows, REPLAY_ROWS))
+            track.add(thin_rows(rows, REPLAY_ROWS))
             track.metrics, track.final = stored.metrics, True
             track.events = [e.model_dump(mode="json") for e in stored.events]
             track.t = float(rows[-1, COL["t"]]) if len(rows) else 0.0

@@ -130,11 +130,6 @@ def rolling_window(t: np.ndarray, window_s: float, max_points: int) -> np.ndarra
     return start + even_indices(n - start, max_points)
 
 
-def thin_rows(rows: np.ndarray, max_rows: int) -> np.ndarray:
-    """At most ``max_rows`` rows, evenly strided, keeping the first and the last."""
-    return rows if len(rows) <= max_rows else rows[even_indices(len(rows), max_rows)]
-
-
 def finite(a: np.ndarray) -> np.ndarray:
     """NaN for non-finite values (uPlot draws a gap)."""
     a = np.asarray(a, dtype=np.float64)

@@ -15,23 +15,12 @@ from pathlib import Path
 
 import pytest
 
+from auv_ppc.bench.web import ARGS, CHROMIUM
 from tests.server.conftest import ROOT, ServerProcess, wait_for
 from web.controls import fmt_gain
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(180)]
 
-CHROMIUM = "/usr/bin/chromium"
-ARGS = [
-    "--headless=new",
-    "--no-sandbox",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-    "--disable-quic",
-]
 ARTIFACTS = ROOT / "test-artifacts"
 
 

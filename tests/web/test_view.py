@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from server.model import EndCause
 from server.replay import stored_view
+from sim_core.sampling import thin_rows
 from web import view
 from web.view import COL
 
@@ -217,7 +218,7 @@ def test_reference_path_of_the_circle_demo_is_a_circle():
 @given(n=st.integers(0, 3000), m=st.integers(2, 500))
 def test_thin_rows_keeps_ends_order_and_bound(n, m):
     rows = np.arange(n, dtype=float)[:, None] * np.ones((1, 3))
-    out = view.thin_rows(rows, m)
+    out = thin_rows(rows, m)
     assert len(out) == n if n <= m else len(out) <= m
     if n:
         assert out[0, 0] == 0 and out[-1, 0] == n - 1
