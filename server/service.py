@@ -152,7 +152,8 @@ class RunService:
 
         def read() -> tuple[list[tuple[dict[str, Any], list[str]]], int]:
             records, count = self.storage.list_runs(offset, limit)
-            return [(r, self.storage.group_members(r["group"]) if r["group"] else []) for r in records], count
+            members = self.storage.groups_members(sorted({r["group"] for r in records if r["group"]}))
+            return [(r, members.get(r["group"], [])) for r in records], count
 
         records, count = await asyncio.to_thread(read)
         return RunPage(data=[self._newest(r) for r in records], count=count, offset=offset, limit=limit)

@@ -201,6 +201,20 @@ class Storage:
             )
         ]
 
+    def groups_members(self, groups: list[str]) -> dict[str, list[str]]:
+        """The ids of each group's runs, in the order they were created: one query for many
+        groups (a page of the history)."""
+        out: dict[str, list[str]] = {g: [] for g in groups}
+        if not groups:
+            return out
+        rows = self._con().execute(
+            f"SELECT grp, id FROM runs WHERE grp IN ({','.join('?' * len(out))}) ORDER BY created, rowid",
+            tuple(out),
+        )
+        for grp, rid in rows:
+            out[grp].append(rid)
+        return out
+
     def list_runs(self, offset: int, limit: int) -> tuple[list[dict], int]:
         con = self._con()
         rows = con.execute(

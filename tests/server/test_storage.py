@@ -153,6 +153,9 @@ def test_group_members_come_in_the_order_the_runs_were_created(storage):
         )
     assert storage.group_members("g") == ["b", "a"]
     assert storage.group_members("none") == []
+    # a page's groups in one query, the same order
+    assert storage.groups_members(["g", "none"]) == {"g": ["b", "a"], "none": []}
+    assert storage.groups_members([]) == {}
 
 
 def test_the_writer_applies_writes_in_order_and_hands_failures_back(storage):
