@@ -206,10 +206,17 @@ class ControlResult(BaseModel):
 
 
 class WorkersView(BaseModel):
-    size: int
-    alive: int
-    ready: int
-    busy: int
+    size: int = Field(description="worker processes the service keeps")
+    alive: int = Field(description="processes running (warming up, ready or busy)")
+    ready: int = Field(description="warm (compiled, sent their Ready message) and alive; busy ones count")
+    busy: int = Field(description="serving a run")
+    ready_after_s: float | None = Field(
+        None,
+        description=(
+            "seconds from the service's start until every worker was first ready; "
+            "null while the first warm-up lasts"
+        ),
+    )
 
 
 class RunsCount(BaseModel):
@@ -218,7 +225,14 @@ class RunsCount(BaseModel):
 
 
 class HealthView(BaseModel):
-    status: Literal["ok", "degraded"]
+    status: Literal["starting", "ok", "degraded"] = Field(
+        description=(
+            "starting: the workers are warming up after the start (runs queue until one is "
+            "ready); ok: every worker is ready; degraded: a worker died and its replacement "
+            "is not ready yet"
+        )
+    )
+    ready: bool = Field(description="every worker is ready: a run starts without waiting for a warm-up")
     version: str
     protocol: int = Field(description="websocket protocol version")
     workers: WorkersView

@@ -27,6 +27,8 @@ from server import worker
 from server.messages import Chunk, Exit, FromWorker, ToWorker
 
 SlotState = Literal["starting", "idle", "busy", "draining", "dead"]
+#: the states of a worker that has sent its Ready message (warm), until it dies or is replaced
+READY_STATES: frozenset[SlotState] = frozenset({"idle", "busy", "draining"})
 
 log = logging.getLogger("auv_ppc.pool")
 
@@ -58,6 +60,11 @@ class WorkerSlot:
     @property
     def alive(self) -> bool:
         return self.process is not None and self.process.is_alive()
+
+    @property
+    def ready(self) -> bool:
+        """Alive and warm: it has sent its Ready message and takes runs without a warm-up."""
+        return self.state in READY_STATES and self.alive
 
 
 class WorkerPool:

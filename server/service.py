@@ -4,6 +4,7 @@ Every method takes and returns the models of :mod:`server.model`::
 
     service = RunService(settings)
     await service.start()
+    health = await service.wait_ready()     # -> HealthView once every worker is warm (optional)
     run = await service.create(scenario, RunOptions(speed=2))       # -> RunView
     sub = await service.subscribe(run.id)                           # hello, history, live
     result = await service.control(run.id, ControlKind.SET_GAINS, {"K2": 500})
@@ -25,7 +26,7 @@ import asyncio
 import logging
 import time
 import uuid
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -95,20 +96,36 @@ class RunService:
     # --- queries ----------------------------------------------------------------------------
 
     def health(self) -> HealthView:
+        """``status`` is ``starting`` until every worker is first ready, then ``ok`` while
+        they all are, ``degraded`` while one is being replaced."""
         slots = self.pool.slots
+        supervisor = self.lifecycle.supervisor
         alive = sum(1 for s in slots if s.alive)
-        ready = sum(1 for s in slots if s.alive and s.state in ("idle", "busy", "draining"))
+        ready = sum(1 for s in slots if s.ready)
         busy = sum(1 for s in slots if s.state in ("busy", "draining"))
         active = sum(
             1 for r in self.lifecycle.runs.values() if r.status in (RunStatus.RUNNING, RunStatus.PAUSED)
         )
+        all_ready = ready == len(slots)
+        if not supervisor.all_ready.is_set():
+            status: Literal["starting", "ok", "degraded"] = "starting"
+        else:
+            status = "ok" if all_ready else "degraded"
         return HealthView(
-            status="ok" if alive == len(slots) else "degraded",
+            status=status,
+            ready=all_ready,
             version=__version__,
             protocol=PROTOCOL_VERSION,
-            workers=WorkersView(size=len(slots), alive=alive, ready=ready, busy=busy),
+            workers=WorkersView(
+                size=len(slots), alive=alive, ready=ready, busy=busy, ready_after_s=supervisor.ready_after_s
+            ),
             runs=RunsCount(active=active, queued=len(self.lifecycle.queue)),
         )
+
+    async def wait_ready(self) -> HealthView:
+        """Wait until every worker is first ready (at once if they have been); the health then."""
+        await self.lifecycle.supervisor.all_ready.wait()
+        return self.health()
 
     def is_live(self, run_id: str) -> bool:
         return self.lifecycle.live(run_id) is not None

@@ -40,14 +40,27 @@ class Supervisor:
         self.on_death = on_death
         self.stopping = False
         self._loop: asyncio.AbstractEventLoop | None = None
+        self.started_at: float | None = None  # time.monotonic() at start
+        #: seconds from the start until every worker was first ready (None until then)
+        self.ready_after_s: float | None = None
+        #: set once, when every worker is first ready (the first warm-up is over)
+        self.all_ready = asyncio.Event()
 
     def start(self, loop: asyncio.AbstractEventLoop) -> None:
         self._loop = loop
+        self.started_at = time.monotonic()
         self.pool.start(loop)
 
     def ready(self, slot: WorkerSlot, warmup_s: float) -> None:
+        """A worker sent its Ready message (on the loop)."""
         slot.state, slot.ready_at, slot.failures = "idle", time.monotonic(), 0
         log.info("worker %d ready (warm-up %.1f s)", slot.index, warmup_s)
+        if not self.all_ready.is_set() and all(s.ready for s in self.pool.slots):
+            assert self.started_at is not None
+            self.ready_after_s = slot.ready_at - self.started_at
+            n = len(self.pool.slots)
+            log.info("workers ready (%d of %d) after %.1f s", n, n, self.ready_after_s)
+            self.all_ready.set()
 
     def exited(self, slot: WorkerSlot, gen: int, exitcode: int | None) -> None:
         if gen != slot.gen:

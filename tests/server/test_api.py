@@ -21,9 +21,11 @@ def test_health_reports_version_workers_and_runs(client):
     h = client.get("/api/health").json()
     assert h["version"] == __version__
     assert h["protocol"] == 1
+    ready_after_s = h["workers"].pop("ready_after_s")
     assert h["workers"] == {"size": 2, "alive": 2, "ready": 2, "busy": 0}
+    assert ready_after_s > 0  # seconds from the start until both were first ready
     assert h["runs"] == {"active": 0, "queued": 0}
-    assert h["status"] == "ok"
+    assert h["status"] == "ok" and h["ready"] is True
 
 
 def test_presets_are_listed_and_served_as_full_scenarios(client):
