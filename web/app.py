@@ -22,8 +22,10 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+from collections.abc import Iterator
 from pathlib import Path
 
+import rich
 import viser
 import websockets
 from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
@@ -42,6 +44,24 @@ COOKIE_AGE_S = 365 * 24 * 3600
 DEMO_HEADER = "X-Auv-Ppc-Demo"
 
 CLIENT_INDEX = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
+
+
+@contextlib.contextmanager
+def viser_quiet() -> Iterator[None]:
+    """Silence what viser prints itself while this lasts.
+
+    viser 1.1's ``verbose=False`` silences only its connection messages: the constructor
+    still prints a box with the loopback URL of its own server, and ``stop`` a "Server
+    stopped" line, through rich's global console. The user opens the service's URL (the
+    only one ``auv-ppc serve`` prints), so that console is muted around the two calls.
+    """
+    console = rich.get_console()
+    before = console.quiet
+    console.quiet = True
+    try:
+        yield
+    finally:
+        console.quiet = before
 
 
 class Dashboard:
@@ -75,7 +95,10 @@ class Dashboard:
         await asyncio.to_thread(self._stop_viser)
 
     def _start_viser(self) -> None:
-        server = viser.ViserServer(host=self.host, port=self.requested_port, label="auv-ppc", verbose=False)
+        with viser_quiet():
+            server = viser.ViserServer(
+                host=self.host, port=self.requested_port, label="auv-ppc", verbose=False
+            )
         self.server = server
         # a new tab's camera: on the start of the scenario it opens with (a camera set from
         # the session as the tab connects is overridden by the client's own default)
@@ -112,7 +135,8 @@ class Dashboard:
             session.close()
         self.sessions.clear()
         if self.server is not None:
-            self.server.stop()
+            with viser_quiet():
+                self.server.stop()
             self.server = None
 
     # --- routes -------------------------------------------------------------------------------
