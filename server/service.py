@@ -172,7 +172,15 @@ class RunService:
             members = self.storage.groups_members(sorted({r["group"] for r in records if r["group"]}))
             return [(r, members.get(r["group"], [])) for r in records], count
 
+        in_memory = set(self.lifecycle.runs)
         records, count = await asyncio.to_thread(read)
+        for i, (record, _) in enumerate(records):
+            if record["id"] in in_memory and record["id"] not in self.lifecycle.runs:
+                # it ended while the page was read: the read may predate its final record,
+                # and the memory has let it go since, so its stored record is final now
+                final = await asyncio.to_thread(self._read_record, record["id"])
+                if final is not None:
+                    records[i] = final
         return RunPage(data=[self._newest(r) for r in records], count=count, offset=offset, limit=limit)
 
     async def series(self, run_id: str) -> tuple[RunView, np.ndarray]:
