@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+import argparse
 import csv
+import io
 import json
 import os
 import subprocess
 import sys
 
 import pytest
+
+from auv_ppc.cli import _Progress, build_parser, main, preset_title
+from sim_core.presets import list_presets, load_preset, preset_names
+from sim_core.scenario import Scenario
 
 HEADER = (
     "t,x,y,psi,u,v,r,x_d,y_d,psi_d,psi_alpha,e_x,e_y,e_psi,ebar_x,elow_x,ebar_y,elow_y,"
@@ -99,3 +105,170 @@ def test_unknown_preset_fails_listing_the_known_ones(cli_env, tmp_path):
     proc = auv_ppc(["run", "--preset", "paper-case-9"], cli_env, tmp_path)
     assert proc.returncode != 0
     assert "paper-case-9" in proc.stderr and "paper-case-1" in proc.stderr
+
+
+# --- --help -------------------------------------------------------------------------------------
+
+#: every option of every command, as a user types it
+OPTIONS = {
+    "presets": ["NAME", "--json"],
+    "run": ["--preset", "--scenario", "--law", "--duration", "--set", "--out", "--progress", "--no-progress"],
+    "reproduce": ["--out-dir", "--quick"],
+    "serve": ["--host", "--port", "--data-dir", "--log-level"],
+}
+
+
+def _subparsers(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    (action,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    return dict(action.choices)
+
+
+def test_top_level_help_lists_every_command_and_examples(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    for command in OPTIONS:
+        assert f"auv-ppc {command}" in out, command  # an example of each
+    assert "examples:" in out and "COMMAND --help" in out
+
+
+@pytest.mark.parametrize("command", list(OPTIONS))
+def test_each_command_help_describes_every_option_with_its_default(command, capsys):
+    assert set(_subparsers(build_parser())) == set(OPTIONS)
+    with pytest.raises(SystemExit) as exit_:
+        main([command, "--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    for option in OPTIONS[command]:
+        assert option in out, option
+    sub = _subparsers(build_parser())[command]
+    assert sub.description, command
+    for action in sub._actions:
+        if action.dest == "help":
+            continue
+        assert action.help, action.dest
+        # every option says what happens without it (or that it, or its alternative, is needed)
+        assert "default" in action.help or "required" in action.help, action.dest
+    if command == "reproduce":
+        assert "(default: docs/reproduction)" in " ".join(out.split())
+
+
+# --- presets ------------------------------------------------------------------------------------
+
+
+def test_presets_lists_one_line_per_preset_within_120_columns(cli_env, tmp_path):
+    proc = auv_ppc(["presets"], cli_env, tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    presets = list_presets()
+    assert len(lines) == len(presets)
+    for line, p in zip(lines, presets, strict=True):
+        assert len(line) <= 120, line
+        name, law, duration, unit, *title = line.split()
+        assert (name, law, float(duration), unit) == (p["name"], p["law"], p["duration"], "s")
+        title_text = " ".join(title)
+        first_words = " ".join(str(p["description"]).split()[:3])
+        assert title_text.startswith(first_words), line
+
+
+def test_preset_title_is_the_first_sentence_cut_at_a_word():
+    assert preset_title("One sentence. Another one.", 80) == "One sentence."
+    assert preset_title("Version 1.1 is out. More.", 80) == "Version 1.1 is out."  # not at "1."
+    long = "Paper, Case 1: trajectory (48), disturbance (49) " + "and more words " * 10 + "end."
+    cut = preset_title(long, 60)
+    assert len(cut) <= 60 and cut.endswith("...")
+    assert long.startswith(cut[:-3]) and not cut[:-3].endswith(" ")
+    # a long aside goes before any word is cut
+    aside = "Demo: a circle (with a long aside of details in it) in a current."
+    assert preset_title(aside, 40) == "Demo: a circle in a current."
+
+
+def test_presets_name_shows_the_whole_description_wrapped_and_the_settings(cli_env, tmp_path):
+    name = "paper-case-1-k2000"
+    sc = load_preset(name)
+    proc = auv_ppc(["presets", name], cli_env, tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert lines[0].startswith(f"{name}: ppc") and "500 s" in lines[0]
+    paragraph = lines[2 : lines.index("", 2)]
+    assert " ".join(paragraph) == " ".join(sc.description.split())  # all of it
+    assert all(len(line) <= 88 for line in lines[:-1]), lines
+    out = " ".join(proc.stdout.split())
+    for setting in ("gains.K2=2000", "gains.delta=0.02", "duration 500", "eta=[-2,2,0]"):
+        assert setting in out, setting
+    assert f"auv-ppc run --preset {name}" in out
+
+
+def test_presets_name_json_is_the_full_scenario(cli_env, tmp_path):
+    proc = auv_ppc(["presets", "demo-circle", "--json"], cli_env, tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert Scenario.model_validate_json(proc.stdout) == load_preset("demo-circle")
+
+
+def test_presets_json_list_is_unchanged(cli_env, tmp_path):
+    proc = auv_ppc(["presets", "--json"], cli_env, tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout) == list_presets()
+
+
+def test_an_unknown_preset_exits_2_naming_every_valid_one(cli_env, tmp_path):
+    proc = auv_ppc(["presets", "paper-case-9"], cli_env, tmp_path)
+    assert proc.returncode == 2
+    assert proc.stdout == "" and "Traceback" not in proc.stderr
+    assert "no preset named 'paper-case-9'" in proc.stderr
+    listed = [line.strip() for line in proc.stderr.splitlines()[1:]]
+    assert listed == preset_names()
+
+
+# --- run --progress -----------------------------------------------------------------------------
+
+
+def test_run_without_a_terminal_writes_no_progress(run_2s):
+    proc, _ = run_2s
+    assert proc.returncode == 0 and proc.stderr == ""
+
+
+def test_run_progress_goes_to_stderr_and_stdout_stays_json(cli_env, tmp_path):
+    proc = auv_ppc(["run", "--preset", "demo-sinusoid", "--duration", "5", "--progress"], cli_env, tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["status"] == "finished"
+    lines = proc.stderr.splitlines()
+    assert "t = 0.0 / 5 s" in lines[0] and "loading" in lines[0]
+    assert "t = 5.0 / 5 s" in lines[-1] and "100 %" in lines[-1] and "finished" in lines[-1]
+    assert all("wall" in line for line in lines)
+    assert 2 <= len(lines) <= 11  # one line per tenth of the run, not per chunk, off a terminal
+
+
+def test_run_no_progress_writes_none_even_when_asked_before(cli_env, tmp_path):
+    args = ["run", "--preset", "demo-sinusoid", "--duration", "2", "--progress", "--no-progress"]
+    proc = auv_ppc(args, cli_env, tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == ""
+    assert json.loads(proc.stdout)["status"] == "finished"
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_on_a_terminal_redraws_one_line_and_ends_it():
+    term = _Terminal()
+    bar = _Progress(10.0, enabled=True, stream=term)
+    bar.start()
+    bar.update(5.0)
+    bar.close(10.0, "finished")
+    text = term.getvalue()
+    assert text.count("\n") == 1 and text.endswith("finished\n")
+    assert text.startswith("\r") and "t = 0.0 / 10 s" in text
+    assert text.rsplit("\r", 1)[1].startswith("[##########] t = 10.0 / 10 s  100 %")
+
+
+def test_progress_disabled_writes_nothing():
+    term = _Terminal()
+    bar = _Progress(10.0, enabled=False, stream=term)
+    bar.start()
+    bar.update(5.0)
+    bar.close(10.0, "finished")
+    assert term.getvalue() == ""

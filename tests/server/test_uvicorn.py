@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
 import signal
 import socket
 import statistics
@@ -117,7 +118,7 @@ def test_runs_survive_a_restart_and_live_ones_are_marked_interrupted(server_fact
     assert a.http.post(f"/api/runs/{live['id']}/gains", json={"K2": 70}).status_code == 200
     a.stop(signal.SIGKILL)  # no chance to clean up: the next start must
 
-    b = server_factory(data, workers=1)
+    b = server_factory(data, workers=1, log_level="info")  # uvicorn's shutdown line below
     b.wait_ready()
     after = _status(b, fin["id"])
     for key in ("status", "reason", "metrics", "scenario", "created", "finished", "events"):
@@ -144,3 +145,31 @@ def test_runs_survive_a_restart_and_live_ones_are_marked_interrupted(server_fact
     assert stopped["progress"]["rows"] >= 20  # saved at shutdown, not only every 0.5 s
     listed = [r["id"] for r in c.http.get("/api/runs").json()["data"]]
     assert listed == [again["id"], live["id"], fin["id"]]
+
+
+def test_serve_prints_one_url_then_when_the_workers_are_ready(server_factory, tmp_path):
+    """A newcomer's console: the URL to open, the readiness line, nothing else (the default
+    log level is warning; viser's own banner with its loopback URL is muted)."""
+    server = server_factory(tmp_path / "data", workers=2)  # the dashboard on, as by default
+
+    def ready_line():
+        if server.proc.poll() is not None:
+            raise AssertionError(f"serve exited ({server.proc.returncode}): {server.log()}")
+        return re.search(r"workers ready.*", server.log())
+
+    line = wait_for(ready_line, 150, 0.1, "the workers-ready line").group(0)
+    assert line == line.strip() and re.fullmatch(r"workers ready \(2 of 2\) after \d+\.\d s", line), line
+    h = server.http.get("/api/health").json()
+    assert h["ready"] and h["status"] == "ok"
+    log = server.log()
+    urls = re.findall(r"\w+://\S+", log)
+    assert urls == [f"{server.base}/"], log
+    assert server.http.get(urls[0]).status_code == 200  # the dashboard's page
+    lines = log.splitlines()
+    assert lines[0].startswith(f"auv-ppc: open {server.base}/ ") and lines[1] == f"auv-ppc: {line}", log
+    assert len(lines) == 2, log
+    # Ctrl-C: a clean stop, said in one line, still no other URL
+    assert server.stop(signal.SIGINT) == 0
+    log = server.log()
+    assert log.splitlines()[2:] == ["auv-ppc: stopped"], log
+    assert re.findall(r"\w+://\S+", log) == urls
