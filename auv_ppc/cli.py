@@ -221,7 +221,7 @@ def preset_details(sc: Scenario) -> list[str]:
             break_long_words=False,
             break_on_hyphens=False,
         )
-    lines += ["", f"run it: auv-ppc run --preset {sc.name}   as JSON: auv-ppc presets {sc.name} --json"]
+    lines += ["", f"run it:   auv-ppc run --preset {sc.name}", f"as JSON:  auv-ppc presets {sc.name} --json"]
     return lines
 
 

@@ -193,7 +193,7 @@ def test_presets_name_shows_the_whole_description_wrapped_and_the_settings(cli_e
     assert lines[0].startswith(f"{name}: ppc") and "500 s" in lines[0]
     paragraph = lines[2 : lines.index("", 2)]
     assert " ".join(paragraph) == " ".join(sc.description.split())  # all of it
-    assert all(len(line) <= 88 for line in lines[:-1]), lines
+    assert all(len(line) <= 88 for line in lines), lines
     out = " ".join(proc.stdout.split())
     for setting in ("gains.K2=2000", "gains.delta=0.02", "duration 500", "eta=[-2,2,0]"):
         assert setting in out, setting
