@@ -1,18 +1,37 @@
 """One place that decides how the numerics are compiled.
 
+Every compiled function is cached on disk (numba's ``cache=True``), so a second process
+loads machine code instead of compiling. The cache lives in :func:`cache_dir`:
+``$NUMBA_CACHE_DIR/sim_core-<digest>``, by default under ``$XDG_CACHE_HOME`` (or
+``~/.cache``) ``/auv-ppc/numba``. The digest is a hash of every source file of sim_core:
+numba checks only the timestamp of a function's own file, so a cached integrator would
+otherwise keep the old closed loop after an edit to, say, ppc.py. A new digest starts an
+empty directory and removes the other ``sim_core-*`` directories beside it, so the cache
+does not pile up. The cache is safe to delete at any time: the next process compiles again
+(about half a minute on this project's 2-core machine).
+
+The integrators call the models by code (:mod:`sim_core.models`) rather than receiving model
+functions as arguments: a function taking another compiled function as an argument is keyed
+on that argument's identity, new in every process, so caching it added an entry per process
+until saving failed (numba issue #6251).
+
 ``NUMBA_DISABLE_JIT=1`` turns every function below into plain Python (numba's own switch);
 the benchmark uses that to time the same code interpreted.
 
-Typing: numba ships no type information, so ``numba.njit`` is untyped. :func:`jit` and
-:func:`jit_uncached` give the decorator a signature that keeps the decorated function's own
-(a compiled dispatcher is called like the Python function it compiles). Numba compiles from
-the Python source and ignores annotations; the kernels' modules use
-``from __future__ import annotations``, so annotations stay strings and never reach numba.
+Typing: numba ships no type information, so ``numba.njit`` is untyped. :func:`jit` gives
+the decorator a signature that keeps the decorated function's own (a compiled dispatcher is
+called like the Python function it compiles). Numba compiles from the Python source and
+ignores annotations; the kernels' modules use ``from __future__ import annotations``, so
+annotations stay strings and never reach numba.
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
+import shutil
 from collections.abc import Callable
+from pathlib import Path
 from typing import ParamSpec, TypeVar, cast
 
 import numba
@@ -20,18 +39,38 @@ import numba
 _P = ParamSpec("_P")
 _R = TypeVar("_R")
 
+
+def _sources_digest() -> str:
+    h = hashlib.sha256()
+    for path in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def cache_dir() -> Path:
+    """Where the compiled functions of this version of sim_core are cached (see above)."""
+    base = os.environ.get("NUMBA_CACHE_DIR")
+    if not base:
+        xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        base = os.path.join(xdg, "auv-ppc", "numba")
+    return Path(base) / f"sim_core-{_sources_digest()}"
+
+
+def _use_cache_dir() -> None:
+    here = cache_dir()
+    if not here.exists():
+        for old in here.parent.glob("sim_core-*"):
+            shutil.rmtree(old, ignore_errors=True)  # another version's: it would never load
+        here.mkdir(parents=True, exist_ok=True)
+    # numba reads this when each function below is decorated, i.e. at import
+    numba.config.CACHE_DIR = str(here)  # type: ignore[attr-defined]  # set by numba at import
+
+
+_use_cache_dir()
 _njit_cached = numba.njit(cache=True, fastmath=False, error_model="numpy")
-#: For functions that take another compiled function as an argument (the integrators):
-#: numba keys their on-disk cache on that argument's identity, new in every process, so
-#: caching them would only grow the cache (numba issue #6251) until saving fails.
-_njit_uncached = numba.njit(cache=False, fastmath=False, error_model="numpy")
 
 
 def jit(fn: Callable[_P, _R]) -> Callable[_P, _R]:
     """Compile ``fn`` (cached on disk); typed as ``fn`` itself."""
     return cast("Callable[_P, _R]", _njit_cached(fn))
-
-
-def jit_uncached(fn: Callable[_P, _R]) -> Callable[_P, _R]:
-    """Compile ``fn`` without the on-disk cache (see above); typed as ``fn`` itself."""
-    return cast("Callable[_P, _R]", _njit_uncached(fn))

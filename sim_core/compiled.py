@@ -31,7 +31,13 @@ from sim_core.scenario import (
     Scenario,
 )
 
-_METHODS = {"rk4": I.METHOD_RK4, "dopri": I.METHOD_DOPRI, "rosenbrock": I.METHOD_ROS, "auto": I.METHOD_AUTO}
+_METHODS = {
+    "rk4": I.METHOD_RK4,
+    "dopri": I.METHOD_DOPRI,
+    "rosenbrock": I.METHOD_ROS,
+    "bdf": I.METHOD_BDF,
+    "auto": I.METHOD_AUTO,
+}
 _REF_KINDS = {
     "paper": L.REF_PAPER,
     "circle": L.REF_CIRCLE,

@@ -1,9 +1,11 @@
-"""Compiled ODE integrators over a model function ``f(t, y, p, tab, dy, aux)``.
+"""Compiled ODE integrators over the models of :mod:`sim_core.models`.
 
-The integrator is its own piece: it knows nothing of vehicles or controllers. It advances
+The integrator knows nothing of vehicles or controllers: it calls the model
+``f(t, y, p, tab, dy, aux)``, its stop test and its Jacobian by model code through
+:mod:`sim_core.models`, so that every function here is cached on disk. It advances
 the state from ``t`` to ``t_end`` (one chunk), writes states on a fixed record grid by cubic
 Hermite interpolation between accepted steps (so the output does not depend on the internal
-steps), and calls a model ``check(t, y, aux, p) -> int`` after every accepted step so the
+steps), and calls the model's ``check(t, y, aux, p) -> int`` after every accepted step so the
 model can stop the run (funnel exit, ...). Everything it carries between chunks lives in the
 ``ist`` (int64) and ``fst`` (float64) arrays, so a run can be paused, re-parameterised
 (new gains in ``p``) and continued.
@@ -15,15 +17,25 @@ Methods
 ``METHOD_ROS``   the L-stable Rosenbrock 2(3) pair of Shampine & Reichelt (MATLAB's ode23s),
                  adaptive, a finite-difference Jacobian every ``jac_every`` accepted steps
                  (and after a rejected step that used an older one).
-``METHOD_AUTO``  whichever of the two adaptive methods costs less, decided by work counts
-                 (never by wall time, so runs stay deterministic): Rosenbrock over the
-                 violent start ``[0, stiff_start]``, then Dormand-Prince. When
-                 Dormand-Prince detects stiffness (h |lambda| > ``STIFF_H_LAMBDA`` on
-                 ``STIFF_STEPS`` accepted steps) it compares its own work per simulated
-                 second with Rosenbrock's last measured figure and hands over only if
-                 Rosenbrock was cheaper (or has not been measured for ``COST_AGE`` seconds:
-                 the stiffness of this loop grows as the funnel shrinks), for at least
-                 ``stiff_span`` seconds; otherwise it stays explicit for ``RETRY_SPAN``
+``METHOD_BDF``   the variable-order (1-5) numerical differentiation formulas of
+                 Klopfenstein and Shampine (the NDF of MATLAB's ode15s) in the
+                 quasi-constant step form: backward differences of y carried in ``hist``,
+                 a simplified Newton iteration on ``I - h/alpha_k J`` with the model's
+                 Jacobian (finite differences where it has none), refreshed only when
+                 Newton fails to converge, and order and step chosen after ``k + 1``
+                 steps of equal size.
+``METHOD_AUTO``  whichever method costs less, decided by work counts (never by wall time,
+                 so runs stay deterministic): Rosenbrock over the violent start
+                 ``[0, stiff_start]`` (the most accurate there: BDF's error in the
+                 adaptive gains after it is ten times larger at the same tolerance), then
+                 Dormand-Prince or BDF. When Dormand-Prince
+                 detects stiffness (h |lambda| > ``STIFF_H_LAMBDA`` on ``STIFF_STEPS``
+                 accepted steps) it compares its own work per simulated second with the
+                 implicit method's last measured figure and hands over only if that was
+                 cheaper (or has not been measured for ``COST_AGE`` seconds: the stiffness
+                 of this loop grows as the funnel shrinks), for at least the implicit
+                 span (``stiff_span``, doubled each time the implicit method wins again,
+                 up to ``IMPL_SPAN_MAX``); otherwise it stays explicit for ``RETRY_SPAN``
                  seconds before asking again. A Dormand-Prince step under ``h_stiff``
                  always hands over (explicit stability has failed).
 
@@ -39,15 +51,15 @@ taking it can be cached on disk (its type is part of the signature, keyed by the
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
 
-from sim_core._jit import jit, jit_uncached
+from sim_core._jit import jit
 from sim_core._types import FloatArray, IntArray
+from sim_core.models import jacobian, rhs, stop
 
-METHOD_RK4, METHOD_DOPRI, METHOD_ROS, METHOD_AUTO = 0, 1, 2, 3
+METHOD_RK4, METHOD_DOPRI, METHOD_ROS, METHOD_AUTO, METHOD_BDF = 0, 1, 2, 3, 4
 
 # status codes returned by `advance`
 ST_OK = 0  # reached t_end
@@ -70,16 +82,27 @@ ST_MAX_STEPS = 4  # the chunk's step budget ran out
     I_SWITCHES,
     I_JAC_AGE,
     I_LU,
-) = range(12)
-N_IST = 12
+    I_ORDER,  # BDF: the order of the carried history
+    I_EQUAL,  # BDF: steps taken since the step size last changed
+    I_HIST_OK,  # BDF: 1 while ``hist`` holds the differences at the current (t, y)
+    I_AJAC,  # analytic Jacobians evaluated (finite-difference ones count in I_RHS)
+) = range(16)
+N_IST = 16
 # fst slots
-(F_H, F_T_SWITCH, F_HAVE_F0, F_WORK_SWITCH, F_COST_ROS, F_COST_DOPRI, F_RETRY_T, F_T_COST_ROS) = range(8)
-N_FST = 8
-
-#: the model ``f(t, y, p, tab, dy, aux)``: writes dy/dt into ``dy`` and its outputs into ``aux``
-Model = Callable[[float, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray], None]
-#: the model's stop test ``check(t, y, aux, p)``: 0 to carry on, else an event code
-Check = Callable[[float, FloatArray, FloatArray, FloatArray], int]
+(
+    F_H,
+    F_T_SWITCH,
+    F_HAVE_F0,
+    F_WORK_SWITCH,
+    F_COST_IMPL,  # auto: the implicit method's last measured work per simulated second
+    F_COST_DOPRI,
+    F_RETRY_T,
+    F_T_COST_IMPL,
+    F_IMPL_SPAN,  # auto: least time on the implicit method after a hand-over, s
+    F_H_HIST,  # BDF: the step the differences in ``hist`` are spaced by
+    F_CRATE,  # BDF: the Newton iteration's last convergence rate
+) = range(11)
+N_FST = 11
 
 
 class IntegratorConfig(NamedTuple):
@@ -96,8 +119,8 @@ class IntegratorConfig(NamedTuple):
     h_min: float  # s, a step that must shrink below this ends the call with ST_UNDERFLOW
     h_max: float  # s, largest step
     stiff_start: float  # s, auto: Rosenbrock over [0, stiff_start]
-    stiff_span: float  # s, auto: least time on Rosenbrock after a later hand-over
-    h_stiff: float  # s, auto: a Dormand-Prince step below this hands over to Rosenbrock
+    stiff_span: float  # s, auto: least time on BDF after a later hand-over (it grows)
+    h_stiff: float  # s, auto: a Dormand-Prince step below this hands over to BDF
     jac_every: int  # Rosenbrock: accepted steps between finite-difference Jacobians
     max_steps: int  # accepted steps one call may take before it returns ST_MAX_STEPS
 
@@ -105,7 +128,10 @@ class IntegratorConfig(NamedTuple):
 # --- method switching (METHOD_AUTO) -------------------------------------------------------
 LU_WORK = 3.0  # one LU factorisation + 3 solves of the 15x15 W, in right-hand-side calls
 RETRY_SPAN = 5.0  # s: how long auto stays explicit after finding Rosenbrock dearer
-COST_AGE = 20.0  # s: a Rosenbrock work figure older than this is measured again
+COST_AGE = 20.0  # s: an implicit method's work figure older than this is measured again
+IMPL_SPAN_MAX = 10.0  # s: the implicit span doubles each time it wins again, up to this
+#                       (a BDF restart costs a few dozen steps at low order)
+JAC_WORK = 4.0  # an analytic Jacobian, in right-hand-side calls (python -m auv_ppc.bench.jacobian)
 # Hairer's stiffness detection, with the values of his dopri5 code: h |lambda| is estimated
 # from the last two stages of each accepted step
 STIFF_H_LAMBDA = 3.25  # h |lambda| beyond which the step is at the edge of DOPRI5's
@@ -151,6 +177,25 @@ DP_E5, DP_E6, DP_E7 = -17253.0 / 339200.0, 22.0 / 525.0, -1.0 / 40.0
 # --- Rosenbrock 2(3) of Shampine & Reichelt (1997), MATLAB's ode23s -----------------------
 ROS_D = 1.0 / (2.0 + math.sqrt(2.0))  # gamma = 1/(2 + sqrt 2): the choice that makes it L-stable
 ROS_E32 = 6.0 + math.sqrt(2.0)  # e32 of the third stage, from the order conditions
+
+# --- BDF: the numerical differentiation formulas (NDF) of Klopfenstein (1971) and Shampine &
+# Reichelt (1997), orders 1..5. The NDF of order k is the BDF of order k with the extra term
+# kappa_k gamma_k (y_{n+1} - y_pred), which enlarges the stable step at the same order -------
+BDF_MAX_ORDER = 5
+N_HIST = BDF_MAX_ORDER + 3  # rows of ``hist``: the backward differences D_0 .. D_{k+2}
+# kappa_k of Shampine & Reichelt's Table 1 (0 at order 5, where the NDF is the BDF)
+NDF_KAPPA = np.array([0.0, -0.1850, -1.0 / 9.0, -0.0823, -0.0415, 0.0])
+NDF_GAMMA = np.concatenate(([0.0], np.cumsum(1.0 / np.arange(1, BDF_MAX_ORDER + 1))))  # sum 1/j
+NDF_ALPHA = (1.0 - NDF_KAPPA) * NDF_GAMMA  # the leading coefficient: h/alpha_k goes into W
+NDF_ERR = NDF_KAPPA * NDF_GAMMA + 1.0 / np.arange(1, BDF_MAX_ORDER + 2)  # error constants
+NEWTON_MAXITER = 4  # iterations before the step is retried (a new Jacobian, or h / 2)
+NEWTON_FAIL_FACTOR = 0.5  # the step after a Newton failure with a current Jacobian
+CRATE_FLOOR = 0.2  # the carried convergence rate decays at most 5x per iteration (LSODA's
+#                    rule), so one lucky iteration does not let the next step skip its test
+CRATE_NEW_JAC = 0.7  # the rate assumed after a new Jacobian, before one is measured
+BDF_FAC_MAX = 10.0  # the step grows at most 10x at an order change (ode15s)
+EPS = 2.220446049250313e-16  # float64 machine epsilon
+LU_REUSE = 0.3  # W is refactorised only when h/alpha_k has moved more than 30 % (CVODE's dgmax)
 
 
 @jit
@@ -223,9 +268,9 @@ def _lu_solve(a: FloatArray, piv: IntArray, b: FloatArray) -> None:
         b[i] = s / a[i, i]
 
 
-@jit_uncached
+@jit
 def _record(
-    f: Model,
+    model: int,
     t0: float,
     y0: FloatArray,
     f0: FloatArray,
@@ -257,15 +302,142 @@ def _record(
         for i in range(n):
             ytmp[i] = h00 * y0[i] + h10 * h * f0[i] + h01 * y1[i] + h11 * h * f1[i]
             rec_y[k, i] = ytmp[i]
-        f(rec_t[k], ytmp, p, tab, dtmp, rec_aux[k])
+        rhs(model, rec_t[k], ytmp, p, tab, dtmp, rec_aux[k])
         ist[I_RHS] += 1
         k += 1
     ist[I_REC] = k
 
 
 @jit
+def _record_bdf(
+    model: int,
+    t1: float,
+    h: float,
+    order: int,
+    hist: FloatArray,
+    p: FloatArray,
+    tab: FloatArray,
+    rec_t: FloatArray,
+    rec_y: FloatArray,
+    rec_aux: FloatArray,
+    ist: IntArray,
+    ytmp: FloatArray,
+    dtmp: FloatArray,
+) -> None:
+    """Write every record time in (t1 - h, t1] from the BDF's own interpolant.
+
+    The differences D_j at t1 (spacing h) give Newton's backward form
+    y(t) = D_0 + sum_j D_j prod_{m < j} (t - (t1 - m h)) / ((m + 1) h), of the method's order.
+    """
+    k = ist[I_REC]
+    n = ytmp.shape[0]
+    while k < rec_t.shape[0] and rec_t[k] <= t1:
+        for i in range(n):
+            ytmp[i] = hist[0, i]
+        prod = 1.0
+        for j in range(1, order + 1):
+            prod *= (rec_t[k] - (t1 - (j - 1) * h)) / (j * h)
+            for i in range(n):
+                ytmp[i] += prod * hist[j, i]
+        for i in range(n):
+            rec_y[k, i] = ytmp[i]
+        rhs(model, rec_t[k], ytmp, p, tab, dtmp, rec_aux[k])
+        ist[I_RHS] += 1
+        k += 1
+    ist[I_REC] = k
+
+
+@jit
+def _rescale_history(
+    hist: FloatArray, order: int, factor: float, r1: FloatArray, r2: FloatArray, r3: FloatArray
+) -> None:
+    """Rewrite D_0 .. D_order for a step ``factor`` times the old one (the same polynomial).
+
+    With R(f)[i, j] = prod_{m = 1..i} (m - 1 - f j) / m, the new differences are
+    (R(f) R(1))^T D (Shampine & Reichelt 1997, section 2.3). r1, r2, r3 are scratch.
+    """
+    k = order
+    for j in range(k + 1):
+        r1[0, j] = 1.0
+        r2[0, j] = 1.0
+        for i in range(1, k + 1):
+            r1[i, j] = r1[i - 1, j] * (i - 1 - factor * j) / i
+            r2[i, j] = r2[i - 1, j] * (i - 1 - j) / i
+    for m in range(k + 1):
+        for i in range(k + 1):
+            acc = 0.0
+            for q in range(k + 1):
+                acc += r1[m, q] * r2[q, i]
+            r3[m, i] = acc  # (R(f) R(1))[m, i]
+    for c in range(hist.shape[1]):
+        for i in range(k + 1):
+            acc = 0.0
+            for m in range(k + 1):
+                acc += r3[m, i] * hist[m, c]
+            r2[0, i] = acc  # R(1) is spent: its first row holds the new column
+        for i in range(k + 1):
+            hist[i, c] = r2[0, i]
+
+
+@jit
+def _rms(a: FloatArray, scale: FloatArray) -> float:
+    acc = 0.0
+    n = a.shape[0]
+    for i in range(n):
+        q = a[i] / scale[i]
+        acc += q * q
+    return math.sqrt(acc / n)
+
+
+@jit
+def _jacobian(
+    model: int,
+    t: float,
+    y: FloatArray,
+    fy: FloatArray,
+    p: FloatArray,
+    tab: FloatArray,
+    jac: FloatArray,
+    ftmp: FloatArray,
+    aux_tmp: FloatArray,
+    ist: IntArray,
+) -> None:
+    """df/dy at (t, y): the model's own, or forward differences around ``fy`` = f(t, y)."""
+    ist[I_JAC] += 1
+    if jacobian(model, t, y, p, tab, jac):
+        ist[I_AJAC] += 1
+        return
+    n = y.shape[0]
+    for j in range(n):
+        dj = FD_REL * max(abs(y[j]), FD_Y_FLOOR)
+        yj = y[j]
+        y[j] = yj + dj
+        rhs(model, t, y, p, tab, ftmp, aux_tmp)
+        y[j] = yj
+        for i in range(n):
+            jac[i, j] = (ftmp[i] - fy[i]) / dj
+    ist[I_RHS] += n
+
+
+@jit
+def _refresh(
+    model: int,
+    t: float,
+    y: FloatArray,
+    p: FloatArray,
+    tab: FloatArray,
+    f0: FloatArray,
+    aux: FloatArray,
+    ist: IntArray,
+) -> None:
+    """f0, aux = f(t, y): after BDF steps, which leave them at the last Newton iterate."""
+    rhs(model, t, y, p, tab, f0, aux)
+    ist[I_RHS] += 1
+
+
+@jit
 def _work(ist: IntArray) -> float:
-    return float(ist[I_RHS]) + LU_WORK * float(ist[I_LU])
+    return float(ist[I_RHS]) + LU_WORK * float(ist[I_LU]) + JAC_WORK * float(ist[I_AJAC])
 
 
 @jit
@@ -274,23 +446,23 @@ def _switch(ist: IntArray, fst: FloatArray, sub: int, t: float) -> None:
     span = t - fst[F_T_SWITCH]
     if span > 0.0:
         rate = (_work(ist) - fst[F_WORK_SWITCH]) / span
-        if ist[I_SUB] == METHOD_ROS:
-            fst[F_COST_ROS] = rate
-            fst[F_T_COST_ROS] = t
+        if ist[I_SUB] == METHOD_ROS or ist[I_SUB] == METHOD_BDF:
+            fst[F_COST_IMPL] = rate
+            fst[F_T_COST_IMPL] = t
         else:
             fst[F_COST_DOPRI] = rate
     fst[F_WORK_SWITCH] = _work(ist)
     ist[I_SUB] = sub
+    ist[I_HIST_OK] = 0  # a BDF span starts from a fresh history
     ist[I_STIFF] = 0
     ist[I_NONSTIFF] = 0
     ist[I_SWITCHES] += 1
     fst[F_T_SWITCH] = t
 
 
-@jit_uncached
+@jit
 def advance(
-    f: Model,
-    check: Check,
+    model: int,
     t: float,
     t_end: float,
     y: FloatArray,
@@ -304,13 +476,15 @@ def advance(
     fst: FloatArray,
     f0: FloatArray,
     aux: FloatArray,
+    hist: FloatArray,
 ) -> tuple[int, float]:
     """Advance ``y`` (in place) from t to t_end as ``cfg`` (:class:`IntegratorConfig`) says.
     Returns (status, t_reached).
 
-    ``f(t, y, p, tab, dy, aux)`` is the model and ``check(t, y, aux, p)`` its stop test;
-    ``f0``/``aux`` hold f(t, y) and its aux outputs when ``fst[F_HAVE_F0]`` is set (carried
-    between chunks); record rows are written from ``ist[I_REC]`` on.
+    ``model`` is a MODEL_* code of :mod:`sim_core.models`; ``f0``/``aux`` hold f(t, y) and its
+    aux outputs when ``fst[F_HAVE_F0]`` is set (carried between chunks; clearing it, as a
+    change of ``p`` must, also restarts the BDF history); ``hist`` (``N_HIST`` x n) carries
+    the BDF's differences; record rows are written from ``ist[I_REC]`` on.
     """
     method, rtol, atol = cfg.method, cfg.rtol, cfg.atol
     h0, h_min, h_max = cfg.h0, cfg.h_min, cfg.h_max
@@ -333,13 +507,27 @@ def advance(
     piv = np.empty(n, dtype=np.int64)
     ft = np.empty(n)
     wmat = np.empty((n, n))
+    scale = np.empty(n)
+    dcor = np.empty(n)  # BDF: the corrector's total change y_new - y_pred
+    r1 = np.empty((N_HIST, N_HIST))
+    r2 = np.empty((N_HIST, N_HIST))
+    r3 = np.empty((N_HIST, N_HIST))
     need_jac = True  # no Jacobian is carried between chunks
+    jac_current = False  # BDF: the Jacobian was evaluated at the current (t, y)
+    lu_c = -1.0  # BDF: the h/alpha_k that W = I - (h/alpha_k) J is factorised for
+    f0_stale = False  # BDF steps do not evaluate f at the accepted point
+    newton_tol = max(10.0 * EPS / rtol, 0.03)
+    order = 1  # BDF: the order of the step being taken
+    it = 0  # BDF: the Newton iteration that converged
     if fst[F_HAVE_F0] == 0.0:
-        f(t, y, p, tab, f0, aux)
+        rhs(model, t, y, p, tab, f0, aux)
         ist[I_RHS] += 1
         fst[F_HAVE_F0] = 1.0
+        ist[I_HIST_OK] = 0  # p changed (or the run starts): the BDF history is void
         if not _all_finite(f0):
             return ST_NONFINITE, t
+    if fst[F_IMPL_SPAN] <= 0.0:
+        fst[F_IMPL_SPAN] = stiff_span
     h = fst[F_H]
     if method == METHOD_RK4:
         h = h0
@@ -349,6 +537,8 @@ def advance(
     while t < t_end:
         if steps >= max_steps:
             fst[F_H] = h
+            if f0_stale:
+                _refresh(model, t, y, p, tab, f0, aux, ist)
             return ST_MAX_STEPS, t
         sub = method
         if method == METHOD_AUTO:
@@ -364,16 +554,16 @@ def advance(
                 # the classical tableau: nodes 1/2, 1/2, 1 and weights (1, 2, 2, 1) / 6
                 for i in range(n):
                     yt[i] = y[i] + 0.5 * hs * f0[i]
-                f(t + 0.5 * hs, yt, p, tab, k2, aux_new)
+                rhs(model, t + 0.5 * hs, yt, p, tab, k2, aux_new)
                 for i in range(n):
                     yt[i] = y[i] + 0.5 * hs * k2[i]
-                f(t + 0.5 * hs, yt, p, tab, k3, aux_new)
+                rhs(model, t + 0.5 * hs, yt, p, tab, k3, aux_new)
                 for i in range(n):
                     yt[i] = y[i] + hs * k3[i]
-                f(t + hs, yt, p, tab, k4, aux_new)
+                rhs(model, t + hs, yt, p, tab, k4, aux_new)
                 for i in range(n):
                     ynew[i] = y[i] + hs / 6.0 * (f0[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-                f(t + hs, ynew, p, tab, k7, aux_new)
+                rhs(model, t + hs, ynew, p, tab, k7, aux_new)
                 ist[I_RHS] += 4
                 if not (_all_finite(ynew) and _all_finite(k7)):
                     fst[F_H] = h
@@ -382,26 +572,26 @@ def advance(
             elif sub == METHOD_DOPRI:
                 for i in range(n):
                     yt[i] = y[i] + hs * (DP_A21 * f0[i])
-                f(t + DP_C2 * hs, yt, p, tab, k2, aux_new)
+                rhs(model, t + DP_C2 * hs, yt, p, tab, k2, aux_new)
                 for i in range(n):
                     yt[i] = y[i] + hs * (DP_A31 * f0[i] + DP_A32 * k2[i])
-                f(t + DP_C3 * hs, yt, p, tab, k3, aux_new)
+                rhs(model, t + DP_C3 * hs, yt, p, tab, k3, aux_new)
                 for i in range(n):
                     yt[i] = y[i] + hs * (DP_A41 * f0[i] + DP_A42 * k2[i] + DP_A43 * k3[i])
-                f(t + DP_C4 * hs, yt, p, tab, k4, aux_new)
+                rhs(model, t + DP_C4 * hs, yt, p, tab, k4, aux_new)
                 for i in range(n):
                     yt[i] = y[i] + hs * (DP_A51 * f0[i] + DP_A52 * k2[i] + DP_A53 * k3[i] + DP_A54 * k4[i])
-                f(t + DP_C5 * hs, yt, p, tab, k5, aux_new)
+                rhs(model, t + DP_C5 * hs, yt, p, tab, k5, aux_new)
                 for i in range(n):
                     yt[i] = y[i] + hs * (
                         DP_A61 * f0[i] + DP_A62 * k2[i] + DP_A63 * k3[i] + DP_A64 * k4[i] + DP_A65 * k5[i]
                     )
-                f(t + hs, yt, p, tab, k6, aux_new)
+                rhs(model, t + hs, yt, p, tab, k6, aux_new)
                 for i in range(n):
                     ynew[i] = y[i] + hs * (
                         DP_B1 * f0[i] + DP_B3 * k3[i] + DP_B4 * k4[i] + DP_B5 * k5[i] + DP_B6 * k6[i]
                     )
-                f(t + hs, ynew, p, tab, k7, aux_new)
+                rhs(model, t + hs, ynew, p, tab, k7, aux_new)
                 ist[I_RHS] += 6
                 for i in range(n):
                     err[i] = hs * (
@@ -436,29 +626,153 @@ def advance(
                     ist[I_REJECTED] += 1
                     hs = hs * max(FAC_MIN, SAFETY * en**DOPRI_ERR_EXPONENT)
                     last = False
+            elif sub == METHOD_BDF:
+                if ist[I_HIST_OK] == 0:
+                    # a fresh history at order 1: D_0 = y, D_1 = h f(t, y)
+                    for i in range(n):
+                        hist[0, i] = y[i]
+                        hist[1, i] = hs * f0[i]
+                    ist[I_ORDER] = 1
+                    ist[I_EQUAL] = 0
+                    ist[I_HIST_OK] = 1
+                    fst[F_H_HIST] = hs
+                    fst[F_CRATE] = CRATE_NEW_JAC
+                    lu_c = -1.0
+                elif hs != fst[F_H_HIST]:
+                    _rescale_history(hist, int(ist[I_ORDER]), hs / fst[F_H_HIST], r1, r2, r3)
+                    fst[F_H_HIST] = hs
+                    ist[I_EQUAL] = 0
+                order = int(ist[I_ORDER])
+                c = hs / NDF_ALPHA[order]
+                if need_jac:
+                    if f0_stale:
+                        _refresh(model, t, y, p, tab, f0, aux, ist)
+                        f0_stale = False
+                    _jacobian(model, t, y, f0, p, tab, jac, k7, aux_new, ist)
+                    need_jac = False
+                    jac_current = True
+                    lu_c = -1.0
+                    fst[F_CRATE] = CRATE_NEW_JAC
+                en = ERR_FAILED
+                converged = False
+                if lu_c <= 0.0 or abs(c / lu_c - 1.0) > LU_REUSE:
+                    for i in range(n):
+                        for j in range(n):
+                            wmat[i, j] = -c * jac[i, j]
+                        wmat[i, i] += 1.0
+                    ist[I_LU] += 1
+                    lu_c = c if _lu_factor(wmat, piv) else -1.0
+                # W may be factorised for an h/alpha_k within LU_REUSE of c: the iteration
+                # below uses c itself, so it converges to the same corrector, a little slower
+                if lu_c > 0.0:
+                    # predictor y_pred = sum_{j <= k} D_j; psi = sum_{1..k} gamma_j D_j / alpha_k
+                    for i in range(n):
+                        acc = 0.0
+                        ps = 0.0
+                        for j in range(order + 1):
+                            acc += hist[j, i]
+                            ps += NDF_GAMMA[j] * hist[j, i]
+                        ynew[i] = acc
+                        k6[i] = ps / NDF_ALPHA[order]  # psi
+                        scale[i] = atol + rtol * abs(acc)
+                        dcor[i] = 0.0
+                    # simplified Newton on d - c f(t + h, y_pred + d) + psi = 0
+                    dn_old = -1.0
+                    crate = fst[F_CRATE]
+                    for it in range(NEWTON_MAXITER):
+                        rhs(model, t + hs, ynew, p, tab, k7, aux_new)
+                        ist[I_RHS] += 1
+                        if not _all_finite(k7):
+                            break
+                        for i in range(n):
+                            k5[i] = c * k7[i] - k6[i] - dcor[i]
+                        _lu_solve(wmat, piv, k5)
+                        dn = _rms(k5, scale)
+                        if not math.isfinite(dn):
+                            break
+                        if dn_old > 0.0:
+                            rate = dn / dn_old
+                            crate = max(CRATE_FLOOR * crate, rate)
+                            if rate >= 1.0 or rate ** (NEWTON_MAXITER - it) / (1.0 - rate) * dn > newton_tol:
+                                break  # diverging, or too slow to converge in the iterations left
+                        else:
+                            rate = crate  # the first iteration is judged by the carried rate
+                        for i in range(n):
+                            ynew[i] += k5[i]
+                            dcor[i] += k5[i]
+                        if dn == 0.0 or (rate < 1.0 and rate / (1.0 - rate) * dn < newton_tol):
+                            converged = True
+                            break
+                        dn_old = dn
+                    fst[F_CRATE] = crate
+                if not converged:
+                    if jac_current:
+                        hs = hs * NEWTON_FAIL_FACTOR
+                        lu_c = -1.0
+                        ist[I_REJECTED] += 1
+                        last = False
+                    else:
+                        need_jac = True  # retry the same step with a fresh Jacobian
+                        continue
+                else:
+                    for i in range(n):
+                        err[i] = NDF_ERR[order] * dcor[i]
+                        scale[i] = atol + rtol * abs(ynew[i])
+                    en = _rms(err, scale)
+                    safety = SAFETY * (2 * NEWTON_MAXITER + 1) / (2 * NEWTON_MAXITER + it + 1)
+                    if en <= 1.0:
+                        accepted = True
+                        # D_{k+2} = d - D_{k+1}; D_{k+1} = d; D_i += D_{i+1}, i = k .. 0
+                        for i in range(n):
+                            hist[order + 2, i] = dcor[i] - hist[order + 1, i]
+                            hist[order + 1, i] = dcor[i]
+                        for j in range(order, -1, -1):
+                            for i in range(n):
+                                hist[j, i] += hist[j + 1, i]
+                        ist[I_EQUAL] += 1
+                        jac_current = False
+                        hnew = hs
+                        if ist[I_EQUAL] >= order + 1:
+                            # order k - 1, k or k + 1, whichever allows the longest step
+                            best = max(en, ERR_FLOOR) ** (-1.0 / (order + 1))
+                            new_order = order
+                            if order > 1:
+                                for i in range(n):
+                                    err[i] = NDF_ERR[order - 1] * hist[order, i]
+                                fm = max(_rms(err, scale), ERR_FLOOR) ** (-1.0 / order)
+                                if fm > best:
+                                    best = fm
+                                    new_order = order - 1
+                            if order < BDF_MAX_ORDER:
+                                for i in range(n):
+                                    err[i] = NDF_ERR[order + 1] * hist[order + 2, i]
+                                fp = max(_rms(err, scale), ERR_FLOOR) ** (-1.0 / (order + 2))
+                                if fp > best:
+                                    best = fp
+                                    new_order = order + 1
+                            hnew = hs * min(BDF_FAC_MAX, safety * best)
+                            ist[I_ORDER] = new_order
+                        h = min(h, hnew) if last else hnew
+                    else:
+                        ist[I_REJECTED] += 1
+                        hs = hs * max(FAC_MIN, safety * en ** (-1.0 / (order + 1)))
+                        last = False
             else:  # Rosenbrock 2(3), Shampine & Reichelt (1997)
                 # W = I - h d J;  k1 = W^-1 (F0 + h d T);  F1 = f(t + h/2, y + h k1 / 2);
                 # k2 = W^-1 (F1 - k1) + k1;  y_new = y + h k2;  F2 = f(t + h, y_new);
                 # k3 = W^-1 (F2 - e32 (k2 - F1) - 2 (k1 - F0) + h d T);
                 # error = h/6 (k1 - 2 k2 + k3)   (d = ROS_D, e32 = ROS_E32)
                 if need_jac or ist[I_JAC_AGE] >= jac_every:
-                    # finite-difference Jacobian at (t, y) and the time derivative T
-                    for j in range(n):
-                        dj = FD_REL * max(abs(y[j]), FD_Y_FLOOR)
-                        yj = y[j]
-                        y[j] = yj + dj
-                        f(t, y, p, tab, k7, aux_new)
-                        y[j] = yj
-                        for i in range(n):
-                            jac[i, j] = (k7[i] - f0[i]) / dj
+                    # the Jacobian at (t, y), and the time derivative T by a forward difference
+                    _jacobian(model, t, y, f0, p, tab, jac, k7, aux_new, ist)
                     dtt = FD_REL * max(abs(t), FD_T_FLOOR)
-                    f(t + dtt, y, p, tab, k7, aux_new)
+                    rhs(model, t + dtt, y, p, tab, k7, aux_new)
                     for i in range(n):
                         ft[i] = (k7[i] - f0[i]) / dtt
-                    ist[I_RHS] += n + 1
-                    ist[I_JAC] += 1
+                    ist[I_RHS] += 1
                     ist[I_JAC_AGE] = 0
                     need_jac = False
+                    jac_current = False  # for the BDF's purpose: not at its point
                 hd = hs * ROS_D
                 for i in range(n):
                     for j in range(n):
@@ -472,14 +786,14 @@ def advance(
                     _lu_solve(wmat, piv, k1)
                     for i in range(n):
                         yt[i] = y[i] + 0.5 * hs * k1[i]
-                    f(t + 0.5 * hs, yt, p, tab, k2, aux_new)  # F1
+                    rhs(model, t + 0.5 * hs, yt, p, tab, k2, aux_new)  # F1
                     for i in range(n):
                         k3[i] = k2[i] - k1[i]
                     _lu_solve(wmat, piv, k3)
                     for i in range(n):
                         k4[i] = k3[i] + k1[i]  # the method's k2
                         ynew[i] = y[i] + hs * k4[i]
-                    f(t + hs, ynew, p, tab, k7, aux_new)  # F2, reused as the next F0
+                    rhs(model, t + hs, ynew, p, tab, k7, aux_new)  # F2, reused as the next F0
                     for i in range(n):
                         k5[i] = k7[i] - ROS_E32 * (k4[i] - k2[i]) - 2.0 * (k1[i] - f0[i]) + hd * ft[i]
                     _lu_solve(wmat, piv, k5)  # the method's k3
@@ -503,40 +817,60 @@ def advance(
             if not accepted:
                 if hs < h_min or not math.isfinite(hs):
                     fst[F_H] = hs
+                    if f0_stale:
+                        _refresh(model, t, y, p, tab, f0, aux, ist)
                     return ST_UNDERFLOW, t
                 if method == METHOD_AUTO and sub == METHOD_DOPRI and hs < h_stiff:
-                    sub = METHOD_ROS
-                    _switch(ist, fst, METHOD_ROS, t)
+                    sub = METHOD_BDF
+                    _switch(ist, fst, METHOD_BDF, t)
         steps += 1
         ist[I_STEPS] += 1
         t_new = t_end if last else t + hs
-        _record(f, t, y, f0, t_new, ynew, k7, p, tab, rec_t, rec_y, rec_aux, ist, yt, dtmp)
+        if sub == METHOD_BDF:
+            # f is not evaluated at the accepted point: aux comes from the last Newton
+            # iterate, within the Newton tolerance (a fraction of the error tolerance) of it
+            _record_bdf(model, t_new, hs, order, hist, p, tab, rec_t, rec_y, rec_aux, ist, yt, dtmp)
+            f0_stale = True
+        else:
+            _record(model, t, y, f0, t_new, ynew, k7, p, tab, rec_t, rec_y, rec_aux, ist, yt, dtmp)
+            for i in range(n):
+                f0[i] = k7[i]
         t = t_new
         for i in range(n):
             y[i] = ynew[i]
-            f0[i] = k7[i]
         for i in range(aux.shape[0]):
             aux[i] = aux_new[i]
         if method == METHOD_AUTO:
-            if sub == METHOD_ROS:
-                span = stiff_start if ist[I_SWITCHES] == 0 else stiff_span
+            if sub == METHOD_ROS or sub == METHOD_BDF:
+                span = stiff_start if ist[I_SWITCHES] == 0 else fst[F_IMPL_SPAN]
                 if t - fst[F_T_SWITCH] >= span:
+                    if f0_stale:
+                        _refresh(model, t, y, p, tab, f0, aux, ist)
+                        f0_stale = False
                     _switch(ist, fst, METHOD_DOPRI, t)
             elif h < h_stiff:
-                _switch(ist, fst, METHOD_ROS, t)
+                _switch(ist, fst, METHOD_BDF, t)
             elif ist[I_STIFF] >= STIFF_STEPS and t >= fst[F_RETRY_T]:
                 span = t - fst[F_T_SWITCH]
                 rate = (_work(ist) - fst[F_WORK_SWITCH]) / span if span > 0.0 else 0.0
-                stale = t - fst[F_T_COST_ROS] > COST_AGE
-                if fst[F_COST_ROS] < 0.0 or stale or fst[F_COST_ROS] < rate:
-                    _switch(ist, fst, METHOD_ROS, t)
+                stale = t - fst[F_T_COST_IMPL] > COST_AGE
+                if fst[F_COST_IMPL] < 0.0 or stale or fst[F_COST_IMPL] < rate:
+                    if fst[F_COST_IMPL] >= 0.0 and not stale:
+                        # the implicit method won again: stay on it longer this time
+                        fst[F_IMPL_SPAN] = min(2.0 * fst[F_IMPL_SPAN], IMPL_SPAN_MAX)
+                    _switch(ist, fst, METHOD_BDF, t)
                 else:
+                    fst[F_IMPL_SPAN] = stiff_span
                     fst[F_RETRY_T] = t + RETRY_SPAN
                     ist[I_STIFF] = 0
-        code = check(t, y, aux, p)
+        code = stop(model, t, y, aux, p)
         if code != 0:
             ist[I_EVENT] = code
             fst[F_H] = h
+            if f0_stale:
+                _refresh(model, t, y, p, tab, f0, aux, ist)
             return ST_EVENT, t
     fst[F_H] = h
+    if f0_stale:
+        _refresh(model, t, y, p, tab, f0, aux, ist)
     return ST_OK, t

@@ -273,15 +273,15 @@ class Actuators(_Model):
 class Integrator(_Model):
     """How the closed loop is integrated (see :mod:`sim_core.integrators`)."""
 
-    method: Literal["auto", "rosenbrock", "dopri", "rk4"] = "auto"
+    method: Literal["auto", "bdf", "rosenbrock", "dopri", "rk4"] = "auto"
     rtol: float = _f(1e-6, None, 1e-2, "relative tolerance", gt=1e-13)
     atol: float = _f(1e-8, None, 1e-2, "absolute tolerance", gt=1e-15)
     h0: float = _f(1e-6, None, 1.0, "first step (fixed step for rk4), s", gt=1e-12)
     h_min: float = _f(1e-12, None, 1e-3, "smallest step before the run is stopped, s", gt=0)
     h_max: float = _f(0.05, None, 10.0, "largest step, s", gt=0)
     stiff_start: float = _f(0.5, 0, 1e4, "auto: Rosenbrock over [0, stiff_start], s")
-    stiff_span: float = _f(0.05, 0, 1e4, "auto: least time back on Rosenbrock, s")
-    h_stiff: float = _f(1e-8, 0, 1.0, "auto: Dormand-Prince steps below this go implicit, s")
+    stiff_span: float = _f(0.05, 0, 1e4, "auto: least time back on BDF (doubled each time BDF wins again), s")
+    h_stiff: float = _f(1e-8, 0, 1.0, "auto: Dormand-Prince steps below this go to BDF, s")
     jac_every: int = Field(
         20,
         ge=1,

@@ -29,6 +29,7 @@ from sim_core._types import FloatArray
 from sim_core.closed_loop import EV_FUNNEL, EV_NONFINITE, EV_SWAY, check, closed_loop
 from sim_core.compiled import compile_scenario, integrator_config, method_code, write_gains
 from sim_core.metrics import compute_metrics
+from sim_core.models import MODEL_CLOSED_LOOP
 from sim_core.outcome import EndCause
 from sim_core.scenario import Gains, Scenario
 
@@ -171,8 +172,9 @@ class Simulation:
         self.fst = np.zeros(I.N_FST)
         self.ist[I.I_SUB] = I.METHOD_ROS if self.method == I.METHOD_AUTO else self.method
         self.fst[I.F_H] = scenario.integrator.h0
-        self.fst[I.F_COST_ROS] = self.fst[I.F_COST_DOPRI] = -1.0  # not measured yet
+        self.fst[I.F_COST_IMPL] = self.fst[I.F_COST_DOPRI] = -1.0  # not measured yet
         self.f0 = np.zeros(L.N_STATE)
+        self.hist = np.zeros((I.N_HIST, L.N_STATE))  # the BDF's differences
         self.aux = np.zeros(L.N_AUX)
         self.y = initial_state(scenario, self.p, self.tab)
         # row 0 is the initial state itself
@@ -224,8 +226,7 @@ class Simulation:
         warm_up()  # compile outside the timed part, so wall_s is integration time
         t0 = time.perf_counter()
         status, t = I.advance(
-            closed_loop,
-            check,
+            MODEL_CLOSED_LOOP,
             self.t,
             t_end,
             self.y,
@@ -239,6 +240,7 @@ class Simulation:
             self.fst,
             self.f0,
             self.aux,
+            self.hist,
         )
         self.wall_s += time.perf_counter() - t0
         self.t = t

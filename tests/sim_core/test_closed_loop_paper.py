@@ -76,9 +76,11 @@ def test_case1_with_printed_gains_diverges_on_the_sway_mismatch(case1_printed_ga
     "rtol,rel,floor",
     [
         # the defaults (rtol 1e-6): the adaptive gains integrate the violent start (loop gain
-        # ~1e9 1/s, NOTES), which amplifies local errors; measured worst 9e-5 relative (m33_hat,
-        # theta_hat) and 1.4e-7 m on x (which passes near 0): one decade of margin
-        (None, 1e-3, 1e-6),
+        # ~1e9 1/s, NOTES), which amplifies local errors; measured worst 6e-5 relative (m33_hat,
+        # theta_hat), and 1.7e-6 m on x (which passes near 0: |x| = 3e-4 m), where auto runs
+        # BDF from 0.6 s on (its global error is a few times its per-step atol of 1e-8 times
+        # the steps; Dormand-Prince's was 1.4e-7 m): one decade of margin on each
+        (None, 1e-3, 2e-5),
         # tight (rtol 1e-9): measured worst 1e-6 relative; one decade of margin
         (1e-9, 1e-5, 1e-8),
     ],

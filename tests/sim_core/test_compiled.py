@@ -22,7 +22,7 @@ def test_every_union_tag_and_method_has_a_code():
     methods = get_args(Integrator.model_fields["method"].annotation)
     assert set(compiled._METHODS) == set(methods)
     assert sorted(compiled._METHODS.values()) == sorted(
-        [I.METHOD_RK4, I.METHOD_DOPRI, I.METHOD_ROS, I.METHOD_AUTO]
+        [I.METHOD_RK4, I.METHOD_DOPRI, I.METHOD_ROS, I.METHOD_AUTO, I.METHOD_BDF]
     )
     for table in (compiled._REF_KINDS, compiled._DIST_KINDS, compiled._METHODS):
         assert len(set(table.values())) == len(table)  # no two tags share a code

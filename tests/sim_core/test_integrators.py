@@ -1,41 +1,25 @@
 """The compiled integrators (integrators.advance) on linear test problems with closed forms.
 
-The model is y' = A y with A stored in p (``p = [n, t_event, A row-major]``); it writes
-``aux = [t, y_0]`` so the record grid's aux rows can be checked, and its check stops the
-run (code 9) once t >= t_event > 0. The arrays are set up as sim_core.simulate.Simulation
-does (ist, fst, f0, aux, rec_t, rec_y, rec_aux).
+The model is sim_core.linear: y' = A y with A stored in p (``p = [n, t_event, A row-major]``);
+it writes ``aux = [t, y_0]`` so the record grid's aux rows can be checked, and its check stops
+the run (code EV_LINEAR_T) once t >= t_event > 0. The arrays are set up as
+sim_core.simulate.Simulation does (ist, fst, f0, aux, hist, rec_t, rec_y, rec_aux).
 """
 
 from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sim_core import integrators as I
+from sim_core.linear import EV_LINEAR_T
+from sim_core.models import MODEL_LINEAR
 
-RK4, DOPRI, ROS, AUTO = I.METHOD_RK4, I.METHOD_DOPRI, I.METHOD_ROS, I.METHOD_AUTO
-
-
-@numba.njit(cache=False)
-def f_linear(t, y, p, tab, dy, aux):
-    n = y.shape[0]
-    for i in range(n):
-        acc = 0.0
-        for j in range(n):
-            acc += p[2 + i * n + j] * y[j]
-        dy[i] = acc
-    aux[0] = t
-    aux[1] = y[0]
-
-
-@numba.njit(cache=False)
-def check_linear(t, y, aux, p):
-    if p[1] > 0.0 and t >= p[1]:
-        return 9
-    return 0
+RK4, DOPRI, ROS, AUTO, BDF = I.METHOD_RK4, I.METHOD_DOPRI, I.METHOD_ROS, I.METHOD_AUTO, I.METHOD_BDF
 
 
 HARMONIC = np.array([[0.0, 1.0], [-1.0, 0.0]])  # y = (cos t, -sin t) from (1, 0)
@@ -90,8 +74,9 @@ class Run:
         self.fst = np.zeros(I.N_FST)
         self.ist[I.I_SUB] = ROS if method == AUTO else method
         self.fst[I.F_H] = h0
-        self.fst[I.F_COST_ROS] = self.fst[I.F_COST_DOPRI] = -1.0
+        self.fst[I.F_COST_IMPL] = self.fst[I.F_COST_DOPRI] = -1.0
         self.f0 = np.zeros(n)
+        self.hist = np.zeros((I.N_HIST, n))
         self.aux = np.zeros(2)
         self.t = 0.0
 
@@ -111,8 +96,7 @@ class Run:
             max_steps=max_steps,
         )
         status, self.t = I.advance(
-            f_linear,
-            check_linear,
+            MODEL_LINEAR,
             self.t,
             t_end,
             self.y,
@@ -126,6 +110,7 @@ class Run:
             self.fst,
             self.f0,
             self.aux,
+            self.hist,
         )
         return status
 
@@ -154,7 +139,7 @@ def test_rk4_is_fourth_order():
 # --- adaptive methods: tolerance proportionality ------------------------------------------
 
 
-@pytest.mark.parametrize("method", [DOPRI, ROS])
+@pytest.mark.parametrize("method", [DOPRI, ROS, BDF])
 def test_adaptive_error_decreases_with_rtol_and_meets_it(method):
     """Harmonic oscillator over 10 s (1.6 periods) at rtol 1e-3 .. 1e-9, atol = rtol / 1000.
 
@@ -163,7 +148,9 @@ def test_adaptive_error_decreases_with_rtol_and_meets_it(method):
     accepted local errors: <= steps x rtol (errors of an oscillator do not decay). Dormand-
     Prince advances with the 5th-order solution and in practice stays near 1-2 x rtol;
     Rosenbrock 2(3) advances with its 2nd-order solution, so its global error scales like
-    rtol^(2/3) and reaches ~1e3 x rtol at tight tolerances, still within steps x rtol.
+    rtol^(2/3) and reaches ~1e3 x rtol at tight tolerances, still within steps x rtol. BDF
+    estimates the error of the order it steps with (variable, 1-5), so it scales like
+    rtol^(k/(k+1)), between the two.
     """
     T = 10.0
     rtols = [1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9]
@@ -203,10 +190,53 @@ def test_rosenbrock_handles_a_stiff_problem_in_few_steps():
     assert dopri.steps > 100 * ros.steps
 
 
+def test_bdf_handles_a_stiff_problem_in_few_steps():
+    y0 = np.array([1.0, 0.0])
+    bdf = Run(STIFF, y0, BDF, rtol=1e-6, atol=1e-9, h0=1e-6)
+    assert bdf.advance(1.0) == I.ST_OK
+    assert np.abs(bdf.y - stiff_exact(1.0, y0)).max() <= bdf.steps * 1e-6
+    # stable for any h on the fast mode (orders 1-2 are A-stable, 3-5 stable on the real
+    # axis): the step follows the slow mode, as Rosenbrock's does; ~100 steps measured
+    assert bdf.steps < 500
+    # the linear model has an exact Jacobian, so Newton converges and J is reused: far fewer
+    # Jacobians than steps
+    assert int(bdf.ist[I.I_JAC]) < bdf.steps / 5
+    # and it raises its order on the smooth tail
+    assert int(bdf.ist[I.I_ORDER]) >= 3
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    order=st.integers(1, I.BDF_MAX_ORDER),
+    factor=st.floats(0.1, 10.0),
+    coeffs=st.lists(st.floats(-10.0, 10.0), min_size=I.BDF_MAX_ORDER + 1, max_size=I.BDF_MAX_ORDER + 1),
+)
+def test_bdf_history_rescaling_is_exact_on_polynomials(order, factor, coeffs):
+    """D_j = nabla^j y at spacing h; rescaled by factor they must be the differences of the
+    same polynomial (degree <= order) at spacing factor h: an identity, so to rounding."""
+    poly = np.polynomial.Polynomial(coeffs[: order + 1])
+    t1, h = 0.3, 0.05
+
+    def differences(step):
+        values = poly(t1 - step * np.arange(order + 1))  # y_n, y_{n-1}, ...
+        d = np.zeros((I.N_HIST, 1))
+        for j in range(order + 1):
+            d[j, 0] = values[0]
+            values = values[:-1] - values[1:]  # nabla
+        return d
+
+    hist = differences(h)
+    scratch = [np.empty((I.N_HIST, I.N_HIST)) for _ in range(3)]
+    I._rescale_history(hist, order, factor, *scratch)
+    expected = differences(factor * h)
+    scale = np.abs(poly.coef).sum() * max(1.0, factor) ** order
+    np.testing.assert_allclose(hist[: order + 1], expected[: order + 1], rtol=0, atol=1e-11 * scale)
+
+
 # --- record grid ---------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("method", [RK4, DOPRI, ROS])
+@pytest.mark.parametrize("method", [RK4, DOPRI, ROS, BDF])
 def test_record_grid_interpolation_matches_closed_form(method):
     T, h_max = 4.0, 0.02
     rec_t = np.linspace(0.0, T, 301)[1:]  # not aligned with the steps
@@ -250,7 +280,7 @@ def test_rk4_in_chunks_is_bitwise_identical_when_chunks_fall_on_steps():
     assert one.steps == many.steps == 256
 
 
-@pytest.mark.parametrize("method", [RK4, DOPRI, ROS, AUTO])
+@pytest.mark.parametrize("method", [RK4, DOPRI, ROS, BDF, AUTO])
 def test_chunked_run_agrees_with_one_call(method):
     """Not bitwise in general: a chunk end shortens one step (so the step sequence after it
     differs), RK4's step times accumulate rounding differently, and Rosenbrock recomputes
@@ -276,7 +306,7 @@ def test_chunked_run_agrees_with_one_call(method):
 def test_model_check_stops_the_run_with_its_code():
     run = Run(HARMONIC, [1.0, 0.0], DOPRI, t_event=1.234)
     assert run.advance(5.0) == I.ST_EVENT
-    assert int(run.ist[I.I_EVENT]) == 9
+    assert int(run.ist[I.I_EVENT]) == EV_LINEAR_T
     # the check runs after every accepted step: it stops at the first step end past 1.234
     assert 1.234 <= run.t < 1.234 + 1.0
     # rtol 1e-6: the per-step bound steps x rtol (see above)

@@ -1,9 +1,10 @@
-"""The on-disk numba cache (sim_core/_jit.py) must not grow from one process to the next.
+"""The on-disk numba cache (sim_core/_jit.py): everything is cached, and it must not grow.
 
-The integrators take the model function as an argument; numba keys such a function's cache
-on the argument's identity, which is new in every process, so a cached integrator added an
-entry per process until saving failed (numba issue #6251). They are compiled uncached; the
-model functions are cached and must be reused. Each test uses its own cache directory.
+The integrators once took the model function as an argument; numba keys such a function's
+cache on the argument's identity, which is new in every process, so a cached integrator added
+an entry per process until saving failed (numba issue #6251). They now call the models by
+code (sim_core.models): the integrators are cached too, and a second process must load them,
+writing nothing. Each test uses its own cache directory.
 """
 
 from __future__ import annotations
@@ -28,8 +29,25 @@ def test_cache_does_not_grow_across_processes(tmp_path):
         assert proc.returncode == 0, proc.stderr
         assert proc.stdout.strip() == "finished"
         sizes.append(sorted(p.name for p in tmp_path.rglob("*.nbc")))
-    # the model functions are cached (the first process wrote them) ...
+    # the model functions and the integrators are cached (the first process wrote them) ...
     assert any("closed_loop" in name for name in sizes[0]), sizes[0]
-    # ... the integrators are not, and later processes add nothing
-    assert not any("integrators.advance" in name for name in sizes[0]), sizes[0]
+    assert any("integrators.advance" in name for name in sizes[0]), sizes[0]
+    # ... and later processes load them and add nothing
     assert sizes[1] == sizes[0] and sizes[2] == sizes[0]
+
+
+def test_cache_directory_is_keyed_on_the_sources(tmp_path, monkeypatch):
+    """An edit to any sim_core source gives another directory (numba itself checks only the
+    timestamp of a function's own file), and only the current one is kept."""
+    from sim_core import _jit
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    here = _jit.cache_dir()
+    assert here.parent == tmp_path and here.name.startswith("sim_core-")
+    monkeypatch.setattr(_jit, "_sources_digest", lambda: "0" * 16)
+    assert _jit.cache_dir() != here
+    stale = tmp_path / "sim_core-stale"
+    stale.mkdir()
+    monkeypatch.setattr(_jit.numba.config, "CACHE_DIR", _jit.numba.config.CACHE_DIR)  # restored after
+    _jit._use_cache_dir()
+    assert not stale.exists() and _jit.cache_dir().is_dir()
