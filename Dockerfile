@@ -13,14 +13,19 @@ RUN python3 -m venv .venv \
     && .venv/bin/python -m pip install --quiet --upgrade pip \
     && .venv/bin/python -m pip install --quiet -e '.[test]'
 
-# a non-root user owns the data directory (the SQLite database and numba's compile cache)
+# numba's compile cache is built into the image, so no container compiles at start
+# (sim_core/_jit.py: the cache is keyed on the sources, and safe to delete)
+ENV NUMBA_CACHE_DIR=/app/numba-cache
+RUN .venv/bin/python -c "from sim_core.simulate import warm_up; warm_up()"
+
+# a non-root user owns the data directory (the SQLite database) and the compile cache
 RUN useradd --create-home --uid 10001 auv \
     && mkdir -p /data \
-    && chown auv:auv /data
+    && chown auv:auv /data \
+    && chown -R auv:auv /app/numba-cache
 USER auv
 ENV PATH=/app/.venv/bin:$PATH \
     AUV_PPC_DATA_DIR=/data \
-    NUMBA_CACHE_DIR=/data/numba-cache \
     PYTHONUNBUFFERED=1
 VOLUME ["/data"]
 EXPOSE 8000
