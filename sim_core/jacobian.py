@@ -3,26 +3,32 @@
 :func:`closed_loop_jacobian` is forward-mode differentiation written by hand: it walks the
 right-hand side :func:`sim_core.closed_loop.closed_loop` in its own order (reference, law,
 actuators, disturbance, vehicle) and pairs every intermediate scalar ``a`` with its gradient
-row ``g_a = d a / d y`` (N_STATE entries, one per state of :mod:`sim_core.layout`). Values come
-from the same scalar functions the right-hand side calls; only the local partial derivatives
-are written here, each next to the equation it differentiates.
+row ``d a / d y`` (N_STATE entries, one per state of :mod:`sim_core.layout`). Values come from
+the scalar functions the right-hand side calls; only the local partial derivatives are written
+here, each next to the equation it differentiates.
+
+The gradient rows live in one work array ``W`` (allocated once per call), addressed by the
+named row constants ``_G_*`` below; rows 0 .. N_STATE - 1 are the Jacobian's own rows
+(W[U] = d u_dot / d y, ...). The row arithmetic takes (W, row indices) rather than row views:
+each view costs numba a reference-count round trip, which made an earlier version of this
+module twice as slow.
 
 Non-differentiable points take the derivative of the branch the function itself takes there:
 
-* ``abs``: slope +1 at 0 (it enters only as ``x |x|`` in the damping, which is C1 anyway, and
+* ``abs``: slope +1 at 0 (it enters as ``x |x|`` in the damping, which is C1 anyway, and
   through the max of |u|, |v|, |r| in (24));
 * ``max``/``min`` (numba's, like Python's, keep the first argument unless a later one is
   strictly larger/smaller): the selected argument's gradient; so an actuator exactly at its
   limit, or beyond it, has zero derivative (the clipped side);
 * ``wrap_angle``: slope 1 (the 2 pi jump has no derivative);
-* the spectral norm at a repeated largest singular value: see :func:`phi1_norm_gradient`.
+* the spectral norm at a repeated largest singular value: see :func:`_spectral_sensitivity`.
 
-The reference eta_d(t), the desired heading psi_d(t) (it is computed from the reference alone,
-both readings), the funnel bounds (7)-(8), f(t) of (49)-(50) and the Gauss-Markov current
-depend on t only: they have no state derivative.
+The reference eta_d(t), the desired heading psi_d (computed from the reference alone, in both
+readings), the funnel bounds (7)-(8), f(t) of (49)-(50) and the Gauss-Markov current depend on
+t only: they have no state derivative.
 
-Cost: one call costs about what two or three right-hand-side calls do
-(``python -m auv_ppc.bench.jacobian``); a forward-difference Jacobian costs N_STATE calls.
+Cost (``python -m auv_ppc.bench.jacobian``): see the bench; a forward-difference Jacobian costs
+N_STATE right-hand-side calls.
 """
 
 from __future__ import annotations
@@ -108,169 +114,159 @@ from sim_core.reference import desired_heading, position_reference
 #: d phi / d (u, v, r, X_d1', X_d2', X_d3'), see :func:`bounding_function_gradient`
 PhiGradient = tuple[float, float, float, float, float, float]
 
-# --- gradient rows: scratch slots (a row of N_STATE entries each) ---------------------------
-_G_E = 0  # e_x, e_y, e_psi of (4): 0, 1, 2
-_G_PSI_ALPHA = 3  # psi_alpha of (5)
-_G_PSI_ALPHA_DOT = 4  # d psi_alpha / dt
-_G_W = 5  # the earth-frame bracket of (17) (or (52)) that J^T(psi) turns into alpha: 5, 6, 7
-_G_ALPHA = 8  # alpha of (17) / alpha_com of (52): 8, 9, 10
-_G_FB_EARTH = 11  # P z1 (PPC) or e (comparison law), earth frame: 11, 12, 13
-_G_FB = 14  # the feedback J^T(psi) P z1 or J^T(psi) e: 14, 15, 16
-_G_ZB = 17  # zbar2 of (25): 17, 18, 19
-_G_PHI = 20  # phi of (24)
-_G_G = 21  # the common bracket of (28) and (32): 21, 22, 23
-_G_XI_BAR = 24  # xi_bar_2 of (28)
-_G_TAU_U, _G_TAU_R = 25, 26  # tau_u, tau_r, applied (after the actuator limits)
-_G_D = 27  # body-frame disturbance d_1, d_2: 27, 28 (d_3 never depends on the state)
-_G_TMP = 29  # temporaries of the approach angle: 29 .. 29 + _N_TMP - 1
-_N_TMP = 7
-_N_ROWS = _G_TMP + _N_TMP
+# --- rows of the work array W (N_STATE entries each) -----------------------------------------
+# 0 .. N_STATE - 1: the Jacobian's rows, indexed like the state (X, Y, ..., THETA_HAT)
+_G_E = N_STATE  # e_x, e_y, e_psi of (4): _G_E + j
+_G_PSI_ALPHA = _G_E + 3  # psi_alpha of (5)
+_G_PSI_ALPHA_DOT = _G_E + 4  # d psi_alpha / dt
+_G_W = _G_E + 5  # the earth-frame bracket of (17) (or (52)) that J^T(psi) turns into alpha: + j
+_G_ALPHA = _G_W + 3  # alpha of (17) / alpha_com of (52): + j
+_G_FB_EARTH = _G_ALPHA + 3  # P z1 (PPC) or e (comparison law), earth frame: + j
+_G_FB = _G_FB_EARTH + 3  # the feedback J^T(psi) P z1 or J^T(psi) e: + j
+_G_ZB = _G_FB + 3  # zbar2 of (25): + j
+_G_PHI = _G_ZB + 3  # phi of (24)
+_G_G = _G_PHI + 1  # the common bracket g of (28) and (32): + j
+_G_XI_BAR = _G_G + 3  # xi_bar_2 of (28)
+_G_TAU_U = _G_XI_BAR + 1  # tau_u, applied (after the actuator limit)
+_G_TAU_R = _G_TAU_U + 1  # tau_r, applied
+_G_D = _G_TAU_R + 1  # body-frame disturbance d_1, d_2 (d_3 never depends on the state): + j
+# temporaries of the approach angle (5): s, c = e . de/dt, ds/dt, s / rho^2, w = e x de/dt,
+# s dtheta/dt, theta
+_G_S = _G_D + 2
+_G_C = _G_S + 1
+_G_SDOT = _G_S + 2
+_G_SOR = _G_S + 3
+_G_CROSS = _G_S + 4
+_G_STD = _G_S + 5
+_G_THETA = _G_S + 6
+_N_ROWS = _G_S + 7
 
 
-# --- row arithmetic ------------------------------------------------------------------------
-
-
-@jit
-def _comb2(out: FloatArray, a: float, ga: FloatArray, b: float, gb: FloatArray) -> None:
-    """out = a ga + b gb (rows; out may be ga or gb)."""
-    for k in range(N_STATE):
-        out[k] = a * ga[k] + b * gb[k]
-
-
-@jit
-def _comb3(
-    out: FloatArray, a: float, ga: FloatArray, b: float, gb: FloatArray, c: float, gc: FloatArray
-) -> None:
-    """out = a ga + b gb + c gc (rows; out may be any of them)."""
-    for k in range(N_STATE):
-        out[k] = a * ga[k] + b * gb[k] + c * gc[k]
+# --- row arithmetic on W -------------------------------------------------------------------
 
 
 @jit
-def _axpy(out: FloatArray, a: float, ga: FloatArray) -> None:
-    """out += a ga."""
+def _scale(W: FloatArray, out: int, a: float, i: int) -> None:
+    """W[out] = a W[i]."""
     for k in range(N_STATE):
-        out[k] += a * ga[k]
+        W[out, k] = a * W[i, k]
 
 
 @jit
-def _scale(out: FloatArray, a: float, ga: FloatArray) -> None:
-    """out = a ga."""
+def _comb2(W: FloatArray, out: int, a: float, i: int, b: float, j: int) -> None:
+    """W[out] = a W[i] + b W[j] (out may be i or j)."""
     for k in range(N_STATE):
-        out[k] = a * ga[k]
+        W[out, k] = a * W[i, k] + b * W[j, k]
+
+
+@jit
+def _comb3(W: FloatArray, out: int, a: float, i: int, b: float, j: int, c: float, l: int) -> None:
+    """W[out] = a W[i] + b W[j] + c W[l] (out may be any of them)."""
+    for k in range(N_STATE):
+        W[out, k] = a * W[i, k] + b * W[j, k] + c * W[l, k]
+
+
+@jit
+def _axpy(W: FloatArray, out: int, a: float, i: int) -> None:
+    """W[out] += a W[i]."""
+    for k in range(N_STATE):
+        W[out, k] += a * W[i, k]
 
 
 @jit
 def _rotate_to_body(
-    c: float,
-    s: float,
-    w0: float,
-    w1: float,
-    g_w0: FloatArray,
-    g_w1: FloatArray,
-    out0: FloatArray,
-    out1: FloatArray,
+    W: FloatArray, c: float, s: float, w0: float, w1: float, i0: int, i1: int, out0: int, out1: int
 ) -> None:
-    """Gradient rows of the planar part of J^T(psi) w (kinematics.body_from_earth).
+    """Rows out0, out1 of the planar part of J^T(psi) w (kinematics.body_from_earth), from the
+    rows i0, i1 of w0, w1.
 
     b0 = c w0 + s w1 and b1 = -s w0 + c w1 (c, s = cos psi, sin psi), so
     d b0 = c d w0 + s d w1 + b1 d psi and d b1 = -s d w0 + c d w1 - b0 d psi.
     """
     b0, b1 = c * w0 + s * w1, -s * w0 + c * w1
-    _comb2(out0, c, g_w0, s, g_w1)
-    _comb2(out1, -s, g_w0, c, g_w1)
-    out0[PSI] += b1
-    out1[PSI] -= b0
+    for k in range(N_STATE):
+        g0, g1 = W[i0, k], W[i1, k]
+        W[out0, k] = c * g0 + s * g1
+        W[out1, k] = -s * g0 + c * g1
+    W[out0, PSI] += b1
+    W[out1, PSI] -= b0
 
 
 # --- eq. (5): approach angle ----------------------------------------------------------------
 
 
 @jit
-def _approach_angle_gradient(
-    ex: float,
-    ey: float,
-    dex: float,
-    dey: float,
-    g_dex: FloatArray,
-    g_dey: FloatArray,
-    psi_d: float,
-    psi_d_dot: float,
-    p: FloatArray,
-    tmp: FloatArray,
-    g_psi_alpha: FloatArray,
-    g_psi_alpha_dot: FloatArray,
+def _approach_angle_rows(
+    W: FloatArray, ex: float, ey: float, dex: float, dey: float, psi_d: float, psi_d_dot: float, p: FloatArray
 ) -> None:
-    """Gradient rows of psi_alpha (5) and its time derivative (ppc.approach_angle).
+    """Rows _G_PSI_ALPHA and _G_PSI_ALPHA_DOT: psi_alpha (5) and its time derivative, as
+    ppc.approach_angle computes them.
 
-    e_x = x - x_d and e_y = y - y_d have unit gradients (columns X, Y); ``g_dex, g_dey`` are
-    those of de_x/dt, de_y/dt. ``tmp`` holds _N_TMP scratch rows. theta's own gradient,
+    e_x = x - x_d and e_y = y - y_d have unit gradients (columns X, Y); de_x/dt, de_y/dt are
+    x_dot - dx_d, y_dot - dy_d, so their rows are W[X], W[Y]. theta's own gradient,
     (e_x d e_y - e_y d e_x) / rho^2, is singular at e = 0; it enters psi_alpha multiplied by
     s = tanh(rho^2 / delta), so s d theta is formed as (s / rho^2)(e_x d e_y - e_y d e_x) with
-    the same series for s / rho^2 that approach_angle uses.
+    the series for s / rho^2 that approach_angle uses.
     """
-    g_s, g_c, g_sdot, g_sor, g_w, g_std, g_theta = tmp[0], tmp[1], tmp[2], tmp[3], tmp[4], tmp[5], tmp[6]
     delta = p[P_DELTA]
     rho2 = ex * ex + ey * ey
     q = rho2 / delta
     s = math.tanh(q)
+    ds = 1.0 - s * s
     # s = tanh(rho^2 / delta): d s = (1 - s^2) (2 e_x d e_x + 2 e_y d e_y) / delta
-    g_s[:] = 0.0
-    g_s[X] = (1.0 - s * s) * 2.0 * ex / delta
-    g_s[Y] = (1.0 - s * s) * 2.0 * ey / delta
+    W[_G_S, X] = ds * 2.0 * ex / delta
+    W[_G_S, Y] = ds * 2.0 * ey / delta
     # ds/dt = 2 (1 - s^2) c / delta with c = e_x de_x/dt + e_y de_y/dt
     cc = ex * dex + ey * dey
-    _comb2(g_c, ex, g_dex, ey, g_dey)
-    g_c[X] += dex
-    g_c[Y] += dey
-    sdot = (1.0 - s * s) * 2.0 * cc / delta
-    _comb2(g_sdot, 2.0 * (1.0 - s * s) / delta, g_c, -4.0 * s * cc / delta, g_s)
+    _comb2(W, _G_C, ex, X, ey, Y)
+    W[_G_C, X] += dex
+    W[_G_C, Y] += dey
+    sdot = ds * 2.0 * cc / delta
+    _comb2(W, _G_SDOT, 2.0 * ds / delta, _G_C, -4.0 * s * cc / delta, _G_S)
     # s / rho^2, by the branch approach_angle takes
-    g_sor[:] = 0.0
     if q < 1e-4:
         sor = (1.0 - q * q / 3.0) / delta
         # d sor = -(2 q / 3) d q / delta, d q = d rho^2 / delta
         k = -(2.0 * q / 3.0) / (delta * delta)
-        g_sor[X] = k * 2.0 * ex
-        g_sor[Y] = k * 2.0 * ey
+        W[_G_SOR, X] = k * 2.0 * ex
+        W[_G_SOR, Y] = k * 2.0 * ey
     else:
         sor = s / rho2
         # d (s / rho^2) = (d s - sor d rho^2) / rho^2
-        _scale(g_sor, 1.0 / rho2, g_s)
-        g_sor[X] -= sor * 2.0 * ex / rho2
-        g_sor[Y] -= sor * 2.0 * ey / rho2
+        W[_G_SOR, X] = (W[_G_S, X] - sor * 2.0 * ex) / rho2
+        W[_G_SOR, Y] = (W[_G_S, Y] - sor * 2.0 * ey) / rho2
     # s theta_dot = sor w, w = e_x de_y/dt - e_y de_x/dt
     w = ex * dey - ey * dex
-    _comb2(g_w, ex, g_dey, -ey, g_dex)
-    g_w[X] += dey
-    g_w[Y] -= dex
-    _comb2(g_std, w, g_sor, sor, g_w)
+    _comb2(W, _G_CROSS, ex, Y, -ey, X)
+    W[_G_CROSS, X] += dey
+    W[_G_CROSS, Y] -= dex
+    _comb2(W, _G_STD, w, _G_SOR, sor, _G_CROSS)
     # d theta = (e_x d e_y - e_y d e_x) / rho^2 (both readings of theta); 0 at e = 0 exactly
-    g_theta[:] = 0.0
     if rho2 > 0.0:
-        g_theta[X] = -ey / rho2
-        g_theta[Y] = ex / rho2
+        W[_G_THETA, X] = -ey / rho2
+        W[_G_THETA, Y] = ex / rho2
     if int(p[P_APPROACH]) == APPROACH_LITERAL:
         theta = math.atan2(ey, ex)
     else:
         theta = math.atan2(-ey, -ex)
+    pa, pad = _G_PSI_ALPHA, _G_PSI_ALPHA_DOT
     if int(p[P_BLEND]) == BLEND_LITERAL:
         # psi_alpha = theta s + psi_d (1 - s)
-        _scale(g_psi_alpha, theta - psi_d, g_s)
-        g_psi_alpha[X] -= sor * ey  # s d theta
-        g_psi_alpha[Y] += sor * ex
+        _scale(W, pa, theta - psi_d, _G_S)
+        W[pa, X] -= sor * ey  # s d theta
+        W[pa, Y] += sor * ex
         # psi_alpha_dot = s theta_dot + theta s_dot + psi_d_dot (1 - s) - psi_d s_dot
-        _comb3(g_psi_alpha_dot, 1.0, g_std, theta - psi_d, g_sdot, -psi_d_dot, g_s)
-        _axpy(g_psi_alpha_dot, sdot, g_theta)
+        _comb3(W, pad, 1.0, _G_STD, theta - psi_d, _G_SDOT, -psi_d_dot, _G_S)
+        _axpy(W, pad, sdot, _G_THETA)
     else:
         gap = wrap_angle(theta - psi_d)
         # psi_alpha = psi_d + s gap, d gap = d theta
-        _scale(g_psi_alpha, gap, g_s)
-        g_psi_alpha[X] -= sor * ey
-        g_psi_alpha[Y] += sor * ex
+        _scale(W, pa, gap, _G_S)
+        W[pa, X] -= sor * ey
+        W[pa, Y] += sor * ex
         # psi_alpha_dot = psi_d_dot + s_dot gap + s theta_dot - s psi_d_dot
-        _comb3(g_psi_alpha_dot, gap, g_sdot, 1.0, g_std, -psi_d_dot, g_s)
-        _axpy(g_psi_alpha_dot, sdot, g_theta)
+        _comb3(W, pad, gap, _G_SDOT, 1.0, _G_STD, -psi_d_dot, _G_S)
+        _axpy(W, pad, sdot, _G_THETA)
 
 
 # --- eqs. (14)-(15): error map ------------------------------------------------------------
@@ -383,12 +379,14 @@ def phi1_norm_gradient(
     """d ||phi_1|| / d (u, v, r, X_d1', X_d2', X_d3') of ppc.phi1_norm, eq. (22).
 
     The spectral norm is differentiated through its singular vectors
-    (:func:`_spectral_sensitivity`), not through the closed-form eigenvalue: that formula's
-    acos has an infinite slope where the two smaller eigenvalues meet, a point where the
-    largest is still smooth; the singular-vector form is exact there, costs a fraction of
-    one bounding_function call, and agrees with central differences of bounding_function to
-    ~1e-9 relative (tests/sim_core/test_jacobian.py). Finite differences of phi would cost 12
-    bounding_function calls and give ~1e-10 at best.
+    (:func:`_spectral_sensitivity`), not by finite differences of ppc.bounding_function, and
+    not through the closed-form eigenvalue, whose acos has an infinite slope where the two
+    smaller eigenvalues meet (a point where the largest is still smooth). Why: it costs about
+    one bounding_function call, where central differences of phi would cost 12 (~2 RHS
+    calls); and it is exact up to rounding: u_i v_j agree with numpy's SVD to ~1e-14, growing
+    as eps / gap near a repeated largest singular value (1e-12 at a relative gap of 1e-3),
+    while central differences of phi are good to ~1e-8 at best (tests/sim_core/test_jacobian.py
+    checks it against both).
     """
     # phi_1 = [[X_d1', -v r, 0], [u r, X_d2', 0], [-u v, u v, X_d3']]
     m00, m01 = xd1, -v * r
@@ -456,17 +454,12 @@ def bounding_function_gradient(nu: Vec3Like, xd_dot: Vec3Like, p: FloatArray) ->
 
 @jit
 def _step2_rows(
-    y: FloatArray,
-    xd_dot: Vec3Like,
-    feedback: Vec3Like,
-    p: FloatArray,
-    G: FloatArray,
-    jac: FloatArray,
+    y: FloatArray, xd_dot: Vec3Like, feedback: Vec3Like, p: FloatArray, W: FloatArray
 ) -> tuple[float, float]:
-    """Rows LAMBDA2, CHI2, MHAT, THETA_HAT of the Jacobian (ppc.step2); the gradient rows of
-    the unsaturated tau_u, tau_r into G[_G_TAU_U], G[_G_TAU_R]; returns (tau_u, tau_r).
+    """Step 2 of the design (ppc.step2): the rows LAMBDA2, CHI2, MHAT, THETA_HAT and the rows
+    _G_TAU_U, _G_TAU_R of the unsaturated tau_u, tau_r; returns (tau_u, tau_r).
 
-    Reads the gradient rows of X_d_dot (jac[XD0 + j]) and of the feedback (G[_G_FB + j]).
+    Reads the rows of X_d_dot (W[XD0 + j]) and of the feedback (W[_G_FB + j]).
     """
     u, v, r = y[U], y[V], y[R]
     K2 = p[P_K2]
@@ -477,92 +470,73 @@ def _step2_rows(
     dth = 1.0 - th * th
     # (25): zbar2 = nu - X_d + K2 [0, tanh(lambda2), 0]
     zb = (u - y[XD0], v - y[XD0 + 1] + K2 * th, r - y[XD0 + 2])
-    g_zb0, g_zb1, g_zb2 = G[_G_ZB], G[_G_ZB + 1], G[_G_ZB + 2]
-    g_zb0[:] = 0.0
-    g_zb1[:] = 0.0
-    g_zb2[:] = 0.0
-    g_zb0[U], g_zb0[XD0] = 1.0, -1.0
-    g_zb1[V], g_zb1[XD0 + 1], g_zb1[LAMBDA2] = 1.0, -1.0, K2 * dth
-    g_zb2[R], g_zb2[XD0 + 2] = 1.0, -1.0
+    zb0, zb1, zb2 = _G_ZB, _G_ZB + 1, _G_ZB + 2
+    W[zb0, U], W[zb0, XD0] = 1.0, -1.0
+    W[zb1, V], W[zb1, XD0 + 1], W[zb1, LAMBDA2] = 1.0, -1.0, K2 * dth
+    W[zb2, R], W[zb2, XD0 + 2] = 1.0, -1.0
     # (24): phi(nu, X_d_dot)
     phi = bounding_function((u, v, r), xd_dot, p)
     phi2 = phi * phi
     du, dv, dr, dx1, dx2, dx3 = bounding_function_gradient((u, v, r), xd_dot, p)
-    g_phi = G[_G_PHI]
-    _comb3(g_phi, dx1, jac[XD0], dx2, jac[XD0 + 1], dx3, jac[XD0 + 2])
-    g_phi[U] += du
-    g_phi[V] += dv
-    g_phi[R] += dr
-    # common bracket of (28) and (32): g = -K3 zbar2 - feedback - Theta_hat phi^2 zbar2
+    _comb3(W, _G_PHI, dx1, XD0, dx2, XD0 + 1, dx3, XD0 + 2)
+    W[_G_PHI, U] += du
+    W[_G_PHI, V] += dv
+    W[_G_PHI, R] += dr
+    # common bracket of (28) and (32): g = -K3 zbar2 - feedback - Theta_hat phi^2 zbar2, with
+    # K3 = [[k11, k12, 0], [-k12, k22, -k23], [0, k23, k33]] (ppc.k3_times)
     k11, k12, k22, k23, k33 = p[P_K3_11], p[P_K3_12], p[P_K3_22], p[P_K3_23], p[P_K3_33]
     tp = theta_hat * phi2
-    g_g0, g_g1, g_g2 = G[_G_G], G[_G_G + 1], G[_G_G + 2]
-    _comb3(g_g0, -(k11 + tp), g_zb0, -k12, g_zb1, -1.0, G[_G_FB])
-    _comb3(g_g1, k12, g_zb0, -(k22 + tp), g_zb1, k23, g_zb2)
-    _axpy(g_g1, -1.0, G[_G_FB + 1])
-    _comb3(g_g2, -k23, g_zb1, -(k33 + tp), g_zb2, -1.0, G[_G_FB + 2])
+    g0_, g1_, g2_ = _G_G, _G_G + 1, _G_G + 2
+    _comb3(W, g0_, -(k11 + tp), zb0, -k12, zb1, -1.0, _G_FB)
+    _comb3(W, g1_, k12, zb0, -(k22 + tp), zb1, k23, zb2)
+    _axpy(W, g1_, -1.0, _G_FB + 1)
+    _comb3(W, g2_, -k23, zb1, -(k33 + tp), zb2, -1.0, _G_FB + 2)
     # d (Theta_hat phi^2 zbar2_i) also has phi^2 zbar2_i d Theta_hat + 2 Theta_hat phi zbar2_i d phi
-    _axpy(g_g0, -2.0 * theta_hat * phi * zb[0], g_phi)
-    _axpy(g_g1, -2.0 * theta_hat * phi * zb[1], g_phi)
-    _axpy(g_g2, -2.0 * theta_hat * phi * zb[2], g_phi)
-    g_g0[THETA_HAT] -= phi2 * zb[0]
-    g_g1[THETA_HAT] -= phi2 * zb[1]
-    g_g2[THETA_HAT] -= phi2 * zb[2]
-    k3zb1 = -k12 * zb[0] + k22 * zb[1] - k23 * zb[2]
+    for i in range(3):
+        _axpy(W, _G_G + i, -2.0 * theta_hat * phi * zb[i], _G_PHI)
+        W[_G_G + i, THETA_HAT] -= phi2 * zb[i]
     g0 = -(k11 * zb[0] + k12 * zb[1]) - feedback[0] - tp * zb[0]
-    g1 = -k3zb1 - feedback[1] - tp * zb[1]
+    g1 = -(-k12 * zb[0] + k22 * zb[1] - k23 * zb[2]) - feedback[1] - tp * zb[1]
     g2 = -(k23 * zb[1] + k33 * zb[2]) - feedback[2] - tp * zb[2]
     # (28): xi_bar2 = g_2 + gamma Lambda_2 lambda2, Lambda_2 = 1 - tanh^2(lambda2)
     gamma = p[P_GAMMA]
     xi_bar2 = g1 + gamma * dth * lam2
-    g_xib = G[_G_XI_BAR]
-    g_xib[:] = g_g1
+    _scale(W, _G_XI_BAR, 1.0, g1_)
     # d (Lambda_2 lambda2) / d lambda2 = Lambda_2 - 2 tanh Lambda_2 lambda2
-    g_xib[LAMBDA2] += gamma * (dth - 2.0 * th * dth * lam2)
+    W[_G_XI_BAR, LAMBDA2] += gamma * (dth - 2.0 * th * dth * lam2)
     # (27), (29): xi_2 = N_2(chi2) xi_bar2, N_2' = 2 chi cos chi - chi^2 sin chi
     n2 = nussbaum(chi2)
     dn2 = 2.0 * chi2 * math.cos(chi2) - chi2 * chi2 * math.sin(chi2)
     # (26): lambda2_dot = (-gamma lambda2 + xi_2) / K2
-    row = jac[LAMBDA2]
-    _scale(row, n2 / K2, g_xib)
-    row[CHI2] += dn2 * xi_bar2 / K2
-    row[LAMBDA2] -= gamma / K2
+    _scale(W, LAMBDA2, n2 / K2, _G_XI_BAR)
+    W[LAMBDA2, CHI2] += dn2 * xi_bar2 / K2
+    W[LAMBDA2, LAMBDA2] -= gamma / K2
     # (30): chi2_dot = gamma_chi zbar2_2 xi_bar2
-    _comb2(jac[CHI2], p[P_GAMMA_CHI] * xi_bar2, g_zb1, p[P_GAMMA_CHI] * zb[1], g_xib)
+    _comb2(W, CHI2, p[P_GAMMA_CHI] * xi_bar2, zb1, p[P_GAMMA_CHI] * zb[1], _G_XI_BAR)
     # (33): m_hat_jj' = -H_j (tau_bar_j zbar2_j + Omega_j m_hat_jj), tau_bar = L2 g
-    row = jac[MHAT0]
-    _comb2(row, -p[P_H] * zb[0], g_g0, -p[P_H] * g0, g_zb0)
-    row[MHAT0] -= p[P_H] * p[P_OMEGA]
-    jac[MHAT0 + 1, :] = 0.0
-    jac[MHAT0 + 1, MHAT0 + 1] = -p[P_H + 1] * p[P_OMEGA + 1]
-    row = jac[MHAT0 + 2]
-    _comb2(row, -p[P_H + 2] * zb[2], g_g2, -p[P_H + 2] * g2, g_zb2)
-    row[MHAT0 + 2] -= p[P_H + 2] * p[P_OMEGA + 2]
+    h0, h1, h2 = p[P_H], p[P_H + 1], p[P_H + 2]
+    _comb2(W, MHAT0, -h0 * zb[0], g0_, -h0 * g0, zb0)
+    W[MHAT0, MHAT0] -= h0 * p[P_OMEGA]
+    W[MHAT0 + 1, MHAT0 + 1] = -h1 * p[P_OMEGA + 1]
+    _comb2(W, MHAT0 + 2, -h2 * zb[2], g2_, -h2 * g2, zb2)
+    W[MHAT0 + 2, MHAT0 + 2] -= h2 * p[P_OMEGA + 2]
     # (34): Theta_hat' = Gamma [phi^2 ||zbar2||^2 - sigma Theta_hat]
     gam = p[P_GAMMA_THETA]
     zz = zb[0] ** 2 + zb[1] ** 2 + zb[2] ** 2
-    row = jac[THETA_HAT]
-    _comb3(
-        row, 2.0 * gam * phi2 * zb[0], g_zb0, 2.0 * gam * phi2 * zb[1], g_zb1, 2.0 * gam * phi2 * zb[2], g_zb2
-    )
-    _axpy(row, 2.0 * gam * phi * zz, g_phi)
-    row[THETA_HAT] -= gam * p[P_SIGMA]
+    k = 2.0 * gam * phi2
+    _comb3(W, THETA_HAT, k * zb[0], zb0, k * zb[1], zb1, k * zb[2], zb2)
+    _axpy(W, THETA_HAT, 2.0 * gam * phi * zz, _G_PHI)
+    W[THETA_HAT, THETA_HAT] -= gam * p[P_SIGMA]
     # (32): tau = M_hat L2 g: tau_u = m11_hat g_1, tau_r = m33_hat g_3
     m_hat0, m_hat2 = y[MHAT0], y[MHAT0 + 2]
-    _scale(G[_G_TAU_U], m_hat0, g_g0)
-    G[_G_TAU_U, MHAT0] += g0
-    _scale(G[_G_TAU_R], m_hat2, g_g2)
-    G[_G_TAU_R, MHAT0 + 2] += g2
+    _scale(W, _G_TAU_U, m_hat0, g0_)
+    W[_G_TAU_U, MHAT0] += g0
+    _scale(W, _G_TAU_R, m_hat2, g2_)
+    W[_G_TAU_R, MHAT0 + 2] += g2
     return m_hat0 * g0, m_hat2 * g2
 
 
-# --- the closed loop ----------------------------------------------------------------------
-
-
-@jit
-def _damping_slope(x: float, linear: float, quadratic: float) -> float:
-    """d/dx of (linear + quadratic |x|) x, the damping force of one axis."""
-    return linear + 2.0 * quadratic * abs(x)
+# --- actuators, disturbance, vehicle ---------------------------------------------------------
 
 
 @jit
@@ -576,10 +550,16 @@ def _clipped(tau: float, limit: float) -> bool:
 
 
 @jit
-def _disturbance_gradient(
-    t: float, psi: float, nu: Vec3Like, p: FloatArray, tab: FloatArray, g_d0: FloatArray, g_d1: FloatArray
+def _damping_slope(x: float, linear: float, quadratic: float) -> float:
+    """d/dx of (linear + quadratic |x|) x, the damping force of one axis."""
+    return linear + 2.0 * quadratic * abs(x)
+
+
+@jit
+def _disturbance_rows(
+    t: float, psi: float, nu: Vec3Like, p: FloatArray, tab: FloatArray, W: FloatArray
 ) -> None:
-    """Gradient rows of d_1, d_2 of disturbance.body_disturbance (d_3 never depends on y).
+    """Rows _G_D, _G_D + 1 of d_1, d_2 of disturbance.body_disturbance (d_3 never depends on y).
 
     paper-49/-50: d = k J^T(psi) f(t), so d d_1 / d psi = d_2 and d d_2 / d psi = -d_1.
     current, gauss-markov: d_j = D_j(nu_j) nu_j - D_j(nu_r,j) nu_r,j with
@@ -589,8 +569,8 @@ def _disturbance_gradient(
     kind = int(p[P_DIST_KIND])
     if kind == DIST_PAPER49 or kind == DIST_PAPER50:
         d = body_disturbance(t, psi, nu, p, tab)
-        g_d0[PSI] = d[1]
-        g_d1[PSI] = -d[0]
+        W[_G_D, PSI] = d[1]
+        W[_G_D + 1, PSI] = -d[0]
         return
     if kind == DIST_CURRENT:
         speed, direction = p[P_CURRENT_SPEED], p[P_CURRENT_DIRECTION]
@@ -604,11 +584,14 @@ def _disturbance_gradient(
     s0, s0r = _damping_slope(nu[0], p[P_XU], p[P_XUU]), _damping_slope(ur, p[P_XU], p[P_XUU])
     s1, s1r = _damping_slope(nu[1], p[P_YV], p[P_YVV]), _damping_slope(vr, p[P_YV], p[P_YVV])
     # d_1 = f_1(u) - f_1(u - u_c), d u_c = v_c d psi
-    g_d0[U] = s0 - s0r
-    g_d0[PSI] = s0r * vcb
+    W[_G_D, U] = s0 - s0r
+    W[_G_D, PSI] = s0r * vcb
     # d_2 = f_2(v) - f_2(v - v_c), d v_c = -u_c d psi
-    g_d1[V] = s1 - s1r
-    g_d1[PSI] = -s1r * ucb
+    W[_G_D + 1, V] = s1 - s1r
+    W[_G_D + 1, PSI] = -s1r * ucb
+
+
+# --- the closed loop ----------------------------------------------------------------------
 
 
 @jit
@@ -617,8 +600,7 @@ def closed_loop_jacobian(t: float, y: FloatArray, p: FloatArray, tab: FloatArray
 
     jac[i, j] is d(dy_i/dt)/dy_j, states indexed as in :mod:`sim_core.layout`.
     """
-    G = np.zeros((_N_ROWS, N_STATE))
-    jac[:, :] = 0.0
+    W = np.zeros((_N_ROWS, N_STATE))
     # reference and desired heading: functions of t only
     xd, yd, dxd, dyd, ddxd, ddyd = position_reference(t, p, tab)
     psi_d, psi_d_dot = desired_heading(xd, yd, dxd, dyd, ddxd, ddyd, p)
@@ -627,109 +609,99 @@ def closed_loop_jacobian(t: float, y: FloatArray, p: FloatArray, tab: FloatArray
     c, s = J[0][0], J[1][0]
     # (1): eta_dot = J(psi) nu; its rows are also those of de_x/dt, de_y/dt in (4)
     xdot, ydot, _ = earth_from_body(psi, u, v, r)
-    g_xdot, g_ydot = jac[X], jac[Y]
-    g_xdot[PSI], g_xdot[U], g_xdot[V] = -ydot, c, -s
-    g_ydot[PSI], g_ydot[U], g_ydot[V] = xdot, s, c
-    jac[PSI, R] = 1.0
+    W[X, PSI], W[X, U], W[X, V] = -ydot, c, -s
+    W[Y, PSI], W[Y, U], W[Y, V] = xdot, s, c
+    W[PSI, R] = 1.0
 
     # --- the law: e, psi_alpha (4)-(5), alpha (17) or (52), X_d_dot (18), feedback --------
     e, eta_alpha_dot, _ = tracking_error(y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p)
-    g_e0, g_e1, g_e2 = G[_G_E], G[_G_E + 1], G[_G_E + 2]
-    g_pa, g_pad = G[_G_PSI_ALPHA], G[_G_PSI_ALPHA_DOT]
-    _approach_angle_gradient(
-        e[0], e[1], xdot - dxd, ydot - dyd, g_xdot, g_ydot, psi_d, psi_d_dot, p, G[_G_TMP:], g_pa, g_pad
-    )
+    _approach_angle_rows(W, e[0], e[1], xdot - dxd, ydot - dyd, psi_d, psi_d_dot, p)
     # e = eta - eta_alpha (4); wrapping e_psi does not change its slope
-    g_e0[X] = 1.0
-    g_e1[Y] = 1.0
-    _scale(g_e2, -1.0, g_pa)
-    g_e2[PSI] += 1.0
-    g_w0, g_w1, g_w2 = G[_G_W], G[_G_W + 1], G[_G_W + 2]
-    g_f0, g_f1, g_f2 = G[_G_FB_EARTH], G[_G_FB_EARTH + 1], G[_G_FB_EARTH + 2]
+    e0, e1, e2 = _G_E, _G_E + 1, _G_E + 2
+    W[e0, X] = 1.0
+    W[e1, Y] = 1.0
+    _scale(W, e2, -1.0, _G_PSI_ALPHA)
+    W[e2, PSI] += 1.0
+    w0, w1, w2 = _G_W, _G_W + 1, _G_W + 2
+    f0, f1, f2 = _G_FB_EARTH, _G_FB_EARTH + 1, _G_FB_EARTH + 2
+    k1 = (p[P_K1], p[P_K1 + 1], p[P_K1 + 2])
     if int(p[P_LAW]) == LAW_COM:
         # (52): w = -K1 e + eta_alpha_dot; eta_alpha_dot = (dx_d, dy_d, psi_alpha_dot)
-        _scale(g_w0, -p[P_K1], g_e0)
-        _scale(g_w1, -p[P_K1 + 1], g_e1)
-        _comb2(g_w2, -p[P_K1 + 2], g_e2, 1.0, g_pad)
         w = (
-            -p[P_K1] * e[0] + eta_alpha_dot[0],
-            -p[P_K1 + 1] * e[1] + eta_alpha_dot[1],
-            -p[P_K1 + 2] * e[2] + eta_alpha_dot[2],
+            -k1[0] * e[0] + eta_alpha_dot[0],
+            -k1[1] * e[1] + eta_alpha_dot[1],
+            -k1[2] * e[2] + eta_alpha_dot[2],
         )
+        _scale(W, w0, -k1[0], e0)
+        _scale(W, w1, -k1[1], e1)
+        _comb2(W, w2, -k1[2], e2, 1.0, _G_PSI_ALPHA_DOT)
         alpha = com_intermediate_control(psi, e, eta_alpha_dot, p)
         # (51): feedback J^T(psi) e
         fe = e
-        g_f0[:] = g_e0
-        g_f1[:] = g_e1
-        g_f2[:] = g_e2
+        for j in range(3):
+            _scale(W, _G_FB_EARTH + j, 1.0, _G_E + j)
     else:
         z0, P0, Q0, dP0, dQ0 = _error_map_partials(t, e[0], p, 0)
-        z1_, P1, Q1, dP1, dQ1 = _error_map_partials(t, e[1], p, 1)
+        z1, P1, Q1, dP1, dQ1 = _error_map_partials(t, e[1], p, 1)
         z2, P2, Q2, dP2, dQ2 = _error_map_partials(t, e[2], p, 2)
         # (17): w_j = (-K1_j z1_j - Q_j) / P_j + eta_alpha_dot_j - P_j z1_j, a function of
-        # e_j (z1_j, P_j = dz1_j/de_j, Q_j) and of eta_alpha_dot_j:
+        # e_j (through z1_j, P_j = dz1_j/de_j and Q_j) and of eta_alpha_dot_j:
         # dw_j/de_j = -K1_j - Q_j'/P_j + (K1_j z1_j + Q_j) P_j'/P_j^2 - z1_j P_j' - P_j^2
-        k1 = (p[P_K1], p[P_K1 + 1], p[P_K1 + 2])
-        dw0 = -k1[0] - dQ0 / P0 + (k1[0] * z0 + Q0) * dP0 / (P0 * P0) - z0 * dP0 - P0 * P0
-        dw1 = -k1[1] - dQ1 / P1 + (k1[1] * z1_ + Q1) * dP1 / (P1 * P1) - z1_ * dP1 - P1 * P1
-        dw2 = -k1[2] - dQ2 / P2 + (k1[2] * z2 + Q2) * dP2 / (P2 * P2) - z2 * dP2 - P2 * P2
-        _scale(g_w0, dw0, g_e0)
-        _scale(g_w1, dw1, g_e1)
-        _comb2(g_w2, dw2, g_e2, 1.0, g_pad)
         w = (
             (-k1[0] * z0 - Q0) / P0 + eta_alpha_dot[0] - P0 * z0,
-            (-k1[1] * z1_ - Q1) / P1 + eta_alpha_dot[1] - P1 * z1_,
+            (-k1[1] * z1 - Q1) / P1 + eta_alpha_dot[1] - P1 * z1,
             (-k1[2] * z2 - Q2) / P2 + eta_alpha_dot[2] - P2 * z2,
         )
-        z1 = (z0, z1_, z2)
-        Pv = (P0, P1, P2)
-        alpha = intermediate_control(psi, z1, Pv, (Q0, Q1, Q2), eta_alpha_dot, p)
+        dw0 = -k1[0] - dQ0 / P0 + (k1[0] * z0 + Q0) * dP0 / (P0 * P0) - z0 * dP0 - P0 * P0
+        dw1 = -k1[1] - dQ1 / P1 + (k1[1] * z1 + Q1) * dP1 / (P1 * P1) - z1 * dP1 - P1 * P1
+        dw2 = -k1[2] - dQ2 / P2 + (k1[2] * z2 + Q2) * dP2 / (P2 * P2) - z2 * dP2 - P2 * P2
+        _scale(W, w0, dw0, e0)
+        _scale(W, w1, dw1, e1)
+        _comb2(W, w2, dw2, e2, 1.0, _G_PSI_ALPHA_DOT)
+        alpha = intermediate_control(psi, (z0, z1, z2), (P0, P1, P2), (Q0, Q1, Q2), eta_alpha_dot, p)
         # (32): feedback J^T(psi) P z1, d (P_j z1_j) / de_j = P_j' z1_j + P_j^2
-        fe = (P0 * z0, P1 * z1_, P2 * z2)
-        _scale(g_f0, dP0 * z0 + P0 * P0, g_e0)
-        _scale(g_f1, dP1 * z1_ + P1 * P1, g_e1)
-        _scale(g_f2, dP2 * z2 + P2 * P2, g_e2)
+        fe = (P0 * z0, P1 * z1, P2 * z2)
+        _scale(W, f0, dP0 * z0 + P0 * P0, e0)
+        _scale(W, f1, dP1 * z1 + P1 * P1, e1)
+        _scale(W, f2, dP2 * z2 + P2 * P2, e2)
     # alpha = J^T(psi) w
-    g_a0, g_a1, g_a2 = G[_G_ALPHA], G[_G_ALPHA + 1], G[_G_ALPHA + 2]
-    _rotate_to_body(c, s, w[0], w[1], g_w0, g_w1, g_a0, g_a1)
-    g_a2[:] = g_w2
+    _rotate_to_body(W, c, s, w[0], w[1], w0, w1, _G_ALPHA, _G_ALPHA + 1)
+    _scale(W, _G_ALPHA + 2, 1.0, w2)
     # (18): X_d_dot = (alpha - X_d) / T_d
     td = p[P_TD]
     for j in range(3):
-        _scale(jac[XD0 + j], 1.0 / td, G[_G_ALPHA + j])
-        jac[XD0 + j, XD0 + j] -= 1.0 / td
+        _scale(W, XD0 + j, 1.0 / td, _G_ALPHA + j)
+        W[XD0 + j, XD0 + j] -= 1.0 / td
     xd_dot = filter_rate(alpha, y, p)
     feedback = body_from_earth(psi, fe[0], fe[1], fe[2])
-    _rotate_to_body(c, s, fe[0], fe[1], g_f0, g_f1, G[_G_FB], G[_G_FB + 1])
-    G[_G_FB + 2, :] = g_f2
+    _rotate_to_body(W, c, s, fe[0], fe[1], f0, f1, _G_FB, _G_FB + 1)
+    _scale(W, _G_FB + 2, 1.0, f2)
 
     # --- Step 2 (25)-(34), then the actuators -------------------------------------------
-    tau_u, tau_r = _step2_rows(y, xd_dot, feedback, p, G, jac)
-    g_tau_u, g_tau_r = G[_G_TAU_U], G[_G_TAU_R]
+    tau_u, tau_r = _step2_rows(y, xd_dot, feedback, p, W)
     if _clipped(tau_u, p[P_TAU_U_MAX]):
-        g_tau_u[:] = 0.0
+        W[_G_TAU_U, :] = 0.0
     if _clipped(tau_r, p[P_TAU_R_MAX]):
-        g_tau_r[:] = 0.0
+        W[_G_TAU_R, :] = 0.0
 
     # --- disturbance, then (2) --------------------------------------------------------------
-    g_d0, g_d1 = G[_G_D], G[_G_D + 1]
-    _disturbance_gradient(t, psi, (u, v, r), p, tab, g_d0, g_d1)
+    _disturbance_rows(t, psi, (u, v, r), p, tab, W)
     m11, m22, m33 = p[P_M11], p[P_M22], p[P_M33]
     # (2): m11 u' = tau_u + d_1 + m22 v r - d11(u) u
-    row = jac[U]
-    _comb2(row, 1.0 / m11, g_tau_u, 1.0 / m11, g_d0)
-    row[U] -= _damping_slope(u, p[P_XU], p[P_XUU]) / m11
-    row[V] += m22 * r / m11
-    row[R] += m22 * v / m11
+    _comb2(W, U, 1.0 / m11, _G_TAU_U, 1.0 / m11, _G_D)
+    W[U, U] -= _damping_slope(u, p[P_XU], p[P_XUU]) / m11
+    W[U, V] += m22 * r / m11
+    W[U, R] += m22 * v / m11
     # m22 v' = d_2 - m11 u r - d22(v) v
-    row = jac[V]
-    _scale(row, 1.0 / m22, g_d1)
-    row[U] -= m11 * r / m22
-    row[V] -= _damping_slope(v, p[P_YV], p[P_YVV]) / m22
-    row[R] -= m11 * u / m22
+    _scale(W, V, 1.0 / m22, _G_D + 1)
+    W[V, U] -= m11 * r / m22
+    W[V, V] -= _damping_slope(v, p[P_YV], p[P_YVV]) / m22
+    W[V, R] -= m11 * u / m22
     # m33 r' = tau_r + d_3 - (m22 - m11) u v - d33(r) r; d_3 has no state derivative
-    row = jac[R]
-    _scale(row, 1.0 / m33, g_tau_r)
-    row[U] -= (m22 - m11) * v / m33
-    row[V] -= (m22 - m11) * u / m33
-    row[R] -= _damping_slope(r, p[P_NR], p[P_NRR]) / m33
+    _scale(W, R, 1.0 / m33, _G_TAU_R)
+    W[R, U] -= (m22 - m11) * v / m33
+    W[R, V] -= (m22 - m11) * u / m33
+    W[R, R] -= _damping_slope(r, p[P_NR], p[P_NRR]) / m33
+    for i in range(N_STATE):
+        for j in range(N_STATE):
+            jac[i, j] = W[i, j]

@@ -46,11 +46,14 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import assume, example, given
+from hypothesis import strategies as st
 
 from sim_core import layout as L
+from sim_core import ppc
 from sim_core.closed_loop import closed_loop
 from sim_core.compiled import compile_scenario
-from sim_core.jacobian import closed_loop_jacobian
+from sim_core.jacobian import _spectral_sensitivity, bounding_function_gradient, closed_loop_jacobian
 from sim_core.presets import load_preset, with_overrides
 from sim_core.simulate import Simulation
 
@@ -174,6 +177,7 @@ def _branch(t, y, p, tab, aux, dy):
         u >= 0.0,
         v >= 0.0,
         r >= 0.0,
+        *(dy[L.XD] >= 0.0),  # with those of u, v, r: the signs of the entries of phi_1 (24)
         round((y[L.PSI] - psi_alpha - epsi) / (2.0 * math.pi)),  # e_psi wrapped
         (ya >= 0.0) if xa < 0.0 else None,  # atan2's cut
         _wraps(theta - psi_d),  # the gap of blend "wrap"
@@ -187,11 +191,24 @@ def _branch(t, y, p, tab, aux, dy):
         # the |.| of the relative velocity in the damping
         nur = _relative_velocity(t, y, p, tab)
         b += [nur[0] >= 0.0, nur[1] >= 0.0]
-    if int(p[L.P_NORM]) != L.NORM_FRO:
-        # a repeated largest singular value of phi_1 is a kink of the spectral norm
-        sv = np.linalg.svd(_phi1(u, v, r, dy[L.XD]), compute_uv=False)
-        b.append(bool(sv[0] - sv[1] > 1e-6 * sv[0]))
     return tuple(b)
+
+
+def phi1_gap(x):
+    """(sigma_1 - sigma_2) / sigma_1 of phi_1 at x = (u, v, r, X_d_dot): the spectral norm has a
+    kink where it is 0, and no branch test finds that from the two sides (the largest singular
+    value of a symmetric crossing is the same on both); points with a gap below GAP_MIN are
+    left out instead."""
+    sv = np.linalg.svd(_phi1(x[0], x[1], x[2], x[3:]), compute_uv=False)
+    return (sv[0] - sv[1]) / sv[0] if sv[0] > 0.0 else 0.0
+
+
+GAP_MIN = 1e-3
+
+
+def _closed_loop_gap(t, y, p, tab):
+    dy, _ = rhs(t, y, p, tab)
+    return phi1_gap(np.array([y[L.U], y[L.V], y[L.R], *dy[L.XD]]))
 
 
 def _relative_velocity(t, y, p, tab):
@@ -318,6 +335,7 @@ def case_states(preset, times, overrides, p_from):
 @pytest.mark.parametrize("preset,times,overrides,p_from", CASES)
 def test_jacobian_matches_finite_differences_on_real_runs(preset, times, overrides, p_from):
     for t, y, p, tab in case_states(preset, times, overrides, p_from):
+        assert int(p[L.P_NORM]) == L.NORM_FRO or _closed_loop_gap(t, y, p, tab) > GAP_MIN
         c = check_jacobian(t, y, p, tab)
         on_kink = [STATE_NAMES[j] for j in np.nonzero(~c.checked)[0]]
         assert not on_kink, f"t = {t}: columns on a kink: {on_kink}"
@@ -333,6 +351,132 @@ def test_saturation_case_is_clipped():
         clipped += abs(aux[L.A_TAU_U]) >= 200.0
         clipped += abs(aux[L.A_TAU_R]) >= 50.0
     assert clipped >= 1
+
+
+# --- (b) states near those of real runs, every branch of p -------------------------------
+
+#: (preset, time) of the real-run states the generated states are drawn around
+BASES = [(K2000, 0.001), (K2000, 1.0), (K2000, 30.0), ("paper-case-1-k2000-com", 30.0), ("demo-circle", 20.0)]
+_BASE_TIMES = {
+    K2000: (0.001, 1.0, 30.0),
+    "paper-case-1-k2000-com": (0.001, 1.0, 30.0),
+    "demo-circle": (1.0, 20.0),
+}
+
+
+def base_state(k):
+    preset, t = BASES[k]
+    times = _BASE_TIMES[preset]
+    return run_states(preset, (), times)[times.index(t)]
+
+
+@st.composite
+def nearby_cases(draw):
+    """A state near a real-run state, with every option, law, disturbance kind and actuator
+    limit of p drawn independently (so combinations no preset has are covered too)."""
+    t, y, p, tab = base_state(draw(st.integers(0, len(BASES) - 1)))
+    y, p = y.copy(), p.copy()
+    _, aux = rhs(t, y, p, tab)
+    # positions and heading within a third of their funnel margin (poles stay away), the rest
+    # within 5 % of their size
+    margin = [min(aux[L.A_EBAR + j] - aux[L.A_E + j], aux[L.A_E + j] + aux[L.A_ELOW + j]) for j in range(3)]
+    spread = 0.05 * state_scales(y)
+    spread[L.X] = spread[L.Y] = min(margin[0], margin[1]) / 3.0
+    spread[L.PSI] = margin[2] / 3.0
+    y += np.array([draw(st.floats(-1.0, 1.0)) for _ in range(L.N_STATE)]) * spread
+    p[L.P_LAW] = draw(st.sampled_from([L.LAW_PPC, L.LAW_COM]))
+    p[L.P_APPROACH] = draw(st.sampled_from([L.APPROACH_TOWARD, L.APPROACH_LITERAL]))
+    p[L.P_BLEND] = draw(st.sampled_from([L.BLEND_WRAP, L.BLEND_LITERAL]))
+    p[L.P_NORM] = draw(st.sampled_from([L.NORM_SPECTRAL, L.NORM_FRO]))
+    p[L.P_WRAP_ERR] = draw(st.sampled_from([0.0, 1.0]))
+    p[L.P_HEADING] = draw(st.sampled_from([L.HEADING_TANGENT, L.HEADING_LOS]))
+    kinds = [L.DIST_NONE, L.DIST_PAPER49, L.DIST_PAPER50, L.DIST_CURRENT]
+    if p[L.P_TAB_DIST] >= 0:  # the Gauss-Markov samples are in this run's table
+        kinds.append(L.DIST_GAUSS_MARKOV)
+    p[L.P_DIST_KIND] = draw(st.sampled_from(kinds))
+    if p[L.P_DIST_KIND] in (L.DIST_PAPER49, L.DIST_PAPER50):
+        p[L.P_DIST_SCALE] = draw(st.floats(0.0, 10.0))
+    elif p[L.P_DIST_KIND] == L.DIST_CURRENT:
+        p[L.P_CURRENT_SPEED] = draw(st.floats(0.0, 3.0))
+        p[L.P_CURRENT_DIRECTION] = draw(st.floats(-math.pi, math.pi))
+    # actuator limits: none, or a limit the demand exceeds (clipped) or stays within
+    p[L.P_TAU_U_MAX] = p[L.P_TAU_R_MAX] = 0.0
+    _, aux = rhs(t, y, p, tab)
+    for slot, tau in ((L.P_TAU_U_MAX, aux[L.A_TAU_U]), (L.P_TAU_R_MAX, aux[L.A_TAU_R])):
+        p[slot] = draw(st.sampled_from([0.0, 0.5, 2.0])) * abs(tau)
+    return t, y, p, tab
+
+
+@given(case=nearby_cases())
+def test_jacobian_matches_finite_differences_near_real_runs(case):
+    t, y, p, tab = case
+    assume(int(p[L.P_NORM]) == L.NORM_FRO or _closed_loop_gap(t, y, p, tab) > GAP_MIN)
+    c = check_jacobian(t, y, p, tab)
+    # a drawn state may sit next to a kink in a column or two, never in most of them
+    assert c.checked.sum() >= 12, f"only {int(c.checked.sum())} columns off a kink"
+    assert not c.bad.any(), c.message(t)
+
+
+# --- the bounding function (24) on its own -----------------------------------------------
+
+
+def _phi_branch(x, p):
+    """The branch of ppc.bounding_function at x = (u, v, r, X_d_dot): which of |u|, |v|, |r|
+    the max takes, and the signs."""
+    a = np.abs(x[:3])
+    inner = 2 if a[2] > a[1] else 1
+    top = inner if max(a[1], a[2]) > a[0] else 0
+    # the signs of u, v, r and X_d_dot fix those of every entry of phi_1: both norms have a
+    # kink at phi_1 = 0 and the 2-norm of nu one at nu = 0, which a step can only reach by
+    # moving one of them through 0
+    return (top, *(x >= 0.0))
+
+
+@pytest.mark.parametrize("norm", [L.NORM_SPECTRAL, L.NORM_FRO])
+@given(
+    nu=st.tuples(*[st.floats(-3.0, 3.0)] * 3),
+    xd_dot=st.tuples(*[st.floats(-1e3, 1e3)] * 3),
+)
+# the two smaller singular values equal (A = diag(3, 1, 1)): the closed form's acos has an
+# infinite slope there, the largest singular value does not
+@example(nu=(1.0, 0.0, 0.0), xd_dot=(3.0, 1.0, 1.0))
+@example(nu=(0.5, -0.2, 0.1), xd_dot=(0.0, 0.0, 0.0))  # phi_1 from the velocities alone
+def test_bounding_function_gradient_matches_finite_differences(norm, nu, xd_dot):
+    p = np.zeros(L.N_PARAM)
+    p[L.P_NORM] = norm
+    x = np.array([*nu, *xd_dot])
+    assume(norm == L.NORM_FRO or phi1_gap(x) > GAP_MIN)
+
+    def fun(xx):
+        return np.array([ppc.bounding_function(xx[:3], xx[3:], p)]), _phi_branch(xx, p)
+
+    g = np.array([bounding_function_gradient(x[:3], x[3:], p)])
+    scales = state_scales(x)
+    D, usable = fd_ladder(fun, x, scales)
+    Dstar, E, H, checked = best_differences(D, usable, scales)
+    assume(checked.any())
+    bad, _, tol = compare(g, fun(x)[0], Dstar, E, H, checked, scales)
+    assert not bad.any(), f"analytic {g}, FD {Dstar}, tolerance {tol}"
+
+
+@given(
+    nu=st.tuples(*[st.floats(-3.0, 3.0)] * 3),
+    xd_dot=st.tuples(*[st.floats(-1e3, 1e3)] * 3),
+)
+def test_spectral_sensitivity_matches_svd(nu, xd_dot):
+    """d sigma_max / d m_ij = u_i v_j (the top singular pair; its joint sign does not matter).
+    The singular vectors are conditioned as 1 / gap: the tolerance is 1e-13 / gap (unit
+    vectors, so absolute)."""
+    A = _phi1(nu[0], nu[1], nu[2], xd_dot)
+    U_, sv, Vt = np.linalg.svd(A)
+    assume(sv[0] > 0.0)
+    gap = (sv[0] - sv[1]) / sv[0]
+    assume(gap > 1e-6)
+    ref = np.outer(U_[:, 0], Vt[0])
+    entries = ((0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1), (2, 2))
+    got = _spectral_sensitivity(*(A[i, j] for i, j in entries))
+    err = max(abs(g - ref[i, j]) for g, (i, j) in zip(got, entries))
+    assert err <= 1e-13 / gap
 
 
 # --- the comparison can fail --------------------------------------------------------------
