@@ -121,7 +121,7 @@ class IntegratorConfig(NamedTuple):
     stiff_start: float  # s, auto: Rosenbrock over [0, stiff_start]
     stiff_span: float  # s, auto: least time on BDF after a later hand-over (it grows)
     h_stiff: float  # s, auto: a Dormand-Prince step below this hands over to BDF
-    jac_every: int  # Rosenbrock: accepted steps between finite-difference Jacobians
+    jac_every: int  # accepted steps between Jacobians (Rosenbrock; BDF: at most this many)
     max_steps: int  # accepted steps one call may take before it returns ST_MAX_STEPS
 
 
@@ -644,13 +644,17 @@ def advance(
                     ist[I_EQUAL] = 0
                 order = int(ist[I_ORDER])
                 c = hs / NDF_ALPHA[order]
-                if need_jac:
+                if need_jac or ist[I_JAC_AGE] >= jac_every:
+                    # refreshed when Newton stalls, and at least every jac_every steps: a
+                    # Newton that converges in one iteration on the carried rate never
+                    # measures the rate again, so a Jacobian could otherwise go stale unseen
                     if f0_stale:
                         _refresh(model, t, y, p, tab, f0, aux, ist)
                         f0_stale = False
                     _jacobian(model, t, y, f0, p, tab, jac, k7, aux_new, ist)
                     need_jac = False
                     jac_current = True
+                    ist[I_JAC_AGE] = 0
                     lu_c = -1.0
                     fst[F_CRATE] = CRATE_NEW_JAC
                 en = ERR_FAILED
@@ -730,6 +734,7 @@ def advance(
                             for i in range(n):
                                 hist[j, i] += hist[j + 1, i]
                         ist[I_EQUAL] += 1
+                        ist[I_JAC_AGE] += 1
                         jac_current = False
                         hnew = hs
                         if ist[I_EQUAL] >= order + 1:
