@@ -11,7 +11,7 @@ The gradient rows live in one work array ``W`` (allocated once per call), addres
 named row constants ``_G_*`` below; rows 0 .. N_STATE - 1 are the Jacobian's own rows
 (W[U] = d u_dot / d y, ...). The row arithmetic takes (W, row indices) rather than row views:
 each view costs numba a reference-count round trip, which made an earlier version of this
-module twice as slow.
+module about 1.5 times slower.
 
 Non-differentiable points take the derivative of the branch the function itself takes there:
 
@@ -21,14 +21,16 @@ Non-differentiable points take the derivative of the branch the function itself 
   strictly larger/smaller): the selected argument's gradient; so an actuator exactly at its
   limit, or beyond it, has zero derivative (the clipped side);
 * ``wrap_angle``: slope 1 (the 2 pi jump has no derivative);
-* the spectral norm at a repeated largest singular value: see :func:`_spectral_sensitivity`.
+* the spectral norm at a repeated largest singular value: see :func:`_spectral_sensitivity`;
+* both norms of phi_1 at phi_1 = 0 (t = 0 of every preset: X_d(0) = alpha(0) and v = r = 0):
+  the subgradient 0, as for sqrt(max(0, lambda)) at lambda = 0.
 
 The reference eta_d(t), the desired heading psi_d (computed from the reference alone, in both
 readings), the funnel bounds (7)-(8), f(t) of (49)-(50) and the Gauss-Markov current depend on
 t only: they have no state derivative.
 
-Cost (``python -m auv_ppc.bench.jacobian``): see the bench; a forward-difference Jacobian costs
-N_STATE right-hand-side calls.
+Cost (``python -m auv_ppc.bench.jacobian``, states of paper-case-1-k2000 and of the comparison
+law): 2.4-2.8 right-hand-side calls, where a forward-difference Jacobian costs N_STATE = 15.
 """
 
 from __future__ import annotations
@@ -175,15 +177,14 @@ def _axpy(W: FloatArray, out: int, a: float, i: int) -> None:
 
 @jit
 def _rotate_to_body(
-    W: FloatArray, c: float, s: float, w0: float, w1: float, i0: int, i1: int, out0: int, out1: int
+    W: FloatArray, c: float, s: float, b0: float, b1: float, i0: int, i1: int, out0: int, out1: int
 ) -> None:
-    """Rows out0, out1 of the planar part of J^T(psi) w (kinematics.body_from_earth), from the
-    rows i0, i1 of w0, w1.
+    """Rows out0, out1 of the planar part of b = J^T(psi) w (kinematics.body_from_earth), from
+    the rows i0, i1 of w0, w1 and the values b0, b1.
 
     b0 = c w0 + s w1 and b1 = -s w0 + c w1 (c, s = cos psi, sin psi), so
     d b0 = c d w0 + s d w1 + b1 d psi and d b1 = -s d w0 + c d w1 - b0 d psi.
     """
-    b0, b1 = c * w0 + s * w1, -s * w0 + c * w1
     for k in range(N_STATE):
         g0, g1 = W[i0, k], W[i1, k]
         W[out0, k] = c * g0 + s * g1
@@ -382,7 +383,7 @@ def phi1_norm_gradient(
     (:func:`_spectral_sensitivity`), not by finite differences of ppc.bounding_function, and
     not through the closed-form eigenvalue, whose acos has an infinite slope where the two
     smaller eigenvalues meet (a point where the largest is still smooth). Why: it costs about
-    one bounding_function call, where central differences of phi would cost 12 (~2 RHS
+    two bounding_function calls, where central differences of phi would cost 12 (~2 RHS
     calls); and it is exact up to rounding: u_i v_j agree with numpy's SVD to ~1e-14, growing
     as eps / gap near a repeated largest singular value (1e-12 at a relative gap of 1e-3),
     while central differences of phi are good to ~1e-8 at best (tests/sim_core/test_jacobian.py
@@ -627,11 +628,6 @@ def closed_loop_jacobian(t: float, y: FloatArray, p: FloatArray, tab: FloatArray
     k1 = (p[P_K1], p[P_K1 + 1], p[P_K1 + 2])
     if int(p[P_LAW]) == LAW_COM:
         # (52): w = -K1 e + eta_alpha_dot; eta_alpha_dot = (dx_d, dy_d, psi_alpha_dot)
-        w = (
-            -k1[0] * e[0] + eta_alpha_dot[0],
-            -k1[1] * e[1] + eta_alpha_dot[1],
-            -k1[2] * e[2] + eta_alpha_dot[2],
-        )
         _scale(W, w0, -k1[0], e0)
         _scale(W, w1, -k1[1], e1)
         _comb2(W, w2, -k1[2], e2, 1.0, _G_PSI_ALPHA_DOT)
@@ -647,11 +643,6 @@ def closed_loop_jacobian(t: float, y: FloatArray, p: FloatArray, tab: FloatArray
         # (17): w_j = (-K1_j z1_j - Q_j) / P_j + eta_alpha_dot_j - P_j z1_j, a function of
         # e_j (through z1_j, P_j = dz1_j/de_j and Q_j) and of eta_alpha_dot_j:
         # dw_j/de_j = -K1_j - Q_j'/P_j + (K1_j z1_j + Q_j) P_j'/P_j^2 - z1_j P_j' - P_j^2
-        w = (
-            (-k1[0] * z0 - Q0) / P0 + eta_alpha_dot[0] - P0 * z0,
-            (-k1[1] * z1 - Q1) / P1 + eta_alpha_dot[1] - P1 * z1,
-            (-k1[2] * z2 - Q2) / P2 + eta_alpha_dot[2] - P2 * z2,
-        )
         dw0 = -k1[0] - dQ0 / P0 + (k1[0] * z0 + Q0) * dP0 / (P0 * P0) - z0 * dP0 - P0 * P0
         dw1 = -k1[1] - dQ1 / P1 + (k1[1] * z1 + Q1) * dP1 / (P1 * P1) - z1 * dP1 - P1 * P1
         dw2 = -k1[2] - dQ2 / P2 + (k1[2] * z2 + Q2) * dP2 / (P2 * P2) - z2 * dP2 - P2 * P2
@@ -665,7 +656,7 @@ def closed_loop_jacobian(t: float, y: FloatArray, p: FloatArray, tab: FloatArray
         _scale(W, f1, dP1 * z1 + P1 * P1, e1)
         _scale(W, f2, dP2 * z2 + P2 * P2, e2)
     # alpha = J^T(psi) w
-    _rotate_to_body(W, c, s, w[0], w[1], w0, w1, _G_ALPHA, _G_ALPHA + 1)
+    _rotate_to_body(W, c, s, alpha[0], alpha[1], w0, w1, _G_ALPHA, _G_ALPHA + 1)
     _scale(W, _G_ALPHA + 2, 1.0, w2)
     # (18): X_d_dot = (alpha - X_d) / T_d
     td = p[P_TD]
@@ -674,7 +665,7 @@ def closed_loop_jacobian(t: float, y: FloatArray, p: FloatArray, tab: FloatArray
         W[XD0 + j, XD0 + j] -= 1.0 / td
     xd_dot = filter_rate(alpha, y, p)
     feedback = body_from_earth(psi, fe[0], fe[1], fe[2])
-    _rotate_to_body(W, c, s, fe[0], fe[1], f0, f1, _G_FB, _G_FB + 1)
+    _rotate_to_body(W, c, s, feedback[0], feedback[1], f0, f1, _G_FB, _G_FB + 1)
     _scale(W, _G_FB + 2, 1.0, f2)
 
     # --- Step 2 (25)-(34), then the actuators -------------------------------------------

@@ -30,11 +30,14 @@ them.
 Kinks
 -----
 The right-hand side is non-smooth where |.| or max switches argument, where an angle wraps or
-atan2 crosses its cut, where an actuator reaches its limit, at a funnel pole, and where the
-largest singular value of phi_1 is repeated. :func:`_branch` names the branch the function
-takes at a point; a step is used for a column only if both of its stencil points are on the
-centre's branch, and a column with fewer than three such consecutive steps is skipped (and
-counted: the real-run states must have every column checked).
+atan2 crosses its cut, where an actuator reaches its limit, at a funnel pole, where phi_1 of
+(22) is 0 and where its largest singular value is repeated. :func:`_branch` names the branch
+the function takes at a point (the signs of u, v, r and X_d_dot stand for phi_1 = 0); a step is
+used for a column only if both of its stencil points are on the centre's branch, and a column
+with fewer than three such consecutive steps is skipped (and counted: the real-run states must
+have every column checked). A repeated singular value looks the same from both sides, so no
+branch test sees it: points whose two largest singular values are within GAP_MIN = 0.1 % are
+left out instead (none of the real-run states is).
 """
 
 from __future__ import annotations
@@ -54,7 +57,7 @@ from sim_core import ppc
 from sim_core.closed_loop import closed_loop
 from sim_core.compiled import compile_scenario
 from sim_core.jacobian import _spectral_sensitivity, bounding_function_gradient, closed_loop_jacobian
-from sim_core.presets import load_preset, with_overrides
+from sim_core.presets import load_preset, preset_names, with_overrides
 from sim_core.simulate import Simulation
 
 STATE_NAMES = (
@@ -351,6 +354,23 @@ def test_saturation_case_is_clipped():
         clipped += abs(aux[L.A_TAU_U]) >= 200.0
         clipped += abs(aux[L.A_TAU_R]) >= 50.0
     assert clipped >= 1
+
+
+@pytest.mark.parametrize("preset", preset_names())
+def test_jacobian_at_the_initial_state(preset):
+    """t = 0 of every preset: finite everywhere, and the columns off a kink match.
+
+    X_d(0) = alpha(0) (18) makes X_d_dot(0) = 0, and every preset starts with v = r = 0, so
+    phi_1(0) = 0 (22): the norms of (24) have their kink there, and every state that moves
+    phi_1 (x, y, psi through alpha; u, v, r; X_d) has a one-sided derivative at t = 0 (the
+    analytic one takes the subgradient 0 of the norm at 0). The kink test skips those columns;
+    lambda2, chi2, m_hat and Theta_hat must match."""
+    t, y, p, tab = run_states(preset, (), (0.0,))[0]
+    c = check_jacobian(t, y, p, tab)
+    assert np.isfinite(c.J).all()
+    skipped = {STATE_NAMES[j] for j in np.nonzero(~c.checked)[0]}
+    assert skipped <= set(STATE_NAMES[: L.XD0 + 3])
+    assert not c.bad.any(), c.message(t)
 
 
 # --- (b) states near those of real runs, every branch of p -------------------------------
