@@ -30,6 +30,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import ParamSpec, TypeVar, cast
@@ -57,11 +58,17 @@ def cache_dir() -> Path:
     return Path(base) / f"sim_core-{_sources_digest()}"
 
 
+STALE_AFTER_S = 86_400.0  # another version's directory untouched this long is removed
+
+
 def _use_cache_dir() -> None:
     here = cache_dir()
     if not here.exists():
+        # another version's directories would never load again; those used within the last
+        # day are kept, as a process of that version may still be running
         for old in here.parent.glob("sim_core-*"):
-            shutil.rmtree(old, ignore_errors=True)  # another version's: it would never load
+            if time.time() - old.stat().st_mtime > STALE_AFTER_S:
+                shutil.rmtree(old, ignore_errors=True)
         here.mkdir(parents=True, exist_ok=True)
     # numba reads this when each function below is decorated, i.e. at import
     numba.config.CACHE_DIR = str(here)  # type: ignore[attr-defined]  # set by numba at import

@@ -2,13 +2,14 @@
 
 Numba cache isolation
 ---------------------
-``sim_core`` compiles with ``cache=True`` (``sim_core/_jit.py``), except the integrators,
-which take the model function as an argument (numba keys their cache on that function's
-identity, new in every process, so caching them only grew the cache until saving failed:
-numba issue #6251; ``sim_core/test_numba_cache.py`` guards it). The suite compiles into a
-private cache directory that lives for one session, so it neither reads a stale cache from
-the work tree nor stores its own test problems there. This must happen before numba is
-imported, hence at the top of this file.
+``sim_core`` compiles everything with ``cache=True`` (``sim_core/_jit.py``;
+``sim_core/test_numba_cache.py`` checks that the cache is reused and does not grow). The
+suite compiles into a private cache directory that lives for one session, so it neither
+reads a user's cache nor leaves its own behind. This must happen before numba is imported,
+hence at the top of this file. When the session runs tests beyond ``tests/sim_core`` (the
+service's workers, the CLI's processes), this process compiles the cache once before the
+first test, so that the workers, started with a deadline, load it instead of compiling it
+two at a time on two cores.
 
 Layout
 ------
@@ -51,6 +52,13 @@ settings.register_profile(
     suppress_health_check=[HealthCheck.too_slow],
 )
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
+
+
+def pytest_collection_finish(session):
+    if any("sim_core" not in item.nodeid.split("/")[:2] for item in session.items):
+        from sim_core.simulate import warm_up
+
+        warm_up()
 
 
 def pytest_unconfigure(config):

@@ -205,6 +205,30 @@ def test_bdf_handles_a_stiff_problem_in_few_steps():
     assert int(bdf.ist[I.I_ORDER]) >= 3
 
 
+def test_auto_hands_a_stiff_problem_to_bdf_by_measured_work():
+    """Rosenbrock over [0, 0.5] s (stiff_start), then Dormand-Prince, whose stiffness test
+    fires at once on the -1e6 mode; BDF's measured work per simulated second is lower, so
+    auto hands over. It returns to Dormand-Prince after each implicit span to measure again,
+    and the span doubles each time BDF wins again: 0.05, 0.1, 0.2, ... s, so over 2.5 s a
+    handful of round trips, not the 50 that a fixed 0.05 s span would make."""
+    # STIFF's slow eigenvector (1, 1) is exact in floating point, so once the fast mode has
+    # decayed nothing excites it and Dormand-Prince sees a smooth problem; rotated by an
+    # angle whose eigenvectors are not exact, rounding keeps exciting it, as in a real model
+    a = 0.3
+    v = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+    stiff = v @ np.diag(STIFF_LAMBDA) @ v.T
+    y0 = np.array([1.0, 0.0])
+    auto = Run(stiff, y0, AUTO, rtol=1e-6, atol=1e-9, h0=1e-6)
+    assert auto.advance(3.0) == I.ST_OK
+    dopri = Run(stiff, y0, DOPRI, rtol=1e-6, atol=1e-9, h0=1e-6)
+    assert dopri.advance(3.0) == I.ST_OK
+    assert int(auto.ist[I.I_LU]) > 0 and int(auto.ist[I.I_AJAC]) > 0  # the implicit methods ran
+    assert 3 <= int(auto.ist[I.I_SWITCHES]) <= 20
+    assert auto.steps < dopri.steps / 100
+    exact = v @ (np.exp(STIFF_LAMBDA * 3.0) * (v.T @ y0))
+    assert np.abs(auto.y - exact).max() <= auto.steps * 1e-6
+
+
 @settings(max_examples=60, deadline=None)
 @given(
     order=st.integers(1, I.BDF_MAX_ORDER),

@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -46,8 +47,12 @@ def test_cache_directory_is_keyed_on_the_sources(tmp_path, monkeypatch):
     assert here.parent == tmp_path and here.name.startswith("sim_core-")
     monkeypatch.setattr(_jit, "_sources_digest", lambda: "0" * 16)
     assert _jit.cache_dir() != here
-    stale = tmp_path / "sim_core-stale"
+    stale, recent = tmp_path / "sim_core-stale", tmp_path / "sim_core-recent"
     stale.mkdir()
+    recent.mkdir()
+    old = time.time() - _jit.STALE_AFTER_S - 60.0
+    os.utime(stale, (old, old))
     monkeypatch.setattr(_jit.numba.config, "CACHE_DIR", _jit.numba.config.CACHE_DIR)  # restored after
     _jit._use_cache_dir()
-    assert not stale.exists() and _jit.cache_dir().is_dir()
+    # another version's directory is removed once unused for a day; one in use is kept
+    assert not stale.exists() and recent.is_dir() and _jit.cache_dir().is_dir()
