@@ -317,10 +317,11 @@ def test_two_tabs_run_independently(browser_context, server):
     b = open_page(browser_context, server, "/?demo=0")
     try:
         choose(a, "Scenario", "Demo: circle")
-        # 5x, not the default 10x: both runs must outlast two tab start-ups and two software-GL
-        # screenshots (seconds each), or Stop finds A already finished
-        choose(a, "Speed", "5x")
-        choose(b, "Speed", "5x")
+        # 1x, not the default 10x: both runs must outlast two tab start-ups and two software-GL
+        # screenshots (seconds each, tens of seconds on a loaded machine: at 5x a CI run beside
+        # a benchmark found A's 275 s run already finished), or Stop finds A ended
+        choose(a, "Speed", "1x")
+        choose(b, "Speed", "1x")
         a.get_by_role("button", name="Run").first.click()
         wait_for(lambda: sim_time(a) > 1.0, 60, 0.2, "tab A's run to advance")
         assert sim_time(b) == 0.0  # B shows nothing of A's run
