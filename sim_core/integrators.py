@@ -125,6 +125,21 @@ class IntegratorConfig(NamedTuple):
     max_steps: int  # accepted steps one call may take before it returns ST_MAX_STEPS
 
 
+def start_arrays(
+    method: int, h0: float, n: int, n_aux: int
+) -> tuple[IntArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """(ist, fst, f0, aux, hist) of a run that has not started: nothing measured yet, the
+    first step ``h0``, and ``auto`` on Rosenbrock for its start. f0 and aux are zero and
+    ``fst[F_HAVE_F0]`` clear: :func:`advance` evaluates f(t, y) first unless the caller sets
+    them and the flag."""
+    ist = np.zeros(N_IST, dtype=np.int64)
+    fst = np.zeros(N_FST)
+    ist[I_SUB] = METHOD_ROS if method == METHOD_AUTO else method
+    fst[F_H] = h0
+    fst[F_COST_IMPL] = fst[F_COST_DOPRI] = -1.0  # not measured yet
+    return ist, fst, np.zeros(n), np.zeros(n_aux), np.zeros((N_HIST, n))
+
+
 # --- method switching (METHOD_AUTO) -------------------------------------------------------
 LU_WORK = 3.0  # one LU factorisation + 3 solves of the 15x15 W, in right-hand-side calls
 RETRY_SPAN = 5.0  # s: how long auto stays explicit after finding Rosenbrock dearer

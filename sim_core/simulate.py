@@ -168,14 +168,9 @@ class Simulation:
         self.rec_t = np.arange(n) / scenario.record_rate
         self.rec_y = np.full((n, L.N_STATE), np.nan)
         self.rec_aux = np.full((n, L.N_AUX), np.nan)
-        self.ist = np.zeros(I.N_IST, dtype=np.int64)
-        self.fst = np.zeros(I.N_FST)
-        self.ist[I.I_SUB] = I.METHOD_ROS if self.method == I.METHOD_AUTO else self.method
-        self.fst[I.F_H] = scenario.integrator.h0
-        self.fst[I.F_COST_IMPL] = self.fst[I.F_COST_DOPRI] = -1.0  # not measured yet
-        self.f0 = np.zeros(L.N_STATE)
-        self.hist = np.zeros((I.N_HIST, L.N_STATE))  # the BDF's differences
-        self.aux = np.zeros(L.N_AUX)
+        self.ist, self.fst, self.f0, self.aux, self.hist = I.start_arrays(
+            self.method, scenario.integrator.h0, L.N_STATE, L.N_AUX
+        )
         self.y = initial_state(scenario, self.p, self.tab)
         # row 0 is the initial state itself
         self.rec_y[0] = self.y

@@ -70,9 +70,10 @@ from typing import Any
 import numpy as np
 from scipy.integrate import LSODA
 
+from auv_ppc.bench.jacobian import jac_loop, rhs_loop
 from sim_core import integrators as I
 from sim_core import layout as L
-from sim_core._jit import cache_dir, jit
+from sim_core._jit import cache_dir
 from sim_core._types import FloatArray, IntArray
 from sim_core.closed_loop import closed_loop
 from sim_core.compiled import integrator_config
@@ -115,24 +116,6 @@ STATUS_WORDS = {
     I.ST_EVENT: "stopped by the model (funnel or sway)",
     I.ST_MAX_STEPS: "step budget spent",
 }
-STATE_SYMBOLS = (
-    ("x", L.X),
-    ("y", L.Y),
-    ("psi", L.PSI),
-    ("u", L.U),
-    ("v", L.V),
-    ("r", L.R),
-    ("X_d1", L.XD0),
-    ("X_d2", L.XD0 + 1),
-    ("X_d3", L.XD0 + 2),
-    ("lambda2", L.LAMBDA2),
-    ("chi2", L.CHI2),
-    ("m11_hat", L.MHAT0),
-    ("m22_hat", L.MHAT0 + 1),
-    ("m33_hat", L.MHAT0 + 2),
-    ("theta_hat", L.THETA_HAT),
-)
-SYMBOL = {i: s for s, i in STATE_SYMBOLS}
 SIM_CORE_AT_IMPORT = cache_dir().name  # sim_core-<digest of its sources>
 # the solvers of (4), as printed and as keyed in the JSON report
 OURS_RUN = "ours (auto), the run of (3)"
@@ -304,18 +287,11 @@ def restart(
     sim: Simulation, snap: Snapshot, t_end: float, method: int, ig: Integrator, max_steps: int = RUN_BUDGET
 ) -> dict[str, Any]:
     """Integrate from ``snap`` to ``t_end`` with :func:`sim_core.integrators.advance` directly,
-    from fresh integrator arrays set up as :class:`~sim_core.simulate.Simulation` sets them
+    from fresh integrator arrays (:func:`sim_core.integrators.start_arrays`, as Simulation has them)
     (nothing carried over from the run: no step size, history or method choice), no records."""
     y = snap.y.copy()
     cfg = integrator_config(ig, method, max_steps)
-    ist = np.zeros(I.N_IST, dtype=np.int64)
-    fst = np.zeros(I.N_FST)
-    ist[I.I_SUB] = I.METHOD_BDF if method == I.METHOD_AUTO else method
-    fst[I.F_H] = ig.h0
-    fst[I.F_COST_IMPL] = fst[I.F_COST_DOPRI] = -1.0  # not measured yet
-    f0 = np.zeros(L.N_STATE)
-    aux = np.zeros(L.N_AUX)
-    hist = np.zeros((I.N_HIST, L.N_STATE))
+    ist, fst, f0, aux, hist = I.start_arrays(method, ig.h0, L.N_STATE, L.N_AUX)
     closed_loop(snap.t, y, sim.p, sim.tab, f0, aux)
     fst[I.F_HAVE_F0] = 1.0
     rec_t, rec_y, rec_aux = np.empty(0), np.empty((0, L.N_STATE)), np.empty((0, L.N_AUX))
@@ -427,32 +403,12 @@ def tol_error(y: FloatArray, y_ref: FloatArray, rtol: float, atol: float) -> dic
     worst = int(np.argmax(np.abs(q)))
     return {
         "rms_tol": float(np.sqrt(np.mean(q * q))),
-        "worst_state": SYMBOL[worst],
+        "worst_state": L.STATE_NAMES[worst],
         "worst_tol": float(abs(q[worst])),
     }
 
 
 # --- the RHS's cost ------------------------------------------------------------------------
-
-
-@jit
-def _rhs_loop(
-    n: int, t: float, y: FloatArray, p: FloatArray, tab: FloatArray, dy: FloatArray, aux: FloatArray
-) -> float:
-    acc = 0.0
-    for _ in range(n):
-        closed_loop(t, y, p, tab, dy, aux)
-        acc += dy[L.R]
-    return acc
-
-
-@jit
-def _jac_loop(n: int, t: float, y: FloatArray, p: FloatArray, tab: FloatArray, jac: FloatArray) -> float:
-    acc = 0.0
-    for _ in range(n):
-        closed_loop_jacobian(t, y, p, tab, jac)
-        acc += jac[L.R, L.R]
-    return acc
 
 
 def rhs_cost(
@@ -468,16 +424,16 @@ def rhs_cost(
     that all see the same machine load."""
     dy, aux = np.empty(L.N_STATE), np.empty(L.N_AUX)
     jac = np.empty((L.N_STATE, L.N_STATE))
-    _rhs_loop(1, t, y, p, tab, dy, aux)  # compile outside the timing
-    _jac_loop(1, t, y, p, tab, jac)
+    rhs_loop(1, t, y, p, tab, dy, aux)  # compile outside the timing
+    jac_loop(1, t, y, p, tab, jac)
     f = ScipyRhs(p, tab)
     py_calls = max(1, calls // 20)
     rows: dict[str, list[float]] = {"rhs_ns": [], "jacobian_ns": [], "py_fun_ns": [], "py_jac_ns": []}
     for _ in range(repeats):
         t0 = time.perf_counter()
-        _rhs_loop(calls, t, y, p, tab, dy, aux)
+        rhs_loop(calls, t, y, p, tab, dy, aux)
         t1 = time.perf_counter()
-        _jac_loop(calls, t, y, p, tab, jac)
+        jac_loop(calls, t, y, p, tab, jac)
         t2 = time.perf_counter()
         for _ in range(py_calls):
             f.fun(t, y)

@@ -70,14 +70,7 @@ class Run:
         self.rec_t = np.asarray(rec_t, dtype=float)
         self.rec_y = np.full((len(self.rec_t), n), np.nan)
         self.rec_aux = np.full((len(self.rec_t), 2), np.nan)
-        self.ist = np.zeros(I.N_IST, dtype=np.int64)
-        self.fst = np.zeros(I.N_FST)
-        self.ist[I.I_SUB] = ROS if method == AUTO else method
-        self.fst[I.F_H] = h0
-        self.fst[I.F_COST_IMPL] = self.fst[I.F_COST_DOPRI] = -1.0
-        self.f0 = np.zeros(n)
-        self.hist = np.zeros((I.N_HIST, n))
-        self.aux = np.zeros(2)
+        self.ist, self.fst, self.f0, self.aux, self.hist = I.start_arrays(method, h0, n, 2)
         self.t = 0.0
 
     def advance(self, t_end, max_steps=50_000_000):
