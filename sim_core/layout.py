@@ -37,6 +37,24 @@ MHAT0 = 11  # m_hat occupies MHAT0 .. MHAT0 + 2 (m_jj hat at MHAT0 + j)
 MHAT = slice(MHAT0, MHAT0 + 3)
 THETA_HAT = 14
 N_STATE = 15
+#: a short name of each state slot, in index order (labels for tables and messages)
+STATE_NAMES = (
+    "x",
+    "y",
+    "psi",
+    "u",
+    "v",
+    "r",
+    "X_d1",
+    "X_d2",
+    "X_d3",
+    "lambda2",
+    "chi2",
+    "m11_hat",
+    "m22_hat",
+    "m33_hat",
+    "theta_hat",
+)
 
 # --- parameter vector p ------------------------------------------------------------------
 # vehicle (true plant)

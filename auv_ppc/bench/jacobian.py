@@ -25,7 +25,7 @@ from sim_core.simulate import Simulation
 
 
 @jit
-def _rhs_loop(
+def rhs_loop(  # also timed by auv_ppc.bench.sim
     n: int, t: float, y: FloatArray, p: FloatArray, tab: FloatArray, dy: FloatArray, aux: FloatArray
 ) -> float:
     acc = 0.0
@@ -36,7 +36,7 @@ def _rhs_loop(
 
 
 @jit
-def _jac_loop(n: int, t: float, y: FloatArray, p: FloatArray, tab: FloatArray, jac: FloatArray) -> float:
+def jac_loop(n: int, t: float, y: FloatArray, p: FloatArray, tab: FloatArray, jac: FloatArray) -> float:
     acc = 0.0
     for _ in range(n):
         closed_loop_jacobian(t, y, p, tab, jac)
@@ -54,9 +54,9 @@ def _best_pair_ns(
     best_rhs = best_jac = float("inf")
     for _ in range(repeats):
         t0 = time.perf_counter()
-        _rhs_loop(n, t, y, p, tab, dy, aux)
+        rhs_loop(n, t, y, p, tab, dy, aux)
         t1 = time.perf_counter()
-        _jac_loop(n, t, y, p, tab, jac)
+        jac_loop(n, t, y, p, tab, jac)
         t2 = time.perf_counter()
         best_rhs = min(best_rhs, (t1 - t0) / n * 1e9)
         best_jac = min(best_jac, (t2 - t1) / n * 1e9)

@@ -60,23 +60,7 @@ from sim_core.jacobian import _spectral_sensitivity, bounding_function_gradient,
 from sim_core.presets import load_preset, preset_names, with_overrides
 from sim_core.simulate import Simulation
 
-STATE_NAMES = (
-    "x",
-    "y",
-    "psi",
-    "u",
-    "v",
-    "r",
-    "X_d1",
-    "X_d2",
-    "X_d3",
-    "lambda2",
-    "chi2",
-    "m11_hat",
-    "m22_hat",
-    "m33_hat",
-    "theta_hat",
-)
+STATE_NAMES = L.STATE_NAMES
 H0, RATIO, LEVELS = 1e-2, 3.3, 13  # steps from 1e-2 s_j down to 6e-9 s_j
 RTOL, ATOL = 1e-8, 1e-11
 EPS = np.finfo(float).eps
