@@ -341,14 +341,17 @@ def _announce_ready(health: HealthView) -> None:
 def cmd_serve(args: argparse.Namespace) -> int:
     """The service and the dashboard on one port (uvicorn). The web stack is imported only
     for this command, so that ``run`` and ``presets`` start fast."""
-    import uvicorn
-
-    from auv_ppc.app import build_app
-
     try:
         settings = settings_from_args(args)
     except ValidationError as exc:
         return _fail([f"serve: {line}" for line in describe(exc)])
+    from server.pool import start_forkserver
+
+    start_forkserver()  # the workers' warm parent loads the simulation while the web stack imports
+    import uvicorn
+
+    from auv_ppc.app import build_app
+
     logging.basicConfig(
         level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )

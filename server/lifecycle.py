@@ -306,7 +306,7 @@ class Lifecycle:
             return
         try:
             if isinstance(msg, Ready):
-                self.supervisor.ready(slot, msg.warmup_s)
+                self.supervisor.ready(slot, msg.warmup_s, msg.inherited)
                 self.dispatch()
                 return
             if isinstance(msg, Ended):

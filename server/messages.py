@@ -61,6 +61,9 @@ ToWorker = StartRun | ControlRun | StopRun | Exit
 class Ready:
     pid: int
     warmup_s: float
+    #: the compiled simulation was already in memory when the worker started (it was forked
+    #: from the warm forkserver); False when it had to load the cache or compile
+    inherited: bool = False
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,11 @@
-"""A fixed number of worker processes (multiprocessing ``spawn``), one pipe each.
+"""A fixed number of worker processes, one pipe each, forked from a warm forkserver.
+
+Workers are started with multiprocessing's ``forkserver`` where there is one (Linux): the
+forkserver is a single-threaded process started once per server, which imports
+:mod:`server.preload` (the simulation, compiled or loaded from numba's cache) and then
+forks a worker per request. A new or replaced worker is therefore warm within milliseconds
+and shares the compiled code's pages with its siblings. Elsewhere they are started with
+``spawn`` and each loads the cache itself (about 2 s).
 
 The pool only owns processes and pipes; which run a worker serves is the lifecycle's
 business (:mod:`server.lifecycle` keeps ``slot.state`` and ``slot.run_id``), and what to do
@@ -16,6 +23,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import multiprocessing
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -43,6 +51,28 @@ def post(loop: asyncio.AbstractEventLoop | None, fn: Callable[..., None], *args:
         pass
 
 
+def worker_context() -> multiprocessing.context.ForkServerContext | multiprocessing.context.SpawnContext:
+    """The multiprocessing context workers are started with: the forkserver (preloading
+    :mod:`server.preload`) on Linux, ``spawn`` elsewhere. The preload list is the process's
+    one forkserver's and is read when that starts, at the first worker."""
+    if sys.platform == "linux" and "forkserver" in multiprocessing.get_all_start_methods():
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["__main__", "server.preload"])
+        return ctx
+    return multiprocessing.get_context("spawn")
+
+
+def start_forkserver() -> None:
+    """Start the workers' forkserver now, if they use one, rather than at the first worker:
+    its imports and cache load (about 2 s) then overlap whatever the caller does next
+    (``auv-ppc serve`` imports the web stack meanwhile). Harmless if it already runs."""
+    ctx = worker_context()
+    if ctx.get_start_method() == "forkserver":
+        from multiprocessing import forkserver
+
+        forkserver.ensure_running()
+
+
 @dataclass(eq=False)
 class WorkerSlot:
     index: int
@@ -55,6 +85,7 @@ class WorkerSlot:
     spawned_at: float = 0.0
     ready_at: float | None = None
     failures: int = 0  # consecutive deaths before ready (backs off the respawn)
+    inherited: bool = False  # its Ready said it was forked with the simulation compiled
     send_lock: threading.Lock = field(default_factory=threading.Lock)
 
     @property
@@ -83,7 +114,7 @@ class WorkerPool:
         self.on_exit = on_exit
         self.on_chunk = on_chunk
         self.slots = [WorkerSlot(i) for i in range(size)]
-        self._ctx = multiprocessing.get_context("spawn")
+        self._ctx = worker_context()
         self._loop: asyncio.AbstractEventLoop | None = None
         self.closing = False
 
@@ -95,9 +126,10 @@ class WorkerPool:
     def spawn(self, slot: WorkerSlot) -> None:
         """Start (or replace) the worker of a slot.
 
-        Call from the event loop's thread: a worker dies with the thread that started it
-        (Linux PR_SET_PDEATHSIG, see :func:`server.worker.main`), and the loop thread lives
-        as long as the pool.
+        Call from the event loop's thread: under ``spawn`` a worker dies with the thread that
+        started it (Linux PR_SET_PDEATHSIG, see :func:`server.worker.main`), and the loop
+        thread lives as long as the pool; a forked worker dies with the forkserver, which
+        exits with this process.
         """
         parent, child = self._ctx.Pipe(duplex=True)
         proc = self._ctx.Process(
@@ -108,7 +140,7 @@ class WorkerPool:
         slot.gen += 1
         slot.process, slot.conn, slot.pid = proc, parent, proc.pid
         slot.state, slot.run_id = "starting", None
-        slot.spawned_at, slot.ready_at = time.monotonic(), None
+        slot.spawned_at, slot.ready_at, slot.inherited = time.monotonic(), None, False
         threading.Thread(
             target=self._read,
             args=(slot, slot.gen, parent, proc),

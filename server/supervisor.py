@@ -51,10 +51,12 @@ class Supervisor:
         self.started_at = time.monotonic()
         self.pool.start(loop)
 
-    def ready(self, slot: WorkerSlot, warmup_s: float) -> None:
+    def ready(self, slot: WorkerSlot, warmup_s: float, inherited: bool) -> None:
         """A worker sent its Ready message (on the loop)."""
         slot.state, slot.ready_at, slot.failures = "idle", time.monotonic(), 0
-        log.info("worker %d ready (warm-up %.1f s)", slot.index, warmup_s)
+        slot.inherited = inherited
+        how = "forked warm" if inherited else "loaded or compiled the simulation itself"
+        log.info("worker %d ready (warm-up %.3f s, %s)", slot.index, warmup_s, how)
         if not self.all_ready.is_set() and all(s.ready for s in self.pool.slots):
             assert self.started_at is not None
             self.ready_after_s = slot.ready_at - self.started_at

@@ -1,8 +1,10 @@
 """The worker process: runs one Simulation at a time and streams it back over a pipe.
 
-Started with multiprocessing's ``spawn``; imports nothing of the web stack (sim_core,
-numpy, pydantic and :mod:`server.messages` only). It compiles the
-simulation once (a tiny warm-up run) before it says ``ready``, then serves runs.
+Forked from the pool's forkserver (or started with ``spawn`` where there is none, see
+:mod:`server.pool`); imports nothing of the web stack (sim_core, numpy, pydantic and
+:mod:`server.messages` only). It runs a tiny warm-up simulation before it says ``ready``
+(milliseconds when forked from the warm forkserver, a cache load or a compile otherwise),
+then serves runs.
 
 The pipe carries the typed messages of :mod:`server.messages` both ways.
 
@@ -57,10 +59,11 @@ def main(conn: Connection, warmup: bool = True) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent()
     t0 = time.perf_counter()
+    inherited = compiled_in_memory()
     if warmup:
-        _warm_up()
+        warm_up()
     try:
-        conn.send(Ready(os.getpid(), time.perf_counter() - t0))
+        conn.send(Ready(os.getpid(), time.perf_counter() - t0, inherited))
         while True:
             try:
                 msg = conn.recv()
@@ -76,8 +79,9 @@ def main(conn: Connection, warmup: bool = True) -> None:
 
 
 def _die_with_parent() -> None:
-    """Linux: SIGKILL this worker when the thread that started it ends (the server's event
-    loop thread), so a server killed outright leaves no worker behind even mid-chunk.
+    """Linux: SIGKILL this worker when its parent ends (the forkserver, which exits when the
+    server's process does; under ``spawn``, the server's event loop thread), so a server
+    killed outright leaves no worker behind even mid-chunk.
     Elsewhere the worker notices the closed pipe at its next step boundary."""
     try:
         import ctypes
@@ -91,7 +95,16 @@ def _die_with_parent() -> None:
         pass
 
 
-def _warm_up() -> None:
+def compiled_in_memory() -> bool:
+    """Whether this process already holds the compiled integrator (numba compiles or loads
+    it at its first call; a worker forked from the warm forkserver inherits it)."""
+    from sim_core import integrators
+
+    # a numba dispatcher (typed as the Python function it compiles): its compiled signatures
+    return bool(getattr(integrators.advance, "signatures", ()))
+
+
+def warm_up() -> None:
     """Compile the closed loop and the integrators (numba) before taking a run."""
     sim = Simulation(Scenario(duration=0.02))
     sim.advance(0.02)

@@ -17,7 +17,7 @@ EXAMPLES = [
     M.ControlRun("r1", 7, "set_gains", {"K2": [1.0, 2.0]}),
     M.StopRun("r1", "shutdown"),
     M.Exit(),
-    M.Ready(1234, 1.5),
+    M.Ready(1234, 1.5, inherited=True),
     M.Frames("r1", 1.7e9, 0.5, ROWS),
     M.Chunk("r1", 100, ROWS.astype(np.float32), 1.0),
     M.Applied("r1", 7, {"t": 0.5, "type": "pause"}),

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import sys
 
 import pytest
 
@@ -67,3 +68,24 @@ def test_a_worker_that_does_not_stop_a_cancelled_run_is_killed_and_replaced(clie
             pass
     wait_ready(client)
     assert client.get(f"/api/runs/{run['id']}").json()["status"] == "cancelled"
+
+
+def _parent_pid(pid: int) -> int:
+    with open(f"/proc/{pid}/stat") as f:  # "pid (comm) state ppid ...": comm may hold spaces
+        return int(f.read().rsplit(")", 1)[1].split()[1])
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="workers are forked from a forkserver on Linux only")
+def test_workers_are_forked_warm_from_the_forkserver_so_a_replacement_loads_nothing(client):
+    service = client.app.state.service
+    wait_ready(client)
+    # every worker held the compiled simulation before its own warm-up ran
+    assert all(s.inherited for s in service.pool.slots)
+    slot = service.pool.slots[0]
+    old = slot.pid
+    os.kill(old, signal.SIGKILL)
+    wait_for(lambda: slot.ready and slot.pid != old, 60, what="the replacement to be ready")
+    assert slot.inherited
+    # its parent is the forkserver, which this process started, not this process
+    forkserver = _parent_pid(slot.pid)
+    assert forkserver != os.getpid() and _parent_pid(forkserver) == os.getpid()
