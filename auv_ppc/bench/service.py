@@ -7,7 +7,7 @@ directory), waits for a warm pool, then
    (several trials, each run cancelled after);
 2. load: N concurrent runs with M websocket clients each for the run's duration, and
    prints frames/s delivered, frame latency (worker released the frame -> client parsed
-   it) p50/p99, the server's CPU per run and resident memory.
+   it) p50/p99, the server's CPU per run and memory (proportional set size).
 
 Targets (the run-service issue): 20 clients on one live run at 60 frames/s with p99 latency
 < 50 ms; first frame < 300 ms after POST /api/runs with a warm pool. A figure-printing
@@ -84,16 +84,20 @@ def running_server(env: dict[str, str] | None = None, ready_timeout: float = 180
 
 
 def _family(pid: int) -> list[int]:
-    """pid and its children (the worker processes)."""
-    out = [pid]
+    """pid and all its descendants (the workers' forkserver and the workers it forked)."""
+    children: dict[int, list[int]] = {}
     for d in Path("/proc").iterdir():
         if d.name.isdigit():
             try:
                 stat = (d / "stat").read_text()
             except OSError:
                 continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                out.append(int(d.name))
+            children.setdefault(int(stat.rsplit(")", 1)[1].split()[1]), []).append(int(d.name))
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        todo.extend(children.get(p, []))
     return out
 
 
@@ -106,6 +110,15 @@ def _cpu_s(pid: int) -> float:
 
 
 def _rss_mb(pid: int) -> float:
+    """Proportional set size (MiB): pages shared between processes (the workers and the
+    forkserver they were forked from share the compiled code) counted once in the sum;
+    resident size where the kernel gives no smaps_rollup."""
+    try:
+        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+            if line.startswith("Pss:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
     try:
         return int(Path(f"/proc/{pid}/statm").read_text().split()[1]) * PAGE / 2**20
     except OSError:
@@ -269,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{n_clients} client(s) ({100 * res['cpu_server'] / wall / args.runs:.1f} % per run); "
         f"workers {100 * res['cpu_workers'] / wall / args.runs:.1f} % of a core per run"
     )
-    print(f"  resident memory:    {res['rss_peak']:.0f} MB peak (server + workers)")
+    print(f"  memory (PSS):       {res['rss_peak']:.0f} MiB peak (server, forkserver, workers)")
     if args.runs == 1 and args.clients >= 20 and args.frame_rate >= 60 and args.speed == 1.0:
         ok_lat = p99 < 50
         ok_rate = min(per_client_fps) >= 0.95 * args.frame_rate * (args.duration / wall)
