@@ -11,7 +11,7 @@ from typing import Any, Literal
 from pydantic import ValidationError
 
 from server.exceptions import InvalidInput, LimitExceeded
-from server.model import RunOptions
+from server.model import MIN_FRAME_RATE, RunOptions
 from server.settings import Settings
 from sim_core.errors import describe
 from sim_core.scenario import Gains, Scenario
@@ -36,7 +36,8 @@ class Admission:
             errors.append(
                 (
                     loc + ("frame_rate",),
-                    f"must be at most {s.max_frame_rate:g} Hz (the server's max_frame_rate)",
+                    f"must be at most {s.max_frame_rate:g} Hz (the server's max_frame_rate): "
+                    f"{MIN_FRAME_RATE:g} .. {s.max_frame_rate:g} Hz",
                 )
             )
         if errors:

@@ -67,6 +67,15 @@ class ControlKind(StrEnum):
     SPEED = "speed"
 
 
+#: the longest id there can be (run and group ids are 16 hex characters); a longer one is
+#: refused before any lookup, on REST paths and websocket paths alike
+MAX_ID_LENGTH = 64
+
+#: the fewest frames per simulated second a run may stream, Hz. A run advances in chunks of
+#: 1 / frame_rate simulated seconds (controls apply between them), so a lower rate would let
+#: a whole run be one chunk that nothing can pause or retune
+MIN_FRAME_RATE = 1.0
+
 #: a speed factor of simulated time over wall-clock time, or "max" (as fast as possible)
 Speed = Annotated[float, Field(ge=0.1, le=1e6)] | Literal["max"]
 
@@ -83,11 +92,12 @@ class RunOptions(_In):
     )
     frame_rate: float | None = Field(
         None,
-        gt=0,
+        ge=MIN_FRAME_RATE,
         le=1000,
         description=(
-            "streamed frames per simulated second (default: the server's frame_rate, 30 Hz); the "
-            "record grid is not changed: frames are a decimation of the recorded rows"
+            f"streamed frames per simulated second, {MIN_FRAME_RATE:g} .. max_frame_rate (default: the "
+            "server's frame_rate, 30 Hz); a run advances in chunks of 1 / frame_rate simulated seconds. "
+            "The record grid is not changed: frames are a decimation of the recorded rows"
         ),
     )
     paused: bool = Field(False, description="start paused (send resume to go)")

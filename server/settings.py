@@ -14,6 +14,8 @@ from typing import Literal
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from server.model import MIN_FRAME_RATE
+
 
 def default_data_dir() -> Path:
     """``$XDG_DATA_HOME/auv-ppc`` (``~/.local/share/auv-ppc``)."""
@@ -49,9 +51,14 @@ class Settings(BaseSettings):
     )
     max_events_per_run: int = Field(1000, ge=1, le=1_000_000, description="control messages recorded per run")
     frame_rate: float = Field(
-        30.0, gt=0, le=1000, description="default frames per simulated second (= per wall second at speed 1x)"
+        30.0,
+        ge=MIN_FRAME_RATE,
+        le=1000,
+        description="default frames per simulated second (= per wall second at speed 1x)",
     )
-    max_frame_rate: float = Field(120.0, gt=0, le=1000, description="largest frame_rate a run may ask")
+    max_frame_rate: float = Field(
+        120.0, ge=MIN_FRAME_RATE, le=1000, description="largest frame_rate a run may ask"
+    )
     max_speed: float = Field(
         1000.0, ge=0.1, le=1e6, description="largest finite speed factor; 'max' (unpaced) is always allowed"
     )

@@ -13,6 +13,10 @@ from typing import Annotated, Any, Literal, Self, Union, get_args
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+#: the sparsest record grid a run may ask, Hz: a run of ``duration`` seconds has at least
+#: that many rows, so its metrics and its stream have something to show
+MIN_RECORD_RATE = 1.0
+
 
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -304,7 +308,9 @@ class Scenario(_Model):
     name: str = Field("custom", max_length=100)
     description: str = Field("", max_length=4000)
     duration: float = _f(60.0, None, 3600.0, "simulated time, s", gt=0)
-    record_rate: float = _f(100.0, None, 1000.0, "rows per simulated second, Hz", gt=0)
+    record_rate: float = _f(
+        100.0, MIN_RECORD_RATE, 1000.0, "rows per simulated second, Hz (at least one row a second)"
+    )
     vehicle: Vehicle = Vehicle()
     reference: Reference = PaperReference()
     disturbance: Disturbance = Paper49Disturbance()

@@ -13,6 +13,7 @@ from server.errors import clean_loc
 from server.exceptions import InvalidInput
 from server.export import csv_pieces, json_pieces
 from server.model import (
+    MAX_ID_LENGTH,
     ControlKind,
     ControlResult,
     ErrorDetail,
@@ -28,7 +29,7 @@ from sim_core.scenario import Scenario
 
 router = APIRouter(prefix="/api/runs", tags=["runs"])
 
-RunId = Annotated[str, Path(max_length=64, description="the run's id")]
+RunId = Annotated[str, Path(max_length=MAX_ID_LENGTH, description="the run's id")]
 _ERRORS: dict[int | str, dict[str, Any]] = {
     404: {"model": ErrorDetail, "description": "no such run"},
     409: {"model": ErrorDetail, "description": "the run is not in a state that allows it"},

@@ -23,7 +23,8 @@ BOUNDED = [
     # every top-level numeric field, both ends
     ({"duration": 0.0}, "duration", "greater than 0"),
     ({"duration": 3601.0}, "duration", "less than or equal to 3600"),
-    ({"record_rate": 0.0}, "record_rate", "greater than 0"),
+    ({"record_rate": 0.0}, "record_rate", "greater than or equal to 1"),
+    ({"record_rate": 1e-9}, "record_rate", "greater than or equal to 1"),
     ({"record_rate": 1001.0}, "record_rate", "less than or equal to 1000"),
     ({"duration": 3600.0, "record_rate": 1000.0}, "duration x record_rate", "2,000,000"),
     ({"name": "n" * 101}, "name", "at most 100 characters"),
