@@ -12,6 +12,7 @@ import logging
 import os
 import re
 import socket
+import sqlite3
 import sys
 import textwrap
 import time
@@ -345,6 +346,16 @@ def cmd_serve(args: argparse.Namespace) -> int:
         settings = settings_from_args(args)
     except ValidationError as exc:
         return _fail([f"serve: {line}" for line in describe(exc)])
+    from server.storage import DatabaseDamaged, check_database
+
+    try:  # before anything starts, so that a bad file is one line and an exit, not a traceback
+        warning = check_database(settings.database_path)
+    except DatabaseDamaged as exc:
+        return _fail(f"serve: {exc}", 1)
+    except sqlite3.Error as exc:
+        return _fail(f"serve: cannot read the run database {settings.database_path}: {exc}", 1)
+    if warning:
+        _say(f"warning: {warning}")
     from server.pool import start_forkserver
 
     start_forkserver()  # the workers' warm parent loads the simulation while the web stack imports

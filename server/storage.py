@@ -16,6 +16,11 @@ from worker threads (``asyncio.to_thread``): nothing touches SQLite on its event
 
 Schema version 2 added ``end_cause``; a version-1 file is migrated when it is opened (its
 ended runs get the cause their status implies where it is unambiguous, else none).
+
+A file is checked when it is opened (:func:`check_database`, ``PRAGMA quick_check``): a
+damaged one raises :class:`DatabaseDamaged`, whose one sentence names the file and says
+what to do; an empty (0-byte) one is opened as a new database, with a warning. Damage found
+later, by a read, is told apart from a passing failure by :func:`is_damage`.
 """
 
 from __future__ import annotations
@@ -78,6 +83,95 @@ CREATE TABLE IF NOT EXISTS series (
 """
 
 
+class DatabaseDamaged(Exception):
+    """The database file is damaged: the message is one line for the person running the server."""
+
+    def __init__(self, path: Path, problem: str):
+        self.path = path
+        self.problem = problem
+        super().__init__(damage_sentence(path, problem))
+
+
+def damage_sentence(path: Path, problem: str) -> str:
+    return (
+        f"the run database {path} is damaged ({problem}); stop the server, move the file aside "
+        f"(mv {path} {path}.damaged, with its -wal and -shm files if any) and start again with a "
+        "new, empty database"
+    )
+
+
+#: SQLite's primary result codes for a damaged file (the extended code's low byte)
+_SQLITE_CORRUPT = 11
+_SQLITE_NOTADB = 26
+
+
+def is_damage(exc: BaseException) -> bool:
+    """The error says the file is damaged (SQLITE_CORRUPT, SQLITE_NOTADB), not that it is
+    busy or unreachable for a while."""
+    code = getattr(exc, "sqlite_errorcode", None)
+    return (
+        isinstance(exc, sqlite3.DatabaseError)
+        and code is not None
+        and code & 0xFF
+        in (
+            _SQLITE_CORRUPT,
+            _SQLITE_NOTADB,
+        )
+    )
+
+
+#: files this process has checked, by path, with their identity then: a file checked and not
+#: changed since (``auv-ppc serve`` checks it before it starts the service) is not read twice
+_checked: dict[Path, tuple[int, int, int]] = {}
+
+
+def _identity(path: Path) -> tuple[int, int, int]:
+    st = path.stat()
+    return st.st_ino, st.st_size, st.st_mtime_ns
+
+
+def check_database(path: Path | str) -> str | None:
+    """Check an existing database file before it is used: raises :class:`DatabaseDamaged`
+    for a damaged one, returns a warning (a sentence) for an empty one, else None.
+
+    ``PRAGMA quick_check`` reads every page (it is the integrity check without the index
+    cross-checks, O(N)); a file that does not exist yet is fine, and one this process
+    checked and has not changed since is not checked again.
+    """
+    path = Path(path)
+    if not path.exists():
+        return None
+    ident = _identity(path)
+    if _checked.get(path) == ident:
+        return None
+    if ident[1] == 0:
+        _checked[path] = ident
+        return (
+            f"the run database {path} is an empty file (0 bytes): starting a new database in it "
+            "with no runs (if it held runs, restore it from a backup)"
+        )
+    try:
+        con = sqlite3.connect(path, timeout=10.0, isolation_level=None)
+        try:
+            con.execute("PRAGMA busy_timeout = 10000")
+            problems = [r[0] for r in con.execute("PRAGMA quick_check(5)")]
+        finally:
+            con.close()
+    except sqlite3.DatabaseError as exc:
+        if is_damage(exc):
+            raise DatabaseDamaged(path, str(exc)) from None
+        raise
+    if problems != ["ok"]:
+        lines = [
+            ln for p in problems for ln in str(p).splitlines() if ln.strip() and not ln.startswith("***")
+        ]
+        first = lines[0] if lines else "not ok"
+        more = f", and {len(lines) - 1} more" if len(lines) > 1 else ""
+        raise DatabaseDamaged(path, f"PRAGMA quick_check found: {first}{more}")
+    _checked[path] = _identity(path)
+    return None
+
+
 def encode_chunk(rows: np.ndarray) -> bytes:
     """(n, len(SERIES_COLUMNS)) -> float32 little-endian, column-major."""
     return np.ascontiguousarray(rows.T, dtype="<f4").tobytes()
@@ -98,7 +192,19 @@ class Storage:
     # --- connections ------------------------------------------------------------------
 
     def open(self) -> None:
+        """Check the file (DatabaseDamaged if it is damaged), then migrate it if need be."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        warning = check_database(self.path)
+        if warning:
+            log.warning("%s", warning)
+        try:
+            self._migrate()
+        except sqlite3.DatabaseError as exc:
+            if is_damage(exc):
+                raise DatabaseDamaged(self.path, str(exc)) from None
+            raise
+
+    def _migrate(self) -> None:
         con = self._con()
         mode = con.execute("PRAGMA journal_mode=WAL").fetchone()[0]
         if mode.lower() != "wal":  # pragma: no cover - e.g. a file system without mmap
