@@ -7,16 +7,19 @@ before it; the composition root (:mod:`auv_ppc.app`) decides which extensions th
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import logging
 from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping, Sequence
 from contextlib import asynccontextmanager
 from typing import Any, Protocol
 
 from fastapi import FastAPI
-from fastapi.responses import JSONResponse, RedirectResponse
+from fastapi.responses import RedirectResponse
 
 from server import __version__, errors
 from server.api import compare, health, presets, runs, ws
+from server.connection import KeepTransport
 from server.protocol import PROTOCOL_VERSION
 from server.service import RunService
 from server.settings import Settings
@@ -53,7 +56,18 @@ streams them live.
 
 
 class BodyLimit:
-    """Refuse request bodies over ``limit`` bytes with 413 (declared or streamed)."""
+    """Refuse request bodies over ``limit`` bytes with 413, declared or streamed.
+
+    Any body (``Content-Length`` or ``Transfer-Encoding: chunked``) is read here, up to the
+    limit, before the app sees it, so the 413 is this middleware's answer and never the
+    app's "cannot parse the body" (a 400) for a body cut short. Before it answers, it reads
+    and discards up to ``DRAIN_BYTES`` more (for ``DRAIN_S`` at most): a server that closes a
+    connection with unread data resets it, and the client would see the reset instead of
+    the 413. A body declared larger than that is refused at once.
+    """
+
+    DRAIN_BYTES = 16 * 2**20
+    DRAIN_S = 5.0
 
     def __init__(self, app: ASGIApp, limit: int):
         self.app = app
@@ -64,32 +78,51 @@ class BodyLimit:
             return await self.app(scope, receive, send)
         for k, v in scope.get("headers", []):
             if k == b"content-length" and v.isdigit() and int(v) > self.limit:
-                return await self._refuse(scope, receive, send)
+                if int(v) > self.limit + self.DRAIN_BYTES:
+                    return await self._refuse(scope, send)
+                break
+        parts: list[bytes] = []
         seen = 0
-
-        async def counted() -> MutableMapping[str, Any]:
-            nonlocal seen
+        while True:
             message = await receive()
-            if message["type"] == "http.request":
-                seen += len(message.get("body", b""))
-                if seen > self.limit:
-                    raise _TooLarge
-            return message
+            if message["type"] != "http.request":  # the client went away
+                return
+            body = message.get("body", b"")
+            seen += len(body)
+            if seen > self.limit:
+                if message.get("more_body", False):
+                    await self._drain(receive)
+                return await self._refuse(scope, send)
+            parts.append(body)
+            if not message.get("more_body", False):
+                break
+        replayed = False
 
-        try:
-            await self.app(scope, counted, send)
-        except _TooLarge:
-            await self._refuse(scope, receive, send)
+        async def replay() -> MutableMapping[str, Any]:
+            nonlocal replayed
+            if not replayed:
+                replayed = True
+                return {"type": "http.request", "body": b"".join(parts), "more_body": False}
+            return await receive()  # after the body: only http.disconnect
 
-    async def _refuse(self, scope: Scope, receive: Receive, send: Send) -> None:
-        resp = JSONResponse(
-            status_code=413, content={"detail": f"request body larger than {self.limit} bytes"}
-        )
-        await resp(scope, receive, send)
+        await self.app(scope, replay, send)
+
+    async def _drain(self, receive: Receive) -> None:
+        left = self.DRAIN_BYTES
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(self.DRAIN_S):
+                while left > 0:
+                    message = await receive()
+                    if message["type"] != "http.request" or not message.get("more_body", False):
+                        return
+                    left -= len(message.get("body", b""))
+
+    async def _refuse(self, scope: Scope, send: Send) -> None:
+        await errors.too_large(self.limit)(scope, _nothing, send)
 
 
-class _TooLarge(Exception):
-    pass
+async def _nothing() -> MutableMapping[str, Any]:  # the refused body is not read further
+    return {"type": "http.disconnect"}
 
 
 def create_app(settings: Settings | None = None, extensions: Sequence[Extension] = ()) -> FastAPI:
@@ -129,4 +162,5 @@ def create_app(settings: Settings | None = None, extensions: Sequence[Extension]
             return RedirectResponse("/docs")
 
     app.add_middleware(BodyLimit, limit=settings.max_request_bytes)
+    app.add_middleware(KeepTransport)  # outermost: it needs the server's own send
     return app

@@ -4,7 +4,9 @@
 ``loc`` the field's path as overrides spell it (``["body", "controller", "gains", "K2"]``,
 without the tags pydantic inserts for unions) and ``msg`` a sentence with the bound and the
 value given ("must be less than or equal to 3600 (got 5000.0)"). Other errors are
-``{"detail": "a sentence"}``.
+``{"detail": "a sentence"}``. A storage error is a 503 "try again later" when it may pass
+(the file is busy or locked), and a 500 saying the file is damaged, and what to do, when
+SQLite says it is: waiting would not mend it.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from server.exceptions import InvalidInput, RunError
 from server.schemas import BODY_TAGS
@@ -47,6 +50,17 @@ def invalid_response(items: list[dict[str, object]]) -> JSONResponse:
     return JSONResponse(status_code=422, content={"detail": items})
 
 
+def too_large(limit: int) -> JSONResponse:
+    """413 for a request body over the server's ``max_request_bytes``."""
+    return JSONResponse(
+        status_code=413,
+        content={
+            "detail": f"body: the request body is larger than {limit} bytes (the server's max_request_bytes)"
+        },
+        headers={"Connection": "close"},
+    )
+
+
 def install(app: FastAPI) -> None:
     @app.exception_handler(RequestValidationError)
     async def _request_invalid(request: Request, exc: RequestValidationError):
@@ -54,9 +68,21 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(InvalidInput)
     async def _invalid(request: Request, exc: InvalidInput):
+        # the service's empty location is the request as a whole: for REST, its body
         return invalid_response(
-            [{"loc": list(loc), "msg": msg, "type": "value_error"} for loc, msg in exc.errors]
+            [{"loc": list(loc) or ["body"], "msg": msg, "type": "value_error"} for loc, msg in exc.errors]
         )
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException):
+        """The framework's own errors, in the house shape, naming what was asked."""
+        detail = exc.detail
+        asked = f"{request.method} {request.url.path[:200]}"
+        if exc.status_code == 404 and detail == "Not Found":
+            detail = f"not found: {asked} (no such endpoint)"
+        elif exc.status_code == 405 and detail == "Method Not Allowed":
+            detail = f"method not allowed: {asked}"
+        return JSONResponse(status_code=exc.status_code, content={"detail": detail}, headers=exc.headers)
 
     @app.exception_handler(RunError)
     async def _run_error(request: Request, exc: RunError):
@@ -66,11 +92,10 @@ def install(app: FastAPI) -> None:
     @app.exception_handler(sqlite3.Error)
     async def _storage(request: Request, exc: sqlite3.Error):
         log.error("storage error in %s %s: %s", request.method, request.url.path, exc)
-        return JSONResponse(
-            status_code=503,
-            content={"detail": f"the run database is unavailable ({exc}); try again later"},
-            headers={"Retry-After": "5"},
-        )
+        detail, passing = request.app.state.service.storage_failed(exc)
+        if not passing:  # damaged: waiting will not mend it, so no Retry-After
+            return JSONResponse(status_code=500, content={"detail": detail})
+        return JSONResponse(status_code=503, content={"detail": detail}, headers={"Retry-After": "5"})
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception):  # pragma: no cover - a bug

@@ -235,12 +235,16 @@ class RunsCount(BaseModel):
 
 
 class HealthView(BaseModel):
-    status: Literal["starting", "ok", "degraded"] = Field(
+    status: Literal["starting", "ok", "degraded", "damaged"] = Field(
         description=(
             "starting: the workers are warming up after the start (runs queue until one is "
             "ready); ok: every worker is ready; degraded: a worker died and its replacement "
-            "is not ready yet"
+            "is not ready yet; damaged: a read found the database file damaged (see "
+            "storage_problem): stop the server and move the file aside"
         )
+    )
+    storage_problem: str | None = Field(
+        None, description="what is wrong with the database file and what to do, once a read found it damaged"
     )
     ready: bool = Field(description="every worker is ready: a run starts without waiting for a warm-up")
     version: str

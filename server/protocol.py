@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Annotated, Any, Literal
@@ -32,7 +33,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from server.model import ControlKind, EndCause, EventView, GainsUpdate, RunStatus, RunView, Speed
-from sim_core.errors import describe
+from sim_core.errors import sentence
 from sim_core.jsonsafe import json_safe
 from sim_core.sampling import even_indices
 from sim_core.simulate import COLUMNS
@@ -41,8 +42,10 @@ PROTOCOL_VERSION = 1
 
 # close codes
 CLOSE_NORMAL = 1000
+CLOSE_INTERNAL = 1011  # the server could not serve the stream (its database failed)
 CLOSE_TRY_AGAIN = 1013  # too slow: reconnect and you get the history again
 CLOSE_BAD_VERSION = 4400
+CLOSE_BAD_REQUEST = 4400  # the same code: a bad version or a path id that cannot be a run's
 CLOSE_NOT_FOUND = 4404
 CLOSE_TOO_MANY = 4429
 
@@ -98,19 +101,57 @@ _client_adapter = TypeAdapter(ClientMessage)
 
 
 def parse_client_message(text: str) -> SetGainsMsg | PauseMsg | ResumeMsg | SpeedMsg:
-    """Validate one client message (raises ValueError or pydantic's ValidationError)."""
+    """Validate one client message (raises ValueError or pydantic's ValidationError, never
+    anything else: every way a message can be wrong is a sentence for the client)."""
     try:
-        obj = json.loads(text)
+        obj = json.loads(text, parse_constant=_no_constant)
     except json.JSONDecodeError as exc:
         raise ValueError(f"not JSON: {exc.msg} at position {exc.pos}") from None
+    except RecursionError:
+        raise ValueError("not accepted: the JSON is nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits
+        raise ValueError(f"not accepted: {str(exc).split(';')[0]}") from None
     if not isinstance(obj, dict):
         raise ValueError('a message must be a JSON object with a "type"')
-    return _client_adapter.validate_python(obj)
+    if "type" not in obj:
+        raise ValueError(f'a message must have a "type": one of {", ".join(map(repr, _TYPES))}')
+    if not isinstance(obj["type"], str) or obj["type"] not in _TYPES:
+        shown = json.dumps(obj["type"])[:40]
+        raise ValueError(f"type: must be one of {', '.join(map(repr, _TYPES))} (got {shown})")
+    try:
+        return _client_adapter.validate_python(obj)
+    except RecursionError:
+        raise ValueError("not accepted: the JSON is nested too deeply") from None
+
+
+_TYPES = tuple(str(k) for k in ControlKind)
+
+
+def _no_constant(name: str) -> float:
+    raise ValueError(f"{name} is not JSON (numbers must be finite)")
+
+
+#: the labels pydantic puts in an error's location for the member of a union it tried
+_UNION_MEMBER = re.compile(r"^(constrained-\w+|literal\[.*\]|int|float|str|bool|none)$")
+
+
+def _client_loc(loc: tuple[int | str, ...]) -> str:
+    """``speed.speed.constrained-float`` -> ``speed``: the field as the client spelt it,
+    without the message's tag and the union members pydantic names."""
+    parts = list(loc[1:] if loc and loc[0] in _TYPES else loc)
+    return ".".join(str(p) for p in parts if not (isinstance(p, str) and _UNION_MEMBER.match(p)))
 
 
 def describe_client_error(exc: Exception) -> list[str]:
+    """One sentence per problem, each starting with the field it is about."""
     if isinstance(exc, ValidationError):
-        return describe(exc)
+        out: list[str] = []
+        for err in exc.errors():
+            loc = _client_loc(tuple(err["loc"]))
+            line = f"{loc}: {sentence(err)}" if loc else sentence(err)
+            if line not in out:
+                out.append(line)
+        return out
     return [str(exc)]
 
 

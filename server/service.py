@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import sqlite3
 import time
 import uuid
 from typing import Any, Literal
@@ -50,7 +51,7 @@ from server.model import (
 from server.protocol import PROTOCOL_VERSION, hello_message
 from server.replay import replay, stored_view
 from server.settings import Settings
-from server.storage import Storage, Writer
+from server.storage import Storage, Writer, damage_sentence, is_damage
 from sim_core.scenario import Scenario
 
 log = logging.getLogger("auv_ppc.runs")
@@ -74,6 +75,8 @@ class RunService:
         self.lifecycle = Lifecycle(settings, self.storage, self.writer, self.broker, self.admission)
         self.pool = self.lifecycle.pool
         self.started_at = time.time()
+        #: set once a read finds the database file damaged: health says so from then on
+        self.storage_problem: str | None = None
 
     # --- start and stop -------------------------------------------------------------------
 
@@ -107,8 +110,10 @@ class RunService:
             1 for r in self.lifecycle.runs.values() if r.status in (RunStatus.RUNNING, RunStatus.PAUSED)
         )
         all_ready = ready == len(slots)
-        if not supervisor.all_ready.is_set():
-            status: Literal["starting", "ok", "degraded"] = "starting"
+        if self.storage_problem is not None:
+            status: Literal["starting", "ok", "degraded", "damaged"] = "damaged"
+        elif not supervisor.all_ready.is_set():
+            status = "starting"
         else:
             status = "ok" if all_ready else "degraded"
         return HealthView(
@@ -120,7 +125,16 @@ class RunService:
                 size=len(slots), alive=alive, ready=ready, busy=busy, ready_after_s=supervisor.ready_after_s
             ),
             runs=RunsCount(active=active, queued=len(self.lifecycle.queue)),
+            storage_problem=self.storage_problem,
         )
+
+    def storage_failed(self, exc: sqlite3.Error) -> tuple[str, bool]:
+        """What to tell a client whose request met a storage error, and whether it may pass
+        (try again) or will not (the file is damaged: health says so from now on)."""
+        if is_damage(exc):
+            self.storage_problem = damage_sentence(self.storage.path, str(exc))
+            return self.storage_problem, False
+        return f"the run database is unavailable ({exc}); try again later", True
 
     async def wait_ready(self) -> HealthView:
         """Wait until every worker is first ready (at once if they have been); the health then."""

@@ -10,15 +10,20 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import sqlite3
 
 from fastapi import APIRouter, Query, WebSocket
 from pydantic import ValidationError
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from server.broker import Subscription
+from server.connection import connection_transport, reset_connection
 from server.exceptions import InvalidInput, LimitExceeded, NotFound, RunError
+from server.model import MAX_ID_LENGTH
 from server.protocol import (
+    CLOSE_BAD_REQUEST,
     CLOSE_BAD_VERSION,
+    CLOSE_INTERNAL,
     CLOSE_NORMAL,
     CLOSE_NOT_FOUND,
     CLOSE_TOO_MANY,
@@ -36,23 +41,50 @@ router = APIRouter(tags=["websocket"])
 log = logging.getLogger("auv_ppc.ws")
 
 
-async def _close(ws: WebSocket, code: int, reason: str = "") -> None:
+#: a dropped client gets this long to take its close frame before its connection is reset
+DROP_CLOSE_S = 0.3
+
+
+async def _close(ws: WebSocket, code: int, reason: str = "", timeout: float = 1.0) -> None:
     if ws.client_state == WebSocketState.CONNECTED:
         with contextlib.suppress(Exception):
-            await asyncio.wait_for(ws.close(code, reason[:120]), 1.0)
+            await asyncio.wait_for(ws.close(code, reason[:120]), timeout)
+
+
+async def _drop(ws: WebSocket, reason: str) -> None:
+    """Close a client that fell behind, and free its connection within a second.
+
+    Its send buffer is full (that is why it was dropped), so neither the close frame nor a
+    graceful close would get through: the socket would sit in FIN_WAIT1 with megabytes
+    queued in the kernel until the client read them or TCP gave up. After a short grace the
+    connection is reset instead (SO_LINGER 0, then abort), which frees those buffers at once.
+    """
+    await _close(ws, CLOSE_TRY_AGAIN, reason, timeout=DROP_CLOSE_S)
+    transport = connection_transport(ws.scope)
+    if transport is None:
+        return
+    reset_connection(transport)
+
+
+async def _refuse(ws: WebSocket, run_id: str, code: str, message: str, close_code: int) -> None:
+    """The handshake is accepted, the documented ``error`` sent, then the socket closed."""
+    await ws.send_text(error_message(run_id, code, message).encode(0))
+    await _close(ws, close_code, message)
 
 
 @router.websocket("/ws/runs/{run_id}", name="run_ws")
-async def run_ws(websocket: WebSocket, run_id: str, v: int | None = Query(None)) -> None:
+async def run_ws(websocket: WebSocket, run_id: str, v: str | None = Query(None)) -> None:
+    """``v`` is read as text and checked here, not by FastAPI, so a bad one gets the
+    documented error and close code 4400 instead of a refused handshake (HTTP 403)."""
     service: RunService = websocket.app.state.service
     await websocket.accept()
-    if v is not None and v != PROTOCOL_VERSION:
-        await websocket.send_text(
-            error_message(
-                run_id, "unsupported_protocol", (f"this server speaks protocol {PROTOCOL_VERSION}, not {v}")
-            ).encode(0)
-        )
-        return await _close(websocket, CLOSE_BAD_VERSION, "unsupported protocol version")
+    if len(run_id) > MAX_ID_LENGTH:
+        message = f"run_id: at most {MAX_ID_LENGTH} characters (got {len(run_id)}); no run has such an id"
+        return await _refuse(websocket, run_id[:MAX_ID_LENGTH], "invalid_message", message, CLOSE_BAD_REQUEST)
+    if v is not None and v.strip() != str(PROTOCOL_VERSION):
+        shown = v if len(v) <= 20 else v[:17] + "..."
+        message = f"v: this server speaks protocol {PROTOCOL_VERSION}, not {shown!r}"
+        return await _refuse(websocket, run_id, "unsupported_protocol", message, CLOSE_BAD_VERSION)
     try:
         sub = await service.subscribe(run_id)
     except (NotFound, LimitExceeded) as exc:
@@ -61,6 +93,10 @@ async def run_ws(websocket: WebSocket, run_id: str, v: int | None = Query(None))
             error_message(run_id, "not_found" if not_found else "too_many_clients", exc.detail).encode(0)
         )
         return await _close(websocket, CLOSE_NOT_FOUND if not_found else CLOSE_TOO_MANY, exc.detail)
+    except sqlite3.Error as exc:  # an ended run is read back from storage
+        log.error("storage error opening the stream of run %s: %s", run_id, exc)
+        message, _ = service.storage_failed(exc)
+        return await _refuse(websocket, run_id, "storage", message, CLOSE_INTERNAL)
     writer = asyncio.create_task(_write(websocket, sub))
     reader = asyncio.create_task(_read(websocket, sub, service, run_id))
     dropped = asyncio.create_task(sub.dropped_event.wait())
@@ -78,7 +114,7 @@ async def run_ws(websocket: WebSocket, run_id: str, v: int | None = Query(None))
             await writer
     if sub.dropped:
         log.warning("dropped a websocket client of run %s: %s", run_id, sub.dropped)
-        await _close(websocket, CLOSE_TRY_AGAIN, sub.dropped)
+        await _drop(websocket, sub.dropped)
     else:
         await _close(websocket, CLOSE_NORMAL)
 
@@ -105,9 +141,14 @@ async def _read(ws: WebSocket, sub: Subscription, service: RunService, run_id: s
             return
         text = message.get("text")
         if text is None:
-            sub.put(error_message(run_id, "invalid_message", "messages are JSON text, not binary"))
+            size = len(message.get("bytes") or b"")
+            sub.put(
+                error_message(
+                    run_id, "invalid_message", f"messages are JSON text, not binary (got {size} bytes)"
+                )
+            )
             continue
-        if len(text.encode()) > limit:
+        if len(text.encode(errors="surrogatepass")) > limit:
             sub.put(error_message(run_id, "message_too_large", f"a message may have at most {limit} bytes"))
             continue
         try:
@@ -125,6 +166,10 @@ async def _read(ws: WebSocket, sub: Subscription, service: RunService, run_id: s
         except RunError as exc:
             errors = [m for _, m in exc.errors] if isinstance(exc, InvalidInput) else []
             sub.put(error_message(run_id, exc.code, exc.detail, errors, cm.id))
+            continue
+        except Exception:  # a bug: say so to the client, keep the socket and this reader
+            log.exception("control %s of run %s failed", kind, run_id)
+            sub.put(error_message(run_id, "error", f"{kind} failed inside the server", [], cm.id))
             continue
         if cm.id is not None:
             sub.put(ack_message(run_id, cm.id, result.applied, result.event))
