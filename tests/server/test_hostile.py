@@ -1,0 +1,202 @@
+"""The hostile corpus (``hostile_inputs``) against a real server: ``python -m auv_ppc
+serve``, uvicorn on an ephemeral port, real HTTP and websocket clients.
+
+For every input: no 5xx; every 4xx body and every websocket ``error`` names the field or
+the thing it refuses; after each bad websocket message the socket is still open and its
+reader still serves (a valid control is acknowledged); a refused handshake gets its error
+and the documented close code. The server's log has no traceback of ours at the end.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+
+import httpx
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from websockets.asyncio.client import connect
+from websockets.exceptions import ConnectionClosed
+
+from . import hostile_inputs as corpus
+from .conftest import DEMO, ServerProcess
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
+
+REST = corpus.rest_corpus()
+WS_MESSAGES = corpus.ws_message_corpus()
+WS_HANDSHAKES = corpus.ws_handshake_corpus()
+
+
+def test_the_corpus_is_large_and_its_cases_distinct():
+    cases = [c.case for c in REST] + [c.case for c in WS_MESSAGES] + [c.case for c in WS_HANDSHAKES]
+    assert len(cases) >= 300 and len(set(cases)) == len(cases)
+    assert len(REST) >= 150 and len(WS_MESSAGES) + len(WS_HANDSHAKES) >= 100
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("hostile")
+    s = ServerProcess(tmp / "data", tmp / "server.log", workers=1, dashboard="false", log_level="warning")
+    s.wait_ready()
+    yield s
+    s.stop()
+
+
+@pytest.fixture(scope="module")
+def live_run(server):
+    """A run that stays live (and running) through the whole corpus."""
+    r = server.http.post("/api/runs", json={"preset": DEMO, "overrides": {"duration": 3600}, "speed": 1})
+    assert r.status_code == 201, r.text
+    yield r.json()["id"]
+    server.http.delete(f"/api/runs/{r.json()['id']}")
+
+
+def _send(http: httpx.Client, case: corpus.Rest, run_id: str) -> httpx.Response:
+    path = case.path.replace("{run}", run_id)
+    kwargs: dict = {"headers": case.headers, "params": case.params}
+    if case.json is not corpus._UNSET:
+        kwargs["json"] = case.json
+    elif case.content is not None:
+        body = case.content
+        kwargs["content"] = (
+            (body[i : i + 65536] for i in range(0, len(body), 65536)) if case.chunked else body
+        )
+    return http.request(case.method, path, **kwargs)
+
+
+def _names_one(text: str, names: tuple[str, ...]) -> bool:
+    return any(n in text for n in names)
+
+
+def test_rest_inputs_get_4xx_naming_the_field(server, live_run):
+    failures = []
+    for case in REST:
+        try:
+            r = _send(server.http, case, live_run)
+        except httpx.HTTPError as exc:  # a reset without an answer is a failure too
+            failures.append((case.case, f"no answer: {exc!r}"))
+            continue
+        text = r.text
+        if not 400 <= r.status_code < 500:
+            failures.append((case.case, r.status_code, text[:200]))
+            continue
+        try:
+            body = r.json()
+        except ValueError:
+            failures.append((case.case, r.status_code, "not JSON", text[:200]))
+            continue
+        detail = body.get("detail") if isinstance(body, dict) else None
+        if r.status_code == 422:
+            ok = isinstance(detail, list) and detail and all(d.get("loc") and d.get("msg") for d in detail)
+        else:
+            ok = isinstance(detail, str) and detail
+        if not ok or not _names_one(json.dumps(body, ensure_ascii=False), case.names):
+            failures.append((case.case, r.status_code, case.names, text[:300]))
+    assert not failures, "\n".join(map(repr, failures))
+    assert server.http.get(f"/api/runs/{live_run}").json()["status"] == "running"
+
+
+async def _error_then_ack(ws, probe: int) -> tuple[dict, dict]:
+    """The next ``error``, then the ack of a valid control sent after it."""
+    while True:
+        m = json.loads(await ws.recv())
+        if m["type"] == "error":
+            break
+    await ws.send(json.dumps({"type": "set_gains", "gains": {"K2": 60 + probe % 50}, "id": f"probe-{probe}"}))
+    while True:
+        a = json.loads(await ws.recv())
+        if a["type"] in ("ack", "error"):
+            return m, a
+
+
+def test_websocket_messages_get_an_error_naming_the_problem_and_the_socket_stays_open(server, live_run):
+    async def main() -> list:
+        failures = []
+        async with connect(f"{server.ws_base}/ws/runs/{live_run}", max_size=2**24, compression=None) as ws:
+            for n, case in enumerate(WS_MESSAGES):
+                await ws.send(case.text if case.text is not None else case.data)
+                try:
+                    async with asyncio.timeout(15):
+                        err, ack = await _error_then_ack(ws, n)
+                except (ConnectionClosed, TimeoutError) as exc:
+                    failures.append((case.case, f"socket lost: {exc!r}"))
+                    return failures
+                said = json.dumps(err, ensure_ascii=False)
+                if not _names_one(said, case.names):
+                    failures.append((case.case, case.names, said[:300]))
+                if ack.get("type") != "ack" or ack.get("id") != f"probe-{n}":
+                    failures.append((case.case, "no ack after it", ack))
+        return failures
+
+    failures = asyncio.run(main())
+    assert not failures, "\n".join(map(repr, failures))
+
+
+def test_refused_handshakes_get_the_documented_error_and_close_code(server, live_run):
+    async def one(case: corpus.WsHandshake):
+        url = server.ws_base + case.path.replace("{run}", live_run)
+        try:
+            async with connect(url, compression=None, open_timeout=10) as ws:
+                async with asyncio.timeout(10):
+                    err = json.loads(await ws.recv())
+                    await ws.wait_closed()
+                return err, ws.close_code
+        except Exception as exc:  # a refused handshake (HTTP 4xx/5xx) or a lost socket
+            return {"refused": repr(exc)}, None
+
+    async def main() -> list:
+        failures = []
+        for case in WS_HANDSHAKES:
+            err, code = await one(case)
+            said = json.dumps(err, ensure_ascii=False)
+            if err.get("type") != "error" or code != case.close_code or not _names_one(said, case.names):
+                failures.append((case.case, code, said[:300]))
+        return failures
+
+    failures = asyncio.run(main())
+    assert not failures, "\n".join(map(repr, failures))
+
+
+# --- generated on top of the fixed list ----------------------------------------------------------
+
+_json_values = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers()
+    | st.floats(allow_nan=False, allow_infinity=False)
+    | st.text(max_size=20),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
+    max_leaves=20,
+)
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    body=st.dictionaries(
+        st.sampled_from(
+            ["preset", "overrides", "speed", "frame_rate", "paused", "scenario", "duration", "x"]
+        ),
+        _json_values,
+        max_size=4,
+    )
+)
+def test_generated_run_bodies_never_get_a_5xx(server, body):
+    """Whatever the body, the answer is a 201 or a 4xx that says where the problem is."""
+    r = server.http.post("/api/runs", json=body)
+    if r.status_code == 201:  # a generated body may be valid: cancel the run it started
+        server.http.delete(f"/api/runs/{r.json()['id']}")
+        return
+    assert 400 <= r.status_code < 500, (r.status_code, r.text)
+    detail = r.json()["detail"]
+    if r.status_code == 422:
+        assert all(d["loc"] and d["msg"] for d in detail), detail
+    else:
+        assert isinstance(detail, str) and detail
+
+
+def test_the_server_logged_no_traceback_of_its_own(server, live_run):
+    """Run last in this module: nothing above made the app raise."""
+    log = server.log()
+    assert "Exception in ASGI application" not in log and "unhandled error" not in log, log[-4000:]
