@@ -16,6 +16,15 @@ from worker threads (``asyncio.to_thread``): nothing touches SQLite on its event
 
 Schema version 2 added ``end_cause``; a version-1 file is migrated when it is opened (its
 ended runs get the cause their status implies where it is unambiguous, else none).
+Version 3 is a file in incremental auto-vacuum mode: deleting runs frees their pages, and
+the writer hands them back to the file system at once (``PRAGMA incremental_vacuum``, then
+a checkpoint), so the file shrinks. An older file is converted when it is opened, by one
+``VACUUM`` (it rewrites the file: it takes a while for a big one, and as much free disk).
+
+Reads of a run's series go by row ranges (:meth:`Storage.read_rows`,
+:meth:`Storage.read_column`), so exports and replays hold one range at a time, never the
+whole run. :attr:`Storage.used_bytes` is the size of the pages in use (what the storage
+quota counts), kept up to date by the writes that change it.
 """
 
 from __future__ import annotations
@@ -38,7 +47,7 @@ from sim_core.simulate import COLUMNS
 
 log = logging.getLogger("auv_ppc.storage")
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 SERIES_COLUMNS = COLUMNS[1:]  # t is not stored
 _LIVE = tuple(str(s) for s in LIVE_STATUSES)
 #: version 1 -> 2: the end cause a stored status implies, where only one can be meant
@@ -78,6 +87,17 @@ CREATE TABLE IF NOT EXISTS series (
 """
 
 
+def row_bytes() -> int:
+    """Bytes one recorded row takes in the series table (float32 columns, without t)."""
+    return 4 * len(SERIES_COLUMNS)
+
+
+def expected_bytes(rows: int) -> int:
+    """What a run of ``rows`` recorded rows will store, about: its rows, the b-tree's pages
+    around them (a few percent) and its record (scenario, events; a few KiB)."""
+    return int(rows * row_bytes() * 1.05) + 16_384
+
+
 def encode_chunk(rows: np.ndarray) -> bytes:
     """(n, len(SERIES_COLUMNS)) -> float32 little-endian, column-major."""
     return np.ascontiguousarray(rows.T, dtype="<f4").tobytes()
@@ -94,12 +114,14 @@ class Storage:
         self._all: list[sqlite3.Connection] = []
         self._lock = threading.Lock()
         self._closed = False
+        self.used_bytes = 0  # pages in use, bytes: refreshed by the writes that change it
 
     # --- connections ------------------------------------------------------------------
 
     def open(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         con = self._con()
+        self._incremental_vacuum_mode(con)
         mode = con.execute("PRAGMA journal_mode=WAL").fetchone()[0]
         if mode.lower() != "wal":  # pragma: no cover - e.g. a file system without mmap
             raise RuntimeError(f"SQLite refused WAL mode for {self.path} (got {mode})")
@@ -115,6 +137,54 @@ class Storage:
                 log.info("migrated %s from schema version %d to %d", self.path, version, SCHEMA_VERSION)
             con.executescript(_SCHEMA)
             con.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+        self._note_usage(con)
+
+    def _incremental_vacuum_mode(self, con: sqlite3.Connection) -> None:
+        """Version 3: incremental auto-vacuum. A new file is created so; an older one is
+        rewritten once (outside WAL mode, so the copy does not pass through the WAL)."""
+        if con.execute("PRAGMA auto_vacuum").fetchone()[0] == 2:
+            return
+        con.execute("PRAGMA auto_vacuum = INCREMENTAL")
+        if con.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()[0] == 0:
+            return  # an empty file: the mode applies as its first table is created
+        size = self.path.stat().st_size
+        log.warning(
+            "converting %s (%.0f MiB) to incremental auto-vacuum, once: a VACUUM rewrites it",
+            self.path,
+            size / 2**20,
+        )
+        con.execute("PRAGMA journal_mode=DELETE")
+        con.execute("VACUUM")
+        log.info(
+            "converted %s: %.0f MiB -> %.0f MiB", self.path, size / 2**20, self.path.stat().st_size / 2**20
+        )
+
+    def _note_usage(self, con: sqlite3.Connection) -> None:
+        pages = con.execute("PRAGMA page_count").fetchone()[0]
+        free = con.execute("PRAGMA freelist_count").fetchone()[0]
+        size = con.execute("PRAGMA page_size").fetchone()[0]
+        self.used_bytes = (pages - free) * size
+
+    def disk_bytes(self) -> tuple[int, int]:
+        """The database file's size and its WAL's, bytes (0 for a file that is not there)."""
+        sizes = []
+        for p in (self.path, self.path.with_name(self.path.name + "-wal")):
+            try:
+                sizes.append(p.stat().st_size)
+            except OSError:
+                sizes.append(0)
+        return sizes[0], sizes[1]
+
+    def reclaim(self) -> None:
+        """Give the free pages back to the file system (on the writer thread, after deletes):
+        the file shrinks at the checkpoint, which also empties the WAL. The checkpoint waits
+        for readers to leave older snapshots (reads here are short), up to busy_timeout."""
+        con = self._con()
+        # executescript steps the pragma to its end (execute would free one page: the
+        # pragma frees a page per step and returns no rows)
+        con.executescript("PRAGMA incremental_vacuum;")
+        con.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchall()
+        self._note_usage(con)
 
     def _con(self) -> sqlite3.Connection:
         con = getattr(self._local, "con", None)
@@ -228,7 +298,34 @@ class Storage:
         with con:
             con.execute("BEGIN IMMEDIATE")
             cur = con.execute("DELETE FROM runs WHERE id = ?", (run_id,))
+        if cur.rowcount > 0:
+            self.reclaim()
         return cur.rowcount > 0
+
+    def retire_oldest(self, used_at_most: int, keep: set[str]) -> list[str]:
+        """Delete the oldest ended runs (never those in ``keep``) until the pages in use are
+        at most ``used_at_most`` bytes, or none is left; the ids deleted, oldest first."""
+        con = self._con()
+        self._note_usage(con)
+        gone: list[str] = []
+        while self.used_bytes > used_at_most:
+            row = con.execute(
+                f"SELECT id FROM runs WHERE status NOT IN ({','.join('?' * len(_LIVE))}) "
+                f"{'AND id NOT IN (' + ','.join('?' * len(keep)) + ')' if keep else ''} "
+                "ORDER BY created, rowid LIMIT 1",
+                (*_LIVE, *keep),
+            ).fetchone()
+            if row is None:
+                break
+            with con:
+                con.execute("BEGIN IMMEDIATE")
+                con.execute("DELETE FROM runs WHERE id = ?", (row[0],))
+            gone.append(row[0])
+            self._note_usage(con)
+        if gone:
+            log.warning("storage quota: retired %d oldest ended run(s): %s", len(gone), ", ".join(gone))
+            self.reclaim()
+        return gone
 
     def mark_interrupted(self, reason: str) -> list[str]:
         """Runs left live by a server that stopped: ``interrupted``, data kept."""
@@ -269,24 +366,63 @@ class Storage:
                 )
         except sqlite3.IntegrityError:  # the run was deleted meanwhile
             return False
+        self._note_usage(con)
         return True
 
-    def read_series(self, run_id: str, record_rate: float, rows_hint: int | None = None) -> np.ndarray:
-        """All stored rows as (n, len(COLUMNS)) float64, t exact; gaps (if any) are NaN."""
-        chunks = (
+    def series_length(self, run_id: str) -> int:
+        """Rows of a run's series: one past its last stored row (0 if none)."""
+        row = (
             self._con()
-            .execute(
-                "SELECT row_start, n_rows, data FROM series WHERE run_id = ? ORDER BY row_start", (run_id,)
-            )
-            .fetchall()
+            .execute("SELECT MAX(row_start + n_rows) FROM series WHERE run_id = ?", (run_id,))
+            .fetchone()
         )
-        n = max((c["row_start"] + c["n_rows"] for c in chunks), default=0)
-        out = np.full((n, len(COLUMNS)), np.nan)
-        out[:, 0] = np.arange(n) / record_rate
-        for c in chunks:
-            a = c["row_start"]
-            out[a : a + c["n_rows"], 1:] = decode_chunk(c["data"], c["n_rows"])
+        return int(row[0] or 0)
+
+    def _chunks(self, run_id: str, start: int, stop: int, data: str = "data") -> list[sqlite3.Row]:
+        """The stored chunks that overlap rows [start, stop), in order."""
+        con = self._con()
+        first = con.execute(
+            "SELECT MAX(row_start) FROM series WHERE run_id = ? AND row_start <= ?", (run_id, start)
+        ).fetchone()[0]
+        return con.execute(
+            f"SELECT row_start, n_rows, {data} AS data FROM series "
+            "WHERE run_id = ? AND row_start >= ? AND row_start < ? ORDER BY row_start",
+            (run_id, start if first is None else first, stop),
+        ).fetchall()
+
+    def read_rows(self, run_id: str, record_rate: float, start: int, stop: int) -> np.ndarray:
+        """Rows [start, stop) as (stop - start, len(COLUMNS)) float64, t exact (row /
+        record_rate); rows not stored (a gap, or past the end) are NaN."""
+        out = np.full((max(0, stop - start), len(COLUMNS)), np.nan)
+        out[:, 0] = np.arange(start, max(start, stop)) / record_rate
+        for c in self._chunks(run_id, start, stop):
+            a, n = c["row_start"], c["n_rows"]
+            lo, hi = max(a, start), min(a + n, stop)
+            if hi > lo:
+                out[lo - start : hi - start, 1:] = decode_chunk(c["data"], n)[lo - a : hi - a]
         return out
+
+    def read_column(self, run_id: str, column: int, record_rate: float, start: int, stop: int) -> np.ndarray:
+        """Rows [start, stop) of one column of ``COLUMNS`` (0 is t) as float64; SQLite cuts
+        the column out of each chunk (chunks are column-major), so only it is handed over."""
+        out = np.full(max(0, stop - start), np.nan)
+        if column == 0:
+            out[:] = np.arange(start, max(start, stop)) / record_rate
+            return out
+        k = column - 1
+        part = f"substr(data, {int(k)} * n_rows * 4 + 1, n_rows * 4)"
+        for c in self._chunks(run_id, start, stop, data=part):
+            a, n = c["row_start"], c["n_rows"]
+            lo, hi = max(a, start), min(a + n, stop)
+            if hi > lo:
+                out[lo - start : hi - start] = np.frombuffer(c["data"], dtype="<f4")[lo - a : hi - a]
+        return out
+
+    def read_series(self, run_id: str, record_rate: float) -> np.ndarray:
+        """All stored rows as (n, len(COLUMNS)) float64, t exact; gaps (if any) are NaN.
+        Memory grows with the run (~160 B a row): the service's exports and replays read
+        row ranges instead."""
+        return self.read_rows(run_id, record_rate, 0, self.series_length(run_id))
 
 
 _Job = tuple[Callable[..., Any], tuple[Any, ...], dict[str, Any], "Future[Any]"]

@@ -7,7 +7,7 @@ import sqlite3
 import numpy as np
 import pytest
 
-from server.storage import SERIES_COLUMNS, Storage, Writer, decode_chunk, encode_chunk
+from server.storage import SCHEMA_VERSION, SERIES_COLUMNS, Storage, Writer, decode_chunk, encode_chunk
 from sim_core.simulate import COLUMNS
 
 
@@ -137,7 +137,7 @@ def test_a_version_1_file_is_migrated_with_the_causes_its_statuses_imply(tmp_pat
         "interrupted": "interrupted",
         "failed": None,
     }
-    assert s._con().execute("PRAGMA user_version").fetchone()[0] == 2
+    assert s._con().execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 3
     s.close()
 
 

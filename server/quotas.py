@@ -1,0 +1,118 @@
+"""Per-client quotas: who a client is, how fast it may start runs, and the export slots.
+
+:func:`client_key` is the one place that decides who a request comes from. Today that is a
+hash of its bearer token when it sends ``Authorization: Bearer <token>``, else its peer
+address. When the server's access tokens (and their cookie) land, change it here, and only
+here: every quota keys on what it returns.
+
+Everything here is used from the event loop only (no locks) and keeps bounded state: a
+client's bucket is forgotten once it has refilled, when there are many.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from collections.abc import Callable
+
+from starlette.requests import HTTPConnection
+
+from server.exceptions import LimitExceeded
+
+#: more remembered buckets than this, and the full ones (which say nothing) are forgotten
+MAX_BUCKETS = 10_000
+
+
+def client_key(conn: HTTPConnection) -> str:
+    """Who a request (or a websocket handshake) comes from, as a quota key.
+
+    ``token:<sha256 prefix>`` of the bearer token if the request has one (the token itself
+    is never kept), else ``addr:<peer address>`` (``addr:unknown`` without one).
+    """
+    auth = conn.headers.get("authorization", "")
+    scheme, _, token = auth.partition(" ")
+    if scheme.lower() == "bearer" and token.strip():
+        return "token:" + hashlib.sha256(token.strip().encode()).hexdigest()[:32]
+    peer = conn.client.host if conn.client is not None else "unknown"
+    return f"addr:{peer}"
+
+
+def who(client: str) -> str:
+    """A client key as a sentence names it (no token hash in messages)."""
+    return "this token" if client.startswith("token:") else f"address {client.partition(':')[2]}"
+
+
+class CreationRate:
+    """A token bucket per client: ``burst`` runs at once, refilled at ``per_minute``."""
+
+    def __init__(self, per_minute: float, burst: int, clock: Callable[[], float] = time.monotonic):
+        self.rate = per_minute / 60.0  # runs per second
+        self.burst = float(burst)
+        self.clock = clock
+        self._buckets: dict[str, tuple[float, float]] = {}  # client -> (tokens, at)
+
+    def _level(self, client: str, now: float) -> float:
+        tokens, at = self._buckets.get(client, (self.burst, now))
+        return min(self.burst, tokens + (now - at) * self.rate)
+
+    def check(self, client: str, n: int) -> None:
+        """LimitExceeded (with the seconds until ``n`` runs fit) if ``client`` may not start
+        ``n`` runs now. Takes nothing: :meth:`take` does, once the runs are accepted."""
+        now = self.clock()
+        level = self._level(client, now)
+        if n > self.burst:
+            raise LimitExceeded(
+                f"{n} runs at once are more than one client may start together "
+                f"(creation_burst = {self.burst:g})",
+                limit="creation_burst",
+                retry_after=None,
+            )
+        if level + 1e-9 < n:
+            wait = (n - level) / self.rate
+            raise LimitExceeded(
+                f"{who(client)} has started runs faster than {self.rate * 60:g} a minute "
+                f"(max_creations_per_minute, bursts of {self.burst:g}); try again in {math.ceil(wait)} s",
+                limit="max_creations_per_minute",
+                retry_after=wait,
+            )
+
+    def take(self, client: str, n: int) -> None:
+        now = self.clock()
+        self._buckets[client] = (self._level(client, now) - n, now)
+        if len(self._buckets) > MAX_BUCKETS:
+            self._buckets = {c: b for c, b in self._buckets.items() if self._level(c, now) < self.burst}
+
+    def level(self, client: str) -> float:
+        """Runs ``client`` may start at once now."""
+        return self._level(client, self.clock())
+
+
+class Slots:
+    """At most ``limit`` holders at once (the concurrent exports); refused beyond."""
+
+    def __init__(self, limit: int, setting: str, what: str):
+        self.limit = limit
+        self.setting = setting
+        self.what = what
+        self.held = 0
+
+    def acquire(self) -> Callable[[], None]:
+        """Take a slot (LimitExceeded if none is free); returns its release, safe to call twice."""
+        if self.held >= self.limit:
+            raise LimitExceeded(
+                f"the server is streaming {self.held} {self.what} already, the most it allows at once "
+                f"({self.setting} = {self.limit}); try again in a few seconds",
+                limit=self.setting,
+                retry_after=2.0,
+            )
+        self.held += 1
+        released = False
+
+        def release() -> None:
+            nonlocal released
+            if not released:
+                released = True
+                self.held -= 1
+
+        return release
