@@ -51,6 +51,7 @@ class Subscription:
         self.drop_after_s = drop_after_s
         self._q: deque[Message] = deque()
         self._wake = asyncio.Event()
+        self._room = asyncio.Event()  # set when the queue drains below maxsize (or it closes)
         self._ended = False  # no more messages will be put
         self.closed = False
         self.dropped: str | None = None
@@ -127,6 +128,7 @@ class Subscription:
     async def get(self) -> Message | None:
         while not self._q:
             if self.closed or self._ended:
+                self.close()  # delivered to the end: it no longer counts as a client
                 return None
             self._wake.clear()
             await self._wake.wait()
@@ -135,7 +137,16 @@ class Subscription:
         msg = self._q.popleft()
         if not self._q:
             self.behind_since = None
+        if len(self._q) < self.maxsize:
+            self._room.set()
         return msg
+
+    async def wait_room(self) -> None:
+        """Until the queue has room for one more message (or the subscription closed): a
+        producer that can wait (a replay) uses it instead of having frames conflated."""
+        while len(self._q) >= self.maxsize and not self.closed:
+            self._room.clear()
+            await self._room.wait()
 
     def __aiter__(self):
         return self
@@ -155,6 +166,7 @@ class Subscription:
         self.closed = True
         self._q.clear()
         self._wake.set()
+        self._room.set()
         if self._on_close is not None:
             self._on_close(self)
 
@@ -233,6 +245,7 @@ class RunBroker:
         self.history_rows = history_rows
         self.history_message_rows = history_message_rows
         self._channels: dict[str, Channel] = {}
+        self._replays: dict[str, int] = {}  # run id -> replays of it streaming now
 
     def open(self, run_id: str) -> Channel:
         ch = self._channels.get(run_id)
@@ -244,8 +257,23 @@ class RunBroker:
         return self._channels.get(run_id)
 
     def clients(self, run_id: str) -> int:
+        """Subscribers of a run: watching it live, or replaying it from storage."""
         ch = self._channels.get(run_id)
-        return len(ch.subscribers) if ch else 0
+        return (len(ch.subscribers) if ch else 0) + self._replays.get(run_id, 0)
+
+    def replay_subscription(self, run_id: str) -> Subscription:
+        """A subscription for a replay of an ended run; it counts in :meth:`clients` until
+        it is closed."""
+        self._replays[run_id] = self._replays.get(run_id, 0) + 1
+
+        def closed(_: Subscription) -> None:
+            left = self._replays.get(run_id, 1) - 1
+            if left > 0:
+                self._replays[run_id] = left
+            else:
+                self._replays.pop(run_id, None)
+
+        return self.new_subscription(run_id, on_close=closed)
 
     def new_subscription(self, run_id: str, on_close=None) -> Subscription:
         return Subscription(

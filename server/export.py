@@ -2,44 +2,111 @@
 
 Stored values are float32 (t is exact), so they are written with 7 significant digits; t
 with 10, as the CLI does.
+
+Both formats are produced from storage a range of rows at a time (each range read and
+formatted in a thread, off the event loop), so an export holds one range, never the whole
+run: its memory does not grow with the run. A row's text does not depend on the range it
+came in, so the bytes are the same whatever the range size. CSV goes row range by row
+range; columnar JSON goes column by column, each column by ranges (storage hands over just
+that column of each stored chunk).
 """
 
 from __future__ import annotations
 
+import asyncio
 import io
 import json
-from collections.abc import Iterator
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from sim_core.simulate import COLUMNS
 
-_ROWS_PER_PIECE = 5000
 _FMT = ["%.10g"] + ["%.7g"] * (len(COLUMNS) - 1)
 
-
-def csv_pieces(rows: np.ndarray) -> Iterator[str]:
-    yield ",".join(COLUMNS) + "\n"
-    for i in range(0, len(rows), _ROWS_PER_PIECE):
-        buf = io.StringIO()
-        np.savetxt(buf, rows[i : i + _ROWS_PER_PIECE], delimiter=",", fmt=_FMT)
-        yield buf.getvalue()
+#: rows [start, stop) as (stop - start, len(COLUMNS)) float64
+RowReader = Callable[[int, int], np.ndarray]
+#: rows [start, stop) of column j of COLUMNS as float64
+ColumnReader = Callable[[int, int, int], np.ndarray]
 
 
-def _json_array(col: np.ndarray, fmt: str) -> str:
+@dataclass(eq=False)
+class Export:
+    """One export being streamed: its pieces, and the slot it holds until :meth:`close`."""
+
+    pieces: AsyncIterator[str]
+    release: Callable[[], None] = field(repr=False)
+    media_type: str
+    filename: str
+
+    def __aiter__(self) -> AsyncIterator[str]:
+        return self.pieces
+
+    async def close(self) -> None:
+        """Stop reading and give the slot back (safe to call twice)."""
+        try:
+            aclose = getattr(self.pieces, "aclose", None)
+            if aclose is not None:
+                await aclose()
+        finally:
+            self.release()
+
+    async def __aenter__(self) -> Export:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+
+def csv_header() -> str:
+    return ",".join(COLUMNS) + "\n"
+
+
+def csv_block(rows: np.ndarray) -> str:
+    """Rows as CSV lines (no header)."""
+    buf = io.StringIO()
+    np.savetxt(buf, rows, delimiter=",", fmt=_FMT)
+    return buf.getvalue()
+
+
+def json_values(col: np.ndarray, fmt: str) -> str:
+    """Values as a JSON array's items, comma-separated, without brackets (null for NaN/inf)."""
     if len(col) == 0:
-        return "[]"
+        return ""
     text = ((fmt + ",") * len(col))[:-1] % tuple(col.tolist())
     if not np.isfinite(col).all():  # JSON has no NaN: null
         parts = text.split(",")
         text = ",".join("null" if p in ("nan", "-nan", "inf", "-inf") else p for p in parts)
-    return "[" + text + "]"
+    return text
 
 
-def json_pieces(run_id: str, record_rate: float, rows: np.ndarray) -> Iterator[str]:
-    head = {"run_id": run_id, "columns": list(COLUMNS), "rows": int(len(rows)), "record_rate": record_rate}
+async def csv_stream(read: RowReader, n_rows: int, chunk_rows: int) -> AsyncIterator[str]:
+    """The CSV of rows [0, n_rows), ``chunk_rows`` rows at a time."""
+
+    def piece(a: int, b: int) -> str:
+        return csv_block(read(a, b))
+
+    yield csv_header()
+    for a in range(0, n_rows, chunk_rows):
+        yield await asyncio.to_thread(piece, a, min(n_rows, a + chunk_rows))
+
+
+async def json_stream(
+    run_id: str, record_rate: float, read: ColumnReader, n_rows: int, chunk_rows: int
+) -> AsyncIterator[str]:
+    """``{"run_id", "columns", "rows", "record_rate", "data": {column: [...]}}``, one column
+    at a time, ``chunk_rows`` values of it at a time."""
+
+    def piece(j: int, a: int, b: int) -> str:
+        return json_values(read(j, a, b), _FMT[j])
+
+    head = {"run_id": run_id, "columns": list(COLUMNS), "rows": int(n_rows), "record_rate": record_rate}
     yield json.dumps(head)[:-1] + ', "data": {'
     for j, name in enumerate(COLUMNS):
-        sep = "" if j == 0 else ", "
-        yield f'{sep}"{name}": ' + _json_array(rows[:, j], _FMT[j])
+        yield ("" if j == 0 else ", ") + f'"{name}": ['
+        for a in range(0, n_rows, chunk_rows):
+            text = await asyncio.to_thread(piece, j, a, min(n_rows, a + chunk_rows))
+            yield ("" if a == 0 else ",") + text
+        yield "]"
     yield "}}"

@@ -28,7 +28,6 @@ from server.protocol import EventPayload, HelloPayload, StatusPayload
 from server.service import RunService
 from sim_core.errors import describe
 from sim_core.presets import load_preset, preset_names, with_overrides
-from sim_core.sampling import thin_rows
 from sim_core.scenario import Gains, Scenario
 from web import controls, view
 from web.plots import PlotPanel
@@ -582,9 +581,9 @@ class Session:
             return
         tracks = []
         for r in group:
-            stored, rows = await self.service.series(r.id)
+            stored, rows = await self.service.series(r.id, keep=REPLAY_ROWS)
             track = Track(stored, owned=False)
-            track.add(thin_rows(rows, REPLAY_ROWS))
+            track.add(rows)  # already at most REPLAY_ROWS, read a range at a time
             track.metrics, track.final = stored.metrics, True
             track.events = [e.model_dump(mode="json") for e in stored.events]
             track.t = float(rows[-1, COL["t"]]) if len(rows) else 0.0

@@ -11,7 +11,7 @@ from pydantic import ValidationError
 from server.api.deps import ServiceDep
 from server.errors import clean_loc
 from server.exceptions import InvalidInput
-from server.export import csv_pieces, json_pieces
+from server.export import Export
 from server.model import (
     ControlKind,
     ControlResult,
@@ -20,6 +20,7 @@ from server.model import (
     RunOptions,
     RunView,
 )
+from server.quotas import client_key
 from server.schemas import RunCreate, RunCreateBody, RunPublic, RunsPublic, SpeedUpdate
 from server.service import RunService
 from sim_core.errors import sentence
@@ -96,7 +97,14 @@ _BODY_DOC = (
     summary="Start a run",
     responses={
         422: {"description": "invalid scenario: names the field and its bound"},
-        429: {"model": ErrorDetail, "description": "too many runs queued"},
+        429: {
+            "model": ErrorDetail,
+            "description": (
+                "too many runs queued, or this client has its most runs live or starts them too "
+                "fast (Retry-After; `limit` names the setting)"
+            ),
+        },
+        507: {"model": ErrorDetail, "description": "the storage quota is full (max_storage_mb)"},
     },
 )
 async def create_run(
@@ -108,7 +116,7 @@ async def create_run(
     """Queue a run; it starts as soon as a worker is free. The response has its websocket
     URL (``ws_url``) to stream it."""
     sc, options = scenario_from(body)
-    view = await service.create(sc, options)
+    view = await service.create(sc, options, client=client_key(request))
     response.headers["Location"] = view.links.self
     return public(view, request)
 
@@ -211,21 +219,40 @@ async def speed(response: Response, body: SpeedUpdate, run_id: RunId, service: S
     return await _control(service, run_id, ControlKind.SPEED, body.speed, response)
 
 
+class ExportResponse(StreamingResponse):
+    """A streamed export that gives its slot back however the response ends (done, the
+    client gone, an error)."""
+
+    def __init__(self, export: Export, **kwargs: Any):
+        super().__init__(export, media_type=export.media_type, **kwargs)
+        self.export = export
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        try:
+            await super().__call__(scope, receive, send)
+        finally:
+            await self.export.close()
+
+
+_EXPORT_BUSY: dict[int | str, dict[str, Any]] = {
+    404: {"model": ErrorDetail},
+    429: {"model": ErrorDetail, "description": "max_concurrent_exports are streaming (Retry-After)"},
+}
+
+
 @router.get(
     "/{run_id}/data.csv",
     response_class=StreamingResponse,
     responses={
         200: {"content": {"text/csv": {}}, "description": "the recorded series, the CLI's columns"},
-        404: {"model": ErrorDetail},
+        **_EXPORT_BUSY,
     },
     summary="The recorded series as CSV",
 )
 async def data_csv(run_id: RunId, service: ServiceDep) -> StreamingResponse:
-    view, rows = await service.series(run_id)
-    return StreamingResponse(
-        csv_pieces(rows),
-        media_type="text/csv",
-        headers={"Content-Disposition": f'attachment; filename="{run_id}.csv"'},
+    export = await service.export(run_id, "csv")
+    return ExportResponse(
+        export, headers={"Content-Disposition": f'attachment; filename="{export.filename}"'}
     )
 
 
@@ -237,12 +264,9 @@ async def data_csv(run_id: RunId, service: ServiceDep) -> StreamingResponse:
             "content": {"application/json": {}},
             "description": '{"columns": [...], "rows": n, "record_rate": Hz, "data": {column: [...]}}',
         },
-        404: {"model": ErrorDetail},
+        **_EXPORT_BUSY,
     },
     summary="The recorded series as columnar JSON",
 )
 async def data_json(run_id: RunId, service: ServiceDep) -> StreamingResponse:
-    view, rows = await service.series(run_id)
-    return StreamingResponse(
-        json_pieces(run_id, view.scenario["record_rate"], rows), media_type="application/json"
-    )
+    return ExportResponse(await service.export(run_id, "json"))
