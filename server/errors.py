@@ -10,6 +10,7 @@ value given ("must be less than or equal to 3600 (got 5000.0)"). Other errors ar
 from __future__ import annotations
 
 import logging
+import math
 import sqlite3
 from collections.abc import Sequence
 
@@ -18,7 +19,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 
-from server.exceptions import InvalidInput, RunError
+from server.exceptions import InvalidInput, LimitExceeded, RunError, StorageFull
 from server.schemas import BODY_TAGS
 from sim_core.errors import field_path, sentence
 
@@ -47,6 +48,19 @@ def invalid_response(items: list[dict[str, object]]) -> JSONResponse:
     return JSONResponse(status_code=422, content={"detail": items})
 
 
+def run_error_response(exc: RunError) -> JSONResponse:
+    """``{"detail": sentence}``; a limit also names its setting (``"limit"``), and a 429
+    says when to try again (``Retry-After``, whole seconds, at least 1)."""
+    content: dict[str, object] = {"detail": exc.detail}
+    headers = None
+    if isinstance(exc, LimitExceeded | StorageFull) and exc.limit:
+        content["limit"] = exc.limit
+    if isinstance(exc, LimitExceeded):
+        wait = 5.0 if exc.retry_after is None else exc.retry_after
+        headers = {"Retry-After": str(max(1, math.ceil(wait)))}
+    return JSONResponse(status_code=exc.status_code, content=content, headers=headers)
+
+
 def install(app: FastAPI) -> None:
     @app.exception_handler(RequestValidationError)
     async def _request_invalid(request: Request, exc: RequestValidationError):
@@ -60,8 +74,7 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(RunError)
     async def _run_error(request: Request, exc: RunError):
-        headers = {"Retry-After": "5"} if exc.status_code == 429 else None
-        return JSONResponse(status_code=exc.status_code, content={"detail": exc.detail}, headers=headers)
+        return run_error_response(exc)
 
     @app.exception_handler(sqlite3.Error)
     async def _storage(request: Request, exc: sqlite3.Error):

@@ -32,8 +32,24 @@ class Conflict(RunError):
 
 
 class LimitExceeded(RunError):
+    """429: a limit is reached. ``limit`` names the setting, ``retry_after`` (s) says when
+    trying again can succeed (None: no telling; the REST layer then says 5 s)."""
+
     status_code = 429
     code = "limit"
+
+    def __init__(self, detail: str, *, limit: str | None = None, retry_after: float | None = None):
+        super().__init__(detail)
+        self.limit = limit
+        self.retry_after = retry_after
+
+
+class StorageFull(RunError):
+    """507: the storage quota (``max_storage_mb``) has no room for what was asked."""
+
+    status_code = 507
+    code = "storage_full"
+    limit = "max_storage_mb"
 
 
 class InvalidInput(RunError):

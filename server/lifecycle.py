@@ -53,8 +53,9 @@ from server.model import (
 )
 from server.pool import WorkerPool, WorkerSlot, post
 from server.protocol import StatusPayload, event_message, frames_message, status_message
+from server.quotas import CreationRate
 from server.settings import Settings
-from server.storage import Storage, Writer
+from server.storage import Storage, Writer, expected_bytes, row_bytes
 from server.supervisor import Supervisor, exit_sentence
 from sim_core.jsonsafe import json_safe
 from sim_core.scenario import Gains, Scenario
@@ -74,6 +75,7 @@ class LiveRun:
     group: str | None
     paused: bool  # requested (the worker applies it at its next step boundary)
     gains: Gains
+    client: str | None = None  # its quota key (server.quotas.client_key); None: in-process
     status: RunStatus = RunStatus.QUEUED
     end_cause: EndCause | None = None
     reason: str | None = None
@@ -87,6 +89,11 @@ class LiveRun:
     acks: dict[int, asyncio.Future[dict[str, Any]]] = field(default_factory=dict)
     ended: asyncio.Event = field(default_factory=asyncio.Event)
     end_stored: Future[None] | None = None  # the write of its final record
+    pause_timer: asyncio.TimerHandle | None = None  # cancels it after pause_timeout_s paused
+
+    @property
+    def expected_rows(self) -> int:
+        return int(round(self.scenario.duration * self.scenario.record_rate)) + 1
 
 
 class Lifecycle:
@@ -109,6 +116,7 @@ class Lifecycle:
         self.runs: dict[str, LiveRun] = {}
         self.groups: dict[str, list[str]] = {}  # the groups of the runs in self.runs
         self.queue: deque[LiveRun] = deque()
+        self.creation_rate = CreationRate(settings.max_creations_per_minute, settings.creation_burst)
         self._cids = itertools.count(1)
         self._loop: asyncio.AbstractEventLoop | None = None
         self.stopping = False
@@ -162,8 +170,25 @@ class Lifecycle:
 
     # --- commands ---------------------------------------------------------------------------
 
-    def create(self, scenarios: list[Scenario], options: RunOptions, group: str | None) -> list[LiveRun]:
-        """Queue several runs at once: all are accepted or none (429)."""
+    def client_live(self, client: str) -> int:
+        """Queued, running and paused runs of one client."""
+        return sum(1 for r in self.runs.values() if r.client == client and r.status.live)
+
+    def storage_need(self, scenarios: list[Scenario]) -> tuple[int, int]:
+        """Bytes the runs of ``scenarios`` will store, and bytes the live runs have still to."""
+        needed = sum(expected_bytes(int(round(sc.duration * sc.record_rate)) + 1) for sc in scenarios)
+        reserved = sum(
+            max(0, r.expected_rows - r.rows) * row_bytes() for r in self.runs.values() if r.status.live
+        )
+        return needed, reserved
+
+    def create(
+        self, scenarios: list[Scenario], options: RunOptions, group: str | None, client: str | None = None
+    ) -> list[LiveRun]:
+        """Queue several runs at once: all are accepted or none (429, 507).
+
+        ``client`` is the quota key of who asks (None for an in-process caller, which only
+        the server-wide limits apply to)."""
         if self.stopping:
             raise LimitExceeded("the server is shutting down")
         speed, rate = self.admission.options(options)
@@ -175,6 +200,13 @@ class Lifecycle:
             queued=len(self.queue),
             running=sum(1 for r in self.runs.values() if r.slot),
         )
+        if client is not None:
+            self.admission.client_runs(client, len(scenarios), self.client_live(client))
+            self.creation_rate.check(client, len(scenarios))
+        needed, reserved = self.storage_need(scenarios)
+        self.admission.storage(needed, self.storage.used_bytes, reserved)
+        if client is not None:
+            self.creation_rate.take(client, len(scenarios))
         runs = []
         for sc in scenarios:
             run = LiveRun(
@@ -188,6 +220,7 @@ class Lifecycle:
                 group=group,
                 paused=options.paused,
                 gains=sc.controller.gains,
+                client=client,
             )
             self._write(
                 self.storage.insert_run,
@@ -207,17 +240,28 @@ class Lifecycle:
         self.dispatch()
         return runs
 
-    def cancel(self, run: LiveRun) -> None:
+    def cancel(self, run: LiveRun, cause: EndCause = EndCause.CANCELLED, reason: str | None = None) -> None:
         """Stop a live run now (status ``cancelled``, what was recorded is kept)."""
         if run.slot is None:
-            self.finalize(run, RunStatus.CANCELLED, EndCause.CANCELLED, "cancelled before it started.")
+            self.finalize(run, RunStatus.CANCELLED, cause, reason or "cancelled before it started.")
             return
         slot = run.slot
         self.pool.send(slot, StopRun(run.id, "cancel"))
         slot.state = "draining"
         gen = slot.gen
-        self.finalize(run, RunStatus.CANCELLED, EndCause.CANCELLED, f"cancelled at t = {run.t:.2f} s.")
+        self.finalize(run, RunStatus.CANCELLED, cause, reason or f"cancelled at t = {run.t:.2f} s.")
         self.loop.call_later(self.settings.cancel_grace_s, self._kill_if_draining, slot, gen, run.id)
+
+    def _pause_expired(self, run: LiveRun) -> None:
+        run.pause_timer = None
+        if run.status is RunStatus.PAUSED:
+            limit = self.settings.pause_timeout_s
+            self.cancel(
+                run,
+                EndCause.PAUSED_TIMEOUT,
+                f"cancelled at t = {run.t:.2f} s: it had been paused for {limit:g} s, the longest "
+                "this server keeps a paused run (pause_timeout_s).",
+            )
 
     def _kill_if_draining(self, slot: WorkerSlot, gen: int, run_id: str) -> None:
         if slot.gen == gen and slot.state == "draining" and slot.run_id == run_id:
@@ -279,6 +323,14 @@ class Lifecycle:
 
     def _set_status(self, run: LiveRun, status: RunStatus, **extra: Any) -> None:
         run.status = status
+        if status is RunStatus.PAUSED:  # it holds a worker: not forever
+            if run.pause_timer is None:
+                run.pause_timer = self.loop.call_later(
+                    self.settings.pause_timeout_s, self._pause_expired, run
+                )
+        elif run.pause_timer is not None:
+            run.pause_timer.cancel()
+            run.pause_timer = None
         self._write(self.storage.update_run, run.id, status=str(status), **extra)
         self.broker.publish(run.id, status_message(run.id, StatusPayload(status=status, t=run.t)))
 
@@ -393,6 +445,9 @@ class Lifecycle:
         except ValueError:
             pass
         run.status, run.end_cause, run.reason = status, cause, reason
+        if run.pause_timer is not None:
+            run.pause_timer.cancel()
+            run.pause_timer = None
         run.metrics = json_safe(metrics) if metrics else None
         run.finished = time.time()
         run.end_stored = self._write(

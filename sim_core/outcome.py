@@ -22,6 +22,7 @@ class EndCause(StrEnum):
     STEP_BUDGET = "step_budget"  # the integrator used up its step budget
     # --- set by the run service (server) --------------------------------------------------
     CANCELLED = "cancelled"  # stopped by a client
+    PAUSED_TIMEOUT = "paused_timeout"  # paused for longer than the server's pause_timeout_s
     WORKER_DIED = "worker_died"  # the worker process running it died
     INTERRUPTED = "interrupted"  # the server stopped while it was live
     ERROR = "error"  # an unexpected error inside the worker (a bug, with its message)

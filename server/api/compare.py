@@ -9,6 +9,7 @@ from fastapi import APIRouter, Body, Request
 from server.api.deps import ServiceDep
 from server.api.runs import public, scenario_from
 from server.model import ErrorDetail
+from server.quotas import client_key
 from server.schemas import ComparePublic, RunCreateBody
 from sim_core.presets import with_overrides
 
@@ -21,7 +22,11 @@ router = APIRouter(prefix="/api", tags=["runs"])
     response_model=ComparePublic,
     responses={
         422: {"description": "invalid scenario"},
-        429: {"model": ErrorDetail, "description": "no room for two more runs"},
+        429: {
+            "model": ErrorDetail,
+            "description": "no room for two more runs (each counts in the client's quotas)",
+        },
+        507: {"model": ErrorDetail, "description": "the storage quota is full (max_storage_mb)"},
     },
     summary="Run the paper's law and the comparison law side by side",
 )
@@ -34,7 +39,7 @@ async def compare(
     with law ``ppc`` (32), one with ``com`` (51), as one group; both start or neither does."""
     sc, options = scenario_from(body)
     pair = [with_overrides(sc, {"controller.law": law}) for law in ("ppc", "com")]
-    views = await service.create_group(pair, options)
+    views = await service.create_group(pair, options, client=client_key(request))
     ppc, com = views
     assert ppc.group is not None
     return ComparePublic(group=ppc.group, ppc=public(ppc, request), com=public(com, request))

@@ -51,6 +51,11 @@ def test_settings(data_dir: Path, **overrides) -> Settings:
         cancel_grace_s=1.0,
         log_level="warning",
         dashboard=False,
+        # every TestClient request comes from one address: the per-client quotas would
+        # couple the tests; tests/server/test_quotas.py sets them where it tests them
+        max_runs_per_client=10_000,
+        creation_burst=10_000,
+        max_creations_per_minute=1e6,
     )
     base.update(overrides)
     return Settings(**base)

@@ -1,0 +1,252 @@
+"""Per-client quotas (runs live, creation rate), the pause timeout, the export and replay caps.
+
+Each client is told apart by :func:`server.quotas.client_key`: its bearer token, else its
+address. The app tests use their own apps with small limits; every TestClient request
+comes from one address, so clients are told apart by token.
+"""
+
+from __future__ import annotations
+
+import pytest
+from starlette.requests import Request
+from starlette.testclient import TestClient
+
+from server.app import create_app
+from server.exceptions import LimitExceeded
+from server.quotas import CreationRate, Slots, client_key
+
+from .conftest import DEMO, test_settings, wait_for, wait_ready, wait_status
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def _conn(headers: dict[str, str], peer: tuple[str, int] | None = ("10.1.2.3", 5555)) -> Request:
+    raw = [(k.lower().encode(), v.encode()) for k, v in headers.items()]
+    return Request({"type": "http", "method": "GET", "path": "/", "headers": raw, "client": peer})
+
+
+def _as(token: str) -> dict[str, str]:
+    return {"Authorization": f"Bearer {token}"}
+
+
+# --- units ---------------------------------------------------------------------------------
+
+
+def test_the_client_key_is_the_bearer_tokens_hash_else_the_peer_address():
+    a, a2, b = (client_key(_conn(_as(t))) for t in ("secret-a", "secret-a", "secret-b"))
+    assert a == a2 != b
+    assert a.startswith("token:") and "secret" not in a  # the token itself is never kept
+    # the same token from another address is the same client
+    assert client_key(_conn(_as("secret-a"), ("10.9.9.9", 1))) == a
+    assert client_key(_conn({})) == "addr:10.1.2.3"
+    assert client_key(_conn({"Authorization": "Basic eDp5"})) == "addr:10.1.2.3"  # not a bearer
+    assert client_key(_conn({"Authorization": "Bearer "})) == "addr:10.1.2.3"  # an empty token
+    assert client_key(_conn({}, peer=None)) == "addr:unknown"
+
+
+def test_the_creation_rate_is_a_token_bucket_per_client():
+    now = [0.0]
+    rate = CreationRate(per_minute=6, burst=3, clock=lambda: now[0])  # one every 10 s
+    for _ in range(3):
+        rate.check("a", 1)
+        rate.take("a", 1)
+    with pytest.raises(LimitExceeded) as exc:
+        rate.check("a", 1)
+    assert exc.value.limit == "max_creations_per_minute"
+    assert exc.value.retry_after == pytest.approx(10.0)
+    rate.check("b", 3)  # another client has its own bucket
+    now[0] = 10.0
+    rate.check("a", 1)  # refilled by one
+    with pytest.raises(LimitExceeded) as exc:
+        rate.check("a", 2)  # a group of two needs one more
+    assert exc.value.retry_after == pytest.approx(10.0)
+    now[0] = 1000.0
+    assert rate.level("a") == 3.0  # never more than the burst
+    with pytest.raises(LimitExceeded, match="creation_burst"):
+        rate.check("a", 4)
+
+
+def test_slots_refuse_beyond_their_limit_and_release_once():
+    slots = Slots(2, "max_concurrent_exports", "exports")
+    r1, r2 = slots.acquire(), slots.acquire()
+    with pytest.raises(LimitExceeded) as exc:
+        slots.acquire()
+    assert exc.value.limit == "max_concurrent_exports" and exc.value.retry_after
+    r1()
+    r1()  # twice: still one slot given back
+    assert slots.held == 1
+    slots.acquire()
+    with pytest.raises(LimitExceeded):
+        slots.acquire()
+    r2()
+    assert slots.held == 1
+
+
+# --- a real app with small limits ----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def quota_client(tmp_path_factory):
+    settings = test_settings(
+        tmp_path_factory.mktemp("quota-data"),
+        workers=1,
+        max_queued_runs=20,
+        max_runs_per_client=2,
+        creation_burst=3,
+        max_creations_per_minute=1,
+        max_concurrent_exports=1,
+        max_clients_per_run=2,
+        ws_queue_messages=2,
+        history_message_rows=10,
+    )
+    with TestClient(create_app(settings)) as client:
+        wait_ready(client)
+        yield client
+
+
+def _post(client, token: str | None, path: str = "/api/runs", **body):
+    body.setdefault("preset", DEMO)
+    return client.post(path, json=body, headers=_as(token) if token else {})
+
+
+def _refused(r, limit: str) -> dict:
+    assert r.status_code == 429, r.text
+    assert int(r.headers["Retry-After"]) >= 1
+    body = r.json()
+    assert body["limit"] == limit and limit in body["detail"], body
+    return body
+
+
+def test_a_client_may_have_its_most_runs_live_and_others_are_unaffected(quota_client):
+    c = quota_client
+    first = _post(c, "cap-a", paused=True, overrides={"duration": 200})
+    second = _post(c, "cap-a", paused=True, overrides={"duration": 200})
+    assert first.status_code == second.status_code == 201
+    body = _refused(_post(c, "cap-a", paused=True), "max_runs_per_client")
+    assert "2" in body["detail"]
+    # another client (another token) is unaffected
+    other = _post(c, "cap-b", paused=True, overrides={"duration": 200})
+    assert other.status_code == 201, other.text
+    # a compare pair counts as its two members: cap-b has room for one more run, not two
+    _refused(_post(c, "cap-b", path="/api/compare", paused=True), "max_runs_per_client")
+    # a run that ends frees its place
+    assert c.delete(f"/api/runs/{first.json()['id']}").status_code == 200
+    again = _post(c, "cap-a", paused=True, overrides={"duration": 200})
+    assert again.status_code == 201, again.text
+    for r in (second, other, again):
+        c.delete(f"/api/runs/{r.json()['id']}")
+
+
+def test_a_client_that_starts_runs_too_fast_is_told_when_to_try_again(quota_client):
+    c = quota_client
+    for _ in range(3):  # the burst
+        r = _post(c, "fast", paused=True)
+        assert r.status_code == 201, r.text
+        c.delete(f"/api/runs/{r.json()['id']}")  # never more than one live: not the run cap
+    body = _refused(_post(c, "fast", paused=True), "max_creations_per_minute")
+    r = _post(c, "fast", paused=True)
+    assert r.status_code == 429
+    # at 1 a minute, the next token is about a minute away
+    assert 30 <= int(r.headers["Retry-After"]) <= 60, r.headers
+    assert body["detail"].startswith("this token has started runs faster")  # no token in it
+    # another client is unaffected
+    r = _post(c, "slow", paused=True)
+    assert r.status_code == 201, r.text
+    c.delete(f"/api/runs/{r.json()['id']}")
+
+
+def _finished_run(c, token: str, duration: float = 30.0) -> dict:
+    r = _post(c, token, overrides={"duration": duration}, speed="max")
+    assert r.status_code == 201, r.text
+    return wait_status(c, r.json()["id"], "finished", 120)
+
+
+def test_concurrent_exports_are_capped_and_a_finished_one_gives_its_slot_back(quota_client):
+    c = quota_client
+    run = _finished_run(c, "export")
+    service = c.app.state.service
+    held = c.portal.call(service.export, run["id"], "csv")  # one export open, not read
+    try:
+        for fmt in ("csv", "json"):
+            _refused(c.get(f"/api/runs/{run['id']}/data.{fmt}"), "max_concurrent_exports")
+    finally:
+        c.portal.call(held.close)
+    for fmt in ("csv", "json", "csv"):  # each streamed to its end gives the slot back
+        r = c.get(f"/api/runs/{run['id']}/data.{fmt}")
+        assert r.status_code == 200, r.text
+    assert service.export_slots.held == 0
+    assert c.get("/api/runs/nope/data.csv").status_code == 404
+    assert service.export_slots.held == 0
+
+
+def test_replays_of_an_ended_run_count_toward_its_client_cap(quota_client):
+    c = quota_client
+    run = _finished_run(c, "replay")
+    service = c.app.state.service
+
+    async def open_replay():
+        return await service.subscribe(run["id"])
+
+    # two replays that nobody reads: each waits for its client (a queue of 2 messages, far
+    # fewer than the run's history in messages of 10 rows), holding its place
+    subs = [c.portal.call(open_replay) for _ in range(2)]
+    assert service.broker.clients(run["id"]) == 2
+    with pytest.raises(LimitExceeded, match="max_clients_per_run"):
+        c.portal.call(open_replay)
+    with c.websocket_connect(f"/ws/runs/{run['id']}") as ws:
+        msg = ws.receive_json()
+        assert msg["type"] == "error" and msg["code"] == "too_many_clients"
+
+    async def close(sub):
+        sub.close()
+
+    c.portal.call(close, subs[0])
+    assert service.broker.clients(run["id"]) == 1
+
+    # a replay read to its end: hello, the history, the final status, and it no longer counts
+    async def read_all(sub):
+        return [m async for m in sub]
+
+    msgs = c.portal.call(read_all, subs[1])
+    assert msgs[0].type == "hello" and msgs[-1].type == "status" and msgs[-1].payload.final
+    assert sum(len(m.frame_rows) for m in msgs if m.type == "frames") > 100
+    wait_for(lambda: service.broker.clients(run["id"]) == 0, 10, what="the replays to be let go")
+
+
+# --- the pause timeout -----------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def pause_client(tmp_path_factory):
+    settings = test_settings(tmp_path_factory.mktemp("pause-data"), workers=1, pause_timeout_s=3.0)
+    with TestClient(create_app(settings)) as client:
+        wait_ready(client)
+        yield client
+
+
+def test_a_run_paused_longer_than_the_pause_timeout_is_cancelled(pause_client):
+    c = pause_client
+    r = _post(c, None, paused=True, overrides={"duration": 200})
+    assert r.status_code == 201
+    run = wait_status(c, r.json()["id"], "paused", 60)
+    ended = wait_status(c, run["id"], ("cancelled", "finished", "failed"), 60)
+    assert ended["status"] == "cancelled" and ended["end_cause"] == "paused_timeout", ended
+    assert "pause_timeout_s" in ended["reason"] and "3 s" in ended["reason"]
+    # the worker is free again
+    wait_for(lambda: c.get("/api/health").json()["workers"]["busy"] == 0, 30, what="a free worker")
+
+
+def test_a_resumed_run_is_not_cancelled_by_the_pause_timeout(pause_client):
+    c = pause_client
+    r = _post(c, None, overrides={"duration": 200})
+    run_id = r.json()["id"]
+    wait_status(c, run_id, "running", 60)
+    assert c.post(f"/api/runs/{run_id}/pause").status_code in (200, 202)
+    wait_status(c, run_id, "paused", 30)
+    assert c.post(f"/api/runs/{run_id}/resume").status_code in (200, 202)
+    wait_status(c, run_id, "running", 30)
+    # well past the 3 s it would have had paused: still running
+    with pytest.raises(AssertionError, match="timed out"):
+        wait_status(c, run_id, ("cancelled", "finished", "failed"), 5)
+    assert c.get(f"/api/runs/{run_id}").json()["end_cause"] is None
+    c.delete(f"/api/runs/{run_id}")
