@@ -1,7 +1,8 @@
 """Admission and limits: what the service accepts, checked before anything is queued.
 
 Every refusal names the field and the limit (``InvalidInput``, a 422) or says what is full
-(``LimitExceeded``, a 429). Pure checks over the settings and the counts they are given.
+(``LimitExceeded``, a 429; ``StorageFull``, a 507). Pure checks over the settings and the
+counts they are given.
 """
 
 from __future__ import annotations
@@ -10,8 +11,9 @@ from typing import Any, Literal
 
 from pydantic import ValidationError
 
-from server.exceptions import InvalidInput, LimitExceeded
+from server.exceptions import InvalidInput, LimitExceeded, StorageFull
 from server.model import RunOptions
+from server.quotas import who
 from server.settings import Settings
 from sim_core.errors import describe
 from sim_core.scenario import Gains, Scenario
@@ -61,13 +63,41 @@ class Admission:
         if wanted > free:
             raise LimitExceeded(
                 f"the server is running {running} run(s) on {s.workers} worker(s) and has "
-                f"{queued} queued (at most {s.max_queued_runs}); try again when one ends"
+                f"{queued} queued (at most {s.max_queued_runs}); try again when one ends",
+                limit="max_queued_runs",
             )
+
+    def client_runs(self, client: str, wanted: int, live: int) -> None:
+        """Room for ``wanted`` more live runs of one client (a group counts its members)."""
+        limit = self.settings.max_runs_per_client
+        if live + wanted > limit:
+            raise LimitExceeded(
+                f"{who(client)} has {live} run(s) queued, running or paused and asked for {wanted} "
+                f"more; one client may have at most {limit} (max_runs_per_client): cancel one or "
+                "try again when one ends",
+                limit="max_runs_per_client",
+            )
+
+    def storage(self, needed: int, used: int, reserved: int) -> None:
+        """Room in the storage quota for runs that will record ``needed`` bytes, with
+        ``used`` bytes stored and ``reserved`` still to come from the live runs."""
+        quota = self.quota_bytes
+        if used + reserved + needed > quota:
+            raise StorageFull(
+                f"the run database holds {used / 2**20:.1f} MiB and its live runs will add up to "
+                f"{reserved / 2**20:.1f} MiB more; {needed / 2**20:.1f} MiB more for this would "
+                f"pass the storage quota of {quota / 2**20:g} MiB (max_storage_mb): delete old runs"
+            )
+
+    @property
+    def quota_bytes(self) -> int:
+        return int(self.settings.max_storage_mb * 2**20)
 
     def event_room(self, run_id: str, recorded: int, pending: int) -> None:
         if recorded + pending >= self.settings.max_events_per_run:
             raise LimitExceeded(
-                f"run {run_id} has recorded {recorded} controls, the most this server keeps per run"
+                f"run {run_id} has recorded {recorded} controls, the most this server keeps per run",
+                limit="max_events_per_run",
             )
 
     def speed(self, payload: Any) -> float | Literal["max"]:
@@ -93,5 +123,6 @@ class Admission:
         if watching >= self.settings.max_clients_per_run:
             raise LimitExceeded(
                 f"run {run_id} already has {self.settings.max_clients_per_run} "
-                "clients, the most this server allows"
+                "clients (watching or replaying), the most this server allows (max_clients_per_run)",
+                limit="max_clients_per_run",
             )

@@ -34,6 +34,7 @@ __all__ = [
     "RunStatus",
     "RunView",
     "Speed",
+    "StorageView",
     "run_links",
 ]
 
@@ -224,6 +225,21 @@ class RunsCount(BaseModel):
     queued: int
 
 
+class StorageView(BaseModel):
+    """The run database on disk, and the quota its pages in use are held to."""
+
+    database_bytes: int = Field(description="size of the database file (runs.sqlite3)")
+    wal_bytes: int = Field(description="size of its write-ahead log (runs.sqlite3-wal)")
+    used_bytes: int = Field(description="the database's pages in use: what the storage quota counts")
+    quota_bytes: int = Field(description="the storage quota (max_storage_mb)")
+    policy: Literal["refuse", "retire"] = Field(
+        description="at the quota: refuse new runs (507), or retire the oldest ended runs"
+    )
+    free_bytes: int | None = Field(
+        description="free space of the data directory's file system (null if it cannot be read)"
+    )
+
+
 class HealthView(BaseModel):
     status: Literal["starting", "ok", "degraded"] = Field(
         description=(
@@ -237,12 +253,16 @@ class HealthView(BaseModel):
     protocol: int = Field(description="websocket protocol version")
     workers: WorkersView
     runs: RunsCount
+    storage: StorageView
 
 
 class ErrorDetail(BaseModel):
-    """The body of every error that is not a 422: one sentence."""
+    """The body of every error that is not a 422: one sentence (and, for a limit, its name)."""
 
     detail: str
+    limit: str | None = Field(
+        None, description="the setting whose limit was reached (429, 507), e.g. max_runs_per_client"
+    )
 
 
 def timestamp(unix_s: float | None) -> datetime | None:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import shutil
 import time
 import uuid
 from typing import Any, Literal
@@ -34,6 +35,7 @@ from server import __version__
 from server.admission import Admission
 from server.broker import RunBroker, Subscription
 from server.exceptions import Conflict, NotFound
+from server.export import Export, csv_stream, json_stream
 from server.lifecycle import Lifecycle
 from server.model import (
     ControlKind,
@@ -45,13 +47,16 @@ from server.model import (
     RunsCount,
     RunStatus,
     RunView,
+    StorageView,
     WorkersView,
 )
 from server.protocol import PROTOCOL_VERSION, hello_message
-from server.replay import replay, stored_view
+from server.quotas import Slots
+from server.replay import read_thinned, replay, stored_view
 from server.settings import Settings
 from server.storage import Storage, Writer
 from sim_core.scenario import Scenario
+from sim_core.simulate import COLUMNS
 
 log = logging.getLogger("auv_ppc.runs")
 
@@ -74,6 +79,8 @@ class RunService:
         self.lifecycle = Lifecycle(settings, self.storage, self.writer, self.broker, self.admission)
         self.pool = self.lifecycle.pool
         self.started_at = time.time()
+        self.export_slots = Slots(settings.max_concurrent_exports, "max_concurrent_exports", "exports")
+        self._replays: set[asyncio.Task[None]] = set()
 
     # --- start and stop -------------------------------------------------------------------
 
@@ -89,6 +96,8 @@ class RunService:
 
     async def stop(self) -> None:
         """Save what the live runs have, mark them interrupted, stop the workers, write out."""
+        for task in list(self._replays):
+            task.cancel()
         await self.lifecycle.shutdown()
         await asyncio.to_thread(self.writer.close)
         await asyncio.to_thread(self.storage.close)
@@ -120,6 +129,24 @@ class RunService:
                 size=len(slots), alive=alive, ready=ready, busy=busy, ready_after_s=supervisor.ready_after_s
             ),
             runs=RunsCount(active=active, queued=len(self.lifecycle.queue)),
+            storage=self.storage_view(),
+        )
+
+    def storage_view(self) -> StorageView:
+        """The database's size on disk, its pages in use against the quota, the disk's free
+        space (file sizes and one statvfs: no SQLite on the loop)."""
+        database, wal = self.storage.disk_bytes()
+        try:
+            free: int | None = shutil.disk_usage(self.settings.data_dir).free
+        except OSError:
+            free = None
+        return StorageView(
+            database_bytes=database,
+            wal_bytes=wal,
+            used_bytes=self.storage.used_bytes,
+            quota_bytes=self.admission.quota_bytes,
+            policy=self.settings.storage_policy,
+            free_bytes=free,
         )
 
     async def wait_ready(self) -> HealthView:
@@ -183,25 +210,81 @@ class RunService:
                     records[i] = final
         return RunPage(data=[self._newest(r) for r in records], count=count, offset=offset, limit=limit)
 
-    async def series(self, run_id: str) -> tuple[RunView, np.ndarray]:
-        """A run's view and its recorded rows, (n, len(COLUMNS)) float64."""
+    async def series(self, run_id: str, keep: int | None = None) -> tuple[RunView, np.ndarray]:
+        """A run's view and its recorded rows, (n, len(COLUMNS)) float64: all of them (memory
+        grows with the run, ~160 B a row), or at most ``keep`` evenly spaced (read a range
+        at a time, memory for ``keep`` rows)."""
         view = await self.get(run_id)
-        rows = await asyncio.to_thread(self.storage.read_series, run_id, float(view.scenario["record_rate"]))
+        record_rate = float(view.scenario["record_rate"])
+        if keep is None:
+            rows = await asyncio.to_thread(self.storage.read_series, run_id, record_rate)
+        else:
+            rows = await asyncio.to_thread(
+                read_thinned, self.storage, run_id, record_rate, keep, self.settings.read_chunk_rows
+            )
         return view, rows
+
+    async def export(self, run_id: str, fmt: Literal["csv", "json"]) -> Export:
+        """A run's series as CSV or columnar JSON, streamed from storage a range at a time.
+
+        Takes one of ``max_concurrent_exports`` slots (429 if none is free) until the
+        export is closed; iterate it, then close it (an ``async with`` does).
+        """
+        view = await self.get(run_id)  # 404
+        release = self.export_slots.acquire()
+        try:
+            n = await asyncio.to_thread(self.storage.series_length, run_id)
+        except BaseException:
+            release()
+            raise
+        raw_rate = view.scenario["record_rate"]
+        rate = float(raw_rate)
+        chunk = self.settings.read_chunk_rows
+        storage = self.storage
+        if fmt == "csv":
+            pieces = csv_stream(lambda a, b: storage.read_rows(run_id, rate, a, b), n, chunk)
+            return Export(pieces, release, "text/csv", f"{run_id}.csv")
+        # a column is 1/len(COLUMNS) of a row: ranges as many times longer, the same memory
+        pieces = json_stream(
+            run_id,
+            raw_rate,
+            lambda j, a, b: storage.read_column(run_id, j, rate, a, b),
+            n,
+            chunk * len(COLUMNS),
+        )
+        return Export(pieces, release, "application/json", f"{run_id}.json")
 
     # --- commands ---------------------------------------------------------------------------
 
-    async def create(self, scenario: Scenario, options: RunOptions | None = None) -> RunView:
-        (run,) = self.lifecycle.create([scenario], options or RunOptions(), None)
+    async def create(
+        self, scenario: Scenario, options: RunOptions | None = None, client: str | None = None
+    ) -> RunView:
+        """Queue a run. ``client`` is the quota key of who asks
+        (:func:`server.quotas.client_key`); None (in-process) skips the per-client quotas."""
+        await self._make_room([scenario])
+        (run,) = self.lifecycle.create([scenario], options or RunOptions(), None, client)
         return self.lifecycle.view(run)
 
     async def create_group(
-        self, scenarios: list[Scenario], options: RunOptions | None = None
+        self, scenarios: list[Scenario], options: RunOptions | None = None, client: str | None = None
     ) -> list[RunView]:
-        """Several runs started together as one group (a compare pair): all or none (429)."""
+        """Several runs started together as one group (a compare pair): all or none (429).
+        Each member counts in the client's quotas."""
+        await self._make_room(scenarios)
         group = uuid.uuid4().hex[:16]
-        runs = self.lifecycle.create(scenarios, options or RunOptions(), group)
+        runs = self.lifecycle.create(scenarios, options or RunOptions(), group, client)
         return [self.lifecycle.view(r) for r in runs]
+
+    async def _make_room(self, scenarios: list[Scenario]) -> None:
+        """Under storage_policy ``retire``: delete the oldest ended runs until the new ones
+        fit in the quota (the quota check itself is the lifecycle's, after this)."""
+        if self.settings.storage_policy != "retire":
+            return
+        needed, reserved = self.lifecycle.storage_need(scenarios)
+        room = self.admission.quota_bytes - reserved - needed
+        if 0 <= room < self.storage.used_bytes:  # (room < 0: it cannot fit at all; refused)
+            keep = set(self.lifecycle.runs)
+            await asyncio.wrap_future(self.writer.submit(self.storage.retire_oldest, room, keep))
 
     async def cancel(self, run_id: str) -> RunView:
         """Stop a live run now (status ``cancelled``, what was recorded is kept)."""
@@ -251,5 +334,20 @@ class RunService:
         if run is not None:
             self.admission.clients(run_id, self.broker.clients(run_id))
             return self.broker.subscribe(run_id, [hello_message(self.lifecycle.view(run))])
-        view, rows = await self.series(run_id)  # NotFound
-        return replay(view, rows, self.broker, self.settings.history_rows)
+        ending = self.lifecycle.runs.get(run_id)
+        if ending is not None and ending.end_stored is not None:  # ended a moment ago
+            await asyncio.wrap_future(ending.end_stored)  # its last rows are stored before it
+        view = await self.get(run_id)  # NotFound
+        self.admission.clients(run_id, self.broker.clients(run_id))  # replays count too
+        s = self.settings
+        sub, task = replay(
+            view,
+            self.storage,
+            self.broker,
+            history_rows=s.history_rows,
+            chunk_rows=s.read_chunk_rows,
+            drop_after_s=s.ws_drop_after_s,
+        )
+        self._replays.add(task)
+        task.add_done_callback(self._replays.discard)
+        return sub

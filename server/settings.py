@@ -68,6 +68,48 @@ class Settings(BaseSettings):
         3.0, gt=0, le=120, description="at shutdown, live runs get this long to save"
     )
     warmup: bool = Field(True, description="workers compile the simulation before taking runs")
+    pause_timeout_s: float = Field(
+        600.0,
+        gt=0,
+        le=7 * 86_400,
+        description="a run paused this long is cancelled (end cause paused_timeout), freeing its worker",
+    )
+
+    # --- per client (server.quotas.client_key: the bearer token, else the peer address) ---
+    max_runs_per_client: int = Field(
+        4, ge=1, le=10_000, description="queued, running and paused runs of one client; beyond, a 429"
+    )
+    max_creations_per_minute: float = Field(
+        30.0, gt=0, le=1e6, description="runs one client may start per minute (token bucket), on average"
+    )
+    creation_burst: int = Field(
+        10,
+        ge=1,
+        le=10_000,
+        description="runs one client may start at once before the per-minute rate holds",
+    )
+
+    # --- exports and replays ----------------------------------------------------------
+    max_concurrent_exports: int = Field(
+        8, ge=1, le=1000, description="CSV/JSON downloads streaming at once; beyond, a 429"
+    )
+    read_chunk_rows: int = Field(
+        8192,
+        ge=16,
+        le=1_000_000,
+        description="rows an export or a replay reads from storage at a time (its memory: ~160 B a row)",
+    )
+
+    # --- disk -------------------------------------------------------------------------
+    max_storage_mb: float = Field(
+        2048.0, gt=0, le=2**24, description="storage quota: the database's pages in use, MiB"
+    )
+    storage_policy: Literal["refuse", "retire"] = Field(
+        "refuse",
+        description=(
+            "at the quota: refuse new runs (507), or retire (delete) the oldest ended runs to make room"
+        ),
+    )
 
     # --- dashboard --------------------------------------------------------------------
     dashboard: bool = Field(

@@ -68,7 +68,10 @@ def test_health_is_ok_when_ready_and_degraded_while_a_dead_worker_is_replaced(tm
         assert health.status == "ok" and health.ready
         after = health.workers.ready_after_s
         assert after is not None and after > 0
-        assert _consistent(client.get("/api/health").json()) == health.model_dump(mode="json")
+        rest, served = client.get("/api/health").json(), health.model_dump(mode="json")
+        # the disk's free space is measured at each answer (other processes write too)
+        rest["storage"].pop("free_bytes"), served["storage"].pop("free_bytes")
+        assert _consistent(rest) == served
 
         # a worker dies: degraded (not ready) until its replacement is warm, then ok again;
         # the time of the first readiness stays
