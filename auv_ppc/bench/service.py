@@ -12,6 +12,9 @@ directory), waits for a warm pool, then
 Targets (the run-service issue): 20 clients on one live run at 60 frames/s with p99 latency
 < 50 ms; first frame < 300 ms after POST /api/runs with a warm pool. A figure-printing
 script, not a timed test: it talks only to 127.0.0.1 and stops by itself.
+
+``--exports`` runs the memory benchmark of exports and replays instead
+(:mod:`auv_ppc.bench.exports`; its own options: ``python -m auv_ppc.bench.exports -h``).
 """
 
 from __future__ import annotations
@@ -219,6 +222,11 @@ async def _bench(args, base: str, ws_base: str, server_pid: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if "--exports" in argv:
+        from auv_ppc.bench.exports import main as exports_main
+
+        return exports_main([a for a in argv if a != "--exports"])
     ap = argparse.ArgumentParser(
         prog="python -m auv_ppc.bench.service",
         description=__doc__,
@@ -232,6 +240,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--preset", default="demo-sinusoid")
     ap.add_argument("--workers", type=int, default=None, help="worker processes (default: cores)")
     ap.add_argument("--first-frame-trials", type=int, default=10)
+    ap.add_argument("--exports", action="store_true", help="the exports and replays memory benchmark")
     args = ap.parse_args(argv)
     args.speed = "max" if args.speed == "max" else float(args.speed)
 
@@ -239,6 +248,9 @@ def main(argv: list[str] | None = None) -> int:
         "AUV_PPC_MAX_CLIENTS_PER_RUN": str(max(32, args.clients)),
         "AUV_PPC_MAX_FRAME_RATE": str(max(120.0, args.frame_rate)),
         "AUV_PPC_MAX_QUEUED_RUNS": str(max(16, args.runs)),
+        # every run comes from this one client: its quotas must not be what is measured
+        "AUV_PPC_MAX_RUNS_PER_CLIENT": str(max(4, args.runs)),
+        "AUV_PPC_CREATION_BURST": str(max(10, args.runs + args.first_frame_trials)),
     }
     if args.workers:
         env["AUV_PPC_WORKERS"] = str(args.workers)
