@@ -35,12 +35,12 @@ ColumnReader = Callable[[int, int, int], np.ndarray]
 class Export:
     """One export being streamed: its pieces, and the slot it holds until :meth:`close`."""
 
-    pieces: AsyncIterator[str]
+    pieces: AsyncIterator[bytes]
     release: Callable[[], None] = field(repr=False)
     media_type: str
     filename: str
 
-    def __aiter__(self) -> AsyncIterator[str]:
+    def __aiter__(self) -> AsyncIterator[bytes]:
         return self.pieces
 
     async def close(self) -> None:
@@ -59,13 +59,14 @@ class Export:
         await self.close()
 
 
-def csv_header() -> str:
-    return ",".join(COLUMNS) + "\n"
+def csv_header() -> bytes:
+    return (",".join(COLUMNS) + "\n").encode()
 
 
-def csv_block(rows: np.ndarray) -> str:
-    """Rows as CSV lines (no header)."""
-    buf = io.StringIO()
+def csv_block(rows: np.ndarray) -> bytes:
+    """Rows as CSV lines (no header), ASCII (into bytes: a text buffer would take 4 bytes a
+    character)."""
+    buf = io.BytesIO()
     np.savetxt(buf, rows, delimiter=",", fmt=_FMT)
     return buf.getvalue()
 
@@ -81,10 +82,10 @@ def json_values(col: np.ndarray, fmt: str) -> str:
     return text
 
 
-async def csv_stream(read: RowReader, n_rows: int, chunk_rows: int) -> AsyncIterator[str]:
+async def csv_stream(read: RowReader, n_rows: int, chunk_rows: int) -> AsyncIterator[bytes]:
     """The CSV of rows [0, n_rows), ``chunk_rows`` rows at a time."""
 
-    def piece(a: int, b: int) -> str:
+    def piece(a: int, b: int) -> bytes:
         return csv_block(read(a, b))
 
     yield csv_header()
@@ -94,19 +95,18 @@ async def csv_stream(read: RowReader, n_rows: int, chunk_rows: int) -> AsyncIter
 
 async def json_stream(
     run_id: str, record_rate: float, read: ColumnReader, n_rows: int, chunk_rows: int
-) -> AsyncIterator[str]:
+) -> AsyncIterator[bytes]:
     """``{"run_id", "columns", "rows", "record_rate", "data": {column: [...]}}``, one column
     at a time, ``chunk_rows`` values of it at a time."""
 
-    def piece(j: int, a: int, b: int) -> str:
-        return json_values(read(j, a, b), _FMT[j])
+    def piece(j: int, a: int, b: int) -> bytes:
+        return (("" if a == 0 else ",") + json_values(read(j, a, b), _FMT[j])).encode()
 
     head = {"run_id": run_id, "columns": list(COLUMNS), "rows": int(n_rows), "record_rate": record_rate}
-    yield json.dumps(head)[:-1] + ', "data": {'
+    yield (json.dumps(head)[:-1] + ', "data": {').encode()
     for j, name in enumerate(COLUMNS):
-        yield ("" if j == 0 else ", ") + f'"{name}": ['
+        yield (("" if j == 0 else ", ") + f'"{name}": [').encode()
         for a in range(0, n_rows, chunk_rows):
-            text = await asyncio.to_thread(piece, j, a, min(n_rows, a + chunk_rows))
-            yield ("" if a == 0 else ",") + text
-        yield "]"
-    yield "}}"
+            yield await asyncio.to_thread(piece, j, a, min(n_rows, a + chunk_rows))
+        yield b"]"
+    yield b"}}"

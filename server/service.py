@@ -56,7 +56,6 @@ from server.replay import read_thinned, replay, stored_view
 from server.settings import Settings
 from server.storage import Storage, Writer
 from sim_core.scenario import Scenario
-from sim_core.simulate import COLUMNS
 
 log = logging.getLogger("auv_ppc.runs")
 
@@ -244,13 +243,9 @@ class RunService:
         if fmt == "csv":
             pieces = csv_stream(lambda a, b: storage.read_rows(run_id, rate, a, b), n, chunk)
             return Export(pieces, release, "text/csv", f"{run_id}.csv")
-        # a column is 1/len(COLUMNS) of a row: ranges as many times longer, the same memory
+        # a column is 1/len(COLUMNS) of a row: longer ranges, pieces of about the CSV's size
         pieces = json_stream(
-            run_id,
-            raw_rate,
-            lambda j, a, b: storage.read_column(run_id, j, rate, a, b),
-            n,
-            chunk * len(COLUMNS),
+            run_id, raw_rate, lambda j, a, b: storage.read_column(run_id, j, rate, a, b), n, chunk * 8
         )
         return Export(pieces, release, "application/json", f"{run_id}.json")
 

@@ -94,7 +94,7 @@ class Settings(BaseSettings):
         8, ge=1, le=1000, description="CSV/JSON downloads streaming at once; beyond, a 429"
     )
     read_chunk_rows: int = Field(
-        8192,
+        2048,
         ge=16,
         le=1_000_000,
         description="rows an export or a replay reads from storage at a time (its memory: ~160 B a row)",

@@ -98,7 +98,7 @@ def test_streamed_csv_and_json_are_byte_for_byte_the_whole_run_formatted_at_once
     whole = whole_series(stored.path, "r", 100.0)
 
     async def collect(pieces):
-        return "".join([p async for p in pieces])
+        return b"".join([p async for p in pieces]).decode()
 
     csv_text = asyncio.run(
         collect(csv_stream(lambda a, b: stored.read_rows("r", 100.0, a, b), len(whole), chunk_rows))
