@@ -254,7 +254,7 @@ class Lifecycle:
 
     def _pause_expired(self, run: LiveRun) -> None:
         run.pause_timer = None
-        if run.status is RunStatus.PAUSED:
+        if run.status is RunStatus.PAUSED and run.paused:  # not if a resume is on its way
             limit = self.settings.pause_timeout_s
             self.cancel(
                 run,
