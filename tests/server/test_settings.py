@@ -52,3 +52,17 @@ def test_invalid_settings_are_refused_before_anything_starts(monkeypatch, capsys
 def test_frame_rate_must_fit_the_limit():
     with pytest.raises(ValueError, match="max_frame_rate"):
         Settings(frame_rate=200, max_frame_rate=120)
+
+
+def test_the_quota_defaults_are_the_documented_ones(monkeypatch):
+    for k in ("MAX_RUNS_PER_CLIENT", "PAUSE_TIMEOUT_S", "MAX_STORAGE_MB", "STORAGE_POLICY"):
+        monkeypatch.delenv(f"AUV_PPC_{k}", raising=False)
+    s = Settings()
+    assert (s.max_runs_per_client, s.max_creations_per_minute, s.creation_burst) == (4, 30.0, 10)
+    assert (s.pause_timeout_s, s.max_concurrent_exports) == (600.0, 8)
+    assert (s.max_storage_mb, s.storage_policy) == (2048.0, "refuse")
+    monkeypatch.setenv("AUV_PPC_STORAGE_POLICY", "retire")
+    monkeypatch.setenv("AUV_PPC_PAUSE_TIMEOUT_S", "5")
+    assert (Settings().storage_policy, Settings().pause_timeout_s) == ("retire", 5.0)
+    with pytest.raises(ValueError, match="storage_policy"):
+        Settings(storage_policy="delete-everything")
