@@ -13,10 +13,11 @@ Every method takes and returns the models of :mod:`server.model`::
     await service.stop()
 
 It composes the parts, each in its own module: admission and limits
-(:mod:`server.admission`), the live runs' lifecycle (:mod:`server.lifecycle`), worker
-respawn (:mod:`server.supervisor`), ended runs read back and replayed
-(:mod:`server.replay`), storage and its one writer thread (:mod:`server.storage`), the
-fan-out to subscribers (:mod:`server.broker`). Call it from the event loop it was started
+(:mod:`server.admission`, per-client quotas in :mod:`server.quotas`), the live runs'
+lifecycle (:mod:`server.lifecycle`), worker respawn (:mod:`server.supervisor`), ended runs
+read back and replayed (:mod:`server.replay`), exports (:mod:`server.export`), storage and
+its one writer thread (:mod:`server.storage`), the fan-out to subscribers
+(:mod:`server.broker`). Call it from the event loop it was started
 on; reads of stored runs run in threads, writes on the writer thread.
 """
 
