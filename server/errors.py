@@ -12,6 +12,7 @@ SQLite says it is: waiting would not mend it.
 from __future__ import annotations
 
 import logging
+import math
 import sqlite3
 from collections.abc import Sequence
 
@@ -21,7 +22,7 @@ from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from server.exceptions import InvalidInput, RunError
+from server.exceptions import InvalidInput, LimitExceeded, RunError, StorageFull
 from server.schemas import BODY_TAGS
 from sim_core.errors import field_path, sentence
 
@@ -59,6 +60,17 @@ def too_large(limit: int) -> JSONResponse:
         },
         headers={"Connection": "close"},
     )
+def run_error_response(exc: RunError) -> JSONResponse:
+    """``{"detail": sentence}``; a limit also names its setting (``"limit"``), and a 429
+    says when to try again (``Retry-After``, whole seconds, at least 1)."""
+    content: dict[str, object] = {"detail": exc.detail}
+    headers = None
+    if isinstance(exc, LimitExceeded | StorageFull) and exc.limit:
+        content["limit"] = exc.limit
+    if isinstance(exc, LimitExceeded):
+        wait = 5.0 if exc.retry_after is None else exc.retry_after
+        headers = {"Retry-After": str(max(1, math.ceil(wait)))}
+    return JSONResponse(status_code=exc.status_code, content=content, headers=headers)
 
 
 def install(app: FastAPI) -> None:
@@ -86,8 +98,7 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(RunError)
     async def _run_error(request: Request, exc: RunError):
-        headers = {"Retry-After": "5"} if exc.status_code == 429 else None
-        return JSONResponse(status_code=exc.status_code, content={"detail": exc.detail}, headers=headers)
+        return run_error_response(exc)
 
     @app.exception_handler(sqlite3.Error)
     async def _storage(request: Request, exc: sqlite3.Error):
