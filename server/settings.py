@@ -7,12 +7,95 @@ message), never as a crash.
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Literal
 
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+CGROUP_ROOT = Path("/sys/fs/cgroup")
+PROC_SELF_CGROUP = Path("/proc/self/cgroup")
+
+
+def _read(path: Path) -> str | None:
+    try:
+        return path.read_text().strip()
+    except OSError:
+        return None
+
+
+def _own_cgroup(proc_cgroup: Path, controller: str | None) -> str:
+    """This process's cgroup path from ``/proc/self/cgroup``: the unified (v2) line's for
+    ``controller=None``, else the v1 line that lists ``controller`` (``"/"`` if none)."""
+    for line in (_read(proc_cgroup) or "").splitlines():
+        if line.count(":") < 2:
+            continue
+        _, controllers, path = line.split(":", 2)
+        names = controllers.split(",") if controllers else []
+        if (controller is None and not names) or (controller is not None and controller in names):
+            return path or "/"
+    return "/"
+
+
+def _dirs(mount: Path, cgroup: str) -> list[Path]:
+    """The cgroup's directory and its ancestors' up to the mount, innermost first. In a
+    container the mount is its own cgroup (a cgroup namespace), and ``cgroup`` may not exist
+    below it: then only the mount's own directory counts."""
+    parts = [p for p in cgroup.split("/") if p]
+    dirs = [mount.joinpath(*parts[:i]) for i in range(len(parts), 0, -1)]
+    return [d for d in dirs if d.is_dir()] + [mount]
+
+
+def cpu_quota(cgroup_root: Path = CGROUP_ROOT, proc_cgroup: Path = PROC_SELF_CGROUP) -> float | None:
+    """CPUs the CFS bandwidth limit allows this process (quota / period), or None for none.
+
+    cgroup v2: ``cpu.max`` (``"max 100000"`` or ``"150000 100000"``); v1: ``cpu.cfs_quota_us``
+    (``-1`` for none) over ``cpu.cfs_period_us`` in the ``cpu`` hierarchy. A limit anywhere
+    from the process's cgroup up to the mount applies, so the smallest is taken.
+    """
+    quotas: list[float] = []
+    unified = cgroup_root / "cgroup.controllers"
+    if unified.exists():  # v2 mounted at the root
+        for d in _dirs(cgroup_root, _own_cgroup(proc_cgroup, None)):
+            fields = (_read(d / "cpu.max") or "").split()
+            if len(fields) == 2 and fields[0] != "max":
+                try:
+                    quota, period = float(fields[0]), float(fields[1])
+                except ValueError:
+                    continue
+                if quota > 0 and period > 0:
+                    quotas.append(quota / period)
+    else:  # v1: the cpu controller's own mount ("cpu" or the joined "cpu,cpuacct")
+        mounts = [cgroup_root / n for n in ("cpu", "cpu,cpuacct", "cpuacct,cpu")]
+        for mount in (m for m in mounts if m.is_dir()):
+            for d in _dirs(mount, _own_cgroup(proc_cgroup, "cpu")):
+                try:
+                    quota = float(_read(d / "cpu.cfs_quota_us") or "-1")
+                    period = float(_read(d / "cpu.cfs_period_us") or "0")
+                except ValueError:
+                    continue
+                if quota > 0 and period > 0:
+                    quotas.append(quota / period)
+            break
+    return min(quotas) if quotas else None
+
+
+def default_workers(affinity: int | None = None, quota: float | None = None) -> int:
+    """One worker per CPU this process may use: the CPUs it may run on (``sched_getaffinity``:
+    a ``--cpuset-cpus`` or ``taskset``), capped by the CPU quota (a ``--cpus``), at least one.
+
+    A fractional quota is rounded down: each worker simulates flat out, so a worker more than
+    the quota pays for would only slow every run (the kernel throttles them all), and the rest
+    of the quota is left to the web process. ``None`` reads this process's affinity and cgroup.
+    """
+    if affinity is None:
+        affinity = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    if quota is None:
+        quota = cpu_quota()
+    cpus = affinity if quota is None else min(affinity, math.floor(quota))
+    return max(1, cpus)
 
 
 def default_data_dir() -> Path:
@@ -36,10 +119,13 @@ class Settings(BaseSettings):
 
     # --- workers and runs -------------------------------------------------------------
     workers: int = Field(
-        default_factory=lambda: os.cpu_count() or 1,
+        default_factory=default_workers,
         ge=1,
         le=256,
-        description="worker processes = runs simulated at once",
+        description=(
+            "worker processes = runs simulated at once (default: the CPUs this process may use, "
+            "its affinity capped by the cgroup's CPU quota, rounded down, at least 1)"
+        ),
     )
     max_queued_runs: int = Field(
         16, ge=0, le=10_000, description="runs waiting for a worker before POST is a 429"
