@@ -45,6 +45,7 @@ examples:
   auv-ppc presets demo-circle --json > my.json   # a Scenario to edit, then:
   auv-ppc run --scenario my.json --law com
   auv-ppc reproduce --quick --out-dir /tmp/repro # the report's pipeline on 50 s runs
+  auv-ppc health                                 # exit 0 once a running serve is ready
 
 `auv-ppc COMMAND --help` describes each command's options."""
 
@@ -387,6 +388,37 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- health -------------------------------------------------------------------------------------
+
+
+def fetch_health(url: str, timeout: float) -> dict[str, Any]:
+    """``GET url`` as JSON (urllib: the check imports nothing of the service)."""
+    import urllib.request
+
+    with urllib.request.urlopen(url, timeout=timeout) as response:
+        data = json.load(response)
+    if not isinstance(data, dict):
+        raise ValueError("the answer is not a JSON object")
+    return data
+
+
+def cmd_health(args: argparse.Namespace) -> int:
+    """Exit 0 only when a running service says every worker is ready (the image's
+    HEALTHCHECK); 1 while they warm up, when one is being replaced, or when nothing answers."""
+    port = args.port if args.port is not None else int(os.environ.get("AUV_PPC_PORT") or 8000)
+    url = args.url or f"{open_url(args.host, port)}api/health"
+    try:
+        health = fetch_health(url, args.timeout)
+    except (OSError, ValueError) as exc:  # refused, timed out, HTTP error, not JSON
+        print(f"auv-ppc: health: {url}: {exc}", file=sys.stderr)
+        return 1
+    workers = health.get("workers") or {}
+    line = f"{health.get('status')}: {workers.get('ready')} of {workers.get('size')} workers ready"
+    ready = health.get("ready") is True
+    print(line, file=sys.stdout if ready else sys.stderr)
+    return 0 if ready else 1
+
+
 # --- the parser ---------------------------------------------------------------------------------
 
 
@@ -561,6 +593,42 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser(
+        "health",
+        formatter_class=_Help,
+        help="exit 0 only if a running service's workers are all ready (a container health check)",
+        description=(
+            "Ask a running `auv-ppc serve` for /api/health and print its status and how many "
+            'workers are ready. Exit 0 only when it answers "ready": true (every worker '
+            "has compiled the simulation and takes runs); 1 while they warm up, while a dead "
+            "worker's replacement does, or when nothing answers. /api/health needs no token."
+        ),
+    )
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="where the service listens (default: %(default)s)",
+    )
+    p.add_argument(
+        "--port",
+        type=int,
+        default=None,
+        help="its port (default: AUV_PPC_PORT if set, else 8000)",
+    )
+    p.add_argument(
+        "--url",
+        default=None,
+        help="the health URL in full, instead of --host and --port (default: http://HOST:PORT/api/health)",
+    )
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=5.0,
+        metavar="SECONDS",
+        help="how long to wait for the answer (default: %(default)s)",
+    )
+    p.set_defaults(func=cmd_health)
     return ap
 
 
