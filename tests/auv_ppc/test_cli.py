@@ -115,6 +115,7 @@ OPTIONS = {
     "run": ["--preset", "--scenario", "--law", "--duration", "--set", "--out", "--progress", "--no-progress"],
     "reproduce": ["--out-dir", "--quick"],
     "serve": ["--host", "--port", "--data-dir", "--log-level"],
+    "health": ["--host", "--port", "--url", "--timeout"],
 }
 
 
