@@ -85,14 +85,14 @@ def _live(vulns: object) -> list[dict[str, object]]:
     return out
 
 
-def audit(name: str, version: str, timeout: float) -> Audit:
+def audit(name: str, version: str, timeout: float, base: str = PYPI) -> Audit:
     a = Audit(name, version)
     try:
-        release = _get(f"{PYPI}/{name}/{version}/json", timeout)
+        release = _get(f"{base}/{name}/{version}/json", timeout)
         if release is not None:
             a.source, a.vulns = "release", _live(release.get("vulnerabilities"))
             return a
-        project = _get(f"{PYPI}/{name}/json", timeout)
+        project = _get(f"{base}/{name}/json", timeout)
         if project is None:
             a.error = "not on PyPI"
             return a
