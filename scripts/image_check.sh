@@ -150,16 +150,18 @@ with open(sys.argv[1], "w") as f:
 with open(sys.argv[2], "w") as f:
     f.writelines(p + "\n" for p in sorted(paths))
 PY
-# pip's download cache is kept between runs on one machine, like the base (the build stage
-# that uses it is not part of the image)
-mkdir -p "$WORK/pip-cache"
-volumes=(-v "$BUILD_CTX/pip.conf:/etc/pip.conf:ro" -v "$WORK/pip-cache:/root/.cache/pip")
+# pip's download cache: this machine's own, where .ci/run's install has just put every wheel
+# the image needs, so the build downloads none of them again (the build stage that uses it
+# is not part of the image); a cache of this script's own where pip has none
+pip_cache=$(python3 -m pip cache dir 2>/dev/null) || pip_cache=$WORK/pip-cache
+mkdir -p "$pip_cache"
+volumes=(-v "$BUILD_CTX/pip.conf:/etc/pip.conf:ro" -v "$pip_cache:/root/.cache/pip")
 ca=/etc/ssl/certs/ca-certificates.crt
 [ -f "$ca" ] && volumes+=(-v "$ca:$ca:ro")
 while read -r p; do
   [ "$p" = "$ca" ] || volumes+=(-v "$p:$p:ro")
 done <"$BUILD_CTX/mounts"
-say "pip settings for the build: $(grep -c = "$BUILD_CTX/pip.conf") from this machine, $(wc -l <"$BUILD_CTX/mounts") paths bound in"
+say "pip settings for the build: $(grep -c = "$BUILD_CTX/pip.conf") from this machine, $(wc -l <"$BUILD_CTX/mounts") paths bound in, pip's cache $pip_cache"
 
 podman rmi -f "$IMAGE" >/dev/null 2>&1 || true # a kept one of an earlier run
 say "podman build --isolation chroot --network host --build-arg BASE_IMAGE=$BASE"
