@@ -16,10 +16,13 @@ COPY web ./web
 COPY auv_ppc ./auv_ppc
 # .ci/run's install steps, with two differences that make it a runtime image: no test extras,
 # and a regular (not editable) install, so the venv alone holds the service (pip's cache stays
-# in this stage, which the image does not keep)
+# in this stage, which the image does not keep). Then the venv's setuptools goes: the one
+# ensurepip put there, not pinned nor audited, with known advisories, and used by nothing at
+# run time (the package was built with a setuptools of its own, in pip's build isolation).
 RUN python3 -m venv .venv \
     && .venv/bin/python -m pip install --quiet -c constraints.txt --upgrade pip \
-    && .venv/bin/python -m pip install --quiet -c constraints.txt .
+    && .venv/bin/python -m pip install --quiet -c constraints.txt . \
+    && .venv/bin/python -m pip uninstall --quiet --yes setuptools
 
 # --- runtime: the venv, and no source tree, build tools or test packages -----------------------
 FROM ${BASE_IMAGE}

@@ -185,9 +185,9 @@ mapfile -t envs < <(podman image inspect --format '{{range .Config.Env}}{{printl
 # --- 4. start it: the image's files under chroot --------------------------------------------
 IMAGE_ROOT=$(podman image mount "$IMAGE")
 say "image mounted at $IMAGE_ROOT"
-for pkg in pytest hypothesis schemathesis playwright ruff mypy; do
+for pkg in pytest hypothesis schemathesis playwright ruff mypy setuptools; do
   if compgen -G "$IMAGE_ROOT/app/.venv/lib/python3*/site-packages/$pkg" >/dev/null; then
-    die "the runtime image holds the test package $pkg"
+    die "the runtime image holds $pkg (test packages and the venv's setuptools are left out)"
   fi
 done
 [ ! -e "$IMAGE_ROOT/app/sim_core" ] || die "the runtime image holds the source tree (/app/sim_core)"
