@@ -25,8 +25,8 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import sqlite3
 import shutil
+import sqlite3
 import time
 import uuid
 from typing import Any, Literal
