@@ -17,7 +17,7 @@ from .conftest import DEMO, test_settings, wait_ready
 
 pytestmark = pytest.mark.timeout(240)
 
-ROWS = 5000  # rows per stored run: 5000 x 19 float32 = 380 kB
+ROWS = 5000  # rows per stored run: 5000 x 28 float32 = 560 kB
 
 
 def _disk(path) -> int:
@@ -116,7 +116,7 @@ def _prefilled(data_dir, n_runs: int) -> list[str]:
 
 def test_at_the_quota_new_runs_are_refused_with_507_and_health_shows_the_disk(tmp_path):
     data = tmp_path / "data"
-    ids = _prefilled(data, 4)  # about 1.6 MB
+    ids = _prefilled(data, 4)  # about 2.2 MB
     settings = test_settings(data, workers=1, max_storage_mb=1.0)
     with TestClient(create_app(settings)) as c:
         wait_ready(c)
@@ -145,7 +145,7 @@ def test_at_the_quota_new_runs_are_refused_with_507_and_health_shows_the_disk(tm
 
 def test_with_the_retire_policy_the_oldest_ended_runs_make_room(tmp_path):
     data = tmp_path / "data"
-    ids = _prefilled(data, 8)  # about 3.2 MB, oldest first
+    ids = _prefilled(data, 8)  # about 4.5 MB, oldest first
     settings = test_settings(data, workers=1, max_storage_mb=2.0, storage_policy="retire")
     with TestClient(create_app(settings)) as c:
         wait_ready(c)
@@ -155,9 +155,10 @@ def test_with_the_retire_policy_the_oldest_ended_runs_make_room(tmp_path):
         assert r.status_code == 201, r.text
         left = {x["id"] for x in c.get("/api/runs", params={"limit": 100}).json()["data"]}
         gone = [rid for rid in ids if rid not in left]
-        # the oldest went first, and no more than needed: the newest are all kept
-        assert gone == ids[: len(gone)] and 2 <= len(gone) <= 5, gone
-        assert r.json()["id"] in left
+        # the oldest went first, and no more than needed: 2 MB keep 3 of the 560 kB runs
+        # beside the new one's 250 kB
+        assert gone == ids[: len(gone)] and len(gone) == 5, gone
+        assert c.get(f"/api/runs/{r.json()['id']}").status_code == 200
         after = c.get("/api/health").json()["storage"]
         assert after["used_bytes"] <= after["quota_bytes"]
         assert after["database_bytes"] < before["database_bytes"]

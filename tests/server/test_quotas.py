@@ -7,6 +7,7 @@ comes from one address, so clients are told apart by token.
 
 from __future__ import annotations
 
+import httpx
 import pytest
 from starlette.requests import Request
 from starlette.testclient import TestClient
@@ -250,3 +251,46 @@ def test_a_resumed_run_is_not_cancelled_by_the_pause_timeout(pause_client):
         wait_status(c, run_id, ("cancelled", "finished", "failed"), 5)
     assert c.get(f"/api/runs/{run_id}").json()["end_cause"] is None
     c.delete(f"/api/runs/{run_id}")
+
+
+# --- a real server: peer addresses, and a download the client abandons ----------------------
+
+
+def test_on_a_real_server_a_client_is_its_address_and_an_abandoned_export_frees_its_slot(
+    server_factory, tmp_path
+):
+    server = server_factory(
+        tmp_path / "data", workers=1, max_runs_per_client=1, max_concurrent_exports=1, log_level="warning"
+    )
+    server.wait_ready()
+    http = server.http
+    body = {"preset": "demo-circle", "overrides": {"duration": 60, "record_rate": 1000}, "speed": "max"}
+    first = http.post("/api/runs", json=body)
+    assert first.status_code == 201, first.text
+    # the same address without a token is the same client; with a token, another one
+    r = http.post("/api/runs", json={**body, "paused": True})
+    assert r.status_code == 429 and r.json()["limit"] == "max_runs_per_client", r.text
+    assert int(r.headers["Retry-After"]) >= 1
+    other = http.post("/api/runs", json={**body, "paused": True}, headers=_as("someone-else"))
+    assert other.status_code == 201, other.text
+    http.delete(f"/api/runs/{other.json()['id']}")
+
+    run_id = first.json()["id"]
+    wait_for(lambda: http.get(f"/api/runs/{run_id}").json()["status"] == "finished", 120, 0.2)
+    # a CSV of 60 001 rows (~20 MB): start it, take one piece, then walk away
+    abandoned = httpx.Client(base_url=server.base, timeout=30)
+    with abandoned.stream("GET", f"/api/runs/{run_id}/data.csv") as stream:
+        assert stream.status_code == 200
+        pieces = stream.iter_bytes()  # kept: a dropped iterator closes the response
+        next(pieces)
+        busy = http.get(f"/api/runs/{run_id}/data.json")
+        assert busy.status_code == 429 and busy.json()["limit"] == "max_concurrent_exports"
+        assert int(busy.headers["Retry-After"]) >= 1
+    abandoned.close()  # the connection closes mid-download
+    done = wait_for(
+        lambda: (r := http.get(f"/api/runs/{run_id}/data.csv")).status_code == 200 and r,
+        30,
+        0.2,
+        "the abandoned export's slot to be given back",
+    )
+    assert done.content.count(b"\n") == 60_002  # header + every row
