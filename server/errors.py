@@ -60,6 +60,8 @@ def too_large(limit: int) -> JSONResponse:
         },
         headers={"Connection": "close"},
     )
+
+
 def run_error_response(exc: RunError) -> JSONResponse:
     """``{"detail": sentence}``; a limit also names its setting (``"limit"``), and a 429
     says when to try again (``Retry-After``, whole seconds, at least 1)."""

@@ -179,6 +179,8 @@ def check_database(path: Path | str) -> str | None:
         raise DatabaseDamaged(path, f"PRAGMA quick_check found: {first}{more}")
     _checked[path] = _identity(path)
     return None
+
+
 def row_bytes() -> int:
     """Bytes one recorded row takes in the series table (float32 columns, without t)."""
     return 4 * len(SERIES_COLUMNS)
