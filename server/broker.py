@@ -55,6 +55,9 @@ class Subscription:
         self._ended = False  # no more messages will be put
         self.closed = False
         self.dropped: str | None = None
+        #: set when its replay could not be read from storage: the client gets an error
+        #: naming the problem, then close code 1011 (not a slow client's 1013)
+        self.failed: str | None = None
         self.dropped_event = asyncio.Event()
         self.behind_since: float | None = None
         self.conflations = 0
@@ -120,6 +123,12 @@ class Subscription:
 
     def drop(self, reason: str) -> None:
         self.dropped = reason
+        self.dropped_event.set()
+        self.close()
+
+    def fail(self, message: str) -> None:
+        """The stream cannot go on because storage failed; ``message`` is for the client."""
+        self.failed = message
         self.dropped_event.set()
         self.close()
 

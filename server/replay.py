@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import sqlite3
 from typing import Any
 
 import numpy as np
@@ -18,7 +19,7 @@ import numpy as np
 from server.broker import RunBroker, Subscription
 from server.model import EndCause, EventView, Progress, RunStatus, RunView, run_links, timestamp
 from server.protocol import Message, StatusPayload, hello_message, status_message
-from server.storage import Storage
+from server.storage import Storage, damage_sentence, is_damage
 from sim_core.sampling import even_indices, strided_indices
 
 log = logging.getLogger("auv_ppc.runs")
@@ -166,6 +167,12 @@ async def _stream(
         )
         if await put(status_message(view.id, final)):
             sub.end()
-    except Exception as exc:  # a storage error: the client is told, not left waiting
+    except sqlite3.Error as exc:  # the client is told what failed, not left waiting
+        log.error("replay of run %s failed: %s", view.id, exc)
+        if is_damage(exc):
+            sub.fail(damage_sentence(storage.path, str(exc)))
+        else:
+            sub.fail(f"the run database is unavailable ({exc}); try again later")
+    except Exception as exc:  # not storage's: the client is dropped, the log says why
         log.error("replay of run %s failed: %s", view.id, exc)
         sub.drop(f"the replay failed: {exc}")

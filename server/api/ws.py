@@ -105,14 +105,16 @@ async def run_ws(websocket: WebSocket, run_id: str, v: str | None = Query(None))
     finally:
         for task in (reader, dropped):
             task.cancel()
-        if sub.dropped and not writer.done():
+        if (sub.dropped or sub.failed) and not writer.done():
             writer.cancel()
         sub.close()
         if not writer.done():
             writer.cancel()
         with contextlib.suppress(asyncio.CancelledError, Exception):
             await writer
-    if sub.dropped:
+    if sub.failed:
+        await _refuse(websocket, run_id, "storage", sub.failed, CLOSE_INTERNAL)
+    elif sub.dropped:
         log.warning("dropped a websocket client of run %s: %s", run_id, sub.dropped)
         await _drop(websocket, sub.dropped)
     else:

@@ -284,10 +284,13 @@ def test_damage_found_while_serving_is_reported_as_damage_not_try_again(tmp_path
             detail = r.json()["detail"]
             assert f"the run database {path} is damaged" in detail and "move the file aside" in detail
             assert "try again" not in detail
-        # the stream of a damaged ended run says the same, then closes (1011)
+        # the stream of a damaged ended run says the same, then closes (1011); its hello
+        # (from the run's record) may come first, as the replay reads the rows as it sends
         bad_ids = [f"run{i:02d}" for i, r in enumerate(answers) if r.status_code != 200]
         with client.websocket_connect(f"/ws/runs/{bad_ids[0]}") as ws:
             err = recv(ws)
+            while err["type"] in ("hello", "history"):
+                err = recv(ws)
             assert err["type"] == "error" and err["code"] == "storage" and "damaged" in err["message"]
             assert recv(ws)["code"] == 1011
         # and health says so from then on, instead of "ok"
