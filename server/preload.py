@@ -9,6 +9,8 @@ load the cache. A failure here is not reported: each worker still runs its own w
 
 from __future__ import annotations
 
+import gc
+
 from server import worker
 
 try:
@@ -16,6 +18,6 @@ try:
 except Exception:  # noqa: BLE001 - the worker repeats the warm-up and reports the error
     pass
 
-import gc  # noqa: E402
-
+# what was loaded stays out of the collector's reach, so a forked worker's collections do not
+# touch (and copy) the pages it shares with this process
 gc.freeze()

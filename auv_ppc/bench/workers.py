@@ -22,7 +22,6 @@ import multiprocessing
 import os
 import re
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -33,15 +32,13 @@ from multiprocessing.connection import Connection
 READY_LINE = re.compile(r"workers ready \((\d+) of (\d+)\) after ([0-9.]+) s")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def serve_ready(timeout: float = 300.0) -> tuple[float, float]:
     """Launch ``auv-ppc serve`` (temporary data directory, free port); return (seconds from
     the launch to its ready line, the pool's figure printed on it), then stop it."""
+    # imported here: this module is the forkserver's children's main module (Python 3.11
+    # re-imports it in each), and httpx at its top would add ~0.15 s to every replacement
+    from auv_ppc.bench.service import _free_port
+
     with tempfile.TemporaryDirectory(prefix="auv-ppc-bench-") as tmp:
         t0 = time.perf_counter()
         proc = subprocess.Popen(
