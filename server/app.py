@@ -21,6 +21,7 @@ from server import __version__, errors
 from server.api import compare, health, presets, runs, ws
 from server.connection import KeepTransport
 from server.protocol import PROTOCOL_VERSION
+from server.security import Guard, check_token
 from server.service import RunService
 from server.settings import Settings
 
@@ -128,6 +129,7 @@ async def _nothing() -> MutableMapping[str, Any]:  # the refused body is not rea
 def create_app(settings: Settings | None = None, extensions: Sequence[Extension] = ()) -> FastAPI:
     """The service's app; ``extensions`` are mounted on it (their routes, their lifespan)."""
     settings = settings or Settings()
+    check_token(settings)  # a server that needs a token and has none would refuse everyone
     logging.getLogger("auv_ppc").setLevel(settings.log_level.upper())
 
     @asynccontextmanager
@@ -161,6 +163,8 @@ def create_app(settings: Settings | None = None, extensions: Sequence[Extension]
         async def root() -> RedirectResponse:
             return RedirectResponse("/docs")
 
+    # innermost first: the body limit, then the guard (Host, token, Origin, content type)
     app.add_middleware(BodyLimit, limit=settings.max_request_bytes)
+    app.add_middleware(Guard, settings=settings)
     app.add_middleware(KeepTransport)  # outermost: it needs the server's own send
     return app

@@ -1,9 +1,9 @@
 """Per-client quotas: who a client is, how fast it may start runs, and the export slots.
 
-:func:`client_key` is the one place that decides who a request comes from. Today that is a
-hash of its bearer token when it sends ``Authorization: Bearer <token>``, else its peer
-address. When the server's access tokens (and their cookie) land, change it here, and only
-here: every quota keys on what it returns.
+:func:`client_key` is the one place that decides who a request comes from: a hash of the
+token it presents (``Authorization: Bearer``, the start URL's cookie, or ``?token=`` on a
+websocket handshake: :func:`server.security.presented_token`), else its peer address. Every
+quota keys on what it returns.
 
 Everything here is used from the event loop only (no locks) and keeps bounded state: a
 client's bucket is forgotten once it has refilled, when there are many.
@@ -19,6 +19,7 @@ from collections.abc import Callable
 from starlette.requests import HTTPConnection
 
 from server.exceptions import LimitExceeded
+from server.security import presented_token
 
 #: more remembered buckets than this, and the full ones (which say nothing) are forgotten
 MAX_BUCKETS = 10_000
@@ -27,13 +28,15 @@ MAX_BUCKETS = 10_000
 def client_key(conn: HTTPConnection) -> str:
     """Who a request (or a websocket handshake) comes from, as a quota key.
 
-    ``token:<sha256 prefix>`` of the bearer token if the request has one (the token itself
-    is never kept), else ``addr:<peer address>`` (``addr:unknown`` without one).
+    ``token:<sha256 prefix>`` of the token it presents, if any (the token itself is never
+    kept), else ``addr:<peer address>`` (``addr:unknown`` without one). A server with a
+    token has let through only that one (:class:`server.security.Guard`), so its clients
+    are one: whoever holds the token. An open (loopback) server takes any bearer token as a
+    client's name.
     """
-    auth = conn.headers.get("authorization", "")
-    scheme, _, token = auth.partition(" ")
-    if scheme.lower() == "bearer" and token.strip():
-        return "token:" + hashlib.sha256(token.strip().encode()).hexdigest()[:32]
+    token = presented_token(conn.scope)
+    if token is not None:
+        return "token:" + hashlib.sha256(token.encode()).hexdigest()[:32]
     peer = conn.client.host if conn.client is not None else "unknown"
     return f"addr:{peer}"
 

@@ -10,10 +10,10 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import Field, model_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import Field, field_validator, model_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from server.model import MIN_FRAME_RATE
 
@@ -100,6 +100,18 @@ def default_workers(affinity: int | None = None, quota: float | None = None) -> 
     return max(1, cpus)
 
 
+#: host names that are this machine's loopback interface
+LOOPBACK_HOSTS = ("localhost", "127.0.0.1", "::1")
+#: bind addresses meaning every interface
+ANY_HOSTS = ("", "0.0.0.0", "::")
+
+
+def is_loopback(host: str) -> bool:
+    """``host`` (a bind address or a name) is this machine's loopback interface only."""
+    h = host.strip().strip("[]").lower()
+    return h in LOOPBACK_HOSTS or h.startswith("127.")
+
+
 def default_data_dir() -> Path:
     """``$XDG_DATA_HOME/auv-ppc`` (``~/.local/share/auv-ppc``)."""
     base = os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share"
@@ -118,6 +130,35 @@ class Settings(BaseSettings):
         default_factory=default_data_dir, description="directory of the SQLite database (runs.sqlite3)"
     )
     log_level: Literal["critical", "error", "warning", "info", "debug"] = "info"
+
+    # --- access (server.security: README "Security") ---------------------------------
+    token: str | None = Field(
+        None,
+        min_length=8,
+        max_length=512,
+        description=(
+            "the server's (admin) token: required off loopback; `auv-ppc serve` generates one "
+            "when it is required and not given"
+        ),
+    )
+    open_on_loopback: bool = Field(
+        True, description="a server bound to a loopback address needs no token (unless one is given)"
+    )
+    allowed_hosts: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description=(
+            "Host header names accepted besides the bind address, localhost, 127.0.0.1 and ::1 "
+            "(comma-separated; '*' any; '.example.org' that domain and its subdomains); a server "
+            "bound to every interface accepts any Host unless this is set"
+        ),
+    )
+    allowed_origins: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description=(
+            "origins (scheme://host[:port]) whose pages may open the websockets and send "
+            "state-changing requests, besides the server's own (comma-separated; '*' any)"
+        ),
+    )
 
     # --- workers and runs -------------------------------------------------------------
     workers: int = Field(
@@ -234,6 +275,29 @@ class Settings(BaseSettings):
     )
     history_message_rows: int = Field(500, ge=1, le=100_000, description="rows per history frames message")
     max_request_bytes: int = Field(1_048_576, ge=1024, le=2**30, description="largest REST request body")
+
+    @field_validator("token", mode="before")
+    @classmethod
+    def _empty_token_is_none(cls, v: Any) -> Any:
+        return None if isinstance(v, str) and not v.strip() else v
+
+    @field_validator("allowed_hosts", "allowed_origins", mode="before")
+    @classmethod
+    def _comma_separated(cls, v: Any) -> Any:
+        """A list, or a string (the environment's): comma-separated, or a JSON list."""
+        if isinstance(v, str):
+            text = v.strip()
+            if text.startswith("["):
+                import json
+
+                return json.loads(text)
+            return [p.strip() for p in text.split(",") if p.strip()]
+        return v
+
+    @property
+    def token_required(self) -> bool:
+        """Off loopback always; on loopback if ``open_on_loopback`` is off or a token was given."""
+        return self.token is not None or not self.open_on_loopback or not is_loopback(self.host)
 
     @model_validator(mode="after")
     def _frame_rate_in_range(self):
