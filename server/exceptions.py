@@ -26,6 +26,13 @@ class NotFound(RunError):
     code = "not_found"
 
 
+class Forbidden(RunError):
+    """403: the caller may watch this run, not control it (no control token, a wrong one)."""
+
+    status_code = 403
+    code = "forbidden"
+
+
 class Conflict(RunError):
     status_code = 409
     code = "conflict"

@@ -76,6 +76,7 @@ class LiveRun:
     paused: bool  # requested (the worker applies it at its next step boundary)
     gains: Gains
     client: str | None = None  # its quota key (server.quotas.client_key); None: in-process
+    control_hash: str | None = None  # of its control token (server.tokens)
     status: RunStatus = RunStatus.QUEUED
     end_cause: EndCause | None = None
     reason: str | None = None
@@ -183,12 +184,18 @@ class Lifecycle:
         return needed, reserved
 
     def create(
-        self, scenarios: list[Scenario], options: RunOptions, group: str | None, client: str | None = None
+        self,
+        scenarios: list[Scenario],
+        options: RunOptions,
+        group: str | None,
+        client: str | None = None,
+        control_hash: str | None = None,
     ) -> list[LiveRun]:
         """Queue several runs at once: all are accepted or none (429, 507).
 
         ``client`` is the quota key of who asks (None for an in-process caller, which only
-        the server-wide limits apply to)."""
+        the server-wide limits apply to); ``control_hash`` the hash of the token that
+        controls them (:mod:`server.tokens`), one for all of them."""
         if self.stopping:
             raise LimitExceeded("the server is shutting down")
         speed, rate = self.admission.options(options)
@@ -221,6 +228,7 @@ class Lifecycle:
                 paused=options.paused,
                 gains=sc.controller.gains,
                 client=client,
+                control_hash=control_hash,
             )
             self._write(
                 self.storage.insert_run,
@@ -230,6 +238,7 @@ class Lifecycle:
                 scenario_json=run.scenario_json,
                 options={"speed": speed, "frame_rate": rate},
                 group=group,
+                control_hash=control_hash,
             )
             self.runs[run.id] = run
             if group is not None:

@@ -22,6 +22,7 @@ from sim_core.scenario import Gains
 __all__ = [
     "ControlKind",
     "ControlResult",
+    "CreatedRun",
     "EndCause",
     "ErrorDetail",
     "EventView",
@@ -200,6 +201,26 @@ class RunView(BaseModel):
     @property
     def live(self) -> bool:
         return self.status.live
+
+
+class CreatedRun(RunView):
+    """A run as its creator gets it, once: its view and its control token.
+
+    Only :meth:`server.service.RunService.create` (and ``create_group``) return it; every
+    other read of a run is a plain :class:`RunView`, without the token (the service keeps
+    only its hash)."""
+
+    control_token: str = Field(
+        description=(
+            "the run's control token (a compare pair shares one): send it as X-Run-Token "
+            "(REST) or ?run_token= (websocket) to pause, resume, retune, change speed, cancel "
+            "or delete it; it is shown only here"
+        )
+    )
+
+    def view(self) -> RunView:
+        """The same run without its token."""
+        return RunView(**{k: v for k, v in self if k != "control_token"})
 
 
 class RunPage(BaseModel):

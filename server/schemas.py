@@ -69,7 +69,23 @@ class RunPublic(RunView):
 
     @classmethod
     def of(cls, view: RunView, ws_url: str) -> RunPublic:
-        return cls(**dict(view), ws_url=ws_url)
+        fields = {k: v for k, v in view if k in RunView.model_fields}  # never a CreatedRun's token
+        return cls(**fields, ws_url=ws_url)
+
+
+class RunCreated(RunPublic):
+    """A run as its create response shows it: with its control token (only there)."""
+
+    control_token: str = Field(
+        description=(
+            "the run's control token: send it as X-Run-Token (REST) or ?run_token= (websocket) "
+            "to pause, resume, retune, change speed, cancel or delete it; shown only here"
+        )
+    )
+
+    @classmethod
+    def with_token(cls, view: RunView, ws_url: str, control_token: str) -> RunCreated:
+        return cls(**{**dict(view), "ws_url": ws_url, "control_token": control_token})
 
 
 class RunsPublic(RunPage):
@@ -78,8 +94,9 @@ class RunsPublic(RunPage):
 
 class ComparePublic(BaseModel):
     group: str
-    ppc: RunPublic = Field(description="the paper's law (32)")
-    com: RunPublic = Field(description="the comparison law (51)")
+    control_token: str = Field(description="the group's control token: it controls both runs")
+    ppc: RunCreated = Field(description="the paper's law (32)")
+    com: RunCreated = Field(description="the comparison law (51)")
 
 
 class PresetSummary(BaseModel):

@@ -5,8 +5,9 @@ Every method takes and returns the models of :mod:`server.model`::
     service = RunService(settings)
     await service.start()
     health = await service.wait_ready()     # -> HealthView once every worker is warm (optional)
-    run = await service.create(scenario, RunOptions(speed=2))       # -> RunView
+    run = await service.create(scenario, RunOptions(speed=2))       # -> CreatedRun (a RunView)
     sub = await service.subscribe(run.id)                           # hello, history, live
+    await service.authorize(run.id, run.control_token)              # Forbidden without it
     result = await service.control(run.id, ControlKind.SET_GAINS, {"K2": 500})
     await service.cancel(run.id)                                    # -> RunView
     pair = await service.create_group([sc_ppc, sc_com])             # one group, all or none
@@ -19,6 +20,11 @@ read back and replayed (:mod:`server.replay`), exports (:mod:`server.export`), s
 its one writer thread (:mod:`server.storage`), the fan-out to subscribers
 (:mod:`server.broker`). Call it from the event loop it was started
 on; reads of stored runs run in threads, writes on the writer thread.
+
+Capabilities: ``create`` returns the run's control token once (``CreatedRun``), and keeps
+only its hash. The commands (``control``, ``cancel``, ``delete``) trust their caller: a front
+that acts for someone else (REST, the websocket, the dashboard) asks :meth:`authorize`
+first, with the token that someone presented.
 """
 
 from __future__ import annotations
@@ -36,12 +42,13 @@ import numpy as np
 from server import __version__
 from server.admission import Admission
 from server.broker import RunBroker, Subscription
-from server.exceptions import Conflict, NotFound
+from server.exceptions import Conflict, Forbidden, NotFound
 from server.export import Export, csv_stream, json_stream
 from server.lifecycle import Lifecycle
 from server.model import (
     ControlKind,
     ControlResult,
+    CreatedRun,
     EventView,
     HealthView,
     RunOptions,
@@ -57,6 +64,7 @@ from server.quotas import Slots
 from server.replay import read_thinned, replay, stored_view
 from server.settings import Settings
 from server.storage import Storage, Writer, damage_sentence, is_damage
+from server.tokens import RUN_TOKEN_HEADER, RUN_TOKEN_PARAM, matches, new_token, token_hash
 from sim_core.scenario import Scenario
 
 log = logging.getLogger("auv_ppc.runs")
@@ -268,22 +276,51 @@ class RunService:
 
     async def create(
         self, scenario: Scenario, options: RunOptions | None = None, client: str | None = None
-    ) -> RunView:
-        """Queue a run. ``client`` is the quota key of who asks
-        (:func:`server.quotas.client_key`); None (in-process) skips the per-client quotas."""
+    ) -> CreatedRun:
+        """Queue a run; its view with its control token (given only here). ``client`` is
+        the quota key of who asks (:func:`server.quotas.client_key`); None (in-process)
+        skips the per-client quotas."""
         await self._make_room([scenario])
-        (run,) = self.lifecycle.create([scenario], options or RunOptions(), None, client)
-        return self.lifecycle.view(run)
+        token = new_token()
+        (run,) = self.lifecycle.create([scenario], options or RunOptions(), None, client, token_hash(token))
+        return CreatedRun(**dict(self.lifecycle.view(run)), control_token=token)
 
     async def create_group(
         self, scenarios: list[Scenario], options: RunOptions | None = None, client: str | None = None
-    ) -> list[RunView]:
+    ) -> list[CreatedRun]:
         """Several runs started together as one group (a compare pair): all or none (429).
-        Each member counts in the client's quotas."""
+        Each member counts in the client's quotas; one control token controls them all."""
         await self._make_room(scenarios)
         group = uuid.uuid4().hex[:16]
-        runs = self.lifecycle.create(scenarios, options or RunOptions(), group, client)
-        return [self.lifecycle.view(r) for r in runs]
+        token = new_token()
+        runs = self.lifecycle.create(scenarios, options or RunOptions(), group, client, token_hash(token))
+        return [CreatedRun(**dict(self.lifecycle.view(r)), control_token=token) for r in runs]
+
+    async def authorize(self, run_id: str, token: str | None, *, admin: bool = False) -> None:
+        """Allow a control (pause, resume, gains, speed, cancel, delete) of a run: with its
+        control token, or ``admin`` (the caller presented the server's token). NotFound for
+        no such run, else Forbidden (403) naming what is needed; watching needs neither."""
+        run = self.lifecycle.runs.get(run_id)
+        if run is not None:
+            stored, digest = True, run.control_hash
+        else:
+            stored, digest = await asyncio.to_thread(self.storage.control_hash, run_id)
+        if not stored:
+            raise NotFound(f"no run with id {run_id!r}")
+        if admin or matches(token, digest):
+            return
+        if token is not None:
+            raise Forbidden(f"run {run_id}: the control token sent is not this run's")
+        if digest is None:
+            raise Forbidden(
+                f"run {run_id} was stored before runs had control tokens: only the server's token "
+                "(Authorization: Bearer) may control or delete it"
+            )
+        raise Forbidden(
+            f"run {run_id}: controls need its control_token (header {RUN_TOKEN_HEADER}, or "
+            f"?{RUN_TOKEN_PARAM}= on its websocket) or the server's token; without one a "
+            "client may watch and export it only"
+        )
 
     async def _make_room(self, scenarios: list[Scenario]) -> None:
         """Under storage_policy ``retire``: delete the oldest ended runs until the new ones

@@ -14,7 +14,7 @@ import asyncio
 import logging
 import threading
 import time
-from collections.abc import Coroutine
+from collections.abc import Coroutine, Sequence
 from concurrent.futures import Future
 from typing import Any
 
@@ -23,7 +23,16 @@ import viser
 from pydantic import ValidationError
 
 from server.broker import Subscription
-from server.model import ControlKind, EndCause, RunLinks, RunOptions, RunStatus, RunView
+from server.model import (
+    ControlKind,
+    ControlResult,
+    CreatedRun,
+    EndCause,
+    RunLinks,
+    RunOptions,
+    RunStatus,
+    RunView,
+)
 from server.protocol import EventPayload, HelloPayload, StatusPayload
 from server.service import RunService
 from sim_core.errors import describe
@@ -77,6 +86,8 @@ class Track:
 
     def __init__(self, run: RunView, owned: bool = True):
         self.run_id, self.law, self.owned = run.id, run.law, owned
+        #: the run's control token, for a run this tab started (it controls only those)
+        self.token: str | None = run.control_token if isinstance(run, CreatedRun) else None
         self.links: RunLinks = run.links
         self.chunks: list[np.ndarray] = []
         self.status: RunStatus = run.status
@@ -159,17 +170,23 @@ class Session:
 
     def close(self) -> None:
         self.closed = True
-        ids = [t.run_id for t in self.tracks.values() if not t.final and t.owned]
+        owned = [t for t in self.tracks.values() if not t.final and t.owned]
         for task in self.tasks:
             self.loop.call_soon_threadsafe(task.cancel)
-        for rid in ids:  # a tab that goes away stops its own runs (not those it watches)
-            asyncio.run_coroutine_threadsafe(self._cancel(rid), self.loop)
+        for t in owned:  # a tab that goes away stops its own runs (not those it watches)
+            asyncio.run_coroutine_threadsafe(self._cancel(t), self.loop)
 
-    async def _cancel(self, run_id: str) -> None:
+    async def _cancel(self, track: Track) -> None:
         try:
-            await self.service.cancel(run_id)
+            await self.service.authorize(track.run_id, track.token)
+            await self.service.cancel(track.run_id)
         except Exception:  # already ended
             pass
+
+    async def _control(self, track: Track, kind: ControlKind, payload: Any = None) -> ControlResult:
+        """A control of a run, with the run's token, as any other client of the service."""
+        await self.service.authorize(track.run_id, track.token)
+        return await self.service.control(track.run_id, kind, payload)
 
     def _say(self, text: str) -> None:
         self.status_md.content = text
@@ -437,7 +454,7 @@ class Session:
             self._flush_scheduled = False
         for t in self.tracks.values():
             if t.status == RunStatus.RUNNING and t.owned:
-                task = self.loop.create_task(self.service.control(t.run_id, ControlKind.SET_GAINS, changes))
+                task = self.loop.create_task(self._control(t, ControlKind.SET_GAINS, changes))
                 task.add_done_callback(self._report_failure)
 
     def _report_failure(self, fut) -> None:
@@ -473,7 +490,7 @@ class Session:
             self.scene.show_laws(laws)
             self.plots.compare(len(laws) == 2)
 
-    async def _follow_runs(self, sc: Scenario, runs: list[RunView], owned: bool) -> None:
+    async def _follow_runs(self, sc: Scenario, runs: Sequence[RunView], owned: bool) -> None:
         self._prepare_view(sc, [r.law for r in runs])
         for run in runs:
             track = Track(run, owned)
@@ -490,14 +507,14 @@ class Session:
     async def _stop(self) -> None:
         for t in list(self.tracks.values()):
             if not t.final and t.owned:
-                await self._cancel(t.run_id)
+                await self._cancel(t)
 
     async def _pause(self) -> None:
         kind = ControlKind.RESUME if self.paused else ControlKind.PAUSE
         for t in self.tracks.values():
             if not t.final and t.owned:
                 try:
-                    await self.service.control(t.run_id, kind)
+                    await self._control(t, kind)
                 except Exception as exc:  # ended meanwhile
                     log.info("dashboard %s: %s", kind, exc)
         self.paused = not self.paused
@@ -515,7 +532,7 @@ class Session:
         for t in self.tracks.values():
             if not t.final and t.owned and t.status in (RunStatus.RUNNING, RunStatus.PAUSED):
                 try:
-                    await self.service.control(t.run_id, ControlKind.SPEED, controls.SPEEDS[self.speed.value])
+                    await self._control(t, ControlKind.SPEED, controls.SPEEDS[self.speed.value])
                 except Exception as exc:
                     log.info("dashboard speed: %s", exc)
 

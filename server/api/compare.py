@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Body, Request
 
 from server.api.deps import ServiceDep
-from server.api.runs import public, scenario_from
+from server.api.runs import created, scenario_from
 from server.model import ErrorDetail
 from server.quotas import client_key
 from server.schemas import ComparePublic, RunCreateBody
@@ -36,10 +36,16 @@ async def compare(
     service: ServiceDep,
 ) -> ComparePublic:
     """Two runs of the same scenario (same vehicle, reference, disturbance and seed), one
-    with law ``ppc`` (32), one with ``com`` (51), as one group; both start or neither does."""
+    with law ``ppc`` (32), one with ``com`` (51), as one group; both start or neither does.
+    ``control_token`` (also on each run) controls both."""
     sc, options = scenario_from(body)
     pair = [with_overrides(sc, {"controller.law": law}) for law in ("ppc", "com")]
     views = await service.create_group(pair, options, client=client_key(request))
     ppc, com = views
     assert ppc.group is not None
-    return ComparePublic(group=ppc.group, ppc=public(ppc, request), com=public(com, request))
+    return ComparePublic(
+        group=ppc.group,
+        control_token=ppc.control_token,
+        ppc=created(ppc, request),
+        com=created(com, request),
+    )

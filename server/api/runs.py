@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, Path, Query, Request, Response
+from fastapi import APIRouter, Body, Depends, Header, Path, Query, Request, Response
 from fastapi.responses import StreamingResponse
 from pydantic import ValidationError
 
@@ -16,14 +16,17 @@ from server.model import (
     MAX_ID_LENGTH,
     ControlKind,
     ControlResult,
+    CreatedRun,
     ErrorDetail,
     GainsUpdate,
     RunOptions,
     RunView,
 )
 from server.quotas import client_key
-from server.schemas import RunCreate, RunCreateBody, RunPublic, RunsPublic, SpeedUpdate
+from server.schemas import RunCreate, RunCreateBody, RunCreated, RunPublic, RunsPublic, SpeedUpdate
+from server.security import is_admin
 from server.service import RunService
+from server.tokens import RUN_TOKEN_HEADER
 from sim_core.errors import sentence
 from sim_core.presets import load_preset, preset_names, with_overrides
 from sim_core.scenario import Scenario
@@ -35,6 +38,33 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
     404: {"model": ErrorDetail, "description": "no such run"},
     409: {"model": ErrorDetail, "description": "the run is not in a state that allows it"},
 }
+_FORBIDDEN: dict[int | str, dict[str, Any]] = {
+    403: {
+        "model": ErrorDetail,
+        "description": f"neither the run's control token ({RUN_TOKEN_HEADER}) nor the server's token",
+    }
+}
+
+
+async def run_control(
+    request: Request,
+    run_id: RunId,
+    service: ServiceDep,
+    x_run_token: Annotated[
+        str | None,
+        Header(
+            alias=RUN_TOKEN_HEADER,
+            max_length=512,
+            description="the run's control_token, from the response that created it",
+        ),
+    ] = None,
+) -> None:
+    """A control of a run needs its control token, or the server's token (Bearer, cookie)."""
+    await service.authorize(run_id, x_run_token, admin=is_admin(request.scope))
+
+
+#: on every endpoint that controls a run: 403 without its token, before anything is done
+_CONTROL = [Depends(run_control)]
 
 
 # --- building a scenario from a request -------------------------------------------------
@@ -76,10 +106,20 @@ def scenario_from(body: RunCreate | Scenario) -> tuple[Scenario, RunOptions]:
     return sc, options
 
 
+def ws_url(view: RunView, request: Request) -> str:
+    """The run's absolute websocket URL for this request."""
+    ws = str(request.url_for("run_ws", run_id=view.id))
+    return "ws" + ws[4:] if ws.startswith("http") else ws
+
+
 def public(view: RunView, request: Request) -> RunPublic:
     """The service's view of a run, with its absolute websocket URL for this request."""
-    ws = str(request.url_for("run_ws", run_id=view.id))
-    return RunPublic.of(view, "ws" + ws[4:] if ws.startswith("http") else ws)
+    return RunPublic.of(view, ws_url(view, request))
+
+
+def created(run: CreatedRun, request: Request) -> RunCreated:
+    """A new run as its creator gets it: with its control token."""
+    return RunCreated.with_token(run.view(), ws_url(run, request), run.control_token)
 
 
 # --- endpoints --------------------------------------------------------------------------
@@ -94,7 +134,7 @@ _BODY_DOC = (
 @router.post(
     "",
     status_code=201,
-    response_model=RunPublic,
+    response_model=RunCreated,
     summary="Start a run",
     responses={
         422: {"description": "invalid scenario: names the field and its bound"},
@@ -113,13 +153,13 @@ async def create_run(
     response: Response,
     body: Annotated[RunCreateBody, Body(description=_BODY_DOC)],
     service: ServiceDep,
-) -> RunPublic:
+) -> RunCreated:
     """Queue a run; it starts as soon as a worker is free. The response has its websocket
-    URL (``ws_url``) to stream it."""
+    URL (``ws_url``) to stream it, and its ``control_token`` (only here: keep it)."""
     sc, options = scenario_from(body)
-    view = await service.create(sc, options, client=client_key(request))
-    response.headers["Location"] = view.links.self
-    return public(view, request)
+    run = await service.create(sc, options, client=client_key(request))
+    response.headers["Location"] = run.links.self
+    return created(run, request)
 
 
 @router.get("", response_model=RunsPublic, summary="Run history, newest first")
@@ -148,8 +188,13 @@ async def get_run(request: Request, run_id: RunId, service: ServiceDep) -> RunPu
 @router.delete(
     "/{run_id}",
     response_model=RunPublic,
-    responses={**_ERRORS, 204: {"description": "a run that had ended was deleted with its data"}},
+    responses={
+        **_ERRORS,
+        **_FORBIDDEN,
+        204: {"description": "a run that had ended was deleted with its data"},
+    },
     summary="Cancel a live run, or delete one that has ended",
+    dependencies=_CONTROL,
 )
 async def delete_run(request: Request, run_id: RunId, service: ServiceDep) -> Any:
     """A live run (queued, running, paused) is cancelled at once (200, status
@@ -172,6 +217,7 @@ async def _control(
 
 _CONTROL_RESPONSES: dict[int | str, dict[str, Any]] = {
     **_ERRORS,
+    **_FORBIDDEN,
     202: {"model": ControlResult, "description": "sent; the worker applies it at its next step"},
     429: {"model": ErrorDetail, "description": "the run's event log is full"},
 }
@@ -181,6 +227,7 @@ _CONTROL_RESPONSES: dict[int | str, dict[str, Any]] = {
     "/{run_id}/gains",
     response_model=ControlResult,
     responses=_CONTROL_RESPONSES,
+    dependencies=_CONTROL,
     summary="Change gains of a live run",
 )
 async def set_gains(
@@ -194,7 +241,11 @@ async def set_gains(
 
 
 @router.post(
-    "/{run_id}/pause", response_model=ControlResult, responses=_CONTROL_RESPONSES, summary="Pause a live run"
+    "/{run_id}/pause",
+    response_model=ControlResult,
+    responses=_CONTROL_RESPONSES,
+    dependencies=_CONTROL,
+    summary="Pause a live run",
 )
 async def pause(response: Response, run_id: RunId, service: ServiceDep) -> ControlResult:
     return await _control(service, run_id, ControlKind.PAUSE, None, response)
@@ -204,6 +255,7 @@ async def pause(response: Response, run_id: RunId, service: ServiceDep) -> Contr
     "/{run_id}/resume",
     response_model=ControlResult,
     responses=_CONTROL_RESPONSES,
+    dependencies=_CONTROL,
     summary="Resume a paused run",
 )
 async def resume(response: Response, run_id: RunId, service: ServiceDep) -> ControlResult:
@@ -214,6 +266,7 @@ async def resume(response: Response, run_id: RunId, service: ServiceDep) -> Cont
     "/{run_id}/speed",
     response_model=ControlResult,
     responses=_CONTROL_RESPONSES,
+    dependencies=_CONTROL,
     summary="Change the playback speed of a live run",
 )
 async def speed(response: Response, body: SpeedUpdate, run_id: RunId, service: ServiceDep) -> ControlResult:

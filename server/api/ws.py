@@ -3,6 +3,11 @@
 Per connection: one bounded, conflating queue (the Subscription) and one writer task that
 drains it; a reader task takes client messages. A slow client is dropped by its
 subscription; nothing here ever makes the broker or another client wait.
+
+Anyone who passes the guard (:mod:`server.security`) may watch. Control messages need the
+run's control token, given as ``?run_token=`` on the handshake, or the server's token (the
+guard's): without it each one gets an ``error`` with code ``forbidden``, and the socket
+stays open for watching.
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ from server.protocol import (
     error_message,
     parse_client_message,
 )
+from server.security import is_admin
 from server.service import RunService
 from server.settings import Settings
 
@@ -73,9 +79,15 @@ async def _refuse(ws: WebSocket, run_id: str, code: str, message: str, close_cod
 
 
 @router.websocket("/ws/runs/{run_id}", name="run_ws")
-async def run_ws(websocket: WebSocket, run_id: str, v: str | None = Query(None)) -> None:
+async def run_ws(
+    websocket: WebSocket,
+    run_id: str,
+    v: str | None = Query(None),
+    run_token: str | None = Query(None),
+) -> None:
     """``v`` is read as text and checked here, not by FastAPI, so a bad one gets the
-    documented error and close code 4400 instead of a refused handshake (HTTP 403)."""
+    documented error and close code 4400 instead of a refused handshake (HTTP 403).
+    ``run_token`` lets this socket's control messages through."""
     service: RunService = websocket.app.state.service
     await websocket.accept()
     if len(run_id) > MAX_ID_LENGTH:
@@ -98,7 +110,8 @@ async def run_ws(websocket: WebSocket, run_id: str, v: str | None = Query(None))
         message, _ = service.storage_failed(exc)
         return await _refuse(websocket, run_id, "storage", message, CLOSE_INTERNAL)
     writer = asyncio.create_task(_write(websocket, sub))
-    reader = asyncio.create_task(_read(websocket, sub, service, run_id))
+    access = _Access(service, run_id, run_token, is_admin(websocket.scope))
+    reader = asyncio.create_task(_read(websocket, sub, service, run_id, access))
     dropped = asyncio.create_task(sub.dropped_event.wait())
     try:
         await asyncio.wait({writer, reader, dropped}, return_when=asyncio.FIRST_COMPLETED)
@@ -131,7 +144,24 @@ async def _write(ws: WebSocket, sub: Subscription) -> None:
         seq += 1
 
 
-async def _read(ws: WebSocket, sub: Subscription, service: RunService, run_id: str) -> None:
+class _Access:
+    """Whether this socket may control its run: asked of the service at its first control
+    message, and remembered once granted."""
+
+    def __init__(self, service: RunService, run_id: str, run_token: str | None, admin: bool):
+        self.service = service
+        self.run_id = run_id
+        self.run_token = run_token or None
+        self.granted = admin
+
+    async def check(self) -> None:
+        """Forbidden (or NotFound) unless the socket may control the run."""
+        if not self.granted:
+            await self.service.authorize(self.run_id, self.run_token)
+            self.granted = True
+
+
+async def _read(ws: WebSocket, sub: Subscription, service: RunService, run_id: str, access: _Access) -> None:
     settings: Settings = ws.app.state.settings
     limit = settings.max_ws_message_bytes
     while True:
@@ -164,6 +194,7 @@ async def _read(ws: WebSocket, sub: Subscription, service: RunService, run_id: s
             continue
         kind, payload = cm.control()
         try:
+            await access.check()
             result = await service.control(run_id, kind, payload)
         except RunError as exc:
             errors = [m for _, m in exc.errors] if isinstance(exc, InvalidInput) else []
