@@ -296,15 +296,36 @@ CONSOLE_LOG_LEVEL = "warning"
 
 def settings_from_args(args: argparse.Namespace) -> Settings:
     """Environment (AUV_PPC_*) first, then the command line's --host/--port/--data-dir/
-    --log-level; the log level is ``warning`` if neither sets it."""
+    --log-level/--token/--allowed-host/--allowed-origin; the log level is ``warning`` if
+    neither sets it."""
     from server.settings import Settings
 
-    names = ("host", "port", "data_dir", "log_level")
+    names = ("host", "port", "data_dir", "log_level", "token", "allowed_hosts", "allowed_origins")
     overrides = {k: v for k in names if (v := getattr(args, k, None)) is not None}
     settings = Settings(**overrides)
     if "log_level" not in settings.model_fields_set:
         settings = settings.model_copy(update={"log_level": CONSOLE_LOG_LEVEL})
     return settings
+
+
+def with_token(settings: Settings) -> tuple[Settings, bool]:
+    """The settings with a token where one is required and none was given (a new random one,
+    ``secrets.token_urlsafe(32)``), and whether it was generated."""
+    if not settings.token_required or settings.token is not None:
+        return settings, False
+    import secrets
+
+    return settings.model_copy(update={"token": secrets.token_urlsafe(32)}), True
+
+
+def start_url(settings: Settings, port: int) -> str:
+    """The URL to open: with ``?token=`` when the server has one (it becomes a cookie)."""
+    from urllib.parse import quote
+
+    url = open_url(settings.host, port)
+    return (
+        f"{url}?token={quote(settings.token, safe='')}" if settings.token_required and settings.token else url
+    )
 
 
 def _listen(host: str, port: int) -> socket.socket:
@@ -372,11 +393,15 @@ def cmd_serve(args: argparse.Namespace) -> int:
     except OSError as exc:
         return _fail(f"serve: cannot listen on {settings.host}:{settings.port}: {exc.strerror or exc}", 1)
     port = sock.getsockname()[1]
+    settings, generated = with_token(settings)
     app = build_app(settings, on_ready=_announce_ready)
     everywhere = " on every interface" if settings.host in ("", "0.0.0.0", "::") else ""
+    token = ""
+    if settings.token_required:
+        token = "; a new token, generated" if generated else "; the token given"
     _say(
-        f"open {open_url(settings.host, port)}{everywhere}  "
-        f"(data in {settings.data_dir}; {settings.workers} workers warming up)"
+        f"open {start_url(settings, port)}{everywhere}  "
+        f"(data in {settings.data_dir}; {settings.workers} workers warming up{token})"
     )
     config = uvicorn.Config(
         app,
@@ -573,13 +598,48 @@ def build_parser() -> argparse.ArgumentParser:
             "URL to open, then a line once the worker processes (one per core, AUV_PPC_WORKERS) "
             "have compiled the simulation and take runs; Ctrl-C stops it and saves the live runs. "
             "Every setting is also an environment variable AUV_PPC_<NAME> (README, 'Settings'); "
-            "these options override theirs."
+            "these options override theirs. Off loopback a token is required (README, "
+            "'Security'): given with --token or AUV_PPC_TOKEN, else generated; the URL printed "
+            "carries it, and opening it once sets a cookie in that browser."
         ),
     )
     p.add_argument(
         "--host",
         default=None,
         help=f"interface to listen on; 0.0.0.0 for every one (default: {fields['host'].default})",
+    )
+    p.add_argument(
+        "--token",
+        default=None,
+        help=(
+            "the server's token (Authorization: Bearer, or the start URL's cookie); required off "
+            "loopback, generated if not given; on loopback, giving one makes it required "
+            "(default: AUV_PPC_TOKEN)"
+        ),
+    )
+    p.add_argument(
+        "--allowed-host",
+        dest="allowed_hosts",
+        action="append",
+        default=None,
+        metavar="NAME",
+        help=(
+            "a Host name to accept besides the bind address and localhost (DNS-rebinding "
+            "check); repeat for more; '*' any (default: AUV_PPC_ALLOWED_HOSTS; a server on "
+            "0.0.0.0 accepts any unless this is set)"
+        ),
+    )
+    p.add_argument(
+        "--allowed-origin",
+        dest="allowed_origins",
+        action="append",
+        default=None,
+        metavar="ORIGIN",
+        help=(
+            "an origin (scheme://host[:port]) whose pages may open the websockets and send "
+            "state-changing requests, besides the server's own; repeat for more "
+            "(default: AUV_PPC_ALLOWED_ORIGINS)"
+        ),
     )
     p.add_argument(
         "--port",
