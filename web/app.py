@@ -15,6 +15,12 @@ its ``install`` adds to the FastAPI app
 
 so a user needs one URL. Each browser tab is a ``web.session.Session`` built in
 ``@server.on_client_connect``: its own GUI, scene nodes and runs.
+
+The relay is the way in: the service's guard (:mod:`server.security`: Host, token, Origin)
+checks the browser's handshake, and the relay adds a header with a secret of this process
+(:data:`RELAY_HEADER`) to its upstream one. The viser server listens on loopback, where any
+local user could connect to it directly; a connection without the secret gets no session
+and is closed (4403).
 """
 
 from __future__ import annotations
@@ -22,8 +28,10 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import secrets
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import rich
 import viser
@@ -31,6 +39,7 @@ import websockets
 from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
+from server.security import same_secret
 from server.service import RunService
 from sim_core.presets import load_preset
 from web import view
@@ -42,6 +51,11 @@ log = logging.getLogger("auv_ppc.web")
 COOKIE_AGE_S = 365 * 24 * 3600
 #: the relay tells the viser server, per connection, whether the tab starts in demo mode
 DEMO_HEADER = "X-Auv-Ppc-Demo"
+#: the relay's upstream handshake carries this process's secret: the viser server takes
+#: tabs only through the relay, never from a local client that connects to it directly
+RELAY_HEADER = "X-Auv-Ppc-Relay"
+#: close code for a connection to the viser server that did not come through the relay
+CLOSE_NOT_RELAYED = 4403
 
 CLIENT_INDEX = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
 
@@ -74,6 +88,7 @@ class Dashboard:
         self.loop: asyncio.AbstractEventLoop | None = None
         self.server: viser.ViserServer | None = None
         self.sessions: dict[int, Session] = {}
+        self.relay_secret = secrets.token_urlsafe(32)
 
     @property
     def port(self) -> int:
@@ -109,6 +124,10 @@ class Dashboard:
         @server.on_client_connect
         def _connect(client: viser.ClientHandle) -> None:
             assert self.service is not None and self.loop is not None
+            if not self.relayed(client):
+                log.warning("dashboard: refused a viser connection that did not come through the relay")
+                self.refuse(client)
+                return
             self.sessions[client.client_id] = Session(
                 self.service, self.loop, client, demo=self.demo_of(client)
             )
@@ -119,16 +138,39 @@ class Dashboard:
             if session is not None:
                 session.close()
 
-    def demo_of(self, client: viser.ClientHandle) -> bool:
-        """Whether the relay said this tab starts in demo mode (the header of its upstream
-        handshake). viser 1.1 keeps the connection in a private map; without it, demo on
-        (tests/web/test_app.py checks the lookup works with the viser we install)."""
+    def _connection(self, client: viser.ClientHandle) -> Any:
+        """The viser server's websocket connection of a client (a ``websockets`` server
+        connection), or None. viser 1.1 keeps it in a private map (tests/web/test_app.py
+        checks the lookup works with the viser we install)."""
         try:
             conns = self.server._websock_server._live_connections  # type: ignore[union-attr]
-            headers = conns[client.client_id].request.headers  # type: ignore[union-attr]
-            return bool(headers.get(DEMO_HEADER, "1") == "1")
+            return conns[client.client_id]
         except (AttributeError, KeyError, TypeError):
-            return True
+            return None
+
+    def _header(self, client: viser.ClientHandle, name: str) -> str | None:
+        try:
+            value = self._connection(client).request.headers.get(name)
+        except AttributeError:
+            return None
+        return value if isinstance(value, str) else None
+
+    def relayed(self, client: viser.ClientHandle) -> bool:
+        """The connection came through the relay (its handshake has this process's secret).
+        Without the lookup, no: refused rather than open to anyone local."""
+        return same_secret(self._header(client, RELAY_HEADER), self.relay_secret)
+
+    def refuse(self, client: viser.ClientHandle) -> None:
+        """Close a viser connection (on the viser server's event loop, from its callback thread)."""
+        conn = self._connection(client)
+        loop = getattr(conn, "loop", None)
+        if conn is not None and loop is not None:
+            asyncio.run_coroutine_threadsafe(conn.close(CLOSE_NOT_RELAYED, "connect through the relay"), loop)
+
+    def demo_of(self, client: viser.ClientHandle) -> bool:
+        """Whether the relay said this tab starts in demo mode (the header of its upstream
+        handshake); without it, demo on."""
+        return self._header(client, DEMO_HEADER) != "0"
 
     def _stop_viser(self) -> None:
         for session in list(self.sessions.values()):
@@ -173,7 +215,7 @@ def install_routes(app: FastAPI, dashboard: Dashboard) -> None:
             upstream = await websockets.connect(
                 f"ws://127.0.0.1:{dashboard.port}/",
                 subprotocols=protocols or None,
-                additional_headers={DEMO_HEADER: "1" if demo else "0"},
+                additional_headers={DEMO_HEADER: "1" if demo else "0", RELAY_HEADER: dashboard.relay_secret},
                 max_size=50 * 2**20,
                 compression=None,
                 open_timeout=10,
