@@ -41,10 +41,12 @@ def clean_loc(loc: Sequence[int | str]) -> list[int | str]:
 def validation_items(
     exc: ValidationError | RequestValidationError, prefix: tuple[int | str, ...] = ()
 ) -> list[dict[str, object]]:
-    return [
-        {"loc": clean_loc(prefix + tuple(e["loc"])), "msg": sentence(e), "type": e["type"]}
-        for e in exc.errors()
-    ]
+    items: list[dict[str, object]] = []
+    for e in exc.errors():
+        item = {"loc": clean_loc(prefix + tuple(e["loc"])), "msg": sentence(e), "type": e["type"]}
+        if item not in items:  # a path parameter a dependency shares is checked twice
+            items.append(item)
+    return items
 
 
 def invalid_response(items: list[dict[str, object]]) -> JSONResponse:

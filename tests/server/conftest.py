@@ -3,11 +3,19 @@
 Worker processes spend seconds compiling on start, so one app (and its pool) is shared by
 the whole session wherever the tests do not need settings of their own; each test cleans
 up the runs it starts. Nothing waits a fixed time: every wait polls towards a deadline.
+
+The test clients behave as a careful client of the service does (README, "Security"): they
+send ``Content-Type: application/json`` on every request, and keep the ``control_token`` of
+each run they create (:class:`RunTokens`), sending it back as ``X-Run-Token`` on that run's
+controls and as ``?run_token=`` on its websocket. A client that did not create a run has no
+token for it: ``tests/server/test_security.py`` checks what such a client gets (403, and a
+``forbidden`` error on the websocket).
 """
 
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -15,6 +23,8 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
 
 import httpx
 import pytest
@@ -42,6 +52,83 @@ def wait_for(
         time.sleep(interval)
 
 
+#: a server token for the tests that need one (the admin: it controls every run)
+ADMIN_TOKEN = "test-admin-token-0123456789"
+ADMIN = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
+#: what every test client sends: state-changing requests need it (server.security)
+JSON_HEADERS = {"content-type": "application/json"}
+_RUN_PATH = re.compile(r"^/api/runs/([^/?]+)(?:/(?:pause|resume|gains|speed))?$")
+_WS_PATH = re.compile(r"^/ws/runs/([^/?]+)")
+
+
+class RunTokens:
+    """The control tokens of the runs one client created (from the 201 of ``POST
+    /api/runs`` or ``/api/compare``), sent back as ``X-Run-Token`` on that run's controls
+    and as ``?run_token=`` on its websocket: what a client that keeps its tokens does."""
+
+    def __init__(self) -> None:
+        self.by_run: dict[str, str] = {}
+
+    def keep(self, body: Any) -> None:
+        if isinstance(body, dict) and isinstance(body.get("control_token"), str):
+            if "id" in body:
+                self.by_run[body["id"]] = body["control_token"]
+            for part in ("ppc", "com"):
+                if isinstance(body.get(part), dict):
+                    self.keep(body[part])
+
+    def on_request(self, request: httpx.Request) -> None:
+        m = _RUN_PATH.match(request.url.path)
+        if (
+            m is not None
+            and request.method in ("POST", "DELETE")
+            and m.group(1) in self.by_run
+            and "x-run-token" not in request.headers
+        ):
+            request.headers["X-Run-Token"] = self.by_run[m.group(1)]
+
+    def on_response(self, response: httpx.Response) -> None:
+        request = response.request
+        if request.method == "POST" and request.url.path in ("/api/runs", "/api/compare"):
+            if response.status_code == 201:
+                response.read()
+                self.keep(response.json())
+
+    def hooks(self) -> dict[str, list]:
+        return {"request": [self.on_request], "response": [self.on_response]}
+
+    def ws_url(self, url: str) -> str:
+        """``url`` with ``run_token=`` for its run, if this client created it."""
+        m = _WS_PATH.match(urlsplit(url).path)
+        token = self.by_run.get(m.group(1)) if m else None
+        if token is None or "run_token=" in url:
+            return url
+        return url + ("&" if "?" in url else "?") + f"run_token={token}"
+
+
+class KeepingClient(TestClient):
+    """A TestClient that sends JSON content types and keeps its runs' tokens (RunTokens)."""
+
+    def __init__(self, app: Any, **kwargs: Any):
+        self.tokens = RunTokens()
+        headers = {**JSON_HEADERS, **(kwargs.pop("headers", None) or {})}
+        super().__init__(app, headers=headers, **kwargs)
+        self.event_hooks = self.tokens.hooks()
+
+    def websocket_connect(self, url: str, *args: Any, **kwargs: Any) -> Any:
+        return super().websocket_connect(self.tokens.ws_url(url), *args, **kwargs)
+
+
+def keeping_http(base_url: str, **kwargs: Any) -> httpx.Client:
+    """An httpx client of a real server that sends JSON content types and keeps its runs'
+    tokens (``client.tokens``)."""
+    tokens = RunTokens()
+    headers = {**JSON_HEADERS, **(kwargs.pop("headers", None) or {})}
+    client = httpx.Client(base_url=base_url, headers=headers, event_hooks=tokens.hooks(), **kwargs)
+    client.tokens = tokens  # type: ignore[attr-defined]
+    return client
+
+
 def test_settings(data_dir: Path, **overrides) -> Settings:
     base = dict(
         data_dir=data_dir,
@@ -56,6 +143,8 @@ def test_settings(data_dir: Path, **overrides) -> Settings:
         max_runs_per_client=10_000,
         creation_burst=10_000,
         max_creations_per_minute=1e6,
+        # the test client's requests name the host "testserver"
+        allowed_hosts=["testserver"],
     )
     base.update(overrides)
     return Settings(**base)
@@ -105,7 +194,7 @@ def start(client, **body) -> dict:
 def shared_client(tmp_path_factory):
     """One app with two warm workers for the REST, websocket and worker tests."""
     settings = test_settings(tmp_path_factory.mktemp("shared-data"))
-    with TestClient(create_app(settings)) as client:
+    with KeepingClient(create_app(settings)) as client:
         wait_ready(client)
         yield client
 
@@ -143,7 +232,12 @@ class ServerProcess:
             stdout=self._log,
             stderr=subprocess.STDOUT,
         )
-        self.http = httpx.Client(base_url=self.base, timeout=10.0)
+        self.http = keeping_http(self.base, timeout=10.0)
+
+    def ws_url(self, path: str) -> str:
+        """The websocket URL of ``path`` (``/ws/runs/ID...``), with ``run_token=`` if
+        ``self.http`` created that run."""
+        return self.http.tokens.ws_url(self.ws_base + path)  # type: ignore[attr-defined]
 
     def wait_ready(self, timeout: float = 120.0) -> dict:
         def ready():

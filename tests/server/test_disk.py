@@ -8,12 +8,11 @@ import sqlite3
 
 import numpy as np
 import pytest
-from starlette.testclient import TestClient
 
 from server.app import create_app
-from server.storage import _SCHEMA, SERIES_COLUMNS, Storage, encode_chunk
+from server.storage import _SCHEMA, SCHEMA_VERSION, SERIES_COLUMNS, Storage, encode_chunk
 
-from .conftest import DEMO, test_settings, wait_ready
+from .conftest import ADMIN, ADMIN_TOKEN, DEMO, KeepingClient, test_settings, wait_ready
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -62,7 +61,7 @@ def test_a_version_2_file_is_converted_to_incremental_auto_vacuum_when_opened(tm
     con = sqlite3.connect(path, isolation_level=None)
     assert con.execute("PRAGMA auto_vacuum").fetchone()[0] == 0  # SQLite's default
     con.execute("PRAGMA journal_mode=WAL")
-    con.executescript(_SCHEMA)  # the tables of version 2 (version 3 changed the file's mode only)
+    con.executescript(_SCHEMA)  # version 2's tables (3 changed the file's mode; 4 added a column)
     con.execute("PRAGMA user_version = 2")
     rng = np.random.default_rng(0)
     kept = {}
@@ -91,7 +90,7 @@ def test_a_version_2_file_is_converted_to_incremental_auto_vacuum_when_opened(tm
     s.open()
     con = s._con()
     assert con.execute("PRAGMA auto_vacuum").fetchone()[0] == 2
-    assert con.execute("PRAGMA user_version").fetchone()[0] == 3
+    assert con.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
     assert con.execute("PRAGMA journal_mode").fetchone()[0].lower() == "wal"
     assert con.execute("PRAGMA freelist_count").fetchone()[0] == 0
     assert _disk(path) < before * 0.7, (before, _disk(path))
@@ -117,8 +116,9 @@ def _prefilled(data_dir, n_runs: int) -> list[str]:
 def test_at_the_quota_new_runs_are_refused_with_507_and_health_shows_the_disk(tmp_path):
     data = tmp_path / "data"
     ids = _prefilled(data, 4)  # about 2.2 MB
-    settings = test_settings(data, workers=1, max_storage_mb=1.0)
-    with TestClient(create_app(settings)) as c:
+    # the prefilled runs were stored without control tokens: the server's token deletes them
+    settings = test_settings(data, workers=1, max_storage_mb=1.0, token=ADMIN_TOKEN)
+    with KeepingClient(create_app(settings), headers=ADMIN) as c:
         wait_ready(c)
         h = c.get("/api/health").json()["storage"]
         db = data / "runs.sqlite3"
@@ -147,7 +147,7 @@ def test_with_the_retire_policy_the_oldest_ended_runs_make_room(tmp_path):
     data = tmp_path / "data"
     ids = _prefilled(data, 8)  # about 4.5 MB, oldest first
     settings = test_settings(data, workers=1, max_storage_mb=2.0, storage_policy="retire")
-    with TestClient(create_app(settings)) as c:
+    with KeepingClient(create_app(settings)) as c:
         wait_ready(c)
         before = c.get("/api/health").json()["storage"]
         assert before["used_bytes"] > before["quota_bytes"] and before["policy"] == "retire"

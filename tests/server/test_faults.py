@@ -13,14 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from starlette.testclient import TestClient
 
 from server.app import create_app
 from server.protocol import parse_client_message
 from server.settings import Settings
 from server.storage import SERIES_COLUMNS, DatabaseDamaged, Storage, check_database
 
-from .conftest import DEMO, ROOT, start, test_settings
+from .conftest import DEMO, ROOT, KeepingClient, start, test_settings
 from .test_ws import recv, until
 
 pytestmark = pytest.mark.timeout(120)
@@ -273,7 +272,7 @@ def test_damage_found_while_serving_is_reported_as_damage_not_try_again(tmp_path
     path = data / "runs.sqlite3"
     _filled(path)
     settings = test_settings(data, workers=1, warmup=False)
-    with TestClient(create_app(settings)) as client:
+    with KeepingClient(create_app(settings)) as client:
         assert len(client.get("/api/runs").json()["data"]) == 6  # a sound start
         _overwrite_middle(path, pages=64)
         answers = [client.get(f"/api/runs/run{i:02d}/data.csv") for i in range(6)]
@@ -304,7 +303,7 @@ def test_a_passing_storage_failure_still_says_try_again(tmp_path):
     data.mkdir()
     _filled(data / "runs.sqlite3", runs=1, rows=100)
     settings = test_settings(data, workers=1, warmup=False)
-    with TestClient(create_app(settings)) as client:
+    with KeepingClient(create_app(settings)) as client:
         service = client.app.state.service
 
         def locked(*a, **k):

@@ -8,12 +8,11 @@ import os
 import signal
 
 import pytest
-from starlette.testclient import TestClient
 
 from server.app import create_app
 from server.service import RunService
 
-from .conftest import test_settings, wait_for
+from .conftest import KeepingClient, test_settings, wait_for
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -61,7 +60,7 @@ def test_health_is_starting_right_after_the_start_then_ok(tmp_path):
 
 
 def test_health_is_ok_when_ready_and_degraded_while_a_dead_worker_is_replaced(tmp_path):
-    with TestClient(create_app(test_settings(tmp_path, workers=2))) as client:
+    with KeepingClient(create_app(test_settings(tmp_path, workers=2))) as client:
         service = client.app.state.service
         # the service's own wait (the one `auv-ppc serve` prints its line after)
         health = client.portal.call(asyncio.wait_for, service.wait_ready(), 150)

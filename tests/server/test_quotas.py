@@ -10,13 +10,12 @@ from __future__ import annotations
 import httpx
 import pytest
 from starlette.requests import Request
-from starlette.testclient import TestClient
 
 from server.app import create_app
 from server.exceptions import LimitExceeded
 from server.quotas import CreationRate, Slots, client_key
 
-from .conftest import DEMO, test_settings, wait_for, wait_ready, wait_status
+from .conftest import DEMO, KeepingClient, test_settings, wait_for, wait_ready, wait_status
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -100,7 +99,7 @@ def quota_client(tmp_path_factory):
         ws_queue_messages=2,
         history_message_rows=10,
     )
-    with TestClient(create_app(settings)) as client:
+    with KeepingClient(create_app(settings)) as client:
         wait_ready(client)
         yield client
 
@@ -220,7 +219,7 @@ def test_replays_of_an_ended_run_count_toward_its_client_cap(quota_client):
 @pytest.fixture(scope="module")
 def pause_client(tmp_path_factory):
     settings = test_settings(tmp_path_factory.mktemp("pause-data"), workers=1, pause_timeout_s=3.0)
-    with TestClient(create_app(settings)) as client:
+    with KeepingClient(create_app(settings)) as client:
         wait_ready(client)
         yield client
 

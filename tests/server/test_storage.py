@@ -7,7 +7,15 @@ import sqlite3
 import numpy as np
 import pytest
 
-from server.storage import SCHEMA_VERSION, SERIES_COLUMNS, Storage, Writer, decode_chunk, encode_chunk
+from server.storage import (
+    _SCHEMA,
+    SCHEMA_VERSION,
+    SERIES_COLUMNS,
+    Storage,
+    Writer,
+    decode_chunk,
+    encode_chunk,
+)
 from sim_core.simulate import COLUMNS
 
 
@@ -137,7 +145,35 @@ def test_a_version_1_file_is_migrated_with_the_causes_its_statuses_imply(tmp_pat
         "interrupted": "interrupted",
         "failed": None,
     }
-    assert s._con().execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 3
+    assert s._con().execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 4
+    assert s.control_hash("finished") == (True, None)  # no token: only the server's token controls it
+    s.close()
+
+
+def test_a_version_3_file_gets_the_control_hash_column_and_its_runs_have_none(tmp_path):
+    path = tmp_path / "runs.sqlite3"
+    con = sqlite3.connect(path)
+    con.executescript(_SCHEMA.replace(",\n    control_hash TEXT", "") + "PRAGMA user_version = 3;")
+    assert "control_hash" not in {r[1] for r in con.execute("PRAGMA table_info(runs)")}
+    con.execute("INSERT INTO runs (id, created, status, scenario) VALUES ('old', 1.0, 'finished', '{}')")
+    con.commit()
+    con.close()
+    s = Storage(path)
+    s.open()
+    assert s._con().execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
+    assert s.control_hash("old") == (True, None)
+    assert s.control_hash("nope") == (False, None)
+    s.insert_run(
+        "new",
+        created=2.0,
+        status="queued",
+        scenario_json="{}",
+        options={},
+        group=None,
+        control_hash="ab" * 32,
+    )
+    assert s.control_hash("new") == (True, "a" * 64)
+    assert "control_hash" not in s.get_run("new")  # a record never shows it
     s.close()
 
 

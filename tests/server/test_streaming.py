@@ -10,7 +10,6 @@ import sqlite3
 
 import numpy as np
 import pytest
-from starlette.testclient import TestClient
 
 from server.app import create_app
 from server.export import csv_stream, json_stream
@@ -19,7 +18,7 @@ from server.storage import SERIES_COLUMNS, Storage, decode_chunk
 from sim_core.sampling import strided_indices, thin_rows
 from sim_core.simulate import COLUMNS
 
-from .conftest import DEMO, test_settings, wait_ready, wait_status
+from .conftest import DEMO, KeepingClient, test_settings, wait_ready, wait_status
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -138,7 +137,7 @@ def stream_client(tmp_path_factory):
     settings = test_settings(
         tmp_path_factory.mktemp("stream-data"), workers=1, read_chunk_rows=700, history_message_rows=64
     )
-    with TestClient(create_app(settings)) as client:
+    with KeepingClient(create_app(settings)) as client:
         wait_ready(client)
         yield client
 
