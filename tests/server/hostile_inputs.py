@@ -214,12 +214,14 @@ def envelope_cases() -> list[Rest]:
         "application/json; charset=bogus",
         "",
     ]:
+        # not JSON: refused before the body is read (415 naming the content type, the
+        # CSRF guard); a JSON one with an odd charset: the body's preset is refused
         cases.append(
             Rest(
                 f"content-type {ctype!r}",
                 "POST",
                 "/api/runs",
-                ("body", "preset"),
+                ("body", "preset") if ctype.startswith("application/json") else ("content-type",),
                 content=body,
                 headers={"content-type": ctype},
             )
@@ -229,7 +231,7 @@ def envelope_cases() -> list[Rest]:
             "form body",
             "POST",
             "/api/runs",
-            ("body", "preset"),
+            ("content-type",),
             content=b"preset=demo-sinusoid",
             headers={"content-type": "application/x-www-form-urlencoded"},
         )

@@ -141,7 +141,7 @@ def test_a_text_frame_that_is_not_utf8_is_closed_with_1007_as_rfc_6455_requires(
             "/api/runs", json={"preset": DEMO, "overrides": {"duration": 60}, "paused": True}
         )
         run_id = r.json()["id"]
-        url = f"{server.ws_base}/ws/runs/{run_id}"
+        url = server.ws_url(f"/ws/runs/{run_id}")  # with the run's token: both may control it
         async with connect(url) as bad, connect(url) as good:
             assert json.loads(await bad.recv())["type"] == "hello"
             assert json.loads(await good.recv())["type"] == "hello"

@@ -114,7 +114,8 @@ async def _error_then_ack(ws, probe: int) -> tuple[dict, dict]:
 def test_websocket_messages_get_an_error_naming_the_problem_and_the_socket_stays_open(server, live_run):
     async def main() -> list:
         failures = []
-        async with connect(f"{server.ws_base}/ws/runs/{live_run}", max_size=2**24, compression=None) as ws:
+        url = server.ws_url(f"/ws/runs/{live_run}")  # with its token: the probes are acknowledged
+        async with connect(url, max_size=2**24, compression=None) as ws:
             for n, case in enumerate(WS_MESSAGES):
                 await ws.send(case.text if case.text is not None else case.data)
                 try:

@@ -2,7 +2,8 @@
 
 A bounded number of examples per operation (25; ``SCHEMATHESIS_EXAMPLES=500`` for a longer
 search), against a real server process; runs that the
-generated requests start are refused (422, 429) or run on the server's one worker.
+generated requests start are refused (422, 429) or run on the server's one worker; the
+controls generated without the run's token are refused (403).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from schemathesis.checks import not_a_server_error
 from server.app import create_app
 from server.settings import Settings
 
-from .conftest import ServerProcess
+from .conftest import JSON_HEADERS, ServerProcess
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
@@ -46,7 +47,9 @@ schema = schemathesis.openapi.from_dict(create_app(Settings(data_dir="/nonexiste
     suppress_health_check=list(HealthCheck),
 )
 def test_no_request_is_a_server_error(case, api_server):
-    case.call_and_validate(base_url=api_server.base, checks=[not_a_server_error])
+    # as clients must (server.security): a JSON content type, so state changes get past the
+    # CSRF guard to the validation generated bodies are for
+    case.call_and_validate(base_url=api_server.base, headers=JSON_HEADERS, checks=[not_a_server_error])
 
 
 def test_the_server_is_still_healthy_and_logged_no_traceback(api_server):
