@@ -115,6 +115,9 @@ class Dashboard:
                 host=self.host, port=self.requested_port, label="auv-ppc", verbose=False
             )
         self.server = server
+        # the gate sees every connection as it opens (viser's transport, a private attribute
+        # in viser 1.1; tests/web/test_app.py checks a direct connection is closed)
+        server._websock_server.on_client_connect(self._gate)
         # a new tab's camera: on the start of the scenario it opens with (a camera set from
         # the session as the tab connects is overridden by the client's own default)
         position, look_at = start_camera(load_preset(view.DEFAULT_PRESET))
@@ -124,9 +127,7 @@ class Dashboard:
         @server.on_client_connect
         def _connect(client: viser.ClientHandle) -> None:
             assert self.service is not None and self.loop is not None
-            if not self.relayed(client):
-                log.warning("dashboard: refused a viser connection that did not come through the relay")
-                self.refuse(client)
+            if not self.relayed(client.client_id):  # closed by the gate: no session
                 return
             self.sessions[client.client_id] = Session(
                 self.service, self.loop, client, demo=self.demo_of(client)
@@ -138,39 +139,41 @@ class Dashboard:
             if session is not None:
                 session.close()
 
-    def _connection(self, client: viser.ClientHandle) -> Any:
+    def _connection(self, client_id: int) -> Any:
         """The viser server's websocket connection of a client (a ``websockets`` server
         connection), or None. viser 1.1 keeps it in a private map (tests/web/test_app.py
         checks the lookup works with the viser we install)."""
         try:
-            conns = self.server._websock_server._live_connections  # type: ignore[union-attr]
-            return conns[client.client_id]
+            return self.server._websock_server._live_connections[client_id]  # type: ignore[union-attr]
         except (AttributeError, KeyError, TypeError):
             return None
 
-    def _header(self, client: viser.ClientHandle, name: str) -> str | None:
+    def _header(self, client_id: int, name: str) -> str | None:
         try:
-            value = self._connection(client).request.headers.get(name)
+            value = self._connection(client_id).request.headers.get(name)
         except AttributeError:
             return None
         return value if isinstance(value, str) else None
 
-    def relayed(self, client: viser.ClientHandle) -> bool:
+    def relayed(self, client_id: int) -> bool:
         """The connection came through the relay (its handshake has this process's secret).
         Without the lookup, no: refused rather than open to anyone local."""
-        return same_secret(self._header(client, RELAY_HEADER), self.relay_secret)
+        return same_secret(self._header(client_id, RELAY_HEADER), self.relay_secret)
 
-    def refuse(self, client: viser.ClientHandle) -> None:
-        """Close a viser connection (on the viser server's event loop, from its callback thread)."""
-        conn = self._connection(client)
-        loop = getattr(conn, "loop", None)
-        if conn is not None and loop is not None:
-            asyncio.run_coroutine_threadsafe(conn.close(CLOSE_NOT_RELAYED, "connect through the relay"), loop)
+    async def _gate(self, conn: Any) -> None:
+        """As a connection to the viser server opens (on viser's loop, before it is sent
+        anything): one that did not come through the relay is closed."""
+        if self.relayed(conn.client_id):
+            return
+        log.warning("dashboard: closed a viser connection that did not come through the relay")
+        connection = self._connection(conn.client_id)
+        if connection is not None:
+            await connection.close(CLOSE_NOT_RELAYED, "connect through the service's URL")
 
     def demo_of(self, client: viser.ClientHandle) -> bool:
         """Whether the relay said this tab starts in demo mode (the header of its upstream
         handshake); without it, demo on."""
-        return self._header(client, DEMO_HEADER) != "0"
+        return self._header(client.client_id, DEMO_HEADER) != "0"
 
     def _stop_viser(self) -> None:
         for session in list(self.sessions.values()):

@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import asyncio
+
 import pytest
 import viser
+import websockets
 from starlette.testclient import TestClient
+from websockets.exceptions import ConnectionClosed
 
 from auv_ppc.app import build_app
 from tests.server.conftest import test_settings, wait_for
-from web.app import CLIENT_INDEX
+from web.app import CLIENT_INDEX, CLOSE_NOT_RELAYED, RELAY_HEADER
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -63,3 +67,30 @@ def test_first_visit_cookie_and_the_demo_header_reach_the_viser_connection(tmp_p
                 client_handle = type("C", (), {"client_id": cid})()
                 assert dashboard.demo_of(client_handle) is want
             wait_for(lambda: not conns, 10, 0.05, "the upstream connection to close")
+
+
+def test_the_viser_server_closes_a_connection_that_bypasses_the_relay(tmp_path):
+    """Its loopback port is open to every local user: without the relay's per-process
+    secret (none, or a guess) a connection is closed (4403) before it is sent anything;
+    through the relay the page works."""
+    app = build_app(test_settings(tmp_path, workers=1, warmup=False, dashboard=True))
+    protocol = f"viser-v{viser.__version__}"
+    with TestClient(app) as client:
+        port = app.state.dashboard.port
+
+        async def direct(headers: dict[str, str]) -> tuple[int | None, int]:
+            received = 0
+            async with websockets.connect(
+                f"ws://127.0.0.1:{port}/", subprotocols=[protocol], additional_headers=headers
+            ) as ws:
+                with pytest.raises(ConnectionClosed):
+                    async with asyncio.timeout(10):
+                        while True:
+                            await ws.recv()
+                            received += 1
+            return ws.close_code, received
+
+        for headers in ({}, {RELAY_HEADER: "a-guess"}):
+            assert asyncio.run(direct(headers)) == (CLOSE_NOT_RELAYED, 0), headers
+        with client.websocket_connect("/", subprotocols=[protocol]) as ws:
+            assert len(ws.receive_bytes()) > 0
