@@ -49,4 +49,7 @@ EXPOSE 8000
 # "ready"); `auv-ppc health` exits 1 while they warm up or a dead one is being replaced
 HEALTHCHECK --interval=30s --timeout=10s --start-period=120s \
     CMD ["auv-ppc", "health", "--timeout", "5"]
+# every interface, so a token is required (README "Security"): pass it, `-e AUV_PPC_TOKEN=...`,
+# or read the one generated at start from the log (`docker logs`: the start URL carries it);
+# /api/health, which the HEALTHCHECK asks, is open without it
 CMD ["auv-ppc", "serve", "--host", "0.0.0.0"]

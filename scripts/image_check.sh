@@ -254,8 +254,15 @@ else # the compile cache makes the warm-up short: it may be over before the firs
   say "the HEALTHCHECK failed with no service running; passes now (the warm-up ended unseen)"
 fi
 
-# one run through the REST API, as fast as it goes, until it has finished (the bearer token is
-# what a non-loopback bind asks for; a server that needs none ignores it)
+# the image binds every interface, so its API needs the token (AUV_PPC_TOKEN above): without
+# it a 401, the health check open; the start URL printed carries it
+code=$(curl -s -o /dev/null -w '%{http_code}' "http://127.0.0.1:$port/api/runs")
+[ "$code" = 401 ] || die "GET /api/runs without the token answered $code, not 401"
+grep -q "/?token=$token" "$WORK/serve.log" || die "the start URL in the log does not carry the token"
+say "without the token the API answers 401; the start URL carries it"
+
+# one run through the REST API, as fast as it goes, until it has finished (with the bearer
+# token; state changes also need a JSON content type)
 api() { # PATH [curl options...]
   local path=$1
   shift
@@ -274,4 +281,9 @@ done
 [ "$status" = finished ] || die "run $id is $status, not finished: $view (log: $WORK/serve.log)"
 api "/api/runs/$id/data.csv" -o "$WORK/run.csv" || die "GET /api/runs/$id/data.csv failed"
 say "run $id finished; its CSV export has $(($(wc -l <"$WORK/run.csv") - 1)) rows"
+control=$(python3 -c 'import json, sys; print(json.loads(sys.argv[1])["control_token"])' "$run")
+code=$(api "/api/runs/$id" -X DELETE -H 'Content-Type: application/json' -H "X-Run-Token: $control" \
+  -o /dev/null -w '%{http_code}') || die "DELETE /api/runs/$id failed ($code)"
+[ "$code" = 204 ] || die "DELETE /api/runs/$id answered $code, not 204"
+say "run $id deleted with its control token"
 say "PASSED in $(($(date +%s) - T0)) s"

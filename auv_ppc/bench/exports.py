@@ -30,7 +30,7 @@ from pathlib import Path
 
 import httpx
 
-from auv_ppc.bench.service import _family, _rss_mb, running_server
+from auv_ppc.bench.service import JSON, _family, _rss_mb, running_server
 
 PAGE = os.sysconf("SC_PAGE_SIZE")
 TARGET_MB = 200.0
@@ -120,7 +120,7 @@ async def _record(http: httpx.AsyncClient, args: argparse.Namespace) -> dict:
 
 async def _bench(args: argparse.Namespace, base: str, pid: int) -> int:
     ws_base = "ws" + base[4:]
-    async with httpx.AsyncClient(base_url=base, timeout=600) as http:
+    async with httpx.AsyncClient(base_url=base, timeout=600, headers=JSON) as http:
         run = await _record(http, args)
         rows = run["progress"]["rows"]
         print(

@@ -34,6 +34,11 @@ from pathlib import Path
 
 import httpx
 
+from server.tokens import RUN_TOKEN_HEADER
+
+#: every request's content type: state changes need it (server.security)
+JSON = {"content-type": "application/json"}
+
 CLK = os.sysconf("SC_CLK_TCK")
 PAGE = os.sysconf("SC_PAGE_SIZE")
 
@@ -165,13 +170,14 @@ async def _first_frame(base: str, ws_base: str, http: httpx.AsyncClient, preset:
         _client(f"{ws_base}/ws/runs/{run['id']}", {"lat": [], "rows": 0, "msgs": 0, "conflated": 0}, first)
     )
     t1 = await asyncio.wait_for(first, 30)
-    await http.delete(f"/api/runs/{run['id']}")
+    await http.delete(f"/api/runs/{run['id']}", headers={RUN_TOKEN_HEADER: run["control_token"]})
     await asyncio.wait_for(task, 30)
     return t1 - t0
 
 
 async def _bench(args, base: str, ws_base: str, server_pid: int) -> dict:
-    async with httpx.AsyncClient(base_url=base, timeout=30) as http:
+    # state changes need a JSON content type (server.security), bodiless ones too
+    async with httpx.AsyncClient(base_url=base, timeout=30, headers=JSON) as http:
         # 1. first frame after POST, warm pool
         firsts = []
         for _ in range(args.first_frame_trials):

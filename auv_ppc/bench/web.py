@@ -131,8 +131,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             panel_ms.append(1e3 * (time.perf_counter() - t0))
             time.sleep(0.3)  # let the coalescing window close before the next step
-        http.delete(f"/api/runs/{run_id}")
-        ctx.close()
+        ctx.close()  # the tab goes, and its run with it (only the tab holds its control token)
     print(_summary("page load (Run button shown)", loads))
     print(_summary("Run click -> time moves: 1st run", start_ms[:1]))
     if len(start_ms) > 1:
