@@ -16,6 +16,7 @@ from server.storage import (
     decode_chunk,
     encode_chunk,
 )
+from server.tokens import token_hash
 from sim_core.simulate import COLUMNS
 
 
@@ -170,9 +171,9 @@ def test_a_version_3_file_gets_the_control_hash_column_and_its_runs_have_none(tm
         scenario_json="{}",
         options={},
         group=None,
-        control_hash="ab" * 32,
+        control_hash=token_hash("a control token"),
     )
-    assert s.control_hash("new") == (True, "a" * 64)
+    assert s.control_hash("new") == (True, token_hash("a control token"))
     assert "control_hash" not in s.get_run("new")  # a record never shows it
     s.close()
 
