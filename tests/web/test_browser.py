@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from auv_ppc.bench.web import ARGS, CHROMIUM
-from tests.server.conftest import ROOT, ServerProcess, wait_for
+from tests.server.conftest import ADMIN_TOKEN, ROOT, ServerProcess, wait_for
 from web.controls import fmt_gain
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(180)]
@@ -476,3 +476,31 @@ def test_pause_holds_the_simulated_time_and_resume_and_reset_work(page, server):
         0.1,
         "the run to be cancelled",
     )
+
+
+def test_with_a_token_the_start_url_opens_the_dashboard_and_leaves_no_token_in_the_address_bar(
+    browser_context, tmp_path
+):
+    """A server with a token (as off loopback): the page is refused without it; the start URL
+    sets the cookie and redirects to the URL without the token; the page, its websocket
+    (through the relay, with the cookie and the page's own Origin) and a run all work."""
+    s = ServerProcess(
+        tmp_path / "data", tmp_path / "server.log", workers=1, token=ADMIN_TOKEN, log_level="warning"
+    )
+    try:
+        s.wait_ready()
+        page = browser_context.new_page()
+        page.set_default_timeout(30_000)
+        assert page.goto(s.base + "/?demo=0").status == 401
+        page.goto(f"{s.base}/?token={ADMIN_TOKEN}&demo=0")
+        assert page.url == f"{s.base}/?demo=0"  # the token went with the redirect
+        page.get_by_role("button", name="Run").first.wait_for()  # the GUI came through the relay
+        page.get_by_role("button", name="Run").first.click()
+        wait_for(lambda: sim_time(page) > 1.0, 60, 0.2, "the simulated time to advance")
+        shot(page, "dashboard-with-token.png")
+        cookies = {c["name"]: c for c in browser_context.cookies(s.base)}
+        cookie = cookies[f"auv_ppc_token_{s.port}"]
+        assert cookie["httpOnly"] and cookie["sameSite"] == "Strict"
+        page.close()
+    finally:
+        s.stop()
