@@ -151,6 +151,8 @@ def attacks(base: str, token: str | None) -> list[tuple[str, str]]:
     def control(path: str, body: Any) -> Callable[[], str]:
         def attack() -> str:
             resumed()
+            if body is None:  # a careful attacker sends the JSON content type too
+                return _code(evil.post(f"/api/runs/{live}/{path}", headers=JSON))
             return _code(evil.post(f"/api/runs/{live}/{path}", json=body))
 
         return attack
