@@ -296,11 +296,20 @@ CONSOLE_LOG_LEVEL = "warning"
 
 def settings_from_args(args: argparse.Namespace) -> Settings:
     """Environment (AUV_PPC_*) first, then the command line's --host/--port/--data-dir/
-    --log-level/--token/--allowed-host/--allowed-origin; the log level is ``warning`` if
+    --log-level/--token/--admin-token/--allowed-host/--allowed-origin; the log level is ``warning`` if
     neither sets it."""
     from server.settings import Settings
 
-    names = ("host", "port", "data_dir", "log_level", "token", "allowed_hosts", "allowed_origins")
+    names = (
+        "host",
+        "port",
+        "data_dir",
+        "log_level",
+        "token",
+        "admin_token",
+        "allowed_hosts",
+        "allowed_origins",
+    )
     overrides = {k: v for k in names if (v := getattr(args, k, None)) is not None}
     settings = Settings(**overrides)
     if "log_level" not in settings.model_fields_set:
@@ -615,6 +624,15 @@ def build_parser() -> argparse.ArgumentParser:
             "the server's token (Authorization: Bearer, or the start URL's cookie); required off "
             "loopback, generated if not given; on loopback, giving one makes it required "
             "(default: AUV_PPC_TOKEN)"
+        ),
+    )
+    p.add_argument(
+        "--admin-token",
+        default=None,
+        help=(
+            "a second token that may control and delete every run; with it, holders of --token "
+            "control only the runs they started (default: AUV_PPC_ADMIN_TOKEN; unset: --token is "
+            "the admin's)"
         ),
     )
     p.add_argument(

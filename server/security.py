@@ -24,8 +24,11 @@ A refused websocket handshake is answered with the same HTTP status and JSON bod
 request would be (the ASGI ``websocket.http.response`` extension, which uvicorn and the
 test client have), else closed before it is accepted (uvicorn answers that with 403).
 
-Whether a request carried the server's token is left in its scope (:func:`is_admin`): that
-token may control every run. The run capabilities (``X-Run-Token``) are the service's
+Whether a request carried the admin's token is left in its scope (:func:`is_admin`): that
+token may control and delete every run. It is ``admin_token`` when that is set (then the
+server token only lets a client in: it controls the runs it started, by their control
+tokens, like anyone), else the server token itself (one user, Jupyter's model). The admin
+token also lets a client in. The run capabilities (``X-Run-Token``) are the service's
 (:meth:`server.service.RunService.authorize`). The token is compared in constant time.
 """
 
@@ -100,7 +103,7 @@ def presented_token(scope: Scope) -> str | None:
 
 
 def is_admin(scope: Scope) -> bool:
-    """The request carried the server's token (set by :class:`Guard`; False without one)."""
+    """The request carried the admin's token (set by :class:`Guard`; False without one)."""
     return bool(scope.get(_ADMIN_KEY, False))
 
 
@@ -159,6 +162,7 @@ class Guard:
         self.app = app
         check_token(settings)
         self.token = settings.token if settings.token_required else None
+        self.admin_token = settings.admin_token
         bind = settings.host.strip().strip("[]").lower()
         extra = [h.strip().lower() for h in settings.allowed_hosts if h.strip()]
         self.any_host = "*" in extra or (bind in ANY_HOSTS and not extra)
@@ -204,17 +208,22 @@ class Guard:
             )
         method = scope.get("method", "GET") if kind == "http" else "GET"
         path = scope.get("path", "")
-        admin = False
+        token = presented_token(scope)
+        admin = self.admin_token is not None and same_secret(token, self.admin_token)
         if self.token is not None:
             if kind == "http" and path == START_PATH and method in ("GET", "HEAD"):
                 query = _query(scope)
                 given = next((v for k, v in query if k == "token"), None)
                 if given is not None:
                     return await self._start(scope, receive, send, given, query)
-            token = presented_token(scope)
-            admin = same_secret(token, self.token)
-            if not admin and path not in OPEN_PATHS:
-                return await deny(scope, receive, send, 401, self._unauthorized(scope, token), bearer=True)
+            if not admin:
+                entered = same_secret(token, self.token)
+                if not entered and path not in OPEN_PATHS:
+                    return await deny(
+                        scope, receive, send, 401, self._unauthorized(scope, token), bearer=True
+                    )
+                # one token for everyone (no admin_token): it is the admin's, as in Jupyter
+                admin = entered and self.admin_token is None
         origin = _header(scope, b"origin")
         if (
             origin is not None
@@ -265,7 +274,8 @@ class Guard:
         """The start URL: the right token becomes the cookie, and the browser is sent on to
         the same URL without it (so it stays neither in the address bar nor the history)."""
         assert self.token is not None
-        if not same_secret(given, self.token):
+        known = [t for t in (self.token, self.admin_token) if t is not None]
+        if not any(same_secret(given, t) for t in known):
             return await deny(
                 scope,
                 receive,
@@ -276,7 +286,7 @@ class Guard:
             )
         rest = urlencode([(k, v) for k, v in query if k != "token"])
         location = START_PATH + (f"?{rest}" if rest else "")
-        cookie = f"{cookie_name(scope)}={self.token}; Path=/; HttpOnly; SameSite=Strict"
+        cookie = f"{cookie_name(scope)}={given}; Path=/; HttpOnly; SameSite=Strict"
         if scope.get("scheme") == "https":
             cookie += "; Secure"
         await send(

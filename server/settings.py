@@ -137,8 +137,18 @@ class Settings(BaseSettings):
         min_length=8,
         max_length=512,
         description=(
-            "the server's (admin) token: required off loopback; `auv-ppc serve` generates one "
-            "when it is required and not given"
+            "the server's token, which lets a client in: required off loopback; `auv-ppc serve` "
+            "generates one when it is required and not given; also the admin's unless admin_token is set"
+        ),
+    )
+    admin_token: str | None = Field(
+        None,
+        min_length=8,
+        max_length=512,
+        description=(
+            "a token that may control and delete every run, and lets its holder in; when set, the "
+            "server token no longer does: each client controls the runs it started (their control "
+            "tokens). Unset: the server token is the admin's (one user, as in Jupyter)"
         ),
     )
     open_on_loopback: bool = Field(
@@ -276,7 +286,7 @@ class Settings(BaseSettings):
     history_message_rows: int = Field(500, ge=1, le=100_000, description="rows per history frames message")
     max_request_bytes: int = Field(1_048_576, ge=1024, le=2**30, description="largest REST request body")
 
-    @field_validator("token", mode="before")
+    @field_validator("token", "admin_token", mode="before")
     @classmethod
     def _empty_token_is_none(cls, v: Any) -> Any:
         return None if isinstance(v, str) and not v.strip() else v
@@ -304,6 +314,14 @@ class Settings(BaseSettings):
         if self.frame_rate > self.max_frame_rate:
             raise ValueError(
                 f"frame_rate ({self.frame_rate}) must be <= max_frame_rate ({self.max_frame_rate})"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _two_tokens(self):
+        if self.admin_token is not None and self.admin_token == self.token:
+            raise ValueError(
+                "admin_token must differ from token (one token for both: leave admin_token unset)"
             )
         return self
 

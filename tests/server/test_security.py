@@ -209,6 +209,49 @@ def test_the_admin_token_controls_any_run(secured):
     creator.close()
 
 
+def test_with_an_admin_token_the_server_token_only_lets_clients_in(tmp_path):
+    """Several people share the server token; one admin token controls every run. A holder
+    of the server token controls only what it started (by the run's token)."""
+    admin_token = "the-admin-token-" + "y" * 16
+    s = ServerProcess(
+        tmp_path / "data",
+        tmp_path / "server.log",
+        workers=1,
+        token=ADMIN_TOKEN,
+        admin_token=admin_token,
+        dashboard="false",
+        log_level="warning",
+    )
+    try:
+        s.wait_ready()
+        alice = keeping_http(s.base, timeout=10, headers=ADMIN)
+        run = _running(alice, LONG)
+        bob = httpx.Client(base_url=s.base, timeout=10, headers={**ADMIN, **JSON_HEADERS})
+        r = bob.post(f"/api/runs/{run['id']}/pause")
+        assert r.status_code == 403 and "X-Run-Token" in r.json()["detail"], r.text
+        assert bob.delete(f"/api/runs/{run['id']}").status_code == 403
+        assert alice.post(f"/api/runs/{run['id']}/pause").status_code in (200, 202)  # her run
+        admin = httpx.Client(
+            base_url=s.base, timeout=10, headers={"Authorization": f"Bearer {admin_token}", **JSON_HEADERS}
+        )
+        assert admin.get("/api/runs").status_code == 200  # the admin token lets its holder in
+        assert admin.post(f"/api/runs/{run['id']}/resume").status_code in (200, 202)
+        assert admin.delete(f"/api/runs/{run['id']}").json()["status"] == "cancelled"
+        # the start URL takes either token and keeps the one given as the cookie
+        page = httpx.get(f"{s.base}/?token={admin_token}", follow_redirects=False)
+        assert page.status_code == 303 and admin_token in page.headers["set-cookie"]
+        assert httpx.get(f"{s.base}/?token=not-a-token-at-all").status_code == 401
+        for c in (alice, bob, admin):
+            c.close()
+    finally:
+        s.stop()
+
+
+def test_the_admin_token_must_differ_from_the_server_token():
+    with pytest.raises(ValueError, match="admin_token must differ from token"):
+        Settings(token=ADMIN_TOKEN, admin_token=ADMIN_TOKEN)
+
+
 # --- a server open on loopback: the run's own token ------------------------------------------------
 
 
