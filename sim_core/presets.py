@@ -56,24 +56,30 @@ def _parse_value(text: str) -> Any:
 def with_overrides(scenario: Scenario, overrides: dict[str, Any]) -> Scenario:
     """A copy with ``{"controller.gains.K2": 2000, ...}`` applied, validated as a whole.
 
-    A path that names no field raises ValueError naming it; bad values raise pydantic's
+    An element of a tuple or list is named by its index (``vehicle.mass_scale.0``). A path
+    that names no field raises ValueError naming it; bad values raise pydantic's
     ValidationError naming the field and its bounds.
     """
     data = scenario.model_dump(mode="json")
     for path, value in overrides.items():
         keys = path.split(".")
-        node = data
+        node: Any = data
         for i, k in enumerate(keys):
+            last = i == len(keys) - 1
+            if isinstance(node, list) and k.isdigit() and int(k) < len(node):
+                if not last:
+                    node = node[int(k)]
+                continue
             if not isinstance(node, dict) or k not in node:
                 # allow switching a discriminated union (reference.kind, disturbance.kind)
-                if isinstance(node, dict) and i == len(keys) - 1 and k == "kind":
+                if isinstance(node, dict) and last and k == "kind":
                     break
                 raise ValueError(f"{path}: no such field ({'.'.join(keys[: i + 1])})")
-            if i < len(keys) - 1:
+            if not last:
                 node = node[k]
         if isinstance(value, str):
             value = _parse_value(value)
         if keys[-1] == "kind" and isinstance(node, dict) and node.get("kind") != value:
             node.clear()  # a new kind starts from its own defaults
-        node[keys[-1]] = value
+        node[int(keys[-1]) if isinstance(node, list) else keys[-1]] = value
     return Scenario.model_validate(data)

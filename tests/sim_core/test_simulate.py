@@ -269,3 +269,13 @@ def test_every_integrator_failure_status_is_explained():
     for status in (I.ST_NONFINITE, I.ST_MAX_STEPS, I.ST_UNDERFLOW):
         text = sim._explain(status)
         assert text.endswith(".") and "t = " in text
+
+
+def test_with_overrides_sets_a_tuple_element_by_its_index():
+    sc = with_overrides(load_preset("demo-sinusoid"), {"vehicle.mass_scale.1": 1.3, "initial.eta.0": "-3"})
+    assert sc.vehicle.mass_scale == (1.0, 1.3, 1.0)
+    assert sc.initial.eta == (-3.0, 2.0, 0.0)
+    with pytest.raises(ValueError, match=r"vehicle.mass_scale.3: no such field"):
+        with_overrides(load_preset("demo-sinusoid"), {"vehicle.mass_scale.3": 1.0})
+    with pytest.raises(ValidationError, match="mass_scale.0"):
+        with_overrides(load_preset("demo-sinusoid"), {"vehicle.mass_scale.0": 2.5})
