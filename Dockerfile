@@ -11,6 +11,7 @@ FROM ${BASE_IMAGE} AS build
 WORKDIR /app
 COPY pyproject.toml README.md constraints.txt ./
 COPY sim_core ./sim_core
+COPY studies ./studies
 COPY server ./server
 COPY web ./web
 COPY auv_ppc ./auv_ppc
