@@ -1,4 +1,4 @@
-"""The layers import one way: sim_core <- server <- web <- auv_ppc (README "Contributing").
+"""The layers import one way: sim_core <- studies <- server <- web <- auv_ppc (README "Layout").
 
 Every import of every module is read from its syntax tree, those inside functions too (a
 lazy import is still a dependency), so an upward import fails here before review.
@@ -13,7 +13,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the layers, bottom first: a module may import its own layer and those below it
-LAYERS = ("sim_core", "server", "web", "auv_ppc")
+LAYERS = ("sim_core", "studies", "server", "web", "auv_ppc")
 #: the pure core computes; it starts no process, opens no socket, serves nothing
 NOT_IN_CORE = (
     "multiprocessing",
@@ -34,6 +34,9 @@ NOT_IN_CORE = (
     "web",
     "auv_ppc",
 )
+#: studies start processes, talk to a Dask scheduler and write SQLite (so none of the core's
+#: rule), but serve nothing: the web stack is the service's
+NOT_IN_STUDIES = ("fastapi", "starlette", "uvicorn", "websockets", "viser", "httpx", "matplotlib")
 
 
 def imported_modules(source: str) -> list[tuple[int, str]]:
@@ -59,6 +62,8 @@ def violations(package: str, source: str) -> list[str]:
             out.append(f"line {line}: imports {module} ({top} is above {package})")
         elif package == "sim_core" and top in NOT_IN_CORE:
             out.append(f"line {line}: imports {module} (sim_core is pure numerics)")
+        elif package == "studies" and top in NOT_IN_STUDIES:
+            out.append(f"line {line}: imports {module} (studies serve nothing)")
     return out
 
 
@@ -88,3 +93,9 @@ def test_the_check_sees_lazy_and_from_imports():
     assert violations("sim_core", "import multiprocessing as mp\n") == [
         "line 1: imports multiprocessing (sim_core is pure numerics)"
     ]
+    assert violations("studies", src) == [
+        "line 4: imports web.view (web is above studies)",
+        "line 5: imports server.model (server is above studies)",
+    ]
+    assert violations("studies", "import multiprocessing, sqlite3\nfrom distributed import Client\n") == []
+    assert violations("studies", "import fastapi\n") == ["line 1: imports fastapi (studies serve nothing)"]

@@ -1,0 +1,131 @@
+"""The KPIs of one sample, and the summary of a study.
+
+One sample's KPIs, named as the metrics `auv-ppc run` prints them (sim_core/metrics.py):
+
+| KPI | meaning | unit |
+|---|---|---|
+| ``status`` | ``finished`` or ``diverged`` | |
+| ``end_cause`` | why it ended (sim_core/outcome.py) | |
+| ``held`` | every funnel held to the end: completed, and ``min_funnel_margin`` > 0 | |
+| ``t_end`` | simulated time reached | s |
+| ``min_funnel_margin`` | least distance of an error to its nearer bound / funnel width | 1 |
+| ``settling_e_x``, ``settling_e_y``, ``settling_e_psi`` | Table 1's settling times (None: never) | s |
+| ``iae_norm`` | integral of the 2-norm of (e_x, e_y, e_psi) | m s (mixed) |
+| ``max_abs_tau_u_after_1s``, ``max_abs_tau_r_after_1s`` | peak input after the first second | N, N m |
+| ``int_tau_u_sq``, ``int_tau_r_sq`` | input energy: integral of tau^2 | N^2 s, N^2 m^2 s |
+| ``max_abs_sway_mismatch`` | peak of the sway mismatch, max abs(X_d2 - v) | m/s |
+| ``steps`` | integrator steps | |
+| ``wall_s`` | integration wall time of the sample (as `run` prints it); not reproducible | s |
+
+Every KPI but ``wall_s`` is bit-for-bit reproducible from the sample's Scenario.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import numpy as np
+
+from sim_core.jsonsafe import json_safe
+from sim_core.outcome import EndCause
+from sim_core.simulate import Result
+
+#: the metrics of sim_core.metrics a sample keeps, in the order of results.csv
+METRIC_KPIS = (
+    "t_end",
+    "min_funnel_margin",
+    "settling_e_x",
+    "settling_e_y",
+    "settling_e_psi",
+    "iae_norm",
+    "max_abs_tau_u_after_1s",
+    "max_abs_tau_r_after_1s",
+    "int_tau_u_sq",
+    "int_tau_r_sq",
+    "max_abs_sway_mismatch",
+    "steps",
+    "wall_s",
+)
+#: every KPI column of results.csv, in order
+KPI_COLUMNS = ("status", "end_cause", "held", *METRIC_KPIS)
+#: z of a two-sided 95 % interval: the 0.975 quantile of the standard normal
+Z95 = 1.959963984540054
+#: the quantiles the summary gives of each numeric KPI
+QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
+
+
+def sample_kpis(res: Result) -> dict[str, Any]:
+    """The KPIs of one finished (or diverged) run, JSON-safe (non-finite numbers as None)."""
+    m = res.metrics
+    margin = m.get("min_funnel_margin")
+    held = res.end_cause == EndCause.COMPLETED and margin is not None and margin > 0
+    out: dict[str, Any] = {"status": res.status, "end_cause": str(res.end_cause), "held": held}
+    for name in METRIC_KPIS:
+        if name == "t_end":
+            out[name] = res.t_end
+        elif name in ("steps", "wall_s"):
+            out[name] = res.stats[name]
+        else:
+            out[name] = m.get(name)
+    return dict(json_safe(out))
+
+
+def reproducible(kpis: Mapping[str, Any]) -> dict[str, Any]:
+    """The KPIs without the wall-time ones (those that vary from run to run)."""
+    return {k: v for k, v in kpis.items() if "wall" not in k}
+
+
+def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson's score interval for a binomial proportion (95 % by default).
+
+    (p + z^2/2n -+ z sqrt(p (1 - p)/n + z^2/4n^2)) / (1 + z^2/n), p = successes / n;
+    (0, 1) for n = 0 (nothing is known).
+    """
+    if n == 0:
+        return 0.0, 1.0
+    if not 0 <= successes <= n:
+        raise ValueError(f"successes ({successes}) must be within 0..n ({n})")
+    p = successes / n
+    z2 = z * z
+    denom = 1 + z2 / n
+    centre = (p + z2 / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def summarise(rows: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
+    """The fraction held (with its Wilson interval), the end causes, and quantiles of every
+    numeric KPI over the samples that have it, from rows of KPIs."""
+    n = held = 0
+    causes: dict[str, int] = {}
+    values: dict[str, list[float]] = {k: [] for k in METRIC_KPIS}
+    for kp in rows:
+        n += 1
+        held += bool(kp.get("held"))
+        cause = str(kp.get("end_cause"))
+        causes[cause] = causes.get(cause, 0) + 1
+        for k in METRIC_KPIS:
+            v = kp.get(k)
+            if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v):
+                values[k].append(float(v))
+    lo, hi = wilson(held, n)
+    quantiles: dict[str, dict[str, float | int]] = {}
+    for k, vs in values.items():
+        if not vs:
+            continue
+        a = np.asarray(vs)
+        q: dict[str, float | int] = {"n": len(vs), "min": float(a.min()), "mean": float(a.mean())}
+        for p in QUANTILES:
+            q[f"q{round(100 * p):02d}"] = float(np.quantile(a, p))
+        q["max"] = float(a.max())
+        quantiles[k] = q
+    return {
+        "samples": n,
+        "held": held,
+        "fraction_held": held / n if n else None,
+        "fraction_held_ci95": [lo, hi],
+        "end_causes": dict(sorted(causes.items())),
+        "kpis": quantiles,
+    }
