@@ -1,6 +1,7 @@
-"""The ``auv-ppc`` command: presets, headless runs, the reproduction report, the dashboard.
+"""The ``auv-ppc`` command: presets, headless runs, studies, the reproduction report, the dashboard.
 
-The top of the layers: the commands that only simulate import ``sim_core`` alone; ``serve``
+The top of the layers: the commands that only simulate import ``sim_core`` alone; ``study``
+imports :mod:`studies` (and Dask, for ``--scheduler``) inside its functions; ``serve``
 composes the service and the dashboard (:mod:`auv_ppc.app`).
 """
 
@@ -45,6 +46,8 @@ examples:
   auv-ppc run --preset paper-case-1 --set controller.gains.K2=2000 --out run.csv
   auv-ppc presets demo-circle --json > my.json   # a Scenario to edit, then:
   auv-ppc run --scenario my.json --law com
+  auv-ppc study run spec.json --out results.csv  # a sweep or Monte Carlo study (README "Studies")
+  auv-ppc study show ID                          # its summary: fraction held, KPI quantiles
   auv-ppc reproduce --quick --out-dir /tmp/repro # the report's pipeline on 50 s runs
   auv-ppc health                                 # exit 0 once a running serve is ready
 
@@ -285,6 +288,208 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from auv_ppc.reproduce import main as reproduce_main  # matplotlib: only for this command
 
     return reproduce_main(Path(args.out_dir), quick=args.quick)
+
+
+# --- study --------------------------------------------------------------------------------------
+
+#: the study database's file name in the data directory (beside the run service's runs.sqlite3)
+STUDY_DB = "studies.sqlite3"
+
+
+def study_db_path(args: argparse.Namespace) -> Path:
+    """``--data-dir``, else ``AUV_PPC_DATA_DIR``, else the run service's default data
+    directory, with ``studies.sqlite3`` in it."""
+    if getattr(args, "data_dir", None):
+        return Path(args.data_dir) / STUDY_DB
+    from server.settings import default_data_dir
+
+    return Path(os.environ.get("AUV_PPC_DATA_DIR") or default_data_dir()) / STUDY_DB
+
+
+class _StudyProgress:
+    """Samples done / total on stderr: a bar redrawn in place on a terminal, else a line at
+    each tenth of the study (and the first and last), so a log stays short."""
+
+    REDRAW_S = 0.2  # s of wall time between redraws on a terminal
+    BAR = 20
+
+    def __init__(self, stream: IO[str] | None = None):
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = self.stream.isatty()
+        self.t0 = time.perf_counter()
+        self.first = 0  # samples stored before this run
+        self._drawn = -1.0
+        self._tenth = -1
+        self._width = 0
+
+    def start(self, stored: int, total: int) -> None:
+        self.first = stored
+        self.t0 = time.perf_counter()
+        self.update(stored, total, force=True)
+
+    def _line(self, done: int, total: int) -> str:
+        frac = done / total if total else 1.0
+        wall = time.perf_counter() - self.t0
+        ran = done - self.first
+        eta = f"  eta {wall / ran * (total - done):.0f} s" if 0 < ran and done < total else ""
+        bar = "#" * int(self.BAR * frac)
+        return f"[{bar:<{self.BAR}}] {done} / {total} samples  {100 * frac:3.0f} %  wall {wall:.1f} s{eta}"
+
+    def update(self, done: int, total: int, force: bool = False) -> None:
+        if self.tty:
+            now = time.perf_counter()
+            if force or done == total or now - self._drawn >= self.REDRAW_S:
+                self._drawn = now
+                line = self._line(done, total)
+                self.stream.write("\r" + line.ljust(self._width))
+                self._width = len(line)
+                if done == total:
+                    self.stream.write("\n")
+        else:
+            tenth = 10 * done // total if total else 10
+            if force or tenth > self._tenth:
+                self._tenth = tenth
+                self.stream.write(self._line(done, total) + "\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty and self._width:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._width = 0
+
+
+def _read_study(path: str) -> Any:
+    """The Study in the file ``path``; raises ValidationError or OSError."""
+    from studies.spec import load_study
+
+    return load_study(Path(path).read_text())
+
+
+def cmd_study_run(args: argparse.Namespace) -> int:
+    from studies.engines import SCHEDULER_ENV, DaskEngine, LocalEngine
+    from studies.runner import run_study, summary, write_results_csv
+    from studies.store import StudyStore, UnknownStudy
+
+    if (args.spec is None) == (args.resume is None):
+        return _fail("study run: give SPEC.json or --resume ID (one of them)")
+    db = study_db_path(args)
+    try:
+        store = StudyStore(db)
+    except (OSError, sqlite3.Error) as exc:
+        return _fail(f"study run: cannot open the study database {db}: {exc}", 1)
+    with store:
+        try:
+            study = _read_study(args.spec) if args.spec else store.study(args.resume)
+        except ValidationError as exc:
+            return _fail(["invalid study:"] + describe(exc))
+        except UnknownStudy as exc:
+            return _fail(f"study run: {exc} in {db}")
+        except OSError as exc:
+            return _fail(f"study run: {exc}")
+        scheduler = args.scheduler or os.environ.get(SCHEDULER_ENV)
+        try:
+            engine: Any = DaskEngine(scheduler) if scheduler else LocalEngine(args.workers)
+        except OSError as exc:  # no scheduler answered in time
+            return _fail(f"study run: cannot reach the Dask scheduler {scheduler}: {exc}", 1)
+        where = f"the Dask cluster at {scheduler}" if scheduler else "this machine"
+        bar = _StudyProgress()
+
+        def on_start(sid: str, stored: int, total: int) -> None:
+            print(sid, flush=True)  # the id first: `study show`, `study sample` and --resume take it
+            again = f", {stored} stored already" if stored else ""
+            _say(f"study {sid}: {total} samples{again}; {engine.workers} workers on {where}; results in {db}")
+            if args.progress:
+                bar.start(stored, total)
+
+        def on_sample(index: int, values: Any, kpis: Any, stored: int, total: int) -> None:
+            if args.progress:
+                bar.update(stored, total)
+
+        try:
+            sid = run_study(study, store, engine, on_sample=on_sample, on_start=on_start)
+        except KeyboardInterrupt:
+            bar.close()
+            info = store.info(study.id)
+            _say(
+                f"study {study.id} interrupted: {info['done']} of {info['n_samples']} samples stored; "
+                f"`auv-ppc study run --resume {study.id}` runs the rest"
+            )
+            return 130
+        finally:
+            bar.close()
+            if isinstance(engine, DaskEngine):
+                engine.close()
+        if args.out:
+            write_results_csv(args.out, store, sid)
+        print(json.dumps(json_safe(summary(store, sid)), indent=2))
+    return 0
+
+
+def cmd_study_show(args: argparse.Namespace) -> int:
+    from studies.runner import summary, write_results_csv
+    from studies.store import StudyStore, UnknownStudy
+
+    db = study_db_path(args)
+    if not db.exists():
+        return _fail(f"study show: no study database at {db}")
+    with StudyStore(db) as store:
+        try:
+            info = summary(store, args.id)
+        except UnknownStudy as exc:
+            return _fail(f"study show: {exc} in {db}")
+        if args.out:
+            write_results_csv(args.out, store, args.id)
+        print(json.dumps(json_safe(info), indent=2))
+    return 0
+
+
+def run_command(study: Any, values: dict[str, Any]) -> str | None:
+    """The `auv-ppc run` command line that runs a sample of a preset-based study."""
+    if study.base.preset is None:
+        return None
+    sets = {**study.base.set, **values}
+    parts = ["auv-ppc", "run", "--preset", study.base.preset]
+    for path, value in sets.items():
+        parts += ["--set", f"{path}={json.dumps(value)}"]
+    return " ".join(parts)
+
+
+def cmd_study_sample(args: argparse.Namespace) -> int:
+    from studies.kpis import reproducible, sample_kpis
+    from studies.runner import rerun_sample
+    from studies.store import StudyStore, UnknownStudy
+
+    db = study_db_path(args)
+    if not db.exists():
+        return _fail(f"study sample: no study database at {db}")
+    with StudyStore(db) as store:
+        try:
+            study = store.study(args.id)
+        except UnknownStudy as exc:
+            return _fail(f"study sample: {exc} in {db}")
+        if not 0 <= args.index < study.n_samples:
+            return _fail(f"study sample: INDEX must be within 0..{study.n_samples - 1} (got {args.index})")
+        stored = store.sample(args.id, args.index)
+    values = study.values(args.index)
+    res = rerun_sample(study, args.index)
+    if args.out:
+        res.to_csv(args.out)
+    kpis = sample_kpis(res)
+    report = {
+        "study": args.id,
+        "sample": args.index,
+        "values": values,
+        "status": res.status,
+        "end_cause": res.end_cause,
+        "reason": res.reason,
+        "kpis": kpis,
+        # every KPI but the wall time, compared with the one the study stored (None: not stored)
+        "matches_stored": None if stored is None else reproducible(stored[1]) == reproducible(kpis),
+        "run_command": run_command(study, values),
+    }
+    print(json.dumps(json_safe(report), indent=2))
+    return 0
 
 
 # --- serve --------------------------------------------------------------------------------------
@@ -538,6 +743,109 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser(
+        "study",
+        formatter_class=_Help,
+        help="sweeps and Monte Carlo studies: run one, show its summary, recompute a sample",
+        description=(
+            "A study is a base scenario plus axes over dotted Scenario paths (grids, uniform or "
+            "normal draws), each sample reproducible from the study's seed and its index "
+            "(README, 'Studies'). Samples run on a local process pool or an existing Dask "
+            "cluster; their KPIs go to DATA_DIR/studies.sqlite3 as they arrive, so an "
+            "interrupted study resumes when run again."
+        ),
+    )
+    study = p.add_subparsers(
+        dest="study_command", required=True, metavar="STUDY_COMMAND", help="run, show or sample (required)"
+    )
+    data_dir_help = (
+        "directory of the study database studies.sqlite3 (default: AUV_PPC_DATA_DIR if set, "
+        f"else {default_data_dir()})"
+    )
+
+    q = study.add_parser(
+        "run",
+        formatter_class=_Help,
+        help="run a study (or the samples of one not yet stored)",
+        description=(
+            "Run every sample of SPEC.json not yet stored, printing the study id first, then a "
+            "progress bar on stderr (plain lines when stderr is not a terminal) and at the end "
+            "the summary as JSON: the fraction held with its 95 % Wilson interval, the end "
+            "causes, KPI quantiles. Exit code 2 for a bad spec (the field named), 130 if "
+            "interrupted (run it again to resume)."
+        ),
+    )
+    q.add_argument("spec", nargs="?", metavar="SPEC.json", help="the study (required unless --resume)")
+    q.add_argument(
+        "--resume",
+        metavar="ID",
+        help="run the missing samples of a stored study instead of SPEC.json (default: off)",
+    )
+    q.add_argument(
+        "--out",
+        metavar="FILE",
+        help=(
+            "also write results.csv: sample, one column per axis (dotted path), status, "
+            "end_cause, held, the KPIs (default: not written; `study show ID --out` writes it later)"
+        ),
+    )
+    q.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="processes of the local pool (default: one per CPU this process may use)",
+    )
+    q.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help=(
+            "run the samples on the Dask cluster of this scheduler instead of a local pool; its "
+            "workers need auv-ppc installed (default: AUV_PPC_DASK_SCHEDULER if set, else local)"
+        ),
+    )
+    q.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="progress on stderr: a bar on a terminal, else a line per tenth (default: on)",
+    )
+    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    q.set_defaults(func=cmd_study_run)
+
+    q = study.add_parser(
+        "show",
+        formatter_class=_Help,
+        help="a stored study's summary as JSON; --out writes its results.csv",
+        description=(
+            "Print a stored study's record and summary as JSON: samples stored of all, status, "
+            "the fraction held with its 95 % Wilson interval, the end causes and KPI quantiles."
+        ),
+    )
+    q.add_argument("id", metavar="ID", help="the study id `study run` printed (required)")
+    q.add_argument("--out", metavar="FILE", help="also write results.csv (default: not written)")
+    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    q.set_defaults(func=cmd_study_show)
+
+    q = study.add_parser(
+        "sample",
+        formatter_class=_Help,
+        help="recompute one sample's full series (deterministic: its KPIs match the stored ones)",
+        description=(
+            "Simulate sample INDEX of a stored study again in this process and print its values, "
+            "status and KPIs as JSON, whether they match the stored ones (every KPI but the wall "
+            "time), and the `auv-ppc run` command that runs the same scenario."
+        ),
+    )
+    q.add_argument("id", metavar="ID", help="the study id (required)")
+    q.add_argument("index", type=int, metavar="INDEX", help="the sample's index, from 0 (required)")
+    q.add_argument(
+        "--out",
+        metavar="FILE",
+        help="write the recorded series as CSV, the columns of `run --out` (default: not written)",
+    )
+    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    q.set_defaults(func=cmd_study_sample)
 
     p = sub.add_parser(
         "reproduce",

@@ -45,7 +45,7 @@ from pydantic import (
 from pydantic_core import InitErrorDetails
 
 from sim_core._jit import _sources_digest as code_digest  # the compile cache's key
-from sim_core.errors import describe
+from sim_core.errors import field_path, sentence
 from sim_core.presets import UnknownPreset, load_preset, with_overrides
 from sim_core.scenario import Scenario
 
@@ -161,7 +161,7 @@ class Base(_Model):
             try:
                 with_overrides(sc, {path: value})
             except (ValueError, ValidationError) as exc:
-                raise _error(("base", "set", path), value, _reason(exc)) from None
+                raise _error(("base", "set", path), value, _reason(exc, path)) from None
         try:
             return with_overrides(sc, dict(self.set)) if self.set else sc
         except (ValueError, ValidationError) as exc:  # overrides valid alone, not together
@@ -194,7 +194,7 @@ class Study(_Model):
                 try:
                     with_overrides(base, {path: value})
                 except (ValueError, ValidationError) as exc:
-                    errors.append(_detail(("axes", path, *where), value, f"{path}: {_reason(exc)}"))
+                    errors.append(_detail(("axes", path, *where), value, _reason(exc, path)))
         if errors:
             raise ValidationError.from_exception_data("Study", errors)
         self._base = base
@@ -321,8 +321,18 @@ def _seed_fields(data: dict[str, Any], prefix: str = "") -> list[str]:
     return out
 
 
-def _reason(exc: ValueError | ValidationError) -> str:
-    return "; ".join(describe(exc)) if isinstance(exc, ValidationError) else str(exc)
+def _reason(exc: ValueError | ValidationError, path: str = "") -> str:
+    """Why an override was refused, without the value (the study's error quotes it) and
+    without the field's path where it is the one ``path`` the error is filed under."""
+    if not isinstance(exc, ValidationError):
+        text = str(exc)
+        return text[len(path) + 2 :] if path and text.startswith(f"{path}: ") else text
+    parts = []
+    for err in exc.errors():
+        where = ".".join(str(x) for x in field_path(err["loc"]))
+        msg = sentence({k: v for k, v in err.items() if k != "input"})
+        parts.append(msg if where in ("", path) else f"{where}: {msg}")
+    return "; ".join(parts)
 
 
 def _detail(loc: tuple[str | int, ...], value: Any, message: str) -> InitErrorDetails:
