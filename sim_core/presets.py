@@ -61,6 +61,7 @@ def with_overrides(scenario: Scenario, overrides: dict[str, Any]) -> Scenario:
     ValidationError naming the field and its bounds.
     """
     data = scenario.model_dump(mode="json")
+    switched: list[dict[str, Any]] = []  # sections whose kind an earlier override changed
     for path, value in overrides.items():
         keys = path.split(".")
         node: Any = data
@@ -71,8 +72,10 @@ def with_overrides(scenario: Scenario, overrides: dict[str, Any]) -> Scenario:
                     node = node[int(k)]
                 continue
             if not isinstance(node, dict) or k not in node:
-                # allow switching a discriminated union (reference.kind, disturbance.kind)
-                if isinstance(node, dict) and last and k == "kind":
+                # allow switching a discriminated union (reference.kind, disturbance.kind),
+                # and then any field of the new kind (its defaults are filled in at the end;
+                # a field it lacks is refused there, naming it)
+                if isinstance(node, dict) and last and (k == "kind" or any(node is n for n in switched)):
                     break
                 raise ValueError(f"{path}: no such field ({'.'.join(keys[: i + 1])})")
             if not last:
@@ -81,5 +84,6 @@ def with_overrides(scenario: Scenario, overrides: dict[str, Any]) -> Scenario:
             value = _parse_value(value)
         if keys[-1] == "kind" and isinstance(node, dict) and node.get("kind") != value:
             node.clear()  # a new kind starts from its own defaults
+            switched.append(node)
         node[int(keys[-1]) if isinstance(node, list) else keys[-1]] = value
     return Scenario.model_validate(data)

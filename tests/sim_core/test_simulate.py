@@ -279,3 +279,15 @@ def test_with_overrides_sets_a_tuple_element_by_its_index():
         with_overrides(load_preset("demo-sinusoid"), {"vehicle.mass_scale.3": 1.0})
     with pytest.raises(ValidationError, match="mass_scale.0"):
         with_overrides(load_preset("demo-sinusoid"), {"vehicle.mass_scale.0": 2.5})
+
+
+def test_with_overrides_sets_a_field_of_a_kind_switched_to_before():
+    sc = with_overrides(
+        load_preset("demo-sinusoid"), {"disturbance.kind": "gauss-markov", "disturbance.seed": 4}
+    )
+    assert sc.disturbance.kind == "gauss-markov" and sc.disturbance.seed == 4
+    assert sc.disturbance.sigma == 0.05  # the rest: its defaults
+    with pytest.raises(ValidationError, match="disturbance.gauss-markov.speed"):
+        with_overrides(
+            load_preset("demo-sinusoid"), {"disturbance.kind": "gauss-markov", "disturbance.speed": 1}
+        )
