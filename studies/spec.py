@@ -157,15 +157,26 @@ class Base(_Model):
                 sc = load_preset(self.preset)
             except UnknownPreset as exc:
                 raise _error(("base", "preset"), self.preset, str(exc)) from None
-        for path, value in self.set.items():  # one at a time, so the error names its path
-            try:
-                with_overrides(sc, {path: value})
-            except (ValueError, ValidationError) as exc:
-                raise _error(("base", "set", path), value, _reason(exc, path)) from None
+        if not self.set:
+            return sc
         try:
-            return with_overrides(sc, dict(self.set)) if self.set else sc
-        except (ValueError, ValidationError) as exc:  # overrides valid alone, not together
-            raise _error(("base", "set"), None, _reason(exc)) from None
+            return with_overrides(sc, dict(self.set))
+        except ValidationError as exc:  # filed under the override that set the field, if one did
+            errors = []
+            for err in exc.errors():
+                where = ".".join(str(x) for x in field_path(err["loc"]))
+                # a model's own rule (funnel.x: ebar_inf <= ebar0) names the model, not a field
+                under = [p for p in self.set if p == where or p.startswith(f"{where}.")]
+                msg = sentence({k: v for k, v in err.items() if k != "input"})
+                if len(under) == 1:
+                    errors.append(_detail(("base", "set", under[0]), self.set[under[0]], msg))
+                else:
+                    errors.append(_detail(("base", "set"), None, f"{where}: {msg}"))
+            raise ValidationError.from_exception_data("Study", errors) from None
+        except ValueError as exc:  # a path that names no field: its message starts with it
+            path = next((p for p in self.set if str(exc).startswith(f"{p}: ")), "")
+            loc = ("base", "set", path) if path else ("base", "set")
+            raise _error(loc, self.set.get(path), _reason(exc, path)) from None
 
 
 class Study(_Model):
