@@ -26,7 +26,7 @@ from sim_core.errors import describe
 from sim_core.jsonsafe import json_safe
 from sim_core.presets import UnknownPreset, list_presets, load_preset, preset_names, with_overrides
 from sim_core.scenario import Scenario
-from sim_core.simulate import Simulation
+from sim_core.simulate import Simulation, chunk_seconds
 
 if TYPE_CHECKING:
     from server.model import HealthView
@@ -259,7 +259,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     bar.start()
     sim = Simulation(sc)
     while not sim.done:
-        sim.advance(max(1.0, sc.duration / 100))
+        sim.advance(chunk_seconds(sc.duration))
         bar.update(sim.t)
     res = sim.result()
     bar.close(sim.t, str(res.status))

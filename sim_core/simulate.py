@@ -395,3 +395,24 @@ def warm_up() -> None:
 def simulate(scenario: Scenario) -> Result:
     """Run a scenario to its end (or divergence) and return the Result."""
     return Simulation(scenario).run()
+
+
+def chunk_seconds(duration: float) -> float:
+    """The simulated time `auv-ppc run` advances at a time (its progress line's unit), s: a
+    hundredth of the run, at least a second.
+
+    A chunk's end ends an integrator step, so a run in these chunks is bit-for-bit the same
+    as `auv-ppc run`'s, and a hair (an ulp-level perturbation, then the loop's chatter) from
+    one :func:`simulate` call; the studies run their samples this way, so that `auv-ppc run`
+    with a sample's values reproduces its KPIs exactly.
+    """
+    return max(1.0, duration / 100)
+
+
+def simulate_chunked(scenario: Scenario) -> Result:
+    """Run a scenario to its end in the chunks of :func:`chunk_seconds`, as `auv-ppc run` does."""
+    sim = Simulation(scenario)
+    step = chunk_seconds(scenario.duration)
+    while not sim.done:
+        sim.advance(step)
+    return sim.result()

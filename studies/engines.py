@@ -29,7 +29,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol
 
-from sim_core.simulate import simulate, warm_up
+from sim_core.simulate import simulate_chunked, warm_up
 from studies.kpis import sample_kpis
 from studies.spec import Study
 
@@ -45,9 +45,10 @@ def _study(spec_json: str) -> Study:
 
 
 def run_sample(spec_json: str, index: int) -> SampleResult:
-    """Simulate sample ``index`` of the study ``spec_json``: the task every engine runs."""
+    """Simulate sample ``index`` of the study ``spec_json`` (in `auv-ppc run`'s chunks): the
+    task every engine runs."""
     study = _study(spec_json)
-    res = simulate(study.scenario(index))
+    res = simulate_chunked(study.scenario(index))
     return index, study.values(index), sample_kpis(res)
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from sim_core._jit import _sources_digest as code_digest  # the compile cache's key
-from sim_core.simulate import Result, simulate
+from sim_core.simulate import Result, simulate_chunked
 from studies.engines import Engine
 from studies.kpis import KPI_COLUMNS, summarise
 from studies.spec import Study
@@ -75,7 +75,7 @@ def summary(store: StudyStore, study_id: str) -> dict[str, Any]:
 
 def rerun_sample(study: Study, index: int) -> Result:
     """Sample ``index`` simulated again in this process: its full series (not stored)."""
-    return simulate(study.scenario(index))
+    return simulate_chunked(study.scenario(index))
 
 
 def results_header(study: Study) -> list[str]:
