@@ -116,6 +116,8 @@ OPTIONS = {
     "reproduce": ["--out-dir", "--quick"],
     "serve": ["--host", "--port", "--data-dir", "--log-level"],
     "health": ["--host", "--port", "--url", "--timeout"],
+    # its subcommands' options: tests/studies/test_cli_study.py
+    "study": ["run", "show", "sample"],
 }
 
 

@@ -1,0 +1,178 @@
+"""``auv-ppc study run/show/sample``, run as separate processes, as a user types them."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from auv_ppc.cli import _StudyProgress, build_parser
+
+pytestmark = pytest.mark.timeout(300)
+
+SPEC = {
+    "base": {"preset": "demo-sinusoid", "set": {"duration": 5}},
+    "axes": {"disturbance.speed": {"grid": [0.0, 0.4]}, "vehicle.mass_scale.0": {"uniform": [0.7, 1.3]}},
+    "samples": 2,
+    "seed": 5,
+}
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    e = dict(os.environ)
+    e["XDG_DATA_HOME"] = str(tmp_path_factory.mktemp("xdg"))  # the default data dir, private
+    e.pop("AUV_PPC_DATA_DIR", None)
+    e.pop("AUV_PPC_DASK_SCHEDULER", None)
+    return e
+
+
+def auv_ppc(args, env, cwd):
+    return subprocess.run(
+        [sys.executable, "-m", "auv_ppc", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=cwd,
+        timeout=240,
+    )
+
+
+@pytest.fixture(scope="module")
+def ran(env, tmp_path_factory):
+    d = tmp_path_factory.mktemp("study")
+    (d / "spec.json").write_text(json.dumps(SPEC))
+    proc = auv_ppc(["study", "run", "spec.json", "--out", "results.csv", "--workers", "2"], env, d)
+    return proc, d
+
+
+def test_study_run_prints_its_id_first_then_the_summary(ran, env):
+    proc, d = ran
+    assert proc.returncode == 0, proc.stderr
+    sid, rest = proc.stdout.split("\n", 1)
+    assert len(sid) == 12 and all(c in "0123456789abcdef" for c in sid)
+    summary = json.loads(rest)
+    assert summary["id"] == sid and summary["samples"] == 4 and summary["status"] == "finished"
+    lo, hi = summary["fraction_held_ci95"]
+    assert lo <= summary["fraction_held"] <= hi
+    assert "iae_norm" in summary["kpis"]
+    # plain progress lines on a pipe, the last one complete
+    lines = proc.stderr.strip().splitlines()
+    assert "4 / 4 samples  100 %" in lines[-1] and "\r" not in proc.stderr
+    # in the default data directory
+    assert (__import__("pathlib").Path(env["XDG_DATA_HOME"]) / "auv-ppc" / "studies.sqlite3").exists()
+
+
+def test_results_csv_has_sample_axes_outcome_and_kpis(ran):
+    _, d = ran
+    rows = list(csv.DictReader((d / "results.csv").open()))
+    assert [r["sample"] for r in rows] == ["0", "1", "2", "3"]
+    assert list(rows[0])[:6] == [
+        "sample",
+        "disturbance.speed",
+        "vehicle.mass_scale.0",
+        "status",
+        "end_cause",
+        "held",
+    ]
+    assert "iae_norm" in rows[0] and "wall_s" in rows[0] and "max_abs_tau_u_after_1s" in rows[0]
+    assert [float(r["disturbance.speed"]) for r in rows] == [0.0, 0.0, 0.4, 0.4]
+
+
+def test_show_and_sample_reproduce_a_row_and_so_does_run(ran, env):
+    proc, d = ran
+    sid = proc.stdout.split("\n", 1)[0]
+    show = auv_ppc(["study", "show", sid, "--out", "again.csv"], env, d)
+    assert show.returncode == 0, show.stderr
+    assert json.loads(show.stdout)["done"] == 4
+    assert (d / "again.csv").read_text() == (d / "results.csv").read_text()
+
+    row = list(csv.DictReader((d / "results.csv").open()))[3]
+    sample = auv_ppc(["study", "sample", sid, "3", "--out", "run3.csv"], env, d)
+    assert sample.returncode == 0, sample.stderr
+    report = json.loads(sample.stdout)
+    assert report["matches_stored"] is True
+    assert repr(report["kpis"]["iae_norm"]) == row["iae_norm"]
+    header = (d / "run3.csv").read_text().splitlines()[0]
+    assert header.startswith("t,x,y,psi,") and header.endswith(",chi2,N2")
+
+    # the same scenario by `auv-ppc run` with the values as --set: the same metrics
+    cmd = report["run_command"].split()
+    assert cmd[:2] == ["auv-ppc", "run"]
+    run = auv_ppc(cmd[1:], env, d)
+    assert run.returncode == 0, run.stderr
+    metrics = json.loads(run.stdout)["metrics"]
+    for k in ("iae_norm", "min_funnel_margin", "max_abs_tau_u_after_1s", "int_tau_r_sq"):
+        assert metrics[k] == report["kpis"][k], k
+
+
+def test_running_it_again_resumes_with_nothing_left(ran, env):
+    proc, d = ran
+    again = auv_ppc(["study", "run", "spec.json", "--no-progress"], env, d)
+    assert again.returncode == 0, again.stderr
+    assert again.stdout.split("\n", 1)[0] == proc.stdout.split("\n", 1)[0]
+    assert "4 stored already" in again.stderr
+
+
+@pytest.mark.parametrize(
+    "spec,field",
+    [
+        (
+            {**SPEC, "axes": {"vehicle.mass_scale.0": {"grid": [1.0, 3.0]}}},
+            "axes.vehicle.mass_scale.0.grid.1: must be less",
+        ),
+        ({**SPEC, "axes": {"vehicle.fins": {"grid": [1]}}}, "axes.vehicle.fins.grid.0: no such field"),
+        ({**SPEC, "samples": -1}, "samples: must be greater than or equal to 1"),
+    ],
+)
+def test_a_bad_spec_exits_2_naming_the_field(env, tmp_path, spec, field):
+    (tmp_path / "bad.json").write_text(json.dumps(spec))
+    proc = auv_ppc(["study", "run", "bad.json"], env, tmp_path)
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert field in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_unknown_study_ids_are_refused(env, tmp_path, ran):
+    for args in (["study", "show", "0123456789ab"], ["study", "sample", "0123456789ab", "0"]):
+        proc = auv_ppc(args, env, tmp_path)
+        assert proc.returncode == 2 and "no study with id '0123456789ab'" in proc.stderr
+
+
+def test_every_study_option_has_help_with_its_default():
+    ap = build_parser()
+    sub = next(a for a in ap._actions if a.dest == "command").choices["study"]
+    cmds = next(a for a in sub._actions if a.dest == "study_command").choices
+    assert set(cmds) == {"run", "show", "sample"}
+    for name, p in cmds.items():
+        assert p.description, name
+        for action in p._actions:
+            if action.dest != "help":
+                assert "default" in action.help or "required" in action.help, (name, action.dest)
+
+
+class _Tty:
+    def __init__(self):
+        self.text = ""
+
+    def isatty(self):
+        return True
+
+    def write(self, s):
+        self.text += s
+
+    def flush(self):
+        pass
+
+
+def test_the_progress_bar_redraws_in_place_on_a_terminal():
+    tty = _Tty()
+    bar = _StudyProgress(tty)
+    bar.start(0, 3)
+    for k in (1, 2, 3):
+        bar.update(k, 3)
+    assert tty.text.startswith("\r[") and tty.text.endswith("3 / 3 samples  100 %  wall 0.0 s\n")
+    assert tty.text.count("\n") == 1
