@@ -75,8 +75,18 @@ def _init_worker() -> None:
     warm_up()
 
 
+def _ready() -> int:
+    time.sleep(0.1)  # long enough that each of the first tasks takes a worker of its own
+    return os.getpid()
+
+
 class LocalEngine:
-    """A pool of ``workers`` processes on this machine (default: one per CPU)."""
+    """A pool of ``workers`` processes on this machine (default: one per CPU).
+
+    :meth:`map` starts a pool of its own and ends it when done, unless :meth:`start` started
+    one first (every worker up and its simulation loaded), which then serves every
+    :meth:`map` until :meth:`close`.
+    """
 
     MAX_BREAKS = 3  # pool breaks a sample may be in flight at before the study fails
     IN_FLIGHT = 4  # samples submitted per worker ahead of the results
@@ -84,17 +94,29 @@ class LocalEngine:
     def __init__(self, workers: int | None = None) -> None:
         self.workers = max(1, workers or cpu_count())
         self.restarts = 0  # pools replaced after a worker died (over this engine's life)
+        self._kept: ProcessPoolExecutor | None = None
 
     def _pool(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(
             self.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker
         )
 
+    def start(self) -> None:
+        """Start the pool now, every worker ready, and keep it for every :meth:`map`."""
+        if self._kept is None:
+            self._kept = self._pool()
+            wait([self._kept.submit(_ready) for _ in range(self.workers)])
+
+    def close(self) -> None:
+        if self._kept is not None:
+            self._kept.shutdown(wait=True, cancel_futures=True)
+            self._kept = None
+
     def map(self, spec_json: str, indices: Iterable[int]) -> Iterator[SampleResult]:
         pending = deque(indices)
         breaks: dict[int, int] = {}
         inflight: dict[Future[SampleResult], int] = {}
-        pool = self._pool()
+        pool = self._kept or self._pool()
         try:
             while pending or inflight:
                 while pending and len(inflight) < self.IN_FLIGHT * self.workers:
@@ -121,9 +143,14 @@ class LocalEngine:
                     pending.extendleft(sorted(lost, reverse=True))
                     pool.shutdown(wait=False, cancel_futures=True)
                     pool = self._pool()
+                    if self._kept is not None:
+                        self._kept = pool
                     self.restarts += 1
         finally:
-            pool.shutdown(wait=False, cancel_futures=True)
+            for fut in inflight:  # stopped early: what has not started never will
+                fut.cancel()
+            if pool is not self._kept:
+                pool.shutdown(wait=False, cancel_futures=True)
 
 
 class DaskEngine:
