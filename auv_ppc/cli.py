@@ -48,6 +48,7 @@ examples:
   auv-ppc run --scenario my.json --law com
   auv-ppc study run spec.json --out results.csv  # a sweep or Monte Carlo study (README "Studies")
   auv-ppc study show ID                          # its summary: fraction held, KPI quantiles
+  auv-ppc tune tune.json --out best.json         # gains: best objective, funnels held, inputs limited
   auv-ppc reproduce --quick --out-dir /tmp/repro # the report's pipeline on 50 s runs
   auv-ppc health                                 # exit 0 once a running serve is ready
 
@@ -492,6 +493,49 @@ def cmd_study_sample(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_tune(args: argparse.Namespace) -> int:
+    from studies.engines import cpu_count
+    from studies.tune import TuneSpec, best_scenario, tune
+
+    try:
+        spec = TuneSpec.model_validate_json(Path(args.spec).read_text())
+        if args.trials is not None:
+            spec = TuneSpec.model_validate({**spec.model_dump(), "trials": args.trials})
+    except ValidationError as exc:
+        return _fail(["invalid tuning spec:"] + describe(exc))
+    except OSError as exc:
+        return _fail(f"tune: {exc}")
+    workers = args.workers or min(cpu_count(), len(spec.scenarios))
+    _say(
+        f"tune: {spec.trials} trials of {len(spec.scenarios)} scenario(s), {len(spec.params)} "
+        f"parameter(s), objective {spec.objective}; {workers} worker(s)"
+    )
+
+    def on_trial(n: int, params: dict[str, float], value: float, feasible: bool, best: float | None) -> None:
+        if args.progress:
+            ok = "feasible" if feasible else "infeasible"
+            so_far = "none feasible yet" if best is None else f"best {best:.6g}"
+            _say(f"trial {n + 1}/{spec.trials}: {spec.objective} {value:.6g} ({ok}); {so_far}")
+
+    result = tune(spec, workers=workers, on_trial=on_trial)
+    best = result["best"]
+    report: dict[str, Any] = {
+        "objective": spec.objective,
+        "trials": len(result["trials"]),
+        "feasible": sum(t["feasible"] for t in result["trials"]),
+        "best": best,
+    }
+    if best is not None and args.out:
+        sc = best_scenario(spec, best["params"], best["objective"])
+        Path(args.out).write_text(sc.model_dump_json(indent=2) + "\n")
+        report["out"] = args.out
+        report["run_command"] = f"auv-ppc run --scenario {args.out}"
+    print(json.dumps(json_safe(report), indent=2))
+    if best is None:
+        return _fail("tune: no trial was feasible (every funnel held, inputs within the limits)", 1)
+    return 0
+
+
 # --- serve --------------------------------------------------------------------------------------
 
 #: ``serve``'s console shows warnings and errors only unless asked (--log-level,
@@ -846,6 +890,43 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
     q.set_defaults(func=cmd_study_sample)
+
+    p = sub.add_parser(
+        "tune",
+        formatter_class=_Help,
+        help="search gains for the best objective with every funnel held and inputs within limits",
+        description=(
+            "Search the parameters of SPEC.json (dotted Scenario paths with bounds) with optuna's "
+            "seeded TPE sampler: the objective (iae_norm, int_tau_u_sq, int_tau_r_sq or "
+            "input_energy) summed over the spec's scenarios, under the constraints that every "
+            "funnel holds on each and |tau_u|, |tau_r| after 1 s stay within its limits (README, "
+            "'Studies'). Deterministic for a given spec. Prints the best feasible trial as JSON; "
+            "exit 1 if none was feasible, 2 for a bad spec."
+        ),
+    )
+    p.add_argument("spec", metavar="SPEC.json", help="the tuning spec (required)")
+    p.add_argument("--trials", type=int, metavar="N", help="trials to run (default: the spec's)")
+    p.add_argument(
+        "--out",
+        metavar="FILE",
+        help=(
+            "write the best gains as a full Scenario JSON (the first scenario with them), which "
+            "`auv-ppc run --scenario FILE` runs (default: not written)"
+        ),
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="processes running a trial's scenarios (default: one per CPU, at most one per scenario)",
+    )
+    p.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="a line per trial on stderr: its objective, feasibility, the best so far (default: on)",
+    )
+    p.set_defaults(func=cmd_tune)
 
     p = sub.add_parser(
         "reproduce",

@@ -118,6 +118,7 @@ OPTIONS = {
     "health": ["--host", "--port", "--url", "--timeout"],
     # its subcommands' options: tests/studies/test_cli_study.py
     "study": ["run", "show", "sample"],
+    "tune": ["SPEC.json", "--trials", "--out", "--workers", "--progress", "--no-progress"],
 }
 
 

@@ -1,0 +1,110 @@
+"""Gain tuning: a seeded search is deterministic, finds the feasible point a small problem is
+known to have, and its best gains run as a Scenario."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+from pydantic import ValidationError
+
+from studies.tune import TuneSpec, best_scenario, tune
+
+pytestmark = pytest.mark.timeout(300)
+
+#: demo-sinusoid over 10 s, K2 and the yaw gain K1_psi around the preset's (50, 0.15), which
+#: hold with |tau_u| after 1 s near 150 N: the box is known to hold a feasible point
+SMALL = {
+    "scenarios": [{"preset": "demo-sinusoid", "set": {"duration": 10}}],
+    "params": {
+        "controller.gains.K2": {"low": 20, "high": 100, "log": True},
+        "controller.gains.K1.2": {"low": 0.1, "high": 0.3},
+    },
+    "objective": "iae_norm",
+    "limits": {"tau_u": 1000, "tau_r": 1000},
+    "trials": 6,
+    "seed": 4,
+}
+
+
+def test_a_seeded_search_is_deterministic_and_finds_a_feasible_point():
+    spec = TuneSpec.model_validate(SMALL)
+    seen = []
+    first = tune(spec, on_trial=lambda *a: seen.append(a))
+    again = tune(spec)
+    assert first == again  # the same trials, parameters and objectives, bit for bit
+    assert len(first["trials"]) == 6 and [a[0] for a in seen] == list(range(6))
+    best = first["best"]
+    assert best is not None and best["feasible"]
+    assert best["objective"] == min(t["objective"] for t in first["trials"] if t["feasible"])
+    assert 20 <= best["params"]["controller.gains.K2"] <= 100
+    other = tune(TuneSpec.model_validate({**SMALL, "seed": 5}))
+    assert other["trials"][0]["params"] != first["trials"][0]["params"]  # the seed matters
+
+
+def test_limits_no_trial_can_meet_leave_no_best():
+    spec = TuneSpec.model_validate({**SMALL, "limits": {"tau_u": 1.0}, "trials": 2})  # tau_r free
+    result = tune(spec)
+    assert result["best"] is None
+    assert all(t["constraints"]["tau_u_excess"] > 0 for t in result["trials"])  # |tau_u| over 1 N
+    assert set(result["trials"][0]["constraints"]) == {"not_held", "tau_u_excess"}
+
+
+def test_the_best_gains_are_a_scenario_auv_ppc_run_reproduces(tmp_path):
+    (tmp_path / "spec.json").write_text(json.dumps(SMALL))
+    proc = subprocess.run(
+        [sys.executable, "-m", "auv_ppc", "tune", "spec.json", "--trials", "3", "--out", "best.json"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=240,
+    )
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout)
+    assert report["trials"] == 3 and report["best"]["feasible"]
+    assert proc.stderr.count("trial ") == 3
+    run = subprocess.run(
+        [sys.executable, "-m", "auv_ppc", "run", "--scenario", "best.json"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=240,
+    )
+    assert run.returncode == 0, run.stderr
+    out = json.loads(run.stdout)
+    assert out["status"] == "finished"
+    assert out["metrics"]["iae_norm"] == report["best"]["objective"]  # one scenario: its iae_norm
+    sc = json.loads((tmp_path / "best.json").read_text())
+    assert sc["controller"]["gains"]["K2"] == report["best"]["params"]["controller.gains.K2"]
+    assert sc["name"] == "tuned-demo-sinusoid" and "Tuned by `auv-ppc tune`" in sc["description"]
+
+
+@pytest.mark.parametrize(
+    "change,loc",
+    [
+        (
+            {"params": {"controller.gains.K2": {"low": -5, "high": 10}}},
+            ("params", "controller.gains.K2", "low"),
+        ),
+        (
+            {"params": {"controller.gains.K9": {"low": 1, "high": 10}}},
+            ("params", "controller.gains.K9", "low"),
+        ),
+        ({"params": {"controller.gains.K2": {"low": 10, "high": 1}}}, ("params", "controller.gains.K2")),
+        ({"scenarios": [{"preset": "nope"}]}, ("scenarios", 0, "preset")),
+        ({"objective": "fun"}, ("objective",)),
+    ],
+)
+def test_a_bad_tuning_spec_is_refused_naming_the_field(change, loc):
+    with pytest.raises(ValidationError) as exc:
+        TuneSpec.model_validate({**SMALL, **change})
+    assert any(tuple(e["loc"][: len(loc)]) == loc for e in exc.value.errors()), exc.value.errors()
+
+
+def test_best_scenario_names_its_gains():
+    spec = TuneSpec.model_validate(SMALL)
+    sc = best_scenario(spec, {"controller.gains.K2": 42.0, "controller.gains.K1.2": 0.2}, 12.5)
+    assert sc.controller.gains.K2 == 42.0 and sc.controller.gains.K1[2] == 0.2
+    assert "controller.gains.K2 = 42" in sc.description and sc.duration == 10
