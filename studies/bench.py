@@ -17,6 +17,7 @@ Figures, not assertions; the machine may be shared.
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -103,14 +104,17 @@ def main(argv: list[str] | None = None) -> int:
     for k in range(args.bare):
         simulate_chunked(study.scenario(k))
     bare = (time.perf_counter() - t0) / args.bare
-    print(f"bare in process: {bare:.3f} s a sample (mean of {args.bare})")
+    print(
+        f"bare in process: {bare:.3f} s a sample (mean of {args.bare}); load average {os.getloadavg()[0]:.2f}"
+    )
 
     def report(label: str, wall: float, rss10: float, rss: float, held: int, workers: int) -> None:
         overhead = wall * workers / n - bare
         print(
             f"{label}: {wall:.1f} s wall, {n / wall:.1f} samples/s, {held} of {n} held; overhead "
             f"{1000 * overhead:+.1f} ms a sample ({workers} workers x wall / samples - bare); "
-            f"RSS {rss10:.0f} MiB at {n // 10} samples, {rss:.0f} MiB at {n}"
+            f"RSS {rss10:.0f} MiB at {n // 10} samples, {rss:.0f} MiB at {n}; "
+            f"load average after it {os.getloadavg()[0]:.2f}"
         )
 
     local = LocalEngine()
