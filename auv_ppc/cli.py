@@ -393,6 +393,8 @@ def cmd_study_run(args: argparse.Namespace) -> int:
             engine: Any = DaskEngine(scheduler) if scheduler else LocalEngine(args.workers)
         except OSError as exc:  # no scheduler answered in time
             return _fail(f"study run: cannot reach the Dask scheduler {scheduler}: {exc}", 1)
+        except RuntimeError as exc:  # its workers run other code
+            return _fail(f"study run: {exc}", 1)
         where = f"the Dask cluster at {scheduler}" if scheduler else "this machine"
         bar = _StudyProgress()
 

@@ -29,6 +29,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol
 
+from sim_core._jit import _sources_digest as code_digest  # the compile cache's key
 from sim_core.simulate import simulate_chunked, warm_up
 from studies.kpis import sample_kpis
 from studies.spec import Study
@@ -169,6 +170,12 @@ class DaskEngine:
         self.retries = retries
         threads = self.client.nthreads()
         self.workers = max(1, sum(threads.values()))
+        # the same simulation everywhere, or the results would not be this study's
+        ours = code_digest()
+        theirs = self.client.run(code_digest)
+        other = sorted(w for w, d in theirs.items() if d != ours)
+        if other:
+            raise RuntimeError(f"Dask workers {other} run another version of sim_core than this one ({ours})")
         self.client.run(warm_up)  # every worker loads the compiled simulation first
 
     def close(self) -> None:

@@ -176,3 +176,22 @@ def test_the_progress_bar_redraws_in_place_on_a_terminal():
         bar.update(k, 3)
     assert tty.text.startswith("\r[") and tty.text.endswith("3 / 3 samples  100 %  wall 0.0 s\n")
     assert tty.text.count("\n") == 1
+
+
+def test_the_scheduler_from_the_environment_gives_the_same_table(ran, env, tmp_path):
+    from distributed import LocalCluster
+
+    _, d = ran
+    (tmp_path / "spec.json").write_text(json.dumps(SPEC))
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        e = {**env, "AUV_PPC_DASK_SCHEDULER": cluster.scheduler_address, "AUV_PPC_DATA_DIR": str(tmp_path)}
+        proc = auv_ppc(["study", "run", "spec.json", "--out", "results.csv"], e, tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert f"on the Dask cluster at {cluster.scheduler_address}" in proc.stderr
+    assert (tmp_path / "studies.sqlite3").exists()
+
+    def table(path):
+        rows = list(csv.DictReader(path.open()))
+        return [{k: v for k, v in r.items() if "wall" not in k} for r in rows]
+
+    assert table(tmp_path / "results.csv") == table(d / "results.csv")
