@@ -29,10 +29,12 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol
 
+from pydantic import ValidationError
+
 from sim_core._jit import _sources_digest as code_digest  # the compile cache's key
 from sim_core.simulate import simulate_chunked, warm_up
-from studies.kpis import sample_kpis
-from studies.spec import Study
+from studies.kpis import invalid_kpis, sample_kpis
+from studies.spec import Study, _reason
 
 #: one result: (sample index, its values by dotted path, its KPIs)
 SampleResult = tuple[int, dict[str, Any], dict[str, Any]]
@@ -49,8 +51,12 @@ def run_sample(spec_json: str, index: int) -> SampleResult:
     """Simulate sample ``index`` of the study ``spec_json`` (in `auv-ppc run`'s chunks): the
     task every engine runs."""
     study = _study(spec_json)
-    res = simulate_chunked(study.scenario(index))
-    return index, study.values(index), sample_kpis(res)
+    values = study.values(index)
+    try:
+        scenario = study.scenario(index)
+    except (ValueError, ValidationError) as exc:  # ValidationError is a ValueError: both named
+        return index, values, invalid_kpis(_reason(exc))
+    return index, values, sample_kpis(simulate_chunked(scenario))
 
 
 def cpu_count() -> int:
@@ -148,10 +154,22 @@ class LocalEngine:
                         self._kept = pool
                     self.restarts += 1
         finally:
-            for fut in inflight:  # stopped early: what has not started never will
-                fut.cancel()
+            if inflight:  # stopped early (an error, Ctrl-C, the caller closed this iterator)
+                _terminate(pool)  # else the interpreter's exit would wait for running samples
+                if pool is self._kept:
+                    self._kept = None
             if pool is not self._kept:
                 pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _terminate(pool: ProcessPoolExecutor) -> None:
+    """Stop a pool's workers now (SIGTERM), abandoning what they run. The executor has no
+    public way before Python 3.14 (``terminate_workers``); its process table is read here."""
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        try:
+            proc.terminate()
+        except (OSError, ValueError):  # already gone, or closed
+            pass
 
 
 class DaskEngine:

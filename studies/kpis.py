@@ -4,8 +4,8 @@ One sample's KPIs, named as the metrics `auv-ppc run` prints them (sim_core/metr
 
 | KPI | meaning | unit |
 |---|---|---|
-| ``status`` | ``finished`` or ``diverged`` | |
-| ``end_cause`` | why it ended (sim_core/outcome.py) | |
+| ``status`` | ``finished`` or ``diverged`` (``invalid``: its values make no valid Scenario) | |
+| ``end_cause`` | why it ended (sim_core/outcome.py; ``invalid`` as status) | |
 | ``held`` | every funnel held to the end: completed, and ``min_funnel_margin`` > 0 | |
 | ``t_end`` | simulated time reached | s |
 | ``min_funnel_margin`` | least distance of an error to its nearer bound / funnel width | 1 |
@@ -70,6 +70,16 @@ def sample_kpis(res: Result) -> dict[str, Any]:
         else:
             out[name] = m.get(name)
     return dict(json_safe(out))
+
+
+def invalid_kpis(reason: str) -> dict[str, Any]:
+    """The KPIs of a sample whose values, together, make no valid Scenario (a combination
+    that each axis checked alone could not show): status and end_cause ``invalid``, the
+    reason, no metrics. The study goes on; the summary counts it under its end cause."""
+    out: dict[str, Any] = {"status": "invalid", "end_cause": "invalid", "held": False}
+    out.update({name: None for name in METRIC_KPIS})
+    out["reason"] = reason
+    return out
 
 
 def reproducible(kpis: Mapping[str, Any]) -> dict[str, Any]:

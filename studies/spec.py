@@ -269,9 +269,15 @@ class Study(_Model):
             out[path] = axis.grid[i]
         for path, rnd in self.random_axes.items():
             out[path] = _draw(rnd, self._rng(index, path))
-        for path in self.seed_paths:
-            out[path] = int(self._rng(index, path).integers(0, 2**32))
-        return {p: out[p] for p in self.columns}
+        if self.seed_paths:  # those the sample's scenario has (an axis may switch a kind)
+            try:
+                data = with_overrides(self.base_scenario(), out).model_dump(mode="json")
+            except (ValueError, ValidationError):
+                data = {}  # scenario() will say why
+            for path in self.seed_paths:
+                if _resolves(data, path):
+                    out[path] = int(self._rng(index, path).integers(0, 2**32))
+        return {p: out[p] for p in self.columns if p in out}
 
     def scenario(self, index: int) -> Scenario:
         """The Scenario of sample ``index``: the base with its values applied."""
@@ -330,6 +336,15 @@ def _seed_fields(data: dict[str, Any], prefix: str = "") -> list[str]:
         elif k == "seed" and isinstance(v, int):
             out.append(f"{prefix}{k}")
     return out
+
+
+def _resolves(data: dict[str, Any], path: str) -> bool:
+    node: Any = data
+    for k in path.split("."):
+        if not isinstance(node, dict) or k not in node:
+            return False
+        node = node[k]
+    return True
 
 
 def _reason(exc: ValueError | ValidationError, path: str = "") -> str:

@@ -214,3 +214,30 @@ def test_summary_counts_held_and_gives_quantiles():
     q = s["kpis"]["iae_norm"]
     assert q["n"] == 10 and q["min"] == 0 and q["max"] == 9 and q["q50"] == 4.5  # linear interpolation
     assert "settling_e_x" not in s["kpis"]  # no sample has it
+
+
+def test_a_seed_is_drawn_only_where_the_sample_s_kind_has_one():
+    gm = {"preset": "demo-sinusoid", "set": {"disturbance.kind": "gauss-markov"}}
+    s = Study.model_validate(
+        {"base": gm, "axes": {"disturbance.kind": {"grid": ["gauss-markov", "current"]}}}
+    )
+    assert "disturbance.seed" in s.values(0) and "disturbance.seed" not in s.values(1)
+    assert s.scenario(1).disturbance.kind == "current"
+
+
+def test_values_valid_alone_but_not_together_make_an_invalid_sample_not_a_crash():
+    from studies.engines import run_sample
+
+    # each end of each axis holds with the other at its base value (ebar0 3, ebar_inf 0.8);
+    # ebar_inf 2.5 with ebar0 2 does not: ebar_inf must be <= ebar0
+    s = Study.model_validate(
+        {
+            "base": {"preset": "demo-sinusoid", "set": {"duration": 1}},
+            "axes": {"funnel.x.ebar0": {"grid": [2.0, 3.0]}, "funnel.x.ebar_inf": {"grid": [0.5, 2.5]}},
+        }
+    )
+    index, values, kpis = run_sample(s.model_dump_json(), 1)
+    assert values == {"funnel.x.ebar0": 2.0, "funnel.x.ebar_inf": 2.5}
+    assert kpis["status"] == "invalid" and kpis["end_cause"] == "invalid" and kpis["held"] is False
+    assert "ebar_inf (2.5) must be <= ebar0 (2.0)" in kpis["reason"]
+    assert run_sample(s.model_dump_json(), 0)[2]["status"] == "finished"
