@@ -121,6 +121,38 @@ def test_a_killed_worker_loses_no_sample(tmp_path):
         assert rows[k][1] == reproducible(sample_kpis(rerun_sample(study, k)))
 
 
+def test_a_killed_dask_worker_loses_no_sample(tmp_path):
+    from distributed import Client, LocalCluster
+
+    spec = {
+        "base": {"preset": "demo-sinusoid", "set": {"duration": 60}},
+        "axes": {"disturbance.speed": {"grid": [0.1, 0.2]}, "vehicle.mass_scale.2": {"uniform": [0.8, 1.2]}},
+        "samples": 15,
+        "seed": 3,
+    }
+    study = Study.model_validate(spec)
+    seen: list[int] = []
+    killed: list[int] = []
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        with Client(cluster) as client:
+            engine = DaskEngine(client=client)
+            pids = list(client.run(os.getpid).values())
+
+            def on_sample(k, values, kpis, stored, total):
+                seen.append(k)
+                if not killed:  # the nanny starts a new worker; the scheduler reruns its tasks
+                    os.kill(pids[0], signal.SIGKILL)
+                    killed.append(pids[0])
+
+            with StudyStore(tmp_path / "studies.sqlite3") as store:
+                sid = run_study(study, store, engine, on_sample=on_sample)
+                rows = _rows(store, sid)
+                assert store.info(sid)["status"] == "finished"
+            assert pids[0] not in client.run(os.getpid).values()  # it was replaced
+    assert killed and sorted(seen) == list(range(30)) and sorted(rows) == list(range(30))
+    assert rows[29][1] == reproducible(sample_kpis(rerun_sample(study, 29)))
+
+
 class Stop(Exception):
     pass
 
