@@ -12,6 +12,7 @@ import json
 import logging
 import os
 import re
+import signal
 import socket
 import sqlite3
 import sys
@@ -409,6 +410,10 @@ def cmd_study_run(args: argparse.Namespace) -> int:
             if args.progress:
                 bar.update(stored, total)
 
+        def stop(signum: int, frame: object) -> None:  # SIGTERM (a container stopped) as Ctrl-C
+            raise KeyboardInterrupt
+
+        signal.signal(signal.SIGTERM, stop)
         try:
             sid = run_study(study, store, engine, on_sample=on_sample, on_start=on_start)
         except KeyboardInterrupt:

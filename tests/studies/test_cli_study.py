@@ -5,8 +5,10 @@ from __future__ import annotations
 import csv
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -195,3 +197,35 @@ def test_the_scheduler_from_the_environment_gives_the_same_table(ran, env, tmp_p
         return [{k: v for k, v in r.items() if "wall" not in k} for r in rows]
 
     assert table(tmp_path / "results.csv") == table(d / "results.csv")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_a_stopped_study_run_exits_130_at_once_and_resumes(env, tmp_path, sig):
+    # 40 samples of 250 s (~0.2 s each on a core): stopped after the first few are stored
+    spec = {"base": {"preset": "demo-sinusoid"}, "axes": {"vehicle.mass_scale.0": {"uniform": [0.9, 1.1]}}}
+    (tmp_path / "spec.json").write_text(json.dumps({**spec, "samples": 40, "seed": 1}))
+    args = [sys.executable, "-m", "auv_ppc", "study", "run", "spec.json", "--data-dir", "."]  # its own
+    proc = subprocess.Popen(
+        args,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # as a terminal has it
+    )
+    assert proc.stderr is not None
+    for line in proc.stderr:  # progress lines: stop once a sample is stored
+        if " / 40 samples" in line and not line.startswith("[ "):
+            break
+    proc.send_signal(sig)
+    t0 = time.monotonic()
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and time.monotonic() - t0 < 10  # the workers' samples abandoned
+    sid = out.split("\n", 1)[0]
+    stored = int(err.split("interrupted: ")[1].split(" of 40")[0])
+    assert 1 <= stored < 40
+    again = auv_ppc(["study", "run", "spec.json", "--no-progress", "--data-dir", "."], env, tmp_path)
+    assert again.returncode == 0 and again.stdout.startswith(sid)
+    assert f"{stored} stored already" in again.stderr
+    assert json.loads(again.stdout.split("\n", 1)[1])["done"] == 40
