@@ -1,6 +1,7 @@
-"""The ``auv-ppc`` command: presets, headless runs, the reproduction report, the dashboard.
+"""The ``auv-ppc`` command: presets, headless runs, studies, the reproduction report, the dashboard.
 
-The top of the layers: the commands that only simulate import ``sim_core`` alone; ``serve``
+The top of the layers: the commands that only simulate import ``sim_core`` alone; ``study``
+imports :mod:`studies` (and Dask, for ``--scheduler``) inside its functions; ``serve``
 composes the service and the dashboard (:mod:`auv_ppc.app`).
 """
 
@@ -11,6 +12,7 @@ import json
 import logging
 import os
 import re
+import signal
 import socket
 import sqlite3
 import sys
@@ -25,7 +27,7 @@ from sim_core.errors import describe
 from sim_core.jsonsafe import json_safe
 from sim_core.presets import UnknownPreset, list_presets, load_preset, preset_names, with_overrides
 from sim_core.scenario import Scenario
-from sim_core.simulate import Simulation
+from sim_core.simulate import Simulation, chunk_seconds
 
 if TYPE_CHECKING:
     from server.model import HealthView
@@ -45,6 +47,9 @@ examples:
   auv-ppc run --preset paper-case-1 --set controller.gains.K2=2000 --out run.csv
   auv-ppc presets demo-circle --json > my.json   # a Scenario to edit, then:
   auv-ppc run --scenario my.json --law com
+  auv-ppc study run spec.json --out results.csv  # a sweep or Monte Carlo study (README "Studies")
+  auv-ppc study show ID                          # its summary: fraction held, KPI quantiles
+  auv-ppc tune tune.json --out best.json         # gains: best objective, funnels held, inputs limited
   auv-ppc reproduce --quick --out-dir /tmp/repro # the report's pipeline on 50 s runs
   auv-ppc health                                 # exit 0 once a running serve is ready
 
@@ -256,7 +261,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     bar.start()
     sim = Simulation(sc)
     while not sim.done:
-        sim.advance(max(1.0, sc.duration / 100))
+        sim.advance(chunk_seconds(sc.duration))
         bar.update(sim.t)
     res = sim.result()
     bar.close(sim.t, str(res.status))
@@ -285,6 +290,257 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from auv_ppc.reproduce import main as reproduce_main  # matplotlib: only for this command
 
     return reproduce_main(Path(args.out_dir), quick=args.quick)
+
+
+# --- study --------------------------------------------------------------------------------------
+
+#: the study database's file name in the data directory (beside the run service's runs.sqlite3)
+STUDY_DB = "studies.sqlite3"
+
+
+def study_db_path(args: argparse.Namespace) -> Path:
+    """``--data-dir``, else ``AUV_PPC_DATA_DIR``, else the run service's default data
+    directory, with ``studies.sqlite3`` in it."""
+    if getattr(args, "data_dir", None):
+        return Path(args.data_dir) / STUDY_DB
+    from server.settings import default_data_dir
+
+    return Path(os.environ.get("AUV_PPC_DATA_DIR") or default_data_dir()) / STUDY_DB
+
+
+class _StudyProgress:
+    """Samples done / total on stderr: a bar redrawn in place on a terminal, else a line at
+    each tenth of the study (and the first and last), so a log stays short."""
+
+    REDRAW_S = 0.2  # s of wall time between redraws on a terminal
+    BAR = 20
+
+    def __init__(self, stream: IO[str] | None = None):
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = self.stream.isatty()
+        self.t0 = time.perf_counter()
+        self.first = 0  # samples stored before this run
+        self._drawn = -1.0
+        self._tenth = -1
+        self._width = 0
+
+    def start(self, stored: int, total: int) -> None:
+        self.first = stored
+        self.t0 = time.perf_counter()
+        self.update(stored, total, force=True)
+
+    def _line(self, done: int, total: int) -> str:
+        frac = done / total if total else 1.0
+        wall = time.perf_counter() - self.t0
+        ran = done - self.first
+        eta = f"  eta {wall / ran * (total - done):.0f} s" if 0 < ran and done < total else ""
+        bar = "#" * int(self.BAR * frac)
+        return f"[{bar:<{self.BAR}}] {done} / {total} samples  {100 * frac:3.0f} %  wall {wall:.1f} s{eta}"
+
+    def update(self, done: int, total: int, force: bool = False) -> None:
+        if self.tty:
+            now = time.perf_counter()
+            if force or done == total or now - self._drawn >= self.REDRAW_S:
+                self._drawn = now
+                line = self._line(done, total)
+                self.stream.write("\r" + line.ljust(self._width))
+                self._width = len(line)
+                if done == total:
+                    self.stream.write("\n")
+        else:
+            tenth = 10 * done // total if total else 10
+            if force or tenth > self._tenth:
+                self._tenth = tenth
+                self.stream.write(self._line(done, total) + "\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty and self._width:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._width = 0
+
+
+def _read_study(path: str) -> Any:
+    """The Study in the file ``path``; raises ValidationError or OSError."""
+    from studies.spec import load_study
+
+    return load_study(Path(path).read_text())
+
+
+def cmd_study_run(args: argparse.Namespace) -> int:
+    from studies.engines import SCHEDULER_ENV, DaskEngine, LocalEngine
+    from studies.runner import run_study, summary, write_results_csv
+    from studies.store import StudyStore, UnknownStudy
+
+    if (args.spec is None) == (args.resume is None):
+        return _fail("study run: give SPEC.json or --resume ID (one of them)")
+    db = study_db_path(args)
+    try:
+        store = StudyStore(db)
+    except (OSError, sqlite3.Error) as exc:
+        return _fail(f"study run: cannot open the study database {db}: {exc}", 1)
+    with store:
+        try:
+            study = _read_study(args.spec) if args.spec else store.study(args.resume)
+        except ValidationError as exc:
+            return _fail(["invalid study:"] + describe(exc))
+        except UnknownStudy as exc:
+            return _fail(f"study run: {exc} in {db}")
+        except OSError as exc:
+            return _fail(f"study run: {exc}")
+        scheduler = args.scheduler or os.environ.get(SCHEDULER_ENV)
+        try:
+            engine: Any = DaskEngine(scheduler) if scheduler else LocalEngine(args.workers)
+        except OSError as exc:  # no scheduler answered in time
+            return _fail(f"study run: cannot reach the Dask scheduler {scheduler}: {exc}", 1)
+        except RuntimeError as exc:  # its workers run other code
+            return _fail(f"study run: {exc}", 1)
+        where = f"the Dask cluster at {scheduler}" if scheduler else "this machine"
+        bar = _StudyProgress()
+
+        def on_start(sid: str, stored: int, total: int) -> None:
+            print(sid, flush=True)  # the id first: `study show`, `study sample` and --resume take it
+            again = f", {stored} stored already" if stored else ""
+            _say(f"study {sid}: {total} samples{again}; {engine.workers} workers on {where}; results in {db}")
+            if args.progress:
+                bar.start(stored, total)
+
+        def on_sample(index: int, values: Any, kpis: Any, stored: int, total: int) -> None:
+            if args.progress:
+                bar.update(stored, total)
+
+        def stop(signum: int, frame: object) -> None:  # SIGTERM (a container stopped) as Ctrl-C
+            raise KeyboardInterrupt
+
+        signal.signal(signal.SIGTERM, stop)
+        try:
+            sid = run_study(study, store, engine, on_sample=on_sample, on_start=on_start)
+        except KeyboardInterrupt:
+            bar.close()
+            info = store.info(study.id)
+            _say(
+                f"study {study.id} interrupted: {info['done']} of {info['n_samples']} samples stored; "
+                f"`auv-ppc study run --resume {study.id}` runs the rest"
+            )
+            return 130
+        finally:
+            bar.close()
+            if isinstance(engine, DaskEngine):
+                engine.close()
+        if args.out:
+            write_results_csv(args.out, store, sid)
+        print(json.dumps(json_safe(summary(store, sid)), indent=2))
+    return 0
+
+
+def cmd_study_show(args: argparse.Namespace) -> int:
+    from studies.runner import summary, write_results_csv
+    from studies.store import StudyStore, UnknownStudy
+
+    db = study_db_path(args)
+    if not db.exists():
+        return _fail(f"study show: no study database at {db}")
+    with StudyStore(db) as store:
+        try:
+            info = summary(store, args.id)
+        except UnknownStudy as exc:
+            return _fail(f"study show: {exc} in {db}")
+        if args.out:
+            write_results_csv(args.out, store, args.id)
+        print(json.dumps(json_safe(info), indent=2))
+    return 0
+
+
+def run_command(study: Any, values: dict[str, Any]) -> str | None:
+    """The `auv-ppc run` command line that runs a sample of a preset-based study."""
+    if study.base.preset is None:
+        return None
+    sets = {**study.base.set, **values}
+    parts = ["auv-ppc", "run", "--preset", study.base.preset]
+    for path, value in sets.items():
+        parts += ["--set", f"{path}={json.dumps(value)}"]
+    return " ".join(parts)
+
+
+def cmd_study_sample(args: argparse.Namespace) -> int:
+    from studies.kpis import reproducible, sample_kpis
+    from studies.runner import rerun_sample
+    from studies.store import StudyStore, UnknownStudy
+
+    db = study_db_path(args)
+    if not db.exists():
+        return _fail(f"study sample: no study database at {db}")
+    with StudyStore(db) as store:
+        try:
+            study = store.study(args.id)
+        except UnknownStudy as exc:
+            return _fail(f"study sample: {exc} in {db}")
+        if not 0 <= args.index < study.n_samples:
+            return _fail(f"study sample: INDEX must be within 0..{study.n_samples - 1} (got {args.index})")
+        stored = store.sample(args.id, args.index)
+    values = study.values(args.index)
+    res = rerun_sample(study, args.index)
+    if args.out:
+        res.to_csv(args.out)
+    kpis = sample_kpis(res)
+    report = {
+        "study": args.id,
+        "sample": args.index,
+        "values": values,
+        "status": res.status,
+        "end_cause": res.end_cause,
+        "reason": res.reason,
+        "kpis": kpis,
+        # every KPI but the wall time, compared with the one the study stored (None: not stored)
+        "matches_stored": None if stored is None else reproducible(stored[1]) == reproducible(kpis),
+        "run_command": run_command(study, values),
+    }
+    print(json.dumps(json_safe(report), indent=2))
+    return 0
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    from studies.engines import cpu_count
+    from studies.tune import TuneSpec, best_scenario, tune
+
+    try:
+        spec = TuneSpec.model_validate_json(Path(args.spec).read_text())
+        if args.trials is not None:
+            spec = TuneSpec.model_validate({**spec.model_dump(), "trials": args.trials})
+    except ValidationError as exc:
+        return _fail(["invalid tuning spec:"] + describe(exc))
+    except OSError as exc:
+        return _fail(f"tune: {exc}")
+    workers = args.workers or min(cpu_count(), len(spec.scenarios))
+    _say(
+        f"tune: {spec.trials} trials of {len(spec.scenarios)} scenario(s), {len(spec.params)} "
+        f"parameter(s), objective {spec.objective}; {workers} worker(s)"
+    )
+
+    def on_trial(n: int, params: dict[str, float], value: float, feasible: bool, best: float | None) -> None:
+        if args.progress:
+            ok = "feasible" if feasible else "infeasible"
+            so_far = "none feasible yet" if best is None else f"best {best:.6g}"
+            _say(f"trial {n + 1}/{spec.trials}: {spec.objective} {value:.6g} ({ok}); {so_far}")
+
+    result = tune(spec, workers=workers, on_trial=on_trial)
+    best = result["best"]
+    report: dict[str, Any] = {
+        "objective": spec.objective,
+        "trials": len(result["trials"]),
+        "feasible": sum(t["feasible"] for t in result["trials"]),
+        "best": best,
+    }
+    if best is not None and args.out:
+        sc = best_scenario(spec, best["params"], best["objective"])
+        Path(args.out).write_text(sc.model_dump_json(indent=2) + "\n")
+        report["out"] = args.out
+        report["run_command"] = f"auv-ppc run --scenario {args.out}"
+    print(json.dumps(json_safe(report), indent=2))
+    if best is None:
+        return _fail("tune: no trial was feasible (every funnel held, inputs within the limits)", 1)
+    return 0
 
 
 # --- serve --------------------------------------------------------------------------------------
@@ -572,6 +828,146 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser(
+        "study",
+        formatter_class=_Help,
+        help="sweeps and Monte Carlo studies: run one, show its summary, recompute a sample",
+        description=(
+            "A study is a base scenario plus axes over dotted Scenario paths (grids, uniform or "
+            "normal draws), each sample reproducible from the study's seed and its index "
+            "(README, 'Studies'). Samples run on a local process pool or an existing Dask "
+            "cluster; their KPIs go to DATA_DIR/studies.sqlite3 as they arrive, so an "
+            "interrupted study resumes when run again."
+        ),
+    )
+    study = p.add_subparsers(
+        dest="study_command", required=True, metavar="STUDY_COMMAND", help="run, show or sample (required)"
+    )
+    data_dir_help = (
+        "directory of the study database studies.sqlite3 (default: AUV_PPC_DATA_DIR if set, "
+        f"else {default_data_dir()})"
+    )
+
+    q = study.add_parser(
+        "run",
+        formatter_class=_Help,
+        help="run a study (or the samples of one not yet stored)",
+        description=(
+            "Run every sample of SPEC.json not yet stored, printing the study id first, then a "
+            "progress bar on stderr (plain lines when stderr is not a terminal) and at the end "
+            "the summary as JSON: the fraction held with its 95 % Wilson interval, the end "
+            "causes, KPI quantiles. Exit code 2 for a bad spec (the field named), 130 if "
+            "interrupted (run it again to resume)."
+        ),
+    )
+    q.add_argument("spec", nargs="?", metavar="SPEC.json", help="the study (required unless --resume)")
+    q.add_argument(
+        "--resume",
+        metavar="ID",
+        help="run the missing samples of a stored study instead of SPEC.json (default: off)",
+    )
+    q.add_argument(
+        "--out",
+        metavar="FILE",
+        help=(
+            "also write results.csv: sample, one column per axis (dotted path), status, "
+            "end_cause, held, the KPIs (default: not written; `study show ID --out` writes it later)"
+        ),
+    )
+    q.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="processes of the local pool (default: one per CPU this process may use)",
+    )
+    q.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help=(
+            "run the samples on the Dask cluster of this scheduler instead of a local pool; its "
+            "workers need auv-ppc installed (default: AUV_PPC_DASK_SCHEDULER if set, else local)"
+        ),
+    )
+    q.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="progress on stderr: a bar on a terminal, else a line per tenth (default: on)",
+    )
+    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    q.set_defaults(func=cmd_study_run)
+
+    q = study.add_parser(
+        "show",
+        formatter_class=_Help,
+        help="a stored study's summary as JSON; --out writes its results.csv",
+        description=(
+            "Print a stored study's record and summary as JSON: samples stored of all, status, "
+            "the fraction held with its 95 % Wilson interval, the end causes and KPI quantiles."
+        ),
+    )
+    q.add_argument("id", metavar="ID", help="the study id `study run` printed (required)")
+    q.add_argument("--out", metavar="FILE", help="also write results.csv (default: not written)")
+    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    q.set_defaults(func=cmd_study_show)
+
+    q = study.add_parser(
+        "sample",
+        formatter_class=_Help,
+        help="recompute one sample's full series (deterministic: its KPIs match the stored ones)",
+        description=(
+            "Simulate sample INDEX of a stored study again in this process and print its values, "
+            "status and KPIs as JSON, whether they match the stored ones (every KPI but the wall "
+            "time), and the `auv-ppc run` command that runs the same scenario."
+        ),
+    )
+    q.add_argument("id", metavar="ID", help="the study id (required)")
+    q.add_argument("index", type=int, metavar="INDEX", help="the sample's index, from 0 (required)")
+    q.add_argument(
+        "--out",
+        metavar="FILE",
+        help="write the recorded series as CSV, the columns of `run --out` (default: not written)",
+    )
+    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    q.set_defaults(func=cmd_study_sample)
+
+    p = sub.add_parser(
+        "tune",
+        formatter_class=_Help,
+        help="search gains for the best objective with every funnel held and inputs within limits",
+        description=(
+            "Search the parameters of SPEC.json (dotted Scenario paths with bounds) with optuna's "
+            "seeded TPE sampler: the objective (iae_norm, int_tau_u_sq, int_tau_r_sq or "
+            "input_energy) summed over the spec's scenarios, under the constraints that every "
+            "funnel holds on each and |tau_u|, |tau_r| after 1 s stay within its limits (README, "
+            "'Studies'). Deterministic for a given spec. Prints the best feasible trial as JSON; "
+            "exit 1 if none was feasible, 2 for a bad spec."
+        ),
+    )
+    p.add_argument("spec", metavar="SPEC.json", help="the tuning spec (required)")
+    p.add_argument("--trials", type=int, metavar="N", help="trials to run (default: the spec's)")
+    p.add_argument(
+        "--out",
+        metavar="FILE",
+        help=(
+            "write the best gains as a full Scenario JSON (the first scenario with them), which "
+            "`auv-ppc run --scenario FILE` runs (default: not written)"
+        ),
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="processes running a trial's scenarios (default: one per CPU, at most one per scenario)",
+    )
+    p.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="a line per trial on stderr: its objective, feasibility, the best so far (default: on)",
+    )
+    p.set_defaults(func=cmd_tune)
 
     p = sub.add_parser(
         "reproduce",

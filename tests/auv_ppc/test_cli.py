@@ -116,6 +116,9 @@ OPTIONS = {
     "reproduce": ["--out-dir", "--quick"],
     "serve": ["--host", "--port", "--data-dir", "--log-level"],
     "health": ["--host", "--port", "--url", "--timeout"],
+    # its subcommands' options: tests/studies/test_cli_study.py
+    "study": ["run", "show", "sample"],
+    "tune": ["SPEC.json", "--trials", "--out", "--workers", "--progress", "--no-progress"],
 }
 
 
