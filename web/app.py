@@ -39,6 +39,7 @@ import websockets
 from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
+from server.quotas import client_key
 from server.security import same_secret
 from server.service import RunService
 from sim_core.presets import load_preset
@@ -51,6 +52,9 @@ log = logging.getLogger("auv_ppc.web")
 COOKIE_AGE_S = 365 * 24 * 3600
 #: the relay tells the viser server, per connection, whether the tab starts in demo mode
 DEMO_HEADER = "X-Auv-Ppc-Demo"
+#: ... and who the browser is for the per-client quotas (server.quotas.client_key of its
+#: handshake with the relay: its token, else its address), so a tab's runs count as its own
+CLIENT_HEADER = "X-Auv-Ppc-Client"
 #: the relay's upstream handshake carries this process's secret: the viser server takes
 #: tabs only through the relay, never from a local client that connects to it directly
 RELAY_HEADER = "X-Auv-Ppc-Relay"
@@ -130,7 +134,11 @@ class Dashboard:
             if not self.relayed(client.client_id):  # closed by the gate: no session
                 return
             self.sessions[client.client_id] = Session(
-                self.service, self.loop, client, demo=self.demo_of(client)
+                self.service,
+                self.loop,
+                client,
+                demo=self.demo_of(client),
+                client_key=self._header(client.client_id, CLIENT_HEADER),
             )
 
         @server.on_client_disconnect
@@ -218,7 +226,11 @@ def install_routes(app: FastAPI, dashboard: Dashboard) -> None:
             upstream = await websockets.connect(
                 f"ws://127.0.0.1:{dashboard.port}/",
                 subprotocols=protocols or None,
-                additional_headers={DEMO_HEADER: "1" if demo else "0", RELAY_HEADER: dashboard.relay_secret},
+                additional_headers={
+                    DEMO_HEADER: "1" if demo else "0",
+                    RELAY_HEADER: dashboard.relay_secret,
+                    CLIENT_HEADER: client_key(ws),
+                },
                 max_size=50 * 2**20,
                 compression=None,
                 open_timeout=10,

@@ -118,8 +118,11 @@ class Session:
         loop: asyncio.AbstractEventLoop,
         client: viser.ClientHandle,
         demo: bool = True,
+        client_key: str | None = None,
     ):
         self.service = service
+        #: who the browser is for the per-client quotas (None: in-process, no quotas)
+        self.client_key = client_key
         self.loop = loop
         self.client = client
         self.tracks: dict[str, Track] = {}
@@ -475,9 +478,9 @@ class Session:
         options = RunOptions(speed=controls.SPEEDS[self.speed.value])
         if self.compare.value:
             pair = [with_overrides(sc, {"controller.law": law}) for law in ("ppc", "com")]
-            runs = await self.service.create_group(pair, options)
+            runs = await self.service.create_group(pair, options, client=self.client_key)
         else:
-            runs = [await self.service.create(sc, options)]
+            runs = [await self.service.create(sc, options, client=self.client_key)]
         await self._follow_runs(sc, runs, owned=True)
         beside = " beside the comparison law." if len(runs) > 1 else "."
         self._say(f"Running **{self.preset.value}**{beside}")

@@ -12,7 +12,7 @@ from websockets.exceptions import ConnectionClosed
 
 from auv_ppc.app import build_app
 from tests.server.conftest import test_settings, wait_for
-from web.app import CLIENT_INDEX, CLOSE_NOT_RELAYED, RELAY_HEADER
+from web.app import CLIENT_HEADER, CLIENT_INDEX, CLOSE_NOT_RELAYED, RELAY_HEADER
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -66,6 +66,8 @@ def test_first_visit_cookie_and_the_demo_header_reach_the_viser_connection(tmp_p
                 (cid,) = list(conns)  # the relay's upstream connection, as viser holds it
                 client_handle = type("C", (), {"client_id": cid})()
                 assert dashboard.demo_of(client_handle) is want
+                # and who the browser is, for its tab's quotas: the relay's own client key of it
+                assert dashboard._header(cid, CLIENT_HEADER) == "addr:testclient"
             wait_for(lambda: not conns, 10, 0.05, "the upstream connection to close")
 
 
