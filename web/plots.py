@@ -23,35 +23,32 @@ BOUND_STROKE = "#d03030"
 Y_AXIS_PX = 64  # room for "-1,000,000" at uPlot's default font
 
 
+FUNNEL_UNITS = {"x": "m", "y": "m", "psi": "rad"}
+
+
 def _axes(y_label: str) -> tuple[dict, dict]:
     return ({"label": "t (s)"}, {"label": y_label, "size": Y_AXIS_PX})
 
 
+#: width / height of a plot; in the plot panel's PANEL_WIDTH_PX this keeps the three funnel
+#: plots, their titles and legends within an 800 px high window
+FUNNEL_ASPECT = 2.6
+SIGNAL_ASPECT = 2.2
+
+
 class PlotPanel:
-    def __init__(self, gui):
+    """The funnel plots (``funnels``: e_x, e_y, e_psi, the ones a run is watched by) and the
+    other signals (``signals``: inputs, estimates, Nussbaum gain), each built inside its own
+    container (a tab of the plot panel)."""
+
+    def __init__(self, gui, funnels, signals):
         self.plots: dict = {}
 
-        def bounded(axis: str, unit: str):
-            e = f"e_{axis}"
-            series = (
-                {"label": "t (s)"},
-                {"label": e, "stroke": LAW_STROKES["ppc"], "width": 2},
-                {"label": "upper bound", "stroke": BOUND_STROKE, "dash": [6, 4], "width": 1},
-                {"label": "lower bound", "stroke": BOUND_STROKE, "dash": [6, 4], "width": 1},
-                {"label": f"{e} (51)", "stroke": LAW_STROKES["com"], "width": 1.5, "show": False},
-            )
-            self.plots[e] = gui.add_uplot(
-                (PLACEHOLDER,) * 5,
-                series,
-                title=f"{e} ({unit}) in its funnel",
-                aspect=2.0,
-                scales=X_NOT_TIME,
-                axes=_axes(f"{e} ({unit})"),
-            )
-
-        bounded("x", "m")
-        bounded("y", "m")
-        bounded("psi", "rad")
+        self.gui, self.funnels = gui, funnels
+        self.comparing = False
+        self._order: dict[str, float] = {}
+        for axis in FUNNEL_UNITS:
+            self._bounded(axis)
 
         def lines(key, title, y_label, names, colours):
             series = ({"label": "t (s)"},) + tuple(
@@ -61,24 +58,55 @@ class PlotPanel:
                 (PLACEHOLDER,) * (len(names) + 1),
                 series,
                 title=title,
-                aspect=2.0,
+                aspect=SIGNAL_ASPECT,
                 scales=X_NOT_TIME,
                 axes=_axes(y_label),
             )
 
         # panels drawn clipped when a start-up spike would flatten the rest: a note under each
         self.notes = {}
-        lines("tau", "tau_u (N), tau_r (N m)", "N, N m", ("tau_u", "tau_r"), ("#1e6ee6", "#20a050"))
-        self.notes["tau"] = gui.add_markdown("")
-        lines(
-            "est",
-            "Theta_hat, m11_hat (kg), m33_hat (kg m^2)",
-            "estimate",
-            ("theta_hat", "m11_hat", "m33_hat"),
-            ("#8030c0", "#1e6ee6", "#20a050"),
+        with signals:
+            lines("tau", "tau_u (N), tau_r (N m)", "N, N m", ("tau_u", "tau_r"), ("#1e6ee6", "#20a050"))
+            self.notes["tau"] = gui.add_markdown("")
+            lines(
+                "est",
+                "Theta_hat, m11_hat (kg), m33_hat (kg m^2)",
+                "estimate",
+                ("theta_hat", "m11_hat", "m33_hat"),
+                ("#8030c0", "#1e6ee6", "#20a050"),
+            )
+            self.notes["est"] = gui.add_markdown("")
+            lines("nuss", "N(chi2) and chi2 (Nussbaum gain)", "", ("N(chi2)", "chi2"), ("#c03030", "#606060"))
+
+    def _bounded(self, axis: str) -> None:
+        """The plot of e_axis between its bounds, with the comparison law's e_axis when
+        comparing. Built again when that changes: a series hidden with uPlot's ``show``
+        still has its legend entry (the phantom "e_x (51)" with Compare off)."""
+        e, unit = f"e_{axis}", FUNNEL_UNITS[axis]
+        series: tuple = (
+            {"label": "t (s)"},
+            {"label": e, "stroke": LAW_STROKES["ppc"], "width": 2},
+            {"label": "upper bound", "stroke": BOUND_STROKE, "dash": [6, 4], "width": 1},
+            {"label": "lower bound", "stroke": BOUND_STROKE, "dash": [6, 4], "width": 1},
         )
-        self.notes["est"] = gui.add_markdown("")
-        lines("nuss", "N(chi2) and chi2 (Nussbaum gain)", "", ("N(chi2)", "chi2"), ("#c03030", "#606060"))
+        if self.comparing:
+            other = {"label": f"{e}, {view.LAW_NAMES['com']}", "stroke": LAW_STROKES["com"], "width": 1.5}
+            series = series + (other,)
+        old = self.plots.pop(e, None)
+        if old is not None:
+            old.remove()
+        with self.funnels:
+            h = self.gui.add_uplot(
+                (PLACEHOLDER,) * len(series),
+                series,
+                title=f"{e} ({unit}) in its funnel",
+                aspect=FUNNEL_ASPECT,
+                scales=X_NOT_TIME,
+                axes=_axes(f"{e} ({unit})"),
+                order=self._order.get(e),
+            )
+        self._order.setdefault(e, h.order)
+        self.plots[e] = h
 
     def clear(self) -> None:
         for h in self.plots.values():
@@ -89,10 +117,11 @@ class PlotPanel:
 
     def compare(self, on: bool) -> None:
         """Show (or hide) the comparison law's error beside the paper's law's."""
-        for e in ("e_x", "e_y", "e_psi"):
-            h = self.plots[e]
-            if h.series[4].get("show") != on:
-                h.series = h.series[:4] + ({**h.series[4], "show": on},)
+        if on == self.comparing:
+            return
+        self.comparing = on
+        for axis in FUNNEL_UNITS:
+            self._bounded(axis)
 
     def update(self, rows: np.ndarray, other: np.ndarray | None = None) -> None:
         """Draw the window ending at the last of ``rows`` (the paper's law, or the one law);
@@ -105,11 +134,15 @@ class PlotPanel:
         for axis in ("x", "y", "psi"):
             e = f"e_{axis}"
             mine = f(r[:, COL[e]])
-            # the hidden comparison series repeats e when there is none (all-NaN stops uPlot)
-            cmp = mine
-            if other is not None and len(other):
-                cmp = f(np.interp(t, other[:, COL["t"]], other[:, COL[e]], left=np.nan, right=np.nan))
-            self.plots[e].data = (t, mine, f(r[:, COL[f"ebar_{axis}"]]), f(-r[:, COL[f"elow_{axis}"]]), cmp)
+            data = (t, mine, f(r[:, COL[f"ebar_{axis}"]]), f(-r[:, COL[f"elow_{axis}"]]))
+            if self.comparing:
+                # the comparison law's e at the same times (e itself before it has rows:
+                # an all-NaN series stops uPlot drawing)
+                cmp = mine
+                if other is not None and len(other):
+                    cmp = f(np.interp(t, other[:, COL["t"]], other[:, COL[e]], left=np.nan, right=np.nan))
+                data = data + (cmp,)
+            self.plots[e].data = data
         self._clipped("tau", t, r[:, [COL["tau_u"], COL["tau_r"]]])
         self._clipped("est", t, r[:, [COL["theta_hat"], COL["m11_hat"], COL["m33_hat"]]])
         self.plots["nuss"].data = (t, f(r[:, COL["N2"]]), f(r[:, COL["chi2"]]))

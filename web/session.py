@@ -49,10 +49,7 @@ DEMO_CAPTION = (
     "coloured box around the ball is the error the controller promised never to exceed: "
     "watch it shrink. Green means the vehicle is well inside, red that it is at the edge."
 )
-PLOTS_CAPTION = (
-    "Each plot is one error (blue) between its two promised bounds (red dashes), "
-    "which close in over time. The controller must keep the blue line between them."
-)
+PLOTS_CAPTION = "Blue: the error. Red dashes: the bounds promised, closing in. Blue must stay between."
 RESULTS_CAPTION = (
     "When the run ends, the table says how fast each error settled and how hard the controller pushed."
 )
@@ -61,15 +58,30 @@ PLAIN_CAPTION = (
     "reference point; box: the region the errors must stay in (green inside, red at "
     "the bound). Drag a gain slider while it runs."
 )
-# demo mode: larger type and one big Run button (viser renders this <style> into the page)
+# demo mode: larger type and one big Run button in the control panel (docked left; viser
+# renders this <style> into the page), the plot panel keeps its size so its plots fit
 DEMO_STYLE = """<style>
-.mantine-Paper-root, .mantine-Paper-root .mantine-Text-root,
-.mantine-Paper-root label, .mantine-Paper-root input, .mantine-Paper-root p,
-.mantine-Paper-root td, .mantine-Paper-root th { font-size: 1.15rem !important; }
-.mantine-Paper-root button.mantine-Button-root { height: 3.6rem !important; }
-.mantine-Paper-root button.mantine-Button-root .mantine-Button-label {
+[data-dock-region="left"] .mantine-Text-root, [data-dock-region="left"] label,
+[data-dock-region="left"] input, [data-dock-region="left"] p,
+[data-dock-region="left"] td, [data-dock-region="left"] th { font-size: 1.15rem !important; }
+[data-dock-region="left"] button.mantine-Button-root { height: 3.6rem !important; }
+[data-dock-region="left"] button.mantine-Button-root .mantine-Button-label {
   font-size: 1.5rem !important; font-weight: 700 !important; }
 </style>"""
+
+
+#: the layout at 1280x800: controls docked left, plots docked right, the scene between them
+#: (1280 - 330 - 410 = 540 px of canvas, 42 %)
+CONTROLS_WIDTH_PX = 330
+PANEL_WIDTH_PX = 410
+
+
+def place_panels(gui: viser.GuiApi, plots: viser.PanelHandle) -> None:
+    """Dock the control panel left and the plot panel right, at their widths."""
+    gui.main_panel.dock_left()
+    gui.main_panel.set_width(CONTROLS_WIDTH_PX)
+    plots.dock_right()
+    plots.set_width(PANEL_WIDTH_PX)
 
 
 class Track:
@@ -178,7 +190,7 @@ class Session:
 
     def _build_gui(self, demo: bool) -> None:
         gui = self.client.gui
-        gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
+        gui.configure_theme(dark_mode=False, show_logo=False)
         self.demo = gui.add_checkbox(
             "Demo mode", demo, hint="large type, plain captions, one big Run button; off shows every control"
         )
@@ -219,9 +231,6 @@ class Session:
         self.scenario_folder = gui.add_folder("Scenario details", expand_by_default=False)
         with self.scenario_folder:
             self._build_scenario_inputs()
-        with gui.add_folder("Plots"):
-            self.plots_caption = gui.add_markdown(PLOTS_CAPTION, visible=demo)
-            self.plots = PlotPanel(gui)
         self.gains_folder = gui.add_folder("Gains", expand_by_default=False)
         with self.gains_folder:
             gui.add_markdown(
@@ -230,12 +239,20 @@ class Session:
             )
             self.gain_inputs = self._build_gains()
             self.reset_gains_btn = gui.add_button("Reset to paper")
-        with gui.add_folder("Results"):
+
+        # the plot panel, docked right: the funnels first, the rest one click away in tabs
+        panel = gui.add_panel()
+        funnels = panel.add_tab("Funnels", viser.Icon.CHART_LINE)
+        signals = panel.add_tab("Signals", viser.Icon.WAVE_SINE)
+        with funnels:
+            self.plots_caption = gui.add_markdown(PLOTS_CAPTION, visible=demo)
+        self.plots = PlotPanel(gui, funnels, signals)
+        with panel.add_tab("Results", viser.Icon.TABLE):
             self.results_caption = gui.add_markdown(RESULTS_CAPTION, visible=demo)
             self.metrics_md = gui.add_markdown(view.metrics_table({}))
             self.links_md = gui.add_markdown("")
-        self.history_folder = gui.add_folder("History", expand_by_default=False)
-        with self.history_folder:
+        self.history_tab = panel.add_tab("History", viser.Icon.HISTORY)
+        with self.history_tab:
             self.history = gui.add_dropdown("Past run", ("(press Refresh)",))
             self.refresh_btn = gui.add_button("Refresh", icon=viser.Icon.REFRESH)
             self.run_id_in = gui.add_text("Run id", "", hint="a run's id, from this list or the API")
@@ -252,6 +269,7 @@ class Session:
                 hint="play the replay from the timeline, at the Speed above",
             )
             self.history_md = gui.add_markdown("")
+        place_panels(gui, panel)
 
         self.demo.on_update(lambda _: self._set_demo(self.demo.value))
         self.run_btn.on_click(lambda _: self._spawn(self._run()))
@@ -324,7 +342,6 @@ class Session:
             self.speed,
             self.scenario_folder,
             self.gains_folder,
-            self.history_folder,
         ):
             h.visible = not on
         if on and self.preset.value != view.PRESET_LABELS[view.DEFAULT_PRESET] and not self.tracks:

@@ -118,16 +118,19 @@ def newest(server) -> dict:
 
 
 def scene_pixels(page):
-    """The viewport left of the control panel (the 3D scene only), as an RGB array.
+    """The viewport between the control panel (docked left) and the plot panel (docked
+    right): the 3D scene only, as an RGB array.
 
     From a page screenshot, not ``locator("canvas")``: the uPlot panels are canvases too,
     and which canvas comes first is not the scene's to promise."""
     import numpy as np
     from PIL import Image
 
-    panel = page.locator(".uplot").first.bounding_box()
-    width = int(panel["x"]) - 40 if panel else 800
-    png = page.screenshot(clip={"x": 0, "y": 150, "width": max(200, width), "height": 800})
+    controls = page.locator('[data-dock-region="left"]').first.bounding_box()
+    plots = page.locator('[data-dock-region="right"]').first.bounding_box()
+    x0 = int(controls["x"] + controls["width"]) + 10 if controls else 0
+    x1 = int(plots["x"]) - 10 if plots else x0 + 800
+    png = page.screenshot(clip={"x": x0, "y": 150, "width": max(200, x1 - x0), "height": 800})
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=int)
 
 
@@ -247,7 +250,9 @@ def test_paper_case_1_says_in_words_why_the_printed_gains_lose_the_vehicle(page,
     page.get_by_text("The paper's law lost the vehicle").wait_for(timeout=90_000)
     assert page.get_by_text("outran the additional control").is_visible()
     assert sim_time(page) > 1.0
-    # the metrics table, the download links, and the smallest change that holds
+    # the metrics table, the download links (in the Results tab), and the smallest change
+    # that holds
+    open_folder(page, "Results")
     assert page.get_by_text("paper (32)").first.is_visible()
     link = page.get_by_role("link", name="CSV").first
     assert "/api/runs/" in link.get_attribute("href")
@@ -373,6 +378,7 @@ def test_scenario_edits_before_a_run_reach_the_run(page, server):
     sc = newest(server)["scenario"]
     assert sc["duration"] == 12.0
     page.get_by_text("held all three errors inside their funnels").wait_for(timeout=60_000)
+    open_folder(page, "Results")
     assert page.get_by_text("settling time of e_x (s)").is_visible()
 
 
@@ -410,8 +416,10 @@ def test_history_replays_a_stored_run_with_a_timeline(page, server):
     box = track.bounding_box()
     page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
     wait_for(lambda: 9.0 < sim_time(page) < 11.0, 20, 0.2, "the replay at about t = 10 s")
-    assert page.get_by_text("settling time of e_x (s)").is_visible()
     shot(page, "web-replay-middle.png")
+    open_folder(page, "Results")
+    assert page.get_by_text("settling time of e_x (s)").is_visible()
+    open_folder(page, "History")
     # Play runs the replay on from there (at the Speed, 10x) to its end
     page.get_by_role("button", name="Play replay").click()
     wait_for(lambda: sim_time(page) == pytest.approx(20.0, abs=0.02), 20, 0.1, "the replay to play out")
@@ -476,3 +484,59 @@ def test_pause_holds_the_simulated_time_and_resume_and_reset_work(page, server):
         0.1,
         "the run to be cancelled",
     )
+
+
+# --- the layout at 1280x800 (issue 9) -------------------------------------------------------
+
+SMALL = {"width": 1280, "height": 800}
+
+# the fraction of the window where the topmost element is the 3D scene's canvas (the canvas
+# not inside a uPlot panel), on a grid of points over the whole window
+SCENE_SHARE_JS = """() => {
+  const scene = [...document.querySelectorAll('canvas')].filter(c => !c.closest('.uplot'))
+    .sort((a, b) => b.width * b.height - a.width * a.height)[0];
+  let hits = 0, n = 0;
+  for (let i = 0; i < 40; i++) for (let j = 0; j < 25; j++) {
+    const x = (i + 0.5) * innerWidth / 40, y = (j + 0.5) * innerHeight / 25;
+    n++; if (document.elementFromPoint(x, y) === scene) hits++;
+  }
+  return hits / n;
+}"""
+
+
+def close_notifications(page) -> None:
+    """Close viser's toasts (here: "Software WebGL rendering detected", which a browser with
+    a GPU does not show), so they do not count against the scene's share of the window."""
+    for button in page.locator(".mantine-Notification-root button").all():
+        button.click()
+    wait_for(lambda: page.locator(".mantine-Notification-root").count() == 0, 10, 0.1, "no toast")
+
+
+def funnel_plot_boxes(page) -> list[dict]:
+    return [page.locator(".uplot").nth(i).bounding_box() for i in range(3)]
+
+
+@pytest.mark.parametrize("demo", ["0", "1"])
+def test_scene_and_the_three_funnel_plots_are_in_view_at_1280x800_during_a_run(browser_context, server, demo):
+    page = browser_context.new_page()
+    page.set_viewport_size(SMALL)
+    page.set_default_timeout(30_000)
+    try:
+        page.goto(server.base + f"/?demo={demo}")
+        page.get_by_role("button", name="Run").first.click()
+        wait_for(lambda: sim_time(page) > 0.5, 60, 0.2, "the run to move")
+        close_notifications(page)
+        titles = ("e_x (m) in its funnel", "e_y (m) in its funnel", "e_psi (rad) in its funnel")
+        for title, box in zip(titles, funnel_plot_boxes(page)):
+            assert page.get_by_text(title).is_visible()
+            assert box is not None, title
+            assert box["width"] >= 280 and box["height"] >= 120, (title, box)
+            assert box["x"] >= 0 and box["y"] >= 0, (title, box)
+            assert box["x"] + box["width"] <= SMALL["width"], (title, box)
+            assert box["y"] + box["height"] <= SMALL["height"], (title, box)
+        assert page.evaluate("() => document.scrollingElement.scrollHeight") <= SMALL["height"]
+        share = wait_for(lambda: page.evaluate(SCENE_SHARE_JS), 10, 0.2, "the scene canvas")
+        assert share >= 0.40, share
+        shot(page, f"web-layout-1280x800-demo{demo}.png")
+    finally:
+        page.close()
