@@ -2,9 +2,14 @@
 
 ``/world/grid`` the ground; ``/world/reference/path`` (whole, faint), ``.../ahead`` (the next
 ``AHEAD_S`` seconds, bright), ``.../point`` (where the vehicle should be now) and
-``.../funnel`` (the prescribed-performance box around it); ``/world/{law}/vehicle`` (a hull
+``.../funnel`` (the prescribed-performance region around it: a translucent fill, with
+``.../funnel_edge/*``, its edges coloured by margin, and ``.../funnel_x``, ``.../funnel_y``,
+its half-widths written beside it); ``/world/heading/ray/*`` (the allowed heading range, two
+rays from the vehicle) and ``/world/heading/label``; ``/world/alarm/*`` (where a diverged run left
+its funnel: a red ring at the vehicle and the sentence); ``/world/{law}/vehicle`` (a hull
 with a heading line) and ``/world/{law}/trail/*`` for the paper's law (``ppc``) and the
 comparison law (``com``). Live runs append trail chunks; a replay redraws one trail node.
+Every node of the region is created once and then updated in place.
 """
 
 from __future__ import annotations
@@ -21,7 +26,14 @@ from web.view import COL
 LAW_COLOURS = {"ppc": (30, 110, 230), "com": (230, 120, 20)}
 REFERENCE_COLOUR = (200, 30, 160)
 AHEAD_S = 10.0  # the bright part of the reference: this many seconds ahead of the point
-FOLLOW_OFFSET = np.array([-4.0, -16.0, 24.0])  # camera from the vehicle, m
+# camera from the vehicle, m: close enough that the funnel's steady width (1.6 m in the
+# demos) is a clear region around the vehicle, far enough for its start width (8 m)
+FOLLOW_OFFSET = np.array([-2.0, -9.0, 13.0])
+OUTLINE_PX = 5.0  # the alarm ring, screen pixels
+EDGE_M = 0.12  # the funnel outline's bars, m across
+ALARM_RED = (220, 30, 30)
+WEDGE_RADIUS = 3.0  # m
+LABEL_SCALE = 1.4  # the half-widths beside the funnel, x viser's default label size
 REPLAY_TRAIL_POINTS = 4000
 
 
@@ -64,6 +76,8 @@ class SceneView:
         self._path: viser.LineSegmentsHandle | None = None
         self._ahead: viser.LineSegmentsHandle | None = None
         self._funnel: viser.BoxHandle | None = None
+        self._region: dict = {}  # edges, rays, labels: created with the first funnel row
+        self._alarm: dict = {}
         self._ref_t = np.zeros(0)
         self._ref_xy = np.zeros((0, 2))
         self._trails: dict[str, list] = {"ppc": [], "com": []}
@@ -130,6 +144,10 @@ class SceneView:
         if self._funnel is not None:
             self._funnel.remove()
             self._funnel = None
+        for h in (*self._region.values(), self._alarm.get("ring"), self._alarm.get("sentence")):
+            if h is not None:
+                h.remove()
+        self._region, self._alarm = {}, {}
         self.vehicles["com"].visible = False
 
     def show_laws(self, laws) -> None:
@@ -180,7 +198,7 @@ class SceneView:
         self._draw_ahead(float(row[COL["t"]]))
         centre, size, c = view.funnel_box(row)
         if all(math.isfinite(v) for v in (*centre, *size)) and min(size) > 0:
-            dims, pos = (size[0], size[1], 0.08), (centre[0], centre[1], -0.1)
+            dims, pos = (size[0], size[1], 0.04), (centre[0], centre[1], -0.05)
             colour = view.closeness_color(c)
             if self._funnel is None:
                 self._funnel = self.client.scene.add_box(
@@ -188,17 +206,124 @@ class SceneView:
                     color=colour,
                     dimensions=dims,
                     position=pos,
-                    opacity=0.35,
+                    opacity=0.25,
                     cast_shadow=False,
                     receive_shadow=False,
                 )
             else:
                 self._funnel.dimensions, self._funnel.position = dims, pos
                 self._funnel.color = colour
+            self._draw_region(row)
         if self.follow:
             target = np.array([float(row[COL["x"]]), float(row[COL["y"]]), 0.0])
             if np.all(np.isfinite(target)):
                 self._look(target)
+
+    def _draw_region(self, row: np.ndarray) -> None:
+        """The funnel's outline (four bars, each by its margin), its half-widths beside it,
+        and the heading range (two rays from the vehicle).
+
+        Every node is a box or a label moved, resized and recoloured in place: viser 1.1.1's
+        client keeps the geometry a line-segments or mesh node was created with when its
+        points or vertices are assigned, and nodes created anew each frame arrive seconds
+        late under software GL (the trail chunks show that lag)."""
+        scene, r = self.client.scene, self._region
+        xd, yd = float(row[COL["x_d"]]), float(row[COL["y_d"]])
+        ebar = {a: float(row[COL[f"ebar_{a}"]]) for a in ("x", "y", "psi")}
+        elow = {a: float(row[COL[f"elow_{a}"]]) for a in ("x", "y", "psi")}
+        if not all(math.isfinite(v) for v in (*ebar.values(), *elow.values(), xd, yd)):
+            return
+        for k, (centre, size, c) in enumerate(view.funnel_edges(row, EDGE_M)):
+            dims, pos = (size[0], size[1], 0.06), (centre[0], centre[1], 0.0)
+            key = f"edge{k}"
+            colour = ALARM_RED if self._alarm.get("edge") == k else view.closeness_color(c)
+            if key not in r:
+                r[key] = scene.add_box(
+                    f"/world/reference/funnel_edge/{k}",
+                    color=colour,
+                    dimensions=dims,
+                    position=pos,
+                    cast_shadow=False,
+                    receive_shadow=False,
+                )
+            else:
+                r[key].dimensions, r[key].position, r[key].color = dims, pos, colour
+        c_psi = view.funnel_closeness(float(row[COL["e_psi"]]), ebar["psi"], elow["psi"])
+        rays = view.heading_rays(row, WEDGE_RADIUS)
+        ray_ok = all(math.isfinite(v) for (cx, cy), a in rays for v in (cx, cy, a))
+        for k, ((cx, cy), a) in enumerate(rays if ray_ok else []):
+            key = f"ray{k}"
+            colour = ALARM_RED if self._alarm.get("edge") == "psi" else view.closeness_color(c_psi)
+            pos, wxyz = (cx, cy, 0.05), view.yaw_wxyz(a)
+            if key not in r:
+                r[key] = scene.add_box(
+                    f"/world/heading/ray/{k}",
+                    color=colour,
+                    dimensions=(WEDGE_RADIUS, EDGE_M * 0.6, 0.04),
+                    position=pos,
+                    wxyz=wxyz,
+                    cast_shadow=False,
+                    receive_shadow=False,
+                )
+            else:
+                r[key].position, r[key].wxyz, r[key].color = pos, wxyz, colour
+        x, y = float(row[COL["x"]]), float(row[COL["y"]])
+        tip = (2 * rays[1][0][0] - x, 2 * rays[1][0][1] - y) if ray_ok else (xd, yd)  # the upper ray's end
+        psi_text = view.half_width_text(math.degrees(ebar["psi"]), math.degrees(elow["psi"]), "°", digits=0)
+        labels = (
+            (
+                "x",
+                "/world/reference/funnel_x",
+                "x " + view.half_width_text(ebar["x"], elow["x"], "m"),
+                (xd + ebar["x"] + 0.3, yd, 0.1),
+                "center-left",
+            ),
+            (
+                "y",
+                "/world/reference/funnel_y",
+                "y " + view.half_width_text(ebar["y"], elow["y"], "m"),
+                (xd, yd + ebar["y"] + 0.3, 0.1),
+                "bottom-center",
+            ),
+            ("psi", "/world/heading/label", "heading " + psi_text, (tip[0], tip[1], 0.1), "center-left"),
+        )
+        for key, name, text, at, anchor in labels:
+            if key not in r:
+                r[key] = scene.add_label(
+                    name, text, position=at, anchor=anchor, font_screen_scale=LABEL_SCALE
+                )
+            else:
+                r[key].text, r[key].position = text, at
+
+    def mark_divergence(self, row: np.ndarray, sentence: str) -> None:
+        """Where a run left its funnel: the offending bound red, a red ring at the vehicle,
+        and ``sentence`` written beside it."""
+        scene = self.client.scene
+        axis, side = view.offending_bound(row)
+        for h in (self._alarm.pop("ring", None), self._alarm.pop("sentence", None)):
+            if h is not None:
+                h.remove()
+        self._alarm["edge"] = "psi" if axis == "psi" else view.FUNNEL_EDGES.index((axis, side))
+        self.reference_at(row)
+        x, y = float(row[COL["x"]]), float(row[COL["y"]])
+        if not (math.isfinite(x) and math.isfinite(y)):
+            x, y = float(row[COL["x_d"]]), float(row[COL["y_d"]])
+        ring = np.linspace(0.0, 2 * math.pi, 33)
+        pts = np.c_[x + 1.6 * np.cos(ring), y + 1.6 * np.sin(ring), np.full(33, 0.1)].astype(np.float32)
+        self._alarm["ring"] = scene.add_line_segments(
+            "/world/alarm/ring",
+            np.stack([pts[:-1], pts[1:]], axis=1),
+            colors=ALARM_RED,
+            thickness=OUTLINE_PX,
+            thickness_units="screen",
+        )
+        self._alarm["sentence"] = scene.add_label(
+            "/world/alarm/sentence",
+            sentence,
+            position=(x, y - 1.8, 0.1),
+            anchor="top-center",
+            font_screen_scale=LABEL_SCALE * 1.3,
+        )
 
     def look_at_start(self) -> None:
         """Put the camera on the reference's start again, sent even if viser believes the

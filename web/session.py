@@ -754,6 +754,12 @@ class Session:
         self.fix_btn.visible = self._fix is not None
         self._say("\n\n".join(words))
         self._show_results(tracks)
+        lost = next((t for t in tracks if t.status == RunStatus.DIVERGED and len(t.rows)), None)
+        if lost is not None:  # the scene shows where and what, as the panel says it
+            with self._draw_lock, self.client.atomic():
+                self.scene.mark_divergence(
+                    lost.rows[-1], view.status_sentence(lost.status, lost.reason, lost.t, lost.law)
+                )
 
     def _show_results(self, tracks: list[Track]) -> None:
         self.metrics_md.content = view.metrics_table({t.law: t.metrics or {} for t in tracks})

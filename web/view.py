@@ -348,3 +348,75 @@ def demo_on(visits_cookie: str | None, demo_cookie: str | None) -> bool:
     if demo_cookie in ("0", "1"):
         return demo_cookie == "1"
     return _visits(visits_cookie) <= 1
+
+
+# --- the funnel region drawn in 3D ------------------------------------------------------------
+
+#: the four edges of the funnel rectangle: (axis, side), side +1 the upper bound ebar, -1 the
+#: lower bound elow; in this order in ``funnel_edges``
+FUNNEL_EDGES = (("x", 1), ("x", -1), ("y", 1), ("y", -1))
+
+
+def side_closeness(e: float, ebar: float, elow: float, side: int) -> float:
+    """How close ``e`` is to one bound of ``-elow < e < ebar``: 0 when it is on the other
+    side of zero, 1 on (or past) the bound; a non-finite value gives 1."""
+    if not all(math.isfinite(v) for v in (e, ebar, elow)):
+        return 1.0
+    bound = ebar if side > 0 else elow
+    if bound <= 0:
+        return 1.0
+    return float(min(1.0, max(0.0, side * e) / bound))
+
+
+def funnel_edges(
+    row: np.ndarray, thickness: float
+) -> list[tuple[tuple[float, float], tuple[float, float], float]]:
+    """The outline of the funnel region at ``row`` as four bars, in the order of
+    ``FUNNEL_EDGES`` (the edge x = x_d + ebar_x first): each its centre (x, y), its size
+    (in x, in y; ``thickness`` across) and how close the vehicle is to that bound (0 .. 1)."""
+    xd, yd = float(row[COL["x_d"]]), float(row[COL["y_d"]])
+    x0, x1 = xd - float(row[COL["elow_x"]]), xd + float(row[COL["ebar_x"]])
+    y0, y1 = yd - float(row[COL["elow_y"]]), yd + float(row[COL["ebar_y"]])
+    w, h, t = x1 - x0 + thickness, y1 - y0 + thickness, thickness
+    shapes = (((x1, (y0 + y1) / 2), (t, h)), ((x0, (y0 + y1) / 2), (t, h)))
+    shapes += ((((x0 + x1) / 2, y1), (w, t)), (((x0 + x1) / 2, y0), (w, t)))
+    out = []
+    for (axis, side), (centre, size) in zip(FUNNEL_EDGES, shapes):
+        e, ebar, elow = (float(row[COL[f"{k}_{axis}"]]) for k in ("e", "ebar", "elow"))
+        out.append((centre, size, side_closeness(e, ebar, elow, side)))
+    return out
+
+
+def offending_bound(row: np.ndarray) -> tuple[str, int]:
+    """The (axis, side) of ``FUNNEL_EDGES`` plus ("psi", +-1) whose bound the error is
+    nearest (or furthest past): where a diverged run left its funnel."""
+    best, where = -1.0, ("x", 1)
+    for axis in ("x", "y", "psi"):
+        e, ebar, elow = (float(row[COL[f"{k}_{axis}"]]) for k in ("e", "ebar", "elow"))
+        for side in (1, -1):
+            bound = ebar if side > 0 else elow
+            ratio = side * e / bound if math.isfinite(e) and bound > 0 else math.inf
+            if ratio > best:
+                best, where = ratio, (axis, side)
+    return where
+
+
+def half_width_text(ebar: float, elow: float, unit: str, digits: int = 2) -> str:
+    """The funnel's half-widths as written beside it: "±0.80 m" when the two bounds agree
+    to the digits shown, else "+0.80 / −0.50 m"."""
+    if not (math.isfinite(ebar) and math.isfinite(elow)):
+        return f"? {unit}"
+    a, b = f"{ebar:.{digits}f}", f"{elow:.{digits}f}"
+    return f"±{a} {unit}" if a == b else f"+{a} / −{b} {unit}"
+
+
+def heading_rays(row: np.ndarray, radius: float) -> list[tuple[tuple[float, float], float]]:
+    """The allowed heading range as two rays of length ``radius`` from the vehicle, at
+    psi_alpha - elow_psi and psi_alpha + ebar_psi (e_psi = psi - psi_alpha must stay
+    between them): each ray's midpoint (x, y) and its angle (rad)."""
+    x, y = float(row[COL["x"]]), float(row[COL["y"]])
+    centre = float(row[COL["psi_alpha"]])
+    out = []
+    for a in (centre - float(row[COL["elow_psi"]]), centre + float(row[COL["ebar_psi"]])):
+        out.append(((x + radius / 2 * math.cos(a), y + radius / 2 * math.sin(a)), a))
+    return out

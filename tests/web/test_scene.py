@@ -40,10 +40,13 @@ class Scene:
         return self._add("frame", name, **kw)
 
     def add_mesh_simple(self, name, vertices, faces, **kw):
-        return self._add("mesh", name, vertices=vertices, faces=faces)
+        return self._add("mesh", name, vertices=vertices, faces=faces, **kw)
 
     def add_line_segments(self, name, points, **kw):
-        return self._add("lines", name, points=points)
+        return self._add("lines", name, points=points, **kw)
+
+    def add_label(self, name, text, **kw):
+        return self._add("label", name, text=text, **kw)
 
     def add_icosphere(self, name, **kw):
         return self._add("sphere", name, **kw)
@@ -124,7 +127,7 @@ def test_funnel_box_is_one_node_updated_and_the_camera_sets_position_first():
     rows = rows_along(5)
     scene.reference_at(rows[2])
     scene.reference_at(rows[4])
-    boxes = [n for k, n in client.scene.log if k == "box"]
+    boxes = [n for k, n in client.scene.log if k == "box" and n == "/world/reference/funnel"]
     assert boxes == ["/world/reference/funnel"]  # created once, then updated in place
     box = client.scene.nodes["/world/reference/funnel"]
     assert box.position[0] == pytest.approx(rows[4, COL["x_d"]])
@@ -139,3 +142,39 @@ def test_start_camera_looks_at_the_start_of_the_reference():
     position, look_at = start_camera(sc)
     assert np.allclose(np.subtract(position, look_at), FOLLOW_OFFSET)
     assert look_at[2] == 0.0
+
+
+def test_funnel_region_nodes_are_created_once_then_updated_in_place():
+    client = Client()
+    scene = SceneView(client)
+    rows = rows_along(5)
+    rows[:, COL["e_x"]] = 0.9  # near the upper x bound (1.0)
+    for row in rows:
+        scene.reference_at(row)
+    made = [n for k, n in client.scene.log if "funnel_" in n or "/heading/" in n]
+    assert len(made) == len(set(made)) == 4 + 2 + 3  # four edges, two rays, three labels
+    assert not [n for k, n in client.scene.log if k == "remove"]
+    nodes = client.scene.nodes
+    assert nodes["/world/reference/funnel_x"].text == "x ±1.00 m"
+    assert nodes["/world/heading/label"].text == "heading ±57 °"
+    # the edge the vehicle is near (x's upper bound, edge 0) is red-ish, the opposite green
+    near, far = nodes["/world/reference/funnel_edge/0"].color, nodes["/world/reference/funnel_edge/1"].color
+    assert near[0] > 200 and near[1] < 100
+    assert tuple(far) == (40, 170, 80)
+    assert nodes["/world/reference/funnel_edge/0"].position[0] == pytest.approx(rows[-1, COL["x_d"]] + 1.0)
+
+
+def test_a_divergence_turns_the_offending_bound_red_and_writes_the_sentence():
+    client = Client()
+    scene = SceneView(client)
+    row = rows_along(3)[-1].copy()
+    row[COL["e_y"]] = -1.2  # past the lower y bound
+    scene.reference_at(row)
+    scene.mark_divergence(row, "e_y left its funnel at t = 0.20 s")
+    nodes = client.scene.nodes
+    assert tuple(nodes["/world/reference/funnel_edge/3"].color) == (220, 30, 30)  # ("y", -1)
+    assert tuple(nodes["/world/reference/funnel_edge/2"].color) != (220, 30, 30)
+    assert nodes["/world/alarm/sentence"].text == "e_y left its funnel at t = 0.20 s"
+    assert "/world/alarm/ring" in nodes
+    scene.clear_runs()
+    assert nodes["/world/alarm/ring"].removed and nodes["/world/reference/funnel_edge/3"].removed

@@ -267,3 +267,46 @@ def test_robust_limit_either_holds_everything_or_says_it_does_not(values):
     assert peak == pytest.approx(max(abs(v) for v in values))
     if peak > limit:  # clipped: the peak is far above the typical value
         assert peak > 4.0 * limit / 1.25 * (1 - 1e-12)
+
+
+def _funnel_row(e=(0.0, 0.0, 0.0), ebar=(1.0, 1.0, 0.5), elow=(1.0, 0.5, 0.5)):
+    row = np.zeros(len(view.COL))
+    for k, axis in enumerate(("x", "y", "psi")):
+        row[view.COL[f"e_{axis}"]] = e[k]
+        row[view.COL[f"ebar_{axis}"]] = ebar[k]
+        row[view.COL[f"elow_{axis}"]] = elow[k]
+    row[view.COL["x_d"]], row[view.COL["y_d"]] = 10.0, -5.0
+    return row
+
+
+def test_funnel_edges_are_bars_on_the_bounds_around_the_reference():
+    edges = view.funnel_edges(_funnel_row(e=(0.5, 0.0, 0.0)), thickness=0.1)
+    (cx0, _), (tx, hy), c0 = edges[0]  # FUNNEL_EDGES[0]: x's upper bound, x_d + ebar_x
+    assert cx0 == pytest.approx(11.0) and tx == pytest.approx(0.1) and hy == pytest.approx(1.6)
+    assert edges[1][0][0] == pytest.approx(9.0)
+    assert edges[2][0][1] == pytest.approx(-4.0) and edges[3][0][1] == pytest.approx(-5.5)
+    assert edges[2][1][0] == pytest.approx(2.1)
+    assert c0 == pytest.approx(0.5) and edges[1][2] == 0.0
+
+
+def test_side_closeness_and_the_offending_bound():
+    assert view.side_closeness(0.5, 1.0, 2.0, +1) == pytest.approx(0.5)
+    assert view.side_closeness(0.5, 1.0, 2.0, -1) == 0.0
+    assert view.side_closeness(-1.0, 1.0, 2.0, -1) == pytest.approx(0.5)
+    assert view.side_closeness(float("nan"), 1.0, 1.0, 1) == 1.0
+    assert view.offending_bound(_funnel_row(e=(0.2, -0.49, 0.1))) == ("y", -1)
+    assert view.offending_bound(_funnel_row(e=(0.2, 0.1, 0.6))) == ("psi", 1)
+
+
+def test_half_width_text():
+    assert view.half_width_text(0.8, 0.8, "m") == "±0.80 m"
+    assert view.half_width_text(3.0, 5.0, "m") == "+3.00 / −5.00 m"
+    assert view.half_width_text(float("inf"), 1.0, "m") == "? m"
+
+
+def test_heading_rays_bound_the_allowed_heading_at_the_vehicle():
+    row = _funnel_row(ebar=(1, 1, 0.3), elow=(1, 1, 0.2))
+    row[view.COL["x"]], row[view.COL["y"]], row[view.COL["psi_alpha"]] = 1.0, 2.0, 0.5
+    (lo_mid, lo), (hi_mid, hi) = view.heading_rays(row, radius=3.0)
+    assert lo == pytest.approx(0.3) and hi == pytest.approx(0.8)
+    assert hi_mid == pytest.approx((1.0 + 1.5 * math.cos(0.8), 2.0 + 1.5 * math.sin(0.8)))
