@@ -134,7 +134,12 @@ class PlotPanel:
         for axis in ("x", "y", "psi"):
             e = f"e_{axis}"
             mine = f(r[:, COL[e]])
-            data = (t, mine, f(r[:, COL[f"ebar_{axis}"]]), f(-r[:, COL[f"elow_{axis}"]]))
+            data: tuple[np.ndarray, ...] = (
+                t,
+                mine,
+                f(r[:, COL[f"ebar_{axis}"]]),
+                f(-r[:, COL[f"elow_{axis}"]]),
+            )
             if self.comparing:
                 # the comparison law's e at the same times (e itself before it has rows:
                 # an all-NaN series stops uPlot drawing)

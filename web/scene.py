@@ -15,6 +15,7 @@ Every node of the region is created once and then updated in place.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import viser
@@ -287,6 +288,7 @@ class SceneView:
             ),
             ("psi", "/world/heading/label", "heading " + psi_text, (tip[0], tip[1], 0.1), "center-left"),
         )
+        anchor: Any
         for key, name, text, at, anchor in labels:
             if key not in r:
                 r[key] = scene.add_label(

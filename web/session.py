@@ -31,6 +31,7 @@ from sim_core.presets import load_preset, preset_names, with_overrides
 from sim_core.scenario import Gains, Scenario
 from web import controls, view
 from web.plots import PlotPanel
+from web.runs import Runs
 from web.scene import SceneView
 from web.view import COL
 
@@ -42,6 +43,13 @@ HISTORY_ROWS = 30  # runs offered in the history dropdown
 REPLAY_ROWS = 50_000  # a replay keeps at most this many rows (a 500 s run at 100 Hz)
 CAMERA_RESEND_S = (0.5, 2.0)  # after a tab connects (see Session.__init__)
 REPLAY_MAX_SPEED = 100.0  # "as fast as possible" for a replay: 100 simulated s a second
+# demo pacing: the transient (the funnels closing in) plays slowly enough to watch, the rest
+# faster; a speed the user picks during the run wins
+DEMO_SLOW = "2x"  # the first DEMO_SLOW_UNTIL_S simulated seconds take >= 10 s of wall time
+DEMO_SLOW_UNTIL_S = 20.0
+DEMO_FAST = "10x"
+COMPARE_LABEL = "Compare with (51)"
+COMPARE_PLAIN = "Compare with the standard controller"
 
 DEMO_CAPTION = (
     "### Watch a controller keep its promise\n"
@@ -120,7 +128,7 @@ class Session:
         client: viser.ClientHandle,
         demo: bool = True,
     ):
-        self.service = service
+        self.runs = Runs(service)
         self.loop = loop
         self.client = client
         self.tracks: dict[str, Track] = {}
@@ -138,6 +146,7 @@ class Session:
         self._replay_scheduled = False
         self._exact: list[float | None] = [None] * len(controls.SLIDERS)  # gain last written
         self._fix: dict | None = None  # the gains the last divergence suggested
+        self._pacing = False  # a demo run at DEMO_SLOW, to speed up at DEMO_SLOW_UNTIL_S
         self._history: dict[str, RunView] = {}  # history dropdown label -> run
         self.scene = SceneView(client)
         self._build_gui(demo)
@@ -178,10 +187,7 @@ class Session:
             asyncio.run_coroutine_threadsafe(self._cancel(rid), self.loop)
 
     async def _cancel(self, run_id: str) -> None:
-        try:
-            await self.service.cancel(run_id)
-        except Exception:  # already ended
-            pass
+        await self.runs.cancel(run_id)
 
     def _say(self, text: str) -> None:
         self.status_md.content = text
@@ -228,6 +234,9 @@ class Session:
                 icon=viser.Icon.TOOL,
                 hint="set the smallest gain change that holds both cases",
             )
+            self.details_folder = gui.add_folder("Details", expand_by_default=False, visible=False)
+            with self.details_folder:
+                self.details_md = gui.add_markdown("")
         self.scenario_folder = gui.add_folder("Scenario details", expand_by_default=False)
         with self.scenario_folder:
             self._build_scenario_inputs()
@@ -276,7 +285,7 @@ class Session:
         self.stop_btn.on_click(lambda _: self._spawn(self._stop()))
         self.pause_btn.on_click(lambda _: self._spawn(self._pause()))
         self.reset_btn.on_click(lambda _: self._spawn(self._reset()))
-        self.speed.on_update(lambda _: self._spawn(self._set_speed()))
+        self.speed.on_update(lambda _: self._speed_chosen())
         self.preset.on_update(lambda _: self._load_preset())
         self.follow.on_update(lambda _: setattr(self.scene, "follow", self.follow.value))
         self.reset_gains_btn.on_click(lambda _: self._reset_gains())
@@ -334,12 +343,12 @@ class Session:
         """Demo mode: large type, plain captions, the advanced folders and buttons hidden."""
         self.style.visible = on
         self.caption.content = DEMO_CAPTION if on else PLAIN_CAPTION
+        self.compare.label = COMPARE_PLAIN if on else COMPARE_LABEL
         for caption in (self.plots_caption, self.results_caption):
             caption.visible = on
         for h in (
             self.pause_btn,
             self.reset_btn,
-            self.speed,
             self.scenario_folder,
             self.gains_folder,
         ):
@@ -454,7 +463,7 @@ class Session:
             self._flush_scheduled = False
         for t in self.tracks.values():
             if t.status == RunStatus.RUNNING and t.owned:
-                task = self.loop.create_task(self.service.control(t.run_id, ControlKind.SET_GAINS, changes))
+                task = self.loop.create_task(self.runs.control(t.run_id, ControlKind.SET_GAINS, changes))
                 task.add_done_callback(self._report_failure)
 
     def _report_failure(self, fut) -> None:
@@ -472,12 +481,16 @@ class Session:
             return
         await self._stop()
         self._reset_view()
+        self._pacing = bool(self.demo.value)
+        if self._pacing:
+            self._set_speed_value(DEMO_SLOW)
         options = RunOptions(speed=controls.SPEEDS[self.speed.value])
         if self.compare.value:
-            pair = [with_overrides(sc, {"controller.law": law}) for law in ("ppc", "com")]
-            runs = await self.service.create_group(pair, options)
+            runs = await self.runs.start(
+                [with_overrides(sc, {"controller.law": law}) for law in ("ppc", "com")], options
+            )
         else:
-            runs = [await self.service.create(sc, options)]
+            runs = await self.runs.start([sc], options)
         await self._follow_runs(sc, runs, owned=True)
         beside = " beside the comparison law." if len(runs) > 1 else "."
         self._say(f"Running **{self.preset.value}**{beside}")
@@ -495,7 +508,7 @@ class Session:
         for run in runs:
             track = Track(run, owned)
             self.tracks[run.id] = track
-            sub = await self.service.subscribe(run.id)
+            sub = await self.runs.subscribe(run.id)
             self.tasks.append(asyncio.create_task(self._consume(track, sub)))
         self.paused = False
         self.run_btn.disabled = True
@@ -514,7 +527,7 @@ class Session:
         for t in self.tracks.values():
             if not t.final and t.owned:
                 try:
-                    await self.service.control(t.run_id, kind)
+                    await self.runs.control(t.run_id, kind)
                 except Exception as exc:  # ended meanwhile
                     log.info("dashboard %s: %s", kind, exc)
         self.paused = not self.paused
@@ -528,11 +541,33 @@ class Session:
             )
         self.pause_btn.icon = viser.Icon.PLAYER_PLAY if self.paused else viser.Icon.PLAYER_PAUSE
 
+    def _set_speed_value(self, label: str) -> None:
+        was, self._suppress = self._suppress, True
+        try:
+            self.speed.value = label
+        finally:
+            self._suppress = was
+
+    def _speed_chosen(self) -> None:
+        if self._suppress:
+            return
+        self._pacing = False  # the user's speed wins over the demo's pacing
+        self._spawn(self._set_speed())
+
+    def _pace(self, track: Track) -> None:  # on the event loop, as frames arrive
+        """A demo run past its slow start: speed it up, and say so."""
+        if not self._pacing or track.t < DEMO_SLOW_UNTIL_S or not track.owned:
+            return
+        self._pacing = False
+        self._set_speed_value(DEMO_FAST)
+        self.loop.create_task(self._set_speed())
+        self._say(f"Running **{self.preset.value}**: the funnels have closed in, now at {DEMO_FAST}.")
+
     async def _set_speed(self) -> None:
         for t in self.tracks.values():
             if not t.final and t.owned and t.status in (RunStatus.RUNNING, RunStatus.PAUSED):
                 try:
-                    await self.service.control(t.run_id, ControlKind.SPEED, controls.SPEEDS[self.speed.value])
+                    await self.runs.control(t.run_id, ControlKind.SPEED, controls.SPEEDS[self.speed.value])
                 except Exception as exc:
                     log.info("dashboard speed: %s", exc)
 
@@ -549,6 +584,7 @@ class Session:
         self.tracks.clear()
         self.replay = None
         self.fix_btn.visible = False
+        self.details_folder.visible = False
         self.timeline.visible = False
         self.play_btn.visible = False
         self.play_btn.label = "Play replay"
@@ -568,7 +604,7 @@ class Session:
     # --- history, watching and replay -------------------------------------------------------
 
     async def _refresh_history(self) -> None:
-        page = await self.service.list_runs(0, HISTORY_ROWS)
+        page = await self.runs.list_runs(0, HISTORY_ROWS)
         self._history = {view.run_label(r): r for r in page.data}
         self.history.options = tuple(self._history) or ("(no runs yet)",)
         self.history_md.content = f"{page.count} run(s) stored; the newest {len(page.data)} listed."
@@ -585,8 +621,8 @@ class Session:
         if not run_id:
             self.history_md.content = "Type a run id or pick a past run first."
             return
-        run = await self.service.get(run_id)  # NotFound -> said by _spawn
-        group = await self.service.group(run.group) if run.group else [run]
+        run = await self.runs.get(run_id)  # NotFound -> said by _spawn
+        group = await self.runs.group(run.group) if run.group else [run]
         group.sort(key=lambda r: r.law != "ppc")
         group = group[:2]
         sc = Scenario.model_validate(run.scenario)
@@ -598,7 +634,7 @@ class Session:
             return
         tracks = []
         for r in group:
-            stored, rows = await self.service.series(r.id, keep=REPLAY_ROWS)
+            stored, rows = await self.runs.series(r.id, keep=REPLAY_ROWS)
             track = Track(stored, owned=False)
             track.add(rows)  # already at most REPLAY_ROWS, read a range at a time
             track.metrics, track.final = stored.metrics, True
@@ -701,6 +737,7 @@ class Session:
                     rows = msg.frame_rows
                     track.add(rows)
                     track.t = float(msg.t_sim if msg.t_sim is not None else rows[-1, COL["t"]])
+                    self._pace(track)
                     if track.status == RunStatus.QUEUED:
                         track.status = RunStatus.RUNNING
                 elif isinstance(payload, StatusPayload):
@@ -745,8 +782,14 @@ class Session:
         self.pause_btn.disabled = True
         self.pause_btn.label = "Pause"
         self.paused = False
+        self._pacing = False
         tracks = list(self.tracks.values())
-        words = [view.status_sentence(t.status, t.reason, t.t, t.law) for t in tracks]
+        technical = [view.status_sentence(t.status, t.reason, t.t, t.law) for t in tracks]
+        plain = [view.plain_end(t.end_cause, t.t, t.law) for t in tracks] if self.demo.value else []
+        words = [p or w for p, w in zip(plain, technical)] if plain else list(technical)
+        # demo mode: the plain sentence in the panel, the technical one folded under Details
+        self.details_md.content = "\n\n".join(technical) if plain else ""
+        self.details_folder.visible = bool(plain)
         fixes = [view.suggested_fix(t.end_cause) for t in tracks if t.owned]
         self._fix = next((f for f in fixes if f), None)
         if self._fix:
@@ -754,12 +797,10 @@ class Session:
         self.fix_btn.visible = self._fix is not None
         self._say("\n\n".join(words))
         self._show_results(tracks)
-        lost = next((t for t in tracks if t.status == RunStatus.DIVERGED and len(t.rows)), None)
+        lost = next((i for i, t in enumerate(tracks) if t.status == RunStatus.DIVERGED and len(t.rows)), None)
         if lost is not None:  # the scene shows where and what, as the panel says it
             with self._draw_lock, self.client.atomic():
-                self.scene.mark_divergence(
-                    lost.rows[-1], view.status_sentence(lost.status, lost.reason, lost.t, lost.law)
-                )
+                self.scene.mark_divergence(tracks[lost].rows[-1], words[lost])
 
     def _show_results(self, tracks: list[Track]) -> None:
         self.metrics_md.content = view.metrics_table({t.law: t.metrics or {} for t in tracks})

@@ -323,6 +323,41 @@ def status_sentence(status: RunStatus | str, reason: str | None, t: float | None
 
 # --- demo mode ------------------------------------------------------------------------------
 
+#: demo mode names the laws in plain words
+PLAIN_LAW_NAMES = {"ppc": "the new controller", "com": "the standard controller"}
+
+#: what each end cause means, for someone who does not program ({who}: the controller)
+PLAIN_ENDS: dict[EndCause, str] = {
+    EndCause.COMPLETED: "{who} kept the vehicle inside every promised bound, all the way to the end.",
+    EndCause.FUNNEL_EXIT: "{who} broke its promise{when}: the vehicle left the region it must stay in.",
+    EndCause.SWAY_MISMATCH: (
+        "{who} lost the vehicle{when}: it began sliding sideways faster than the controller can correct."
+    ),
+    EndCause.NON_FINITE: "{who} pushed so hard{when} that the numbers blew up, so the run stopped.",
+    EndCause.STEP_UNDERFLOW: "The motion became too violent to follow{when}, so the run stopped.",
+    EndCause.STEP_BUDGET: "The motion became too violent to follow{when}, so the run stopped.",
+    EndCause.CANCELLED: "Stopped{when}.",
+    EndCause.PAUSED_TIMEOUT: "Stopped: it was paused for too long.",
+    EndCause.WORKER_DIED: "Something went wrong on the server, and the run stopped.",
+    EndCause.ERROR: "Something went wrong on the server, and the run stopped.",
+    EndCause.INTERRUPTED: "The server restarted while this run was going.",
+}
+
+
+def plain_end(end_cause: EndCause | str | None, t: float | None, law: str = "ppc") -> str | None:
+    """The sentence of ``PLAIN_ENDS`` for an ended run (None for an unknown cause)."""
+    try:
+        template = PLAIN_ENDS[EndCause(end_cause)] if end_cause is not None else None
+    except ValueError:
+        return None
+    if template is None:
+        return None
+    who = PLAIN_LAW_NAMES.get(law, "the controller")
+    when = f" after {t:.0f} seconds" if t is not None and math.isfinite(t) and t >= 1 else ""
+    text = template.format(who=who, when=when)
+    return text[0].upper() + text[1:]
+
+
 VISITS_COOKIE = "auv_ppc_visits"  # page loads of this browser, counted by GET /
 DEMO_COOKIE = "auv_ppc_demo"  # "1" or "0": set by GET /?demo=1|0, wins over the count
 
@@ -378,8 +413,12 @@ def funnel_edges(
     x0, x1 = xd - float(row[COL["elow_x"]]), xd + float(row[COL["ebar_x"]])
     y0, y1 = yd - float(row[COL["elow_y"]]), yd + float(row[COL["ebar_y"]])
     w, h, t = x1 - x0 + thickness, y1 - y0 + thickness, thickness
-    shapes = (((x1, (y0 + y1) / 2), (t, h)), ((x0, (y0 + y1) / 2), (t, h)))
-    shapes += ((((x0 + x1) / 2, y1), (w, t)), (((x0 + x1) / 2, y0), (w, t)))
+    shapes = (
+        ((x1, (y0 + y1) / 2), (t, h)),
+        ((x0, (y0 + y1) / 2), (t, h)),
+        (((x0 + x1) / 2, y1), (w, t)),
+        (((x0 + x1) / 2, y0), (w, t)),
+    )
     out = []
     for (axis, side), (centre, size) in zip(FUNNEL_EDGES, shapes):
         e, ebar, elow = (float(row[COL[f"{k}_{axis}"]]) for k in ("e", "ebar", "elow"))

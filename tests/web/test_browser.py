@@ -540,3 +540,34 @@ def test_scene_and_the_three_funnel_plots_are_in_view_at_1280x800_during_a_run(b
         shot(page, f"web-layout-1280x800-demo{demo}.png")
     finally:
         page.close()
+
+
+def test_a_demo_run_moves_at_once_and_plays_its_transient_slowly(browser_context, server):
+    page = browser_context.new_page()
+    page.set_viewport_size(SMALL)
+    page.set_default_timeout(30_000)
+    try:
+        page.goto(server.base + "/?demo=1")
+        run = page.get_by_role("button", name="Run").first
+        run.wait_for()
+        import time
+
+        t0 = time.monotonic()
+        run.click()
+        wait_for(lambda: sim_time(page) > 0.0, 30, 0.02, "the demo run to move")
+        moved = time.monotonic() - t0
+        assert page.get_by_label("Speed").input_value() == "2x"
+        # the first 20 simulated seconds take at least 10 s: 5 s after the click, <= 12 s
+        time.sleep(max(0.0, 5.0 - (time.monotonic() - t0)))
+        at_5s = sim_time(page)
+        assert 0.0 < at_5s <= 12.0, at_5s
+        shot(page, "web-demo-5s.png")
+        # then it speeds up, and says so
+        page.get_by_text("now at 10x").wait_for(timeout=30_000)
+        assert page.get_by_label("Speed").input_value() == "10x"
+        assert page.get_by_label("Compare with the standard controller").count() == 1
+        page.get_by_role("button", name="Stop").first.click()
+        # a tab's first run moves within 1 s of the click (rerun alone if the machine is busy)
+        assert moved <= 1.0, moved
+    finally:
+        page.close()

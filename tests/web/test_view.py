@@ -310,3 +310,16 @@ def test_heading_rays_bound_the_allowed_heading_at_the_vehicle():
     (lo_mid, lo), (hi_mid, hi) = view.heading_rays(row, radius=3.0)
     assert lo == pytest.approx(0.3) and hi == pytest.approx(0.8)
     assert hi_mid == pytest.approx((1.0 + 1.5 * math.cos(0.8), 2.0 + 1.5 * math.sin(0.8)))
+
+
+def test_every_end_cause_has_a_plain_sentence_without_jargon():
+    for cause in EndCause:
+        text = view.plain_end(cause, 12.3, "com")
+        assert text and text[0].isupper() and text.endswith("."), cause
+        for jargon in ("(51)", "(32)", "zbar", "X_d2", "funnel", "K2", "NaN"):
+            assert jargon not in text, (cause, text)
+    assert view.plain_end(EndCause.SWAY_MISMATCH, 5.75, "ppc") == (
+        "The new controller lost the vehicle after 6 seconds: it began sliding sideways faster "
+        "than the controller can correct."
+    )
+    assert view.plain_end(None, 1.0) is None and view.plain_end("nonsense", 1.0) is None
