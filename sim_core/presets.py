@@ -77,3 +77,56 @@ def with_overrides(scenario: Scenario, overrides: dict[str, Any]) -> Scenario:
             node.clear()  # a new kind starts from its own defaults
         node[keys[-1]] = value
     return Scenario.model_validate(data)
+
+
+def _leaves(value: Any, path: str = "") -> dict[str, Any]:
+    """A dumped model as {dotted.path: value}; lists (vectors such as K1) are one value."""
+    if isinstance(value, dict):
+        out: dict[str, Any] = {}
+        for key, v in value.items():
+            out.update(_leaves(v, f"{path}.{key}" if path else str(key)))
+        return out
+    return {path: value}
+
+
+#: fields that say what a scenario is, not how it runs: never a change from its preset
+DESCRIPTIVE = frozenset({"name", "description"})
+
+
+def changes(scenario: Scenario, ignore: frozenset[str] = frozenset()) -> list[tuple[str, Any, Any]]:
+    """How ``scenario`` differs from the preset it is named after: (dotted path, the preset's
+    value, this value) for every field that differs, in the model's field order; empty when
+    it is that preset as shipped, or when its name is no preset (nothing to differ from).
+    Paths in ``ignore`` (and the name and description) are left out."""
+    if scenario.name not in preset_names():
+        return []
+    base = _leaves(load_preset(scenario.name).model_dump(mode="json"))
+    mine = _leaves(scenario.model_dump(mode="json"))
+    skip = DESCRIPTIVE | ignore
+    return [
+        (path, base.get(path), value)
+        for path, value in mine.items()
+        if path not in skip and base.get(path, object()) != value
+    ]
+
+
+def _short(path: str) -> str:
+    for prefix in ("controller.gains.", "controller."):
+        if path.startswith(prefix):
+            return path[len(prefix) :]
+    return path
+
+
+def _value_text(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, list):
+        return "[" + ", ".join(_value_text(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return json.dumps(value, separators=(",", ":"))
+    return str(value)
+
+
+def changes_text(found: list[tuple[str, Any, Any]]) -> str:
+    """``changes`` as one line, gains by their own name: "K2 = 1200, delta = 0.02"."""
+    return ", ".join(f"{_short(path)} = {_value_text(value)}" for path, _, value in found)

@@ -147,6 +147,7 @@ class Session:
         self._exact: list[float | None] = [None] * len(controls.SLIDERS)  # gain last written
         self._fix: dict | None = None  # the gains the last divergence suggested
         self._pacing = False  # a demo run at DEMO_SLOW, to speed up at DEMO_SLOW_UNTIL_S
+        self.run_label = ""  # what the tab's runs are (view.scenario_label)
         self._history: dict[str, RunView] = {}  # history dropdown label -> run
         self.scene = SceneView(client)
         self._build_gui(demo)
@@ -493,11 +494,12 @@ class Session:
             runs = await self.runs.start([sc], options)
         await self._follow_runs(sc, runs, owned=True)
         beside = " beside the comparison law." if len(runs) > 1 else "."
-        self._say(f"Running **{self.preset.value}**{beside}")
+        self._say(f"Running **{self.run_label}**{beside}")
 
     def _prepare_view(self, sc: Scenario, laws: list[str]) -> None:
         """The scene and panels for runs of ``sc`` by ``laws`` (one, or the compare pair)."""
         self.duration = sc.duration
+        self.run_label = view.scenario_label(sc)
         with self._draw_lock:
             self.scene.draw_reference(sc)
             self.scene.show_laws(laws)
@@ -561,7 +563,7 @@ class Session:
         self._pacing = False
         self._set_speed_value(DEMO_FAST)
         self.loop.create_task(self._set_speed())
-        self._say(f"Running **{self.preset.value}**: the funnels have closed in, now at {DEMO_FAST}.")
+        self._say(f"Running **{self.run_label}**: the funnels have closed in, now at {DEMO_FAST}.")
 
     async def _set_speed(self) -> None:
         for t in self.tracks.values():
@@ -630,7 +632,7 @@ class Session:
         self._reset_view()
         if any(r.live for r in group):
             await self._follow_runs(sc, group, owned=False)
-            self._say(f"Watching run `{run_id}` ({sc.name}) live.")
+            self._say(f"Watching run `{run_id}` ({self.run_label}) live.")
             return
         tracks = []
         for r in group:
@@ -658,7 +660,7 @@ class Session:
         self.play_btn.visible = True
         self._replay_draw()
         self._say(
-            "Replay of run " + ", ".join(f"`{t.run_id}`" for t in tracks) + f" ({sc.name}): "
+            "Replay of run " + ", ".join(f"`{t.run_id}`" for t in tracks) + f" ({self.run_label}): "
             "drag the timeline.\n\n"
             + "\n\n".join(view.status_sentence(t.status, t.reason, t.t, t.law) for t in tracks)
         )
@@ -795,7 +797,7 @@ class Session:
         if self._fix:
             words.append(view.fix_sentence(self._fix))
         self.fix_btn.visible = self._fix is not None
-        self._say("\n\n".join(words))
+        self._say("\n\n".join([f"**{self.run_label}**", *words] if self.run_label else words))
         self._show_results(tracks)
         lost = next((i for i, t in enumerate(tracks) if t.status == RunStatus.DIVERGED and len(t.rows)), None)
         if lost is not None:  # the scene shows where and what, as the panel says it
@@ -803,7 +805,8 @@ class Session:
                 self.scene.mark_divergence(tracks[lost].rows[-1], words[lost])
 
     def _show_results(self, tracks: list[Track]) -> None:
-        self.metrics_md.content = view.metrics_table({t.law: t.metrics or {} for t in tracks})
+        table = view.metrics_table({t.law: t.metrics or {} for t in tracks})
+        self.metrics_md.content = f"**{self.run_label}**\n\n{table}" if self.run_label else table
         self.links_md.content = "  \n".join(
             f"{view.LAW_NAMES.get(t.law, t.law)}, run `{t.run_id}`: "
             f"[CSV]({t.links.data_csv}) · [JSON]({t.links.data_json})"

@@ -13,6 +13,7 @@ import numpy as np
 
 from server.model import EndCause, RunStatus, RunView
 from sim_core.compiled import compile_scenario
+from sim_core.presets import changes, changes_text
 from sim_core.reference import position_reference
 from sim_core.sampling import even_indices
 from sim_core.scenario import Scenario
@@ -151,6 +152,22 @@ PRESET_LABELS = {
     "paper-case-2-k2000": "Paper, Case 2, K2 = 2000, delta = 0.02",
 }
 
+
+def scenario_label(scenario: Scenario | dict) -> str:
+    """What a run is, truthfully: its preset's label, and when it differs from that preset
+    (gains, funnel, duration, ...; the law is said apart), what differs:
+    "Paper, Case 1 (printed gains), modified: K2 = 1200, delta = 0.02"."""
+    if isinstance(scenario, dict):
+        raw = scenario
+        try:
+            scenario = Scenario.model_validate(raw)
+        except ValueError:
+            return str(raw.get("name") or "?")
+    label = PRESET_LABELS.get(scenario.name, scenario.name)
+    found = changes(scenario, ignore=frozenset({"controller.law"}))
+    return f"{label}, modified: {changes_text(found)}" if found else label
+
+
 #: the results table: (metric key, label, unit, which is better: "lower" | "higher" | None)
 METRIC_ROWS = (
     ("settling_e_x", "settling time of e_x", "s", "lower"),
@@ -250,7 +267,7 @@ def run_label(run: RunView) -> str:
     law = LAW_NAMES.get(run.law, "?")
     t = run.progress.t
     at = f" at {t:.1f} s" if math.isfinite(t) else ""
-    return f"{when} · {run.name or '?'} · {law} · {run.status}{at} · {run.id}"
+    return f"{when} · {scenario_label(run.scenario)} · {law} · {run.status}{at} · {run.id}"
 
 
 def event_line(event: dict) -> str:

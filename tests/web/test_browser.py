@@ -571,3 +571,20 @@ def test_a_demo_run_moves_at_once_and_plays_its_transient_slowly(browser_context
         assert moved <= 1.0, moved
     finally:
         page.close()
+
+
+def test_a_modified_run_is_labelled_modified_in_the_status_and_the_history(page, server):
+    open_folder(page, "Scenario details")
+    duration = page.get_by_label("Duration (s)")
+    duration.fill("12")
+    duration.press("Enter")
+    page.get_by_role("button", name="Run").first.click()
+    page.get_by_text("Demo: sinusoid in a cross current, modified: duration = 12").first.wait_for()
+    page.get_by_text("held all three errors inside their funnels").wait_for(timeout=60_000)
+    open_folder(page, "History")
+    rid = newest(server)["id"]
+    options = wait_for(lambda: _history_options(page, rid), 20, 0.3, "the run in the history")
+    mine = next(o for o in options if rid in o)
+    assert "Demo: sinusoid in a cross current, modified: duration = 12" in mine
+    open_folder(page, "Results")
+    assert page.get_by_text("modified: duration = 12").count() >= 1

@@ -186,7 +186,7 @@ def test_run_label_names_time_scenario_law_outcome_and_id():
         "group": None,
     }
     label = view.run_label(stored_view(record, []))
-    assert label == "01-01 00:00:00 · paper-case-1 · paper (32) · diverged at 24.3 s · abc"
+    assert label == "01-01 00:00:00 · Paper, Case 1 (printed gains) · paper (32) · diverged at 24.3 s · abc"
 
 
 def test_status_sentences_say_what_happened_in_words():
@@ -323,3 +323,17 @@ def test_every_end_cause_has_a_plain_sentence_without_jargon():
         "than the controller can correct."
     )
     assert view.plain_end(None, 1.0) is None and view.plain_end("nonsense", 1.0) is None
+
+
+def test_scenario_label_says_a_run_is_modified_and_how():
+    from sim_core.presets import load_preset, with_overrides
+
+    sc = load_preset("paper-case-1")
+    assert view.scenario_label(sc) == "Paper, Case 1 (printed gains)"
+    fixed = with_overrides(sc, {"controller.gains.K2": 1200, "controller.gains.delta": 0.02})
+    assert view.scenario_label(fixed) == "Paper, Case 1 (printed gains), modified: K2 = 1200, delta = 0.02"
+    # the comparison law of a compare pair is the same scenario, said apart
+    assert (
+        view.scenario_label(with_overrides(sc, {"controller.law": "com"})) == "Paper, Case 1 (printed gains)"
+    )
+    assert view.scenario_label(fixed.model_dump(mode="json")).endswith("modified: K2 = 1200, delta = 0.02")
