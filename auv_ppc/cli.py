@@ -261,7 +261,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     res = sim.result()
     bar.close(sim.t, str(res.status))
     if args.out:
-        res.to_csv(args.out)
+        res.to_csv(args.out, sc)
     print(
         json.dumps(
             json_safe(

@@ -82,12 +82,17 @@ def json_values(col: np.ndarray, fmt: str) -> str:
     return text
 
 
-async def csv_stream(read: RowReader, n_rows: int, chunk_rows: int) -> AsyncIterator[bytes]:
-    """The CSV of rows [0, n_rows), ``chunk_rows`` rows at a time."""
+async def csv_stream(
+    read: RowReader, n_rows: int, chunk_rows: int, meta: list[str] | tuple[()] = ()
+) -> AsyncIterator[bytes]:
+    """The CSV of rows [0, n_rows), ``chunk_rows`` rows at a time, after the commented
+    ``meta`` lines (``sim_core.presets.csv_metadata``: read it with ``comments="#"``)."""
 
     def piece(a: int, b: int) -> bytes:
         return csv_block(read(a, b))
 
+    if meta:
+        yield ("\n".join(meta) + "\n").encode()
     yield csv_header()
     for a in range(0, n_rows, chunk_rows):
         yield await asyncio.to_thread(piece, a, min(n_rows, a + chunk_rows))

@@ -57,6 +57,7 @@ from server.quotas import Slots
 from server.replay import read_thinned, replay, stored_view
 from server.settings import Settings
 from server.storage import Storage, Writer, damage_sentence, is_damage
+from sim_core.presets import csv_metadata
 from sim_core.scenario import Scenario
 
 log = logging.getLogger("auv_ppc.runs")
@@ -256,7 +257,10 @@ class RunService:
         chunk = self.settings.read_chunk_rows
         storage = self.storage
         if fmt == "csv":
-            pieces = csv_stream(lambda a, b: storage.read_rows(run_id, rate, a, b), n, chunk)
+            meta = csv_metadata(
+                Scenario.model_validate(view.scenario), [e.model_dump(mode="json") for e in view.events]
+            )
+            pieces = csv_stream(lambda a, b: storage.read_rows(run_id, rate, a, b), n, chunk, meta)
             return Export(pieces, release, "text/csv", f"{run_id}.csv")
         # a column is 1/len(COLUMNS) of a row: longer ranges, pieces of about the CSV's size
         pieces = json_stream(

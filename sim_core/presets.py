@@ -130,3 +130,23 @@ def _value_text(value: Any) -> str:
 def changes_text(found: list[tuple[str, Any, Any]]) -> str:
     """``changes`` as one line, gains by their own name: "K2 = 1200, delta = 0.02"."""
     return ", ".join(f"{_short(path)} = {_value_text(value)}" for path, _, value in found)
+
+
+def csv_metadata(scenario: Scenario, events: list[dict[str, Any]] | tuple[()] = ()) -> list[str]:
+    """The commented lines a CSV of a run starts with (each "# key: value"): the scenario
+    and its law, what differs from its preset (with the preset's value), and the control
+    events (``{"t", "type", "changes", "speed"}`` dicts: gain changes, pauses, speed)."""
+    lines = [f"# scenario: {scenario.name}", f"# law: {scenario.controller.law}"]
+    found = changes(scenario)
+    for path, was, value in found:
+        lines.append(f"# changed: {_short(path)} = {_value_text(value)} (preset: {_value_text(was)})")
+    if not found:
+        lines.append("# changed: none" if scenario.name in preset_names() else "# changed: (not a preset)")
+    for e in events:
+        what = str(e.get("type", "?"))
+        if e.get("changes"):
+            what += " " + ", ".join(f"{k} = {_value_text(v)}" for k, v in dict(e["changes"]).items())
+        elif e.get("speed") is not None:
+            what += f" {_value_text(e['speed'])}"
+        lines.append(f"# event: t = {float(e.get('t', float('nan'))):.3f} s: {what}")
+    return lines

@@ -31,6 +31,7 @@ from sim_core.compiled import compile_scenario, integrator_config, method_code, 
 from sim_core.metrics import compute_metrics
 from sim_core.models import MODEL_CLOSED_LOOP
 from sim_core.outcome import EndCause
+from sim_core.presets import csv_metadata
 from sim_core.scenario import Gains, Scenario
 
 #: The recorded columns, in order (SI units, radians); also the CSV header.
@@ -127,9 +128,13 @@ class Result:
     events: list[dict[str, Any]] = field(default_factory=list)
     end_cause: EndCause | None = None  # why it ended (None if asked mid-run)
 
-    def to_csv(self, path: str | os.PathLike[str]) -> None:
+    def to_csv(self, path: str | os.PathLike[str], scenario: Scenario | None = None) -> None:
+        """The series as CSV: the columns' names, then a row per record; with ``scenario``,
+        first the commented lines of ``presets.csv_metadata`` (read with ``comments="#"``)."""
+        meta = csv_metadata(scenario, self.events) if scenario is not None else []
         table = np.column_stack([self.data[c] for c in COLUMNS])
-        np.savetxt(path, table, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.10g")
+        header = "\n".join([*meta, ",".join(COLUMNS)])
+        np.savetxt(path, table, delimiter=",", header=header, comments="", fmt="%.10g")
 
 
 def initial_state(sc: Scenario, p: FloatArray, tab: FloatArray) -> FloatArray:

@@ -70,6 +70,9 @@ def test_run_writes_the_documented_csv(run_2s):
     proc, out = run_2s
     assert proc.returncode == 0, proc.stderr
     lines = out.read_text().splitlines()
+    meta = [line for line in lines if line.startswith("#")]  # commented metadata first
+    assert lines[: len(meta)] == meta and meta[0].startswith("# scenario: ")
+    lines = lines[len(meta) :]
     assert lines[0] == HEADER
     rows = list(csv.reader(lines[1:]))
     assert len(rows) == 201  # 2 s at the preset's 100 Hz, both ends included

@@ -238,7 +238,9 @@ def test_csv_and_json_exports_have_the_cli_columns_and_the_recorded_rows(client)
     wait_for(lambda: client.get(f"/api/runs/{run['id']}").json()["progress"]["rows"] == 201)
     r = client.get(f"/api/runs/{run['id']}/data.csv")
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
-    table = list(csv.reader(io.StringIO(r.text)))
+    meta = [line for line in r.text.splitlines() if line.startswith("#")]
+    assert meta[:3] == ["# scenario: demo-sinusoid", "# law: ppc", "# changed: duration = 2 (preset: 250)"]
+    table = list(csv.reader(line for line in io.StringIO(r.text) if not line.startswith("#")))
     assert tuple(table[0]) == COLUMNS
     values = np.array(table[1:], dtype=float)
     assert values.shape == (201, len(COLUMNS))

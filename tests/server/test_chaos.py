@@ -139,7 +139,11 @@ def test_a_worker_then_the_server_killed_mid_run_loses_nothing_finished(server_f
         assert (view["status"], view["end_cause"]) == ("interrupted", "interrupted"), view
         assert "server stopped" in view["reason"]
         assert view["progress"]["rows"] >= seen
-        rows = b.http.get(f"/api/runs/{run_id}/data.csv").text.strip().splitlines()
+        rows = [
+            r
+            for r in b.http.get(f"/api/runs/{run_id}/data.csv").text.strip().splitlines()
+            if not r.startswith("#")
+        ]
         assert len(rows) - 1 == view["progress"]["rows"]
     assert "marked 2 run(s) left live by the last server as interrupted" in b.log()
     listed = {r["id"] for r in b.http.get("/api/runs", params={"limit": 50}).json()["data"]}

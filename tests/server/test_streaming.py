@@ -152,7 +152,9 @@ def test_the_rest_exports_of_a_run_are_the_whole_run_formatted_at_once(stream_cl
     whole = whole_series(path, run["id"], 100.0)
     got = c.get(f"/api/runs/{run['id']}/data.csv")
     assert got.status_code == 200 and got.headers["content-type"].startswith("text/csv")
-    assert got.content == reference_csv(whole).encode()
+    meta = b"".join(line for line in got.content.splitlines(keepends=True) if line.startswith(b"#"))
+    assert meta.startswith(b"# scenario: ")  # the commented metadata, then the table
+    assert got.content == meta + reference_csv(whole).encode()
     got = c.get(f"/api/runs/{run['id']}/data.json")
     assert got.content == reference_json(run["id"], run["scenario"]["record_rate"], whole).encode()
 

@@ -129,7 +129,11 @@ def test_runs_survive_a_restart_and_live_ones_are_marked_interrupted(server_fact
     assert "server stopped" in was_live["reason"] and "kept" in was_live["reason"]
     assert was_live["progress"]["rows"] > 0
     assert [e["type"] for e in was_live["events"]] == ["set_gains"]
-    rows = b.http.get(f"/api/runs/{live['id']}/data.csv").text.strip().splitlines()
+    rows = [
+        r
+        for r in b.http.get(f"/api/runs/{live['id']}/data.csv").text.strip().splitlines()
+        if not r.startswith("#")
+    ]
     assert len(rows) - 1 == was_live["progress"]["rows"]
 
     # a clean stop (SIGTERM) saves what a live run has and marks it interrupted itself

@@ -41,3 +41,25 @@ def test_vectors_nested_fields_and_ignored_paths():
 def test_a_scenario_named_after_no_preset_has_nothing_to_differ_from():
     sc = load_preset("demo-circle").model_copy(update={"name": "my-own"})
     assert changes(sc) == []
+
+
+def test_csv_metadata_names_the_scenario_the_changes_and_the_events():
+    from sim_core.presets import csv_metadata
+
+    sc = with_overrides(load_preset("paper-case-1"), {"controller.gains.K2": 1200})
+    events = [
+        {"t": 12.5, "type": "set_gains", "changes": {"K2": 500.0}},
+        {"t": 20.0, "type": "speed", "speed": "max"},
+        {"t": 21.0, "type": "pause"},
+    ]
+    lines = csv_metadata(sc, events)
+    assert lines == [
+        "# scenario: paper-case-1",
+        "# law: ppc",
+        f"# changed: K2 = 1200 (preset: {load_preset('paper-case-1').controller.gains.K2:g})",
+        "# event: t = 12.500 s: set_gains K2 = 500",
+        "# event: t = 20.000 s: speed max",
+        "# event: t = 21.000 s: pause",
+    ]
+    assert csv_metadata(load_preset("demo-circle"))[2] == "# changed: none"
+    assert all(line.startswith("# ") for line in lines)
