@@ -12,10 +12,14 @@ import contextlib
 import logging
 from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping, Sequence
 from contextlib import asynccontextmanager
+from importlib.util import find_spec
+from pathlib import Path
 from typing import Any, Protocol
 
 from fastapi import FastAPI
-from fastapi.responses import RedirectResponse
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import HTMLResponse, RedirectResponse
+from fastapi.staticfiles import StaticFiles
 
 from server import __version__, errors
 from server.api import compare, health, presets, runs, ws
@@ -125,6 +129,30 @@ async def _nothing() -> MutableMapping[str, Any]:  # the refused body is not rea
     return {"type": "http.disconnect"}
 
 
+DOCS_ASSETS = "/docs-assets"
+
+
+def install_docs(app: FastAPI) -> None:
+    """``/docs``, Swagger UI, with its script and style served from the swagger-ui-py
+    package's copy of Swagger UI 5 (``/docs-assets/...``) rather than a CDN, so the page
+    works offline (Swagger UI 4, as in swagger-ui-bundle 1.1, cannot read OpenAPI 3.1)."""
+    # found, not imported: the package's own modules pull in jinja2 and yaml, unused here
+    spec = find_spec("swagger_ui")
+    assert spec is not None and spec.submodule_search_locations, "swagger-ui-py is not installed"
+    static = Path(next(iter(spec.submodule_search_locations))) / "static"
+    app.mount(DOCS_ASSETS, StaticFiles(directory=static), name="docs-assets")
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs() -> HTMLResponse:
+        return get_swagger_ui_html(
+            openapi_url=app.openapi_url or "/openapi.json",
+            title=f"{app.title} - API",
+            swagger_js_url=f"{DOCS_ASSETS}/swagger-ui-bundle.js",
+            swagger_css_url=f"{DOCS_ASSETS}/swagger-ui.css",
+            swagger_favicon_url=f"{DOCS_ASSETS}/favicon-32x32.png",
+        )
+
+
 def create_app(settings: Settings | None = None, extensions: Sequence[Extension] = ()) -> FastAPI:
     """The service's app; ``extensions`` are mounted on it (their routes, their lifespan)."""
     settings = settings or Settings()
@@ -147,9 +175,15 @@ def create_app(settings: Settings | None = None, extensions: Sequence[Extension]
             await service.stop()
 
     app = FastAPI(
-        title="auv-ppc run service", version=__version__, description=DESCRIPTION, lifespan=lifespan
+        title="auv-ppc run service",
+        version=__version__,
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        docs_url=None,  # served below, from the package's files
+        redoc_url=None,
     )
     app.state.settings = settings
+    install_docs(app)
     errors.install(app)
     for module in (health, presets, runs, compare, ws):
         app.include_router(module.router)

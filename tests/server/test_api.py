@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import re
 
 import numpy as np
 import pytest
@@ -57,7 +58,13 @@ def test_openapi_documents_every_endpoint_and_the_schemas(client):
     assert {"RunCreate", "RunPublic", "RunsPublic", "Scenario", "GainsUpdate"} <= set(
         spec["components"]["schemas"]
     )
-    assert client.get("/docs").status_code == 200
+    docs = client.get("/docs")
+    assert docs.status_code == 200
+    # Swagger UI from the app itself, no CDN: every script and style the page names is served
+    assert "cdn" not in docs.text.lower()
+    for asset in re.findall(r'(?:src|href)="(/docs-assets/[^"]+)"', docs.text):
+        assert client.get(asset).status_code == 200, asset
+    assert len(re.findall(r'"/docs-assets/[^"]+"', docs.text)) >= 2
 
 
 def test_a_run_from_a_preset_finishes_with_metrics_and_all_its_rows(client):

@@ -588,3 +588,25 @@ def test_a_modified_run_is_labelled_modified_in_the_status_and_the_history(page,
     assert "Demo: sinusoid in a cross current, modified: duration = 12" in mine
     open_folder(page, "Results")
     assert page.get_by_text("modified: duration = 12").count() >= 1
+
+
+def test_docs_render_their_operations_offline(browser_context, server):
+    page = browser_context.new_page()
+    try:
+        # only the server itself is reachable: any request elsewhere (a CDN) is refused
+        def only_local(route):
+            if route.request.url.startswith(server.base):
+                route.continue_()
+            else:
+                route.abort()
+
+        page.route("**/*", only_local)
+        page.goto(server.base + "/docs")
+        try:
+            page.locator(".opblock").first.wait_for(timeout=30_000)
+        finally:
+            shot(page, "web-docs-offline.png")
+        assert page.locator(".opblock").count() >= 5
+        assert page.locator(".opblock-summary-path").filter(has_text="runs").count() >= 3
+    finally:
+        page.close()
