@@ -15,8 +15,18 @@ from web.view import COL
 WINDOW_S = 60.0  # rolling window of the plots, simulated seconds
 MAX_POINTS = 600
 # viser 1.1's uPlot panel draws a chart created without rows without its x axis, and keeps
-# it so; and a series of NaN only stops it drawing: the empty state is one segment (0, 1)
-PLACEHOLDER = np.array([0.0, 1.0])
+# it so; and a series of NaN only stops it drawing: the empty state is t in (0, 1) with
+# each series one point (NaN, then 0), so no line is drawn (a segment (0, 0)-(1, 1) read
+# as data: the "placeholder diagonal")
+PLACEHOLDER_T = np.array([0.0, 1.0])
+PLACEHOLDER_Y = np.array([np.nan, 0.0])
+
+
+def placeholder(n_series: int) -> tuple[np.ndarray, ...]:
+    """The data of an empty plot of ``n_series`` series (its time axis first)."""
+    return (PLACEHOLDER_T,) + (PLACEHOLDER_Y,) * (n_series - 1)
+
+
 X_NOT_TIME = {"x": {"time": False}}
 LAW_STROKES = {"ppc": "#1e6ee6", "com": "#e67814"}
 BOUND_STROKE = "#d03030"
@@ -55,7 +65,7 @@ class PlotPanel:
                 {"label": n, "stroke": c, "width": 1.5} for n, c in zip(names, colours)
             )
             self.plots[key] = gui.add_uplot(
-                (PLACEHOLDER,) * (len(names) + 1),
+                placeholder(len(names) + 1),
                 series,
                 title=title,
                 aspect=SIGNAL_ASPECT,
@@ -97,7 +107,7 @@ class PlotPanel:
             old.remove()
         with self.funnels:
             h = self.gui.add_uplot(
-                (PLACEHOLDER,) * len(series),
+                placeholder(len(series)),
                 series,
                 title=f"{e} ({unit}) in its funnel",
                 aspect=FUNNEL_ASPECT,
@@ -110,7 +120,7 @@ class PlotPanel:
 
     def clear(self) -> None:
         for h in self.plots.values():
-            h.data = (PLACEHOLDER,) * len(h.data)
+            h.data = placeholder(len(h.data))
         self.compare(False)
         for note in self.notes.values():
             note.content = ""

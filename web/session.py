@@ -92,6 +92,15 @@ def place_panels(gui: viser.GuiApi, plots: viser.PanelHandle) -> None:
     plots.set_width(PANEL_WIDTH_PX)
 
 
+# every mode: slider marks ("0.001") kept on one line, and the Results table's cells apart
+BASE_STYLE = """<style>
+.mantine-Slider-markLabel { white-space: nowrap; }
+[data-dock-region] table:not(.u-legend) { border-collapse: collapse; }
+[data-dock-region] table:not(.u-legend) td, [data-dock-region] table:not(.u-legend) th {
+  padding: 3px 8px !important; border-bottom: 1px solid #ddd; }
+</style>"""
+
+
 class Track:
     """The rows received for one run, kept in chunks (no per-row array growth)."""
 
@@ -201,6 +210,7 @@ class Session:
         self.demo = gui.add_checkbox(
             "Demo mode", demo, hint="large type, plain captions, one big Run button; off shows every control"
         )
+        gui.add_html(BASE_STYLE)
         self.style = gui.add_html(DEMO_STYLE, visible=demo)
         with gui.add_folder("Run"):
             self.caption = gui.add_markdown(DEMO_CAPTION if demo else PLAIN_CAPTION)
