@@ -25,8 +25,6 @@ from pydantic import ValidationError
 from server.broker import Subscription
 from server.model import (
     ControlKind,
-    ControlResult,
-    CreatedRun,
     EndCause,
     RunLinks,
     RunOptions,
@@ -40,6 +38,7 @@ from sim_core.presets import load_preset, preset_names, with_overrides
 from sim_core.scenario import Gains, Scenario
 from web import controls, view
 from web.plots import PlotPanel
+from web.runs import Runs
 from web.scene import SceneView
 from web.view import COL
 
@@ -51,6 +50,13 @@ HISTORY_ROWS = 30  # runs offered in the history dropdown
 REPLAY_ROWS = 50_000  # a replay keeps at most this many rows (a 500 s run at 100 Hz)
 CAMERA_RESEND_S = (0.5, 2.0)  # after a tab connects (see Session.__init__)
 REPLAY_MAX_SPEED = 100.0  # "as fast as possible" for a replay: 100 simulated s a second
+# demo pacing: the transient (the funnels closing in) plays slowly enough to watch, the rest
+# faster; a speed the user picks during the run wins
+DEMO_SLOW = "2x"  # the first DEMO_SLOW_UNTIL_S simulated seconds take >= 10 s of wall time
+DEMO_SLOW_UNTIL_S = 20.0
+DEMO_FAST = "10x"
+COMPARE_LABEL = "Compare with (51)"
+COMPARE_PLAIN = "Compare with the standard controller"
 
 DEMO_CAPTION = (
     "### Watch a controller keep its promise\n"
@@ -58,10 +64,7 @@ DEMO_CAPTION = (
     "coloured box around the ball is the error the controller promised never to exceed: "
     "watch it shrink. Green means the vehicle is well inside, red that it is at the edge."
 )
-PLOTS_CAPTION = (
-    "Each plot is one error (blue) between its two promised bounds (red dashes), "
-    "which close in over time. The controller must keep the blue line between them."
-)
+PLOTS_CAPTION = "Blue: the error. Red dashes: the bounds promised, closing in. Blue must stay between."
 RESULTS_CAPTION = (
     "When the run ends, the table says how fast each error settled and how hard the controller pushed."
 )
@@ -70,14 +73,38 @@ PLAIN_CAPTION = (
     "reference point; box: the region the errors must stay in (green inside, red at "
     "the bound). Drag a gain slider while it runs."
 )
-# demo mode: larger type and one big Run button (viser renders this <style> into the page)
+# demo mode: larger type and one big Run button in the control panel (docked left; viser
+# renders this <style> into the page), the plot panel keeps its size so its plots fit
 DEMO_STYLE = """<style>
-.mantine-Paper-root, .mantine-Paper-root .mantine-Text-root,
-.mantine-Paper-root label, .mantine-Paper-root input, .mantine-Paper-root p,
-.mantine-Paper-root td, .mantine-Paper-root th { font-size: 1.15rem !important; }
-.mantine-Paper-root button.mantine-Button-root { height: 3.6rem !important; }
-.mantine-Paper-root button.mantine-Button-root .mantine-Button-label {
+[data-dock-region="left"] .mantine-Text-root, [data-dock-region="left"] label,
+[data-dock-region="left"] input, [data-dock-region="left"] p,
+[data-dock-region="left"] td, [data-dock-region="left"] th { font-size: 1.15rem !important; }
+[data-dock-region="left"] button.mantine-Button-root { height: 3.6rem !important; }
+[data-dock-region="left"] button.mantine-Button-root .mantine-Button-label {
   font-size: 1.5rem !important; font-weight: 700 !important; }
+</style>"""
+
+
+#: the layout at 1280x800: controls docked left, plots docked right, the scene between them
+#: (1280 - 330 - 410 = 540 px of canvas, 42 %)
+CONTROLS_WIDTH_PX = 330
+PANEL_WIDTH_PX = 410
+
+
+def place_panels(gui: viser.GuiApi, plots: viser.PanelHandle) -> None:
+    """Dock the control panel left and the plot panel right, at their widths."""
+    gui.main_panel.dock_left()
+    gui.main_panel.set_width(CONTROLS_WIDTH_PX)
+    plots.dock_right()
+    plots.set_width(PANEL_WIDTH_PX)
+
+
+# every mode: slider marks ("0.001") kept on one line, and the Results table's cells apart
+BASE_STYLE = """<style>
+.mantine-Slider-markLabel { white-space: nowrap; }
+[data-dock-region] table:not(.u-legend) { border-collapse: collapse; }
+[data-dock-region] table:not(.u-legend) td, [data-dock-region] table:not(.u-legend) th {
+  padding: 3px 8px !important; border-bottom: 1px solid #ddd; }
 </style>"""
 
 
@@ -86,8 +113,6 @@ class Track:
 
     def __init__(self, run: RunView, owned: bool = True):
         self.run_id, self.law, self.owned = run.id, run.law, owned
-        #: the run's control token, for a run this tab started (it controls only those)
-        self.token: str | None = run.control_token if isinstance(run, CreatedRun) else None
         self.links: RunLinks = run.links
         self.chunks: list[np.ndarray] = []
         self.status: RunStatus = run.status
@@ -120,9 +145,9 @@ class Session:
         demo: bool = True,
         client_key: str | None = None,
     ):
-        self.service = service
-        #: who the browser is for the per-client quotas (None: in-process, no quotas)
-        self.client_key = client_key
+        #: every call into the run service; it keeps this tab's control tokens and passes its
+        #: client key (who the browser is, for the per-client quotas; None: in-process, none)
+        self.runs = Runs(service, client_key)
         self.loop = loop
         self.client = client
         self.tracks: dict[str, Track] = {}
@@ -140,6 +165,8 @@ class Session:
         self._replay_scheduled = False
         self._exact: list[float | None] = [None] * len(controls.SLIDERS)  # gain last written
         self._fix: dict | None = None  # the gains the last divergence suggested
+        self._pacing = False  # a demo run at DEMO_SLOW, to speed up at DEMO_SLOW_UNTIL_S
+        self.run_label = ""  # what the tab's runs are (view.scenario_label)
         self._history: dict[str, RunView] = {}  # history dropdown label -> run
         self.scene = SceneView(client)
         self._build_gui(demo)
@@ -177,19 +204,10 @@ class Session:
         for task in self.tasks:
             self.loop.call_soon_threadsafe(task.cancel)
         for t in owned:  # a tab that goes away stops its own runs (not those it watches)
-            asyncio.run_coroutine_threadsafe(self._cancel(t), self.loop)
+            asyncio.run_coroutine_threadsafe(self._cancel(t.run_id), self.loop)
 
-    async def _cancel(self, track: Track) -> None:
-        try:
-            await self.service.authorize(track.run_id, track.token)
-            await self.service.cancel(track.run_id)
-        except Exception:  # already ended
-            pass
-
-    async def _control(self, track: Track, kind: ControlKind, payload: Any = None) -> ControlResult:
-        """A control of a run, with the run's token, as any other client of the service."""
-        await self.service.authorize(track.run_id, track.token)
-        return await self.service.control(track.run_id, kind, payload)
+    async def _cancel(self, run_id: str) -> None:
+        await self.runs.cancel(run_id)
 
     def _say(self, text: str) -> None:
         self.status_md.content = text
@@ -198,10 +216,11 @@ class Session:
 
     def _build_gui(self, demo: bool) -> None:
         gui = self.client.gui
-        gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
+        gui.configure_theme(dark_mode=False, show_logo=False)
         self.demo = gui.add_checkbox(
             "Demo mode", demo, hint="large type, plain captions, one big Run button; off shows every control"
         )
+        gui.add_html(BASE_STYLE)
         self.style = gui.add_html(DEMO_STYLE, visible=demo)
         with gui.add_folder("Run"):
             self.caption = gui.add_markdown(DEMO_CAPTION if demo else PLAIN_CAPTION)
@@ -236,12 +255,12 @@ class Session:
                 icon=viser.Icon.TOOL,
                 hint="set the smallest gain change that holds both cases",
             )
+            self.details_folder = gui.add_folder("Details", expand_by_default=False, visible=False)
+            with self.details_folder:
+                self.details_md = gui.add_markdown("")
         self.scenario_folder = gui.add_folder("Scenario details", expand_by_default=False)
         with self.scenario_folder:
             self._build_scenario_inputs()
-        with gui.add_folder("Plots"):
-            self.plots_caption = gui.add_markdown(PLOTS_CAPTION, visible=demo)
-            self.plots = PlotPanel(gui)
         self.gains_folder = gui.add_folder("Gains", expand_by_default=False)
         with self.gains_folder:
             gui.add_markdown(
@@ -250,12 +269,20 @@ class Session:
             )
             self.gain_inputs = self._build_gains()
             self.reset_gains_btn = gui.add_button("Reset to paper")
-        with gui.add_folder("Results"):
+
+        # the plot panel, docked right: the funnels first, the rest one click away in tabs
+        panel = gui.add_panel()
+        funnels = panel.add_tab("Funnels", viser.Icon.CHART_LINE)
+        signals = panel.add_tab("Signals", viser.Icon.WAVE_SINE)
+        with funnels:
+            self.plots_caption = gui.add_markdown(PLOTS_CAPTION, visible=demo)
+        self.plots = PlotPanel(gui, funnels, signals)
+        with panel.add_tab("Results", viser.Icon.TABLE):
             self.results_caption = gui.add_markdown(RESULTS_CAPTION, visible=demo)
             self.metrics_md = gui.add_markdown(view.metrics_table({}))
             self.links_md = gui.add_markdown("")
-        self.history_folder = gui.add_folder("History", expand_by_default=False)
-        with self.history_folder:
+        self.history_tab = panel.add_tab("History", viser.Icon.HISTORY)
+        with self.history_tab:
             self.history = gui.add_dropdown("Past run", ("(press Refresh)",))
             self.refresh_btn = gui.add_button("Refresh", icon=viser.Icon.REFRESH)
             self.run_id_in = gui.add_text("Run id", "", hint="a run's id, from this list or the API")
@@ -272,13 +299,14 @@ class Session:
                 hint="play the replay from the timeline, at the Speed above",
             )
             self.history_md = gui.add_markdown("")
+        place_panels(gui, panel)
 
         self.demo.on_update(lambda _: self._set_demo(self.demo.value))
         self.run_btn.on_click(lambda _: self._spawn(self._run()))
         self.stop_btn.on_click(lambda _: self._spawn(self._stop()))
         self.pause_btn.on_click(lambda _: self._spawn(self._pause()))
         self.reset_btn.on_click(lambda _: self._spawn(self._reset()))
-        self.speed.on_update(lambda _: self._spawn(self._set_speed()))
+        self.speed.on_update(lambda _: self._speed_chosen())
         self.preset.on_update(lambda _: self._load_preset())
         self.follow.on_update(lambda _: setattr(self.scene, "follow", self.follow.value))
         self.reset_gains_btn.on_click(lambda _: self._reset_gains())
@@ -336,15 +364,14 @@ class Session:
         """Demo mode: large type, plain captions, the advanced folders and buttons hidden."""
         self.style.visible = on
         self.caption.content = DEMO_CAPTION if on else PLAIN_CAPTION
+        self.compare.label = COMPARE_PLAIN if on else COMPARE_LABEL
         for caption in (self.plots_caption, self.results_caption):
             caption.visible = on
         for h in (
             self.pause_btn,
             self.reset_btn,
-            self.speed,
             self.scenario_folder,
             self.gains_folder,
-            self.history_folder,
         ):
             h.visible = not on
         if on and self.preset.value != view.PRESET_LABELS[view.DEFAULT_PRESET] and not self.tracks:
@@ -457,7 +484,7 @@ class Session:
             self._flush_scheduled = False
         for t in self.tracks.values():
             if t.status == RunStatus.RUNNING and t.owned:
-                task = self.loop.create_task(self._control(t, ControlKind.SET_GAINS, changes))
+                task = self.loop.create_task(self.runs.control(t.run_id, ControlKind.SET_GAINS, changes))
                 task.add_done_callback(self._report_failure)
 
     def _report_failure(self, fut) -> None:
@@ -475,19 +502,24 @@ class Session:
             return
         await self._stop()
         self._reset_view()
+        self._pacing = bool(self.demo.value)
+        if self._pacing:
+            self._set_speed_value(DEMO_SLOW)
         options = RunOptions(speed=controls.SPEEDS[self.speed.value])
         if self.compare.value:
-            pair = [with_overrides(sc, {"controller.law": law}) for law in ("ppc", "com")]
-            runs = await self.service.create_group(pair, options, client=self.client_key)
+            runs = await self.runs.start(
+                [with_overrides(sc, {"controller.law": law}) for law in ("ppc", "com")], options
+            )
         else:
-            runs = [await self.service.create(sc, options, client=self.client_key)]
+            runs = await self.runs.start([sc], options)
         await self._follow_runs(sc, runs, owned=True)
         beside = " beside the comparison law." if len(runs) > 1 else "."
-        self._say(f"Running **{self.preset.value}**{beside}")
+        self._say(f"Running **{self.run_label}**{beside}")
 
     def _prepare_view(self, sc: Scenario, laws: list[str]) -> None:
         """The scene and panels for runs of ``sc`` by ``laws`` (one, or the compare pair)."""
         self.duration = sc.duration
+        self.run_label = view.scenario_label(sc)
         with self._draw_lock:
             self.scene.draw_reference(sc)
             self.scene.show_laws(laws)
@@ -498,7 +530,7 @@ class Session:
         for run in runs:
             track = Track(run, owned)
             self.tracks[run.id] = track
-            sub = await self.service.subscribe(run.id)
+            sub = await self.runs.subscribe(run.id)
             self.tasks.append(asyncio.create_task(self._consume(track, sub)))
         self.paused = False
         self.run_btn.disabled = True
@@ -510,14 +542,14 @@ class Session:
     async def _stop(self) -> None:
         for t in list(self.tracks.values()):
             if not t.final and t.owned:
-                await self._cancel(t)
+                await self._cancel(t.run_id)
 
     async def _pause(self) -> None:
         kind = ControlKind.RESUME if self.paused else ControlKind.PAUSE
         for t in self.tracks.values():
             if not t.final and t.owned:
                 try:
-                    await self._control(t, kind)
+                    await self.runs.control(t.run_id, kind)
                 except Exception as exc:  # ended meanwhile
                     log.info("dashboard %s: %s", kind, exc)
         self.paused = not self.paused
@@ -531,11 +563,33 @@ class Session:
             )
         self.pause_btn.icon = viser.Icon.PLAYER_PLAY if self.paused else viser.Icon.PLAYER_PAUSE
 
+    def _set_speed_value(self, label: str) -> None:
+        was, self._suppress = self._suppress, True
+        try:
+            self.speed.value = label
+        finally:
+            self._suppress = was
+
+    def _speed_chosen(self) -> None:
+        if self._suppress:
+            return
+        self._pacing = False  # the user's speed wins over the demo's pacing
+        self._spawn(self._set_speed())
+
+    def _pace(self, track: Track) -> None:  # on the event loop, as frames arrive
+        """A demo run past its slow start: speed it up, and say so."""
+        if not self._pacing or track.t < DEMO_SLOW_UNTIL_S or not track.owned:
+            return
+        self._pacing = False
+        self._set_speed_value(DEMO_FAST)
+        self.loop.create_task(self._set_speed())
+        self._say(f"Running **{self.run_label}**: the funnels have closed in, now at {DEMO_FAST}.")
+
     async def _set_speed(self) -> None:
         for t in self.tracks.values():
             if not t.final and t.owned and t.status in (RunStatus.RUNNING, RunStatus.PAUSED):
                 try:
-                    await self._control(t, ControlKind.SPEED, controls.SPEEDS[self.speed.value])
+                    await self.runs.control(t.run_id, ControlKind.SPEED, controls.SPEEDS[self.speed.value])
                 except Exception as exc:
                     log.info("dashboard speed: %s", exc)
 
@@ -552,6 +606,7 @@ class Session:
         self.tracks.clear()
         self.replay = None
         self.fix_btn.visible = False
+        self.details_folder.visible = False
         self.timeline.visible = False
         self.play_btn.visible = False
         self.play_btn.label = "Play replay"
@@ -571,7 +626,7 @@ class Session:
     # --- history, watching and replay -------------------------------------------------------
 
     async def _refresh_history(self) -> None:
-        page = await self.service.list_runs(0, HISTORY_ROWS)
+        page = await self.runs.list_runs(0, HISTORY_ROWS)
         self._history = {view.run_label(r): r for r in page.data}
         self.history.options = tuple(self._history) or ("(no runs yet)",)
         self.history_md.content = f"{page.count} run(s) stored; the newest {len(page.data)} listed."
@@ -588,8 +643,8 @@ class Session:
         if not run_id:
             self.history_md.content = "Type a run id or pick a past run first."
             return
-        run = await self.service.get(run_id)  # NotFound -> said by _spawn
-        group = await self.service.group(run.group) if run.group else [run]
+        run = await self.runs.get(run_id)  # NotFound -> said by _spawn
+        group = await self.runs.group(run.group) if run.group else [run]
         group.sort(key=lambda r: r.law != "ppc")
         group = group[:2]
         sc = Scenario.model_validate(run.scenario)
@@ -597,11 +652,11 @@ class Session:
         self._reset_view()
         if any(r.live for r in group):
             await self._follow_runs(sc, group, owned=False)
-            self._say(f"Watching run `{run_id}` ({sc.name}) live.")
+            self._say(f"Watching run `{run_id}` ({self.run_label}) live.")
             return
         tracks = []
         for r in group:
-            stored, rows = await self.service.series(r.id, keep=REPLAY_ROWS)
+            stored, rows = await self.runs.series(r.id, keep=REPLAY_ROWS)
             track = Track(stored, owned=False)
             track.add(rows)  # already at most REPLAY_ROWS, read a range at a time
             track.metrics, track.final = stored.metrics, True
@@ -625,7 +680,7 @@ class Session:
         self.play_btn.visible = True
         self._replay_draw()
         self._say(
-            "Replay of run " + ", ".join(f"`{t.run_id}`" for t in tracks) + f" ({sc.name}): "
+            "Replay of run " + ", ".join(f"`{t.run_id}`" for t in tracks) + f" ({self.run_label}): "
             "drag the timeline.\n\n"
             + "\n\n".join(view.status_sentence(t.status, t.reason, t.t, t.law) for t in tracks)
         )
@@ -704,6 +759,7 @@ class Session:
                     rows = msg.frame_rows
                     track.add(rows)
                     track.t = float(msg.t_sim if msg.t_sim is not None else rows[-1, COL["t"]])
+                    self._pace(track)
                     if track.status == RunStatus.QUEUED:
                         track.status = RunStatus.RUNNING
                 elif isinstance(payload, StatusPayload):
@@ -748,18 +804,29 @@ class Session:
         self.pause_btn.disabled = True
         self.pause_btn.label = "Pause"
         self.paused = False
+        self._pacing = False
         tracks = list(self.tracks.values())
-        words = [view.status_sentence(t.status, t.reason, t.t, t.law) for t in tracks]
+        technical = [view.status_sentence(t.status, t.reason, t.t, t.law) for t in tracks]
+        plain = [view.plain_end(t.end_cause, t.t, t.law) for t in tracks] if self.demo.value else []
+        words = [p or w for p, w in zip(plain, technical)] if plain else list(technical)
+        # demo mode: the plain sentence in the panel, the technical one folded under Details
+        self.details_md.content = "\n\n".join(technical) if plain else ""
+        self.details_folder.visible = bool(plain)
         fixes = [view.suggested_fix(t.end_cause) for t in tracks if t.owned]
         self._fix = next((f for f in fixes if f), None)
         if self._fix:
             words.append(view.fix_sentence(self._fix))
         self.fix_btn.visible = self._fix is not None
-        self._say("\n\n".join(words))
+        self._say("\n\n".join([f"**{self.run_label}**", *words] if self.run_label else words))
         self._show_results(tracks)
+        lost = next((i for i, t in enumerate(tracks) if t.status == RunStatus.DIVERGED and len(t.rows)), None)
+        if lost is not None:  # the scene shows where and what, as the panel says it
+            with self._draw_lock, self.client.atomic():
+                self.scene.mark_divergence(tracks[lost].rows[-1], words[lost])
 
     def _show_results(self, tracks: list[Track]) -> None:
-        self.metrics_md.content = view.metrics_table({t.law: t.metrics or {} for t in tracks})
+        table = view.metrics_table({t.law: t.metrics or {} for t in tracks})
+        self.metrics_md.content = f"**{self.run_label}**\n\n{table}" if self.run_label else table
         self.links_md.content = "  \n".join(
             f"{view.LAW_NAMES.get(t.law, t.law)}, run `{t.run_id}`: "
             f"[CSV]({t.links.data_csv}) · [JSON]({t.links.data_json})"

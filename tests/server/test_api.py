@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import re
 
 import numpy as np
 import pytest
@@ -57,7 +58,13 @@ def test_openapi_documents_every_endpoint_and_the_schemas(client):
     assert {"RunCreate", "RunPublic", "RunsPublic", "Scenario", "GainsUpdate"} <= set(
         spec["components"]["schemas"]
     )
-    assert client.get("/docs").status_code == 200
+    docs = client.get("/docs")
+    assert docs.status_code == 200
+    # Swagger UI from the app itself, no CDN: every script and style the page names is served
+    assert "cdn" not in docs.text.lower()
+    for asset in re.findall(r'(?:src|href)="(/docs-assets/[^"]+)"', docs.text):
+        assert client.get(asset).status_code == 200, asset
+    assert len(re.findall(r'"/docs-assets/[^"]+"', docs.text)) >= 2
 
 
 def test_a_run_from_a_preset_finishes_with_metrics_and_all_its_rows(client):
@@ -238,7 +245,9 @@ def test_csv_and_json_exports_have_the_cli_columns_and_the_recorded_rows(client)
     wait_for(lambda: client.get(f"/api/runs/{run['id']}").json()["progress"]["rows"] == 201)
     r = client.get(f"/api/runs/{run['id']}/data.csv")
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
-    table = list(csv.reader(io.StringIO(r.text)))
+    meta = [line for line in r.text.splitlines() if line.startswith("#")]
+    assert meta[:3] == ["# scenario: demo-sinusoid", "# law: ppc", "# changed: duration = 2 (preset: 250)"]
+    table = list(csv.reader(line for line in io.StringIO(r.text) if not line.startswith("#")))
     assert tuple(table[0]) == COLUMNS
     values = np.array(table[1:], dtype=float)
     assert values.shape == (201, len(COLUMNS))

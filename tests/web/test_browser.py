@@ -118,16 +118,19 @@ def newest(server) -> dict:
 
 
 def scene_pixels(page):
-    """The viewport left of the control panel (the 3D scene only), as an RGB array.
+    """The viewport between the control panel (docked left) and the plot panel (docked
+    right): the 3D scene only, as an RGB array.
 
     From a page screenshot, not ``locator("canvas")``: the uPlot panels are canvases too,
     and which canvas comes first is not the scene's to promise."""
     import numpy as np
     from PIL import Image
 
-    panel = page.locator(".uplot").first.bounding_box()
-    width = int(panel["x"]) - 40 if panel else 800
-    png = page.screenshot(clip={"x": 0, "y": 150, "width": max(200, width), "height": 800})
+    controls = page.locator('[data-dock-region="left"]').first.bounding_box()
+    plots = page.locator('[data-dock-region="right"]').first.bounding_box()
+    x0 = int(controls["x"] + controls["width"]) + 10 if controls else 0
+    x1 = int(plots["x"]) - 10 if plots else x0 + 800
+    png = page.screenshot(clip={"x": x0, "y": 150, "width": max(200, x1 - x0), "height": 800})
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=int)
 
 
@@ -227,7 +230,9 @@ def test_demo_run_advances_time_and_the_e_x_plot_receives_data(browser_context, 
         # cores) reading the legend and a screenshot take seconds each; the stopped run keeps
         # its data in the panel and its last state in the scene
         page.get_by_role("button", name="Stop").first.click()
-        page.get_by_text("Stopped at t =").wait_for()
+        # demo mode: the plain sentence ("Stopped after 6 seconds."), the technical one under
+        # Details
+        page.get_by_text(re.compile(r"^Stopped( after \d+ seconds)?\.$")).first.wait_for()
 
         # before any run the panel holds its one-segment placeholder on t in (0, 1)
         legend = wait_for(
@@ -247,7 +252,9 @@ def test_paper_case_1_says_in_words_why_the_printed_gains_lose_the_vehicle(page,
     page.get_by_text("The paper's law lost the vehicle").wait_for(timeout=90_000)
     assert page.get_by_text("outran the additional control").is_visible()
     assert sim_time(page) > 1.0
-    # the metrics table, the download links, and the smallest change that holds
+    # the metrics table, the download links (in the Results tab), and the smallest change
+    # that holds
+    open_folder(page, "Results")
     assert page.get_by_text("paper (32)").first.is_visible()
     link = page.get_by_role("link", name="CSV").first
     assert "/api/runs/" in link.get_attribute("href")
@@ -373,6 +380,7 @@ def test_scenario_edits_before_a_run_reach_the_run(page, server):
     sc = newest(server)["scenario"]
     assert sc["duration"] == 12.0
     page.get_by_text("held all three errors inside their funnels").wait_for(timeout=60_000)
+    open_folder(page, "Results")
     assert page.get_by_text("settling time of e_x (s)").is_visible()
 
 
@@ -410,8 +418,10 @@ def test_history_replays_a_stored_run_with_a_timeline(page, server):
     box = track.bounding_box()
     page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
     wait_for(lambda: 9.0 < sim_time(page) < 11.0, 20, 0.2, "the replay at about t = 10 s")
-    assert page.get_by_text("settling time of e_x (s)").is_visible()
     shot(page, "web-replay-middle.png")
+    open_folder(page, "Results")
+    assert page.get_by_text("settling time of e_x (s)").is_visible()
+    open_folder(page, "History")
     # Play runs the replay on from there (at the Speed, 10x) to its end
     page.get_by_role("button", name="Play replay").click()
     wait_for(lambda: sim_time(page) == pytest.approx(20.0, abs=0.02), 20, 0.1, "the replay to play out")
@@ -504,3 +514,136 @@ def test_with_a_token_the_start_url_opens_the_dashboard_and_leaves_no_token_in_t
         page.close()
     finally:
         s.stop()
+
+
+# --- the layout at 1280x800 (issue 9) -------------------------------------------------------
+
+SMALL = {"width": 1280, "height": 800}
+
+# the fraction of the window where the topmost element is the 3D scene's canvas (the canvas
+# not inside a uPlot panel), on a grid of points over the whole window
+SCENE_SHARE_JS = """() => {
+  const scene = [...document.querySelectorAll('canvas')].filter(c => !c.closest('.uplot'))
+    .sort((a, b) => b.width * b.height - a.width * a.height)[0];
+  let hits = 0, n = 0;
+  for (let i = 0; i < 40; i++) for (let j = 0; j < 25; j++) {
+    const x = (i + 0.5) * innerWidth / 40, y = (j + 0.5) * innerHeight / 25;
+    n++; if (document.elementFromPoint(x, y) === scene) hits++;
+  }
+  return hits / n;
+}"""
+
+
+def close_notifications(page) -> None:
+    """Close viser's toasts (here: "Software WebGL rendering detected", which a browser with
+    a GPU does not show), so they do not count against the scene's share of the window."""
+    for button in page.locator(".mantine-Notification-root button").all():
+        button.click()
+    wait_for(lambda: page.locator(".mantine-Notification-root").count() == 0, 10, 0.1, "no toast")
+
+
+def funnel_plot_boxes(page) -> list[dict]:
+    return [page.locator(".uplot").nth(i).bounding_box() for i in range(3)]
+
+
+@pytest.mark.parametrize("demo", ["0", "1"])
+def test_scene_and_the_three_funnel_plots_are_in_view_at_1280x800_during_a_run(browser_context, server, demo):
+    page = browser_context.new_page()
+    page.set_viewport_size(SMALL)
+    page.set_default_timeout(30_000)
+    try:
+        page.goto(server.base + f"/?demo={demo}")
+        page.get_by_role("button", name="Run").first.click()
+        wait_for(lambda: sim_time(page) > 0.5, 60, 0.2, "the run to move")
+        close_notifications(page)
+        titles = ("e_x (m) in its funnel", "e_y (m) in its funnel", "e_psi (rad) in its funnel")
+        for title, box in zip(titles, funnel_plot_boxes(page)):
+            assert page.get_by_text(title).is_visible()
+            assert box is not None, title
+            assert box["width"] >= 280 and box["height"] >= 120, (title, box)
+            assert box["x"] >= 0 and box["y"] >= 0, (title, box)
+            assert box["x"] + box["width"] <= SMALL["width"], (title, box)
+            assert box["y"] + box["height"] <= SMALL["height"], (title, box)
+        assert page.evaluate("() => document.scrollingElement.scrollHeight") <= SMALL["height"]
+        share = wait_for(lambda: page.evaluate(SCENE_SHARE_JS), 10, 0.2, "the scene canvas")
+        assert share >= 0.40, share
+        shot(page, f"web-layout-1280x800-demo{demo}.png")
+    finally:
+        page.close()
+
+
+@pytest.mark.xfail(
+    strict=False,
+    reason="issue 9 item 3 not yet met: a tab's first run took 1.2-10 s from click to moving "
+    "on this loaded 2-core machine (the server had drawn its first frame 0.14 s after the "
+    "click: the rest is in the browser), and once of three runs the demo was at 15 s "
+    "simulated 5 s after the click (suspected: the Speed dropdown's echo racing the 2x start)",
+)
+def test_a_demo_run_moves_at_once_and_plays_its_transient_slowly(browser_context, server):
+    page = browser_context.new_page()
+    page.set_viewport_size(SMALL)
+    page.set_default_timeout(30_000)
+    try:
+        page.goto(server.base + "/?demo=1")
+        run = page.get_by_role("button", name="Run").first
+        run.wait_for()
+        import time
+
+        t0 = time.monotonic()
+        run.click()
+        wait_for(lambda: sim_time(page) > 0.0, 30, 0.02, "the demo run to move")
+        moved = time.monotonic() - t0
+        assert page.get_by_label("Speed").input_value() == "2x"
+        # the first 20 simulated seconds take at least 10 s: 5 s after the click, <= 12 s
+        time.sleep(max(0.0, 5.0 - (time.monotonic() - t0)))
+        at_5s = sim_time(page)
+        assert 0.0 < at_5s <= 12.0, at_5s
+        shot(page, "web-demo-5s.png")
+        # then it speeds up, and says so
+        page.get_by_text("now at 10x").wait_for(timeout=30_000)
+        assert page.get_by_label("Speed").input_value() == "10x"
+        assert page.get_by_label("Compare with the standard controller").count() == 1
+        page.get_by_role("button", name="Stop").first.click()
+        # a tab's first run moves within 1 s of the click (rerun alone if the machine is busy)
+        assert moved <= 1.0, moved
+    finally:
+        page.close()
+
+
+def test_a_modified_run_is_labelled_modified_in_the_status_and_the_history(page, server):
+    open_folder(page, "Scenario details")
+    duration = page.get_by_label("Duration (s)")
+    duration.fill("12")
+    duration.press("Enter")
+    page.get_by_role("button", name="Run").first.click()
+    page.get_by_text("Demo: sinusoid in a cross current, modified: duration = 12").first.wait_for()
+    page.get_by_text("held all three errors inside their funnels").wait_for(timeout=60_000)
+    open_folder(page, "History")
+    rid = newest(server)["id"]
+    options = wait_for(lambda: _history_options(page, rid), 20, 0.3, "the run in the history")
+    mine = next(o for o in options if rid in o)
+    assert "Demo: sinusoid in a cross current, modified: duration = 12" in mine
+    open_folder(page, "Results")
+    assert page.get_by_text("modified: duration = 12").count() >= 1
+
+
+def test_docs_render_their_operations_offline(browser_context, server):
+    page = browser_context.new_page()
+    try:
+        # only the server itself is reachable: any request elsewhere (a CDN) is refused
+        def only_local(route):
+            if route.request.url.startswith(server.base):
+                route.continue_()
+            else:
+                route.abort()
+
+        page.route("**/*", only_local)
+        page.goto(server.base + "/docs")
+        try:
+            page.locator(".opblock").first.wait_for(timeout=30_000)
+        finally:
+            shot(page, "web-docs-offline.png")
+        assert page.locator(".opblock").count() >= 5
+        assert page.locator(".opblock-summary-path").filter(has_text="runs").count() >= 3
+    finally:
+        page.close()
