@@ -280,7 +280,7 @@ for _ in $(seq 240); do
 done
 [ "$status" = finished ] || die "run $id is $status, not finished: $view (log: $WORK/serve.log)"
 api "/api/runs/$id/data.csv" -o "$WORK/run.csv" || die "GET /api/runs/$id/data.csv failed"
-say "run $id finished; its CSV export has $(($(wc -l <"$WORK/run.csv") - 1)) rows"
+say "run $id finished; its CSV export has $(($(grep -vc "^#" "$WORK/run.csv") - 1)) rows (and $(grep -c "^#" "$WORK/run.csv") commented metadata lines)"
 control=$(python3 -c 'import json, sys; print(json.loads(sys.argv[1])["control_token"])' "$run")
 code=$(api "/api/runs/$id" -X DELETE -H 'Content-Type: application/json' -H "X-Run-Token: $control" \
   -o /dev/null -w '%{http_code}') || die "DELETE /api/runs/$id failed ($code)"
