@@ -292,4 +292,5 @@ def test_on_a_real_server_a_client_is_its_address_and_an_abandoned_export_frees_
         0.2,
         "the abandoned export's slot to be given back",
     )
-    assert done.content.count(b"\n") == 60_002  # header + every row
+    table = [line for line in done.content.splitlines() if not line.startswith(b"#")]  # after the metadata
+    assert len(table) == 60_002  # header + every row
