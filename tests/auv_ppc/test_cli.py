@@ -7,14 +7,13 @@ import csv
 import io
 import json
 import os
-import subprocess
-import sys
 
 import pytest
 
 from auv_ppc.cli import _Progress, build_parser, main, preset_title
 from sim_core.presets import list_presets, load_preset, preset_names
 from sim_core.scenario import Scenario
+from tests.cli import auv_ppc
 
 HEADER = (
     "t,x,y,psi,u,v,r,x_d,y_d,psi_d,psi_alpha,e_x,e_y,e_psi,ebar_x,elow_x,ebar_y,elow_y,"
@@ -28,17 +27,6 @@ def cli_env(tmp_path_factory):
     env = dict(os.environ)
     env["NUMBA_CACHE_DIR"] = str(tmp_path_factory.mktemp("cli-numba-cache"))
     return env
-
-
-def auv_ppc(args, env, cwd):
-    return subprocess.run(
-        [sys.executable, "-m", "auv_ppc", *args],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=cwd,
-        timeout=300,
-    )
 
 
 @pytest.fixture(scope="module")

@@ -13,6 +13,7 @@ import time
 import pytest
 
 from auv_ppc.cli import _StudyProgress, build_parser
+from tests.cli import auv_ppc
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -31,17 +32,6 @@ def env(tmp_path_factory):
     e.pop("AUV_PPC_DATA_DIR", None)
     e.pop("AUV_PPC_DASK_SCHEDULER", None)
     return e
-
-
-def auv_ppc(args, env, cwd):
-    return subprocess.run(
-        [sys.executable, "-m", "auv_ppc", *args],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=cwd,
-        timeout=240,
-    )
 
 
 @pytest.fixture(scope="module")
