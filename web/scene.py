@@ -236,38 +236,21 @@ class SceneView:
             return
         for k, (centre, size, c) in enumerate(view.funnel_edges(row, EDGE_M)):
             dims, pos = (size[0], size[1], 0.06), (centre[0], centre[1], 0.0)
-            key = f"edge{k}"
             colour = ALARM_RED if self._alarm.get("edge") == k else view.closeness_color(c)
-            if key not in r:
-                r[key] = scene.add_box(
-                    f"/world/reference/funnel_edge/{k}",
-                    color=colour,
-                    dimensions=dims,
-                    position=pos,
-                    cast_shadow=False,
-                    receive_shadow=False,
-                )
-            else:
-                r[key].dimensions, r[key].position, r[key].color = dims, pos, colour
+            self._region_box(f"edge{k}", f"/world/reference/funnel_edge/{k}", colour, pos, dimensions=dims)
         c_psi = view.funnel_closeness(float(row[COL["e_psi"]]), ebar["psi"], elow["psi"])
         rays = view.heading_rays(row, WEDGE_RADIUS)
         ray_ok = all(math.isfinite(v) for (cx, cy), a in rays for v in (cx, cy, a))
         for k, ((cx, cy), a) in enumerate(rays if ray_ok else []):
-            key = f"ray{k}"
             colour = ALARM_RED if self._alarm.get("edge") == "psi" else view.closeness_color(c_psi)
-            pos, wxyz = (cx, cy, 0.05), view.yaw_wxyz(a)
-            if key not in r:
-                r[key] = scene.add_box(
-                    f"/world/heading/ray/{k}",
-                    color=colour,
-                    dimensions=(WEDGE_RADIUS, EDGE_M * 0.6, 0.04),
-                    position=pos,
-                    wxyz=wxyz,
-                    cast_shadow=False,
-                    receive_shadow=False,
-                )
-            else:
-                r[key].position, r[key].wxyz, r[key].color = pos, wxyz, colour
+            self._region_box(
+                f"ray{k}",
+                f"/world/heading/ray/{k}",
+                colour,
+                (cx, cy, 0.05),
+                wxyz=view.yaw_wxyz(a),
+                dimensions=(WEDGE_RADIUS, EDGE_M * 0.6, 0.04),
+            )
         x, y = float(row[COL["x"]]), float(row[COL["y"]])
         tip = (2 * rays[1][0][0] - x, 2 * rays[1][0][1] - y) if ray_ok else (xd, yd)  # the upper ray's end
         psi_text = view.half_width_text(math.degrees(ebar["psi"]), math.degrees(elow["psi"]), "°", digits=0)
@@ -296,6 +279,33 @@ class SceneView:
                 )
             else:
                 r[key].text, r[key].position = text, at
+
+    def _region_box(
+        self,
+        key: str,
+        name: str,
+        color: tuple[int, int, int],
+        position: tuple[float, float, float],
+        wxyz: tuple[float, float, float, float] | None = None,
+        dimensions: tuple[float, float, float] = (1.0, 1.0, 1.0),
+    ) -> None:
+        """A box of the region: created once, then moved, resized, turned and recoloured in
+        place (see :meth:`_draw_region`)."""
+        box = self._region.get(key)
+        if box is None:
+            self._region[key] = self.client.scene.add_box(
+                name,
+                color=color,
+                dimensions=dimensions,
+                position=position,
+                wxyz=wxyz if wxyz is not None else (1.0, 0.0, 0.0, 0.0),
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+            return
+        box.dimensions, box.position, box.color = dimensions, position, color
+        if wxyz is not None:
+            box.wxyz = wxyz
 
     def mark_divergence(self, row: np.ndarray, sentence: str) -> None:
         """Where a run left its funnel: the offending bound red, a red ring at the vehicle,
