@@ -11,7 +11,6 @@ client's bucket is forgotten once it has refilled, when there are many.
 
 from __future__ import annotations
 
-import hashlib
 import math
 import time
 from collections.abc import Callable
@@ -20,6 +19,7 @@ from starlette.requests import HTTPConnection
 
 from server.exceptions import LimitExceeded
 from server.security import presented_token
+from server.tokens import token_hash
 
 #: more remembered buckets than this, and the full ones (which say nothing) are forgotten
 MAX_BUCKETS = 10_000
@@ -30,13 +30,13 @@ def client_key(conn: HTTPConnection) -> str:
 
     ``token:<sha256 prefix>`` of the token it presents, if any (the token itself is never
     kept), else ``addr:<peer address>`` (``addr:unknown`` without one). A server with a
-    token has let through only that one (:class:`server.security.Guard`), so its clients
-    are one: whoever holds the token. An open (loopback) server takes any bearer token as a
-    client's name.
+    token has let through only that one or the admin token (:class:`server.security.Guard`),
+    so its clients are at most two: whoever holds each. An open (loopback) server takes any
+    bearer token as a client's name.
     """
     token = presented_token(conn.scope)
     if token is not None:
-        return "token:" + hashlib.sha256(token.encode()).hexdigest()[:32]
+        return "token:" + token_hash(token)[:32]
     peer = conn.client.host if conn.client is not None else "unknown"
     return f"addr:{peer}"
 
