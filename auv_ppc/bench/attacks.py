@@ -60,7 +60,8 @@ class Owner:
             time.sleep(0.2)
 
     def cancel_all(self) -> None:
-        for run_id, token in list(self.run_tokens.items()) + [(i, "") for i in self._ids()]:
+        for run_id in set(self.run_tokens) | set(self._ids()):  # each once, with its token if known
+            token = self.run_tokens.get(run_id)
             self.http.delete(f"/api/runs/{run_id}", headers={"X-Run-Token": token} if token else {})
 
     def _ids(self) -> list[str]:
@@ -221,7 +222,6 @@ def attacks(base: str, token: str | None) -> list[tuple[str, str]]:
         lambda: asyncio.run(_ws_outcome(f"{ws_base}/", {"Origin": EVIL}, subprotocol=_viser_protocol())),
     )
     row("cancel it (DELETE)", lambda: _code(evil.delete(f"/api/runs/{live}", headers=JSON)))
-    owner.run_tokens.setdefault(live, "")
     owner.cancel_all()
     evil.close()
     owner.http.close()
