@@ -31,6 +31,7 @@ import hashlib
 import os
 import shutil
 import time
+import types
 from collections.abc import Callable
 from pathlib import Path
 from typing import ParamSpec, TypeVar, cast
@@ -81,3 +82,45 @@ _njit_cached = numba.njit(cache=True, fastmath=False, error_model="numpy")
 def jit(fn: Callable[_P, _R]) -> Callable[_P, _R]:
     """Compile ``fn`` (cached on disk); typed as ``fn`` itself."""
     return cast("Callable[_P, _R]", _njit_cached(fn))
+
+
+def interpreted(fn: Callable[_P, _R]) -> Callable[_P, _R]:
+    """``fn`` as plain Python, down to every compiled function it calls: nothing compiles.
+
+    For a few evaluations where compiling (or loading the cache) would cost more than
+    interpreting, such as checking a Scenario's initial state when it is validated. The clone
+    runs the same source as the compiled function, so it computes the same formulas; only
+    the last bits of libm calls may differ from numba's. Plain Python raises
+    ZeroDivisionError where the compiled code (``error_model="numpy"``) gives inf.
+    """
+    return cast("Callable[_P, _R]", _plain(fn, {}))
+
+
+def _plain(obj: object, memo: dict[int, object]) -> object:
+    """A compiled function or a sim_core module, with its compiled callees made plain."""
+    if id(obj) in memo:
+        return memo[id(obj)]
+    if isinstance(obj, types.ModuleType):
+        proxy = types.SimpleNamespace()
+        memo[id(obj)] = proxy
+        for name, value in vars(obj).items():
+            setattr(proxy, name, _plain(value, memo) if _is_ours(value) else value)
+        return proxy
+    py = getattr(obj, "py_func", None)
+    if not isinstance(obj, numba.core.registry.CPUDispatcher) or py is None:
+        return obj
+    names: dict[str, object] = dict(py.__globals__)
+    clone = types.FunctionType(py.__code__, names, py.__name__, py.__defaults__, py.__closure__)
+    memo[id(obj)] = clone
+    for name, value in py.__globals__.items():
+        if _is_ours(value):
+            names[name] = _plain(value, memo)
+    return clone
+
+
+def _is_ours(value: object) -> bool:
+    """A compiled function, or a module of this package (whose compiled functions a
+    function reaches as ``module.name``)."""
+    if isinstance(value, types.ModuleType):
+        return value.__name__.startswith(__package__ + ".")
+    return isinstance(value, numba.core.registry.CPUDispatcher)
