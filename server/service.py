@@ -266,7 +266,7 @@ class RunService:
         storage = self.storage
         if fmt == "csv":
             meta = csv_metadata(
-                Scenario.model_validate(view.scenario), [e.model_dump(mode="json") for e in view.events]
+                Scenario.from_record(view.scenario), [e.model_dump(mode="json") for e in view.events]
             )
             pieces = csv_stream(lambda a, b: storage.read_rows(run_id, rate, a, b), n, chunk, meta)
             return Export(pieces, release, "text/csv", f"{run_id}.csv")

@@ -53,8 +53,11 @@ def _parse_value(text: str) -> Any:
         return text
 
 
-def with_overrides(scenario: Scenario, overrides: dict[str, Any]) -> Scenario:
-    """A copy with ``{"controller.gains.K2": 2000, ...}`` applied, validated as a whole.
+def with_overrides(
+    scenario: Scenario, overrides: dict[str, Any], context: dict[str, Any] | None = None
+) -> Scenario:
+    """A copy with ``{"controller.gains.K2": 2000, ...}`` applied, validated as a whole
+    (with the validation ``context``, e.g. that of :meth:`Scenario.from_record`).
 
     An element of a tuple or list is named by its index (``vehicle.mass_scale.0``). A path
     that names no field raises ValueError naming it; bad values raise pydantic's
@@ -86,7 +89,7 @@ def with_overrides(scenario: Scenario, overrides: dict[str, Any]) -> Scenario:
             node.clear()  # a new kind starts from its own defaults
             switched.append(node)
         node[int(keys[-1]) if isinstance(node, list) else keys[-1]] = value
-    return Scenario.model_validate(data)
+    return Scenario.model_validate(data, context=context)
 
 
 def _leaves(value: Any, path: str = "") -> dict[str, Any]:

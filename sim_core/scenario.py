@@ -11,7 +11,8 @@ import math
 from typing import Annotated, Any, Literal, Self, Union, get_args
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, model_validator
+from pydantic_core import InitErrorDetails, PydanticCustomError
 
 #: the sparsest record grid a run may ask, Hz: a run of ``duration`` seconds has at least
 #: that many rows, so its metrics and its stream have something to show
@@ -327,6 +328,38 @@ class Scenario(_Model):
         if rows > 2_000_000:
             raise ValueError(f"duration x record_rate = {rows:.0f} rows; at most 2,000,000")
         return self
+
+    @model_validator(mode="after")
+    def _starts_inside_funnel(self, info: ValidationInfo) -> Self:
+        # the PPC law's error map (14) is defined only inside the funnel (its run would end
+        # at t = 0, or with stop.funnel_exit off run on a map of the wrong sign): refuse it
+        # here instead. The comparison law (51) does not use the funnel; its runs never stop
+        # at it (compiled.py), so it may start anywhere.
+        if info.context and info.context.get(RECORDED):
+            return self
+        if self.controller.law != "ppc":
+            return self
+        from sim_core.initial import outside_funnel  # imports numba (never compiles)
+
+        refusal = outside_funnel(self)
+        if refusal is not None:
+            # raised with the location of the start, so that an API names initial.eta
+            # (pydantic prefixes the location of a ValidationError raised in a validator)
+            error = PydanticCustomError("start_outside_funnel", "{refusal}", {"refusal": refusal})
+            detail = InitErrorDetails(type=error, loc=("initial", "eta"), input=list(self.initial.eta))
+            raise ValidationError.from_exception_data("Scenario", [detail])
+        return self
+
+    @classmethod
+    def from_record(cls, data: Any) -> Scenario:
+        """A scenario read back from a run's record: checked as a Scenario, except that a
+        start outside the funnel, refused since, is taken as it ran (such runs were stored
+        as diverged at t = 0)."""
+        return cls.model_validate(data, context={RECORDED: True})
+
+
+#: validation context key of :meth:`Scenario.from_record`
+RECORDED = "recorded"
 
 
 def _tags(union: Any) -> set[str]:

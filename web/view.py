@@ -160,7 +160,7 @@ def scenario_label(scenario: Scenario | dict) -> str:
     if isinstance(scenario, dict):
         raw = scenario
         try:
-            scenario = Scenario.model_validate(raw)
+            scenario = Scenario.from_record(raw)
         except ValueError:
             return str(raw.get("name") or "?")
     label = PRESET_LABELS.get(scenario.name, scenario.name)

@@ -150,6 +150,8 @@ def _scenario_with(client, path: str, value):
         "frame-rate-too-high",
         "union-field",
         "funnel-cross-field",
+        "start-outside-funnel",
+        "bare-start-outside-funnel",
     ],
 )
 def test_invalid_scenarios_are_422s_naming_the_field_and_the_bound(client, case):
@@ -198,6 +200,17 @@ def test_invalid_scenarios_are_422s_naming_the_field_and_the_bound(client, case)
             {"preset": DEMO, "overrides": {"funnel.x.ebar_inf": 5}},
             ["body", "overrides", "funnel.x"],
             ["ebar_inf", "ebar0"],
+        ),
+        # refused before it runs (it would end at t = 0), naming the axis and both numbers
+        "start-outside-funnel": (
+            {"preset": DEMO, "overrides": {"initial.eta": [50.0, 0.0, 0.0]}},
+            ["body", "overrides", "initial.eta"],
+            ["e_x = ", "outside its funnel", " < e_x < "],
+        ),
+        "bare-start-outside-funnel": (
+            _scenario_with(client, "funnel.y.ebar0", 1.5),
+            ["body", "initial", "eta"],
+            ["e_y = 2 m", "outside its funnel", "< e_y < 1.5 m"],
         ),
     }[case]
     r = client.post("/api/runs", json=body)

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 from scipy.integrate import solve_ivp
 
 from sim_core import Scenario, Simulation
@@ -58,6 +59,9 @@ def test_initial_yaw_error_per_approach_option():
     # outside the prescribed yaw funnel (-0.5, 1.0): the run stops at once, with a sentence
     assert sim.status == "diverged"
     assert "e_psi" in sim.reason and "lower funnel bound" in sim.reason
+    # and the Scenario refuses it before it runs, with the same numbers
+    with pytest.raises(ValidationError, match=r"e_psi = -2.356 rad .* -0.5 < e_psi < 1 rad"):
+        Scenario.model_validate(lit.model_dump())
 
 
 def test_case1_with_printed_gains_diverges_on_the_sway_mismatch(case1_printed_gains_40s):

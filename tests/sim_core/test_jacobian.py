@@ -58,6 +58,7 @@ from sim_core.closed_loop import closed_loop
 from sim_core.compiled import compile_scenario
 from sim_core.jacobian import _spectral_sensitivity, bounding_function_gradient, closed_loop_jacobian
 from sim_core.presets import load_preset, preset_names, with_overrides
+from sim_core.scenario import RECORDED
 from sim_core.simulate import Simulation
 
 STATE_NAMES = L.STATE_NAMES
@@ -314,7 +315,9 @@ CASES = [
 def case_states(preset, times, overrides, p_from):
     if p_from is None:
         return run_states(preset, overrides, times)
-    sc = with_overrides(load_preset(preset), dict(overrides))
+    # the option's own start is outside the funnel, which the Scenario refuses: validated as
+    # a record would be, for its parameters only
+    sc = with_overrides(load_preset(preset), dict(overrides), context={RECORDED: True})
     p, tab = compile_scenario(sc)
     return [(t, y, p, tab) for t, y, _, _ in run_states(p_from, (), times)]
 

@@ -68,10 +68,24 @@ def test_gauss_markov_seed_changes_the_run():
 # --- endings: a status and a sentence, never a traceback --------------------------------
 
 
+NARROW_X = {
+    "duration": 2.0,
+    "funnel": {"x": {"ebar0": 0.5, "ebar_inf": 0.1, "elow0": 0.5, "elow_inf": 0.1, "mu": 0.1}},
+}
+
+
+def test_a_start_outside_the_funnel_is_refused_by_the_scenario_naming_the_axis_and_both_numbers():
+    with pytest.raises(ValidationError) as info:
+        Scenario.model_validate(NARROW_X)  # e_x(0) = -2 m, funnel (-0.5, 0.5)
+    (err,) = info.value.errors()
+    assert err["loc"] == ("initial", "eta") and err["type"] == "start_outside_funnel"
+    assert "e_x = -2 m" in err["msg"] and "-0.5 < e_x < 0.5 m" in err["msg"]
+
+
 def test_error_outside_the_funnel_at_the_start_ends_diverged_naming_the_axis():
-    sc = Scenario(
-        duration=2.0, funnel={"x": {"ebar0": 0.5, "ebar_inf": 0.1, "elow0": 0.5, "elow_inf": 0.1, "mu": 0.1}}
-    )
+    # a run recorded before the Scenario refused such starts still ends at t = 0, by the
+    # compiled check
+    sc = Scenario.from_record(NARROW_X)
     res = simulate(sc)  # e_x(0) = -2 m, funnel (-0.5, 0.5)
     assert res.status == "diverged"
     assert res.t_end == 0.0
