@@ -1,0 +1,206 @@
+"""The live view of a tab: following runs, consuming their frames, drawing them.
+
+``Canvas`` is what a tab draws into (the scene, the plots, the time and progress boxes),
+shared by the live view and the replay (``web.replay``). ``LiveView`` follows the tab's runs:
+one consumer task per run reads its subscription, keeps its rows in a ``Track`` and draws at
+most ``UPDATE_HZ`` times a second. On the event loop only (see :mod:`web.bridge`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import viser
+
+from server.broker import Subscription
+from server.model import EndCause, RunLinks, RunStatus, RunView
+from server.protocol import EventPayload, HelloPayload, StatusPayload
+from sim_core.scenario import Scenario
+from web.panels import RunPanel
+from web.plots import PlotPanel
+from web.runs import Runs
+from web.scene import SceneView
+from web.view import COL
+
+log = logging.getLogger("auv_ppc.web")
+
+UPDATE_HZ = 10.0
+
+
+class Track:
+    """The rows received for one run, kept in chunks (no per-row array growth)."""
+
+    def __init__(self, run: RunView, owned: bool = True):
+        self.run_id, self.law, self.owned = run.id, run.law, owned
+        self.links: RunLinks = run.links
+        self.chunks: list[np.ndarray] = []
+        self.status: RunStatus = run.status
+        self.end_cause: EndCause | None = run.end_cause
+        self.reason: str | None = run.reason
+        self.t = 0.0
+        self.metrics: dict | None = None
+        self.events: list[dict] = []
+        self.final = False
+        self._rows: np.ndarray | None = None
+
+    def add(self, rows: np.ndarray) -> None:
+        self.chunks.append(np.asarray(rows, dtype=np.float64))
+        self._rows = None
+
+    @property
+    def rows(self) -> np.ndarray:
+        if self._rows is None:
+            self._rows = np.concatenate(self.chunks) if self.chunks else np.zeros((0, len(COL)))
+            self.chunks = [self._rows]
+        return self._rows
+
+
+class Canvas:
+    """What a tab draws runs into: the 3D scene, the plots, the time and the progress."""
+
+    def __init__(self, client: viser.ClientHandle, scene: SceneView, plots: PlotPanel, run: RunPanel):
+        self.client, self.scene, self.plots, self.run = client, scene, plots, run
+        self.duration = 1.0  # simulated s of the runs shown: the progress bar's 100 %
+
+    def prepare(self, sc: Scenario, laws: list[str]) -> None:
+        """The scene and plots for runs of ``sc`` by ``laws`` (one, or the compare pair)."""
+        self.duration = sc.duration
+        self.scene.draw_reference(sc)
+        self.scene.show_laws(laws)
+        self.plots.compare(len(laws) == 2)
+
+    def clear(self) -> None:
+        self.scene.clear_runs()
+        self.plots.clear()
+        self.run.sim_time.value = 0.0
+        self.run.progress.value = 0.0
+
+    def show_state(self, rows: np.ndarray, other: np.ndarray | None, t: float, t_progress: float) -> None:
+        """The reference point, funnel and camera at the last of ``rows``, the plots, the
+        simulated time ``t`` and the progress at ``t_progress`` (a replay: the timeline's)."""
+        self.scene.reference_at(rows[-1])
+        self.plots.update(rows, other)
+        self.run.sim_time.value = round(t, 2)
+        self.run.progress.value = float(min(100.0, 100.0 * t_progress / max(self.duration, 1e-9)))
+
+
+class LiveView:
+    """The runs a tab follows live: its own (Run, Compare) or one it watches by id.
+
+    ``on_rows(track)`` hears of each chunk of rows (the demo's pacing), ``on_events()`` of a
+    change to a run's event log, ``on_end()`` of a run whose stream ended (all ended: the
+    session says how)."""
+
+    def __init__(
+        self,
+        runs: Runs,
+        canvas: Canvas,
+        on_rows: Callable[[Track], None],
+        on_events: Callable[[], None],
+        on_end: Callable[[], None],
+    ):
+        self.runs, self.canvas = runs, canvas
+        self.on_rows, self.on_events, self.on_end = on_rows, on_events, on_end
+        self.tracks: dict[str, Track] = {}
+        self.tasks: list[asyncio.Task] = []
+        self.closed = False
+        self._last_draw = 0.0
+
+    @property
+    def first(self) -> Track | None:
+        """The tab's first run (the paper's law of a compare pair)."""
+        return next(iter(self.tracks.values()), None)
+
+    def owned_live(self) -> list[Track]:
+        """The runs this tab started that have not ended."""
+        return [t for t in self.tracks.values() if not t.final and t.owned]
+
+    @property
+    def all_final(self) -> bool:
+        return bool(self.tracks) and all(t.final for t in self.tracks.values())
+
+    async def follow(self, runs: Sequence[RunView], owned: bool) -> None:
+        """Subscribe to ``runs`` and start consuming them."""
+        for run in runs:
+            track = Track(run, owned)
+            self.tracks[run.id] = track
+            sub = await self.runs.subscribe(run.id)
+            self.tasks.append(asyncio.get_running_loop().create_task(self._consume(track, sub)))
+
+    def clear(self) -> None:
+        """Stop following (the runs go on: stopping them is the session's)."""
+        for task in self.tasks:
+            task.cancel()
+        self.tasks.clear()
+        self.tracks.clear()
+
+    def close(self) -> None:
+        self.closed = True
+        for task in self.tasks:
+            task.cancel()
+
+    async def _consume(self, track: Track, sub: Subscription) -> None:
+        try:
+            async for msg in sub:
+                if self.closed:
+                    return
+                payload = msg.payload
+                if msg.is_frames and len(msg.frame_rows):
+                    rows = msg.frame_rows
+                    track.add(rows)
+                    track.t = float(msg.t_sim if msg.t_sim is not None else rows[-1, COL["t"]])
+                    self.on_rows(track)
+                    if track.status == RunStatus.QUEUED:
+                        track.status = RunStatus.RUNNING
+                elif isinstance(payload, StatusPayload):
+                    track.status, track.end_cause = payload.status, payload.end_cause
+                    track.reason = payload.reason
+                    if payload.metrics is not None:
+                        track.metrics = payload.metrics
+                    track.final = track.final or payload.final
+                elif isinstance(payload, HelloPayload):
+                    track.status = payload.status
+                    track.events = [e.model_dump(mode="json") for e in payload.events]
+                    self.on_events()
+                elif isinstance(payload, EventPayload):
+                    track.events.append(payload.event.model_dump(mode="json"))
+                    self.on_events()
+                now = time.monotonic()
+                if track.final or now - self._last_draw >= 1.0 / UPDATE_HZ:
+                    self._last_draw = now
+                    self.draw()
+                if track.final:
+                    break
+        except asyncio.CancelledError:
+            raise
+        except Exception:
+            log.exception("dashboard: stream of run %s failed", track.run_id)
+        finally:
+            track.final = track.final or not track.status.live
+            if not self.closed and self.tracks.get(track.run_id) is track:
+                self.draw()
+                self.on_end()
+
+    def draw(self) -> None:
+        """The live state: poses, new trail chunks, the funnel, the plots, time and progress.
+
+        A run that ends keeps its last state in the scene."""
+        tracks = list(self.tracks.values())
+        if not tracks:
+            return
+        main = tracks[0]
+        scene = self.canvas.scene
+        with self.canvas.client.atomic():
+            for track in tracks:
+                rows = track.rows
+                if len(rows):
+                    scene.pose(track.law, rows[-1])
+                    scene.append_trail(track.law, rows)
+            rows = main.rows
+            if not len(rows):
+                return
+            self.canvas.show_state(rows, tracks[1].rows if len(tracks) > 1 else None, main.t, main.t)
