@@ -13,8 +13,8 @@ its ``install`` adds to the FastAPI app
   mode, from the cookies ``GET /`` set: on for a browser's first visit, or as ``?demo=``
   asked).
 
-so a user needs one URL. Each browser tab is a ``web.session.Session`` built in
-``@server.on_client_connect``: its own GUI, scene nodes and runs.
+so a user needs one URL. Each browser tab is a ``web.session.Session``, opened (on the
+event loop) as viser reports the client connected: its own GUI, scene nodes and runs.
 
 The relay is the way in: the service's guard (:mod:`server.security`: Host, token, Origin)
 checks the browser's handshake, and the relay adds a header with a secret of this process
@@ -29,7 +29,9 @@ import asyncio
 import contextlib
 import logging
 import secrets
-from collections.abc import Iterator
+from collections.abc import Callable, Coroutine, Iterator
+from dataclasses import dataclass
+from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
@@ -82,6 +84,49 @@ def viser_quiet() -> Iterator[None]:
         console.quiet = before
 
 
+@dataclass(frozen=True)
+class ViserTransport:
+    """What the dashboard needs of viser's websocket transport, which viser has no public
+    API for (see :func:`viser_transport`)."""
+
+    #: register ``async cb(conn)`` (``conn.client_id``), called as a connection opens,
+    #: before viser sends it anything
+    on_open: Callable[[Callable[[Any], Coroutine[Any, Any, None]]], None]
+    #: client id -> its ``websockets`` server connection (``.request.headers``, ``.close``),
+    #: or None once it has closed
+    connection: Callable[[int], Any]
+    #: the client ids of the open connections
+    open_ids: Callable[[], list[int]]
+
+
+def viser_transport(server: viser.ViserServer) -> ViserTransport:
+    """The one place the dashboard reaches into viser's private attributes.
+
+    Written against viser 1.1.1 (``importlib.metadata.version("viser")``). Its public API
+    has ``ViserServer.on_client_connect``, ``get_clients`` and ``ClientHandle``, but (a) the
+    public connect callback runs only once the browser has sent its first camera message,
+    after viser has started sending it the scene, too late for the relay's gate, and (b) no public
+    object carries the websocket handshake, whose headers say whether the connection came
+    through the relay, whether the tab starts in demo mode and who the browser is. Both are
+    on viser's transport, ``server._websock_server``: its ``on_client_connect`` (called with
+    the connection as it opens) and its ``_live_connections`` map. A viser without them
+    fails here, loudly, as the dashboard starts (tests/web/test_app.py checks both work
+    with the viser we install), rather than leaving every tab without a session.
+    """
+    try:
+        ws = server._websock_server
+        on_open = ws.on_client_connect
+        live = ws._live_connections
+    except AttributeError as exc:
+        raise RuntimeError(
+            f"viser {version('viser')} no longer has the transport attributes the dashboard's "
+            "relay gate reads (written against viser 1.1.1; see web.app.viser_transport)"
+        ) from exc
+    if not isinstance(live, dict) or not callable(on_open):
+        raise RuntimeError(f"viser {version('viser')} changed its transport (see web.app.viser_transport)")
+    return ViserTransport(on_open=on_open, connection=live.get, open_ids=lambda: list(live))
+
+
 class Dashboard:
     """The viser app of one server process: an extension of the service's app."""
 
@@ -91,7 +136,8 @@ class Dashboard:
         self.service: RunService | None = None
         self.loop: asyncio.AbstractEventLoop | None = None
         self.server: viser.ViserServer | None = None
-        self.sessions: dict[int, Session] = {}
+        self.sessions: dict[int, Session] = {}  # changed on the event loop only
+        self.transport: ViserTransport | None = None
         self.relay_secret = secrets.token_urlsafe(32)
 
     @property
@@ -111,6 +157,9 @@ class Dashboard:
         await asyncio.to_thread(self._start_viser)
 
     async def stop(self) -> None:
+        for session in list(self.sessions.values()):  # on the loop, as their state is
+            session.close()
+        self.sessions.clear()
         await asyncio.to_thread(self._stop_viser)
 
     def _start_viser(self) -> None:
@@ -119,42 +168,51 @@ class Dashboard:
                 host=self.host, port=self.requested_port, label="auv-ppc", verbose=False
             )
         self.server = server
-        # the gate sees every connection as it opens (viser's transport, a private attribute
-        # in viser 1.1; tests/web/test_app.py checks a direct connection is closed)
-        server._websock_server.on_client_connect(self._gate)
+        self.transport = viser_transport(server)
+        # the gate sees every connection as it opens, before viser sends it anything
+        self.transport.on_open(self._gate)
         # a new tab's camera: on the start of the scenario it opens with (a camera set from
         # the session as the tab connects is overridden by the client's own default)
         position, look_at = start_camera(load_preset(view.DEFAULT_PRESET))
         server.initial_camera.position = position
         server.initial_camera.look_at = look_at
 
+        # viser awaits these on its own loop, in the order of the events: they read the
+        # handshake there and hand the session's life, in that order, to the service's loop
+        # (web.bridge: a tab's state lives on that loop)
         @server.on_client_connect
-        def _connect(client: viser.ClientHandle) -> None:
-            assert self.service is not None and self.loop is not None
+        async def _connect(client: viser.ClientHandle) -> None:
+            assert self.loop is not None
             if not self.relayed(client.client_id):  # closed by the gate: no session
                 return
-            self.sessions[client.client_id] = Session(
-                self.service,
-                self.loop,
-                client,
-                demo=self.demo_of(client),
-                client_key=self._header(client.client_id, CLIENT_HEADER),
-            )
+            demo = self.demo_of(client)
+            key = self._header(client.client_id, CLIENT_HEADER)
+            self.loop.call_soon_threadsafe(self._open_session, client, demo, key)
 
         @server.on_client_disconnect
-        def _disconnect(client: viser.ClientHandle) -> None:
-            session = self.sessions.pop(client.client_id, None)
-            if session is not None:
-                session.close()
+        async def _disconnect(client: viser.ClientHandle) -> None:
+            assert self.loop is not None
+            self.loop.call_soon_threadsafe(self._close_session, client.client_id)
+
+    def _open_session(self, client: viser.ClientHandle, demo: bool, key: str | None) -> None:
+        assert self.service is not None and self.loop is not None
+        if self.server is None or client.client_id not in self.server.get_clients():
+            return  # stopping, or the tab has gone already
+        try:
+            self.sessions[client.client_id] = Session(
+                self.service, self.loop, client, demo=demo, client_key=key
+            )
+        except Exception:
+            log.exception("dashboard: could not open the tab of client %s", client.client_id)
+
+    def _close_session(self, client_id: int) -> None:
+        session = self.sessions.pop(client_id, None)
+        if session is not None:
+            session.close()
 
     def _connection(self, client_id: int) -> Any:
-        """The viser server's websocket connection of a client (a ``websockets`` server
-        connection), or None. viser 1.1 keeps it in a private map (tests/web/test_app.py
-        checks the lookup works with the viser we install)."""
-        try:
-            return self.server._websock_server._live_connections[client_id]  # type: ignore[union-attr]
-        except (AttributeError, KeyError, TypeError):
-            return None
+        """The viser server's websocket connection of a client, or None."""
+        return None if self.transport is None else self.transport.connection(client_id)
 
     def _header(self, client_id: int, name: str) -> str | None:
         try:
@@ -184,9 +242,6 @@ class Dashboard:
         return self._header(client.client_id, DEMO_HEADER) != "0"
 
     def _stop_viser(self) -> None:
-        for session in list(self.sessions.values()):
-            session.close()
-        self.sessions.clear()
         if self.server is not None:
             with viser_quiet():
                 self.server.stop()

@@ -12,7 +12,7 @@ from websockets.exceptions import ConnectionClosed
 
 from auv_ppc.app import build_app
 from tests.server.conftest import test_settings, wait_for
-from web.app import CLIENT_HEADER, CLIENT_INDEX, CLOSE_NOT_RELAYED, RELAY_HEADER
+from web.app import CLIENT_HEADER, CLIENT_INDEX, CLOSE_NOT_RELAYED, RELAY_HEADER, viser_transport
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -51,7 +51,7 @@ def test_first_visit_cookie_and_the_demo_header_reach_the_viser_connection(tmp_p
         assert client.get("/").cookies.get("auv_ppc_visits") == "2"  # the client sent 1 back
         assert client.get("/?demo=1").cookies.get("auv_ppc_demo") == "1"
         dashboard = app.state.dashboard
-        conns = dashboard.server._websock_server._live_connections
+        open_ids = viser_transport(dashboard.server).open_ids
         protocol = f"viser-v{viser.__version__}"
         for cookies, want in (
             ({"auv_ppc_visits": "1", "auv_ppc_demo": ""}, True),
@@ -63,12 +63,12 @@ def test_first_visit_cookie_and_the_demo_header_reach_the_viser_connection(tmp_p
                 client.cookies.set(k, v)
             with client.websocket_connect("/", subprotocols=[protocol]) as ws:
                 ws.receive_bytes()
-                (cid,) = list(conns)  # the relay's upstream connection, as viser holds it
+                (cid,) = open_ids()  # the relay's upstream connection, as viser holds it
                 client_handle = type("C", (), {"client_id": cid})()
                 assert dashboard.demo_of(client_handle) is want
                 # and who the browser is, for its tab's quotas: the relay's own client key of it
                 assert dashboard._header(cid, CLIENT_HEADER) == "addr:testclient"
-            wait_for(lambda: not conns, 10, 0.05, "the upstream connection to close")
+            wait_for(lambda: not open_ids(), 10, 0.05, "the upstream connection to close")
 
 
 def test_the_viser_server_closes_a_connection_that_bypasses_the_relay(tmp_path):
@@ -96,3 +96,30 @@ def test_the_viser_server_closes_a_connection_that_bypasses_the_relay(tmp_path):
             assert asyncio.run(direct(headers)) == (CLOSE_NOT_RELAYED, 0), headers
         with client.websocket_connect("/", subprotocols=[protocol]) as ws:
             assert len(ws.receive_bytes()) > 0
+
+
+def test_the_viser_transport_the_relay_gate_reads_is_there_and_fails_loudly_without_it(tmp_path):
+    """web.app.viser_transport is the one reach into viser's private attributes (viser has no
+    public API for a connection's handshake or its opening): with the viser we install it
+    finds both, and gives each live connection's handshake headers; with a viser that moved
+    them it refuses to start, naming the version, instead of serving tabs without sessions."""
+    app = build_app(test_settings(tmp_path, workers=1, warmup=False, dashboard=True))
+    protocol = f"viser-v{viser.__version__}"
+    with TestClient(app) as client:
+        transport = viser_transport(app.state.dashboard.server)
+        assert transport.connection(12345) is None  # no such client
+        with client.websocket_connect("/", subprotocols=[protocol]) as ws:
+            ws.receive_bytes()
+            (cid,) = transport.open_ids()
+            headers = transport.connection(cid).request.headers
+            assert headers.get(RELAY_HEADER) == app.state.dashboard.relay_secret
+            assert headers.get(CLIENT_HEADER) == "addr:testclient"
+
+    class MovedViser:  # a viser whose transport lost its connection map
+        class _websock_server:
+            @staticmethod
+            def on_client_connect(cb):
+                return None
+
+    with pytest.raises(RuntimeError, match=r"viser \S+ no longer has the transport attributes"):
+        viser_transport(MovedViser())  # type: ignore[arg-type]
