@@ -87,9 +87,16 @@ class GainSlider:
         ticks = [(p, s) for p, s in ticks if abs(p - paper) > near]
         return tuple(sorted(ticks + [(paper, "paper")]))
 
+    @property
+    def box_step(self) -> float:
+        """The step of the gain's own number box: a tenth of the smallest power of ten in
+        the slider's range (0.0001 for K1 x from 0.001), at most 0.1."""
+        floor = min(v for v in (self.lo, self.hi, self.paper) if v > 0)
+        return min(0.1, 10.0 ** (math.floor(math.log10(floor)) - 1))
+
     def caption(self, value: float) -> str:
-        """The slider's label with the gain's value, for a log slider (whose own number box
-        shows the position, log10 of the gain)."""
+        """The slider's label with the gain's value, for a log slider (whose position is
+        log10 of the gain)."""
         return f"{self.label} = {fmt_gain(value)}" if self.log else self.label
 
 

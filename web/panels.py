@@ -48,8 +48,11 @@ DEMO_STYLE = """<style>
 </style>"""
 
 # every mode: slider marks ("0.001") kept on one line, and the Results table's cells apart
+# and the gain sliders' own number box hidden (it holds the slider's position, log10 of the gain
+# on a log slider): the box under each slider holds the gain itself
 BASE_STYLE = """<style>
 .mantine-Slider-markLabel { white-space: nowrap; }
+[data-dock-region="left"] .mantine-Slider-root + .mantine-NumberInput-root { display: none !important; }
 [data-dock-region] table:not(.u-legend) { border-collapse: collapse; }
 [data-dock-region] table:not(.u-legend) td, [data-dock-region] table:not(.u-legend) th {
   padding: 3px 8px !important; border-bottom: 1px solid #ddd; }
@@ -170,49 +173,64 @@ class FunnelInputs:
 
 @dataclass
 class ScenarioInputs:
-    """The "Scenario details" folder: duration, disturbance, the three funnels."""
+    """The "Scenario details" folder: duration, disturbance, the start, the three funnels.
+
+    No input has a min or max of its own (viser's would clamp an entry silently): the
+    Scenario model checks every entry, and ``note`` says what it refused."""
 
     folder: viser.GuiFolderHandle
+    note: viser.GuiMarkdownHandle
     duration: viser.GuiNumberHandle
     disturbance: viser.GuiDropdownHandle
+    start: viser.GuiVector3Handle
     funnel: dict[str, FunnelInputs]
+
+    def entries(self) -> list:
+        """The inputs an entry can be refused in (every one but the disturbance)."""
+        return [self.duration, self.start] + [h for f in self.funnel.values() for h in (f.start, f.end, f.mu)]
 
 
 def build_scenario_inputs(gui: viser.GuiApi) -> ScenarioInputs:
     folder = gui.add_folder("Scenario details", expand_by_default=False)
     with folder:
-        duration = gui.add_number("Duration (s)", 60.0, min=1.0, max=3600.0, step=1.0)
+        note = gui.add_markdown("")
+        duration = gui.add_number("Duration (s)", 60.0, step=1.0)
         disturbance = gui.add_dropdown("Disturbance", tuple(controls.DISTURBANCES))
+        initial = gui.add_vector3(
+            "Start x, y (m), psi (rad)",
+            (-2.0, 2.0, 0.0),
+            step=0.01,
+            hint="the vehicle's position and heading at t = 0",
+        )
         funnel = {}
         for axis in controls.FUNNEL_AXES:
             unit = "rad" if axis == "psi" else "m"
             start = gui.add_vector2(
                 f"e_{axis} at t=0 ({unit})",
                 (1.0, 1.0),
-                min=(0.001, 0.001),
-                max=(1000.0, 1000.0),
                 step=0.01,
                 hint=f"(upper, lower) bound of e_{axis} at t = 0",
             )
             end = gui.add_vector2(
                 f"e_{axis} final ({unit})",
                 (0.1, 0.1),
-                min=(0.001, 0.001),
-                max=(1000.0, 1000.0),
                 step=0.001,
                 hint=f"(upper, lower) bound of e_{axis} as t grows",
             )
-            mu = gui.add_number(f"e_{axis} decay (1/s)", 0.1, min=0.0, max=100.0, step=0.01)
+            mu = gui.add_number(f"e_{axis} decay (1/s)", 0.1, step=0.01)
             funnel[axis] = FunnelInputs(start, end, mu)
-    return ScenarioInputs(folder, duration, disturbance, funnel)
+    return ScenarioInputs(folder, note, duration, disturbance, initial, funnel)
 
 
 @dataclass
 class GainInputs:
-    """The "Gains" folder: one slider per ``controls.SLIDERS`` entry, and Reset to paper."""
+    """The "Gains" folder: per ``controls.SLIDERS`` entry a slider and a number box holding
+    the gain itself (``boxes``, in the same order), and Reset to paper."""
 
     folder: viser.GuiFolderHandle
+    note: viser.GuiMarkdownHandle
     sliders: list[tuple[GainSlider, viser.GuiSliderHandle]]
+    boxes: list[viser.GuiNumberHandle]
     reset_btn: viser.GuiButtonHandle
 
 
@@ -220,10 +238,11 @@ def build_gains(gui: viser.GuiApi) -> GainInputs:
     folder = gui.add_folder("Gains", expand_by_default=False)
     with folder:
         gui.add_markdown(
-            "Marks: the paper's value (Section 4.1). Sliders with a value in "
-            "their name move on a log scale (their box shows log10)."
+            "Marks: the paper's value (Section 4.1). Sliders with a value in their name move "
+            "on a log scale. The box under each slider is the gain itself: type a value there."
         )
-        sliders = []
+        note = gui.add_markdown("")
+        sliders, boxes = [], []
         for spec in controls.SLIDERS:
             lo, hi = spec.bounds
             h = gui.add_slider(
@@ -235,8 +254,16 @@ def build_gains(gui: viser.GuiApi) -> GainInputs:
                 marks=spec.marks(),
             )
             sliders.append((spec, h))
+            boxes.append(
+                gui.add_number(
+                    f"{spec.label} =",
+                    spec.paper,
+                    step=spec.box_step,
+                    hint=f"the gain {spec.label} itself (no log)",
+                )
+            )
         reset_btn = gui.add_button("Reset to paper")
-    return GainInputs(folder, sliders, reset_btn)
+    return GainInputs(folder, note, sliders, boxes, reset_btn)
 
 
 @dataclass

@@ -43,6 +43,9 @@ __all__ = ["Session", "UPDATE_HZ"]
 log = logging.getLogger("auv_ppc.web")
 
 GAIN_COALESCE_S = 0.15  # slider changes within this long go to the run as one set_gains
+# a typed entry is checked once typing pauses this long (a box sends every keystroke: "5000"
+# arrives as 5, 50, 500, 5000, and an entry refused goes back to its value before them)
+ENTRY_SETTLE_S = 0.4
 HISTORY_ROWS = 30  # runs offered in the history dropdown
 CAMERA_RESEND_S = (0.5, 2.0)  # after a tab connects (see Session.__init__)
 # demo pacing: the transient (the funnels closing in) plays slowly enough to watch, the rest
@@ -50,6 +53,13 @@ CAMERA_RESEND_S = (0.5, 2.0)  # after a tab connects (see Session.__init__)
 DEMO_SLOW = "2x"  # the first DEMO_SLOW_UNTIL_S simulated seconds take >= 10 s of wall time
 DEMO_SLOW_UNTIL_S = 20.0
 DEMO_FAST = "10x"
+
+
+def fmt_entry(value: object) -> str:
+    """An input's value for a sentence: 60, (1, 0.1), (-2, 2, 0)."""
+    if isinstance(value, tuple):
+        return "(" + ", ".join(f"{float(v):g}" for v in value) + ")"
+    return f"{float(value):g}" if isinstance(value, int | float) else str(value)
 
 
 class Session:
@@ -74,6 +84,7 @@ class Session:
         self._suppress = False  # set while the session itself writes inputs
         self._exact: list[float | None] = [None] * len(controls.SLIDERS)  # gain last written
         self._fix: dict | None = None  # the gains the last divergence suggested
+        self._kept: dict[str, object] = {}  # input label -> its last value not refused
         self._pacing = False  # a demo run at DEMO_SLOW, to speed up at DEMO_SLOW_UNTIL_S
         self.run_label = ""  # what the tab's runs are (view.scenario_label)
         self._history: dict[str, RunView] = {}  # history dropdown label -> run
@@ -91,6 +102,7 @@ class Session:
         self.canvas = Canvas(client, self.scene, self.plots, self.ui)
         self.live = LiveView(self.runs, self.canvas, self._pace, self._show_events, self._maybe_done)
         self.coalescer = Coalescer(self.bridge, GAIN_COALESCE_S, self._send_gains)
+        self._entries = Coalescer(self.bridge, ENTRY_SETTLE_S, self._entries_settled)
         self._wire()
         self._load_preset()
         self._set_demo(demo)
@@ -115,6 +127,10 @@ class Session:
         self.gains.reset_btn.on_click(on(self._reset_gains))
         for i, (_, h) in enumerate(self.gains.sliders):
             h.on_update(on(lambda i=i: self._gain_moved(i)))
+        for i, box in enumerate(self.gains.boxes):
+            box.on_update(on(lambda i=i: self._typed(f"gain {i}", i)))
+        for h in self.scenario_in.entries():
+            h.on_update(on(lambda h=h: self._typed(h.label, h)))
         tabs.refresh_btn.on_click(lambda _: spawn(self._refresh_history()))
         tabs.history.on_update(on(self._history_chosen))
         tabs.open_btn.on_click(lambda _: spawn(self._open(self.tabs.run_id_in.value.strip())))
@@ -172,6 +188,8 @@ class Session:
         try:
             inputs.duration.value = float(sc.duration)
             inputs.disturbance.value = "as in the scenario"
+            x, y, psi = sc.initial.eta
+            inputs.start.value = (float(x), float(y), float(psi))
             for axis, f in inputs.funnel.items():
                 fa = getattr(sc.funnel, axis)
                 f.start.value = (fa.ebar0, fa.elow0)
@@ -180,6 +198,8 @@ class Session:
             self._set_gain_inputs(sc.controller.gains)
         finally:
             self._suppress = False
+        self._kept = {h.label: h.value for h in inputs.entries()}
+        self._note("")
         if not self.tracks and self.replay is None:
             self.scene.draw_reference(sc)
             self.ui.sim_time.value = 0.0
@@ -190,7 +210,7 @@ class Session:
         Raises pydantic's ValidationError (naming the field and its bounds) for bad values.
         """
         inputs = self.scenario_in
-        over: dict = {"duration": float(inputs.duration.value)}
+        over: dict = {"duration": float(inputs.duration.value), "initial.eta": list(inputs.start.value)}
         dist = controls.DISTURBANCES[inputs.disturbance.value]
         if dist is not None:
             over["disturbance"] = dist
@@ -218,6 +238,7 @@ class Session:
                 self._exact[i] = v
                 h.value = spec.position(v)
                 h.label = spec.caption(v)
+                self.gains.boxes[i].value = v
         finally:
             self._suppress = was
 
@@ -243,8 +264,102 @@ class Session:
         if self._suppress:
             return
         spec, h = self.gains.sliders[i]
-        h.label = spec.caption(spec.read(h.value, self._exact[i]))
+        value = spec.read(h.value, self._exact[i])
+        h.label = spec.caption(value)
+        self._write(self.gains.boxes[i], value)
+        self._note("")
         self.coalescer.add({spec.field: self.gains_from_inputs()[spec.field]})
+
+    def _gain_typed(self, i: int) -> None:
+        """A gain typed into its box: the slider follows (clipped to its travel; the gain
+        is the typed one), unless the Scenario model refuses it (the box keeps the gain)."""
+        if self._suppress:
+            return
+        spec, h = self.gains.sliders[i]
+        box, before = self.gains.boxes[i], self._exact[i]
+        typed = float(box.value)
+        before_position = h.value
+        self._exact[i] = typed
+        self._write(h, spec.position(typed))
+        try:
+            self.scenario_from_inputs()
+        except ValidationError as exc:
+            out_of_range, other = view.refusal(exc)
+            if out_of_range:
+                self._exact[i] = before
+                self._write(h, before_position)
+                kept = spec.read(before_position, before)
+                self._write(box, kept)
+                self._note(
+                    f"**{spec.label} = {controls.fmt_gain(typed)} not accepted:** "
+                    + "; ".join(out_of_range)
+                    + f". {spec.label} stays {controls.fmt_gain(kept)}.",
+                    self.gains.note,
+                )
+                return
+            self._note("**A run would be refused:** " + "; ".join(other), self.gains.note)
+        else:
+            self._note("", self.gains.note)
+        h.label = spec.caption(typed)
+        self.coalescer.add({spec.field: self.gains_from_inputs()[spec.field]})
+
+    # --- honest inputs: an entry the Scenario model refuses changes nothing ------------------
+
+    def _write(self, h, value) -> None:
+        """Set an input as the session (not the user): its callback ignores it."""
+        was, self._suppress = self._suppress, True
+        try:
+            h.value = value
+        finally:
+            self._suppress = was
+
+    def _note(self, text: str, where=None) -> None:
+        """What the model said of the last entry, beside the inputs (``where``: that
+        folder's note; None: both) and, if anything, in the status line too."""
+        for note in (where,) if where is not None else (self.scenario_in.note, self.gains.note):
+            note.content = text
+        if text:
+            self._say(text)
+
+    def _typed(self, key: str, target) -> None:
+        if not self._suppress:
+            self._entries.add({key: target})
+
+    def _entries_settled(self, entries: dict) -> None:
+        for target in entries.values():
+            if isinstance(target, int):
+                self._gain_typed(target)
+            else:
+                self._entry_changed(target)
+
+    def _entry_changed(self, h) -> None:
+        """A Scenario details entry: one out of its field's range is refused (the input
+        goes back to its last value, and the note says why, with the range allowed); one
+        the model refuses for another reason (e.g. a start outside its funnel) stays, and
+        the note says that a run would be refused."""
+        if self._suppress:
+            return
+        try:
+            self.scenario_from_inputs()
+        except ValidationError as exc:
+            out_of_range, other = view.refusal(exc)
+            if out_of_range and h.label in self._kept:
+                typed, kept = h.value, self._kept[h.label]
+                self._write(h, kept)
+                self._note(
+                    f"**{h.label}: {fmt_entry(typed)} not accepted:** "
+                    + "; ".join(out_of_range)
+                    + f". It stays {fmt_entry(kept)}.",
+                    self.scenario_in.note,
+                )
+                return
+            self._kept[h.label] = h.value
+            self._note(
+                "**A run would be refused:** " + "; ".join(out_of_range + other), self.scenario_in.note
+            )
+            return
+        self._kept[h.label] = h.value
+        self._note("", self.scenario_in.note)
 
     def _send_gains(self, changes: dict) -> None:
         """The coalesced gain changes, to each running run of this tab."""
@@ -259,7 +374,7 @@ class Session:
     async def _run(self) -> None:
         try:
             sc = self.scenario_from_inputs()
-        except ValidationError as exc:
+        except ValidationError as exc:  # nothing starts: the model's own words say why
             self._say("**Cannot run:** " + "; ".join(describe(exc)))
             return
         if self.ui.compare.value:  # the pair, on the same disturbance

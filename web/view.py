@@ -8,11 +8,17 @@ x to the right, y up the screen, psi counter-clockwise from +x about +z.
 from __future__ import annotations
 
 import math
+import typing
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
+from pydantic.fields import FieldInfo
 
 from server.model import EndCause, RunStatus, RunView
 from sim_core.compiled import compile_scenario
+from sim_core.errors import field_path, sentence
 from sim_core.presets import changes, changes_text
 from sim_core.reference import position_reference
 from sim_core.sampling import even_indices
@@ -476,3 +482,72 @@ def heading_rays(row: np.ndarray, radius: float) -> list[tuple[tuple[float, floa
     for a in (centre - float(row[COL["elow_psi"]]), centre + float(row[COL["ebar_psi"]])):
         out.append(((x + radius / 2 * math.cos(a), y + radius / 2 * math.sin(a)), a))
     return out
+
+
+# --- honest inputs (issue 9 item 5) -------------------------------------------------------------
+
+#: pydantic's error types for a number outside its field's range (or not a number): such an
+#: entry is refused where it is typed, and the input keeps its previous value
+RANGE_ERRORS = frozenset(
+    {"greater_than", "greater_than_equal", "less_than", "less_than_equal", "finite_number", "float_parsing"}
+)
+
+
+def _field_info(path: Sequence[int | str]) -> Any:
+    """The pydantic FieldInfo of a dotted Scenario path (tuple elements by index), or None."""
+    model: Any = Scenario
+    info: Any = None
+    for part in path:
+        if isinstance(part, int) or (isinstance(part, str) and part.isdigit()):
+            args = typing.get_args(info.annotation if info is not None else None)
+            if not args:
+                return None
+            element = args[min(int(part), len(args) - 1)]
+            infos = [m for m in typing.get_args(element)[1:] if isinstance(m, FieldInfo)]
+            info = infos[0] if infos else None
+            model = None
+            continue
+        fields = getattr(model, "model_fields", None)
+        if not fields or part not in fields:
+            return None
+        info = fields[part]
+        model = info.annotation
+    return info
+
+
+def fmt_bound(v: float) -> str:
+    """A bound for a sentence: 3600, 1,000,000, 0.001, 1e-12."""
+    v = float(v)
+    return f"{v:,.0f}" if v.is_integer() and abs(v) < 1e9 else f"{v:g}"
+
+
+def allowed_range(path: Sequence[int | str]) -> str | None:
+    """The range the Scenario model allows a number field, in words ("more than 0 and at
+    most 3600"), or None if it has no bounds (or is no field)."""
+    info = _field_info(path)
+    if info is None:
+        return None
+    words = []
+    for m in info.metadata:
+        for attr, word in (("gt", "more than"), ("ge", "at least"), ("lt", "less than"), ("le", "at most")):
+            bound = getattr(m, attr, None)
+            if bound is not None:
+                words.append(f"{word} {fmt_bound(bound)}")
+    return " and ".join(words) or None
+
+
+def refusal(exc: ValidationError) -> tuple[list[str], list[str]]:
+    """The Scenario model's errors, in words: (entries out of their field's range, with the
+    range allowed; every other refusal, such as a start outside its funnel)."""
+    out_of_range, other = [], []
+    for err in exc.errors():
+        path = field_path(err["loc"])
+        where = ".".join(str(x) for x in path)
+        rule = sentence(err)
+        if err["type"] in RANGE_ERRORS:
+            allowed = allowed_range(path)
+            rule = f"must be {allowed} (got {err['input']!r})" if allowed else rule
+            out_of_range.append(f"{where}: {rule}" if where else rule)
+        else:
+            other.append(f"{where}: {rule}" if where else rule)
+    return out_of_range, other

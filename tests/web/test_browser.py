@@ -647,3 +647,80 @@ def test_docs_render_their_operations_offline(browser_context, server):
         assert page.locator(".opblock-summary-path").filter(has_text="runs").count() >= 3
     finally:
         page.close()
+
+
+# --- honest inputs (issue 9 item 5) ---------------------------------------------------------
+
+
+def test_an_out_of_range_entry_shows_its_error_and_changes_nothing(page, server):
+    """viser's own min/max would clamp silently (-3 became 0, 99999 became 3600): the Scenario
+    model's sentence, with the range it allows, is shown beside the inputs, the input keeps
+    its value, and the next run is the preset's as it was."""
+    open_folder(page, "Scenario details")
+    duration = page.get_by_label("Duration (s)")
+    for typed in ("-3", "99999"):
+        duration.fill(typed)
+        duration.press("Enter")
+        page.get_by_text(
+            f"Duration (s): {typed} not accepted: duration: must be more than 0 and at most 3,600"
+        ).first.wait_for()
+        wait_for(lambda: float(duration.input_value()) == 250.0, 10, 0.1, "the duration to stay 250")
+    decay = page.get_by_label("e_y decay (1/s)")
+    decay.fill("500")
+    decay.press("Enter")
+    page.get_by_text("funnel.y.mu: must be at least 0 and at most 100 (got 500.0)").first.wait_for()
+    wait_for(lambda: float(decay.input_value()) == 0.1, 10, 0.1, "the decay rate to stay 0.1")
+    # a gain's own box holds the gain (not its log10); a negative gain is refused there too
+    open_folder(page, "Gains")
+    k2 = page.get_by_label("K2 =", exact=True)
+    assert float(k2.input_value()) == 50.0
+    k2.fill("-5")
+    k2.press("Enter")
+    page.get_by_text("K2 = -5 not accepted: controller.gains.K2: must be more than 0").first.wait_for()
+    wait_for(lambda: float(k2.input_value() or 0) == 50.0, 10, 0.1, "K2 to stay 50")
+    shot(page, "web-refused-entry.png")
+    # nothing changed: the run is the preset's, not labelled modified
+    stored = server.http.get("/api/runs").json()["count"]
+    page.get_by_role("button", name="Run").first.click()
+    wait_for(lambda: server.http.get("/api/runs").json()["count"] == stored + 1, 30, 0.2, "the run")
+    run = newest(server)
+    assert run["scenario"]["duration"] == 250.0  # the preset's
+    assert run["scenario"]["controller"]["gains"]["K2"] == 50.0
+    assert run["scenario"]["funnel"]["y"]["mu"] == 0.1
+    page.get_by_text("Running Demo: sinusoid in a cross current.").first.wait_for()
+    page.get_by_role("button", name="Stop").first.click()
+    page.get_by_text("Stopped at t =").wait_for()
+
+
+def test_a_typed_gain_reaches_the_sliders_label_and_the_run(page, server):
+    open_folder(page, "Gains")
+    k2 = page.get_by_label("K2 =", exact=True)
+    k2.fill("1200")
+    k2.press("Enter")
+    page.get_by_text("K2 = 1200", exact=True).wait_for()  # the slider's label follows
+    page.get_by_role("button", name="Run").first.click()
+    wait_for(
+        lambda: newest(server).get("scenario", {}).get("controller", {}).get("gains", {}).get("K2") == 1200.0,
+        30,
+        0.2,
+        "the run with K2 = 1200",
+    )
+    page.get_by_role("button", name="Stop").first.click()
+    page.get_by_text("Stopped at t =").wait_for()
+
+
+def test_a_refused_initial_state_starts_no_run(page, server):
+    """A start 50 m from the reference is outside its funnel: the Scenario model refuses it
+    (naming the axis and both numbers), the dashboard says so and starts nothing."""
+    open_folder(page, "Scenario details")
+    start_x = text_input(page, "Start x, y (m), psi (rad)")
+    start_x.fill("50")
+    start_x.press("Enter")
+    stored = server.http.get("/api/runs").json()["count"]
+    page.get_by_role("button", name="Run").first.click()
+    page.get_by_text(
+        re.compile(r"Cannot run: initial\.eta: the initial error e_x = .* is outside its funnel")
+    ).first.wait_for()
+    shot(page, "web-refused-start.png")
+    assert server.http.get("/api/runs").json()["count"] == stored  # nothing started
+    assert page.get_by_role("button", name="Run").first.is_enabled()

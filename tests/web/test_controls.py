@@ -96,3 +96,12 @@ def test_every_disturbance_choice_makes_a_valid_scenario(label):
     sc = with_overrides(base, {} if dist is None else {"disturbance": dist})
     assert sc.disturbance.kind == (base.disturbance.kind if dist is None else dist["kind"])
     assert math.isfinite(sc.duration)
+
+
+@pytest.mark.parametrize("spec", SLIDERS, ids=lambda s: s.label)
+def test_a_gain_box_steps_finely_enough_for_its_paper_value_and_its_range(spec):
+    # the paper's value, and both ends, are whole numbers of steps (to float precision)
+    for v in (spec.paper, spec.lo, spec.hi):
+        steps = v / spec.box_step
+        assert abs(steps - round(steps)) < 1e-6, (spec.label, v, spec.box_step)
+    assert spec.box_step <= 0.1

@@ -337,3 +337,49 @@ def test_scenario_label_says_a_run_is_modified_and_how():
         view.scenario_label(with_overrides(sc, {"controller.law": "com"})) == "Paper, Case 1 (printed gains)"
     )
     assert view.scenario_label(fixed.model_dump(mode="json")).endswith("modified: K2 = 1200, delta = 0.02")
+
+
+# --- honest inputs ----------------------------------------------------------------------------
+
+
+def _refused(over: dict):
+    from pydantic import ValidationError
+
+    from sim_core.presets import load_preset, with_overrides
+
+    with pytest.raises(ValidationError) as info:
+        with_overrides(load_preset("demo-sinusoid"), over)
+    return view.refusal(info.value)
+
+
+def test_the_range_a_field_allows_is_read_from_the_scenario_model():
+    assert view.allowed_range(["duration"]) == "more than 0 and at most 3,600"
+    assert view.allowed_range(["funnel", "x", "mu"]) == "at least 0 and at most 100"
+    # a tuple element's own bounds (K1's entries are positive, at most 1e6)
+    assert view.allowed_range(["controller", "gains", "K1", 0]) == "more than 0 and at most 1,000,000"
+    assert view.allowed_range(["controller", "gains", "K3", "1"]) == "at least 0 and at most 1,000,000"
+    assert view.allowed_range(["initial", "eta", 0]) is None  # no bounds of its own
+    assert view.allowed_range(["no_such_field"]) is None
+
+
+@pytest.mark.parametrize(
+    "over, said",
+    [
+        ({"duration": -3.0}, "duration: must be more than 0 and at most 3,600 (got -3.0)"),
+        ({"duration": 99999.0}, "duration: must be more than 0 and at most 3,600 (got 99999.0)"),
+        ({"funnel.y.mu": 500.0}, "funnel.y.mu: must be at least 0 and at most 100 (got 500.0)"),
+        (
+            {"controller.gains.K2": -1.0},
+            "controller.gains.K2: must be more than 0 and at most 1,000,000 (got -1.0)",
+        ),
+    ],
+)
+def test_an_entry_out_of_its_range_is_told_with_the_range_allowed(over, said):
+    out_of_range, _ = _refused(over)
+    assert said in out_of_range
+
+
+def test_a_refusal_that_is_not_a_range_is_told_apart_in_the_models_words():
+    out_of_range, other = _refused({"funnel.x.ebar_inf": 5.0})
+    assert out_of_range == []
+    assert other == ["funnel.x: ebar_inf (5.0) must be <= ebar0 (3.0)"]
