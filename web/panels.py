@@ -33,7 +33,7 @@ PLAIN_CAPTION = (
     "reference point; box: the region the errors must stay in (green inside, red at "
     "the bound). Drag a gain slider while it runs."
 )
-COMPARE_LABEL = "Compare with (51)"
+COMPARE_LABEL = "Compare with the standard controller (eq. 51)"
 COMPARE_PLAIN = "Compare with the standard controller"
 
 # demo mode: larger type and one big Run button in the control panel (docked left; viser
@@ -57,6 +57,19 @@ BASE_STYLE = """<style>
 [data-dock-region] table:not(.u-legend) td, [data-dock-region] table:not(.u-legend) th {
   padding: 3px 8px !important; border-bottom: 1px solid #ddd; }
 </style>"""
+
+#: a demo run starts slowly (the transient, the funnels closing in, is the thing to watch):
+#: its first DEMO_SLOW_UNTIL_S simulated seconds at DEMO_SLOW, then DEMO_FAST
+DEMO_SLOW = "2x"  # the first 20 simulated seconds take >= 10 s of wall time
+DEMO_SLOW_UNTIL_S = 20.0
+DEMO_FAST = "10x"
+EXPERT_SPEED = "10x"
+
+
+def initial_speed(demo: bool) -> str:
+    """What the Speed box says before a run: the speed the run will start at."""
+    return DEMO_SLOW if demo else EXPERT_SPEED
+
 
 #: the layout at 1280x800: controls docked left, plots docked right, the scene between them
 #: (1280 - 330 - 410 = 540 px of canvas, 42 %)
@@ -116,19 +129,9 @@ def build_run_panel(gui: viser.GuiApi, demo: bool) -> RunPanel:
         pause_btn = gui.add_button("Pause", disabled=True, icon=viser.Icon.PLAYER_PAUSE)
         stop_btn = gui.add_button("Stop", disabled=True, color="red", icon=viser.Icon.PLAYER_STOP)
         reset_btn = gui.add_button("Reset", icon=viser.Icon.REFRESH)
-        speed = gui.add_dropdown(
-            "Speed", tuple(controls.SPEEDS), initial_value="10x", hint="simulated seconds per second"
-        )
-        compare = gui.add_checkbox(
-            COMPARE_LABEL,
-            False,
-            hint="run the comparison law beside the paper's law, on the same disturbance",
-        )
-        follow = gui.add_checkbox("Follow camera", True, hint="off: a free camera")
-        sim_time = gui.add_number("Sim time (s)", 0.0, disabled=True, step=0.01)
-        progress = gui.add_progress_bar(0.0)
+        # what the run is doing, right under its buttons: in view without scrolling at 800 px
+        # (below the other controls, demo mode's large type pushed it off the panel)
         status_md = gui.add_markdown("Ready.")
-        events_md = gui.add_markdown("")
         fix_btn = gui.add_button(
             "Try the fix",
             visible=False,
@@ -139,6 +142,21 @@ def build_run_panel(gui: viser.GuiApi, demo: bool) -> RunPanel:
         details_folder = gui.add_folder("Details", expand_by_default=False, visible=False)
         with details_folder:
             details_md = gui.add_markdown("")
+        sim_time = gui.add_number("Sim time (s)", 0.0, disabled=True, step=0.01)
+        progress = gui.add_progress_bar(0.0)
+        speed = gui.add_dropdown(
+            "Speed",
+            tuple(controls.SPEEDS),
+            initial_value=initial_speed(demo),
+            hint="simulated seconds per second",
+        )
+        compare = gui.add_checkbox(
+            COMPARE_PLAIN if demo else COMPARE_LABEL,
+            False,
+            hint="run the comparison law beside the paper's law, on the same disturbance",
+        )
+        follow = gui.add_checkbox("Follow camera", True, hint="off: a free camera")
+        events_md = gui.add_markdown("")
     return RunPanel(
         demo=demo_box,
         style=style,

@@ -15,6 +15,7 @@ Every node of the region is created once and then updated in place.
 from __future__ import annotations
 
 import math
+import textwrap
 from typing import Any
 
 import numpy as np
@@ -36,6 +37,14 @@ ALARM_RED = (220, 30, 30)
 WEDGE_RADIUS = 3.0  # m
 LABEL_SCALE = 1.4  # the half-widths beside the funnel, x viser's default label size
 REPLAY_TRAIL_POINTS = 4000
+#: the divergence sentence is written in lines of at most this many characters, centred
+#: under the vehicle: one line of 100 ran off the canvas (540 px at 1280x800)
+SENTENCE_CHARS = 34
+
+
+def wrap_label(text: str, width: int = SENTENCE_CHARS) -> str:
+    """``text`` in lines of at most ``width`` characters (a longer word keeps its own line)."""
+    return "\n".join(textwrap.wrap(text, width, break_long_words=False)) or text
 
 
 def _segments(xy: np.ndarray, z: float) -> np.ndarray | None:
@@ -251,8 +260,6 @@ class SceneView:
                 wxyz=view.yaw_wxyz(a),
                 dimensions=(WEDGE_RADIUS, EDGE_M * 0.6, 0.04),
             )
-        x, y = float(row[COL["x"]]), float(row[COL["y"]])
-        tip = (2 * rays[1][0][0] - x, 2 * rays[1][0][1] - y) if ray_ok else (xd, yd)  # the upper ray's end
         psi_text = view.half_width_text(math.degrees(ebar["psi"]), math.degrees(elow["psi"]), "°", digits=0)
         labels = (
             (
@@ -269,7 +276,15 @@ class SceneView:
                 (xd, yd + ebar["y"] + 0.3, 0.1),
                 "bottom-center",
             ),
-            ("psi", "/world/heading/label", "heading " + psi_text, (tip[0], tip[1], 0.1), "center-left"),
+            # below the box: the x label is right of it, the y label above it, so a large box
+            # (or a wide heading range) never puts two labels on one another
+            (
+                "psi",
+                "/world/heading/label",
+                "heading " + psi_text,
+                (xd, yd - elow["y"] - 0.3, 0.1),
+                "top-center",
+            ),
         )
         anchor: Any
         for key, name, text, at, anchor in labels:
@@ -331,7 +346,7 @@ class SceneView:
         )
         self._alarm["sentence"] = scene.add_label(
             "/world/alarm/sentence",
-            sentence,
+            wrap_label(sentence),
             position=(x, y - 1.8, 0.1),
             anchor="top-center",
             font_screen_scale=LABEL_SCALE * 1.3,

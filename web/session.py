@@ -48,11 +48,9 @@ GAIN_COALESCE_S = 0.15  # slider changes within this long go to the run as one s
 ENTRY_SETTLE_S = 0.4
 HISTORY_ROWS = 30  # runs offered in the history dropdown
 CAMERA_RESEND_S = (0.5, 2.0)  # after a tab connects (see Session.__init__)
-# demo pacing: the transient (the funnels closing in) plays slowly enough to watch, the rest
-# faster; a speed the user picks during the run wins
-DEMO_SLOW = "2x"  # the first DEMO_SLOW_UNTIL_S simulated seconds take >= 10 s of wall time
-DEMO_SLOW_UNTIL_S = 20.0
-DEMO_FAST = "10x"
+# demo pacing (web.panels): the transient plays slowly enough to watch, the rest faster; a
+# speed the user picks wins
+DEMO_SLOW, DEMO_SLOW_UNTIL_S, DEMO_FAST = panels.DEMO_SLOW, panels.DEMO_SLOW_UNTIL_S, panels.DEMO_FAST
 
 
 def fmt_entry(value: object) -> str:
@@ -86,6 +84,7 @@ class Session:
         self._fix: dict | None = None  # the gains the last divergence suggested
         self._kept: dict[str, object] = {}  # input label -> its last value not refused
         self._pacing = False  # a demo run at DEMO_SLOW, to speed up at DEMO_SLOW_UNTIL_S
+        self._paced_up = False  # the pacing (not the user) set DEMO_FAST
         self.run_label = ""  # what the tab's runs are (view.scenario_label)
         self._history: dict[str, RunView] = {}  # history dropdown label -> run
         self.replay: Replay | None = None
@@ -174,6 +173,8 @@ class Session:
             h.visible = not on
         if on and ui.preset.value != view.PRESET_LABELS[view.DEFAULT_PRESET] and not self.tracks:
             ui.preset.value = view.PRESET_LABELS[view.DEFAULT_PRESET]
+        if not self.live.owned_live():  # the Speed box says what the next run starts at
+            self._set_speed_value(panels.initial_speed(on))
 
     # --- scenario -------------------------------------------------------------------------
 
@@ -395,9 +396,9 @@ class Session:
         own live runs."""
         await self._stop()
         self._reset_view()
-        self._pacing = bool(self.ui.demo.value)
-        if self._pacing:
-            self._set_speed_value(DEMO_SLOW)
+        # demo mode paces a run that starts at the demo's slow speed (the Speed box says it
+        # before Run); one the user chose another speed for runs at that speed throughout
+        self._pacing = bool(self.ui.demo.value) and self.ui.speed.value == DEMO_SLOW
         options = RunOptions(speed=controls.SPEEDS[self.ui.speed.value])
         runs = await self.runs.start(scenarios, options)
         await self._follow_runs(scenarios[0], runs, owned=True, label=label)
@@ -458,7 +459,7 @@ class Session:
     def _speed_chosen(self) -> None:
         if self._suppress:
             return
-        self._pacing = False  # the user's speed wins over the demo's pacing
+        self._pacing = self._paced_up = False  # the user's speed wins over the demo's pacing
         self.bridge.spawn(self._set_speed())
 
     def _pace(self, track: Track) -> None:  # as frames arrive
@@ -466,6 +467,7 @@ class Session:
         if not self._pacing or track.t < DEMO_SLOW_UNTIL_S or not track.owned:
             return
         self._pacing = False
+        self._paced_up = True
         self._set_speed_value(DEMO_FAST)
         self.bridge.spawn(self._set_speed())
         self._say(f"Running **{self.run_label}**: the funnels have closed in, now at {DEMO_FAST}.")
@@ -586,6 +588,9 @@ class Session:
         ui.pause_btn.label = "Pause"
         self.paused = False
         self._pacing = False
+        if self._paced_up and ui.demo.value:  # the next demo run starts slowly again
+            self._set_speed_value(DEMO_SLOW)
+        self._paced_up = False
         tracks = list(self.tracks.values())
         technical = [view.status_sentence(t.status, t.reason, t.t, t.law) for t in tracks]
         plain = [view.plain_end(t.end_cause, t.t, t.law) for t in tracks] if ui.demo.value else []

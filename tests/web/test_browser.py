@@ -280,7 +280,7 @@ def test_paper_case_1_says_in_words_why_the_printed_gains_lose_the_vehicle(page,
 
 def test_compare_runs_both_laws_and_a_slider_changes_the_gains_live(page, server):
     choose(page, "Speed", "5x")  # the runs must outlast the slider steps on a slow machine
-    page.get_by_label("Compare with (51)").check()
+    page.get_by_label("Compare with the standard controller (eq. 51)").check()
     page.get_by_role("button", name="Run").first.click()
     wait_for(lambda: sim_time(page) > 2.0, 60, 0.2, "the simulated time to advance")
     pair = runs(server, 2)
@@ -311,7 +311,7 @@ def test_compare_runs_both_laws_and_a_slider_changes_the_gains_live(page, server
     wait_for(lambda: page.get_by_role("button", name="Run").first.is_enabled(), 30, 0.2, "the runs to stop")
     # a single run after the pair: the panels (whose comparison series was hidden again)
     # still take new data
-    page.get_by_label("Compare with (51)").uncheck()
+    page.get_by_label("Compare with the standard controller (eq. 51)").uncheck()
     page.get_by_role("button", name="Run").first.click()
     wait_for(lambda: sim_time(page) > 4.0, 60, 0.2, "the single run to advance")
     wait_for(lambda: e_x_at_cursor(page, min_t=1.0), 30, 0.3, "the e_x plot to show the new run")
@@ -565,6 +565,14 @@ def test_scene_and_the_three_funnel_plots_are_in_view_at_1280x800_during_a_run(b
             assert box["x"] + box["width"] <= SMALL["width"], (title, box)
             assert box["y"] + box["height"] <= SMALL["height"], (title, box)
         assert page.evaluate("() => document.scrollingElement.scrollHeight") <= SMALL["height"]
+        # the status line is in view without scrolling the control panel (it was cut off at
+        # its bottom in demo mode)
+        status = page.get_by_text("Running Demo: sinusoid in a cross current").first.bounding_box()
+        panel = page.locator('[data-dock-region="left"]').first.bounding_box()
+        assert status is not None and panel is not None
+        assert status["y"] >= panel["y"] and status["y"] + status["height"] <= min(
+            SMALL["height"], panel["y"] + panel["height"]
+        ), (status, panel)
         share = wait_for(lambda: page.evaluate(SCENE_SHARE_JS), 10, 0.2, "the scene canvas")
         assert share >= 0.40, share
         shot(page, f"web-layout-1280x800-demo{demo}.png")

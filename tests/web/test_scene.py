@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from sim_core.presets import load_preset
-from web.scene import FOLLOW_OFFSET, REPLAY_TRAIL_POINTS, SceneView, _segments, start_camera
+from web.scene import FOLLOW_OFFSET, REPLAY_TRAIL_POINTS, SENTENCE_CHARS, SceneView, _segments, start_camera
 from web.view import COL
 
 
@@ -174,7 +174,41 @@ def test_a_divergence_turns_the_offending_bound_red_and_writes_the_sentence():
     nodes = client.scene.nodes
     assert tuple(nodes["/world/reference/funnel_edge/3"].color) == (220, 30, 30)  # ("y", -1)
     assert tuple(nodes["/world/reference/funnel_edge/2"].color) != (220, 30, 30)
-    assert nodes["/world/alarm/sentence"].text == "e_y left its funnel at t = 0.20 s"
+    assert nodes["/world/alarm/sentence"].text == "e_y left its funnel at t = 0.20 s"  # one short line
     assert "/world/alarm/ring" in nodes
     scene.clear_runs()
     assert nodes["/world/alarm/ring"].removed and nodes["/world/reference/funnel_edge/3"].removed
+
+
+def test_a_long_divergence_sentence_is_wrapped_and_centred_under_the_vehicle():
+    client = Client()
+    scene = SceneView(client)
+    row = rows_along(3)[-1].copy()
+    row[COL["e_y"]] = -1.2
+    long = (
+        "The new controller lost the vehicle after 12 seconds: it began sliding sideways "
+        "faster than the controller can correct."
+    )
+    scene.mark_divergence(row, long)
+    label = client.scene.nodes["/world/alarm/sentence"]
+    lines = label.text.split("\n")
+    assert len(lines) >= 3 and all(len(line) <= SENTENCE_CHARS for line in lines)
+    assert " ".join(lines) == long  # every word kept, in order
+    assert label.anchor == "top-center"
+
+
+def test_the_heading_label_is_below_the_box_apart_from_the_x_and_y_labels():
+    """A large box: the heading label used to sit at the upper ray's tip, on the y label."""
+    client = Client()
+    scene = SceneView(client)
+    row = rows_along(3)[-1].copy()
+    row[COL["ebar_y"]], row[COL["elow_y"]] = 3.0, 2.0
+    row[COL["ebar_psi"]], row[COL["elow_psi"]] = 1.5, 0.8
+    scene.reference_at(row)
+    nodes = client.scene.nodes
+    heading, y_label = nodes["/world/heading/label"], nodes["/world/reference/funnel_y"]
+    box = nodes["/world/reference/funnel"]
+    bottom = box.position[1] - box.dimensions[1] / 2
+    assert heading.position[1] < bottom  # under the box (its text hangs down from there)
+    assert heading.anchor == "top-center"
+    assert y_label.position[1] > box.position[1] + box.dimensions[1] / 2  # above the box
