@@ -1,0 +1,89 @@
+"""A tab (web.session.Session) driven without a browser: a real run service and a real viser
+server, the tab built on the server's shared GUI and scene (web.bench.BenchClient)."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+import viser
+
+from server.service import RunService
+from sim_core.presets import load_preset, with_overrides
+from tests.server.conftest import test_settings
+from web.app import viser_quiet
+from web.bench import BenchClient
+from web.session import Session
+
+pytestmark = pytest.mark.timeout(180)
+
+
+async def _until(pred, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not pred():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        await asyncio.sleep(0.02)
+
+
+def _with_tab(tmp_path, body) -> None:
+    async def main() -> None:
+        service = RunService(test_settings(tmp_path, workers=1, warmup=False))
+        await service.start()
+        with viser_quiet():
+            server = await asyncio.to_thread(viser.ViserServer, host="127.0.0.1", port=0, verbose=False)
+        try:
+            await _until(lambda: service.health().workers.ready == 1, 120, "the worker")
+            session = Session(service, asyncio.get_running_loop(), BenchClient(server), demo=False)
+            try:
+                await body(service, session)
+            finally:
+                await session._stop()
+                session.close()
+        finally:
+            with viser_quiet():
+                await asyncio.to_thread(server.stop)
+            await service.stop()
+
+    asyncio.run(main())
+
+
+def test_play_scenario_starts_the_scenario_as_the_tabs_own_live_run_under_its_label(tmp_path):
+    async def body(service: RunService, session: Session) -> None:
+        sc = with_overrides(load_preset("demo-circle"), {"duration": 30.0})
+        runs = await session.play_scenario(sc, "Study 4, sample 7")
+        assert len(runs) == 1
+        stored = await service.get(runs[0].id)
+        assert stored.scenario["name"] == "demo-circle" and stored.scenario["duration"] == 30.0
+        assert session.ui.status_md.content == "Running **Study 4, sample 7**."
+        track = session.tracks[runs[0].id]
+        assert track.owned  # the tab's Stop steers it
+        await _until(lambda: session.ui.sim_time.value > 0.0, 60, "the run to be drawn")
+        await session._stop()
+        await _until(lambda: session.live.all_final, 30, "the run to stop")
+        assert (await service.get(runs[0].id)).status == "cancelled"
+
+    _with_tab(tmp_path, body)
+
+
+def test_an_out_of_range_entry_is_refused_and_the_input_keeps_its_value(tmp_path):
+    async def body(service: RunService, session: Session) -> None:
+        duration = session.scenario_in.duration
+        before = duration.value
+        duration.value = -3.0  # as the browser would send it: on the loop, through its callback
+        session._entries.flush()  # what the settle timer does once typing pauses
+        assert duration.value == before
+        note = session.scenario_in.note.content
+        assert "Duration (s): -3 not accepted" in note and "more than 0 and at most 3,600" in note
+        # a refusal that is not a range (the funnel widens) stays, and Run starts nothing
+        end = session.scenario_in.funnel["x"].end
+        end.value = (5.0, 0.1)
+        session._entries.flush()
+        assert end.value == (5.0, 0.1)
+        assert "A run would be refused" in session.scenario_in.note.content
+        count = (await service.list_runs(0, 1)).count
+        await session._run()
+        assert session.ui.status_md.content.startswith("**Cannot run:** funnel.x: ebar_inf (5.0)")
+        assert (await service.list_runs(0, 1)).count == count
+
+    _with_tab(tmp_path, body)
