@@ -149,7 +149,9 @@ class LiveView:
                 if self.closed:
                     return
                 payload = msg.payload
+                first_rows = False
                 if msg.is_frames and len(msg.frame_rows):
+                    first_rows = not len(track.rows)
                     rows = msg.frame_rows
                     track.add(rows)
                     track.t = float(msg.t_sim if msg.t_sim is not None else rows[-1, COL["t"]])
@@ -169,10 +171,13 @@ class LiveView:
                 elif isinstance(payload, EventPayload):
                     track.events.append(payload.event.model_dump(mode="json"))
                     self.on_events()
+                # a run's first rows are drawn at once (the click's answer); after that at
+                # most UPDATE_HZ times a second. Only a draw that drew rows counts: the
+                # hello before any rows used to hold the first frame back by 1/UPDATE_HZ
                 now = time.monotonic()
-                if track.final or now - self._last_draw >= 1.0 / UPDATE_HZ:
-                    self._last_draw = now
-                    self.draw()
+                if track.final or first_rows or now - self._last_draw >= 1.0 / UPDATE_HZ:
+                    if self.draw():
+                        self._last_draw = now
                 if track.final:
                     break
         except asyncio.CancelledError:
@@ -185,13 +190,14 @@ class LiveView:
                 self.draw()
                 self.on_end()
 
-    def draw(self) -> None:
-        """The live state: poses, new trail chunks, the funnel, the plots, time and progress.
+    def draw(self) -> bool:
+        """The live state: poses, new trail chunks, the funnel, the plots, time and progress;
+        False if there were no rows to draw yet.
 
         A run that ends keeps its last state in the scene."""
         tracks = list(self.tracks.values())
         if not tracks:
-            return
+            return False
         main = tracks[0]
         scene = self.canvas.scene
         with self.canvas.client.atomic():
@@ -202,5 +208,6 @@ class LiveView:
                     scene.append_trail(track.law, rows)
             rows = main.rows
             if not len(rows):
-                return
+                return False
             self.canvas.show_state(rows, tracks[1].rows if len(tracks) > 1 else None, main.t, main.t)
+        return True

@@ -56,6 +56,20 @@ def _segments(xy: np.ndarray, z: float) -> np.ndarray | None:
     return np.stack([pts[:-1], pts[1:]], axis=1)
 
 
+def start_row(sc: Scenario, reference_xy: np.ndarray) -> np.ndarray:
+    """A row of the scenario at t = 0 as far as the scene draws it: the reference point, the
+    vehicle's start, the funnel's bounds at t = 0, errors of 0 (the region's colour: inside)."""
+    row = np.zeros(len(COL))
+    x0, y0, psi0 = sc.initial.eta
+    row[COL["x_d"]], row[COL["y_d"]] = float(reference_xy[0]), float(reference_xy[1])
+    row[COL["x"]], row[COL["y"]], row[COL["psi"]] = float(x0), float(y0), float(psi0)
+    row[COL["psi_alpha"]] = float(psi0)
+    for axis in ("x", "y", "psi"):
+        fa = getattr(sc.funnel, axis)
+        row[COL[f"ebar_{axis}"]], row[COL[f"elow_{axis}"]] = fa.ebar0, fa.elow0
+    return row
+
+
 def start_camera(sc: Scenario) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """(position, look_at) of the follow camera on a scenario's start of reference."""
     start = np.array([*view.reference_path(sc, n=2)[0], 0.0])
@@ -127,6 +141,10 @@ class SceneView:
         for frame in self.vehicles.values():
             frame.position = (float(x0), float(y0), 0.0)
             frame.wxyz = view.yaw_wxyz(float(psi0))
+        # the funnel region as it starts, before any run: shown at once, and its nodes made
+        # now, not as a run's first frame arrives (a browser drawing with software GL took
+        # seconds over new nodes; a run then only moves, resizes and recolours them)
+        self._draw_funnel(start_row(sc, self._ref_xy[0]))
         if self.follow:
             self._look(start)
 
@@ -151,13 +169,12 @@ class SceneView:
                 h.remove()
             self._trails[law] = []
             self._drawn[law] = 0
-        if self._funnel is not None:
-            self._funnel.remove()
-            self._funnel = None
-        for h in (*self._region.values(), self._alarm.get("ring"), self._alarm.get("sentence")):
+        # the funnel's nodes stay, to be moved by the next run (draw_reference puts them at
+        # its start); what marked a divergence goes
+        for h in (self._alarm.get("ring"), self._alarm.get("sentence")):
             if h is not None:
                 h.remove()
-        self._region, self._alarm = {}, {}
+        self._alarm = {}
         self.vehicles["com"].visible = False
 
     def show_laws(self, laws) -> None:
@@ -206,6 +223,14 @@ class SceneView:
             return
         self.ref_point.position = (xd, yd, 0.0)
         self._draw_ahead(float(row[COL["t"]]))
+        self._draw_funnel(row)
+        if self.follow:
+            target = np.array([float(row[COL["x"]]), float(row[COL["y"]]), 0.0])
+            if np.all(np.isfinite(target)):
+                self._look(target)
+
+    def _draw_funnel(self, row: np.ndarray) -> None:
+        """The funnel box (a translucent fill) and its region at ``row``."""
         centre, size, c = view.funnel_box(row)
         if all(math.isfinite(v) for v in (*centre, *size)) and min(size) > 0:
             dims, pos = (size[0], size[1], 0.04), (centre[0], centre[1], -0.05)
@@ -224,10 +249,6 @@ class SceneView:
                 self._funnel.dimensions, self._funnel.position = dims, pos
                 self._funnel.color = colour
             self._draw_region(row)
-        if self.follow:
-            target = np.array([float(row[COL["x"]]), float(row[COL["y"]]), 0.0])
-            if np.all(np.isfinite(target)):
-                self._look(target)
 
     def _draw_region(self, row: np.ndarray) -> None:
         """The funnel's outline (four bars, each by its margin), its half-widths beside it,

@@ -582,10 +582,13 @@ def test_scene_and_the_three_funnel_plots_are_in_view_at_1280x800_during_a_run(b
 
 @pytest.mark.xfail(
     strict=False,
-    reason="issue 9 item 3 not yet met: a tab's first run took 1.2-10 s from click to moving "
-    "on this loaded 2-core machine (the server had drawn its first frame 0.14 s after the "
-    "click: the rest is in the browser), and once of three runs the demo was at 15 s "
-    "simulated 5 s after the click (suspected: the Speed dropdown's echo racing the 2x start)",
+    reason="issue 9 item 3, the 1 s, is not met on this machine, and what is left is its load: "
+    "the server side of a click (python -m web.bench: the Run coroutine to the first frame "
+    "drawn) takes 39-58 ms for a tab's first run and 14-16 ms for later ones, while headless "
+    "chromium with software GL took 21.8 s (first run, right after a 20.7 s page load) and "
+    "1.9 s (later runs) at a load average of 13 on 2 cores (python -m auv_ppc.bench.web, "
+    "20:57 UTC 2026-12-16). Ours removed: the hello message no longer holds the first frame "
+    "back 0.1 s, and the funnel's nodes are made as the tab opens, not on the first frame",
 )
 def test_a_demo_run_moves_at_once_and_plays_its_transient_slowly(browser_context, server):
     page = browser_context.new_page()

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from sim_core.presets import load_preset
+from web import view
 from web.scene import FOLLOW_OFFSET, REPLAY_TRAIL_POINTS, SENTENCE_CHARS, SceneView, _segments, start_camera
 from web.view import COL
 
@@ -177,7 +178,29 @@ def test_a_divergence_turns_the_offending_bound_red_and_writes_the_sentence():
     assert nodes["/world/alarm/sentence"].text == "e_y left its funnel at t = 0.20 s"  # one short line
     assert "/world/alarm/ring" in nodes
     scene.clear_runs()
-    assert nodes["/world/alarm/ring"].removed and nodes["/world/reference/funnel_edge/3"].removed
+    assert nodes["/world/alarm/ring"].removed and nodes["/world/alarm/sentence"].removed
+    # the region's nodes stay for the next run, which recolours them in place
+    assert not nodes["/world/reference/funnel_edge/3"].removed
+    ok = rows_along(3)[-1]
+    scene.reference_at(ok)
+    assert tuple(nodes["/world/reference/funnel_edge/3"].color) != (220, 30, 30)
+
+
+def test_the_funnel_region_is_drawn_at_the_scenarios_start_before_any_run_and_kept_across_runs():
+    client = Client()
+    scene = SceneView(client)
+    sc = load_preset("demo-sinusoid")
+    scene.draw_reference(sc)
+    nodes = client.scene.nodes
+    box = nodes["/world/reference/funnel"]
+    fx = sc.funnel.x
+    assert box.dimensions[0] == pytest.approx(fx.ebar0 + fx.elow0)  # the bounds at t = 0
+    assert nodes["/world/reference/funnel_x"].text == "x " + view.half_width_text(fx.ebar0, fx.elow0, "m")
+    made = [n for k, n in client.scene.log if k in ("box", "label")]
+    scene.clear_runs()
+    scene.draw_reference(sc)  # the next run's view
+    scene.reference_at(rows_along(3)[-1])
+    assert [n for k, n in client.scene.log if k in ("box", "label")] == made  # nothing made anew
 
 
 def test_a_long_divergence_sentence_is_wrapped_and_centred_under_the_vehicle():
