@@ -15,6 +15,7 @@ Every node of the region is created once and then updated in place.
 from __future__ import annotations
 
 import math
+import textwrap
 from typing import Any
 
 import numpy as np
@@ -36,6 +37,14 @@ ALARM_RED = (220, 30, 30)
 WEDGE_RADIUS = 3.0  # m
 LABEL_SCALE = 1.4  # the half-widths beside the funnel, x viser's default label size
 REPLAY_TRAIL_POINTS = 4000
+#: the divergence sentence is written in lines of at most this many characters, centred
+#: under the vehicle: one line of 100 ran off the canvas (540 px at 1280x800)
+SENTENCE_CHARS = 34
+
+
+def wrap_label(text: str, width: int = SENTENCE_CHARS) -> str:
+    """``text`` in lines of at most ``width`` characters (a longer word keeps its own line)."""
+    return "\n".join(textwrap.wrap(text, width, break_long_words=False)) or text
 
 
 def _segments(xy: np.ndarray, z: float) -> np.ndarray | None:
@@ -45,6 +54,20 @@ def _segments(xy: np.ndarray, z: float) -> np.ndarray | None:
         return None
     pts = np.c_[xy, np.full(len(xy), z)].astype(np.float32)
     return np.stack([pts[:-1], pts[1:]], axis=1)
+
+
+def start_row(sc: Scenario, reference_xy: np.ndarray) -> np.ndarray:
+    """A row of the scenario at t = 0 as far as the scene draws it: the reference point, the
+    vehicle's start, the funnel's bounds at t = 0, errors of 0 (the region's colour: inside)."""
+    row = np.zeros(len(COL))
+    x0, y0, psi0 = sc.initial.eta
+    row[COL["x_d"]], row[COL["y_d"]] = float(reference_xy[0]), float(reference_xy[1])
+    row[COL["x"]], row[COL["y"]], row[COL["psi"]] = float(x0), float(y0), float(psi0)
+    row[COL["psi_alpha"]] = float(psi0)
+    for axis in ("x", "y", "psi"):
+        fa = getattr(sc.funnel, axis)
+        row[COL[f"ebar_{axis}"]], row[COL[f"elow_{axis}"]] = fa.ebar0, fa.elow0
+    return row
 
 
 def start_camera(sc: Scenario) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -118,6 +141,10 @@ class SceneView:
         for frame in self.vehicles.values():
             frame.position = (float(x0), float(y0), 0.0)
             frame.wxyz = view.yaw_wxyz(float(psi0))
+        # the funnel region as it starts, before any run: shown at once, and its nodes made
+        # now, not as a run's first frame arrives (a browser drawing with software GL took
+        # seconds over new nodes; a run then only moves, resizes and recolours them)
+        self._draw_funnel(start_row(sc, self._ref_xy[0]))
         if self.follow:
             self._look(start)
 
@@ -142,13 +169,12 @@ class SceneView:
                 h.remove()
             self._trails[law] = []
             self._drawn[law] = 0
-        if self._funnel is not None:
-            self._funnel.remove()
-            self._funnel = None
-        for h in (*self._region.values(), self._alarm.get("ring"), self._alarm.get("sentence")):
+        # the funnel's nodes stay, to be moved by the next run (draw_reference puts them at
+        # its start); what marked a divergence goes
+        for h in (self._alarm.get("ring"), self._alarm.get("sentence")):
             if h is not None:
                 h.remove()
-        self._region, self._alarm = {}, {}
+        self._alarm = {}
         self.vehicles["com"].visible = False
 
     def show_laws(self, laws) -> None:
@@ -197,6 +223,14 @@ class SceneView:
             return
         self.ref_point.position = (xd, yd, 0.0)
         self._draw_ahead(float(row[COL["t"]]))
+        self._draw_funnel(row)
+        if self.follow:
+            target = np.array([float(row[COL["x"]]), float(row[COL["y"]]), 0.0])
+            if np.all(np.isfinite(target)):
+                self._look(target)
+
+    def _draw_funnel(self, row: np.ndarray) -> None:
+        """The funnel box (a translucent fill) and its region at ``row``."""
         centre, size, c = view.funnel_box(row)
         if all(math.isfinite(v) for v in (*centre, *size)) and min(size) > 0:
             dims, pos = (size[0], size[1], 0.04), (centre[0], centre[1], -0.05)
@@ -215,10 +249,6 @@ class SceneView:
                 self._funnel.dimensions, self._funnel.position = dims, pos
                 self._funnel.color = colour
             self._draw_region(row)
-        if self.follow:
-            target = np.array([float(row[COL["x"]]), float(row[COL["y"]]), 0.0])
-            if np.all(np.isfinite(target)):
-                self._look(target)
 
     def _draw_region(self, row: np.ndarray) -> None:
         """The funnel's outline (four bars, each by its margin), its half-widths beside it,
@@ -251,8 +281,6 @@ class SceneView:
                 wxyz=view.yaw_wxyz(a),
                 dimensions=(WEDGE_RADIUS, EDGE_M * 0.6, 0.04),
             )
-        x, y = float(row[COL["x"]]), float(row[COL["y"]])
-        tip = (2 * rays[1][0][0] - x, 2 * rays[1][0][1] - y) if ray_ok else (xd, yd)  # the upper ray's end
         psi_text = view.half_width_text(math.degrees(ebar["psi"]), math.degrees(elow["psi"]), "°", digits=0)
         labels = (
             (
@@ -269,7 +297,15 @@ class SceneView:
                 (xd, yd + ebar["y"] + 0.3, 0.1),
                 "bottom-center",
             ),
-            ("psi", "/world/heading/label", "heading " + psi_text, (tip[0], tip[1], 0.1), "center-left"),
+            # below the box: the x label is right of it, the y label above it, so a large box
+            # (or a wide heading range) never puts two labels on one another
+            (
+                "psi",
+                "/world/heading/label",
+                "heading " + psi_text,
+                (xd, yd - elow["y"] - 0.3, 0.1),
+                "top-center",
+            ),
         )
         anchor: Any
         for key, name, text, at, anchor in labels:
@@ -331,7 +367,7 @@ class SceneView:
         )
         self._alarm["sentence"] = scene.add_label(
             "/world/alarm/sentence",
-            sentence,
+            wrap_label(sentence),
             position=(x, y - 1.8, 0.1),
             anchor="top-center",
             font_screen_scale=LABEL_SCALE * 1.3,

@@ -280,7 +280,7 @@ def test_paper_case_1_says_in_words_why_the_printed_gains_lose_the_vehicle(page,
 
 def test_compare_runs_both_laws_and_a_slider_changes_the_gains_live(page, server):
     choose(page, "Speed", "5x")  # the runs must outlast the slider steps on a slow machine
-    page.get_by_label("Compare with (51)").check()
+    page.get_by_label("Compare with the standard controller (eq. 51)").check()
     page.get_by_role("button", name="Run").first.click()
     wait_for(lambda: sim_time(page) > 2.0, 60, 0.2, "the simulated time to advance")
     pair = runs(server, 2)
@@ -311,7 +311,7 @@ def test_compare_runs_both_laws_and_a_slider_changes_the_gains_live(page, server
     wait_for(lambda: page.get_by_role("button", name="Run").first.is_enabled(), 30, 0.2, "the runs to stop")
     # a single run after the pair: the panels (whose comparison series was hidden again)
     # still take new data
-    page.get_by_label("Compare with (51)").uncheck()
+    page.get_by_label("Compare with the standard controller (eq. 51)").uncheck()
     page.get_by_role("button", name="Run").first.click()
     wait_for(lambda: sim_time(page) > 4.0, 60, 0.2, "the single run to advance")
     wait_for(lambda: e_x_at_cursor(page, min_t=1.0), 30, 0.3, "the e_x plot to show the new run")
@@ -565,6 +565,14 @@ def test_scene_and_the_three_funnel_plots_are_in_view_at_1280x800_during_a_run(b
             assert box["x"] + box["width"] <= SMALL["width"], (title, box)
             assert box["y"] + box["height"] <= SMALL["height"], (title, box)
         assert page.evaluate("() => document.scrollingElement.scrollHeight") <= SMALL["height"]
+        # the status line is in view without scrolling the control panel (it was cut off at
+        # its bottom in demo mode)
+        status = page.get_by_text("Running Demo: sinusoid in a cross current").first.bounding_box()
+        panel = page.locator('[data-dock-region="left"]').first.bounding_box()
+        assert status is not None and panel is not None
+        assert status["y"] >= panel["y"] and status["y"] + status["height"] <= min(
+            SMALL["height"], panel["y"] + panel["height"]
+        ), (status, panel)
         share = wait_for(lambda: page.evaluate(SCENE_SHARE_JS), 10, 0.2, "the scene canvas")
         assert share >= 0.40, share
         shot(page, f"web-layout-1280x800-demo{demo}.png")
@@ -574,10 +582,13 @@ def test_scene_and_the_three_funnel_plots_are_in_view_at_1280x800_during_a_run(b
 
 @pytest.mark.xfail(
     strict=False,
-    reason="issue 9 item 3 not yet met: a tab's first run took 1.2-10 s from click to moving "
-    "on this loaded 2-core machine (the server had drawn its first frame 0.14 s after the "
-    "click: the rest is in the browser), and once of three runs the demo was at 15 s "
-    "simulated 5 s after the click (suspected: the Speed dropdown's echo racing the 2x start)",
+    reason="issue 9 item 3, the 1 s, is not met on this machine, and what is left is its load: "
+    "the server side of a click (python -m web.bench: the Run coroutine to the first frame "
+    "drawn) takes 39-58 ms for a tab's first run and 14-16 ms for later ones, while headless "
+    "chromium with software GL took 21.8 s (first run, right after a 20.7 s page load) and "
+    "1.9 s (later runs) at a load average of 13 on 2 cores (python -m auv_ppc.bench.web, "
+    "20:57 UTC 2026-12-16). Ours removed: the hello message no longer holds the first frame "
+    "back 0.1 s, and the funnel's nodes are made as the tab opens, not on the first frame",
 )
 def test_a_demo_run_moves_at_once_and_plays_its_transient_slowly(browser_context, server):
     page = browser_context.new_page()
@@ -647,3 +658,80 @@ def test_docs_render_their_operations_offline(browser_context, server):
         assert page.locator(".opblock-summary-path").filter(has_text="runs").count() >= 3
     finally:
         page.close()
+
+
+# --- honest inputs (issue 9 item 5) ---------------------------------------------------------
+
+
+def test_an_out_of_range_entry_shows_its_error_and_changes_nothing(page, server):
+    """viser's own min/max would clamp silently (-3 became 0, 99999 became 3600): the Scenario
+    model's sentence, with the range it allows, is shown beside the inputs, the input keeps
+    its value, and the next run is the preset's as it was."""
+    open_folder(page, "Scenario details")
+    duration = page.get_by_label("Duration (s)")
+    for typed in ("-3", "99999"):
+        duration.fill(typed)
+        duration.press("Enter")
+        page.get_by_text(
+            f"Duration (s): {typed} not accepted: duration: must be more than 0 and at most 3,600"
+        ).first.wait_for()
+        wait_for(lambda: float(duration.input_value()) == 250.0, 10, 0.1, "the duration to stay 250")
+    decay = page.get_by_label("e_y decay (1/s)")
+    decay.fill("500")
+    decay.press("Enter")
+    page.get_by_text("funnel.y.mu: must be at least 0 and at most 100 (got 500.0)").first.wait_for()
+    wait_for(lambda: float(decay.input_value()) == 0.1, 10, 0.1, "the decay rate to stay 0.1")
+    # a gain's own box holds the gain (not its log10); a negative gain is refused there too
+    open_folder(page, "Gains")
+    k2 = page.get_by_label("K2 =", exact=True)
+    assert float(k2.input_value()) == 50.0
+    k2.fill("-5")
+    k2.press("Enter")
+    page.get_by_text("K2 = -5 not accepted: controller.gains.K2: must be more than 0").first.wait_for()
+    wait_for(lambda: float(k2.input_value() or 0) == 50.0, 10, 0.1, "K2 to stay 50")
+    shot(page, "web-refused-entry.png")
+    # nothing changed: the run is the preset's, not labelled modified
+    stored = server.http.get("/api/runs").json()["count"]
+    page.get_by_role("button", name="Run").first.click()
+    wait_for(lambda: server.http.get("/api/runs").json()["count"] == stored + 1, 30, 0.2, "the run")
+    run = newest(server)
+    assert run["scenario"]["duration"] == 250.0  # the preset's
+    assert run["scenario"]["controller"]["gains"]["K2"] == 50.0
+    assert run["scenario"]["funnel"]["y"]["mu"] == 0.1
+    page.get_by_text("Running Demo: sinusoid in a cross current.").first.wait_for()
+    page.get_by_role("button", name="Stop").first.click()
+    page.get_by_text("Stopped at t =").wait_for()
+
+
+def test_a_typed_gain_reaches_the_sliders_label_and_the_run(page, server):
+    open_folder(page, "Gains")
+    k2 = page.get_by_label("K2 =", exact=True)
+    k2.fill("1200")
+    k2.press("Enter")
+    page.get_by_text("K2 = 1200", exact=True).wait_for()  # the slider's label follows
+    page.get_by_role("button", name="Run").first.click()
+    wait_for(
+        lambda: newest(server).get("scenario", {}).get("controller", {}).get("gains", {}).get("K2") == 1200.0,
+        30,
+        0.2,
+        "the run with K2 = 1200",
+    )
+    page.get_by_role("button", name="Stop").first.click()
+    page.get_by_text("Stopped at t =").wait_for()
+
+
+def test_a_refused_initial_state_starts_no_run(page, server):
+    """A start 50 m from the reference is outside its funnel: the Scenario model refuses it
+    (naming the axis and both numbers), the dashboard says so and starts nothing."""
+    open_folder(page, "Scenario details")
+    start_x = text_input(page, "Start x, y (m), psi (rad)")
+    start_x.fill("50")
+    start_x.press("Enter")
+    stored = server.http.get("/api/runs").json()["count"]
+    page.get_by_role("button", name="Run").first.click()
+    page.get_by_text(
+        re.compile(r"Cannot run: initial\.eta: the initial error e_x = .* is outside its funnel")
+    ).first.wait_for()
+    shot(page, "web-refused-start.png")
+    assert server.http.get("/api/runs").json()["count"] == stored  # nothing started
+    assert page.get_by_role("button", name="Run").first.is_enabled()
