@@ -1,0 +1,193 @@
+"""The engineer's plots, data side: signal lists, min/max thinning, markers, alignment, speed."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from sim_core.simulate import COLUMNS
+from web import signals
+from web.view import COL
+
+# --- signal picker -------------------------------------------------------------------------
+
+
+def test_the_picker_offers_every_recorded_column_but_time_and_the_track():
+    opts = signals.signal_options()
+    names = [signals.signal_from_label(o) for o in opts]
+    assert set(names) == (set(COLUMNS) - {"t"}) | {signals.TRACK}
+    for must in ("u", "v", "r", "tau_u", "m33_hat", "e_psi"):
+        assert must in names
+    assert "u (m/s)" in opts and "r (rad/s)" in opts
+    assert len(opts) == len(set(opts))  # every entry tells one signal
+
+
+def test_every_column_has_a_unit_entry_and_unknown_labels_are_refused():
+    assert set(signals.UNITS) == set(COLUMNS)
+    with pytest.raises(KeyError):
+        signals.signal_from_label("speed (knots)")
+
+
+# --- min/max thinning ------------------------------------------------------------------------
+
+columns = hnp.arrays(
+    np.float64,
+    st.tuples(st.integers(0, 400), st.integers(1, 3)),
+    elements=st.floats(-1e6, 1e6, allow_nan=False),
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(y=columns, buckets=st.integers(1, 40))
+def test_thinning_keeps_the_min_and_max_of_every_bucket(y, buckets):
+    idx = signals.minmax_indices(y, buckets)
+    n, k = y.shape
+    assert np.all(np.diff(idx) > 0) and (len(idx) == 0 or (idx[0] >= 0 and idx[-1] < n))
+    assert len(idx) <= max(n, 0) and len(idx) <= 2 * k * buckets + 2 or len(idx) == n
+    if n == 0:
+        return
+    assert idx[0] == 0 and idx[-1] == n - 1  # starts at the start, ends at "now"
+    kept = set(idx.tolist())
+    if len(idx) == n:
+        return  # short enough: every row
+    edges = signals.bucket_edges(n, buckets)
+    for a, b in zip(edges[:-1], edges[1:]):
+        if b <= a:
+            continue
+        inside = np.array(sorted(i for i in kept if a <= i < b))
+        for j in range(k):
+            # the bucket's extreme values are among the rows kept in that bucket
+            assert y[inside, j].max() == y[a:b, j].max()
+            assert y[inside, j].min() == y[a:b, j].min()
+
+
+def test_thinning_keeps_a_one_sample_spike_that_even_thinning_drops():
+    y = np.zeros(100_000)
+    y[54_321] = 7.0  # one row of chatter
+    idx = signals.minmax_indices(y, 300)
+    assert len(idx) <= 602
+    assert y[idx].max() == 7.0
+    even = np.linspace(0, len(y) - 1, 600).round().astype(int)
+    assert y[even].max() == 0.0  # what the plain thinning would have shown
+
+
+def test_thinning_ignores_nan_and_keeps_short_series_whole():
+    y = np.array([np.nan, 1.0, np.nan, -2.0] * 50)
+    idx = signals.minmax_indices(y, 5)
+    assert np.nanmax(y[idx]) == 1.0 and np.nanmin(y[idx]) == -2.0
+    assert list(signals.minmax_indices(np.arange(5.0), 10)) == [0, 1, 2, 3, 4]
+
+
+# --- markers ---------------------------------------------------------------------------------
+
+EVENTS = [
+    {"t": 3.25, "type": "set_gains", "changes": {"K2": 1200}},
+    {"t": 7.5, "type": "pause"},
+    {"t": 9.0, "type": "resume"},
+    {"t": 12.0, "type": "speed", "speed": 2},
+    {"t": float("nan"), "type": "set_gains"},
+]
+
+
+def test_event_times_by_kind():
+    assert signals.event_times(EVENTS, "gain change") == [3.25]
+    assert signals.event_times(EVENTS, "pause / resume") == [7.5, 9.0]
+    assert signals.event_times(EVENTS, "speed change") == [12.0]
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    marks=st.lists(st.lists(st.floats(0.0, 20.0), max_size=4), min_size=1, max_size=3),
+    n=st.integers(2, 60),
+)
+def test_a_marker_is_a_vertical_segment_at_exactly_its_time(marks, n):
+    t = np.linspace(0.0, 20.0, n)
+    y = np.sin(t)
+    x, (y2,), series = signals.with_markers(t, [y], marks, (-1.5, 1.5))
+    assert np.all(np.diff(x) >= 0)  # uPlot's x stays sorted
+    assert len(y2) == len(x) and all(len(s) == len(x) for s in series)
+    # the data line is unchanged: its value at every x is the interpolation of the original
+    assert np.allclose(y2, np.interp(x, t, y))
+    for times, s in zip(marks, series):
+        at = np.isfinite(s)
+        assert sorted(x[at].tolist()) == sorted(tm for tm in times for _ in (0, 1))
+        for tm in times:
+            here = s[(x == tm) & at]
+            assert set(here.tolist()) == {-1.5, 1.5}  # from the bottom to the top
+        # between two markers a gap: never two finite points at different times in a row
+        fin = np.flatnonzero(at)
+        for i, j in zip(fin[:-1], fin[1:]):
+            if j == i + 1:
+                assert x[i] == x[j]
+
+
+def test_markers_outside_the_window_are_left_out():
+    t = np.array([10.0, 11.0, 12.0])
+    x, _, (s,) = signals.with_markers(t, [t], [[1.0, 11.5, 30.0]], (0.0, 1.0))
+    assert x[np.isfinite(s)].tolist() == [11.5, 11.5]
+
+
+def test_span_of_series_and_of_nothing():
+    assert signals.span([np.array([1.0, np.nan, -3.0])]) == (-3.0, 1.0)
+    assert signals.span([np.array([np.nan])]) == (0.0, 1.0)
+    lo, hi = signals.span([np.array([2.0, 2.0])])
+    assert lo < 2.0 < hi
+
+
+# --- alignment of another run ---------------------------------------------------------------
+
+
+def rows_of(t: np.ndarray, **cols) -> np.ndarray:
+    r = np.zeros((len(t), len(COL)))
+    r[:, COL["t"]] = t
+    for k, v in cols.items():
+        r[:, COL[k]] = v
+    return r
+
+
+def test_a_stored_run_is_aligned_on_the_live_times_and_absent_beyond_its_end():
+    stored = rows_of(np.arange(0.0, 10.01, 0.01), e_y=np.arange(0.0, 10.01, 0.01) * 2)
+    t = np.array([0.005, 5.0, 9.99, 12.0])
+    got = signals.aligned(t, stored, "e_y")
+    assert got[:3] == pytest.approx([0.01, 10.0, 19.98], abs=1e-9)  # linear in t: exact
+    assert np.isnan(got[3])  # past the stored run's end: no line
+    assert np.isnan(signals.aligned(t, None, "e_y")).all()
+
+
+# --- measured speed ------------------------------------------------------------------------
+
+
+def test_the_speed_is_the_slope_of_simulated_over_wall_time():
+    m = signals.SpeedMeter(span_s=3.0, min_wall_s=0.5)
+    assert m.speed() is None
+    for i in range(50):  # 10 frames a second at 10x, then at 2x
+        m.frame(i * 0.1, i * 1.0)
+    assert m.speed() == pytest.approx(10.0)
+    base_w, base_t = 4.9, 49.0
+    for i in range(1, 41):
+        m.frame(base_w + i * 0.1, base_t + i * 0.2)
+    # the last 3 s of wall time are all at 2x
+    assert m.speed() == pytest.approx(2.0)
+
+
+def test_a_new_run_restarts_the_measurement():
+    m = signals.SpeedMeter(min_wall_s=0.5)
+    m.frame(0.0, 50.0)
+    m.frame(1.0, 60.0)
+    m.frame(1.1, 0.1)  # time went back: the next run
+    assert m.speed() is None
+
+
+def test_speed_text():
+    assert signals.speed_text(9.71, 10.0) == "Speed: playing at 9.71x (asked 10x)"
+    assert "as fast as possible" in signals.speed_text(None, "max")
+
+
+def test_window_rows_cover_the_window_and_stay_in_the_stored_range():
+    assert signals.window_rows(2.0, 3.0, 100.0, 10_000) == (200, 301)
+    assert signals.window_rows(3.0, 2.0, 100.0, 10_000) == (200, 301)
+    assert signals.window_rows(-5.0, 1e9, 100.0, 250) == (0, 250)
+    assert signals.window_rows(50.0, 60.0, 100.0, 250) == (250, 250)

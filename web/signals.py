@@ -1,0 +1,270 @@
+"""Pure pieces of the engineer's plots (no viser imports): which signals can be drawn, a
+min/max thinning that keeps peaks, vertical markers at a run's events, a stored run
+aligned on the live one's times, and the speed a run actually plays at.
+
+Each is a function of arrays in, arrays out, tested alone (tests/web/test_plots_signals.py);
+``web.plots.PlotPanel`` draws what they return.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+from sim_core.simulate import COLUMNS
+from web.view import COL
+
+# --- the signals a panel can show -----------------------------------------------------------
+
+#: unit of each recorded column (the simulation's COLUMNS), for axis labels
+UNITS: dict[str, str] = {
+    "t": "s",
+    "x": "m",
+    "y": "m",
+    "psi": "rad",
+    "u": "m/s",
+    "v": "m/s",
+    "r": "rad/s",
+    "x_d": "m",
+    "y_d": "m",
+    "psi_d": "rad",
+    "psi_alpha": "rad",
+    "e_x": "m",
+    "e_y": "m",
+    "e_psi": "rad",
+    "ebar_x": "m",
+    "elow_x": "m",
+    "ebar_y": "m",
+    "elow_y": "m",
+    "ebar_psi": "rad",
+    "elow_psi": "rad",
+    "tau_u": "N",
+    "tau_r": "N m",
+    "theta_hat": "",
+    "m11_hat": "kg",
+    "m22_hat": "kg",
+    "m33_hat": "kg m^2",
+    "lambda2": "",
+    "chi2": "",
+    "N2": "",
+}
+
+#: the x-y track (y against x: reference and vehicle), offered beside the columns
+TRACK = "x-y track"
+
+
+def signal_label(name: str) -> str:
+    """A column with its unit, as the picker and the axis show it: ``u (m/s)``."""
+    unit = UNITS.get(name, "")
+    return f"{name} ({unit})" if unit else name
+
+
+def signal_options() -> tuple[str, ...]:
+    """What a panel's picker offers: every recorded column but time, then the x-y track."""
+    return tuple(signal_label(c) for c in COLUMNS if c != "t") + (TRACK,)
+
+
+def signal_from_label(label: str) -> str:
+    """The column name of a picker entry (``TRACK`` for the track)."""
+    if label == TRACK:
+        return TRACK
+    name = label.split(" (", 1)[0]
+    if name not in COL:
+        raise KeyError(f"not a recorded column: {label!r}")
+    return name
+
+
+# --- min/max thinning -------------------------------------------------------------------------
+
+
+def minmax_indices(y: np.ndarray, buckets: int) -> np.ndarray:
+    """Rows to draw of ``y`` (n rows, k columns): in each of ``buckets`` equal runs of rows,
+    the rows holding each column's minimum and maximum, plus the first and the last row.
+
+    So a thinned plot keeps every peak an even thinning would step over (the ~100 Hz input
+    chatter of a long run). At most ``2 k buckets + 2`` sorted unique indices; every row
+    when ``n`` is no more than that. NaN values are ignored (a bucket of NaN keeps its first row).
+    """
+    y = np.asarray(y, dtype=np.float64)
+    if y.ndim == 1:
+        y = y[:, None]
+    n, k = y.shape
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    if buckets < 1 or n <= 2 * k * buckets + 2:
+        return np.arange(n, dtype=np.int64)
+    edges = np.linspace(0, n, buckets + 1).round().astype(np.int64)
+    keep = [np.array([0, n - 1], dtype=np.int64)]
+    # NaN is neither a minimum nor a maximum: +inf / -inf in its place
+    lo_fill = np.where(np.isnan(y), np.inf, y)
+    hi_fill = np.where(np.isnan(y), -np.inf, y)
+    for a, b in zip(edges[:-1], edges[1:]):
+        if b <= a:
+            continue
+        keep.append(a + np.argmin(lo_fill[a:b], axis=0))
+        keep.append(a + np.argmax(hi_fill[a:b], axis=0))
+    return np.unique(np.concatenate(keep))
+
+
+def bucket_edges(n: int, buckets: int) -> np.ndarray:
+    """The row boundaries ``minmax_indices`` uses (for tests and callers that check)."""
+    return np.linspace(0, n, buckets + 1).round().astype(np.int64)
+
+
+# --- markers at events --------------------------------------------------------------------------
+
+#: marker kinds (one series each, with a legend in words) and the event types they mark
+MARKER_KINDS: dict[str, tuple[str, ...]] = {
+    "gain change": ("set_gains",),
+    "pause / resume": ("pause", "resume"),
+    "speed change": ("speed",),
+}
+MARKER_STROKES = {"gain change": "#2a9d2a", "pause / resume": "#7a7a7a", "speed change": "#c040c0"}
+
+
+def event_times(events: Iterable[dict], kind: str) -> list[float]:
+    """The times (s) of a run's events of a marker kind, sorted, finite only."""
+    types = MARKER_KINDS[kind]
+    out = []
+    for e in events:
+        t = e.get("t")
+        if str(e.get("type")) in types and isinstance(t, int | float) and math.isfinite(t):
+            out.append(float(t))
+    return sorted(out)
+
+
+def with_markers(
+    t: np.ndarray,
+    cols: Sequence[np.ndarray],
+    marks: Sequence[Sequence[float]],
+    y_range: tuple[float, float],
+) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
+    """The data of a panel with vertical markers, in uPlot's aligned form (one x for all).
+
+    uPlot (as viser 1.1 exposes it) has no vertical lines, so each marker is three extra
+    rows at its time ``tm``: the marker's series is ``y_lo``, ``y_hi`` (a vertical segment)
+    then NaN (a gap before the next marker), and NaN everywhere else; the other series take their
+    value interpolated at ``tm``, so their lines are drawn as before. ``marks``: one list
+    of times per marker series; times outside ``t`` are left out.
+
+    Returns the new x, the columns on it, and one series per entry of ``marks``.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    y_lo, y_hi = y_range
+    if len(t) == 0:
+        return t, [np.asarray(c, dtype=np.float64) for c in cols], [np.zeros(0) for _ in marks]
+    lo, hi = t[0], t[-1]
+    new_t, owner, level = [], [], []
+    for j, times in enumerate(marks):
+        for tm in times:
+            if lo <= tm <= hi:  # bottom, top, then a gap before the next marker
+                new_t += [tm, tm, tm]
+                owner += [j, j, -1]
+                level += [y_lo, y_hi, np.nan]
+    if not new_t:
+        return t, [np.asarray(c, dtype=np.float64) for c in cols], [np.full(len(t), np.nan) for _ in marks]
+    extra_t = np.asarray(new_t)
+    all_t = np.concatenate([t, extra_t])
+    # stable: data rows before the markers at the same time; a marker's lo before its hi
+    order = np.argsort(all_t, kind="stable")
+    x = all_t[order]
+    out_cols = []
+    for c in cols:
+        c = np.asarray(c, dtype=np.float64)
+        ok = np.isfinite(c)
+        filled = np.interp(extra_t, t[ok], c[ok]) if ok.any() else np.full(len(extra_t), np.nan)
+        out_cols.append(np.concatenate([c, filled])[order])
+    series = []
+    owner_a, level_a = np.asarray(owner), np.asarray(level)
+    for j in range(len(marks)):
+        s = np.full(len(all_t), np.nan)
+        s[len(t) :][owner_a == j] = level_a[owner_a == j]
+        series.append(s[order])
+    return x, out_cols, series
+
+
+def span(cols: Iterable[np.ndarray]) -> tuple[float, float]:
+    """The finite range of some series (the height of a panel's markers); (0, 1) if none."""
+    vals = [np.asarray(c, dtype=np.float64) for c in cols]
+    finite = np.concatenate([v[np.isfinite(v)] for v in vals]) if vals else np.zeros(0)
+    if not len(finite):
+        return 0.0, 1.0
+    lo, hi = float(finite.min()), float(finite.max())
+    if hi <= lo:
+        lo, hi = lo - 0.5, hi + 0.5
+    return lo, hi
+
+
+# --- a second run on the same times ---------------------------------------------------------
+
+
+def aligned(t: np.ndarray, rows: np.ndarray | None, col: str) -> np.ndarray:
+    """Column ``col`` of another run's ``rows`` at the times ``t`` (linear interpolation,
+    NaN outside that run's time span: no line where it has no data). The comparison law and
+    an overlaid stored run are drawn on the live run's times this way."""
+    t = np.asarray(t, dtype=np.float64)
+    if rows is None or not len(rows):
+        return np.full(len(t), np.nan)
+    ts, ys = rows[:, COL["t"]], rows[:, COL[col]]
+    ok = np.isfinite(ts) & np.isfinite(ys)
+    if not ok.any():
+        return np.full(len(t), np.nan)
+    return np.interp(t, ts[ok], ys[ok], left=np.nan, right=np.nan)
+
+
+# --- the speed a run plays at ------------------------------------------------------------------
+
+
+class SpeedMeter:
+    """Simulated seconds per wall second, measured from the frames of a run.
+
+    ``frame(wall_s, t_sim)`` for each frame received; ``speed()`` is the slope over the
+    last ``span_s`` of wall time (None until two frames ``min_wall_s`` apart have come).
+    """
+
+    def __init__(self, span_s: float = 3.0, min_wall_s: float = 0.5):
+        self.span_s, self.min_wall_s = span_s, min_wall_s
+        self._samples: deque[tuple[float, float]] = deque()
+
+    def reset(self) -> None:
+        self._samples.clear()
+
+    def frame(self, wall_s: float, t_sim: float) -> None:
+        s = self._samples
+        if s and t_sim < s[-1][1]:  # a new run (time went back): start again
+            s.clear()
+        s.append((wall_s, t_sim))
+        while len(s) > 2 and wall_s - s[1][0] >= self.span_s:
+            s.popleft()
+
+    def speed(self) -> float | None:
+        s = self._samples
+        if len(s) < 2:
+            return None
+        (w0, t0), (w1, t1) = s[0], s[-1]
+        if w1 - w0 < self.min_wall_s:
+            return None
+        return (t1 - t0) / (w1 - w0)
+
+
+def speed_text(measured: float | None, requested: float | str | None) -> str:
+    """The readout beside the speed control: ``playing at 9.7x (asked 10x)``."""
+    asked = "as fast as possible" if requested == "max" else (f"{requested:g}x" if requested else "?")
+    if measured is None:
+        return f"Speed: asked {asked}, measuring..."
+    return f"Speed: playing at {measured:.3g}x (asked {asked})"
+
+
+# --- a full-rate window from storage --------------------------------------------------------------
+
+
+def window_rows(t0: float, t1: float, record_rate: float, n_stored: int) -> tuple[int, int]:
+    """The stored row range [start, stop) of the times t0..t1 (s) at ``record_rate`` (Hz),
+    clipped to the rows there are (row i is at t = i / record_rate)."""
+    lo, hi = sorted((float(t0), float(t1)))
+    start = max(0, min(n_stored, int(math.floor(lo * record_rate))))
+    stop = max(start, min(n_stored, int(math.ceil(hi * record_rate)) + 1))
+    return start, stop
