@@ -17,6 +17,7 @@ from server.broker import Subscription
 from server.model import ControlKind, ControlResult, CreatedRun, RunOptions, RunPage, RunView
 from server.service import RunService
 from sim_core.scenario import Scenario
+from web.fullrun import Window, read_window
 
 
 class Runs:
@@ -56,6 +57,10 @@ class Runs:
 
     async def series(self, run_id: str, keep: int | None = None) -> tuple[RunView, np.ndarray]:
         return await self._service.series(run_id, keep=keep)
+
+    async def window(self, run_id: str, t0: float, t1: float) -> Window:
+        """Rows t0..t1 (s) of a run at its full recorded rate, from storage (web.fullrun)."""
+        return await read_window(self._service, run_id, t0, t1)
 
     async def list_runs(self, offset: int, limit: int) -> RunPage:
         return await self._service.list_runs(offset, limit)

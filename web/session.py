@@ -37,7 +37,7 @@ from sim_core.errors import describe
 from sim_core.presets import load_preset, preset_names, with_overrides
 from sim_core.scenario import Gains, Scenario
 from web import controls, view
-from web.plots import PlotPanel
+from web.plots import PlotPanel, SpeedReadout
 from web.runs import Runs
 from web.scene import SceneView
 from web.view import COL
@@ -238,6 +238,7 @@ class Session:
             self.speed = gui.add_dropdown(
                 "Speed", tuple(controls.SPEEDS), initial_value="10x", hint="simulated seconds per second"
             )
+            self.speed_readout = SpeedReadout(gui)  # the speed the run plays at (web.plots)
             self.compare = gui.add_checkbox(
                 "Compare with (51)",
                 False,
@@ -277,6 +278,7 @@ class Session:
         with funnels:
             self.plots_caption = gui.add_markdown(PLOTS_CAPTION, visible=demo)
         self.plots = PlotPanel(gui, funnels, signals)
+        self.plots.connect(self.runs, self._spawn)
         with panel.add_tab("Results", viser.Icon.TABLE):
             self.results_caption = gui.add_markdown(RESULTS_CAPTION, visible=demo)
             self.metrics_md = gui.add_markdown(view.metrics_table({}))
@@ -299,6 +301,7 @@ class Session:
                 hint="play the replay from the timeline, at the Speed above",
             )
             self.history_md = gui.add_markdown("")
+        self.plots.add_overlay_controls(self.history_tab)
         place_panels(gui, panel)
 
         self.demo.on_update(lambda _: self._set_demo(self.demo.value))
@@ -365,6 +368,7 @@ class Session:
         self.style.visible = on
         self.caption.content = DEMO_CAPTION if on else PLAIN_CAPTION
         self.compare.label = COMPARE_PLAIN if on else COMPARE_LABEL
+        self.plots.set_expert(not on)
         for caption in (self.plots_caption, self.results_caption):
             caption.visible = on
         for h in (
@@ -614,6 +618,7 @@ class Session:
         with self._draw_lock:
             self.scene.clear_runs()
             self.plots.clear()
+        self.speed_readout.clear()
         self.sim_time.value = 0.0
         self.progress.value = 0.0
         self.metrics_md.content = view.metrics_table({})
@@ -850,12 +855,20 @@ class Session:
             rows = main.rows
             if not len(rows):
                 return
+            self.speed_readout.frame(main.t, controls.SPEEDS[self.speed.value])
             self._show_state(rows, tracks[1].rows if len(tracks) > 1 else None, main.t, main.t)
 
     def _show_state(self, rows: np.ndarray, other: np.ndarray | None, t: float, t_progress: float) -> None:
         """The reference point, funnel and camera at the last of ``rows``, the panels, the
         simulated time ``t`` and the progress at ``t_progress`` (a replay: the timeline's)."""
         self.scene.reference_at(rows[-1])
-        self.plots.update(rows, other)
+        tracks = self.replay["tracks"] if self.replay is not None else list(self.tracks.values())
+        self.plots.update(
+            rows,
+            other,
+            events=tracks[0].events if tracks else (),
+            run_ids=[tr.run_id for tr in tracks],
+            final=all(tr.final for tr in tracks),
+        )
         self.sim_time.value = round(t, 2)
         self.progress.value = float(min(100.0, 100.0 * t_progress / max(self.duration, 1e-9)))

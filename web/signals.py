@@ -136,53 +136,58 @@ def event_times(events: Iterable[dict], kind: str) -> list[float]:
     return sorted(out)
 
 
+#: a marker series is drawn on its own scale of range (0, 1): it rests at MARK_LOW, below
+#: the plot (drawn clipped away), and rises to MARK_HIGH, the top, at each marker
+MARK_LOW, MARK_HIGH = -1.0, 1.0
+
+
 def with_markers(
     t: np.ndarray,
     cols: Sequence[np.ndarray],
     marks: Sequence[Sequence[float]],
-    y_range: tuple[float, float],
 ) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
     """The data of a panel with vertical markers, in uPlot's aligned form (one x for all).
 
-    uPlot (as viser 1.1 exposes it) has no vertical lines, so each marker is three extra
-    rows at its time ``tm``: the marker's series is ``y_lo``, ``y_hi`` (a vertical segment)
-    then NaN (a gap before the next marker), and NaN everywhere else; the other series take their
-    value interpolated at ``tm``, so their lines are drawn as before. ``marks``: one list
-    of times per marker series; times outside ``t`` are left out.
+    uPlot has no vertical lines, and viser 1.1 sends its data as typed arrays, so a
+    series has no gaps (a NaN is stepped over: the line joins its neighbours). So each
+    marker series rests at ``MARK_LOW`` (below its plot, on a scale of range (0, 1)) and
+    each marker is three extra rows at its time ``tm``: ``MARK_LOW``, ``MARK_HIGH``,
+    ``MARK_LOW``: a vertical segment from the bottom to the top. The other series take their
+    value interpolated at ``tm``, so their lines are drawn as before. ``marks``: one list of
+    times per marker series; times outside ``t`` are left out.
 
     Returns the new x, the columns on it, and one series per entry of ``marks``.
     """
     t = np.asarray(t, dtype=np.float64)
-    y_lo, y_hi = y_range
+    plain = [np.asarray(c, dtype=np.float64) for c in cols]
     if len(t) == 0:
-        return t, [np.asarray(c, dtype=np.float64) for c in cols], [np.zeros(0) for _ in marks]
+        return t, plain, [np.zeros(0) for _ in marks]
     lo, hi = t[0], t[-1]
     new_t, owner, level = [], [], []
     for j, times in enumerate(marks):
         for tm in times:
-            if lo <= tm <= hi:  # bottom, top, then a gap before the next marker
+            if lo <= tm <= hi:
                 new_t += [tm, tm, tm]
-                owner += [j, j, -1]
-                level += [y_lo, y_hi, np.nan]
+                owner += [j, j, j]
+                level += [MARK_LOW, MARK_HIGH, MARK_LOW]
     if not new_t:
-        return t, [np.asarray(c, dtype=np.float64) for c in cols], [np.full(len(t), np.nan) for _ in marks]
+        return t, plain, [np.full(len(t), MARK_LOW) for _ in marks]
     extra_t = np.asarray(new_t)
     all_t = np.concatenate([t, extra_t])
-    # stable: data rows before the markers at the same time; a marker's lo before its hi
+    # stable: data rows before the markers at the same time, a marker's rows in their order
     order = np.argsort(all_t, kind="stable")
     x = all_t[order]
     out_cols = []
-    for c in cols:
-        c = np.asarray(c, dtype=np.float64)
+    for c in plain:
         ok = np.isfinite(c)
         filled = np.interp(extra_t, t[ok], c[ok]) if ok.any() else np.full(len(extra_t), np.nan)
         out_cols.append(np.concatenate([c, filled])[order])
     series = []
     owner_a, level_a = np.asarray(owner), np.asarray(level)
     for j in range(len(marks)):
-        s = np.full(len(all_t), np.nan)
-        s[len(t) :][owner_a == j] = level_a[owner_a == j]
-        series.append(s[order])
+        m = np.full(len(all_t), MARK_LOW)
+        m[len(t) :][owner_a == j] = level_a[owner_a == j]
+        series.append(m[order])
     return x, out_cols, series
 
 
@@ -198,13 +203,38 @@ def span(cols: Iterable[np.ndarray]) -> tuple[float, float]:
     return lo, hi
 
 
+def xy_paths(paths: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Paths ``(x, y)`` (the vehicle's, the reference's...) as one data set of uPlot's
+    aligned form: the x of every path one after the other, and per path a series holding
+    its y in its own block and NaN elsewhere. Rows with a non-finite x or y are left out.
+    The x are in path order, not sorted: see ``web.plots`` for how the panel is drawn all
+    the same (fixed x and y ranges: then the NaN before and after a block draw nothing)."""
+    xs, ys = [], []
+    for x, y in paths:
+        x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+        ok = np.isfinite(x) & np.isfinite(y)
+        xs.append(x[ok])
+        ys.append(y[ok])
+    x_all = np.concatenate(xs) if xs else np.zeros(0)
+    series, at = [], 0
+    for y in ys:
+        s = np.full(len(x_all), np.nan)
+        s[at : at + len(y)] = y
+        series.append(s)
+        at += len(y)
+    return x_all, series
+
+
 # --- a second run on the same times ---------------------------------------------------------
 
 
 def aligned(t: np.ndarray, rows: np.ndarray | None, col: str) -> np.ndarray:
-    """Column ``col`` of another run's ``rows`` at the times ``t`` (linear interpolation,
-    NaN outside that run's time span: no line where it has no data). The comparison law and
-    an overlaid stored run are drawn on the live run's times this way."""
+    """Column ``col`` of another run's ``rows`` at the times ``t`` (linear interpolation).
+    The comparison law and an overlaid stored run are drawn on the live run's times so.
+
+    Outside that run's time span its first / last value is held: a uPlot series of viser
+    1.1 has no gaps (NaN is stepped over), and one starting or ending with NaN leaves its
+    chart without a y range (nothing drawn). NaN only when ``rows`` has no such values."""
     t = np.asarray(t, dtype=np.float64)
     if rows is None or not len(rows):
         return np.full(len(t), np.nan)
@@ -212,7 +242,7 @@ def aligned(t: np.ndarray, rows: np.ndarray | None, col: str) -> np.ndarray:
     ok = np.isfinite(ts) & np.isfinite(ys)
     if not ok.any():
         return np.full(len(t), np.nan)
-    return np.interp(t, ts[ok], ys[ok], left=np.nan, right=np.nan)
+    return np.interp(t, ts[ok], ys[ok])
 
 
 # --- the speed a run plays at ------------------------------------------------------------------

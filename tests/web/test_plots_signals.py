@@ -106,28 +106,28 @@ def test_event_times_by_kind():
 def test_a_marker_is_a_vertical_segment_at_exactly_its_time(marks, n):
     t = np.linspace(0.0, 20.0, n)
     y = np.sin(t)
-    x, (y2,), series = signals.with_markers(t, [y], marks, (-1.5, 1.5))
+    x, (y2,), series = signals.with_markers(t, [y], marks)
     assert np.all(np.diff(x) >= 0)  # uPlot's x stays sorted
     assert len(y2) == len(x) and all(len(s) == len(x) for s in series)
     # the data line is unchanged: its value at every x is the interpolation of the original
     assert np.allclose(y2, np.interp(x, t, y))
     for times, s in zip(marks, series):
-        at = np.isfinite(s)
-        assert sorted(x[at].tolist()) == sorted(tm for tm in times for _ in (0, 1))
-        for tm in times:
-            here = s[(x == tm) & at]
-            assert set(here.tolist()) == {-1.5, 1.5}  # from the bottom to the top
-        # between two markers a gap: never two finite points at different times in a row
-        fin = np.flatnonzero(at)
-        for i, j in zip(fin[:-1], fin[1:]):
-            if j == i + 1:
-                assert x[i] == x[j]
+        assert np.isfinite(s).all()  # no NaN: uPlot would step over it
+        assert set(np.unique(s).tolist()) <= {signals.MARK_LOW, signals.MARK_HIGH}
+        # the top, once per marker, at exactly its time; the rest rests below the plot
+        assert sorted(x[s == signals.MARK_HIGH].tolist()) == sorted(times)
+        # each top is reached from the bottom and left to it at the same time: vertical
+        for i in np.flatnonzero(s == signals.MARK_HIGH):
+            assert s[i - 1] == s[i + 1] == signals.MARK_LOW
+            assert x[i - 1] == x[i] == x[i + 1]
 
 
 def test_markers_outside_the_window_are_left_out():
     t = np.array([10.0, 11.0, 12.0])
-    x, _, (s,) = signals.with_markers(t, [t], [[1.0, 11.5, 30.0]], (0.0, 1.0))
-    assert x[np.isfinite(s)].tolist() == [11.5, 11.5]
+    x, _, (s,) = signals.with_markers(t, [t], [[1.0, 11.5, 30.0]])
+    assert x[s == signals.MARK_HIGH].tolist() == [11.5]
+    _, _, (none,) = signals.with_markers(t, [t], [[]])
+    assert (none == signals.MARK_LOW).all()
 
 
 def test_span_of_series_and_of_nothing():
@@ -153,7 +153,7 @@ def test_a_stored_run_is_aligned_on_the_live_times_and_absent_beyond_its_end():
     t = np.array([0.005, 5.0, 9.99, 12.0])
     got = signals.aligned(t, stored, "e_y")
     assert got[:3] == pytest.approx([0.01, 10.0, 19.98], abs=1e-9)  # linear in t: exact
-    assert np.isnan(got[3])  # past the stored run's end: no line
+    assert got[3] == 20.0  # past the stored run's end: its last value held (see aligned)
     assert np.isnan(signals.aligned(t, None, "e_y")).all()
 
 
@@ -184,6 +184,13 @@ def test_a_new_run_restarts_the_measurement():
 def test_speed_text():
     assert signals.speed_text(9.71, 10.0) == "Speed: playing at 9.71x (asked 10x)"
     assert "as fast as possible" in signals.speed_text(None, "max")
+
+
+def test_xy_paths_put_each_path_in_its_own_block():
+    x, (a, b) = signals.xy_paths([(np.array([0.0, 1.0, np.nan]), np.array([5.0, 6.0, 7.0])), ([3.0], [9.0])])
+    assert x.tolist() == [0.0, 1.0, 3.0]  # the non-finite row left out
+    assert a[:2].tolist() == [5.0, 6.0] and np.isnan(a[2])
+    assert np.isnan(b[:2]).all() and b[2] == 9.0
 
 
 def test_window_rows_cover_the_window_and_stay_in_the_stored_range():
