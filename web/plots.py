@@ -16,9 +16,8 @@ mode) is built again in its place (``_build``).
 from __future__ import annotations
 
 import contextlib
-import threading
 import time
-from collections.abc import Callable, Coroutine, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -311,9 +310,6 @@ def _padded(span: tuple[float, float]) -> tuple[float, float]:
     return span[0] - pad, span[1] + pad
 
 
-Spawn = Callable[[Coroutine[Any, Any, None]], None]
-
-
 class PlotPanel:
     """The funnel plots (``funnels``: e_x, e_y, e_psi, the ones a run is watched by) and the
     other signals (``signals``: picked panels, the full run and a full-rate window in
@@ -328,8 +324,7 @@ class PlotPanel:
         self.notes: dict = {}
         self.frame: Frame | None = None
         self.runs: Any = None  # web.runs.Runs, once connected (full-rate reads, overlays)
-        self.spawn: Spawn | None = None
-        self._lock = threading.RLock()
+        self.bridge: Any = None  # web.bridge.Bridge, once connected
         self._full_drawn = 0.0  # when the full-run view was last drawn (monotonic s)
         self._overlay_runs: dict[str, str] = {}  # overlay dropdown label -> run id
         self.expert: list = []  # the handles shown in expert mode only
@@ -360,7 +355,6 @@ class PlotPanel:
                 pick = gui.add_dropdown(
                     f"Panel {i + 1}", signals.signal_options(), initial_value=label, visible=False
                 )
-                pick.on_update(lambda _, key=key, pick=pick: self._picked(key, pick.value))
                 self.pickers.append(pick)
                 self.expert.append(pick)
                 panel = picked_panel(key, label)
@@ -422,8 +416,6 @@ class PlotPanel:
             self.full_refresh = gui.add_button("Redraw full run", icon=viser.Icon.REFRESH)
             self.full_caption = gui.add_markdown(FULL_CAPTION.format(b=FULL_BUCKETS, s=FULL_EVERY_S))
             self._add(self._full_panel(self.full_pick.value), container=folder)
-        self.full_pick.on_update(lambda _: self._full_picked())
-        self.full_refresh.on_click(lambda _: self._redraw_full())
 
     def _full_panel(self, label: str) -> Panel:
         p = picked_panel("full", label)
@@ -442,7 +434,6 @@ class PlotPanel:
             )
             self.rate_caption = gui.add_markdown("Every stored row of a window of the Full-run signal.")
             self._add(self._rate_panel(), container=folder)
-        self.rate_btn.on_click(lambda _: self._read_full_rate())
 
     def _rate_panel(self) -> Panel:
         p = picked_panel("rate", self.full_pick.value)
@@ -459,14 +450,22 @@ class PlotPanel:
             self.overlay_btn = gui.add_button("Overlay", icon=viser.Icon.LAYERS_INTERSECT)
             self.overlay_clear = gui.add_button("Clear overlay", icon=viser.Icon.X)
             self.overlay_md = gui.add_markdown("Its traces are drawn dashed on every panel.")
-        self.overlay_list.on_click(lambda _: self._spawn(self._list_overlay_runs()))
-        self.overlay_btn.on_click(lambda _: self._spawn(self._load_overlay()))
-        self.overlay_clear.on_click(lambda _: self.set_overlay(None))
 
-    def connect(self, runs, spawn: Spawn) -> None:
-        """The tab's ``web.runs.Runs`` and its way to run a coroutine on the server's loop
-        (the overlay and the full-rate window read stored runs)."""
-        self.runs, self.spawn = runs, spawn
+    def connect(self, runs, bridge) -> None:
+        """The tab's ``web.runs.Runs`` (the overlay and the full-rate window read stored
+        runs) and its ``web.bridge.Bridge``: every callback of these panels runs on the
+        service's event loop, as the rest of the tab does (no locks)."""
+        self.runs, self.bridge = runs, bridge
+        on, spawn = bridge.handler, bridge.spawn
+        for i, pick in enumerate(self.pickers):
+            pick.on_update(on(lambda key=f"pick{i + 1}", pick=pick: self._picked(key, pick.value)))
+        self.full_pick.on_update(on(self._full_picked))
+        self.full_refresh.on_click(on(self._draw_full))
+        self.rate_btn.on_click(on(self._read_full_rate))
+        if hasattr(self, "overlay_btn"):
+            self.overlay_list.on_click(lambda _: spawn(self._list_overlay_runs()))
+            self.overlay_btn.on_click(lambda _: spawn(self._load_overlay()))
+            self.overlay_clear.on_click(on(lambda: self.set_overlay(None)))
 
     def _add(self, panel: Panel, container=None) -> None:
         """A new panel, built in the container being filled (a ``with`` block of the
@@ -528,40 +527,36 @@ class PlotPanel:
     def set_expert(self, on: bool) -> None:
         """Expert mode: the picked panels, the full-run and full-rate views, the overlay's
         controls and the markers. Demo mode keeps the funnels and the fixed panels."""
-        with self._lock:
-            for h in self.expert:
-                h.visible = on
-            for key in ("pick1", "pick2", "pick3"):
-                self.panels[key].visible = self.panels[key].handle.visible = on
-            if on != self.layers.markers:
-                self.layers.markers = on
-                self._rebuild_all()
+        for h in self.expert:
+            h.visible = on
+        for key in ("pick1", "pick2", "pick3"):
+            self.panels[key].visible = self.panels[key].handle.visible = on
+        if on != self.layers.markers:
+            self.layers.markers = on
+            self._rebuild_all()
 
     def clear(self) -> None:
-        with self._lock:
-            self.frame = None
-            for h in self.plots.values():
-                h.data = placeholder(len(h.data))
-            self.compare(False)
-            for note in self.notes.values():
-                note.content = ""
+        self.frame = None
+        for h in self.plots.values():
+            h.data = placeholder(len(h.data))
+        self.compare(False)
+        for note in self.notes.values():
+            note.content = ""
 
     def compare(self, on: bool) -> None:
         """Show (or hide) the comparison law's traces beside the paper's law's, on every panel."""
-        with self._lock:
-            if on == self.layers.comparing:
-                return
-            self.layers.comparing = on
-            self._rebuild_all()
+        if on == self.layers.comparing:
+            return
+        self.layers.comparing = on
+        self._rebuild_all()
 
     def set_overlay(self, rows: np.ndarray | None, label: str = "") -> None:
         """Draw a stored run's ``rows`` dashed on every panel (None: no overlay)."""
-        with self._lock:
-            if rows is None and self.layers.overlay is None:
-                return
-            self.layers.overlay = rows
-            self.layers.overlay_label = label
-            self._rebuild_all()
+        if rows is None and self.layers.overlay is None:
+            return
+        self.layers.overlay = rows
+        self.layers.overlay_label = label
+        self._rebuild_all()
 
     def update(
         self,
@@ -578,9 +573,8 @@ class PlotPanel:
         read); ``final``: the run has ended (the full-run view is drawn)."""
         if not len(rows):
             return
-        with self._lock:
-            self.frame = Frame(rows, other, list(events), tuple(run_ids), final)
-            self._redraw()
+        self.frame = Frame(rows, other, list(events), tuple(run_ids), final)
+        self._redraw()
 
     def _redraw(self) -> None:
         fr = self.frame
@@ -626,56 +620,45 @@ class PlotPanel:
     # --- callbacks (viser's threads) -----------------------------------------------------------
 
     def _picked(self, key: str, label: str) -> None:
-        with self._lock:
-            old = self.panels[key]
-            new = picked_panel(key, label)
-            new.container, new.order, new.handle = old.container, old.order, old.handle
-            new.visible = old.visible
-            self.panels[key] = new
-            self._build(new)
-            self._redraw()
+        old = self.panels[key]
+        new = picked_panel(key, label)
+        new.container, new.order, new.handle = old.container, old.order, old.handle
+        new.visible = old.visible
+        self.panels[key] = new
+        self._build(new)
+        self._redraw()
 
     def _full_picked(self) -> None:
-        with self._lock:
-            for key, make in (
-                ("full", lambda: self._full_panel(self.full_pick.value)),
-                ("rate", self._rate_panel),
-            ):
-                old, new = self.panels[key], make()
-                new.container, new.order, new.handle = old.container, old.order, old.handle
-                self.panels[key] = new
-                self._build(new)
-            self.rate_caption.content = "Press **Read at full rate** for the new signal."
-            self._draw_full()
-
-    def _redraw_full(self) -> None:
-        with self._lock:
-            self._draw_full()
-
-    def _spawn(self, coro: Coroutine[Any, Any, None]) -> None:
-        if self.spawn is None or self.runs is None:
-            coro.close()
-            return
-        self.spawn(coro)
+        for key, make in (
+            ("full", lambda: self._full_panel(self.full_pick.value)),
+            ("rate", self._rate_panel),
+        ):
+            old, new = self.panels[key], make()
+            new.container, new.order, new.handle = old.container, old.order, old.handle
+            self.panels[key] = new
+            self._build(new)
+        self.rate_caption.content = "Press **Read at full rate** for the new signal."
+        self._draw_full()
 
     def _read_full_rate(self) -> None:
         fr = self.frame
         if fr is None or not fr.run_ids:
             self.rate_caption.content = "Run (or open) a run first."
             return
-        self._spawn(self._full_rate(list(fr.run_ids), float(self.rate_t0.value), float(self.rate_t1.value)))
+        self.bridge.spawn(
+            self._full_rate(list(fr.run_ids), float(self.rate_t0.value), float(self.rate_t1.value))
+        )
 
     async def _full_rate(self, run_ids: list[str], t0: float, t1: float) -> None:
         """The window t0..t1 of the tab's run (and its comparison run) at full rate."""
         got = [await self.runs.window(rid, t0, t1) for rid in run_ids[:2]]
         main = got[0]
-        with self._lock:
-            self.rate_caption.content = main.caption()
-            if not len(main.rows):
-                return
-            other = got[1].rows if len(got) > 1 else None
-            fr = self.frame
-            self._draw(self.panels["rate"], main.rows, other, fr.events if fr else ())
+        self.rate_caption.content = main.caption()
+        if not len(main.rows):
+            return
+        other = got[1].rows if len(got) > 1 else None
+        fr = self.frame
+        self._draw(self.panels["rate"], main.rows, other, fr.events if fr else ())
 
     async def _list_overlay_runs(self) -> None:
         page = await self.runs.list_runs(0, 30)
