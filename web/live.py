@@ -93,12 +93,16 @@ class Canvas:
         simulated time ``t`` and the progress at ``t_progress`` (a replay: the timeline's);
         ``tracks``: the runs shown (their events and ids, for the plots' markers and reads)."""
         self.scene.reference_at(rows[-1])
+        # a live run's latest event (a pause) may be past its last frame: the plots' "now"
+        live = bool(tracks) and not tracks[0].final
+        t_now = max([t, *(float(e["t"]) for e in tracks[0].events)]) if live else t
         self.plots.update(
             rows,
             other,
             events=tracks[0].events if tracks else (),
             run_ids=[tr.run_id for tr in tracks],
             final=bool(tracks) and all(tr.final for tr in tracks),
+            t_now=t_now,
         )
         self.run.sim_time.value = round(t, 2)
         self.run.progress.value = float(min(100.0, 100.0 * t_progress / max(self.duration, 1e-9)))

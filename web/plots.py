@@ -134,6 +134,7 @@ class Frame:
     events: Sequence[dict] = ()
     run_ids: Sequence[str] = ()
     final: bool = False
+    t_now: float | None = None  # the run's time now (events may be past its last row)
     extra: dict = field(default_factory=dict)
 
 
@@ -241,6 +242,7 @@ def panel_data(
     rows: np.ndarray,
     other: np.ndarray | None = None,
     events: Sequence[dict] = (),
+    t_now: float | None = None,
 ) -> tuple[tuple[np.ndarray, ...], str]:
     """The data of a time panel for ``rows`` (already the window to draw, in time order),
     in the order of :func:`series_of`, and the panel's note (a clipped peak, or "").
@@ -272,7 +274,7 @@ def panel_data(
     if not (layers.markers and panel.markers):
         return (t, *cols), note
     marks = [signals.event_times(events, kind) for kind in MARKER_KINDS]
-    x, cols, marker_series = signals.with_markers(t, cols, marks)
+    x, cols, marker_series = signals.with_markers(t, cols, marks, t_now)
     return (f(x), *(f(c) for c in cols), *marker_series), note
 
 
@@ -566,14 +568,16 @@ class PlotPanel:
         events: Sequence[dict] = (),
         run_ids: Sequence[str] = (),
         final: bool = False,
+        t_now: float | None = None,
     ) -> None:
         """Draw the window ending at the last of ``rows`` (the paper's law, or the one law);
         ``other``: the comparison law's rows, drawn on every panel at the same times;
         ``events``: the run's events (markers); ``run_ids``: the runs' ids (the full-rate
-        read); ``final``: the run has ended (the full-run view is drawn)."""
+        read); ``final``: the run has ended (the full-run view is drawn); ``t_now``: the
+        run's time now (a pause's marker may be past the last row)."""
         if not len(rows):
             return
-        self.frame = Frame(rows, other, list(events), tuple(run_ids), final)
+        self.frame = Frame(rows, other, list(events), tuple(run_ids), final, t_now)
         self._redraw()
 
     def _redraw(self) -> None:
@@ -586,14 +590,14 @@ class PlotPanel:
                 continue
             if key.startswith("pick") and not self.layers.markers:
                 continue  # expert panels: not drawn in demo mode
-            self._draw(panel, fr.rows if panel.track else r, fr.other, fr.events)
+            self._draw(panel, fr.rows if panel.track else r, fr.other, fr.events, fr.t_now)
         now = time.monotonic()
         if self.layers.markers and (
             fr.final or (not self.full_hold.value and now - self._full_drawn >= FULL_EVERY_S)
         ):
             self._draw_full()
 
-    def _draw(self, panel: Panel, rows: np.ndarray, other, events) -> None:
+    def _draw(self, panel: Panel, rows: np.ndarray, other, events, t_now: float | None = None) -> None:
         if panel.track:
             data, xs, ys = track_data(self.layers, rows, other)
             if not (_within(xs, panel.x_range) and _within(ys, panel.y_range)):
@@ -602,7 +606,7 @@ class PlotPanel:
                 self._build(panel)
             panel.handle.data = data
             return
-        data, note = panel_data(panel, self.layers, rows, other, events)
+        data, note = panel_data(panel, self.layers, rows, other, events, t_now)
         panel.handle.data = data
         if panel.note is not None and panel.note.content != note:
             panel.note.content = note
@@ -615,7 +619,7 @@ class PlotPanel:
         panel = self.panels["full"]
         cols = fr.rows[:, [COL[tr.col] for tr in panel.traces]]
         idx = signals.minmax_indices(cols, FULL_BUCKETS)
-        self._draw(panel, fr.rows[idx], fr.other, fr.events)
+        self._draw(panel, fr.rows[idx], fr.other, fr.events, fr.t_now)
 
     # --- callbacks (viser's threads) -----------------------------------------------------------
 

@@ -145,6 +145,7 @@ def with_markers(
     t: np.ndarray,
     cols: Sequence[np.ndarray],
     marks: Sequence[Sequence[float]],
+    t_end: float | None = None,
 ) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
     """The data of a panel with vertical markers, in uPlot's aligned form (one x for all).
 
@@ -154,7 +155,9 @@ def with_markers(
     each marker is three extra rows at its time ``tm``: ``MARK_LOW``, ``MARK_HIGH``,
     ``MARK_LOW``: a vertical segment from the bottom to the top. The other series take their
     value interpolated at ``tm``, so their lines are drawn as before. ``marks``: one list of
-    times per marker series; times outside ``t`` are left out.
+    times per marker series; times outside ``t[0] .. max(t[-1], t_end)`` are left out
+    (``t_end``: the run's time now, which an event such as a pause may be at, past the
+    last row received; the lines are held flat to it).
 
     Returns the new x, the columns on it, and one series per entry of ``marks``.
     """
@@ -162,7 +165,7 @@ def with_markers(
     plain = [np.asarray(c, dtype=np.float64) for c in cols]
     if len(t) == 0:
         return t, plain, [np.zeros(0) for _ in marks]
-    lo, hi = t[0], t[-1]
+    lo, hi = t[0], max(t[-1], t_end if t_end is not None else t[-1])
     new_t, owner, level = [], [], []
     for j, times in enumerate(marks):
         for tm in times:

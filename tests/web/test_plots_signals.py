@@ -126,6 +126,9 @@ def test_markers_outside_the_window_are_left_out():
     t = np.array([10.0, 11.0, 12.0])
     x, _, (s,) = signals.with_markers(t, [t], [[1.0, 11.5, 30.0]])
     assert x[s == signals.MARK_HIGH].tolist() == [11.5]
+    # a pause at "now", past the last row received, is drawn (the lines held flat to it)
+    x, (y,), (s,) = signals.with_markers(t, [t], [[12.5, 14.0]], t_end=13.0)
+    assert x[s == signals.MARK_HIGH].tolist() == [12.5] and x[-1] == 12.5 and y[-1] == 12.0
     _, _, (none,) = signals.with_markers(t, [t], [[]])
     assert (none == signals.MARK_LOW).all()
 

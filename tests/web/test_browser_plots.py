@@ -1,0 +1,267 @@
+"""The engineer's plots in a real browser at 1280x800 (expert mode, ``?demo=0``): a gain
+change draws a marker, a stored run overlays, Compare reaches every panel, the full-run
+view zooms, and a window is read at full rate from storage.
+
+Screenshots go to test-artifacts/ and, where /work/notes/shots exists (the project's notes),
+there as plots-*.png too.
+"""
+
+from __future__ import annotations
+
+import io
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.server.conftest import wait_for
+from tests.web import test_browser
+from tests.web.test_browser import choose, close_notifications, open_folder, open_page, runs, shot, sim_time
+from web.signals import MARKER_STROKES
+
+pytestmark = [pytest.mark.browser, pytest.mark.timeout(240)]
+
+# the real server and the browser of tests/web/test_browser.py (module-scoped fixtures)
+server = test_browser.server
+browser_context = test_browser.browser_context
+
+SMALL = {"width": 1280, "height": 800}
+NOTES_SHOTS = Path("/work/notes/shots")
+
+
+def rgb(hex_colour: str) -> tuple[int, int, int]:
+    r, g, b = (int(hex_colour[i : i + 2], 16) for i in (1, 3, 5))
+    return r, g, b
+
+
+GAIN_RGB = rgb(MARKER_STROKES["gain change"])
+
+
+def keep_shot(page, name: str, locator=None) -> Path:
+    """A screenshot (of the page, or of one element) in test-artifacts/, copied to the notes."""
+    path = shot(page, name)
+    if locator is not None:
+        locator.screenshot(path=str(path))
+    if NOTES_SHOTS.is_dir():
+        shutil.copy(path, NOTES_SHOTS / name)
+    return path
+
+
+@pytest.fixture
+def expert(browser_context, server):
+    page = open_page(browser_context, server, "/?demo=0")
+    page.set_viewport_size(SMALL)
+    yield page
+    page.close()
+
+
+def plot_titled(page, title: str):
+    """The uPlot panel whose title is exactly ``title``."""
+    return page.locator(".uplot").filter(
+        has=page.locator(".u-title", has_text=re.compile(rf"^{re.escape(title)}$"))
+    )
+
+
+def legend_labels(plot) -> list[str]:
+    return plot.locator(".u-legend .u-series .u-label").all_inner_texts()
+
+
+def tab(page, name: str) -> None:
+    page.get_by_role("tab", name=name).click()
+
+
+def panel_image(plot) -> np.ndarray | None:
+    """A panel as an RGB array; None when it was redrawn under the screenshot (poll again)."""
+    from PIL import Image
+    from playwright.sync_api import Error
+
+    try:
+        plot.scroll_into_view_if_needed(timeout=5_000)
+        png = plot.screenshot(timeout=5_000)
+    except Error:
+        return None
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=int)
+
+
+def vertical_line_columns(img: np.ndarray, rgb: tuple[int, int, int], min_height: int = 30) -> list[int]:
+    """Pixel columns of a panel with at least ``min_height`` pixels of colour ``rgb``: a
+    vertical line (the legend's swatch of that colour is about 10 px high)."""
+    near = (np.abs(img - np.array(rgb)).sum(axis=2) < 60).sum(axis=0)
+    return np.flatnonzero(near >= min_height).tolist()
+
+
+def picture(plot) -> np.ndarray:
+    """A panel as an RGB array, polled until a screenshot of it succeeds."""
+    return wait_for(lambda: [im] if (im := panel_image(plot)) is not None else None, 20, 0.3, "a picture")[0]
+
+
+def marker_columns(plot) -> list[int] | None:
+    img = panel_image(plot)
+    return None if img is None else vertical_line_columns(img, GAIN_RGB)
+
+
+def nudge_k2(page) -> None:
+    """Open the Gains folder and move K2 (a log slider) two steps up with the keyboard."""
+    open_folder(page, "Gains")
+    k2 = page.get_by_role("slider").nth(3)
+    k2.wait_for()
+    k2.focus()
+    page.keyboard.press("ArrowRight")
+    page.keyboard.press("ArrowRight")
+
+
+def gain_events(server, run_id: str) -> list[float]:
+    run = server.http.get(f"/api/runs/{run_id}").json()
+    return [e["t"] for e in run["events"] if e["type"] == "set_gains"]
+
+
+def test_a_gain_change_draws_a_marker(expert, server):
+    page = expert
+    choose(page, "Speed", "2x")  # the run must outlast the slider steps on a slow machine
+    page.get_by_role("button", name="Run").first.click()
+    wait_for(lambda: sim_time(page) > 2.0, 60, 0.2, "the run to move")
+    run_id = runs(server, 1)[0]["id"]
+    close_notifications(page)
+    tab(page, "Signals")
+    u_plot = plot_titled(page, "u (m/s)")
+    u_plot.wait_for()
+    assert "gain change" in legend_labels(u_plot)  # the marker series, with its name
+    wait_for(lambda: len(legend_labels(u_plot)) > 2, 20, 0.2, "the u panel drawn")
+    assert vertical_line_columns(picture(u_plot), GAIN_RGB) == []  # no gain change yet: no line
+    nudge_k2(page)
+    times = wait_for(lambda: gain_events(server, run_id), 30, 0.2, "the gain change to reach the run")
+    # the line appears (the panel is redrawn at the session's rate)
+    cols = wait_for(lambda: marker_columns(u_plot), 20, 0.3, "a marker line in the u panel")
+    # pause: the panel holds still to be read
+    page.get_by_role("button", name="Pause").first.click()
+    page.get_by_role("button", name="Resume").first.wait_for()
+    wait_for(lambda: "pause" in str(runs(server, 1)[0]["events"]), 20, 0.2, "the pause to reach the run")
+    cols = vertical_line_columns(picture(u_plot), GAIN_RGB)
+    keep_shot(page, "plots-markers.png")
+    # one line per gain change (two key presses may reach the run as one change or two):
+    # columns within 2 px of each other are one line (2 px wide, antialiased)
+    lines = np.split(np.asarray(cols), np.flatnonzero(np.diff(cols) > 2) + 1)
+    times = gain_events(server, run_id)
+    assert len(lines) == len(times), (cols, times)
+    # the line stands at the event's time: hovering there, the legend's time reads it
+    box = u_plot.locator(".u-over").bounding_box()
+    plot_box = u_plot.bounding_box()
+    x = plot_box["x"] + float(np.mean(lines[0]))
+    page.mouse.move(x, box["y"] + box["height"] / 2)
+    t_text = u_plot.locator(".u-legend .u-series").first.locator(".u-value").inner_text()
+    t_cursor = float(t_text.replace(",", ""))
+    # uPlot's cursor snaps to the nearest row: the panel's rows are <= 600 over 60 s (0.1 s
+    # apart); a pixel is about 0.2 s of a 60 s window 300 px wide
+    assert t_cursor == pytest.approx(times[0], abs=0.6), (t_cursor, times)
+    page.get_by_role("button", name="Stop").first.click()
+
+
+def test_a_stored_run_overlays(expert, server):
+    page = expert
+    choose(page, "Speed", "20x")
+    page.get_by_role("button", name="Run").first.click()
+    wait_for(lambda: sim_time(page) > 15.0, 60, 0.2, "the first run to move")
+    first = runs(server, 1)[0]["id"]
+    page.get_by_role("button", name="Stop").first.click()
+    wait_for(lambda: page.get_by_role("button", name="Run").first.is_enabled(), 30, 0.2, "the run to stop")
+    # a second run with another K2, and the first drawn over it
+    nudge_k2(page)
+    choose(page, "Speed", "5x")
+    page.get_by_role("button", name="Run").first.click()
+    wait_for(lambda: sim_time(page) > 2.0, 60, 0.2, "the second run to move")
+    close_notifications(page)
+    tab(page, "History")
+    page.get_by_role("button", name="List runs").click()
+    page.get_by_text(re.compile(r"\d+ ended run\(s\) to choose from")).wait_for()
+    page.get_by_label("Run to overlay").click()
+    page.get_by_role("option", name=re.compile(first)).click()
+    page.get_by_role("button", name="Overlay", exact=True).click()
+    page.get_by_text(re.compile(rf"Overlaid, dashed: run {first}")).wait_for()
+    tab(page, "Funnels")
+    e_y = plot_titled(page, "e_y (m) in its funnel")
+    label = f"e_y, stored {first[:8]}"
+    wait_for(lambda: label in legend_labels(e_y), 20, 0.2, "the overlay's series in the e_y legend")
+    wait_for(lambda: sim_time(page) > 12.0, 60, 0.2, "the second run to pass its transient")
+    keep_shot(page, "plots-overlay.png")
+    tab(page, "Signals")
+    u_plot = plot_titled(page, "u (m/s)")
+    assert f"u, stored {first[:8]}" in legend_labels(u_plot)  # on every panel
+    track = plot_titled(page, "y against x: vehicle and reference")
+    assert f"vehicle, stored {first[:8]}" in legend_labels(track)
+    keep_shot(page, "plots-overlay-signals.png")
+    # cleared: the series go
+    tab(page, "History")
+    page.get_by_role("button", name="Clear overlay").click()
+    tab(page, "Funnels")
+    wait_for(lambda: label not in legend_labels(e_y), 20, 0.2, "the overlay to go")
+    page.get_by_role("button", name="Stop").first.click()
+
+
+def test_compare_reaches_every_panel_and_the_full_run_zooms_and_reads_at_full_rate(expert, server):
+    page = expert
+    page.get_by_label("Compare with (51)").check()
+    choose(page, "Speed", "10x")
+    page.get_by_role("button", name="Run").first.click()
+    wait_for(lambda: sim_time(page) > 30.0, 90, 0.2, "the pair to run 30 s")
+    close_notifications(page)
+    tab(page, "Signals")
+    u_plot = plot_titled(page, "u (m/s)")
+    wait_for(lambda: "u, comparison (51)" in legend_labels(u_plot), 20, 0.2, "the comparison law's u")
+    track = plot_titled(page, "y against x: vehicle and reference")
+    assert {"vehicle", "reference", "vehicle, comparison (51)"} <= set(legend_labels(track))
+    tau = plot_titled(page, "tau_u (N), tau_r (N m)")
+    assert {"tau_u, comparison (51)", "tau_r, comparison (51)"} <= set(legend_labels(tau))
+    keep_shot(page, "plots-compare.png")
+    track.scroll_into_view_if_needed()
+    keep_shot(page, "plots-picker-track.png")
+
+    # the full-run view: hold it, then drag across its left part to zoom in
+    page.get_by_label("Hold").check()
+    full = plot_titled(page, "whole run: e_y (m)")
+    page.get_by_role("button", name="Redraw full run").click()
+    full.scroll_into_view_if_needed()
+    over = full.locator(".u-over")
+
+    def t_at(frac: float) -> float | None:
+        b = over.bounding_box()
+        page.mouse.move(b["x"] + frac * b["width"], b["y"] + b["height"] / 2)
+        text = full.locator(".u-legend .u-series").first.locator(".u-value").inner_text()
+        try:
+            return float(text.replace(",", ""))
+        except ValueError:
+            return None
+
+    before = wait_for(lambda: t_at(0.5), 20, 0.3, "the full-run view drawn")
+    b = over.bounding_box()
+    y = b["y"] + b["height"] / 2
+    page.mouse.move(b["x"] + 0.1 * b["width"], y)
+    page.mouse.down()
+    page.mouse.move(b["x"] + 0.3 * b["width"], y, steps=8)
+    page.mouse.up()
+    after = wait_for(lambda: t_at(0.5), 20, 0.3, "the zoomed view's time")
+    # the middle of the zoomed view is about 20 % of the way along the old one, not 50 %
+    assert after < 0.6 * before, (before, after)
+    keep_shot(page, "plots-fullrun-zoom.png")
+
+    # a 2 s window of e_y at the full rate, from storage
+    for label, v in (("From t (s)", "20"), ("To t (s)", "22")):
+        box = page.get_by_label(label)
+        box.fill(v)
+        box.press("Enter")
+    page.get_by_role("button", name="Read at full rate").click()
+    caption = page.get_by_text(re.compile(r"rows at the full [\d.]+ Hz"))
+    caption.wait_for()
+    m = re.search(
+        r"([\d,]+) rows at the full ([\d.]+) Hz, t = ([\d.]+) \.\. ([\d.]+) s", caption.inner_text()
+    )
+    assert m, caption.inner_text()
+    n, rate, t0, t1 = int(m[1].replace(",", "")), float(m[2]), float(m[3]), float(m[4])
+    assert (t0, t1) == (20.0, 22.0)
+    assert n == round(2.0 * rate) + 1  # every stored row of the window, none thinned
+    rate_plot = plot_titled(page, "full rate: e_y (m)")
+    rate_plot.scroll_into_view_if_needed()
+    wait_for(lambda: "e_y, comparison (51)" in legend_labels(rate_plot), 10, 0.2, "both laws at full rate")
+    keep_shot(page, "plots-fullrate.png")
+    page.get_by_role("button", name="Stop").first.click()
