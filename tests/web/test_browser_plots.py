@@ -68,6 +68,21 @@ def legend_labels(plot) -> list[str]:
     return plot.locator(".u-legend .u-series .u-label").all_inner_texts()
 
 
+def scroll_to(plot) -> None:
+    """Scroll a panel into view (again, if it was rebuilt meanwhile: the x-y track is when
+    it outgrows its ranges)."""
+    from playwright.sync_api import Error
+
+    def once() -> bool:
+        try:
+            plot.scroll_into_view_if_needed(timeout=3_000)
+        except Error:
+            return False
+        return True
+
+    wait_for(once, 20, 0.2, "the panel in view")
+
+
 def tab(page, name: str) -> None:
     page.get_by_role("tab", name=name).click()
 
@@ -214,14 +229,14 @@ def test_compare_reaches_every_panel_and_the_full_run_zooms_and_reads_at_full_ra
     tau = plot_titled(page, "tau_u (N), tau_r (N m)")
     assert {"tau_u, comparison (51)", "tau_r, comparison (51)"} <= set(legend_labels(tau))
     keep_shot(page, "plots-compare.png")
-    track.scroll_into_view_if_needed()
+    scroll_to(track)
     keep_shot(page, "plots-picker-track.png")
 
     # the full-run view: hold it, then drag across its left part to zoom in
     page.get_by_label("Hold").check()
     full = plot_titled(page, "whole run: e_y (m)")
     page.get_by_role("button", name="Redraw full run").click()
-    full.scroll_into_view_if_needed()
+    scroll_to(full)
     over = full.locator(".u-over")
 
     def t_at(frac: float) -> float | None:
@@ -261,7 +276,9 @@ def test_compare_reaches_every_panel_and_the_full_run_zooms_and_reads_at_full_ra
     assert (t0, t1) == (20.0, 22.0)
     assert n == round(2.0 * rate) + 1  # every stored row of the window, none thinned
     rate_plot = plot_titled(page, "full rate: e_y (m)")
-    rate_plot.scroll_into_view_if_needed()
+    scroll_to(rate_plot)
     wait_for(lambda: "e_y, comparison (51)" in legend_labels(rate_plot), 10, 0.2, "both laws at full rate")
     keep_shot(page, "plots-fullrate.png")
-    page.get_by_role("button", name="Stop").first.click()
+    stop = page.get_by_role("button", name="Stop").first
+    if stop.is_enabled():  # the pair may have ended (its 300 s) on a fast machine
+        stop.click()
