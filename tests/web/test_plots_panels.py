@@ -1,0 +1,93 @@
+"""The plot panels' series and data, without a browser: every panel carries the comparison
+law and the overlay when they are on, its data fits its series, and nothing starts or ends
+with NaN (viser 1.1's uPlot then draws no y range)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from web import plots, signals
+from web.view import COL
+
+EVENTS = [{"t": 4.0, "type": "set_gains"}, {"t": 6.0, "type": "pause"}, {"t": 7.0, "type": "speed"}]
+
+
+def rows_until(t_end: float, rate: float = 100.0, offset: float = 0.0) -> np.ndarray:
+    t = np.arange(0.0, t_end + 1e-9, 1.0 / rate)
+    r = np.zeros((len(t), len(COL)))
+    r[:, COL["t"]] = t
+    for i, name in enumerate(COL):
+        if name != "t":
+            r[:, i] = np.sin(t + i) + offset
+    return r
+
+
+PANELS = [
+    plots.Panel("e_y", "e_y", "e_y", (plots.Trace("e_y", "e_y", "#000"),), funnel="y", markers=False),
+    plots.Panel(
+        "tau",
+        "tau",
+        "N",
+        (plots.Trace("tau_u", "tau_u", "#000"), plots.Trace("tau_r", "tau_r", "#111")),
+        clip=True,
+    ),
+    plots.picked_panel("pick1", "u (m/s)"),
+]
+
+
+@pytest.mark.parametrize("comparing", [False, True])
+@pytest.mark.parametrize("overlay", [False, True])
+@pytest.mark.parametrize("markers", [False, True])
+@pytest.mark.parametrize("panel", PANELS, ids=lambda p: p.key)
+def test_every_panel_draws_the_layers_that_are_on(panel, comparing, overlay, markers):
+    stored = rows_until(5.0, offset=0.5)  # shorter than the live run: held at its end
+    layers = plots.Layers(comparing, stored if overlay else None, "stored abc", markers)
+    series = plots.series_of(panel, layers)
+    live, other = rows_until(10.0), rows_until(8.0, offset=-0.5)
+    data, _ = plots.panel_data(panel, layers, live, other, EVENTS, t_now=10.0)
+    assert len(data) == len(series)
+    assert all(len(d) == len(data[0]) for d in data)
+    for s, d in zip(series[1:], data[1:]):
+        assert np.isfinite(d[0]) and np.isfinite(d[-1]), s["label"]
+    labels = [s["label"] for s in series]
+    for tr in panel.traces:
+        assert (f"{tr.label}, comparison (51)" in labels) == comparing
+        assert (f"{tr.label}, stored abc" in labels) == overlay
+    has_markers = markers and panel.markers
+    assert ("gain change" in labels) == has_markers
+    if comparing:
+        # the comparison law's trace is its own rows, at the live run's times
+        i = labels.index(f"{panel.traces[0].label}, comparison (51)")
+        x, y = data[0], data[i]
+        at = (x > 1.0) & (x < 7.5)
+        want = signals.aligned(x[at], other, panel.traces[0].col)
+        if not panel.clip:  # (a clipped panel draws it clipped: no spike here, the same)
+            assert y[at] == pytest.approx(want)
+    if has_markers:
+        g = data[labels.index("gain change")]
+        assert data[0][g == signals.MARK_HIGH].tolist() == [4.0]
+        p = data[labels.index("pause / resume")]
+        assert data[0][p == signals.MARK_HIGH].tolist() == [6.0]
+
+
+def test_the_track_has_a_block_per_path_and_ranges_that_hold_them():
+    layers = plots.Layers(True, rows_until(5.0, offset=1.0), "stored abc")
+    panel = plots.picked_panel("pick3", signals.TRACK)
+    series = plots.series_of(panel, layers)
+    data, xs, ys = plots.track_data(layers, rows_until(10.0), rows_until(8.0))
+    assert [s["label"] for s in series[1:]] == [
+        "vehicle",
+        "reference",
+        "vehicle, comparison (51)",
+        "vehicle, stored abc",
+    ]
+    assert len(data) == len(series)
+    x = data[0]
+    assert xs == (x.min(), x.max())
+    finite = [np.flatnonzero(np.isfinite(s)) for s in data[1:]]
+    # each path one contiguous block, one after the other
+    assert all(np.all(np.diff(f) == 1) for f in finite)
+    assert [f[0] for f in finite] == sorted(f[0] for f in finite)
+    lo, hi = plots._padded(xs)
+    assert lo < xs[0] and xs[1] < hi
