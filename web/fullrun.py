@@ -27,6 +27,7 @@ class Window:
     rows: np.ndarray  # (n, len(COLUMNS)) float64, t exact
     record_rate: float  # Hz
     cut: bool  # the window was longer than the rows allowed: its end is shown
+    limit: int = MAX_WINDOW_ROWS  # rows a window holds at most
 
     def caption(self) -> str:
         n = len(self.rows)
@@ -36,7 +37,7 @@ class Window:
         text = f"**{n:,} rows** at the full {self.record_rate:g} Hz, t = {t[0]:.2f} .. {t[-1]:.2f} s"
         text += ", from storage"
         if self.cut:
-            text += f" (the window's last {n:,} rows: at most {MAX_WINDOW_ROWS:,})"
+            text += f" (the window's last {n:,} rows: at most {self.limit:,})"
         return text + "."
 
 
@@ -54,4 +55,4 @@ async def read_window(
     rows = await asyncio.to_thread(storage.read_rows, run_id, rate, start, stop)
     # rows never stored (a gap) read as NaN after t: drop them, they are not data
     rows = rows[np.isfinite(rows[:, 1:]).any(axis=1)] if len(rows) else rows
-    return Window(rows, rate, cut)
+    return Window(rows, rate, cut, max_rows)

@@ -91,3 +91,48 @@ def test_the_track_has_a_block_per_path_and_ranges_that_hold_them():
     assert [f[0] for f in finite] == sorted(f[0] for f in finite)
     lo, hi = plots._padded(xs)
     assert lo < xs[0] and xs[1] < hi
+
+
+# --- the full-rate window from storage ------------------------------------------------------
+
+
+class FakeStorage:
+    """Rows 0 .. n of a run at 100 Hz; rows 250 .. 260 never stored (a gap, NaN)."""
+
+    def __init__(self, n: int):
+        self.n = n
+
+    def series_length(self, run_id: str) -> int:
+        return self.n
+
+    def read_rows(self, run_id: str, rate: float, start: int, stop: int) -> np.ndarray:
+        out = np.full((stop - start, len(COL)), np.nan)
+        out[:, 0] = np.arange(start, stop) / rate
+        i = np.arange(start, stop)
+        out[(i < 250) | (i >= 260), 1:] = 1.0
+        return out
+
+
+class FakeService:
+    def __init__(self, n: int):
+        self.storage = FakeStorage(n)
+
+    async def get(self, run_id: str):
+        class Run:
+            scenario = {"record_rate": 100.0}
+
+        return Run()
+
+
+def test_a_window_is_every_stored_row_of_it_and_says_so():
+    import asyncio
+
+    from web import fullrun
+
+    w = asyncio.run(fullrun.read_window(FakeService(1000), "r", 2.0, 3.0))  # type: ignore[arg-type]
+    assert len(w.rows) == 101 - 10  # rows 200 .. 300, less the 10 never stored
+    assert w.rows[0, 0] == 2.0 and w.rows[-1, 0] == 3.0 and not w.cut
+    assert "91 rows** at the full 100 Hz, t = 2.00 .. 3.00 s" in w.caption()
+    long = asyncio.run(fullrun.read_window(FakeService(100_000), "r", 0.0, 900.0, max_rows=5000))  # type: ignore[arg-type]
+    assert long.cut and len(long.rows) == 5000 and long.rows[-1, 0] == 900.0  # its end kept
+    assert "last 5,000 rows: at most 5,000" in long.caption()
