@@ -263,7 +263,8 @@ def panel_data(
             signals.aligned(t, other, tr.col) if has_other else mine for tr, mine in zip(panel.traces, live)
         ]
     if layers.overlay is not None:
-        cols += [signals.aligned(t, layers.overlay, tr.col) for tr in panel.traces]
+        # past the stored run's end it hides under the live trace (same colour, dashed)
+        cols += [signals.aligned(t, layers.overlay, tr.col, mine) for tr, mine in zip(panel.traces, live)]
     note = ""
     if panel.clip and live:
         limit, peak = view.robust_limit(np.column_stack(live))

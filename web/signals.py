@@ -231,13 +231,17 @@ def xy_paths(paths: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray
 # --- a second run on the same times ---------------------------------------------------------
 
 
-def aligned(t: np.ndarray, rows: np.ndarray | None, col: str) -> np.ndarray:
+def aligned(
+    t: np.ndarray, rows: np.ndarray | None, col: str, outside: np.ndarray | None = None
+) -> np.ndarray:
     """Column ``col`` of another run's ``rows`` at the times ``t`` (linear interpolation).
     The comparison law and an overlaid stored run are drawn on the live run's times so.
 
     Outside that run's time span its first / last value is held: a uPlot series of viser
     1.1 has no gaps (NaN is stepped over), and one starting or ending with NaN leaves its
-    chart without a y range (nothing drawn). NaN only when ``rows`` has no such values."""
+    chart without a y range (nothing drawn). ``outside``: the values to take there instead
+    (the live run's own: an overlay drawn dashed in the live trace's colour then hides
+    under it where it has no data). NaN only when ``rows`` has no such values."""
     t = np.asarray(t, dtype=np.float64)
     if rows is None or not len(rows):
         return np.full(len(t), np.nan)
@@ -245,7 +249,11 @@ def aligned(t: np.ndarray, rows: np.ndarray | None, col: str) -> np.ndarray:
     ok = np.isfinite(ts) & np.isfinite(ys)
     if not ok.any():
         return np.full(len(t), np.nan)
-    return np.interp(t, ts[ok], ys[ok])
+    out = np.interp(t, ts[ok], ys[ok])
+    if outside is not None:
+        beyond = (t < ts[ok][0]) | (t > ts[ok][-1])
+        out[beyond] = np.asarray(outside, dtype=np.float64)[beyond]
+    return out
 
 
 # --- the speed a run plays at ------------------------------------------------------------------

@@ -228,6 +228,10 @@ def test_compare_reaches_every_panel_and_the_full_run_zooms_and_reads_at_full_ra
     assert {"vehicle", "reference", "vehicle, comparison (51)"} <= set(legend_labels(track))
     tau = plot_titled(page, "tau_u (N), tau_r (N m)")
     assert {"tau_u, comparison (51)", "tau_r, comparison (51)"} <= set(legend_labels(tau))
+    # a panel rebuilt while its tab was hidden takes its width once shown: wait for it
+    wait_for(
+        lambda: (u_plot.locator(".u-over").bounding_box() or {}).get("width", 0) > 250, 20, 0.2, "u drawn"
+    )
     keep_shot(page, "plots-compare.png")
     scroll_to(track)
     keep_shot(page, "plots-picker-track.png")

@@ -158,6 +158,10 @@ def test_a_stored_run_is_aligned_on_the_live_times_and_absent_beyond_its_end():
     assert got[:3] == pytest.approx([0.01, 10.0, 19.98], abs=1e-9)  # linear in t: exact
     assert got[3] == 20.0  # past the stored run's end: its last value held (see aligned)
     assert np.isnan(signals.aligned(t, None, "e_y")).all()
+    # an overlay takes the live values where the stored run has none
+    mine = np.array([-1.0, -2.0, -3.0, -4.0])
+    assert signals.aligned(t, stored, "e_y", mine)[3] == -4.0
+    assert signals.aligned(t, stored, "e_y", mine)[1] == pytest.approx(10.0)
 
 
 # --- measured speed ------------------------------------------------------------------------
