@@ -83,6 +83,17 @@ def scroll_to(plot) -> None:
     wait_for(once, 20, 0.2, "the panel in view")
 
 
+def wait_drawn(plot) -> None:
+    """A panel rebuilt while its tab was hidden (Compare or an overlay rebuilds every
+    panel) takes its width only once shown (viser 1.1 sizes the chart from its element):
+    wait for its plotting area to be wide."""
+
+    def width() -> float:
+        return (plot.locator(".u-over").bounding_box() or {}).get("width", 0)
+
+    wait_for(lambda: width() > 250, 20, 0.2, "a wide plot")
+
+
 def tab(page, name: str) -> None:
     page.get_by_role("tab", name=name).click()
 
@@ -203,6 +214,7 @@ def test_a_stored_run_overlays(expert, server):
     tab(page, "Signals")
     u_plot = plot_titled(page, "u (m/s)")
     assert f"u, stored {first[:8]}" in legend_labels(u_plot)  # on every panel
+    wait_drawn(u_plot)
     track = plot_titled(page, "y against x: vehicle and reference")
     assert f"vehicle, stored {first[:8]}" in legend_labels(track)
     keep_shot(page, "plots-overlay-signals.png")
@@ -228,10 +240,7 @@ def test_compare_reaches_every_panel_and_the_full_run_zooms_and_reads_at_full_ra
     assert {"vehicle", "reference", "vehicle, comparison (51)"} <= set(legend_labels(track))
     tau = plot_titled(page, "tau_u (N), tau_r (N m)")
     assert {"tau_u, comparison (51)", "tau_r, comparison (51)"} <= set(legend_labels(tau))
-    # a panel rebuilt while its tab was hidden takes its width once shown: wait for it
-    wait_for(
-        lambda: (u_plot.locator(".u-over").bounding_box() or {}).get("width", 0) > 250, 20, 0.2, "u drawn"
-    )
+    wait_drawn(u_plot)
     keep_shot(page, "plots-compare.png")
     scroll_to(track)
     keep_shot(page, "plots-picker-track.png")
