@@ -20,6 +20,7 @@ from server.broker import Subscription
 from server.model import EndCause, RunLinks, RunStatus, RunView
 from server.protocol import EventPayload, HelloPayload, StatusPayload
 from sim_core.scenario import Scenario
+from web import controls
 from web.panels import RunPanel
 from web.plots import PlotPanel
 from web.runs import Runs
@@ -76,14 +77,33 @@ class Canvas:
     def clear(self) -> None:
         self.scene.clear_runs()
         self.plots.clear()
+        self.run.speed_readout.clear()
         self.run.sim_time.value = 0.0
         self.run.progress.value = 0.0
 
-    def show_state(self, rows: np.ndarray, other: np.ndarray | None, t: float, t_progress: float) -> None:
+    def show_state(
+        self,
+        rows: np.ndarray,
+        other: np.ndarray | None,
+        t: float,
+        t_progress: float,
+        tracks: Sequence[Track] = (),
+    ) -> None:
         """The reference point, funnel and camera at the last of ``rows``, the plots, the
-        simulated time ``t`` and the progress at ``t_progress`` (a replay: the timeline's)."""
+        simulated time ``t`` and the progress at ``t_progress`` (a replay: the timeline's);
+        ``tracks``: the runs shown (their events and ids, for the plots' markers and reads)."""
         self.scene.reference_at(rows[-1])
-        self.plots.update(rows, other)
+        # a live run's latest event (a pause) may be past its last frame: the plots' "now"
+        live = bool(tracks) and not tracks[0].final
+        t_now = max([t, *(float(e["t"]) for e in tracks[0].events)]) if live else t
+        self.plots.update(
+            rows,
+            other,
+            events=tracks[0].events if tracks else (),
+            run_ids=[tr.run_id for tr in tracks],
+            final=bool(tracks) and all(tr.final for tr in tracks),
+            t_now=t_now,
+        )
         self.run.sim_time.value = round(t, 2)
         self.run.progress.value = float(min(100.0, 100.0 * t_progress / max(self.duration, 1e-9)))
 
@@ -209,5 +229,6 @@ class LiveView:
             rows = main.rows
             if not len(rows):
                 return False
-            self.canvas.show_state(rows, tracks[1].rows if len(tracks) > 1 else None, main.t, main.t)
+            self.canvas.run.speed_readout.frame(main.t, controls.SPEEDS[self.canvas.run.speed.value])
+            self.canvas.show_state(rows, tracks[1].rows if len(tracks) > 1 else None, main.t, main.t, tracks)
         return True

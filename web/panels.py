@@ -16,7 +16,7 @@ import viser
 from sim_core.presets import preset_names
 from web import controls, view
 from web.controls import GainSlider
-from web.plots import PlotPanel
+from web.plots import PlotPanel, SpeedReadout
 
 DEMO_CAPTION = (
     "### Watch a controller keep its promise\n"
@@ -99,6 +99,7 @@ class RunPanel:
     stop_btn: viser.GuiButtonHandle
     reset_btn: viser.GuiButtonHandle
     speed: viser.GuiDropdownHandle
+    speed_readout: SpeedReadout
     compare: viser.GuiCheckboxHandle
     follow: viser.GuiCheckboxHandle
     sim_time: viser.GuiNumberHandle
@@ -150,6 +151,7 @@ def build_run_panel(gui: viser.GuiApi, demo: bool) -> RunPanel:
             initial_value=initial_speed(demo),
             hint="simulated seconds per second",
         )
+        speed_readout = SpeedReadout(gui)  # the speed the run plays at, measured (web.plots)
         compare = gui.add_checkbox(
             COMPARE_PLAIN if demo else COMPARE_LABEL,
             False,
@@ -168,6 +170,7 @@ def build_run_panel(gui: viser.GuiApi, demo: bool) -> RunPanel:
         stop_btn=stop_btn,
         reset_btn=reset_btn,
         speed=speed,
+        speed_readout=speed_readout,
         compare=compare,
         follow=follow,
         sim_time=sim_time,
@@ -333,6 +336,7 @@ def build_plot_tabs(gui: viser.GuiApi, demo: bool) -> PlotTabs:
             hint="play the replay from the timeline, at the Speed above",
         )
         history_md = gui.add_markdown("")
+    plots.add_overlay_controls(history_tab)
     return PlotTabs(
         panel=panel,
         plots=plots,

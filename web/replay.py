@@ -102,5 +102,5 @@ class Replay:
                 scene.pose(track.law, part[-1])
                 scene.replace_trail(track.law, part)
             self.canvas.show_state(
-                cut[0], cut[1] if len(cut) > 1 else None, float(cut[0][-1, COL["t"]]), t_sel
+                cut[0], cut[1] if len(cut) > 1 else None, float(cut[0][-1, COL["t"]]), t_sel, self.tracks
             )

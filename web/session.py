@@ -97,6 +97,7 @@ class Session:
         self.tabs = panels.build_plot_tabs(gui, demo)
         panels.place_panels(gui, self.tabs.panel)
         self.plots = self.tabs.plots  # the PlotPanel (web.plots)
+        self.plots.connect(self.runs, self.bridge)
 
         self.canvas = Canvas(client, self.scene, self.plots, self.ui)
         self.live = LiveView(self.runs, self.canvas, self._pace, self._show_events, self._maybe_done)
@@ -167,6 +168,7 @@ class Session:
         ui.style.visible = on
         ui.caption.content = panels.DEMO_CAPTION if on else panels.PLAIN_CAPTION
         ui.compare.label = panels.COMPARE_PLAIN if on else panels.COMPARE_LABEL
+        self.plots.set_expert(not on)
         for caption in (self.tabs.plots_caption, self.tabs.results_caption):
             caption.visible = on
         for h in (ui.pause_btn, ui.reset_btn, self.scenario_in.folder, self.gains.folder):
