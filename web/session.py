@@ -532,7 +532,7 @@ class Session:
         group = await self.runs.group(run.group) if run.group else [run]
         group.sort(key=lambda r: r.law != "ppc")
         group = group[:2]
-        sc = Scenario.model_validate(run.scenario)
+        sc = Scenario.from_record(run.scenario)  # as it ran, even a start refused since
         await self._stop()
         self._reset_view()
         if any(r.live for r in group):
