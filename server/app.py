@@ -23,11 +23,13 @@ from fastapi.staticfiles import StaticFiles
 
 from server import __version__, errors
 from server.api import compare, health, presets, runs, ws
+from server.api import studies as studies_api
 from server.connection import KeepTransport
 from server.protocol import PROTOCOL_VERSION
 from server.security import Guard, check_token
 from server.service import RunService
 from server.settings import Settings
+from server.studies import StudyService
 
 Scope = MutableMapping[str, Any]
 Receive = Callable[[], Awaitable[MutableMapping[str, Any]]]
@@ -57,6 +59,9 @@ streams them live.
 * Websocket `/ws/runs/{{id}}`, protocol version {PROTOCOL_VERSION}: JSON text messages
   `hello`, `frames` (columnar rows), `event`, `status`, `ack`, `error`; send `set_gains`,
   `pause`, `resume`, `speed`. See the README section "Run service".
+* `POST /api/studies` with a Study (sweeps, Monte Carlo), `POST /api/tunes` with a TuneSpec
+  (gain tuning); their progress streams at `/ws/studies/{{id}}` and `/ws/tunes/{{id}}`.
+  See the README section "Studies and tuning over the API".
 """
 
 
@@ -165,6 +170,10 @@ def create_app(settings: Settings | None = None, extensions: Sequence[Extension]
         service = RunService(settings)
         app.state.service = service
         await service.start()
+        studies = StudyService(settings)
+        app.state.studies = studies
+        studies.attach(service)  # the dashboard finds it from the run service
+        await studies.start()
         started: list[Extension] = []
         try:
             for ext in extensions:
@@ -174,6 +183,7 @@ def create_app(settings: Settings | None = None, extensions: Sequence[Extension]
         finally:
             for ext in reversed(started):
                 await ext.stop()
+            await studies.stop()  # its engines' processes end before the run service's
             await service.stop()
 
     app = FastAPI(
@@ -189,6 +199,8 @@ def create_app(settings: Settings | None = None, extensions: Sequence[Extension]
     errors.install(app)
     for module in (health, presets, runs, compare, ws):
         app.include_router(module.router)
+    for router in (studies_api.studies_router, studies_api.tunes_router, studies_api.ws_router):
+        app.include_router(router)
     for ext in extensions:
         ext.install(app)
     if not any(getattr(r, "path", None) == "/" for r in app.routes):

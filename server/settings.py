@@ -255,6 +255,41 @@ class Settings(BaseSettings):
         ),
     )
 
+    # --- studies and tuning (server.studies) -------------------------------------------
+    study_workers: int = Field(
+        1,
+        ge=1,
+        le=256,
+        description=(
+            "processes of the local pool a study (or a tune) runs its samples on, besides the run "
+            "workers; unused when dask_scheduler is set"
+        ),
+    )
+    dask_scheduler: str | None = Field(
+        None,
+        max_length=500,
+        description=(
+            "a Dask scheduler (tcp://HOST:PORT) that runs the studies' samples instead of the local "
+            "pool (the environment's AUV_PPC_DASK_SCHEDULER, as for `auv-ppc study run`)"
+        ),
+    )
+    max_study_samples: int = Field(
+        20_000,
+        ge=1,
+        le=100_000,
+        description="samples one study may have (grid points x samples); beyond, a 422",
+    )
+    max_tune_trials: int = Field(200, ge=1, le=10_000, description="trials one tune may ask; beyond, a 422")
+    max_concurrent_studies: int = Field(
+        1,
+        ge=1,
+        le=64,
+        description="studies and tunes running at once (server-wide); beyond, a 429 with Retry-After",
+    )
+    max_studies_per_client: int = Field(
+        1, ge=1, le=64, description="studies and tunes one client may have running; beyond, a 429"
+    )
+
     # --- dashboard --------------------------------------------------------------------
     dashboard: bool = Field(
         True, description="serve the viser dashboard at / (its viser server listens on loopback only)"
@@ -286,7 +321,7 @@ class Settings(BaseSettings):
     history_message_rows: int = Field(500, ge=1, le=100_000, description="rows per history frames message")
     max_request_bytes: int = Field(1_048_576, ge=1024, le=2**30, description="largest REST request body")
 
-    @field_validator("token", "admin_token", mode="before")
+    @field_validator("token", "admin_token", "dask_scheduler", mode="before")
     @classmethod
     def _empty_token_is_none(cls, v: Any) -> Any:
         return None if isinstance(v, str) and not v.strip() else v
@@ -328,3 +363,8 @@ class Settings(BaseSettings):
     @property
     def database_path(self) -> Path:
         return Path(self.data_dir) / "runs.sqlite3"
+
+    @property
+    def study_database_path(self) -> Path:
+        """The study database: the file `auv-ppc study` uses in the same data directory."""
+        return Path(self.data_dir) / "studies.sqlite3"

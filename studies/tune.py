@@ -131,8 +131,14 @@ def constraint_values(kpis: list[dict[str, Any]], limits: Limits) -> dict[str, f
 OnTrial = Callable[[int, dict[str, float], float, bool, float | None], None]
 
 
-def tune(spec: TuneSpec, workers: int = 1, on_trial: OnTrial | None = None) -> dict[str, Any]:
-    """Run the search; returns the best feasible trial (or None) and every trial."""
+def tune(
+    spec: TuneSpec, workers: int = 1, on_trial: OnTrial | None = None, isolate: bool = False
+) -> dict[str, Any]:
+    """Run the search; returns the best feasible trial (or None) and every trial.
+
+    ``isolate``: simulate in a pool of worker processes even with one worker (the run
+    service's tunes: the server's own process stays free to answer). An exception raised by
+    ``on_trial`` stops the search after that trial (the server's cancel)."""
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -142,7 +148,7 @@ def tune(spec: TuneSpec, workers: int = 1, on_trial: OnTrial | None = None) -> d
     study = optuna.create_study(direction="minimize", sampler=sampler)
     pool = (
         ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=warm_up)
-        if workers > 1
+        if workers > 1 or isolate
         else None
     )
     trials: list[dict[str, Any]] = []
