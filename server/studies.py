@@ -275,6 +275,7 @@ class _Job:
         self.id = job_id
         self.client = client
         self.cancel = threading.Event()
+        self.stopping = False  # cancelled by the server's shutdown: interrupted, not cancelled
         self.thread: threading.Thread | None = None
         self.engine: _ServerEngine | None = None
         self.subscribers: set[JobSubscription] = set()
@@ -397,6 +398,7 @@ class StudyService:
         """Cancel every live job; wait for its thread and its engine's processes."""
         jobs = list(self.jobs.values())
         for job in jobs:
+            job.stopping = True
             self._cancel_now(job)
         for job in jobs:
             if job.thread is not None:
@@ -591,7 +593,7 @@ class StudyService:
             status = JobStatus.FINISHED if store.count(sid) >= study.n_samples else JobStatus.INTERRUPTED
         except Exception as exc:
             if job.cancel.is_set():
-                status = JobStatus.CANCELLED
+                status = JobStatus.INTERRUPTED if job.stopping else JobStatus.CANCELLED
             else:
                 log.exception("study %s failed", sid)
                 error = f"{type(exc).__name__}: {exc}"[:2000]
@@ -606,7 +608,7 @@ class StudyService:
             with contextlib.suppress(sqlite3.Error):
                 if status is JobStatus.FAILED:
                     store.set_status(sid, "failed")
-                elif status is JobStatus.CANCELLED:
+                elif status is not JobStatus.FINISHED:
                     store.set_status(sid, "interrupted")
                 self._save_status(sid, status, error)
             store.close()
@@ -911,7 +913,7 @@ class StudyService:
             status = JobStatus.FINISHED
         except Exception as exc:
             if job.cancel.is_set():
-                status = JobStatus.CANCELLED
+                status = JobStatus.INTERRUPTED if job.stopping else JobStatus.CANCELLED
             else:
                 log.exception("tune %s failed", job.id)
                 error = f"{type(exc).__name__}: {exc}"[:2000]

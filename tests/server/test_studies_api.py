@@ -1,0 +1,360 @@
+"""Studies and tunes over REST and the websocket (server.api.studies, server.studies).
+
+Real apps, real spawned engine processes, real SQLite. The studies are tiny (demo-sinusoid,
+a few simulated seconds a sample) so each test takes seconds; most of that is the engine's
+start (a spawned process loading the compiled simulation).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+
+import psutil
+import pytest
+
+from server.app import create_app
+from studies.runner import results_header
+from studies.spec import Study
+from studies.store import StudyStore
+
+from .conftest import KeepingClient, test_settings, wait_for
+
+pytestmark = pytest.mark.timeout(180)
+
+#: a 2 x 2 grid of 5 s runs: 4 samples
+GRID = {
+    "base": {"preset": "demo-sinusoid", "set": {"duration": 5}},
+    "axes": {"disturbance.speed": {"grid": [0.0, 0.2]}, "vehicle.mass_scale.0": {"grid": [0.8, 1.2]}},
+    "samples": 1,
+    "seed": 1,
+}
+
+
+def long_study(n: int = 20, duration: float = 100.0, seed: int = 0) -> dict:
+    """A study that runs for some seconds (n samples of ``duration`` s), to be cancelled."""
+    return {
+        "base": {"preset": "demo-sinusoid", "set": {"duration": duration}},
+        "axes": {"disturbance.speed": {"uniform": [0.0, 0.3]}},
+        "samples": n,
+        "seed": seed,
+    }
+
+
+def settings(data_dir: Path, **overrides):
+    base = dict(workers=1, warmup=False, max_study_samples=100, max_tune_trials=10)
+    base.update(overrides)
+    return test_settings(data_dir, **base)
+
+
+@pytest.fixture(scope="module")
+def app_client(tmp_path_factory):
+    with KeepingClient(create_app(settings(tmp_path_factory.mktemp("studies")))) as client:
+        yield client
+
+
+#: the control token of every study and tune the tests created, by id
+TOKENS: dict[str, str] = {}
+
+
+@pytest.fixture
+def client(app_client):
+    yield app_client
+    # leave nothing running for the next test (with the tokens the tests kept: the server of
+    # these tests is open on loopback, without a token, so nobody is its admin)
+    for kind in ("studies", "tunes"):
+        for v in app_client.get(f"/api/{kind}").json()["data"]:
+            if v["status"] == "running":
+                cancel(app_client, kind, v["id"], TOKENS.get(v["id"]))
+    wait_for(lambda: not app_client.app.state.studies.jobs, 60, 0.05, "every study to stop")
+
+
+def post(client, path: str, body: dict, **kwargs):
+    r = client.post(path, json=body, **kwargs)
+    if r.status_code in (200, 201):
+        TOKENS[r.json()["id"]] = r.json()["control_token"]
+    return r
+
+
+def cancel(client, kind: str, job_id: str, token: str | None = None):
+    headers = {"X-Run-Token": token} if token else {}
+    return client.post(f"/api/{kind}/{job_id}/cancel", headers=headers)
+
+
+def wait_study(client, sid: str, statuses=("finished",), timeout: float = 120.0) -> dict:
+    def done():
+        v = client.get(f"/api/studies/{sid}").json()
+        return v if v["status"] in statuses else None
+
+    return wait_for(done, timeout, 0.05, f"study {sid} to be {'/'.join(statuses)}")
+
+
+def messages(ws) -> list[dict]:
+    """Every message up to and including the final status."""
+    out = []
+    while True:
+        m = json.loads(ws.receive_text())
+        out.append(m)
+        if m["type"] == "status" and m.get("final"):
+            return out
+
+
+# --- checking -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("axes", "loc", "words"),
+    [
+        (
+            {"disturbance.speed": {"grid": [0.0, -0.5]}},
+            ["body", "axes", "disturbance.speed", "grid", 1],
+            "greater than or equal to 0",
+        ),
+        (
+            {"disturbance.sped": {"grid": [0.0]}},
+            ["body", "axes", "disturbance.sped", "grid", 0],
+            "no such field",
+        ),
+        ({"vehicle.mass_scale.0": {"uniform": [1.3, 0.7]}}, ["body", "axes", "vehicle.mass_scale.0"], "lo"),
+    ],
+)
+def test_a_bad_spec_is_a_422_naming_the_field(client, axes, loc, words):
+    r = client.post("/api/studies", json={**GRID, "axes": axes})
+    assert r.status_code == 422, r.text
+    detail = r.json()["detail"]
+    assert any(d["loc"][: len(loc)] == loc and words in d["msg"] for d in detail), detail
+    assert not client.app.state.studies.jobs  # nothing started
+
+
+def test_an_unknown_preset_is_a_422_naming_base_preset(client):
+    r = client.post("/api/studies", json={**GRID, "base": {"preset": "nope"}})
+    assert r.status_code == 422
+    assert r.json()["detail"][0]["loc"] == ["body", "base", "preset"]
+    assert "no preset named 'nope'" in r.json()["detail"][0]["msg"]
+
+
+def test_limits_on_samples_and_trials_are_422s_naming_the_field(client):
+    too_many = {**GRID, "axes": {"disturbance.speed": {"grid": [0.1] * 101}}}
+    r = client.post("/api/studies", json=too_many)
+    assert r.status_code == 422
+    [d] = r.json()["detail"]
+    assert d["loc"] == ["body", "samples"] and "at most 100 (max_study_samples)" in d["msg"]
+    r = client.post("/api/tunes", json={**TUNE, "trials": 11})
+    assert r.status_code == 422
+    [d] = r.json()["detail"]
+    assert d["loc"] == ["body", "trials"] and "max_tune_trials" in d["msg"]
+
+
+# --- a study, start to end ---------------------------------------------------------------------
+
+
+def test_a_small_study_streams_each_sample_then_finishes_with_its_table(client):
+    r = post(client, "/api/studies", GRID)
+    assert r.status_code == 201, r.text
+    created = r.json()
+    sid = created["id"]
+    assert created["id"] == Study.model_validate(GRID).id  # the spec's digest: the CLI's id
+    assert created["status"] == "running" and created["total"] == 4 and not created["resumed"]
+    assert r.headers["location"] == f"/api/studies/{sid}"
+    with client.websocket_connect(created["links"]["ws"]) as ws:
+        msgs = messages(ws)
+    hello, samples, final = msgs[0], msgs[1:-1], msgs[-1]
+    assert hello["type"] == "hello" and hello["id"] == sid
+    # one message per sample stored after the hello, each with its values and key KPIs
+    assert [m["type"] for m in samples] == ["sample"] * (4 - hello["stored"])
+    assert sorted(m["stored"] for m in samples) == list(range(hello["stored"] + 1, 5))
+    for m in samples:
+        assert set(m["values"]) == {"disturbance.speed", "vehicle.mass_scale.0"}
+        assert m["kpis"]["status"] == "finished" and m["total"] == 4
+        assert isinstance(m["kpis"]["held"], bool) and m["kpis"]["min_funnel_margin"] is not None
+    assert final["status"] == "finished" and final["stored"] == 4
+
+    view = client.get(f"/api/studies/{sid}").json()
+    assert view["status"] == "finished" and view["stored"] == view["total"] == 4
+    s = view["summary"]
+    assert s["samples"] == 4 and 0 <= s["held"] <= 4
+    lo, hi = s["fraction_held_ci95"]
+    assert lo <= s["fraction_held"] <= hi  # the Wilson interval holds the estimate
+    assert set(s["kpis"]["iae_norm"]) >= {"n", "min", "q05", "q50", "q95", "max"}
+    assert f"held in {s['held']} of 4 samples" in s["text"]
+    assert sid in [v["id"] for v in client.get("/api/studies").json()["data"]]
+
+    table = client.get(f"/api/studies/{sid}/results").json()
+    study = Study.model_validate(GRID)
+    assert table["columns"] == results_header(study) and table["count"] == 4
+    assert [row[0] for row in table["rows"]] == [0, 1, 2, 3]
+    # grid order: the last axis fastest
+    assert [row[1:3] for row in table["rows"]] == [[0.0, 0.8], [0.0, 1.2], [0.2, 0.8], [0.2, 1.2]]
+
+    for kwargs in ({"params": {"format": "csv"}}, {"headers": {"Accept": "text/csv"}}):
+        r = client.get(f"/api/studies/{sid}/results", **kwargs)
+        assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+        rows = list(csv.reader(io.StringIO(r.text)))
+        assert rows[0] == results_header(study)  # the CLI's columns, via write_results_csv
+        assert len(rows) == 1 + 4
+
+    sc = client.get(f"/api/studies/{sid}/samples/3/scenario").json()
+    assert sc["disturbance"]["speed"] == 0.2 and sc["vehicle"]["mass_scale"][0] == 1.2
+    # the same spec again: complete already, returned as it is
+    again = post(client, "/api/studies", GRID)
+    assert again.status_code == 200 and again.json()["resumed"] and again.json()["status"] == "finished"
+
+
+def test_a_finished_study_streams_hello_then_its_final_status(client):
+    sid = post(client, "/api/studies", GRID).json()["id"]
+    wait_study(client, sid)
+    with client.websocket_connect(f"/ws/studies/{sid}") as ws:
+        msgs = messages(ws)
+    assert [m["type"] for m in msgs] == ["hello", "status"] and msgs[-1]["status"] == "finished"
+
+
+def test_an_unknown_study_is_a_404_and_its_stream_says_not_found(client):
+    assert client.get("/api/studies/0123456789ab").status_code == 404
+    assert client.post("/api/studies/0123456789ab/cancel").status_code == 404
+    with client.websocket_connect("/ws/studies/0123456789ab") as ws:
+        m = json.loads(ws.receive_text())
+    assert m["type"] == "error" and m["code"] == "not_found"
+
+
+# --- control ----------------------------------------------------------------------------
+
+
+def test_cancel_needs_the_control_token_then_the_study_resumes(client):
+    spec = long_study()
+    r = post(client, "/api/studies", spec)
+    sid, token = r.json()["id"], r.json()["control_token"]
+    assert cancel(client, "studies", sid).status_code == 403
+    assert "control_token" in cancel(client, "studies", sid).json()["detail"]
+    assert cancel(client, "studies", sid, "not-the-token").status_code == 403
+    assert client.delete(f"/api/studies/{sid}").status_code == 403
+    with client.websocket_connect(f"/ws/studies/{sid}") as ws:  # a watcher without the token
+        assert json.loads(ws.receive_text())["type"] == "hello"
+        ws.send_text(json.dumps({"type": "cancel"}))
+        m = json.loads(ws.receive_text())
+        while m["type"] == "sample":
+            m = json.loads(ws.receive_text())
+    assert m["type"] == "error" and m["code"] == "forbidden"
+    r = cancel(client, "studies", sid, token)
+    assert r.status_code == 200, r.text
+    view = r.json()
+    assert view["status"] == "cancelled" and view["stored"] < view["total"]
+    assert cancel(client, "studies", sid, token).status_code == 409  # not running now
+    # resume by id (its token): only the missing samples run, and it finishes
+    r = client.post(f"/api/studies/{sid}/resume", headers={"X-Run-Token": token})
+    assert r.status_code == 200 and r.json()["status"] == "running"
+    done = wait_study(client, sid)
+    assert done["stored"] == done["total"] == 20
+    with StudyStore(client.app.state.settings.study_database_path) as store:
+        assert sorted(store.done(sid)) == list(range(20))  # each sample once
+
+
+def test_concurrent_studies_are_refused_with_429_and_retry_after(client):
+    r = post(client, "/api/studies", long_study(seed=1))
+    assert r.status_code == 201
+    r2 = client.post("/api/studies", json=long_study(seed=2))
+    assert r2.status_code == 429
+    assert r2.json()["limit"] == "max_concurrent_studies" and int(r2.headers["retry-after"]) >= 1
+    assert client.post("/api/tunes", json=TUNE).status_code == 429  # tunes count too
+    # the same spec while it runs: a conflict, not a second copy
+    assert client.post("/api/studies", json=long_study(seed=1)).status_code == 409
+    assert cancel(client, "studies", r.json()["id"], r.json()["control_token"]).status_code == 200
+
+
+def test_one_client_may_run_max_studies_per_client(tmp_path):
+    s = settings(tmp_path, max_concurrent_studies=2, max_studies_per_client=1)
+    with KeepingClient(create_app(s)) as c:
+        a = post(c, "/api/studies", long_study(seed=3))
+        assert a.status_code == 201
+        r = c.post("/api/studies", json=long_study(seed=4))
+        assert r.status_code == 429 and r.json()["limit"] == "max_studies_per_client"
+        other = {"Authorization": "Bearer another-client-name"}  # an open server: a client's name
+        b = post(c, "/api/studies", long_study(seed=4), headers=other)
+        assert b.status_code == 201
+        r = c.post("/api/studies", json=long_study(seed=5), headers={"Authorization": "Bearer third-one"})
+        assert r.status_code == 429 and r.json()["limit"] == "max_concurrent_studies"
+        for x in (a, b):
+            assert cancel(c, "studies", x.json()["id"], x.json()["control_token"]).status_code == 200
+
+
+# --- tuning -------------------------------------------------------------------------------
+
+TUNE = {
+    "scenarios": [{"preset": "demo-sinusoid", "set": {"duration": 3}}],
+    "params": {"controller.gains.K2": {"low": 20, "high": 200, "log": True}},
+    "objective": "iae_norm",
+    "trials": 3,
+    "seed": 0,
+}
+
+
+def test_a_tune_streams_its_trials_and_serves_a_best_scenario_runs_accept(client):
+    r = post(client, "/api/tunes", TUNE)
+    assert r.status_code == 201, r.text
+    tid = r.json()["id"]
+    assert r.json()["trials_total"] == 3
+    with client.websocket_connect(f"/ws/tunes/{tid}") as ws:
+        msgs = messages(ws)
+    hello, trials, final = msgs[0], msgs[1:-1], msgs[-1]
+    assert hello["type"] == "hello"
+    assert [m["trial"] for m in trials] == list(range(hello["trials_done"], 3))
+    assert all(20 <= m["params"]["controller.gains.K2"] <= 200 for m in trials)
+    # the best so far never rises
+    bests = [m["best"] for m in final["trials"] if m["best"] is not None]
+    assert bests == sorted(bests, reverse=True)
+    assert final["status"] == "finished" and final["trials_done"] == 3
+    view = client.get(f"/api/tunes/{tid}").json()
+    assert view["best"] is not None and view["best"]["feasible"]
+    assert view["best"]["objective"] == min(t["objective"] for t in view["trials"] if t["feasible"])
+    best = client.get(f"/api/tunes/{tid}/best")
+    assert best.status_code == 200
+    sc = best.json()
+    assert sc["controller"]["gains"]["K2"] == view["best"]["params"]["controller.gains.K2"]
+    assert sc["name"].startswith("tuned-")
+    run = client.post("/api/runs", json=sc)  # a bare Scenario: POST /api/runs takes it as it is
+    assert run.status_code == 201, run.text
+    assert client.delete(f"/api/runs/{run.json()['id']}").status_code in (200, 204)
+    assert tid in [t["id"] for t in client.get("/api/tunes").json()["data"]]
+
+
+def test_a_tune_is_cancelled_with_its_token_only(client):
+    r = post(client, "/api/tunes", {**TUNE, "trials": 10, "scenarios": [{"preset": "demo-sinusoid"}]})
+    tid, token = r.json()["id"], r.json()["control_token"]
+    assert cancel(client, "tunes", tid).status_code == 403
+    r = cancel(client, "tunes", tid, token)
+    assert r.status_code == 200 and r.json()["status"] == "cancelled"
+    assert r.json()["trials_done"] < 10
+
+
+# --- shutdown and restart ------------------------------------------------------------------
+
+
+def _gone(pid: int) -> bool:
+    try:
+        return psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return True
+
+
+def test_shutdown_stops_the_engines_and_a_restart_resumes_the_study(tmp_path):
+    spec = long_study(seed=9)
+    with KeepingClient(create_app(settings(tmp_path))) as c:
+        r = post(c, "/api/studies", spec)
+        sid = r.json()["id"]
+        service = c.app.state.studies
+        pids = wait_for(lambda: service.engine_pids(sid), 60, 0.05, "the study's engine")
+        assert all(psutil.pid_exists(p) for p in pids)
+    # the app has stopped: no engine process is left
+    assert all(_gone(p) for p in pids), pids
+    with StudyStore(tmp_path / "studies.sqlite3") as store:
+        assert store.info(sid)["status"] == "interrupted"
+        stored = store.count(sid)
+        store.set_status(sid, "running")  # as a crash (no clean shutdown) would leave it
+    with KeepingClient(create_app(settings(tmp_path))) as c:
+        view = c.get(f"/api/studies/{sid}").json()
+        assert view["status"] == "interrupted" and view["stored"] == stored
+        again = post(c, "/api/studies", spec)  # the same spec: resumed
+        assert again.status_code == 201 and again.json()["resumed"]
+        done = wait_study(c, sid)
+        assert done["stored"] == 20
