@@ -61,7 +61,7 @@ from server.tokens import RUN_TOKEN_HEADER, RUN_TOKEN_PARAM, matches, new_token,
 from sim_core._jit import _sources_digest as code_digest  # the compile cache's key
 from sim_core.scenario import Scenario
 from studies.engines import DaskEngine, LocalEngine, SampleResult
-from studies.kpis import KPI_COLUMNS, summarise
+from studies.kpis import KPI_COLUMNS, summarise, wilson
 from studies.runner import results_header, run_study, write_results_csv
 from studies.spec import Study
 from studies.store import StudyStore, UnknownStudy
@@ -224,6 +224,12 @@ def held_text(held: int, n: int, lo: float, hi: float) -> str:
         f"held in {held} of {n} sample{'s' if n != 1 else ''} ({100 * held / n:.0f} %; "
         f"95 % interval {100 * lo:.0f}-{100 * hi:.0f} %)"
     )
+
+
+def held_words(held: int, n: int) -> str:
+    """:func:`held_text` with its Wilson interval (a dashboard's running count)."""
+    lo, hi = wilson(held, n)
+    return held_text(held, n, lo, hi)
 
 
 def _finite(v: float | None) -> float | None:

@@ -33,10 +33,11 @@ from server.model import (
 )
 from server.protocol import EventPayload, HelloPayload, StatusPayload
 from server.service import RunService
+from server.studies import studies_for  # H-studies hook
 from sim_core.errors import describe
 from sim_core.presets import load_preset, preset_names, with_overrides
 from sim_core.scenario import Gains, Scenario
-from web import controls, view
+from web import controls, studies_tab, view  # studies_tab: H-studies hook
 from web.plots import PlotPanel
 from web.runs import Runs
 from web.scene import SceneView
@@ -169,6 +170,7 @@ class Session:
         self.run_label = ""  # what the tab's runs are (view.scenario_label)
         self._history: dict[str, RunView] = {}  # history dropdown label -> run
         self.scene = SceneView(client)
+        self._studies = (studies_for(service), client_key)  # H-studies hook: the Studies tab's service
         self._build_gui(demo)
         self._load_preset()
         self._set_demo(demo)
@@ -200,11 +202,31 @@ class Session:
 
     def close(self) -> None:
         self.closed = True
+        self.studies_tab.close()  # H-studies hook
         owned = [t for t in self.tracks.values() if not t.final and t.owned]
         for task in self.tasks:
             self.loop.call_soon_threadsafe(task.cancel)
         for t in owned:  # a tab that goes away stops its own runs (not those it watches)
             asyncio.run_coroutine_threadsafe(self._cancel(t.run_id), self.loop)
+
+    def _play_study(self, sc: Scenario, label: str) -> None:
+        """H-studies hook: the Studies tab plays a sample or tuned gains as this tab's live run
+        (by H-split's Session.play_scenario once merged; until then, as Run does)."""
+        play = getattr(self, "play_scenario", None)
+        if play is not None:
+            result = play(sc, label)
+            if asyncio.iscoroutine(result):
+                self._spawn(result)
+            return
+
+        async def run() -> None:
+            await self._stop()
+            self._reset_view()
+            runs = await self.runs.start([sc], RunOptions(speed=controls.SPEEDS[self.speed.value]))
+            await self._follow_runs(sc, runs, owned=True)
+            self._say(f"Running **{label}**.")
+
+        self._spawn(run())
 
     async def _cancel(self, run_id: str) -> None:
         await self.runs.cancel(run_id)
@@ -299,6 +321,10 @@ class Session:
                 hint="play the replay from the timeline, at the Speed above",
             )
             self.history_md = gui.add_markdown("")
+        # H-studies hook (issue 11 item 8): the Studies tab, in the plot panel's tab group
+        self.studies_tab = studies_tab.build(
+            gui, panel, self._studies[0], self.loop, self._play_study, self._studies[1]
+        )
         place_panels(gui, panel)
 
         self.demo.on_update(lambda _: self._set_demo(self.demo.value))
@@ -363,6 +389,7 @@ class Session:
     def _set_demo(self, on: bool) -> None:
         """Demo mode: large type, plain captions, the advanced folders and buttons hidden."""
         self.style.visible = on
+        self.studies_tab.set_demo(on)  # H-studies hook
         self.caption.content = DEMO_CAPTION if on else PLAIN_CAPTION
         self.compare.label = COMPARE_PLAIN if on else COMPARE_LABEL
         for caption in (self.plots_caption, self.results_caption):
