@@ -234,7 +234,7 @@ class StudiesTab:
         self.preset = gui.add_dropdown(
             "Preset", tuple(names), initial_value="demo-sinusoid" if "demo-sinusoid" in names else names[0]
         )
-        self.duration = gui.add_number("Duration (s)", 20.0, min=1.0, max=3600.0, step=1.0)
+        self.duration = gui.add_number("Run length (s)", 20.0, min=1.0, max=3600.0, step=1.0)
         self.axis_in = []
         for k, default in enumerate(("disturbance.speed", "vehicle.mass_scale.0")):
             options = tuple(AXES) if k == 0 else (NO_AXIS, *AXES)
@@ -252,7 +252,7 @@ class StudiesTab:
         self.draws = gui.add_number(
             "Draws per point", 1, min=1, max=1000, step=1, hint="Monte Carlo draws at each grid point"
         )
-        self.seed = gui.add_number("Seed", 0, min=0, max=2**31 - 1, step=1)
+        self.seed = gui.add_number("Study seed", 0, min=0, max=2**31 - 1, step=1)
         self.run_btn = gui.add_button("Run study", color="green", icon=viser.Icon.PLAYER_PLAY)
         self.cancel_btn = gui.add_button(
             "Cancel study", color="red", icon=viser.Icon.PLAYER_STOP, disabled=True
