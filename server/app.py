@@ -191,6 +191,7 @@ def create_app(settings: Settings | None = None, extensions: Sequence[Extension]
         version=__version__,
         description=DESCRIPTION,
         lifespan=lifespan,
+        openapi_tags=studies_api.OPENAPI_TAGS,
         docs_url=None,  # served below, from the package's files
         redoc_url=None,
     )

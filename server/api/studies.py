@@ -49,6 +49,27 @@ from studies.tune import TuneSpec
 
 log = logging.getLogger("auv_ppc.studies")
 
+#: the OpenAPI descriptions of this module's tags
+OPENAPI_TAGS: list[dict[str, Any]] = [
+    {
+        "name": "studies",
+        "description": (
+            "Sweeps and Monte Carlo studies over Scenario fields (a Study, as `auv-ppc study run` "
+            "reads it): each sample's KPIs are stored as it arrives, the summary gives the fraction "
+            "held with its Wilson interval, the results are the CLI's results.csv. The same spec "
+            "again resumes it. Progress streams at `/ws/studies/{id}`."
+        ),
+    },
+    {
+        "name": "tunes",
+        "description": (
+            "Gain tuning (a TuneSpec, as `auv-ppc tune` reads it): TPE trials under the funnel and "
+            "input constraints; the best so far as a Scenario for POST /api/runs. Trials stream at "
+            "`/ws/tunes/{id}`."
+        ),
+    },
+]
+
 studies_router = APIRouter(prefix="/api/studies", tags=["studies"])
 tunes_router = APIRouter(prefix="/api/tunes", tags=["tunes"])
 ws_router = APIRouter(tags=["websocket"])

@@ -147,6 +147,28 @@ def test_limits_on_samples_and_trials_are_422s_naming_the_field(client):
     assert d["loc"] == ["body", "trials"] and "max_tune_trials" in d["msg"]
 
 
+def test_openapi_documents_the_study_and_tune_endpoints(client):
+    spec = client.get("/openapi.json").json()
+    assert {
+        "/api/studies",
+        "/api/studies/{study_id}",
+        "/api/studies/{study_id}/results",
+        "/api/studies/{study_id}/cancel",
+        "/api/studies/{study_id}/resume",
+        "/api/tunes",
+        "/api/tunes/{tune_id}",
+        "/api/tunes/{tune_id}/best",
+        "/api/tunes/{tune_id}/cancel",
+    } <= set(spec["paths"])
+    assert {"Study", "TuneSpec", "StudyView", "StudyCreated", "TuneView"} <= set(
+        spec["components"]["schemas"]
+    )
+    tags = {t["name"]: t["description"] for t in spec["tags"]}
+    assert "Wilson" in tags["studies"] and "TPE" in tags["tunes"]
+    csv_doc = spec["paths"]["/api/studies/{study_id}/results"]["get"]["responses"]["200"]["content"]
+    assert "text/csv" in csv_doc
+
+
 # --- a study, start to end ---------------------------------------------------------------------
 
 
