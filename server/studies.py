@@ -569,7 +569,7 @@ class StudyService:
         status, error = JobStatus.FAILED, None
         engine: Any = None
         watched: _Watched | None = None
-        store = StudyStore(self.path)
+        store: StudyStore | None = None
 
         def on_sample(
             index: int, values: dict[str, Any], kpis: dict[str, Any], stored: int, total: int
@@ -588,6 +588,7 @@ class StudyService:
                 raise _Cancelled()
 
         try:
+            store = StudyStore(self.path)
             engine, local = self._engine(job.cancel)
             job.engine = local
             if local is not None:
@@ -611,13 +612,14 @@ class StudyService:
                     engine.close()
             if job.engine is not None:
                 job.engine.reap(STOP_TIMEOUT_S)
-            with contextlib.suppress(sqlite3.Error):
-                if status is JobStatus.FAILED:
-                    store.set_status(sid, "failed")
-                elif status is not JobStatus.FINISHED:
-                    store.set_status(sid, "interrupted")
+            with contextlib.suppress(sqlite3.Error, OSError):
+                if store is not None:
+                    if status is JobStatus.FAILED:
+                        store.set_status(sid, "failed")
+                    elif status is not JobStatus.FINISHED:
+                        store.set_status(sid, "interrupted")
+                    store.close()
                 self._save_status(sid, status, error)
-            store.close()
             self._from_thread(self._ended, job)
 
     def _from_thread(self, fn: Any, *args: Any) -> None:
@@ -929,7 +931,7 @@ class StudyService:
                 if feasible:
                     b = min(feasible, key=lambda t: t["objective"])
                     best = {"trial": b["trial"], "params": b["params"], "objective": b["objective"]}
-            with contextlib.suppress(sqlite3.Error), self._db() as db:
+            with contextlib.suppress(sqlite3.Error, OSError), self._db() as db:
                 db.execute(
                     "UPDATE server_tune SET status = ?, trials = ?, best = ?, error = ? WHERE id = ?",
                     (

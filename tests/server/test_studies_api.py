@@ -14,13 +14,14 @@ from pathlib import Path
 
 import psutil
 import pytest
+from starlette.testclient import WebSocketDenialResponse
 
 from server.app import create_app
 from studies.runner import results_header
 from studies.spec import Study
 from studies.store import StudyStore
 
-from .conftest import KeepingClient, test_settings, wait_for
+from .conftest import ADMIN, ADMIN_TOKEN, KeepingClient, test_settings, wait_for
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -298,6 +299,32 @@ def test_one_client_may_run_max_studies_per_client(tmp_path):
         assert r.status_code == 429 and r.json()["limit"] == "max_concurrent_studies"
         for x in (a, b):
             assert cancel(c, "studies", x.json()["id"], x.json()["control_token"]).status_code == 200
+
+
+def test_streams_and_state_changes_from_another_origin_are_refused(client):
+    with pytest.raises(WebSocketDenialResponse) as denied:
+        with client.websocket_connect("/ws/studies/0123456789ab", headers={"origin": "http://evil.example"}):
+            pass
+    assert denied.value.status_code == 403
+    r = client.post("/api/studies", json=GRID, headers={"origin": "http://evil.example"})
+    assert r.status_code == 403 and "origin" in r.json()["detail"]
+    assert (
+        client.post(
+            "/api/studies", content=json.dumps(GRID), headers={"content-type": "text/plain"}
+        ).status_code
+        == 415
+    )
+
+
+def test_with_a_server_token_studies_need_it_and_the_admin_may_cancel_any(tmp_path):
+    with KeepingClient(create_app(settings(tmp_path, token=ADMIN_TOKEN))) as c:
+        assert c.get("/api/studies").status_code == 401
+        assert c.post("/api/studies", json=GRID).status_code == 401
+        r = c.post("/api/studies", json=long_study(seed=6), headers=ADMIN)
+        assert r.status_code == 201
+        # the server token is the admin's (no admin_token): it cancels without the control token
+        r = c.post(f"/api/studies/{r.json()['id']}/cancel", headers=ADMIN)
+        assert r.status_code == 200 and r.json()["status"] == "cancelled"
 
 
 # --- tuning -------------------------------------------------------------------------------
