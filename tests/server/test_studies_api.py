@@ -376,6 +376,31 @@ def test_a_tune_is_cancelled_with_its_token_only(client):
     assert r.json()["trials_done"] < 10
 
 
+# --- engines ---------------------------------------------------------------------------------
+
+
+def _table(client, sid: str) -> list[list]:
+    t = client.get(f"/api/studies/{sid}/results").json()
+    keep = [i for i, c in enumerate(t["columns"]) if "wall" not in c]
+    return [[row[i] for i in keep] for row in t["rows"]]
+
+
+def test_with_a_dask_scheduler_the_study_runs_there_with_the_local_engines_results(tmp_path):
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        s = settings(tmp_path / "dask", dask_scheduler=cluster.scheduler_address)
+        with KeepingClient(create_app(s)) as c:
+            sid = post(c, "/api/studies", GRID).json()["id"]
+            view = wait_study(c, sid, ("finished", "failed"))
+            assert view["status"] == "finished", view["error"]
+            on_dask = _table(c, sid)
+    with KeepingClient(create_app(settings(tmp_path / "local"))) as c:
+        sid = post(c, "/api/studies", GRID).json()["id"]
+        wait_study(c, sid)
+        assert _table(c, sid) == on_dask  # bit for bit, but the wall times
+
+
 # --- shutdown and restart ------------------------------------------------------------------
 
 
