@@ -19,6 +19,9 @@ REST routes call), never the ``studies`` package directly. What the tab shows:
   a uPlot curve of each trial's objective and the best so far; "Run with these gains" plays
   the best as a live run.
 
+A browser tab that goes away cancels the study and the tune it started (as it stops its runs);
+what they stored is kept, and the same spec resumes them.
+
 viser calls the callbacks on its threads; every call into the service is scheduled on the
 server's event loop, and the streams are read there.
 """
