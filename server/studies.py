@@ -471,6 +471,8 @@ class StudyService:
             await asyncio.to_thread(self._save_control, sid, token_hash(token), client, None)
             view = await self.get_study(sid)
             return StudyCreated(**dict(view), control_token=token, resumed=True)
+        if sid in self.jobs:  # again: another request may have started it meanwhile
+            raise Conflict(f"study {sid} is running already (the same spec); watch it at /ws/studies/{sid}")
         self._admit(client)
         job = self._launch_study(study, client)
         try:
@@ -496,6 +498,8 @@ class StudyService:
                 f"study {study_id} was computed by another version of the simulation; POST its spec "
                 "to run it again here"
             )
+        if study_id in self.jobs:  # checked after the reads: nothing awaits from here to the launch
+            raise Conflict(f"study {study_id} is running already")
         self._admit(client)
         job = self._launch_study(study, client)
         try:
