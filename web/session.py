@@ -26,10 +26,11 @@ from pydantic import ValidationError
 
 from server.model import ControlKind, CreatedRun, RunOptions, RunStatus, RunView
 from server.service import RunService
+from server.studies import studies_for
 from sim_core.errors import describe
 from sim_core.presets import load_preset, with_overrides
 from sim_core.scenario import Gains, Scenario
-from web import controls, panels, view
+from web import controls, panels, studies_tab, view
 from web.bridge import Bridge
 from web.coalescer import Coalescer
 from web.live import UPDATE_HZ, Canvas, LiveView, Track
@@ -95,6 +96,11 @@ class Session:
         self.scenario_in = panels.build_scenario_inputs(gui)
         self.gains = panels.build_gains(gui)
         self.tabs = panels.build_plot_tabs(gui, demo)
+        # the Studies tab (issue 11): its runs go through the study service started beside
+        # the run service; a sample or tuned gains are played here as this tab's live run
+        self.studies_tab = studies_tab.build(
+            gui, self.tabs.panel, studies_for(service), loop, self._play_study, client_key
+        )
         panels.place_panels(gui, self.tabs.panel)
         self.plots = self.tabs.plots  # the PlotPanel (web.plots)
         self.plots.connect(self.runs, self.bridge)
@@ -152,6 +158,7 @@ class Session:
     def close(self) -> None:
         """The tab has gone: stop following, and stop its own runs (not those it watches)."""
         self.closed = True
+        self.studies_tab.close()
         owned = self.live.owned_live()
         self.live.close()
         if self.replay is not None:
@@ -169,6 +176,7 @@ class Session:
         ui.caption.content = panels.DEMO_CAPTION if on else panels.PLAIN_CAPTION
         ui.compare.label = panels.COMPARE_PLAIN if on else panels.COMPARE_LABEL
         self.plots.set_expert(not on)
+        self.studies_tab.set_demo(on)
         for caption in (self.tabs.plots_caption, self.tabs.results_caption):
             caption.visible = on
         for h in (ui.pause_btn, ui.reset_btn, self.scenario_in.folder, self.gains.folder):
@@ -384,6 +392,10 @@ class Session:
             await self._start([with_overrides(sc, {"controller.law": law}) for law in ("ppc", "com")])
         else:
             await self._start([sc])
+
+    def _play_study(self, scenario: Scenario, label: str) -> None:
+        """The Studies tab's "replay" and "run with these gains" (from any thread)."""
+        self.bridge.spawn(self.play_scenario(scenario, label))
 
     async def play_scenario(self, scenario: Scenario, label: str) -> list[CreatedRun]:
         """Start ``scenario`` as this tab's live run, as Run does (the tab's own run: its
