@@ -19,6 +19,7 @@ import pytest
 from tests.server.conftest import wait_for
 from tests.web import test_browser
 from tests.web.test_browser import choose, close_notifications, open_folder, open_page, runs, shot, sim_time
+from web.panels import COMPARE_LABEL
 from web.signals import MARKER_STROKES
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(240)]
@@ -228,7 +229,7 @@ def test_a_stored_run_overlays(expert, server):
 
 def test_compare_reaches_every_panel_and_the_full_run_zooms_and_reads_at_full_rate(expert, server):
     page = expert
-    page.get_by_label("Compare with (51)").check()
+    page.get_by_label(COMPARE_LABEL).check()
     choose(page, "Speed", "10x")
     page.get_by_role("button", name="Run").first.click()
     wait_for(lambda: sim_time(page) > 30.0, 90, 0.2, "the pair to run 30 s")
