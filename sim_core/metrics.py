@@ -30,33 +30,43 @@ def settling_time(t: FloatArray, e: FloatArray, tol: float) -> float | None:
     return float(t[outside[-1] + 1])
 
 
-def _trapz(y: FloatArray, t: FloatArray) -> float:
+def _trapz(y: FloatArray, t: FloatArray, dt: FloatArray | None = None) -> float:
+    """Trapezoid integral of y over t; ``dt`` is ``np.diff(t)`` if the caller has it."""
     if len(t) < 2:
         return 0.0
-    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
+    return float(np.sum(0.5 * (y[1:] + y[:-1]) * (np.diff(t) if dt is None else dt)))
+
+
+#: the columns the metrics read (every other column of ``data`` is ignored)
+USED_COLUMNS = ("t", *SETTLING_TOLERANCES, *(b for pair in _BOUNDS.values() for b in pair), "tau_u", "tau_r")
 
 
 def compute_metrics(data: dict[str, FloatArray], duration: float) -> dict[str, float | None]:
-    t = data["t"]
+    """The metrics of the records in ``data`` (column -> array; the rows where e_x is
+    finite count, i.e. those recorded before a run stopped)."""
     ok = np.isfinite(data["e_x"])
-    t = t[ok]
-    cols = {k: v[ok] for k, v in data.items()}
+    if ok.all():  # a finished run: the columns as given (views), no copies
+        cols = {k: np.ascontiguousarray(data[k]) for k in USED_COLUMNS}
+    else:
+        cols = {k: data[k][ok] for k in USED_COLUMNS}
+    t = cols["t"]
+    dt = np.diff(t)  # the same panels for every integral
     complete = len(t) > 0 and t[-1] >= duration - 1e-9
     m: dict[str, float | None] = {"t_recorded": float(t[-1]) if len(t) else 0.0}
     for axis, tol in SETTLING_TOLERANCES.items():
         m[f"settling_{axis}"] = settling_time(t, cols[axis], tol) if complete else None
     e_norm = np.sqrt(cols["e_x"] ** 2 + cols["e_y"] ** 2 + cols["e_psi"] ** 2)
-    m["iae_norm"] = _trapz(e_norm, t)
+    m["iae_norm"] = _trapz(e_norm, t, dt)
     for axis in SETTLING_TOLERANCES:
         e = cols[axis]
-        m[f"ise_{axis}"] = _trapz(e * e, t)
-        m[f"itae_{axis}"] = _trapz(t * np.abs(e), t)
+        m[f"ise_{axis}"] = _trapz(e * e, t, dt)
+        m[f"itae_{axis}"] = _trapz(t * np.abs(e), t, dt)
     late = t > 1.0
     for u in ("tau_u", "tau_r"):
         a = np.abs(cols[u])
         m[f"max_abs_{u}"] = float(a.max()) if len(a) else None
         m[f"max_abs_{u}_after_1s"] = float(a[late].max()) if late.any() else None
-        m[f"int_{u}_sq"] = _trapz(cols[u] ** 2, t)
+        m[f"int_{u}_sq"] = _trapz(cols[u] ** 2, t, dt)
     margins = []
     for axis, (hi, lo) in _BOUNDS.items():
         e, b_hi, b_lo = cols[axis], cols[hi], cols[lo]
