@@ -1,10 +1,14 @@
 """Where samples run: a local process pool (the default) or an existing Dask cluster.
 
-Both run the same task, :func:`run_sample` (the study's JSON and a sample index in; the
-index, its values and its KPIs out), so their results are the same bit for bit: a sample's
-Scenario comes from the spec and the index alone, and a run is deterministic. Both yield
-results as they finish, in any order, keeping a bounded number of samples in flight (memory
-does not grow with the sample count), and both retry the samples of a worker that died:
+Both run the same task, :func:`run_samples` (the study's JSON and a batch of sample
+indices in; each index, its values and its KPIs out, in the batch's order), so their results
+are the same bit for bit: a sample's Scenario comes from the spec and its index alone, and a
+run is deterministic, whatever batch or process it runs in. A task runs a batch of up to
+``max_batch`` samples (:func:`batches`: smaller batches towards the end, so the workers
+finish together), which divides the per-task cost (a round trip through the pool's pipes or
+the Dask scheduler) by the batch's size. Both yield results as they finish, in any order,
+keeping a bounded number of tasks in flight (memory does not grow with the sample count), and
+both retry the samples of a worker that died:
 
 * :class:`LocalEngine`: a ``ProcessPoolExecutor`` (spawned workers that load the compiled
   simulation first). When a worker dies the pool is broken: a new pool is made and the
@@ -13,18 +17,21 @@ does not grow with the sample count), and both retry the samples of a worker tha
 * :class:`DaskEngine`: ``distributed.Client(address)``; the scheduler reschedules the tasks
   of a lost worker (up to its ``allowed-failures``), and ``retries`` covers a task that
   raised. The cluster's workers need this package (auv-ppc) importable.
+
+A stopped study (Ctrl-C, a crash) loses the samples of the tasks in flight: at most
+``IN_FLIGHT x workers x max_batch`` samples, run again on resume.
 """
 
 from __future__ import annotations
 
 import functools
-import itertools
+import math
 import multiprocessing
 import os
 import signal
 import time
 from collections import deque
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol
@@ -40,6 +47,12 @@ from studies.spec import Study, _reason
 SampleResult = tuple[int, dict[str, Any], dict[str, Any]]
 #: the environment variable that names a Dask scheduler (as ``--scheduler`` does)
 SCHEDULER_ENV = "AUV_PPC_DASK_SCHEDULER"
+#: most samples one task runs: a 250 s demo sample takes ~0.1 s of CPU, so a task of 8 is
+#: under a second of work (a progress bar still moves), and a task's fixed cost (~1 ms in
+#: the pool, several in Dask's scheduler and worker) is shared by 8
+MAX_BATCH = 8
+#: batches per worker ahead of the results in :func:`batches` (tail balancing)
+BATCHES_PER_WORKER = 4
 
 
 @functools.lru_cache(maxsize=4)
@@ -57,6 +70,30 @@ def run_sample(spec_json: str, index: int) -> SampleResult:
     except (ValueError, ValidationError) as exc:  # ValidationError is a ValueError: both named
         return index, values, invalid_kpis(_reason(exc))
     return index, values, sample_kpis(simulate_chunked(scenario))
+
+
+def run_samples(spec_json: str, indices: Sequence[int]) -> list[SampleResult]:
+    """:func:`run_sample` for each of ``indices``, in their order: one task, several samples."""
+    return [run_sample(spec_json, k) for k in indices]
+
+
+def batch_size(remaining: int, workers: int, max_batch: int = MAX_BATCH) -> int:
+    """The size of the next batch when ``remaining`` samples are left for ``workers``
+    workers: a share of what is left (guided self-scheduling), between 1 and ``max_batch``,
+    so the last tasks are single samples and no worker waits long for another at the end."""
+    share = math.ceil(remaining / (BATCHES_PER_WORKER * max(1, workers)))
+    return max(1, min(max_batch, share))
+
+
+def batches(indices: Iterable[int], workers: int, max_batch: int = MAX_BATCH) -> Iterator[list[int]]:
+    """``indices`` cut into consecutive batches of :func:`batch_size` (every index once, in
+    order)."""
+    pending = list(indices)
+    i = 0
+    while i < len(pending):
+        n = batch_size(len(pending) - i, workers, max_batch)
+        yield pending[i : i + n]
+        i += n
 
 
 def cpu_count() -> int:
@@ -88,7 +125,8 @@ def _ready() -> int:
 
 
 class LocalEngine:
-    """A pool of ``workers`` processes on this machine (default: one per CPU).
+    """A pool of ``workers`` processes on this machine (default: one per CPU), each task a
+    batch of up to ``max_batch`` samples.
 
     :meth:`map` starts a pool of its own and ends it when done, unless :meth:`start` started
     one first (every worker up and its simulation loaded), which then serves every
@@ -96,10 +134,11 @@ class LocalEngine:
     """
 
     MAX_BREAKS = 3  # pool breaks a sample may be in flight at before the study fails
-    IN_FLIGHT = 4  # samples submitted per worker ahead of the results
+    IN_FLIGHT = 2  # tasks submitted per worker ahead of the results (one runs, one waits)
 
-    def __init__(self, workers: int | None = None) -> None:
+    def __init__(self, workers: int | None = None, max_batch: int = MAX_BATCH) -> None:
         self.workers = max(1, workers or cpu_count())
+        self.max_batch = max(1, max_batch)
         self.restarts = 0  # pools replaced after a worker died (over this engine's life)
         self._kept: ProcessPoolExecutor | None = None
 
@@ -122,25 +161,27 @@ class LocalEngine:
     def map(self, spec_json: str, indices: Iterable[int]) -> Iterator[SampleResult]:
         pending = deque(indices)
         breaks: dict[int, int] = {}
-        inflight: dict[Future[SampleResult], int] = {}
+        inflight: dict[Future[list[SampleResult]], list[int]] = {}
         pool = self._kept or self._pool()
         try:
             while pending or inflight:
                 while pending and len(inflight) < self.IN_FLIGHT * self.workers:
-                    k = pending.popleft()
-                    inflight[pool.submit(run_sample, spec_json, k)] = k
+                    n = batch_size(len(pending), self.workers, self.max_batch)
+                    batch = [pending.popleft() for _ in range(n)]
+                    inflight[pool.submit(run_samples, spec_json, batch)] = batch
                 finished, _ = wait(inflight, return_when=FIRST_COMPLETED)
                 lost: list[int] = []
                 for fut in finished:
-                    k = inflight.pop(fut)
+                    batch = inflight.pop(fut)
                     try:
-                        result = fut.result()
+                        results = fut.result()
                     except BrokenProcessPool:
-                        lost.append(k)
+                        lost += batch
                         continue
-                    yield result
+                    yield from results
                 if lost:  # a worker died: every sample not back is resubmitted to a new pool
-                    lost += inflight.values()
+                    for batch in inflight.values():
+                        lost += batch
                     inflight.clear()
                     for k in lost:
                         breaks[k] = breaks.get(k, 0) + 1
@@ -173,12 +214,20 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
 
 
 class DaskEngine:
-    """Samples as tasks on the Dask cluster whose scheduler is at ``address``
-    (``tcp://HOST:PORT``), or on an existing ``distributed.Client``."""
+    """Samples as tasks of up to ``max_batch`` on the Dask cluster whose scheduler is at
+    ``address`` (``tcp://HOST:PORT``), or on an existing ``distributed.Client``.
 
-    IN_FLIGHT = 4  # tasks submitted per worker thread ahead of the results
+    Workers with one thread each (``--nthreads 1``, as many worker processes as cores) run
+    the compiled simulation best: it holds the GIL. Their statistical profiler
+    (``distributed.worker.profile.enabled``) costs ~4 % of a sample's CPU; it is the
+    cluster's to turn off (the bench does).
+    """
 
-    def __init__(self, address: str | None = None, client: Any = None, retries: int = 3) -> None:
+    IN_FLIGHT = 2  # tasks submitted per worker thread ahead of the results
+
+    def __init__(
+        self, address: str | None = None, client: Any = None, retries: int = 3, max_batch: int = MAX_BATCH
+    ) -> None:
         from distributed import Client
 
         if client is None and not address:
@@ -186,6 +235,7 @@ class DaskEngine:
         self._own = client is None
         self.client = client if client is not None else Client(address, timeout=30)
         self.retries = retries
+        self.max_batch = max(1, max_batch)
         threads = self.client.nthreads()
         self.workers = max(1, sum(threads.values()))
         # the same simulation everywhere, or the results would not be this study's
@@ -203,29 +253,32 @@ class DaskEngine:
     def map(self, spec_json: str, indices: Iterable[int]) -> Iterator[SampleResult]:
         from distributed import as_completed
 
-        todo = iter(indices)
         tag = f"{time.time_ns():x}"  # keys unique to this map, so no stale result is reused
+        todo = batches(indices, self.workers, self.max_batch)
         outstanding: set[Any] = set()
 
-        def submit(k: int) -> Any:
+        def submit(batch: list[int]) -> Any:
             fut = self.client.submit(
-                run_sample, spec_json, k, key=f"auv-ppc-sample-{tag}-{k}", pure=False, retries=self.retries
+                run_samples,
+                spec_json,
+                batch,
+                key=f"auv-ppc-samples-{tag}-{batch[0]}-{len(batch)}",
+                pure=False,
+                retries=self.retries,
             )
             outstanding.add(fut)
             return fut
 
-        for k in itertools.islice(todo, self.IN_FLIGHT * self.workers):
-            submit(k)
-        ac = as_completed(list(outstanding))
+        first = [submit(b) for _, b in zip(range(self.IN_FLIGHT * self.workers), todo)]
+        ac = as_completed(first, with_results=True)
         try:
-            for fut in ac:
-                result: SampleResult = fut.result()
+            for fut, results in ac:
                 outstanding.discard(fut)
                 fut.release()
                 nxt = next(todo, None)
                 if nxt is not None:
                     ac.add(submit(nxt))
-                yield result
+                yield from results
         finally:
             for fut in outstanding:
                 fut.cancel()
