@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib
 import math
+from unittest.mock import ANY
 
 import numpy as np
 import pytest
@@ -291,3 +292,56 @@ def test_with_overrides_sets_a_field_of_a_kind_switched_to_before():
         with_overrides(
             load_preset("demo-sinusoid"), {"disturbance.kind": "gauss-markov", "disturbance.speed": 1}
         )
+
+
+# --- metrics of a run (compute_metrics reads a few columns, copied once) ----------------
+
+
+def _metrics_from_every_column(data, duration):
+    """The metrics as first written: every column masked to the finite rows, np.diff(t)
+    for each integral. The fast path must give these numbers bit for bit."""
+    ok = np.isfinite(data["e_x"])
+    c = {k: v[ok] for k, v in data.items()}
+    t = c["t"]
+
+    def trapz(y):
+        return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t))) if len(t) >= 2 else 0.0
+
+    m = {"iae_norm": trapz(np.sqrt(c["e_x"] ** 2 + c["e_y"] ** 2 + c["e_psi"] ** 2))}
+    for a in ("e_x", "e_y", "e_psi"):
+        m[f"ise_{a}"] = trapz(c[a] * c[a])
+        m[f"itae_{a}"] = trapz(t * np.abs(c[a]))
+        m[f"final_{a}"] = float(c[a][-1])
+    for u in ("tau_u", "tau_r"):
+        m[f"max_abs_{u}"] = float(np.abs(c[u]).max())
+        m[f"max_abs_{u}_after_1s"] = float(np.abs(c[u])[t > 1.0].max())
+        m[f"int_{u}_sq"] = trapz(c[u] ** 2)
+    m["min_funnel_margin"] = float(
+        np.min(
+            [
+                np.minimum(c[f"ebar_{a}"] - c[f"e_{a}"], c[f"e_{a}"] + c[f"elow_{a}"])
+                / (c[f"ebar_{a}"] + c[f"elow_{a}"])
+                for a in ("x", "y", "psi")
+            ]
+        )
+    )
+    return m
+
+
+def test_metrics_of_runs_match_every_column_masked(case1_printed_gains_40s):
+    from sim_core.metrics import compute_metrics
+
+    finished = simulate(with_overrides(load_preset("demo-sinusoid"), {"duration": 20.0}))
+    assert finished.status == "finished"
+    diverged = case1_printed_gains_40s  # stopped at t = 24.259 s on the sway mismatch
+    # rows after a non-finite state are NaN: the masked path (the last 300 rows here)
+    holed = {k: v.copy() for k, v in finished.data.items()}
+    for k in holed:
+        if k != "t":
+            holed[k][-300:] = np.nan
+    for data in (finished.data, diverged.data, holed):
+        want = _metrics_from_every_column(data, 0.0)
+        got = compute_metrics(data, 20.0)
+        assert {k: got[k] for k in want} == want  # ==: the same floats, not merely close ones
+    assert compute_metrics(holed, 20.0)["settling_e_x"] is None  # it did not reach 20 s
+    assert finished.metrics == {**compute_metrics(finished.data, 20.0), "max_abs_sway_mismatch": ANY}

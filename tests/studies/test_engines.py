@@ -9,7 +9,7 @@ import signal
 import psutil
 import pytest
 
-from studies.engines import DaskEngine, LocalEngine
+from studies.engines import DaskEngine, LocalEngine, batch_size, batches, run_sample, run_samples
 from studies.kpis import KPI_COLUMNS, reproducible, sample_kpis
 from studies.runner import rerun_sample, run_study, summary, write_results_csv
 from studies.spec import Study
@@ -189,3 +189,38 @@ def test_an_interrupted_study_resumes_with_the_missing_samples_only(study, local
     assert n == 12 and len(lines) == 13
     assert lines[0].split(",")[:8] == ["sample", *SPEC["axes"], "status", "end_cause", "held"]
     assert lines[0].split(",")[-1] == "wall_s"
+
+
+# --- batches: several samples per task, the same results ---------------------------------
+
+
+def test_batches_cover_every_index_once_in_order_and_shrink_towards_the_end():
+    for n, workers in ((1000, 2), (40, 2), (12, 3), (7, 1), (1, 4), (0, 2)):
+        got = list(batches(range(n), workers, max_batch=8))
+        assert [k for b in got for k in b] == list(range(n))
+        assert all(1 <= len(b) <= 8 for b in got)
+        if n:
+            assert len(got[-1]) == 1  # the last task is one sample: the workers end together
+            assert [len(b) for b in got] == sorted((len(b) for b in got), reverse=True)
+    assert [len(b) for b in batches(range(1000), 2, 8)][:3] == [8, 8, 8]  # the cap holds
+    assert batch_size(100, 2, max_batch=1) == 1
+
+
+def test_run_samples_gives_run_samples_results_in_its_order(study):
+    js = study.model_dump_json()
+    order = [5, 0, 11, 3]
+    batched = run_samples(js, order)
+    alone = [run_sample(js, k) for k in order]
+    assert [r[0] for r in batched] == order
+    # wall_s varies from run to run; everything else is the same bits
+    assert [(k, v, reproducible(kp)) for k, v, kp in batched] == [
+        (k, v, reproducible(kp)) for k, v, kp in alone
+    ]
+
+
+def test_batched_and_one_sample_tasks_store_the_same_rows(study, local_run, tmp_path):
+    _, batched_rows, *_ = local_run  # the default: batches of up to 8
+    with StudyStore(tmp_path / "studies.sqlite3") as store:
+        sid = run_study(study, store, LocalEngine(2, max_batch=1))
+        single_rows = _rows(store, sid)
+    assert single_rows == batched_rows
