@@ -4,14 +4,19 @@ A Monte Carlo study of demo-sinusoid (masses +-10 % per axis, current speed and 
 drawn), run four ways, each into a fresh store (nothing resumed):
 
 1. bare: a few samples simulated in this process, one after another (the cost of a sample
-   without any engine);
+   without any engine), as CPU time (robust to other jobs on the machine) and wall time;
 2. the local engine (a process pool, one worker per CPU);
-3. a Dask ``LocalCluster`` with 2 worker processes (one thread each), then with 1: the
-   speed-up of two workers over one;
+3. a Dask ``LocalCluster`` with 2 worker processes (one thread each, the workers' profiler
+   off), then with 1: the speed-up of two workers over one;
 
-then each engine's overhead per sample against the bare cost, and the memory (RSS of this
-process and its workers) at a tenth of the samples and at the end: flat when results stream.
-Figures, not assertions; the machine may be shared.
+then each engine's overhead per sample against the bare cost, two ways: wall (workers x
+wall / samples - bare wall: it holds what other jobs took of the cores) and CPU (the CPU
+time of this process and of every worker during the study / samples - bare CPU: what the
+engine itself spends, whatever the load); and the memory (RSS of this process and its
+workers) at the 100th sample (a tenth of fewer) and at the end: flat when results stream.
+The load average (1, 5, 15 min) is printed before and after, so the figures can be read.
+Figures, not assertions; the machine may be shared. Engines are started (and their
+compiled simulation loaded) before their clock starts.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import argparse
 import os
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +33,7 @@ import psutil
 
 from sim_core.simulate import simulate_chunked, warm_up
 from studies.engines import DaskEngine, LocalEngine, cpu_count
+from studies.kpis import sample_kpis
 from studies.runner import run_study
 from studies.spec import Study
 from studies.store import StudyStore
@@ -53,34 +60,72 @@ def spec(samples: int, duration: float | None) -> Study:
     )
 
 
+def _tree() -> list[psutil.Process]:
+    me = psutil.Process()
+    return [me, *me.children(recursive=True)]
+
+
 def rss_mib() -> float:
     """RSS of this process and all its children, MiB."""
-    me = psutil.Process()
-    total: int = me.memory_info().rss
-    for child in me.children(recursive=True):
+    total = 0
+    for proc in _tree():
         try:
-            total += child.memory_info().rss
+            total += proc.memory_info().rss
         except psutil.Error:
             pass
     return total / 2**20
 
 
-def timed(study: Study, engine: Any, where: Path) -> tuple[float, float, float, int]:
-    """(wall s, RSS MiB at a tenth of the samples, RSS MiB at the end, samples held)."""
+def cpu_s() -> dict[int, float]:
+    """CPU time (user + system) of this process and of each child alive now, s, by pid."""
+    out: dict[int, float] = {}
+    for proc in _tree():
+        try:
+            times = proc.cpu_times()
+        except psutil.Error:
+            continue
+        out[proc.pid] = times.user + times.system
+    return out
+
+
+def load() -> str:
+    return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+@dataclass
+class Timing:
+    """One engine's run of the study."""
+
+    wall: float  # s
+    cpu: float  # s, this process and its workers over the study
+    rss_mark: float  # MiB at the mark sample
+    rss_end: float  # MiB at the end
+    mark: int  # the sample count rss_mark was taken at
+    held: int
+
+
+def timed(study: Study, engine: Any, where: Path) -> Timing:
+    """Run ``study`` on ``engine`` into a fresh store at ``where``."""
+    n = study.n_samples
+    mark = max(1, min(100, n // 10))
     marks: dict[str, float] = {}
-    tenth = max(1, study.n_samples // 10)
 
     def on_sample(index: int, values: Any, kpis: Any, stored: int, total: int) -> None:
-        if stored == tenth:
-            marks["tenth"] = rss_mib()
+        if stored == mark:
+            marks["rss"] = rss_mib()
 
     with StudyStore(where) as store:
+        cpu0 = cpu_s()
         t0 = time.perf_counter()
         sid = run_study(study, store, engine, on_sample=on_sample)
         wall = time.perf_counter() - t0
+        cpu1 = cpu_s()
         end = rss_mib()
         held = sum(1 for _, _, kp in store.samples(sid) if kp["held"])
-    return wall, marks.get("tenth", end), end, held
+    # a process alive at the end counts from 0 if it started during the study (a replaced
+    # worker); one that ended during it is not seen (none does unless a worker died)
+    cpu = sum(c - cpu0.get(pid, 0.0) for pid, c in cpu1.items())
+    return Timing(wall, cpu, marks.get("rss", end), end, mark, held)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -95,45 +140,51 @@ def main(argv: list[str] | None = None) -> int:
     study = spec(args.samples, args.duration)
     n = study.n_samples
     tmp = Path(tempfile.mkdtemp(prefix="auv-ppc-study-bench-"))
+    print(f"before: {load()}")
     print(
         f"demo-sinusoid Monte Carlo, {n} samples of {study.base_scenario().duration:g} s, {cpu_count()} CPUs"
     )
 
     warm_up()
-    t0 = time.perf_counter()
+    c0, t0 = time.process_time(), time.perf_counter()
     for k in range(args.bare):
-        simulate_chunked(study.scenario(k))
+        sample_kpis(simulate_chunked(study.scenario(k)))
+    bare_cpu = (time.process_time() - c0) / args.bare
     bare = (time.perf_counter() - t0) / args.bare
     print(
-        f"bare in process: {bare:.3f} s a sample (mean of {args.bare}); load average {os.getloadavg()[0]:.2f}"
+        f"bare in process (mean of {args.bare}): {1000 * bare_cpu:.1f} ms CPU a sample, "
+        f"{1000 * bare:.1f} ms wall; {load()}"
     )
 
-    def report(label: str, wall: float, rss10: float, rss: float, held: int, workers: int) -> None:
-        overhead = wall * workers / n - bare
+    def report(label: str, r: Timing, workers: int) -> None:
+        wall_over = r.wall * workers / n - bare
+        cpu_over = r.cpu / n - bare_cpu
         print(
-            f"{label}: {wall:.1f} s wall, {n / wall:.1f} samples/s, {held} of {n} held; overhead "
-            f"{1000 * overhead:+.1f} ms a sample ({workers} workers x wall / samples - bare); "
-            f"RSS {rss10:.0f} MiB at {n // 10} samples, {rss:.0f} MiB at {n}; "
-            f"load average after it {os.getloadavg()[0]:.2f}"
+            f"{label}: {r.wall:.1f} s wall, {n / r.wall:.1f} samples/s, {r.held} of {n} held; "
+            f"overhead a sample {1000 * wall_over:+.1f} ms wall ({workers} workers x wall / samples"
+            f" - bare), {1000 * cpu_over:+.1f} ms CPU ({r.cpu:.1f} s CPU / samples - bare); "
+            f"RSS {r.rss_mark:.0f} MiB at {r.mark} samples, {r.rss_end:.0f} MiB at {n}; after it {load()}"
         )
 
     local = LocalEngine()
     t0 = time.perf_counter()
     local.start()
     start = time.perf_counter() - t0
-    wall, r10, r, held = timed(study, local, tmp / "local.sqlite3")
+    r = timed(study, local, tmp / "local.sqlite3")
     local.close()
-    report(
-        f"local engine, {local.workers} workers (started in {start:.1f} s)", wall, r10, r, held, local.workers
-    )
+    report(f"local engine, {local.workers} workers (started in {start:.1f} s)", r, local.workers)
 
     if not args.no_dask:
+        import dask
         from distributed import Client, LocalCluster
 
         walls = {}
         for workers in (2, 1):
             t0 = time.perf_counter()
+            # the workers' statistical profiler samples the running thread every 10 ms: ~4 %
+            # of a sample's CPU, for a profile nobody reads here (set before the workers start)
             with (
+                dask.config.set({"distributed.worker.profile.enabled": False}),
                 LocalCluster(
                     n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
                 ) as cluster,
@@ -141,19 +192,12 @@ def main(argv: list[str] | None = None) -> int:
             ):
                 engine = DaskEngine(client=client)
                 start = time.perf_counter() - t0
-                wall, r10, r, held = timed(study, engine, tmp / f"dask{workers}.sqlite3")
-                walls[workers] = wall
-                report(
-                    f"dask LocalCluster, {workers} worker(s) (started in {start:.1f} s)",
-                    wall,
-                    r10,
-                    r,
-                    held,
-                    workers,
-                )
+                r = timed(study, engine, tmp / f"dask{workers}.sqlite3")
+                walls[workers] = r.wall
+                report(f"dask LocalCluster, {workers} worker(s) (started in {start:.1f} s)", r, workers)
         print(f"dask speed-up, 2 workers over 1: {walls[1] / walls[2]:.2f}x")
     peak = psutil.Process().memory_info()
-    print(f"this process at the end: RSS {peak.rss / 2**20:.0f} MiB")
+    print(f"this process at the end: RSS {peak.rss / 2**20:.0f} MiB; after: {load()}")
     return 0
 
 

@@ -116,6 +116,12 @@ def _init_worker() -> None:
     # Ctrl-C is the parent's to handle (it stops the study); the compiled simulation is
     # loaded before the first sample, so no sample's wall time includes it
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _init_worker_modules()
+
+
+def _init_worker_modules() -> None:
+    # run by reference to this module, so a worker imports it (and the spec and KPI code a
+    # task unpickles) and loads the compiled simulation before the first task, not in it
     warm_up()
 
 
@@ -244,7 +250,7 @@ class DaskEngine:
         other = sorted(w for w, d in theirs.items() if d != ours)
         if other:
             raise RuntimeError(f"Dask workers {other} run another version of sim_core than this one ({ours})")
-        self.client.run(warm_up)  # every worker loads the compiled simulation first
+        self.client.run(_init_worker_modules)  # every worker loads what a task needs first
 
     def close(self) -> None:
         if self._own:
