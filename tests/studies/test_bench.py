@@ -24,7 +24,7 @@ def test_the_bench_prints_bare_engine_and_load_figures(capsys):
     assert bare and float(bare[1]) > 0 and float(bare[2]) > 0
     local = re.search(
         r"local engine, \d+ workers .*: ([\d.]+) s wall, .* (\d+) of 12 held; overhead a sample "
-        r"([-+][\d.]+) ms wall .*, ([-+][\d.]+) ms CPU \(([\d.]+) s CPU .*RSS (\d+) MiB at 1 samples, "
+        r"([-+][\d.]+) ms wall .*, ([-+][\d.]+) ms CPU \(([\d.e+-]+) s CPU .*RSS (\d+) MiB at 1 samples, "
         r"(\d+) MiB at 12; after it load average",
         out,
     )
