@@ -7,7 +7,8 @@ drawn), run four ways, each into a fresh store (nothing resumed):
    without any engine), as CPU time (robust to other jobs on the machine) and wall time;
 2. the local engine (a process pool, one worker per CPU);
 3. a Dask ``LocalCluster`` with 2 worker processes (one thread each, the workers' profiler
-   off), then with 1: the speed-up of two workers over one;
+   off and the cluster's monitors less frequent: :data:`QUIET_DASK`), then with 1: the
+   speed-up of two workers over one;
 
 then each engine's overhead per sample against the bare cost, two ways: wall (workers x
 wall / samples - bare wall: it holds what other jobs took of the cores) and CPU (the CPU
@@ -58,6 +59,19 @@ def spec(samples: int, duration: float | None) -> Study:
             "name": "bench",
         }
     )
+
+
+#: Dask settings for a cluster of compute-bound tasks on a small machine. The workers'
+#: statistical profiler samples the running thread every 10 ms (~4 % of a sample's CPU, for
+#: a profile nobody reads here); the system monitors (for the dashboard), the nannies' memory
+#: checks and the event-loop tick, at their defaults, cost an idle 2-worker LocalCluster
+#: ~65 ms of CPU a second (~3 % of this machine), ~20 ms at these intervals
+QUIET_DASK = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.tick.interval": "200ms",
+}
 
 
 def _tree() -> list[psutil.Process]:
@@ -181,10 +195,8 @@ def main(argv: list[str] | None = None) -> int:
         walls = {}
         for workers in (2, 1):
             t0 = time.perf_counter()
-            # the workers' statistical profiler samples the running thread every 10 ms: ~4 %
-            # of a sample's CPU, for a profile nobody reads here (set before the workers start)
             with (
-                dask.config.set({"distributed.worker.profile.enabled": False}),
+                dask.config.set(QUIET_DASK),  # before the workers start: they take it from here
                 LocalCluster(
                     n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
                 ) as cluster,

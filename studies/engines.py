@@ -225,8 +225,9 @@ class DaskEngine:
 
     Workers with one thread each (``--nthreads 1``, as many worker processes as cores) run
     the compiled simulation best: it holds the GIL. Their statistical profiler
-    (``distributed.worker.profile.enabled``) costs ~4 % of a sample's CPU; it is the
-    cluster's to turn off (the bench does).
+    (``distributed.worker.profile.enabled``) costs ~4 % of a sample's CPU, and the default
+    monitor intervals another ~3 % of a 2-core machine; they are the cluster's to set
+    (``studies.bench.QUIET_DASK`` has the values the bench uses).
     """
 
     IN_FLIGHT = 2  # tasks submitted per worker thread ahead of the results
