@@ -51,6 +51,7 @@ examples:
   auv-ppc study show ID                          # its summary: fraction held, KPI quantiles
   auv-ppc tune tune.json --out best.json         # gains: best objective, funnels held, inputs limited
   auv-ppc reproduce --quick --out-dir /tmp/repro # the report's pipeline on 50 s runs
+  auv-ppc robustness --quick --out-dir /tmp/rob  # the robustness report's pipeline, small
   auv-ppc health                                 # exit 0 once a running serve is ready
 
 `auv-ppc COMMAND --help` describes each command's options."""
@@ -286,10 +287,31 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _report_engine_args(args: argparse.Namespace) -> dict[str, Any]:
+    """The study database and engine of ``reproduce`` and ``robustness`` (as ``study run``'s)."""
+    from studies.engines import SCHEDULER_ENV
+
+    return {
+        "store_path": study_db_path(args),
+        "workers": args.workers,
+        "scheduler": args.scheduler or os.environ.get(SCHEDULER_ENV),
+    }
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from auv_ppc.reproduce import main as reproduce_main  # matplotlib: only for this command
 
-    return reproduce_main(Path(args.out_dir), quick=args.quick)
+    return reproduce_main(
+        Path(args.out_dir), quick=args.quick, duration=args.duration, **_report_engine_args(args)
+    )
+
+
+def cmd_robustness(args: argparse.Namespace) -> int:
+    from auv_ppc.robustness import main as robustness_main  # matplotlib: only for this command
+
+    return robustness_main(
+        Path(args.out_dir), quick=args.quick, duration=args.duration, **_report_engine_args(args)
+    )
 
 
 # --- study --------------------------------------------------------------------------------------
@@ -731,6 +753,31 @@ class _Help(argparse.RawDescriptionHelpFormatter):
         super().__init__(prog, max_help_position=30)
 
 
+def _report_options(p: argparse.ArgumentParser, data_dir_help: str) -> None:
+    """``reproduce``'s and ``robustness``'s engine and database options (``study run``'s)."""
+    p.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="processes of the local pool (default: one per CPU this process may use)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help=(
+            "run the samples on the Dask cluster of this scheduler instead of a local pool; its "
+            "workers need auv-ppc installed (default: AUV_PPC_DASK_SCHEDULER if set, else local)"
+        ),
+    )
+    p.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    p.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        help="every run this long instead, to check the pipeline fast (default: the report's horizons)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     from server.settings import Settings, default_data_dir
 
@@ -975,8 +1022,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="the paper's Table 1 and figures beside ours",
         description=(
             "Run the paper's cases with both laws (as printed and with the smallest working "
-            "change) and a study around that change, in parallel, and write reproduction.md "
-            "and PNG figures. The full report takes 500 s runs: expect a long wait."
+            "change) and a study around that change, as studies on the study engine (a local "
+            "pool, or a Dask cluster), into the study database, and write reproduction.md, PNG "
+            "figures and the study specs (specs/*.json) from the stored results. The full "
+            "report takes 500 s runs: expect a long wait (a second run reuses the stored samples)."
         ),
     )
     p.add_argument(
@@ -992,7 +1041,34 @@ def build_parser() -> argparse.ArgumentParser:
             "50 s runs instead of 500 s: checks the pipeline; its numbers are not the report's (default: off)"
         ),
     )
+    _report_options(p, data_dir_help)
     p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser(
+        "robustness",
+        formatter_class=_Help,
+        help="the fraction of runs whose funnels hold under mass error, currents and offsets",
+        description=(
+            "Run the robustness studies (docs/robustness/robustness.md says which: mass error, "
+            "steady and Gauss-Markov current, initial offset, on the demo presets and on the "
+            "paper's law with the K2 = 1200 fix) on the study engine, into the study database, "
+            "and write robustness.md, PNG figures and the exact study specs (specs/*.json, each "
+            "runnable by `auv-ppc study run`)."
+        ),
+    )
+    p.add_argument(
+        "--out-dir",
+        default="docs/robustness",
+        metavar="DIR",
+        help="where robustness.md, its figures and specs are written (default: %(default)s)",
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="a few short samples per cell: checks the pipeline; not the report's numbers (default: off)",
+    )
+    _report_options(p, data_dir_help)
+    p.set_defaults(func=cmd_robustness)
 
     p = sub.add_parser(
         "serve",

@@ -2,21 +2,30 @@
 
 Runs Case 1 and Case 2 with both laws, as printed and with the smallest working change
 (delta = 0.02, K2 = 2000), a study around that change, and a search for the comparison-law
-gain K1 that the paper's tau_com row implies. Writes ``reproduction.md`` and PNG figures.
-Every number in the report comes from a run listed in it with the command that repeats it.
-Wall times are left out so that the report regenerates identically.
+gain K1 that the paper's tau_com row implies. Every run is a sample of a Study
+(studies/spec.py), run on the study engine (a local pool, or a Dask cluster with
+``--scheduler``) into the study database; the tables are read from the stored KPIs, and the
+series of the figures come from the samples recomputed (``rerun_sample``: deterministic, so
+the same run the KPIs came from). Writes ``reproduction.md``, PNG figures and the study
+specs (``specs/*.json``, each runnable by ``auv-ppc study run``). Every number in the report
+comes from a run listed in it with the command that repeats it. Wall times are left out so
+that the report regenerates identically.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import multiprocessing as mp
-import os
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from studies.spec import Study
 
 RECORD_RATE = 1000.0  # Hz: fine enough to see the ~100 Hz chatter of tau_r in the figures
 
@@ -36,54 +45,90 @@ ROW_NAMES = (
 )
 
 
+def _arg(v: Any) -> str:
+    """A value as `auv-ppc run --set` takes it (lists without spaces, numbers as %g)."""
+    if isinstance(v, list):
+        return "[" + ",".join(f"{x:g}" for x in v) + "]"
+    return str(v)
+
+
 @dataclass
 class Job:
+    """One run of the report: sample ``index`` of study ``study``."""
+
     key: str
     preset: str
     overrides: dict
+    study: str
+    index: int
     keep_data: bool = False
 
     def command(self, duration: float) -> str:
-        sets = "".join(f" --set {k}={v}" for k, v in self.overrides.items() if k != "record_rate")
+        sets = "".join(f" --set {k}={_arg(v)}" for k, v in self.overrides.items() if k != "record_rate")
         dur = "" if duration == 500.0 else f" --duration {duration:g}"
         return f"auv-ppc run --preset {self.preset}{dur}{sets}"
 
 
-def _run(job: Job, duration: float):
-    from sim_core.presets import load_preset, with_overrides
-    from sim_core.simulate import simulate
+@dataclass
+class Group:
+    """A study of the report and the runs (jobs) it holds, one per sample."""
 
-    sc = with_overrides(
-        load_preset(job.preset), {"duration": duration, "record_rate": RECORD_RATE, **job.overrides}
+    name: str
+    study: Study
+    jobs: list[Job]
+
+
+def _group(
+    name: str,
+    preset: str,
+    duration: float,
+    fixed: dict[str, Any],
+    axes: dict[str, list[Any]],
+    order: tuple[str, ...],
+    key: Callable[..., str],
+    keep_data: bool = False,
+) -> Group:
+    """A study on ``preset`` with ``fixed`` overrides and grid ``axes``; its runs are keyed by
+    ``key(values)`` and their commands list the overrides in ``order``."""
+    study = Study.model_validate(
+        {
+            "name": name,
+            "base": {"preset": preset, "set": {"duration": duration, "record_rate": RECORD_RATE, **fixed}},
+            "axes": {p: {"grid": v} for p, v in axes.items()},
+            "vary_seeds": False,
+        }
     )
-    res = simulate(sc)
-    out: dict[str, Any] = {
-        "status": res.status,
-        "reason": res.reason,
-        "t_end": res.t_end,
-        "metrics": res.metrics,
-        "stats": {k: v for k, v in res.stats.items() if k != "wall_s"},
-    }
-    if job.keep_data:
-        d = res.data
-        fine = ("t", "tau_u", "tau_r")
-        out["data"] = {k: (v if k in fine else v[::10]).astype(np.float32) for k, v in d.items()}
-        out["data"]["t_coarse"] = d["t"][::10].astype(np.float32)
-    return job.key, out
-
-
-def _run_star(args):
-    return _run(*args)
-
-
-def main_jobs() -> list[Job]:
     jobs = []
+    for k in range(study.n_samples):
+        values = {**fixed, **study.values(k)}
+        overrides = {p: values[p] for p in order}
+        jobs.append(Job(key(values), preset, overrides, name, k, keep_data))
+    return Group(name, study, jobs)
+
+
+K2, DELTA, TD, K1 = (f"controller.gains.{g}" for g in ("K2", "delta", "T_d", "K1"))
+
+
+def main_groups(duration: float) -> list[Group]:
+    groups = []
     for case in ("1", "2"):
         for law in ("ppc", "com"):
             suffix = "" if law == "ppc" else "-com"
-            jobs.append(Job(f"c{case}-{law}-printed", f"paper-case-{case}{suffix}", {}, keep_data=True))
-            jobs.append(Job(f"c{case}-{law}-k2000", f"paper-case-{case}-k2000{suffix}", {}, keep_data=True))
-    return jobs
+            for variant, mid in (("printed", ""), ("k2000", "-k2000")):
+                preset = f"paper-case-{case}{mid}{suffix}"
+                groups.append(
+                    _group(
+                        f"c{case}-{law}-{variant}",
+                        preset,
+                        duration,
+                        {},
+                        {},
+                        (),
+                        lambda v, k=f"c{case}-{law}-{variant}": k,
+                        keep_data=True,
+                    )
+                )
+    return groups
 
 
 # around the paper-notes change (delta = 0.02, K2 = 2000, run as the main k2000 rows): K2 lower in
@@ -94,46 +139,62 @@ STUDY_DELTA = (0.01, 0.05, 0.1)
 COM_K1 = (0.01, 0.05, 0.1, 0.2, 0.3, 0.5, 1.0)
 
 
-def study_jobs() -> list[Job]:
-    jobs = []
+def study_groups(duration: float) -> list[Group]:
+    groups = []
     for case in ("1", "2"):
-        for k2 in STUDY_K2:
-            jobs.append(
-                Job(
-                    f"study-c{case}-K2={k2:g}-delta=0.02",
+        groups.append(
+            _group(
+                f"study-c{case}-K2",
+                f"paper-case-{case}",
+                duration,
+                {DELTA: 0.02},
+                {K2: list(STUDY_K2)},
+                (K2, DELTA),
+                lambda v, c=case: f"study-c{c}-K2={v[K2]:g}-delta=0.02",
+            )
+        )
+        if case == "1":
+            groups.append(
+                _group(
+                    f"study-c{case}-delta",
                     f"paper-case-{case}",
-                    {"controller.gains.K2": k2, "controller.gains.delta": 0.02},
+                    duration,
+                    {K2: 2000.0},
+                    {DELTA: list(STUDY_DELTA)},
+                    (K2, DELTA),
+                    lambda v, c=case: f"study-c{c}-K2=2000-delta={v[DELTA]:g}",
                 )
             )
-        for delta in STUDY_DELTA if case == "1" else ():
-            jobs.append(
-                Job(
-                    f"study-c{case}-K2=2000-delta={delta:g}",
-                    f"paper-case-{case}",
-                    {"controller.gains.K2": 2000.0, "controller.gains.delta": delta},
-                )
-            )
     for case in ("1", "2"):
-        for delta in (0.02, 0.1, 1.0):
-            for td in (0.01, 0.05):
-                jobs.append(
-                    Job(
-                        f"study-c{case}-K2=50-delta={delta:g}-T_d={td:g}",
-                        f"paper-case-{case}",
-                        {"controller.gains.delta": delta, "controller.gains.T_d": td},
-                    )
-                )
+        groups.append(
+            _group(
+                f"study-c{case}-delta-T_d",
+                f"paper-case-{case}",
+                duration,
+                {},
+                {DELTA: [0.02, 0.1, 1.0], TD: [0.01, 0.05]},
+                (DELTA, TD),
+                lambda v, c=case: f"study-c{c}-K2=50-delta={v[DELTA]:g}-T_d={v[TD]:g}",
+            )
+        )
     for preset, tag in (("paper-case-{}-com", ""), ("paper-case-{}-k2000-com", "-delta=0.02")):
         for case in ("1", "2"):
-            for k1 in COM_K1:
-                jobs.append(
-                    Job(
-                        f"com-c{case}-K1={k1:g}{tag}",
-                        preset.format(case),
-                        {"controller.gains.K1": f"[{k1:g},{k1:g},4]"},
-                    )
+            groups.append(
+                _group(
+                    f"com-c{case}-K1{tag}",
+                    preset.format(case),
+                    duration,
+                    {},
+                    {K1: [[k1, k1, 4.0] for k1 in COM_K1]},
+                    (K1,),
+                    lambda v, c=case, t=tag: f"com-c{c}-K1={v[K1][0]:g}{t}",
                 )
-    return jobs
+            )
+    return groups
+
+
+def all_groups(duration: float) -> list[Group]:
+    return main_groups(duration) + study_groups(duration)
 
 
 def _fmt(v, nd=2):
@@ -268,26 +329,117 @@ def _figures(results, out_dir: Path) -> list[str]:
     return names
 
 
-def main(out_dir: Path, quick: bool = False) -> int:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    duration = 50.0 if quick else 500.0
-    jobs = main_jobs() + study_jobs()
-    by_key = {j.key: j for j in jobs}
+def _rerun(spec_json: str, index: int) -> dict[str, Any]:
+    """Sample ``index`` recomputed: the series the figures draw (the inputs at the full
+    rate, the rest at a tenth), its stop reason, its metrics and its KPIs."""
+    from studies.kpis import sample_kpis
+    from studies.runner import rerun_sample
+
+    res = rerun_sample(Study.model_validate_json(spec_json), index)
+    d = res.data
+    fine = ("t", "tau_u", "tau_r")
+    data = {k: (v if k in fine else v[::10]).astype(np.float32) for k, v in d.items()}
+    data["t_coarse"] = d["t"][::10].astype(np.float32)
+    return {"data": data, "reason": res.reason, "metrics": dict(res.metrics), "kpis": sample_kpis(res)}
+
+
+def _from_kpis(kpis: dict[str, Any]) -> dict[str, Any]:
+    """A stored sample's KPIs as the report's tables read a run."""
+    return {"status": kpis["status"], "reason": kpis.get("reason"), "t_end": kpis["t_end"], "metrics": kpis}
+
+
+def run_groups(
+    groups: list[Group],
+    store: Any,
+    engine: Any,
+    rerun_workers: int = 1,
+) -> dict[str, dict[str, Any]]:
+    """Run every group's study on ``engine`` into ``store``, read each run back from the
+    stored KPIs, and recompute the runs whose series the figures need."""
+    from studies.batch import run_studies
+    from studies.kpis import reproducible
+
+    by_sample = {(g.study.id, j.index): j for g in groups for j in g.jobs}
+    n = len(by_sample)
+
+    def said(sid: str, index: int, values: Any, kpis: dict[str, Any], stored: int, total: int) -> None:
+        j = by_sample[(sid, index)]
+        print(f"[{stored}/{total}] {j.key}: {kpis['status']} at {kpis['t_end']:.2f} s", flush=True)
+
+    start = getattr(engine, "start", None)
+    if start is not None:
+        start()
+    try:
+        run_studies([g.study for g in groups], store, engine, on_sample=said)
+    finally:
+        close = getattr(engine, "close", None)
+        if close is not None:
+            close()
+    results: dict[str, dict[str, Any]] = {}
+    for g in groups:
+        stored = {index: kpis for index, _, kpis in store.samples(g.study.id)}
+        for j in g.jobs:
+            results[j.key] = _from_kpis(stored[j.index])
+    keep = [(g, j) for g in groups for j in g.jobs if j.keep_data]
+    print(f"{n} runs stored; recomputing the {len(keep)} the figures draw", flush=True)
     ctx = mp.get_context("spawn")
-    workers = max(1, min(len(jobs), os.cpu_count() or 1))
-    results = {}
-    with ctx.Pool(workers) as pool:
-        for i, (key, out) in enumerate(pool.imap_unordered(_run_star, [(j, duration) for j in jobs])):
-            results[key] = out
-            print(f"[{i + 1}/{len(jobs)}] {key}: {out['status']} at {out['t_end']:.2f} s", flush=True)
+    with ProcessPoolExecutor(max(1, min(rerun_workers, len(keep))), mp_context=ctx) as pool:
+        futures = [(j, pool.submit(_rerun, g.study.model_dump_json(), j.index)) for g, j in keep]
+        for j, fut in futures:
+            again = fut.result()
+            r = results[j.key]
+            if reproducible(again["kpis"]) != reproducible(r["metrics"]):
+                raise RuntimeError(f"{j.key}: the recomputed run differs from the stored one")
+            # the stored KPIs, and what only the full run has (final errors, the stop reason)
+            r["metrics"] = {**again["metrics"], **r["metrics"]}
+            r["reason"] = again["reason"]
+            r["data"] = again["data"]
+    return results
+
+
+def write_specs(groups: list[Group], spec_dir: Path) -> list[str]:
+    """Each group's study as ``spec_dir/NAME.json`` (``auv-ppc study run`` runs it)."""
+    spec_dir.mkdir(parents=True, exist_ok=True)
+    names = []
+    for g in groups:
+        name = f"{g.name}.json"
+        text = json.dumps(g.study.model_dump(mode="json", exclude_defaults=True), indent=2)
+        (spec_dir / name).write_text(text + "\n")
+        names.append(name)
+    return names
+
+
+def main(
+    out_dir: Path,
+    quick: bool = False,
+    store_path: Path | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    duration: float | None = None,
+) -> int:
+    """Run the report's studies and write it; ``duration`` (default 500 s, 50 s ``quick``)
+    shortens every run (the tests' few seconds)."""
+    from studies.engines import DaskEngine, LocalEngine, cpu_count
+    from studies.store import StudyStore
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if duration is None:
+        duration = 50.0 if quick else 500.0
+    groups = all_groups(duration)
+    by_key = {j.key: j for g in groups for j in g.jobs}
+    specs = write_specs(groups, out_dir / "specs")
+    engine: Any = DaskEngine(scheduler) if scheduler else LocalEngine(workers)
+    local = workers or cpu_count()
+    with StudyStore(store_path or out_dir / "studies.sqlite3") as store:
+        results = run_groups(groups, store, engine, rerun_workers=local)
     figs = _figures(results, out_dir)
-    text = render(results, by_key, figs, duration)
+    text = render(results, by_key, figs, duration, specs)
     (out_dir / "reproduction.md").write_text(text)
     print(f"wrote {out_dir / 'reproduction.md'}")
     return 0
 
 
-def render(results, by_key, figs, duration) -> str:
+def render(results, by_key, figs, duration, specs=()) -> str:
     from sim_core.presets import load_preset
 
     sc = load_preset("paper-case-1")
@@ -356,6 +508,14 @@ def render(results, by_key, figs, duration) -> str:
     keys = [j for j in by_key if j.startswith("com-")]
     L += _run_table(results, keys, by_key, duration)
     L += findings(results, duration)
+    if specs:
+        L.append("\n## The studies\n")
+        L.append(
+            "Every run above is a sample of one of these studies (in [specs/](specs)); "
+            "`auv-ppc study run specs/NAME.json` runs one again and `auv-ppc study show ID` "
+            "summarises it:\n"
+        )
+        L.append(", ".join(f"[{s}](specs/{s})" for s in specs))
     L.append("\n## Figures\n")
     for f in figs:
         L.append(f"![{f}]({f})\n")

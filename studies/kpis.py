@@ -12,6 +12,7 @@ One sample's KPIs, named as the metrics `auv-ppc run` prints them (sim_core/metr
 | ``settling_e_x``, ``settling_e_y``, ``settling_e_psi`` | Table 1's settling times (None: never) | s |
 | ``iae_norm`` | integral of the 2-norm of (e_x, e_y, e_psi) | m s (mixed) |
 | ``max_abs_tau_u_after_1s``, ``max_abs_tau_r_after_1s`` | peak input after the first second | N, N m |
+| ``max_abs_tau_u``, ``max_abs_tau_r`` | peak input over the whole run (the first milliseconds') | N, N m |
 | ``int_tau_u_sq``, ``int_tau_r_sq`` | input energy: integral of tau^2 | N^2 s, N^2 m^2 s |
 | ``max_abs_sway_mismatch`` | peak of the sway mismatch, max abs(X_d2 - v) | m/s |
 | ``steps`` | integrator steps | |
@@ -42,6 +43,8 @@ METRIC_KPIS = (
     "iae_norm",
     "max_abs_tau_u_after_1s",
     "max_abs_tau_r_after_1s",
+    "max_abs_tau_u",  # the reproduction report's tables show the overall peaks too
+    "max_abs_tau_r",
     "int_tau_u_sq",
     "int_tau_r_sq",
     "max_abs_sway_mismatch",

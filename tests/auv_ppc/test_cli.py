@@ -104,7 +104,8 @@ def test_unknown_preset_fails_listing_the_known_ones(cli_env, tmp_path):
 OPTIONS = {
     "presets": ["NAME", "--json"],
     "run": ["--preset", "--scenario", "--law", "--duration", "--set", "--out", "--progress", "--no-progress"],
-    "reproduce": ["--out-dir", "--quick"],
+    "reproduce": ["--out-dir", "--quick", "--workers", "--scheduler", "--data-dir", "--duration"],
+    "robustness": ["--out-dir", "--quick", "--workers", "--scheduler", "--data-dir", "--duration"],
     "serve": ["--host", "--port", "--data-dir", "--log-level"],
     "health": ["--host", "--port", "--url", "--timeout"],
     # its subcommands' options: tests/studies/test_cli_study.py
