@@ -609,8 +609,8 @@ def findings(results, duration: float) -> list[str]:
         p = TABLE1[(case, "ppc")]
         L.append(
             f"- **Case {case} with delta = 0.02, K2 = 2000 holds, but does not match "
-            f"Table 1:** settling {m['settling_e_x']:.2f} / {m['settling_e_y']:.2f} / "
-            f"{m['settling_e_psi']:.2f} s against {p[0]} / {p[1]} / {p[2]} s, integral "
+            f"Table 1:** settling {_fmt(m['settling_e_x'])} / {_fmt(m['settling_e_y'])} / "
+            f"{_fmt(m['settling_e_psi'])} s against {p[0]} / {p[1]} / {p[2]} s, integral "
             f"{m['iae_norm']:.1f} against {p[3]}. Its inputs reach "
             f"{m['max_abs_tau_u']:.1e} N and {m['max_abs_tau_r']:.1e} N m in the first "
             f"milliseconds and still chatter at {m['max_abs_tau_u_after_1s']:.0f} N and "
