@@ -408,3 +408,100 @@ def main(
     (out_dir / "robustness.md").write_text(render(cs, figs, quick, duration))
     print(f"wrote {out_dir / 'robustness.md'}")
     return 0
+
+
+# --- the tuning finding (issue 11, item 4) ------------------------------------------------------
+
+FIX_GAINS = {"controller.gains.K2": 1200.0, "controller.gains.delta": 0.02}
+
+
+def tuning_main(spec_path: Path, result_path: Path, out_dir: Path, store_path: Path, workers: int = 2) -> int:
+    """docs/tuning/tuning.md: the printed gains, the fix and the tuned gains (``result_path``:
+    `auv-ppc tune`'s JSON output) on both paper cases over the spec's horizon, run as studies."""
+    from studies.batch import run_studies
+    from studies.engines import LocalEngine
+    from studies.store import StudyStore
+    from studies.tune import TuneSpec
+
+    spec_text = spec_path.read_text()
+    spec = TuneSpec.model_validate_json(spec_text)
+    result = json.loads(result_path.read_text())
+    best = result["best"]["params"]
+    variants = {"printed (K2 = 50, delta = 1)": {}, "fix (K2 = 1200, delta = 0.02)": FIX_GAINS, "tuned": best}
+    studies: dict[tuple[str, int], Study] = {}
+    for name, gains in variants.items():
+        for i, base in enumerate(spec.scenarios):
+            studies[(name, i)] = Study.model_validate(
+                {
+                    "name": f"tuning {name} {base.preset}",
+                    "base": {"preset": base.preset, "set": {**base.set, **gains}},
+                    "vary_seeds": False,
+                }
+            )
+    engine = LocalEngine(workers)
+    engine.start()
+    with StudyStore(store_path) as store:
+        try:
+            run_studies(list(studies.values()), store, engine)
+        finally:
+            engine.close()
+        kp = {key: next(store.samples(s.id))[2] for key, s in studies.items()}
+    horizon = spec.scenarios[0].set.get("duration")
+    L = ["# Tuning: the smallest-input gains that hold both paper cases\n"]
+    L.append(
+        f"Found by `auv-ppc tune {spec_path.name} --workers 2 --out {out_dir.name}/tuned-paper-case-1.json` "
+        f"({result['trials']} trials, "
+        f"{result['feasible']} feasible), over **{horizon:g} s**, not 500 s: a 500 s run of the paper's "
+        "law with gains that hold costs ~135 s of CPU (the chatter stiffens the loop as the funnels "
+        "close), and the search needs two a trial; the tuning budget (~20 min on 2 shared cores) "
+        "bought 30 trials of 30 s. Gains that hold 30 s need not hold 500 s "
+        "(K2 must outgrow the sway mismatch, which grows as the funnels close: docs/reproduction).\n"
+    )
+    L.append(
+        "Objective: **input energy**, the integral of tau_u^2 + tau_r^2 summed over both cases (the "
+        "tuner's objectives are iae_norm and input integrals; max |tau| after 1 s is a constraint "
+        "there, not an objective). No input limits were set, only the constraint that every funnel "
+        "holds in both cases. Note that the energy is dominated by the first milliseconds' peaks "
+        "(1e10 N and more with the printed initial estimates), so it rewards gains that soften the "
+        "start as much as the chatter after it.\n"
+    )
+    L.append(
+        "| gains | case | held | iae_norm | max abs tau_u after 1 s (N) | "
+        "max abs tau_r after 1 s (N m) | input energy |"
+    )
+    L.append("|---|---|---|---|---|---|---|")
+    for (name, i), k in kp.items():
+        energy = None
+        if k.get("int_tau_u_sq") is not None and k.get("int_tau_r_sq") is not None:
+            energy = k["int_tau_u_sq"] + k["int_tau_r_sq"]
+        held = "yes" if k["held"] else f"no ({k['end_cause']} at {k['t_end']:.2f} s)"
+
+        def g(v: Any) -> str:
+            return "-" if v is None else f"{v:.3g}"
+
+        L.append(
+            f"| {name} | {spec.scenarios[i].preset} | {held} | {g(k.get('iae_norm'))} | "
+            f"{g(k.get('max_abs_tau_u_after_1s'))} | {g(k.get('max_abs_tau_r_after_1s'))} | {g(energy)} |"
+        )
+    L.append("\nThe tuned gains: " + ", ".join(f"`{p}` = {v:.6g}" for p, v in best.items()) + ".\n")
+    L.append(
+        "Run them: `auv-ppc run --scenario docs/tuning/tuned-paper-case-1.json` (Case 1, the horizon "
+        "above; the file is `auv-ppc tune --out`'s Scenario). Not shipped as a preset: it is tuned "
+        f"over {horizon:g} s only.\n"
+    )
+    L.append("## The TuneSpec\n")
+    L.append(f"[{spec_path.name}]({spec_path.name}):\n\n```json\n{spec_text.strip()}\n```\n")
+    (out_dir / "tuning.md").write_text("\n".join(L) + "\n")
+    print(f"wrote {out_dir / 'tuning.md'}")
+    return 0
+
+
+if __name__ == "__main__":  # python -m auv_ppc.robustness tuning SPEC RESULT OUT_DIR DB
+    import sys
+
+    if len(sys.argv) == 6 and sys.argv[1] == "tuning":
+        spec, result, out, db = (Path(a) for a in sys.argv[2:6])
+        raise SystemExit(tuning_main(spec, result, out, db))
+    raise SystemExit(
+        "usage: python -m auv_ppc.robustness tuning SPEC.json RESULT.json OUT_DIR STUDIES.sqlite3"
+    )
