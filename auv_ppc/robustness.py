@@ -449,7 +449,7 @@ def tuning_main(spec_path: Path, result_path: Path, out_dir: Path, store_path: P
     horizon = spec.scenarios[0].set.get("duration")
     L = ["# Tuning: the smallest-input gains that hold both paper cases\n"]
     L.append(
-        f"Found by `auv-ppc tune {spec_path.name} --workers 2 --out {out_dir.name}/tuned-paper-case-1.json` "
+        f"Found by `auv-ppc tune {spec_path} --workers 2 --out {out_dir}/tuned-paper-case-1.json` "
         f"({result['trials']} trials, "
         f"{result['feasible']} feasible), over **{horizon:g} s**, not 500 s: a 500 s run of the paper's "
         "law with gains that hold costs ~135 s of CPU (the chatter stiffens the loop as the funnels "
