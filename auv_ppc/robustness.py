@@ -327,7 +327,7 @@ def render(cs: list[Cell], figs: dict[str, str], quick: bool, duration: float | 
     for base in dict.fromkeys(c.base for c in cs):
         L.append(_headline(base, [c for c in cs if c.base == base]))
     L.append("")
-    L.append(CLAIM.strip() + "\n")
+    L += claim(cs)
     for base in dict.fromkeys(c.base for c in cs):
         mine = [c for c in cs if c.base == base]
         L.append(f"## {base}\n")
@@ -345,15 +345,41 @@ def render(cs: list[Cell], figs: dict[str, str], quick: bool, duration: float | 
     return "\n".join(L) + "\n"
 
 
-CLAIM = """
-**How far the paper's claim goes here.** The paper claims that the funnels hold despite unknown
-masses and disturbances. In our implementation that is true only in the sense the tables show:
-the demo presets (whose funnels were widened and gains softened, docs/demo-presets.md) are the
-cases to read for tolerance of mass error, currents and initial offsets over a full horizon; the
-paper's own law, even with the fix, is shown over a short horizon only, and its inputs after the
-first second are thousands of newtons (docs/reproduction), so "holds" there says nothing about
-a real vehicle's thrust. Every fraction is over the sampled ranges alone.
-"""
+def _range(fracs: list[float]) -> str:
+    lo, hi = min(fracs), max(fracs)
+    return _pct(lo) if lo == hi else f"{_pct(lo)} to {_pct(hi)}"
+
+
+def claim(cs: list[Cell]) -> list[str]:
+    """How far the claim goes: the fraction held at each level of each perturbation, from the
+    worst base to the best (the tables give each base's)."""
+    levels: dict[str, list[float]] = {}
+    for c in cs:
+        for label, rows in _split(c):
+            t = tally(rows)
+            if t["fraction"] is not None:
+                levels.setdefault(label, []).append(t["fraction"])
+    L = [
+        "**How far the paper's claim goes here.** The paper claims that the funnels hold whatever "
+        "the (bounded) mass error and disturbance, from any initial error inside the funnel. Over "
+        "the ranges sampled, the fraction of samples held, from the worst base to the best:\n"
+    ]
+    L += [f"- {label}: {_range(fr)}" for label, fr in levels.items()]
+    L.append(
+        "\nSo the claim holds here only for small perturbations, and not as a guarantee: where a "
+        "fraction is below 100 % some samples left a funnel (`funnel_exit`) or the integrator "
+        "could not follow the loop (`step_underflow`), although every sample started inside its "
+        "funnel and every disturbance was bounded. The paper's proof also needs what a run does "
+        "not have (unbounded, exactly applied inputs, and gains large enough for the disturbance "
+        "met): the prescribed performance is a property of the closed loop with its gains, not "
+        "of the funnel alone. The paper's own law is shown only with the fix and over "
+        f"{FIX_HORIZON:g} s, and even where it holds its yaw input after the first second is "
+        "thousands of N m (the tables' last column, and docs/reproduction), far beyond a "
+        "plausible thruster: 'held' there says nothing about a real vehicle. The demo presets "
+        "(wider funnels, softer gains: docs/demo-presets.md) are the cases that show what the "
+        "law tolerates over a full horizon.\n"
+    )
+    return L
 
 
 def write_specs(cs: list[Cell], spec_dir: Path) -> None:
