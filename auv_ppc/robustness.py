@@ -439,6 +439,8 @@ def main(
 # --- the tuning finding (issue 11, item 4) ------------------------------------------------------
 
 FIX_GAINS = {"controller.gains.K2": 1200.0, "controller.gains.delta": 0.02}
+#: the tuned gains are run this long too, to see whether they outlast the search's horizon
+CHECK_HORIZON = 120.0
 
 
 def tuning_main(spec_path: Path, result_path: Path, out_dir: Path, store_path: Path, workers: int = 2) -> int:
@@ -464,14 +466,25 @@ def tuning_main(spec_path: Path, result_path: Path, out_dir: Path, store_path: P
                     "vary_seeds": False,
                 }
             )
+    checks = [
+        Study.model_validate(
+            {
+                "name": f"tuning check {base.preset}",
+                "base": {"preset": base.preset, "set": {**base.set, **best, "duration": CHECK_HORIZON}},
+                "vary_seeds": False,
+            }
+        )
+        for base in spec.scenarios
+    ]
     engine = LocalEngine(workers)
     engine.start()
     with StudyStore(store_path) as store:
         try:
-            run_studies(list(studies.values()), store, engine)
+            run_studies([*studies.values(), *checks], store, engine)
         finally:
             engine.close()
         kp = {key: next(store.samples(s.id))[2] for key, s in studies.items()}
+        longer = [(base.preset, next(store.samples(s.id))[2]) for base, s in zip(spec.scenarios, checks)]
     horizon = spec.scenarios[0].set.get("duration")
     L = ["# Tuning: the smallest-input gains that hold both paper cases\n"]
     L.append(
@@ -510,6 +523,18 @@ def tuning_main(spec_path: Path, result_path: Path, out_dir: Path, store_path: P
             f"{g(k.get('max_abs_tau_u_after_1s'))} | {g(k.get('max_abs_tau_r_after_1s'))} | {g(energy)} |"
         )
     L.append("\nThe tuned gains: " + ", ".join(f"`{p}` = {v:.6g}" for p, v in best.items()) + ".\n")
+    outlast = []
+    for preset, k in longer:
+        if k["held"]:
+            outlast.append(f"{preset} holds {CHECK_HORIZON:g} s")
+        else:
+            outlast.append(f"{preset} stops at {k['t_end']:.2f} s ({k['end_cause']})")
+    L.append(
+        f"**Beyond the search's horizon:** run for {CHECK_HORIZON:g} s, "
+        + "; ".join(outlast)
+        + ". A longer search horizon (the budget did not allow it) would be needed for a 500 s "
+        "finding; the fix (K2 = 1200, delta = 0.02) holds 500 s (docs/reproduction).\n"
+    )
     L.append(
         "Run them: `auv-ppc run --scenario docs/tuning/tuned-paper-case-1.json` (Case 1, the horizon "
         "above; the file is `auv-ppc tune --out`'s Scenario). Not shipped as a preset: it is tuned "
