@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         wall_over = r.wall * workers / n - bare
         cpu_over = r.cpu / n - bare_cpu
         print(
-            f"{label}: {r.wall:.1f} s wall, {n / r.wall:.1f} samples/s, {r.held} of {n} held; "
+            f"{label}: {r.wall:.3g} s wall, {n / r.wall:.1f} samples/s, {r.held} of {n} held; "
             f"overhead a sample {1000 * wall_over:+.1f} ms wall ({workers} workers x wall / samples"
             f" - bare), {1000 * cpu_over:+.1f} ms CPU ({r.cpu:.3g} s CPU / samples - bare); "
             f"RSS {r.rss_mark:.0f} MiB at {r.mark} samples, {r.rss_end:.0f} MiB at {n}; after it {load()}"

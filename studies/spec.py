@@ -204,7 +204,10 @@ class Study(_Model):
             for where, value in _probes(axis):
                 try:
                     with_overrides(base, {path: value})
-                except (ValueError, ValidationError) as exc:
+                except ValidationError as exc:
+                    if not _start_only(exc):
+                        errors.append(_detail(("axes", path, *where), value, _reason(exc, path)))
+                except ValueError as exc:
                     errors.append(_detail(("axes", path, *where), value, _reason(exc, path)))
         if errors:
             raise ValidationError.from_exception_data("Study", errors)
@@ -345,6 +348,17 @@ def _resolves(data: dict[str, Any], path: str) -> bool:
             return False
         node = node[k]
     return True
+
+
+def _start_only(exc: ValidationError) -> bool:
+    """Whether the Scenario refused only the start (an initial error outside its funnel).
+
+    That is a property of a draw, not of the spec: an axis over the initial state (the
+    robustness report's offsets) may reach beyond the funnel at an end, and the samples that
+    do are stored as refused (status ``invalid``, with the Scenario's sentence) while the rest
+    run.
+    """
+    return all(e["type"] == "start_outside_funnel" for e in exc.errors())
 
 
 def _reason(exc: ValueError | ValidationError, path: str = "") -> str:

@@ -5,9 +5,12 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Body, Request
+from pydantic import ValidationError
 
 from server.api.deps import ServiceDep
 from server.api.runs import created, scenario_from
+from server.errors import clean_loc
+from server.exceptions import InvalidInput
 from server.model import ErrorDetail
 from server.quotas import client_key
 from server.schemas import ComparePublic, RunCreateBody
@@ -39,7 +42,12 @@ async def compare(
     with law ``ppc`` (32), one with ``com`` (51), as one group; both start or neither does.
     ``control_token`` (also on each run) controls both."""
     sc, options = scenario_from(body)
-    pair = [with_overrides(sc, {"controller.law": law}) for law in ("ppc", "com")]
+    try:
+        pair = [with_overrides(sc, {"controller.law": law}) for law in ("ppc", "com")]
+    except ValidationError as exc:
+        # a scenario valid for one law only: the comparison law may start outside the funnel,
+        # the paper's law may not (Scenario._starts_inside_funnel)
+        raise InvalidInput([(("body", *clean_loc(e["loc"])), e["msg"]) for e in exc.errors()]) from None
     views = await service.create_group(pair, options, client=client_key(request))
     ppc, com = views
     assert ppc.group is not None

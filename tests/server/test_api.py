@@ -329,6 +329,19 @@ def test_live_gain_change_pause_and_resume_over_rest(client):
     assert client.post("/api/runs/nope/pause").status_code == 404
 
 
+def test_compare_refuses_a_start_only_the_comparison_law_accepts_with_a_422(client):
+    # the comparison law may start outside the funnel, the paper's law may not: the pair is
+    # refused naming the start, and nothing runs
+    body = {"preset": "paper-case-1-com", "overrides": {"duration": 1, "initial.eta": [40.0, 0.0, 0.0]}}
+    alone = client.post("/api/runs", json={**body, "speed": "max"})
+    assert alone.status_code == 201, alone.text
+    wait_status(client, alone.json()["id"], ("finished", "diverged"))
+    r = client.post("/api/compare", json=body)
+    assert r.status_code == 422, r.text
+    (item,) = r.json()["detail"]
+    assert item["loc"] == ["body", "initial", "eta"] and "e_x = 40 m is outside its funnel" in item["msg"]
+
+
 def test_compare_starts_both_laws_on_the_same_scenario(client):
     r = client.post("/api/compare", json={"preset": DEMO, "overrides": {"duration": 2}, "speed": "max"})
     assert r.status_code == 201, r.text

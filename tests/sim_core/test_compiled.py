@@ -64,7 +64,10 @@ T = 3.7  # s, any time off the start
     ids=lambda v: v["kind"] if isinstance(v, dict) else "",
 )
 def test_reference_fields_land_in_the_slots_the_reference_reads(ref, expected):
-    p, tab = compiled.compile_scenario(Scenario(reference=ref, disturbance={"kind": "none"}))
+    # the default start (-2, 2) is outside the funnel around some of these references, which
+    # the Scenario refuses; only the reference's slots are read here
+    sc = Scenario.from_record({"reference": ref, "disturbance": {"kind": "none"}})
+    p, tab = compiled.compile_scenario(sc)
     got = position_reference(T, p, tab)[:2]
     # the same formulas, evaluated in another order at most: a few ulps of ~20 m; distinct
     # field values, so a field written to another kind's or another field's slot fails

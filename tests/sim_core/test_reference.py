@@ -30,7 +30,9 @@ REFERENCES = {
 
 
 def _compiled(ref):
-    return compile_scenario(Scenario(reference=ref, disturbance={"kind": "none"}))
+    # the default start (-2, 2) is outside the funnel around some of these references, which
+    # the Scenario refuses; only the reference's slots are read here
+    return compile_scenario(Scenario.from_record({"reference": ref, "disturbance": {"kind": "none"}}))
 
 
 def _knots(tab, p):

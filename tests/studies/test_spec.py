@@ -241,3 +241,25 @@ def test_values_valid_alone_but_not_together_make_an_invalid_sample_not_a_crash(
     assert kpis["status"] == "invalid" and kpis["end_cause"] == "invalid" and kpis["held"] is False
     assert "ebar_inf (2.5) must be <= ebar0 (2.0)" in kpis["reason"]
     assert run_sample(s.model_dump_json(), 0)[2]["status"] == "finished"
+
+
+def test_an_axis_reaching_a_start_outside_the_funnel_is_a_study_whose_samples_there_are_refused():
+    from studies.engines import run_sample
+
+    # demo-sinusoid's x funnel starts at (-5, 3) m around e_x(0) = -2 m: x(0) = 4 is outside.
+    # That is the draw's fault, not the spec's: the study is accepted and that sample is
+    # stored refused with the Scenario's sentence, the other runs
+    s = Study.model_validate(
+        {
+            "base": {"preset": "demo-sinusoid", "set": {"duration": 1}},
+            "axes": {"initial.eta.0": {"grid": [-2.0, 4.0]}},
+        }
+    )
+    refused = run_sample(s.model_dump_json(), 1)[2]
+    assert refused["status"] == "invalid" and refused["held"] is False
+    assert "e_x = 4 m is outside its funnel" in refused["reason"]
+    assert run_sample(s.model_dump_json(), 0)[2]["status"] == "finished"
+    # any other refusal at an end still refuses the study, naming the axis
+    with pytest.raises(ValidationError, match="initial.eta.0"):
+        far = {"initial.eta.0": {"grid": [1e5]}}
+        Study.model_validate({"base": {"preset": "demo-sinusoid"}, "axes": far})
