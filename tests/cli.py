@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 
 def auv_ppc(args, env, cwd, timeout: float = 300) -> subprocess.CompletedProcess:
@@ -16,3 +18,13 @@ def auv_ppc(args, env, cwd, timeout: float = 300) -> subprocess.CompletedProcess
         cwd=cwd,
         timeout=timeout,
     )
+
+
+def quick_report(command: str, duration: float, out: Path, data: Path) -> subprocess.CompletedProcess:
+    """``auv-ppc COMMAND --quick`` (reproduce, robustness) with runs of ``duration`` s on a
+    local pool of 2, its report into ``out`` and its study store in ``data``; it must succeed."""
+    env = {k: v for k, v in os.environ.items() if k != "AUV_PPC_DASK_SCHEDULER"}
+    args = [command, "--quick", "--duration", str(duration), "--out-dir", str(out)]
+    proc = auv_ppc([*args, "--data-dir", str(data), "--workers", "2"], env, out)
+    assert proc.returncode == 0, proc.stderr
+    return proc

@@ -11,7 +11,7 @@ import pytest
 from auv_ppc.reproduce import all_groups
 from studies.spec import load_study
 from studies.store import StudyStore
-from tests.cli import auv_ppc
+from tests.cli import auv_ppc, quick_report
 
 pytestmark = pytest.mark.timeout(600)
 
@@ -22,10 +22,7 @@ DURATION = 2.0  # s: every run of the report this long (the pipeline, not its nu
 def report(tmp_path_factory):
     out = tmp_path_factory.mktemp("repro")
     data = tmp_path_factory.mktemp("data")
-    env = {k: v for k, v in os.environ.items() if k != "AUV_PPC_DASK_SCHEDULER"}
-    args = ["reproduce", "--quick", "--duration", str(DURATION), "--out-dir", str(out)]
-    proc = auv_ppc([*args, "--data-dir", str(data), "--workers", "2"], env, out)
-    assert proc.returncode == 0, proc.stderr
+    proc = quick_report("reproduce", DURATION, out, data)
     return out, data, proc
 
 

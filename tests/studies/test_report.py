@@ -3,15 +3,13 @@ Studies that `study run` takes, and every number of its tables is the study stor
 
 from __future__ import annotations
 
-import os
-
 import pytest
 
 from auv_ppc.robustness import QUICK_SAMPLES, _split, cells, tally
 from studies.kpis import wilson
 from studies.spec import load_study
 from studies.store import StudyStore
-from tests.cli import auv_ppc
+from tests.cli import quick_report
 
 pytestmark = pytest.mark.timeout(600)
 
@@ -22,10 +20,7 @@ DURATION = 2.0  # s: every sample this long (the pipeline, not its numbers)
 def report(tmp_path_factory):
     out = tmp_path_factory.mktemp("rob")
     data = tmp_path_factory.mktemp("data")
-    env = {k: v for k, v in os.environ.items() if k != "AUV_PPC_DASK_SCHEDULER"}
-    args = ["robustness", "--quick", "--duration", str(DURATION), "--out-dir", str(out)]
-    proc = auv_ppc([*args, "--data-dir", str(data), "--workers", "2"], env, out)
-    assert proc.returncode == 0, proc.stderr
+    quick_report("robustness", DURATION, out, data)
     return out, data
 
 
