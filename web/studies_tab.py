@@ -256,6 +256,10 @@ class StudiesTab:
             "Draws per point", 1, min=1, max=1000, step=1, hint="Monte Carlo draws at each grid point"
         )
         self.seed = gui.add_number("Study seed", 0, min=0, max=2**31 - 1, step=1)
+        # how many runs Run will start, as the inputs stand (the server's own reading of them)
+        self.size_md = gui.add_markdown(self.size_text())
+        for handle in (*(h for axis in self.axis_in for h in axis), self.draws):
+            handle.on_update(lambda _: setattr(self.size_md, "content", self.size_text()))
         self.run_btn = gui.add_button("Run study", color="green", icon=viser.Icon.PLAYER_PLAY)
         self.cancel_btn = gui.add_button(
             "Cancel study", color="red", icon=viser.Icon.PLAYER_STOP, disabled=True
@@ -357,6 +361,18 @@ class StudiesTab:
                     asyncio.run_coroutine_threadsafe(self._cancel(job_id, which, quiet=True), self.loop)
 
     # --- a study ---------------------------------------------------------------------------
+
+    def size_text(self) -> str:
+        """ "Run starts 2 x 2 = 4 samples": the grid's points per axis times the draws."""
+        factors = [
+            max(1, int(points.value))
+            for path, kind, _, points in self.axis_in
+            if path.value != NO_AXIS and kind.value == GRID
+        ]
+        draws = max(1, int(self.draws.value))
+        if draws > 1 or not factors:
+            factors.append(draws)
+        return f"Run starts {' x '.join(map(str, factors))} = {math.prod(factors)} samples."
 
     def spec(self) -> Study:
         """The Study the inputs describe (ValidationError naming the field)."""

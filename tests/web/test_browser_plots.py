@@ -8,6 +8,7 @@ there as plots-*.png too.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import re
 import shutil
@@ -15,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
 from tests.server.conftest import wait_for
 from tests.web import test_browser
@@ -294,5 +296,6 @@ def test_compare_reaches_every_panel_and_the_full_run_zooms_and_reads_at_full_ra
     wait_for(lambda: "e_y, comparison (51)" in legend_labels(rate_plot), 10, 0.2, "both laws at full rate")
     keep_shot(page, "plots-fullrate.png")
     stop = page.get_by_role("button", name="Stop").first
-    if stop.is_enabled():  # the pair may have ended (its 300 s) on a fast machine
-        stop.click()
+    if stop.is_enabled():  # the pair may have ended (its 300 s) on a fast machine,
+        with contextlib.suppress(PlaywrightTimeout):  # also between the check and the click
+            stop.click(timeout=5_000)

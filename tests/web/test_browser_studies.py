@@ -46,6 +46,8 @@ def test_a_tiny_study_from_the_tab_runs_to_done_and_says_its_fraction_held(brows
         number(page, "Run length (s)", "3")
         number(page, "Axis 1 points", "2")
         number(page, "Axis 2 points", "2")
+        # the server has read the inputs before Run (a click could overtake them)
+        page.get_by_text("Run starts 2 x 2 = 4 samples.").wait_for()
         page.get_by_role("button", name="Run study").click()
         page.get_by_text("Done").wait_for(timeout=120_000)
         text = page.get_by_text("of 4 samples").first.inner_text()
