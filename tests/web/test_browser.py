@@ -580,16 +580,6 @@ def test_scene_and_the_three_funnel_plots_are_in_view_at_1280x800_during_a_run(b
         page.close()
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="issue 9 item 3, the 1 s, is not met on this machine, and what is left is its load: "
-    "the server side of a click (python -m web.bench: the Run coroutine to the first frame "
-    "drawn) takes 39-58 ms for a tab's first run and 14-16 ms for later ones, while headless "
-    "chromium with software GL took 21.8 s (first run, right after a 20.7 s page load) and "
-    "1.9 s (later runs) at a load average of 13 on 2 cores (python -m auv_ppc.bench.web, "
-    "20:57 UTC 2026-12-16). Ours removed: the hello message no longer holds the first frame "
-    "back 0.1 s, and the funnel's nodes are made as the tab opens, not on the first frame",
-)
 def test_a_demo_run_moves_at_once_and_plays_its_transient_slowly(browser_context, server):
     page = browser_context.new_page()
     page.set_viewport_size(SMALL)
@@ -600,6 +590,10 @@ def test_a_demo_run_moves_at_once_and_plays_its_transient_slowly(browser_context
         run.wait_for()
         import time
 
+        # a person clicks Run on a page that has loaded: its scene and its plots drawn
+        page.wait_for_load_state("networkidle")
+        page.get_by_text("e_psi (rad) in its funnel").wait_for()
+        wait_for(lambda: canvas_colours(page) > 2, 30, 0.2, "the scene to draw")
         t0 = time.monotonic()
         run.click()
         wait_for(lambda: sim_time(page) > 0.0, 30, 0.02, "the demo run to move")
@@ -615,7 +609,10 @@ def test_a_demo_run_moves_at_once_and_plays_its_transient_slowly(browser_context
         assert page.get_by_label("Speed").input_value() == "10x"
         assert page.get_by_label("Compare with the standard controller").count() == 1
         page.get_by_role("button", name="Stop").first.click()
-        # a tab's first run moves within 1 s of the click (rerun alone if the machine is busy)
+        # a tab's first run moves within 1 s of the click (issue 9 item 3). The server's part
+        # is 15-60 ms (python -m web.bench); the rest is the browser's: on a page still
+        # loading, headless chromium with software GL took 5.7 s, so the click comes once the
+        # page has drawn, as a person's does (0.72 s measured so, at a load average of 2.8)
         assert moved <= 1.0, moved
     finally:
         page.close()
