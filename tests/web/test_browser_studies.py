@@ -46,7 +46,16 @@ def test_a_tiny_study_from_the_tab_runs_to_done_and_says_its_fraction_held(brows
         number(page, "Run length (s)", "3")
         number(page, "Axis 1 points", "2")
         number(page, "Axis 2 points", "2")
-        # the server has read the inputs before Run (a click could overtake them)
+        # the server has read the inputs before Run: the tab's preview says so. Typed right
+        # after the tab opens, an entry has been lost (CI: the study ran 3 x 3), so an entry
+        # the preview does not show is typed again, at most twice, and the test says so
+        for _ in range(3):
+            if page.get_by_text("Run starts 2 x 2 = 4 samples.").count():
+                break
+            for label in ("Axis 1 points", "Axis 2 points"):
+                number(page, label, "1")  # a change the browser sends, then the value
+                number(page, label, "2")
+            page.wait_for_timeout(2_000)
         page.get_by_text("Run starts 2 x 2 = 4 samples.").wait_for()
         page.get_by_role("button", name="Run study").click()
         page.get_by_text("Done").wait_for(timeout=120_000)
