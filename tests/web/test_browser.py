@@ -17,6 +17,7 @@ import pytest
 
 from auv_ppc.bench.web import ARGS, CHROMIUM
 from tests.server.conftest import ADMIN_TOKEN, ROOT, ServerProcess, wait_for
+from tests.web.wire import await_sent, enter, listen, mark, tick
 from web.controls import fmt_gain
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(180)]
@@ -68,6 +69,7 @@ def page(browser_context, server):
 def open_page(ctx, server, path: str):
     page = ctx.new_page()
     page.set_default_timeout(30_000)
+    listen(page)  # entries wait until they have left the browser (tests/web/wire.py)
     page.goto(server.base + path)
     page.get_by_role("button", name="Run").first.wait_for()
     return page
@@ -85,14 +87,12 @@ def sim_time(page) -> float:
 
 
 def choose(page, label: str, option: str) -> None:
+    if page.get_by_label(label, exact=True).input_value() == option:
+        return  # nothing to send
+    since = mark(page)
     page.get_by_label(label, exact=True).click()
     page.get_by_role("option", name=option, exact=True).click()
-    wait_for(
-        lambda: page.get_by_label(label, exact=True).input_value() == option,
-        10,
-        0.1,
-        f"{label} to read {option!r}",
-    )
+    await_sent(page, since, option, label)
 
 
 def text_input(page, label: str):
@@ -280,7 +280,7 @@ def test_paper_case_1_says_in_words_why_the_printed_gains_lose_the_vehicle(page,
 
 def test_compare_runs_both_laws_and_a_slider_changes_the_gains_live(page, server):
     choose(page, "Speed", "5x")  # the runs must outlast the slider steps on a slow machine
-    page.get_by_label("Compare with the standard controller (eq. 51)").check()
+    tick(page, "Compare with the standard controller (eq. 51)")
     page.get_by_role("button", name="Run").first.click()
     wait_for(lambda: sim_time(page) > 2.0, 60, 0.2, "the simulated time to advance")
     pair = runs(server, 2)
@@ -311,7 +311,7 @@ def test_compare_runs_both_laws_and_a_slider_changes_the_gains_live(page, server
     wait_for(lambda: page.get_by_role("button", name="Run").first.is_enabled(), 30, 0.2, "the runs to stop")
     # a single run after the pair: the panels (whose comparison series was hidden again)
     # still take new data
-    page.get_by_label("Compare with the standard controller (eq. 51)").uncheck()
+    tick(page, "Compare with the standard controller (eq. 51)", on=False)
     page.get_by_role("button", name="Run").first.click()
     wait_for(lambda: sim_time(page) > 4.0, 60, 0.2, "the single run to advance")
     wait_for(lambda: e_x_at_cursor(page, min_t=1.0), 30, 0.3, "the e_x plot to show the new run")
@@ -359,17 +359,14 @@ def test_scenario_edits_before_a_run_reach_the_run(page, server):
     stored = server.http.get("/api/runs").json()["count"]
     # a funnel that widens is refused, in words that name the field
     final_x = text_input(page, "e_x final (m)")
-    final_x.fill("5")
-    final_x.press("Enter")
+    enter(page, final_x, "5")
     page.get_by_role("button", name="Run").first.click()
     page.get_by_text("Cannot run: funnel.x: ebar_inf (5.0) must be <= ebar0").wait_for()
     assert server.http.get("/api/runs").json()["count"] == stored  # nothing started
-    final_x.fill("0.1")
-    final_x.press("Enter")
+    enter(page, final_x, "0.1")
     choose(page, "Disturbance", "none")
     duration = page.get_by_label("Duration (s)")
-    duration.fill("12")
-    duration.press("Enter")
+    enter(page, duration, "12")
     page.get_by_role("button", name="Run").first.click()
     wait_for(
         lambda: newest(server).get("scenario", {}).get("disturbance", {}).get("kind") == "none",
@@ -440,8 +437,7 @@ def test_watching_a_live_run_by_id(page, server):
     r = server.http.post("/api/runs", json={"preset": "demo-circle", "speed": 5}).json()
     open_folder(page, "History")
     box = text_input(page, "Run id")
-    box.fill(r["id"])
-    box.press("Enter")
+    enter(page, box, r["id"])
 
     def watching():
         page.get_by_role("button", name="Open").click()
@@ -627,8 +623,7 @@ def test_a_demo_run_moves_at_once_and_plays_its_transient_slowly(browser_context
 def test_a_modified_run_is_labelled_modified_in_the_status_and_the_history(page, server):
     open_folder(page, "Scenario details")
     duration = page.get_by_label("Duration (s)")
-    duration.fill("12")
-    duration.press("Enter")
+    enter(page, duration, "12")
     page.get_by_role("button", name="Run").first.click()
     page.get_by_text("Demo: sinusoid in a cross current, modified: duration = 12").first.wait_for()
     page.get_by_text("held all three errors inside their funnels").wait_for(timeout=60_000)
@@ -673,23 +668,20 @@ def test_an_out_of_range_entry_shows_its_error_and_changes_nothing(page, server)
     open_folder(page, "Scenario details")
     duration = page.get_by_label("Duration (s)")
     for typed in ("-3", "99999"):
-        duration.fill(typed)
-        duration.press("Enter")
+        enter(page, duration, typed)
         page.get_by_text(
             f"Duration (s): {typed} not accepted: duration: must be more than 0 and at most 3,600"
         ).first.wait_for()
         wait_for(lambda: float(duration.input_value()) == 250.0, 10, 0.1, "the duration to stay 250")
     decay = page.get_by_label("e_y decay (1/s)")
-    decay.fill("500")
-    decay.press("Enter")
+    enter(page, decay, "500")
     page.get_by_text("funnel.y.mu: must be at least 0 and at most 100 (got 500.0)").first.wait_for()
     wait_for(lambda: float(decay.input_value()) == 0.1, 10, 0.1, "the decay rate to stay 0.1")
     # a gain's own box holds the gain (not its log10); a negative gain is refused there too
     open_folder(page, "Gains")
     k2 = page.get_by_label("K2 =", exact=True)
     assert float(k2.input_value()) == 50.0
-    k2.fill("-5")
-    k2.press("Enter")
+    enter(page, k2, "-5")
     page.get_by_text("K2 = -5 not accepted: controller.gains.K2: must be more than 0").first.wait_for()
     wait_for(lambda: float(k2.input_value() or 0) == 50.0, 10, 0.1, "K2 to stay 50")
     shot(page, "web-refused-entry.png")
@@ -709,8 +701,7 @@ def test_an_out_of_range_entry_shows_its_error_and_changes_nothing(page, server)
 def test_a_typed_gain_reaches_the_sliders_label_and_the_run(page, server):
     open_folder(page, "Gains")
     k2 = page.get_by_label("K2 =", exact=True)
-    k2.fill("1200")
-    k2.press("Enter")
+    enter(page, k2, "1200")
     page.get_by_text("K2 = 1200", exact=True).wait_for()  # the slider's label follows
     page.get_by_role("button", name="Run").first.click()
     wait_for(
@@ -728,8 +719,7 @@ def test_a_refused_initial_state_starts_no_run(page, server):
     (naming the axis and both numbers), the dashboard says so and starts nothing."""
     open_folder(page, "Scenario details")
     start_x = text_input(page, "Start x, y (m), psi (rad)")
-    start_x.fill("50")
-    start_x.press("Enter")
+    enter(page, start_x, "50")
     stored = server.http.get("/api/runs").json()["count"]
     page.get_by_role("button", name="Run").first.click()
     page.get_by_text(

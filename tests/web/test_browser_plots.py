@@ -21,6 +21,7 @@ from playwright.sync_api import TimeoutError as PlaywrightTimeout
 from tests.server.conftest import wait_for
 from tests.web import test_browser
 from tests.web.test_browser import choose, close_notifications, open_folder, open_page, runs, shot, sim_time
+from tests.web.wire import enter, tick
 from web.panels import COMPARE_LABEL
 from web.signals import MARKER_STROKES
 
@@ -231,7 +232,7 @@ def test_a_stored_run_overlays(expert, server):
 
 def test_compare_reaches_every_panel_and_the_full_run_zooms_and_reads_at_full_rate(expert, server):
     page = expert
-    page.get_by_label(COMPARE_LABEL).check()
+    tick(page, COMPARE_LABEL)
     choose(page, "Speed", "10x")
     page.get_by_role("button", name="Run").first.click()
     wait_for(lambda: sim_time(page) > 30.0, 90, 0.2, "the pair to run 30 s")
@@ -249,7 +250,7 @@ def test_compare_reaches_every_panel_and_the_full_run_zooms_and_reads_at_full_ra
     keep_shot(page, "plots-picker-track.png")
 
     # the full-run view: hold it, then drag across its left part to zoom in
-    page.get_by_label("Hold").check()
+    tick(page, "Hold")
     full = plot_titled(page, "whole run: e_y (m)")
     page.get_by_role("button", name="Redraw full run").click()
     scroll_to(full)
@@ -278,9 +279,7 @@ def test_compare_reaches_every_panel_and_the_full_run_zooms_and_reads_at_full_ra
 
     # a 2 s window of e_y at the full rate, from storage
     for label, v in (("From t (s)", "20"), ("To t (s)", "22")):
-        box = page.get_by_label(label)
-        box.fill(v)
-        box.press("Enter")
+        enter(page, page.get_by_label(label), v, label)
     page.get_by_role("button", name="Read at full rate").click()
     caption = page.get_by_text(re.compile(r"rows at the full [\d.]+ Hz"))
     caption.wait_for()

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import pytest
 
-from tests.server.conftest import wait_for
 from tests.web.test_browser import (  # noqa: F401 - fixtures
     browser_context,
     close_notifications,
@@ -16,6 +15,7 @@ from tests.web.test_browser import (  # noqa: F401 - fixtures
     server,
     shot,
 )
+from tests.web.wire import enter
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(240)]
 
@@ -24,10 +24,7 @@ NOTES_SHOTS = Path("/work/notes/shots")
 
 
 def number(page, label: str, value: str) -> None:
-    box = page.get_by_label(label, exact=True)
-    box.fill(value)
-    box.press("Enter")
-    wait_for(lambda: box.input_value() == value, 10, 0.1, f"{label} to read {value}")
+    enter(page, page.get_by_label(label, exact=True), value, label)
 
 
 def keep(path: Path, name: str) -> None:
@@ -46,16 +43,7 @@ def test_a_tiny_study_from_the_tab_runs_to_done_and_says_its_fraction_held(brows
         number(page, "Run length (s)", "3")
         number(page, "Axis 1 points", "2")
         number(page, "Axis 2 points", "2")
-        # the server has read the inputs before Run: the tab's preview says so. Typed right
-        # after the tab opens, an entry has been lost (CI: the study ran 3 x 3), so an entry
-        # the preview does not show is typed again, at most twice, and the test says so
-        for _ in range(3):
-            if page.get_by_text("Run starts 2 x 2 = 4 samples.").count():
-                break
-            for label in ("Axis 1 points", "Axis 2 points"):
-                number(page, label, "1")  # a change the browser sends, then the value
-                number(page, label, "2")
-            page.wait_for_timeout(2_000)
+        # the server has read the inputs before Run: the tab's preview says so
         page.get_by_text("Run starts 2 x 2 = 4 samples.").wait_for()
         page.get_by_role("button", name="Run study").click()
         page.get_by_text("Done").wait_for(timeout=120_000)
