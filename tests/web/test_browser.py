@@ -11,13 +11,14 @@ import io
 import os
 import re
 import tempfile
+import time
 from pathlib import Path
 
 import pytest
 
 from auv_ppc.bench.web import ARGS, CHROMIUM
 from tests.server.conftest import ADMIN_TOKEN, ROOT, ServerProcess, wait_for
-from tests.web.wire import await_sent, enter, listen, mark, tick
+from tests.web.wire import await_sent, enter, listen, mark, press, tick
 from web.controls import fmt_gain
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(180)]
@@ -223,7 +224,7 @@ def test_first_visit_is_demo_mode_and_a_later_visit_is_not(browser_context, serv
 def test_demo_run_advances_time_and_the_e_x_plot_receives_data(browser_context, server):
     page = open_page(browser_context, server, "/?demo=1")
     try:
-        page.get_by_role("button", name="Run").first.click()
+        press(page, page.get_by_role("button", name="Run").first, "Run")
         wait_for(lambda: sim_time(page) > 5.0, 60, 0.2, "the simulated time to advance")
         assert page.get_by_text("Running Demo: sinusoid").is_visible()
         # Stop at once: the demo runs 25 s at 10x, and on a slow machine (software GL, two
@@ -248,7 +249,7 @@ def test_demo_run_advances_time_and_the_e_x_plot_receives_data(browser_context, 
 
 def test_paper_case_1_says_in_words_why_the_printed_gains_lose_the_vehicle(page, server):
     choose(page, "Scenario", "Paper, Case 1 (printed gains)")
-    page.get_by_role("button", name="Run").first.click()
+    press(page, page.get_by_role("button", name="Run").first, "Run")
     page.get_by_text("The paper's law lost the vehicle").wait_for(timeout=90_000)
     assert page.get_by_text("outran the additional control").is_visible()
     assert sim_time(page) > 1.0
@@ -264,7 +265,7 @@ def test_paper_case_1_says_in_words_why_the_printed_gains_lose_the_vehicle(page,
     page.get_by_text("Gains set: K2 = 1200, delta = 0.02").wait_for()
     open_folder(page, "Gains")
     page.get_by_text("K2 = 1200", exact=True).wait_for()
-    page.get_by_role("button", name="Run").first.click()
+    press(page, page.get_by_role("button", name="Run").first, "Run")
     wait_for(
         lambda: newest(server).get("scenario", {}).get("controller", {}).get("gains", {}).get("K2") == 1200.0,
         30,
@@ -281,7 +282,7 @@ def test_paper_case_1_says_in_words_why_the_printed_gains_lose_the_vehicle(page,
 def test_compare_runs_both_laws_and_a_slider_changes_the_gains_live(page, server):
     choose(page, "Speed", "5x")  # the runs must outlast the slider steps on a slow machine
     tick(page, "Compare with the standard controller (eq. 51)")
-    page.get_by_role("button", name="Run").first.click()
+    press(page, page.get_by_role("button", name="Run").first, "Run")
     wait_for(lambda: sim_time(page) > 2.0, 60, 0.2, "the simulated time to advance")
     pair = runs(server, 2)
     assert sorted(r["scenario"]["controller"]["law"] for r in pair) == ["com", "ppc"]
@@ -312,7 +313,7 @@ def test_compare_runs_both_laws_and_a_slider_changes_the_gains_live(page, server
     # a single run after the pair: the panels (whose comparison series was hidden again)
     # still take new data
     tick(page, "Compare with the standard controller (eq. 51)", on=False)
-    page.get_by_role("button", name="Run").first.click()
+    press(page, page.get_by_role("button", name="Run").first, "Run")
     wait_for(lambda: sim_time(page) > 4.0, 60, 0.2, "the single run to advance")
     wait_for(lambda: e_x_at_cursor(page, min_t=1.0), 30, 0.3, "the e_x plot to show the new run")
     page.get_by_role("button", name="Stop").first.click()
@@ -329,10 +330,10 @@ def test_two_tabs_run_independently(browser_context, server):
         # a benchmark found A's 275 s run already finished), or Stop finds A ended
         choose(a, "Speed", "1x")
         choose(b, "Speed", "1x")
-        a.get_by_role("button", name="Run").first.click()
+        press(a, a.get_by_role("button", name="Run").first, "Run")
         wait_for(lambda: sim_time(a) > 1.0, 60, 0.2, "tab A's run to advance")
         assert sim_time(b) == 0.0  # B shows nothing of A's run
-        b.get_by_role("button", name="Run").first.click()
+        press(b, b.get_by_role("button", name="Run").first, "Run")
         wait_for(lambda: sim_time(b) > 1.0, 60, 0.2, "tab B's run to advance")
         live = {r["scenario"]["name"]: r for r in runs(server, 2)}
         assert set(live) == {"demo-circle", "demo-sinusoid"}
@@ -360,14 +361,14 @@ def test_scenario_edits_before_a_run_reach_the_run(page, server):
     # a funnel that widens is refused, in words that name the field
     final_x = text_input(page, "e_x final (m)")
     enter(page, final_x, "5")
-    page.get_by_role("button", name="Run").first.click()
+    press(page, page.get_by_role("button", name="Run").first, "Run")
     page.get_by_text("Cannot run: funnel.x: ebar_inf (5.0) must be <= ebar0").wait_for()
     assert server.http.get("/api/runs").json()["count"] == stored  # nothing started
     enter(page, final_x, "0.1")
     choose(page, "Disturbance", "none")
     duration = page.get_by_label("Duration (s)")
     enter(page, duration, "12")
-    page.get_by_role("button", name="Run").first.click()
+    press(page, page.get_by_role("button", name="Run").first, "Run")
     wait_for(
         lambda: newest(server).get("scenario", {}).get("disturbance", {}).get("kind") == "none",
         30,
@@ -452,7 +453,7 @@ def test_watching_a_live_run_by_id(page, server):
 def test_pause_holds_the_simulated_time_and_resume_and_reset_work(page, server):
     # 5x: the run must still be live when Reset is pressed (at 10x it ends after 25 s)
     choose(page, "Speed", "5x")
-    page.get_by_role("button", name="Run").first.click()
+    press(page, page.get_by_role("button", name="Run").first, "Run")
     wait_for(lambda: sim_time(page) > 2.0, 60, 0.2, "the simulated time to advance")
     run_id = newest(server)["id"]
     page.get_by_role("button", name="Pause").first.click()
@@ -576,12 +577,6 @@ def test_scene_and_the_three_funnel_plots_are_in_view_at_1280x800_during_a_run(b
         page.close()
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="issue 9 item 3's 1 s is met here (0.72 s clicked after the page drew, load 2.8) "
-    "but not yet shown under CI: the last CI (before the click waited for the page) took "
-    "longer; the other checks of this test are not what is expected to fail",
-)
 def test_a_demo_run_moves_at_once_and_plays_its_transient_slowly(browser_context, server):
     page = browser_context.new_page()
     page.set_viewport_size(SMALL)
@@ -590,8 +585,6 @@ def test_a_demo_run_moves_at_once_and_plays_its_transient_slowly(browser_context
         page.goto(server.base + "/?demo=1")
         run = page.get_by_role("button", name="Run").first
         run.wait_for()
-        import time
-
         # a person clicks Run on a page that has loaded: its scene and its plots drawn
         page.wait_for_load_state("networkidle")
         page.get_by_text("e_psi (rad) in its funnel").wait_for()
@@ -624,7 +617,7 @@ def test_a_modified_run_is_labelled_modified_in_the_status_and_the_history(page,
     open_folder(page, "Scenario details")
     duration = page.get_by_label("Duration (s)")
     enter(page, duration, "12")
-    page.get_by_role("button", name="Run").first.click()
+    press(page, page.get_by_role("button", name="Run").first, "Run")
     page.get_by_text("Demo: sinusoid in a cross current, modified: duration = 12").first.wait_for()
     page.get_by_text("held all three errors inside their funnels").wait_for(timeout=60_000)
     open_folder(page, "History")
@@ -687,7 +680,7 @@ def test_an_out_of_range_entry_shows_its_error_and_changes_nothing(page, server)
     shot(page, "web-refused-entry.png")
     # nothing changed: the run is the preset's, not labelled modified
     stored = server.http.get("/api/runs").json()["count"]
-    page.get_by_role("button", name="Run").first.click()
+    press(page, page.get_by_role("button", name="Run").first, "Run")
     wait_for(lambda: server.http.get("/api/runs").json()["count"] == stored + 1, 30, 0.2, "the run")
     run = newest(server)
     assert run["scenario"]["duration"] == 250.0  # the preset's
@@ -703,7 +696,7 @@ def test_a_typed_gain_reaches_the_sliders_label_and_the_run(page, server):
     k2 = page.get_by_label("K2 =", exact=True)
     enter(page, k2, "1200")
     page.get_by_text("K2 = 1200", exact=True).wait_for()  # the slider's label follows
-    page.get_by_role("button", name="Run").first.click()
+    press(page, page.get_by_role("button", name="Run").first, "Run")
     wait_for(
         lambda: newest(server).get("scenario", {}).get("controller", {}).get("gains", {}).get("K2") == 1200.0,
         30,
@@ -721,7 +714,7 @@ def test_a_refused_initial_state_starts_no_run(page, server):
     start_x = text_input(page, "Start x, y (m), psi (rad)")
     enter(page, start_x, "50")
     stored = server.http.get("/api/runs").json()["count"]
-    page.get_by_role("button", name="Run").first.click()
+    press(page, page.get_by_role("button", name="Run").first, "Run")
     page.get_by_text(
         re.compile(r"Cannot run: initial\.eta: the initial error e_x = .* is outside its funnel")
     ).first.wait_for()

@@ -21,7 +21,7 @@ from playwright.sync_api import TimeoutError as PlaywrightTimeout
 from tests.server.conftest import wait_for
 from tests.web import test_browser
 from tests.web.test_browser import choose, close_notifications, open_folder, open_page, runs, shot, sim_time
-from tests.web.wire import enter, tick
+from tests.web.wire import enter, press, tick
 from web.panels import COMPARE_LABEL
 from web.signals import MARKER_STROKES
 
@@ -150,7 +150,7 @@ def gain_events(server, run_id: str) -> list[float]:
 def test_a_gain_change_draws_a_marker(expert, server):
     page = expert
     choose(page, "Speed", "2x")  # the run must outlast the slider steps on a slow machine
-    page.get_by_role("button", name="Run").first.click()
+    press(page, page.get_by_role("button", name="Run").first, "Run")
     wait_for(lambda: sim_time(page) > 2.0, 60, 0.2, "the run to move")
     run_id = runs(server, 1)[0]["id"]
     close_notifications(page)
@@ -191,7 +191,7 @@ def test_a_gain_change_draws_a_marker(expert, server):
 def test_a_stored_run_overlays(expert, server):
     page = expert
     choose(page, "Speed", "20x")
-    page.get_by_role("button", name="Run").first.click()
+    press(page, page.get_by_role("button", name="Run").first, "Run")
     wait_for(lambda: sim_time(page) > 15.0, 60, 0.2, "the first run to move")
     first = runs(server, 1)[0]["id"]
     page.get_by_role("button", name="Stop").first.click()
@@ -199,7 +199,7 @@ def test_a_stored_run_overlays(expert, server):
     # a second run with another K2, and the first drawn over it
     nudge_k2(page)
     choose(page, "Speed", "5x")
-    page.get_by_role("button", name="Run").first.click()
+    press(page, page.get_by_role("button", name="Run").first, "Run")
     wait_for(lambda: sim_time(page) > 2.0, 60, 0.2, "the second run to move")
     close_notifications(page)
     tab(page, "History")
@@ -234,7 +234,7 @@ def test_compare_reaches_every_panel_and_the_full_run_zooms_and_reads_at_full_ra
     page = expert
     tick(page, COMPARE_LABEL)
     choose(page, "Speed", "10x")
-    page.get_by_role("button", name="Run").first.click()
+    press(page, page.get_by_role("button", name="Run").first, "Run")
     wait_for(lambda: sim_time(page) > 30.0, 90, 0.2, "the pair to run 30 s")
     close_notifications(page)
     tab(page, "Signals")
@@ -280,7 +280,7 @@ def test_compare_reaches_every_panel_and_the_full_run_zooms_and_reads_at_full_ra
     # a 2 s window of e_y at the full rate, from storage
     for label, v in (("From t (s)", "20"), ("To t (s)", "22")):
         enter(page, page.get_by_label(label), v, label)
-    page.get_by_role("button", name="Read at full rate").click()
+    press(page, page.get_by_role("button", name="Read at full rate"), "Read at full rate")
     caption = page.get_by_text(re.compile(r"rows at the full [\d.]+ Hz"))
     caption.wait_for()
     m = re.search(

@@ -15,7 +15,7 @@ from tests.web.test_browser import (  # noqa: F401 - fixtures
     server,
     shot,
 )
-from tests.web.wire import enter
+from tests.web.wire import enter, press
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(240)]
 
@@ -45,7 +45,7 @@ def test_a_tiny_study_from_the_tab_runs_to_done_and_says_its_fraction_held(brows
         number(page, "Axis 2 points", "2")
         # the server has read the inputs before Run: the tab's preview says so
         page.get_by_text("Run starts 2 x 2 = 4 samples.").wait_for()
-        page.get_by_role("button", name="Run study").click()
+        press(page, page.get_by_role("button", name="Run study"), "Run study")
         page.get_by_text("Done").wait_for(timeout=120_000)
         text = page.get_by_text("of 4 samples").first.inner_text()
         assert "held in" in text and "95 % interval" in text

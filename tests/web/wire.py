@@ -67,13 +67,16 @@ def _same(sent: Any, value: Any) -> bool:
     return sent == value
 
 
-def await_sent(page: Any, since: int, value: Any, what: str, timeout: float = 10.0) -> None:
-    """Wait until ``page`` has sent an update to ``value`` after the ``since``-th.
+def await_sent(
+    page: Any, since: int, value: Any, what: str, timeout: float = 10.0, uuid: str | None = None
+) -> None:
+    """Wait until ``page`` has sent an update to ``value`` (of input ``uuid``, if given) after
+    the ``since``-th.
 
     Polls with ``page.wait_for_timeout``: Playwright's sync API hands the page's events to
     Python only while a call into it runs."""
     deadline = time.monotonic() + timeout
-    while not any(_same(v, value) for _, v in _SENT[page][since:]):
+    while not any(_same(v, value) and uuid in (None, u) for u, v in _SENT[page][since:]):
         if time.monotonic() > deadline:
             raise AssertionError(
                 f"timed out after {timeout} s waiting for the browser to send {what} = {value!r};"
@@ -88,6 +91,15 @@ def enter(page: Any, box: Any, value: str, what: str = "an entry") -> None:
     box.fill(value)
     box.press("Enter")
     await_sent(page, since, value, what)
+
+
+def press(page: Any, button: Any, what: str = "a click") -> None:
+    """Click a viser ``button`` and wait until the browser has sent the click (the button's
+    element has its GUI id; a click is an update of its value to true)."""
+    since = mark(page)
+    uuid = button.get_attribute("id")
+    button.click()
+    await_sent(page, since, True, what, uuid=uuid)
 
 
 def tick(page: Any, label: str, on: bool = True) -> None:
