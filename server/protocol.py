@@ -18,6 +18,8 @@ optionally with an ``id`` echoed in the ``ack`` or ``error``.
 
 A frames message holds at most 512 rows (at high speeds the worker thins a batch evenly,
 keeping the newest row; storage still gets every recorded row).
+A client frame is checked the same way on every websocket of this server
+(:func:`read_client_frame`): text, not binary; at most ``max_ws_message_bytes``; JSON.
 """
 
 from __future__ import annotations
@@ -100,17 +102,58 @@ ClientMessage = Annotated[SetGainsMsg | PauseMsg | ResumeMsg | SpeedMsg, Field(d
 _client_adapter = TypeAdapter(ClientMessage)
 
 
-def parse_client_message(text: str) -> SetGainsMsg | PauseMsg | ResumeMsg | SpeedMsg:
-    """Validate one client message (raises ValueError or pydantic's ValidationError, never
-    anything else: every way a message can be wrong is a sentence for the client)."""
+@dataclass(frozen=True)
+class ClientJSON:
+    """A client frame that held JSON text: its value, as :func:`json.loads` gives it."""
+
+    value: Any
+
+
+@dataclass(frozen=True)
+class RefusedFrame:
+    """A client frame that is not a JSON message: what the ``error`` it gets says."""
+
+    code: str
+    message: str
+    errors: list[str] = field(default_factory=list)
+
+
+def read_client_frame(text: str | None, data: bytes | None, limit: int) -> ClientJSON | RefusedFrame:
+    """The checks every websocket of this server makes on a client frame, in this order:
+    text, not binary; at most ``limit`` bytes (UTF-8); JSON (:func:`load_client_json`).
+    What the value must be is each stream's own business."""
+    if text is None:
+        size = len(data or b"")
+        return RefusedFrame("invalid_message", f"messages are JSON text, not binary (got {size} bytes)")
+    if len(text.encode(errors="surrogatepass")) > limit:
+        return RefusedFrame("message_too_large", f"a message may have at most {limit} bytes")
     try:
-        obj = json.loads(text, parse_constant=_no_constant)
+        return ClientJSON(load_client_json(text))
+    except ValueError as exc:
+        return RefusedFrame("invalid_message", "the message was refused", [str(exc)])
+
+
+def load_client_json(text: str) -> Any:
+    """Parse a client's JSON text; every way it can fail is a ValueError with a sentence
+    (nesting too deep for the parser included, which Python raises as RecursionError)."""
+    try:
+        return json.loads(text, parse_constant=_no_constant)
     except json.JSONDecodeError as exc:
         raise ValueError(f"not JSON: {exc.msg} at position {exc.pos}") from None
     except RecursionError:
         raise ValueError("not accepted: the JSON is nested too deeply") from None
     except ValueError as exc:  # e.g. an integer of more than 4300 digits
         raise ValueError(f"not accepted: {str(exc).split(';')[0]}") from None
+
+
+def parse_client_message(text: str) -> SetGainsMsg | PauseMsg | ResumeMsg | SpeedMsg:
+    """Validate one client message (raises ValueError or pydantic's ValidationError, never
+    anything else: every way a message can be wrong is a sentence for the client)."""
+    return client_message(load_client_json(text))
+
+
+def client_message(obj: Any) -> SetGainsMsg | PauseMsg | ResumeMsg | SpeedMsg:
+    """Validate one parsed client message (raises as :func:`parse_client_message`)."""
     if not isinstance(obj, dict):
         raise ValueError('a message must be a JSON object with a "type"')
     if "type" not in obj:

@@ -8,6 +8,10 @@ Anyone who passes the guard (:mod:`server.security`) may watch. Control messages
 run's control token, given as ``?run_token=`` on the handshake, or the server's token (the
 guard's): without it each one gets an ``error`` with code ``forbidden``, and the socket
 stays open for watching.
+
+:func:`receive_client_json` is how every websocket of this server reads a client frame
+(``/ws/studies`` and ``/ws/tunes`` too), so all of them refuse the same frames in the same
+words.
 """
 
 from __future__ import annotations
@@ -34,10 +38,13 @@ from server.protocol import (
     CLOSE_TOO_MANY,
     CLOSE_TRY_AGAIN,
     PROTOCOL_VERSION,
+    ClientJSON,
+    RefusedFrame,
     ack_message,
+    client_message,
     describe_client_error,
     error_message,
-    parse_client_message,
+    read_client_frame,
 )
 from server.security import is_admin
 from server.service import RunService
@@ -161,30 +168,31 @@ class _Access:
             self.granted = True
 
 
+async def receive_client_json(ws: WebSocket, limit: int) -> ClientJSON | RefusedFrame | None:
+    """The next client frame, read as every websocket of this server reads one: ``None``
+    when the client has gone, else its JSON value or why it was refused
+    (:func:`server.protocol.read_client_frame`: binary, over ``limit`` bytes, not JSON)."""
+    try:
+        message = await ws.receive()
+    except (WebSocketDisconnect, RuntimeError):
+        return None
+    if message["type"] == "websocket.disconnect":
+        return None
+    return read_client_frame(message.get("text"), message.get("bytes"), limit)
+
+
 async def _read(ws: WebSocket, sub: Subscription, service: RunService, run_id: str, access: _Access) -> None:
     settings: Settings = ws.app.state.settings
     limit = settings.max_ws_message_bytes
     while True:
-        try:
-            message = await ws.receive()
-        except (WebSocketDisconnect, RuntimeError):
+        frame = await receive_client_json(ws, limit)
+        if frame is None:
             return
-        if message["type"] == "websocket.disconnect":
-            return
-        text = message.get("text")
-        if text is None:
-            size = len(message.get("bytes") or b"")
-            sub.put(
-                error_message(
-                    run_id, "invalid_message", f"messages are JSON text, not binary (got {size} bytes)"
-                )
-            )
-            continue
-        if len(text.encode(errors="surrogatepass")) > limit:
-            sub.put(error_message(run_id, "message_too_large", f"a message may have at most {limit} bytes"))
+        if isinstance(frame, RefusedFrame):
+            sub.put(error_message(run_id, frame.code, frame.message, frame.errors))
             continue
         try:
-            cm = parse_client_message(text)
+            cm = client_message(frame.value)
         except (ValueError, ValidationError) as exc:
             sub.put(
                 error_message(
