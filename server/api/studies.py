@@ -10,7 +10,10 @@ stored sample (``index``, ``values``, key ``kpis``, ``stored``, ``total``) or on
 per finished trial (``trial``, ``params``, ``objective``, ``feasible``, ``best``: the best so
 far), then a final ``status`` (``final: true``, the view), then the server closes (1000). A
 client may send ``{"type": "cancel"}`` (with the control token); it gets an ``error``
-(code ``forbidden``) without.
+(code ``forbidden``) without. Client frames are read as on ``/ws/runs`` (binary, over
+``max_ws_message_bytes``, not JSON: an ``error`` with the same code and sentence there), and
+anything but a cancel is an ``invalid_message``; each ``error`` has ``id`` (the study's or
+tune's), ``code``, ``message`` and ``errors`` (details, maybe empty), and the socket stays open.
 """
 
 from __future__ import annotations
@@ -25,13 +28,15 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Body, Depends, Header, Path, Query, Request, Response, WebSocket
 from fastapi.responses import FileResponse
 from starlette.background import BackgroundTask
-from starlette.websockets import WebSocketDisconnect, WebSocketState
+from starlette.websockets import WebSocketState
 
+from server.api.ws import receive_client_json
 from server.exceptions import RunError
 from server.model import ErrorDetail
-from server.protocol import CLOSE_NORMAL, CLOSE_NOT_FOUND, CLOSE_TRY_AGAIN
+from server.protocol import CLOSE_NORMAL, CLOSE_NOT_FOUND, CLOSE_TRY_AGAIN, RefusedFrame
 from server.quotas import client_key
 from server.security import is_admin
+from server.settings import Settings
 from server.studies import (
     StudiesPage,
     StudyCreated,
@@ -322,17 +327,23 @@ async def delete_tune(tune_id: JobId, service: StudiesDep) -> Any:
 # --- streams ------------------------------------------------------------------------------
 
 
-def _error(job_id: str, code: str, message: str) -> str:
-    return json.dumps({"type": "error", "id": job_id, "code": code, "message": message})
+def _error(job_id: str, code: str, message: str, errors: list[str] | None = None) -> dict[str, Any]:
+    """A stream's ``error``: ``id`` (the study's or tune's), ``code``, ``message``, ``errors``."""
+    return {"type": "error", "id": job_id, "code": code, "message": message, "errors": errors or []}
+
+
+def _wants_cancel(value: Any) -> bool:
+    return isinstance(value, dict) and value.get("type") == "cancel"
 
 
 async def _stream(ws: WebSocket, kind: Literal["study", "tune"], job_id: str, run_token: str | None) -> None:
     service: StudyService = ws.app.state.studies
+    settings: Settings = ws.app.state.settings
     await ws.accept()
     try:
         hello, sub = await service.subscribe(kind, job_id)
     except RunError as exc:
-        await ws.send_text(_error(job_id, exc.code, exc.detail))
+        await ws.send_text(json.dumps(_error(job_id, exc.code, exc.detail)))
         await ws.close(CLOSE_NOT_FOUND, exc.detail[:120])
         return
     admin = is_admin(ws.scope)
@@ -346,33 +357,23 @@ async def _stream(ws: WebSocket, kind: Literal["study", "tune"], job_id: str, ru
             await ws.send_text(json.dumps(msg))
 
     async def read() -> None:
+        """Frames are read and refused as on ``/ws/runs`` (:func:`receive_client_json`);
+        what is left to this stream is that the one message is a cancel."""
         while True:
-            try:
-                message = await ws.receive()
-            except (WebSocketDisconnect, RuntimeError):
+            frame = await receive_client_json(ws, settings.max_ws_message_bytes)
+            if frame is None:
                 return
-            if message["type"] == "websocket.disconnect":
-                return
-            try:
-                cm = json.loads(message.get("text") or "")
-                wanted = cm.get("type") if isinstance(cm, dict) else None
-            except ValueError:
-                wanted = None
-            if wanted != "cancel":
-                sub.put(
-                    {
-                        "type": "error",
-                        "id": job_id,
-                        "code": "invalid_message",
-                        "message": 'send {"type": "cancel"}',
-                    }
-                )
+            if isinstance(frame, RefusedFrame):
+                sub.put(_error(job_id, frame.code, frame.message, frame.errors))
+                continue
+            if not _wants_cancel(frame.value):
+                sub.put(_error(job_id, "invalid_message", 'send {"type": "cancel"}'))
                 continue
             try:
                 await service.authorize(kind, job_id, run_token, admin=admin)
                 await service.cancel(kind, job_id)
             except RunError as exc:
-                sub.put({"type": "error", "id": job_id, "code": exc.code, "message": exc.detail})
+                sub.put(_error(job_id, exc.code, exc.detail))
 
     writer = asyncio.create_task(write())
     reader = asyncio.create_task(read())

@@ -273,6 +273,70 @@ def test_cancel_needs_the_control_token_then_the_study_resumes(client):
         assert sorted(store.done(sid)) == list(range(20))  # each sample once
 
 
+def _next_error(ws) -> dict:
+    """The next ``error`` past the samples, or ``{"type": "_closed"}`` if the server closed."""
+    while True:
+        m = ws.receive()
+        if m["type"] == "websocket.close":
+            return {"type": "_closed", "code": m.get("code")}
+        msg = json.loads(m["text"])
+        if msg["type"] not in ("sample", "trial"):
+            return msg
+
+
+def _said(err: dict) -> str:
+    """An error's message and its details, as one text."""
+    return " ".join([err.get("message", ""), *err.get("errors", [])])
+
+
+#: [text, code, words in the error]: each refused, and the socket reads on
+BAD_STREAM_MESSAGES = [
+    ("[" * 1000 + "]" * 1000, "invalid_message", "nested too deeply"),
+    ("[" * 60_000, "invalid_message", "nested too deeply"),  # within the size limit
+    ('{"a":' * 1000 + "1" + "}" * 1000, "invalid_message", "nested too deeply"),
+    ("not json", "invalid_message", "not JSON"),
+    ('{"type": "pause"}', "invalid_message", 'send {"type": "cancel"}'),
+    ('{"type": "cancel", "pad": "' + "x" * 70_000 + '"}', "message_too_large", "at most 65536 bytes"),
+]
+
+
+def test_a_study_stream_refuses_bad_messages_and_still_answers_a_cancel(client):
+    """Before: a JSON nested 1000 deep raised RecursionError in the stream's reader (not a
+    ValueError), which ended the socket with 1000 and no error; a text over
+    max_ws_message_bytes was parsed anyway; a binary frame got 'send {"type": "cancel"}'."""
+    r = post(client, "/api/studies", long_study(seed=11))
+    sid, token = r.json()["id"], r.json()["control_token"]
+    with client.websocket_connect(f"/ws/studies/{sid}?run_token={token}") as ws:
+        assert json.loads(ws.receive_text())["type"] == "hello"
+        for text, code, words in BAD_STREAM_MESSAGES:
+            ws.send_text(text)
+            err = _next_error(ws)
+            assert err["type"] == "error" and err["code"] == code, (text[:40], err)
+            assert err["id"] == sid and words in _said(err), (text[:40], err)
+        ws.send_bytes(b'{"type": "cancel"}')
+        err = _next_error(ws)
+        assert err["code"] == "invalid_message", err
+        assert err["message"] == "messages are JSON text, not binary (got 18 bytes)", err
+        ws.send_text(json.dumps({"type": "cancel"}))  # the reader is alive: the study stops
+        msgs = messages(ws)
+    assert msgs[-1]["status"] == "cancelled", msgs[-1]
+    assert client.get(f"/api/studies/{sid}").json()["status"] == "cancelled"
+
+
+def test_a_tune_stream_refuses_deep_json_and_still_answers_a_cancel(client):
+    r = post(client, "/api/tunes", {**TUNE, "trials": 10, "scenarios": [{"preset": "demo-sinusoid"}]})
+    tid, token = r.json()["id"], r.json()["control_token"]
+    with client.websocket_connect(f"/ws/tunes/{tid}?run_token={token}") as ws:
+        assert json.loads(ws.receive_text())["type"] == "hello"
+        ws.send_text("[" * 1000 + "]" * 1000)
+        err = _next_error(ws)
+        assert err["type"] == "error" and err["code"] == "invalid_message", err
+        assert "nested too deeply" in _said(err), err
+        ws.send_text(json.dumps({"type": "cancel"}))
+        msgs = messages(ws)
+    assert msgs[-1]["status"] == "cancelled", msgs[-1]
+
+
 def test_concurrent_studies_are_refused_with_429_and_retry_after(client):
     r = post(client, "/api/studies", long_study(seed=1))
     assert r.status_code == 201
