@@ -391,7 +391,7 @@ def _read_study(path: str) -> Any:
 
 
 def cmd_study_run(args: argparse.Namespace) -> int:
-    from studies.engines import SCHEDULER_ENV, DaskEngine, LocalEngine
+    from studies.engines import SCHEDULER_ENV, engine_for
     from studies.runner import run_study, summary, write_results_csv
     from studies.store import StudyStore, UnknownStudy
 
@@ -413,7 +413,7 @@ def cmd_study_run(args: argparse.Namespace) -> int:
             return _fail(f"study run: {exc}")
         scheduler = args.scheduler or os.environ.get(SCHEDULER_ENV)
         try:
-            engine: Any = DaskEngine(scheduler) if scheduler else LocalEngine(args.workers)
+            engine = engine_for(args.workers, scheduler)
         except OSError as exc:  # no scheduler answered in time
             return _fail(f"study run: cannot reach the Dask scheduler {scheduler}: {exc}", 1)
         except RuntimeError as exc:  # its workers run other code
@@ -448,8 +448,7 @@ def cmd_study_run(args: argparse.Namespace) -> int:
             return 130
         finally:
             bar.close()
-            if isinstance(engine, DaskEngine):
-                engine.close()
+            engine.close()
         if args.out:
             write_results_csv(args.out, store, sid)
         print(json.dumps(json_safe(summary(store, sid)), indent=2))

@@ -21,11 +21,14 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from studies.spec import Study
+
+if TYPE_CHECKING:
+    from studies.engines import OwnedEngine
 
 RECORD_RATE = 1000.0  # Hz: fine enough to see the ~100 Hz chatter of tau_r in the figures
 
@@ -351,7 +354,7 @@ def _from_kpis(kpis: dict[str, Any]) -> dict[str, Any]:
 def run_groups(
     groups: list[Group],
     store: Any,
-    engine: Any,
+    engine: OwnedEngine,
     rerun_workers: int = 1,
 ) -> dict[str, dict[str, Any]]:
     """Run every group's study on ``engine`` into ``store``, read each run back from the
@@ -366,15 +369,11 @@ def run_groups(
         j = by_sample[(sid, index)]
         print(f"[{stored}/{total}] {j.key}: {kpis['status']} at {kpis['t_end']:.2f} s", flush=True)
 
-    start = getattr(engine, "start", None)
-    if start is not None:
-        start()
+    engine.start()
     try:
         run_studies([g.study for g in groups], store, engine, on_sample=said)
     finally:
-        close = getattr(engine, "close", None)
-        if close is not None:
-            close()
+        engine.close()
     results: dict[str, dict[str, Any]] = {}
     for g in groups:
         stored = {index: kpis for index, _, kpis in store.samples(g.study.id)}
@@ -419,7 +418,7 @@ def main(
 ) -> int:
     """Run the report's studies and write it; ``duration`` (default 500 s, 50 s ``quick``)
     shortens every run (the tests' few seconds)."""
-    from studies.engines import DaskEngine, LocalEngine, cpu_count
+    from studies.engines import cpu_count, engine_for
     from studies.store import StudyStore
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -428,7 +427,7 @@ def main(
     groups = all_groups(duration)
     by_key = {j.key: j for g in groups for j in g.jobs}
     specs = write_specs(groups, out_dir / "specs")
-    engine: Any = DaskEngine(scheduler) if scheduler else LocalEngine(workers)
+    engine = engine_for(workers, scheduler)
     local = workers or cpu_count()
     with StudyStore(store_path or out_dir / "studies.sqlite3") as store:
         results = run_groups(groups, store, engine, rerun_workers=local)

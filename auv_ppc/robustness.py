@@ -403,13 +403,13 @@ def main(
     duration: float | None = None,
 ) -> int:
     from studies.batch import run_studies
-    from studies.engines import DaskEngine, LocalEngine
+    from studies.engines import engine_for
     from studies.store import StudyStore
 
     out_dir.mkdir(parents=True, exist_ok=True)
     cs = cells(quick, duration)
     write_specs(cs, out_dir / "specs")
-    engine: Any = DaskEngine(scheduler) if scheduler else LocalEngine(workers)
+    engine = engine_for(workers, scheduler)
     names = {c.study.id: f"{c.base} {c.label}" for c in cs}
     n = sum(c.study.n_samples for c in cs)
     step = max(1, n // 20)
@@ -419,8 +419,7 @@ def main(
             print(f"[{stored}/{total}] {names[sid]} #{index}: {kpis['status']}", flush=True)
 
     with StudyStore(store_path or out_dir / "studies.sqlite3") as store:
-        if hasattr(engine, "start"):
-            engine.start()
+        engine.start()
         try:
             run_studies([c.study for c in cs], store, engine, on_sample=said)
         finally:

@@ -18,6 +18,9 @@ both retry the samples of a worker that died:
   of a lost worker (up to its ``allowed-failures``), and ``retries`` covers a task that
   raised. The cluster's workers need this package (auv-ppc) importable.
 
+:func:`engine_for` is where a command chooses between them (``--scheduler``, ``--workers``);
+either is started before its first map and closed after its last (:class:`OwnedEngine`).
+
 A stopped study (Ctrl-C, a crash) loses the samples of the tasks in flight: at most
 ``IN_FLIGHT x workers x max_batch`` samples, run again on resume.
 """
@@ -112,6 +115,16 @@ class Engine(Protocol):
     def map(self, spec_json: str, indices: Iterable[int]) -> Iterator[SampleResult]: ...
 
 
+class OwnedEngine(Engine, Protocol):
+    """An engine its caller made and ends (what :func:`engine_for` gives): :meth:`start`
+    readies it now rather than in the first map (a no-op where it is always ready), and
+    :meth:`close`, after the last map, ends what it holds. Both engines have both."""
+
+    def start(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
 def _init_worker() -> None:
     # Ctrl-C is the parent's to handle (it stops the study); the compiled simulation is
     # loaded before the first sample, so no sample's wall time includes it
@@ -160,6 +173,7 @@ class LocalEngine:
             wait([self._kept.submit(_ready) for _ in range(self.workers)])
 
     def close(self) -> None:
+        """End the pool :meth:`start` started (without one, nothing to end)."""
         if self._kept is not None:
             self._kept.shutdown(wait=True, cancel_futures=True)
             self._kept = None
@@ -253,7 +267,12 @@ class DaskEngine:
             raise RuntimeError(f"Dask workers {other} run another version of sim_core than this one ({ours})")
         self.client.run(_init_worker_modules)  # every worker loads what a task needs first
 
+    def start(self) -> None:
+        """Nothing to start: the cluster is up, and every worker loaded the simulation when
+        this engine connected (as :meth:`LocalEngine.start` does for its pool)."""
+
     def close(self) -> None:
+        """Close the client this engine made (one it was given is its owner's to close)."""
         if self._own:
             self.client.close()
 
@@ -289,3 +308,17 @@ class DaskEngine:
         finally:
             for fut in outstanding:
                 fut.cancel()
+
+
+def engine_for(workers: int | None = None, scheduler: str | None = None) -> OwnedEngine:
+    """The engine of a command: a :class:`DaskEngine` on the cluster of ``scheduler``
+    (``tcp://HOST:PORT``) when one is named, else a :class:`LocalEngine` of ``workers``
+    processes (``None`` or 0: one per CPU; a count below 1 is 1, as LocalEngine has it).
+
+    ``workers`` does not apply to a cluster, whose size is its own. Connecting to the cluster
+    raises OSError when no scheduler answers in time, RuntimeError when its workers run
+    another version of the simulation (:class:`DaskEngine`).
+    """
+    if scheduler:
+        return DaskEngine(scheduler)
+    return LocalEngine(workers)

@@ -1,0 +1,88 @@
+"""The one place a command chooses its engine (studies.engines.engine_for), and the start and
+close both engines have, so no caller asks which one it holds."""
+
+from __future__ import annotations
+
+import pytest
+
+import studies.engines as engines
+from studies.engines import DaskEngine, LocalEngine, cpu_count, engine_for
+from studies.runner import run_study
+from studies.spec import Study
+from studies.store import StudyStore
+
+pytestmark = pytest.mark.timeout(180)
+
+#: 2 samples of 3 s of demo-sinusoid: a few ms each
+SPEC = {
+    "base": {"preset": "demo-sinusoid", "set": {"duration": 3}},
+    "axes": {"disturbance.speed": {"grid": [0.0, 0.2]}},
+    "samples": 1,
+    "seed": 3,
+}
+
+
+class _FakeDask:
+    """Stands in for DaskEngine: records how it was made, connects to nothing."""
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        self.args, self.kwargs = args, kwargs
+
+
+@pytest.mark.parametrize("scheduler", [None, ""])
+def test_without_a_scheduler_it_is_the_local_pool_of_the_given_size(scheduler, monkeypatch):
+    monkeypatch.setattr(engines, "DaskEngine", _FakeDask)  # were Dask chosen, this would show it
+    engine = engine_for(3, scheduler)
+    assert type(engine) is LocalEngine and engine.workers == 3
+
+
+def test_a_named_scheduler_is_a_dask_engine_on_it_and_the_count_is_the_clusters(monkeypatch):
+    monkeypatch.setattr(engines, "DaskEngine", _FakeDask)
+    engine = engine_for(3, "tcp://10.0.0.7:8786")
+    assert isinstance(engine, _FakeDask)
+    assert engine.args == ("tcp://10.0.0.7:8786",) and engine.kwargs == {}  # no workers passed
+
+
+@pytest.mark.parametrize(("workers", "expected"), [(None, cpu_count()), (0, cpu_count()), (1, 1), (-2, 1)])
+def test_worker_counts_follow_local_engine_none_or_0_is_one_per_cpu_below_1_is_1(workers, expected):
+    """LocalEngine raises no error for a bad count: it takes None and 0 for "one per CPU" and
+    makes a negative count 1. engine_for keeps that (the CLI's --workers reaches it as is)."""
+    assert engine_for(workers).workers == expected == LocalEngine(workers).workers
+
+
+def test_the_local_engine_starts_one_pool_for_every_map_and_close_ends_it(tmp_path):
+    study = Study.model_validate(SPEC)
+    engine = engine_for(1)
+    engine.start()
+    try:
+        assert isinstance(engine, LocalEngine)
+        pool = engine._kept
+        assert pool is not None  # started: the pool is up before the first map
+        engine.start()  # a second start keeps that pool
+        assert engine._kept is pool
+        with StudyStore(tmp_path / "studies.sqlite3") as store:
+            sid = run_study(study, store, engine)
+            assert store.count(sid) == 2
+        assert engine._kept is pool  # the study ran on it, and it is still there
+    finally:
+        engine.close()
+    assert engine._kept is None
+    engine.close()  # closing again (or a never started engine) does nothing
+
+
+def test_the_dask_engine_has_a_start_that_changes_nothing_and_runs_the_study(tmp_path):
+    from distributed import LocalCluster
+
+    study = Study.model_validate(SPEC)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        engine = engine_for(4, cluster.scheduler_address)
+        assert isinstance(engine, DaskEngine) and engine.workers == 1  # the cluster's size, not 4
+        try:
+            engine.start()
+            assert engine.client.status == "running" and engine.workers == 1
+            with StudyStore(tmp_path / "studies.sqlite3") as store:
+                sid = run_study(study, store, engine)
+                assert store.count(sid) == 2
+        finally:
+            engine.close()
+        assert engine.client.status == "closed"  # it made its client, so it closed it
