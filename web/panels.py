@@ -24,6 +24,20 @@ DEMO_CAPTION = (
     "coloured box around the ball is the error the controller promised never to exceed: "
     "watch it shrink. Green means the vehicle is well inside, red that it is at the edge."
 )
+#: the same, once a run has played in the tab: what the scene shows, without "Press Run",
+#: so that a run's ending and its Try-the-fix button fit the panel at 1280x800
+DEMO_CAPTION_PLAYED = (
+    "### Watch a controller keep its promise\n"
+    "Blue hull: the vehicle. Pink ball: where it should be. Coloured box: the error promised "
+    "never to be exceeded (green inside, red at the edge)."
+)
+
+
+def demo_caption(played: bool) -> str:
+    """Demo mode's intro: the whole of it before the tab's first run, shorter after it."""
+    return DEMO_CAPTION_PLAYED if played else DEMO_CAPTION
+
+
 PLOTS_CAPTION = "Blue: the error. Red dashes: the bounds promised, closing in. Blue must stay between."
 RESULTS_CAPTION = (
     "When the run ends, the table says how fast each error settled and how hard the controller pushed."
@@ -49,13 +63,17 @@ DEMO_STYLE = """<style>
 
 # every mode: slider marks ("0.001") kept on one line, and the Results table's cells apart
 # and the gain sliders' own number box hidden (it holds the slider's position, log10 of the gain
-# on a log slider): the box under each slider holds the gain itself
+# on a log slider): the box under each slider holds the gain itself; the plot panel's five tabs
+# (icon and word each) kept on one row at 1280x800 by a narrower padding (viser's is 0.9em a
+# side, and its 410 px panel then wraps "Studies" onto a second row)
 BASE_STYLE = """<style>
 .mantine-Slider-markLabel { white-space: nowrap; }
 [data-dock-region="left"] .mantine-Slider-root + .mantine-NumberInput-root { display: none !important; }
 [data-dock-region] table:not(.u-legend) { border-collapse: collapse; }
 [data-dock-region] table:not(.u-legend) td, [data-dock-region] table:not(.u-legend) th {
   padding: 3px 8px !important; border-bottom: 1px solid #ddd; }
+[data-dock-tab] { padding: 0 0.55em !important; }
+[data-dock-tab] > div:first-child { margin-right: 0.3em !important; }
 </style>"""
 
 #: a demo run starts slowly (the transient, the funnels closing in, is the thing to watch):
@@ -107,6 +125,7 @@ class RunPanel:
     status_md: viser.GuiMarkdownHandle
     events_md: viser.GuiMarkdownHandle
     fix_btn: viser.GuiButtonHandle
+    fix_md: viser.GuiMarkdownHandle
     details_folder: viser.GuiFolderHandle
     details_md: viser.GuiMarkdownHandle
 
@@ -131,7 +150,9 @@ def build_run_panel(gui: viser.GuiApi, demo: bool) -> RunPanel:
         stop_btn = gui.add_button("Stop", disabled=True, color="red", icon=viser.Icon.PLAYER_STOP)
         reset_btn = gui.add_button("Reset", icon=viser.Icon.REFRESH)
         # what the run is doing, right under its buttons: in view without scrolling at 800 px
-        # (below the other controls, demo mode's large type pushed it off the panel)
+        # (below the other controls, demo mode's large type pushed it off the panel); after a
+        # divergence, Try the fix directly under it and what the fix is under the button (the
+        # sentence above it pushed the button below the fold in demo mode)
         status_md = gui.add_markdown("Ready.")
         fix_btn = gui.add_button(
             "Try the fix",
@@ -140,6 +161,7 @@ def build_run_panel(gui: viser.GuiApi, demo: bool) -> RunPanel:
             icon=viser.Icon.TOOL,
             hint="set the smallest gain change that holds both cases",
         )
+        fix_md = gui.add_markdown("")
         details_folder = gui.add_folder("Details", expand_by_default=False, visible=False)
         with details_folder:
             details_md = gui.add_markdown("")
@@ -178,6 +200,7 @@ def build_run_panel(gui: viser.GuiApi, demo: bool) -> RunPanel:
         status_md=status_md,
         events_md=events_md,
         fix_btn=fix_btn,
+        fix_md=fix_md,
         details_folder=details_folder,
         details_md=details_md,
     )

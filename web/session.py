@@ -86,6 +86,7 @@ class Session:
         self._kept: dict[str, object] = {}  # input label -> its last value not refused
         self._pacing = False  # a demo run at DEMO_SLOW, to speed up at DEMO_SLOW_UNTIL_S
         self._paced_up = False  # the pacing (not the user) set DEMO_FAST
+        self._played = False  # a run has played in the tab (demo mode's intro is shorter then)
         self.run_label = ""  # what the tab's runs are (view.scenario_label)
         self._history: dict[str, RunView] = {}  # history dropdown label -> run
         self.replay: Replay | None = None
@@ -173,7 +174,7 @@ class Session:
         """Demo mode: large type, plain captions, the advanced folders and buttons hidden."""
         ui = self.ui
         ui.style.visible = on
-        ui.caption.content = panels.DEMO_CAPTION if on else panels.PLAIN_CAPTION
+        ui.caption.content = panels.demo_caption(self._played) if on else panels.PLAIN_CAPTION
         ui.compare.label = panels.COMPARE_PLAIN if on else panels.COMPARE_LABEL
         self.plots.set_expert(not on)
         self.studies_tab.set_demo(on)
@@ -265,6 +266,7 @@ class Session:
             return
         self._set_gain_inputs(Gains.model_validate({**self.gains_from_inputs(), **fix}))
         self.ui.fix_btn.visible = False
+        self.ui.fix_md.content = ""
         self._say("Gains set: " + ", ".join(f"{k} = {v:g}" for k, v in fix.items()) + ". Press **Run**.")
 
     def _reset_gains(self) -> None:
@@ -424,6 +426,9 @@ class Session:
         """The scene and panels for runs of ``sc`` by ``laws`` (one, or the compare pair)."""
         self.run_label = label or view.scenario_label(sc)
         self.canvas.prepare(sc, laws)
+        self._played = True
+        if self.ui.demo.value:  # the intro without "Press Run": room for how the run ends
+            self.ui.caption.content = panels.demo_caption(True)
 
     async def _follow_runs(
         self, sc: Scenario, runs: Sequence[RunView], owned: bool, label: str | None = None
@@ -498,6 +503,7 @@ class Session:
         await self._stop()
         self._reset_view()
         self._load_preset()
+        self._played = False
         self._say("Ready.")
 
     def _reset_view(self) -> None:
@@ -507,6 +513,7 @@ class Session:
         self.replay = None
         ui, tabs = self.ui, self.tabs
         ui.fix_btn.visible = False
+        ui.fix_md.content = ""
         ui.details_folder.visible = False
         tabs.timeline.visible = False
         tabs.play_btn.visible = False
@@ -614,8 +621,9 @@ class Session:
         ui.details_folder.visible = bool(plain)
         fixes = [view.suggested_fix(t.end_cause) for t in tracks if t.owned]
         self._fix = next((f for f in fixes if f), None)
-        if self._fix:
-            words.append(view.fix_sentence(self._fix))
+        # the button right under the sentence saying what went wrong, what it does under it:
+        # both in view at 1280x800 in demo mode's large type
+        ui.fix_md.content = view.fix_sentence(self._fix, plain=bool(plain)) if self._fix else ""
         ui.fix_btn.visible = self._fix is not None
         self._say("\n\n".join([f"**{self.run_label}**", *words] if self.run_label else words))
         self._show_results(tracks)

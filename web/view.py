@@ -312,11 +312,19 @@ def suggested_fix(end_cause: EndCause | None) -> dict[str, float] | None:
     return dict(SWAY_FIX) if end_cause is EndCause.SWAY_MISMATCH else None
 
 
-def fix_sentence(fix: dict) -> str:
+def fix_sentence(fix: dict, plain: bool = False) -> str:
+    """What the Try-the-fix button (shown just above this sentence) does, and why.
+
+    ``plain``: demo mode's words, without the reference to the reproduction notes."""
+    change = " with ".join(f"{k} = {v:g}" for k, v in fix.items())
+    if plain:
+        return (
+            f"**Try the fix** sets {change}: the smallest change that keeps the vehicle in "
+            "both of the paper's cases. Then press **Run** again."
+        )
     return (
-        "The smallest change that holds both of the paper's cases on our grid is "
-        + " with ".join(f"{k} = {v:g}" for k, v in fix.items())
-        + " (docs/reproduction): press **Try the fix** and Run again."
+        f"**Try the fix** sets the smallest change that holds both of the paper's cases on "
+        f"our grid, {change} (docs/reproduction); then Run again."
     )
 
 
