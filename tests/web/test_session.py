@@ -12,6 +12,7 @@ import viser
 from server.service import RunService
 from sim_core.presets import load_preset, with_overrides
 from tests.server.conftest import test_settings
+from web import panels, view
 from web.app import viser_quiet
 from web.bench import BenchClient
 from web.session import Session
@@ -26,7 +27,7 @@ async def _until(pred, timeout: float, what: str) -> None:
         await asyncio.sleep(0.02)
 
 
-def _with_tab(tmp_path, body) -> None:
+def _with_tab(tmp_path, body, demo: bool = False) -> None:
     async def main() -> None:
         service = RunService(test_settings(tmp_path, workers=1, warmup=False))
         await service.start()
@@ -34,7 +35,7 @@ def _with_tab(tmp_path, body) -> None:
             server = await asyncio.to_thread(viser.ViserServer, host="127.0.0.1", port=0, verbose=False)
         try:
             await _until(lambda: service.health().workers.ready == 1, 120, "the worker")
-            session = Session(service, asyncio.get_running_loop(), BenchClient(server), demo=False)
+            session = Session(service, asyncio.get_running_loop(), BenchClient(server), demo=demo)
             try:
                 await body(service, session)
             finally:
@@ -87,3 +88,38 @@ def test_an_out_of_range_entry_is_refused_and_the_input_keeps_its_value(tmp_path
         assert (await service.list_runs(0, 1)).count == count
 
     _with_tab(tmp_path, body)
+
+
+def test_a_demo_divergence_puts_try_the_fix_under_the_plain_sentence_and_shortens_the_intro(tmp_path):
+    """Demo mode's words after Case 1 is lost: the status holds the run and the plain sentence
+    only, the button comes next, and what the fix does is said under the button (all of it
+    in the status pushed the button below the fold at 1280x800); the intro has lost its
+    "Press Run" once a run has played."""
+
+    async def body(service: RunService, session: Session) -> None:
+        ui = session.ui
+        assert ui.caption.content == panels.DEMO_CAPTION
+        ui.preset.value = view.PRESET_LABELS["paper-case-1"]
+        session._load_preset()  # what the dropdown's callback does
+        session._set_speed_value("as fast as possible")  # the words, not the demo's pace
+        await session._run()
+        assert ui.caption.content == panels.DEMO_CAPTION_PLAYED
+        await _until(lambda: session.live.all_final and ui.fix_btn.visible, 120, "Case 1 to end")
+        status = ui.status_md.content
+        assert status.startswith("**Paper, Case 1 (printed gains)**")
+        assert "The new controller lost the vehicle after 24 seconds" in status
+        assert "Try the fix" not in status and "K2 = 1200" not in status
+        assert ui.fix_md.content == view.fix_sentence(view.SWAY_FIX, plain=True)
+        assert "docs/reproduction" not in ui.fix_md.content  # demo mode: no pointer to the notes
+        assert ui.details_folder.visible and "|X_d2 - v|" in ui.details_md.content
+        # the shorter intro stays while demo mode is toggled off and on again
+        session._set_demo(False)
+        assert ui.caption.content == panels.PLAIN_CAPTION
+        session._set_demo(True)
+        assert ui.caption.content == panels.DEMO_CAPTION_PLAYED
+        # pressing the button sets the gains and takes its explanation away with it
+        session._apply_fix()
+        assert not ui.fix_btn.visible and ui.fix_md.content == ""
+        assert ui.status_md.content.startswith("Gains set: K2 = 1200, delta = 0.02.")
+
+    _with_tab(tmp_path, body, demo=True)

@@ -175,6 +175,14 @@ def test_sway_divergence_suggests_the_smallest_fix_that_holds():
     assert "K2 = 1200 with delta = 0.02" in view.fix_sentence(view.SWAY_FIX)
 
 
+def test_the_fix_sentence_names_the_button_above_it_and_demo_mode_drops_the_notes_pointer():
+    expert, plain = view.fix_sentence(view.SWAY_FIX), view.fix_sentence(view.SWAY_FIX, plain=True)
+    for words in (expert, plain):
+        assert words.startswith("**Try the fix** sets") and "K2 = 1200 with delta = 0.02" in words
+    assert "docs/reproduction" in expert and "docs/reproduction" not in plain
+    assert "Run" in plain and "grid" not in plain  # what to do next, without the study's jargon
+
+
 def test_run_label_names_time_scenario_law_outcome_and_id():
     record = {
         "id": "abc",
