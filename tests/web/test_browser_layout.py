@@ -19,7 +19,7 @@ from tests.web.test_browser import (  # noqa: F401 - fixtures
     server,
     shot,
 )
-from tests.web.wire import listen
+from tests.web.wire import listen, press
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(240)]
 
@@ -80,7 +80,7 @@ def test_after_case_1_is_lost_try_the_fix_is_in_view_and_runs_the_modified_gains
     page = open_small(browser_context, server, f"/?demo={demo}")
     try:
         choose(page, "Scenario", "Paper, Case 1 (printed gains)")
-        page.get_by_role("button", name="Run").first.click()
+        press(page, page.get_by_role("button", name="Run").first, "Run")
         fix = page.get_by_role("button", name="Try the fix")
         fix.wait_for(timeout=150_000)  # demo mode plays the first 20 s at 2x: ~15 s here
         # what went wrong, in demo mode's plain words or expert mode's technical ones
@@ -100,10 +100,10 @@ def test_after_case_1_is_lost_try_the_fix_is_in_view_and_runs_the_modified_gains
         assert sentence.bounding_box()["y"] < box["y"]  # the sentence first, then the button
         keep(shot(page, f"layout-case1-lost-demo{demo}.png"), f"layout-case1-lost-demo{demo}.png")
 
-        fix.click()
+        press(page, fix, "Try the fix")
         # the gains are set on the server before Run is pressed (one throttle for both clicks)
         page.get_by_text("Gains set: K2 = 1200, delta = 0.02").wait_for()
-        page.get_by_role("button", name="Run").first.click()
+        press(page, page.get_by_role("button", name="Run").first, "Run")
         page.get_by_text("Paper, Case 1 (printed gains), modified: K2 = 1200, delta = 0.02").first.wait_for()
         run = wait_for(
             lambda: (r := newest(server)).get("status") == "running" and r,
