@@ -20,7 +20,7 @@ from server.broker import Subscription
 from server.model import EndCause, RunLinks, RunStatus, RunView
 from server.protocol import EventPayload, HelloPayload, StatusPayload
 from sim_core.scenario import Scenario
-from web import controls
+from web import controls, signals
 from web.panels import RunPanel
 from web.plots import PlotPanel
 from web.runs import Runs
@@ -60,6 +60,17 @@ class Track:
         return self._rows
 
 
+def ended_laws(tracks: Sequence[Track], t_shown: float) -> dict[str, float]:
+    """The laws of a pair drawn past their end at ``t_shown`` (law -> end time, s): a run
+    that is over whose last row is before the time shown (``signals.ended_laws``). A run
+    shown alone never is: its plots end with it."""
+    if len(tracks) < 2:
+        return {}
+    # the run's time at its end (its status says it), at least its last row's
+    ends = [(tr.law, max(tr.t, float(tr.rows[-1, COL["t"]]))) for tr in tracks if tr.final and len(tr.rows)]
+    return signals.ended_laws(ends, t_shown)
+
+
 class Canvas:
     """What a tab draws runs into: the 3D scene, the plots, the time and the progress."""
 
@@ -91,8 +102,16 @@ class Canvas:
     ) -> None:
         """The reference point, funnel and camera at the last of ``rows``, the plots, the
         simulated time ``t`` and the progress at ``t_progress`` (a replay: the timeline's);
-        ``tracks``: the runs shown (their events and ids, for the plots' markers and reads)."""
-        self.scene.reference_at(rows[-1])
+        ``tracks``: the runs shown (their events and ids, for the plots' markers and reads).
+
+        ``other``: the comparison law's rows; where they reach past the last of ``rows`` (the
+        paper's law ended, the comparison law goes on) the time, the reference and the plots
+        go on with them, and the plots say which law ended (``PlotPanel.update``'s ``ended``)."""
+        last = rows[-1]
+        if other is not None and len(other) and other[-1, COL["t"]] > last[COL["t"]]:
+            last = other[-1]
+        t = max(t, float(last[COL["t"]]))
+        self.scene.reference_at(last)
         # a live run's latest event (a pause) may be past its last frame: the plots' "now"
         live = bool(tracks) and not tracks[0].final
         t_now = max([t, *(float(e["t"]) for e in tracks[0].events)]) if live else t
@@ -103,6 +122,7 @@ class Canvas:
             run_ids=[tr.run_id for tr in tracks],
             final=bool(tracks) and all(tr.final for tr in tracks),
             t_now=t_now,
+            ended=ended_laws(tracks, t),
         )
         self.run.sim_time.value = round(t, 2)
         self.run.progress.value = float(min(100.0, 100.0 * t_progress / max(self.duration, 1e-9)))
@@ -229,6 +249,8 @@ class LiveView:
             rows = main.rows
             if not len(rows):
                 return False
-            self.canvas.run.speed_readout.frame(main.t, controls.SPEEDS[self.canvas.run.speed.value])
-            self.canvas.show_state(rows, tracks[1].rows if len(tracks) > 1 else None, main.t, main.t, tracks)
+            # the pair's time: the law that goes on once the other has ended
+            t = max(tr.t for tr in tracks if len(tr.rows))
+            self.canvas.run.speed_readout.frame(t, controls.SPEEDS[self.canvas.run.speed.value])
+            self.canvas.show_state(rows, tracks[1].rows if len(tracks) > 1 else None, t, t, tracks)
         return True

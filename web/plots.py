@@ -5,7 +5,10 @@ Each panel shows a rolling window of simulated time ending "now" (or at the repl
 timeline position), thinned to at most ``MAX_POINTS`` rows, and is sent at most at the
 session's update rate. Every panel draws the comparison law beside the paper's law when
 Compare runs both, an overlaid stored run dashed, and (expert mode) vertical markers at the
-run's gain changes, pauses and speed changes. The data of a panel is a pure function of the
+run's gain changes, pauses and speed changes. A law of the pair that ended while the other
+goes on is held at its last value (viser 1.1's uPlot draws no gaps, see ``_drawable``), so
+every panel's legend says it ended, and when, and the marker panels draw a "run ended" line
+there (:func:`ended_label`, ``Layers.ended``). The data of a panel is a pure function of the
 rows (:func:`panel_data`, tested alone); the arithmetic behind it is in :mod:`web.signals`.
 
 viser 1.1's uPlot panel stops taking data once an option other than its data changes after
@@ -25,7 +28,7 @@ import numpy as np
 import viser
 
 from web import signals, view
-from web.signals import MARKER_KINDS, MARKER_STROKES, TRACK
+from web.signals import ENDED, MARKER_KINDS, MARKER_STROKES, TRACK
 from web.view import COL
 
 WINDOW_S = 60.0  # rolling window of the plots, simulated seconds
@@ -123,6 +126,24 @@ class Layers:
     overlay: np.ndarray | None = None  # rows of the stored run overlaid
     overlay_label: str = ""
     markers: bool = False  # expert mode
+    #: the laws of the pair drawn past their end ("ppc", "com") -> end time (s): their
+    #: legend labels say so (web.signals.ended_laws)
+    ended: dict[str, float] = field(default_factory=dict)
+
+
+def ended_label(label: str, law: str, t_end: float, plain: bool = False) -> str:
+    """The legend label of a law's series drawn past its end (held at its last value):
+    ``e_x, paper (32), ended at 24.3 s``; ``plain`` (demo mode): ``e_x, the new controller,
+    stopped at 24 s``."""
+    if plain:
+        return f"{label}, {view.PLAIN_LAW_NAMES.get(law, law)}, stopped at {t_end:.0f} s"
+    return f"{label}, {view.LAW_NAMES.get(law, law)}, ended at {t_end:.1f} s"
+
+
+def marker_kinds(layers: Layers) -> tuple[str, ...]:
+    """The marker series of a panel that draws markers: the run's events', and "run ended"
+    while a law of the pair is drawn past its end."""
+    return tuple(MARKER_KINDS) + ((ENDED,) if layers.ended else ())
 
 
 @dataclass
@@ -183,8 +204,17 @@ def series_of(panel: Panel, layers: Layers) -> tuple[dict, ...]:
             )
         return tuple(out)
     width = 2 if panel.funnel else 1.5
+    plain = not layers.markers  # demo mode
+
+    def named(label: str, law: str, with_law: str) -> str:
+        t_end = layers.ended.get(law)
+        return with_law if t_end is None else ended_label(label, law, t_end, plain)
+
     out = [{"label": "t (s)"}]
-    out += [{"label": tr.label, "stroke": tr.stroke, "width": width} for tr in panel.traces]
+    out += [
+        {"label": named(tr.label, "ppc", tr.label), "stroke": tr.stroke, "width": width}
+        for tr in panel.traces
+    ]
     if panel.funnel:
         out += [
             {"label": "upper bound", "stroke": BOUND_STROKE, "dash": [6, 4], "width": 1},
@@ -192,7 +222,11 @@ def series_of(panel: Panel, layers: Layers) -> tuple[dict, ...]:
         ]
     if layers.comparing:
         out += [
-            {"label": f"{tr.label}, {view.LAW_NAMES['com']}", "stroke": COMPARE_STROKES[i % 3], "width": 1.5}
+            {
+                "label": named(tr.label, "com", f"{tr.label}, {view.LAW_NAMES['com']}"),
+                "stroke": COMPARE_STROKES[i % 3],
+                "width": 1.5,
+            }
             for i, tr in enumerate(panel.traces)
         ]
     if layers.overlay is not None:
@@ -215,7 +249,7 @@ def series_of(panel: Panel, layers: Layers) -> tuple[dict, ...]:
                 "scale": "marker",
                 "points": {"show": False},
             }
-            for kind in MARKER_KINDS
+            for kind in marker_kinds(layers)
         ]
     return tuple(out)
 
@@ -275,6 +309,8 @@ def panel_data(
     if not (layers.markers and panel.markers):
         return (t, *cols), note
     marks = [signals.event_times(events, kind) for kind in MARKER_KINDS]
+    if layers.ended:
+        marks.append(sorted(layers.ended.values()))
     x, cols, marker_series = signals.with_markers(t, cols, marks, t_now)
     return (f(x), *(f(c) for c in cols), *marker_series), note
 
@@ -539,9 +575,14 @@ class PlotPanel:
             self._rebuild_all()
 
     def clear(self) -> None:
+        """Empty panels for a new run: nothing has ended in it (nor is compared, yet)."""
         self.frame = None
         for h in self.plots.values():
             h.data = placeholder(len(h.data))
+        if self.layers.ended:
+            self.layers.ended = {}
+            if not self.layers.comparing:  # (else compare(False) rebuilds them)
+                self._rebuild_all()
         self.compare(False)
         for note in self.notes.values():
             note.content = ""
@@ -570,15 +611,25 @@ class PlotPanel:
         run_ids: Sequence[str] = (),
         final: bool = False,
         t_now: float | None = None,
+        ended: dict[str, float] | None = None,
     ) -> None:
-        """Draw the window ending at the last of ``rows`` (the paper's law, or the one law);
+        """Draw the window ending at the last of ``rows`` (the paper's law, or the one law),
+        or of ``other`` where the paper's law has ended and the comparison law goes on;
         ``other``: the comparison law's rows, drawn on every panel at the same times;
         ``events``: the run's events (markers); ``run_ids``: the runs' ids (the full-rate
         read); ``final``: the run has ended (the full-run view is drawn); ``t_now``: the
-        run's time now (a pause's marker may be past the last row)."""
+        run's time now (a pause's marker may be past the last row); ``ended``: the laws
+        drawn past their end (law -> end time, s; see ``Layers.ended``): a change rebuilds
+        every panel (viser 1.1's uPlot takes no new labels, see the module's docstring)."""
         if not len(rows):
             return
-        self.frame = Frame(rows, other, list(events), tuple(run_ids), final, t_now)
+        ended = dict(ended or {})
+        if ended != self.layers.ended:
+            self.layers.ended = ended
+            for panel in self.panels.values():
+                self._build(panel)
+        base = signals.carried_on(rows, other) if self.layers.comparing else rows
+        self.frame = Frame(base, other, list(events), tuple(run_ids), final, t_now)
         self._redraw()
 
     def _redraw(self) -> None:

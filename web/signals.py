@@ -122,7 +122,15 @@ MARKER_KINDS: dict[str, tuple[str, ...]] = {
     "pause / resume": ("pause", "resume"),
     "speed change": ("speed",),
 }
-MARKER_STROKES = {"gain change": "#2a9d2a", "pause / resume": "#7a7a7a", "speed change": "#c040c0"}
+#: the marker at the end of a law's run while the other law of the pair goes on: no event
+#: of the run's log, so not among MARKER_KINDS; drawn only on a panel that draws such a law
+ENDED = "run ended"
+MARKER_STROKES = {
+    "gain change": "#2a9d2a",
+    "pause / resume": "#7a7a7a",
+    "speed change": "#c040c0",
+    ENDED: "#e0245e",  # red-ish, apart from the funnel bounds' #d03030 and N(chi2)'s #c03030
+}
 
 
 def event_times(events: Iterable[dict], kind: str) -> list[float]:
@@ -192,6 +200,47 @@ def with_markers(
         m[len(t) :][owner_a == j] = level_a[owner_a == j]
         series.append(m[order])
     return x, out_cols, series
+
+
+# --- a law that ended while the other goes on -------------------------------------------------
+
+#: a law is "drawn past its end" once the time shown is this far past its last row: a shorter
+#: flat tail is under 1 % of the 60 s window (and a pair stopped together ends a few rows apart)
+ENDED_PAST_S = 0.5
+#: the columns that are the scenario's, not a law's: the reference and the funnel, the same
+#: for both laws of a pair (the rows of the law that goes on carry them past the other's end)
+SCENARIO_COLUMNS = ("t", "x_d", "y_d", "psi_d") + tuple(
+    f"{b}_{a}" for a in ("x", "y", "psi") for b in ("ebar", "elow")
+)
+
+
+def ended_laws(ends: Iterable[tuple[str, float]], t_shown: float) -> dict[str, float]:
+    """The laws drawn past their end: of ``ends`` (law, time of its last row, s) for the runs
+    that are over, those whose last row is more than ``ENDED_PAST_S`` before ``t_shown`` (the
+    latest time a panel draws: the law that goes on). Law -> its end time."""
+    return {law: float(t) for law, t in ends if math.isfinite(t) and t < t_shown - ENDED_PAST_S}
+
+
+def carried_on(rows: np.ndarray, other: np.ndarray | None) -> np.ndarray:
+    """The rows a pair's panels are drawn on: ``rows`` (the first law's), then the rows of
+    ``other`` (the second law's) past the last of them, where the first law has ended and the
+    second goes on. On those rows the scenario's columns (time, reference, funnel) are the
+    second law's, and the first law's own columns are held at their last finite value (NaN
+    if they never had one): a uPlot series of viser 1.1 has no gaps (see ``web.plots``), so
+    the panel's legend says that law ended. ``rows`` itself when ``other`` reaches no further."""
+    if other is None or not len(other) or not len(rows):
+        return rows
+    t_end = rows[-1, COL["t"]]
+    later = other[other[:, COL["t"]] > t_end]
+    if not len(later):
+        return rows
+    ok = np.isfinite(rows)
+    last_ok = len(rows) - 1 - np.argmax(ok[::-1], axis=0)  # per column: its last finite row
+    held = np.where(ok.any(axis=0), rows[last_ok, np.arange(rows.shape[1])], np.nan)
+    tail = np.repeat(held[None, :], len(later), axis=0)
+    keep = [COL[c] for c in SCENARIO_COLUMNS]
+    tail[:, keep] = later[:, keep]
+    return np.concatenate([rows, tail])
 
 
 def span(cols: Iterable[np.ndarray]) -> tuple[float, float]:
