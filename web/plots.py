@@ -67,7 +67,8 @@ FULL_DEFAULT = "e_y (m)"
 EXPERT_CAPTION = (
     "Pick a signal for each panel. Orange: the comparison law (Compare); dashed: the stored "
     "run overlaid (History tab). Vertical lines: green a gain change, grey a pause or "
-    "resume, violet a speed change."
+    "resume, violet a speed change, red where a law's run ended while the other goes on "
+    "(its line is then held at its last value: its legend says so)."
 )
 FULL_CAPTION = (
     "The whole run so far: the minimum and maximum of each of {b} slices are kept, so no "

@@ -136,3 +136,81 @@ def test_a_window_is_every_stored_row_of_it_and_says_so():
     long = asyncio.run(fullrun.read_window(FakeService(100_000), "r", 0.0, 900.0, max_rows=5000))  # type: ignore[arg-type]
     assert long.cut and len(long.rows) == 5000 and long.rows[-1, 0] == 900.0  # its end kept
     assert "last 5,000 rows: at most 5,000" in long.caption()
+
+
+# --- a law of the pair that ended while the other goes on ------------------------------------
+
+
+@pytest.mark.parametrize("markers", [False, True])
+@pytest.mark.parametrize("panel", PANELS, ids=lambda p: p.key)
+def test_a_law_drawn_past_its_end_says_so_in_its_label_and_the_marker_panels_mark_it(panel, markers):
+    layers = plots.Layers(comparing=True, markers=markers, ended={"ppc": 6.25})
+    series = plots.series_of(panel, layers)
+    labels = [s["label"] for s in series]
+    for tr in panel.traces:
+        if markers:  # expert mode
+            assert f"{tr.label}, paper (32), ended at 6.2 s" in labels
+        else:  # demo mode: plain words
+            assert f"{tr.label}, the new controller, stopped at 6 s" in labels
+        assert f"{tr.label}, comparison (51)" in labels  # the law that goes on: as before
+        assert tr.label not in labels
+    has_markers = markers and panel.markers
+    assert (signals.ENDED in labels) == has_markers
+    live = signals.carried_on(rows_until(6.25), rows_until(10.0, offset=-0.5))
+    data, _ = plots.panel_data(panel, layers, live, rows_until(10.0, offset=-0.5), EVENTS, t_now=10.0)
+    assert len(data) == len(series) and all(len(d) == len(data[0]) for d in data)
+    assert data[0][-1] == 10.0  # drawn on to the law that goes on
+    if has_markers:
+        end = data[labels.index(signals.ENDED)]
+        assert data[0][end == signals.MARK_HIGH].tolist() == [6.25]  # one line, at its end
+        assert series[labels.index(signals.ENDED)]["stroke"] == signals.MARKER_STROKES[signals.ENDED]
+    # the comparison law ended instead: its label says so, the paper's law's does not
+    other = plots.series_of(panel, plots.Layers(comparing=True, markers=True, ended={"com": 8.0}))
+    names = [s["label"] for s in other]
+    for tr in panel.traces:
+        assert f"{tr.label}, comparison (51), ended at 8.0 s" in names and tr.label in names
+    # nothing ended: no marker of it
+    assert signals.ENDED not in [s["label"] for s in plots.series_of(panel, plots.Layers(True, markers=True))]
+
+
+def test_the_funnel_panels_keep_their_legend_short_of_markers_when_a_law_ended():
+    funnel = PANELS[0]
+    layers = plots.Layers(True, markers=True, ended={"ppc": 24.26})
+    labels = [s["label"] for s in plots.series_of(funnel, layers)]
+    ended, compared = "e_y, paper (32), ended at 24.3 s", "e_y, comparison (51)"
+    assert labels[1:] == [ended, "upper bound", "lower bound", compared]  # no marker series
+
+
+def test_the_ended_state_goes_with_a_new_run(tmp_path):
+    """PlotPanel on a real viser server's GUI: the labels change when a law ends (the panels
+    are rebuilt) and are plain again once the tab clears for a new run."""
+    import viser
+
+    from web import panels
+    from web.app import viser_quiet
+
+    with viser_quiet():
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        p = panels.build_plot_tabs(server.gui, demo=False).plots
+        p.set_expert(True)
+        p.compare(True)
+        first, other = rows_until(6.25), rows_until(10.0, offset=-0.5)
+
+        def labels(key: str) -> list[str]:
+            return [s["label"] for s in p.panels[key].handle.series]
+
+        p.update(first, other, ended={})
+        assert "e_x" in labels("e_x") and signals.ENDED not in labels("tau")
+        p.update(first, other, ended={"ppc": 6.25})
+        assert "e_x, paper (32), ended at 6.2 s" in labels("e_x")
+        assert "tau_u, paper (32), ended at 6.2 s" in labels("tau") and signals.ENDED in labels("tau")
+        assert p.panels["e_x"].handle.data[0][-1] == 10.0  # drawn on with the comparison law
+        p.clear()  # a new run
+        assert p.layers.ended == {} and "e_x" in labels("e_x") and signals.ENDED not in labels("tau")
+        # a new pair is compared again, nothing of the old end left
+        p.compare(True)
+        assert "e_x" in labels("e_x") and "e_x, comparison (51)" in labels("e_x")
+    finally:
+        with viser_quiet():
+            server.stop()

@@ -205,3 +205,45 @@ def test_window_rows_cover_the_window_and_stay_in_the_stored_range():
     assert signals.window_rows(3.0, 2.0, 100.0, 10_000) == (200, 301)
     assert signals.window_rows(-5.0, 1e9, 100.0, 250) == (0, 250)
     assert signals.window_rows(50.0, 60.0, 100.0, 250) == (250, 250)
+
+
+# --- a law of the pair that ended while the other goes on ------------------------------------
+
+
+@settings(max_examples=100, deadline=None)
+@given(n_first=st.integers(1, 60), n_other=st.integers(1, 120), nan_tail=st.integers(0, 5))
+def test_the_pair_is_drawn_on_past_the_first_laws_end_with_it_held_at_its_last_value(
+    n_first, n_other, nan_tail
+):
+    rate = 10.0
+    t1, t2 = np.arange(n_first) / rate, np.arange(n_other) / rate
+    first = rows_of(t1, e_y=np.cos(t1) + 2.0, ebar_y=1.0 + t1, x_d=t1)
+    first[max(0, n_first - nan_tail) :, COL["u"]] = np.nan  # its last rows of u lost
+    other = rows_of(t2, e_y=-np.cos(t2), ebar_y=1.0 + t2, x_d=t2, u=5.0)
+    got = signals.carried_on(first, other)
+    later = other[t2 > t1[-1]]
+    assert len(got) == n_first + len(later)
+    assert np.array_equal(got[:n_first], first, equal_nan=True)  # its own rows untouched
+    assert np.all(np.diff(got[:, COL["t"]]) > 0)  # uPlot's x stays sorted
+    tail = got[n_first:]
+    for c in signals.SCENARIO_COLUMNS:  # time, reference and funnel: the law that goes on
+        assert np.array_equal(tail[:, COL[c]], later[:, COL[c]])
+    # the ended law's own values: the last it had, throughout (none ever: NaN)
+    assert (tail[:, COL["e_y"]] == first[-1, COL["e_y"]]).all()
+    u = first[:, COL["u"]]
+    if np.isfinite(u).any():
+        assert (tail[:, COL["u"]] == u[np.isfinite(u)][-1]).all()
+    else:
+        assert np.isnan(tail[:, COL["u"]]).all()
+    # the other law reaching no further: the first law's rows as they are
+    assert signals.carried_on(first, other[t2 <= t1[-1]]) is first
+    assert signals.carried_on(first, None) is first
+
+
+def test_a_law_is_ended_once_the_time_shown_is_past_its_end():
+    ends = [("ppc", 24.26), ("com", 500.0)]
+    assert signals.ended_laws(ends, 30.0) == {"ppc": 24.26}
+    assert signals.ended_laws(ends, 500.0) == {"ppc": 24.26}  # com ended at the time shown
+    # a pair stopped together (a few rows apart) is not "one went on"
+    assert signals.ended_laws(ends, 24.26 + signals.ENDED_PAST_S / 2) == {}
+    assert signals.ended_laws([("ppc", float("nan"))], 30.0) == {}

@@ -123,3 +123,37 @@ def test_a_demo_divergence_puts_try_the_fix_under_the_plain_sentence_and_shorten
         assert ui.status_md.content.startswith("Gains set: K2 = 1200, delta = 0.02.")
 
     _with_tab(tmp_path, body, demo=True)
+
+
+def test_case_1_compared_the_ended_paper_law_is_said_to_have_ended_and_a_new_run_clears_it(tmp_path):
+    """Case 1 beside the comparison law: the paper's law is lost at ~24 s, the comparison law
+    runs on to the end. The tab's time and plots go on with it, and every panel's legend
+    says the paper's law ended (its series is held at its last value); a new run clears it."""
+
+    async def body(service: RunService, session: Session) -> None:
+        ui, plots = session.ui, session.plots
+        ui.preset.value = view.PRESET_LABELS["paper-case-1"]
+        session._load_preset()
+        session._set_speed_value("as fast as possible")
+        ui.compare.value = True
+        await session._run()
+        await _until(lambda: session.live.all_final, 150, "the pair to end")
+        ppc, com = session.tracks.values()
+        assert ppc.status == "diverged" and 20.0 < ppc.t < 30.0, (ppc.status, ppc.t)
+        assert com.t > ppc.t + 60.0  # the comparison law ran on
+        assert ui.sim_time.value == pytest.approx(com.t, abs=0.01)  # the time goes on with it
+        assert plots.layers.ended == {"ppc": pytest.approx(ppc.t)}
+        word = f"ended at {ppc.t:.1f} s"
+        for key in ("e_x", "e_y", "e_psi", "tau", "pick1"):
+            labels = [s["label"] for s in plots.panels[key].handle.series]
+            assert any(word in lb and "paper (32)" in lb for lb in labels), (key, labels)
+            assert not any("comparison (51)" in lb and "ended" in lb for lb in labels), (key, labels)
+        e_y = plots.panels["e_y"].handle.data
+        assert e_y[0][-1] == pytest.approx(com.t, abs=0.01)  # drawn to the comparison law's end
+        # a new run alone: nothing ended in it
+        ui.compare.value = False
+        await session._run()
+        assert plots.layers.ended == {}
+        assert [s["label"] for s in plots.panels["e_y"].handle.series][1] == "e_y"
+
+    _with_tab(tmp_path, body)
