@@ -1,9 +1,10 @@
 """The engineer's plots in a real browser at 1280x800 (expert mode, ``?demo=0``): a gain
 change draws a marker, a stored run overlays, Compare reaches every panel, the full-run
-view zooms, and a window is read at full rate from storage.
+view zooms, a window is read at full rate from storage, and the law of the Case 1 pair that
+ended while the other runs on is said to have ended.
 
 Screenshots go to test-artifacts/ and, where /work/notes/shots exists (the project's notes),
-there as plots-*.png too.
+there too (plots-*.png, ended-*.png).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from tests.web import test_browser
 from tests.web.test_browser import choose, close_notifications, open_folder, open_page, runs, shot, sim_time
 from tests.web.wire import enter, press, tick
 from web.panels import COMPARE_LABEL
-from web.signals import MARKER_STROKES
+from web.signals import ENDED, MARKER_STROKES
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(240)]
 
@@ -297,4 +298,60 @@ def test_compare_reaches_every_panel_and_the_full_run_zooms_and_reads_at_full_ra
     stop = page.get_by_role("button", name="Stop").first
     if stop.is_enabled():  # the pair may have ended (its 300 s) on a fast machine,
         with contextlib.suppress(PlaywrightTimeout):  # also between the check and the click
+            stop.click(timeout=5_000)
+
+
+ENDED_RGB = rgb(MARKER_STROKES[ENDED])
+
+
+def test_case_1_compared_says_the_paper_law_ended_once_the_comparison_law_runs_on(expert, server):
+    """Case 1 beside the comparison law: the paper's law is lost at ~24 s and the comparison
+    law runs on. The funnel panels' legends name the paper's law as ended (its line is held
+    at its last value) and not the comparison law; the third funnel plot stays in the 800 px
+    window; the Signals panels draw a "run ended" line."""
+    page = expert
+    choose(page, "Scenario", "Paper, Case 1 (printed gains)")
+    tick(page, COMPARE_LABEL)
+    choose(page, "Speed", "10x")
+    press(page, page.get_by_role("button", name="Run").first, "Run")
+    close_notifications(page)
+    e_x = plot_titled(page, "e_x (m) in its funnel")
+    ended = re.compile(r"^e_x, paper \(32\), ended at (\d+\.\d) s$")
+
+    def ended_label() -> str | None:
+        return next((lb for lb in legend_labels(e_x) if ended.match(lb)), None)
+
+    label = wait_for(ended_label, 90, 0.2, "the e_x legend to say the paper's law ended")
+    t_end = float(ended.match(label)[1])
+    assert 20.0 < t_end < 30.0, label
+    labels = legend_labels(e_x)
+    assert "e_x, comparison (51)" in labels, labels  # the law that goes on: not ended
+    assert not any("comparison" in lb and "ended" in lb for lb in labels), labels
+    # the time goes on with the comparison law, and the panels with it; then it pauses,
+    # the end still in the 60 s window, to be read
+    wait_for(lambda: sim_time(page) > t_end + 10.0, 60, 0.2, "the comparison law to run on")
+    page.get_by_role("button", name="Pause").first.click()
+    page.get_by_role("button", name="Resume").first.wait_for()
+    e_psi = plot_titled(page, "e_psi (rad) in its funnel")
+    wait_drawn(e_psi)
+    box = e_psi.bounding_box()
+    assert box is not None and box["y"] + box["height"] <= SMALL["height"], box  # legend room kept
+    keep_shot(page, "ended-funnels.png")
+    tab(page, "Signals")
+    u_plot = plot_titled(page, "u (m/s)")
+    wait_for(lambda: ENDED in legend_labels(u_plot), 20, 0.2, "the run-ended marker in the u legend")
+    assert any(lb.startswith("u, paper (32), ended at") for lb in legend_labels(u_plot))
+    wait_drawn(u_plot)
+    assert sim_time(page) < t_end + 55.0  # paused: the end is in the window
+    cols = wait_for(
+        lambda: (im := panel_image(u_plot)) is not None and vertical_line_columns(im, ENDED_RGB),
+        20,
+        0.3,
+        "the run-ended line in the u panel",
+    )
+    assert np.ptp(cols) <= 4, cols  # one line (2 px wide, antialiased)
+    keep_shot(page, "ended-signals.png")
+    stop = page.get_by_role("button", name="Stop").first
+    if stop.is_enabled():
+        with contextlib.suppress(PlaywrightTimeout):
             stop.click(timeout=5_000)
