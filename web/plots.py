@@ -8,7 +8,9 @@ Compare runs both, an overlaid stored run dashed, and (expert mode) vertical mar
 run's gain changes, pauses and speed changes. A law of the pair that ended while the other
 goes on is held at its last value (viser 1.1's uPlot draws no gaps, see ``_drawable``), so
 every panel's legend says it ended, and when, and the marker panels draw a "run ended" line
-there (:func:`ended_label`, ``Layers.ended``). The data of a panel is a pure function of the
+there (:func:`ended_label`, ``Layers.ended``); once its end has left a panel's window, nothing
+of it is left to draw there, and its series is hidden (``Layers.gone``: listed, dimmed, in
+the legend). The data of a panel is a pure function of the
 rows (:func:`panel_data`, tested alone); the arithmetic behind it is in :mod:`web.signals`.
 
 viser 1.1's uPlot panel stops taking data once an option other than its data changes after
@@ -110,6 +112,7 @@ class Panel:
     clip: bool = False  # a start-up spike is drawn clipped (and the note says so)
     track: bool = False  # the x-y track: y against x instead of signals against t
     markers: bool = True  # draws the run's events when the panel has them (expert mode)
+    windowed: bool = True  # draws the rolling window (not the whole run, nor a window read)
     visible: bool = True
     container: Any = None
     handle: Any = None
@@ -130,6 +133,9 @@ class Layers:
     #: the laws of the pair drawn past their end ("ppc", "com") -> end time (s): their
     #: legend labels say so (web.signals.ended_laws)
     ended: dict[str, float] = field(default_factory=dict)
+    #: of those, the laws whose end is before the rolling window's start: not drawn there
+    #: (uPlot's ``show: false``; the legend lists them dimmed), as nothing of them is left
+    gone: frozenset[str] = frozenset()
 
 
 def ended_label(label: str, law: str, t_end: float, plain: bool = False) -> str:
@@ -207,15 +213,17 @@ def series_of(panel: Panel, layers: Layers) -> tuple[dict, ...]:
     width = 2 if panel.funnel else 1.5
     plain = not layers.markers  # demo mode
 
-    def named(label: str, law: str, with_law: str) -> str:
+    def named(label: str, law: str, with_law: str) -> dict:
         t_end = layers.ended.get(law)
-        return with_law if t_end is None else ended_label(label, law, t_end, plain)
+        if t_end is None:
+            return {"label": with_law}
+        entry: dict[str, Any] = {"label": ended_label(label, law, t_end, plain)}
+        if panel.windowed and law in layers.gone:
+            entry["show"] = False
+        return entry
 
     out = [{"label": "t (s)"}]
-    out += [
-        {"label": named(tr.label, "ppc", tr.label), "stroke": tr.stroke, "width": width}
-        for tr in panel.traces
-    ]
+    out += [{**named(tr.label, "ppc", tr.label), "stroke": tr.stroke, "width": width} for tr in panel.traces]
     if panel.funnel:
         out += [
             {"label": "upper bound", "stroke": BOUND_STROKE, "dash": [6, 4], "width": 1},
@@ -224,7 +232,7 @@ def series_of(panel: Panel, layers: Layers) -> tuple[dict, ...]:
     if layers.comparing:
         out += [
             {
-                "label": named(tr.label, "com", f"{tr.label}, {view.LAW_NAMES['com']}"),
+                **named(tr.label, "com", f"{tr.label}, {view.LAW_NAMES['com']}"),
                 "stroke": COMPARE_STROKES[i % 3],
                 "width": 1.5,
             }
@@ -460,6 +468,7 @@ class PlotPanel:
     def _full_panel(self, label: str) -> Panel:
         p = picked_panel("full", label)
         p.title = f"whole run: {p.title}"
+        p.windowed = False
         return p
 
     def _build_full_rate(self, gui) -> None:
@@ -478,6 +487,7 @@ class PlotPanel:
     def _rate_panel(self) -> Panel:
         p = picked_panel("rate", self.full_pick.value)
         p.title = f"full rate: {p.title}"
+        p.windowed = False
         return p
 
     def add_overlay_controls(self, container) -> None:
@@ -581,7 +591,7 @@ class PlotPanel:
         for h in self.plots.values():
             h.data = placeholder(len(h.data))
         if self.layers.ended:
-            self.layers.ended = {}
+            self.layers.ended, self.layers.gone = {}, frozenset()
             if not self.layers.comparing:  # (else compare(False) rebuilds them)
                 self._rebuild_all()
         self.compare(False)
@@ -625,11 +635,13 @@ class PlotPanel:
         if not len(rows):
             return
         ended = dict(ended or {})
-        if ended != self.layers.ended:
-            self.layers.ended = ended
+        base = signals.carried_on(rows, other) if self.layers.comparing else rows
+        t0 = base[-1, COL["t"]] - WINDOW_S  # the rolling window's start (view.rolling_window)
+        gone = frozenset(law for law, t_end in ended.items() if t_end < t0)
+        if ended != self.layers.ended or gone != self.layers.gone:
+            self.layers.ended, self.layers.gone = ended, gone
             for panel in self.panels.values():
                 self._build(panel)
-        base = signals.carried_on(rows, other) if self.layers.comparing else rows
         self.frame = Frame(base, other, list(events), tuple(run_ids), final, t_now)
         self._redraw()
 

@@ -308,7 +308,8 @@ def test_case_1_compared_says_the_paper_law_ended_once_the_comparison_law_runs_o
     """Case 1 beside the comparison law: the paper's law is lost at ~24 s and the comparison
     law runs on. The funnel panels' legends name the paper's law as ended (its line is held
     at its last value) and not the comparison law; the third funnel plot stays in the 800 px
-    window; the Signals panels draw a "run ended" line."""
+    window; the Signals panels draw a "run ended" line; once the end has left the window, the
+    paper's law is no longer drawn (its legend entry stays, dimmed)."""
     page = expert
     choose(page, "Scenario", "Paper, Case 1 (printed gains)")
     tick(page, COMPARE_LABEL)
@@ -351,6 +352,16 @@ def test_case_1_compared_says_the_paper_law_ended_once_the_comparison_law_runs_o
     )
     assert np.ptp(cols) <= 4, cols  # one line (2 px wide, antialiased)
     keep_shot(page, "ended-signals.png")
+    # once its end has left the 60 s window, the ended law is not drawn (listed, dimmed)
+    page.get_by_role("button", name="Resume").first.click()
+    wait_for(lambda: sim_time(page) > t_end + 62.0, 60, 0.2, "the end to leave the window")
+    tab(page, "Funnels")
+    wait_drawn(e_x)
+    mine = e_x.locator(".u-legend .u-series").filter(has_text=label)
+    wait_for(lambda: "u-off" in (mine.get_attribute("class") or ""), 20, 0.2, "the ended law hidden")
+    theirs = e_x.locator(".u-legend .u-series").filter(has_text="e_x, comparison (51)")
+    assert "u-off" not in (theirs.get_attribute("class") or "")
+    keep_shot(page, "ended-gone.png")
     stop = page.get_by_role("button", name="Stop").first
     if stop.is_enabled():
         with contextlib.suppress(PlaywrightTimeout):

@@ -206,6 +206,12 @@ def test_the_ended_state_goes_with_a_new_run(tmp_path):
         assert "e_x, paper (32), ended at 6.2 s" in labels("e_x")
         assert "tau_u, paper (32), ended at 6.2 s" in labels("tau") and signals.ENDED in labels("tau")
         assert p.panels["e_x"].handle.data[0][-1] == 10.0  # drawn on with the comparison law
+        # once the end has left the 60 s window, the ended law is not drawn (listed, dimmed)
+        p.update(first, rows_until(70.0, offset=-0.5), ended={"ppc": 6.25})
+        assert p.layers.gone == {"ppc"}
+        e_x = p.panels["e_x"].handle.series
+        assert e_x[1]["label"] == "e_x, paper (32), ended at 6.2 s" and e_x[1]["show"] is False
+        assert p.panels["full"].handle.series[1].get("show", True)  # the whole run holds it
         p.clear()  # a new run
         assert p.layers.ended == {} and "e_x" in labels("e_x") and signals.ENDED not in labels("tau")
         # a new pair is compared again, nothing of the old end left
@@ -214,3 +220,16 @@ def test_the_ended_state_goes_with_a_new_run(tmp_path):
     finally:
         with viser_quiet():
             server.stop()
+
+
+@pytest.mark.parametrize("panel", PANELS, ids=lambda p: p.key)
+def test_a_law_whose_end_has_left_the_window_is_not_drawn_there_but_listed(panel):
+    layers = plots.Layers(comparing=True, markers=True, ended={"ppc": 6.25}, gone=frozenset({"ppc"}))
+    series = plots.series_of(panel, layers)
+    for tr in panel.traces:
+        mine = next(s for s in series if s["label"] == f"{tr.label}, paper (32), ended at 6.2 s")
+        theirs = next(s for s in series if s["label"] == f"{tr.label}, comparison (51)")
+        assert mine["show"] is False and theirs.get("show", True)
+    # the whole-run view holds its end: drawn there
+    whole = plots.Panel(panel.key, "", "", panel.traces, windowed=False)
+    assert all(s.get("show", True) for s in plots.series_of(whole, layers))
