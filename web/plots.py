@@ -310,7 +310,14 @@ def panel_data(
         cols += [signals.aligned(t, layers.overlay, tr.col, mine) for tr, mine in zip(panel.traces, live)]
     note = ""
     if panel.clip and live:
-        limit, peak = view.robust_limit(np.column_stack(live))
+        mine = np.column_stack(live)
+        t_end = layers.ended.get("ppc")
+        if t_end is not None and layers.comparing:
+            # past the paper's law's end its values are held, not its own: the range there
+            # is the comparison law's (else it is clipped to the held value)
+            k = len(live) + (2 if panel.funnel else 0)
+            mine = np.where((t > t_end)[:, None], np.column_stack(cols[k : k + len(live)]), mine)
+        limit, peak = view.robust_limit(mine)
         note = f"_Peaks up to {peak:.3g} are drawn at ±{limit:.3g}._" if peak > limit else ""
         cols = [np.clip(c, -limit, limit) for c in cols]
     fallback = float(live[0][-1]) if live and len(live[0]) and np.isfinite(live[0][-1]) else 0.0

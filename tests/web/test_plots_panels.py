@@ -233,3 +233,17 @@ def test_a_law_whose_end_has_left_the_window_is_not_drawn_there_but_listed(panel
     # the whole-run view holds its end: drawn there
     whole = plots.Panel(panel.key, "", "", panel.traces, windowed=False)
     assert all(s.get("show", True) for s in plots.series_of(whole, layers))
+
+
+def test_a_clipped_panel_past_the_paper_laws_end_is_ranged_by_the_comparison_law():
+    tau = PANELS[1]
+    layers = plots.Layers(comparing=True, ended={"ppc": 6.25})
+    other = rows_until(70.0)
+    other[:, COL["tau_u"]] *= 100.0  # the comparison law's inputs, 100 times the paper's
+    base = signals.carried_on(rows_until(6.25), other)
+    window = base[base[:, COL["t"]] >= 10.0]  # the window holds held values only
+    data, note = plots.panel_data(tau, layers, window, other)
+    labels = [s["label"] for s in plots.series_of(tau, layers)]
+    theirs = data[labels.index("tau_u, comparison (51)")]
+    want = signals.aligned(data[0], other, "tau_u")
+    assert theirs == pytest.approx(want) and note == ""  # not clipped to the held value
