@@ -61,6 +61,10 @@ def fmt_entry(value: object) -> str:
     return f"{float(value):g}" if isinstance(value, int | float) else str(value)
 
 
+#: a law of a pair that runs on after the other ended, in the status (expert mode's words)
+GOING_ON = {"ppc": "the paper's law (32)", "com": "the comparison law (51)"}
+
+
 class Session:
     """A tab. Built, and afterwards used, on the service's event loop (``loop``)."""
 
@@ -601,6 +605,7 @@ class Session:
 
     def _maybe_done(self) -> None:
         if not self.live.all_final:
+            self._say_one_ended()
             return
         ui = self.ui
         ui.run_btn.disabled = False
@@ -631,6 +636,25 @@ class Session:
         if lost is not None:  # the scene shows where and what, as the panel says it
             with self.client.atomic():
                 self.scene.mark_divergence(tracks[lost].rows[-1], words[lost])
+
+    def _say_one_ended(self) -> None:
+        """One law of a pair has ended while the other runs on: the status says which, why
+        and when, in demo mode's plain words or the technical ones (it said "Running ...
+        beside the comparison law" until the pair's end)."""
+        tracks = list(self.tracks.values())
+        ended = [t for t in tracks if t.final]
+        going = [t for t in tracks if not t.final]
+        if not ended or not going:
+            return
+        plain = bool(self.ui.demo.value)
+        words = [
+            (view.plain_end(t.end_cause, t.t, t.law) if plain else None)
+            or view.status_sentence(t.status, t.reason, t.t, t.law)
+            for t in ended
+        ]
+        names = view.PLAIN_LAW_NAMES if plain else GOING_ON
+        on = " and ".join(names.get(t.law, t.law) for t in going)
+        self._say(f"Running **{self.run_label}**. " + " ".join(words) + f" {on[:1].upper()}{on[1:]} runs on.")
 
     def _show_results(self, tracks: list[Track]) -> None:
         table = view.metrics_table({t.law: t.metrics or {} for t in tracks})

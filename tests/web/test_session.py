@@ -136,9 +136,18 @@ def test_case_1_compared_the_ended_paper_law_is_said_to_have_ended_and_a_new_run
         session._load_preset()
         session._set_speed_value("as fast as possible")
         ui.compare.value = True
+        said: list[str] = []  # every status the tab shows, in order
+        say = session._say
+        session._say = lambda text: (said.append(text), say(text))[1]  # type: ignore[method-assign]
         await session._run()
         await _until(lambda: session.live.all_final, 150, "the pair to end")
         ppc, com = session.tracks.values()
+        # while the comparison law ran on, the status said that the paper's law had ended,
+        # why and when (it said "Running ... beside the comparison law" to the pair's end)
+        one_ended = [s for s in said if "runs on" in s]
+        assert one_ended, said
+        assert "The paper's law lost the vehicle" in one_ended[0], one_ended
+        assert one_ended[0].endswith("The comparison law (51) runs on."), one_ended
         assert ppc.status == "diverged" and 20.0 < ppc.t < 30.0, (ppc.status, ppc.t)
         assert com.t > ppc.t + 60.0  # the comparison law ran on
         assert ui.sim_time.value == pytest.approx(com.t, abs=0.01)  # the time goes on with it
