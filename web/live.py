@@ -48,6 +48,13 @@ class Track:
         self.final = False
         self._rows: np.ndarray | None = None
 
+    @property
+    def margin(self) -> float | None:
+        """The run's minimum funnel margin (its metrics, once it has ended; < 0: its errors
+        left their funnels at some time)."""
+        m = (self.metrics or {}).get("min_funnel_margin")
+        return float(m) if isinstance(m, int | float) else None
+
     def add(self, rows: np.ndarray) -> None:
         self.chunks.append(np.asarray(rows, dtype=np.float64))
         self._rows = None

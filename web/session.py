@@ -581,7 +581,7 @@ class Session:
         self._say(
             "Replay of run " + ", ".join(f"`{t.run_id}`" for t in tracks) + f" ({self.run_label}): "
             "drag the timeline.\n\n"
-            + "\n\n".join(view.status_sentence(t.status, t.reason, t.t, t.law) for t in tracks)
+            + "\n\n".join(view.status_sentence(t.status, t.reason, t.t, t.law, t.margin) for t in tracks)
         )
         self._show_results(tracks)
 
@@ -618,8 +618,8 @@ class Session:
             self._set_speed_value(DEMO_SLOW)
         self._paced_up = False
         tracks = list(self.tracks.values())
-        technical = [view.status_sentence(t.status, t.reason, t.t, t.law) for t in tracks]
-        plain = [view.plain_end(t.end_cause, t.t, t.law) for t in tracks] if ui.demo.value else []
+        technical = [view.status_sentence(t.status, t.reason, t.t, t.law, t.margin) for t in tracks]
+        plain = [view.plain_end(t.end_cause, t.t, t.law, t.margin) for t in tracks] if ui.demo.value else []
         words = [p or w for p, w in zip(plain, technical)] if plain else list(technical)
         # demo mode: the plain sentence in the panel, the technical one folded under Details
         ui.details_md.content = "\n\n".join(technical) if plain else ""
@@ -648,8 +648,8 @@ class Session:
             return
         plain = bool(self.ui.demo.value)
         words = [
-            (view.plain_end(t.end_cause, t.t, t.law) if plain else None)
-            or view.status_sentence(t.status, t.reason, t.t, t.law)
+            (view.plain_end(t.end_cause, t.t, t.law, t.margin) if plain else None)
+            or view.status_sentence(t.status, t.reason, t.t, t.law, t.margin)
             for t in ended
         ]
         names = view.PLAIN_LAW_NAMES if plain else GOING_ON

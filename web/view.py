@@ -328,11 +328,31 @@ def fix_sentence(fix: dict, plain: bool = False) -> str:
     )
 
 
-def status_sentence(status: RunStatus | str, reason: str | None, t: float | None, law: str = "ppc") -> str:
-    """What happened to a run, in plain words."""
+def left_funnel(margin: float | None) -> bool:
+    """Whether a run's errors reached or left their funnels' bounds at some time: its
+    ``min_funnel_margin`` (sim_core.metrics: 0 on a bound, < 0 outside) is not above 0, the
+    studies' "not held" (studies.kpis). Only the comparison law (51) can go to its end so: it
+    does not use the funnels, and its runs are not stopped at them (the paper's law's are)."""
+    return margin is not None and math.isfinite(margin) and margin <= 0
+
+
+def status_sentence(
+    status: RunStatus | str,
+    reason: str | None,
+    t: float | None,
+    law: str = "ppc",
+    margin: float | None = None,
+) -> str:
+    """What happened to a run, in plain words (``margin``: its ``min_funnel_margin``, which
+    says whether a run that went to its end kept its errors in their funnels)."""
     who = "The paper's law" if law == "ppc" else "The comparison law"
     when = f" at t = {t:.2f} s" if t is not None and math.isfinite(t) else ""
     if status == RunStatus.FINISHED:
+        if left_funnel(margin):
+            return (
+                f"{who} ran to the end{when}, but its errors left their funnels (minimum funnel "
+                f"margin {margin:.2f}; 0 is on a bound, below 0 outside): it does not use them."
+            )
         return f"{who} held all three errors inside their funnels to the end{when}."
     if status == RunStatus.DIVERGED:
         if reason:
@@ -375,12 +395,27 @@ PLAIN_ENDS: dict[EndCause, str] = {
 }
 
 
-def plain_end(end_cause: EndCause | str | None, t: float | None, law: str = "ppc") -> str | None:
-    """The sentence of ``PLAIN_ENDS`` for an ended run (None for an unknown cause)."""
+#: a run that went to its end with its errors out of their funnels at some time (the
+#: comparison law, which does not use them): COMPLETED's sentence would not be true
+PLAIN_COMPLETED_OUTSIDE = (
+    "{who} made it to the end, but the vehicle did not stay inside the promised bounds: "
+    "it was not built to keep them."
+)
+
+
+def plain_end(
+    end_cause: EndCause | str | None, t: float | None, law: str = "ppc", margin: float | None = None
+) -> str | None:
+    """The sentence of ``PLAIN_ENDS`` for an ended run (None for an unknown cause);
+    ``margin``: its ``min_funnel_margin`` (a completed run whose errors left their funnels
+    gets ``PLAIN_COMPLETED_OUTSIDE``)."""
     try:
-        template = PLAIN_ENDS[EndCause(end_cause)] if end_cause is not None else None
+        cause = EndCause(end_cause) if end_cause is not None else None
     except ValueError:
         return None
+    template = PLAIN_ENDS[cause] if cause is not None else None
+    if cause == EndCause.COMPLETED and left_funnel(margin):
+        template = PLAIN_COMPLETED_OUTSIDE
     if template is None:
         return None
     who = PLAIN_LAW_NAMES.get(law, "the controller")

@@ -148,6 +148,12 @@ def test_case_1_compared_the_ended_paper_law_is_said_to_have_ended_and_a_new_run
         assert one_ended, said
         assert "The paper's law lost the vehicle" in one_ended[0], one_ended
         assert one_ended[0].endswith("The comparison law (51) runs on."), one_ended
+        # at the pair's end: the comparison law ran to its end with its errors out of their
+        # funnels (Case 1's e_x of about -2.5 m against bounds near 0), and is not said to
+        # have held them
+        assert com.margin is not None and com.margin < 0, com.metrics
+        assert "The comparison law ran to the end" in ui.status_md.content, ui.status_md.content
+        assert "left their funnels" in ui.status_md.content
         assert ppc.status == "diverged" and 20.0 < ppc.t < 30.0, (ppc.status, ppc.t)
         assert com.t > ppc.t + 60.0  # the comparison law ran on
         assert ui.sim_time.value == pytest.approx(com.t, abs=0.01)  # the time goes on with it

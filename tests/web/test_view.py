@@ -204,6 +204,13 @@ def test_status_sentences_say_what_happened_in_words():
     assert "held all three errors" in view.status_sentence("finished", None, 250.0, "com")
     assert view.status_sentence("finished", None, 250.0, "com").startswith("The comparison law")
     assert view.status_sentence("cancelled", None, 3.0) == "Stopped at t = 3.00 s."
+    # the comparison law is not stopped at its funnels: a run of it that went to its end
+    # with its errors out of them is not said to have held them (its minimum margin < 0)
+    out = view.status_sentence("finished", None, 500.0, "com", margin=-3.2)
+    assert out.startswith("The comparison law ran to the end at t = 500.00 s")
+    assert "left their funnels" in out and "-3.20" in out and "held" not in out
+    assert "held all three" in view.status_sentence("finished", None, 500.0, "com", margin=0.2)
+    assert "held all three" in view.status_sentence("finished", None, 500.0, "com", margin=None)
 
 
 def test_preset_labels_name_shipped_presets():
@@ -326,6 +333,17 @@ def test_every_end_cause_has_a_plain_sentence_without_jargon():
         assert text and text[0].isupper() and text.endswith("."), cause
         for jargon in ("(51)", "(32)", "zbar", "X_d2", "funnel", "K2", "NaN"):
             assert jargon not in text, (cause, text)
+    # a completed run whose errors left their funnels: not "kept ... inside every bound"
+    out = view.plain_end(EndCause.COMPLETED, 500.0, "com", margin=-0.5)
+    assert out == (
+        "The standard controller made it to the end, but the vehicle did not stay inside the "
+        "promised bounds: it was not built to keep them."
+    )
+    for jargon in ("(51)", "(32)", "funnel", "margin"):
+        assert jargon not in out
+    assert "inside every promised bound" in view.plain_end(EndCause.COMPLETED, 500.0, "com", margin=0.3)
+    assert view.left_funnel(0.0) and view.left_funnel(-1e-9) and not view.left_funnel(1e-9)
+    assert not view.left_funnel(None) and not view.left_funnel(float("nan"))
     assert view.plain_end(EndCause.SWAY_MISMATCH, 5.75, "ppc") == (
         "The new controller lost the vehicle after 6 seconds: it began sliding sideways faster "
         "than the controller can correct."
