@@ -257,14 +257,24 @@ def test_compare_reaches_every_panel_and_the_full_run_zooms_and_reads_at_full_ra
     scroll_to(full)
     over = full.locator(".u-over")
 
-    def t_at(frac: float) -> float | None:
-        b = over.bounding_box()
-        page.mouse.move(b["x"] + frac * b["width"], b["y"] + b["height"] / 2)
+    def legend_t() -> float | None:
         text = full.locator(".u-legend .u-series").first.locator(".u-value").inner_text()
         try:
             return float(text.replace(",", ""))
         except ValueError:
             return None
+
+    def t_at(frac: float) -> float | None:
+        """The time under the cursor at ``frac`` of the plot's width, once the legend has
+        settled: uPlot redraws its cursor and legend on an animation frame, which a loaded
+        machine delays, so a value read at once can be the previous position's (the same
+        value twice, 0.3 s apart)."""
+        b = over.bounding_box()
+        page.mouse.move(b["x"] + frac * b["width"], b["y"] + b["height"] / 2)
+        first = legend_t()
+        page.wait_for_timeout(300)
+        second = legend_t()
+        return second if first is not None and first == second else None
 
     before = wait_for(lambda: t_at(0.5), 20, 0.3, "the full-run view drawn")
     b = over.bounding_box()
