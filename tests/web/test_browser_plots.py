@@ -250,7 +250,11 @@ def test_compare_reaches_every_panel_and_the_full_run_zooms_and_reads_at_full_ra
     scroll_to(track)
     keep_shot(page, "plots-picker-track.png")
 
-    # the full-run view: hold it, then drag across its left part to zoom in
+    # the full-run view: hold it, then drag across its left part to zoom in. The pair ends
+    # first (250 s at 10x): its end redraws the view with the whole run, which, between the
+    # reading before the drag and the drag, zoomed into 0 .. 250 s where 0 .. 157 s was read
+    # (49.37 s against 78.77 s, twice in full runs)
+    wait_for(lambda: page.get_by_role("button", name="Run").first.is_enabled(), 90, 0.3, "the pair to end")
     tick(page, "Hold")
     full = plot_titled(page, "whole run: e_y (m)")
     page.get_by_role("button", name="Redraw full run").click()
