@@ -61,8 +61,14 @@ def fmt_entry(value: object) -> str:
     return f"{float(value):g}" if isinstance(value, int | float) else str(value)
 
 
-#: a law of a pair that runs on after the other ended, in the status (expert mode's words)
-GOING_ON = {"ppc": "the paper's law (32)", "com": "the comparison law (51)"}
+def _technical_end(t: Track) -> str:
+    """What happened to a track's run, in expert mode's words (view.status_sentence)."""
+    return view.status_sentence(t.status, t.reason, t.t, t.law, t.margin)
+
+
+def _plain_end(t: Track) -> str | None:
+    """The same in demo mode's plain words (view.plain_end; None for an unknown cause)."""
+    return view.plain_end(t.end_cause, t.t, t.law, t.margin)
 
 
 class Session:
@@ -580,8 +586,7 @@ class Session:
         self.replay.show()
         self._say(
             "Replay of run " + ", ".join(f"`{t.run_id}`" for t in tracks) + f" ({self.run_label}): "
-            "drag the timeline.\n\n"
-            + "\n\n".join(view.status_sentence(t.status, t.reason, t.t, t.law, t.margin) for t in tracks)
+            "drag the timeline.\n\n" + "\n\n".join(_technical_end(t) for t in tracks)
         )
         self._show_results(tracks)
 
@@ -618,8 +623,8 @@ class Session:
             self._set_speed_value(DEMO_SLOW)
         self._paced_up = False
         tracks = list(self.tracks.values())
-        technical = [view.status_sentence(t.status, t.reason, t.t, t.law, t.margin) for t in tracks]
-        plain = [view.plain_end(t.end_cause, t.t, t.law, t.margin) for t in tracks] if ui.demo.value else []
+        technical = [_technical_end(t) for t in tracks]
+        plain = [_plain_end(t) for t in tracks] if ui.demo.value else []
         words = [p or w for p, w in zip(plain, technical)] if plain else list(technical)
         # demo mode: the plain sentence in the panel, the technical one folded under Details
         ui.details_md.content = "\n\n".join(technical) if plain else ""
@@ -647,12 +652,8 @@ class Session:
         if not ended or not going:
             return
         plain = bool(self.ui.demo.value)
-        words = [
-            (view.plain_end(t.end_cause, t.t, t.law, t.margin) if plain else None)
-            or view.status_sentence(t.status, t.reason, t.t, t.law, t.margin)
-            for t in ended
-        ]
-        names = view.PLAIN_LAW_NAMES if plain else GOING_ON
+        words = [(_plain_end(t) if plain else None) or _technical_end(t) for t in ended]
+        names = view.PLAIN_LAW_NAMES if plain else view.LAW_SUBJECTS
         on = " and ".join(names.get(t.law, t.law) for t in going)
         self._say(f"Running **{self.run_label}**. " + " ".join(words) + f" {on[:1].upper()}{on[1:]} runs on.")
 

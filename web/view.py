@@ -189,6 +189,8 @@ METRIC_ROWS = (
 )
 
 LAW_NAMES = {"ppc": "paper (32)", "com": "comparison (51)"}
+#: the laws as the subject of a sentence (expert mode: "the comparison law (51) runs on")
+LAW_SUBJECTS = {"ppc": "the paper's law (32)", "com": "the comparison law (51)"}
 
 
 def fmt_number(v) -> str:
