@@ -57,14 +57,18 @@ class Admission:
             )
             raise InvalidInput([(loc + ("duration",), why)])
 
-    def capacity(self, wanted: int, *, idle_workers: int, queued: int, running: int) -> None:
-        """Room for ``wanted`` more runs, all or none."""
+    def capacity(self, wanted: int, *, startable: int, queued: int, running: int, committed: float) -> None:
+        """Room for ``wanted`` more runs, all or none: ``startable`` of them would start now
+        (the workers have CPU for them), the rest must fit in the queue."""
         s = self.settings
-        free = max(0, idle_workers - queued) + s.max_queued_runs - queued
+        free = startable + max(0, s.max_queued_runs - queued)
         if wanted > free:
+            cores = s.workers * s.worker_load_limit
             raise LimitExceeded(
-                f"the server is running {running} run(s) on {s.workers} worker(s) and has "
-                f"{queued} queued (at most {s.max_queued_runs}); try again when one ends",
+                f"the server's workers are busy: {running} live run(s) on {s.workers} worker(s) "
+                f"commit {committed:.2f} of the {cores:.2f} cores this server gives runs "
+                f"(workers x worker_load_limit), and {queued} run(s) are queued (at most "
+                f"{s.max_queued_runs}, max_queued_runs); try again when one ends",
                 limit="max_queued_runs",
             )
 

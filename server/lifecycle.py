@@ -27,6 +27,7 @@ from typing import Any, Literal
 
 from server.admission import Admission
 from server.broker import RunBroker
+from server.costs import CostBook, Ending, SlotLoad, choose, need, queue_waits
 from server.exceptions import Conflict, InvalidInput, LimitExceeded
 from server.messages import (
     Applied,
@@ -35,6 +36,7 @@ from server.messages import (
     Ended,
     Frames,
     FromWorker,
+    Load,
     Ready,
     Rejected,
     StartRun,
@@ -45,6 +47,7 @@ from server.model import (
     EndCause,
     EventView,
     Progress,
+    QueueView,
     RunOptions,
     RunStatus,
     RunView,
@@ -91,6 +94,8 @@ class LiveRun:
     ended: asyncio.Event = field(default_factory=asyncio.Event)
     end_stored: Future[None] | None = None  # the write of its final record
     pause_timer: asyncio.TimerHandle | None = None  # cancels it after pause_timeout_s paused
+    cost: float | None = None  # CPU s per simulated s, as its worker measured it
+    queue_info: tuple[int, float | None] | None = None  # while queued: (place, wait s) last told
 
     @property
     def expected_rows(self) -> int:
@@ -118,6 +123,8 @@ class Lifecycle:
         self.groups: dict[str, list[str]] = {}  # the groups of the runs in self.runs
         self.queue: deque[LiveRun] = deque()
         self.creation_rate = CreationRate(settings.max_creations_per_minute, settings.creation_burst)
+        self.costs = CostBook()
+        self._queue_timer: asyncio.TimerHandle | None = None
         self._cids = itertools.count(1)
         self._loop: asyncio.AbstractEventLoop | None = None
         self.stopping = False
@@ -165,6 +172,11 @@ class Lifecycle:
                 paused=run.paused if run.status.live else run.status == RunStatus.PAUSED,
                 clients=self.broker.clients(run.id),
             ),
+            queue=(
+                QueueView(position=run.queue_info[0], wait_s=run.queue_info[1])
+                if run.status is RunStatus.QUEUED and run.queue_info is not None
+                else None
+            ),
             events=[EventView.model_validate(e) for e in run.events],
             links=run_links(run.id),
         )
@@ -201,11 +213,13 @@ class Lifecycle:
         speed, rate = self.admission.options(options)
         for sc in scenarios:
             self.admission.scenario(sc)
+        loads = self.slot_loads()
         self.admission.capacity(
             len(scenarios),
-            idle_workers=sum(1 for s in self.pool.slots if s.state == "idle"),
+            startable=self.startable([need(speed, self.costs.estimate(sc)) for sc in scenarios], loads),
             queued=len(self.queue),
-            running=sum(1 for r in self.runs.values() if r.slot),
+            running=sum(1 for r in self.runs.values() if r.slot is not None and r.status.live),
+            committed=sum(x.committed for x in loads),
         )
         if client is not None:
             self.admission.client_runs(client, len(scenarios), self.client_live(client))
@@ -256,10 +270,11 @@ class Lifecycle:
             return
         slot = run.slot
         self.pool.send(slot, StopRun(run.id, "cancel"))
-        slot.state = "draining"
         gen = slot.gen
         self.finalize(run, RunStatus.CANCELLED, cause, reason or f"cancelled at t = {run.t:.2f} s.")
-        self.loop.call_later(self.settings.cancel_grace_s, self._kill_if_draining, slot, gen, run.id)
+        # the worker confirms at its next chunk boundary, within a chunk's budget
+        grace = self.settings.cancel_grace_s + self.settings.chunk_budget_s
+        self.loop.call_later(grace, self._kill_if_still_hosting, slot, gen, run.id)
 
     def _pause_expired(self, run: LiveRun) -> None:
         run.pause_timer = None
@@ -272,8 +287,8 @@ class Lifecycle:
                 "this server keeps a paused run (pause_timeout_s).",
             )
 
-    def _kill_if_draining(self, slot: WorkerSlot, gen: int, run_id: str) -> None:
-        if slot.gen == gen and slot.state == "draining" and slot.run_id == run_id:
+    def _kill_if_still_hosting(self, slot: WorkerSlot, gen: int, run_id: str) -> None:
+        if slot.gen == gen and run_id in slot.run_ids:
             log.warning("worker %d did not stop cancelled run %s in time", slot.index, run_id)
             self.pool.kill(slot)
 
@@ -311,24 +326,96 @@ class Lifecycle:
 
     # --- dispatch -------------------------------------------------------------------------
 
+    def run_cost(self, run: LiveRun) -> float:
+        return run.cost if run.cost is not None else self.costs.estimate(run.scenario)
+
+    def committed(self, run: LiveRun) -> float:
+        """Cores a live run on a worker commits (0 once it has ended)."""
+        if not run.status.live:
+            return 0.0
+        return need(run.speed, self.run_cost(run), run.paused)
+
+    def slot_loads(self) -> list[SlotLoad]:
+        """The ready workers as placement sees them."""
+        out = []
+        for slot in self.pool.slots:
+            if not slot.ready:
+                continue
+            hosted = [self.runs[i] for i in slot.run_ids if i in self.runs]
+            out.append(SlotLoad(slot.index, sum(self.committed(r) for r in hosted), len(slot.run_ids)))
+        return out
+
+    def startable(self, wanted: list[float], loads: list[SlotLoad]) -> int:
+        """How many runs needing ``wanted`` cores would start now (none while runs queue)."""
+        if self.queue:
+            return 0
+        waits = queue_waits(
+            loads, [], wanted, self.settings.worker_load_limit, self.settings.max_runs_per_worker
+        )
+        return sum(1 for w in waits if w == 0.0)
+
     def dispatch(self) -> None:
+        """Start queued runs, in order, on the workers that have CPU for them."""
         if self.stopping:
             return
-        for slot in self.pool.slots:
-            if not self.queue:
-                return
-            if slot.state != "idle":
-                continue
-            run = self.queue.popleft()
-            start = StartRun(run.id, run.scenario_json, run.speed, run.frame_rate, run.paused)
+        s = self.settings
+        while self.queue:
+            run = self.queue[0]
+            loads = self.slot_loads()
+            index = choose(loads, self.committed(run), s.worker_load_limit, s.max_runs_per_worker)
+            if index is None:
+                break
+            slot = self.pool.slots[index]
+            start = StartRun(
+                run.id, run.scenario_json, run.speed, run.frame_rate, run.paused, s.chunk_budget_s
+            )
             if not self.pool.send(slot, start):
-                self.queue.appendleft(run)  # that worker is gone; its exit comes separately
-                slot.state = "dead"
+                slot.state = "dead"  # that worker is gone; its exit comes separately
                 continue
-            slot.state, slot.run_id = "busy", run.id
+            self.queue.popleft()
+            slot.run_ids.add(run.id)
+            slot.state = "busy"
             run.slot = slot
+            run.queue_info = None
             run.started = time.time()
             self._set_status(run, RunStatus.PAUSED if run.paused else RunStatus.RUNNING, started=run.started)
+        self.tell_queue()
+
+    def tell_queue(self) -> None:
+        """Tell each queued run's watchers its place in line and its wait, when they change;
+        again every second while runs wait (the wait counts down)."""
+        if self._queue_timer is not None:
+            self._queue_timer.cancel()
+            self._queue_timer = None
+        if not self.queue or self.stopping:
+            return
+        s = self.settings
+        endings = []
+        for run in self.runs.values():
+            if run.slot is None or not run.status.live:
+                continue
+            remaining = None
+            if run.speed != "max" and not run.paused:
+                remaining = max(0.0, run.scenario.duration - run.t) / float(run.speed)
+            endings.append(Ending(run.slot.index, self.committed(run), remaining))
+        queued = list(self.queue)[:1000]  # the rest: their place, no estimate
+        waits = queue_waits(
+            self.slot_loads(),
+            endings,
+            [self.committed(r) for r in queued],
+            s.worker_load_limit,
+            s.max_runs_per_worker,
+        )
+        for k, run in enumerate(self.queue, start=1):
+            wait = waits[k - 1] if k <= len(waits) else None
+            info = (k, None if wait is None else round(wait, 1))
+            if info != run.queue_info:
+                run.queue_info = info
+                payload = StatusPayload(
+                    status=RunStatus.QUEUED, t=run.t, queue_position=info[0], queue_wait_s=info[1]
+                )
+                self.broker.publish(run.id, status_message(run.id, payload))
+        self._queue_timer = self.loop.call_later(1.0, self.tell_queue)
 
     def _set_status(self, run: LiveRun, status: RunStatus, **extra: Any) -> None:
         run.status = status
@@ -373,13 +460,17 @@ class Lifecycle:
             if isinstance(msg, Ended):
                 self._on_end(slot, msg)
                 return
+            if isinstance(msg, Load):
+                self._on_load(slot, msg)
+                return
             run = self.live(msg.run_id) if not isinstance(msg, Chunk) else None
             if run is None or run.slot is not slot:
                 return  # a run that was cancelled or already failed
             if isinstance(msg, Frames):
                 run.t = msg.t_sim
                 self.broker.publish(
-                    run.id, frames_message(run.id, msg.rows, produced=msg.produced, t_sim=msg.t_sim)
+                    run.id,
+                    frames_message(run.id, msg.rows, produced=msg.produced, t_sim=msg.t_sim, busy=msg.busy),
                 )
             elif isinstance(msg, Applied):
                 self._on_applied(run, msg)
@@ -403,9 +494,20 @@ class Lifecycle:
         if fut is not None and not fut.done():
             fut.set_result(event)
 
+    def _on_load(self, slot: WorkerSlot, msg: Load) -> None:
+        now = time.monotonic()
+        slot.cpu_marks = (slot.cpu_marks[1] if slot.cpu_marks else (now, msg.cpu_s), (now, msg.cpu_s))
+        for run_id, cost in msg.costs.items():
+            run = self.live(run_id)
+            if run is not None and run.slot is slot and cost > 0:
+                run.cost = cost
+                self.costs.learn(run.scenario, cost)
+        if self.queue:
+            self.dispatch()
+
     def _on_end(self, slot: WorkerSlot, msg: Ended) -> None:
-        if slot.run_id == msg.run_id:
-            slot.run_id = None
+        slot.run_ids.discard(msg.run_id)
+        if not slot.run_ids and slot.state == "busy":
             slot.state = "idle"
         run = self.live(msg.run_id)
         if run is not None:

@@ -5,7 +5,7 @@ travel as they are.
 
 service -> worker: :class:`StartRun`, :class:`ControlRun`, :class:`StopRun`, :class:`Exit`
 worker -> service: :class:`Ready`, :class:`Frames`, :class:`Chunk`, :class:`Applied`,
-:class:`Rejected`, :class:`Ended`
+:class:`Rejected`, :class:`Ended`, :class:`Load`
 """
 
 from __future__ import annotations
@@ -27,6 +27,8 @@ class StartRun:
     speed: float | Literal["max"]
     frame_rate: float  # frames per simulated second
     paused: bool
+    #: CPU seconds one chunk may take before the run is ended (``chunk_budget``)
+    chunk_budget_s: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -74,6 +76,8 @@ class Frames:
     produced: float  # unix time the worker released them
     t_sim: float
     rows: np.ndarray
+    #: the worker could not keep the run's speed lately (it fell behind its clock)
+    busy: bool = False
 
 
 @dataclass(frozen=True)
@@ -116,4 +120,13 @@ class Ended:
     stats: dict[str, float]
 
 
-FromWorker = Ready | Frames | Chunk | Applied | Rejected | Ended
+@dataclass(frozen=True)
+class Load:
+    """What the worker's runs cost: its process CPU time so far (s), and each live run's CPU
+    seconds per simulated second (runs that have done a chunk)."""
+
+    cpu_s: float
+    costs: dict[str, float]
+
+
+FromWorker = Ready | Frames | Chunk | Applied | Rejected | Ended | Load

@@ -153,6 +153,18 @@ class Progress(BaseModel):
     clients: int = Field(description="websocket clients watching now")
 
 
+class QueueView(BaseModel):
+    """Where a queued run stands: its place in line and when it should start."""
+
+    position: int = Field(ge=1, description="its place in the queue: 1 starts next")
+    wait_s: float | None = Field(
+        description=(
+            "seconds until it should start, from the live runs' ends and their costs (null: "
+            "not known, e.g. behind runs that are paused or run as fast as possible)"
+        )
+    )
+
+
 class RunLinks(BaseModel):
     """Where a run's resources are, relative to the service's root (built by run_links)."""
 
@@ -195,6 +207,7 @@ class RunView(BaseModel):
     scenario: dict[str, Any] = Field(description="the Scenario JSON the run was started with")
     metrics: dict[str, float | None] | None = None
     progress: Progress
+    queue: QueueView | None = Field(None, description="while it is queued: its place and wait")
     events: list[EventView] = Field(default_factory=list)
     links: RunLinks
 
@@ -251,6 +264,16 @@ class WorkersView(BaseModel):
     )
 
 
+class LoadView(BaseModel):
+    """The CPU the workers' live runs commit, which runs are admitted by."""
+
+    committed: float = Field(description="cores the paced live runs commit (speed x CPU per simulated s)")
+    limit: float = Field(description="cores they may commit: workers x worker_load_limit")
+    used: float | None = Field(description="cores the workers used lately, measured (null before it is)")
+    hosted: int = Field(description="runs the workers hold (live, or ending)")
+    per_worker: int = Field(description="runs one worker hosts at most (max_runs_per_worker)")
+
+
 class RunsCount(BaseModel):
     active: int = Field(description="running or paused")
     queued: int
@@ -287,6 +310,7 @@ class HealthView(BaseModel):
     version: str
     protocol: int = Field(description="websocket protocol version")
     workers: WorkersView
+    load: LoadView
     runs: RunsCount
     storage: StorageView
 

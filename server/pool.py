@@ -7,8 +7,8 @@ forks a worker per request. A new or replaced worker is therefore warm within mi
 and shares the compiled code's pages with its siblings. Elsewhere they are started with
 ``spawn`` and each loads the cache itself (about 2 s).
 
-The pool only owns processes and pipes; which run a worker serves is the lifecycle's
-business (:mod:`server.lifecycle` keeps ``slot.state`` and ``slot.run_id``), and what to do
+The pool only owns processes and pipes; which runs a worker hosts is the lifecycle's
+business (:mod:`server.lifecycle` keeps ``slot.state`` and ``slot.run_ids``), and what to do
 when one dies is the supervisor's (:mod:`server.supervisor`).
 
 Threads: each worker has one reader thread that blocks on its pipe. It hands storage
@@ -34,9 +34,9 @@ from typing import Literal
 from server import worker
 from server.messages import Chunk, Exit, FromWorker, ToWorker
 
-SlotState = Literal["starting", "idle", "busy", "draining", "dead"]
+SlotState = Literal["starting", "idle", "busy", "dead"]
 #: the states of a worker that has sent its Ready message (warm), until it dies or is replaced
-READY_STATES: frozenset[SlotState] = frozenset({"idle", "busy", "draining"})
+READY_STATES: frozenset[SlotState] = frozenset({"idle", "busy"})
 
 log = logging.getLogger("auv_ppc.pool")
 
@@ -80,7 +80,10 @@ class WorkerSlot:
     process: multiprocessing.process.BaseProcess | None = None
     conn: Connection | None = None
     state: SlotState = "dead"
-    run_id: str | None = None
+    #: the runs it hosts: live ones, and ended ones until it confirms their end
+    run_ids: set[str] = field(default_factory=set)
+    #: its process CPU time at its last two Load reports: (monotonic time, CPU s)
+    cpu_marks: tuple[tuple[float, float], tuple[float, float]] | None = None
     pid: int | None = None
     spawned_at: float = 0.0
     ready_at: float | None = None
@@ -91,6 +94,14 @@ class WorkerSlot:
     @property
     def alive(self) -> bool:
         return self.process is not None and self.process.is_alive()
+
+    @property
+    def cpu_share(self) -> float | None:
+        """The CPU it used between its last two Load reports, in cores (None before two)."""
+        if self.cpu_marks is None:
+            return None
+        (w0, c0), (w1, c1) = self.cpu_marks
+        return (c1 - c0) / (w1 - w0) if w1 > w0 else None
 
     @property
     def ready(self) -> bool:
@@ -139,7 +150,7 @@ class WorkerPool:
         child.close()  # else the parent never sees EOF when the worker dies
         slot.gen += 1
         slot.process, slot.conn, slot.pid = proc, parent, proc.pid
-        slot.state, slot.run_id = "starting", None
+        slot.state, slot.run_ids, slot.cpu_marks = "starting", set(), None
         slot.spawned_at, slot.ready_at, slot.inherited = time.monotonic(), None, False
         threading.Thread(
             target=self._read,

@@ -253,6 +253,9 @@ class StatusPayload(BaseModel):
     t: float
     metrics: dict[str, float | None] | None = None
     final: bool = False
+    #: while queued: its place in line (1: next) and the seconds until it should start
+    queue_position: int | None = None
+    queue_wait_s: float | None = None
 
 
 class EventPayload(BaseModel):
@@ -304,6 +307,7 @@ class Message:
     conflated: int = 0
     produced: float | None = None  # frames: unix time the worker released them
     t_sim: float | None = None
+    busy: bool = False  # frames: the worker could not keep the run's speed lately
     _text: str | None = field(default=None, repr=False)
 
     @property
@@ -331,6 +335,7 @@ class Message:
                 conflated=self.conflated,
                 produced=self.produced,
                 t_sim=self.t_sim,
+                busy=self.busy,
                 data=columns_json(rows),
             )
         elif self.payload is not None:
@@ -384,6 +389,7 @@ def frames_message(
     t_sim: float | None,
     history: bool = False,
     conflated: int = 0,
+    busy: bool = False,
 ) -> Message:
     return Message(
         MessageType.FRAMES,
@@ -393,6 +399,7 @@ def frames_message(
         conflated=conflated,
         produced=produced,
         t_sim=t_sim,
+        busy=busy,
     )
 
 
@@ -416,4 +423,5 @@ def merge_frames(messages: list[Message], keep_rows: int) -> Message:
         t_sim=last.t_sim,
         history=all(m.history for m in messages),
         conflated=missed,
+        busy=last.busy,
     )

@@ -51,6 +51,7 @@ from server.model import (
     CreatedRun,
     EventView,
     HealthView,
+    LoadView,
     RunOptions,
     RunPage,
     RunsCount,
@@ -123,7 +124,7 @@ class RunService:
         supervisor = self.lifecycle.supervisor
         alive = sum(1 for s in slots if s.alive)
         ready = sum(1 for s in slots if s.ready)
-        busy = sum(1 for s in slots if s.state in ("busy", "draining"))
+        busy = sum(1 for s in slots if s.run_ids)
         active = sum(
             1 for r in self.lifecycle.runs.values() if r.status in (RunStatus.RUNNING, RunStatus.PAUSED)
         )
@@ -142,9 +143,22 @@ class RunService:
             workers=WorkersView(
                 size=len(slots), alive=alive, ready=ready, busy=busy, ready_after_s=supervisor.ready_after_s
             ),
+            load=self.load_view(),
             runs=RunsCount(active=active, queued=len(self.lifecycle.queue)),
             storage_problem=self.storage_problem,
             storage=self.storage_view(),
+        )
+
+    def load_view(self) -> LoadView:
+        """The CPU the live runs commit against what the workers may give them."""
+        slots = self.pool.slots
+        shares = [x for x in (s.cpu_share for s in slots if s.alive) if x is not None]
+        return LoadView(
+            committed=round(sum(x.committed for x in self.lifecycle.slot_loads()), 4),
+            limit=len(slots) * self.settings.worker_load_limit,
+            used=round(sum(shares), 4) if shares else None,
+            hosted=sum(len(s.run_ids) for s in slots),
+            per_worker=self.settings.max_runs_per_worker,
         )
 
     def storage_view(self) -> StorageView:

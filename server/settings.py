@@ -176,12 +176,36 @@ class Settings(BaseSettings):
         ge=1,
         le=256,
         description=(
-            "worker processes = runs simulated at once (default: the CPUs this process may use, "
-            "its affinity capped by the cgroup's CPU quota, rounded down, at least 1)"
+            "worker processes, each hosting many live runs (default: the CPUs this process may "
+            "use, its affinity capped by the cgroup's CPU quota, rounded down, at least 1)"
+        ),
+    )
+    max_runs_per_worker: int = Field(
+        64,
+        ge=1,
+        le=10_000,
+        description="live runs one worker hosts at most (each holds its recorded series in memory)",
+    )
+    worker_load_limit: float = Field(
+        0.8,
+        gt=0,
+        le=1.0,
+        description=(
+            "cores of a worker that paced runs may commit (speed x measured CPU per simulated "
+            "second); a run that would go beyond on every worker waits in the queue"
+        ),
+    )
+    chunk_budget_s: float = Field(
+        2.0,
+        gt=0,
+        le=600,
+        description=(
+            "CPU seconds one chunk of a run (1 / frame_rate simulated s) may take; a run that "
+            "needs more is ended (end cause chunk_budget) so it cannot hold up the others"
         ),
     )
     max_queued_runs: int = Field(
-        16, ge=0, le=10_000, description="runs waiting for a worker before POST is a 429"
+        16, ge=0, le=10_000, description="runs waiting for CPU on a worker before POST is a 429"
     )
     max_rows_per_run: int = Field(
         360_000, ge=1, le=2_000_000, description="duration x record_rate of one run, rows"

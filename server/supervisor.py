@@ -1,4 +1,4 @@
-"""Worker respawn: a worker that dies fails its run and is replaced.
+"""Worker respawn: a worker that dies fails the runs it hosted and is replaced.
 
 A worker that dies after it was ready is replaced at once; one that keeps dying before it
 is ever ready (a broken install, no memory) is retried with an exponential back-off of up to
@@ -35,7 +35,7 @@ def exit_sentence(code: int | None) -> str:
 
 class Supervisor:
     def __init__(self, pool: WorkerPool, on_death: Callable[[str, int | None], None]):
-        """``on_death(run_id, exitcode)`` is told of the run a dead worker was serving."""
+        """``on_death(run_id, exitcode)`` is told of each run a dead worker was hosting."""
         self.pool = pool
         self.on_death = on_death
         self.stopping = False
@@ -68,8 +68,8 @@ class Supervisor:
         if gen != slot.gen:
             return
         was_ready = slot.ready_at is not None
-        run_id, slot.run_id, slot.state = slot.run_id, None, "dead"
-        if run_id is not None:
+        run_ids, slot.run_ids, slot.state = slot.run_ids, set(), "dead"
+        for run_id in sorted(run_ids):
             self.on_death(run_id, exitcode)
         if self.stopping or self.pool.closing:
             return

@@ -26,6 +26,7 @@ class EndCause(StrEnum):
     WORKER_DIED = "worker_died"  # the worker process running it died
     INTERRUPTED = "interrupted"  # the server stopped while it was live
     ERROR = "error"  # an unexpected error inside the worker (a bug, with its message)
+    CHUNK_BUDGET = "chunk_budget"  # one chunk needed more than the server's chunk_budget_s
 
     @property
     def diverged(self) -> bool:

@@ -100,6 +100,11 @@ _SOURCE = {
     "chi2": ("y", L.CHI2),
     "N2": ("a", L.A_N2),
 }
+# where each recorded column comes from, as index arrays: Simulation.table copies them in one go
+_Y_DST = np.array([i for i, c in enumerate(COLUMNS) if c != "t" and _SOURCE[c][0] == "y"])
+_Y_SRC = np.array([_SOURCE[COLUMNS[i]][1] for i in _Y_DST])
+_A_DST = np.array([i for i, c in enumerate(COLUMNS) if c != "t" and _SOURCE[c][0] == "a"])
+_A_SRC = np.array([_SOURCE[COLUMNS[i]][1] for i in _A_DST])
 _STEP_BUDGET = 200_000_000
 
 # the end cause of each code closed_loop.check returns, and of each failure status of advance
@@ -212,8 +217,14 @@ class Simulation:
 
     # --- running ------------------------------------------------------------------------
 
-    def advance(self, seconds: float) -> tuple[int, int]:
-        """Simulate up to ``seconds`` more; returns the (start, stop) record rows written."""
+    def advance(self, seconds: float, max_steps: int | None = None) -> tuple[int, int]:
+        """Simulate up to ``seconds`` more; returns the (start, stop) record rows written.
+
+        ``max_steps``: the accepted steps this call may take (default: the run's own budget,
+        far beyond any run that makes progress). A caller that shares a process among runs
+        (the run service's workers) gives a smaller one so one chunk cannot hold the others
+        up; a run that needs more ends with ``step_budget``. Within the budget the numbers
+        are the same whatever it is."""
         start = self.rows_recorded
         if self.done:
             return start, start
@@ -222,7 +233,8 @@ class Simulation:
         if duration - t_end <= 1e-9 * max(1.0, duration):
             t_end = duration  # chunks that add up to the duration in floats end on it
         # built per chunk: self.method may change between chunks (the benchmark does that)
-        cfg = integrator_config(self.scenario.integrator, self.method, _STEP_BUDGET)
+        budget = _STEP_BUDGET if max_steps is None else max(1, min(_STEP_BUDGET, int(max_steps)))
+        cfg = integrator_config(self.scenario.integrator, self.method, budget)
         warm_up()  # compile outside the timed part, so wall_s is integration time
         t0 = time.perf_counter()
         status, t = I.advance(
@@ -266,6 +278,16 @@ class Simulation:
             arr = self.rec_y if src == "y" else self.rec_aux
             out[name] = arr[start:stop, idx]
         return {c: out[c] for c in COLUMNS}
+
+    def table(self, start: int = 0, stop: int | None = None) -> FloatArray:
+        """Record rows [start, stop) as one (rows, len(COLUMNS)) array in COLUMNS order: the
+        same numbers as :meth:`rows`, without a dict (the run service's workers stream it)."""
+        stop = self.rows_recorded if stop is None else stop
+        out = np.empty((max(0, stop - start), len(COLUMNS)))
+        out[:, 0] = self.rec_t[start:stop]
+        out[:, _Y_DST] = self.rec_y[start:stop][:, _Y_SRC]
+        out[:, _A_DST] = self.rec_aux[start:stop][:, _A_SRC]
+        return out
 
     def run(self) -> Result:
         while not self.done:

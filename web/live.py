@@ -46,6 +46,9 @@ class Track:
         self.metrics: dict | None = None
         self.events: list[dict] = []
         self.final = False
+        self.busy = False  # its latest frames said the server could not keep its speed
+        #: while queued: (place in line, seconds to wait or None), as the server last said
+        self.queue: tuple[int, float | None] | None = None
         self._rows: np.ndarray | None = None
 
     @property
@@ -140,7 +143,7 @@ class LiveView:
 
     ``on_rows(track)`` hears of each chunk of rows (the demo's pacing), ``on_events()`` of a
     change to a run's event log, ``on_end()`` of a run whose stream ended (all ended: the
-    session says how)."""
+    session says how), ``on_status(track)`` of a status message (a queued run's place)."""
 
     def __init__(
         self,
@@ -149,9 +152,11 @@ class LiveView:
         on_rows: Callable[[Track], None],
         on_events: Callable[[], None],
         on_end: Callable[[], None],
+        on_status: Callable[[Track], None] | None = None,
     ):
         self.runs, self.canvas = runs, canvas
         self.on_rows, self.on_events, self.on_end = on_rows, on_events, on_end
+        self.on_status = on_status
         self.tracks: dict[str, Track] = {}
         self.tasks: list[asyncio.Task] = []
         self.closed = False
@@ -202,15 +207,21 @@ class LiveView:
                     rows = msg.frame_rows
                     track.add(rows)
                     track.t = float(msg.t_sim if msg.t_sim is not None else rows[-1, COL["t"]])
+                    track.busy = msg.busy
                     self.on_rows(track)
                     if track.status == RunStatus.QUEUED:
-                        track.status = RunStatus.RUNNING
+                        track.status, track.queue = RunStatus.RUNNING, None
                 elif isinstance(payload, StatusPayload):
                     track.status, track.end_cause = payload.status, payload.end_cause
                     track.reason = payload.reason
                     if payload.metrics is not None:
                         track.metrics = payload.metrics
                     track.final = track.final or payload.final
+                    pos = payload.queue_position
+                    queued = payload.status == RunStatus.QUEUED
+                    track.queue = (pos, payload.queue_wait_s) if queued and pos is not None else None
+                    if self.on_status is not None:
+                        self.on_status(track)
                 elif isinstance(payload, HelloPayload):
                     track.status = payload.status
                     track.events = [e.model_dump(mode="json") for e in payload.events]
@@ -258,6 +269,7 @@ class LiveView:
                 return False
             # the pair's time: the law that goes on once the other has ended
             t = max(tr.t for tr in tracks if len(tr.rows))
-            self.canvas.run.speed_readout.frame(t, controls.SPEEDS[self.canvas.run.speed.value])
+            busy = any(tr.busy for tr in tracks if not tr.final)
+            self.canvas.run.speed_readout.frame(t, controls.SPEEDS[self.canvas.run.speed.value], busy)
             self.canvas.show_state(rows, tracks[1].rows if len(tracks) > 1 else None, t, t, tracks)
         return True

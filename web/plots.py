@@ -770,14 +770,14 @@ class SpeedReadout:
         self.every_s = every_s
         self._shown = 0.0
 
-    def frame(self, t_sim: float, requested: float | str | None) -> None:
-        """A frame of the tab's run reached ``t_sim`` (s); the text is redrawn at most
-        every ``every_s`` seconds."""
+    def frame(self, t_sim: float, requested: float | str | None, busy: bool = False) -> None:
+        """A frame of the tab's run reached ``t_sim`` (s); ``busy``: the server said it could
+        not keep the run's speed. The text is redrawn at most every ``every_s`` seconds."""
         now = time.monotonic()
         self.meter.frame(now, t_sim)
         if now - self._shown >= self.every_s:
             self._shown = now
-            text = signals.speed_text(self.meter.speed(), requested)
+            text = signals.speed_text(self.meter.speed(), requested, busy)
             if self.md.content != text:
                 self.md.content = text
 

@@ -97,6 +97,7 @@ class Session:
         self._pacing = False  # a demo run at DEMO_SLOW, to speed up at DEMO_SLOW_UNTIL_S
         self._paced_up = False  # the pacing (not the user) set DEMO_FAST
         self._played = False  # a run has played in the tab (demo mode's intro is shorter then)
+        self._waiting = False  # the status line says where a queued run of the tab stands
         self.run_label = ""  # what the tab's runs are (view.scenario_label)
         self._history: dict[str, RunView] = {}  # history dropdown label -> run
         self.replay: Replay | None = None
@@ -117,7 +118,9 @@ class Session:
         self.plots.connect(self.runs, self.bridge)
 
         self.canvas = Canvas(client, self.scene, self.plots, self.ui)
-        self.live = LiveView(self.runs, self.canvas, self._pace, self._show_events, self._maybe_done)
+        self.live = LiveView(
+            self.runs, self.canvas, self._pace, self._show_events, self._maybe_done, self._queued
+        )
         self.coalescer = Coalescer(self.bridge, GAIN_COALESCE_S, self._send_gains)
         self._entries = Coalescer(self.bridge, ENTRY_SETTLE_S, self._entries_settled)
         self._wire()
@@ -490,6 +493,17 @@ class Session:
             return
         self._pacing = self._paced_up = False  # the user's speed wins over the demo's pacing
         self.bridge.spawn(self._set_speed())
+
+    def _queued(self, track: Track) -> None:  # as status messages arrive
+        """A run of this tab waits for the server: say where it stands (and when it starts)."""
+        if not track.owned or track is not self.live.first:
+            return
+        if track.queue is not None:
+            self._waiting = True
+            self._say(view.queue_sentence(*track.queue))
+        elif self._waiting and track.status == RunStatus.RUNNING:
+            self._waiting = False
+            self._say(f"Running **{self.run_label}**.")
 
     def _pace(self, track: Track) -> None:  # as frames arrive
         """A demo run past its slow start: speed it up, and say so."""

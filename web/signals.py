@@ -340,11 +340,15 @@ class SpeedMeter:
         return (t1 - t0) / (w1 - w0)
 
 
-def speed_text(measured: float | None, requested: float | str | None) -> str:
-    """The readout beside the speed control: ``playing at 9.7x (asked 10x)``."""
+def speed_text(measured: float | None, requested: float | str | None, busy: bool = False) -> str:
+    """The readout beside the speed control: ``playing at 9.7x (asked 10x)``; when the server
+    says it could not keep the run's speed (``busy``): ``playing at 0.8x of 2x: the server is
+    busy``, so a slow run is not taken for a slow controller."""
     asked = "as fast as possible" if requested == "max" else (f"{requested:g}x" if requested else "?")
     if measured is None:
         return f"Speed: asked {asked}, measuring..."
+    if busy and requested != "max":
+        return f"Speed: playing at {measured:.3g}x of {asked}: the server is busy"
     return f"Speed: playing at {measured:.3g}x (asked {asked})"
 
 

@@ -338,6 +338,26 @@ def left_funnel(margin: float | None) -> bool:
     return margin is not None and math.isfinite(margin) and margin <= 0
 
 
+def ordinal(n: int) -> str:
+    """1st, 2nd, 3rd, 4th, ..., 11th, 12th, 13th, 21st."""
+    suffix = "th" if 10 <= n % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
+    return f"{n}{suffix}"
+
+
+def queue_sentence(position: int, wait_s: float | None) -> str:
+    """Where a queued run stands: ``Waiting for the server: 2nd in line, about 10 s.``"""
+    if wait_s is None:
+        when = "its start depends on runs that are paused or run as fast as possible"
+    elif wait_s < 1.0:
+        when = "starting in a moment"
+    else:
+        when = f"about {wait_s:.0f} s" if wait_s < 90 else f"about {wait_s / 60:.0f} min"
+    return (
+        f"Waiting for the server: **{ordinal(position)} in line**, {when}. The runs already "
+        "playing use all the computing time it gives runs; this one starts as soon as one ends."
+    )
+
+
 def status_sentence(
     status: RunStatus | str,
     reason: str | None,
@@ -393,6 +413,9 @@ PLAIN_ENDS: dict[EndCause, str] = {
     EndCause.PAUSED_TIMEOUT: "Stopped: it was paused for too long.",
     EndCause.WORKER_DIED: "Something went wrong on the server, and the run stopped.",
     EndCause.ERROR: "Something went wrong on the server, and the run stopped.",
+    EndCause.CHUNK_BUDGET: (
+        "These settings made the simulation too slow to share the server{when}, so the run stopped."
+    ),
     EndCause.INTERRUPTED: "The server restarted while this run was going.",
 }
 

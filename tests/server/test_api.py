@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 from server import __version__
+from server.app import create_app
 from sim_core.presets import preset_names
 from sim_core.simulate import COLUMNS
 
-from .conftest import DEMO, start, wait_for, wait_status
+from .conftest import DEMO, KeepingClient, start, test_settings, wait_for, wait_ready, wait_status
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -361,7 +362,18 @@ def test_compare_starts_both_laws_on_the_same_scenario(client):
     assert a["metrics"]["iae_norm"] != b["metrics"]["iae_norm"]
 
 
-def test_runs_beyond_the_pool_queue_then_429_and_cancel_frees_a_worker_at_once(client):
+@pytest.fixture(scope="module")
+def one_run_per_worker(tmp_path_factory):
+    """Two workers that host one run each (max_runs_per_worker = 1): the queue and its
+    limits without the CPU figures (tests/server/test_room.py queues by CPU)."""
+    settings = test_settings(tmp_path_factory.mktemp("one-per-worker"), max_runs_per_worker=1)
+    with KeepingClient(create_app(settings)) as client:
+        wait_ready(client)
+        yield client
+
+
+def test_runs_beyond_the_pool_queue_then_429_and_cancel_frees_a_worker_at_once(one_run_per_worker):
+    client = one_run_per_worker
     slow = {"overrides": {"duration": 300}, "speed": 0.1}
     running = [start(client, **slow) for _ in range(2)]
     for r in running:

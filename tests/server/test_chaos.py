@@ -80,7 +80,9 @@ def _fingerprint(server, run_id: str) -> tuple[dict, str, str]:
 
 def test_a_worker_then_the_server_killed_mid_run_loses_nothing_finished(server_factory, tmp_path):
     data = tmp_path / "data"
-    a = server_factory(data, workers=2, max_queued_runs=8)
+    # one run per worker, so the third live run queues (a queued run at the kill is part of
+    # what is checked); tests/server/test_room.py kills a worker hosting many runs
+    a = server_factory(data, workers=2, max_queued_runs=8, max_runs_per_worker=1)
     a.wait_ready()
 
     # finished runs of several kinds: plain, paced, and a diverging configuration

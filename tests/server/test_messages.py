@@ -23,6 +23,7 @@ EXAMPLES = [
     M.Applied("r1", 7, {"t": 0.5, "type": "pause"}),
     M.Rejected("r1", 8, ["K2: must be greater than 0 (got -1)"]),
     M.Ended("r1", "diverged", EndCause.SWAY_MISMATCH, "a sentence", 24.259, {"iae_norm": None}, {}),
+    M.Load(12.5, {"r1": 0.0014}),
 ]
 
 

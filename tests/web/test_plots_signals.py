@@ -247,3 +247,10 @@ def test_a_law_is_ended_once_the_time_shown_is_past_its_end():
     # a pair stopped together (a few rows apart) is not "one went on"
     assert signals.ended_laws(ends, 24.26 + signals.ENDED_PAST_S / 2) == {}
     assert signals.ended_laws([("ppc", float("nan"))], 30.0) == {}
+
+
+def test_speed_text_says_when_the_server_is_too_busy_to_keep_the_speed():
+    assert signals.speed_text(0.8, 2.0, busy=True) == "Speed: playing at 0.8x of 2x: the server is busy"
+    assert signals.speed_text(1.99, 2.0, busy=False) == "Speed: playing at 1.99x (asked 2x)"
+    # "as fast as possible" is as fast as the server can: never "busy"
+    assert "busy" not in signals.speed_text(300.0, "max", busy=True)

@@ -409,3 +409,28 @@ def test_a_refusal_that_is_not_a_range_is_told_apart_in_the_models_words():
     out_of_range, other = _refused({"funnel.x.ebar_inf": 5.0})
     assert out_of_range == []
     assert other == ["funnel.x: ebar_inf (5.0) must be <= ebar0 (3.0)"]
+
+
+@pytest.mark.parametrize(
+    ("n", "text"),
+    [
+        (1, "1st"),
+        (2, "2nd"),
+        (3, "3rd"),
+        (4, "4th"),
+        (11, "11th"),
+        (12, "12th"),
+        (13, "13th"),
+        (21, "21st"),
+        (102, "102nd"),
+    ],
+)
+def test_ordinal(n, text):
+    assert view.ordinal(n) == text
+
+
+def test_a_queued_run_is_told_its_place_and_wait_in_plain_words():
+    assert "**2nd in line**, about 10 s" in view.queue_sentence(2, 10.2)
+    assert "about 3 min" in view.queue_sentence(5, 180.0)
+    assert "in a moment" in view.queue_sentence(1, 0.3)
+    assert "paused or run as fast as possible" in view.queue_sentence(3, None)
