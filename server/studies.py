@@ -58,7 +58,7 @@ from server.exceptions import Conflict, Forbidden, InvalidInput, LimitExceeded, 
 from server.quotas import who
 from server.settings import Settings
 from server.tokens import RUN_TOKEN_HEADER, RUN_TOKEN_PARAM, matches, new_token, token_hash
-from sim_core._jit import _sources_digest as code_digest  # the compile cache's key
+from sim_core.cache import code_digest
 from sim_core.scenario import Scenario
 from studies.engines import DaskEngine, LocalEngine, SampleResult
 from studies.kpis import KPI_COLUMNS, summarise, wilson

@@ -27,7 +27,6 @@ annotations stay strings and never reach numba.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import shutil
 import time
@@ -38,16 +37,15 @@ from typing import ParamSpec, TypeVar, cast
 
 import numba
 
+from sim_core.cache import code_digest
+
 _P = ParamSpec("_P")
 _R = TypeVar("_R")
 
 
-def _sources_digest() -> str:
-    h = hashlib.sha256()
-    for path in sorted(Path(__file__).parent.glob("*.py")):
-        h.update(path.name.encode())
-        h.update(path.read_bytes())
-    return h.hexdigest()[:16]
+#: the cache directory's key (public as :func:`sim_core.cache.code_digest`); looked up here
+#: by this name when the directory is chosen, so a test may stand another digest in for it
+_sources_digest = code_digest
 
 
 def cache_dir() -> Path:

@@ -18,7 +18,7 @@ import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from sim_core._jit import _sources_digest as code_digest  # the compile cache's key
+from sim_core.cache import code_digest
 from studies.engines import Engine
 from studies.spec import Study
 from studies.store import StudyStore

@@ -41,10 +41,10 @@ from typing import Any, Protocol
 
 from pydantic import ValidationError
 
-from sim_core._jit import _sources_digest as code_digest  # the compile cache's key
+from sim_core.cache import code_digest
 from sim_core.simulate import simulate_chunked, warm_up
 from studies.kpis import invalid_kpis, sample_kpis
-from studies.spec import Study, _reason
+from studies.spec import Study, refusal_reason
 
 #: one result: (sample index, its values by dotted path, its KPIs)
 SampleResult = tuple[int, dict[str, Any], dict[str, Any]]
@@ -71,7 +71,7 @@ def run_sample(spec_json: str, index: int) -> SampleResult:
     try:
         scenario = study.scenario(index)
     except (ValueError, ValidationError) as exc:  # ValidationError is a ValueError: both named
-        return index, values, invalid_kpis(_reason(exc))
+        return index, values, invalid_kpis(refusal_reason(exc))
     return index, values, sample_kpis(simulate_chunked(scenario))
 
 

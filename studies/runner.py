@@ -16,7 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from sim_core._jit import _sources_digest as code_digest  # the compile cache's key
+from sim_core.cache import code_digest
 from sim_core.simulate import Result, simulate_chunked
 from studies.engines import Engine
 from studies.kpis import KPI_COLUMNS, summarise

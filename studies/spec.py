@@ -44,7 +44,7 @@ from pydantic import (
 )
 from pydantic_core import InitErrorDetails
 
-from sim_core._jit import _sources_digest as code_digest  # the compile cache's key
+from sim_core.cache import code_digest
 from sim_core.errors import field_path, sentence
 from sim_core.presets import UnknownPreset, load_preset, with_overrides
 from sim_core.scenario import Scenario
@@ -169,14 +169,14 @@ class Base(_Model):
                 under = [p for p in self.set if p == where or p.startswith(f"{where}.")]
                 msg = sentence({k: v for k, v in err.items() if k != "input"})
                 if len(under) == 1:
-                    errors.append(_detail(("base", "set", under[0]), self.set[under[0]], msg))
+                    errors.append(error_detail(("base", "set", under[0]), self.set[under[0]], msg))
                 else:
-                    errors.append(_detail(("base", "set"), None, f"{where}: {msg}"))
+                    errors.append(error_detail(("base", "set"), None, f"{where}: {msg}"))
             raise ValidationError.from_exception_data("Study", errors) from None
         except ValueError as exc:  # a path that names no field: its message starts with it
             path = next((p for p in self.set if str(exc).startswith(f"{p}: ")), "")
             loc = ("base", "set", path) if path else ("base", "set")
-            raise _error(loc, self.set.get(path), _reason(exc, path)) from None
+            raise _error(loc, self.set.get(path), refusal_reason(exc, path)) from None
 
 
 class Study(_Model):
@@ -206,9 +206,9 @@ class Study(_Model):
                     with_overrides(base, {path: value})
                 except ValidationError as exc:
                     if not _start_only(exc):
-                        errors.append(_detail(("axes", path, *where), value, _reason(exc, path)))
+                        errors.append(error_detail(("axes", path, *where), value, refusal_reason(exc, path)))
                 except ValueError as exc:
-                    errors.append(_detail(("axes", path, *where), value, _reason(exc, path)))
+                    errors.append(error_detail(("axes", path, *where), value, refusal_reason(exc, path)))
         if errors:
             raise ValidationError.from_exception_data("Study", errors)
         self._base = base
@@ -361,9 +361,12 @@ def _start_only(exc: ValidationError) -> bool:
     return all(e["type"] == "start_outside_funnel" for e in exc.errors())
 
 
-def _reason(exc: ValueError | ValidationError, path: str = "") -> str:
+def refusal_reason(exc: ValueError | ValidationError, path: str = "") -> str:
     """Why an override was refused, without the value (the study's error quotes it) and
-    without the field's path where it is the one ``path`` the error is filed under."""
+    without the field's path where it is the one ``path`` the error is filed under.
+
+    Public for the specs built on this one (``studies.tune``) and for the engines, which
+    store it as a refused sample's reason."""
     if not isinstance(exc, ValidationError):
         text = str(exc)
         return text[len(path) + 2 :] if path and text.startswith(f"{path}: ") else text
@@ -375,12 +378,24 @@ def _reason(exc: ValueError | ValidationError, path: str = "") -> str:
     return "; ".join(parts)
 
 
-def _detail(loc: tuple[str | int, ...], value: Any, message: str) -> InitErrorDetails:
+def error_detail(loc: tuple[str | int, ...], value: Any, message: str) -> InitErrorDetails:
+    """One error of a spec's ValidationError: ``message`` filed under ``loc``, quoting
+    ``value`` (what a validator collects, to raise them all at once)."""
     return InitErrorDetails(type="value_error", loc=loc, input=value, ctx={"error": ValueError(message)})
 
 
 def _error(loc: tuple[str | int, ...], value: Any, message: str) -> ValidationError:
-    return ValidationError.from_exception_data("Study", [_detail(loc, value, message)])
+    return ValidationError.from_exception_data("Study", [error_detail(loc, value, message)])
 
 
-__all__ = ["Axis", "Base", "GridAxis", "NormalAxis", "Study", "UniformAxis", "load_study"]
+__all__ = [
+    "Axis",
+    "Base",
+    "GridAxis",
+    "NormalAxis",
+    "Study",
+    "UniformAxis",
+    "error_detail",
+    "load_study",
+    "refusal_reason",
+]

@@ -36,7 +36,7 @@ from sim_core.presets import with_overrides
 from sim_core.scenario import Scenario
 from sim_core.simulate import simulate_chunked, warm_up
 from studies.kpis import sample_kpis
-from studies.spec import Base, _detail, _reason
+from studies.spec import Base, error_detail, refusal_reason
 
 Objective = Literal["iae_norm", "int_tau_u_sq", "int_tau_r_sq", "input_energy"]
 
@@ -83,14 +83,16 @@ class TuneSpec(_Model):
                 bases.append(base.build())
             except ValidationError as exc:
                 for err in exc.errors():
-                    errors.append(_detail(("scenarios", i, *err["loc"][1:]), err.get("input"), err["msg"]))
+                    errors.append(
+                        error_detail(("scenarios", i, *err["loc"][1:]), err.get("input"), err["msg"])
+                    )
         for path, param in self.params.items():
             for where, value in (("low", param.low), ("high", param.high)):
                 for sc in bases:
                     try:
                         with_overrides(sc, {path: value})
                     except (ValueError, ValidationError) as exc:
-                        errors.append(_detail(("params", path, where), value, _reason(exc, path)))
+                        errors.append(error_detail(("params", path, where), value, refusal_reason(exc, path)))
                         break
         if errors:
             raise ValidationError.from_exception_data("TuneSpec", errors)
