@@ -20,6 +20,9 @@ both retry the samples of a worker that died:
 
 :func:`engine_for` is where a command chooses between them (``--scheduler``, ``--workers``);
 either is started before its first map and closed after its last (:class:`OwnedEngine`).
+Either can be stopped at once from another thread (:meth:`LocalEngine.terminate`: its
+workers get SIGTERM; :meth:`DaskEngine.terminate`: its tasks are cancelled), and
+:meth:`LocalEngine.reap` waits for its processes to end: the service's cancel and shutdown.
 
 A stopped study (Ctrl-C, a crash) loses the samples of the tasks in flight: at most
 ``IN_FLIGHT x workers x max_batch`` samples, run again on resume.
@@ -27,18 +30,23 @@ A stopped study (Ctrl-C, a crash) loses the samples of the tasks in flight: at m
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import multiprocessing
+import multiprocessing.connection
 import os
 import signal
+import threading
 import time
 from collections import deque
 from collections.abc import Iterable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, CancelledError, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import psutil
 from pydantic import ValidationError
 
 from sim_core.cache import code_digest
@@ -118,17 +126,35 @@ class Engine(Protocol):
 class OwnedEngine(Engine, Protocol):
     """An engine its caller made and ends (what :func:`engine_for` gives): :meth:`start`
     readies it now rather than in the first map (a no-op where it is always ready), and
-    :meth:`close`, after the last map, ends what it holds. Both engines have both."""
+    :meth:`close`, after the last map, ends what it holds. Both engines have both.
+
+    A caller that must stop at once (a service cancelling a study) calls :meth:`terminate`
+    from any thread: the samples in flight are abandoned, and a :meth:`map` under way or
+    after it raises :class:`EngineStopped`. :meth:`reap` waits for the processes of this
+    machine the engine started (:meth:`worker_pids`) to end."""
 
     def start(self) -> None: ...
 
     def close(self) -> None: ...
 
+    def terminate(self) -> None: ...
 
-def _init_worker() -> None:
-    # Ctrl-C is the parent's to handle (it stops the study); the compiled simulation is
-    # loaded before the first sample, so no sample's wall time includes it
+    def reap(self, timeout: float) -> None: ...
+
+    def worker_pids(self) -> list[int]: ...
+
+
+class EngineStopped(RuntimeError):
+    """The engine was terminated: it runs nothing more."""
+
+
+def _init_worker(report: multiprocessing.connection.Connection | None = None) -> None:
+    # Ctrl-C is the parent's to handle (it stops the study); the worker says who it is, so
+    # the engine can stop it and wait for it (LocalEngine.terminate, reap); the compiled
+    # simulation is loaded before the first sample, so no sample's wall time includes it
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if report is not None:
+        report.send(os.getpid())  # one small write: atomic on a pipe, no lock to leave held
     _init_worker_modules()
 
 
@@ -143,6 +169,50 @@ def _ready() -> int:
     return os.getpid()
 
 
+@dataclass
+class _Pool:
+    """A process pool of a :class:`LocalEngine` and its workers, as each reported its pid
+    from its initializer over ``reports`` (the executor has no public list of them)."""
+
+    executor: ProcessPoolExecutor
+    reports: multiprocessing.connection.Connection  # the read end; the workers hold the other
+    sender: multiprocessing.connection.Connection
+    workers: dict[int, psutil.Process] = field(default_factory=dict)
+    lock: threading.Lock = field(default_factory=threading.Lock)  # one reader of the pipe at a time
+
+    def processes(self) -> list[psutil.Process]:
+        """Every worker that has reported so far (not yet reported: not yet running a task)."""
+        with self.lock:
+            with contextlib.suppress(OSError, EOFError):  # closed: what was recorded
+                while self.reports.poll():
+                    pid = self.reports.recv()
+                    with contextlib.suppress(psutil.Error):
+                        proc = psutil.Process(pid)
+                        if proc.ppid() == os.getpid():  # this process's child, not a reused pid
+                            self.workers[pid] = proc
+            return list(self.workers.values())
+
+    def terminate(self) -> None:
+        """SIGTERM to every worker now, abandoning what they run (psutil checks that each is
+        still the process that reported, so no reused pid is signalled)."""
+        for proc in self.processes():
+            with contextlib.suppress(psutil.Error):
+                proc.terminate()
+
+    def close(self) -> None:
+        with self.lock:
+            for conn in (self.reports, self.sender):
+                conn.close()
+
+
+def _ended(proc: psutil.Process) -> bool:
+    """Gone, or a zombie (ended; the executor that started it reaps it)."""
+    try:
+        return bool(proc.status() == psutil.STATUS_ZOMBIE)
+    except psutil.NoSuchProcess:
+        return True
+
+
 class LocalEngine:
     """A pool of ``workers`` processes on this machine (default: one per CPU), each task a
     batch of up to ``max_batch`` samples.
@@ -150,6 +220,10 @@ class LocalEngine:
     :meth:`map` starts a pool of its own and ends it when done, unless :meth:`start` started
     one first (every worker up and its simulation loaded), which then serves every
     :meth:`map` until :meth:`close`.
+
+    Each worker reports its pid as it starts (a pipe handed to its initializer), so the
+    engine knows its processes without reading the executor's internals: :meth:`terminate`
+    (from any thread) stops them at once, and :meth:`reap` waits for them to end.
     """
 
     MAX_BREAKS = 3  # pool breaks a sample may be in flight at before the study fails
@@ -160,16 +234,37 @@ class LocalEngine:
         self.max_batch = max(1, max_batch)
         self.restarts = 0  # pools replaced after a worker died (over this engine's life)
         self._kept: ProcessPoolExecutor | None = None
+        self._pools: list[_Pool] = []  # every pool whose workers may still be running
+        self._lock = threading.Lock()  # _pools and _stopped, from the map's and other threads
+        self._stopped = False
 
-    def _pool(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(
-            self.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker
-        )
+    def _new_pool(self) -> ProcessPoolExecutor:
+        ctx = multiprocessing.get_context("spawn")
+        reports, sender = ctx.Pipe(duplex=False)
+        with self._lock:
+            if self._stopped:
+                reports.close()
+                sender.close()
+                raise EngineStopped("the engine was terminated")
+            executor = ProcessPoolExecutor(
+                self.workers, mp_context=ctx, initializer=_init_worker, initargs=(sender,)
+            )
+            self._pools.append(_Pool(executor, reports, sender))
+        return executor
+
+    def _record(self, executor: ProcessPoolExecutor) -> _Pool | None:
+        with self._lock:
+            return next((p for p in self._pools if p.executor is executor), None)
+
+    def _terminate_pool(self, executor: ProcessPoolExecutor) -> None:
+        record = self._record(executor)
+        if record is not None:
+            record.terminate()
 
     def start(self) -> None:
         """Start the pool now, every worker ready, and keep it for every :meth:`map`."""
         if self._kept is None:
-            self._kept = self._pool()
+            self._kept = self._new_pool()
             wait([self._kept.submit(_ready) for _ in range(self.workers)])
 
     def close(self) -> None:
@@ -178,24 +273,70 @@ class LocalEngine:
             self._kept.shutdown(wait=True, cancel_futures=True)
             self._kept = None
 
+    def worker_pids(self) -> list[int]:
+        """The pids of the workers this engine started that have reported (see the class)."""
+        with self._lock:
+            pools = list(self._pools)
+        return [proc.pid for pool in pools for proc in pool.processes()]
+
+    def terminate(self) -> None:
+        """Stop now, from any thread: every worker gets SIGTERM (the samples in flight are
+        lost), no new pool is made, and a :meth:`map` under way raises EngineStopped."""
+        with self._lock:
+            self._stopped = True
+            pools = list(self._pools)
+        for pool in pools:
+            pool.executor.shutdown(wait=False, cancel_futures=True)
+            pool.terminate()
+
+    def reap(self, timeout: float) -> None:
+        """Wait up to ``timeout`` seconds for every worker this engine started to end, then
+        kill those left (and wait a little for them)."""
+        with self._lock:
+            pools = list(self._pools)
+        procs = [proc for pool in pools for proc in pool.processes()]
+        deadline = time.monotonic() + timeout
+        while not all(_ended(p) for p in procs) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for proc in procs:
+            if not _ended(proc):
+                with contextlib.suppress(psutil.Error):
+                    proc.kill()
+        deadline = time.monotonic() + 5.0
+        while not all(_ended(p) for p in procs) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        with self._lock:
+            for pool in pools:
+                if pool.executor is not self._kept and pool in self._pools:
+                    self._pools.remove(pool)
+                    pool.close()
+
     def map(self, spec_json: str, indices: Iterable[int]) -> Iterator[SampleResult]:
         pending = deque(indices)
         breaks: dict[int, int] = {}
         inflight: dict[Future[list[SampleResult]], list[int]] = {}
-        pool = self._kept or self._pool()
+        pool = self._kept or self._new_pool()
         try:
             while pending or inflight:
                 while pending and len(inflight) < self.IN_FLIGHT * self.workers:
                     n = batch_size(len(pending), self.workers, self.max_batch)
                     batch = [pending.popleft() for _ in range(n)]
-                    inflight[pool.submit(run_samples, spec_json, batch)] = batch
+                    try:
+                        inflight[pool.submit(run_samples, spec_json, batch)] = batch
+                    except RuntimeError:  # shut down by terminate() (or broken: handled below)
+                        pending.extendleft(reversed(batch))
+                        if self._stopped:
+                            raise EngineStopped("the engine was terminated") from None
+                        raise
                 finished, _ = wait(inflight, return_when=FIRST_COMPLETED)
                 lost: list[int] = []
                 for fut in finished:
                     batch = inflight.pop(fut)
                     try:
                         results = fut.result()
-                    except BrokenProcessPool:
+                    except (BrokenProcessPool, CancelledError):
+                        if self._stopped:
+                            raise EngineStopped("the engine was terminated") from None
                         lost += batch
                         continue
                     yield from results
@@ -210,27 +351,17 @@ class LocalEngine:
                         raise RuntimeError(f"samples {bad} were in flight at {self.MAX_BREAKS} worker deaths")
                     pending.extendleft(sorted(lost, reverse=True))
                     pool.shutdown(wait=False, cancel_futures=True)
-                    pool = self._pool()
+                    pool = self._new_pool()
                     if self._kept is not None:
                         self._kept = pool
                     self.restarts += 1
         finally:
             if inflight:  # stopped early (an error, Ctrl-C, the caller closed this iterator)
-                _terminate(pool)  # else the interpreter's exit would wait for running samples
+                self._terminate_pool(pool)  # else the interpreter's exit would wait for running samples
                 if pool is self._kept:
                     self._kept = None
             if pool is not self._kept:
                 pool.shutdown(wait=False, cancel_futures=True)
-
-
-def _terminate(pool: ProcessPoolExecutor) -> None:
-    """Stop a pool's workers now (SIGTERM), abandoning what they run. The executor has no
-    public way before Python 3.14 (``terminate_workers``); its process table is read here."""
-    for proc in list((getattr(pool, "_processes", None) or {}).values()):
-        try:
-            proc.terminate()
-        except (OSError, ValueError):  # already gone, or closed
-            pass
 
 
 class DaskEngine:
@@ -259,6 +390,9 @@ class DaskEngine:
         self.max_batch = max(1, max_batch)
         threads = self.client.nthreads()
         self.workers = max(1, sum(threads.values()))
+        self._outstanding: set[Any] = set()  # the tasks of every map, to cancel on terminate
+        self._lock = threading.Lock()
+        self._stopped = False
         # the same simulation everywhere, or the results would not be this study's
         ours = code_digest()
         theirs = self.client.run(code_digest)
@@ -276,6 +410,23 @@ class DaskEngine:
         if self._own:
             self.client.close()
 
+    def terminate(self) -> None:
+        """Stop now, from any thread: the tasks in flight are cancelled on the cluster, and a
+        :meth:`map` under way raises EngineStopped at its next result."""
+        with self._lock:
+            self._stopped = True
+            outstanding = list(self._outstanding)
+        for fut in outstanding:
+            with contextlib.suppress(Exception):
+                fut.cancel()
+
+    def reap(self, timeout: float) -> None:
+        """Nothing to wait for: the cluster's processes are its own, not this engine's."""
+
+    def worker_pids(self) -> list[int]:
+        """None: no process of this machine is this engine's."""
+        return []
+
     def map(self, spec_json: str, indices: Iterable[int]) -> Iterator[SampleResult]:
         from distributed import as_completed
 
@@ -284,29 +435,48 @@ class DaskEngine:
         outstanding: set[Any] = set()
 
         def submit(batch: list[int]) -> Any:
-            fut = self.client.submit(
-                run_samples,
-                spec_json,
-                batch,
-                key=f"auv-ppc-samples-{tag}-{batch[0]}-{len(batch)}",
-                pure=False,
-                retries=self.retries,
-            )
-            outstanding.add(fut)
+            with self._lock:
+                if self._stopped:
+                    raise EngineStopped("the engine was terminated")
+                fut = self.client.submit(
+                    run_samples,
+                    spec_json,
+                    batch,
+                    key=f"auv-ppc-samples-{tag}-{batch[0]}-{len(batch)}",
+                    pure=False,
+                    retries=self.retries,
+                )
+                outstanding.add(fut)
+                self._outstanding.add(fut)
             return fut
 
         first = [submit(b) for _, b in zip(range(self.IN_FLIGHT * self.workers), todo)]
         ac = as_completed(first, with_results=True)
         try:
             for fut, results in ac:
-                outstanding.discard(fut)
+                with self._lock:
+                    outstanding.discard(fut)
+                    self._outstanding.discard(fut)
                 fut.release()
+                if self._stopped:
+                    raise EngineStopped("the engine was terminated")
                 nxt = next(todo, None)
                 if nxt is not None:
                     ac.add(submit(nxt))
                 yield from results
+            if self._stopped:  # the cancelled tasks are not yielded
+                raise EngineStopped("the engine was terminated")
+        except GeneratorExit:
+            raise
+        except BaseException:  # distributed's CancelledError is not an Exception
+            if self._stopped:  # a cancelled task's result raised
+                raise EngineStopped("the engine was terminated") from None
+            raise
         finally:
-            for fut in outstanding:
+            with self._lock:
+                left = list(outstanding)
+                self._outstanding.difference_update(left)
+            for fut in left:
                 fut.cancel()
 
 

@@ -3,6 +3,8 @@ close both engines have, so no caller asks which one it holds."""
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 import studies.engines as engines
@@ -86,3 +88,38 @@ def test_the_dask_engine_has_a_start_that_changes_nothing_and_runs_the_study(tmp
         finally:
             engine.close()
         assert engine.client.status == "closed"  # it made its client, so it closed it
+
+
+def test_terminate_stops_a_map_under_way_and_reap_waits_for_every_worker(tmp_path):
+    """The service's cancel: terminate() from another thread stops the workers the engine
+    knows from their own report (no executor internals), the map raises EngineStopped instead
+    of making a new pool, and after reap() none of those processes is left running."""
+    import threading
+
+    import psutil
+
+    from studies.engines import EngineStopped
+
+    long = {**SPEC, "base": {"preset": "demo-sinusoid", "set": {"duration": 200}}, "samples": 20}
+    study = Study.model_validate(long)
+    engine = LocalEngine(1)
+    engine.start()
+    pids = engine.worker_pids()
+    assert len(pids) == 1 and all(psutil.Process(p).ppid() == os.getpid() for p in pids)
+    got: list[int] = []
+    stopped = threading.Event()
+
+    def on_sample(k, *_):
+        got.append(k)
+        if len(got) == 1:
+            threading.Thread(target=lambda: (engine.terminate(), stopped.set())).start()
+
+    with StudyStore(tmp_path / "studies.sqlite3") as store, pytest.raises(EngineStopped):
+        run_study(study, store, engine, on_sample=on_sample)
+    assert stopped.wait(10) and len(got) < study.n_samples
+    engine.close()
+    engine.reap(30)
+    for pid in pids:
+        assert not psutil.pid_exists(pid) or psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
+    with pytest.raises(EngineStopped):  # a terminated engine runs nothing more
+        list(engine.map(study.model_dump_json(), [0]))
