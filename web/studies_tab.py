@@ -40,7 +40,17 @@ import viser
 from pydantic import ValidationError
 
 from server.exceptions import RunError
-from server.studies import JobStatus, StudyService, held_words
+from server.studies import (
+    Final,
+    JobStatus,
+    SampleStored,
+    StudyService,
+    StudyView,
+    TrialDone,
+    TrialView,
+    TuneView,
+    held_words,
+)
 from sim_core.errors import describe
 from sim_core.presets import preset_names
 from sim_core.scenario import Scenario
@@ -211,7 +221,7 @@ class StudiesTab:
         self.tune_spec: TuneSpec | None = None
         self.tune_id: str | None = None
         self.samples: dict[int, tuple[dict[str, Any], dict[str, Any]]] = {}
-        self.trials: list[dict[str, Any]] = []
+        self.trials: list[TrialView] = []
         self.best_params: dict[str, float] | None = None
         self._last_draw = 0.0
         self._tasks: set[asyncio.Task[None]] = set()
@@ -422,7 +432,7 @@ class StudiesTab:
         assert self.studies is not None
         hello, sub = await self.studies.subscribe("study", study_id)
         try:
-            if hello["stored"]:  # resumed: what is stored already
+            if isinstance(hello.view, StudyView) and hello.view.stored:  # resumed: what is stored
                 table = await self.studies.results(study_id)
                 cols = table.columns
                 n_values = len(self.study.columns) if self.study is not None else 0
@@ -434,11 +444,11 @@ class StudiesTab:
                 msg = await sub.get()
                 if msg is None:
                     break
-                if msg["type"] == "sample":
-                    self.samples[msg["index"]] = (msg["values"], msg["kpis"])
-                    self._progress(msg["stored"], msg["total"])
+                if isinstance(msg, SampleStored):
+                    self.samples[msg.index] = (msg.values, msg.kpis)
+                    self._progress(msg.stored, msg.total)
                     await self._draw_async()
-                elif msg["type"] == "status" and msg.get("final"):
+                elif isinstance(msg, Final):
                     await self._finished(msg)
         finally:
             self.studies.unsubscribe(study_id, sub)
@@ -449,18 +459,21 @@ class StudiesTab:
         words = held_words(held, len(self.samples))
         self.study_md.content = f"Study `{self.study_id}`: **{stored} of {total}** samples; {words}."
 
-    async def _finished(self, view: dict[str, Any]) -> None:
-        status = view["status"]
-        set_value(self.progress, 100.0 * view["stored"] / max(1, view["total"]))
-        text = view["summary"]["text"]
-        if status == JobStatus.FINISHED:
-            self.study_md.content = f"**Done** (`{view['id']}`, {view['total']} samples): {text}."
-        else:
-            self.study_md.content = (
-                f"Study `{view['id']}` **{status}** at {view['stored']} of {view['total']}: {text}."
-            )
-        if view.get("error"):
-            self.study_md.content += f"\n\n{view['error']}"
+    async def _finished(self, final: Final) -> None:
+        view = final.view
+        if isinstance(view, StudyView):
+            set_value(self.progress, 100.0 * view.stored / max(1, view.total))
+            text = view.summary.text
+            if view.status == JobStatus.FINISHED:
+                self.study_md.content = f"**Done** (`{view.id}`, {view.total} samples): {text}."
+            else:
+                self.study_md.content = (
+                    f"Study `{view.id}` **{view.status}** at {view.stored} of {view.total}: {text}."
+                )
+            if view.error:
+                self.study_md.content += f"\n\n{view.error}"
+        else:  # its view could not be read
+            self.study_md.content = f"Study `{final.id}` **failed**: {final.error}"
         self.cancel_btn.disabled = True
         self.run_btn.disabled = False
         self.replay_btn.disabled = not self.samples
@@ -584,41 +597,46 @@ class StudiesTab:
                 msg = await sub.get()
                 if msg is None:
                     break
-                if msg["type"] == "trial":
-                    self.trials.append(msg)
+                if isinstance(msg, TrialDone):
+                    self.trials.append(msg.trial)
                     set_value(self.tune_progress, min(100.0, 100.0 * len(self.trials) / total))
                     self._draw_curve()
-                    best = msg["best"]
+                    best = msg.trial.best
                     self.tune_md.content = f"Trial {len(self.trials)} of {total}; best so far " + (
                         f"**{best:.4g}**." if best is not None else "none feasible yet."
                     )
-                elif msg["type"] == "status" and msg.get("final"):
-                    self.trials = list(msg["trials"])
-                    self._draw_curve()
-                    best = msg.get("best")
-                    self.tune_btn.disabled = False
-                    self.tune_cancel_btn.disabled = True
-                    if best:
-                        self.best_params = best["params"]
-                        gains = ", ".join(f"{p} = {v:.4g}" for p, v in best["params"].items())
-                        self.tune_md.content = (
-                            f"**{msg['status'].capitalize()}:** best {msg['objective']} "
-                            f"{best['objective']:.4g} at trial {best['trial']}: {gains}."
-                        )
-                        self.best_btn.disabled = False
-                    else:
-                        self.tune_md.content = (
-                            f"**{msg['status'].capitalize()}:** no trial held every funnel."
-                        )
+                elif isinstance(msg, Final):
+                    self._tune_ended(msg)
         finally:
             self.studies.unsubscribe(tune_id, sub)
+
+    def _tune_ended(self, final: Final) -> None:
+        self.tune_btn.disabled = False
+        self.tune_cancel_btn.disabled = True
+        view = final.view
+        if not isinstance(view, TuneView):  # its view could not be read
+            self.tune_md.content = f"**Failed:** {final.error}"
+            return
+        self.trials = list(view.trials)
+        self._draw_curve()
+        best = view.best
+        if best is not None and best.objective is not None:
+            self.best_params = best.params
+            gains = ", ".join(f"{p} = {v:.4g}" for p, v in best.params.items())
+            self.tune_md.content = (
+                f"**{view.status.capitalize()}:** best {view.objective} "
+                f"{best.objective:.4g} at trial {best.trial}: {gains}."
+            )
+            self.best_btn.disabled = False
+        else:
+            self.tune_md.content = f"**{view.status.capitalize()}:** no trial held every funnel."
 
     def _draw_curve(self) -> None:
         if not self.trials:
             return
-        t = np.array([float(m["trial"]) for m in self.trials])
-        obj = np.array([_number(m["objective"]) for m in self.trials])
-        best = np.array([_number(m["best"]) for m in self.trials])
+        t = np.array([float(m.trial) for m in self.trials])
+        obj = np.array([_number(m.objective) for m in self.trials])
+        best = np.array([_number(m.best) for m in self.trials])
         if len(t) == 1:  # uPlot needs two x values to draw an axis
             t, obj, best = np.append(t, t[0] + 1), np.append(obj, np.nan), np.append(best, np.nan)
         self.curve.data = (t, obj, best)

@@ -38,6 +38,7 @@ from server.quotas import client_key
 from server.security import is_admin
 from server.settings import Settings
 from server.studies import (
+    StreamError,
     StudiesPage,
     StudyCreated,
     StudyResults,
@@ -327,11 +328,6 @@ async def delete_tune(tune_id: JobId, service: StudiesDep) -> Any:
 # --- streams ------------------------------------------------------------------------------
 
 
-def _error(job_id: str, code: str, message: str, errors: list[str] | None = None) -> dict[str, Any]:
-    """A stream's ``error``: ``id`` (the study's or tune's), ``code``, ``message``, ``errors``."""
-    return {"type": "error", "id": job_id, "code": code, "message": message, "errors": errors or []}
-
-
 def _wants_cancel(value: Any) -> bool:
     return isinstance(value, dict) and value.get("type") == "cancel"
 
@@ -343,18 +339,18 @@ async def _stream(ws: WebSocket, kind: Literal["study", "tune"], job_id: str, ru
     try:
         hello, sub = await service.subscribe(kind, job_id)
     except RunError as exc:
-        await ws.send_text(json.dumps(_error(job_id, exc.code, exc.detail)))
+        await ws.send_text(json.dumps(StreamError(job_id, exc.code, exc.detail).wire()))
         await ws.close(CLOSE_NOT_FOUND, exc.detail[:120])
         return
     admin = is_admin(ws.scope)
 
     async def write() -> None:
-        await ws.send_text(json.dumps(hello))
+        await ws.send_text(json.dumps(hello.wire()))
         while True:
             msg = await sub.get()
             if msg is None:
                 return
-            await ws.send_text(json.dumps(msg))
+            await ws.send_text(json.dumps(msg.wire()))
 
     async def read() -> None:
         """Frames are read and refused as on ``/ws/runs`` (:func:`receive_client_json`);
@@ -364,16 +360,16 @@ async def _stream(ws: WebSocket, kind: Literal["study", "tune"], job_id: str, ru
             if frame is None:
                 return
             if isinstance(frame, RefusedFrame):
-                sub.put(_error(job_id, frame.code, frame.message, frame.errors))
+                sub.put(StreamError(job_id, frame.code, frame.message, tuple(frame.errors)))
                 continue
             if not _wants_cancel(frame.value):
-                sub.put(_error(job_id, "invalid_message", 'send {"type": "cancel"}'))
+                sub.put(StreamError(job_id, "invalid_message", 'send {"type": "cancel"}'))
                 continue
             try:
                 await service.authorize(kind, job_id, run_token, admin=admin)
                 await service.cancel(kind, job_id)
             except RunError as exc:
-                sub.put(_error(job_id, exc.code, exc.detail))
+                sub.put(StreamError(job_id, exc.code, exc.detail))
 
     writer = asyncio.create_task(write())
     reader = asyncio.create_task(read())
