@@ -8,7 +8,7 @@ from collections.abc import Callable
 
 from fastapi import FastAPI
 
-from server.app import Extension, create_app
+from server.app import Extension, Services, create_app
 from server.model import HealthView
 from server.service import RunService
 from server.settings import Settings
@@ -26,8 +26,8 @@ class ReadyNotice:
     def install(self, app: FastAPI) -> None:
         pass  # no routes
 
-    async def start(self, service: RunService) -> None:
-        self._task = asyncio.create_task(self._wait(service))
+    async def start(self, services: Services) -> None:
+        self._task = asyncio.create_task(self._wait(services.runs))
 
     async def _wait(self, service: RunService) -> None:
         self.on_ready(await service.wait_ready())

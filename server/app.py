@@ -1,8 +1,9 @@
 """The app factory: ``create_app(settings, extensions=[...])``.
 
 The service knows nothing of what is mounted on it. An extension (the dashboard, say) adds
-its routes when the app is built and is started with the running service and stopped
-before it; the composition root (:mod:`auv_ppc.app`) decides which extensions there are.
+its routes when the app is built and is started with the running services (a
+:class:`Services`, handed to it: nothing is looked up) and stopped before them; the
+composition root (:mod:`auv_ppc.app`) decides which extensions there are.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import contextlib
 import logging
 from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping, Sequence
 from contextlib import asynccontextmanager
+from dataclasses import dataclass
 from importlib.util import find_spec
 from pathlib import Path
 from typing import Any, Protocol
@@ -37,14 +39,24 @@ Send = Callable[[MutableMapping[str, Any]], Awaitable[None]]
 ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
 
 
+@dataclass(frozen=True)
+class Services:
+    """The running services of one app, as an extension is given them (``app.state``
+    holds the same objects for the routes)."""
+
+    runs: RunService
+    #: None where an app runs without studies (an extension must cope with that)
+    studies: StudyService | None = None
+
+
 class Extension(Protocol):
     """Something mounted on the service by the composition root."""
 
     def install(self, app: FastAPI) -> None:
         """Add routes (called once, when the app is built)."""
 
-    async def start(self, service: RunService) -> None:
-        """The service is running (called in the lifespan, after the service started)."""
+    async def start(self, services: Services) -> None:
+        """The services are running (called in the lifespan, after they started)."""
 
     async def stop(self) -> None:
         """Stop (called before the service stops)."""
@@ -172,12 +184,12 @@ def create_app(settings: Settings | None = None, extensions: Sequence[Extension]
         await service.start()
         studies = StudyService(settings)
         app.state.studies = studies
-        studies.attach(service)  # the dashboard finds it from the run service
         await studies.start()
+        services = Services(runs=service, studies=studies)
         started: list[Extension] = []
         try:
             for ext in extensions:
-                await ext.start(service)
+                await ext.start(services)
                 started.append(ext)
             yield
         finally:

@@ -41,9 +41,9 @@ import websockets
 from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
+from server.app import Services
 from server.quotas import client_key
 from server.security import same_secret
-from server.service import RunService
 from sim_core.presets import load_preset
 from web import view
 from web.scene import start_camera
@@ -133,7 +133,7 @@ class Dashboard:
     def __init__(self, host: str = "127.0.0.1", port: int = 0):
         self.host = host
         self.requested_port = port
-        self.service: RunService | None = None
+        self.services: Services | None = None
         self.loop: asyncio.AbstractEventLoop | None = None
         self.server: viser.ViserServer | None = None
         self.sessions: dict[int, Session] = {}  # changed on the event loop only
@@ -151,8 +151,8 @@ class Dashboard:
 
     # --- the extension's lifespan -------------------------------------------------------------
 
-    async def start(self, service: RunService) -> None:
-        self.service = service
+    async def start(self, services: Services) -> None:
+        self.services = services
         self.loop = asyncio.get_running_loop()
         await asyncio.to_thread(self._start_viser)
 
@@ -195,12 +195,17 @@ class Dashboard:
             self.loop.call_soon_threadsafe(self._close_session, client.client_id)
 
     def _open_session(self, client: viser.ClientHandle, demo: bool, key: str | None) -> None:
-        assert self.service is not None and self.loop is not None
+        assert self.services is not None and self.loop is not None
         if self.server is None or client.client_id not in self.server.get_clients():
             return  # stopping, or the tab has gone already
         try:
             self.sessions[client.client_id] = Session(
-                self.service, self.loop, client, demo=demo, client_key=key
+                self.services.runs,
+                self.loop,
+                client,
+                demo=demo,
+                client_key=key,
+                studies=self.services.studies,
             )
         except Exception:
             log.exception("dashboard: could not open the tab of client %s", client.client_id)

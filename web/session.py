@@ -1,4 +1,5 @@
-"""One browser tab: its GUI, its scene nodes, its runs (``Session(service, loop, client)``).
+"""One browser tab: its GUI, its scene nodes, its runs (``Session(service, loop, client)``,
+and ``studies=`` the study service for its Studies tab).
 
 A tab shows either its own live runs (Run, optionally with Compare), a run it watches by id
 (live: it streams; ended: a replay), or a replay of a stored run with a timeline slider.
@@ -26,7 +27,7 @@ from pydantic import ValidationError
 
 from server.model import ControlKind, CreatedRun, RunOptions, RunStatus, RunView
 from server.service import RunService
-from server.studies import studies_for
+from server.studies import StudyService
 from sim_core.errors import describe
 from sim_core.presets import load_preset, with_overrides
 from sim_core.scenario import Gains, Scenario
@@ -81,6 +82,7 @@ class Session:
         client: viser.ClientHandle,
         demo: bool = True,
         client_key: str | None = None,
+        studies: StudyService | None = None,
     ):
         #: every call into the run service; it keeps this tab's control tokens and passes its
         #: client key (who the browser is, for the per-client quotas; None: in-process, none)
@@ -107,10 +109,11 @@ class Session:
         self.scenario_in = panels.build_scenario_inputs(gui)
         self.gains = panels.build_gains(gui)
         self.tabs = panels.build_plot_tabs(gui, demo)
-        # the Studies tab (issue 11): its runs go through the study service started beside
-        # the run service; a sample or tuned gains are played here as this tab's live run
+        # the Studies tab (issue 11): its studies go through the study service the dashboard
+        # was started with (None: the tab says studies are not available); a sample or tuned
+        # gains are played here as this tab's live run
         self.studies_tab = studies_tab.build(
-            gui, self.tabs.panel, studies_for(service), loop, self._play_study, client_key
+            gui, self.tabs.panel, studies, loop, self._play_study, client_key
         )
         panels.place_panels(gui, self.tabs.panel)
         self.plots = self.tabs.plots  # the PlotPanel (web.plots)

@@ -1,7 +1,8 @@
 """The Studies tab of the plot panel (expert mode): a sweep or Monte Carlo study over one or
 two Scenario fields, its outcome as a map, and a gain tune with its best-so-far curve.
 
-Every study and tune goes through :class:`server.studies.StudyService` (the same object the
+Every study and tune goes through the tab's :class:`web.studies.Studies`, on the
+:class:`server.studies.StudyService` the dashboard was started with (the same object the
 REST routes call), never the ``studies`` package directly. What the tab shows:
 
 * **Study:** a preset and its duration; one or two axes (a dotted Scenario path from
@@ -33,7 +34,7 @@ import logging
 import math
 from collections.abc import Callable, Coroutine
 from concurrent.futures import Future
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import viser
@@ -42,6 +43,7 @@ from pydantic import ValidationError
 from server.exceptions import RunError
 from server.studies import (
     Final,
+    JobKind,
     JobStatus,
     SampleStored,
     StudyService,
@@ -56,6 +58,7 @@ from sim_core.presets import preset_names
 from sim_core.scenario import Scenario
 from studies.spec import GridAxis, NormalAxis, Study, UniformAxis
 from studies.tune import TuneSpec
+from web.studies import Studies
 
 log = logging.getLogger("auv_ppc.web")
 
@@ -204,18 +207,15 @@ class StudiesTab:
         self,
         gui: viser.GuiApi,
         container: Any,
-        studies: StudyService | None,
+        studies: Studies | None,
         loop: asyncio.AbstractEventLoop,
         play: Play | None,
-        client_key: str | None = None,
     ):
         self.gui = gui
-        self.studies = studies
+        self.studies = studies  # None: this server has no study service
         self.loop = loop
         self.play = play
-        self.client = client_key
         self.closed = False
-        self.tokens: dict[str, str] = {}  # study or tune id -> its control token (this tab's)
         self.study: Study | None = None
         self.study_id: str | None = None
         self.tune_spec: TuneSpec | None = None
@@ -365,10 +365,11 @@ class StudiesTab:
         for task in list(self._tasks):
             self.loop.call_soon_threadsafe(task.cancel)
         if self.studies is not None:
-            for job_id, kind in ((self.study_id, "study"), (self.tune_id, "tune")):
-                if job_id is not None and job_id in self.studies.jobs:
-                    which: Literal["study", "tune"] = "tune" if kind == "tune" else "study"
-                    asyncio.run_coroutine_threadsafe(self._cancel(job_id, which, quiet=True), self.loop)
+            mine: tuple[tuple[JobKind, str | None], ...] = (("study", self.study_id), ("tune", self.tune_id))
+            for kind, job_id in mine:
+                if job_id is not None:
+                    coro = self.studies.cancel_quietly(kind, job_id)
+                    asyncio.run_coroutine_threadsafe(coro, self.loop)
 
     # --- a study ---------------------------------------------------------------------------
 
@@ -414,12 +415,11 @@ class StudiesTab:
             self.study_md.content = "**Cannot run:** " + "; ".join(describe(exc))
             return
         try:
-            created = await self.studies.create_study(study, client=self.client)
+            created = await self.studies.create_study(study)
         except RunError as exc:
             self.study_md.content = f"**Cannot run:** {exc.detail}"
             return
         self.study, self.study_id = study, created.id
-        self.tokens[created.id] = created.control_token
         self.samples = {}
         self.cancel_btn.disabled = False
         self.run_btn.disabled = True
@@ -541,17 +541,13 @@ class StudiesTab:
         if asyncio.iscoroutine(result):
             self._task(result)
 
-    async def _cancel(
-        self, job_id: str | None, kind: Literal["study", "tune"] = "study", quiet: bool = False
-    ) -> None:
+    async def _cancel(self, job_id: str | None, kind: JobKind = "study") -> None:
         if self.studies is None or job_id is None:
             return
         try:
-            await self.studies.authorize(kind, job_id, self.tokens.get(job_id), admin=False)
             await self.studies.cancel(kind, job_id)
         except RunError as exc:
-            if not quiet:
-                self.study_md.content = f"**Cannot cancel:** {exc.detail}"
+            self.study_md.content = f"**Cannot cancel:** {exc.detail}"
 
     # --- a tune ----------------------------------------------------------------------------
 
@@ -574,12 +570,11 @@ class StudiesTab:
             self.tune_md.content = "**Cannot tune:** " + "; ".join(describe(exc))
             return
         try:
-            created = await self.studies.create_tune(spec, client=self.client)
+            created = await self.studies.create_tune(spec)
         except RunError as exc:
             self.tune_md.content = f"**Cannot tune:** {exc.detail}"
             return
         self.tune_spec, self.tune_id = spec, created.id
-        self.tokens[created.id] = created.control_token
         self.trials = []
         self.best_params = None
         self.tune_btn.disabled = True
@@ -669,5 +664,7 @@ def build(
     play: Play | None,
     client_key: str | None = None,
 ) -> StudiesTab:
-    """The Studies tab in the plot panel's tab group ``panel``."""
-    return StudiesTab(gui, panel.add_tab("Studies", viser.Icon.GRID_DOTS), studies, loop, play, client_key)
+    """The Studies tab in the plot panel's tab group ``panel``, on ``studies`` (None: the
+    tab says studies are not available) as the browser ``client_key``."""
+    tab = panel.add_tab("Studies", viser.Icon.GRID_DOTS)
+    return StudiesTab(gui, tab, None if studies is None else Studies(studies, client_key), loop, play)

@@ -9,7 +9,7 @@ names below are what the REST routes and the dashboard import.
 """
 
 from server.studies.jobs import STOP_TIMEOUT_S
-from server.studies.service import RETRY_AFTER_S, StudyService, studies_for
+from server.studies.service import RETRY_AFTER_S, StudyService
 from server.studies.streams import (
     QUEUE_FACTOR,
     STREAM_KPIS,
@@ -67,5 +67,4 @@ __all__ = [
     "TuneView",
     "held_text",
     "held_words",
-    "studies_for",
 ]

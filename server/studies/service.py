@@ -48,7 +48,6 @@ import contextlib
 import logging
 import tempfile
 import uuid
-import weakref
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -92,20 +91,8 @@ log = logging.getLogger("auv_ppc.studies")
 RETRY_AFTER_S = 10.0
 
 
-_SERVICES: weakref.WeakKeyDictionary[Any, StudyService] = weakref.WeakKeyDictionary()
-
-
-def studies_for(run_service: Any) -> StudyService | None:
-    """The study service started beside ``run_service`` (the dashboard's way to it), if any."""
-    return _SERVICES.get(run_service)
-
-
 class StudyService:
     """Studies and tunes of one server (module docstring)."""
-
-    def attach(self, run_service: Any) -> None:
-        """Make this service findable from ``run_service`` (:func:`studies_for`)."""
-        _SERVICES[run_service] = self
 
     def __init__(self, settings: Settings):
         self.settings = settings

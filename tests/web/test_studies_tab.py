@@ -168,7 +168,7 @@ def test_a_bad_range_is_refused_in_words_before_anything_runs(tab, loop):
     on(loop, tab._run_study())
     assert tab.study_md.content.startswith("**Cannot run:**")
     assert "disturbance.speed" in tab.study_md.content
-    assert not tab.studies.jobs
+    assert not tab.studies.running()  # nothing started
 
 
 def test_the_tab_tunes_a_gain_draws_the_curve_and_runs_the_best(tab, loop):
