@@ -73,8 +73,8 @@ from scipy.integrate import LSODA
 from auv_ppc.bench.jacobian import jac_loop, rhs_loop
 from sim_core import integrators as I
 from sim_core import layout as L
-from sim_core._jit import cache_dir
 from sim_core._types import FloatArray, IntArray
+from sim_core.cache import code_digest
 from sim_core.closed_loop import closed_loop
 from sim_core.compiled import integrator_config
 from sim_core.jacobian import closed_loop_jacobian
@@ -116,7 +116,7 @@ STATUS_WORDS = {
     I.ST_EVENT: "stopped by the model (funnel or sway)",
     I.ST_MAX_STEPS: "step budget spent",
 }
-SIM_CORE_AT_IMPORT = cache_dir().name  # sim_core-<digest of its sources>
+SIM_CORE_AT_IMPORT = code_digest()  # the digest of its sources (the compile cache's key)
 # the solvers of (4), as printed and as keyed in the JSON report
 OURS_RUN = "ours (auto), the run of (3)"
 OURS_RESTART = "ours (auto), restarted here"
@@ -467,7 +467,7 @@ def overhead_per_step(win: dict[str, Any], cost: dict[str, float]) -> dict[str, 
 def same_sim_core() -> bool:
     """Whether sim_core's sources are still those this process imported. On a tree being
     edited they may not be: a new process then compiles, and runs other code."""
-    return cache_dir().name == SIM_CORE_AT_IMPORT
+    return code_digest() == SIM_CORE_AT_IMPORT
 
 
 def _other_code(whole: dict[str, Any]) -> str:
