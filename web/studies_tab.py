@@ -1,7 +1,8 @@
 """The Studies tab of the plot panel (expert mode): a sweep or Monte Carlo study over one or
 two Scenario fields, its outcome as a map, and a gain tune with its best-so-far curve.
 
-Every study and tune goes through :class:`server.studies.StudyService` (the same object the
+Every study and tune goes through the tab's :class:`web.studies.Studies`, on the
+:class:`server.studies.StudyService` the dashboard was started with (the same object the
 REST routes call), never the ``studies`` package directly. What the tab shows:
 
 * **Study:** a preset and its duration; one or two axes (a dotted Scenario path from
@@ -33,19 +34,31 @@ import logging
 import math
 from collections.abc import Callable, Coroutine
 from concurrent.futures import Future
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import viser
 from pydantic import ValidationError
 
 from server.exceptions import RunError
-from server.studies import JobStatus, StudyService, held_words
+from server.studies import (
+    Final,
+    JobKind,
+    JobStatus,
+    SampleStored,
+    StudyService,
+    StudyView,
+    TrialDone,
+    TrialView,
+    TuneView,
+    held_words,
+)
 from sim_core.errors import describe
 from sim_core.presets import preset_names
 from sim_core.scenario import Scenario
 from studies.spec import GridAxis, NormalAxis, Study, UniformAxis
 from studies.tune import TuneSpec
+from web.studies import Studies
 
 log = logging.getLogger("auv_ppc.web")
 
@@ -194,24 +207,21 @@ class StudiesTab:
         self,
         gui: viser.GuiApi,
         container: Any,
-        studies: StudyService | None,
+        studies: Studies | None,
         loop: asyncio.AbstractEventLoop,
         play: Play | None,
-        client_key: str | None = None,
     ):
         self.gui = gui
-        self.studies = studies
+        self.studies = studies  # None: this server has no study service
         self.loop = loop
         self.play = play
-        self.client = client_key
         self.closed = False
-        self.tokens: dict[str, str] = {}  # study or tune id -> its control token (this tab's)
         self.study: Study | None = None
         self.study_id: str | None = None
         self.tune_spec: TuneSpec | None = None
         self.tune_id: str | None = None
         self.samples: dict[int, tuple[dict[str, Any], dict[str, Any]]] = {}
-        self.trials: list[dict[str, Any]] = []
+        self.trials: list[TrialView] = []
         self.best_params: dict[str, float] | None = None
         self._last_draw = 0.0
         self._tasks: set[asyncio.Task[None]] = set()
@@ -355,10 +365,11 @@ class StudiesTab:
         for task in list(self._tasks):
             self.loop.call_soon_threadsafe(task.cancel)
         if self.studies is not None:
-            for job_id, kind in ((self.study_id, "study"), (self.tune_id, "tune")):
-                if job_id is not None and job_id in self.studies.jobs:
-                    which: Literal["study", "tune"] = "tune" if kind == "tune" else "study"
-                    asyncio.run_coroutine_threadsafe(self._cancel(job_id, which, quiet=True), self.loop)
+            mine: tuple[tuple[JobKind, str | None], ...] = (("study", self.study_id), ("tune", self.tune_id))
+            for kind, job_id in mine:
+                if job_id is not None:
+                    coro = self.studies.cancel_quietly(kind, job_id)
+                    asyncio.run_coroutine_threadsafe(coro, self.loop)
 
     # --- a study ---------------------------------------------------------------------------
 
@@ -404,12 +415,11 @@ class StudiesTab:
             self.study_md.content = "**Cannot run:** " + "; ".join(describe(exc))
             return
         try:
-            created = await self.studies.create_study(study, client=self.client)
+            created = await self.studies.create_study(study)
         except RunError as exc:
             self.study_md.content = f"**Cannot run:** {exc.detail}"
             return
         self.study, self.study_id = study, created.id
-        self.tokens[created.id] = created.control_token
         self.samples = {}
         self.cancel_btn.disabled = False
         self.run_btn.disabled = True
@@ -422,7 +432,7 @@ class StudiesTab:
         assert self.studies is not None
         hello, sub = await self.studies.subscribe("study", study_id)
         try:
-            if hello["stored"]:  # resumed: what is stored already
+            if isinstance(hello.view, StudyView) and hello.view.stored:  # resumed: what is stored
                 table = await self.studies.results(study_id)
                 cols = table.columns
                 n_values = len(self.study.columns) if self.study is not None else 0
@@ -434,11 +444,11 @@ class StudiesTab:
                 msg = await sub.get()
                 if msg is None:
                     break
-                if msg["type"] == "sample":
-                    self.samples[msg["index"]] = (msg["values"], msg["kpis"])
-                    self._progress(msg["stored"], msg["total"])
+                if isinstance(msg, SampleStored):
+                    self.samples[msg.index] = (msg.values, msg.kpis)
+                    self._progress(msg.stored, msg.total)
                     await self._draw_async()
-                elif msg["type"] == "status" and msg.get("final"):
+                elif isinstance(msg, Final):
                     await self._finished(msg)
         finally:
             self.studies.unsubscribe(study_id, sub)
@@ -449,18 +459,21 @@ class StudiesTab:
         words = held_words(held, len(self.samples))
         self.study_md.content = f"Study `{self.study_id}`: **{stored} of {total}** samples; {words}."
 
-    async def _finished(self, view: dict[str, Any]) -> None:
-        status = view["status"]
-        set_value(self.progress, 100.0 * view["stored"] / max(1, view["total"]))
-        text = view["summary"]["text"]
-        if status == JobStatus.FINISHED:
-            self.study_md.content = f"**Done** (`{view['id']}`, {view['total']} samples): {text}."
-        else:
-            self.study_md.content = (
-                f"Study `{view['id']}` **{status}** at {view['stored']} of {view['total']}: {text}."
-            )
-        if view.get("error"):
-            self.study_md.content += f"\n\n{view['error']}"
+    async def _finished(self, final: Final) -> None:
+        view = final.view
+        if isinstance(view, StudyView):
+            set_value(self.progress, 100.0 * view.stored / max(1, view.total))
+            text = view.summary.text
+            if view.status == JobStatus.FINISHED:
+                self.study_md.content = f"**Done** (`{view.id}`, {view.total} samples): {text}."
+            else:
+                self.study_md.content = (
+                    f"Study `{view.id}` **{view.status}** at {view.stored} of {view.total}: {text}."
+                )
+            if view.error:
+                self.study_md.content += f"\n\n{view.error}"
+        else:  # its view could not be read
+            self.study_md.content = f"Study `{final.id}` **failed**: {final.error}"
         self.cancel_btn.disabled = True
         self.run_btn.disabled = False
         self.replay_btn.disabled = not self.samples
@@ -528,17 +541,13 @@ class StudiesTab:
         if asyncio.iscoroutine(result):
             self._task(result)
 
-    async def _cancel(
-        self, job_id: str | None, kind: Literal["study", "tune"] = "study", quiet: bool = False
-    ) -> None:
+    async def _cancel(self, job_id: str | None, kind: JobKind = "study") -> None:
         if self.studies is None or job_id is None:
             return
         try:
-            await self.studies.authorize(kind, job_id, self.tokens.get(job_id), admin=False)
             await self.studies.cancel(kind, job_id)
         except RunError as exc:
-            if not quiet:
-                self.study_md.content = f"**Cannot cancel:** {exc.detail}"
+            self.study_md.content = f"**Cannot cancel:** {exc.detail}"
 
     # --- a tune ----------------------------------------------------------------------------
 
@@ -561,12 +570,11 @@ class StudiesTab:
             self.tune_md.content = "**Cannot tune:** " + "; ".join(describe(exc))
             return
         try:
-            created = await self.studies.create_tune(spec, client=self.client)
+            created = await self.studies.create_tune(spec)
         except RunError as exc:
             self.tune_md.content = f"**Cannot tune:** {exc.detail}"
             return
         self.tune_spec, self.tune_id = spec, created.id
-        self.tokens[created.id] = created.control_token
         self.trials = []
         self.best_params = None
         self.tune_btn.disabled = True
@@ -584,41 +592,46 @@ class StudiesTab:
                 msg = await sub.get()
                 if msg is None:
                     break
-                if msg["type"] == "trial":
-                    self.trials.append(msg)
+                if isinstance(msg, TrialDone):
+                    self.trials.append(msg.trial)
                     set_value(self.tune_progress, min(100.0, 100.0 * len(self.trials) / total))
                     self._draw_curve()
-                    best = msg["best"]
+                    best = msg.trial.best
                     self.tune_md.content = f"Trial {len(self.trials)} of {total}; best so far " + (
                         f"**{best:.4g}**." if best is not None else "none feasible yet."
                     )
-                elif msg["type"] == "status" and msg.get("final"):
-                    self.trials = list(msg["trials"])
-                    self._draw_curve()
-                    best = msg.get("best")
-                    self.tune_btn.disabled = False
-                    self.tune_cancel_btn.disabled = True
-                    if best:
-                        self.best_params = best["params"]
-                        gains = ", ".join(f"{p} = {v:.4g}" for p, v in best["params"].items())
-                        self.tune_md.content = (
-                            f"**{msg['status'].capitalize()}:** best {msg['objective']} "
-                            f"{best['objective']:.4g} at trial {best['trial']}: {gains}."
-                        )
-                        self.best_btn.disabled = False
-                    else:
-                        self.tune_md.content = (
-                            f"**{msg['status'].capitalize()}:** no trial held every funnel."
-                        )
+                elif isinstance(msg, Final):
+                    self._tune_ended(msg)
         finally:
             self.studies.unsubscribe(tune_id, sub)
+
+    def _tune_ended(self, final: Final) -> None:
+        self.tune_btn.disabled = False
+        self.tune_cancel_btn.disabled = True
+        view = final.view
+        if not isinstance(view, TuneView):  # its view could not be read
+            self.tune_md.content = f"**Failed:** {final.error}"
+            return
+        self.trials = list(view.trials)
+        self._draw_curve()
+        best = view.best
+        if best is not None and best.objective is not None:
+            self.best_params = best.params
+            gains = ", ".join(f"{p} = {v:.4g}" for p, v in best.params.items())
+            self.tune_md.content = (
+                f"**{view.status.capitalize()}:** best {view.objective} "
+                f"{best.objective:.4g} at trial {best.trial}: {gains}."
+            )
+            self.best_btn.disabled = False
+        else:
+            self.tune_md.content = f"**{view.status.capitalize()}:** no trial held every funnel."
 
     def _draw_curve(self) -> None:
         if not self.trials:
             return
-        t = np.array([float(m["trial"]) for m in self.trials])
-        obj = np.array([_number(m["objective"]) for m in self.trials])
-        best = np.array([_number(m["best"]) for m in self.trials])
+        t = np.array([float(m.trial) for m in self.trials])
+        obj = np.array([_number(m.objective) for m in self.trials])
+        best = np.array([_number(m.best) for m in self.trials])
         if len(t) == 1:  # uPlot needs two x values to draw an axis
             t, obj, best = np.append(t, t[0] + 1), np.append(obj, np.nan), np.append(best, np.nan)
         self.curve.data = (t, obj, best)
@@ -651,5 +664,7 @@ def build(
     play: Play | None,
     client_key: str | None = None,
 ) -> StudiesTab:
-    """The Studies tab in the plot panel's tab group ``panel``."""
-    return StudiesTab(gui, panel.add_tab("Studies", viser.Icon.GRID_DOTS), studies, loop, play, client_key)
+    """The Studies tab in the plot panel's tab group ``panel``, on ``studies`` (None: the
+    tab says studies are not available) as the browser ``client_key``."""
+    tab = panel.add_tab("Studies", viser.Icon.GRID_DOTS)
+    return StudiesTab(gui, tab, None if studies is None else Studies(studies, client_key), loop, play)
