@@ -18,6 +18,7 @@ import sqlite3
 import sys
 import textwrap
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
@@ -752,8 +753,22 @@ class _Help(argparse.RawDescriptionHelpFormatter):
         super().__init__(prog, max_help_position=30)
 
 
-def _report_options(p: argparse.ArgumentParser, data_dir_help: str) -> None:
-    """``reproduce``'s and ``robustness``'s engine and database options (``study run``'s)."""
+#: ``sub.add_parser`` of an argparse subcommand group: each command's function takes it
+AddParser = Callable[..., argparse.ArgumentParser]
+
+
+def _study_db_help() -> str:
+    """The help of ``--data-dir`` where it names the study database."""
+    from server.settings import default_data_dir
+
+    return (
+        "directory of the study database studies.sqlite3 (default: AUV_PPC_DATA_DIR if set, "
+        f"else {default_data_dir()})"
+    )
+
+
+def _engine_options(p: argparse.ArgumentParser) -> None:
+    """The study engine's options: ``study run``'s, ``reproduce``'s and ``robustness``'s."""
     p.add_argument(
         "--workers",
         type=int,
@@ -768,7 +783,12 @@ def _report_options(p: argparse.ArgumentParser, data_dir_help: str) -> None:
             "workers need auv-ppc installed (default: AUV_PPC_DASK_SCHEDULER if set, else local)"
         ),
     )
-    p.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+
+
+def _report_options(p: argparse.ArgumentParser) -> None:
+    """``reproduce``'s and ``robustness``'s engine and database options (``study run``'s)."""
+    _engine_options(p)
+    p.add_argument("--data-dir", metavar="DIR", help=_study_db_help())
     p.add_argument(
         "--duration",
         type=float,
@@ -777,16 +797,8 @@ def _report_options(p: argparse.ArgumentParser, data_dir_help: str) -> None:
     )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from server.settings import Settings, default_data_dir
-
-    fields = Settings.model_fields
-    ap = argparse.ArgumentParser(
-        prog="auv-ppc", description=DESCRIPTION, epilog=EPILOG, formatter_class=_Help
-    )
-    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
-    p = sub.add_parser(
+def _add_presets(add: AddParser) -> None:
+    p = add(
         "presets",
         formatter_class=_Help,
         help="list the scenarios that ship, or show one in full",
@@ -811,7 +823,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_presets)
 
-    p = sub.add_parser(
+
+def _add_run(add: AddParser) -> None:
+    p = add(
         "run",
         formatter_class=_Help,
         help="one headless run: status and metrics as JSON on stdout",
@@ -875,7 +889,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser(
+
+def _add_study(add: AddParser) -> None:
+    p = add(
         "study",
         formatter_class=_Help,
         help="sweeps and Monte Carlo studies: run one, show its summary, recompute a sample",
@@ -890,10 +906,7 @@ def build_parser() -> argparse.ArgumentParser:
     study = p.add_subparsers(
         dest="study_command", required=True, metavar="STUDY_COMMAND", help="run, show or sample (required)"
     )
-    data_dir_help = (
-        "directory of the study database studies.sqlite3 (default: AUV_PPC_DATA_DIR if set, "
-        f"else {default_data_dir()})"
-    )
+    data_dir_help = _study_db_help()
 
     q = study.add_parser(
         "run",
@@ -921,20 +934,7 @@ def build_parser() -> argparse.ArgumentParser:
             "end_cause, held, the KPIs (default: not written; `study show ID --out` writes it later)"
         ),
     )
-    q.add_argument(
-        "--workers",
-        type=int,
-        metavar="N",
-        help="processes of the local pool (default: one per CPU this process may use)",
-    )
-    q.add_argument(
-        "--scheduler",
-        metavar="tcp://HOST:PORT",
-        help=(
-            "run the samples on the Dask cluster of this scheduler instead of a local pool; its "
-            "workers need auv-ppc installed (default: AUV_PPC_DASK_SCHEDULER if set, else local)"
-        ),
-    )
+    _engine_options(q)
     q.add_argument(
         "--progress",
         action=argparse.BooleanOptionalAction,
@@ -978,7 +978,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
     q.set_defaults(func=cmd_study_sample)
 
-    p = sub.add_parser(
+
+def _add_tune(add: AddParser) -> None:
+    p = add(
         "tune",
         formatter_class=_Help,
         help="search gains for the best objective with every funnel held and inputs within limits",
@@ -1015,7 +1017,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_tune)
 
-    p = sub.add_parser(
+
+def _add_reproduce(add: AddParser) -> None:
+    p = add(
         "reproduce",
         formatter_class=_Help,
         help="the paper's Table 1 and figures beside ours",
@@ -1040,10 +1044,12 @@ def build_parser() -> argparse.ArgumentParser:
             "50 s runs instead of 500 s: checks the pipeline; its numbers are not the report's (default: off)"
         ),
     )
-    _report_options(p, data_dir_help)
+    _report_options(p)
     p.set_defaults(func=cmd_reproduce)
 
-    p = sub.add_parser(
+
+def _add_robustness(add: AddParser) -> None:
+    p = add(
         "robustness",
         formatter_class=_Help,
         help="the fraction of runs whose funnels hold under mass error, currents and offsets",
@@ -1066,10 +1072,15 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="a few short samples per cell: checks the pipeline; not the report's numbers (default: off)",
     )
-    _report_options(p, data_dir_help)
+    _report_options(p)
     p.set_defaults(func=cmd_robustness)
 
-    p = sub.add_parser(
+
+def _add_serve(add: AddParser) -> None:
+    from server.settings import Settings, default_data_dir
+
+    fields = Settings.model_fields
+    p = add(
         "serve",
         formatter_class=_Help,
         help="the dashboard and the run API on one port; prints the URL to open",
@@ -1154,7 +1165,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_serve)
 
-    p = sub.add_parser(
+
+def _add_health(add: AddParser) -> None:
+    p = add(
         "health",
         formatter_class=_Help,
         help="exit 0 only if a running service's workers are all ready (a container health check)",
@@ -1189,6 +1202,28 @@ def build_parser() -> argparse.ArgumentParser:
         help="how long to wait for the answer (default: %(default)s)",
     )
     p.set_defaults(func=cmd_health)
+
+
+#: the commands in the order ``auv-ppc --help`` lists them
+COMMANDS = (
+    _add_presets,
+    _add_run,
+    _add_study,
+    _add_tune,
+    _add_reproduce,
+    _add_robustness,
+    _add_serve,
+    _add_health,
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="auv-ppc", description=DESCRIPTION, epilog=EPILOG, formatter_class=_Help
+    )
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add_command in COMMANDS:
+        add_command(sub.add_parser)
     return ap
 
 
