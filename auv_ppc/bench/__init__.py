@@ -1,2 +1,2 @@
-"""Benchmarks that print figures (never assertions): ``python -m auv_ppc.bench.sim``,
-``auv_ppc.bench.service`` and ``auv_ppc.bench.web``."""
+"""Every benchmark, each printing figures (never assertions): ``python -m auv_ppc.bench`` lists
+them, one line each; :mod:`auv_ppc.bench.common` holds what they share."""

@@ -26,7 +26,7 @@ from typing import Any
 
 import httpx
 
-from auv_ppc.bench.service import running_server
+from auv_ppc.bench.common import running_server
 
 OWNER_TOKEN = "owner-secret-for-the-attack-bench"
 EVIL = "http://evil.example"

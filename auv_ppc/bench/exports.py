@@ -26,22 +26,12 @@ import os
 import sys
 import threading
 import time
-from pathlib import Path
 
 import httpx
 
-from auv_ppc.bench.service import JSON, _family, _rss_mb, running_server
+from auv_ppc.bench.common import JSON, family, pss_mib, rss_mib, running_server, tree_rss_mib
 
-PAGE = os.sysconf("SC_PAGE_SIZE")
 TARGET_MB = 200.0
-
-
-def _rss(pid: int) -> float:
-    """Resident set size of one process, MiB (0 once it is gone)."""
-    try:
-        return int(Path(f"/proc/{pid}/statm").read_text().split()[1]) * PAGE / 2**20
-    except OSError:
-        return 0.0
 
 
 class Sampler:
@@ -56,7 +46,7 @@ class Sampler:
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def now(self) -> tuple[float, float]:
-        return sum(_rss(p) for p in _family(self.pid)), _rss(self.pid)
+        return tree_rss_mib(self.pid), rss_mib(self.pid)
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -174,7 +164,7 @@ async def _bench(args: argparse.Namespace, base: str, pid: int) -> int:
             f"{before_server:.0f} -> {sampler.peak_server:.0f} MiB "
             f"(+{sampler.peak_server - before_server:.0f} MiB)"
         )
-        pss = sum(_rss_mb(p) for p in _family(pid))
+        pss = sum(pss_mib(p) for p in family(pid))
         print(f"  after: PSS of server + descendants {pss:.0f} MiB")
     return 0
 

@@ -21,116 +21,16 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import json
 import os
-import socket
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
-from pathlib import Path
 
 import httpx
 
+from auv_ppc.bench.common import JSON, cpu_s, family, pss_mib, running_server
 from server.tokens import RUN_TOKEN_HEADER
-
-#: every request's content type: state changes need it (server.security)
-JSON = {"content-type": "application/json"}
-
-CLK = os.sysconf("SC_CLK_TCK")
-PAGE = os.sysconf("SC_PAGE_SIZE")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@contextlib.contextmanager
-def running_server(env: dict[str, str] | None = None, ready_timeout: float = 180.0):
-    """``python -m auv_ppc serve`` on a free loopback port with a temporary data directory and
-    ``AUV_PPC_*`` settings from ``env``; yields ``(base_url, process, seconds to a warm
-    pool)`` once every worker is ready, and stops it after. Raises RuntimeError (with the
-    server's log) if it exits or is not ready in time."""
-    port = _free_port()
-    base = f"http://127.0.0.1:{port}"
-    with tempfile.TemporaryDirectory(prefix="auv-ppc-bench-") as tmp:
-        log_path = Path(tmp) / "server.log"
-        log = open(log_path, "wb")
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "auv_ppc", "serve", "--port", str(port), "--data-dir", f"{tmp}/data"],
-            env=dict(os.environ, AUV_PPC_LOG_LEVEL="warning", **(env or {})),
-            stdout=log,
-            stderr=subprocess.STDOUT,
-        )
-        try:
-            t_start = time.perf_counter()
-            while True:
-                if proc.poll() is not None:
-                    log.flush()
-                    raise RuntimeError(log_path.read_text()[-3000:])
-                try:
-                    h = httpx.get(f"{base}/api/health", timeout=2).json()
-                    if h["workers"]["ready"] == h["workers"]["size"]:
-                        break
-                except httpx.TransportError:
-                    pass
-                if time.perf_counter() > t_start + ready_timeout:
-                    raise RuntimeError(f"the server did not get ready in {ready_timeout:g} s")
-                time.sleep(0.1)
-            yield base, proc, time.perf_counter() - t_start
-        finally:
-            proc.terminate()
-            try:
-                proc.wait(30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-            log.close()
-
-
-def _family(pid: int) -> list[int]:
-    """pid and all its descendants (the workers' forkserver and the workers it forked)."""
-    children: dict[int, list[int]] = {}
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                stat = (d / "stat").read_text()
-            except OSError:
-                continue
-            children.setdefault(int(stat.rsplit(")", 1)[1].split()[1]), []).append(int(d.name))
-    out, todo = [], [pid]
-    while todo:
-        p = todo.pop()
-        out.append(p)
-        todo.extend(children.get(p, []))
-    return out
-
-
-def _cpu_s(pid: int) -> float:
-    try:
-        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return 0.0
-    return (int(f[11]) + int(f[12])) / CLK  # utime + stime
-
-
-def _rss_mb(pid: int) -> float:
-    """Proportional set size (MiB): pages shared between processes (the workers and the
-    forkserver they were forked from share the compiled code) counted once in the sum;
-    resident size where the kernel gives no smaps_rollup."""
-    try:
-        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
-            if line.startswith("Pss:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    try:
-        return int(Path(f"/proc/{pid}/statm").read_text().split()[1]) * PAGE / 2**20
-    except OSError:
-        return 0.0
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -200,8 +100,8 @@ async def _bench(args, base: str, ws_base: str, server_pid: int) -> dict:
             r.raise_for_status()
             runs.append(r.json())
         stats = [{"lat": [], "rows": 0, "msgs": 0, "conflated": 0} for _ in range(args.runs * args.clients)]
-        fam = _family(server_pid)
-        cpu0 = {p: _cpu_s(p) for p in fam}
+        fam = family(server_pid)
+        cpu0 = {p: cpu_s(p) or 0.0 for p in fam}
         t0 = time.perf_counter()
         tasks = [
             asyncio.create_task(_client(f"{ws_base}/ws/runs/{run['id']}", stats[i * args.clients + k]))
@@ -210,12 +110,12 @@ async def _bench(args, base: str, ws_base: str, server_pid: int) -> dict:
         ]
         rss_peak = 0.0
         while not all(t.done() for t in tasks):
-            rss_peak = max(rss_peak, sum(_rss_mb(p) for p in _family(server_pid)))
+            rss_peak = max(rss_peak, sum(pss_mib(p) for p in family(server_pid)))
             await asyncio.sleep(0.25)
         wall = time.perf_counter() - t0
         for t in tasks:
             t.result()
-        cpu = {p: _cpu_s(p) - cpu0.get(p, 0.0) for p in fam}
+        cpu = {p: (cpu_s(p) or 0.0) - cpu0.get(p, 0.0) for p in fam}
         return {
             "firsts": firsts,
             "stats": stats,

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import httpx
 
-from auv_ppc.bench.service import running_server
+from auv_ppc.bench.common import running_server
 from web.view import event_line
 
 CHROMIUM = "/usr/bin/chromium"

@@ -37,12 +37,12 @@ def serve_ready(timeout: float = 300.0) -> tuple[float, float]:
     the launch to its ready line, the pool's figure printed on it), then stop it."""
     # imported here: this module is the forkserver's children's main module (Python 3.11
     # re-imports it in each), and httpx at its top would add ~0.15 s to every replacement
-    from auv_ppc.bench.service import _free_port
+    from auv_ppc.bench.common import free_port
 
     with tempfile.TemporaryDirectory(prefix="auv-ppc-bench-") as tmp:
         t0 = time.perf_counter()
         proc = subprocess.Popen(
-            [sys.executable, "-m", "auv_ppc", "serve", "--port", str(_free_port()), "--data-dir", tmp],
+            [sys.executable, "-m", "auv_ppc", "serve", "--port", str(free_port()), "--data-dir", tmp],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,

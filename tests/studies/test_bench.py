@@ -1,4 +1,4 @@
-"""The bench (studies/bench.py) runs end to end and prints every figure it promises; it
+"""The studies bench (auv_ppc/bench/studies.py) runs end to end and prints every figure it promises; it
 asserts nothing about speed (the machine is shared), only that the figures are there and
 make sense."""
 
@@ -8,7 +8,7 @@ import re
 
 import pytest
 
-from studies import bench
+from auv_ppc.bench import studies as bench
 from studies.spec import Study
 
 pytestmark = pytest.mark.timeout(180)

@@ -605,7 +605,7 @@ def test_a_demo_run_moves_at_once_and_plays_its_transient_slowly(browser_context
         assert page.get_by_label("Compare with the standard controller").count() == 1
         page.get_by_role("button", name="Stop").first.click()
         # a tab's first run moves within 1 s of the click (issue 9 item 3). The server's part
-        # is 15-60 ms (python -m web.bench); the rest is the browser's: on a page still
+        # is 15-60 ms (python -m auv_ppc.bench.tabs); the rest is the browser's: on a page still
         # loading, headless chromium with software GL took 5.7 s, so the click comes once the
         # page has drawn, as a person's does (0.72 s measured so, at a load average of 2.8)
         assert moved <= 1.0, moved

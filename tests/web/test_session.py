@@ -1,5 +1,5 @@
 """A tab (web.session.Session) driven without a browser: a real run service and a real viser
-server, the tab built on the server's shared GUI and scene (web.bench.BenchClient)."""
+server, the tab built on the server's shared GUI and scene (auv_ppc.bench.tabs.BenchClient)."""
 
 from __future__ import annotations
 
@@ -9,12 +9,12 @@ import time
 import pytest
 import viser
 
+from auv_ppc.bench.tabs import BenchClient
 from server.service import RunService
 from sim_core.presets import load_preset, with_overrides
 from tests.server.conftest import test_settings
 from web import panels, view
 from web.app import viser_quiet
-from web.bench import BenchClient
 from web.session import Session
 
 pytestmark = pytest.mark.timeout(180)

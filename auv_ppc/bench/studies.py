@@ -1,4 +1,4 @@
-"""How fast studies run: ``python -m studies.bench [--samples 1000] [--duration S]``.
+"""How fast studies run: ``python -m auv_ppc.bench.studies [--samples 1000] [--duration S]``.
 
 A Monte Carlo study of demo-sinusoid (masses +-10 % per axis, current speed and direction
 drawn), run four ways, each into a fresh store (nothing resumed):
@@ -30,8 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import psutil
-
+from auv_ppc.bench.common import load_average, rss_mib, tree_cpu_s, tree_rss_mib
 from sim_core.simulate import simulate_chunked, warm_up
 from studies.engines import DaskEngine, LocalEngine, cpu_count
 from studies.kpis import sample_kpis
@@ -74,38 +73,6 @@ QUIET_DASK = {
 }
 
 
-def _tree() -> list[psutil.Process]:
-    me = psutil.Process()
-    return [me, *me.children(recursive=True)]
-
-
-def rss_mib() -> float:
-    """RSS of this process and all its children, MiB."""
-    total = 0
-    for proc in _tree():
-        try:
-            total += proc.memory_info().rss
-        except psutil.Error:
-            pass
-    return total / 2**20
-
-
-def cpu_s() -> dict[int, float]:
-    """CPU time (user + system) of this process and of each child alive now, s, by pid."""
-    out: dict[int, float] = {}
-    for proc in _tree():
-        try:
-            times = proc.cpu_times()
-        except psutil.Error:
-            continue
-        out[proc.pid] = times.user + times.system
-    return out
-
-
-def load() -> str:
-    return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
-
-
 @dataclass
 class Timing:
     """One engine's run of the study."""
@@ -126,15 +93,15 @@ def timed(study: Study, engine: Any, where: Path) -> Timing:
 
     def on_sample(index: int, values: Any, kpis: Any, stored: int, total: int) -> None:
         if stored == mark:
-            marks["rss"] = rss_mib()
+            marks["rss"] = tree_rss_mib(os.getpid())
 
     with StudyStore(where) as store:
-        cpu0 = cpu_s()
+        cpu0 = tree_cpu_s(os.getpid())
         t0 = time.perf_counter()
         sid = run_study(study, store, engine, on_sample=on_sample)
         wall = time.perf_counter() - t0
-        cpu1 = cpu_s()
-        end = rss_mib()
+        cpu1 = tree_cpu_s(os.getpid())
+        end = tree_rss_mib(os.getpid())
         held = sum(1 for _, _, kp in store.samples(sid) if kp["held"])
     # a process alive at the end counts from 0 if it started during the study (a replaced
     # worker); one that ended during it is not seen (none does unless a worker died)
@@ -143,7 +110,11 @@ def timed(study: Study, engine: Any, where: Path) -> Timing:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m auv_ppc.bench.studies",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--samples", type=int, default=1000, help="Monte Carlo samples (default: %(default)s)")
     ap.add_argument(
         "--duration", type=float, default=None, help="simulated s per sample (default: the preset's 250)"
@@ -154,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     study = spec(args.samples, args.duration)
     n = study.n_samples
     tmp = Path(tempfile.mkdtemp(prefix="auv-ppc-study-bench-"))
-    print(f"before: {load()}")
+    print(f"before: {load_average()}")
     print(
         f"demo-sinusoid Monte Carlo, {n} samples of {study.base_scenario().duration:g} s, {cpu_count()} CPUs"
     )
@@ -167,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     bare = (time.perf_counter() - t0) / args.bare
     print(
         f"bare in process (mean of {args.bare}): {1000 * bare_cpu:.1f} ms CPU a sample, "
-        f"{1000 * bare:.1f} ms wall; {load()}"
+        f"{1000 * bare:.1f} ms wall; {load_average()}"
     )
 
     def report(label: str, r: Timing, workers: int) -> None:
@@ -177,7 +148,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{label}: {r.wall:.3g} s wall, {n / r.wall:.1f} samples/s, {r.held} of {n} held; "
             f"overhead a sample {1000 * wall_over:+.1f} ms wall ({workers} workers x wall / samples"
             f" - bare), {1000 * cpu_over:+.1f} ms CPU ({r.cpu:.3g} s CPU / samples - bare); "
-            f"RSS {r.rss_mark:.0f} MiB at {r.mark} samples, {r.rss_end:.0f} MiB at {n}; after it {load()}"
+            f"RSS {r.rss_mark:.0f} MiB at {r.mark} samples, {r.rss_end:.0f} MiB at {n}; "
+            f"after it {load_average()}"
         )
 
     local = LocalEngine()
@@ -208,8 +180,7 @@ def main(argv: list[str] | None = None) -> int:
                 walls[workers] = r.wall
                 report(f"dask LocalCluster, {workers} worker(s) (started in {start:.1f} s)", r, workers)
         print(f"dask speed-up, 2 workers over 1: {walls[1] / walls[2]:.2f}x")
-    peak = psutil.Process().memory_info()
-    print(f"this process at the end: RSS {peak.rss / 2**20:.0f} MiB; after: {load()}")
+    print(f"this process at the end: RSS {rss_mib(os.getpid()):.0f} MiB; after: {load_average()}")
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Benchmark of one dashboard tab without a browser: ``python -m web.bench [--seconds S]``.
+"""Benchmark of one dashboard tab without a browser: ``python -m auv_ppc.bench.tabs [--seconds S]``.
 
 A real run service (one worker, a temporary data directory) and a real viser server; the tab
 is a ``web.session.Session`` on the service's event loop, built on the viser server's own
@@ -37,6 +37,7 @@ from server.service import RunService
 from server.settings import Settings
 from web.app import viser_quiet
 from web.session import Session
+from web.view import scenario_label
 
 
 class _Camera:
@@ -134,6 +135,21 @@ def instrument(session: Session, marks: dict[str, float], draws: list[float]) ->
     canvas.show_state = show_state  # type: ignore[method-assign]
 
 
+async def press_run(session: Session) -> None:
+    """What the Run button does with the tab's inputs, through the tab's public API: one run
+    (the bench's tab is not in compare mode), labelled as Run labels it."""
+    if session.ui.compare.value:
+        raise SystemExit("the bench times one run a click: compare mode is off in its tab")
+    sc = session.scenario_from_inputs()
+    await session.play_scenario(sc, scenario_label(sc))
+
+
+async def press_stop(session: Session) -> None:
+    """What the Stop button does: cancel the tab's own runs that have not ended."""
+    for track in session.live.owned_live():
+        await session.runs.cancel(track.run_id)
+
+
 async def wait_until(pred: Callable[[], bool], timeout: float, what: str) -> None:
     deadline = time.monotonic() + timeout
     while not pred():
@@ -150,7 +166,7 @@ async def one_run(session: Session, wire: Wire, seconds: float, label: str) -> N
     wire.arrays = wire.total = 0
     wire.counting = True
     t0 = time.monotonic()
-    await session._run()  # what the Run button's callback hands to the loop
+    await press_run(session)
     await wait_until(lambda: bool(draws), 60, "the first frame drawn")
     first = draws[0]
     t_end = first + seconds
@@ -175,7 +191,7 @@ async def one_run(session: Session, wire: Wire, seconds: float, label: str) -> N
         f"  raw arrays (uPlot data, line points; sent uncompressed): {arrays:.0f}% of the bytes; "
         f"the rest, by message type (decompressed): {top}"
     )
-    await session._stop()
+    await press_stop(session)
     await wait_until(lambda: session.live.all_final, 30, "the run to stop")
 
 
@@ -212,7 +228,7 @@ async def main(seconds: float) -> None:
 
 
 def cli() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python -m auv_ppc.bench.tabs", description=__doc__.split("\n")[0])
     p.add_argument("--seconds", type=float, default=5.0, help="wall seconds measured per run")
     asyncio.run(main(p.parse_args().seconds))
 

@@ -1,0 +1,145 @@
+"""What the benches share: a real server on a free loopback port, and the figures of this
+machine's processes (read from /proc: the benches run on Linux, as the image does).
+
+Memory is in MiB: :func:`rss_mib` the resident set of one process, :func:`pss_mib` its
+proportional set (pages shared with other processes, such as the compiled code a forkserver
+and the workers forked from it share, counted once in a sum). :func:`family` lists a process
+and its descendants, so a figure of a server or a study can be summed over its workers.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+
+#: every request's content type: state changes need it (server.security)
+JSON = {"content-type": "application/json"}
+
+CLK = os.sysconf("SC_CLK_TCK")  # clock ticks a second, of /proc/PID/stat's CPU times
+PAGE = os.sysconf("SC_PAGE_SIZE")  # bytes, of /proc/PID/statm's page counts
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 now (the kernel's choice)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+@contextlib.contextmanager
+def running_server(
+    env: dict[str, str] | None = None, ready_timeout: float = 180.0
+) -> Iterator[tuple[str, subprocess.Popen[bytes], float]]:
+    """``python -m auv_ppc serve`` on a free loopback port with a temporary data directory and
+    ``AUV_PPC_*`` settings from ``env``; yields ``(base_url, process, seconds to a warm
+    pool)`` once every worker is ready, and stops it after. Raises RuntimeError (with the
+    server's log) if it exits or is not ready in time."""
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    with tempfile.TemporaryDirectory(prefix="auv-ppc-bench-") as tmp:
+        log_path = Path(tmp) / "server.log"
+        log = open(log_path, "wb")
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "auv_ppc", "serve", "--port", str(port), "--data-dir", f"{tmp}/data"],
+            env=dict(os.environ, AUV_PPC_LOG_LEVEL="warning", **(env or {})),
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+        try:
+            t_start = time.perf_counter()
+            while True:
+                if proc.poll() is not None:
+                    log.flush()
+                    raise RuntimeError(log_path.read_text()[-3000:])
+                try:
+                    h = httpx.get(f"{base}/api/health", timeout=2).json()
+                    if h["workers"]["ready"] == h["workers"]["size"]:
+                        break
+                except httpx.TransportError:
+                    pass
+                if time.perf_counter() > t_start + ready_timeout:
+                    raise RuntimeError(f"the server did not get ready in {ready_timeout:g} s")
+                time.sleep(0.1)
+            yield base, proc, time.perf_counter() - t_start
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+            log.close()
+
+
+def family(pid: int) -> list[int]:
+    """``pid`` and all its descendants (a server's forkserver and the workers it forked, a
+    study's pool), ``pid`` first."""
+    children: dict[int, list[int]] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            children.setdefault(int(stat.rsplit(")", 1)[1].split()[1]), []).append(int(d.name))
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        todo.extend(children.get(p, []))
+    return out
+
+
+def cpu_s(pid: int) -> float | None:
+    """CPU time (user + system) of one process so far, s; None once it is gone."""
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(f[11]) + int(f[12])) / CLK  # utime + stime
+
+
+def rss_mib(pid: int) -> float:
+    """Resident set size of one process, MiB (0 once it is gone)."""
+    try:
+        return int(Path(f"/proc/{pid}/statm").read_text().split()[1]) * PAGE / 2**20
+    except OSError:
+        return 0.0
+
+
+def pss_mib(pid: int) -> float:
+    """Proportional set size of one process, MiB; its resident size where the kernel gives
+    no smaps_rollup (0 once it is gone)."""
+    try:
+        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+            if line.startswith("Pss:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return rss_mib(pid)
+
+
+def tree_rss_mib(pid: int) -> float:
+    """Resident set size of ``pid`` and all its descendants, MiB."""
+    return sum(rss_mib(p) for p in family(pid))
+
+
+def tree_cpu_s(pid: int) -> dict[int, float]:
+    """CPU time (user + system) of ``pid`` and of each descendant alive now, s, by pid."""
+    times = {p: cpu_s(p) for p in family(pid)}
+    return {p: c for p, c in times.items() if c is not None}
+
+
+def load_average() -> str:
+    """The machine's load average over 1, 5 and 15 minutes, as a phrase (a shared machine's
+    figures are read beside it)."""
+    return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
