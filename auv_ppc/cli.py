@@ -31,6 +31,7 @@ from sim_core.scenario import Scenario
 from sim_core.simulate import Simulation, chunk_seconds
 
 if TYPE_CHECKING:
+    from auv_ppc.report import Plan
     from server.model import HealthView
     from server.settings import Settings
 
@@ -299,20 +300,25 @@ def _report_engine_args(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
-def cmd_reproduce(args: argparse.Namespace) -> int:
-    from auv_ppc.reproduce import main as reproduce_main  # matplotlib: only for this command
+def _report(plan: Plan[Any], args: argparse.Namespace) -> int:
+    """Run a report (``reproduce``, ``robustness``) as its command's options say."""
+    from auv_ppc.report import run_report
 
-    return reproduce_main(
-        Path(args.out_dir), quick=args.quick, duration=args.duration, **_report_engine_args(args)
+    return run_report(
+        plan, Path(args.out_dir), quick=args.quick, duration=args.duration, **_report_engine_args(args)
     )
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from auv_ppc.reproduce import plan  # matplotlib: only for this command
+
+    return _report(plan, args)
 
 
 def cmd_robustness(args: argparse.Namespace) -> int:
-    from auv_ppc.robustness import main as robustness_main  # matplotlib: only for this command
+    from auv_ppc.robustness import plan  # matplotlib: only for this command
 
-    return robustness_main(
-        Path(args.out_dir), quick=args.quick, duration=args.duration, **_report_engine_args(args)
-    )
+    return _report(plan, args)
 
 
 # --- study --------------------------------------------------------------------------------------

@@ -25,11 +25,15 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from auv_ppc.report import Report
 from studies.spec import Study
 
 if TYPE_CHECKING:
-    from studies.engines import OwnedEngine
+    from studies.batch import OnBatchSample
+    from studies.store import StudyStore
 
+#: a run of the report by its key: status, end time, metrics (and the series the figures draw)
+Results = dict[str, dict[str, Any]]
 RECORD_RATE = 1000.0  # Hz: fine enough to see the ~100 Hz chatter of tau_r in the figures
 
 # Table 1 of the paper: settling times (s) of e_x, e_y, e_psi and the integral of ||e||.
@@ -351,30 +355,24 @@ def _from_kpis(kpis: dict[str, Any]) -> dict[str, Any]:
     return {"status": kpis["status"], "reason": kpis.get("reason"), "t_end": kpis["t_end"], "metrics": kpis}
 
 
-def run_groups(
-    groups: list[Group],
-    store: Any,
-    engine: OwnedEngine,
-    rerun_workers: int = 1,
-) -> dict[str, dict[str, Any]]:
-    """Run every group's study on ``engine`` into ``store``, read each run back from the
-    stored KPIs, and recompute the runs whose series the figures need."""
-    from studies.batch import run_studies
-    from studies.kpis import reproducible
-
+def _progress(groups: list[Group]) -> OnBatchSample:
+    """A line per sample stored: its run's key, status and end time."""
     by_sample = {(g.study.id, j.index): j for g in groups for j in g.jobs}
-    n = len(by_sample)
 
     def said(sid: str, index: int, values: Any, kpis: dict[str, Any], stored: int, total: int) -> None:
         j = by_sample[(sid, index)]
         print(f"[{stored}/{total}] {j.key}: {kpis['status']} at {kpis['t_end']:.2f} s", flush=True)
 
-    engine.start()
-    try:
-        run_studies([g.study for g in groups], store, engine, on_sample=said)
-    finally:
-        engine.close()
-    results: dict[str, dict[str, Any]] = {}
+    return said
+
+
+def read_results(groups: list[Group], store: StudyStore, rerun_workers: int = 1) -> Results:
+    """Each run of the groups read back from the stored KPIs, and the runs whose series the
+    figures need recomputed (``rerun_workers`` processes)."""
+    from studies.kpis import reproducible
+
+    n = len({(g.study.id, j.index) for g in groups for j in g.jobs})
+    results: Results = {}
     for g in groups:
         stored = {index: kpis for index, _, kpis in store.samples(g.study.id)}
         for j in g.jobs:
@@ -408,34 +406,29 @@ def write_specs(groups: list[Group], spec_dir: Path) -> list[str]:
     return names
 
 
-def main(
-    out_dir: Path,
-    quick: bool = False,
-    store_path: Path | None = None,
-    workers: int | None = None,
-    scheduler: str | None = None,
-    duration: float | None = None,
-) -> int:
-    """Run the report's studies and write it; ``duration`` (default 500 s, 50 s ``quick``)
-    shortens every run (the tests' few seconds)."""
-    from studies.engines import cpu_count, engine_for
-    from studies.store import StudyStore
+def plan(out_dir: Path, quick: bool, duration: float | None, workers: int | None) -> Report[Results]:
+    """The report's studies (every run ``duration`` s; default 500 s, 50 s ``quick``), their
+    specs written to ``out_dir/specs``; the runs the figures draw are recomputed on
+    ``workers`` processes (default: one per CPU)."""
+    from studies.engines import cpu_count
 
-    out_dir.mkdir(parents=True, exist_ok=True)
     if duration is None:
         duration = 50.0 if quick else 500.0
     groups = all_groups(duration)
     by_key = {j.key: j for g in groups for j in g.jobs}
     specs = write_specs(groups, out_dir / "specs")
-    engine = engine_for(workers, scheduler)
     local = workers or cpu_count()
-    with StudyStore(store_path or out_dir / "studies.sqlite3") as store:
-        results = run_groups(groups, store, engine, rerun_workers=local)
-    figs = _figures(results, out_dir)
-    text = render(results, by_key, figs, duration, specs)
-    (out_dir / "reproduction.md").write_text(text)
-    print(f"wrote {out_dir / 'reproduction.md'}")
-    return 0
+
+    def text(results: Results) -> str:
+        return render(results, by_key, _figures(results, out_dir), duration, specs)
+
+    return Report(
+        "reproduction.md",
+        [g.study for g in groups],
+        _progress(groups),
+        lambda store: read_results(groups, store, rerun_workers=local),
+        text,
+    )
 
 
 def render(results, by_key, figs, duration, specs=()) -> str:

@@ -24,10 +24,14 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from auv_ppc.report import Report
 from studies.kpis import wilson
 from studies.spec import Study
+
+if TYPE_CHECKING:
+    from studies.store import StudyStore
 
 #: the paper's law with the fix is run this long: the loop's chatter stiffens as the funnels
 #: close (mu = 0.1 1/s), and a run costs ~2 s of CPU over 30 s but ~35 s over 60 s and
@@ -394,22 +398,12 @@ def write_specs(cs: list[Cell], spec_dir: Path) -> None:
         (spec_dir / c.spec_file).write_text(text + "\n")
 
 
-def main(
-    out_dir: Path,
-    quick: bool = False,
-    store_path: Path | None = None,
-    workers: int | None = None,
-    scheduler: str | None = None,
-    duration: float | None = None,
-) -> int:
-    from studies.batch import run_studies
-    from studies.engines import engine_for
-    from studies.store import StudyStore
-
-    out_dir.mkdir(parents=True, exist_ok=True)
+def plan(out_dir: Path, quick: bool, duration: float | None, workers: int | None) -> Report[None]:
+    """The report's cells (a few short samples each ``quick``; every run ``duration`` s if
+    given), their specs written to ``out_dir/specs``; each cell's samples are read back into
+    it. (``workers``: the engine's, which the report does not use otherwise.)"""
     cs = cells(quick, duration)
     write_specs(cs, out_dir / "specs")
-    engine = engine_for(workers, scheduler)
     names = {c.study.id: f"{c.base} {c.label}" for c in cs}
     n = sum(c.study.n_samples for c in cs)
     step = max(1, n // 20)
@@ -418,21 +412,18 @@ def main(
         if stored % step == 0 or stored == total:
             print(f"[{stored}/{total}] {names[sid]} #{index}: {kpis['status']}", flush=True)
 
-    with StudyStore(store_path or out_dir / "studies.sqlite3") as store:
-        engine.start()
-        try:
-            run_studies([c.study for c in cs], store, engine, on_sample=said)
-        finally:
-            engine.close()
+    def read(store: StudyStore) -> None:
         for c in cs:
             c.rows = list(store.samples(c.study.id))
-    figs = {
-        base: figure(base, [c for c in cs if c.base == base], out_dir)
-        for base in dict.fromkeys(c.base for c in cs)
-    }
-    (out_dir / "robustness.md").write_text(render(cs, figs, quick, duration))
-    print(f"wrote {out_dir / 'robustness.md'}")
-    return 0
+
+    def text(_: None) -> str:
+        figs = {
+            base: figure(base, [c for c in cs if c.base == base], out_dir)
+            for base in dict.fromkeys(c.base for c in cs)
+        }
+        return render(cs, figs, quick, duration)
+
+    return Report("robustness.md", [c.study for c in cs], said, read, text)
 
 
 # --- the tuning finding (issue 11, item 4) ------------------------------------------------------
