@@ -16,18 +16,14 @@ from sim_core import integrators as I
 from sim_core import layout as L
 from sim_core._types import FloatArray
 from sim_core.disturbance import gauss_markov_table
-from sim_core.reference import waypoint_table
 from sim_core.scenario import (
-    CircleReference,
+    REF_KINDS,
     CurrentDisturbance,
-    FigureEightReference,
     Gains,
     GaussMarkovDisturbance,
     Integrator,
-    LineReference,
     Paper49Disturbance,
     Paper50Disturbance,
-    PaperReference,
     Scenario,
 )
 
@@ -38,13 +34,8 @@ _METHODS = {
     "bdf": I.METHOD_BDF,
     "auto": I.METHOD_AUTO,
 }
-_REF_KINDS = {
-    "paper": L.REF_PAPER,
-    "circle": L.REF_CIRCLE,
-    "figure-eight": L.REF_FIGURE8,
-    "line": L.REF_LINE,
-    "waypoints": L.REF_WAYPOINTS,
-}
+#: the reference's codes: Scenario.start_parameters writes the reference's slots
+_REF_KINDS = REF_KINDS
 _DIST_KINDS = {
     "none": L.DIST_NONE,
     "paper-49": L.DIST_PAPER49,
@@ -96,8 +87,14 @@ def write_gains(p: FloatArray, g: Gains) -> None:
 
 
 def compile_scenario(sc: Scenario) -> tuple[FloatArray, FloatArray]:
-    """(p, tab): the parameter vector and auxiliary table of the compiled model."""
-    p = np.zeros(L.N_PARAM)
+    """(p, tab): the parameter vector and auxiliary table of the compiled model.
+
+    The slots the error at t = 0 reads (the reference, the heading, the law's options, the
+    funnel) are the Scenario's own :meth:`~sim_core.scenario.Scenario.start_parameters`;
+    this writes the rest: the vehicle, the gains, the law, the limits, the stops, the
+    disturbance (and its table, after the reference's).
+    """
+    p, tables = sc.start_parameters()
     v = sc.vehicle
     p[L.P_M11], p[L.P_M22], p[L.P_M33] = (
         v.m11 * v.mass_scale[0],
@@ -108,52 +105,14 @@ def compile_scenario(sc: Scenario) -> tuple[FloatArray, FloatArray]:
     p[L.P_YV], p[L.P_YVV] = v.d22_linear, v.d22_quadratic
     p[L.P_NR], p[L.P_NRR] = v.d33_linear, v.d33_quadratic
     write_gains(p, sc.controller.gains)
-    for j, ax in enumerate((sc.funnel.x, sc.funnel.y, sc.funnel.psi)):
-        q = L.P_FUNNEL + L.FUNNEL_STRIDE * j
-        p[q + L.FUNNEL_EBAR0], p[q + L.FUNNEL_EBAR_INF] = ax.ebar0, ax.ebar_inf
-        p[q + L.FUNNEL_ELOW0], p[q + L.FUNNEL_ELOW_INF] = ax.elow0, ax.elow_inf
-        p[q + L.FUNNEL_MU] = ax.mu
-    o = sc.controller.options
     p[L.P_LAW] = L.LAW_COM if sc.controller.law == "com" else L.LAW_PPC
-    p[L.P_HEADING] = L.HEADING_LOS if sc.reference.heading == "los" else L.HEADING_TANGENT
-    p[L.P_APPROACH] = L.APPROACH_LITERAL if o.approach == "literal" else L.APPROACH_TOWARD
-    p[L.P_BLEND] = L.BLEND_LITERAL if o.blend == "literal" else L.BLEND_WRAP
-    p[L.P_NORM] = L.NORM_FRO if o.norm == "fro" else L.NORM_SPECTRAL
-    p[L.P_WRAP_ERR] = 1.0 if o.wrap_error else 0.0
+    p[L.P_NORM] = L.NORM_FRO if sc.controller.options.norm == "fro" else L.NORM_SPECTRAL
     p[L.P_TAU_U_MAX] = sc.actuators.tau_u_max or 0.0
     p[L.P_TAU_R_MAX] = sc.actuators.tau_r_max or 0.0
     p[L.P_STOP_FUNNEL] = 1.0 if (sc.stop.funnel_exit and sc.controller.law == "ppc") else 0.0
     p[L.P_STOP_SWAY] = 1.0 if sc.stop.sway_mismatch else 0.0
-    tables: list[FloatArray] = []
-    offset = 0
-    p[L.P_TAB_REF] = p[L.P_TAB_DIST] = -1.0
-
-    def add(table: FloatArray) -> int:
-        nonlocal offset
-        start = offset
-        tables.append(table)
-        offset += len(table)
-        return start
-
-    r = sc.reference
-    p[L.P_REF_KIND] = _REF_KINDS[r.kind]
-    if isinstance(r, PaperReference):
-        p[L.P_PAPER_SPEED], p[L.P_PAPER_AMPLITUDE] = r.speed, r.amplitude
-        p[L.P_PAPER_RATE] = r.angular_rate
-    elif isinstance(r, CircleReference):
-        p[L.P_CIRCLE_CX], p[L.P_CIRCLE_CY] = r.center
-        p[L.P_CIRCLE_RADIUS], p[L.P_CIRCLE_RATE] = r.radius, r.angular_rate
-        p[L.P_CIRCLE_PHASE] = r.phase
-    elif isinstance(r, FigureEightReference):
-        p[L.P_EIGHT_CX], p[L.P_EIGHT_CY] = r.center
-        p[L.P_EIGHT_AX], p[L.P_EIGHT_AY] = r.half_width_x, r.half_width_y
-        p[L.P_EIGHT_RATE] = r.angular_rate
-    elif isinstance(r, LineReference):
-        p[L.P_LINE_X0], p[L.P_LINE_Y0] = r.start
-        p[L.P_LINE_SPEED], p[L.P_LINE_COURSE] = r.speed, r.course
-    else:
-        p[L.P_TAB_REF] = add(waypoint_table(np.asarray(r.points), r.speed))
     d = sc.disturbance
+    p[L.P_TAB_DIST] = -1.0
     p[L.P_DIST_KIND] = _DIST_KINDS[d.kind]
     if isinstance(d, (Paper49Disturbance, Paper50Disturbance)):
         p[L.P_DIST_SCALE] = d.scale
@@ -161,6 +120,7 @@ def compile_scenario(sc: Scenario) -> tuple[FloatArray, FloatArray]:
         p[L.P_CURRENT_SPEED], p[L.P_CURRENT_DIRECTION] = d.speed, d.direction
     elif isinstance(d, GaussMarkovDisturbance):
         mean = (d.mean_speed * math.cos(d.mean_direction), d.mean_speed * math.sin(d.mean_direction))
-        p[L.P_TAB_DIST] = add(gauss_markov_table(sc.duration, mean, d.sigma, d.time_constant, d.seed))
+        p[L.P_TAB_DIST] = sum(len(t) for t in tables)
+        tables.append(gauss_markov_table(sc.duration, mean, d.sigma, d.time_constant, d.seed))
     tab = np.concatenate(tables) if tables else np.zeros(1)
     return p, tab

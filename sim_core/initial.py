@@ -6,22 +6,23 @@ sentence naming the axis and both numbers (:func:`outside_funnel`). The error is
 the same functions the closed loop uses (:func:`~sim_core.reference.position_reference`,
 :func:`~sim_core.reference.desired_heading`, :func:`~sim_core.ppc.tracking_error`), run as
 plain Python (:func:`sim_core._jit.interpreted`), so validating a Scenario never waits for
-numba.
+numba; over the slots of the parameter vector that the Scenario writes itself
+(:meth:`~sim_core.scenario.Scenario.start_parameters`), so it compiles nothing else and imports
+neither the Scenario nor the compiler (:mod:`sim_core.compiled` imports the Scenario).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from functools import cache
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from sim_core import layout as L
 from sim_core._jit import interpreted
-
-if TYPE_CHECKING:
-    from sim_core.scenario import Scenario
+from sim_core._types import FloatArray
 
 AXES = ("e_x", "e_y", "e_psi")
 UNITS = ("m", "m", "rad")
@@ -40,17 +41,35 @@ def _plain() -> tuple[Any, Any, Any, Any]:
     )
 
 
-def initial_errors(sc: Scenario) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
-    """(e, ebar, elow) at t = 0: the errors (4) and their bounds (7)-(8), per axis."""
-    from sim_core.compiled import compile_scenario
-    from sim_core.scenario import NoDisturbance
+class Pose(Protocol):
+    """The start of a run: ``eta`` (x, y in m, psi in rad) and ``nu`` (u, v in m/s, r in rad/s)."""
 
-    # the disturbance does not enter e(0); a Gauss-Markov table would cost ~10 ms to draw
-    p, tab = compile_scenario(sc.model_copy(update={"disturbance": NoDisturbance()}))
+    @property
+    def eta(self) -> tuple[float, float, float]: ...
+
+    @property
+    def nu(self) -> tuple[float, float, float]: ...
+
+
+class Start(Protocol):
+    """What the check reads of a run to be: a :class:`sim_core.scenario.Scenario` is one."""
+
+    @property
+    def initial(self) -> Pose: ...
+
+    def start_parameters(self) -> tuple[FloatArray, list[FloatArray]]: ...
+
+
+def errors_at_start(
+    p: FloatArray, tab: FloatArray, eta: Sequence[float], nu: Sequence[float]
+) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+    """(e, ebar, elow) at t = 0 of the start (eta, nu): the errors (4) and their bounds
+    (7)-(8), per axis, from the parameter vector and table of the compiled model (of them,
+    only the reference's, the heading's, the law options' and the funnel's slots are read)."""
     position_reference, desired_heading, tracking_error, all_bounds = _plain()
     y = np.zeros(L.N_STATE)
-    y[L.ETA] = sc.initial.eta
-    y[L.NU] = sc.initial.nu
+    y[L.ETA] = eta
+    y[L.NU] = nu
     xd, yd, dxd, dyd, ddxd, ddyd = position_reference(0.0, p, tab)
     psi_d, psi_d_dot = desired_heading(xd, yd, dxd, dyd, ddxd, ddyd, p)
     e, _, _ = tracking_error(y, xd, yd, dxd, dyd, psi_d, psi_d_dot, p)
@@ -58,7 +77,15 @@ def initial_errors(sc: Scenario) -> tuple[tuple[float, ...], tuple[float, ...], 
     return tuple(e), tuple(ebar), tuple(elow)
 
 
-def outside_funnel(sc: Scenario) -> str | None:
+def initial_errors(sc: Start) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+    """(e, ebar, elow) at t = 0 of a Scenario: :func:`errors_at_start` over its
+    :meth:`~sim_core.scenario.Scenario.start_parameters`."""
+    p, tables = sc.start_parameters()
+    tab = np.concatenate(tables) if tables else np.zeros(1)
+    return errors_at_start(p, tab, sc.initial.eta, sc.initial.nu)
+
+
+def outside_funnel(sc: Start) -> str | None:
     """The sentence refusing a start on or outside a funnel bound, or None when inside.
 
     Inside means -elow_j(0) < e_j(0) < ebar_j(0) for every axis, the compiled check's

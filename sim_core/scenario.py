@@ -14,6 +14,9 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, model_validator
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
+from sim_core import layout as L
+from sim_core._types import FloatArray
+
 #: the sparsest record grid a run may ask, Hz: a run of ``duration`` seconds has at least
 #: that many rows, so its metrics and its stream have something to show
 MIN_RECORD_RATE = 1.0
@@ -341,6 +344,8 @@ class Scenario(_Model):
             return self
         from sim_core.initial import outside_funnel  # imports numba (never compiles)
 
+        # the check reads only the slots it needs (start_parameters): it imports no compiler
+
         refusal = outside_funnel(self)
         if refusal is not None:
             # raised with the location of the start, so that an API names initial.eta
@@ -350,6 +355,53 @@ class Scenario(_Model):
             raise ValidationError.from_exception_data("Scenario", [detail])
         return self
 
+    def start_parameters(self) -> tuple[FloatArray, list[FloatArray]]:
+        """The slots of the compiled parameter vector ``p`` (:mod:`sim_core.layout`) that
+        the tracking error at t = 0 reads, zero elsewhere, and the tables they point into:
+        the reference (its kind, its fields, its waypoint table), the heading rule, the law's
+        options and delta of (5), the funnel (7)-(8).
+
+        The start check (:mod:`sim_core.initial`) needs no more, so validating a Scenario
+        compiles nothing else (no disturbance table is drawn);
+        :func:`sim_core.compiled.compile_scenario` writes the rest.
+        """
+        p = np.zeros(L.N_PARAM)
+        tables: list[FloatArray] = []
+        p[L.P_TAB_REF] = -1.0
+        r = self.reference
+        p[L.P_REF_KIND] = REF_KINDS[r.kind]
+        if isinstance(r, PaperReference):
+            p[L.P_PAPER_SPEED], p[L.P_PAPER_AMPLITUDE] = r.speed, r.amplitude
+            p[L.P_PAPER_RATE] = r.angular_rate
+        elif isinstance(r, CircleReference):
+            p[L.P_CIRCLE_CX], p[L.P_CIRCLE_CY] = r.center
+            p[L.P_CIRCLE_RADIUS], p[L.P_CIRCLE_RATE] = r.radius, r.angular_rate
+            p[L.P_CIRCLE_PHASE] = r.phase
+        elif isinstance(r, FigureEightReference):
+            p[L.P_EIGHT_CX], p[L.P_EIGHT_CY] = r.center
+            p[L.P_EIGHT_AX], p[L.P_EIGHT_AY] = r.half_width_x, r.half_width_y
+            p[L.P_EIGHT_RATE] = r.angular_rate
+        elif isinstance(r, LineReference):
+            p[L.P_LINE_X0], p[L.P_LINE_Y0] = r.start
+            p[L.P_LINE_SPEED], p[L.P_LINE_COURSE] = r.speed, r.course
+        else:
+            from sim_core.reference import waypoint_table  # scipy: only for waypoints
+
+            p[L.P_TAB_REF] = 0
+            tables.append(waypoint_table(np.asarray(r.points), r.speed))
+        p[L.P_HEADING] = L.HEADING_LOS if r.heading == "los" else L.HEADING_TANGENT
+        o = self.controller.options
+        p[L.P_APPROACH] = L.APPROACH_LITERAL if o.approach == "literal" else L.APPROACH_TOWARD
+        p[L.P_BLEND] = L.BLEND_LITERAL if o.blend == "literal" else L.BLEND_WRAP
+        p[L.P_WRAP_ERR] = 1.0 if o.wrap_error else 0.0
+        p[L.P_DELTA] = self.controller.gains.delta
+        for j, ax in enumerate((self.funnel.x, self.funnel.y, self.funnel.psi)):
+            q = L.P_FUNNEL + L.FUNNEL_STRIDE * j
+            p[q + L.FUNNEL_EBAR0], p[q + L.FUNNEL_EBAR_INF] = ax.ebar0, ax.ebar_inf
+            p[q + L.FUNNEL_ELOW0], p[q + L.FUNNEL_ELOW_INF] = ax.elow0, ax.elow_inf
+            p[q + L.FUNNEL_MU] = ax.mu
+        return p, tables
+
     @classmethod
     def from_record(cls, data: Any) -> Scenario:
         """A scenario read back from a run's record: checked as a Scenario, except that a
@@ -357,6 +409,15 @@ class Scenario(_Model):
         as diverged at t = 0)."""
         return cls.model_validate(data, context={RECORDED: True})
 
+
+#: the layout's code of each reference kind (``p[P_REF_KIND]``)
+REF_KINDS = {
+    "paper": L.REF_PAPER,
+    "circle": L.REF_CIRCLE,
+    "figure-eight": L.REF_FIGURE8,
+    "line": L.REF_LINE,
+    "waypoints": L.REF_WAYPOINTS,
+}
 
 #: validation context key of :meth:`Scenario.from_record`
 RECORDED = "recorded"
