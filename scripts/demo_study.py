@@ -31,6 +31,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -60,7 +61,7 @@ def first_second(sc: Scenario) -> dict:
     short = sc.model_copy(update={"duration": 1.0, "record_rate": 20_000.0})
     res = simulate(short)
     d = res.data
-    out = {"status1": res.status}
+    out: dict[str, Any] = {"status1": res.status}
     dt = float(d["t"][1] - d["t"][0])
     for c, limit in (("tau_u", 500.0), ("tau_r", 250.0)):
         a = np.abs(d[c])
@@ -344,7 +345,7 @@ def grid_delta() -> None:
 
 def grid_start() -> None:
     say("## The first second: one change at a time from the preset (60 s runs)\n")
-    changes = [
+    changes: list[tuple[str, dict[str, Any]]] = [
         ("preset", {}),
         ("nu(0) = 0 (paper)", {"initial.nu": [0.0, 0.0, 0.0]}),
         ("K3 paper (50,40,50,40,30)", {"controller.gains.K3": [50, 40, 50, 40, 30]}),

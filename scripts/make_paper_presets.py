@@ -7,12 +7,13 @@ Run: python scripts/make_paper_presets.py
 """
 
 from pathlib import Path
+from typing import Any
 
 from sim_core.scenario import Scenario
 
 OUT = Path(__file__).resolve().parents[1] / "sim_core" / "presets"
 
-CASES = {
+CASES: dict[str, tuple[dict[str, Any], str]] = {
     "paper-case-1": ({}, "Paper, Case 1: trajectory (48), disturbance (49), nominal masses"),
     "paper-case-2": (
         {"vehicle": {"mass_scale": (1.1, 1.1, 1.1)}, "disturbance": {"kind": "paper-50"}},
@@ -26,11 +27,12 @@ def main() -> None:
     for base, (changes, text) in CASES.items():
         for law, law_text in LAWS.items():
             for k2000 in (False, True):
-                data = {**changes, "duration": 500.0, "controller": {"law": law}}
+                controller: dict[str, Any] = {"law": law}
+                data = {**changes, "duration": 500.0, "controller": controller}
                 name = base
                 desc = f"{text}; {law_text}; every printed value, NOTES defaults"
                 if k2000:
-                    data["controller"]["gains"] = {"K2": 2000.0, "delta": 0.02}
+                    controller["gains"] = {"K2": 2000.0, "delta": 0.02}
                     name += "-k2000"
                     desc += "; with the smallest change that runs 500 s (NOTES): delta = 0.02 m^2, K2 = 2000"
                 else:

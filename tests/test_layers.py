@@ -1,7 +1,8 @@
-"""The layers import one way: sim_core <- studies <- server <- web <- auv_ppc (README "Layout").
+"""The layers import one way: sim_core <- studies <- server <- web <- auv_ppc <- scripts
+(README "Layout"), and no package's modules import each other in a circle.
 
 Every import of every module is read from its syntax tree, those inside functions too (a
-lazy import is still a dependency), so an upward import fails here before review.
+lazy import is still a dependency), so an upward import or a circle fails here before review.
 """
 
 from __future__ import annotations
@@ -12,8 +13,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-#: the layers, bottom first: a module may import its own layer and those below it
-LAYERS = ("sim_core", "studies", "server", "web", "auv_ppc")
+#: the layers, bottom first: a module may import its own layer and those below it (scripts/
+#: holds the maintainers' programs, which nothing imports)
+LAYERS = ("sim_core", "studies", "server", "web", "auv_ppc", "scripts")
 #: the pure core computes; it starts no process, opens no socket, serves nothing
 NOT_IN_CORE = (
     "multiprocessing",
@@ -99,3 +101,83 @@ def test_the_check_sees_lazy_and_from_imports():
     ]
     assert violations("studies", "import multiprocessing, sqlite3\nfrom distributed import Client\n") == []
     assert violations("studies", "import fastapi\n") == ["line 1: imports fastapi (studies serve nothing)"]
+
+
+# --- circles inside a package ---------------------------------------------------------------
+
+
+def module_name(path: Path) -> str:
+    """The dotted name of a module file (a package's ``__init__.py``: the package)."""
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def imported_names(source: str, modules: set[str]) -> set[str]:
+    """The modules among ``modules`` that the imports in ``source`` name, at any depth:
+    ``import a.b`` names a.b; ``from a import b`` names a.b where that is a module, else a
+    (a name a's ``__init__`` defines)."""
+    found = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            found |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            for alias in node.names:
+                sub = f"{node.module}.{alias.name}"
+                found.add(sub if sub in modules else node.module)
+    return found & modules
+
+
+def import_graph(sources: dict[str, str]) -> dict[str, set[str]]:
+    """Module -> the other modules of its package it imports. ``sources`` maps each dotted
+    module name to its source."""
+    modules = set(sources)
+    siblings = {m.removeprefix("scripts.") for m in modules if m.startswith("scripts.")}
+    graph: dict[str, set[str]] = {}
+    for name, source in sources.items():
+        package = name.split(".")[0]
+        names = imported_names(source, modules)
+        if package == "scripts":  # a script imports its siblings by their bare names
+            names |= {f"scripts.{m}" for m in imported_names(source, siblings)}
+        graph[name] = {m for m in names if m != name and m.split(".")[0] == package}
+    return graph
+
+
+def circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The import circles of ``graph``: each set of modules that reach each other, sorted."""
+    reach: dict[str, set[str]] = {}
+    for start in graph:
+        seen: set[str] = set()
+        todo = list(graph[start])
+        while todo:
+            m = todo.pop()
+            if m not in seen:
+                seen.add(m)
+                todo += graph.get(m, ())
+        reach[start] = seen
+    found = {tuple(sorted(m for m in graph if m in reach[start] and start in reach[m])) for start in graph}
+    return sorted(list(c) for c in found if c)
+
+
+def package_sources(package: str) -> dict[str, str]:
+    return {module_name(p): p.read_text() for p in sorted((ROOT / package).rglob("*.py"))}
+
+
+@pytest.mark.parametrize("package", LAYERS)
+def test_no_package_imports_itself_in_a_circle(package):
+    assert circles(import_graph(package_sources(package))) == []
+
+
+def test_the_circle_check_sees_lazy_imports_and_modules_named_in_from_imports():
+    sources = {
+        "pkg.a": "from pkg import b\n",  # b, the module (not the package's __init__)
+        "pkg.b": "def f():\n    from pkg.c import g\n",
+        "pkg.c": "import numpy\nfrom pkg.a import X\n",
+        "pkg": "from pkg.a import X\n",
+        "pkg.d": "from pkg import X\n",  # the package itself: no circle through it
+    }
+    graph = import_graph(sources)
+    assert graph["pkg.a"] == {"pkg.b"} and graph["pkg.d"] == {"pkg"}
+    assert circles(graph) == [["pkg.a", "pkg.b", "pkg.c"]]
+    scripts = {"scripts.x": "from y import Y\n", "scripts.y": "import x\n"}
+    assert circles(import_graph(scripts)) == [["scripts.x", "scripts.y"]]
+    assert circles(import_graph({"pkg.a": "from pkg import b\n", "pkg.b": "import os\n"})) == []
