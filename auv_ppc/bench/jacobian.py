@@ -15,9 +15,8 @@ import time
 
 import numpy as np
 
+from sim_core import FloatArray, jit
 from sim_core import layout as L
-from sim_core._jit import jit
-from sim_core._types import FloatArray
 from sim_core.closed_loop import closed_loop
 from sim_core.jacobian import closed_loop_jacobian
 from sim_core.presets import load_preset

@@ -71,10 +71,9 @@ import numpy as np
 from scipy.integrate import LSODA
 
 from auv_ppc.bench.jacobian import jac_loop, rhs_loop
+from sim_core import FloatArray, IntArray, cache_dir
 from sim_core import integrators as I
 from sim_core import layout as L
-from sim_core._jit import cache_dir
-from sim_core._types import FloatArray, IntArray
 from sim_core.closed_loop import closed_loop
 from sim_core.compiled import integrator_config
 from sim_core.jacobian import closed_loop_jacobian
