@@ -95,7 +95,8 @@ class LiveRun:
     end_stored: Future[None] | None = None  # the write of its final record
     pause_timer: asyncio.TimerHandle | None = None  # cancels it after pause_timeout_s paused
     cost: float | None = None  # CPU s per simulated s, as its worker measured it
-    queue_info: tuple[int, float | None] | None = None  # while queued: (place, wait s) last told
+    queue_info: tuple[int, float | None] | None = None  # while queued: (place, wait s) now
+    told_queue: tuple[int, float | None] | None = None  # the place and wait its watchers were told
 
     @property
     def expected_rows(self) -> int:
@@ -379,14 +380,21 @@ class Lifecycle:
             run.queue_info = None
             run.started = time.time()
             self._set_status(run, RunStatus.PAUSED if run.paused else RunStatus.RUNNING, started=run.started)
-        self.tell_queue()
+        for k, run in enumerate(self.queue, start=1):  # the places now; the waits soon
+            if run.queue_info is None or run.queue_info[0] != k:
+                run.queue_info = (k, run.queue_info[1] if run.queue_info else None)
+        if self.queue and (self._queue_timer is None or self._queue_timer.when() > self.loop.time() + 0.2):
+            self._tell_queue_in(0.1)  # at most one estimate per burst of creations and ends
 
-    def tell_queue(self) -> None:
-        """Tell each queued run's watchers its place in line and its wait, when they change;
-        again every second while runs wait (the wait counts down)."""
+    def _tell_queue_in(self, delay: float) -> None:
         if self._queue_timer is not None:
             self._queue_timer.cancel()
-            self._queue_timer = None
+        self._queue_timer = self.loop.call_later(delay, self.tell_queue)
+
+    def tell_queue(self) -> None:
+        """Tell each queued run's watchers its place in line and its wait, when they change
+        (the wait by a second or more); again every second while runs wait."""
+        self._queue_timer = None
         if not self.queue or self.stopping:
             return
         s = self.settings
@@ -408,14 +416,22 @@ class Lifecycle:
         )
         for k, run in enumerate(self.queue, start=1):
             wait = waits[k - 1] if k <= len(waits) else None
-            info = (k, None if wait is None else round(wait, 1))
-            if info != run.queue_info:
-                run.queue_info = info
+            info = (k, None if wait is None else float(round(wait)))
+            told = run.told_queue
+            if (
+                told is None
+                or told[0] != k
+                or (told[1] is None) != (wait is None)
+                or (told[1] is not None and wait is not None and abs(told[1] - wait) >= 1.0)
+            ):
+                run.queue_info = run.told_queue = info
                 payload = StatusPayload(
                     status=RunStatus.QUEUED, t=run.t, queue_position=info[0], queue_wait_s=info[1]
                 )
                 self.broker.publish(run.id, status_message(run.id, payload))
-        self._queue_timer = self.loop.call_later(1.0, self.tell_queue)
+            else:
+                run.queue_info = (k, told[1])
+        self._tell_queue_in(1.0)
 
     def _set_status(self, run: LiveRun, status: RunStatus, **extra: Any) -> None:
         run.status = status

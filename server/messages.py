@@ -28,7 +28,7 @@ class StartRun:
     frame_rate: float  # frames per simulated second
     paused: bool
     #: CPU seconds one chunk may take before the run is ended (``chunk_budget``)
-    chunk_budget_s: float = 2.0
+    chunk_budget_s: float = 0.25
 
 
 @dataclass(frozen=True)

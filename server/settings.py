@@ -196,7 +196,7 @@ class Settings(BaseSettings):
         ),
     )
     chunk_budget_s: float = Field(
-        2.0,
+        0.25,
         gt=0,
         le=600,
         description=(

@@ -303,7 +303,8 @@ class Run:
     # --- its life ---------------------------------------------------------------------------
 
     def begin(self) -> None:
-        c0 = time.process_time()
+        # its start-up (validation, allocation, row 0) is not counted in its cost: that is
+        # CPU per simulated second, which a one-off would inflate at the first chunk
         try:
             sc = Scenario.model_validate_json(self.scenario_json)
             self.sim = sim = Simulation(sc)
@@ -318,7 +319,6 @@ class Run:
         except BaseException as exc:  # noqa: BLE001 - a run that raises ends only itself
             self._fail(exc)
             return
-        self.cpu_s += time.process_time() - c0
         if sim.done:  # refused at its start (a start outside a funnel)
             self._finish()
 

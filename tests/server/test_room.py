@@ -46,10 +46,15 @@ def test_a_run_for_which_no_worker_has_cpu_queues_says_its_place_and_starts_when
         wait_status(client, first["id"], "running")
         second = start(client, overrides={"duration": 30}, speed=40)
         assert second["status"] == "queued"
-        view = client.get(f"/api/runs/{second['id']}").json()
-        assert view["queue"]["position"] == 1
-        # it waits for the first run's end: 600 s at 40x, less what it has played
-        assert view["queue"]["wait_s"] is not None and 0 < view["queue"]["wait_s"] <= 15.0
+        assert client.get(f"/api/runs/{second['id']}").json()["queue"]["position"] == 1
+        # its wait is estimated soon after (one estimate per burst of creations): the first
+        # run's end, 600 s at 40x, less what it has played
+        view = wait_for(
+            lambda: (v := client.get(f"/api/runs/{second['id']}").json())["queue"]["wait_s"] is not None and v,
+            10,
+            what="the queued run's wait",
+        )
+        assert view["queue"]["position"] == 1 and 0 < view["queue"]["wait_s"] <= 15.0
         with client.websocket_connect(f"/ws/runs/{second['id']}") as ws:
             assert json.loads(ws.receive_text())["type"] == "hello"
             # the queue tells its watchers (again every second while it waits)
