@@ -32,6 +32,7 @@ import contextlib
 import json
 import os
 import signal
+import sys
 import time
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
@@ -214,6 +215,7 @@ async def room(base: str, pid: int, n: int, speed: float, spread: float, hold: f
         await asyncio.sleep(hold)
         now = time.time()
         ratios = [w.t_sim / (speed * (now - w.posted)) for w in watches]
+        ended = [(await http.get(f"/api/runs/{w.run_id}")).json() for w in watches if w.final is not None]
         cpu = (sum(tree_cpu_s(pid).values()) - cpu0) / (time.perf_counter() - wall0)
         rss = tree_rss_mib(pid)
         stop.set()
@@ -222,6 +224,9 @@ async def room(base: str, pid: int, n: int, speed: float, spread: float, hold: f
     firsts = [(w.first_move - w.posted) if w.first_move else float("nan") for w in watches]
     print(f"  queued at creation: {queued} of {len(watches)}; health after the last start: {health['runs']}")
     print(f"  load: {health['load']}")
+    if ended:
+        causes = sorted({(v["status"], v["end_cause"], v["reason"]) for v in ended}, key=str)
+        print(f"  {len(ended)} runs ended before the end of the hold: {causes[:3]}")
     picks = [(1, 0), (10, 9), (len(firsts), len(firsts) - 1)]
     print(
         "  POST to first movement: "
@@ -279,7 +284,10 @@ def _ppid(pid: int) -> int | None:
 
 async def faults(base: str, pid: int) -> None:
     print("\n3. faults")
-    async with httpx.AsyncClient(base_url=base, timeout=60, limits=httpx.Limits(max_connections=64)) as http:
+    timeout = httpx.Timeout(60.0, pool=None)  # a burst waits for a connection of the 64
+    async with httpx.AsyncClient(
+        base_url=base, timeout=timeout, limits=httpx.Limits(max_connections=64)
+    ) as http:
         async with probing(http) as probe:
             probe.phase = "a burst of 1,000 creations"
             codes: dict[int, int] = {}
@@ -384,6 +392,8 @@ def main(argv: list[str] | None = None) -> int:
         "--parts", nargs="+", default=["room", "mixed", "faults"], choices=["room", "mixed", "faults"]
     )
     args = p.parse_args(argv)
+    if hasattr(sys.stdout, "reconfigure"):
+        sys.stdout.reconfigure(line_buffering=True)  # figures as they come, into a file too
     asyncio.run(main_async(args))
     return 0
 

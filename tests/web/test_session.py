@@ -10,6 +10,7 @@ import pytest
 import viser
 
 from auv_ppc.bench.tabs import BenchClient
+from server.model import RunOptions, RunStatus
 from server.service import RunService
 from sim_core.presets import load_preset, with_overrides
 from tests.server.conftest import test_settings
@@ -27,9 +28,9 @@ async def _until(pred, timeout: float, what: str) -> None:
         await asyncio.sleep(0.02)
 
 
-def _with_tab(tmp_path, body, demo: bool = False) -> None:
+def _with_tab(tmp_path, body, demo: bool = False, **settings) -> None:
     async def main() -> None:
-        service = RunService(test_settings(tmp_path, workers=1, warmup=False))
+        service = RunService(test_settings(tmp_path, **{"workers": 1, "warmup": False, **settings}))
         await service.start()
         with viser_quiet():
             server = await asyncio.to_thread(viser.ViserServer, host="127.0.0.1", port=0, verbose=False)
@@ -172,3 +173,26 @@ def test_case_1_compared_the_ended_paper_law_is_said_to_have_ended_and_a_new_run
         assert [s["label"] for s in plots.panels["e_y"].handle.series][1] == "e_y"
 
     _with_tab(tmp_path, body)
+
+
+def test_a_run_that_waits_for_the_server_says_its_place_in_line_then_that_it_runs(tmp_path):
+    """One worker whose paced runs may commit 0.01 cores: someone else's demo at 10x takes
+    it (it commits about 0.2 alone), so the tab's run waits, and the tab says where it stands."""
+
+    async def body(service: RunService, session: Session) -> None:
+        other = await service.create(
+            with_overrides(load_preset("demo-circle"), {"duration": 600.0}), RunOptions(speed=10)
+        )
+        await _until(
+            lambda: service.lifecycle.runs[other.id].status == RunStatus.RUNNING, 60, "the other run"
+        )
+        runs = await session.play_scenario(
+            with_overrides(load_preset("demo-circle"), {"duration": 30.0}), "Mine"
+        )
+        assert runs[0].status == RunStatus.QUEUED
+        await _until(lambda: "in line" in session.ui.status_md.content, 30, "the place in line")
+        assert "Waiting for the server: **1st in line**" in session.ui.status_md.content
+        await service.cancel(other.id)
+        await _until(lambda: session.ui.status_md.content == "Running **Mine**.", 30, "the run to start")
+
+    _with_tab(tmp_path, body, worker_load_limit=0.01)
