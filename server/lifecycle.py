@@ -512,7 +512,12 @@ class Lifecycle:
 
     def _on_load(self, slot: WorkerSlot, msg: Load) -> None:
         now = time.monotonic()
-        slot.cpu_marks = (slot.cpu_marks[1] if slot.cpu_marks else (now, msg.cpu_s), (now, msg.cpu_s))
+        # the CPU it used over the last half second or more (a report right after a run's
+        # first chunk comes milliseconds after the one before: too short to divide by)
+        if slot.cpu_marks is None:
+            slot.cpu_marks = ((now, msg.cpu_s), (now, msg.cpu_s))
+        elif now - slot.cpu_marks[1][0] >= 0.4:
+            slot.cpu_marks = (slot.cpu_marks[1], (now, msg.cpu_s))
         for run_id, cost in msg.costs.items():
             run = self.live(run_id)
             if run is not None and run.slot is slot and cost > 0:
