@@ -50,7 +50,9 @@ def test_a_run_for_which_no_worker_has_cpu_queues_says_its_place_and_starts_when
         # its wait is estimated soon after (one estimate per burst of creations): the first
         # run's end, 600 s at 40x, less what it has played
         view = wait_for(
-            lambda: (v := client.get(f"/api/runs/{second['id']}").json())["queue"]["wait_s"] is not None and v,
+            lambda: (
+                (v := client.get(f"/api/runs/{second['id']}").json())["queue"]["wait_s"] is not None and v
+            ),
             10,
             what="the queued run's wait",
         )

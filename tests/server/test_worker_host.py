@@ -15,7 +15,18 @@ import numpy as np
 import pytest
 
 from server import worker
-from server.messages import Applied, Chunk, ControlRun, Ended, Exit, Frames, FromWorker, Load, StartRun
+from server.messages import (
+    Applied,
+    Chunk,
+    ControlRun,
+    Ended,
+    Exit,
+    Frames,
+    FromWorker,
+    Load,
+    StartRun,
+    StopRun,
+)
 from sim_core.outcome import EndCause
 from sim_core.presets import load_preset
 from sim_core.simulate import Simulation
@@ -201,3 +212,16 @@ def test_many_paced_runs_on_one_host_all_finish_and_none_runs_ahead_of_its_clock
     # is anchored, and time.time() against time.monotonic() may step by a millisecond)
     rates = [(last[r][1] - first[r][1]) / (last[r][0] - first[r][0]) for r in first]
     assert max(rates) <= speed * 1.01, max(rates)
+
+
+def test_a_paced_run_the_worker_cannot_keep_up_with_says_busy_in_its_frames():
+    # the 500 s paper run costs about 84 ms of CPU per simulated second: at 1000x it would
+    # need some 84 cores, so on any machine it falls behind its clock and re-anchors
+    with HostThread() as h:
+        h.send(start("fast", "paper-case-1-k2000", speed=1000.0, duration=500.0))
+        busy = False
+        for m in h.messages({"fast"}):
+            if isinstance(m, Frames) and m.busy:
+                busy = True
+                h.send(StopRun("fast", "cancel"))
+    assert busy
