@@ -33,12 +33,13 @@ UPDATE_HZ = 10.0
 
 
 class Track:
-    """The rows received for one run, kept in chunks (no per-row array growth)."""
+    """The rows received for one run, appended into a buffer that grows by doubling: a
+    chunk costs its own rows, not a copy of every row so far (a demo run's 25,000 rows were
+    copied whole at every draw)."""
 
     def __init__(self, run: RunView, owned: bool = True):
         self.run_id, self.law, self.owned = run.id, run.law, owned
         self.links: RunLinks = run.links
-        self.chunks: list[np.ndarray] = []
         self.status: RunStatus = run.status
         self.end_cause: EndCause | None = run.end_cause
         self.reason: str | None = run.reason
@@ -46,7 +47,8 @@ class Track:
         self.metrics: dict | None = None
         self.events: list[dict] = []
         self.final = False
-        self._rows: np.ndarray | None = None
+        self._buf = np.zeros((0, len(COL)))
+        self._n = 0  # rows held: self._buf[: self._n]
 
     @property
     def margin(self) -> float | None:
@@ -56,15 +58,19 @@ class Track:
         return float(m) if isinstance(m, int | float) else None
 
     def add(self, rows: np.ndarray) -> None:
-        self.chunks.append(np.asarray(rows, dtype=np.float64))
-        self._rows = None
+        rows = np.asarray(rows, dtype=np.float64)
+        n = self._n + len(rows)
+        if n > len(self._buf) or (not self._n and rows.shape[1:] != self._buf.shape[1:]):
+            grown = np.empty((max(n, 2 * len(self._buf), 1024), *rows.shape[1:]))
+            grown[: self._n] = self._buf[: self._n]
+            self._buf = grown
+        self._buf[self._n : n] = rows
+        self._n = n
 
     @property
     def rows(self) -> np.ndarray:
-        if self._rows is None:
-            self._rows = np.concatenate(self.chunks) if self.chunks else np.zeros((0, len(COL)))
-            self.chunks = [self._rows]
-        return self._rows
+        """Every row so far, in order (a view: later rows never change what it holds)."""
+        return self._buf[: self._n]
 
 
 def ended_laws(tracks: Sequence[Track], t_shown: float) -> dict[str, float]:

@@ -33,6 +33,7 @@ import asyncio
 import contextlib
 import os
 import statistics
+import subprocess
 import sys
 import threading
 import time
@@ -83,13 +84,24 @@ def rss_mib(pid: int) -> float:
     return 0.0
 
 
-def viser_messages(frame: bytes, zstd: zstandard.ZstdDecompressor) -> list[dict]:
+def viser_messages(frame: bytes, zstd: zstandard.ZstdDecompressor) -> tuple[list[dict], list[int]]:
     """The messages of one websocket frame viser sent (16 bytes of sizes, the zstd-compressed
-    msgpack, then raw arrays, which are not needed here)."""
+    msgpack, then raw arrays, not decoded here), and the byte lengths of those arrays."""
     size = int.from_bytes(frame[:8], "little")
     compressed = int.from_bytes(frame[8:16], "little")
-    inner = zstd.decompress(frame[16 : 16 + compressed], max_output_size=size)
-    return list(msgspec.msgpack.decode(inner).get("messages", ()))
+    inner = msgspec.msgpack.decode(zstd.decompress(frame[16 : 16 + compressed], max_output_size=size))
+    return list(inner.get("messages", ())), list(inner.get("binaryBufferLengths", ()))
+
+
+def array_bytes(value: Any, lengths: list[int]) -> int:
+    """Bytes of the raw arrays a decoded message refers to (viser's ``__binary_index``)."""
+    if isinstance(value, dict):
+        if "__binary_index" in value:
+            return lengths[int(value["__binary_index"])]
+        return sum(array_bytes(v, lengths) for v in value.values())
+    if isinstance(value, list | tuple):
+        return sum(array_bytes(v, lengths) for v in value)
+    return 0
 
 
 @dataclass
@@ -98,24 +110,32 @@ class Tab:
 
     name: str
     received: int = 0  # bytes, the whole connection
+    sent: int = 0  # messages the tab sent the server (a browser's camera, clicks)
+    #: message type -> [count, msgpack bytes, array bytes], while counting (one tab's breakdown)
+    by_type: dict[str, list[int]] | None = None
+    counting: bool = False
     clicks: list[float] = field(default_factory=list)  # monotonic times of Run clicks that started a run
     first_move_s: float | None = None  # the first run's click to its sim time first > 0
     moves: int = 0  # sim-time changes received (or seen on the page)
     frames: int = 0  # a browser's animation frames (None-like 0 for protocol tabs)
     runs: int = 0  # runs started
     error: str | None = None
-    window: dict[str, tuple[int, int, int]] = field(default_factory=dict)  # mark -> (bytes, moves, frames)
+    #: mark -> (bytes received, moves, frames, messages sent)
+    window: dict[str, tuple[int, int, int, int]] = field(default_factory=dict)
 
     @property
     def moving(self) -> bool:
         return self.first_move_s is not None
 
     def mark(self, name: str) -> None:
-        self.window[name] = (self.received, self.moves, self.frames)
+        self.window[name] = (self.received, self.moves, self.frames, self.sent)
+        self.counting = name == "start" and self.by_type is not None
 
-    def in_window(self) -> tuple[int, int, int]:
-        (b0, m0, f0), (b1, m1, f1) = self.window.get("start", (0, 0, 0)), self.window.get("end", (0, 0, 0))
-        return b1 - b0, m1 - m0, f1 - f0
+    def in_window(self) -> tuple[int, int, int, int]:
+        """Bytes received, moves, frames and messages sent between the marks."""
+        start, end = self.window.get("start", (0, 0, 0, 0)), self.window.get("end", (0, 0, 0, 0))
+        b, m, f, s = (e - s for s, e in zip(start, end))
+        return b, m, f, s
 
 
 class ProtocolTab:
@@ -163,8 +183,14 @@ class ProtocolTab:
             if not isinstance(frame, bytes):
                 continue
             self.tab.received += len(frame)
-            for m in viser_messages(frame, self._zstd):
+            messages, lengths = viser_messages(frame, self._zstd)
+            for m in messages:
                 self._seen(m)
+                if self.tab.counting and self.tab.by_type is not None:
+                    row = self.tab.by_type.setdefault(str(m.get("type")), [0, 0, 0])
+                    row[0] += 1
+                    row[1] += len(msgspec.msgpack.encode(m))
+                    row[2] += array_bytes(m, lengths)
             await self._maybe_click()
 
     def _seen(self, m: dict) -> None:
@@ -204,6 +230,7 @@ class ProtocolTab:
         self._clicked_at = now
         click = {"type": "GuiUpdateMessage", "uuid": self.run_uuid, "updates": {"value": True}}
         await self._ws.send(msgspec.msgpack.encode(click))
+        self.tab.sent += 1
 
 
 #: installed in a browser page: counts changes of the Sim time box's value and animation frames
@@ -275,10 +302,14 @@ class Browsers(threading.Thread):
         page.set_default_timeout(120_000)
 
         def counted(ws: Any) -> None:
-            def frame(payload: bytes | str) -> None:
+            def received(payload: bytes | str) -> None:
                 tab.received += len(payload)
 
-            ws.on("framereceived", frame)
+            def sent(payload: bytes | str) -> None:
+                tab.sent += 1
+
+            ws.on("framereceived", received)
+            ws.on("framesent", sent)
 
         page.on("websocket", counted)
         page.goto(self.base + "/")
@@ -349,8 +380,8 @@ class Figures:
             if not group:
                 continue
             win = [t.in_window() for t in group]
-            rate = [b / s / 1024 for b, _, _ in win]
-            moves = [m / s for _, m, _ in win]
+            rate = [w[0] / s / 1024 for w in win]
+            moves = [w[1] / s for w in win]
             firsts = sorted(1000 * t.first_move_s for t in group if t.first_move_s is not None)
             first = (
                 f"median {statistics.median(firsts):.0f} ms, max {firsts[-1]:.0f} ms"
@@ -365,8 +396,21 @@ class Figures:
                 f"runs started {sum(t.runs for t in group)}"
             )
             if kind == "browser":
-                frames = [f / s for _, _, f in win]
-                yield f"    browser animation frames {statistics.mean(frames):.1f}/s (min {min(frames):.1f})"
+                frames = [w[2] / s for w in win]
+                up = [w[3] / s for w in win]
+                yield (
+                    f"    browser animation frames {statistics.mean(frames):.1f}/s (min {min(frames):.1f}); "
+                    f"messages sent to the server {statistics.mean(up):.1f}/s"
+                )
+        counted = next((t for t in self.tabs if t.by_type), None)
+        if counted is not None and counted.by_type:
+            yield f"  what {counted.name} received, by message type (per second; msgpack before zstd + arrays):"
+            rows = sorted(counted.by_type.items(), key=lambda kv: -(kv[1][1] + kv[1][2]))
+            for kind, (count, packed, arrays) in rows[:12]:
+                yield (
+                    f"    {kind:<34} {count / s:6.1f}/s  {packed / s / 1024:7.1f} KiB/s msgpack  "
+                    f"{arrays / s / 1024:7.1f} KiB/s arrays"
+                )
         errors = [f"{t.name}: {t.error}" for t in self.tabs if t.error]
         if self.browser_error:
             errors.insert(0, f"browsers: {self.browser_error}")
@@ -382,13 +426,14 @@ async def measure(
     seconds: float,
     start_timeout: float = 180.0,
     stagger_s: float = 0.05,
+    profile: Path | None = None,
 ) -> Figures:
     """Open the tabs against the server at ``base``, wait for their runs to move, and measure
     ``seconds`` of the room."""
     port = int(base.rsplit(":", 1)[1])
     rss_before = rss_mib(server_pid)
     n_proto = max(0, tabs - browsers)
-    proto = [ProtocolTab(port, Tab(f"protocol {i}")) for i in range(n_proto)]
+    proto = [ProtocolTab(port, Tab(f"protocol {i}", by_type={} if i == 0 else None)) for i in range(n_proto)]
     btabs = [Tab(f"browser {i}") for i in range(tabs - n_proto)]
     stop = asyncio.Event()
     bstop = threading.Event()
@@ -412,6 +457,13 @@ async def measure(
         setup_s = time.monotonic() - t_setup
         fam = _family(server_pid)
         cpu0 = {p: _cpu_s(p) for p in fam}
+        spy = None
+        if profile is not None:  # py-spy (not a dependency: installed by whoever profiles)
+            spy = subprocess.Popen(
+                ["py-spy", "record", "--pid", str(server_pid), "--duration", str(max(1, int(seconds)))]
+                + ["--format", "raw", "--threads", "--nonblocking", "-o", str(profile)],
+                stdout=subprocess.DEVNULL,
+            )
         t0 = time.monotonic()
         for p in proto:
             p.tab.mark("start")
@@ -424,6 +476,8 @@ async def measure(
         cpu = {p: _cpu_s(p) - cpu0[p] for p in fam}
         rss_after = rss_mib(server_pid)
         load = os.getloadavg()
+        if spy is not None:
+            await asyncio.to_thread(spy.wait, 60)
         if thread is not None:  # its marks are taken between two of its polls
             await asyncio.to_thread(
                 _poll,
@@ -456,6 +510,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--browsers", type=int, default=1, help="of them, real chromium pages (default 1)")
     ap.add_argument("--seconds", type=float, default=15.0, help="wall seconds measured (default 15)")
     ap.add_argument("--workers", type=int, default=None, help="worker processes (default: one per tab)")
+    ap.add_argument(
+        "--py-spy",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="profile the server over the window (py-spy on PATH)",
+    )
     args = ap.parse_args(argv)
     if args.tabs < 1 or not 0 <= args.browsers <= args.tabs or args.seconds <= 0:
         ap.error("need --tabs >= 1, 0 <= --browsers <= --tabs and --seconds > 0")
@@ -466,7 +527,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with running_server(env, ready_timeout=600) as (base, proc, warm):
             print(f"server ready in {warm:.1f} s with {env['AUV_PPC_WORKERS']} workers")
-            figures = asyncio.run(measure(base, proc.pid, args.tabs, args.browsers, args.seconds))
+            figures = asyncio.run(
+                measure(base, proc.pid, args.tabs, args.browsers, args.seconds, profile=args.py_spy)
+            )
     except RuntimeError as exc:
         print(exc, file=sys.stderr)
         return 1
