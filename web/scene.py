@@ -56,6 +56,12 @@ def _segments(xy: np.ndarray, z: float) -> np.ndarray | None:
     return np.stack([pts[:-1], pts[1:]], axis=1)
 
 
+def _mm10(v: float) -> float:
+    """A size in m to 0.1 mm: finer than any screen shows the scene, so a funnel that has
+    settled to its final width stops sending its sizes (they moved by 1e-9 m a frame)."""
+    return round(v, 4)
+
+
 def start_row(sc: Scenario, reference_xy: np.ndarray) -> np.ndarray:
     """A row of the scenario at t = 0 as far as the scene draws it: the reference point, the
     vehicle's start, the funnel's bounds at t = 0, errors of 0 (the region's colour: inside)."""
@@ -106,6 +112,19 @@ class SceneView:
         self._ref_xy = np.zeros((0, 2))
         self._trails: dict[str, list] = {"ppc": [], "com": []}
         self._drawn = {"ppc": 0, "com": 0}
+        self._ahead_span: tuple[int, int] | None = None  # the samples of the path ahead drawn
+        self._written: dict[int, dict[str, Any]] = {}  # id(handle) -> prop -> value last written
+
+    def _put(self, handle: Any, **props: Any) -> None:
+        """Assign ``props`` to ``handle``, each only if it differs from the value last
+        assigned here. viser skips an unchanged value too, but only after casting it (the
+        larger part of a draw's cost, for some 40 writes a draw), and sends a float that moved
+        by 1e-9. A prop written through here is written only through here."""
+        last = self._written.setdefault(id(handle), {})
+        for name, value in props.items():
+            if last.get(name) != value:
+                setattr(handle, name, value)
+                last[name] = value
 
     # --- the reference ------------------------------------------------------------------
 
@@ -135,12 +154,12 @@ class SceneView:
                 "/world/reference/path", segments, colors=(225, 170, 210), thickness=0.05
             )
         start = np.array([*self._ref_xy[0], 0.0])
-        self.ref_point.position = view.xyz(start)
+        self._put(self.ref_point, position=view.xyz(start))
+        self._ahead_span = None  # a new path: its part ahead is drawn anew
         self._draw_ahead(0.0)
         x0, y0, psi0 = sc.initial.eta
         for frame in self.vehicles.values():
-            frame.position = (float(x0), float(y0), 0.0)
-            frame.wxyz = view.yaw_wxyz(float(psi0))
+            self._put(frame, position=(float(x0), float(y0), 0.0), wxyz=view.yaw_wxyz(float(psi0)))
         # the funnel region as it starts, before any run: shown at once, and its nodes made
         # now, not as a run's first frame arrives (a browser drawing with software GL took
         # seconds over new nodes; a run then only moves, resizes and recolours them)
@@ -152,6 +171,10 @@ class SceneView:
         if not len(self._ref_t):
             return
         i0, i1 = np.searchsorted(self._ref_t, [t, t + AHEAD_S])
+        span = (int(i0), int(i1))
+        if span == self._ahead_span:  # the same samples: the node drawn holds them already
+            return
+        self._ahead_span = span
         segs = _segments(self._ref_xy[max(0, i0 - 1) : i1 + 1], -0.04)
         if self._ahead is not None:
             self._ahead.remove()
@@ -183,9 +206,7 @@ class SceneView:
     def pose(self, law: str, row: np.ndarray) -> None:
         x, y, psi = (float(row[COL[k]]) for k in ("x", "y", "psi"))
         if math.isfinite(x) and math.isfinite(y) and math.isfinite(psi):
-            frame = self.vehicles[law]
-            frame.position = (x, y, 0.0)
-            frame.wxyz = view.yaw_wxyz(psi)
+            self._put(self.vehicles[law], position=(x, y, 0.0), wxyz=view.yaw_wxyz(psi))
 
     def append_trail(self, law: str, rows: np.ndarray) -> None:
         """Draw the rows received since the last call as one new trail chunk (joined to it)."""
@@ -221,7 +242,7 @@ class SceneView:
         xd, yd = float(row[COL["x_d"]]), float(row[COL["y_d"]])
         if not (math.isfinite(xd) and math.isfinite(yd)):
             return
-        self.ref_point.position = (xd, yd, 0.0)
+        self._put(self.ref_point, position=(xd, yd, 0.0))
         self._draw_ahead(float(row[COL["t"]]))
         self._draw_funnel(row)
         if self.follow:
@@ -233,7 +254,7 @@ class SceneView:
         """The funnel box (a translucent fill) and its region at ``row``."""
         centre, size, c = view.funnel_box(row)
         if all(math.isfinite(v) for v in (*centre, *size)) and min(size) > 0:
-            dims, pos = (size[0], size[1], 0.04), (centre[0], centre[1], -0.05)
+            dims, pos = (_mm10(size[0]), _mm10(size[1]), 0.04), (centre[0], centre[1], -0.05)
             colour = view.closeness_color(c)
             if self._funnel is None:
                 self._funnel = self.client.scene.add_box(
@@ -245,9 +266,9 @@ class SceneView:
                     cast_shadow=False,
                     receive_shadow=False,
                 )
+                self._written[id(self._funnel)] = {"dimensions": dims, "position": pos, "color": colour}
             else:
-                self._funnel.dimensions, self._funnel.position = dims, pos
-                self._funnel.color = colour
+                self._put(self._funnel, dimensions=dims, position=pos, color=colour)
             self._draw_region(row)
 
     def _draw_region(self, row: np.ndarray) -> None:
@@ -265,7 +286,7 @@ class SceneView:
         if not all(math.isfinite(v) for v in (*ebar.values(), *elow.values(), xd, yd)):
             return
         for k, (centre, size, c) in enumerate(view.funnel_edges(row, EDGE_M)):
-            dims, pos = (size[0], size[1], 0.06), (centre[0], centre[1], 0.0)
+            dims, pos = (_mm10(size[0]), _mm10(size[1]), 0.06), (centre[0], centre[1], 0.0)
             colour = ALARM_RED if self._alarm.get("edge") == k else view.closeness_color(c)
             self._region_box(f"edge{k}", f"/world/reference/funnel_edge/{k}", colour, pos, dimensions=dims)
         c_psi = view.funnel_closeness(float(row[COL["e_psi"]]), ebar["psi"], elow["psi"])
@@ -313,8 +334,9 @@ class SceneView:
                 r[key] = scene.add_label(
                     name, text, position=at, anchor=anchor, font_screen_scale=LABEL_SCALE
                 )
+                self._written[id(r[key])] = {"text": text, "position": at}
             else:
-                r[key].text, r[key].position = text, at
+                self._put(r[key], text=text, position=at)
 
     def _region_box(
         self,
@@ -328,20 +350,27 @@ class SceneView:
         """A box of the region: created once, then moved, resized, turned and recoloured in
         place (see :meth:`_draw_region`)."""
         box = self._region.get(key)
+        turn = wxyz if wxyz is not None else (1.0, 0.0, 0.0, 0.0)
         if box is None:
-            self._region[key] = self.client.scene.add_box(
+            box = self._region[key] = self.client.scene.add_box(
                 name,
                 color=color,
                 dimensions=dimensions,
                 position=position,
-                wxyz=wxyz if wxyz is not None else (1.0, 0.0, 0.0, 0.0),
+                wxyz=turn,
                 cast_shadow=False,
                 receive_shadow=False,
             )
+            self._written[id(box)] = {
+                "dimensions": dimensions,
+                "position": position,
+                "color": color,
+                "wxyz": turn,
+            }
             return
-        box.dimensions, box.position, box.color = dimensions, position, color
+        self._put(box, dimensions=dimensions, position=position, color=color)
         if wxyz is not None:
-            box.wxyz = wxyz
+            self._put(box, wxyz=wxyz)
 
     def mark_divergence(self, row: np.ndarray, sentence: str) -> None:
         """Where a run left its funnel: the offending bound red, a red ring at the vehicle,
