@@ -1,11 +1,13 @@
 """The 3D scene of one tab: nodes named like paths under ``/world``.
 
 ``/world/grid`` the ground; ``/world/reference/path`` (whole, faint), ``.../ahead`` (the next
-``AHEAD_S`` seconds, bright), ``.../point`` (where the vehicle should be now) and
-``.../funnel`` (the prescribed-performance region around it: a translucent fill, with
-``.../funnel_edge/*``, its edges coloured by margin, and ``.../funnel_x``, ``.../funnel_y``,
-its half-widths written beside it); ``/world/heading/ray/*`` (the allowed heading range, two
-rays from the vehicle) and ``/world/heading/label``; ``/world/alarm/*`` (where a diverged run left
+``AHEAD_S`` seconds, bright); ``/world/reference/now``, a frame at the reference point that
+carries what is drawn around it, placed relative to it (one write moves them all):
+``.../now/point`` (where the vehicle should be now) and ``.../now/funnel`` (the
+prescribed-performance region around it: a translucent fill, with ``.../now/funnel_edge/*``,
+its edges coloured by margin, and ``.../now/funnel_x``, ``.../now/funnel_y``,
+``.../now/funnel_psi``, its half-widths written beside it); ``/world/heading/ray/*`` (the
+allowed heading range, two rays from the vehicle); ``/world/alarm/*`` (where a diverged run left
 its funnel: a red ring at the vehicle and the sentence); ``/world/{law}/vehicle`` (a hull
 with a heading line) and ``/world/{law}/trail/*`` for the paper's law (``ppc``) and the
 comparison law (``com``). Live runs append trail chunks; a replay redraws one trail node.
@@ -57,8 +59,9 @@ def _segments(xy: np.ndarray, z: float) -> np.ndarray | None:
 
 
 def _mm10(v: float) -> float:
-    """A size in m to 0.1 mm: finer than any screen shows the scene, so a funnel that has
-    settled to its final width stops sending its sizes (they moved by 1e-9 m a frame)."""
+    """A size or an offset in m to 0.1 mm: finer than any screen shows the scene, so a
+    funnel that has settled to its final width stops sending its sizes and offsets (they
+    moved by 1e-9 m a frame)."""
     return round(v, 4)
 
 
@@ -100,7 +103,10 @@ class SceneView:
                 thickness=0.12,
             )
             self.vehicles[law] = frame
-        self.ref_point = scene.add_icosphere("/world/reference/point", radius=0.35, color=REFERENCE_COLOUR)
+        self.now = scene.add_frame("/world/reference/now", show_axes=False)
+        self.ref_point = scene.add_icosphere(
+            "/world/reference/now/point", radius=0.35, color=REFERENCE_COLOUR
+        )
         self.follow = True
         self._grid: viser.GridHandle | None = None
         self._path: viser.LineSegmentsHandle | None = None
@@ -154,7 +160,7 @@ class SceneView:
                 "/world/reference/path", segments, colors=(225, 170, 210), thickness=0.05
             )
         start = np.array([*self._ref_xy[0], 0.0])
-        self._put(self.ref_point, position=view.xyz(start))
+        self._put(self.now, position=view.xyz(start))
         self._ahead_span = None  # a new path: its part ahead is drawn anew
         self._draw_ahead(0.0)
         x0, y0, psi0 = sc.initial.eta
@@ -242,7 +248,7 @@ class SceneView:
         xd, yd = float(row[COL["x_d"]]), float(row[COL["y_d"]])
         if not (math.isfinite(xd) and math.isfinite(yd)):
             return
-        self._put(self.ref_point, position=(xd, yd, 0.0))
+        self._put(self.now, position=(xd, yd, 0.0))
         self._draw_ahead(float(row[COL["t"]]))
         self._draw_funnel(row)
         if self.follow:
@@ -251,14 +257,17 @@ class SceneView:
                 self._look(target)
 
     def _draw_funnel(self, row: np.ndarray) -> None:
-        """The funnel box (a translucent fill) and its region at ``row``."""
+        """The funnel box (a translucent fill) and its region at ``row``, placed relative to
+        ``/world/reference/now`` (the caller has put it at the row's reference point)."""
         centre, size, c = view.funnel_box(row)
+        xd, yd = float(row[COL["x_d"]]), float(row[COL["y_d"]])
         if all(math.isfinite(v) for v in (*centre, *size)) and min(size) > 0:
-            dims, pos = (_mm10(size[0]), _mm10(size[1]), 0.04), (centre[0], centre[1], -0.05)
+            dims = (_mm10(size[0]), _mm10(size[1]), 0.04)
+            pos = (_mm10(centre[0] - xd), _mm10(centre[1] - yd), -0.05)
             colour = view.closeness_color(c)
             if self._funnel is None:
                 self._funnel = self.client.scene.add_box(
-                    "/world/reference/funnel",
+                    "/world/reference/now/funnel",
                     color=colour,
                     dimensions=dims,
                     position=pos,
@@ -286,9 +295,12 @@ class SceneView:
         if not all(math.isfinite(v) for v in (*ebar.values(), *elow.values(), xd, yd)):
             return
         for k, (centre, size, c) in enumerate(view.funnel_edges(row, EDGE_M)):
-            dims, pos = (_mm10(size[0]), _mm10(size[1]), 0.06), (centre[0], centre[1], 0.0)
+            dims = (_mm10(size[0]), _mm10(size[1]), 0.06)
+            pos = (_mm10(centre[0] - xd), _mm10(centre[1] - yd), 0.0)
             colour = ALARM_RED if self._alarm.get("edge") == k else view.closeness_color(c)
-            self._region_box(f"edge{k}", f"/world/reference/funnel_edge/{k}", colour, pos, dimensions=dims)
+            self._region_box(
+                f"edge{k}", f"/world/reference/now/funnel_edge/{k}", colour, pos, dimensions=dims
+            )
         c_psi = view.funnel_closeness(float(row[COL["e_psi"]]), ebar["psi"], elow["psi"])
         rays = view.heading_rays(row, WEDGE_RADIUS)
         ray_ok = all(math.isfinite(v) for (cx, cy), a in rays for v in (cx, cy, a))
@@ -306,25 +318,25 @@ class SceneView:
         labels = (
             (
                 "x",
-                "/world/reference/funnel_x",
+                "/world/reference/now/funnel_x",
                 "x " + view.half_width_text(ebar["x"], elow["x"], "m"),
-                (xd + ebar["x"] + 0.3, yd, 0.1),
+                (_mm10(ebar["x"] + 0.3), 0.0, 0.1),
                 "center-left",
             ),
             (
                 "y",
-                "/world/reference/funnel_y",
+                "/world/reference/now/funnel_y",
                 "y " + view.half_width_text(ebar["y"], elow["y"], "m"),
-                (xd, yd + ebar["y"] + 0.3, 0.1),
+                (0.0, _mm10(ebar["y"] + 0.3), 0.1),
                 "bottom-center",
             ),
             # below the box: the x label is right of it, the y label above it, so a large box
             # (or a wide heading range) never puts two labels on one another
             (
                 "psi",
-                "/world/heading/label",
+                "/world/reference/now/funnel_psi",
                 "heading " + psi_text,
-                (xd, yd - elow["y"] - 0.3, 0.1),
+                (0.0, _mm10(-elow["y"] - 0.3), 0.1),
                 "top-center",
             ),
         )

@@ -56,7 +56,7 @@ SIM_TIME_LABEL = "Sim time (s)"
 #: a click that has not moved the run by then is sent again (the tab may still be wiring
 #: its callbacks when the button first arrives), at most CLICK_TRIES times
 CLICK_RETRY_S = 3.0
-CLICK_TRIES = 5
+CLICK_TRIES = 20
 VIEWPORT = {"width": 1280, "height": 800}
 #: what a browser's first message says of its camera (viser waits for one to take it as connected)
 CAMERA = {
@@ -208,6 +208,8 @@ class ProtocolTab:
                     self.tab.clicks.append(self._clicked_at)
                     self.tab.runs += 1
                     self._clicked_at, self._tries = None, 0
+            elif isinstance(updates.get("content"), str) and "**Error:**" in updates["content"]:
+                self.tab.error = updates["content"][:200]  # what the tab says went wrong
             elif m.get("uuid") == self.sim_uuid and "value" in updates:
                 t = float(updates["value"])
                 if t != self.sim_t and t > 0:
@@ -404,7 +406,7 @@ class Figures:
                 )
         counted = next((t for t in self.tabs if t.by_type), None)
         if counted is not None and counted.by_type:
-            yield f"  what {counted.name} received, by message type (per second; msgpack before zstd + arrays):"
+            yield f"  what {counted.name} received a second, by message type (msgpack before zstd, arrays):"
             rows = sorted(counted.by_type.items(), key=lambda kv: -(kv[1][1] + kv[1][2]))
             for kind, (count, packed, arrays) in rows[:12]:
                 yield (

@@ -128,10 +128,12 @@ def test_funnel_box_is_one_node_updated_and_the_camera_sets_position_first():
     rows = rows_along(5)
     scene.reference_at(rows[2])
     scene.reference_at(rows[4])
-    boxes = [n for k, n in client.scene.log if k == "box" and n == "/world/reference/funnel"]
-    assert boxes == ["/world/reference/funnel"]  # created once, then updated in place
-    box = client.scene.nodes["/world/reference/funnel"]
-    assert box.position[0] == pytest.approx(rows[4, COL["x_d"]])
+    boxes = [n for k, n in client.scene.log if k == "box" and n == "/world/reference/now/funnel"]
+    assert boxes == ["/world/reference/now/funnel"]  # created once, then updated in place
+    box = client.scene.nodes["/world/reference/now/funnel"]
+    # the region is placed relative to the frame at the reference point
+    now = client.scene.nodes["/world/reference/now"]
+    assert now.position[0] + box.position[0] == pytest.approx(rows[4, COL["x_d"]])
     assert box.dimensions[:2] == pytest.approx((2.0, 2.0))
     # viser moves look_at along with a new position: position must go first
     assert client.camera.sets[-2:] == ["position", "look_at"]
@@ -156,13 +158,19 @@ def test_funnel_region_nodes_are_created_once_then_updated_in_place():
     assert len(made) == len(set(made)) == 4 + 2 + 3  # four edges, two rays, three labels
     assert not [n for k, n in client.scene.log if k == "remove"]
     nodes = client.scene.nodes
-    assert nodes["/world/reference/funnel_x"].text == "x ±1.00 m"
-    assert nodes["/world/heading/label"].text == "heading ±57 °"
+    assert nodes["/world/reference/now/funnel_x"].text == "x ±1.00 m"
+    assert nodes["/world/reference/now/funnel_psi"].text == "heading ±57 °"
     # the edge the vehicle is near (x's upper bound, edge 0) is red-ish, the opposite green
-    near, far = nodes["/world/reference/funnel_edge/0"].color, nodes["/world/reference/funnel_edge/1"].color
+    near, far = (
+        nodes["/world/reference/now/funnel_edge/0"].color,
+        nodes["/world/reference/now/funnel_edge/1"].color,
+    )
     assert near[0] > 200 and near[1] < 100
     assert tuple(far) == (40, 170, 80)
-    assert nodes["/world/reference/funnel_edge/0"].position[0] == pytest.approx(rows[-1, COL["x_d"]] + 1.0)
+    edge_x = (
+        nodes["/world/reference/now"].position[0] + nodes["/world/reference/now/funnel_edge/0"].position[0]
+    )
+    assert edge_x == pytest.approx(rows[-1, COL["x_d"]] + 1.0)
 
 
 def test_a_divergence_turns_the_offending_bound_red_and_writes_the_sentence():
@@ -173,17 +181,17 @@ def test_a_divergence_turns_the_offending_bound_red_and_writes_the_sentence():
     scene.reference_at(row)
     scene.mark_divergence(row, "e_y left its funnel at t = 0.20 s")
     nodes = client.scene.nodes
-    assert tuple(nodes["/world/reference/funnel_edge/3"].color) == (220, 30, 30)  # ("y", -1)
-    assert tuple(nodes["/world/reference/funnel_edge/2"].color) != (220, 30, 30)
+    assert tuple(nodes["/world/reference/now/funnel_edge/3"].color) == (220, 30, 30)  # ("y", -1)
+    assert tuple(nodes["/world/reference/now/funnel_edge/2"].color) != (220, 30, 30)
     assert nodes["/world/alarm/sentence"].text == "e_y left its funnel at t = 0.20 s"  # one short line
     assert "/world/alarm/ring" in nodes
     scene.clear_runs()
     assert nodes["/world/alarm/ring"].removed and nodes["/world/alarm/sentence"].removed
     # the region's nodes stay for the next run, which recolours them in place
-    assert not nodes["/world/reference/funnel_edge/3"].removed
+    assert not nodes["/world/reference/now/funnel_edge/3"].removed
     ok = rows_along(3)[-1]
     scene.reference_at(ok)
-    assert tuple(nodes["/world/reference/funnel_edge/3"].color) != (220, 30, 30)
+    assert tuple(nodes["/world/reference/now/funnel_edge/3"].color) != (220, 30, 30)
 
 
 def test_the_funnel_region_is_drawn_at_the_scenarios_start_before_any_run_and_kept_across_runs():
@@ -192,10 +200,10 @@ def test_the_funnel_region_is_drawn_at_the_scenarios_start_before_any_run_and_ke
     sc = load_preset("demo-sinusoid")
     scene.draw_reference(sc)
     nodes = client.scene.nodes
-    box = nodes["/world/reference/funnel"]
+    box = nodes["/world/reference/now/funnel"]
     fx = sc.funnel.x
     assert box.dimensions[0] == pytest.approx(fx.ebar0 + fx.elow0)  # the bounds at t = 0
-    assert nodes["/world/reference/funnel_x"].text == "x " + view.half_width_text(fx.ebar0, fx.elow0, "m")
+    assert nodes["/world/reference/now/funnel_x"].text == "x " + view.half_width_text(fx.ebar0, fx.elow0, "m")
     made = [n for k, n in client.scene.log if k in ("box", "label")]
     scene.clear_runs()
     scene.draw_reference(sc)  # the next run's view
@@ -229,8 +237,8 @@ def test_the_heading_label_is_below_the_box_apart_from_the_x_and_y_labels():
     row[COL["ebar_psi"]], row[COL["elow_psi"]] = 1.5, 0.8
     scene.reference_at(row)
     nodes = client.scene.nodes
-    heading, y_label = nodes["/world/heading/label"], nodes["/world/reference/funnel_y"]
-    box = nodes["/world/reference/funnel"]
+    heading, y_label = nodes["/world/reference/now/funnel_psi"], nodes["/world/reference/now/funnel_y"]
+    box = nodes["/world/reference/now/funnel"]
     bottom = box.position[1] - box.dimensions[1] / 2
     assert heading.position[1] < bottom  # under the box (its text hangs down from there)
     assert heading.anchor == "top-center"
