@@ -373,6 +373,14 @@ class Figures:
             f"({100 * self.cpu_server_s / s:.0f} % of a core for all); workers "
             f"{100 * self.cpu_workers_s / s:.0f} % of a core"
         )
+        # a loaded machine draws less often (frames conflate): the cost of a draw is the
+        # figure to compare across runs, with the frames' handling between draws in it
+        draws = sum(t.in_window()[1] for t in self.tabs)
+        if draws:
+            yield (
+                f"  server CPU per draw: {1000 * self.cpu_server_s / draws:.1f} ms "
+                f"({draws / s:.0f} draws/s over all tabs)"
+            )
         yield (
             f"  server RSS: {self.rss_before:.0f} MiB before the tabs, {self.rss_after:.0f} MiB with them "
             f"({(self.rss_after - self.rss_before) / n:.2f} MiB per tab)"
