@@ -49,7 +49,7 @@ import zstandard
 from websockets.typing import Subprotocol
 
 from auv_ppc.bench.service import _cpu_s, _family, running_server
-from auv_ppc.bench.web import ARGS, CHROMIUM, _poll
+from auv_ppc.bench.web import ARGS, CHROMIUM
 
 RUN_LABEL = "Run"
 SIM_TIME_LABEL = "Sim time (s)"
@@ -252,13 +252,17 @@ PAGE_COUNTS = "() => window.__room ? [window.__room.moves, window.__room.frames]
 
 class Browsers(threading.Thread):
     """K chromium pages in one thread (Playwright's sync API lives in the thread that made it):
-    each opens the dashboard, waits for it, clicks Run, and, while the bench runs, presses
-    Run again when its run has ended. Its events are pumped while the thread waits."""
+    each opens the dashboard and waits for it, then all click Run; while the bench runs, a
+    page whose run has ended presses Run again. Its pages' events (the bytes they receive)
+    are handed to Python only while the thread calls into Playwright, so it polls them
+    every ``POLL_MS``; the main thread takes the window's marks from what it last read."""
 
-    def __init__(self, base: str, tabs: list[Tab], stop: threading.Event, marks: dict[str, threading.Event]):
+    POLL_MS = 200
+
+    def __init__(self, base: str, tabs: list[Tab], stop: threading.Event, start_timeout: float):
         super().__init__(name="room-browsers", daemon=True)
-        self.base, self.tabs, self.stop, self.marks = base, tabs, stop, marks
-        self.ready = threading.Event()
+        self.base, self.tabs, self.stop, self.start_timeout = base, tabs, stop, start_timeout
+        self.ready = threading.Event()  # every page has moved, or gave up
         self.error: str | None = None
 
     def run(self) -> None:
@@ -277,31 +281,24 @@ class Browsers(threading.Thread):
             try:
                 pages = [self._open(browser, tab) for tab in self.tabs]
                 for page, tab in zip(pages, self.tabs):
-                    self._click(page, tab, first=True)
-                self.ready.set()
-                done: set[str] = set()
+                    page.get_by_role("button", name=RUN_LABEL).first.click()
+                    tab.clicks.append(time.monotonic())
+                    tab.runs += 1
+                give_up = time.monotonic() + self.start_timeout
                 deadline = time.monotonic() + 3600  # bounded: the main thread sets stop long before
                 while not self.stop.is_set() and time.monotonic() < deadline:
                     for page, tab in zip(pages, self.tabs):
-                        probe = page.evaluate(
-                            "() => window.__room ? [window.__room.moves, window.__room.frames] : [0, 0]"
-                        )
-                        tab.moves, tab.frames = int(probe[0]), int(probe[1])
-                        if page.get_by_role("button", name=RUN_LABEL).first.is_enabled():
-                            self._click(page, tab, first=False)
-                    for name, ev in self.marks.items():
-                        if ev.is_set() and name not in done:
-                            done.add(name)
-                            for tab in self.tabs:
-                                tab.mark(name)
-                    pages[0].wait_for_timeout(200)  # pumps every page's events
+                        self._check(page, tab)
+                    if all(t.moving for t in self.tabs) or time.monotonic() > give_up:
+                        self.ready.set()
+                    pages[0].wait_for_timeout(self.POLL_MS)  # pumps every page's events
             finally:
                 browser.close()
 
     def _open(self, browser: Any, tab: Tab) -> Any:
         ctx = browser.new_context(viewport=VIEWPORT)
         page = ctx.new_page()
-        page.set_default_timeout(120_000)
+        page.set_default_timeout(1000 * self.start_timeout)
 
         def counted(ws: Any) -> None:
             def received(payload: bytes | str) -> None:
@@ -320,15 +317,17 @@ class Browsers(threading.Thread):
         page.wait_for_timeout(2000)  # the scene and plots drawn, as a person waits to see them
         return page
 
-    def _click(self, page: Any, tab: Tab, first: bool) -> None:
-        sim = page.get_by_label(SIM_TIME_LABEL)
-        t0 = time.monotonic()
-        page.get_by_role("button", name=RUN_LABEL).first.click()
-        tab.clicks.append(t0)
-        tab.runs += 1
-        if first:
-            _poll(lambda: float(sim.input_value() or 0) > 0, 120, "a browser's run to move")
-            tab.first_move_s = time.monotonic() - t0
+    def _check(self, page: Any, tab: Tab) -> None:
+        """The page's counts; its first movement (as the real-browser bench reads it: the Sim
+        time box above 0); Run pressed again once its run has ended."""
+        moves, frames = page.evaluate(PAGE_COUNTS)
+        tab.moves, tab.frames = int(moves), int(frames)
+        if not tab.moving and float(page.get_by_label(SIM_TIME_LABEL).input_value() or 0) > 0:
+            tab.first_move_s = time.monotonic() - tab.clicks[0]
+        if tab.moving and page.get_by_role("button", name=RUN_LABEL).first.is_enabled():
+            page.get_by_role("button", name=RUN_LABEL).first.click()
+            tab.clicks.append(time.monotonic())
+            tab.runs += 1
 
 
 def room_env(tabs: int, workers: int | None) -> dict[str, str]:
@@ -447,9 +446,8 @@ async def measure(
     btabs = [Tab(f"browser {i}") for i in range(tabs - n_proto)]
     stop = asyncio.Event()
     bstop = threading.Event()
-    bmarks = {"start": threading.Event(), "end": threading.Event()}
     t_setup = time.monotonic()
-    thread = Browsers(base, btabs, bstop, bmarks) if btabs else None
+    thread = Browsers(base, btabs, bstop, start_timeout) if btabs else None
     if thread is not None:
         thread.start()
     tasks = []
@@ -475,26 +473,17 @@ async def measure(
                 stdout=subprocess.DEVNULL,
             )
         t0 = time.monotonic()
-        for p in proto:
-            p.tab.mark("start")
-        bmarks["start"].set()
+        for tab in all_tabs:  # a browser tab's counts as its thread last read them
+            tab.mark("start")
         await asyncio.sleep(seconds)
-        for p in proto:
-            p.tab.mark("end")
-        bmarks["end"].set()
+        for tab in all_tabs:
+            tab.mark("end")
         elapsed = time.monotonic() - t0
         cpu = {p: _cpu_s(p) - cpu0[p] for p in fam}
         rss_after = rss_mib(server_pid)
         load = os.getloadavg()
         if spy is not None:
             await asyncio.to_thread(spy.wait, 60)
-        if thread is not None:  # its marks are taken between two of its polls
-            await asyncio.to_thread(
-                _poll,
-                lambda: all(t.window.keys() >= {"start", "end"} for t in btabs),
-                30,
-                "the browsers' marks",
-            )
     finally:
         stop.set()
         bstop.set()
