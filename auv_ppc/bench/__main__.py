@@ -12,7 +12,7 @@ BENCHES = {
     "studies": "studies bare, on the local pool and on Dask: speed, memory",
     "service": "the run service: first frame, frames/s and latency to clients",
     "live": "a room of live runs: on time, first movement, mixed load, faults",
-    "room": "a room of dashboard tabs: server CPU and bytes per tab, browsers' fps",
+    "room": "a room of dashboard tabs: server CPU, bytes per tab, browsers' fps",
     "exports": "the server's memory during concurrent exports and replays",
     "workers": "worker readiness: at start-up and after a worker is killed",
     "attacks": "the shared-server attacks, tried on two real servers",
