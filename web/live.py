@@ -3,7 +3,9 @@
 ``Canvas`` is what a tab draws into (the scene, the plots, the time and progress boxes),
 shared by the live view and the replay (``web.replay``). ``LiveView`` follows the tab's runs:
 one consumer task per run reads its subscription, keeps its rows in a ``Track`` and draws at
-most ``UPDATE_HZ`` times a second. On the event loop only (see :mod:`web.bridge`).
+most ``UPDATE_HZ`` times a second, less often when so many tabs draw that together they
+would take more than ``DRAW_SHARE`` of a core (``DrawBudget``). On the event loop only (see
+:mod:`web.bridge`).
 """
 
 from __future__ import annotations
@@ -30,6 +32,38 @@ from web.view import COL
 log = logging.getLogger("auv_ppc.web")
 
 UPDATE_HZ = 10.0
+#: the share of a core that all the tabs' draws together may take (they run on the server's
+#: event loop, which also serves every request): a full room draws each tab less often
+DRAW_SHARE = 0.5
+
+
+class DrawBudget:
+    """One per server process: how often a tab may draw so that all the tabs drawing share
+    ``share`` of a core. A draw costs about 7 ms of the loop (``python -m
+    auv_ppc.bench.room``): seven tabs draw at UPDATE_HZ, fifty at about 1.4 Hz each. The runs
+    themselves play on time whatever the tabs draw; a tab's first rows are drawn at once."""
+
+    def __init__(self, share: float = DRAW_SHARE, window_s: float = 2.0):
+        self.share, self.window_s = share, window_s
+        self.cost_s = 0.005  # a draw's cost, learnt
+        self._last: dict[int, float] = {}  # tab -> when it last drew
+
+    def spent(self, tab: int, seconds: float, now: float) -> None:
+        self.cost_s += 0.1 * (seconds - self.cost_s)
+        self._last[tab] = now
+        if len(self._last) > 8 and min(self._last.values()) < now - self.window_s:
+            self._last = {k: t for k, t in self._last.items() if t >= now - self.window_s}
+
+    def interval(self) -> float:
+        """Seconds between two draws of one tab."""
+        return max(1.0 / UPDATE_HZ, len(self._last) * self.cost_s / self.share)
+
+    def forget(self, tab: int) -> None:
+        self._last.pop(tab, None)
+
+
+#: every tab of this process draws within it
+DRAWS = DrawBudget()
 
 
 class Track:
@@ -198,6 +232,7 @@ class LiveView:
 
     def close(self) -> None:
         self.closed = True
+        DRAWS.forget(id(self))
         for task in self.tasks:
             task.cancel()
 
@@ -239,8 +274,10 @@ class LiveView:
                 # most UPDATE_HZ times a second. Only a draw that drew rows counts: the
                 # hello before any rows used to hold the first frame back by 1/UPDATE_HZ
                 now = time.monotonic()
-                if track.final or first_rows or now - self._last_draw >= 1.0 / UPDATE_HZ:
-                    if self.draw():
+                if track.final or first_rows or now - self._last_draw >= DRAWS.interval():
+                    drew = self.draw()
+                    DRAWS.spent(id(self), time.monotonic() - now, now)
+                    if drew:
                         self._last_draw = now
                 if track.final:
                     break

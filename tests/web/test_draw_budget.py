@@ -1,0 +1,41 @@
+"""The tabs' shared draw budget (web.live.DrawBudget): a few tabs draw at UPDATE_HZ, a full
+room less often each, so all their draws together stay within their share of a core."""
+
+from __future__ import annotations
+
+from hypothesis import given
+from hypothesis import strategies as st
+
+from web.live import UPDATE_HZ, DrawBudget
+
+
+def _budget(tabs: int, cost_s: float) -> DrawBudget:
+    b = DrawBudget(share=0.5)
+    b.cost_s = cost_s
+    for k in range(tabs):
+        b.spent(k, cost_s, now=100.0)
+    b.cost_s = cost_s  # spent() learns; the figure under test is the one set
+    return b
+
+
+def test_a_few_tabs_draw_at_the_full_rate_a_room_of_fifty_about_once_and_a_half_a_second():
+    assert _budget(4, 0.007).interval() == 1.0 / UPDATE_HZ
+    assert abs(_budget(50, 0.007).interval() - 0.7) < 1e-9  # 50 x 7 ms / 0.5 core
+
+
+@given(st.integers(1, 300), st.floats(1e-4, 0.05))
+def test_all_the_tabs_draws_take_at_most_their_share_of_a_core(tabs, cost_s):
+    b = _budget(tabs, cost_s)
+    draws_per_second = tabs / b.interval()
+    assert draws_per_second * cost_s <= 0.5 + 1e-9
+    assert b.interval() >= 1.0 / UPDATE_HZ
+
+
+def test_a_tab_that_stopped_drawing_no_longer_counts():
+    b = _budget(50, 0.007)
+    for k in range(10):
+        b.spent(k, 0.007, now=110.0)  # ten go on drawing, forty went quiet 10 s ago
+    b.cost_s = 0.007
+    assert abs(b.interval() - 0.14) < 1e-9  # 10 x 7 ms / 0.5 core: 7 draws a second each
+    b.forget(3)
+    assert 3 not in b._last
