@@ -70,6 +70,8 @@ STORE_MAX_ROWS = 8192
 #: about 2 x frame_rate messages a second of at most this many rows bound the server's
 #: streaming work per run, however fast the run computes; storage gets every row
 MAX_ROWS_PER_MESSAGE = 512
+#: frames messages a run sends per wall second at most (each a batch of rows)
+MAX_MESSAGES_PER_S = 30.0
 #: a paced run this far behind its clock re-anchors it (s): it plays on from now
 REANCHOR_AFTER_S = 1.0
 #: frames released this late (s) say ``busy``: the worker could not keep the run's speed
@@ -297,8 +299,11 @@ class Run:
 
     @property
     def flush_every(self) -> float:
-        # about frame_rate messages per wall second at most, whatever the speed
-        return 0.5 / self.frame_rate
+        # at most 2 x frame_rate messages per wall second, and at most MAX_MESSAGES_PER_S:
+        # a run at 2x (60 frames a wall second) sends them in 30 messages, not 60, so a room
+        # of runs costs the server half the messages for the same rows, each frame at most
+        # 1 / MAX_MESSAGES_PER_S late for it
+        return max(0.5 / self.frame_rate, 1.0 / MAX_MESSAGES_PER_S)
 
     # --- its life ---------------------------------------------------------------------------
 
