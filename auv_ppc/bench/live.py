@@ -141,13 +141,17 @@ class HealthProbe:
 
 @contextlib.asynccontextmanager
 async def probing(http: httpx.AsyncClient) -> AsyncIterator[HealthProbe]:
-    probe, stop = HealthProbe(http), asyncio.Event()
-    task = asyncio.create_task(probe.run(stop))
-    try:
-        yield probe
-    finally:
-        stop.set()
-        await task
+    """Health asked on a connection of its own (in ``http``'s pool it would wait behind the
+    bench's own requests, which is the bench's queue, not the server's answer)."""
+    stop = asyncio.Event()
+    async with httpx.AsyncClient(base_url=str(http.base_url), timeout=30) as own:
+        probe = HealthProbe(own)
+        task = asyncio.create_task(probe.run(stop))
+        try:
+            yield probe
+        finally:
+            stop.set()
+            await task
 
 
 async def post_run(http: httpx.AsyncClient, preset: str, speed: float | str, **over: Any) -> tuple[int, dict]:
@@ -282,8 +286,9 @@ def _ppid(pid: int) -> int | None:
         return None
 
 
-async def faults(base: str, pid: int) -> None:
-    print("\n3. faults")
+async def burst(base: str) -> None:
+    """1,000 creations at once from one client, on a server with the default limits."""
+    print("\n3. faults (a burst on a server with the default settings, the rest on the room's)")
     timeout = httpx.Timeout(60.0, pool=None)  # a burst waits for a connection of the 64
     async with httpx.AsyncClient(
         base_url=base, timeout=timeout, limits=httpx.Limits(max_connections=64)
@@ -305,6 +310,13 @@ async def faults(base: str, pid: int) -> None:
             print(probe.line(probe.phase))
             await cancel_all(http)
 
+
+async def faults(base: str, pid: int) -> None:
+    timeout = httpx.Timeout(60.0, pool=None)  # a burst waits for a connection of the 64
+    async with httpx.AsyncClient(
+        base_url=base, timeout=timeout, limits=httpx.Limits(max_connections=64)
+    ) as http:
+        async with probing(http) as probe:
             probe.phase = "30 clients vanishing mid-run"
             stop = asyncio.Event()
             ws: list[Watch] = []
@@ -375,6 +387,8 @@ async def main_async(args: argparse.Namespace) -> None:
         if "mixed" in args.parts:
             await mixed(base, args.mixed, args.speed, args.hold)
         if "faults" in args.parts:
+            with running_server() as (plain, _, _):
+                await burst(plain)
             await faults(base, proc.pid)
     print(f"\nat the end: {load_average()}")
 
