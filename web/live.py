@@ -39,7 +39,7 @@ DRAW_SHARE = 0.5
 
 class DrawBudget:
     """One per server process: how often a tab may draw so that all the tabs drawing share
-    ``share`` of a core. A draw costs about 7 ms of the loop (``python -m
+    ``share`` of a core (CPU time of the loop's thread). A draw costs about 7 ms (``python -m
     auv_ppc.bench.room``): seven tabs draw at UPDATE_HZ, fifty at about 1.4 Hz each. The runs
     themselves play on time whatever the tabs draw; a tab's first rows are drawn at once."""
 
@@ -275,8 +275,9 @@ class LiveView:
                 # hello before any rows used to hold the first frame back by 1/UPDATE_HZ
                 now = time.monotonic()
                 if track.final or first_rows or now - self._last_draw >= DRAWS.interval():
+                    cpu0 = time.thread_time()  # the loop's own CPU: not the machine's load
                     drew = self.draw()
-                    DRAWS.spent(id(self), time.monotonic() - now, now)
+                    DRAWS.spent(id(self), time.thread_time() - cpu0, now)
                     if drew:
                         self._last_draw = now
                 if track.final:

@@ -54,8 +54,10 @@ from auv_ppc.bench.web import ARGS, CHROMIUM
 RUN_LABEL = "Run"
 SIM_TIME_LABEL = "Sim time (s)"
 #: a click that has not moved the run by then is sent again (the tab may still be wiring
-#: its callbacks when the button first arrives), at most CLICK_TRIES times
-CLICK_RETRY_S = 3.0
+#: its callbacks when the button first arrives), at most CLICK_TRIES times; long enough
+#: that a full room's slower draws (web.live.DrawBudget) are not taken for a lost click,
+#: which restarted runs by the hundred at 3 s
+CLICK_RETRY_S = 10.0
 CLICK_TRIES = 20
 VIEWPORT = {"width": 1280, "height": 800}
 #: what a browser's first message says of its camera (viser waits for one to take it as connected)
