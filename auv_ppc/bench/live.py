@@ -286,97 +286,96 @@ def _ppid(pid: int) -> int | None:
         return None
 
 
+def many_requests(base: str) -> httpx.AsyncClient:
+    """A client for many requests at once: 64 connections, a request waits for one as long
+    as it takes (a burst queues in the pool, by design)."""
+    timeout = httpx.Timeout(60.0, pool=None)
+    return httpx.AsyncClient(base_url=base, timeout=timeout, limits=httpx.Limits(max_connections=64))
+
+
 async def burst(base: str) -> None:
     """1,000 creations at once from one client, on a server with the default limits."""
     print("\n3. faults (a burst on a server with the default settings, the rest on the room's)")
-    timeout = httpx.Timeout(60.0, pool=None)  # a burst waits for a connection of the 64
-    async with httpx.AsyncClient(
-        base_url=base, timeout=timeout, limits=httpx.Limits(max_connections=64)
-    ) as http:
-        async with probing(http) as probe:
-            probe.phase = "a burst of 1,000 creations"
-            codes: dict[int, int] = {}
+    async with many_requests(base) as http, probing(http) as probe:
+        probe.phase = "a burst of 1,000 creations"
+        codes: dict[int, int] = {}
 
-            async def one() -> None:
-                code, _ = await post_run(http, "demo-sinusoid", 2.0, duration=30)
-                codes[code] = codes.get(code, 0) + 1
+        async def one() -> None:
+            code, _ = await post_run(http, "demo-sinusoid", 2.0, duration=30)
+            codes[code] = codes.get(code, 0) + 1
 
-            t0 = time.perf_counter()
-            await asyncio.gather(*(one() for _ in range(1000)))
-            print(
-                f"  1,000 creations in {time.perf_counter() - t0:.1f} s: answers by status "
-                f"{dict(sorted(codes.items()))}"
-            )
-            print(probe.line(probe.phase))
-            await cancel_all(http)
+        t0 = time.perf_counter()
+        await asyncio.gather(*(one() for _ in range(1000)))
+        print(
+            f"  1,000 creations in {time.perf_counter() - t0:.1f} s: answers by status "
+            f"{dict(sorted(codes.items()))}"
+        )
+        print(probe.line(probe.phase))
+        await cancel_all(http)
 
 
 async def faults(base: str, pid: int) -> None:
-    timeout = httpx.Timeout(60.0, pool=None)  # a burst waits for a connection of the 64
-    async with httpx.AsyncClient(
-        base_url=base, timeout=timeout, limits=httpx.Limits(max_connections=64)
-    ) as http:
-        async with probing(http) as probe:
-            probe.phase = "30 clients vanishing mid-run"
-            stop = asyncio.Event()
-            ws: list[Watch] = []
-            tasks = []
-            for k in range(30):
-                code, run = await post_run(http, DEMOS[k % 3], 2.0, duration=60)
-                w = Watch(run["id"], 2.0, time.time())
-                ws.append(w)
-                tasks.append(asyncio.create_task(watch(base, w, stop, vanish_after=1.0 + k * 0.05)))
-            await asyncio.gather(*tasks)
-            await asyncio.sleep(1.0)
-            states = [(await http.get(f"/api/runs/{w.run_id}")).json()["status"] for w in ws]
-            print(f"  after their clients vanished: runs {dict((s, states.count(s)) for s in set(states))}")
-            print(probe.line(probe.phase))
-            await cancel_all(http)
+    async with many_requests(base) as http, probing(http) as probe:
+        probe.phase = "30 clients vanishing mid-run"
+        stop = asyncio.Event()
+        ws: list[Watch] = []
+        tasks = []
+        for k in range(30):
+            code, run = await post_run(http, DEMOS[k % 3], 2.0, duration=60)
+            w = Watch(run["id"], 2.0, time.time())
+            ws.append(w)
+            tasks.append(asyncio.create_task(watch(base, w, stop, vanish_after=1.0 + k * 0.05)))
+        await asyncio.gather(*tasks)
+        await asyncio.sleep(1.0)
+        states = [(await http.get(f"/api/runs/{w.run_id}")).json()["status"] for w in ws]
+        print(f"  after their clients vanished: runs {dict((s, states.count(s)) for s in set(states))}")
+        print(probe.line(probe.phase))
+        await cancel_all(http)
 
-            probe.phase = "a run over its chunk budget beside paced runs"
-            stop = asyncio.Event()
-            paced, ptasks, _ = await start_watched(http, base, 20, 2.0, 1.0, stop)
-            code, bad = await post_run(
-                http,
-                "demo-sinusoid",
-                "max",
-                duration=5,
-                **{"integrator.method": "rk4", "integrator.h0": 1e-9},
-            )
-            for _ in range(200):
-                v = (await http.get(f"/api/runs/{bad['id']}")).json()
-                if v["status"] not in ("queued", "running"):
-                    break
-                await asyncio.sleep(0.1)
-            await asyncio.sleep(3.0)
-            stop.set()
-            await asyncio.gather(*ptasks)
-            print(f"  the absurd run: {v['status']}, end cause {v['end_cause']}")
-            print(late_line("the paced runs beside it", paced))
-            print(probe.line(probe.phase))
-            await cancel_all(http)
+        probe.phase = "a run over its chunk budget beside paced runs"
+        stop = asyncio.Event()
+        paced, ptasks, _ = await start_watched(http, base, 20, 2.0, 1.0, stop)
+        code, bad = await post_run(
+            http,
+            "demo-sinusoid",
+            "max",
+            duration=5,
+            **{"integrator.method": "rk4", "integrator.h0": 1e-9},
+        )
+        for _ in range(200):
+            v = (await http.get(f"/api/runs/{bad['id']}")).json()
+            if v["status"] not in ("queued", "running"):
+                break
+            await asyncio.sleep(0.1)
+        await asyncio.sleep(3.0)
+        stop.set()
+        await asyncio.gather(*ptasks)
+        print(f"  the absurd run: {v['status']}, end cause {v['end_cause']}")
+        print(late_line("the paced runs beside it", paced))
+        print(probe.line(probe.phase))
+        await cancel_all(http)
 
-            probe.phase = "a worker killed with its runs"
-            runs = []
-            for k in range(60):
-                code, run = await post_run(http, DEMOS[k % 3], 1.0, duration=120)
-                if code == 201:
-                    runs.append(run["id"])
-            await asyncio.sleep(2.0)
-            workers = worker_pids(pid)
-            victim = workers[0] if workers else None
-            if victim is not None:
-                os.kill(victim, signal.SIGKILL)
-            await asyncio.sleep(3.0)
-            states = [(await http.get(f"/api/runs/{i}")).json() for i in runs]
-            died = sum(1 for s in states if s["end_cause"] == "worker_died")
-            going = sum(1 for s in states if s["status"] == "running")
-            print(
-                f"  {len(runs)} runs on {len(workers)} workers; killed pid {victim}: {died} ended "
-                f"worker_died, {going} still running"
-            )
-            print(probe.line(probe.phase))
-            await cancel_all(http)
+        probe.phase = "a worker killed with its runs"
+        runs = []
+        for k in range(60):
+            code, run = await post_run(http, DEMOS[k % 3], 1.0, duration=120)
+            if code == 201:
+                runs.append(run["id"])
+        await asyncio.sleep(2.0)
+        workers = worker_pids(pid)
+        victim = workers[0] if workers else None
+        if victim is not None:
+            os.kill(victim, signal.SIGKILL)
+        await asyncio.sleep(3.0)
+        states = [(await http.get(f"/api/runs/{i}")).json() for i in runs]
+        died = sum(1 for s in states if s["end_cause"] == "worker_died")
+        going = sum(1 for s in states if s["status"] == "running")
+        print(
+            f"  {len(runs)} runs on {len(workers)} workers; killed pid {victim}: {died} ended "
+            f"worker_died, {going} still running"
+        )
+        print(probe.line(probe.phase))
+        await cancel_all(http)
 
 
 async def main_async(args: argparse.Namespace) -> None:
