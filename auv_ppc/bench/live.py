@@ -33,6 +33,7 @@ import json
 import os
 import signal
 import sys
+import threading
 import time
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
@@ -111,23 +112,28 @@ async def watch(base: str, w: Watch, stop: asyncio.Event, vanish_after: float | 
 
 
 class HealthProbe:
-    """GET /api/health every 50 ms; response times by phase."""
+    """GET /api/health every 50 ms from a thread of its own, on its own event loop and
+    connection, so neither the bench's pool nor its busy loop delays the answer it times;
+    response times by phase."""
 
-    def __init__(self, http: httpx.AsyncClient):
-        self.http, self.phase = http, "start"
+    def __init__(self, base: str):
+        self.base, self.phase = base, "start"
         self.times: dict[str, list[float]] = {}
         self.failures: dict[str, int] = {}
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=lambda: asyncio.run(self.run()), daemon=True)
 
-    async def run(self, stop: asyncio.Event) -> None:
-        while not stop.is_set():
-            t0 = time.perf_counter()
-            try:
-                r = await self.http.get("/api/health", timeout=5)
-                r.raise_for_status()
-                self.times.setdefault(self.phase, []).append(time.perf_counter() - t0)
-            except httpx.HTTPError:
-                self.failures[self.phase] = self.failures.get(self.phase, 0) + 1
-            await asyncio.sleep(0.05)
+    async def run(self) -> None:
+        async with httpx.AsyncClient(base_url=self.base, timeout=30) as http:
+            while not self.stop.is_set():
+                phase, t0 = self.phase, time.perf_counter()
+                try:
+                    r = await http.get("/api/health", timeout=30)
+                    r.raise_for_status()
+                    self.times.setdefault(phase, []).append(time.perf_counter() - t0)
+                except httpx.HTTPError:
+                    self.failures[phase] = self.failures.get(phase, 0) + 1
+                await asyncio.sleep(0.05)
 
     def line(self, phase: str) -> str:
         t = self.times.get(phase, [])
@@ -141,17 +147,14 @@ class HealthProbe:
 
 @contextlib.asynccontextmanager
 async def probing(http: httpx.AsyncClient) -> AsyncIterator[HealthProbe]:
-    """Health asked on a connection of its own (in ``http``'s pool it would wait behind the
-    bench's own requests, which is the bench's queue, not the server's answer)."""
-    stop = asyncio.Event()
-    async with httpx.AsyncClient(base_url=str(http.base_url), timeout=30) as own:
-        probe = HealthProbe(own)
-        task = asyncio.create_task(probe.run(stop))
-        try:
-            yield probe
-        finally:
-            stop.set()
-            await task
+    """A HealthProbe of ``http``'s server while the block runs."""
+    probe = HealthProbe(str(http.base_url))
+    probe.thread.start()
+    try:
+        yield probe
+    finally:
+        probe.stop.set()
+        await asyncio.to_thread(probe.thread.join, 35)
 
 
 async def post_run(http: httpx.AsyncClient, preset: str, speed: float | str, **over: Any) -> tuple[int, dict]:
