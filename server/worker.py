@@ -379,11 +379,8 @@ class Run:
             self.stop_status = status
 
     def control(self, msg: ControlRun) -> None:
-        if self.ended or self.sim is None:
-            return
-        if self.stop_status is not None:
-            return
-        self._apply(msg.control_id, msg.kind, msg.payload)
+        if not self.ended and self.sim is not None and self.stop_status is None:
+            self._apply(msg.control_id, msg.kind, msg.payload)
 
     # --- frames and storage -------------------------------------------------------------
 

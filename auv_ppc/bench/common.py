@@ -80,17 +80,24 @@ def running_server(
             log.close()
 
 
+def parent(pid: int) -> int | None:
+    """The parent of ``pid`` (None if it is gone)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return int(stat.rsplit(")", 1)[1].split()[1])  # "pid (comm) state ppid ...": comm may hold spaces
+
+
 def family(pid: int) -> list[int]:
     """``pid`` and all its descendants (a server's forkserver and the workers it forked, a
     study's pool), ``pid`` first."""
     children: dict[int, list[int]] = {}
     for d in Path("/proc").iterdir():
         if d.name.isdigit():
-            try:
-                stat = (d / "stat").read_text()
-            except OSError:
-                continue
-            children.setdefault(int(stat.rsplit(")", 1)[1].split()[1]), []).append(int(d.name))
+            up = parent(int(d.name))
+            if up is not None:
+                children.setdefault(up, []).append(int(d.name))
     out, todo = [], [pid]
     while todo:
         p = todo.pop()
@@ -143,3 +150,11 @@ def load_average() -> str:
     """The machine's load average over 1, 5 and 15 minutes, as a phrase (a shared machine's
     figures are read beside it)."""
     return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def percentile(values: list[float], q: float) -> float:
+    """The ``q``-th percentile (0-100) of ``values``, nearest rank (nan for none)."""
+    if not values:
+        return float("nan")
+    v = sorted(values)
+    return v[min(len(v) - 1, int(round(q / 100 * (len(v) - 1))))]

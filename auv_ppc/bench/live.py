@@ -41,7 +41,16 @@ from typing import Any
 
 import httpx
 
-from auv_ppc.bench.common import JSON, family, load_average, running_server, tree_cpu_s, tree_rss_mib
+from auv_ppc.bench.common import (
+    JSON,
+    family,
+    load_average,
+    parent,
+    percentile,
+    running_server,
+    tree_cpu_s,
+    tree_rss_mib,
+)
 
 DEMOS = ("demo-sinusoid", "demo-circle", "demo-figure-eight")
 ROOM_LIMITS = {
@@ -51,13 +60,6 @@ ROOM_LIMITS = {
     "AUV_PPC_MAX_QUEUED_RUNS": "100",
     "AUV_PPC_MAX_CLIENTS_PER_RUN": "8",
 }
-
-
-def pct(values: list[float], q: float) -> float:
-    if not values:
-        return float("nan")
-    v = sorted(values)
-    return v[min(len(v) - 1, int(round(q / 100 * (len(v) - 1))))]
 
 
 @dataclass
@@ -139,8 +141,8 @@ class HealthProbe:
         t = self.times.get(phase, [])
         fails = self.failures.get(phase, 0)
         return (
-            f"  /api/health during {phase}: {len(t)} answers, p50 {pct(t, 50) * 1e3:.1f} ms, "
-            f"p99 {pct(t, 99) * 1e3:.1f} ms, max {max(t, default=float('nan')) * 1e3:.1f} ms"
+            f"  /api/health during {phase}: {len(t)} answers, p50 {percentile(t, 50) * 1e3:.1f} ms, "
+            f"p99 {percentile(t, 99) * 1e3:.1f} ms, max {max(t, default=float('nan')) * 1e3:.1f} ms"
             + (f", {fails} failed" if fails else "")
         )
 
@@ -179,9 +181,9 @@ def late_line(label: str, watches: list[Watch]) -> str:
     rec = [x for w in watches for x in w.received_late]
     on_time = sum(1 for x in rec if x <= 0.1) / len(rec) if rec else float("nan")
     return (
-        f"  {label}: {len(rec)} frames; lateness as released p50 {pct(rel, 50) * 1e3:.1f} / p99 "
-        f"{pct(rel, 99) * 1e3:.1f} ms, as received p50 {pct(rec, 50) * 1e3:.1f} / p99 "
-        f"{pct(rec, 99) * 1e3:.1f} ms; {on_time:.1%} of frames received within 100 ms of due"
+        f"  {label}: {len(rec)} frames; lateness as released p50 {percentile(rel, 50) * 1e3:.1f} / p99 "
+        f"{percentile(rel, 99) * 1e3:.1f} ms, as received p50 {percentile(rec, 50) * 1e3:.1f} / p99 "
+        f"{percentile(rec, 99) * 1e3:.1f} ms; {on_time:.1%} of frames received within 100 ms of due"
     )
 
 
@@ -217,7 +219,6 @@ async def room(base: str, pid: int, n: int, speed: float, spread: float, hold: f
         stop = asyncio.Event()
         cpu0, wall0 = sum(tree_cpu_s(pid).values()), time.perf_counter()
         watches, tasks, queued = await start_watched(http, base, n, speed, spread, stop)
-        last_start = time.time()
         health = (await http.get("/api/health")).json()
         await asyncio.sleep(hold)
         now = time.time()
@@ -242,11 +243,10 @@ async def room(base: str, pid: int, n: int, speed: float, spread: float, hold: f
     print(late_line("paced frames", watches))
     print(
         f"  simulated time / (speed x wall time) {hold:g} s after the last start: min {min(ratios):.3f}, "
-        f"median {pct(ratios, 50):.3f} (goal >= 0.8); {sum(w.busy for w in watches)} runs said busy"
+        f"median {percentile(ratios, 50):.3f} (goal >= 0.8); {sum(w.busy for w in watches)} runs said busy"
     )
     print(f"  server CPU (all its processes): {cpu:.2f} cores; resident memory {rss:.0f} MiB")
     print(probe.line("room"))
-    del last_start
 
 
 async def mixed(base: str, n: int, speed: float, hold: float) -> None:
@@ -254,11 +254,10 @@ async def mixed(base: str, n: int, speed: float, hold: float) -> None:
     async with httpx.AsyncClient(base_url=base, timeout=30) as http, probing(http) as probe:
         probe.phase = "mixed"
         stop = asyncio.Event()
-        code, heavy = await post_run(http, "paper-case-1-k2000", "max")
+        _, heavy = await post_run(http, "paper-case-1-k2000", "max")
         hw = Watch(heavy["id"], "max", time.time())
         tasks = [asyncio.create_task(watch(base, hw, stop))]
         watches, more, _ = await start_watched(http, base, n, speed, 2.0, stop)
-        t0 = time.time()
         await asyncio.sleep(hold)
         rate = hw.t_sim / (time.time() - hw.posted)
         stop.set()
@@ -270,23 +269,14 @@ async def mixed(base: str, n: int, speed: float, hold: float) -> None:
         f"({rate:.1f} sim s / wall s)"
     )
     print(probe.line("mixed"))
-    del t0, code
 
 
 def worker_pids(pid: int) -> list[int]:
     """The server's worker processes: its descendants two levels down (server -> forkserver
     -> workers)."""
     kids = [p for p in family(pid) if p != pid]
-    forkservers = {p for p in kids if _ppid(p) == pid}
-    return [p for p in kids if _ppid(p) in forkservers]
-
-
-def _ppid(pid: int) -> int | None:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return int(f.read().rsplit(")", 1)[1].split()[1])
-    except OSError:
-        return None
+    forkservers = {p for p in kids if parent(p) == pid}
+    return [p for p in kids if parent(p) in forkservers]
 
 
 def many_requests(base: str) -> httpx.AsyncClient:

@@ -29,15 +29,8 @@ import time
 
 import httpx
 
-from auv_ppc.bench.common import JSON, cpu_s, family, pss_mib, running_server
+from auv_ppc.bench.common import JSON, cpu_s, family, percentile, pss_mib, running_server
 from server.tokens import RUN_TOKEN_HEADER
-
-
-def _pct(values: list[float], q: float) -> float:
-    if not values:
-        return float("nan")
-    v = sorted(values)
-    return v[min(len(v) - 1, int(round(q / 100 * (len(v) - 1))))]
 
 
 async def _client(url: str, stats: dict, first: asyncio.Future | None = None) -> None:
@@ -174,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     n_clients = args.runs * args.clients
     wall = res["wall"]
     per_client_fps = [s["rows"] / wall for s in res["stats"]]
-    p50, p99 = _pct(lat, 50) * 1e3, _pct(lat, 99) * 1e3
+    p50, p99 = percentile(lat, 50) * 1e3, percentile(lat, 99) * 1e3
     first = [f * 1e3 for f in res["firsts"]]
     print(f"auv-ppc run service benchmark ({os.cpu_count()} cores; pool ready in {warm:.1f} s)")
     print(
