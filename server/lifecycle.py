@@ -1,4 +1,7 @@
-"""The lifecycle of live runs: queue, dispatch to workers, controls, messages, endings.
+"""The lifecycle of live runs: creation, controls, workers' messages, endings.
+
+Where and when a queued run starts is :mod:`server.placement`'s; the run record itself is
+:class:`server.liverun.LiveRun`.
 
 Threading: all state here (the runs, the queue, the slots' ``state`` and ``run_id``) is
 read and written on the event loop only, so it needs no locks. The pool's reader threads
@@ -22,13 +25,13 @@ import uuid
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future
-from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 from server.admission import Admission
 from server.broker import RunBroker
-from server.costs import CostBook, Ending, SlotLoad, choose, need, queue_waits
+from server.costs import need
 from server.exceptions import Conflict, InvalidInput, LimitExceeded
+from server.liverun import LiveRun
 from server.messages import (
     Applied,
     Chunk,
@@ -39,21 +42,17 @@ from server.messages import (
     Load,
     Ready,
     Rejected,
-    StartRun,
     StopRun,
 )
 from server.model import (
     ControlKind,
     EndCause,
     EventView,
-    Progress,
-    QueueView,
     RunOptions,
     RunStatus,
     RunView,
-    run_links,
-    timestamp,
 )
+from server.placement import Placement
 from server.pool import WorkerPool, WorkerSlot, post
 from server.protocol import StatusPayload, event_message, frames_message, status_message
 from server.quotas import CreationRate
@@ -61,46 +60,9 @@ from server.settings import Settings
 from server.storage import Storage, Writer, expected_bytes, row_bytes
 from server.supervisor import Supervisor, exit_sentence
 from sim_core.jsonsafe import json_safe
-from sim_core.scenario import Gains, Scenario
+from sim_core.scenario import Scenario
 
 log = logging.getLogger("auv_ppc.runs")
-
-
-@dataclass(eq=False)
-class LiveRun:
-    id: str
-    scenario: Scenario
-    scenario_json: str
-    scenario_dict: dict[str, Any]
-    created: float
-    speed: float | Literal["max"]
-    frame_rate: float
-    group: str | None
-    paused: bool  # requested (the worker applies it at its next step boundary)
-    gains: Gains
-    client: str | None = None  # its quota key (server.quotas.client_key); None: in-process
-    control_hash: str | None = None  # of its control token (server.tokens)
-    status: RunStatus = RunStatus.QUEUED
-    end_cause: EndCause | None = None
-    reason: str | None = None
-    started: float | None = None
-    finished: float | None = None
-    metrics: dict[str, float | None] | None = None
-    t: float = 0.0
-    rows: int = 0  # recorded rows the storage writer has stored
-    events: list[dict[str, Any]] = field(default_factory=list)
-    slot: WorkerSlot | None = None
-    acks: dict[int, asyncio.Future[dict[str, Any]]] = field(default_factory=dict)
-    ended: asyncio.Event = field(default_factory=asyncio.Event)
-    end_stored: Future[None] | None = None  # the write of its final record
-    pause_timer: asyncio.TimerHandle | None = None  # cancels it after pause_timeout_s paused
-    cost: float | None = None  # CPU s per simulated s, as its worker measured it
-    queue_info: tuple[int, float | None] | None = None  # while queued: (place, wait s) now
-    told_queue: tuple[int, float | None] | None = None  # the place and wait its watchers were told
-
-    @property
-    def expected_rows(self) -> int:
-        return int(round(self.scenario.duration * self.scenario.record_rate)) + 1
 
 
 class Lifecycle:
@@ -122,10 +84,10 @@ class Lifecycle:
         self.supervisor = Supervisor(self.pool, on_death=self._worker_died)
         self.runs: dict[str, LiveRun] = {}
         self.groups: dict[str, list[str]] = {}  # the groups of the runs in self.runs
-        self.queue: deque[LiveRun] = deque()
+        self.placement = Placement(
+            settings, self.pool, self.runs, broker, lambda: self.loop, lambda: self.stopping, self._started
+        )
         self.creation_rate = CreationRate(settings.max_creations_per_minute, settings.creation_burst)
-        self.costs = CostBook()
-        self._queue_timer: asyncio.TimerHandle | None = None
         self._cids = itertools.count(1)
         self._loop: asyncio.AbstractEventLoop | None = None
         self.stopping = False
@@ -139,6 +101,11 @@ class Lifecycle:
         self._loop = loop
         self.supervisor.start(loop)
 
+    @property
+    def queue(self) -> deque[LiveRun]:
+        """The queued runs, in order."""
+        return self.placement.queue
+
     def live(self, run_id: str) -> LiveRun | None:
         """The run if it is live (queued, running or paused)."""
         run = self.runs.get(run_id)
@@ -147,40 +114,8 @@ class Lifecycle:
     # --- views ------------------------------------------------------------------------------
 
     def view(self, run: LiveRun) -> RunView:
-        sc = run.scenario
-        duration = sc.duration
-        return RunView(
-            id=run.id,
-            status=run.status,
-            end_cause=run.end_cause,
-            reason=run.reason,
-            created=timestamp(run.created),
-            started=timestamp(run.started),
-            finished=timestamp(run.finished),
-            name=sc.name,
-            law=sc.controller.law,
-            group=run.group,
-            group_members=list(self.groups.get(run.group, ())) if run.group else [],
-            scenario=run.scenario_dict,
-            metrics=run.metrics,
-            progress=Progress(
-                t=run.t,
-                duration=duration,
-                fraction=min(1.0, max(0.0, run.t / duration)) if duration else 0.0,
-                rows=run.rows,
-                speed=run.speed,
-                frame_rate=run.frame_rate,
-                paused=run.paused if run.status.live else run.status == RunStatus.PAUSED,
-                clients=self.broker.clients(run.id),
-            ),
-            queue=(
-                QueueView(position=run.queue_info[0], wait_s=run.queue_info[1])
-                if run.status is RunStatus.QUEUED and run.queue_info is not None
-                else None
-            ),
-            events=[EventView.model_validate(e) for e in run.events],
-            links=run_links(run.id),
-        )
+        members = list(self.groups.get(run.group, ())) if run.group else []
+        return run.view(members, self.broker.clients(run.id))
 
     # --- commands ---------------------------------------------------------------------------
 
@@ -214,10 +149,12 @@ class Lifecycle:
         speed, rate = self.admission.options(options)
         for sc in scenarios:
             self.admission.scenario(sc)
-        loads = self.slot_loads()
+        placement = self.placement
+        loads = placement.slot_loads()
+        wanted = [need(speed, placement.costs.estimate(sc)) for sc in scenarios]
         self.admission.capacity(
             len(scenarios),
-            startable=self.startable([need(speed, self.costs.estimate(sc)) for sc in scenarios], loads),
+            startable=placement.startable(wanted, loads),
             queued=len(self.queue),
             running=sum(1 for r in self.runs.values() if r.slot is not None and r.status.live),
             committed=sum(x.committed for x in loads),
@@ -261,7 +198,7 @@ class Lifecycle:
             self.broker.open(run.id)
             self.queue.append(run)
             runs.append(run)
-        self.dispatch()
+        placement.dispatch()
         return runs
 
     def cancel(self, run: LiveRun, cause: EndCause = EndCause.CANCELLED, reason: str | None = None) -> None:
@@ -325,113 +262,9 @@ class Lifecycle:
             return False, None
         return True, event
 
-    # --- dispatch -------------------------------------------------------------------------
-
-    def run_cost(self, run: LiveRun) -> float:
-        return run.cost if run.cost is not None else self.costs.estimate(run.scenario)
-
-    def committed(self, run: LiveRun) -> float:
-        """Cores a live run on a worker commits (0 once it has ended)."""
-        if not run.status.live:
-            return 0.0
-        return need(run.speed, self.run_cost(run), run.paused)
-
-    def slot_loads(self) -> list[SlotLoad]:
-        """The ready workers as placement sees them."""
-        out = []
-        for slot in self.pool.slots:
-            if not slot.ready:
-                continue
-            hosted = [self.runs[i] for i in slot.run_ids if i in self.runs]
-            out.append(SlotLoad(slot.index, sum(self.committed(r) for r in hosted), len(slot.run_ids)))
-        return out
-
-    def startable(self, wanted: list[float], loads: list[SlotLoad]) -> int:
-        """How many runs needing ``wanted`` cores would start now (none while runs queue)."""
-        if self.queue:
-            return 0
-        waits = queue_waits(
-            loads, [], wanted, self.settings.worker_load_limit, self.settings.max_runs_per_worker
-        )
-        return sum(1 for w in waits if w == 0.0)
-
-    def dispatch(self) -> None:
-        """Start queued runs, in order, on the workers that have CPU for them."""
-        if self.stopping:
-            return
-        s = self.settings
-        while self.queue:
-            run = self.queue[0]
-            loads = self.slot_loads()
-            index = choose(loads, self.committed(run), s.worker_load_limit, s.max_runs_per_worker)
-            if index is None:
-                break
-            slot = self.pool.slots[index]
-            start = StartRun(
-                run.id, run.scenario_json, run.speed, run.frame_rate, run.paused, s.chunk_budget_s
-            )
-            if not self.pool.send(slot, start):
-                slot.state = "dead"  # that worker is gone; its exit comes separately
-                continue
-            self.queue.popleft()
-            slot.run_ids.add(run.id)
-            slot.state = "busy"
-            run.slot = slot
-            run.queue_info = None
-            run.started = time.time()
-            self._set_status(run, RunStatus.PAUSED if run.paused else RunStatus.RUNNING, started=run.started)
-        for k, run in enumerate(self.queue, start=1):  # the places now; the waits soon
-            if run.queue_info is None or run.queue_info[0] != k:
-                run.queue_info = (k, run.queue_info[1] if run.queue_info else None)
-        if self.queue and (self._queue_timer is None or self._queue_timer.when() > self.loop.time() + 0.2):
-            self._tell_queue_in(0.1)  # at most one estimate per burst of creations and ends
-
-    def _tell_queue_in(self, delay: float) -> None:
-        if self._queue_timer is not None:
-            self._queue_timer.cancel()
-        self._queue_timer = self.loop.call_later(delay, self.tell_queue)
-
-    def tell_queue(self) -> None:
-        """Tell each queued run's watchers its place in line and its wait, when they change
-        (the wait by a second or more); again every second while runs wait."""
-        self._queue_timer = None
-        if not self.queue or self.stopping:
-            return
-        s = self.settings
-        endings = []
-        for run in self.runs.values():
-            if run.slot is None or not run.status.live:
-                continue
-            remaining = None
-            if run.speed != "max" and not run.paused:
-                remaining = max(0.0, run.scenario.duration - run.t) / float(run.speed)
-            endings.append(Ending(run.slot.index, self.committed(run), remaining))
-        queued = list(self.queue)[:1000]  # the rest: their place, no estimate
-        waits = queue_waits(
-            self.slot_loads(),
-            endings,
-            [self.committed(r) for r in queued],
-            s.worker_load_limit,
-            s.max_runs_per_worker,
-        )
-        for k, run in enumerate(self.queue, start=1):
-            wait = waits[k - 1] if k <= len(waits) else None
-            info = (k, None if wait is None else float(round(wait)))
-            told = run.told_queue
-            if (
-                told is None
-                or told[0] != k
-                or (told[1] is None) != (wait is None)
-                or (told[1] is not None and wait is not None and abs(told[1] - wait) >= 1.0)
-            ):
-                run.queue_info = run.told_queue = info
-                payload = StatusPayload(
-                    status=RunStatus.QUEUED, t=run.t, queue_position=info[0], queue_wait_s=info[1]
-                )
-                self.broker.publish(run.id, status_message(run.id, payload))
-            else:
-                run.queue_info = (k, told[1])
-        self._tell_queue_in(1.0)
+    def _started(self, run: LiveRun) -> None:
+        run.started = time.time()
+        self._set_status(run, RunStatus.PAUSED if run.paused else RunStatus.RUNNING, started=run.started)
 
     def _set_status(self, run: LiveRun, status: RunStatus, **extra: Any) -> None:
         run.status = status
@@ -471,7 +304,7 @@ class Lifecycle:
         try:
             if isinstance(msg, Ready):
                 self.supervisor.ready(slot, msg.warmup_s, msg.inherited)
-                self.dispatch()
+                self.placement.dispatch()
                 return
             if isinstance(msg, Ended):
                 self._on_end(slot, msg)
@@ -522,9 +355,9 @@ class Lifecycle:
             run = self.live(run_id)
             if run is not None and run.slot is slot and cost > 0:
                 run.cost = cost
-                self.costs.learn(run.scenario, cost)
+                self.placement.costs.learn(run.scenario, cost)
         if self.queue:
-            self.dispatch()
+            self.placement.dispatch()
 
     def _on_end(self, slot: WorkerSlot, msg: Ended) -> None:
         slot.run_ids.discard(msg.run_id)
@@ -537,7 +370,7 @@ class Lifecycle:
                 self.finalize(run, RunStatus.INTERRUPTED, EndCause.INTERRUPTED, self.interrupted_reason(run))
             else:
                 self.finalize(run, RunStatus(msg.status), msg.end_cause, msg.reason, msg.metrics)
-        self.dispatch()
+        self.placement.dispatch()
 
     def _on_exit(self, slot: WorkerSlot, gen: int, exitcode: int | None) -> None:
         self.supervisor.exited(slot, gen, exitcode)

@@ -154,7 +154,7 @@ class RunService:
         slots = self.pool.slots
         shares = [x for x in (s.cpu_share for s in slots if s.alive) if x is not None]
         return LoadView(
-            committed=round(sum(x.committed for x in self.lifecycle.slot_loads()), 4),
+            committed=round(sum(x.committed for x in self.lifecycle.placement.slot_loads()), 4),
             limit=len(slots) * self.settings.worker_load_limit,
             used=round(sum(shares), 4) if shares else None,
             hosted=sum(len(s.run_ids) for s in slots),

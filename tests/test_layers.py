@@ -181,3 +181,81 @@ def test_the_circle_check_sees_lazy_imports_and_modules_named_in_from_imports():
     scripts = {"scripts.x": "from y import Y\n", "scripts.y": "import x\n"}
     assert circles(import_graph(scripts)) == [["scripts.x", "scripts.y"]]
     assert circles(import_graph({"pkg.a": "from pkg import b\n", "pkg.b": "import os\n"})) == []
+
+
+#: where a private name of another package is allowed: the dashboard's one fenced use of
+#: viser's transport (web.app.viser_transport, behind its version check, issue 21)
+PRIVATE_ALLOWED = {"web/app.py"}
+#: private-looking names that are their library's documented API
+DOCUMENTED = {"os._exit"}  # the exit of a forked child that must not run the parent's handlers
+
+
+def private_uses(package: str, source: str) -> list[str]:
+    """Leading-underscore names of another package or library that ``source`` touches:
+    imported (``from x import _y``, ``x._y``), read as an attribute of anything but
+    ``self``/``cls``, or asked for by ``getattr(o, "_y")``."""
+    found = []
+
+    def private(name: str) -> bool:
+        return name.startswith("_") and not name.startswith("__")
+
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            top = node.module.split(".")[0]
+            if top == package:
+                continue
+            parts = node.module.split(".") + [a.name for a in node.names]
+            if any(private(p) for p in parts):
+                found.append(
+                    f"{node.lineno}: from {node.module} import {', '.join(a.name for a in node.names)}"
+                )
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.split(".")[0] != package and any(private(p) for p in a.name.split(".")):
+                    found.append(f"{node.lineno}: import {a.name}")
+        elif isinstance(node, ast.Attribute) and private(node.attr):
+            if isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"):
+                continue
+            text = ast.unparse(node)
+            if text not in DOCUMENTED:
+                found.append(f"{node.lineno}: {text}")
+        elif (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Name)
+            and node.func.id in ("getattr", "setattr", "hasattr")
+        ):
+            if (
+                len(node.args) > 1
+                and isinstance(node.args[1], ast.Constant)
+                and isinstance(node.args[1].value, str)
+            ):
+                if private(node.args[1].value):
+                    found.append(f"{node.lineno}: {ast.unparse(node)}")
+    return found
+
+
+@pytest.mark.parametrize("package", LAYERS)
+def test_no_module_touches_another_packages_private_names(package):
+    bad = {}
+    for path in sorted((ROOT / package).rglob("*.py")):
+        rel = path.relative_to(ROOT).as_posix()
+        if rel in PRIVATE_ALLOWED:
+            continue
+        uses = private_uses(package, path.read_text())
+        if uses:
+            bad[rel] = uses
+    assert bad == {}
+
+
+def test_the_private_check_sees_imports_attributes_and_getattr():
+    source = (
+        "from sim_core._jit import jit\n"
+        "import numba._helperlib\n"
+        "def f(pool, o):\n"
+        "    self._ok = 1\n"
+        "    n = len(pool._processes)\n"
+        "    return getattr(o, '_secret'), os._exit\n"
+    )
+    uses = private_uses("server", source)
+    assert [u.split(":")[0] for u in uses] == ["1", "2", "5", "6"], uses
+    assert private_uses("sim_core", "from sim_core._jit import jit\n") == []  # its own package
