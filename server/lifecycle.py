@@ -77,6 +77,7 @@ class Lifecycle:
         self.pool = WorkerPool(
             settings.workers,
             warmup=settings.warmup,
+            nice=settings.worker_nice,
             on_message=self.on_message,
             on_exit=self._on_exit,
             on_chunk=self.on_chunk,

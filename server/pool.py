@@ -115,12 +115,14 @@ class WorkerPool:
         size: int,
         *,
         warmup: bool,
+        nice: int = 0,
         on_message: Callable[[WorkerSlot, int, FromWorker], None],
         on_exit: Callable[[WorkerSlot, int, int | None], None],
         on_chunk: Callable[[Chunk], None],
     ):
         self.size = size
         self.warmup = warmup
+        self.nice = nice
         self.on_message = on_message
         self.on_exit = on_exit
         self.on_chunk = on_chunk
@@ -144,7 +146,10 @@ class WorkerPool:
         """
         parent, child = self._ctx.Pipe(duplex=True)
         proc = self._ctx.Process(
-            target=worker.main, args=(child, self.warmup), daemon=True, name=f"auv-ppc-worker-{slot.index}"
+            target=worker.main,
+            args=(child, self.warmup, self.nice),
+            daemon=True,
+            name=f"auv-ppc-worker-{slot.index}",
         )
         proc.start()
         child.close()  # else the parent never sees EOF when the worker dies

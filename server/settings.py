@@ -186,6 +186,17 @@ class Settings(BaseSettings):
         le=10_000,
         description="live runs one worker hosts at most (each holds its recorded series in memory)",
     )
+    worker_nice: int = Field(
+        5,
+        ge=0,
+        le=19,
+        description=(
+            "how much lower the run workers' CPU priority is than the server's (a nice "
+            "increment): when the cores are full, the server's event loop (health, controls, "
+            "the frames it relays) is scheduled first, the simulations a moment later; 0 "
+            "gives them the same priority"
+        ),
+    )
     worker_load_limit: float = Field(
         0.8,
         gt=0,

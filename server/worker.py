@@ -88,8 +88,14 @@ MAX_SLICE_S = 0.005
 STEP_COST_BOUND_S = 10e-6
 
 
-def main(conn: Connection, warmup: bool = True) -> None:
-    """Process entry point."""
+def main(conn: Connection, warmup: bool = True, nice: int = 0) -> None:
+    """Process entry point; ``nice``: how much lower this worker's CPU priority is than the
+    server's (see ``Settings.worker_nice``)."""
+    if nice > 0:
+        try:
+            os.nice(nice)
+        except OSError:  # pragma: no cover - a platform without priorities
+            pass
     # Ctrl-C in a terminal reaches the whole process group: the server decides when we stop
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent()

@@ -89,3 +89,15 @@ def test_workers_are_forked_warm_from_the_forkserver_so_a_replacement_loads_noth
     # its parent is the forkserver, which this process started, not this process
     forkserver = _parent_pid(slot.pid)
     assert forkserver != os.getpid() and _parent_pid(forkserver) == os.getpid()
+
+
+def test_workers_run_at_a_lower_cpu_priority_than_the_server(client):
+    """When the cores are full the event loop (health, controls, relayed frames) must be
+    scheduled before the simulations (Settings.worker_nice, 5 by default)."""
+    service = client.app.state.service
+    wait_ready(client)
+    step = service.settings.worker_nice
+    assert step > 0
+    mine = os.getpriority(os.PRIO_PROCESS, 0)
+    for slot in service.pool.slots:
+        assert os.getpriority(os.PRIO_PROCESS, slot.pid) == min(19, mine + step)
