@@ -229,15 +229,18 @@ class RunService:
         return [await self.get(i) for i in ids]
 
     async def list_runs(self, offset: int = 0, limit: int = 50) -> RunPage:
-        """Stored runs, newest first."""
+        """Stored runs, newest first. The page's views are built on a thread: a page of
+        hundreds of runs is tens of milliseconds of pydantic, which the loop (health,
+        controls, frames) must not wait behind; only the runs still in memory are built here."""
 
-        def read() -> tuple[list[tuple[dict[str, Any], list[str]]], int]:
+        def read() -> tuple[list[tuple[dict[str, Any], list[str]]], list[RunView], int]:
             records, count = self.storage.list_runs(offset, limit)
             members = self.storage.groups_members(sorted({r["group"] for r in records if r["group"]}))
-            return [(r, members.get(r["group"], [])) for r in records], count
+            stored = [(r, members.get(r["group"], [])) for r in records]
+            return stored, [stored_view(r, m) for r, m in stored], count
 
         in_memory = set(self.lifecycle.runs)
-        records, count = await asyncio.to_thread(read)
+        records, views, count = await asyncio.to_thread(read)
         for i, (record, _) in enumerate(records):
             if record["id"] in in_memory and record["id"] not in self.lifecycle.runs:
                 # it ended while the page was read: the read may predate its final record,
@@ -245,7 +248,11 @@ class RunService:
                 final = await asyncio.to_thread(self._read_record, record["id"])
                 if final is not None:
                     records[i] = final
-        return RunPage(data=[self._newest(r) for r in records], count=count, offset=offset, limit=limit)
+                    views[i] = stored_view(*final)
+            run = self.lifecycle.runs.get(record["id"])
+            if run is not None:  # it changed state since it was read: the memory is newer
+                views[i] = self.lifecycle.view(run)
+        return RunPage(data=views, count=count, offset=offset, limit=limit)
 
     async def series(self, run_id: str, keep: int | None = None) -> tuple[RunView, np.ndarray]:
         """A run's view and its recorded rows, (n, len(COLUMNS)) float64: all of them (memory

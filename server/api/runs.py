@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, Depends, Header, Path, Query, Request, Response
@@ -168,11 +169,14 @@ async def list_runs(
     service: ServiceDep,
     offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
-) -> RunsPublic:
+) -> Response:
     page = await service.list_runs(offset, limit)
-    return RunsPublic(
-        data=[public(v, request) for v in page.data], count=page.count, offset=offset, limit=limit
-    )
+
+    def body() -> bytes:  # hundreds of runs' models and JSON: on a thread, not the loop
+        data = [public(v, request) for v in page.data]
+        return RunsPublic(data=data, count=page.count, offset=offset, limit=limit).model_dump_json().encode()
+
+    return Response(await asyncio.to_thread(body), media_type="application/json")
 
 
 @router.get(
