@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import math
 import sqlite3
+import sys
 from collections.abc import Sequence
 
 from fastapi import FastAPI, Request
@@ -38,19 +39,63 @@ def clean_loc(loc: Sequence[int | str]) -> list[int | str]:
     return field_path(parts)
 
 
+def encodable(value: object) -> object:
+    """``value`` with every string made encodable as UTF-8: a lone surrogate (which JSON text
+    can carry, as ``"\\ud800"``) is written as its escape, so the error naming it can be sent."""
+    if isinstance(value, str):
+        return value.encode("utf-8", "backslashreplace").decode("utf-8")
+    if isinstance(value, list | tuple):
+        return [encodable(v) for v in value]
+    if isinstance(value, dict):
+        return {encodable(k): encodable(v) for k, v in value.items()}
+    return value
+
+
+def json_position(doc: object, pos: int) -> str:
+    """Where character ``pos`` of a request body is, as a person finds it in an editor."""
+    if not isinstance(doc, str):
+        return f"character {pos}"
+    line = doc.count("\n", 0, pos) + 1
+    column = pos - (doc.rfind("\n", 0, pos) + 1) + 1
+    return f"line {line}, column {column} (character {pos})"
+
+
+#: why a body that is not JSON could not be read, by what the parser raised (FastAPI says
+#: only "There was an error parsing the body", a 400 that names nothing)
+def unreadable_body(cause: BaseException | None) -> str:
+    if isinstance(cause, UnicodeDecodeError):
+        bad = cause.object[cause.start : cause.start + 1]
+        return f"the body is not valid UTF-8 (byte {cause.start} is {bad!r})"
+    if isinstance(cause, RecursionError):
+        return (
+            "the body is nested too deeply to read (arrays or objects inside each other, about 1,000 levels)"
+        )
+    if isinstance(cause, ValueError) and "digits" in str(cause):
+        return (
+            f"the body holds a number with more than {sys.get_int_max_str_digits()} digits (the most "
+            "an integer may have here)"
+        )
+    return f"the body could not be read as JSON ({type(cause).__name__ if cause else 'unknown error'})"
+
+
 def validation_items(
     exc: ValidationError | RequestValidationError, prefix: tuple[int | str, ...] = ()
 ) -> list[dict[str, object]]:
     items: list[dict[str, object]] = []
+    body = getattr(exc, "body", None)
     for e in exc.errors():
-        item = {"loc": clean_loc(prefix + tuple(e["loc"])), "msg": sentence(e), "type": e["type"]}
+        msg = sentence(e)
+        if e["type"] == "json_invalid" and len(e["loc"]) == 2 and isinstance(e["loc"][1], int):
+            reason = (e.get("ctx") or {}).get("error", "not valid JSON")
+            msg = f"the body is not valid JSON at {json_position(body, e['loc'][1])}: {reason}"
+        item = {"loc": clean_loc(prefix + tuple(e["loc"])), "msg": msg, "type": e["type"]}
         if item not in items:  # a path parameter a dependency shares is checked twice
             items.append(item)
     return items
 
 
 def invalid_response(items: list[dict[str, object]]) -> JSONResponse:
-    return JSONResponse(status_code=422, content={"detail": items})
+    return JSONResponse(status_code=422, content={"detail": encodable(items)})
 
 
 def too_large(limit: int) -> JSONResponse:
@@ -94,11 +139,20 @@ def install(app: FastAPI) -> None:
         """The framework's own errors, in the house shape, naming what was asked."""
         detail = exc.detail
         asked = f"{request.method} {request.url.path[:200]}"
+        if exc.status_code == 400 and detail == "There was an error parsing the body":
+            item: dict[str, object] = {
+                "loc": ["body"],
+                "msg": unreadable_body(exc.__cause__),
+                "type": "json_invalid",
+            }
+            return invalid_response([item])
         if exc.status_code == 404 and detail == "Not Found":
             detail = f"not found: {asked} (no such endpoint)"
         elif exc.status_code == 405 and detail == "Method Not Allowed":
             detail = f"method not allowed: {asked}"
-        return JSONResponse(status_code=exc.status_code, content={"detail": detail}, headers=exc.headers)
+        return JSONResponse(
+            status_code=exc.status_code, content={"detail": encodable(detail)}, headers=exc.headers
+        )
 
     @app.exception_handler(RunError)
     async def _run_error(request: Request, exc: RunError):

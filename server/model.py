@@ -83,7 +83,9 @@ Speed = Annotated[float, Field(ge=0.1, le=1e6)] | Literal["max"]
 
 
 class _In(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # strict: a request's booleans and numbers are JSON's own, never read from strings
+    # ("paused": "yes", "speed": true are refused, naming the field)
+    model_config = ConfigDict(extra="forbid", strict=True)
 
 
 class RunOptions(_In):
@@ -112,7 +114,7 @@ def _partial_gains() -> type[BaseModel]:
         fields[name] = (ann | None, Field(None, description=f.description))  # type: ignore[operator]
     return create_model(
         "GainsUpdate",
-        __config__=ConfigDict(extra="forbid"),
+        __config__=ConfigDict(extra="forbid", strict=True),
         __doc__="Some gains to change (the rest stay); each bounded as in Gains.",
         **fields,
     )

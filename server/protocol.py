@@ -65,7 +65,7 @@ class MessageType(StrEnum):
 
 
 class _ClientMsg(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
     type: str
     id: Annotated[str, Field(max_length=100)] | int | None = None
 

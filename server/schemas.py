@@ -58,7 +58,7 @@ BODY_TAGS = ("run", "scenario")
 
 
 class SpeedUpdate(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
     speed: Speed
 
 

@@ -184,10 +184,14 @@ class Study(_Model):
 
     base: Base
     axes: dict[str, Axis] = Field(default_factory=dict, max_length=32)
-    samples: int = Field(1, ge=1, le=MAX_SAMPLES, description="draws of the random axes per grid point")
-    seed: int = Field(0, ge=0, le=2**63 - 1, description="the study's seed")
+    samples: int = Field(
+        1, strict=True, ge=1, le=MAX_SAMPLES, description="draws of the random axes per grid point"
+    )
+    seed: int = Field(0, strict=True, ge=0, le=2**63 - 1, description="the study's seed")
     vary_seeds: bool = Field(
-        True, description="draw every Scenario seed field not on an axis or in base.set, per sample"
+        True,
+        strict=True,
+        description="draw every Scenario seed field not on an axis or in base.set, per sample",
     )
     name: str = Field("", max_length=200)
 

@@ -48,9 +48,9 @@ class _Model(BaseModel):
 class Param(_Model):
     """A searched value: uniform on [low, high], or log-uniform with ``log``."""
 
-    low: float = Field(allow_inf_nan=False)
-    high: float = Field(allow_inf_nan=False)
-    log: bool = False
+    low: float = Field(strict=True, allow_inf_nan=False)
+    high: float = Field(strict=True, allow_inf_nan=False)
+    log: bool = Field(False, strict=True)
 
     @model_validator(mode="after")
     def _ordered(self) -> Self:
@@ -62,8 +62,8 @@ class Param(_Model):
 
 
 class Limits(_Model):
-    tau_u: float | None = Field(None, gt=0, description="max |tau_u| after 1 s, N")
-    tau_r: float | None = Field(None, gt=0, description="max |tau_r| after 1 s, N m")
+    tau_u: float | None = Field(None, strict=True, gt=0, description="max |tau_u| after 1 s, N")
+    tau_r: float | None = Field(None, strict=True, gt=0, description="max |tau_r| after 1 s, N m")
 
 
 class TuneSpec(_Model):
@@ -71,8 +71,8 @@ class TuneSpec(_Model):
     params: dict[str, Param] = Field(min_length=1, max_length=32)
     objective: Objective = "iae_norm"
     limits: Limits = Limits()
-    trials: int = Field(30, ge=1, le=10_000)
-    seed: int = Field(0, ge=0, le=2**32 - 1)
+    trials: int = Field(30, strict=True, ge=1, le=10_000)
+    seed: int = Field(0, strict=True, ge=0, le=2**32 - 1)
 
     @model_validator(mode="after")
     def _check(self) -> Self:

@@ -197,6 +197,69 @@ def test_generated_run_bodies_never_get_a_5xx(server, body):
         assert isinstance(detail, str) and detail
 
 
+#: bodies that are not JSON a parser can read: a 422 that says where, or why (FastAPI's own
+#: answer was a 400 "There was an error parsing the body" for the last three)
+UNREADABLE = {
+    b'{"preset": "demo-sinusoid",}': "line 1, column 28",
+    b'{"preset":\n  "demo-sinusoid"\n  "speed": 2}': "line 3, column 3",
+    b"[" * 1000 + b"]" * 1000: "nested too deeply",
+    b'{"preset": "demo-sinusoid", "speed": ' + b"9" * 5000 + b"}": "digits",
+    b'{"preset": "\xff\xfe"}': "not valid UTF-8 (byte 12",
+}
+
+
+@pytest.mark.parametrize("body", list(UNREADABLE), ids=lambda b: repr(b[:24]))
+def test_a_body_that_cannot_be_read_gets_a_422_with_where_or_why(server, body):
+    r = server.http.post("/api/runs", content=body, headers={"content-type": "application/json"})
+    assert r.status_code == 422, r.text
+    (item,) = r.json()["detail"]
+    assert item["loc"][0] == "body" and UNREADABLE[body] in item["msg"], item
+
+
+def test_a_key_that_cannot_be_encoded_gets_a_422_naming_it(server):
+    """A lone surrogate is valid JSON text but not UTF-8: the 422 naming it was a 500."""
+    body = b'{"preset": "demo-sinusoid", "overrides": {"\\ud800": 1}}'
+    r = server.http.post("/api/runs", content=body, headers={"content-type": "application/json"})
+    assert r.status_code == 422, r.text
+    (item,) = r.json()["detail"]
+    assert item["loc"] == ["body", "overrides", "\\ud800"], item
+
+
+#: values a lax parser would coerce: a request's booleans and numbers are JSON's own
+COERCED = [
+    ("/api/runs", {"preset": DEMO, "paused": "yes"}, "paused"),
+    ("/api/runs", {"preset": DEMO, "paused": 1}, "paused"),
+    ("/api/runs", {"preset": DEMO, "speed": True}, "speed"),
+    ("/api/runs", {"preset": DEMO, "speed": "2"}, "speed"),
+    ("/api/runs", {"preset": DEMO, "frame_rate": "30"}, "frame_rate"),
+    ("/api/studies", {"base": {"preset": DEMO}, "samples": "10"}, "samples"),
+    ("/api/studies", {"base": {"preset": DEMO}, "seed": "3"}, "seed"),
+    (
+        "/api/tunes",
+        {
+            "scenarios": [{"preset": DEMO}],
+            "params": {"controller.gains.K2": {"low": 1, "high": 2}},
+            "trials": "5",
+        },
+        "trials",
+    ),
+]
+
+
+@pytest.mark.parametrize(("path", "body", "field"), COERCED, ids=[f"{c[0]}:{c[2]}" for c in COERCED])
+def test_strings_and_booleans_are_not_taken_for_numbers(server, path, body, field):
+    r = server.http.post(path, json=body)
+    assert r.status_code == 422, r.text
+    assert any(field in d["loc"] for d in r.json()["detail"]), r.text
+
+
+def test_a_control_body_is_strict_too(server, live_run):
+    r = server.http.post(f"/api/runs/{live_run}/speed", json={"speed": True})
+    assert r.status_code == 422 and "speed" in r.text, r.text
+    r = server.http.post(f"/api/runs/{live_run}/gains", json={"K2": "500"})
+    assert r.status_code == 422 and "K2" in r.text, r.text
+
+
 def test_the_server_logged_no_traceback_of_its_own(server, live_run):
     """Run last in this module: nothing above made the app raise."""
     log = server.log()
