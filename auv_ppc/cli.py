@@ -661,11 +661,16 @@ def cmd_serve(args: argparse.Namespace) -> int:
         settings = settings_from_args(args)
     except ValidationError as exc:
         return _fail([f"serve: {line}" for line in describe(exc)])
-    from server.storage import DatabaseDamaged, check_database
+    from server.storage import DatabaseDamaged, DatabaseUnwritable, Storage, check_database
 
     try:  # before anything starts, so that a bad file is one line and an exit, not a traceback
         warning = check_database(settings.database_path)
-    except DatabaseDamaged as exc:
+        storage = Storage(settings.database_path)  # opened (and migrated) once: may it write?
+        try:
+            storage.open()
+        finally:
+            storage.close()
+    except (DatabaseDamaged, DatabaseUnwritable) as exc:
         return _fail(f"serve: {exc}", 1)
     except sqlite3.Error as exc:
         return _fail(f"serve: cannot read the run database {settings.database_path}: {exc}", 1)

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import queue
 import sqlite3
 import threading
@@ -104,6 +105,19 @@ class DatabaseDamaged(Exception):
         self.path = path
         self.problem = problem
         super().__init__(damage_sentence(path, problem))
+
+
+class DatabaseUnwritable(Exception):
+    """The server user may read the database but not write it (or the files SQLite keeps
+    beside it): one line for the person running the server."""
+
+    def __init__(self, path: Path, problem: str):
+        self.path = path
+        super().__init__(
+            f"the run database {path} cannot be written by this user (uid {os.getuid()}): {problem}; "
+            f"give it write access to the file and to {path.parent} (where SQLite keeps the -wal "
+            "and -shm files), e.g. chown or chmod u+w, or choose another --data-dir"
+        )
 
 
 def damage_sentence(path: Path, problem: str) -> str:
@@ -228,6 +242,8 @@ class Storage:
         except sqlite3.DatabaseError as exc:
             if is_damage(exc):
                 raise DatabaseDamaged(self.path, str(exc)) from None
+            if "readonly" in str(exc) or "read-only" in str(exc):
+                raise DatabaseUnwritable(self.path, str(exc)) from None
             raise
 
     def _migrate(self) -> None:

@@ -229,6 +229,44 @@ def _serve(data_dir: Path) -> subprocess.Popen:
     )
 
 
+#: ``auv-ppc serve`` in a process where SQLite may only read the run database: what a file
+#: owned by another user (mode 644) gives the server user. (As root, which these tests may
+#: run as, a file's mode does not stop a write, so SQLite's own read-only mode stands in.)
+_READ_ONLY_SERVE = """
+import sqlite3, sys
+real = sqlite3.connect
+def read_only(path, *args, **kwargs):
+    if str(path).endswith("runs.sqlite3"):
+        kwargs.pop("uri", None)
+        return real(f"file:{path}?mode=ro", *args, uri=True, **kwargs)
+    return real(path, *args, **kwargs)
+sqlite3.connect = read_only
+from auv_ppc.cli import main
+sys.exit(main(["serve", "--port", "0", "--data-dir", sys.argv[1]]))
+"""
+
+
+def test_serve_on_a_database_it_cannot_write_says_one_line_and_exits_non_zero(tmp_path):
+    """Before: a traceback ending in sqlite3.OperationalError from storage._migrate, exit 3."""
+    data = tmp_path / "data"
+    data.mkdir()
+    _filled(data / "runs.sqlite3")
+    proc = subprocess.run(
+        [sys.executable, "-c", _READ_ONLY_SERVE, str(data)],
+        cwd=ROOT,
+        env={**os.environ, "AUV_PPC_WORKERS": "1", "AUV_PPC_DASHBOARD": "false"},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 1, (proc.returncode, proc.stderr[-2000:])
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and proc.stdout == "", proc.stderr[-2000:]
+    path = data / "runs.sqlite3"
+    assert lines[0].startswith(f"auv-ppc: serve: the run database {path} cannot be written"), lines
+    assert "readonly" in lines[0] and "--data-dir" in lines[0], lines
+
+
 def test_serve_on_a_damaged_file_says_one_line_and_exits_non_zero(tmp_path):
     """Before: a 40-line traceback naming no file, after the "open http://..." line."""
     data = tmp_path / "data"
