@@ -12,12 +12,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from server.model import Speed
 from sim_core.scenario import Gains
 
 PAPER_GAINS = Gains()  # the Section 4.1 values are the model's defaults
 
 #: playback speeds offered, simulated seconds per wall-clock second ("max": unpaced)
-SPEEDS: dict[str, float | str] = {
+SPEEDS: dict[str, Speed] = {
     "0.25x": 0.25,
     "0.5x": 0.5,
     "1x": 1.0,
