@@ -145,6 +145,41 @@ def changes_text(found: list[tuple[str, Any, Any]]) -> str:
     return ", ".join(f"{_short(path)} = {_value_text(value)}" for path, _, value in found)
 
 
+#: characters that start a formula in a spreadsheet cell (OWASP, "CSV injection")
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+
+
+def _escape_controls(text: str) -> str:
+    """``text`` on one line: a backslash, and every control or line-separating character
+    (C0, DEL, C1, U+2028/2029), as its backslash escape (``\\n``, ``\\x1b``, ``\\u2028``)."""
+    out = []
+    for ch in text:
+        o = ord(ch)
+        if ch == "\\":
+            out.append("\\\\")
+        elif ch in "\n\r\t":
+            out.append({"\n": "\\n", "\r": "\\r", "\t": "\\t"}[ch])
+        elif o < 0x20 or 0x7F <= o < 0xA0:
+            out.append(f"\\x{o:02x}")
+        elif o in (0x2028, 0x2029):
+            out.append(f"\\u{o:04x}")
+        else:
+            out.append(ch)
+    return "".join(out)
+
+
+def safe_comment(text: str) -> str:
+    """One metadata line of a CSV, safe to open anywhere: on one line (controls escaped), so
+    it cannot end the comment and write rows of its own, and with every cell a spreadsheet
+    would split it into (at its commas) that starts like a formula prefixed by ``'``."""
+    cells = _escape_controls(text).split(",")
+    for i in range(1, len(cells)):
+        body = cells[i].lstrip(" ")
+        if body.startswith(FORMULA_STARTS):
+            cells[i] = cells[i][: len(cells[i]) - len(body)] + "'" + body
+    return ",".join(cells)
+
+
 def csv_metadata(scenario: Scenario, events: list[dict[str, Any]] | tuple[()] = ()) -> list[str]:
     """The commented lines a CSV of a run starts with (each "# key: value"): the scenario
     and its law, what differs from its preset (with the preset's value), and the control
@@ -162,4 +197,4 @@ def csv_metadata(scenario: Scenario, events: list[dict[str, Any]] | tuple[()] = 
         elif e.get("speed") is not None:
             what += f" {_value_text(e['speed'])}"
         lines.append(f"# event: t = {float(e.get('t', float('nan'))):.3f} s: {what}")
-    return lines
+    return [safe_comment(line) for line in lines]

@@ -10,17 +10,21 @@ and the documented close code. The server's log has no traceback of ours at the 
 from __future__ import annotations
 
 import asyncio
+import io
 import json
 
 import httpx
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
 
+from sim_core.simulate import COLUMNS
+
 from . import hostile_inputs as corpus
-from .conftest import DEMO, ServerProcess
+from .conftest import DEMO, ServerProcess, wait_status
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
@@ -258,6 +262,25 @@ def test_a_control_body_is_strict_too(server, live_run):
     assert r.status_code == 422 and "speed" in r.text, r.text
     r = server.http.post(f"/api/runs/{live_run}/gains", json={"K2": "500"})
     assert r.status_code == 422 and "K2" in r.text, r.text
+
+
+def test_a_run_name_cannot_write_rows_or_formulas_into_its_csv(server):
+    """Issue 25 item 10: the name was written raw after ``# scenario:``, so every export of
+    the run carried the fake rows and the formula."""
+    name = 'evil\nt,x,y\n0,=HYPERLINK("http://attacker.invalid"),1'
+    body = {"preset": DEMO, "overrides": {"name": name, "duration": 0.2}, "speed": "max"}
+    r = server.http.post("/api/runs", json=body)
+    assert r.status_code == 201, r.text
+    run_id = r.json()["id"]
+    wait_status(server.http, run_id, "finished")
+    text = server.http.get(f"/api/runs/{run_id}/data.csv").text
+    lines = text.splitlines()
+    header = lines.index(",".join(COLUMNS))
+    assert all(line.startswith("# ") for line in lines[:header]), lines[:header]
+    assert lines[0] == '# scenario: evil\\nt,x,y\\n0,\'=HYPERLINK("http://attacker.invalid"),1', lines[0]
+    rows = np.loadtxt(io.StringIO(text), delimiter=",", comments="#", skiprows=header + 1)
+    assert rows.shape == (21, len(COLUMNS))  # 0.2 s at 100 Hz, both ends: only the run's rows
+    server.http.delete(f"/api/runs/{run_id}")
 
 
 def test_the_server_logged_no_traceback_of_its_own(server, live_run):
