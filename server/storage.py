@@ -54,6 +54,7 @@ import numpy as np
 
 from server.model import LIVE_STATUSES, EndCause, RunStatus
 from sim_core.simulate import COLUMNS
+from studies.files import private_database
 
 log = logging.getLogger("auv_ppc.storage")
 
@@ -233,7 +234,7 @@ class Storage:
 
     def open(self) -> None:
         """Check the file (DatabaseDamaged if it is damaged), then migrate it if need be."""
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        private_database(self.path)
         warning = check_database(self.path)
         if warning:
             log.warning("%s", warning)

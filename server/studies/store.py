@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from server.studies.views import JobKind, JobStatus, TrialView
+from studies.files import private_database
 from studies.tune import TuneSpec
 
 log = logging.getLogger("auv_ppc.studies")
@@ -95,7 +96,7 @@ class ServerStore:
 
     def open(self) -> None:
         """Create or migrate the tables (once, as the service starts)."""
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        private_database(self.path)
         db = sqlite3.connect(self.path, timeout=TIMEOUT_S, isolation_level=None)
         try:
             db.execute("BEGIN IMMEDIATE")  # one migrating process at a time

@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import io
 import json
+import stat
 
 import httpx
 import numpy as np
@@ -43,6 +44,7 @@ def test_the_corpus_is_large_and_its_cases_distinct():
 def server(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("hostile")
     s = ServerProcess(tmp / "data", tmp / "server.log", workers=1, dashboard="false", log_level="warning")
+    s.data_dir = tmp / "data"
     s.wait_ready()
     yield s
     s.stop()
@@ -281,6 +283,22 @@ def test_a_run_name_cannot_write_rows_or_formulas_into_its_csv(server):
     rows = np.loadtxt(io.StringIO(text), delimiter=",", comments="#", skiprows=header + 1)
     assert rows.shape == (21, len(COLUMNS))  # 0.2 s at 100 Hz, both ends: only the run's rows
     server.http.delete(f"/api/runs/{run_id}")
+
+
+def test_the_data_directory_and_its_databases_are_the_server_users_alone(server, live_run):
+    """Issue 25 item 13: the data directory was created 755 and the databases 644, readable
+    by every local user (runs, studies and the hashes of control tokens)."""
+    r = server.http.post(
+        "/api/studies", json={"base": {"preset": DEMO, "set": {"duration": 0.2}}, "samples": 1}
+    )
+    assert r.status_code in (201, 202), r.text
+    data = server.data_dir
+    assert stat.S_IMODE(data.stat().st_mode) == 0o700
+    files = sorted(p for p in data.iterdir() if p.is_file())
+    names = {p.name for p in files}
+    assert {"runs.sqlite3", "runs.sqlite3-wal", "studies.sqlite3"} <= names, names
+    modes = {p.name: oct(stat.S_IMODE(p.stat().st_mode)) for p in files}
+    assert all(m == "0o600" for m in modes.values()), modes
 
 
 def test_the_server_logged_no_traceback_of_its_own(server, live_run):
