@@ -611,14 +611,16 @@ def with_token(settings: Settings) -> tuple[Settings, bool]:
     return settings.model_copy(update={"token": secrets.token_urlsafe(32)}), True
 
 
-def start_url(settings: Settings, port: int) -> str:
-    """The URL to open: with ``?token=`` when the server has one (it becomes a cookie)."""
+def start_url(settings: Settings, port: int, show_token: bool = True) -> str:
+    """The URL to open: with ``?token=`` when the server has one (it becomes a cookie). With
+    ``show_token`` false, a placeholder stands for it: a token the person gave is not written
+    to the log (they have it); one generated for them is, as that is their one way to learn it."""
     from urllib.parse import quote
 
     url = open_url(settings.host, port)
-    return (
-        f"{url}?token={quote(settings.token, safe='')}" if settings.token_required and settings.token else url
-    )
+    if not (settings.token_required and settings.token):
+        return url
+    return f"{url}?token={quote(settings.token, safe='') if show_token else 'YOUR_TOKEN'}"
 
 
 def _listen(host: str, port: int) -> socket.socket:
@@ -696,9 +698,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     everywhere = " on every interface" if settings.host in ("", "0.0.0.0", "::") else ""
     token = ""
     if settings.token_required:
-        token = "; a new token, generated" if generated else "; the token given"
+        token = "; a new token, generated" if generated else "; YOUR_TOKEN: the token you gave"
     _say(
-        f"open {start_url(settings, port)}{everywhere}  "
+        f"open {start_url(settings, port, show_token=generated)}{everywhere}  "
         f"(data in {settings.data_dir}; {settings.workers} workers warming up{token})"
     )
     config = uvicorn.Config(
@@ -709,6 +711,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
         ws_max_size=max(4 * settings.max_ws_message_bytes, 1 << 20),
         timeout_graceful_shutdown=5,
     )
+    from server import redact
+
+    redact.install()  # after uvicorn's Config, which sets its loggers up
     server = uvicorn.Server(config)
     try:
         server.run(sockets=[sock])

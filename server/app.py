@@ -23,7 +23,7 @@ from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
 
-from server import __version__, errors
+from server import __version__, errors, redact
 from server.api import compare, health, presets, runs, ws
 from server.api import studies as studies_api
 from server.connection import KeepTransport
@@ -176,6 +176,7 @@ def create_app(settings: Settings | None = None, extensions: Sequence[Extension]
     settings = settings or Settings()
     check_token(settings)  # a server that needs a token and has none would refuse everyone
     logging.getLogger("auv_ppc").setLevel(settings.log_level.upper())
+    redact.install()  # no token in any log line (uvicorn's access log prints queries)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
