@@ -94,17 +94,18 @@ class CreationRate:
 class Slots:
     """At most ``limit`` holders at once (the concurrent exports); refused beyond."""
 
-    def __init__(self, limit: int, setting: str, what: str):
+    def __init__(self, limit: int, setting: str, what: str, doing: str = "streaming"):
         self.limit = limit
         self.setting = setting
         self.what = what
+        self.doing = doing  # what a holder does, for the refusal's sentence
         self.held = 0
 
     def acquire(self) -> Callable[[], None]:
         """Take a slot (LimitExceeded if none is free); returns its release, safe to call twice."""
         if self.held >= self.limit:
             raise LimitExceeded(
-                f"the server is streaming {self.held} {self.what} already, the most it allows at once "
+                f"the server is {self.doing} {self.held} {self.what} already, the most it allows at once "
                 f"({self.setting} = {self.limit}); try again in a few seconds",
                 limit=self.setting,
                 retry_after=2.0,

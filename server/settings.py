@@ -268,6 +268,32 @@ class Settings(BaseSettings):
         description="rows an export or a replay reads from storage at a time (its memory: ~160 B a row)",
     )
 
+    # --- shared outputs: videos, replay files, summaries (web.share) --------------------
+    max_concurrent_renders: int = Field(
+        1,
+        ge=1,
+        le=64,
+        description=(
+            "videos, replay files and run summaries drawn at once (each on a thread of its own, "
+            "off the event loop); beyond, a 429 (one already cached is served at once)"
+        ),
+    )
+    max_video_frames: int = Field(
+        18_000,
+        ge=1,
+        le=1_000_000,
+        description="frames one video may have ((to - from) / speed x fps); beyond, a 422",
+    )
+    render_cache_mb: float = Field(
+        512.0,
+        ge=0,
+        le=2**24,
+        description=(
+            "disk the rendered outputs may use in DATA_DIR/renders, MiB; beyond, the least recently "
+            "served are deleted (0: none is kept)"
+        ),
+    )
+
     # --- disk -------------------------------------------------------------------------
     max_storage_mb: float = Field(
         2048.0, gt=0, le=2**24, description="storage quota: the database's pages in use, MiB"
@@ -387,6 +413,11 @@ class Settings(BaseSettings):
     @property
     def database_path(self) -> Path:
         return Path(self.data_dir) / "runs.sqlite3"
+
+    @property
+    def render_cache_dir(self) -> Path:
+        """Where rendered videos, replay files and summaries are kept (web.share)."""
+        return Path(self.data_dir) / "renders"
 
     @property
     def study_database_path(self) -> Path:
