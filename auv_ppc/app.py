@@ -1,4 +1,4 @@
-"""The app assembly: the run service with the dashboard mounted on it."""
+"""The app assembly: the run service with the dashboard and the shared outputs mounted on it."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from server.model import HealthView
 from server.service import RunService
 from server.settings import Settings
 from web.app import Dashboard
+from web.share.api import Sharing
 
 
 class ReadyNotice:
@@ -42,11 +43,12 @@ class ReadyNotice:
 def build_app(
     settings: Settings | None = None, on_ready: Callable[[HealthView], None] | None = None
 ) -> FastAPI:
-    """The service, and the dashboard at ``/`` unless ``settings.dashboard`` is off;
+    """The service, the shared outputs of its runs (videos, replay files, summaries:
+    :mod:`web.share`), and the dashboard at ``/`` unless ``settings.dashboard`` is off;
     ``on_ready(health)`` is called once every worker is first ready (after the dashboard
     has started, so the page works by then)."""
     settings = settings or Settings()
-    extensions: list[Extension] = []
+    extensions: list[Extension] = [Sharing()]
     if settings.dashboard:
         extensions.append(Dashboard(port=settings.dashboard_port))
     if on_ready is not None:
