@@ -55,6 +55,8 @@ examples:
   auv-ppc reproduce --quick --out-dir /tmp/repro # the report's pipeline on 50 s runs
   auv-ppc robustness --quick --out-dir /tmp/rob  # the robustness report's pipeline, small
   auv-ppc health                                 # exit 0 once a running serve is ready
+  auv-ppc video RUN_ID --from 0 --to 60 -o run.mp4   # a stored run as a video (or .gif)
+  auv-ppc replay-html RUN_ID -o run.html         # its 3D scene, replayed offline from one file
 
 `auv-ppc COMMAND --help` describes each command's options."""
 
@@ -344,8 +346,9 @@ class _StudyProgress:
     REDRAW_S = 0.2  # s of wall time between redraws on a terminal
     BAR = 20
 
-    def __init__(self, stream: IO[str] | None = None):
+    def __init__(self, stream: IO[str] | None = None, unit: str = "samples"):
         self.stream = stream if stream is not None else sys.stderr
+        self.unit = unit  # what is counted: "samples" of a study, "frames" of a video
         self.tty = self.stream.isatty()
         self.t0 = time.perf_counter()
         self.first = 0  # samples stored before this run
@@ -364,7 +367,9 @@ class _StudyProgress:
         ran = done - self.first
         eta = f"  eta {wall / ran * (total - done):.0f} s" if 0 < ran and done < total else ""
         bar = "#" * int(self.BAR * frac)
-        return f"[{bar:<{self.BAR}}] {done} / {total} samples  {100 * frac:3.0f} %  wall {wall:.1f} s{eta}"
+        return (
+            f"[{bar:<{self.BAR}}] {done} / {total} {self.unit}  {100 * frac:3.0f} %  wall {wall:.1f} s{eta}"
+        )
 
     def update(self, done: int, total: int, force: bool = False) -> None:
         if self.tty:
@@ -757,6 +762,96 @@ class _Help(argparse.RawDescriptionHelpFormatter):
 
     def __init__(self, prog: str):
         super().__init__(prog, max_help_position=30)
+
+
+# --- shared outputs: a video, a replay file ------------------------------------------------------
+
+
+def run_data_dir(args: argparse.Namespace) -> Path:
+    """``--data-dir``, else ``AUV_PPC_DATA_DIR``, else the run service's default: the
+    directory of the run database ``runs.sqlite3``."""
+    from server.settings import default_data_dir
+
+    return Path(args.data_dir or os.environ.get("AUV_PPC_DATA_DIR") or default_data_dir())
+
+
+#: the service's query parameters as the CLI's options are spelled
+_OPTION_NAMES = {
+    "from": "--from",
+    "to": "--to",
+    "fps": "--fps",
+    "speed": "--speed",
+    "width": "--size",
+    "height": "--size",
+}
+
+
+def _refused(command: str, exc: Exception) -> int:
+    """Exit 2 with the sentence of a refusal (no such run, not ended, an option out of range)."""
+    from server.exceptions import InvalidInput
+
+    if isinstance(exc, InvalidInput):
+        lines = [
+            f"{command}: {_OPTION_NAMES.get(str(loc[-1]), str(loc[-1])) + ': ' if loc else ''}{msg}"
+            for loc, msg in exc.errors
+        ]
+        return _fail(lines)
+    return _fail(f"{command}: {exc}")
+
+
+def cmd_video(args: argparse.Namespace) -> int:
+    from server.exceptions import RunError
+    from web.share.source import read_stored, video_options
+    from web.share.video import render_video
+
+    out = Path(args.out)
+    fmt = args.format or out.suffix.lstrip(".").lower()
+    if fmt not in ("mp4", "gif"):
+        return _fail(f"video: --format must be mp4 or gif (or -o FILE ending in .mp4 or .gif; got {fmt!r})")
+    m = re.fullmatch(r"(\d+)x(\d+)", args.size or "")
+    if m is None:
+        return _fail(f"video: --size must be WIDTHxHEIGHT in pixels, e.g. 1280x720 (got {args.size!r})")
+    raw = {"from": args.t_from, "to": args.t_to, "fps": args.fps, "speed": args.speed}
+    raw |= {"width": int(m.group(1)), "height": int(m.group(2)), "format": fmt}
+    try:
+        options = video_options(raw, prefix=())
+        shared = read_stored(run_data_dir(args), args.run_id)
+        n = len(options.times(max(r.t_end for r in shared)))
+    except RunError as exc:
+        return _refused("video", exc)
+    bar = _StudyProgress(unit="frames")
+    if args.progress:
+        bar.start(0, n)
+    t0 = time.perf_counter()
+    try:
+        render_video(
+            shared, options, out, (lambda done, total: bar.update(done, total)) if args.progress else None
+        )
+    finally:
+        bar.close()
+    _say(f"video: {out} ({n} frames, {out.stat().st_size / 1e6:.1f} MB, {time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+def cmd_replay_html(args: argparse.Namespace) -> int:
+    from server.exceptions import RunError
+    from web.share.replay_html import replay_html
+    from web.share.source import bounded, read_stored
+
+    out = Path(args.out)
+    try:
+        fps = bounded("replay_fps", args.fps, ("fps",))
+        shared = read_stored(run_data_dir(args), args.run_id)
+    except RunError as exc:
+        return _refused("replay-html", exc)
+    t0 = time.perf_counter()
+    text = replay_html(shared, fps)
+    out.write_text(text, encoding="utf-8")
+    _say(
+        f"replay-html: {out} ({len(text.encode()) / 1e6:.1f} MB, {time.perf_counter() - t0:.1f} s); "
+        "open it in a browser"
+    )
+    return 0
 
 
 #: ``sub.add_parser`` of an argparse subcommand group: each command's function takes it
@@ -1210,6 +1305,93 @@ def _add_health(add: AddParser) -> None:
     p.set_defaults(func=cmd_health)
 
 
+def _run_data_dir_option(p: argparse.ArgumentParser) -> None:
+    from server.settings import default_data_dir
+
+    p.add_argument(
+        "--data-dir",
+        default=None,
+        metavar="DIR",
+        help=(
+            "directory of the run database runs.sqlite3, as `serve --data-dir` (default: "
+            f"AUV_PPC_DATA_DIR if set, else {default_data_dir()})"
+        ),
+    )
+
+
+def _add_video(add: AddParser) -> None:
+    p = add(
+        "video",
+        formatter_class=_Help,
+        help="a stored run as an MP4 or GIF video (the plane, the funnels, the caption)",
+        description=(
+            "Draw a stored run (an ended one; a run of a compare pair with its partner) as a "
+            "video: the plane from above (vehicle, reference, funnel region coloured by margin, "
+            "trail), e_x, e_y and e_psi inside their bounds, the scenario, runs, simulated time "
+            "and speed; at a divergence its plain sentence. Reads the run database of --data-dir "
+            "(no server needed); GET /api/runs/ID/video.mp4 is the same over the API."
+        ),
+    )
+    p.add_argument("run_id", metavar="RUN_ID", help="the run's id (GET /api/runs lists them)")
+    p.add_argument("-o", "--out", required=True, metavar="FILE", help="the video to write (.mp4 or .gif)")
+    p.add_argument(
+        "--from", dest="t_from", type=float, default=None, metavar="S", help="start, simulated s (default: 0)"
+    )
+    p.add_argument(
+        "--to",
+        dest="t_to",
+        type=float,
+        default=None,
+        metavar="S",
+        help="end, simulated s (default: the run's end)",
+    )
+    p.add_argument(
+        "--fps", type=float, default=None, help="frames per second of video, 1 .. 60 (default: 30)"
+    )
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=None,
+        help="simulated seconds per second of video, 0.1 .. 100 (default: 1)",
+    )
+    p.add_argument("--size", default="1280x720", metavar="WxH", help="pixels (default: %(default)s)")
+    p.add_argument("--format", choices=("mp4", "gif"), default=None, help="default: from the extension of -o")
+    p.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="frames drawn on stderr: a bar on a terminal, else a line per tenth (default: on)",
+    )
+    _run_data_dir_option(p)
+    p.set_defaults(func=cmd_video)
+
+
+def _add_replay_html(add: AddParser) -> None:
+    from web.share.replay_html import DEFAULT_FPS
+
+    p = add(
+        "replay-html",
+        formatter_class=_Help,
+        help="a stored run as one HTML file that replays its 3D scene offline",
+        description=(
+            "Record a stored run's 3D scene (vehicle, reference, funnel region, trail) with "
+            "viser's scene serializer into one self-contained HTML file, with play, pause and a "
+            "time slider; it opens from disk in a browser, with no server or network. GET "
+            "/api/runs/ID/replay.html is the same over the API."
+        ),
+    )
+    p.add_argument("run_id", metavar="RUN_ID", help="the run's id")
+    p.add_argument("-o", "--out", required=True, metavar="FILE", help="the HTML file to write")
+    p.add_argument(
+        "--fps",
+        type=float,
+        default=DEFAULT_FPS,
+        help="frames per simulated second the file holds, 1 .. 30 (default: %(default)s)",
+    )
+    _run_data_dir_option(p)
+    p.set_defaults(func=cmd_replay_html)
+
+
 #: the commands in the order ``auv-ppc --help`` lists them
 COMMANDS = (
     _add_presets,
@@ -1220,6 +1402,8 @@ COMMANDS = (
     _add_robustness,
     _add_serve,
     _add_health,
+    _add_video,
+    _add_replay_html,
 )
 
 
