@@ -18,6 +18,7 @@ BENCHES = {
     "attacks": "the shared-server attacks, tried on two real servers",
     "tabs": "one dashboard tab, no browser: click to first frame, bytes sent",
     "web": "the dashboard in headless chromium: load, Run, gain latency",
+    "share": "a run's video (MP4, GIF), replay.html: time, size, first frame",
 }
 
 
