@@ -285,56 +285,46 @@ def _file(path: Path, media_type: str, filename: str) -> FileResponse:
 def build_router(sharing: Sharing) -> APIRouter:
     router = APIRouter(prefix="/api/runs", tags=["sharing"])
 
-    async def video(run_id: str, fmt: str, **query: float | None) -> FileResponse:
-        options = video_options({**query, "format": fmt})  # 422 before anything is read
-        path = await sharing.running().video(run_id, options)
-        return _file(path, MEDIA_TYPES[fmt], f"run-{run_id}.{fmt}")
+    def add_video(fmt: str, summary: str, doc: str) -> None:
+        """``/{run_id}/video.{fmt}``: one endpoint per format, the same query."""
 
-    @router.get(
-        "/{run_id}/video.mp4",
-        response_class=FileResponse,
-        responses={200: {"content": {"video/mp4": {}}}, **_REFUSALS},
-        summary="The run as an MP4 video (H.264)",
-    )
-    async def video_mp4(
-        run_id: RunId,
-        t_from: From = None,
-        to: To = None,
-        fps: Fps = None,
-        speed: Speed = None,
-        width: Width = None,
-        height: Height = None,
-    ) -> FileResponse:
-        """The plane seen from above (vehicle, reference, funnel region, trail), e_x, e_y and
-        e_psi in their bounds, and a caption (scenario, runs, simulated time, speed); a run of
-        a compare pair is drawn with its partner."""
-        return await video(
-            run_id,
-            "mp4",
-            **{"from": t_from, "to": to, "fps": fps, "speed": speed, "width": width, "height": height},
+        async def endpoint(
+            run_id: RunId,
+            t_from: From = None,
+            to: To = None,
+            fps: Fps = None,
+            speed: Speed = None,
+            width: Width = None,
+            height: Height = None,
+        ) -> FileResponse:
+            query = {"from": t_from, "to": to, "fps": fps, "speed": speed, "width": width, "height": height}
+            options = video_options({**query, "format": fmt})  # 422 before anything is read
+            path = await sharing.running().video(run_id, options)
+            return _file(path, MEDIA_TYPES[fmt], f"run-{run_id}.{fmt}")
+
+        endpoint.__doc__ = doc
+        router.add_api_route(
+            f"/{{run_id}}/video.{fmt}",
+            endpoint,
+            methods=["GET"],
+            name=f"video_{fmt}",
+            response_class=FileResponse,
+            responses={200: {"content": {MEDIA_TYPES[fmt]: {}}}, **_REFUSALS},
+            summary=summary,
         )
 
-    @router.get(
-        "/{run_id}/video.gif",
-        response_class=FileResponse,
-        responses={200: {"content": {"image/gif": {}}}, **_REFUSALS},
-        summary="The run as an animated GIF",
+    add_video(
+        "mp4",
+        "The run as an MP4 video (H.264)",
+        "The plane seen from above (vehicle, reference, funnel region, trail), e_x, e_y and e_psi "
+        "in their bounds, and a caption (scenario, runs, simulated time, speed); a run of a "
+        "compare pair is drawn with its partner.",
     )
-    async def video_gif(
-        run_id: RunId,
-        t_from: From = None,
-        to: To = None,
-        fps: Fps = None,
-        speed: Speed = None,
-        width: Width = None,
-        height: Height = None,
-    ) -> FileResponse:
-        """The same frames as the MP4, as a GIF (larger: for places that take no video)."""
-        return await video(
-            run_id,
-            "gif",
-            **{"from": t_from, "to": to, "fps": fps, "speed": speed, "width": width, "height": height},
-        )
+    add_video(
+        "gif",
+        "The run as an animated GIF",
+        "The same frames as the MP4, as a GIF (larger: for places that take no video).",
+    )
 
     @router.get(
         "/{run_id}/replay.html",
