@@ -1332,8 +1332,10 @@ def _add_video(add: AddParser) -> None:
             "(no server needed); GET /api/runs/ID/video.mp4 is the same over the API."
         ),
     )
-    p.add_argument("run_id", metavar="RUN_ID", help="the run's id (GET /api/runs lists them)")
-    p.add_argument("-o", "--out", required=True, metavar="FILE", help="the video to write (.mp4 or .gif)")
+    p.add_argument("run_id", metavar="RUN_ID", help="the run's id (required; GET /api/runs lists them)")
+    p.add_argument(
+        "-o", "--out", required=True, metavar="FILE", help="the video to write, .mp4 or .gif (required)"
+    )
     p.add_argument(
         "--from", dest="t_from", type=float, default=None, metavar="S", help="start, simulated s (default: 0)"
     )
@@ -1380,8 +1382,8 @@ def _add_replay_html(add: AddParser) -> None:
             "/api/runs/ID/replay.html is the same over the API."
         ),
     )
-    p.add_argument("run_id", metavar="RUN_ID", help="the run's id")
-    p.add_argument("-o", "--out", required=True, metavar="FILE", help="the HTML file to write")
+    p.add_argument("run_id", metavar="RUN_ID", help="the run's id (required)")
+    p.add_argument("-o", "--out", required=True, metavar="FILE", help="the HTML file to write (required)")
     p.add_argument(
         "--fps",
         type=float,

@@ -111,6 +111,9 @@ OPTIONS = {
     # its subcommands' options: tests/studies/test_cli_study.py
     "study": ["run", "show", "sample"],
     "tune": ["SPEC.json", "--trials", "--out", "--workers", "--progress", "--no-progress"],
+    # their refusals and outputs: tests/server/test_share.py
+    "video": ["RUN_ID", "--out", "--from", "--to", "--fps", "--speed", "--size", "--format", "--data-dir"],
+    "replay-html": ["RUN_ID", "--out", "--fps", "--data-dir"],
 }
 
 
