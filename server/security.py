@@ -37,6 +37,9 @@ from __future__ import annotations
 import hmac
 import json
 import logging
+import math
+import time
+from collections import deque
 from collections.abc import Awaitable, Callable, MutableMapping
 from typing import Any
 from urllib.parse import parse_qsl, urlencode, urlsplit
@@ -150,6 +153,47 @@ def check_token(settings: Settings) -> None:
         )
 
 
+class BadTokens:
+    """Wrong tokens per address over the last minute: past ``limit``, that address is held
+    off (every token check of it refused, the right token too, so a guess cannot be told
+    right) until its oldest wrong try is a minute old."""
+
+    WINDOW_S = 60.0
+
+    def __init__(self, limit: int, clock: Callable[[], float] = time.monotonic):
+        self.limit = limit
+        self.clock = clock
+        self._tries: dict[str, deque[float]] = {}
+
+    def _recent(self, address: str, now: float) -> deque[float]:
+        tries = self._tries.get(address)
+        if tries is None:
+            return deque()
+        while tries and tries[0] <= now - self.WINDOW_S:
+            tries.popleft()
+        if not tries:
+            del self._tries[address]
+        return tries
+
+    def held_off(self, address: str) -> float | None:
+        """Seconds until ``address`` may try again, or None if it may now."""
+        now = self.clock()
+        tries = self._recent(address, now)
+        if len(tries) < self.limit:
+            return None
+        return tries[-self.limit] + self.WINDOW_S - now
+
+    def wrong(self, address: str) -> None:
+        now = self.clock()
+        self._recent(address, now)
+        tries = self._tries.setdefault(address, deque())
+        tries.append(now)
+        while len(tries) > self.limit:  # what decides the wait is the last ``limit`` tries
+            tries.popleft()
+        if len(self._tries) > 100_000:  # a flood of addresses: forget the oldest
+            self._tries.pop(next(iter(self._tries)))
+
+
 class Guard:
     """ASGI middleware: Host, token, Origin and content-type checks (module docstring).
 
@@ -163,6 +207,7 @@ class Guard:
         check_token(settings)
         self.token = settings.token if settings.token_required else None
         self.admin_token = settings.admin_token
+        self.bad_tokens = BadTokens(settings.max_bad_tokens_per_minute)
         bind = settings.host.strip().strip("[]").lower()
         extra = [h.strip().lower() for h in settings.allowed_hosts if h.strip()]
         self.any_host = "*" in extra or (bind in ANY_HOSTS and not extra)
@@ -210,6 +255,11 @@ class Guard:
         path = scope.get("path", "")
         token = presented_token(scope)
         admin = self.admin_token is not None and same_secret(token, self.admin_token)
+        if self.token is not None and path not in OPEN_PATHS:
+            address = scope["client"][0] if scope.get("client") else "unknown"
+            wait = self.bad_tokens.held_off(address)
+            if wait is not None:
+                return await self._held_off(scope, receive, send, address, wait)
         if self.token is not None:
             if kind == "http" and path == START_PATH and method in ("GET", "HEAD"):
                 query = _query(scope)
@@ -219,6 +269,8 @@ class Guard:
             if not admin:
                 entered = same_secret(token, self.token)
                 if not entered and path not in OPEN_PATHS:
+                    if token is not None:
+                        self.bad_tokens.wrong(scope["client"][0] if scope.get("client") else "unknown")
                     return await deny(
                         scope, receive, send, 401, self._unauthorized(scope, token), bearer=True
                     )
@@ -255,6 +307,18 @@ class Guard:
         scope[_ADMIN_KEY] = admin
         await self.app(scope, receive, send)
 
+    async def _held_off(self, scope: Scope, receive: Receive, send: Send, address: str, wait: float) -> None:
+        limit = self.bad_tokens.limit
+        await deny(
+            scope,
+            receive,
+            send,
+            429,
+            f"token: {limit} wrong tokens came from address {address} within a minute (the server's "
+            f"max_bad_tokens_per_minute); it is held off for {math.ceil(wait)} s",
+            retry_after=wait,
+        )
+
     def _unauthorized(self, scope: Scope, token: str | None) -> str:
         if token is not None:
             return "token: the token sent is not this server's token"
@@ -276,6 +340,7 @@ class Guard:
         assert self.token is not None
         known = [t for t in (self.token, self.admin_token) if t is not None]
         if not any(same_secret(given, t) for t in known):
+            self.bad_tokens.wrong(scope["client"][0] if scope.get("client") else "unknown")
             return await deny(
                 scope,
                 receive,
@@ -305,7 +370,14 @@ class Guard:
 
 
 async def deny(
-    scope: Scope, receive: Receive, send: Send, status: int, detail: str, *, bearer: bool = False
+    scope: Scope,
+    receive: Receive,
+    send: Send,
+    status: int,
+    detail: str,
+    *,
+    bearer: bool = False,
+    retry_after: float | None = None,
 ) -> None:
     """Answer ``status`` with ``{"detail": detail}``: a response, or for a websocket a refused
     handshake (with that response where the server can send one, else a close: HTTP 403)."""
@@ -316,6 +388,8 @@ async def deny(
     ]
     if bearer:
         headers.append((b"www-authenticate", b'Bearer realm="auv-ppc"'))
+    if retry_after is not None:
+        headers.append((b"retry-after", str(max(1, math.ceil(retry_after))).encode()))
     if scope["type"] == "http":
         await send({"type": "http.response.start", "status": status, "headers": headers})
         await send({"type": "http.response.body", "body": body})

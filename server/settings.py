@@ -258,6 +258,15 @@ class Settings(BaseSettings):
     max_runs_per_client: int = Field(
         4, ge=1, le=10_000, description="queued, running and paused runs of one client; beyond, a 429"
     )
+    max_bad_tokens_per_minute: int = Field(
+        10,
+        ge=1,
+        le=10_000,
+        description=(
+            "wrong tokens one address may send in a minute; beyond, every request of that "
+            "address that needs the token is a 429 (Retry-After) until the minute has passed"
+        ),
+    )
     max_creations_per_minute: float = Field(
         30.0, gt=0, le=1e6, description="runs one client may start per minute (token bucket), on average"
     )

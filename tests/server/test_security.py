@@ -519,3 +519,49 @@ def test_the_websocket_refusal_without_the_extension_is_a_close(tmp_path):
     asyncio.run(guard(scope, receive, send))
     assert sent == [{"type": "websocket.close", "code": 1008, "reason": sent[0]["reason"]}]
     assert sent[0]["reason"].startswith("token:")
+
+
+# --- token guessing -----------------------------------------------------------------------------
+
+
+def test_bad_tokens_hold_an_address_off_for_the_rest_of_its_minute():
+    from server.security import BadTokens
+
+    now = [0.0]
+    bad = BadTokens(3, clock=lambda: now[0])
+    for t in (0.0, 10.0, 20.0):
+        assert bad.held_off("10.0.0.1") is None
+        now[0] = t
+        bad.wrong("10.0.0.1")
+    assert bad.held_off("10.0.0.1") == pytest.approx(60.0 - 20.0 + 0.0)  # until t=60
+    assert bad.held_off("10.0.0.2") is None  # another address is not held off
+    now[0] = 60.5  # the first try has left the window: two in the last minute
+    assert bad.held_off("10.0.0.1") is None
+    bad.wrong("10.0.0.1")
+    assert bad.held_off("10.0.0.1") == pytest.approx(10.0 + 60.0 - 60.5)
+
+
+def test_a_guessing_address_gets_429_with_retry_after_even_for_the_right_token(tmp_path):
+    """Issue 25 item 14: 165 bad-token requests were all answered 401, none throttled."""
+    s = ServerProcess(
+        tmp_path / "data", tmp_path / "server.log", workers=1, token=ADMIN_TOKEN, max_bad_tokens_per_minute=5
+    )
+    try:
+        s.wait_ready()
+        anon = httpx.Client(base_url=s.base, timeout=10)
+        codes = [
+            anon.get("/api/runs", headers={"Authorization": f"Bearer guess-{k}"}).status_code
+            for k in range(5)
+        ]
+        assert codes == [401] * 5
+        r = anon.get("/api/runs", headers={"Authorization": "Bearer guess-5"})
+        assert r.status_code == 429 and 1 <= int(r.headers["Retry-After"]) <= 60, r.text
+        assert "max_bad_tokens_per_minute" in r.json()["detail"], r.text
+        # held off: the right token too (else a guess could be told right), by URL and bearer
+        assert anon.get("/api/runs", headers=ADMIN).status_code == 429
+        assert anon.get(f"/?token={ADMIN_TOKEN}", follow_redirects=False).status_code == 429
+        assert _ws(_handshake(f"{s.ws_base}/ws/runs/nope?token={ADMIN_TOKEN}")) == 429
+        assert anon.get("/api/health").status_code == 200  # the container's health check stays
+        anon.close()
+    finally:
+        s.stop()
