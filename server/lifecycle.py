@@ -198,6 +198,10 @@ class Lifecycle:
                 self.groups.setdefault(group, []).append(run.id)
             self.broker.open(run.id)
             self.queue.append(run)
+            if run.paused:  # its pause counts from now, queued or not
+                run.pause_timer = self.loop.call_later(
+                    self.settings.pause_timeout_s, self._pause_expired, run
+                )
             runs.append(run)
         placement.dispatch()
         return runs
@@ -217,13 +221,16 @@ class Lifecycle:
 
     def _pause_expired(self, run: LiveRun) -> None:
         run.pause_timer = None
-        if run.status is RunStatus.PAUSED and run.paused:  # not if a resume is on its way
+        # not if a resume is on its way; a run created paused counts from its creation, in
+        # the queue too (else one that waited there for a worker held it for twice the limit)
+        if run.paused and run.status in (RunStatus.PAUSED, RunStatus.QUEUED):
             limit = self.settings.pause_timeout_s
+            when = f"at t = {run.t:.2f} s" if run.slot is not None else "before it started"
             self.cancel(
                 run,
                 EndCause.PAUSED_TIMEOUT,
-                f"cancelled at t = {run.t:.2f} s: it had been paused for {limit:g} s, the longest "
-                "this server keeps a paused run (pause_timeout_s).",
+                f"cancelled {when}: it had been paused for {limit:g} s, the longest this server "
+                "keeps a paused run (pause_timeout_s).",
             )
 
     def _kill_if_still_hosting(self, slot: WorkerSlot, gen: int, run_id: str) -> None:

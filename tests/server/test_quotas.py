@@ -7,6 +7,8 @@ comes from one address, so clients are told apart by token.
 
 from __future__ import annotations
 
+from datetime import datetime
+
 import httpx
 import pytest
 from starlette.requests import Request
@@ -250,6 +252,44 @@ def test_a_resumed_run_is_not_cancelled_by_the_pause_timeout(pause_client):
         wait_status(c, run_id, ("cancelled", "finished", "failed"), 5)
     assert c.get(f"/api/runs/{run_id}").json()["end_cause"] is None
     c.delete(f"/api/runs/{run_id}")
+
+
+def test_paused_runs_hold_no_capacity_past_the_pause_timeout_on_a_real_server(server_factory, tmp_path):
+    """Issue 25 item 4: four paused runs within quota held both workers for twice
+    PAUSE_TIMEOUT_S, as the two that waited in the queue started paused, and only then
+    began to count. A pause now counts from the pause (a run created paused: from its
+    creation, queued or not), so the queued two end, never started, with the first two."""
+    s = server_factory(
+        tmp_path / "data", workers=1, max_runs_per_worker=2, pause_timeout_s=4, max_runs_per_client=4
+    )
+    s.wait_ready()
+    a = [
+        s.http.post(
+            "/api/runs",
+            json={"preset": DEMO, "overrides": {"duration": 200}, "paused": True},
+            headers=_as("client-a"),
+        )
+        for _ in range(4)
+    ]
+    assert [r.status_code for r in a] == [201] * 4, [r.text for r in a]
+    b = s.http.post(
+        "/api/runs",
+        json={"preset": DEMO, "overrides": {"duration": 1}, "speed": "max"},
+        headers=_as("client-b"),
+    )
+    assert b.status_code == 201 and b.json()["status"] == "queued", b.text  # the worker holds two
+    done = wait_status(s.http, b.json()["id"], "finished", 90)
+    ended = [wait_status(s.http, r.json()["id"], ("cancelled", "finished", "failed"), 60) for r in a]
+    assert all(e["end_cause"] == "paused_timeout" for e in ended), ended
+    # by the server's own clock: all four ended one timeout after they were created (the two
+    # that queued did not count from their start), and b started then, not a timeout later
+    created = min(_when(e["created"]) for e in ended)
+    assert max(_when(e["finished"]) for e in ended) - created < 1.5 * 4, ended
+    assert _when(done["started"]) - created < 1.5 * 4, (done["started"], ended)
+
+
+def _when(stamp: str) -> float:
+    return datetime.fromisoformat(stamp.replace("Z", "+00:00")).timestamp()
 
 
 # --- a real server: peer addresses, and a download the client abandons ----------------------
