@@ -258,6 +258,15 @@ class Settings(BaseSettings):
     max_runs_per_client: int = Field(
         4, ge=1, le=10_000, description="queued, running and paused runs of one client; beyond, a 429"
     )
+    spec_check_budget_s: float = Field(
+        10.0,
+        gt=0,
+        le=600,
+        description=(
+            "seconds a study spec's per-value checks (a Scenario validation per axis value, run "
+            "in a thread, never on the event loop) may take; beyond, a 422 naming the budget"
+        ),
+    )
     max_bad_tokens_per_minute: int = Field(
         10,
         ge=1,

@@ -28,6 +28,7 @@ import hashlib
 import math
 import zlib
 from collections.abc import Iterator
+from contextvars import ContextVar
 from typing import Annotated, Any, Self, Union
 
 import numpy as np
@@ -51,6 +52,12 @@ from sim_core.scenario import Scenario
 
 #: samples one study may hold (every one is a run; the spec is checked sample by sample)
 MAX_SAMPLES = 100_000
+#: the most samples a Study may have here, and the setting that says so (a server sets its
+#: own, so its refusal quotes its limit); checked before any axis value is looked at
+SAMPLE_LIMIT: ContextVar[tuple[int, str]] = ContextVar("SAMPLE_LIMIT", default=(MAX_SAMPLES, ""))
+#: set while a Study is validated where its per-value checks (:meth:`Study.check_values`)
+#: must not run, e.g. on a server's event loop: the caller runs them afterwards, elsewhere
+DEFER_VALUE_CHECKS: ContextVar[bool] = ContextVar("DEFER_VALUE_CHECKS", default=False)
 #: how far a normal draw may go from its mean, in standard deviations, without a ``clip``:
 #: draws beyond are clipped there, so every value a sample can take lies in the range the
 #: study was checked over (the chance of a clip is 6e-5 a draw)
@@ -200,8 +207,25 @@ class Study(_Model):
 
     @model_validator(mode="after")
     def _check(self) -> Self:
-        if self.n_samples > MAX_SAMPLES:
-            raise ValueError(f"{self.n_samples} samples (grid points x samples); at most {MAX_SAMPLES:,}")
+        limit, setting = SAMPLE_LIMIT.get()
+        if self.n_samples > limit:  # a count: before any value is looked at
+            where = f" ({setting})" if setting else ""
+            message = (
+                f"the study has {self.n_samples:,} samples (grid points x samples); at most {limit:,}{where}"
+            )
+            raise ValidationError.from_exception_data(
+                "Study", [error_detail(("samples",), self.samples, message)]
+            )
+        if not DEFER_VALUE_CHECKS.get():
+            self.check_values()
+        return self
+
+    def check_values(self) -> Self:
+        """Check every axis value against the base Scenario (each one a Scenario validation:
+        10,000 grid values take about a second). The validator does it, unless
+        :data:`DEFER_VALUE_CHECKS` is set, as a server does to run it off its event loop."""
+        if self._base is not None:
+            return self
         base = self.base.build()
         errors: list[InitErrorDetails] = []
         for path, axis in self.axes.items():
@@ -215,9 +239,9 @@ class Study(_Model):
                     errors.append(error_detail(("axes", path, *where), value, refusal_reason(exc, path)))
         if errors:
             raise ValidationError.from_exception_data("Study", errors)
-        self._base = base
         fixed = set(self.axes) | set(self.base.set)
         self._seed_paths = tuple(p for p in _seed_fields(base.model_dump(mode="json")) if p not in fixed)
+        self._base = base
         return self
 
     # --- layout -------------------------------------------------------------------------

@@ -22,16 +22,19 @@ import asyncio
 import contextlib
 import json
 import logging
+from collections.abc import AsyncIterator
 from pathlib import Path as FilePath
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Body, Depends, Header, Path, Query, Request, Response, WebSocket
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse
+from pydantic import ValidationError
 from starlette.background import BackgroundTask
 from starlette.websockets import WebSocketState
 
 from server.api.ws import receive_client_json
-from server.exceptions import RunError
+from server.exceptions import InvalidInput, RunError
 from server.model import ErrorDetail
 from server.protocol import CLOSE_NORMAL, CLOSE_NOT_FOUND, CLOSE_TRY_AGAIN, RefusedFrame
 from server.quotas import client_key
@@ -50,7 +53,7 @@ from server.studies import (
 )
 from server.tokens import RUN_TOKEN_HEADER
 from sim_core.scenario import Scenario
-from studies.spec import Study
+from studies.spec import DEFER_VALUE_CHECKS, SAMPLE_LIMIT, Study
 from studies.tune import TuneSpec
 
 log = logging.getLogger("auv_ppc.studies")
@@ -93,6 +96,40 @@ def get_studies(request: Request) -> StudyService:
 
 
 StudiesDep = Annotated[StudyService, Depends(get_studies)]
+
+
+async def spec_scope(request: Request) -> AsyncIterator[None]:
+    """While a Study body is validated (FastAPI solves dependencies first, in the same
+    task): the server's sample limit, checked before any value, and no per-value checks on
+    the event loop (``create_study`` runs them in a thread, :func:`checked_values`)."""
+    settings: Settings = request.app.state.settings
+    limit = SAMPLE_LIMIT.set((settings.max_study_samples, "max_study_samples"))
+    defer = DEFER_VALUE_CHECKS.set(True)
+    try:
+        yield
+    finally:
+        DEFER_VALUE_CHECKS.reset(defer)
+        SAMPLE_LIMIT.reset(limit)
+
+
+async def checked_values(study: Study, budget_s: float) -> Study:
+    """The Study's per-value checks (a Scenario validation per axis value), in a thread and
+    within ``budget_s``: a 422 naming each refused value, or the budget."""
+    try:
+        return await asyncio.wait_for(asyncio.to_thread(study.check_values), budget_s)
+    except ValidationError as exc:
+        raise RequestValidationError([{**e, "loc": ("body", *e["loc"])} for e in exc.errors()]) from None
+    except TimeoutError:
+        raise InvalidInput(
+            [
+                (
+                    ("body", "axes"),
+                    f"checking every axis value took longer than {budget_s:g} s (the server's "
+                    "spec_check_budget_s); give fewer grid values, or smaller ones",
+                )
+            ]
+        ) from None
+
 
 _NOT_FOUND: dict[int | str, dict[str, Any]] = {404: {"model": ErrorDetail, "description": "no such id"}}
 _CONTROL: dict[int | str, dict[str, Any]] = {
@@ -144,6 +181,7 @@ async def tune_control(
 async def create_study(
     request: Request,
     response: Response,
+    _scope: Annotated[None, Depends(spec_scope)],
     study: Annotated[Study, Body(description="a Study, as `auv-ppc study run SPEC.json` reads it")],
     service: StudiesDep,
 ) -> StudyCreated:
@@ -151,6 +189,7 @@ async def create_study(
     spec's digest: the same spec again resumes the stored study (``resumed``), computing
     only the missing samples; one complete already is returned as it is (200). The
     ``control_token`` is shown only here."""
+    study = await checked_values(study, request.app.state.settings.spec_check_budget_s)
     created = await service.create_study(study, client=client_key(request))
     if created.stored >= created.total and created.status != "running":
         response.status_code = 200

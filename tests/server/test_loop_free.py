@@ -47,3 +47,45 @@ def test_the_run_history_is_built_and_serialised_off_the_event_loop(client, monk
     # every stored run's view, and every public model of the page, was made on a thread
     assert len(where["views"]) >= 3 and not any(where["views"])
     assert len(where["public"]) == len(r.json()["data"]) and not any(where["public"])
+
+
+def test_a_study_spec_is_counted_before_its_values_and_its_values_are_checked_off_the_loop(
+    client, monkeypatch
+):
+    """Issue 25 item 2: a 120 KB spec (one grid axis of 10,000 values, samples 3) was
+    refused only after ~1.1 s on the loop, every value checked before the sample count; and
+    the refusal quoted 100,000 under loc ["body"] where the server's limit is 20,000."""
+    from studies.spec import Study
+
+    big = {
+        "base": {"preset": "demo-sinusoid"},
+        "axes": {"controller.gains.K2": {"grid": list(range(1, 10_001))}},
+    }
+    calls: list[bool] = []
+    check = Study.check_values
+
+    def spy(self):
+        calls.append(on_loop())
+        return check(self)
+
+    monkeypatch.setattr(Study, "check_values", spy)
+    r = client.post("/api/studies", json={**big, "samples": 3})
+    assert r.status_code == 422, r.text
+    (item,) = r.json()["detail"]
+    limit = client.app.state.settings.max_study_samples
+    assert item["loc"] == ["body", "samples"], item
+    assert f"{limit:,}" in item["msg"] and "max_study_samples" in item["msg"] and "30,000" in item["msg"], (
+        item
+    )
+    assert calls == []  # refused on its count: no value was looked at
+    # a spec within the count: its values are checked, on a thread; a bad one is named
+    bad = {
+        "base": {"preset": "demo-sinusoid", "set": {"duration": 0.1}},
+        "axes": {"controller.gains.K2": {"grid": [50, -1]}},
+    }
+    r = client.post("/api/studies", json=bad)
+    assert r.status_code == 422, r.text
+    assert any(
+        d["loc"][:5] == ["body", "axes", "controller.gains.K2", "grid", 1] for d in r.json()["detail"]
+    ), r.text
+    assert calls == [False]

@@ -167,8 +167,9 @@ def _errors(spec) -> list[tuple[str, str]]:
         ({"base": {}}, "base", "exactly one of preset and scenario"),
         ({"samples": 0}, "samples", "greater than or equal to 1"),
         (
+            # named under samples, not the whole spec (issue 25 item 11)
             {"samples": 50_000, "axes": {"disturbance.speed": {"grid": [0.1, 0.2, 0.3]}}},
-            "",
+            "samples",
             "at most 100,000",
         ),
         ({"seeds": 3}, "seeds", "Extra inputs"),
