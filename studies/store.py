@@ -106,6 +106,13 @@ class StudyStore:
     def study(self, study_id: str) -> Study:
         return Study.model_validate_json(self.info(study_id)["spec"])
 
+    def delete(self, study_id: str) -> bool:
+        """Remove a study and its samples; False if there was none."""
+        with self._db:
+            self._db.execute("DELETE FROM sample WHERE study_id = ?", (study_id,))
+            cur = self._db.execute("DELETE FROM study WHERE id = ?", (study_id,))
+        return cur.rowcount > 0
+
     def ids(self) -> list[str]:
         return [r[0] for r in self._db.execute("SELECT id FROM study ORDER BY created")]
 

@@ -279,12 +279,15 @@ async def cancel_study(study_id: JobId, service: StudiesDep) -> Any:
 @studies_router.delete(
     "/{study_id}",
     response_model=StudyView,
-    responses=_CONTROL,
+    responses={**_CONTROL, 204: {"description": "a study that had ended was deleted with its samples"}},
     dependencies=[Depends(study_control)],
-    summary="Cancel a running study (as POST .../cancel; stored studies are not deleted)",
+    summary="Cancel a running study, or delete one that has ended",
 )
 async def delete_study(study_id: JobId, service: StudiesDep) -> Any:
-    return await service.cancel("study", study_id)
+    """As a run's DELETE: a running study is cancelled (200, its view; what it stored is
+    kept), one that has ended is deleted with its samples and results (204)."""
+    view = await service.delete_study(study_id)
+    return Response(status_code=204) if view is None else view
 
 
 @studies_router.post(

@@ -427,6 +427,25 @@ class StudyService:
             await asyncio.wait_for(job.done.wait(), STOP_TIMEOUT_S)
         return await self._view(kind, job_id)
 
+    async def delete_study(self, study_id: str) -> StudyView | None:
+        """A running study is cancelled (its view returned, as :meth:`cancel`); an ended one
+        is deleted with its samples and its record (None; NotFound if there is none)."""
+        job = self.jobs.get(study_id)
+        if job is not None and job.kind == "study":
+            view = await self.cancel("study", study_id)
+            assert isinstance(view, StudyView)
+            return view
+
+        def delete() -> bool:
+            with StudyStore(self.path) as studies:
+                found = studies.delete(study_id)
+            self.store.forget_study(study_id)
+            return found
+
+        if not await asyncio.to_thread(delete):
+            raise NotFound(f"no study with id {study_id!r}")
+        return None
+
     def engine_pids(self, job_id: str) -> list[int]:
         """The processes of this machine a live study's engine runs (the shutdown test
         watches them)."""

@@ -159,6 +159,11 @@ class ServerStore:
 
     # --- studies ------------------------------------------------------------------------
 
+    def forget_study(self, study_id: str) -> None:
+        """The server's row of a study (its control token's hash, its client, its status)."""
+        with self._db() as db:
+            db.execute("DELETE FROM server_study WHERE study_id = ?", (study_id,))
+
     def save_control(self, study_id: str, digest: str, client: str | None, status: JobStatus | None) -> None:
         """A study's (new) control token and client; ``status`` None keeps its status and error."""
         with self._db() as db:

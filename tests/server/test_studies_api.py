@@ -273,6 +273,27 @@ def test_cancel_needs_the_control_token_then_the_study_resumes(client):
         assert sorted(store.done(sid)) == list(range(20))  # each sample once
 
 
+def test_an_ended_study_is_deleted_with_its_samples_and_a_running_one_cancelled(client):
+    """Issue 25 item 6: studies could not be deleted (DELETE only cancelled), so the study
+    database grew without bound."""
+    spec = long_study(seed=25)  # a spec of its own: not one another test has completed
+    r = post(client, "/api/studies", spec)
+    sid, token = r.json()["id"], r.json()["control_token"]
+    mine = {"X-Run-Token": token}
+    r = client.delete(f"/api/studies/{sid}", headers=mine)  # running: cancelled, kept
+    assert r.status_code == 200 and r.json()["status"] == "cancelled", r.text
+    with StudyStore(client.app.state.settings.study_database_path) as store:
+        assert sid in store.ids()
+    assert client.delete(f"/api/studies/{sid}").status_code == 403  # its token, still
+    r = client.delete(f"/api/studies/{sid}", headers=mine)  # ended: deleted with its samples
+    assert r.status_code == 204, r.text
+    with StudyStore(client.app.state.settings.study_database_path) as store:
+        assert sid not in store.ids() and store.count(sid) == 0
+    assert client.get(f"/api/studies/{sid}").status_code == 404
+    assert sid not in [v["id"] for v in client.get("/api/studies").json()["data"]]
+    assert client.delete(f"/api/studies/{sid}", headers=mine).status_code in (403, 404)
+
+
 def _next_error(ws) -> dict:
     """The next ``error`` past the samples, or ``{"type": "_closed"}`` if the server closed."""
     while True:
