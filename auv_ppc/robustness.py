@@ -38,7 +38,7 @@ if TYPE_CHECKING:
 #: ~135 s over 500 s, which the report's budget (~35 min on 2 shared cores) cannot buy for
 #: hundreds of samples
 FIX_HORIZON = 30.0
-#: the dashboard's "Try the fix" (web/view.py SWAY_FIX)
+#: the dashboard's "Try the fix" (web/sentences.py SWAY_FIX)
 FIX = {"controller.gains.K2": 1200.0, "controller.gains.delta": 0.02}
 DEMOS = ("demo-sinusoid", "demo-circle", "demo-figure-eight")
 MASS_ERRORS = (0.1, 0.3, 0.5)

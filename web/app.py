@@ -45,9 +45,10 @@ from server.app import Services
 from server.quotas import client_key
 from server.security import same_secret
 from sim_core.presets import load_preset
-from web import view
+from web import wording
 from web.scene import start_camera
 from web.session import Session
+from web.visits import DEMO_COOKIE, VISITS_COOKIE, demo_on, visits_after_load
 
 log = logging.getLogger("auv_ppc.web")
 
@@ -173,7 +174,7 @@ class Dashboard:
         self.transport.on_open(self._gate)
         # a new tab's camera: on the start of the scenario it opens with (a camera set from
         # the session as the tab connects is overridden by the client's own default)
-        position, look_at = start_camera(load_preset(view.DEFAULT_PRESET))
+        position, look_at = start_camera(load_preset(wording.DEFAULT_PRESET))
         server.initial_camera.position = position
         server.initial_camera.look_at = look_at
 
@@ -269,10 +270,10 @@ def install_routes(app: FastAPI, dashboard: Dashboard) -> None:
             return RedirectResponse("/docs")
         page = HTMLResponse(client_page)
         # the page's websocket carries these back: demo mode on the first visit (or as asked)
-        visits = view.visits_after_load(request.cookies.get(view.VISITS_COOKIE))
-        page.set_cookie(view.VISITS_COOKIE, str(visits), max_age=COOKIE_AGE_S, samesite="strict")
+        visits = visits_after_load(request.cookies.get(VISITS_COOKIE))
+        page.set_cookie(VISITS_COOKIE, str(visits), max_age=COOKIE_AGE_S, samesite="strict")
         if demo in ("0", "1"):
-            page.set_cookie(view.DEMO_COOKIE, demo, max_age=COOKIE_AGE_S, samesite="strict")
+            page.set_cookie(DEMO_COOKIE, demo, max_age=COOKIE_AGE_S, samesite="strict")
         return page
 
     @app.websocket("/")
@@ -281,7 +282,7 @@ def install_routes(app: FastAPI, dashboard: Dashboard) -> None:
             await ws.close(code=4404)
             return
         protocols = list(ws.scope.get("subprotocols") or [])
-        demo = view.demo_on(ws.cookies.get(view.VISITS_COOKIE), ws.cookies.get(view.DEMO_COOKIE))
+        demo = demo_on(ws.cookies.get(VISITS_COOKIE), ws.cookies.get(DEMO_COOKIE))
         try:
             upstream = await websockets.connect(
                 f"ws://127.0.0.1:{dashboard.port}/",

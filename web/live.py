@@ -23,11 +23,11 @@ from server.model import EndCause, RunLinks, RunStatus, RunView
 from server.protocol import EventPayload, HelloPayload, StatusPayload
 from sim_core.scenario import Scenario
 from web import controls, signals
+from web.columns import COL
 from web.panels import RunPanel
 from web.plots import PlotPanel
 from web.runs import Runs
 from web.scene import SceneView
-from web.view import COL
 
 log = logging.getLogger("auv_ppc.web")
 

@@ -14,7 +14,7 @@ from typing import Any
 import viser
 
 from sim_core.presets import preset_names
-from web import controls, view
+from web import controls, wording
 from web.controls import GainSlider
 from web.plots import PlotPanel, SpeedReadout
 
@@ -139,11 +139,11 @@ def build_run_panel(gui: viser.GuiApi, demo: bool) -> RunPanel:
     style = gui.add_html(DEMO_STYLE, visible=demo)
     with gui.add_folder("Run"):
         caption = gui.add_markdown(DEMO_CAPTION if demo else PLAIN_CAPTION)
-        names = [n for n in view.PRESET_LABELS if n in preset_names()]
+        names = [n for n in wording.PRESET_LABELS if n in preset_names()]
         preset = gui.add_dropdown(
             "Scenario",
-            tuple(view.PRESET_LABELS[n] for n in names),
-            initial_value=view.PRESET_LABELS[view.DEFAULT_PRESET],
+            tuple(wording.PRESET_LABELS[n] for n in names),
+            initial_value=wording.PRESET_LABELS[wording.DEFAULT_PRESET],
         )
         run_btn = gui.add_button("Run", color="green", icon=viser.Icon.PLAYER_PLAY)
         pause_btn = gui.add_button("Pause", disabled=True, icon=viser.Icon.PLAYER_PAUSE)
@@ -186,7 +186,7 @@ def build_run_panel(gui: viser.GuiApi, demo: bool) -> RunPanel:
         style=style,
         caption=caption,
         preset=preset,
-        label_to_preset={view.PRESET_LABELS[n]: n for n in names},
+        label_to_preset={wording.PRESET_LABELS[n]: n for n in names},
         run_btn=run_btn,
         pause_btn=pause_btn,
         stop_btn=stop_btn,
@@ -339,7 +339,7 @@ def build_plot_tabs(gui: viser.GuiApi, demo: bool) -> PlotTabs:
     plots = PlotPanel(gui, funnels, signals)
     with panel.add_tab("Results", viser.Icon.TABLE):
         results_caption = gui.add_markdown(RESULTS_CAPTION, visible=demo)
-        metrics_md = gui.add_markdown(view.metrics_table({}))
+        metrics_md = gui.add_markdown(wording.metrics_table({}))
         links_md = gui.add_markdown("")
     history_tab = panel.add_tab("History", viser.Icon.HISTORY)
     with history_tab:

@@ -29,9 +29,9 @@ from typing import Any
 import numpy as np
 import viser
 
-from web import signals, view
+from web import plot_data, signals, wording
+from web.columns import COL
 from web.signals import ENDED, MARKER_KINDS, MARKER_STROKES, TRACK
-from web.view import COL
 
 WINDOW_S = 60.0  # rolling window of the plots, simulated seconds
 MAX_POINTS = 600
@@ -143,8 +143,8 @@ def ended_label(label: str, law: str, t_end: float, plain: bool = False) -> str:
     ``e_x, paper (32), ended at 24.3 s``; ``plain`` (demo mode): ``e_x, the new controller,
     stopped at 24 s``."""
     if plain:
-        return f"{label}, {view.PLAIN_LAW_NAMES.get(law, law)}, stopped at {t_end:.0f} s"
-    return f"{label}, {view.LAW_NAMES.get(law, law)}, ended at {t_end:.1f} s"
+        return f"{label}, {wording.PLAIN_LAW_NAMES.get(law, law)}, stopped at {t_end:.0f} s"
+    return f"{label}, {wording.LAW_NAMES.get(law, law)}, ended at {t_end:.1f} s"
 
 
 def marker_kinds(layers: Layers) -> tuple[str, ...]:
@@ -193,7 +193,7 @@ def series_of(panel: Panel, layers: Layers) -> tuple[dict, ...]:
         if layers.comparing:
             out.append(
                 {
-                    "label": f"vehicle, {view.LAW_NAMES['com']}",
+                    "label": f"vehicle, {wording.LAW_NAMES['com']}",
                     "stroke": LAW_STROKES["com"],
                     "width": 1.5,
                     "points": {"show": False},
@@ -232,7 +232,7 @@ def series_of(panel: Panel, layers: Layers) -> tuple[dict, ...]:
     if layers.comparing:
         out += [
             {
-                **named(tr.label, "com", f"{tr.label}, {view.LAW_NAMES['com']}"),
+                **named(tr.label, "com", f"{tr.label}, {wording.LAW_NAMES['com']}"),
                 "stroke": COMPARE_STROKES[i % 3],
                 "width": 1.5,
             }
@@ -267,7 +267,7 @@ def _drawable(s: np.ndarray, fallback: float) -> np.ndarray:
     """A series viser 1.1's uPlot draws: one that starts or ends with NaN leaves the chart
     without a y range (nothing is drawn), so NaN at its ends take the nearest finite value
     (and a series of only NaN is ``fallback`` throughout). NaN inside are stepped over."""
-    s = view.finite(s)
+    s = plot_data.finite(s)
     ok = np.flatnonzero(np.isfinite(s))
     if len(ok) == len(s):
         return s
@@ -293,7 +293,7 @@ def panel_data(
     ``other``: the comparison law's rows, drawn at ``rows``' times (the paper's law's
     own values until it has rows: a series of NaN stops the chart); the overlay of
     ``layers`` likewise, where it has data."""
-    f = view.finite
+    f = plot_data.finite
     t = f(rows[:, COL["t"]])
     live = [f(rows[:, COL[tr.col]]) for tr in panel.traces]
     cols = list(live)
@@ -317,7 +317,7 @@ def panel_data(
             # is the comparison law's (else it is clipped to the held value)
             k = len(live) + (2 if panel.funnel else 0)
             mine = np.where((t > t_end)[:, None], np.column_stack(cols[k : k + len(live)]), mine)
-        limit, peak = view.robust_limit(mine)
+        limit, peak = plot_data.robust_limit(mine)
         note = f"_Peaks up to {peak:.3g} are drawn at ±{limit:.3g}._" if peak > limit else ""
         cols = [np.clip(c, -limit, limit) for c in cols]
     fallback = float(live[0][-1]) if live and len(live[0]) and np.isfinite(live[0][-1]) else 0.0
@@ -352,7 +352,11 @@ def track_data(
     if layers.overlay is not None:
         paths.append(path(layers.overlay, "x", "y"))
     x, series = signals.xy_paths(paths)
-    return (view.finite(x), *(view.finite(s) for s in series)), signals.span([x]), signals.span(series)
+    return (
+        (plot_data.finite(x), *(plot_data.finite(s) for s in series)),
+        signals.span([x]),
+        signals.span(series),
+    )
 
 
 def _within(span: tuple[float, float], box: tuple[float, float] | None) -> bool:
@@ -643,7 +647,7 @@ class PlotPanel:
             return
         ended = dict(ended or {})
         base = signals.carried_on(rows, other) if self.layers.comparing else rows
-        t0 = base[-1, COL["t"]] - WINDOW_S  # the rolling window's start (view.rolling_window)
+        t0 = base[-1, COL["t"]] - WINDOW_S  # the rolling window's start (plot_data.rolling_window)
         gone = frozenset(law for law, t_end in ended.items() if t_end < t0)
         if ended != self.layers.ended or gone != self.layers.gone:
             self.layers.ended, self.layers.gone = ended, gone
@@ -656,7 +660,7 @@ class PlotPanel:
         fr = self.frame
         if fr is None:
             return
-        r = fr.rows[view.rolling_window(fr.rows[:, COL["t"]], WINDOW_S, MAX_POINTS)]
+        r = fr.rows[plot_data.rolling_window(fr.rows[:, COL["t"]], WINDOW_S, MAX_POINTS)]
         for key, panel in self.panels.items():
             if key in ("full", "rate"):
                 continue
@@ -739,7 +743,7 @@ class PlotPanel:
     async def _list_overlay_runs(self) -> None:
         page = await self.runs.list_runs(0, 30)
         ended = [r for r in page.data if not r.live]
-        self._overlay_runs = {view.run_label(r): r.id for r in ended}
+        self._overlay_runs = {wording.run_label(r): r.id for r in ended}
         self.overlay_pick.options = tuple(self._overlay_runs) or ("(no ended runs yet)",)
         self.overlay_md.content = f"{len(ended)} ended run(s) to choose from."
 
@@ -755,8 +759,8 @@ class PlotPanel:
         label = f"stored {run_id[:8]}"
         self.set_overlay(rows, label)
         self.overlay_md.content = (
-            f"Overlaid, dashed: run `{run_id}` ({view.scenario_label(run.scenario)}, "
-            f"{view.LAW_NAMES.get(run.law, run.law)}), {len(rows):,} rows."
+            f"Overlaid, dashed: run `{run_id}` ({wording.scenario_label(run.scenario)}, "
+            f"{wording.LAW_NAMES.get(run.law, run.law)}), {len(rows):,} rows."
         )
 
 

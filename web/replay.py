@@ -15,9 +15,9 @@ import numpy as np
 
 from web.bridge import Bridge
 from web.coalescer import Coalescer
+from web.columns import COL
 from web.live import UPDATE_HZ, Canvas, Track
 from web.panels import PlotTabs
-from web.view import COL
 
 REPLAY_ROWS = 50_000  # a replay keeps at most this many rows (a 500 s run at 100 Hz)
 REPLAY_MAX_SPEED = 100.0  # "as fast as possible" for a replay: 100 simulated s a second

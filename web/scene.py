@@ -24,8 +24,8 @@ import numpy as np
 import viser
 
 from sim_core.scenario import Scenario
-from web import view
-from web.view import COL
+from web import geometry, wording
+from web.columns import COL
 
 LAW_COLOURS = {"ppc": (30, 110, 230), "com": (230, 120, 20)}
 REFERENCE_COLOUR = (200, 30, 160)
@@ -81,15 +81,15 @@ def start_row(sc: Scenario, reference_xy: np.ndarray) -> np.ndarray:
 
 def start_camera(sc: Scenario) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """(position, look_at) of the follow camera on a scenario's start of reference."""
-    start = np.array([*view.reference_path(sc, n=2)[0], 0.0])
-    return view.xyz(start + FOLLOW_OFFSET), view.xyz(start)
+    start = np.array([*geometry.reference_path(sc, n=2)[0], 0.0])
+    return geometry.xyz(start + FOLLOW_OFFSET), geometry.xyz(start)
 
 
 class SceneView:
     def __init__(self, client: viser.ClientHandle):
         self.client = client
         scene = client.scene
-        verts, faces = view.hull_mesh()
+        verts, faces = geometry.hull_mesh()
         self.vehicles = {}
         for law in ("ppc", "com"):
             frame = scene.add_frame(f"/world/{law}/vehicle", show_axes=False, visible=(law == "ppc"))
@@ -139,7 +139,7 @@ class SceneView:
         scene = self.client.scene
         n = int(min(4000, max(400, sc.duration * 4)))
         self._ref_t = np.linspace(0.0, sc.duration, n)
-        self._ref_xy = view.reference_path(sc, n=n)
+        self._ref_xy = geometry.reference_path(sc, n=n)
         lo, hi = self._ref_xy.min(axis=0), self._ref_xy.max(axis=0)
         centre, extent = (lo + hi) / 2, float(max(hi - lo)) + 40.0
         for h in (self._grid, self._path):
@@ -160,12 +160,12 @@ class SceneView:
                 "/world/reference/path", segments, colors=(225, 170, 210), thickness=0.05
             )
         start = np.array([*self._ref_xy[0], 0.0])
-        self._put(self.now, position=view.xyz(start))
+        self._put(self.now, position=geometry.xyz(start))
         self._ahead_span = None  # a new path: its part ahead is drawn anew
         self._draw_ahead(0.0)
         x0, y0, psi0 = sc.initial.eta
         for frame in self.vehicles.values():
-            self._put(frame, position=(float(x0), float(y0), 0.0), wxyz=view.yaw_wxyz(float(psi0)))
+            self._put(frame, position=(float(x0), float(y0), 0.0), wxyz=geometry.yaw_wxyz(float(psi0)))
         # the funnel region as it starts, before any run: shown at once, and its nodes made
         # now, not as a run's first frame arrives (a browser drawing with software GL took
         # seconds over new nodes; a run then only moves, resizes and recolours them)
@@ -212,7 +212,7 @@ class SceneView:
     def pose(self, law: str, row: np.ndarray) -> None:
         x, y, psi = (float(row[COL[k]]) for k in ("x", "y", "psi"))
         if math.isfinite(x) and math.isfinite(y) and math.isfinite(psi):
-            self._put(self.vehicles[law], position=(x, y, 0.0), wxyz=view.yaw_wxyz(psi))
+            self._put(self.vehicles[law], position=(x, y, 0.0), wxyz=geometry.yaw_wxyz(psi))
 
     def append_trail(self, law: str, rows: np.ndarray) -> None:
         """Draw the rows received since the last call as one new trail chunk (joined to it)."""
@@ -259,12 +259,12 @@ class SceneView:
     def _draw_funnel(self, row: np.ndarray) -> None:
         """The funnel box (a translucent fill) and its region at ``row``, placed relative to
         ``/world/reference/now`` (the caller has put it at the row's reference point)."""
-        centre, size, c = view.funnel_box(row)
+        centre, size, c = geometry.funnel_box(row)
         xd, yd = float(row[COL["x_d"]]), float(row[COL["y_d"]])
         if all(math.isfinite(v) for v in (*centre, *size)) and min(size) > 0:
             dims = (_mm10(size[0]), _mm10(size[1]), 0.04)
             pos = (_mm10(centre[0] - xd), _mm10(centre[1] - yd), -0.05)
-            colour = view.closeness_color(c)
+            colour = geometry.closeness_color(c)
             if self._funnel is None:
                 self._funnel = self.client.scene.add_box(
                     "/world/reference/now/funnel",
@@ -294,39 +294,41 @@ class SceneView:
         elow = {a: float(row[COL[f"elow_{a}"]]) for a in ("x", "y", "psi")}
         if not all(math.isfinite(v) for v in (*ebar.values(), *elow.values(), xd, yd)):
             return
-        for k, (centre, size, c) in enumerate(view.funnel_edges(row, EDGE_M)):
+        for k, (centre, size, c) in enumerate(geometry.funnel_edges(row, EDGE_M)):
             dims = (_mm10(size[0]), _mm10(size[1]), 0.06)
             pos = (_mm10(centre[0] - xd), _mm10(centre[1] - yd), 0.0)
-            colour = ALARM_RED if self._alarm.get("edge") == k else view.closeness_color(c)
+            colour = ALARM_RED if self._alarm.get("edge") == k else geometry.closeness_color(c)
             self._region_box(
                 f"edge{k}", f"/world/reference/now/funnel_edge/{k}", colour, pos, dimensions=dims
             )
-        c_psi = view.funnel_closeness(float(row[COL["e_psi"]]), ebar["psi"], elow["psi"])
-        rays = view.heading_rays(row, WEDGE_RADIUS)
+        c_psi = geometry.funnel_closeness(float(row[COL["e_psi"]]), ebar["psi"], elow["psi"])
+        rays = geometry.heading_rays(row, WEDGE_RADIUS)
         ray_ok = all(math.isfinite(v) for (cx, cy), a in rays for v in (cx, cy, a))
         for k, ((cx, cy), a) in enumerate(rays if ray_ok else []):
-            colour = ALARM_RED if self._alarm.get("edge") == "psi" else view.closeness_color(c_psi)
+            colour = ALARM_RED if self._alarm.get("edge") == "psi" else geometry.closeness_color(c_psi)
             self._region_box(
                 f"ray{k}",
                 f"/world/heading/ray/{k}",
                 colour,
                 (cx, cy, 0.05),
-                wxyz=view.yaw_wxyz(a),
+                wxyz=geometry.yaw_wxyz(a),
                 dimensions=(WEDGE_RADIUS, EDGE_M * 0.6, 0.04),
             )
-        psi_text = view.half_width_text(math.degrees(ebar["psi"]), math.degrees(elow["psi"]), "°", digits=0)
+        psi_text = wording.half_width_text(
+            math.degrees(ebar["psi"]), math.degrees(elow["psi"]), "°", digits=0
+        )
         labels = (
             (
                 "x",
                 "/world/reference/now/funnel_x",
-                "x " + view.half_width_text(ebar["x"], elow["x"], "m"),
+                "x " + wording.half_width_text(ebar["x"], elow["x"], "m"),
                 (_mm10(ebar["x"] + 0.3), 0.0, 0.1),
                 "center-left",
             ),
             (
                 "y",
                 "/world/reference/now/funnel_y",
-                "y " + view.half_width_text(ebar["y"], elow["y"], "m"),
+                "y " + wording.half_width_text(ebar["y"], elow["y"], "m"),
                 (0.0, _mm10(ebar["y"] + 0.3), 0.1),
                 "bottom-center",
             ),
@@ -388,11 +390,11 @@ class SceneView:
         """Where a run left its funnel: the offending bound red, a red ring at the vehicle,
         and ``sentence`` written beside it."""
         scene = self.client.scene
-        axis, side = view.offending_bound(row)
+        axis, side = geometry.offending_bound(row)
         for h in (self._alarm.pop("ring", None), self._alarm.pop("sentence", None)):
             if h is not None:
                 h.remove()
-        self._alarm["edge"] = "psi" if axis == "psi" else view.FUNNEL_EDGES.index((axis, side))
+        self._alarm["edge"] = "psi" if axis == "psi" else geometry.FUNNEL_EDGES.index((axis, side))
         self.reference_at(row)
         x, y = float(row[COL["x"]]), float(row[COL["y"]])
         if not (math.isfinite(x) and math.isfinite(y)):
@@ -421,11 +423,11 @@ class SceneView:
             return
         start = np.array([*self._ref_xy[0], 0.0])
         camera = self.client.camera
-        camera.position = view.xyz(start + FOLLOW_OFFSET * 1.001)
+        camera.position = geometry.xyz(start + FOLLOW_OFFSET * 1.001)
         self._look(start)
 
     def _look(self, target: np.ndarray) -> None:
         # position first: viser moves look_at along with a new position
         camera = self.client.camera
-        camera.position = view.xyz(target + FOLLOW_OFFSET)
-        camera.look_at = view.xyz(target)
+        camera.position = geometry.xyz(target + FOLLOW_OFFSET)
+        camera.look_at = geometry.xyz(target)

@@ -31,14 +31,14 @@ from server.studies import StudyService
 from sim_core.errors import describe
 from sim_core.presets import load_preset, with_overrides
 from sim_core.scenario import Gains, Scenario
-from web import controls, panels, studies_tab, view
+from web import controls, panels, refusal, sentences, studies_tab, wording
 from web.bridge import Bridge
 from web.coalescer import Coalescer
+from web.columns import COL
 from web.live import UPDATE_HZ, Canvas, LiveView, Track
 from web.replay import REPLAY_MAX_SPEED, REPLAY_ROWS, Replay
 from web.runs import Runs
 from web.scene import SceneView
-from web.view import COL
 
 __all__ = ["Session", "UPDATE_HZ"]
 
@@ -63,13 +63,13 @@ def fmt_entry(value: object) -> str:
 
 
 def _technical_end(t: Track) -> str:
-    """What happened to a track's run, in expert mode's words (view.status_sentence)."""
-    return view.status_sentence(t.status, t.reason, t.t, t.law, t.margin)
+    """What happened to a track's run, in expert mode's words (sentences.status_sentence)."""
+    return sentences.status_sentence(t.status, t.reason, t.t, t.law, t.margin)
 
 
 def _plain_end(t: Track) -> str | None:
-    """The same in demo mode's plain words (view.plain_end; None for an unknown cause)."""
-    return view.plain_end(t.end_cause, t.t, t.law, t.margin)
+    """The same in demo mode's plain words (sentences.plain_end; None for an unknown cause)."""
+    return sentences.plain_end(t.end_cause, t.t, t.law, t.margin)
 
 
 class Session:
@@ -100,7 +100,7 @@ class Session:
         self._paced_up = False  # the pacing (not the user) set DEMO_FAST
         self._played = False  # a run has played in the tab (demo mode's intro is shorter then)
         self._waiting = False  # the status line says where a queued run of the tab stands
-        self.run_label = ""  # what the tab's runs are (view.scenario_label)
+        self.run_label = ""  # what the tab's runs are (wording.scenario_label)
         self._history: dict[str, RunView] = {}  # history dropdown label -> run
         self.replay: Replay | None = None
         self.scene = SceneView(client)
@@ -198,8 +198,8 @@ class Session:
             caption.visible = on
         for h in (ui.pause_btn, ui.reset_btn, self.scenario_in.folder, self.gains.folder):
             h.visible = not on
-        if on and ui.preset.value != view.PRESET_LABELS[view.DEFAULT_PRESET] and not self.tracks:
-            ui.preset.value = view.PRESET_LABELS[view.DEFAULT_PRESET]
+        if on and ui.preset.value != wording.PRESET_LABELS[wording.DEFAULT_PRESET] and not self.tracks:
+            ui.preset.value = wording.PRESET_LABELS[wording.DEFAULT_PRESET]
         if not self.live.owned_live():  # the Speed box says what the next run starts at
             self._set_speed_value(panels.initial_speed(on))
 
@@ -313,7 +313,7 @@ class Session:
         try:
             self.scenario_from_inputs()
         except ValidationError as exc:
-            out_of_range, other = view.refusal(exc)
+            out_of_range, other = refusal.refusal(exc)
             if out_of_range:
                 self._exact[i] = before
                 self._write(h, before_position)
@@ -371,7 +371,7 @@ class Session:
         try:
             self.scenario_from_inputs()
         except ValidationError as exc:
-            out_of_range, other = view.refusal(exc)
+            out_of_range, other = refusal.refusal(exc)
             if out_of_range and h.label in self._kept:
                 typed, kept = h.value, self._kept[h.label]
                 self._write(h, kept)
@@ -440,7 +440,7 @@ class Session:
 
     def _prepare_view(self, sc: Scenario, laws: list[str], label: str | None = None) -> None:
         """The scene and panels for runs of ``sc`` by ``laws`` (one, or the compare pair)."""
-        self.run_label = label or view.scenario_label(sc)
+        self.run_label = label or wording.scenario_label(sc)
         self.canvas.prepare(sc, laws)
         self._played = True
         if self.ui.demo.value:  # the intro without "Press Run": room for how the run ends
@@ -478,7 +478,7 @@ class Session:
         first = self.live.first
         if first is not None and not first.final:
             self._say(
-                view.status_sentence(
+                sentences.status_sentence(
                     RunStatus.PAUSED if self.paused else RunStatus.RUNNING, None, first.t, first.law
                 )
             )
@@ -503,7 +503,7 @@ class Session:
             return
         if track.queue is not None:
             self._waiting = True
-            self._say(view.queue_sentence(*track.queue))
+            self._say(sentences.queue_sentence(*track.queue))
         elif self._waiting and track.status == RunStatus.RUNNING:
             self._waiting = False
             self._say(f"Running **{self.run_label}**.")
@@ -547,7 +547,7 @@ class Session:
         tabs.play_btn.label = "Play replay"
         tabs.history_md.content = ""
         self.canvas.clear()
-        tabs.metrics_md.content = view.metrics_table({})
+        tabs.metrics_md.content = wording.metrics_table({})
         tabs.links_md.content = ""
         ui.events_md.content = ""
         ui.run_btn.disabled = False
@@ -558,7 +558,7 @@ class Session:
 
     async def _refresh_history(self) -> None:
         page = await self.runs.list_runs(0, HISTORY_ROWS)
-        self._history = {view.run_label(r): r for r in page.data}
+        self._history = {wording.run_label(r): r for r in page.data}
         self.tabs.history.options = tuple(self._history) or ("(no runs yet)",)
         self.tabs.history_md.content = f"{page.count} run(s) stored; the newest {len(page.data)} listed."
 
@@ -599,7 +599,7 @@ class Session:
             return
         self._prepare_view(sc, [t.law for t in tracks])
         self.replay = Replay(self.bridge, self.canvas, self.tabs, tracks)
-        self.ui.events_md.content = view.event_log(tracks[0].events)
+        self.ui.events_md.content = wording.event_log(tracks[0].events)
         self.replay.show()
         self._say(
             "Replay of run " + ", ".join(f"`{t.run_id}`" for t in tracks) + f" ({self.run_label}): "
@@ -623,7 +623,7 @@ class Session:
     def _show_events(self) -> None:
         """The event log of the tab's first run (gain changes, pauses, speed changes)."""
         first = self.live.first
-        self.ui.events_md.content = view.event_log(first.events) if first is not None else ""
+        self.ui.events_md.content = wording.event_log(first.events) if first is not None else ""
 
     def _maybe_done(self) -> None:
         if not self.live.all_final:
@@ -646,11 +646,11 @@ class Session:
         # demo mode: the plain sentence in the panel, the technical one folded under Details
         ui.details_md.content = "\n\n".join(technical) if plain else ""
         ui.details_folder.visible = bool(plain)
-        fixes = [view.suggested_fix(t.end_cause) for t in tracks if t.owned]
+        fixes = [sentences.suggested_fix(t.end_cause) for t in tracks if t.owned]
         self._fix = next((f for f in fixes if f), None)
         # the button right under the sentence saying what went wrong, what it does under it:
         # both in view at 1280x800 in demo mode's large type
-        ui.fix_md.content = view.fix_sentence(self._fix, plain=bool(plain)) if self._fix else ""
+        ui.fix_md.content = sentences.fix_sentence(self._fix, plain=bool(plain)) if self._fix else ""
         ui.fix_btn.visible = self._fix is not None
         self._say("\n\n".join([f"**{self.run_label}**", *words] if self.run_label else words))
         self._show_results(tracks)
@@ -670,15 +670,15 @@ class Session:
             return
         plain = bool(self.ui.demo.value)
         words = [(_plain_end(t) if plain else None) or _technical_end(t) for t in ended]
-        names = view.PLAIN_LAW_NAMES if plain else view.LAW_SUBJECTS
+        names = wording.PLAIN_LAW_NAMES if plain else wording.LAW_SUBJECTS
         on = " and ".join(names.get(t.law, t.law) for t in going)
         self._say(f"Running **{self.run_label}**. " + " ".join(words) + f" {on[:1].upper()}{on[1:]} runs on.")
 
     def _show_results(self, tracks: list[Track]) -> None:
-        table = view.metrics_table({t.law: t.metrics or {} for t in tracks})
+        table = wording.metrics_table({t.law: t.metrics or {} for t in tracks})
         self.tabs.metrics_md.content = f"**{self.run_label}**\n\n{table}" if self.run_label else table
         self.tabs.links_md.content = "  \n".join(
-            f"{view.LAW_NAMES.get(t.law, t.law)}, run `{t.run_id}`: "
+            f"{wording.LAW_NAMES.get(t.law, t.law)}, run `{t.run_id}`: "
             f"[CSV]({t.links.data_csv}) · [JSON]({t.links.data_json})"
             for t in tracks
         )

@@ -15,7 +15,7 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 
 from sim_core.simulate import COLUMNS
-from web.view import COL
+from web.columns import COL
 
 # --- the signals a panel can show -----------------------------------------------------------
 

@@ -37,7 +37,7 @@ from server.service import RunService
 from server.settings import Settings
 from web.app import viser_quiet
 from web.session import Session
-from web.view import scenario_label
+from web.wording import scenario_label
 
 
 class _Camera:

@@ -27,7 +27,7 @@ from pathlib import Path
 import httpx
 
 from auv_ppc.bench.common import running_server
-from web.view import event_line
+from web.wording import event_line
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = [

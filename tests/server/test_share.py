@@ -18,7 +18,7 @@ import pytest
 
 from sim_core.simulate import COLUMNS
 from tests.server.conftest import ROOT, KeepingClient, start, test_settings, wait_for, wait_ready, wait_status
-from web import view
+from web import geometry, sentences, wording
 from web.share.api import Sharing
 from web.share.frames import FrameDrawer
 from web.share.source import RunRecord
@@ -109,7 +109,7 @@ def test_a_frame_at_a_known_time_has_the_funnel_drawn_in_its_box(app_client, dem
     drawer.draw(t)
     row = rows[shared[0].index_at(t)]
     cx, cy = drawer.centre_at(t)
-    (fx, fy), (sx, sy), _ = view.funnel_box(row)
+    (fx, fy), (sx, sy), _ = geometry.funnel_box(row)
     corners = drawer.plane.transData.transform(
         [(fx - cx - sx / 2, fy - cy - sy / 2), (fx - cx + sx / 2, fy - cy + sy / 2)]
     )
@@ -123,8 +123,8 @@ def test_a_frame_at_a_known_time_has_the_funnel_drawn_in_its_box(app_client, dem
     plane[int(height - p.y1) : int(height - p.y0), int(p.x0) : int(p.x1)] = True
     drawer.close()
     found = np.zeros(frame.shape[:2], bool)
-    for _, _, c in view.funnel_edges(row, 0.12):
-        colour = np.array(view.closeness_color(c))
+    for _, _, c in geometry.funnel_edges(row, 0.12):
+        colour = np.array(geometry.closeness_color(c))
         found |= np.abs(frame - colour).max(axis=2) <= 24  # H.264's 4:2:0 colours, near enough
     found &= plane
     assert (found & inside).sum() > 400, "the funnel's edges are not drawn where its box is"
@@ -153,9 +153,9 @@ def test_report_holds_the_plots_and_the_metrics(app_client, lost_pair):
     assert page.count('src="data:image/png;base64,') == 2
     for run in (ppc, com):
         assert run["id"] in page
-        assert view.fmt_number(run["metrics"]["iae_norm"]) in page
+        assert wording.fmt_number(run["metrics"]["iae_norm"]) in page
     assert "sway_mismatch" in page and "@media print" in page
-    assert view.plain_end("sway_mismatch", ppc["progress"]["t"], "ppc") in page
+    assert sentences.plain_end("sway_mismatch", ppc["progress"]["t"], "ppc") in page
 
 
 def test_replay_html_holds_viser_and_the_recording(app_client, demo_run):

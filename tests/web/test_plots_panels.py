@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from web import plots, signals
-from web.view import COL
+from web.columns import COL
 
 EVENTS = [{"t": 4.0, "type": "set_gains"}, {"t": 6.0, "type": "pause"}, {"t": 7.0, "type": "speed"}]
 

@@ -10,7 +10,7 @@ from hypothesis.extra import numpy as hnp
 
 from sim_core.simulate import COLUMNS
 from web import signals
-from web.view import COL
+from web.columns import COL
 
 # --- signal picker -------------------------------------------------------------------------
 

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from sim_core.presets import load_preset
-from web import view
+from web import wording
+from web.columns import COL
 from web.scene import FOLLOW_OFFSET, REPLAY_TRAIL_POINTS, SENTENCE_CHARS, SceneView, _segments, start_camera
-from web.view import COL
 
 
 class Node:
@@ -203,7 +203,9 @@ def test_the_funnel_region_is_drawn_at_the_scenarios_start_before_any_run_and_ke
     box = nodes["/world/reference/now/funnel"]
     fx = sc.funnel.x
     assert box.dimensions[0] == pytest.approx(fx.ebar0 + fx.elow0)  # the bounds at t = 0
-    assert nodes["/world/reference/now/funnel_x"].text == "x " + view.half_width_text(fx.ebar0, fx.elow0, "m")
+    assert nodes["/world/reference/now/funnel_x"].text == "x " + wording.half_width_text(
+        fx.ebar0, fx.elow0, "m"
+    )
     made = [n for k, n in client.scene.log if k in ("box", "label")]
     scene.clear_runs()
     scene.draw_reference(sc)  # the next run's view

@@ -14,7 +14,7 @@ from server.model import RunOptions, RunStatus
 from server.service import RunService
 from sim_core.presets import load_preset, with_overrides
 from tests.server.conftest import test_settings
-from web import panels, view
+from web import panels, sentences, wording
 from web.app import viser_quiet
 from web.session import Session
 
@@ -100,7 +100,7 @@ def test_a_demo_divergence_puts_try_the_fix_under_the_plain_sentence_and_shorten
     async def body(service: RunService, session: Session) -> None:
         ui = session.ui
         assert ui.caption.content == panels.DEMO_CAPTION
-        ui.preset.value = view.PRESET_LABELS["paper-case-1"]
+        ui.preset.value = wording.PRESET_LABELS["paper-case-1"]
         session._load_preset()  # what the dropdown's callback does
         session._set_speed_value("as fast as possible")  # the words, not the demo's pace
         await session._run()
@@ -110,7 +110,7 @@ def test_a_demo_divergence_puts_try_the_fix_under_the_plain_sentence_and_shorten
         assert status.startswith("**Paper, Case 1 (printed gains)**")
         assert "The new controller lost the vehicle after 24 seconds" in status
         assert "Try the fix" not in status and "K2 = 1200" not in status
-        assert ui.fix_md.content == view.fix_sentence(view.SWAY_FIX, plain=True)
+        assert ui.fix_md.content == sentences.fix_sentence(sentences.SWAY_FIX, plain=True)
         assert "docs/reproduction" not in ui.fix_md.content  # demo mode: no pointer to the notes
         assert ui.details_folder.visible and "|X_d2 - v|" in ui.details_md.content
         # the shorter intro stays while demo mode is toggled off and on again
@@ -133,7 +133,7 @@ def test_case_1_compared_the_ended_paper_law_is_said_to_have_ended_and_a_new_run
 
     async def body(service: RunService, session: Session) -> None:
         ui, plots = session.ui, session.plots
-        ui.preset.value = view.PRESET_LABELS["paper-case-1"]
+        ui.preset.value = wording.PRESET_LABELS["paper-case-1"]
         session._load_preset()
         session._set_speed_value("as fast as possible")
         ui.compare.value = True

@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 from server.model import EndCause
 from server.replay import stored_view
 from sim_core.sampling import thin_rows
-from web import view
-from web.view import COL
+from web import columns, geometry, plot_data, refusal, sentences, visits, wording
+from web.columns import COL
 
 pos = st.floats(0.01, 100.0)
 err = st.floats(-100.0, 100.0)
@@ -29,7 +29,7 @@ def row(**values) -> np.ndarray:
 
 def test_funnel_box_spans_minus_elow_to_ebar_around_the_reference():
     r = row(x_d=10.0, y_d=-4.0, ebar_x=1.0, elow_x=3.0, ebar_y=2.0, elow_y=0.5, e_x=0.0, e_y=0.0)
-    (cx, cy), (w, h), c = view.funnel_box(r)
+    (cx, cy), (w, h), c = geometry.funnel_box(r)
     # x in (10 - 3, 10 + 1) = (7, 11); y in (-4.5, -2)
     assert (cx - w / 2, cx + w / 2) == pytest.approx((7.0, 11.0))
     assert (cy - h / 2, cy + h / 2) == pytest.approx((-4.5, -2.0))
@@ -38,7 +38,7 @@ def test_funnel_box_spans_minus_elow_to_ebar_around_the_reference():
 
 @given(e=err, ebar=pos, elow=pos)
 def test_closeness_is_in_unit_interval_and_one_exactly_outside(e, ebar, elow):
-    c = view.funnel_closeness(e, ebar, elow)
+    c = geometry.funnel_closeness(e, ebar, elow)
     assert 0.0 <= c <= 1.0
     inside = -elow < e < ebar
     if not inside:
@@ -51,7 +51,7 @@ def test_closeness_is_in_unit_interval_and_one_exactly_outside(e, ebar, elow):
 @given(x=st.floats(-1e3, 1e3), y=st.floats(-1e3, 1e3), ebar=pos, elow=pos)
 def test_vehicle_inside_its_funnel_is_inside_the_box(x, y, ebar, elow):
     r = row(x_d=x, y_d=y, ebar_x=ebar, elow_x=elow, ebar_y=ebar, elow_y=elow, e_x=(ebar - elow) / 2, e_y=0.0)
-    (cx, cy), (w, h), c = view.funnel_box(r)
+    (cx, cy), (w, h), c = geometry.funnel_box(r)
     vx, vy = x + r[COL["e_x"]], y
     assert cx - w / 2 - 1e-9 * max(1, abs(x)) <= vx <= cx + w / 2 + 1e-9 * max(1, abs(x))
     assert cy - h / 2 <= vy + 1e-9 * max(1, abs(y)) and vy <= cy + h / 2 + 1e-9 * max(1, abs(y))
@@ -59,23 +59,27 @@ def test_vehicle_inside_its_funnel_is_inside_the_box(x, y, ebar, elow):
 
 
 def test_closeness_of_non_finite_error_is_one():
-    assert view.funnel_closeness(math.nan, 1.0, 1.0) == 1.0
-    assert view.funnel_closeness(0.5, math.inf, 1.0) == 1.0
+    assert geometry.funnel_closeness(math.nan, 1.0, 1.0) == 1.0
+    assert geometry.funnel_closeness(0.5, math.inf, 1.0) == 1.0
 
 
 def test_colour_runs_green_to_amber_to_red():
-    green, amber, red = view.closeness_color(0.0), view.closeness_color(0.5), view.closeness_color(1.0)
+    green, amber, red = (
+        geometry.closeness_color(0.0),
+        geometry.closeness_color(0.5),
+        geometry.closeness_color(1.0),
+    )
     assert green[1] > green[0] and red[0] > red[1]  # green is green, red is red
     assert amber == (240, 180, 30)
-    assert view.closeness_color(2.0) == red and view.closeness_color(math.nan) == red
+    assert geometry.closeness_color(2.0) == red and geometry.closeness_color(math.nan) == red
     # monotone: redder as the error nears the bound
-    greenness = [g - r for r, g, _ in (view.closeness_color(c) for c in np.linspace(0, 1, 11))]
+    greenness = [g - r for r, g, _ in (geometry.closeness_color(c) for c in np.linspace(0, 1, 11))]
     assert greenness == sorted(greenness, reverse=True)
 
 
 @given(psi=st.floats(-10, 10))
 def test_yaw_quaternion_is_unit_and_rotates_x_to_heading(psi):
-    w, x, y, z = view.yaw_wxyz(psi)
+    w, x, y, z = geometry.yaw_wxyz(psi)
     assert w * w + x * x + y * y + z * z == pytest.approx(1.0)
     # rotate (1, 0, 0) by the quaternion: (cos psi, sin psi, 0)
     vx = 1 - 2 * (y * y + z * z)
@@ -84,7 +88,7 @@ def test_yaw_quaternion_is_unit_and_rotates_x_to_heading(psi):
 
 
 def test_hull_mesh_is_valid_and_points_along_plus_x():
-    v, f = view.hull_mesh(length=3.0)
+    v, f = geometry.hull_mesh(length=3.0)
     assert v.ndim == 2 and v.shape[1] == 3 and f.shape[1] == 3
     assert f.min() >= 0 and f.max() < len(v)
     assert v[:, 0].max() == pytest.approx(1.5) and v[:, 0].min() == pytest.approx(-1.5)
@@ -94,7 +98,7 @@ def test_hull_mesh_is_valid_and_points_along_plus_x():
 @given(n=st.integers(0, 5000), window=st.floats(0.5, 200), maxp=st.integers(2, 700))
 def test_rolling_window_keeps_newest_within_window_and_bound(n, window, maxp):
     t = np.arange(n) * 0.1
-    idx = view.rolling_window(t, window, maxp)
+    idx = plot_data.rolling_window(t, window, maxp)
     assert len(idx) <= maxp
     if n:
         assert idx[-1] == n - 1
@@ -105,13 +109,13 @@ def test_rolling_window_keeps_newest_within_window_and_bound(n, window, maxp):
 
 
 def test_finite_turns_inf_into_gaps():
-    out = view.finite(np.array([1.0, np.inf, -np.inf, np.nan, 2.0]))
+    out = plot_data.finite(np.array([1.0, np.inf, -np.inf, np.nan, 2.0]))
     assert out.flags.c_contiguous
     assert out[0] == 1.0 and out[4] == 2.0 and np.isnan(out[1:4]).all()
 
 
 def test_metrics_table_has_a_column_per_law_human_labels_and_who_did_better():
-    md = view.metrics_table(
+    md = wording.metrics_table(
         {
             "ppc": {
                 "settling_e_x": 12.3456,
@@ -138,45 +142,48 @@ def test_metrics_table_has_a_column_per_law_human_labels_and_who_did_better():
     assert "| settling time of e_y (s) | – | 8 | comparison (51) |" in lines
     assert "| max \\|tau_u\\| (N) | 5e+10 | 4000 | comparison (51) |" in lines  # pipes escaped
     assert all(len(re.findall(r"(?<!\\)\|", line)) == 5 for line in lines)  # four cells a row
-    assert "press Run" in view.metrics_table({})
+    assert "press Run" in wording.metrics_table({})
 
 
 def test_metrics_table_of_one_law_has_no_better_column():
-    lines = view.metrics_table({"ppc": {"settling_e_x": 1.0}}).splitlines()
+    lines = wording.metrics_table({"ppc": {"settling_e_x": 1.0}}).splitlines()
     assert lines[0] == "| metric | paper (32) |"
     assert all(len(re.findall(r"(?<!\\)\|", line)) == 3 for line in lines)
 
 
 @given(a=st.one_of(st.none(), st.floats(0, 1e6)), b=st.one_of(st.none(), st.floats(0, 1e6)))
 def test_better_of_is_antisymmetric(a, b):
-    fwd = view.better_of({"ppc": a, "com": b}, "lower")
-    rev = view.better_of({"com": b, "ppc": a}, "lower")
+    fwd = wording.better_of({"ppc": a, "com": b}, "lower")
+    rev = wording.better_of({"com": b, "ppc": a}, "lower")
     assert fwd == rev
     if a is not None and b is not None and a != b:
         assert fwd == ("ppc" if a < b else "com")
-        assert view.better_of({"ppc": a, "com": b}, "higher") == ("com" if a < b else "ppc")
+        assert wording.better_of({"ppc": a, "com": b}, "higher") == ("com" if a < b else "ppc")
 
 
 def test_demo_mode_is_on_for_the_first_visit_only_unless_asked():
-    assert view.visits_after_load(None) == 1
-    assert view.visits_after_load("1") == 2 and view.visits_after_load("junk") == 1
-    assert view.demo_on(None, None)  # no cookies kept: demo
-    assert view.demo_on("1", None)  # the first page load stored 1
-    assert not view.demo_on("2", None)
-    assert view.demo_on("7", "1") and not view.demo_on("1", "0")  # ?demo= wins
+    assert visits.visits_after_load(None) == 1
+    assert visits.visits_after_load("1") == 2 and visits.visits_after_load("junk") == 1
+    assert visits.demo_on(None, None)  # no cookies kept: demo
+    assert visits.demo_on("1", None)  # the first page load stored 1
+    assert not visits.demo_on("2", None)
+    assert visits.demo_on("7", "1") and not visits.demo_on("1", "0")  # ?demo= wins
 
 
 def test_sway_divergence_suggests_the_smallest_fix_that_holds():
     # decided from the machine-readable end cause, whatever the sentence says
-    assert view.suggested_fix(EndCause.SWAY_MISMATCH) == {"K2": 1200.0, "delta": 0.02}
-    assert view.suggested_fix(EndCause.COMPLETED) is None
-    assert view.suggested_fix(EndCause.FUNNEL_EXIT) is None
-    assert view.suggested_fix(None) is None  # still live
-    assert "K2 = 1200 with delta = 0.02" in view.fix_sentence(view.SWAY_FIX)
+    assert sentences.suggested_fix(EndCause.SWAY_MISMATCH) == {"K2": 1200.0, "delta": 0.02}
+    assert sentences.suggested_fix(EndCause.COMPLETED) is None
+    assert sentences.suggested_fix(EndCause.FUNNEL_EXIT) is None
+    assert sentences.suggested_fix(None) is None  # still live
+    assert "K2 = 1200 with delta = 0.02" in sentences.fix_sentence(sentences.SWAY_FIX)
 
 
 def test_the_fix_sentence_names_the_button_above_it_and_demo_mode_drops_the_notes_pointer():
-    expert, plain = view.fix_sentence(view.SWAY_FIX), view.fix_sentence(view.SWAY_FIX, plain=True)
+    expert, plain = (
+        sentences.fix_sentence(sentences.SWAY_FIX),
+        sentences.fix_sentence(sentences.SWAY_FIX, plain=True),
+    )
     for words in (expert, plain):
         assert words.startswith("**Try the fix** sets") and "K2 = 1200 with delta = 0.02" in words
     assert "docs/reproduction" in expert and "docs/reproduction" not in plain
@@ -193,37 +200,37 @@ def test_run_label_names_time_scenario_law_outcome_and_id():
         "options": {},
         "group": None,
     }
-    label = view.run_label(stored_view(record, []))
+    label = wording.run_label(stored_view(record, []))
     assert label == "01-01 00:00:00 · Paper, Case 1 (printed gains) · paper (32) · diverged at 24.3 s · abc"
 
 
 def test_status_sentences_say_what_happened_in_words():
-    s = view.status_sentence("diverged", "e_y left its funnel at t = 5.75 s", 5.75)
+    s = sentences.status_sentence("diverged", "e_y left its funnel at t = 5.75 s", 5.75)
     assert s == "The paper's law lost the vehicle: e_y left its funnel at t = 5.75 s."
-    assert "funnel bound" in view.status_sentence("diverged", None, 5.75)
-    assert "held all three errors" in view.status_sentence("finished", None, 250.0, "com")
-    assert view.status_sentence("finished", None, 250.0, "com").startswith("The comparison law")
-    assert view.status_sentence("cancelled", None, 3.0) == "Stopped at t = 3.00 s."
+    assert "funnel bound" in sentences.status_sentence("diverged", None, 5.75)
+    assert "held all three errors" in sentences.status_sentence("finished", None, 250.0, "com")
+    assert sentences.status_sentence("finished", None, 250.0, "com").startswith("The comparison law")
+    assert sentences.status_sentence("cancelled", None, 3.0) == "Stopped at t = 3.00 s."
     # the comparison law is not stopped at its funnels: a run of it that went to its end
     # with its errors out of them is not said to have held them (its minimum margin < 0)
-    out = view.status_sentence("finished", None, 500.0, "com", margin=-3.2)
+    out = sentences.status_sentence("finished", None, 500.0, "com", margin=-3.2)
     assert out.startswith("The comparison law ran to the end at t = 500.00 s")
     assert "left their funnels" in out and "-3.20" in out and "held" not in out
-    assert "held all three" in view.status_sentence("finished", None, 500.0, "com", margin=0.2)
-    assert "held all three" in view.status_sentence("finished", None, 500.0, "com", margin=None)
+    assert "held all three" in sentences.status_sentence("finished", None, 500.0, "com", margin=0.2)
+    assert "held all three" in sentences.status_sentence("finished", None, 500.0, "com", margin=None)
 
 
 def test_preset_labels_name_shipped_presets():
     from sim_core.presets import preset_names
 
-    assert set(view.PRESET_LABELS) <= set(preset_names())
-    assert next(iter(view.PRESET_LABELS)) == "demo-sinusoid"
+    assert set(wording.PRESET_LABELS) <= set(preset_names())
+    assert next(iter(wording.PRESET_LABELS)) == "demo-sinusoid"
 
 
 def test_reference_path_of_the_circle_demo_is_a_circle():
     from sim_core.presets import load_preset
 
-    path = view.reference_path(load_preset("demo-circle"), n=400)
+    path = geometry.reference_path(load_preset("demo-circle"), n=400)
     assert path.shape == (400, 2) and np.isfinite(path).all()
     centre = (path.min(axis=0) + path.max(axis=0)) / 2  # 1.1 laps: the mean is off-centre
     r = np.hypot(*(path - centre).T)
@@ -244,40 +251,40 @@ def test_thin_rows_keeps_ends_order_and_bound(n, m):
 
 def test_event_lines_say_what_changed_and_when():
     assert (
-        view.event_line(
+        wording.event_line(
             {"type": "set_gains", "t": 12.3456, "changes": {"K2": 1200.0, "K1": [0.1, 0.1, 0.15]}}
         )
         == "t = 12.35 s: K2 = 1200; K1 = 0.1, 0.1, 0.15"
     )
-    assert view.event_line({"type": "pause", "t": 3.0}) == "t = 3.00 s: paused"
+    assert wording.event_line({"type": "pause", "t": 3.0}) == "t = 3.00 s: paused"
     assert (
-        view.event_line({"type": "speed", "t": 3.0, "speed": "max"})
+        wording.event_line({"type": "speed", "t": 3.0, "speed": "max"})
         == "t = 3.00 s: speed as fast as possible"
     )
-    assert view.event_line({"type": "speed", "t": 3.0, "speed": 0.25}) == "t = 3.00 s: speed 0.25x"
-    log = view.event_log([{"type": "pause", "t": float(i)} for i in range(8)], last=6)
+    assert wording.event_line({"type": "speed", "t": 3.0, "speed": 0.25}) == "t = 3.00 s: speed 0.25x"
+    log = wording.event_log([{"type": "pause", "t": float(i)} for i in range(8)], last=6)
     assert log.startswith("**Events** (2 earlier not shown)") and log.count("\n- ") == 6
-    assert view.event_log([]) == ""
+    assert wording.event_log([]) == ""
 
 
 def test_robust_limit_keeps_a_spike_off_the_chart_and_fits_the_rest():
     rng = np.random.default_rng(0)
     chatter = rng.uniform(-5e3, 5e3, 6000)
     tau = np.r_[1e10, -3e9, chatter]  # the first milliseconds' spike, then chatter
-    limit, peak = view.robust_limit(tau)
+    limit, peak = plot_data.robust_limit(tau)
     assert peak == 1e10
     assert 4.9e3 <= limit <= 5e3 * 1.25  # holds the chatter, with its headroom
     # no spike (the demos: a start twice the rest): the range holds everything
     start = np.r_[395.0, chatter * 200 / 5e3]
-    limit, peak = view.robust_limit(start)
+    limit, peak = plot_data.robust_limit(start)
     assert peak == 395.0 and limit == pytest.approx(395.0 * 1.25)
-    assert view.robust_limit(np.array([np.nan])) == (1.0, 0.0)
-    assert view.robust_limit(np.zeros(5)) == (1.0, 0.0)
+    assert plot_data.robust_limit(np.array([np.nan])) == (1.0, 0.0)
+    assert plot_data.robust_limit(np.zeros(5)) == (1.0, 0.0)
 
 
 @given(st.lists(st.floats(-1e12, 1e12), min_size=1, max_size=200))
 def test_robust_limit_either_holds_everything_or_says_it_does_not(values):
-    limit, peak = view.robust_limit(np.array(values))
+    limit, peak = plot_data.robust_limit(np.array(values))
     assert limit > 0
     assert peak == pytest.approx(max(abs(v) for v in values))
     if peak > limit:  # clipped: the peak is far above the typical value
@@ -285,17 +292,17 @@ def test_robust_limit_either_holds_everything_or_says_it_does_not(values):
 
 
 def _funnel_row(e=(0.0, 0.0, 0.0), ebar=(1.0, 1.0, 0.5), elow=(1.0, 0.5, 0.5)):
-    row = np.zeros(len(view.COL))
+    row = np.zeros(len(columns.COL))
     for k, axis in enumerate(("x", "y", "psi")):
-        row[view.COL[f"e_{axis}"]] = e[k]
-        row[view.COL[f"ebar_{axis}"]] = ebar[k]
-        row[view.COL[f"elow_{axis}"]] = elow[k]
-    row[view.COL["x_d"]], row[view.COL["y_d"]] = 10.0, -5.0
+        row[columns.COL[f"e_{axis}"]] = e[k]
+        row[columns.COL[f"ebar_{axis}"]] = ebar[k]
+        row[columns.COL[f"elow_{axis}"]] = elow[k]
+    row[columns.COL["x_d"]], row[columns.COL["y_d"]] = 10.0, -5.0
     return row
 
 
 def test_funnel_edges_are_bars_on_the_bounds_around_the_reference():
-    edges = view.funnel_edges(_funnel_row(e=(0.5, 0.0, 0.0)), thickness=0.1)
+    edges = geometry.funnel_edges(_funnel_row(e=(0.5, 0.0, 0.0)), thickness=0.1)
     (cx0, _), (tx, hy), c0 = edges[0]  # FUNNEL_EDGES[0]: x's upper bound, x_d + ebar_x
     assert cx0 == pytest.approx(11.0) and tx == pytest.approx(0.1) and hy == pytest.approx(1.6)
     assert edges[1][0][0] == pytest.approx(9.0)
@@ -305,64 +312,65 @@ def test_funnel_edges_are_bars_on_the_bounds_around_the_reference():
 
 
 def test_side_closeness_and_the_offending_bound():
-    assert view.side_closeness(0.5, 1.0, 2.0, +1) == pytest.approx(0.5)
-    assert view.side_closeness(0.5, 1.0, 2.0, -1) == 0.0
-    assert view.side_closeness(-1.0, 1.0, 2.0, -1) == pytest.approx(0.5)
-    assert view.side_closeness(float("nan"), 1.0, 1.0, 1) == 1.0
-    assert view.offending_bound(_funnel_row(e=(0.2, -0.49, 0.1))) == ("y", -1)
-    assert view.offending_bound(_funnel_row(e=(0.2, 0.1, 0.6))) == ("psi", 1)
+    assert geometry.side_closeness(0.5, 1.0, 2.0, +1) == pytest.approx(0.5)
+    assert geometry.side_closeness(0.5, 1.0, 2.0, -1) == 0.0
+    assert geometry.side_closeness(-1.0, 1.0, 2.0, -1) == pytest.approx(0.5)
+    assert geometry.side_closeness(float("nan"), 1.0, 1.0, 1) == 1.0
+    assert geometry.offending_bound(_funnel_row(e=(0.2, -0.49, 0.1))) == ("y", -1)
+    assert geometry.offending_bound(_funnel_row(e=(0.2, 0.1, 0.6))) == ("psi", 1)
 
 
 def test_half_width_text():
-    assert view.half_width_text(0.8, 0.8, "m") == "±0.80 m"
-    assert view.half_width_text(3.0, 5.0, "m") == "+3.00 / −5.00 m"
-    assert view.half_width_text(float("inf"), 1.0, "m") == "? m"
+    assert wording.half_width_text(0.8, 0.8, "m") == "±0.80 m"
+    assert wording.half_width_text(3.0, 5.0, "m") == "+3.00 / −5.00 m"
+    assert wording.half_width_text(float("inf"), 1.0, "m") == "? m"
 
 
 def test_heading_rays_bound_the_allowed_heading_at_the_vehicle():
     row = _funnel_row(ebar=(1, 1, 0.3), elow=(1, 1, 0.2))
-    row[view.COL["x"]], row[view.COL["y"]], row[view.COL["psi_alpha"]] = 1.0, 2.0, 0.5
-    (lo_mid, lo), (hi_mid, hi) = view.heading_rays(row, radius=3.0)
+    row[columns.COL["x"]], row[columns.COL["y"]], row[columns.COL["psi_alpha"]] = 1.0, 2.0, 0.5
+    (lo_mid, lo), (hi_mid, hi) = geometry.heading_rays(row, radius=3.0)
     assert lo == pytest.approx(0.3) and hi == pytest.approx(0.8)
     assert hi_mid == pytest.approx((1.0 + 1.5 * math.cos(0.8), 2.0 + 1.5 * math.sin(0.8)))
 
 
 def test_every_end_cause_has_a_plain_sentence_without_jargon():
     for cause in EndCause:
-        text = view.plain_end(cause, 12.3, "com")
+        text = sentences.plain_end(cause, 12.3, "com")
         assert text and text[0].isupper() and text.endswith("."), cause
         for jargon in ("(51)", "(32)", "zbar", "X_d2", "funnel", "K2", "NaN"):
             assert jargon not in text, (cause, text)
     # a completed run whose errors left their funnels: not "kept ... inside every bound"
-    out = view.plain_end(EndCause.COMPLETED, 500.0, "com", margin=-0.5)
+    out = sentences.plain_end(EndCause.COMPLETED, 500.0, "com", margin=-0.5)
     assert out == (
         "The standard controller made it to the end, but the vehicle did not stay inside the "
         "promised bounds: it was not built to keep them."
     )
     for jargon in ("(51)", "(32)", "funnel", "margin"):
         assert jargon not in out
-    assert "inside every promised bound" in view.plain_end(EndCause.COMPLETED, 500.0, "com", margin=0.3)
-    assert view.left_funnel(0.0) and view.left_funnel(-1e-9) and not view.left_funnel(1e-9)
-    assert not view.left_funnel(None) and not view.left_funnel(float("nan"))
-    assert view.plain_end(EndCause.SWAY_MISMATCH, 5.75, "ppc") == (
+    assert "inside every promised bound" in sentences.plain_end(EndCause.COMPLETED, 500.0, "com", margin=0.3)
+    assert sentences.left_funnel(0.0) and sentences.left_funnel(-1e-9) and not sentences.left_funnel(1e-9)
+    assert not sentences.left_funnel(None) and not sentences.left_funnel(float("nan"))
+    assert sentences.plain_end(EndCause.SWAY_MISMATCH, 5.75, "ppc") == (
         "The new controller lost the vehicle after 6 seconds: it began sliding sideways faster "
         "than the controller can correct."
     )
-    assert view.plain_end(None, 1.0) is None and view.plain_end("nonsense", 1.0) is None
+    assert sentences.plain_end(None, 1.0) is None and sentences.plain_end("nonsense", 1.0) is None
 
 
 def test_scenario_label_says_a_run_is_modified_and_how():
     from sim_core.presets import load_preset, with_overrides
 
     sc = load_preset("paper-case-1")
-    assert view.scenario_label(sc) == "Paper, Case 1 (printed gains)"
+    assert wording.scenario_label(sc) == "Paper, Case 1 (printed gains)"
     fixed = with_overrides(sc, {"controller.gains.K2": 1200, "controller.gains.delta": 0.02})
-    assert view.scenario_label(fixed) == "Paper, Case 1 (printed gains), modified: K2 = 1200, delta = 0.02"
+    assert wording.scenario_label(fixed) == "Paper, Case 1 (printed gains), modified: K2 = 1200, delta = 0.02"
     # the comparison law of a compare pair is the same scenario, said apart
     assert (
-        view.scenario_label(with_overrides(sc, {"controller.law": "com"})) == "Paper, Case 1 (printed gains)"
+        wording.scenario_label(with_overrides(sc, {"controller.law": "com"}))
+        == "Paper, Case 1 (printed gains)"
     )
-    assert view.scenario_label(fixed.model_dump(mode="json")).endswith("modified: K2 = 1200, delta = 0.02")
+    assert wording.scenario_label(fixed.model_dump(mode="json")).endswith("modified: K2 = 1200, delta = 0.02")
 
 
 # --- honest inputs ----------------------------------------------------------------------------
@@ -375,17 +383,17 @@ def _refused(over: dict):
 
     with pytest.raises(ValidationError) as info:
         with_overrides(load_preset("demo-sinusoid"), over)
-    return view.refusal(info.value)
+    return refusal.refusal(info.value)
 
 
 def test_the_range_a_field_allows_is_read_from_the_scenario_model():
-    assert view.allowed_range(["duration"]) == "more than 0 and at most 3,600"
-    assert view.allowed_range(["funnel", "x", "mu"]) == "at least 0 and at most 100"
+    assert refusal.allowed_range(["duration"]) == "more than 0 and at most 3,600"
+    assert refusal.allowed_range(["funnel", "x", "mu"]) == "at least 0 and at most 100"
     # a tuple element's own bounds (K1's entries are positive, at most 1e6)
-    assert view.allowed_range(["controller", "gains", "K1", 0]) == "more than 0 and at most 1,000,000"
-    assert view.allowed_range(["controller", "gains", "K3", "1"]) == "at least 0 and at most 1,000,000"
-    assert view.allowed_range(["initial", "eta", 0]) is None  # no bounds of its own
-    assert view.allowed_range(["no_such_field"]) is None
+    assert refusal.allowed_range(["controller", "gains", "K1", 0]) == "more than 0 and at most 1,000,000"
+    assert refusal.allowed_range(["controller", "gains", "K3", "1"]) == "at least 0 and at most 1,000,000"
+    assert refusal.allowed_range(["initial", "eta", 0]) is None  # no bounds of its own
+    assert refusal.allowed_range(["no_such_field"]) is None
 
 
 @pytest.mark.parametrize(
@@ -426,11 +434,11 @@ def test_a_refusal_that_is_not_a_range_is_told_apart_in_the_models_words():
     ],
 )
 def test_ordinal(n, text):
-    assert view.ordinal(n) == text
+    assert sentences.ordinal(n) == text
 
 
 def test_a_queued_run_is_told_its_place_and_wait_in_plain_words():
-    assert "**2nd in line**, about 10 s" in view.queue_sentence(2, 10.2)
-    assert "about 3 min" in view.queue_sentence(5, 180.0)
-    assert "in a moment" in view.queue_sentence(1, 0.3)
-    assert "paused or run as fast as possible" in view.queue_sentence(3, None)
+    assert "**2nd in line**, about 10 s" in sentences.queue_sentence(2, 10.2)
+    assert "about 3 min" in sentences.queue_sentence(5, 180.0)
+    assert "in a moment" in sentences.queue_sentence(1, 0.3)
+    assert "paused or run as fast as possible" in sentences.queue_sentence(3, None)

@@ -9,8 +9,8 @@ encoded with PyAV), :mod:`web.share.replay_html` (viser's scene serializer),
 render pool, its limit and its cache on disk).
 
 They live in ``web/`` because they draw what the dashboard draws, with its colours, names
-and words (:mod:`web.view`, :mod:`web.scene`, :mod:`web.plots`): the service (``server/``)
-may not import them. The endpoints are an extension of the service's app
-(:class:`web.share.api.Sharing`), mounted by the composition root with or without the
-dashboard.
+and words (:mod:`web.geometry`, :mod:`web.wording`, :mod:`web.sentences`, :mod:`web.scene`,
+:mod:`web.plots`): the service (``server/``) may not import them. The endpoints are an
+extension of the service's app (:class:`web.share.api.Sharing`), mounted by the composition
+root with or without the dashboard.
 """

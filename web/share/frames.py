@@ -26,11 +26,11 @@ from matplotlib.patches import Circle, Patch, Polygon, Rectangle
 from scipy.spatial import ConvexHull
 
 from sim_core.scenario import Scenario
-from web import view
+from web import geometry, plot_data, wording
+from web.columns import COL
 from web.plots import BOUND_STROKE, COMPARE_STROKES, FUNNEL_UNITS, LAW_STROKES
 from web.scene import AHEAD_S, ALARM_RED, EDGE_M, LAW_COLOURS, REFERENCE_COLOUR, WEDGE_RADIUS, wrap_label
 from web.share.source import RunRecord, Shared
-from web.view import COL
 
 DPI = 100
 PATH_FAINT = "#e1aad2"  # the scene's whole reference path, (225, 170, 210)
@@ -50,16 +50,16 @@ def rgb(c: tuple[int, int, int]) -> tuple[float, float, float]:
 
 
 def hull_outline() -> np.ndarray:
-    """The dashboard's hull (:func:`web.view.hull_mesh`) seen from above: the convex
+    """The dashboard's hull (:func:`web.geometry.hull_mesh`) seen from above: the convex
     outline of its vertices in the plane, (k, 2) m, nose along +x."""
-    verts, _ = view.hull_mesh()
+    verts, _ = geometry.hull_mesh()
     xy = verts[:, :2].astype(np.float64)
     return xy[ConvexHull(xy).vertices]
 
 
 def caption_runs(shared: Shared) -> str:
     """``run 1a2b (paper (32)) beside run 3c4d (comparison (51))``."""
-    return " beside ".join(f"run {r.view.id} ({view.LAW_NAMES.get(r.law, r.law)})" for r in shared)
+    return " beside ".join(f"run {r.view.id} ({wording.LAW_NAMES.get(r.law, r.law)})" for r in shared)
 
 
 def half_view(shared: Shared, t_from: float, t_to: float) -> float:
@@ -93,7 +93,7 @@ class FrameDrawer:
         self.plane = self.fig.add_axes((0.045, 0.08, 0.5, 0.71))
         self.errors = [self.fig.add_subplot(grid[i, 0]) for i in range(3)]
         self.fig.text(
-            0.01, 0.985, view.scenario_label(scenario), fontsize=font * 1.25, weight="bold", va="top"
+            0.01, 0.985, wording.scenario_label(scenario), fontsize=font * 1.25, weight="bold", va="top"
         )
         self.fig.text(
             0.01,
@@ -129,7 +129,7 @@ class FrameDrawer:
         ax.set_ylabel("y (m)", fontsize=font * 0.9)
         n = int(min(4000, max(400, scenario.duration * 4)))
         self.ref_t = np.linspace(0.0, scenario.duration, n)
-        self.ref_xy = view.reference_path(scenario, n=n)
+        self.ref_xy = geometry.reference_path(scenario, n=n)
         self.plane_artists: list = []
 
         def add(artist):
@@ -142,7 +142,7 @@ class FrameDrawer:
         self.ahead = add(ax.plot([], [], color=rgb(REFERENCE_COLOUR), linewidth=2.4, zorder=2)[0])
         self.fill = add(ax.add_patch(Rectangle((0, 0), 1, 1, alpha=0.25, linewidth=0, zorder=3)))
         self.edges = [
-            add(ax.add_patch(Rectangle((0, 0), 1, 1, linewidth=0, zorder=4))) for _ in view.FUNNEL_EDGES
+            add(ax.add_patch(Rectangle((0, 0), 1, 1, linewidth=0, zorder=4))) for _ in geometry.FUNNEL_EDGES
         ]
         self.rays = [add(ax.plot([], [], linewidth=2.0, zorder=4)[0]) for _ in range(2)]
         label: dict[str, Any] = {
@@ -174,14 +174,14 @@ class FrameDrawer:
                 [],
                 color=rgb(LAW_COLOURS.get(r.law, (90, 90, 90))),
                 linewidth=4,
-                label=f"vehicle, {view.LAW_NAMES.get(r.law, r.law)}",
+                label=f"vehicle, {wording.LAW_NAMES.get(r.law, r.law)}",
             )
             for r in self.shared
         ]
         handles += [
             Line2D([], [], color=rgb(REFERENCE_COLOUR), marker="o", linewidth=2, label="reference"),
             Patch(
-                facecolor=rgb(view.closeness_color(0.0)),
+                facecolor=rgb(geometry.closeness_color(0.0)),
                 alpha=0.5,
                 label="funnel region (green: far from its bounds, red: on one)",
             ),
@@ -231,7 +231,12 @@ class FrameDrawer:
             for i, run in enumerate(self.shared):
                 colour = LAW_STROKES["ppc"] if i == 0 else COMPARE_STROKES[0]
                 (lines[run.law],) = ax.plot(
-                    [], [], color=colour, linewidth=1.6, zorder=3, label=view.LAW_NAMES.get(run.law, run.law)
+                    [],
+                    [],
+                    color=colour,
+                    linewidth=1.6,
+                    zorder=3,
+                    label=wording.LAW_NAMES.get(run.law, run.law),
                 )
                 lines[run.law].set_animated(True)
                 rt = run.rows[:, COL["t"]]
@@ -244,7 +249,7 @@ class FrameDrawer:
             upper.set_animated(True)
             lower.set_animated(True)
             self.bound_lines.append((upper, lower))
-            limit, _ = view.robust_limit(np.concatenate(values), q=99.5, headroom=1.15)
+            limit, _ = plot_data.robust_limit(np.concatenate(values), q=99.5, headroom=1.15)
             ax.set_ylim(-limit, limit)
             cursor = ax.axvline(self.t_from, color="#555555", linewidth=1.0, zorder=4)
             cursor.set_animated(True)
@@ -323,31 +328,31 @@ class FrameDrawer:
         self.ahead.set_data(part[:, 0] - cx, part[:, 1] - cy)
         xd, yd = float(row[COL["x_d"]]) - cx, float(row[COL["y_d"]]) - cy
         self.ref_point.set_data([xd], [yd])
-        (fx, fy), (sx, sy), c = view.funnel_box(row)
+        (fx, fy), (sx, sy), c = geometry.funnel_box(row)
         if all(math.isfinite(v) for v in (fx, fy, sx, sy)):
             self.fill.set_bounds(fx - cx - sx / 2, fy - cy - sy / 2, sx, sy)
-            self.fill.set_facecolor(rgb(view.closeness_color(c)))
-            for patch, ((ex, ey), (wx, wy), ce) in zip(self.edges, view.funnel_edges(row, EDGE_M)):
+            self.fill.set_facecolor(rgb(geometry.closeness_color(c)))
+            for patch, ((ex, ey), (wx, wy), ce) in zip(self.edges, geometry.funnel_edges(row, EDGE_M)):
                 patch.set_bounds(ex - cx - wx / 2, ey - cy - wy / 2, wx, wy)
-                patch.set_facecolor(rgb(view.closeness_color(ce)))
+                patch.set_facecolor(rgb(geometry.closeness_color(ce)))
             ebar = {a: float(row[COL[f"ebar_{a}"]]) for a in ("x", "y", "psi")}
             elow = {a: float(row[COL[f"elow_{a}"]]) for a in ("x", "y", "psi")}
             self.label_x.set_position((xd + ebar["x"] + 0.3, yd))
-            self.label_x.set_text("x " + view.half_width_text(ebar["x"], elow["x"], "m"))
+            self.label_x.set_text("x " + wording.half_width_text(ebar["x"], elow["x"], "m"))
             self.label_y.set_position((xd, yd + ebar["y"] + 0.3))
-            self.label_y.set_text("y " + view.half_width_text(ebar["y"], elow["y"], "m"))
+            self.label_y.set_text("y " + wording.half_width_text(ebar["y"], elow["y"], "m"))
             self.label_psi.set_position((xd, yd - elow["y"] - 0.3))
-            psi_text = view.half_width_text(
+            psi_text = wording.half_width_text(
                 math.degrees(ebar["psi"]), math.degrees(elow["psi"]), "°", digits=0
             )
             self.label_psi.set_text("heading " + psi_text)
-        c_psi = view.funnel_closeness(
+        c_psi = geometry.funnel_closeness(
             float(row[COL["e_psi"]]), float(row[COL["ebar_psi"]]), float(row[COL["elow_psi"]])
         )
         x, y = float(row[COL["x"]]) - cx, float(row[COL["y"]]) - cy
-        for line, (_, a) in zip(self.rays, view.heading_rays(row, WEDGE_RADIUS)):
+        for line, (_, a) in zip(self.rays, geometry.heading_rays(row, WEDGE_RADIUS)):
             line.set_data([x, x + WEDGE_RADIUS * math.cos(a)], [y, y + WEDGE_RADIUS * math.sin(a)])
-            line.set_color(rgb(view.closeness_color(c_psi)))
+            line.set_color(rgb(geometry.closeness_color(c_psi)))
         lost = None
         for run in self.shared:
             i = run.index_at(t)

@@ -31,11 +31,11 @@ import numpy as np
 import viser
 
 from sim_core.scenario import Scenario
-from web import view
+from web import wording
 from web.app import viser_quiet
+from web.columns import COL
 from web.scene import FOLLOW_OFFSET, SceneView, wrap_label
 from web.share.source import RunRecord, Shared, t_end
-from web.view import COL
 
 #: frames per simulated second a replay holds by default (a 250 s demo run: 2,500 frames)
 DEFAULT_FPS = 10.0
@@ -76,11 +76,11 @@ def replay_html(shared: Shared, fps: float = DEFAULT_FPS) -> str:
         scene.follow = False
         scene.draw_reference(sc)
         scene.show_laws([r.law for r in shared])
-        runs = ", ".join(f"{view.LAW_NAMES.get(r.law, r.law)}: run {r.view.id}" for r in shared)
+        runs = ", ".join(f"{wording.LAW_NAMES.get(r.law, r.law)}: run {r.view.id}" for r in shared)
         # what is replayed, written above the moving reference point (the page has no caption)
         server.scene.add_label(
             "/world/reference/now/caption",
-            wrap_label(f"{view.scenario_label(sc)} ({runs})", 60),
+            wrap_label(f"{wording.scenario_label(sc)} ({runs})", 60),
             position=(0.0, 0.0, 2.5),
             anchor="bottom-center",
         )
@@ -116,5 +116,5 @@ def replay_html(shared: Shared, fps: float = DEFAULT_FPS) -> str:
     finally:
         with viser_quiet():
             server.stop()
-    title = f"{view.scenario_label(sc)}: run {first.view.id}, a 3D replay"
+    title = f"{wording.scenario_label(sc)}: run {first.view.id}, a 3D replay"
     return page.replace("<title>Viser</title>", f"<title>{html.escape(title)}</title>", 1)

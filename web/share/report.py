@@ -23,10 +23,10 @@ from matplotlib.figure import Figure
 from server import __version__
 from sim_core.presets import changes, preset_names
 from sim_core.scenario import Scenario
-from web import view
+from web import plot_data, wording
+from web.columns import COL
 from web.plots import BOUND_STROKE, COMPARE_STROKES, FUNNEL_UNITS, LAW_STROKES
 from web.share.source import RunRecord, Shared
-from web.view import COL
 
 #: rows a plot draws at most per run: the min and max of each slice are kept, so no peak is lost
 PLOT_SLICES = 2000
@@ -73,7 +73,7 @@ def funnel_figure(shared: Shared) -> str:
     for ax, a in zip(axes, ("x", "y", "psi")):
         for i, run in enumerate(shared):
             t, e = envelope(run.rows[:, COL["t"]], run.rows[:, COL[f"e_{a}"]])
-            ax.plot(t, e, color=_colour(i), linewidth=1.3, label=view.LAW_NAMES.get(run.law, run.law))
+            ax.plot(t, e, color=_colour(i), linewidth=1.3, label=wording.LAW_NAMES.get(run.law, run.law))
         for col, sign in ((f"ebar_{a}", 1.0), (f"elow_{a}", -1.0)):
             t, b = envelope(t_b, sign * longest.rows[:, COL[col]])
             ax.plot(
@@ -82,7 +82,7 @@ def funnel_figure(shared: Shared) -> str:
         values = np.concatenate(
             [r.rows[:, COL[f"e_{a}"]] for r in shared] + [longest.rows[:, COL[f"ebar_{a}"]]]
         )
-        limit, peak = view.robust_limit(
+        limit, peak = plot_data.robust_limit(
             np.r_[values, -longest.rows[:, COL[f"elow_{a}"]]], q=99.5, headroom=1.15
         )
         ax.set_ylim(-limit, limit)
@@ -97,7 +97,7 @@ def funnel_figure(shared: Shared) -> str:
 
 
 def _off_range(ax, limit: float, peak: float, unit: str) -> None:
-    """Say on the plot when its range leaves out a peak (view.robust_limit clipped it)."""
+    """Say on the plot when its range leaves out a peak (plot_data.robust_limit clipped it)."""
     if peak > limit:
         ax.text(
             0.01,
@@ -117,8 +117,8 @@ def input_figure(shared: Shared) -> str:
     for ax, (col, unit) in zip(axes, (("tau_u", "N"), ("tau_r", "N m"))):
         for i, run in enumerate(shared):
             t, v = envelope(run.rows[:, COL["t"]], run.rows[:, COL[col]])
-            ax.plot(t, v, color=_colour(i), linewidth=1.1, label=view.LAW_NAMES.get(run.law, run.law))
-        limit, peak = view.robust_limit(np.concatenate([r.rows[:, COL[col]] for r in shared]))
+            ax.plot(t, v, color=_colour(i), linewidth=1.1, label=wording.LAW_NAMES.get(run.law, run.law))
+        limit, peak = plot_data.robust_limit(np.concatenate([r.rows[:, COL[col]] for r in shared]))
         ax.set_ylim(-limit, limit)
         _off_range(ax, limit, peak, unit)
         ax.set_ylabel(f"{col} ({unit})")
@@ -168,19 +168,19 @@ def metrics_table(shared: Shared) -> str:
     by_law = {r.law: r.view.metrics or {} for r in shared}
     laws = list(by_law)
     two = len(laws) == 2
-    head = "".join(f"<th>{_e(view.LAW_NAMES.get(law, law))}</th>" for law in laws)
+    head = "".join(f"<th>{_e(wording.LAW_NAMES.get(law, law))}</th>" for law in laws)
     out = [f"<table><tr><th>metric</th>{head}{'<th>better</th>' if two else ''}</tr>"]
     known = set()
-    for key, label, unit, better in view.METRIC_ROWS:
+    for key, label, unit, better in wording.METRIC_ROWS:
         known.add(key)
         values = {law: by_law[law].get(key) for law in laws}
-        win = view.better_of(values, better) if two else None
-        cells = "".join(f"<td class=num>{_e(view.fmt_number(values[law]))}</td>" for law in laws)
-        won = f"<td>{_e(view.LAW_NAMES.get(win, win) if win else '')}</td>" if two else ""
+        win = wording.better_of(values, better) if two else None
+        cells = "".join(f"<td class=num>{_e(wording.fmt_number(values[law]))}</td>" for law in laws)
+        won = f"<td>{_e(wording.LAW_NAMES.get(win, win) if win else '')}</td>" if two else ""
         out.append(f"<tr><td>{_e(f'{label} ({unit})' if unit else label)}</td>{cells}{won}</tr>")
     extra = sorted({k for m in by_law.values() for k in m} - known)
     for key in extra:
-        cells = "".join(f"<td class=num>{_e(view.fmt_number(by_law[law].get(key)))}</td>" for law in laws)
+        cells = "".join(f"<td class=num>{_e(wording.fmt_number(by_law[law].get(key)))}</td>" for law in laws)
         out.append(f"<tr><td><code>{_e(key)}</code></td>{cells}{'<td></td>' if two else ''}</tr>")
     out.append("</table>")
     if two:
@@ -197,7 +197,7 @@ def _ending(run: RunRecord) -> str:
     technical = run.technical_end().rstrip(".")
     said = f"; the server's words: {v.reason.rstrip('.')}" if v.reason and v.reason not in technical else ""
     return (
-        f"<h3>{_e(view.LAW_NAMES.get(run.law, run.law))}, run <code>{_e(v.id)}</code>: {_e(v.status)}</h3>"
+        f"<h3>{_e(wording.LAW_NAMES.get(run.law, run.law))}, run <code>{_e(v.id)}</code>: {_e(v.status)}</h3>"
         f"<p class=plain>{_e(run.plain_end())}</p>"
         f"<p>{_e(technical)}. End cause <code>{_e(cause)}</code>{_e(said)}.</p>"
         f"<p class=note>Recorded {v.progress.rows:,} rows, to t = {run.t_end:.2f} s of "
@@ -217,7 +217,7 @@ def _events(run: RunRecord) -> str:
             f"<p>Run <code>{_e(run.view.id)}</code>: no control was applied (no gain change, "
             "pause or speed change).</p>"
         )
-    items = "".join(f"<li>{_e(view.event_line(e))}</li>" for e in events)
+    items = "".join(f"<li>{_e(wording.event_line(e))}</li>" for e in events)
     return f"<p>Run <code>{_e(run.view.id)}</code>, {len(events)} event(s):</p><ol>{items}</ol>"
 
 
@@ -244,9 +244,9 @@ def report_html(shared: Shared, generated: datetime | None = None) -> str:
     """The summary page of ``shared`` (a run, or a compare pair), as one HTML document."""
     first = shared[0]
     sc = Scenario.from_record(first.view.scenario)
-    label = view.scenario_label(sc)
+    label = wording.scenario_label(sc)
     runs = ", ".join(
-        f"run <code>{_e(r.view.id)}</code> ({_e(view.LAW_NAMES.get(r.law, r.law))})" for r in shared
+        f"run <code>{_e(r.view.id)}</code> ({_e(wording.LAW_NAMES.get(r.law, r.law))})" for r in shared
     )
     when = _when(generated or datetime.now(UTC))
     scenario_json = json.dumps(first.view.scenario, indent=1, sort_keys=False)
@@ -261,7 +261,7 @@ def report_html(shared: Shared, generated: datetime | None = None) -> str:
         "<h2>Scenario</h2>",
         changes_table(sc),
         f"<p>Duration {sc.duration:g} s, recorded at {sc.record_rate:g} Hz; law of the first run: "
-        f"{_e(view.LAW_SUBJECTS.get(sc.controller.law, sc.controller.law))}.</p>",
+        f"{_e(wording.LAW_SUBJECTS.get(sc.controller.law, sc.controller.law))}.</p>",
         "<h2>Metrics</h2>",
         metrics_table(shared),
         "<h2>Funnels and inputs</h2>",

@@ -24,8 +24,8 @@ from server.replay import stored_view
 from server.service import RunService
 from server.storage import Storage
 from sim_core.errors import sentence
-from web import view
-from web.view import COL
+from web import refusal, sentences
+from web.columns import COL
 
 #: the statuses of a run still going (nothing to share yet)
 LIVE = (RunStatus.QUEUED, RunStatus.RUNNING, RunStatus.PAUSED)
@@ -65,10 +65,10 @@ class RunRecord:
         """How it ended in plain words (the dashboard's demo-mode sentence), else the
         dashboard's technical one."""
         t = self.view.progress.t
-        return view.plain_end(self.view.end_cause, t, self.law, self.margin) or self.technical_end()
+        return sentences.plain_end(self.view.end_cause, t, self.law, self.margin) or self.technical_end()
 
     def technical_end(self) -> str:
-        return view.status_sentence(
+        return sentences.status_sentence(
             self.view.status, self.view.reason, self.view.progress.t, self.law, self.margin
         )
 
@@ -186,7 +186,7 @@ class VideoOptions(BaseModel):
 
 def _range_text(name: str) -> str:
     lo, hi, unit = BOUNDS[name]
-    return f"{view.fmt_bound(lo)} .. {view.fmt_bound(hi)} {unit}"
+    return f"{refusal.fmt_bound(lo)} .. {refusal.fmt_bound(hi)} {unit}"
 
 
 def bounded(name: str, value: float, loc: tuple[str, ...]) -> float:
