@@ -1,6 +1,8 @@
 """The panels of a tab: one builder per panel, each returning its handles (a dataclass).
 
-The builders only add GUI elements; what the elements do is wired by ``web.session.Session``.
+The builders only add GUI elements; what the elements do is wired by ``web.session.Session``
+(the run panel's buttons say, by ``RunPanel.show_running`` and ``show_idle``, whether runs of
+the tab play).
 The layout at 1280x800: the control panel docked left (``RunPanel``, ``ScenarioInputs``,
 ``GainInputs``), the plot panel docked right (``PlotTabs``: the funnels first, the rest one
 click away in tabs), the 3D scene between them.
@@ -76,19 +78,6 @@ BASE_STYLE = """<style>
 [data-dock-tab] > div:first-child { margin-right: 0.3em !important; }
 </style>"""
 
-#: a demo run starts slowly (the transient, the funnels closing in, is the thing to watch):
-#: its first DEMO_SLOW_UNTIL_S simulated seconds at DEMO_SLOW, then DEMO_FAST
-DEMO_SLOW = "2x"  # the first 20 simulated seconds take >= 10 s of wall time
-DEMO_SLOW_UNTIL_S = 20.0
-DEMO_FAST = "10x"
-EXPERT_SPEED = "10x"
-
-
-def initial_speed(demo: bool) -> str:
-    """What the Speed box says before a run: the speed the run will start at."""
-    return DEMO_SLOW if demo else EXPERT_SPEED
-
-
 #: the layout at 1280x800: controls docked left, plots docked right, the scene between them
 #: (1280 - 330 - 410 = 540 px of canvas, 42 %)
 CONTROLS_WIDTH_PX = 330
@@ -129,8 +118,22 @@ class RunPanel:
     details_folder: viser.GuiFolderHandle
     details_md: viser.GuiMarkdownHandle
 
+    def show_running(self, owned: bool) -> None:
+        """Runs play in the tab: Run waits for them; Stop and Pause steer the tab's own."""
+        self.run_btn.disabled = True
+        self.stop_btn.disabled = not owned
+        self.pause_btn.disabled = not owned
 
-def build_run_panel(gui: viser.GuiApi, demo: bool) -> RunPanel:
+    def show_idle(self) -> None:
+        """No run plays in the tab: Run is offered, Stop and Pause are not."""
+        self.run_btn.disabled = False
+        self.stop_btn.disabled = True
+        self.pause_btn.disabled = True
+
+
+def build_run_panel(gui: viser.GuiApi, demo: bool, start_speed: str) -> RunPanel:
+    """The top of the control panel, in demo mode or not, its Speed box at ``start_speed`` (the
+    speed the first run starts at, ``web.pacing.initial_speed``)."""
     gui.configure_theme(dark_mode=False, show_logo=False)
     demo_box = gui.add_checkbox(
         "Demo mode", demo, hint="large type, plain captions, one big Run button; off shows every control"
@@ -170,7 +173,7 @@ def build_run_panel(gui: viser.GuiApi, demo: bool) -> RunPanel:
         speed = gui.add_dropdown(
             "Speed",
             tuple(controls.SPEEDS),
-            initial_value=initial_speed(demo),
+            initial_value=start_speed,
             hint="simulated seconds per second",
         )
         speed_readout = SpeedReadout(gui)  # the speed the run plays at, measured (web.plots)

@@ -1,26 +1,51 @@
 """The replay of stored runs: their history read once, a timeline to scrub, Play.
 
-``Replay`` holds the tracks of an ended run (or its compare pair) read from storage and
-draws them at the timeline's time into the tab's ``Canvas``. A drag of the timeline fires an
-update per step: the newest position is drawn, at most ``UPDATE_HZ`` times a second. On the
-event loop only (see :mod:`web.bridge`).
+``stored_tracks`` reads the tracks of an ended run (or its compare pair) from storage;
+``Replay`` holds them and draws them at the timeline's time into the tab's ``Canvas``. A drag
+of the timeline fires an update per step: the newest position is drawn, at most
+``UPDATE_HZ`` times a second. On the event loop only (see :mod:`web.bridge`).
 """
 
 from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Sequence
 
 import numpy as np
 
+from server.model import RunView
 from web.bridge import Bridge
 from web.coalescer import Coalescer
 from web.columns import COL
 from web.live import UPDATE_HZ, Canvas, Track
 from web.panels import PlotTabs
+from web.runs import Runs
 
 REPLAY_ROWS = 50_000  # a replay keeps at most this many rows (a 500 s run at 100 Hz)
 REPLAY_MAX_SPEED = 100.0  # "as fast as possible" for a replay: 100 simulated s a second
+
+
+async def stored_tracks(runs: Runs, group: Sequence[RunView]) -> list[Track]:
+    """The tracks of ended runs (one, or a compare pair), read from storage: at most
+    ``REPLAY_ROWS`` rows each, with their metrics and events."""
+    tracks = []
+    for r in group:
+        stored, rows = await runs.series(r.id, keep=REPLAY_ROWS)
+        track = Track(stored, owned=False)
+        track.add(rows)  # already at most REPLAY_ROWS, read a range at a time
+        track.metrics, track.final = stored.metrics, True
+        track.events = [e.model_dump(mode="json") for e in stored.events]
+        track.t = float(rows[-1, COL["t"]]) if len(rows) else 0.0
+        tracks.append(track)
+    return tracks
+
+
+def hide_controls(tabs: PlotTabs) -> None:
+    """No replay shown: the timeline and Play hidden, Play's label back."""
+    tabs.timeline.visible = False
+    tabs.play_btn.visible = False
+    tabs.play_btn.label = "Play replay"
 
 
 class Replay:
@@ -53,9 +78,7 @@ class Replay:
         self.closed = True
         if self.player is not None:
             self.player.cancel()
-        self.tabs.timeline.visible = False
-        self.tabs.play_btn.visible = False
-        self.tabs.play_btn.label = "Play replay"
+        hide_controls(self.tabs)
 
     def timeline_moved(self) -> None:
         if not self._writing and not self.closed:

@@ -1,0 +1,61 @@
+"""Demo mode's look, for people who do not program: large type, plain captions, the advanced
+folders and buttons hidden, the demo's scenario, the demo's slow start on the Speed box.
+
+Its intro says "Press Run" until a run has played in the tab, and is shorter after, so that
+how a run ends (and Try the fix) fits the panel at 1280x800.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import viser
+
+from web import panels, wording
+from web.live import LiveView
+from web.pacing import Pacing
+from web.panels import PlotTabs, RunPanel
+from web.studies_tab import StudiesTab
+from web.writes import set_value
+
+
+class DemoMode:
+    """What demo mode changes in a tab: its run panel ``ui``, plot ``tabs`` (the plots, the
+    Studies tab), the ``folders`` hidden in it; ``live``: the runs the tab follows."""
+
+    def __init__(
+        self,
+        ui: RunPanel,
+        tabs: PlotTabs,
+        folders: Sequence[viser.GuiFolderHandle],
+        studies: StudiesTab,
+        pacing: Pacing,
+        live: LiveView,
+    ):
+        self.ui, self.tabs, self.folders = ui, tabs, folders
+        self.studies, self.pacing, self.live = studies, pacing, live
+        self.played = False  # a run has played in the tab (demo mode's intro is shorter then)
+
+    def set(self, on: bool) -> None:
+        """Demo mode on or off."""
+        ui = self.ui
+        ui.style.visible = on
+        ui.caption.content = panels.demo_caption(self.played) if on else panels.PLAIN_CAPTION
+        ui.compare.label = panels.COMPARE_PLAIN if on else panels.COMPARE_LABEL
+        self.tabs.plots.set_expert(not on)
+        self.studies.set_demo(on)
+        for caption in (self.tabs.plots_caption, self.tabs.results_caption):
+            caption.visible = on
+        hidden: tuple[viser.GuiButtonHandle | viser.GuiFolderHandle, ...] = (ui.pause_btn, ui.reset_btn)
+        for h in (*hidden, *self.folders):
+            h.visible = not on
+        default = wording.PRESET_LABELS[wording.DEFAULT_PRESET]
+        if on and ui.preset.value != default and not self.live.tracks:
+            set_value(ui.preset, default)
+        self.pacing.show_initial(on)
+
+    def run_played(self) -> None:
+        """A run plays in the tab: the intro without "Press Run" (room for how it ends)."""
+        self.played = True
+        if self.ui.demo.value:
+            self.ui.caption.content = panels.demo_caption(True)

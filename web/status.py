@@ -1,0 +1,125 @@
+"""The status line: what a tab says of its runs, composed from their tracks.
+
+Each function returns the words for one moment of the tab's runs (started, sped up, one law
+of a pair ended, all ended, a replay opened); the session puts them in the panel. The
+sentences of one run are ``web.sentences``'s, in expert mode's words or demo mode's plain
+ones; this module composes them, with the runs' label, into what the panel says.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from web.live import Track
+from web.panels import PlotTabs, RunPanel
+from web.sentences import fix_sentence, plain_end, status_sentence, suggested_fix
+from web.wording import LAW_NAMES, LAW_SUBJECTS, PLAIN_LAW_NAMES, metrics_table
+
+
+def running(label: str, pair: bool = False) -> str:
+    """A run of the tab plays (``pair``: beside the comparison law)."""
+    return f"Running **{label}**" + (" beside the comparison law." if pair else ".")
+
+
+def paced_up(label: str, speed: str) -> str:
+    """Demo mode's run is past its slow start (``web.pacing``)."""
+    return f"Running **{label}**: the funnels have closed in, now at {speed}."
+
+
+def technical_end(t: Track) -> str:
+    """What happened to a track's run, in expert mode's words (``status_sentence``)."""
+    return status_sentence(t.status, t.reason, t.t, t.law, t.margin)
+
+
+def plain_end_of(t: Track) -> str | None:
+    """The same in demo mode's plain words (``plain_end``; None for an unknown cause)."""
+    return plain_end(t.end_cause, t.t, t.law, t.margin)
+
+
+def one_ended(tracks: Sequence[Track], label: str, plain: bool) -> str | None:
+    """One law of a pair has ended while the other runs on: which, why and when, in demo
+    mode's plain words (``plain``) or the technical ones; None unless that is so."""
+    ended = [t for t in tracks if t.final]
+    going = [t for t in tracks if not t.final]
+    if not ended or not going:
+        return None
+    words = [(plain_end_of(t) if plain else None) or technical_end(t) for t in ended]
+    names = PLAIN_LAW_NAMES if plain else LAW_SUBJECTS
+    on = " and ".join(names.get(t.law, t.law) for t in going)
+    return f"Running **{label}**. " + " ".join(words) + f" {on[:1].upper()}{on[1:]} runs on."
+
+
+@dataclass(frozen=True)
+class Ending:
+    """What the panel says once every run of the tab has ended."""
+
+    line: str  # the status line
+    words: list[str]  # what it says of each run (in the tracks' order)
+    details: str  # demo mode: the technical sentences, folded under Details ("" otherwise)
+    folded: bool  # whether the technical sentences are folded under Details
+    fix: dict[str, float] | None  # the gains to try (a run lost to the sway mismatch)
+    fix_text: str  # what the Try-the-fix button does ("" without a fix)
+
+
+def ending(tracks: Sequence[Track], label: str, demo: bool) -> Ending:
+    """The runs' ends: demo mode puts the plain sentence in the panel and the technical one
+    under Details; a fix suggested for a run of the tab's own is offered."""
+    technical = [technical_end(t) for t in tracks]
+    plain = [plain_end_of(t) for t in tracks] if demo else []
+    words = [p or w for p, w in zip(plain, technical)] if plain else list(technical)
+    fixes = [suggested_fix(t.end_cause) for t in tracks if t.owned]
+    fix = next((f for f in fixes if f), None)
+    return Ending(
+        line="\n\n".join([f"**{label}**", *words] if label else words),
+        words=words,
+        details="\n\n".join(technical) if plain else "",
+        folded=bool(plain),
+        fix=fix,
+        fix_text=fix_sentence(fix, plain=bool(plain)) if fix else "",
+    )
+
+
+def show_ending(ui: RunPanel, end: Ending) -> None:
+    """The Details fold and Try the fix as ``end`` says (the status line is the caller's)."""
+    # demo mode: the plain sentence in the panel, the technical one folded under Details
+    ui.details_md.content = end.details
+    ui.details_folder.visible = end.folded
+    # the button right under the sentence saying what went wrong, what it does under it:
+    # both in view at 1280x800 in demo mode's large type
+    ui.fix_md.content = end.fix_text
+    ui.fix_btn.visible = end.fix is not None
+
+
+def clear(ui: RunPanel, tabs: PlotTabs) -> None:
+    """Nothing said of runs: no Details or Try the fix, no event log, no results."""
+    ui.fix_btn.visible = False
+    ui.fix_md.content = ""
+    ui.details_folder.visible = False
+    ui.events_md.content = ""
+    tabs.metrics_md.content = metrics_table({})
+    tabs.links_md.content = ""
+
+
+def replay_opened(tracks: Sequence[Track], label: str) -> str:
+    """A stored run (or its pair) opened as a replay: which, and how each ended."""
+    return (
+        "Replay of run " + ", ".join(f"`{t.run_id}`" for t in tracks) + f" ({label}): "
+        "drag the timeline.\n\n" + "\n\n".join(technical_end(t) for t in tracks)
+    )
+
+
+def results(tracks: Sequence[Track], label: str) -> tuple[str, str]:
+    """The Results tab: the metrics table (under the runs' label) and the download links."""
+    table = metrics_table({t.law: t.metrics or {} for t in tracks})
+    links = "  \n".join(
+        f"{LAW_NAMES.get(t.law, t.law)}, run `{t.run_id}`: "
+        f"[CSV]({t.links.data_csv}) · [JSON]({t.links.data_json})"
+        for t in tracks
+    )
+    return (f"**{label}**\n\n{table}" if label else table), links
+
+
+def gains_set(changes: dict[str, float]) -> str:
+    """The gains Try the fix set."""
+    return "Gains set: " + ", ".join(f"{k} = {v:g}" for k, v in changes.items()) + ". Press **Run**."
