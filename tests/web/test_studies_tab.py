@@ -15,13 +15,11 @@ import viser
 from server.studies import StudyService
 from sim_core.scenario import Scenario
 from tests.server.conftest import test_settings, wait_for
-from web import studies_tab
-from web.studies_tab import (
-    GRID,
+from web import studies_tab, study_maps
+from web.study_inputs import GRID, NO_AXIS, UNIFORM
+from web.study_maps import (
     HELD_RGB,
-    NO_AXIS,
     NOT_HELD_RGB,
-    UNIFORM,
     bin_edges,
     grid_edges,
     heat_map,
@@ -75,8 +73,8 @@ def test_a_kpi_map_spans_its_range_and_skips_samples_without_a_value():
     cell = img.shape[0] // 2
     low = img[cell + cell // 2, cell // 2].astype(float)
     high = img[cell + cell // 2, cell + cell // 2].astype(float)
-    np.testing.assert_allclose(low, studies_tab.LOW_RGB, atol=1)
-    np.testing.assert_allclose(high, studies_tab.HIGH_RGB, atol=1)
+    np.testing.assert_allclose(low, study_maps.LOW_RGB, atol=1)
+    np.testing.assert_allclose(high, study_maps.HIGH_RGB, atol=1)
 
 
 def test_scatter_data_sorts_by_the_axis_and_splits_held_from_not():

@@ -1,0 +1,199 @@
+"""The Studies tab's pictures of a study (viser's uPlot types only): the outcome of its samples as
+a heat map (two axes) or a scatter of a KPI (one axis), and a tune's best-so-far curve.
+
+Numbers in, pixels or uPlot data out, tested alone (tests/web/test_studies_tab.py). A heat
+map is an image rendered here with numpy: one cell per grid point, or per bin of a drawn
+axis; green held ... red not held, or a chosen KPI from dark to light, grey where no sample
+fell. A scatter is held green, not held red.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from viser import uplot
+
+from server.studies import TrialView
+from studies.spec import GridAxis, NormalAxis, Study, UniformAxis
+
+#: what a map may be coloured by: held, or a numeric KPI
+COLOUR_BY = ("held", "min_funnel_margin", "iae_norm", "max_abs_tau_u_after_1s", "int_tau_u_sq", "t_end")
+#: cells of a drawn (uniform) axis in the heat map
+BINS = 8
+MAP_PX = 320  # the heat map's side, pixels (before the cell borders)
+HELD_RGB = np.array([46, 160, 67], dtype=float)
+NOT_HELD_RGB = np.array([208, 48, 48], dtype=float)
+LOW_RGB = np.array([40, 40, 120], dtype=float)
+HIGH_RGB = np.array([250, 220, 60], dtype=float)
+EMPTY_RGB = np.array([215, 215, 215], dtype=float)
+
+
+def grid_edges(values: list[float]) -> np.ndarray:
+    """The edges of a grid axis's cells: halfway between its (sorted) values."""
+    v = np.unique(np.asarray(values, dtype=float))
+    if len(v) == 1:
+        return np.array([v[0] - 0.5, v[0] + 0.5])
+    mids = (v[:-1] + v[1:]) / 2
+    return np.concatenate([[v[0] - (v[1] - v[0]) / 2], mids, [v[-1] + (v[-1] - v[-2]) / 2]])
+
+
+def bin_edges(lo: float, hi: float, n: int = BINS) -> np.ndarray:
+    """The edges of a drawn axis's cells: ``n`` bins of [lo, hi]."""
+    if hi <= lo:
+        return np.array([lo - 0.5, lo + 0.5])
+    return np.linspace(lo, hi, n + 1)
+
+
+def axis_edges(axis: GridAxis | UniformAxis | NormalAxis) -> np.ndarray:
+    """The cells of a study's axis in its map (a grid's values are numbers here)."""
+    if isinstance(axis, GridAxis):
+        return grid_edges([number(v) for v in axis.grid])
+    lo, hi = axis.uniform if isinstance(axis, UniformAxis) else axis.bounds
+    return bin_edges(lo, hi)
+
+
+def cell_index(edges: np.ndarray, x: float) -> int:
+    """The cell of ``x`` (clamped to the outer cells)."""
+    i = int(np.searchsorted(edges, x, side="right")) - 1
+    return min(max(i, 0), len(edges) - 2)
+
+
+def ramp(f: float, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    return low + (high - low) * min(max(f, 0.0), 1.0)
+
+
+def heat_map(
+    xs: np.ndarray, ys: np.ndarray, values: np.ndarray, x_edges: np.ndarray, y_edges: np.ndarray, held: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """The mean of ``values`` per cell (NaN where no sample fell) and its RGB image (uint8,
+    axis 1 left to right, axis 2 bottom to top; cells apart by a white line). ``held``:
+    ``values`` are 0/1 (the fraction held, red to green); else a KPI, dark to light over its
+    range."""
+    nx, ny = len(x_edges) - 1, len(y_edges) - 1
+    total = np.zeros((ny, nx))
+    count = np.zeros((ny, nx))
+    for x, y, v in zip(xs, ys, values):
+        if not math.isfinite(v):
+            continue
+        i, j = cell_index(x_edges, x), cell_index(y_edges, y)
+        total[j, i] += v
+        count[j, i] += 1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+    finite = mean[np.isfinite(mean)]
+    lo, hi = (0.0, 1.0) if held or not finite.size else (float(finite.min()), float(finite.max()))
+    span = hi - lo if hi > lo else 1.0
+    cell = max(8, MAP_PX // max(nx, ny))
+    img = np.full((ny * cell, nx * cell, 3), 255, dtype=np.uint8)
+    for j in range(ny):
+        for i in range(nx):
+            m = mean[j, i]
+            if not math.isfinite(m):
+                rgb = EMPTY_RGB
+            elif held:
+                rgb = ramp(m, NOT_HELD_RGB, HELD_RGB)
+            else:
+                rgb = ramp((m - lo) / span, LOW_RGB, HIGH_RGB)
+            row = ny - 1 - j  # axis 2 upwards
+            img[row * cell + 1 : (row + 1) * cell - 1, i * cell + 1 : (i + 1) * cell - 1] = rgb.astype(
+                np.uint8
+            )
+    return mean, img
+
+
+def scatter_data(xs: np.ndarray, ys: np.ndarray, held: np.ndarray) -> tuple[np.ndarray, ...]:
+    """uPlot data of a one-axis study: x sorted, then the KPI of the held samples and of the
+    others (NaN where a sample is in the other series)."""
+    order = np.argsort(xs, kind="stable")
+    x, y, h = xs[order], ys[order], held[order]
+    return x, np.where(h, y, np.nan), np.where(h, np.nan, y)
+
+
+def number(v: Any) -> float:
+    """A KPI or axis value as a float (NaN for a missing, non-numeric or boolean one)."""
+    return float(v) if isinstance(v, int | float) and not isinstance(v, bool) and v is not None else math.nan
+
+
+def _points_series(label: str, colour: str) -> uplot.Series:
+    """A uPlot series drawn as points only (no line)."""
+    return {
+        "label": label,
+        "stroke": "rgba(0,0,0,0)",
+        "points": {"show": True, "size": 7, "space": 0, "stroke": colour, "fill": colour},
+    }
+
+
+def no_points() -> tuple[np.ndarray, ...]:
+    """uPlot data of a plot with nothing to show yet (an x axis, two empty series)."""
+    return (np.array([0.0, 1.0]), np.array([np.nan, np.nan]), np.array([np.nan, np.nan]))
+
+
+def scatter_series() -> tuple[uplot.Series, ...]:
+    """The series of a one-axis study's scatter: the axis, held, not held."""
+    return ({"label": "axis"}, _points_series("held", "#2ea043"), _points_series("not held", "#d03030"))
+
+
+def curve_series() -> tuple[uplot.Series, ...]:
+    """The series of a tune's curve: the trial, each trial's objective, the best so far."""
+    return (
+        {"label": "trial"},
+        _points_series("objective", "#888888"),
+        {"label": "best so far", "stroke": "#1e6ee6", "width": 2},
+    )
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What the Studies tab shows of a study's samples so far: a heat map (``image``, two
+    axes) or a scatter (``scatter``, uPlot data, under ``title``; one axis), and a caption."""
+
+    caption: str
+    image: np.ndarray | None = None
+    scatter: tuple[np.ndarray, ...] | None = None
+    title: str = ""
+
+
+def outcome(
+    study: Study, samples: dict[int, tuple[dict[str, Any], dict[str, Any]]], by: str
+) -> Outcome | None:
+    """The outcome map of ``samples`` (index -> (axis values, KPIs)) coloured by ``by``
+    (``COLOUR_BY``); None for a study without axes."""
+    axes = list(study.axes)
+    indices = sorted(samples)
+    held = np.array([bool(samples[k][1].get("held")) for k in indices])
+    if by == "held":
+        value = held.astype(float)
+    else:
+        value = np.array([number(samples[k][1].get(by)) for k in indices])
+    coords = [np.array([number(samples[k][0].get(p)) for k in indices]) for p in axes]
+    if len(axes) >= 2:
+        edges = [axis_edges(study.axes[p]) for p in axes[:2]]
+        _, img = heat_map(coords[0], coords[1], value, edges[0], edges[1], held=by == "held")
+        what = "green: held, red: not held" if by == "held" else f"{by}: dark low, light high"
+        caption = (
+            f"Heat map ({what}; grey: no sample): **{axes[0]}** left to right "
+            f"({edges[0][0]:.3g} to {edges[0][-1]:.3g}), **{axes[1]}** bottom to top "
+            f"({edges[1][0]:.3g} to {edges[1][-1]:.3g}). Samples 0 to {study.n_samples - 1}: "
+            "the last axis fastest; enter one under Replay sample."
+        )
+        return Outcome(caption, image=img)
+    if len(axes) == 1:
+        y = held.astype(float) if by == "held" else value
+        caption = f"Each point a sample: green held, red not held. Samples 0 to {study.n_samples - 1}."
+        return Outcome(caption, scatter=scatter_data(coords[0], y, held), title=f"{by} against {axes[0]}")
+    return None
+
+
+def curve_data(trials: Sequence[TrialView]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """uPlot data of a tune's curve (at least one trial): each trial's objective and the
+    best so far (NaN where none), against the trial number."""
+    t = np.array([float(m.trial) for m in trials])
+    obj = np.array([number(m.objective) for m in trials])
+    best = np.array([number(m.best) for m in trials])
+    if len(t) == 1:  # uPlot needs two x values to draw an axis
+        t, obj, best = np.append(t, t[0] + 1), np.append(obj, np.nan), np.append(best, np.nan)
+    return t, obj, best

@@ -1,0 +1,59 @@
+"""What the Studies tab says of its study and its tune as they start, run and end (no viser
+imports): the samples stored and the fraction held (in words, with its interval:
+``server.studies.held_words``), a trial's best so far, and how each ended.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from server.studies import Final, JobStatus, StudyView, TuneView, held_words
+
+
+def study_starting(study_id: str, total: int) -> str:
+    return f"Study `{study_id}`: starting ({total} samples)."
+
+
+def study_progress(
+    study_id: str | None, stored: int, total: int, samples: dict[int, tuple[dict[str, Any], dict[str, Any]]]
+) -> str:
+    """Samples stored of the total, and the fraction of those held so far."""
+    held = sum(1 for _, kp in samples.values() if kp.get("held"))
+    words = held_words(held, len(samples))
+    return f"Study `{study_id}`: **{stored} of {total}** samples; {words}."
+
+
+def study_ended(final: Final) -> str:
+    """How a study ended (done, cancelled or failed, at how many samples), with its summary."""
+    view = final.view
+    if not isinstance(view, StudyView):  # its view could not be read
+        return f"Study `{final.id}` **failed**: {final.error}"
+    text = view.summary.text
+    if view.status == JobStatus.FINISHED:
+        said = f"**Done** (`{view.id}`, {view.total} samples): {text}."
+    else:
+        said = f"Study `{view.id}` **{view.status}** at {view.stored} of {view.total}: {text}."
+    return said + (f"\n\n{view.error}" if view.error else "")
+
+
+def tune_starting(tune_id: str, trials: int) -> str:
+    return f"Tune `{tune_id}`: starting ({trials} trials)."
+
+
+def tune_progress(done: int, total: int, best: float | None) -> str:
+    """Trials done of the total, and the best objective so far (None: no feasible trial)."""
+    return f"Trial {done} of {total}; best so far " + (
+        f"**{best:.4g}**." if best is not None else "none feasible yet."
+    )
+
+
+def tune_ended(view: TuneView) -> str:
+    """How a tune ended: its best trial and gains, or that no trial held every funnel."""
+    best = view.best
+    if best is not None and best.objective is not None:
+        gains = ", ".join(f"{p} = {v:.4g}" for p, v in best.params.items())
+        return (
+            f"**{view.status.capitalize()}:** best {view.objective} "
+            f"{best.objective:.4g} at trial {best.trial}: {gains}."
+        )
+    return f"**{view.status.capitalize()}:** no trial held every funnel."
