@@ -75,7 +75,7 @@ class Bridge:
         else:
             self.loop.call_soon_threadsafe(self.loop.call_later, delay_s, self._guarded, fn, ())
 
-    def _guarded(self, fn: Callable[..., Any], args: tuple) -> None:
+    def _guarded(self, fn: Callable[..., Any], args: tuple[Any, ...]) -> None:
         try:
             fn(*args)
         except Exception as exc:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from server.model import Speed
 from sim_core.scenario import Gains
@@ -135,9 +136,9 @@ SLIDERS: tuple[GainSlider, ...] = (
 ALL_COMPONENTS = ("H", "Omega")
 
 
-def gains_from_values(values: list[float]) -> dict:
+def gains_from_values(values: list[float]) -> dict[str, Any]:
     """The ``Gains`` fields set by the sliders, from their gain values (in SLIDERS order)."""
-    out: dict = {}
+    out: dict[str, Any] = {}
     for s, v in zip(SLIDERS, values, strict=True):
         if s.comp is None:
             out[s.field] = (v,) * 3 if s.field in ALL_COMPONENTS else v
@@ -154,7 +155,7 @@ def values_from_gains(gains: Gains) -> list[float]:
 # --- scenario edits before a run -----------------------------------------------------------
 
 #: disturbance choices: label -> the ``disturbance`` of the scenario (None: the preset's own)
-DISTURBANCES: dict[str, dict | None] = {
+DISTURBANCES: dict[str, dict[str, Any] | None] = {
     "as in the scenario": None,
     "none": {"kind": "none"},
     "Case 1: eq. (49)": {"kind": "paper-49"},

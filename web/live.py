@@ -14,6 +14,7 @@ import asyncio
 import logging
 import time
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 import viser
@@ -28,6 +29,7 @@ from web.panels import RunPanel
 from web.plots import PlotPanel
 from web.runs import Runs
 from web.scene import SceneView
+from web.writes import set_value
 
 log = logging.getLogger("auv_ppc.web")
 
@@ -78,8 +80,8 @@ class Track:
         self.end_cause: EndCause | None = run.end_cause
         self.reason: str | None = run.reason
         self.t = 0.0
-        self.metrics: dict | None = None
-        self.events: list[dict] = []
+        self.metrics: dict[str, Any] | None = None
+        self.events: list[dict[str, Any]] = []
         self.final = False
         self.busy = False  # its latest frames said the server could not keep its speed
         #: while queued: (place in line, seconds to wait or None), as the server last said
@@ -139,7 +141,7 @@ class Canvas:
         self.scene.clear_runs()
         self.plots.clear()
         self.run.speed_readout.clear()
-        self.run.sim_time.value = 0.0
+        set_value(self.run.sim_time, 0.0)
         self.run.progress.value = 0.0
 
     def show_state(
@@ -174,7 +176,7 @@ class Canvas:
             t_now=t_now,
             ended=ended_laws(tracks, t),
         )
-        self.run.sim_time.value = round(t, 2)
+        set_value(self.run.sim_time, round(t, 2))
         self.run.progress.value = float(min(100.0, 100.0 * t_progress / max(self.duration, 1e-9)))
 
 
@@ -198,7 +200,7 @@ class LiveView:
         self.on_rows, self.on_events, self.on_end = on_rows, on_events, on_end
         self.on_status = on_status
         self.tracks: dict[str, Track] = {}
-        self.tasks: list[asyncio.Task] = []
+        self.tasks: list[asyncio.Task[None]] = []
         self.closed = False
         self._last_draw = 0.0
 

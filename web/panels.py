@@ -99,17 +99,17 @@ class RunPanel:
     demo: viser.GuiCheckboxHandle
     style: viser.GuiHtmlHandle
     caption: viser.GuiMarkdownHandle
-    preset: viser.GuiDropdownHandle
+    preset: viser.GuiDropdownHandle[str]
     label_to_preset: dict[str, str]
     run_btn: viser.GuiButtonHandle
     pause_btn: viser.GuiButtonHandle
     stop_btn: viser.GuiButtonHandle
     reset_btn: viser.GuiButtonHandle
-    speed: viser.GuiDropdownHandle
+    speed: viser.GuiDropdownHandle[str]
     speed_readout: SpeedReadout
     compare: viser.GuiCheckboxHandle
     follow: viser.GuiCheckboxHandle
-    sim_time: viser.GuiNumberHandle
+    sim_time: viser.GuiNumberHandle[float]
     progress: Any  # a progress bar handle (viser 1.1 does not export its class)
     status_md: viser.GuiMarkdownHandle
     events_md: viser.GuiMarkdownHandle
@@ -215,7 +215,7 @@ class FunnelInputs:
 
     start: viser.GuiVector2Handle
     end: viser.GuiVector2Handle
-    mu: viser.GuiNumberHandle
+    mu: viser.GuiNumberHandle[float]
 
 
 @dataclass
@@ -227,14 +227,15 @@ class ScenarioInputs:
 
     folder: viser.GuiFolderHandle
     note: viser.GuiMarkdownHandle
-    duration: viser.GuiNumberHandle
-    disturbance: viser.GuiDropdownHandle
+    duration: viser.GuiNumberHandle[float]
+    disturbance: viser.GuiDropdownHandle[str]
     start: viser.GuiVector3Handle
     funnel: dict[str, FunnelInputs]
 
-    def entries(self) -> list:
+    def entries(self) -> list[viser.GuiInputHandle[Any]]:
         """The inputs an entry can be refused in (every one but the disturbance)."""
-        return [self.duration, self.start] + [h for f in self.funnel.values() for h in (f.start, f.end, f.mu)]
+        entries: list[viser.GuiInputHandle[Any]] = [self.duration, self.start]
+        return entries + [h for f in self.funnel.values() for h in (f.start, f.end, f.mu)]
 
 
 def build_scenario_inputs(gui: viser.GuiApi) -> ScenarioInputs:
@@ -276,8 +277,8 @@ class GainInputs:
 
     folder: viser.GuiFolderHandle
     note: viser.GuiMarkdownHandle
-    sliders: list[tuple[GainSlider, viser.GuiSliderHandle]]
-    boxes: list[viser.GuiNumberHandle]
+    sliders: list[tuple[GainSlider, viser.GuiSliderHandle[float]]]
+    boxes: list[viser.GuiNumberHandle[float]]
     reset_btn: viser.GuiButtonHandle
 
 
@@ -324,11 +325,11 @@ class PlotTabs:
     metrics_md: viser.GuiMarkdownHandle
     links_md: viser.GuiMarkdownHandle
     history_tab: viser.GuiTabHandle
-    history: viser.GuiDropdownHandle
+    history: viser.GuiDropdownHandle[str]
     refresh_btn: viser.GuiButtonHandle
     run_id_in: viser.GuiTextHandle
     open_btn: viser.GuiButtonHandle
-    timeline: viser.GuiSliderHandle
+    timeline: viser.GuiSliderHandle[float]
     play_btn: viser.GuiButtonHandle
     history_md: viser.GuiMarkdownHandle
 

@@ -22,15 +22,18 @@ from __future__ import annotations
 
 import contextlib
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import viser
+from viser import uplot
 
 from web import plot_data, signals, wording
+from web.bridge import Bridge
 from web.columns import COL
+from web.runs import Runs
 from web.signals import ENDED, MARKER_KINDS, MARKER_STROKES, TRACK
 
 WINDOW_S = 60.0  # rolling window of the plots, simulated seconds
@@ -56,7 +59,7 @@ X_NOT_TIME = {"x": {"time": False}}
 LAW_STROKES = {"ppc": "#1e6ee6", "com": "#e67814"}
 COMPARE_STROKES = ("#e67814", "#a0522d", "#c8a000")  # the comparison law's 1st, 2nd, 3rd trace
 BOUND_STROKE = "#d03030"
-OVERLAY_DASH = [5, 4]
+OVERLAY_DASH = (5, 4)
 Y_AXIS_PX = 64  # room for "-1,000,000" at uPlot's default font
 
 
@@ -79,7 +82,7 @@ FULL_CAPTION = (
 )
 
 
-def _axes(y_label: str) -> tuple[dict, dict]:
+def _axes(y_label: str) -> tuple[uplot.Axis, uplot.Axis]:
     return ({"label": "t (s)"}, {"label": y_label, "size": Y_AXIS_PX})
 
 
@@ -159,11 +162,11 @@ class Frame:
 
     rows: np.ndarray
     other: np.ndarray | None = None
-    events: Sequence[dict] = ()
+    events: Sequence[dict[str, Any]] = ()
     run_ids: Sequence[str] = ()
     final: bool = False
     t_now: float | None = None  # the run's time now (events may be past its last row)
-    extra: dict = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
 
 
 def picked_panel(key: str, label: str) -> Panel:
@@ -176,16 +179,16 @@ def picked_panel(key: str, label: str) -> Panel:
     )
 
 
-def series_of(panel: Panel, layers: Layers) -> tuple[dict, ...]:
+def series_of(panel: Panel, layers: Layers) -> tuple[uplot.Series, ...]:
     """The uPlot series of a panel (x first), in the order ``panel_data`` fills them."""
     if panel.track:
-        out: list[dict] = [
+        out: list[uplot.Series] = [
             {"label": "x (m)"},
             {"label": "vehicle", "stroke": LAW_STROKES["ppc"], "width": 1.5, "points": {"show": False}},
             {
                 "label": "reference",
                 "stroke": "#c0308a",
-                "dash": [2, 3],
+                "dash": (2, 3),
                 "width": 1,
                 "points": {"show": False},
             },
@@ -213,11 +216,11 @@ def series_of(panel: Panel, layers: Layers) -> tuple[dict, ...]:
     width = 2 if panel.funnel else 1.5
     plain = not layers.markers  # demo mode
 
-    def named(label: str, law: str, with_law: str) -> dict:
+    def named(label: str, law: str, with_law: str) -> uplot.Series:
         t_end = layers.ended.get(law)
         if t_end is None:
             return {"label": with_law}
-        entry: dict[str, Any] = {"label": ended_label(label, law, t_end, plain)}
+        entry: uplot.Series = {"label": ended_label(label, law, t_end, plain)}
         if panel.windowed and law in layers.gone:
             entry["show"] = False
         return entry
@@ -226,8 +229,8 @@ def series_of(panel: Panel, layers: Layers) -> tuple[dict, ...]:
     out += [{**named(tr.label, "ppc", tr.label), "stroke": tr.stroke, "width": width} for tr in panel.traces]
     if panel.funnel:
         out += [
-            {"label": "upper bound", "stroke": BOUND_STROKE, "dash": [6, 4], "width": 1},
-            {"label": "lower bound", "stroke": BOUND_STROKE, "dash": [6, 4], "width": 1},
+            {"label": "upper bound", "stroke": BOUND_STROKE, "dash": (6, 4), "width": 1},
+            {"label": "lower bound", "stroke": BOUND_STROKE, "dash": (6, 4), "width": 1},
         ]
     if layers.comparing:
         out += [
@@ -284,7 +287,7 @@ def panel_data(
     layers: Layers,
     rows: np.ndarray,
     other: np.ndarray | None = None,
-    events: Sequence[dict] = (),
+    events: Sequence[dict[str, Any]] = (),
     t_now: float | None = None,
 ) -> tuple[tuple[np.ndarray, ...], str]:
     """The data of a time panel for ``rows`` (already the window to draw, in time order),
@@ -369,24 +372,28 @@ def _padded(span: tuple[float, float]) -> tuple[float, float]:
     return span[0] - pad, span[1] + pad
 
 
+#: a handle shown in expert mode only (``PlotPanel.set_expert``)
+ExpertOnly = viser.GuiFolderHandle | viser.GuiMarkdownHandle | viser.GuiDropdownHandle[str]
+
+
 class PlotPanel:
     """The funnel plots (``funnels``: e_x, e_y, e_psi, the ones a run is watched by) and the
     other signals (``signals``: picked panels, the full run and a full-rate window in
     expert mode; inputs, estimates, Nussbaum gain always), each built inside its own
     container (a tab of the plot panel)."""
 
-    def __init__(self, gui, funnels, signals_tab):
+    def __init__(self, gui: viser.GuiApi, funnels: viser.GuiTabHandle, signals_tab: viser.GuiTabHandle):
         self.gui, self.funnels, self.signals_tab = gui, funnels, signals_tab
         self.layers = Layers()
         self.panels: dict[str, Panel] = {}
-        self.plots: dict = {}  # key -> uPlot handle, as built now
-        self.notes: dict = {}
+        self.plots: dict[str, viser.GuiUplotHandle] = {}  # key -> uPlot handle, as built now
+        self.notes: dict[str, viser.GuiMarkdownHandle] = {}
         self.frame: Frame | None = None
         self.runs: Any = None  # web.runs.Runs, once connected (full-rate reads, overlays)
         self.bridge: Any = None  # web.bridge.Bridge, once connected
         self._full_drawn = 0.0  # when the full-run view was last drawn (monotonic s)
         self._overlay_runs: dict[str, str] = {}  # overlay dropdown label -> run id
-        self.expert: list = []  # the handles shown in expert mode only
+        self.expert: list[ExpertOnly] = []  # the handles shown in expert mode only
 
         for axis, unit in FUNNEL_UNITS.items():
             e = f"e_{axis}"
@@ -408,7 +415,7 @@ class PlotPanel:
 
         with signals_tab:
             self.expert.append(gui.add_markdown(EXPERT_CAPTION, visible=False))
-            self.pickers = []
+            self.pickers: list[viser.GuiDropdownHandle[str]] = []
             for i, label in enumerate(PICKED_DEFAULTS):
                 key = f"pick{i + 1}"
                 pick = gui.add_dropdown(
@@ -461,7 +468,7 @@ class PlotPanel:
 
     # --- building ------------------------------------------------------------------------
 
-    def _build_full_run(self, gui) -> None:
+    def _build_full_run(self, gui: viser.GuiApi) -> None:
         with gui.add_folder("Full run (zoom and pan)", visible=False) as folder:
             self.expert.append(folder)
             self.full_pick = gui.add_dropdown(
@@ -482,7 +489,7 @@ class PlotPanel:
         p.windowed = False
         return p
 
-    def _build_full_rate(self, gui) -> None:
+    def _build_full_rate(self, gui: viser.GuiApi) -> None:
         with gui.add_folder("Full rate from storage", visible=False) as folder:
             self.expert.append(folder)
             self.rate_t0 = gui.add_number("From t (s)", 0.0, min=0.0, step=0.1)
@@ -501,7 +508,7 @@ class PlotPanel:
         p.windowed = False
         return p
 
-    def add_overlay_controls(self, container) -> None:
+    def add_overlay_controls(self, container: viser.GuiTabHandle) -> None:
         """The overlay's choice of a stored run, inside ``container`` (the History tab)."""
         gui = self.gui
         with container, gui.add_folder("Overlay a stored run", visible=self.layers.markers) as folder:
@@ -512,14 +519,18 @@ class PlotPanel:
             self.overlay_clear = gui.add_button("Clear overlay", icon=viser.Icon.X)
             self.overlay_md = gui.add_markdown("Its traces are drawn dashed on every panel.")
 
-    def connect(self, runs, bridge) -> None:
+    def connect(self, runs: Runs, bridge: Bridge) -> None:
         """The tab's ``web.runs.Runs`` (the overlay and the full-rate window read stored
         runs) and its ``web.bridge.Bridge``: every callback of these panels runs on the
         service's event loop, as the rest of the tab does (no locks)."""
         self.runs, self.bridge = runs, bridge
         on, spawn = bridge.handler, bridge.spawn
         for i, pick in enumerate(self.pickers):
-            pick.on_update(on(lambda key=f"pick{i + 1}", pick=pick: self._picked(key, pick.value)))
+
+            def picked(key: str = f"pick{i + 1}", pick: viser.GuiDropdownHandle[str] = pick) -> None:
+                self._picked(key, pick.value)
+
+            pick.on_update(on(picked))
         self.full_pick.on_update(on(self._full_picked))
         self.full_refresh.on_click(on(self._draw_full))
         self.rate_btn.on_click(on(self._read_full_rate))
@@ -528,7 +539,7 @@ class PlotPanel:
             self.overlay_btn.on_click(lambda _: spawn(self._load_overlay()))
             self.overlay_clear.on_click(on(lambda: self.set_overlay(None)))
 
-    def _add(self, panel: Panel, container=None) -> None:
+    def _add(self, panel: Panel, container: Any = None) -> None:
         """A new panel, built in the container being filled (a ``with`` block of the
         caller's: viser enters a handle once at a time); rebuilt later in ``container``."""
         panel.container = container if container is not None else panel.container
@@ -541,8 +552,8 @@ class PlotPanel:
         if old is not None:
             old.remove()
         series = series_of(panel, self.layers)
-        scales: dict = {"x": {"time": False}}
-        cursor = None
+        scales: dict[str, uplot.Scale] = {"x": {"time": False}}
+        cursor: uplot.Cursor | None = None
         if panel.track:
             # uPlot's aligned mode takes x ascending; a path is not. With a fixed x range
             # that holds every x, uPlot draws all rows in their order (its search for the
@@ -629,7 +640,7 @@ class PlotPanel:
         rows: np.ndarray,
         other: np.ndarray | None = None,
         *,
-        events: Sequence[dict] = (),
+        events: Sequence[dict[str, Any]] = (),
         run_ids: Sequence[str] = (),
         final: bool = False,
         t_now: float | None = None,
@@ -673,7 +684,14 @@ class PlotPanel:
         ):
             self._draw_full()
 
-    def _draw(self, panel: Panel, rows: np.ndarray, other, events, t_now: float | None = None) -> None:
+    def _draw(
+        self,
+        panel: Panel,
+        rows: np.ndarray,
+        other: np.ndarray | None,
+        events: Sequence[dict[str, Any]],
+        t_now: float | None = None,
+    ) -> None:
         if panel.track:
             data, xs, ys = track_data(self.layers, rows, other)
             if not (_within(xs, panel.x_range) and _within(ys, panel.y_range)):
@@ -709,10 +727,11 @@ class PlotPanel:
         self._redraw()
 
     def _full_picked(self) -> None:
-        for key, make in (
+        makers: tuple[tuple[str, Callable[[], Panel]], ...] = (
             ("full", lambda: self._full_panel(self.full_pick.value)),
             ("rate", self._rate_panel),
-        ):
+        )
+        for key, make in makers:
             old, new = self.panels[key], make()
             new.container, new.order, new.handle = old.container, old.order, old.handle
             self.panels[key] = new
@@ -768,7 +787,7 @@ class SpeedReadout:
     """The speed a run actually plays at (simulated s per wall s, from its frames) against
     the requested speed: a line of text the session places under its speed control."""
 
-    def __init__(self, gui, every_s: float = 0.5):
+    def __init__(self, gui: viser.GuiApi, every_s: float = 0.5):
         self.md = gui.add_markdown("")
         self.meter = signals.SpeedMeter()
         self.every_s = every_s

@@ -21,6 +21,7 @@ from web.columns import COL
 from web.live import UPDATE_HZ, Canvas, Track
 from web.panels import PlotTabs
 from web.runs import Runs
+from web.writes import set_value
 
 REPLAY_ROWS = 50_000  # a replay keeps at most this many rows (a 500 s run at 100 Hz)
 REPLAY_MAX_SPEED = 100.0  # "as fast as possible" for a replay: 100 simulated s a second
@@ -51,7 +52,7 @@ def hide_controls(tabs: PlotTabs) -> None:
 class Replay:
     def __init__(self, bridge: Bridge, canvas: Canvas, tabs: PlotTabs, tracks: list[Track]):
         self.canvas, self.tabs, self.tracks = canvas, tabs, tracks
-        self.player: asyncio.Task | None = None
+        self.player: asyncio.Task[None] | None = None
         self.closed = False
         self._writing = False  # set while the replay itself moves the timeline's bounds
         self._ticks = Coalescer(bridge, 1.0 / UPDATE_HZ, lambda _: self.draw())
@@ -66,7 +67,7 @@ class Replay:
         self._writing = True
         try:
             timeline.max = max(self.t_end, 0.01)
-            timeline.value = self.t_end
+            set_value(timeline, self.t_end)
         finally:
             self._writing = False
         timeline.visible = True
@@ -91,7 +92,7 @@ class Replay:
             return
         timeline = self.tabs.timeline
         if timeline.value >= timeline.max - 1e-9:
-            timeline.value = 0.0  # at the end: play from the start
+            set_value(timeline, 0.0)  # at the end: play from the start
         self.player = asyncio.current_task()
         self.tabs.play_btn.label = "Pause replay"
         last = time.monotonic()
@@ -101,7 +102,7 @@ class Replay:
                 now = time.monotonic()
                 t = min(timeline.max, timeline.value + speed * (now - last))
                 last = now
-                timeline.value = round(t, 2)  # draws, through the timeline's callback
+                set_value(timeline, round(t, 2))  # draws, through the timeline's callback
         except asyncio.CancelledError:
             pass
         finally:

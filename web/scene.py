@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import textwrap
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -112,11 +113,11 @@ class SceneView:
         self._path: viser.LineSegmentsHandle | None = None
         self._ahead: viser.LineSegmentsHandle | None = None
         self._funnel: viser.BoxHandle | None = None
-        self._region: dict = {}  # edges, rays, labels: created with the first funnel row
-        self._alarm: dict = {}
+        self._region: dict[str, Any] = {}  # edges, rays, labels: created with the first funnel row
+        self._alarm: dict[str, Any] = {}
         self._ref_t = np.zeros(0)
         self._ref_xy = np.zeros((0, 2))
-        self._trails: dict[str, list] = {"ppc": [], "com": []}
+        self._trails: dict[str, list[viser.LineSegmentsHandle]] = {"ppc": [], "com": []}
         self._drawn = {"ppc": 0, "com": 0}
         self._ahead_span: tuple[int, int] | None = None  # the samples of the path ahead drawn
         self._written: dict[int, dict[str, Any]] = {}  # id(handle) -> prop -> value last written
@@ -200,13 +201,13 @@ class SceneView:
             self._drawn[law] = 0
         # the funnel's nodes stay, to be moved by the next run (draw_reference puts them at
         # its start); what marked a divergence goes
-        for h in (self._alarm.get("ring"), self._alarm.get("sentence")):
-            if h is not None:
-                h.remove()
+        for mark in (self._alarm.get("ring"), self._alarm.get("sentence")):
+            if mark is not None:
+                mark.remove()
         self._alarm = {}
         self.vehicles["com"].visible = False
 
-    def show_laws(self, laws) -> None:
+    def show_laws(self, laws: Sequence[str]) -> None:
         self.vehicles["com"].visible = "com" in laws and len(laws) > 1
 
     def pose(self, law: str, row: np.ndarray) -> None:

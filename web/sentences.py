@@ -22,7 +22,7 @@ def suggested_fix(end_cause: EndCause | None) -> dict[str, float] | None:
     return dict(SWAY_FIX) if end_cause is EndCause.SWAY_MISMATCH else None
 
 
-def fix_sentence(fix: dict, plain: bool = False) -> str:
+def fix_sentence(fix: dict[str, float], plain: bool = False) -> str:
     """What the Try-the-fix button (shown just above this sentence) does, and why.
 
     ``plain``: demo mode's words, without the reference to the reproduction notes."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -133,7 +134,7 @@ MARKER_STROKES = {
 }
 
 
-def event_times(events: Iterable[dict], kind: str) -> list[float]:
+def event_times(events: Iterable[dict[str, Any]], kind: str) -> list[float]:
     """The times (s) of a run's events of a marker kind, sorted, finite only."""
     types = MARKER_KINDS[kind]
     out = []
@@ -298,7 +299,7 @@ def aligned(
     ok = np.isfinite(ts) & np.isfinite(ys)
     if not ok.any():
         return np.full(len(t), np.nan)
-    out = np.interp(t, ts[ok], ys[ok])
+    out: np.ndarray = np.interp(t, ts[ok], ys[ok])
     if outside is not None:
         beyond = (t < ts[ok][0]) | (t > ts[ok][-1])
         out[beyond] = np.asarray(outside, dtype=np.float64)[beyond]

@@ -63,7 +63,9 @@ def cell_index(edges: np.ndarray, x: float) -> int:
 
 
 def ramp(f: float, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-    return low + (high - low) * min(max(f, 0.0), 1.0)
+    """The colour a fraction ``f`` (clipped to 0 .. 1) of the way from ``low`` to ``high``."""
+    rgb: np.ndarray = low + (high - low) * min(max(f, 0.0), 1.0)
+    return rgb
 
 
 def heat_map(

@@ -8,6 +8,7 @@ Each is a function of values in, text out, tested alone (tests/web/test_view.py)
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from server.model import RunView
 from sim_core.presets import changes, changes_text
@@ -27,7 +28,7 @@ PRESET_LABELS = {
 }
 
 
-def scenario_label(scenario: Scenario | dict) -> str:
+def scenario_label(scenario: Scenario | dict[str, Any]) -> str:
     """What a run is, truthfully: its preset's label, and when it differs from that preset
     (gains, funnel, duration, ...; the law is said apart), what differs:
     "Paper, Case 1 (printed gains), modified: K2 = 1200, delta = 0.02"."""
@@ -63,7 +64,7 @@ LAW_SUBJECTS = {"ppc": "the paper's law (32)", "com": "the comparison law (51)"}
 PLAIN_LAW_NAMES = {"ppc": "the new controller", "com": "the standard controller"}
 
 
-def fmt_number(v) -> str:
+def fmt_number(v: object) -> str:
     """Four significant digits, or a dash for a missing value."""
     if v is None:
         return "–"
@@ -91,7 +92,7 @@ def better_of(values: dict[str, float | None], better: str | None) -> str | None
     return la if (a < b) == (better == "lower") else lb
 
 
-def metrics_table(by_law: dict[str, dict]) -> str:
+def metrics_table(by_law: dict[str, dict[str, Any]]) -> str:
     """A markdown table: one row per metric, a column per law (``ppc``, ``com``) and, for two
     laws, a column saying which did better."""
     laws = list(by_law)
@@ -125,7 +126,7 @@ def run_label(run: RunView) -> str:
     return f"{when} · {scenario_label(run.scenario)} · {law} · {run.status}{at} · {run.id}"
 
 
-def event_line(event: dict) -> str:
+def event_line(event: dict[str, Any]) -> str:
     """One line of a run's event log: ``t = 12.31 s: K2 = 1200, delta = 0.02``."""
     kind = event.get("type")
     t = event.get("t")
@@ -142,7 +143,7 @@ def event_line(event: dict) -> str:
     return f"{when}: {({'pause': 'paused', 'resume': 'resumed'}).get(str(kind), kind)}"
 
 
-def event_log(events: list[dict], last: int = 6) -> str:
+def event_log(events: list[dict[str, Any]], last: int = 6) -> str:
     """The newest ``last`` events as a markdown list (empty when there are none)."""
     if not events:
         return ""

@@ -15,7 +15,7 @@ One figure is made per video and its artists are updated in place frame after fr
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from matplotlib.artist import Artist
@@ -31,6 +31,10 @@ from web.columns import COL
 from web.plots import BOUND_STROKE, COMPARE_STROKES, FUNNEL_UNITS, LAW_STROKES
 from web.scene import AHEAD_S, ALARM_RED, EDGE_M, LAW_COLOURS, REFERENCE_COLOUR, WEDGE_RADIUS, wrap_label
 from web.share.source import RunRecord, Shared
+
+#: an artist (a patch) of the moving part of a frame, as it was added
+ArtistT = TypeVar("ArtistT", bound=Artist)
+PatchT = TypeVar("PatchT", bound=Patch)
 
 DPI = 100
 PATH_FAINT = "#e1aad2"  # the scene's whole reference path, (225, 170, 210)
@@ -54,7 +58,8 @@ def hull_outline() -> np.ndarray:
     outline of its vertices in the plane, (k, 2) m, nose along +x."""
     verts, _ = geometry.hull_mesh()
     xy = verts[:, :2].astype(np.float64)
-    return xy[ConvexHull(xy).vertices]
+    outline: np.ndarray = xy[ConvexHull(xy).vertices]
+    return outline
 
 
 def caption_runs(shared: Shared) -> str:
@@ -130,19 +135,23 @@ class FrameDrawer:
         n = int(min(4000, max(400, scenario.duration * 4)))
         self.ref_t = np.linspace(0.0, scenario.duration, n)
         self.ref_xy = geometry.reference_path(scenario, n=n)
-        self.plane_artists: list = []
+        self.plane_artists: list[Artist] = []
 
-        def add(artist):
+        def add(artist: ArtistT) -> ArtistT:
             artist.set_animated(True)
             self.plane_artists.append(artist)
             return artist
 
+        def add_patch(patch: PatchT) -> PatchT:
+            ax.add_patch(patch)
+            return add(patch)
+
         self.grid = add(ax.plot([], [], color="#e4e4e4", linewidth=0.8, zorder=0)[0])
         self.path = add(ax.plot([], [], color=PATH_FAINT, linewidth=1.2, zorder=1)[0])
         self.ahead = add(ax.plot([], [], color=rgb(REFERENCE_COLOUR), linewidth=2.4, zorder=2)[0])
-        self.fill = add(ax.add_patch(Rectangle((0, 0), 1, 1, alpha=0.25, linewidth=0, zorder=3)))
+        self.fill = add_patch(Rectangle((0, 0), 1, 1, alpha=0.25, linewidth=0, zorder=3))
         self.edges = [
-            add(ax.add_patch(Rectangle((0, 0), 1, 1, linewidth=0, zorder=4))) for _ in geometry.FUNNEL_EDGES
+            add_patch(Rectangle((0, 0), 1, 1, linewidth=0, zorder=4)) for _ in geometry.FUNNEL_EDGES
         ]
         self.rays = [add(ax.plot([], [], linewidth=2.0, zorder=4)[0]) for _ in range(2)]
         label: dict[str, Any] = {
@@ -163,10 +172,10 @@ class FrameDrawer:
             hull = Polygon(
                 self.outline, closed=True, facecolor=colour, edgecolor="black", linewidth=0.6, zorder=8
             )
-            self.hulls[run.law] = add(ax.add_patch(hull))
+            self.hulls[run.law] = add_patch(hull)
             self.headings[run.law] = add(ax.plot([], [], color=colour, linewidth=2.2, zorder=8)[0])
-        self.lost_ring = add(
-            ax.add_patch(Circle((0, 0), 1.6, fill=False, edgecolor=rgb(ALARM_RED), linewidth=3, zorder=9))
+        self.lost_ring = add_patch(
+            Circle((0, 0), 1.6, fill=False, edgecolor=rgb(ALARM_RED), linewidth=3, zorder=9)
         )
         handles: list[Artist] = [
             Line2D(
@@ -399,4 +408,5 @@ class FrameDrawer:
 def nice_step(v: float) -> float:
     """1, 2 or 5 times a power of ten, the nearest at or above ``v``."""
     p = 10 ** math.floor(math.log10(max(v, 1e-9)))
-    return next(m * p for m in (1, 2, 5, 10) if m * p >= v - 1e-12)
+    step: float = next(m * p for m in (1, 2, 5, 10) if m * p >= v - 1e-12)
+    return step

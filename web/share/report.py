@@ -17,6 +17,7 @@ import json
 from datetime import UTC, datetime
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -96,7 +97,7 @@ def funnel_figure(shared: Shared) -> str:
     return _png(fig)
 
 
-def _off_range(ax, limit: float, peak: float, unit: str) -> None:
+def _off_range(ax: Axes, limit: float, peak: float, unit: str) -> None:
     """Say on the plot when its range leaves out a peak (plot_data.robust_limit clipped it)."""
     if peak > limit:
         ax.text(
