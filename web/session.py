@@ -48,7 +48,6 @@ from web.replay import Replay, hide_controls, stored_tracks
 from web.runs import Runs
 from web.scenario_form import ScenarioForm
 from web.scene import SceneView
-from web.sentences import queue_sentence
 from web.writes import OwnWrites, set_value
 
 __all__ = ["Session", "UPDATE_HZ"]
@@ -78,7 +77,7 @@ class Session:
         self.closed = False
         self.writes = OwnWrites()  # raised while the session itself writes inputs
         self._fix: dict[str, float] | None = None  # the gains the last divergence suggested
-        self._waiting = False  # the status line says where a queued run of the tab stands
+        self._queue = status.QueueWatch()  # the status line of a queued run of the tab
         self.run_label = ""  # what the tab's runs are (wording.scenario_label)
         self.replay: Replay | None = None
         self.scene = SceneView(client)
@@ -269,14 +268,9 @@ class Session:
 
     def _queued(self, track: Track) -> None:  # as status messages arrive
         """A run of this tab waits for the server: say where it stands (and when it starts)."""
-        if not track.owned or track is not self.live.first:
-            return
-        if track.queue is not None:
-            self._waiting = True
-            self._say(queue_sentence(*track.queue))
-        elif self._waiting and track.status == RunStatus.RUNNING:
-            self._waiting = False
-            self._say(status.running(self.run_label))
+        said = self._queue.heard(track, self.live.first, self.run_label)
+        if said is not None:
+            self._say(said)
 
     def _pace(self, track: Track) -> None:  # as frames arrive
         """A demo run past its slow start: speed it up (web.pacing), and say so."""

@@ -11,15 +11,37 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from server.model import RunStatus
 from web.live import Track
 from web.panels import PlotTabs, RunPanel
-from web.sentences import fix_sentence, plain_end, status_sentence, suggested_fix
+from web.sentences import fix_sentence, plain_end, queue_sentence, status_sentence, suggested_fix
 from web.wording import LAW_NAMES, LAW_SUBJECTS, PLAIN_LAW_NAMES, metrics_table
 
 
 def running(label: str, pair: bool = False) -> str:
     """A run of the tab plays (``pair``: beside the comparison law)."""
     return f"Running **{label}**" + (" beside the comparison law." if pair else ".")
+
+
+class QueueWatch:
+    """The status line of the tab's queued run: where it stands while it waits, and that it
+    runs once it starts."""
+
+    def __init__(self) -> None:
+        self.waiting = False  # the status line says where a queued run of the tab stands
+
+    def heard(self, track: Track, first: Track | None, label: str) -> str | None:
+        """A status message of ``track`` (``first``: the tab's first run): what the status
+        line says now, or None."""
+        if not track.owned or track is not first:
+            return None
+        if track.queue is not None:
+            self.waiting = True
+            return queue_sentence(*track.queue)
+        if self.waiting and track.status == RunStatus.RUNNING:
+            self.waiting = False
+            return running(label)
+        return None
 
 
 def paced_up(label: str, speed: str) -> str:
