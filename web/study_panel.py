@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 import viser
+from viser import uplot
 
 from sim_core.presets import preset_names
 from studies.spec import Study
@@ -79,14 +80,7 @@ class StudiesPanel:
         self.study_md = gui.add_markdown("No study yet.")
         self.colour_by = gui.add_dropdown("Colour / plot by", COLOUR_BY, initial_value="held")
         self.map_img = gui.add_image(np.full((8, 8, 3), 255, dtype=np.uint8), label="Outcome", visible=False)
-        self.scatter = gui.add_uplot(
-            study_maps.no_points(),
-            study_maps.scatter_series(),
-            title="KPI against the axis",
-            aspect=1.6,
-            scales={"x": {"time": False}},
-            visible=False,
-        )
+        self.scatter = self._add_plot(study_maps.scatter_series(), "KPI against the axis", 1.6, visible=False)
         self.map_md = gui.add_markdown("")
         self.replay_k = gui.add_number("Replay sample", 0, min=0, max=100_000, step=1)
         self.replay_btn = gui.add_button(
@@ -107,19 +101,26 @@ class StudiesPanel:
         self.tune_cancel_btn = gui.add_button("Cancel tune", color="red", disabled=True)
         self.tune_progress: Any = gui.add_progress_bar(0.0)  # viser 1.1 does not export its class
         self.tune_md = gui.add_markdown("The tune uses the preset and duration above.")
-        self.curve = gui.add_uplot(
-            study_maps.no_points(),
-            study_maps.curve_series(),
-            title="Best so far",
-            aspect=1.8,
-            scales={"x": {"time": False}},
-        )
+        self.curve = self._add_plot(study_maps.curve_series(), "Best so far", 1.8)
         self.best_btn = gui.add_button("Run with these gains", icon=viser.Icon.PLAYER_PLAY, disabled=True)
 
         def gain_moved(_: Any) -> None:
             set_value(self.tune_range, TUNE_GAINS[self.tune_gain.value])
 
         self.tune_gain.on_update(gain_moved)
+
+    def _add_plot(
+        self, series: tuple[uplot.Series, ...], title: str, aspect: float, visible: bool = True
+    ) -> viser.GuiUplotHandle:
+        """A uPlot panel with nothing drawn yet, its x axis a number (not a time)."""
+        return self.gui.add_uplot(
+            study_maps.no_points(),
+            series,
+            title=title,
+            aspect=aspect,
+            scales={"x": {"time": False}},
+            visible=visible,
+        )
 
     def set_demo(self, on: bool) -> None:
         """Studies are for expert mode: in demo mode the tab holds a note only."""
