@@ -234,10 +234,10 @@ class Storage:
 
     def open(self) -> None:
         """Check the file (DatabaseDamaged if it is damaged), then migrate it if need be."""
-        private_database(self.path)
-        warning = check_database(self.path)
+        warning = check_database(self.path)  # before the file is made: a new one is not "empty"
         if warning:
             log.warning("%s", warning)
+        private_database(self.path)
         try:
             self._migrate()
         except sqlite3.DatabaseError as exc:

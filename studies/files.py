@@ -2,7 +2,7 @@
 
 A data directory holds every run's and study's results, and the hashes of the tokens that
 control them: other local users have no business reading them. A new data directory is made
-0700 (an existing one keeps its mode; the log names it if others may read it), and each
+0700 (an existing one keeps its mode; the log names it, at info, if others may read it), and each
 database 0600 before SQLite opens it. SQLite creates a database's ``-wal`` and ``-shm`` files
 with the database's own mode, so they follow. Used by the study store here and by the run
 service's storage above (``server.storage``, ``server.studies``).
@@ -24,7 +24,7 @@ FILE_MODE = 0o600
 def private_dir(path: Path) -> None:
     """Create ``path`` (and missing parents) as 0700. An existing directory keeps its mode
     (it may be one the person chose to share, or their home): if others may read it, the
-    log says so once."""
+    log says so once, at info (a start's first lines are kept for what is wrong)."""
     if not path.exists():
         path.mkdir(mode=DIR_MODE, parents=True, exist_ok=True)
         os.chmod(path, DIR_MODE)  # whatever the umask
@@ -32,7 +32,7 @@ def private_dir(path: Path) -> None:
     mode = stat.S_IMODE(path.stat().st_mode)
     if mode & 0o077 and path not in _warned:
         _warned.add(path)
-        log.warning(
+        log.info(
             "%s is mode %o: other local users may read the runs and studies in it (chmod 700 %s)",
             path,
             mode,

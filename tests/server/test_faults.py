@@ -351,3 +351,13 @@ def test_a_passing_storage_failure_still_says_try_again(tmp_path):
         r = client.get("/api/runs")
         assert r.status_code == 503 and r.headers["Retry-After"] == "5", r.text
         assert "try again" in r.json()["detail"]
+
+
+def test_a_new_database_is_not_warned_of_as_an_empty_file(tmp_path, caplog):
+    """The data directory made private created the file before its check, which then
+    warned of "an empty file (0 bytes)" on every first start."""
+    s = Storage(tmp_path / "new" / "runs.sqlite3")
+    with caplog.at_level("WARNING", logger="auv_ppc.storage"):
+        s.open()
+    s.close()
+    assert [r.getMessage() for r in caplog.records if r.name == "auv_ppc.storage"] == []
