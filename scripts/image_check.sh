@@ -258,8 +258,10 @@ fi
 # it a 401, the health check open; the start URL printed carries it
 code=$(curl -s -o /dev/null -w '%{http_code}' "http://127.0.0.1:$port/api/runs")
 [ "$code" = 401 ] || die "GET /api/runs without the token answered $code, not 401"
-grep -q "/?token=$token" "$WORK/serve.log" || die "the start URL in the log does not carry the token"
-say "without the token the API answers 401; the start URL carries it"
+# a token given is never written to the log (issue 25): the start URL shows a placeholder
+grep -q "/?token=YOUR_TOKEN" "$WORK/serve.log" || die "the start URL in the log does not show ?token=YOUR_TOKEN"
+! grep -q "$token" "$WORK/serve.log" || die "the token given is in the log"
+say "without the token the API answers 401; the start URL shows a placeholder, the log no token"
 
 # one run through the REST API, as fast as it goes, until it has finished (with the bearer
 # token; state changes also need a JSON content type)
