@@ -14,7 +14,7 @@ from datetime import UTC, datetime
 from enum import StrEnum
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, create_model
+from pydantic import BaseModel, ConfigDict, Field, Strict, create_model
 
 from sim_core.outcome import EndCause
 from sim_core.scenario import Gains
@@ -110,11 +110,14 @@ class RunOptions(_In):
 def _partial_gains() -> type[BaseModel]:
     fields: dict[str, Any] = {}
     for name, f in Gains.model_fields.items():
-        ann = Annotated[tuple([f.annotation, *f.metadata])] if f.metadata else f.annotation
+        # numbers are JSON's own, never strings or booleans (strict per field: the vector
+        # gains are tuples, which JSON sends as lists and strict mode would refuse)
+        meta = [*f.metadata, Strict()] if f.annotation is float else list(f.metadata)
+        ann = Annotated[tuple([f.annotation, *meta])] if meta else f.annotation
         fields[name] = (ann | None, Field(None, description=f.description))  # type: ignore[operator]
     return create_model(
         "GainsUpdate",
-        __config__=ConfigDict(extra="forbid", strict=True),
+        __config__=ConfigDict(extra="forbid"),
         __doc__="Some gains to change (the rest stay); each bounded as in Gains.",
         **fields,
     )
