@@ -208,6 +208,8 @@ class Lifecycle:
 
     def cancel(self, run: LiveRun, cause: EndCause = EndCause.CANCELLED, reason: str | None = None) -> None:
         """Stop a live run now (status ``cancelled``, what was recorded is kept)."""
+        if run.ending:
+            return  # its worker has ended it; the end is told once its rows are stored
         if run.slot is None:
             self.finalize(run, RunStatus.CANCELLED, cause, reason or "cancelled before it started.")
             return
@@ -374,18 +376,25 @@ class Lifecycle:
         run = self.live(msg.run_id)
         if run is not None:
             run.t = msg.t_end
-            if msg.status == "stopped":
-                self.finalize(run, RunStatus.INTERRUPTED, EndCause.INTERRUPTED, self.interrupted_reason(run))
-            else:
-                self.finalize(run, RunStatus(msg.status), msg.end_cause, msg.reason, msg.metrics)
+            run.ending = True
+            # every chunk it sent came before this message and is queued for the writer: the
+            # end is told once they are stored, so that an ended run shows all its rows
+            barrier = self.writer.submit(lambda: None)
+            barrier.add_done_callback(lambda _: self._post(self._end_told, run, msg))
         self.placement.dispatch()
+
+    def _end_told(self, run: LiveRun, msg: Ended) -> None:
+        if msg.status == "stopped":
+            self.finalize(run, RunStatus.INTERRUPTED, EndCause.INTERRUPTED, self.interrupted_reason(run))
+        else:
+            self.finalize(run, RunStatus(msg.status), msg.end_cause, msg.reason, msg.metrics)
 
     def _on_exit(self, slot: WorkerSlot, gen: int, exitcode: int | None) -> None:
         self.supervisor.exited(slot, gen, exitcode)
 
     def _worker_died(self, run_id: str, exitcode: int | None) -> None:
         run = self.live(run_id)
-        if run is not None:
+        if run is not None and not run.ending:
             self.finalize(
                 run,
                 RunStatus.FAILED,

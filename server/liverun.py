@@ -38,6 +38,7 @@ class LiveRun:
     metrics: dict[str, float | None] | None = None
     t: float = 0.0
     rows: int = 0  # recorded rows the storage writer has stored
+    ending: bool = False  # its worker ended it; its rows are being stored before the end is told
     events: list[dict[str, Any]] = field(default_factory=list)
     slot: WorkerSlot | None = None
     acks: dict[int, asyncio.Future[dict[str, Any]]] = field(default_factory=dict)

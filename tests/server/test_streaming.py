@@ -7,6 +7,7 @@ import asyncio
 import io
 import json
 import sqlite3
+import threading
 
 import numpy as np
 import pytest
@@ -156,6 +157,36 @@ def test_the_rest_exports_of_a_run_are_the_whole_run_formatted_at_once(stream_cl
     assert got.content == meta + reference_csv(whole).encode()
     got = c.get(f"/api/runs/{run['id']}/data.json")
     assert got.content == reference_json(run["id"], run["scenario"]["record_rate"], whole).encode()
+
+
+def test_an_ended_run_is_told_only_once_its_rows_are_stored(stream_client, monkeypatch):
+    # CI saw "finished" with 0 rows: the worker's end reached the loop before the writer had
+    # stored its one chunk. Here the writer is held until the end has been handled.
+    c = stream_client
+    lifecycle = c.app.state.service.lifecycle
+    storage = c.app.state.service.storage
+    gate, end_seen = threading.Event(), threading.Event()
+    append, on_end = storage.append_rows, lifecycle._on_end
+
+    def held_append(*args, **kwargs):
+        assert gate.wait(60), "the test never opened the writer"
+        return append(*args, **kwargs)
+
+    def seen_end(slot, msg):
+        on_end(slot, msg)
+        end_seen.set()
+
+    monkeypatch.setattr(storage, "append_rows", held_append)
+    monkeypatch.setattr(lifecycle, "_on_end", seen_end)
+    r = c.post("/api/runs", json={"preset": DEMO, "overrides": {"duration": 2}, "speed": "max"})
+    try:
+        assert end_seen.wait(120), "the worker never ended the run"
+        held = c.get(f"/api/runs/{r.json()['id']}").json()
+        assert held["status"] == "running" and held["progress"]["rows"] == 0
+    finally:
+        gate.set()
+    run = wait_status(c, r.json()["id"], "finished", 60)
+    assert run["progress"]["rows"] == 201
 
 
 def test_a_replay_sends_the_rows_and_messages_the_whole_run_would_have_given(stream_client):
