@@ -89,13 +89,6 @@ class GainSlider:
         ticks = [(p, s) for p, s in ticks if abs(p - paper) > near]
         return tuple(sorted(ticks + [(paper, "paper")]))
 
-    @property
-    def box_step(self) -> float:
-        """The step of the gain's own number box: a tenth of the smallest power of ten in
-        the slider's range (0.0001 for K1 x from 0.001), at most 0.1."""
-        floor = min(v for v in (self.lo, self.hi, self.paper) if v > 0)
-        return min(0.1, 10.0 ** (math.floor(math.log10(floor)) - 1))
-
     def caption(self, value: float) -> str:
         """The slider's label with the gain's value, for a log slider (whose position is
         log10 of the gain)."""
@@ -111,6 +104,24 @@ def fmt_gain(v: float) -> str:
     if 1e-3 <= abs(v) < 1e4:
         return f"{v:.3g}" if abs(v) < 1e3 else f"{v:.0f}"
     return f"{v:.2g}"
+
+
+def box_text(v: float) -> str:
+    """A gain in its box: six significant digits, so that a tuned 116.9234 reads as such
+    (1200, 0.05, 1e+06)."""
+    return f"{float(v):.6g}"
+
+
+def parse_gain(text: str) -> float:
+    """A gain typed into its box: a plain or scientific number (1200, 1.2e3, 1e12);
+    ValueError with the sentence a person reads for anything else."""
+    try:
+        v = float(text.strip())
+    except ValueError:
+        raise ValueError(f"{text.strip()!r} is not a number (write 1200 or 1.2e3)") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{text.strip()!r} is not a finite number")
+    return v
 
 
 SLIDERS: tuple[GainSlider, ...] = (

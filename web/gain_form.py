@@ -1,4 +1,4 @@
-"""The Gains folder's form: per gain of ``controls.SLIDERS`` a slider and a number box,
+"""The Gains folder's form: per gain of ``controls.SLIDERS`` a slider and a text box,
 written from a ``Gains`` and read back as the gains they stand for.
 
 A log slider's position is rounded, so the form keeps the value last written to each slider
@@ -53,7 +53,7 @@ class GainForm:
                 self.exact[i] = v
                 self.writes.write(h, spec.position(v))
                 h.label = spec.caption(v)
-                self.writes.write(self.inputs.boxes[i], v)
+                self.writes.write(self.inputs.boxes[i], controls.box_text(v))
 
     def read(self) -> dict[str, Any]:
         """The ``Gains`` fields the sliders stand for."""
@@ -77,7 +77,7 @@ class GainForm:
         spec, h = self.inputs.sliders[i]
         value = spec.read(h.value, self.exact[i])
         h.label = spec.caption(value)
-        self.writes.write(self.inputs.boxes[i], value)
+        self.writes.write(self.inputs.boxes[i], controls.box_text(value))
         self.entries.note("")
         self.on_change({spec.field: self.read()[spec.field]})
 
@@ -88,8 +88,22 @@ class GainForm:
             return
         spec, h = self.inputs.sliders[i]
         box, before = self.inputs.boxes[i], self.exact[i]
-        typed = float(box.value)
         before_position = h.value
+        text = box.value.strip()  # as typed: the notes below quote it, not its float
+        try:
+            typed = controls.parse_gain(text)
+        except ValueError as exc:
+            kept = spec.read(before_position, before)
+            self.writes.write(box, controls.box_text(kept))
+            self.entries.note(
+                not_accepted(
+                    f"{spec.label} = {text}",
+                    [str(exc)],
+                    f"{spec.label} stays {controls.fmt_gain(kept)}",
+                ),
+                self.inputs.note,
+            )
+            return
         self.exact[i] = typed
         self.writes.write(h, spec.position(typed))
         found = self.entries.refused()
@@ -99,10 +113,10 @@ class GainForm:
                 self.exact[i] = before
                 self.writes.write(h, before_position)
                 kept = spec.read(before_position, before)
-                self.writes.write(box, kept)
+                self.writes.write(box, controls.box_text(kept))
                 self.entries.note(
                     not_accepted(
-                        f"{spec.label} = {controls.fmt_gain(typed)}",
+                        f"{spec.label} = {text}",
                         out_of_range,
                         f"{spec.label} stays {controls.fmt_gain(kept)}",
                     ),

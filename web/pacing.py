@@ -20,7 +20,6 @@ from web.live import LiveView, Track
 from web.panels import RunPanel
 from web.replay import REPLAY_MAX_SPEED
 from web.runs import Runs
-from web.sentences import status_sentence
 from web.writes import OwnWrites
 
 log = logging.getLogger("auv_ppc.web")
@@ -95,6 +94,7 @@ class Pacing:
         if self.paced_up and self.demo.value:
             self.show(DEMO_SLOW)
         self.paced_up = False
+        self.ui.speed_readout.ended(self.speed.value)
 
     async def send(self) -> None:
         """The Speed box's speed, to each running or paused run of the tab."""
@@ -105,9 +105,9 @@ class Pacing:
                 except Exception as exc:
                     log.info("dashboard speed: %s", exc)
 
-    async def pause(self) -> str | None:
+    async def pause(self) -> bool | None:
         """Pause the tab's own live runs, or resume them: the button says which it does
-        next; returned, what the status line says of the tab's first run (None: nothing)."""
+        next. Returned: whether they are now paused (None: the tab has no live run)."""
         kind = ControlKind.RESUME if self.paused else ControlKind.PAUSE
         for t in self.live.owned_live():
             try:
@@ -121,9 +121,7 @@ class Pacing:
         first = self.live.first
         if first is None or first.final:
             return None
-        return status_sentence(
-            RunStatus.PAUSED if self.paused else RunStatus.RUNNING, None, first.t, first.law
-        )
+        return self.paused
 
     def replay_speed(self) -> float:
         """The speed a replay plays at, simulated s a second ("as fast as possible": 100)."""

@@ -273,12 +273,12 @@ def build_scenario_inputs(gui: viser.GuiApi) -> ScenarioInputs:
 @dataclass
 class GainInputs:
     """The "Gains" folder: per ``controls.SLIDERS`` entry a slider and a number box holding
-    the gain itself (``boxes``, in the same order), and Reset to paper."""
+    the gain itself as typed (``boxes``, in the same order), and Reset to paper."""
 
     folder: viser.GuiFolderHandle
     note: viser.GuiMarkdownHandle
     sliders: list[tuple[GainSlider, viser.GuiSliderHandle[float]]]
-    boxes: list[viser.GuiNumberHandle[float]]
+    boxes: list[viser.GuiTextHandle]
     reset_btn: viser.GuiButtonHandle
 
 
@@ -302,12 +302,13 @@ def build_gains(gui: viser.GuiApi) -> GainInputs:
                 marks=spec.marks(),
             )
             sliders.append((spec, h))
+            # a text box: a number box of the browser drops the "e" of 1e12 as it is typed
+            # (it became 112 without a word), and a gain is often written so
             boxes.append(
-                gui.add_number(
+                gui.add_text(
                     f"{spec.label} =",
-                    spec.paper,
-                    step=spec.box_step,
-                    hint=f"the gain {spec.label} itself (no log)",
+                    controls.box_text(spec.paper),
+                    hint=f"the gain {spec.label} itself (no log): 1200 or 1.2e3",
                 )
             )
         reset_btn = gui.add_button("Reset to paper")

@@ -792,18 +792,26 @@ class SpeedReadout:
         self.meter = signals.SpeedMeter()
         self.every_s = every_s
         self._shown = 0.0
+        self._asked: float | str | None = None  # the speed asked of the frames last shown
 
     def frame(self, t_sim: float, requested: float | str | None, busy: bool = False) -> None:
         """A frame of the tab's run reached ``t_sim`` (s); ``busy``: the server said it could
         not keep the run's speed. The text is redrawn at most every ``every_s`` seconds."""
         now = time.monotonic()
         self.meter.frame(now, t_sim)
+        self._asked = requested
         if now - self._shown >= self.every_s:
             self._shown = now
             text = signals.speed_text(self.meter.speed(), requested, busy)
             if self.md.content != text:
                 self.md.content = text
 
+    def ended(self, next_label: str) -> None:
+        """The tab's runs have ended; ``next_label``: what the Speed box says the next starts at."""
+        if self._asked is not None:
+            self.md.content = signals.played_text(self.meter.speed(), self._asked, next_label)
+
     def clear(self) -> None:
         self.meter.reset()
+        self._asked = None
         self.md.content = ""

@@ -227,6 +227,8 @@ class Session:
         and Results. For another tab of the plot panel (e.g. a Studies tab: "replay a
         sample live in the 3D scene"); a coroutine of the event loop: from a viser callback,
         hand it over with ``session.bridge.spawn(session.play_scenario(sc, label))``."""
+        # its gains into the Gains folder: the sliders steer the run from the gains it has
+        self.form.gains.set(scenario.controller.gains)
         return await self._start([scenario], label=label)
 
     async def _start(self, scenarios: list[Scenario], label: str | None = None) -> list[CreatedRun]:
@@ -262,9 +264,13 @@ class Session:
             await self.runs.cancel(t.run_id)
 
     async def _pause(self) -> None:
-        said = await self.pacing.pause()
-        if said is not None:
-            self._say(said)
+        paused = await self.pacing.pause()
+        if paused is None:
+            return
+        # the status line names the run as Run did (its "modified: ..." too) and holds no
+        # time, which would stand still in it: the Sim time box has the time
+        pair = len(self.tracks) > 1
+        self._say(status.paused(self.run_label) if paused else status.running(self.run_label, pair))
 
     def _queued(self, track: Track) -> None:  # as status messages arrive
         """A run of this tab waits for the server: say where it stands (and when it starts)."""

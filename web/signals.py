@@ -341,16 +341,35 @@ class SpeedMeter:
         return (t1 - t0) / (w1 - w0)
 
 
+# a run counts as keeping its asked speed within this share of it: the meter's slope over a
+# few seconds of frames that come in 30 Hz batches wanders by a percent or two
+KEPT_SPEED = 0.95
+
+
 def speed_text(measured: float | None, requested: float | str | None, busy: bool = False) -> str:
     """The readout beside the speed control: ``playing at 9.7x (asked 10x)``; when the server
-    says it could not keep the run's speed (``busy``): ``playing at 0.8x of 2x: the server is
-    busy``, so a slow run is not taken for a slow controller."""
-    asked = "as fast as possible" if requested == "max" else (f"{requested:g}x" if requested else "?")
+    says it could not keep the run's speed (``busy``) and the run plays slower than asked:
+    ``playing at 0.8x of 2x: the server is busy``, so a slow run is not taken for a slow
+    controller (a run at or above its speed is never said to be slowed)."""
+    asked = _asked(requested)
     if measured is None:
         return f"Speed: asked {asked}, measuring..."
-    if busy and requested != "max":
+    if busy and isinstance(requested, (int, float)) and measured < KEPT_SPEED * requested:
         return f"Speed: playing at {measured:.3g}x of {asked}: the server is busy"
     return f"Speed: playing at {measured:.3g}x (asked {asked})"
+
+
+def played_text(measured: float | None, requested: float | str | None, next_label: str) -> str:
+    """The readout once the tab's runs have ended: what the last one played at, in the past,
+    and what the Speed box now says the next run starts at (a demo's next run starts slowly
+    again), so the box and the line under it never disagree."""
+    asked = _asked(requested)
+    played = "" if measured is None else f"the run played at {measured:.3g}x (asked {asked}); "
+    return f"Speed: {played}the next run starts at {next_label}"
+
+
+def _asked(requested: float | str | None) -> str:
+    return "as fast as possible" if requested == "max" else (f"{requested:g}x" if requested else "?")
 
 
 # --- a full-rate window from storage --------------------------------------------------------------

@@ -23,6 +23,11 @@ def running(label: str, pair: bool = False) -> str:
     return f"Running **{label}**" + (" beside the comparison law." if pair else ".")
 
 
+def paused(label: str) -> str:
+    """The tab's runs are paused (at the next step boundary: the Sim time box says when)."""
+    return f"Paused **{label}**."
+
+
 class QueueWatch:
     """The status line of the tab's queued run: where it stands while it waits, and that it
     runs once it starts."""

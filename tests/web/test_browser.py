@@ -96,7 +96,7 @@ def choose(page, label: str, option: str) -> None:
     await_sent(page, since, option, label)
 
 
-def text_input(page, label: str):
+def text_input(page, label: str | re.Pattern[str]):
     """viser 1.1's text input is not tied to its label (the label's ``for`` names another
     id), so it is found as the input in the label's row."""
     row = page.locator(".mantine-Flex-root", has=page.locator("label", has_text=label)).last
@@ -451,7 +451,10 @@ def test_watching_a_live_run_by_id(page, server):
 
 
 def test_pause_holds_the_simulated_time_and_resume_and_reset_work(page, server):
-    # 5x: the run must still be live when Reset is pressed (at 10x it ends after 25 s)
+    # 5x: the run must still be live when Reset is pressed (at 10x it ends after 25 s);
+    # modified, so that the status line's name of the run can be checked after Resume
+    open_folder(page, "Scenario details")
+    enter(page, page.get_by_label("Duration (s)"), "200")
     choose(page, "Speed", "5x")
     press(page, page.get_by_role("button", name="Run").first, "Run")
     wait_for(lambda: sim_time(page) > 2.0, 60, 0.2, "the simulated time to advance")
@@ -473,8 +476,13 @@ def test_pause_holds_the_simulated_time_and_resume_and_reset_work(page, server):
         "the progress to settle",
     )
     assert sim_time(page) == held  # nothing moves while paused
+    page.get_by_text("Paused Demo: sinusoid in a cross current, modified: duration = 200.").wait_for()
     page.get_by_role("button", name="Resume").first.click()
     wait_for(lambda: sim_time(page) > held, 30, 0.2, "the simulated time to advance again")
+    # the status line names the run again, and holds no time that would stand still in it
+    # (it said "running at t = 4.40 s" while the time went on, issue 22 item 3)
+    page.get_by_text("Running Demo: sinusoid in a cross current, modified: duration = 200.").wait_for()
+    assert page.get_by_text("is running at t =").count() == 0
     page.get_by_role("button", name="Reset").first.click()
     wait_for(lambda: sim_time(page) == 0.0, 30, 0.2, "the reset to clear the time")
     wait_for(
@@ -605,6 +613,11 @@ def test_a_demo_run_moves_at_once_and_plays_its_transient_slowly(browser_context
         assert page.get_by_label("Speed").input_value() == "10x"
         assert page.get_by_label("Compare with the standard controller").count() == 1
         page.get_by_role("button", name="Stop").first.click()
+        # the box goes back to the demo's slow start for the next run: the line under it
+        # says so, in the past tense for the run that played (issue 22 item 4)
+        page.get_by_text("the next run starts at 2x").wait_for()
+        assert page.get_by_label("Speed").input_value() == "2x"
+        assert page.get_by_text("Speed: playing at").count() == 0
     finally:
         page.close()
 
@@ -668,7 +681,7 @@ def test_an_out_of_range_entry_shows_its_error_and_changes_nothing(page, server)
     wait_for(lambda: float(decay.input_value()) == 0.1, 10, 0.1, "the decay rate to stay 0.1")
     # a gain's own box holds the gain (not its log10); a negative gain is refused there too
     open_folder(page, "Gains")
-    k2 = page.get_by_label("K2 =", exact=True)
+    k2 = text_input(page, re.compile(r"^K2 =$"))
     assert float(k2.input_value()) == 50.0
     enter(page, k2, "-5")
     page.get_by_text("K2 = -5 not accepted: controller.gains.K2: must be more than 0").first.wait_for()
@@ -687,9 +700,29 @@ def test_an_out_of_range_entry_shows_its_error_and_changes_nothing(page, server)
     page.get_by_text("Stopped at t =").wait_for()
 
 
+def test_a_gain_typed_in_scientific_notation_is_read_as_written(page, server):
+    # issue 22 item 1: "1e12" became 112 without a word, and the next run used K2 = 112
+    open_folder(page, "Gains")
+    k2 = text_input(page, re.compile(r"^K2 =$"))
+    enter(page, k2, "1e12")
+    page.get_by_text("K2 = 1e12 not accepted").first.wait_for()  # K2 is at most 1e6
+    assert k2.input_value() == "50"
+    enter(page, k2, "1.2e3")
+    page.get_by_text("K2 = 1200", exact=True).wait_for()  # the slider's label follows
+    press(page, page.get_by_role("button", name="Run").first, "Run")
+    wait_for(
+        lambda: newest(server).get("scenario", {}).get("controller", {}).get("gains", {}).get("K2") == 1200.0,
+        30,
+        0.2,
+        "the run with K2 = 1200",
+    )
+    page.get_by_role("button", name="Stop").first.click()
+    page.get_by_text("Stopped at t =").wait_for()
+
+
 def test_a_typed_gain_reaches_the_sliders_label_and_the_run(page, server):
     open_folder(page, "Gains")
-    k2 = page.get_by_label("K2 =", exact=True)
+    k2 = text_input(page, re.compile(r"^K2 =$"))
     enter(page, k2, "1200")
     page.get_by_text("K2 = 1200", exact=True).wait_for()  # the slider's label follows
     press(page, page.get_by_role("button", name="Run").first, "Run")

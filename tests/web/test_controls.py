@@ -99,9 +99,22 @@ def test_every_disturbance_choice_makes_a_valid_scenario(label):
 
 
 @pytest.mark.parametrize("spec", SLIDERS, ids=lambda s: s.label)
-def test_a_gain_box_steps_finely_enough_for_its_paper_value_and_its_range(spec):
-    # the paper's value, and both ends, are whole numbers of steps (to float precision)
+def test_a_gain_box_shows_its_paper_value_and_its_ends_exactly(spec):
     for v in (spec.paper, spec.lo, spec.hi):
-        steps = v / spec.box_step
-        assert abs(steps - round(steps)) < 1e-6, (spec.label, v, spec.box_step)
-    assert spec.box_step <= 0.1
+        assert controls.parse_gain(controls.box_text(v)) == v
+
+
+@given(st.floats(min_value=1e-9, max_value=1e9))
+def test_a_gain_box_reads_back_what_it_shows_to_six_digits(v):
+    # six significant digits: a relative rounding of at most half a unit in the sixth
+    assert math.isclose(controls.parse_gain(controls.box_text(v)), v, rel_tol=5e-6)
+
+
+def test_a_typed_gain_is_read_as_written_plain_or_scientific():
+    # issue 22 item 1: "1e12" became 112 in a number box
+    assert controls.parse_gain("1e12") == 1e12
+    assert controls.parse_gain(" 1.2E3 ") == 1200.0
+    assert controls.parse_gain("0.05") == 0.05
+    for bad in ("abc", "1e", "", "nan", "inf"):
+        with pytest.raises(ValueError, match="not a"):
+            controls.parse_gain(bad)

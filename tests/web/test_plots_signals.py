@@ -254,3 +254,16 @@ def test_speed_text_says_when_the_server_is_too_busy_to_keep_the_speed():
     assert signals.speed_text(1.99, 2.0, busy=False) == "Speed: playing at 1.99x (asked 2x)"
     # "as fast as possible" is as fast as the server can: never "busy"
     assert "busy" not in signals.speed_text(300.0, "max", busy=True)
+    # nor a run that keeps its speed though the server is loaded (seen: "playing at 10.4x
+    # of 10x: the server is busy"); below 95 % of it, it is slowed
+    assert signals.speed_text(10.4, 10.0, busy=True) == "Speed: playing at 10.4x (asked 10x)"
+    assert signals.speed_text(9.6, 10.0, busy=True) == "Speed: playing at 9.6x (asked 10x)"
+    assert signals.speed_text(9.4, 10.0, busy=True) == "Speed: playing at 9.4x of 10x: the server is busy"
+
+
+def test_the_speed_line_after_a_run_says_what_it_played_at_and_what_the_next_starts_at():
+    assert (
+        signals.played_text(9.99, 10.0, "2x")
+        == "Speed: the run played at 9.99x (asked 10x); the next run starts at 2x"
+    )
+    assert signals.played_text(None, 2.0, "2x") == "Speed: the next run starts at 2x"

@@ -68,6 +68,41 @@ def test_play_scenario_starts_the_scenario_as_the_tabs_own_live_run_under_its_la
     _with_tab(tmp_path, body)
 
 
+def test_a_played_scenario_shows_its_own_gains_in_the_gains_folder(tmp_path):
+    # issue 22 item 2: "Run with these gains" (K2 = 116.9) left the K2 box at 50, and its
+    # slider would have steered the run from there
+    async def body(service: RunService, session: Session) -> None:
+        sc = with_overrides(load_preset("demo-circle"), {"duration": 30.0, "controller.gains.K2": 116.9})
+        await session.play_scenario(sc, "Tune 2, best trial")
+        labels = [b.label for b in session.gains.boxes]
+        k2 = session.gains.boxes[labels.index("K2 =")]
+        assert k2.value == "116.9"
+        assert session.form.gains.read()["K2"] == 116.9
+
+    _with_tab(tmp_path, body)
+
+
+def test_a_gain_box_reads_scientific_notation_as_written_and_names_what_it_refuses(tmp_path):
+    # issue 22 item 1: "1e12" in the K2 box became 112 without a word
+    async def body(service: RunService, session: Session) -> None:
+        labels = [b.label for b in session.gains.boxes]
+        k2 = session.gains.boxes[labels.index("K2 =")]
+        k2.value = "1e12"  # as the browser sends it: through the box's callback
+        session._entries.flush()
+        assert k2.value == "50" and session.form.gains.read()["K2"] == 50.0
+        assert "K2 = 1e12 not accepted" in session.gains.note.content
+        k2.value = "twelve"
+        session._entries.flush()
+        assert k2.value == "50"
+        assert "K2 = twelve not accepted:** 'twelve' is not a number" in session.gains.note.content
+        k2.value = "1.2e3"
+        session._entries.flush()
+        assert session.form.gains.read()["K2"] == 1200.0
+        assert session.gains.note.content == ""
+
+    _with_tab(tmp_path, body)
+
+
 def test_an_out_of_range_entry_is_refused_and_the_input_keeps_its_value(tmp_path):
     async def body(service: RunService, session: Session) -> None:
         duration = session.scenario_in.duration
