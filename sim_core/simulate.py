@@ -135,7 +135,7 @@ class Result:
 
     def to_csv(self, path: str | os.PathLike[str], scenario: Scenario | None = None) -> None:
         """The series as CSV: the columns' names, then a row per record; with ``scenario``,
-        first the commented lines of ``presets.csv_metadata`` (read with ``comments="#"``)."""
+        first the commented lines of ``presets.csv_metadata`` (the README says how to read them)."""
         meta = csv_metadata(scenario, self.events) if scenario is not None else []
         table = np.column_stack([self.data[c] for c in COLUMNS])
         header = "\n".join([*meta, ",".join(COLUMNS)])
