@@ -60,7 +60,8 @@ _COMMON_TEXT = (
     "funnel rate mu_psi 0.05 (0.1), funnel start widened to ~2x the initial error; "
     "K1 (0.1, 0.1, 0.15) (0.01, 0.01, 4); K3 (5, 1, 50, 1, 30) (50, 40, 50, 40, 30); "
     "Gamma 0.5 (200), H 5 (200), Omega 0.001 (0.01): adaptation over tens of seconds, not "
-    "milliseconds; T_d 0.01 s and delta 0.03 m^2 (not printed; NOTES defaults 0.05 s, 1 m^2); "
+    "milliseconds; T_d 0.01 s and delta 0.03 m^2 (the paper prints neither; elsewhere the "
+    "defaults of docs/paper-notes.md, 0.05 s and 1 m^2); "
     "initial surge speed = path speed (paper: at rest). Kept: K2 50, gamma 50, gamma_chi 0.1, "
     "sigma 0.001, M_hat(0) = diag(200, 50, 20), Theta_hat(0) = 0, integrator defaults."
 )

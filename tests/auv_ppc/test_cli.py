@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import importlib.util
 import io
 import json
 import os
@@ -14,6 +15,7 @@ from auv_ppc.cli import _Progress, build_parser, main, preset_title
 from sim_core.presets import list_presets, load_preset, preset_names
 from sim_core.scenario import Scenario
 from tests.cli import auv_ppc
+from tests.server.conftest import ROOT
 
 HEADER = (
     "t,x,y,psi,u,v,r,x_d,y_d,psi_d,psi_alpha,e_x,e_y,e_psi,ebar_x,elow_x,ebar_y,elow_y,"
@@ -169,6 +171,33 @@ def test_presets_lists_one_line_per_preset_within_120_columns(cli_env, tmp_path)
         title_text = " ".join(title)
         first_words = " ".join(str(p["description"]).split()[:3])
         assert title_text.startswith(first_words), line
+
+
+def test_every_preset_line_says_what_sets_it_apart_and_no_reference_is_left_unexplained(cli_env, tmp_path):
+    # issue 22 item 16: paper-case-1 and paper-case-1-k2000 were cut to the same text, and
+    # "(NOTES 10)" named a file no user has
+    proc = auv_ppc(["presets"], cli_env, tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    titles = {line.split(None, 4)[4]: line.split()[0] for line in proc.stdout.splitlines()}
+    assert len(titles) == len(list_presets()), "two presets share a title"
+    for p in list_presets():
+        assert "NOTES" not in str(p["description"]), p["name"]  # docs/paper-notes.md is named instead
+
+
+def test_the_paper_presets_are_what_their_script_writes(tmp_path, monkeypatch):
+    """sim_core/presets/paper-*.json are generated: an edit by hand would be lost at the
+    next regeneration, so the files must equal the script's output."""
+    script = ROOT / "scripts" / "make_paper_presets.py"
+    spec = importlib.util.spec_from_file_location("make_paper_presets", script)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    monkeypatch.setattr(mod, "OUT", tmp_path)
+    mod.main()
+    written = sorted(tmp_path.glob("*.json"))
+    assert len(written) == 8
+    for f in written:
+        assert f.read_text() == (ROOT / "sim_core" / "presets" / f.name).read_text(), f.name
 
 
 def test_preset_title_is_the_first_sentence_cut_at_a_word():
