@@ -29,3 +29,20 @@ def test_the_readme_is_a_guide_and_links_every_reference_page():
     assert len(readme.splitlines()) <= 250
     for name in ("numerics", "dashboard", "api", "security", "deployment", "studies"):
         assert f"](docs/{name}.md)" in readme
+
+
+def test_the_studies_page_names_every_kpi_of_results_csv():
+    # issue 22 item 17: the list left out max_abs_tau_u and max_abs_tau_r
+    from studies.kpis import KPI_COLUMNS
+
+    text = (ROOT / "docs" / "studies.md").read_text()
+    section = text.split("### KPIs and results.csv", 1)[1].split("\n#", 1)[0]
+    missing = set(KPI_COLUMNS) - set(re.findall(r"`([a-z_0-9]+)`", section))
+    assert not missing, f"docs/studies.md leaves out {sorted(missing)}"
+
+
+def test_the_compile_time_is_given_once_in_the_same_words():
+    # issue 22 item 17: "a minute or more" in one page, "half a minute" in another
+    pages = {p.name: p.read_text() for p in PAGES}
+    assert not [n for n, t in pages.items() if "a minute or more" in t]
+    assert "about half a minute" in pages["numerics.md"] and "about half a minute" in pages["api.md"]
