@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import html
 import logging
 import secrets
 from collections.abc import Callable, Coroutine, Iterator
@@ -65,6 +66,13 @@ RELAY_HEADER = "X-Auv-Ppc-Relay"
 CLOSE_NOT_RELAYED = 4403
 
 CLIENT_INDEX = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
+#: the dashboard's page title (viser's page is titled "Viser")
+PAGE_TITLE = "auv-ppc: an underwater vehicle held in its funnels"
+
+
+def titled(page: str, title: str) -> str:
+    """viser's client page with its ``<title>`` replaced by ``title`` (HTML-escaped)."""
+    return page.replace("<title>Viser</title>", f"<title>{html.escape(title)}</title>", 1)
 
 
 @contextlib.contextmanager
@@ -262,7 +270,7 @@ class Dashboard:
 
 
 def install_routes(app: FastAPI, dashboard: Dashboard) -> None:
-    client_page = CLIENT_INDEX.read_bytes()  # 0.8 MB, the same for every request
+    client_page = titled(CLIENT_INDEX.read_text(), PAGE_TITLE).encode()  # 0.8 MB, the same for every request
 
     @app.get("/", include_in_schema=False)
     async def index(request: Request, demo: str | None = None) -> Response:

@@ -151,9 +151,13 @@ def magenta_pixels(page) -> int:
 
 def plot_legend(page, index: int = 0) -> dict[str, str]:
     """Hover the middle of a uPlot panel; its legend then shows each series' value there."""
+    return legend_of(page.locator(".uplot").nth(index))
+
+
+def legend_of(plot) -> dict[str, str]:
+    """``plot_legend`` of a panel's locator: label to value, {} if it was redrawn meanwhile."""
     from playwright.sync_api import Error
 
-    plot = page.locator(".uplot").nth(index)
     try:
         plot.scroll_into_view_if_needed(timeout=5_000)
         plot.locator(".u-over").hover(timeout=5_000)
@@ -180,6 +184,7 @@ def as_float(text: str) -> float | None:
 
 
 def test_page_loads_with_controls_and_the_scene_draws(page):
+    assert page.title() == "auv-ppc: an underwater vehicle held in its funnels"  # was "Viser"
     assert page.get_by_text("Pick a scenario and press Run.").is_visible()
     assert page.get_by_label("Scenario", exact=True).input_value() == "Demo: sinusoid in a cross current"
     for label in ("Pause", "Stop", "Reset"):
@@ -483,6 +488,12 @@ def test_pause_holds_the_simulated_time_and_resume_and_reset_work(page, server):
     # (it said "running at t = 4.40 s" while the time went on, issue 22 item 3)
     page.get_by_text("Running Demo: sinusoid in a cross current, modified: duration = 200.").wait_for()
     assert page.get_by_text("is running at t =").count() == 0
+    # under the cursor a marker's legend shows no number (it showed -1, its resting level)
+    page.get_by_text("Signals", exact=True).first.click()
+    in_view = page.locator(".uplot >> visible=true").first  # Signals' first panel
+    wait_for(lambda: legend_of(in_view).get("pause / resume", "--") != "--", 30, 0.2, "the hover legend")
+    assert legend_of(in_view)["pause / resume"] == ""
+    page.get_by_text("Funnels", exact=True).first.click()
     page.get_by_role("button", name="Reset").first.click()
     wait_for(lambda: sim_time(page) == 0.0, 30, 0.2, "the reset to clear the time")
     wait_for(

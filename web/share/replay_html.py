@@ -23,7 +23,6 @@ refused).
 
 from __future__ import annotations
 
-import html
 import math
 from typing import cast
 
@@ -32,7 +31,7 @@ import viser
 
 from sim_core.scenario import Scenario
 from web import wording
-from web.app import viser_quiet
+from web.app import titled, viser_quiet
 from web.columns import COL
 from web.scene import FOLLOW_OFFSET, SceneView, wrap_label
 from web.share.source import RunRecord, Shared, t_end
@@ -117,4 +116,4 @@ def replay_html(shared: Shared, fps: float = DEFAULT_FPS) -> str:
         with viser_quiet():
             server.stop()
     title = f"{wording.scenario_label(sc)}: run {first.view.id}, a 3D replay"
-    return page.replace("<title>Viser</title>", f"<title>{html.escape(title)}</title>", 1)
+    return titled(page, title)
