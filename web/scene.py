@@ -201,11 +201,21 @@ class SceneView:
             self._drawn[law] = 0
         # the funnel's nodes stay, to be moved by the next run (draw_reference puts them at
         # its start); what marked a divergence goes
+        self.clear_divergence()
+        self.vehicles["com"].visible = False
+
+    @property
+    def divergence_marked(self) -> bool:
+        """A divergence's ring and sentence are in the scene."""
+        return "sentence" in self._alarm
+
+    def clear_divergence(self) -> None:
+        """What ``mark_divergence`` drew goes: the ring, the sentence, the red bound (the
+        funnel's next draw colours it by margin again)."""
         for mark in (self._alarm.get("ring"), self._alarm.get("sentence")):
             if mark is not None:
                 mark.remove()
         self._alarm = {}
-        self.vehicles["com"].visible = False
 
     def show_laws(self, laws: Sequence[str]) -> None:
         self.vehicles["com"].visible = "com" in laws and len(laws) > 1

@@ -194,6 +194,7 @@ class Session:
         self.form.gains.apply(fix)
         self.ui.fix_btn.visible = False
         self.ui.fix_md.content = ""
+        self.scene.clear_divergence()  # its sentence is of the run the fix is for
         self._say(status.gains_set(fix))
 
     def _send_gains(self, changes: dict[str, Any]) -> None:

@@ -16,13 +16,14 @@ from sim_core.scenario import Scenario
 
 DEFAULT_PRESET = "demo-sinusoid"  # what a new tab opens with (and demo mode shows)
 
+PRINTED_GAINS = " (printed gains)"  # what a paper preset's label says of its gains
 #: (label in the dropdown, preset name); the demo first
 PRESET_LABELS = {
     "demo-sinusoid": "Demo: sinusoid in a cross current",
     "demo-circle": "Demo: circle",
     "demo-figure-eight": "Demo: figure eight",
-    "paper-case-1": "Paper, Case 1 (printed gains)",
-    "paper-case-2": "Paper, Case 2 (printed gains)",
+    "paper-case-1": f"Paper, Case 1{PRINTED_GAINS}",
+    "paper-case-2": f"Paper, Case 2{PRINTED_GAINS}",
     "paper-case-1-k2000": "Paper, Case 1, K2 = 2000, delta = 0.02",
     "paper-case-2-k2000": "Paper, Case 2, K2 = 2000, delta = 0.02",
 }
@@ -31,7 +32,8 @@ PRESET_LABELS = {
 def scenario_label(scenario: Scenario | dict[str, Any]) -> str:
     """What a run is, truthfully: its preset's label, and when it differs from that preset
     (gains, funnel, duration, ...; the law is said apart), what differs:
-    "Paper, Case 1 (printed gains), modified: K2 = 1200, delta = 0.02"."""
+    "Paper, Case 1, modified: K2 = 1200, delta = 0.02" (a run whose gains differ is not
+    named after the printed gains)."""
     if isinstance(scenario, dict):
         raw = scenario
         try:
@@ -40,7 +42,11 @@ def scenario_label(scenario: Scenario | dict[str, Any]) -> str:
             return str(raw.get("name") or "?")
     label = PRESET_LABELS.get(scenario.name, scenario.name)
     found = changes(scenario, ignore=frozenset({"controller.law"}))
-    return f"{label}, modified: {changes_text(found)}" if found else label
+    if not found:
+        return label
+    if any(path.startswith("controller.gains.") for path, _, _ in found):
+        label = label.removesuffix(PRINTED_GAINS)
+    return f"{label}, modified: {changes_text(found)}"
 
 
 #: the results table: (metric key, label, unit, which is better: "lower" | "higher" | None)

@@ -104,7 +104,7 @@ def test_after_case_1_is_lost_try_the_fix_is_in_view_and_runs_the_modified_gains
         # the gains are set on the server before Run is pressed (one throttle for both clicks)
         page.get_by_text("Gains set: K2 = 1200, delta = 0.02").wait_for()
         press(page, page.get_by_role("button", name="Run").first, "Run")
-        page.get_by_text("Paper, Case 1 (printed gains), modified: K2 = 1200, delta = 0.02").first.wait_for()
+        page.get_by_text("Paper, Case 1, modified: K2 = 1200, delta = 0.02").first.wait_for()
         run = wait_for(
             lambda: (r := newest(server)).get("status") == "running" and r,
             30,

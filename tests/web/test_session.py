@@ -153,9 +153,12 @@ def test_a_demo_divergence_puts_try_the_fix_under_the_plain_sentence_and_shorten
         assert ui.caption.content == panels.PLAIN_CAPTION
         session._set_demo(True)
         assert ui.caption.content == panels.DEMO_CAPTION_PLAYED
-        # pressing the button sets the gains and takes its explanation away with it
+        # pressing the button sets the gains and takes its explanation away with it, and the
+        # scene's sentence of the lost run (issue 22 item 6: it stayed)
+        assert session.scene.divergence_marked
         session._apply_fix()
         assert not ui.fix_btn.visible and ui.fix_md.content == ""
+        assert not session.scene.divergence_marked
         assert ui.status_md.content.startswith("Gains set: K2 = 1200, delta = 0.02.")
 
     _with_tab(tmp_path, body, demo=True)

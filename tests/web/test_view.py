@@ -364,7 +364,11 @@ def test_scenario_label_says_a_run_is_modified_and_how():
     sc = load_preset("paper-case-1")
     assert wording.scenario_label(sc) == "Paper, Case 1 (printed gains)"
     fixed = with_overrides(sc, {"controller.gains.K2": 1200, "controller.gains.delta": 0.02})
-    assert wording.scenario_label(fixed) == "Paper, Case 1 (printed gains), modified: K2 = 1200, delta = 0.02"
+    # issue 22 item 6: no longer named after the printed gains it does not use
+    assert wording.scenario_label(fixed) == "Paper, Case 1, modified: K2 = 1200, delta = 0.02"
+    # a change that is not of the gains keeps the preset's name whole
+    longer = with_overrides(sc, {"duration": 100.0})
+    assert wording.scenario_label(longer) == "Paper, Case 1 (printed gains), modified: duration = 100"
     # the comparison law of a compare pair is the same scenario, said apart
     assert (
         wording.scenario_label(with_overrides(sc, {"controller.law": "com"}))
