@@ -15,7 +15,7 @@ from server.model import RunStatus
 from web.live import Track
 from web.panels import PlotTabs, RunPanel
 from web.sentences import fix_sentence, plain_end, queue_sentence, status_sentence, suggested_fix
-from web.wording import LAW_NAMES, LAW_SUBJECTS, PLAIN_LAW_NAMES, metrics_table
+from web.wording import LAW_NAMES, LAW_SUBJECTS, PLAIN_LAW_NAMES, metrics_table, midrun_changes
 
 
 def running(label: str, pair: bool = False) -> str:
@@ -144,7 +144,9 @@ def results(tracks: Sequence[Track], label: str) -> tuple[str, str]:
         f"[CSV]({t.links.data_csv}) · [JSON]({t.links.data_json})"
         for t in tracks
     )
-    return (f"**{label}**\n\n{table}" if label else table), links
+    changed = [f"{LAW_NAMES.get(t.law, t.law)}: {c}" for t in tracks if (c := midrun_changes(t.events))]
+    head = "  \n".join([f"**{label}**"] * bool(label) + changed)
+    return (f"{head}\n\n{table}" if head else table), links
 
 
 def gains_set(changes: dict[str, float]) -> str:

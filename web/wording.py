@@ -8,6 +8,7 @@ Each is a function of values in, text out, tested alone (tests/web/test_view.py)
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 from server.model import RunView
@@ -123,13 +124,41 @@ def metrics_table(by_law: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def gain_text(name: str, value: Any) -> str:
+    """A gain as an event gives it (a number or a vector): ``K2 = 1200``, ``K1 = 0.1, 0.1, 4``."""
+    vals = value if isinstance(value, list | tuple) else [value]
+    return f"{name} = " + ", ".join(f"{x:.4g}" for x in vals)
+
+
+#: ``midrun_changes`` names at most this many gain changes, then says how many more
+MIDRUN_SHOWN = 2
+
+
+def midrun_changes(events: Sequence[dict[str, Any]]) -> str:
+    """The gains changed while a run ran, from its event log: "K2 = 1200 at 12.3 s" (the
+    scenario label says only how the run started), "" when none was."""
+    parts = []
+    for e in events:
+        t = e.get("t")
+        if e.get("type") != "set_gains" or not isinstance(t, int | float):
+            continue
+        parts += [f"{gain_text(k, v)} at {t:.1f} s" for k, v in (e.get("changes") or {}).items()]
+    if not parts:
+        return ""
+    more = len(parts) - MIDRUN_SHOWN
+    return "changed mid-run: " + ", ".join(parts[:MIDRUN_SHOWN]) + (f" and {more} more" if more > 0 else "")
+
+
 def run_label(run: RunView) -> str:
-    """One line for a run in the history list: when (UTC), scenario, law, outcome, id."""
+    """One line for a run in the history list: when (UTC), scenario, law, outcome, the gains
+    changed mid-run, id."""
     when = run.created.strftime("%m-%d %H:%M:%S")
     law = LAW_NAMES.get(run.law, "?")
     t = run.progress.t
     at = f" at {t:.1f} s" if math.isfinite(t) else ""
-    return f"{when} · {scenario_label(run.scenario)} · {law} · {run.status}{at} · {run.id}"
+    changed = midrun_changes([e.model_dump(mode="json") for e in run.events])
+    changed = f" · {changed}" if changed else ""
+    return f"{when} · {scenario_label(run.scenario)} · {law} · {run.status}{at}{changed} · {run.id}"
 
 
 def event_line(event: dict[str, Any]) -> str:
@@ -138,10 +167,7 @@ def event_line(event: dict[str, Any]) -> str:
     t = event.get("t")
     when = f"t = {t:.2f} s" if isinstance(t, int | float) and math.isfinite(t) else "t = ?"
     if kind == "set_gains":
-        parts = []
-        for k, v in (event.get("changes") or {}).items():
-            vals = v if isinstance(v, list | tuple) else [v]
-            parts.append(f"{k} = " + ", ".join(f"{x:.4g}" for x in vals))
+        parts = [gain_text(k, v) for k, v in (event.get("changes") or {}).items()]
         return f"{when}: " + ("; ".join(parts) or "gains unchanged")
     if kind == "speed":
         speed = event.get("speed")

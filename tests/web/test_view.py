@@ -204,6 +204,47 @@ def test_run_label_names_time_scenario_law_outcome_and_id():
     assert label == "01-01 00:00:00 · Paper, Case 1 (printed gains) · paper (32) · diverged at 24.3 s · abc"
 
 
+def test_a_run_whose_gains_changed_mid_run_says_so_in_history_and_results():
+    # issue 22 item 5: a run changed to K2 = 1200 mid-run read as a plain "paper (32) · finished"
+    from web import status
+
+    events = [
+        {"t": 12.34, "type": "pause"},
+        {"t": 12.34, "type": "set_gains", "changes": {"K2": 1200.0}},
+    ]
+    record = {
+        "id": "abc",
+        "created": 0.0,
+        "status": "finished",
+        "t_end": 250.0,
+        "scenario": {"name": "paper-case-1", "controller": {"law": "ppc"}, "duration": 500},
+        "options": {},
+        "group": None,
+        "events": events,
+    }
+    label = wording.run_label(stored_view(record, []))
+    assert label == (
+        "01-01 00:00:00 · Paper, Case 1 (printed gains) · paper (32) · finished at 250.0 s"
+        " · changed mid-run: K2 = 1200 at 12.3 s · abc"
+    )
+    many = events + [{"t": 40.0, "type": "set_gains", "changes": {"K2": 500.0, "K1": [0.1, 0.1, 4.0]}}]
+    assert wording.midrun_changes(many) == (
+        "changed mid-run: K2 = 1200 at 12.3 s, K2 = 500 at 40.0 s and 1 more"
+    )
+    assert wording.midrun_changes([{"t": 1.0, "type": "pause"}]) == ""
+
+    class T:  # what status.results reads of a Track
+        law, run_id, metrics = "ppc", "abc", {}
+        links = type("L", (), {"data_csv": "c", "data_json": "j"})()
+
+    track = T()
+    track.events = events  # type: ignore[attr-defined]
+    table, _ = status.results([track], "Demo: sinusoid in a cross current")  # type: ignore[list-item]
+    assert table.startswith(
+        "**Demo: sinusoid in a cross current**  \npaper (32): changed mid-run: K2 = 1200 at 12.3 s\n\n"
+    )
+
+
 def test_status_sentences_say_what_happened_in_words():
     s = sentences.status_sentence("diverged", "e_y left its funnel at t = 5.75 s", 5.75)
     assert s == "The paper's law lost the vehicle: e_y left its funnel at t = 5.75 s."
