@@ -585,8 +585,8 @@ CONSOLE_LOG_LEVEL = "warning"
 
 def settings_from_args(args: argparse.Namespace) -> Settings:
     """Environment (AUV_PPC_*) first, then the command line's --host/--port/--data-dir/
-    --log-level/--token/--admin-token/--allowed-host/--allowed-origin; the log level is ``warning`` if
-    neither sets it."""
+    --log-level/--token/--admin-token/--allowed-host/--allowed-origin/--demo-mode; the log
+    level is ``warning`` if neither sets it."""
     from server.settings import Settings
 
     names = (
@@ -598,6 +598,7 @@ def settings_from_args(args: argparse.Namespace) -> Settings:
         "admin_token",
         "allowed_hosts",
         "allowed_origins",
+        "demo_mode",
     )
     overrides = {k: v for k in names if (v := getattr(args, k, None)) is not None}
     settings = Settings(**overrides)
@@ -704,10 +705,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
     token = ""
     if settings.token_required:
         token = "; a new token, generated" if generated else "; YOUR_TOKEN: the token you gave"
+    url = start_url(settings, port, show_token=generated)
     _say(
-        f"open {start_url(settings, port, show_token=generated)}{everywhere}  "
-        f"(data in {settings.data_dir}; {settings.workers} workers warming up{token})"
+        f"open {url}{everywhere}  (data in {settings.data_dir}; {settings.workers} workers warming up{token})"
     )
+    if settings.demo_mode != "always":
+        # a presenter's browser: demo mode, kept on its later visits (README, "Demo day")
+        demo_url = f"{url}{'&' if '?' in url else '?'}demo=1"
+        _say(f"for a demo: {demo_url} opens demo mode and keeps it in that browser")
     config = uvicorn.Config(
         app,
         host=settings.host,
@@ -1263,6 +1268,16 @@ def _add_serve(add: AddParser) -> None:
         default=None,
         metavar="DIR",
         help=f"directory of the run database runs.sqlite3 (default: {default_data_dir()})",
+    )
+    p.add_argument(
+        "--demo-mode",
+        default=None,
+        choices=("first-visit", "always", "never"),
+        help=(
+            "which new dashboard tabs start in demo mode: a browser's first visit, always (for "
+            "a presenter: a rehearsal's visit does not turn it off), or never; /?demo=1 or "
+            f"/?demo=0 in a browser wins and is kept (default: {fields['demo_mode'].default})"
+        ),
     )
     p.add_argument(
         "--log-level",

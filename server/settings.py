@@ -130,6 +130,14 @@ class Settings(BaseSettings):
         default_factory=default_data_dir, description="directory of the SQLite database (runs.sqlite3)"
     )
     log_level: Literal["critical", "error", "warning", "info", "debug"] = "info"
+    demo_mode: Literal["first-visit", "always", "never"] = Field(
+        "first-visit",
+        description=(
+            "which new dashboard tabs start in demo mode (plain words, paced runs): a browser's "
+            "first visit only, or always (a presenter's server: a rehearsal does not turn it "
+            "off), or never; a visitor's /?demo=1 or /?demo=0 wins, and is kept"
+        ),
+    )
 
     # --- access (server.security: README "Security") ---------------------------------
     token: str | None = Field(

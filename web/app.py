@@ -290,7 +290,9 @@ def install_routes(app: FastAPI, dashboard: Dashboard) -> None:
             await ws.close(code=4404)
             return
         protocols = list(ws.scope.get("subprotocols") or [])
-        demo = demo_on(ws.cookies.get(VISITS_COOKIE), ws.cookies.get(DEMO_COOKIE))
+        assert dashboard.services is not None
+        default = dashboard.services.runs.settings.demo_mode
+        demo = demo_on(ws.cookies.get(VISITS_COOKIE), ws.cookies.get(DEMO_COOKIE), default)
         try:
             upstream = await websockets.connect(
                 f"ws://127.0.0.1:{dashboard.port}/",

@@ -23,10 +23,13 @@ def visits_after_load(cookie: str | None) -> int:
     return _visits(cookie) + 1
 
 
-def demo_on(visits_cookie: str | None, demo_cookie: str | None) -> bool:
-    """Whether a new tab starts in demo mode: an explicit ?demo= choice, else on the first
+def demo_on(visits_cookie: str | None, demo_cookie: str | None, default: str = "first-visit") -> bool:
+    """Whether a new tab starts in demo mode: an explicit ?demo= choice, else the server's
+    ``default`` (``Settings.demo_mode``): "always", "never", or "first-visit", on the first
     visit only. The websocket of a tab carries the count its page load stored, so the first
     visit's tab sees 1 (and a browser that keeps no cookies sees none: demo mode too)."""
     if demo_cookie in ("0", "1"):
         return demo_cookie == "1"
+    if default in ("always", "never"):
+        return default == "always"
     return _visits(visits_cookie) <= 1

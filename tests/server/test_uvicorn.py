@@ -167,13 +167,16 @@ def test_serve_prints_one_url_then_when_the_workers_are_ready(server_factory, tm
     assert h["ready"] and h["status"] == "ok"
     log = server.log()
     urls = re.findall(r"\w+://\S+", log)
-    assert urls == [f"{server.base}/"], log
+    # the URL to open, and the presenter's (issue 22 item 8: demo mode chosen, and kept)
+    assert urls == [f"{server.base}/", f"{server.base}/?demo=1"], log
     assert server.http.get(urls[0]).status_code == 200  # the dashboard's page
+    assert "auv_ppc_demo=1" in server.http.get(urls[1]).headers["set-cookie"]
     lines = log.splitlines()
-    assert lines[0].startswith(f"auv-ppc: open {server.base}/ ") and lines[1] == f"auv-ppc: {line}", log
-    assert len(lines) == 2, log
+    assert lines[0].startswith(f"auv-ppc: open {server.base}/ "), log
+    assert lines[1].startswith("auv-ppc: for a demo: ") and lines[2] == f"auv-ppc: {line}", log
+    assert len(lines) == 3, log
     # Ctrl-C: a clean stop, said in one line, still no other URL
     assert server.stop(signal.SIGINT) == 0
     log = server.log()
-    assert log.splitlines()[2:] == ["auv-ppc: stopped"], log
+    assert log.splitlines()[3:] == ["auv-ppc: stopped"], log
     assert re.findall(r"\w+://\S+", log) == urls

@@ -168,6 +168,10 @@ def test_demo_mode_is_on_for_the_first_visit_only_unless_asked():
     assert visits.demo_on("1", None)  # the first page load stored 1
     assert not visits.demo_on("2", None)
     assert visits.demo_on("7", "1") and not visits.demo_on("1", "0")  # ?demo= wins
+    # a presenter's server (issue 22 item 8: a rehearsal's visit turned demo mode off)
+    assert visits.demo_on("2", None, "always") and visits.demo_on("9", None, "always")
+    assert not visits.demo_on("9", "0", "always")  # the visitor's own choice still wins
+    assert not visits.demo_on(None, None, "never") and visits.demo_on("5", "1", "never")
 
 
 def test_sway_divergence_suggests_the_smallest_fix_that_holds():
