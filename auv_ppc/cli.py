@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import re
 import signal
@@ -51,10 +52,12 @@ examples:
   auv-ppc run --scenario my.json --law com
   auv-ppc study run spec.json --out results.csv  # a sweep or Monte Carlo study (README "Studies")
   auv-ppc study show ID                          # its summary: fraction held, KPI quantiles
+  auv-ppc study list                             # the stored studies (study show: the newest)
   auv-ppc tune tune.json --out best.json         # gains: best objective, funnels held, inputs limited
   auv-ppc reproduce --quick --out-dir /tmp/repro # the report's pipeline on 50 s runs
   auv-ppc robustness --quick --out-dir /tmp/rob  # the robustness report's pipeline, small
   auv-ppc health                                 # exit 0 once a running serve is ready
+  auv-ppc runs list                              # the stored runs; runs show ID, runs delete ID
   auv-ppc video RUN_ID --from 0 --to 60 -o run.mp4   # a stored run as a video (or .gif)
   auv-ppc replay-html RUN_ID -o run.html         # its 3D scene, replayed offline from one file
 
@@ -475,13 +478,34 @@ def cmd_study_show(args: argparse.Namespace) -> int:
     if not db.exists():
         return _fail(f"study show: no study database at {db}")
     with StudyStore(db) as store:
+        study_id = args.id or next(reversed(store.ids()), None)  # ids are oldest first
+        if study_id is None:
+            return _fail(f"study show: no study stored in {db}")
         try:
-            info = summary(store, args.id)
+            info = summary(store, study_id)
         except UnknownStudy as exc:
             return _fail(f"study show: {exc} in {db}")
         if args.out:
-            write_results_csv(args.out, store, args.id)
+            write_results_csv(args.out, store, study_id)
         print(json.dumps(json_safe(info), indent=2))
+    return 0
+
+
+def cmd_study_list(args: argparse.Namespace) -> int:
+    from studies.store import StudyStore
+
+    db = study_db_path(args)
+    if not db.exists():
+        return _fail(f"study list: no study database at {db}")
+    with StudyStore(db) as store:
+        infos = [store.info(i) for i in reversed(store.ids())]
+        for info in infos:
+            spec = json.loads(info["spec"])
+            base = (spec.get("base") or {}).get("preset") or "a scenario file"
+            what = f"{spec.get('kind', '?')} on {base}"
+            stored = f"{info['done']} of {info['n_samples']}"
+            print(f"{info['id']}  {info['created'][:19]}  {info['status']}  {stored}  {what}")
+    _say(f"{len(infos)} study(ies) in {db}, the newest first")
     return 0
 
 
@@ -779,6 +803,102 @@ class _Help(argparse.RawDescriptionHelpFormatter):
         super().__init__(prog, max_help_position=30)
 
 
+# --- runs: the stored runs of a data directory ---------------------------------------------------
+
+RUNS_LISTED = 20  # `runs list` without --limit
+
+
+def _run_storage(args: argparse.Namespace, command: str) -> Any:
+    """The run database of ``--data-dir`` opened, or a one-line failure (an int to return)."""
+    from server.storage import DatabaseDamaged, DatabaseUnwritable, Storage
+
+    path = run_data_dir(args) / "runs.sqlite3"
+    if not path.exists():
+        return _fail(f"runs {command}: no run database at {path} (`auv-ppc serve --data-dir` makes one)")
+    storage = Storage(path)
+    try:
+        storage.open()
+    except (DatabaseDamaged, DatabaseUnwritable) as exc:
+        storage.close()
+        return _fail(f"runs {command}: {exc}", 1)
+    return storage
+
+
+def run_line(record: dict[str, Any]) -> str:
+    """One stored run on a line: id, created (UTC), status and where it ended, law, scenario
+    (and "modified: ..." when it is not its preset as shipped), the gains changed mid-run."""
+    from sim_core.presets import changes, changes_text
+
+    sc = record["scenario"]
+    name = str(sc.get("name") or "?")
+    try:
+        found = changes(Scenario.from_record(sc), ignore=frozenset({"controller.law"}))
+    except ValueError:
+        found = []
+    label = f"{name}, modified: {changes_text(found)}" if found else name
+    t_end = record.get("t_end")
+    at = f" at {t_end:.1f} s" if isinstance(t_end, int | float) and math.isfinite(t_end) else ""
+    law = (sc.get("controller") or {}).get("law", "?")
+    mid = [e for e in record.get("events") or [] if e.get("type") == "set_gains"]
+    mid_text = f"  ({len(mid)} gain change(s) mid-run)" if mid else ""
+    created = str(record.get("created") or "")[:19].replace("T", " ")
+    return f"{record['id']}  {created}  {record['status']}{at}  {law}  {label}{mid_text}"
+
+
+def cmd_runs_list(args: argparse.Namespace) -> int:
+    storage = _run_storage(args, "list")
+    if isinstance(storage, int):
+        return storage
+    try:
+        rows, count = storage.list_runs(0, args.limit)
+    finally:
+        storage.close()
+    for r in rows:
+        print(run_line(r))
+    _say(f"{count} run(s) stored; the newest {len(rows)} listed" + ("" if rows else " (none)"))
+    return 0
+
+
+def cmd_runs_show(args: argparse.Namespace) -> int:
+    storage = _run_storage(args, "show")
+    if isinstance(storage, int):
+        return storage
+    try:
+        record = storage.get_run(args.id) if args.id else next(iter(storage.list_runs(0, 1)[0]), None)
+    finally:
+        storage.close()
+    if record is None:
+        return _fail(f"runs show: no run with id {args.id!r}" if args.id else "runs show: no run stored")
+    print(json.dumps(json_safe(record), indent=2, default=str))
+    return 0
+
+
+def cmd_runs_delete(args: argparse.Namespace) -> int:
+    from server.model import LIVE_STATUSES
+
+    storage = _run_storage(args, "delete")
+    if isinstance(storage, int):
+        return storage
+    failed = 0
+    try:
+        for run_id in args.ids:
+            record = storage.get_run(run_id)
+            if record is None:
+                _say(f"runs delete: no run with id {run_id!r}")
+                failed += 1
+            elif record["status"] in LIVE_STATUSES:
+                _say(
+                    f"runs delete: run {run_id} is {record['status']}: stop it first (a server "
+                    "that is not running marks it interrupted at its next start)"
+                )
+                failed += 1
+            elif storage.delete_run(run_id):
+                _say(f"deleted run {run_id} ({record['status']})")
+    finally:
+        storage.close()
+    return 1 if failed else 0
+
+
 # --- shared outputs: a video, a replay file ------------------------------------------------------
 
 
@@ -1020,7 +1140,10 @@ def _add_study(add: AddParser) -> None:
         ),
     )
     study = p.add_subparsers(
-        dest="study_command", required=True, metavar="STUDY_COMMAND", help="run, show or sample (required)"
+        dest="study_command",
+        required=True,
+        metavar="STUDY_COMMAND",
+        help="run, show, list or sample (required)",
     )
     data_dir_help = _study_db_help()
 
@@ -1069,10 +1192,24 @@ def _add_study(add: AddParser) -> None:
             "the fraction held with its 95 % Wilson interval, the end causes and KPI quantiles."
         ),
     )
-    q.add_argument("id", metavar="ID", help="the study id `study run` printed (required)")
+    q.add_argument(
+        "id", nargs="?", metavar="ID", help="the study id `study run` printed (default: the newest)"
+    )
     q.add_argument("--out", metavar="FILE", help="also write results.csv (default: not written)")
     q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
     q.set_defaults(func=cmd_study_show)
+
+    q = study.add_parser(
+        "list",
+        formatter_class=_Help,
+        help="the stored studies, the newest first (id, created, status, samples stored, kind)",
+        description=(
+            "List the studies of DATA_DIR/studies.sqlite3, the newest first: id, created (UTC), "
+            "status, samples stored of all, and the kind of study on its base preset."
+        ),
+    )
+    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    q.set_defaults(func=cmd_study_list)
 
     q = study.add_parser(
         "sample",
@@ -1292,6 +1429,63 @@ def _add_serve(add: AddParser) -> None:
     p.set_defaults(func=cmd_serve)
 
 
+def _add_runs(add: AddParser) -> None:
+    data_dir_help = (
+        "the server's data directory, with runs.sqlite3 (default: AUV_PPC_DATA_DIR, else the service's)"
+    )
+    p = add(
+        "runs",
+        formatter_class=_Help,
+        help="the stored runs of a data directory: list, show, delete",
+        description=(
+            "The runs `auv-ppc serve` stored in DATA_DIR/runs.sqlite3: list the newest, show one "
+            "record as JSON (scenario, status, end cause, metrics, event log), delete ended ones. "
+            "A live run (queued, running, paused) is not deleted."
+        ),
+    )
+    runs = p.add_subparsers(
+        dest="runs_command", required=True, metavar="RUNS_COMMAND", help="list, show or delete (required)"
+    )
+    q = runs.add_parser(
+        "list",
+        formatter_class=_Help,
+        help="the newest runs, one a line (id, created, status, law, scenario)",
+        description=(
+            "List the newest runs of DATA_DIR/runs.sqlite3, one a line: id, created (UTC), status "
+            "and the simulated time it ended at, law, the scenario (with what differs from its "
+            "preset) and how many gain changes it had mid-run."
+        ),
+    )
+    q.add_argument(
+        "--limit", type=int, default=RUNS_LISTED, metavar="N", help=f"at most N runs (default: {RUNS_LISTED})"
+    )
+    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    q.set_defaults(func=cmd_runs_list)
+    q = runs.add_parser(
+        "show",
+        formatter_class=_Help,
+        help="one run's record as JSON (default: the newest)",
+        description=(
+            "Print one stored run's record as JSON: scenario, options, status, end cause, metrics, event log."
+        ),
+    )
+    q.add_argument("id", nargs="?", metavar="ID", help="the run's id (default: the newest run)")
+    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    q.set_defaults(func=cmd_runs_show)
+    q = runs.add_parser(
+        "delete",
+        formatter_class=_Help,
+        help="delete ended runs and their rows",
+        description=(
+            "Delete ended runs with their recorded rows. A live run (queued, running, paused) or an "
+            "unknown id is named and left; the exit code is then 1."
+        ),
+    )
+    q.add_argument("ids", nargs="+", metavar="ID", help="the ids of the runs to delete (required)")
+    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    q.set_defaults(func=cmd_runs_delete)
+
+
 def _add_health(add: AddParser) -> None:
     p = add(
         "health",
@@ -1428,6 +1622,7 @@ COMMANDS = (
     _add_reproduce,
     _add_robustness,
     _add_serve,
+    _add_runs,
     _add_health,
     _add_video,
     _add_replay_html,

@@ -108,10 +108,12 @@ OPTIONS = {
     "run": ["--preset", "--scenario", "--law", "--duration", "--set", "--out", "--progress", "--no-progress"],
     "reproduce": ["--out-dir", "--quick", "--workers", "--scheduler", "--data-dir", "--duration"],
     "robustness": ["--out-dir", "--quick", "--workers", "--scheduler", "--data-dir", "--duration"],
-    "serve": ["--host", "--port", "--data-dir", "--log-level"],
+    "serve": ["--host", "--port", "--data-dir", "--log-level", "--demo-mode"],
+    # their outputs: tests/auv_ppc/test_cli_runs.py
+    "runs": ["list", "show", "delete"],
     "health": ["--host", "--port", "--url", "--timeout"],
     # its subcommands' options: tests/studies/test_cli_study.py
-    "study": ["run", "show", "sample"],
+    "study": ["run", "show", "list", "sample"],
     "tune": ["SPEC.json", "--trials", "--out", "--workers", "--progress", "--no-progress"],
     # their refusals and outputs: tests/server/test_share.py
     "video": ["RUN_ID", "--out", "--from", "--to", "--fps", "--speed", "--size", "--format", "--data-dir"],

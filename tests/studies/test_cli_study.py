@@ -128,6 +128,20 @@ def test_a_bad_spec_exits_2_naming_the_field(env, tmp_path, spec, field):
     assert field in proc.stderr and "Traceback" not in proc.stderr
 
 
+def test_study_list_and_show_without_an_id_give_the_newest(ran, env):
+    # issue 22 item 12: a study could be shown only by the id its run printed
+    proc, d = ran
+    sid = proc.stdout.split("\n", 1)[0]
+    listed = auv_ppc(["study", "list"], env, d)
+    assert listed.returncode == 0, listed.stderr
+    first = listed.stdout.splitlines()[0].split()
+    assert first[0] == sid and "finished" in first and "4 of 4" in listed.stdout
+    assert "on demo-sinusoid" in listed.stdout
+    newest = auv_ppc(["study", "show"], env, d)
+    assert newest.returncode == 0, newest.stderr
+    assert json.loads(newest.stdout)["id"] == sid
+
+
 def test_unknown_study_ids_are_refused(env, tmp_path, ran):
     for args in (["study", "show", "0123456789ab"], ["study", "sample", "0123456789ab", "0"]):
         proc = auv_ppc(args, env, tmp_path)
@@ -138,7 +152,7 @@ def test_every_study_option_has_help_with_its_default():
     ap = build_parser()
     sub = next(a for a in ap._actions if a.dest == "command").choices["study"]
     cmds = next(a for a in sub._actions if a.dest == "study_command").choices
-    assert set(cmds) == {"run", "show", "sample"}
+    assert set(cmds) == {"run", "show", "list", "sample"}
     for name, p in cmds.items():
         assert p.description, name
         for action in p._actions:
