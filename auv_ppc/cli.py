@@ -575,9 +575,11 @@ def cmd_tune(args: argparse.Namespace) -> int:
         f"parameter(s), objective {spec.objective}; {workers} worker(s)"
     )
 
-    def on_trial(n: int, params: dict[str, float], value: float, feasible: bool, best: float | None) -> None:
+    def on_trial(
+        n: int, params: dict[str, float], value: float, feasible: bool, best: float | None, why: str | None
+    ) -> None:
         if args.progress:
-            ok = "feasible" if feasible else "infeasible"
+            ok = "feasible" if feasible else f"infeasible: {why}"
             so_far = "none feasible yet" if best is None else f"best {best:.6g}"
             _say(f"trial {n + 1}/{spec.trials}: {spec.objective} {value:.6g} ({ok}); {so_far}")
 

@@ -129,8 +129,37 @@ def constraint_values(kpis: list[dict[str, Any]], limits: Limits) -> dict[str, f
     return out
 
 
-#: called after each trial: (trial number, params, objective, feasible, best so far or None)
-OnTrial = Callable[[int, dict[str, float], float, bool, float | None], None]
+#: the limits' words and units, as an infeasible trial names them
+_LIMIT_WORDS = {"tau_u": ("|tau_u|", "N"), "tau_r": ("|tau_r|", "N m")}
+
+
+def why_infeasible(cons: dict[str, float], kpis: list[dict[str, Any]], limits: Limits) -> str | None:
+    """Which constraints a trial failed and by how much, in a sentence ("K2 ...: held on 1
+    of 2 scenarios; |tau_r| after 1 s peaked at 4,210 N m, 3,710 over its 500 limit"); None
+    for a feasible trial."""
+    parts = []
+    if cons["not_held"] > 0:
+        causes = sorted({str(k["end_cause"]) for k in kpis if not k["held"]})
+        held = len(kpis) - int(cons["not_held"])
+        parts.append(f"funnels held on {held} of {len(kpis)} scenario(s) (not held: {', '.join(causes)})")
+    for name, (words, unit) in _LIMIT_WORDS.items():
+        excess = cons.get(f"{name}_excess")
+        if excess is None or excess <= 0:
+            continue
+        limit = getattr(limits, name)
+        if excess >= 1e299:
+            parts.append(f"{words} after 1 s was not recorded (no run reached 1 s)")
+        else:
+            parts.append(
+                f"{words} after 1 s peaked at {limit + excess:,.0f} {unit}, {excess:,.0f} over its "
+                f"{limit:,.0f} {unit} limit"
+            )
+    return "; ".join(parts) or None
+
+
+#: called after each trial: (trial number, params, objective, feasible, best so far or None,
+#: why it is infeasible: ``why_infeasible``, None for a feasible one)
+OnTrial = Callable[[int, dict[str, float], float, bool, float | None, str | None], None]
 
 
 def tune(
@@ -169,13 +198,16 @@ def tune(
                 trial.set_constraint(name, c)
             feasible = all(c <= 0 for c in cons.values())
             study.tell(trial, value if math.isfinite(value) else 1e300)
+            why = None if feasible else why_infeasible(cons, kpis, spec.limits)
             row = {"trial": trial.number, "params": params, "objective": value, "feasible": feasible}
             row["constraints"] = cons
+            row["why"] = why
             trials.append(row)
             if feasible and (best is None or value < best["objective"]):
                 best = row
             if on_trial is not None:
-                on_trial(trial.number, params, value, feasible, None if best is None else best["objective"])
+                so_far = None if best is None else best["objective"]
+                on_trial(trial.number, params, value, feasible, so_far, why)
     finally:
         if pool is not None:
             pool.shutdown(cancel_futures=True)

@@ -282,7 +282,9 @@ class StudiesTab(StudiesPanel):
                     self.trials.append(msg.trial)
                     set_value(self.tune_progress, min(100.0, 100.0 * len(self.trials) / total))
                     self._draw_curve()
-                    self.tune_md.content = study_words.tune_progress(len(self.trials), total, msg.trial.best)
+                    self.tune_md.content = study_words.tune_progress(
+                        len(self.trials), total, msg.trial.best, msg.trial.why
+                    )
                 elif isinstance(msg, Final):
                     self._tune_ended(msg)
         finally:

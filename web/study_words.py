@@ -40,11 +40,13 @@ def tune_starting(tune_id: str, trials: int) -> str:
     return f"Tune `{tune_id}`: starting ({trials} trials)."
 
 
-def tune_progress(done: int, total: int, best: float | None) -> str:
-    """Trials done of the total, and the best objective so far (None: no feasible trial)."""
-    return f"Trial {done} of {total}; best so far " + (
+def tune_progress(done: int, total: int, best: float | None, why: str | None = None) -> str:
+    """Trials done of the total, the best objective so far (None: no feasible trial), and
+    why the last trial was infeasible (``why``: None for a feasible one)."""
+    text = f"Trial {done} of {total}; best so far " + (
         f"**{best:.4g}**." if best is not None else "none feasible yet."
     )
+    return text + (f"  \nTrial {done} infeasible: {why}." if why else "")
 
 
 def tune_ended(view: TuneView) -> str:
@@ -56,4 +58,10 @@ def tune_ended(view: TuneView) -> str:
             f"**{view.status.capitalize()}:** best {view.objective} "
             f"{best.objective:.4g} at trial {best.trial}: {gains}."
         )
-    return f"**{view.status.capitalize()}:** no trial held every funnel."
+    whys = [t.why for t in view.trials if t.why]
+    common = max(set(whys), key=whys.count) if whys else None
+    return f"**{view.status.capitalize()}:** no trial was feasible." + (
+        f" The most common reason ({whys.count(common)} of {len(view.trials)} trials): {common}."
+        if common
+        else ""
+    )

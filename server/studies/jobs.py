@@ -165,10 +165,20 @@ def run_tune_job(job: Job, spec: TuneSpec, ctx: JobContext) -> None:
     trials: list[TrialView] = []
 
     def on_trial(
-        number: int, params: dict[str, float], value: float, feasible: bool, best_so_far: float | None
+        number: int,
+        params: dict[str, float],
+        value: float,
+        feasible: bool,
+        best_so_far: float | None,
+        why: str | None,
     ) -> None:
         row = TrialView(
-            trial=number, params=params, objective=finite(value), feasible=feasible, best=finite(best_so_far)
+            trial=number,
+            params=params,
+            objective=finite(value),
+            feasible=feasible,
+            best=finite(best_so_far),
+            why=why,
         )
         trials.append(row)
         ctx.post(_trial_done, job, row)

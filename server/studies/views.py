@@ -100,6 +100,9 @@ class TrialView(BaseModel):
     objective: float | None = Field(description="None: not finite (a scenario gave no value)")
     feasible: bool
     best: float | None = Field(description="the best feasible objective so far, after this trial")
+    why: str | None = Field(
+        None, description="an infeasible trial: which constraint failed and by how much (None: feasible)"
+    )
 
 
 class TuneLinks(BaseModel):

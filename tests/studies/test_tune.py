@@ -50,6 +50,24 @@ def test_limits_no_trial_can_meet_leave_no_best():
     assert result["best"] is None
     assert all(t["constraints"]["tau_u_excess"] > 0 for t in result["trials"])  # |tau_u| over 1 N
     assert set(result["trials"][0]["constraints"]) == {"not_held", "tau_u_excess"}
+    # issue 22 item 14: each infeasible trial says which constraint failed and by how much
+    for t in result["trials"]:
+        excess = t["constraints"]["tau_u_excess"]
+        assert t["why"] == (
+            f"|tau_u| after 1 s peaked at {1.0 + excess:,.0f} N, {excess:,.0f} over its 1 N limit"
+        )
+
+
+def test_why_infeasible_names_each_failed_constraint():
+    from studies.tune import Limits, why_infeasible
+
+    kpis = [{"held": False, "end_cause": "sway_mismatch"}, {"held": True, "end_cause": "completed"}]
+    cons = {"not_held": 1.0, "tau_u_excess": -5.0, "tau_r_excess": 3710.0}
+    assert why_infeasible(cons, kpis, Limits(tau_u=2000, tau_r=500)) == (
+        "funnels held on 1 of 2 scenario(s) (not held: sway_mismatch); "
+        "|tau_r| after 1 s peaked at 4,210 N m, 3,710 over its 500 N m limit"
+    )
+    assert why_infeasible({"not_held": 0.0, "tau_u_excess": -1.0}, kpis[1:], Limits(tau_u=2000)) is None
 
 
 def test_the_best_gains_are_a_scenario_auv_ppc_run_reproduces(tmp_path):
