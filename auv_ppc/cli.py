@@ -708,6 +708,21 @@ def cmd_serve(args: argparse.Namespace) -> int:
         f"open {start_url(settings, port, show_token=generated)}{everywhere}  "
         f"(data in {settings.data_dir}; {settings.workers} workers warming up{token})"
     )
+    from server import listener
+
+    fd_limit = listener.raise_fd_limit()
+    total = listener.connection_budget(settings.max_connections, fd_limit)
+    if total < settings.max_connections:
+        _say(
+            f"warning: max_connections lowered to {total}: the file-descriptor limit is {fd_limit} "
+            f"(ulimit -n; {listener.FDS_PER_CONNECTION} a connection, {listener.FD_RESERVE} kept)"
+        )
+    limits = listener.Limits(
+        max_connections=total,
+        max_connections_per_address=settings.max_connections_per_address,
+        header_read_timeout_s=settings.header_read_timeout_s,
+        body_read_timeout_s=settings.body_read_timeout_s,
+    )
     config = uvicorn.Config(
         app,
         host=settings.host,
@@ -715,6 +730,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         log_level=settings.log_level,
         ws_max_size=max(4 * settings.max_ws_message_bytes, 1 << 20),
         timeout_graceful_shutdown=5,
+        **listener.uvicorn_protocols(limits),
     )
     from server import redact
 

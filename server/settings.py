@@ -170,6 +170,41 @@ class Settings(BaseSettings):
         ),
     )
 
+    # --- connections (server.listener, under `auv-ppc serve`) --------------------------
+    max_connections: int = Field(
+        2048,
+        ge=1,
+        le=1_000_000,
+        description=(
+            "open connections in all; beyond, a new one is reset as soon as it is accepted "
+            "(lowered at start to fit the file-descriptor limit, whose soft value is raised to "
+            "the hard one)"
+        ),
+    )
+    max_connections_per_address: int = Field(
+        128,
+        ge=1,
+        le=1_000_000,
+        description="open connections from one peer address; beyond, a new one is reset as it is accepted",
+    )
+    header_read_timeout_s: float = Field(
+        10.0,
+        gt=0,
+        le=3600,
+        description=(
+            "seconds a request's line and headers may take to arrive, counted from the "
+            "connection's start or the previous response; beyond, a 408 and the connection closed"
+        ),
+    )
+    body_read_timeout_s: float = Field(
+        30.0,
+        gt=0,
+        le=3600,
+        description=(
+            "seconds a request's body may take to arrive after its headers; beyond, the connection is closed"
+        ),
+    )
+
     # --- workers and runs -------------------------------------------------------------
     workers: int = Field(
         default_factory=default_workers,

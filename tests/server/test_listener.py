@@ -1,0 +1,108 @@
+"""The listener's parts alone (server.listener): the connection gate, the refusal log's rate
+limit on a fake clock, the file-descriptor budget. The attacks themselves, against a real
+uvicorn, are in test_slow_clients.py."""
+
+from __future__ import annotations
+
+import logging
+import resource
+
+import pytest
+
+from server import listener
+from server.listener import ConnectionGate, RefusalLog
+from server.settings import Settings
+
+
+class FakeLoop:
+    """A clock that moves only when told, and the timers it fires."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+        self.timers: list[tuple[float, object]] = []
+
+    def time(self) -> float:
+        return self.t
+
+    def call_later(self, delay: float, fn) -> None:
+        self.timers.append((self.t + delay, fn))
+
+    def advance(self, dt: float) -> None:
+        self.t += dt
+        due = [(at, fn) for at, fn in self.timers if at <= self.t]
+        self.timers = [(at, fn) for at, fn in self.timers if at > self.t]
+        for _, fn in due:
+            fn()  # type: ignore[operator]
+
+
+def test_the_gate_caps_each_address_and_the_total_and_gives_places_back():
+    gate = ConnectionGate(max_total=5, max_per_address=3)
+    assert [gate.admit("a") for _ in range(4)] == [None, None, None, "per_address"]
+    assert [gate.admit("b") for _ in range(3)] == [None, None, "total"]
+    assert gate.total == 5 and gate.by_address == {"a": 3, "b": 2}
+    gate.release("a")
+    assert gate.admit("c") is None and gate.admit("c") == "total"
+    for address in ("a", "a", "b", "b", "c"):
+        gate.release(address)
+    assert gate.total == 0 and not gate.by_address  # no address is remembered once it has gone
+
+
+def test_the_refusal_log_writes_a_line_a_second_at_most_and_loses_no_count(caplog):
+    loop = FakeLoop()
+    log = RefusalLog(now=loop.time, call_later=loop.call_later, logger=logging.getLogger("test.refusals"))
+    with caplog.at_level(logging.WARNING, logger="test.refusals"):
+        log.note("per_address", "10.0.0.1", 128)  # the first is told at once
+        assert len(caplog.records) == 1
+        for i in range(2500):  # a flood within the same second: gathered, not written
+            log.note("per_address", f"10.0.0.{2 + i % 4}", 128)
+            if i % 500 == 0:
+                log.note("header_timeout", "10.0.0.9", 10)
+                loop.advance(0.1)
+        assert len(caplog.records) == 1 and len(loop.timers) == 1
+        loop.advance(1.0)
+        assert len(caplog.records) == 2
+        loop.advance(5.0)
+        assert len(caplog.records) == 2  # nothing new, nothing written
+    first, second = (r.getMessage() for r in caplog.records)
+    assert "1 over max_connections_per_address = 128 (10.0.0.1: 1)" in first
+    assert (
+        "2500 over max_connections_per_address = 128 (10.0.0.2: 625, 10.0.0.3: 625, 10.0.0.4: 625" in second
+    )
+    assert "1 more addresses" in second
+    assert "5 headers not in within header_read_timeout_s = 10 (10.0.0.9: 5)" in second
+
+
+def test_the_total_cap_fits_the_descriptor_limit():
+    assert listener.connection_budget(2048, 1 << 20) == 2048
+    assert (
+        listener.connection_budget(2048, 1024) == (1024 - listener.FD_RESERVE) // listener.FDS_PER_CONNECTION
+    )
+    assert listener.connection_budget(2048, 10) == 1
+
+
+def test_the_soft_descriptor_limit_is_raised_to_the_hard_one():
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if hard == soft:
+        lower = max(hard // 2, 64)
+        resource.setrlimit(resource.RLIMIT_NOFILE, (lower, hard))
+    try:
+        assert listener.raise_fd_limit() == hard == resource.getrlimit(resource.RLIMIT_NOFILE)[0]
+    finally:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
+
+
+@pytest.mark.parametrize(
+    "name, value, words",
+    [
+        ("max_connections", 0, "greater than or equal to 1"),
+        ("max_connections_per_address", 0, "greater than or equal to 1"),
+        ("header_read_timeout_s", 0, "greater than 0"),
+        ("body_read_timeout_s", 4000, "less than or equal to 3600"),
+    ],
+)
+def test_connection_settings_refuse_values_out_of_range(name, value, words):
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError) as info:
+        Settings(**{name: value})
+    assert name in str(info.value) and words in str(info.value)
