@@ -20,6 +20,9 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import socket
+import statistics
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -228,9 +231,153 @@ def attacks(base: str, token: str | None) -> list[tuple[str, str]]:
     return out
 
 
+# --- slow and idle clients (issue 25, item 1) ----------------------------------------------------
+
+#: what each kind of slow client sends first, then one byte (or chunk) a second
+SLOW_KINDS: dict[str, tuple[bytes, bytes]] = {
+    "bare connect": (b"", b""),
+    "slow headers": (b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\n", b"x"),
+    "slow body": (
+        b"POST /api/runs HTTP/1.1\r\nHost: 127.0.0.1\r\ncontent-type: application/json\r\n"
+        b"content-length: 100000\r\n\r\n{",
+        b" ",
+    ),
+    "slow chunks": (
+        b"POST /api/runs HTTP/1.1\r\nHost: 127.0.0.1\r\ncontent-type: application/json\r\n"
+        b"transfer-encoding: chunked\r\n\r\n1\r\n{\r\n",
+        b"1\r\n \r\n",
+    ),
+}
+
+
+def _open(port: int, source: str, first: bytes) -> socket.socket | None:
+    sock = socket.socket()
+    try:
+        sock.bind((source, 0))
+        sock.connect(("127.0.0.1", port))
+        if first:
+            sock.sendall(first)
+    except OSError:
+        sock.close()
+        return None
+    sock.setblocking(False)
+    return sock
+
+
+def _closed(sock: socket.socket) -> bool:
+    """The server closed it (a reset, an end of file, or a 408 before one)."""
+    try:
+        data = sock.recv(4096)
+    except BlockingIOError:
+        return False
+    except OSError:
+        return True
+    return not data or data.startswith(b"HTTP/1.1 408")
+
+
+def slow_clients(base: str, per_kind: int, flood: int, duration_s: float) -> list[tuple[str, str]]:
+    """The issue's attacks from one address (127.0.0.2): ``per_kind`` sockets of each slow
+    kind, then ``flood`` bare ones, held for ``duration_s`` while another address
+    (127.0.0.1) asks /api/health every 50 ms. One row per kind: how many sockets the server
+    closed at once (a cap), later (a timeout), or still held at the end; then health."""
+    port = int(base.rsplit(":", 1)[1].rstrip("/"))
+    latencies: list[float] = []
+    failures = [0]
+    stop = threading.Event()
+
+    def poll_health() -> None:
+        with httpx.Client(base_url=base, timeout=5) as http:
+            while not stop.is_set():
+                t0 = time.perf_counter()
+                try:
+                    http.get("/api/health").raise_for_status()
+                    latencies.append(time.perf_counter() - t0)
+                except httpx.HTTPError:
+                    failures[0] += 1
+                time.sleep(0.05)
+
+    poller = threading.Thread(target=poll_health, daemon=True)
+    poller.start()
+    kinds = {**SLOW_KINDS, f"{flood} bare (flood)": (b"", b"")}
+    socks: dict[str, list[socket.socket]] = {}
+    refused: dict[str, int] = {}
+    t_attack = time.perf_counter()
+    for kind, (first, _) in kinds.items():
+        n = flood if kind.endswith("(flood)") else per_kind
+        opened = [_open(port, "127.0.0.2", first) for _ in range(n)]
+        socks[kind] = [s for s in opened if s is not None]
+        refused[kind] = n - len(socks[kind])
+    at_once = {k: sum(_closed(s) for s in v) for k, v in socks.items()}
+    closed: dict[str, set[int]] = {k: set() for k in socks}
+    closed_at: dict[str, float] = {}
+    end = time.perf_counter() + duration_s
+    while time.perf_counter() < end:
+        for kind, ss in socks.items():
+            trickle = kinds[kind][1]
+            for i, s in enumerate(ss):
+                if i in closed[kind]:
+                    continue
+                gone = _closed(s)
+                if not gone and trickle:
+                    try:
+                        s.send(trickle)
+                    except OSError:
+                        gone = True
+                if gone:
+                    closed[kind].add(i)
+                    closed_at[kind] = time.perf_counter() - t_attack
+        time.sleep(1.0)
+    stop.set()
+    poller.join(10)
+    rows = []
+    for kind, ss in socks.items():
+        held = len(ss) - len(closed[kind])
+        later = len(closed[kind]) - at_once[kind]
+        last = f", the last at {closed_at[kind]:.0f} s" if kind in closed_at else ""
+        rows.append(
+            (
+                kind,
+                f"{len(ss) + refused[kind]} opened: {at_once[kind] + refused[kind]} closed at once, "
+                f"{later} closed later{last}, {held} still open at {duration_s:.0f} s",
+            )
+        )
+        for s in ss:
+            s.close()
+    lat = sorted(latencies) or [float("nan")]
+    p99 = lat[min(len(lat) - 1, int(0.99 * len(lat)))]
+    rows.append(
+        (
+            "/api/health from another address",
+            f"{len(latencies)} answered, {failures[0]} failed; "
+            f"median {1000 * statistics.median(lat):.1f} ms, p99 {1000 * p99:.1f} ms, "
+            f"max {1000 * lat[-1]:.1f} ms",
+        )
+    )
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.parse_args(argv)
+    parser.add_argument(
+        "--slow-clients",
+        action="store_true",
+        help="instead: slow and idle sockets against one server at its default limits, and health meanwhile",
+    )
+    parser.add_argument("--per-kind", type=int, default=300, help="sockets of each slow kind (300)")
+    parser.add_argument("--flood", type=int, default=10_100, help="bare sockets of the flood (10100)")
+    parser.add_argument("--duration", type=float, default=40.0, help="seconds the sockets are held (40)")
+    args = parser.parse_args(argv)
+    if args.slow_clients:
+        from server.listener import raise_fd_limit
+
+        raise_fd_limit()  # this process holds the attack's sockets
+        with running_server() as (base, _proc, _ready):
+            rows = slow_clients(base, args.per_kind, args.flood, args.duration)
+        print("| attack (from 127.0.0.2) | what the server did |")
+        print("|---|---|")
+        for what, outcome in rows:
+            print(f"| {what} | {outcome} |")
+        return 0
     results: dict[str, list[tuple[str, str]]] = {}
     for name, env, token in (
         ("loopback, open", {}, None),
