@@ -2,8 +2,8 @@
 
 :func:`client_key` is the one place that decides who a request comes from: a hash of the
 token it presents (``Authorization: Bearer``, the start URL's cookie, or ``?token=`` on a
-websocket handshake: :func:`server.security.presented_token`), else its peer address. Every
-quota keys on what it returns.
+websocket handshake: :func:`server.security.presented_token`) if the server knows that
+token, else its peer address. Every quota keys on what it returns.
 
 Everything here is used from the event loop only (no locks) and keeps bounded state: a
 client's bucket is forgotten once it has refilled, when there are many.
@@ -18,8 +18,7 @@ from collections.abc import Callable
 from starlette.requests import HTTPConnection
 
 from server.exceptions import LimitExceeded
-from server.security import presented_token
-from server.tokens import token_hash
+from server.security import identity
 
 #: more remembered buckets than this, and the full ones (which say nothing) are forgotten
 MAX_BUCKETS = 10_000
@@ -28,15 +27,16 @@ MAX_BUCKETS = 10_000
 def client_key(conn: HTTPConnection) -> str:
     """Who a request (or a websocket handshake) comes from, as a quota key.
 
-    ``token:<sha256 prefix>`` of the token it presents, if any (the token itself is never
-    kept), else ``addr:<peer address>`` (``addr:unknown`` without one). A server with a
-    token has let through only that one or the admin token (:class:`server.security.Guard`),
-    so its clients are at most two: whoever holds each. An open (loopback) server takes any
-    bearer token as a client's name.
+    ``token:<sha256 prefix>`` of the token it presents if this server knows that token (its
+    own or the admin's: :func:`server.security.identity`; the token itself is never kept),
+    else ``addr:<peer address>`` (``addr:unknown`` without one). So the clients of a server
+    with a token are at most two, whoever holds each, and on an open (loopback) server a
+    bearer token it never issued names no one: a fresh one per request is still its
+    address, and its quotas.
     """
-    token = presented_token(conn.scope)
-    if token is not None:
-        return "token:" + token_hash(token)[:32]
+    known = identity(conn.scope)
+    if known is not None:
+        return "token:" + known
     peer = conn.client.host if conn.client is not None else "unknown"
     return f"addr:{peer}"
 

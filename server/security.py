@@ -47,6 +47,7 @@ from urllib.parse import parse_qsl, urlencode, urlsplit
 from starlette.requests import cookie_parser
 
 from server.settings import ANY_HOSTS, LOOPBACK_HOSTS, Settings
+from server.tokens import token_hash
 
 Scope = MutableMapping[str, Any]
 Receive = Callable[[], Awaitable[MutableMapping[str, Any]]]
@@ -63,6 +64,7 @@ OPEN_PATHS = frozenset({"/api/health"})
 #: the one HTTP path where ``?token=`` is taken: the start URL, which turns it into the cookie
 START_PATH = "/"
 UNSAFE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+_IDENTITY_KEY = "auv_ppc.identity"
 _ADMIN_KEY = "auv_ppc.admin"
 
 
@@ -103,6 +105,13 @@ def presented_token(scope: Scope) -> str | None:
     if scope["type"] == "websocket":
         return next((v for k, v in _query(scope) if k == "token" and v), None)
     return None
+
+
+def identity(scope: Scope) -> str | None:
+    """The hash prefix of the known token a request carried (set by :class:`Guard`: the
+    server's or the admin's), None if it carried none this server knows."""
+    value = scope.get(_IDENTITY_KEY)
+    return value if isinstance(value, str) else None
 
 
 def is_admin(scope: Scope) -> bool:
@@ -305,6 +314,10 @@ class Guard:
                     f"without a body (got {got})",
                 )
         scope[_ADMIN_KEY] = admin
+        # a token names a client only if this server knows it (its token or the admin's): on
+        # an open server, a bearer it never issued is no identity, and the address counts
+        known = token is not None and (admin or (self.token is not None and same_secret(token, self.token)))
+        scope[_IDENTITY_KEY] = token_hash(token)[:32] if known and token is not None else None
         await self.app(scope, receive, send)
 
     async def _held_off(self, scope: Scope, receive: Receive, send: Send, address: str, wait: float) -> None:

@@ -119,6 +119,43 @@ class KeepingClient(TestClient):
         return super().websocket_connect(self.tokens.ws_url(url), *args, **kwargs)
 
 
+#: the header :class:`PeerFromHeader` takes a request's peer address from
+PEER_HEADER = "x-test-peer"
+
+
+class PeerFromHeader:
+    """An app whose requests come from the address in their ``x-test-peer`` header: every
+    TestClient request comes from one address, and an open server tells clients apart by
+    address only (a bearer token it did not issue names no one). The wrapped app's
+    attributes (``.state``) are its own."""
+
+    def __init__(self, app: Any):
+        self.inner = app
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] in ("http", "websocket"):
+            for key, value in scope.get("headers", []):
+                if key == PEER_HEADER.encode():
+                    scope = {**scope, "client": (value.decode(), 5000)}
+        await self.inner(scope, receive, send)
+
+
+def from_peer(address: str) -> dict[str, str]:
+    """Headers that make a request to a :class:`PeerFromHeader` app come from ``address``."""
+    return {PEER_HEADER: address}
+
+
+def http_from(base_url: str, address: str, **kwargs: Any) -> httpx.Client:
+    """:func:`keeping_http` whose connections leave from ``address`` (another loopback
+    address, 127.0.0.2 ...: on Linux all of 127/8 is this machine), so a real server sees
+    another client."""
+    transport = httpx.HTTPTransport(local_address=address)
+    return keeping_http(base_url, transport=transport, **kwargs)
+
+
 def keeping_http(base_url: str, **kwargs: Any) -> httpx.Client:
     """An httpx client of a real server that sends JSON content types and keeps its runs'
     tokens (``client.tokens``)."""

@@ -1,12 +1,15 @@
 """Per-client quotas (runs live, creation rate), the pause timeout, the export and replay caps.
 
-Each client is told apart by :func:`server.quotas.client_key`: its bearer token, else its
-address. The app tests use their own apps with small limits; every TestClient request
-comes from one address, so clients are told apart by token.
+Each client is told apart by :func:`server.quotas.client_key`: a token the server knows,
+else its address. The app tests use their own apps with small limits; they are open
+(loopback) servers, where a client is its address, so their requests say where they come
+from (:class:`PeerFromHeader`); the real servers' clients leave from other loopback
+addresses (:func:`http_from`).
 """
 
 from __future__ import annotations
 
+import asyncio
 from datetime import datetime
 
 import httpx
@@ -16,8 +19,20 @@ from starlette.requests import Request
 from server.app import create_app
 from server.exceptions import LimitExceeded
 from server.quotas import CreationRate, Slots, client_key
+from server.security import Guard
+from server.settings import Settings
 
-from .conftest import DEMO, KeepingClient, test_settings, wait_for, wait_ready, wait_status
+from .conftest import (
+    DEMO,
+    KeepingClient,
+    PeerFromHeader,
+    from_peer,
+    http_from,
+    test_settings,
+    wait_for,
+    wait_ready,
+    wait_status,
+)
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -31,19 +46,64 @@ def _as(token: str) -> dict[str, str]:
     return {"Authorization": f"Bearer {token}"}
 
 
+def _key(
+    settings: Settings, headers: dict[str, str], peer: tuple[str, int] | None = ("10.1.2.3", 5555)
+) -> str:
+    """The client key of a request that went through the server's Guard (which decides
+    which tokens it knows)."""
+    seen: list[str] = []
+
+    async def app(scope, receive, send):
+        seen.append(client_key(Request(scope)))
+        await send({"type": "http.response.start", "status": 204, "headers": []})
+        await send({"type": "http.response.body", "body": b""})
+
+    async def receive():
+        return {"type": "http.request", "body": b""}
+
+    async def send(message):
+        pass
+
+    raw = [(b"host", b"127.0.0.1")] + [(k.lower().encode(), v.encode()) for k, v in headers.items()]
+    scope = {
+        "type": "http",
+        "method": "GET",
+        "path": "/api/runs",
+        "headers": raw,
+        "client": peer,
+        "query_string": b"",
+        "server": ("127.0.0.1", 8000),
+    }
+    asyncio.run(Guard(app, settings)(scope, receive, send))
+    assert len(seen) == 1, "the Guard refused the request"
+    return seen[0]
+
+
 # --- units ---------------------------------------------------------------------------------
 
 
-def test_the_client_key_is_the_bearer_tokens_hash_else_the_peer_address():
-    a, a2, b = (client_key(_conn(_as(t))) for t in ("secret-a", "secret-a", "secret-b"))
+def test_the_client_key_is_a_known_tokens_hash_else_the_peer_address():
+    shared = Settings(token="server-secret-a", admin_token="admin-secret-b")
+    a, a2, b = (_key(shared, _as(t)) for t in ("server-secret-a", "server-secret-a", "admin-secret-b"))
     assert a == a2 != b
     assert a.startswith("token:") and "secret" not in a  # the token itself is never kept
     # the same token from another address is the same client
-    assert client_key(_conn(_as("secret-a"), ("10.9.9.9", 1))) == a
-    assert client_key(_conn({})) == "addr:10.1.2.3"
-    assert client_key(_conn({"Authorization": "Basic eDp5"})) == "addr:10.1.2.3"  # not a bearer
-    assert client_key(_conn({"Authorization": "Bearer "})) == "addr:10.1.2.3"  # an empty token
-    assert client_key(_conn({}, peer=None)) == "addr:unknown"
+    assert _key(shared, _as("server-secret-a"), ("10.9.9.9", 1)) == a
+    opened = Settings()  # loopback, open: no token of its own
+    assert _key(opened, {}) == "addr:10.1.2.3"
+    assert _key(opened, {"Authorization": "Basic eDp5"}) == "addr:10.1.2.3"  # not a bearer
+    assert _key(opened, {"Authorization": "Bearer "}) == "addr:10.1.2.3"  # an empty token
+    assert _key(opened, {}, peer=None) == "addr:unknown"
+    assert client_key(_conn(_as("server-secret-a"))) == "addr:10.1.2.3"  # not through the Guard: no one
+
+
+def test_on_an_open_server_a_token_it_did_not_issue_names_no_client():
+    """Issue 25 item 3: a fresh random bearer on each POST made each one a new client (18
+    runs accepted, stopped only by max_queued_runs). Now the address counts."""
+    opened = Settings()
+    keys = {_key(opened, _as(f"made-up-{i}")) for i in range(18)}
+    assert keys == {"addr:10.1.2.3"}
+    assert _key(opened, _as("made-up"), ("10.9.9.9", 1)) == "addr:10.9.9.9"
 
 
 def test_the_creation_rate_is_a_token_bucket_per_client():
@@ -101,14 +161,15 @@ def quota_client(tmp_path_factory):
         ws_queue_messages=2,
         history_message_rows=10,
     )
-    with KeepingClient(create_app(settings)) as client:
+    with KeepingClient(PeerFromHeader(create_app(settings))) as client:
         wait_ready(client)
         yield client
 
 
-def _post(client, token: str | None, path: str = "/api/runs", **body):
+def _post(client, peer: str | None, path: str = "/api/runs", **body):
+    """POST from the address ``peer`` (the TestClient's own without one)."""
     body.setdefault("preset", DEMO)
-    return client.post(path, json=body, headers=_as(token) if token else {})
+    return client.post(path, json=body, headers=from_peer(peer) if peer else {})
 
 
 def _refused(r, limit: str) -> dict:
@@ -126,7 +187,7 @@ def test_a_client_may_have_its_most_runs_live_and_others_are_unaffected(quota_cl
     assert first.status_code == second.status_code == 201
     body = _refused(_post(c, "cap-a", paused=True), "max_runs_per_client")
     assert "2" in body["detail"]
-    # another client (another token) is unaffected
+    # another client (another address) is unaffected
     other = _post(c, "cap-b", paused=True, overrides={"duration": 200})
     assert other.status_code == 201, other.text
     # a compare pair counts as its two members: cap-b has room for one more run, not two
@@ -150,7 +211,7 @@ def test_a_client_that_starts_runs_too_fast_is_told_when_to_try_again(quota_clie
     assert r.status_code == 429
     # at 1 a minute, the next token is about a minute away
     assert 30 <= int(r.headers["Retry-After"]) <= 60, r.headers
-    assert body["detail"].startswith("this token has started runs faster")  # no token in it
+    assert body["detail"].startswith("address fast has started runs faster")
     # another client is unaffected
     r = _post(c, "slow", paused=True)
     assert r.status_code == 201, r.text
@@ -263,20 +324,16 @@ def test_paused_runs_hold_no_capacity_past_the_pause_timeout_on_a_real_server(se
         tmp_path / "data", workers=1, max_runs_per_worker=2, pause_timeout_s=4, max_runs_per_client=4
     )
     s.wait_ready()
+    client_a, client_b = (
+        http_from(s.base, "127.0.0.2", timeout=10),
+        http_from(s.base, "127.0.0.3", timeout=10),
+    )
     a = [
-        s.http.post(
-            "/api/runs",
-            json={"preset": DEMO, "overrides": {"duration": 200}, "paused": True},
-            headers=_as("client-a"),
-        )
+        client_a.post("/api/runs", json={"preset": DEMO, "overrides": {"duration": 200}, "paused": True})
         for _ in range(4)
     ]
     assert [r.status_code for r in a] == [201] * 4, [r.text for r in a]
-    b = s.http.post(
-        "/api/runs",
-        json={"preset": DEMO, "overrides": {"duration": 1}, "speed": "max"},
-        headers=_as("client-b"),
-    )
+    b = client_b.post("/api/runs", json={"preset": DEMO, "overrides": {"duration": 1}, "speed": "max"})
     assert b.status_code == 201 and b.json()["status"] == "queued", b.text  # the worker holds two
     done = wait_status(s.http, b.json()["id"], "finished", 90)
     ended = [wait_status(s.http, r.json()["id"], ("cancelled", "finished", "failed"), 60) for r in a]
@@ -286,6 +343,8 @@ def test_paused_runs_hold_no_capacity_past_the_pause_timeout_on_a_real_server(se
     created = min(_when(e["created"]) for e in ended)
     assert max(_when(e["finished"]) for e in ended) - created < 1.5 * 4, ended
     assert _when(done["started"]) - created < 1.5 * 4, (done["started"], ended)
+    client_a.close()
+    client_b.close()
 
 
 def _when(stamp: str) -> float:
@@ -306,13 +365,18 @@ def test_on_a_real_server_a_client_is_its_address_and_an_abandoned_export_frees_
     body = {"preset": "demo-circle", "overrides": {"duration": 60, "record_rate": 1000}, "speed": "max"}
     first = http.post("/api/runs", json=body)
     assert first.status_code == 201, first.text
-    # the same address without a token is the same client; with a token, another one
+    # the same address is the same client, with a bearer token the server never issued too
+    # (issue 25 item 3: a fresh one per POST was a new client each); another address is another
     r = http.post("/api/runs", json={**body, "paused": True})
     assert r.status_code == 429 and r.json()["limit"] == "max_runs_per_client", r.text
     assert int(r.headers["Retry-After"]) >= 1
-    other = http.post("/api/runs", json={**body, "paused": True}, headers=_as("someone-else"))
-    assert other.status_code == 201, other.text
-    http.delete(f"/api/runs/{other.json()['id']}")
+    for i in range(3):
+        made_up = http.post("/api/runs", json={**body, "paused": True}, headers=_as(f"made-up-{i}"))
+        assert made_up.status_code == 429 and made_up.json()["limit"] == "max_runs_per_client", made_up.text
+    with http_from(server.base, "127.0.0.2", timeout=10) as elsewhere:
+        other = elsewhere.post("/api/runs", json={**body, "paused": True})
+        assert other.status_code == 201, other.text
+        elsewhere.delete(f"/api/runs/{other.json()['id']}")
 
     run_id = first.json()["id"]
     wait_for(lambda: http.get(f"/api/runs/{run_id}").json()["status"] == "finished", 120, 0.2)

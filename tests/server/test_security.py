@@ -475,7 +475,7 @@ def test_host_names_and_origins_are_compared_as_browsers_send_them():
     assert star.origin_allowed("http://evil.example", "127.0.0.1:8000")
 
 
-def test_a_client_is_the_token_it_presents_bearer_or_cookie():
+def test_a_client_is_the_known_token_it_presents_bearer_or_cookie():
     def conn(headers: dict[str, str], query: bytes = b"") -> Request:
         scope = {
             "type": "http",
@@ -487,12 +487,33 @@ def test_a_client_is_the_token_it_presents_bearer_or_cookie():
         }
         return Request(scope)
 
-    bearer = client_key(conn({"Authorization": "Bearer abc"}))
-    cookie = client_key(conn({"Cookie": "auv_ppc_token_8000=abc"}))
-    assert bearer == cookie and bearer.startswith("token:") and "abc" not in bearer
-    assert client_key(conn({"Cookie": "auv_ppc_token_9999=abc"})) == "addr:10.0.0.7"  # another server's
-    assert client_key(conn({})) == "addr:10.0.0.7"
-    assert client_key(conn({}, query=b"token=abc")) == "addr:10.0.0.7"  # plain HTTP: not a token
+    def key(headers: dict[str, str], query: bytes = b"") -> str:
+        """The key as the app sees it, after the Guard of an open server given the admin
+        token ``abcdefgh`` (a token the server knows: the only kind that names a client)."""
+        seen: list[str] = []
+
+        async def app(scope, receive, send):
+            seen.append(client_key(Request(scope)))
+            await send({"type": "http.response.start", "status": 204, "headers": []})
+            await send({"type": "http.response.body", "body": b""})
+
+        async def receive():
+            return {"type": "http.request", "body": b""}
+
+        async def send(message):
+            pass
+
+        scope = dict(conn({**headers, "Host": "127.0.0.1"}, query).scope, method="GET")
+        asyncio.run(Guard(app, Settings(admin_token="abcdefgh"))(scope, receive, send))
+        return seen[0]
+
+    bearer = key({"Authorization": "Bearer abcdefgh"})
+    cookie = key({"Cookie": "auv_ppc_token_8000=abcdefgh"})
+    assert bearer == cookie and bearer.startswith("token:") and "abcdefgh" not in bearer
+    assert key({"Cookie": "auv_ppc_token_9999=abcdefgh"}) == "addr:10.0.0.7"  # another server's
+    assert key({}) == "addr:10.0.0.7"
+    assert key({}, query=b"token=abcdefgh") == "addr:10.0.0.7"  # plain HTTP: not a token
+    assert key({"Authorization": "Bearer made-up-token"}) == "addr:10.0.0.7"  # not one it knows
 
 
 def test_the_websocket_refusal_without_the_extension_is_a_close(tmp_path):

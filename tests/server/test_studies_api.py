@@ -21,7 +21,7 @@ from studies.runner import results_header
 from studies.spec import Study
 from studies.store import StudyStore
 
-from .conftest import ADMIN, ADMIN_TOKEN, KeepingClient, test_settings, wait_for
+from .conftest import ADMIN, ADMIN_TOKEN, KeepingClient, PeerFromHeader, from_peer, test_settings, wait_for
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -372,15 +372,18 @@ def test_concurrent_studies_are_refused_with_429_and_retry_after(client):
 
 def test_one_client_may_run_max_studies_per_client(tmp_path):
     s = settings(tmp_path, max_concurrent_studies=2, max_studies_per_client=1)
-    with KeepingClient(create_app(s)) as c:
+    with KeepingClient(PeerFromHeader(create_app(s))) as c:
         a = post(c, "/api/studies", long_study(seed=3))
         assert a.status_code == 201
         r = c.post("/api/studies", json=long_study(seed=4))
         assert r.status_code == 429 and r.json()["limit"] == "max_studies_per_client"
-        other = {"Authorization": "Bearer another-client-name"}  # an open server: a client's name
-        b = post(c, "/api/studies", long_study(seed=4), headers=other)
+        # a bearer token an open server did not issue names no one: still the same client
+        made_up = {"Authorization": "Bearer another-client-name"}
+        r = c.post("/api/studies", json=long_study(seed=4), headers=made_up)
+        assert r.status_code == 429 and r.json()["limit"] == "max_studies_per_client"
+        b = post(c, "/api/studies", long_study(seed=4), headers=from_peer("10.0.0.2"))  # another address
         assert b.status_code == 201
-        r = c.post("/api/studies", json=long_study(seed=5), headers={"Authorization": "Bearer third-one"})
+        r = c.post("/api/studies", json=long_study(seed=5), headers=from_peer("10.0.0.3"))
         assert r.status_code == 429 and r.json()["limit"] == "max_concurrent_studies"
         for x in (a, b):
             assert cancel(c, "studies", x.json()["id"], x.json()["control_token"]).status_code == 200
