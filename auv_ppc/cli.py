@@ -54,6 +54,7 @@ examples:
   auv-ppc tune tune.json --out best.json         # gains: best objective, funnels held, inputs limited
   auv-ppc reproduce --quick --out-dir /tmp/repro # the report's pipeline on 50 s runs
   auv-ppc robustness --quick --out-dir /tmp/rob  # the robustness report's pipeline, small
+  auv-ppc user add alice --users users.txt       # her own token (printed once), for serve --users
   auv-ppc health                                 # exit 0 once a running serve is ready
   auv-ppc video RUN_ID --from 0 --to 60 -o run.mp4   # a stored run as a video (or .gif)
   auv-ppc replay-html RUN_ID -o run.html         # its 3D scene, replayed offline from one file
@@ -585,8 +586,8 @@ CONSOLE_LOG_LEVEL = "warning"
 
 def settings_from_args(args: argparse.Namespace) -> Settings:
     """Environment (AUV_PPC_*) first, then the command line's --host/--port/--data-dir/
-    --log-level/--token/--admin-token/--allowed-host/--allowed-origin; the log level is ``warning`` if
-    neither sets it."""
+    --log-level/--token/--admin-token/--users/--allowed-host/--allowed-origin; the log level is
+    ``warning`` if neither sets it."""
     from server.settings import Settings
 
     names = (
@@ -596,6 +597,7 @@ def settings_from_args(args: argparse.Namespace) -> Settings:
         "log_level",
         "token",
         "admin_token",
+        "users_file",
         "allowed_hosts",
         "allowed_origins",
     )
@@ -683,6 +685,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
         return _fail(f"serve: cannot read the run database {settings.database_path}: {exc}", 1)
     if warning:
         _say(f"warning: {warning}")
+    from server.users import UsersFileError, read_users
+
+    try:
+        users = read_users(settings.users_file)
+    except UsersFileError as exc:
+        return _fail(f"serve: {exc}", 1)
     from server.pool import start_forkserver
 
     start_forkserver()  # the workers' warm parent loads the simulation while the web stack imports
@@ -708,6 +716,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
         f"open {start_url(settings, port, show_token=generated)}{everywhere}  "
         f"(data in {settings.data_dir}; {settings.workers} workers warming up{token})"
     )
+    if settings.users_file is not None:
+        _say(
+            f"{len(users.names)} users from {settings.users_file}: each opens "
+            f"{open_url(settings.host, port)}?token=THEIR_TOKEN once"
+        )
     from server import listener
 
     fd_limit = listener.raise_fd_limit()
@@ -1245,6 +1258,16 @@ def _add_serve(add: AddParser) -> None:
         ),
     )
     p.add_argument(
+        "--users",
+        dest="users_file",
+        default=None,
+        metavar="FILE",
+        help=(
+            "a users file made by `auv-ppc user add NAME`: each user's token lets them in as "
+            "themselves, with their own quotas and runs (default: AUV_PPC_USERS_FILE; none)"
+        ),
+    )
+    p.add_argument(
         "--allowed-host",
         dest="allowed_hosts",
         action="append",
@@ -1291,6 +1314,61 @@ def _add_serve(add: AddParser) -> None:
         ),
     )
     p.set_defaults(func=cmd_serve)
+
+
+def cmd_user_add(args: argparse.Namespace) -> int:
+    """A new user with a new token: the token is printed once (stdout), its hash stored."""
+    from server.users import UsersFileError, add_user
+
+    path = args.users_file or os.environ.get("AUV_PPC_USERS_FILE") or None
+    if path is None:
+        return _fail("user add: which users file? give --users FILE (or set AUV_PPC_USERS_FILE)")
+    try:
+        token = add_user(Path(path), args.name)
+    except UsersFileError as exc:
+        return _fail(f"user add: {exc}")
+    except OSError as exc:
+        return _fail(f"user add: cannot write {path}: {exc.strerror or exc}", 1)
+    print(token)
+    _say(
+        f"user {args.name} added to {path}; the line above is their token, shown only now "
+        "(the file keeps its SHA-256): give it to them, and restart a running serve --users "
+        f"{path} for it to know them"
+    )
+    return 0
+
+
+def _add_user(add: AddParser) -> None:
+    p = add(
+        "user",
+        formatter_class=_Help,
+        help="add a user to a users file (serve --users): their own token, quotas and runs",
+        description=(
+            "Manage the users file that `auv-ppc serve --users FILE` reads (README, 'Security'). "
+            "Each user gets a token of their own: it lets them in, their quotas are theirs, and "
+            "they control the runs and studies they start with it."
+        ),
+    )
+    sub = p.add_subparsers(dest="user_command", required=True, metavar="COMMAND")
+    q = sub.add_parser(
+        "add",
+        formatter_class=_Help,
+        help="a new user with a new random token, printed once",
+        description=(
+            "Add NAME with a new random token to the users file (made 0600 if need be). The "
+            "token is printed on stdout once; the file keeps only its SHA-256. A name already "
+            "there is refused: remove its line first to give that user a new token."
+        ),
+    )
+    q.add_argument("name", metavar="NAME", help="1 to 64 letters, digits and _ . @ - (shown on the page)")
+    q.add_argument(
+        "--users",
+        dest="users_file",
+        default=None,
+        metavar="FILE",
+        help="the users file (default: AUV_PPC_USERS_FILE)",
+    )
+    q.set_defaults(func=cmd_user_add)
 
 
 def _add_health(add: AddParser) -> None:
@@ -1429,6 +1507,7 @@ COMMANDS = (
     _add_reproduce,
     _add_robustness,
     _add_serve,
+    _add_user,
     _add_health,
     _add_video,
     _add_replay_html,

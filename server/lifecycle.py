@@ -55,7 +55,7 @@ from server.model import (
 from server.placement import Placement
 from server.pool import WorkerPool, WorkerSlot, post
 from server.protocol import StatusPayload, event_message, frames_message, status_message
-from server.quotas import CreationRate
+from server.quotas import CreationRate, owner_of
 from server.settings import Settings
 from server.storage import Storage, Writer, expected_bytes, row_bytes
 from server.supervisor import Supervisor, exit_sentence
@@ -192,6 +192,7 @@ class Lifecycle:
                 options={"speed": speed, "frame_rate": rate},
                 group=group,
                 control_hash=control_hash,
+                owner=owner_of(client),
             )
             self.runs[run.id] = run
             if group is not None:

@@ -27,23 +27,34 @@ MAX_BUCKETS = 10_000
 def client_key(conn: HTTPConnection) -> str:
     """Who a request (or a websocket handshake) comes from, as a quota key.
 
-    ``token:<sha256 prefix>`` of the token it presents if this server knows that token (its
-    own or the admin's: :func:`server.security.identity`; the token itself is never kept),
-    else ``addr:<peer address>`` (``addr:unknown`` without one). So the clients of a server
-    with a token are at most two, whoever holds each, and on an open (loopback) server a
-    bearer token it never issued names no one: a fresh one per request is still its
-    address, and its quotas.
+    ``user:NAME`` for a user's token (:mod:`server.users`), ``token:<sha256 prefix>`` of
+    the server's or the admin's token (:func:`server.security.identity`; the token itself
+    is never kept), else ``addr:<peer address>`` (``addr:unknown`` without one). So each user
+    is a client of their own, the holders of the shared tokens are at most two more, and on
+    an open (loopback) server a bearer token it never issued names no one: a fresh one per
+    request is still its address, and its quotas.
     """
     known = identity(conn.scope)
     if known is not None:
-        return "token:" + known
+        return known
     peer = conn.client.host if conn.client is not None else "unknown"
     return f"addr:{peer}"
 
 
+def owner_of(client: str | None) -> str | None:
+    """The user a client key names (``user:NAME`` -> NAME), None for any other client: only a
+    user owns what they start (the holders of a shared token or an address are not one person)."""
+    if client is None or not client.startswith("user:"):
+        return None
+    return client.partition(":")[2]
+
+
 def who(client: str) -> str:
     """A client key as a sentence names it (no token hash in messages)."""
-    return "this token" if client.startswith("token:") else f"address {client.partition(':')[2]}"
+    kind, _, rest = client.partition(":")
+    if kind == "token":
+        return "this token"
+    return f"user {rest}" if kind == "user" else f"address {rest}"
 
 
 class CreationRate:

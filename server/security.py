@@ -30,6 +30,10 @@ server token only lets a client in: it controls the runs it started, by their co
 tokens, like anyone), else the server token itself (one user, Jupyter's model). The admin
 token also lets a client in. The run capabilities (``X-Run-Token``) are the service's
 (:meth:`server.service.RunService.authorize`). The token is compared in constant time.
+
+A user's token (the users file, :mod:`server.users`) lets its holder in as the server token
+does, and names them (:func:`user_name`, :func:`identity`); it is never the admin's. On an
+open (loopback) server no token is needed, but a user's still names its holder.
 """
 
 from __future__ import annotations
@@ -48,6 +52,7 @@ from starlette.requests import cookie_parser
 
 from server.settings import ANY_HOSTS, LOOPBACK_HOSTS, Settings
 from server.tokens import token_hash
+from server.users import read_users
 
 Scope = MutableMapping[str, Any]
 Receive = Callable[[], Awaitable[MutableMapping[str, Any]]]
@@ -65,6 +70,7 @@ OPEN_PATHS = frozenset({"/api/health"})
 START_PATH = "/"
 UNSAFE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 _IDENTITY_KEY = "auv_ppc.identity"
+_USER_KEY = "auv_ppc.user"
 _ADMIN_KEY = "auv_ppc.admin"
 
 
@@ -108,9 +114,16 @@ def presented_token(scope: Scope) -> str | None:
 
 
 def identity(scope: Scope) -> str | None:
-    """The hash prefix of the known token a request carried (set by :class:`Guard`: the
-    server's or the admin's), None if it carried none this server knows."""
+    """Who the known token a request carried names (set by :class:`Guard`): ``user:NAME``
+    for a user's token (:mod:`server.users`), ``token:<hash prefix>`` for the server's or
+    the admin's; None if it carried none this server knows."""
     value = scope.get(_IDENTITY_KEY)
+    return value if isinstance(value, str) else None
+
+
+def user_name(scope: Scope) -> str | None:
+    """The name of the user whose token a request carried (set by :class:`Guard`), or None."""
+    value = scope.get(_USER_KEY)
     return value if isinstance(value, str) else None
 
 
@@ -216,6 +229,7 @@ class Guard:
         check_token(settings)
         self.token = settings.token if settings.token_required else None
         self.admin_token = settings.admin_token
+        self.users = read_users(settings.users_file)
         self.bad_tokens = BadTokens(settings.max_bad_tokens_per_minute)
         bind = settings.host.strip().strip("[]").lower()
         extra = [h.strip().lower() for h in settings.allowed_hosts if h.strip()]
@@ -264,18 +278,22 @@ class Guard:
         path = scope.get("path", "")
         token = presented_token(scope)
         admin = self.admin_token is not None and same_secret(token, self.admin_token)
+        user = None if admin else self.users.who(token)
         if self.token is not None and path not in OPEN_PATHS:
             address = scope["client"][0] if scope.get("client") else "unknown"
             wait = self.bad_tokens.held_off(address)
             if wait is not None:
                 return await self._held_off(scope, receive, send, address, wait)
-        if self.token is not None:
-            if kind == "http" and path == START_PATH and method in ("GET", "HEAD"):
+        # the start URL: a server with a token, or with users (whose page shows who they are,
+        # from the cookie: an open server takes a user's start URL too)
+        if (self.token is not None or self.users.by_hash) and kind == "http" and path == START_PATH:
+            if method in ("GET", "HEAD"):
                 query = _query(scope)
                 given = next((v for k, v in query if k == "token"), None)
                 if given is not None:
                     return await self._start(scope, receive, send, given, query)
-            if not admin:
+        if self.token is not None:
+            if not admin and user is None:
                 entered = same_secret(token, self.token)
                 if not entered and path not in OPEN_PATHS:
                     if token is not None:
@@ -314,10 +332,16 @@ class Guard:
                     f"without a body (got {got})",
                 )
         scope[_ADMIN_KEY] = admin
-        # a token names a client only if this server knows it (its token or the admin's): on
-        # an open server, a bearer it never issued is no identity, and the address counts
-        known = token is not None and (admin or (self.token is not None and same_secret(token, self.token)))
-        scope[_IDENTITY_KEY] = token_hash(token)[:32] if known and token is not None else None
+        # a token names a client only if this server knows it (a user's, its token or the
+        # admin's): on an open server, a bearer it never issued is no identity, and the
+        # address counts
+        scope[_USER_KEY] = user
+        if user is not None:
+            scope[_IDENTITY_KEY] = f"user:{user}"
+        elif token is not None and (admin or (self.token is not None and same_secret(token, self.token))):
+            scope[_IDENTITY_KEY] = "token:" + token_hash(token)[:32]
+        else:
+            scope[_IDENTITY_KEY] = None
         await self.app(scope, receive, send)
 
     async def _held_off(self, scope: Scope, receive: Receive, send: Send, address: str, wait: float) -> None:
@@ -350,9 +374,8 @@ class Guard:
     ) -> None:
         """The start URL: the right token becomes the cookie, and the browser is sent on to
         the same URL without it (so it stays neither in the address bar nor the history)."""
-        assert self.token is not None
         known = [t for t in (self.token, self.admin_token) if t is not None]
-        if not any(same_secret(given, t) for t in known):
+        if not any(same_secret(given, t) for t in known) and self.users.who(given) is None:
             self.bad_tokens.wrong(scope["client"][0] if scope.get("client") else "unknown")
             return await deny(
                 scope,

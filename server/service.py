@@ -61,7 +61,7 @@ from server.model import (
     WorkersView,
 )
 from server.protocol import PROTOCOL_VERSION, hello_message
-from server.quotas import Slots
+from server.quotas import Slots, owner_of
 from server.replay import read_thinned, replay, stored_view
 from server.settings import Settings
 from server.storage import Storage, Writer, damage_sentence, is_damage
@@ -321,18 +321,24 @@ class RunService:
         runs = self.lifecycle.create(scenarios, options or RunOptions(), group, client, token_hash(token))
         return [CreatedRun(**dict(self.lifecycle.view(r)), control_token=token) for r in runs]
 
-    async def authorize(self, run_id: str, token: str | None, *, admin: bool = False) -> None:
+    async def authorize(
+        self, run_id: str, token: str | None, *, admin: bool = False, client: str | None = None
+    ) -> None:
         """Allow a control (pause, resume, gains, speed, cancel, delete) of a run: with its
-        control token, or ``admin`` (the caller presented the server's token). NotFound for
-        no such run, else Forbidden (403) naming what is needed; watching needs neither."""
+        control token, or ``admin`` (the caller presented the server's token), or as the user
+        who started it (``client`` is the caller's quota key, ``user:NAME`` for a user:
+        :mod:`server.users`). NotFound for no such run, else Forbidden (403) naming what is
+        needed; watching needs none of them."""
         run = self.lifecycle.runs.get(run_id)
         if run is not None:
-            stored, digest = True, run.control_hash
+            stored, digest, owner = True, run.control_hash, owner_of(run.client)
         else:
-            stored, digest = await asyncio.to_thread(self.storage.control_hash, run_id)
+            stored, digest, owner = await asyncio.to_thread(self.storage.control, run_id)
         if not stored:
             raise NotFound(f"no run with id {run_id!r}")
         if admin or matches(token, digest):
+            return
+        if owner is not None and owner == owner_of(client):
             return
         if token is not None:
             raise Forbidden(f"run {run_id}: the control token sent is not this run's")

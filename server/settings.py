@@ -151,6 +151,14 @@ class Settings(BaseSettings):
             "tokens). Unset: the server token is the admin's (one user, as in Jupyter)"
         ),
     )
+    users_file: Path | None = Field(
+        None,
+        description=(
+            "a users file (server.users: NAME and the SHA-256 of their token a line, made by "
+            "`auv-ppc user add NAME`): each user's token lets them in, and is their own client for "
+            "the quotas and the owner of the runs and studies they start; read at start"
+        ),
+    )
     open_on_loopback: bool = Field(
         True, description="a server bound to a loopback address needs no token (unless one is given)"
     )
@@ -289,7 +297,7 @@ class Settings(BaseSettings):
         description="a run paused this long is cancelled (end cause paused_timeout), freeing its worker",
     )
 
-    # --- per client (server.quotas.client_key: the bearer token, else the peer address) ---
+    # --- per client (server.quotas.client_key: a user, a known token, else the address) ---
     max_runs_per_client: int = Field(
         4, ge=1, le=10_000, description="queued, running and paused runs of one client; beyond, a 429"
     )
@@ -435,7 +443,7 @@ class Settings(BaseSettings):
     history_message_rows: int = Field(500, ge=1, le=100_000, description="rows per history frames message")
     max_request_bytes: int = Field(1_048_576, ge=1024, le=2**30, description="largest REST request body")
 
-    @field_validator("token", "admin_token", "dask_scheduler", mode="before")
+    @field_validator("token", "admin_token", "dask_scheduler", "users_file", mode="before")
     @classmethod
     def _empty_token_is_none(cls, v: Any) -> Any:
         return None if isinstance(v, str) and not v.strip() else v

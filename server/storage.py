@@ -5,7 +5,8 @@ One file, ``<data_dir>/runs.sqlite3``:
 ``runs``    id, created, started, finished (unix s), status, end_cause, reason, scenario
             (JSON), options (JSON: speed, frame_rate), grp (compare group), metrics (JSON),
             events (JSON list: the event log), t_end (s), rows (stored rows), control_hash
-            (the SHA-256 of the run's control token, :mod:`server.tokens`)
+            (the SHA-256 of the run's control token, :mod:`server.tokens`), owner (the name
+            of the user who started it, :mod:`server.users`; none for anyone else)
 ``series``  the recorded rows of a run in chunks: (run_id, row_start, n_rows, data), where
             data is little-endian float32, column-major, the columns of ``COLUMNS`` without
             ``t`` (t is exact: row / record_rate).
@@ -28,7 +29,7 @@ a checkpoint), so the file shrinks. An older file is converted when it is opened
 ``VACUUM`` (it rewrites the file: it takes a while for a big one, and as much free disk).
 
 Version 4 added ``control_hash``; the runs of an older file have none, so only the server's
-token may control or delete them.
+token may control or delete them. Version 5 added ``owner``; an older file's runs have none.
 
 Reads of a run's series go by row ranges (:meth:`Storage.read_rows`,
 :meth:`Storage.read_column`), so exports and replays hold one range at a time, never the
@@ -58,7 +59,7 @@ from studies.files import private_database
 
 log = logging.getLogger("auv_ppc.storage")
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 SERIES_COLUMNS = COLUMNS[1:]  # t is not stored
 _LIVE = tuple(str(s) for s in LIVE_STATUSES)
 #: version 1 -> 2: the end cause a stored status implies, where only one can be meant
@@ -85,7 +86,8 @@ CREATE TABLE IF NOT EXISTS runs (
     events    TEXT NOT NULL DEFAULT '[]',
     t_end     REAL NOT NULL DEFAULT 0,
     rows      INTEGER NOT NULL DEFAULT 0,
-    control_hash TEXT
+    control_hash TEXT,
+    owner     TEXT
 );
 CREATE INDEX IF NOT EXISTS runs_by_created ON runs (created DESC);
 CREATE INDEX IF NOT EXISTS runs_by_group ON runs (grp) WHERE grp IS NOT NULL;
@@ -265,6 +267,8 @@ class Storage:
                 log.info("migrated %s from schema version %d to %d", self.path, version, SCHEMA_VERSION)
             if cols and "control_hash" not in cols:  # before version 4: no run has a token
                 con.execute("ALTER TABLE runs ADD COLUMN control_hash TEXT")
+            if cols and "owner" not in cols:  # before version 5: no run has an owner
+                con.execute("ALTER TABLE runs ADD COLUMN owner TEXT")
             con.executescript(_SCHEMA)
             con.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
         self._note_usage(con)
@@ -356,14 +360,15 @@ class Storage:
         options: dict,
         group: str | None,
         control_hash: str | None = None,
+        owner: str | None = None,
     ) -> None:
         con = self._con()
         with con:
             con.execute("BEGIN IMMEDIATE")
             con.execute(
-                "INSERT INTO runs (id, created, status, scenario, options, grp, control_hash) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?)",
-                (run_id, created, status, scenario_json, json.dumps(options), group, control_hash),
+                "INSERT INTO runs (id, created, status, scenario, options, grp, control_hash, owner) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                (run_id, created, status, scenario_json, json.dumps(options), group, control_hash, owner),
             )
 
     def update_run(self, run_id: str, **fields: Any) -> None:
@@ -396,8 +401,14 @@ class Storage:
 
     def control_hash(self, run_id: str) -> tuple[bool, str | None]:
         """Whether the run is stored, and the hash of its control token (None: it has none)."""
-        row = self._con().execute("SELECT control_hash FROM runs WHERE id = ?", (run_id,)).fetchone()
-        return (False, None) if row is None else (True, row[0])
+        stored, digest, _ = self.control(run_id)
+        return stored, digest
+
+    def control(self, run_id: str) -> tuple[bool, str | None, str | None]:
+        """Whether the run is stored, the hash of its control token and the user who owns it
+        (each None where it has none)."""
+        row = self._con().execute("SELECT control_hash, owner FROM runs WHERE id = ?", (run_id,)).fetchone()
+        return (False, None, None) if row is None else (True, row[0], row[1])
 
     def group_members(self, group: str) -> list[str]:
         """The ids of a group's runs, in the order they were created."""
@@ -617,4 +628,5 @@ def _run_dict(row: sqlite3.Row) -> dict[str, Any]:
     d["events"] = json.loads(d["events"] or "[]")
     d["group"] = d.pop("grp")
     d.pop("control_hash", None)  # a record is what a run shows: never its token's hash
+    d.pop("owner", None)
     return d

@@ -60,8 +60,9 @@ async def run_control(
         ),
     ] = None,
 ) -> None:
-    """A control of a run needs its control token, or the server's token (Bearer, cookie)."""
-    await service.authorize(run_id, x_run_token, admin=is_admin(request.scope))
+    """A control of a run needs its control token, the admin's token (Bearer, cookie), or the
+    token of the user who started it."""
+    await service.authorize(run_id, x_run_token, admin=is_admin(request.scope), client=client_key(request))
 
 
 #: on every endpoint that controls a run: 403 without its token, before anything is done

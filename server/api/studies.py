@@ -155,13 +155,17 @@ _LIMITS: dict[int | str, dict[str, Any]] = {
 async def study_control(
     request: Request, study_id: JobId, service: StudiesDep, x_run_token: TokenHeader = None
 ) -> None:
-    await service.authorize("study", study_id, x_run_token, admin=is_admin(request.scope))
+    await service.authorize(
+        "study", study_id, x_run_token, admin=is_admin(request.scope), client=client_key(request)
+    )
 
 
 async def tune_control(
     request: Request, tune_id: JobId, service: StudiesDep, x_run_token: TokenHeader = None
 ) -> None:
-    await service.authorize("tune", tune_id, x_run_token, admin=is_admin(request.scope))
+    await service.authorize(
+        "tune", tune_id, x_run_token, admin=is_admin(request.scope), client=client_key(request)
+    )
 
 
 # --- studies ------------------------------------------------------------------------------
@@ -384,7 +388,7 @@ async def _stream(ws: WebSocket, kind: Literal["study", "tune"], job_id: str, ru
         await ws.send_text(json.dumps(StreamError(job_id, exc.code, exc.detail).wire()))
         await ws.close(CLOSE_NOT_FOUND, exc.detail[:120])
         return
-    admin = is_admin(ws.scope)
+    admin, client = is_admin(ws.scope), client_key(ws)
 
     async def write() -> None:
         await ws.send_text(json.dumps(hello.wire()))
@@ -408,7 +412,7 @@ async def _stream(ws: WebSocket, kind: Literal["study", "tune"], job_id: str, ru
                 sub.put(StreamError(job_id, "invalid_message", 'send {"type": "cancel"}'))
                 continue
             try:
-                await service.authorize(kind, job_id, run_token, admin=admin)
+                await service.authorize(kind, job_id, run_token, admin=admin, client=client)
                 await service.cancel(kind, job_id)
             except RunError as exc:
                 sub.put(StreamError(job_id, exc.code, exc.detail))

@@ -46,6 +46,7 @@ from server.protocol import (
     error_message,
     read_client_frame,
 )
+from server.quotas import client_key
 from server.security import is_admin
 from server.service import RunService
 from server.settings import Settings
@@ -117,7 +118,7 @@ async def run_ws(
         message, _ = service.storage_failed(exc)
         return await _refuse(websocket, run_id, "storage", message, CLOSE_INTERNAL)
     writer = asyncio.create_task(_write(websocket, sub))
-    access = _Access(service, run_id, run_token, is_admin(websocket.scope))
+    access = _Access(service, run_id, run_token, is_admin(websocket.scope), client_key(websocket))
     reader = asyncio.create_task(_read(websocket, sub, service, run_id, access))
     dropped = asyncio.create_task(sub.dropped_event.wait())
     try:
@@ -155,16 +156,17 @@ class _Access:
     """Whether this socket may control its run: asked of the service at its first control
     message, and remembered once granted."""
 
-    def __init__(self, service: RunService, run_id: str, run_token: str | None, admin: bool):
+    def __init__(self, service: RunService, run_id: str, run_token: str | None, admin: bool, client: str):
         self.service = service
         self.run_id = run_id
         self.run_token = run_token or None
+        self.client = client  # its quota key: a user controls the runs they started
         self.granted = admin
 
     async def check(self) -> None:
         """Forbidden (or NotFound) unless the socket may control the run."""
         if not self.granted:
-            await self.service.authorize(self.run_id, self.run_token)
+            await self.service.authorize(self.run_id, self.run_token, client=self.client)
             self.granted = True
 
 

@@ -55,7 +55,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from server.exceptions import Conflict, Forbidden, InvalidInput, LimitExceeded, NotFound
-from server.quotas import who
+from server.quotas import owner_of, who
 from server.settings import Settings
 from server.studies.jobs import STOP_TIMEOUT_S, Job, JobContext, run_study_job, run_tune_job
 from server.studies.store import ServerStore, StudyRecord
@@ -392,20 +392,26 @@ class StudyService:
 
     # --- control ------------------------------------------------------------------------
 
-    async def authorize(self, kind: JobKind, job_id: str, token: str | None, *, admin: bool) -> None:
-        """NotFound for no such study or tune; Forbidden without its control token (or admin)."""
+    async def authorize(
+        self, kind: JobKind, job_id: str, token: str | None, *, admin: bool, client: str | None = None
+    ) -> None:
+        """NotFound for no such study or tune; Forbidden without its control token (or admin,
+        or being the user who started it: ``client`` is the caller's quota key)."""
 
-        def read() -> tuple[bool, str | None]:
+        def read() -> tuple[bool, str | None, str | None]:
             if kind == "study":
                 if self._stored_count(job_id) is None:
-                    return False, None
-                return True, self.store.control_hash(kind, job_id)[1]
-            return self.store.control_hash(kind, job_id)
+                    return False, None, None
+                return (True, *self.store.control(kind, job_id)[1:])
+            return self.store.control(kind, job_id)
 
-        known, digest = await asyncio.to_thread(read)
+        known, digest, starter = await asyncio.to_thread(read)
         if not known:
             raise NotFound(f"no {kind} with id {job_id!r}")
         if admin or matches(token, digest):
+            return
+        owner = owner_of(starter)
+        if owner is not None and owner == owner_of(client):
             return
         if token is not None:
             raise Forbidden(f"{kind} {job_id}: the control token sent is not this {kind}'s")

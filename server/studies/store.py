@@ -148,14 +148,20 @@ class ServerStore:
 
     def control_hash(self, kind: JobKind, job_id: str) -> tuple[bool, str | None]:
         """(a row is here, the hash of its control token or None)."""
+        here, digest, _ = self.control(kind, job_id)
+        return here, digest
+
+    def control(self, kind: JobKind, job_id: str) -> tuple[bool, str | None, str | None]:
+        """(a row is here, the hash of its control token or None, the client that started
+        it or None)."""
         sql = (
-            "SELECT control_hash FROM server_study WHERE study_id = ?"
+            "SELECT control_hash, client FROM server_study WHERE study_id = ?"
             if kind == "study"
-            else "SELECT control_hash FROM server_tune WHERE id = ?"
+            else "SELECT control_hash, client FROM server_tune WHERE id = ?"
         )
         with self._db() as db:
             row = db.execute(sql, (job_id,)).fetchone()
-        return (False, None) if row is None else (True, row[0])
+        return (False, None, None) if row is None else (True, row[0], row[1])
 
     # --- studies ------------------------------------------------------------------------
 
