@@ -131,6 +131,20 @@ class RunPanel:
         self.pause_btn.disabled = True
 
 
+def signed_in_text(user: str | None) -> str:
+    """The line that says who the tab is signed in as (a user of the users file,
+    :mod:`server.users`); empty for anyone else (a shared token, an open server)."""
+    if user is None:
+        return ""
+    shown = "".join("\\" + c if c in "\\`*_{}[]()#+-.!<>|" else c for c in user)
+    return f"Signed in as **{shown}**"
+
+
+def build_signed_in(gui: viser.GuiApi, user: str | None) -> viser.GuiMarkdownHandle:
+    """The "Signed in as NAME" line at the top of the panel (hidden without a user)."""
+    return gui.add_markdown(signed_in_text(user), visible=user is not None)
+
+
 def build_run_panel(gui: viser.GuiApi, demo: bool, start_speed: str) -> RunPanel:
     """The top of the control panel, in demo mode or not, its Speed box at ``start_speed`` (the
     speed the first run starts at, ``web.pacing.initial_speed``)."""

@@ -32,6 +32,7 @@ import viser
 from pydantic import ValidationError
 
 from server.model import ControlKind, CreatedRun, RunOptions, RunStatus, RunView
+from server.quotas import owner_of
 from server.service import RunService
 from server.studies import StudyService
 from sim_core.errors import describe
@@ -83,6 +84,8 @@ class Session:
         self.scene = SceneView(client)
 
         gui = client.gui
+        #: who the tab is, where a user's token opened it (server.users): "Signed in as NAME"
+        self.signed_in = panels.build_signed_in(gui, owner_of(client_key))
         self.ui = panels.build_run_panel(gui, demo, initial_speed(demo))
         self.scenario_in = panels.build_scenario_inputs(gui)
         self.gains = panels.build_gains(gui)

@@ -28,7 +28,7 @@ async def _until(pred, timeout: float, what: str) -> None:
         await asyncio.sleep(0.02)
 
 
-def _with_tab(tmp_path, body, demo: bool = False, **settings) -> None:
+def _with_tab(tmp_path, body, demo: bool = False, client_key: str | None = None, **settings) -> None:
     async def main() -> None:
         service = RunService(test_settings(tmp_path, **{"workers": 1, "warmup": False, **settings}))
         await service.start()
@@ -36,7 +36,9 @@ def _with_tab(tmp_path, body, demo: bool = False, **settings) -> None:
             server = await asyncio.to_thread(viser.ViserServer, host="127.0.0.1", port=0, verbose=False)
         try:
             await _until(lambda: service.health().workers.ready == 1, 120, "the worker")
-            session = Session(service, asyncio.get_running_loop(), BenchClient(server), demo=demo)
+            session = Session(
+                service, asyncio.get_running_loop(), BenchClient(server), demo=demo, client_key=client_key
+            )
             try:
                 await body(service, session)
             finally:
@@ -48,6 +50,24 @@ def _with_tab(tmp_path, body, demo: bool = False, **settings) -> None:
             await service.stop()
 
     asyncio.run(main())
+
+
+def test_a_users_tab_says_who_they_are_and_starts_runs_as_them(tmp_path):
+    # issue 25 item 3: the page shows who you are (a user of serve --users, server.users)
+    async def body(service: RunService, session: Session) -> None:
+        assert session.signed_in.visible and session.signed_in.content == "Signed in as **alice\\_1**"
+        sc = with_overrides(load_preset("demo-circle"), {"duration": 30.0})
+        runs = await session.play_scenario(sc, "mine")
+        assert service.lifecycle.runs[runs[0].id].client == "user:alice_1"
+
+    _with_tab(tmp_path, body, client_key="user:alice_1")
+
+
+def test_a_tab_of_no_user_says_nothing_of_who_it_is(tmp_path):
+    async def body(service: RunService, session: Session) -> None:
+        assert not session.signed_in.visible and session.signed_in.content == ""
+
+    _with_tab(tmp_path, body, client_key="addr:127.0.0.1")
 
 
 def test_play_scenario_starts_the_scenario_as_the_tabs_own_live_run_under_its_label(tmp_path):
