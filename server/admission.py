@@ -7,6 +7,7 @@ counts they are given.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, Literal
 
 from pydantic import ValidationError
@@ -24,6 +25,9 @@ Loc = tuple[int | str, ...]
 class Admission:
     def __init__(self, settings: Settings):
         self.settings = settings
+        #: the study store's pages in use, bytes: they count in the storage quota too (the
+        #: app sets it from its study service; none without one)
+        self.study_bytes: Callable[[], int] = lambda: 0
 
     def options(self, options: RunOptions, loc: Loc = ("body",)) -> tuple[float | Literal["max"], float]:
         """The speed and frame rate a run streams at, within the server's limits."""
@@ -87,11 +91,14 @@ class Admission:
         """Room in the storage quota for runs that will record ``needed`` bytes, with
         ``used`` bytes stored and ``reserved`` still to come from the live runs."""
         quota = self.quota_bytes
-        if used + reserved + needed > quota:
+        studies = self.study_bytes()
+        if used + studies + reserved + needed > quota:
+            of_studies = f", the study store {studies / 2**20:.1f} MiB," if studies else ""
             raise StorageFull(
-                f"the run database holds {used / 2**20:.1f} MiB and its live runs will add up to "
-                f"{reserved / 2**20:.1f} MiB more; {needed / 2**20:.1f} MiB more for this would "
+                f"the run database holds {used / 2**20:.1f} MiB{of_studies} and its live runs will add "
+                f"up to {reserved / 2**20:.1f} MiB more; {needed / 2**20:.1f} MiB more for this would "
                 f"pass the storage quota of {quota / 2**20:g} MiB (max_storage_mb): delete old runs"
+                + (" or studies" if studies else "")
             )
 
     @property

@@ -185,6 +185,9 @@ def create_app(settings: Settings | None = None, extensions: Sequence[Extension]
         await service.start()
         studies = StudyService(settings)
         app.state.studies = studies
+        # one storage quota for both stores (max_storage_mb): each side counts the other's pages
+        studies.run_bytes = lambda: service.storage.used_bytes
+        service.admission.study_bytes = lambda: studies.used_bytes
         await studies.start()
         services = Services(runs=service, studies=studies)
         started: list[Extension] = []

@@ -290,6 +290,9 @@ class StorageView(BaseModel):
     database_bytes: int = Field(description="size of the database file (runs.sqlite3)")
     wal_bytes: int = Field(description="size of its write-ahead log (runs.sqlite3-wal)")
     used_bytes: int = Field(description="the database's pages in use: what the storage quota counts")
+    study_bytes: int = Field(
+        0, description="the study store's pages in use (studies.sqlite3): the quota counts them too"
+    )
     quota_bytes: int = Field(description="the storage quota (max_storage_mb)")
     policy: Literal["refuse", "retire"] = Field(
         description="at the quota: refuse new runs (507), or retire the oldest ended runs"

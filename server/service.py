@@ -173,6 +173,7 @@ class RunService:
             database_bytes=database,
             wal_bytes=wal,
             used_bytes=self.storage.used_bytes,
+            study_bytes=self.admission.study_bytes(),
             quota_bytes=self.admission.quota_bytes,
             policy=self.settings.storage_policy,
             free_bytes=free,
@@ -359,7 +360,7 @@ class RunService:
         if self.settings.storage_policy != "retire":
             return
         needed, reserved = self.lifecycle.storage_need(scenarios)
-        room = self.admission.quota_bytes - reserved - needed
+        room = self.admission.quota_bytes - self.admission.study_bytes() - reserved - needed
         if 0 <= room < self.storage.used_bytes:  # (room < 0: it cannot fit at all; refused)
             keep = set(self.lifecycle.runs)
             await asyncio.wrap_future(self.writer.submit(self.storage.retire_oldest, room, keep))

@@ -46,15 +46,17 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import sqlite3
 import tempfile
 import uuid
+from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
 
-from server.exceptions import Conflict, Forbidden, InvalidInput, LimitExceeded, NotFound
+from server.exceptions import Conflict, Forbidden, InvalidInput, LimitExceeded, NotFound, StorageFull
 from server.quotas import owner_of, who
 from server.settings import Settings
 from server.studies.jobs import STOP_TIMEOUT_S, Job, JobContext, run_study_job, run_tune_job
@@ -98,6 +100,12 @@ class StudyService:
         self.settings = settings
         self.path = settings.study_database_path
         self.store = ServerStore(self.path)
+        #: the study store's pages in use, bytes (what it counts in ``max_storage_mb``):
+        #: measured at start, before a study or tune is admitted, when one ends or is deleted
+        self.used_bytes = 0
+        #: the run database's pages in use (the app sets it: the run service's storage), the
+        #: rest of what the quota counts
+        self.run_bytes: Callable[[], int] = lambda: 0
         #: the live jobs by id (event loop only): a job is here from its creation until its
         #: thread has ended and stored its final status
         self.jobs: dict[str, Job] = {}
@@ -116,6 +124,61 @@ class StudyService:
                     studies.set_status(sid, "interrupted")
         self.store.open()
         self.store.mark_interrupted()
+        self._measure()
+
+    def _measure(self) -> int:
+        """The study store's pages in use now, bytes (kept in :attr:`used_bytes`); a thread's."""
+        try:
+            db = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True, timeout=5.0)
+        except sqlite3.Error:
+            return self.used_bytes
+        try:
+            pages = db.execute("PRAGMA page_count").fetchone()[0]
+            free = db.execute("PRAGMA freelist_count").fetchone()[0]
+            size = db.execute("PRAGMA page_size").fetchone()[0]
+        except sqlite3.Error:
+            return self.used_bytes
+        finally:
+            db.close()
+        self.used_bytes = (pages - free) * size
+        return self.used_bytes
+
+    async def _storage_room(self) -> None:
+        """Room in the storage quota (``max_storage_mb``, the run database and this store
+        together) for a new study or tune, else StorageFull (507). Under storage_policy
+        ``retire`` the oldest ended studies are deleted first, until the two fit."""
+        quota = int(self.settings.max_storage_mb * 2**20)
+        used = await asyncio.to_thread(self._measure)
+        if self.run_bytes() + used < quota:
+            return
+        if self.settings.storage_policy == "retire":
+            gone = await asyncio.to_thread(self._retire_oldest, quota - self.run_bytes())
+            if gone:
+                log.warning("storage quota: retired %d oldest ended studies: %s", len(gone), ", ".join(gone))
+            if self.run_bytes() + self.used_bytes < quota:
+                return
+        runs = self.run_bytes()
+        raise StorageFull(
+            f"the study store holds {self.used_bytes / 2**20:.1f} MiB and the run database "
+            f"{runs / 2**20:.1f} MiB, the storage quota of {quota / 2**20:g} MiB (max_storage_mb): "
+            "delete old studies (DELETE /api/studies/ID) or runs"
+        )
+
+    def _retire_oldest(self, used_at_most: int) -> list[str]:
+        """Delete the oldest ended studies (not a live one) until the store's pages in use
+        are below ``used_at_most`` bytes, or none is left; their ids, oldest first."""
+        gone: list[str] = []
+        with StudyStore(self.path) as studies:
+            for sid in studies.ids():
+                if self._measure() < used_at_most:
+                    break
+                if sid in self.jobs:
+                    continue
+                studies.delete(sid)
+                self.store.forget_study(sid)
+                gone.append(sid)
+        self._measure()
+        return gone
 
     async def stop(self) -> None:
         """Cancel every live job; wait for its thread and its engine's processes."""
@@ -180,6 +243,7 @@ class StudyService:
         self.jobs.pop(job.id, None)
         job.done.set()
         asyncio.ensure_future(self._final(job))
+        asyncio.ensure_future(asyncio.to_thread(self._measure))
 
     async def _final(self, job: Job) -> None:
         try:
@@ -218,6 +282,7 @@ class StudyService:
             await asyncio.to_thread(self.store.save_control, sid, token_hash(token), client, None)
             view = await self.get_study(sid)
             return StudyCreated(**dict(view), control_token=token, resumed=True)
+        await self._storage_room()
         if sid in self.jobs:  # again: another request may have started it meanwhile
             raise Conflict(f"study {sid} is running already (the same spec); watch it at /ws/studies/{sid}")
         self._admit(client)
@@ -247,6 +312,7 @@ class StudyService:
                 f"study {study_id} was computed by another version of the simulation; POST its spec "
                 "to run it again here"
             )
+        await self._storage_room()
         if study_id in self.jobs:  # checked after the reads: nothing awaits from here to the launch
             raise Conflict(f"study {study_id} is running already")
         self._admit(client)
@@ -446,6 +512,7 @@ class StudyService:
             with StudyStore(self.path) as studies:
                 found = studies.delete(study_id)
             self.store.forget_study(study_id)
+            self._measure()
             return found
 
         if not await asyncio.to_thread(delete):
@@ -500,6 +567,7 @@ class StudyService:
                     )
                 ]
             )
+        await self._storage_room()
         self._admit(client)
         job = self._launch(Job("tune", uuid.uuid4().hex[:12], client))
         token = new_token()

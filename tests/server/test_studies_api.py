@@ -520,3 +520,49 @@ def test_shutdown_stops_the_engines_and_a_restart_resumes_the_study(tmp_path):
         assert again.status_code == 201 and again.json()["resumed"]
         done = wait_study(c, sid)
         assert done["stored"] == 20
+
+
+# --- the storage quota (issue 25 item 6: studies.sqlite3 grew to 67.9 MB past a 50 MB quota) ---
+
+
+def _fill_study_store(data_dir: Path, mib: float) -> str:
+    """A stored (ended) study of about ``mib`` MiB in the data directory's study store; its id."""
+    data_dir.mkdir(parents=True, exist_ok=True)
+    study = Study.model_validate(long_study(n=100, seed=99))
+    pad = "x" * 4000
+    with StudyStore(data_dir / "studies.sqlite3") as store:
+        store.create(study)
+        for i in range(int(mib * 2**20 / 4000)):
+            store.add(study.id, i, {"pad": pad}, {})
+        store.set_status(study.id, "interrupted")
+    return study.id
+
+
+def test_the_study_store_counts_in_the_storage_quota_and_refuses_at_it(tmp_path):
+    old = _fill_study_store(tmp_path, 1.5)
+    s = settings(tmp_path, token=ADMIN_TOKEN, max_storage_mb=1.0)
+    with KeepingClient(create_app(s)) as c:
+        r = c.post("/api/studies", json=long_study(seed=7), headers=ADMIN)
+        assert r.status_code == 507, r.text
+        body = r.json()
+        assert body["limit"] == "max_storage_mb" and "the study store holds 1." in body["detail"], body
+        # runs count it too: the quota is one for both stores
+        r = c.post("/api/runs", json={"preset": "demo-sinusoid"}, headers=ADMIN)
+        assert r.status_code == 507 and "the study store 1." in r.json()["detail"], r.text
+        storage = c.get("/api/health", headers=ADMIN).json()["storage"]
+        assert storage["study_bytes"] > storage["quota_bytes"] == 2**20, storage
+        # deleting the old study frees the room
+        assert c.delete(f"/api/studies/{old}", headers=ADMIN).status_code == 204
+        r = post(c, "/api/studies", long_study(seed=7), headers=ADMIN)
+        assert r.status_code == 201, r.text
+        assert c.post(f"/api/studies/{r.json()['id']}/cancel", headers=ADMIN).status_code == 200
+
+
+def test_under_retire_the_oldest_ended_study_makes_room(tmp_path):
+    old = _fill_study_store(tmp_path, 1.5)
+    s = settings(tmp_path, token=ADMIN_TOKEN, max_storage_mb=1.0, storage_policy="retire")
+    with KeepingClient(create_app(s)) as c:
+        r = post(c, "/api/studies", long_study(seed=8), headers=ADMIN)
+        assert r.status_code == 201, r.text
+        assert c.get(f"/api/studies/{old}", headers=ADMIN).status_code == 404
+        assert c.post(f"/api/studies/{r.json()['id']}/cancel", headers=ADMIN).status_code == 200
