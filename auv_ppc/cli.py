@@ -1349,7 +1349,7 @@ def _add_user(add: AddParser) -> None:
             "they control the runs and studies they start with it."
         ),
     )
-    sub = p.add_subparsers(dest="user_command", required=True, metavar="COMMAND")
+    sub = p.add_subparsers(dest="user_command", required=True, metavar="USER_COMMAND", help="add (required)")
     q = sub.add_parser(
         "add",
         formatter_class=_Help,

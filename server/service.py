@@ -343,6 +343,12 @@ class RunService:
             return
         if token is not None:
             raise Forbidden(f"run {run_id}: the control token sent is not this run's")
+        user = owner_of(client)
+        if user is not None:
+            raise Forbidden(
+                f"run {run_id} was not started by user {user}: controls need its control_token "
+                f"(header {RUN_TOKEN_HEADER}, or ?{RUN_TOKEN_PARAM}= on its websocket) or the admin's token"
+            )
         if digest is None:
             raise Forbidden(
                 f"run {run_id} was stored before runs had control tokens: only the server's token "

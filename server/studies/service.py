@@ -481,6 +481,12 @@ class StudyService:
             return
         if token is not None:
             raise Forbidden(f"{kind} {job_id}: the control token sent is not this {kind}'s")
+        user = owner_of(client)
+        if user is not None:
+            raise Forbidden(
+                f"{kind} {job_id} was not started by user {user}: cancelling or resuming needs its "
+                f"control_token (header {RUN_TOKEN_HEADER}) or the admin's token"
+            )
         raise Forbidden(
             f"{kind} {job_id}: cancelling or resuming needs its control_token (header "
             f"{RUN_TOKEN_HEADER}, or ?{RUN_TOKEN_PARAM}= on its websocket) or the server's token; "

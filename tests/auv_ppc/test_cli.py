@@ -108,6 +108,8 @@ OPTIONS = {
     "robustness": ["--out-dir", "--quick", "--workers", "--scheduler", "--data-dir", "--duration"],
     "serve": ["--host", "--port", "--data-dir", "--log-level"],
     "health": ["--host", "--port", "--url", "--timeout"],
+    # its subcommand's options and what it does: tests/server/test_users.py
+    "user": ["add"],
     # its subcommands' options: tests/studies/test_cli_study.py
     "study": ["run", "show", "sample"],
     "tune": ["SPEC.json", "--trials", "--out", "--workers", "--progress", "--no-progress"],

@@ -63,6 +63,15 @@ def test_user_add_refuses_a_taken_or_invalid_name_naming_the_rule(tmp_path, caps
     assert "--users FILE" in capsys.readouterr().err
 
 
+def test_user_add_help_describes_its_options_with_their_defaults(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["user", "add", "--help"])
+    assert exit_.value.code == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert "NAME" in out and "--users FILE" in out and "(default: AUV_PPC_USERS_FILE)" in out
+    assert "printed on stdout once" in out
+
+
 def test_a_damaged_users_file_names_its_line(tmp_path):
     path = tmp_path / "users.txt"
     path.write_text("# a comment\nalice " + "0" * 64 + "\nbob not-a-hash\n")
@@ -171,7 +180,7 @@ def test_two_users_on_one_address_have_their_own_quotas_and_runs(server_factory,
 
         # each controls their own run with their token alone, and nobody else's
         r = http.post(f"/api/runs/{a_id}/resume", headers=_bearer(bob))
-        assert r.status_code == 403, r.text
+        assert r.status_code == 403 and "not started by user bob" in r.json()["detail"], r.text
         r = http.post(f"/api/runs/{anon_id}/resume", headers=_bearer(alice))
         assert r.status_code == 403, r.text
         r = http.post(f"/api/runs/{a_id}/speed", json={"speed": "max"}, headers=_bearer(alice))
@@ -210,7 +219,7 @@ def test_a_users_study_is_theirs_to_cancel(server_factory, tmp_path):
         assert r.status_code == 201, r.text
         sid = r.json()["id"]
         r = http.post(f"/api/studies/{sid}/cancel", headers=_bearer(bob))
-        assert r.status_code == 403, r.text
+        assert r.status_code == 403 and "not started by user bob" in r.json()["detail"], r.text
         r = http.post(f"/api/studies/{sid}/cancel", headers=JSON_HEADERS)
         assert r.status_code == 403, r.text
         r = http.post(f"/api/studies/{sid}/cancel", headers=_bearer(alice))
