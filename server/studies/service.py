@@ -129,7 +129,8 @@ class StudyService:
     def _measure(self) -> int:
         """The study store's pages in use now, bytes (kept in :attr:`used_bytes`); a thread's."""
         try:
-            db = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True, timeout=5.0)
+            uri = Path(self.path).resolve().as_uri() + "?mode=ro"  # (as_uri escapes ? and #)
+            db = sqlite3.connect(uri, uri=True, timeout=5.0)
         except sqlite3.Error:
             return self.used_bytes
         try:

@@ -7,6 +7,7 @@ start (a spawned process loading the compiled simulation).
 
 from __future__ import annotations
 
+import asyncio
 import csv
 import io
 import json
@@ -17,6 +18,7 @@ import pytest
 from starlette.testclient import WebSocketDenialResponse
 
 from server.app import create_app
+from server.studies import StudyService
 from studies.runner import results_header
 from studies.spec import Study
 from studies.store import StudyStore
@@ -566,3 +568,12 @@ def test_under_retire_the_oldest_ended_study_makes_room(tmp_path):
         assert r.status_code == 201, r.text
         assert c.get(f"/api/studies/{old}", headers=ADMIN).status_code == 404
         assert c.post(f"/api/studies/{r.json()['id']}/cancel", headers=ADMIN).status_code == 200
+
+
+def test_the_study_store_is_measured_in_a_data_dir_whose_name_has_uri_characters(tmp_path):
+    # its pages are read through a read-only SQLite URI: a '?' or '#' in the path would end it
+    data = tmp_path / "a?b#c%d"
+    _fill_study_store(data, 0.2)
+    service = StudyService(settings(data))
+    asyncio.run(service.start())
+    assert service.used_bytes > 0.2 * 2**20
