@@ -112,6 +112,8 @@ OPTIONS = {
     # their outputs: tests/auv_ppc/test_cli_runs.py
     "runs": ["list", "show", "delete"],
     "health": ["--host", "--port", "--url", "--timeout"],
+    # its subcommand's options and what it does: tests/server/test_users.py
+    "user": ["add"],
     # its subcommands' options: tests/studies/test_cli_study.py
     "study": ["run", "show", "list", "sample"],
     "tune": ["SPEC.json", "--trials", "--out", "--workers", "--progress", "--no-progress"],

@@ -7,6 +7,7 @@ start (a spawned process loading the compiled simulation).
 
 from __future__ import annotations
 
+import asyncio
 import csv
 import io
 import json
@@ -17,11 +18,12 @@ import pytest
 from starlette.testclient import WebSocketDenialResponse
 
 from server.app import create_app
+from server.studies import StudyService
 from studies.runner import results_header
 from studies.spec import Study
 from studies.store import StudyStore
 
-from .conftest import ADMIN, ADMIN_TOKEN, KeepingClient, test_settings, wait_for
+from .conftest import ADMIN, ADMIN_TOKEN, KeepingClient, PeerFromHeader, from_peer, test_settings, wait_for
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -372,15 +374,18 @@ def test_concurrent_studies_are_refused_with_429_and_retry_after(client):
 
 def test_one_client_may_run_max_studies_per_client(tmp_path):
     s = settings(tmp_path, max_concurrent_studies=2, max_studies_per_client=1)
-    with KeepingClient(create_app(s)) as c:
+    with KeepingClient(PeerFromHeader(create_app(s))) as c:
         a = post(c, "/api/studies", long_study(seed=3))
         assert a.status_code == 201
         r = c.post("/api/studies", json=long_study(seed=4))
         assert r.status_code == 429 and r.json()["limit"] == "max_studies_per_client"
-        other = {"Authorization": "Bearer another-client-name"}  # an open server: a client's name
-        b = post(c, "/api/studies", long_study(seed=4), headers=other)
+        # a bearer token an open server did not issue names no one: still the same client
+        made_up = {"Authorization": "Bearer another-client-name"}
+        r = c.post("/api/studies", json=long_study(seed=4), headers=made_up)
+        assert r.status_code == 429 and r.json()["limit"] == "max_studies_per_client"
+        b = post(c, "/api/studies", long_study(seed=4), headers=from_peer("10.0.0.2"))  # another address
         assert b.status_code == 201
-        r = c.post("/api/studies", json=long_study(seed=5), headers={"Authorization": "Bearer third-one"})
+        r = c.post("/api/studies", json=long_study(seed=5), headers=from_peer("10.0.0.3"))
         assert r.status_code == 429 and r.json()["limit"] == "max_concurrent_studies"
         for x in (a, b):
             assert cancel(c, "studies", x.json()["id"], x.json()["control_token"]).status_code == 200
@@ -517,3 +522,58 @@ def test_shutdown_stops_the_engines_and_a_restart_resumes_the_study(tmp_path):
         assert again.status_code == 201 and again.json()["resumed"]
         done = wait_study(c, sid)
         assert done["stored"] == 20
+
+
+# --- the storage quota (issue 25 item 6: studies.sqlite3 grew to 67.9 MB past a 50 MB quota) ---
+
+
+def _fill_study_store(data_dir: Path, mib: float) -> str:
+    """A stored (ended) study of about ``mib`` MiB in the data directory's study store; its id."""
+    data_dir.mkdir(parents=True, exist_ok=True)
+    study = Study.model_validate(long_study(n=100, seed=99))
+    pad = "x" * 4000
+    with StudyStore(data_dir / "studies.sqlite3") as store:
+        store.create(study)
+        for i in range(int(mib * 2**20 / 4000)):
+            store.add(study.id, i, {"pad": pad}, {})
+        store.set_status(study.id, "interrupted")
+    return study.id
+
+
+def test_the_study_store_counts_in_the_storage_quota_and_refuses_at_it(tmp_path):
+    old = _fill_study_store(tmp_path, 1.5)
+    s = settings(tmp_path, token=ADMIN_TOKEN, max_storage_mb=1.0)
+    with KeepingClient(create_app(s)) as c:
+        r = c.post("/api/studies", json=long_study(seed=7), headers=ADMIN)
+        assert r.status_code == 507, r.text
+        body = r.json()
+        assert body["limit"] == "max_storage_mb" and "the study store holds 1." in body["detail"], body
+        # runs count it too: the quota is one for both stores
+        r = c.post("/api/runs", json={"preset": "demo-sinusoid"}, headers=ADMIN)
+        assert r.status_code == 507 and "the study store 1." in r.json()["detail"], r.text
+        storage = c.get("/api/health", headers=ADMIN).json()["storage"]
+        assert storage["study_bytes"] > storage["quota_bytes"] == 2**20, storage
+        # deleting the old study frees the room
+        assert c.delete(f"/api/studies/{old}", headers=ADMIN).status_code == 204
+        r = post(c, "/api/studies", long_study(seed=7), headers=ADMIN)
+        assert r.status_code == 201, r.text
+        assert c.post(f"/api/studies/{r.json()['id']}/cancel", headers=ADMIN).status_code == 200
+
+
+def test_under_retire_the_oldest_ended_study_makes_room(tmp_path):
+    old = _fill_study_store(tmp_path, 1.5)
+    s = settings(tmp_path, token=ADMIN_TOKEN, max_storage_mb=1.0, storage_policy="retire")
+    with KeepingClient(create_app(s)) as c:
+        r = post(c, "/api/studies", long_study(seed=8), headers=ADMIN)
+        assert r.status_code == 201, r.text
+        assert c.get(f"/api/studies/{old}", headers=ADMIN).status_code == 404
+        assert c.post(f"/api/studies/{r.json()['id']}/cancel", headers=ADMIN).status_code == 200
+
+
+def test_the_study_store_is_measured_in_a_data_dir_whose_name_has_uri_characters(tmp_path):
+    # its pages are read through a read-only SQLite URI: a '?' or '#' in the path would end it
+    data = tmp_path / "a?b#c%d"
+    _fill_study_store(data, 0.2)
+    service = StudyService(settings(data))
+    asyncio.run(service.start())
+    assert service.used_bytes > 0.2 * 2**20
