@@ -1525,6 +1525,8 @@ def _add_runs(add: AddParser) -> None:
     q.add_argument("ids", nargs="+", metavar="ID", help="the ids of the runs to delete (required)")
     q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
     q.set_defaults(func=cmd_runs_delete)
+
+
 def cmd_user_add(args: argparse.Namespace) -> int:
     """A new user with a new token: the token is printed once (stdout), its hash stored."""
     from server.users import UsersFileError, add_user
