@@ -126,3 +126,18 @@ def test_best_scenario_names_its_gains():
     sc = best_scenario(spec, {"controller.gains.K2": 42.0, "controller.gains.K1.2": 0.2}, 12.5)
     assert sc.controller.gains.K2 == 42.0 and sc.controller.gains.K1[2] == 0.2
     assert "controller.gains.K2 = 42" in sc.description and sc.duration == 10
+
+
+def test_the_documented_tune_example_finds_feasible_gains_and_says_why_others_fail():
+    # issue 22 item 14: the example's tau_r limit of 500 N m was below what its paper presets
+    # need (about 22,000 N m), so its 40 trials ended in "no trial was feasible"
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "studies.md").read_text()
+    section = text.split("### Tuning (`auv-ppc tune`)", 1)[1]
+    example = json.loads(re.search(r"```json\n(.*?)```", section, re.S).group(1))
+    result = tune(TuneSpec.model_validate({**example, "trials": 8}))  # its first 8 trials
+    assert result["best"] is not None
+    reasons = [t["why"] for t in result["trials"] if not t["feasible"]]
+    assert reasons and all("over its 30 N m limit" in r or "over its 250 N limit" in r for r in reasons)
