@@ -4,6 +4,7 @@ goes into the Run id box), and the run Open looks up, with its compare partner.
 
 from __future__ import annotations
 
+from server.exceptions import Conflict, Forbidden, NotFound
 from server.model import RunView
 from web.bridge import Bridge
 from web.panels import PlotTabs
@@ -12,6 +13,12 @@ from web.wording import run_label
 from web.writes import set_value
 
 HISTORY_ROWS = 30  # runs offered in the history dropdown
+FILTER_SCAN = 500  # the newest runs a filter looks through
+
+
+def haystack(run: RunView) -> str:
+    """What a filter's words are looked for in: the run's line, its end cause and law code."""
+    return f"{run_label(run)} {run.end_cause or ''} {run.law}".lower()
 
 
 class History:
@@ -24,14 +31,48 @@ class History:
     def wire(self, bridge: Bridge) -> None:
         """Refresh and the dropdown's callbacks (each hands its work to the loop)."""
         self.tabs.refresh_btn.on_click(lambda _: bridge.spawn(self.refresh()))
+        self.tabs.history_filter.on_update(lambda _: bridge.spawn(self.refresh()))
+        self.tabs.delete_btn.on_click(lambda _: bridge.spawn(self.delete()))
         self.tabs.history.on_update(bridge.handler(self.chosen))
 
     async def refresh(self) -> None:
-        """Refresh: the newest ``HISTORY_ROWS`` runs into the dropdown."""
-        page = await self.runs.list_runs(0, HISTORY_ROWS)
-        self._listed = {run_label(r): r for r in page.data}
-        self.tabs.history.options = tuple(self._listed) or ("(no runs yet)",)
-        self.tabs.history_md.content = f"{page.count} run(s) stored; the newest {len(page.data)} listed."
+        """Refresh: the newest ``HISTORY_ROWS`` runs into the dropdown, of those that hold
+        every word of the Filter box (of the newest ``FILTER_SCAN``)."""
+        words = self.tabs.history_filter.value.lower().split()
+        page = await self.runs.list_runs(0, FILTER_SCAN if words else HISTORY_ROWS)
+        matching = [r for r in page.data if all(w in haystack(r) for w in words)][:HISTORY_ROWS]
+        self._listed = {run_label(r): r for r in matching}
+        empty = "(no run matches the filter)" if words else "(no runs yet)"
+        self.tabs.history.options = tuple(self._listed) or (empty,)
+        held = f"; {len(matching)} of the newest {len(page.data)} match the filter" if words else ""
+        self.tabs.history_md.content = (
+            f"{page.count} run(s) stored{held}; the newest {len(self._listed)} listed."
+        )
+
+    async def delete(self) -> None:
+        """Delete: the ended run in the Run id box, if this tab may (it started it, or its
+        user did); the reason in words if not. The list is refreshed."""
+        run_id = self.tabs.run_id_in.value.strip()
+        if not run_id:
+            self.tabs.history_md.content = "Pick a run (or type its id) to delete it."
+            return
+        try:
+            await self.runs.delete(run_id)
+        except NotFound:
+            self.tabs.history_md.content = f"No run with id `{run_id}`."
+            return
+        except Forbidden:
+            self.tabs.history_md.content = (
+                f"Run `{run_id}` was not started in this tab, so it cannot delete it: its control "
+                "token or the admin's can (DELETE /api/runs/ID), or `auv-ppc runs delete ID` on the server."
+            )
+            return
+        except Conflict:
+            self.tabs.history_md.content = f"Run `{run_id}` is still live: stop it first."
+            return
+        set_value(self.tabs.run_id_in, "")
+        await self.refresh()
+        self.tabs.history_md.content = f"Deleted run `{run_id}`. " + self.tabs.history_md.content
 
     def chosen(self) -> None:
         """A run picked in the dropdown: its id into the Run id box."""

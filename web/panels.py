@@ -340,10 +340,12 @@ class PlotTabs:
     metrics_md: viser.GuiMarkdownHandle
     links_md: viser.GuiMarkdownHandle
     history_tab: viser.GuiTabHandle
+    history_filter: viser.GuiTextHandle
     history: viser.GuiDropdownHandle[str]
     refresh_btn: viser.GuiButtonHandle
     run_id_in: viser.GuiTextHandle
     open_btn: viser.GuiButtonHandle
+    delete_btn: viser.GuiButtonHandle
     timeline: viser.GuiSliderHandle[float]
     play_btn: viser.GuiButtonHandle
     history_md: viser.GuiMarkdownHandle
@@ -362,11 +364,22 @@ def build_plot_tabs(gui: viser.GuiApi, demo: bool) -> PlotTabs:
         links_md = gui.add_markdown("")
     history_tab = panel.add_tab("History", viser.Icon.HISTORY)
     with history_tab:
+        history_filter = gui.add_text(
+            "Filter",
+            "",
+            hint="words each listed run must hold: scenario, law, status, end cause, id ('case 1 diverged')",
+        )
         history = gui.add_dropdown("Past run", ("(press Refresh)",))
         refresh_btn = gui.add_button("Refresh", icon=viser.Icon.REFRESH)
         run_id_in = gui.add_text("Run id", "", hint="a run's id, from this list or the API")
         open_btn = gui.add_button(
             "Open", icon=viser.Icon.PLAYER_TRACK_NEXT, hint="watch it live, or replay it if it has ended"
+        )
+        delete_btn = gui.add_button(
+            "Delete",
+            icon=viser.Icon.TRASH,
+            color="red",
+            hint="delete the ended run in the Run id box, with its recorded series (a run this tab started)",
         )
         timeline = gui.add_slider(
             "Timeline (s)", min=0.0, max=1.0, step=0.01, initial_value=0.0, visible=False
@@ -387,10 +400,12 @@ def build_plot_tabs(gui: viser.GuiApi, demo: bool) -> PlotTabs:
         metrics_md=metrics_md,
         links_md=links_md,
         history_tab=history_tab,
+        history_filter=history_filter,
         history=history,
         refresh_btn=refresh_btn,
         run_id_in=run_id_in,
         open_btn=open_btn,
+        delete_btn=delete_btn,
         timeline=timeline,
         play_btn=play_btn,
         history_md=history_md,

@@ -52,6 +52,13 @@ class Runs:
             pass
         self._tokens.pop(run_id, None)
 
+    async def delete(self, run_id: str) -> None:
+        """Delete an ended run this tab started (or its user's: the service's ``authorize``);
+        NotFound, Forbidden or Conflict (live) as the service raises them."""
+        await self._service.authorize(run_id, self._tokens.get(run_id), client=self._client)
+        await self._service.delete(run_id)
+        self._tokens.pop(run_id, None)
+
     async def subscribe(self, run_id: str) -> Subscription:
         return await self._service.subscribe(run_id)
 

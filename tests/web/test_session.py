@@ -123,6 +123,41 @@ def test_a_gain_box_reads_scientific_notation_as_written_and_names_what_it_refus
     _with_tab(tmp_path, body)
 
 
+def test_history_filters_its_runs_and_deletes_the_tabs_own_ended_run_only(tmp_path):
+    # issue 22 item 12: History had no Delete, and no filter
+    async def body(service: RunService, session: Session) -> None:
+        tabs = session.tabs
+        short = with_overrides(load_preset("demo-circle"), {"duration": 3.0})
+        mine = await session.play_scenario(short, "mine")
+        await _until(lambda: session.live.all_final, 120, "the tab's run to end")
+        other = await service.create(
+            with_overrides(load_preset("paper-case-1"), {"duration": 3.0}), RunOptions(speed="max")
+        )
+        while (await service.get(other.id)).status.live:
+            await asyncio.sleep(0.05)
+        tabs.history_filter.value = "circle"  # its callback refreshes the list
+        await session.history.refresh()
+        assert [r.id for r in session.history._listed.values()] == [mine[0].id]
+        assert "1 of the newest 2 match the filter" in tabs.history_md.content
+        tabs.history_filter.value = "Case 1  FINISHED"  # every word, in any case
+        await session.history.refresh()
+        assert [r.id for r in session.history._listed.values()] == [other.id]
+        # another client's run: refused in words, kept
+        tabs.run_id_in.value = other.id
+        await session.history.delete()
+        assert "was not started in this tab" in tabs.history_md.content
+        assert (await service.get(other.id)).id == other.id
+        # the tab's own: deleted, and gone from the list
+        tabs.history_filter.value = ""
+        tabs.run_id_in.value = mine[0].id
+        await session.history.delete()
+        assert tabs.history_md.content.startswith(f"Deleted run `{mine[0].id}`.")
+        assert (await service.list_runs(0, 10)).count == 1
+        assert mine[0].id not in [r.id for r in session.history._listed.values()]
+
+    _with_tab(tmp_path, body)
+
+
 def test_an_out_of_range_entry_is_refused_and_the_input_keeps_its_value(tmp_path):
     async def body(service: RunService, session: Session) -> None:
         duration = session.scenario_in.duration
