@@ -200,17 +200,22 @@ class StudiesTab(StudiesPanel):
         if not force and now - self._last_draw < REDRAW_S:
             return
         self._last_draw = now
-        self.draw()
-
-    def draw(self) -> None:
-        """The outcome map of the samples so far (``study_maps.outcome``)."""
         if self.study is None or not self.samples:
             return
-        shown = study_maps.outcome(self.study, self.samples, self.colour_by.value)
+        # drawn off the loop: matplotlib takes a tenth of a second or more, which every other
+        # tab and request would wait for
+        shown = await asyncio.to_thread(
+            study_maps.outcome, self.study, dict(self.samples), self.colour_by.value
+        )
+        self.show(shown)
+
+    def show(self, shown: study_maps.Outcome | None) -> None:
+        """The outcome map of the samples so far (``study_maps.outcome``)."""
         if shown is None:
             return
         if shown.image is not None:
             self.map_img.image = shown.image
+            self.map_img.label = shown.title  # the KPI it is coloured by, not "Outcome"
             self.map_img.visible = True
             self.scatter.visible = False
         elif shown.scatter is not None:

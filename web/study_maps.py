@@ -107,6 +107,88 @@ def heat_map(
     return mean, img
 
 
+#: the maps' KPIs in words (the colour bar's label and the map's title)
+KPI_WORDS = {
+    "held": "fraction of samples held",
+    "min_funnel_margin": "min funnel margin (share of its width; < 0: out)",
+    "iae_norm": "integral of |e| (IAE)",
+    "max_abs_tau_u_after_1s": "max |tau_u| after 1 s (N)",
+    "int_tau_u_sq": "integral of tau_u^2 (N^2 s)",
+    "t_end": "simulated time reached (s)",
+}
+FIGURE_PX = (560, 440)  # the drawn map with its axes, ticks and colour bar, pixels
+#: at most this many cells carry their number (beyond, the numbers would not be legible)
+NUMBERED_CELLS = 64
+
+
+def _norm(by: str, finite: np.ndarray) -> Any:
+    """The colour scale of a KPI: 0 .. 1 for held; for the margin a diverging scale centred
+    on 0 (so a map of margins all > 0 is not read as half failed); else its range."""
+    from matplotlib import colors
+
+    if by == "held":
+        return colors.Normalize(0.0, 1.0)
+    lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+    if by == "min_funnel_margin":
+        half = max(abs(lo), abs(hi), 1e-12)
+        return colors.TwoSlopeNorm(vcenter=0.0, vmin=-half, vmax=half)
+    return colors.Normalize(lo, hi if hi > lo else lo + 1.0)
+
+
+def _ticks(edges: np.ndarray, grid: bool) -> np.ndarray:
+    """Tick positions of an axis: a grid's values (its cells' centres), a drawn axis's edges."""
+    return (edges[:-1] + edges[1:]) / 2 if grid else edges
+
+
+def draw_map(
+    mean: np.ndarray,
+    edges: tuple[np.ndarray, np.ndarray],
+    names: tuple[str, str],
+    grid: tuple[bool, bool],
+    by: str,
+) -> np.ndarray:
+    """The heat map as a picture a reader can read off: cells coloured by ``mean`` with
+    their numbers in them, both axes with tick values and their paths, a colour bar with its
+    values, the KPI as the title; grey where no sample fell. RGB uint8."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    finite = mean[np.isfinite(mean)]
+    cmap_name = {"held": "RdYlGn", "min_funnel_margin": "RdBu"}.get(by, "viridis")
+    fig = Figure(figsize=(FIGURE_PX[0] / 100, FIGURE_PX[1] / 100), dpi=100)
+    canvas = FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    from matplotlib import colormaps
+
+    cmap = colormaps[cmap_name].with_extremes(bad=tuple(EMPTY_RGB / 255))
+    norm = _norm(by, finite)
+    mesh = ax.pcolormesh(
+        edges[0], edges[1], np.ma.masked_invalid(mean), cmap=cmap, norm=norm, edgecolors="white"
+    )
+    bar = fig.colorbar(mesh, ax=ax)
+    bar.set_label(KPI_WORDS.get(by, by))
+    ny, nx = mean.shape
+    if nx * ny <= NUMBERED_CELLS:
+        for j in range(ny):
+            for i in range(nx):
+                m = mean[j, i]
+                if not math.isfinite(m):
+                    continue
+                shade = np.asarray(cmap(norm(m)))[:3]
+                ink = "black" if float(shade @ [0.299, 0.587, 0.114]) > 0.5 else "white"
+                xc, yc = (edges[0][i] + edges[0][i + 1]) / 2, (edges[1][j] + edges[1][j + 1]) / 2
+                ax.text(xc, yc, f"{m:.2g}", ha="center", va="center", fontsize=8, color=ink)
+    for k, set_ticks in enumerate((ax.set_xticks, ax.set_yticks)):
+        ticks = _ticks(edges[k], grid[k])
+        set_ticks(ticks, [f"{t:.3g}" for t in ticks])
+    ax.set_xlabel(names[0])
+    ax.set_ylabel(names[1])
+    ax.set_title(KPI_WORDS.get(by, by), fontsize=10)
+    fig.tight_layout()
+    canvas.draw()  # type: ignore[no-untyped-call]  # Agg's canvas is not annotated
+    return np.asarray(canvas.buffer_rgba())[..., :3].copy()  # type: ignore[no-untyped-call]
+
+
 def scatter_data(xs: np.ndarray, ys: np.ndarray, held: np.ndarray) -> tuple[np.ndarray, ...]:
     """uPlot data of a one-axis study: x sorted, then the KPI of the held samples and of the
     others (NaN where a sample is in the other series)."""
@@ -174,15 +256,19 @@ def outcome(
     coords = [np.array([number(samples[k][0].get(p)) for k in indices]) for p in axes]
     if len(axes) >= 2:
         edges = [axis_edges(study.axes[p]) for p in axes[:2]]
-        _, img = heat_map(coords[0], coords[1], value, edges[0], edges[1], held=by == "held")
-        what = "green: held, red: not held" if by == "held" else f"{by}: dark low, light high"
+        mean, _ = heat_map(coords[0], coords[1], value, edges[0], edges[1], held=by == "held")
+        grid = (isinstance(study.axes[axes[0]], GridAxis), isinstance(study.axes[axes[1]], GridAxis))
+        img = draw_map(mean, (edges[0], edges[1]), (axes[0], axes[1]), grid, by)
+        scale = {
+            "held": "red none held, green all",
+            "min_funnel_margin": "blue above 0 (inside the funnel), red below, white at 0",
+        }.get(by, "its colour bar gives the values")
         caption = (
-            f"Heat map ({what}; grey: no sample): **{axes[0]}** left to right "
-            f"({edges[0][0]:.3g} to {edges[0][-1]:.3g}), **{axes[1]}** bottom to top "
-            f"({edges[1][0]:.3g} to {edges[1][-1]:.3g}). Samples 0 to {study.n_samples - 1}: "
-            "the last axis fastest; enter one under Replay sample."
+            f"Heat map of **{KPI_WORDS.get(by, by)}**, the mean of each cell's samples ({scale}; "
+            f"grey: no sample): **{axes[0]}** left to right, **{axes[1]}** bottom to top. Samples "
+            f"0 to {study.n_samples - 1}: the last axis fastest; enter one under Replay sample."
         )
-        return Outcome(caption, image=img)
+        return Outcome(caption, image=img, title=KPI_WORDS.get(by, by))
     if len(axes) == 1:
         y = held.astype(float) if by == "held" else value
         caption = f"Each point a sample: green held, red not held. Samples 0 to {study.n_samples - 1}."
