@@ -55,7 +55,7 @@ examples:
   auv-ppc reproduce --quick --out-dir /tmp/repro # the report's pipeline on 50 s runs
   auv-ppc robustness --quick --out-dir /tmp/rob  # the robustness report's pipeline, small
   auv-ppc health                                 # exit 0 once a running serve is ready
-  auv-ppc video RUN_ID --from 0 --to 60 -o run.mp4   # a stored run as a video (or .gif)
+  auv-ppc animate --run ID --from 0 --to 60 -o run.mp4  # a run as a video (.webm, .gif)
   auv-ppc replay-html RUN_ID -o run.html         # its 3D scene, replayed offline from one file
 
 `auv-ppc COMMAND --help` describes each command's options."""
@@ -809,26 +809,72 @@ def _refused(command: str, exc: Exception) -> int:
     return _fail(f"{command}: {exc}")
 
 
-def cmd_video(args: argparse.Namespace) -> int:
+def _shared_from_args(args: argparse.Namespace, command: str) -> Any:
+    """The runs ``animate`` and ``replay-html`` draw: a stored run (``--run ID``, or the
+    id as the positional argument; with its compare partner), or a scenario simulated here
+    (``--preset NAME [--set ...]`` or ``--scenario FILE``; ``--compare``: under both
+    laws). RunError (NotFound, Conflict), or ValueError for a source given twice or not at all."""
+    from web.share.source import read_stored, simulated
+
+    run_id = args.run or args.run_id
+    sources = (("--run", run_id), ("--preset", args.preset), ("--scenario", args.scenario))
+    given = [name for name, v in sources if v]
+    if args.run and args.run_id and args.run != args.run_id:
+        given.append("RUN_ID")
+    if len(given) != 1:
+        what = " and ".join(given) if given else "none"
+        raise ValueError(f"{command}: give one of --run ID, --preset NAME or --scenario FILE (got {what})")
+    if run_id:
+        if args.set or args.compare or args.law or args.duration is not None:
+            raise ValueError(
+                f"{command}: --set, --law, --duration and --compare change a scenario to simulate; "
+                "a stored run (--run) is drawn as it ran"
+            )
+        return read_stored(run_data_dir(args), run_id)
+    sc = _scenario_from_args(args)
+    scenarios = [with_overrides(sc, {"controller.law": law}) for law in LAWS] if args.compare else [sc]
+    shown = sys.stderr.isatty() if args.progress is None else args.progress
+    bar = _Progress(sum(x.duration for x in scenarios), shown)
+    bar.start()
+    shared = simulated(scenarios, lambda t, total: bar.update(t))
+    ended = ", ".join(str(r.view.status) for r in shared)
+    bar.close(sum(x.duration for x in scenarios), f"simulated: {ended}")
+    return shared
+
+
+def _source_failed(command: str, exc: Exception) -> int:
     from server.exceptions import RunError
-    from web.share.source import read_stored, video_options
-    from web.share.video import render_video
+
+    if isinstance(exc, UnknownPreset):
+        return _unknown_preset(exc)
+    if isinstance(exc, ValidationError):
+        return _fail([f"{command}: invalid scenario:"] + describe(exc))
+    if isinstance(exc, RunError):
+        return _refused(command, exc)
+    return _fail(str(exc))
+
+
+def cmd_animate(args: argparse.Namespace) -> int:
+    from server.exceptions import RunError
+    from web.share.source import t_end, video_options
+    from web.share.video import MEDIA_TYPES, render_video
 
     out = Path(args.out)
     fmt = args.format or out.suffix.lstrip(".").lower()
-    if fmt not in ("mp4", "gif"):
-        return _fail(f"video: --format must be mp4 or gif (or -o FILE ending in .mp4 or .gif; got {fmt!r})")
+    formats = " or ".join(MEDIA_TYPES)
+    if fmt not in MEDIA_TYPES:
+        return _fail(f"animate: --format must be {formats} (or -o FILE ending in one of them; got {fmt!r})")
     m = re.fullmatch(r"(\d+)x(\d+)", args.size or "")
     if m is None:
-        return _fail(f"video: --size must be WIDTHxHEIGHT in pixels, e.g. 1280x720 (got {args.size!r})")
+        return _fail(f"animate: --size must be WIDTHxHEIGHT in pixels, e.g. 1280x720 (got {args.size!r})")
     raw = {"from": args.t_from, "to": args.t_to, "fps": args.fps, "speed": args.speed}
     raw |= {"width": int(m.group(1)), "height": int(m.group(2)), "format": fmt}
     try:
-        options = video_options(raw, prefix=())
-        shared = read_stored(run_data_dir(args), args.run_id)
-        n = len(options.times(max(r.t_end for r in shared)))
-    except RunError as exc:
-        return _refused("video", exc)
+        options = video_options(raw, prefix=())  # refused before anything is simulated
+        shared = _shared_from_args(args, "animate")
+        n = len(options.times(t_end(shared)))
+    except (RunError, UnknownPreset, ValidationError, ValueError, OSError) as exc:
+        return _source_failed("animate", exc)
     bar = _StudyProgress(unit="frames")
     if args.progress:
         bar.start(0, n)
@@ -839,21 +885,21 @@ def cmd_video(args: argparse.Namespace) -> int:
         )
     finally:
         bar.close()
-    _say(f"video: {out} ({n} frames, {out.stat().st_size / 1e6:.1f} MB, {time.perf_counter() - t0:.1f} s)")
+    _say(f"animate: {out} ({n} frames, {out.stat().st_size / 1e6:.1f} MB, {time.perf_counter() - t0:.1f} s)")
     return 0
 
 
 def cmd_replay_html(args: argparse.Namespace) -> int:
     from server.exceptions import RunError
     from web.share.replay_html import replay_html
-    from web.share.source import bounded, read_stored
+    from web.share.source import bounded
 
     out = Path(args.out)
     try:
         fps = bounded("replay_fps", args.fps, ("fps",))
-        shared = read_stored(run_data_dir(args), args.run_id)
-    except RunError as exc:
-        return _refused("replay-html", exc)
+        shared = _shared_from_args(args, "replay-html")
+    except (RunError, UnknownPreset, ValidationError, ValueError, OSError) as exc:
+        return _source_failed("replay-html", exc)
     t0 = time.perf_counter()
     text = replay_html(shared, fps)
     out.write_text(text, encoding="utf-8")
@@ -1329,22 +1375,79 @@ def _run_data_dir_option(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _add_video(add: AddParser) -> None:
+def _source_options(p: argparse.ArgumentParser, command: str) -> None:
+    """What ``animate`` and ``replay-html`` draw: a stored run, or a scenario simulated here."""
+    p.add_argument(
+        "run_id",
+        nargs="?",
+        metavar="RUN_ID",
+        help="a stored run's id, the same as --run (GET /api/runs lists them)",
+    )
+    src = p.add_argument_group("what is drawn (one of --run, --preset, --scenario is required)")
+    src.add_argument(
+        "--run",
+        metavar="ID",
+        help="a stored run (an ended one; a run of a compare pair is drawn with its partner), "
+        "read from the run database of --data-dir: no server needed",
+    )
+    src.add_argument(
+        "--preset", metavar="NAME", help="simulate a preset here first (names: `auv-ppc presets`)"
+    )
+    src.add_argument(
+        "--scenario",
+        metavar="FILE",
+        help="simulate a Scenario JSON file here first (write one with `auv-ppc presets NAME --json`)",
+    )
+    src.add_argument(
+        "--set",
+        action="append",
+        metavar="PATH=VALUE",
+        help="with --preset or --scenario: override a Scenario field by its dotted path, e.g. "
+        "controller.gains.K2=1200; repeatable",
+    )
+    src.add_argument(
+        "--law", choices=tuple(LAWS), help="with --preset or --scenario: the law (default: the scenario's)"
+    )
+    src.add_argument(
+        "--duration",
+        type=float,
+        metavar="SECONDS",
+        help="with --preset or --scenario: simulated time to run, s (default: the scenario's)",
+    )
+    src.add_argument(
+        "--compare",
+        action="store_true",
+        help="with --preset or --scenario: run both laws on the same scenario and draw them together",
+    )
+    _run_data_dir_option(p)
+
+
+def _add_animate(add: AddParser) -> None:
     p = add(
-        "video",
+        "animate",
+        aliases=["video"],
         formatter_class=_Help,
-        help="a stored run as an MP4 or GIF video (the plane, the funnels, the caption)",
+        help="a run as an MP4, WebM or GIF video (the plane, the funnels, the caption); alias: video",
         description=(
-            "Draw a stored run (an ended one; a run of a compare pair with its partner) as a "
-            "video: the plane from above (vehicle, reference, funnel region coloured by margin, "
-            "trail), e_x, e_y and e_psi inside their bounds, the scenario, runs, simulated time "
-            "and speed; at a divergence its plain sentence. Reads the run database of --data-dir "
-            "(no server needed); GET /api/runs/ID/video.mp4 is the same over the API."
+            "Draw a run as a video: the plane from above (vehicle, reference, funnel region coloured "
+            "by margin with its half-widths, trail), e_x, e_y and e_psi inside their bounds with a "
+            "time cursor, the scenario (with what differs from its preset), the law(s), simulated "
+            "time and speed; at a divergence its plain sentence. A compare pair is drawn in one video "
+            "in the dashboard's colours. The run is a stored one (--run, read from --data-dir: no "
+            "server needed) or a scenario simulated here first (--preset or --scenario). "
+            "GET /api/runs/ID/animation.mp4 (.webm, .gif) is the same over the API. "
+            "`auv-ppc video` is the older name of this command."
+        ),
+        epilog=(
+            "examples:\n"
+            "  auv-ppc animate --run 3f2a9c --from 0 --to 60 -o run.mp4\n"
+            "  auv-ppc animate --preset paper-case-1 --set controller.gains.K2=1200 --to 30 -o k2.webm\n"
+            "  auv-ppc animate --preset demo-sinusoid --compare --duration 40 --speed 4 -o pair.gif"
         ),
     )
-    p.add_argument("run_id", metavar="RUN_ID", help="the run's id (required; GET /api/runs lists them)")
+    _source_options(p, "animate")
     p.add_argument(
-        "-o", "--out", required=True, metavar="FILE", help="the video to write, .mp4 or .gif (required)"
+        "-o", "--out", required=True, metavar="FILE", help="the video to write: .mp4, .webm, .gif (required)"
     )
     p.add_argument(
         "--from", dest="t_from", type=float, default=None, metavar="S", help="start, simulated s (default: 0)"
@@ -1367,15 +1470,17 @@ def _add_video(add: AddParser) -> None:
         help="simulated seconds per second of video, 0.1 .. 100 (default: 1)",
     )
     p.add_argument("--size", default="1280x720", metavar="WxH", help="pixels (default: %(default)s)")
-    p.add_argument("--format", choices=("mp4", "gif"), default=None, help="default: from the extension of -o")
+    p.add_argument(
+        "--format", choices=("mp4", "webm", "gif"), default=None, help="default: from the extension of -o"
+    )
     p.add_argument(
         "--progress",
         action=argparse.BooleanOptionalAction,
         default=True,
-        help="frames drawn on stderr: a bar on a terminal, else a line per tenth (default: on)",
+        help="simulated time, then frames drawn, on stderr: a bar on a terminal, else a line per "
+        "tenth (default: on)",
     )
-    _run_data_dir_option(p)
-    p.set_defaults(func=cmd_video)
+    p.set_defaults(func=cmd_animate)
 
 
 def _add_replay_html(add: AddParser) -> None:
@@ -1384,15 +1489,16 @@ def _add_replay_html(add: AddParser) -> None:
     p = add(
         "replay-html",
         formatter_class=_Help,
-        help="a stored run as one HTML file that replays its 3D scene offline",
+        help="a run as one HTML file that replays its 3D scene offline",
         description=(
-            "Record a stored run's 3D scene (vehicle, reference, funnel region, trail) with "
-            "viser's scene serializer into one self-contained HTML file, with play, pause and a "
-            "time slider; it opens from disk in a browser, with no server or network. GET "
+            "Record a run's 3D scene (vehicle, reference, funnel region, trail) with viser's scene "
+            "serializer into one self-contained HTML file, with play, pause and a time slider; it "
+            "opens from disk in a browser, with no server or network. The run is a stored one "
+            "(--run) or a scenario simulated here first (--preset or --scenario). GET "
             "/api/runs/ID/replay.html is the same over the API."
         ),
     )
-    p.add_argument("run_id", metavar="RUN_ID", help="the run's id (required)")
+    _source_options(p, "replay-html")
     p.add_argument("-o", "--out", required=True, metavar="FILE", help="the HTML file to write (required)")
     p.add_argument(
         "--fps",
@@ -1400,7 +1506,13 @@ def _add_replay_html(add: AddParser) -> None:
         default=DEFAULT_FPS,
         help="frames per simulated second the file holds, 1 .. 30 (default: %(default)s)",
     )
-    _run_data_dir_option(p)
+    p.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="simulated time on stderr while --preset or --scenario runs (default: on when stderr "
+        "is a terminal)",
+    )
     p.set_defaults(func=cmd_replay_html)
 
 
@@ -1414,7 +1526,7 @@ COMMANDS = (
     _add_robustness,
     _add_serve,
     _add_health,
-    _add_video,
+    _add_animate,
     _add_replay_html,
 )
 

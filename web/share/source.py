@@ -4,13 +4,16 @@ A run of a compare pair is drawn with its partner (the other runs of its group, 
 law first), as the dashboard replays it. Only an ended run can be shared: a queued or live
 one is refused (409) with a sentence, before anything is drawn or written.
 
-Two ways in: :func:`load` through the run service (the REST endpoints), and
-:func:`read_stored` from a data directory's database without a server (the CLI).
+Three ways in: :func:`load` through the run service (the REST endpoints),
+:func:`read_stored` from a data directory's database without a server, and
+:func:`simulated`, scenarios run here and now (the CLI's ``--preset`` and ``--scenario``).
 """
 
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -24,6 +27,8 @@ from server.replay import stored_view
 from server.service import RunService
 from server.storage import Storage
 from sim_core.errors import sentence
+from sim_core.scenario import Scenario
+from sim_core.simulate import COLUMNS, Simulation, chunk_seconds
 from web import refusal, sentences
 from web.columns import COL
 
@@ -142,6 +147,43 @@ def read_stored(data_dir: Path, run_id: str) -> Shared:
         storage.close()
 
 
+def simulated(scenarios: list[Scenario], progress: Callable[[float, float], None] | None = None) -> Shared:
+    """Each scenario (one, or a compare pair: the paper's law first) simulated in this
+    process and held as a run would be stored: ids ``local-<law>``, no event log.
+    ``progress(simulated s so far, in all)`` after each chunk."""
+    total = sum(sc.duration for sc in scenarios)
+    done, out = 0.0, []
+    now = time.time()
+    group = "local" if len(scenarios) > 1 else None
+    ids = [f"local-{sc.controller.law}" for sc in scenarios]
+    for sc, run_id in zip(scenarios, ids):
+        sim = Simulation(sc)
+        while not sim.done:
+            sim.advance(chunk_seconds(sc.duration))
+            if progress is not None:
+                progress(done + sim.t, total)
+        res = sim.result()
+        done += sc.duration
+        rows = np.column_stack([res.data[c] for c in COLUMNS])
+        record = {
+            "id": run_id,
+            "status": res.status,
+            "end_cause": res.end_cause,
+            "reason": res.reason,
+            "created": now,
+            "started": now,
+            "finished": time.time(),
+            "group": group,
+            "scenario": sc.model_dump(mode="json"),
+            "metrics": res.metrics,
+            "rows": len(rows),
+            "t_end": res.t_end,
+            "events": [],  # nothing steers a run made here
+        }
+        out.append(RunRecord(stored_view(record, ids), np.asarray(rows, dtype=np.float64)))
+    return tuple(sorted(out, key=lambda r: r.law != "ppc"))
+
+
 # --- what a request may ask ---------------------------------------------------------------
 
 #: each bounded option: (smallest, largest, unit in words); the refusals name them
@@ -165,7 +207,7 @@ class VideoOptions(BaseModel):
     speed: float = Field(1.0, ge=BOUNDS["speed"][0], le=BOUNDS["speed"][1])
     width: int = Field(1280, ge=BOUNDS["width"][0], le=BOUNDS["width"][1])
     height: int = Field(720, ge=BOUNDS["height"][0], le=BOUNDS["height"][1])
-    format: Literal["mp4", "gif"] = "mp4"
+    format: Literal["mp4", "webm", "gif"] = "mp4"
 
     def window(self, end: float) -> tuple[float, float]:
         """(from, to) in simulated s, checked against the run's end ``end``."""

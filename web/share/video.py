@@ -2,10 +2,12 @@
 libraries, shipped in its wheels: no system ffmpeg).
 
 MP4 is H.264 (``libx264``, yuv420p, ``+faststart`` so a browser plays it while it loads);
-GIF is FFmpeg's GIF encoder on 8-bit frames, every frame indexed into one palette made by
-Pillow from frames at the window's start, middle and end (so the palette holds the
-funnel's colours as they change and the red of a divergence), without dithering, which would
-make every frame differ and the file large.
+WebM is VP9 (``libvpx-vp9``, yuv420p, constant quality, its fastest "realtime" setting: the
+frames are flat drawings, which VP9 keeps small even so); GIF is FFmpeg's GIF encoder on
+8-bit frames, every frame indexed into one palette made by Pillow from frames at the
+window's start, middle and end (so the palette holds the funnel's colours as they change
+and the red of a divergence), without dithering, which would make every frame differ and
+the file large.
 """
 
 from __future__ import annotations
@@ -25,7 +27,12 @@ from web.share.source import Shared, VideoOptions, t_end
 #: ``progress(frames done, frames in all)``
 Progress = Callable[[int, int], None]
 
-MEDIA_TYPES = {"mp4": "video/mp4", "gif": "image/gif"}
+MEDIA_TYPES = {"mp4": "video/mp4", "webm": "video/webm", "gif": "image/gif"}
+#: the encoder of each video format and its options (GIF's is set up apart: a palette)
+ENCODERS = {
+    "mp4": ("libx264", {"crf": "23", "preset": "veryfast"}),
+    "webm": ("libvpx-vp9", {"crf": "32", "b": "0", "deadline": "realtime", "cpu-used": "8", "row-mt": "1"}),
+}
 
 
 def frame_times(shared: Shared, options: VideoOptions) -> np.ndarray:
@@ -66,10 +73,9 @@ def render_video(shared: Shared, options: VideoOptions, path: Path, progress: Pr
     try:
         mux = {"movflags": "+faststart"} if options.format == "mp4" else {}
         with av.open(str(part), mode="w", format=options.format, options=mux) as container:
-            if options.format == "mp4":
-                stream = container.add_stream(
-                    "libx264", rate=rate, options={"crf": "23", "preset": "veryfast"}
-                )
+            if options.format in ENCODERS:
+                codec, codec_options = ENCODERS[options.format]
+                stream = container.add_stream(codec, rate=rate, options=codec_options)
                 stream.pix_fmt = "yuv420p"
             else:
                 stream = container.add_stream("gif", rate=rate)
@@ -79,7 +85,7 @@ def render_video(shared: Shared, options: VideoOptions, path: Path, progress: Pr
             stream.width, stream.height = options.width, options.height
             for k, t in enumerate(times):
                 image = drawer.draw(float(t))
-                if options.format == "mp4":
+                if options.format in ENCODERS:
                     frame = av.VideoFrame.from_ndarray(image, format="rgb24")
                 else:
                     indexed = Image.fromarray(image).quantize(palette=palette, dither=Image.Dither.NONE)
