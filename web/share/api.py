@@ -1,16 +1,19 @@
 """The shared outputs over REST: an extension of the service's app (:class:`Sharing`).
 
-    GET /api/runs/{id}/video.mp4, /video.gif   ?from=&to=&fps=&speed=&width=&height=
-    GET /api/runs/{id}/replay.html             ?fps=
+    GET /api/runs/{id}/animation.mp4, .webm, .gif   ?from=&to=&fps=&speed=&width=&height=
+    GET /api/runs/{id}/replay.html                  ?fps=
     GET /api/runs/{id}/report.html
 
-Each is drawn from the stored run (with its compare partner) on a thread of the render pool,
-never on the event loop, at most ``max_concurrent_renders`` at once: one more is a 429 whose
-sentence names the setting. What is drawn is kept on disk in ``DATA_DIR/renders``, one file
+(``/video.mp4`` and ``/video.gif``, the first names, answer as ``/animation.*`` do; they are
+left out of the OpenAPI page.) Each is drawn from the stored run (with its compare partner)
+in a process of its own (:mod:`web.share.jobs`: never on the server's threads, whose Python
+would hold the event loop up), at most ``max_concurrent_renders`` at once: one more is a 429
+whose sentence names the setting. What is drawn is kept on disk in ``DATA_DIR/renders``, one file
 per run, output and options (and the version of the drawing), so asking again is served
 from the file; the files' total is held under ``render_cache_mb`` by deleting the least
 recently served. A request that is refused (an unknown run, 404; one not ended, 409; an
-option out of its range, 422) is refused before anything is drawn or written.
+option out of its range or a query parameter it does not take, 422 naming it) is refused
+before anything is drawn or written.
 
 Here and not in ``server/``: what is drawn is the dashboard's (``web.share``), and the
 service does not import the dashboard (README, "Layout"). The composition root mounts this
@@ -24,13 +27,11 @@ import hashlib
 import logging
 import math
 import os
-import threading
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Annotated, Any
 
-from fastapi import APIRouter, FastAPI, Query
+from fastapi import APIRouter, FastAPI, Query, Request
 from fastapi import Path as PathParam
 from fastapi.responses import FileResponse
 
@@ -40,10 +41,11 @@ from server.model import MAX_ID_LENGTH, ErrorDetail, RunView
 from server.quotas import Slots
 from server.service import RunService
 from server.settings import Settings
+from web.share import jobs
 from web.share import replay_html as replay
-from web.share.report import report_html
-from web.share.source import LIVE, Shared, VideoOptions, bounded, check_ended, load, video_options
-from web.share.video import MEDIA_TYPES, render_video
+from web.share.jobs import Job, RenderFailed, RenderProcesses
+from web.share.source import LIVE, VideoOptions, bounded, check_ended, load, video_options
+from web.share.video import MEDIA_TYPES
 
 log = logging.getLogger("auv_ppc.share")
 
@@ -52,10 +54,6 @@ RENDER_VERSION = 1
 #: rows read of a run for a video or a replay at least (evenly thinned beyond; the frames
 #: ask for more where they need them)
 MIN_ROWS = 50_000
-
-
-class Cancelled(Exception):
-    """The server is stopping: a render in progress gives up (its file is not kept)."""
 
 
 class RenderCache:
@@ -111,8 +109,15 @@ class RenderCache:
             total -= size
 
 
+class RenderError(RunError):
+    """A render's process failed or died (500): the server keeps serving, nothing is kept."""
+
+    status_code = 500
+
+
 class ShareService:
-    """Renders shared outputs of stored runs off the event loop, limited and cached."""
+    """Renders shared outputs of stored runs in processes of their own (:mod:`web.share.jobs`),
+    at most ``max_concurrent_renders`` at once, cached on disk."""
 
     def __init__(self, runs: RunService, settings: Settings):
         self.runs = runs
@@ -122,13 +127,11 @@ class ShareService:
         self.slots = Slots(
             settings.max_concurrent_renders, "max_concurrent_renders", "renders", doing="drawing"
         )
-        self.pool = ThreadPoolExecutor(settings.max_concurrent_renders, thread_name_prefix="auv-ppc-render")
-        self.stopping = threading.Event()
+        self.processes = RenderProcesses(settings.max_concurrent_renders)
         self._pending: dict[Path, asyncio.Future[None]] = {}
 
     def close(self) -> None:
-        self.stopping.set()
-        self.pool.shutdown(wait=False, cancel_futures=True)
+        self.processes.close()
 
     async def _members(self, run_id: str) -> list[RunView]:
         asked = await self.runs.get(run_id)  # NotFound: 404
@@ -145,12 +148,13 @@ class ShareService:
         what: str,
         ext: str,
         check: Callable[[float], int | None],
-        draw: Callable[[Shared, Path], object],
+        job: Job,
+        *args: Any,
     ) -> Path:
         """The file of output ``what`` (its options in the name) of a run: from the cache,
-        or drawn by ``draw(shared, path)`` on the pool. ``check(t_end)`` refuses bad
-        options (InvalidInput) before anything is read or written, and returns the rows a
-        run needs (None: all)."""
+        or drawn by ``job(shared, path, *args)`` in a render process. ``check(t_end)``
+        refuses bad options (InvalidInput) before anything is read or written, and returns
+        the rows a run needs (None: all)."""
         members = await self._members(run_id)
         end = max(m.progress.t for m in members)
         keep = check(end)
@@ -168,7 +172,10 @@ class ShareService:
         try:
             shared = await load(self.runs, run_id, keep=keep)
             path.parent.mkdir(parents=True, exist_ok=True)
-            await asyncio.get_running_loop().run_in_executor(self.pool, draw, shared, path)
+            try:
+                await self.processes.run(job, shared, path, *args)
+            except RenderFailed as exc:
+                raise RenderError(f"run {run_id}: {exc}; nothing was kept, try again") from exc
             done.set_result(None)
         except BaseException as exc:
             done.set_exception(exc)
@@ -200,39 +207,18 @@ class ShareService:
                 )
             return self._rows_for(end, options.fps / options.speed * 2)
 
-        def draw(shared: Shared, path: Path) -> None:
-            def progress(done: int, total: int) -> None:
-                if self.stopping.is_set():
-                    raise Cancelled("the server is stopping")
-
-            render_video(shared, options, path, progress)
-
-        return await self.render(run_id, f"video|{options.key()}", options.format, check, draw)
+        return await self.render(
+            run_id, f"video|{options.key()}", options.format, check, jobs.video_job, options
+        )
 
     async def replay(self, run_id: str, fps: float) -> Path:
         def check(end: float) -> int:
             return self._rows_for(end, fps * 2)
 
-        def draw(shared: Shared, path: Path) -> None:
-            _write(path, replay.replay_html(shared, fps))
-
-        return await self.render(run_id, f"replay|fps={fps}", "html", check, draw)
+        return await self.render(run_id, f"replay|fps={fps}", "html", check, jobs.replay_job, fps)
 
     async def report(self, run_id: str) -> Path:
-        def draw(shared: Shared, path: Path) -> None:
-            _write(path, report_html(shared))
-
-        return await self.render(run_id, "report", "report.html", lambda end: None, draw)
-
-
-def _write(path: Path, text: str) -> None:
-    """``text`` into ``path`` whole, then renamed into place (never half a file)."""
-    part = path.with_name(path.name + f".part{threading.get_ident()}")
-    try:
-        part.write_text(text, encoding="utf-8")
-        part.replace(path)
-    finally:
-        part.unlink(missing_ok=True)
+        return await self.render(run_id, "report", "report.html", lambda end: None, jobs.report_job)
 
 
 RunId = Annotated[str, PathParam(max_length=MAX_ID_LENGTH, description="the run's id")]
@@ -278,6 +264,20 @@ class Sharing:
         return self.service
 
 
+#: the query parameters a video takes
+VIDEO_QUERY = {"from", "to", "fps", "speed", "width", "height"}
+
+
+def only_query(request: Request, allowed: set[str]) -> None:
+    """InvalidInput (422) naming each query parameter the endpoint does not take (a
+    misspelt ``?fsp=`` would otherwise be dropped silently, and the default drawn)."""
+    unknown = sorted(set(request.query_params) - allowed)
+    if unknown:
+        takes = ", ".join(sorted(allowed)) if allowed else "none"
+        said = f"is not a parameter of this endpoint (it takes: {takes})"
+        raise InvalidInput([(("query", name), said) for name in unknown])
+
+
 def _file(path: Path, media_type: str, filename: str) -> FileResponse:
     return FileResponse(path, media_type=media_type, filename=filename, content_disposition_type="inline")
 
@@ -286,9 +286,11 @@ def build_router(sharing: Sharing) -> APIRouter:
     router = APIRouter(prefix="/api/runs", tags=["sharing"])
 
     def add_video(fmt: str, summary: str, doc: str) -> None:
-        """``/{run_id}/video.{fmt}``: one endpoint per format, the same query."""
+        """``/{run_id}/animation.{fmt}`` (and its first name, ``video.{fmt}``, unlisted):
+        one endpoint per format, the same query."""
 
         async def endpoint(
+            request: Request,
             run_id: RunId,
             t_from: From = None,
             to: To = None,
@@ -297,21 +299,24 @@ def build_router(sharing: Sharing) -> APIRouter:
             width: Width = None,
             height: Height = None,
         ) -> FileResponse:
+            only_query(request, VIDEO_QUERY)
             query = {"from": t_from, "to": to, "fps": fps, "speed": speed, "width": width, "height": height}
             options = video_options({**query, "format": fmt})  # 422 before anything is read
             path = await sharing.running().video(run_id, options)
             return _file(path, MEDIA_TYPES[fmt], f"run-{run_id}.{fmt}")
 
         endpoint.__doc__ = doc
-        router.add_api_route(
-            f"/{{run_id}}/video.{fmt}",
-            endpoint,
-            methods=["GET"],
-            name=f"video_{fmt}",
-            response_class=FileResponse,
-            responses={200: {"content": {MEDIA_TYPES[fmt]: {}}}, **_REFUSALS},
-            summary=summary,
-        )
+        for stem, listed in (("animation", True), ("video", False)):
+            router.add_api_route(
+                f"/{{run_id}}/{stem}.{fmt}",
+                endpoint,
+                methods=["GET"],
+                name=f"{stem}_{fmt}",
+                response_class=FileResponse,
+                responses={200: {"content": {MEDIA_TYPES[fmt]: {}}}, **_REFUSALS},
+                summary=summary,
+                include_in_schema=listed,
+            )
 
     add_video(
         "mp4",
@@ -319,6 +324,11 @@ def build_router(sharing: Sharing) -> APIRouter:
         "The plane seen from above (vehicle, reference, funnel region, trail), e_x, e_y and e_psi "
         "in their bounds, and a caption (scenario, runs, simulated time, speed); a run of a "
         "compare pair is drawn with its partner.",
+    )
+    add_video(
+        "webm",
+        "The run as a WebM video (VP9)",
+        "The same frames as the MP4, as WebM (VP9): for browsers and sites that prefer it.",
     )
     add_video(
         "gif",
@@ -333,6 +343,7 @@ def build_router(sharing: Sharing) -> APIRouter:
         summary="A standalone 3D replay of the run: one HTML file that plays offline",
     )
     async def replay_page(
+        request: Request,
         run_id: RunId,
         fps: Annotated[
             float | None, Query(description="frames per simulated second, 1 .. 30 (default 10)")
@@ -341,6 +352,7 @@ def build_router(sharing: Sharing) -> APIRouter:
         """The dashboard's 3D scene (vehicle, reference, funnel region, trail) recorded with
         viser's scene serializer, with play, pause and a time slider; save it and open it
         from disk, no server or network needed."""
+        only_query(request, {"fps"})
         rate = bounded("replay_fps", replay.DEFAULT_FPS if fps is None else fps, ("query", "fps"))
         path = await sharing.running().replay(run_id, rate)
         return _file(path, "text/html; charset=utf-8", f"run-{run_id}-replay.html")
@@ -351,9 +363,10 @@ def build_router(sharing: Sharing) -> APIRouter:
         responses={200: {"content": {"text/html": {}}}, **_REFUSALS},
         summary="A one-page summary of the run, printable",
     )
-    async def report_page(run_id: RunId) -> FileResponse:
+    async def report_page(request: Request, run_id: RunId) -> FileResponse:
         """Scenario and its differences from its preset, how the run ended (in plain words
         and technically), metrics, event log, funnel and input plots (embedded PNG)."""
+        only_query(request, set())
         path = await sharing.running().report(run_id)
         return _file(path, "text/html; charset=utf-8", f"run-{run_id}-report.html")
 

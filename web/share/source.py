@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -165,7 +165,7 @@ def simulated(scenarios: list[Scenario], progress: Callable[[float, float], None
         res = sim.result()
         done += sc.duration
         rows = np.column_stack([res.data[c] for c in COLUMNS])
-        record = {
+        record: dict[str, Any] = {
             "id": run_id,
             "status": res.status,
             "end_cause": res.end_cause,

@@ -16,6 +16,7 @@ import os
 from collections.abc import Callable
 from fractions import Fraction
 from pathlib import Path
+from typing import cast
 
 import av
 import numpy as np
@@ -75,7 +76,7 @@ def render_video(shared: Shared, options: VideoOptions, path: Path, progress: Pr
         with av.open(str(part), mode="w", format=options.format, options=mux) as container:
             if options.format in ENCODERS:
                 codec, codec_options = ENCODERS[options.format]
-                stream = container.add_stream(codec, rate=rate, options=codec_options)
+                stream = cast(av.VideoStream, container.add_stream(codec, rate=rate, options=codec_options))
                 stream.pix_fmt = "yuv420p"
             else:
                 stream = container.add_stream("gif", rate=rate)
