@@ -8,6 +8,7 @@ comparison law runs on), so the videos are a few seconds long.
 from __future__ import annotations
 
 import io
+import os
 import subprocess
 import sys
 import threading
@@ -75,7 +76,7 @@ def decode(data: bytes) -> tuple[list[np.ndarray], float, float]:
 
 
 def test_mp4_decodes_with_the_frames_size_and_duration_asked(app_client, demo_run):
-    r = app_client.get(f"/api/runs/{demo_run['id']}/video.mp4?from=2&to=8&fps=10&width=640&height=360")
+    r = app_client.get(f"/api/runs/{demo_run['id']}/animation.mp4?from=2&to=8&fps=10&width=640&height=360")
     assert r.status_code == 200, r.text
     assert r.headers["content-type"] == "video/mp4"
     frames, duration, rate = decode(r.content)
@@ -92,7 +93,7 @@ def test_a_frame_at_a_known_time_has_the_funnel_drawn_in_its_box(app_client, dem
     the colours their margins give them, lie in the funnel's box on the plane."""
     k, width, height = 30, 1280, 720
     r = app_client.get(
-        f"/api/runs/{demo_run['id']}/video.mp4?from=2&to=6&fps=10&width={width}&height={height}"
+        f"/api/runs/{demo_run['id']}/animation.mp4?from=2&to=6&fps=10&width={width}&height={height}"
     )
     assert r.status_code == 200, r.text
     frames, _, _ = decode(r.content)
@@ -132,8 +133,42 @@ def test_a_frame_at_a_known_time_has_the_funnel_drawn_in_its_box(app_client, dem
     assert (found & inside).sum() >= 0.6 * found.sum()
 
 
+def test_webm_decodes_with_the_frames_asked(app_client, demo_run):
+    r = app_client.get(f"/api/runs/{demo_run['id']}/animation.webm?from=1&to=4&fps=8&width=480&height=270")
+    assert r.status_code == 200, r.text
+    assert r.headers["content-type"] == "video/webm"
+    frames, _, rate = decode(r.content)
+    assert len(frames) == 24 and frames[0].shape == (270, 480, 3)
+    assert rate == pytest.approx(8.0)
+
+
+def test_the_first_name_of_the_video_endpoint_still_answers(app_client, demo_run):
+    new = app_client.get(f"/api/runs/{demo_run['id']}/animation.gif?from=0&to=3&fps=5&width=320&height=240")
+    old = app_client.get(f"/api/runs/{demo_run['id']}/video.gif?from=0&to=3&fps=5&width=320&height=240")
+    assert old.status_code == 200 and old.content == new.content  # the same file, from the cache
+    paths = app_client.get("/openapi.json").json()["paths"]
+    assert "/api/runs/{run_id}/animation.webm" in paths and "/api/runs/{run_id}/video.mp4" not in paths
+
+
+@pytest.mark.parametrize(
+    ("what", "query", "field"),
+    [
+        ("animation.mp4", "fsp=10", "fsp"),
+        ("replay.html", "fps=5&speed=2", "speed"),
+        ("report.html", "t=3", "t"),
+    ],
+)
+def test_a_query_parameter_an_endpoint_does_not_take_is_named(app_client, demo_run, what, query, field):
+    before = rendered(app_client)
+    r = app_client.get(f"/api/runs/{demo_run['id']}/{what}?{query}")
+    assert r.status_code == 422, r.text
+    (item,) = r.json()["detail"]
+    assert item["loc"] == ["query", field] and "not a parameter" in item["msg"]
+    assert rendered(app_client) == before
+
+
 def test_gif_and_the_cache(app_client, demo_run):
-    url = f"/api/runs/{demo_run['id']}/video.gif?from=0&to=3&fps=5&width=320&height=240"
+    url = f"/api/runs/{demo_run['id']}/animation.gif?from=0&to=3&fps=5&width=320&height=240"
     first = app_client.get(url)
     assert first.status_code == 200, first.text
     assert first.headers["content-type"] == "image/gif"
@@ -181,7 +216,7 @@ def test_bad_options_are_refused_naming_the_field_and_nothing_is_written(
     app_client, demo_run, query, field, words
 ):
     before = rendered(app_client)
-    r = app_client.get(f"/api/runs/{demo_run['id']}/video.mp4?{query}")
+    r = app_client.get(f"/api/runs/{demo_run['id']}/animation.mp4?{query}")
     assert r.status_code == 422, r.text
     (item,) = [d for d in r.json()["detail"] if d["loc"] == ["query", field]]
     assert words in item["msg"]
@@ -189,7 +224,7 @@ def test_bad_options_are_refused_naming_the_field_and_nothing_is_written(
 
 
 def test_too_many_frames_names_the_limit(app_client, demo_run):
-    r = app_client.get(f"/api/runs/{demo_run['id']}/video.mp4?fps=60&speed=0.1")
+    r = app_client.get(f"/api/runs/{demo_run['id']}/animation.mp4?fps=60&speed=0.1")
     assert r.status_code == 422
     assert "max_video_frames = 2,000" in r.json()["detail"][0]["msg"]
 
@@ -200,7 +235,9 @@ def test_replay_fps_out_of_range(app_client, demo_run):
     assert r.json()["detail"][0]["loc"] == ["query", "fps"]
 
 
-@pytest.mark.parametrize("what", ["video.mp4", "video.gif", "replay.html", "report.html"])
+@pytest.mark.parametrize(
+    "what", ["animation.mp4", "animation.webm", "animation.gif", "replay.html", "report.html"]
+)
 def test_an_unknown_run_is_a_404(app_client, what):
     r = app_client.get(f"/api/runs/no-such-run/{what}")
     assert r.status_code == 404
@@ -211,7 +248,7 @@ def test_a_live_run_is_a_409_and_nothing_is_written(app_client):
     run = start(app_client, paused=True)
     try:
         before = rendered(app_client)
-        for what in ("video.mp4", "replay.html", "report.html"):
+        for what in ("animation.mp4", "replay.html", "report.html"):
             r = app_client.get(f"/api/runs/{run['id']}/{what}")
             assert r.status_code == 409, r.text
             assert "is paused" in r.json()["detail"] or "is queued" in r.json()["detail"]
@@ -222,13 +259,17 @@ def test_a_live_run_is_a_409_and_nothing_is_written(app_client):
 
 
 def test_one_render_more_than_the_limit_is_a_429_naming_it(app_client, demo_run):
-    slow = f"/api/runs/{demo_run['id']}/video.mp4?fps=30&width=640&height=360&from=0&to=12"
+    slow = f"/api/runs/{demo_run['id']}/animation.mp4?fps=30&width=640&height=360&from=0&to=12"
     results = {}
     worker = threading.Thread(target=lambda: results.update(slow=app_client.get(slow)))
     worker.start()
     try:
         sharing = app_client.sharing
-        wait_for(lambda: sharing.service.slots.held == 1, 30, 0.01, "the first render to start")
+        wait_for(lambda: sharing.service.processes.children, 30, 0.01, "the first render to start")
+        # it draws in a process of its own, not on a thread of the server
+        (child,) = sharing.service.processes.children
+        assert child.pid is not None and child.pid != os.getpid() and child.is_alive()
+        assert sharing.service.slots.held == 1
         r = app_client.get(f"/api/runs/{demo_run['id']}/report.html")
         assert r.status_code == 429, r.text
         assert r.json()["limit"] == "max_concurrent_renders"
@@ -239,9 +280,18 @@ def test_one_render_more_than_the_limit_is_a_429_naming_it(app_client, demo_run)
     assert results["slow"].status_code == 200
 
 
-def test_cli_video_reads_the_data_dir_and_refuses_bad_options(app_client, demo_run, tmp_path):
+def test_cli_animate_reads_the_data_dir_and_refuses_bad_options(app_client, demo_run, tmp_path):
     out = tmp_path / "run.gif"
-    base = [sys.executable, "-m", "auv_ppc", "video", demo_run["id"], "--data-dir", str(app_client.data_dir)]
+    base = [
+        sys.executable,
+        "-m",
+        "auv_ppc",
+        "animate",
+        "--run",
+        demo_run["id"],
+        "--data-dir",
+        str(app_client.data_dir),
+    ]
     bad = subprocess.run(
         [*base, "--fps", "0", "-o", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=120
     )
@@ -259,3 +309,40 @@ def test_cli_video_reads_the_data_dir_and_refuses_bad_options(app_client, demo_r
     assert "5 / 5 frames" in ok.stderr
     frames, _, _ = decode(out.read_bytes())
     assert len(frames) == 5
+
+
+def test_cli_animate_simulates_a_preset_with_its_changes_under_both_laws(tmp_path):
+    """``--preset NAME --set ... --compare``: simulated here, both laws in one video, whose
+    caption says what differs from the preset (its pixels are not read: that the frames are
+    the drawer's of a pair is what the frame count and the stderr say)."""
+    out = tmp_path / "pair.webm"
+    cmd = [sys.executable, "-m", "auv_ppc", "animate", "--preset", "demo-sinusoid", "--compare"]
+    cmd += ["--set", "controller.gains.K2=1500", "--duration", "6", "--fps", "5", "--size", "320x240"]
+    ok = subprocess.run([*cmd, "-o", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert ok.returncode == 0, ok.stderr
+    assert "simulated: finished, finished" in ok.stderr  # both laws ran
+    assert "30 / 30 frames" in ok.stderr
+    frames, _, _ = decode(out.read_bytes())
+    assert len(frames) == 30 and frames[0].shape == (240, 320, 3)
+
+
+def test_cli_animate_refuses_two_sources_and_a_bad_field(tmp_path):
+    out = tmp_path / "x.mp4"
+    base = [sys.executable, "-m", "auv_ppc", "animate", "-o", str(out)]
+    two = subprocess.run(
+        [*base, "--run", "abc", "--preset", "demo-circle"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert two.returncode == 2 and "--run and --preset" in two.stderr
+    bad = subprocess.run(
+        [*base, "--preset", "demo-circle", "--set", "controller.gains.K9=3"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert bad.returncode == 2 and "K9" in bad.stderr
+    assert not out.exists()
