@@ -11,7 +11,10 @@ its ``install`` adds to the FastAPI app
   route relays every message both ways to the loopback viser server (with the viser
   subprotocol the client asked for, and a header saying whether the tab starts in demo
   mode, from the cookies ``GET /`` set: on for a browser's first visit, or as ``?demo=``
-  asked).
+  asked; the link the page was opened with, ``/?run=ID&t=12.5`` or ``/?preset=...&set=...``,
+  which viser's page does not put on its websocket's URL, so ``GET /`` keeps it in a
+  short-lived cookie for the tab's websocket to carry; and the page's Origin, for the tab's
+  Share links).
 
 so a user needs one URL. Each browser tab is a ``web.session.Session``, opened (on the
 event loop) as viser reports the client connected: its own GUI, scene nodes and runs.
@@ -34,6 +37,7 @@ from dataclasses import dataclass
 from importlib.metadata import version
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote, unquote, urlencode
 
 import rich
 import viser
@@ -46,6 +50,7 @@ from server.quotas import client_key
 from server.security import same_secret
 from sim_core.presets import load_preset
 from web import wording
+from web.links import PAGE_KEYS
 from web.scene import start_camera
 from web.session import Session
 from web.visits import DEMO_COOKIE, VISITS_COOKIE, demo_on, visits_after_load
@@ -58,6 +63,13 @@ DEMO_HEADER = "X-Auv-Ppc-Demo"
 #: ... and who the browser is for the per-client quotas (server.quotas.client_key of its
 #: handshake with the relay: its token, else its address), so a tab's runs count as its own
 CLIENT_HEADER = "X-Auv-Ppc-Client"
+#: ... the link the page was opened with (its query, percent-encoded; web.links reads it)
+OPEN_HEADER = "X-Auv-Ppc-Open"
+#: ... and the Origin of the page (scheme://host:port), the base of its Share links
+ORIGIN_HEADER = "X-Auv-Ppc-Origin"
+#: GET / keeps the page's link here for its websocket (viser's page drops the query)
+OPEN_COOKIE = "auv_ppc_open"
+OPEN_COOKIE_AGE_S = 120  # the tab's websocket follows the page load within seconds
 #: the relay's upstream handshake carries this process's secret: the viser server takes
 #: tabs only through the relay, never from a local client that connects to it directly
 RELAY_HEADER = "X-Auv-Ppc-Relay"
@@ -188,14 +200,18 @@ class Dashboard:
                 return
             demo = self.demo_of(client)
             key = self._header(client.client_id, CLIENT_HEADER)
-            self.loop.call_soon_threadsafe(self._open_session, client, demo, key)
+            opening = self._header(client.client_id, OPEN_HEADER)
+            origin = self._header(client.client_id, ORIGIN_HEADER) or ""
+            self.loop.call_soon_threadsafe(self._open_session, client, demo, key, opening, origin)
 
         @server.on_client_disconnect
         async def _disconnect(client: viser.ClientHandle) -> None:
             assert self.loop is not None
             self.loop.call_soon_threadsafe(self._close_session, client.client_id)
 
-    def _open_session(self, client: viser.ClientHandle, demo: bool, key: str | None) -> None:
+    def _open_session(
+        self, client: viser.ClientHandle, demo: bool, key: str | None, opening: str | None, origin: str
+    ) -> None:
         assert self.services is not None and self.loop is not None
         if self.server is None or client.client_id not in self.server.get_clients():
             return  # stopping, or the tab has gone already
@@ -207,6 +223,9 @@ class Dashboard:
                 demo=demo,
                 client_key=key,
                 studies=self.services.studies,
+                opening=unquote(opening) if opening else None,
+                origin=origin,
+                token_required=self.services.runs.settings.token_required,
             )
         except Exception:
             log.exception("dashboard: could not open the tab of client %s", client.client_id)
@@ -274,6 +293,19 @@ def install_routes(app: FastAPI, dashboard: Dashboard) -> None:
         page.set_cookie(VISITS_COOKIE, str(visits), max_age=COOKIE_AGE_S, samesite="strict")
         if demo in ("0", "1"):
             page.set_cookie(DEMO_COOKIE, demo, max_age=COOKIE_AGE_S, samesite="strict")
+        # the link this page was opened with, for its tab (web.links); none: a plain visit,
+        # whose tab must not open the last link
+        link = [(k, v) for k, v in request.query_params.multi_items() if k not in PAGE_KEYS]
+        if link:
+            page.set_cookie(
+                OPEN_COOKIE,
+                quote(urlencode(link), safe=""),
+                max_age=OPEN_COOKIE_AGE_S,
+                samesite="strict",
+                httponly=True,
+            )
+        elif OPEN_COOKIE in request.cookies:
+            page.delete_cookie(OPEN_COOKIE, samesite="strict", httponly=True)
         return page
 
     @app.websocket("/")
@@ -283,6 +315,9 @@ def install_routes(app: FastAPI, dashboard: Dashboard) -> None:
             return
         protocols = list(ws.scope.get("subprotocols") or [])
         demo = demo_on(ws.cookies.get(VISITS_COOKIE), ws.cookies.get(DEMO_COOKIE))
+        # the page's link (still percent-encoded: a header is latin-1) and its origin
+        passed = {OPEN_HEADER: ws.cookies.get(OPEN_COOKIE), ORIGIN_HEADER: ws.headers.get("origin")}
+        extra = {k: v for k, v in passed.items() if v and v.isascii() and v.isprintable()}
         try:
             upstream = await websockets.connect(
                 f"ws://127.0.0.1:{dashboard.port}/",
@@ -291,6 +326,7 @@ def install_routes(app: FastAPI, dashboard: Dashboard) -> None:
                     DEMO_HEADER: "1" if demo else "0",
                     RELAY_HEADER: dashboard.relay_secret,
                     CLIENT_HEADER: client_key(ws),
+                    **extra,
                 },
                 max_size=50 * 2**20,
                 compression=None,

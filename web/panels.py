@@ -117,6 +117,8 @@ class RunPanel:
     fix_md: viser.GuiMarkdownHandle
     details_folder: viser.GuiFolderHandle
     details_md: viser.GuiMarkdownHandle
+    share_btn: viser.GuiButtonHandle
+    share_md: viser.GuiMarkdownHandle
 
     def show_running(self, owned: bool) -> None:
         """Runs play in the tab: Run waits for them; Stop and Pause steer the tab's own."""
@@ -183,6 +185,12 @@ def build_run_panel(gui: viser.GuiApi, demo: bool, start_speed: str) -> RunPanel
             hint="run the comparison law beside the paper's law, on the same disturbance",
         )
         follow = gui.add_checkbox("Follow camera", True, hint="off: a free camera")
+        share_btn = gui.add_button(
+            "Share",
+            icon=viser.Icon.SHARE,
+            hint="a link that opens this dashboard on this run at this moment, or on this what-if",
+        )
+        share_md = gui.add_markdown("")
         events_md = gui.add_markdown("")
     return RunPanel(
         demo=demo_box,
@@ -206,6 +214,8 @@ def build_run_panel(gui: viser.GuiApi, demo: bool, start_speed: str) -> RunPanel
         fix_md=fix_md,
         details_folder=details_folder,
         details_md=details_md,
+        share_btn=share_btn,
+        share_md=share_md,
     )
 
 
@@ -333,6 +343,8 @@ class PlotTabs:
     timeline: viser.GuiSliderHandle[float]
     play_btn: viser.GuiButtonHandle
     history_md: viser.GuiMarkdownHandle
+    #: a link-button to the run's one-page summary (report.html), shown once a run has ended
+    summary: viser.GuiHtmlHandle
 
 
 def build_plot_tabs(gui: viser.GuiApi, demo: bool) -> PlotTabs:
@@ -364,6 +376,7 @@ def build_plot_tabs(gui: viser.GuiApi, demo: bool) -> PlotTabs:
             hint="play the replay from the timeline, at the Speed above",
         )
         history_md = gui.add_markdown("")
+        summary = gui.add_html("", visible=False)
     plots.add_overlay_controls(history_tab)
     return PlotTabs(
         panel=panel,
@@ -380,4 +393,5 @@ def build_plot_tabs(gui: viser.GuiApi, demo: bool) -> PlotTabs:
         timeline=timeline,
         play_btn=play_btn,
         history_md=history_md,
+        summary=summary,
     )

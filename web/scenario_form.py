@@ -2,7 +2,11 @@
 (``web.gain_form``), written from the preset and read back as the Scenario a run of the tab
 would start, their entries checked as they are typed (``web.entries``).
 
-What is read is the preset with the tab's edits (duration, disturbance, start, funnels,
+A what-if opened from a link (:mod:`web.links`) is its preset with some fields changed: those
+are the form's base while that preset stays chosen (:meth:`ScenarioForm.from_link`), written
+into the inputs that show them, and carried as they are for the fields no input shows.
+
+What is read is the preset (with a link's fields) and the tab's edits (duration, disturbance, start, funnels,
 gains) applied by ``sim_core.presets.with_overrides``, so the Scenario model checks them
 all: a bad value raises pydantic's ValidationError, naming the field and its bounds.
 """
@@ -42,6 +46,8 @@ class ScenarioForm:
         self.inputs, self.writes = inputs, writes
         self.entries = Entries(bridge, writes, inputs, gain_inputs.note, self.read, say)
         self.gains = GainForm(gain_inputs, writes, self.entries, on_gain_change)
+        #: a link's what-if: (its preset, its changed fields), the base while that preset is chosen
+        self.link: tuple[str, dict[str, Any]] | None = None
 
     def wire(self, bridge: Bridge) -> None:
         """The entries' and the Gains folder's callbacks (each hands its work to the loop)."""
@@ -51,10 +57,26 @@ class ScenarioForm:
     def preset_name(self) -> str:
         return self.label_to_preset[self.preset.value]
 
+    def from_link(self, preset: str, fields: dict[str, Any]) -> None:
+        """A link's what-if: ``preset`` chosen, with ``fields`` as its base (checked by
+        :func:`web.links.parse`); :meth:`load` then writes them into the inputs."""
+        self.link = (preset, dict(fields))
+        label = next(label for label, name in self.label_to_preset.items() if name == preset)
+        self.writes.write(self.preset, label)
+
+    def base(self) -> Scenario:
+        """The chosen preset, with a link's fields while it is that link's preset (another
+        preset chosen forgets them)."""
+        name = self.preset_name()
+        if self.link is not None and self.link[0] != name:
+            self.link = None
+        sc = load_preset(name)
+        return with_overrides(sc, self.link[1]) if self.link is not None else sc
+
     def load(self) -> Scenario:
-        """The chosen preset's scenario into the inputs (as the tab's own writes; the notes
-        cleared, an entry refused goes back to these values); returned."""
-        sc = load_preset(self.preset_name())
+        """The chosen preset's scenario (with a link's fields) into the inputs (as the tab's
+        own writes; the notes cleared, an entry refused goes back to these values); returned."""
+        sc = self.base()
         inputs, write = self.inputs, self.writes.write
         with self.writes.held():
             write(inputs.duration, float(sc.duration))
@@ -97,4 +119,4 @@ class ScenarioForm:
             )
         for field, v in self.gains.read().items():
             over[f"controller.gains.{field}"] = list(v) if isinstance(v, tuple) else v
-        return with_overrides(load_preset(self.preset_name()), over)
+        return with_overrides(self.base(), over)

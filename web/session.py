@@ -18,6 +18,10 @@ The session wires the pieces, each in its own module:
 * ``web.bridge``: the thread/loop bridge, and the one locking policy: all of a tab's state
   is changed on the service's event loop; viser's callbacks only hand work to it.
 
+A tab may open on a link (``opening``: the page's query, :mod:`web.links`): a stored run
+replaying from a time, or a what-if filled into the form, ready to Run; its Share button
+gives those links for what it shows (``origin``: the page's, as the browser sent it).
+
 Another tab of the plot panel (e.g. a Studies tab) may start a run in this tab's 3D scene
 with :meth:`Session.play_scenario`.
 """
@@ -31,13 +35,14 @@ from typing import Any
 import viser
 from pydantic import ValidationError
 
+from server.exceptions import NotFound
 from server.model import ControlKind, CreatedRun, RunOptions, RunStatus, RunView
 from server.service import RunService
 from server.studies import StudyService
 from sim_core.errors import describe
 from sim_core.presets import with_overrides
 from sim_core.scenario import Scenario
-from web import panels, status, studies_tab, wording
+from web import links, panels, share_words, status, studies_tab, wording
 from web.bridge import Bridge
 from web.coalescer import Coalescer
 from web.demo_mode import DemoMode
@@ -67,6 +72,9 @@ class Session:
         demo: bool = True,
         client_key: str | None = None,
         studies: StudyService | None = None,
+        opening: str | None = None,
+        origin: str = "",
+        token_required: bool = False,
     ):
         #: every call into the run service; it keeps this tab's control tokens and passes its
         #: client key (who the browser is, for the per-client quotas; None: in-process, none)
@@ -81,6 +89,8 @@ class Session:
         self.run_label = ""  # what the tab's runs are (wording.scenario_label)
         self.replay: Replay | None = None
         self.scene = SceneView(client)
+        self.origin = origin  # the page's scheme://host:port, for the Share links
+        self.token_required = token_required
 
         gui = client.gui
         self.ui = panels.build_run_panel(gui, demo, initial_speed(demo))
@@ -118,6 +128,8 @@ class Session:
         # after, until a run takes the camera
         for delay in CAMERA_RESEND_S:
             self.bridge.later(delay, self._settle_camera)
+        if opening:
+            self.bridge.spawn(self.open_link(opening))
 
     def _wire(self) -> None:
         """Every GUI callback: each hands its work to the loop (web.bridge). The scenario
@@ -137,6 +149,7 @@ class Session:
         tabs.open_btn.on_click(lambda _: spawn(self._open(self.tabs.run_id_in.value.strip())))
         tabs.timeline.on_update(on(self._timeline_moved))
         tabs.play_btn.on_click(lambda _: spawn(self._toggle_play()))
+        ui.share_btn.on_click(on(self._share))
 
     # --- the tab's life -------------------------------------------------------------------
 
@@ -286,6 +299,7 @@ class Session:
     async def _reset(self) -> None:
         await self._stop()
         self._reset_view()
+        self.form.link = None  # Reset is the preset as it ships
         self._load_preset()
         self.demo_mode.played = False
         self._say("Ready.")
@@ -297,6 +311,8 @@ class Session:
         self.replay = None
         hide_controls(self.tabs)
         self.tabs.history_md.content = ""
+        self.tabs.summary.visible = False
+        self.ui.share_md.content = ""
         self.canvas.clear()
         status.clear(self.ui, self.tabs)
         self.ui.show_idle()
@@ -328,6 +344,7 @@ class Session:
         self.replay.show()
         self._say(status.replay_opened(tracks, self.run_label))
         self._show_results(tracks)
+        self._offer_summary(tracks[0].run_id)
 
     async def _toggle_play(self) -> None:
         """Play the replay from the timeline's position at the chosen speed, or stop it."""
@@ -359,6 +376,8 @@ class Session:
         status.show_ending(self.ui, end)
         self._say(end.line)
         self._show_results(tracks)
+        if tracks:
+            self._offer_summary(tracks[0].run_id)
         lost = next((i for i, t in enumerate(tracks) if t.status == RunStatus.DIVERGED and len(t.rows)), None)
         if lost is not None:  # the scene shows where and what, as the panel says it
             with self.client.atomic():
@@ -366,3 +385,69 @@ class Session:
 
     def _show_results(self, tracks: list[Track]) -> None:
         self.tabs.metrics_md.content, self.tabs.links_md.content = status.results(tracks, self.run_label)
+
+    # --- sharing: links in, links out, the summary ------------------------------------------
+
+    def _offer_summary(self, run_id: str) -> None:
+        """The History tab's button to the ended run's one-page summary."""
+        self.tabs.summary.content = share_words.summary_button(run_id)
+        self.tabs.summary.visible = True
+
+    def shown_run(self) -> tuple[str, float] | None:
+        """The run the tab shows and its moment: the replay's at its timeline, else the
+        tab's first run at its simulated time."""
+        if self.replay is not None:
+            return self.replay.tracks[0].run_id, float(self.tabs.timeline.value)
+        first = self.live.first
+        return (first.run_id, float(first.t)) if first is not None else None
+
+    def _share(self) -> None:
+        """Share: the links to the run at its moment and to the what-if in the inputs."""
+        at = self.shown_run()
+        run_link = links.run_link(self.origin, at[0], at[1]) if at is not None else None
+        what_if = refused = None
+        try:
+            what_if = links.what_if_link(self.origin, self.form.read(), bool(self.ui.compare.value))
+        except ValidationError as exc:
+            refused = "; ".join(describe(exc))
+        self.ui.share_md.content = share_words.share_text(run_link, at, what_if, refused, self.token_required)
+
+    async def open_link(self, query: str) -> None:
+        """Open what the page's link asks (:mod:`web.links`): a run from a time, or a what-if
+        in the form; one it cannot open is said, naming the field, and changes nothing."""
+        try:
+            link = links.parse(query)
+        except links.LinkRefused as exc:
+            self._say(share_words.link_refused(exc.field, exc.why))
+            return
+        if isinstance(link, links.WhatIf):
+            if link.preset not in self.form.label_to_preset.values():
+                offered = ", ".join(self.form.label_to_preset.values())
+                self._say(share_words.link_refused("preset", f"the dashboard offers {offered}"))
+                return
+            self.form.from_link(link.preset, link.fields)
+            self._load_preset()
+            with self.writes.held():
+                set_value(self.ui.compare, link.compare)
+            self._say(share_words.what_if_opened(link.scenario(), link.compare))
+            return
+        if link is None:
+            return
+        try:
+            run = await self.runs.get(link.run_id)
+        except NotFound:
+            self._say(share_words.link_refused("run", f"no run with id {link.run_id!r} on this server"))
+            return
+        if link.t is not None and not run.live and link.t > run.progress.t + 1e-9:
+            why = f"the run ends at {run.progress.t:.2f} s (got {link.t:g})"
+            self._say(share_words.link_refused("t", why))
+            return
+        await self._open(link.run_id)
+        if self.replay is None:  # live: watched as it runs, from now
+            return
+        t = self.replay.t_end if link.t is None else link.t
+        set_value(self.tabs.timeline, round(min(t, self.replay.t_end), 2))
+        self.replay.draw()
+        self._say(share_words.run_opened(link.run_id, t))
+        if link.t is not None and t < self.replay.t_end:
+            await self.replay.toggle_play(self.pacing.replay_speed())
