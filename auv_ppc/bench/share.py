@@ -4,7 +4,7 @@ Starts a real server (``python -m auv_ppc serve``, a temporary data directory, n
 dashboard), records one ``demo-sinusoid`` run (250 s, at speed max), then prints
 
 1. a 60 s window of it (``--from``, default 60 .. 120 s) at 30 fps, 1280x720, as MP4 and as
-   GIF through ``GET /api/runs/{id}/video.mp4|.gif``: the wall time of the request (the
+   GIF through ``GET /api/runs/{id}/animation.mp4|.gif``: the wall time of the request (the
    render, nothing cached) and the file's size;
 2. its ``replay.html`` at the default frame rate: the wall time of the request, the size,
    and, opened from disk in headless chromium with every non-file request refused, the time
@@ -93,9 +93,9 @@ def main(argv: list[str] | None = None) -> int:
         )
         window = f"from={args.t_from:g}&to={args.t_from + 60:g}&fps=30&width=1280&height=720"
         for fmt in ("mp4", "gif"):
-            wall, body = timed_get(f"{base}/api/runs/{rid}/video.{fmt}?{window}")
+            wall, body = timed_get(f"{base}/api/runs/{rid}/animation.{fmt}?{window}")
             print(
-                f"video.{fmt}: 60 s window at 30 fps, 1280x720 (1800 frames): {wall:.1f} s, "
+                f"animation.{fmt}: 60 s window at 30 fps, 1280x720 (1800 frames): {wall:.1f} s, "
                 f"{len(body) / 1e6:.2f} MB"
             )
         wall, body = timed_get(f"{base}/api/runs/{rid}/replay.html")
