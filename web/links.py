@@ -78,9 +78,11 @@ def _value(text: str) -> Any:
 
 
 def value_text(v: Any) -> str:
-    """A value as a link spells it: floats to 7 significant digits, lists without spaces."""
+    """A value as a link spells it: a float as the shortest text that reads back as the same
+    float (a tuned K2 = 116.92345678 opens as tuned, not rounded), a whole one without its
+    ".0"; lists without spaces."""
     if isinstance(v, float):
-        return f"{v:.7g}"
+        return str(int(v)) if v.is_integer() and abs(v) < 1e15 else repr(v)
     if isinstance(v, list | tuple):
         return "[" + ",".join(value_text(x) for x in v) + "]"
     if isinstance(v, str):
