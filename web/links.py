@@ -2,7 +2,7 @@
 
 Two kinds, both a query on the dashboard's page ``/``:
 
-* a run, replaying from a time: ``/?run=ID&t=12.5``;
+* a run at a moment, to replay on from there: ``/?run=ID&t=12.5``;
 * a what-if, a preset and the fields changed from it, one ``set=`` each, in the dotted paths
   and units ``auv-ppc run --set`` takes: ``/?preset=paper-case-1&set=controller.gains.K2=1200``
   (and ``&compare=1`` for both laws side by side).
@@ -47,7 +47,7 @@ class LinkRefused(ValueError):
 
 @dataclass(frozen=True)
 class RunLink:
-    """Open a stored run, replaying from ``t`` (s; None: from its start)."""
+    """Open a stored run at ``t`` s, to replay on from there (None: at its end, as History opens it)."""
 
     run_id: str
     t: float | None = None
@@ -162,7 +162,7 @@ def link_query(pairs: list[tuple[str, str]]) -> str:
 
 
 def run_link(base: str, run_id: str, t: float | None) -> str:
-    """``BASE/?run=ID&t=12.5``: the run, replaying from ``t`` s."""
+    """``BASE/?run=ID&t=12.5``: the run at ``t`` s, to replay on from there."""
     pairs = [("run", run_id)] + ([("t", f"{t:.2f}".rstrip("0").rstrip("."))] if t is not None else [])
     return f"{base}/?{link_query(pairs)}"
 

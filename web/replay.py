@@ -61,13 +61,13 @@ class Replay:
     def t_end(self) -> float:
         return max(t.t for t in self.tracks)
 
-    def show(self) -> None:
-        """The timeline (at the end) and Play, and the state at the end."""
+    def show(self, at: float | None = None) -> None:
+        """The timeline and Play, and the state at ``at`` s (None, or past the end: the end)."""
         timeline = self.tabs.timeline
         self._writing = True
         try:
             timeline.max = max(self.t_end, 0.01)
-            set_value(timeline, self.t_end)
+            set_value(timeline, self.t_end if at is None else round(min(at, self.t_end), 2))
         finally:
             self._writing = False
         timeline.visible = True

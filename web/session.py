@@ -19,7 +19,7 @@ The session wires the pieces, each in its own module:
   is changed on the service's event loop; viser's callbacks only hand work to it.
 
 A tab may open on a link (``opening``: the page's query, :mod:`web.links`): a stored run
-replaying from a time, or a what-if filled into the form, ready to Run; its Share button
+shown at a moment to replay on from, or a what-if filled into the form, ready to Run; its Share button
 gives those links for what it shows (``origin``: the page's, as the browser sent it).
 
 Another tab of the plot panel (e.g. a Studies tab) may start a run in this tab's 3D scene
@@ -319,8 +319,9 @@ class Session:
 
     # --- history, watching and replay -------------------------------------------------------
 
-    async def _open(self, run_id: str) -> None:
-        """Watch a run by id: stream it if it is live, replay it from storage if it ended.
+    async def _open(self, run_id: str, at: float | None = None) -> None:
+        """Watch a run by id: stream it if it is live, replay it from storage if it ended
+        (shown at ``at`` s; None: at its end).
 
         A run of a compare pair opens with its partner (the other run of its group)."""
         if not run_id:
@@ -341,7 +342,7 @@ class Session:
         self._prepare_view(sc, [t.law for t in tracks])
         self.replay = Replay(self.bridge, self.canvas, self.tabs, tracks)
         self.ui.events_md.content = wording.event_log(tracks[0].events)
-        self.replay.show()
+        self.replay.show(at)
         self._say(status.replay_opened(tracks, self.run_label))
         self._show_results(tracks)
         self._offer_summary(tracks[0].run_id)
@@ -425,11 +426,17 @@ class Session:
                 offered = ", ".join(self.form.label_to_preset.values())
                 self._say(share_words.link_refused("preset", f"the dashboard offers {offered}"))
                 return
+            # a link sent to someone is their first visit, in demo mode, which hides the
+            # folders the link fills in: the tab leaves it to show them
+            left_demo = bool(self.ui.demo.value)
+            if left_demo:
+                set_value(self.ui.demo, False)
+                self._set_demo(False)
             self.form.from_link(link.preset, link.fields)
             self._load_preset()
             with self.writes.held():
                 set_value(self.ui.compare, link.compare)
-            self._say(share_words.what_if_opened(link.scenario(), link.compare))
+            self._say(share_words.what_if_opened(link.scenario(), link.compare, left_demo))
             return
         if link is None:
             return
@@ -442,12 +449,9 @@ class Session:
             why = f"the run ends at {run.progress.t:.2f} s (got {link.t:g})"
             self._say(share_words.link_refused("t", why))
             return
-        await self._open(link.run_id)
+        # shown at t, held there: the moment the link names stays on screen until the
+        # person plays on from it (Play replay)
+        await self._open(link.run_id, at=link.t)
         if self.replay is None:  # live: watched as it runs, from now
             return
-        t = self.replay.t_end if link.t is None else link.t
-        set_value(self.tabs.timeline, round(min(t, self.replay.t_end), 2))
-        self.replay.draw()
-        self._say(share_words.run_opened(link.run_id, t))
-        if link.t is not None and t < self.replay.t_end:
-            await self.replay.toggle_play(self.pacing.replay_speed())
+        self._say(share_words.run_opened(link.run_id, float(self.tabs.timeline.value), self.replay.t_end))

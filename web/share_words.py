@@ -27,7 +27,7 @@ def share_text(
     parts = []
     if run_link is not None and run_at is not None:
         run_id, t = run_at
-        parts.append(f"**This run at t = {t:.2f} s** (`{run_id}`, replayed from then):\n\n`{run_link}`")
+        parts.append(f"**This run at t = {t:.2f} s** (`{run_id}`, opened at that moment):\n\n`{run_link}`")
     if what_if is not None:
         parts.append(f"**This what-if**, filled in and ready to Run:\n\n`{what_if}`")
     elif what_if_refused is not None:
@@ -43,16 +43,20 @@ def link_refused(field: str, why: str) -> str:
     return f"**This link cannot be opened:** {why}. Nothing was started or changed."
 
 
-def what_if_opened(sc: Scenario, compare: bool) -> str:
+def what_if_opened(sc: Scenario, compare: bool, left_demo: bool = False) -> str:
+    """A what-if opened from a link; ``left_demo``: the tab left demo mode to show its inputs."""
     found = changes(sc, ignore=frozenset({"controller.law"}))
     label = wording.PRESET_LABELS.get(sc.name, sc.name)
     what = f"changed: {changes_text(found)}" if found else "as it ships"
     pair = " Both laws will run side by side." if compare else ""
-    return f"**Opened from a link:** {label}, {what}. The inputs are filled in.{pair} Press **Run**."
+    shown = " (demo mode is off, to show them)" if left_demo else ""
+    return f"**Opened from a link:** {label}, {what}. The inputs are filled in{shown}.{pair} Press **Run**."
 
 
-def run_opened(run_id: str, t: float) -> str:
-    return f"**Opened from a link:** run `{run_id}`, replaying from t = {t:.2f} s."
+def run_opened(run_id: str, t: float, t_end: float) -> str:
+    """A run opened from a link, shown at ``t`` s of its ``t_end``."""
+    on = " **Play replay** (History) plays it on from there." if t < t_end else ""
+    return f"**Opened from a link:** run `{run_id}` at t = {t:.2f} s of {t_end:.2f} s.{on}"
 
 
 def summary_button(run_id: str) -> str:
