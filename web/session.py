@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import viser
 from pydantic import ValidationError
@@ -54,6 +54,15 @@ from web.runs import Runs
 from web.scenario_form import ScenarioForm
 from web.scene import SceneView
 from web.writes import OwnWrites, set_value
+
+
+class Window(Protocol):
+    """A modal window of the tab (viser 1.1 does not export its handle's class)."""
+
+    closed: bool
+
+    def close(self) -> None: ...
+
 
 __all__ = ["Session", "UPDATE_HZ"]
 
@@ -88,6 +97,7 @@ class Session:
         self._queue = status.QueueWatch()  # the status line of a queued run of the tab
         self.run_label = ""  # what the tab's runs are (wording.scenario_label)
         self.replay: Replay | None = None
+        self.share_modal: Window | None = None  # the Share button's, while open
         self.scene = SceneView(client)
         self.origin = origin  # the page's scheme://host:port, for the Share links
         self.token_required = token_required
@@ -411,7 +421,23 @@ class Session:
             what_if = links.what_if_link(self.origin, self.form.read(), bool(self.ui.compare.value))
         except ValidationError as exc:
             refused = "; ".join(describe(exc))
-        self.ui.share_md.content = share_words.share_text(run_link, at, what_if, refused, self.token_required)
+        text = share_words.share_text(run_link, at, what_if, refused, self.token_required)
+        # in a window over the page, where the person looks after pressing Share (the panel
+        # may hold the button at its foot, the text below it out of view); and under the
+        # button, to copy again after the window is closed
+        self.ui.share_md.content = text
+        self._close_share()
+        gui = self.client.gui
+        with gui.add_modal(share_words.SHARE_TITLE) as modal:
+            gui.add_markdown(text)
+            close = gui.add_button("Close", hint="the links stay under the Share button")
+        close.on_click(self.bridge.handler(self._close_share))
+        self.share_modal = modal
+
+    def _close_share(self) -> None:
+        if self.share_modal is not None and not self.share_modal.closed:
+            self.share_modal.close()
+        self.share_modal = None
 
     async def open_link(self, query: str) -> None:
         """Open what the page's link asks (:mod:`web.links`): a run from a time, or a what-if

@@ -9,6 +9,7 @@ from sim_core.presets import changes, changes_text
 from sim_core.scenario import Scenario
 from web import wording
 
+SHARE_TITLE = "Share: links that open this dashboard"
 TOKEN_NOTE = (
     "This server needs its token: the link opens for whoever has it (it does not carry it, "
     "nor any run's control token); anyone else is told to ask for it."
