@@ -1686,29 +1686,31 @@ def _source_options(p: argparse.ArgumentParser, command: str) -> None:
         "run_id",
         nargs="?",
         metavar="RUN_ID",
-        help="a stored run's id, the same as --run (GET /api/runs lists them)",
+        help="a stored run's id, the same as --run (GET /api/runs lists them; default: none)",
     )
     src = p.add_argument_group("what is drawn (one of --run, --preset, --scenario is required)")
     src.add_argument(
         "--run",
         metavar="ID",
         help="a stored run (an ended one; a run of a compare pair is drawn with its partner), "
-        "read from the run database of --data-dir: no server needed",
+        "read from the run database of --data-dir: no server needed; one source is required",
     )
     src.add_argument(
-        "--preset", metavar="NAME", help="simulate a preset here first (names: `auv-ppc presets`)"
+        "--preset",
+        metavar="NAME",
+        help="simulate a preset here first (names: `auv-ppc presets`; default: none)",
     )
     src.add_argument(
         "--scenario",
         metavar="FILE",
-        help="simulate a Scenario JSON file here first (write one with `auv-ppc presets NAME --json`)",
+        help="simulate a Scenario JSON file here first (`auv-ppc presets NAME --json`; default: none)",
     )
     src.add_argument(
         "--set",
         action="append",
         metavar="PATH=VALUE",
         help="with --preset or --scenario: override a Scenario field by its dotted path, e.g. "
-        "controller.gains.K2=1200; repeatable",
+        "controller.gains.K2=1200; repeatable (default: none)",
     )
     src.add_argument(
         "--law", choices=tuple(LAWS), help="with --preset or --scenario: the law (default: the scenario's)"
@@ -1722,7 +1724,7 @@ def _source_options(p: argparse.ArgumentParser, command: str) -> None:
     src.add_argument(
         "--compare",
         action="store_true",
-        help="with --preset or --scenario: run both laws on the same scenario and draw them together",
+        help="with --preset or --scenario: both laws on the same scenario, drawn together (default: one)",
     )
     _run_data_dir_option(p)
 

@@ -118,6 +118,23 @@ OPTIONS = {
     "study": ["run", "show", "list", "sample"],
     "tune": ["SPEC.json", "--trials", "--out", "--workers", "--progress", "--no-progress"],
     # their refusals and outputs: tests/server/test_share.py
+    "animate": [
+        "RUN_ID",
+        "--run",
+        "--preset",
+        "--scenario",
+        "--set",
+        "--compare",
+        "--out",
+        "--from",
+        "--to",
+        "--fps",
+        "--speed",
+        "--size",
+        "--format",
+        "--data-dir",
+    ],
+    # animate's older name (an alias: the same parser)
     "video": ["RUN_ID", "--out", "--from", "--to", "--fps", "--speed", "--size", "--format", "--data-dir"],
     "replay-html": ["RUN_ID", "--out", "--fps", "--data-dir"],
 }
@@ -134,7 +151,8 @@ def test_top_level_help_lists_every_command_and_examples(capsys):
     assert exit_.value.code == 0
     out = capsys.readouterr().out
     for command in OPTIONS:
-        assert f"auv-ppc {command}" in out, command  # an example of each
+        if command != "video":  # an alias of animate, not shown again
+            assert f"auv-ppc {command}" in out, command  # an example of each
     assert "examples:" in out and "COMMAND --help" in out
 
 
