@@ -177,7 +177,7 @@ def draw_map(
                 shade = np.asarray(cmap(norm(m)))[:3]
                 ink = "black" if float(shade @ [0.299, 0.587, 0.114]) > 0.5 else "white"
                 xc, yc = (edges[0][i] + edges[0][i + 1]) / 2, (edges[1][j] + edges[1][j + 1]) / 2
-                ax.text(xc, yc, f"{m:.2g}", ha="center", va="center", fontsize=8, color=ink)
+                ax.text(xc, yc, f"{m:.2g}", ha="center", va="center", fontsize=12, color=ink)
     for k, set_ticks in enumerate((ax.set_xticks, ax.set_yticks)):
         ticks = _ticks(edges[k], grid[k])
         set_ticks(ticks, [f"{t:.3g}" for t in ticks])

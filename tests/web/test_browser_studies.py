@@ -62,5 +62,10 @@ def test_a_tiny_study_from_the_tab_runs_to_done_and_says_its_fraction_held(brows
         box = heat.bounding_box()
         assert box is not None and box["width"] > 100 and box["height"] > 100
         keep(shot(page, "studies-map.png"), "studies-map.png")
+        # issue 22 item 13: the map names its KPI (its label said "Outcome"), and it is drawn
+        # with axes and a colour bar: wider than the cells alone (a square of them)
+        assert page.get_by_text("Heat map of fraction of samples held").count() >= 1
+        assert page.get_by_text("Outcome", exact=True).count() == 0
+        assert box["width"] > 1.1 * box["height"]
     finally:
         page.close()
