@@ -65,7 +65,9 @@ def summary_button(run_id: str) -> str:
     href = html.escape(f"/api/runs/{run_id}/report.html", quote=True)
     return (
         f'<a href="{href}" target="_blank" rel="noopener" class="auv-summary" '
-        'style="display:block;text-align:center;padding:0.45em 0.6em;border-radius:4px;'
+        # border-box: the padding inside the panel's width (it ran past the panel's edge)
+        'style="display:block;box-sizing:border-box;max-width:100%;white-space:normal;'
+        "text-align:center;padding:0.45em 0.6em;border-radius:4px;"
         'background:#228be6;color:white;text-decoration:none;font-weight:600;margin:0.3em 0">'
         f"Open the one-page summary of run {html.escape(run_id)}</a>"
     )
