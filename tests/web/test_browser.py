@@ -37,17 +37,23 @@ def server(tmp_path_factory):
         s.stop()
 
 
-@pytest.fixture(scope="module")
-def browser_context():
+def playwright_api():
+    """playwright's sync API, with Debian's chromium there: under CI (which installs both,
+    .ci/run) a missing one fails as a broken install step; elsewhere the test is skipped."""
     if os.environ.get("CI"):
-        # CI installs both (.ci/run): a missing one is a broken install step, not a skip
         from playwright import sync_api
 
         assert Path(CHROMIUM).exists(), f"{CHROMIUM} missing: .ci/run should have installed it"
-    else:
-        sync_api = pytest.importorskip("playwright.sync_api")
-        if not Path(CHROMIUM).exists():
-            pytest.skip(f"{CHROMIUM} not installed (apt-get install chromium)")
+        return sync_api
+    sync_api = pytest.importorskip("playwright.sync_api")
+    if not Path(CHROMIUM).exists():
+        pytest.skip(f"{CHROMIUM} not installed (apt-get install chromium)")
+    return sync_api
+
+
+@pytest.fixture(scope="module")
+def browser_context():
+    sync_api = playwright_api()
     with sync_api.sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
         ctx = p.chromium.launch_persistent_context(
             profile,
@@ -712,29 +718,14 @@ def test_an_out_of_range_entry_shows_its_error_and_changes_nothing(page, server)
 
 
 def test_a_gain_typed_in_scientific_notation_is_read_as_written(page, server):
-    # issue 22 item 1: "1e12" became 112 without a word, and the next run used K2 = 112
+    # issue 22 item 1: "1e12" became 112 without a word, and the next run used K2 = 112;
+    # a gain typed reaches the slider's label and the run
     open_folder(page, "Gains")
     k2 = text_input(page, re.compile(r"^K2 =$"))
     enter(page, k2, "1e12")
     page.get_by_text("K2 = 1e12 not accepted").first.wait_for()  # K2 is at most 1e6
     assert k2.input_value() == "50"
     enter(page, k2, "1.2e3")
-    page.get_by_text("K2 = 1200", exact=True).wait_for()  # the slider's label follows
-    press(page, page.get_by_role("button", name="Run").first, "Run")
-    wait_for(
-        lambda: newest(server).get("scenario", {}).get("controller", {}).get("gains", {}).get("K2") == 1200.0,
-        30,
-        0.2,
-        "the run with K2 = 1200",
-    )
-    page.get_by_role("button", name="Stop").first.click()
-    page.get_by_text("Stopped at t =").wait_for()
-
-
-def test_a_typed_gain_reaches_the_sliders_label_and_the_run(page, server):
-    open_folder(page, "Gains")
-    k2 = text_input(page, re.compile(r"^K2 =$"))
-    enter(page, k2, "1200")
     page.get_by_text("K2 = 1200", exact=True).wait_for()  # the slider's label follows
     press(page, page.get_by_role("button", name="Run").first, "Run")
     wait_for(

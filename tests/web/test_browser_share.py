@@ -15,7 +15,6 @@ page shows or the server stores, never for a duration.
 from __future__ import annotations
 
 import io
-import os
 import re
 import shutil
 from pathlib import Path
@@ -38,7 +37,7 @@ from tests.server.conftest import (
     wait_ready,
     wait_status,
 )
-from tests.web.test_browser import close_notifications, open_folder, sim_time, text_input
+from tests.web.test_browser import close_notifications, open_folder, playwright_api, sim_time, text_input
 from tests.web.wire import enter, listen, press
 from web.share.api import Sharing
 
@@ -49,15 +48,7 @@ SHOTS = Path("/tmp/share-shots")
 @pytest.fixture(scope="module")
 def chromium():
     """One headless chromium for the module; each test takes new contexts of it."""
-    if os.environ.get("CI"):
-        # CI installs both (.ci/run): a missing one is a broken install step, not a skip
-        from playwright import sync_api
-
-        assert Path(CHROMIUM).exists(), f"{CHROMIUM} missing: .ci/run should have installed it"
-    else:
-        sync_api = pytest.importorskip("playwright.sync_api")
-        if not Path(CHROMIUM).exists():
-            pytest.skip(f"{CHROMIUM} not installed (apt-get install chromium)")
+    sync_api = playwright_api()
     with sync_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
         yield browser
