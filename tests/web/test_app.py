@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import hashlib
 
 import pytest
 import viser
@@ -12,7 +13,15 @@ from websockets.exceptions import ConnectionClosed
 
 from auv_ppc.app import build_app
 from tests.server.conftest import test_settings, wait_for
-from web.app import CLIENT_HEADER, CLIENT_INDEX, CLOSE_NOT_RELAYED, RELAY_HEADER, viser_transport
+from web.app import (
+    CLIENT_HEADER,
+    CLIENT_INDEX,
+    CLOSE_NOT_RELAYED,
+    PAGE_TITLE,
+    RELAY_HEADER,
+    titled,
+    viser_transport,
+)
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -22,7 +31,14 @@ def test_root_serves_the_viser_client_and_relays_its_websocket(tmp_path):
     with TestClient(app) as client:
         r = client.get("/")
         assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
-        assert r.content == CLIENT_INDEX.read_bytes()
+        # viser's page, titled for the dashboard (compared by length and digest: a failed
+        # comparison of 0.8 MB would be printed whole)
+        expected = titled(CLIENT_INDEX.read_text(), PAGE_TITLE).encode()
+        assert "<title>auv-ppc: an underwater vehicle held in its funnels</title>" in r.text
+        assert (len(r.content), hashlib.sha256(r.content).hexdigest()) == (
+            len(expected),
+            hashlib.sha256(expected).hexdigest(),
+        )
         dashboard = app.state.dashboard
         assert dashboard.running and dashboard.port > 0
         protocol = f"viser-v{viser.__version__}"
