@@ -250,6 +250,10 @@ def guarded_protocols(
         guard_idle = False
         #: a byte of the request awaited has arrived (a late one then gets a 408)
         guard_partial = False
+        #: the connection is a websocket's now: no read clock (one armed here, after the
+        #: upgrade, closed the shared transport under the dashboard's websocket after
+        #: header_read_timeout_s, and its tab reconnected as a new session)
+        guard_upgraded = False
 
         def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
             address = peer_address(transport)
@@ -285,6 +289,7 @@ def guarded_protocols(
             self._guard_rearm()
 
         def handle_websocket_upgrade(self, event: Any) -> None:
+            self.guard_upgraded = True
             self._guard_stop()
             super().handle_websocket_upgrade(event)
             upgraded = self.transport.get_protocol()
@@ -299,7 +304,7 @@ def guarded_protocols(
         def _guard_rearm(self) -> None:
             """The clock that fits the request's state: headers awaited, body awaited, none
             (the app has the request, or the connection closes)."""
-            if self.transport is None or self.transport.is_closing():
+            if self.guard_upgraded or self.transport is None or self.transport.is_closing():
                 self._guard_stop()
                 return
             state = self.conn.their_state

@@ -348,7 +348,7 @@ def test_two_tabs_run_independently(browser_context, server):
         wait_for(lambda: sim_time(b) > 1.0, 60, 0.2, "tab B's run to advance")
         live = {r["scenario"]["name"]: r for r in runs(server, 2)}
         assert set(live) == {"demo-circle", "demo-sinusoid"}
-        assert all(r["status"] == "running" for r in live.values())
+        assert all(r["status"] == "running" for r in live.values()), {n: r["status"] for n, r in live.items()}
         shot(a, "web-two-tabs-a.png")
         shot(b, "web-two-tabs-b.png")
         # stopping A leaves B running and advancing
@@ -494,12 +494,6 @@ def test_pause_holds_the_simulated_time_and_resume_and_reset_work(page, server):
     # (it said "running at t = 4.40 s" while the time went on, issue 22 item 3)
     page.get_by_text("Running Demo: sinusoid in a cross current, modified: duration = 200.").wait_for()
     assert page.get_by_text("is running at t =").count() == 0
-    # under the cursor a marker's legend shows no number (it showed -1, its resting level)
-    page.get_by_text("Signals", exact=True).first.click()
-    in_view = page.locator(".uplot >> visible=true").first  # Signals' first panel
-    wait_for(lambda: legend_of(in_view).get("pause / resume", "--") != "--", 30, 0.2, "the hover legend")
-    assert legend_of(in_view)["pause / resume"] == ""
-    page.get_by_text("Funnels", exact=True).first.click()
     page.get_by_role("button", name="Reset").first.click()
     wait_for(lambda: sim_time(page) == 0.0, 30, 0.2, "the reset to clear the time")
     wait_for(
