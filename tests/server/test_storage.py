@@ -146,7 +146,7 @@ def test_a_version_1_file_is_migrated_with_the_causes_its_statuses_imply(tmp_pat
         "interrupted": "interrupted",
         "failed": None,
     }
-    assert s._con().execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 4
+    assert s._con().execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 5  # runs.owner (users)
     assert s.control_hash("finished") == (True, None)  # no token: only the server's token controls it
     s.close()
 
