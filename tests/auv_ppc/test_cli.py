@@ -24,11 +24,11 @@ HEADER = (
 
 
 @pytest.fixture(scope="module")
-def cli_env(tmp_path_factory):
-    # the CLI processes share one numba cache of their own (see tests/conftest.py)
-    env = dict(os.environ)
-    env["NUMBA_CACHE_DIR"] = str(tmp_path_factory.mktemp("cli-numba-cache"))
-    return env
+def cli_env():
+    # the session's numba cache (tests/conftest.py: private to this test run), which the CLI
+    # processes load instead of compiling it all again (40 s of CI's budget);
+    # tests/sim_core/test_numba_cache.py is the test of a fresh cache
+    return dict(os.environ)
 
 
 @pytest.fixture(scope="module")
