@@ -32,6 +32,8 @@ import shutil
 import sys
 import tempfile
 
+import pytest
+
 _NUMBA_CACHE = tempfile.mkdtemp(prefix="auv-ppc-test-numba-")
 os.environ["NUMBA_CACHE_DIR"] = _NUMBA_CACHE
 if "numba" in sys.modules:  # pragma: no cover - only if a plugin imported numba first
@@ -63,3 +65,12 @@ def pytest_collection_finish(session):
 
 def pytest_unconfigure(config):
     shutil.rmtree(_NUMBA_CACHE, ignore_errors=True)
+
+
+def pytest_collection_modifyitems(config, items):
+    """The browser tests in one xdist group (``--dist loadgroup``, pyproject's addopts): one
+    test process drives chromium at a time, the other takes the rest, so two software-GL
+    browsers never share the two cores."""
+    for item in items:
+        if item.get_closest_marker("browser") is not None:
+            item.add_marker(pytest.mark.xdist_group("browser"))
