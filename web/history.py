@@ -16,9 +16,10 @@ HISTORY_ROWS = 30  # runs offered in the history dropdown
 FILTER_SCAN = 500  # the newest runs a filter looks through
 
 
-def haystack(run: RunView) -> str:
-    """What a filter's words are looked for in: the run's line, its end cause and law code."""
-    return f"{run_label(run)} {run.end_cause or ''} {run.law}".lower()
+def haystack(run: RunView, label: str) -> str:
+    """What a filter's words are looked for in: the run's line ``label``, its end cause and
+    law code."""
+    return f"{label} {run.end_cause or ''} {run.law}".lower()
 
 
 class History:
@@ -40,8 +41,9 @@ class History:
         every word of the Filter box (of the newest ``FILTER_SCAN``)."""
         words = self.tabs.history_filter.value.lower().split()
         page = await self.runs.list_runs(0, FILTER_SCAN if words else HISTORY_ROWS)
-        matching = [r for r in page.data if all(w in haystack(r) for w in words)][:HISTORY_ROWS]
-        self._listed = {run_label(r): r for r in matching}
+        labelled = ((run_label(r), r) for r in page.data)  # each run's line, made once
+        matching = [(lb, r) for lb, r in labelled if all(w in haystack(r, lb) for w in words)][:HISTORY_ROWS]
+        self._listed = dict(matching)
         empty = "(no run matches the filter)" if words else "(no runs yet)"
         self.tabs.history.options = tuple(self._listed) or (empty,)
         held = f"; {len(matching)} of the newest {len(page.data)} match the filter" if words else ""
