@@ -37,7 +37,14 @@ from tests.server.conftest import (
     wait_ready,
     wait_status,
 )
-from tests.web.test_browser import close_notifications, open_folder, playwright_api, sim_time, text_input
+from tests.web.test_browser import (  # noqa: F401 - server: the dashboard's server fixture
+    close_notifications,
+    open_folder,
+    playwright_api,
+    server,
+    sim_time,
+    text_input,
+)
 from tests.web.wire import enter, listen, press
 from web.share.api import Sharing
 
@@ -149,17 +156,6 @@ DEMO_LABEL = "Demo: sinusoid in a cross current"
 LINK_KEYS = {"run", "t", "preset", "set", "compare"}
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("share-server")
-    s = ServerProcess(tmp / "data", tmp / "server.log", workers=2, log_level="warning")
-    try:
-        s.wait_ready()
-        yield s
-    finally:
-        s.stop()
-
-
 def fresh_page(chromium, url: str):
     """``url`` in a new browser context: no cookies (a first visit), nothing of another page."""
     ctx = chromium.new_context(viewport={"width": 1280, "height": 800})
@@ -195,11 +191,11 @@ def query(url: str) -> list[tuple[str, str]]:
     return parse_qsl(urlsplit(url).query, keep_blank_values=True)
 
 
-def run_count(server, headers=None) -> int:
+def run_count(server, headers=None) -> int:  # noqa: F811 - a server, not the fixture
     return server.http.get("/api/runs", params={"limit": 1}, headers=headers).json()["count"]
 
 
-def run_after(server, before: int) -> dict:
+def run_after(server, before: int) -> dict:  # noqa: F811 - a server, not the fixture
     """The newest run, once there are more than ``before``."""
     return wait_for(
         lambda: (
@@ -211,7 +207,7 @@ def run_after(server, before: int) -> dict:
     )
 
 
-def test_a_what_if_link_opens_filled_in_and_its_run_records_those_fields(chromium, server):
+def test_a_what_if_link_opens_filled_in_and_its_run_records_those_fields(chromium, server):  # noqa: F811
     """A link with a changed gain opens in a fresh browser with it in the Gains folder; a
     duration typed there and Share give a link with both (and no token); that link in another
     fresh browser fills both in and starts nothing; its Run starts a run whose stored scenario
@@ -262,7 +258,7 @@ def test_a_what_if_link_opens_filled_in_and_its_run_records_those_fields(chromiu
     assert Scenario.model_validate(run["scenario"]) == want
 
 
-def test_a_run_link_replays_from_its_time_and_the_history_opens_the_summary(chromium, server):
+def test_a_run_link_replays_from_its_time_and_the_history_opens_the_summary(chromium, server):  # noqa: F811
     r = server.http.post(
         "/api/runs", json={"preset": "demo-sinusoid", "overrides": {"duration": 20}, "speed": "max"}
     )
@@ -317,7 +313,7 @@ def test_a_run_link_replays_from_its_time_and_the_history_opens_the_summary(chro
         ("preset=no-such-preset", "preset: no preset is named 'no-such-preset'"),
     ],
 )
-def test_a_link_it_cannot_open_is_refused_naming_the_field_and_nothing_runs(chromium, server, link, words):
+def test_a_link_it_cannot_open_is_refused_naming_the_field_and_nothing_runs(chromium, server, link, words):  # noqa: F811
     before = run_count(server)
     page = fresh_page(chromium, f"{server.base}/?{link}")
     try:
