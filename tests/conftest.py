@@ -27,6 +27,7 @@ Hypothesis
 
 from __future__ import annotations
 
+import collections
 import os
 import shutil
 import sys
@@ -74,3 +75,13 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker("browser") is not None:
             item.add_marker(pytest.mark.xdist_group("browser"))
+    # pytest-xdist hands out work by node id: of several items under one id only one runs,
+    # and the rest are dropped without a word (schemathesis's parametrize once gave its 29
+    # operations one id, and CI ran 1 of them)
+    seen = collections.Counter(item.nodeid for item in items)
+    twice = sorted(nodeid for nodeid, n in seen.items() if n > 1)
+    if twice:
+        raise pytest.UsageError(
+            f"{len(twice)} test ids are collected more than once (xdist would run each once): "
+            + ", ".join(twice)
+        )

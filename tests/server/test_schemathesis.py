@@ -13,7 +13,8 @@ import signal
 
 import pytest
 import schemathesis
-from hypothesis import HealthCheck, settings
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from schemathesis.checks import not_a_server_error
 
 from server.app import create_app
@@ -35,18 +36,23 @@ def api_server(tmp_path_factory):
     server.stop(signal.SIGTERM)
 
 
-# the schema the server serves (built without starting anything)
+# the schema the server serves (built without starting anything), one test per operation:
+# schemathesis's own parametrize gives all its items one node id, and pytest-xdist, which
+# schedules by node id, then runs one of them (tests/conftest.py refuses such a collection)
 schema = schemathesis.openapi.from_dict(create_app(Settings(data_dir="/nonexistent", workers=1)).openapi())
+OPERATIONS = {op.label: op for op in (result.ok() for result in schema.get_all_operations())}
 
 
-@schema.parametrize()
+@pytest.mark.parametrize("label", sorted(OPERATIONS))
 @settings(
     max_examples=int(os.environ.get("SCHEMATHESIS_EXAMPLES", "25")),
     deadline=None,
     derandomize=True,
     suppress_health_check=list(HealthCheck),
 )
-def test_no_request_is_a_server_error(case, api_server):
+@given(data=st.data())
+def test_no_request_is_a_server_error(label, data, api_server):
+    case = data.draw(OPERATIONS[label].as_strategy())
     # as clients must (server.security): a JSON content type, so state changes get past the
     # CSRF guard to the validation generated bodies are for
     case.call_and_validate(base_url=api_server.base, headers=JSON_HEADERS, checks=[not_a_server_error])
