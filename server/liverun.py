@@ -30,6 +30,7 @@ class LiveRun:
     gains: Gains
     client: str | None = None  # its quota key (server.quotas.client_key); None: in-process
     control_hash: str | None = None  # of its control token (server.tokens)
+    label: str | None = None  # a person's own name for it (RunService.rename)
     status: RunStatus = RunStatus.QUEUED
     end_cause: EndCause | None = None
     reason: str | None = None
@@ -66,6 +67,7 @@ class LiveRun:
             started=timestamp(self.started),
             finished=timestamp(self.finished),
             name=sc.name,
+            label=self.label,
             law=sc.controller.law,
             group=self.group,
             group_members=group_members,

@@ -36,6 +36,7 @@ __all__ = [
     "RunView",
     "Speed",
     "StorageView",
+    "clean_label",
     "run_links",
 ]
 
@@ -72,6 +73,9 @@ class ControlKind(StrEnum):
 #: the longest id there can be (run and group ids are 16 hex characters); a longer one is
 #: refused before any lookup, on REST paths and websocket paths alike
 MAX_ID_LENGTH = 64
+
+#: the longest label a run may be given (characters, after its spaces are tidied)
+MAX_LABEL_LENGTH = 80
 
 #: the fewest frames per simulated second a run may stream, Hz. A run advances in chunks of
 #: 1 / frame_rate simulated seconds (controls apply between them), so a lower rate would let
@@ -201,6 +205,9 @@ class RunView(BaseModel):
     started: datetime | None = None
     finished: datetime | None = None
     name: str = Field(description="the scenario's name")
+    label: str | None = Field(
+        None, description="a name of the person's own for the run, given by a rename (null until then)"
+    )
     law: str = Field(description="controller law: ppc (paper) or com (comparison)")
     group: str | None = Field(
         None, description="the id of the runs started together with it (a compare pair)"
@@ -330,6 +337,17 @@ class ErrorDetail(BaseModel):
     limit: str | None = Field(
         None, description="the setting whose limit was reached (429, 507), e.g. max_runs_per_client"
     )
+
+
+def clean_label(text: str) -> str | None:
+    """A run's label as it is stored: its words joined by single spaces (line breaks, tabs
+    and other control characters go), None for one with no words. ValueError, naming the
+    bound, for one longer than ``MAX_LABEL_LENGTH``."""
+    words = "".join(c if c.isprintable() else " " for c in text).split()
+    label = " ".join(words)
+    if len(label) > MAX_LABEL_LENGTH:
+        raise ValueError(f"a label is at most {MAX_LABEL_LENGTH} characters; this one has {len(label)}")
+    return label or None
 
 
 def timestamp(unix_s: float | None) -> datetime | None:

@@ -42,6 +42,7 @@ def stored_view(record: dict[str, Any], members: list[str]) -> RunView:
         started=timestamp(record.get("started")),
         finished=timestamp(record.get("finished")),
         name=sc.get("name", ""),
+        label=record.get("label"),
         law=(sc.get("controller") or {}).get("law", "ppc"),
         group=record.get("group"),
         group_members=members if record.get("group") else [],

@@ -22,9 +22,9 @@ its one writer thread (:mod:`server.storage`), the fan-out to subscribers
 on; reads of stored runs run in threads, writes on the writer thread.
 
 Capabilities: ``create`` returns the run's control token once (``CreatedRun``), and keeps
-only its hash. The commands (``control``, ``cancel``, ``delete``) trust their caller: a front
-that acts for someone else (REST, the websocket, the dashboard) asks :meth:`authorize`
-first, with the token that someone presented.
+only its hash. The commands (``control``, ``cancel``, ``delete``, ``rename``) trust their
+caller: a front that acts for someone else (REST, the websocket, the dashboard) asks
+:meth:`authorize` first, with the token that someone presented.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ import numpy as np
 from server import __version__
 from server.admission import Admission
 from server.broker import RunBroker, Subscription
-from server.exceptions import Conflict, Forbidden, NotFound
+from server.exceptions import Conflict, Forbidden, InvalidInput, NotFound
 from server.export import Export, csv_stream, json_stream
 from server.lifecycle import Lifecycle
 from server.model import (
@@ -59,6 +59,7 @@ from server.model import (
     RunView,
     StorageView,
     WorkersView,
+    clean_label,
 )
 from server.protocol import PROTOCOL_VERSION, hello_message
 from server.quotas import Slots, owner_of
@@ -389,6 +390,22 @@ class RunService:
             await asyncio.wrap_future(ending.end_stored)
         if not await asyncio.wrap_future(self.writer.submit(self.storage.delete_run, run_id)):
             raise NotFound(f"no run with id {run_id!r}")
+
+    async def rename(self, run_id: str, label: str) -> RunView:
+        """Give a run (live or ended) a label of its own, tidied by :func:`clean_label`; one
+        with no words clears it. InvalidInput for a label too long, NotFound for no such
+        run. Stored at once: it outlives the server."""
+        try:
+            cleaned = clean_label(label)
+        except ValueError as exc:
+            raise InvalidInput([(("label",), str(exc))]) from None
+        # on the writer thread, after its record's insert: its end's update leaves the label be
+        if not await asyncio.wrap_future(self.writer.submit(self.storage.set_label, run_id, cleaned)):
+            raise NotFound(f"no run with id {run_id!r}")
+        run = self.lifecycle.runs.get(run_id)
+        if run is not None:  # the views made from memory show it too
+            run.label = cleaned
+        return await self.get(run_id)
 
     async def control(
         self, run_id: str, kind: ControlKind, payload: Any = None, timeout: float | None = None

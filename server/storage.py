@@ -6,7 +6,8 @@ One file, ``<data_dir>/runs.sqlite3``:
             (JSON), options (JSON: speed, frame_rate), grp (compare group), metrics (JSON),
             events (JSON list: the event log), t_end (s), rows (stored rows), control_hash
             (the SHA-256 of the run's control token, :mod:`server.tokens`), owner (the name
-            of the user who started it, :mod:`server.users`; none for anyone else)
+            of the user who started it, :mod:`server.users`; none for anyone else), label
+            (a person's own name for the run, :meth:`Storage.set_label`; none until then)
 ``series``  the recorded rows of a run in chunks: (run_id, row_start, n_rows, data), where
             data is little-endian float32, column-major, the columns of ``COLUMNS`` without
             ``t`` (t is exact: row / record_rate).
@@ -30,6 +31,7 @@ a checkpoint), so the file shrinks. An older file is converted when it is opened
 
 Version 4 added ``control_hash``; the runs of an older file have none, so only the server's
 token may control or delete them. Version 5 added ``owner``; an older file's runs have none.
+Version 6 added ``label``; an older file's runs have none.
 
 Reads of a run's series go by row ranges (:meth:`Storage.read_rows`,
 :meth:`Storage.read_column`), so exports and replays hold one range at a time, never the
@@ -59,7 +61,7 @@ from studies.files import private_database
 
 log = logging.getLogger("auv_ppc.storage")
 
-SCHEMA_VERSION = 5
+SCHEMA_VERSION = 6
 SERIES_COLUMNS = COLUMNS[1:]  # t is not stored
 _LIVE = tuple(str(s) for s in LIVE_STATUSES)
 #: version 1 -> 2: the end cause a stored status implies, where only one can be meant
@@ -87,7 +89,8 @@ CREATE TABLE IF NOT EXISTS runs (
     t_end     REAL NOT NULL DEFAULT 0,
     rows      INTEGER NOT NULL DEFAULT 0,
     control_hash TEXT,
-    owner     TEXT
+    owner     TEXT,
+    label     TEXT
 );
 CREATE INDEX IF NOT EXISTS runs_by_created ON runs (created DESC);
 CREATE INDEX IF NOT EXISTS runs_by_group ON runs (grp) WHERE grp IS NOT NULL;
@@ -269,6 +272,8 @@ class Storage:
                 con.execute("ALTER TABLE runs ADD COLUMN control_hash TEXT")
             if cols and "owner" not in cols:  # before version 5: no run has an owner
                 con.execute("ALTER TABLE runs ADD COLUMN owner TEXT")
+            if cols and "label" not in cols:  # before version 6: no run has a label
+                con.execute("ALTER TABLE runs ADD COLUMN label TEXT")
             con.executescript(_SCHEMA)
             con.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
         self._note_usage(con)
@@ -394,6 +399,14 @@ class Storage:
         with con:
             con.execute("BEGIN IMMEDIATE")
             con.execute(f"UPDATE runs SET {', '.join(cols)} WHERE id = ?", (*vals, run_id))
+
+    def set_label(self, run_id: str, label: str | None) -> bool:
+        """A run's label (None clears it), whatever its status; False if it is not stored."""
+        con = self._con()
+        with con:
+            con.execute("BEGIN IMMEDIATE")
+            cur = con.execute("UPDATE runs SET label = ? WHERE id = ?", (label, run_id))
+        return cur.rowcount > 0
 
     def get_run(self, run_id: str) -> dict[str, Any] | None:
         row = self._con().execute("SELECT * FROM runs WHERE id = ?", (run_id,)).fetchone()

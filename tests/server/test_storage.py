@@ -146,7 +146,9 @@ def test_a_version_1_file_is_migrated_with_the_causes_its_statuses_imply(tmp_pat
         "interrupted": "interrupted",
         "failed": None,
     }
-    assert s._con().execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 5  # runs.owner (users)
+    assert (
+        s._con().execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 6
+    )  # runs.label (History's Rename)
     assert s.control_hash("finished") == (True, None)  # no token: only the server's token controls it
     s.close()
 
@@ -175,6 +177,30 @@ def test_a_version_3_file_gets_the_control_hash_column_and_its_runs_have_none(tm
     )
     assert s.control_hash("new") == (True, token_hash("a control token"))
     assert "control_hash" not in s.get_run("new")  # a record never shows it
+    s.close()
+
+
+def test_a_version_5_file_gets_the_label_column_and_a_label_is_kept_by_the_runs_end(tmp_path):
+    # issue 22 item 12: a run's label of a person's own, stored so that it outlives the server
+    path = tmp_path / "runs.sqlite3"
+    con = sqlite3.connect(path)
+    con.executescript(_SCHEMA.replace(",\n    label     TEXT", "") + "PRAGMA user_version = 5;")
+    assert "label" not in {r[1] for r in con.execute("PRAGMA table_info(runs)")}
+    con.execute("INSERT INTO runs (id, created, status, scenario) VALUES ('old', 1.0, 'running', '{}')")
+    con.commit()
+    con.close()
+    s = Storage(path)
+    s.open()
+    assert s._con().execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
+    assert s.get_run("old")["label"] is None
+    assert s.set_label("old", "slow turn") and not s.set_label("nope", "x")
+    s.update_run("old", status="finished", events=[])  # its end: the label stays
+    s.close()
+    s = Storage(path)
+    s.open()
+    assert s.get_run("old")["label"] == "slow turn"
+    assert [r["label"] for r in s.list_runs(0, 5)[0]] == ["slow turn"]
+    assert s.set_label("old", None) and s.get_run("old")["label"] is None
     s.close()
 
 
