@@ -58,7 +58,7 @@ examples:
   auv-ppc robustness --quick --out-dir /tmp/rob  # the robustness report's pipeline, small
   auv-ppc user add alice --users users.txt       # her own token (printed once), for serve --users
   auv-ppc health                                 # exit 0 once a running serve is ready
-  auv-ppc runs list                              # the stored runs; runs show ID, runs delete ID
+  auv-ppc runs list                              # the stored runs; runs show/delete ID, runs rename ID LABEL
   auv-ppc animate --run ID --from 0 --to 60 -o run.mp4  # a run as a video (.webm, .gif)
   auv-ppc replay-html RUN_ID -o run.html         # its 3D scene, replayed offline from one file
 
@@ -857,7 +857,8 @@ def _run_storage(args: argparse.Namespace, command: str) -> Any:
 
 def run_line(record: dict[str, Any]) -> str:
     """One stored run on a line: id, created (UTC), status and where it ended, law, scenario
-    (and "modified: ..." when it is not its preset as shipped), the gains changed mid-run."""
+    (and "modified: ..." when it is not its preset as shipped), the gains changed mid-run,
+    its label (a rename's) in quotes."""
     from sim_core.presets import changes, changes_text
 
     sc = record["scenario"]
@@ -873,7 +874,8 @@ def run_line(record: dict[str, Any]) -> str:
     mid = [e for e in record.get("events") or [] if e.get("type") == "set_gains"]
     mid_text = f"  ({len(mid)} gain change(s) mid-run)" if mid else ""
     created = str(record.get("created") or "")[:19].replace("T", " ")
-    return f"{record['id']}  {created}  {record['status']}{at}  {law}  {label}{mid_text}"
+    named = f"  “{record['label']}”" if record.get("label") else ""
+    return f"{record['id']}  {created}  {record['status']}{at}  {law}  {label}{mid_text}{named}"
 
 
 def cmd_runs_list(args: argparse.Namespace) -> int:
@@ -928,6 +930,26 @@ def cmd_runs_delete(args: argparse.Namespace) -> int:
     finally:
         storage.close()
     return 1 if failed else 0
+
+
+def cmd_runs_rename(args: argparse.Namespace) -> int:
+    from server.model import clean_label
+
+    try:
+        label = clean_label(" ".join(args.label))
+    except ValueError as exc:
+        return _fail(f"runs rename: {exc}")
+    storage = _run_storage(args, "rename")
+    if isinstance(storage, int):
+        return storage
+    try:
+        stored = storage.set_label(args.id, label)
+    finally:
+        storage.close()
+    if not stored:
+        return _fail(f"runs rename: no run with id {args.id!r}", 1)
+    _say(f"run {args.id} is now “{label}”" if label else f"run {args.id} has no label now")
+    return 0
 
 
 # --- shared outputs: a video, a replay file ------------------------------------------------------
@@ -1523,15 +1545,18 @@ def _add_runs(add: AddParser) -> None:
     p = add(
         "runs",
         formatter_class=_Help,
-        help="the stored runs of a data directory: list, show, delete",
+        help="the stored runs of a data directory: list, show, delete, rename",
         description=(
             "The runs `auv-ppc serve` stored in DATA_DIR/runs.sqlite3: list the newest, show one "
-            "record as JSON (scenario, status, end cause, metrics, event log), delete ended ones. "
-            "A live run (queued, running, paused) is not deleted."
+            "record as JSON (scenario, status, end cause, metrics, event log), delete ended ones, "
+            "give one a label of your own. A live run (queued, running, paused) is not deleted."
         ),
     )
     runs = p.add_subparsers(
-        dest="runs_command", required=True, metavar="RUNS_COMMAND", help="list, show or delete (required)"
+        dest="runs_command",
+        required=True,
+        metavar="RUNS_COMMAND",
+        help="list, show, delete or rename (required)",
     )
     q = runs.add_parser(
         "list",
@@ -1540,7 +1565,7 @@ def _add_runs(add: AddParser) -> None:
         description=(
             "List the newest runs of DATA_DIR/runs.sqlite3, one a line: id, created (UTC), status "
             "and the simulated time it ended at, law, the scenario (with what differs from its "
-            "preset) and how many gain changes it had mid-run."
+            "preset), how many gain changes it had mid-run and its label, if it has one."
         ),
     )
     q.add_argument(
@@ -1571,6 +1596,23 @@ def _add_runs(add: AddParser) -> None:
     q.add_argument("ids", nargs="+", metavar="ID", help="the ids of the runs to delete (required)")
     q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
     q.set_defaults(func=cmd_runs_delete)
+    q = runs.add_parser(
+        "rename",
+        formatter_class=_Help,
+        help="give a run a label of your own (the dashboard's History shows it)",
+        description=(
+            "Give a stored run, live or ended, a label of your own: `runs list` and the "
+            "dashboard's History show it, and its Filter finds it. An empty LABEL ('') clears "
+            "it; a label is at most 80 characters. A server that is running shows "
+            "a live run's new label once the run has ended. An unknown id: exit code 1."
+        ),
+    )
+    q.add_argument("id", metavar="ID", help="the run's id (required)")
+    q.add_argument(
+        "label", nargs="+", metavar="LABEL", help="its label, one or more words (required; '' clears it)"
+    )
+    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    q.set_defaults(func=cmd_runs_rename)
 
 
 def cmd_user_add(args: argparse.Namespace) -> int:

@@ -110,7 +110,7 @@ OPTIONS = {
     "robustness": ["--out-dir", "--quick", "--workers", "--scheduler", "--data-dir", "--duration"],
     "serve": ["--host", "--port", "--data-dir", "--log-level", "--demo-mode"],
     # their outputs: tests/auv_ppc/test_cli_runs.py
-    "runs": ["list", "show", "delete"],
+    "runs": ["list", "show", "delete", "rename"],
     "health": ["--host", "--port", "--url", "--timeout"],
     # its subcommand's options and what it does: tests/server/test_users.py
     "user": ["add"],

@@ -1,4 +1,4 @@
-"""``auv-ppc runs list|show|delete`` and ``study list`` / ``study show`` without an id, on a
+"""``auv-ppc runs list|show|delete|rename`` and ``study list`` / ``study show`` without an id, on a
 data directory a real run service wrote (issue 22 item 12: runs could not be managed)."""
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ import os
 import pytest
 
 from server.app import create_app
+from server.model import MAX_LABEL_LENGTH
 from tests.cli import auv_ppc
 from tests.server.conftest import KeepingClient, start, test_settings, wait_for, wait_ready, wait_status
 
@@ -80,6 +81,31 @@ def test_runs_delete_deletes_ended_runs_only(stored, cli_env, tmp_path):
         for line in auv_ppc(["runs", "list", "--data-dir", str(data)], cli_env, tmp_path).stdout.splitlines()
     ]
     assert third not in ids and live in ids
+
+
+def test_runs_rename_gives_a_run_a_label_that_list_and_show_give_back(stored, cli_env, tmp_path):
+    data, runs = stored
+    run_id = runs["changed"]["id"]
+    proc = auv_ppc(
+        ["runs", "rename", run_id, "slow", "turn,  K2 500", "--data-dir", str(data)], cli_env, tmp_path
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert f"run {run_id} is now “slow turn, K2 500”" in proc.stderr
+    lines = auv_ppc(["runs", "list", "--data-dir", str(data)], cli_env, tmp_path).stdout.splitlines()
+    assert next(ln for ln in lines if ln.startswith(run_id)).endswith("  “slow turn, K2 500”")
+    shown = json.loads(auv_ppc(["runs", "show", run_id, "--data-dir", str(data)], cli_env, tmp_path).stdout)
+    assert shown["label"] == "slow turn, K2 500"
+    proc = auv_ppc(["runs", "rename", "nope", "x", "--data-dir", str(data)], cli_env, tmp_path)
+    assert proc.returncode == 1 and "no run with id 'nope'" in proc.stderr
+    too_long = "y" * (MAX_LABEL_LENGTH + 1)
+    proc = auv_ppc(["runs", "rename", run_id, too_long, "--data-dir", str(data)], cli_env, tmp_path)
+    assert proc.returncode == 2 and f"a label is at most {MAX_LABEL_LENGTH} characters" in proc.stderr
+    helped = auv_ppc(["runs", "rename", "--help"], cli_env, tmp_path).stdout
+    assert f"at most {MAX_LABEL_LENGTH} characters" in " ".join(helped.split())
+    proc = auv_ppc(["runs", "rename", run_id, "", "--data-dir", str(data)], cli_env, tmp_path)
+    assert proc.returncode == 0 and f"run {run_id} has no label now" in proc.stderr
+    shown = json.loads(auv_ppc(["runs", "show", run_id, "--data-dir", str(data)], cli_env, tmp_path).stdout)
+    assert shown["label"] is None
 
 
 def test_runs_on_a_directory_without_a_database_says_so(cli_env, tmp_path):
