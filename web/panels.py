@@ -15,6 +15,7 @@ from typing import Any
 
 import viser
 
+from server.model import MAX_LABEL_LENGTH
 from sim_core.presets import preset_names
 from web import controls, wording
 from web.controls import GainSlider
@@ -356,6 +357,8 @@ class PlotTabs:
     run_id_in: viser.GuiTextHandle
     open_btn: viser.GuiButtonHandle
     delete_btn: viser.GuiButtonHandle
+    label_in: viser.GuiTextHandle
+    rename_btn: viser.GuiButtonHandle
     timeline: viser.GuiSliderHandle[float]
     play_btn: viser.GuiButtonHandle
     history_md: viser.GuiMarkdownHandle
@@ -379,7 +382,10 @@ def build_plot_tabs(gui: viser.GuiApi, demo: bool) -> PlotTabs:
         history_filter = gui.add_text(
             "Filter",
             "",
-            hint="words each listed run must hold: scenario, law, status, end cause, id ('case 1 diverged')",
+            hint=(
+                "words each listed run must hold: label, scenario, law, status, end cause, id "
+                "('case 1 diverged')"
+            ),
         )
         history = gui.add_dropdown("Past run", ("(press Refresh)",))
         refresh_btn = gui.add_button("Refresh", icon=viser.Icon.REFRESH)
@@ -392,6 +398,16 @@ def build_plot_tabs(gui: viser.GuiApi, demo: bool) -> PlotTabs:
             icon=viser.Icon.TRASH,
             color="red",
             hint="delete the ended run in the Run id box, with its recorded series (a run this tab started)",
+        )
+        label_in = gui.add_text(
+            "Label",
+            "",
+            hint=f"a name of your own for the run in the Run id box (at most {MAX_LABEL_LENGTH} characters)",
+        )
+        rename_btn = gui.add_button(
+            "Rename",
+            icon=viser.Icon.PENCIL,
+            hint="give the run in the Run id box the Label above (a run this tab started); no words clear it",
         )
         timeline = gui.add_slider(
             "Timeline (s)", min=0.0, max=1.0, step=0.01, initial_value=0.0, visible=False
@@ -419,6 +435,8 @@ def build_plot_tabs(gui: viser.GuiApi, demo: bool) -> PlotTabs:
         run_id_in=run_id_in,
         open_btn=open_btn,
         delete_btn=delete_btn,
+        label_in=label_in,
+        rename_btn=rename_btn,
         timeline=timeline,
         play_btn=play_btn,
         history_md=history_md,

@@ -59,6 +59,12 @@ class Runs:
         await self._service.delete(run_id)
         self._tokens.pop(run_id, None)
 
+    async def rename(self, run_id: str, label: str) -> RunView:
+        """Label a run this tab started (or its user's), live or ended; NotFound, Forbidden
+        or InvalidInput (too long) as the service raises them."""
+        await self._service.authorize(run_id, self._tokens.get(run_id), client=self._client)
+        return await self._service.rename(run_id, label)
+
     async def subscribe(self, run_id: str) -> Subscription:
         return await self._service.subscribe(run_id)
 

@@ -150,15 +150,16 @@ def midrun_changes(events: Sequence[dict[str, Any]]) -> str:
 
 
 def run_label(run: RunView) -> str:
-    """One line for a run in the history list: when (UTC), scenario, law, outcome, the gains
-    changed mid-run, id."""
+    """One line for a run in the history list: its label (a rename's, in quotes), when
+    (UTC), scenario, law, outcome, the gains changed mid-run, id."""
     when = run.created.strftime("%m-%d %H:%M:%S")
     law = LAW_NAMES.get(run.law, "?")
     t = run.progress.t
     at = f" at {t:.1f} s" if math.isfinite(t) else ""
     changed = midrun_changes([e.model_dump(mode="json") for e in run.events])
     changed = f" · {changed}" if changed else ""
-    return f"{when} · {scenario_label(run.scenario)} · {law} · {run.status}{at}{changed} · {run.id}"
+    named = f"“{run.label}” · " if run.label else ""
+    return f"{named}{when} · {scenario_label(run.scenario)} · {law} · {run.status}{at}{changed} · {run.id}"
 
 
 def event_line(event: dict[str, Any]) -> str:

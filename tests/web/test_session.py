@@ -158,6 +158,55 @@ def test_history_filters_its_runs_and_deletes_the_tabs_own_ended_run_only(tmp_pa
     _with_tab(tmp_path, body)
 
 
+def test_history_renames_the_tabs_own_run_and_its_label_is_listed_and_filtered(tmp_path):
+    # issue 22 item 12: History had no Rename (a label of the person's own)
+    async def body(service: RunService, session: Session) -> None:
+        tabs, history = session.tabs, session.history
+        short = with_overrides(load_preset("demo-circle"), {"duration": 3.0})
+        mine = await session.play_scenario(short, "mine")
+        await _until(lambda: session.live.all_final, 120, "the tab's run to end")
+        other = await service.create(short, RunOptions(speed="max"))
+        while (await service.get(other.id)).status.live:
+            await asyncio.sleep(0.05)
+        await history.refresh()
+        picked = next(k for k, r in history._listed.items() if r.id == mine[0].id)
+        tabs.history.value = picked  # its id into the Run id box
+        assert tabs.run_id_in.value == mine[0].id and tabs.label_in.value == ""
+        tabs.label_in.value = "  slow\nturn   A "
+        await history.rename()
+        assert tabs.history_md.content.startswith(f"Run `{mine[0].id}` is now “slow turn A”.")
+        assert (await service.get(mine[0].id)).label == "slow turn A"
+        assert tabs.label_in.value == "slow turn A"
+        listed = next(k for k, r in history._listed.items() if r.id == mine[0].id)
+        assert listed.startswith("“slow turn A” · ")
+        tabs.history_filter.value = "TURN a"  # its callback refreshes the list
+        await history.refresh()
+        assert [r.id for r in history._listed.values()] == [mine[0].id]
+        # picking it again puts its label in the box, to be edited
+        tabs.label_in.value = ""
+        assert tabs.history.value == listed
+        history.chosen()  # (the dropdown's callback: its value is the one it holds already)
+        assert tabs.label_in.value == "slow turn A"
+        # another client's run: refused in words, its label unchanged
+        tabs.run_id_in.value, tabs.label_in.value = other.id, "not mine"
+        await history.rename()
+        assert "was not started in this tab, so it cannot rename it" in tabs.history_md.content
+        assert (await service.get(other.id)).label is None
+        # too long: said, nothing stored
+        tabs.run_id_in.value, tabs.label_in.value = mine[0].id, "x" * 81
+        await history.rename()
+        assert tabs.history_md.content == "Not renamed: a label is at most 80 characters; this one has 81."
+        assert (await service.get(mine[0].id)).label == "slow turn A"
+        # an empty label clears it
+        tabs.label_in.value = " "
+        await history.rename()
+        assert tabs.history_md.content.startswith(f"Run `{mine[0].id}` has no label now.")
+        assert (await service.get(mine[0].id)).label is None
+        assert "(no run matches the filter)" in tabs.history.options
+
+    _with_tab(tmp_path, body)
+
+
 def test_an_out_of_range_entry_is_refused_and_the_input_keeps_its_value(tmp_path):
     async def body(service: RunService, session: Session) -> None:
         duration = session.scenario_in.duration
