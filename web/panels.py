@@ -393,12 +393,6 @@ def build_plot_tabs(gui: viser.GuiApi, demo: bool) -> PlotTabs:
         open_btn = gui.add_button(
             "Open", icon=viser.Icon.PLAYER_TRACK_NEXT, hint="watch it live, or replay it if it has ended"
         )
-        delete_btn = gui.add_button(
-            "Delete",
-            icon=viser.Icon.TRASH,
-            color="red",
-            hint="delete the ended run in the Run id box, with its recorded series (a run this tab started)",
-        )
         label_in = gui.add_text(
             "Label",
             "",
@@ -408,6 +402,12 @@ def build_plot_tabs(gui: viser.GuiApi, demo: bool) -> PlotTabs:
             "Rename",
             icon=viser.Icon.PENCIL,
             hint="give the run in the Run id box the Label above (a run this tab started); no words clear it",
+        )
+        delete_btn = gui.add_button(
+            "Delete",
+            icon=viser.Icon.TRASH,
+            color="red",
+            hint="delete the ended run in the Run id box, with its recorded series (a run this tab started)",
         )
         timeline = gui.add_slider(
             "Timeline (s)", min=0.0, max=1.0, step=0.01, initial_value=0.0, visible=False

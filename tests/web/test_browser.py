@@ -746,3 +746,62 @@ def test_a_refused_initial_state_starts_no_run(page, server):
     shot(page, "web-refused-start.png")
     assert server.http.get("/api/runs").json()["count"] == stored  # nothing started
     assert page.get_by_role("button", name="Run").first.is_enabled()
+
+
+def test_history_says_a_mid_run_change_and_renames_filters_and_deletes_the_tabs_own_run(page, server):
+    # issue 22 items 5 and 12: a run changed mid-run read "paper (32) · finished" in History;
+    # History had no Delete, Rename (a label of one's own) or Filter
+    page.set_viewport_size({"width": 1280, "height": 800})
+    other = server.http.post(
+        "/api/runs", json={"preset": "demo-circle", "speed": 1, "overrides": {"duration": 20}}
+    )
+    other = other.json()["id"]
+    wait_for(
+        lambda: server.http.get(f"/api/runs/{other}").json()["status"] == "running", 60, 0.1, "it to run"
+    )
+    assert server.http.post(f"/api/runs/{other}/gains", json={"K2": 1200}).status_code == 200
+    assert server.http.post(f"/api/runs/{other}/speed", json={"speed": "max"}).status_code == 200
+    # the tab's own run, short and fast
+    open_folder(page, "Scenario details")
+    enter(page, page.get_by_label("Duration (s)"), "3")
+    choose(page, "Speed", "10x")
+    press(page, page.get_by_role("button", name="Run").first, "Run")
+    mine = wait_for(
+        lambda: newest(server).get("id") not in (None, other) and newest(server)["id"], 30, 0.2, "a run"
+    )
+    for rid in (other, mine):
+        wait_for(
+            lambda rid=rid: server.http.get(f"/api/runs/{rid}").json()["status"] == "finished",
+            60,
+            0.2,
+            "its end",
+        )
+    open_folder(page, "History")
+    options = wait_for(lambda: _history_options(page, other), 20, 0.3, "the changed run in the history")
+    changed = next(o for o in options if other in o)
+    assert re.search(r"changed mid-run: K2 = 1200 at \d+\.\d s", changed), changed
+    # Rename: the Label becomes the run's, leads its line, and the Filter finds it by it
+    choose(page, "Past run", next(o for o in options if mine in o))
+    wait_for(lambda: text_input(page, "Run id").input_value() == mine, 10, 0.1, "the run id")
+    enter(page, text_input(page, re.compile(r"^Label$")), "slow turn A")
+    press(page, page.get_by_role("button", name="Rename"), "Rename")
+    page.get_by_text(f"Run {mine} is now “slow turn A”.").wait_for()
+    assert server.http.get(f"/api/runs/{mine}").json()["label"] == "slow turn A"
+    enter(page, text_input(page, re.compile(r"^Filter$")), "TURN a")
+    page.get_by_text(re.compile(r"1 of the newest \d+ match the filter")).wait_for()
+    page.get_by_label("Past run", exact=True).click()
+    listed = page.get_by_role("option").all_inner_texts()
+    page.keyboard.press("Escape")
+    assert len(listed) == 1 and listed[0].startswith("“slow turn A” · ") and mine in listed[0], listed
+    close_notifications(page)
+    shot(page, "web-history-rename.png")
+    # Delete: another client's run is refused in words and kept; the tab's own is deleted
+    enter(page, text_input(page, "Run id"), other)
+    press(page, page.get_by_role("button", name="Delete"), "Delete")
+    page.get_by_text(f"Run {other} was not started in this tab, so it cannot delete it").wait_for()
+    assert server.http.get(f"/api/runs/{other}").status_code == 200
+    enter(page, text_input(page, "Run id"), mine)
+    press(page, page.get_by_role("button", name="Delete"), "Delete")
+    page.get_by_text(f"Deleted run {mine}.").wait_for()
+    assert server.http.get(f"/api/runs/{mine}").status_code == 404
+    assert page.get_by_label("Past run", exact=True).input_value() == "(no run matches the filter)"
