@@ -11,9 +11,10 @@ REST routes call), never the ``studies`` package directly. What the tab shows:
   95 % (Wilson) interval in words.
 * **The outcome:** two axes, a heat map; one axis, a scatter of a chosen KPI against it
   (``web.study_maps``).
-* **Replay:** viser's plots and images report no clicks, so a sample is chosen by its index
-  ("Replay sample", shown in the map's caption and the results table) and "Replay in 3D"
-  plays it as the tab's live run (the session's play-scenario callback).
+* **Replay:** viser's plots and images report no clicks, so a cell of the map is picked from
+  the list under it ("Cell to replay": each cell by its axis values, with its value), which
+  puts the cell's worst sample in "Replay sample" (a sample may be entered by its index too),
+  and "Replay in 3D" plays it as the tab's live run (the session's play-scenario callback).
 * **Tune:** one gain with a range (log-uniform optional), an objective and a trial count;
   a uPlot curve of each trial's objective and the best so far; "Run with these gains" plays
   the best as a live run.
@@ -54,8 +55,8 @@ from studies.spec import Study
 from studies.tune import TuneSpec
 from web import study_maps, study_words
 from web.studies import Studies
-from web.study_panel import StudiesPanel
-from web.writes import set_value
+from web.study_panel import NO_CELL, StudiesPanel
+from web.writes import OwnWrites, set_value
 
 log = logging.getLogger("auv_ppc.web")
 
@@ -91,10 +92,13 @@ class StudiesTab(StudiesPanel):
         self.best_params: dict[str, float] | None = None
         self._last_draw = 0.0
         self._tasks: set[asyncio.Task[None]] = set()
+        self._cells: dict[str, study_maps.Cell] = {}  # the cell list's lines -> their cells
+        self._own = OwnWrites()  # the tab's own writes to the cell list (its lines redrawn)
         super().__init__(gui, container)
         self.run_btn.on_click(lambda _: self._spawn(self._run_study()))
         self.cancel_btn.on_click(lambda _: self._spawn(self._cancel(self.study_id)))
         self.colour_by.on_update(lambda _: self._spawn(self._draw_async(force=True)))
+        self.cell_pick.on_update(lambda _: self._cell_picked())
         self.replay_btn.on_click(lambda _: self._spawn(self._replay(int(self.replay_k.value))))
         self.tune_btn.on_click(lambda _: self._spawn(self._run_tune()))
         self.tune_cancel_btn.on_click(lambda _: self._spawn(self._cancel(self.tune_id, "tune")))
@@ -149,6 +153,7 @@ class StudiesTab(StudiesPanel):
             return
         self.study, self.study_id = study, created.id
         self.samples = {}
+        self._list_cells(())
         self.cancel_btn.disabled = False
         self.run_btn.disabled = True
         self.replay_btn.disabled = True
@@ -224,6 +229,24 @@ class StudiesTab(StudiesPanel):
             self.scatter.visible = True
             self.map_img.visible = False
         self.map_md.content = shown.caption
+        self._list_cells(shown.cells)
+
+    def _list_cells(self, cells: tuple[study_maps.Cell, ...]) -> None:
+        """The cell list's lines for the map as drawn; the cell picked stays picked (its
+        line changes as its samples arrive), and nothing of the tab's own is a pick."""
+        was = self._cells.get(self.cell_pick.value)
+        self._cells = {c.line: c for c in cells}
+        with self._own.held():
+            self.cell_pick.options = (NO_CELL, *self._cells)
+            same = next((c.line for c in cells if was is not None and c.place == was.place), None)
+            if same is not None:
+                set_value(self.cell_pick, same)
+
+    def _cell_picked(self) -> None:
+        """A cell picked by the person: its sample into Replay sample."""
+        cell = self._cells.get(self.cell_pick.value)
+        if cell is not None and not self._own.active:
+            set_value(self.replay_k, cell.sample)
 
     async def _replay(self, index: int) -> None:
         if self.studies is None or self.study_id is None:

@@ -230,15 +230,79 @@ def curve_series() -> tuple[uplot.Series, ...]:
     )
 
 
+#: the KPIs whose lowest value is the worst (of the others, the highest is)
+WORST_IS_LOW = frozenset({"held", "min_funnel_margin", "t_end"})
+
+
+@dataclass(frozen=True)
+class Cell:
+    """A cell of the map, to be replayed: where it is (``place``: each axis's value, or its
+    range for a drawn axis), its line in the list under the map (``line``: the place, the
+    value in it, the sample), and the sample a replay plays (the worst of the cell's)."""
+
+    place: str
+    line: str
+    sample: int
+
+
+def kpi_of(kpis: dict[str, Any], by: str) -> float:
+    """A sample's value of ``by``: 1 or 0 for held, else the KPI (NaN where it has none)."""
+    return float(bool(kpis.get("held"))) if by == "held" else number(kpis.get(by))
+
+
+def _where(path: str, edges: np.ndarray, i: int, grid: bool) -> str:
+    """A cell's place on one axis: a grid's value, a drawn axis's range."""
+    if grid:
+        return f"{path} = {(edges[i] + edges[i + 1]) / 2:.3g}"
+    return f"{path} {edges[i]:.3g} to {edges[i + 1]:.3g}"
+
+
+def cells(
+    study: Study, samples: dict[int, tuple[dict[str, Any], dict[str, Any]]], by: str
+) -> tuple[Cell, ...]:
+    """The map's cells with a sample (of its first two axes), as the map reads: its top row
+    first, each row left to right. A cell's sample is its worst by ``by`` (a held sample
+    only where none failed), its value the mean the map shows."""
+    axes = list(study.axes)[:2]
+    if not axes:
+        return ()
+    edges = [axis_edges(study.axes[p]) for p in axes]
+    grid = [isinstance(study.axes[p], GridAxis) for p in axes]
+    members: dict[tuple[int, ...], list[int]] = {}
+    for k in sorted(samples):
+        coords = [number(samples[k][0].get(p)) for p in axes]
+        if all(math.isfinite(c) for c in coords):
+            key = tuple(cell_index(e, c) for e, c in zip(edges, coords))
+            members.setdefault(key, []).append(k)
+    worst = min if by in WORST_IS_LOW else max
+    out = []
+    for key in sorted(members, key=lambda c: (-c[1] if len(c) > 1 else 0, c[0])):
+        ks = members[key]
+        values = {k: kpi_of(samples[k][1], by) for k in ks}
+        finite = [k for k in ks if math.isfinite(values[k])]
+        pick = worst(finite, key=lambda k: values[k]) if finite else ks[0]
+        place = ", ".join(_where(p, edges[n], key[n], grid[n]) for n, p in enumerate(axes))
+        if by == "held":
+            held = sum(1 for k in ks if values[k] == 1.0)
+            value = ("held" if held else "not held") if len(ks) == 1 else f"held {held} of {len(ks)}"
+        else:
+            value = f"{np.mean([values[k] for k in finite]):.2g}" if finite else "no value"
+        which = f"sample {pick}" + (f", the worst of {len(ks)}" if len(ks) > 1 else "")
+        out.append(Cell(place, f"{place}: {value} ({which})", pick))
+    return tuple(out)
+
+
 @dataclass(frozen=True)
 class Outcome:
     """What the Studies tab shows of a study's samples so far: a heat map (``image``, two
-    axes) or a scatter (``scatter``, uPlot data, under ``title``; one axis), and a caption."""
+    axes) or a scatter (``scatter``, uPlot data, under ``title``; one axis), a caption, and
+    its cells to replay (``cells``)."""
 
     caption: str
     image: np.ndarray | None = None
     scatter: tuple[np.ndarray, ...] | None = None
     title: str = ""
+    cells: tuple[Cell, ...] = ()
 
 
 def outcome(
@@ -266,13 +330,19 @@ def outcome(
         caption = (
             f"Heat map of **{KPI_WORDS.get(by, by)}**, the mean of each cell's samples ({scale}; "
             f"grey: no sample): **{axes[0]}** left to right, **{axes[1]}** bottom to top. Samples "
-            f"0 to {study.n_samples - 1}: the last axis fastest; enter one under Replay sample."
+            f"0 to {study.n_samples - 1}: the last axis fastest. To replay a cell, pick it under "
+            "Cell to replay (or enter a sample), then press Replay in 3D."
         )
-        return Outcome(caption, image=img, title=KPI_WORDS.get(by, by))
+        return Outcome(caption, image=img, title=KPI_WORDS.get(by, by), cells=cells(study, samples, by))
     if len(axes) == 1:
         y = held.astype(float) if by == "held" else value
         caption = f"Each point a sample: green held, red not held. Samples 0 to {study.n_samples - 1}."
-        return Outcome(caption, scatter=scatter_data(coords[0], y, held), title=f"{by} against {axes[0]}")
+        return Outcome(
+            caption,
+            scatter=scatter_data(coords[0], y, held),
+            title=f"{by} against {axes[0]}",
+            cells=cells(study, samples, by),
+        )
     return None
 
 

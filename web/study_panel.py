@@ -2,7 +2,7 @@
 
 ``StudiesPanel`` builds the tab as viser's examples build a panel: a note for demo mode, a
 Study folder (preset, duration, one or two axes, draws, seed, Run and Cancel, progress, the
-outcome map or scatter, Replay) and a Tune folder (gain, range, objective, trials, Tune and
+outcome map or scatter, its cells to pick, Replay) and a Tune folder (gain, range, objective, trials, Tune and
 Cancel, progress, the best-so-far curve, Run with these gains). Its inputs react to each
 other only (an axis or gain chosen puts its default range in; the sample count follows the
 inputs) and are read as the Study or TuneSpec they describe (``web.study_inputs``).
@@ -25,6 +25,9 @@ from web import study_inputs, study_maps
 from web.study_inputs import AXES, GRID, NO_AXIS, OBJECTIVES, TUNE_GAINS, UNIFORM
 from web.study_maps import COLOUR_BY
 from web.writes import set_value
+
+#: the cell list's first line: no cell picked (the list has no cells before a study's samples)
+NO_CELL = "(pick a cell of the map)"
 
 
 class StudiesPanel:
@@ -82,6 +85,12 @@ class StudiesPanel:
         self.map_img = gui.add_image(np.full((8, 8, 3), 255, dtype=np.uint8), label="Outcome", visible=False)
         self.scatter = self._add_plot(study_maps.scatter_series(), "KPI against the axis", 1.6, visible=False)
         self.map_md = gui.add_markdown("")
+        # viser's images report no clicks: a cell of the map is picked from this list instead
+        self.cell_pick = gui.add_dropdown(
+            "Cell to replay",
+            (NO_CELL,),
+            hint="a cell of the map: its sample (the worst of the cell's) goes to Replay sample",
+        )
         self.replay_k = gui.add_number("Replay sample", 0, min=0, max=100_000, step=1)
         self.replay_btn = gui.add_button(
             "Replay in 3D",

@@ -15,7 +15,7 @@ import viser
 from server.studies import StudyService
 from sim_core.scenario import Scenario
 from tests.server.conftest import test_settings, wait_for
-from web import studies_tab, study_maps
+from web import studies_tab, study_inputs, study_maps
 from web.study_inputs import GRID, NO_AXIS, UNIFORM
 from web.study_maps import (
     HELD_RGB,
@@ -25,6 +25,7 @@ from web.study_maps import (
     heat_map,
     scatter_data,
 )
+from web.study_panel import NO_CELL
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -86,6 +87,46 @@ def test_scatter_data_sorts_by_the_axis_and_splits_held_from_not():
     np.testing.assert_array_equal(other_y, [1.0, np.nan, np.nan])
 
 
+def test_the_cells_to_replay_read_as_the_map_and_each_plays_its_worst_sample():
+    # issue 22 item 13: a click on a cell replays its sample (viser's images take no clicks:
+    # the cells are listed under the map)
+    study = study_inputs.study_spec(
+        "demo-sinusoid",
+        3.0,
+        [("disturbance.speed", GRID, (0.0, 0.2), 2), ("vehicle.mass_scale.0", GRID, (0.8, 1.2), 2)],
+        2,
+        0,
+    )
+    assert study.n_samples == 8  # 2 x 2 points, 2 draws each
+    at = {(0.0, 0.8): (0, 1), (0.0, 1.2): (2, 3), (0.2, 0.8): (4, 5), (0.2, 1.2): (6, 7)}
+    margins = [0.3, 0.1, 0.2, 0.25, -0.1, 0.4, 0.5, 0.6]
+    samples = {
+        k: (
+            {"disturbance.speed": x, "vehicle.mass_scale.0": y},
+            {"held": margins[k] > 0, "min_funnel_margin": margins[k]},
+        )
+        for (x, y), ks in at.items()
+        for k in ks
+    }
+    cells = study_maps.cells(study, samples, "min_funnel_margin")
+    # the map's top row (mass 1.2) first, each row left to right; the lowest margin of each
+    assert [c.line for c in cells] == [
+        "disturbance.speed = 0, vehicle.mass_scale.0 = 1.2: 0.23 (sample 2, the worst of 2)",
+        "disturbance.speed = 0.2, vehicle.mass_scale.0 = 1.2: 0.55 (sample 6, the worst of 2)",
+        "disturbance.speed = 0, vehicle.mass_scale.0 = 0.8: 0.2 (sample 1, the worst of 2)",
+        "disturbance.speed = 0.2, vehicle.mass_scale.0 = 0.8: 0.15 (sample 4, the worst of 2)",
+    ]
+    held = study_maps.cells(study, samples, "held")
+    assert (
+        held[3].line
+        == "disturbance.speed = 0.2, vehicle.mass_scale.0 = 0.8: held 1 of 2 (sample 4, the worst of 2)"
+    )
+    # a KPI whose highest is the worst: the cell plays its highest
+    iae = {k: (v, {"iae_norm": float(k)}) for k, (v, _) in samples.items()}
+    assert [c.sample for c in study_maps.cells(study, iae, "iae_norm")] == [3, 7, 1, 5]
+    assert study_maps.outcome(study, samples, "held").cells == held
+
+
 # --- the tab on a real service ----------------------------------------------------------------
 
 
@@ -141,6 +182,23 @@ def test_the_tab_runs_a_two_axis_study_maps_it_and_replays_a_sample(tab, loop):
     [(sc, label)] = tab.played
     assert sc.disturbance.speed == 0.2 and sc.vehicle.mass_scale[0] == 1.2 and sc.duration == 3.0
     assert "sample 3" in label
+    # issue 22 item 13: a cell of the map picked from the list under it replays its sample
+    # (the map of all four is drawn after Done is said, off the loop)
+    lines = wait_for(lambda: len(tab.cell_pick.options) == 5 and tab.cell_pick.options, 30, 0.05, "4 cells")
+    assert lines[0] == NO_CELL
+    assert tab.cell_pick.value == NO_CELL and tab.replay_k.value == 0  # the list's own writes pick nothing
+    top_left = next(o for o in lines if o.startswith("disturbance.speed = 0, vehicle.mass_scale.0 = 1.2: "))
+    assert top_left.endswith("(sample 1)")
+    tab.cell_pick.value = top_left
+    assert tab.replay_k.value == 1
+    on(loop, tab._replay(int(tab.replay_k.value)))
+    sc, label = tab.played[-1]
+    assert sc.disturbance.speed == 0.0 and sc.vehicle.mass_scale[0] == 1.2 and "sample 1" in label
+    # redrawn (another KPI): the cell stays picked under its new line
+    tab.colour_by.value = "min_funnel_margin"
+    wait_for(lambda: tab.cell_pick.value != top_left, 30, 0.05, "the list redrawn")
+    assert tab.cell_pick.value.startswith("disturbance.speed = 0, vehicle.mass_scale.0 = 1.2: ")
+    assert tab.replay_k.value == 1
 
 
 def test_a_one_axis_monte_carlo_study_is_a_scatter_of_the_chosen_kpi(tab, loop):
