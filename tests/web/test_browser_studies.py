@@ -1,21 +1,25 @@
 """The Studies tab in a real browser (Playwright + /usr/bin/chromium, 1280x800), against a
-real server: a tiny study started from the tab runs to done and says its fraction held."""
+real server: a tiny study started from the tab runs to done and says its fraction held, and a
+cell of its map picked from the list under it replays its sample as the tab's run."""
 
 from __future__ import annotations
 
+import re
 import shutil
 from pathlib import Path
 
 import pytest
 
+from tests.server.conftest import wait_for
 from tests.web.test_browser import (  # noqa: F401 - fixtures
     browser_context,
     close_notifications,
+    newest,
     open_page,
     server,
     shot,
 )
-from tests.web.wire import enter, press
+from tests.web.wire import await_sent, enter, mark, press
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(240)]
 
@@ -67,5 +71,29 @@ def test_a_tiny_study_from_the_tab_runs_to_done_and_says_its_fraction_held(brows
         assert page.get_by_text("Heat map of fraction of samples held").count() >= 1
         assert page.get_by_text("Outcome", exact=True).count() == 0
         assert box["width"] > 1.1 * box["height"]
+        # issue 22 item 13: a cell of the map replays its sample; viser's image takes no
+        # clicks, so the cell is picked from the list under it. Sample 1 is the top left cell
+        # (speed 0, mass 1.3: the default ranges' ends; the last axis fastest)
+        cell_list = page.get_by_label("Cell to replay", exact=True)
+        cell_list.scroll_into_view_if_needed()
+        since = mark(page)
+        cell_list.click()
+        options = page.get_by_role("option").all_inner_texts()
+        assert len(options) == 5, options  # 4 cells, and none picked
+        top_left = options[1]
+        assert top_left.startswith("disturbance.speed = 0, vehicle.mass_scale.0 = 1.3: "), options
+        assert top_left.endswith("(sample 1)"), top_left
+        page.get_by_role("option", name=top_left, exact=True).click()
+        await_sent(page, since, top_left, "Cell to replay")
+        replay_k = page.get_by_label("Replay sample", exact=True)
+        wait_for(lambda: replay_k.input_value() == "1", 10, 0.1, "the cell's sample in Replay sample")
+        page.locator("img").last.scroll_into_view_if_needed()
+        keep(shot(page, "studies-map-replay.png"), "studies-map-replay.png")
+        press(page, page.get_by_role("button", name="Replay in 3D"), "Replay in 3D")
+        study_id = done[0]["id"]
+        page.get_by_text(re.compile(f"study {study_id} sample 1")).first.wait_for()
+        run = wait_for(lambda: newest(server).get("scenario"), 30, 0.2, "the replayed run")
+        assert run["disturbance"]["speed"] == 0.0 and run["vehicle"]["mass_scale"][0] == 1.3
+        assert run["duration"] == 3.0
     finally:
         page.close()
