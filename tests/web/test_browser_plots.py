@@ -110,8 +110,14 @@ def panel_image(plot) -> np.ndarray | None:
 
     try:
         plot.scroll_into_view_if_needed(timeout=5_000)
-        png = plot.screenshot(timeout=5_000)
+        box = plot.bounding_box(timeout=5_000)
+        # the page's pixels in the panel's box (an element's own screenshot also waits for
+        # the panel to hold still, which one redrawn as rows arrive seldom does); a frame of
+        # the page with its software-GL scene took over 5 s on a loaded 2-core machine
+        png = None if box is None else plot.page.screenshot(clip=box, timeout=60_000)
     except Error:
+        return None
+    if png is None:
         return None
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=int)
 
@@ -125,7 +131,7 @@ def vertical_line_columns(img: np.ndarray, rgb: tuple[int, int, int], min_height
 
 def picture(plot) -> np.ndarray:
     """A panel as an RGB array, polled until a screenshot of it succeeds."""
-    return wait_for(lambda: [im] if (im := panel_image(plot)) is not None else None, 20, 0.3, "a picture")[0]
+    return wait_for(lambda: [im] if (im := panel_image(plot)) is not None else None, 120, 0.3, "a picture")[0]
 
 
 def marker_columns(plot) -> list[int] | None:
@@ -164,7 +170,7 @@ def test_a_gain_change_draws_a_marker(expert, server):
     nudge_k2(page)
     times = wait_for(lambda: gain_events(server, run_id), 30, 0.2, "the gain change to reach the run")
     # the line appears (the panel is redrawn at the session's rate)
-    cols = wait_for(lambda: marker_columns(u_plot), 20, 0.3, "a marker line in the u panel")
+    cols = wait_for(lambda: marker_columns(u_plot), 120, 0.3, "a marker line in the u panel")
     # pause: the panel holds still to be read
     page.get_by_role("button", name="Pause").first.click()
     page.get_by_role("button", name="Resume").first.wait_for()
@@ -360,7 +366,7 @@ def test_case_1_compared_says_the_paper_law_ended_once_the_comparison_law_runs_o
     assert sim_time(page) < t_end + 55.0  # paused: the end is in the window
     cols = wait_for(
         lambda: (im := panel_image(u_plot)) is not None and vertical_line_columns(im, ENDED_RGB),
-        20,
+        120,
         0.3,
         "the run-ended line in the u panel",
     )
