@@ -9,7 +9,8 @@ One file, ``<data_dir>/runs.sqlite3``:
             of the user who started it, :mod:`server.users`; none for anyone else)
 ``series``  the recorded rows of a run in chunks: (run_id, row_start, n_rows, data), where
             data is little-endian float32, column-major, the columns of ``COLUMNS`` without
-            ``t`` (t is exact: row / record_rate).
+            ``t`` (t is exact: row / record_rate). A chunk stored before a column was added
+            at the end of ``COLUMNS`` (``sway_mismatch``) is shorter: it reads as NaN there.
 
 Thread-safe: each thread gets its own connection (WAL lets readers and one writer at a
 time work side by side; ``busy_timeout`` makes writers wait instead of failing). The run
@@ -220,7 +221,14 @@ def encode_chunk(rows: np.ndarray) -> bytes:
 
 
 def decode_chunk(blob: bytes, n_rows: int) -> np.ndarray:
-    return np.frombuffer(blob, dtype="<f4").reshape(len(SERIES_COLUMNS), n_rows).T
+    """A chunk's rows (n_rows, len(SERIES_COLUMNS)); the columns an older chunk lacks (it
+    was stored before they were added at the end) are NaN."""
+    stored = np.frombuffer(blob, dtype="<f4").reshape(-1, max(n_rows, 1)).T[:n_rows]
+    if stored.shape[1] == len(SERIES_COLUMNS):
+        return stored
+    out = np.full((n_rows, len(SERIES_COLUMNS)), np.nan, dtype="<f4")
+    out[:, : stored.shape[1]] = stored[:, : len(SERIES_COLUMNS)]
+    return out
 
 
 class Storage:
@@ -562,7 +570,8 @@ class Storage:
         for c in self._chunks(run_id, start, stop, data=part):
             a, n = c["row_start"], c["n_rows"]
             lo, hi = max(a, start), min(a + n, stop)
-            if hi > lo:
+            # a chunk stored before the column was added has none of it (NaN)
+            if hi > lo and len(c["data"]) == 4 * n:
                 out[lo - start : hi - start] = np.frombuffer(c["data"], dtype="<f4")[lo - a : hi - a]
         return out
 

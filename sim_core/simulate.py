@@ -65,6 +65,8 @@ COLUMNS = (
     "lambda2",
     "chi2",
     "N2",
+    # added after the others (a reader of the older files finds its columns where they were)
+    "sway_mismatch",
 )
 _AXES = ("e_x", "e_y", "e_psi")
 _UNITS = ("m", "m", "rad")
@@ -99,6 +101,8 @@ _SOURCE = {
     "lambda2": ("y", L.LAMBDA2),
     "chi2": ("y", L.CHI2),
     "N2": ("a", L.A_N2),
+    # X_d2 - v (m/s): the run stops when its magnitude reaches K2 (EndCause.SWAY_MISMATCH)
+    "sway_mismatch": ("a", L.A_XD2_MISMATCH),
 }
 # where each recorded column comes from, as index arrays: Simulation.table copies them in one go
 _Y_DST = np.array([i for i, c in enumerate(COLUMNS) if c != "t" and _SOURCE[c][0] == "y"])
@@ -297,8 +301,8 @@ class Simulation:
     def result(self) -> Result:
         data = self.rows()
         metrics = compute_metrics(data, self.scenario.duration)
-        # the sway mismatch |X_d2 - v| is not a CSV column, but it is what fails first
-        mismatch = np.abs(self.rec_aux[: self.rows_recorded, L.A_XD2_MISMATCH])
+        # the sway mismatch |X_d2 - v|, what fails first in the paper's cases
+        mismatch = np.abs(data["sway_mismatch"])
         mismatch = mismatch[np.isfinite(mismatch)]
         metrics["max_abs_sway_mismatch"] = float(mismatch.max()) if len(mismatch) else None
         return Result(

@@ -19,7 +19,7 @@ from tests.server.conftest import ROOT
 
 HEADER = (
     "t,x,y,psi,u,v,r,x_d,y_d,psi_d,psi_alpha,e_x,e_y,e_psi,ebar_x,elow_x,ebar_y,elow_y,"
-    "ebar_psi,elow_psi,tau_u,tau_r,theta_hat,m11_hat,m22_hat,m33_hat,lambda2,chi2,N2"
+    "ebar_psi,elow_psi,tau_u,tau_r,theta_hat,m11_hat,m22_hat,m33_hat,lambda2,chi2,N2,sway_mismatch"
 )
 
 

@@ -73,6 +73,26 @@ def test_chunk_encoding_is_column_major_float32():
     np.testing.assert_array_equal(decode_chunk(blob, 2), rows)
 
 
+def test_a_chunk_stored_before_sway_mismatch_was_a_column_reads_nan_there(storage):
+    """A database written before ``sway_mismatch`` was added at the end of COLUMNS: its
+    chunks hold one column fewer; they read as they were, with NaN in the new column."""
+    _insert(storage, "old", 1.0, "finished")
+    old_columns = len(SERIES_COLUMNS) - 1
+    rows = np.arange(3 * old_columns, dtype=float).reshape(3, -1)
+    con = storage._con()
+    with con:
+        con.execute(
+            "INSERT INTO series (run_id, row_start, n_rows, data) VALUES (?, 0, 3, ?)",
+            ("old", np.ascontiguousarray(rows.T, dtype="<f4").tobytes()),
+        )
+    got = storage.read_rows("old", 100.0, 0, 3)
+    assert got.shape == (3, len(COLUMNS))
+    np.testing.assert_array_equal(got[:, 1:-1], rows)
+    assert COLUMNS[-1] == "sway_mismatch" and np.isnan(got[:, -1]).all()
+    assert np.isnan(storage.read_column("old", len(COLUMNS) - 1, 100.0, 0, 3)).all()
+    np.testing.assert_array_equal(storage.read_column("old", 1, 100.0, 0, 3), rows[:, 0])
+
+
 def test_history_is_newest_first_and_paginated(storage):
     for i in range(5):
         _insert(storage, f"r{i}", created=100.0 + i)

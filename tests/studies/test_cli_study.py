@@ -90,7 +90,7 @@ def test_show_and_sample_reproduce_a_row_and_so_does_run(ran, env):
     assert report["matches_stored"] is True
     assert repr(report["kpis"]["iae_norm"]) == row["iae_norm"]
     header = (d / "run3.csv").read_text().splitlines()[0]
-    assert header.startswith("t,x,y,psi,") and header.endswith(",chi2,N2")
+    assert header.startswith("t,x,y,psi,") and header.endswith(",chi2,N2,sway_mismatch")
 
     # the same scenario by `auv-ppc run` with the values as --set: the same metrics
     cmd = report["run_command"].split()
