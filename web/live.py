@@ -129,6 +129,7 @@ class Canvas:
     def __init__(self, client: viser.ClientHandle, scene: SceneView, plots: PlotPanel, run: RunPanel):
         self.client, self.scene, self.plots, self.run = client, scene, plots, run
         self.duration = 1.0  # simulated s of the runs shown: the progress bar's 100 %
+        self.gain_start: float | None = None  # K2 at the start of the paper's law's run shown
 
     def prepare(self, sc: Scenario, laws: list[str]) -> None:
         """The scene and plots for runs of ``sc`` by ``laws`` (one, or the compare pair)."""
@@ -136,6 +137,9 @@ class Canvas:
         self.scene.draw_reference(sc)
         self.scene.show_laws(laws)
         self.plots.compare(len(laws) == 2)
+        # the sway mismatch's limit, of the paper's law only (the comparison law has none)
+        self.gain_start = sc.controller.gains.K2 if "ppc" in laws else None
+        self.plots.set_gain_start(self.gain_start)
 
     def clear(self) -> None:
         self.scene.clear_runs()
@@ -164,6 +168,11 @@ class Canvas:
             last = other[-1]
         t = max(t, float(last[COL["t"]]))
         self.scene.reference_at(last)
+        if tracks and tracks[0].law == "ppc" and self.gain_start is not None:
+            # the sideways gauge at the paper's law's vehicle (``rows`` are its rows)
+            mine = rows[-1]
+            k2 = signals.gain_over_time(mine[None, COL["t"]], self.gain_start, tracks[0].events, "K2")
+            self.scene.sway_at(mine, float(k2[0]))
         # a live run's latest event (a pause) may be past its last frame: the plots' "now"
         live = bool(tracks) and not tracks[0].final
         t_now = max([t, *(float(e["t"]) for e in tracks[0].events)]) if live else t

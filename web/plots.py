@@ -89,6 +89,9 @@ def _axes(y_label: str) -> tuple[uplot.Axis, uplot.Axis]:
 #: width / height of a plot; in the plot panel's PANEL_WIDTH_PX this keeps the three funnel
 #: plots, their titles and legends within an 800 px high window
 FUNNEL_ASPECT = 2.6
+#: the sway panel shows (at the top of the Funnels tab) once the paper's law's sway mismatch
+#: |X_d2 - v| has used this share of K2, its limit, and stays until the next run
+SWAY_SHOW_SHARE = 0.5
 SIGNAL_ASPECT = 2.2
 TRACK_ASPECT = 1.4
 
@@ -100,6 +103,7 @@ class Trace:
     col: str
     label: str
     stroke: str
+    plain_label: str | None = None  # demo mode's name for it (None: the same)
 
 
 @dataclass
@@ -112,6 +116,12 @@ class Panel:
     traces: tuple[Trace, ...]
     aspect: float = SIGNAL_ASPECT
     funnel: str | None = None  # "x", "y" or "psi": the bounds of that error are drawn too
+    #: a gain whose value in force, plus and minus, bounds the traces (the sway panel's
+    #: "K2": |X_d2 - v| must stay below it), drawn like a funnel's bounds
+    gain_bound: str | None = None
+    compare: bool = True  # draws the comparison law's traces too when comparing
+    plain_title: str | None = None  # demo mode's title and axis label (None: the same)
+    plain_y_label: str | None = None
     clip: bool = False  # a start-up spike is drawn clipped (and the note says so)
     track: bool = False  # the x-y track: y against x instead of signals against t
     markers: bool = True  # draws the run's events when the panel has them (expert mode)
@@ -225,14 +235,33 @@ def series_of(panel: Panel, layers: Layers) -> tuple[uplot.Series, ...]:
             entry["show"] = False
         return entry
 
+    def own(tr: Trace) -> str:
+        return tr.plain_label if plain and tr.plain_label else tr.label
+
     out = [{"label": "t (s)"}]
-    out += [{**named(tr.label, "ppc", tr.label), "stroke": tr.stroke, "width": width} for tr in panel.traces]
+    out += [{**named(own(tr), "ppc", own(tr)), "stroke": tr.stroke, "width": width} for tr in panel.traces]
     if panel.funnel:
         out += [
             {"label": "upper bound", "stroke": BOUND_STROKE, "dash": (6, 4), "width": 1},
             {"label": "lower bound", "stroke": BOUND_STROKE, "dash": (6, 4), "width": 1},
         ]
-    if layers.comparing:
+    if panel.gain_bound:
+        g = panel.gain_bound
+        out += [
+            {
+                "label": "upper limit" if plain else f"+{g}",
+                "stroke": BOUND_STROKE,
+                "dash": (6, 4),
+                "width": 1,
+            },
+            {
+                "label": "lower limit" if plain else f"-{g}",
+                "stroke": BOUND_STROKE,
+                "dash": (6, 4),
+                "width": 1,
+            },
+        ]
+    if layers.comparing and panel.compare:
         out += [
             {
                 **named(tr.label, "com", f"{tr.label}, {wording.LAW_NAMES['com']}"),
@@ -289,9 +318,12 @@ def panel_data(
     other: np.ndarray | None = None,
     events: Sequence[dict[str, Any]] = (),
     t_now: float | None = None,
+    gain_start: float | None = None,
 ) -> tuple[tuple[np.ndarray, ...], str]:
     """The data of a time panel for ``rows`` (already the window to draw, in time order),
     in the order of :func:`series_of`, and the panel's note (a clipped peak, or "").
+    ``gain_start``: the value at the run's start of the panel's ``gain_bound`` (its
+    ``set_gains`` events in ``events`` change it).
 
     ``other``: the comparison law's rows, drawn at ``rows``' times (the paper's law's
     own values until it has rows: a series of NaN stops the chart); the overlay of
@@ -303,7 +335,10 @@ def panel_data(
     if panel.funnel:
         a = panel.funnel
         cols += [f(rows[:, COL[f"ebar_{a}"]]), f(-rows[:, COL[f"elow_{a}"]])]
-    if layers.comparing:
+    if panel.gain_bound:
+        g = signals.gain_over_time(t, gain_start, events, panel.gain_bound)
+        cols += [g, -g]
+    if layers.comparing and panel.compare:
         has_other = other is not None and len(other) > 0
         cols += [
             signals.aligned(t, other, tr.col) if has_other else mine for tr, mine in zip(panel.traces, live)
@@ -465,6 +500,28 @@ class PlotPanel:
             )
         for key in ("tau", "est"):
             self.panels[key].note = self.notes[key]
+        self.gain_start: float | None = None  # K2 at the run's start (set_gain_start)
+        first_funnel = self.panels["e_x"].order
+        assert first_funnel is not None  # set by its build
+        with funnels:
+            # above e_x; hidden until the sway mismatch nears its limit (show_sway)
+            self._add(
+                Panel(
+                    "sway",
+                    wording.SWAY_TITLE,
+                    wording.SWAY_AXIS,
+                    (Trace("sway_mismatch", "X_d2 - v", LAW_STROKES["ppc"], "sideways mismatch"),),
+                    FUNNEL_ASPECT,
+                    gain_bound="K2",
+                    compare=False,  # the comparison law (51) has no such limit
+                    markers=False,
+                    visible=False,
+                    order=first_funnel - 0.5,
+                    plain_title=wording.SWAY_TITLE_PLAIN,
+                    plain_y_label=wording.SWAY_AXIS_PLAIN,
+                ),
+                container=funnels,
+            )
 
     # --- building ------------------------------------------------------------------------
 
@@ -567,16 +624,19 @@ class PlotPanel:
             cursor = {"drag": {"x": False, "y": False}}
         elif self.layers.markers and panel.markers:
             scales["marker"] = {"auto": False, "range": [0, 1]}
+        plain = not self.layers.markers  # demo mode
+        title = panel.plain_title if plain and panel.plain_title else panel.title
+        y_label = panel.plain_y_label if plain and panel.plain_y_label else panel.y_label
         with panel.container if enter else contextlib.nullcontext():
             panel.handle = self.gui.add_uplot(
                 placeholder(len(series)),
                 series,
-                title=panel.title,
+                title=title,
                 aspect=panel.aspect,
                 scales=scales,
                 axes=({"label": "x (m)"}, {"label": panel.y_label, "size": Y_AXIS_PX})
                 if panel.track
-                else _axes(panel.y_label),
+                else _axes(y_label),
                 cursor=cursor,
                 order=panel.order,
                 visible=panel.visible,
@@ -607,9 +667,31 @@ class PlotPanel:
             self.layers.markers = on
             self._rebuild_all()
 
+    def set_gain_start(self, k2: float | None) -> None:
+        """K2 at the start of the runs shown (the sway panel's limit; their gain changes
+        move it)."""
+        self.gain_start = k2
+
+    @property
+    def sway_shown(self) -> bool:
+        return self.panels["sway"].visible
+
+    def show_sway(self, on: bool) -> None:
+        """The sway panel in the Funnels tab (above e_x), or not."""
+        panel = self.panels["sway"]
+        if panel.visible != on:
+            panel.visible = panel.handle.visible = on
+
+    def _sway_share(self, rows: np.ndarray, events: Sequence[dict[str, Any]]) -> float:
+        """The share of K2 the newest row's sway mismatch uses (NaN if not known)."""
+        last = rows[-1:]
+        k2 = signals.gain_over_time(last[:, COL["t"]], self.gain_start, events, "K2")
+        return wording.sway_share(float(last[0, COL["sway_mismatch"]]), float(k2[0]))
+
     def clear(self) -> None:
         """Empty panels for a new run: nothing has ended in it (nor is compared, yet)."""
         self.frame = None
+        self.show_sway(False)
         for h in self.plots.values():
             h.data = placeholder(len(h.data))
         if self.layers.ended:
@@ -665,6 +747,8 @@ class PlotPanel:
             for panel in self.panels.values():
                 self._build(panel)
         self.frame = Frame(base, other, list(events), tuple(run_ids), final, t_now)
+        if not self.sway_shown and self._sway_share(rows, events) >= SWAY_SHOW_SHARE:
+            self.show_sway(True)
         self._redraw()
 
     def _redraw(self) -> None:
@@ -677,6 +761,8 @@ class PlotPanel:
                 continue
             if key.startswith("pick") and not self.layers.markers:
                 continue  # expert panels: not drawn in demo mode
+            if key == "sway" and not panel.visible:
+                continue
             self._draw(panel, fr.rows if panel.track else r, fr.other, fr.events, fr.t_now)
         now = time.monotonic()
         if self.layers.markers and (
@@ -700,7 +786,7 @@ class PlotPanel:
                 self._build(panel)
             panel.handle.data = data
             return
-        data, note = panel_data(panel, self.layers, rows, other, events, t_now)
+        data, note = panel_data(panel, self.layers, rows, other, events, t_now, self.gain_start)
         panel.handle.data = data
         if panel.note is not None and panel.note.content != note:
             panel.note.content = note

@@ -9,7 +9,11 @@ its edges coloured by margin, and ``.../now/funnel_x``, ``.../now/funnel_y``,
 ``.../now/funnel_psi``, its half-widths written beside it); ``/world/heading/ray/*`` (the
 allowed heading range, two rays from the vehicle); ``/world/alarm/*`` (where a diverged run left
 its funnel: a red ring at the vehicle and the sentence); ``/world/{law}/vehicle`` (a hull
-with a heading line) and ``/world/{law}/trail/*`` for the paper's law (``ppc``) and the
+with a heading line; the paper's law's also carries ``.../vehicle/sway/*``, the sideways
+gauge: a bar across the hull whose ends are K2, filled from its middle by X_d2 - v, the
+sway mismatch, towards the side it points to, coloured as the funnel's edges are by how
+near it is to its end, with ``.../sway/label`` saying the share of K2 used) and
+``/world/{law}/trail/*`` for the paper's law (``ppc``) and the
 comparison law (``com``). Live runs append trail chunks; a replay redraws one trail node.
 Every node of the region is created once and then updated in place.
 """
@@ -43,6 +47,10 @@ REPLAY_TRAIL_POINTS = 4000
 #: the divergence sentence is written in lines of at most this many characters, centred
 #: under the vehicle: one line of 100 ran off the canvas (540 px at 1280x800)
 SENTENCE_CHARS = 34
+SWAY_HALF_M = 2.0  # the sideways gauge: half its length (K2 either way from the hull), m
+SWAY_Z = 0.75  # its height above the hull's axis, m (over the hull, below the fin's tip)
+SWAY_TRACK = (90, 90, 90)
+SWAY_LIMIT = (208, 48, 48)  # the plots' bound colour
 
 
 def wrap_label(text: str, width: int = SENTENCE_CHARS) -> str:
@@ -121,6 +129,9 @@ class SceneView:
         self._drawn = {"ppc": 0, "com": 0}
         self._ahead_span: tuple[int, int] | None = None  # the samples of the path ahead drawn
         self._written: dict[int, dict[str, Any]] = {}  # id(handle) -> prop -> value last written
+        self.plain = True  # demo mode's words on the sideways gauge (the session says which)
+        self._sway: dict[str, Any] = {}  # the sideways gauge's nodes, made at its first draw
+        self._sway_last: tuple[float, float, float] | None = None  # v, X_d2 - v, K2 drawn
 
     def _put(self, handle: Any, **props: Any) -> None:
         """Assign ``props`` to ``handle``, each only if it differs from the value last
@@ -203,6 +214,10 @@ class SceneView:
         # its start); what marked a divergence goes
         self.clear_divergence()
         self.vehicles["com"].visible = False
+        self._sway_last = None
+        gauge = self._sway.get("frame")
+        if gauge is not None:
+            self._put(gauge, visible=False)  # until the next run of the paper's law draws it
 
     @property
     def divergence_marked(self) -> bool:
@@ -215,7 +230,10 @@ class SceneView:
         for mark in (self._alarm.get("ring"), self._alarm.get("sentence")):
             if mark is not None:
                 mark.remove()
+        sway = self._alarm.get("sway")
         self._alarm = {}
+        if sway and self._sway_last is not None:
+            self._draw_sway(*self._sway_last)  # coloured by its share again
 
     def show_laws(self, laws: Sequence[str]) -> None:
         self.vehicles["com"].visible = "com" in laws and len(laws) > 1
@@ -371,13 +389,15 @@ class SceneView:
         position: tuple[float, float, float],
         wxyz: tuple[float, float, float, float] | None = None,
         dimensions: tuple[float, float, float] = (1.0, 1.0, 1.0),
+        nodes: dict[str, Any] | None = None,
     ) -> None:
-        """A box of the region: created once, then moved, resized, turned and recoloured in
-        place (see :meth:`_draw_region`)."""
-        box = self._region.get(key)
+        """A box of the region (or of ``nodes``): created once, then moved, resized, turned
+        and recoloured in place (see :meth:`_draw_region`)."""
+        nodes = self._region if nodes is None else nodes
+        box = nodes.get(key)
         turn = wxyz if wxyz is not None else (1.0, 0.0, 0.0, 0.0)
         if box is None:
-            box = self._region[key] = self.client.scene.add_box(
+            box = nodes[key] = self.client.scene.add_box(
                 name,
                 color=color,
                 dimensions=dimensions,
@@ -397,15 +417,89 @@ class SceneView:
         if wxyz is not None:
             self._put(box, wxyz=wxyz)
 
-    def mark_divergence(self, row: np.ndarray, sentence: str) -> None:
+    def sway_at(self, row: np.ndarray, k2: float) -> None:
+        """The sideways gauge at the paper's law's vehicle for ``row``, K2 being ``k2``."""
+        v, mismatch = float(row[COL["v"]]), float(row[COL["sway_mismatch"]])
+        if math.isfinite(v) and math.isfinite(mismatch):
+            self._draw_sway(v, mismatch, k2)
+
+    def set_plain(self, plain: bool) -> None:
+        """Demo mode's words on the gauge (``plain``) or expert mode's."""
+        self.plain = plain
+        if self._sway_last is not None:
+            self._draw_sway(*self._sway_last)
+
+    @property
+    def sway_label(self) -> str | None:
+        """What the sideways gauge says now (None before its first draw)."""
+        label = self._sway.get("label")
+        return None if label is None else str(self._written[id(label)]["text"])
+
+    def _draw_sway(self, v: float, mismatch: float, k2: float) -> None:
+        """The gauge's bar, fill and label (made once, then resized and recoloured)."""
+        self._sway_last = (v, mismatch, k2)
+        share = wording.sway_share(mismatch, k2)
+        reach = min(1.0, share) if math.isfinite(share) else 0.0
+        side = -1.0 if mismatch < 0 else 1.0
+        half, z = SWAY_HALF_M, SWAY_Z
+        lost = bool(self._alarm.get("sway"))
+        colour = ALARM_RED if lost else geometry.closeness_color(reach)
+        text = wrap_label(wording.sway_text(v, mismatch, k2, self.plain))
+        g, scene = self._sway, self.client.scene
+        if "frame" not in g:
+            g["frame"] = scene.add_frame("/world/ppc/vehicle/sway", show_axes=False)
+            g["track"] = scene.add_box(
+                "/world/ppc/vehicle/sway/track",
+                color=SWAY_TRACK,
+                dimensions=(0.06, 2 * half, 0.03),
+                position=(0.0, 0.0, z),
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+            for k, end in enumerate((half, -half)):
+                g[f"limit{k}"] = scene.add_box(
+                    f"/world/ppc/vehicle/sway/limit/{k}",
+                    color=SWAY_LIMIT,
+                    dimensions=(0.6, 0.12, 0.08),
+                    position=(0.0, end, z),
+                    cast_shadow=False,
+                    receive_shadow=False,
+                )
+        self._put(g["frame"], visible=True)
+        length = _mm10(max(reach * half, 0.02))
+        fill_at = (0.0, side * length / 2, z)
+        self._region_box(
+            "fill", "/world/ppc/vehicle/sway/fill", colour, fill_at, dimensions=(0.3, length, 0.07), nodes=g
+        )
+        at = (-1.9, 0.0, z)  # behind the hull's tail, where the follow camera looks from
+        if "label" not in g:
+            g["label"] = scene.add_label(
+                "/world/ppc/vehicle/sway/label",
+                text,
+                position=at,
+                anchor="top-center",
+                font_screen_scale=LABEL_SCALE,
+            )
+            self._written[id(g["label"])] = {"text": text, "position": at}
+        else:
+            self._put(g["label"], text=text)
+
+    def mark_divergence(self, row: np.ndarray, sentence: str, sway: bool = False) -> None:
         """Where a run left its funnel: the offending bound red, a red ring at the vehicle,
-        and ``sentence`` written beside it."""
+        and ``sentence`` written beside it. ``sway``: it was lost to the sway mismatch
+        (every error inside its funnel): the sideways gauge goes red, not a funnel bound."""
         scene = self.client.scene
         axis, side = geometry.offending_bound(row)
         for h in (self._alarm.pop("ring", None), self._alarm.pop("sentence", None)):
             if h is not None:
                 h.remove()
-        self._alarm["edge"] = "psi" if axis == "psi" else geometry.FUNNEL_EDGES.index((axis, side))
+        if sway:
+            self._alarm["sway"] = True
+            self._alarm.pop("edge", None)
+            if self._sway_last is not None:
+                self._draw_sway(*self._sway_last)
+        else:
+            self._alarm["edge"] = "psi" if axis == "psi" else geometry.FUNNEL_EDGES.index((axis, side))
         self.reference_at(row)
         x, y = float(row[COL["x"]]), float(row[COL["y"]])
         if not (math.isfinite(x) and math.isfinite(y)):

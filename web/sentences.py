@@ -106,8 +106,11 @@ def status_sentence(
 PLAIN_ENDS: dict[EndCause, str] = {
     EndCause.COMPLETED: "{who} kept the vehicle inside every promised bound, all the way to the end.",
     EndCause.FUNNEL_EXIT: "{who} broke its promise{when}: the vehicle left the region it must stay in.",
+    # the vehicle hardly slides (Case 1: v of 0.03 m/s at the end); the sideways speed the
+    # law asks for (X_d2) runs away from it, and the gap reaches K2 (the sideways gauge)
     EndCause.SWAY_MISMATCH: (
-        "{who} lost the vehicle{when}: it began sliding sideways faster than the controller can correct."
+        "{who} lost the vehicle{when}: it asked for a sideways speed the vehicle did not follow, "
+        "a gap larger than it can absorb."
     ),
     EndCause.NON_FINITE: "{who} pushed so hard{when} that the numbers blew up, so the run stopped.",
     EndCause.STEP_UNDERFLOW: "The motion became too violent to follow{when}, so the run stopped.",

@@ -36,7 +36,7 @@ import viser
 from pydantic import ValidationError
 
 from server.exceptions import NotFound
-from server.model import ControlKind, CreatedRun, RunOptions, RunStatus, RunView
+from server.model import ControlKind, CreatedRun, EndCause, RunOptions, RunStatus, RunView
 from server.quotas import owner_of
 from server.service import RunService
 from server.studies import StudyService
@@ -193,6 +193,7 @@ class Session:
     def _set_demo(self, on: bool) -> None:
         """Demo mode on or off (``web.demo_mode``)."""
         self.demo_mode.set(on)
+        self.scene.set_plain(on)
 
     def _set_speed_value(self, label: str) -> None:
         """``label`` into the Speed box, as the tab's own write (``Pacing.show``)."""
@@ -396,7 +397,8 @@ class Session:
         lost = next((i for i, t in enumerate(tracks) if t.status == RunStatus.DIVERGED and len(t.rows)), None)
         if lost is not None:  # the scene shows where and what, as the panel says it
             with self.client.atomic():
-                self.scene.mark_divergence(tracks[lost].rows[-1], end.words[lost])
+                sway = tracks[lost].end_cause == EndCause.SWAY_MISMATCH
+                self.scene.mark_divergence(tracks[lost].rows[-1], end.words[lost], sway=sway)
 
     def _show_results(self, tracks: list[Track]) -> None:
         self.tabs.metrics_md.content, self.tabs.links_md.content = status.results(tracks, self.run_label)

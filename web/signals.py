@@ -51,6 +51,7 @@ UNITS: dict[str, str] = {
     "lambda2": "",
     "chi2": "",
     "N2": "",
+    "sway_mismatch": "m/s",
 }
 
 #: the x-y track (y against x: reference and vehicle), offered beside the columns
@@ -76,6 +77,27 @@ def signal_from_label(label: str) -> str:
     if name not in COL:
         raise KeyError(f"not a recorded column: {label!r}")
     return name
+
+
+def gain_over_time(
+    t: np.ndarray, start: float | None, events: Iterable[dict[str, Any]], name: str
+) -> np.ndarray:
+    """The value of gain ``name`` in force at each of the times ``t``: ``start`` (the
+    scenario's), then each ``set_gains`` event that changed it, from just after its time on
+    (a row at the event's time was recorded before it). NaN throughout when ``start`` is
+    None (not known)."""
+    t = np.asarray(t, dtype=np.float64)
+    out = np.full(len(t), np.nan if start is None else float(start))
+    if start is None:
+        return out
+    changes = []
+    for e in events:
+        at, value = e.get("t"), (e.get("changes") or {}).get(name)
+        if e.get("type") == "set_gains" and isinstance(at, int | float) and isinstance(value, int | float):
+            changes.append((float(at), float(value)))
+    for at, value in sorted(changes, key=lambda c: c[0]):
+        out[t > at] = value
+    return out
 
 
 # --- min/max thinning -------------------------------------------------------------------------

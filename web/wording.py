@@ -192,3 +192,30 @@ def half_width_text(ebar: float, elow: float, unit: str, digits: int = 2) -> str
         return f"? {unit}"
     a, b = f"{ebar:.{digits}f}", f"{elow:.{digits}f}"
     return f"±{a} {unit}" if a == b else f"+{a} / −{b} {unit}"
+
+
+#: the sideways gauge and plot (the sway mismatch X_d2 - v, which must stay below K2 in
+#: size): demo mode's words, and expert mode's with the paper's symbols
+SWAY_TITLE = "X_d2 - v (m/s) within ±K2"
+SWAY_TITLE_PLAIN = "Sideways mismatch (m/s): what the controller can absorb"
+SWAY_AXIS = "X_d2 - v (m/s)"
+SWAY_AXIS_PLAIN = "sideways (m/s)"
+
+
+def sway_share(mismatch: float, k2: float) -> float:
+    """How much of its limit the sway mismatch uses: |X_d2 - v| / K2 (1: the run stops);
+    NaN when either is not a number (or K2 is not above 0)."""
+    if not (math.isfinite(mismatch) and math.isfinite(k2)) or k2 <= 0:
+        return math.nan
+    return abs(mismatch) / k2
+
+
+def sway_text(v: float, mismatch: float, k2: float, plain: bool) -> str:
+    """The sideways gauge's label: demo mode's "Sideways: 99% of what the controller can
+    absorb"; expert mode's "v = 0.034, X_d2 = -49.7 m/s: |X_d2 - v| is 99% of K2 = 50"."""
+    share = sway_share(mismatch, k2)
+    pct = "?" if not math.isfinite(share) else f"{100 * share:.0f}%"
+    if plain:
+        return f"Sideways: {pct} of what the controller can absorb"
+    xd2 = v + mismatch
+    return f"v = {v:.3g}, X_d2 = {xd2:.3g} m/s: |X_d2 - v| is {pct} of K2 = {k2:.4g}"

@@ -247,3 +247,67 @@ def test_a_clipped_panel_past_the_paper_laws_end_is_ranged_by_the_comparison_law
     theirs = data[labels.index("tau_u, comparison (51)")]
     want = signals.aligned(data[0], other, "tau_u")
     assert theirs == pytest.approx(want) and note == ""  # not clipped to the held value
+
+
+def test_the_sway_panel_draws_x_d2_minus_v_within_the_k2_in_force_and_not_the_comparison_law():
+    """Issue 22 item 7: the quantity Paper Case 1 is lost to, X_d2 - v, with its limit ±K2
+    (K2 as the run started, then as its gain changes set it)."""
+    panel = plots.Panel(
+        "sway",
+        "sway",
+        "m/s",
+        (plots.Trace("sway_mismatch", "X_d2 - v", "#000", "sideways mismatch"),),
+        gain_bound="K2",
+        compare=False,
+        markers=False,
+    )
+    live, other = rows_until(10.0), rows_until(10.0, offset=-0.5)
+    events = [{"t": 4.0, "type": "set_gains", "changes": {"K2": 80.0}}, {"t": 6.0, "type": "pause"}]
+    for plain in (False, True):
+        layers = plots.Layers(comparing=True, markers=not plain)
+        labels = [s["label"] for s in plots.series_of(panel, layers)]
+        want = ["sideways mismatch", "upper limit", "lower limit"] if plain else ["X_d2 - v", "+K2", "-K2"]
+        assert labels == ["t (s)", *want]  # no comparison law's trace: it has no such limit
+        data, _ = plots.panel_data(panel, layers, live, other, events, gain_start=50.0)
+        t, mine, hi, lo = data
+        np.testing.assert_array_equal(mine, live[:, COL["sway_mismatch"]])
+        np.testing.assert_array_equal(hi, np.where(t > 4.0, 80.0, 50.0))
+        np.testing.assert_array_equal(lo, -hi)
+
+
+def test_the_sway_panel_shows_above_e_x_once_half_of_k2_is_used_and_goes_with_a_new_run():
+    import viser
+
+    from web import panels, wording
+    from web.app import viser_quiet
+
+    with viser_quiet():
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        p = panels.build_plot_tabs(server.gui, demo=False).plots
+        p.set_expert(True)
+        sway = p.panels["sway"]
+        assert sway.order is not None and p.panels["e_x"].order is not None
+        assert sway.order < p.panels["e_x"].order  # above the funnels
+        assert sway.handle.title == wording.SWAY_TITLE and not sway.handle.visible
+        p.set_gain_start(50.0)
+        rows = rows_until(3.0)
+        rows[:, COL["sway_mismatch"]] = np.linspace(0.0, -24.0, len(rows))
+        p.update(rows)
+        assert not p.sway_shown
+        rows[-1, COL["sway_mismatch"]] = -25.0  # half of K2
+        p.update(rows)
+        assert p.sway_shown and sway.handle.visible
+        assert sway.handle.data[1][-1] == -25.0 and sway.handle.data[2][-1] == 50.0
+        p.update(rows[:10])  # it stays while the run goes on
+        assert p.sway_shown
+        p.set_expert(False)  # demo mode's words
+        assert p.panels["sway"].handle.title == wording.SWAY_TITLE_PLAIN
+        p.clear()
+        assert not p.sway_shown and not p.panels["sway"].handle.visible
+        p.set_gain_start(None)  # the comparison law alone: no limit, never shown
+        p.update(rows)
+        assert not p.sway_shown
+    finally:
+        with viser_quiet():
+            server.stop()

@@ -267,3 +267,16 @@ def test_the_speed_line_after_a_run_says_what_it_played_at_and_what_the_next_sta
         == "Speed: the run played at 9.99x (asked 10x); the next run starts at 2x"
     )
     assert signals.played_text(None, 2.0, "2x") == "Speed: the next run starts at 2x"
+
+
+def test_a_gain_over_time_is_its_start_then_each_change_after_its_time():
+    t = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+    events = [
+        {"t": 3.0, "type": "set_gains", "changes": {"K2": 900.0}},
+        {"t": 1.0, "type": "set_gains", "changes": {"K2": 100.0, "delta": 0.02}},
+        {"t": 2.0, "type": "set_gains", "changes": {"delta": 0.5}},  # not K2
+        {"t": 2.5, "type": "pause"},
+    ]
+    got = signals.gain_over_time(t, 50.0, events, "K2")
+    np.testing.assert_array_equal(got, [50.0, 50.0, 100.0, 100.0, 900.0])
+    assert np.isnan(signals.gain_over_time(t, None, events, "K2")).all()

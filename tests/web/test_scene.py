@@ -245,3 +245,39 @@ def test_the_heading_label_is_below_the_box_apart_from_the_x_and_y_labels():
     assert heading.position[1] < bottom  # under the box (its text hangs down from there)
     assert heading.anchor == "top-center"
     assert y_label.position[1] > box.position[1] + box.dimensions[1] / 2  # above the box
+
+
+def test_the_sideways_gauge_fills_by_the_share_of_k2_used_and_goes_red_when_lost_to_it():
+    """Issue 22 item 7: a run lost to the sway mismatch had nothing in the scene to show it
+    (every error inside its funnel). The gauge across the paper's law's hull: its ends are
+    K2, its fill is X_d2 - v from the middle, towards that side; at the loss it is red, and
+    no funnel bound is."""
+    client = Client()
+    scene = SceneView(client)
+    nodes = client.scene.nodes
+    row = rows_along(3)[-1].copy()
+    row[COL["v"]], row[COL["sway_mismatch"]] = 0.03, -12.5  # X_d2 = -12.47 m/s
+    scene.reference_at(row)
+    scene.sway_at(row, 50.0)
+    fill = nodes["/world/ppc/vehicle/sway/fill"]
+    half = nodes["/world/ppc/vehicle/sway/limit/0"].position[1]
+    assert fill.dimensions[1] == pytest.approx(0.25 * half) and fill.position[1] < 0  # a quarter, to -y
+    assert scene.sway_label == "Sideways: 25% of what the\ncontroller can absorb"  # demo mode's words
+    made = len(client.scene.log)
+    row[COL["sway_mismatch"]] = -49.8
+    scene.sway_at(row, 50.0)
+    assert len(client.scene.log) == made  # resized and recoloured in place, nothing made anew
+    assert fill.dimensions[1] == pytest.approx(0.996 * half, abs=1e-3)
+    scene.set_plain(False)
+    assert scene.sway_label is not None and "|X_d2 - v| is 100% of K2 = 50" in scene.sway_label.replace(
+        "\n", " "
+    )
+    scene.mark_divergence(row, "lost", sway=True)
+    assert tuple(fill.color) == (220, 30, 30)
+    edges = [nodes[f"/world/reference/now/funnel_edge/{k}"].color for k in range(4)]
+    assert all(tuple(c) != (220, 30, 30) for c in edges), edges
+    scene.clear_runs()  # the next run: the gauge hidden until drawn, its colour by share again
+    assert nodes["/world/ppc/vehicle/sway"].visible is False
+    row[COL["sway_mismatch"]] = 0.0
+    scene.sway_at(row, 50.0)
+    assert nodes["/world/ppc/vehicle/sway"].visible is True and tuple(fill.color) != (220, 30, 30)

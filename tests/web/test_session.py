@@ -16,6 +16,8 @@ from sim_core.presets import load_preset, with_overrides
 from tests.server.conftest import test_settings
 from web import panels, sentences, wording
 from web.app import viser_quiet
+from web.columns import COL
+from web.scene import SWAY_HALF_M
 from web.session import Session
 
 pytestmark = pytest.mark.timeout(180)
@@ -289,3 +291,45 @@ def test_a_run_that_waits_for_the_server_says_its_place_in_line_then_that_it_run
         await _until(lambda: session.ui.status_md.content == "Running **Mine**.", 30, "the run to start")
 
     _with_tab(tmp_path, body, worker_load_limit=0.01)
+
+
+@pytest.mark.parametrize("demo", [False, True])
+def test_case_1_lost_to_the_sway_mismatch_shows_it_reach_k2_in_a_plot_and_at_the_hull(tmp_path, demo):
+    """Issue 22 item 7: Case 1 is lost to |X_d2 - v| reaching K2 with every error inside its
+    funnel, and nothing on screen showed it. Its rows carry X_d2 - v; at the loss the sway
+    panel is shown above the funnels with its trace at the ±K2 line, and the sideways gauge
+    at the hull is full and red."""
+
+    async def body(service: RunService, session: Session) -> None:
+        ui, plots, scene = session.ui, session.plots, session.scene
+        ui.preset.value = wording.PRESET_LABELS["paper-case-1"]
+        session._load_preset()
+        session._set_speed_value("as fast as possible")
+        await session._run()
+        await _until(lambda: session.live.all_final, 150, "Case 1 to end")
+        (track,) = session.tracks.values()
+        assert track.end_cause == "sway_mismatch", track.reason
+        rows = track.rows
+        mismatch = rows[:, COL["sway_mismatch"]]
+        assert abs(mismatch[-1]) >= 0.99 * 50.0 and abs(mismatch[-1]) < 50.0  # the last row recorded
+        assert abs(rows[-1, COL["v"]]) < 0.1  # the vehicle hardly slides: X_d2 ran away
+        # the plot: shown, above e_x, its trace at the bound
+        assert plots.sway_shown and plots.panels["sway"].handle.visible
+        assert plots.panels["sway"].order < plots.panels["e_x"].order
+        t, trace, upper, lower = plots.panels["sway"].handle.data
+        assert trace[-1] == pytest.approx(mismatch[-1]) and upper[-1] == 50.0 and lower[-1] == -50.0
+        assert abs(trace[-1]) >= 0.99 * upper[-1]
+        # the scene: the gauge full, red, and saying so in the tab's words
+        fill = scene._sway["fill"]
+        assert fill.dimensions[1] >= 0.99 * SWAY_HALF_M
+        assert tuple(fill.color) == (220, 30, 30)
+        label = (scene.sway_label or "").replace("\n", " ")
+        if demo:
+            assert label == "Sideways: 100% of what the controller can absorb", label
+        else:
+            assert "|X_d2 - v| is 100% of K2 = 50" in label, label
+        # the next run: the panel goes until its own mismatch nears its limit
+        session._reset_view()
+        assert not plots.sway_shown
+
+    _with_tab(tmp_path, body, demo=demo)

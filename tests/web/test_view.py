@@ -397,8 +397,8 @@ def test_every_end_cause_has_a_plain_sentence_without_jargon():
     assert sentences.left_funnel(0.0) and sentences.left_funnel(-1e-9) and not sentences.left_funnel(1e-9)
     assert not sentences.left_funnel(None) and not sentences.left_funnel(float("nan"))
     assert sentences.plain_end(EndCause.SWAY_MISMATCH, 5.75, "ppc") == (
-        "The new controller lost the vehicle after 6 seconds: it began sliding sideways faster "
-        "than the controller can correct."
+        "The new controller lost the vehicle after 6 seconds: it asked for a sideways speed the "
+        "vehicle did not follow, a gap larger than it can absorb."
     )
     assert sentences.plain_end(None, 1.0) is None and sentences.plain_end("nonsense", 1.0) is None
 
@@ -491,3 +491,14 @@ def test_a_queued_run_is_told_its_place_and_wait_in_plain_words():
     assert "about 3 min" in sentences.queue_sentence(5, 180.0)
     assert "in a moment" in sentences.queue_sentence(1, 0.3)
     assert "paused or run as fast as possible" in sentences.queue_sentence(3, None)
+
+
+def test_the_sideways_words_are_plain_in_demo_mode_and_name_v_x_d2_and_k2_in_expert_mode():
+    plain = wording.sway_text(0.034, -49.76, 50.0, plain=True)
+    assert plain == "Sideways: 100% of what the controller can absorb"
+    for jargon in ("X_d2", "K2", "v =", "m/s"):
+        assert jargon not in plain
+    assert wording.sway_text(0.034, -49.76, 50.0, plain=False) == (
+        "v = 0.034, X_d2 = -49.7 m/s: |X_d2 - v| is 100% of K2 = 50"
+    )
+    assert wording.sway_share(-25.0, 50.0) == 0.5 and math.isnan(wording.sway_share(1.0, float("nan")))
