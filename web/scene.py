@@ -12,7 +12,7 @@ its funnel: a red ring at the vehicle and the sentence); ``/world/{law}/vehicle`
 with a heading line; the paper's law's also carries ``.../vehicle/sway/*``, the sideways
 gauge: a bar across the hull whose ends are K2, filled from its middle by X_d2 - v, the
 sway mismatch, towards the side it points to, coloured as the funnel's edges are by how
-near it is to its end, with ``.../sway/label`` saying the share of K2 used) and
+near it is to its end; ``/world/sway_label``, above the vehicle, says the share used) and
 ``/world/{law}/trail/*`` for the paper's law (``ppc``) and the
 comparison law (``com``). Live runs append trail chunks; a replay redraws one trail node.
 Every node of the region is created once and then updated in place.
@@ -47,9 +47,14 @@ REPLAY_TRAIL_POINTS = 4000
 #: the divergence sentence is written in lines of at most this many characters, centred
 #: under the vehicle: one line of 100 ran off the canvas (540 px at 1280x800)
 SENTENCE_CHARS = 34
-SWAY_HALF_M = 2.0  # the sideways gauge: half its length (K2 either way from the hull), m
-SWAY_Z = 0.75  # its height above the hull's axis, m (over the hull, below the fin's tip)
-SWAY_TRACK = (90, 90, 90)
+SWAY_HALF_M = 3.0  # the sideways gauge: half its length (K2 either way from the hull), m
+SWAY_Z = 0.8  # its height above the hull's axis, m (over the hull, about the fin's tip)
+#: its label is centred above (+y of) the vehicle, at least this far, and this far above the
+#: funnel's y label (the follow camera looks along +y: the funnel's other labels are right
+#: of and below the reference point, a loss's sentence under the vehicle, and the control
+#: panel covers the scene's left, where a label beside the vehicle ran under it)
+SWAY_LABEL_ABOVE_M = (2.5, 1.6)
+SWAY_TRACK = (70, 70, 70)
 SWAY_LIMIT = (208, 48, 48)  # the plots' bound colour
 
 
@@ -131,7 +136,8 @@ class SceneView:
         self._written: dict[int, dict[str, Any]] = {}  # id(handle) -> prop -> value last written
         self.plain = True  # demo mode's words on the sideways gauge (the session says which)
         self._sway: dict[str, Any] = {}  # the sideways gauge's nodes, made at its first draw
-        self._sway_last: tuple[float, float, float] | None = None  # v, X_d2 - v, K2 drawn
+        #: v, X_d2 - v, K2 and the vehicle's x, y last drawn
+        self._sway_last: tuple[float, float, float, float, float] | None = None
 
     def _put(self, handle: Any, **props: Any) -> None:
         """Assign ``props`` to ``handle``, each only if it differs from the value last
@@ -215,9 +221,9 @@ class SceneView:
         self.clear_divergence()
         self.vehicles["com"].visible = False
         self._sway_last = None
-        gauge = self._sway.get("frame")
-        if gauge is not None:
-            self._put(gauge, visible=False)  # until the next run of the paper's law draws it
+        for key in ("frame", "label"):  # until the next run of the paper's law draws them
+            if key in self._sway:
+                self._put(self._sway[key], visible=False)
 
     @property
     def divergence_marked(self) -> bool:
@@ -420,8 +426,13 @@ class SceneView:
     def sway_at(self, row: np.ndarray, k2: float) -> None:
         """The sideways gauge at the paper's law's vehicle for ``row``, K2 being ``k2``."""
         v, mismatch = float(row[COL["v"]]), float(row[COL["sway_mismatch"]])
-        if math.isfinite(v) and math.isfinite(mismatch):
-            self._draw_sway(v, mismatch, k2)
+        x, y = float(row[COL["x"]]), float(row[COL["y"]])
+        y_label = float(row[COL["y_d"]]) + float(row[COL["ebar_y"]])  # the funnel's y label
+        if all(math.isfinite(a) for a in (v, mismatch, x, y)):
+            above = SWAY_LABEL_ABOVE_M[0]
+            if math.isfinite(y_label):
+                above = max(above, y_label + SWAY_LABEL_ABOVE_M[1] - y)
+            self._draw_sway(v, mismatch, k2, x, y + above)
 
     def set_plain(self, plain: bool) -> None:
         """Demo mode's words on the gauge (``plain``) or expert mode's."""
@@ -435,9 +446,10 @@ class SceneView:
         label = self._sway.get("label")
         return None if label is None else str(self._written[id(label)]["text"])
 
-    def _draw_sway(self, v: float, mismatch: float, k2: float) -> None:
-        """The gauge's bar, fill and label (made once, then resized and recoloured)."""
-        self._sway_last = (v, mismatch, k2)
+    def _draw_sway(self, v: float, mismatch: float, k2: float, x: float, y: float) -> None:
+        """The gauge's bar, fill and label (made once, then resized and recoloured); the
+        label's foot at (x, y)."""
+        self._sway_last = (v, mismatch, k2, x, y)
         share = wording.sway_share(mismatch, k2)
         reach = min(1.0, share) if math.isfinite(share) else 0.0
         side = -1.0 if mismatch < 0 else 1.0
@@ -451,7 +463,7 @@ class SceneView:
             g["track"] = scene.add_box(
                 "/world/ppc/vehicle/sway/track",
                 color=SWAY_TRACK,
-                dimensions=(0.06, 2 * half, 0.03),
+                dimensions=(0.12, 2 * half, 0.04),
                 position=(0.0, 0.0, z),
                 cast_shadow=False,
                 receive_shadow=False,
@@ -460,7 +472,7 @@ class SceneView:
                 g[f"limit{k}"] = scene.add_box(
                     f"/world/ppc/vehicle/sway/limit/{k}",
                     color=SWAY_LIMIT,
-                    dimensions=(0.6, 0.12, 0.08),
+                    dimensions=(0.9, 0.2, 0.1),
                     position=(0.0, end, z),
                     cast_shadow=False,
                     receive_shadow=False,
@@ -469,20 +481,15 @@ class SceneView:
         length = _mm10(max(reach * half, 0.02))
         fill_at = (0.0, side * length / 2, z)
         self._region_box(
-            "fill", "/world/ppc/vehicle/sway/fill", colour, fill_at, dimensions=(0.3, length, 0.07), nodes=g
+            "fill", "/world/ppc/vehicle/sway/fill", colour, fill_at, dimensions=(0.5, length, 0.08), nodes=g
         )
-        at = (-1.9, 0.0, z)  # behind the hull's tail, where the follow camera looks from
+        at = (_mm10(x), _mm10(y), 0.1)
         if "label" not in g:
             g["label"] = scene.add_label(
-                "/world/ppc/vehicle/sway/label",
-                text,
-                position=at,
-                anchor="top-center",
-                font_screen_scale=LABEL_SCALE,
+                "/world/sway_label", text, position=at, anchor="bottom-center", font_screen_scale=LABEL_SCALE
             )
             self._written[id(g["label"])] = {"text": text, "position": at}
-        else:
-            self._put(g["label"], text=text)
+        self._put(g["label"], text=text, position=at, visible=True)
 
     def mark_divergence(self, row: np.ndarray, sentence: str, sway: bool = False) -> None:
         """Where a run left its funnel: the offending bound red, a red ring at the vehicle,

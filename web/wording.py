@@ -198,8 +198,7 @@ def half_width_text(ebar: float, elow: float, unit: str, digits: int = 2) -> str
 #: size): demo mode's words, and expert mode's with the paper's symbols
 SWAY_TITLE = "X_d2 - v (m/s) within ±K2"
 SWAY_TITLE_PLAIN = "Sideways mismatch (m/s): what the controller can absorb"
-SWAY_AXIS = "X_d2 - v (m/s)"
-SWAY_AXIS_PLAIN = "sideways (m/s)"
+SWAY_AXIS = SWAY_AXIS_PLAIN = "m/s"  # (the title says what of)
 
 
 def sway_share(mismatch: float, k2: float) -> float:
