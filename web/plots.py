@@ -92,6 +92,11 @@ FUNNEL_ASPECT = 2.6
 #: the sway panel shows (at the top of the Funnels tab) once the paper's law's sway mismatch
 #: |X_d2 - v| has used this share of K2, its limit, and stays until the next run
 SWAY_SHOW_SHARE = 0.5
+#: width / height of the funnel plots and the sway panel while it shows: flatter, so that
+#: the four, their titles and their legends (two lines each when comparing) stay in an
+#: 800 px high window
+FUNNEL_ASPECT_SWAY = 3.8
+FUNNEL_KEYS = ("sway", "e_x", "e_y", "e_psi")
 SIGNAL_ASPECT = 2.2
 TRACK_ASPECT = 1.4
 
@@ -679,8 +684,13 @@ class PlotPanel:
     def show_sway(self, on: bool) -> None:
         """The sway panel in the Funnels tab (above e_x), or not."""
         panel = self.panels["sway"]
-        if panel.visible != on:
-            panel.visible = panel.handle.visible = on
+        if panel.visible == on:
+            return
+        panel.visible = on
+        aspect = FUNNEL_ASPECT_SWAY if on else FUNNEL_ASPECT
+        for key in FUNNEL_KEYS:  # rebuilt: viser 1.1's uPlot takes no new option once built
+            self.panels[key].aspect = aspect
+            self._build(self.panels[key])
 
     def _sway_share(self, rows: np.ndarray, events: Sequence[dict[str, Any]]) -> float:
         """The share of K2 the newest row's sway mismatch uses (NaN if not known)."""

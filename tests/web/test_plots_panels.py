@@ -297,7 +297,10 @@ def test_the_sway_panel_shows_above_e_x_once_half_of_k2_is_used_and_goes_with_a_
         assert not p.sway_shown
         rows[-1, COL["sway_mismatch"]] = -25.0  # half of K2
         p.update(rows)
-        assert p.sway_shown and sway.handle.visible
+        assert p.sway_shown and p.panels["sway"].handle.visible
+        # the four flatter, to stay in an 800 px window with their legends
+        assert {p.panels[k].aspect for k in plots.FUNNEL_KEYS} == {plots.FUNNEL_ASPECT_SWAY}
+        sway = p.panels["sway"]
         assert sway.handle.data[1][-1] == -25.0 and sway.handle.data[2][-1] == 50.0
         p.update(rows[:10])  # it stays while the run goes on
         assert p.sway_shown
@@ -305,6 +308,7 @@ def test_the_sway_panel_shows_above_e_x_once_half_of_k2_is_used_and_goes_with_a_
         assert p.panels["sway"].handle.title == wording.SWAY_TITLE_PLAIN
         p.clear()
         assert not p.sway_shown and not p.panels["sway"].handle.visible
+        assert {p.panels[k].aspect for k in plots.FUNNEL_KEYS} == {plots.FUNNEL_ASPECT}
         p.set_gain_start(None)  # the comparison law alone: no limit, never shown
         p.update(rows)
         assert not p.sway_shown
