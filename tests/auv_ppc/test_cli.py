@@ -66,7 +66,7 @@ def test_run_writes_the_documented_csv(run_2s):
     assert lines[0] == HEADER
     rows = list(csv.reader(lines[1:]))
     assert len(rows) == 201  # 2 s at the preset's 100 Hz, both ends included
-    assert all(len(r) == 29 for r in rows)
+    assert all(len(r) == len(HEADER.split(",")) for r in rows)  # 30: sway_mismatch last
     assert float(rows[0][0]) == 0.0 and float(rows[-1][0]) == 2.0
     # row 0 is the initial state of Section 4.1: eta(0) = (-2, 2, 0)
     assert [float(x) for x in rows[0][1:4]] == [-2.0, 2.0, 0.0]
