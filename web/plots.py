@@ -442,7 +442,9 @@ class PlotPanel:
                     Panel(
                         e,
                         f"{e} ({unit}) in its funnel",
-                        f"{e} ({unit})",
+                        # the unit only (the title says what of): "e_psi (rad)" was cut to
+                        # "e_psi (r" on a plot flattened to fit the sway panel above it
+                        unit,
                         (Trace(e, e, LAW_STROKES["ppc"]),),
                         FUNNEL_ASPECT,
                         funnel=axis,

@@ -300,6 +300,9 @@ def test_the_sway_panel_shows_above_e_x_once_half_of_k2_is_used_and_goes_with_a_
         assert p.sway_shown and p.panels["sway"].handle.visible
         # the four flatter, to stay in an 800 px window with their legends
         assert {p.panels[k].aspect for k in plots.FUNNEL_KEYS} == {plots.FUNNEL_ASPECT_SWAY}
+        # their vertical axis labels fit a plot area about 60 px high: units, at most 3
+        # letters (the titles say what of; "e_psi (rad)" read "e_psi (r")
+        assert {p.panels[k].y_label for k in plots.FUNNEL_KEYS} == {"m", "rad", "m/s"}
         sway = p.panels["sway"]
         assert sway.handle.data[1][-1] == -25.0 and sway.handle.data[2][-1] == 50.0
         p.update(rows[:10])  # it stays while the run goes on
