@@ -61,6 +61,9 @@ COMPARE_STROKES = ("#e67814", "#a0522d", "#c8a000")  # the comparison law's 1st,
 BOUND_STROKE = "#d03030"
 OVERLAY_DASH = (5, 4)
 Y_AXIS_PX = 64  # room for "-1,000,000" at uPlot's default font
+#: what a marker series' legend shows under the cursor: nothing (its level, -1 or 1, is no
+#: value of the run; a marker's time is on the plot)
+MARK_LEGEND = ""
 
 
 FUNNEL_UNITS = {"x": "m", "y": "m", "psi": "rad"}
@@ -294,6 +297,11 @@ def series_of(panel: Panel, layers: Layers) -> tuple[uplot.Series, ...]:
                 "width": 2,
                 "scale": "marker",
                 "points": {"show": False},
+                # the legend under the cursor: the marker's level (MARK_LOW, -1) is no value
+                # of the run. viser sends no JS, so the formatter is uPlot's date template
+                # of a time scale (the marker scale is one): a template with no field
+                # prints itself
+                "value": MARK_LEGEND,
             }
             for kind in marker_kinds(layers)
         ]
@@ -630,7 +638,7 @@ class PlotPanel:
             }
             cursor = {"drag": {"x": False, "y": False}}
         elif self.layers.markers and panel.markers:
-            scales["marker"] = {"auto": False, "range": [0, 1]}
+            scales["marker"] = {"auto": False, "range": [0, 1], "time": True}  # "time": see MARK_LEGEND
         plain = not self.layers.markers  # demo mode
         title = panel.plain_title if plain and panel.plain_title else panel.title
         y_label = panel.plain_y_label if plain and panel.plain_y_label else panel.y_label

@@ -192,6 +192,22 @@ def test_a_gain_change_draws_a_marker(expert, server):
     # uPlot's cursor snaps to the nearest row: the panel's rows are <= 600 over 60 s (0.1 s
     # apart); a pixel is about 0.2 s of a 60 s window 300 px wide
     assert t_cursor == pytest.approx(times[0], abs=0.6), (t_cursor, times)
+    # issue 22 item 11: a marker series' legend under the cursor shows no number, on its
+    # line (it showed 1, the line's top) and away from it (-1, its resting level below the
+    # plot): neither is a value of the run
+    labels = u_plot.locator(".u-legend .u-series .u-label").all_inner_texts()
+    on_line = dict(zip(labels, u_plot.locator(".u-legend .u-series .u-value").all_inner_texts()))
+    away = wait_for(lambda: test_browser.legend_of(u_plot), 10, 0.2, "the legend at the panel's middle")
+    for legend in (on_line, away):
+        markers = {k: v for k, v in legend.items() if k in MARKER_STROKES}
+        assert "gain change" in markers and set(markers.values()) == {""}, legend
+        # the run's own series keep their numbers
+        assert any(test_browser.as_float(v) is not None for k, v in legend.items() if k not in markers), (
+            legend
+        )
+    # the lines are drawn still (the time scale the formatter needs draws them as before)
+    after = vertical_line_columns(picture(u_plot), GAIN_RGB)
+    assert after and abs(np.mean(after) - np.mean(cols)) < 3, (cols, after)
     page.get_by_role("button", name="Stop").first.click()
 
 
