@@ -9,8 +9,9 @@ from server.exceptions import Conflict, Forbidden, InvalidInput, NotFound
 from server.model import RunView
 from web.bridge import Bridge
 from web.panels import PlotTabs
+from web.plain import scenario_words
 from web.runs import Runs
-from web.wording import run_label
+from web.wording import PLAIN_LAW_NAMES, run_label
 from web.writes import set_value
 
 HISTORY_ROWS = 30  # runs offered in the history dropdown
@@ -29,6 +30,7 @@ class History:
     def __init__(self, runs: Runs, tabs: PlotTabs):
         self.runs, self.tabs = runs, tabs
         self._listed: dict[str, RunView] = {}  # history dropdown label -> run
+        self.plain = False  # demo mode: the lines in its words (web.plain), from the next Refresh
 
     def wire(self, bridge: Bridge) -> None:
         """Refresh and the dropdown's callbacks (each hands its work to the loop)."""
@@ -43,7 +45,7 @@ class History:
         every word of the Filter box (of the newest ``FILTER_SCAN``)."""
         words = self.tabs.history_filter.value.lower().split()
         page = await self.runs.list_runs(0, FILTER_SCAN if words else HISTORY_ROWS)
-        labelled = ((run_label(r), r) for r in page.data)  # each run's line, made once
+        labelled = ((self.line(r), r) for r in page.data)  # each run's line, made once
         matching = [(lb, r) for lb, r in labelled if all(w in haystack(r, lb) for w in words)][:HISTORY_ROWS]
         self._listed = dict(matching)
         empty = "(no run matches the filter)" if words else "(no runs yet)"
@@ -58,6 +60,12 @@ class History:
         self.tabs.history_md.content = (
             f"{page.count} run(s) stored{held}; the newest {len(self._listed)} listed."
         )
+
+    def line(self, run: RunView) -> str:
+        """A run's line in the list, in demo mode's words while ``plain``."""
+        if self.plain:
+            return run_label(run, scenario_words, PLAIN_LAW_NAMES)
+        return run_label(run)
 
     async def delete(self) -> None:
         """Delete: the ended run in the Run id box, if this tab may (it started it, or its

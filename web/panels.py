@@ -17,7 +17,7 @@ import viser
 
 from server.model import MAX_LABEL_LENGTH
 from sim_core.presets import preset_names
-from web import controls, wording
+from web import controls, plain, wording
 from web.controls import GainSlider
 from web.plots import PlotPanel, SpeedReadout
 
@@ -162,7 +162,7 @@ def build_run_panel(gui: viser.GuiApi, demo: bool, start_speed: str) -> RunPanel
         names = [n for n in wording.PRESET_LABELS if n in preset_names()]
         preset = gui.add_dropdown(
             "Scenario",
-            tuple(wording.PRESET_LABELS[n] for n in names),
+            preset_options(names, demo),
             initial_value=wording.PRESET_LABELS[wording.DEFAULT_PRESET],
         )
         run_btn = gui.add_button("Run", color="green", icon=viser.Icon.PLAYER_PLAY)
@@ -182,10 +182,13 @@ def build_run_panel(gui: viser.GuiApi, demo: bool, start_speed: str) -> RunPanel
             hint="set the smallest gain change that holds both cases",
         )
         fix_md = gui.add_markdown("")
-        details_folder = gui.add_folder("Details", expand_by_default=False, visible=False)
+        # demo mode: expert mode's words for the panel's plain ones, and how a run ended
+        details_folder = gui.add_folder(plain.DETAILS, expand_by_default=False, visible=demo)
         with details_folder:
             details_md = gui.add_markdown("")
-        sim_time = gui.add_number("Sim time (s)", 0.0, disabled=True, step=0.01)
+        sim_time = gui.add_number(
+            plain.PLAIN_TIME_LABEL if demo else plain.TIME_LABEL, 0.0, disabled=True, step=0.01
+        )
         progress = gui.add_progress_bar(0.0)
         speed = gui.add_dropdown(
             "Speed",
@@ -212,7 +215,10 @@ def build_run_panel(gui: viser.GuiApi, demo: bool, start_speed: str) -> RunPanel
         style=style,
         caption=caption,
         preset=preset,
-        label_to_preset={wording.PRESET_LABELS[n]: n for n in names},
+        # both modes' labels: demo mode offers plain ones (web.plain)
+        label_to_preset={
+            labels[n]: n for labels in (plain.PLAIN_PRESET_LABELS, wording.PRESET_LABELS) for n in names
+        },
         run_btn=run_btn,
         pause_btn=pause_btn,
         stop_btn=stop_btn,
@@ -232,6 +238,12 @@ def build_run_panel(gui: viser.GuiApi, demo: bool, start_speed: str) -> RunPanel
         share_btn=share_btn,
         share_md=share_md,
     )
+
+
+def preset_options(names: list[str], demo: bool) -> tuple[str, ...]:
+    """The Scenario dropdown's labels of the presets ``names``, in demo mode's words or not."""
+    labels = plain.PLAIN_PRESET_LABELS if demo else wording.PRESET_LABELS
+    return tuple(labels.get(n, wording.PRESET_LABELS[n]) for n in names)
 
 
 @dataclass
@@ -348,6 +360,10 @@ class PlotTabs:
     plots: PlotPanel
     plots_caption: viser.GuiMarkdownHandle
     results_caption: viser.GuiMarkdownHandle
+    #: demo mode: a collapsed Details folder at the foot of the Funnels, Signals and Results
+    #: tabs, with expert mode's words for their plain ones (web.plain)
+    details: tuple[viser.GuiFolderHandle, ...]
+    details_md: tuple[viser.GuiMarkdownHandle, ...]  # their texts (the Results tab's last)
     metrics_md: viser.GuiMarkdownHandle
     links_md: viser.GuiMarkdownHandle
     history_tab: viser.GuiTabHandle
@@ -373,10 +389,18 @@ def build_plot_tabs(gui: viser.GuiApi, demo: bool) -> PlotTabs:
     with funnels:
         plots_caption = gui.add_markdown(PLOTS_CAPTION, visible=demo)
     plots = PlotPanel(gui, funnels, signals)
+    folders, texts = [], []
+    for tab, text in ((funnels, plain.funnels_details()), (signals, plain.signals_details())):
+        with tab, gui.add_folder(plain.DETAILS, expand_by_default=False, visible=demo) as folder:
+            texts.append(gui.add_markdown(text))
+        folders.append(folder)
     with panel.add_tab("Results", viser.Icon.TABLE):
         results_caption = gui.add_markdown(RESULTS_CAPTION, visible=demo)
         metrics_md = gui.add_markdown(wording.metrics_table({}))
         links_md = gui.add_markdown("")
+        with gui.add_folder(plain.DETAILS, expand_by_default=False, visible=demo) as folder:
+            texts.append(gui.add_markdown(plain.results_details(wording.metrics_table({}))))
+        folders.append(folder)
     history_tab = panel.add_tab("History", viser.Icon.HISTORY)
     with history_tab:
         history_filter = gui.add_text(
@@ -426,6 +450,8 @@ def build_plot_tabs(gui: viser.GuiApi, demo: bool) -> PlotTabs:
         plots=plots,
         plots_caption=plots_caption,
         results_caption=results_caption,
+        details=tuple(folders),
+        details_md=tuple(texts),
         metrics_md=metrics_md,
         links_md=links_md,
         history_tab=history_tab,

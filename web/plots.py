@@ -23,13 +23,14 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 import viser
 from viser import uplot
 
+from web import plain as plain_words
 from web import plot_data, signals, wording
 from web.bridge import Bridge
 from web.columns import COL
@@ -100,6 +101,11 @@ class Trace:
     col: str
     label: str
     stroke: str
+    plain: str = ""  # demo mode's legend label ("": ``label``)
+
+    def shown(self, plain: bool) -> str:
+        """Its legend label, in demo mode's words (``plain``) or not."""
+        return self.plain if plain and self.plain else self.label
 
 
 @dataclass
@@ -123,6 +129,9 @@ class Panel:
     note: Any = None
     x_range: tuple[float, float] | None = None  # the track's fixed ranges (see _build)
     y_range: tuple[float, float] | None = None
+    #: demo mode's title and y label ("": ``title``, ``y_label``)
+    plain_title: str = ""
+    plain_y: str = ""
 
 
 @dataclass
@@ -225,8 +234,12 @@ def series_of(panel: Panel, layers: Layers) -> tuple[uplot.Series, ...]:
             entry["show"] = False
         return entry
 
+    other = wording.PLAIN_LAW_NAMES["com"] if plain else wording.LAW_NAMES["com"]
     out = [{"label": "t (s)"}]
-    out += [{**named(tr.label, "ppc", tr.label), "stroke": tr.stroke, "width": width} for tr in panel.traces]
+    out += [
+        {**named(tr.shown(plain), "ppc", tr.shown(plain)), "stroke": tr.stroke, "width": width}
+        for tr in panel.traces
+    ]
     if panel.funnel:
         out += [
             {"label": "upper bound", "stroke": BOUND_STROKE, "dash": (6, 4), "width": 1},
@@ -235,7 +248,7 @@ def series_of(panel: Panel, layers: Layers) -> tuple[uplot.Series, ...]:
     if layers.comparing:
         out += [
             {
-                **named(tr.label, "com", f"{tr.label}, {wording.LAW_NAMES['com']}"),
+                **named(tr.shown(plain), "com", f"{tr.shown(plain)}, {other}"),
                 "stroke": COMPARE_STROKES[i % 3],
                 "width": 1.5,
             }
@@ -362,6 +375,14 @@ def track_data(
     )
 
 
+def plain_panel(panel: Panel) -> Panel:
+    """``panel`` with demo mode's title and legend labels (``web.plain.PLAIN_SIGNALS``)."""
+    title, legends = plain_words.PLAIN_SIGNALS[panel.key]
+    panel.plain_title = title
+    panel.traces = tuple(replace(tr, plain=word) for tr, word in zip(panel.traces, legends))
+    return panel
+
+
 def _within(span: tuple[float, float], box: tuple[float, float] | None) -> bool:
     return box is not None and box[0] < span[0] and span[1] < box[1]
 
@@ -403,9 +424,11 @@ class PlotPanel:
                         e,
                         f"{e} ({unit}) in its funnel",
                         f"{e} ({unit})",
-                        (Trace(e, e, LAW_STROKES["ppc"]),),
+                        (Trace(e, e, LAW_STROKES["ppc"], plain_words.PLAIN_ERROR),),
                         FUNNEL_ASPECT,
                         funnel=axis,
+                        plain_title=plain_words.PLAIN_FUNNEL_TITLES[axis],
+                        plain_y=unit,
                         # no markers: their three legend entries would push the third funnel
                         # plot out of an 800 px window (the Signals tab has them)
                         markers=False,
@@ -429,37 +452,43 @@ class PlotPanel:
             self._build_full_run(gui)
             self._build_full_rate(gui)
             self._add(
-                Panel(
-                    "tau",
-                    "tau_u (N), tau_r (N m)",
-                    "N, N m",
-                    (Trace("tau_u", "tau_u", "#1e6ee6"), Trace("tau_r", "tau_r", "#20a050")),
-                    clip=True,
+                plain_panel(
+                    Panel(
+                        "tau",
+                        "tau_u (N), tau_r (N m)",
+                        "N, N m",
+                        (Trace("tau_u", "tau_u", "#1e6ee6"), Trace("tau_r", "tau_r", "#20a050")),
+                        clip=True,
+                    )
                 ),
                 container=signals_tab,
             )
             self.notes["tau"] = gui.add_markdown("")
             self._add(
-                Panel(
-                    "est",
-                    "Theta_hat, m11_hat (kg), m33_hat (kg m^2)",
-                    "estimate",
-                    (
-                        Trace("theta_hat", "theta_hat", "#8030c0"),
-                        Trace("m11_hat", "m11_hat", "#1e6ee6"),
-                        Trace("m33_hat", "m33_hat", "#20a050"),
-                    ),
-                    clip=True,
+                plain_panel(
+                    Panel(
+                        "est",
+                        "Theta_hat, m11_hat (kg), m33_hat (kg m^2)",
+                        "estimate",
+                        (
+                            Trace("theta_hat", "theta_hat", "#8030c0"),
+                            Trace("m11_hat", "m11_hat", "#1e6ee6"),
+                            Trace("m33_hat", "m33_hat", "#20a050"),
+                        ),
+                        clip=True,
+                    )
                 ),
                 container=signals_tab,
             )
             self.notes["est"] = gui.add_markdown("")
             self._add(
-                Panel(
-                    "nuss",
-                    "N(chi2) and chi2 (Nussbaum gain)",
-                    "",
-                    (Trace("N2", "N(chi2)", "#c03030"), Trace("chi2", "chi2", "#606060")),
+                plain_panel(
+                    Panel(
+                        "nuss",
+                        "N(chi2) and chi2 (Nussbaum gain)",
+                        "",
+                        (Trace("N2", "N(chi2)", "#c03030"), Trace("chi2", "chi2", "#606060")),
+                    )
                 ),
                 container=signals_tab,
             )
@@ -568,15 +597,16 @@ class PlotPanel:
         elif self.layers.markers and panel.markers:
             scales["marker"] = {"auto": False, "range": [0, 1]}
         with panel.container if enter else contextlib.nullcontext():
+            plain = not self.layers.markers  # demo mode
             panel.handle = self.gui.add_uplot(
                 placeholder(len(series)),
                 series,
-                title=panel.title,
+                title=panel.plain_title if plain and panel.plain_title else panel.title,
                 aspect=panel.aspect,
                 scales=scales,
                 axes=({"label": "x (m)"}, {"label": panel.y_label, "size": Y_AXIS_PX})
                 if panel.track
-                else _axes(panel.y_label),
+                else _axes(panel.plain_y if plain and panel.plain_y else panel.y_label),
                 cursor=cursor,
                 order=panel.order,
                 visible=panel.visible,

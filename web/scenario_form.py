@@ -61,7 +61,8 @@ class ScenarioForm:
         """A link's what-if: ``preset`` chosen, with ``fields`` as its base (checked by
         :func:`web.links.parse`); :meth:`load` then writes them into the inputs."""
         self.link = (preset, dict(fields))
-        label = next(label for label, name in self.label_to_preset.items() if name == preset)
+        # the dropdown's label of it, in the words it offers now (demo mode's or expert mode's)
+        label = next(label for label in self.preset.options if self.label_to_preset[label] == preset)
         self.writes.write(self.preset, label)
 
     def base(self) -> Scenario:

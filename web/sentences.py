@@ -25,12 +25,13 @@ def suggested_fix(end_cause: EndCause | None) -> dict[str, float] | None:
 def fix_sentence(fix: dict[str, float], plain: bool = False) -> str:
     """What the Try-the-fix button (shown just above this sentence) does, and why.
 
-    ``plain``: demo mode's words, without the reference to the reproduction notes."""
+    ``plain``: demo mode's words, without the gains' names (they are under Details) nor
+    the reference to the reproduction notes."""
     change = " with ".join(f"{k} = {v:g}" for k, v in fix.items())
     if plain:
         return (
-            f"**Try the fix** sets {change}: the smallest change that keeps the vehicle in "
-            "both of the paper's cases. Then press **Run** again."
+            "**Try the fix** changes the controller's settings by the smallest step that keeps "
+            "the vehicle in both of the paper's cases. Then press **Run** again."
         )
     return (
         f"**Try the fix** sets the smallest change that holds both of the paper's cases on "

@@ -43,7 +43,7 @@ from server.studies import StudyService
 from sim_core.errors import describe
 from sim_core.presets import with_overrides
 from sim_core.scenario import Scenario
-from web import links, panels, share_words, status, studies_tab, wording
+from web import links, panels, plain, share_words, status, studies_tab, wording
 from web.bridge import Bridge
 from web.coalescer import Coalescer
 from web.demo_mode import DemoMode
@@ -97,6 +97,12 @@ class Session:
         self._fix: dict[str, float] | None = None  # the gains the last divergence suggested
         self._queue = status.QueueWatch()  # the status line of a queued run of the tab
         self.run_label = ""  # what the tab's runs are (wording.scenario_label)
+        self.run_words = ""  # the same in demo mode's words (web.plain.scenario_words)
+        self.run_scenario: Scenario | None = None  # the scenario of the tab's runs
+        #: the run panel's Details in demo mode, besides its terms: how the runs ended in
+        #: expert mode's words, and the gains Try the fix sets
+        self._ended_words: list[str] = []
+        self._fix_words = ""
         self.replay: Replay | None = None
         self.share_modal: Window | None = None  # the Share button's, while open
         self.scene = SceneView(client)
@@ -132,7 +138,9 @@ class Session:
         self.history = History(self.runs, self.tabs)
         self.pacing = Pacing(self.ui, self.writes, self.runs, self.live, self.bridge)
         folders = (self.scenario_in.folder, self.gains.folder)
-        self.demo_mode = DemoMode(self.ui, self.tabs, folders, self.studies_tab, self.pacing, self.live)
+        self.demo_mode = DemoMode(
+            self.ui, self.tabs, folders, self.studies_tab, self.pacing, self.live, self.writes
+        )
         self._wire()
         self._load_preset()
         self._set_demo(demo)
@@ -156,7 +164,7 @@ class Session:
         ui.pause_btn.on_click(lambda _: spawn(self._pause()))
         ui.reset_btn.on_click(lambda _: spawn(self._reset()))
         ui.speed.on_update(on(self.pacing.chosen))
-        ui.preset.on_update(on(self._load_preset))
+        ui.preset.on_update(on(self._preset_chosen))
         ui.follow.on_update(on(lambda: setattr(self.scene, "follow", self.ui.follow.value)))
         ui.fix_btn.on_click(on(self._apply_fix))
         tabs.open_btn.on_click(lambda _: spawn(self._open(self.tabs.run_id_in.value.strip())))
@@ -191,14 +199,42 @@ class Session:
         self.ui.status_md.content = text
 
     def _set_demo(self, on: bool) -> None:
-        """Demo mode on or off (``web.demo_mode``)."""
+        """Demo mode on or off (``web.demo_mode``): the run panel's Details, the History list
+        (from its next Refresh) and the Results in the mode's words."""
         self.demo_mode.set(on)
+        self.history.plain = on
+        self._show_details()
+        shown = self.replay.tracks if self.replay is not None else list(self.tracks.values())
+        if shown and all(t.final for t in shown):
+            self._show_results(list(shown))
+
+    @property
+    def plain(self) -> bool:
+        """Whether the tab speaks demo mode's plain words (``web.plain``)."""
+        return self.demo_mode.on
+
+    def label(self) -> str:
+        """What the tab's runs are, in the mode's words."""
+        return self.run_words if self.plain else self.run_label
+
+    def _show_details(self) -> None:
+        """The run panel's Details folder: in demo mode, expert mode's words for the panel's
+        plain ones (``web.plain.run_details``); in expert mode, none."""
+        ui = self.ui
+        ui.details_folder.visible = self.plain
+        if self.plain:
+            ui.details_md.content = plain.run_details(self.run_scenario, self._ended_words, self._fix_words)
 
     def _set_speed_value(self, label: str) -> None:
         """``label`` into the Speed box, as the tab's own write (``Pacing.show``)."""
         self.pacing.show(label)
 
     # --- scenario -------------------------------------------------------------------------
+
+    def _preset_chosen(self) -> None:
+        """A preset chosen in the dropdown (not the tab's own relabelling of it)."""
+        if not self.writes.active:
+            self._load_preset()
 
     def _load_preset(self) -> None:
         """The chosen preset's scenario into the inputs and the scene."""
@@ -221,7 +257,7 @@ class Session:
         self.ui.fix_btn.visible = False
         self.ui.fix_md.content = ""
         self.scene.clear_divergence()  # its sentence is of the run the fix is for
-        self._say(status.gains_set(fix))
+        self._say(status.gains_set(fix, plain=self.plain))
 
     def _send_gains(self, changes: dict[str, Any]) -> None:
         """The coalesced gain changes, to each running run of this tab."""
@@ -266,12 +302,16 @@ class Session:
         options = RunOptions(speed=self.pacing.start())
         runs = await self.runs.start(scenarios, options)
         await self._follow_runs(scenarios[0], runs, owned=True, label=label)
-        self._say(status.running(self.run_label, pair=len(runs) > 1))
+        self._say(status.running(self.label(), pair=len(runs) > 1, plain=self.plain))
         return runs
 
     def _prepare_view(self, sc: Scenario, laws: list[str], label: str | None = None) -> None:
         """The scene and panels for runs of ``sc`` by ``laws`` (one, or the compare pair)."""
         self.run_label = label or wording.scenario_label(sc)
+        self.run_words = label or plain.scenario_words(sc)
+        self.run_scenario = sc
+        self._ended_words, self._fix_words = [], ""
+        self._show_details()
         self.canvas.prepare(sc, laws)
         self.demo_mode.run_played()
 
@@ -297,18 +337,19 @@ class Session:
         # the status line names the run as Run did (its "modified: ..." too) and holds no
         # time, which would stand still in it: the Sim time box has the time
         pair = len(self.tracks) > 1
-        self._say(status.paused(self.run_label) if paused else status.running(self.run_label, pair))
+        said = status.paused(self.label()) if paused else status.running(self.label(), pair, self.plain)
+        self._say(said)
 
     def _queued(self, track: Track) -> None:  # as status messages arrive
         """A run of this tab waits for the server: say where it stands (and when it starts)."""
-        said = self._queue.heard(track, self.live.first, self.run_label)
+        said = self._queue.heard(track, self.live.first, self.label())
         if said is not None:
             self._say(said)
 
     def _pace(self, track: Track) -> None:  # as frames arrive
         """A demo run past its slow start: speed it up (web.pacing), and say so."""
         if self.pacing.frames(track):
-            self._say(status.paced_up(self.run_label, DEMO_FAST))
+            self._say(status.paced_up(self.label(), DEMO_FAST, plain=self.plain))
 
     async def _reset(self) -> None:
         await self._stop()
@@ -329,6 +370,8 @@ class Session:
         self.ui.share_md.content = ""
         self.canvas.clear()
         status.clear(self.ui, self.tabs)
+        self._ended_words, self._fix_words = [], ""
+        self._show_details()
         self.ui.show_idle()
 
     # --- history, watching and replay -------------------------------------------------------
@@ -347,7 +390,7 @@ class Session:
         self._reset_view()
         if any(r.live for r in group):
             await self._follow_runs(sc, group, owned=False)
-            self._say(f"Watching run `{run_id}` ({self.run_label}) live.")
+            self._say(f"Watching run `{run_id}` ({self.label()}) live.")
             return
         tracks = await stored_tracks(self.runs, group)
         if not len(tracks[0].rows):
@@ -357,7 +400,9 @@ class Session:
         self.replay = Replay(self.bridge, self.canvas, self.tabs, tracks)
         self.ui.events_md.content = wording.event_log(tracks[0].events)
         self.replay.show(at)
-        self._say(status.replay_opened(tracks, self.run_label))
+        self._say(status.replay_opened(tracks, self.label(), plain=self.plain))
+        self._ended_words = [status.technical_end(t) for t in tracks]
+        self._show_details()
         self._show_results(tracks)
         self._offer_summary(tracks[0].run_id)
 
@@ -380,15 +425,18 @@ class Session:
     def _maybe_done(self) -> None:
         tracks = list(self.tracks.values())
         if not self.live.all_final:  # one law of a pair has ended, the other runs on
-            said = status.one_ended(tracks, self.run_label, plain=bool(self.ui.demo.value))
+            said = status.one_ended(tracks, self.label(), plain=self.plain)
             if said is not None:
                 self._say(said)
             return
         self.ui.show_idle()
         self.pacing.ended()
-        end = status.ending(tracks, self.run_label, demo=bool(self.ui.demo.value))
+        end = status.ending(tracks, self.label(), demo=self.plain)
         self._fix = end.fix
         status.show_ending(self.ui, end)
+        self._ended_words = [status.technical_end(t) for t in tracks]
+        self._fix_words = status.gains_text(end.fix) if end.fix else ""
+        self._show_details()
         self._say(end.line)
         self._show_results(tracks)
         if tracks:
@@ -399,7 +447,10 @@ class Session:
                 self.scene.mark_divergence(tracks[lost].rows[-1], end.words[lost])
 
     def _show_results(self, tracks: list[Track]) -> None:
-        self.tabs.metrics_md.content, self.tabs.links_md.content = status.results(tracks, self.run_label)
+        """The Results tab, in the mode's words (demo mode: expert mode's table under Details)."""
+        tabs = self.tabs
+        tabs.metrics_md.content, tabs.links_md.content = status.results(tracks, self.label(), self.plain)
+        tabs.details_md[-1].content = status.results_details(tracks)
 
     # --- sharing: links in, links out, the summary ------------------------------------------
 

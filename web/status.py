@@ -12,15 +12,19 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from server.model import RunStatus
+from web import plain
 from web.live import Track
 from web.panels import PlotTabs, RunPanel
+from web.plain import PLAIN_LAW_COLUMNS, PLAIN_METRICS
 from web.sentences import fix_sentence, plain_end, queue_sentence, status_sentence, suggested_fix
 from web.wording import LAW_NAMES, LAW_SUBJECTS, PLAIN_LAW_NAMES, metrics_table, midrun_changes
 
 
-def running(label: str, pair: bool = False) -> str:
-    """A run of the tab plays (``pair``: beside the comparison law)."""
-    return f"Running **{label}**" + (" beside the comparison law." if pair else ".")
+def running(label: str, pair: bool = False, plain: bool = False) -> str:
+    """A run of the tab plays (``pair``: beside the comparison law; ``plain``: demo mode's
+    words, the standard controller)."""
+    beside = " beside the standard controller." if plain else " beside the comparison law."
+    return f"Running **{label}**" + (beside if pair else ".")
 
 
 def paused(label: str) -> str:
@@ -49,9 +53,11 @@ class QueueWatch:
         return None
 
 
-def paced_up(label: str, speed: str) -> str:
-    """Demo mode's run is past its slow start (``web.pacing``)."""
-    return f"Running **{label}**: the funnels have closed in, now at {speed}."
+def paced_up(label: str, speed: str, plain: bool = False) -> str:
+    """Demo mode's run is past its slow start (``web.pacing``); ``plain``: in demo mode's
+    words (the funnels are the bounds there)."""
+    closed = "the bounds have closed in" if plain else "the funnels have closed in"
+    return f"Running **{label}**: {closed}, now at {speed}."
 
 
 def technical_end(t: Track) -> str:
@@ -125,30 +131,57 @@ def clear(ui: RunPanel, tabs: PlotTabs) -> None:
     ui.details_folder.visible = False
     ui.events_md.content = ""
     tabs.metrics_md.content = metrics_table({})
+    tabs.details_md[-1].content = plain.results_details(metrics_table({}))
     tabs.links_md.content = ""
 
 
-def replay_opened(tracks: Sequence[Track], label: str) -> str:
-    """A stored run (or its pair) opened as a replay: which, and how each ended."""
+def replay_opened(tracks: Sequence[Track], label: str, plain: bool = False) -> str:
+    """A stored run (or its pair) opened as a replay: which, and how each ended (``plain``:
+    in demo mode's words)."""
+    words = [(plain_end_of(t) if plain else None) or technical_end(t) for t in tracks]
     return (
         "Replay of run " + ", ".join(f"`{t.run_id}`" for t in tracks) + f" ({label}): "
-        "drag the timeline.\n\n" + "\n\n".join(technical_end(t) for t in tracks)
+        "drag the timeline.\n\n" + "\n\n".join(words)
     )
 
 
-def results(tracks: Sequence[Track], label: str) -> tuple[str, str]:
-    """The Results tab: the metrics table (under the runs' label) and the download links."""
-    table = metrics_table({t.law: t.metrics or {} for t in tracks})
+def results(tracks: Sequence[Track], label: str, plain: bool = False) -> tuple[str, str]:
+    """The Results tab: the metrics table (under the runs' label) and the download links;
+    ``plain``: in demo mode's words (``web.plain``: the table in expert mode's words is the
+    Results tab's Details)."""
+    by_law = {t.law: t.metrics or {} for t in tracks}
+    names = PLAIN_LAW_NAMES if plain else LAW_NAMES
+    if plain:
+        table = metrics_table(by_law, PLAIN_METRICS, PLAIN_LAW_COLUMNS)
+    else:
+        table = metrics_table(by_law)
     links = "  \n".join(
-        f"{LAW_NAMES.get(t.law, t.law)}, run `{t.run_id}`: "
+        f"{names.get(t.law, t.law)}, run `{t.run_id}`: "
         f"[CSV]({t.links.data_csv}) · [JSON]({t.links.data_json})"
         for t in tracks
     )
-    changed = [f"{LAW_NAMES.get(t.law, t.law)}: {c}" for t in tracks if (c := midrun_changes(t.events))]
+    changed = [
+        f"{names.get(t.law, t.law)}: " + ("settings changed during the run" if plain else c)
+        for t in tracks
+        if (c := midrun_changes(t.events))
+    ]
     head = "  \n".join([f"**{label}**"] * bool(label) + changed)
     return (f"{head}\n\n{table}" if head else table), links
 
 
-def gains_set(changes: dict[str, float]) -> str:
-    """The gains Try the fix set."""
-    return "Gains set: " + ", ".join(f"{k} = {v:g}" for k, v in changes.items()) + ". Press **Run**."
+def results_details(tracks: Sequence[Track]) -> str:
+    """The Results tab's Details in demo mode: the plain rows' expert names, the table in
+    expert mode's words (``web.plain.results_details``)."""
+    return plain.results_details(metrics_table({t.law: t.metrics or {} for t in tracks}))
+
+
+def gains_text(changes: dict[str, float]) -> str:
+    """Gains as the event log writes them: "K2 = 1200, delta = 0.02"."""
+    return ", ".join(f"{k} = {v:g}" for k, v in changes.items())
+
+
+def gains_set(changes: dict[str, float], plain: bool = False) -> str:
+    """The gains Try the fix set (``plain``: demo mode's words; the gains are under Details)."""
+    if plain:
+        return "The fix is set: the controller's settings have changed. Press **Run**."
+    return f"Gains set: {gains_text(changes)}. Press **Run**."

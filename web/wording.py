@@ -8,7 +8,7 @@ Each is a function of values in, text out, tested alone (tests/web/test_view.py)
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from server.model import RunView
@@ -99,27 +99,32 @@ def better_of(values: dict[str, float | None], better: str | None) -> str | None
     return la if (a < b) == (better == "lower") else lb
 
 
-def metrics_table(by_law: dict[str, dict[str, Any]]) -> str:
+def metrics_table(
+    by_law: dict[str, dict[str, Any]],
+    labels: dict[str, str] | None = None,
+    law_names: dict[str, str] | None = None,
+) -> str:
     """A markdown table: one row per metric, a column per law (``ppc``, ``com``) and, for two
-    laws, a column saying which did better."""
+    laws, a column saying which did better; ``labels`` (metric key -> label) and
+    ``law_names`` in other words than ``METRIC_ROWS``' and ``LAW_NAMES`` (demo mode's)."""
     laws = list(by_law)
     if not laws:
         return "_No results yet: press Run._"
+    names = law_names or LAW_NAMES
     two = len(laws) == 2
-    head = (
-        "| metric | " + " | ".join(LAW_NAMES.get(law, law) for law in laws) + (" | better |" if two else " |")
-    )
+    head = "| metric | " + " | ".join(names.get(law, law) for law in laws) + (" | better |" if two else " |")
     sep = "|---|" + "---:|" * len(laws) + ("---|" if two else "")
     lines = [head, sep]
     for key, label, unit, better in METRIC_ROWS:
         values = {law: (by_law[law] or {}).get(key) for law in laws}
         if all(v is None for v in values.values()) and key.startswith("max_abs"):
             continue
+        label = (labels or {}).get(key, label)
         label = (f"{label} ({unit})" if unit else label).replace("|", "\\|")
         cells = " | ".join(fmt_number(values[law]) for law in laws)
         if two:
             win = better_of(values, better)
-            cells += f" | {LAW_NAMES.get(win, win) if win else ''}"
+            cells += f" | {names.get(win, win) if win else ''}"
         lines.append(f"| {label} | {cells} |")
     return "\n".join(lines)
 
@@ -149,17 +154,23 @@ def midrun_changes(events: Sequence[dict[str, Any]]) -> str:
     return "changed mid-run: " + ", ".join(parts[:MIDRUN_SHOWN]) + (f" and {more} more" if more > 0 else "")
 
 
-def run_label(run: RunView) -> str:
+def run_label(
+    run: RunView,
+    scenario_text: Callable[[dict[str, Any]], str] | None = None,
+    law_names: dict[str, str] | None = None,
+) -> str:
     """One line for a run in the history list: its label (a rename's, in quotes), when
-    (UTC), scenario, law, outcome, the gains changed mid-run, id."""
+    (UTC), scenario, law, outcome, the gains changed mid-run, id; ``scenario_text`` and
+    ``law_names`` in other words than ``scenario_label``'s and ``LAW_NAMES`` (demo mode's)."""
     when = run.created.strftime("%m-%d %H:%M:%S")
-    law = LAW_NAMES.get(run.law, "?")
+    law = (law_names or LAW_NAMES).get(run.law, "?")
     t = run.progress.t
     at = f" at {t:.1f} s" if math.isfinite(t) else ""
     changed = midrun_changes([e.model_dump(mode="json") for e in run.events])
     changed = f" · {changed}" if changed else ""
     named = f"“{run.label}” · " if run.label else ""
-    return f"{named}{when} · {scenario_label(run.scenario)} · {law} · {run.status}{at}{changed} · {run.id}"
+    scenario = (scenario_text or scenario_label)(run.scenario)
+    return f"{named}{when} · {scenario} · {law} · {run.status}{at}{changed} · {run.id}"
 
 
 def event_line(event: dict[str, Any]) -> str:

@@ -51,14 +51,16 @@ def test_every_panel_draws_the_layers_that_are_on(panel, comparing, overlay, mar
     for s, d in zip(series[1:], data[1:]):
         assert np.isfinite(d[0]) and np.isfinite(d[-1]), s["label"]
     labels = [s["label"] for s in series]
+    # the comparison law by its name in expert mode (markers), in plain words in demo mode
+    theirs = "comparison (51)" if markers else "the standard controller"
     for tr in panel.traces:
-        assert (f"{tr.label}, comparison (51)" in labels) == comparing
+        assert (f"{tr.label}, {theirs}" in labels) == comparing
         assert (f"{tr.label}, stored abc" in labels) == overlay
     has_markers = markers and panel.markers
     assert ("gain change" in labels) == has_markers
     if comparing:
         # the comparison law's trace is its own rows, at the live run's times
-        i = labels.index(f"{panel.traces[0].label}, comparison (51)")
+        i = labels.index(f"{panel.traces[0].label}, {theirs}")
         x, y = data[0], data[i]
         at = (x > 1.0) & (x < 7.5)
         want = signals.aligned(x[at], other, panel.traces[0].col)
@@ -152,7 +154,8 @@ def test_a_law_drawn_past_its_end_says_so_in_its_label_and_the_marker_panels_mar
             assert f"{tr.label}, paper (32), ended at 6.2 s" in labels
         else:  # demo mode: plain words
             assert f"{tr.label}, the new controller, stopped at 6 s" in labels
-        assert f"{tr.label}, comparison (51)" in labels  # the law that goes on: as before
+        theirs = "comparison (51)" if markers else "the standard controller"
+        assert f"{tr.label}, {theirs}" in labels  # the law that goes on: as before
         assert tr.label not in labels
     has_markers = markers and panel.markers
     assert (signals.ENDED in labels) == has_markers
@@ -244,6 +247,6 @@ def test_a_clipped_panel_past_the_paper_laws_end_is_ranged_by_the_comparison_law
     window = base[base[:, COL["t"]] >= 10.0]  # the window holds held values only
     data, note = plots.panel_data(tau, layers, window, other)
     labels = [s["label"] for s in plots.series_of(tau, layers)]
-    theirs = data[labels.index("tau_u, comparison (51)")]
+    theirs = data[labels.index("tau_u, the standard controller")]  # (demo mode: no markers)
     want = signals.aligned(data[0], other, "tau_u")
     assert theirs == pytest.approx(want) and note == ""  # not clipped to the held value

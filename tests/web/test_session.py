@@ -14,7 +14,7 @@ from server.model import RunOptions, RunStatus
 from server.service import RunService
 from sim_core.presets import load_preset, with_overrides
 from tests.server.conftest import test_settings
-from web import panels, sentences, wording
+from web import panels, plain, sentences, wording
 from web.app import viser_quiet
 from web.session import Session
 
@@ -239,19 +239,20 @@ def test_a_demo_divergence_puts_try_the_fix_under_the_plain_sentence_and_shorten
     async def body(service: RunService, session: Session) -> None:
         ui = session.ui
         assert ui.caption.content == panels.DEMO_CAPTION
-        ui.preset.value = wording.PRESET_LABELS["paper-case-1"]
+        ui.preset.value = plain.PLAIN_PRESET_LABELS["paper-case-1"]  # demo mode's words
         session._load_preset()  # what the dropdown's callback does
         session._set_speed_value("as fast as possible")  # the words, not the demo's pace
         await session._run()
         assert ui.caption.content == panels.DEMO_CAPTION_PLAYED
         await _until(lambda: session.live.all_final and ui.fix_btn.visible, 120, "Case 1 to end")
         status = ui.status_md.content
-        assert status.startswith("**Paper, Case 1 (printed gains)**")
+        assert status.startswith("**Paper, case 1, as published**")
         assert "The new controller lost the vehicle after 24 seconds" in status
         assert "Try the fix" not in status and "K2 = 1200" not in status
         assert ui.fix_md.content == sentences.fix_sentence(sentences.SWAY_FIX, plain=True)
         assert "docs/reproduction" not in ui.fix_md.content  # demo mode: no pointer to the notes
         assert ui.details_folder.visible and "|X_d2 - v|" in ui.details_md.content
+        assert "Try the fix: K2 = 1200, delta = 0.02." in ui.details_md.content
         # the shorter intro stays while demo mode is toggled off and on again
         session._set_demo(False)
         assert ui.caption.content == panels.PLAIN_CAPTION
@@ -263,7 +264,7 @@ def test_a_demo_divergence_puts_try_the_fix_under_the_plain_sentence_and_shorten
         session._apply_fix()
         assert not ui.fix_btn.visible and ui.fix_md.content == ""
         assert not session.scene.divergence_marked
-        assert ui.status_md.content.startswith("Gains set: K2 = 1200, delta = 0.02.")
+        assert ui.status_md.content.startswith("The fix is set")
 
     _with_tab(tmp_path, body, demo=True)
 

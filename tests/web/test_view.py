@@ -188,8 +188,9 @@ def test_the_fix_sentence_names_the_button_above_it_and_demo_mode_drops_the_note
         sentences.fix_sentence(sentences.SWAY_FIX),
         sentences.fix_sentence(sentences.SWAY_FIX, plain=True),
     )
-    for words in (expert, plain):
-        assert words.startswith("**Try the fix** sets") and "K2 = 1200 with delta = 0.02" in words
+    assert expert.startswith("**Try the fix** sets") and "K2 = 1200 with delta = 0.02" in expert
+    # demo mode: the button, no gains' names (they are under Details, issue 22 item 9)
+    assert plain.startswith("**Try the fix** changes the controller's settings") and "K2" not in plain
     assert "docs/reproduction" in expert and "docs/reproduction" not in plain
     assert "Run" in plain and "grid" not in plain  # what to do next, without the study's jargon
 
