@@ -90,7 +90,8 @@ def shot(page, name: str) -> Path:
 
 
 def sim_time(page) -> float:
-    return float(page.get_by_label("Sim time (s)").input_value() or 0)
+    """The run panel's time box: "Sim time (s)", or demo mode's "Time (s)"."""
+    return float(page.get_by_label(re.compile(r"^(Sim time|Time) \(s\)$")).input_value() or 0)
 
 
 def choose(page, label: str, option: str) -> None:
@@ -178,7 +179,8 @@ def e_x_at_cursor(page, min_t: float) -> dict | None:
     """The e_x panel's legend at its middle if it shows a time past ``min_t`` (the empty
     panel's placeholder spans t in (0, 1)) and a value of e_x; else None."""
     legend = plot_legend(page, 0)
-    t, e = as_float(legend.get("t (s)", "")), as_float(legend.get("e_x", ""))
+    # its trace: "e_x", or demo mode's "error"
+    t, e = as_float(legend.get("t (s)", "")), as_float(legend.get("e_x", legend.get("error", "")))
     return legend if t is not None and t > min_t and e is not None else None
 
 
@@ -251,7 +253,7 @@ def test_demo_run_advances_time_and_the_e_x_plot_receives_data(browser_context, 
             lambda: e_x_at_cursor(page, min_t=1.0), 30, 0.3, "the e_x plot to show the run's data"
         )
         ebar, elow = as_float(legend["upper bound"]), as_float(legend["lower bound"])
-        assert elow < as_float(legend["e_x"]) < ebar  # inside its funnel, as the run promises
+        assert elow < as_float(legend["error"]) < ebar  # inside its funnel, as the run promises
         shot(page, "web-demo-running.png")
         assert page.get_by_role("button", name="Run").first.is_enabled()
     finally:
@@ -573,8 +575,10 @@ def test_scene_and_the_three_funnel_plots_are_in_view_at_1280x800_during_a_run(b
         wait_for(lambda: sim_time(page) > 0.5, 60, 0.2, "the run to move")
         close_notifications(page)
         titles = ("e_x (m) in its funnel", "e_y (m) in its funnel", "e_psi (rad) in its funnel")
+        if demo == "1":  # demo mode's plain words (issue 22 item 9)
+            titles = ("Error in x (m)", "Error in y (m)", "Heading error (rad)")
         for title, box in zip(titles, funnel_plot_boxes(page)):
-            assert page.get_by_text(title).is_visible()
+            assert page.get_by_text(title, exact=True).is_visible()
             assert box is not None, title
             assert box["width"] >= 280 and box["height"] >= 120, (title, box)
             assert box["x"] >= 0 and box["y"] >= 0, (title, box)
@@ -606,7 +610,7 @@ def test_a_demo_run_moves_at_once_and_plays_its_transient_slowly(browser_context
         run.wait_for()
         # a person clicks Run on a page that has loaded: its scene and its plots drawn
         page.wait_for_load_state("networkidle")
-        page.get_by_text("e_psi (rad) in its funnel").wait_for()
+        page.get_by_text("Heading error (rad)", exact=True).wait_for()
         wait_for(lambda: canvas_colours(page) > 2, 30, 0.2, "the scene to draw")
         t0 = time.monotonic()
         run.click()
@@ -629,6 +633,69 @@ def test_a_demo_run_moves_at_once_and_plays_its_transient_slowly(browser_context
         page.get_by_text("the next run starts at 2x").wait_for()
         assert page.get_by_label("Speed").input_value() == "2x"
         assert page.get_by_text("Speed: playing at").count() == 0
+    finally:
+        page.close()
+
+
+#: expert mode's terms demo mode must not show (issue 22 item 9; tests/web/test_demo_words.py)
+JARGON = (
+    "Sim time",
+    "funnels have closed in",
+    "in its funnel",
+    "e_x",
+    "e_psi",
+    "K2 = ",
+    "delta = ",
+    "printed gains",
+    "beside the comparison law",
+    "paper (32)",
+    "comparison (51)",
+    "settling time",
+    "integral of",
+    "min funnel margin",
+    "share of its width",
+    "Theta_hat",
+    "m11_hat",
+    "N(chi2)",
+    "Nussbaum",
+    "Draws per point",
+)
+
+
+def jargon_seen(page) -> list[str]:
+    """The terms of ``JARGON`` in the text the page shows (innerText: nothing hidden)."""
+    text = page.evaluate("() => document.body.innerText")
+    return [word for word in JARGON if word in text]
+
+
+def test_a_demo_run_played_to_its_end_shows_no_expert_term_in_any_tab(browser_context, server):
+    page = browser_context.new_page()
+    page.set_viewport_size(SMALL)
+    page.set_default_timeout(30_000)
+    listen(page)  # (choose waits for its entry to leave the browser)
+    try:
+        page.goto(server.base + "/?demo=1")
+        page.get_by_text("Heading error (rad)", exact=True).wait_for()
+        choose(page, "Speed", "as fast as possible")  # the whole demo, not its slow start
+        press(page, page.get_by_role("button", name="Run").first, "Run")
+        page.get_by_text("kept the vehicle inside every promised bound").first.wait_for(timeout=150_000)
+        plots = page.locator('[data-dock-region="right"]').first
+        assert jargon_seen(page) == []
+        ARTIFACTS.mkdir(exist_ok=True)
+        Path("/tmp/shots").mkdir(exist_ok=True)
+        page.screenshot(path="/tmp/shots/demo-plain.png")
+        shot(page, "web-demo-plain.png")
+        for tab in ("Signals", "Results", "History"):
+            plots.get_by_role("tab", name=tab).click()
+            plots.get_by_role("tab", name=tab, selected=True).wait_for()
+            if tab == "Results":  # its table, in plain words
+                plots.get_by_text("time to settle in x (s)", exact=True).first.wait_for()
+            assert jargon_seen(page) == [], tab
+        # the technical terms are under Details: the Results tab's, opened
+        plots.get_by_role("tab", name="Results").click()
+        plots.locator('text="Details" >> visible=true').first.click()  # (each tab has its own)
+        plots.get_by_text("settling time of e_x (s)").first.wait_for()
+        shot(page, "web-demo-plain-results-details.png")
     finally:
         page.close()
 

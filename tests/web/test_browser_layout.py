@@ -79,7 +79,9 @@ def test_after_case_1_is_lost_try_the_fix_is_in_view_and_runs_the_modified_gains
 ):
     page = open_small(browser_context, server, f"/?demo={demo}")
     try:
-        choose(page, "Scenario", "Paper, Case 1 (printed gains)")
+        # demo mode offers it in plain words (issue 22 item 9)
+        case_1 = "Paper, case 1, as published" if demo == "1" else "Paper, Case 1 (printed gains)"
+        choose(page, "Scenario", case_1)
         press(page, page.get_by_role("button", name="Run").first, "Run")
         fix = page.get_by_role("button", name="Try the fix")
         fix.wait_for(timeout=150_000)  # demo mode plays the first 20 s at 2x: ~15 s here
@@ -87,7 +89,8 @@ def test_after_case_1_is_lost_try_the_fix_is_in_view_and_runs_the_modified_gains
         lost = "The new controller lost the vehicle" if demo == "1" else "The paper's law lost the vehicle"
         sentence = page.locator('[data-dock-region="left"]').get_by_text(lost).first
         # what the button does, said under it (set in the same update as the button)
-        page.get_by_text("K2 = 1200 with delta = 0.02").first.wait_for()
+        does = "the smallest step" if demo == "1" else "K2 = 1200 with delta = 0.02"
+        page.get_by_text(does).first.wait_for()
         left = page.locator('[data-dock-region="left"]').first.bounding_box()
         assert left is not None
         box = fix.bounding_box()
@@ -102,9 +105,10 @@ def test_after_case_1_is_lost_try_the_fix_is_in_view_and_runs_the_modified_gains
 
         press(page, fix, "Try the fix")
         # the gains are set on the server before Run is pressed (one throttle for both clicks)
-        page.get_by_text("Gains set: K2 = 1200, delta = 0.02").wait_for()
+        page.get_by_text("The fix is set" if demo == "1" else "Gains set: K2 = 1200, delta = 0.02").wait_for()
         press(page, page.get_by_role("button", name="Run").first, "Run")
-        page.get_by_text("Paper, Case 1, modified: K2 = 1200, delta = 0.02").first.wait_for()
+        modified = "Paper, case 1, with changed settings" if demo == "1" else "Paper, Case 1, modified: K2"
+        page.get_by_text(modified).first.wait_for()
         run = wait_for(
             lambda: (r := newest(server)).get("status") == "running" and r,
             30,

@@ -51,8 +51,8 @@ FORBIDDEN = (
 def _handles(obj: Any) -> Iterator[Any]:
     """The viser handles an object of the tab holds (in its fields, lists, tuples, dicts)."""
     for value in vars(obj).values():
-        items = value.values() if isinstance(value, dict) else value if isinstance(value, list | tuple) else [value]
-        for item in items:
+        items = value.values() if isinstance(value, dict) else value
+        for item in items if isinstance(items, list | tuple | type({}.values())) else [items]:
             for x in item if isinstance(item, tuple) else (item,):
                 if hasattr(x, "_impl") and hasattr(x._impl, "props"):
                     yield x
@@ -171,6 +171,7 @@ def test_demo_mode_shows_no_expert_term_before_during_and_after_a_lost_run_and_k
 
 
 def test_the_demo_speed_up_says_the_bounds_have_closed_in():
-    assert status.paced_up("Demo", "10x", plain=True) == "Running **Demo**: the bounds have closed in, now at 10x."
+    said = status.paced_up("Demo", "10x", plain=True)
+    assert said == "Running **Demo**: the bounds have closed in, now at 10x."
     assert "funnels have closed in" in status.paced_up("Demo", "10x")
     assert status.running("Demo", pair=True, plain=True) == "Running **Demo** beside the standard controller."
