@@ -177,11 +177,13 @@ def test_a_gain_change_draws_a_marker(expert, server):
     wait_for(lambda: "pause" in str(runs(server, 1)[0]["events"]), 20, 0.2, "the pause to reach the run")
     cols = vertical_line_columns(picture(u_plot), GAIN_RGB)
     keep_shot(page, "plots-markers.png")
-    # one line per gain change (two key presses may reach the run as one change or two):
-    # columns within 2 px of each other are one line (2 px wide, antialiased)
+    # a line per gain change (two key presses may reach the run as one change or two):
+    # columns within 2 px of each other are one line (2 px wide, antialiased), and two
+    # changes under about 3 px (0.6 s) apart draw as one (54.23 and 54.77 s read as 4 px)
     lines = np.split(np.asarray(cols), np.flatnonzero(np.diff(cols) > 2) + 1)
     times = gain_events(server, run_id)
-    assert len(lines) == len(times), (cols, times)
+    close = int(np.sum(np.diff(times) < 0.6))
+    assert len(times) - close <= len(lines) <= len(times), (cols, times)
     # the line stands at the event's time: hovering there, the legend's time reads it
     box = u_plot.locator(".u-over").bounding_box()
     plot_box = u_plot.bounding_box()
