@@ -18,6 +18,7 @@ from tests.web.test_browser import (  # noqa: F401 - fixtures
     open_page,
     server,
     shot,
+    text_input,
 )
 from tests.web.wire import await_sent, enter, mark, press
 
@@ -95,5 +96,42 @@ def test_a_tiny_study_from_the_tab_runs_to_done_and_says_its_fraction_held(brows
         run = wait_for(lambda: newest(server).get("scenario"), 30, 0.2, "the replayed run")
         assert run["disturbance"]["speed"] == 0.0 and run["vehicle"]["mass_scale"][0] == 1.3
         assert run["duration"] == 3.0
+    finally:
+        page.close()
+
+
+def test_run_with_these_gains_shows_the_tunes_best_gains_in_the_gains_folder(browser_context, server):  # noqa: F811
+    # issue 22 item 2: "Run with these gains" (K2 = 116.9) left the K2 box at 112 (or 50),
+    # and its slider would have steered the run from there
+    page = open_page(browser_context, server, "/?demo=0")
+    try:
+        page.set_viewport_size({"width": 1280, "height": 800})
+        close_notifications(page)
+        page.get_by_role("tab", name="Studies").click()
+        page.get_by_role("button", name="Run study").wait_for()
+        number(page, "Run length (s)", "3")  # the tune uses the study's preset and duration
+        page.get_by_text("Tune gains", exact=True).click()
+        number(page, "Trials", "3")
+        press(page, page.get_by_role("button", name="Tune", exact=True), "Tune")
+        best_btn = page.get_by_role("button", name="Run with these gains")
+        wait_for(best_btn.is_enabled, 120, 0.3, "the tune's best trial")
+        tune = server.http.get("/api/tunes").json()["data"][0]
+        assert tune["trials_done"] == 3 and tune["best"] is not None, tune
+        best = tune["best"]["params"]["controller.gains.K2"]
+        assert best != pytest.approx(50.0)  # the preset's own K2: the check would prove nothing
+        since = newest(server).get("id")
+        press(page, best_btn, "Run with these gains")
+        run = wait_for(lambda: (r := newest(server)) and r["id"] != since and r, 60, 0.2, "the tuned run")
+        assert run["scenario"]["controller"]["gains"]["K2"] == pytest.approx(best)
+        # the run panel's Gains folder reads the gains the run has
+        page.get_by_text("Gains", exact=True).click()
+        k2 = text_input(page, re.compile(r"^K2 =$"))
+        wait_for(
+            lambda: float(k2.input_value() or "nan") == pytest.approx(best, rel=1e-3),
+            30,
+            0.2,
+            "K2 in its box",
+        )
+        keep(shot(page, "tune-best-gains.png"), "tune-best-gains.png")
     finally:
         page.close()
