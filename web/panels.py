@@ -108,6 +108,8 @@ class RunPanel:
     reset_btn: viser.GuiButtonHandle
     speed: viser.GuiDropdownHandle[str]
     speed_readout: SpeedReadout
+    offer_md: viser.GuiMarkdownHandle
+    offer_btn: viser.GuiButtonHandle
     compare: viser.GuiCheckboxHandle
     follow: viser.GuiCheckboxHandle
     sim_time: viser.GuiNumberHandle[float]
@@ -194,6 +196,14 @@ def build_run_panel(gui: viser.GuiApi, demo: bool, start_speed: str) -> RunPanel
             hint="simulated seconds per second",
         )
         speed_readout = SpeedReadout(gui)  # the speed the run plays at, measured (web.plots)
+        # a run that cannot keep its speed: play it from a recording instead (web.recording)
+        offer_md = gui.add_markdown("", visible=False)
+        offer_btn = gui.add_button(
+            "Play the recording",
+            visible=False,
+            icon=viser.Icon.PLAYER_TRACK_NEXT,
+            hint="stop this run and play a recording of the same scenario at the asked speed",
+        )
         compare = gui.add_checkbox(
             COMPARE_PLAIN if demo else COMPARE_LABEL,
             False,
@@ -219,6 +229,8 @@ def build_run_panel(gui: viser.GuiApi, demo: bool, start_speed: str) -> RunPanel
         reset_btn=reset_btn,
         speed=speed,
         speed_readout=speed_readout,
+        offer_md=offer_md,
+        offer_btn=offer_btn,
         compare=compare,
         follow=follow,
         sim_time=sim_time,

@@ -53,6 +53,7 @@ class Replay:
     def __init__(self, bridge: Bridge, canvas: Canvas, tabs: PlotTabs, tracks: list[Track]):
         self.canvas, self.tabs, self.tracks = canvas, tabs, tracks
         self.player: asyncio.Task[None] | None = None
+        self.speed: float | None = None  # what it plays at while it plays (simulated s a second)
         self.closed = False
         self._writing = False  # set while the replay itself moves the timeline's bounds
         self._ticks = Coalescer(bridge, 1.0 / UPDATE_HZ, lambda _: self.draw())
@@ -93,7 +94,7 @@ class Replay:
         timeline = self.tabs.timeline
         if timeline.value >= timeline.max - 1e-9:
             set_value(timeline, 0.0)  # at the end: play from the start
-        self.player = asyncio.current_task()
+        self.player, self.speed = asyncio.current_task(), speed
         self.tabs.play_btn.label = "Pause replay"
         last = time.monotonic()
         try:
@@ -106,7 +107,7 @@ class Replay:
         except asyncio.CancelledError:
             pass
         finally:
-            self.player = None
+            self.player = self.speed = None
             if not self.closed:
                 self.tabs.play_btn.label = "Play replay"
 

@@ -29,6 +29,7 @@ with :meth:`Session.play_scenario`.
 from __future__ import annotations
 
 import asyncio
+import time
 from collections.abc import Sequence
 from typing import Any, Protocol
 
@@ -43,7 +44,7 @@ from server.studies import StudyService
 from sim_core.errors import describe
 from sim_core.presets import with_overrides
 from sim_core.scenario import Scenario
-from web import links, panels, share_words, status, studies_tab, wording
+from web import controls, links, panels, recording, share_words, status, studies_tab, wording
 from web.bridge import Bridge
 from web.coalescer import Coalescer
 from web.demo_mode import DemoMode
@@ -98,6 +99,13 @@ class Session:
         self._queue = status.QueueWatch()  # the status line of a queued run of the tab
         self.run_label = ""  # what the tab's runs are (wording.scenario_label)
         self.replay: Replay | None = None
+        #: the scenarios of the tab's own runs as they started (one, or the compare pair)
+        self._scenarios: list[Scenario] = []
+        self.slow = recording.SlowWatch()  # is the tab's run too slow for its speed? (web.recording)
+        self._offered = False  # the offer of a recording has been made for the runs shown
+        self._found: str | None = None  # the stored recording the offer found (None: to record)
+        self._recording: list[str] = []  # the runs recording the scenario at "max"
+        self._recorder: asyncio.Task[None] | None = None  # follows them, then plays them
         self.share_modal: Window | None = None  # the Share button's, while open
         self.scene = SceneView(client)
         self.origin = origin  # the page's scheme://host:port, for the Share links
@@ -159,6 +167,7 @@ class Session:
         ui.preset.on_update(on(self._load_preset))
         ui.follow.on_update(on(lambda: setattr(self.scene, "follow", self.ui.follow.value)))
         ui.fix_btn.on_click(on(self._apply_fix))
+        ui.offer_btn.on_click(lambda _: spawn(self.take_offer()))
         tabs.open_btn.on_click(lambda _: spawn(self._open(self.tabs.run_id_in.value.strip())))
         tabs.timeline.on_update(on(self._timeline_moved))
         tabs.play_btn.on_click(lambda _: spawn(self._toggle_play()))
@@ -266,6 +275,7 @@ class Session:
         self._reset_view()
         options = RunOptions(speed=self.pacing.start())
         runs = await self.runs.start(scenarios, options)
+        self._scenarios = list(scenarios)
         await self._follow_runs(scenarios[0], runs, owned=True, label=label)
         self._say(status.running(self.run_label, pair=len(runs) > 1))
         return runs
@@ -290,6 +300,7 @@ class Session:
     async def _stop(self) -> None:
         for t in self.live.owned_live():
             await self.runs.cancel(t.run_id)
+        await self._stop_recording()
 
     async def _pause(self) -> None:
         paused = await self.pacing.pause()
@@ -310,6 +321,103 @@ class Session:
         """A demo run past its slow start: speed it up (web.pacing), and say so."""
         if self.pacing.frames(track):
             self._say(status.paced_up(self.run_label, DEMO_FAST))
+        self._watch_speed(track)
+
+    # --- a run too slow for its speed: from a recording (web.recording) ------------------------
+
+    def _watch_speed(self, track: Track) -> None:
+        """Frames of ``track`` arrived: a run of the tab's own, busy (the server cannot keep
+        its speed) for ``recording.SLOW_AFTER_S`` in a row, is offered a recording."""
+        if self._offered or not track.owned or track.final or not self._scenarios:
+            return
+        asked = controls.SPEEDS[self.ui.speed.value]
+        busy = any(t.busy for t in self.tracks.values() if not t.final)
+        if asked == "max" or self.pacing.paused:  # as fast as it can is never too slow
+            busy = False
+        if not self.slow.frame(busy, time.monotonic()):
+            return
+        self._offered = True
+        self.bridge.spawn(self._make_offer(float(asked)))
+
+    async def _make_offer(self, asked: float) -> None:
+        """Offer the stored recording of the tab's scenario, or to record it, at ``asked``."""
+        scenarios = self._scenarios
+        found = await recording.find_recording(self.runs, scenarios[0], len(scenarios))
+        if self.closed or scenarios is not self._scenarios or not self.live.owned_live():
+            return  # the tab has moved on meanwhile
+        self._found = found
+        ui, plain = self.ui, bool(self.ui.demo.value)
+        played = ui.speed_readout.meter.speed()
+        ui.offer_md.content = recording.offer_text(plain, asked, played, found is not None)
+        ui.offer_btn.label = recording.offer_label(asked, found is not None)
+        ui.offer_md.visible = ui.offer_btn.visible = True
+
+    def _hide_offer(self) -> None:
+        self.ui.offer_md.visible = self.ui.offer_btn.visible = False
+        self.ui.offer_md.content = ""
+
+    async def take_offer(self) -> None:
+        """The offer's button: stop the slow run, and play the scenario from a recording at
+        the speed asked (the Speed box's), recording it first at "max" if none is stored."""
+        scenarios = self._scenarios
+        if not scenarios or not self._offered:
+            return
+        self._hide_offer()
+        asked = self.pacing.replay_speed()
+        # one may have been stored since the offer was made
+        found = self._found or await recording.find_recording(self.runs, scenarios[0], len(scenarios))
+        if found is not None:
+            await self._play_recording(found, asked)
+            return
+        await self._stop()
+        self._reset_view()
+        label = self.run_label
+        runs = await self.runs.start(scenarios, RunOptions(speed="max"))
+        self._scenarios, self.run_label = scenarios, label
+        self._recording = [r.id for r in runs]
+        self.ui.show_running(True)  # Stop stops the recording
+        self._say(recording.recording_text(bool(self.ui.demo.value), 0.0, scenarios[0].duration, asked))
+        self._recorder = asyncio.get_running_loop().create_task(self._record(asked))
+        self._recorder.add_done_callback(self._recorder_done)
+
+    def _recorder_done(self, task: asyncio.Task[None]) -> None:
+        if not task.cancelled() and task.exception() is not None and not self.closed:
+            self._say(f"**The recording failed:** {task.exception()}")
+
+    async def _record(self, asked: float) -> None:
+        """Say how far the recording has got until it ends, then play it at ``asked``."""
+        ids, duration = self._recording, self._scenarios[0].duration
+        while True:
+            views = [await self.runs.get(i) for i in ids]
+            if not any(v.live for v in views):
+                break
+            t = min(v.progress.t for v in views)
+            self._say(recording.recording_text(bool(self.ui.demo.value), t, duration, asked))
+            self.ui.progress.value = float(min(100.0, 100.0 * t / max(duration, 1e-9)))
+            await asyncio.sleep(0.5)
+        self._recording, self._recorder = [], None
+        self.ui.show_idle()
+        if views[0].status not in recording.RECORDED:
+            self._say(recording.recording_failed(bool(self.ui.demo.value), views))
+            return
+        await self._play_recording(ids[0], asked)
+
+    async def _play_recording(self, run_id: str, asked: float) -> None:
+        """Open the stored run ``run_id`` in the replay and play it from its start at ``asked``."""
+        await self._open(run_id, at=0.0)
+        if self.replay is None:
+            return
+        self.bridge.spawn(self.replay.toggle_play(asked))
+        self._say(recording.playing_text(bool(self.ui.demo.value), run_id, asked))
+
+    async def _stop_recording(self) -> None:
+        """Stop a recording being computed (Stop, Reset, another run or replay)."""
+        recorder, self._recorder = self._recorder, None
+        if recorder is not None and recorder is not asyncio.current_task():
+            recorder.cancel()
+        for run_id in self._recording:
+            await self.runs.cancel(run_id)
+        self._recording = []
 
     async def _reset(self) -> None:
         await self._stop()
@@ -321,6 +429,9 @@ class Session:
 
     def _reset_view(self) -> None:
         self.live.clear()
+        self.slow.reset()
+        self._offered, self._found = False, None
+        self._hide_offer()
         if self.replay is not None:
             self.replay.close()
         self.replay = None

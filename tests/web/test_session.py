@@ -4,6 +4,7 @@ server, the tab built on the server's shared GUI and scene (auv_ppc.bench.tabs.B
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import time
 
 import pytest
@@ -382,3 +383,91 @@ def test_case_1_lost_to_the_sway_mismatch_shows_it_reach_k2_in_a_plot_and_at_the
         assert not plots.sway_shown
 
     _with_tab(tmp_path, body, demo=demo)
+
+
+def _busy_frames(session: Session) -> None:
+    """Every frame the tab's runs send says ``busy``, as a worker's frames do when it cannot
+    keep the run's speed (``server.worker``: released later than BUSY_LATENESS_S)."""
+    subscribe = session.runs.subscribe
+
+    async def busy(run_id: str):
+        sub = await subscribe(run_id)
+
+        async def frames():
+            async for msg in sub:
+                yield dataclasses.replace(msg, busy=True) if msg.is_frames else msg
+
+        return frames()
+
+    session.runs.subscribe = busy  # type: ignore[method-assign]
+
+
+async def _wait_run_ends(service: RunService, run_id: str) -> None:
+    while (await service.get(run_id)).status.live:
+        await asyncio.sleep(0.05)
+
+
+@pytest.mark.parametrize("demo", [False, True])
+def test_a_run_too_slow_for_its_speed_is_offered_and_plays_its_stored_recording_at_that_speed(tmp_path, demo):
+    """Issue 22 item 10: a paper case asked for 10x played at 3x for minutes on a busy
+    machine, and the tab offered nothing. A run busy for some seconds in a row is offered
+    the stored run of the same scenario, which plays in the replay at the asked 10x."""
+    sc = with_overrides(load_preset("demo-circle"), {"duration": 300.0})
+
+    async def body(service: RunService, session: Session) -> None:
+        stored = await service.create(sc, RunOptions(speed="max"))
+        other = await service.create(with_overrides(sc, {"duration": 299.0}), RunOptions(speed="max"))
+        await _wait_run_ends(service, stored.id)
+        await _wait_run_ends(service, other.id)
+        session._set_speed_value("10x")
+        _busy_frames(session)
+        (live,) = await session.play_scenario(sc, "slow")
+        ui = session.ui
+        await _until(lambda: ui.offer_btn.visible, 60, "the offer of a recording")
+        assert ui.offer_btn.label == "Play the recording at 10x"
+        if demo:
+            assert "too busy to show it at 10x" in ui.offer_md.content, ui.offer_md.content
+        else:
+            assert "The server cannot keep 10x" in ui.offer_md.content, ui.offer_md.content
+        await session.take_offer()
+        assert not ui.offer_btn.visible
+        assert (await service.get(live.id)).status == RunStatus.CANCELLED  # the slow run stopped
+        replay = session.replay
+        assert replay is not None and replay.tracks[0].run_id == stored.id
+        await _until(lambda: replay.player is not None, 30, "the replay to play")
+        assert replay.speed == 10.0
+        assert "10x" in ui.status_md.content
+
+    _with_tab(tmp_path, body, demo=demo)
+
+
+def test_a_run_too_slow_for_its_speed_without_a_recording_is_recorded_at_max_then_replayed(tmp_path):
+    """Issue 22 item 10: no stored run of the scenario: the offer records it at "max",
+    says how far it has got, and plays the recording in the replay at the asked speed."""
+    sc = with_overrides(load_preset("demo-circle"), {"duration": 300.0})
+
+    async def body(service: RunService, session: Session) -> None:
+        session._set_speed_value("10x")
+        _busy_frames(session)
+        (live,) = await session.play_scenario(sc, "slow")
+        ui = session.ui
+        await _until(lambda: ui.offer_btn.visible, 60, "the offer to record")
+        assert ui.offer_btn.label == "Record it, then play at 10x"
+        assert 'speed "max"' in ui.offer_md.content
+        said: list[str] = []
+        say = session._say
+        session._say = lambda text: (said.append(text), say(text))  # type: ignore[method-assign]
+        await session.take_offer()
+        assert (await service.get(live.id)).status == RunStatus.CANCELLED
+        (rec_id,) = session._recording
+        assert service.lifecycle.runs[rec_id].speed == "max"
+        await _until(lambda: session.replay is not None, 120, "the recording to be replayed")
+        assert any(s.startswith('Recording at speed "max": ') and "of 300 s computed" in s for s in said)
+        replay = session.replay
+        assert replay is not None and replay.tracks[0].run_id == rec_id
+        recorded = await service.get(rec_id)
+        assert recorded.status == RunStatus.FINISHED and recorded.progress.t == pytest.approx(300.0)
+        await _until(lambda: replay.player is not None, 30, "the replay to play")
+        assert replay.speed == 10.0
+
+    _with_tab(tmp_path, body)
