@@ -195,6 +195,7 @@ class Session:
             self.replay.close()
         for t in owned:
             self.bridge.spawn(self.runs.cancel(t.run_id))
+        self.bridge.spawn(self._stop_recording())
 
     def _say(self, text: str) -> None:
         self.ui.status_md.content = text
@@ -239,6 +240,9 @@ class Session:
             return
         for t in self.tracks.values():
             if t.status == RunStatus.RUNNING and t.owned:
+                # a steered run is no longer its scenario as stored: no recording to offer
+                self._offered = True
+                self._hide_offer()
                 self.bridge.spawn(self.runs.control(t.run_id, ControlKind.SET_GAINS, changes))
 
     # --- run controls -----------------------------------------------------------------
@@ -360,7 +364,7 @@ class Session:
         """The offer's button: stop the slow run, and play the scenario from a recording at
         the speed asked (the Speed box's), recording it first at "max" if none is stored."""
         scenarios = self._scenarios
-        if not scenarios or not self._offered:
+        if not scenarios or not self.ui.offer_btn.visible:  # withdrawn (a gain change) or gone
             return
         self._hide_offer()
         asked = self.pacing.replay_speed()

@@ -471,3 +471,21 @@ def test_a_run_too_slow_for_its_speed_without_a_recording_is_recorded_at_max_the
         assert replay.speed == 10.0
 
     _with_tab(tmp_path, body)
+
+
+def test_a_slow_run_steered_by_its_gains_is_no_longer_offered_a_recording(tmp_path):
+    """A gain change makes the run other than its scenario as stored: the offer goes."""
+    sc = with_overrides(load_preset("demo-circle"), {"duration": 300.0})
+
+    async def body(service: RunService, session: Session) -> None:
+        session._set_speed_value("10x")
+        _busy_frames(session)
+        (live,) = await session.play_scenario(sc, "slow")
+        await _until(lambda: session.ui.offer_btn.visible, 60, "the offer to record")
+        session._send_gains({"K2": 60.0})
+        assert not session.ui.offer_btn.visible
+        await session.take_offer()  # a press already on its way does nothing
+        assert session._recording == [] and session.replay is None
+        assert (await service.get(live.id)).status == RunStatus.RUNNING
+
+    _with_tab(tmp_path, body)
