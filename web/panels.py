@@ -184,6 +184,15 @@ def build_run_panel(gui: viser.GuiApi, demo: bool, start_speed: str) -> RunPanel
             hint="set the smallest gain change that holds both cases",
         )
         fix_md = gui.add_markdown("")
+        # a run that cannot keep its speed: play it from a recording instead (web.recording),
+        # under the status line, in view at 800 px as Try the fix is
+        offer_md = gui.add_markdown("", visible=False)
+        offer_btn = gui.add_button(
+            "Play the recording",
+            visible=False,
+            icon=viser.Icon.PLAYER_TRACK_NEXT,
+            hint="stop this run and play a recording of the same scenario at the asked speed",
+        )
         details_folder = gui.add_folder("Details", expand_by_default=False, visible=False)
         with details_folder:
             details_md = gui.add_markdown("")
@@ -196,14 +205,6 @@ def build_run_panel(gui: viser.GuiApi, demo: bool, start_speed: str) -> RunPanel
             hint="simulated seconds per second",
         )
         speed_readout = SpeedReadout(gui)  # the speed the run plays at, measured (web.plots)
-        # a run that cannot keep its speed: play it from a recording instead (web.recording)
-        offer_md = gui.add_markdown("", visible=False)
-        offer_btn = gui.add_button(
-            "Play the recording",
-            visible=False,
-            icon=viser.Icon.PLAYER_TRACK_NEXT,
-            hint="stop this run and play a recording of the same scenario at the asked speed",
-        )
         compare = gui.add_checkbox(
             COMPARE_PLAIN if demo else COMPARE_LABEL,
             False,

@@ -97,8 +97,8 @@ def speed_label(speed: float) -> str:
     return f"{speed:g}x"
 
 
-def offer_text(plain: bool, asked: float, played: float | None, found: bool) -> str:
-    """The words above the offer's button."""
+def offer_text(plain: bool, asked: float, found: bool) -> str:
+    """The words above the offer's button (the speed it plays at is the Speed line's)."""
     if plain:
         if found:
             return (
@@ -108,14 +108,13 @@ def offer_text(plain: bool, asked: float, played: float | None, found: bool) -> 
             f"This computer is too busy to show it at {speed_label(asked)}. It can record it first, "
             "as fast as it can, then play the recording at that speed."
         )
-    now = f" (playing at {played:.1f}x)" if played is not None else ""
     if found:
         return (
-            f"The server cannot keep {speed_label(asked)}{now}: a stored run of the same scenario "
+            f"The server cannot keep {speed_label(asked)}: a stored run of the same scenario "
             "ran to its end, and can be replayed at that speed."
         )
     return (
-        f"The server cannot keep {speed_label(asked)}{now}: no stored run of this scenario. It can "
+        f"The server cannot keep {speed_label(asked)}: no stored run of this scenario. It can "
         'be computed at speed "max" first, then replayed at the asked speed.'
     )
 

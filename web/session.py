@@ -351,8 +351,7 @@ class Session:
             return  # the tab has moved on meanwhile
         self._found = found
         ui, plain = self.ui, bool(self.ui.demo.value)
-        played = ui.speed_readout.meter.speed()
-        ui.offer_md.content = recording.offer_text(plain, asked, played, found is not None)
+        ui.offer_md.content = recording.offer_text(plain, asked, found is not None)
         ui.offer_btn.label = recording.offer_label(asked, found is not None)
         ui.offer_md.visible = ui.offer_btn.visible = True
 
