@@ -119,9 +119,11 @@ def offer_text(plain: bool, asked: float, found: bool) -> str:
     )
 
 
-def offer_label(asked: float, found: bool) -> str:
-    """The offer's button."""
+def offer_label(plain: bool, asked: float, found: bool) -> str:
+    """The offer's button (demo mode's large type holds about 22 characters on it)."""
     speed = speed_label(asked)
+    if plain:
+        return f"Play recording at {speed}" if found else f"Record, play at {speed}"
     return f"Play the recording at {speed}" if found else f"Record it, then play at {speed}"
 
 

@@ -352,7 +352,7 @@ class Session:
         self._found = found
         ui, plain = self.ui, bool(self.ui.demo.value)
         ui.offer_md.content = recording.offer_text(plain, asked, found is not None)
-        ui.offer_btn.label = recording.offer_label(asked, found is not None)
+        ui.offer_btn.label = recording.offer_label(plain, asked, found is not None)
         ui.offer_md.visible = ui.offer_btn.visible = True
 
     def _hide_offer(self) -> None:

@@ -424,7 +424,8 @@ def test_a_run_too_slow_for_its_speed_is_offered_and_plays_its_stored_recording_
         (live,) = await session.play_scenario(sc, "slow")
         ui = session.ui
         await _until(lambda: ui.offer_btn.visible, 60, "the offer of a recording")
-        assert ui.offer_btn.label == "Play the recording at 10x"
+        # demo mode's large type cuts a button's label past about 22 characters
+        assert ui.offer_btn.label == ("Play recording at 10x" if demo else "Play the recording at 10x")
         if demo:
             assert "too busy to show it at 10x" in ui.offer_md.content, ui.offer_md.content
         else:
