@@ -108,6 +108,8 @@ class RunPanel:
     reset_btn: viser.GuiButtonHandle
     speed: viser.GuiDropdownHandle[str]
     speed_readout: SpeedReadout
+    offer_md: viser.GuiMarkdownHandle
+    offer_btn: viser.GuiButtonHandle
     compare: viser.GuiCheckboxHandle
     follow: viser.GuiCheckboxHandle
     sim_time: viser.GuiNumberHandle[float]
@@ -182,6 +184,15 @@ def build_run_panel(gui: viser.GuiApi, demo: bool, start_speed: str) -> RunPanel
             hint="set the smallest gain change that holds both cases",
         )
         fix_md = gui.add_markdown("")
+        # a run that cannot keep its speed: play it from a recording instead (web.recording),
+        # under the status line, in view at 800 px as Try the fix is
+        offer_md = gui.add_markdown("", visible=False)
+        offer_btn = gui.add_button(
+            "Play the recording",
+            visible=False,
+            icon=viser.Icon.PLAYER_TRACK_NEXT,
+            hint="stop this run and play a recording of the same scenario at the asked speed",
+        )
         # demo mode: expert mode's words for the panel's plain ones, and how a run ended
         details_folder = gui.add_folder(plain.DETAILS, expand_by_default=False, visible=demo)
         with details_folder:
@@ -225,6 +236,8 @@ def build_run_panel(gui: viser.GuiApi, demo: bool, start_speed: str) -> RunPanel
         reset_btn=reset_btn,
         speed=speed,
         speed_readout=speed_readout,
+        offer_md=offer_md,
+        offer_btn=offer_btn,
         compare=compare,
         follow=follow,
         sim_time=sim_time,
