@@ -234,6 +234,25 @@ def test_first_visit_is_demo_mode_and_a_later_visit_is_not(browser_context, serv
         page.close()
 
 
+def test_demo_mode_chosen_with_demo_1_is_kept_on_the_later_visits(browser_context, server):
+    # issue 22 item 8: a presenter who rehearsed got expert mode at the demo (the second
+    # visit); /?demo=1 (which serve prints) keeps demo mode in that browser
+    browser_context.clear_cookies()
+    for path in ("/", "/"):  # the rehearsal: two visits, the second opens in expert mode
+        page = open_page(browser_context, server, path)
+        try:
+            page.get_by_role("button", name="Run").first.wait_for()
+        finally:
+            page.close()
+    for path in ("/?demo=1", "/", "/"):  # the presenter's link, then the demo day's visits
+        page = open_page(browser_context, server, path)
+        try:
+            page.get_by_text("Watch a controller keep its promise").wait_for()
+            assert page.get_by_label("Demo mode").is_checked(), path
+        finally:
+            page.close()
+
+
 def test_demo_run_advances_time_and_the_e_x_plot_receives_data(browser_context, server):
     page = open_page(browser_context, server, "/?demo=1")
     try:
