@@ -404,3 +404,18 @@ def test_case_1_compared_says_the_paper_law_ended_once_the_comparison_law_runs_o
     if stop.is_enabled():
         with contextlib.suppress(PlaywrightTimeout):
             stop.click(timeout=5_000)
+
+
+def test_the_signals_tab_before_any_run_is_as_wide_as_its_panel(expert):
+    # issue 22 item 11: before any run the empty Signals tab collapsed to zero width, its
+    # titles wrapped one word per line
+    page = expert
+    close_notifications(page)
+    tab(page, "Signals")
+    u_plot = plot_titled(page, "u (m/s)")
+    u_plot.wait_for()
+    wait_drawn(u_plot)  # its plotting area over 250 px wide (of the panel's ~400)
+    title = u_plot.locator(".u-title")
+    box = title.bounding_box()
+    line = float(title.evaluate("e => parseFloat(getComputedStyle(e).lineHeight) || 20"))
+    assert box is not None and box["height"] < 1.5 * line, box  # one line, not a word a line
