@@ -47,6 +47,8 @@ REPLAY_TRAIL_POINTS = 4000
 #: the divergence sentence is written in lines of at most this many characters, centred
 #: under the vehicle: one line of 100 ran off the canvas (540 px at 1280x800)
 SENTENCE_CHARS = 34
+#: the share of K2 from which the gauge's label shows (web.plots.SWAY_SHOW_SHARE's)
+SWAY_LABEL_SHARE = 0.5
 SWAY_HALF_M = 3.0  # the sideways gauge: half its length (K2 either way from the hull), m
 SWAY_Z = 0.8  # its height above the hull's axis, m (over the hull, about the fin's tip)
 #: its label is centred above (+y of) the vehicle, at least this far, and this far above the
@@ -489,7 +491,9 @@ class SceneView:
                 "/world/sway_label", text, position=at, anchor="bottom-center", font_screen_scale=LABEL_SCALE
             )
             self._written[id(g["label"])] = {"text": text, "position": at}
-        self._put(g["label"], text=text, position=at, visible=True)
+        # the label once the mismatch nears K2 (as the plot's sway panel shows), or at the
+        # loss: at a few percent, in every demo, it only crowded the error labels
+        self._put(g["label"], text=text, position=at, visible=lost or reach >= SWAY_LABEL_SHARE)
 
     def mark_divergence(self, row: np.ndarray, sentence: str, sway: bool = False) -> None:
         """Where a run left its funnel: the offending bound red, a red ring at the vehicle,

@@ -263,11 +263,14 @@ def test_the_sideways_gauge_fills_by_the_share_of_k2_used_and_goes_red_when_lost
     half = nodes["/world/ppc/vehicle/sway/limit/0"].position[1]
     assert fill.dimensions[1] == pytest.approx(0.25 * half) and fill.position[1] < 0  # a quarter, to -y
     assert scene.sway_label == "Sideways: 25% of what the\ncontroller can absorb"  # demo mode's words
+    # shown from half of K2 on (at a few percent, in every demo, it crowded the error labels)
+    assert nodes["/world/sway_label"].visible is False
     made = len(client.scene.log)
     row[COL["sway_mismatch"]] = -49.8
     scene.sway_at(row, 50.0)
     assert len(client.scene.log) == made  # resized and recoloured in place, nothing made anew
     assert fill.dimensions[1] == pytest.approx(0.996 * half, abs=1e-3)
+    assert nodes["/world/sway_label"].visible is True
     scene.set_plain(False)
     assert scene.sway_label is not None and "|X_d2 - v| is 100% of K2 = 50" in scene.sway_label.replace(
         "\n", " "
