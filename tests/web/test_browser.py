@@ -18,6 +18,7 @@ import pytest
 
 from auv_ppc.bench.web import ARGS, CHROMIUM
 from tests.server.conftest import ADMIN_TOKEN, ROOT, ServerProcess, wait_for
+from tests.web.test_demo_words import FORBIDDEN
 from tests.web.wire import await_sent, enter, listen, mark, press, tick
 from web.controls import fmt_gain
 
@@ -656,29 +657,9 @@ def test_a_demo_run_moves_at_once_and_plays_its_transient_slowly(browser_context
         page.close()
 
 
-#: expert mode's terms demo mode must not show (issue 22 item 9; tests/web/test_demo_words.py)
-JARGON = (
-    "Sim time",
-    "funnels have closed in",
-    "in its funnel",
-    "e_x",
-    "e_psi",
-    "K2 = ",
-    "delta = ",
-    "printed gains",
-    "beside the comparison law",
-    "paper (32)",
-    "comparison (51)",
-    "settling time",
-    "integral of",
-    "min funnel margin",
-    "share of its width",
-    "Theta_hat",
-    "m11_hat",
-    "N(chi2)",
-    "Nussbaum",
-    "Draws per point",
-)
+#: expert mode's terms demo mode must not show (issue 22 item 9): the session test's, and
+#: any gain written out
+JARGON = (*FORBIDDEN, "K2 = ", "delta = ")
 
 
 def jargon_seen(page) -> list[str]:
