@@ -32,6 +32,7 @@ import argparse
 import asyncio
 import contextlib
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -50,9 +51,12 @@ from websockets.typing import Subprotocol
 
 from auv_ppc.bench.common import cpu_s, family, running_server
 from auv_ppc.bench.web import ARGS, CHROMIUM
+from web import plain
 
 RUN_LABEL = "Run"
-SIM_TIME_LABEL = "Sim time (s)"
+#: the run panel's time box, as expert mode and demo mode label it (web.plain)
+SIM_TIME_LABELS = (plain.TIME_LABEL, plain.PLAIN_TIME_LABEL)
+SIM_TIME_PATTERN = re.compile("^(" + "|".join(re.escape(label) for label in SIM_TIME_LABELS) + ")$")
 #: a click that has not moved the run by then is sent again (the tab may still be wiring
 #: its callbacks when the button first arrives), at most CLICK_TRIES times; long enough
 #: that a full room's slower draws (web.live.DrawBudget) are not taken for a lost click,
@@ -200,7 +204,7 @@ class ProtocolTab:
         if kind == "GuiButtonMessage" and m.get("props", {}).get("label") == RUN_LABEL:
             self.run_uuid = m["uuid"]
             self.run_disabled = bool(m["props"].get("disabled"))
-        elif kind == "GuiNumberMessage" and m.get("props", {}).get("label") == SIM_TIME_LABEL:
+        elif kind == "GuiNumberMessage" and m.get("props", {}).get("label") in SIM_TIME_LABELS:
             self.sim_uuid = m["uuid"]
         elif kind == "GuiUpdateMessage":
             updates = m.get("updates", {})
@@ -315,7 +319,7 @@ class Browsers(threading.Thread):
         page.on("websocket", counted)
         page.goto(self.base + "/")
         page.get_by_role("button", name=RUN_LABEL).first.wait_for()
-        page.get_by_label(SIM_TIME_LABEL).evaluate(PAGE_PROBE)
+        page.get_by_label(SIM_TIME_PATTERN).evaluate(PAGE_PROBE)
         page.wait_for_timeout(2000)  # the scene and plots drawn, as a person waits to see them
         return page
 
@@ -324,7 +328,7 @@ class Browsers(threading.Thread):
         time box above 0); Run pressed again once its run has ended."""
         moves, frames = page.evaluate(PAGE_COUNTS)
         tab.moves, tab.frames = int(moves), int(frames)
-        if not tab.moving and float(page.get_by_label(SIM_TIME_LABEL).input_value() or 0) > 0:
+        if not tab.moving and float(page.get_by_label(SIM_TIME_PATTERN).input_value() or 0) > 0:
             tab.first_move_s = time.monotonic() - tab.clicks[0]
         if tab.moving and page.get_by_role("button", name=RUN_LABEL).first.is_enabled():
             page.get_by_role("button", name=RUN_LABEL).first.click()

@@ -27,6 +27,7 @@ from pathlib import Path
 import httpx
 
 from auv_ppc.bench.common import running_server
+from web import plain
 from web.wording import event_line
 
 CHROMIUM = "/usr/bin/chromium"
@@ -98,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         page = ctx.new_page()
         page.goto(base + "/?demo=0")
         page.get_by_role("button", name="Run").first.wait_for(timeout=60_000)
-        sim = page.get_by_label("Sim time (s)")
+        sim = page.get_by_label(plain.TIME_LABEL)  # expert mode (?demo=0)
         start_ms = []  # the first run of a tab, then later ones (each stopped before the next)
         for k in range(args.starts):
             if k:

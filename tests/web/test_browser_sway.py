@@ -71,11 +71,11 @@ def test_case_1_lost_to_the_sway_mismatch_shows_it_reach_k2_in_a_plot_and_at_the
 ):
     page = open_small(browser_context, server, f"/?demo={demo}")
     try:
-        choose(page, "Scenario", "Paper, Case 1 (printed gains)")
+        plain = demo == "1"
+        choose(page, "Scenario", "Paper, case 1, as published" if plain else "Paper, Case 1 (printed gains)")
         press(page, page.get_by_role("button", name="Run").first, "Run")
         page.get_by_role("button", name="Try the fix").wait_for(timeout=150_000)  # lost
         close_notifications(page)
-        plain = demo == "1"
         title = wording.SWAY_TITLE_PLAIN if plain else wording.SWAY_TITLE
         sway = plot_titled(page, title)
         sway.wait_for()
