@@ -26,6 +26,7 @@ from tests.web.test_browser import (  # noqa: F401 - fixtures
 from tests.web.test_browser_layout import inside, open_small
 from tests.web.wire import press
 from web import wording
+from web.plain import PLAIN_FUNNEL_TITLES
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(240)]
 
@@ -82,7 +83,7 @@ def test_case_1_lost_to_the_sway_mismatch_shows_it_reach_k2_in_a_plot_and_at_the
         # in view without a click or a scroll, above the funnel plots
         box = sway.bounding_box()
         assert inside(box, {"x": 0, "y": 0, **SMALL}), box
-        e_x = plot_titled(page, "e_x (m) in its funnel").bounding_box()
+        e_x = plot_titled(page, PLAIN_FUNNEL_TITLES["x"] if plain else "e_x (m) in its funnel").bounding_box()
         assert e_x is not None and box is not None and box["y"] < e_x["y"], (box, e_x)
         # (the sideways gauge's label is drawn in the canvas, not in the page's text: the
         # session test, tests/web/test_session.py, reads what the scene was sent)
