@@ -18,7 +18,7 @@ from typing import Any
 
 from sim_core.presets import changes
 from sim_core.scenario import Scenario
-from web.wording import LAW_NAMES, METRIC_ROWS, PLAIN_LAW_NAMES, PRESET_LABELS, scenario_label
+from web.wording import LAW_NAMES, METRIC_ROWS, PLAIN_LAW_NAMES, PRESET_LABELS, as_scenario, scenario_label
 
 #: the title of the folder that keeps the technical terms, in every place
 DETAILS = "Details"
@@ -47,14 +47,11 @@ PLAIN_LAW_COLUMNS = {"ppc": "new", "com": "standard"}
 def scenario_words(scenario: Scenario | dict[str, Any]) -> str:
     """What a run is, in demo mode's words: its preset's plain label, and "with changed
     settings" when it differs from that preset (``wording.scenario_label`` says how)."""
-    if isinstance(scenario, dict):
-        raw = scenario
-        try:
-            scenario = Scenario.from_record(raw)
-        except ValueError:
-            return str(raw.get("name") or "?")
-    label = PLAIN_PRESET_LABELS.get(scenario.name, PRESET_LABELS.get(scenario.name, scenario.name))
-    if changes(scenario, ignore=frozenset({"controller.law"})):
+    sc = as_scenario(scenario)
+    if isinstance(sc, str):
+        return sc
+    label = PLAIN_PRESET_LABELS.get(sc.name, PRESET_LABELS.get(sc.name, sc.name))
+    if changes(sc, ignore=frozenset({"controller.law"})):
         label = label.removesuffix(", as published") + ", with changed settings"
     return label
 

@@ -30,19 +30,27 @@ PRESET_LABELS = {
 }
 
 
+def as_scenario(scenario: Scenario | dict[str, Any]) -> Scenario | str:
+    """A run's scenario from its stored record (or as it is), or, for a record that no
+    longer reads as a Scenario, the name to call it by."""
+    if not isinstance(scenario, dict):
+        return scenario
+    try:
+        return Scenario.from_record(scenario)
+    except ValueError:
+        return str(scenario.get("name") or "?")
+
+
 def scenario_label(scenario: Scenario | dict[str, Any]) -> str:
     """What a run is, truthfully: its preset's label, and when it differs from that preset
     (gains, funnel, duration, ...; the law is said apart), what differs:
     "Paper, Case 1, modified: K2 = 1200, delta = 0.02" (a run whose gains differ is not
     named after the printed gains)."""
-    if isinstance(scenario, dict):
-        raw = scenario
-        try:
-            scenario = Scenario.from_record(raw)
-        except ValueError:
-            return str(raw.get("name") or "?")
-    label = PRESET_LABELS.get(scenario.name, scenario.name)
-    found = changes(scenario, ignore=frozenset({"controller.law"}))
+    sc = as_scenario(scenario)
+    if isinstance(sc, str):
+        return sc
+    label = PRESET_LABELS.get(sc.name, sc.name)
+    found = changes(sc, ignore=frozenset({"controller.law"}))
     if not found:
         return label
     if any(path.startswith("controller.gains.") for path, _, _ in found):
