@@ -12,17 +12,26 @@ asked speed:
   in the replay at the asked speed, at once: the person asked for exactly that by pressing
   "Record it, then play", so a second button would only ask the same thing again.
 
-The words are plain in demo mode, technical otherwise. On the event loop only.
+The words are plain in demo mode, technical otherwise. ``RecordingOffer`` is the flow of
+one tab: it watches the tab's frames, makes and withdraws the offer, records and plays. On
+the event loop only.
 """
 
 from __future__ import annotations
 
+import asyncio
 import json
+import time
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Protocol
 
-from server.model import ControlKind, RunStatus, RunView
+from server.model import ControlKind, RunOptions, RunStatus, RunView
 from sim_core.scenario import Scenario
+from web import controls
+from web.live import LiveView, Track
+from web.pacing import Pacing
+from web.panels import RunPanel
+from web.replay import Replay
 from web.runs import Runs
 
 #: a run busy this long in a row (wall s) is offered a recording; a one-frame blip is not
@@ -155,3 +164,149 @@ def recording_failed(plain: bool, runs: Sequence[RunView]) -> str:
     return (
         f"Recording run `{run.id}` ended {run.status}: {run.reason or 'no reason given'}; nothing to replay."
     )
+
+
+class Tab(Protocol):
+    """What the offer needs of its tab (``web.session.Session``)."""
+
+    runs: Runs
+    ui: RunPanel
+    pacing: Pacing
+    live: LiveView
+    closed: bool
+    replay: Replay | None
+    run_label: str
+    #: the scenarios of the tab's own runs as they started (one, or the compare pair)
+    scenarios: list[Scenario]
+
+    def say(self, text: str) -> None: ...
+
+    def spawn(self, work: Any) -> None: ...
+
+    async def stop_runs(self) -> None: ...
+
+    def reset_view(self) -> None: ...
+
+    async def open_run(self, run_id: str, at: float | None = None) -> None: ...
+
+
+class RecordingOffer:
+    """A tab's offer to play its too slow run from a recording (the module's flow)."""
+
+    def __init__(self, tab: Tab):
+        self.tab = tab
+        self.slow = SlowWatch()  # is the tab's run too slow for its speed?
+        self.offered = False  # the offer has been made (or is moot) for the runs shown
+        self.found: str | None = None  # the stored recording the offer found (None: to record)
+        self.recording: list[str] = []  # the runs recording the scenario at "max"
+        self.recorder: asyncio.Task[None] | None = None  # follows them, then plays them
+
+    def frame(self, track: Track) -> None:
+        """Frames of ``track`` arrived: a run of the tab's own, busy (the server cannot keep
+        its speed) for ``SLOW_AFTER_S`` in a row, is offered a recording."""
+        tab = self.tab
+        if self.offered or not track.owned or track.final or not tab.scenarios:
+            return
+        asked = controls.SPEEDS[tab.ui.speed.value]
+        busy = any(t.busy for t in tab.live.tracks.values() if not t.final)
+        if asked == "max" or tab.pacing.paused:  # as fast as it can is never too slow
+            busy = False
+        if not self.slow.frame(busy, time.monotonic()):
+            return
+        self.offered = True
+        tab.spawn(self._make(float(asked)))
+
+    async def _make(self, asked: float) -> None:
+        """Offer the stored recording of the tab's scenario, or to record it, at ``asked``."""
+        tab = self.tab
+        scenarios = tab.scenarios
+        found = await find_recording(tab.runs, scenarios[0], len(scenarios))
+        if tab.closed or scenarios is not tab.scenarios or not tab.live.owned_live():
+            return  # the tab has moved on meanwhile
+        self.found = found
+        ui, plain = tab.ui, bool(tab.ui.demo.value)
+        ui.offer_md.content = offer_text(plain, asked, found is not None)
+        ui.offer_btn.label = offer_label(plain, asked, found is not None)
+        ui.offer_md.visible = ui.offer_btn.visible = True
+
+    def hide(self) -> None:
+        ui = self.tab.ui
+        ui.offer_md.visible = ui.offer_btn.visible = False
+        ui.offer_md.content = ""
+
+    def withdraw(self) -> None:
+        """The tab's run was steered: no longer its scenario as stored, so no recording."""
+        self.offered = True
+        self.hide()
+
+    def reset(self) -> None:
+        """New runs, or none, are shown: they may be offered a recording afresh."""
+        self.slow.reset()
+        self.offered, self.found = False, None
+        self.hide()
+
+    async def take(self) -> None:
+        """The offer's button: stop the slow run, and play the scenario from a recording at
+        the speed asked (the Speed box's), recording it first at "max" if none is stored."""
+        tab = self.tab
+        scenarios = tab.scenarios
+        if not scenarios or not tab.ui.offer_btn.visible:  # withdrawn (a gain change) or gone
+            return
+        self.hide()
+        asked = tab.pacing.replay_speed()
+        # one may have been stored since the offer was made
+        found = self.found or await find_recording(tab.runs, scenarios[0], len(scenarios))
+        if found is not None:
+            await self._play(found, asked)
+            return
+        await tab.stop_runs()
+        label = tab.run_label
+        tab.reset_view()
+        runs = await tab.runs.start(scenarios, RunOptions(speed="max"))
+        tab.scenarios, tab.run_label = scenarios, label
+        self.recording = [r.id for r in runs]
+        tab.ui.show_running(True)  # Stop stops the recording
+        tab.say(recording_text(bool(tab.ui.demo.value), 0.0, scenarios[0].duration, asked))
+        self.recorder = asyncio.get_running_loop().create_task(self._record(asked))
+        self.recorder.add_done_callback(self._recorder_done)
+
+    def _recorder_done(self, task: asyncio.Task[None]) -> None:
+        if not task.cancelled() and task.exception() is not None and not self.tab.closed:
+            self.tab.say(f"**The recording failed:** {task.exception()}")
+
+    async def _record(self, asked: float) -> None:
+        """Say how far the recording has got until it ends, then play it at ``asked``."""
+        tab = self.tab
+        ids, duration = self.recording, tab.scenarios[0].duration
+        while True:
+            views = [await tab.runs.get(i) for i in ids]
+            if not any(v.live for v in views):
+                break
+            t = min(v.progress.t for v in views)
+            tab.say(recording_text(bool(tab.ui.demo.value), t, duration, asked))
+            tab.ui.progress.value = float(min(100.0, 100.0 * t / max(duration, 1e-9)))
+            await asyncio.sleep(0.5)
+        self.recording, self.recorder = [], None
+        tab.ui.show_idle()
+        if views[0].status not in RECORDED:
+            tab.say(recording_failed(bool(tab.ui.demo.value), views))
+            return
+        await self._play(ids[0], asked)
+
+    async def _play(self, run_id: str, asked: float) -> None:
+        """Open the stored run ``run_id`` in the replay and play it from its start at ``asked``."""
+        tab = self.tab
+        await tab.open_run(run_id, at=0.0)
+        if tab.replay is None:
+            return
+        tab.spawn(tab.replay.toggle_play(asked))
+        tab.say(playing_text(bool(tab.ui.demo.value), run_id, asked))
+
+    async def stop(self) -> None:
+        """Stop a recording being computed (Stop, Reset, another run or replay)."""
+        recorder, self.recorder = self.recorder, None
+        if recorder is not None and recorder is not asyncio.current_task():
+            recorder.cancel()
+        for run_id in self.recording:
+            await self.tab.runs.cancel(run_id)
+        self.recording = []

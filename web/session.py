@@ -15,12 +15,15 @@ The session wires the pieces, each in its own module:
 * ``web.live``: the live view (follows runs, consumes their frames, draws them);
 * ``web.replay``: the replay of stored runs (their history, the timeline, Play);
 * ``web.coalescer``: the gain coalescer (a slider drag reaches the run as one change);
+* ``web.recording``: a run too slow for its speed, offered and played from a recording;
+* ``web.sharing``: the Share button's links, and the link a tab opens on;
 * ``web.bridge``: the thread/loop bridge, and the one locking policy: all of a tab's state
   is changed on the service's event loop; viser's callbacks only hand work to it.
 
 A tab may open on a link (``opening``: the page's query, :mod:`web.links`): a stored run
-shown at a moment to replay on from, or a what-if filled into the form, ready to Run; its Share button
-gives those links for what it shows (``origin``: the page's, as the browser sent it).
+shown at a moment to replay on from, or a what-if filled into the form, ready to Run; its
+Share button gives those links for what it shows (``origin``: the page's, as the browser
+sent it).
 
 Another tab of the plot panel (e.g. a Studies tab) may start a run in this tab's 3D scene
 with :meth:`Session.play_scenario`.
@@ -29,14 +32,12 @@ with :meth:`Session.play_scenario`.
 from __future__ import annotations
 
 import asyncio
-import time
 from collections.abc import Sequence
-from typing import Any, Protocol
+from typing import Any
 
 import viser
 from pydantic import ValidationError
 
-from server.exceptions import NotFound
 from server.model import ControlKind, CreatedRun, EndCause, RunOptions, RunStatus, RunView
 from server.quotas import owner_of
 from server.service import RunService
@@ -44,7 +45,7 @@ from server.studies import StudyService
 from sim_core.errors import describe
 from sim_core.presets import with_overrides
 from sim_core.scenario import Scenario
-from web import controls, links, panels, plain, recording, share_words, status, studies_tab, wording
+from web import panels, plain, recording, share_words, sharing, status, studies_tab, wording
 from web.bridge import Bridge
 from web.coalescer import Coalescer
 from web.demo_mode import DemoMode
@@ -56,15 +57,6 @@ from web.runs import Runs
 from web.scenario_form import ScenarioForm
 from web.scene import SceneView
 from web.writes import OwnWrites, set_value
-
-
-class Window(Protocol):
-    """A modal window of the tab (viser 1.1 does not export its handle's class)."""
-
-    closed: bool
-
-    def close(self) -> None: ...
-
 
 __all__ = ["Session", "UPDATE_HZ"]
 
@@ -91,7 +83,7 @@ class Session:
         #: client key (who the browser is, for the per-client quotas; None: in-process, none)
         self.runs = Runs(service, client_key)
         self.loop = loop
-        self.bridge = Bridge(loop, on_error=self._say)
+        self.bridge = Bridge(loop, on_error=self.say)
         self.client = client
         self.closed = False
         self.writes = OwnWrites()  # raised while the session itself writes inputs
@@ -106,13 +98,7 @@ class Session:
         self._fix_words = ""
         self.replay: Replay | None = None
         #: the scenarios of the tab's own runs as they started (one, or the compare pair)
-        self._scenarios: list[Scenario] = []
-        self.slow = recording.SlowWatch()  # is the tab's run too slow for its speed? (web.recording)
-        self._offered = False  # the offer of a recording has been made for the runs shown
-        self._found: str | None = None  # the stored recording the offer found (None: to record)
-        self._recording: list[str] = []  # the runs recording the scenario at "max"
-        self._recorder: asyncio.Task[None] | None = None  # follows them, then plays them
-        self.share_modal: Window | None = None  # the Share button's, while open
+        self.scenarios: list[Scenario] = []
         self.scene = SceneView(client)
         self.origin = origin  # the page's scheme://host:port, for the Share links
         self.token_required = token_required
@@ -140,25 +126,27 @@ class Session:
         )
         self.coalescer = Coalescer(self.bridge, GAIN_COALESCE_S, self._send_gains)
         self.form = ScenarioForm(
-            self.ui, self.scenario_in, self.gains, self.writes, self.bridge, self._say, self.coalescer.add
+            self.ui, self.scenario_in, self.gains, self.writes, self.bridge, self.say, self.coalescer.add
         )
         self._entries = self.form.entries  # typed entries, checked once typing settles
         self.history = History(self.runs, self.tabs)
         self.pacing = Pacing(self.ui, self.writes, self.runs, self.live, self.bridge)
+        self.offer = recording.RecordingOffer(self)  # a run too slow for its speed (web.recording)
+        self.sharing = sharing.Sharing(self)  # the Share button and the page's link (web.sharing)
         folders = (self.scenario_in.folder, self.gains.folder)
         self.demo_mode = DemoMode(
             self.ui, self.tabs, folders, self.studies_tab, self.pacing, self.live, self.writes
         )
         self._wire()
-        self._load_preset()
-        self._set_demo(demo)
+        self.load_preset()
+        self.set_demo(demo)
         # one CI run showed no reference in view within 30 s of load (not reproduced, cause
         # unknown); in case it was the camera set as the tab connects, set it again shortly
         # after, until a run takes the camera
         for delay in CAMERA_RESEND_S:
             self.bridge.later(delay, self._settle_camera)
         if opening:
-            self.bridge.spawn(self.open_link(opening))
+            self.bridge.spawn(self.sharing.open_link(opening))
 
     def _wire(self) -> None:
         """Every GUI callback: each hands its work to the loop (web.bridge). The scenario
@@ -166,20 +154,20 @@ class Session:
         ui, tabs, on, spawn = self.ui, self.tabs, self.bridge.handler, self.bridge.spawn
         for part in (self.form, self.history):
             part.wire(self.bridge)
-        ui.demo.on_update(on(lambda: self._set_demo(self.ui.demo.value)))
+        ui.demo.on_update(on(lambda: self.set_demo(self.ui.demo.value)))
         ui.run_btn.on_click(lambda _: spawn(self._run()))
-        ui.stop_btn.on_click(lambda _: spawn(self._stop()))
+        ui.stop_btn.on_click(lambda _: spawn(self.stop_runs()))
         ui.pause_btn.on_click(lambda _: spawn(self._pause()))
         ui.reset_btn.on_click(lambda _: spawn(self._reset()))
         ui.speed.on_update(on(self.pacing.chosen))
         ui.preset.on_update(on(self._preset_chosen))
         ui.follow.on_update(on(lambda: setattr(self.scene, "follow", self.ui.follow.value)))
         ui.fix_btn.on_click(on(self._apply_fix))
-        ui.offer_btn.on_click(lambda _: spawn(self.take_offer()))
-        tabs.open_btn.on_click(lambda _: spawn(self._open(self.tabs.run_id_in.value.strip())))
+        ui.offer_btn.on_click(lambda _: spawn(self.offer.take()))
+        tabs.open_btn.on_click(lambda _: spawn(self.open_run(self.tabs.run_id_in.value.strip())))
         tabs.timeline.on_update(on(self._timeline_moved))
         tabs.play_btn.on_click(lambda _: spawn(self._toggle_play()))
-        ui.share_btn.on_click(on(self._share))
+        ui.share_btn.on_click(on(self.sharing.share))
 
     # --- the tab's life -------------------------------------------------------------------
 
@@ -203,12 +191,17 @@ class Session:
             self.replay.close()
         for t in owned:
             self.bridge.spawn(self.runs.cancel(t.run_id))
-        self.bridge.spawn(self._stop_recording())
+        self.bridge.spawn(self.offer.stop())
 
-    def _say(self, text: str) -> None:
+    def say(self, text: str) -> None:
+        """``text`` on the status line."""
         self.ui.status_md.content = text
 
-    def _set_demo(self, on: bool) -> None:
+    def spawn(self, work: Any) -> None:
+        """Hand a coroutine to the event loop (``Bridge.spawn``), for the tab's flows."""
+        self.bridge.spawn(work)
+
+    def set_demo(self, on: bool) -> None:
         """Demo mode on or off (``web.demo_mode``): the run panel's Details, the History list
         (from its next Refresh) and the Results in the mode's words."""
         self.demo_mode.set(on)
@@ -245,9 +238,9 @@ class Session:
     def _preset_chosen(self) -> None:
         """A preset chosen in the dropdown (not the tab's own relabelling of it)."""
         if not self.writes.active:
-            self._load_preset()
+            self.load_preset()
 
-    def _load_preset(self) -> None:
+    def load_preset(self) -> None:
         """The chosen preset's scenario into the inputs and the scene."""
         sc = self.form.load()
         if not self.tracks and self.replay is None:
@@ -268,7 +261,7 @@ class Session:
         self.ui.fix_btn.visible = False
         self.ui.fix_md.content = ""
         self.scene.clear_divergence()  # its sentence is of the run the fix is for
-        self._say(status.gains_set(fix, plain=self.plain))
+        self.say(status.gains_set(fix, plain=self.plain))
 
     def _send_gains(self, changes: dict[str, Any]) -> None:
         """The coalesced gain changes, to each running run of this tab."""
@@ -276,9 +269,7 @@ class Session:
             return
         for t in self.tracks.values():
             if t.status == RunStatus.RUNNING and t.owned:
-                # a steered run is no longer its scenario as stored: no recording to offer
-                self._offered = True
-                self._hide_offer()
+                self.offer.withdraw()  # a steered run is no longer its scenario as stored
                 self.bridge.spawn(self.runs.control(t.run_id, ControlKind.SET_GAINS, changes))
 
     # --- run controls -----------------------------------------------------------------
@@ -287,7 +278,7 @@ class Session:
         try:
             sc = self.scenario_from_inputs()
         except ValidationError as exc:  # nothing starts: the model's own words say why
-            self._say("**Cannot run:** " + "; ".join(describe(exc)))
+            self.say("**Cannot run:** " + "; ".join(describe(exc)))
             return
         if self.ui.compare.value:  # the pair, on the same disturbance
             await self._start([with_overrides(sc, {"controller.law": law}) for law in ("ppc", "com")])
@@ -311,13 +302,13 @@ class Session:
     async def _start(self, scenarios: list[Scenario], label: str | None = None) -> list[CreatedRun]:
         """Stop what runs, and start ``scenarios`` (one, or the compare pair) as the tab's
         own live runs."""
-        await self._stop()
-        self._reset_view()
+        await self.stop_runs()
+        self.reset_view()
         options = RunOptions(speed=self.pacing.start())
         runs = await self.runs.start(scenarios, options)
-        self._scenarios = list(scenarios)
+        self.scenarios = list(scenarios)
         await self._follow_runs(scenarios[0], runs, owned=True, label=label)
-        self._say(status.running(self.label(), pair=len(runs) > 1, plain=self.plain))
+        self.say(status.running(self.label(), pair=len(runs) > 1, plain=self.plain))
         return runs
 
     def _prepare_view(self, sc: Scenario, laws: list[str], label: str | None = None) -> None:
@@ -341,10 +332,11 @@ class Session:
             "Run " + ", ".join(f"`{r.id}`" for r in runs) + ": downloads when it ends."
         )
 
-    async def _stop(self) -> None:
+    async def stop_runs(self) -> None:
+        """Stop the tab's own live runs and any recording (the Stop button)."""
         for t in self.live.owned_live():
             await self.runs.cancel(t.run_id)
-        await self._stop_recording()
+        await self.offer.stop()
 
     async def _pause(self) -> None:
         paused = await self.pacing.pause()
@@ -354,128 +346,32 @@ class Session:
         # time, which would stand still in it: the Sim time box has the time
         pair = len(self.tracks) > 1
         said = status.paused(self.label()) if paused else status.running(self.label(), pair, self.plain)
-        self._say(said)
+        self.say(said)
 
     def _queued(self, track: Track) -> None:  # as status messages arrive
         """A run of this tab waits for the server: say where it stands (and when it starts)."""
         said = self._queue.heard(track, self.live.first, self.label())
         if said is not None:
-            self._say(said)
+            self.say(said)
 
     def _pace(self, track: Track) -> None:  # as frames arrive
         """A demo run past its slow start: speed it up (web.pacing), and say so."""
         if self.pacing.frames(track):
-            self._say(status.paced_up(self.label(), DEMO_FAST, plain=self.plain))
-        self._watch_speed(track)
-
-    # --- a run too slow for its speed: from a recording (web.recording) ------------------------
-
-    def _watch_speed(self, track: Track) -> None:
-        """Frames of ``track`` arrived: a run of the tab's own, busy (the server cannot keep
-        its speed) for ``recording.SLOW_AFTER_S`` in a row, is offered a recording."""
-        if self._offered or not track.owned or track.final or not self._scenarios:
-            return
-        asked = controls.SPEEDS[self.ui.speed.value]
-        busy = any(t.busy for t in self.tracks.values() if not t.final)
-        if asked == "max" or self.pacing.paused:  # as fast as it can is never too slow
-            busy = False
-        if not self.slow.frame(busy, time.monotonic()):
-            return
-        self._offered = True
-        self.bridge.spawn(self._make_offer(float(asked)))
-
-    async def _make_offer(self, asked: float) -> None:
-        """Offer the stored recording of the tab's scenario, or to record it, at ``asked``."""
-        scenarios = self._scenarios
-        found = await recording.find_recording(self.runs, scenarios[0], len(scenarios))
-        if self.closed or scenarios is not self._scenarios or not self.live.owned_live():
-            return  # the tab has moved on meanwhile
-        self._found = found
-        ui, plain = self.ui, bool(self.ui.demo.value)
-        ui.offer_md.content = recording.offer_text(plain, asked, found is not None)
-        ui.offer_btn.label = recording.offer_label(plain, asked, found is not None)
-        ui.offer_md.visible = ui.offer_btn.visible = True
-
-    def _hide_offer(self) -> None:
-        self.ui.offer_md.visible = self.ui.offer_btn.visible = False
-        self.ui.offer_md.content = ""
-
-    async def take_offer(self) -> None:
-        """The offer's button: stop the slow run, and play the scenario from a recording at
-        the speed asked (the Speed box's), recording it first at "max" if none is stored."""
-        scenarios = self._scenarios
-        if not scenarios or not self.ui.offer_btn.visible:  # withdrawn (a gain change) or gone
-            return
-        self._hide_offer()
-        asked = self.pacing.replay_speed()
-        # one may have been stored since the offer was made
-        found = self._found or await recording.find_recording(self.runs, scenarios[0], len(scenarios))
-        if found is not None:
-            await self._play_recording(found, asked)
-            return
-        await self._stop()
-        self._reset_view()
-        label = self.run_label
-        runs = await self.runs.start(scenarios, RunOptions(speed="max"))
-        self._scenarios, self.run_label = scenarios, label
-        self._recording = [r.id for r in runs]
-        self.ui.show_running(True)  # Stop stops the recording
-        self._say(recording.recording_text(bool(self.ui.demo.value), 0.0, scenarios[0].duration, asked))
-        self._recorder = asyncio.get_running_loop().create_task(self._record(asked))
-        self._recorder.add_done_callback(self._recorder_done)
-
-    def _recorder_done(self, task: asyncio.Task[None]) -> None:
-        if not task.cancelled() and task.exception() is not None and not self.closed:
-            self._say(f"**The recording failed:** {task.exception()}")
-
-    async def _record(self, asked: float) -> None:
-        """Say how far the recording has got until it ends, then play it at ``asked``."""
-        ids, duration = self._recording, self._scenarios[0].duration
-        while True:
-            views = [await self.runs.get(i) for i in ids]
-            if not any(v.live for v in views):
-                break
-            t = min(v.progress.t for v in views)
-            self._say(recording.recording_text(bool(self.ui.demo.value), t, duration, asked))
-            self.ui.progress.value = float(min(100.0, 100.0 * t / max(duration, 1e-9)))
-            await asyncio.sleep(0.5)
-        self._recording, self._recorder = [], None
-        self.ui.show_idle()
-        if views[0].status not in recording.RECORDED:
-            self._say(recording.recording_failed(bool(self.ui.demo.value), views))
-            return
-        await self._play_recording(ids[0], asked)
-
-    async def _play_recording(self, run_id: str, asked: float) -> None:
-        """Open the stored run ``run_id`` in the replay and play it from its start at ``asked``."""
-        await self._open(run_id, at=0.0)
-        if self.replay is None:
-            return
-        self.bridge.spawn(self.replay.toggle_play(asked))
-        self._say(recording.playing_text(bool(self.ui.demo.value), run_id, asked))
-
-    async def _stop_recording(self) -> None:
-        """Stop a recording being computed (Stop, Reset, another run or replay)."""
-        recorder, self._recorder = self._recorder, None
-        if recorder is not None and recorder is not asyncio.current_task():
-            recorder.cancel()
-        for run_id in self._recording:
-            await self.runs.cancel(run_id)
-        self._recording = []
+            self.say(status.paced_up(self.label(), DEMO_FAST, plain=self.plain))
+        self.offer.frame(track)
 
     async def _reset(self) -> None:
-        await self._stop()
-        self._reset_view()
+        await self.stop_runs()
+        self.reset_view()
         self.form.link = None  # Reset is the preset as it ships
-        self._load_preset()
+        self.load_preset()
         self.demo_mode.played = False
-        self._say("Ready.")
+        self.say("Ready.")
 
-    def _reset_view(self) -> None:
+    def reset_view(self) -> None:
+        """The scene and panels emptied, as before a new run."""
         self.live.clear()
-        self.slow.reset()
-        self._offered, self._found = False, None
-        self._hide_offer()
+        self.offer.reset()
         if self.replay is not None:
             self.replay.close()
         self.replay = None
@@ -491,7 +387,7 @@ class Session:
 
     # --- history, watching and replay -------------------------------------------------------
 
-    async def _open(self, run_id: str, at: float | None = None) -> None:
+    async def open_run(self, run_id: str, at: float | None = None) -> None:
         """Watch a run by id: stream it if it is live, replay it from storage if it ended
         (shown at ``at`` s; None: at its end).
 
@@ -501,11 +397,11 @@ class Session:
             return
         run, group = await self.history.pair(run_id)  # NotFound -> said by the bridge
         sc = Scenario.from_record(run.scenario)  # as it ran, even a start refused since
-        await self._stop()
-        self._reset_view()
+        await self.stop_runs()
+        self.reset_view()
         if any(r.live for r in group):
             await self._follow_runs(sc, group, owned=False)
-            self._say(f"Watching run `{run_id}` ({self.label()}) live.")
+            self.say(f"Watching run `{run_id}` ({self.label()}) live.")
             return
         tracks = await stored_tracks(self.runs, group)
         if not len(tracks[0].rows):
@@ -515,7 +411,7 @@ class Session:
         self.replay = Replay(self.bridge, self.canvas, self.tabs, tracks)
         self.ui.events_md.content = wording.event_log(tracks[0].events)
         self.replay.show(at)
-        self._say(status.replay_opened(tracks, self.label(), plain=self.plain))
+        self.say(status.replay_opened(tracks, self.label(), plain=self.plain))
         self._ended_words = [status.technical_end(t) for t in tracks]
         self._show_details()
         self._show_results(tracks)
@@ -542,7 +438,7 @@ class Session:
         if not self.live.all_final:  # one law of a pair has ended, the other runs on
             said = status.one_ended(tracks, self.label(), plain=self.plain)
             if said is not None:
-                self._say(said)
+                self.say(said)
             return
         self.ui.show_idle()
         self.pacing.ended()
@@ -552,7 +448,7 @@ class Session:
         self._ended_words = [status.technical_end(t) for t in tracks]
         self._fix_words = status.gains_text(end.fix) if end.fix else ""
         self._show_details()
-        self._say(end.line)
+        self.say(end.line)
         self._show_results(tracks)
         if tracks:
             self._offer_summary(tracks[0].run_id)
@@ -574,81 +470,3 @@ class Session:
         """The History tab's button to the ended run's one-page summary."""
         self.tabs.summary.content = share_words.summary_button(run_id)
         self.tabs.summary.visible = True
-
-    def shown_run(self) -> tuple[str, float] | None:
-        """The run the tab shows and its moment: the replay's at its timeline, else the
-        tab's first run at its simulated time."""
-        if self.replay is not None:
-            return self.replay.tracks[0].run_id, float(self.tabs.timeline.value)
-        first = self.live.first
-        return (first.run_id, float(first.t)) if first is not None else None
-
-    def _share(self) -> None:
-        """Share: the links to the run at its moment and to the what-if in the inputs."""
-        at = self.shown_run()
-        run_link = links.run_link(self.origin, at[0], at[1]) if at is not None else None
-        what_if = refused = None
-        try:
-            what_if = links.what_if_link(self.origin, self.form.read(), bool(self.ui.compare.value))
-        except ValidationError as exc:
-            refused = "; ".join(describe(exc))
-        text = share_words.share_text(run_link, at, what_if, refused, self.token_required)
-        # in a window over the page, where the person looks after pressing Share (the panel
-        # may hold the button at its foot, the text below it out of view); and under the
-        # button, to copy again after the window is closed
-        self.ui.share_md.content = text
-        self._close_share()
-        gui = self.client.gui
-        with gui.add_modal(share_words.SHARE_TITLE) as modal:
-            gui.add_markdown(text)
-            close = gui.add_button("Close", hint="the links stay under the Share button")
-        close.on_click(self.bridge.handler(self._close_share))
-        self.share_modal = modal
-
-    def _close_share(self) -> None:
-        if self.share_modal is not None and not self.share_modal.closed:
-            self.share_modal.close()
-        self.share_modal = None
-
-    async def open_link(self, query: str) -> None:
-        """Open what the page's link asks (:mod:`web.links`): a run from a time, or a what-if
-        in the form; one it cannot open is said, naming the field, and changes nothing."""
-        try:
-            link = links.parse(query)
-        except links.LinkRefused as exc:
-            self._say(share_words.link_refused(exc.field, exc.why))
-            return
-        if isinstance(link, links.WhatIf):
-            if link.preset not in self.form.label_to_preset.values():
-                offered = ", ".join(self.form.label_to_preset.values())
-                self._say(share_words.link_refused("preset", f"the dashboard offers {offered}"))
-                return
-            # a link sent to someone is their first visit, in demo mode, which hides the
-            # folders the link fills in: the tab leaves it to show them
-            left_demo = bool(self.ui.demo.value)
-            if left_demo:
-                set_value(self.ui.demo, False)
-                self._set_demo(False)
-            self.form.from_link(link.preset, link.fields)
-            self._load_preset()
-            with self.writes.held():
-                set_value(self.ui.compare, link.compare)
-            self._say(share_words.what_if_opened(link.scenario(), link.compare, left_demo))
-            return
-        if link is None:
-            return
-        try:
-            run = await self.runs.get(link.run_id)
-        except NotFound:
-            self._say(share_words.link_refused("run", f"no run with id {link.run_id!r} on this server"))
-            return
-        if link.t is not None and not run.live and link.t > run.progress.t + 1e-9:
-            why = f"the run ends at {run.progress.t:.2f} s (got {link.t:g})"
-            self._say(share_words.link_refused("t", why))
-            return
-        # shown at t, held there: the moment the link names stays on screen until the
-        # person plays on from it (Play replay)
-        await self._open(link.run_id, at=link.t)
-        if self.replay is None:  # live: watched as it runs, from now
-            return
-        self._say(share_words.run_opened(link.run_id, float(self.tabs.timeline.value), self.replay.t_end))

@@ -115,8 +115,8 @@ def test_demo_mode_shows_no_expert_term_before_during_and_after_a_lost_run_and_k
         assert not jargon(shown), jargon(shown)
         assert "Time (s)" in shown and "Sim time (s)" in "\n".join(details)
         said: list[str] = []
-        say = session._say
-        session._say = lambda text: (said.append(text), say(text))[1]  # type: ignore[method-assign]
+        say = session.say
+        session.say = lambda text: (said.append(text), say(text))[1]  # type: ignore[method-assign]
         set_value(ui.preset, plain.PLAIN_PRESET_LABELS["paper-case-1"])  # as a person picks it
         assert session.form.preset_name() == "paper-case-1"
         set_value(session.scenario_in.duration, 40.0)  # the standard controller runs on to 40 s
@@ -131,7 +131,7 @@ def test_demo_mode_shows_no_expert_term_before_during_and_after_a_lost_run_and_k
         session._apply_fix()
         await session._run()
         await _until(lambda: "with changed settings" in ui.status_md.content, 30, "the fixed run")
-        await session._stop()
+        await session.stop_runs()
         await _until(lambda: session.live.all_final, 30, "the fixed run to stop")
         await session.history.refresh()
         shown, details = shown_texts(session)
@@ -159,7 +159,7 @@ def test_demo_mode_shows_no_expert_term_before_during_and_after_a_lost_run_and_k
         ):
             assert term in kept, term
         # expert mode: its own words again, and no Details folder in the run panel
-        session._set_demo(False)
+        session.set_demo(False)
         shown, _ = shown_texts(session)
         everything = "\n".join(shown)
         for term in ("Sim time (s)", "e_x (m) in its funnel", "settling time of e_x (s)", "Nussbaum gain"):

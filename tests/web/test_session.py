@@ -45,7 +45,7 @@ def _with_tab(tmp_path, body, demo: bool = False, client_key: str | None = None,
             try:
                 await body(service, session)
             finally:
-                await session._stop()
+                await session.stop_runs()
                 session.close()
         finally:
             with viser_quiet():
@@ -84,7 +84,7 @@ def test_play_scenario_starts_the_scenario_as_the_tabs_own_live_run_under_its_la
         track = session.tracks[runs[0].id]
         assert track.owned  # the tab's Stop steers it
         await _until(lambda: session.ui.sim_time.value > 0.0, 60, "the run to be drawn")
-        await session._stop()
+        await session.stop_runs()
         await _until(lambda: session.live.all_final, 30, "the run to stop")
         assert (await service.get(runs[0].id)).status == "cancelled"
 
@@ -243,7 +243,7 @@ def test_a_demo_divergence_puts_try_the_fix_under_the_plain_sentence_and_shorten
         ui = session.ui
         assert ui.caption.content == panels.DEMO_CAPTION
         ui.preset.value = plain.PLAIN_PRESET_LABELS["paper-case-1"]  # demo mode's words
-        session._load_preset()  # what the dropdown's callback does
+        session.load_preset()  # what the dropdown's callback does
         session._set_speed_value("as fast as possible")  # the words, not the demo's pace
         await session._run()
         assert ui.caption.content == panels.DEMO_CAPTION_PLAYED
@@ -257,9 +257,9 @@ def test_a_demo_divergence_puts_try_the_fix_under_the_plain_sentence_and_shorten
         assert ui.details_folder.visible and "|X_d2 - v|" in ui.details_md.content
         assert "Try the fix: K2 = 1200, delta = 0.02." in ui.details_md.content
         # the shorter intro stays while demo mode is toggled off and on again
-        session._set_demo(False)
+        session.set_demo(False)
         assert ui.caption.content == panels.PLAIN_CAPTION
-        session._set_demo(True)
+        session.set_demo(True)
         assert ui.caption.content == panels.DEMO_CAPTION_PLAYED
         # pressing the button sets the gains and takes its explanation away with it, and the
         # scene's sentence of the lost run (issue 22 item 6: it stayed)
@@ -280,12 +280,12 @@ def test_case_1_compared_the_ended_paper_law_is_said_to_have_ended_and_a_new_run
     async def body(service: RunService, session: Session) -> None:
         ui, plots = session.ui, session.plots
         ui.preset.value = wording.PRESET_LABELS["paper-case-1"]
-        session._load_preset()
+        session.load_preset()
         session._set_speed_value("as fast as possible")
         ui.compare.value = True
         said: list[str] = []  # every status the tab shows, in order
-        say = session._say
-        session._say = lambda text: (said.append(text), say(text))[1]  # type: ignore[method-assign]
+        say = session.say
+        session.say = lambda text: (said.append(text), say(text))[1]  # type: ignore[method-assign]
         await session._run()
         await _until(lambda: session.live.all_final, 150, "the pair to end")
         ppc, com = session.tracks.values()
@@ -354,7 +354,7 @@ def test_case_1_lost_to_the_sway_mismatch_shows_it_reach_k2_in_a_plot_and_at_the
     async def body(service: RunService, session: Session) -> None:
         ui, plots, scene = session.ui, session.plots, session.scene
         ui.preset.value = wording.PRESET_LABELS["paper-case-1"]
-        session._load_preset()
+        session.load_preset()
         session._set_speed_value("as fast as possible")
         await session._run()
         await _until(lambda: session.live.all_final, 150, "Case 1 to end")
@@ -380,7 +380,7 @@ def test_case_1_lost_to_the_sway_mismatch_shows_it_reach_k2_in_a_plot_and_at_the
         else:
             assert "|X_d2 - v| is 100% of K2 = 50" in label, label
         # the next run: the panel goes until its own mismatch nears its limit
-        session._reset_view()
+        session.reset_view()
         assert not plots.sway_shown
 
     _with_tab(tmp_path, body, demo=demo)
@@ -431,7 +431,7 @@ def test_a_run_too_slow_for_its_speed_is_offered_and_plays_its_stored_recording_
             assert "too busy to show it at 10x" in ui.offer_md.content, ui.offer_md.content
         else:
             assert "The server cannot keep 10x" in ui.offer_md.content, ui.offer_md.content
-        await session.take_offer()
+        await session.offer.take()
         assert not ui.offer_btn.visible
         assert (await service.get(live.id)).status == RunStatus.CANCELLED  # the slow run stopped
         replay = session.replay
@@ -457,11 +457,11 @@ def test_a_run_too_slow_for_its_speed_without_a_recording_is_recorded_at_max_the
         assert ui.offer_btn.label == "Record it, then play at 10x"
         assert 'speed "max"' in ui.offer_md.content
         said: list[str] = []
-        say = session._say
-        session._say = lambda text: (said.append(text), say(text))  # type: ignore[method-assign]
-        await session.take_offer()
+        say = session.say
+        session.say = lambda text: (said.append(text), say(text))  # type: ignore[method-assign]
+        await session.offer.take()
         assert (await service.get(live.id)).status == RunStatus.CANCELLED
-        (rec_id,) = session._recording
+        (rec_id,) = session.offer.recording
         assert service.lifecycle.runs[rec_id].speed == "max"
         await _until(lambda: session.replay is not None, 120, "the recording to be replayed")
         assert any(s.startswith('Recording at speed "max": ') and "of 300 s computed" in s for s in said)
@@ -486,8 +486,8 @@ def test_a_slow_run_steered_by_its_gains_is_no_longer_offered_a_recording(tmp_pa
         await _until(lambda: session.ui.offer_btn.visible, 60, "the offer to record")
         session._send_gains({"K2": 60.0})
         assert not session.ui.offer_btn.visible
-        await session.take_offer()  # a press already on its way does nothing
-        assert session._recording == [] and session.replay is None
+        await session.offer.take()  # a press already on its way does nothing
+        assert session.offer.recording == [] and session.replay is None
         assert (await service.get(live.id)).status == RunStatus.RUNNING
 
     _with_tab(tmp_path, body)
