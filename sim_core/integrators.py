@@ -112,7 +112,7 @@ class IntegratorConfig(NamedTuple):
     (numba compiles another specialisation for, say, an int ``rtol``).
     """
 
-    method: int  # METHOD_RK4 | METHOD_DOPRI | METHOD_ROS | METHOD_AUTO
+    method: int  # METHOD_RK4 | METHOD_DOPRI | METHOD_ROS | METHOD_AUTO | METHOD_BDF
     rtol: float  # relative tolerance of the adaptive methods
     atol: float  # absolute tolerance, in each state's own unit
     h0: float  # s, first step (the fixed step of RK4)
@@ -125,11 +125,35 @@ class IntegratorConfig(NamedTuple):
     max_steps: int  # accepted steps one call may take before it returns ST_MAX_STEPS
 
 
-def start_arrays(
-    method: int, h0: float, n: int, n_aux: int
-) -> tuple[IntArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-    """(ist, fst, f0, aux, hist) of a run that has not started: nothing measured yet, the
-    first step ``h0``, and ``auto`` on Rosenbrock for its start. f0 and aux are zero and
+class Problem(NamedTuple):
+    """What :func:`advance` integrates: a model of :mod:`sim_core.models` and its data."""
+
+    model: int  # a MODEL_* code of sim_core.models
+    p: FloatArray  # the model's parameters (rewritten between calls by a gain change)
+    tab: FloatArray  # the model's tables (sim_core.layout)
+
+
+class RunState(NamedTuple):
+    """What a run carries from one :func:`advance` call to the next (see "Methods")."""
+
+    ist: IntArray  # the I_* slots: counters, the auto method's choice, the BDF's order
+    fst: FloatArray  # the F_* slots: the step size, the auto method's work figures
+    f0: FloatArray  # f(t, y), valid while fst[F_HAVE_F0] is set
+    aux: FloatArray  # the model's outputs at (t, y)
+    hist: FloatArray  # N_HIST x n: the BDF's backward differences D_0 .. D_{k+2}
+
+
+class RecordGrid(NamedTuple):
+    """Where :func:`advance` writes the states on the record grid, from row ``ist[I_REC]`` on."""
+
+    t: FloatArray  # s, the record times, increasing
+    y: FloatArray  # rows x n: the state at each record time
+    aux: FloatArray  # rows x n_aux: the model's outputs there
+
+
+def start_arrays(method: int, h0: float, n: int, n_aux: int) -> RunState:
+    """The (ist, fst, f0, aux, hist) of a run that has not started: nothing measured yet,
+    the first step ``h0``, and ``auto`` on Rosenbrock for its start. f0 and aux are zero and
     ``fst[F_HAVE_F0]`` clear: :func:`advance` evaluates f(t, y) first unless the caller sets
     them and the flag."""
     ist = np.zeros(N_IST, dtype=np.int64)
@@ -137,7 +161,7 @@ def start_arrays(
     ist[I_SUB] = METHOD_ROS if method == METHOD_AUTO else method
     fst[F_H] = h0
     fst[F_COST_IMPL] = fst[F_COST_DOPRI] = -1.0  # not measured yet
-    return ist, fst, np.zeros(n), np.zeros(n_aux), np.zeros((N_HIST, n))
+    return RunState(ist, fst, np.zeros(n), np.zeros(n_aux), np.zeros((N_HIST, n)))
 
 
 # --- method switching (METHOD_AUTO) -------------------------------------------------------
@@ -285,23 +309,20 @@ def _lu_solve(a: FloatArray, piv: IntArray, b: FloatArray) -> None:
 
 @jit
 def _record(
-    model: int,
+    prob: Problem,
+    rec: RecordGrid,
+    ist: IntArray,
     t0: float,
     y0: FloatArray,
     f0: FloatArray,
     t1: float,
     y1: FloatArray,
     f1: FloatArray,
-    p: FloatArray,
-    tab: FloatArray,
-    rec_t: FloatArray,
-    rec_y: FloatArray,
-    rec_aux: FloatArray,
-    ist: IntArray,
     ytmp: FloatArray,
     dtmp: FloatArray,
 ) -> None:
     """Write every record time in (t0, t1] by cubic Hermite interpolation."""
+    rec_t, rec_y, rec_aux = rec.t, rec.y, rec.aux
     h = t1 - t0
     k = ist[I_REC]
     n = y0.shape[0]
@@ -317,7 +338,7 @@ def _record(
         for i in range(n):
             ytmp[i] = h00 * y0[i] + h10 * h * f0[i] + h01 * y1[i] + h11 * h * f1[i]
             rec_y[k, i] = ytmp[i]
-        rhs(model, rec_t[k], ytmp, p, tab, dtmp, rec_aux[k])
+        rhs(prob.model, rec_t[k], ytmp, prob.p, prob.tab, dtmp, rec_aux[k])
         ist[I_RHS] += 1
         k += 1
     ist[I_REC] = k
@@ -325,17 +346,13 @@ def _record(
 
 @jit
 def _record_bdf(
-    model: int,
+    prob: Problem,
+    rec: RecordGrid,
+    ist: IntArray,
     t1: float,
     h: float,
     order: int,
     hist: FloatArray,
-    p: FloatArray,
-    tab: FloatArray,
-    rec_t: FloatArray,
-    rec_y: FloatArray,
-    rec_aux: FloatArray,
-    ist: IntArray,
     ytmp: FloatArray,
     dtmp: FloatArray,
 ) -> None:
@@ -344,6 +361,7 @@ def _record_bdf(
     The differences D_j at t1 (spacing h) give Newton's backward form
     y(t) = D_0 + sum_j D_j prod_{m < j} (t - (t1 - m h)) / ((m + 1) h), of the method's order.
     """
+    rec_t, rec_y, rec_aux = rec.t, rec.y, rec.aux
     k = ist[I_REC]
     n = ytmp.shape[0]
     while k < rec_t.shape[0] and rec_t[k] <= t1:
@@ -356,7 +374,7 @@ def _record_bdf(
                 ytmp[i] += prod * hist[j, i]
         for i in range(n):
             rec_y[k, i] = ytmp[i]
-        rhs(model, rec_t[k], ytmp, p, tab, dtmp, rec_aux[k])
+        rhs(prob.model, rec_t[k], ytmp, prob.p, prob.tab, dtmp, rec_aux[k])
         ist[I_RHS] += 1
         k += 1
     ist[I_REC] = k
@@ -406,12 +424,10 @@ def _rms(a: FloatArray, scale: FloatArray) -> float:
 
 @jit
 def _jacobian(
-    model: int,
+    prob: Problem,
     t: float,
     y: FloatArray,
     fy: FloatArray,
-    p: FloatArray,
-    tab: FloatArray,
     jac: FloatArray,
     ftmp: FloatArray,
     aux_tmp: FloatArray,
@@ -419,7 +435,7 @@ def _jacobian(
 ) -> None:
     """df/dy at (t, y): the model's own, or forward differences around ``fy`` = f(t, y)."""
     ist[I_JAC] += 1
-    if jacobian(model, t, y, p, tab, jac):
+    if jacobian(prob.model, t, y, prob.p, prob.tab, jac):
         ist[I_AJAC] += 1
         return
     n = y.shape[0]
@@ -427,7 +443,7 @@ def _jacobian(
         dj = FD_REL * max(abs(y[j]), FD_Y_FLOOR)
         yj = y[j]
         y[j] = yj + dj
-        rhs(model, t, y, p, tab, ftmp, aux_tmp)
+        rhs(prob.model, t, y, prob.p, prob.tab, ftmp, aux_tmp)
         y[j] = yj
         for i in range(n):
             jac[i, j] = (ftmp[i] - fy[i]) / dj
@@ -435,19 +451,11 @@ def _jacobian(
 
 
 @jit
-def _refresh(
-    model: int,
-    t: float,
-    y: FloatArray,
-    p: FloatArray,
-    tab: FloatArray,
-    f0: FloatArray,
-    aux: FloatArray,
-    ist: IntArray,
-) -> None:
-    """f0, aux = f(t, y): after BDF steps, which leave them at the last Newton iterate."""
-    rhs(model, t, y, p, tab, f0, aux)
-    ist[I_RHS] += 1
+def _refresh(prob: Problem, t: float, y: FloatArray, run: RunState) -> None:
+    """f0, aux = f(t, y): at the start of a call without them, and after BDF steps, which
+    leave them at the last Newton iterate."""
+    rhs(prob.model, t, y, prob.p, prob.tab, run.f0, run.aux)
+    run.ist[I_RHS] += 1
 
 
 @jit
@@ -475,422 +483,580 @@ def _switch(ist: IntArray, fst: FloatArray, sub: int, t: float) -> None:
     fst[F_T_SWITCH] = t
 
 
+# --- one attempted step ---------------------------------------------------------------------
+# what a stepper's attempt came to
+ACCEPTED = 0  # the step holds: its end state is in ws.ynew (and f there in ws.k7, but BDF)
+REJECTED = 1  # retry from the same point with the step the stepper returned
+RETRY = 2  # retry the same step (BDF: its Newton iteration failed on an old Jacobian)
+FAILED = 3  # the state or its derivative is not finite (RK4, which cannot shrink its step)
+
+# ws.state slots: what one advance call carries from step to step, and no further
+(
+    S_NEED_JAC,  # 1: the next implicit step evaluates a Jacobian first
+    S_JAC_AT_POINT,  # BDF: 1 while the Jacobian was evaluated at the current (t, y)
+    S_F0_STALE,  # 1 after BDF steps, which do not evaluate f at the accepted point
+    S_ORDER,  # BDF: the order of the step being taken
+) = range(4)
+N_STATE_SLOTS = 4
+
+
+class Workspace(NamedTuple):
+    """Scratch of one :func:`advance` call, shared by the steppers (the Jacobian is: a
+    Rosenbrock one may serve BDF after a hand-over, as an old one, until Newton stalls)."""
+
+    k1: FloatArray  # stages; each stepper's docstring says what it keeps in which
+    k2: FloatArray
+    k3: FloatArray
+    k4: FloatArray
+    k5: FloatArray
+    k6: FloatArray
+    k7: FloatArray  # f at the end of an accepted one-step step (the next step's f0)
+    yt: FloatArray  # a stage's state, then the interpolated state of a record row
+    ynew: FloatArray  # the end state of the step attempted
+    err: FloatArray  # the local error estimate
+    dtmp: FloatArray  # f at a record row (not kept)
+    aux_new: FloatArray  # the model's outputs at the last state evaluated
+    jac: FloatArray  # n x n, df/dy
+    piv: IntArray  # the row exchanges of the factorised W
+    ft: FloatArray  # Rosenbrock: df/dt, by a forward difference
+    wmat: FloatArray  # n x n, W = I - gamma J, then its LU factors
+    scale: FloatArray  # BDF: atol + rtol |y|
+    dcor: FloatArray  # BDF: the corrector's total change y_new - y_pred
+    r1: FloatArray  # N_HIST x N_HIST: BDF's history rescaling
+    r2: FloatArray
+    r3: FloatArray
+    state: IntArray  # the S_* slots
+    lu_for: FloatArray  # BDF, one entry: the h/alpha_k that wmat is factorised for (<= 0: none)
+
+
+@jit
+def _workspace(n: int, n_aux: int) -> Workspace:
+    """The scratch of an :func:`advance` call: no Jacobian yet, nothing factorised."""
+    state = np.zeros(N_STATE_SLOTS, dtype=np.int64)
+    state[S_NEED_JAC] = 1  # no Jacobian is carried between calls
+    state[S_ORDER] = 1
+    lu_for = np.full(1, -1.0)
+    return Workspace(
+        np.empty(n),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n_aux),
+        np.empty((n, n)),
+        np.empty(n, dtype=np.int64),
+        np.empty(n),
+        np.empty((n, n)),
+        np.empty(n),
+        np.empty(n),
+        np.empty((N_HIST, N_HIST)),
+        np.empty((N_HIST, N_HIST)),
+        np.empty((N_HIST, N_HIST)),
+        state,
+        lu_for,
+    )
+
+
+@jit
+def _grown(hs: float, en: float, exponent: float) -> float:
+    """The next step after an accepted one with error norm ``en`` (the one-step methods)."""
+    factor: float = min(FAC_MAX, max(FAC_MIN, SAFETY * max(en, ERR_FLOOR) ** exponent))
+    return hs * factor
+
+
+@jit
+def _shrunk(hs: float, en: float, exponent: float) -> float:
+    """The retry after a rejected step with error norm ``en`` (the one-step methods)."""
+    factor: float = max(FAC_MIN, SAFETY * en**exponent)
+    return hs * factor
+
+
+@jit
+def _rk4_step(prob: Problem, t: float, y: FloatArray, hs: float, run: RunState, ws: Workspace) -> int:
+    """One classical Runge-Kutta step of ``hs``: nodes 1/2, 1/2, 1 and weights (1, 2, 2, 1) / 6.
+    Returns ACCEPTED, or FAILED where the end state or f there is not finite."""
+    model, p, tab = prob.model, prob.p, prob.tab
+    f0, yt, k2, k3, k4, ynew, k7, aux_new = run.f0, ws.yt, ws.k2, ws.k3, ws.k4, ws.ynew, ws.k7, ws.aux_new
+    n = y.shape[0]
+    for i in range(n):
+        yt[i] = y[i] + 0.5 * hs * f0[i]
+    rhs(model, t + 0.5 * hs, yt, p, tab, k2, aux_new)
+    for i in range(n):
+        yt[i] = y[i] + 0.5 * hs * k2[i]
+    rhs(model, t + 0.5 * hs, yt, p, tab, k3, aux_new)
+    for i in range(n):
+        yt[i] = y[i] + hs * k3[i]
+    rhs(model, t + hs, yt, p, tab, k4, aux_new)
+    for i in range(n):
+        ynew[i] = y[i] + hs / 6.0 * (f0[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    rhs(model, t + hs, ynew, p, tab, k7, aux_new)
+    run.ist[I_RHS] += 4
+    if not (_all_finite(ynew) and _all_finite(k7)):
+        return FAILED
+    return ACCEPTED
+
+
+@jit
+def _dopri_step(
+    prob: Problem, t: float, y: FloatArray, hs: float, cfg: IntegratorConfig, run: RunState, ws: Workspace
+) -> tuple[int, float]:
+    """One Dormand-Prince 5(4) step of ``hs`` (k2 .. k6 the stages, k7 f at the end: first
+    same as last). Returns (ACCEPTED, the next step) or (REJECTED, the retry's step); an
+    accepted step also feeds Hairer's stiffness count (ist[I_STIFF], ist[I_NONSTIFF])."""
+    model, p, tab, ist, f0 = prob.model, prob.p, prob.tab, run.ist, run.f0
+    k2, k3, k4, k5, k6, k7 = ws.k2, ws.k3, ws.k4, ws.k5, ws.k6, ws.k7
+    yt, ynew, err, aux_new = ws.yt, ws.ynew, ws.err, ws.aux_new
+    n = y.shape[0]
+    for i in range(n):
+        yt[i] = y[i] + hs * (DP_A21 * f0[i])
+    rhs(model, t + DP_C2 * hs, yt, p, tab, k2, aux_new)
+    for i in range(n):
+        yt[i] = y[i] + hs * (DP_A31 * f0[i] + DP_A32 * k2[i])
+    rhs(model, t + DP_C3 * hs, yt, p, tab, k3, aux_new)
+    for i in range(n):
+        yt[i] = y[i] + hs * (DP_A41 * f0[i] + DP_A42 * k2[i] + DP_A43 * k3[i])
+    rhs(model, t + DP_C4 * hs, yt, p, tab, k4, aux_new)
+    for i in range(n):
+        yt[i] = y[i] + hs * (DP_A51 * f0[i] + DP_A52 * k2[i] + DP_A53 * k3[i] + DP_A54 * k4[i])
+    rhs(model, t + DP_C5 * hs, yt, p, tab, k5, aux_new)
+    for i in range(n):
+        yt[i] = y[i] + hs * (
+            DP_A61 * f0[i] + DP_A62 * k2[i] + DP_A63 * k3[i] + DP_A64 * k4[i] + DP_A65 * k5[i]
+        )
+    rhs(model, t + hs, yt, p, tab, k6, aux_new)
+    for i in range(n):
+        ynew[i] = y[i] + hs * (DP_B1 * f0[i] + DP_B3 * k3[i] + DP_B4 * k4[i] + DP_B5 * k5[i] + DP_B6 * k6[i])
+    rhs(model, t + hs, ynew, p, tab, k7, aux_new)
+    ist[I_RHS] += 6
+    for i in range(n):
+        err[i] = hs * (
+            DP_E1 * f0[i] + DP_E3 * k3[i] + DP_E4 * k4[i] + DP_E5 * k5[i] + DP_E6 * k6[i] + DP_E7 * k7[i]
+        )
+    en = _err_norm(err, y, ynew, cfg.rtol, cfg.atol)
+    if not (math.isfinite(en) and _all_finite(k7)):
+        en = ERR_FAILED
+    if not en <= 1.0:
+        return REJECTED, _shrunk(hs, en, DOPRI_ERR_EXPONENT)
+    # Hairer's stiffness detection: h |lambda| from the last two stages
+    num = 0.0
+    den = 0.0
+    for i in range(n):
+        num += (k7[i] - k6[i]) ** 2
+        den += (ynew[i] - yt[i]) ** 2
+    if den > 0.0 and hs * math.sqrt(num / den) > STIFF_H_LAMBDA:
+        ist[I_NONSTIFF] = 0
+        ist[I_STIFF] += 1
+    else:
+        ist[I_NONSTIFF] += 1
+        if ist[I_NONSTIFF] >= NONSTIFF_STEPS:
+            ist[I_STIFF] = 0
+    return ACCEPTED, _grown(hs, en, DOPRI_ERR_EXPONENT)
+
+
+@jit
+def _ros_step(
+    prob: Problem, t: float, y: FloatArray, hs: float, cfg: IntegratorConfig, run: RunState, ws: Workspace
+) -> tuple[int, float]:
+    """One step of ``hs`` of the Rosenbrock 2(3) pair of Shampine & Reichelt (1997):
+
+        W = I - h d J;  k1 = W^-1 (F0 + h d T);  F1 = f(t + h/2, y + h k1 / 2);
+        k2 = W^-1 (F1 - k1) + k1;  y_new = y + h k2;  F2 = f(t + h, y_new);
+        k3 = W^-1 (F2 - e32 (k2 - F1) - 2 (k1 - F0) + h d T);
+        error = h/6 (k1 - 2 k2 + k3)   (d = ROS_D, e32 = ROS_E32)
+
+    (the method's k1, k2, k3 in ws.k1, ws.k4, ws.k5; F1 in ws.k2, F2 in ws.k7). J and T are
+    evaluated at (t, y) when asked for (ws.state[S_NEED_JAC]) or ``jac_every`` steps old.
+    Returns (ACCEPTED, the next step) or (REJECTED, the retry's step); a rejection asks for a
+    fresh Jacobian if the one used was not.
+    """
+    model, p, tab, ist, f0 = prob.model, prob.p, prob.tab, run.ist, run.f0
+    k1, k2, k3, k4, k5, k7 = ws.k1, ws.k2, ws.k3, ws.k4, ws.k5, ws.k7
+    yt, ynew, err, aux_new, ft, jac, wmat, piv = (
+        ws.yt,
+        ws.ynew,
+        ws.err,
+        ws.aux_new,
+        ws.ft,
+        ws.jac,
+        ws.wmat,
+        ws.piv,
+    )
+    n = y.shape[0]
+    if ws.state[S_NEED_JAC] != 0 or ist[I_JAC_AGE] >= cfg.jac_every:
+        # the Jacobian at (t, y), and the time derivative T by a forward difference
+        _jacobian(prob, t, y, f0, jac, k7, aux_new, ist)
+        dtt = FD_REL * max(abs(t), FD_T_FLOOR)
+        rhs(model, t + dtt, y, p, tab, k7, aux_new)
+        for i in range(n):
+            ft[i] = (k7[i] - f0[i]) / dtt
+        ist[I_RHS] += 1
+        ist[I_JAC_AGE] = 0
+        ws.state[S_NEED_JAC] = 0
+        ws.state[S_JAC_AT_POINT] = 0  # for the BDF's purpose: not at its point
+    hd = hs * ROS_D
+    for i in range(n):
+        for j in range(n):
+            wmat[i, j] = -hd * jac[i, j]
+        wmat[i, i] += 1.0
+    en = ERR_FAILED  # unless W factorises
+    ist[I_LU] += 1
+    if _lu_factor(wmat, piv):
+        for i in range(n):
+            k1[i] = f0[i] + hd * ft[i]
+        _lu_solve(wmat, piv, k1)
+        for i in range(n):
+            yt[i] = y[i] + 0.5 * hs * k1[i]
+        rhs(model, t + 0.5 * hs, yt, p, tab, k2, aux_new)  # F1
+        for i in range(n):
+            k3[i] = k2[i] - k1[i]
+        _lu_solve(wmat, piv, k3)
+        for i in range(n):
+            k4[i] = k3[i] + k1[i]  # the method's k2
+            ynew[i] = y[i] + hs * k4[i]
+        rhs(model, t + hs, ynew, p, tab, k7, aux_new)  # F2, reused as the next F0
+        for i in range(n):
+            k5[i] = k7[i] - ROS_E32 * (k4[i] - k2[i]) - 2.0 * (k1[i] - f0[i]) + hd * ft[i]
+        _lu_solve(wmat, piv, k5)  # the method's k3
+        for i in range(n):
+            err[i] = hs / 6.0 * (k1[i] - 2.0 * k4[i] + k5[i])
+        ist[I_RHS] += 2
+        en = _err_norm(err, y, ynew, cfg.rtol, cfg.atol)
+        if not (math.isfinite(en) and _all_finite(k7) and _all_finite(ynew)):
+            en = ERR_FAILED
+    if en <= 1.0:
+        ist[I_JAC_AGE] += 1
+        return ACCEPTED, _grown(hs, en, ROS_ERR_EXPONENT)
+    # a stale Jacobian may be why: refresh it before the retry
+    ws.state[S_NEED_JAC] = 1 if ist[I_JAC_AGE] > 0 else 0
+    return REJECTED, _shrunk(hs, en, ROS_ERR_EXPONENT)
+
+
+@jit
+def _bdf_step(
+    prob: Problem, t: float, y: FloatArray, hs: float, cfg: IntegratorConfig, run: RunState, ws: Workspace
+) -> tuple[int, float]:
+    """One step of ``hs`` of the NDF of order ist[I_ORDER] (see "Methods"), from the
+    differences in ``run.hist`` (started afresh at order 1 when ist[I_HIST_OK] is clear,
+    rescaled when ``hs`` is not the step they are spaced by).
+
+    The predictor is y_pred = sum_{j <= k} D_j; a simplified Newton iteration on
+    d - (h/alpha_k) f(t + h, y_pred + d) + psi = 0, psi = sum_{1..k} gamma_j D_j / alpha_k,
+    with W = I - (h/alpha_k) J factorised again only when h/alpha_k has moved more than
+    LU_REUSE, and J evaluated when asked for, or ``jac_every`` steps old. Returns
+    (ACCEPTED, the next step: the history is updated and the order for the next step chosen),
+    (REJECTED, the retry's step) or (RETRY, hs): Newton failed on a Jacobian from another
+    point, so the same step is tried again with one at (t, y). On return ws.state[S_ORDER] is
+    the order of this step; its end state is in ws.ynew (f is not evaluated there).
+    """
+    ist, fst, hist, f0 = run.ist, run.fst, run.hist, run.f0
+    k5, k6, k7, ynew, err, aux_new = ws.k5, ws.k6, ws.k7, ws.ynew, ws.err, ws.aux_new
+    jac, wmat, piv, scale, dcor, state = ws.jac, ws.wmat, ws.piv, ws.scale, ws.dcor, ws.state
+    rtol, atol = cfg.rtol, cfg.atol
+    n = y.shape[0]
+    lu_c = ws.lu_for[0]
+    if ist[I_HIST_OK] == 0:
+        # a fresh history at order 1: D_0 = y, D_1 = h f(t, y)
+        for i in range(n):
+            hist[0, i] = y[i]
+            hist[1, i] = hs * f0[i]
+        ist[I_ORDER] = 1
+        ist[I_EQUAL] = 0
+        ist[I_HIST_OK] = 1
+        fst[F_H_HIST] = hs
+        fst[F_CRATE] = CRATE_NEW_JAC
+        lu_c = -1.0
+    elif hs != fst[F_H_HIST]:
+        _rescale_history(hist, int(ist[I_ORDER]), hs / fst[F_H_HIST], ws.r1, ws.r2, ws.r3)
+        fst[F_H_HIST] = hs
+        ist[I_EQUAL] = 0
+    order = int(ist[I_ORDER])
+    state[S_ORDER] = order
+    c = hs / NDF_ALPHA[order]
+    if state[S_NEED_JAC] != 0 or ist[I_JAC_AGE] >= cfg.jac_every:
+        # refreshed when Newton stalls, and at least every jac_every steps: a Newton that
+        # converges in one iteration on the carried rate never measures the rate again, so
+        # a Jacobian could otherwise go stale unseen
+        if state[S_F0_STALE] != 0:
+            _refresh(prob, t, y, run)
+            state[S_F0_STALE] = 0
+        _jacobian(prob, t, y, f0, jac, k7, aux_new, ist)
+        state[S_NEED_JAC] = 0
+        state[S_JAC_AT_POINT] = 1
+        ist[I_JAC_AGE] = 0
+        lu_c = -1.0
+        fst[F_CRATE] = CRATE_NEW_JAC
+    if lu_c <= 0.0 or abs(c / lu_c - 1.0) > LU_REUSE:
+        for i in range(n):
+            for j in range(n):
+                wmat[i, j] = -c * jac[i, j]
+            wmat[i, i] += 1.0
+        ist[I_LU] += 1
+        lu_c = c if _lu_factor(wmat, piv) else -1.0
+    # W may be factorised for an h/alpha_k within LU_REUSE of c: the iteration below uses
+    # c itself, so it converges to the same corrector, a little slower
+    converged = False
+    it = 0  # the Newton iteration that converged
+    if lu_c > 0.0:
+        newton_tol = max(10.0 * EPS / rtol, 0.03)
+        # predictor y_pred = sum_{j <= k} D_j; psi = sum_{1..k} gamma_j D_j / alpha_k
+        for i in range(n):
+            acc = 0.0
+            ps = 0.0
+            for j in range(order + 1):
+                acc += hist[j, i]
+                ps += NDF_GAMMA[j] * hist[j, i]
+            ynew[i] = acc
+            k6[i] = ps / NDF_ALPHA[order]  # psi
+            scale[i] = atol + rtol * abs(acc)
+            dcor[i] = 0.0
+        # simplified Newton on d - c f(t + h, y_pred + d) + psi = 0
+        dn_old = -1.0
+        crate = fst[F_CRATE]
+        for it in range(NEWTON_MAXITER):
+            rhs(prob.model, t + hs, ynew, prob.p, prob.tab, k7, aux_new)
+            ist[I_RHS] += 1
+            if not _all_finite(k7):
+                break
+            for i in range(n):
+                k5[i] = c * k7[i] - k6[i] - dcor[i]
+            _lu_solve(wmat, piv, k5)
+            dn = _rms(k5, scale)
+            if not math.isfinite(dn):
+                break
+            if dn_old > 0.0:
+                rate = dn / dn_old
+                crate = max(CRATE_FLOOR * crate, rate)
+                if rate >= 1.0 or rate ** (NEWTON_MAXITER - it) / (1.0 - rate) * dn > newton_tol:
+                    break  # diverging, or too slow to converge in the iterations left
+            else:
+                rate = crate  # the first iteration is judged by the carried rate
+            for i in range(n):
+                ynew[i] += k5[i]
+                dcor[i] += k5[i]
+            if dn == 0.0 or (rate < 1.0 and rate / (1.0 - rate) * dn < newton_tol):
+                converged = True
+                break
+            dn_old = dn
+        fst[F_CRATE] = crate
+    if not converged:
+        if state[S_JAC_AT_POINT] != 0:
+            ws.lu_for[0] = -1.0
+            return REJECTED, hs * NEWTON_FAIL_FACTOR
+        ws.lu_for[0] = lu_c
+        state[S_NEED_JAC] = 1  # retry the same step with a fresh Jacobian
+        return RETRY, hs
+    ws.lu_for[0] = lu_c
+    for i in range(n):
+        err[i] = NDF_ERR[order] * dcor[i]
+        scale[i] = atol + rtol * abs(ynew[i])
+    en = _rms(err, scale)
+    safety = SAFETY * (2 * NEWTON_MAXITER + 1) / (2 * NEWTON_MAXITER + it + 1)
+    if not en <= 1.0:
+        return REJECTED, hs * max(FAC_MIN, safety * en ** (-1.0 / (order + 1)))
+    # D_{k+2} = d - D_{k+1}; D_{k+1} = d; D_i += D_{i+1}, i = k .. 0
+    for i in range(n):
+        hist[order + 2, i] = dcor[i] - hist[order + 1, i]
+        hist[order + 1, i] = dcor[i]
+    for j in range(order, -1, -1):
+        for i in range(n):
+            hist[j, i] += hist[j + 1, i]
+    ist[I_EQUAL] += 1
+    ist[I_JAC_AGE] += 1
+    state[S_JAC_AT_POINT] = 0
+    hnew = hs
+    if ist[I_EQUAL] >= order + 1:
+        # order k - 1, k or k + 1, whichever allows the longest step
+        best = max(en, ERR_FLOOR) ** (-1.0 / (order + 1))
+        new_order = order
+        if order > 1:
+            for i in range(n):
+                err[i] = NDF_ERR[order - 1] * hist[order, i]
+            fm = max(_rms(err, scale), ERR_FLOOR) ** (-1.0 / order)
+            if fm > best:
+                best = fm
+                new_order = order - 1
+        if order < BDF_MAX_ORDER:
+            for i in range(n):
+                err[i] = NDF_ERR[order + 1] * hist[order + 2, i]
+            fp = max(_rms(err, scale), ERR_FLOOR) ** (-1.0 / (order + 2))
+            if fp > best:
+                best = fp
+                new_order = order + 1
+        hnew = hs * min(BDF_FAC_MAX, safety * best)
+        ist[I_ORDER] = new_order
+    return ACCEPTED, hnew
+
+
+@jit
+def _step(
+    sub: int,
+    prob: Problem,
+    t: float,
+    y: FloatArray,
+    hs: float,
+    h: float,
+    cfg: IntegratorConfig,
+    run: RunState,
+    ws: Workspace,
+) -> tuple[int, float]:
+    """One attempt of a step of ``hs`` from (t, y) by the method ``sub``: (outcome, step),
+    the step being the next one after an accepted step (RK4 keeps its fixed ``h``) and the
+    retry's after a rejected one."""
+    if sub == METHOD_RK4:
+        return _rk4_step(prob, t, y, hs, run, ws), h
+    if sub == METHOD_DOPRI:
+        return _dopri_step(prob, t, y, hs, cfg, run, ws)
+    if sub == METHOD_BDF:
+        return _bdf_step(prob, t, y, hs, cfg, run, ws)
+    return _ros_step(prob, t, y, hs, cfg, run, ws)
+
+
+@jit
+def _auto_choose(
+    prob: Problem,
+    t: float,
+    y: FloatArray,
+    h: float,
+    sub: int,
+    cfg: IntegratorConfig,
+    run: RunState,
+    ws: Workspace,
+) -> None:
+    """METHOD_AUTO, after an accepted step by ``sub`` whose successor is ``h``: hand over, or
+    not, as "Methods" says (an implicit span ends; a Dormand-Prince step below ``h_stiff``;
+    stiffness detected and the implicit method's measured work the lower)."""
+    ist, fst = run.ist, run.fst
+    if sub == METHOD_ROS or sub == METHOD_BDF:
+        span = cfg.stiff_start if ist[I_SWITCHES] == 0 else fst[F_IMPL_SPAN]
+        if t - fst[F_T_SWITCH] >= span:
+            if ws.state[S_F0_STALE] != 0:
+                _refresh(prob, t, y, run)
+                ws.state[S_F0_STALE] = 0
+            _switch(ist, fst, METHOD_DOPRI, t)
+    elif h < cfg.h_stiff:
+        _switch(ist, fst, METHOD_BDF, t)
+    elif ist[I_STIFF] >= STIFF_STEPS and t >= fst[F_RETRY_T]:
+        span = t - fst[F_T_SWITCH]
+        rate = (_work(ist) - fst[F_WORK_SWITCH]) / span if span > 0.0 else 0.0
+        stale = t - fst[F_T_COST_IMPL] > COST_AGE
+        if fst[F_COST_IMPL] < 0.0 or stale or fst[F_COST_IMPL] < rate:
+            if fst[F_COST_IMPL] >= 0.0 and not stale:
+                # the implicit method won again: stay on it longer this time
+                fst[F_IMPL_SPAN] = min(2.0 * fst[F_IMPL_SPAN], IMPL_SPAN_MAX)
+            _switch(ist, fst, METHOD_BDF, t)
+        else:
+            fst[F_IMPL_SPAN] = cfg.stiff_span
+            fst[F_RETRY_T] = t + RETRY_SPAN
+            ist[I_STIFF] = 0
+
+
+@jit
+def _leave(prob: Problem, t: float, y: FloatArray, h: float, run: RunState, ws: Workspace) -> None:
+    """Keep ``h`` as the next call's first step and leave f0, aux at f(t, y)."""
+    run.fst[F_H] = h
+    if ws.state[S_F0_STALE] != 0:
+        _refresh(prob, t, y, run)
+
+
 @jit
 def advance(
-    model: int,
+    prob: Problem,
     t: float,
     t_end: float,
     y: FloatArray,
-    p: FloatArray,
-    tab: FloatArray,
     cfg: IntegratorConfig,
-    rec_t: FloatArray,
-    rec_y: FloatArray,
-    rec_aux: FloatArray,
-    ist: IntArray,
-    fst: FloatArray,
-    f0: FloatArray,
-    aux: FloatArray,
-    hist: FloatArray,
+    run: RunState,
+    rec: RecordGrid,
 ) -> tuple[int, float]:
     """Advance ``y`` (in place) from t to t_end as ``cfg`` (:class:`IntegratorConfig`) says.
     Returns (status, t_reached).
 
-    ``model`` is a MODEL_* code of :mod:`sim_core.models`; ``f0``/``aux`` hold f(t, y) and its
-    aux outputs when ``fst[F_HAVE_F0]`` is set (carried between chunks; clearing it, as a
-    change of ``p`` must, also restarts the BDF history); ``hist`` (``N_HIST`` x n) carries
-    the BDF's differences; record rows are written from ``ist[I_REC]`` on.
+    ``prob`` is the model (:class:`Problem`); ``run`` (:class:`RunState`) what the run carries
+    between calls: ``f0``/``aux`` hold f(t, y) and its aux outputs when ``fst[F_HAVE_F0]`` is
+    set (clearing it, as a change of ``p`` must, also restarts the BDF history) and ``hist``
+    the BDF's differences; record rows of ``rec`` are written from ``ist[I_REC]`` on.
+
+    Each step is attempted by the stepper of the current method (:func:`_step`) until one
+    is accepted, then written to the record grid, and the auto method may hand over.
     """
-    method, rtol, atol = cfg.method, cfg.rtol, cfg.atol
-    h0, h_min, h_max = cfg.h0, cfg.h_min, cfg.h_max
-    stiff_start, stiff_span, h_stiff = cfg.stiff_start, cfg.stiff_span, cfg.h_stiff
-    jac_every, max_steps = cfg.jac_every, cfg.max_steps
+    ist, fst, f0, aux = run.ist, run.fst, run.f0, run.aux
+    method = cfg.method
     n = y.shape[0]
-    k1 = np.empty(n)
-    k2 = np.empty(n)
-    k3 = np.empty(n)
-    k4 = np.empty(n)
-    k5 = np.empty(n)
-    k6 = np.empty(n)
-    k7 = np.empty(n)
-    yt = np.empty(n)
-    ynew = np.empty(n)
-    err = np.empty(n)
-    dtmp = np.empty(n)
-    aux_new = np.empty(aux.shape[0])
-    jac = np.empty((n, n))
-    piv = np.empty(n, dtype=np.int64)
-    ft = np.empty(n)
-    wmat = np.empty((n, n))
-    scale = np.empty(n)
-    dcor = np.empty(n)  # BDF: the corrector's total change y_new - y_pred
-    r1 = np.empty((N_HIST, N_HIST))
-    r2 = np.empty((N_HIST, N_HIST))
-    r3 = np.empty((N_HIST, N_HIST))
-    need_jac = True  # no Jacobian is carried between chunks
-    jac_current = False  # BDF: the Jacobian was evaluated at the current (t, y)
-    lu_c = -1.0  # BDF: the h/alpha_k that W = I - (h/alpha_k) J is factorised for
-    f0_stale = False  # BDF steps do not evaluate f at the accepted point
-    newton_tol = max(10.0 * EPS / rtol, 0.03)
-    order = 1  # BDF: the order of the step being taken
-    it = 0  # BDF: the Newton iteration that converged
+    ws = _workspace(n, aux.shape[0])
     if fst[F_HAVE_F0] == 0.0:
-        rhs(model, t, y, p, tab, f0, aux)
-        ist[I_RHS] += 1
+        _refresh(prob, t, y, run)
         fst[F_HAVE_F0] = 1.0
         ist[I_HIST_OK] = 0  # p changed (or the run starts): the BDF history is void
         if not _all_finite(f0):
             return ST_NONFINITE, t
     if fst[F_IMPL_SPAN] <= 0.0:
-        fst[F_IMPL_SPAN] = stiff_span
+        fst[F_IMPL_SPAN] = cfg.stiff_span
     h = fst[F_H]
     if method == METHOD_RK4:
-        h = h0
+        h = cfg.h0
     elif h <= 0.0:
-        h = h0
+        h = cfg.h0
     steps = 0
     while t < t_end:
-        if steps >= max_steps:
-            fst[F_H] = h
-            if f0_stale:
-                _refresh(model, t, y, p, tab, f0, aux, ist)
+        if steps >= cfg.max_steps:
+            _leave(prob, t, y, h, run, ws)
             return ST_MAX_STEPS, t
         sub = method
         if method == METHOD_AUTO:
             sub = int(ist[I_SUB])
         last = False
-        hs = min(h, h_max)
+        hs = min(h, cfg.h_max)
         if t + hs >= t_end or t + LAST_STEP_STRETCH * hs >= t_end:
             hs = t_end - t
             last = True
-        accepted = False
-        while not accepted:
-            if sub == METHOD_RK4:
-                # the classical tableau: nodes 1/2, 1/2, 1 and weights (1, 2, 2, 1) / 6
-                for i in range(n):
-                    yt[i] = y[i] + 0.5 * hs * f0[i]
-                rhs(model, t + 0.5 * hs, yt, p, tab, k2, aux_new)
-                for i in range(n):
-                    yt[i] = y[i] + 0.5 * hs * k2[i]
-                rhs(model, t + 0.5 * hs, yt, p, tab, k3, aux_new)
-                for i in range(n):
-                    yt[i] = y[i] + hs * k3[i]
-                rhs(model, t + hs, yt, p, tab, k4, aux_new)
-                for i in range(n):
-                    ynew[i] = y[i] + hs / 6.0 * (f0[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-                rhs(model, t + hs, ynew, p, tab, k7, aux_new)
-                ist[I_RHS] += 4
-                if not (_all_finite(ynew) and _all_finite(k7)):
-                    fst[F_H] = h
-                    return ST_NONFINITE, t
-                accepted = True
-            elif sub == METHOD_DOPRI:
-                for i in range(n):
-                    yt[i] = y[i] + hs * (DP_A21 * f0[i])
-                rhs(model, t + DP_C2 * hs, yt, p, tab, k2, aux_new)
-                for i in range(n):
-                    yt[i] = y[i] + hs * (DP_A31 * f0[i] + DP_A32 * k2[i])
-                rhs(model, t + DP_C3 * hs, yt, p, tab, k3, aux_new)
-                for i in range(n):
-                    yt[i] = y[i] + hs * (DP_A41 * f0[i] + DP_A42 * k2[i] + DP_A43 * k3[i])
-                rhs(model, t + DP_C4 * hs, yt, p, tab, k4, aux_new)
-                for i in range(n):
-                    yt[i] = y[i] + hs * (DP_A51 * f0[i] + DP_A52 * k2[i] + DP_A53 * k3[i] + DP_A54 * k4[i])
-                rhs(model, t + DP_C5 * hs, yt, p, tab, k5, aux_new)
-                for i in range(n):
-                    yt[i] = y[i] + hs * (
-                        DP_A61 * f0[i] + DP_A62 * k2[i] + DP_A63 * k3[i] + DP_A64 * k4[i] + DP_A65 * k5[i]
-                    )
-                rhs(model, t + hs, yt, p, tab, k6, aux_new)
-                for i in range(n):
-                    ynew[i] = y[i] + hs * (
-                        DP_B1 * f0[i] + DP_B3 * k3[i] + DP_B4 * k4[i] + DP_B5 * k5[i] + DP_B6 * k6[i]
-                    )
-                rhs(model, t + hs, ynew, p, tab, k7, aux_new)
-                ist[I_RHS] += 6
-                for i in range(n):
-                    err[i] = hs * (
-                        DP_E1 * f0[i]
-                        + DP_E3 * k3[i]
-                        + DP_E4 * k4[i]
-                        + DP_E5 * k5[i]
-                        + DP_E6 * k6[i]
-                        + DP_E7 * k7[i]
-                    )
-                en = _err_norm(err, y, ynew, rtol, atol)
-                if not (math.isfinite(en) and _all_finite(k7)):
-                    en = ERR_FAILED
-                if en <= 1.0:
-                    accepted = True
-                    # Hairer's stiffness detection: h |lambda| from the last two stages
-                    num = 0.0
-                    den = 0.0
-                    for i in range(n):
-                        num += (k7[i] - k6[i]) ** 2
-                        den += (ynew[i] - yt[i]) ** 2
-                    if den > 0.0 and hs * math.sqrt(num / den) > STIFF_H_LAMBDA:
-                        ist[I_NONSTIFF] = 0
-                        ist[I_STIFF] += 1
-                    else:
-                        ist[I_NONSTIFF] += 1
-                        if ist[I_NONSTIFF] >= NONSTIFF_STEPS:
-                            ist[I_STIFF] = 0
-                    hnew = hs * min(FAC_MAX, max(FAC_MIN, SAFETY * max(en, ERR_FLOOR) ** DOPRI_ERR_EXPONENT))
-                    h = min(h, hnew) if last else hnew
-                else:
-                    ist[I_REJECTED] += 1
-                    hs = hs * max(FAC_MIN, SAFETY * en**DOPRI_ERR_EXPONENT)
-                    last = False
-            elif sub == METHOD_BDF:
-                if ist[I_HIST_OK] == 0:
-                    # a fresh history at order 1: D_0 = y, D_1 = h f(t, y)
-                    for i in range(n):
-                        hist[0, i] = y[i]
-                        hist[1, i] = hs * f0[i]
-                    ist[I_ORDER] = 1
-                    ist[I_EQUAL] = 0
-                    ist[I_HIST_OK] = 1
-                    fst[F_H_HIST] = hs
-                    fst[F_CRATE] = CRATE_NEW_JAC
-                    lu_c = -1.0
-                elif hs != fst[F_H_HIST]:
-                    _rescale_history(hist, int(ist[I_ORDER]), hs / fst[F_H_HIST], r1, r2, r3)
-                    fst[F_H_HIST] = hs
-                    ist[I_EQUAL] = 0
-                order = int(ist[I_ORDER])
-                c = hs / NDF_ALPHA[order]
-                if need_jac or ist[I_JAC_AGE] >= jac_every:
-                    # refreshed when Newton stalls, and at least every jac_every steps: a
-                    # Newton that converges in one iteration on the carried rate never
-                    # measures the rate again, so a Jacobian could otherwise go stale unseen
-                    if f0_stale:
-                        _refresh(model, t, y, p, tab, f0, aux, ist)
-                        f0_stale = False
-                    _jacobian(model, t, y, f0, p, tab, jac, k7, aux_new, ist)
-                    need_jac = False
-                    jac_current = True
-                    ist[I_JAC_AGE] = 0
-                    lu_c = -1.0
-                    fst[F_CRATE] = CRATE_NEW_JAC
-                en = ERR_FAILED
-                converged = False
-                if lu_c <= 0.0 or abs(c / lu_c - 1.0) > LU_REUSE:
-                    for i in range(n):
-                        for j in range(n):
-                            wmat[i, j] = -c * jac[i, j]
-                        wmat[i, i] += 1.0
-                    ist[I_LU] += 1
-                    lu_c = c if _lu_factor(wmat, piv) else -1.0
-                # W may be factorised for an h/alpha_k within LU_REUSE of c: the iteration
-                # below uses c itself, so it converges to the same corrector, a little slower
-                if lu_c > 0.0:
-                    # predictor y_pred = sum_{j <= k} D_j; psi = sum_{1..k} gamma_j D_j / alpha_k
-                    for i in range(n):
-                        acc = 0.0
-                        ps = 0.0
-                        for j in range(order + 1):
-                            acc += hist[j, i]
-                            ps += NDF_GAMMA[j] * hist[j, i]
-                        ynew[i] = acc
-                        k6[i] = ps / NDF_ALPHA[order]  # psi
-                        scale[i] = atol + rtol * abs(acc)
-                        dcor[i] = 0.0
-                    # simplified Newton on d - c f(t + h, y_pred + d) + psi = 0
-                    dn_old = -1.0
-                    crate = fst[F_CRATE]
-                    for it in range(NEWTON_MAXITER):
-                        rhs(model, t + hs, ynew, p, tab, k7, aux_new)
-                        ist[I_RHS] += 1
-                        if not _all_finite(k7):
-                            break
-                        for i in range(n):
-                            k5[i] = c * k7[i] - k6[i] - dcor[i]
-                        _lu_solve(wmat, piv, k5)
-                        dn = _rms(k5, scale)
-                        if not math.isfinite(dn):
-                            break
-                        if dn_old > 0.0:
-                            rate = dn / dn_old
-                            crate = max(CRATE_FLOOR * crate, rate)
-                            if rate >= 1.0 or rate ** (NEWTON_MAXITER - it) / (1.0 - rate) * dn > newton_tol:
-                                break  # diverging, or too slow to converge in the iterations left
-                        else:
-                            rate = crate  # the first iteration is judged by the carried rate
-                        for i in range(n):
-                            ynew[i] += k5[i]
-                            dcor[i] += k5[i]
-                        if dn == 0.0 or (rate < 1.0 and rate / (1.0 - rate) * dn < newton_tol):
-                            converged = True
-                            break
-                        dn_old = dn
-                    fst[F_CRATE] = crate
-                if not converged:
-                    if jac_current:
-                        hs = hs * NEWTON_FAIL_FACTOR
-                        lu_c = -1.0
-                        ist[I_REJECTED] += 1
-                        last = False
-                    else:
-                        need_jac = True  # retry the same step with a fresh Jacobian
-                        continue
-                else:
-                    for i in range(n):
-                        err[i] = NDF_ERR[order] * dcor[i]
-                        scale[i] = atol + rtol * abs(ynew[i])
-                    en = _rms(err, scale)
-                    safety = SAFETY * (2 * NEWTON_MAXITER + 1) / (2 * NEWTON_MAXITER + it + 1)
-                    if en <= 1.0:
-                        accepted = True
-                        # D_{k+2} = d - D_{k+1}; D_{k+1} = d; D_i += D_{i+1}, i = k .. 0
-                        for i in range(n):
-                            hist[order + 2, i] = dcor[i] - hist[order + 1, i]
-                            hist[order + 1, i] = dcor[i]
-                        for j in range(order, -1, -1):
-                            for i in range(n):
-                                hist[j, i] += hist[j + 1, i]
-                        ist[I_EQUAL] += 1
-                        ist[I_JAC_AGE] += 1
-                        jac_current = False
-                        hnew = hs
-                        if ist[I_EQUAL] >= order + 1:
-                            # order k - 1, k or k + 1, whichever allows the longest step
-                            best = max(en, ERR_FLOOR) ** (-1.0 / (order + 1))
-                            new_order = order
-                            if order > 1:
-                                for i in range(n):
-                                    err[i] = NDF_ERR[order - 1] * hist[order, i]
-                                fm = max(_rms(err, scale), ERR_FLOOR) ** (-1.0 / order)
-                                if fm > best:
-                                    best = fm
-                                    new_order = order - 1
-                            if order < BDF_MAX_ORDER:
-                                for i in range(n):
-                                    err[i] = NDF_ERR[order + 1] * hist[order + 2, i]
-                                fp = max(_rms(err, scale), ERR_FLOOR) ** (-1.0 / (order + 2))
-                                if fp > best:
-                                    best = fp
-                                    new_order = order + 1
-                            hnew = hs * min(BDF_FAC_MAX, safety * best)
-                            ist[I_ORDER] = new_order
-                        h = min(h, hnew) if last else hnew
-                    else:
-                        ist[I_REJECTED] += 1
-                        hs = hs * max(FAC_MIN, safety * en ** (-1.0 / (order + 1)))
-                        last = False
-            else:  # Rosenbrock 2(3), Shampine & Reichelt (1997)
-                # W = I - h d J;  k1 = W^-1 (F0 + h d T);  F1 = f(t + h/2, y + h k1 / 2);
-                # k2 = W^-1 (F1 - k1) + k1;  y_new = y + h k2;  F2 = f(t + h, y_new);
-                # k3 = W^-1 (F2 - e32 (k2 - F1) - 2 (k1 - F0) + h d T);
-                # error = h/6 (k1 - 2 k2 + k3)   (d = ROS_D, e32 = ROS_E32)
-                if need_jac or ist[I_JAC_AGE] >= jac_every:
-                    # the Jacobian at (t, y), and the time derivative T by a forward difference
-                    _jacobian(model, t, y, f0, p, tab, jac, k7, aux_new, ist)
-                    dtt = FD_REL * max(abs(t), FD_T_FLOOR)
-                    rhs(model, t + dtt, y, p, tab, k7, aux_new)
-                    for i in range(n):
-                        ft[i] = (k7[i] - f0[i]) / dtt
-                    ist[I_RHS] += 1
-                    ist[I_JAC_AGE] = 0
-                    need_jac = False
-                    jac_current = False  # for the BDF's purpose: not at its point
-                hd = hs * ROS_D
-                for i in range(n):
-                    for j in range(n):
-                        wmat[i, j] = -hd * jac[i, j]
-                    wmat[i, i] += 1.0
-                en = ERR_FAILED  # unless W factorises
-                ist[I_LU] += 1
-                if _lu_factor(wmat, piv):
-                    for i in range(n):
-                        k1[i] = f0[i] + hd * ft[i]
-                    _lu_solve(wmat, piv, k1)
-                    for i in range(n):
-                        yt[i] = y[i] + 0.5 * hs * k1[i]
-                    rhs(model, t + 0.5 * hs, yt, p, tab, k2, aux_new)  # F1
-                    for i in range(n):
-                        k3[i] = k2[i] - k1[i]
-                    _lu_solve(wmat, piv, k3)
-                    for i in range(n):
-                        k4[i] = k3[i] + k1[i]  # the method's k2
-                        ynew[i] = y[i] + hs * k4[i]
-                    rhs(model, t + hs, ynew, p, tab, k7, aux_new)  # F2, reused as the next F0
-                    for i in range(n):
-                        k5[i] = k7[i] - ROS_E32 * (k4[i] - k2[i]) - 2.0 * (k1[i] - f0[i]) + hd * ft[i]
-                    _lu_solve(wmat, piv, k5)  # the method's k3
-                    for i in range(n):
-                        err[i] = hs / 6.0 * (k1[i] - 2.0 * k4[i] + k5[i])
-                    ist[I_RHS] += 2
-                    en = _err_norm(err, y, ynew, rtol, atol)
-                    if not (math.isfinite(en) and _all_finite(k7) and _all_finite(ynew)):
-                        en = ERR_FAILED
-                if en <= 1.0:
-                    accepted = True
-                    ist[I_JAC_AGE] += 1
-                    hnew = hs * min(FAC_MAX, max(FAC_MIN, SAFETY * max(en, ERR_FLOOR) ** ROS_ERR_EXPONENT))
-                    h = min(h, hnew) if last else hnew
-                else:
-                    ist[I_REJECTED] += 1
-                    hs = hs * max(FAC_MIN, SAFETY * en**ROS_ERR_EXPONENT)
-                    last = False
-                    # a stale Jacobian may be why: refresh it before the retry
-                    need_jac = ist[I_JAC_AGE] > 0
-            if not accepted:
-                if hs < h_min or not math.isfinite(hs):
-                    fst[F_H] = hs
-                    if f0_stale:
-                        _refresh(model, t, y, p, tab, f0, aux, ist)
-                    return ST_UNDERFLOW, t
-                if method == METHOD_AUTO and sub == METHOD_DOPRI and hs < h_stiff:
-                    sub = METHOD_BDF
-                    _switch(ist, fst, METHOD_BDF, t)
+        while True:
+            outcome, h_next = _step(sub, prob, t, y, hs, h, cfg, run, ws)
+            if outcome == ACCEPTED:
+                h = min(h, h_next) if last else h_next
+                break
+            if outcome == FAILED:
+                fst[F_H] = h
+                return ST_NONFINITE, t
+            if outcome == RETRY:
+                continue
+            ist[I_REJECTED] += 1
+            hs = h_next
+            last = False
+            if hs < cfg.h_min or not math.isfinite(hs):
+                _leave(prob, t, y, hs, run, ws)
+                return ST_UNDERFLOW, t
+            if method == METHOD_AUTO and sub == METHOD_DOPRI and hs < cfg.h_stiff:
+                sub = METHOD_BDF
+                _switch(ist, fst, METHOD_BDF, t)
         steps += 1
         ist[I_STEPS] += 1
         t_new = t_end if last else t + hs
         if sub == METHOD_BDF:
             # f is not evaluated at the accepted point: aux comes from the last Newton
             # iterate, within the Newton tolerance (a fraction of the error tolerance) of it
-            _record_bdf(model, t_new, hs, order, hist, p, tab, rec_t, rec_y, rec_aux, ist, yt, dtmp)
-            f0_stale = True
+            _record_bdf(prob, rec, ist, t_new, hs, int(ws.state[S_ORDER]), run.hist, ws.yt, ws.dtmp)
+            ws.state[S_F0_STALE] = 1
         else:
-            _record(model, t, y, f0, t_new, ynew, k7, p, tab, rec_t, rec_y, rec_aux, ist, yt, dtmp)
+            _record(prob, rec, ist, t, y, f0, t_new, ws.ynew, ws.k7, ws.yt, ws.dtmp)
             for i in range(n):
-                f0[i] = k7[i]
+                f0[i] = ws.k7[i]
         t = t_new
         for i in range(n):
-            y[i] = ynew[i]
+            y[i] = ws.ynew[i]
         for i in range(aux.shape[0]):
-            aux[i] = aux_new[i]
+            aux[i] = ws.aux_new[i]
         if method == METHOD_AUTO:
-            if sub == METHOD_ROS or sub == METHOD_BDF:
-                span = stiff_start if ist[I_SWITCHES] == 0 else fst[F_IMPL_SPAN]
-                if t - fst[F_T_SWITCH] >= span:
-                    if f0_stale:
-                        _refresh(model, t, y, p, tab, f0, aux, ist)
-                        f0_stale = False
-                    _switch(ist, fst, METHOD_DOPRI, t)
-            elif h < h_stiff:
-                _switch(ist, fst, METHOD_BDF, t)
-            elif ist[I_STIFF] >= STIFF_STEPS and t >= fst[F_RETRY_T]:
-                span = t - fst[F_T_SWITCH]
-                rate = (_work(ist) - fst[F_WORK_SWITCH]) / span if span > 0.0 else 0.0
-                stale = t - fst[F_T_COST_IMPL] > COST_AGE
-                if fst[F_COST_IMPL] < 0.0 or stale or fst[F_COST_IMPL] < rate:
-                    if fst[F_COST_IMPL] >= 0.0 and not stale:
-                        # the implicit method won again: stay on it longer this time
-                        fst[F_IMPL_SPAN] = min(2.0 * fst[F_IMPL_SPAN], IMPL_SPAN_MAX)
-                    _switch(ist, fst, METHOD_BDF, t)
-                else:
-                    fst[F_IMPL_SPAN] = stiff_span
-                    fst[F_RETRY_T] = t + RETRY_SPAN
-                    ist[I_STIFF] = 0
-        code = stop(model, t, y, aux, p)
+            _auto_choose(prob, t, y, h, sub, cfg, run, ws)
+        code = stop(prob.model, t, y, aux, prob.p)
         if code != 0:
             ist[I_EVENT] = code
-            fst[F_H] = h
-            if f0_stale:
-                _refresh(model, t, y, p, tab, f0, aux, ist)
+            _leave(prob, t, y, h, run, ws)
             return ST_EVENT, t
-    fst[F_H] = h
-    if f0_stale:
-        _refresh(model, t, y, p, tab, f0, aux, ist)
+    _leave(prob, t, y, h, run, ws)
     return ST_OK, t

@@ -238,21 +238,13 @@ class Simulation:
         warm_up()  # compile outside the timed part, so wall_s is integration time
         t0 = time.perf_counter()
         status, t = I.advance(
-            MODEL_CLOSED_LOOP,
+            I.Problem(MODEL_CLOSED_LOOP, self.p, self.tab),
             self.t,
             t_end,
             self.y,
-            self.p,
-            self.tab,
             cfg,
-            self.rec_t,
-            self.rec_y,
-            self.rec_aux,
-            self.ist,
-            self.fst,
-            self.f0,
-            self.aux,
-            self.hist,
+            I.RunState(self.ist, self.fst, self.f0, self.aux, self.hist),
+            I.RecordGrid(self.rec_t, self.rec_y, self.rec_aux),
         )
         self.wall_s += time.perf_counter() - t0
         self.t = t

@@ -291,28 +291,13 @@ def restart(
     (nothing carried over from the run: no step size, history or method choice), no records."""
     y = snap.y.copy()
     cfg = integrator_config(ig, method, max_steps)
-    ist, fst, f0, aux, hist = I.start_arrays(method, ig.h0, L.N_STATE, L.N_AUX)
-    closed_loop(snap.t, y, sim.p, sim.tab, f0, aux)
-    fst[I.F_HAVE_F0] = 1.0
-    rec_t, rec_y, rec_aux = np.empty(0), np.empty((0, L.N_STATE)), np.empty((0, L.N_AUX))
+    run = I.start_arrays(method, ig.h0, L.N_STATE, L.N_AUX)
+    ist = run.ist
+    closed_loop(snap.t, y, sim.p, sim.tab, run.f0, run.aux)
+    run.fst[I.F_HAVE_F0] = 1.0
+    rec = I.RecordGrid(np.empty(0), np.empty((0, L.N_STATE)), np.empty((0, L.N_AUX)))
     t0 = time.perf_counter()
-    status, t = I.advance(
-        MODEL_CLOSED_LOOP,
-        snap.t,
-        t_end,
-        y,
-        sim.p,
-        sim.tab,
-        cfg,
-        rec_t,
-        rec_y,
-        rec_aux,
-        ist,
-        fst,
-        f0,
-        aux,
-        hist,
-    )
+    status, t = I.advance(I.Problem(MODEL_CLOSED_LOOP, sim.p, sim.tab), snap.t, t_end, y, cfg, run, rec)
     wall = time.perf_counter() - t0
     return {
         "wall_s": wall,

@@ -89,21 +89,13 @@ class Run:
             max_steps=max_steps,
         )
         status, self.t = I.advance(
-            MODEL_LINEAR,
+            I.Problem(MODEL_LINEAR, self.p, self.tab),
             self.t,
             t_end,
             self.y,
-            self.p,
-            self.tab,
             cfg,
-            self.rec_t,
-            self.rec_y,
-            self.rec_aux,
-            self.ist,
-            self.fst,
-            self.f0,
-            self.aux,
-            self.hist,
+            I.RunState(self.ist, self.fst, self.f0, self.aux, self.hist),
+            I.RecordGrid(self.rec_t, self.rec_y, self.rec_aux),
         )
         return status
 
