@@ -6,8 +6,9 @@ The integrator knows nothing of vehicles or controllers: it calls the model
 the state from ``t`` to ``t_end`` (one chunk), writes states on a fixed record grid by cubic
 Hermite interpolation between accepted steps (so the output does not depend on the internal
 steps), and calls the model's ``check(t, y, aux, p) -> int`` after every accepted step so the
-model can stop the run (funnel exit, ...). Everything it carries between chunks lives in the
-``ist`` (int64) and ``fst`` (float64) arrays, so a run can be paused, re-parameterised
+model can stop the run (funnel exit, ...). Everything it carries between chunks lives in a
+:class:`RunState` (the ``ist`` (int64) and ``fst`` (float64) slot arrays, f and the model's
+outputs at the current point, the BDF history), so a run can be paused, re-parameterised
 (new gains in ``p``) and continued.
 
 Methods
@@ -45,7 +46,22 @@ How to integrate (method, tolerances, step limits, the auto method's spans, the 
 budget) is one immutable record, :class:`IntegratorConfig`, a NamedTuple: numba passes it
 as a struct, so reading its fields costs what reading scalar arguments did, and a function
 taking it can be cached on disk (its type is part of the signature, keyed by the class).
-``sim_core.compiled.integrator_config`` builds it from a Scenario.
+``sim_core.compiled.integrator_config`` builds it from a Scenario. The other arguments of
+:func:`advance` are records of the same kind: :class:`Problem` (what to integrate: the
+model code, ``p``, ``tab``), :class:`RunState` (what the run carries) and
+:class:`RecordGrid` (where it records), so a call is
+``advance(problem, t, t_end, y, cfg, run, record)``.
+
+Structure
+---------
+One function per method attempts one step from (t, y) and says what came of it (accepted,
+with the next step; rejected, with the retry's step; or, for BDF, retry with a fresh
+Jacobian): :func:`_rk4_step`, :func:`_dopri_step`, :func:`_ros_step`, :func:`_bdf_step`,
+chosen per attempt by :func:`_step`. :func:`advance` owns the step loop: the last step of a
+chunk, rejections down to ``h_min``, the record grid (:func:`_record`, :func:`_record_bdf`),
+the model's stop test and the endings; :func:`_auto_choose` is the auto method's hand-over
+policy. A call's scratch, and the Jacobian the implicit methods share within it, is a
+:class:`Workspace`.
 """
 
 from __future__ import annotations
