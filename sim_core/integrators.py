@@ -754,26 +754,127 @@ def _ros_step(
 
 
 @jit
+def _bdf_newton(
+    prob: Problem,
+    t: float,
+    hs: float,
+    c: float,
+    order: int,
+    cfg: IntegratorConfig,
+    run: RunState,
+    ws: Workspace,
+) -> tuple[bool, int]:
+    """The corrector of a BDF step of ``hs`` at ``order``, with W = I - c J factorised in
+    ws.wmat: from the predictor y_pred = sum_{j <= k} D_j, a simplified Newton iteration on
+    d - c f(t + h, y_pred + d) + psi = 0, psi = sum_{1..k} gamma_j D_j / alpha_k. Leaves
+    y_pred + d in ws.ynew, d in ws.dcor, and the convergence rate in fst[F_CRATE]; returns
+    (converged, the iteration it converged in)."""
+    ist, fst, hist = run.ist, run.fst, run.hist
+    k5, k6, k7, ynew, aux_new = ws.k5, ws.k6, ws.k7, ws.ynew, ws.aux_new
+    wmat, piv, scale, dcor = ws.wmat, ws.piv, ws.scale, ws.dcor
+    rtol, atol = cfg.rtol, cfg.atol
+    n = ynew.shape[0]
+    newton_tol = max(10.0 * EPS / rtol, 0.03)
+    # predictor y_pred = sum_{j <= k} D_j; psi = sum_{1..k} gamma_j D_j / alpha_k
+    for i in range(n):
+        acc = 0.0
+        ps = 0.0
+        for j in range(order + 1):
+            acc += hist[j, i]
+            ps += NDF_GAMMA[j] * hist[j, i]
+        ynew[i] = acc
+        k6[i] = ps / NDF_ALPHA[order]  # psi
+        scale[i] = atol + rtol * abs(acc)
+        dcor[i] = 0.0
+    converged = False
+    it = 0
+    dn_old = -1.0
+    crate = fst[F_CRATE]
+    for it in range(NEWTON_MAXITER):
+        rhs(prob.model, t + hs, ynew, prob.p, prob.tab, k7, aux_new)
+        ist[I_RHS] += 1
+        if not _all_finite(k7):
+            break
+        for i in range(n):
+            k5[i] = c * k7[i] - k6[i] - dcor[i]
+        _lu_solve(wmat, piv, k5)
+        dn = _rms(k5, scale)
+        if not math.isfinite(dn):
+            break
+        if dn_old > 0.0:
+            rate = dn / dn_old
+            crate = max(CRATE_FLOOR * crate, rate)
+            if rate >= 1.0 or rate ** (NEWTON_MAXITER - it) / (1.0 - rate) * dn > newton_tol:
+                break  # diverging, or too slow to converge in the iterations left
+        else:
+            rate = crate  # the first iteration is judged by the carried rate
+        for i in range(n):
+            ynew[i] += k5[i]
+            dcor[i] += k5[i]
+        if dn == 0.0 or (rate < 1.0 and rate / (1.0 - rate) * dn < newton_tol):
+            converged = True
+            break
+        dn_old = dn
+    fst[F_CRATE] = crate
+    return converged, it
+
+
+@jit
+def _bdf_accept(hs: float, en: float, safety: float, order: int, run: RunState, ws: Workspace) -> float:
+    """An accepted BDF step of ``hs`` at ``order`` with error norm ``en``: the differences
+    moved to its end, and after ``order + 1`` steps of equal size the order k - 1, k or k + 1
+    that allows the longest step chosen (into ist[I_ORDER]). Returns the next step."""
+    ist, hist, dcor, err, scale = run.ist, run.hist, ws.dcor, ws.err, ws.scale
+    n = dcor.shape[0]
+    # D_{k+2} = d - D_{k+1}; D_{k+1} = d; D_i += D_{i+1}, i = k .. 0
+    for i in range(n):
+        hist[order + 2, i] = dcor[i] - hist[order + 1, i]
+        hist[order + 1, i] = dcor[i]
+    for j in range(order, -1, -1):
+        for i in range(n):
+            hist[j, i] += hist[j + 1, i]
+    ist[I_EQUAL] += 1
+    ist[I_JAC_AGE] += 1
+    if ist[I_EQUAL] < order + 1:
+        return hs
+    best = max(en, ERR_FLOOR) ** (-1.0 / (order + 1))
+    new_order = order
+    if order > 1:
+        for i in range(n):
+            err[i] = NDF_ERR[order - 1] * hist[order, i]
+        fm = max(_rms(err, scale), ERR_FLOOR) ** (-1.0 / order)
+        if fm > best:
+            best = fm
+            new_order = order - 1
+    if order < BDF_MAX_ORDER:
+        for i in range(n):
+            err[i] = NDF_ERR[order + 1] * hist[order + 2, i]
+        fp = max(_rms(err, scale), ERR_FLOOR) ** (-1.0 / (order + 2))
+        if fp > best:
+            best = fp
+            new_order = order + 1
+    ist[I_ORDER] = new_order
+    hnew: float = hs * min(BDF_FAC_MAX, safety * best)
+    return hnew
+
+
+@jit
 def _bdf_step(
     prob: Problem, t: float, y: FloatArray, hs: float, cfg: IntegratorConfig, run: RunState, ws: Workspace
 ) -> tuple[int, float]:
     """One step of ``hs`` of the NDF of order ist[I_ORDER] (see "Methods"), from the
     differences in ``run.hist`` (started afresh at order 1 when ist[I_HIST_OK] is clear,
-    rescaled when ``hs`` is not the step they are spaced by).
+    rescaled when ``hs`` is not the step they are spaced by): W = I - (h/alpha_k) J
+    factorised again only when h/alpha_k has moved more than LU_REUSE, J evaluated when asked
+    for or ``jac_every`` steps old, the corrector by :func:`_bdf_newton`.
 
-    The predictor is y_pred = sum_{j <= k} D_j; a simplified Newton iteration on
-    d - (h/alpha_k) f(t + h, y_pred + d) + psi = 0, psi = sum_{1..k} gamma_j D_j / alpha_k,
-    with W = I - (h/alpha_k) J factorised again only when h/alpha_k has moved more than
-    LU_REUSE, and J evaluated when asked for, or ``jac_every`` steps old. Returns
-    (ACCEPTED, the next step: the history is updated and the order for the next step chosen),
-    (REJECTED, the retry's step) or (RETRY, hs): Newton failed on a Jacobian from another
-    point, so the same step is tried again with one at (t, y). On return ws.state[S_ORDER] is
-    the order of this step; its end state is in ws.ynew (f is not evaluated there).
+    Returns (ACCEPTED, the next step: :func:`_bdf_accept`), (REJECTED, the retry's step) or
+    (RETRY, hs): Newton failed on a Jacobian from another point, so the same step is tried
+    again with one at (t, y). On return ws.state[S_ORDER] is the order of this step; its end
+    state is in ws.ynew (f is not evaluated there).
     """
     ist, fst, hist, f0 = run.ist, run.fst, run.hist, run.f0
-    k5, k6, k7, ynew, err, aux_new = ws.k5, ws.k6, ws.k7, ws.ynew, ws.err, ws.aux_new
-    jac, wmat, piv, scale, dcor, state = ws.jac, ws.wmat, ws.piv, ws.scale, ws.dcor, ws.state
-    rtol, atol = cfg.rtol, cfg.atol
+    jac, wmat, piv, err, scale, dcor, state = ws.jac, ws.wmat, ws.piv, ws.err, ws.scale, ws.dcor, ws.state
     n = y.shape[0]
     lu_c = ws.lu_for[0]
     if ist[I_HIST_OK] == 0:
@@ -801,7 +902,7 @@ def _bdf_step(
         if state[S_F0_STALE] != 0:
             _refresh(prob, t, y, run)
             state[S_F0_STALE] = 0
-        _jacobian(prob, t, y, f0, jac, k7, aux_new, ist)
+        _jacobian(prob, t, y, f0, jac, ws.k7, ws.aux_new, ist)
         state[S_NEED_JAC] = 0
         state[S_JAC_AT_POINT] = 1
         ist[I_JAC_AGE] = 0
@@ -814,52 +915,12 @@ def _bdf_step(
             wmat[i, i] += 1.0
         ist[I_LU] += 1
         lu_c = c if _lu_factor(wmat, piv) else -1.0
-    # W may be factorised for an h/alpha_k within LU_REUSE of c: the iteration below uses
-    # c itself, so it converges to the same corrector, a little slower
+    # W may be factorised for an h/alpha_k within LU_REUSE of c: the iteration uses c
+    # itself, so it converges to the same corrector, a little slower
     converged = False
-    it = 0  # the Newton iteration that converged
+    it = 0
     if lu_c > 0.0:
-        newton_tol = max(10.0 * EPS / rtol, 0.03)
-        # predictor y_pred = sum_{j <= k} D_j; psi = sum_{1..k} gamma_j D_j / alpha_k
-        for i in range(n):
-            acc = 0.0
-            ps = 0.0
-            for j in range(order + 1):
-                acc += hist[j, i]
-                ps += NDF_GAMMA[j] * hist[j, i]
-            ynew[i] = acc
-            k6[i] = ps / NDF_ALPHA[order]  # psi
-            scale[i] = atol + rtol * abs(acc)
-            dcor[i] = 0.0
-        # simplified Newton on d - c f(t + h, y_pred + d) + psi = 0
-        dn_old = -1.0
-        crate = fst[F_CRATE]
-        for it in range(NEWTON_MAXITER):
-            rhs(prob.model, t + hs, ynew, prob.p, prob.tab, k7, aux_new)
-            ist[I_RHS] += 1
-            if not _all_finite(k7):
-                break
-            for i in range(n):
-                k5[i] = c * k7[i] - k6[i] - dcor[i]
-            _lu_solve(wmat, piv, k5)
-            dn = _rms(k5, scale)
-            if not math.isfinite(dn):
-                break
-            if dn_old > 0.0:
-                rate = dn / dn_old
-                crate = max(CRATE_FLOOR * crate, rate)
-                if rate >= 1.0 or rate ** (NEWTON_MAXITER - it) / (1.0 - rate) * dn > newton_tol:
-                    break  # diverging, or too slow to converge in the iterations left
-            else:
-                rate = crate  # the first iteration is judged by the carried rate
-            for i in range(n):
-                ynew[i] += k5[i]
-                dcor[i] += k5[i]
-            if dn == 0.0 or (rate < 1.0 and rate / (1.0 - rate) * dn < newton_tol):
-                converged = True
-                break
-            dn_old = dn
-        fst[F_CRATE] = crate
+        converged, it = _bdf_newton(prob, t, hs, c, order, cfg, run, ws)
     if not converged:
         if state[S_JAC_AT_POINT] != 0:
             ws.lu_for[0] = -1.0
@@ -868,45 +929,16 @@ def _bdf_step(
         state[S_NEED_JAC] = 1  # retry the same step with a fresh Jacobian
         return RETRY, hs
     ws.lu_for[0] = lu_c
+    ynew = ws.ynew
     for i in range(n):
         err[i] = NDF_ERR[order] * dcor[i]
-        scale[i] = atol + rtol * abs(ynew[i])
+        scale[i] = cfg.atol + cfg.rtol * abs(ynew[i])
     en = _rms(err, scale)
     safety = SAFETY * (2 * NEWTON_MAXITER + 1) / (2 * NEWTON_MAXITER + it + 1)
     if not en <= 1.0:
         return REJECTED, hs * max(FAC_MIN, safety * en ** (-1.0 / (order + 1)))
-    # D_{k+2} = d - D_{k+1}; D_{k+1} = d; D_i += D_{i+1}, i = k .. 0
-    for i in range(n):
-        hist[order + 2, i] = dcor[i] - hist[order + 1, i]
-        hist[order + 1, i] = dcor[i]
-    for j in range(order, -1, -1):
-        for i in range(n):
-            hist[j, i] += hist[j + 1, i]
-    ist[I_EQUAL] += 1
-    ist[I_JAC_AGE] += 1
     state[S_JAC_AT_POINT] = 0
-    hnew = hs
-    if ist[I_EQUAL] >= order + 1:
-        # order k - 1, k or k + 1, whichever allows the longest step
-        best = max(en, ERR_FLOOR) ** (-1.0 / (order + 1))
-        new_order = order
-        if order > 1:
-            for i in range(n):
-                err[i] = NDF_ERR[order - 1] * hist[order, i]
-            fm = max(_rms(err, scale), ERR_FLOOR) ** (-1.0 / order)
-            if fm > best:
-                best = fm
-                new_order = order - 1
-        if order < BDF_MAX_ORDER:
-            for i in range(n):
-                err[i] = NDF_ERR[order + 1] * hist[order + 2, i]
-            fp = max(_rms(err, scale), ERR_FLOOR) ** (-1.0 / (order + 2))
-            if fp > best:
-                best = fp
-                new_order = order + 1
-        hnew = hs * min(BDF_FAC_MAX, safety * best)
-        ist[I_ORDER] = new_order
-    return ACCEPTED, hnew
+    return ACCEPTED, _bdf_accept(hs, en, safety, order, run, ws)
 
 
 @jit
