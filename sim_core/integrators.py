@@ -61,7 +61,8 @@ chosen per attempt by :func:`_step`. :func:`advance` owns the step loop: the las
 chunk, rejections down to ``h_min``, the record grid (:func:`_record`, :func:`_record_bdf`),
 the model's stop test and the endings; :func:`_auto_choose` is the auto method's hand-over
 policy. A call's scratch, and the Jacobian the implicit methods share within it, is a
-:class:`Workspace`.
+:class:`Workspace`. The functions of one step are compiled into :func:`advance`
+(``jit_inline``, see :mod:`sim_core._jit`), so the split costs no time per step.
 """
 
 from __future__ import annotations
@@ -71,7 +72,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sim_core._jit import jit
+from sim_core._jit import jit, jit_inline
 from sim_core._types import FloatArray, IntArray
 from sim_core.models import jacobian, rhs, stop
 
@@ -545,7 +546,7 @@ class Workspace(NamedTuple):
     lu_for: FloatArray  # BDF, one entry: the h/alpha_k that wmat is factorised for (<= 0: none)
 
 
-@jit
+@jit_inline
 def _workspace(n: int, n_aux: int) -> Workspace:
     """The scratch of an :func:`advance` call: no Jacobian yet, nothing factorised."""
     state = np.zeros(N_STATE_SLOTS, dtype=np.int64)
@@ -593,7 +594,7 @@ def _shrunk(hs: float, en: float, exponent: float) -> float:
     return hs * factor
 
 
-@jit
+@jit_inline
 def _rk4_step(prob: Problem, t: float, y: FloatArray, hs: float, run: RunState, ws: Workspace) -> int:
     """One classical Runge-Kutta step of ``hs``: nodes 1/2, 1/2, 1 and weights (1, 2, 2, 1) / 6.
     Returns ACCEPTED, or FAILED where the end state or f there is not finite."""
@@ -618,7 +619,7 @@ def _rk4_step(prob: Problem, t: float, y: FloatArray, hs: float, run: RunState, 
     return ACCEPTED
 
 
-@jit
+@jit_inline
 def _dopri_step(
     prob: Problem, t: float, y: FloatArray, hs: float, cfg: IntegratorConfig, run: RunState, ws: Workspace
 ) -> tuple[int, float]:
@@ -675,7 +676,7 @@ def _dopri_step(
     return ACCEPTED, _grown(hs, en, DOPRI_ERR_EXPONENT)
 
 
-@jit
+@jit_inline
 def _ros_step(
     prob: Problem, t: float, y: FloatArray, hs: float, cfg: IntegratorConfig, run: RunState, ws: Workspace
 ) -> tuple[int, float]:
@@ -753,7 +754,7 @@ def _ros_step(
     return REJECTED, _shrunk(hs, en, ROS_ERR_EXPONENT)
 
 
-@jit
+@jit_inline
 def _bdf_newton(
     prob: Problem,
     t: float,
@@ -819,7 +820,7 @@ def _bdf_newton(
     return converged, it
 
 
-@jit
+@jit_inline
 def _bdf_accept(hs: float, en: float, safety: float, order: int, run: RunState, ws: Workspace) -> float:
     """An accepted BDF step of ``hs`` at ``order`` with error norm ``en``: the differences
     moved to its end, and after ``order + 1`` steps of equal size the order k - 1, k or k + 1
@@ -858,7 +859,7 @@ def _bdf_accept(hs: float, en: float, safety: float, order: int, run: RunState, 
     return hnew
 
 
-@jit
+@jit_inline
 def _bdf_step(
     prob: Problem, t: float, y: FloatArray, hs: float, cfg: IntegratorConfig, run: RunState, ws: Workspace
 ) -> tuple[int, float]:
@@ -941,7 +942,7 @@ def _bdf_step(
     return ACCEPTED, _bdf_accept(hs, en, safety, order, run, ws)
 
 
-@jit
+@jit_inline
 def _step(
     sub: int,
     prob: Problem,
@@ -965,7 +966,7 @@ def _step(
     return _ros_step(prob, t, y, hs, cfg, run, ws)
 
 
-@jit
+@jit_inline
 def _auto_choose(
     prob: Problem,
     t: float,
@@ -1004,7 +1005,7 @@ def _auto_choose(
             ist[I_STIFF] = 0
 
 
-@jit
+@jit_inline
 def _leave(prob: Problem, t: float, y: FloatArray, h: float, run: RunState, ws: Workspace) -> None:
     """Keep ``h`` as the next call's first step and leave f0, aux at f(t, y)."""
     run.fst[F_H] = h
