@@ -326,8 +326,12 @@ def _lu_solve(a: FloatArray, piv: IntArray, b: FloatArray) -> None:
 
 @jit
 def _record(
-    prob: Problem,
-    rec: RecordGrid,
+    model: int,
+    p: FloatArray,
+    tab: FloatArray,
+    rec_t: FloatArray,
+    rec_y: FloatArray,
+    rec_aux: FloatArray,
     ist: IntArray,
     t0: float,
     y0: FloatArray,
@@ -339,7 +343,6 @@ def _record(
     dtmp: FloatArray,
 ) -> None:
     """Write every record time in (t0, t1] by cubic Hermite interpolation."""
-    rec_t, rec_y, rec_aux = rec.t, rec.y, rec.aux
     h = t1 - t0
     k = ist[I_REC]
     n = y0.shape[0]
@@ -355,7 +358,7 @@ def _record(
         for i in range(n):
             ytmp[i] = h00 * y0[i] + h10 * h * f0[i] + h01 * y1[i] + h11 * h * f1[i]
             rec_y[k, i] = ytmp[i]
-        rhs(prob.model, rec_t[k], ytmp, prob.p, prob.tab, dtmp, rec_aux[k])
+        rhs(model, rec_t[k], ytmp, p, tab, dtmp, rec_aux[k])
         ist[I_RHS] += 1
         k += 1
     ist[I_REC] = k
@@ -363,8 +366,12 @@ def _record(
 
 @jit
 def _record_bdf(
-    prob: Problem,
-    rec: RecordGrid,
+    model: int,
+    p: FloatArray,
+    tab: FloatArray,
+    rec_t: FloatArray,
+    rec_y: FloatArray,
+    rec_aux: FloatArray,
     ist: IntArray,
     t1: float,
     h: float,
@@ -378,7 +385,6 @@ def _record_bdf(
     The differences D_j at t1 (spacing h) give Newton's backward form
     y(t) = D_0 + sum_j D_j prod_{m < j} (t - (t1 - m h)) / ((m + 1) h), of the method's order.
     """
-    rec_t, rec_y, rec_aux = rec.t, rec.y, rec.aux
     k = ist[I_REC]
     n = ytmp.shape[0]
     while k < rec_t.shape[0] and rec_t[k] <= t1:
@@ -391,7 +397,7 @@ def _record_bdf(
                 ytmp[i] += prod * hist[j, i]
         for i in range(n):
             rec_y[k, i] = ytmp[i]
-        rhs(prob.model, rec_t[k], ytmp, prob.p, prob.tab, dtmp, rec_aux[k])
+        rhs(model, rec_t[k], ytmp, p, tab, dtmp, rec_aux[k])
         ist[I_RHS] += 1
         k += 1
     ist[I_REC] = k
@@ -441,7 +447,9 @@ def _rms(a: FloatArray, scale: FloatArray) -> float:
 
 @jit
 def _jacobian(
-    prob: Problem,
+    model: int,
+    p: FloatArray,
+    tab: FloatArray,
     t: float,
     y: FloatArray,
     fy: FloatArray,
@@ -452,7 +460,7 @@ def _jacobian(
 ) -> None:
     """df/dy at (t, y): the model's own, or forward differences around ``fy`` = f(t, y)."""
     ist[I_JAC] += 1
-    if jacobian(prob.model, t, y, prob.p, prob.tab, jac):
+    if jacobian(model, t, y, p, tab, jac):
         ist[I_AJAC] += 1
         return
     n = y.shape[0]
@@ -460,7 +468,7 @@ def _jacobian(
         dj = FD_REL * max(abs(y[j]), FD_Y_FLOOR)
         yj = y[j]
         y[j] = yj + dj
-        rhs(prob.model, t, y, prob.p, prob.tab, ftmp, aux_tmp)
+        rhs(model, t, y, p, tab, ftmp, aux_tmp)
         y[j] = yj
         for i in range(n):
             jac[i, j] = (ftmp[i] - fy[i]) / dj
@@ -468,11 +476,20 @@ def _jacobian(
 
 
 @jit
-def _refresh(prob: Problem, t: float, y: FloatArray, run: RunState) -> None:
+def _refresh(
+    model: int,
+    p: FloatArray,
+    tab: FloatArray,
+    t: float,
+    y: FloatArray,
+    f0: FloatArray,
+    aux: FloatArray,
+    ist: IntArray,
+) -> None:
     """f0, aux = f(t, y): at the start of a call without them, and after BDF steps, which
     leave them at the last Newton iterate."""
-    rhs(prob.model, t, y, prob.p, prob.tab, run.f0, run.aux)
-    run.ist[I_RHS] += 1
+    rhs(model, t, y, p, tab, f0, aux)
+    ist[I_RHS] += 1
 
 
 @jit
@@ -595,11 +612,25 @@ def _shrunk(hs: float, en: float, exponent: float) -> float:
 
 
 @jit_inline
-def _rk4_step(prob: Problem, t: float, y: FloatArray, hs: float, run: RunState, ws: Workspace) -> int:
+def _rk4_step(
+    model: int,
+    p: FloatArray,
+    tab: FloatArray,
+    t: float,
+    y: FloatArray,
+    hs: float,
+    ist: IntArray,
+    f0: FloatArray,
+    yt: FloatArray,
+    k2: FloatArray,
+    k3: FloatArray,
+    k4: FloatArray,
+    ynew: FloatArray,
+    k7: FloatArray,
+    aux_new: FloatArray,
+) -> int:
     """One classical Runge-Kutta step of ``hs``: nodes 1/2, 1/2, 1 and weights (1, 2, 2, 1) / 6.
     Returns ACCEPTED, or FAILED where the end state or f there is not finite."""
-    model, p, tab = prob.model, prob.p, prob.tab
-    f0, yt, k2, k3, k4, ynew, k7, aux_new = run.f0, ws.yt, ws.k2, ws.k3, ws.k4, ws.ynew, ws.k7, ws.aux_new
     n = y.shape[0]
     for i in range(n):
         yt[i] = y[i] + 0.5 * hs * f0[i]
@@ -613,7 +644,7 @@ def _rk4_step(prob: Problem, t: float, y: FloatArray, hs: float, run: RunState, 
     for i in range(n):
         ynew[i] = y[i] + hs / 6.0 * (f0[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     rhs(model, t + hs, ynew, p, tab, k7, aux_new)
-    run.ist[I_RHS] += 4
+    ist[I_RHS] += 4
     if not (_all_finite(ynew) and _all_finite(k7)):
         return FAILED
     return ACCEPTED
@@ -621,14 +652,29 @@ def _rk4_step(prob: Problem, t: float, y: FloatArray, hs: float, run: RunState, 
 
 @jit_inline
 def _dopri_step(
-    prob: Problem, t: float, y: FloatArray, hs: float, cfg: IntegratorConfig, run: RunState, ws: Workspace
+    model: int,
+    p: FloatArray,
+    tab: FloatArray,
+    t: float,
+    y: FloatArray,
+    hs: float,
+    cfg: IntegratorConfig,
+    ist: IntArray,
+    f0: FloatArray,
+    k2: FloatArray,
+    k3: FloatArray,
+    k4: FloatArray,
+    k5: FloatArray,
+    k6: FloatArray,
+    k7: FloatArray,
+    yt: FloatArray,
+    ynew: FloatArray,
+    err: FloatArray,
+    aux_new: FloatArray,
 ) -> tuple[int, float]:
     """One Dormand-Prince 5(4) step of ``hs`` (k2 .. k6 the stages, k7 f at the end: first
     same as last). Returns (ACCEPTED, the next step) or (REJECTED, the retry's step); an
     accepted step also feeds Hairer's stiffness count (ist[I_STIFF], ist[I_NONSTIFF])."""
-    model, p, tab, ist, f0 = prob.model, prob.p, prob.tab, run.ist, run.f0
-    k2, k3, k4, k5, k6, k7 = ws.k2, ws.k3, ws.k4, ws.k5, ws.k6, ws.k7
-    yt, ynew, err, aux_new = ws.yt, ws.ynew, ws.err, ws.aux_new
     n = y.shape[0]
     for i in range(n):
         yt[i] = y[i] + hs * (DP_A21 * f0[i])
@@ -678,7 +724,30 @@ def _dopri_step(
 
 @jit_inline
 def _ros_step(
-    prob: Problem, t: float, y: FloatArray, hs: float, cfg: IntegratorConfig, run: RunState, ws: Workspace
+    model: int,
+    p: FloatArray,
+    tab: FloatArray,
+    t: float,
+    y: FloatArray,
+    hs: float,
+    cfg: IntegratorConfig,
+    ist: IntArray,
+    f0: FloatArray,
+    k1: FloatArray,
+    k2: FloatArray,
+    k3: FloatArray,
+    k4: FloatArray,
+    k5: FloatArray,
+    k7: FloatArray,
+    yt: FloatArray,
+    ynew: FloatArray,
+    err: FloatArray,
+    aux_new: FloatArray,
+    ft: FloatArray,
+    jac: FloatArray,
+    wmat: FloatArray,
+    piv: IntArray,
+    state: IntArray,
 ) -> tuple[int, float]:
     """One step of ``hs`` of the Rosenbrock 2(3) pair of Shampine & Reichelt (1997):
 
@@ -687,35 +756,23 @@ def _ros_step(
         k3 = W^-1 (F2 - e32 (k2 - F1) - 2 (k1 - F0) + h d T);
         error = h/6 (k1 - 2 k2 + k3)   (d = ROS_D, e32 = ROS_E32)
 
-    (the method's k1, k2, k3 in ws.k1, ws.k4, ws.k5; F1 in ws.k2, F2 in ws.k7). J and T are
-    evaluated at (t, y) when asked for (ws.state[S_NEED_JAC]) or ``jac_every`` steps old.
-    Returns (ACCEPTED, the next step) or (REJECTED, the retry's step); a rejection asks for a
-    fresh Jacobian if the one used was not.
+    (the method's k1, k2, k3 in k1, k4, k5; F1 in k2, F2 in k7). J and T are evaluated at
+    (t, y) when asked for (state[S_NEED_JAC]) or ``jac_every`` steps old. Returns (ACCEPTED,
+    the next step) or (REJECTED, the retry's step); a rejection asks for a fresh Jacobian if
+    the one used was not.
     """
-    model, p, tab, ist, f0 = prob.model, prob.p, prob.tab, run.ist, run.f0
-    k1, k2, k3, k4, k5, k7 = ws.k1, ws.k2, ws.k3, ws.k4, ws.k5, ws.k7
-    yt, ynew, err, aux_new, ft, jac, wmat, piv = (
-        ws.yt,
-        ws.ynew,
-        ws.err,
-        ws.aux_new,
-        ws.ft,
-        ws.jac,
-        ws.wmat,
-        ws.piv,
-    )
     n = y.shape[0]
-    if ws.state[S_NEED_JAC] != 0 or ist[I_JAC_AGE] >= cfg.jac_every:
+    if state[S_NEED_JAC] != 0 or ist[I_JAC_AGE] >= cfg.jac_every:
         # the Jacobian at (t, y), and the time derivative T by a forward difference
-        _jacobian(prob, t, y, f0, jac, k7, aux_new, ist)
+        _jacobian(model, p, tab, t, y, f0, jac, k7, aux_new, ist)
         dtt = FD_REL * max(abs(t), FD_T_FLOOR)
         rhs(model, t + dtt, y, p, tab, k7, aux_new)
         for i in range(n):
             ft[i] = (k7[i] - f0[i]) / dtt
         ist[I_RHS] += 1
         ist[I_JAC_AGE] = 0
-        ws.state[S_NEED_JAC] = 0
-        ws.state[S_JAC_AT_POINT] = 0  # for the BDF's purpose: not at its point
+        state[S_NEED_JAC] = 0
+        state[S_JAC_AT_POINT] = 0  # for the BDF's purpose: not at its point
     hd = hs * ROS_D
     for i in range(n):
         for j in range(n):
@@ -750,29 +807,38 @@ def _ros_step(
         ist[I_JAC_AGE] += 1
         return ACCEPTED, _grown(hs, en, ROS_ERR_EXPONENT)
     # a stale Jacobian may be why: refresh it before the retry
-    ws.state[S_NEED_JAC] = 1 if ist[I_JAC_AGE] > 0 else 0
+    state[S_NEED_JAC] = 1 if ist[I_JAC_AGE] > 0 else 0
     return REJECTED, _shrunk(hs, en, ROS_ERR_EXPONENT)
 
 
 @jit_inline
 def _bdf_newton(
-    prob: Problem,
+    model: int,
+    p: FloatArray,
+    tab: FloatArray,
     t: float,
     hs: float,
     c: float,
     order: int,
     cfg: IntegratorConfig,
-    run: RunState,
-    ws: Workspace,
+    ist: IntArray,
+    fst: FloatArray,
+    hist: FloatArray,
+    k5: FloatArray,
+    k6: FloatArray,
+    k7: FloatArray,
+    ynew: FloatArray,
+    aux_new: FloatArray,
+    wmat: FloatArray,
+    piv: IntArray,
+    scale: FloatArray,
+    dcor: FloatArray,
 ) -> tuple[bool, int]:
     """The corrector of a BDF step of ``hs`` at ``order``, with W = I - c J factorised in
-    ws.wmat: from the predictor y_pred = sum_{j <= k} D_j, a simplified Newton iteration on
+    wmat: from the predictor y_pred = sum_{j <= k} D_j, a simplified Newton iteration on
     d - c f(t + h, y_pred + d) + psi = 0, psi = sum_{1..k} gamma_j D_j / alpha_k. Leaves
-    y_pred + d in ws.ynew, d in ws.dcor, and the convergence rate in fst[F_CRATE]; returns
+    y_pred + d in ynew, d in dcor, and the convergence rate in fst[F_CRATE]; returns
     (converged, the iteration it converged in)."""
-    ist, fst, hist = run.ist, run.fst, run.hist
-    k5, k6, k7, ynew, aux_new = ws.k5, ws.k6, ws.k7, ws.ynew, ws.aux_new
-    wmat, piv, scale, dcor = ws.wmat, ws.piv, ws.scale, ws.dcor
     rtol, atol = cfg.rtol, cfg.atol
     n = ynew.shape[0]
     newton_tol = max(10.0 * EPS / rtol, 0.03)
@@ -792,7 +858,7 @@ def _bdf_newton(
     dn_old = -1.0
     crate = fst[F_CRATE]
     for it in range(NEWTON_MAXITER):
-        rhs(prob.model, t + hs, ynew, prob.p, prob.tab, k7, aux_new)
+        rhs(model, t + hs, ynew, p, tab, k7, aux_new)
         ist[I_RHS] += 1
         if not _all_finite(k7):
             break
@@ -821,11 +887,20 @@ def _bdf_newton(
 
 
 @jit_inline
-def _bdf_accept(hs: float, en: float, safety: float, order: int, run: RunState, ws: Workspace) -> float:
+def _bdf_accept(
+    hs: float,
+    en: float,
+    safety: float,
+    order: int,
+    ist: IntArray,
+    hist: FloatArray,
+    dcor: FloatArray,
+    err: FloatArray,
+    scale: FloatArray,
+) -> float:
     """An accepted BDF step of ``hs`` at ``order`` with error norm ``en``: the differences
     moved to its end, and after ``order + 1`` steps of equal size the order k - 1, k or k + 1
     that allows the longest step chosen (into ist[I_ORDER]). Returns the next step."""
-    ist, hist, dcor, err, scale = run.ist, run.hist, ws.dcor, ws.err, ws.scale
     n = dcor.shape[0]
     # D_{k+2} = d - D_{k+1}; D_{k+1} = d; D_i += D_{i+1}, i = k .. 0
     for i in range(n):
@@ -861,23 +936,48 @@ def _bdf_accept(hs: float, en: float, safety: float, order: int, run: RunState, 
 
 @jit_inline
 def _bdf_step(
-    prob: Problem, t: float, y: FloatArray, hs: float, cfg: IntegratorConfig, run: RunState, ws: Workspace
+    model: int,
+    p: FloatArray,
+    tab: FloatArray,
+    t: float,
+    y: FloatArray,
+    hs: float,
+    cfg: IntegratorConfig,
+    ist: IntArray,
+    fst: FloatArray,
+    f0: FloatArray,
+    aux: FloatArray,
+    hist: FloatArray,
+    k5: FloatArray,
+    k6: FloatArray,
+    k7: FloatArray,
+    ynew: FloatArray,
+    err: FloatArray,
+    aux_new: FloatArray,
+    jac: FloatArray,
+    wmat: FloatArray,
+    piv: IntArray,
+    scale: FloatArray,
+    dcor: FloatArray,
+    r1: FloatArray,
+    r2: FloatArray,
+    r3: FloatArray,
+    state: IntArray,
+    lu_for: FloatArray,
 ) -> tuple[int, float]:
     """One step of ``hs`` of the NDF of order ist[I_ORDER] (see "Methods"), from the
-    differences in ``run.hist`` (started afresh at order 1 when ist[I_HIST_OK] is clear,
+    differences in ``hist`` (started afresh at order 1 when ist[I_HIST_OK] is clear,
     rescaled when ``hs`` is not the step they are spaced by): W = I - (h/alpha_k) J
     factorised again only when h/alpha_k has moved more than LU_REUSE, J evaluated when asked
     for or ``jac_every`` steps old, the corrector by :func:`_bdf_newton`.
 
     Returns (ACCEPTED, the next step: :func:`_bdf_accept`), (REJECTED, the retry's step) or
     (RETRY, hs): Newton failed on a Jacobian from another point, so the same step is tried
-    again with one at (t, y). On return ws.state[S_ORDER] is the order of this step; its end
-    state is in ws.ynew (f is not evaluated there).
+    again with one at (t, y). On return state[S_ORDER] is the order of this step; its end
+    state is in ynew (f is not evaluated there).
     """
-    ist, fst, hist, f0 = run.ist, run.fst, run.hist, run.f0
-    jac, wmat, piv, err, scale, dcor, state = ws.jac, ws.wmat, ws.piv, ws.err, ws.scale, ws.dcor, ws.state
     n = y.shape[0]
-    lu_c = ws.lu_for[0]
+    lu_c = lu_for[0]
     if ist[I_HIST_OK] == 0:
         # a fresh history at order 1: D_0 = y, D_1 = h f(t, y)
         for i in range(n):
@@ -890,7 +990,7 @@ def _bdf_step(
         fst[F_CRATE] = CRATE_NEW_JAC
         lu_c = -1.0
     elif hs != fst[F_H_HIST]:
-        _rescale_history(hist, int(ist[I_ORDER]), hs / fst[F_H_HIST], ws.r1, ws.r2, ws.r3)
+        _rescale_history(hist, int(ist[I_ORDER]), hs / fst[F_H_HIST], r1, r2, r3)
         fst[F_H_HIST] = hs
         ist[I_EQUAL] = 0
     order = int(ist[I_ORDER])
@@ -901,9 +1001,9 @@ def _bdf_step(
         # converges in one iteration on the carried rate never measures the rate again, so
         # a Jacobian could otherwise go stale unseen
         if state[S_F0_STALE] != 0:
-            _refresh(prob, t, y, run)
+            _refresh(model, p, tab, t, y, f0, aux, ist)
             state[S_F0_STALE] = 0
-        _jacobian(prob, t, y, f0, jac, ws.k7, ws.aux_new, ist)
+        _jacobian(model, p, tab, t, y, f0, jac, k7, aux_new, ist)
         state[S_NEED_JAC] = 0
         state[S_JAC_AT_POINT] = 1
         ist[I_JAC_AGE] = 0
@@ -921,16 +1021,36 @@ def _bdf_step(
     converged = False
     it = 0
     if lu_c > 0.0:
-        converged, it = _bdf_newton(prob, t, hs, c, order, cfg, run, ws)
+        converged, it = _bdf_newton(
+            model,
+            p,
+            tab,
+            t,
+            hs,
+            c,
+            order,
+            cfg,
+            ist,
+            fst,
+            hist,
+            k5,
+            k6,
+            k7,
+            ynew,
+            aux_new,
+            wmat,
+            piv,
+            scale,
+            dcor,
+        )
     if not converged:
         if state[S_JAC_AT_POINT] != 0:
-            ws.lu_for[0] = -1.0
+            lu_for[0] = -1.0
             return REJECTED, hs * NEWTON_FAIL_FACTOR
-        ws.lu_for[0] = lu_c
+        lu_for[0] = lu_c
         state[S_NEED_JAC] = 1  # retry the same step with a fresh Jacobian
         return RETRY, hs
-    ws.lu_for[0] = lu_c
-    ynew = ws.ynew
+    lu_for[0] = lu_c
     for i in range(n):
         err[i] = NDF_ERR[order] * dcor[i]
         scale[i] = cfg.atol + cfg.rtol * abs(ynew[i])
@@ -939,54 +1059,34 @@ def _bdf_step(
     if not en <= 1.0:
         return REJECTED, hs * max(FAC_MIN, safety * en ** (-1.0 / (order + 1)))
     state[S_JAC_AT_POINT] = 0
-    return ACCEPTED, _bdf_accept(hs, en, safety, order, run, ws)
-
-
-@jit_inline
-def _step(
-    sub: int,
-    prob: Problem,
-    t: float,
-    y: FloatArray,
-    hs: float,
-    h: float,
-    cfg: IntegratorConfig,
-    run: RunState,
-    ws: Workspace,
-) -> tuple[int, float]:
-    """One attempt of a step of ``hs`` from (t, y) by the method ``sub``: (outcome, step),
-    the step being the next one after an accepted step (RK4 keeps its fixed ``h``) and the
-    retry's after a rejected one."""
-    if sub == METHOD_RK4:
-        return _rk4_step(prob, t, y, hs, run, ws), h
-    if sub == METHOD_DOPRI:
-        return _dopri_step(prob, t, y, hs, cfg, run, ws)
-    if sub == METHOD_BDF:
-        return _bdf_step(prob, t, y, hs, cfg, run, ws)
-    return _ros_step(prob, t, y, hs, cfg, run, ws)
+    return ACCEPTED, _bdf_accept(hs, en, safety, order, ist, hist, dcor, err, scale)
 
 
 @jit_inline
 def _auto_choose(
-    prob: Problem,
+    model: int,
+    p: FloatArray,
+    tab: FloatArray,
     t: float,
     y: FloatArray,
     h: float,
     sub: int,
     cfg: IntegratorConfig,
-    run: RunState,
-    ws: Workspace,
+    ist: IntArray,
+    fst: FloatArray,
+    f0: FloatArray,
+    aux: FloatArray,
+    state: IntArray,
 ) -> None:
     """METHOD_AUTO, after an accepted step by ``sub`` whose successor is ``h``: hand over, or
     not, as "Methods" says (an implicit span ends; a Dormand-Prince step below ``h_stiff``;
     stiffness detected and the implicit method's measured work the lower)."""
-    ist, fst = run.ist, run.fst
     if sub == METHOD_ROS or sub == METHOD_BDF:
         span = cfg.stiff_start if ist[I_SWITCHES] == 0 else fst[F_IMPL_SPAN]
         if t - fst[F_T_SWITCH] >= span:
-            if ws.state[S_F0_STALE] != 0:
-                _refresh(prob, t, y, run)
-                ws.state[S_F0_STALE] = 0
+            if state[S_F0_STALE] != 0:
+                _refresh(model, p, tab, t, y, f0, aux, ist)
+                state[S_F0_STALE] = 0
             _switch(ist, fst, METHOD_DOPRI, t)
     elif h < cfg.h_stiff:
         _switch(ist, fst, METHOD_BDF, t)
@@ -1006,11 +1106,23 @@ def _auto_choose(
 
 
 @jit_inline
-def _leave(prob: Problem, t: float, y: FloatArray, h: float, run: RunState, ws: Workspace) -> None:
+def _leave(
+    model: int,
+    p: FloatArray,
+    tab: FloatArray,
+    t: float,
+    y: FloatArray,
+    h: float,
+    ist: IntArray,
+    fst: FloatArray,
+    f0: FloatArray,
+    aux: FloatArray,
+    state: IntArray,
+) -> None:
     """Keep ``h`` as the next call's first step and leave f0, aux at f(t, y)."""
-    run.fst[F_H] = h
-    if ws.state[S_F0_STALE] != 0:
-        _refresh(prob, t, y, run)
+    fst[F_H] = h
+    if state[S_F0_STALE] != 0:
+        _refresh(model, p, tab, t, y, f0, aux, ist)
 
 
 @jit
@@ -1031,15 +1143,52 @@ def advance(
     set (clearing it, as a change of ``p`` must, also restarts the BDF history) and ``hist``
     the BDF's differences; record rows of ``rec`` are written from ``ist[I_REC]`` on.
 
-    Each step is attempted by the stepper of the current method (:func:`_step`) until one
-    is accepted, then written to the record grid, and the auto method may hand over.
+    Each step is attempted by the stepper of the current method until one is accepted, then
+    written to the record grid, and the auto method may hand over.
+
+    The records are taken apart here, once per call, and the steppers given the arrays they
+    use: each array an inlined function is given is a variable of its own, whose reference
+    count is raised and dropped per call (two atomic operations), and a NamedTuple given
+    raises and drops every array in it. Given the NamedTuples, the steppers raised and
+    dropped some 50 arrays per step, about 10 % of the CPU time of paper-case-1-k2000.
     """
-    ist, fst, f0, aux = run.ist, run.fst, run.f0, run.aux
+    model, p, tab = prob.model, prob.p, prob.tab
+    ist = run.ist
+    fst = run.fst
+    f0 = run.f0
+    aux = run.aux
+    hist = run.hist
+    rec_t = rec.t
+    rec_y = rec.y
+    rec_aux = rec.aux
     method = cfg.method
     n = y.shape[0]
     ws = _workspace(n, aux.shape[0])
+    k1 = ws.k1
+    k2 = ws.k2
+    k3 = ws.k3
+    k4 = ws.k4
+    k5 = ws.k5
+    k6 = ws.k6
+    k7 = ws.k7
+    yt = ws.yt
+    ynew = ws.ynew
+    err = ws.err
+    dtmp = ws.dtmp
+    aux_new = ws.aux_new
+    jac = ws.jac
+    piv = ws.piv
+    ft = ws.ft
+    wmat = ws.wmat
+    scale = ws.scale
+    dcor = ws.dcor
+    r1 = ws.r1
+    r2 = ws.r2
+    r3 = ws.r3
+    state = ws.state
+    lu_for = ws.lu_for
     if fst[F_HAVE_F0] == 0.0:
-        _refresh(prob, t, y, run)
+        _refresh(model, p, tab, t, y, f0, aux, ist)
         fst[F_HAVE_F0] = 1.0
         ist[I_HIST_OK] = 0  # p changed (or the run starts): the BDF history is void
         if not _all_finite(f0):
@@ -1054,7 +1203,7 @@ def advance(
     steps = 0
     while t < t_end:
         if steps >= cfg.max_steps:
-            _leave(prob, t, y, h, run, ws)
+            _leave(model, p, tab, t, y, h, ist, fst, f0, aux, state)
             return ST_MAX_STEPS, t
         sub = method
         if method == METHOD_AUTO:
@@ -1065,7 +1214,25 @@ def advance(
             hs = t_end - t
             last = True
         while True:
-            outcome, h_next = _step(sub, prob, t, y, hs, h, cfg, run, ws)
+            # one attempt by the method ``sub``: the step after an accepted one (RK4 keeps
+            # its fixed h), or the retry's after a rejected one
+            if sub == METHOD_RK4:
+                outcome = _rk4_step(model, p, tab, t, y, hs, ist, f0, yt, k2, k3, k4, ynew, k7, aux_new)
+                h_next = h
+            elif sub == METHOD_DOPRI:
+                outcome, h_next = _dopri_step(
+                    model, p, tab, t, y, hs, cfg, ist, f0, k2, k3, k4, k5, k6, k7, yt, ynew, err, aux_new
+                )
+            elif sub == METHOD_BDF:
+                outcome, h_next = _bdf_step(
+                    model, p, tab, t, y, hs, cfg, ist, fst, f0, aux, hist, k5, k6, k7, ynew, err, aux_new,
+                    jac, wmat, piv, scale, dcor, r1, r2, r3, state, lu_for,
+                )  # fmt: skip
+            else:
+                outcome, h_next = _ros_step(
+                    model, p, tab, t, y, hs, cfg, ist, f0, k1, k2, k3, k4, k5, k7, yt, ynew, err, aux_new,
+                    ft, jac, wmat, piv, state,
+                )  # fmt: skip
             if outcome == ACCEPTED:
                 h = min(h, h_next) if last else h_next
                 break
@@ -1078,7 +1245,7 @@ def advance(
             hs = h_next
             last = False
             if hs < cfg.h_min or not math.isfinite(hs):
-                _leave(prob, t, y, hs, run, ws)
+                _leave(model, p, tab, t, y, hs, ist, fst, f0, aux, state)
                 return ST_UNDERFLOW, t
             if method == METHOD_AUTO and sub == METHOD_DOPRI and hs < cfg.h_stiff:
                 sub = METHOD_BDF
@@ -1089,23 +1256,25 @@ def advance(
         if sub == METHOD_BDF:
             # f is not evaluated at the accepted point: aux comes from the last Newton
             # iterate, within the Newton tolerance (a fraction of the error tolerance) of it
-            _record_bdf(prob, rec, ist, t_new, hs, int(ws.state[S_ORDER]), run.hist, ws.yt, ws.dtmp)
-            ws.state[S_F0_STALE] = 1
+            _record_bdf(
+                model, p, tab, rec_t, rec_y, rec_aux, ist, t_new, hs, int(state[S_ORDER]), hist, yt, dtmp
+            )
+            state[S_F0_STALE] = 1
         else:
-            _record(prob, rec, ist, t, y, f0, t_new, ws.ynew, ws.k7, ws.yt, ws.dtmp)
+            _record(model, p, tab, rec_t, rec_y, rec_aux, ist, t, y, f0, t_new, ynew, k7, yt, dtmp)
             for i in range(n):
-                f0[i] = ws.k7[i]
+                f0[i] = k7[i]
         t = t_new
         for i in range(n):
-            y[i] = ws.ynew[i]
+            y[i] = ynew[i]
         for i in range(aux.shape[0]):
-            aux[i] = ws.aux_new[i]
+            aux[i] = aux_new[i]
         if method == METHOD_AUTO:
-            _auto_choose(prob, t, y, h, sub, cfg, run, ws)
-        code = stop(prob.model, t, y, aux, prob.p)
+            _auto_choose(model, p, tab, t, y, h, sub, cfg, ist, fst, f0, aux, state)
+        code = stop(model, t, y, aux, p)
         if code != 0:
             ist[I_EVENT] = code
-            _leave(prob, t, y, h, run, ws)
+            _leave(model, p, tab, t, y, h, ist, fst, f0, aux, state)
             return ST_EVENT, t
-    _leave(prob, t, y, h, run, ws)
+    _leave(model, p, tab, t, y, h, ist, fst, f0, aux, state)
     return ST_OK, t
