@@ -77,26 +77,9 @@ _use_cache_dir()
 _njit_cached = numba.njit(cache=True, fastmath=False, error_model="numpy")
 
 
-_njit_inlined = numba.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-
-
 def jit(fn: Callable[_P, _R]) -> Callable[_P, _R]:
     """Compile ``fn`` (cached on disk); typed as ``fn`` itself."""
     return cast("Callable[_P, _R]", _njit_cached(fn))
-
-
-def jit_inline(fn: Callable[_P, _R]) -> Callable[_P, _R]:
-    """As :func:`jit`, but compiled into each compiled caller (numba's inlining of its own IR,
-    before LLVM sees it), so that calling it costs nothing.
-
-    For the integrator's per-step functions, which take NamedTuples of many arrays: a call of
-    a separately compiled function increments and decrements the reference count of every
-    array it is passed, per call: separately compiled, the steppers took about 40 % more CPU
-    time over paper-case-1-k2000's first 50 s than the one function they replaced. Inlined,
-    the caller is the code it was (the same operations in the same order, so the same bits)
-    and is cached with it.
-    """
-    return cast("Callable[_P, _R]", _njit_inlined(fn))
 
 
 def interpreted(fn: Callable[_P, _R]) -> Callable[_P, _R]:

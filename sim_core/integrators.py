@@ -54,15 +54,28 @@ model code, ``p``, ``tab``), :class:`RunState` (what the run carries) and
 
 Structure
 ---------
-One function per method attempts one step from (t, y) and says what came of it (accepted,
-with the next step; rejected, with the retry's step; or, for BDF, retry with a fresh
-Jacobian): :func:`_rk4_step`, :func:`_dopri_step`, :func:`_ros_step`, :func:`_bdf_step`,
-chosen per attempt by :func:`_step`. :func:`advance` owns the step loop: the last step of a
-chunk, rejections down to ``h_min``, the record grid (:func:`_record`, :func:`_record_bdf`),
-the model's stop test and the endings; :func:`_auto_choose` is the auto method's hand-over
-policy. A call's scratch, and the Jacobian the implicit methods share within it, is a
-:class:`Workspace`. The functions of one step are compiled into :func:`advance`
-(``jit_inline``, see :mod:`sim_core._jit`), so the split costs no time per step.
+One stepper per method takes that method's steps from (t, y) until the call ends, the run
+ends or the auto method hands over: :func:`_rk4_steps`, :func:`_dopri_steps`,
+:func:`_ros_steps`, :func:`_bdf_steps`. A step is the first try (:func:`_first_try`: the
+last step of a chunk ends on ``t_end``), attempts shrinking down to ``h_min`` while they are
+rejected, the record grid (:func:`_step_to` for the one-step methods, :func:`_record_bdf`),
+the auto method's hand-over policy (:func:`_span_over` on the implicit methods,
+:func:`_dopri_hands_over` on Dormand-Prince) and the model's stop test
+(:func:`_span_status`). :func:`advance` is the dispatcher: it runs the stepper of the
+current method and, after a hand-over, the one handed to (a Dormand-Prince step rejected
+below ``h_stiff`` is retried by BDF), and keeps the next call's first step in ``fst[F_H]``.
+What one call works on is a :class:`Chunk`; its scratch, and the Jacobian the implicit
+methods share within it, a :class:`Workspace`.
+
+A stepper owns its loop, rather than being called for each step, because of what a call
+costs in numba: every array a compiled function is given (every array of a NamedTuple, too)
+has its reference count raised and dropped per call, two atomic operations each, and
+llvmlite's refprune pass removes such pairs only from simple functions. Steppers called per
+attempt with the two dozen arrays they use took 12 to 28 more increments per step than the
+one function they replaced, and about 10 % more CPU time on paper-case-1-k2000. A stepper
+takes its arrays out of the Chunk once per span, and its steps call what that function
+called, with the same arrays (tests/sim_core/test_integrator_refcounts.py counts the
+increments per step).
 """
 
 from __future__ import annotations
@@ -72,7 +85,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sim_core._jit import jit, jit_inline
+from sim_core._jit import jit
 from sim_core._types import FloatArray, IntArray
 from sim_core.models import jacobian, rhs, stop
 
@@ -325,53 +338,11 @@ def _lu_solve(a: FloatArray, piv: IntArray, b: FloatArray) -> None:
 
 
 @jit
-def _record(
-    model: int,
-    p: FloatArray,
-    tab: FloatArray,
-    rec_t: FloatArray,
-    rec_y: FloatArray,
-    rec_aux: FloatArray,
-    ist: IntArray,
-    t0: float,
-    y0: FloatArray,
-    f0: FloatArray,
-    t1: float,
-    y1: FloatArray,
-    f1: FloatArray,
-    ytmp: FloatArray,
-    dtmp: FloatArray,
-) -> None:
-    """Write every record time in (t0, t1] by cubic Hermite interpolation."""
-    h = t1 - t0
-    k = ist[I_REC]
-    n = y0.shape[0]
-    while k < rec_t.shape[0] and rec_t[k] <= t1:
-        th = (rec_t[k] - t0) / h if h > 0.0 else 1.0
-        th2 = th * th
-        th3 = th2 * th
-        # the cubic Hermite basis on [0, 1] (values at both ends, slopes scaled by h)
-        h00 = 2.0 * th3 - 3.0 * th2 + 1.0
-        h10 = th3 - 2.0 * th2 + th
-        h01 = -2.0 * th3 + 3.0 * th2
-        h11 = th3 - th2
-        for i in range(n):
-            ytmp[i] = h00 * y0[i] + h10 * h * f0[i] + h01 * y1[i] + h11 * h * f1[i]
-            rec_y[k, i] = ytmp[i]
-        rhs(model, rec_t[k], ytmp, p, tab, dtmp, rec_aux[k])
-        ist[I_RHS] += 1
-        k += 1
-    ist[I_REC] = k
-
-
-@jit
 def _record_bdf(
     model: int,
     p: FloatArray,
     tab: FloatArray,
-    rec_t: FloatArray,
-    rec_y: FloatArray,
-    rec_aux: FloatArray,
+    rec: RecordGrid,
     ist: IntArray,
     t1: float,
     h: float,
@@ -385,6 +356,7 @@ def _record_bdf(
     The differences D_j at t1 (spacing h) give Newton's backward form
     y(t) = D_0 + sum_j D_j prod_{m < j} (t - (t1 - m h)) / ((m + 1) h), of the method's order.
     """
+    rec_t, rec_y, rec_aux = rec
     k = ist[I_REC]
     n = ytmp.shape[0]
     while k < rec_t.shape[0] and rec_t[k] <= t1:
@@ -517,21 +489,16 @@ def _switch(ist: IntArray, fst: FloatArray, sub: int, t: float) -> None:
     fst[F_T_SWITCH] = t
 
 
-# --- one attempted step ---------------------------------------------------------------------
-# what a stepper's attempt came to
-ACCEPTED = 0  # the step holds: its end state is in ws.ynew (and f there in ws.k7, but BDF)
-REJECTED = 1  # retry from the same point with the step the stepper returned
-RETRY = 2  # retry the same step (BDF: its Newton iteration failed on an old Jacobian)
-FAILED = 3  # the state or its derivative is not finite (RK4, which cannot shrink its step)
+# --- the steppers ---------------------------------------------------------------------------
+# what became of a stepper's span, besides the ST_* endings of advance
+SPAN_ON = -1  # the stepper goes on (its loop returns it at the call's end or step budget)
+SPAN_SWITCHED = -2  # the auto method handed over after an accepted step: go on with ist[I_SUB]
+SPAN_RETRY_BDF = -3  # Dormand-Prince handed over in mid-step: BDF retries the rejected step, of h
 
-# ws.state slots: what one advance call carries from step to step, and no further
-(
-    S_NEED_JAC,  # 1: the next implicit step evaluates a Jacobian first
-    S_JAC_AT_POINT,  # BDF: 1 while the Jacobian was evaluated at the current (t, y)
-    S_F0_STALE,  # 1 after BDF steps, which do not evaluate f at the accepted point
-    S_ORDER,  # BDF: the order of the step being taken
-) = range(4)
-N_STATE_SLOTS = 4
+# ws.state slots: what one advance call carries from stepper to stepper, and no further
+S_NEED_JAC = 0  # 1: the next implicit step evaluates a Jacobian first (none is carried between calls)
+S_F0_STALE = 1  # 1 after BDF steps, which do not evaluate f at the accepted point
+N_STATE_SLOTS = 2
 
 
 class Workspace(NamedTuple):
@@ -560,16 +527,26 @@ class Workspace(NamedTuple):
     r2: FloatArray
     r3: FloatArray
     state: IntArray  # the S_* slots
-    lu_for: FloatArray  # BDF, one entry: the h/alpha_k that wmat is factorised for (<= 0: none)
 
 
-@jit_inline
+class Chunk(NamedTuple):
+    """What one :func:`advance` call works on, handed to each stepper it runs."""
+
+    prob: Problem
+    t_end: float  # s, where the call ends
+    steps0: int  # ist[I_STEPS] when the call started: it may take ``max_steps`` more
+    y: FloatArray  # the state, advanced in place
+    cfg: IntegratorConfig
+    run: RunState
+    rec: RecordGrid
+    ws: Workspace
+
+
+@jit
 def _workspace(n: int, n_aux: int) -> Workspace:
-    """The scratch of an :func:`advance` call: no Jacobian yet, nothing factorised."""
+    """The scratch of an :func:`advance` call: no Jacobian yet."""
     state = np.zeros(N_STATE_SLOTS, dtype=np.int64)
-    state[S_NEED_JAC] = 1  # no Jacobian is carried between calls
-    state[S_ORDER] = 1
-    lu_for = np.full(1, -1.0)
+    state[S_NEED_JAC] = 1
     return Workspace(
         np.empty(n),
         np.empty(n),
@@ -593,163 +570,252 @@ def _workspace(n: int, n_aux: int) -> Workspace:
         np.empty((N_HIST, N_HIST)),
         np.empty((N_HIST, N_HIST)),
         state,
-        lu_for,
     )
 
 
 @jit
-def _grown(hs: float, en: float, exponent: float) -> float:
-    """The next step after an accepted one with error norm ``en`` (the one-step methods)."""
-    factor: float = min(FAC_MAX, max(FAC_MIN, SAFETY * max(en, ERR_FLOOR) ** exponent))
-    return hs * factor
+def _first_try(t: float, t_end: float, h: float, h_max: float) -> tuple[float, bool]:
+    """The step to try first from t, and whether it is the chunk's last: a step that would end
+    within LAST_STEP_STRETCH of t_end ends on it."""
+    hs = min(h, h_max)
+    if t + hs >= t_end or t + LAST_STEP_STRETCH * hs >= t_end:
+        return t_end - t, True
+    return hs, False
 
 
 @jit
-def _shrunk(hs: float, en: float, exponent: float) -> float:
-    """The retry after a rejected step with error norm ``en`` (the one-step methods)."""
+def _grown(h: float, hs: float, en: float, exponent: float, last: bool) -> float:
+    """The next step after an accepted one of ``hs`` with error norm ``en`` (the one-step
+    methods); after the chunk's last step (``last``), no longer than the step ``h`` before it."""
+    factor: float = min(FAC_MAX, max(FAC_MIN, SAFETY * max(en, ERR_FLOOR) ** exponent))
+    h_next = hs * factor
+    return min(h, h_next) if last else h_next
+
+
+@jit
+def _shrunk(ist: IntArray, hs: float, en: float, exponent: float) -> float:
+    """The retry after a rejected step of ``hs`` with error norm ``en`` (the one-step
+    methods), the rejection counted in ist[I_REJECTED]."""
+    ist[I_REJECTED] += 1
     factor: float = max(FAC_MIN, SAFETY * en**exponent)
     return hs * factor
 
 
-@jit_inline
-def _rk4_step(
-    model: int,
-    p: FloatArray,
-    tab: FloatArray,
-    t: float,
-    y: FloatArray,
-    hs: float,
-    ist: IntArray,
-    f0: FloatArray,
-    yt: FloatArray,
-    k2: FloatArray,
-    k3: FloatArray,
-    k4: FloatArray,
-    ynew: FloatArray,
-    k7: FloatArray,
-    aux_new: FloatArray,
-) -> int:
-    """One classical Runge-Kutta step of ``hs``: nodes 1/2, 1/2, 1 and weights (1, 2, 2, 1) / 6.
-    Returns ACCEPTED, or FAILED where the end state or f there is not finite."""
-    n = y.shape[0]
-    for i in range(n):
-        yt[i] = y[i] + 0.5 * hs * f0[i]
-    rhs(model, t + 0.5 * hs, yt, p, tab, k2, aux_new)
-    for i in range(n):
-        yt[i] = y[i] + 0.5 * hs * k2[i]
-    rhs(model, t + 0.5 * hs, yt, p, tab, k3, aux_new)
-    for i in range(n):
-        yt[i] = y[i] + hs * k3[i]
-    rhs(model, t + hs, yt, p, tab, k4, aux_new)
-    for i in range(n):
-        ynew[i] = y[i] + hs / 6.0 * (f0[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-    rhs(model, t + hs, ynew, p, tab, k7, aux_new)
-    ist[I_RHS] += 4
-    if not (_all_finite(ynew) and _all_finite(k7)):
-        return FAILED
-    return ACCEPTED
+@jit
+def _span_over(t: float, cfg: IntegratorConfig, ist: IntArray, fst: FloatArray) -> bool:
+    """METHOD_AUTO on an implicit method: whether its span has ended (Rosenbrock's over the
+    start, BDF's after a hand-over), so it hands back to Dormand-Prince."""
+    span = cfg.stiff_start if ist[I_SWITCHES] == 0 else fst[F_IMPL_SPAN]
+    over: bool = t - fst[F_T_SWITCH] >= span
+    return over
 
 
-@jit_inline
-def _dopri_step(
-    model: int,
-    p: FloatArray,
-    tab: FloatArray,
-    t: float,
-    y: FloatArray,
-    hs: float,
-    cfg: IntegratorConfig,
-    ist: IntArray,
-    f0: FloatArray,
-    k2: FloatArray,
-    k3: FloatArray,
-    k4: FloatArray,
-    k5: FloatArray,
-    k6: FloatArray,
-    k7: FloatArray,
-    yt: FloatArray,
-    ynew: FloatArray,
-    err: FloatArray,
-    aux_new: FloatArray,
-) -> tuple[int, float]:
-    """One Dormand-Prince 5(4) step of ``hs`` (k2 .. k6 the stages, k7 f at the end: first
-    same as last). Returns (ACCEPTED, the next step) or (REJECTED, the retry's step); an
-    accepted step also feeds Hairer's stiffness count (ist[I_STIFF], ist[I_NONSTIFF])."""
-    n = y.shape[0]
-    for i in range(n):
-        yt[i] = y[i] + hs * (DP_A21 * f0[i])
-    rhs(model, t + DP_C2 * hs, yt, p, tab, k2, aux_new)
-    for i in range(n):
-        yt[i] = y[i] + hs * (DP_A31 * f0[i] + DP_A32 * k2[i])
-    rhs(model, t + DP_C3 * hs, yt, p, tab, k3, aux_new)
-    for i in range(n):
-        yt[i] = y[i] + hs * (DP_A41 * f0[i] + DP_A42 * k2[i] + DP_A43 * k3[i])
-    rhs(model, t + DP_C4 * hs, yt, p, tab, k4, aux_new)
-    for i in range(n):
-        yt[i] = y[i] + hs * (DP_A51 * f0[i] + DP_A52 * k2[i] + DP_A53 * k3[i] + DP_A54 * k4[i])
-    rhs(model, t + DP_C5 * hs, yt, p, tab, k5, aux_new)
-    for i in range(n):
-        yt[i] = y[i] + hs * (
-            DP_A61 * f0[i] + DP_A62 * k2[i] + DP_A63 * k3[i] + DP_A64 * k4[i] + DP_A65 * k5[i]
-        )
-    rhs(model, t + hs, yt, p, tab, k6, aux_new)
-    for i in range(n):
-        ynew[i] = y[i] + hs * (DP_B1 * f0[i] + DP_B3 * k3[i] + DP_B4 * k4[i] + DP_B5 * k5[i] + DP_B6 * k6[i])
-    rhs(model, t + hs, ynew, p, tab, k7, aux_new)
-    ist[I_RHS] += 6
-    for i in range(n):
-        err[i] = hs * (
-            DP_E1 * f0[i] + DP_E3 * k3[i] + DP_E4 * k4[i] + DP_E5 * k5[i] + DP_E6 * k6[i] + DP_E7 * k7[i]
-        )
-    en = _err_norm(err, y, ynew, cfg.rtol, cfg.atol)
-    if not (math.isfinite(en) and _all_finite(k7)):
-        en = ERR_FAILED
-    if not en <= 1.0:
-        return REJECTED, _shrunk(hs, en, DOPRI_ERR_EXPONENT)
-    # Hairer's stiffness detection: h |lambda| from the last two stages
-    num = 0.0
-    den = 0.0
-    for i in range(n):
-        num += (k7[i] - k6[i]) ** 2
-        den += (ynew[i] - yt[i]) ** 2
-    if den > 0.0 and hs * math.sqrt(num / den) > STIFF_H_LAMBDA:
-        ist[I_NONSTIFF] = 0
-        ist[I_STIFF] += 1
-    else:
-        ist[I_NONSTIFF] += 1
-        if ist[I_NONSTIFF] >= NONSTIFF_STEPS:
+@jit
+def _dopri_hands_over(t: float, h: float, cfg: IntegratorConfig, ist: IntArray, fst: FloatArray) -> bool:
+    """METHOD_AUTO on Dormand-Prince, after an accepted step whose successor is ``h``: whether
+    it hands over to BDF (the step is below ``h_stiff``; or stiffness is detected and the
+    implicit method's measured work is the lower, or stale). Staying, it waits RETRY_SPAN
+    before asking again."""
+    hand_over = h < cfg.h_stiff
+    if not hand_over and ist[I_STIFF] >= STIFF_STEPS and t >= fst[F_RETRY_T]:
+        span = t - fst[F_T_SWITCH]
+        rate = (_work(ist) - fst[F_WORK_SWITCH]) / span if span > 0.0 else 0.0
+        stale = t - fst[F_T_COST_IMPL] > COST_AGE
+        hand_over = fst[F_COST_IMPL] < 0.0 or stale or fst[F_COST_IMPL] < rate
+        if not hand_over:
+            fst[F_IMPL_SPAN] = cfg.stiff_span
+            fst[F_RETRY_T] = t + RETRY_SPAN
             ist[I_STIFF] = 0
-    return ACCEPTED, _grown(hs, en, DOPRI_ERR_EXPONENT)
+        elif fst[F_COST_IMPL] >= 0.0 and not stale:
+            # the implicit method won again: stay on it longer this time
+            fst[F_IMPL_SPAN] = min(2.0 * fst[F_IMPL_SPAN], IMPL_SPAN_MAX)
+    return hand_over
 
 
-@jit_inline
-def _ros_step(
+@jit
+def _step_to(
     model: int,
     p: FloatArray,
     tab: FloatArray,
-    t: float,
-    y: FloatArray,
-    hs: float,
-    cfg: IntegratorConfig,
+    rec: RecordGrid,
     ist: IntArray,
+    t0: float,
+    y0: FloatArray,
     f0: FloatArray,
-    k1: FloatArray,
-    k2: FloatArray,
-    k3: FloatArray,
-    k4: FloatArray,
-    k5: FloatArray,
-    k7: FloatArray,
-    yt: FloatArray,
-    ynew: FloatArray,
-    err: FloatArray,
-    aux_new: FloatArray,
-    ft: FloatArray,
-    jac: FloatArray,
-    wmat: FloatArray,
-    piv: IntArray,
-    state: IntArray,
-) -> tuple[int, float]:
-    """One step of ``hs`` of the Rosenbrock 2(3) pair of Shampine & Reichelt (1997):
+    t1: float,
+    y1: FloatArray,
+    f1: FloatArray,
+    ytmp: FloatArray,
+    dtmp: FloatArray,
+) -> None:
+    """A one-step method's accepted step from (t0, y0) to (t1, y1), counted in ist[I_STEPS]:
+    every record time in (t0, t1] written by cubic Hermite interpolation, then y0, f0 moved to
+    the step's end (= y1, f1; the model's outputs there are the stepper's to move)."""
+    rec_t, rec_y, rec_aux = rec
+    h = t1 - t0
+    k = ist[I_REC]
+    n = y0.shape[0]
+    while k < rec_t.shape[0] and rec_t[k] <= t1:
+        th = (rec_t[k] - t0) / h if h > 0.0 else 1.0
+        th2 = th * th
+        th3 = th2 * th
+        # the cubic Hermite basis on [0, 1] (values at both ends, slopes scaled by h)
+        h00 = 2.0 * th3 - 3.0 * th2 + 1.0
+        h10 = th3 - 2.0 * th2 + th
+        h01 = -2.0 * th3 + 3.0 * th2
+        h11 = th3 - th2
+        for i in range(n):
+            ytmp[i] = h00 * y0[i] + h10 * h * f0[i] + h01 * y1[i] + h11 * h * f1[i]
+            rec_y[k, i] = ytmp[i]
+        rhs(model, rec_t[k], ytmp, p, tab, dtmp, rec_aux[k])
+        ist[I_RHS] += 1
+        k += 1
+    ist[I_REC] = k
+    ist[I_STEPS] += 1
+    for i in range(n):
+        f0[i] = f1[i]
+    for i in range(n):
+        y0[i] = y1[i]
+
+
+@jit
+def _span_status(code: int, switched: bool, ist: IntArray) -> int:
+    """After an accepted step, the model's stop ``code`` there and whether the auto method
+    handed over: ST_EVENT (the code kept in ist[I_EVENT]), SPAN_SWITCHED or SPAN_ON."""
+    if code != 0:
+        ist[I_EVENT] = code
+        return ST_EVENT
+    return SPAN_SWITCHED if switched else SPAN_ON
+
+
+@jit
+def _rk4_steps(chunk: Chunk, t: float, h: float) -> tuple[int, float, float]:
+    """Classical Runge-Kutta steps of the fixed ``h`` (nodes 1/2, 1/2, 1 and weights
+    (1, 2, 2, 1) / 6) from t, as "Structure" says; ST_NONFINITE where a step's end state or f
+    there is not finite (RK4 cannot shrink its step)."""
+    prob, t_end, steps0, y, cfg, run, rec, ws = chunk
+    model, p, tab = prob
+    ist, f0, aux = run.ist, run.f0, run.aux
+    k2, k3, k4, k7, yt, ynew, aux_new, dtmp = ws.k2, ws.k3, ws.k4, ws.k7, ws.yt, ws.ynew, ws.aux_new, ws.dtmp
+    n = y.shape[0]
+    status = SPAN_ON
+    while status == SPAN_ON and t < t_end and ist[I_STEPS] - steps0 < cfg.max_steps:
+        hs, last = _first_try(t, t_end, h, cfg.h_max)
+        for i in range(n):
+            yt[i] = y[i] + 0.5 * hs * f0[i]
+        rhs(model, t + 0.5 * hs, yt, p, tab, k2, aux_new)
+        for i in range(n):
+            yt[i] = y[i] + 0.5 * hs * k2[i]
+        rhs(model, t + 0.5 * hs, yt, p, tab, k3, aux_new)
+        for i in range(n):
+            yt[i] = y[i] + hs * k3[i]
+        rhs(model, t + hs, yt, p, tab, k4, aux_new)
+        for i in range(n):
+            ynew[i] = y[i] + hs / 6.0 * (f0[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        rhs(model, t + hs, ynew, p, tab, k7, aux_new)
+        ist[I_RHS] += 4
+        if not (_all_finite(ynew) and _all_finite(k7)):
+            return ST_NONFINITE, t, h
+        t_new = t_end if last else t + hs
+        _step_to(model, p, tab, rec, ist, t, y, f0, t_new, ynew, k7, yt, dtmp)
+        for i in range(aux.shape[0]):
+            aux[i] = aux_new[i]
+        t = t_new
+        status = _span_status(stop(model, t, y, aux, p), False, ist)
+    return status, t, h
+
+
+@jit
+def _dopri_steps(chunk: Chunk, t: float, h: float) -> tuple[int, float, float]:
+    """Dormand-Prince 5(4) steps from t, as "Structure" says (k2 .. k6 the stages, k7 f at
+    the end: first same as last). Each accepted step feeds Hairer's stiffness count
+    (ist[I_STIFF], ist[I_NONSTIFF]); under METHOD_AUTO a rejected step below ``h_stiff`` is
+    retried by BDF (SPAN_RETRY_BDF), and an accepted one may hand over (:func:`_dopri_hands_over`).
+    """
+    prob, t_end, steps0, y, cfg, run, rec, ws = chunk
+    model, p, tab = prob
+    ist, fst, f0, aux = run.ist, run.fst, run.f0, run.aux
+    k2, k3, k4, k5, k6, k7 = ws.k2, ws.k3, ws.k4, ws.k5, ws.k6, ws.k7
+    yt, ynew, err, aux_new, dtmp = ws.yt, ws.ynew, ws.err, ws.aux_new, ws.dtmp
+    n = y.shape[0]
+    status = SPAN_ON
+    while status == SPAN_ON and t < t_end and ist[I_STEPS] - steps0 < cfg.max_steps:
+        hs, last = _first_try(t, t_end, h, cfg.h_max)
+        while True:
+            for i in range(n):
+                yt[i] = y[i] + hs * (DP_A21 * f0[i])
+            rhs(model, t + DP_C2 * hs, yt, p, tab, k2, aux_new)
+            for i in range(n):
+                yt[i] = y[i] + hs * (DP_A31 * f0[i] + DP_A32 * k2[i])
+            rhs(model, t + DP_C3 * hs, yt, p, tab, k3, aux_new)
+            for i in range(n):
+                yt[i] = y[i] + hs * (DP_A41 * f0[i] + DP_A42 * k2[i] + DP_A43 * k3[i])
+            rhs(model, t + DP_C4 * hs, yt, p, tab, k4, aux_new)
+            for i in range(n):
+                yt[i] = y[i] + hs * (DP_A51 * f0[i] + DP_A52 * k2[i] + DP_A53 * k3[i] + DP_A54 * k4[i])
+            rhs(model, t + DP_C5 * hs, yt, p, tab, k5, aux_new)
+            for i in range(n):
+                yt[i] = y[i] + hs * (
+                    DP_A61 * f0[i] + DP_A62 * k2[i] + DP_A63 * k3[i] + DP_A64 * k4[i] + DP_A65 * k5[i]
+                )
+            rhs(model, t + hs, yt, p, tab, k6, aux_new)
+            for i in range(n):
+                ynew[i] = y[i] + hs * (
+                    DP_B1 * f0[i] + DP_B3 * k3[i] + DP_B4 * k4[i] + DP_B5 * k5[i] + DP_B6 * k6[i]
+                )
+            rhs(model, t + hs, ynew, p, tab, k7, aux_new)
+            ist[I_RHS] += 6
+            for i in range(n):
+                err[i] = hs * (
+                    DP_E1 * f0[i]
+                    + DP_E3 * k3[i]
+                    + DP_E4 * k4[i]
+                    + DP_E5 * k5[i]
+                    + DP_E6 * k6[i]
+                    + DP_E7 * k7[i]
+                )
+            en = _err_norm(err, y, ynew, cfg.rtol, cfg.atol)
+            if not (math.isfinite(en) and _all_finite(k7)):
+                en = ERR_FAILED
+            if en <= 1.0:
+                break
+            hs = _shrunk(ist, hs, en, DOPRI_ERR_EXPONENT)
+            last = False
+            if hs < cfg.h_min or not math.isfinite(hs):
+                return ST_UNDERFLOW, t, hs
+            if cfg.method == METHOD_AUTO and hs < cfg.h_stiff:
+                _switch(ist, fst, METHOD_BDF, t)
+                return SPAN_RETRY_BDF, t, hs
+        # Hairer's stiffness detection: h |lambda| from the last two stages
+        num = 0.0
+        den = 0.0
+        for i in range(n):
+            num += (k7[i] - k6[i]) ** 2
+            den += (ynew[i] - yt[i]) ** 2
+        if den > 0.0 and hs * math.sqrt(num / den) > STIFF_H_LAMBDA:
+            ist[I_NONSTIFF] = 0
+            ist[I_STIFF] += 1
+        else:
+            ist[I_NONSTIFF] += 1
+            if ist[I_NONSTIFF] >= NONSTIFF_STEPS:
+                ist[I_STIFF] = 0
+        h = _grown(h, hs, en, DOPRI_ERR_EXPONENT, last)
+        t_new = t_end if last else t + hs
+        _step_to(model, p, tab, rec, ist, t, y, f0, t_new, ynew, k7, yt, dtmp)
+        for i in range(aux.shape[0]):
+            aux[i] = aux_new[i]
+        t = t_new
+        switched = cfg.method == METHOD_AUTO and _dopri_hands_over(t, h, cfg, ist, fst)
+        if switched:
+            _switch(ist, fst, METHOD_BDF, t)
+        status = _span_status(stop(model, t, y, aux, p), switched, ist)
+    return status, t, h
+
+
+@jit
+def _ros_steps(chunk: Chunk, t: float, h: float) -> tuple[int, float, float]:
+    """Steps of the Rosenbrock 2(3) pair of Shampine & Reichelt (1997) from t, as "Structure"
+    says:
 
         W = I - h d J;  k1 = W^-1 (F0 + h d T);  F1 = f(t + h/2, y + h k1 / 2);
         k2 = W^-1 (F1 - k1) + k1;  y_new = y + h k2;  F2 = f(t + h, y_new);
@@ -757,372 +823,271 @@ def _ros_step(
         error = h/6 (k1 - 2 k2 + k3)   (d = ROS_D, e32 = ROS_E32)
 
     (the method's k1, k2, k3 in k1, k4, k5; F1 in k2, F2 in k7). J and T are evaluated at
-    (t, y) when asked for (state[S_NEED_JAC]) or ``jac_every`` steps old. Returns (ACCEPTED,
-    the next step) or (REJECTED, the retry's step); a rejection asks for a fresh Jacobian if
-    the one used was not.
+    (t, y) when asked for (state[S_NEED_JAC]) or ``jac_every`` steps old; a rejection asks for
+    a fresh Jacobian if the one used was not. Under METHOD_AUTO it hands over to
+    Dormand-Prince when its span is over (:func:`_span_over`).
     """
+    prob, t_end, steps0, y, cfg, run, rec, ws = chunk
+    model, p, tab = prob
+    ist, fst, f0, aux = run.ist, run.fst, run.f0, run.aux
+    k1, k2, k3, k4, k5, k7 = ws.k1, ws.k2, ws.k3, ws.k4, ws.k5, ws.k7
+    yt, ynew, err, aux_new, dtmp = ws.yt, ws.ynew, ws.err, ws.aux_new, ws.dtmp
+    ft, jac, wmat, piv, state = ws.ft, ws.jac, ws.wmat, ws.piv, ws.state
     n = y.shape[0]
-    if state[S_NEED_JAC] != 0 or ist[I_JAC_AGE] >= cfg.jac_every:
-        # the Jacobian at (t, y), and the time derivative T by a forward difference
-        _jacobian(model, p, tab, t, y, f0, jac, k7, aux_new, ist)
-        dtt = FD_REL * max(abs(t), FD_T_FLOOR)
-        rhs(model, t + dtt, y, p, tab, k7, aux_new)
-        for i in range(n):
-            ft[i] = (k7[i] - f0[i]) / dtt
-        ist[I_RHS] += 1
-        ist[I_JAC_AGE] = 0
-        state[S_NEED_JAC] = 0
-        state[S_JAC_AT_POINT] = 0  # for the BDF's purpose: not at its point
-    hd = hs * ROS_D
-    for i in range(n):
-        for j in range(n):
-            wmat[i, j] = -hd * jac[i, j]
-        wmat[i, i] += 1.0
-    en = ERR_FAILED  # unless W factorises
-    ist[I_LU] += 1
-    if _lu_factor(wmat, piv):
-        for i in range(n):
-            k1[i] = f0[i] + hd * ft[i]
-        _lu_solve(wmat, piv, k1)
-        for i in range(n):
-            yt[i] = y[i] + 0.5 * hs * k1[i]
-        rhs(model, t + 0.5 * hs, yt, p, tab, k2, aux_new)  # F1
-        for i in range(n):
-            k3[i] = k2[i] - k1[i]
-        _lu_solve(wmat, piv, k3)
-        for i in range(n):
-            k4[i] = k3[i] + k1[i]  # the method's k2
-            ynew[i] = y[i] + hs * k4[i]
-        rhs(model, t + hs, ynew, p, tab, k7, aux_new)  # F2, reused as the next F0
-        for i in range(n):
-            k5[i] = k7[i] - ROS_E32 * (k4[i] - k2[i]) - 2.0 * (k1[i] - f0[i]) + hd * ft[i]
-        _lu_solve(wmat, piv, k5)  # the method's k3
-        for i in range(n):
-            err[i] = hs / 6.0 * (k1[i] - 2.0 * k4[i] + k5[i])
-        ist[I_RHS] += 2
-        en = _err_norm(err, y, ynew, cfg.rtol, cfg.atol)
-        if not (math.isfinite(en) and _all_finite(k7) and _all_finite(ynew)):
-            en = ERR_FAILED
-    if en <= 1.0:
+    status = SPAN_ON
+    while status == SPAN_ON and t < t_end and ist[I_STEPS] - steps0 < cfg.max_steps:
+        hs, last = _first_try(t, t_end, h, cfg.h_max)
+        while True:
+            if state[S_NEED_JAC] != 0 or ist[I_JAC_AGE] >= cfg.jac_every:
+                # the Jacobian at (t, y), and the time derivative T by a forward difference
+                _jacobian(model, p, tab, t, y, f0, jac, k7, aux_new, ist)
+                dtt = FD_REL * max(abs(t), FD_T_FLOOR)
+                rhs(model, t + dtt, y, p, tab, k7, aux_new)
+                for i in range(n):
+                    ft[i] = (k7[i] - f0[i]) / dtt
+                ist[I_RHS] += 1
+                ist[I_JAC_AGE] = 0
+                state[S_NEED_JAC] = 0
+            hd = hs * ROS_D
+            for i in range(n):
+                for j in range(n):
+                    wmat[i, j] = -hd * jac[i, j]
+                wmat[i, i] += 1.0
+            en = ERR_FAILED  # unless W factorises
+            ist[I_LU] += 1
+            if _lu_factor(wmat, piv):
+                for i in range(n):
+                    k1[i] = f0[i] + hd * ft[i]
+                _lu_solve(wmat, piv, k1)
+                for i in range(n):
+                    yt[i] = y[i] + 0.5 * hs * k1[i]
+                rhs(model, t + 0.5 * hs, yt, p, tab, k2, aux_new)  # F1
+                for i in range(n):
+                    k3[i] = k2[i] - k1[i]
+                _lu_solve(wmat, piv, k3)
+                for i in range(n):
+                    k4[i] = k3[i] + k1[i]  # the method's k2
+                    ynew[i] = y[i] + hs * k4[i]
+                rhs(model, t + hs, ynew, p, tab, k7, aux_new)  # F2, reused as the next F0
+                for i in range(n):
+                    k5[i] = k7[i] - ROS_E32 * (k4[i] - k2[i]) - 2.0 * (k1[i] - f0[i]) + hd * ft[i]
+                _lu_solve(wmat, piv, k5)  # the method's k3
+                for i in range(n):
+                    err[i] = hs / 6.0 * (k1[i] - 2.0 * k4[i] + k5[i])
+                ist[I_RHS] += 2
+                en = _err_norm(err, y, ynew, cfg.rtol, cfg.atol)
+                if not (math.isfinite(en) and _all_finite(k7) and _all_finite(ynew)):
+                    en = ERR_FAILED
+            if en <= 1.0:
+                break
+            hs = _shrunk(ist, hs, en, ROS_ERR_EXPONENT)
+            last = False
+            # a stale Jacobian may be why: refresh it before the retry
+            state[S_NEED_JAC] = 1 if ist[I_JAC_AGE] > 0 else 0
+            if hs < cfg.h_min or not math.isfinite(hs):
+                return ST_UNDERFLOW, t, hs
         ist[I_JAC_AGE] += 1
-        return ACCEPTED, _grown(hs, en, ROS_ERR_EXPONENT)
-    # a stale Jacobian may be why: refresh it before the retry
-    state[S_NEED_JAC] = 1 if ist[I_JAC_AGE] > 0 else 0
-    return REJECTED, _shrunk(hs, en, ROS_ERR_EXPONENT)
+        h = _grown(h, hs, en, ROS_ERR_EXPONENT, last)
+        t_new = t_end if last else t + hs
+        _step_to(model, p, tab, rec, ist, t, y, f0, t_new, ynew, k7, yt, dtmp)
+        for i in range(aux.shape[0]):
+            aux[i] = aux_new[i]
+        t = t_new
+        switched = cfg.method == METHOD_AUTO and _span_over(t, cfg, ist, fst)
+        if switched:
+            _switch(ist, fst, METHOD_DOPRI, t)
+        status = _span_status(stop(model, t, y, aux, p), switched, ist)
+    return status, t, h
 
 
-@jit_inline
-def _bdf_newton(
-    model: int,
-    p: FloatArray,
-    tab: FloatArray,
-    t: float,
-    hs: float,
-    c: float,
-    order: int,
-    cfg: IntegratorConfig,
-    ist: IntArray,
-    fst: FloatArray,
-    hist: FloatArray,
-    k5: FloatArray,
-    k6: FloatArray,
-    k7: FloatArray,
-    ynew: FloatArray,
-    aux_new: FloatArray,
-    wmat: FloatArray,
-    piv: IntArray,
-    scale: FloatArray,
-    dcor: FloatArray,
-) -> tuple[bool, int]:
-    """The corrector of a BDF step of ``hs`` at ``order``, with W = I - c J factorised in
-    wmat: from the predictor y_pred = sum_{j <= k} D_j, a simplified Newton iteration on
-    d - c f(t + h, y_pred + d) + psi = 0, psi = sum_{1..k} gamma_j D_j / alpha_k. Leaves
-    y_pred + d in ynew, d in dcor, and the convergence rate in fst[F_CRATE]; returns
-    (converged, the iteration it converged in)."""
-    rtol, atol = cfg.rtol, cfg.atol
-    n = ynew.shape[0]
-    newton_tol = max(10.0 * EPS / rtol, 0.03)
-    # predictor y_pred = sum_{j <= k} D_j; psi = sum_{1..k} gamma_j D_j / alpha_k
-    for i in range(n):
-        acc = 0.0
-        ps = 0.0
-        for j in range(order + 1):
-            acc += hist[j, i]
-            ps += NDF_GAMMA[j] * hist[j, i]
-        ynew[i] = acc
-        k6[i] = ps / NDF_ALPHA[order]  # psi
-        scale[i] = atol + rtol * abs(acc)
-        dcor[i] = 0.0
-    converged = False
-    it = 0
-    dn_old = -1.0
-    crate = fst[F_CRATE]
-    for it in range(NEWTON_MAXITER):
-        rhs(model, t + hs, ynew, p, tab, k7, aux_new)
-        ist[I_RHS] += 1
-        if not _all_finite(k7):
-            break
-        for i in range(n):
-            k5[i] = c * k7[i] - k6[i] - dcor[i]
-        _lu_solve(wmat, piv, k5)
-        dn = _rms(k5, scale)
-        if not math.isfinite(dn):
-            break
-        if dn_old > 0.0:
-            rate = dn / dn_old
-            crate = max(CRATE_FLOOR * crate, rate)
-            if rate >= 1.0 or rate ** (NEWTON_MAXITER - it) / (1.0 - rate) * dn > newton_tol:
-                break  # diverging, or too slow to converge in the iterations left
-        else:
-            rate = crate  # the first iteration is judged by the carried rate
-        for i in range(n):
-            ynew[i] += k5[i]
-            dcor[i] += k5[i]
-        if dn == 0.0 or (rate < 1.0 and rate / (1.0 - rate) * dn < newton_tol):
-            converged = True
-            break
-        dn_old = dn
-    fst[F_CRATE] = crate
-    return converged, it
+@jit
+def _bdf_steps(chunk: Chunk, t: float, h: float, retry: bool) -> tuple[int, float, float]:
+    """Steps of the NDF of order ist[I_ORDER] from t, as "Structure" says (``retry``: the first
+    attempt is the step ``h`` Dormand-Prince was rejected with, not a fresh one).
 
-
-@jit_inline
-def _bdf_accept(
-    hs: float,
-    en: float,
-    safety: float,
-    order: int,
-    ist: IntArray,
-    hist: FloatArray,
-    dcor: FloatArray,
-    err: FloatArray,
-    scale: FloatArray,
-) -> float:
-    """An accepted BDF step of ``hs`` at ``order`` with error norm ``en``: the differences
-    moved to its end, and after ``order + 1`` steps of equal size the order k - 1, k or k + 1
-    that allows the longest step chosen (into ist[I_ORDER]). Returns the next step."""
-    n = dcor.shape[0]
-    # D_{k+2} = d - D_{k+1}; D_{k+1} = d; D_i += D_{i+1}, i = k .. 0
-    for i in range(n):
-        hist[order + 2, i] = dcor[i] - hist[order + 1, i]
-        hist[order + 1, i] = dcor[i]
-    for j in range(order, -1, -1):
-        for i in range(n):
-            hist[j, i] += hist[j + 1, i]
-    ist[I_EQUAL] += 1
-    ist[I_JAC_AGE] += 1
-    if ist[I_EQUAL] < order + 1:
-        return hs
-    best = max(en, ERR_FLOOR) ** (-1.0 / (order + 1))
-    new_order = order
-    if order > 1:
-        for i in range(n):
-            err[i] = NDF_ERR[order - 1] * hist[order, i]
-        fm = max(_rms(err, scale), ERR_FLOOR) ** (-1.0 / order)
-        if fm > best:
-            best = fm
-            new_order = order - 1
-    if order < BDF_MAX_ORDER:
-        for i in range(n):
-            err[i] = NDF_ERR[order + 1] * hist[order + 2, i]
-        fp = max(_rms(err, scale), ERR_FLOOR) ** (-1.0 / (order + 2))
-        if fp > best:
-            best = fp
-            new_order = order + 1
-    ist[I_ORDER] = new_order
-    hnew: float = hs * min(BDF_FAC_MAX, safety * best)
-    return hnew
-
-
-@jit_inline
-def _bdf_step(
-    model: int,
-    p: FloatArray,
-    tab: FloatArray,
-    t: float,
-    y: FloatArray,
-    hs: float,
-    cfg: IntegratorConfig,
-    ist: IntArray,
-    fst: FloatArray,
-    f0: FloatArray,
-    aux: FloatArray,
-    hist: FloatArray,
-    k5: FloatArray,
-    k6: FloatArray,
-    k7: FloatArray,
-    ynew: FloatArray,
-    err: FloatArray,
-    aux_new: FloatArray,
-    jac: FloatArray,
-    wmat: FloatArray,
-    piv: IntArray,
-    scale: FloatArray,
-    dcor: FloatArray,
-    r1: FloatArray,
-    r2: FloatArray,
-    r3: FloatArray,
-    state: IntArray,
-    lu_for: FloatArray,
-) -> tuple[int, float]:
-    """One step of ``hs`` of the NDF of order ist[I_ORDER] (see "Methods"), from the
-    differences in ``hist`` (started afresh at order 1 when ist[I_HIST_OK] is clear,
-    rescaled when ``hs`` is not the step they are spaced by): W = I - (h/alpha_k) J
-    factorised again only when h/alpha_k has moved more than LU_REUSE, J evaluated when asked
-    for or ``jac_every`` steps old, the corrector by :func:`_bdf_newton`.
-
-    Returns (ACCEPTED, the next step: :func:`_bdf_accept`), (REJECTED, the retry's step) or
-    (RETRY, hs): Newton failed on a Jacobian from another point, so the same step is tried
-    again with one at (t, y). On return state[S_ORDER] is the order of this step; its end
-    state is in ynew (f is not evaluated there).
+    A step starts from the differences in ``hist`` (afresh at order 1 when ist[I_HIST_OK] is
+    clear, rescaled when the step is not the one they are spaced by); W = I - (h/alpha_k) J
+    is factorised again only when h/alpha_k has moved more than LU_REUSE, J evaluated when
+    asked for or ``jac_every`` steps old. The corrector: from the predictor
+    y_pred = sum_{j <= k} D_j, a simplified Newton iteration on d - c f(t + h, y_pred + d) +
+    psi = 0, psi = sum_{1..k} gamma_j D_j / alpha_k (d in dcor). Newton failing on a Jacobian
+    from another point retries the same step with one at (t, y); on a current one it halves
+    the step. An accepted step moves the differences to its end and, after ``k + 1`` steps of
+    equal size, takes the order k - 1, k or k + 1 that allows the longest step. f is not
+    evaluated at the accepted point (state[S_F0_STALE]): the record rows come from the
+    method's own interpolant and aux from the last Newton iterate. Under METHOD_AUTO it
+    hands over to Dormand-Prince when its span is over (:func:`_span_over`).
     """
+    prob, t_end, steps0, y, cfg, run, rec, ws = chunk
+    model, p, tab = prob
+    ist, fst, f0, aux, hist = run
+    k5, k6, k7, yt, ynew, err, aux_new = ws.k5, ws.k6, ws.k7, ws.yt, ws.ynew, ws.err, ws.aux_new
+    jac, wmat, piv, scale, dcor, dtmp, state = ws.jac, ws.wmat, ws.piv, ws.scale, ws.dcor, ws.dtmp, ws.state
+    r1, r2, r3 = ws.r1, ws.r2, ws.r3
+    rtol, atol = cfg.rtol, cfg.atol
+    newton_tol = max(10.0 * EPS / rtol, 0.03)
     n = y.shape[0]
-    lu_c = lu_for[0]
-    if ist[I_HIST_OK] == 0:
-        # a fresh history at order 1: D_0 = y, D_1 = h f(t, y)
+    lu_c = -1.0  # the h/alpha_k that W = I - (h/alpha_k) J is factorised for (<= 0: none)
+    jac_at_point = False  # the Jacobian was evaluated at the current (t, y)
+    status = SPAN_ON
+    while status == SPAN_ON and t < t_end and ist[I_STEPS] - steps0 < cfg.max_steps:
+        if retry:
+            hs, last = h, False
+            retry = False
+        else:
+            hs, last = _first_try(t, t_end, h, cfg.h_max)
+        en, safety = ERR_FAILED, SAFETY  # the accepted attempt's error norm and safety factor
+        while True:
+            if ist[I_HIST_OK] == 0:
+                # a fresh history at order 1: D_0 = y, D_1 = h f(t, y)
+                for i in range(n):
+                    hist[0, i] = y[i]
+                    hist[1, i] = hs * f0[i]
+                ist[I_ORDER] = 1
+                ist[I_EQUAL] = 0
+                ist[I_HIST_OK] = 1
+                fst[F_H_HIST] = hs
+                fst[F_CRATE] = CRATE_NEW_JAC
+                lu_c = -1.0
+            elif hs != fst[F_H_HIST]:
+                _rescale_history(hist, int(ist[I_ORDER]), hs / fst[F_H_HIST], r1, r2, r3)
+                fst[F_H_HIST] = hs
+                ist[I_EQUAL] = 0
+            order = int(ist[I_ORDER])
+            c = hs / NDF_ALPHA[order]
+            if state[S_NEED_JAC] != 0 or ist[I_JAC_AGE] >= cfg.jac_every:
+                # refreshed when Newton stalls, and at least every jac_every steps: a Newton that
+                # converges in one iteration on the carried rate never measures the rate again,
+                # so a Jacobian could otherwise go stale unseen
+                if state[S_F0_STALE] != 0:
+                    _refresh(model, p, tab, t, y, f0, aux, ist)
+                    state[S_F0_STALE] = 0
+                _jacobian(model, p, tab, t, y, f0, jac, k7, aux_new, ist)
+                state[S_NEED_JAC] = 0
+                jac_at_point = True
+                ist[I_JAC_AGE] = 0
+                lu_c = -1.0
+                fst[F_CRATE] = CRATE_NEW_JAC
+            if lu_c <= 0.0 or abs(c / lu_c - 1.0) > LU_REUSE:
+                for i in range(n):
+                    for j in range(n):
+                        wmat[i, j] = -c * jac[i, j]
+                    wmat[i, i] += 1.0
+                ist[I_LU] += 1
+                lu_c = c if _lu_factor(wmat, piv) else -1.0
+            # W may be factorised for an h/alpha_k within LU_REUSE of c: the iteration uses c
+            # itself, so it converges to the same corrector, a little slower
+            converged = False
+            it = 0
+            if lu_c > 0.0:
+                # predictor y_pred = sum_{j <= k} D_j; psi = sum_{1..k} gamma_j D_j / alpha_k
+                for i in range(n):
+                    acc = 0.0
+                    ps = 0.0
+                    for j in range(order + 1):
+                        acc += hist[j, i]
+                        ps += NDF_GAMMA[j] * hist[j, i]
+                    ynew[i] = acc
+                    k6[i] = ps / NDF_ALPHA[order]  # psi
+                    scale[i] = atol + rtol * abs(acc)
+                    dcor[i] = 0.0
+                dn_old = -1.0
+                crate = fst[F_CRATE]
+                for it in range(NEWTON_MAXITER):
+                    rhs(model, t + hs, ynew, p, tab, k7, aux_new)
+                    ist[I_RHS] += 1
+                    if not _all_finite(k7):
+                        break
+                    for i in range(n):
+                        k5[i] = c * k7[i] - k6[i] - dcor[i]
+                    _lu_solve(wmat, piv, k5)
+                    dn = _rms(k5, scale)
+                    if not math.isfinite(dn):
+                        break
+                    if dn_old > 0.0:
+                        rate = dn / dn_old
+                        crate = max(CRATE_FLOOR * crate, rate)
+                        if rate >= 1.0 or rate ** (NEWTON_MAXITER - it) / (1.0 - rate) * dn > newton_tol:
+                            break  # diverging, or too slow to converge in the iterations left
+                    else:
+                        rate = crate  # the first iteration is judged by the carried rate
+                    for i in range(n):
+                        ynew[i] += k5[i]
+                        dcor[i] += k5[i]
+                    if dn == 0.0 or (rate < 1.0 and rate / (1.0 - rate) * dn < newton_tol):
+                        converged = True
+                        break
+                    dn_old = dn
+                fst[F_CRATE] = crate
+            if not converged and not jac_at_point:
+                state[S_NEED_JAC] = 1  # retry the same step with a fresh Jacobian
+                continue
+            if converged:
+                for i in range(n):
+                    err[i] = NDF_ERR[order] * dcor[i]
+                    scale[i] = atol + rtol * abs(ynew[i])
+                en = _rms(err, scale)
+                safety = SAFETY * (2 * NEWTON_MAXITER + 1) / (2 * NEWTON_MAXITER + it + 1)
+                if en <= 1.0:
+                    break
+                hs = hs * max(FAC_MIN, safety * en ** (-1.0 / (order + 1)))
+            else:
+                hs = hs * NEWTON_FAIL_FACTOR
+                lu_c = -1.0
+            ist[I_REJECTED] += 1
+            last = False
+            if hs < cfg.h_min or not math.isfinite(hs):
+                return ST_UNDERFLOW, t, hs
+        # accepted: D_{k+2} = d - D_{k+1}; D_{k+1} = d; D_i += D_{i+1}, i = k .. 0
         for i in range(n):
-            hist[0, i] = y[i]
-            hist[1, i] = hs * f0[i]
-        ist[I_ORDER] = 1
-        ist[I_EQUAL] = 0
-        ist[I_HIST_OK] = 1
-        fst[F_H_HIST] = hs
-        fst[F_CRATE] = CRATE_NEW_JAC
-        lu_c = -1.0
-    elif hs != fst[F_H_HIST]:
-        _rescale_history(hist, int(ist[I_ORDER]), hs / fst[F_H_HIST], r1, r2, r3)
-        fst[F_H_HIST] = hs
-        ist[I_EQUAL] = 0
-    order = int(ist[I_ORDER])
-    state[S_ORDER] = order
-    c = hs / NDF_ALPHA[order]
-    if state[S_NEED_JAC] != 0 or ist[I_JAC_AGE] >= cfg.jac_every:
-        # refreshed when Newton stalls, and at least every jac_every steps: a Newton that
-        # converges in one iteration on the carried rate never measures the rate again, so
-        # a Jacobian could otherwise go stale unseen
-        if state[S_F0_STALE] != 0:
+            hist[order + 2, i] = dcor[i] - hist[order + 1, i]
+            hist[order + 1, i] = dcor[i]
+        for j in range(order, -1, -1):
+            for i in range(n):
+                hist[j, i] += hist[j + 1, i]
+        ist[I_EQUAL] += 1
+        ist[I_JAC_AGE] += 1
+        jac_at_point = False
+        h_next = hs
+        if ist[I_EQUAL] >= order + 1:
+            # order k - 1, k or k + 1, whichever allows the longest step
+            best = max(en, ERR_FLOOR) ** (-1.0 / (order + 1))
+            new_order = order
+            if order > 1:
+                for i in range(n):
+                    err[i] = NDF_ERR[order - 1] * hist[order, i]
+                fm = max(_rms(err, scale), ERR_FLOOR) ** (-1.0 / order)
+                if fm > best:
+                    best = fm
+                    new_order = order - 1
+            if order < BDF_MAX_ORDER:
+                for i in range(n):
+                    err[i] = NDF_ERR[order + 1] * hist[order + 2, i]
+                fp = max(_rms(err, scale), ERR_FLOOR) ** (-1.0 / (order + 2))
+                if fp > best:
+                    best = fp
+                    new_order = order + 1
+            h_next = hs * min(BDF_FAC_MAX, safety * best)
+            ist[I_ORDER] = new_order
+        h = min(h, h_next) if last else h_next
+        ist[I_STEPS] += 1
+        t_new = t_end if last else t + hs
+        # f is not evaluated at the accepted point: aux comes from the last Newton iterate,
+        # within the Newton tolerance (a fraction of the error tolerance) of it
+        _record_bdf(model, p, tab, rec, ist, t_new, hs, order, hist, yt, dtmp)
+        state[S_F0_STALE] = 1
+        t = t_new
+        for i in range(n):
+            y[i] = ynew[i]
+        for i in range(aux.shape[0]):
+            aux[i] = aux_new[i]
+        switched = cfg.method == METHOD_AUTO and _span_over(t, cfg, ist, fst)
+        if switched:
             _refresh(model, p, tab, t, y, f0, aux, ist)
             state[S_F0_STALE] = 0
-        _jacobian(model, p, tab, t, y, f0, jac, k7, aux_new, ist)
-        state[S_NEED_JAC] = 0
-        state[S_JAC_AT_POINT] = 1
-        ist[I_JAC_AGE] = 0
-        lu_c = -1.0
-        fst[F_CRATE] = CRATE_NEW_JAC
-    if lu_c <= 0.0 or abs(c / lu_c - 1.0) > LU_REUSE:
-        for i in range(n):
-            for j in range(n):
-                wmat[i, j] = -c * jac[i, j]
-            wmat[i, i] += 1.0
-        ist[I_LU] += 1
-        lu_c = c if _lu_factor(wmat, piv) else -1.0
-    # W may be factorised for an h/alpha_k within LU_REUSE of c: the iteration uses c
-    # itself, so it converges to the same corrector, a little slower
-    converged = False
-    it = 0
-    if lu_c > 0.0:
-        converged, it = _bdf_newton(
-            model,
-            p,
-            tab,
-            t,
-            hs,
-            c,
-            order,
-            cfg,
-            ist,
-            fst,
-            hist,
-            k5,
-            k6,
-            k7,
-            ynew,
-            aux_new,
-            wmat,
-            piv,
-            scale,
-            dcor,
-        )
-    if not converged:
-        if state[S_JAC_AT_POINT] != 0:
-            lu_for[0] = -1.0
-            return REJECTED, hs * NEWTON_FAIL_FACTOR
-        lu_for[0] = lu_c
-        state[S_NEED_JAC] = 1  # retry the same step with a fresh Jacobian
-        return RETRY, hs
-    lu_for[0] = lu_c
-    for i in range(n):
-        err[i] = NDF_ERR[order] * dcor[i]
-        scale[i] = cfg.atol + cfg.rtol * abs(ynew[i])
-    en = _rms(err, scale)
-    safety = SAFETY * (2 * NEWTON_MAXITER + 1) / (2 * NEWTON_MAXITER + it + 1)
-    if not en <= 1.0:
-        return REJECTED, hs * max(FAC_MIN, safety * en ** (-1.0 / (order + 1)))
-    state[S_JAC_AT_POINT] = 0
-    return ACCEPTED, _bdf_accept(hs, en, safety, order, ist, hist, dcor, err, scale)
-
-
-@jit_inline
-def _auto_choose(
-    model: int,
-    p: FloatArray,
-    tab: FloatArray,
-    t: float,
-    y: FloatArray,
-    h: float,
-    sub: int,
-    cfg: IntegratorConfig,
-    ist: IntArray,
-    fst: FloatArray,
-    f0: FloatArray,
-    aux: FloatArray,
-    state: IntArray,
-) -> None:
-    """METHOD_AUTO, after an accepted step by ``sub`` whose successor is ``h``: hand over, or
-    not, as "Methods" says (an implicit span ends; a Dormand-Prince step below ``h_stiff``;
-    stiffness detected and the implicit method's measured work the lower)."""
-    if sub == METHOD_ROS or sub == METHOD_BDF:
-        span = cfg.stiff_start if ist[I_SWITCHES] == 0 else fst[F_IMPL_SPAN]
-        if t - fst[F_T_SWITCH] >= span:
-            if state[S_F0_STALE] != 0:
-                _refresh(model, p, tab, t, y, f0, aux, ist)
-                state[S_F0_STALE] = 0
             _switch(ist, fst, METHOD_DOPRI, t)
-    elif h < cfg.h_stiff:
-        _switch(ist, fst, METHOD_BDF, t)
-    elif ist[I_STIFF] >= STIFF_STEPS and t >= fst[F_RETRY_T]:
-        span = t - fst[F_T_SWITCH]
-        rate = (_work(ist) - fst[F_WORK_SWITCH]) / span if span > 0.0 else 0.0
-        stale = t - fst[F_T_COST_IMPL] > COST_AGE
-        if fst[F_COST_IMPL] < 0.0 or stale or fst[F_COST_IMPL] < rate:
-            if fst[F_COST_IMPL] >= 0.0 and not stale:
-                # the implicit method won again: stay on it longer this time
-                fst[F_IMPL_SPAN] = min(2.0 * fst[F_IMPL_SPAN], IMPL_SPAN_MAX)
-            _switch(ist, fst, METHOD_BDF, t)
-        else:
-            fst[F_IMPL_SPAN] = cfg.stiff_span
-            fst[F_RETRY_T] = t + RETRY_SPAN
-            ist[I_STIFF] = 0
-
-
-@jit_inline
-def _leave(
-    model: int,
-    p: FloatArray,
-    tab: FloatArray,
-    t: float,
-    y: FloatArray,
-    h: float,
-    ist: IntArray,
-    fst: FloatArray,
-    f0: FloatArray,
-    aux: FloatArray,
-    state: IntArray,
-) -> None:
-    """Keep ``h`` as the next call's first step and leave f0, aux at f(t, y)."""
-    fst[F_H] = h
-    if state[S_F0_STALE] != 0:
-        _refresh(model, p, tab, t, y, f0, aux, ist)
+        status = _span_status(stop(model, t, y, aux, p), switched, ist)
+    return status, t, h
 
 
 @jit
@@ -1143,52 +1108,12 @@ def advance(
     set (clearing it, as a change of ``p`` must, also restarts the BDF history) and ``hist``
     the BDF's differences; record rows of ``rec`` are written from ``ist[I_REC]`` on.
 
-    Each step is attempted by the stepper of the current method until one is accepted, then
-    written to the record grid, and the auto method may hand over.
-
-    The records are taken apart here, once per call, and the steppers given the arrays they
-    use: each array an inlined function is given is a variable of its own, whose reference
-    count is raised and dropped per call (two atomic operations), and a NamedTuple given
-    raises and drops every array in it. Given the NamedTuples, the steppers raised and
-    dropped some 50 arrays per step, about 10 % of the CPU time of paper-case-1-k2000.
+    The stepper of the current method runs until the call ends or the auto method hands
+    over; then the stepper of the method handed to goes on from there.
     """
-    model, p, tab = prob.model, prob.p, prob.tab
-    ist = run.ist
-    fst = run.fst
-    f0 = run.f0
-    aux = run.aux
-    hist = run.hist
-    rec_t = rec.t
-    rec_y = rec.y
-    rec_aux = rec.aux
-    method = cfg.method
-    n = y.shape[0]
-    ws = _workspace(n, aux.shape[0])
-    k1 = ws.k1
-    k2 = ws.k2
-    k3 = ws.k3
-    k4 = ws.k4
-    k5 = ws.k5
-    k6 = ws.k6
-    k7 = ws.k7
-    yt = ws.yt
-    ynew = ws.ynew
-    err = ws.err
-    dtmp = ws.dtmp
-    aux_new = ws.aux_new
-    jac = ws.jac
-    piv = ws.piv
-    ft = ws.ft
-    wmat = ws.wmat
-    scale = ws.scale
-    dcor = ws.dcor
-    r1 = ws.r1
-    r2 = ws.r2
-    r3 = ws.r3
-    state = ws.state
-    lu_for = ws.lu_for
+    ist, fst, f0, aux = run.ist, run.fst, run.f0, run.aux
     if fst[F_HAVE_F0] == 0.0:
-        _refresh(model, p, tab, t, y, f0, aux, ist)
+        _refresh(prob.model, prob.p, prob.tab, t, y, f0, aux, ist)
         fst[F_HAVE_F0] = 1.0
         ist[I_HIST_OK] = 0  # p changed (or the run starts): the BDF history is void
         if not _all_finite(f0):
@@ -1196,85 +1121,24 @@ def advance(
     if fst[F_IMPL_SPAN] <= 0.0:
         fst[F_IMPL_SPAN] = cfg.stiff_span
     h = fst[F_H]
-    if method == METHOD_RK4:
+    if cfg.method == METHOD_RK4 or h <= 0.0:
         h = cfg.h0
-    elif h <= 0.0:
-        h = cfg.h0
-    steps = 0
-    while t < t_end:
-        if steps >= cfg.max_steps:
-            _leave(model, p, tab, t, y, h, ist, fst, f0, aux, state)
-            return ST_MAX_STEPS, t
-        sub = method
-        if method == METHOD_AUTO:
-            sub = int(ist[I_SUB])
-        last = False
-        hs = min(h, cfg.h_max)
-        if t + hs >= t_end or t + LAST_STEP_STRETCH * hs >= t_end:
-            hs = t_end - t
-            last = True
-        while True:
-            # one attempt by the method ``sub``: the step after an accepted one (RK4 keeps
-            # its fixed h), or the retry's after a rejected one
-            if sub == METHOD_RK4:
-                outcome = _rk4_step(model, p, tab, t, y, hs, ist, f0, yt, k2, k3, k4, ynew, k7, aux_new)
-                h_next = h
-            elif sub == METHOD_DOPRI:
-                outcome, h_next = _dopri_step(
-                    model, p, tab, t, y, hs, cfg, ist, f0, k2, k3, k4, k5, k6, k7, yt, ynew, err, aux_new
-                )
-            elif sub == METHOD_BDF:
-                outcome, h_next = _bdf_step(
-                    model, p, tab, t, y, hs, cfg, ist, fst, f0, aux, hist, k5, k6, k7, ynew, err, aux_new,
-                    jac, wmat, piv, scale, dcor, r1, r2, r3, state, lu_for,
-                )  # fmt: skip
-            else:
-                outcome, h_next = _ros_step(
-                    model, p, tab, t, y, hs, cfg, ist, f0, k1, k2, k3, k4, k5, k7, yt, ynew, err, aux_new,
-                    ft, jac, wmat, piv, state,
-                )  # fmt: skip
-            if outcome == ACCEPTED:
-                h = min(h, h_next) if last else h_next
-                break
-            if outcome == FAILED:
-                fst[F_H] = h
-                return ST_NONFINITE, t
-            if outcome == RETRY:
-                continue
-            ist[I_REJECTED] += 1
-            hs = h_next
-            last = False
-            if hs < cfg.h_min or not math.isfinite(hs):
-                _leave(model, p, tab, t, y, hs, ist, fst, f0, aux, state)
-                return ST_UNDERFLOW, t
-            if method == METHOD_AUTO and sub == METHOD_DOPRI and hs < cfg.h_stiff:
-                sub = METHOD_BDF
-                _switch(ist, fst, METHOD_BDF, t)
-        steps += 1
-        ist[I_STEPS] += 1
-        t_new = t_end if last else t + hs
-        if sub == METHOD_BDF:
-            # f is not evaluated at the accepted point: aux comes from the last Newton
-            # iterate, within the Newton tolerance (a fraction of the error tolerance) of it
-            _record_bdf(
-                model, p, tab, rec_t, rec_y, rec_aux, ist, t_new, hs, int(state[S_ORDER]), hist, yt, dtmp
-            )
-            state[S_F0_STALE] = 1
+    chunk = Chunk(prob, t_end, ist[I_STEPS], y, cfg, run, rec, _workspace(y.shape[0], aux.shape[0]))
+    status = SPAN_SWITCHED  # to start with the method now current
+    while status == SPAN_SWITCHED or status == SPAN_RETRY_BDF:
+        sub = int(ist[I_SUB]) if cfg.method == METHOD_AUTO else cfg.method
+        if sub == METHOD_RK4:
+            status, t, h = _rk4_steps(chunk, t, h)
+        elif sub == METHOD_DOPRI:
+            status, t, h = _dopri_steps(chunk, t, h)
+        elif sub == METHOD_BDF:
+            status, t, h = _bdf_steps(chunk, t, h, status == SPAN_RETRY_BDF)
         else:
-            _record(model, p, tab, rec_t, rec_y, rec_aux, ist, t, y, f0, t_new, ynew, k7, yt, dtmp)
-            for i in range(n):
-                f0[i] = k7[i]
-        t = t_new
-        for i in range(n):
-            y[i] = ynew[i]
-        for i in range(aux.shape[0]):
-            aux[i] = aux_new[i]
-        if method == METHOD_AUTO:
-            _auto_choose(model, p, tab, t, y, h, sub, cfg, ist, fst, f0, aux, state)
-        code = stop(model, t, y, aux, p)
-        if code != 0:
-            ist[I_EVENT] = code
-            _leave(model, p, tab, t, y, h, ist, fst, f0, aux, state)
-            return ST_EVENT, t
-    _leave(model, p, tab, t, y, h, ist, fst, f0, aux, state)
-    return ST_OK, t
+            status, t, h = _ros_steps(chunk, t, h)
+    if status == SPAN_ON:  # the stepper's loop ended: the call's end, or its step budget
+        status = ST_OK if t >= t_end else ST_MAX_STEPS
+    # the next call's first step; f0, aux left at f(t, y) (after BDF steps they are not)
+    fst[F_H] = h
+    if chunk.ws.state[S_F0_STALE] != 0:
+        _refresh(prob.model, prob.p, prob.tab, t, y, f0, aux, ist)
+    return status, t
