@@ -46,7 +46,7 @@ def preset_names(tree: Path) -> list[str]:
     """The names `auv-ppc presets` lists, as ``tree``'s code lists them."""
     out = subprocess.run(
         [sys.executable, "-m", "auv_ppc", "presets"],
-        env=_env(tree, None),
+        env=version_env(tree, None),
         cwd=tree,
         capture_output=True,
         text=True,
@@ -55,7 +55,7 @@ def preset_names(tree: Path) -> list[str]:
     return [line.split()[0] for line in out.stdout.splitlines() if line.strip()]
 
 
-def _env(tree: Path, cache: Path | None) -> dict[str, str]:
+def version_env(tree: Path, cache: Path | None) -> dict[str, str]:
     env = {**os.environ, "PYTHONPATH": str(tree)}
     env.pop("NUMBA_DISABLE_JIT", None)
     if cache is not None:
@@ -90,7 +90,7 @@ def run_side(tree: Path, out: Path, names: list[str] | None, rerun: bool) -> Non
             continue
         t0 = time.perf_counter()
         cmd = [sys.executable, "-m", "auv_ppc", "run", "--preset", name, "--out", str(csv), "--no-progress"]
-        proc = subprocess.run(cmd, env=_env(tree, cache), cwd=tree, capture_output=True, text=True)
+        proc = subprocess.run(cmd, env=version_env(tree, cache), cwd=tree, capture_output=True, text=True)
         if proc.returncode != 0:
             raise RuntimeError(f"{' '.join(cmd)} in {tree} exited {proc.returncode}:\n{proc.stderr[-2000:]}")
         report = json.loads(proc.stdout)
