@@ -8,7 +8,9 @@ by an untimed run first, so no round compiles. The versions take turns at going 
 run's figure is the CPU time (``time.process_time``) of the integration alone: on a machine
 shared with other work, CPU time counts the others' load far less than wall time does, and
 the interleaving spreads what remains over both versions. Prints every run, then each
-version's median, minimum and maximum, and new / old of the medians and of the minima:
+version's median, minimum and maximum, new / old of the medians and of the minima, and the
+ratio within each round (the two runs of a round are minutes apart at most, so the load
+changes less between them than across the rounds): its median and its spread:
 
     python scripts/cpu_ab.py --old main --new . --preset paper-case-1-k2000 --duration 50
     python scripts/cpu_ab.py --old main --preset demo-circle --repeat 10 --rounds 9
@@ -66,6 +68,11 @@ def timed_run(tree: Path, cache: Path, preset: str, duration: float, repeat: int
     return result
 
 
+def _quartiles(values: list[float]) -> str:
+    q1, _, q3 = statistics.quantiles(values, n=4)
+    return f"{q1:.3f} .. {q3:.3f}"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--old", default="main", help="the reference version: a directory or a git revision")
@@ -74,16 +81,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=50.0, help="simulated seconds from the start, s")
     ap.add_argument("--repeat", type=int, default=1, help="runs of the preset per process (short presets)")
     ap.add_argument("--rounds", type=int, default=7)
+    ap.add_argument(
+        "--cache",
+        type=Path,
+        help="keep the numba caches here, so the next comparison of a version loads them (default: "
+        "a temporary directory, compiled afresh); each version's sources get a directory of their own",
+    )
     args = ap.parse_args(argv)
     cpu: dict[str, list[float]] = {side: [] for side in SIDES}
     with contextlib.ExitStack() as stack:
-        work = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="cpu-ab-")))
+        work = args.cache or Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="cpu-ab-")))
         trees = {side: stack.enter_context(checked_out(getattr(args, side))) for side in SIDES}
-        for side in SIDES:  # compiles into each version's cache; not timed
-            timed_run(trees[side], work / side, args.preset, min(args.duration, 0.01), 1)
+        for side in SIDES:  # compiles into each version's cache (or loads it); not timed
+            timed_run(trees[side], work, args.preset, min(args.duration, 0.01), 1)
         for r in range(args.rounds):
             for side in SIDES if r % 2 == 0 else SIDES[::-1]:
-                run = timed_run(trees[side], work / side, args.preset, args.duration, args.repeat)
+                run = timed_run(trees[side], work, args.preset, args.duration, args.repeat)
                 cpu[side].append(run["cpu_s"])
                 print(
                     f"round {r + 1} {side}: {run['cpu_s']:.3f} s CPU, {run['steps']:,.0f} steps", flush=True
@@ -94,6 +107,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {side}: median {statistics.median(c):.3f} s, min {min(c):.3f} s, max {max(c):.3f} s")
     medians = statistics.median(cpu["new"]) / statistics.median(cpu["old"])
     print(f"  new / old: {medians:.3f} (medians), {min(cpu['new']) / min(cpu['old']):.3f} (minima)")
+    ratios = sorted(new / old for new, old in zip(cpu["new"], cpu["old"]))
+    print(
+        f"  new / old within a round: median {statistics.median(ratios):.3f}, "
+        f"min {ratios[0]:.3f}, max {ratios[-1]:.3f}"
+        + (f", quartiles {_quartiles(ratios)}" if len(ratios) >= 4 else "")
+    )
     return 0
 
 
