@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import re
 import signal
@@ -51,11 +52,14 @@ examples:
   auv-ppc run --scenario my.json --law com
   auv-ppc study run spec.json --out results.csv  # a sweep or Monte Carlo study (README "Studies")
   auv-ppc study show ID                          # its summary: fraction held, KPI quantiles
+  auv-ppc study list                             # the stored studies (study show: the newest)
   auv-ppc tune tune.json --out best.json         # gains: best objective, funnels held, inputs limited
   auv-ppc reproduce --quick --out-dir /tmp/repro # the report's pipeline on 50 s runs
   auv-ppc robustness --quick --out-dir /tmp/rob  # the robustness report's pipeline, small
+  auv-ppc user add alice --users users.txt       # her own token (printed once), for serve --users
   auv-ppc health                                 # exit 0 once a running serve is ready
-  auv-ppc video RUN_ID --from 0 --to 60 -o run.mp4   # a stored run as a video (or .gif)
+  auv-ppc runs list                              # the stored runs; runs show ID, runs delete ID
+  auv-ppc animate --run ID --from 0 --to 60 -o run.mp4  # a run as a video (.webm, .gif)
   auv-ppc replay-html RUN_ID -o run.html         # its 3D scene, replayed offline from one file
 
 `auv-ppc COMMAND --help` describes each command's options."""
@@ -475,13 +479,34 @@ def cmd_study_show(args: argparse.Namespace) -> int:
     if not db.exists():
         return _fail(f"study show: no study database at {db}")
     with StudyStore(db) as store:
+        study_id = args.id or next(reversed(store.ids()), None)  # ids are oldest first
+        if study_id is None:
+            return _fail(f"study show: no study stored in {db}")
         try:
-            info = summary(store, args.id)
+            info = summary(store, study_id)
         except UnknownStudy as exc:
             return _fail(f"study show: {exc} in {db}")
         if args.out:
-            write_results_csv(args.out, store, args.id)
+            write_results_csv(args.out, store, study_id)
         print(json.dumps(json_safe(info), indent=2))
+    return 0
+
+
+def cmd_study_list(args: argparse.Namespace) -> int:
+    from studies.store import StudyStore
+
+    db = study_db_path(args)
+    if not db.exists():
+        return _fail(f"study list: no study database at {db}")
+    with StudyStore(db) as store:
+        infos = [store.info(i) for i in reversed(store.ids())]
+        for info in infos:
+            spec = json.loads(info["spec"])
+            base = (spec.get("base") or {}).get("preset") or "a scenario file"
+            what = f"{spec.get('kind', '?')} on {base}"
+            stored = f"{info['done']} of {info['n_samples']}"
+            print(f"{info['id']}  {info['created'][:19]}  {info['status']}  {stored}  {what}")
+    _say(f"{len(infos)} study(ies) in {db}, the newest first")
     return 0
 
 
@@ -551,9 +576,11 @@ def cmd_tune(args: argparse.Namespace) -> int:
         f"parameter(s), objective {spec.objective}; {workers} worker(s)"
     )
 
-    def on_trial(n: int, params: dict[str, float], value: float, feasible: bool, best: float | None) -> None:
+    def on_trial(
+        n: int, params: dict[str, float], value: float, feasible: bool, best: float | None, why: str | None
+    ) -> None:
         if args.progress:
-            ok = "feasible" if feasible else "infeasible"
+            ok = "feasible" if feasible else f"infeasible: {why}"
             so_far = "none feasible yet" if best is None else f"best {best:.6g}"
             _say(f"trial {n + 1}/{spec.trials}: {spec.objective} {value:.6g} ({ok}); {so_far}")
 
@@ -585,8 +612,8 @@ CONSOLE_LOG_LEVEL = "warning"
 
 def settings_from_args(args: argparse.Namespace) -> Settings:
     """Environment (AUV_PPC_*) first, then the command line's --host/--port/--data-dir/
-    --log-level/--token/--admin-token/--allowed-host/--allowed-origin; the log level is ``warning`` if
-    neither sets it."""
+    --log-level/--token/--admin-token/--users/--allowed-host/--allowed-origin/--demo-mode;
+    the log level is ``warning`` if neither sets it."""
     from server.settings import Settings
 
     names = (
@@ -596,8 +623,10 @@ def settings_from_args(args: argparse.Namespace) -> Settings:
         "log_level",
         "token",
         "admin_token",
+        "users_file",
         "allowed_hosts",
         "allowed_origins",
+        "demo_mode",
     )
     overrides = {k: v for k in names if (v := getattr(args, k, None)) is not None}
     settings = Settings(**overrides)
@@ -683,6 +712,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
         return _fail(f"serve: cannot read the run database {settings.database_path}: {exc}", 1)
     if warning:
         _say(f"warning: {warning}")
+    from server.users import UsersFileError, read_users
+
+    try:
+        users = read_users(settings.users_file)
+    except UsersFileError as exc:
+        return _fail(f"serve: {exc}", 1)
     from server.pool import start_forkserver
 
     start_forkserver()  # the workers' warm parent loads the simulation while the web stack imports
@@ -704,9 +739,33 @@ def cmd_serve(args: argparse.Namespace) -> int:
     token = ""
     if settings.token_required:
         token = "; a new token, generated" if generated else "; YOUR_TOKEN: the token you gave"
+    url = start_url(settings, port, show_token=generated)
     _say(
-        f"open {start_url(settings, port, show_token=generated)}{everywhere}  "
-        f"(data in {settings.data_dir}; {settings.workers} workers warming up{token})"
+        f"open {url}{everywhere}  (data in {settings.data_dir}; {settings.workers} workers warming up{token})"
+    )
+    if settings.demo_mode != "always":
+        # a presenter's browser: demo mode, kept on its later visits (README, "Demo day")
+        demo_url = f"{url}{'&' if '?' in url else '?'}demo=1"
+        _say(f"for a demo: {demo_url} opens demo mode and keeps it in that browser")
+    if settings.users_file is not None:
+        _say(
+            f"{len(users.names)} users from {settings.users_file}: each opens "
+            f"{open_url(settings.host, port)}?token=THEIR_TOKEN once"
+        )
+    from server import listener
+
+    fd_limit = listener.raise_fd_limit()
+    total = listener.connection_budget(settings.max_connections, fd_limit)
+    if total < settings.max_connections:
+        _say(
+            f"warning: max_connections lowered to {total}: the file-descriptor limit is {fd_limit} "
+            f"(ulimit -n; {listener.FDS_PER_CONNECTION} a connection, {listener.FD_RESERVE} kept)"
+        )
+    limits = listener.Limits(
+        max_connections=total,
+        max_connections_per_address=settings.max_connections_per_address,
+        header_read_timeout_s=settings.header_read_timeout_s,
+        body_read_timeout_s=settings.body_read_timeout_s,
     )
     config = uvicorn.Config(
         app,
@@ -715,6 +774,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         log_level=settings.log_level,
         ws_max_size=max(4 * settings.max_ws_message_bytes, 1 << 20),
         timeout_graceful_shutdown=5,
+        **listener.uvicorn_protocols(limits),
     )
     from server import redact
 
@@ -774,6 +834,102 @@ class _Help(argparse.RawDescriptionHelpFormatter):
         super().__init__(prog, max_help_position=30)
 
 
+# --- runs: the stored runs of a data directory ---------------------------------------------------
+
+RUNS_LISTED = 20  # `runs list` without --limit
+
+
+def _run_storage(args: argparse.Namespace, command: str) -> Any:
+    """The run database of ``--data-dir`` opened, or a one-line failure (an int to return)."""
+    from server.storage import DatabaseDamaged, DatabaseUnwritable, Storage
+
+    path = run_data_dir(args) / "runs.sqlite3"
+    if not path.exists():
+        return _fail(f"runs {command}: no run database at {path} (`auv-ppc serve --data-dir` makes one)")
+    storage = Storage(path)
+    try:
+        storage.open()
+    except (DatabaseDamaged, DatabaseUnwritable) as exc:
+        storage.close()
+        return _fail(f"runs {command}: {exc}", 1)
+    return storage
+
+
+def run_line(record: dict[str, Any]) -> str:
+    """One stored run on a line: id, created (UTC), status and where it ended, law, scenario
+    (and "modified: ..." when it is not its preset as shipped), the gains changed mid-run."""
+    from sim_core.presets import changes, changes_text
+
+    sc = record["scenario"]
+    name = str(sc.get("name") or "?")
+    try:
+        found = changes(Scenario.from_record(sc), ignore=frozenset({"controller.law"}))
+    except ValueError:
+        found = []
+    label = f"{name}, modified: {changes_text(found)}" if found else name
+    t_end = record.get("t_end")
+    at = f" at {t_end:.1f} s" if isinstance(t_end, int | float) and math.isfinite(t_end) else ""
+    law = (sc.get("controller") or {}).get("law", "?")
+    mid = [e for e in record.get("events") or [] if e.get("type") == "set_gains"]
+    mid_text = f"  ({len(mid)} gain change(s) mid-run)" if mid else ""
+    created = str(record.get("created") or "")[:19].replace("T", " ")
+    return f"{record['id']}  {created}  {record['status']}{at}  {law}  {label}{mid_text}"
+
+
+def cmd_runs_list(args: argparse.Namespace) -> int:
+    storage = _run_storage(args, "list")
+    if isinstance(storage, int):
+        return storage
+    try:
+        rows, count = storage.list_runs(0, args.limit)
+    finally:
+        storage.close()
+    for r in rows:
+        print(run_line(r))
+    _say(f"{count} run(s) stored; the newest {len(rows)} listed" + ("" if rows else " (none)"))
+    return 0
+
+
+def cmd_runs_show(args: argparse.Namespace) -> int:
+    storage = _run_storage(args, "show")
+    if isinstance(storage, int):
+        return storage
+    try:
+        record = storage.get_run(args.id) if args.id else next(iter(storage.list_runs(0, 1)[0]), None)
+    finally:
+        storage.close()
+    if record is None:
+        return _fail(f"runs show: no run with id {args.id!r}" if args.id else "runs show: no run stored")
+    print(json.dumps(json_safe(record), indent=2, default=str))
+    return 0
+
+
+def cmd_runs_delete(args: argparse.Namespace) -> int:
+    from server.model import LIVE_STATUSES
+
+    storage = _run_storage(args, "delete")
+    if isinstance(storage, int):
+        return storage
+    failed = 0
+    try:
+        for run_id in args.ids:
+            record = storage.get_run(run_id)
+            if record is None:
+                _say(f"runs delete: no run with id {run_id!r}")
+                failed += 1
+            elif record["status"] in LIVE_STATUSES:
+                _say(
+                    f"runs delete: run {run_id} is {record['status']}: stop it first (a server "
+                    "that is not running marks it interrupted at its next start)"
+                )
+                failed += 1
+            elif storage.delete_run(run_id):
+                _say(f"deleted run {run_id} ({record['status']})")
+    finally:
+        storage.close()
+    return 1 if failed else 0
+
+
 # --- shared outputs: a video, a replay file ------------------------------------------------------
 
 
@@ -809,26 +965,72 @@ def _refused(command: str, exc: Exception) -> int:
     return _fail(f"{command}: {exc}")
 
 
-def cmd_video(args: argparse.Namespace) -> int:
+def _shared_from_args(args: argparse.Namespace, command: str) -> Any:
+    """The runs ``animate`` and ``replay-html`` draw: a stored run (``--run ID``, or the
+    id as the positional argument; with its compare partner), or a scenario simulated here
+    (``--preset NAME [--set ...]`` or ``--scenario FILE``; ``--compare``: under both
+    laws). RunError (NotFound, Conflict), or ValueError for a source given twice or not at all."""
+    from web.share.source import read_stored, simulated
+
+    run_id = args.run or args.run_id
+    sources = (("--run", run_id), ("--preset", args.preset), ("--scenario", args.scenario))
+    given = [name for name, v in sources if v]
+    if args.run and args.run_id and args.run != args.run_id:
+        given.append("RUN_ID")
+    if len(given) != 1:
+        what = " and ".join(given) if given else "none"
+        raise ValueError(f"{command}: give one of --run ID, --preset NAME or --scenario FILE (got {what})")
+    if run_id:
+        if args.set or args.compare or args.law or args.duration is not None:
+            raise ValueError(
+                f"{command}: --set, --law, --duration and --compare change a scenario to simulate; "
+                "a stored run (--run) is drawn as it ran"
+            )
+        return read_stored(run_data_dir(args), run_id)
+    sc = _scenario_from_args(args)
+    scenarios = [with_overrides(sc, {"controller.law": law}) for law in LAWS] if args.compare else [sc]
+    shown = sys.stderr.isatty() if args.progress is None else args.progress
+    bar = _Progress(sum(x.duration for x in scenarios), shown)
+    bar.start()
+    shared = simulated(scenarios, lambda t, total: bar.update(t))
+    ended = ", ".join(str(r.view.status) for r in shared)
+    bar.close(sum(x.duration for x in scenarios), f"simulated: {ended}")
+    return shared
+
+
+def _source_failed(command: str, exc: Exception) -> int:
     from server.exceptions import RunError
-    from web.share.source import read_stored, video_options
-    from web.share.video import render_video
+
+    if isinstance(exc, UnknownPreset):
+        return _unknown_preset(exc)
+    if isinstance(exc, ValidationError):
+        return _fail([f"{command}: invalid scenario:"] + describe(exc))
+    if isinstance(exc, RunError):
+        return _refused(command, exc)
+    return _fail(str(exc))
+
+
+def cmd_animate(args: argparse.Namespace) -> int:
+    from server.exceptions import RunError
+    from web.share.source import t_end, video_options
+    from web.share.video import MEDIA_TYPES, render_video
 
     out = Path(args.out)
     fmt = args.format or out.suffix.lstrip(".").lower()
-    if fmt not in ("mp4", "gif"):
-        return _fail(f"video: --format must be mp4 or gif (or -o FILE ending in .mp4 or .gif; got {fmt!r})")
+    formats = " or ".join(MEDIA_TYPES)
+    if fmt not in MEDIA_TYPES:
+        return _fail(f"animate: --format must be {formats} (or -o FILE ending in one of them; got {fmt!r})")
     m = re.fullmatch(r"(\d+)x(\d+)", args.size or "")
     if m is None:
-        return _fail(f"video: --size must be WIDTHxHEIGHT in pixels, e.g. 1280x720 (got {args.size!r})")
+        return _fail(f"animate: --size must be WIDTHxHEIGHT in pixels, e.g. 1280x720 (got {args.size!r})")
     raw = {"from": args.t_from, "to": args.t_to, "fps": args.fps, "speed": args.speed}
     raw |= {"width": int(m.group(1)), "height": int(m.group(2)), "format": fmt}
     try:
-        options = video_options(raw, prefix=())
-        shared = read_stored(run_data_dir(args), args.run_id)
-        n = len(options.times(max(r.t_end for r in shared)))
-    except RunError as exc:
-        return _refused("video", exc)
+        options = video_options(raw, prefix=())  # refused before anything is simulated
+        shared = _shared_from_args(args, "animate")
+        n = len(options.times(t_end(shared)))
+    except (RunError, UnknownPreset, ValidationError, ValueError, OSError) as exc:
+        return _source_failed("animate", exc)
     bar = _StudyProgress(unit="frames")
     if args.progress:
         bar.start(0, n)
@@ -839,21 +1041,21 @@ def cmd_video(args: argparse.Namespace) -> int:
         )
     finally:
         bar.close()
-    _say(f"video: {out} ({n} frames, {out.stat().st_size / 1e6:.1f} MB, {time.perf_counter() - t0:.1f} s)")
+    _say(f"animate: {out} ({n} frames, {out.stat().st_size / 1e6:.1f} MB, {time.perf_counter() - t0:.1f} s)")
     return 0
 
 
 def cmd_replay_html(args: argparse.Namespace) -> int:
     from server.exceptions import RunError
     from web.share.replay_html import replay_html
-    from web.share.source import bounded, read_stored
+    from web.share.source import bounded
 
     out = Path(args.out)
     try:
         fps = bounded("replay_fps", args.fps, ("fps",))
-        shared = read_stored(run_data_dir(args), args.run_id)
-    except RunError as exc:
-        return _refused("replay-html", exc)
+        shared = _shared_from_args(args, "replay-html")
+    except (RunError, UnknownPreset, ValidationError, ValueError, OSError) as exc:
+        return _source_failed("replay-html", exc)
     t0 = time.perf_counter()
     text = replay_html(shared, fps)
     out.write_text(text, encoding="utf-8")
@@ -1015,7 +1217,10 @@ def _add_study(add: AddParser) -> None:
         ),
     )
     study = p.add_subparsers(
-        dest="study_command", required=True, metavar="STUDY_COMMAND", help="run, show or sample (required)"
+        dest="study_command",
+        required=True,
+        metavar="STUDY_COMMAND",
+        help="run, show, list or sample (required)",
     )
     data_dir_help = _study_db_help()
 
@@ -1064,10 +1269,24 @@ def _add_study(add: AddParser) -> None:
             "the fraction held with its 95 % Wilson interval, the end causes and KPI quantiles."
         ),
     )
-    q.add_argument("id", metavar="ID", help="the study id `study run` printed (required)")
+    q.add_argument(
+        "id", nargs="?", metavar="ID", help="the study id `study run` printed (default: the newest)"
+    )
     q.add_argument("--out", metavar="FILE", help="also write results.csv (default: not written)")
     q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
     q.set_defaults(func=cmd_study_show)
+
+    q = study.add_parser(
+        "list",
+        formatter_class=_Help,
+        help="the stored studies, the newest first (id, created, status, samples stored, kind)",
+        description=(
+            "List the studies of DATA_DIR/studies.sqlite3, the newest first: id, created (UTC), "
+            "status, samples stored of all, and the kind of study on its base preset."
+        ),
+    )
+    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    q.set_defaults(func=cmd_study_list)
 
     q = study.add_parser(
         "sample",
@@ -1229,6 +1448,16 @@ def _add_serve(add: AddParser) -> None:
         ),
     )
     p.add_argument(
+        "--users",
+        dest="users_file",
+        default=None,
+        metavar="FILE",
+        help=(
+            "a users file made by `auv-ppc user add NAME`: each user's token lets them in as "
+            "themselves, with their own quotas and runs (default: AUV_PPC_USERS_FILE; none)"
+        ),
+    )
+    p.add_argument(
         "--allowed-host",
         dest="allowed_hosts",
         action="append",
@@ -1265,6 +1494,16 @@ def _add_serve(add: AddParser) -> None:
         help=f"directory of the run database runs.sqlite3 (default: {default_data_dir()})",
     )
     p.add_argument(
+        "--demo-mode",
+        default=None,
+        choices=("first-visit", "always", "never"),
+        help=(
+            "which new dashboard tabs start in demo mode: a browser's first visit, always (for "
+            "a presenter: a rehearsal's visit does not turn it off), or never; /?demo=1 or "
+            f"/?demo=0 in a browser wins and is kept (default: {fields['demo_mode'].default})"
+        ),
+    )
+    p.add_argument(
         "--log-level",
         default=None,
         choices=("critical", "error", "warning", "info", "debug"),
@@ -1275,6 +1514,118 @@ def _add_serve(add: AddParser) -> None:
         ),
     )
     p.set_defaults(func=cmd_serve)
+
+
+def _add_runs(add: AddParser) -> None:
+    data_dir_help = (
+        "the server's data directory, with runs.sqlite3 (default: AUV_PPC_DATA_DIR, else the service's)"
+    )
+    p = add(
+        "runs",
+        formatter_class=_Help,
+        help="the stored runs of a data directory: list, show, delete",
+        description=(
+            "The runs `auv-ppc serve` stored in DATA_DIR/runs.sqlite3: list the newest, show one "
+            "record as JSON (scenario, status, end cause, metrics, event log), delete ended ones. "
+            "A live run (queued, running, paused) is not deleted."
+        ),
+    )
+    runs = p.add_subparsers(
+        dest="runs_command", required=True, metavar="RUNS_COMMAND", help="list, show or delete (required)"
+    )
+    q = runs.add_parser(
+        "list",
+        formatter_class=_Help,
+        help="the newest runs, one a line (id, created, status, law, scenario)",
+        description=(
+            "List the newest runs of DATA_DIR/runs.sqlite3, one a line: id, created (UTC), status "
+            "and the simulated time it ended at, law, the scenario (with what differs from its "
+            "preset) and how many gain changes it had mid-run."
+        ),
+    )
+    q.add_argument(
+        "--limit", type=int, default=RUNS_LISTED, metavar="N", help=f"at most N runs (default: {RUNS_LISTED})"
+    )
+    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    q.set_defaults(func=cmd_runs_list)
+    q = runs.add_parser(
+        "show",
+        formatter_class=_Help,
+        help="one run's record as JSON (default: the newest)",
+        description=(
+            "Print one stored run's record as JSON: scenario, options, status, end cause, metrics, event log."
+        ),
+    )
+    q.add_argument("id", nargs="?", metavar="ID", help="the run's id (default: the newest run)")
+    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    q.set_defaults(func=cmd_runs_show)
+    q = runs.add_parser(
+        "delete",
+        formatter_class=_Help,
+        help="delete ended runs and their rows",
+        description=(
+            "Delete ended runs with their recorded rows. A live run (queued, running, paused) or an "
+            "unknown id is named and left; the exit code is then 1."
+        ),
+    )
+    q.add_argument("ids", nargs="+", metavar="ID", help="the ids of the runs to delete (required)")
+    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    q.set_defaults(func=cmd_runs_delete)
+
+
+def cmd_user_add(args: argparse.Namespace) -> int:
+    """A new user with a new token: the token is printed once (stdout), its hash stored."""
+    from server.users import UsersFileError, add_user
+
+    path = args.users_file or os.environ.get("AUV_PPC_USERS_FILE") or None
+    if path is None:
+        return _fail("user add: which users file? give --users FILE (or set AUV_PPC_USERS_FILE)")
+    try:
+        token = add_user(Path(path), args.name)
+    except UsersFileError as exc:
+        return _fail(f"user add: {exc}")
+    except OSError as exc:
+        return _fail(f"user add: cannot write {path}: {exc.strerror or exc}", 1)
+    print(token)
+    _say(
+        f"user {args.name} added to {path}; the line above is their token, shown only now "
+        "(the file keeps its SHA-256): give it to them, and restart a running serve --users "
+        f"{path} for it to know them"
+    )
+    return 0
+
+
+def _add_user(add: AddParser) -> None:
+    p = add(
+        "user",
+        formatter_class=_Help,
+        help="add a user to a users file (serve --users): their own token, quotas and runs",
+        description=(
+            "Manage the users file that `auv-ppc serve --users FILE` reads (README, 'Security'). "
+            "Each user gets a token of their own: it lets them in, their quotas are theirs, and "
+            "they control the runs and studies they start with it."
+        ),
+    )
+    sub = p.add_subparsers(dest="user_command", required=True, metavar="USER_COMMAND", help="add (required)")
+    q = sub.add_parser(
+        "add",
+        formatter_class=_Help,
+        help="a new user with a new random token, printed once",
+        description=(
+            "Add NAME with a new random token to the users file (made 0600 if need be). The "
+            "token is printed on stdout once; the file keeps only its SHA-256. A name already "
+            "there is refused: remove its line first to give that user a new token."
+        ),
+    )
+    q.add_argument("name", metavar="NAME", help="1 to 64 letters, digits and _ . @ - (shown on the page)")
+    q.add_argument(
+        "--users",
+        dest="users_file",
+        default=None,
+        metavar="FILE",
+        help="the users file (default: AUV_PPC_USERS_FILE)",
+    )
+    q.set_defaults(func=cmd_user_add)
 
 
 def _add_health(add: AddParser) -> None:
@@ -1329,22 +1680,81 @@ def _run_data_dir_option(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _add_video(add: AddParser) -> None:
+def _source_options(p: argparse.ArgumentParser, command: str) -> None:
+    """What ``animate`` and ``replay-html`` draw: a stored run, or a scenario simulated here."""
+    p.add_argument(
+        "run_id",
+        nargs="?",
+        metavar="RUN_ID",
+        help="a stored run's id, the same as --run (GET /api/runs lists them; default: none)",
+    )
+    src = p.add_argument_group("what is drawn (one of --run, --preset, --scenario is required)")
+    src.add_argument(
+        "--run",
+        metavar="ID",
+        help="a stored run (an ended one; a run of a compare pair is drawn with its partner), "
+        "read from the run database of --data-dir: no server needed; one source is required",
+    )
+    src.add_argument(
+        "--preset",
+        metavar="NAME",
+        help="simulate a preset here first (names: `auv-ppc presets`; default: none)",
+    )
+    src.add_argument(
+        "--scenario",
+        metavar="FILE",
+        help="simulate a Scenario JSON file here first (`auv-ppc presets NAME --json`; default: none)",
+    )
+    src.add_argument(
+        "--set",
+        action="append",
+        metavar="PATH=VALUE",
+        help="with --preset or --scenario: override a Scenario field by its dotted path, e.g. "
+        "controller.gains.K2=1200; repeatable (default: none)",
+    )
+    src.add_argument(
+        "--law", choices=tuple(LAWS), help="with --preset or --scenario: the law (default: the scenario's)"
+    )
+    src.add_argument(
+        "--duration",
+        type=float,
+        metavar="SECONDS",
+        help="with --preset or --scenario: simulated time to run, s (default: the scenario's)",
+    )
+    src.add_argument(
+        "--compare",
+        action="store_true",
+        help="with --preset or --scenario: both laws on the same scenario, drawn together (default: one)",
+    )
+    _run_data_dir_option(p)
+
+
+def _add_animate(add: AddParser) -> None:
     p = add(
-        "video",
+        "animate",
+        aliases=["video"],
         formatter_class=_Help,
-        help="a stored run as an MP4 or GIF video (the plane, the funnels, the caption)",
+        help="a run as an MP4, WebM or GIF video (the plane, the funnels, the caption); alias: video",
         description=(
-            "Draw a stored run (an ended one; a run of a compare pair with its partner) as a "
-            "video: the plane from above (vehicle, reference, funnel region coloured by margin, "
-            "trail), e_x, e_y and e_psi inside their bounds, the scenario, runs, simulated time "
-            "and speed; at a divergence its plain sentence. Reads the run database of --data-dir "
-            "(no server needed); GET /api/runs/ID/video.mp4 is the same over the API."
+            "Draw a run as a video: the plane from above (vehicle, reference, funnel region coloured "
+            "by margin with its half-widths, trail), e_x, e_y and e_psi inside their bounds with a "
+            "time cursor, the scenario (with what differs from its preset), the law(s), simulated "
+            "time and speed; at a divergence its plain sentence. A compare pair is drawn in one video "
+            "in the dashboard's colours. The run is a stored one (--run, read from --data-dir: no "
+            "server needed) or a scenario simulated here first (--preset or --scenario). "
+            "GET /api/runs/ID/animation.mp4 (.webm, .gif) is the same over the API. "
+            "`auv-ppc video` is the older name of this command."
+        ),
+        epilog=(
+            "examples:\n"
+            "  auv-ppc animate --run 3f2a9c --from 0 --to 60 -o run.mp4\n"
+            "  auv-ppc animate --preset paper-case-1 --set controller.gains.K2=1200 --to 30 -o k2.webm\n"
+            "  auv-ppc animate --preset demo-sinusoid --compare --duration 40 --speed 4 -o pair.gif"
         ),
     )
-    p.add_argument("run_id", metavar="RUN_ID", help="the run's id (required; GET /api/runs lists them)")
+    _source_options(p, "animate")
     p.add_argument(
-        "-o", "--out", required=True, metavar="FILE", help="the video to write, .mp4 or .gif (required)"
+        "-o", "--out", required=True, metavar="FILE", help="the video to write: .mp4, .webm, .gif (required)"
     )
     p.add_argument(
         "--from", dest="t_from", type=float, default=None, metavar="S", help="start, simulated s (default: 0)"
@@ -1367,15 +1777,17 @@ def _add_video(add: AddParser) -> None:
         help="simulated seconds per second of video, 0.1 .. 100 (default: 1)",
     )
     p.add_argument("--size", default="1280x720", metavar="WxH", help="pixels (default: %(default)s)")
-    p.add_argument("--format", choices=("mp4", "gif"), default=None, help="default: from the extension of -o")
+    p.add_argument(
+        "--format", choices=("mp4", "webm", "gif"), default=None, help="default: from the extension of -o"
+    )
     p.add_argument(
         "--progress",
         action=argparse.BooleanOptionalAction,
         default=True,
-        help="frames drawn on stderr: a bar on a terminal, else a line per tenth (default: on)",
+        help="simulated time, then frames drawn, on stderr: a bar on a terminal, else a line per "
+        "tenth (default: on)",
     )
-    _run_data_dir_option(p)
-    p.set_defaults(func=cmd_video)
+    p.set_defaults(func=cmd_animate)
 
 
 def _add_replay_html(add: AddParser) -> None:
@@ -1384,15 +1796,16 @@ def _add_replay_html(add: AddParser) -> None:
     p = add(
         "replay-html",
         formatter_class=_Help,
-        help="a stored run as one HTML file that replays its 3D scene offline",
+        help="a run as one HTML file that replays its 3D scene offline",
         description=(
-            "Record a stored run's 3D scene (vehicle, reference, funnel region, trail) with "
-            "viser's scene serializer into one self-contained HTML file, with play, pause and a "
-            "time slider; it opens from disk in a browser, with no server or network. GET "
+            "Record a run's 3D scene (vehicle, reference, funnel region, trail) with viser's scene "
+            "serializer into one self-contained HTML file, with play, pause and a time slider; it "
+            "opens from disk in a browser, with no server or network. The run is a stored one "
+            "(--run) or a scenario simulated here first (--preset or --scenario). GET "
             "/api/runs/ID/replay.html is the same over the API."
         ),
     )
-    p.add_argument("run_id", metavar="RUN_ID", help="the run's id (required)")
+    _source_options(p, "replay-html")
     p.add_argument("-o", "--out", required=True, metavar="FILE", help="the HTML file to write (required)")
     p.add_argument(
         "--fps",
@@ -1400,7 +1813,13 @@ def _add_replay_html(add: AddParser) -> None:
         default=DEFAULT_FPS,
         help="frames per simulated second the file holds, 1 .. 30 (default: %(default)s)",
     )
-    _run_data_dir_option(p)
+    p.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="simulated time on stderr while --preset or --scenario runs (default: on when stderr "
+        "is a terminal)",
+    )
     p.set_defaults(func=cmd_replay_html)
 
 
@@ -1413,8 +1832,10 @@ COMMANDS = (
     _add_reproduce,
     _add_robustness,
     _add_serve,
+    _add_runs,
+    _add_user,
     _add_health,
-    _add_video,
+    _add_animate,
     _add_replay_html,
 )
 

@@ -130,6 +130,14 @@ class Settings(BaseSettings):
         default_factory=default_data_dir, description="directory of the SQLite database (runs.sqlite3)"
     )
     log_level: Literal["critical", "error", "warning", "info", "debug"] = "info"
+    demo_mode: Literal["first-visit", "always", "never"] = Field(
+        "first-visit",
+        description=(
+            "which new dashboard tabs start in demo mode (plain words, paced runs): a browser's "
+            "first visit only, or always (a presenter's server: a rehearsal does not turn it "
+            "off), or never; a visitor's /?demo=1 or /?demo=0 wins, and is kept"
+        ),
+    )
 
     # --- access (server.security: README "Security") ---------------------------------
     token: str | None = Field(
@@ -151,6 +159,14 @@ class Settings(BaseSettings):
             "tokens). Unset: the server token is the admin's (one user, as in Jupyter)"
         ),
     )
+    users_file: Path | None = Field(
+        None,
+        description=(
+            "a users file (server.users: NAME and the SHA-256 of their token a line, made by "
+            "`auv-ppc user add NAME`): each user's token lets them in, and is their own client for "
+            "the quotas and the owner of the runs and studies they start; read at start"
+        ),
+    )
     open_on_loopback: bool = Field(
         True, description="a server bound to a loopback address needs no token (unless one is given)"
     )
@@ -167,6 +183,41 @@ class Settings(BaseSettings):
         description=(
             "origins (scheme://host[:port]) whose pages may open the websockets and send "
             "state-changing requests, besides the server's own (comma-separated; '*' any)"
+        ),
+    )
+
+    # --- connections (server.listener, under `auv-ppc serve`) --------------------------
+    max_connections: int = Field(
+        2048,
+        ge=1,
+        le=1_000_000,
+        description=(
+            "open connections in all; beyond, a new one is reset as soon as it is accepted "
+            "(lowered at start to fit the file-descriptor limit, whose soft value is raised to "
+            "the hard one)"
+        ),
+    )
+    max_connections_per_address: int = Field(
+        128,
+        ge=1,
+        le=1_000_000,
+        description="open connections from one peer address; beyond, a new one is reset as it is accepted",
+    )
+    header_read_timeout_s: float = Field(
+        10.0,
+        gt=0,
+        le=3600,
+        description=(
+            "seconds a request's line and headers may take to arrive, counted from the "
+            "connection's start or the previous response; beyond, a 408 and the connection closed"
+        ),
+    )
+    body_read_timeout_s: float = Field(
+        30.0,
+        gt=0,
+        le=3600,
+        description=(
+            "seconds a request's body may take to arrive after its headers; beyond, the connection is closed"
         ),
     )
 
@@ -254,7 +305,7 @@ class Settings(BaseSettings):
         description="a run paused this long is cancelled (end cause paused_timeout), freeing its worker",
     )
 
-    # --- per client (server.quotas.client_key: the bearer token, else the peer address) ---
+    # --- per client (server.quotas.client_key: a user, a known token, else the address) ---
     max_runs_per_client: int = Field(
         4, ge=1, le=10_000, description="queued, running and paused runs of one client; beyond, a 429"
     )
@@ -400,7 +451,7 @@ class Settings(BaseSettings):
     history_message_rows: int = Field(500, ge=1, le=100_000, description="rows per history frames message")
     max_request_bytes: int = Field(1_048_576, ge=1024, le=2**30, description="largest REST request body")
 
-    @field_validator("token", "admin_token", "dask_scheduler", mode="before")
+    @field_validator("token", "admin_token", "dask_scheduler", "users_file", mode="before")
     @classmethod
     def _empty_token_is_none(cls, v: Any) -> Any:
         return None if isinstance(v, str) and not v.strip() else v

@@ -117,6 +117,8 @@ class RunPanel:
     fix_md: viser.GuiMarkdownHandle
     details_folder: viser.GuiFolderHandle
     details_md: viser.GuiMarkdownHandle
+    share_btn: viser.GuiButtonHandle
+    share_md: viser.GuiMarkdownHandle
 
     def show_running(self, owned: bool) -> None:
         """Runs play in the tab: Run waits for them; Stop and Pause steer the tab's own."""
@@ -129,6 +131,20 @@ class RunPanel:
         self.run_btn.disabled = False
         self.stop_btn.disabled = True
         self.pause_btn.disabled = True
+
+
+def signed_in_text(user: str | None) -> str:
+    """The line that says who the tab is signed in as (a user of the users file,
+    :mod:`server.users`); empty for anyone else (a shared token, an open server)."""
+    if user is None:
+        return ""
+    shown = "".join("\\" + c if c in "\\`*_{}[]()#+-.!<>|" else c for c in user)
+    return f"Signed in as **{shown}**"
+
+
+def build_signed_in(gui: viser.GuiApi, user: str | None) -> viser.GuiMarkdownHandle:
+    """The "Signed in as NAME" line at the top of the panel (hidden without a user)."""
+    return gui.add_markdown(signed_in_text(user), visible=user is not None)
 
 
 def build_run_panel(gui: viser.GuiApi, demo: bool, start_speed: str) -> RunPanel:
@@ -183,6 +199,12 @@ def build_run_panel(gui: viser.GuiApi, demo: bool, start_speed: str) -> RunPanel
             hint="run the comparison law beside the paper's law, on the same disturbance",
         )
         follow = gui.add_checkbox("Follow camera", True, hint="off: a free camera")
+        share_btn = gui.add_button(
+            "Share",
+            icon=viser.Icon.SHARE,
+            hint="a link that opens this dashboard on this run at this moment, or on this what-if",
+        )
+        share_md = gui.add_markdown("")
         events_md = gui.add_markdown("")
     return RunPanel(
         demo=demo_box,
@@ -206,6 +228,8 @@ def build_run_panel(gui: viser.GuiApi, demo: bool, start_speed: str) -> RunPanel
         fix_md=fix_md,
         details_folder=details_folder,
         details_md=details_md,
+        share_btn=share_btn,
+        share_md=share_md,
     )
 
 
@@ -273,12 +297,12 @@ def build_scenario_inputs(gui: viser.GuiApi) -> ScenarioInputs:
 @dataclass
 class GainInputs:
     """The "Gains" folder: per ``controls.SLIDERS`` entry a slider and a number box holding
-    the gain itself (``boxes``, in the same order), and Reset to paper."""
+    the gain itself as typed (``boxes``, in the same order), and Reset to paper."""
 
     folder: viser.GuiFolderHandle
     note: viser.GuiMarkdownHandle
     sliders: list[tuple[GainSlider, viser.GuiSliderHandle[float]]]
-    boxes: list[viser.GuiNumberHandle[float]]
+    boxes: list[viser.GuiTextHandle]
     reset_btn: viser.GuiButtonHandle
 
 
@@ -302,12 +326,13 @@ def build_gains(gui: viser.GuiApi) -> GainInputs:
                 marks=spec.marks(),
             )
             sliders.append((spec, h))
+            # a text box: a number box of the browser drops the "e" of 1e12 as it is typed
+            # (it became 112 without a word), and a gain is often written so
             boxes.append(
-                gui.add_number(
+                gui.add_text(
                     f"{spec.label} =",
-                    spec.paper,
-                    step=spec.box_step,
-                    hint=f"the gain {spec.label} itself (no log)",
+                    controls.box_text(spec.paper),
+                    hint=f"the gain {spec.label} itself (no log): 1200 or 1.2e3",
                 )
             )
         reset_btn = gui.add_button("Reset to paper")
@@ -325,13 +350,17 @@ class PlotTabs:
     metrics_md: viser.GuiMarkdownHandle
     links_md: viser.GuiMarkdownHandle
     history_tab: viser.GuiTabHandle
+    history_filter: viser.GuiTextHandle
     history: viser.GuiDropdownHandle[str]
     refresh_btn: viser.GuiButtonHandle
     run_id_in: viser.GuiTextHandle
     open_btn: viser.GuiButtonHandle
+    delete_btn: viser.GuiButtonHandle
     timeline: viser.GuiSliderHandle[float]
     play_btn: viser.GuiButtonHandle
     history_md: viser.GuiMarkdownHandle
+    #: a link-button to the run's one-page summary (report.html), shown once a run has ended
+    summary: viser.GuiHtmlHandle
 
 
 def build_plot_tabs(gui: viser.GuiApi, demo: bool) -> PlotTabs:
@@ -347,11 +376,22 @@ def build_plot_tabs(gui: viser.GuiApi, demo: bool) -> PlotTabs:
         links_md = gui.add_markdown("")
     history_tab = panel.add_tab("History", viser.Icon.HISTORY)
     with history_tab:
+        history_filter = gui.add_text(
+            "Filter",
+            "",
+            hint="words each listed run must hold: scenario, law, status, end cause, id ('case 1 diverged')",
+        )
         history = gui.add_dropdown("Past run", ("(press Refresh)",))
         refresh_btn = gui.add_button("Refresh", icon=viser.Icon.REFRESH)
         run_id_in = gui.add_text("Run id", "", hint="a run's id, from this list or the API")
         open_btn = gui.add_button(
             "Open", icon=viser.Icon.PLAYER_TRACK_NEXT, hint="watch it live, or replay it if it has ended"
+        )
+        delete_btn = gui.add_button(
+            "Delete",
+            icon=viser.Icon.TRASH,
+            color="red",
+            hint="delete the ended run in the Run id box, with its recorded series (a run this tab started)",
         )
         timeline = gui.add_slider(
             "Timeline (s)", min=0.0, max=1.0, step=0.01, initial_value=0.0, visible=False
@@ -363,6 +403,7 @@ def build_plot_tabs(gui: viser.GuiApi, demo: bool) -> PlotTabs:
             hint="play the replay from the timeline, at the Speed above",
         )
         history_md = gui.add_markdown("")
+        summary = gui.add_html("", visible=False)
     plots.add_overlay_controls(history_tab)
     return PlotTabs(
         panel=panel,
@@ -372,11 +413,14 @@ def build_plot_tabs(gui: viser.GuiApi, demo: bool) -> PlotTabs:
         metrics_md=metrics_md,
         links_md=links_md,
         history_tab=history_tab,
+        history_filter=history_filter,
         history=history,
         refresh_btn=refresh_btn,
         run_id_in=run_id_in,
         open_btn=open_btn,
+        delete_btn=delete_btn,
         timeline=timeline,
         play_btn=play_btn,
         history_md=history_md,
+        summary=summary,
     )

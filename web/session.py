@@ -18,6 +18,10 @@ The session wires the pieces, each in its own module:
 * ``web.bridge``: the thread/loop bridge, and the one locking policy: all of a tab's state
   is changed on the service's event loop; viser's callbacks only hand work to it.
 
+A tab may open on a link (``opening``: the page's query, :mod:`web.links`): a stored run
+shown at a moment to replay on from, or a what-if filled into the form, ready to Run; its Share button
+gives those links for what it shows (``origin``: the page's, as the browser sent it).
+
 Another tab of the plot panel (e.g. a Studies tab) may start a run in this tab's 3D scene
 with :meth:`Session.play_scenario`.
 """
@@ -26,18 +30,20 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import viser
 from pydantic import ValidationError
 
+from server.exceptions import NotFound
 from server.model import ControlKind, CreatedRun, RunOptions, RunStatus, RunView
+from server.quotas import owner_of
 from server.service import RunService
 from server.studies import StudyService
 from sim_core.errors import describe
 from sim_core.presets import with_overrides
 from sim_core.scenario import Scenario
-from web import panels, status, studies_tab, wording
+from web import links, panels, share_words, status, studies_tab, wording
 from web.bridge import Bridge
 from web.coalescer import Coalescer
 from web.demo_mode import DemoMode
@@ -49,6 +55,15 @@ from web.runs import Runs
 from web.scenario_form import ScenarioForm
 from web.scene import SceneView
 from web.writes import OwnWrites, set_value
+
+
+class Window(Protocol):
+    """A modal window of the tab (viser 1.1 does not export its handle's class)."""
+
+    closed: bool
+
+    def close(self) -> None: ...
+
 
 __all__ = ["Session", "UPDATE_HZ"]
 
@@ -67,6 +82,9 @@ class Session:
         demo: bool = True,
         client_key: str | None = None,
         studies: StudyService | None = None,
+        opening: str | None = None,
+        origin: str = "",
+        token_required: bool = False,
     ):
         #: every call into the run service; it keeps this tab's control tokens and passes its
         #: client key (who the browser is, for the per-client quotas; None: in-process, none)
@@ -80,9 +98,14 @@ class Session:
         self._queue = status.QueueWatch()  # the status line of a queued run of the tab
         self.run_label = ""  # what the tab's runs are (wording.scenario_label)
         self.replay: Replay | None = None
+        self.share_modal: Window | None = None  # the Share button's, while open
         self.scene = SceneView(client)
+        self.origin = origin  # the page's scheme://host:port, for the Share links
+        self.token_required = token_required
 
         gui = client.gui
+        #: who the tab is, where a user's token opened it (server.users): "Signed in as NAME"
+        self.signed_in = panels.build_signed_in(gui, owner_of(client_key))
         self.ui = panels.build_run_panel(gui, demo, initial_speed(demo))
         self.scenario_in = panels.build_scenario_inputs(gui)
         self.gains = panels.build_gains(gui)
@@ -118,6 +141,8 @@ class Session:
         # after, until a run takes the camera
         for delay in CAMERA_RESEND_S:
             self.bridge.later(delay, self._settle_camera)
+        if opening:
+            self.bridge.spawn(self.open_link(opening))
 
     def _wire(self) -> None:
         """Every GUI callback: each hands its work to the loop (web.bridge). The scenario
@@ -137,6 +162,7 @@ class Session:
         tabs.open_btn.on_click(lambda _: spawn(self._open(self.tabs.run_id_in.value.strip())))
         tabs.timeline.on_update(on(self._timeline_moved))
         tabs.play_btn.on_click(lambda _: spawn(self._toggle_play()))
+        ui.share_btn.on_click(on(self._share))
 
     # --- the tab's life -------------------------------------------------------------------
 
@@ -194,6 +220,7 @@ class Session:
         self.form.gains.apply(fix)
         self.ui.fix_btn.visible = False
         self.ui.fix_md.content = ""
+        self.scene.clear_divergence()  # its sentence is of the run the fix is for
         self._say(status.gains_set(fix))
 
     def _send_gains(self, changes: dict[str, Any]) -> None:
@@ -227,6 +254,8 @@ class Session:
         and Results. For another tab of the plot panel (e.g. a Studies tab: "replay a
         sample live in the 3D scene"); a coroutine of the event loop: from a viser callback,
         hand it over with ``session.bridge.spawn(session.play_scenario(sc, label))``."""
+        # its gains into the Gains folder: the sliders steer the run from the gains it has
+        self.form.gains.set(scenario.controller.gains)
         return await self._start([scenario], label=label)
 
     async def _start(self, scenarios: list[Scenario], label: str | None = None) -> list[CreatedRun]:
@@ -262,9 +291,13 @@ class Session:
             await self.runs.cancel(t.run_id)
 
     async def _pause(self) -> None:
-        said = await self.pacing.pause()
-        if said is not None:
-            self._say(said)
+        paused = await self.pacing.pause()
+        if paused is None:
+            return
+        # the status line names the run as Run did (its "modified: ..." too) and holds no
+        # time, which would stand still in it: the Sim time box has the time
+        pair = len(self.tracks) > 1
+        self._say(status.paused(self.run_label) if paused else status.running(self.run_label, pair))
 
     def _queued(self, track: Track) -> None:  # as status messages arrive
         """A run of this tab waits for the server: say where it stands (and when it starts)."""
@@ -280,6 +313,7 @@ class Session:
     async def _reset(self) -> None:
         await self._stop()
         self._reset_view()
+        self.form.link = None  # Reset is the preset as it ships
         self._load_preset()
         self.demo_mode.played = False
         self._say("Ready.")
@@ -291,14 +325,17 @@ class Session:
         self.replay = None
         hide_controls(self.tabs)
         self.tabs.history_md.content = ""
+        self.tabs.summary.visible = False
+        self.ui.share_md.content = ""
         self.canvas.clear()
         status.clear(self.ui, self.tabs)
         self.ui.show_idle()
 
     # --- history, watching and replay -------------------------------------------------------
 
-    async def _open(self, run_id: str) -> None:
-        """Watch a run by id: stream it if it is live, replay it from storage if it ended.
+    async def _open(self, run_id: str, at: float | None = None) -> None:
+        """Watch a run by id: stream it if it is live, replay it from storage if it ended
+        (shown at ``at`` s; None: at its end).
 
         A run of a compare pair opens with its partner (the other run of its group)."""
         if not run_id:
@@ -319,9 +356,10 @@ class Session:
         self._prepare_view(sc, [t.law for t in tracks])
         self.replay = Replay(self.bridge, self.canvas, self.tabs, tracks)
         self.ui.events_md.content = wording.event_log(tracks[0].events)
-        self.replay.show()
+        self.replay.show(at)
         self._say(status.replay_opened(tracks, self.run_label))
         self._show_results(tracks)
+        self._offer_summary(tracks[0].run_id)
 
     async def _toggle_play(self) -> None:
         """Play the replay from the timeline's position at the chosen speed, or stop it."""
@@ -353,6 +391,8 @@ class Session:
         status.show_ending(self.ui, end)
         self._say(end.line)
         self._show_results(tracks)
+        if tracks:
+            self._offer_summary(tracks[0].run_id)
         lost = next((i for i, t in enumerate(tracks) if t.status == RunStatus.DIVERGED and len(t.rows)), None)
         if lost is not None:  # the scene shows where and what, as the panel says it
             with self.client.atomic():
@@ -360,3 +400,88 @@ class Session:
 
     def _show_results(self, tracks: list[Track]) -> None:
         self.tabs.metrics_md.content, self.tabs.links_md.content = status.results(tracks, self.run_label)
+
+    # --- sharing: links in, links out, the summary ------------------------------------------
+
+    def _offer_summary(self, run_id: str) -> None:
+        """The History tab's button to the ended run's one-page summary."""
+        self.tabs.summary.content = share_words.summary_button(run_id)
+        self.tabs.summary.visible = True
+
+    def shown_run(self) -> tuple[str, float] | None:
+        """The run the tab shows and its moment: the replay's at its timeline, else the
+        tab's first run at its simulated time."""
+        if self.replay is not None:
+            return self.replay.tracks[0].run_id, float(self.tabs.timeline.value)
+        first = self.live.first
+        return (first.run_id, float(first.t)) if first is not None else None
+
+    def _share(self) -> None:
+        """Share: the links to the run at its moment and to the what-if in the inputs."""
+        at = self.shown_run()
+        run_link = links.run_link(self.origin, at[0], at[1]) if at is not None else None
+        what_if = refused = None
+        try:
+            what_if = links.what_if_link(self.origin, self.form.read(), bool(self.ui.compare.value))
+        except ValidationError as exc:
+            refused = "; ".join(describe(exc))
+        text = share_words.share_text(run_link, at, what_if, refused, self.token_required)
+        # in a window over the page, where the person looks after pressing Share (the panel
+        # may hold the button at its foot, the text below it out of view); and under the
+        # button, to copy again after the window is closed
+        self.ui.share_md.content = text
+        self._close_share()
+        gui = self.client.gui
+        with gui.add_modal(share_words.SHARE_TITLE) as modal:
+            gui.add_markdown(text)
+            close = gui.add_button("Close", hint="the links stay under the Share button")
+        close.on_click(self.bridge.handler(self._close_share))
+        self.share_modal = modal
+
+    def _close_share(self) -> None:
+        if self.share_modal is not None and not self.share_modal.closed:
+            self.share_modal.close()
+        self.share_modal = None
+
+    async def open_link(self, query: str) -> None:
+        """Open what the page's link asks (:mod:`web.links`): a run from a time, or a what-if
+        in the form; one it cannot open is said, naming the field, and changes nothing."""
+        try:
+            link = links.parse(query)
+        except links.LinkRefused as exc:
+            self._say(share_words.link_refused(exc.field, exc.why))
+            return
+        if isinstance(link, links.WhatIf):
+            if link.preset not in self.form.label_to_preset.values():
+                offered = ", ".join(self.form.label_to_preset.values())
+                self._say(share_words.link_refused("preset", f"the dashboard offers {offered}"))
+                return
+            # a link sent to someone is their first visit, in demo mode, which hides the
+            # folders the link fills in: the tab leaves it to show them
+            left_demo = bool(self.ui.demo.value)
+            if left_demo:
+                set_value(self.ui.demo, False)
+                self._set_demo(False)
+            self.form.from_link(link.preset, link.fields)
+            self._load_preset()
+            with self.writes.held():
+                set_value(self.ui.compare, link.compare)
+            self._say(share_words.what_if_opened(link.scenario(), link.compare, left_demo))
+            return
+        if link is None:
+            return
+        try:
+            run = await self.runs.get(link.run_id)
+        except NotFound:
+            self._say(share_words.link_refused("run", f"no run with id {link.run_id!r} on this server"))
+            return
+        if link.t is not None and not run.live and link.t > run.progress.t + 1e-9:
+            why = f"the run ends at {run.progress.t:.2f} s (got {link.t:g})"
+            self._say(share_words.link_refused("t", why))
+            return
+        # shown at t, held there: the moment the link names stays on screen until the
+        # person plays on from it (Play replay)
+        await self._open(link.run_id, at=link.t)
+        if self.replay is None:  # live: watched as it runs, from now
+            return
+        self._say(share_words.run_opened(link.run_id, float(self.tabs.timeline.value), self.replay.t_end))

@@ -8,6 +8,7 @@ Each is a function of values in, text out, tested alone (tests/web/test_view.py)
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 from server.model import RunView
@@ -16,13 +17,14 @@ from sim_core.scenario import Scenario
 
 DEFAULT_PRESET = "demo-sinusoid"  # what a new tab opens with (and demo mode shows)
 
+PRINTED_GAINS = " (printed gains)"  # what a paper preset's label says of its gains
 #: (label in the dropdown, preset name); the demo first
 PRESET_LABELS = {
     "demo-sinusoid": "Demo: sinusoid in a cross current",
     "demo-circle": "Demo: circle",
     "demo-figure-eight": "Demo: figure eight",
-    "paper-case-1": "Paper, Case 1 (printed gains)",
-    "paper-case-2": "Paper, Case 2 (printed gains)",
+    "paper-case-1": f"Paper, Case 1{PRINTED_GAINS}",
+    "paper-case-2": f"Paper, Case 2{PRINTED_GAINS}",
     "paper-case-1-k2000": "Paper, Case 1, K2 = 2000, delta = 0.02",
     "paper-case-2-k2000": "Paper, Case 2, K2 = 2000, delta = 0.02",
 }
@@ -31,7 +33,8 @@ PRESET_LABELS = {
 def scenario_label(scenario: Scenario | dict[str, Any]) -> str:
     """What a run is, truthfully: its preset's label, and when it differs from that preset
     (gains, funnel, duration, ...; the law is said apart), what differs:
-    "Paper, Case 1 (printed gains), modified: K2 = 1200, delta = 0.02"."""
+    "Paper, Case 1, modified: K2 = 1200, delta = 0.02" (a run whose gains differ is not
+    named after the printed gains)."""
     if isinstance(scenario, dict):
         raw = scenario
         try:
@@ -40,7 +43,11 @@ def scenario_label(scenario: Scenario | dict[str, Any]) -> str:
             return str(raw.get("name") or "?")
     label = PRESET_LABELS.get(scenario.name, scenario.name)
     found = changes(scenario, ignore=frozenset({"controller.law"}))
-    return f"{label}, modified: {changes_text(found)}" if found else label
+    if not found:
+        return label
+    if any(path.startswith("controller.gains.") for path, _, _ in found):
+        label = label.removesuffix(PRINTED_GAINS)
+    return f"{label}, modified: {changes_text(found)}"
 
 
 #: the results table: (metric key, label, unit, which is better: "lower" | "higher" | None)
@@ -117,13 +124,41 @@ def metrics_table(by_law: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def gain_text(name: str, value: Any) -> str:
+    """A gain as an event gives it (a number or a vector): ``K2 = 1200``, ``K1 = 0.1, 0.1, 4``."""
+    vals = value if isinstance(value, list | tuple) else [value]
+    return f"{name} = " + ", ".join(f"{x:.4g}" for x in vals)
+
+
+#: ``midrun_changes`` names at most this many gain changes, then says how many more
+MIDRUN_SHOWN = 2
+
+
+def midrun_changes(events: Sequence[dict[str, Any]]) -> str:
+    """The gains changed while a run ran, from its event log: "K2 = 1200 at 12.3 s" (the
+    scenario label says only how the run started), "" when none was."""
+    parts = []
+    for e in events:
+        t = e.get("t")
+        if e.get("type") != "set_gains" or not isinstance(t, int | float):
+            continue
+        parts += [f"{gain_text(k, v)} at {t:.1f} s" for k, v in (e.get("changes") or {}).items()]
+    if not parts:
+        return ""
+    more = len(parts) - MIDRUN_SHOWN
+    return "changed mid-run: " + ", ".join(parts[:MIDRUN_SHOWN]) + (f" and {more} more" if more > 0 else "")
+
+
 def run_label(run: RunView) -> str:
-    """One line for a run in the history list: when (UTC), scenario, law, outcome, id."""
+    """One line for a run in the history list: when (UTC), scenario, law, outcome, the gains
+    changed mid-run, id."""
     when = run.created.strftime("%m-%d %H:%M:%S")
     law = LAW_NAMES.get(run.law, "?")
     t = run.progress.t
     at = f" at {t:.1f} s" if math.isfinite(t) else ""
-    return f"{when} · {scenario_label(run.scenario)} · {law} · {run.status}{at} · {run.id}"
+    changed = midrun_changes([e.model_dump(mode="json") for e in run.events])
+    changed = f" · {changed}" if changed else ""
+    return f"{when} · {scenario_label(run.scenario)} · {law} · {run.status}{at}{changed} · {run.id}"
 
 
 def event_line(event: dict[str, Any]) -> str:
@@ -132,10 +167,7 @@ def event_line(event: dict[str, Any]) -> str:
     t = event.get("t")
     when = f"t = {t:.2f} s" if isinstance(t, int | float) and math.isfinite(t) else "t = ?"
     if kind == "set_gains":
-        parts = []
-        for k, v in (event.get("changes") or {}).items():
-            vals = v if isinstance(v, list | tuple) else [v]
-            parts.append(f"{k} = " + ", ".join(f"{x:.4g}" for x in vals))
+        parts = [gain_text(k, v) for k, v in (event.get("changes") or {}).items()]
         return f"{when}: " + ("; ".join(parts) or "gains unchanged")
     if kind == "speed":
         speed = event.get("speed")

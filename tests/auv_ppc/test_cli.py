@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import importlib.util
 import io
 import json
 import os
@@ -14,6 +15,7 @@ from auv_ppc.cli import _Progress, build_parser, main, preset_title
 from sim_core.presets import list_presets, load_preset, preset_names
 from sim_core.scenario import Scenario
 from tests.cli import auv_ppc
+from tests.server.conftest import ROOT
 
 HEADER = (
     "t,x,y,psi,u,v,r,x_d,y_d,psi_d,psi_alpha,e_x,e_y,e_psi,ebar_x,elow_x,ebar_y,elow_y,"
@@ -22,11 +24,11 @@ HEADER = (
 
 
 @pytest.fixture(scope="module")
-def cli_env(tmp_path_factory):
-    # the CLI processes share one numba cache of their own (see tests/conftest.py)
-    env = dict(os.environ)
-    env["NUMBA_CACHE_DIR"] = str(tmp_path_factory.mktemp("cli-numba-cache"))
-    return env
+def cli_env():
+    # the session's numba cache (tests/conftest.py: private to this test run), which the CLI
+    # processes load instead of compiling it all again (40 s of CI's budget);
+    # tests/sim_core/test_numba_cache.py is the test of a fresh cache
+    return dict(os.environ)
 
 
 @pytest.fixture(scope="module")
@@ -106,12 +108,33 @@ OPTIONS = {
     "run": ["--preset", "--scenario", "--law", "--duration", "--set", "--out", "--progress", "--no-progress"],
     "reproduce": ["--out-dir", "--quick", "--workers", "--scheduler", "--data-dir", "--duration"],
     "robustness": ["--out-dir", "--quick", "--workers", "--scheduler", "--data-dir", "--duration"],
-    "serve": ["--host", "--port", "--data-dir", "--log-level"],
+    "serve": ["--host", "--port", "--data-dir", "--log-level", "--demo-mode"],
+    # their outputs: tests/auv_ppc/test_cli_runs.py
+    "runs": ["list", "show", "delete"],
     "health": ["--host", "--port", "--url", "--timeout"],
+    # its subcommand's options and what it does: tests/server/test_users.py
+    "user": ["add"],
     # its subcommands' options: tests/studies/test_cli_study.py
-    "study": ["run", "show", "sample"],
+    "study": ["run", "show", "list", "sample"],
     "tune": ["SPEC.json", "--trials", "--out", "--workers", "--progress", "--no-progress"],
     # their refusals and outputs: tests/server/test_share.py
+    "animate": [
+        "RUN_ID",
+        "--run",
+        "--preset",
+        "--scenario",
+        "--set",
+        "--compare",
+        "--out",
+        "--from",
+        "--to",
+        "--fps",
+        "--speed",
+        "--size",
+        "--format",
+        "--data-dir",
+    ],
+    # animate's older name (an alias: the same parser)
     "video": ["RUN_ID", "--out", "--from", "--to", "--fps", "--speed", "--size", "--format", "--data-dir"],
     "replay-html": ["RUN_ID", "--out", "--fps", "--data-dir"],
 }
@@ -128,7 +151,8 @@ def test_top_level_help_lists_every_command_and_examples(capsys):
     assert exit_.value.code == 0
     out = capsys.readouterr().out
     for command in OPTIONS:
-        assert f"auv-ppc {command}" in out, command  # an example of each
+        if command != "video":  # an alias of animate, not shown again
+            assert f"auv-ppc {command}" in out, command  # an example of each
     assert "examples:" in out and "COMMAND --help" in out
 
 
@@ -169,6 +193,33 @@ def test_presets_lists_one_line_per_preset_within_120_columns(cli_env, tmp_path)
         title_text = " ".join(title)
         first_words = " ".join(str(p["description"]).split()[:3])
         assert title_text.startswith(first_words), line
+
+
+def test_every_preset_line_says_what_sets_it_apart_and_no_reference_is_left_unexplained(cli_env, tmp_path):
+    # issue 22 item 16: paper-case-1 and paper-case-1-k2000 were cut to the same text, and
+    # "(NOTES 10)" named a file no user has
+    proc = auv_ppc(["presets"], cli_env, tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    titles = {line.split(None, 4)[4]: line.split()[0] for line in proc.stdout.splitlines()}
+    assert len(titles) == len(list_presets()), "two presets share a title"
+    for p in list_presets():
+        assert "NOTES" not in str(p["description"]), p["name"]  # docs/paper-notes.md is named instead
+
+
+def test_the_paper_presets_are_what_their_script_writes(tmp_path, monkeypatch):
+    """sim_core/presets/paper-*.json are generated: an edit by hand would be lost at the
+    next regeneration, so the files must equal the script's output."""
+    script = ROOT / "scripts" / "make_paper_presets.py"
+    spec = importlib.util.spec_from_file_location("make_paper_presets", script)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    monkeypatch.setattr(mod, "OUT", tmp_path)
+    mod.main()
+    written = sorted(tmp_path.glob("*.json"))
+    assert len(written) == 8
+    for f in written:
+        assert f.read_text() == (ROOT / "sim_core" / "presets" / f.name).read_text(), f.name
 
 
 def test_preset_title_is_the_first_sentence_cut_at_a_word():

@@ -37,17 +37,23 @@ def server(tmp_path_factory):
         s.stop()
 
 
-@pytest.fixture(scope="module")
-def browser_context():
+def playwright_api():
+    """playwright's sync API, with Debian's chromium there: under CI (which installs both,
+    .ci/run) a missing one fails as a broken install step; elsewhere the test is skipped."""
     if os.environ.get("CI"):
-        # CI installs both (.ci/run): a missing one is a broken install step, not a skip
         from playwright import sync_api
 
         assert Path(CHROMIUM).exists(), f"{CHROMIUM} missing: .ci/run should have installed it"
-    else:
-        sync_api = pytest.importorskip("playwright.sync_api")
-        if not Path(CHROMIUM).exists():
-            pytest.skip(f"{CHROMIUM} not installed (apt-get install chromium)")
+        return sync_api
+    sync_api = pytest.importorskip("playwright.sync_api")
+    if not Path(CHROMIUM).exists():
+        pytest.skip(f"{CHROMIUM} not installed (apt-get install chromium)")
+    return sync_api
+
+
+@pytest.fixture(scope="module")
+def browser_context():
+    sync_api = playwright_api()
     with sync_api.sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
         ctx = p.chromium.launch_persistent_context(
             profile,
@@ -96,7 +102,7 @@ def choose(page, label: str, option: str) -> None:
     await_sent(page, since, option, label)
 
 
-def text_input(page, label: str):
+def text_input(page, label: str | re.Pattern[str]):
     """viser 1.1's text input is not tied to its label (the label's ``for`` names another
     id), so it is found as the input in the label's row."""
     row = page.locator(".mantine-Flex-root", has=page.locator("label", has_text=label)).last
@@ -151,9 +157,13 @@ def magenta_pixels(page) -> int:
 
 def plot_legend(page, index: int = 0) -> dict[str, str]:
     """Hover the middle of a uPlot panel; its legend then shows each series' value there."""
+    return legend_of(page.locator(".uplot").nth(index))
+
+
+def legend_of(plot) -> dict[str, str]:
+    """``plot_legend`` of a panel's locator: label to value, {} if it was redrawn meanwhile."""
     from playwright.sync_api import Error
 
-    plot = page.locator(".uplot").nth(index)
     try:
         plot.scroll_into_view_if_needed(timeout=5_000)
         plot.locator(".u-over").hover(timeout=5_000)
@@ -180,6 +190,7 @@ def as_float(text: str) -> float | None:
 
 
 def test_page_loads_with_controls_and_the_scene_draws(page):
+    assert page.title() == "auv-ppc: an underwater vehicle held in its funnels"  # was "Viser"
     assert page.get_by_text("Pick a scenario and press Run.").is_visible()
     assert page.get_by_label("Scenario", exact=True).input_value() == "Demo: sinusoid in a cross current"
     for label in ("Pause", "Stop", "Reset"):
@@ -337,7 +348,7 @@ def test_two_tabs_run_independently(browser_context, server):
         wait_for(lambda: sim_time(b) > 1.0, 60, 0.2, "tab B's run to advance")
         live = {r["scenario"]["name"]: r for r in runs(server, 2)}
         assert set(live) == {"demo-circle", "demo-sinusoid"}
-        assert all(r["status"] == "running" for r in live.values())
+        assert all(r["status"] == "running" for r in live.values()), {n: r["status"] for n, r in live.items()}
         shot(a, "web-two-tabs-a.png")
         shot(b, "web-two-tabs-b.png")
         # stopping A leaves B running and advancing
@@ -451,7 +462,10 @@ def test_watching_a_live_run_by_id(page, server):
 
 
 def test_pause_holds_the_simulated_time_and_resume_and_reset_work(page, server):
-    # 5x: the run must still be live when Reset is pressed (at 10x it ends after 25 s)
+    # 5x: the run must still be live when Reset is pressed (at 10x it ends after 25 s);
+    # modified, so that the status line's name of the run can be checked after Resume
+    open_folder(page, "Scenario details")
+    enter(page, page.get_by_label("Duration (s)"), "200")
     choose(page, "Speed", "5x")
     press(page, page.get_by_role("button", name="Run").first, "Run")
     wait_for(lambda: sim_time(page) > 2.0, 60, 0.2, "the simulated time to advance")
@@ -473,8 +487,13 @@ def test_pause_holds_the_simulated_time_and_resume_and_reset_work(page, server):
         "the progress to settle",
     )
     assert sim_time(page) == held  # nothing moves while paused
+    page.get_by_text("Paused Demo: sinusoid in a cross current, modified: duration = 200.").wait_for()
     page.get_by_role("button", name="Resume").first.click()
     wait_for(lambda: sim_time(page) > held, 30, 0.2, "the simulated time to advance again")
+    # the status line names the run again, and holds no time that would stand still in it
+    # (it said "running at t = 4.40 s" while the time went on, issue 22 item 3)
+    page.get_by_text("Running Demo: sinusoid in a cross current, modified: duration = 200.").wait_for()
+    assert page.get_by_text("is running at t =").count() == 0
     page.get_by_role("button", name="Reset").first.click()
     wait_for(lambda: sim_time(page) == 0.0, 30, 0.2, "the reset to clear the time")
     wait_for(
@@ -605,6 +624,11 @@ def test_a_demo_run_moves_at_once_and_plays_its_transient_slowly(browser_context
         assert page.get_by_label("Speed").input_value() == "10x"
         assert page.get_by_label("Compare with the standard controller").count() == 1
         page.get_by_role("button", name="Stop").first.click()
+        # the box goes back to the demo's slow start for the next run: the line under it
+        # says so, in the past tense for the run that played (issue 22 item 4)
+        page.get_by_text("the next run starts at 2x").wait_for()
+        assert page.get_by_label("Speed").input_value() == "2x"
+        assert page.get_by_text("Speed: playing at").count() == 0
     finally:
         page.close()
 
@@ -668,7 +692,7 @@ def test_an_out_of_range_entry_shows_its_error_and_changes_nothing(page, server)
     wait_for(lambda: float(decay.input_value()) == 0.1, 10, 0.1, "the decay rate to stay 0.1")
     # a gain's own box holds the gain (not its log10); a negative gain is refused there too
     open_folder(page, "Gains")
-    k2 = page.get_by_label("K2 =", exact=True)
+    k2 = text_input(page, re.compile(r"^K2 =$"))
     assert float(k2.input_value()) == 50.0
     enter(page, k2, "-5")
     page.get_by_text("K2 = -5 not accepted: controller.gains.K2: must be more than 0").first.wait_for()
@@ -687,10 +711,15 @@ def test_an_out_of_range_entry_shows_its_error_and_changes_nothing(page, server)
     page.get_by_text("Stopped at t =").wait_for()
 
 
-def test_a_typed_gain_reaches_the_sliders_label_and_the_run(page, server):
+def test_a_gain_typed_in_scientific_notation_is_read_as_written(page, server):
+    # issue 22 item 1: "1e12" became 112 without a word, and the next run used K2 = 112;
+    # a gain typed reaches the slider's label and the run
     open_folder(page, "Gains")
-    k2 = page.get_by_label("K2 =", exact=True)
-    enter(page, k2, "1200")
+    k2 = text_input(page, re.compile(r"^K2 =$"))
+    enter(page, k2, "1e12")
+    page.get_by_text("K2 = 1e12 not accepted").first.wait_for()  # K2 is at most 1e6
+    assert k2.input_value() == "50"
+    enter(page, k2, "1.2e3")
     page.get_by_text("K2 = 1200", exact=True).wait_for()  # the slider's label follows
     press(page, page.get_by_role("button", name="Run").first, "Run")
     wait_for(

@@ -28,7 +28,7 @@ async def _until(pred, timeout: float, what: str) -> None:
         await asyncio.sleep(0.02)
 
 
-def _with_tab(tmp_path, body, demo: bool = False, **settings) -> None:
+def _with_tab(tmp_path, body, demo: bool = False, client_key: str | None = None, **settings) -> None:
     async def main() -> None:
         service = RunService(test_settings(tmp_path, **{"workers": 1, "warmup": False, **settings}))
         await service.start()
@@ -36,7 +36,9 @@ def _with_tab(tmp_path, body, demo: bool = False, **settings) -> None:
             server = await asyncio.to_thread(viser.ViserServer, host="127.0.0.1", port=0, verbose=False)
         try:
             await _until(lambda: service.health().workers.ready == 1, 120, "the worker")
-            session = Session(service, asyncio.get_running_loop(), BenchClient(server), demo=demo)
+            session = Session(
+                service, asyncio.get_running_loop(), BenchClient(server), demo=demo, client_key=client_key
+            )
             try:
                 await body(service, session)
             finally:
@@ -48,6 +50,24 @@ def _with_tab(tmp_path, body, demo: bool = False, **settings) -> None:
             await service.stop()
 
     asyncio.run(main())
+
+
+def test_a_users_tab_says_who_they_are_and_starts_runs_as_them(tmp_path):
+    # issue 25 item 3: the page shows who you are (a user of serve --users, server.users)
+    async def body(service: RunService, session: Session) -> None:
+        assert session.signed_in.visible and session.signed_in.content == "Signed in as **alice\\_1**"
+        sc = with_overrides(load_preset("demo-circle"), {"duration": 30.0})
+        runs = await session.play_scenario(sc, "mine")
+        assert service.lifecycle.runs[runs[0].id].client == "user:alice_1"
+
+    _with_tab(tmp_path, body, client_key="user:alice_1")
+
+
+def test_a_tab_of_no_user_says_nothing_of_who_it_is(tmp_path):
+    async def body(service: RunService, session: Session) -> None:
+        assert not session.signed_in.visible and session.signed_in.content == ""
+
+    _with_tab(tmp_path, body, client_key="addr:127.0.0.1")
 
 
 def test_play_scenario_starts_the_scenario_as_the_tabs_own_live_run_under_its_label(tmp_path):
@@ -64,6 +84,76 @@ def test_play_scenario_starts_the_scenario_as_the_tabs_own_live_run_under_its_la
         await session._stop()
         await _until(lambda: session.live.all_final, 30, "the run to stop")
         assert (await service.get(runs[0].id)).status == "cancelled"
+
+    _with_tab(tmp_path, body)
+
+
+def test_a_played_scenario_shows_its_own_gains_in_the_gains_folder(tmp_path):
+    # issue 22 item 2: "Run with these gains" (K2 = 116.9) left the K2 box at 50, and its
+    # slider would have steered the run from there
+    async def body(service: RunService, session: Session) -> None:
+        sc = with_overrides(load_preset("demo-circle"), {"duration": 30.0, "controller.gains.K2": 116.9})
+        await session.play_scenario(sc, "Tune 2, best trial")
+        labels = [b.label for b in session.gains.boxes]
+        k2 = session.gains.boxes[labels.index("K2 =")]
+        assert k2.value == "116.9"
+        assert session.form.gains.read()["K2"] == 116.9
+
+    _with_tab(tmp_path, body)
+
+
+def test_a_gain_box_reads_scientific_notation_as_written_and_names_what_it_refuses(tmp_path):
+    # issue 22 item 1: "1e12" in the K2 box became 112 without a word
+    async def body(service: RunService, session: Session) -> None:
+        labels = [b.label for b in session.gains.boxes]
+        k2 = session.gains.boxes[labels.index("K2 =")]
+        k2.value = "1e12"  # as the browser sends it: through the box's callback
+        session._entries.flush()
+        assert k2.value == "50" and session.form.gains.read()["K2"] == 50.0
+        assert "K2 = 1e12 not accepted" in session.gains.note.content
+        k2.value = "twelve"
+        session._entries.flush()
+        assert k2.value == "50"
+        assert "K2 = twelve not accepted:** 'twelve' is not a number" in session.gains.note.content
+        k2.value = "1.2e3"
+        session._entries.flush()
+        assert session.form.gains.read()["K2"] == 1200.0
+        assert session.gains.note.content == ""
+
+    _with_tab(tmp_path, body)
+
+
+def test_history_filters_its_runs_and_deletes_the_tabs_own_ended_run_only(tmp_path):
+    # issue 22 item 12: History had no Delete, and no filter
+    async def body(service: RunService, session: Session) -> None:
+        tabs = session.tabs
+        short = with_overrides(load_preset("demo-circle"), {"duration": 3.0})
+        mine = await session.play_scenario(short, "mine")
+        await _until(lambda: session.live.all_final, 120, "the tab's run to end")
+        other = await service.create(
+            with_overrides(load_preset("paper-case-1"), {"duration": 3.0}), RunOptions(speed="max")
+        )
+        while (await service.get(other.id)).status.live:
+            await asyncio.sleep(0.05)
+        tabs.history_filter.value = "circle"  # its callback refreshes the list
+        await session.history.refresh()
+        assert [r.id for r in session.history._listed.values()] == [mine[0].id]
+        assert "1 of the newest 2 match the filter" in tabs.history_md.content
+        tabs.history_filter.value = "Case 1  FINISHED"  # every word, in any case
+        await session.history.refresh()
+        assert [r.id for r in session.history._listed.values()] == [other.id]
+        # another client's run: refused in words, kept
+        tabs.run_id_in.value = other.id
+        await session.history.delete()
+        assert "was not started in this tab" in tabs.history_md.content
+        assert (await service.get(other.id)).id == other.id
+        # the tab's own: deleted, and gone from the list
+        tabs.history_filter.value = ""
+        tabs.run_id_in.value = mine[0].id
+        await session.history.delete()
+        assert tabs.history_md.content.startswith(f"Deleted run `{mine[0].id}`.")
+        assert (await service.list_runs(0, 10)).count == 1
+        assert mine[0].id not in [r.id for r in session.history._listed.values()]
 
     _with_tab(tmp_path, body)
 
@@ -118,9 +208,12 @@ def test_a_demo_divergence_puts_try_the_fix_under_the_plain_sentence_and_shorten
         assert ui.caption.content == panels.PLAIN_CAPTION
         session._set_demo(True)
         assert ui.caption.content == panels.DEMO_CAPTION_PLAYED
-        # pressing the button sets the gains and takes its explanation away with it
+        # pressing the button sets the gains and takes its explanation away with it, and the
+        # scene's sentence of the lost run (issue 22 item 6: it stayed)
+        assert session.scene.divergence_marked
         session._apply_fix()
         assert not ui.fix_btn.visible and ui.fix_md.content == ""
+        assert not session.scene.divergence_marked
         assert ui.status_md.content.startswith("Gains set: K2 = 1200, delta = 0.02.")
 
     _with_tab(tmp_path, body, demo=True)

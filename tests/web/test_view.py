@@ -168,6 +168,10 @@ def test_demo_mode_is_on_for_the_first_visit_only_unless_asked():
     assert visits.demo_on("1", None)  # the first page load stored 1
     assert not visits.demo_on("2", None)
     assert visits.demo_on("7", "1") and not visits.demo_on("1", "0")  # ?demo= wins
+    # a presenter's server (issue 22 item 8: a rehearsal's visit turned demo mode off)
+    assert visits.demo_on("2", None, "always") and visits.demo_on("9", None, "always")
+    assert not visits.demo_on("9", "0", "always")  # the visitor's own choice still wins
+    assert not visits.demo_on(None, None, "never") and visits.demo_on("5", "1", "never")
 
 
 def test_sway_divergence_suggests_the_smallest_fix_that_holds():
@@ -202,6 +206,47 @@ def test_run_label_names_time_scenario_law_outcome_and_id():
     }
     label = wording.run_label(stored_view(record, []))
     assert label == "01-01 00:00:00 · Paper, Case 1 (printed gains) · paper (32) · diverged at 24.3 s · abc"
+
+
+def test_a_run_whose_gains_changed_mid_run_says_so_in_history_and_results():
+    # issue 22 item 5: a run changed to K2 = 1200 mid-run read as a plain "paper (32) · finished"
+    from web import status
+
+    events = [
+        {"t": 12.34, "type": "pause"},
+        {"t": 12.34, "type": "set_gains", "changes": {"K2": 1200.0}},
+    ]
+    record = {
+        "id": "abc",
+        "created": 0.0,
+        "status": "finished",
+        "t_end": 250.0,
+        "scenario": {"name": "paper-case-1", "controller": {"law": "ppc"}, "duration": 500},
+        "options": {},
+        "group": None,
+        "events": events,
+    }
+    label = wording.run_label(stored_view(record, []))
+    assert label == (
+        "01-01 00:00:00 · Paper, Case 1 (printed gains) · paper (32) · finished at 250.0 s"
+        " · changed mid-run: K2 = 1200 at 12.3 s · abc"
+    )
+    many = events + [{"t": 40.0, "type": "set_gains", "changes": {"K2": 500.0, "K1": [0.1, 0.1, 4.0]}}]
+    assert wording.midrun_changes(many) == (
+        "changed mid-run: K2 = 1200 at 12.3 s, K2 = 500 at 40.0 s and 1 more"
+    )
+    assert wording.midrun_changes([{"t": 1.0, "type": "pause"}]) == ""
+
+    class T:  # what status.results reads of a Track
+        law, run_id, metrics = "ppc", "abc", {}
+        links = type("L", (), {"data_csv": "c", "data_json": "j"})()
+
+    track = T()
+    track.events = events  # type: ignore[attr-defined]
+    table, _ = status.results([track], "Demo: sinusoid in a cross current")  # type: ignore[list-item]
+    assert table.startswith(
+        "**Demo: sinusoid in a cross current**  \npaper (32): changed mid-run: K2 = 1200 at 12.3 s\n\n"
+    )
 
 
 def test_status_sentences_say_what_happened_in_words():
@@ -364,7 +409,11 @@ def test_scenario_label_says_a_run_is_modified_and_how():
     sc = load_preset("paper-case-1")
     assert wording.scenario_label(sc) == "Paper, Case 1 (printed gains)"
     fixed = with_overrides(sc, {"controller.gains.K2": 1200, "controller.gains.delta": 0.02})
-    assert wording.scenario_label(fixed) == "Paper, Case 1 (printed gains), modified: K2 = 1200, delta = 0.02"
+    # issue 22 item 6: no longer named after the printed gains it does not use
+    assert wording.scenario_label(fixed) == "Paper, Case 1, modified: K2 = 1200, delta = 0.02"
+    # a change that is not of the gains keeps the preset's name whole
+    longer = with_overrides(sc, {"duration": 100.0})
+    assert wording.scenario_label(longer) == "Paper, Case 1 (printed gains), modified: duration = 100"
     # the comparison law of a compare pair is the same scenario, said apart
     assert (
         wording.scenario_label(with_overrides(sc, {"controller.law": "com"}))
