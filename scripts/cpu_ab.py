@@ -57,7 +57,9 @@ def timed_run(tree: Path, cache: Path, preset: str, duration: float, repeat: int
     """One run of ``preset`` with ``tree``'s code in a process of its own."""
     proc = subprocess.run(
         [sys.executable, "-c", CHILD, preset, str(duration), str(repeat)],
-        env=version_env(tree, cache),
+        # one BLAS thread: OpenBLAS's idle workers spin for a while after a call, and that
+        # CPU time (about 8 % of a 3 s run in one cachegrind count) varied from run to run
+        env={**version_env(tree, cache), "OPENBLAS_NUM_THREADS": "1"},
         cwd=tree,
         capture_output=True,
         text=True,
