@@ -11,7 +11,8 @@ the BDF history) and every ending advance can report (completed, the model's sto
 step underflow, a non-finite state, the step budget).
 
 The pins were computed on main at 0bbde7b, before the integrator was split into one stepper
-per method; any refactor of ``sim_core/integrators.py`` must keep them. A change meant to
+per method; the row digests again at 097889d, the last commit before the split was merged,
+as the rows had gained the sway_mismatch column (the split's code gives the same table); any refactor of ``sim_core/integrators.py`` must keep them. A change meant to
 alter the numerics regenerates them, and says so in its commit:
 ``python tests/sim_core/test_integrator_pins.py`` prints the ``PINS`` table of the sim_core
 it imports (put another tree first with ``PYTHONPATH=TREE`` to pin that tree's code).
@@ -127,7 +128,7 @@ PINS: dict[str, dict[str, Any]] = {
             "jacobians": 149,
             "method_switches": 11,
         },
-        "rows_sha256": "d7e8335ec7e8b4860ef49a5185064f0770b608ba908fbab90c7b03ef0f608738",
+        "rows_sha256": "1109dd598609167dd30fc65c52e763bd784ec845ab487b6a368bcd4a30b13735",
         "carried_sha256": "e0e3c7abd8b47f57cc593e5a92b885244e4312168ab5d2d6b3d6b8f6f3bcfd43",
     },
     "auto-com": {
@@ -136,7 +137,7 @@ PINS: dict[str, dict[str, Any]] = {
         "t_end": "0x1.0000000000000p+0",
         "rows": 101,
         "stats": {"steps": 450, "rejected": 98, "rhs_evals": 1515, "jacobians": 107, "method_switches": 1},
-        "rows_sha256": "93fcb0fd4e410899046fab9f92817ae8806541051ca32bebb8ed22e6bda75441",
+        "rows_sha256": "84b543232488ce4dcc5f89907e3c81a8c4e62272a4927377f340b8c27393b4f4",
         "carried_sha256": "413e52082cf4ee0ce68bff38b5c9561afb412e52f1b576e03c4690becbb2176e",
     },
     "auto-k2000-chunked": {
@@ -145,7 +146,7 @@ PINS: dict[str, dict[str, Any]] = {
         "t_end": "0x1.8000000000000p+1",
         "rows": 301,
         "stats": {"steps": 1284, "rejected": 238, "rhs_evals": 4277, "jacobians": 146, "method_switches": 9},
-        "rows_sha256": "6f5211e48b1d805ec60eb0c170c39027b1b84f5bf444da3fef53398c44d51389",
+        "rows_sha256": "4776e793779f7800be9a9eca51a321ec917d7d5f0c396ac6a6ddad1628ee836b",
         "carried_sha256": "b48536d82c2b1a7b2eb84f5a8c6c73d78b7208a799392cc46a33f03f84b829ca",
     },
     "auto-k2000-underflow": {
@@ -154,7 +155,7 @@ PINS: dict[str, dict[str, Any]] = {
         "t_end": "0x1.b4d7e55616182p-15",
         "rows": 1,
         "stats": {"steps": 98, "rejected": 20, "rhs_evals": 258, "jacobians": 22, "method_switches": 0},
-        "rows_sha256": "edb7caa9df4784c7be4420b544bf22e543ab9735138da5ed93b53024ba72a7e5",
+        "rows_sha256": "e493710efd6ecafa2d2ee26d941a95a7bf3f5bd58d3915f3d735b8d43c7197bd",
         "carried_sha256": "9893748fea76a22447af2f720b3b96625c6c9a971bf87e892793a7f82db562cd",
     },
     "auto-sinusoid-budget": {
@@ -163,7 +164,7 @@ PINS: dict[str, dict[str, Any]] = {
         "t_end": "0x1.0368748083d2ap+2",
         "rows": 406,
         "stats": {"steps": 300, "rejected": 2, "rhs_evals": 1776, "jacobians": 7, "method_switches": 1},
-        "rows_sha256": "f8d1f3b6cd777bfa9c7c740e6843a73f244505a25f4dd01b8f643a241f8a19a1",
+        "rows_sha256": "27c789d6772d474a76b4c8079cb7e47c665c8c90b58ef773fecd0b820f734738",
         "carried_sha256": "c55333434ba2dc718acac1b0201ea1efb0f322bf631f4659b2fbc679cc9a33f6",
     },
     "auto-sinusoid-chunked": {
@@ -172,7 +173,7 @@ PINS: dict[str, dict[str, Any]] = {
         "t_end": "0x1.4000000000000p+2",
         "rows": 501,
         "stats": {"steps": 356, "rejected": 2, "rhs_evals": 2207, "jacobians": 7, "method_switches": 1},
-        "rows_sha256": "e583ff6f04bc7216b066cedfc64f560b9c06290dc17cb08a1ef30515bda1db6c",
+        "rows_sha256": "ab12d26fb1ac1df2b404104ff6b8bbc4a5c2cc6d2b1596a5bc994ddc67b24526",
         "carried_sha256": "3bf3a2dafb768c9847e516cb0f0b41a780cf47dedc726b60f7d20fd8687354d1",
     },
     "bdf-k2000": {
@@ -181,7 +182,7 @@ PINS: dict[str, dict[str, Any]] = {
         "t_end": "0x1.3333333333333p-2",
         "rows": 31,
         "stats": {"steps": 730, "rejected": 156, "rhs_evals": 1637, "jacobians": 76, "method_switches": 0},
-        "rows_sha256": "10c9c43633963af6ba7464f7db8f6285dacbaea9acf6e8b47bca378ac0eddc0b",
+        "rows_sha256": "d0145b2000fcba11f10f98f6bbae10425e1b73e417501db69d2f4079f525b2ae",
         "carried_sha256": "b6d520241de605d3f7c8dcb2f3403dc40320c94d541cd1f5f044c7280cddf0ed",
     },
     "bdf-k2000-underflow": {
@@ -190,7 +191,7 @@ PINS: dict[str, dict[str, Any]] = {
         "t_end": "0x0.0p+0",
         "rows": 1,
         "stats": {"steps": 0, "rejected": 1, "rhs_evals": 3, "jacobians": 1, "method_switches": 0},
-        "rows_sha256": "edb7caa9df4784c7be4420b544bf22e543ab9735138da5ed93b53024ba72a7e5",
+        "rows_sha256": "e493710efd6ecafa2d2ee26d941a95a7bf3f5bd58d3915f3d735b8d43c7197bd",
         "carried_sha256": "7ac39ba4007890b285f5fec6de6b6cff95b9cc082be6dfa0a78776d628418701",
     },
     "bdf-sinusoid-chunked": {
@@ -199,7 +200,7 @@ PINS: dict[str, dict[str, Any]] = {
         "t_end": "0x1.4000000000000p+2",
         "rows": 501,
         "stats": {"steps": 376, "rejected": 30, "rhs_evals": 1060, "jacobians": 22, "method_switches": 0},
-        "rows_sha256": "7c22affafdd97181b5aba44e225634812d7fe923a4ee40c11466b30a2ce32c96",
+        "rows_sha256": "5cd24951857c55daf01df4df509d4dfd98944fa99ed240db6bc50c1ac9de48fc",
         "carried_sha256": "ca96d3abe58dc00384de3d507e9024d4e3b8ceecf977e39cd1392c471039cde6",
     },
     "dopri-sinusoid": {
@@ -208,7 +209,7 @@ PINS: dict[str, dict[str, Any]] = {
         "t_end": "0x1.4000000000000p+2",
         "rows": 501,
         "stats": {"steps": 276, "rejected": 1, "rhs_evals": 2162, "jacobians": 0, "method_switches": 0},
-        "rows_sha256": "590d80be239a2fed68f331fefdd7df6b90c466ec83795f0c9c83891024590e82",
+        "rows_sha256": "6930251b9ab0577ed1d395c73ea6bd7f773e1f14e2d00499c17f4b08568ee9fd",
         "carried_sha256": "b9db6b779a9b5124a79721118696e234978ac983490505c4a42dea71a48b285c",
     },
     "rk4-k2000-nonfinite": {
@@ -217,7 +218,7 @@ PINS: dict[str, dict[str, Any]] = {
         "t_end": "0x1.be46214c80e64p-15",
         "rows": 1,
         "stats": {"steps": 532, "rejected": 0, "rhs_evals": 2132, "jacobians": 0, "method_switches": 0},
-        "rows_sha256": "edb7caa9df4784c7be4420b544bf22e543ab9735138da5ed93b53024ba72a7e5",
+        "rows_sha256": "e493710efd6ecafa2d2ee26d941a95a7bf3f5bd58d3915f3d735b8d43c7197bd",
         "carried_sha256": "63b4a5640e34670d11fc63ad44c041ac272232770b781ccf6540d96125abaeae",
     },
     "rk4-sinusoid": {
@@ -226,7 +227,7 @@ PINS: dict[str, dict[str, Any]] = {
         "t_end": "0x1.0000000000000p+1",
         "rows": 201,
         "stats": {"steps": 2000, "rejected": 0, "rhs_evals": 8200, "jacobians": 0, "method_switches": 0},
-        "rows_sha256": "8a493b99a0cb3614185250ddf22689692fabe8e4ddad0949fed1d449fd4ea851",
+        "rows_sha256": "2742601af552d5b0ce281e1846f758382b36daa75360420ff083bef74151c31a",
         "carried_sha256": "acab0c5c53d5764628c884f7f277e4ab3ccba5fbc3c4e3802f621a286188dd59",
     },
     "rosenbrock-k2000": {
@@ -235,7 +236,7 @@ PINS: dict[str, dict[str, Any]] = {
         "t_end": "0x1.3333333333333p-2",
         "rows": 31,
         "stats": {"steps": 833, "rejected": 202, "rhs_evals": 2229, "jacobians": 129, "method_switches": 0},
-        "rows_sha256": "76fabbfb0a55b82465b2e9864af620b045cb3e86ecf5b7fb1c920b0067957262",
+        "rows_sha256": "191a5313957697322eb9a9b1ab7b22487950c845e2dea499fbe530a2cc8ad73a",
         "carried_sha256": "786509901556caaba35ded05b5dc545567d37c81fc2f7aab8022946f736840ea",
     },
     "rosenbrock-sinusoid": {
@@ -244,7 +245,7 @@ PINS: dict[str, dict[str, Any]] = {
         "t_end": "0x1.4000000000000p+2",
         "rows": 501,
         "stats": {"steps": 790, "rejected": 345, "rhs_evals": 3137, "jacobians": 367, "method_switches": 0},
-        "rows_sha256": "5300866e3d51ce8892afb0f5e34f9086d6331670d27b28c190fe9364d0ee0de1",
+        "rows_sha256": "1bbf96e566558ea49e0564c49ea2be45b3e2f6248dd34f9d3d95445724a6d035",
         "carried_sha256": "1a6fc2cc2d4f989515f772e2fe7e758e7e300e94cb4e72a71ba8006f8db57053",
     },
 }
