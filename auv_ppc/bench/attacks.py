@@ -65,7 +65,7 @@ class Owner:
     def cancel_all(self) -> None:
         for run_id in set(self.run_tokens) | set(self._ids()):  # each once, with its token if known
             token = self.run_tokens.get(run_id)
-            self.http.delete(f"/api/runs/{run_id}", headers={"X-Run-Token": token} if token else {})
+            self.http.delete(f"/api/runs/{run_id}", headers={**JSON, "X-Run-Token": token} if token else JSON)
 
     def _ids(self) -> list[str]:
         r = self.http.get("/api/runs", params={"limit": 500})

@@ -173,7 +173,10 @@ async def cancel_all(http: httpx.AsyncClient) -> None:
         live = [r["id"] for r in page if r["status"] in ("queued", "running", "paused")]
         if not live:
             return
-        await asyncio.gather(*(http.delete(f"/api/runs/{i}") for i in live))
+        answers = await asyncio.gather(*(http.delete(f"/api/runs/{i}", headers=JSON) for i in live))
+        refused = [r for r in answers if r.status_code not in (200, 204, 404)]
+        if refused:  # the phases would overlap, and the figures mean nothing
+            raise RuntimeError(f"cancel refused: {refused[0].status_code} {refused[0].text[:200]}")
 
 
 def late_line(label: str, watches: list[Watch]) -> str:

@@ -63,7 +63,7 @@ async def _first_frame(base: str, ws_base: str, http: httpx.AsyncClient, preset:
         _client(f"{ws_base}/ws/runs/{run['id']}", {"lat": [], "rows": 0, "msgs": 0, "conflated": 0}, first)
     )
     t1 = await asyncio.wait_for(first, 30)
-    await http.delete(f"/api/runs/{run['id']}", headers={RUN_TOKEN_HEADER: run["control_token"]})
+    await http.delete(f"/api/runs/{run['id']}", headers={**JSON, RUN_TOKEN_HEADER: run["control_token"]})
     await asyncio.wait_for(task, 30)
     return t1 - t0
 
