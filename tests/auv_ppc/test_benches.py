@@ -24,3 +24,43 @@ def test_the_index_prints_its_lines_and_refuses_arguments(capsys):
     assert index.main([]) == 0
     assert capsys.readouterr().out.splitlines() == index.lines()
     assert index.main(["sim"]) == 2
+
+
+def test_the_live_bench_cancels_its_runs_through_the_servers_guard(tmp_path):
+    """The live bench's ``cancel_all`` sent its DELETEs without a content type, which the
+    server's guard refuses (415) since the CSRF check: no run was cancelled, so each phase ran
+    on top of the runs of the one before, and its figures were of a heavier load than they
+    said. Here behind the real guard, the runs it lists are all cancelled."""
+    import asyncio
+
+    import httpx
+    from starlette.applications import Starlette
+    from starlette.requests import Request
+    from starlette.responses import JSONResponse
+    from starlette.routing import Route
+
+    from auv_ppc.bench import live
+    from server.security import Guard
+    from server.settings import Settings
+
+    running = {"r1", "r2", "r3"}
+
+    async def listed(request: Request) -> JSONResponse:
+        return JSONResponse({"data": [{"id": i, "status": "running"} for i in sorted(running)]})
+
+    async def cancelled(request: Request) -> JSONResponse:
+        running.discard(request.path_params["run_id"])
+        return JSONResponse({"status": "cancelled"})
+
+    runs_api = Starlette(
+        routes=[Route("/api/runs", listed), Route("/api/runs/{run_id}", cancelled, methods=["DELETE"])]
+    )
+    guarded = Guard(runs_api, Settings(data_dir=tmp_path, allowed_hosts=["testserver"], dashboard=False))
+
+    async def bench() -> None:
+        transport = httpx.ASGITransport(app=guarded)
+        async with httpx.AsyncClient(transport=transport, base_url="http://testserver") as http:
+            await live.cancel_all(http)
+
+    asyncio.run(bench())
+    assert running == set()
