@@ -51,6 +51,7 @@ from auv_ppc.bench.common import (
     tree_cpu_s,
     tree_rss_mib,
 )
+from server.tokens import RUN_TOKEN_HEADER
 
 DEMOS = ("demo-sinusoid", "demo-circle", "demo-figure-eight")
 ROOM_LIMITS = {
@@ -159,12 +160,19 @@ async def probing(http: httpx.AsyncClient) -> AsyncIterator[HealthProbe]:
         await asyncio.to_thread(probe.thread.join, 35)
 
 
+#: the control token of every run the bench created (run id -> token): cancelling needs it
+CONTROL_TOKENS: dict[str, str] = {}
+
+
 async def post_run(http: httpx.AsyncClient, preset: str, speed: float | str, **over: Any) -> tuple[int, dict]:
     body: dict[str, Any] = {"preset": preset, "speed": speed}
     if over:
         body["overrides"] = over
     r = await http.post("/api/runs", json=body, headers=JSON)
-    return r.status_code, r.json()
+    run = r.json()
+    if r.status_code == 201:
+        CONTROL_TOKENS[run["id"]] = run["control_token"]
+    return r.status_code, run
 
 
 async def cancel_all(http: httpx.AsyncClient) -> None:
@@ -173,7 +181,12 @@ async def cancel_all(http: httpx.AsyncClient) -> None:
         live = [r["id"] for r in page if r["status"] in ("queued", "running", "paused")]
         if not live:
             return
-        answers = await asyncio.gather(*(http.delete(f"/api/runs/{i}", headers=JSON) for i in live))
+        answers = await asyncio.gather(
+            *(
+                http.delete(f"/api/runs/{i}", headers={**JSON, RUN_TOKEN_HEADER: CONTROL_TOKENS.get(i, "")})
+                for i in live
+            )
+        )
         refused = [r for r in answers if r.status_code not in (200, 204, 404)]
         if refused:  # the phases would overlap, and the figures mean nothing
             raise RuntimeError(f"cancel refused: {refused[0].status_code} {refused[0].text[:200]}")

@@ -28,7 +28,8 @@ def test_the_index_prints_its_lines_and_refuses_arguments(capsys):
 
 def test_the_live_bench_cancels_its_runs_through_the_servers_guard(tmp_path):
     """The live bench's ``cancel_all`` sent its DELETEs without a content type, which the
-    server's guard refuses (415) since the CSRF check: no run was cancelled, so each phase ran
+    server's guard refuses (415) since the CSRF check, and without the runs' control tokens
+    (403): no run was cancelled, so each phase ran
     on top of the runs of the one before, and its figures were of a heavier load than they
     said. Here behind the real guard, the runs it lists are all cancelled."""
     import asyncio
@@ -42,14 +43,19 @@ def test_the_live_bench_cancels_its_runs_through_the_servers_guard(tmp_path):
     from auv_ppc.bench import live
     from server.security import Guard
     from server.settings import Settings
+    from server.tokens import RUN_TOKEN_HEADER
 
     running = {"r1", "r2", "r3"}
+    live.CONTROL_TOKENS.update({i: f"token-{i}" for i in running})  # as post_run keeps them
 
     async def listed(request: Request) -> JSONResponse:
         return JSONResponse({"data": [{"id": i, "status": "running"} for i in sorted(running)]})
 
     async def cancelled(request: Request) -> JSONResponse:
-        running.discard(request.path_params["run_id"])
+        run_id = request.path_params["run_id"]
+        if request.headers.get(RUN_TOKEN_HEADER) != f"token-{run_id}":  # as the run API checks
+            return JSONResponse({"detail": "controls need its control_token"}, status_code=403)
+        running.discard(run_id)
         return JSONResponse({"status": "cancelled"})
 
     runs_api = Starlette(
