@@ -27,8 +27,10 @@ Which thread: all of it runs on the event loop (protocol callbacks and timers); 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import resource
+import socket
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -192,6 +194,18 @@ def peer_address(transport: asyncio.BaseTransport) -> str:
     return "unix"
 
 
+def no_delay(transport: asyncio.BaseTransport) -> None:
+    """Send each write at once (TCP_NODELAY). asyncio sets it only on sockets whose protocol
+    number is IPPROTO_TCP, and uvicorn's listening socket says 0, so its connections kept
+    Nagle's algorithm: h11 writes a response's head and body apart, the body waited for the
+    client to acknowledge the head, and a client on a kept-alive connection delays that
+    acknowledgement up to 40 ms. Every request after a connection's first took 40 ms more."""
+    sock = transport.get_extra_info("socket")
+    if sock is not None and sock.family in (socket.AF_INET, socket.AF_INET6):
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+
 class _Slot:
     """A connection's place in the gate, given back once (by whichever protocol, HTTP or the
     websocket it was upgraded to, sees the connection lost)."""
@@ -265,6 +279,7 @@ def guarded_protocols(
                 transport.abort()  # a reset: the descriptor is freed now, nothing is read
                 return
             self.guard_slot = _Slot(gate, address)
+            no_delay(transport)
             super().connection_made(transport)
             self._guard_rearm()
 

@@ -106,3 +106,46 @@ def test_connection_settings_refuse_values_out_of_range(name, value, words):
     with pytest.raises(ValidationError) as info:
         Settings(**{name: value})
     assert name in str(info.value) and words in str(info.value)
+
+
+def test_a_connection_sends_each_write_at_once():
+    """uvicorn's listening socket gives its connections protocol number 0, on which asyncio
+    does not set TCP_NODELAY: Nagle's algorithm held each response's body until the client
+    acknowledged its head, which a client on a kept-alive connection delays up to 40 ms,
+    so every request after a connection's first took 40 ms more (httpx: 43 ms a health
+    check, curl on fresh connections 2-3 ms). The guarded protocol turns Nagle off."""
+    import asyncio
+    import socket
+
+    import uvicorn
+    from uvicorn.server import ServerState
+
+    async def app(scope, receive, send) -> None:  # never called: no request is sent
+        raise AssertionError("no request was sent")
+
+    limits = listener.Limits(
+        max_connections=10, max_connections_per_address=10, header_read_timeout_s=5, body_read_timeout_s=5
+    )
+    http, _ = listener.guarded_protocols(limits, None)
+    config = uvicorn.Config(app, http=http, ws="none", lifespan="off", log_level="warning")
+    config.load()
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)  # as uvicorn binds: proto 0
+    server.bind(("127.0.0.1", 0))
+    server.listen()
+    client = socket.create_connection(server.getsockname())
+    conn, _ = server.accept()
+
+    async def made() -> int:
+        loop = asyncio.get_running_loop()
+        protocol = http(config=config, server_state=ServerState(), app_state={}, _loop=loop)
+        transport, _ = await loop.connect_accepted_socket(lambda: protocol, conn)
+        try:
+            return conn.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY)
+        finally:
+            transport.close()
+
+    try:
+        assert asyncio.run(made()) != 0
+    finally:
+        client.close()
+        server.close()
