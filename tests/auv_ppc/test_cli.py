@@ -322,3 +322,30 @@ def test_progress_disabled_writes_nothing():
     bar.update(5.0)
     bar.close(10.0, "finished")
     assert term.getvalue() == ""
+
+
+def test_serve_freezes_its_heap_once_the_workers_are_ready(monkeypatch, capsys):
+    """A full collection of the started server scanned its 237,000 objects (imports, app,
+    services, dashboard) every time, 64-340 ms of a blocked event loop each (measured in a
+    serve process under load). Once the workers are ready they are moved to the collector's
+    permanent generation, so a full collection scans only what came after."""
+    import gc
+    from types import SimpleNamespace
+
+    from auv_ppc import cli
+
+    class Held:  # an object of the started server's heap
+        pass
+
+    made = Held()
+    assert gc.is_tracked(made)
+    health = SimpleNamespace(workers=SimpleNamespace(ready=2, size=2, ready_after_s=1.0))
+    before = gc.get_freeze_count()
+    try:
+        cli._announce_ready(health)  # type: ignore[arg-type]
+        assert "workers ready (2 of 2) after 1.0 s" in capsys.readouterr().err
+        assert gc.get_freeze_count() > before
+        assert not any(o is made for o in gc.get_objects())  # frozen: outside every generation
+    finally:
+        gc.unfreeze()
+    assert any(o is made for o in gc.get_objects())
