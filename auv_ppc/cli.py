@@ -8,7 +8,6 @@ composes the service and the dashboard (:mod:`auv_ppc.app`).
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import logging
 import math
@@ -689,18 +688,9 @@ def _announce_ready(health: HealthView) -> None:
     w = health.workers
     after = "" if w.ready_after_s is None else f" after {w.ready_after_s:.1f} s"
     _say(f"workers ready ({w.ready} of {w.size}){after}")
-    freeze_started_heap()
+    from server.heap import freeze_heap
 
-
-def freeze_started_heap() -> int:
-    """Put every object the started server holds (its imports, app, services, dashboard) in
-    the cyclic collector's permanent generation (``gc.freeze``), and return how many there
-    are. They live as long as the server, yet each full collection scanned them all again,
-    holding the event loop: 50 ms at 50,000 objects, 120-420 ms at 100,000-210,000 (measured
-    in a serve process under load), which health checks and frames waited through."""
-    gc.collect()
-    gc.freeze()
-    return gc.get_freeze_count()
+    freeze_heap()  # what the started server holds lives as long as it: see server.heap
 
 
 def cmd_serve(args: argparse.Namespace) -> int:

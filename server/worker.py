@@ -44,6 +44,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import ValidationError
 
+from server.heap import freeze_heap
 from server.messages import (
     Applied,
     Chunk,
@@ -103,6 +104,7 @@ def main(conn: Connection, warmup: bool = True, nice: int = 0) -> None:
     inherited = compiled_in_memory()
     if warmup:
         warm_up()
+    freeze_heap()  # its imports and compiled code live as long as it (server.heap)
     try:
         conn.send(Ready(os.getpid(), time.perf_counter() - t0, inherited))
         Host(conn).serve()

@@ -325,7 +325,7 @@ def test_progress_disabled_writes_nothing():
 
 
 def test_serve_freezes_its_heap_once_the_workers_are_ready(monkeypatch, capsys):
-    """A full collection of the started server scanned its 237,000 objects (imports, app,
+    """A full collection of the started server (server.heap) scanned its 237,000 objects (imports, app,
     services, dashboard) every time, 64-340 ms of a blocked event loop each (measured in a
     serve process under load). Once the workers are ready they are moved to the collector's
     permanent generation, so a full collection scans only what came after."""
