@@ -8,6 +8,7 @@ composes the service and the dashboard (:mod:`auv_ppc.app`).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import math
@@ -53,6 +54,7 @@ examples:
   auv-ppc study run spec.json --out results.csv  # a sweep or Monte Carlo study (README "Studies")
   auv-ppc study show ID                          # its summary: fraction held, KPI quantiles
   auv-ppc study list                             # the stored studies (study show: the newest)
+  auv-ppc study delete ID                        # an ended study and its samples
   auv-ppc tune tune.json --out best.json         # gains: best objective, funnels held, inputs limited
   auv-ppc reproduce --quick --out-dir /tmp/repro # the report's pipeline on 50 s runs
   auv-ppc robustness --quick --out-dir /tmp/rob  # the robustness report's pipeline, small
@@ -508,6 +510,43 @@ def cmd_study_list(args: argparse.Namespace) -> int:
             print(f"{info['id']}  {info['created'][:19]}  {info['status']}  {stored}  {what}")
     _say(f"{len(infos)} study(ies) in {db}, the newest first")
     return 0
+
+
+def cmd_study_delete(args: argparse.Namespace) -> int:
+    from studies.store import StudyStore
+
+    db = study_db_path(args)
+    if not db.exists():
+        return _fail(f"study delete: no study database at {db}")
+    failed = 0
+    with StudyStore(db) as store:
+        known = set(store.ids())
+        for study_id in args.ids:
+            if study_id not in known:
+                _say(f"study delete: no study with id {study_id!r}")
+                failed += 1
+                continue
+            status = store.info(study_id)["status"]
+            if status == "running":
+                _say(
+                    f"study delete: study {study_id} is running: cancel it first (a server that is "
+                    "not running marks it interrupted at its next start)"
+                )
+                failed += 1
+                continue
+            store.delete(study_id)
+            _forget_served_study(db, study_id)
+            _say(f"deleted study {study_id} ({status}) and its samples")
+    return 1 if failed else 0
+
+
+def _forget_served_study(db: Path, study_id: str) -> None:
+    """A server's record of the study (its control token's hash, its client), if a server
+    ran it: the same file holds the server's tables once one has used it."""
+    from server.studies.store import ServerStore
+
+    with contextlib.suppress(sqlite3.OperationalError):  # no server table: none ran here
+        ServerStore(db).forget_study(study_id)
 
 
 def run_command(study: Any, values: dict[str, Any]) -> str | None:
@@ -1242,7 +1281,7 @@ def _add_study(add: AddParser) -> None:
         dest="study_command",
         required=True,
         metavar="STUDY_COMMAND",
-        help="run, show, list or sample (required)",
+        help="run, show, list, delete or sample (required)",
     )
     data_dir_help = _study_db_help()
 
@@ -1309,6 +1348,21 @@ def _add_study(add: AddParser) -> None:
     )
     q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
     q.set_defaults(func=cmd_study_list)
+
+    q = study.add_parser(
+        "delete",
+        formatter_class=_Help,
+        help="delete ended studies and their samples",
+        description=(
+            "Delete ended studies (finished, interrupted, cancelled or failed) with their samples, "
+            "and a server's record of them. A running study or an unknown id is named and left; "
+            "the exit code is then 1. A server's REST API does the same (DELETE /api/studies/ID, "
+            "for the study's owner or the admin)."
+        ),
+    )
+    q.add_argument("ids", nargs="+", metavar="ID", help="the ids of the studies to delete (required)")
+    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    q.set_defaults(func=cmd_study_delete)
 
     q = study.add_parser(
         "sample",

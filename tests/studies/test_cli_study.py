@@ -148,11 +148,42 @@ def test_unknown_study_ids_are_refused(env, tmp_path, ran):
         assert proc.returncode == 2 and "no study with id '0123456789ab'" in proc.stderr
 
 
+def test_study_delete_removes_ended_studies_and_their_server_record_and_leaves_a_running_one(env, tmp_path):
+    """Issue 25 item 6: a study could be deleted over REST only."""
+    from server.studies.store import ServerStore
+    from studies.spec import Study
+    from studies.store import StudyStore
+
+    db = tmp_path / "studies.sqlite3"
+    ended, running = (Study.model_validate({**SPEC, "seed": seed}) for seed in (11, 12))
+    with StudyStore(db) as store:
+        for study in (ended, running):
+            store.create(study, "code")
+            store.add(study.id, 0, {"disturbance.speed": 0.0}, {"held": True})
+        store.set_status(ended.id, "finished")
+    server = ServerStore(db)
+    server.open()  # a server ran the ended one: its control token's hash is kept beside it
+    server.save_control(ended.id, "digest", "client", None)
+    proc = auv_ppc(
+        ["study", "delete", ended.id, running.id, "0123456789ab", "--data-dir", str(tmp_path)], env, tmp_path
+    )
+    assert proc.returncode == 1, proc.stderr
+    assert f"deleted study {ended.id} (finished)" in proc.stderr
+    assert f"study {running.id} is running: cancel it first" in proc.stderr
+    assert "no study with id '0123456789ab'" in proc.stderr
+    with StudyStore(db) as store:
+        assert store.ids() == [running.id] and store.count(running.id) == 1
+        assert store.done(ended.id) == set()
+    assert server.study(ended.id) is None
+    listed = auv_ppc(["study", "list", "--data-dir", str(tmp_path)], env, tmp_path)
+    assert listed.stdout.split()[0] == running.id, listed.stdout
+
+
 def test_every_study_option_has_help_with_its_default():
     ap = build_parser()
     sub = next(a for a in ap._actions if a.dest == "command").choices["study"]
     cmds = next(a for a in sub._actions if a.dest == "study_command").choices
-    assert set(cmds) == {"run", "show", "list", "sample"}
+    assert set(cmds) == {"run", "show", "list", "delete", "sample"}
     for name, p in cmds.items():
         assert p.description, name
         for action in p._actions:
