@@ -411,13 +411,25 @@ class Settings(BaseSettings):
     )
     max_tune_trials: int = Field(200, ge=1, le=10_000, description="trials one tune may ask; beyond, a 422")
     max_concurrent_studies: int = Field(
-        1,
+        4,
         ge=1,
         le=64,
-        description="studies and tunes running at once (server-wide); beyond, a 429 with Retry-After",
+        description=(
+            "studies and tunes running at once (server-wide); beyond, a 429 with Retry-After. "
+            "Running studies share the study_workers' turns, client by client (server.studies.fair)"
+        ),
     )
     max_studies_per_client: int = Field(
         1, ge=1, le=64, description="studies and tunes one client may have running; beyond, a 429"
+    )
+    study_cpu_budget_s: float = Field(
+        14_400.0,
+        gt=0,
+        le=365 * 86_400,
+        description=(
+            "seconds of study-worker time one client's studies may use in any 24 h; beyond, its "
+            "running study ends interrupted (resumable) and a new one is a 429 with Retry-After"
+        ),
     )
 
     # --- dashboard --------------------------------------------------------------------

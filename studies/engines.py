@@ -40,7 +40,7 @@ import signal
 import threading
 import time
 from collections import deque
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, CancelledError, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -148,6 +148,22 @@ class EngineStopped(RuntimeError):
     """The engine was terminated: it runs nothing more."""
 
 
+class Gate(Protocol):
+    """Turns on workers shared with other engines (a server's studies, client by client): a
+    :class:`LocalEngine` given one submits a batch only once :meth:`acquire` has given it a
+    turn, and gives the turn back (:meth:`release`) when the batch is done.
+
+    ``acquire(wait, stopped)``: True once a worker is this engine's for one batch; with
+    ``wait`` false, False at once if none is; it raises :class:`EngineStopped` once
+    ``stopped()`` is true, and may raise its own error to end the map (a spent budget).
+    ``release(held_s)``: the batch held the turn ``held_s`` wall seconds (its worker's time).
+    """
+
+    def acquire(self, wait: bool, stopped: Callable[[], bool]) -> bool: ...
+
+    def release(self, held_s: float) -> None: ...
+
+
 def _init_worker(report: multiprocessing.connection.Connection | None = None) -> None:
     # Ctrl-C is the parent's to handle (it stops the study); the worker says who it is, so
     # the engine can stop it and wait for it (LocalEngine.terminate, reap); the compiled
@@ -229,9 +245,12 @@ class LocalEngine:
     MAX_BREAKS = 3  # pool breaks a sample may be in flight at before the study fails
     IN_FLIGHT = 2  # tasks submitted per worker ahead of the results (one runs, one waits)
 
-    def __init__(self, workers: int | None = None, max_batch: int = MAX_BATCH) -> None:
+    def __init__(
+        self, workers: int | None = None, max_batch: int = MAX_BATCH, gate: Gate | None = None
+    ) -> None:
         self.workers = max(1, workers or cpu_count())
         self.max_batch = max(1, max_batch)
+        self.gate = gate  # turns on workers shared with other engines (Gate), else none asked
         self.restarts = 0  # pools replaced after a worker died (over this engine's life)
         self._kept: ProcessPoolExecutor | None = None
         self._pools: list[_Pool] = []  # every pool whose workers may still be running
@@ -311,6 +330,15 @@ class LocalEngine:
                     self._pools.remove(pool)
                     pool.close()
 
+    def _is_stopped(self) -> bool:
+        return self._stopped
+
+    @staticmethod
+    def _releaser(gate: Gate) -> Callable[[Future[list[SampleResult]]], None]:
+        """A done callback that gives the batch's turn back, once, however it ended."""
+        start = time.monotonic()
+        return lambda _fut: gate.release(time.monotonic() - start)
+
     def map(self, spec_json: str, indices: Iterable[int]) -> Iterator[SampleResult]:
         pending = deque(indices)
         breaks: dict[int, int] = {}
@@ -319,15 +347,23 @@ class LocalEngine:
         try:
             while pending or inflight:
                 while pending and len(inflight) < self.IN_FLIGHT * self.workers:
+                    # with a gate, a batch goes only in its turn (waited for when none runs)
+                    if self.gate is not None and not self.gate.acquire(not inflight, self._is_stopped):
+                        break
                     n = batch_size(len(pending), self.workers, self.max_batch)
                     batch = [pending.popleft() for _ in range(n)]
                     try:
-                        inflight[pool.submit(run_samples, spec_json, batch)] = batch
+                        fut = pool.submit(run_samples, spec_json, batch)
                     except RuntimeError:  # shut down by terminate() (or broken: handled below)
+                        if self.gate is not None:
+                            self.gate.release(0.0)
                         pending.extendleft(reversed(batch))
                         if self._stopped:
                             raise EngineStopped("the engine was terminated") from None
                         raise
+                    if self.gate is not None:
+                        fut.add_done_callback(self._releaser(self.gate))
+                    inflight[fut] = batch
                 finished, _ = wait(inflight, return_when=FIRST_COMPLETED)
                 lost: list[int] = []
                 for fut in finished:
@@ -480,15 +516,18 @@ class DaskEngine:
                 fut.cancel()
 
 
-def engine_for(workers: int | None = None, scheduler: str | None = None) -> OwnedEngine:
+def engine_for(
+    workers: int | None = None, scheduler: str | None = None, gate: Gate | None = None
+) -> OwnedEngine:
     """The engine of a command: a :class:`DaskEngine` on the cluster of ``scheduler``
     (``tcp://HOST:PORT``) when one is named, else a :class:`LocalEngine` of ``workers``
     processes (``None`` or 0: one per CPU; a count below 1 is 1, as LocalEngine has it).
 
     ``workers`` does not apply to a cluster, whose size is its own. Connecting to the cluster
     raises OSError when no scheduler answers in time, RuntimeError when its workers run
-    another version of the simulation (:class:`DaskEngine`).
+    another version of the simulation (:class:`DaskEngine`). ``gate`` (a :class:`Gate`)
+    shares the local workers' turns with other engines; a cluster shares its own.
     """
     if scheduler:
         return DaskEngine(scheduler)
-    return LocalEngine(workers)
+    return LocalEngine(workers, gate=gate)

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from server.studies.fair import BudgetSpent, FairShare
 from server.studies.store import ServerStore
 from server.studies.streams import STREAM_KPIS, JobSubscription, SampleStored, StreamMessage, TrialDone
 from server.studies.views import JobKind, JobStatus, TrialView, best_trial, finite
@@ -105,6 +106,7 @@ class JobContext:
     store: ServerStore  # the server's tables, in the same file
     workers: int  # a study's local workers, a tune's pool
     scheduler: str | None  # a Dask scheduler's address: studies run there
+    share: FairShare  # the study workers' turns, client by client (a local engine's)
     #: hand ``fn(*args)`` to the event loop (a no-op once the loop has closed)
     post: Callable[..., None]
     #: on the event loop, once the thread has ended (its final status is stored)
@@ -126,7 +128,7 @@ def run_study_job(job: Job, study: Study, ctx: JobContext) -> None:
     try:
         store = StudyStore(ctx.study_path)
         job.check()
-        engine = engine_for(ctx.workers, ctx.scheduler)
+        engine = engine_for(ctx.workers, ctx.scheduler, gate=ctx.share.gate(job.client))
         job.engine = engine
         job.check()  # cancelled while it connected: stop_now did not see the engine
         engine.start()  # every worker up and its simulation loaded
@@ -134,6 +136,9 @@ def run_study_job(job: Job, study: Study, ctx: JobContext) -> None:
         run_study(study, store, engine, on_sample=on_sample)
         job.check()
         status = JobStatus.FINISHED if store.count(sid) >= study.n_samples else JobStatus.INTERRUPTED
+    except BudgetSpent as exc:  # its client's budget: stopped, resumable when it frees
+        status, error = JobStatus.INTERRUPTED, f"stopped: {exc}"
+        log.warning("study %s stopped: %s", sid, exc)
     except Exception as exc:
         if job.cancel.is_set():
             status = job.stopped_status()

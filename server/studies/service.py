@@ -36,6 +36,10 @@ in threads (``asyncio.to_thread``), a job's work in its own thread.
 * **Limits** (settings): ``max_study_samples`` and ``max_tune_trials`` (InvalidInput naming
   the field), ``max_concurrent_studies`` server-wide and ``max_studies_per_client``
   (LimitExceeded with a retry time: studies are not queued).
+* **Fair use** (:mod:`~server.studies.fair`): the running studies take the
+  ``study_workers``' turns client by client, a batch each in turn, and each client's turns
+  are charged to its ``study_cpu_budget_s`` a day: beyond, its study ends ``interrupted``
+  (resumable) and a new one is a LimitExceeded until the budget frees.
 * **Streams.** Each subscriber has its own bounded queue (``ws_queue_messages`` x 16); one
   that falls that far behind is dropped (it can read the rest from the results).
 * **Shutdown** cancels every live job and waits for its thread and its engine's processes.
@@ -59,6 +63,7 @@ from pydantic import ValidationError
 from server.exceptions import Conflict, Forbidden, InvalidInput, LimitExceeded, NotFound, StorageFull
 from server.quotas import owner_of, who
 from server.settings import Settings
+from server.studies.fair import FairShare
 from server.studies.jobs import STOP_TIMEOUT_S, Job, JobContext, run_study_job, run_tune_job
 from server.studies.store import ServerStore, StudyRecord
 from server.studies.streams import QUEUE_FACTOR, Final, Hello, JobSubscription
@@ -110,6 +115,8 @@ class StudyService:
         #: thread has ended and stored its final status
         self.jobs: dict[str, Job] = {}
         self.loop: asyncio.AbstractEventLoop | None = None
+        #: the study workers' turns among the clients' studies, and each client's budget
+        self.share = FairShare(settings.study_workers, settings.study_cpu_budget_s)
 
     # --- start and stop -----------------------------------------------------------------
 
@@ -204,6 +211,13 @@ class StudyService:
     # --- limits -------------------------------------------------------------------------
 
     def _admit(self, client: str | None) -> None:
+        why = self.share.over_budget(client)
+        if why is not None:
+            raise LimitExceeded(
+                f"{who(client) if client else 'this client'} has {why}",
+                limit="study_cpu_budget_s",
+                retry_after=self.share.retry_after(client) or RETRY_AFTER_S,
+            )
         limit = self.settings.max_concurrent_studies
         if len(self.jobs) >= limit:
             raise LimitExceeded(
@@ -231,6 +245,7 @@ class StudyService:
             store=self.store,
             workers=self.settings.study_workers,
             scheduler=self.settings.dask_scheduler,
+            share=self.share,
             post=self._from_thread,
             on_end=self._ended,
         )

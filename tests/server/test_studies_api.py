@@ -47,7 +47,7 @@ def long_study(n: int = 20, duration: float = 100.0, seed: int = 0) -> dict:
 
 
 def settings(data_dir: Path, **overrides):
-    base = dict(workers=1, warmup=False, max_study_samples=100, max_tune_trials=10)
+    base = dict(workers=1, warmup=False, max_study_samples=100, max_tune_trials=10, max_concurrent_studies=1)
     base.update(overrides)
     return test_settings(data_dir, **base)
 
