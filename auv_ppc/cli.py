@@ -754,6 +754,16 @@ def cmd_serve(args: argparse.Namespace) -> int:
         return _fail(f"serve: cannot read the run database {settings.database_path}: {exc}", 1)
     if warning:
         _say(f"warning: {warning}")
+    from server.studies.store import check_study_database
+
+    try:  # the study database likewise
+        warning = check_study_database(settings.study_database_path)
+    except (DatabaseDamaged, DatabaseUnwritable) as exc:
+        return _fail(f"serve: {exc}", 1)
+    except sqlite3.Error as exc:
+        return _fail(f"serve: cannot read the study database {settings.study_database_path}: {exc}", 1)
+    if warning:
+        _say(f"warning: {warning}")
     from server.users import UsersFileError, read_users
 
     try:

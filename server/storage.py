@@ -105,31 +105,36 @@ CREATE TABLE IF NOT EXISTS series (
 """
 
 
+#: what the messages call the two databases of a data directory
+RUN_DATABASE = "run database"
+STUDY_DATABASE = "study database"
+
+
 class DatabaseDamaged(Exception):
     """The database file is damaged: the message is one line for the person running the server."""
 
-    def __init__(self, path: Path, problem: str):
+    def __init__(self, path: Path, problem: str, what: str = RUN_DATABASE):
         self.path = path
         self.problem = problem
-        super().__init__(damage_sentence(path, problem))
+        super().__init__(damage_sentence(path, problem, what))
 
 
 class DatabaseUnwritable(Exception):
     """The server user may read the database but not write it (or the files SQLite keeps
     beside it): one line for the person running the server."""
 
-    def __init__(self, path: Path, problem: str):
+    def __init__(self, path: Path, problem: str, what: str = RUN_DATABASE):
         self.path = path
         super().__init__(
-            f"the run database {path} cannot be written by this user (uid {os.getuid()}): {problem}; "
+            f"the {what} {path} cannot be written by this user (uid {os.getuid()}): {problem}; "
             f"give it write access to the file and to {path.parent} (where SQLite keeps the -wal "
             "and -shm files), e.g. chown or chmod u+w, or choose another --data-dir"
         )
 
 
-def damage_sentence(path: Path, problem: str) -> str:
+def damage_sentence(path: Path, problem: str, what: str = RUN_DATABASE) -> str:
     return (
-        f"the run database {path} is damaged ({problem}); stop the server, move the file aside "
+        f"the {what} {path} is damaged ({problem}); stop the server, move the file aside "
         f"(mv {path} {path}.damaged, with its -wal and -shm files if any) and start again with a "
         "new, empty database"
     )
@@ -165,7 +170,7 @@ def _identity(path: Path) -> tuple[int, int, int]:
     return st.st_ino, st.st_size, st.st_mtime_ns
 
 
-def check_database(path: Path | str) -> str | None:
+def check_database(path: Path | str, what: str = RUN_DATABASE) -> str | None:
     """Check an existing database file before it is used: raises :class:`DatabaseDamaged`
     for a damaged one, returns a warning (a sentence) for an empty one, else None.
 
@@ -181,9 +186,10 @@ def check_database(path: Path | str) -> str | None:
         return None
     if ident[1] == 0:
         _checked[path] = ident
+        held = "studies" if what == STUDY_DATABASE else "runs"
         return (
-            f"the run database {path} is an empty file (0 bytes): starting a new database in it "
-            "with no runs (if it held runs, restore it from a backup)"
+            f"the {what} {path} is an empty file (0 bytes): starting a new database in it "
+            f"with no {held} (if it held {held}, restore it from a backup)"
         )
     try:
         con = sqlite3.connect(path, timeout=10.0, isolation_level=None)
@@ -194,7 +200,7 @@ def check_database(path: Path | str) -> str | None:
             con.close()
     except sqlite3.DatabaseError as exc:
         if is_damage(exc):
-            raise DatabaseDamaged(path, str(exc)) from None
+            raise DatabaseDamaged(path, str(exc), what) from None
         raise
     if problems != ["ok"]:
         lines = [
@@ -202,7 +208,7 @@ def check_database(path: Path | str) -> str | None:
         ]
         first = lines[0] if lines else "not ok"
         more = f", and {len(lines) - 1} more" if len(lines) > 1 else ""
-        raise DatabaseDamaged(path, f"PRAGMA quick_check found: {first}{more}")
+        raise DatabaseDamaged(path, f"PRAGMA quick_check found: {first}{more}", what)
     _checked[path] = _identity(path)
     return None
 

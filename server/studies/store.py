@@ -34,8 +34,10 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from server.storage import STUDY_DATABASE, DatabaseDamaged, DatabaseUnwritable, check_database, is_damage
 from server.studies.views import JobKind, JobStatus, TrialView
 from studies.files import private_database
+from studies.store import StudyStore
 from studies.tune import TuneSpec
 
 log = logging.getLogger("auv_ppc.studies")
@@ -258,3 +260,30 @@ class ServerStore:
         """Every tune, newest first."""
         with self._db() as db:
             return [r[0] for r in db.execute("SELECT id FROM server_tune ORDER BY created DESC")]
+
+
+def check_study_database(path: str | Path) -> str | None:
+    """Check the study database at ``path`` as ``serve`` starts, and create or migrate it
+    once: :class:`~server.storage.DatabaseDamaged` or
+    :class:`~server.storage.DatabaseUnwritable` (one line each) for a file it cannot use,
+    else a warning for an empty file (or None). Before, a study database the server user
+    could only read ended the start-up in a 76-line traceback (exit 3)."""
+    path = Path(path)
+    warning = check_database(path, STUDY_DATABASE)
+    try:
+        StudyStore(path).close()
+        ServerStore(path).open()  # on a migrated file it writes nothing: so write, and take it back
+        db = sqlite3.connect(path, timeout=TIMEOUT_S, isolation_level=None)
+        try:
+            db.execute("BEGIN IMMEDIATE")
+            db.execute("UPDATE server_schema SET version = version")
+            db.execute("ROLLBACK")
+        finally:
+            db.close()
+    except sqlite3.DatabaseError as exc:
+        if is_damage(exc):
+            raise DatabaseDamaged(path, str(exc), STUDY_DATABASE) from None
+        if "readonly" in str(exc) or "read-only" in str(exc):
+            raise DatabaseUnwritable(path, str(exc), STUDY_DATABASE) from None
+        raise
+    return warning

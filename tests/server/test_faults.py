@@ -236,7 +236,7 @@ _READ_ONLY_SERVE = """
 import sqlite3, sys
 real = sqlite3.connect
 def read_only(path, *args, **kwargs):
-    if str(path).endswith("runs.sqlite3"):
+    if str(path).endswith(sys.argv[2]):
         kwargs.pop("uri", None)
         return real(f"file:{path}?mode=ro", *args, uri=True, **kwargs)
     return real(path, *args, **kwargs)
@@ -252,7 +252,7 @@ def test_serve_on_a_database_it_cannot_write_says_one_line_and_exits_non_zero(tm
     data.mkdir()
     _filled(data / "runs.sqlite3")
     proc = subprocess.run(
-        [sys.executable, "-c", _READ_ONLY_SERVE, str(data)],
+        [sys.executable, "-c", _READ_ONLY_SERVE, str(data), "runs.sqlite3"],
         cwd=ROOT,
         env={**os.environ, "AUV_PPC_WORKERS": "1", "AUV_PPC_DASHBOARD": "false"},
         capture_output=True,
@@ -265,6 +265,58 @@ def test_serve_on_a_database_it_cannot_write_says_one_line_and_exits_non_zero(tm
     path = data / "runs.sqlite3"
     assert lines[0].startswith(f"auv-ppc: serve: the run database {path} cannot be written"), lines
     assert "readonly" in lines[0] and "--data-dir" in lines[0], lines
+
+
+def _study_database(path: Path, studies: int = 40) -> None:
+    """A study database of ``studies`` stored studies, made as the server makes it."""
+    from server.studies.store import ServerStore
+    from studies.spec import load_study
+    from studies.store import StudyStore
+
+    spec = (ROOT / "docs" / "robustness" / "specs" / "demo-circle-current.json").read_text()
+    with StudyStore(path) as store:
+        for seed in range(studies):  # each seed its own study
+            store.create(load_study(spec.replace('"seed": 11', f'"seed": {seed + 100}')))
+    ServerStore(path).open()
+
+
+def test_serve_on_a_study_database_it_cannot_write_says_one_line_and_exits_non_zero(tmp_path):
+    """Before: a traceback ending in sqlite3.OperationalError ("attempt to write a readonly
+    database", as the study service marked its running studies interrupted), then
+    "Application startup failed", exit 3: only the run database was checked before the
+    server started."""
+    data = tmp_path / "data"
+    data.mkdir()
+    _study_database(data / "studies.sqlite3")
+    proc = subprocess.run(
+        [sys.executable, "-c", _READ_ONLY_SERVE, str(data), "studies.sqlite3"],
+        cwd=ROOT,
+        env={**os.environ, "AUV_PPC_WORKERS": "1", "AUV_PPC_DASHBOARD": "false"},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 1, (proc.returncode, proc.stderr[-2000:])
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and proc.stdout == "", proc.stderr[-2000:]
+    path = data / "studies.sqlite3"
+    assert lines[0].startswith(f"auv-ppc: serve: the study database {path} cannot be written"), lines
+    assert "readonly" in lines[0] and "--data-dir" in lines[0], lines
+
+
+def test_serve_on_a_damaged_study_database_says_one_line_and_exits_non_zero(tmp_path):
+    data = tmp_path / "data"
+    data.mkdir()
+    _study_database(data / "studies.sqlite3")
+    _overwrite_middle(data / "studies.sqlite3", pages=2)
+    proc = _serve(data)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1, (proc.returncode, err[-2000:])
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and out == "", err[-2000:]
+    path = data / "studies.sqlite3"
+    assert lines[0].startswith(f"auv-ppc: serve: the study database {path} is damaged"), lines
+    assert "move the file aside" in lines[0] and "Traceback" not in err
 
 
 def test_serve_on_a_damaged_file_says_one_line_and_exits_non_zero(tmp_path):
