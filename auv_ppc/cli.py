@@ -51,7 +51,7 @@ examples:
   auv-ppc presets demo-circle --json > my.json   # a Scenario to edit, then:
   auv-ppc run --scenario my.json --law com
   auv-ppc study run spec.json --out results.csv  # a sweep or Monte Carlo study (README "Studies")
-  auv-ppc study show ID                          # its summary: fraction held, KPI quantiles
+  auv-ppc study show ID                          # its summary: fraction held of those run, refused, KPIs
   auv-ppc study list                             # the stored studies (study show: the newest)
   auv-ppc tune tune.json --out best.json         # gains: best objective, funnels held, inputs limited
   auv-ppc reproduce --quick --out-dir /tmp/repro # the report's pipeline on 50 s runs
@@ -1253,8 +1253,9 @@ def _add_study(add: AddParser) -> None:
         description=(
             "Run every sample of SPEC.json not yet stored, printing the study id first, then a "
             "progress bar on stderr (plain lines when stderr is not a terminal) and at the end "
-            "the summary as JSON: the fraction held with its 95 % Wilson interval, the end "
-            "causes, KPI quantiles. Exit code 2 for a bad spec (the field named), 130 if "
+            "the summary as JSON: the fraction held of the samples run with its 95 % Wilson "
+            "interval, the samples refused (not run: their values make no valid Scenario) "
+            "beside it, the end causes, KPI quantiles. Exit code 2 for a bad spec (the field named), 130 if "
             "interrupted (run it again to resume)."
         ),
     )
@@ -1288,7 +1289,9 @@ def _add_study(add: AddParser) -> None:
         help="a stored study's summary as JSON; --out writes its results.csv",
         description=(
             "Print a stored study's record and summary as JSON: samples stored of all, status, "
-            "the fraction held with its 95 % Wilson interval, the end causes and KPI quantiles."
+            "samples run and refused (not run: their values make no valid Scenario), the "
+            "fraction held of those run with its 95 % Wilson interval, the end causes and KPI "
+            "quantiles."
         ),
     )
     q.add_argument(

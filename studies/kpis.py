@@ -19,6 +19,13 @@ One sample's KPIs, named as the metrics `auv-ppc run` prints them (sim_core/metr
 | ``wall_s`` | integration wall time of the sample (as `run` prints it); not reproducible | s |
 
 Every KPI but ``wall_s`` is bit-for-bit reproducible from the sample's Scenario.
+
+Every sample is one of three :data:`OUTCOMES` (:func:`outcome`): ``held``, ``not_held`` (it
+ran, and a funnel did not hold to its end: an exit, a divergence, a run cut short) or
+``refused`` (status ``invalid``: its values make no valid Scenario, e.g. a start outside its
+funnel, so it was not run). A fraction held is over the samples that ran, with the refused
+count beside it: :func:`summarise` for the summary JSON, `auv-ppc study show`, REST and the
+dashboard, and the robustness report's tables (auv_ppc/robustness.py), all alike.
 """
 
 from __future__ import annotations
@@ -57,6 +64,9 @@ KPI_COLUMNS = ("status", "end_cause", "held", *METRIC_KPIS)
 Z95 = 1.959963984540054
 #: the quantiles the summary gives of each numeric KPI
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
+#: what became of a sample: it held, it ran and did not hold, or it was refused (not run)
+HELD, NOT_HELD, REFUSED = "held", "not_held", "refused"
+OUTCOMES = (HELD, NOT_HELD, REFUSED)
 
 
 def sample_kpis(res: Result) -> dict[str, Any]:
@@ -78,11 +88,28 @@ def sample_kpis(res: Result) -> dict[str, Any]:
 def invalid_kpis(reason: str) -> dict[str, Any]:
     """The KPIs of a sample whose values, together, make no valid Scenario (a combination
     that each axis checked alone could not show): status and end_cause ``invalid``, the
-    reason, no metrics. The study goes on; the summary counts it under its end cause."""
+    reason, no metrics. The study goes on; the summary counts it as refused (not run), apart
+    from the samples that ran."""
     out: dict[str, Any] = {"status": "invalid", "end_cause": "invalid", "held": False}
     out.update({name: None for name in METRIC_KPIS})
     out["reason"] = reason
     return out
+
+
+def outcome(kpis: Mapping[str, Any]) -> str:
+    """The sample's outcome, one of :data:`OUTCOMES`: ``refused`` when its values made no
+    valid Scenario (status ``invalid``: not run), else ``held`` or ``not_held``."""
+    if kpis.get("status") == "invalid":
+        return REFUSED
+    return HELD if kpis.get("held") else NOT_HELD
+
+
+def count_outcomes(rows: Iterable[Mapping[str, Any]]) -> dict[str, int]:
+    """How many of ``rows`` (each a sample's KPIs) had each outcome, in :data:`OUTCOMES` order."""
+    counts = dict.fromkeys(OUTCOMES, 0)
+    for kp in rows:
+        counts[outcome(kp)] += 1
+    return counts
 
 
 def reproducible(kpis: Mapping[str, Any]) -> dict[str, Any]:
@@ -112,21 +139,27 @@ def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
 
 
 def summarise(rows: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
-    """The fraction held (with its Wilson interval), the end causes, and quantiles of every
-    numeric KPI over the samples that have it, from rows of KPIs."""
-    n = held = 0
+    """From rows of KPIs: the samples, how many ran and how many were refused (not run), how
+    many held and did not; the fraction held of those that ran, with its Wilson interval; the
+    end causes of those that ran; and quantiles of every numeric KPI over the samples that
+    have it."""
+    counts = dict.fromkeys(OUTCOMES, 0)
     causes: dict[str, int] = {}
     values: dict[str, list[float]] = {k: [] for k in METRIC_KPIS}
     for kp in rows:
-        n += 1
-        held += bool(kp.get("held"))
+        result = outcome(kp)
+        counts[result] += 1
+        if result == REFUSED:
+            continue
         cause = str(kp.get("end_cause"))
         causes[cause] = causes.get(cause, 0) + 1
         for k in METRIC_KPIS:
             v = kp.get(k)
             if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v):
                 values[k].append(float(v))
-    lo, hi = wilson(held, n)
+    held, refused = counts[HELD], counts[REFUSED]
+    run = counts[HELD] + counts[NOT_HELD]
+    lo, hi = wilson(held, run)
     quantiles: dict[str, dict[str, float | int]] = {}
     for k, vs in values.items():
         if not vs:
@@ -138,9 +171,12 @@ def summarise(rows: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
         q["max"] = float(a.max())
         quantiles[k] = q
     return {
-        "samples": n,
+        "samples": run + refused,
+        "run": run,
+        "refused": refused,
         "held": held,
-        "fraction_held": held / n if n else None,
+        "not_held": counts[NOT_HELD],
+        "fraction_held": held / run if run else None,
         "fraction_held_ci95": [lo, hi],
         "end_causes": dict(sorted(causes.items())),
         "kpis": quantiles,

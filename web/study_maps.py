@@ -3,8 +3,10 @@ a heat map (two axes) or a scatter of a KPI (one axis), and a tune's best-so-far
 
 Numbers in, pixels or uPlot data out, tested alone (tests/web/test_studies_tab.py). A heat
 map is an image rendered here with numpy: one cell per grid point, or per bin of a drawn
-axis; green held ... red not held, or a chosen KPI from dark to light, grey where no sample
-fell. A scatter is held green, not held red.
+axis; green held ... red not held (the fraction of the samples that ran), or a chosen KPI
+from dark to light, grey where no sample ran. A scatter is held green, not held red. A sample
+refused (``studies.kpis.REFUSED``: its values make no valid Scenario, so it did not run) has
+no value: it is in no fraction and no series, and the caption and the cell list count it.
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ import numpy as np
 from viser import uplot
 
 from server.studies import TrialView
+from studies.kpis import HELD, REFUSED
+from studies.kpis import outcome as sample_outcome
 from studies.spec import GridAxis, NormalAxis, Study, UniformAxis
 
 #: what a map may be coloured by: held, or a numeric KPI
@@ -246,8 +250,12 @@ class Cell:
 
 
 def kpi_of(kpis: dict[str, Any], by: str) -> float:
-    """A sample's value of ``by``: 1 or 0 for held, else the KPI (NaN where it has none)."""
-    return float(bool(kpis.get("held"))) if by == "held" else number(kpis.get(by))
+    """A sample's value of ``by``: 1 or 0 for held (NaN for a refused sample: it did not
+    run), else the KPI (NaN where it has none)."""
+    if by != "held":
+        return number(kpis.get(by))
+    result = sample_outcome(kpis)
+    return math.nan if result == REFUSED else float(result == HELD)
 
 
 def _where(path: str, edges: np.ndarray, i: int, grid: bool) -> str:
@@ -282,14 +290,31 @@ def cells(
         finite = [k for k in ks if math.isfinite(values[k])]
         pick = worst(finite, key=lambda k: values[k]) if finite else ks[0]
         place = ", ".join(_where(p, edges[n], key[n], grid[n]) for n, p in enumerate(axes))
+        refused = sum(1 for k in ks if sample_outcome(samples[k][1]) == REFUSED)
         if by == "held":
             held = sum(1 for k in ks if values[k] == 1.0)
-            value = ("held" if held else "not held") if len(ks) == 1 else f"held {held} of {len(ks)}"
+            run = len(ks) - refused
+            if run == 0:
+                value = "refused (not run)" if refused == 1 else f"{refused} refused (not run)"
+            elif len(ks) == 1:
+                value = "held" if held else "not held"
+            else:
+                value = f"held {held} of {run}" + (f" run, {refused} refused" if refused else "")
         else:
             value = f"{np.mean([values[k] for k in finite]):.2g}" if finite else "no value"
         which = f"sample {pick}" + (f", the worst of {len(ks)}" if len(ks) > 1 else "")
         out.append(Cell(place, f"{place}: {value} ({which})", pick))
     return tuple(out)
+
+
+def refused_words(refused: int, where: str) -> str:
+    """The refused samples of a map, counted (nothing when none was): " 2 samples refused
+    (not run: their values make no valid Scenario), in no cell." (``where``: "in no cell")."""
+    if not refused:
+        return ""
+    if refused == 1:
+        return f" 1 sample refused (not run: its values make no valid Scenario), {where}."
+    return f" {refused} samples refused (not run: their values make no valid Scenario), {where}."
 
 
 @dataclass(frozen=True)
@@ -312,11 +337,9 @@ def outcome(
     (``COLOUR_BY``); None for a study without axes."""
     axes = list(study.axes)
     indices = sorted(samples)
-    held = np.array([bool(samples[k][1].get("held")) for k in indices])
-    if by == "held":
-        value = held.astype(float)
-    else:
-        value = np.array([number(samples[k][1].get(by)) for k in indices])
+    held = np.array([sample_outcome(samples[k][1]) == HELD for k in indices])
+    refused = sum(1 for k in indices if sample_outcome(samples[k][1]) == REFUSED)
+    value = np.array([kpi_of(samples[k][1], by) for k in indices])
     coords = [np.array([number(samples[k][0].get(p)) for k in indices]) for p in axes]
     if len(axes) >= 2:
         edges = [axis_edges(study.axes[p]) for p in axes[:2]]
@@ -328,18 +351,21 @@ def outcome(
             "min_funnel_margin": "blue above 0 (inside the funnel), red below, white at 0",
         }.get(by, "its colour bar gives the values")
         caption = (
-            f"Heat map of **{KPI_WORDS.get(by, by)}**, the mean of each cell's samples ({scale}; "
-            f"grey: no sample): **{axes[0]}** left to right, **{axes[1]}** bottom to top. Samples "
-            f"0 to {study.n_samples - 1}: the last axis fastest. To replay a cell, pick it under "
-            "Cell to replay (or enter a sample), then press Replay in 3D."
+            f"Heat map of **{KPI_WORDS.get(by, by)}**, the mean of each cell's samples that ran "
+            f"({scale}; grey: no sample ran): **{axes[0]}** left to right, **{axes[1]}** bottom to "
+            f"top. Samples 0 to {study.n_samples - 1}: the last axis fastest."
+            f"{refused_words(refused, 'in no cell')} To replay a cell, pick it under Cell to replay "
+            "(or enter a sample), then press Replay in 3D."
         )
         return Outcome(caption, image=img, title=KPI_WORDS.get(by, by), cells=cells(study, samples, by))
     if len(axes) == 1:
-        y = held.astype(float) if by == "held" else value
-        caption = f"Each point a sample: green held, red not held. Samples 0 to {study.n_samples - 1}."
+        caption = (
+            f"Each point a sample that ran: green held, red not held. Samples 0 to "
+            f"{study.n_samples - 1}.{refused_words(refused, 'not drawn')}"
+        )
         return Outcome(
             caption,
-            scatter=scatter_data(coords[0], y, held),
+            scatter=scatter_data(coords[0], value, held),
             title=f"{by} against {axes[0]}",
             cells=cells(study, samples, by),
         )

@@ -1,6 +1,7 @@
 """What the Studies tab says of its study and its tune as they start, run and end (no viser
-imports): the samples stored and the fraction held (in words, with its interval:
-``server.studies.held_words``), a trial's best so far, and how each ended.
+imports): the samples stored and the fraction held of those that ran (in words, with its
+interval and the refused count: ``server.studies.held_words``, counted by
+``studies.kpis.count_outcomes`` as the summary is), a trial's best so far, and how each ended.
 """
 
 from __future__ import annotations
@@ -8,6 +9,7 @@ from __future__ import annotations
 from typing import Any
 
 from server.studies import Final, JobStatus, StudyView, TuneView, held_words
+from studies.kpis import HELD, NOT_HELD, REFUSED, count_outcomes
 
 
 def study_starting(study_id: str, total: int) -> str:
@@ -17,9 +19,10 @@ def study_starting(study_id: str, total: int) -> str:
 def study_progress(
     study_id: str | None, stored: int, total: int, samples: dict[int, tuple[dict[str, Any], dict[str, Any]]]
 ) -> str:
-    """Samples stored of the total, and the fraction of those held so far."""
-    held = sum(1 for _, kp in samples.values() if kp.get("held"))
-    words = held_words(held, len(samples))
+    """Samples stored of the total, and the fraction held so far of those that ran (the
+    refused beside it)."""
+    n = count_outcomes(kp for _, kp in samples.values())
+    words = held_words(n[HELD], n[HELD] + n[NOT_HELD], n[REFUSED])
     return f"Study `{study_id}`: **{stored} of {total}** samples; {words}."
 
 

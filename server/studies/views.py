@@ -45,13 +45,19 @@ class StudyLinks(BaseModel):
 
 
 class StudySummary(BaseModel):
-    samples: int = Field(description="samples stored")
+    """Every stored sample is held, not held (it ran) or refused (not run: its values make no
+    valid Scenario); the fraction held is over the samples that ran (studies.kpis.summarise)."""
+
+    samples: int = Field(description="samples stored: run + refused")
+    run: int = Field(description="samples that ran: held + not_held")
+    refused: int = Field(description="samples refused, not run (their values make no valid Scenario)")
     held: int = Field(description="samples in which every funnel held to the end")
-    fraction_held: float | None
-    fraction_held_ci95: tuple[float, float] = Field(description="Wilson score interval, 95 %")
-    end_causes: dict[str, int]
+    not_held: int = Field(description="samples that ran and did not hold")
+    fraction_held: float | None = Field(description="held / run (None: none ran)")
+    fraction_held_ci95: tuple[float, float] = Field(description="Wilson score interval, 95 %, over those run")
+    end_causes: dict[str, int] = Field(description="of the samples that ran")
     kpis: dict[str, dict[str, float | int]] = Field(description="per KPI: n, min, mean, q05..q95, max")
-    text: str = Field(description="the fraction held, in words")
+    text: str = Field(description="the fraction held and the refused count, in words")
 
 
 class StudyView(BaseModel):
@@ -150,20 +156,22 @@ def tune_links(tune_id: str) -> TuneLinks:
     )
 
 
-def held_text(held: int, n: int, lo: float, hi: float) -> str:
-    """The fraction held, in words: "held in 3 of 4 samples (75 %; 95 % interval 30-95 %)"."""
-    if n == 0:
-        return "no samples yet"
-    return (
-        f"held in {held} of {n} sample{'s' if n != 1 else ''} ({100 * held / n:.0f} %; "
+def held_text(held: int, run: int, lo: float, hi: float, refused: int = 0) -> str:
+    """The fraction held of the samples that ran, in words, with the refused count beside it:
+    "held in 3 of 4 samples run (75 %; 95 % interval 30-95 %); 2 refused (not run)"."""
+    if run == 0:
+        return f"no sample run; {refused} refused (not run)" if refused else "no samples yet"
+    text = (
+        f"held in {held} of {run} sample{'s' if run != 1 else ''} run ({100 * held / run:.0f} %; "
         f"95 % interval {100 * lo:.0f}-{100 * hi:.0f} %)"
     )
+    return text + (f"; {refused} refused (not run)" if refused else "")
 
 
-def held_words(held: int, n: int) -> str:
+def held_words(held: int, run: int, refused: int = 0) -> str:
     """:func:`held_text` with its Wilson interval (a dashboard's running count)."""
-    lo, hi = wilson(held, n)
-    return held_text(held, n, lo, hi)
+    lo, hi = wilson(held, run)
+    return held_text(held, run, lo, hi, refused)
 
 
 def study_summary(summ: dict[str, Any]) -> StudySummary:
@@ -171,12 +179,15 @@ def study_summary(summ: dict[str, Any]) -> StudySummary:
     lo, hi = summ["fraction_held_ci95"]
     return StudySummary(
         samples=summ["samples"],
+        run=summ["run"],
+        refused=summ["refused"],
         held=summ["held"],
+        not_held=summ["not_held"],
         fraction_held=summ["fraction_held"],
         fraction_held_ci95=(lo, hi),
         end_causes=summ["end_causes"],
         kpis=summ["kpis"],
-        text=held_text(summ["held"], summ["samples"], lo, hi),
+        text=held_text(summ["held"], summ["run"], lo, hi, summ["refused"]),
     )
 
 

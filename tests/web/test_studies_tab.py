@@ -127,6 +127,54 @@ def test_the_cells_to_replay_read_as_the_map_and_each_plays_its_worst_sample():
     assert study_maps.outcome(study, samples, "held").cells == held
 
 
+def test_a_refused_sample_is_in_no_fraction_and_the_map_counts_it_apart():
+    # issue 23 item 1: a sample refused (not run: a start outside its funnel) was drawn and
+    # counted as not held; it is now in no cell's fraction and no series, and counted apart
+    study = study_inputs.study_spec(
+        "demo-sinusoid",
+        3.0,
+        [("disturbance.speed", GRID, (0.0, 0.2), 2), ("vehicle.mass_scale.0", GRID, (0.8, 1.2), 2)],
+        2,
+        0,
+    )
+    ran = {"status": "finished", "end_cause": "completed", "min_funnel_margin": 0.2}
+    refused = {"status": "invalid", "end_cause": "invalid", "held": False, "min_funnel_margin": None}
+    at = {(0.0, 0.8): (0, 1), (0.0, 1.2): (2, 3), (0.2, 0.8): (4, 5), (0.2, 1.2): (6, 7)}
+    kpis = {0: {**ran, "held": True}, 1: refused, 2: refused, 3: refused}
+    kpis |= {4: {**ran, "held": True}, 5: {**ran, "held": False}, 6: {**ran, "held": True}}
+    kpis[7] = {**ran, "held": True}
+    samples = {
+        k: ({"disturbance.speed": x, "vehicle.mass_scale.0": y}, kpis[k])
+        for (x, y), ks in at.items()
+        for k in ks
+    }
+    lines = {c.line.split(":")[0]: c.line for c in study_maps.cells(study, samples, "held")}
+    assert lines["disturbance.speed = 0, vehicle.mass_scale.0 = 0.8"].startswith(
+        "disturbance.speed = 0, vehicle.mass_scale.0 = 0.8: held 1 of 1 run, 1 refused (sample 0"
+    )
+    assert lines["disturbance.speed = 0, vehicle.mass_scale.0 = 1.2"].startswith(
+        "disturbance.speed = 0, vehicle.mass_scale.0 = 1.2: 2 refused (not run)"
+    )
+    assert study_maps.kpi_of(refused, "held") != study_maps.kpi_of(refused, "held")  # NaN: no value
+    shown = study_maps.outcome(study, samples, "held")
+    assert shown is not None and "3 samples refused (not run" in shown.caption
+    # the cell of one held and one refused sample is all green, the one of two refused grey
+    xs = np.array([samples[k][0]["disturbance.speed"] for k in sorted(samples)])
+    ys = np.array([samples[k][0]["vehicle.mass_scale.0"] for k in sorted(samples)])
+    values = np.array([study_maps.kpi_of(samples[k][1], "held") for k in sorted(samples)])
+    edges = grid_edges([0.0, 0.2]), grid_edges([0.8, 1.2])
+    mean, _ = heat_map(xs, ys, values, edges[0], edges[1], held=True)
+    assert mean[0, 0] == 1.0 and np.isnan(mean[1, 0]) and mean[0, 1] == 0.5
+    # one axis: a refused sample is in neither series (it has no value)
+    one = study_inputs.study_spec("demo-sinusoid", 3.0, [("disturbance.speed", GRID, (0.0, 0.2), 2)], 1, 0)
+    two = {0: ({"disturbance.speed": 0.0}, {**ran, "held": True}), 1: ({"disturbance.speed": 0.2}, refused)}
+    scatter = study_maps.outcome(one, two, "held")
+    assert scatter is not None and scatter.scatter is not None
+    _, held_y, other_y = scatter.scatter
+    assert list(np.isfinite(held_y)) == [True, False] and not np.isfinite(other_y).any()
+    assert "1 sample refused (not run" in scatter.caption
+
+
 # --- the tab on a real service ----------------------------------------------------------------
 
 
