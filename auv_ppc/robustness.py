@@ -12,10 +12,17 @@ fraction of samples whose funnels all hold to the end, with its 95 % Wilson inte
 for the demo presets over their full horizon and for the paper's law (Case 1) with the fix
 the dashboard suggests (K2 = 1200, delta = 0.02) over :data:`FIX_HORIZON` s. Writes
 ``robustness.md``, a PNG figure per base and the exact study specs (``specs/*.json``, each
-runnable by ``auv-ppc study run``). Every number comes from the stored KPIs. A sample whose
-values make no valid Scenario (e.g. an initial error outside its funnel, if the Scenario
-refuses it) is stored by the engine with status ``invalid``: the report counts it as
-refused, not run, and leaves it out of the fraction held.
+runnable by ``auv-ppc study run``). Every number comes from the stored KPIs, counted as
+studies.kpis.summarise counts them for `auv-ppc study show`, REST and the dashboard: every
+sample is held, not held or refused (its values make no valid Scenario, e.g. an initial
+error outside its funnel: stored with status ``invalid``, not run), and a fraction held is
+over the samples that ran, the refused counted beside it.
+
+Every sentence with a number or a verdict is computed from the rows, by the rule the report
+states (:func:`rule_text`): a cell *holds* when its Wilson lower bound is at least
+:data:`HOLD_LEVEL`, *fails* when its upper bound is below it, and is *undecided* else. The
+figures draw the refused samples apart (panel D) and the distribution of
+``min_funnel_margin`` of each cell's levels (panels E-H).
 """
 
 from __future__ import annotations
@@ -27,7 +34,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from auv_ppc.report import Report
-from studies.kpis import wilson
+from studies.kpis import HELD, NOT_HELD, REFUSED, outcome, summarise, wilson
 from studies.spec import Study
 
 if TYPE_CHECKING:
@@ -51,6 +58,8 @@ SAMPLES = {
     "demo": {"mass": 40, "current": 30, "gauss_markov": 30, "offset": 80},
     "fix": {"mass": 30, "current": 15, "gauss_markov": 15, "offset": 30},
 }
+#: the initial offsets are drawn within this share of the x and y funnels' start
+OFFSET_SHARE = 0.95
 QUICK_SAMPLES = 3
 QUICK_DURATION = 5.0
 
@@ -86,7 +95,7 @@ def _funnel_box(preset: str, overrides: dict[str, Any]) -> tuple[tuple[float, fl
     d = simulate(sc).data
     xd, yd = float(d["x_d"][0]), float(d["y_d"][0])
     fx, fy = sc.funnel.x, sc.funnel.y
-    k = 0.95
+    k = OFFSET_SHARE
     return (xd - k * fx.elow0, xd + k * fx.ebar0), (yd - k * fy.elow0, yd + k * fy.ebar0)
 
 
@@ -154,33 +163,88 @@ def cells(quick: bool = False, duration: float | None = None) -> list[Cell]:
 
 # --- numbers from the stored rows ---------------------------------------------------------------
 
+Row = tuple[int, dict[str, Any], dict[str, Any]]
 
-def tally(rows: list[tuple[int, dict[str, Any], dict[str, Any]]]) -> dict[str, Any]:
-    """Samples, refused (status invalid: not run), run, held, the fraction held of those run
-    and its Wilson 95 % interval, and the end causes of the runs."""
-    refused = sum(1 for _, _, k in rows if k.get("status") == "invalid")
-    ran = [k for _, _, k in rows if k.get("status") != "invalid"]
-    held = sum(1 for k in ran if k.get("held"))
-    causes: dict[str, int] = {}
-    for k in ran:
-        causes[str(k.get("end_cause"))] = causes.get(str(k.get("end_cause")), 0) + 1
-    lo, hi = wilson(held, len(ran))
+#: the verdict rule every verdict of the report follows (stated in it: :func:`rule_text`): a
+#: cell *holds* when the Wilson 95 % lower bound of its fraction held is at least HOLD_LEVEL,
+#: *fails* when the upper bound is below it, and is *undecided* (its samples cannot tell) else
+HOLD_LEVEL = 0.95
+HOLDS, FAILS, UNDECIDED = "holds", "fails", "undecided"
+VERDICTS = (HOLDS, FAILS, UNDECIDED)
+#: why a sample that ran did not hold, in words (sim_core/outcome.py's causes)
+CAUSE_WORDS = {
+    "funnel_exit": "an error reached its funnel's bound",
+    "sway_mismatch": "the sway mismatch reached K2",
+    "step_underflow": "the integrator's step fell below its least: the loop too stiff to follow",
+    "step_budget": "the integrator used up its step budget",
+    "non_finite": "the state became NaN or infinite",
+    "completed": "it ran to its end on a funnel's bound",
+}
+
+
+def tally(rows: list[Row]) -> dict[str, Any]:
+    """Samples, refused (status invalid: not run), run, held, not held, the fraction held of
+    those run and its Wilson 95 % interval, the end causes of the runs, the verdict
+    (:func:`verdict`) and the ``min_funnel_margin`` of each run that has one. The counts are
+    studies.kpis.summarise's, as `auv-ppc study show`, REST and the dashboard give them."""
+    s = summarise(k for _, _, k in rows)
+    lo, hi = s["fraction_held_ci95"]
+    margins = [
+        float(k["min_funnel_margin"])
+        for _, _, k in rows
+        if outcome(k) != REFUSED and isinstance(k.get("min_funnel_margin"), int | float)
+    ]
     return {
-        "samples": len(rows),
-        "refused": refused,
-        "run": len(ran),
-        "held": held,
-        "fraction": held / len(ran) if ran else None,
+        "samples": s["samples"],
+        "refused": s["refused"],
+        "run": s["run"],
+        "held": s["held"],
+        "not_held": s["not_held"],
+        "fraction": s["fraction_held"],
         "ci": (lo, hi),
-        "causes": dict(sorted(causes.items())),
+        "causes": s["end_causes"],
+        "verdict": verdict(s["run"], (lo, hi)),
+        "margins": margins,
     }
 
 
-def _split(cell: Cell) -> list[tuple[str, list[tuple[int, dict[str, Any], dict[str, Any]]]]]:
+def verdict(run: int, ci: tuple[float, float]) -> str | None:
+    """The rule's verdict on a cell of ``run`` samples run with this Wilson interval: holds
+    (lower bound >= HOLD_LEVEL), fails (upper bound < HOLD_LEVEL) or undecided; None when no
+    sample ran."""
+    if run == 0:
+        return None
+    if ci[0] >= HOLD_LEVEL:
+        return HOLDS
+    if ci[1] < HOLD_LEVEL:
+        return FAILS
+    return UNDECIDED
+
+
+def samples_to_hold(level: float = HOLD_LEVEL) -> int:
+    """The fewest samples, every one held, whose Wilson lower bound reaches ``level``."""
+    n = 1
+    while wilson(n, n)[0] < level:
+        n += 1
+    return n
+
+
+def rule_text() -> str:
+    """The verdict rule, as the report states it."""
+    return (
+        f"**The rule of every verdict here.** A cell *{HOLDS}* when the lower bound of the Wilson "
+        f"95 % interval of its fraction held is at least {_pct(HOLD_LEVEL)}; it *{FAILS}* when the "
+        f"interval's upper bound is below {_pct(HOLD_LEVEL)}; else it is *{UNDECIDED}*: its samples "
+        f"cannot tell (even with every sample held, the lower bound reaches {_pct(HOLD_LEVEL)} "
+        f"only from {samples_to_hold()} samples run)."
+    )
+
+
+def _split(cell: Cell) -> list[tuple[str, list[Row]]]:
     """The cell's rows by grid value (or all together), labelled for the table."""
     if cell.grid is None:
         return [(cell.label, cell.rows)]
-    groups: dict[Any, list[tuple[int, dict[str, Any], dict[str, Any]]]] = {}
+    groups: dict[Any, list[Row]] = {}
     for row in cell.rows:
         groups.setdefault(row[1][cell.grid], []).append(row)
     unit = "m/s"
@@ -192,42 +256,112 @@ def _pct(v: float | None) -> str:
     return "-" if v is None else f"{100 * v:.0f} %"
 
 
-def _q(rows: list[tuple[int, dict[str, Any], dict[str, Any]]], key: str, p: float = 0.5) -> str:
+def _values(rows: list[Row], key: str, held_only: bool = True) -> list[float]:
+    """``key`` of the rows that held (``held_only``) or that ran, where it is a number."""
+    want = (HELD,) if held_only else (HELD, NOT_HELD)
+    return [float(k[key]) for _, _, k in rows if outcome(k) in want and isinstance(k.get(key), int | float)]
+
+
+def _quantile(vs: list[float], p: float) -> float | None:
     import numpy as np
 
-    vs = [k[key] for _, _, k in rows if k.get("held") and isinstance(k.get(key), int | float)]
-    return "-" if not vs else f"{float(np.quantile(np.asarray(vs, dtype=float), p)):.3g}"
+    return None if not vs else float(np.quantile(np.asarray(vs, dtype=float), p))
+
+
+def _g(v: float | None) -> str:
+    return "-" if v is None else f"{v:.3g}"
+
+
+def _q(rows: list[Row], key: str, p: float = 0.5) -> str:
+    return _g(_quantile(_values(rows, key), p))
 
 
 def table(cs: list[Cell]) -> list[str]:
     out = [
         "| perturbation | samples | refused | held / run | fraction held | Wilson 95 % | end causes | "
-        "median iae_norm (held) | median max abs tau_u / tau_r after 1 s (held) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "median iae_norm (held) | median max abs tau_u / tau_r after 1 s (held) | "
+        "min_funnel_margin q05 / median (run) | verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in cs:
         for label, rows in _split(c):
             t = tally(rows)
             causes = ", ".join(f"{k} {v}" for k, v in t["causes"].items())
             lo, hi = t["ci"]
+            margin = f"{_g(_quantile(t['margins'], 0.05))} / {_g(_quantile(t['margins'], 0.5))}"
             out.append(
                 f"| {label} | {t['samples']} | {t['refused']} | {t['held']} / {t['run']} | "
                 f"{_pct(t['fraction'])} | {_pct(lo)} - {_pct(hi)} | {causes} | {_q(rows, 'iae_norm')} | "
-                f"{_q(rows, 'max_abs_tau_u_after_1s')} / {_q(rows, 'max_abs_tau_r_after_1s')} |"
+                f"{_q(rows, 'max_abs_tau_u_after_1s')} / {_q(rows, 'max_abs_tau_r_after_1s')} | "
+                f"{margin} | {t['verdict'] or '-'} |"
             )
     return out
 
 
 # --- figures ------------------------------------------------------------------------------------
 
+#: panel D's markers: each outcome its own, refused samples (not run) apart
+OUTCOME_STYLE = {
+    HELD: ("o", "C0", "held"),
+    NOT_HELD: ("x", "C3", "not held"),
+    REFUSED: ("s", "0.55", "refused (not run)"),
+}
+
+
+def _by_level(c: Cell) -> list[tuple[str, list[Row]]]:
+    """A cell's rows by its grid's levels (``_split``), each labelled by its level alone."""
+    if c.grid is None:
+        return [(c.label, c.rows)]
+    groups: dict[float, list[Row]] = {}
+    for row in c.rows:
+        groups.setdefault(float(row[1][c.grid]), []).append(row)
+    return [(f"{v:g} m/s", groups[v]) for v in sorted(groups)]
+
+
+def ecdf(ax: Any, groups: list[tuple[str, list[Row]]], title: str) -> None:
+    """The empirical distribution of ``min_funnel_margin`` over the samples run of each group,
+    a line at 0 (the funnel's bound: below it, out)."""
+    import numpy as np
+
+    for label, rows in groups:
+        m = np.sort(np.asarray(tally(rows)["margins"], dtype=float))
+        if m.size:
+            y = np.arange(1, m.size + 1) / m.size
+            ax.step(
+                np.concatenate([[m[0]], m]),
+                np.concatenate([[0.0], y]),
+                where="post",
+                label=f"{label} (n = {m.size})",
+            )
+    ax.axvline(0.0, color="k", lw=0.8, ls=":")
+    ax.set(
+        xlabel="min funnel margin (share of its width; < 0: out)",
+        ylabel="fraction of samples run <= x",
+        title=title,
+        ylim=(-0.02, 1.02),
+    )
+    ax.legend(fontsize=7)
+
 
 def figure(base: str, cs: list[Cell], out_dir: Path) -> str:
-    import matplotlib
+    """The base's figure (:func:`draw`) as ``fig-BASE.png`` in ``out_dir``; its file name."""
+    fig = draw(base, cs)
+    name = f"fig-{base}.png"
+    fig.savefig(out_dir / name, dpi=80)
+    return name
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    fig, axs = plt.subplots(1, 4, figsize=(18, 4.2))
+def draw(base: str, cs: list[Cell]) -> Any:
+    """The base's figure (a matplotlib Figure): the fraction held of the samples run against
+    each perturbation (A-C), the initial positions by outcome, refused apart (D), and below
+    each the distribution of ``min_funnel_margin`` (E-H)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(18, 8.4))
+    FigureCanvasAgg(fig)
+    grid = fig.subplots(2, 4)
+    axs = grid[0]
 
     def bars(ax: Any, xs: list[float], rows_by_x: list[list[Any]], xlabel: str, title: str) -> None:
         fr, lo, hi = [], [], []
@@ -238,54 +372,106 @@ def figure(base: str, cs: list[Cell], out_dir: Path) -> str:
             lo.append(f - t["ci"][0])
             hi.append(t["ci"][1] - f)
         ax.errorbar(xs, fr, yerr=[lo, hi], fmt="o-", capsize=4)
-        ax.set(xlabel=xlabel, ylabel="fraction held (Wilson 95 %)", title=title, ylim=(-0.05, 1.05))
+        ax.axhline(HOLD_LEVEL, color="k", lw=0.8, ls=":")
+        ax.set(
+            xlabel=xlabel, ylabel="fraction held of those run (Wilson 95 %)", title=title, ylim=(-0.05, 1.05)
+        )
 
     mass = [c for c in cs if c.kind == "mass"]
     bars(axs[0], [100 * e for e in MASS_ERRORS], [c.rows for c in mass], "mass error +- (%)", "A  mass error")
-    for ax, kind, xlabel, title in (
-        (axs[1], "current", "current speed (m/s), direction uniform", "B  steady current"),
-        (axs[2], "gauss_markov", "Gauss-Markov sigma (m/s), mean 0.2 m/s", "C  Gauss-Markov current"),
+    ecdf(grid[1][0], [(c.label, c.rows) for c in mass], "E  margins: mass error")
+    for ax, low, kind, xlabel, title in (
+        (axs[1], grid[1][1], "current", "current speed (m/s), direction uniform", "B  steady current"),
+        (
+            axs[2],
+            grid[1][2],
+            "gauss_markov",
+            f"Gauss-Markov sigma (m/s), mean {GM_MEAN['mean_speed']:g} m/s",
+            "C  Gauss-Markov current",
+        ),
     ):
         (c,) = [c for c in cs if c.kind == kind]
         assert c.grid is not None
-        groups: dict[float, list[Any]] = {}
-        for row in c.rows:
-            groups.setdefault(float(row[1][c.grid]), []).append(row)
-        xs = sorted(groups)
-        bars(ax, xs, [groups[x] for x in xs], xlabel, title)
+        levels = _by_level(c)
+        xs = sorted({float(row[1][c.grid]) for row in c.rows})
+        bars(ax, xs, [rows for _, rows in levels], xlabel, title)
+        ecdf(low, levels, f"{'FG'[kind == 'gauss_markov']}  margins: {title[3:]}")
     (c,) = [c for c in cs if c.kind == "offset"]
     ax = axs[3]
-    for held, style, name in ((True, "C0o", "held"), (False, "C3x", "not held")):
-        pts = [(v["initial.eta.0"], v["initial.eta.1"]) for _, v, k in c.rows if bool(k.get("held")) == held]
+    for result, (marker, colour, name) in OUTCOME_STYLE.items():
+        pts = [(v["initial.eta.0"], v["initial.eta.1"]) for _, v, k in c.rows if outcome(k) == result]
         if pts:
-            ax.plot([p[0] for p in pts], [p[1] for p in pts], style, ms=4, label=name)
+            filled = "none" if result == REFUSED else colour
+            ax.plot(
+                [p[0] for p in pts],
+                [p[1] for p in pts],
+                marker,
+                ls="",
+                color=colour,
+                mfc=filled,
+                ms=4,
+                label=f"{name}: {len(pts)}",
+            )
     ax.set(xlabel="initial x (m)", ylabel="initial y (m)", title="D  initial position (within the funnel)")
     ax.legend(fontsize=8)
-    fig.suptitle(f"{base}: fraction of samples whose funnels all held to the end")
+    ecdf(grid[1][3], [(c.label, c.rows)], "H  margins: initial offset")
+    fig.suptitle(
+        f"{base}: fraction held of the samples run (dotted: {_pct(HOLD_LEVEL)}), refused samples "
+        "apart; below, the distribution of min_funnel_margin"
+    )
     fig.tight_layout()
-    name = f"fig-{base}.png"
-    fig.savefig(out_dir / name, dpi=80)
-    plt.close(fig)
-    return name
+    return fig
 
 
 # --- the report ---------------------------------------------------------------------------------
 
 
-def _headline(base: str, cs: list[Cell]) -> str:
-    parts = []
-    for c in cs:
-        for label, rows in _split(c):
-            t = tally(rows)
-            if t["run"] and t["held"] < t["run"]:
-                parts.append(f"{label}: {_pct(t['fraction'])} ({_pct(t['ci'][0])} - {_pct(t['ci'][1])})")
-    if not parts:
-        return f"- **{base}**: every sample run held, in every perturbation."
+def _levels(cs: list[Cell]) -> list[tuple[Cell, str, dict[str, Any]]]:
+    """Every level of every cell (a mass range, a current speed...), with its tally."""
+    return [(c, label, tally(rows)) for c in cs for label, rows in _split(c)]
+
+
+def _count_verdicts(ts: list[dict[str, Any]]) -> dict[str, int]:
+    counts = dict.fromkeys(VERDICTS, 0)
+    for t in ts:
+        if t["verdict"] is not None:
+            counts[t["verdict"]] += 1
+    return counts
+
+
+def _verdict_words(counts: dict[str, int], total: int) -> str:
+    """ "holds in 2 of 12 cells, fails in 3 and is undecided in 7" """
     return (
-        f"- **{base}**: held in every sample except where listed (fraction held, Wilson 95 %): "
+        f"{HOLDS} in {counts[HOLDS]} of {total} cell{'s' if total != 1 else ''}, "
+        f"{FAILS} in {counts[FAILS]} and is {UNDECIDED} in {counts[UNDECIDED]}"
+    )
+
+
+def _headline(base: str, cs: list[Cell]) -> str:
+    levels = _levels(cs)
+    ts = [t for _, _, t in levels]
+    counts = _count_verdicts(ts)
+    said = f"- **{base}**: by the rule, the claim {_verdict_words(counts, sum(counts.values()))}."
+    refused = sum(t["refused"] for t in ts)
+    if refused:
+        said += f" {refused} sample{'s' if refused != 1 else ''} refused (not run)."
+    parts = [
+        f"{label}: {_pct(t['fraction'])} ({_pct(t['ci'][0])} - {_pct(t['ci'][1])}, {t['verdict']})"
+        for _, label, t in levels
+        if t["run"] and t["held"] < t["run"]
+    ]
+    if not parts:
+        return said + " Every sample that ran held, in every cell."
+    return (
+        said
+        + " Where a sample that ran did not hold (fraction held, Wilson 95 %, verdict): "
         + "; ".join(parts)
         + "."
     )
+
+
+def _median_wall(cs: list[Cell]) -> float | None:
+    return _quantile([v for c in cs for v in _values(c.rows, "wall_s", held_only=False)], 0.5)
 
 
 def render(cs: list[Cell], figs: dict[str, str], quick: bool, duration: float | None) -> str:
@@ -294,12 +480,14 @@ def render(cs: list[Cell], figs: dict[str, str], quick: bool, duration: float | 
     L = ["# Robustness: how far the funnels hold\n"]
     L.append(
         "Generated by `auv-ppc robustness` (this file, the figures and [specs/](specs) beside it) "
-        "from the KPIs the study engine stored. A sample *holds* when it runs to its end with "
-        "every error inside its funnel (`held`, studies/kpis.py). The interval is Wilson's 95 % "
-        "score interval on the samples run; a sample the Scenario refuses (its values make no "
-        "valid Scenario, e.g. an initial error outside its funnel) is counted as refused and not "
-        "run.\n"
+        "from the KPIs the study engine stored. Every sample is *held* (it ran to its end with "
+        "every error inside its funnel: `held`, studies/kpis.py), *not held* (it ran, and did not "
+        "hold) or *refused* (its values make no valid Scenario, e.g. an initial error outside its "
+        "funnel, so it did not run). A fraction held is over the samples that ran, with the "
+        "refused count beside it, as `auv-ppc study show`, the REST API and the dashboard give "
+        "it. The interval is Wilson's 95 % score interval on the samples run.\n"
     )
+    L.append(rule_text() + "\n")
     if quick or duration is not None:
         L.append(
             f"**Check mode: {QUICK_SAMPLES if quick else 'the report' + chr(39) + 's'} samples a cell, "
@@ -309,22 +497,32 @@ def render(cs: list[Cell], figs: dict[str, str], quick: bool, duration: float | 
     for label, preset, over in _bases(duration if (quick or duration) else None):
         sc = load_preset(preset)
         horizon = over.get("duration", sc.duration)
+        wall = _median_wall([c for c in cs if c.base == label])
+        took = (
+            "" if wall is None else f"; a sample took a median of {wall:.3g} s to integrate here (`wall_s`)"
+        )
         if label == "paper-fix":
+            gains = ", ".join(f"{k.rsplit('.', 1)[-1]} = {v:g}" for k, v in FIX.items())
             L.append(
                 f"- **paper-fix**: preset `{preset}` (the paper's law, Case 1 as printed) with the "
-                f"dashboard's fix K2 = 1200, delta = 0.02, over {horizon:g} s (not 500 s: a run's cost "
-                "grows ~20-fold from 30 s to 60 s as the funnels close and the chatter stiffens the "
-                "loop; hundreds of 500 s samples would take hours on 2 shared cores). Its steady "
-                "current and Gauss-Markov cells replace the paper's disturbance (49)."
+                f"dashboard's fix {gains}, over {horizon:g} s, not the preset's {sc.duration:g} s "
+                f"(the cost of a run of the paper's law grows as its funnels close{took}). Its "
+                "steady current and Gauss-Markov cells replace the paper's disturbance (49)."
             )
         else:
-            L.append(f"- **{label}**: preset `{preset}` over its full horizon, {horizon:g} s.")
+            full = (
+                f"its full horizon, {horizon:g} s"
+                if horizon == sc.duration
+                else f"{horizon:g} s of its {sc.duration:g} s"
+            )
+            L.append(f"- **{label}**: preset `{preset}` over {full}{took}.")
     L.append(
         "- Mass error: `vehicle.mass_scale.0/1/2` each drawn uniformly in [1 - a, 1 + a] (the "
         "controller's estimates start from the nominal masses). Steady current: speed on the grid, "
-        "direction uniform in [-pi, pi]. Gauss-Markov current: mean 0.2 m/s toward +y, time "
-        "constant 30 s, sigma on the grid, a fresh seed per sample. Initial offset: x(0), y(0) "
-        "uniform within 95 % of the x and y funnels' start around eta_d(0), heading as in the "
+        "direction uniform in [-pi, pi]. Gauss-Markov current: mean "
+        f"{GM_MEAN['mean_speed']:g} m/s toward +y, time constant {GM_MEAN['time_constant']:g} s, "
+        "sigma on the grid, a fresh seed per sample. Initial offset: x(0), y(0) uniform within "
+        f"{_pct(OFFSET_SHARE)} of the x and y funnels' start around eta_d(0), heading as in the "
         "preset.\n"
     )
     L.append("## Headline\n")
@@ -354,34 +552,84 @@ def _range(fracs: list[float]) -> str:
     return _pct(lo) if lo == hi else f"{_pct(lo)} to {_pct(hi)}"
 
 
+def _names(names: list[str]) -> str:
+    return ", ".join(names) if names else "none"
+
+
 def claim(cs: list[Cell]) -> list[str]:
-    """How far the claim goes: the fraction held at each level of each perturbation, from the
-    worst base to the best (the tables give each base's)."""
-    levels: dict[str, list[float]] = {}
-    for c in cs:
-        for label, rows in _split(c):
-            t = tally(rows)
-            if t["fraction"] is not None:
-                levels.setdefault(label, []).append(t["fraction"])
+    """How far the claim goes, every sentence computed from the rows: the fraction held at
+    each level of each perturbation from the worst base to the best with each base's verdict,
+    the verdicts counted, the least perturbation of each kind at which a base fails, why the
+    samples that ran did not hold, and the inputs where the paper's law held."""
+    by_label: dict[str, list[tuple[str, dict[str, Any]]]] = {}
+    for c, label, t in _levels(cs):
+        by_label.setdefault(label, []).append((c.base, t))
     L = [
         "**How far the paper's claim goes here.** The paper claims that the funnels hold whatever "
         "the (bounded) mass error and disturbance, from any initial error inside the funnel. Over "
-        "the ranges sampled, the fraction of samples held, from the worst base to the best:\n"
+        "the ranges sampled, the fraction held of the samples run, from the worst base to the best, "
+        "and each base's verdict by the rule:\n"
     ]
-    L += [f"- {label}: {_range(fr)}" for label, fr in levels.items()]
+    for label, per_base in by_label.items():
+        fr = [t["fraction"] for _, t in per_base if t["fraction"] is not None]
+        verdicts = "; ".join(
+            f"{v} in {_names([b for b, t in per_base if t['verdict'] == v])}"
+            for v in VERDICTS
+            if any(t["verdict"] == v for _, t in per_base)
+        )
+        L.append(
+            f"- {label}: {_range(fr) if fr else 'no sample ran'}" + (f" ({verdicts})" if verdicts else "")
+        )
+    levels = _levels(cs)
+    counts = _count_verdicts([t for _, _, t in levels])
+    everywhere = _verdict_words(counts, sum(counts.values()))
+    L.append(f"\nBy the rule, over every base and level, the claim {everywhere}.")
+    first_fail: list[str] = []
+    for kind in dict.fromkeys(c.kind for c in cs):
+        failing = [(label, c.base) for c, label, t in levels if c.kind == kind and t["verdict"] == FAILS]
+        if not failing:
+            continue
+        order = [label for c, label, _ in levels if c.kind == kind]
+        least = min(failing, key=lambda lb: order.index(lb[0]))[0]
+        bases = [b for label, b in failing if label == least]
+        first_fail.append(f"{least} ({_names(bases)})")
+    if first_fail:
+        L.append("The least perturbation of each kind at which a base fails: " + "; ".join(first_fail) + ".")
+    else:
+        L.append("No base fails at any level.")
+    not_held = sum(t["not_held"] for _, _, t in levels)
+    ended: dict[str, int] = {}
+    for c in cs:
+        for _, _, k in c.rows:
+            if outcome(k) == NOT_HELD:
+                ended[str(k.get("end_cause"))] = ended.get(str(k.get("end_cause")), 0) + 1
+    if not_held:
+        why = "; ".join(
+            f"{n} `{cause}` ({CAUSE_WORDS.get(cause, cause)})"
+            for cause, n in sorted(ended.items(), key=lambda x: -x[1])
+        )
+        L.append(f"Of the {not_held} samples that ran and did not hold: {why}.")
+    refused = [(c.base, c.label, t["refused"]) for c, _, t in levels if t["refused"]]
+    if refused:
+        where = "; ".join(f"{b}, {label}: {n}" for b, label, n in refused)
+        L.append(f"Refused (not run, in no fraction): {sum(n for *_, n in refused)} samples ({where}).")
+    fix_r = [v for c in cs if c.base == "paper-fix" for v in _values(c.rows, "max_abs_tau_r_after_1s")]
+    demo_r = [v for c in cs if c.base != "paper-fix" for v in _values(c.rows, "max_abs_tau_r_after_1s")]
+    if fix_r:
+        horizon = next(c.study.base_scenario().duration for c in cs if c.base == "paper-fix")
+        said = (
+            f"Where the paper's law (paper-fix, over {horizon:g} s) held, its max |tau_r| after the "
+            f"first second has a median of {_g(_quantile(fix_r, 0.5))} N m (from {_g(min(fix_r))} to "
+            f"{_g(max(fix_r))})"
+        )
+        if demo_r:
+            said += f"; where the demo presets held, {_g(_quantile(demo_r, 0.5))} N m"
+        L.append(
+            said + " (the tables' last column; 'held' says nothing of whether a thruster could give it)."
+        )
     L.append(
-        "\nSo the claim holds here only for small perturbations, and not as a guarantee: where a "
-        "fraction is below 100 % some samples left a funnel (`funnel_exit`) or the integrator "
-        "could not follow the loop (`step_underflow`), although every sample started inside its "
-        "funnel and every disturbance was bounded. The paper's proof also needs what a run does "
-        "not have (unbounded, exactly applied inputs, and gains large enough for the disturbance "
-        "met): the prescribed performance is a property of the closed loop with its gains, not "
-        "of the funnel alone. The paper's own law is shown only with the fix and over "
-        f"{FIX_HORIZON:g} s, and even where it holds its yaw input after the first second is "
-        "thousands of N m (the tables' last column, and docs/reproduction), far beyond a "
-        "plausible thruster: 'held' there says nothing about a real vehicle. The demo presets "
-        "(wider funnels, softer gains: docs/demo-presets.md) are the cases that show what the "
-        "law tolerates over a full horizon.\n"
+        "\nThe paper's proof also assumes what a run does not have: unbounded, exactly applied "
+        "inputs, and gains large enough for the disturbance met.\n"
     )
     return L
 
@@ -429,6 +677,8 @@ def plan(out_dir: Path, quick: bool, duration: float | None, workers: int | None
 # --- the tuning finding (issue 11, item 4) ------------------------------------------------------
 
 FIX_GAINS = {"controller.gains.K2": 1200.0, "controller.gains.delta": 0.02}
+#: the variant of the printed gains in the tuning table
+PRINTED = "printed (K2 = 50, delta = 1)"
 #: the tuned gains are run this long too, to see whether they outlast the search's horizon
 CHECK_HORIZON = 120.0
 
@@ -445,7 +695,7 @@ def tuning_main(spec_path: Path, result_path: Path, out_dir: Path, store_path: P
     spec = TuneSpec.model_validate_json(spec_text)
     result = json.loads(result_path.read_text())
     best = result["best"]["params"]
-    variants = {"printed (K2 = 50, delta = 1)": {}, "fix (K2 = 1200, delta = 0.02)": FIX_GAINS, "tuned": best}
+    variants = {PRINTED: {}, "fix (K2 = 1200, delta = 0.02)": FIX_GAINS, "tuned": best}
     studies: dict[tuple[str, int], Study] = {}
     for name, gains in variants.items():
         for i, base in enumerate(spec.scenarios):
@@ -475,25 +725,107 @@ def tuning_main(spec_path: Path, result_path: Path, out_dir: Path, store_path: P
             engine.close()
         kp = {key: next(store.samples(s.id))[2] for key, s in studies.items()}
         longer = [(base.preset, next(store.samples(s.id))[2]) for base, s in zip(spec.scenarios, checks)]
-    horizon = spec.scenarios[0].set.get("duration")
-    L = ["# Tuning: the smallest-input gains that hold both paper cases\n"]
+    text = tuning_text(spec, spec_path, spec_text, result, kp, longer, out_dir)
+    (out_dir / "tuning.md").write_text(text)
+    print(f"wrote {out_dir / 'tuning.md'}")
+    return 0
+
+
+#: the tuner's objectives in words (the title's "the gains of least ...")
+OBJECTIVE_WORDS = {
+    "iae_norm": "IAE",
+    "int_tau_u_sq": "surge input energy",
+    "int_tau_r_sq": "yaw input energy",
+    "input_energy": "input energy",
+}
+#: a case's KPIs by (gains variant, case index), as tuning_main runs them
+CaseKpis = dict[tuple[str, int], dict[str, Any]]
+
+
+def _horizon(base: Any) -> float:
+    """A tuning case's horizon: its ``duration`` override, else its preset's."""
+    from sim_core.presets import load_preset
+
+    d = base.set.get("duration")
+    return float(d) if d is not None else float(load_preset(base.preset).duration)
+
+
+def tuning_title(spec: Any, kp: CaseKpis, longer: list[tuple[str | None, dict[str, Any]]]) -> str:
+    """The title, by a rule the report states: the tuned gains are called gains "that hold"
+    the cases only if every case held over the search's horizon; the longer check (and the
+    presets' own horizon) says how far beyond that they hold."""
+    from sim_core.presets import load_preset
+
+    names = [b.preset for b in spec.scenarios]
+    horizon = _horizon(spec.scenarios[0])
+    full = max(float(load_preset(b.preset).duration) for b in spec.scenarios)
+    failed = [names[i] for i in range(len(names)) if not kp[("tuned", i)]["held"]]
+    cases = " and ".join(names)
+    if failed:
+        return (
+            f"Tuning: the tuned gains do not hold {' and '.join(failed)} even over the search's {horizon:g} s"
+        )
+    least = OBJECTIVE_WORDS.get(spec.objective, spec.objective)
+    stops = [f"{p} stops at {k['t_end']:.3g} s" for p, k in longer if not k["held"]]
+    if stops:
+        return (
+            f"Tuning: the gains of least {least} found hold {cases} over the search's {horizon:g} s "
+            f"but not over {CHECK_HORIZON:g} s ({'; '.join(stops)}), so not over the cases' {full:g} s"
+        )
+    beyond = "" if CHECK_HORIZON >= full else f"; the cases' {full:g} s were not run"
+    return f"Tuning: the gains of least {least} found hold {cases} over {CHECK_HORIZON:g} s{beyond}"
+
+
+def tuning_text(
+    spec: Any,
+    spec_path: Path,
+    spec_text: str,
+    result: dict[str, Any],
+    kp: CaseKpis,
+    longer: list[tuple[str | None, dict[str, Any]]],
+    out_dir: Path,
+) -> str:
+    """docs/tuning/tuning.md's text from the tune's result and the KPIs of its cases (every
+    sentence with a number or a verdict computed from them)."""
+    horizon = _horizon(spec.scenarios[0])
+    best = result["best"]["params"]
+    L = [f"# {tuning_title(spec, kp, longer)}\n"]
+    L.append(
+        "The title's rule: the tuned gains are said to hold the cases only if every case held "
+        "(every funnel to the end: `held`) over the search's horizon; the longer run after the "
+        "table says how far beyond it they hold.\n"
+    )
     L.append(
         f"Found by `auv-ppc tune {spec_path} --workers 2 --out {out_dir}/tuned-paper-case-1.json` "
-        f"({result['trials']} trials, "
-        f"{result['feasible']} feasible), over **{horizon:g} s**, not 500 s: a 500 s run of the paper's "
-        "law with gains that hold costs ~135 s of CPU (the chatter stiffens the loop as the funnels "
-        "close), and the search needs two a trial; the tuning budget (~20 min on 2 shared cores) "
-        "bought 30 trials of 30 s. Gains that hold 30 s need not hold 500 s "
-        "(K2 must outgrow the sway mismatch, which grows as the funnels close: docs/reproduction).\n"
+        f"({result['trials']} trials, {result['feasible']} feasible), over **{horizon:g} s**. Gains "
+        f"that hold {horizon:g} s need not hold longer (K2 must outgrow the sway mismatch, which "
+        "grows as the funnels close: docs/reproduction).\n"
     )
-    L.append(
-        "Objective: **input energy**, the integral of tau_u^2 + tau_r^2 summed over both cases (the "
-        "tuner's objectives are iae_norm and input integrals; max |tau| after 1 s is a constraint "
-        "there, not an objective). No input limits were set, only the constraint that every funnel "
-        "holds in both cases. Note that the energy is dominated by the first milliseconds' peaks "
-        "(1e10 N and more with the printed initial estimates), so it rewards gains that soften the "
-        "start as much as the chatter after it.\n"
+    limits = [
+        f"max |{n}| after 1 s <= {v:g}"
+        for n, v in (("tau_u", spec.limits.tau_u), ("tau_r", spec.limits.tau_r))
+        if v
+    ]
+    constraint = (
+        "No input limits were set: the only constraint was that every funnel holds in every case."
+        if not limits
+        else "Constraints: every funnel holds in every case, and " + ", ".join(limits) + "."
     )
+    objective = OBJECTIVE_WORDS.get(spec.objective, spec.objective)
+    L.append(f"Objective: **{objective}** (`{spec.objective}`), summed over the cases. {constraint}")
+    printed = [k for (name, _), k in kp.items() if name == PRINTED]
+    whole = [float(k["max_abs_tau_u"]) for k in printed if k.get("max_abs_tau_u") is not None]
+    late = [
+        float(k["max_abs_tau_u_after_1s"]) for k in printed if k.get("max_abs_tau_u_after_1s") is not None
+    ]
+    if spec.objective != "iae_norm" and whole and late:
+        top, after = max(whole), max(late)
+        L.append(
+            f"With the printed gains max |tau_u| reaches {top:.3g} N over the whole run (its first "
+            f"milliseconds) against {after:.3g} N after the first second: an input integral weighs "
+            "that start with the rest."
+        )
+    L.append("")
     L.append(
         "| gains | case | held | iae_norm | max abs tau_u after 1 s (N) | "
         "max abs tau_r after 1 s (N m) | input energy |"
@@ -504,13 +836,9 @@ def tuning_main(spec_path: Path, result_path: Path, out_dir: Path, store_path: P
         if k.get("int_tau_u_sq") is not None and k.get("int_tau_r_sq") is not None:
             energy = k["int_tau_u_sq"] + k["int_tau_r_sq"]
         held = "yes" if k["held"] else f"no ({k['end_cause']} at {k['t_end']:.2f} s)"
-
-        def g(v: Any) -> str:
-            return "-" if v is None else f"{v:.3g}"
-
         L.append(
-            f"| {name} | {spec.scenarios[i].preset} | {held} | {g(k.get('iae_norm'))} | "
-            f"{g(k.get('max_abs_tau_u_after_1s'))} | {g(k.get('max_abs_tau_r_after_1s'))} | {g(energy)} |"
+            f"| {name} | {spec.scenarios[i].preset} | {held} | {_g(k.get('iae_norm'))} | "
+            f"{_g(k.get('max_abs_tau_u_after_1s'))} | {_g(k.get('max_abs_tau_r_after_1s'))} | {_g(energy)} |"
         )
     L.append("\nThe tuned gains: " + ", ".join(f"`{p}` = {v:.6g}" for p, v in best.items()) + ".\n")
     outlast = []
@@ -522,8 +850,7 @@ def tuning_main(spec_path: Path, result_path: Path, out_dir: Path, store_path: P
     L.append(
         f"**Beyond the search's horizon:** run for {CHECK_HORIZON:g} s, "
         + "; ".join(outlast)
-        + ". A longer search horizon (the budget did not allow it) would be needed for a 500 s "
-        "finding; the fix (K2 = 1200, delta = 0.02) holds 500 s (docs/reproduction).\n"
+        + ". docs/reproduction runs the fix (K2 = 1200, delta = 0.02) over the paper's horizon.\n"
     )
     L.append(
         "Run them: `auv-ppc run --scenario docs/tuning/tuned-paper-case-1.json` (Case 1, the horizon "
@@ -532,9 +859,7 @@ def tuning_main(spec_path: Path, result_path: Path, out_dir: Path, store_path: P
     )
     L.append("## The TuneSpec\n")
     L.append(f"[{spec_path.name}]({spec_path.name}):\n\n```json\n{spec_text.strip()}\n```\n")
-    (out_dir / "tuning.md").write_text("\n".join(L) + "\n")
-    print(f"wrote {out_dir / 'tuning.md'}")
-    return 0
+    return "\n".join(L) + "\n"
 
 
 if __name__ == "__main__":  # python -m auv_ppc.robustness tuning SPEC RESULT OUT_DIR DB
