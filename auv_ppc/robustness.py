@@ -608,7 +608,8 @@ def claim(cs: list[Cell]) -> list[str]:
             f"{n} `{cause}` ({CAUSE_WORDS.get(cause, cause)})"
             for cause, n in sorted(ended.items(), key=lambda x: -x[1])
         )
-        L.append(f"Of the {not_held} samples that ran and did not hold: {why}.")
+        one = not_held == 1
+        L.append(f"Of the {not_held} sample{'' if one else 's'} that ran and did not hold: {why}.")
     refused = [(c.base, c.label, t["refused"]) for c, _, t in levels if t["refused"]]
     if refused:
         where = "; ".join(f"{b}, {label}: {n}" for b, label, n in refused)
