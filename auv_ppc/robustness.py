@@ -236,7 +236,8 @@ def rule_text() -> str:
         f"95 % interval of its fraction held is at least {_pct(HOLD_LEVEL)}; it *{FAILS}* when the "
         f"interval's upper bound is below {_pct(HOLD_LEVEL)}; else it is *{UNDECIDED}*: its samples "
         f"cannot tell (even with every sample held, the lower bound reaches {_pct(HOLD_LEVEL)} "
-        f"only from {samples_to_hold()} samples run)."
+        f"only from {samples_to_hold()} samples run). The verdicts use the bounds unrounded; "
+        "they are printed to the percent."
     )
 
 
@@ -610,6 +611,17 @@ def claim(cs: list[Cell]) -> list[str]:
         )
         one = not_held == 1
         L.append(f"Of the {not_held} sample{'' if one else 's'} that ran and did not hold: {why}.")
+    exits = [
+        k for c in cs for _, _, k in c.rows if outcome(k) == NOT_HELD and k.get("end_cause") == "funnel_exit"
+    ]
+    inside = [
+        k for k in exits if isinstance(k.get("min_funnel_margin"), int | float) and k["min_funnel_margin"] > 0
+    ]
+    if inside:
+        L.append(
+            f"Of the {len(exits)} `funnel_exit` samples, {len(inside)} have a `min_funnel_margin` above 0: "
+            "the margins drawn (panels E-H) do not show how near those samples came to leaving."
+        )
     refused = [(c.base, c.label, t["refused"]) for c, _, t in levels if t["refused"]]
     if refused:
         where = "; ".join(f"{b}, {label}: {n}" for b, label, n in refused)

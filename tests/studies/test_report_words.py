@@ -88,6 +88,12 @@ def test_the_claim_s_verdicts_follow_the_stated_rule_and_change_with_the_rows(ma
     assert "fails in 5 and is undecided in 43." in text  # 5 speeds of that cell
     assert "at which a base fails: steady current, speed 0 m/s (demo-circle)." in text
     assert "Of the 150 samples that ran and did not hold: 150 `funnel_exit`" in text
+    assert "`funnel_exit` samples" not in text  # every exit's margin is below 0 (fill's)
+    for k in [k for _, _, k in current.rows if not k["held"]][:4]:
+        k["min_funnel_margin"] = 0.2  # an exit the margin did not see
+    assert "Of the 150 `funnel_exit` samples, 4 have a `min_funnel_margin` above 0" in "\n".join(
+        claim(made_up)
+    )
     fill(current, 10, 30, cause="step_underflow")
     assert "150 `step_underflow`" in "\n".join(claim(made_up))
     # refused samples: counted apart, in no fraction
