@@ -12,8 +12,9 @@ step underflow, a non-finite state, the step budget).
 
 The pins were computed on main at 0bbde7b, before the integrator was split into one stepper
 per method; the row digests again at 097889d, the last commit before the split was merged,
-as the rows had gained the sway_mismatch column (the split's code gives the same table); any refactor of ``sim_core/integrators.py`` must keep them. A change meant to
-alter the numerics regenerates them, and says so in its commit:
+as the rows had gained the sway_mismatch column (the split's code gives the same table).
+Any refactor of ``sim_core/integrators.py`` must keep them. A change meant to alter the
+numerics regenerates them, and says so in its commit:
 ``python tests/sim_core/test_integrator_pins.py`` prints the ``PINS`` table of the sim_core
 it imports (put another tree first with ``PYTHONPATH=TREE`` to pin that tree's code).
 """
