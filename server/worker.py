@@ -104,7 +104,7 @@ def main(conn: Connection, warmup: bool = True, nice: int = 0) -> None:
     inherited = compiled_in_memory()
     if warmup:
         warm_up()
-    freeze_heap()  # its imports and compiled code live as long as it (server.heap)
+    freeze_heap(collect=False)  # its imports and compiled code live as long as it (server.heap)
     try:
         conn.send(Ready(os.getpid(), time.perf_counter() - t0, inherited))
         Host(conn).serve()
