@@ -16,6 +16,7 @@ BENCHES = {
     "exports": "the server's memory during concurrent exports and replays",
     "workers": "worker readiness: at start-up and after a worker is killed",
     "attacks": "the shared-server attacks, tried on two real servers",
+    "specloop": "health while clients loop large study specs: median, p99",
     "tabs": "one dashboard tab, no browser: click to first frame, bytes sent",
     "web": "the dashboard in headless chromium: load, Run, gain latency",
     "share": "a run's video (MP4, GIF), replay.html: time, size, first frame",
