@@ -29,6 +29,7 @@ import math
 import zlib
 from collections.abc import Iterator
 from contextvars import ContextVar
+from dataclasses import dataclass
 from typing import Annotated, Any, Self, Union
 
 import numpy as np
@@ -62,6 +63,15 @@ DEFER_VALUE_CHECKS: ContextVar[bool] = ContextVar("DEFER_VALUE_CHECKS", default=
 #: draws beyond are clipped there, so every value a sample can take lies in the range the
 #: study was checked over (the chance of a clip is 6e-5 a draw)
 NORMAL_CLIP_SD = 4.0
+
+
+@dataclass(frozen=True)
+class CheckedValues:
+    """What a study's per-value checks found for it to keep (:meth:`Study.value_check`):
+    its base scenario, and the Scenario seed fields each sample draws."""
+
+    base: Scenario
+    seed_paths: tuple[str, ...]
 
 
 class _Model(BaseModel):
@@ -223,9 +233,16 @@ class Study(_Model):
     def check_values(self) -> Self:
         """Check every axis value against the base Scenario (each one a Scenario validation:
         10,000 grid values take about a second). The validator does it, unless
-        :data:`DEFER_VALUE_CHECKS` is set, as a server does to run it off its event loop."""
+        :data:`DEFER_VALUE_CHECKS` is set, as a server does to run it off its event loop
+        (there, :meth:`value_check` in another process, and :meth:`adopt` its answer)."""
         if self._base is not None:
             return self
+        return self.adopt(self.value_check())
+
+    def value_check(self) -> CheckedValues:
+        """The per-value checks of :meth:`check_values`, without keeping their result:
+        raises ValidationError naming every refused value, else returns what the study keeps
+        of them (picklable, so another process may do the work and hand it back)."""
         base = self.base.build()
         errors: list[InitErrorDetails] = []
         for path, axis in self.axes.items():
@@ -240,8 +257,14 @@ class Study(_Model):
         if errors:
             raise ValidationError.from_exception_data("Study", errors)
         fixed = set(self.axes) | set(self.base.set)
-        self._seed_paths = tuple(p for p in _seed_fields(base.model_dump(mode="json")) if p not in fixed)
-        self._base = base
+        seed_paths = tuple(p for p in _seed_fields(base.model_dump(mode="json")) if p not in fixed)
+        return CheckedValues(base, seed_paths)
+
+    def adopt(self, checked: CheckedValues) -> Self:
+        """Keep ``checked``, the :meth:`value_check` of this study (made here or elsewhere):
+        the study is then checked, with its base scenario and drawn seed fields."""
+        self._seed_paths = checked.seed_paths
+        self._base = checked.base
         return self
 
     # --- layout -------------------------------------------------------------------------
@@ -419,6 +442,7 @@ def _error(loc: tuple[str | int, ...], value: Any, message: str) -> ValidationEr
 __all__ = [
     "Axis",
     "Base",
+    "CheckedValues",
     "GridAxis",
     "NormalAxis",
     "Study",
