@@ -315,7 +315,17 @@ class Settings(BaseSettings):
         le=600,
         description=(
             "seconds a study spec's per-value checks (a Scenario validation per axis value, run "
-            "in a thread, never on the event loop) may take; beyond, a 422 naming the budget"
+            "in a checker process, never by the server's interpreter) may take; beyond, the "
+            "checker is killed and the answer is a 422 naming the budget"
+        ),
+    )
+    spec_checkers: int = Field(
+        2,
+        ge=1,
+        le=64,
+        description=(
+            "checker processes that check study specs' values at once (server.studies.checks); "
+            "more specs wait for a free one, their budget counting from when it starts"
         ),
     )
     max_bad_tokens_per_minute: int = Field(

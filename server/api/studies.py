@@ -29,7 +29,6 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Body, Depends, Header, Path, Query, Request, Response, WebSocket
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse
-from pydantic import ValidationError
 from starlette.background import BackgroundTask
 from starlette.websockets import WebSocketState
 
@@ -50,6 +49,7 @@ from server.studies import (
     TuneCreated,
     TunesPage,
     TuneView,
+    ValuesRefused,
 )
 from server.tokens import RUN_TOKEN_HEADER
 from sim_core.scenario import Scenario
@@ -101,7 +101,7 @@ StudiesDep = Annotated[StudyService, Depends(get_studies)]
 async def spec_scope(request: Request) -> AsyncIterator[None]:
     """While a Study body is validated (FastAPI solves dependencies first, in the same
     task): the server's sample limit, checked before any value, and no per-value checks on
-    the event loop (``create_study`` runs them in a thread, :func:`checked_values`)."""
+    the event loop (``create_study`` has a checker process run them, :func:`checked_values`)."""
     settings: Settings = request.app.state.settings
     limit = SAMPLE_LIMIT.set((settings.max_study_samples, "max_study_samples"))
     defer = DEFER_VALUE_CHECKS.set(True)
@@ -112,13 +112,14 @@ async def spec_scope(request: Request) -> AsyncIterator[None]:
         SAMPLE_LIMIT.reset(limit)
 
 
-async def checked_values(study: Study, budget_s: float) -> Study:
-    """The Study's per-value checks (a Scenario validation per axis value), in a thread and
-    within ``budget_s``: a 422 naming each refused value, or the budget."""
+async def checked_values(study: Study, service: StudyService, budget_s: float) -> Study:
+    """The Study's per-value checks (a Scenario validation per axis value), in a checker
+    process within ``budget_s`` (:mod:`server.studies.checks`): a 422 naming each refused
+    value, or the budget."""
     try:
-        return await asyncio.wait_for(asyncio.to_thread(study.check_values), budget_s)
-    except ValidationError as exc:
-        raise RequestValidationError([{**e, "loc": ("body", *e["loc"])} for e in exc.errors()]) from None
+        return await service.check_values(study)
+    except ValuesRefused as exc:
+        raise RequestValidationError([{**e, "loc": ("body", *e["loc"])} for e in exc.errors]) from None
     except TimeoutError:
         raise InvalidInput(
             [
@@ -193,7 +194,7 @@ async def create_study(
     spec's digest: the same spec again resumes the stored study (``resumed``), computing
     only the missing samples; one complete already is returned as it is (200). The
     ``control_token`` is shown only here."""
-    study = await checked_values(study, request.app.state.settings.spec_check_budget_s)
+    study = await checked_values(study, service, request.app.state.settings.spec_check_budget_s)
     created = await service.create_study(study, client=client_key(request))
     if created.stored >= created.total and created.status != "running":
         response.status_code = 200

@@ -8,6 +8,7 @@ and :mod:`~server.studies.store` (the server's tables, created and migrated once
 names below are what the REST routes and the dashboard import.
 """
 
+from server.studies.checks import ValuesRefused
 from server.studies.jobs import STOP_TIMEOUT_S
 from server.studies.service import RETRY_AFTER_S, StudyService
 from server.studies.streams import (
@@ -65,6 +66,7 @@ __all__ = [
     "TuneLinks",
     "TunesPage",
     "TuneView",
+    "ValuesRefused",
     "held_text",
     "held_words",
 ]

@@ -42,7 +42,11 @@ in threads (``asyncio.to_thread``), a job's work in its own thread.
   (resumable) and a new one is a LimitExceeded until the budget frees.
 * **Streams.** Each subscriber has its own bounded queue (``ws_queue_messages`` x 16); one
   that falls that far behind is dropped (it can read the rest from the results).
-* **Shutdown** cancels every live job and waits for its thread and its engine's processes.
+* **Checks** (:mod:`~server.studies.checks`): a posted spec's per-value checks run in a
+  checker process, within ``spec_check_budget_s`` (:meth:`StudyService.check_values`); one
+  past it is killed.
+* **Shutdown** cancels every live job and waits for its thread and its engine's processes,
+  and ends the spec checkers.
 """
 
 from __future__ import annotations
@@ -63,6 +67,7 @@ from pydantic import ValidationError
 from server.exceptions import Conflict, Forbidden, InvalidInput, LimitExceeded, NotFound, StorageFull
 from server.quotas import owner_of, who
 from server.settings import Settings
+from server.studies.checks import SpecChecks
 from server.studies.fair import FairShare
 from server.studies.jobs import STOP_TIMEOUT_S, Job, JobContext, run_study_job, run_tune_job
 from server.studies.store import ServerStore, StudyRecord
@@ -117,11 +122,14 @@ class StudyService:
         self.loop: asyncio.AbstractEventLoop | None = None
         #: the study workers' turns among the clients' studies, and each client's budget
         self.share = FairShare(settings.study_workers, settings.study_cpu_budget_s)
+        #: the checker processes that check a posted spec's values (never this interpreter)
+        self.checks = SpecChecks(settings.spec_checkers, settings.spec_check_budget_s, settings.worker_nice)
 
     # --- start and stop -----------------------------------------------------------------
 
     async def start(self) -> None:
         self.loop = asyncio.get_running_loop()
+        self.checks.start()
         await asyncio.to_thread(self._open)
 
     def _open(self) -> None:
@@ -189,7 +197,9 @@ class StudyService:
         return gone
 
     async def stop(self) -> None:
-        """Cancel every live job; wait for its thread and its engine's processes."""
+        """Cancel every live job; wait for its thread and its engine's processes. End the
+        spec checkers."""
+        await self.checks.stop()
         jobs = list(self.jobs.values())
         for job in jobs:
             job.stopping = True
@@ -273,6 +283,12 @@ class StudyService:
         return await (self.get_study(job_id) if kind == "study" else self.get_tune(job_id))
 
     # --- studies ------------------------------------------------------------------------
+
+    async def check_values(self, study: Study) -> Study:
+        """``study`` checked value by value in a checker process (never this interpreter),
+        within ``spec_check_budget_s``. Raises ValuesRefused naming the refused values,
+        TimeoutError past the budget (the checker is killed and gone first)."""
+        return await self.checks.check(study)
 
     async def create_study(self, study: Study, client: str | None = None) -> StudyCreated:
         """Start ``study`` (or resume it: the same spec has the same id). Conflict if it is

@@ -5,13 +5,16 @@ for 170 ms of CPU while 50 runs streamed)."""
 from __future__ import annotations
 
 import asyncio
+import os
+from pathlib import Path
 
 import pytest
 
 import server.api.runs as runs_api
 import server.service as service_module
+from server.app import create_app
 
-from .conftest import start, wait_status
+from .conftest import KeepingClient, start, test_settings, wait_status
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -78,7 +81,7 @@ def test_a_study_spec_is_counted_before_its_values_and_its_values_are_checked_of
         item
     )
     assert calls == []  # refused on its count: no value was looked at
-    # a spec within the count: its values are checked, on a thread; a bad one is named
+    # a spec within the count: its values are checked, by a checker process; a bad one is named
     bad = {
         "base": {"preset": "demo-sinusoid", "set": {"duration": 0.1}},
         "axes": {"controller.gains.K2": {"grid": [50, -1]}},
@@ -88,4 +91,52 @@ def test_a_study_spec_is_counted_before_its_values_and_its_values_are_checked_of
     assert any(
         d["loc"][:5] == ["body", "axes", "controller.gains.K2", "grid", 1] for d in r.json()["detail"]
     ), r.text
-    assert calls == [False]
+    # not by the server's interpreter (whose GIL the event loop needs): by a checker process,
+    # kept for the next spec
+    assert calls == []
+    (checker,) = client.app.state.studies.checks.pids()
+    assert checker != os.getpid() and Path(f"/proc/{checker}").exists()
+
+
+def test_a_check_past_its_budget_is_stopped_its_process_gone_and_answered_422(tmp_path, monkeypatch):
+    """Issue 25 item 2: a check past spec_check_budget_s was answered 422 while its thread
+    ran on, holding the server's GIL, to its end. Now its checker process is killed, and gone,
+    before the 422 is sent. (10,000 grid values take about a second to check; the budget is a
+    millisecond.)"""
+    from server.studies.checks import SpecChecks
+    from studies.spec import Study
+
+    running: list[bool] = []  # checks under way in this interpreter
+    check = Study.check_values
+
+    def spy(self):
+        running.append(True)
+        try:
+            return check(self)
+        finally:
+            running.pop()
+
+    monkeypatch.setattr(Study, "check_values", spy)
+    started: list[int] = []  # the checker processes, by pid
+    spawn = SpecChecks._spawn
+
+    async def spy_spawn(self):
+        checker = await spawn(self)
+        started.append(checker.process.pid)
+        return checker
+
+    monkeypatch.setattr(SpecChecks, "_spawn", spy_spawn)
+    settings = test_settings(tmp_path / "data", workers=1, warmup=False, spec_check_budget_s=0.001)
+    spec = {
+        "base": {"preset": "demo-sinusoid"},
+        "axes": {"controller.gains.K2": {"grid": list(range(1, 10_001))}},
+    }
+    with KeepingClient(create_app(settings)) as client:
+        r = client.post("/api/studies", json=spec)
+        assert r.status_code == 422, r.text
+        (item,) = r.json()["detail"]
+        assert item["loc"] == ["body", "axes"] and "spec_check_budget_s" in item["msg"], item
+        assert running == []  # nothing checks on here after the answer
+        (pid,) = started
+        assert not Path(f"/proc/{pid}").exists()  # its checker is gone, not just told to stop
+        assert client.app.state.studies.checks.pids() == []
