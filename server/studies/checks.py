@@ -24,7 +24,7 @@ import asyncio
 import contextlib
 import logging
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
 from typing import Any
@@ -97,7 +97,8 @@ class Checker:
 
     process: BaseProcess
     conn: Connection
-    checks: int = field(default=0)
+    #: killed, or being killed (it is ended once)
+    ended: bool = False
 
 
 async def _readable(fd: int, timeout: float) -> None:
@@ -169,7 +170,6 @@ class SpecChecks:
             finally:
                 self.busy.discard(checker)
                 if isinstance(answer, CheckedValues | _Refused) and not self.closed:
-                    checker.checks += 1
                     self.idle.append(checker)
                 else:  # past its budget, failed, cancelled (its client left) or stopping
                     await asyncio.shield(self._end(checker))
@@ -211,22 +211,23 @@ class SpecChecks:
         return checker
 
     async def _end(self, checker: Checker) -> None:
-        """Kill ``checker`` and wait until its process is gone."""
+        """Kill ``checker`` and wait until its process is gone (once: a second call, from
+        the check it was doing when the service stopped, returns at once)."""
+        if checker.ended:
+            return
+        checker.ended = True
         process = checker.process
+        if process.pid is not None:  # started
+            with contextlib.suppress(OSError):
+                process.kill()
+            try:
+                await _readable(process.sentinel, END_TIMEOUT_S)
+            except TimeoutError:
+                log.warning("a spec checker (pid %s) did not end within %g s", process.pid, END_TIMEOUT_S)
+            else:
+                process.join(0)
         with contextlib.suppress(OSError):
             checker.conn.close()
-        if process.pid is None:
-            return
-        with contextlib.suppress(OSError, ValueError):
-            process.kill()
-        try:
-            await _readable(process.sentinel, END_TIMEOUT_S)
-        except (TimeoutError, ValueError):
-            log.warning("a spec checker (pid %s) did not end within %g s", process.pid, END_TIMEOUT_S)
-            return
-        process.join(0)
-        with contextlib.suppress(ValueError):
-            process.close()
 
 
 __all__ = ["Checker", "SpecChecks", "ValuesRefused", "checker_main"]
