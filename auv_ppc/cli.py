@@ -732,6 +732,20 @@ def _announce_ready(health: HealthView) -> None:
     freeze_heap()  # what the started server holds lives as long as it: see server.heap
 
 
+def _check_run_database(path: Path) -> str | None:
+    """Check the run database and open (and migrate) it once: may it write? A warning for
+    an empty file, or None; DatabaseDamaged or DatabaseUnwritable for one it cannot use."""
+    from server.storage import Storage, check_database
+
+    warning = check_database(path)
+    storage = Storage(path)
+    try:
+        storage.open()
+    finally:
+        storage.close()
+    return warning
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     """The service and the dashboard on one port (uvicorn). The web stack is imported only
     for this command, so that ``run`` and ``presets`` start fast."""
@@ -739,31 +753,23 @@ def cmd_serve(args: argparse.Namespace) -> int:
         settings = settings_from_args(args)
     except ValidationError as exc:
         return _fail([f"serve: {line}" for line in describe(exc)])
-    from server.storage import DatabaseDamaged, DatabaseUnwritable, Storage, check_database
-
-    try:  # before anything starts, so that a bad file is one line and an exit, not a traceback
-        warning = check_database(settings.database_path)
-        storage = Storage(settings.database_path)  # opened (and migrated) once: may it write?
-        try:
-            storage.open()
-        finally:
-            storage.close()
-    except (DatabaseDamaged, DatabaseUnwritable) as exc:
-        return _fail(f"serve: {exc}", 1)
-    except sqlite3.Error as exc:
-        return _fail(f"serve: cannot read the run database {settings.database_path}: {exc}", 1)
-    if warning:
-        _say(f"warning: {warning}")
+    from server.storage import DatabaseDamaged, DatabaseUnwritable
     from server.studies.store import check_study_database
 
-    try:  # the study database likewise
-        warning = check_study_database(settings.study_database_path)
-    except (DatabaseDamaged, DatabaseUnwritable) as exc:
-        return _fail(f"serve: {exc}", 1)
-    except sqlite3.Error as exc:
-        return _fail(f"serve: cannot read the study database {settings.study_database_path}: {exc}", 1)
-    if warning:
-        _say(f"warning: {warning}")
+    # before anything starts, so that a bad file is one line and an exit, not a traceback
+    checks = (
+        ("run database", settings.database_path, _check_run_database),
+        ("study database", settings.study_database_path, check_study_database),
+    )
+    for what, path, check in checks:
+        try:
+            warning = check(path)
+        except (DatabaseDamaged, DatabaseUnwritable) as exc:
+            return _fail(f"serve: {exc}", 1)
+        except sqlite3.Error as exc:
+            return _fail(f"serve: cannot read the {what} {path}: {exc}", 1)
+        if warning:
+            _say(f"warning: {warning}")
     from server.users import UsersFileError, read_users
 
     try:

@@ -246,27 +246,6 @@ sys.exit(main(["serve", "--port", "0", "--data-dir", sys.argv[1]]))
 """
 
 
-def test_serve_on_a_database_it_cannot_write_says_one_line_and_exits_non_zero(tmp_path):
-    """Before: a traceback ending in sqlite3.OperationalError from storage._migrate, exit 3."""
-    data = tmp_path / "data"
-    data.mkdir()
-    _filled(data / "runs.sqlite3")
-    proc = subprocess.run(
-        [sys.executable, "-c", _READ_ONLY_SERVE, str(data), "runs.sqlite3"],
-        cwd=ROOT,
-        env={**os.environ, "AUV_PPC_WORKERS": "1", "AUV_PPC_DASHBOARD": "false"},
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert proc.returncode == 1, (proc.returncode, proc.stderr[-2000:])
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and proc.stdout == "", proc.stderr[-2000:]
-    path = data / "runs.sqlite3"
-    assert lines[0].startswith(f"auv-ppc: serve: the run database {path} cannot be written"), lines
-    assert "readonly" in lines[0] and "--data-dir" in lines[0], lines
-
-
 def _study_database(path: Path, studies: int = 40) -> None:
     """A study database of ``studies`` stored studies, made as the server makes it."""
     from server.studies.store import ServerStore
@@ -280,16 +259,23 @@ def _study_database(path: Path, studies: int = 40) -> None:
     ServerStore(path).open()
 
 
-def test_serve_on_a_study_database_it_cannot_write_says_one_line_and_exits_non_zero(tmp_path):
-    """Before: a traceback ending in sqlite3.OperationalError ("attempt to write a readonly
-    database", as the study service marked its running studies interrupted), then
-    "Application startup failed", exit 3: only the run database was checked before the
-    server started."""
+@pytest.mark.parametrize(
+    "name, what, fill",
+    [
+        # before: a traceback ending in sqlite3.OperationalError from storage._migrate, exit 3
+        ("runs.sqlite3", "run database", _filled),
+        # before: a traceback ending in sqlite3.OperationalError ("attempt to write a readonly
+        # database", as the study service marked its running studies interrupted), then
+        # "Application startup failed", exit 3: only the run database was checked first
+        ("studies.sqlite3", "study database", _study_database),
+    ],
+)
+def test_serve_on_a_database_it_cannot_write_says_one_line_and_exits_non_zero(tmp_path, name, what, fill):
     data = tmp_path / "data"
     data.mkdir()
-    _study_database(data / "studies.sqlite3")
+    fill(data / name)
     proc = subprocess.run(
-        [sys.executable, "-c", _READ_ONLY_SERVE, str(data), "studies.sqlite3"],
+        [sys.executable, "-c", _READ_ONLY_SERVE, str(data), name],
         cwd=ROOT,
         env={**os.environ, "AUV_PPC_WORKERS": "1", "AUV_PPC_DASHBOARD": "false"},
         capture_output=True,
@@ -299,8 +285,8 @@ def test_serve_on_a_study_database_it_cannot_write_says_one_line_and_exits_non_z
     assert proc.returncode == 1, (proc.returncode, proc.stderr[-2000:])
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and proc.stdout == "", proc.stderr[-2000:]
-    path = data / "studies.sqlite3"
-    assert lines[0].startswith(f"auv-ppc: serve: the study database {path} cannot be written"), lines
+    path = data / name
+    assert lines[0].startswith(f"auv-ppc: serve: the {what} {path} cannot be written"), lines
     assert "readonly" in lines[0] and "--data-dir" in lines[0], lines
 
 
