@@ -696,14 +696,22 @@ def start_url(settings: Settings, port: int, show_token: bool = True) -> str:
     return f"{url}?token={quote(settings.token, safe='') if show_token else 'YOUR_TOKEN'}"
 
 
+#: connections the listening socket queues before uvicorn accepts them (uvicorn's default)
+LISTEN_BACKLOG = 2048
+
+
 def _listen(host: str, port: int) -> socket.socket:
-    """A socket bound to ``host:port`` (uvicorn listens on it), so the URL printed has the
-    real port (``--port 0``) and a port in use fails at once, before the workers start."""
+    """A socket bound to ``host:port``, so the URL printed has the real port (``--port 0``)
+    and a port in use fails at once, before the workers start; and listening already, so a
+    request sent once the workers are said ready waits for uvicorn in the queue. (uvicorn
+    listens only once the app has started, and the workers may be ready before that: a
+    request sent on the "workers ready" line was refused.)"""
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     sock = socket.socket(family, socket.SOCK_STREAM)
     try:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         sock.bind((host, port))
+        sock.listen(LISTEN_BACKLOG)
     except OSError:
         sock.close()
         raise

@@ -194,10 +194,12 @@ class StudiesTab(StudiesPanel):
         view = final.view
         if isinstance(view, StudyView):
             set_value(self.progress, 100.0 * view.stored / max(1, view.total))
-        self.study_md.content = study_words.study_ended(final)
         self.cancel_btn.disabled = True
         self.run_btn.disabled = False
         self.replay_btn.disabled = not self.samples
+        # "Done" last: whoever reads it (a person, a test on another thread) finds the
+        # buttons already as they are after the study
+        self.study_md.content = study_words.study_ended(final)
         await self._draw_async(force=True)
 
     async def _draw_async(self, force: bool = False) -> None:
