@@ -28,6 +28,7 @@ from typing import Any, Protocol
 from server.model import ControlKind, RunOptions, RunStatus, RunView
 from sim_core.scenario import Scenario
 from web import controls
+from web.bridge import Bridge
 from web.live import LiveView, Track
 from web.pacing import Pacing
 from web.panels import RunPanel
@@ -171,6 +172,7 @@ class Tab(Protocol):
 
     runs: Runs
     ui: RunPanel
+    bridge: Bridge
     pacing: Pacing
     live: LiveView
     closed: bool
@@ -180,8 +182,6 @@ class Tab(Protocol):
     scenarios: list[Scenario]
 
     def say(self, text: str) -> None: ...
-
-    def spawn(self, work: Any) -> None: ...
 
     async def stop_runs(self) -> None: ...
 
@@ -214,7 +214,7 @@ class RecordingOffer:
         if not self.slow.frame(busy, time.monotonic()):
             return
         self.offered = True
-        tab.spawn(self._make(float(asked)))
+        tab.bridge.spawn(self._make(float(asked)))
 
     async def _make(self, asked: float) -> None:
         """Offer the stored recording of the tab's scenario, or to record it, at ``asked``."""
@@ -299,7 +299,7 @@ class RecordingOffer:
         await tab.open_run(run_id, at=0.0)
         if tab.replay is None:
             return
-        tab.spawn(tab.replay.toggle_play(asked))
+        tab.bridge.spawn(tab.replay.toggle_play(asked))
         tab.say(playing_text(bool(tab.ui.demo.value), run_id, asked))
 
     async def stop(self) -> None:

@@ -197,10 +197,6 @@ class Session:
         """``text`` on the status line."""
         self.ui.status_md.content = text
 
-    def spawn(self, work: Any) -> None:
-        """Hand a coroutine to the event loop (``Bridge.spawn``), for the tab's flows."""
-        self.bridge.spawn(work)
-
     def set_demo(self, on: bool) -> None:
         """Demo mode on or off (``web.demo_mode``): the run panel's Details, the History list
         (from its next Refresh) and the Results in the mode's words."""
