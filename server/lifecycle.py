@@ -124,6 +124,13 @@ class Lifecycle:
         """Queued, running and paused runs of one client."""
         return sum(1 for r in self.runs.values() if r.client == client and r.status.live)
 
+    def check_client(self, client: str, wanted: int) -> None:
+        """LimitExceeded (429) if ``client`` may not start ``wanted`` more runs now: its live
+        runs and its creation rate. These need no scenario, so the run routes ask them first
+        and a client past its limits costs a lookup, not a preset's validation."""
+        self.admission.client_runs(client, wanted, self.client_live(client))
+        self.creation_rate.check(client, wanted)
+
     def storage_need(self, scenarios: list[Scenario]) -> tuple[int, int]:
         """Bytes the runs of ``scenarios`` will store, and bytes the live runs have still to."""
         needed = sum(expected_bytes(int(round(sc.duration * sc.record_rate)) + 1) for sc in scenarios)
@@ -161,8 +168,7 @@ class Lifecycle:
             committed=sum(x.committed for x in loads),
         )
         if client is not None:
-            self.admission.client_runs(client, len(scenarios), self.client_live(client))
-            self.creation_rate.check(client, len(scenarios))
+            self.check_client(client, len(scenarios))
         needed, reserved = self.storage_need(scenarios)
         self.admission.storage(needed, self.storage.used_bytes, reserved)
         if client is not None:

@@ -301,6 +301,11 @@ class RunService:
 
     # --- commands ---------------------------------------------------------------------------
 
+    def check_client(self, client: str, wanted: int) -> None:
+        """The per-client limits (live runs, creation rate) alone: 429 before a request's
+        scenario is built (:meth:`Lifecycle.check_client`); :meth:`create` checks them again."""
+        self.lifecycle.check_client(client, wanted)
+
     async def create(
         self, scenario: Scenario, options: RunOptions | None = None, client: str | None = None
     ) -> CreatedRun:

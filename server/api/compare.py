@@ -41,6 +41,8 @@ async def compare(
     """Two runs of the same scenario (same vehicle, reference, disturbance and seed), one
     with law ``ppc`` (32), one with ``com`` (51), as one group; both start or neither does.
     ``control_token`` (also on each run) controls both."""
+    client = client_key(request)
+    service.check_client(client, 2)
     sc, options = scenario_from(body)
     try:
         pair = [with_overrides(sc, {"controller.law": law}) for law in ("ppc", "com")]
@@ -48,7 +50,7 @@ async def compare(
         # a scenario valid for one law only: the comparison law may start outside the funnel,
         # the paper's law may not (Scenario._starts_inside_funnel)
         raise InvalidInput([(("body", *clean_loc(e["loc"])), e["msg"]) for e in exc.errors()]) from None
-    views = await service.create_group(pair, options, client=client_key(request))
+    views = await service.create_group(pair, options, client=client)
     ppc, com = views
     assert ppc.group is not None
     return ComparePublic(

@@ -158,8 +158,10 @@ async def create_run(
 ) -> RunCreated:
     """Queue a run; it starts as soon as a worker is free. The response has its websocket
     URL (``ws_url``) to stream it, and its ``control_token`` (only here: keep it)."""
+    client = client_key(request)
+    service.check_client(client, 1)
     sc, options = scenario_from(body)
-    run = await service.create(sc, options, client=client_key(request))
+    run = await service.create(sc, options, client=client)
     response.headers["Location"] = run.links.self
     return created(run, request)
 

@@ -200,6 +200,32 @@ def test_a_client_may_have_its_most_runs_live_and_others_are_unaffected(quota_cl
         c.delete(f"/api/runs/{r.json()['id']}")
 
 
+def test_a_client_past_its_limits_is_refused_before_its_scenario_is_built(quota_client, monkeypatch):
+    """A burst of creations from one client is mostly 429s: each must cost a lookup, not the
+    preset's reading and validation (about a third of a refused POST's server CPU before)."""
+    import server.api.runs as runs_api
+
+    c = quota_client
+    held = [_post(c, "cap-c", paused=True, overrides={"duration": 200}) for _ in range(2)]
+    assert all(r.status_code == 201 for r in held), [r.text for r in held]
+    built: list[str] = []
+    real = runs_api.load_preset
+
+    def spy(name: str):
+        built.append(name)
+        return real(name)
+
+    monkeypatch.setattr(runs_api, "load_preset", spy)
+    _refused(_post(c, "cap-c", paused=True), "max_runs_per_client")
+    _refused(_post(c, "cap-c", path="/api/compare", paused=True), "max_runs_per_client")
+    assert built == []
+    other = _post(c, "cap-d", paused=True)  # a client within its limits is still served
+    assert other.status_code == 201, other.text
+    assert built == [DEMO]
+    for r in (*held, other):
+        c.delete(f"/api/runs/{r.json()['id']}")
+
+
 def test_a_client_that_starts_runs_too_fast_is_told_when_to_try_again(quota_client):
     c = quota_client
     for _ in range(3):  # the burst
