@@ -19,8 +19,9 @@ the whole room) and, over REST and websockets only:
    paced ones, and a worker killed with its runs on it (how many ended ``worker_died``,
    whether the others went on).
 
-Throughout, ``/api/health`` is asked every 50 ms and its response times are printed per
-phase (the goal: under 100 ms). Figures only, no assertions: it talks only to 127.0.0.1,
+Throughout, ``/api/health`` is asked every 50 ms from a process of its own
+(:mod:`auv_ppc.bench.probe`) and its response times are printed per phase (the goal: under
+100 ms). Figures only, no assertions: it talks only to 127.0.0.1,
 every loop is bounded, and it stops by itself.
 """
 
@@ -33,7 +34,6 @@ import json
 import os
 import signal
 import sys
-import threading
 import time
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
@@ -51,6 +51,7 @@ from auv_ppc.bench.common import (
     tree_cpu_s,
     tree_rss_mib,
 )
+from auv_ppc.bench.probe import HealthProbe
 from server.tokens import RUN_TOKEN_HEADER
 
 DEMOS = ("demo-sinusoid", "demo-circle", "demo-figure-eight")
@@ -114,50 +115,15 @@ async def watch(base: str, w: Watch, stop: asyncio.Event, vanish_after: float | 
         w.status = f"watch failed: {type(exc).__name__}: {exc}"
 
 
-class HealthProbe:
-    """GET /api/health every 50 ms from a thread of its own, on its own event loop and
-    connection, so neither the bench's pool nor its busy loop delays the answer it times;
-    response times by phase."""
-
-    def __init__(self, base: str):
-        self.base, self.phase = base, "start"
-        self.times: dict[str, list[float]] = {}
-        self.failures: dict[str, int] = {}
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=lambda: asyncio.run(self.run()), daemon=True)
-
-    async def run(self) -> None:
-        async with httpx.AsyncClient(base_url=self.base, timeout=30) as http:
-            while not self.stop.is_set():
-                phase, t0 = self.phase, time.perf_counter()
-                try:
-                    r = await http.get("/api/health", timeout=30)
-                    r.raise_for_status()
-                    self.times.setdefault(phase, []).append(time.perf_counter() - t0)
-                except httpx.HTTPError:
-                    self.failures[phase] = self.failures.get(phase, 0) + 1
-                await asyncio.sleep(0.05)
-
-    def line(self, phase: str) -> str:
-        t = self.times.get(phase, [])
-        fails = self.failures.get(phase, 0)
-        return (
-            f"  /api/health during {phase}: {len(t)} answers, p50 {percentile(t, 50) * 1e3:.1f} ms, "
-            f"p99 {percentile(t, 99) * 1e3:.1f} ms, max {max(t, default=float('nan')) * 1e3:.1f} ms"
-            + (f", {fails} failed" if fails else "")
-        )
-
-
 @contextlib.asynccontextmanager
 async def probing(http: httpx.AsyncClient) -> AsyncIterator[HealthProbe]:
-    """A HealthProbe of ``http``'s server while the block runs."""
+    """A HealthProbe of ``http``'s server (from a process of its own) while the block runs."""
     probe = HealthProbe(str(http.base_url))
-    probe.thread.start()
+    probe.__enter__()
     try:
         yield probe
     finally:
-        probe.stop.set()
-        await asyncio.to_thread(probe.thread.join, 35)
+        await asyncio.to_thread(probe.__exit__, None, None, None)
 
 
 #: the control token of every run the bench created (run id -> token): cancelling needs it

@@ -7,7 +7,8 @@ fresh real server (``python -m auv_ppc serve``, one worker, no dashboard, tempor
 directory) is started ``--runs`` times; each time ``--clients`` clients (each from its own
 loopback address, so each is its own client for the quotas) POST the specs in a loop, each
 with a new seed (a new id: never "running already"), and cancel what is accepted, while
-``/api/health`` is asked every 50 ms from its own connection for ``--seconds``. The specs:
+``/api/health`` is asked every 50 ms from a process of its own
+(:mod:`auv_ppc.bench.probe`) for ``--seconds``. The specs:
 
 * ``big``: one grid axis of 10,000 gains, ``samples`` 3 (120 KB; refused on its count,
   30,000 > ``max_study_samples``);
@@ -37,6 +38,7 @@ from typing import Any
 import httpx
 
 from auv_ppc.bench.common import JSON, load_average, percentile, running_server
+from auv_ppc.bench.probe import HealthProbe
 
 #: the server's settings for the bench: one simulation worker, no dashboard
 ENV = {"AUV_PPC_WORKERS": "1", "AUV_PPC_DASHBOARD": "false", "AUV_PPC_WARMUP": "false"}
@@ -97,7 +99,6 @@ def one_run(
     """A fresh server, ``clients`` looping ``bodies``: the health latencies (s) over
     ``seconds``, and the POSTs' answer times by spec and status."""
     answers: dict[str, list[float]] = defaultdict(list)
-    latencies: list[float] = []
     with running_server(ENV) as (base, _proc, _warm):
         stop = threading.Event()
         threads = [
@@ -107,13 +108,9 @@ def one_run(
         for thread in threads:
             thread.start()
         time.sleep(2.0)  # every client has a POST under way
-        with httpx.Client(base_url=base, timeout=30) as health:
-            end = time.monotonic() + seconds
-            while time.monotonic() < end:
-                asked = time.perf_counter()
-                health.get("/api/health")
-                latencies.append(time.perf_counter() - asked)
-                time.sleep(PROBE_EVERY_S)
+        with HealthProbe(base, PROBE_EVERY_S) as probe:  # its own process: the clients' GIL is not its
+            time.sleep(seconds)
+        latencies, _failed = probe.times(probe.phase)
         stop.set()
         for thread in threads:
             thread.join(90)
