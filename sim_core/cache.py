@@ -10,6 +10,7 @@ that computes it; it imports nothing that compiles.
 from __future__ import annotations
 
 import hashlib
+import os
 from pathlib import Path
 
 __all__ = ["code_digest"]
@@ -17,9 +18,29 @@ __all__ = ["code_digest"]
 
 def code_digest() -> str:
     """16 hex digits of the SHA-256 of sim_core's sources (each ``*.py`` file of the
-    package, by name and content, in name order): equal digests, the same simulation."""
+    package, by name and content, in name order): equal digests, the same simulation.
+
+    The digest is kept while no source file's size or modification time changes: a study's
+    id and every study request ask for it, and reading and hashing the sources each time
+    took 1.4 ms of the server's event loop."""
+    here = Path(__file__).parent
+    stamp = tuple(
+        sorted(
+            (e.name, e.stat().st_mtime_ns, e.stat().st_size)
+            for e in os.scandir(here)
+            if e.name.endswith(".py")
+        )
+    )
+    if _kept is not None and _kept[0] == stamp:
+        return _kept[1]
     h = hashlib.sha256()
-    for path in sorted(Path(__file__).parent.glob("*.py")):
-        h.update(path.name.encode())
-        h.update(path.read_bytes())
-    return h.hexdigest()[:16]
+    for name, _, _ in stamp:
+        h.update(name.encode())
+        h.update((here / name).read_bytes())
+    digest = h.hexdigest()[:16]
+    globals()["_kept"] = (stamp, digest)
+    return digest
+
+
+#: the last digest, and the names, times and sizes of the sources it was computed from
+_kept: tuple[tuple[tuple[str, int, int], ...], str] | None = None

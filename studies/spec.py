@@ -68,10 +68,12 @@ NORMAL_CLIP_SD = 4.0
 @dataclass(frozen=True)
 class CheckedValues:
     """What a study's per-value checks found for it to keep (:meth:`Study.value_check`):
-    its base scenario, and the Scenario seed fields each sample draws."""
+    its base scenario, the Scenario seed fields each sample draws, and its :attr:`Study.id`
+    (a digest of the whole spec: 12 ms of a server's event loop for 300 whole references)."""
 
     base: Scenario
     seed_paths: tuple[str, ...]
+    id: str
 
 
 class _Model(BaseModel):
@@ -214,6 +216,7 @@ class Study(_Model):
 
     _base: Scenario | None = PrivateAttr(None)
     _seed_paths: tuple[str, ...] = PrivateAttr(())
+    _id: str | None = PrivateAttr(None)
 
     @model_validator(mode="after")
     def _check(self) -> Self:
@@ -258,13 +261,14 @@ class Study(_Model):
             raise ValidationError.from_exception_data("Study", errors)
         fixed = set(self.axes) | set(self.base.set)
         seed_paths = tuple(p for p in _seed_fields(base.model_dump(mode="json")) if p not in fixed)
-        return CheckedValues(base, seed_paths)
+        return CheckedValues(base, seed_paths, self._digest(base))
 
     def adopt(self, checked: CheckedValues) -> Self:
         """Keep ``checked``, the :meth:`value_check` of this study (made here or elsewhere):
         the study is then checked, with its base scenario and drawn seed fields."""
         self._seed_paths = checked.seed_paths
         self._base = checked.base
+        self._id = checked.id
         return self
 
     # --- layout -------------------------------------------------------------------------
@@ -300,9 +304,13 @@ class Study(_Model):
         """A digest of the spec (defaults filled in, axes in order), of the base scenario it
         names (a preset may change) and of the simulation's code: the same study, written
         again, has the same id, so running it again resumes it, but never over results an
-        older simulation computed."""
+        older simulation computed. Computed with the value checks (:class:`CheckedValues`)."""
+        assert self._id is not None  # set by the validator
+        return self._id
+
+    def _digest(self, base: Scenario) -> str:
         h = hashlib.sha256(self.model_dump_json().encode())
-        h.update(self.base_scenario().model_dump_json().encode())
+        h.update(base.model_dump_json().encode())
         h.update(code_digest().encode())
         return h.hexdigest()[:12]
 

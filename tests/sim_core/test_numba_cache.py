@@ -56,3 +56,34 @@ def test_cache_directory_is_keyed_on_the_sources(tmp_path, monkeypatch):
     _jit._use_cache_dir()
     # another version's directory is removed once unused for a day; one in use is kept
     assert not stale.exists() and recent.is_dir() and _jit.cache_dir().is_dir()
+
+
+def test_the_code_digest_is_of_the_sources_and_follows_an_edit(tmp_path, monkeypatch):
+    """code_digest keeps its value while no source changes (the server asks it on every
+    study request); an edited source, even of the same size, gives the new digest at once."""
+    import hashlib
+    import os
+
+    from sim_core import cache
+
+    def direct() -> str:
+        h = hashlib.sha256()
+        for p in sorted(tmp_path.glob("*.py")):
+            h.update(p.name.encode())
+            h.update(p.read_bytes())
+        return h.hexdigest()[:16]
+
+    (tmp_path / "a.py").write_text("x = 1\n")
+    (tmp_path / "b.py").write_text("y = 2\n")
+    (tmp_path / "notes.txt").write_text("not a source\n")
+    monkeypatch.setattr(cache, "__file__", str(tmp_path / "cache.py"))
+    monkeypatch.setattr(cache, "_kept", None)
+    first = cache.code_digest()
+    assert first == direct() and cache.code_digest() == first
+    b = tmp_path / "b.py"
+    b.write_text("y = 3\n")  # same size; the time is set apart in case the clock is coarse
+    st = b.stat()
+    os.utime(b, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+    assert cache.code_digest() == direct() != first
+    (tmp_path / "c.py").write_text("")
+    assert cache.code_digest() == direct()

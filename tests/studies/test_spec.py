@@ -101,6 +101,29 @@ def test_the_id_is_the_spec_s_and_stable():
     assert swapped.id != EXAMPLE.id  # the axis order is the sample layout
 
 
+def test_a_study_checked_elsewhere_has_the_id_it_computes_itself():
+    """A server defers the value checks to a checker process, which hands back the id with
+    them (pickled): the same id as a study checked in place, the digest of its spec, its base
+    scenario and the simulation's code."""
+    import hashlib
+    import pickle
+
+    from sim_core.cache import code_digest
+    from studies.spec import DEFER_VALUE_CHECKS
+
+    token = DEFER_VALUE_CHECKS.set(True)
+    try:
+        deferred = Study.model_validate(ISSUE_EXAMPLE)
+    finally:
+        DEFER_VALUE_CHECKS.reset(token)
+    checked_elsewhere = pickle.loads(pickle.dumps(pickle.loads(pickle.dumps(deferred)).value_check()))
+    deferred.adopt(checked_elsewhere)
+    h = hashlib.sha256(EXAMPLE.model_dump_json().encode())
+    h.update(EXAMPLE.base_scenario().model_dump_json().encode())
+    h.update(code_digest().encode())
+    assert deferred.id == EXAMPLE.id == h.hexdigest()[:12]
+
+
 def _errors(spec) -> list[tuple[str, str]]:
     with pytest.raises(ValidationError) as exc:
         Study.model_validate(spec)
