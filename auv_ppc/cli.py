@@ -696,16 +696,14 @@ def start_url(settings: Settings, port: int, show_token: bool = True) -> str:
     return f"{url}?token={quote(settings.token, safe='') if show_token else 'YOUR_TOKEN'}"
 
 
-#: connections the listening socket queues before uvicorn accepts them (uvicorn's default)
-LISTEN_BACKLOG = 2048
-
-
 def _listen(host: str, port: int) -> socket.socket:
     """A socket bound to ``host:port``, so the URL printed has the real port (``--port 0``)
     and a port in use fails at once, before the workers start; and listening already, so a
     request sent once the workers are said ready waits for uvicorn in the queue. (uvicorn
     listens only once the app has started, and the workers may be ready before that: a
     request sent on the "workers ready" line was refused.)"""
+    from server.listener import LISTEN_BACKLOG
+
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     sock = socket.socket(family, socket.SOCK_STREAM)
     try:
@@ -845,7 +843,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from server import redact
 
     redact.install()  # after uvicorn's Config, which sets its loggers up
-    server = uvicorn.Server(config)
+    server = listener.serving(config)
     try:
         server.run(sockets=[sock])
     except KeyboardInterrupt:  # uvicorn re-raises the Ctrl-C it shut down on

@@ -21,6 +21,14 @@ with the counts since the last line, by cause and address, so that an attack is 
 without filling the disk (asyncio's "socket.accept() out of system resource" once wrote
 112 MB in 12 s).
 
+**Accepts a turn**: asyncio accepts as many connections in one turn of the event loop as the
+listening socket's backlog (it is handed uvicorn's ``backlog`` for both), and runs each
+one's protocol set-up before it reads anything else. At uvicorn's 2,048, a flood of 10,000
+sockets held the loop for up to 550 ms a turn, and ``/api/health`` on a kept-alive
+connection waited behind it. :func:`serving` makes a uvicorn server that accepts
+``ACCEPTS_PER_TURN`` a turn, and gives the kernel's queue its ``LISTEN_BACKLOG`` back once
+asyncio listens.
+
 Which thread: all of it runs on the event loop (protocol callbacks and timers); no locks.
 """
 
@@ -48,6 +56,13 @@ FDS_PER_CONNECTION = 3
 LOG_INTERVAL_S = 1.0
 #: addresses named per cause in one line of the refusal log
 LOG_ADDRESSES = 3
+
+#: connections the kernel queues on the listening socket before they are accepted
+#: (uvicorn's default backlog)
+LISTEN_BACKLOG = 2048
+#: connections accepted in one turn of the event loop; each then costs the loop its protocol's
+#: set-up (0.1-0.3 ms), so a turn spends at most about 10 ms on a flood of them
+ACCEPTS_PER_TURN = 32
 
 #: the causes counted, and how a line of the log says them (the setting that decided)
 CAUSES = {
@@ -371,3 +386,20 @@ def uvicorn_protocols(limits: Limits) -> dict[str, Any]:
     ws_base = AutoWebSocketsProtocol if isinstance(AutoWebSocketsProtocol, type) else None
     http, ws = guarded_protocols(limits, ws_base)
     return {"http": http, "ws": ws if ws is not None else "none"}
+
+
+def serving(config: Any) -> Any:
+    """A ``uvicorn.Server`` for ``config`` that accepts at most ``ACCEPTS_PER_TURN``
+    connections a turn of the loop, with the kernel's queue of the sockets it is run on
+    (``run(sockets=...)``, as serve does) still ``LISTEN_BACKLOG`` long (module docstring,
+    "Accepts a turn"). ``config`` is a ``uvicorn.Config``; its ``backlog`` is set here."""
+    import uvicorn
+
+    class Server(uvicorn.Server):
+        async def startup(self, sockets: list[socket.socket] | None = None) -> None:
+            await super().startup(sockets)
+            for sock in sockets or []:  # asyncio listened with the accepts a turn
+                sock.listen(LISTEN_BACKLOG)
+
+    config.backlog = ACCEPTS_PER_TURN
+    return Server(config)

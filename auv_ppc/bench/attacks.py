@@ -22,7 +22,6 @@ import asyncio
 import json
 import socket
 import statistics
-import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -30,6 +29,7 @@ from typing import Any
 import httpx
 
 from auv_ppc.bench.common import running_server
+from auv_ppc.bench.probe import HealthProbe
 
 OWNER_TOKEN = "owner-secret-for-the-attack-bench"
 EVIL = "http://evil.example"
@@ -281,23 +281,7 @@ def slow_clients(base: str, per_kind: int, flood: int, duration_s: float) -> lis
     (127.0.0.1) asks /api/health every 50 ms. One row per kind: how many sockets the server
     closed at once (a cap), later (a timeout), or still held at the end; then health."""
     port = int(base.rsplit(":", 1)[1].rstrip("/"))
-    latencies: list[float] = []
-    failures = [0]
-    stop = threading.Event()
-
-    def poll_health() -> None:
-        with httpx.Client(base_url=base, timeout=5) as http:
-            while not stop.is_set():
-                t0 = time.perf_counter()
-                try:
-                    http.get("/api/health").raise_for_status()
-                    latencies.append(time.perf_counter() - t0)
-                except httpx.HTTPError:
-                    failures[0] += 1
-                time.sleep(0.05)
-
-    poller = threading.Thread(target=poll_health, daemon=True)
-    poller.start()
+    probe = HealthProbe(base).__enter__()  # its own process: this loop's GIL is not its
     kinds = {**SLOW_KINDS, f"{flood} bare (flood)": (b"", b"")}
     socks: dict[str, list[socket.socket]] = {}
     refused: dict[str, int] = {}
@@ -327,8 +311,8 @@ def slow_clients(base: str, per_kind: int, flood: int, duration_s: float) -> lis
                     closed[kind].add(i)
                     closed_at[kind] = time.perf_counter() - t_attack
         time.sleep(1.0)
-    stop.set()
-    poller.join(10)
+    probe.__exit__(None, None, None)
+    latencies, failed = probe.times(probe.phase)
     rows = []
     for kind, ss in socks.items():
         held = len(ss) - len(closed[kind])
@@ -348,7 +332,7 @@ def slow_clients(base: str, per_kind: int, flood: int, duration_s: float) -> lis
     rows.append(
         (
             "/api/health from another address",
-            f"{len(latencies)} answered, {failures[0]} failed; "
+            f"{len(latencies)} answered, {failed} failed; "
             f"median {1000 * statistics.median(lat):.1f} ms, p99 {1000 * p99:.1f} ms, "
             f"max {1000 * lat[-1]:.1f} ms",
         )

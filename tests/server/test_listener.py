@@ -149,3 +149,61 @@ def test_a_connection_sends_each_write_at_once():
     finally:
         client.close()
         server.close()
+
+
+def test_serve_accepts_a_few_connections_a_turn_and_keeps_the_kernel_queue_long():
+    """asyncio accepts as many connections in one turn of the loop as the backlog it is
+    given, and uvicorn gives it 2,048: a flood of 10,000 sockets held the loop for up to
+    550 ms a turn, and a kept-alive health check waited behind it. serve's server accepts
+    ACCEPTS_PER_TURN a turn, and the kernel still queues LISTEN_BACKLOG: here 150 connections
+    wait before the server starts and 350 more complete while it has not run a turn, then
+    every turn of the loop sets up no more than ACCEPTS_PER_TURN of them."""
+    import asyncio
+    import socket
+
+    import uvicorn
+
+    from auv_ppc.cli import _listen
+
+    async def app(scope, receive, send) -> None:  # never called: no request is sent
+        raise AssertionError("no request was sent")
+
+    sock = _listen("127.0.0.1", 0)
+    address = sock.getsockname()
+    clients = [socket.create_connection(address, timeout=5) for _ in range(150)]
+    config = uvicorn.Config(app, lifespan="off", log_level="warning", ws="none")
+    config.load()
+    made: list[int] = []
+
+    class Counted(config.http_protocol_class):  # type: ignore[misc,name-defined]
+        def __init__(self, *args, **kwargs) -> None:
+            made.append(1)
+            super().__init__(*args, **kwargs)
+
+    config.http_protocol_class = Counted
+    server = listener.serving(config)
+
+    async def turns() -> list[int]:
+        server.lifespan = config.lifespan_class(config)  # as uvicorn's serve() sets it up
+        await server.startup(sockets=[sock])
+        for _ in range(350):  # the loop runs no turn meanwhile: these wait in the kernel's queue
+            clients.append(socket.create_connection(address, timeout=5))
+        seen = [len(made)]
+        while len(made) < len(clients) and len(seen) < 10_000:
+            await asyncio.sleep(0)  # one turn of the loop
+            seen.append(len(made))
+        for s in server.servers:
+            s.close()
+        for connection in list(server.server_state.connections):
+            connection.shutdown()
+        return seen
+
+    try:
+        seen = asyncio.run(turns())
+    finally:
+        for c in clients:
+            c.close()
+        sock.close()
+    assert seen[-1] == 500, "not every waiting connection was accepted"
+    per_turn = [b - a for a, b in zip(seen, seen[1:], strict=False)]
+    assert max(per_turn) <= listener.ACCEPTS_PER_TURN, max(per_turn)
