@@ -297,6 +297,10 @@ class Simulation:
         mismatch = np.abs(data["sway_mismatch"])
         mismatch = mismatch[np.isfinite(mismatch)]
         metrics["max_abs_sway_mismatch"] = float(mismatch.max()) if len(mismatch) else None
+        end = self._end_margin() if self.status == "diverged" else None
+        least = metrics["min_funnel_margin"]
+        if end is not None and (least is None or end < least):
+            metrics["min_funnel_margin"] = end
         return Result(
             status=self.status,
             reason=self.reason,
@@ -368,6 +372,16 @@ class Simulation:
         if causes:
             return base + ": " + "; ".join(causes) + ". The run stopped."
         return base + "; the closed loop is too stiff to follow. The run stopped."
+
+    def _end_margin(self) -> float | None:
+        """The funnel margin (sim_core.metrics) of the state the run is in now. A run stopped
+        by an event ends between two record rows, at the state that reached its bound: the
+        rows alone gave every funnel_exit run a margin above 0. None if not finite."""
+        a = self.aux
+        e, hi, lo = a[L.A_E : L.A_E + 3], a[L.A_EBAR : L.A_EBAR + 3], a[L.A_ELOW : L.A_ELOW + 3]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            margins = np.minimum(hi - e, e + lo) / (hi + lo)
+        return float(margins.min()) if np.isfinite(margins).all() else None
 
     def _nearest_bound(self) -> str | None:
         a = self.aux

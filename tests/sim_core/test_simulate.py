@@ -359,3 +359,44 @@ def test_metrics_of_runs_match_every_column_masked(case1_printed_gains_40s):
         assert {k: got[k] for k in want} == want  # ==: the same floats, not merely close ones
     assert compute_metrics(holed, 20.0)["settling_e_x"] is None  # it did not reach 20 s
     assert finished.metrics == {**compute_metrics(finished.data, 20.0), "max_abs_sway_mismatch": ANY}
+
+
+def test_a_run_that_left_its_funnel_has_a_margin_at_or_below_zero():
+    """A funnel_exit run stops between two record rows, at the state that reached the bound.
+    Its min_funnel_margin came from the rows alone and was above 0 for every such sample of
+    the robustness studies (this one: 0.237, with e_psi past its bound in the sentence). The
+    margin now includes the state the run ended in."""
+    # demo-sinusoid-mass-50's sample 31 (docs/robustness): e_psi leaves at t = 17.8 s
+    sc = with_overrides(
+        load_preset("demo-sinusoid"),
+        {
+            "vehicle.mass_scale.0": 1.4317773246073955,
+            "vehicle.mass_scale.1": 0.6162367653943177,
+            "vehicle.mass_scale.2": 1.1757675082167465,
+        },
+    )
+    res = simulate(sc)
+    assert res.end_cause == EndCause.FUNNEL_EXIT, res.reason
+    margin = res.metrics["min_funnel_margin"]
+    assert margin is not None and margin <= 0.0, (margin, res.reason)
+    ok = np.isfinite(res.data["e_psi"])
+    rows = {
+        ax: np.minimum(res.data[hi][ok] - res.data[ax][ok], res.data[ax][ok] + res.data[lo][ok])
+        / (res.data[hi][ok] + res.data[lo][ok])
+        for ax, hi, lo in (
+            ("e_x", "ebar_x", "elow_x"),
+            ("e_y", "ebar_y", "elow_y"),
+            ("e_psi", "ebar_psi", "elow_psi"),
+        )
+    }
+    assert min(r.min() for r in rows.values()) > 0.0  # the rows alone never show the exit
+
+
+def test_a_completed_run_s_margin_is_its_rows_own():
+    """Only a run that stopped early gains its end state: a completed run ends on a record
+    row, and its margin is the rows' (metrics.compute_metrics) to the last bit."""
+    from sim_core.metrics import compute_metrics
+
+    res = simulate(with_overrides(load_preset("demo-sinusoid"), {"duration": 20}))
+    assert res.end_cause == EndCause.COMPLETED
+    assert res.metrics["min_funnel_margin"] == compute_metrics(res.data, 20)["min_funnel_margin"]
