@@ -12,7 +12,9 @@ scenarios, under the constraints that every funnel holds and the inputs stay wit
 The optimiser is optuna's TPE sampler with the spec's seed, its constraints handled by
 optuna (``Trial.set_constraint``: a trial is feasible when every constraint value is <= 0), trials
 one after another, so a search is deterministic: the same spec gives the same trials. Each
-trial runs its scenarios on a local process pool, in `auv-ppc run`'s chunks.
+trial runs its scenarios on a local process pool, in `auv-ppc run`'s chunks; given a
+:class:`studies.engines.Gate` (a server's tunes: the study workers' turns, shared with the
+studies), each scenario goes to the pool only in a turn of it, as a study's batch does.
 
 The objective of a trial is the sum over its scenarios of ``iae_norm``, ``int_tau_u_sq``,
 ``int_tau_r_sq`` or ``input_energy`` (their sum); a scenario that stops early scores its value
@@ -25,9 +27,10 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
-from typing import Any, Literal, Self
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from typing import TYPE_CHECKING, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import InitErrorDetails
@@ -37,6 +40,9 @@ from sim_core.scenario import Scenario
 from sim_core.simulate import simulate_chunked, warm_up
 from studies.kpis import sample_kpis
 from studies.spec import Base, error_detail, refusal_reason
+
+if TYPE_CHECKING:
+    from studies.engines import Gate
 
 Objective = Literal["iae_norm", "int_tau_u_sq", "int_tau_r_sq", "input_energy"]
 
@@ -106,6 +112,52 @@ def _evaluate(scenario_json: str) -> dict[str, Any]:
     return sample_kpis(simulate_chunked(Scenario.model_validate_json(scenario_json)))
 
 
+def _never() -> bool:
+    return False
+
+
+def _releaser(gate: Gate) -> Callable[[Future[dict[str, Any]]], None]:
+    """A done callback that gives a scenario's turn back, once, however it ended."""
+    start = time.monotonic()
+    return lambda _fut: gate.release(time.monotonic() - start)
+
+
+def _evaluate_all(
+    jsons: list[str], pool: ProcessPoolExecutor | None, gate: Gate | None, stopped: Callable[[], bool]
+) -> list[dict[str, Any]]:
+    """The KPIs of each scenario of a trial, in their order: on ``pool`` if there is one (else
+    here), and with a ``gate`` each only in a turn of it, as :class:`studies.engines.LocalEngine`
+    takes them (waited for when none of the trial's runs, else taken while one is free), the
+    turn given back with its wall seconds when the scenario is done."""
+    if gate is None:
+        return list(pool.map(_evaluate, jsons)) if pool is not None else [_evaluate(j) for j in jsons]
+    if pool is None:
+        out: list[dict[str, Any]] = []
+        for j in jsons:
+            gate.acquire(True, stopped)
+            start = time.monotonic()
+            try:
+                out.append(_evaluate(j))
+            finally:
+                gate.release(time.monotonic() - start)
+        return out
+    futures: list[Future[dict[str, Any]]] = []
+    for j in jsons:
+        while True:
+            running = [f for f in futures if not f.done()]
+            if gate.acquire(not running, stopped):
+                break
+            wait(running, return_when=FIRST_COMPLETED)  # no turn free now: one of ours gives one back
+        try:
+            fut = pool.submit(_evaluate, j)
+        except RuntimeError:  # the pool was shut down
+            gate.release(0.0)
+            raise
+        fut.add_done_callback(_releaser(gate))
+        futures.append(fut)
+    return [f.result() for f in futures]
+
+
 def _objective_value(kpis: dict[str, Any], objective: Objective) -> float:
     if objective == "input_energy":
         parts = [kpis.get("int_tau_u_sq"), kpis.get("int_tau_r_sq")]
@@ -163,13 +215,23 @@ OnTrial = Callable[[int, dict[str, float], float, bool, float | None, str | None
 
 
 def tune(
-    spec: TuneSpec, workers: int = 1, on_trial: OnTrial | None = None, isolate: bool = False
+    spec: TuneSpec,
+    workers: int = 1,
+    on_trial: OnTrial | None = None,
+    isolate: bool = False,
+    gate: Gate | None = None,
+    stopped: Callable[[], bool] = _never,
 ) -> dict[str, Any]:
     """Run the search; returns the best feasible trial (or None) and every trial.
 
     ``isolate``: simulate in a pool of worker processes even with one worker (the run
     service's tunes: the server's own process stays free to answer). An exception raised by
-    ``on_trial`` stops the search after that trial (the server's cancel)."""
+    ``on_trial`` stops the search after that trial (the server's cancel).
+
+    ``gate``: each scenario of a trial is simulated only in a turn of it (see
+    :func:`_evaluate_all`), its wall time charged to it; the gate's own error (a spent
+    budget) ends the search, and so does ``stopped()`` turning true while it waits for a
+    turn (:class:`studies.engines.EngineStopped`). Without one, no turn is asked."""
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -191,7 +253,7 @@ def tune(
                 path: trial.suggest_float(path, p.low, p.high, log=p.log) for path, p in spec.params.items()
             }
             jsons = [with_overrides(sc, params).model_dump_json() for sc in bases]
-            kpis = list(pool.map(_evaluate, jsons)) if pool is not None else [_evaluate(j) for j in jsons]
+            kpis = _evaluate_all(jsons, pool, gate, stopped)
             value = sum(_objective_value(k, spec.objective) for k in kpis)
             cons = constraint_values(kpis, spec.limits)
             for name, c in cons.items():

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import threading
 
 import pytest
 from pydantic import ValidationError
@@ -141,3 +142,74 @@ def test_the_documented_tune_example_finds_feasible_gains_and_says_why_others_fa
     assert result["best"] is not None
     reasons = [t["why"] for t in result["trials"] if not t["feasible"]]
     assert reasons and all("over its 30 N m limit" in r or "over its 250 N limit" in r for r in reasons)
+
+
+# --- a gate's turns (issue 25 item 4: a server's tunes share the study workers) ----------------
+
+
+class OneTurn:
+    """A :class:`studies.engines.Gate` of one turn that records what it was asked."""
+
+    def __init__(self) -> None:
+        self.cond = threading.Condition()
+        self.held = 0  # turns held now (0 or 1)
+        self.granted = 0
+        self.released: list[float] = []  # each turn's held_s, as given back
+        self.misreleased = 0  # turns given back that were not held
+
+    def acquire(self, wait: bool, stopped) -> bool:
+        with self.cond:
+            while self.held:
+                if not wait:
+                    return False
+                self.cond.wait(10)
+            self.held += 1
+            self.granted += 1
+            return True
+
+    def release(self, held_s: float) -> None:
+        with self.cond:
+            if not self.held:
+                self.misreleased += 1
+            self.held = max(0, self.held - 1)
+            self.released.append(held_s)
+            self.cond.notify_all()
+
+
+#: SMALL with two scenarios a trial, so a trial asks for a turn twice
+TWO = {
+    **SMALL,
+    "scenarios": [
+        {"preset": "demo-sinusoid", "set": {"duration": 10}},
+        {"preset": "demo-sinusoid", "set": {"duration": 5}},
+    ],
+    "trials": 3,
+}
+
+
+def test_with_a_gate_each_scenario_runs_in_a_turn_and_the_search_is_the_same(monkeypatch):
+    import studies.tune as tune_module
+
+    spec = TuneSpec.model_validate(TWO)
+    plain = tune(spec)
+
+    # here (no pool): each scenario is simulated while its turn is held, then given back
+    gate = OneTurn()
+    held_when_run: list[int] = []
+    evaluate = tune_module._evaluate
+
+    def recording(scenario_json: str):
+        held_when_run.append(gate.held)
+        return evaluate(scenario_json)
+
+    monkeypatch.setattr(tune_module, "_evaluate", recording)
+    assert tune(spec, gate=gate) == plain  # the same trials, parameters and objectives
+    assert held_when_run == [1] * 6 and gate.granted == 6 and gate.held == 0
+    assert len(gate.released) == 6 and all(s >= 0 for s in gate.released) and not gate.misreleased
+    monkeypatch.undo()
+
+    # on a pool of two workers and a gate of one turn: one scenario at a time, each in a turn
+    gate = OneTurn()
+    assert tune(spec, workers=2, gate=gate) == plain
+    assert gate.granted == 6 and gate.held == 0 and not gate.misreleased
+    assert len(gate.released) == 6 and all(s >= 0 for s in gate.released)
