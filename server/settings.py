@@ -426,7 +426,8 @@ class Settings(BaseSettings):
         le=64,
         description=(
             "studies and tunes running at once (server-wide); beyond, a 429 with Retry-After. "
-            "Running studies share the study_workers' turns, client by client (server.studies.fair)"
+            "Running studies and tunes share the study_workers' turns, client by client "
+            "(server.studies.fair)"
         ),
     )
     max_studies_per_client: int = Field(
@@ -437,8 +438,8 @@ class Settings(BaseSettings):
         gt=0,
         le=365 * 86_400,
         description=(
-            "seconds of study-worker time one client's studies may use in any 24 h; beyond, its "
-            "running study ends interrupted (resumable) and a new one is a 429 with Retry-After"
+            "seconds of study-worker time one client's studies and tunes may use in any 24 h; beyond, "
+            "its running study or tune ends interrupted and a new one is a 429 with Retry-After"
         ),
     )
 

@@ -1,17 +1,19 @@
 """The study workers' turns, shared fairly among clients, and each client's budget of them.
 
-Every live study has an engine of its own (its processes, stopped with it), but only
-``study_workers`` batches of samples compute at once across all of them: a batch goes only
-in its turn (:class:`studies.engines.Gate`). A free turn goes to the client that holds the
-fewest turns among those waiting for one, and between equals to the one served longest
-ago: with one worker, two clients' studies take a batch each in turn (each at about half
-speed, where one study alone has the whole worker), and a long study no longer holds the
-only place while every other client is refused.
+Every live study has an engine of its own (its processes, stopped with it), and every tune
+a pool of its own, but only ``study_workers`` batches of samples (or a tune's scenarios, one
+a turn) compute at once across all of them: each goes only in its turn
+(:class:`studies.engines.Gate`; ``studies.tune.tune(gate=...)``). A free turn goes to the
+client that holds the fewest turns among those waiting for one, and between equals to the
+one served longest ago: with one worker, two clients' studies take a batch each in turn
+(each at about half speed, where one study alone has the whole worker), and a long study no
+longer holds the only place while every other client is refused.
 
 A turn's wall time is its worker's time (a worker computes its batch flat out), charged to
 the client: ``study_cpu_budget_s`` of it in any :data:`BUDGET_WINDOW_S`. A client over its
 budget gets no more turns (its running study ends ``interrupted``, its samples kept and
-resumable, saying so) and no new study until enough of the window has passed.
+resumable, saying so, and so does its running tune, its trials so far kept) and no new study
+or tune until enough of the window has passed.
 
 Thread-safe: the jobs' threads ask for turns, the pools' callback threads give them back,
 the event loop reads the budgets.

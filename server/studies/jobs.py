@@ -12,7 +12,9 @@ safe from any thread (:meth:`studies.engines.LocalEngine.terminate`).
 Where they run: a study on the engine :func:`studies.engines.engine_for` gives for the
 settings (a local pool of ``study_workers`` spawned processes, or the Dask cluster of
 ``dask_scheduler``), started for it and stopped when it ends; a tune on a local pool of its
-own (``studies.tune``), stopped after the trial it is in when cancelled.
+own (``studies.tune``), stopped after the trial it is in when cancelled. Both take the local
+study workers' turns of their client (:mod:`server.studies.fair`; a study on a Dask cluster
+shares the cluster's own).
 """
 
 from __future__ import annotations
@@ -164,8 +166,10 @@ def run_study_job(job: Job, study: Study, ctx: JobContext) -> None:
 
 
 def run_tune_job(job: Job, spec: TuneSpec, ctx: JobContext) -> None:
-    """A tune's thread: ``tune`` (it stops after the trial in which it is cancelled), then
-    its trials, best and status stored."""
+    """A tune's thread: ``tune`` (it stops after the trial in which it is cancelled, or as it
+    waits for a turn), then its trials, best and status stored. Its scenarios take the study
+    workers' turns of its client (``ctx.share``) and are charged to its budget, as a study's
+    batches are: a spent budget ends it ``interrupted``, saying so."""
     status, error = JobStatus.FAILED, None
     trials: list[TrialView] = []
 
@@ -190,8 +194,12 @@ def run_tune_job(job: Job, spec: TuneSpec, ctx: JobContext) -> None:
         job.check()
 
     try:
-        tune(spec, workers=ctx.workers, on_trial=on_trial, isolate=True)
+        gate = ctx.share.gate(job.client)
+        tune(spec, workers=ctx.workers, on_trial=on_trial, isolate=True, gate=gate, stopped=job.cancel.is_set)
         status = JobStatus.FINISHED
+    except BudgetSpent as exc:  # its client's budget: stopped, its trials so far kept
+        status, error = JobStatus.INTERRUPTED, f"stopped: {exc}"
+        log.warning("tune %s stopped: %s", job.id, exc)
     except Exception as exc:
         if job.cancel.is_set():
             status = job.stopped_status()

@@ -36,10 +36,11 @@ in threads (``asyncio.to_thread``), a job's work in its own thread.
 * **Limits** (settings): ``max_study_samples`` and ``max_tune_trials`` (InvalidInput naming
   the field), ``max_concurrent_studies`` server-wide and ``max_studies_per_client``
   (LimitExceeded with a retry time: studies are not queued).
-* **Fair use** (:mod:`~server.studies.fair`): the running studies take the
-  ``study_workers``' turns client by client, a batch each in turn, and each client's turns
-  are charged to its ``study_cpu_budget_s`` a day: beyond, its study ends ``interrupted``
-  (resumable) and a new one is a LimitExceeded until the budget frees.
+* **Fair use** (:mod:`~server.studies.fair`): the running studies and tunes take the
+  ``study_workers``' turns client by client, a batch (or a tune's scenario) each in turn,
+  and each client's turns are charged to its ``study_cpu_budget_s`` a day: beyond, its study
+  ends ``interrupted`` (resumable), as does its tune (its trials so far kept), and a new one
+  is a LimitExceeded until the budget frees.
 * **Streams.** Each subscriber has its own bounded queue (``ws_queue_messages`` x 16); one
   that falls that far behind is dropped (it can read the rest from the results).
 * **Checks** (:mod:`~server.studies.checks`): a posted spec's per-value checks run in a

@@ -2,7 +2,10 @@
 3,600 s study estimated at 14 h; every other client got 429 for studies and tunes alike),
 with no time or CPU budget per study. Now the running studies take the study workers'
 turns client by client (server.studies.fair), and each client's turns are charged to a
-daily budget."""
+daily budget.
+
+Issue 25 item 4: a tune ran its trials' scenarios on a pool of its own, taking no turn and
+charged to no budget. Now each of its scenarios takes its client's turn too."""
 
 from __future__ import annotations
 
@@ -10,10 +13,11 @@ import threading
 
 import pytest
 
+from server.app import create_app
 from server.studies.fair import BudgetSpent, FairShare
 from studies.engines import EngineStopped
 
-from .conftest import DEMO, http_from, wait_for
+from .conftest import DEMO, KeepingClient, PeerFromHeader, from_peer, http_from, test_settings, wait_for
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -185,3 +189,86 @@ def test_a_client_over_its_study_budget_is_stopped_and_refused_others_are_not(se
         wait_for(lambda: _stored(other, r.json()["id"])["status"] == "finished", 240, 0.05, "its study")
     finally:
         other.close()
+
+
+# --- tunes (issue 25 item 4), on an app in this process ---------------------------------------
+
+#: one trial a scenario of 3 simulated seconds
+TUNE = {
+    "scenarios": [{"preset": DEMO, "set": {"duration": 3}}],
+    "params": {"controller.gains.K2": {"low": 20, "high": 200, "log": True}},
+    "objective": "iae_norm",
+    "trials": 3,
+    "seed": 0,
+}
+#: the clients of these tests, by the address their requests come from
+A, B = "10.0.0.1", "10.0.0.2"
+
+
+@pytest.fixture
+def tune_app(tmp_path):
+    """A client of an app with one study worker, and the app's share of its turns; the app's
+    settings are the test's (``tune_app(study_cpu_budget_s=...)``)."""
+    clients: list[KeepingClient] = []
+
+    def make(**overrides):
+        settings = test_settings(tmp_path / "data", workers=1, warmup=False, study_workers=1, **overrides)
+        app = create_app(settings)
+        client = KeepingClient(PeerFromHeader(app))
+        clients.append(client.__enter__())
+        return client, app.state.studies.share
+
+    yield make
+    for client in clients:
+        client.__exit__(None, None, None)
+
+
+def _tune(client, tune_id: str) -> dict:
+    return client.get(f"/api/tunes/{tune_id}").json()
+
+
+def _ended(client, tune_id: str) -> dict:
+    return wait_for(
+        lambda: (v := _tune(client, tune_id))["status"] != "running" and v, 120, 0.05, "the tune to end"
+    )
+
+
+def test_a_tune_waits_for_its_clients_turn_and_its_cancel_stops_the_wait(tune_app):
+    client, share = tune_app()
+    assert share.acquire("other", False, never)  # another client's study holds the only worker
+    r = client.post("/api/tunes", json=TUNE, headers=from_peer(A))
+    assert r.status_code == 201, r.text
+    tid, token = r.json()["id"], r.json()["control_token"]
+    wait_for(lambda: f"addr:{A}" in share._wanting, 60, 0.01, "the tune to ask for a turn")
+    assert _tune(client, tid)["trials_done"] == 0
+    r = client.post(f"/api/tunes/{tid}/cancel", headers={"X-Run-Token": token, **from_peer(A)})
+    assert r.status_code == 200 and r.json()["status"] == "cancelled", r.text
+    assert share._wanting == {} and share.held() == {"other": 1}
+    share.release("other", 0.0)
+
+
+def test_a_tunes_scenarios_are_charged_to_its_client(tune_app):
+    client, share = tune_app()
+    r = client.post("/api/tunes", json=TUNE, headers=from_peer(A))
+    assert r.status_code == 201, r.text
+    ended = _ended(client, r.json()["id"])
+    assert ended["status"] == "finished" and ended["trials_done"] == 3, ended
+    assert share.spent(f"addr:{A}") > 0 and share.spent(f"addr:{B}") == 0
+    assert share.held() == {}  # every turn given back
+
+
+def test_a_tune_whose_client_spends_its_budget_ends_interrupted_with_its_trials(tune_app):
+    client, share = tune_app(study_cpu_budget_s=0.001)  # spent by the first scenario
+    r = client.post("/api/tunes", json={**TUNE, "trials": 10}, headers=from_peer(A))
+    assert r.status_code == 201, r.text
+    ended = _ended(client, r.json()["id"])
+    assert ended["status"] == "interrupted", ended
+    assert ended["error"].startswith("stopped: this client has used"), ended
+    assert "study_cpu_budget_s" in ended["error"], ended
+    assert 1 <= ended["trials_done"] < 10 and len(ended["trials"]) == ended["trials_done"], ended
+    assert share.held() == {}
+    r = client.post("/api/tunes", json=TUNE, headers=from_peer(A))  # its budget: refused
+    assert r.status_code == 429 and r.json()["limit"] == "study_cpu_budget_s", r.text
+    r = client.post("/api/tunes", json=TUNE, headers=from_peer(B))  # another's: admitted
+    assert r.status_code == 201, r.text
+    assert _ended(client, r.json()["id"])["status"] == "interrupted"  # (it spends its own too)
