@@ -164,6 +164,18 @@ class Gate(Protocol):
     def release(self, held_s: float) -> None: ...
 
 
+class Meter(Protocol):
+    """A budget of compute time a :class:`DaskEngine` draws on (a server's study, charged to
+    its client), where the workers are the cluster's and no turn is asked: :meth:`check`
+    before each task is submitted raises the meter's own error once the budget is spent
+    (ending the map); :meth:`charge` is given each task's compute seconds (its samples'
+    ``wall_s``) once its results are in."""
+
+    def check(self) -> None: ...
+
+    def charge(self, seconds: float) -> None: ...
+
+
 def _init_worker(report: multiprocessing.connection.Connection | None = None) -> None:
     # Ctrl-C is the parent's to handle (it stops the study); the worker says who it is, so
     # the engine can stop it and wait for it (LocalEngine.terminate, reap); the compiled
@@ -414,9 +426,16 @@ class DaskEngine:
     IN_FLIGHT = 2  # tasks submitted per worker thread ahead of the results
 
     def __init__(
-        self, address: str | None = None, client: Any = None, retries: int = 3, max_batch: int = MAX_BATCH
+        self,
+        address: str | None = None,
+        client: Any = None,
+        retries: int = 3,
+        max_batch: int = MAX_BATCH,
+        meter: Meter | None = None,
     ) -> None:
         from distributed import Client
+
+        self.meter = meter  # the compute time charged, and checked before each task (Meter)
 
         if client is None and not address:
             raise ValueError(f"a scheduler address (tcp://HOST:PORT) or {SCHEDULER_ENV} is needed")
@@ -471,6 +490,8 @@ class DaskEngine:
         outstanding: set[Any] = set()
 
         def submit(batch: list[int]) -> Any:
+            if self.meter is not None:
+                self.meter.check()
             with self._lock:
                 if self._stopped:
                     raise EngineStopped("the engine was terminated")
@@ -496,6 +517,8 @@ class DaskEngine:
                 fut.release()
                 if self._stopped:
                     raise EngineStopped("the engine was terminated")
+                if self.meter is not None:
+                    self.meter.charge(sum(float(kpis.get("wall_s") or 0.0) for _, _, kpis in results))
                 nxt = next(todo, None)
                 if nxt is not None:
                     ac.add(submit(nxt))
@@ -517,7 +540,10 @@ class DaskEngine:
 
 
 def engine_for(
-    workers: int | None = None, scheduler: str | None = None, gate: Gate | None = None
+    workers: int | None = None,
+    scheduler: str | None = None,
+    gate: Gate | None = None,
+    meter: Meter | None = None,
 ) -> OwnedEngine:
     """The engine of a command: a :class:`DaskEngine` on the cluster of ``scheduler``
     (``tcp://HOST:PORT``) when one is named, else a :class:`LocalEngine` of ``workers``
@@ -526,8 +552,9 @@ def engine_for(
     ``workers`` does not apply to a cluster, whose size is its own. Connecting to the cluster
     raises OSError when no scheduler answers in time, RuntimeError when its workers run
     another version of the simulation (:class:`DaskEngine`). ``gate`` (a :class:`Gate`)
-    shares the local workers' turns with other engines; a cluster shares its own.
+    shares the local workers' turns with other engines; a cluster shares its own, and
+    ``meter`` (a :class:`Meter`) is charged its compute time instead.
     """
     if scheduler:
-        return DaskEngine(scheduler)
+        return DaskEngine(scheduler, meter=meter)
     return LocalEngine(workers, gate=gate)

@@ -15,6 +15,11 @@ budget gets no more turns (its running study ends ``interrupted``, its samples k
 resumable, saying so, and so does its running tune, its trials so far kept) and no new study
 or tune until enough of the window has passed.
 
+A study on a Dask cluster (``dask_scheduler``) asks no turn: the cluster's workers are its
+own, and the engine keeps only a few tasks a worker in flight, so two studies there share it
+as they refill. Its tasks' compute time (their samples' ``wall_s``) is charged to the same
+budget, checked before each task (:class:`studies.engines.Meter`).
+
 Thread-safe: the jobs' threads ask for turns, the pools' callback threads give them back,
 the event loop reads the budgets.
 """
@@ -147,8 +152,20 @@ class FairShare:
             self._held[client] = max(0, self._held.get(client, 0) - 1)
             if not self._held[client]:
                 del self._held[client]
-            self._charges.setdefault(client, deque()).append((self.clock(), max(0.0, held_s)))
+            self.charge(client, held_s)
+
+    def charge(self, client: str, seconds: float) -> None:
+        """Charge ``seconds`` of study-worker time to the client (a turn's, or a Dask task's)."""
+        with self._cond:
+            self._charges.setdefault(client, deque()).append((self.clock(), max(0.0, seconds)))
             self._cond.notify_all()
+
+    def check(self, client: str) -> None:
+        """BudgetSpent if the client is at its budget (a study on a Dask cluster, which asks
+        no turn, asks this before each task)."""
+        with self._cond:
+            if self._spent(client) >= self.budget_s:
+                raise BudgetSpent(self._over(client))
 
     def held(self) -> dict[str, int]:
         """The turns each client holds now."""
@@ -157,7 +174,8 @@ class FairShare:
 
 
 class ClientGate:
-    """One client's :class:`studies.engines.Gate` on a :class:`FairShare`."""
+    """One client's :class:`studies.engines.Gate` on a :class:`FairShare`, and its
+    :class:`studies.engines.Meter` (for a study on a Dask cluster)."""
 
     def __init__(self, share: FairShare, client: str) -> None:
         self.share = share
@@ -168,3 +186,11 @@ class ClientGate:
 
     def release(self, held_s: float) -> None:
         self.share.release(self.client, held_s)
+
+    # a studies.engines.Meter too: a study on a Dask cluster is charged its tasks' time
+
+    def check(self) -> None:
+        self.share.check(self.client)
+
+    def charge(self, seconds: float) -> None:
+        self.share.charge(self.client, seconds)

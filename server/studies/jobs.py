@@ -130,7 +130,8 @@ def run_study_job(job: Job, study: Study, ctx: JobContext) -> None:
     try:
         store = StudyStore(ctx.study_path)
         job.check()
-        engine = engine_for(ctx.workers, ctx.scheduler, gate=ctx.share.gate(job.client))
+        share = ctx.share.gate(job.client)  # local turns, or a cluster's time charged
+        engine = engine_for(ctx.workers, ctx.scheduler, gate=share, meter=share)
         job.engine = engine
         job.check()  # cancelled while it connected: stop_now did not see the engine
         engine.start()  # every worker up and its simulation loaded

@@ -84,6 +84,49 @@ def test_dask_gives_the_same_results_bit_for_bit(study, local_run, tmp_path):
     assert dask_rows == local_rows
 
 
+class _Meter:
+    """A studies.engines.Meter that records: its check raises Spent once ``budget_s`` is
+    charged (None: never)."""
+
+    def __init__(self, budget_s: float | None = None):
+        self.budget_s, self.checks, self.charges = budget_s, 0, []
+
+    def check(self) -> None:
+        self.checks += 1
+        if self.budget_s is not None and sum(self.charges) >= self.budget_s:
+            raise Spent(f"{sum(self.charges):.3f} s charged")
+
+    def charge(self, seconds: float) -> None:
+        self.charges.append(seconds)
+
+
+class Spent(Exception):
+    pass
+
+
+def test_a_dask_study_is_charged_its_tasks_time_and_stops_when_its_budget_is_spent(study, tmp_path):
+    """On a cluster a study asks no turn, but its client's budget still counts: each task is
+    checked before it is submitted and charged its samples' wall time once in; a spent
+    budget ends the map with the meter's error, its samples so far stored."""
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        with Client(cluster) as client:
+            meter = _Meter()
+            engine = DaskEngine(client=client, max_batch=2, meter=meter)
+            with StudyStore(tmp_path / "all.sqlite3") as store:
+                run_study(study, store, engine)
+            tasks = list(batches(range(study.n_samples), engine.workers, 2))
+            assert meter.checks == len(meter.charges) == len(tasks)  # one check and charge a task
+            assert all(c > 0 for c in meter.charges)
+            spent = _Meter(budget_s=1e-9)  # spent by the first task in
+            engine = DaskEngine(client=client, max_batch=2, meter=spent)
+            with StudyStore(tmp_path / "spent.sqlite3") as store, pytest.raises(Spent):
+                run_study(study, store, engine)
+            # the first tasks were submitted on an empty budget; none after the first charge
+            assert spent.checks == engine.IN_FLIGHT * engine.workers + 1
+
+
 def _pool_workers() -> list[psutil.Process]:
     kids = psutil.Process().children(recursive=True)
     lines = [(p, " ".join(p.cmdline())) for p in kids]
