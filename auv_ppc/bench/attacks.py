@@ -28,8 +28,7 @@ from typing import Any
 
 import httpx
 
-from auv_ppc.bench.common import running_server
-from auv_ppc.bench.probe import HealthProbe
+from auv_ppc.bench.common import HealthProbe, running_server
 
 OWNER_TOKEN = "owner-secret-for-the-attack-bench"
 EVIL = "http://evil.example"

@@ -20,7 +20,7 @@ the whole room) and, over REST and websockets only:
    whether the others went on).
 
 Throughout, ``/api/health`` is asked every 50 ms from a process of its own
-(:mod:`auv_ppc.bench.probe`) and its response times are printed per phase (the goal: under
+(:class:`auv_ppc.bench.common.HealthProbe`) and its response times are printed per phase (the goal: under
 100 ms). Figures only, no assertions: it talks only to 127.0.0.1,
 every loop is bounded, and it stops by itself.
 """
@@ -43,6 +43,7 @@ import httpx
 
 from auv_ppc.bench.common import (
     JSON,
+    HealthProbe,
     family,
     load_average,
     parent,
@@ -51,7 +52,6 @@ from auv_ppc.bench.common import (
     tree_cpu_s,
     tree_rss_mib,
 )
-from auv_ppc.bench.probe import HealthProbe
 from server.tokens import RUN_TOKEN_HEADER
 
 DEMOS = ("demo-sinusoid", "demo-circle", "demo-figure-eight")

@@ -8,7 +8,7 @@ directory) is started ``--runs`` times; each time ``--clients`` clients (each fr
 loopback address, so each is its own client for the quotas) POST the specs in a loop, each
 with a new seed (a new id: never "running already"), and cancel what is accepted, while
 ``/api/health`` is asked every 50 ms from a process of its own
-(:mod:`auv_ppc.bench.probe`) for ``--seconds``. The specs:
+(:class:`auv_ppc.bench.common.HealthProbe`) for ``--seconds``. The specs:
 
 * ``big``: one grid axis of 10,000 gains, ``samples`` 3 (120 KB; refused on its count,
   30,000 > ``max_study_samples``);
@@ -37,8 +37,7 @@ from typing import Any
 
 import httpx
 
-from auv_ppc.bench.common import JSON, load_average, percentile, running_server
-from auv_ppc.bench.probe import HealthProbe
+from auv_ppc.bench.common import JSON, HealthProbe, load_average, percentile, running_server
 
 #: the server's settings for the bench: one simulation worker, no dashboard
 ENV = {"AUV_PPC_WORKERS": "1", "AUV_PPC_DASHBOARD": "false", "AUV_PPC_WARMUP": "false"}

@@ -42,7 +42,8 @@ def test_a_named_scheduler_is_a_dask_engine_on_it_and_the_count_is_the_clusters(
     monkeypatch.setattr(engines, "DaskEngine", _FakeDask)
     engine = engine_for(3, "tcp://10.0.0.7:8786")
     assert isinstance(engine, _FakeDask)
-    assert engine.args == ("tcp://10.0.0.7:8786",) and engine.kwargs == {}  # no workers passed
+    # no workers passed (a cluster's size is its own), and no meter asked for
+    assert engine.args == ("tcp://10.0.0.7:8786",) and engine.kwargs == {"meter": None}
 
 
 @pytest.mark.parametrize(("workers", "expected"), [(None, cpu_count()), (0, cpu_count()), (1, 1), (-2, 1)])
