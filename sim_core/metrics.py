@@ -37,6 +37,12 @@ def _trapz(y: FloatArray, t: FloatArray, dt: FloatArray | None = None) -> float:
     return float(np.sum(0.5 * (y[1:] + y[:-1]) * (np.diff(t) if dt is None else dt)))
 
 
+def funnel_margins(e: FloatArray, upper: FloatArray, lower: FloatArray) -> FloatArray:
+    """The distance of ``e`` to its nearer bound (``upper``, and ``lower`` as a magnitude), as
+    a fraction of the funnel width: 0.5 centred, 0 on the bound, < 0 outside."""
+    return np.minimum(upper - e, e + lower) / (upper + lower)
+
+
 #: the columns the metrics read (every other column of ``data`` is ignored)
 USED_COLUMNS = ("t", *SETTLING_TOLERANCES, *(b for pair in _BOUNDS.values() for b in pair), "tau_u", "tau_r")
 
@@ -67,10 +73,7 @@ def compute_metrics(data: dict[str, FloatArray], duration: float) -> dict[str, f
         m[f"max_abs_{u}"] = float(a.max()) if len(a) else None
         m[f"max_abs_{u}_after_1s"] = float(a[late].max()) if late.any() else None
         m[f"int_{u}_sq"] = _trapz(cols[u] ** 2, t, dt)
-    margins = []
-    for axis, (hi, lo) in _BOUNDS.items():
-        e, b_hi, b_lo = cols[axis], cols[hi], cols[lo]
-        margins.append(np.minimum(b_hi - e, e + b_lo) / (b_hi + b_lo))
+    margins = [funnel_margins(cols[axis], cols[hi], cols[lo]) for axis, (hi, lo) in _BOUNDS.items()]
     m["min_funnel_margin"] = float(np.min(margins)) if len(t) else None
     for axis in SETTLING_TOLERANCES:
         m[f"final_{axis}"] = float(cols[axis][-1]) if len(t) else None

@@ -28,7 +28,7 @@ from sim_core import layout as L
 from sim_core._types import FloatArray
 from sim_core.closed_loop import EV_FUNNEL, EV_NONFINITE, EV_SWAY, check, closed_loop
 from sim_core.compiled import compile_scenario, integrator_config, method_code, write_gains
-from sim_core.metrics import compute_metrics
+from sim_core.metrics import compute_metrics, funnel_margins
 from sim_core.models import MODEL_CLOSED_LOOP
 from sim_core.outcome import EndCause
 from sim_core.presets import csv_metadata
@@ -378,9 +378,10 @@ class Simulation:
         by an event ends between two record rows, at the state that reached its bound: the
         rows alone gave every funnel_exit run a margin above 0. None if not finite."""
         a = self.aux
-        e, hi, lo = a[L.A_E : L.A_E + 3], a[L.A_EBAR : L.A_EBAR + 3], a[L.A_ELOW : L.A_ELOW + 3]
         with np.errstate(invalid="ignore", divide="ignore"):
-            margins = np.minimum(hi - e, e + lo) / (hi + lo)
+            margins = funnel_margins(
+                a[L.A_E : L.A_E + 3], a[L.A_EBAR : L.A_EBAR + 3], a[L.A_ELOW : L.A_ELOW + 3]
+            )
         return float(margins.min()) if np.isfinite(margins).all() else None
 
     def _nearest_bound(self) -> str | None:
