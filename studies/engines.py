@@ -164,6 +164,13 @@ class Gate(Protocol):
     def release(self, held_s: float) -> None: ...
 
 
+def give_back(gate: Gate) -> Callable[[Future[Any]], None]:
+    """A done callback for the work submitted in a turn of ``gate`` now: it gives the turn
+    back, once, however the work ended, with the wall seconds it held it."""
+    start = time.monotonic()
+    return lambda _fut: gate.release(time.monotonic() - start)
+
+
 class Meter(Protocol):
     """A budget of compute time a :class:`DaskEngine` draws on (a server's study, charged to
     its client), where the workers are the cluster's and no turn is asked: :meth:`check`
@@ -345,12 +352,6 @@ class LocalEngine:
     def _is_stopped(self) -> bool:
         return self._stopped
 
-    @staticmethod
-    def _releaser(gate: Gate) -> Callable[[Future[list[SampleResult]]], None]:
-        """A done callback that gives the batch's turn back, once, however it ended."""
-        start = time.monotonic()
-        return lambda _fut: gate.release(time.monotonic() - start)
-
     def map(self, spec_json: str, indices: Iterable[int]) -> Iterator[SampleResult]:
         pending = deque(indices)
         breaks: dict[int, int] = {}
@@ -374,7 +375,7 @@ class LocalEngine:
                             raise EngineStopped("the engine was terminated") from None
                         raise
                     if self.gate is not None:
-                        fut.add_done_callback(self._releaser(self.gate))
+                        fut.add_done_callback(give_back(self.gate))
                     inflight[fut] = batch
                 finished, _ = wait(inflight, return_when=FIRST_COMPLETED)
                 lost: list[int] = []

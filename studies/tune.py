@@ -30,7 +30,7 @@ import multiprocessing
 import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from typing import TYPE_CHECKING, Any, Literal, Self
+from typing import Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import InitErrorDetails
@@ -38,11 +38,9 @@ from pydantic_core import InitErrorDetails
 from sim_core.presets import with_overrides
 from sim_core.scenario import Scenario
 from sim_core.simulate import simulate_chunked, warm_up
+from studies.engines import Gate, give_back
 from studies.kpis import sample_kpis
 from studies.spec import Base, error_detail, refusal_reason
-
-if TYPE_CHECKING:
-    from studies.engines import Gate
 
 Objective = Literal["iae_norm", "int_tau_u_sq", "int_tau_r_sq", "input_energy"]
 
@@ -116,12 +114,6 @@ def _never() -> bool:
     return False
 
 
-def _releaser(gate: Gate) -> Callable[[Future[dict[str, Any]]], None]:
-    """A done callback that gives a scenario's turn back, once, however it ended."""
-    start = time.monotonic()
-    return lambda _fut: gate.release(time.monotonic() - start)
-
-
 def _evaluate_all(
     jsons: list[str], pool: ProcessPoolExecutor | None, gate: Gate | None, stopped: Callable[[], bool]
 ) -> list[dict[str, Any]]:
@@ -153,7 +145,7 @@ def _evaluate_all(
         except RuntimeError:  # the pool was shut down
             gate.release(0.0)
             raise
-        fut.add_done_callback(_releaser(gate))
+        fut.add_done_callback(give_back(gate))
         futures.append(fut)
     return [f.result() for f in futures]
 
