@@ -127,9 +127,7 @@ class FairShare:
                 while True:
                     if stopped():
                         raise EngineStopped("the engine was terminated")
-                    why = None if self._spent(client) < self.budget_s else self._over(client)
-                    if why is not None:
-                        raise BudgetSpent(why)
+                    self.check(client)
                     if self._my_turn(client):
                         self._held[client] = self._held.get(client, 0) + 1
                         self._turns += 1
