@@ -23,14 +23,10 @@ def code_digest() -> str:
     The digest is kept while no source file's size or modification time changes: a study's
     id and every study request ask for it, and reading and hashing the sources each time
     took 1.4 ms of the server's event loop."""
+    global _kept
     here = Path(__file__).parent
-    stamp = tuple(
-        sorted(
-            (e.name, e.stat().st_mtime_ns, e.stat().st_size)
-            for e in os.scandir(here)
-            if e.name.endswith(".py")
-        )
-    )
+    stats = ((e.name, e.stat()) for e in os.scandir(here) if e.name.endswith(".py"))
+    stamp = tuple(sorted((name, st.st_mtime_ns, st.st_size) for name, st in stats))
     if _kept is not None and _kept[0] == stamp:
         return _kept[1]
     h = hashlib.sha256()
@@ -38,7 +34,7 @@ def code_digest() -> str:
         h.update(name.encode())
         h.update((here / name).read_bytes())
     digest = h.hexdigest()[:16]
-    globals()["_kept"] = (stamp, digest)
+    _kept = (stamp, digest)
     return digest
 
 

@@ -280,37 +280,36 @@ def slow_clients(base: str, per_kind: int, flood: int, duration_s: float) -> lis
     (127.0.0.1) asks /api/health every 50 ms. One row per kind: how many sockets the server
     closed at once (a cap), later (a timeout), or still held at the end; then health."""
     port = int(base.rsplit(":", 1)[1].rstrip("/"))
-    probe = HealthProbe(base).__enter__()  # its own process: this loop's GIL is not its
-    kinds = {**SLOW_KINDS, f"{flood} bare (flood)": (b"", b"")}
-    socks: dict[str, list[socket.socket]] = {}
-    refused: dict[str, int] = {}
-    t_attack = time.perf_counter()
-    for kind, (first, _) in kinds.items():
-        n = flood if kind.endswith("(flood)") else per_kind
-        opened = [_open(port, "127.0.0.2", first) for _ in range(n)]
-        socks[kind] = [s for s in opened if s is not None]
-        refused[kind] = n - len(socks[kind])
-    at_once = {k: sum(_closed(s) for s in v) for k, v in socks.items()}
-    closed: dict[str, set[int]] = {k: set() for k in socks}
-    closed_at: dict[str, float] = {}
-    end = time.perf_counter() + duration_s
-    while time.perf_counter() < end:
-        for kind, ss in socks.items():
-            trickle = kinds[kind][1]
-            for i, s in enumerate(ss):
-                if i in closed[kind]:
-                    continue
-                gone = _closed(s)
-                if not gone and trickle:
-                    try:
-                        s.send(trickle)
-                    except OSError:
-                        gone = True
-                if gone:
-                    closed[kind].add(i)
-                    closed_at[kind] = time.perf_counter() - t_attack
-        time.sleep(1.0)
-    probe.__exit__(None, None, None)
+    with HealthProbe(base) as probe:  # its own process: this loop's GIL is not its
+        kinds = {**SLOW_KINDS, f"{flood} bare (flood)": (b"", b"")}
+        socks: dict[str, list[socket.socket]] = {}
+        refused: dict[str, int] = {}
+        t_attack = time.perf_counter()
+        for kind, (first, _) in kinds.items():
+            n = flood if kind.endswith("(flood)") else per_kind
+            opened = [_open(port, "127.0.0.2", first) for _ in range(n)]
+            socks[kind] = [s for s in opened if s is not None]
+            refused[kind] = n - len(socks[kind])
+        at_once = {k: sum(_closed(s) for s in v) for k, v in socks.items()}
+        closed: dict[str, set[int]] = {k: set() for k in socks}
+        closed_at: dict[str, float] = {}
+        end = time.perf_counter() + duration_s
+        while time.perf_counter() < end:
+            for kind, ss in socks.items():
+                trickle = kinds[kind][1]
+                for i, s in enumerate(ss):
+                    if i in closed[kind]:
+                        continue
+                    gone = _closed(s)
+                    if not gone and trickle:
+                        try:
+                            s.send(trickle)
+                        except OSError:
+                            gone = True
+                    if gone:
+                        closed[kind].add(i)
+                        closed_at[kind] = time.perf_counter() - t_attack
+            time.sleep(1.0)
     latencies, failed = probe.times(probe.phase)
     rows = []
     for kind, ss in socks.items():

@@ -44,29 +44,31 @@ class Waiter(threading.Thread):
             self.got.set()
 
 
+def _waiting(share: FairShare, client: str) -> Waiter:
+    """A Waiter for a turn of ``client``, returned once it waits for one."""
+    waiter = Waiter(share, client)
+    waiter.start()
+    wait_for(lambda: client in share._wanting, 10, 0.01, f"{client} waiting")
+    return waiter
+
+
 def test_a_free_turn_goes_to_the_waiting_client_served_longest_ago():
     share = FairShare(1, budget_s=1e9)
     assert share.acquire("a", True, never)  # alone: the turn is a's
     assert not share.acquire("b", False, never)  # none free
-    b = Waiter(share, "b")
-    b.start()
-    wait_for(lambda: "b" in share._wanting, 10, 0.01, "b waiting")
+    b = _waiting(share, "b")
     share.release("a", 1.0)
     b.got.wait(10)
     assert share.held() == {"b": 1}
     # a asks again while b computes: it waits, and gets the turn b gives back
-    a = Waiter(share, "a")
-    a.start()
-    wait_for(lambda: "a" in share._wanting, 10, 0.01, "a waiting")
+    a = _waiting(share, "a")
     # b asks for a second turn at once: none is free, and a waits for the next one
     assert not share.acquire("b", False, never)
     share.release("b", 1.0)
     a.got.wait(10)
     assert share.held() == {"a": 1}
     # with a waiting and b's turn back, b asking again does not jump a queue of one
-    c = Waiter(share, "b")
-    c.start()
-    wait_for(lambda: "b" in share._wanting, 10, 0.01, "b waiting")
+    c = _waiting(share, "b")
     assert not share.acquire("a", False, never)  # a holds one; b, waiting, holds none
     share.release("a", 1.0)
     c.got.wait(10)
