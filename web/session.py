@@ -281,6 +281,14 @@ class Session:
         else:
             await self._start([sc])
 
+    def _taken(self, sc: Scenario, label: str | None) -> None:
+        """A click on Run is taken: the button waits and the line says which run is asked
+        for, before the service answers (in a full room that took a second or more, and the
+        page went on saying "Ready." with Run offered as if nothing had been clicked)."""
+        self.ui.run_btn.disabled = True
+        words = plain.scenario_words(sc) if self.plain else wording.scenario_label(sc)
+        self.say(status.starting(label or words))
+
     def _play_study(self, scenario: Scenario, label: str) -> None:
         """The Studies tab's "replay" and "run with these gains" (from any thread)."""
         self.bridge.spawn(self.play_scenario(scenario, label))
@@ -300,11 +308,19 @@ class Session:
         own live runs."""
         await self.stop_runs()
         self.reset_view()
-        options = RunOptions(speed=self.pacing.start())
-        runs = await self.runs.start(scenarios, options)
+        self._taken(scenarios[0], label)
+        try:
+            options = RunOptions(speed=self.pacing.start())
+            runs = await self.runs.start(scenarios, options)
+        except BaseException:  # refused (the error is said by the bridge): Run is offered again
+            self.ui.show_idle()
+            raise
         self.scenarios = list(scenarios)
         await self._follow_runs(scenarios[0], runs, owned=True, label=label)
-        self.say(status.running(self.label(), pair=len(runs) > 1, plain=self.plain))
+        # a run the server queued says where it stands at once, not "Running" until its
+        # first status message arrives
+        queued = self._queue.created(runs[0])
+        self.say(queued or status.running(self.label(), pair=len(runs) > 1, plain=self.plain))
         return runs
 
     def _prepare_view(self, sc: Scenario, laws: list[str], label: str | None = None) -> None:

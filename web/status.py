@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from server.model import RunStatus
+from server.model import RunStatus, RunView
 from web import plain
 from web.live import Track
 from web.panels import PlotTabs, RunPanel
@@ -27,6 +27,11 @@ def running(label: str, pair: bool = False, plain: bool = False) -> str:
     return f"Running **{label}**" + (beside if pair else ".")
 
 
+def starting(label: str) -> str:
+    """Run was clicked and the server has not answered yet."""
+    return f"Starting **{label}**…"
+
+
 def paused(label: str) -> str:
     """The tab's runs are paused (at the next step boundary: the Sim time box says when)."""
     return f"Paused **{label}**."
@@ -38,6 +43,15 @@ class QueueWatch:
 
     def __init__(self) -> None:
         self.waiting = False  # the status line says where a queued run of the tab stands
+
+    def created(self, run: RunView) -> str | None:
+        """The status line for the tab's run as the server created it: where it stands if
+        it was queued (None if it runs)."""
+        self.waiting = run.status == RunStatus.QUEUED
+        if not self.waiting:
+            return None
+        q = run.queue
+        return queue_sentence(q.position, q.wait_s) if q is not None else queue_sentence(1, None)
 
     def heard(self, track: Track, first: Track | None, label: str) -> str | None:
         """A status message of ``track`` (``first``: the tab's first run): what the status

@@ -91,6 +91,40 @@ def test_play_scenario_starts_the_scenario_as_the_tabs_own_live_run_under_its_la
     _with_tab(tmp_path, body)
 
 
+def test_a_click_on_run_is_said_at_once_and_run_waits_while_the_service_answers(tmp_path):
+    """Issue 20: in a full room a click waited seconds for the service, and the page went on
+    saying "Ready." with Run offered. The click is taken on the loop's first turn: Run waits
+    and the line says which run is asked for; a refusal offers Run again."""
+
+    async def body(service: RunService, session: Session) -> None:
+        answer = asyncio.Event()
+        start = session.runs.start
+
+        async def slow_start(*args, **kwargs):
+            await answer.wait()  # the service has not answered yet
+            return await start(*args, **kwargs)
+
+        session.runs.start = slow_start  # type: ignore[method-assign]
+        task = asyncio.get_running_loop().create_task(session._run())
+        await _until(lambda: session.ui.status_md.content != "Ready.", 10, "the click to be said")
+        assert session.ui.status_md.content.startswith("Starting **")
+        assert session.ui.run_btn.disabled
+        answer.set()
+        await task
+        assert session.ui.status_md.content.startswith("Running **")
+        await session.stop_runs()
+
+        async def refused(*args, **kwargs):
+            raise RuntimeError("too many runs")
+
+        session.runs.start = refused  # type: ignore[method-assign]
+        with pytest.raises(RuntimeError):
+            await session._run()
+        assert not session.ui.run_btn.disabled  # Run is offered again; the bridge says why
+
+    _with_tab(tmp_path, body)
+
+
 def test_a_played_scenario_shows_its_own_gains_in_the_gains_folder(tmp_path):
     # issue 22 item 2: "Run with these gains" (K2 = 116.9) left the K2 box at 50, and its
     # slider would have steered the run from there
@@ -336,6 +370,9 @@ def test_a_run_that_waits_for_the_server_says_its_place_in_line_then_that_it_run
             with_overrides(load_preset("demo-circle"), {"duration": 30.0}), "Mine"
         )
         assert runs[0].status == RunStatus.QUEUED
+        # said at once, from the run as created: it said "Running **Mine**." until the
+        # queue's first status message came
+        assert "Waiting for the server: **1st in line**" in session.ui.status_md.content
         await _until(lambda: "in line" in session.ui.status_md.content, 30, "the place in line")
         assert "Waiting for the server: **1st in line**" in session.ui.status_md.content
         await service.cancel(other.id)
