@@ -4,8 +4,8 @@
 shared by the live view and the replay (``web.replay``). ``LiveView`` follows the tab's runs:
 one consumer task per run reads its subscription, keeps its rows in a ``Track`` and draws at
 most ``UPDATE_HZ`` times a second, less often when so many tabs draw that together they
-would take more than ``DRAW_SHARE`` of a core (``DrawBudget``). On the event loop only (see
-:mod:`web.bridge`).
+would take more than ``DRAW_SHARE`` of a core, or while the loop answers late (``DrawBudget``).
+On the event loop only (see :mod:`web.bridge`).
 """
 
 from __future__ import annotations
@@ -37,18 +37,34 @@ UPDATE_HZ = 10.0
 #: the share of a core that all the tabs' draws together may take (they run on the server's
 #: event loop, which also serves every request): a full room draws each tab less often
 DRAW_SHARE = 0.5
+#: the loop's watch: a tick every TICK_S; one that comes more than LATE_S late says the loop
+#: is behind (a click waits that long for its turn), and the tabs draw BACK_OFF times less
+#: often; an on-time tick gives back 1/RECOVER of it; never less often than MAX_SLOWER times
+TICK_S = 0.1
+LATE_S = 0.05
+BACK_OFF = 1.25
+RECOVER = 1.05
+MAX_SLOWER = 8.0
 
 
 class DrawBudget:
     """One per server process: how often a tab may draw so that all the tabs drawing share
-    ``share`` of a core (CPU time of the loop's thread). A draw costs about 7 ms (``python -m
-    auv_ppc.bench.room``): seven tabs draw at UPDATE_HZ, fifty at about 1.4 Hz each. The runs
-    themselves play on time whatever the tabs draw; a tab's first rows are drawn at once."""
+    ``share`` of a core (CPU time of the loop's thread), and so that the loop stays on time.
+
+    A draw costs 5-10 ms of the loop's CPU (``python -m auv_ppc.bench.room``): seven tabs
+    draw at UPDATE_HZ, fifty at about 1.4 Hz each. That share alone did not keep a full room
+    answering: the viser thread's sending of each draw, the relays and the broker are not
+    in a draw's CPU, and a busy machine takes the loop's core away. So the loop is also
+    watched (:meth:`watch`): while its ticks come late the tabs draw less often
+    (``slower``), until it is on time again. The runs themselves play on time whatever the
+    tabs draw; a tab's first rows are drawn at once (the click's answer), and counted."""
 
     def __init__(self, share: float = DRAW_SHARE, window_s: float = 2.0):
         self.share, self.window_s = share, window_s
         self.cost_s = 0.005  # a draw's cost, learnt
+        self.slower = 1.0  # the loop's lateness asks the tabs to draw this many times less often
         self._last: dict[int, float] = {}  # tab -> when it last drew
+        self._watching: asyncio.AbstractEventLoop | None = None
 
     def spent(self, tab: int, seconds: float, now: float) -> None:
         self.cost_s += 0.1 * (seconds - self.cost_s)
@@ -58,10 +74,32 @@ class DrawBudget:
 
     def interval(self) -> float:
         """Seconds between two draws of one tab."""
-        return max(1.0 / UPDATE_HZ, len(self._last) * self.cost_s / self.share)
+        return max(1.0 / UPDATE_HZ, len(self._last) * self.cost_s / self.share) * self.slower
 
     def forget(self, tab: int) -> None:
         self._last.pop(tab, None)
+
+    def tick(self, late_s: float) -> None:
+        """A tick of the loop's watch came ``late_s`` after it was due."""
+        if late_s > LATE_S:
+            self.slower = min(MAX_SLOWER, self.slower * BACK_OFF)
+        else:
+            self.slower = max(1.0, self.slower / RECOVER)
+
+    def watch(self, loop: asyncio.AbstractEventLoop) -> None:
+        """Tick on ``loop`` every TICK_S for as long as it runs (once per loop)."""
+        if self._watching is loop:
+            return
+        self._watching, self.slower = loop, 1.0
+
+        def tick(due: float) -> None:
+            if self._watching is not loop:
+                return
+            now = loop.time()
+            self.tick(now - due)
+            loop.call_at(now + TICK_S, tick, now + TICK_S)
+
+        loop.call_soon(tick, loop.time())
 
 
 #: every tab of this process draws within it
@@ -228,6 +266,7 @@ class LiveView:
 
     async def follow(self, runs: Sequence[RunView], owned: bool) -> None:
         """Subscribe to ``runs`` and start consuming them."""
+        DRAWS.watch(asyncio.get_running_loop())
         for run in runs:
             track = Track(run, owned)
             self.tracks[run.id] = track
@@ -286,11 +325,7 @@ class LiveView:
                 # hello before any rows used to hold the first frame back by 1/UPDATE_HZ
                 now = time.monotonic()
                 if track.final or first_rows or now - self._last_draw >= DRAWS.interval():
-                    cpu0 = time.thread_time()  # the loop's own CPU: not the machine's load
-                    drew = self.draw()
-                    DRAWS.spent(id(self), time.thread_time() - cpu0, now)
-                    if drew:
-                        self._last_draw = now
+                    self._counted_draw(now)
                 if track.final:
                     break
         except asyncio.CancelledError:
@@ -300,8 +335,17 @@ class LiveView:
         finally:
             track.final = track.final or not track.status.live
             if not self.closed and self.tracks.get(track.run_id) is track:
-                self.draw()
+                self._counted_draw(time.monotonic())
                 self.on_end()
+
+    def _counted_draw(self, now: float) -> None:
+        """Draw, and charge the draw's CPU to the budget (every draw, the first and the last
+        included: the loop spends them all)."""
+        cpu0 = time.thread_time()  # the loop's own CPU: not the machine's load
+        drew = self.draw()
+        DRAWS.spent(id(self), time.thread_time() - cpu0, now)
+        if drew:
+            self._last_draw = now
 
     def draw(self) -> bool:
         """The live state: poses, new trail chunks, the funnel, the plots, time and progress;
