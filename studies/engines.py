@@ -39,6 +39,7 @@ import os
 import signal
 import threading
 import time
+import uuid
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, CancelledError, Future, ProcessPoolExecutor, wait
@@ -486,7 +487,9 @@ class DaskEngine:
     def map(self, spec_json: str, indices: Iterable[int]) -> Iterator[SampleResult]:
         from distributed import as_completed
 
-        tag = f"{time.time_ns():x}"  # keys unique to this map, so no stale result is reused
+        # keys unique to this map, so no stale result is reused and no map started beside it
+        # (in the same nanosecond, or from another process on the cluster) shares its tasks
+        tag = uuid.uuid4().hex
         todo = batches(indices, self.workers, self.max_batch)
         outstanding: set[Any] = set()
 

@@ -124,3 +124,38 @@ def test_terminate_stops_a_map_under_way_and_reap_waits_for_every_worker(tmp_pat
         assert not psutil.pid_exists(pid) or psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
     with pytest.raises(EngineStopped):  # a terminated engine runs nothing more
         list(engine.map(study.model_dump_json(), [0]))
+
+
+class _Submitted(Exception):
+    """Raised by the fake client's submit: the test needs the task's key, not its result."""
+
+
+class _KeyClient:
+    """Just enough of distributed.Client for DaskEngine to connect and submit a first task."""
+
+    def __init__(self) -> None:
+        self.keys: list[str] = []
+
+    def nthreads(self) -> dict[str, int]:
+        return {"tcp://worker": 1}
+
+    def run(self, fn):
+        return {"tcp://worker": fn()} if fn is engines.code_digest else {}
+
+    def submit(self, *args, key: str, **kwargs):
+        self.keys.append(key)
+        raise _Submitted
+
+
+def test_maps_started_in_the_same_nanosecond_submit_tasks_of_their_own_keys(monkeypatch):
+    # concurrent maps (run_studies' threads, study worst's points) each start at sample 0: a
+    # key made of the clock alone gave two of them one task, and one map the other's results
+    client = _KeyClient()
+    engine = DaskEngine(client=client)
+    monkeypatch.setattr(engines.time, "time_ns", lambda: 1_700_000_000_000_000_000)
+    base = {"preset": "demo-sinusoid", "set": {"duration": 1}}
+    spec = Study.model_validate({"base": base}).model_dump_json()
+    for _ in range(2):
+        with pytest.raises(_Submitted):
+            next(engine.map(spec, [0]))
+    assert len(client.keys) == 2 and client.keys[0] != client.keys[1]
