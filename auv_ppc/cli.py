@@ -14,6 +14,7 @@ import logging
 import math
 import os
 import re
+import shlex
 import signal
 import socket
 import sqlite3
@@ -55,6 +56,7 @@ examples:
   auv-ppc study show ID                          # its summary: fraction held of those run, refused, KPIs
   auv-ppc study list                             # the stored studies (study show: the newest)
   auv-ppc study delete ID                        # an ended study and its samples
+  auv-ppc study worst spec.json --budget 200     # its worst case: CMA-ES beside random sampling
   auv-ppc tune tune.json --out best.json         # gains: best objective, funnels held, inputs limited
   auv-ppc reproduce --quick --out-dir /tmp/repro # the report's pipeline on 50 s runs
   auv-ppc robustness --quick --out-dir /tmp/rob  # the robustness report's pipeline, small
@@ -594,6 +596,144 @@ def cmd_study_sample(args: argparse.Namespace) -> int:
         "run_command": run_command(study, values),
     }
     print(json.dumps(json_safe(report), indent=2))
+    return 0
+
+
+def _worst_json(point: Any, study_id: str, args: argparse.Namespace) -> dict[str, Any]:
+    """A search's worst point for the summary: its values, outcome, KPIs, and the commands that
+    replay it (`study sample` on its stored one-sample study, `run` with its values)."""
+    from studies.kpis import outcome
+
+    where = f" --data-dir {shlex.quote(args.data_dir)}" if args.data_dir else ""
+    return {
+        "run": point.evaluation,
+        "values": point.values,
+        "outcome": outcome(point.kpis),
+        "min_funnel_margin": point.kpis.get("min_funnel_margin"),
+        "kpis": point.kpis,
+        "study": study_id,
+        "sample": 0,
+        "replay": f"auv-ppc study sample {study_id} 0 --out worst.csv{where}",
+        "run_command": run_command(point.study, point.values),
+    }
+
+
+def cmd_study_worst(args: argparse.Namespace) -> int:
+    from studies.engines import SCHEDULER_ENV, engine_for
+    from studies.kpis import outcome
+    from studies.store import StudyStore
+    from studies.worst import MAX_BUDGET, METHODS, check_budget, find_worst, on_engine, search_box
+
+    try:
+        check_budget(args.budget)
+    except ValueError as exc:
+        return _fail(f"study worst: --budget: {exc}")
+    if args.seed is not None and not 0 <= args.seed < 2**63:
+        return _fail(f"study worst: --seed: must be within 0..{2**63 - 1} (got {args.seed})")
+    try:
+        study = _read_study(args.spec)
+        box = search_box(study)
+    except ValidationError as exc:
+        return _fail(["invalid study for a worst-case search:"] + describe(exc))
+    except OSError as exc:
+        return _fail(f"study worst: {exc}")
+    db = study_db_path(args)
+    scheduler = args.scheduler or os.environ.get(SCHEDULER_ENV)
+    try:
+        engine = engine_for(args.workers, scheduler)
+    except OSError as exc:  # no scheduler answered in time
+        return _fail(f"study worst: cannot reach the Dask scheduler {scheduler}: {exc}", 1)
+    except RuntimeError as exc:  # its workers run other code
+        return _fail(f"study worst: {exc}", 1)
+    where = f"the Dask cluster at {scheduler}" if scheduler else "this machine"
+    seed = study.seed if args.seed is None else args.seed
+    _say(
+        f"study worst: the least min_funnel_margin over the box of {', '.join(box.ranges)}, by "
+        f"CMA-ES and by random sampling, {args.budget} runs each (of at most {MAX_BUDGET}) and the "
+        f"box's centre; seed {seed}; {engine.workers} workers on {where}"
+    )
+    bar = _StudyProgress(unit="runs")
+
+    def on_progress(done: int, total: int) -> None:
+        if args.progress:
+            bar.update(done, total)
+
+    def stop(signum: int, frame: object) -> None:  # SIGTERM (a container stopped) as Ctrl-C
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
+    try:
+        if args.progress:
+            bar.start(0, 1 + 2 * args.budget)
+        engine.start()
+        found = find_worst(study, args.budget, on_engine(engine), seed=seed, on_progress=on_progress)
+    except KeyboardInterrupt:
+        engine.terminate()
+        bar.close()
+        _say("study worst interrupted: nothing stored (a search is stored once it ends)")
+        return 130
+    finally:
+        bar.close()
+        engine.close()
+    try:
+        store = StudyStore(db)
+    except (OSError, sqlite3.Error) as exc:
+        return _fail(f"study worst: cannot open the study database {db}: {exc}", 1)
+    from studies.worst import store_worst
+
+    report: dict[str, Any] = {
+        "spec": args.spec,
+        "objective": "min_funnel_margin",
+        "budget": args.budget,
+        "seed": seed,
+        "box": {p: list(r) for p, r in box.ranges.items()},
+        "fixed": box.fixed,
+        "centre": {
+            "values": found.centre.values,
+            "outcome": outcome(found.centre.kpis),
+            "min_funnel_margin": found.centre.kpis.get("min_funnel_margin"),
+        },
+    }
+    with store:
+        for method in METHODS:
+            search = found.searches[method]
+            worst = search.worst
+            report[method] = {
+                "method": search.description,
+                "runs": search.evaluations,
+                "held": search.held,
+                "not_held": search.not_held,
+                "refused": search.refused,
+                "restarts": search.restarts,
+                "wall_s": search.wall_s,
+                "worst": None if worst is None else _worst_json(worst, store_worst(store, worst), args),
+            }
+    scores = {m: found.searches[m].worst for m in METHODS}
+    ranked = {m: rank for m, p in scores.items() if p is not None and (rank := p.score) is not None}
+    report["lower"] = (
+        None
+        if not ranked
+        else "equal"
+        if len(set(ranked.values())) == 1 and len(ranked) == len(METHODS)
+        else min(ranked, key=lambda m: ranked[m])
+    )
+    report["database"] = str(db)
+    for method in METHODS:
+        w = report[method]["worst"]
+        name = "CMA-ES" if method == "cma_es" else "random"
+        if w is None:
+            _say(f"{name}: every run refused (its start outside the funnel): no worst case")
+        else:
+            at = ", ".join(
+                f"{p} = {v:.6g}" if isinstance(v, float) else f"{p} = {v}" for p, v in w["values"].items()
+            )
+            _say(
+                f"{name}: worst min_funnel_margin {w['min_funnel_margin']:.6g} ({w['outcome']}, "
+                f"{w['kpis']['end_cause']}) at {at}; replay: {w['replay']}"
+            )
+    print(json.dumps(json_safe(report), indent=2))
+    if not ranked:
+        return _fail("study worst: every run of both searches was refused: no worst case", 1)
     return 0
 
 
@@ -1306,7 +1446,7 @@ def _add_study(add: AddParser) -> None:
         dest="study_command",
         required=True,
         metavar="STUDY_COMMAND",
-        help="run, show, list, delete or sample (required)",
+        help="run, show, list, delete, sample or worst (required)",
     )
     data_dir_help = _study_db_help()
 
@@ -1411,6 +1551,49 @@ def _add_study(add: AddParser) -> None:
     )
     q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
     q.set_defaults(func=cmd_study_sample)
+
+    q = study.add_parser(
+        "worst",
+        formatter_class=_Help,
+        help="search the spec's axes box for its worst case (least funnel margin): CMA-ES beside random",
+        description=(
+            "Search the box of SPEC.json's axes for the least min_funnel_margin, by CMA-ES and by "
+            "uniform random sampling, BUDGET runs each (and one more, the box's centre), on the "
+            "same engines as `study run`. A uniform axis searches [lo, hi], a normal one its clip "
+            "or mean +- 4 sd, a grid of one value is fixed (of several: refused); the spec's "
+            "samples is not used. A run that did not hold ranks below every one that held; a "
+            "refused one (start outside its funnel) is no candidate. Seeded: the same spec, "
+            "budget and seed give the same worst sample. Each search's worst sample is stored "
+            "as a one-sample study, which `auv-ppc study sample ID 0` replays (docs/studies.md). "
+            "Prints a line per search on stderr and the summary as JSON on stdout: the box, the "
+            "centre's margin, and per search its worst sample's values, KPIs and replay command. "
+            "Exit code 2 for bad input (the field and its allowed range named; nothing stored), "
+            "1 when every run was refused, 130 if interrupted (nothing stored)."
+        ),
+    )
+    q.add_argument("spec", metavar="SPEC.json", help="the study whose axes box is searched (required)")
+    q.add_argument(
+        "--budget",
+        type=int,
+        required=True,
+        metavar="N",
+        help="runs of each search, 1 to 100000 (required)",
+    )
+    q.add_argument(
+        "--seed",
+        type=int,
+        metavar="S",
+        help="seed of both searches' draws (default: the spec's seed)",
+    )
+    _engine_options(q)
+    q.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="progress on stderr: a bar on a terminal, else a line per tenth (default: on)",
+    )
+    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    q.set_defaults(func=cmd_study_worst)
 
 
 def _add_tune(add: AddParser) -> None:
