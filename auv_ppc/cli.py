@@ -1433,7 +1433,7 @@ def _add_study(add: AddParser) -> None:
     p = add(
         "study",
         formatter_class=_Help,
-        help="sweeps and Monte Carlo studies: run one, show its summary, recompute a sample",
+        help="sweeps and Monte Carlo studies: run, show, recompute a sample, find the worst case",
         description=(
             "A study is a base scenario plus axes over dotted Scenario paths (grids, uniform or "
             "normal draws), each sample reproducible from the study's seed and its index "
