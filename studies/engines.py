@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import json
 import math
 import multiprocessing
 import multiprocessing.connection
@@ -52,6 +53,7 @@ from pydantic import ValidationError
 from sim_core.cache import code_digest
 from sim_core.simulate import simulate_chunked, warm_up
 from studies.kpis import invalid_kpis, sample_kpis
+from studies.points import PointSet
 from studies.spec import Study, refusal_reason
 
 #: one result: (sample index, its values by dotted path, its KPIs)
@@ -67,13 +69,16 @@ BATCHES_PER_WORKER = 4
 
 
 @functools.lru_cache(maxsize=4)
-def _study(spec_json: str) -> Study:
+def _study(spec_json: str) -> Study | PointSet:
+    if json.loads(spec_json).get("kind") == "points":  # a design given value by value
+        return PointSet.model_validate_json(spec_json)
     return Study.model_validate_json(spec_json)
 
 
 def run_sample(spec_json: str, index: int) -> SampleResult:
     """Simulate sample ``index`` of the study ``spec_json`` (in `auv-ppc run`'s chunks): the
-    task every engine runs."""
+    task every engine runs. ``spec_json`` is a Study's JSON, or a PointSet's
+    (:mod:`studies.points`: a Sobol design's rows)."""
     study = _study(spec_json)
     values = study.values(index)
     try:

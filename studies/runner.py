@@ -20,6 +20,7 @@ from sim_core.cache import code_digest
 from sim_core.simulate import Result, simulate_chunked
 from studies.engines import Engine
 from studies.kpis import KPI_COLUMNS, summarise
+from studies.points import PointSet
 from studies.spec import Study
 from studies.store import StudyStore
 
@@ -28,7 +29,7 @@ OnSample = Callable[[int, dict[str, Any], dict[str, Any], int, int], None]
 
 
 def run_study(
-    study: Study,
+    study: Study | PointSet,
     store: StudyStore,
     engine: Engine,
     on_sample: OnSample | None = None,
@@ -37,6 +38,7 @@ def run_study(
     """Run the samples of ``study`` not yet in ``store``; returns the study id.
 
     ``on_start(study_id, stored, total)`` is called once, before the first sample runs.
+    ``study`` may be a PointSet (a Sobol design, :mod:`studies.points`), in a store of its own.
     """
     sid = study.id
     store.create(study, code_digest())

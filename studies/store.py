@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from studies.files import private_database
+from studies.points import PointSet
 from studies.spec import Study
 
 STATUSES = ("running", "finished", "interrupted", "failed")
@@ -71,9 +72,9 @@ class StudyStore:
 
     # --- studies ----------------------------------------------------------------------
 
-    def create(self, study: Study, code: str = "") -> bool:
+    def create(self, study: Study | PointSet, code: str = "") -> bool:
         """Record ``study`` (status running); False if it was there already (then its status
-        becomes running again)."""
+        becomes running again). A PointSet goes to a store of its own (:mod:`studies.points`)."""
         with self._db:
             cur = self._db.execute(
                 "INSERT OR IGNORE INTO study (id, spec, created, status, n_samples, code) "
