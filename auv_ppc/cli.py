@@ -597,6 +597,171 @@ def cmd_study_sample(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- study sobol, study boundary: which perturbation matters -----------------------------------
+
+
+def _sensitivity_engine(args: argparse.Namespace, command: str) -> tuple[Any, str] | int:
+    """The engine of ``study sobol`` and ``study boundary`` (``study run``'s options), started,
+    and where it runs; or the exit code of a failure to reach it."""
+    from studies.engines import SCHEDULER_ENV, engine_for
+
+    scheduler = args.scheduler or os.environ.get(SCHEDULER_ENV)
+    try:
+        engine = engine_for(args.workers, scheduler)
+    except OSError as exc:  # no scheduler answered in time
+        return _fail(f"{command}: cannot reach the Dask scheduler {scheduler}: {exc}", 1)
+    except RuntimeError as exc:  # its workers run other code
+        return _fail(f"{command}: {exc}", 1)
+    engine.start()  # one pool for every probe of a boundary
+    return engine, f"the Dask cluster at {scheduler}" if scheduler else "this machine"
+
+
+def _bar_callbacks(args: argparse.Namespace, bar: _StudyProgress) -> dict[str, Any]:
+    def on_start(sid: str, stored: int, total: int) -> None:
+        if args.progress:
+            bar.start(stored, total)
+
+    def on_sample(index: int, values: Any, kpis: Any, stored: int, total: int) -> None:
+        if args.progress:
+            bar.update(stored, total)
+
+    return {"on_start": on_start, "on_sample": on_sample}
+
+
+def cmd_study_sobol(args: argparse.Namespace) -> int:
+    from studies.sensitivity import (
+        SENSITIVITY_DB,
+        SensitivityError,
+        indices_rows,
+        refused_points,
+        run_sobol,
+        sobol_design,
+    )
+    from studies.store import StudyStore
+
+    try:
+        study = _read_study(args.spec)
+        seed = study.seed if args.seed is None else args.seed
+        design = sobol_design(study, args.n, seed)
+    except ValidationError as exc:
+        return _fail(["invalid study:"] + describe(exc))
+    except (OSError, SensitivityError) as exc:
+        return _fail(f"study sobol: {exc}")
+    refusal = refused_points(design)  # before anything is stored
+    if refusal is not None:
+        return _fail(f"study sobol: {refusal}")
+    db = study_db_path(args).with_name(SENSITIVITY_DB)
+    try:
+        store = StudyStore(db)
+    except (OSError, sqlite3.Error) as exc:
+        return _fail(f"study sobol: cannot open the sensitivity database {db}: {exc}", 1)
+    with store:
+        t0 = time.perf_counter()
+        got = _sensitivity_engine(args, "study sobol")
+        if isinstance(got, int):
+            return got
+        engine, where = got
+        ready_s = time.perf_counter() - t0
+        _say(
+            f"study sobol: N = {args.n} over {len(design.columns)} axes, {design.n_samples} samples "
+            f"(seed {seed}); {engine.workers} workers on {where}; results in {db}"
+        )
+        bar = _StudyProgress()
+        old = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+        try:
+            result = run_sobol(design, args.n, seed, store, engine, **_bar_callbacks(args, bar))
+        except KeyboardInterrupt:
+            _say(f"study sobol interrupted: {store.count(design.id)} of {design.n_samples} samples stored")
+            return 130
+        finally:
+            signal.signal(signal.SIGTERM, old)
+            bar.close()
+            engine.close()
+    result["engine_start_s"] = ready_s
+    print("\n".join(indices_rows(result)))
+    print(
+        f"{result['samples']} samples ({result['ran_now']} run now) in {result['wall_s']:.1f} s, the "
+        f"engine ready in {ready_s:.1f} s before"
+    )
+    print(json.dumps(json_safe(result), indent=2))
+    return 0
+
+
+def _sigterm_as_interrupt(signum: int, frame: object) -> None:  # a container stopped: as Ctrl-C
+    raise KeyboardInterrupt
+
+
+def cmd_study_boundary(args: argparse.Namespace) -> int:
+    from studies.sensitivity import (
+        SensitivityError,
+        plan_boundary,
+        probe_rows,
+        run_boundary,
+        varies_otherwise,
+    )
+    from studies.store import StudyStore
+
+    try:
+        study = _read_study(args.spec)
+        plan = plan_boundary(study, args.axis, args.samples, args.tol)
+    except ValidationError as exc:
+        return _fail(["invalid study:"] + describe(exc))
+    except (OSError, SensitivityError) as exc:
+        return _fail(f"study boundary: {exc}")
+    db = study_db_path(args)
+    try:
+        store = StudyStore(db)
+    except (OSError, sqlite3.Error) as exc:
+        return _fail(f"study boundary: cannot open the study database {db}: {exc}", 1)
+    with store:
+        got = _sensitivity_engine(args, "study boundary")
+        if isinstance(got, int):
+            return got
+        engine, where = got
+        _say(
+            f"study boundary: {plan.axis} from {plan.nominal:g} by up to {plan.delta_max:g} within "
+            f"[{plan.lo:g}, {plan.hi:g}], to {plan.tol:g}; {plan.samples} samples a probe; "
+            f"{engine.workers} workers on {where}; probes stored in {db}"
+        )
+        if not varies_otherwise(study, plan.axis):
+            _say("study boundary: nothing else varies, so a probe's samples at one value repeat one run")
+        bar = _StudyProgress()
+
+        def on_probe(p: Any) -> None:
+            bar.close()
+            verdict = "holds" if p.passes else "fails"
+            _say(
+                f"delta {p.delta:.6g}: held {p.held} of {p.ran} run ({p.refused} refused), Wilson lower "
+                f"bound {p.lower:.3f}: {verdict} (study {p.study})"
+            )
+
+        old = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+        try:
+            result = run_boundary(study, plan, store, engine, on_probe=on_probe, **_bar_callbacks(args, bar))
+        except KeyboardInterrupt:
+            _say("study boundary interrupted: the probes run so far are stored (run it again to resume)")
+            return 130
+        finally:
+            signal.signal(signal.SIGTERM, old)
+            bar.close()
+            engine.close()
+    from studies.sensitivity import Probe
+
+    print("\n".join(probe_rows(Probe(**p) for p in result["probes"])))
+    if result["status"] == "bracketed":
+        lo, hi = result["interval"]
+        print(
+            f"boundary of {plan.axis}: a perturbation of {lo:.6g} from {plan.nominal:g} holds, "
+            f"{hi:.6g} fails (interval [{lo:.6g}, {hi:.6g}])"
+        )
+    elif result["status"] == "holds_over_range":
+        print(f"boundary of {plan.axis}: beyond its range: a perturbation of {plan.delta_max:.6g} holds")
+    else:
+        print(f"boundary of {plan.axis}: none: the nominal value {plan.nominal:g} fails already")
+    print(json.dumps(json_safe(result), indent=2))
+    return 0
+
+
 def cmd_tune(args: argparse.Namespace) -> int:
     from studies.engines import cpu_count
     from studies.tune import TuneSpec, best_scenario, tune
@@ -1306,7 +1471,7 @@ def _add_study(add: AddParser) -> None:
         dest="study_command",
         required=True,
         metavar="STUDY_COMMAND",
-        help="run, show, list, delete or sample (required)",
+        help="run, show, list, delete, sample, sobol or boundary (required)",
     )
     data_dir_help = _study_db_help()
 
@@ -1411,6 +1576,89 @@ def _add_study(add: AddParser) -> None:
     )
     q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
     q.set_defaults(func=cmd_study_sample)
+    _add_study_sensitivity(study, data_dir_help)
+
+
+def _add_study_sensitivity(study: Any, data_dir_help: str) -> None:
+    """``study sobol`` and ``study boundary`` (studies/sensitivity.py)."""
+    q = study.add_parser(
+        "sobol",
+        formatter_class=_Help,
+        help="Sobol first-order and total indices of min_funnel_margin and iae_norm over the axes",
+        description=(
+            "Which axis matters: SALib's Saltelli design of N (axes + 2) samples over SPEC.json's "
+            "uniform and normal axes (in their distributions; a grid axis is refused; the base's "
+            "seeds kept), run on the study engines, then the first-order (S1) and total (ST) "
+            "indices of min_funnel_margin and iae_norm with 95 % bootstrap intervals (+-). A table, "
+            "then the summary as JSON on stdout. A design with a sample that would be refused (a "
+            "start outside the funnel) is refused before anything runs. Samples go to "
+            "DATA_DIR/sensitivity.sqlite3, so running it again resumes. Exit 2 for bad input."
+        ),
+    )
+    q.add_argument("spec", metavar="SPEC.json", help="the study whose axes are analysed (required)")
+    q.add_argument(
+        "--n",
+        type=int,
+        required=True,
+        metavar="N",
+        help="base samples: a power of two, at least 16 (required)",
+    )
+    q.add_argument(
+        "--seed", type=int, metavar="S", help="the design's and the bootstrap's seed (default: the spec's)"
+    )
+    _engine_options(q)
+    q.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="progress on stderr: a bar on a terminal, else a line per tenth (default: on)",
+    )
+    q.add_argument(
+        "--data-dir", metavar="DIR", help=data_dir_help.replace("studies.sqlite3", "sensitivity.sqlite3")
+    )
+    q.set_defaults(func=cmd_study_sobol)
+
+    q = study.add_parser(
+        "boundary",
+        formatter_class=_Help,
+        help="the largest perturbation along one axis at which the funnels hold (Wilson lower bound >= 0.95)",
+        description=(
+            "Along --axis (a uniform or normal axis of SPEC.json), the perturbation delta moves it "
+            "from the base's value x0 to x0 - delta and x0 + delta (those within its range); a "
+            "probe at delta runs --samples samples there, every other axis as the spec says, and "
+            "holds when the Wilson 95 % lower bound of the fraction held over the samples that ran "
+            "(refused ones apart) is at least 0.95. Bisection from the range's far end and 0 to "
+            "--tol; each probe is a study stored in DATA_DIR/studies.sqlite3 (`study show ID`). "
+            "A table of the probes, the boundary with its interval, then the summary as JSON on "
+            "stdout. Exit 2 for bad input."
+        ),
+    )
+    q.add_argument("spec", metavar="SPEC.json", help="the study (required)")
+    q.add_argument(
+        "--axis", required=True, metavar="PATH", help="the axis to perturb, by its dotted path (required)"
+    )
+    q.add_argument(
+        "--samples",
+        type=int,
+        default=80,
+        metavar="N",
+        help="samples a probe runs, at least 73 (then all must hold) (default: 80)",
+    )
+    q.add_argument(
+        "--tol",
+        type=float,
+        metavar="T",
+        help="the bracket's width at which bisection stops, in the axis's units (default: the range / 32)",
+    )
+    _engine_options(q)
+    q.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="progress of each probe on stderr (default: on)",
+    )
+    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    q.set_defaults(func=cmd_study_boundary)
 
 
 def _add_tune(add: AddParser) -> None:
