@@ -115,7 +115,7 @@ OPTIONS = {
     # its subcommand's options and what it does: tests/server/test_users.py
     "user": ["add"],
     # its subcommands' options: tests/studies/test_cli_study.py
-    "study": ["run", "show", "list", "delete", "sample"],
+    "study": ["run", "show", "list", "delete", "sample", "sobol", "boundary"],
     "tune": ["SPEC.json", "--trials", "--out", "--workers", "--progress", "--no-progress"],
     # their refusals and outputs: tests/server/test_share.py
     "animate": [

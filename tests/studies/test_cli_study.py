@@ -183,7 +183,7 @@ def test_every_study_option_has_help_with_its_default():
     ap = build_parser()
     sub = next(a for a in ap._actions if a.dest == "command").choices["study"]
     cmds = next(a for a in sub._actions if a.dest == "study_command").choices
-    assert set(cmds) == {"run", "show", "list", "delete", "sample"}
+    assert set(cmds) == {"run", "show", "list", "delete", "sample", "sobol", "boundary"}
     for name, p in cmds.items():
         assert p.description, name
         for action in p._actions:
