@@ -55,6 +55,8 @@ examples:
   auv-ppc study show ID                          # its summary: fraction held of those run, refused, KPIs
   auv-ppc study list                             # the stored studies (study show: the newest)
   auv-ppc study delete ID                        # an ended study and its samples
+  auv-ppc study sobol spec.json --n 256          # which axis matters: Sobol indices with intervals
+  auv-ppc study boundary spec.json --axis PATH   # the largest perturbation along it that holds
   auv-ppc tune tune.json --out best.json         # gains: best objective, funnels held, inputs limited
   auv-ppc reproduce --quick --out-dir /tmp/repro # the report's pipeline on 50 s runs
   auv-ppc robustness --quick --out-dir /tmp/rob  # the robustness report's pipeline, small
@@ -1601,7 +1603,7 @@ def _add_study_sensitivity(study: Any, data_dir_help: str) -> None:
         type=int,
         required=True,
         metavar="N",
-        help="base samples: a power of two, at least 16 (required)",
+        help="base samples: a power of two from 16, with N x (axes + 2) at most 100,000 (required)",
     )
     q.add_argument(
         "--seed", type=int, metavar="S", help="the design's and the bootstrap's seed (default: the spec's)"
@@ -1648,7 +1650,10 @@ def _add_study_sensitivity(study: Any, data_dir_help: str) -> None:
         "--tol",
         type=float,
         metavar="T",
-        help="the bracket's width at which bisection stops, in the axis's units (default: the range / 32)",
+        help=(
+            "the bracket's width at which bisection stops, in the axis's units (default: the "
+            "largest perturbation / 32)"
+        ),
     )
     _engine_options(q)
     q.add_argument(
