@@ -150,6 +150,8 @@ def sobol_design(study: Study, n: int, seed: int) -> PointSet:
 
     axes = sobol_axes(study)
     check_n(n, len(axes))
+    if seed < 0:
+        raise SensitivityError("--seed", f"must be at least 0 (got {seed})")
     names = list(axes)
     unit = saltelli.sample(_problem(names), n, calc_second_order=False, scramble=True, seed=seed)
     cols = [from_unit(axis, unit[:, j]) for j, axis in enumerate(axes.values())]
@@ -205,7 +207,7 @@ def sobol_indices(names: list[str], y: np.ndarray, seed: int) -> dict[str, dict[
         calc_second_order=False,
         conf_level=0.95,
         num_resamples=RESAMPLES,
-        seed=seed,
+        seed=np.random.default_rng(seed),  # a generator: SALib takes a seed of 0 for none
     )
     keys = ("S1", "S1_conf", "ST", "ST_conf")
     return {name: {k: float(res[k][j]) for k in keys} for j, name in enumerate(names)}

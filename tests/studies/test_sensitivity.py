@@ -114,6 +114,19 @@ def test_a_linear_model_over_a_uniform_and_a_normal_axis_of_a_study():
     _within(got["disturbance.speed"], {"S1": 0.25, "ST": 0.25})
 
 
+def test_the_intervals_are_seeded_by_seed_0_too():
+    # SALib's analysis takes a seed of 0 (a study's default) for none: its bootstrap unseeded
+    design = sobol_design(Study.model_validate(TINY), MIN_N, 0)
+    y = np.asarray(design.points, dtype=float) @ [1.0, 2.0]
+    assert sobol_indices(design.columns, y, 0) == sobol_indices(design.columns, y, 0)
+
+
+def test_a_negative_seed_is_refused():
+    with pytest.raises(SensitivityError, match=r"at least 0 \(got -1\)") as err:
+        sobol_design(Study.model_validate(TINY), MIN_N, -1)
+    assert err.value.field == "--seed"
+
+
 def test_the_design_is_seeded():
     study = Study.model_validate(TINY)
     one, again, other = (sobol_design(study, 16, s) for s in (1, 1, 2))
