@@ -695,6 +695,7 @@ def _sigterm_as_interrupt(signum: int, frame: object) -> None:  # a container st
 
 def cmd_study_boundary(args: argparse.Namespace) -> int:
     from studies.sensitivity import (
+        Probe,
         SensitivityError,
         plan_boundary,
         probe_rows,
@@ -747,8 +748,6 @@ def cmd_study_boundary(args: argparse.Namespace) -> int:
             signal.signal(signal.SIGTERM, old)
             bar.close()
             engine.close()
-    from studies.sensitivity import Probe
-
     print("\n".join(probe_rows(Probe(**p) for p in result["probes"])))
     if result["status"] == "bracketed":
         lo, hi = result["interval"]
