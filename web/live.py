@@ -294,7 +294,8 @@ class LiveView:
                 payload = msg.payload
                 first_rows = False
                 if msg.is_frames and len(msg.frame_rows):
-                    first_rows = not len(track.rows)
+                    # the click's answer: its first rows (the start) and the first that move
+                    first_rows = not len(track.rows) or track.rows[-1, COL["t"]] <= 0.0
                     rows = msg.frame_rows
                     track.add(rows)
                     track.t = float(msg.t_sim if msg.t_sim is not None else rows[-1, COL["t"]])
@@ -320,7 +321,9 @@ class LiveView:
                 elif isinstance(payload, EventPayload):
                     track.events.append(payload.event.model_dump(mode="json"))
                     self.on_events()
-                # a run's first rows are drawn at once (the click's answer); after that at
+                # a run's first rows are drawn at once, and its first rows past the start
+                # (the click's answer: the start alone does not move, and in a full room the
+                # budget held the first movement back by its interval, seconds); after that at
                 # most UPDATE_HZ times a second. Only a draw that drew rows counts: the
                 # hello before any rows used to hold the first frame back by 1/UPDATE_HZ
                 now = time.monotonic()

@@ -15,6 +15,7 @@ from server.model import RunOptions, RunStatus
 from server.service import RunService
 from sim_core.presets import load_preset, with_overrides
 from tests.server.conftest import test_settings
+import web.live
 from web import panels, plain, sentences, wording
 from web.app import viser_quiet
 from web.columns import COL
@@ -121,6 +122,22 @@ def test_a_click_on_run_is_said_at_once_and_run_waits_while_the_service_answers(
         with pytest.raises(RuntimeError):
             await session._run()
         assert not session.ui.run_btn.disabled  # Run is offered again; the bridge says why
+
+    _with_tab(tmp_path, body)
+
+
+def test_a_runs_first_movement_is_drawn_at_once_whatever_the_draw_budget(tmp_path, monkeypatch):
+    """Issue 20: a run's first rows (its start, at t = 0) were drawn at once, its next ones
+    only after the draw budget's interval: in a full room the first movement a person saw
+    came seconds after the run had moved."""
+    monkeypatch.setattr(web.live.DRAWS, "interval", lambda: 1e9)  # a room that never draws
+
+    async def body(service: RunService, session: Session) -> None:
+        sc = with_overrides(load_preset("demo-circle"), {"duration": 600.0})
+        await session.play_scenario(sc, "mine")
+        await _until(lambda: session.ui.sim_time.value > 0.0, 60, "the run's first movement")
+        track = session.live.first
+        assert track is not None and not track.final  # drawn live, not by the run's end
 
     _with_tab(tmp_path, body)
 
