@@ -9,6 +9,7 @@ psi counter-clockwise from +x about +z.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -103,10 +104,22 @@ def hull_mesh(
 
 
 def reference_path(scenario: Scenario, n: int = 800) -> np.ndarray:
-    """The reference (x_d, y_d) of a scenario over its duration, (n, 2) m, from sim_core."""
+    """The reference (x_d, y_d) of a scenario over its duration, (n, 2) m, from sim_core
+    (read-only: the same array is handed to every tab that draws that scenario)."""
+    return _reference_path(scenario.model_dump_json(), n)
+
+
+@functools.lru_cache(maxsize=64)
+def _reference_path(scenario_json: str, n: int) -> np.ndarray:
+    # a point costs a call into the compiled reference (~0.1 ms): 125 ms for a demo's 1,000
+    # points, paid by each tab as it opened and at each Run, where 50 tabs open the same few
+    # scenarios (in a full room, seconds of the event loop)
+    scenario = Scenario.model_validate_json(scenario_json)
     p, tab = compile_scenario(scenario)
     ts = np.linspace(0.0, scenario.duration, n)
-    return np.array([position_reference(t, p, tab)[:2] for t in ts], dtype=np.float64)
+    path = np.array([position_reference(t, p, tab)[:2] for t in ts], dtype=np.float64)
+    path.flags.writeable = False
+    return path
 
 
 #: the four edges of the funnel rectangle: (axis, side), side +1 the upper bound ebar, -1 the

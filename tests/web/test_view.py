@@ -283,6 +283,24 @@ def test_reference_path_of_the_circle_demo_is_a_circle():
     assert r == pytest.approx(np.full(400, 20.0), rel=0.02)  # the preset's 20 m circle
 
 
+def test_a_scenarios_reference_path_is_computed_once_and_is_the_same_to_the_bit():
+    # issue 20: each tab computed its scenario's 1,000-point path as it opened and at each
+    # Run (125 ms of the event loop); 50 tabs of the same preset now share one
+    from sim_core.compiled import compile_scenario
+    from sim_core.presets import load_preset, with_overrides
+    from sim_core.reference import position_reference
+
+    sc = load_preset("demo-circle")
+    path = geometry.reference_path(sc, n=300)
+    assert geometry.reference_path(load_preset("demo-circle"), n=300) is path
+    assert not path.flags.writeable  # shared: no tab may change it
+    p, tab = compile_scenario(sc)
+    direct = np.array([position_reference(t, p, tab)[:2] for t in np.linspace(0.0, sc.duration, 300)])
+    assert np.array_equal(path, direct)
+    other = geometry.reference_path(with_overrides(sc, {"duration": sc.duration / 2}), n=300)
+    assert not np.array_equal(other, path) and np.array_equal(other[0], path[0])
+
+
 @given(n=st.integers(0, 3000), m=st.integers(2, 500))
 def test_thin_rows_keeps_ends_order_and_bound(n, m):
     rows = np.arange(n, dtype=float)[:, None] * np.ones((1, 3))
