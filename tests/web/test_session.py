@@ -15,8 +15,7 @@ from server.model import RunOptions, RunStatus
 from server.service import RunService
 from sim_core.presets import load_preset, with_overrides
 from tests.server.conftest import test_settings
-import web.live
-from web import panels, plain, sentences, wording
+from web import live, panels, plain, sentences, wording
 from web.app import viser_quiet
 from web.columns import COL
 from web.scene import SWAY_HALF_M
@@ -130,7 +129,7 @@ def test_a_runs_first_movement_is_drawn_at_once_whatever_the_draw_budget(tmp_pat
     """Issue 20: a run's first rows (its start, at t = 0) were drawn at once, its next ones
     only after the draw budget's interval: in a full room the first movement a person saw
     came seconds after the run had moved."""
-    monkeypatch.setattr(web.live.DRAWS, "interval", lambda: 1e9)  # a room that never draws
+    monkeypatch.setattr(live.DRAWS, "interval", lambda: 1e9)  # a room that never draws
 
     async def body(service: RunService, session: Session) -> None:
         sc = with_overrides(load_preset("demo-circle"), {"duration": 600.0})
