@@ -3,7 +3,9 @@
 A run's cost is the CPU seconds its worker spends per simulated second (its chunks, frames
 and storage: :class:`server.messages.Load`). A paced run at speed s commits ``s x cost``
 cores (at most one: a run is computed on one core); a "max" run or a paused one commits
-nothing, since paced runs come first in a worker and "max" runs share what they leave.
+nothing, since paced runs come first in a worker and "max" runs share what they leave. A
+run sped up past the speed it was admitted at keeps the commit it was admitted with
+(:func:`held_speed`): its speed-up is served from what is left, as a "max" run is.
 Until a run has done its first chunk its cost is the one last measured for runs of the same
 scenario (name, law and integrator), or :data:`DEFAULT_COST_S` for a scenario not seen yet.
 
@@ -57,6 +59,19 @@ def need(speed: float | str, cost: float, paused: bool = False) -> float:
     if paused or speed == "max":
         return 0.0
     return min(1.0, float(speed) * (cost + LOOP_COST_S))
+
+
+def held_speed(speed: float | str, admitted: float | str) -> float | str:
+    """The speed whose CPU a live run keeps committed: its speed, or the speed it was
+    admitted at if it has sped up since ("max" commits nothing). A speed-up plays on what
+    the worker has to spare, like a "max" run: it never queues someone else's new run. In a
+    room of demo runs, each starting at 2x and going to 10x once its funnels have closed, the
+    speed-ups committed 1.6 cores and every new run waited in line, up to 40 s; now the new
+    run starts, and where the cores do run short every paced run falls behind a little and
+    says so ("playing at 6x of 10x: the server is busy")."""
+    if speed == "max" or admitted == "max":
+        return "max"
+    return min(float(speed), float(admitted))
 
 
 @dataclass

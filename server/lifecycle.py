@@ -182,6 +182,7 @@ class Lifecycle:
                 scenario_dict=sc.model_dump(mode="json"),
                 created=time.time(),
                 speed=speed,
+                admitted_speed=speed,
                 frame_rate=rate,
                 group=group,
                 paused=options.paused,

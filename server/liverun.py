@@ -24,6 +24,7 @@ class LiveRun:
     scenario_dict: dict[str, Any]
     created: float
     speed: float | Literal["max"]
+    admitted_speed: float | Literal["max"]  # the speed it was created with (server.costs.held_speed)
     frame_rate: float
     group: str | None
     paused: bool  # requested (the worker applies it at its next step boundary)

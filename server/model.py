@@ -279,7 +279,12 @@ class WorkersView(BaseModel):
 class LoadView(BaseModel):
     """The CPU the workers' live runs commit, which runs are admitted by."""
 
-    committed: float = Field(description="cores the paced live runs commit (speed x CPU per simulated s)")
+    committed: float = Field(
+        description=(
+            "cores the paced live runs commit (speed x CPU per simulated s; a run sped up past "
+            "the speed it was created with commits that speed's)"
+        )
+    )
     limit: float = Field(description="cores they may commit: workers x worker_load_limit")
     used: float | None = Field(description="cores the workers used lately, measured (null before it is)")
     hosted: int = Field(description="runs the workers hold (live, or ending)")

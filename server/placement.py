@@ -14,7 +14,7 @@ from collections import deque
 from collections.abc import Callable
 
 from server.broker import RunBroker
-from server.costs import CostBook, Ending, SlotLoad, choose, need, queue_waits
+from server.costs import CostBook, Ending, SlotLoad, choose, held_speed, need, queue_waits
 from server.liverun import LiveRun
 from server.messages import StartRun
 from server.model import RunStatus
@@ -54,7 +54,7 @@ class Placement:
         """Cores a live run on a worker commits (0 once it has ended)."""
         if not run.status.live:
             return 0.0
-        return need(run.speed, self.run_cost(run), run.paused)
+        return need(held_speed(run.speed, run.admitted_speed), self.run_cost(run), run.paused)
 
     def slot_loads(self) -> list[SlotLoad]:
         """The ready workers as placement sees them."""

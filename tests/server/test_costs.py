@@ -5,7 +5,17 @@ from __future__ import annotations
 from hypothesis import given
 from hypothesis import strategies as st
 
-from server.costs import DEFAULT_COST_S, LOOP_COST_S, CostBook, Ending, SlotLoad, choose, need, queue_waits
+from server.costs import (
+    DEFAULT_COST_S,
+    LOOP_COST_S,
+    CostBook,
+    Ending,
+    SlotLoad,
+    choose,
+    held_speed,
+    need,
+    queue_waits,
+)
 from sim_core.presets import load_preset
 
 
@@ -13,6 +23,18 @@ def test_a_paced_run_needs_speed_times_cost_a_max_or_paused_one_nothing():
     assert need(2.0, 0.001) == 2.0 * (0.001 + LOOP_COST_S)
     assert need("max", 0.5) == 0.0 and need(2.0, 0.5, paused=True) == 0.0
     assert need(100.0, 0.1) == 1.0  # one run is computed on one core
+
+
+def test_a_run_keeps_the_commit_it_was_admitted_with_when_it_speeds_up():
+    assert held_speed(10.0, 2.0) == 2.0  # sped up: the rest plays on what is left
+    assert held_speed(1.0, 2.0) == 1.0  # slowed down: it commits less
+    assert held_speed("max", 2.0) == "max" and held_speed(10.0, "max") == "max"
+
+
+@given(st.one_of(st.just("max"), st.floats(0.1, 1000)), st.one_of(st.just("max"), st.floats(0.1, 1000)))
+def test_a_held_speed_commits_no_more_than_the_run_asks_or_was_admitted_with(speed, admitted):
+    held = need(held_speed(speed, admitted), 0.003)
+    assert held <= need(speed, 0.003) and held <= need(admitted, 0.003)
 
 
 def test_the_book_starts_from_the_default_and_learns_each_scenario_apart():

@@ -71,6 +71,28 @@ def test_a_run_for_which_no_worker_has_cpu_queues_says_its_place_and_starts_when
         client.delete(f"/api/runs/{second['id']}")
 
 
+def test_a_run_sped_up_past_its_start_does_not_make_a_new_run_wait(tmp_path):
+    # issue 20: in a room of demo runs, each going from 2x to 10x once its funnels close,
+    # the speed-ups committed the workers' cores and every new run waited in line (40 s). A
+    # speed-up now plays on what is left: the run keeps the commit it was admitted with
+    settings = test_settings(tmp_path, workers=1, worker_load_limit=0.1)
+    with KeepingClient(create_app(settings)) as client:
+        wait_ready(client)
+        first = start(client, overrides={"duration": 600}, speed=2)
+        wait_status(client, first["id"], "running")
+        r = client.post(f"/api/runs/{first['id']}/speed", json={"speed": 40})
+        assert r.status_code == 200, r.text
+        # 40x commits about 0.2 cores (40 x ~4 ms a simulated second): past the limit of 0.1
+        service = client.app.state.service
+        assert wait_for(lambda: service.lifecycle.runs[first["id"]].speed == 40, 10, what="the speed-up")
+        h = client.get("/api/health").json()
+        assert h["load"]["committed"] <= settings.worker_load_limit
+        second = start(client, overrides={"duration": 30}, speed=2)
+        assert second["status"] == "running", second  # started, not queued behind the speed-up
+        for r in (first, second):
+            client.delete(f"/api/runs/{r['id']}")
+
+
 def test_a_run_interleaved_with_others_stores_the_rows_it_stores_alone(client):
     body = {"preset": "demo-circle", "overrides": {"duration": 12}, "speed": "max"}
     alone = start(client, **body)
