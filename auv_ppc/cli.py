@@ -1490,6 +1490,18 @@ def _engine_options(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _study_command_options(
+    p: argparse.ArgumentParser,
+    data_dir_help: str,
+    progress_help: str = "progress on stderr: a bar on a terminal, else a line per tenth (default: on)",
+) -> None:
+    """What every study command that runs samples takes, as ``study run`` does: the engine's
+    options, ``--progress`` and ``--data-dir``."""
+    _engine_options(p)
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help=progress_help)
+    p.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+
+
 def _report_options(p: argparse.ArgumentParser) -> None:
     """``reproduce``'s and ``robustness``'s engine and database options (``study run``'s)."""
     _engine_options(p)
@@ -1643,14 +1655,7 @@ def _add_study(add: AddParser) -> None:
             "end_cause, held, the KPIs (default: not written; `study show ID --out` writes it later)"
         ),
     )
-    _engine_options(q)
-    q.add_argument(
-        "--progress",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="progress on stderr: a bar on a terminal, else a line per tenth (default: on)",
-    )
-    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    _study_command_options(q, data_dir_help)
     q.set_defaults(func=cmd_study_run)
 
     q = study.add_parser(
@@ -1717,6 +1722,42 @@ def _add_study(add: AddParser) -> None:
     )
     q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
     q.set_defaults(func=cmd_study_sample)
+
+    q = study.add_parser(
+        "worst",
+        formatter_class=_Help,
+        help="search the spec's axes box for its worst case (least funnel margin): CMA-ES beside random",
+        description=(
+            "Search the box of SPEC.json's axes for the least min_funnel_margin, by CMA-ES and by "
+            "uniform random sampling, BUDGET runs each (and one more, the box's centre), on the "
+            "same engines as `study run`. A uniform axis searches [lo, hi], a normal one its clip "
+            "or mean +- 4 sd, a grid of one value is fixed (of several: refused); the spec's "
+            "samples is not used. A run that did not hold ranks below every one that held; a "
+            "refused one (start outside its funnel) is no candidate. Seeded: the same spec, "
+            "budget and seed give the same worst sample. Each search's worst sample is stored "
+            "as a one-sample study, which `auv-ppc study sample ID 0` replays (docs/studies.md). "
+            "Prints a line per search on stderr and the summary as JSON on stdout: the box, the "
+            "centre's margin, and per search its worst sample's values, KPIs and replay command. "
+            "Exit code 2 for bad input (the field and its allowed range named; nothing stored), "
+            "1 when every run was refused, 130 if interrupted (nothing stored)."
+        ),
+    )
+    q.add_argument("spec", metavar="SPEC.json", help="the study whose axes box is searched (required)")
+    q.add_argument(
+        "--budget",
+        type=int,
+        required=True,
+        metavar="N",
+        help="runs of each search, 1 to 100000 (required)",
+    )
+    q.add_argument(
+        "--seed",
+        type=int,
+        metavar="S",
+        help="seed of both searches' draws (default: the spec's seed)",
+    )
+    _study_command_options(q, data_dir_help)
+    q.set_defaults(func=cmd_study_worst)
     _add_study_sensitivity(study, data_dir_help)
 
 
@@ -1747,16 +1788,7 @@ def _add_study_sensitivity(study: Any, data_dir_help: str) -> None:
     q.add_argument(
         "--seed", type=int, metavar="S", help="the design's and the bootstrap's seed (default: the spec's)"
     )
-    _engine_options(q)
-    q.add_argument(
-        "--progress",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="progress on stderr: a bar on a terminal, else a line per tenth (default: on)",
-    )
-    q.add_argument(
-        "--data-dir", metavar="DIR", help=data_dir_help.replace("studies.sqlite3", "sensitivity.sqlite3")
-    )
+    _study_command_options(q, data_dir_help.replace("studies.sqlite3", "sensitivity.sqlite3"))
     q.set_defaults(func=cmd_study_sobol)
 
     q = study.add_parser(
@@ -1794,58 +1826,8 @@ def _add_study_sensitivity(study: Any, data_dir_help: str) -> None:
             "largest perturbation / 32)"
         ),
     )
-    _engine_options(q)
-    q.add_argument(
-        "--progress",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="progress of each probe on stderr (default: on)",
-    )
-    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
+    _study_command_options(q, data_dir_help, "progress of each probe on stderr (default: on)")
     q.set_defaults(func=cmd_study_boundary)
-
-    q = study.add_parser(
-        "worst",
-        formatter_class=_Help,
-        help="search the spec's axes box for its worst case (least funnel margin): CMA-ES beside random",
-        description=(
-            "Search the box of SPEC.json's axes for the least min_funnel_margin, by CMA-ES and by "
-            "uniform random sampling, BUDGET runs each (and one more, the box's centre), on the "
-            "same engines as `study run`. A uniform axis searches [lo, hi], a normal one its clip "
-            "or mean +- 4 sd, a grid of one value is fixed (of several: refused); the spec's "
-            "samples is not used. A run that did not hold ranks below every one that held; a "
-            "refused one (start outside its funnel) is no candidate. Seeded: the same spec, "
-            "budget and seed give the same worst sample. Each search's worst sample is stored "
-            "as a one-sample study, which `auv-ppc study sample ID 0` replays (docs/studies.md). "
-            "Prints a line per search on stderr and the summary as JSON on stdout: the box, the "
-            "centre's margin, and per search its worst sample's values, KPIs and replay command. "
-            "Exit code 2 for bad input (the field and its allowed range named; nothing stored), "
-            "1 when every run was refused, 130 if interrupted (nothing stored)."
-        ),
-    )
-    q.add_argument("spec", metavar="SPEC.json", help="the study whose axes box is searched (required)")
-    q.add_argument(
-        "--budget",
-        type=int,
-        required=True,
-        metavar="N",
-        help="runs of each search, 1 to 100000 (required)",
-    )
-    q.add_argument(
-        "--seed",
-        type=int,
-        metavar="S",
-        help="seed of both searches' draws (default: the spec's seed)",
-    )
-    _engine_options(q)
-    q.add_argument(
-        "--progress",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="progress on stderr: a bar on a terminal, else a line per tenth (default: on)",
-    )
-    q.add_argument("--data-dir", metavar="DIR", help=data_dir_help)
-    q.set_defaults(func=cmd_study_worst)
 
 
 def _add_tune(add: AddParser) -> None:
