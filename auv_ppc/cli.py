@@ -820,10 +820,11 @@ def cmd_study_sobol(args: argparse.Namespace) -> int:
             bar.close()
             engine.close()
     result["engine_start_s"] = ready_s
-    print("\n".join(indices_rows(result)))
+    print("\n".join(indices_rows(result)), file=sys.stderr)
     print(
         f"{result['samples']} samples ({result['ran_now']} run now) in {result['wall_s']:.1f} s, the "
-        f"engine ready in {ready_s:.1f} s before"
+        f"engine ready in {ready_s:.1f} s before",
+        file=sys.stderr,
     )
     print(json.dumps(json_safe(result), indent=2))
     return 0
@@ -888,17 +889,24 @@ def cmd_study_boundary(args: argparse.Namespace) -> int:
             signal.signal(signal.SIGTERM, old)
             bar.close()
             engine.close()
-    print("\n".join(probe_rows(Probe(**p) for p in result["probes"])))
+    print("\n".join(probe_rows(Probe(**p) for p in result["probes"])), file=sys.stderr)
     if result["status"] == "bracketed":
         lo, hi = result["interval"]
         print(
             f"boundary of {plan.axis}: a perturbation of {lo:.6g} from {plan.nominal:g} holds, "
-            f"{hi:.6g} fails (interval [{lo:.6g}, {hi:.6g}])"
+            f"{hi:.6g} fails (interval [{lo:.6g}, {hi:.6g}])",
+            file=sys.stderr,
         )
     elif result["status"] == "holds_over_range":
-        print(f"boundary of {plan.axis}: beyond its range: a perturbation of {plan.delta_max:.6g} holds")
+        print(
+            f"boundary of {plan.axis}: beyond its range: a perturbation of {plan.delta_max:.6g} holds",
+            file=sys.stderr,
+        )
     else:
-        print(f"boundary of {plan.axis}: none: the nominal value {plan.nominal:g} fails already")
+        print(
+            f"boundary of {plan.axis}: none: the nominal value {plan.nominal:g} fails already",
+            file=sys.stderr,
+        )
     print(json.dumps(json_safe(result), indent=2))
     return 0
 

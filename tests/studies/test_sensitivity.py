@@ -166,13 +166,13 @@ def test_a_point_set_is_read_back_from_its_json_as_the_engines_do():
     assert index == 3 and values == dict(zip(design.columns, design.points[3]))
 
 
-def test_the_cli_prints_a_table_then_the_json_summary(tmp_path, capsys):
+def test_the_cli_prints_a_table_on_stderr_and_only_the_json_summary_on_stdout(tmp_path, capsys):
     spec = tmp_path / "spec.json"
     spec.write_text(json.dumps(TINY))
     args = ["study", "sobol", str(spec), "--n", "16", "--workers", "1", "--no-progress"]
     assert main([*args, "--data-dir", str(tmp_path / "data")]) == 0
-    out = capsys.readouterr().out
-    table, summary = out[: out.index("\n{")], json.loads(out[out.index("\n{") :])
+    captured = capsys.readouterr()
+    table, summary = captured.err, json.loads(captured.out)  # stdout is JSON alone, as study worst's
     assert "min_funnel_margin:" in table and "iae_norm:" in table and "vehicle.mass_scale.0" in table
     assert summary["samples"] == 64 and summary["N"] == 16 and summary["seed"] == 7
     assert set(summary["indices"]["iae_norm"]["disturbance.speed"]) == {"S1", "S1_conf", "ST", "ST_conf"}
