@@ -412,8 +412,27 @@ def _read_study(path: str) -> Any:
     return load_study(Path(path).read_text())
 
 
-def cmd_study_run(args: argparse.Namespace) -> int:
+def _open_engine(args: argparse.Namespace, command: str) -> tuple[Any, str] | int:
+    """The study engine ``study run``'s options ask for (``--workers``, ``--scheduler`` or
+    AUV_PPC_DASK_SCHEDULER), not yet started, and where it runs; or the exit code of a
+    failure to reach it, said as ``command``'s."""
     from studies.engines import SCHEDULER_ENV, engine_for
+
+    scheduler = args.scheduler or os.environ.get(SCHEDULER_ENV)
+    try:
+        engine = engine_for(args.workers, scheduler)
+    except OSError as exc:  # no scheduler answered in time
+        return _fail(f"{command}: cannot reach the Dask scheduler {scheduler}: {exc}", 1)
+    except RuntimeError as exc:  # its workers run other code
+        return _fail(f"{command}: {exc}", 1)
+    return engine, f"the Dask cluster at {scheduler}" if scheduler else "this machine"
+
+
+def _sigterm_as_interrupt(signum: int, frame: object) -> None:  # a container stopped: as Ctrl-C
+    raise KeyboardInterrupt
+
+
+def cmd_study_run(args: argparse.Namespace) -> int:
     from studies.runner import run_study, summary, write_results_csv
     from studies.store import StudyStore, UnknownStudy
 
@@ -433,14 +452,10 @@ def cmd_study_run(args: argparse.Namespace) -> int:
             return _fail(f"study run: {exc} in {db}")
         except OSError as exc:
             return _fail(f"study run: {exc}")
-        scheduler = args.scheduler or os.environ.get(SCHEDULER_ENV)
-        try:
-            engine = engine_for(args.workers, scheduler)
-        except OSError as exc:  # no scheduler answered in time
-            return _fail(f"study run: cannot reach the Dask scheduler {scheduler}: {exc}", 1)
-        except RuntimeError as exc:  # its workers run other code
-            return _fail(f"study run: {exc}", 1)
-        where = f"the Dask cluster at {scheduler}" if scheduler else "this machine"
+        got = _open_engine(args, "study run")
+        if isinstance(got, int):
+            return got
+        engine, where = got
         bar = _StudyProgress()
 
         def on_start(sid: str, stored: int, total: int) -> None:
@@ -454,10 +469,7 @@ def cmd_study_run(args: argparse.Namespace) -> int:
             if args.progress:
                 bar.update(stored, total)
 
-        def stop(signum: int, frame: object) -> None:  # SIGTERM (a container stopped) as Ctrl-C
-            raise KeyboardInterrupt
-
-        signal.signal(signal.SIGTERM, stop)
+        signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
         try:
             sid = run_study(study, store, engine, on_sample=on_sample, on_start=on_start)
         except KeyboardInterrupt:
@@ -621,7 +633,6 @@ def _worst_json(point: Any, study_id: str, args: argparse.Namespace) -> dict[str
 
 
 def cmd_study_worst(args: argparse.Namespace) -> int:
-    from studies.engines import SCHEDULER_ENV, engine_for
     from studies.kpis import outcome
     from studies.store import StudyStore
     from studies.worst import MAX_BUDGET, METHODS, check_budget, find_worst, on_engine, search_box
@@ -640,14 +651,10 @@ def cmd_study_worst(args: argparse.Namespace) -> int:
     except OSError as exc:
         return _fail(f"study worst: {exc}")
     db = study_db_path(args)
-    scheduler = args.scheduler or os.environ.get(SCHEDULER_ENV)
-    try:
-        engine = engine_for(args.workers, scheduler)
-    except OSError as exc:  # no scheduler answered in time
-        return _fail(f"study worst: cannot reach the Dask scheduler {scheduler}: {exc}", 1)
-    except RuntimeError as exc:  # its workers run other code
-        return _fail(f"study worst: {exc}", 1)
-    where = f"the Dask cluster at {scheduler}" if scheduler else "this machine"
+    got = _open_engine(args, "study worst")
+    if isinstance(got, int):
+        return got
+    engine, where = got
     seed = study.seed if args.seed is None else args.seed
     _say(
         f"study worst: the least min_funnel_margin over the box of {', '.join(box.ranges)}, by "
@@ -660,10 +667,7 @@ def cmd_study_worst(args: argparse.Namespace) -> int:
         if args.progress:
             bar.update(done, total)
 
-    def stop(signum: int, frame: object) -> None:  # SIGTERM (a container stopped) as Ctrl-C
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     try:
         if args.progress:
             bar.start(0, 1 + 2 * args.budget)
@@ -742,22 +746,6 @@ def cmd_study_worst(args: argparse.Namespace) -> int:
 # --- study sobol, study boundary: which perturbation matters -----------------------------------
 
 
-def _sensitivity_engine(args: argparse.Namespace, command: str) -> tuple[Any, str] | int:
-    """The engine of ``study sobol`` and ``study boundary`` (``study run``'s options), started,
-    and where it runs; or the exit code of a failure to reach it."""
-    from studies.engines import SCHEDULER_ENV, engine_for
-
-    scheduler = args.scheduler or os.environ.get(SCHEDULER_ENV)
-    try:
-        engine = engine_for(args.workers, scheduler)
-    except OSError as exc:  # no scheduler answered in time
-        return _fail(f"{command}: cannot reach the Dask scheduler {scheduler}: {exc}", 1)
-    except RuntimeError as exc:  # its workers run other code
-        return _fail(f"{command}: {exc}", 1)
-    engine.start()  # one pool for every probe of a boundary
-    return engine, f"the Dask cluster at {scheduler}" if scheduler else "this machine"
-
-
 def _bar_callbacks(args: argparse.Namespace, bar: _StudyProgress) -> dict[str, Any]:
     def on_start(sid: str, stored: int, total: int) -> None:
         if args.progress:
@@ -799,10 +787,11 @@ def cmd_study_sobol(args: argparse.Namespace) -> int:
         return _fail(f"study sobol: cannot open the sensitivity database {db}: {exc}", 1)
     with store:
         t0 = time.perf_counter()
-        got = _sensitivity_engine(args, "study sobol")
+        got = _open_engine(args, "study sobol")
         if isinstance(got, int):
             return got
         engine, where = got
+        engine.start()  # one pool for every probe of a boundary, and ready before the design runs
         ready_s = time.perf_counter() - t0
         _say(
             f"study sobol: N = {args.n} over {len(design.columns)} axes, {design.n_samples} samples "
@@ -830,10 +819,6 @@ def cmd_study_sobol(args: argparse.Namespace) -> int:
     return 0
 
 
-def _sigterm_as_interrupt(signum: int, frame: object) -> None:  # a container stopped: as Ctrl-C
-    raise KeyboardInterrupt
-
-
 def cmd_study_boundary(args: argparse.Namespace) -> int:
     from studies.sensitivity import (
         Probe,
@@ -858,10 +843,11 @@ def cmd_study_boundary(args: argparse.Namespace) -> int:
     except (OSError, sqlite3.Error) as exc:
         return _fail(f"study boundary: cannot open the study database {db}: {exc}", 1)
     with store:
-        got = _sensitivity_engine(args, "study boundary")
+        got = _open_engine(args, "study boundary")
         if isinstance(got, int):
             return got
         engine, where = got
+        engine.start()  # one pool for every probe of a boundary, and ready before the design runs
         _say(
             f"study boundary: {plan.axis} from {plan.nominal:g} by up to {plan.delta_max:g} within "
             f"[{plan.lo:g}, {plan.hi:g}], to {plan.tol:g}; {plan.samples} samples a probe; "
