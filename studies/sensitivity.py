@@ -50,7 +50,7 @@ from studies.engines import Engine
 from studies.kpis import HELD, NOT_HELD, REFUSED, count_outcomes, wilson
 from studies.points import PointSet
 from studies.runner import OnSample, run_study
-from studies.spec import MAX_SAMPLES, GridAxis, NormalAxis, Study, UniformAxis, refusal_reason
+from studies.spec import MAX_SAMPLES, GridAxis, NormalAxis, Study, UniformAxis, refusal_reason, with_grids
 from studies.store import StudyStore
 
 #: the KPIs the Sobol indices are computed for
@@ -82,11 +82,6 @@ class SensitivityError(ValueError):
 # --- axes ---------------------------------------------------------------------------------
 
 
-def axis_range(axis: UniformAxis | NormalAxis) -> tuple[float, float]:
-    """Where an axis's values lie: a uniform's ``[lo, hi]``, a normal's clip bounds."""
-    return axis.uniform if isinstance(axis, UniformAxis) else axis.bounds
-
-
 def _ranged(study: Study, path: str, what: str) -> UniformAxis | NormalAxis:
     axis = study.axes[path]
     if isinstance(axis, GridAxis):
@@ -95,7 +90,7 @@ def _ranged(study: Study, path: str, what: str) -> UniformAxis | NormalAxis:
             f"{what} on a grid axis: a grid is a set of cases, not a range; give it "
             "{uniform: [lo, hi]} or {normal: [mean, sd]}, or fix its value in base.set",
         )
-    lo, hi = axis_range(axis)
+    lo, hi = axis.bounds
     if lo >= hi:
         where = "uniform" if isinstance(axis, UniformAxis) else ("clip" if axis.clip else "normal")
         raise SensitivityError(
@@ -126,7 +121,7 @@ def from_unit(axis: UniformAxis | NormalAxis, u: np.ndarray) -> np.ndarray:
     """Points of the unit interval mapped to the axis's distribution (its inverse CDF): a
     uniform's ``lo + u (hi - lo)``; a normal's ``mean + sd PHI^-1(u)``, clipped to its bounds
     as ``study run`` clips its draws."""
-    lo, hi = axis_range(axis)
+    lo, hi = axis.bounds
     if isinstance(axis, UniformAxis):
         return np.asarray(lo + u * (hi - lo), dtype=float)
     from scipy.special import ndtri
@@ -376,7 +371,7 @@ def plan_boundary(
     if axis not in study.axes:
         known = ", ".join(study.axes) or "none"
         raise SensitivityError("--axis", f"no axis {axis!r} in the spec (its axes: {known})")
-    lo, hi = axis_range(_ranged(study, axis, "a boundary"))
+    lo, hi = _ranged(study, axis, "a boundary").bounds
     x0 = nominal(study, axis)
     if not lo <= x0 <= hi:
         raise SensitivityError(
@@ -404,12 +399,8 @@ def probe_study(study: Study, plan: BoundaryPlan, delta: float) -> Study:
     values = plan.values(delta)
     others = math.prod(len(a.grid) for p, a in study.grid_axes.items() if p != plan.axis)
     per = math.ceil(plan.samples / (others * len(values)))
-    data = study.model_dump(mode="json")
-    data["axes"] = {p: ({"grid": values} if p == plan.axis else a) for p, a in data["axes"].items()}
-    data["samples"] = per
     label = f"boundary of {plan.axis} at +-{delta:.6g}" + (f": {study.name}" if study.name else "")
-    data["name"] = label[:200]
-    return Study.model_validate(data)
+    return with_grids(study, {plan.axis: values}, per, label)
 
 
 def varies_otherwise(study: Study, axis: str) -> bool:

@@ -27,7 +27,7 @@ from __future__ import annotations
 import hashlib
 import math
 import zlib
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping, Sequence
 from contextvars import ContextVar
 from dataclasses import dataclass
 from typing import Annotated, Any, Self, Union
@@ -104,6 +104,11 @@ class UniformAxis(_Model):
             raise ValueError(f"uniform: lo ({lo}) must be <= hi ({hi})")
         return self
 
+    @property
+    def bounds(self) -> tuple[float, float]:
+        """Where its values lie (as :attr:`NormalAxis.bounds`)."""
+        return self.uniform
+
 
 class NormalAxis(_Model):
     """A normal draw ``[mean, sd]``, clipped to ``clip`` (default: mean +- 4 sd)."""
@@ -119,6 +124,7 @@ class NormalAxis(_Model):
 
     @property
     def bounds(self) -> tuple[float, float]:
+        """Where its values lie: its clip, else mean +- NORMAL_CLIP_SD sd."""
         if self.clip is not None:
             return self.clip
         mean, sd = self.normal
@@ -347,6 +353,17 @@ class Study(_Model):
 
     def _rng(self, index: int, path: str) -> np.random.Generator:
         return np.random.default_rng([self.seed, index, zlib.crc32(path.encode())])
+
+
+def with_grids(study: Study, grids: Mapping[str, Sequence[JsonValue]], samples: int, name: str) -> Study:
+    """``study`` with the axes named in ``grids`` made grids of those values (the other axes as
+    they are), ``samples`` samples, named ``name`` (cut to the 200 characters a name may have):
+    the one-point studies of a worst-case search, the probes of a boundary."""
+    data = study.model_dump(mode="json")
+    data["axes"] = {p: ({"grid": list(grids[p])} if p in grids else a) for p, a in data["axes"].items()}
+    data["samples"] = samples
+    data["name"] = name[:200]
+    return Study.model_validate(data)
 
 
 def load_study(text: str) -> Study:

@@ -54,7 +54,7 @@ from pydantic_core import InitErrorDetails
 from sim_core.cache import code_digest
 from studies.engines import Engine, SampleResult, run_sample
 from studies.kpis import HELD, REFUSED, outcome
-from studies.spec import MAX_SAMPLES, GridAxis, NormalAxis, Study, UniformAxis, error_detail
+from studies.spec import MAX_SAMPLES, GridAxis, NormalAxis, Study, UniformAxis, error_detail, with_grids
 from studies.store import StudyStore
 
 #: the KPI the search minimises
@@ -164,13 +164,8 @@ def check_budget(budget: int) -> None:
 def point_study(study: Study, values: Mapping[str, JsonValue], name: str = "") -> Study:
     """The study of one point: ``study`` with each axis a grid of its value in ``values``
     (an axis not in it keeps its one fixed value), one sample, named ``name``."""
-    spec = study.model_dump(mode="json")
-    spec["axes"] = {
-        p: {"grid": [values[p]]} if p in values else a for p, a in spec["axes"].items()
-    }  # a fixed axis is a grid of one already
-    spec["samples"] = 1
-    spec["name"] = name[:200]
-    return Study.model_validate(spec)
+    # a fixed axis is a grid of one already
+    return with_grids(study, {p: [v] for p, v in values.items()}, 1, name)
 
 
 def score(kpis: Mapping[str, Any]) -> float | None:

@@ -56,7 +56,7 @@ def axis_edges(axis: GridAxis | UniformAxis | NormalAxis) -> np.ndarray:
     """The cells of a study's axis in its map (a grid's values are numbers here)."""
     if isinstance(axis, GridAxis):
         return grid_edges([number(v) for v in axis.grid])
-    lo, hi = axis.uniform if isinstance(axis, UniformAxis) else axis.bounds
+    lo, hi = axis.bounds
     return bin_edges(lo, hi)
 
 
