@@ -312,7 +312,7 @@ class Session:
         try:
             options = RunOptions(speed=self.pacing.start())
             runs = await self.runs.start(scenarios, options)
-        except BaseException:  # refused (the error is said by the bridge): Run is offered again
+        except Exception:  # refused (the error is said by the bridge): Run is offered again
             self.ui.show_idle()
             raise
         self.scenarios = list(scenarios)
